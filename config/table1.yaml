@@ -1,0 +1,45 @@
+# The paper's Table 1 case (6-DOF re-entry, with gravity), in SI units.
+#
+# Conversions use exact factors (reentry_estimator/core/units.py): 1 ft = 0.3048 m,
+# 1 lbf = 4.4482216152605 N, 1 slug = 1 lbf s^2/ft = 14.593902937206364 kg.
+# Values that are not exact decimals are given to 17 significant digits (exact to the double);
+# test/test_core_case.py recomputes every one of them from the imperial table.
+/**:
+  ros__parameters:
+    vehicle:
+      diameter: 0.381                    # d = 1.25 ft
+      reference_area: 0.11399203008      # S = 1.227 ft^2
+      mass: 116.75122349765091           # m = 8.0 slug
+      ixx: 2.0337269224971006            # I_x = 1.5 slug ft^2
+      iyy: 27.116358966628006            # I = 20.0 slug ft^2 (I_y = I_z)
+    aero:                                # the truth's coefficients (dimensionless, per rad)
+      cx: -0.06
+      cn_alpha: 4.0
+      cm_alpha: -0.7
+      cm_q: -20.0
+      cl: 0.0
+    environment:
+      gravity: 9.8066352                 # g = 32.174 ft/s^2
+      atmosphere: kelsey                 # Eq. 7 ('us1976': U.S. Standard Atmosphere 1976)
+    initial:                             # body FRD velocity and rates, 3-2-1 Euler angles
+      u: 3657.6                          # 12,000 ft/s
+      v: 0.0
+      w: 63.843408                       # 209.46 ft/s (alpha = 1.0 deg)
+      p: 10.0                            # rad/s
+      q: 0.0
+      r: 0.0
+      phi: 0.0
+      theta: -0.5                        # rad
+      psi: 0.0
+      altitude: 30480.0                  # z = -100,000 ft (z down)
+    sampling:
+      dt: 0.02                           # s, the paper's Dt
+      duration: 2.0                      # s, "a flight trajectory section of about 2 s"
+      truth_step: 0.001                  # s, RK4 step of the truth, independent of dt
+    noise:                               # 1-sigma, Gaussian, from the seeded generator
+      velocity: 0.963168                 # u v w: 3.16 ft/s
+      rate: 0.1                          # p q r: rad/s
+      lateral_acceleration: 0.0          # A: noise-free, as in the paper (m/s^2)
+      altitude: 0.0                      # h for the K-model: noise-free, as in the paper (m)
+      specific_force: 0.0                # a_x a_y a_z published by the simulator (m/s^2)
+      seed: 1

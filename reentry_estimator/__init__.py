@@ -1,0 +1,1 @@
+"""Real-time identification of re-entry aerodynamic coefficients (ratio-model EKF)."""

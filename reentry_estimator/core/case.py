@@ -1,0 +1,173 @@
+"""The flight case and the estimator settings as data: ROS 2 params in, SI values out.
+
+Every quantity here is SI (m, kg, s, rad); ``config/table1.yaml`` documents how the paper's
+imperial Table 1 was converted with the exact factors of :mod:`units`. Validation happens
+once, here, so the simulator, the filter and the nodes can trust what they receive.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .atmosphere import ATMOSPHERES
+from .params import ParameterError, Reader
+
+MODELS = ("ratio", "kelsey")
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A body of revolution: transverse inertia ``iyy`` stands for both I_y and I_z."""
+    diameter: float
+    reference_area: float
+    mass: float
+    ixx: float
+    iyy: float
+
+
+@dataclass(frozen=True)
+class Aero:
+    """Linear, symmetric aerodynamics of Eq. 2 (per radian where it applies)."""
+    cx: float
+    cn_alpha: float
+    cm_alpha: float
+    cm_q: float
+    cl: float
+
+
+@dataclass(frozen=True)
+class Case:
+    """Everything that defines one truth flight and its measurements."""
+    vehicle: Vehicle
+    aero: Aero
+    gravity: float
+    atmosphere: str
+    state0: tuple          # u v w p q r phi theta psi, SI
+    altitude0: float
+    dt: float
+    duration: float
+    truth_step: float
+    sigma_velocity: float
+    sigma_rate: float
+    sigma_lateral_acceleration: float
+    sigma_altitude: float
+    sigma_specific_force: float
+    seed: int
+
+    def scaled_noise(self, variance_scale):
+        """The same case with every measurement noise variance multiplied (Table 2, groups 4-5)."""
+        s = float(np.sqrt(variance_scale))
+        return replace(self, sigma_velocity=self.sigma_velocity * s, sigma_rate=self.sigma_rate * s,
+                       sigma_lateral_acceleration=self.sigma_lateral_acceleration * s,
+                       sigma_altitude=self.sigma_altitude * s,
+                       sigma_specific_force=self.sigma_specific_force * s)
+
+
+def read_vehicle(params):
+    r = Reader(params, "vehicle.")
+    vehicle = Vehicle(diameter=r.number("diameter", positive=True),
+                      reference_area=r.number("reference_area", positive=True),
+                      mass=r.number("mass", positive=True),
+                      ixx=r.number("ixx", positive=True),
+                      iyy=r.number("iyy", positive=True))
+    r.check_unknown()
+    return vehicle
+
+
+def read_case(params):
+    """The truth case from flat parameters (``vehicle.*``, ``aero.*``, ``environment.*``, ...)."""
+    vehicle = read_vehicle(params)
+    r = Reader(params, "aero.")
+    aero = Aero(cx=r.number("cx"), cn_alpha=r.number("cn_alpha", positive=True),
+                cm_alpha=r.number("cm_alpha"), cm_q=r.number("cm_q"), cl=r.number("cl"))
+    r.check_unknown()
+    env = Reader(params, "environment.")
+    gravity = env.number("gravity", nonnegative=True)
+    atmosphere = env.choice("atmosphere", tuple(ATMOSPHERES))
+    env.check_unknown()
+    ini = Reader(params, "initial.")
+    state0 = tuple(ini.number(k) for k in ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi"))
+    if not state0[0] > 0.0:
+        raise ParameterError(f"parameter 'initial.u' = {state0[0]!r}: must be > 0 (flying forward)")
+    altitude0 = ini.number("altitude")
+    ini.check_unknown()
+    smp = Reader(params, "sampling.")
+    dt = smp.number("dt", positive=True)
+    duration = smp.number("duration", positive=True)
+    truth_step = smp.number("truth_step", positive=True)
+    smp.check_unknown()
+    if dt > duration:
+        raise ParameterError(f"parameter 'sampling.dt' = {dt!r}: longer than sampling.duration = {duration!r}")
+    noise = Reader(params, "noise.")
+    case = Case(vehicle=vehicle, aero=aero, gravity=gravity, atmosphere=atmosphere,
+                state0=state0, altitude0=altitude0, dt=dt, duration=duration, truth_step=truth_step,
+                sigma_velocity=noise.number("velocity", nonnegative=True),
+                sigma_rate=noise.number("rate", nonnegative=True),
+                sigma_lateral_acceleration=noise.number("lateral_acceleration", nonnegative=True),
+                sigma_altitude=noise.number("altitude", nonnegative=True),
+                sigma_specific_force=noise.number("specific_force", nonnegative=True),
+                seed=noise.integer("seed", minimum=0))
+    noise.check_unknown()
+    return case
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The filter's beliefs and settings; coefficients in coefficient form for both models.
+
+    The ratio model divides ``cx``, ``cm_q``, the initial coefficients and their sigmas by the
+    filter's ``cn_alpha`` (Eq. 14): so a wrong ``cn_alpha`` (Table 3) enters the ratio model
+    only through those known ratios and through the ratio-to-coefficient conversion.
+    """
+    model: str
+    vehicle: Vehicle
+    cx: float
+    cn_alpha: float
+    cm_q: float
+    atmosphere: str
+    cl0: float
+    cm_alpha0: float
+    sigma0_state: tuple     # u v w p q r
+    sigma0_cl: float
+    sigma0_cm_alpha: float
+    sigma_velocity: float
+    sigma_rate: float
+    process_noise_state: float
+    process_noise_parameter: float
+    eta_floor: float
+    substeps: int
+    convergence_window: int
+    convergence_threshold: float
+
+    def scaled(self, noise_variance=1.0, p0=1.0):
+        """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
+        sr, sp = float(np.sqrt(noise_variance)), float(np.sqrt(p0))
+        return replace(self, sigma_velocity=self.sigma_velocity * sr, sigma_rate=self.sigma_rate * sr,
+                       sigma0_state=tuple(s * sp for s in self.sigma0_state),
+                       sigma0_cl=self.sigma0_cl * sp, sigma0_cm_alpha=self.sigma0_cm_alpha * sp)
+
+
+def read_estimator(params):
+    """The estimator settings from flat parameters (``vehicle.*``, ``known.*``, ``estimator.*``)."""
+    vehicle = read_vehicle(params)
+    k = Reader(params, "known.")
+    known = dict(cx=k.number("cx"), cn_alpha=k.number("cn_alpha", positive=True), cm_q=k.number("cm_q"))
+    k.check_unknown()
+    r = Reader(params, "estimator.")
+    cfg = EstimatorConfig(
+        model=r.choice("model", MODELS), vehicle=vehicle, **known,
+        atmosphere=r.choice("atmosphere", tuple(ATMOSPHERES)),
+        cl0=r.number("initial_estimate.cl"), cm_alpha0=r.number("initial_estimate.cm_alpha"),
+        sigma0_state=tuple(r.number(f"initial_sigma.{n}", positive=True) for n in "uvwpqr"),
+        sigma0_cl=r.number("initial_sigma.cl", positive=True),
+        sigma0_cm_alpha=r.number("initial_sigma.cm_alpha", positive=True),
+        sigma_velocity=r.number("measurement_sigma.velocity", positive=True),
+        sigma_rate=r.number("measurement_sigma.rate", positive=True),
+        process_noise_state=r.number("process_noise.state", nonnegative=True),
+        process_noise_parameter=r.number("process_noise.parameter", nonnegative=True),
+        eta_floor=r.number("eta_floor", positive=True),
+        substeps=r.integer("substeps", minimum=1),
+        convergence_window=r.integer("convergence.window", minimum=1),
+        convergence_threshold=r.number("convergence.threshold", positive=True))
+    r.check_unknown()
+    return cfg

@@ -1,0 +1,126 @@
+"""Continuous-discrete extended Kalman filter with the gain-innovation product (Eqs. 8-9).
+
+Between samples the model ODE is integrated with classical RK4 (``substeps`` steps per
+interval), the exogenous input (A or the altitude) interpolated between samples by
+:func:`interpolator`. The covariance is carried by the exact tangent of that RK4 map, Phi = dx_k/dx_{k-1}
+(so the linearisation is the one of the discrete propagation actually used), then
+P- = Phi P Phi^T + Q dt. The update with h = [u v w p q r] (H = [I 0]) uses the Joseph form,
+which keeps P symmetric positive definite under round-off.
+"""
+
+import math
+
+import numpy as np
+
+from .models import N_STATE
+
+N_MEAS = 6
+
+
+def interpolator(times, values, smooth):
+    """The exogenous input between the last two sample times, as a function of the fraction s.
+
+    ``smooth = (forward, inverse)`` maps the input to a quantity that is smooth in time, which is
+    interpolated by the parabola through the last three samples (a line when only two exist),
+    all at or before the newest sample, so the filter stays causal. For A the model maps to A^2 =
+    a_y^2 + a_z^2: A itself has a sharp, nearly V-shaped minimum wherever eta passes near zero,
+    and a line through it was the largest model error in Table 1 (0.4% on Cm_alpha, noise-free).
+    """
+    forward, inverse = smooth
+    y = [forward(v) for v in values]
+    t1, t2 = times[-2], times[-1]
+    span = t2 - t1
+    if len(times) == 2:
+        return lambda s: inverse(y[0] + s * (y[1] - y[0]))
+    t0 = times[0]
+    c0 = y[0] / ((t0 - t1) * (t0 - t2))
+    c1 = y[1] / ((t1 - t0) * (t1 - t2))
+    c2 = y[2] / ((t2 - t0) * (t2 - t1))
+
+    def at(s):
+        t = t1 + s * span
+        return inverse(c0 * (t - t1) * (t - t2) + c1 * (t - t0) * (t - t2) + c2 * (t - t0) * (t - t1))
+    return at
+
+
+class ContinuousDiscreteEKF:
+    """One filter run; ``step`` consumes one sample and leaves x, P, eps and nu on the object."""
+
+    def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
+        self.model = model
+        self.x = [float(v) for v in x0]
+        self.P = np.array(P0, dtype=float)
+        self.R = np.array(R, dtype=float)
+        if len(self.x) != N_STATE or self.P.shape != (N_STATE, N_STATE) or self.R.shape != (N_MEAS, N_MEAS):
+            raise ValueError("x0 needs 8 values, P0 8x8 and R 6x6")
+        for name, mat in (("P0", self.P), ("R", self.R)):
+            if not np.all(np.isfinite(mat)) or not np.allclose(mat, mat.T):
+                raise ValueError(f"{name} must be finite and symmetric")
+            try:
+                np.linalg.cholesky(mat)
+            except np.linalg.LinAlgError:
+                raise ValueError(f"{name} is not positive definite") from None
+        if not all(math.isfinite(v) for v in self.x):
+            raise ValueError(f"x0 = {self.x!r} must be finite")
+        self.Q = np.zeros(N_STATE) if Q is None else np.asarray(Q, dtype=float)
+        self.substeps = int(substeps)
+        self.t = float(t0)
+        self._history = [(self.t, float(exo0))]   # the two newest samples: interpolation anchors
+        self.eps = np.zeros(N_STATE)
+        self.nu = np.zeros(N_MEAS)
+        self.k = 0
+        self._eye = np.eye(N_STATE)
+
+    def propagate(self, x, t1, exo1):
+        """State and transition matrix at t1, from the filter's (t, exo) to (t1, exo1)."""
+        rhs = self.model.rhs
+        n = self.substeps
+        h = (t1 - self.t) / n
+        anchors = self._history + [(t1, exo1)]
+        exo_at = interpolator([a[0] for a in anchors], [a[1] for a in anchors], self.model.exo_smooth)
+        eye = self._eye
+        phi = eye
+        for i in range(n):
+            ea = exo_at(i / n)
+            em = exo_at((i + 0.5) / n)
+            k1, J1 = rhs(x, ea)
+            k2, J2 = rhs([a + 0.5 * h * b for a, b in zip(x, k1)], em)
+            k3, J3 = rhs([a + 0.5 * h * b for a, b in zip(x, k2)], em)
+            k4, J4 = rhs([a + h * b for a, b in zip(x, k3)], exo_at((i + 1) / n))
+            x = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+            D2 = J2 + (0.5 * h) * (J2 @ J1)
+            D3 = J3 + (0.5 * h) * (J3 @ D2)
+            D4 = J4 + h * (J4 @ D3)
+            step_phi = eye + (h / 6.0) * (J1 + 2.0 * (D2 + D3) + D4)
+            phi = step_phi if i == 0 else step_phi @ phi
+        return x, phi
+
+    def step(self, t, z, exo):
+        """Propagate to sample time t and update with measurement z = [u v w p q r].
+
+        Raises ValueError, leaving the filter untouched, for a non-increasing time or a
+        non-finite input.
+        """
+        if not t > self.t:
+            raise ValueError(f"sample time {t!r} is not after the last one {self.t!r}")
+        if not (math.isfinite(exo) and all(math.isfinite(v) for v in z)):
+            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
+        x, phi = self.propagate(self.x, t, exo)
+        P = phi @ self.P @ phi.T
+        if self.Q.any():
+            P[np.diag_indices(N_STATE)] += self.Q * (t - self.t)
+        nu = np.array(z, dtype=float) - x[:N_MEAS]
+        S = P[:N_MEAS, :N_MEAS] + self.R
+        K = np.linalg.solve(S, P[:N_MEAS, :]).T
+        eps = K @ nu
+        ikh = self._eye.copy()
+        ikh[:, :N_MEAS] -= K
+        P = ikh @ P @ ikh.T + K @ self.R @ K.T
+        self.P = 0.5 * (P + P.T)
+        self.x = [a + b for a, b in zip(x, eps.tolist())]
+        self.eps = eps
+        self.nu = nu
+        self.t = float(t)
+        self._history = [self._history[-1], (self.t, float(exo))]
+        self.k += 1

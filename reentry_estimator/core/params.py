@@ -1,0 +1,121 @@
+"""ROS 2 params YAML files, read without ROS, and checked values that name their parameter.
+
+A params file maps node names (or the wildcard ``/**``) to ``ros__parameters``; nested keys
+are flattened with dots, exactly as ``--params-file`` presents them to a node, so the
+offline CLI and the nodes see the same names.
+"""
+
+import math
+
+import yaml
+
+
+class ParameterError(ValueError):
+    """A parameter with a value that cannot be used; the message names both."""
+
+
+def flatten(tree, prefix=""):
+    """Nested dicts to ``{'a.b.c': value}``, as ROS 2 flattens params files."""
+    flat = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_params(*paths, node="/**"):
+    """Merge the parameters of ``node`` (and of ``/**``) from params files, later files winning."""
+    merged = {}
+    for path in paths:
+        try:
+            with open(path, encoding="utf-8") as handle:
+                document = yaml.safe_load(handle)
+        except OSError as error:
+            raise ParameterError(f"params file {path}: {error.strerror}") from None
+        except yaml.YAMLError as error:
+            raise ParameterError(f"params file {path}: not valid YAML: {error}") from None
+        if not isinstance(document, dict):
+            raise ParameterError(f"params file {path}: expected a mapping of node names")
+        found = False
+        for section in ("/**", node):
+            body = document.get(section)
+            if body is None:
+                continue
+            if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
+                raise ParameterError(f"params file {path}: '{section}' has no ros__parameters mapping")
+            merged.update(flatten(body["ros__parameters"]))
+            found = True
+        if not found:
+            raise ParameterError(f"params file {path}: no section for '/**' or '{node}'")
+    return merged
+
+
+class Reader:
+    """Takes typed, checked values out of a flat parameter dict and reports leftovers."""
+
+    def __init__(self, params, prefix):
+        self.params = params
+        self.prefix = prefix
+        self.used = set()
+
+    def _raw(self, key, default):
+        name = self.prefix + key
+        self.used.add(name)
+        if name in self.params:
+            return name, self.params[name]
+        if default is None:
+            raise ParameterError(f"parameter '{name}' is missing")
+        return name, default
+
+    def number(self, key, default=None, *, positive=False, nonnegative=False):
+        name, value = self._raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be finite")
+        if positive and not value > 0.0:
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be > 0")
+        if nonnegative and not value >= 0.0:
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be >= 0")
+        return value
+
+    def integer(self, key, default=None, *, minimum=None):
+        name, value = self._raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be an integer")
+        if minimum is not None and value < minimum:
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be >= {minimum}")
+        return value
+
+    def text(self, key, default=None):
+        name, value = self._raw(key, default)
+        if not isinstance(value, str) or not value:
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be a non-empty string")
+        return value
+
+    def choice(self, key, choices, default=None):
+        name, value = self._raw(key, default)
+        if value not in choices:
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be one of {', '.join(choices)}")
+        return value
+
+    def numbers(self, key, length, default=None):
+        name, value = self._raw(key, default)
+        if not isinstance(value, (list, tuple)) or len(value) != length:
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be a list of {length} numbers")
+        out = []
+        for item in value:
+            if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
+                raise ParameterError(f"parameter '{name}' = {value!r}: must hold finite numbers")
+            out.append(float(item))
+        return out
+
+    def check_unknown(self):
+        """A misspelt parameter is an error, not a silently ignored default."""
+        unknown = sorted(k for k in self.params if k.startswith(self.prefix) and k not in self.used)
+        if unknown:
+            raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")

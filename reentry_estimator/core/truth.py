@@ -1,0 +1,149 @@
+"""The truth: a flat-earth rigid-body 6-DOF flight with gravity, and its measurements.
+
+Conventions. Inertial frame NED (x north, y east, z down), body frame FRD (x forward along
+the axis of symmetry, y right, z down), Euler angles 3-2-1 (psi, theta, phi); altitude h = -z.
+Angle of attack alpha = atan(w/u), sideslip beta = atan(v/u) (Eqs. 4-5). The aerodynamic force
+in body axes is X = Cx qS, Y = -CN_alpha beta qS, Z = -CN_alpha alpha qS: the side force
+*restores* (a positive v pushes back toward -y), the physical sign noted under Eq. 2, and it
+mirrors the normal force, as a body of revolution requires. Moments: L = Cl qSd,
+M = qSd (Cm_alpha alpha + Cm_q q d/2V), N = qSd (-Cm_alpha beta + Cm_q r d/2V).
+The accelerometers sense the specific force of the aerodynamic force alone (gravity is not
+felt): a = (X, Y, Z)/m, and A = sqrt(a_y^2 + a_z^2) is Eq. 12.
+
+The state is integrated with classical RK4 on a fixed grid of step ``truth_step``; a sample
+time between grid points is reached by one partial step from the grid point before it, so the
+trajectory is the same whatever the sample interval Dt.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .atmosphere import make_atmosphere
+
+TRUTH_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "north", "east", "down")
+
+
+class TruthDynamics:
+    """Right-hand side of the 12-state rigid-body equations for one case."""
+
+    def __init__(self, case):
+        v, a = case.vehicle, case.aero
+        self.case = case
+        self.atmosphere = make_atmosphere(case.atmosphere)
+        self.s_m = v.reference_area / v.mass
+        self.sd_ix = v.reference_area * v.diameter / v.ixx
+        self.sd_i = v.reference_area * v.diameter / v.iyy
+        self.k = 1.0 - v.ixx / v.iyy
+        self.half_d = 0.5 * v.diameter
+        self.g = case.gravity
+
+    def air(self, x):
+        """Dynamic pressure, alpha, beta and the body aerodynamic specific force at state x."""
+        u, v, w = x[0], x[1], x[2]
+        speed2 = u * u + v * v + w * w
+        qbar = 0.5 * self.atmosphere.density(-x[11]) * speed2
+        alpha = math.atan(w / u)
+        beta = math.atan(v / u)
+        a = self.case.aero
+        f = qbar * self.s_m
+        return qbar, alpha, beta, (a.cx * f, -a.cn_alpha * beta * f, -a.cn_alpha * alpha * f)
+
+    def __call__(self, x):
+        u, v, w, p, q, r, phi, theta, psi = x[:9]
+        qbar, alpha, beta, (ax, ay, az) = self.air(x)
+        a = self.case.aero
+        inv_v = 1.0 / math.sqrt(u * u + v * v + w * w)
+        sphi, cphi = math.sin(phi), math.cos(phi)
+        sth, cth = math.sin(theta), math.cos(theta)
+        spsi, cpsi = math.sin(psi), math.cos(psi)
+        g = self.g
+        du = ax - g * sth - w * q + v * r
+        dv = ay + g * sphi * cth - u * r + p * w
+        dw = az + g * cphi * cth - v * p + q * u
+        dp = a.cl * qbar * self.sd_ix
+        dq = qbar * self.sd_i * (a.cm_alpha * alpha + a.cm_q * q * self.half_d * inv_v) + self.k * p * r
+        dr = qbar * self.sd_i * (-a.cm_alpha * beta + a.cm_q * r * self.half_d * inv_v) - self.k * p * q
+        dphi = p + (q * sphi + r * cphi) * math.tan(theta)
+        dtheta = q * cphi - r * sphi
+        dpsi = (q * sphi + r * cphi) / cth
+        dn = (u * cth * cpsi + v * (sphi * sth * cpsi - cphi * spsi)
+              + w * (cphi * sth * cpsi + sphi * spsi))
+        de = (u * cth * spsi + v * (sphi * sth * spsi + cphi * cpsi)
+              + w * (cphi * sth * spsi - sphi * cpsi))
+        dd = -u * sth + v * sphi * cth + w * cphi * cth
+        return (du, dv, dw, dp, dq, dr, dphi, dtheta, dpsi, dn, de, dd)
+
+
+def rk4_step(f, x, h):
+    """One classical Runge-Kutta step of length h for a tuple state."""
+    k1 = f(x)
+    k2 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)))
+    k3 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k2)))
+    k4 = f(tuple(xi + h * ki for xi, ki in zip(x, k3)))
+    return tuple(xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d)
+                 for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
+
+
+@dataclass
+class Flight:
+    """One simulated flight: true values and measurements at every sample time.
+
+    Arrays are indexed by sample k = 0..N at t[k] = k Dt. ``measured`` holds u v w p q r.
+    """
+    case: object
+    t: np.ndarray
+    truth: np.ndarray               # (N+1, 12) TRUTH_STATES
+    specific_force: np.ndarray      # (N+1, 3) true a_x a_y a_z
+    measured: np.ndarray            # (N+1, 6) u v w p q r with noise
+    lateral_acceleration: np.ndarray  # (N+1,) measured A
+    altitude: np.ndarray            # (N+1,) measured h
+    measured_specific_force: np.ndarray  # (N+1, 3)
+
+    @property
+    def true_lateral_acceleration(self):
+        return np.hypot(self.specific_force[:, 1], self.specific_force[:, 2])
+
+    @property
+    def resultant_angle_of_attack(self):
+        """True eta = sqrt(alpha^2 + beta^2) (Eq. 13) with alpha, beta of Eqs. 4-5."""
+        u, v, w = self.truth[:, 0], self.truth[:, 1], self.truth[:, 2]
+        return np.hypot(np.arctan(w / u), np.arctan(v / u))
+
+
+def simulate(case):
+    """Fly ``case`` and sample it every Dt; noise comes from ``case.seed`` alone."""
+    dyn = TruthDynamics(case)
+    n = int(round(case.duration / case.dt))
+    times = case.dt * np.arange(n + 1)
+    h = case.truth_step
+    x = tuple(case.state0) + (0.0, 0.0, -case.altitude0)
+    grid_t = 0.0
+    grid_i = 0
+    truth = np.empty((n + 1, 12))
+    sforce = np.empty((n + 1, 3))
+    for k, tk in enumerate(times):
+        while (grid_i + 1) * h <= tk + 1e-9 * h:
+            x = rk4_step(dyn, x, h)
+            grid_i += 1
+        grid_t = grid_i * h
+        xs = x if tk - grid_t <= 1e-9 * h else rk4_step(dyn, x, tk - grid_t)
+        if not all(math.isfinite(xi) for xi in xs):
+            raise FloatingPointError(f"truth flight diverged at t = {tk:.6f} s")
+        truth[k] = xs
+        sforce[k] = dyn.air(xs)[3]
+    rng = np.random.default_rng(case.seed)
+    # Draw every noise stream, always in this order, so one sigma never changes another's draws.
+    z_vel = rng.standard_normal((n + 1, 3))
+    z_rate = rng.standard_normal((n + 1, 3))
+    z_lat = rng.standard_normal(n + 1)
+    z_alt = rng.standard_normal(n + 1)
+    z_sf = rng.standard_normal((n + 1, 3))
+    measured = np.hstack([truth[:, 0:3] + case.sigma_velocity * z_vel,
+                          truth[:, 3:6] + case.sigma_rate * z_rate])
+    lateral = np.hypot(sforce[:, 1], sforce[:, 2]) + case.sigma_lateral_acceleration * z_lat
+    return Flight(case=case, t=times, truth=truth, specific_force=sforce, measured=measured,
+                  lateral_acceleration=lateral,
+                  altitude=-truth[:, 11] + case.sigma_altitude * z_alt,
+                  measured_specific_force=sforce + case.sigma_specific_force * z_sf)
