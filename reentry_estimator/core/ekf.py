@@ -11,6 +11,7 @@ which keeps P symmetric positive definite under round-off.
 import math
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from .models import N_STATE
 
@@ -51,6 +52,9 @@ class ContinuousDiscreteEKF:
         self.x = [float(v) for v in x0]
         self.P = np.array(P0, dtype=float)
         self.R = np.array(R, dtype=float)
+        if np.count_nonzero(self.R - np.diag(np.diag(self.R))):
+            raise ValueError("R must be diagonal (independent measurement noises)")
+        self._r_diag = np.diag(self.R).copy()
         if len(self.x) != N_STATE or self.P.shape != (N_STATE, N_STATE) or self.R.shape != (N_MEAS, N_MEAS):
             raise ValueError("x0 needs 8 values, P0 8x8 and R 6x6")
         for name, mat in (("P0", self.P), ("R", self.R)):
@@ -63,37 +67,52 @@ class ContinuousDiscreteEKF:
         if not all(math.isfinite(v) for v in self.x):
             raise ValueError(f"x0 = {self.x!r} must be finite")
         self.Q = np.zeros(N_STATE) if Q is None else np.asarray(Q, dtype=float)
+        self._has_q = bool(self.Q.any())
         self.substeps = int(substeps)
         self.t = float(t0)
-        self._history = [(self.t, float(exo0))]   # the two newest samples: interpolation anchors
+        # The two newest samples' times and inputs: the interpolation anchors.
+        self._times, self._values = [self.t], [float(exo0)]
         self.eps = np.zeros(N_STATE)
         self.nu = np.zeros(N_MEAS)
         self.k = 0
         self._eye = np.eye(N_STATE)
+        # Jacobian buffers of the four RK4 stages; rhs fills their first six rows.
+        self._jac = tuple(np.zeros((N_STATE, N_STATE)) for _ in range(4))
+        self._jac_flat = tuple(J.reshape(-1) for J in self._jac)
 
     def propagate(self, x, t1, exo1):
         """State and transition matrix at t1, from the filter's (t, exo) to (t1, exo1)."""
         rhs = self.model.rhs
         n = self.substeps
         h = (t1 - self.t) / n
-        anchors = self._history + [(t1, exo1)]
-        exo_at = interpolator([a[0] for a in anchors], [a[1] for a in anchors], self.model.exo_smooth)
-        eye = self._eye
-        phi = eye
+        exo_at = interpolator(self._times + [t1], self._values + [exo1], self.model.exo_smooth)
+        (J1, J2, J3, J4), (j1, j2, j3, j4) = self._jac, self._jac_flat
+        phi = None
         for i in range(n):
-            ea = exo_at(i / n)
             em = exo_at((i + 0.5) / n)
-            k1, J1 = rhs(x, ea)
-            k2, J2 = rhs([a + 0.5 * h * b for a, b in zip(x, k1)], em)
-            k3, J3 = rhs([a + 0.5 * h * b for a, b in zip(x, k2)], em)
-            k4, J4 = rhs([a + h * b for a, b in zip(x, k3)], exo_at((i + 1) / n))
+            k1 = rhs(x, exo_at(i / n), j1)
+            k2 = rhs([a + 0.5 * h * b for a, b in zip(x, k1)], em, j2)
+            k3 = rhs([a + 0.5 * h * b for a, b in zip(x, k2)], em, j3)
+            k4 = rhs([a + h * b for a, b in zip(x, k3)], exo_at((i + 1) / n), j4)
             x = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                  for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
-            D2 = J2 + (0.5 * h) * (J2 @ J1)
-            D3 = J3 + (0.5 * h) * (J3 @ D2)
-            D4 = J4 + h * (J4 @ D3)
-            step_phi = eye + (h / 6.0) * (J1 + 2.0 * (D2 + D3) + D4)
-            phi = step_phi if i == 0 else step_phi @ phi
+            # Tangent of this RK4 step: D_i = d k_i / d x, chained through the stages
+            # (ndarray.dot: for 8x8 it costs half of the @ operator's dispatch).
+            D = J2.dot(J1)
+            D *= 0.5 * h
+            D += J2
+            acc = D + J1 * 0.5                  # accumulates (D1 + 2 D2 + 2 D3 + D4) / 2
+            D = J3.dot(D)
+            D *= 0.5 * h
+            D += J3
+            acc += D
+            D = J4.dot(D)
+            D *= h
+            D += J4
+            acc += D * 0.5
+            acc *= h / 3.0
+            acc += self._eye
+            phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
     def step(self, t, z, exo):
@@ -104,23 +123,30 @@ class ContinuousDiscreteEKF:
         """
         if not t > self.t:
             raise ValueError(f"sample time {t!r} is not after the last one {self.t!r}")
-        if not (math.isfinite(exo) and all(math.isfinite(v) for v in z)):
+        if not math.isfinite(exo + sum(z)):      # NaN and inf survive the sum
             raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
         x, phi = self.propagate(self.x, t, exo)
-        P = phi @ self.P @ phi.T
-        if self.Q.any():
-            P[np.diag_indices(N_STATE)] += self.Q * (t - self.t)
+        P = phi.dot(self.P).dot(phi.T)
+        if self._has_q:
+            P.flat[::N_STATE + 1] += self.Q * (t - self.t)
         nu = np.array(z, dtype=float) - x[:N_MEAS]
-        S = P[:N_MEAS, :N_MEAS] + self.R
-        K = np.linalg.solve(S, P[:N_MEAS, :]).T
-        eps = K @ nu
+        # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
+        # since numpy.linalg's checks cost more than the 6x6 solve itself.
+        _, kt, info = dposv(P[:N_MEAS, :N_MEAS] + self.R, P[:N_MEAS, :])
+        if info != 0:
+            raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+        K = kt.T
+        eps = K.dot(nu)
         ikh = self._eye.copy()
         ikh[:, :N_MEAS] -= K
-        P = ikh @ P @ ikh.T + K @ self.R @ K.T
-        self.P = 0.5 * (P + P.T)
+        P = ikh.dot(P).dot(ikh.T) + (K * self._r_diag).dot(kt)
+        P += P.T                                  # symmetrise against round-off
+        P *= 0.5
+        self.P = P
         self.x = [a + b for a, b in zip(x, eps.tolist())]
         self.eps = eps
         self.nu = nu
         self.t = float(t)
-        self._history = [self._history[-1], (self.t, float(exo))]
+        self._times = [self._times[-1], self.t]
+        self._values = [self._values[-1], float(exo)]
         self.k += 1

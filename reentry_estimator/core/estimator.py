@@ -23,7 +23,7 @@ class Sample:
     altitude: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Estimate:
     """The filter's output after one sample."""
     t: float

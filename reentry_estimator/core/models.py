@@ -5,10 +5,12 @@ Both models carry the augmented state x = [u v w p q r c1 c2] with constant para
 Cm_alpha/CN_alpha). Both neglect gravity, as the paper's do, and both use the restoring side
 force (-beta in the v equation), matching the truth (see :mod:`truth`).
 
-``rhs(x, exo)`` returns the derivative as a list of 8 floats and the 8x8 Jacobian df/dx.
-``exo`` is the exogenous input at that instant: the altitude (m) for the K-model, the measured
-resultant lateral acceleration A (m/s^2) for the ratio model. Scalar arithmetic on floats is
-used on purpose: for an 8-state model it is several times faster than small numpy arrays.
+``rhs(x, exo, jac)`` returns the derivative as a list of 8 floats and writes the six
+non-zero rows of the Jacobian df/dx, row-major, into the flat buffer ``jac`` (the parameter
+rows are zero); :func:`jacobian` gives the full 8x8 matrix. ``exo`` is the exogenous input at
+that instant: the altitude (m) for the K-model, the measured resultant lateral acceleration A
+(m/s^2) for the ratio model. Scalar arithmetic on floats, written into a buffer the filter
+owns, is used on purpose: for an 8-state model it is several times faster than small arrays.
 """
 
 import math
@@ -18,6 +20,14 @@ import numpy as np
 from .atmosphere import make_atmosphere
 
 N_STATE = 8
+N_ROWS = 6 * N_STATE       # the filled part of the Jacobian: the parameters are constant
+
+
+def jacobian(model, x, exo):
+    """Derivative and full 8x8 Jacobian of ``model`` at ``x``."""
+    J = np.zeros((N_STATE, N_STATE))
+    f = model.rhs(x, exo, J.reshape(-1))
+    return f, J
 
 
 class KelseyModel:
@@ -39,7 +49,7 @@ class KelseyModel:
         # Estimated parameters are the coefficients themselves.
         self.parameter_scale = 1.0
 
-    def rhs(self, x, altitude):
+    def rhs(self, x, altitude, jac):
         u, v, w, p, q, r, cl, cma = x
         rho = self.atmosphere.density(altitude)
         v2 = u * u + v * v + w * w
@@ -68,42 +78,31 @@ class KelseyModel:
              b * qbar * m4 + k * p * r,
              b * qbar * m5 - k * p * q,
              0.0, 0.0]
-        J = np.zeros((N_STATE, N_STATE))
-        J[0, 0] = cxa * qr_u
-        J[0, 1] = cxa * qr_v + r
-        J[0, 2] = cxa * qr_w - q
-        J[0, 4] = -w
-        J[0, 5] = v
-        J[1, 0] = -cna * (b_u * qbar + beta * qr_u) - r
-        J[1, 1] = -cna * (b_v * qbar + beta * qr_v)
-        J[1, 2] = -cna * beta * qr_w + p
-        J[1, 3] = w
-        J[1, 5] = -u
-        J[2, 0] = -cna * (a_u * qbar + alpha * qr_u) + q
-        J[2, 1] = -cna * alpha * qr_v - p
-        J[2, 2] = -cna * (a_w * qbar + alpha * qr_w)
-        J[2, 3] = -v
-        J[2, 4] = u
         c = cl * self.sd_ix
-        J[3, 0] = c * qr_u
-        J[3, 1] = c * qr_v
-        J[3, 2] = c * qr_w
-        J[3, 6] = qbar * self.sd_ix
-        J[4, 0] = b * (qr_u * m4 + qbar * (cma * a_u - dq_ * q * u * inv_v3))
-        J[4, 1] = b * (qr_v * m4 - qbar * dq_ * q * v * inv_v3)
-        J[4, 2] = b * (qr_w * m4 + qbar * (cma * a_w - dq_ * q * w * inv_v3))
-        J[4, 3] = k * r
-        J[4, 4] = b * qbar * dq_ * inv_v
-        J[4, 5] = k * p
-        J[4, 7] = b * qbar * alpha
-        J[5, 0] = b * (qr_u * m5 + qbar * (-cma * b_u - dq_ * r * u * inv_v3))
-        J[5, 1] = b * (qr_v * m5 + qbar * (-cma * b_v - dq_ * r * v * inv_v3))
-        J[5, 2] = b * (qr_w * m5 - qbar * dq_ * r * w * inv_v3)
-        J[5, 3] = -k * q
-        J[5, 4] = -k * p
-        J[5, 5] = b * qbar * dq_ * inv_v
-        J[5, 7] = -b * qbar * beta
-        return f, J
+        # Rows: d f_i / d(u v w p q r c1 c2).
+        jac[:N_ROWS] = (
+            # d f0
+            cxa * qr_u, cxa * qr_v + r, cxa * qr_w - q, 0.0, -w, v, 0.0, 0.0,
+            # d f1
+            -cna * (b_u * qbar + beta * qr_u) - r, -cna * (b_v * qbar + beta * qr_v),
+            -cna * beta * qr_w + p, w, 0.0, -u, 0.0, 0.0,
+            # d f2
+            -cna * (a_u * qbar + alpha * qr_u) + q, -cna * alpha * qr_v - p,
+            -cna * (a_w * qbar + alpha * qr_w), -v, u, 0.0, 0.0, 0.0,
+            # d f3
+            c * qr_u, c * qr_v, c * qr_w, 0.0, 0.0, 0.0, qbar * self.sd_ix, 0.0,
+            # d f4
+            b * (qr_u * m4 + qbar * (cma * a_u - dq_ * q * u * inv_v3)),
+            b * (qr_v * m4 - qbar * dq_ * q * v * inv_v3),
+            b * (qr_w * m4 + qbar * (cma * a_w - dq_ * q * w * inv_v3)), k * r,
+            b * qbar * dq_ * inv_v, k * p, 0.0, b * qbar * alpha,
+            # d f5
+            b * (qr_u * m5 + qbar * (-cma * b_u - dq_ * r * u * inv_v3)),
+            b * (qr_v * m5 + qbar * (-cma * b_v - dq_ * r * v * inv_v3)),
+            b * (qr_w * m5 - qbar * dq_ * r * w * inv_v3), -k * q, -k * p, b * qbar * dq_ * inv_v,
+            0.0, -b * qbar * beta,
+        )
+        return f
 
 
 class RatioModel:
@@ -138,7 +137,7 @@ class RatioModel:
         # Estimated ratio times this is the coefficient (Eq. 14).
         self.parameter_scale = cn_alpha
 
-    def rhs(self, x, lateral_acceleration):
+    def rhs(self, x, lateral_acceleration, jac):
         u, v, w, p, q, r, clb, cmab = x
         A = lateral_acceleration
         inv_u = 1.0 / u
@@ -169,42 +168,31 @@ class RatioModel:
              j * G * m4 + k * p * r,
              j * G * m5 - k * p * q,
              0.0, 0.0]
-        J = np.zeros((N_STATE, N_STATE))
-        J[0, 0] = cxb * G_u
-        J[0, 1] = cxb * G_v + r
-        J[0, 2] = cxb * G_w - q
-        J[0, 4] = -w
-        J[0, 5] = v
-        J[1, 0] = -(b_u * G + beta * G_u) - r
-        J[1, 1] = -(inv_u * G + beta * G_v)
-        J[1, 2] = -beta * G_w + p
-        J[1, 3] = w
-        J[1, 5] = -u
-        J[2, 0] = -(a_u * G + alpha * G_u) + q
-        J[2, 1] = -alpha * G_v - p
-        J[2, 2] = -(inv_u * G + alpha * G_w)
-        J[2, 3] = -v
-        J[2, 4] = u
         c = clb * self.e
-        J[3, 0] = c * G_u
-        J[3, 1] = c * G_v
-        J[3, 2] = c * G_w
-        J[3, 6] = self.e * G
-        J[4, 0] = j * (G_u * m4 + G * (cmab * a_u - dq_ * q * u * inv_v3))
-        J[4, 1] = j * (G_v * m4 - G * dq_ * q * v * inv_v3)
-        J[4, 2] = j * (G_w * m4 + G * (cmab * inv_u - dq_ * q * w * inv_v3))
-        J[4, 3] = k * r
-        J[4, 4] = j * G * dq_ * inv_v
-        J[4, 5] = k * p
-        J[4, 7] = j * G * alpha
-        J[5, 0] = j * (G_u * m5 + G * (-cmab * b_u - dq_ * r * u * inv_v3))
-        J[5, 1] = j * (G_v * m5 + G * (-cmab * inv_u - dq_ * r * v * inv_v3))
-        J[5, 2] = j * (G_w * m5 - G * dq_ * r * w * inv_v3)
-        J[5, 3] = -k * q
-        J[5, 4] = -k * p
-        J[5, 5] = j * G * dq_ * inv_v
-        J[5, 7] = -j * G * beta
-        return f, J
+        # Rows: d f_i / d(u v w p q r c1 c2).
+        jac[:N_ROWS] = (
+            # d f0
+            cxb * G_u, cxb * G_v + r, cxb * G_w - q, 0.0, -w, v, 0.0, 0.0,
+            # d f1
+            -(b_u * G + beta * G_u) - r, -(inv_u * G + beta * G_v), -beta * G_w + p, w, 0.0, -u,
+            0.0, 0.0,
+            # d f2
+            -(a_u * G + alpha * G_u) + q, -alpha * G_v - p, -(inv_u * G + alpha * G_w), -v, u, 0.0,
+            0.0, 0.0,
+            # d f3
+            c * G_u, c * G_v, c * G_w, 0.0, 0.0, 0.0, self.e * G, 0.0,
+            # d f4
+            j * (G_u * m4 + G * (cmab * a_u - dq_ * q * u * inv_v3)),
+            j * (G_v * m4 - G * dq_ * q * v * inv_v3),
+            j * (G_w * m4 + G * (cmab * inv_u - dq_ * q * w * inv_v3)), k * r, j * G * dq_ * inv_v,
+            k * p, 0.0, j * G * alpha,
+            # d f5
+            j * (G_u * m5 + G * (-cmab * b_u - dq_ * r * u * inv_v3)),
+            j * (G_v * m5 + G * (-cmab * inv_u - dq_ * r * v * inv_v3)),
+            j * (G_w * m5 - G * dq_ * r * w * inv_v3), -k * q, -k * p, j * G * dq_ * inv_v, 0.0,
+            -j * G * beta,
+        )
+        return f
 
 
 def make_model(cfg):
