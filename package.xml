@@ -1,0 +1,37 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>reentry_estimator</name>
+  <version>0.1.0</version>
+  <description>
+    Real-time identification of re-entry aerodynamic coefficients from onboard
+    measurements: a ratio-model extended Kalman filter compared with Kelsey's
+    K-model, with simulator, estimator and bag-player nodes.
+  </description>
+  <maintainer email="dev@reentry-estimator.invalid">reentry_estimator developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!--
+    fluids (US 1976 standard atmosphere) and mcap (bag files) have no rosdep
+    keys in ros/rosdistro's rosdep/python.yaml (checked: no python3-fluids,
+    python3-mcap or *-pip keys). They are declared in setup.py's
+    install_requires and pinned in requirements.txt, which `make venv` installs.
+  -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
