@@ -34,15 +34,16 @@ def write_csv(path, columns, rows):
 
 def cmd_paper(args):
     case, cfg, (groups, cn_alphas) = paper.load(args.case, args.estimator, args.experiments)
+    out = Path(args.out) if args.out else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)      # fail before the work, not after it
     truth_cma = case.aero.cm_alpha
     table2 = paper.run_table2(case, cfg, groups)
     print(paper.format_table2(groups, table2, truth_cma), end="\n\n")
     table3 = paper.run_table3(case, cfg, cn_alphas)
     print(paper.format_table3(table3), end="\n\n")
     print(paper.format_atmosphere(paper.run_atmosphere_check(case, cfg), truth_cma))
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+    if out:
         write_csv(out / "table2.csv", paper.TABLE2_COLUMNS, paper.table2_rows(groups, table2, truth_cma))
         write_csv(out / "table3.csv", paper.TABLE3_COLUMNS, paper.table3_rows(table3))
         print(f"\nwrote {out / 'table2.csv'} and {out / 'table3.csv'}")
@@ -66,7 +67,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ParameterError, ValueError, FloatingPointError) as error:
+    except (ParameterError, ValueError, FloatingPointError, OSError) as error:
         print(f"reentry-estimator: error: {error}", file=sys.stderr)
         return 2
 

@@ -63,6 +63,12 @@ class Case:
                        sigma_specific_force=self.sigma_specific_force * s)
 
 
+def check_dt(name, dt, duration):
+    """A sample interval must leave at least one interval in the flight."""
+    if dt > duration:
+        raise ParameterError(f"parameter '{name}' = {dt!r}: longer than sampling.duration = {duration!r}")
+
+
 def read_vehicle(params):
     r = Reader(params, "vehicle.")
     vehicle = Vehicle(diameter=r.number("diameter", positive=True),
@@ -96,8 +102,7 @@ def read_case(params):
     duration = smp.number("duration", positive=True)
     truth_step = smp.number("truth_step", positive=True)
     smp.check_unknown()
-    if dt > duration:
-        raise ParameterError(f"parameter 'sampling.dt' = {dt!r}: longer than sampling.duration = {duration!r}")
+    check_dt("sampling.dt", dt, duration)
     noise = Reader(params, "noise.")
     case = Case(vehicle=vehicle, aero=aero, gravity=gravity, atmosphere=atmosphere,
                 state0=state0, altitude0=altitude0, dt=dt, duration=duration, truth_step=truth_step,

@@ -121,8 +121,8 @@ class ContinuousDiscreteEKF:
         Raises ValueError, leaving the filter untouched, for a non-increasing time or a
         non-finite input.
         """
-        if not t > self.t:
-            raise ValueError(f"sample time {t!r} is not after the last one {self.t!r}")
+        if not (t > self.t and math.isfinite(t)):
+            raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
         if not math.isfinite(exo + sum(z)):      # NaN and inf survive the sum
             raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
         x, phi = self.propagate(self.x, t, exo)

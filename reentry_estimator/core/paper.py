@@ -9,7 +9,7 @@ machine (the paper's 320-type computer took 78.5 Tf for the ratio model).
 import time
 from dataclasses import dataclass, replace
 
-from .case import read_case, read_estimator
+from .case import check_dt, read_case, read_estimator
 from .estimator import Estimator, flight_samples
 from .params import ParameterError, Reader, load_params
 from .truth import simulate
@@ -144,7 +144,11 @@ def load(case_file, estimator_file, paper_file):
     params = load_params(case_file, estimator_file, paper_file)
     paper_keys = {k: v for k, v in params.items() if k.startswith(("table2.", "table3."))}
     rest = {k: v for k, v in params.items() if k not in paper_keys}
-    return read_case(rest), read_estimator(rest), read_groups(paper_keys)
+    case = read_case(rest)
+    groups, cn_alphas = read_groups(paper_keys)
+    for g in groups:
+        check_dt(f"table2.group{g.number}.dt", g.dt, case.duration)
+    return case, read_estimator(rest), (groups, cn_alphas)
 
 
 TABLE2_COLUMNS = ("group", "case", "model", "k", "Tf_s", "Tc_s", "Tc_over_Tf", "Cma_hat",
@@ -211,7 +215,9 @@ def format_atmosphere(results, cm_alpha_true):
              "(about half the 1976 density at 100,000 ft). The ratio model needs no atmosphere:"]
     for m in MODELS:
         r = results[m]
-        lines.append(f"  {m:<7} Tf {_opt(r.tf, '.2f'):>5} s  Cm_alpha hat {r.cm_alpha:>8.4f}"
+        tf = "never converged" if r.tf is None else f"Tf {r.tf:.2f} s"
+        at = "at the end" if r.tf is None else "at convergence"
+        lines.append(f"  {m:<7} {tf:<15}  Cm_alpha hat {at} {r.cm_alpha:>8.4f}"
                      f" (/ true {r.cm_alpha / cm_alpha_true:.4f}, error {100 * (r.cm_alpha / cm_alpha_true - 1):+.1f}%)"
                      f"  Cl hat {r.cl:.2e}")
     return "\n".join(lines)

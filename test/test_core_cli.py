@@ -1,0 +1,214 @@
+"""The offline CLI: `paper --out DIR` writes the tables; bad parameters exit 2 and say why."""
+
+import csv
+import math
+import re
+
+import pytest
+import yaml
+
+from reentry_estimator import cli
+from reentry_estimator.core import paper
+from reentry_estimator.core.params import load_params
+
+from conftest import CASE_FILE, ESTIMATOR_FILE, PAPER_FILE
+
+
+def paper_args(out=None, case=CASE_FILE, estimator=ESTIMATOR_FILE, experiments=PAPER_FILE):
+    args = ["paper", "--case", str(case), "--estimator", str(estimator), "--experiments", str(experiments)]
+    return args + (["--out", str(out)] if out is not None else [])
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper_out")
+    status = cli.main(paper_args(out))
+    return status, out
+
+
+def read_csv(path):
+    with open(path, newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    return rows[0], rows[1:]
+
+
+def test_paper_command_succeeds_with_default_config_too(tmp_path, capsys):
+    """No --case/--estimator/--experiments: the config that belongs to this code."""
+    assert cli.main(["paper", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "Table 2" in out and "Table 3" in out and "1976" in out
+    assert (tmp_path / "table2.csv").is_file() and (tmp_path / "table3.csv").is_file()
+
+
+def test_table2_csv(cli_run, case, groups, table2):
+    status, out = cli_run
+    assert status == 0
+    header, rows = read_csv(out / "table2.csv")
+    assert tuple(header) == ("group", "case", "model", "k", "Tf_s", "Tc_s", "Tc_over_Tf", "Cma_hat",
+                             "Cma_hat_over_true", "Cl_hat")
+    assert tuple(header) == paper.TABLE2_COLUMNS
+    assert len(rows) == 14
+    expected = list(paper.table2_rows(groups, table2, case.aero.cm_alpha))
+    for row, ref in zip(rows, expected):
+        rec = dict(zip(header, row))
+        assert int(rec["group"]) == ref[0] and rec["case"] == ref[1] and rec["model"] == ref[2]
+        assert int(rec["k"]) == ref[3]
+        # Numbers are written with repr: they round-trip exactly.
+        assert float(rec["Tf_s"]) == ref[4]
+        assert float(rec["Cma_hat"]) == ref[7]
+        assert float(rec["Cma_hat_over_true"]) == ref[8]
+        assert float(rec["Cl_hat"]) == ref[9]
+        # Tc is a wall time: only its sanity.
+        assert float(rec["Tc_s"]) > 0.0 and float(rec["Tc_over_Tf"]) > 0.0
+        assert float(rec["Tc_over_Tf"]) == pytest.approx(float(rec["Tc_s"]) / float(rec["Tf_s"]), rel=1e-12)
+    assert [(int(r[0]), r[2]) for r in rows] == [(g, m) for g in range(1, 8) for m in paper.MODELS]
+
+
+def test_table3_csv(cli_run, table3):
+    status, out = cli_run
+    assert status == 0
+    header, rows = read_csv(out / "table3.csv")
+    assert tuple(header) == ("CNa_filter", "model", "Cma_hat", "Cma_bar_hat") == paper.TABLE3_COLUMNS
+    assert len(rows) == 6
+    expected = list(paper.table3_rows(table3))
+    for row, ref in zip(rows, expected):
+        assert float(row[0]) == ref[0] and row[1] == ref[1]
+        assert float(row[2]) == ref[2] and float(row[3]) == ref[3]
+    assert sorted({float(r[0]) for r in rows}) == [4.0, 4.4, 6.4]
+
+
+# --- bad parameters ---------------------------------------------------------------------------
+
+def with_value(src, dotted, text, dest):
+    """Copy params file src to dest with the scalar at dotted key (below ros__parameters)
+    replaced by the YAML text `text`, comments and layout kept."""
+    lines = src.read_text(encoding="utf-8").splitlines(keepends=True)
+    stack = []                                  # (indent, key)
+    target = ["/**", "ros__parameters"] + dotted.split(".")
+    done = False
+    for i, line in enumerate(lines):
+        m = re.match(r"^(\s*)([^\s#:][^:]*):(\s*)([^#\n]*?)(\s*#.*)?$", line.rstrip("\n"))
+        if not m:
+            continue
+        indent = len(m.group(1))
+        while stack and stack[-1][0] >= indent:
+            stack.pop()
+        key = m.group(2).strip().strip('"')
+        stack.append((indent, key))
+        if [k for _, k in stack] == target and m.group(4):
+            lines[i] = f"{m.group(1)}{m.group(2)}: {text}{m.group(5) or ''}\n"
+            done = True
+    assert done, f"{dotted} not found in {src}"
+    dest.write_text("".join(lines), encoding="utf-8")
+    return dest
+
+
+def run_bad(capsys, tmp_path, **files):
+    out = tmp_path / "out"
+    status = cli.main(paper_args(out, **files))
+    captured = capsys.readouterr()
+    assert status == 2, captured
+    assert not (out / "table2.csv").exists()
+    return captured.err
+
+
+BAD_VALUES = [
+    # (file, dotted key, YAML text, value as the message shows it)
+    ("case", "sampling.dt", "0", "0.0"),
+    ("case", "sampling.dt", "0.0", "0.0"),
+    ("case", "sampling.dt", "-0.02", "-0.02"),
+    ("case", "vehicle.mass", "0.0", "0.0"),
+    ("case", "vehicle.mass", "-116.75", "-116.75"),
+    ("case", "vehicle.diameter", ".nan", "nan"),
+    ("case", "initial.w", ".nan", "nan"),
+    ("case", "noise.velocity", ".inf", "inf"),
+    ("case", "environment.atmosphere", "mars", "'mars'"),
+    ("estimator", "estimator.atmosphere", "mars", "'mars'"),
+    ("estimator", "estimator.model", "kalman", "'kalman'"),
+    ("estimator", "estimator.measurement_sigma.velocity", ".nan", "nan"),
+    ("estimator", "estimator.initial_sigma.cm_alpha", "0.0", "0.0"),
+    ("estimator", "known.cn_alpha", "-4.0", "-4.0"),
+    ("experiments", "table2.group1.dt", "0.0", "0.0"),
+]
+SOURCES = {"case": CASE_FILE, "estimator": ESTIMATOR_FILE, "experiments": PAPER_FILE}
+
+
+def test_with_value_changes_exactly_one_value(tmp_path):
+    dest = with_value(CASE_FILE, "sampling.dt", "-0.02", tmp_path / "t.yaml")
+    new, old = load_params(str(dest)), load_params(str(CASE_FILE))
+    assert new["sampling.dt"] == -0.02
+    assert {k: v for k, v in new.items() if k != "sampling.dt"} == \
+        {k: v for k, v in old.items() if k != "sampling.dt"}
+    nan = load_params(str(with_value(CASE_FILE, "vehicle.mass", ".nan", tmp_path / "n.yaml")))
+    assert math.isnan(nan["vehicle.mass"])
+
+
+@pytest.mark.parametrize("which, dotted, text, shown", BAD_VALUES,
+                         ids=[f"{d}={t}" for _, d, t, _ in BAD_VALUES])
+def test_bad_parameter_exits_2_naming_it(tmp_path, capsys, which, dotted, text, shown):
+    if which == "experiments":
+        # The group keys are inline mappings: rewrite through YAML.
+        doc = yaml.safe_load(PAPER_FILE.read_text(encoding="utf-8"))
+        group, key = dotted.split(".")[1:]
+        doc["/**"]["ros__parameters"]["table2"][group][key] = yaml.safe_load(text)
+        bad = tmp_path / "paper.yaml"
+        bad.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    else:
+        bad = with_value(SOURCES[which], dotted, text, tmp_path / SOURCES[which].name)
+        assert load_params(str(bad))[dotted] != load_params(str(SOURCES[which]))[dotted]
+    err = run_bad(capsys, tmp_path, **{which: bad})
+    assert f"'{dotted}'" in err, err
+    assert f"= {shown}" in err, err
+    assert err.startswith("reentry-estimator: error:")
+
+
+def test_missing_file_exits_2_naming_it(tmp_path, capsys):
+    missing = tmp_path / "no_such_dir" / "table1.yaml"
+    err = run_bad(capsys, tmp_path, case=missing)
+    assert str(missing) in err and "No such file" in err
+
+
+@pytest.mark.parametrize("text", ["/**:\n  ros__parameters: [unclosed\n", "/**:\n\tros__parameters: {}\n",
+                                  "a: b: c\n"], ids=["unclosed", "tab", "mapping-in-scalar"])
+def test_invalid_yaml_exits_2_naming_the_file(tmp_path, capsys, text):
+    bad = tmp_path / "broken.yaml"
+    bad.write_text(text, encoding="utf-8")
+    err = run_bad(capsys, tmp_path, estimator=bad)
+    assert str(bad) in err and "not valid YAML" in err
+
+
+def test_params_file_without_ros_parameters_exits_2(tmp_path, capsys):
+    bad = tmp_path / "plain.yaml"
+    bad.write_text("vehicle:\n  mass: 1.0\n", encoding="utf-8")
+    err = run_bad(capsys, tmp_path, case=bad)
+    assert str(bad) in err
+
+
+@pytest.mark.parametrize("old, new, named", [
+    ("      mass:", "      mas:", "'vehicle.mass' is missing"),
+    ("      mass:", "      masss: 1.0\n      mass:", "vehicle.masss"),
+], ids=["missing", "unknown"])
+def test_misspelt_parameter_exits_2_naming_it(tmp_path, capsys, old, new, named):
+    text = CASE_FILE.read_text(encoding="utf-8")
+    assert text.count(old) == 1
+    bad = tmp_path / "table1.yaml"
+    bad.write_text(text.replace(old, new), encoding="utf-8")
+    err = run_bad(capsys, tmp_path, case=bad)
+    assert named in err, err
+
+
+def test_group_dt_longer_than_the_flight_exits_2_naming_it(tmp_path, capsys):
+    """A group's dt is checked against the flight's duration like sampling.dt is."""
+    doc = yaml.safe_load(PAPER_FILE.read_text(encoding="utf-8"))
+    doc["/**"]["ros__parameters"]["table2"]["group1"]["dt"] = 5.0
+    bad = tmp_path / "paper.yaml"
+    bad.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    err = run_bad(capsys, tmp_path, experiments=bad)
+    assert "'table2.group1.dt'" in err and "5.0" in err
+
+
+def test_out_that_is_a_file_exits_2_naming_it(tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("not a directory", encoding="utf-8")
+    assert cli.main(paper_args(out=str(taken))) == 2
+    assert str(taken) in capsys.readouterr().err
