@@ -36,6 +36,8 @@ package_name = 'reentry_estimator'
 
 CONSOLE_SCRIPTS = [
     'reentry-estimator = reentry_estimator.cli:main',
+    'simulator = reentry_estimator.nodes.simulator:main',
+    'estimator = reentry_estimator.nodes.estimator:main',
 ]
 
 WRAPPER = """\

@@ -10,6 +10,8 @@
       model: ratio                       # 'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)
       atmosphere: kelsey                 # the K-model's density law: 'kelsey' is Eq. 7
       initial_estimate:                  # one initial sigma off the truth (coefficient form)
+        state: case                      # u v w p q r: 'case' (initial.* of the case file, the
+                                         # paper's true initial state) or 'first_sample' (measured)
         cl: 0.1
         cm_alpha: -0.435
       initial_sigma:                     # Table 1, nominal standard deviations
@@ -32,3 +34,18 @@
       convergence:                       # running mean of |eps_k| / initial sigma of Cm_alpha
         window: 10                       # samples
         threshold: 0.007                 # chosen on group 1 of Table 2, then fixed
+      input:                             # joining the input topics into samples (core/assembler.py)
+        tolerance: 0.0001                # s: stamps this close belong to one sample
+        timeout: 0.1                     # s of data time a sample may wait for a missing input
+        backward_jump: 0.5               # s: an input this much older than the last sample resets
+    estimator_node:                      # ROS-only settings of the estimator node
+      timer_period: 0.02                 # s (node clock; sim time under use_sim_time)
+      frame_id: base_link_frd            # body FRD axes of the published state (REP 147)
+      qos_depth: 1000                    # input and output history depth (reliable)
+      qos_reliability: reliable          # input reliability: 'reliable' or 'best_effort'
+      measurement_sigma_source: parameters   # R from 'parameters' or from the 'messages' covariances
+      diagnostics:
+        period: 1.0                      # s between /diagnostics messages (node clock)
+        stale_timeout: 0.5               # s without a new sample before inputs count as stale
+        nis_window: 10                   # samples in the running mean of the normalised innovation
+        nis_limit: 100.0                 # mean NIS above this: diverged (consistent: about 6)

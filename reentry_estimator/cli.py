@@ -11,18 +11,7 @@ from pathlib import Path
 
 from .core import paper
 from .core.params import ParameterError
-
-
-def config_dir():
-    """The config/ that belongs to this code: the source tree's, else the installed share/."""
-    source = Path(__file__).resolve().parent.parent / "config"
-    if source.is_dir():
-        return source
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("reentry_estimator")) / "config"
-    except (ImportError, LookupError, OSError):
-        return Path(sys.prefix) / "share" / "reentry_estimator" / "config"
+from .share import config_dir
 
 
 def write_csv(path, columns, rows):

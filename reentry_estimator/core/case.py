@@ -143,6 +143,7 @@ class EstimatorConfig:
     substeps: int
     convergence_window: int
     convergence_threshold: float
+    initial_state: tuple = None    # u v w p q r to start from; None: the first sample's measurement
 
     def scaled(self, noise_variance=1.0, p0=1.0):
         """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
@@ -173,6 +174,15 @@ def read_estimator(params):
         eta_floor=r.number("eta_floor", positive=True),
         substeps=r.integer("substeps", minimum=1),
         convergence_window=r.integer("convergence.window", minimum=1),
-        convergence_threshold=r.number("convergence.threshold", positive=True))
-    r.check_unknown()
+        convergence_threshold=r.number("convergence.threshold", positive=True),
+        initial_state=read_initial_state(params, r.choice("initial_estimate.state", ("case", "first_sample"))))
+    r.check_unknown(ignore=("estimator.input.",))
     return cfg
+
+
+def read_initial_state(params, source):
+    """The filter's initial u v w p q r: the case's ``initial.*`` or None (the first sample)."""
+    if source == "first_sample":
+        return None
+    ini = Reader(params, "initial.")
+    return tuple(ini.number(k) for k in ("u", "v", "w", "p", "q", "r"))

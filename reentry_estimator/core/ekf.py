@@ -11,7 +11,7 @@ which keeps P symmetric positive definite under round-off.
 import math
 
 import numpy as np
-from scipy.linalg.lapack import dposv
+from scipy.linalg.lapack import dposv, dpotrs
 
 from .models import N_STATE
 
@@ -45,7 +45,7 @@ def interpolator(times, values, smooth):
 
 
 class ContinuousDiscreteEKF:
-    """One filter run; ``step`` consumes one sample and leaves x, P, eps and nu on the object."""
+    """One filter run; ``step`` consumes one sample and leaves x, P, eps, nu and nis on the object."""
 
     def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
         self.model = model
@@ -74,6 +74,7 @@ class ContinuousDiscreteEKF:
         self._times, self._values = [self.t], [float(exo0)]
         self.eps = np.zeros(N_STATE)
         self.nu = np.zeros(N_MEAS)
+        self.nis = 0.0
         self.k = 0
         self._eye = np.eye(N_STATE)
         # Jacobian buffers of the four RK4 stages; rhs fills their first six rows.
@@ -115,8 +116,17 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
-    def step(self, t, z, exo):
+    def _set_variances(self, variances):
+        r = [v if (math.isfinite(v) and v > 0.0) else old for v, old in zip(variances, self._r_diag)]
+        if r != self._r_diag.tolist():
+            self._r_diag = np.array(r)
+            self.R = np.diag(self._r_diag)
+
+    def step(self, t, z, exo, variances=None):
         """Propagate to sample time t and update with measurement z = [u v w p q r].
+
+        ``variances`` replaces the diagonal of R from this sample on (a value <= 0 or not finite
+        keeps the one in use: a zero covariance in a ROS message means "unknown").
 
         Raises ValueError, leaving the filter untouched, for a non-increasing time or a
         non-finite input.
@@ -125,6 +135,8 @@ class ContinuousDiscreteEKF:
             raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
         if not math.isfinite(exo + sum(z)):      # NaN and inf survive the sum
             raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
+        if variances is not None:
+            self._set_variances(variances)
         x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
@@ -132,11 +144,12 @@ class ContinuousDiscreteEKF:
         nu = np.array(z, dtype=float) - x[:N_MEAS]
         # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
         # since numpy.linalg's checks cost more than the 6x6 solve itself.
-        _, kt, info = dposv(P[:N_MEAS, :N_MEAS] + self.R, P[:N_MEAS, :])
+        chol, kt, info = dposv(P[:N_MEAS, :N_MEAS] + self.R, P[:N_MEAS, :])
         if info != 0:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
         K = kt.T
         eps = K.dot(nu)
+        nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, 6 dof if consistent
         ikh = self._eye.copy()
         ikh[:, :N_MEAS] -= K
         P = ikh.dot(P).dot(ikh.T) + (K * self._r_diag).dot(kt)
@@ -146,6 +159,7 @@ class ContinuousDiscreteEKF:
         self.x = [a + b for a, b in zip(x, eps.tolist())]
         self.eps = eps
         self.nu = nu
+        self.nis = nis
         self.t = float(t)
         self._times = [self._times[-1], self.t]
         self._values = [self._values[-1], float(exo)]

@@ -106,11 +106,10 @@ def run_filter(flight, cfg):
     mon = est.monitor
     k = mon.first
     at = estimates[k - 1] if k else estimates[-1]
-    dt = flight.case.dt
-    return RunResult(model=cfg.model, k=k, k_settled=mon.settled,
-                     tf=k * dt if k else None, tf_settled=mon.settled * dt if mon.settled else None,
+    return RunResult(model=cfg.model, k=k, k_settled=mon.settled, tf=est.tf,
+                     tf_settled=estimates[mon.settled - 1].t if mon.settled else None,
                      tc=clock[k - 1] if k else None, tc_total=elapsed,
-                     flight_time=samples[-1].t - samples[0].t,
+                     flight_time=(samples[-1].stamp - samples[0].stamp) * 1e-9,
                      cm_alpha=at.coefficients[1], cm_alpha_ratio=at.coefficients[1] / cfg.cn_alpha,
                      cl=at.coefficients[0], cm_alpha_final=estimates[-1].coefficients[1],
                      estimates=estimates)

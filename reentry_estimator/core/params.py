@@ -91,6 +91,12 @@ class Reader:
             raise ParameterError(f"parameter '{name}' = {value!r}: must be >= {minimum}")
         return value
 
+    def flag(self, key, default=None):
+        name, value = self._raw(key, default)
+        if not isinstance(value, bool):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
+        return value
+
     def text(self, key, default=None):
         name, value = self._raw(key, default)
         if not isinstance(value, str) or not value:
@@ -114,8 +120,12 @@ class Reader:
             out.append(float(item))
         return out
 
-    def check_unknown(self):
-        """A misspelt parameter is an error, not a silently ignored default."""
-        unknown = sorted(k for k in self.params if k.startswith(self.prefix) and k not in self.used)
+    def check_unknown(self, ignore=()):
+        """A misspelt parameter is an error, not a silently ignored default.
+
+        ``ignore`` lists sub-namespaces that another reader owns.
+        """
+        unknown = sorted(k for k in self.params if k.startswith(self.prefix) and k not in self.used
+                         and not k.startswith(tuple(ignore)))
         if unknown:
             raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")

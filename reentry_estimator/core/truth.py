@@ -98,6 +98,7 @@ class Flight:
     specific_force: np.ndarray      # (N+1, 3) true a_x a_y a_z
     measured: np.ndarray            # (N+1, 6) u v w p q r with noise
     lateral_acceleration: np.ndarray  # (N+1,) measured A
+    measured_lateral: np.ndarray    # (N+1, 2) measured (a_y, a_z): the true direction, length A
     altitude: np.ndarray            # (N+1,) measured h
     measured_specific_force: np.ndarray  # (N+1, 3)
 
@@ -142,8 +143,24 @@ def simulate(case):
     z_sf = rng.standard_normal((n + 1, 3))
     measured = np.hstack([truth[:, 0:3] + case.sigma_velocity * z_vel,
                           truth[:, 3:6] + case.sigma_rate * z_rate])
-    lateral = np.hypot(sforce[:, 1], sforce[:, 2]) + case.sigma_lateral_acceleration * z_lat
+    true_lateral = np.hypot(sforce[:, 1], sforce[:, 2])
+    lateral = true_lateral + case.sigma_lateral_acceleration * z_lat
+    # The paper measures A only; its components keep the true direction (z when A is zero).
+    direction = np.where(true_lateral[:, None] > 0.0,
+                         sforce[:, 1:3] / np.where(true_lateral > 0.0, true_lateral, 1.0)[:, None],
+                         np.array([0.0, 1.0]))
     return Flight(case=case, t=times, truth=truth, specific_force=sforce, measured=measured,
-                  lateral_acceleration=lateral,
+                  lateral_acceleration=lateral, measured_lateral=direction * lateral[:, None],
                   altitude=-truth[:, 11] + case.sigma_altitude * z_alt,
                   measured_specific_force=sforce + case.sigma_specific_force * z_sf)
+
+
+def quaternion_from_euler(phi, theta, psi):
+    """(x, y, z, w) of the body FRD attitude relative to NED for 3-2-1 Euler angles."""
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return (sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)

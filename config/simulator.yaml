@@ -1,0 +1,12 @@
+# Simulator node settings (ROS only); the flight itself is config/table1.yaml.
+/**:
+  ros__parameters:
+    simulator:
+      rate_factor: 1.0                   # 1: real time; 10: ten times faster; 0: as fast as it goes
+      loop: false                        # start the flight again at the end (stamps go back)
+      start_time: 0.0                    # s: stamp of the first sample
+      frame_id: base_link_frd            # body FRD axes (REP 147)
+      world_frame_id: map_ned            # the flat-earth NED frame of the truth pose
+      publish_orientation: false         # IMU orientation: true attitude, or unknown (REP 145)
+      publish_clock: true                # publish /clock at every sample (the sim-time source)
+      qos_depth: 1000                    # history depth of every publisher (reliable)

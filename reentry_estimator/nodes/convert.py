@@ -1,0 +1,170 @@
+"""Messages <-> core values, in one place. SI units (REP 103), body axes FRD (REP 147).
+
+Topic table (relative names, so a namespace or remapping moves them):
+
+| topic                          | type                                   | content                                      |
+|--------------------------------|----------------------------------------|----------------------------------------------|
+| imu                            | sensor_msgs/Imu                        | p q r (rad/s), specific force (m/s^2)        |
+| velocity                       | geometry_msgs/TwistWithCovarianceStamped | measured u v w (m/s), p q r (rad/s)        |
+| lateral_acceleration           | geometry_msgs/Vector3Stamped           | lateral specific force (0, a_y, a_z) (m/s^2) |
+| altitude                       | geometry_msgs/PointStamped             | z = altitude (m), frame ENU ``map``          |
+| truth/state                    | nav_msgs/Odometry                      | true NED pose, body twist                    |
+| truth/coefficients             | geometry_msgs/Vector3Stamped           | true (Cl, Cm_alpha, CN_alpha)                |
+| estimate/state                 | geometry_msgs/TwistWithCovarianceStamped | estimated u v w p q r and covariance       |
+| estimate/coefficients          | geometry_msgs/Vector3Stamped           | (Cl, Cm_alpha, CN_alpha of the filter)       |
+| estimate/coefficient_sigmas    | geometry_msgs/Vector3Stamped           | 1-sigma of (Cl, Cm_alpha), z = 0             |
+| estimate/coefficient_ratios    | geometry_msgs/Vector3Stamped           | (Cl/CN_alpha, Cm_alpha/CN_alpha, 1/CN_alpha) |
+| estimate/ratio_sigmas          | geometry_msgs/Vector3Stamped           | 1-sigma of the ratios, z = 0                 |
+| estimate/converged             | std_msgs/Bool (transient local)        | the convergence flag                         |
+| /diagnostics                   | diagnostic_msgs/DiagnosticArray        | level, counters, eps, Tf                     |
+
+TwistWithCovarianceStamped is the standard stamped type for a body velocity with its
+covariance; the velocity "twist" carries the measured rates as well, so it is a complete
+body-rate-and-velocity measurement on its own. Vector3Stamped carries the pairs of
+coefficients, the third component holding what converts one form into the other.
+"""
+
+import math
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, TwistWithCovarianceStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool
+
+__all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped",
+           "TwistWithCovarianceStamped", "Vector3Stamped"]
+
+
+def to_time(stamp):
+    """Integer nanoseconds to builtin_interfaces/Time."""
+    sec, nanosec = divmod(int(stamp), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def from_time(time):
+    return time.sec * 1_000_000_000 + time.nanosec
+
+
+def _diag3(values):
+    a, b, c = values
+    return [float(a), 0.0, 0.0, 0.0, float(b), 0.0, 0.0, 0.0, float(c)]
+
+
+def _diag6(values):
+    cov = [0.0] * 36
+    for i, v in enumerate(values):
+        cov[7 * i] = float(v)
+    return cov
+
+
+def _header(msg, stamp, frame_id):
+    msg.header.stamp = to_time(stamp)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+# Simulator side: core values to messages.
+
+def imu_message(stamp, frame_id, rates, specific_force, rate_variance, force_variance, orientation=None):
+    """REP 145: orientation covariance element 0 = -1 marks the orientation as not provided."""
+    msg = _header(Imu(), stamp, frame_id)
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = map(float, rates)
+    msg.angular_velocity_covariance = _diag3([rate_variance] * 3)
+    a = msg.linear_acceleration
+    a.x, a.y, a.z = map(float, specific_force)
+    msg.linear_acceleration_covariance = _diag3([force_variance] * 3)
+    if orientation is None:
+        msg.orientation_covariance = [-1.0] + [0.0] * 8
+    else:
+        o = msg.orientation
+        o.x, o.y, o.z, o.w = map(float, orientation)
+    return msg
+
+
+def velocity_message(stamp, frame_id, velocity, rates, velocity_variance, rate_variance):
+    msg = _header(TwistWithCovarianceStamped(), stamp, frame_id)
+    t = msg.twist.twist
+    t.linear.x, t.linear.y, t.linear.z = map(float, velocity)
+    t.angular.x, t.angular.y, t.angular.z = map(float, rates)
+    msg.twist.covariance = _diag6([velocity_variance] * 3 + [rate_variance] * 3)
+    return msg
+
+
+def lateral_message(stamp, frame_id, a_y, a_z):
+    msg = _header(Vector3Stamped(), stamp, frame_id)
+    msg.vector.y, msg.vector.z = float(a_y), float(a_z)
+    return msg
+
+
+def altitude_message(stamp, altitude, frame_id="map"):
+    msg = _header(PointStamped(), stamp, frame_id)
+    msg.point.z = float(altitude)
+    return msg
+
+
+def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion):
+    """truth_row: TRUTH_STATES (u v w p q r phi theta psi north east down)."""
+    msg = _header(Odometry(), stamp, world_frame)
+    msg.child_frame_id = body_frame
+    p = msg.pose.pose.position
+    p.x, p.y, p.z = map(float, truth_row[9:12])
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = map(float, quaternion)
+    t = msg.twist.twist
+    t.linear.x, t.linear.y, t.linear.z = map(float, truth_row[0:3])
+    t.angular.x, t.angular.y, t.angular.z = map(float, truth_row[3:6])
+    return msg
+
+
+def vector_message(stamp, frame_id, x, y, z):
+    msg = _header(Vector3Stamped(), stamp, frame_id)
+    msg.vector.x, msg.vector.y, msg.vector.z = float(x), float(y), float(z)
+    return msg
+
+
+def clock_message(stamp):
+    return Clock(clock=to_time(stamp))
+
+
+# Estimator side: messages to core values. Each returns (stamp, values, variances).
+
+def rates_from_imu(msg):
+    w = msg.angular_velocity
+    c = msg.angular_velocity_covariance
+    return from_time(msg.header.stamp), (w.x, w.y, w.z), (c[0], c[4], c[8])
+
+
+def velocity_from_twist(msg):
+    v = msg.twist.twist.linear
+    c = msg.twist.covariance
+    return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14])
+
+
+def lateral_from_vector(msg):
+    """A = sqrt(a_y^2 + a_z^2), Eq. 12."""
+    return from_time(msg.header.stamp), (math.hypot(msg.vector.y, msg.vector.z),), None
+
+
+def altitude_from_point(msg):
+    return from_time(msg.header.stamp), (msg.point.z,), None
+
+
+# Estimator outputs.
+
+def state_message(stamp, frame_id, state, covariance6):
+    msg = _header(TwistWithCovarianceStamped(), stamp, frame_id)
+    t = msg.twist.twist
+    t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = map(float, state)
+    msg.twist.covariance = [float(v) for v in covariance6]
+    return msg
+
+
+def diagnostics_message(stamp, name, hardware_id, level, message, values):
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id=hardware_id,
+                              values=[KeyValue(key=k, value=str(v)) for k, v in values])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = to_time(stamp)
+    return msg

@@ -1,0 +1,259 @@
+"""``ros2 run reentry_estimator estimator``: the ratio-model (or K-model) EKF as a ROS node.
+
+Subscriptions only hand their message, converted, to the core's sample assembler; the
+timer callback takes every complete sample in stamp order and steps the filter once for
+each, then publishes. What the filter sees therefore depends on the messages alone, never
+on when they arrived or how fast the graph ran.
+
+Parameters: every key of config/table1.yaml (vehicle.*, initial.*) and config/estimator.yaml
+(known.*, estimator.*, estimator_node.*). A change at runtime is validated as a whole and
+refused with the reason if invalid; filter settings then take effect at the next reset
+(``~/reset``, or time jumping back), ``estimator_node.*`` settings at once, except the QoS ones,
+which are fixed at start-up.
+"""
+
+import sys
+from dataclasses import dataclass
+
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
+from ..core.case import read_estimator
+from ..core.estimator import Estimator
+from ..core.health import Health
+from ..core.params import ParameterError, Reader
+from . import convert
+from .parameters import declare_from_files, validating_callback, values
+
+FILES = ("table1.yaml", "estimator.yaml")
+INPUTS = {  # input name -> (topic, message type, converter)
+    "rates": ("imu", convert.Imu, convert.rates_from_imu),
+    "velocity": ("velocity", convert.TwistWithCovarianceStamped, convert.velocity_from_twist),
+    "lateral_acceleration": ("lateral_acceleration", convert.Vector3Stamped, convert.lateral_from_vector),
+    "altitude": ("altitude", convert.PointStamped, convert.altitude_from_point),
+}
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    timer_period: float
+    frame_id: str
+    qos_depth: int
+    qos_reliability: str
+    sigma_from_messages: bool
+    diagnostics_period: float
+    stale_timeout: float
+    nis_window: int
+    nis_limit: float
+
+
+def read_node_settings(params):
+    r = Reader(params, "estimator_node.")
+    s = NodeSettings(timer_period=r.number("timer_period", positive=True), frame_id=r.text("frame_id"),
+                     qos_depth=r.integer("qos_depth", minimum=1),
+                     qos_reliability=r.choice("qos_reliability", ("reliable", "best_effort")),
+                     sigma_from_messages=r.choice("measurement_sigma_source",
+                                                  ("parameters", "messages")) == "messages",
+                     diagnostics_period=r.number("diagnostics.period", positive=True),
+                     stale_timeout=r.number("diagnostics.stale_timeout", positive=True),
+                     nis_window=r.integer("diagnostics.nis_window", minimum=1),
+                     nis_limit=r.number("diagnostics.nis_limit", positive=True))
+    r.check_unknown()
+    return s
+
+
+def read_all(params):
+    """Everything the node needs, validated; raises ParameterError naming the culprit."""
+    return read_estimator(params), read_assembler(params), read_node_settings(params)
+
+
+class EstimatorNode(Node):
+    def __init__(self, node_name="estimator", **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.params = declare_from_files(self, FILES)
+        self.cfg, self.input_cfg, self.settings = read_all(self.params)
+        s = self.settings
+        reliability = ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+        qos_in = QoSProfile(depth=s.qos_depth, reliability=reliability)
+        qos_out = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.start_filter()
+        for name in self.assembler.required:
+            topic, kind, to_values = INPUTS[name]
+            self.create_subscription(kind, topic, self._input_callback(name, topic, to_values), qos_in)
+        pub = self.create_publisher
+        self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
+        self.pub_coefficients = pub(convert.Vector3Stamped, "estimate/coefficients", qos_out)
+        self.pub_coefficient_sigmas = pub(convert.Vector3Stamped, "estimate/coefficient_sigmas", qos_out)
+        self.pub_ratios = pub(convert.Vector3Stamped, "estimate/coefficient_ratios", qos_out)
+        self.pub_ratio_sigmas = pub(convert.Vector3Stamped, "estimate/ratio_sigmas", qos_out)
+        self.pub_converged = pub(convert.Bool, "estimate/converged", latched)
+        self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", 10)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.add_on_set_parameters_callback(
+            validating_callback(lambda: self.params, self._validate, self._accept))
+        self.pending_change = False
+        self.errors = 0
+        self.converged_sent = None
+        self._publish_converged(False)
+        self.last_sample_time = None
+        self.last_diagnostics = None
+        self.timer = self.create_timer(s.timer_period, self._on_timer)
+        self.get_logger().info(f"{self.cfg.model} model, inputs: "
+                               f"{', '.join(INPUTS[n][0] for n in self.assembler.required)}")
+
+    # Filter life cycle.
+
+    def start_filter(self):
+        self.estimator = Estimator(self.cfg)
+        if not hasattr(self, "assembler"):
+            self.assembler = SampleAssembler(self.cfg.model, self.input_cfg)
+        self.assembler.clear()
+        self.health = Health(self.settings.nis_window, self.settings.nis_limit)
+        self.estimate = None
+
+    def reset(self, why):
+        """Restart the filter from the configuration now in force."""
+        if self.pending_change:
+            self.cfg, self.input_cfg, _ = read_all(self.params)
+            self.pending_change = False
+        model_changed = self.cfg.model != self.estimator.cfg.model
+        self.start_filter()
+        if model_changed:
+            self.get_logger().warning("the model changed: restart the node to subscribe to its inputs")
+        self._publish_converged(False)
+        self.get_logger().info(f"filter reset: {why}")
+
+    def _on_reset(self, request, response):
+        self.reset("~/reset service called")
+        response.success, response.message = True, "filter reset"
+        return response
+
+    def _validate(self, proposed):
+        read_all(proposed)
+        fixed = ("estimator_node.qos_depth", "estimator_node.qos_reliability")
+        for name in fixed:
+            if proposed[name] != self.params[name]:
+                raise ParameterError(f"parameter '{name}' is fixed at start-up; restart the node to change it")
+
+    def _accept(self, proposed):
+        old = self.params
+        self.params = proposed
+        filter_keys = [k for k in proposed if not k.startswith("estimator_node.") and proposed[k] != old.get(k)]
+        self.pending_change = self.pending_change or bool(filter_keys)
+        s = read_node_settings(proposed)
+        if s.timer_period != self.settings.timer_period:
+            self.timer.cancel()
+            self.timer = self.create_timer(s.timer_period, self._on_timer)
+        self.settings = s
+        if filter_keys:
+            self.get_logger().info(f"{', '.join(filter_keys)} changed: takes effect at the next reset")
+
+    # Inputs.
+
+    def _input_callback(self, name, topic, to_values):
+        def callback(msg):
+            stamp, vals, variances = to_values(msg)
+            outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None)
+            if outcome == RESET:
+                self.reset(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
+            elif outcome != ACCEPTED:
+                self.get_logger().warning(
+                    f"dropped a {outcome} message on '{topic}' (stamp {stamp * 1e-9:.6f} s); "
+                    f"dropped so far: {self.dropped()}", throttle_duration_sec=1.0)
+        return callback
+
+    def dropped(self):
+        c = self.assembler.counts
+        return {k: c[k] for k in ("nonfinite", "old", "duplicate", "incomplete")}
+
+    # The filter, in the timer callback.
+
+    def _on_timer(self):
+        for sample in self.assembler.pop_ready():
+            try:
+                estimate = self.estimator.add(sample)
+            except (ValueError, ArithmeticError) as error:
+                self.errors += 1
+                self.get_logger().error(f"filter step failed at {sample.stamp * 1e-9:.6f} s: {error}")
+                self.reset("after a failed step")
+                continue
+            self.last_sample_time = self.get_clock().now()
+            if estimate is not None:
+                self.estimate = estimate
+                self.health.update(estimate)
+                self._publish(estimate)
+        self._maybe_diagnostics()
+
+    def _publish(self, e):
+        frame = self.settings.frame_id
+        cna = self.cfg.cn_alpha
+        P = self.estimator.ekf.P
+        self.pub_state.publish(convert.state_message(e.stamp, frame, e.state, P[:6, :6].reshape(-1)))
+        self.pub_coefficients.publish(convert.vector_message(e.stamp, frame, *e.coefficients, cna))
+        self.pub_coefficient_sigmas.publish(convert.vector_message(e.stamp, frame, *e.coefficient_sigmas, 0.0))
+        ratios = (e.coefficients[0] / cna, e.coefficients[1] / cna)
+        self.pub_ratios.publish(convert.vector_message(e.stamp, frame, *ratios, 1.0 / cna))
+        sig = (e.coefficient_sigmas[0] / cna, e.coefficient_sigmas[1] / cna)
+        self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, *sig, 0.0))
+        self._publish_converged(e.converged)
+
+    def _publish_converged(self, flag):
+        if flag != self.converged_sent:
+            self.pub_converged.publish(convert.Bool(data=flag))
+            self.converged_sent = flag
+
+    def _maybe_diagnostics(self):
+        now = self.get_clock().now()
+        if self.last_diagnostics is not None and \
+                (now - self.last_diagnostics).nanoseconds < self.settings.diagnostics_period * 1e9:
+            return
+        self.last_diagnostics = now
+        self.pub_diagnostics.publish(self.diagnostics(now))
+
+    def diagnostics(self, now):
+        stale = self.last_sample_time is not None and \
+            (now - self.last_sample_time).nanoseconds > self.settings.stale_timeout * 1e9
+        level, message = self.health.status(stale)
+        e, mon = self.estimate, self.estimator.monitor
+        counts = self.assembler.counts
+        items = [("model", self.cfg.model), ("samples used", counts["samples"]),
+                 *((f"dropped {k}", v) for k, v in self.dropped().items()),
+                 ("resets", counts["resets"]), ("failed steps", self.errors),
+                 ("parameter change pending reset", self.pending_change)]
+        if e is not None:
+            tf = self.estimator.tf
+            items += [("cl", e.coefficients[0]), ("cm_alpha", e.coefficients[1]),
+                      ("cl sigma", e.coefficient_sigmas[0]), ("cm_alpha sigma", e.coefficient_sigmas[1]),
+                      ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index),
+                      ("converged", e.converged), ("k", mon.first if mon.first else ""),
+                      ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
+                      ("t s", e.t)]
+        return convert.diagnostics_message(now.nanoseconds, f"{self.get_name()}: aerodynamic estimator",
+                                           self.get_fully_qualified_name(), level, message, items)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    try:
+        node = EstimatorNode()
+    except (ParameterError, ValueError) as error:
+        print(f"estimator: error: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
