@@ -1,6 +1,7 @@
 # reentry_estimator: set-up, demo, tests and benchmarks.
 #
-#   make demo    set up .venv if needed, then run the paper's cases into out/
+#   make demo    set up .venv if needed, then fly Table 1 through the nodes (three processes)
+#                and run the paper's Tables 2 and 3 offline, results in out/
 #   make test    set up .venv if needed, then run pytest on test/
 #   make bench   set up .venv if needed, then run bench/bench_ekf.py
 #   make venv    only the set-up; make clean removes it
@@ -40,6 +41,8 @@ PKG_SOURCES := setup.py setup.cfg package.xml resource/reentry_estimator \
 .PHONY: demo test bench venv clean
 
 demo: venv
+	mkdir -p out
+	$(ROS_ENV) $(VENV)/lib/reentry_estimator/flight --json out/flight.json
 	$(ROS_ENV) reentry-estimator paper --out out/
 
 test: venv

@@ -38,6 +38,7 @@ CONSOLE_SCRIPTS = [
     'reentry-estimator = reentry_estimator.cli:main',
     'simulator = reentry_estimator.nodes.simulator:main',
     'estimator = reentry_estimator.nodes.estimator:main',
+    'flight = reentry_estimator.nodes.flight:main',
 ]
 
 WRAPPER = """\

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from reentry_estimator.cli import config_dir  # noqa: E402
+from reentry_estimator.share import config_dir  # noqa: E402
 from reentry_estimator.core.estimator import Estimator, flight_samples  # noqa: E402
 from reentry_estimator.core.paper import load  # noqa: E402
 from reentry_estimator.core.truth import simulate  # noqa: E402

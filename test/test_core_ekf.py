@@ -46,10 +46,10 @@ def test_transition_matrix_is_the_jacobian_of_the_propagation(cfg, flight, model
     ekf = est.ekf
     exo1 = exo_of(est, nxt)
     x0 = list(ekf.x)
-    x1, phi = ekf.propagate(x0, nxt.t, exo1)
+    x1, phi = ekf.propagate(x0, (nxt.stamp - est.stamp0) * 1e-9, exo1)
     phi = np.array(phi)
     steps = [1e-6 * abs(x0[0]), 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5]
-    phi_fd = central_jacobian(lambda x: ekf.propagate(x, nxt.t, exo1)[0], x0, steps)
+    phi_fd = central_jacobian(lambda x: ekf.propagate(x, (nxt.stamp - est.stamp0) * 1e-9, exo1)[0], x0, steps)
     err = column_relative_error(phi, phi_fd)
     assert err.max() < 1e-6, err
     # The parameters are constants of the motion.
@@ -72,12 +72,12 @@ def run_with_covariance_checks(flight, cfg):
         assert P.shape == (N_STATE, N_STATE) and np.all(np.isfinite(P))
         asym = np.abs(P - P.T).max() / np.abs(P).max()
         worst_asym = max(worst_asym, asym)
-        assert asym <= 1e-12, (sample.t, asym)
+        assert asym <= 1e-12, (sample.stamp, asym)
         np.linalg.cholesky(P)                    # raises LinAlgError unless positive definite
         assert np.all(np.diag(P) > 0.0)
         # No process noise on the parameters: their variances can only shrink.
         param_var = np.diag(P)[6:]
-        assert np.all(param_var <= prev_param_var * (1.0 + 1e-9)), (sample.t, param_var, prev_param_var)
+        assert np.all(param_var <= prev_param_var * (1.0 + 1e-9)), (sample.stamp, param_var, prev_param_var)
         prev_param_var = param_var.copy()
     return estimates
 
@@ -190,7 +190,7 @@ def test_estimator_skips_a_nan_sample_without_trace(cfg, flight):
     out_clean, out_dirty = [], []
     for i, s in enumerate(samples):
         if i == 20:
-            bad = Sample(s.t, (float("nan"),) + s.measured[1:], s.lateral_acceleration, s.altitude)
+            bad = Sample(s.stamp, (float("nan"),) + s.measured[1:], s.lateral_acceleration, s.altitude)
             with pytest.raises(ValueError):
                 dirty.add(bad)
         out_clean.append(clean.add(s))
@@ -202,7 +202,7 @@ def test_first_sample_must_be_finite(cfg, flight):
     s = flight_samples(flight)[0]
     est = Estimator(cfg)
     with pytest.raises(ValueError):
-        est.add(Sample(s.t, s.measured, float("nan"), s.altitude))
+        est.add(Sample(s.stamp, s.measured, float("nan"), s.altitude))
     assert est.ekf is None
 
 

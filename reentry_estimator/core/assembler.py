@@ -15,9 +15,11 @@ Rules (the counters name them):
 * ``old``: an input older than the last sample handed out is dropped (it can no longer be
   used without rewinding the filter); ``duplicate``: one at that sample's time, or a second
   copy of an input a pending sample already has, is dropped.
-* ``incomplete``: a pending sample still missing an input once data ``timeout`` seconds newer
-  has arrived (or at :meth:`flush`) is dropped whole; the filter then propagates across the
-  gap to the next complete sample, which loses nothing but that sample's information.
+* ``incomplete``: a pending sample still missing an input is dropped whole once every missing
+  input has delivered a newer stamp (each topic arrives in order, so its message for this
+  stamp will never come), or, for an input that went silent, once data ``timeout`` seconds
+  newer has arrived on any topic, or at ``pop_ready(flush=True)``. The filter then propagates
+  across the gap to the next complete sample, losing nothing but that sample's information.
 * ``resets``: an input more than ``backward_jump`` seconds older than the last sample handed
   out means time went back (a bag that loops, a restarted simulator): everything pending is
   discarded, the caller is told to restart the filter, and the input starts the new run.
@@ -78,6 +80,7 @@ class SampleAssembler:
         self.pending = []
         self.last = None          # stamp (ns) of the last sample handed out
         self.newest = None        # newest stamp seen since the last clear
+        self.newest_by_input = {}
 
     def add(self, name, stamp, values, variances=None):
         """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter).
@@ -113,6 +116,7 @@ class SampleAssembler:
         if variances is not None:
             slot.variances[name] = tuple(float(v) for v in variances)
         self.newest = stamp if self.newest is None else max(self.newest, stamp)
+        self.newest_by_input[name] = max(stamp, self.newest_by_input.get(name, stamp))
         self.counts[ACCEPTED] += 1
         return outcome
 
@@ -123,7 +127,10 @@ class SampleAssembler:
         while self.pending:
             head = self.pending[0]
             if len(head.stamps) < len(self.required):
-                if flush or self.newest - max(head.stamps.values()) > self.timeout:
+                latest = max(head.stamps.values())
+                moved_on = all(self.newest_by_input.get(n, latest) > latest + self.tol
+                               for n in self.required if n not in head.stamps)
+                if flush or moved_on or self.newest - latest > self.timeout:
                     self.pending.pop(0)
                     self.counts["incomplete"] += 1
                     continue

@@ -16,6 +16,7 @@ import sys
 from dataclasses import dataclass
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -78,7 +79,9 @@ class EstimatorNode(Node):
         s = self.settings
         reliability = ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
         qos_in = QoSProfile(depth=s.qos_depth, reliability=reliability)
-        qos_out = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
+        # Outputs keep their history for late joiners (a recorder or monitor started after us).
+        qos_out = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.start_filter()
@@ -102,6 +105,7 @@ class EstimatorNode(Node):
         self._publish_converged(False)
         self.last_sample_time = None
         self.last_diagnostics = None
+        self.last_level = None
         self.timer = self.create_timer(s.timer_period, self._on_timer)
         self.get_logger().info(f"{self.cfg.model} model, inputs: "
                                f"{', '.join(INPUTS[n][0] for n in self.assembler.required)}")
@@ -208,17 +212,21 @@ class EstimatorNode(Node):
             self.converged_sent = flag
 
     def _maybe_diagnostics(self):
+        """Every diagnostics period, and at once when the level changes (convergence, divergence)."""
         now = self.get_clock().now()
-        if self.last_diagnostics is not None and \
-                (now - self.last_diagnostics).nanoseconds < self.settings.diagnostics_period * 1e9:
-            return
-        self.last_diagnostics = now
-        self.pub_diagnostics.publish(self.diagnostics(now))
+        level, message = self.status(now)
+        due = self.last_diagnostics is None or \
+            (now - self.last_diagnostics).nanoseconds >= self.settings.diagnostics_period * 1e9
+        if due or level != self.last_level:
+            self.last_diagnostics, self.last_level = now, level
+            self.pub_diagnostics.publish(self.diagnostics(now, level, message))
 
-    def diagnostics(self, now):
+    def status(self, now):
         stale = self.last_sample_time is not None and \
             (now - self.last_sample_time).nanoseconds > self.settings.stale_timeout * 1e9
-        level, message = self.health.status(stale)
+        return self.health.status(stale)
+
+    def diagnostics(self, now, level, message):
         e, mon = self.estimate, self.estimator.monitor
         counts = self.assembler.counts
         items = [("model", self.cfg.model), ("samples used", counts["samples"]),
@@ -247,7 +255,7 @@ def main(args=None):
         return 2
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()

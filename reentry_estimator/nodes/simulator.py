@@ -2,17 +2,23 @@
 
 The whole flight is computed by the core at start-up; the node only paces it out, one
 sample per timer tick, stamped with the sample time. It is the sim-time source: ``/clock``
-follows every sample, and one more tick a sample interval after the last one lets
-sim-time timers downstream run once more and see the end of the data.
+follows every sample. After the last sample the clock goes on for ``END_TICKS`` more sample
+intervals, at least ``END_TICK_PERIOD`` of wall time apart: topics are not ordered against
+each other, so a sim-time timer downstream may hear a sample's clock before its data, and
+these ticks let it run again once the last data are in.
 """
+
+END_TICKS = 10
+END_TICK_PERIOD = 0.01   # s of wall time
 
 import sys
 from dataclasses import dataclass
 
 import rclpy
 from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
 from ..core.case import read_case
@@ -33,6 +39,7 @@ class SimulatorSettings:
     publish_orientation: bool
     publish_clock: bool
     qos_depth: int
+    wait_for_subscribers: int
 
 
 def read_settings(params):
@@ -42,7 +49,8 @@ def read_settings(params):
                           frame_id=r.text("frame_id"), world_frame_id=r.text("world_frame_id"),
                           publish_orientation=r.flag("publish_orientation"),
                           publish_clock=r.flag("publish_clock"),
-                          qos_depth=r.integer("qos_depth", minimum=1))
+                          qos_depth=r.integer("qos_depth", minimum=1),
+                          wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0))
     r.check_unknown()
     return s
 
@@ -63,27 +71,39 @@ class SimulatorNode(Node):
         self.pub_velocity = pub(convert.TwistWithCovarianceStamped, "velocity", qos)
         self.pub_lateral = pub(convert.Vector3Stamped, "lateral_acceleration", qos)
         self.pub_altitude = pub(convert.PointStamped, "altitude", qos)
-        self.pub_truth = pub(convert.Odometry, "truth/state", qos)
-        self.pub_coefficients = pub(convert.Vector3Stamped, "truth/coefficients", qos)
+        # The truth is for evaluation: it keeps its history for a late-joining evaluator.
+        qos_truth = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_truth = pub(convert.Odometry, "truth/state", qos_truth)
+        self.pub_coefficients = pub(convert.Vector3Stamped, "truth/coefficients", qos_truth)
         self.pub_clock = pub(convert.Clock, "/clock", qos) if s.publish_clock else None
         period = 0.0 if s.rate_factor == 0.0 else self.case.dt / s.rate_factor
         # Pacing runs on the steady clock: this node is the sim-time source, not a follower.
-        self.timer = self.create_timer(period, self._tick, clock=RclClock(clock_type=ClockType.STEADY_TIME))
+        self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.timer = self.create_timer(period, self._tick, clock=self.steady)
         self.get_logger().info(
             f"flying {len(self.samples) - 1} intervals of {self.case.dt} s, atmosphere {self.case.atmosphere}, "
             f"rate factor {s.rate_factor or 'unpaced'}")
 
     def _tick(self):
-        if self.k == len(self.samples):
-            if self.settings.loop:
-                self.k = 0
-            else:
-                if self.pub_clock:
-                    self.pub_clock.publish(convert.clock_message(self.samples[-1].stamp + to_stamp(self.case.dt)))
+        if self.k == 0 and self.pub_imu.get_subscription_count() < self.settings.wait_for_subscribers:
+            return
+        n = len(self.samples)
+        if self.k == n and self.settings.loop:
+            self.k = 0
+        if self.k < n:
+            self.publish_sample(self.k)
+        elif self.k - n < END_TICKS:
+            if self.k == n and self.timer.timer_period_ns < END_TICK_PERIOD * 1e9:
                 self.timer.cancel()
-                self.done.set_result(True)
-                return
-        self.publish_sample(self.k)
+                self.timer = self.create_timer(END_TICK_PERIOD, self._tick, clock=self.steady)
+            if self.pub_clock:
+                extra = to_stamp((self.k - n + 1) * self.case.dt)
+                self.pub_clock.publish(convert.clock_message(self.samples[-1].stamp + extra))
+        else:
+            self.timer.cancel()
+            self.done.set_result(True)
+            return
         self.k += 1
 
     def publish_sample(self, k):
@@ -117,7 +137,7 @@ def main(args=None):
         return 2
     try:
         rclpy.spin_until_future_complete(node, node.done)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()

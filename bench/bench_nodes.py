@@ -1,0 +1,111 @@
+"""Benchmark: samples per second through the estimator node, against a pass-through node.
+
+Both graphs run in one process on one executor, the simulator unpaced (as fast as the graph
+takes it): simulator -> estimator (ratio model, sim time, as deployed) and simulator -> a
+node that only receives the same three input topics. Each is timed from the first sample
+to the last one consumed, several times; we print medians and spreads, the ratio of the
+two and the real-time factor at Dt. SingleThreadedExecutor and EventsExecutor both. Never
+asserts on time.
+
+    python bench/bench_nodes.py [--repeats N] [--duration S]
+"""
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from reentry_estimator.nodes import convert  # noqa: E402
+from reentry_estimator.nodes.estimator import EstimatorNode  # noqa: E402
+from reentry_estimator.nodes.simulator import SimulatorNode  # noqa: E402
+
+
+class PassThrough(Node):
+    """Receives what the ratio-model estimator receives, and does nothing with it."""
+
+    def __init__(self, **kwargs):
+        super().__init__("pass_through", **kwargs)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.count = 0
+        for topic, kind in (("imu", convert.Imu), ("velocity", convert.TwistWithCovarianceStamped),
+                            ("lateral_acceleration", convert.Vector3Stamped)):
+            self.create_subscription(kind, topic, self._on_message, qos)
+
+    def _on_message(self, msg):
+        self.count += 1
+
+    def consumed(self):
+        return self.count // 3
+
+
+def run_graph(executor_class, consumer, duration, domain_id):
+    """Seconds for the whole flight to be consumed, and the number of samples."""
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    overrides = [Parameter("sampling.duration", value=duration), Parameter("simulator.rate_factor", value=0.0),
+                 Parameter("simulator.wait_for_subscribers", value=1)]
+    sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
+    if consumer == "estimator":
+        node = EstimatorNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
+                                                               Parameter("sampling.duration", value=duration)])
+        consumed = lambda: node.assembler.counts["samples"]  # noqa: E731
+    else:
+        node = PassThrough(context=ctx)
+        consumed = node.consumed
+    executor = executor_class(context=ctx)
+    executor.add_node(sim)
+    executor.add_node(node)
+    n = len(sim.samples)
+    start = None
+    deadline = time.monotonic() + 120.0
+    try:
+        while consumed() < n and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.01)
+            if start is None and sim.k > 0:
+                start = time.perf_counter()
+        elapsed = time.perf_counter() - start
+        if consumed() < n:
+            raise RuntimeError(f"{consumer}: only {consumed()} of {n} samples consumed")
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    return elapsed, n
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--duration", type=float, default=10.0, help="flight seconds per run")
+    args = parser.parse_args()
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "0")) or 232
+    dt = 0.02
+    print(f"Samples per second, simulator unpaced, {args.duration:g} s flights (Dt = {dt} s), "
+          f"{args.repeats} runs each: median (min-max)")
+    for executor_class in (SingleThreadedExecutor, EventsExecutor):
+        rates = {}
+        for consumer in ("pass-through", "estimator"):
+            runs = [run_graph(executor_class, consumer, args.duration, domain) for _ in range(args.repeats)]
+            rates[consumer] = [n / t for t, n in runs]
+        med = {k: statistics.median(v) for k, v in rates.items()}
+        print(f"  {executor_class.__name__}:")
+        for k, v in rates.items():
+            print(f"    {k:<13} {med[k]:8.0f}/s ({min(v):.0f}-{max(v):.0f})   {med[k] * dt:6.1f} x real time")
+        print(f"    estimator / pass-through: {med['estimator'] / med['pass-through']:.2f}"
+              f"   (targets: >= 0.60, and >= 20 x real time)")
+
+
+if __name__ == "__main__":
+    main()

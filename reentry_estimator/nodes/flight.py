@@ -1,0 +1,176 @@
+"""``ros2 run reentry_estimator flight``: the Table 1 flight through the nodes, in three processes.
+
+Starts the ``simulator`` and two ``estimator`` processes (ratio model in ``/ratio``, K-model in
+``/kelsey``, both on sim time), found the way ``ros2 run`` finds them, and watches their
+topics from this process. When the flight is over it prints each model's estimates against
+the truth and its convergence time beside the paper's Table 2, group 1, and with ``--json``
+writes them to a file. Everything talks over DDS on this machine only.
+"""
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from ..core.paper import REFERENCE_TABLE2
+from ..executables import find_executable
+from . import convert
+
+MODELS = ("ratio", "kelsey")
+INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
+
+
+class Watcher(Node):
+    """Records the truth and every estimate the estimators publish."""
+
+    def __init__(self):
+        super().__init__("flight_watcher")
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)   # the estimators' history too
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.truth = None
+        self.coefficients = {m: [] for m in MODELS}
+        self.converged = {m: False for m in MODELS}
+        self.diagnostics = {}
+        self.last_message = time.monotonic()
+        self.create_subscription(convert.Vector3Stamped, "/truth/coefficients", self._on_truth, qos)
+        for m in MODELS:
+            self.create_subscription(convert.Vector3Stamped, f"/{m}/estimate/coefficients",
+                                     lambda msg, m=m: self._on_estimate(m, msg), qos)
+            self.create_subscription(convert.Bool, f"/{m}/estimate/converged",
+                                     lambda msg, m=m: self.converged.__setitem__(m, msg.data), latched)
+        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
+
+    def _on_truth(self, msg):
+        self.truth = (msg.vector.x, msg.vector.y, msg.vector.z)
+        self.last_message = time.monotonic()
+
+    def _on_estimate(self, model, msg):
+        self.coefficients[model].append((convert.from_time(msg.header.stamp), msg.vector.x, msg.vector.y))
+        self.last_message = time.monotonic()
+
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            model = status.name.split(":")[0].replace("estimator_", "")
+            self.diagnostics[model] = {kv.key: kv.value for kv in status.values} | {
+                "level": status.level[0], "message": status.message}
+
+    def subscribed(self):
+        return all(self.count_publishers(f"/{m}/estimate/coefficients") for m in MODELS)
+
+    def result(self, model):
+        series, diag = self.coefficients[model], self.diagnostics.get(model, {})
+        tf = float(diag["Tf s"]) if diag.get("Tf s") else None
+        out = {"model": model, "samples": len(series), "converged": self.converged[model], "Tf_s": tf,
+               "k": int(diag["k"]) if diag.get("k") else None,
+               "dropped": {k[8:]: int(v) for k, v in diag.items() if k.startswith("dropped ")},
+               "diagnostics": diag.get("message")}
+        if series:
+            t0 = series[0][0]
+            final = series[-1]
+            out |= {"Cl_final": final[1], "Cma_final": final[2]}
+            if tf is not None:
+                dt = (series[1][0] - t0) if len(series) > 1 else 0
+                at = min(series, key=lambda s: abs((s[0] - t0 + dt) * 1e-9 - tf))
+                out |= {"Cl_at_convergence": at[1], "Cma_at_convergence": at[2]}
+        return out
+
+
+def start(name, args, env):
+    return subprocess.Popen([find_executable(name), "--ros-args", *args], env=env,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def stop(procs, timeout=5.0):
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def report(results, truth):
+    lines = ["Table 1 flight through the nodes (simulator -> estimators over DDS), group 1 of Table 2:",
+             f"{'model':<7} {'Tf s':>5} {'k':>4} | {'paper':>5} {'k':>3} | {'Cm_alpha':>9} {'/ true':>7}"
+             f" {'Cl':>10} | {'paper':>7} | {'final Cma':>9}  diagnostics"]
+    for r in results:
+        ref = REFERENCE_TABLE2[1][r["model"]]
+        tf = "never" if r["Tf_s"] is None else f"{r['Tf_s']:.2f}"
+        cma = r.get("Cma_at_convergence", r.get("Cma_final", float("nan")))
+        cl = r.get("Cl_at_convergence", r.get("Cl_final", float("nan")))
+        lines.append(f"{r['model']:<7} {tf:>5} {r['k'] or '-':>4} | {ref[0][0]:>5.2f} {ref[1][0]:>3} |"
+                     f" {cma:>9.4f} {cma / truth[1]:>7.4f} {cl:>10.2e} | {ref[4]:>7.3f} |"
+                     f" {r.get('Cma_final', float('nan')):>9.4f}  {r['diagnostics']}")
+    lines.append(f"truth: Cl = {truth[0]}, Cm_alpha = {truth[1]}, CN_alpha = {truth[2]}")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="flight", description=__doc__.splitlines()[0])
+    parser.add_argument("--rate-factor", type=float, default=1.0, help="1: real time; 0: unpaced")
+    parser.add_argument("--params-file", action="append", default=[],
+                        help="extra params file for all three nodes (repeatable)")
+    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
+    args = parser.parse_args(rclpy.utilities.remove_ros_args(argv if argv is not None else sys.argv)[1:])
+    env = dict(os.environ)
+    files = [a for f in args.params_file for a in ("--params-file", f)]
+    remaps = [a for t in INPUT_TOPICS for a in ("-r", f"{t}:=/{t}")]
+    rclpy.init()
+    watcher = Watcher()
+    executor = SingleThreadedExecutor()
+    executor.add_node(watcher)
+    procs = []
+    try:
+        for m in MODELS:
+            procs.append(start("estimator", [*files, "-r", f"__node:=estimator_{m}", "-r", f"__ns:=/{m}",
+                                             *remaps, "-p", f"estimator.model:={m}", "-p", "use_sim_time:=true"], env))
+        deadline = time.monotonic() + args.timeout
+        while not watcher.subscribed() and time.monotonic() < deadline:   # hear the estimators first
+            executor.spin_once(timeout_sec=0.05)
+        procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
+                                         "-p", f"simulator.wait_for_subscribers:={len(MODELS)}"], env))
+        simulator = procs[-1]
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+            if simulator.poll() is not None and time.monotonic() - watcher.last_message > 1.0:
+                break
+        else:
+            print(f"flight: gave up after {args.timeout} s", file=sys.stderr)
+            return 1
+        for p, name in zip(procs, ("estimator_ratio", "estimator_kelsey", "simulator")):
+            if p.poll() not in (None, 0):
+                print(f"flight: {name} exited with {p.returncode}", file=sys.stderr)
+                return 1
+        if watcher.truth is None:
+            print("flight: no truth received from the simulator", file=sys.stderr)
+            return 1
+        results = [watcher.result(m) for m in MODELS]
+        print(report(results, watcher.truth))
+        if args.json:
+            with open(args.json, "w", encoding="utf-8") as handle:
+                json.dump({"truth": watcher.truth, "results": results}, handle, indent=2)
+        return 0
+    finally:
+        stop(procs)
+        executor.shutdown()
+        watcher.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""The executables as `ros2 run` finds them, run as separate processes talking over DDS.
+
+No rclpy import here: the processes are the subject. Each test gets its own ROS_DOMAIN_ID
+so runs never hear each other, and discovery stays on this machine.
+"""
+
+import json
+import os
+import random
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from reentry_estimator.core.paper import REFERENCE_TABLE2
+from reentry_estimator.executables import find_executable
+
+EXECUTABLES = ("simulator", "estimator", "flight", "reentry-estimator")
+
+
+def ros_env():
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.Random().randint(150, 229)),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return env
+
+
+@pytest.mark.parametrize("name", EXECUTABLES)
+def test_executables_are_where_ros2_run_looks(name):
+    from ament_index_python.packages import get_package_prefix
+    path = Path(find_executable(name))
+    assert path.parent == Path(get_package_prefix("reentry_estimator")) / "lib" / "reentry_estimator"
+    assert os.access(path, os.X_OK)
+
+
+def test_an_unknown_executable_is_a_clear_lookup_error():
+    with pytest.raises(LookupError, match="no executable 'nonsense'"):
+        find_executable("nonsense")
+
+
+def test_simulator_and_estimators_in_separate_processes_converge(tmp_path):
+    out = tmp_path / "flight.json"
+    run = subprocess.run([find_executable("flight"), "--rate-factor", "0", "--json", str(out), "--timeout", "60"],
+                         env=ros_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    data = json.loads(out.read_text())
+    assert data["truth"] == [0.0, -0.7, 4.0]
+    for r in data["results"]:
+        ref_tf = REFERENCE_TABLE2[1][r["model"]][0][0]
+        assert r["converged"], r
+        assert abs(r["Tf_s"] - ref_tf) <= 0.15, r
+        assert abs(r["Cma_at_convergence"] / -0.7 - 1.0) < 0.01, r
+        assert r["samples"] == 100 and not any(r["dropped"].values()), r
+    assert "Table 1 flight through the nodes" in run.stdout
+
+
+@pytest.mark.parametrize("name, param, value, shown", [
+    ("estimator", "estimator.model", "nonsense", "'estimator.model' = 'nonsense'"),
+    ("estimator", "estimator.convergence.window", "0", "'estimator.convergence.window' = 0"),
+    ("simulator", "sampling.dt", "-0.02", "'sampling.dt' = -0.02"),
+    ("simulator", "vehicle.mass", "0.0", "'vehicle.mass' = 0.0"),
+])
+def test_a_nonsense_parameter_stops_the_executable_naming_it(name, param, value, shown):
+    run = subprocess.run([find_executable(name), "--ros-args", "-p", f"{param}:={value}"], env=ros_env(),
+                         stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert shown in run.stderr
