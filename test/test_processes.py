@@ -1,12 +1,11 @@
 """The executables as `ros2 run` finds them, run as separate processes talking over DDS.
 
-No rclpy import here: the processes are the subject. Each test gets its own ROS_DOMAIN_ID
-so runs never hear each other, and discovery stays on this machine.
+The processes are the subject. Each test claims its own ROS_DOMAIN_ID (the node tests'
+claim, so concurrent runs never hear each other), and discovery stays on this machine.
 """
 
 import json
 import os
-import random
 import subprocess
 from pathlib import Path
 
@@ -14,14 +13,16 @@ import pytest
 
 from reentry_estimator.core.paper import REFERENCE_TABLE2
 from reentry_estimator.executables import find_executable
+from ros_fixtures import next_domain_id
 
 EXECUTABLES = ("simulator", "estimator", "flight", "reentry-estimator")
 
 
+@pytest.fixture
 def ros_env():
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.Random().randint(150, 229)),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    return env
+    domain, lock = next_domain_id()
+    yield dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    lock.close()
 
 
 @pytest.mark.parametrize("name", EXECUTABLES)
@@ -37,10 +38,10 @@ def test_an_unknown_executable_is_a_clear_lookup_error():
         find_executable("nonsense")
 
 
-def test_simulator_and_estimators_in_separate_processes_converge(tmp_path):
+def test_simulator_and_estimators_in_separate_processes_converge(tmp_path, ros_env):
     out = tmp_path / "flight.json"
     run = subprocess.run([find_executable("flight"), "--rate-factor", "0", "--json", str(out), "--timeout", "60"],
-                         env=ros_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+                         env=ros_env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
     data = json.loads(out.read_text())
     assert data["truth"] == [0.0, -0.7, 4.0]
@@ -59,8 +60,8 @@ def test_simulator_and_estimators_in_separate_processes_converge(tmp_path):
     ("simulator", "sampling.dt", "-0.02", "'sampling.dt' = -0.02"),
     ("simulator", "vehicle.mass", "0.0", "'vehicle.mass' = 0.0"),
 ])
-def test_a_nonsense_parameter_stops_the_executable_naming_it(name, param, value, shown):
-    run = subprocess.run([find_executable(name), "--ros-args", "-p", f"{param}:={value}"], env=ros_env(),
+def test_a_nonsense_parameter_stops_the_executable_naming_it(name, param, value, shown, ros_env):
+    run = subprocess.run([find_executable(name), "--ros-args", "-p", f"{param}:={value}"], env=ros_env,
                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2, run.stdout + run.stderr
     assert shown in run.stderr

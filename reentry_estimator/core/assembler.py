@@ -1,30 +1,38 @@
 """Joining per-topic inputs into complete samples, by stamp, in a way replay speed cannot change.
 
 Each input (``rates``, ``velocity``, ``lateral_acceleration``, ``altitude``) arrives on its own
-topic with its own stamp. An input joins the pending sample whose stamps lie within
-``tolerance`` of its own; the sample's time is the stamp of its ``rates`` input (the IMU),
-so it does not depend on which topic happened to arrive first.
-
-Samples leave in stamp order, and only once every older pending sample is settled, so
-arrival order never changes what the filter sees. Every decision is taken on the data's own
-time, never on a wall clock: the same messages give the same samples at any replay rate.
+topic with its own stamp (integer nanoseconds). A sample is defined by a ``rates`` input (the
+IMU): its time is that stamp, and the other inputs join it when their stamps lie within
+``tolerance`` of it. Inputs wait in one queue per topic, in stamp order; samples leave in stamp
+order. Every decision is taken when an input arrives (never when the caller happens to ask for
+samples) and on the data's own stamps (never on a wall clock), so the same messages in the
+same order give the same samples at any replay rate, and any interleaving of the topics that
+keeps each topic in its own order gives the same samples too.
 
 Rules (the counters name them):
 
 * ``nonfinite``: an input holding NaN or inf is dropped.
 * ``old``: an input older than the last sample handed out is dropped (it can no longer be
-  used without rewinding the filter); ``duplicate``: one at that sample's time, or a second
-  copy of an input a pending sample already has, is dropped.
-* ``incomplete``: a pending sample still missing an input is dropped whole once every missing
-  input has delivered a newer stamp (each topic arrives in order, so its message for this
-  stamp will never come), or, for an input that went silent, once data ``timeout`` seconds
-  newer has arrived on any topic, or at ``pop_ready(flush=True)``. The filter then propagates
-  across the gap to the next complete sample, losing nothing but that sample's information.
+  used without rewinding the filter); ``duplicate``: one within ``tolerance`` of that sample,
+  or of an input of the same topic still waiting, is dropped.
+* ``incomplete``: a sample that cannot be completed is dropped whole: when every missing input
+  has delivered a newer stamp (each topic arrives in order, so its message for this stamp will
+  never come); for an input that went silent, once data ``timeout`` seconds newer has arrived
+  on any topic; or at ``pop_ready(flush=True)``. Inputs whose ``rates`` never came are dropped
+  the same way (counted once per stamp). The filter then propagates across the gap to the
+  next complete sample, losing nothing but that sample's information.
 * ``resets``: an input more than ``backward_jump`` seconds older than the last sample handed
-  out means time went back (a bag that loops, a restarted simulator): everything pending is
-  discarded, the caller is told to restart the filter, and the input starts the new run.
+  out means time went back (a bag that loops, a restarted simulator): everything waiting is
+  discarded (counted ``incomplete``) and the input starts the new run. ``pop_ready`` then
+  yields ``RESET`` between the last sample of the old run and the first of the new one, where
+  the caller restarts its filter, so the old run's completed samples are used however late the
+  caller asks for them. Each other topic is still on the old run until its own time goes back
+  too: until then its inputs newer than its last one (late inputs of the old run, in order)
+  are dropped as ``old``. Late inputs are in flight, so once the new run is ``timeout`` old
+  every topic counts as on the new run.
 """
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -39,7 +47,7 @@ EXO_INPUT = {"ratio": "lateral_acceleration", "kelsey": "altitude"}
 @dataclass(frozen=True)
 class AssemblerConfig:
     tolerance: float       # s: stamps closer than this belong to one sample
-    timeout: float         # s of data time an incomplete sample may wait
+    timeout: float         # s of data time a sample may wait for a silent input
     backward_jump: float   # s: an input this much older than the last sample restarts the run
 
 
@@ -51,24 +59,16 @@ def read_assembler(params):
     r.check_unknown()
     if not cfg.tolerance < cfg.timeout:
         raise ParameterError(f"parameter 'estimator.input.tolerance' = {cfg.tolerance!r}: must be below "
-                         f"estimator.input.timeout = {cfg.timeout!r}")
+                             f"estimator.input.timeout = {cfg.timeout!r}")
     return cfg
 
 
-class _Pending:
-    __slots__ = ("stamps", "values", "variances")
-
-    def __init__(self):
-        self.stamps = {}
-        self.values = {}
-        self.variances = {}
-
-
 class SampleAssembler:
-    """Buffers inputs by stamp (integer nanoseconds) and hands out complete samples in order."""
+    """Queues inputs per topic and hands out complete samples in stamp order."""
 
     def __init__(self, model, cfg):
         self.required = ("rates", "velocity", EXO_INPUT[model])
+        self.others = self.required[1:]
         self.tol = int(round(cfg.tolerance * 1e9))
         self.timeout = int(round(cfg.timeout * 1e9))
         self.jump = int(round(cfg.backward_jump * 1e9))
@@ -76,11 +76,20 @@ class SampleAssembler:
         self.clear()
 
     def clear(self):
-        """Forget everything pending and the last sample handed out (counters are kept)."""
-        self.pending = []
-        self.last = None          # stamp (ns) of the last sample handed out
+        """Forget everything waiting and the last sample handed out (counters are kept)."""
+        self.queues = {name: [] for name in self.required}   # [(stamp, values, variances)]
+        self.ready = []
+        self.last = None          # stamp of the last sample handed out (or dropped)
         self.newest = None        # newest stamp seen since the last clear
         self.newest_by_input = {}
+        self.old_run = {}         # topic -> its newest stamp, while it is still on the old run
+        self.run_start = None     # stamp of the input that started this run after a reset
+        self._orphan_stamp = None
+
+    @property
+    def waiting(self):
+        """How many inputs wait for their sample to complete."""
+        return sum(len(q) for q in self.queues.values())
 
     def add(self, name, stamp, values, variances=None):
         """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter).
@@ -94,57 +103,98 @@ class SampleAssembler:
             self.counts[NONFINITE] += 1
             return NONFINITE
         outcome = ACCEPTED
+        if self.old_run and self.newest - self.run_start > self.timeout:
+            self.old_run.clear()
+        if name in self.old_run:
+            if stamp > self.old_run[name]:                 # a late input of the old run
+                self.old_run[name] = stamp
+                return self._drop(OLD)
+            del self.old_run[name]                         # this topic has gone back too
         if self.last is not None and stamp <= self.last + self.tol:
-            if stamp < self.last - self.jump:
-                self.counts["resets"] += 1
-                self.clear()
-                outcome = RESET
-            else:
-                kind = DUPLICATE if stamp >= self.last - self.tol else OLD
-                self.counts[kind] += 1
-                return kind
-        slot = next((p for p in self.pending
-                     if any(abs(stamp - s) <= self.tol for s in p.stamps.values())), None)
-        if slot is None:
-            slot = _Pending()
-            self.pending.append(slot)
-        elif name in slot.stamps:
-            self.counts[DUPLICATE] += 1
-            return DUPLICATE
-        slot.stamps[name] = stamp
-        slot.values[name] = tuple(float(v) for v in values)
-        if variances is not None:
-            slot.variances[name] = tuple(float(v) for v in variances)
+            if stamp >= self.last - self.tol:
+                return self._drop(DUPLICATE)
+            if stamp >= self.last - self.jump:
+                return self._drop(OLD)
+            self.counts["resets"] += 1
+            self.counts["incomplete"] += len(self.queues["rates"])
+            self._drop_orphans(lambda t: True)
+            old_run = {n: t for n, t in self.newest_by_input.items() if n != name}
+            ready = self.ready
+            self.clear()
+            self.ready = ready + [RESET]
+            self.old_run = old_run
+            self.run_start = stamp
+            outcome = RESET
+        queue = self.queues[name]
+        i = bisect.bisect_left(queue, (stamp,))
+        if any(abs(queue[j][0] - stamp) <= self.tol for j in (i - 1, i) if 0 <= j < len(queue)):
+            return self._drop(DUPLICATE)
+        queue.insert(i, (stamp, tuple(float(v) for v in values),
+                         None if variances is None else tuple(float(v) for v in variances)))
         self.newest = stamp if self.newest is None else max(self.newest, stamp)
         self.newest_by_input[name] = max(stamp, self.newest_by_input.get(name, stamp))
         self.counts[ACCEPTED] += 1
+        self._settle(flush=False)
         return outcome
 
+    def _drop(self, kind):
+        self.counts[kind] += 1
+        return kind
+
     def pop_ready(self, flush=False):
-        """Complete samples, oldest first; incomplete ones are dropped once timed out (or flushed)."""
-        self.pending.sort(key=lambda p: min(p.stamps.values()))
-        ready = []
-        while self.pending:
-            head = self.pending[0]
-            if len(head.stamps) < len(self.required):
-                latest = max(head.stamps.values())
-                moved_on = all(self.newest_by_input.get(n, latest) > latest + self.tol
-                               for n in self.required if n not in head.stamps)
-                if flush or moved_on or self.newest - latest > self.timeout:
-                    self.pending.pop(0)
-                    self.counts["incomplete"] += 1
-                    continue
-                break
-            self.pending.pop(0)
-            self.last = head.stamps["rates"]
-            ready.append(self._sample(head))
-        self.counts["samples"] += len(ready)
+        """The samples completed since the last call, oldest first, with ``RESET`` where time went
+        back; ``flush`` settles everything still waiting."""
+        if flush:
+            self._settle(flush=True)
+        ready, self.ready = self.ready, []
+        self.counts["samples"] += sum(1 for s in ready if s is not RESET)
         return ready
 
-    def _sample(self, p):
-        v = p.values
-        exo = v.get("lateral_acceleration", (math.nan,))[0], v.get("altitude", (math.nan,))[0]
-        var = p.variances
-        variances = var["velocity"] + var["rates"] if "velocity" in var and "rates" in var else None
-        return Sample(stamp=p.stamps["rates"], measured=v["velocity"] + v["rates"],
-                      lateral_acceleration=exo[0], altitude=exo[1], variances=variances)
+    def _moved_on(self, name, stamp):
+        return self.newest_by_input.get(name, stamp) > stamp + self.tol
+
+    def _settle(self, flush):
+        rates = self.queues["rates"]
+        while rates:
+            r = rates[0][0]
+            self._drop_orphans(lambda t: t < r - self.tol)     # their rates will never come
+            heads = {n: self.queues[n][0] for n in self.others
+                     if self.queues[n] and abs(self.queues[n][0][0] - r) <= self.tol}
+            if len(heads) == len(self.others):
+                self._take(rates.pop(0), heads)
+                continue
+            missing = [n for n in self.others if n not in heads]
+            if flush or all(self._moved_on(n, r) for n in missing) or self.newest - r > self.timeout:
+                rates.pop(0)
+                for n in heads:
+                    self.queues[n].pop(0)
+                self.counts["incomplete"] += 1
+                self.last = r
+                continue
+            return
+        # No rates waiting: the others wait for theirs, unless the rates topic moved past them.
+        self._drop_orphans(lambda t: flush or self._moved_on("rates", t) or self.newest - t > self.timeout)
+
+    def _drop_orphans(self, doomed):
+        """Drop the inputs without rates that ``doomed(stamp)`` condemns, counted once per stamp."""
+        stamps = []
+        for name in self.others:
+            q = self.queues[name]
+            while q and doomed(q[0][0]):
+                stamps.append(q.pop(0)[0])
+        for stamp in sorted(stamps):
+            if self._orphan_stamp is None or abs(stamp - self._orphan_stamp) > self.tol:
+                self.counts["incomplete"] += 1
+            self._orphan_stamp = stamp
+
+    def _take(self, rates, heads):
+        for n in heads:
+            self.queues[n].pop(0)
+        v = {n: h[1] for n, h in heads.items()}
+        var = {n: h[2] for n, h in heads.items()}
+        stamp = rates[0]
+        self.last = stamp
+        variances = var["velocity"] + rates[2] if var["velocity"] is not None and rates[2] is not None else None
+        self.ready.append(Sample(stamp=stamp, measured=v["velocity"] + rates[1],
+                                 lateral_acceleration=v.get("lateral_acceleration", (math.nan,))[0],
+                                 altitude=v.get("altitude", (math.nan,))[0], variances=variances))

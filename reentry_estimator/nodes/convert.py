@@ -61,7 +61,7 @@ def _diag6(values):
 
 
 def _header(msg, stamp, frame_id):
-    msg.header.stamp = to_time(stamp)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
     msg.header.frame_id = frame_id
     return msg
 
@@ -119,8 +119,9 @@ def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion):
     return msg
 
 
-def vector_message(stamp, frame_id, x, y, z):
-    msg = _header(Vector3Stamped(), stamp, frame_id)
+def vector_message(stamp, frame_id, x, y, z, msg=None):
+    """A Vector3Stamped; ``msg`` to refill one (a publisher's hot path: publish copies it out)."""
+    msg = _header(msg or Vector3Stamped(), stamp, frame_id)
     msg.vector.x, msg.vector.y, msg.vector.z = float(x), float(y), float(z)
     return msg
 
@@ -154,11 +155,12 @@ def altitude_from_point(msg):
 
 # Estimator outputs.
 
-def state_message(stamp, frame_id, state, covariance6):
-    msg = _header(TwistWithCovarianceStamped(), stamp, frame_id)
+def state_message(stamp, frame_id, state, covariance6, msg=None):
+    """Estimated u v w p q r with their 6x6 covariance (36 floats, row-major); ``msg`` to refill."""
+    msg = _header(msg or TwistWithCovarianceStamped(), stamp, frame_id)
     t = msg.twist.twist
     t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = map(float, state)
-    msg.twist.covariance = [float(v) for v in covariance6]
+    msg.twist.covariance = covariance6
     return msg
 
 

@@ -8,8 +8,8 @@ on when they arrived or how fast the graph ran.
 Parameters: every key of config/table1.yaml (vehicle.*, initial.*) and config/estimator.yaml
 (known.*, estimator.*, estimator_node.*). A change at runtime is validated as a whole and
 refused with the reason if invalid; filter settings then take effect at the next reset
-(``~/reset``, or time jumping back), ``estimator_node.*`` settings at once, except the QoS ones,
-which are fixed at start-up.
+(``~/reset``, or time jumping back), ``estimator_node.*`` settings at once. The model and the
+QoS settings are fixed at start-up (the model decides which topics the node subscribes to).
 """
 
 import sys
@@ -84,6 +84,7 @@ class EstimatorNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.assembler = None
         self.start_filter()
         for name in self.assembler.required:
             topic, kind, to_values = INPUTS[name]
@@ -96,6 +97,8 @@ class EstimatorNode(Node):
         self.pub_ratio_sigmas = pub(convert.Vector3Stamped, "estimate/ratio_sigmas", qos_out)
         self.pub_converged = pub(convert.Bool, "estimate/converged", latched)
         self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", 10)
+        self._out = {"state": convert.TwistWithCovarianceStamped(),
+                     **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")}}
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.add_on_set_parameters_callback(
             validating_callback(lambda: self.params, self._validate, self._accept))
@@ -112,23 +115,27 @@ class EstimatorNode(Node):
 
     # Filter life cycle.
 
-    def start_filter(self):
+    def start_filter(self, keep_inputs=False):
+        """A fresh filter; a fresh assembler too unless ``keep_inputs`` (its counters carry on)."""
         self.estimator = Estimator(self.cfg)
-        if not hasattr(self, "assembler"):
-            self.assembler = SampleAssembler(self.cfg.model, self.input_cfg)
-        self.assembler.clear()
         self.health = Health(self.settings.nis_window, self.settings.nis_limit)
         self.estimate = None
+        if not keep_inputs:
+            previous = self.assembler
+            self.assembler = SampleAssembler(self.cfg.model, self.input_cfg)
+            if previous is not None:
+                self.assembler.counts = previous.counts
 
-    def reset(self, why):
-        """Restart the filter from the configuration now in force."""
+    def reset(self, why, keep_inputs=False):
+        """Restart the filter from the configuration now in force.
+
+        ``keep_inputs``: the inputs waiting in the assembler belong to the new run (time went
+        back, or a step failed); otherwise (``~/reset``) they are discarded.
+        """
         if self.pending_change:
             self.cfg, self.input_cfg, _ = read_all(self.params)
             self.pending_change = False
-        model_changed = self.cfg.model != self.estimator.cfg.model
-        self.start_filter()
-        if model_changed:
-            self.get_logger().warning("the model changed: restart the node to subscribe to its inputs")
+        self.start_filter(keep_inputs)
         self._publish_converged(False)
         self.get_logger().info(f"filter reset: {why}")
 
@@ -139,7 +146,8 @@ class EstimatorNode(Node):
 
     def _validate(self, proposed):
         read_all(proposed)
-        fixed = ("estimator_node.qos_depth", "estimator_node.qos_reliability")
+        # The model decides which topics the node subscribes to; QoS is set on them at creation.
+        fixed = ("estimator.model", "estimator_node.qos_depth", "estimator_node.qos_reliability")
         for name in fixed:
             if proposed[name] != self.params[name]:
                 raise ParameterError(f"parameter '{name}' is fixed at start-up; restart the node to change it")
@@ -164,7 +172,7 @@ class EstimatorNode(Node):
             stamp, vals, variances = to_values(msg)
             outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None)
             if outcome == RESET:
-                self.reset(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
+                self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
             elif outcome != ACCEPTED:
                 self.get_logger().warning(
                     f"dropped a {outcome} message on '{topic}' (stamp {stamp * 1e-9:.6f} s); "
@@ -178,13 +186,17 @@ class EstimatorNode(Node):
     # The filter, in the timer callback.
 
     def _on_timer(self):
-        for sample in self.assembler.pop_ready():
+        # Inputs gone quiet: settle what waits (a sample missing an input at the end of the data).
+        for sample in self.assembler.pop_ready(flush=self.inputs_stale(self.get_clock().now())):
+            if sample is RESET:
+                self.reset("time went back", keep_inputs=True)
+                continue
             try:
                 estimate = self.estimator.add(sample)
             except (ValueError, ArithmeticError) as error:
                 self.errors += 1
                 self.get_logger().error(f"filter step failed at {sample.stamp * 1e-9:.6f} s: {error}")
-                self.reset("after a failed step")
+                self.reset("after a failed step", keep_inputs=True)
                 continue
             self.last_sample_time = self.get_clock().now()
             if estimate is not None:
@@ -194,16 +206,17 @@ class EstimatorNode(Node):
         self._maybe_diagnostics()
 
     def _publish(self, e):
-        frame = self.settings.frame_id
-        cna = self.cfg.cn_alpha
-        P = self.estimator.ekf.P
-        self.pub_state.publish(convert.state_message(e.stamp, frame, e.state, P[:6, :6].reshape(-1)))
-        self.pub_coefficients.publish(convert.vector_message(e.stamp, frame, *e.coefficients, cna))
-        self.pub_coefficient_sigmas.publish(convert.vector_message(e.stamp, frame, *e.coefficient_sigmas, 0.0))
-        ratios = (e.coefficients[0] / cna, e.coefficients[1] / cna)
-        self.pub_ratios.publish(convert.vector_message(e.stamp, frame, *ratios, 1.0 / cna))
-        sig = (e.coefficient_sigmas[0] / cna, e.coefficient_sigmas[1] / cna)
-        self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, *sig, 0.0))
+        """Every output of one estimate, refilling one message per topic (publish copies it out)."""
+        frame, cna, out = self.settings.frame_id, self.cfg.cn_alpha, self._out
+        cov = self.estimator.ekf.P[:6, :6].flatten()
+        self.pub_state.publish(convert.state_message(e.stamp, frame, e.state, cov, out["state"]))
+        c, s = e.coefficients, e.coefficient_sigmas
+        self.pub_coefficients.publish(convert.vector_message(e.stamp, frame, *c, cna, out["c"]))
+        self.pub_coefficient_sigmas.publish(convert.vector_message(e.stamp, frame, *s, 0.0, out["cs"]))
+        self.pub_ratios.publish(convert.vector_message(e.stamp, frame, c[0] / cna, c[1] / cna, 1.0 / cna,
+                                                       out["r"]))
+        self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, s[0] / cna, s[1] / cna, 0.0,
+                                                             out["rs"]))
         self._publish_converged(e.converged)
 
     def _publish_converged(self, flag):
@@ -221,10 +234,13 @@ class EstimatorNode(Node):
             self.last_diagnostics, self.last_level = now, level
             self.pub_diagnostics.publish(self.diagnostics(now, level, message))
 
-    def status(self, now):
-        stale = self.last_sample_time is not None and \
+    def inputs_stale(self, now):
+        """No complete sample for ``stale_timeout`` (node clock) after the first one."""
+        return self.last_sample_time is not None and \
             (now - self.last_sample_time).nanoseconds > self.settings.stale_timeout * 1e9
-        return self.health.status(stale)
+
+    def status(self, now):
+        return self.health.status(self.inputs_stale(now))
 
     def diagnostics(self, now, level, message):
         e, mon = self.estimate, self.estimator.monitor

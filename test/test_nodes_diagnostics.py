@@ -1,0 +1,142 @@
+"""estimate/converged is latched; /diagnostics says WARN while converging, OK once converged,
+ERROR when the inputs go stale or the filter diverges, and carries the counters as key values."""
+
+import pytest
+
+from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
+from ros_fixtures import (LATCHED, Feeder, Graph, Recorder, convert, diagnostic_level, estimator_cfg,
+                          estimator_node, feed_topics, flight_messages, offline, samples_from_messages, sim_wanted,
+                          simulator_when_matched)
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from reentry_estimator.core.health import ERROR, OK, WARN
+
+VOLATILE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def values(status):
+    return {kv.key: kv.value for kv in status.values}
+
+
+def test_converged_is_latched(graph):
+    est = estimator_node(graph, sim_time=True)
+    sim = simulator_when_matched(graph, sim_wanted(["ratio"]))
+    graph.spin_until(lambda: sim.done.done(), 20.0, "the simulator to finish")
+    graph.spin_until(lambda: est.estimate is not None and est.estimate.converged, 5.0, "convergence")
+    late = graph.node(Recorder, {"/estimate/converged": convert.Bool}, name="late_latched", qos=LATCHED)
+    volatile = graph.node(Recorder, {"/estimate/converged": convert.Bool}, name="late_volatile", qos=VOLATILE)
+    graph.spin_until(lambda: late.count("/estimate/converged") >= 1, 10.0,
+                     "the latched estimate/converged on a late TRANSIENT_LOCAL subscriber")
+    graph.spin_until(lambda: est.pub_converged.get_subscription_count() >= 2, 5.0, "the volatile subscriber")
+    graph.spin_for(0.2)
+    assert [m.data for m in late.msgs["/estimate/converged"]] == [True]
+    assert volatile.msgs["/estimate/converged"] == []   # nothing new was published: latching did it
+
+
+def test_diagnostics_warn_ok_then_stale(graph):
+    """Wall clock, test publisher: WARN waiting, WARN converging, OK converged, ERROR stale."""
+    est = estimator_node(graph, estimator_node__diagnostics__period=0.001,
+                         estimator_node__diagnostics__stale_timeout=0.2)
+    rec = graph.node(Recorder, {"/diagnostics": convert.DiagnosticArray})
+    feed = graph.node(Feeder)
+    graph.spin_until(lambda: est.pub_diagnostics.get_subscription_count() > 0, 10.0, "the recorder")
+    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    msgs = flight_messages()
+    n = len(msgs)
+
+    def newest():
+        d = rec.msgs["/diagnostics"]
+        return d[-1].status[0] if d else None
+
+    def wait(level, samples=None, what=""):
+        def ok():
+            s = newest()
+            return s is not None and diagnostic_level(s) == level and \
+                (samples is None or values(s)["samples used"] == str(samples))
+        graph.spin_until(ok, 5.0, lambda: f"/diagnostics level {level} {what} (newest: "
+                                          f"{None if newest() is None else (newest().level, newest().message)})")
+        return newest()
+
+    s = wait(WARN, 0, "before any sample")
+    assert s.message == "waiting for samples" and s.name == "est_ratio: aerodynamic estimator"
+    assert s.hardware_id == "/est_ratio"
+
+    for m in msgs[:20]:
+        feed.publish_sample(m)
+    s = wait(WARN, 20, "while converging")
+    assert s.message == "converging" and values(s)["converged"] == "False"
+
+    for m in msgs[20:]:
+        feed.publish_sample(m)
+    s = wait(OK, n, "once converged")
+    ref, offline_est = offline(estimator_cfg(), samples_from_messages(msgs))
+    last = ref[-1][0]
+    v = values(s)
+    assert s.message == "converged"
+    assert v["model"] == "ratio" and v["converged"] == "True"
+    assert v["Tf s"] == f"{offline_est.tf:.6f}" and v["k"] == str(offline_est.monitor.first)
+    assert float(v["cm_alpha"]) == last.coefficients[1] and float(v["cl"]) == last.coefficients[0]
+    assert float(v["cm_alpha sigma"]) == last.coefficient_sigmas[1]
+    assert float(v["eps cm_alpha"]) == last.eps[1]
+    assert float(v["convergence index"]) == last.convergence_index
+    assert float(v["t s"]) == last.t
+    assert {k: v[k] for k in ("samples used", "dropped nonfinite", "dropped old", "dropped duplicate",
+                              "dropped incomplete", "resets", "failed steps")} == \
+        {"samples used": str(n), "dropped nonfinite": "0", "dropped old": "0", "dropped duplicate": "0",
+         "dropped incomplete": "0", "resets": "0", "failed steps": "0"}
+    assert 0.0 < float(v["nis mean"]) < 100.0
+
+    s = wait(ERROR, n, "once the inputs stop")
+    assert s.message.startswith("inputs stale")
+
+
+@pytest.fixture(scope="module")
+def divergence():
+    """The truth flown through the 1976 atmosphere; the kelsey filter assumes Eq. 7, the ratio
+    filter needs no atmosphere. Every /diagnostics message of both, in order."""
+    g = Graph("events")
+    try:
+        ests = {m: estimator_node(g, m, namespace=m, sim_time=True, estimator_node__diagnostics__period=0.02)
+                for m in ("ratio", "kelsey")}
+        rec = g.node(Recorder, {"/diagnostics": convert.DiagnosticArray})
+        g.spin_until(lambda: all(e.pub_diagnostics.get_subscription_count() > 0 for e in ests.values()), 10.0,
+                     "the recorder")
+        sim = simulator_when_matched(g, sim_wanted(["ratio", "kelsey"]), environment__atmosphere="us1976")
+        assert sim.case.atmosphere == "us1976"
+        g.spin_until(lambda: sim.done.done(), 20.0, "the simulator to finish")
+        g.spin_until(lambda: all(e.assembler.counts["samples"] == len(sim.samples) for e in ests.values()),
+                     5.0, "both estimators to take every sample")
+        g.spin_until(lambda: all(
+            any(d.status[0].name.startswith(f"est_{m}:") and values(d.status[0])["samples used"] ==
+                str(len(sim.samples)) for d in rec.msgs["/diagnostics"]) for m in ests), 5.0,
+            "/diagnostics of both estimators after the last sample")
+        out = {m: [d.status[0] for d in rec.msgs["/diagnostics"] if d.status[0].name.startswith(f"est_{m}:")]
+               for m in ests}
+        out["n"] = len(sim.samples)
+        return out
+    finally:
+        g.close()
+
+
+def test_kelsey_diverges_in_the_1976_atmosphere(divergence):
+    statuses = divergence["kelsey"]
+    final = statuses[-1]
+    v = values(final)
+    levels = [diagnostic_level(s) for s in statuses]
+    print("kelsey/us1976 final /diagnostics:", levels[-1], final.message, {k: v[k] for k in
+          ("nis mean", "Tf s", "cm_alpha", "samples used")}, "levels:", levels)
+    assert diagnostic_level(final) == ERROR, (final.level, final.message)
+    assert final.message.startswith("diverged: mean normalised innovation")
+    assert float(v["nis mean"]) > 100.0
+    assert v["samples used"] == str(divergence["n"]) and v["dropped incomplete"] == "0" and v["resets"] == "0"
+    assert levels[0] == WARN               # it starts out converging, like any other flight
+    assert ERROR in levels
+
+
+def test_ratio_stays_healthy_in_the_1976_atmosphere(divergence):
+    final = divergence["ratio"][-1]
+    v = values(final)
+    print("ratio/us1976 final /diagnostics:", diagnostic_level(final), final.message,
+          {k: v[k] for k in ("nis mean", "Tf s", "cm_alpha")})
+    assert diagnostic_level(final) == OK and final.message == "converged"
+    assert float(v["nis mean"]) < 100.0
+    assert abs(float(v["cm_alpha"]) / -0.7 - 1.0) < 0.01

@@ -1,0 +1,179 @@
+"""Parameters: invalid values are refused naming the parameter (at runtime and at start-up);
+a valid filter change is accepted, reported as pending, and applied at the next ~/reset."""
+
+import math
+import re
+
+import pytest
+
+from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
+from ros_fixtures import (Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
+                          expected_estimates, feed_topics, flight_messages, offline, published_estimates,
+                          samples_from_messages, simulator_node)
+from rclpy.parameter import Parameter
+from reentry_estimator.core.params import ParameterError
+from std_srvs.srv import Trigger
+
+INVALID = [  # (parameter, value, what the reason must say besides the name)
+    ("estimator.convergence.threshold", -1.0, "must be > 0"),
+    ("estimator.model", "nonsense", "must be one of"),
+    ("vehicle.mass", 0.0, "must be > 0"),
+    ("vehicle.mass", "heavy", "must be a number"),
+    ("known.cn_alpha", math.nan, "must be finite"),
+    ("estimator.substeps", 1.5, "must be an integer"),
+    ("estimator.input.timeout", 0.00005, "must be below"),
+    ("estimator_node.timer_period", 0.0, "must be > 0"),
+    ("estimator_node.measurement_sigma_source", "guess", "must be one of"),
+    ("estimator_node.qos_depth", 10, "fixed at start-up"),
+]
+
+
+def ids(case):
+    return f"{case[0]}={case[1]!r}"
+
+
+@pytest.mark.parametrize("name, value, says", INVALID, ids=[ids(c) for c in INVALID])
+def test_invalid_runtime_change_is_refused(graph, name, value, says):
+    node = estimator_node(graph)
+    before = dict(node.params)
+    cfg, settings = node.cfg, node.settings
+    result = node.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful
+    assert f"'{name}'" in result.reason or name in result.reason, result.reason
+    assert says in result.reason, result.reason
+    assert node.get_parameter(name).value == before[name]
+    assert node.params == before and node.cfg is cfg and node.settings is settings
+    assert node.pending_change is False
+
+
+def test_invalid_value_in_a_batch_refuses_the_batch(graph):
+    node = estimator_node(graph)
+    before = dict(node.params)
+    result = node.set_parameters_atomically([Parameter("estimator.convergence.threshold", value=0.01),
+                                             Parameter("vehicle.mass", value=-1.0)])
+    assert not result.successful and "'vehicle.mass'" in result.reason
+    assert node.params == before and node.get_parameter("estimator.convergence.threshold").value == 0.007
+
+
+def test_integer_for_a_float_is_accepted(graph):
+    node = estimator_node(graph)
+    result = node.set_parameters([Parameter("vehicle.mass", value=117)])[0]
+    assert result.successful, result.reason
+    assert node.params["vehicle.mass"] == 117 and node.pending_change
+
+
+def test_node_settings_apply_at_once(graph):
+    node = estimator_node(graph)
+    results = node.set_parameters([Parameter("estimator_node.diagnostics.period", value=0.25),
+                                   Parameter("estimator_node.timer_period", value=0.05)])
+    assert all(r.successful for r in results), [r.reason for r in results]
+    assert node.settings.diagnostics_period == 0.25 and node.settings.timer_period == 0.05
+    assert node.timer.timer_period_ns == 50_000_000 and not node.timer.is_canceled()
+    assert node.pending_change is False
+
+
+def test_valid_change_applies_at_next_reset(graph):
+    """Accepted at once, used only after ~/reset: a flight before the reset still runs the old
+    configuration, the same flight after it runs the new one (both equal the offline core)."""
+    node = estimator_node(graph, estimator_node__diagnostics__period=0.001)
+    topics = estimate_topics("/")
+    topics["/diagnostics"] = convert.DiagnosticArray
+    rec = graph.node(Recorder, topics)
+    feed = graph.node(Feeder)
+    client = feed.create_client(Trigger, "/est_ratio/reset")
+    graph.spin_until(lambda: node.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
+    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    msgs = flight_messages()
+    n = len(msgs)
+    samples = samples_from_messages(msgs)
+    old_cfg = estimator_cfg()
+    new_cfg = estimator_cfg(estimator__initial_estimate__cm_alpha=-0.6, estimator__convergence__threshold=0.01)
+    assert new_cfg != old_cfg
+
+    changes = [Parameter("estimator.initial_estimate.cm_alpha", value=-0.6),
+               Parameter("estimator.convergence.threshold", value=0.01)]
+    assert node.set_parameters_atomically(changes).successful
+    assert node.get_parameter("estimator.initial_estimate.cm_alpha").value == -0.6
+    assert node.pending_change and node.cfg == old_cfg and node.estimator.cfg == old_cfg
+
+    def diag():
+        msgs_ = rec.msgs["/diagnostics"]
+        return {kv.key: kv.value for kv in msgs_[-1].status[0].values} if msgs_ else {}
+    graph.spin_until(lambda: diag().get("parameter change pending reset") == "True", 5.0,
+                     "/diagnostics reporting the pending change")
+
+    for m in msgs:
+        feed.publish_sample(m)
+    graph.spin_until(lambda: rec.count("/estimate/state") >= n - 1, 10.0, "the flight before the reset")
+    before = published_estimates(rec, "/")
+    assert before == expected_estimates(offline(old_cfg, samples)[0], old_cfg.cn_alpha)
+
+    response = graph.call(client, Trigger.Request())
+    assert response.success, response.message
+    assert not node.pending_change and node.cfg == new_cfg and node.estimator.cfg == new_cfg
+    assert node.assembler.counts["resets"] == 0   # a requested reset is not a time jump
+    graph.spin_until(lambda: diag().get("parameter change pending reset") == "False", 5.0,
+                     "/diagnostics reporting no pending change")
+
+    for m in msgs:        # the same stamps again: after a reset they start a new run
+        feed.publish_sample(m)
+    graph.spin_until(lambda: rec.count("/estimate/state") >= 2 * (n - 1), 10.0, "the flight after the reset")
+    after = published_estimates(rec, "/")[n - 1:]
+    assert after == expected_estimates(offline(new_cfg, samples)[0], new_cfg.cn_alpha)
+    assert after != before
+
+
+def test_model_change_at_runtime_is_refused_naming_it(graph):
+    """The model decides which topics the node subscribes to: it is fixed at start-up."""
+    node = estimator_node(graph)
+    result = node.set_parameters([Parameter("estimator.model", value="kelsey")])[0]
+    assert not result.successful and "'estimator.model'" in result.reason, result.reason
+    assert node.cfg.model == "ratio"
+
+
+def test_reset_service_restarts_the_filter(graph):
+    """After ~/reset the filter starts again: the same samples again give the same estimates."""
+    node = estimator_node(graph)
+    rec = graph.node(Recorder, estimate_topics("/"))
+    feed = graph.node(Feeder)
+    client = feed.create_client(Trigger, "/est_ratio/reset")
+    graph.spin_until(lambda: node.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
+    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    msgs = flight_messages()[:20]
+    for m in msgs:
+        feed.publish_sample(m)
+    graph.spin_until(lambda: rec.count("/estimate/state") >= 19, 10.0, "19 estimates")
+    assert node.estimate is not None
+    response = graph.call(client, Trigger.Request())
+    assert response.success and response.message == "filter reset"
+    assert node.estimate is None and node.estimator.ekf is None
+    for m in msgs:
+        feed.publish_sample(m)
+    graph.spin_until(lambda: rec.count("/estimate/state") >= 38, 10.0, "19 more estimates")
+    est = published_estimates(rec, "/")
+    assert est[19:] == est[:19]
+    assert node.assembler.counts["resets"] == 0 and node.assembler.counts["samples"] == 40
+
+
+START_UP = [
+    ("vehicle.mass", 0.0),
+    ("vehicle.mass", "heavy"),
+    ("estimator.model", "nonsense"),
+    ("estimator.convergence.threshold", -1.0),
+    ("estimator.input.tolerance", 0.5),
+    ("estimator_node.qos_reliability", "sometimes"),
+    ("estimator_node.diagnostics.nis_window", 0),
+]
+
+
+@pytest.mark.parametrize("name, value", START_UP, ids=[f"{n}={v!r}" for n, v in START_UP])
+def test_invalid_start_up_parameter_raises_naming_it(graph, name, value):
+    with pytest.raises(ParameterError, match=re.escape(f"'{name}'")):
+        estimator_node(graph, **{name.replace(".", "__"): value})
+
+
+@pytest.mark.parametrize("name, value", [("simulator.rate_factor", -1.0), ("sampling.dt", 5.0),
+                                         ("environment.atmosphere", "mars")])
+def test_simulator_invalid_start_up_parameter_raises_naming_it(graph, name, value):
+    with pytest.raises(ParameterError, match=re.escape(f"'{name}'")):
+        simulator_node(graph, **{name.replace(".", "__"): value})
