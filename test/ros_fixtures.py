@@ -342,7 +342,7 @@ def simulator_when_matched(g, wanted, rate_factor=0.0, **params):
     overrides += [Parameter(k.replace("__", "."), value=v) for k, v in params.items()]
     sim = SimulatorNode(context=g.context, parameter_overrides=overrides)
     g.nodes.append(sim)
-    pubs = [(getattr(sim, name), n) for name, n in wanted.items()]
+    pubs = [(sim.pub_clock if name == "/clock" else sim.publishers_by_topic[name], n) for name, n in wanted.items()]
     g.spin_until(lambda: all(p.get_subscription_count() >= n for p, n in pubs), 10.0,
                  "the simulator's subscribers: " + ", ".join(f"{n} on {p.topic_name}" for p, n in pubs))
     g.executor.add_node(sim)
@@ -351,10 +351,10 @@ def simulator_when_matched(g, wanted, rate_factor=0.0, **params):
 
 def sim_wanted(models, sim_time=True, extra=0):
     """Subscriber counts for simulator_when_matched: estimators of ``models`` (+ ``extra`` recorders)."""
-    wanted = {"pub_imu": len(models) + extra, "pub_velocity": len(models) + extra,
-              "pub_lateral": models.count("ratio") + extra, "pub_altitude": models.count("kelsey") + extra}
+    wanted = {"imu": len(models) + extra, "velocity": len(models) + extra,
+              "lateral_acceleration": models.count("ratio") + extra, "altitude": models.count("kelsey") + extra}
     if sim_time:
-        wanted["pub_clock"] = len(models)
+        wanted["/clock"] = len(models)
     return {k: v for k, v in wanted.items() if v}
 
 

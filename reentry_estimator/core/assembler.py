@@ -116,8 +116,10 @@ class SampleAssembler:
             if stamp >= self.last - self.jump:
                 return self._drop(OLD)
             self.counts["resets"] += 1
-            self.counts["incomplete"] += len(self.queues["rates"])
-            self._drop_orphans(lambda t: True)
+            waiting = [q[0] for q in self.queues["rates"]]      # samples cut off by the reset
+            self.counts["incomplete"] += len(waiting)
+            self._count_orphans([t for n in self.others for t, _, _ in self.queues[n]
+                                 if not any(abs(t - r) <= self.tol for r in waiting)])
             old_run = {n: t for n, t in self.newest_by_input.items() if n != name}
             ready = self.ready
             self.clear()
@@ -182,6 +184,9 @@ class SampleAssembler:
             q = self.queues[name]
             while q and doomed(q[0][0]):
                 stamps.append(q.pop(0)[0])
+        self._count_orphans(stamps)
+
+    def _count_orphans(self, stamps):
         for stamp in sorted(stamps):
             if self._orphan_stamp is None or abs(stamp - self._orphan_stamp) > self.tol:
                 self.counts["incomplete"] += 1

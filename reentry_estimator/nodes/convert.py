@@ -34,6 +34,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool
 
+from ..core.truth import quaternion_from_euler
+
 __all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped",
            "TwistWithCovarianceStamped", "Vector3Stamped"]
 
@@ -128,6 +130,44 @@ def vector_message(stamp, frame_id, x, y, z, msg=None):
 
 def clock_message(stamp):
     return Clock(clock=to_time(stamp))
+
+
+FLIGHT_TOPICS = {  # what a simulated flight publishes (and records), by relative topic name
+    "imu": Imu,
+    "velocity": TwistWithCovarianceStamped,
+    "lateral_acceleration": Vector3Stamped,
+    "altitude": PointStamped,
+    "truth/state": Odometry,
+    "truth/coefficients": Vector3Stamped,
+}
+
+
+def type_name(cls):
+    """'sensor_msgs/msg/Imu' for the class sensor_msgs.msg.Imu."""
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+
+def flight_messages(flight, samples, k, frame_id="base_link_frd", world_frame_id="map_ned",
+                    publish_orientation=False):
+    """Sample k of a simulated flight as {topic: message}, for FLIGHT_TOPICS.
+
+    ``samples`` are the flight's core samples (their stamps and measured values), so the
+    simulator node and a recorded bag carry exactly what the offline core sees.
+    """
+    c, f, sample = flight.case, flight, samples[k]
+    stamp = sample.stamp
+    truth = f.truth[k]
+    quaternion = quaternion_from_euler(*truth[6:9])
+    return {
+        "imu": imu_message(stamp, frame_id, sample.measured[3:], f.measured_specific_force[k], c.sigma_rate ** 2,
+                           c.sigma_specific_force ** 2, quaternion if publish_orientation else None),
+        "velocity": velocity_message(stamp, frame_id, sample.measured[:3], sample.measured[3:],
+                                     c.sigma_velocity ** 2, c.sigma_rate ** 2),
+        "lateral_acceleration": lateral_message(stamp, frame_id, *f.measured_lateral[k]),
+        "altitude": altitude_message(stamp, sample.altitude),
+        "truth/state": truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion),
+        "truth/coefficients": vector_message(stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha),
+    }
 
 
 # Estimator side: messages to core values. Each returns (stamp, values, variances).

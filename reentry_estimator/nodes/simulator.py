@@ -24,7 +24,7 @@ from rclpy.task import Future
 from ..core.case import read_case
 from ..core.estimator import flight_samples, to_stamp
 from ..core.params import ParameterError, Reader
-from ..core.truth import quaternion_from_euler, simulate
+from ..core.truth import simulate
 from . import convert
 from .parameters import declare_from_files
 
@@ -66,17 +66,14 @@ class SimulatorNode(Node):
         self.k = 0
         self.done = Future()
         qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
-        pub = self.create_publisher
-        self.pub_imu = pub(convert.Imu, "imu", qos)
-        self.pub_velocity = pub(convert.TwistWithCovarianceStamped, "velocity", qos)
-        self.pub_lateral = pub(convert.Vector3Stamped, "lateral_acceleration", qos)
-        self.pub_altitude = pub(convert.PointStamped, "altitude", qos)
         # The truth is for evaluation: it keeps its history for a late-joining evaluator.
         qos_truth = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.pub_truth = pub(convert.Odometry, "truth/state", qos_truth)
-        self.pub_coefficients = pub(convert.Vector3Stamped, "truth/coefficients", qos_truth)
-        self.pub_clock = pub(convert.Clock, "/clock", qos) if s.publish_clock else None
+        self.publishers_by_topic = {
+            topic: self.create_publisher(cls, topic, qos_truth if topic.startswith("truth/") else qos)
+            for topic, cls in convert.FLIGHT_TOPICS.items()}
+        self.pub_imu = self.publishers_by_topic["imu"]
+        self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.publish_clock else None
         period = 0.0 if s.rate_factor == 0.0 else self.case.dt / s.rate_factor
         # Pacing runs on the steady clock: this node is the sim-time source, not a follower.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -108,23 +105,12 @@ class SimulatorNode(Node):
 
     def publish_sample(self, k):
         """Every topic of sample k, then /clock at its stamp."""
-        c, s, f = self.case, self.settings, self.flight
-        sample = self.samples[k]
-        stamp, frame = sample.stamp, s.frame_id
-        truth = f.truth[k]
-        quaternion = quaternion_from_euler(*truth[6:9])
-        self.pub_imu.publish(convert.imu_message(
-            stamp, frame, sample.measured[3:], f.measured_specific_force[k], c.sigma_rate ** 2,
-            c.sigma_specific_force ** 2, quaternion if s.publish_orientation else None))
-        self.pub_velocity.publish(convert.velocity_message(
-            stamp, frame, sample.measured[:3], sample.measured[3:], c.sigma_velocity ** 2, c.sigma_rate ** 2))
-        self.pub_lateral.publish(convert.lateral_message(stamp, frame, *f.measured_lateral[k]))
-        self.pub_altitude.publish(convert.altitude_message(stamp, sample.altitude))
-        self.pub_truth.publish(convert.truth_state_message(stamp, s.world_frame_id, frame, truth, quaternion))
-        a = c.aero
-        self.pub_coefficients.publish(convert.vector_message(stamp, frame, a.cl, a.cm_alpha, a.cn_alpha))
+        s = self.settings
+        for topic, msg in convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
+                                                  s.publish_orientation).items():
+            self.publishers_by_topic[topic].publish(msg)
         if self.pub_clock:
-            self.pub_clock.publish(convert.clock_message(stamp))
+            self.pub_clock.publish(convert.clock_message(self.samples[k].stamp))
 
 
 def main(args=None):
