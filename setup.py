@@ -39,6 +39,7 @@ CONSOLE_SCRIPTS = [
     'simulator = reentry_estimator.nodes.simulator:main',
     'estimator = reentry_estimator.nodes.estimator:main',
     'flight = reentry_estimator.nodes.flight:main',
+    'player = reentry_estimator.nodes.player:main',
 ]
 
 WRAPPER = """\

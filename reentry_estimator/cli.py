@@ -2,6 +2,8 @@
 
 ``paper`` runs the paper's Table 2 and Table 3 experiments and the 1976-atmosphere check,
 prints them beside the paper's numbers, and with ``--out DIR`` writes CSV files.
+``simulate`` writes a simulated flight as a rosbag2 MCAP bag; ``estimate`` runs the filter
+over a bag (ours or a real flight's) and writes the estimate history as CSV and PNG.
 """
 
 import argparse
@@ -9,8 +11,17 @@ import csv
 import sys
 from pathlib import Path
 
+from .bag.reader import BagError
+from .bag.writer import BagWriter
 from .core import paper
-from .core.params import ParameterError
+from .core.assembler import read_assembler
+from .core.case import read_case, read_estimator
+from .core.estimator import flight_samples
+from .core.params import ParameterError, load_params
+from .core.truth import simulate
+from .nodes import convert
+from .offline import estimate_bag
+from .plot import plot_history
 from .share import config_dir
 
 
@@ -39,6 +50,69 @@ def cmd_paper(args):
     return 0
 
 
+HISTORY_COLUMNS = ("stamp_ns", "t_s", "k", "cl", "cm_alpha", "cl_sigma", "cm_alpha_sigma", "cl_ratio",
+                   "cm_alpha_ratio", "eps_cl", "eps_cm_alpha", "convergence_index", "converged", "nis",
+                   "u", "v", "w", "p", "q", "r")
+
+
+def cmd_simulate(args):
+    case = read_case(load_params(*args.config))
+    flight = simulate(case)
+    samples = flight_samples(flight, args.start_time)
+    with BagWriter(args.out, compression=args.compression) as bag:
+        for topic, cls in convert.FLIGHT_TOPICS.items():
+            bag.add_topic("/" + topic, convert.type_name(cls))
+        for k, sample in enumerate(samples):
+            for topic, msg in convert.flight_messages(flight, samples, k).items():
+                bag.write("/" + topic, msg, sample.stamp)
+    print(f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
+          f"{case.duration} s at Dt = {case.dt} s, atmosphere {case.atmosphere}")
+    return 0
+
+
+def cmd_estimate(args):
+    params = load_params(*args.params_file)
+    if args.model:
+        params["estimator.model"] = args.model
+    cfg = read_estimator(params)
+    result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap,
+                          params.get("estimator_node.measurement_sigma_source") == "messages")
+    counts = result.counts
+    print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
+    print(f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
+          f"duplicate {counts['duplicate']}, incomplete {counts['incomplete']}; resets {counts['resets']}")
+    out = Path(args.out) if args.out else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+    for i, run in enumerate(result.runs):
+        label = f"run {i + 1}" if len(result.runs) > 1 else "run"
+        if not run.estimates:
+            print(f"  {label}: no estimate (fewer than two complete samples)")
+            continue
+        e = run.estimates[-1]
+        flight = e.t
+        tf = "not converged" if run.tf is None else f"Tf {run.tf:.3f} s (k = {run.k})"
+        print(f"  {label}: {len(run.estimates)} estimates over {flight:.2f} s, {tf}, Tc {run.tc * 1e3:.2f} ms"
+              + ("" if run.tf is None else f", Tc/Tf {run.tc / run.tf:.5f}"))
+        if run.k:
+            c = run.estimates[run.k - 1]
+            print(f"    at convergence: Cl {c.coefficients[0]:.6g}, Cm_alpha {c.coefficients[1]:.6g}")
+        print(f"    final: Cl {e.coefficients[0]:.6g} +- {e.coefficient_sigmas[0]:.2g}, "
+              f"Cm_alpha {e.coefficients[1]:.6g} +- {e.coefficient_sigmas[1]:.2g} "
+              f"(ratios {e.coefficients[0] / cfg.cn_alpha:.6g}, {e.coefficients[1] / cfg.cn_alpha:.6g})"
+              + ("" if result.truth is None else f"; truth Cl {result.truth[0]:g}, Cm_alpha {result.truth[1]:g}"))
+        if out:
+            stem = out / (f"estimates_{i + 1}" if len(result.runs) > 1 else "estimates")
+            write_csv(stem.with_suffix(".csv"), HISTORY_COLUMNS, (
+                (e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas, e.coefficients[0] / cfg.cn_alpha,
+                 e.coefficients[1] / cfg.cn_alpha, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state)
+                for e in run.estimates))
+            plot_history(run.estimates, stem.with_suffix(".png"), f"{Path(args.bag).name}: {cfg.model} model",
+                         result.truth, run.tf)
+            print(f"    wrote {stem.with_suffix('.csv')} and {stem.with_suffix('.png')}")
+    return 0
+
+
 def build_parser():
     cfg = config_dir()
     parser = argparse.ArgumentParser(prog="reentry-estimator", description=__doc__.splitlines()[0])
@@ -49,14 +123,36 @@ def build_parser():
     p.add_argument("--experiments", default=str(cfg / "paper.yaml"), help="Table 2/3 params file")
     p.add_argument("--out", help="directory for table2.csv and table3.csv")
     p.set_defaults(func=cmd_paper)
+    p = sub.add_parser("simulate", help="write a simulated flight as a rosbag2 MCAP bag")
+    p.add_argument("--config", action="append", default=None,
+                   help="case params file (repeatable, later files win; default config/table1.yaml)")
+    p.add_argument("--out", required=True, help="bag folder to create, or a path ending in .mcap")
+    p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
+    p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph")
+    p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
+    p.add_argument("--params-file", action="append", default=None,
+                   help="params file (repeatable, later files win; default config/table1.yaml and "
+                        "config/estimator.yaml)")
+    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
+    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
+                   help="take an input from another topic, e.g. /imu/data:=/imu")
+    p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
+    p.set_defaults(func=cmd_estimate)
     return parser
 
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
+    cfg = config_dir()
+    if getattr(args, "config", "") is None:
+        args.config = [str(cfg / "table1.yaml")]
+    if getattr(args, "params_file", "") is None:
+        args.params_file = [str(cfg / "table1.yaml"), str(cfg / "estimator.yaml")]
     try:
         return args.func(args)
-    except (ParameterError, ValueError, FloatingPointError, OSError) as error:
+    except (ParameterError, ValueError, FloatingPointError, OSError, BagError) as error:
         print(f"reentry-estimator: error: {error}", file=sys.stderr)
         return 2
 

@@ -103,6 +103,15 @@ class Reader:
             raise ParameterError(f"parameter '{name}' = {value!r}: must be a non-empty string")
         return value
 
+    def texts(self, key, default=None):
+        """A list of strings, empty entries left out (a params file cannot hold an empty list)."""
+        name, value = self._raw(key, default)
+        if isinstance(value, (bytes, bytearray)) and not value:     # rclpy's type for []
+            value = []
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ParameterError(f"parameter '{name}' = {value!r}: must be a list of strings")
+        return tuple(v for v in value if v)
+
     def choice(self, key, choices, default=None):
         name, value = self._raw(key, default)
         if value not in choices:

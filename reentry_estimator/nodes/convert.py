@@ -193,6 +193,15 @@ def altitude_from_point(msg):
     return from_time(msg.header.stamp), (msg.point.z,), None
 
 
+# Input name (core/assembler.py) -> (topic relative to the node, message class, converter).
+INPUTS = {
+    "rates": ("imu", Imu, rates_from_imu),
+    "velocity": ("velocity", TwistWithCovarianceStamped, velocity_from_twist),
+    "lateral_acceleration": ("lateral_acceleration", Vector3Stamped, lateral_from_vector),
+    "altitude": ("altitude", PointStamped, altitude_from_point),
+}
+
+
 # Estimator outputs.
 
 def state_message(stamp, frame_id, state, covariance6, msg=None):

@@ -30,12 +30,6 @@ from . import convert
 from .parameters import declare_from_files, validating_callback, values
 
 FILES = ("table1.yaml", "estimator.yaml")
-INPUTS = {  # input name -> (topic, message type, converter)
-    "rates": ("imu", convert.Imu, convert.rates_from_imu),
-    "velocity": ("velocity", convert.TwistWithCovarianceStamped, convert.velocity_from_twist),
-    "lateral_acceleration": ("lateral_acceleration", convert.Vector3Stamped, convert.lateral_from_vector),
-    "altitude": ("altitude", convert.PointStamped, convert.altitude_from_point),
-}
 
 
 @dataclass(frozen=True)
@@ -87,7 +81,7 @@ class EstimatorNode(Node):
         self.assembler = None
         self.start_filter()
         for name in self.assembler.required:
-            topic, kind, to_values = INPUTS[name]
+            topic, kind, to_values = convert.INPUTS[name]
             self.create_subscription(kind, topic, self._input_callback(name, topic, to_values), qos_in)
         pub = self.create_publisher
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
@@ -111,7 +105,7 @@ class EstimatorNode(Node):
         self.last_level = None
         self.timer = self.create_timer(s.timer_period, self._on_timer)
         self.get_logger().info(f"{self.cfg.model} model, inputs: "
-                               f"{', '.join(INPUTS[n][0] for n in self.assembler.required)}")
+                               f"{', '.join(convert.INPUTS[n][0] for n in self.assembler.required)}")
 
     # Filter life cycle.
 

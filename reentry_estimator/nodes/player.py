@@ -1,0 +1,189 @@
+"""``ros2 run reentry_estimator player BAG``: plays a rosbag2 MCAP bag onto its topics.
+
+Messages go out in log-time order, as the recorded serialized CDR (nothing is decoded), at
+the recorded pace times ``rate``, or unpaced. ``/clock`` follows every message, so sim-time
+nodes see each one, and goes on for ``END_TICKS`` more ticks after the last (see the
+simulator). A topic whose type is not installed is skipped with one warning while the rest
+plays. A bag that cannot be read (missing, not MCAP, corrupt, a wrong message encoding)
+stops the player with an error naming the file; it never hangs.
+"""
+
+import argparse
+import sys
+from dataclasses import dataclass
+
+import rclpy
+from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+
+from ..bag.messages import message_class
+from ..bag.reader import BagError, BagReader
+from ..core.params import ParameterError, Reader
+from ..offline import parse_remaps
+from . import convert
+from .parameters import declare_from_files
+from .simulator import END_TICK_PERIOD, END_TICKS
+
+UNPACED_BATCH = 1          # messages per timer tick when unpaced: subscribers run between ticks
+
+
+@dataclass(frozen=True)
+class PlayerSettings:
+    bag: str
+    rate: float
+    start_offset: float
+    loop: bool
+    topics: tuple
+    remaps: dict
+    clock: bool
+    qos_depth: int
+    wait_for_subscribers: int
+
+
+def read_settings(params):
+    r = Reader(params, "player.")
+    if not params.get("player.bag"):
+        raise ParameterError("parameter 'player.bag' is empty: name the bag to play (player BAG)")
+    try:
+        remaps = parse_remaps(r.texts("remap"))
+    except ValueError as error:
+        raise ParameterError(f"parameter 'player.remap': {error}") from None
+    s = PlayerSettings(bag=r.text("bag"), rate=r.number("rate", nonnegative=True),
+                       start_offset=r.number("start_offset", nonnegative=True), loop=r.flag("loop"),
+                       topics=r.texts("topics"), remaps=remaps, clock=r.flag("clock"),
+                       qos_depth=r.integer("qos_depth", minimum=1),
+                       wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0))
+    r.check_unknown()
+    return s
+
+
+class PlayerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("player", **kwargs)
+        self.settings = s = read_settings(declare_from_files(self, ("player.yaml",), read_only=True))
+        self.reader = BagReader(s.bag)
+        qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.publishers_by_topic = {}
+        for topic in s.topics or sorted(self.reader.topics):
+            info = self.reader.topics.get("/" + topic.lstrip("/"))
+            if info is None:
+                self.get_logger().warning(f"{s.bag}: no topic '{topic}' in the bag; skipped")
+                continue
+            cls = message_class(info.type)
+            if cls is None:
+                self.get_logger().warning(f"{s.bag}: type {info.type} of '{info.name}' is not installed; skipped")
+                continue
+            self.publishers_by_topic[info.name] = self.create_publisher(cls, s.remaps.get(info.name, info.name), qos)
+        self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.clock else None
+        self.start = self.reader.start_time + int(round(s.start_offset * 1e9))
+        self.count = 0
+        self.done = Future()
+        self.failed = None
+        self._begin()
+        self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.timer = self.create_timer(0.0 if s.rate == 0.0 else 0.001, self._tick, clock=self.steady)
+        self.get_logger().info(f"playing {s.bag}: {len(self.publishers_by_topic)} topics, "
+                               f"{self.reader.message_count} messages, rate {s.rate or 'unpaced'}")
+
+    def _begin(self):
+        self.messages = self.reader.messages(topics=list(self.publishers_by_topic), start_time=self.start)
+        self.next = next(self.messages, None)
+        self.wall0 = None         # steady time of the first message of this pass
+        self.tail = 0
+
+    def _subscribed(self):
+        total = sum(p.get_subscription_count() for p in self.publishers_by_topic.values())
+        return total >= self.settings.wait_for_subscribers
+
+    def _tick(self):
+        try:
+            self._play()
+        except BagError as error:
+            self.failed = str(error)
+            self.get_logger().error(f"stopped: {error}")
+            self._finish()
+
+    def _play(self):
+        if self.wall0 is None:
+            if not self._subscribed():
+                return
+            self.wall0 = self.steady.now().nanoseconds
+        rate, sent = self.settings.rate, 0
+        while self.next is not None:
+            msg = self.next
+            if rate:
+                due = self.wall0 + (msg.log_time - self.start) / rate
+                if self.steady.now().nanoseconds < due:
+                    return
+            elif sent == UNPACED_BATCH:
+                return
+            self.publishers_by_topic[msg.topic].publish(msg.data)
+            if self.pub_clock:
+                self.pub_clock.publish(convert.clock_message(msg.log_time))
+            self.last_time = msg.log_time
+            self.count += 1
+            sent += 1
+            self.next = next(self.messages, None)
+        if self.settings.loop and self.count:
+            self._begin()
+            return
+        if self.tail == 0 and self.timer.timer_period_ns < END_TICK_PERIOD * 1e9:
+            self.timer.cancel()
+            self.timer = self.create_timer(END_TICK_PERIOD, self._tick, clock=self.steady)
+        if self.tail < END_TICKS and self.pub_clock and self.count:
+            self.tail += 1
+            self.pub_clock.publish(convert.clock_message(self.last_time + int(self.tail * END_TICK_PERIOD * 1e9)))
+            return
+        self._finish()
+
+    def _finish(self):
+        self.timer.cancel()
+        self.reader.close()
+        if not self.done.done():
+            self.done.set_result(self.failed is None)
+
+
+def parse_args(argv):
+    """``player BAG [--rate R] ...`` as parameter overrides (the ros2 bag play habits)."""
+    parser = argparse.ArgumentParser(prog="player", description=__doc__.splitlines()[0])
+    parser.add_argument("bag", nargs="?", help="a .mcap file, a bag folder or a folder of split .mcap files")
+    parser.add_argument("--rate", type=float, help="1: recorded pace; 0: unpaced")
+    parser.add_argument("--start-offset", type=float, help="s after the bag's first message")
+    parser.add_argument("--loop", action="store_true", default=None)
+    parser.add_argument("--topics", nargs="+", help="topics to play (default: all)")
+    parser.add_argument("--remap", nargs="+", metavar="FROM:=TO", help="publish a topic under another name")
+    parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
+    parser.add_argument("--wait-for-subscribers", type=int)
+    args = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
+              "topics": args.topics, "remap": args.remap, "clock": args.clock,
+              "wait_for_subscribers": args.wait_for_subscribers}
+    return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
+
+
+def main(argv=None):
+    argv = sys.argv if argv is None else argv
+    overrides = parse_args(argv)
+    rclpy.init(args=argv)
+    try:
+        node = PlayerNode(parameter_overrides=overrides)
+    except (ParameterError, ValueError, BagError) as error:
+        print(f"player: error: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin_until_future_complete(node, node.done)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0 if node.failed is None else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Estimation straight over a recorded bag, without a ROS graph.
+
+The same arithmetic as the estimator node, in the same order: bag messages (log-time order,
+which keeps each topic in its own order) are converted by ``nodes/convert``, joined into
+samples by the core's assembler and stepped through the core's filter. So a bag estimated
+here and replayed through the player and estimator nodes gives the same numbers.
+"""
+
+import time
+from dataclasses import dataclass
+
+from .bag.messages import decode
+from .bag.reader import BagError, BagReader
+from .core.assembler import RESET, SampleAssembler
+from .core.estimator import Estimator
+from .nodes import convert
+
+TRUTH_TOPIC = "/truth/coefficients"
+
+
+@dataclass
+class Run:
+    """One filter run over (part of) a bag: a bag that loops holds several."""
+    estimates: list
+    tf: float            # s from the first sample to convergence, or None
+    k: int               # samples to convergence, or None
+    tc: float            # measured filter wall time up to convergence (or over the run), s
+
+
+@dataclass
+class OfflineResult:
+    runs: list
+    counts: dict         # the assembler's counters
+    truth: tuple         # (Cl, Cm_alpha, CN_alpha) from the bag's truth topic, or None
+    topics: dict         # input name -> bag topic used
+
+
+def parse_remaps(remaps):
+    """['FROM:=TO', ...] -> {absolute FROM: absolute TO}; a malformed one is a ValueError."""
+    out = {}
+    for item in remaps or ():
+        src, sep, dst = item.partition(":=")
+        if not sep or not src or not dst:
+            raise ValueError(f"remap {item!r} is not of the form FROM:=TO")
+        out["/" + src.lstrip("/")] = "/" + dst.lstrip("/")
+    return out
+
+
+def input_topics(reader, required, remaps):
+    """{bag topic: input name} for the inputs ``required``, checking each topic's type."""
+    wanted = {"/" + convert.INPUTS[name][0]: name for name in required}
+    found = {}
+    for topic, info in reader.topics.items():
+        name = wanted.get(remaps.get(topic, topic))
+        if name is None:
+            continue
+        expected = convert.type_name(convert.INPUTS[name][1])
+        if info.type != expected:
+            raise BagError(f"{reader.files[0]}: topic '{topic}' is {info.type}, the '{name}' input needs {expected}")
+        found[topic] = name
+    missing = [f"'{t}'" for t, n in wanted.items() if n not in found.values()]
+    if missing:
+        raise BagError(f"{reader.files[0]}: no topic for {', '.join(missing)} (topics: "
+                       f"{', '.join(sorted(reader.topics))}); map one with --remap FROM:=TO")
+    return found
+
+
+class _Runs:
+    """Steps samples through the filter, timing it, and starts a new run at each RESET."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.runs = []
+        self._start()
+
+    def _start(self):
+        self.estimator = Estimator(self.cfg)
+        self.estimates = []
+        self.clock = 0.0
+        self.tc = None
+
+    def finish(self):
+        est = self.estimator
+        if self.estimates or not self.runs:
+            self.runs.append(Run(self.estimates, est.tf, est.monitor.first if est.monitor else None,
+                                 self.clock if self.tc is None else self.tc))
+        self._start()
+
+    def step(self, samples):
+        for sample in samples:
+            if sample is RESET:
+                self.finish()
+                continue
+            start = time.perf_counter()
+            estimate = self.estimator.add(sample)
+            self.clock += time.perf_counter() - start
+            if estimate is not None:
+                self.estimates.append(estimate)
+                if estimate.converged and self.tc is None:
+                    self.tc = self.clock
+
+
+def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False):
+    """Run the filter configured by ``cfg`` over the bag at ``path``."""
+    remaps = parse_remaps(remaps)
+    with BagReader(path) as reader:
+        assembler = SampleAssembler(cfg.model, input_cfg)
+        topics = input_topics(reader, assembler.required, remaps)
+        truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
+        truth = None
+        runs = _Runs(cfg)
+        for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
+            decoded = decode(msg.type, msg.data)
+            if msg.topic == truth_topic:
+                truth = truth or (decoded.vector.x, decoded.vector.y, decoded.vector.z)
+                continue
+            name = topics[msg.topic]
+            stamp, values, variances = convert.INPUTS[name][2](decoded)
+            assembler.add(name, stamp, values, variances if sigma_from_messages else None)
+            runs.step(assembler.pop_ready())
+        runs.step(assembler.pop_ready(flush=True))
+        runs.finish()
+    return OfflineResult(runs=runs.runs, counts=dict(assembler.counts), truth=truth,
+                         topics={n: t for t, n in topics.items()})
