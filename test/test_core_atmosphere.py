@@ -1,6 +1,5 @@
 """Density models: Eq. 7 in SI, the U.S. Standard Atmosphere 1976, and their failure modes."""
 
-import math
 
 import pytest
 

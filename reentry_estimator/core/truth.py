@@ -29,7 +29,7 @@ class TruthDynamics:
     """Right-hand side of the 12-state rigid-body equations for one case."""
 
     def __init__(self, case):
-        v, a = case.vehicle, case.aero
+        v = case.vehicle
         self.case = case
         self.atmosphere = make_atmosphere(case.atmosphere)
         self.s_m = v.reference_area / v.mass

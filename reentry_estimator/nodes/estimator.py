@@ -27,7 +27,7 @@ from ..core.estimator import Estimator
 from ..core.health import Health
 from ..core.params import ParameterError, Reader
 from . import convert
-from .parameters import declare_from_files, validating_callback, values
+from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
 
