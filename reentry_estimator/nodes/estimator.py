@@ -15,8 +15,6 @@ QoS settings are fixed at start-up (the model decides which topics the node subs
 import sys
 from dataclasses import dataclass
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -27,6 +25,7 @@ from ..core.estimator import Estimator
 from ..core.health import Health
 from ..core.params import ParameterError, Reader
 from . import convert
+from .run import run_node
 from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
@@ -90,7 +89,7 @@ class EstimatorNode(Node):
         self.pub_ratios = pub(convert.Vector3Stamped, "estimate/coefficient_ratios", qos_out)
         self.pub_ratio_sigmas = pub(convert.Vector3Stamped, "estimate/ratio_sigmas", qos_out)
         self.pub_converged = pub(convert.Bool, "estimate/converged", latched)
-        self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", 10)
+        self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", latched)  # the latest, for late joiners
         self._out = {"state": convert.TwistWithCovarianceStamped(),
                      **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")}}
         self.create_service(Trigger, "~/reset", self._on_reset)
@@ -256,21 +255,7 @@ class EstimatorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = EstimatorNode()
-    except (ParameterError, ValueError) as error:
-        print(f"estimator: error: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("estimator", EstimatorNode, args)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,10 @@
 
 Starts the ``simulator`` and two ``estimator`` processes (ratio model in ``/ratio``, K-model in
 ``/kelsey``, both on sim time), found the way ``ros2 run`` finds them, and watches their
-topics from this process. When the flight is over it prints each model's estimates against
-the truth and its convergence time beside the paper's Table 2, group 1, and with ``--json``
-writes them to a file. Everything talks over DDS on this machine only.
+estimates from this process until each has published one per sample interval of the flight.
+It then prints each model's estimates against the truth (the flight's own parameters) and
+its convergence time beside the paper's Table 2, group 1, and with ``--json`` writes them to
+a file. Everything talks over DDS on this machine only.
 """
 
 import argparse
@@ -20,8 +21,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.case import read_case
 from ..core.paper import REFERENCE_TABLE2
+from ..core.params import load_params
 from ..executables import find_executable
+from ..share import config_dir
 from . import convert
 
 MODELS = ("ratio", "kelsey")
@@ -37,32 +41,30 @@ class Watcher(Node):
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)   # the estimators' history too
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.truth = None
         self.coefficients = {m: [] for m in MODELS}
         self.converged = {m: False for m in MODELS}
         self.diagnostics = {}
-        self.last_message = time.monotonic()
-        self.create_subscription(convert.Vector3Stamped, "/truth/coefficients", self._on_truth, qos)
         for m in MODELS:
             self.create_subscription(convert.Vector3Stamped, f"/{m}/estimate/coefficients",
                                      lambda msg, m=m: self._on_estimate(m, msg), qos)
             self.create_subscription(convert.Bool, f"/{m}/estimate/converged",
                                      lambda msg, m=m: self.converged.__setitem__(m, msg.data), latched)
-        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
-
-    def _on_truth(self, msg):
-        self.truth = (msg.vector.x, msg.vector.y, msg.vector.z)
-        self.last_message = time.monotonic()
+        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics, latched)
 
     def _on_estimate(self, model, msg):
         self.coefficients[model].append((convert.from_time(msg.header.stamp), msg.vector.x, msg.vector.y))
-        self.last_message = time.monotonic()
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
             model = status.name.split(":")[0].replace("estimator_", "")
             self.diagnostics[model] = {kv.key: kv.value for kv in status.values} | {
                 "level": status.level[0], "message": status.message}
+
+    def settle(self, executor, quiet=0.3):
+        """Spin until the latched flags and the last diagnostics have had ``quiet`` s to arrive."""
+        end = time.monotonic() + quiet
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
 
     def subscribed(self):
         return all(self.count_publishers(f"/{m}/estimate/coefficients") for m in MODELS)
@@ -127,6 +129,7 @@ def main(argv=None):
     parser.add_argument("--json", help="write the results to this file")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
     args = parser.parse_args(rclpy.utilities.remove_ros_args(argv if argv is not None else sys.argv)[1:])
+    case = read_case(load_params(config_dir() / "table1.yaml", *args.params_file))
     env = dict(os.environ)
     files = [a for f in args.params_file for a in ("--params-file", f)]
     remaps = [a for t in INPUT_TOPICS for a in ("-r", f"{t}:=/{t}")]
@@ -144,26 +147,25 @@ def main(argv=None):
             executor.spin_once(timeout_sec=0.05)
         procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
                                          "-p", f"simulator.wait_for_subscribers:={len(MODELS)}"], env))
-        simulator = procs[-1]
-        while time.monotonic() < deadline:
+        expected = round(case.duration / case.dt)      # one estimate per sample interval
+        while min(len(c) for c in watcher.coefficients.values()) < expected:
+            if time.monotonic() > deadline:
+                print(f"flight: gave up after {args.timeout} s with "
+                      f"{ {m: len(c) for m, c in watcher.coefficients.items()} } of {expected} estimates",
+                      file=sys.stderr)
+                return 1
             executor.spin_once(timeout_sec=0.05)
-            if simulator.poll() is not None and time.monotonic() - watcher.last_message > 1.0:
-                break
-        else:
-            print(f"flight: gave up after {args.timeout} s", file=sys.stderr)
-            return 1
+        watcher.settle(executor)
         for p, name in zip(procs, ("estimator_ratio", "estimator_kelsey", "simulator")):
             if p.poll() not in (None, 0):
                 print(f"flight: {name} exited with {p.returncode}", file=sys.stderr)
                 return 1
-        if watcher.truth is None:
-            print("flight: no truth received from the simulator", file=sys.stderr)
-            return 1
         results = [watcher.result(m) for m in MODELS]
-        print(report(results, watcher.truth))
+        truth = (case.aero.cl, case.aero.cm_alpha, case.aero.cn_alpha)
+        print(report(results, truth))
         if args.json:
             with open(args.json, "w", encoding="utf-8") as handle:
-                json.dump({"truth": watcher.truth, "results": results}, handle, indent=2)
+                json.dump({"truth": truth, "results": results}, handle, indent=2)
         return 0
     finally:
         stop(procs)

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import rclpy
 from rclpy.clock import Clock as RclClock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -25,6 +24,7 @@ from ..bag.reader import BagError, BagReader
 from ..core.params import ParameterError, Reader
 from ..offline import parse_remaps
 from . import convert
+from .run import run_node
 from .parameters import declare_from_files
 from .simulator import END_TICK_PERIOD, END_TICKS
 
@@ -168,21 +168,7 @@ def parse_args(argv):
 def main(argv=None):
     argv = sys.argv if argv is None else argv
     overrides = parse_args(argv)
-    rclpy.init(args=argv)
-    try:
-        node = PlayerNode(parameter_overrides=overrides)
-    except (ParameterError, ValueError, BagError) as error:
-        print(f"player: error: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin_until_future_complete(node, node.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0 if node.failed is None else 1
+    return run_node("player", lambda: PlayerNode(parameter_overrides=overrides), argv)
 
 
 if __name__ == "__main__":

@@ -14,18 +14,17 @@ END_TICK_PERIOD = 0.01   # s of wall time
 import sys
 from dataclasses import dataclass
 
-import rclpy
 from rclpy.clock import Clock as RclClock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
 from ..core.case import read_case
 from ..core.estimator import flight_samples, to_stamp
-from ..core.params import ParameterError, Reader
+from ..core.params import Reader
 from ..core.truth import simulate
 from . import convert
+from .run import run_node
 from .parameters import declare_from_files
 
 
@@ -114,21 +113,7 @@ class SimulatorNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = SimulatorNode()
-    except (ParameterError, ValueError) as error:
-        print(f"simulator: error: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin_until_future_complete(node, node.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("simulator", SimulatorNode, args)
 
 
 if __name__ == "__main__":
