@@ -3,7 +3,7 @@
 #   make demo    set up .venv if needed, then fly Table 1 through the nodes (three processes)
 #                and run the paper's Tables 2 and 3 offline, results in out/
 #   make test    set up .venv if needed, then run pytest on test/
-#   make bench   set up .venv if needed, then run bench/bench_ekf.py and bench/bench_nodes.py
+#   make bench   set up .venv if needed, then run bench/bench_ekf.py, bench_nodes.py and bench_bag.py
 #   make venv    only the set-up; make clean removes it
 #
 # The venv gets the pinned requirements.txt, then the package itself with
@@ -51,6 +51,7 @@ test: venv
 bench: venv
 	$(ROS_ENV) $(PY) bench/bench_ekf.py
 	$(ROS_ENV) $(PY) bench/bench_nodes.py
+	$(ROS_ENV) $(PY) bench/bench_bag.py
 
 venv: $(VENV)/.install.stamp
 

@@ -9,6 +9,7 @@ over a bag (ours or a real flight's) and writes the estimate history as CSV and 
 import argparse
 import csv
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 
 from .bag.reader import BagError
@@ -21,7 +22,7 @@ from .core.params import ParameterError, load_params
 from .core.truth import simulate
 from .nodes import convert
 from .offline import estimate_bag
-from .plot import plot_history
+from .plot import History, plot_history
 from .share import config_dir
 
 
@@ -50,7 +51,7 @@ def cmd_paper(args):
     return 0
 
 
-HISTORY_COLUMNS = ("stamp_ns", "t_s", "k", "cl", "cm_alpha", "cl_sigma", "cm_alpha_sigma", "cl_ratio",
+HISTORY_COLUMNS = ("run", "stamp_ns", "t_s", "k", "cl", "cm_alpha", "cl_sigma", "cm_alpha_sigma", "cl_ratio",
                    "cm_alpha_ratio", "eps_cl", "eps_cm_alpha", "convergence_index", "converged", "nis",
                    "u", "v", "w", "p", "q", "r")
 
@@ -75,41 +76,52 @@ def cmd_estimate(args):
     if args.model:
         params["estimator.model"] = args.model
     cfg = read_estimator(params)
-    result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap,
-                          params.get("estimator_node.measurement_sigma_source") == "messages")
+    out = Path(args.out) if args.out else None
+    histories = []
+    with ExitStack() as stack:
+        sink = None
+        if out:
+            out.mkdir(parents=True, exist_ok=True)
+            rows = csv.writer(stack.enter_context(open(out / "estimates.csv", "w", newline="", encoding="utf-8")))
+            rows.writerow(HISTORY_COLUMNS)
+            cna = cfg.cn_alpha
+
+            def write(run, e):                      # stream: a long bag never sits in memory
+                if run == len(histories):
+                    histories.append(History())
+                histories[run].add(e)
+                rows.writerow((run + 1, e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas,
+                               e.coefficients[0] / cna, e.coefficients[1] / cna, *e.eps, e.convergence_index,
+                               int(e.converged), e.nis, *e.state))
+            sink = write
+        result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap,
+                              params.get("estimator_node.measurement_sigma_source") == "messages", sink=sink)
     counts = result.counts
     print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
     print(f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
           f"duplicate {counts['duplicate']}, incomplete {counts['incomplete']}; resets {counts['resets']}")
-    out = Path(args.out) if args.out else None
-    if out:
-        out.mkdir(parents=True, exist_ok=True)
     for i, run in enumerate(result.runs):
         label = f"run {i + 1}" if len(result.runs) > 1 else "run"
-        if not run.estimates:
+        e = run.last
+        if e is None:
             print(f"  {label}: no estimate (fewer than two complete samples)")
             continue
-        e = run.estimates[-1]
-        flight = e.t
         tf = "not converged" if run.tf is None else f"Tf {run.tf:.3f} s (k = {run.k})"
-        print(f"  {label}: {len(run.estimates)} estimates over {flight:.2f} s, {tf}, Tc {run.tc * 1e3:.2f} ms"
+        print(f"  {label}: {run.count} estimates over {e.t:.2f} s, {tf}, Tc {run.tc * 1e3:.2f} ms"
               + ("" if run.tf is None else f", Tc/Tf {run.tc / run.tf:.5f}"))
-        if run.k:
-            c = run.estimates[run.k - 1]
+        if run.at_convergence is not None:
+            c = run.at_convergence
             print(f"    at convergence: Cl {c.coefficients[0]:.6g}, Cm_alpha {c.coefficients[1]:.6g}")
         print(f"    final: Cl {e.coefficients[0]:.6g} +- {e.coefficient_sigmas[0]:.2g}, "
               f"Cm_alpha {e.coefficients[1]:.6g} +- {e.coefficient_sigmas[1]:.2g} "
               f"(ratios {e.coefficients[0] / cfg.cn_alpha:.6g}, {e.coefficients[1] / cfg.cn_alpha:.6g})"
               + ("" if result.truth is None else f"; truth Cl {result.truth[0]:g}, Cm_alpha {result.truth[1]:g}"))
-        if out:
-            stem = out / (f"estimates_{i + 1}" if len(result.runs) > 1 else "estimates")
-            write_csv(stem.with_suffix(".csv"), HISTORY_COLUMNS, (
-                (e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas, e.coefficients[0] / cfg.cn_alpha,
-                 e.coefficients[1] / cfg.cn_alpha, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state)
-                for e in run.estimates))
-            plot_history(run.estimates, stem.with_suffix(".png"), f"{Path(args.bag).name}: {cfg.model} model",
-                         result.truth, run.tf)
-            print(f"    wrote {stem.with_suffix('.csv')} and {stem.with_suffix('.png')}")
+        if out and i < len(histories):
+            png = out / ("estimates.png" if i == 0 else f"estimates_run{i + 1}.png")
+            plot_history(histories[i], png, f"{Path(args.bag).name}: {cfg.model} model", result.truth, run.tf)
+            print(f"    wrote {png}")
+    if out:
+        print(f"  wrote {out / 'estimates.csv'}")
     return 0
 
 

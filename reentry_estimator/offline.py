@@ -20,11 +20,18 @@ TRUTH_TOPIC = "/truth/coefficients"
 
 @dataclass
 class Run:
-    """One filter run over (part of) a bag: a bag that loops holds several."""
-    estimates: list
+    """One filter run over (part of) a bag: a bag that loops holds several.
+
+    Only a summary is kept unless the caller asks for every estimate (``keep``), so memory
+    stays flat however long the bag; ``sink`` sees every estimate as it comes.
+    """
+    count: int           # estimates in this run
+    at_convergence: object   # the Estimate at convergence, or None
+    last: object         # the last Estimate, or None
     tf: float            # s from the first sample to convergence, or None
     k: int               # samples to convergence, or None
     tc: float            # measured filter wall time up to convergence (or over the run), s
+    estimates: list      # every Estimate if kept, else empty
 
 
 @dataclass
@@ -68,22 +75,25 @@ def input_topics(reader, required, remaps):
 class _Runs:
     """Steps samples through the filter, timing it, and starts a new run at each RESET."""
 
-    def __init__(self, cfg):
-        self.cfg = cfg
+    def __init__(self, cfg, keep, sink):
+        self.cfg, self.keep, self.sink = cfg, keep, sink
         self.runs = []
         self._start()
 
     def _start(self):
         self.estimator = Estimator(self.cfg)
         self.estimates = []
+        self.count = 0
+        self.first = self.last = None
         self.clock = 0.0
         self.tc = None
 
     def finish(self):
         est = self.estimator
-        if self.estimates or not self.runs:
-            self.runs.append(Run(self.estimates, est.tf, est.monitor.first if est.monitor else None,
-                                 self.clock if self.tc is None else self.tc))
+        if self.count or not self.runs:
+            self.runs.append(Run(self.count, self.first, self.last, est.tf,
+                                 est.monitor.first if est.monitor else None,
+                                 self.clock if self.tc is None else self.tc, self.estimates))
         self._start()
 
     def step(self, samples):
@@ -94,21 +104,32 @@ class _Runs:
             start = time.perf_counter()
             estimate = self.estimator.add(sample)
             self.clock += time.perf_counter() - start
-            if estimate is not None:
+            if estimate is None:
+                continue
+            self.count += 1
+            self.last = estimate
+            if self.keep:
                 self.estimates.append(estimate)
-                if estimate.converged and self.tc is None:
-                    self.tc = self.clock
+            if self.sink is not None:
+                self.sink(len(self.runs), estimate)
+            if estimate.converged and self.tc is None:
+                self.tc = self.clock
+                self.first = estimate
 
 
-def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False):
-    """Run the filter configured by ``cfg`` over the bag at ``path``."""
+def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, keep=False, sink=None):
+    """Run the filter configured by ``cfg`` over the bag at ``path``.
+
+    ``keep``: hold every estimate in the result's runs; ``sink(run_index, estimate)``: called
+    for each estimate as it comes (a CSV writer, a plot's arrays) while memory stays flat.
+    """
     remaps = parse_remaps(remaps)
     with BagReader(path) as reader:
         assembler = SampleAssembler(cfg.model, input_cfg)
         topics = input_topics(reader, assembler.required, remaps)
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
-        runs = _Runs(cfg)
+        runs = _Runs(cfg, keep, sink)
         for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
             decoded = decode(msg.type, msg.data)
             if msg.topic == truth_topic:

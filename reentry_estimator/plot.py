@@ -1,19 +1,37 @@
 """The estimate history as the paper draws it (Figs. 4 and 5): estimate with its 1-sigma
 band, gain-innovation product, and standard deviation, for Cm_alpha and for Cl."""
 
+from array import array
+
 import matplotlib
 
 matplotlib.use("Agg")                 # files only: no display on a flight-test laptop's CI either
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def plot_history(estimates, path, title, truth=None, tf=None):
-    """Write a PNG of ``estimates`` (core Estimate objects) to ``path``."""
-    t = [e.t for e in estimates]
+class History:
+    """What the plot needs of each estimate, in compact arrays: a long bag stays small."""
+
+    def __init__(self):
+        self.t = array("d")
+        self.value = (array("d"), array("d"))     # (Cl, Cm_alpha)
+        self.sigma = (array("d"), array("d"))
+        self.eps = (array("d"), array("d"))
+
+    def add(self, e):
+        self.t.append(e.t)
+        for i in (0, 1):
+            self.value[i].append(e.coefficients[i])
+            self.sigma[i].append(e.coefficient_sigmas[i])
+            self.eps[i].append(e.eps[i])
+
+
+def plot_history(history, path, title, truth=None, tf=None):
+    """Write a PNG of a :class:`History` to ``path``."""
+    t = history.t
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
     for col, (i, name) in enumerate(((1, "Cm_alpha"), (0, "Cl"))):
-        value = [e.coefficients[i] for e in estimates]
-        sigma = [e.coefficient_sigmas[i] for e in estimates]
+        value, sigma = history.value[i], history.sigma[i]
         ax = axes[0, col]
         ax.plot(t, value, label=f"{name} estimate")
         ax.fill_between(t, [v - s for v, s in zip(value, sigma)], [v + s for v, s in zip(value, sigma)],
@@ -22,7 +40,7 @@ def plot_history(estimates, path, title, truth=None, tf=None):
             ax.axhline(truth[i], color="k", linestyle="--", linewidth=1, label="truth")
         ax.set_ylabel(name)
         ax.legend(loc="best", fontsize=8)
-        axes[1, col].plot(t, [e.eps[i] for e in estimates])
+        axes[1, col].plot(t, history.eps[i])
         axes[1, col].set_ylabel(f"eps {name} (gain x innovation)")
         axes[2, col].semilogy(t, sigma)
         axes[2, col].set_ylabel(f"sigma {name}")

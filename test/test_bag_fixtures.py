@@ -70,7 +70,8 @@ def test_table2_from_the_bags_alone_is_the_cores_table2(case, table2, number, mo
     paper's acceptance (Cm_alpha within 1%, Cl within 2e-4, Tf within 0.15 s)."""
     params = group_params(number)
     params["estimator.model"] = model
-    result = estimate_bag(BAGS / f"table2_group{number}", read_estimator(params), read_assembler(params))
+    result = estimate_bag(BAGS / f"table2_group{number}", read_estimator(params), read_assembler(params),
+                          keep=True)
     (run,) = result.runs
     core = table2[number][model]
     assert run.k == core.k and run.tf == pytest.approx(core.tf, abs=1e-12)
@@ -90,7 +91,7 @@ def test_a_recorded_flight_estimates_as_the_flight_itself(case, cfg, tmp_path):
     bag = tmp_path / "flight"
     assert cli.main(["simulate", "--config", str(CASE_FILE), "--out", str(bag)]) == 0
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
-    result = estimate_bag(bag, read_estimator(params), read_assembler(params))
+    result = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True)
     est = Estimator(cfg)
     reference = [e for e in map(est.add, flight_samples(simulate(case))) if e is not None]
     (run,) = result.runs
@@ -109,7 +110,7 @@ def test_estimate_writes_the_history_and_its_plot(tmp_path, capsys):
     assert "kelsey model" in text and "Tf 0.660 s (k = 33)" in text and "at convergence" in text
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert tuple(rows[0]) == cli.HISTORY_COLUMNS and len(rows) == 100
+    assert tuple(rows[0]) == cli.HISTORY_COLUMNS and len(rows) == 100 and {r["run"] for r in rows} == {"1"}
     assert [int(r["k"]) for r in rows] == list(range(1, 101))
     assert math.isclose(float(rows[-1]["cm_alpha"]) / float(rows[-1]["cm_alpha_ratio"]), 4.0)
     assert (out / "estimates.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -127,9 +128,9 @@ def test_a_looping_recording_gives_one_run_per_pass(tmp_path):
             for m in src.messages():
                 dst.write(m.topic, m.data, m.log_time + offset)
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
-    one = estimate_bag(BAGS / "table2_group1", read_estimator(params), read_assembler(params)).runs[0]
+    one = estimate_bag(BAGS / "table2_group1", read_estimator(params), read_assembler(params), keep=True).runs[0]
     # Stamps inside the messages go back although log times go on: the filter restarts.
-    result = estimate_bag(bag, read_estimator(params), read_assembler(params))
+    result = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True)
     assert len(result.runs) == 2 and result.counts["resets"] == 1
     for run in result.runs:
         assert [e.coefficients for e in run.estimates] == [e.coefficients for e in one.estimates]
