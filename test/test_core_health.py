@@ -109,18 +109,6 @@ def test_nis_mean_is_a_running_mean_over_the_window_and_the_limit_is_strict():
     assert h.nis_mean == 1.0 and h.status(False) == (OK, "converged")
 
 
-def test_reset_forgets_the_estimate_and_the_nis_window():
-    h = Health(2, 10.0)
-    h.update(fake(nis=100.0))
-    h.update(fake(nis=100.0))
-    assert h.status(False)[0] == ERROR
-    h.reset()
-    assert h.last is None and h.nis_mean == 0.0
-    assert h.status(False) == (WARN, "waiting for samples")
-    h.update(fake(nis=100.0))                                  # the window refills from empty
-    assert h.status(False) == (WARN, "converging")
-
-
 # Real runs against the limit of config/estimator.yaml.
 
 

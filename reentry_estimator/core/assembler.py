@@ -40,7 +40,6 @@ from .estimator import Sample
 from .params import ParameterError, Reader
 
 ACCEPTED, NONFINITE, OLD, DUPLICATE, RESET = "accepted", "nonfinite", "old", "duplicate", "reset"
-INPUTS = ("rates", "velocity", "lateral_acceleration", "altitude")
 EXO_INPUT = {"ratio": "lateral_acceleration", "kelsey": "altitude"}
 
 

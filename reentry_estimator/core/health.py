@@ -25,11 +25,6 @@ class Health:
         self._nis.append(estimate.nis)
         self.nis_mean = sum(self._nis) / len(self._nis)
 
-    def reset(self):
-        self._nis.clear()
-        self.nis_mean = 0.0
-        self.last = None
-
     def status(self, stale):
         """(level, message) for the newest estimate; ``stale``: inputs stopped arriving."""
         e = self.last

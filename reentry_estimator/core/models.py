@@ -36,7 +36,6 @@ class KelseyModel:
     name = "kelsey"
     exo_name = "altitude"
     exo_smooth = (float, float)        # the altitude is smooth as it is
-    parameter_names = ("cl", "cm_alpha")
 
     def __init__(self, vehicle, cx, cn_alpha, cm_q, atmosphere="kelsey"):
         self.atmosphere = make_atmosphere(atmosphere)
@@ -124,7 +123,6 @@ class RatioModel:
     exo_name = "lateral_acceleration"
     # A^2 = a_y^2 + a_z^2 is smooth where A is not (see ekf.interpolator).
     exo_smooth = (lambda a: a * a, lambda y: math.sqrt(y) if y > 0.0 else 0.0)
-    parameter_names = ("cl_ratio", "cm_alpha_ratio")
 
     def __init__(self, vehicle, cx, cn_alpha, cm_q, eta_floor):
         self.e = vehicle.mass * vehicle.diameter / vehicle.ixx
