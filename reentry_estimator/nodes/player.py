@@ -17,7 +17,9 @@ from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.task import Future
+from rclpy.validate_topic_name import validate_topic_name
 
 from ..bag.messages import message_class
 from ..bag.reader import BagError, BagReader
@@ -50,7 +52,9 @@ def read_settings(params):
         raise ParameterError("parameter 'player.bag' is empty: name the bag to play (player BAG)")
     try:
         remaps = parse_remaps(r.texts("remap"))
-    except ValueError as error:
+        for name in remaps.values():
+            validate_topic_name(name)
+    except (ValueError, InvalidTopicNameException) as error:
         raise ParameterError(f"parameter 'player.remap': {error}") from None
     s = PlayerSettings(bag=r.text("bag"), rate=r.number("rate", nonnegative=True),
                        start_offset=r.number("start_offset", nonnegative=True), loop=r.flag("loop"),
@@ -73,11 +77,14 @@ class PlayerNode(Node):
             if info is None:
                 self.get_logger().warning(f"{s.bag}: no topic '{topic}' in the bag; skipped")
                 continue
-            cls = message_class(info.type)
-            if cls is None:
-                self.get_logger().warning(f"{s.bag}: type {info.type} of '{info.name}' is not installed; skipped")
-                continue
-            self.publishers_by_topic[info.name] = self.create_publisher(cls, s.remaps.get(info.name, info.name), qos)
+            try:
+                cls = message_class(info.type)
+                if cls is None:
+                    raise BagError(f"type {info.type} is not installed")
+                self.publishers_by_topic[info.name] = self.create_publisher(
+                    cls, s.remaps.get(info.name, info.name), qos)
+            except (BagError, InvalidTopicNameException) as error:   # e.g. a ROS 1 topic name
+                self.get_logger().warning(f"{s.bag}: topic '{info.name}' skipped: {error}")
         self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.clock else None
         self.start = self.reader.start_time + int(round(s.start_offset * 1e9))
         self.count = 0
@@ -86,8 +93,8 @@ class PlayerNode(Node):
         self._begin()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.timer = self.create_timer(0.0 if s.rate == 0.0 else 0.001, self._tick, clock=self.steady)
-        self.get_logger().info(f"playing {s.bag}: {len(self.publishers_by_topic)} topics, "
-                               f"{self.reader.message_count} messages, rate {s.rate or 'unpaced'}")
+        self.get_logger().info(f"playing {s.bag}: {len(self.publishers_by_topic)} of {len(self.reader.topics)} "
+                               f"topics, rate {s.rate or 'unpaced'}")
 
     def _begin(self):
         self.messages = self.reader.messages(topics=list(self.publishers_by_topic), start_time=self.start)

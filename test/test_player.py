@@ -1,0 +1,481 @@
+"""The bag player node: real bags played into a graph, and Table 2 reproduced from bags alone.
+
+Each test builds its own graph (ros_fixtures: one Context and claimed domain id, deadlines on
+every spin) with the player, a recorder and, for the estimation tests, estimator nodes on sim
+time, all in one executor. What arrives is compared with what ``rosbags`` (an independent
+reader) reads from the same files, field by field, never as bytes (CDR padding is
+uninitialised). Broken bags are given to the installed ``player`` executable, run as a process
+in its own domain with a timeout, so a hang fails rather than blocks.
+
+Playback is unpaced, with ``player.wait_for_subscribers`` so that nothing goes out before the
+subscriptions match; that parameter counts the played topics only, so the player also joins the
+executor only once its /clock has the subscribers the test needs (``player_node``). Timing is
+asserted only as a loose sanity bound on one paced run.
+
+Table 2 is reproduced from the recorded bags in bags/ (each with its group's estimator
+parameters, bags/table2_groupN.yaml): offline with ``offline.estimate_bag`` for every group, and
+through the player and both estimator nodes on sim time for some, which must equal offline.
+
+"""
+
+import functools
+import random
+import subprocess
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from ros_fixtures import make_graph  # noqa: F401 - the fixture
+from ros_fixtures import (CONFIG, Graph, Recorder, convert, estimate_topics, estimator_node, max_difference,
+                          published_estimates)
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+from test_bag_reader import BAGS, FIXTURES, assert_same, write_mcap, text
+from test_processes import ros_env  # noqa: F401 - the fixture
+
+from reentry_estimator.bag.messages import message_class
+from reentry_estimator.bag.reader import BagReader
+from reentry_estimator.core.assembler import read_assembler
+from reentry_estimator.core.case import read_estimator
+from reentry_estimator.core.estimator import to_stamp
+from reentry_estimator.core.paper import REFERENCE_TABLE2
+from reentry_estimator.core.params import load_params
+from reentry_estimator.nodes.player import PlayerNode
+from reentry_estimator.nodes.simulator import END_TICK_PERIOD, END_TICKS
+from reentry_estimator.offline import estimate_bag
+
+# rosbags imports lark, which imports the deprecated sre_parse: noise, not ours.
+pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
+
+REPO = Path(__file__).resolve().parents[1]
+OUR_BAGS = REPO / "bags"
+MODELS = ("ratio", "kelsey")
+GROUPS = tuple(range(1, 8))
+NODE_GROUPS = (1, 2, 3, 5)       # through the nodes (time budget); every group offline
+# The graph has traffic of its own on these names (every node's logs and parameter
+# declarations), so the bags' recordings of them are played, and recorded, under others.
+GRAPH_OWN = {"/rosout": "/bag/rosout", "/parameter_events": "/bag/parameter_events"}
+JACKAL = "imu/jackal_rl_test2"
+WRITE_SPLIT = "rosbag2_interfaces/msg/WriteSplitEvent"
+
+
+@pytest.fixture(scope="module")
+def fixtures():
+    if not FIXTURES.is_dir():
+        pytest.skip(f"the real bags are not here: {FIXTURES} (the shared folder beside the repo) is absent")
+    return FIXTURES
+
+
+# ----------------------------------------------------------------------------- helpers
+
+@functools.lru_cache(maxsize=None)
+def rosbags_messages(bag):
+    """topic -> [(log_time, rosbags message)] of a fixture bag, in log-time order, read by rosbags."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    out = defaultdict(list)
+    with AnyReader([FIXTURES / p for p in BAGS[bag][1]], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        for connection, log_time, raw in r.messages():
+            out[connection.topic].append((log_time, r.deserialize(raw, connection.msgtype)))
+    return dict(out)
+
+
+def player_node(g, bag, clock_subscribers=0, **params):
+    """A PlayerNode of ``bag`` in graph ``g``, params as name=value under ``player.``.
+
+    It joins the executor, and so starts playing, once ``clock_subscribers`` subscriptions to its
+    /clock have matched (``player.wait_for_subscribers`` waits for the played topics only).
+    """
+    overrides = [Parameter("player.bag", value=str(bag))]
+    overrides += [Parameter(f"player.{k}", value=v) for k, v in params.items()]
+    player = PlayerNode(context=g.context, parameter_overrides=overrides)
+    g.nodes.append(player)
+    if clock_subscribers:
+        g.spin_until(lambda: player.pub_clock.get_subscription_count() >= clock_subscribers, 10.0,
+                     f"{clock_subscribers} subscriber(s) to the player's /clock")
+    g.executor.add_node(player)
+    return player
+
+
+def wait_done(g, player, timeout=30.0):
+    g.spin_until(player.done.done, timeout, lambda: f"the player to finish ({player.count} messages sent)")
+    g.spin_for(0.05)     # anything late or extra shows up in the counts
+
+
+def clock_stamps(rec):
+    return [convert.from_time(m.clock) for m in rec.msgs["/clock"]]
+
+
+def with_tail(log_times):
+    """The /clock stamps of a played run: one per message, then END_TICKS ticks after the last."""
+    return log_times + [log_times[-1] + round(i * END_TICK_PERIOD * 1e9) for i in range(1, END_TICKS + 1)]
+
+
+def assert_delivered(got, expected, where):
+    """Recorded rclpy messages, in arrival order, vs [(log_time, rosbags message)] in log-time order."""
+    assert len(got) == len(expected), f"{where}: {len(got)} delivered, {len(expected)} in the bag"
+    for i, (ours, (_, other)) in enumerate(zip(got, expected)):
+        assert_same(ours, other, f"{where}#{i}")
+
+
+def installed_topics(reader):
+    """topic -> message class of the bag's topics whose type is installed here."""
+    classes = {name: message_class(t.type) for name, t in reader.topics.items()}
+    return {name: cls for name, cls in classes.items() if cls is not None}
+
+
+@pytest.fixture(scope="module")
+def player_executable():
+    """The installed ``player``, found as ``ros2 run`` does; skipped if the package is not installed."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    from reentry_estimator.executables import PACKAGE, find_executable
+    try:
+        get_package_prefix(PACKAGE)
+    except (PackageNotFoundError, OSError) as error:
+        pytest.skip(f"the package is not installed ({error}): `make test` installs it into .venv")
+    return find_executable("player")
+
+
+def run_player(executable, env, *args, timeout=30.0):
+    start = time.monotonic()
+    run = subprocess.run([executable, *map(str, args)], env=env, stdin=subprocess.DEVNULL, capture_output=True,
+                         text=True, timeout=timeout)
+    return run, time.monotonic() - start
+
+
+# ----------------------------------------------------------------------------- the real bags
+
+@pytest.mark.parametrize("bag", BAGS)
+def test_every_fixture_plays_in_log_time_order_with_the_payloads_rosbags_reads(fixtures, make_graph, bag):
+    with BagReader(fixtures / BAGS[bag][0]) as reader:
+        installed = installed_topics(reader)
+        log_times = [m.log_time for m in reader.messages(topics=list(installed))]
+    theirs = rosbags_messages(bag)
+    assert sum(len(theirs.get(t, [])) for t in installed) == len(log_times) > 0
+    g = make_graph()
+    played = {GRAPH_OWN.get(name, name): cls for name, cls in installed.items()}
+    rec = g.node(Recorder, {**played, "/clock": convert.Clock})
+    start = time.monotonic()
+    player = player_node(g, fixtures / BAGS[bag][0], clock_subscribers=1, rate=0.0,
+                         remap=[f"{a}:={b}" for a, b in GRAPH_OWN.items() if a in installed] or [""],
+                         wait_for_subscribers=len(played))
+    wait_done(g, player)
+    wall = time.monotonic() - start
+    assert player.done.result() is True and player.count == len(log_times)
+    for name in installed:
+        # Per topic, arrival order is the bag's log-time order, payloads as rosbags decodes them.
+        assert_delivered(rec.msgs[GRAPH_OWN.get(name, name)], theirs.get(name, []), name)
+    assert clock_stamps(rec) == with_tail(log_times)     # non-decreasing, one per message, then the tail
+    print(f"{bag}: {len(log_times)} messages of {len(installed)} topics unpaced in {wall:.2f} s")
+
+
+def test_a_type_not_installed_is_skipped_with_one_warning_while_the_rest_plays(fixtures, make_graph, tmp_path,
+                                                                                 capfd):
+    """The real schema of rosbag2's WriteSplitEvent, with messages between /chatter's."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    with open(fixtures / "rosbag2/only_topics.mcap", "rb") as handle:
+        schema = next(s for s in make_reader(handle).get_summary().schemas.values() if s.name == WRITE_SPLIT)
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(schema.data.decode(), WRITE_SPLIT))
+    event = bytes(store.serialize_cdr(store.types[WRITE_SPLIT](closed_file="a.mcap", opened_file="b.mcap"),
+                                      WRITE_SPLIT))
+    bag = write_mcap(tmp_path / "split_events.mcap",
+                     [("/chatter", 1, text("a")), ("/events/write_split", 2, event), ("/chatter", 3, text("b")),
+                      ("/events/write_split", 4, event), ("/chatter", 5, text("c"))],
+                     channels={"/events/write_split": (WRITE_SPLIT, schema.data)})
+    g = make_graph()
+    rec = g.node(Recorder, {"/chatter": String, "/clock": convert.Clock})
+    player = player_node(g, bag, clock_subscribers=1, rate=0.0, wait_for_subscribers=1)
+    wait_done(g, player)
+    assert [m.data for m in rec.msgs["/chatter"]] == ["a", "b", "c"]
+    assert clock_stamps(rec) == with_tail([1, 3, 5])
+    assert player.done.result() is True and list(player.publishers_by_topic) == ["/chatter"]
+    warnings = [line for line in capfd.readouterr().err.splitlines() if WRITE_SPLIT in line]
+    assert len(warnings) == 1, warnings
+    assert "WARN" in warnings[0] and "topic '/events/write_split' skipped: type rosbag2_interfaces/msg/WriteSplitEvent is not installed" in warnings[0]
+    assert str(bag) in warnings[0]
+
+
+def test_topic_selection_remap_and_start_offset_at_twenty_times_the_pace(fixtures, make_graph, capfd):
+    """Only /imu/data (named without its slash), played on /imu, from 45 s on, at rate 20."""
+    offset, rate = 45.0, 20.0
+    with BagReader(fixtures / JACKAL) as reader:
+        start = reader.start_time + to_stamp(offset)
+    expected = [(t, m) for t, m in rosbags_messages("imu")["/imu/data"] if t >= start]
+    before = len(rosbags_messages("imu")["/imu/data"]) - len(expected)
+    assert before > 2000 and len(expected) > 500
+    g = make_graph()
+    rec = g.node(Recorder, {"/imu": convert.Imu, "/imu/data": convert.Imu,
+                            "/jackal_velocity_controller/odom": convert.Odometry, "/clock": convert.Clock})
+    began = time.monotonic()
+    player = player_node(g, fixtures / JACKAL, clock_subscribers=1, rate=rate, start_offset=offset,
+                         topics=["imu/data", "/no/such/topic"], remap=["/imu/data:=/imu"], wait_for_subscribers=1)
+    wait_done(g, player, timeout=60.0)
+    wall = time.monotonic() - began
+    assert player.done.result() is True and player.count == len(expected)
+    assert rec.count("/imu/data") == 0 and rec.count("/jackal_velocity_controller/odom") == 0
+    assert_delivered(rec.msgs["/imu"], expected, "/imu")
+    assert clock_stamps(rec) == with_tail([t for t, _ in expected])
+    # The pace, loosely: a message is never sent before its time, and nothing takes ages.
+    schedule = (expected[-1][0] - start) / rate * 1e-9
+    assert 0.9 * schedule <= wall <= 10.0 * schedule + 10.0, f"{wall:.2f} s for a {schedule:.2f} s schedule"
+    assert "no topic '/no/such/topic' in the bag; skipped" in capfd.readouterr().err
+    print(f"{len(expected)} messages from {offset} s at rate {rate:g}: {wall:.2f} s wall for {schedule:.2f} s due")
+
+
+def test_a_start_offset_into_a_split_bag_plays_from_there(fixtures, make_graph):
+    offset = 3.0                                  # in the second of the three files
+    with BagReader(fixtures / BAGS["multiple_files"][0]) as reader:
+        start = reader.start_time + to_stamp(offset)
+    chatter = rosbags_messages("multiple_files")["/chatter"]
+    expected = [(t, m) for t, m in chatter if t >= start]
+    assert 1324 < len(chatter) - len(expected) < 2 * 1324
+    g = make_graph()
+    rec = g.node(Recorder, {"/chatter": String, "/clock": convert.Clock})
+    player = player_node(g, fixtures / BAGS["multiple_files"][0], clock_subscribers=1, rate=0.0,
+                         start_offset=offset, wait_for_subscribers=1)
+    wait_done(g, player)
+    assert_delivered(rec.msgs["/chatter"], expected, "/chatter")
+    assert clock_stamps(rec) == with_tail([t for t, _ in expected])
+
+
+def test_wait_for_subscribers_holds_playback_until_they_match(fixtures, make_graph):
+    g = make_graph()
+    player = player_node(g, fixtures / BAGS["talker"][0], rate=0.0, topics=["/topic"], wait_for_subscribers=1)
+    g.spin_for(0.3)
+    assert player.count == 0 and not player.done.done()
+    rec = g.node(Recorder, {"/topic": String})
+    wait_done(g, player)
+    assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
+
+
+# ----------------------------------------------------------------------------- broken bags, as a process
+
+def truncated(fixtures, tmp_path):
+    data = (fixtures / JACKAL / "rl_test2.mcap").read_bytes()
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(data[: len(data) // 2])
+    return path, path
+
+
+def garbage(fixtures, tmp_path):
+    path = tmp_path / "garbage.mcap"
+    path.write_bytes(random.Random(1).randbytes(4096))
+    return path, path
+
+
+def framed_garbage(fixtures, tmp_path):
+    magic = b"\x89MCAP0\r\n"
+    path = tmp_path / "framed.mcap"
+    path.write_bytes(magic + random.Random(2).randbytes(4096) + magic)
+    return path, path
+
+
+def missing(fixtures, tmp_path):
+    return tmp_path / "no_such_bag", tmp_path / "no_such_bag"
+
+
+def wrong_encoding(fixtures, tmp_path):
+    folder = fixtures / "rosbag2/wrong_rmw_test"
+    return folder, folder / "wrong_rmw_test_0.mcap"
+
+
+@pytest.mark.parametrize("make_bag, shown", [
+    (wrong_encoding, ": topic '/test_topic' has message encoding 'wrong_format'"),
+    (truncated, ": truncated: it does not end with an MCAP footer"),
+    (garbage, ": not an MCAP file"),
+    (framed_garbage, ": corrupt MCAP file (reading the header and summary)"),
+    (missing, ": no such file or folder"),
+], ids=["wrong_encoding", "truncated", "garbage", "framed_garbage", "missing"])
+def test_an_unreadable_bag_stops_the_executable_naming_the_file(fixtures, tmp_path, player_executable, ros_env,
+                                                                 make_bag, shown):
+    bag, named = make_bag(fixtures, tmp_path)
+    run, wall = run_player(player_executable, ros_env, bag, "--rate", "0")
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert f"player: error: {named}{shown}" in run.stderr, run.stderr
+    print(f"{bag.name}: exit {run.returncode} after {wall:.2f} s: {run.stderr.strip()}")
+
+
+def test_a_corrupt_chunk_met_while_playing_stops_the_executable_naming_the_file(fixtures, tmp_path,
+                                                                                 player_executable, ros_env):
+    from mcap.reader import make_reader
+    source = fixtures / JACKAL / "rl_test2.mcap"
+    with open(source, "rb") as handle:
+        chunks = make_reader(handle).get_summary().chunk_indexes
+    data = bytearray(source.read_bytes())
+    frame = chunks[1].chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + (4 + 4) + 8   # the second chunk's zstd frame
+    assert data[frame:frame + 4] == b"\x28\xb5\x2f\xfd"
+    data[frame:frame + 4] = bytes(4)
+    bag = tmp_path / "bad_chunk.mcap"
+    bag.write_bytes(bytes(data))
+    run, wall = run_player(player_executable, ros_env, bag, "--rate", "0")
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert f"stopped: {bag}: corrupt MCAP file (reading messages)" in run.stderr, run.stderr
+    print(f"{bag.name}: exit {run.returncode} after {wall:.2f} s")
+
+
+def test_a_good_bag_plays_to_the_end_and_exits_zero(fixtures, player_executable, ros_env):
+    run, wall = run_player(player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0")
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "error" not in run.stderr.lower(), run.stderr
+    print(f"talker: exit 0 after {wall:.2f} s")
+
+
+
+def test_a_type_name_that_cannot_be_a_ros_type_is_reported_naming_the_file(tmp_path, player_executable, ros_env):
+    bag = write_mcap(tmp_path / "odd_type.mcap", [("/chatter", 1, text("a")), ("/odd", 2, text("b"))],
+                     channels={"/odd": ("not_a_type", b"string data\n")})
+    run, _ = run_player(player_executable, ros_env, bag, "--rate", "0")
+    assert "Traceback" not in run.stderr, run.stderr
+    # Skipped with a warning as a type not installed is, or refused: either way the file is named.
+    assert str(bag) in run.stderr and "not_a_type" in run.stderr, run.stderr
+
+
+def test_a_topic_name_invalid_in_ros2_is_reported_naming_the_file_and_topic(tmp_path, player_executable, ros_env):
+    bag = write_mcap(tmp_path / "ros1_names.mcap", [("/chatter", 1, text("a")), ("/camera/2d_points", 2, text("b"))])
+    run, _ = run_player(player_executable, ros_env, bag, "--rate", "0")
+    assert "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert run.returncode in (0, 2), run.stderr[-2000:]      # skipped with a warning, or refused
+    assert str(bag) in run.stderr and "/camera/2d_points" in run.stderr, run.stderr[-2000:]
+
+
+def test_a_remap_to_an_invalid_topic_name_is_a_parameter_error(fixtures, player_executable, ros_env):
+    run, _ = run_player(player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0",
+                        "--remap", "/topic:=/1bad")
+    assert "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert run.returncode == 2 and "player: error: parameter 'player.remap'" in run.stderr, run.stderr[-2000:]
+
+# ----------------------------------------------------------------------------- estimation from bags
+
+def group_params(group, model):
+    """The flat parameters of a Table 2 group as the offline CLI reads them (repo config + the bag's file)."""
+    params = load_params(CONFIG / "table1.yaml", CONFIG / "estimator.yaml", OUR_BAGS / f"table2_group{group}.yaml")
+    params["estimator.model"] = model
+    return params
+
+
+def group_overrides(group):
+    """bags/table2_groupN.yaml as estimator_node keyword overrides."""
+    return {k.replace(".", "__"): v for k, v in load_params(OUR_BAGS / f"table2_group{group}.yaml").items()}
+
+
+@functools.lru_cache(maxsize=None)
+def offline_run(group, model):
+    params = group_params(group, model)
+    result = estimate_bag(OUR_BAGS / f"table2_group{group}", read_estimator(params), read_assembler(params),
+                          keep=True)
+    assert all(run.estimates and len(run.estimates) == run.count for run in result.runs)
+    return result
+
+
+def as_published(run, cn_alpha):
+    """An offline run's estimates in the form of published_estimates (without the covariance)."""
+    return [(e.stamp, (*e.coefficients, cn_alpha), (*e.coefficient_sigmas, 0.0), tuple(e.state))
+            for e in run.estimates]
+
+
+def without_covariance(published):
+    return [p[:4] for p in published]
+
+
+def check_table2(group, model, tf, cm_alpha):
+    """Tf within 0.15 s of the paper's (range), Cm_alpha at convergence within 1% of the truth."""
+    low, high = REFERENCE_TABLE2[group][model][0]
+    assert tf is not None, f"group {group} {model}: never converged"
+    assert low - 0.15 <= tf <= high + 0.15, f"group {group} {model}: Tf {tf} s vs the paper's {low}..{high} s"
+    assert abs(cm_alpha / -0.7 - 1.0) < 0.01, f"group {group} {model}: Cm_alpha at convergence {cm_alpha}"
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("group", GROUPS)
+def test_table2_offline_from_the_bags(group, model):
+    result = offline_run(group, model)
+    assert len(result.runs) == 1 and result.truth == (0.0, -0.7, 4.0)
+    counts = result.counts
+    assert counts["samples"] == len(result.runs[0].estimates) + 1, counts
+    assert not any(counts[k] for k in ("nonfinite", "old", "duplicate", "incomplete", "resets")), counts
+    run = result.runs[0]
+    assert run.at_convergence is run.estimates[run.k - 1] and run.last is run.estimates[-1]
+    check_table2(group, model, run.tf, run.at_convergence.coefficients[1])
+    print(f"group {group} {model}: Tf {run.tf:.2f} s (k {run.k}; paper {REFERENCE_TABLE2[group][model][0]}), "
+          f"Cm_alpha {run.at_convergence.coefficients[1]:.4f}")
+
+
+@functools.lru_cache(maxsize=None)
+def played_group(group):
+    """Table 2 group ``group`` played unpaced into both estimators on sim time; plain data out."""
+    g = Graph()
+    try:
+        ests = {m: estimator_node(g, m, namespace=m, sim_time=True, **group_overrides(group)) for m in MODELS}
+        topics = {}
+        for m in MODELS:
+            topics.update(estimate_topics(f"/{m}/"))
+        rec = g.node(Recorder, topics)
+        outs = [getattr(e, p) for e in ests.values() for p in ("pub_coefficients", "pub_coefficient_sigmas",
+                                                                "pub_state")]
+        g.spin_until(lambda: all(p.get_subscription_count() > 0 for p in outs), 10.0, "the recorder")
+        n = {m: len(offline_run(group, m).runs[0].estimates) for m in MODELS}
+        start = time.monotonic()
+        player = player_node(g, OUR_BAGS / f"table2_group{group}", clock_subscribers=len(MODELS), rate=0.0,
+                             wait_for_subscribers=3 * len(MODELS))
+        wait_done(g, player)
+        g.spin_until(lambda: all(rec.count(t) >= n[t.split("/")[1]] for t in topics), 10.0,
+                     lambda: f"the estimates of both models ({n}; have {[rec.count(t) for t in topics]})")
+        wall = time.monotonic() - start
+        g.spin_for(0.05)
+        return {"wall": wall, "sent": player.count,
+                **{m: {"published": published_estimates(rec, f"/{m}/"), "tf": e.estimator.tf,
+                       "k": e.estimator.monitor.first, "counts": dict(e.assembler.counts), "cfg": e.cfg,
+                       "errors": e.errors} for m, e in ests.items()}}
+    finally:
+        g.close()
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("group", NODE_GROUPS)
+def test_table2_through_the_player_and_estimator_nodes_equals_offline(group, model):
+    data = played_group(group)
+    r, offline_result = data[model], offline_run(group, model)
+    run = offline_result.runs[0]
+    assert r["cfg"] == read_estimator(group_params(group, model))
+    assert r["errors"] == 0 and r["counts"] == offline_result.counts, (r["counts"], offline_result.counts)
+    expected = as_published(run, r["cfg"].cn_alpha)
+    diff = max_difference(without_covariance(r["published"]), expected)
+    assert diff <= 1e-12, f"group {group} {model}: the node differs from estimate_bag by {diff:.3e}"
+    assert (r["tf"], r["k"]) == (run.tf, run.k)
+    at = r["published"][r["k"] - 1]
+    assert at[0] == run.estimates[0].stamp - to_stamp(run.estimates[0].t) + to_stamp(r["tf"])
+    check_table2(group, model, r["tf"], at[1][1])
+    exact = without_covariance(r["published"]) == expected
+    print(f"group {group} {model}: Tf {r['tf']:.2f} s, Cm_alpha at convergence {at[1][1]:.6f}; node vs offline "
+          f"max difference {diff:.1e} ({'identical' if exact else 'not identical'}); "
+          f"{data['sent']} messages played in {data['wall']:.2f} s")
+
+
+def test_a_looping_bag_plays_twice_and_both_passes_give_identical_estimates(make_graph):
+    group, model = 1, "ratio"
+    g = make_graph()
+    est = estimator_node(g, model, sim_time=True, **group_overrides(group))
+    rec = g.node(Recorder, estimate_topics("/"))
+    g.wait_matched([est.pub_coefficients, est.pub_coefficient_sigmas, est.pub_state])
+    run = offline_run(group, model).runs[0]
+    n = len(run.estimates)
+    player = player_node(g, OUR_BAGS / f"table2_group{group}", clock_subscribers=1, rate=0.0, loop=True,
+                         wait_for_subscribers=3)
+    g.spin_until(lambda: all(rec.count(t) >= 2 * n for t in rec.msgs), 30.0,
+                 lambda: f"{2 * n} estimates (two passes; have {[rec.count(t) for t in rec.msgs]})")
+    g.executor.remove_node(player)
+    assert not player.done.done()          # a looping player never ends by itself
+    published = without_covariance(published_estimates(rec, "/"))
+    first, second = published[:n], published[n:2 * n]
+    assert first == second, "the second pass differs from the first"
+    diff = max_difference(first, as_published(run, est.cfg.cn_alpha))
+    assert diff <= 1e-12, f"the looping node differs from estimate_bag by {diff:.3e}"
+    assert est.assembler.counts["resets"] >= 1, est.assembler.counts
+    print(f"loop: {player.count} messages sent, resets {est.assembler.counts['resets']}, "
+          f"{len(published)} estimates, pass 1 == pass 2, vs offline {diff:.1e}")
