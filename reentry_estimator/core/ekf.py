@@ -150,9 +150,10 @@ class ContinuousDiscreteEKF:
         K = kt.T
         eps = K.dot(nu)
         nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, 6 dof if consistent
-        ikh = self._eye.copy()
-        ikh[:, :N_MEAS] -= K
-        P = ikh.dot(P).dot(ikh.T) + (K * self._r_diag).dot(kt)
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T, with H = [I 0] multiplied out:
+        # M = (I - KH) P, then M (I - KH)^T = M - M[:, :6] K^T.
+        M = P - K.dot(P[:N_MEAS, :])
+        P = M + (K * self._r_diag - M[:, :N_MEAS]).dot(kt)
         P += P.T                                  # symmetrise against round-off
         P *= 0.5
         self.P = P
