@@ -38,7 +38,8 @@ from conftest import ESTIMATOR_FILE
 MODELS = ("ratio", "kelsey")
 MS = 1_000_000                      # ns
 DT = 20 * MS                        # the Table 1 sample interval
-CFG = AssemblerConfig(tolerance=1e-4, timeout=0.1, backward_jump=0.5)   # estimator.yaml's defaults
+# The tests' own settings: a short timeout makes its cases a few samples long.
+CFG = AssemblerConfig(tolerance=1e-4, timeout=0.1, backward_jump=0.5)
 TOL, TIMEOUT, JUMP = 100_000, 100 * MS, 500 * MS
 MAX_DELAY = 90 * MS                 # random transport delay: several samples, under the timeout
 
@@ -136,7 +137,7 @@ def samples(flight):
 def test_read_assembler_takes_the_defaults_of_estimator_yaml():
     params = load_params(str(ESTIMATOR_FILE))
     inputs = {k: v for k, v in params.items() if k.startswith("estimator.input.")}
-    assert read_assembler(inputs) == CFG
+    assert read_assembler(inputs) == AssemblerConfig(tolerance=1e-4, timeout=1.0, backward_jump=0.5)
     assert read_assembler(params).tolerance == 1e-4   # other namespaces are not its business
 
 

@@ -30,6 +30,7 @@ from . import convert
 
 MODELS = ("ratio", "kelsey")
 INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
+STALL = 3.0        # s without a new estimate, once the simulator is done: give up
 
 
 class Watcher(Node):
@@ -148,9 +149,14 @@ def main(argv=None):
         procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
                                          "-p", f"simulator.wait_for_subscribers:={len(MODELS)}"], env))
         expected = round(case.duration / case.dt)      # one estimate per sample interval
+        progress, last_progress = None, time.monotonic()
         while min(len(c) for c in watcher.coefficients.values()) < expected:
-            if time.monotonic() > deadline:
-                print(f"flight: gave up after {args.timeout} s with "
+            counts = tuple(len(c) for c in watcher.coefficients.values())
+            if counts != progress:
+                progress, last_progress = counts, time.monotonic()
+            stalled = procs[-1].poll() is not None and time.monotonic() - last_progress > STALL
+            if stalled or time.monotonic() > deadline:
+                print(f"flight: gave up ({'no new estimate for %g s' % STALL if stalled else 'timeout'}) with "
                       f"{ {m: len(c) for m, c in watcher.coefficients.items()} } of {expected} estimates",
                       file=sys.stderr)
                 return 1
