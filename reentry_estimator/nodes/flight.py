@@ -61,10 +61,12 @@ class Watcher(Node):
             self.diagnostics[model] = {kv.key: kv.value for kv in status.values} | {
                 "level": status.level[0], "message": status.message}
 
-    def settle(self, executor, quiet=0.3):
-        """Spin until the latched flags and the last diagnostics have had ``quiet`` s to arrive."""
-        end = time.monotonic() + quiet
-        while time.monotonic() < end:
+    def settle(self, executor, quiet=0.3, patience=10.0):
+        """Spin ``quiet`` s for the latched flags and diagnostics, longer (up to ``patience``) until
+        every estimator's latest diagnostics are in: discovery can be slow on a loaded machine."""
+        start = time.monotonic()
+        while time.monotonic() - start < quiet or (
+                set(self.diagnostics) < set(MODELS) and time.monotonic() - start < patience):
             executor.spin_once(timeout_sec=0.05)
 
     def subscribed(self):
