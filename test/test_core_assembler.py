@@ -39,7 +39,7 @@ MODELS = ("ratio", "kelsey")
 MS = 1_000_000                      # ns
 DT = 20 * MS                        # the Table 1 sample interval
 # The tests' own settings: a short timeout makes its cases a few samples long.
-CFG = AssemblerConfig(tolerance=1e-4, timeout=0.1, backward_jump=0.5)
+CFG = AssemblerConfig(tolerance=1e-4, reorder=0.0, timeout=0.1, backward_jump=0.5)
 TOL, TIMEOUT, JUMP = 100_000, 100 * MS, 500 * MS
 MAX_DELAY = 90 * MS                 # random transport delay: several samples, under the timeout
 
@@ -137,7 +137,7 @@ def samples(flight):
 def test_read_assembler_takes_the_defaults_of_estimator_yaml():
     params = load_params(str(ESTIMATOR_FILE))
     inputs = {k: v for k, v in params.items() if k.startswith("estimator.input.")}
-    assert read_assembler(inputs) == AssemblerConfig(tolerance=1e-4, timeout=1.0, backward_jump=0.5)
+    assert read_assembler(inputs) == AssemblerConfig(tolerance=1e-4, reorder=0.1, timeout=1.0, backward_jump=0.5)
     assert read_assembler(params).tolerance == 1e-4   # other namespaces are not its business
 
 
@@ -152,7 +152,7 @@ def test_read_assembler_takes_the_defaults_of_estimator_yaml():
     ("tolerance", "0.1", "must be a number"),
 ])
 def test_read_assembler_rejects_bad_values_naming_the_parameter(name, value, says):
-    params = {"estimator.input.tolerance": 1e-4, "estimator.input.timeout": 0.1,
+    params = {"estimator.input.tolerance": 1e-4, "estimator.input.reorder": 0.0, "estimator.input.timeout": 0.1,
               "estimator.input.backward_jump": 0.5, f"estimator.input.{name}": value}
     with pytest.raises(ParameterError, match=f"'estimator.input.{name}'") as info:
         read_assembler(params)
@@ -160,7 +160,7 @@ def test_read_assembler_rejects_bad_values_naming_the_parameter(name, value, say
 
 
 def test_read_assembler_rejects_missing_and_unknown_parameters():
-    base = {"estimator.input.tolerance": 1e-4, "estimator.input.timeout": 0.1,
+    base = {"estimator.input.tolerance": 1e-4, "estimator.input.reorder": 0.0, "estimator.input.timeout": 0.1,
             "estimator.input.backward_jump": 0.5}
     with pytest.raises(ParameterError, match="'estimator.input.backward_jump' is missing"):
         read_assembler({k: v for k, v in base.items() if not k.endswith("backward_jump")})
@@ -900,3 +900,17 @@ def test_assembled_flight_gives_the_filter_bit_identical_estimates(cfg, samples,
     via = run(cfg, model, assembled)
     assert bits(via) == bits(direct)
     assert [e.stamp for e in via] == [s.stamp for s in samples[1:]]
+
+
+@pytest.mark.parametrize("late_by, joins", [(4, True), (5, True), (6, False)])
+def test_a_topic_may_arrive_out_of_its_own_order_within_reorder(late_by, joins):
+    """With reorder = 0.1 s (5 samples), an input overtaken by up to 5 newer ones of its own
+    topic still completes its sample; overtaken by more, the sample is given up 'incomplete'."""
+    asm = fresh(cfg=replace(CFG, reorder=0.1, timeout=1.0))
+    held = synthetic(3)[1]                                   # sample 3's velocity arrives late
+    msgs = [m for k in range(12) for m in synthetic(k) if m != held]
+    at = msgs.index(synthetic(3 + late_by)[1]) + 1           # after the velocity of sample 3 + late_by
+    out, outcomes = feed(asm, msgs[:at] + [held] + msgs[at:])
+    assert [s.stamp for s in out] == [k * DT for k in range(12) if joins or k != 3]
+    assert asm.counts["incomplete"] == (0 if joins else 1)
+    assert outcomes[at] == (ACCEPTED if joins else OLD)          # the samples after it went on

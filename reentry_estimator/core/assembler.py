@@ -16,9 +16,10 @@ Rules (the counters name them):
   used without rewinding the filter); ``duplicate``: one within ``tolerance`` of that sample,
   or of an input of the same topic still waiting, is dropped.
 * ``incomplete``: a sample that cannot be completed is dropped whole: when every missing input
-  has delivered a newer stamp (each topic arrives in order, so its message for this stamp will
-  never come); for an input that went silent, once data ``timeout`` seconds newer has arrived
-  on any topic; or at ``pop_ready(flush=True)``. Inputs whose ``rates`` never came are dropped
+  has delivered a stamp more than ``reorder`` seconds newer (a topic arrives in order, up to
+  that much reordering, so its message for this stamp will not come); for an input that went
+  silent, once data ``timeout`` seconds newer has arrived on any topic; or at
+  ``pop_ready(flush=True)``. Inputs whose ``rates`` never came are dropped
   the same way (counted once per stamp). The filter then propagates across the gap to the
   next complete sample, losing nothing but that sample's information.
 * ``resets``: an input more than ``backward_jump`` seconds older than the last sample handed
@@ -46,6 +47,7 @@ EXO_INPUT = {"ratio": "lateral_acceleration", "kelsey": "altitude"}
 @dataclass(frozen=True)
 class AssemblerConfig:
     tolerance: float       # s: stamps closer than this belong to one sample
+    reorder: float         # s: how far one topic's inputs may arrive out of their own order
     timeout: float         # s of data time a sample may wait for a silent input
     backward_jump: float   # s: an input this much older than the last sample restarts the run
 
@@ -53,6 +55,7 @@ class AssemblerConfig:
 def read_assembler(params):
     r = Reader(params, "estimator.input.")
     cfg = AssemblerConfig(tolerance=r.number("tolerance", nonnegative=True),
+                          reorder=r.number("reorder", nonnegative=True),
                           timeout=r.number("timeout", positive=True),
                           backward_jump=r.number("backward_jump", positive=True))
     r.check_unknown()
@@ -69,6 +72,7 @@ class SampleAssembler:
         self.required = ("rates", "velocity", EXO_INPUT[model])
         self.others = self.required[1:]
         self.tol = int(round(cfg.tolerance * 1e9))
+        self.reorder = max(self.tol, int(round(cfg.reorder * 1e9)))
         self.timeout = int(round(cfg.timeout * 1e9))
         self.jump = int(round(cfg.backward_jump * 1e9))
         self.counts = {k: 0 for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, "incomplete", "resets", "samples")}
@@ -152,7 +156,7 @@ class SampleAssembler:
         return ready
 
     def _moved_on(self, name, stamp):
-        return self.newest_by_input.get(name, stamp) > stamp + self.tol
+        return self.newest_by_input.get(name, stamp) > stamp + self.reorder
 
     def _settle(self, flush):
         rates = self.queues["rates"]

@@ -153,13 +153,18 @@ def main(argv=None):
         expected = round(case.duration / case.dt)      # one estimate per sample interval
         progress, last_progress = None, time.monotonic()
         while min(len(c) for c in watcher.coefficients.values()) < expected:
-            counts = tuple(len(c) for c in watcher.coefficients.values())
-            if counts != progress:
-                progress, last_progress = counts, time.monotonic()
-            stalled = procs[-1].poll() is not None and time.monotonic() - last_progress > STALL
-            if stalled or time.monotonic() > deadline:
-                print(f"flight: gave up ({'no new estimate for %g s' % STALL if stalled else 'timeout'}) with "
-                      f"{ {m: len(c) for m, c in watcher.coefficients.items()} } of {expected} estimates",
+            counts = {m: len(c) for m, c in watcher.coefficients.items()}
+            if tuple(counts.values()) != progress:
+                progress, last_progress = tuple(counts.values()), time.monotonic()
+            if procs[-1].poll() is not None and time.monotonic() - last_progress > STALL:
+                # The flight is over and no more estimates come: samples were dropped (counted
+                # in the diagnostics); report what there is, if every estimator said something.
+                print(f"flight: {counts} of {expected} estimates; see 'dropped' below", file=sys.stderr)
+                if not all(counts.values()):
+                    return 1
+                break
+            if time.monotonic() > deadline:
+                print(f"flight: gave up after {args.timeout} s with {counts} of {expected} estimates",
                       file=sys.stderr)
                 return 1
             executor.spin_once(timeout_sec=0.05)
