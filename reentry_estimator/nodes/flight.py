@@ -64,9 +64,12 @@ class Watcher(Node):
     def settle(self, executor, quiet=0.3, patience=10.0):
         """Spin ``quiet`` s for the latched flags and diagnostics, longer (up to ``patience``) until
         every estimator's latest diagnostics are in: discovery can be slow on a loaded machine."""
+        def complete(m):
+            d = self.diagnostics.get(m)
+            return d is not None and (d.get("Tf s") or not self.converged[m])
         start = time.monotonic()
         while time.monotonic() - start < quiet or (
-                set(self.diagnostics) < set(MODELS) and time.monotonic() - start < patience):
+                not all(complete(m) for m in MODELS) and time.monotonic() - start < patience):
             executor.spin_once(timeout_sec=0.05)
 
     def subscribed(self):
