@@ -68,7 +68,7 @@ def test_node_settings_apply_at_once(graph):
                                    Parameter("estimator_node.timer_period", value=0.05)])
     assert all(r.successful for r in results), [r.reason for r in results]
     assert node.settings.diagnostics_period == 0.25 and node.settings.timer_period == 0.05
-    assert node.timer.timer_period_ns == 50_000_000 and not node.timer.is_canceled()
+    assert all(t.timer_period_ns == 50_000_000 and not t.is_canceled() for t in node.timers_running)
     assert node.pending_change is False
 
 

@@ -15,6 +15,7 @@ QoS settings are fixed at start-up (the model decides which topics the node subs
 import sys
 from dataclasses import dataclass
 
+from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -102,9 +103,19 @@ class EstimatorNode(Node):
         self.last_sample_time = None
         self.last_diagnostics = None
         self.last_level = None
-        self.timer = self.create_timer(s.timer_period, self._on_timer)
+        self._start_timers(s.timer_period)
         self.get_logger().info(f"{self.cfg.model} model, inputs: "
                                f"{', '.join(convert.INPUTS[n][0] for n in self.assembler.required)}")
+
+    def _start_timers(self, period):
+        """The filter runs in the timer callback, on the node's clock. Under sim time a second,
+        steady-clock timer runs the same callback: when the clock stops (a replay ends) while
+        inputs are still being taken, their samples are processed all the same. Which timer
+        fires changes nothing in the estimates: samples are taken in stamp order either way."""
+        self.timers_running = [self.create_timer(period, self._on_timer)]
+        if self.get_parameter("use_sim_time").value:
+            steady = RclClock(clock_type=ClockType.STEADY_TIME)
+            self.timers_running.append(self.create_timer(period, self._on_timer, clock=steady))
 
     # Filter life cycle.
 
@@ -152,8 +163,9 @@ class EstimatorNode(Node):
         self.pending_change = self.pending_change or bool(filter_keys)
         s = read_node_settings(proposed)
         if s.timer_period != self.settings.timer_period:
-            self.timer.cancel()
-            self.timer = self.create_timer(s.timer_period, self._on_timer)
+            for timer in self.timers_running:
+                timer.cancel()
+            self._start_timers(s.timer_period)
         self.settings = s
         if filter_keys:
             self.get_logger().info(f"{', '.join(filter_keys)} changed: takes effect at the next reset")
