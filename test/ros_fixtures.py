@@ -324,6 +324,19 @@ def estimator_node(g, model="ratio", namespace=None, sim_time=False, **params):
     return g.node(EstimatorNode, node_name=f"est_{model}", **kwargs)
 
 
+def recorded_estimators(g, models, sim_time=True, topics=None, **params):
+    """Namespaced estimators of ``models`` and a Recorder of their estimates (and ``topics``),
+    returned once every estimate publisher has the recorder matched."""
+    ests = {m: estimator_node(g, m, namespace=m, sim_time=sim_time, **params) for m in models}
+    recorded = dict(topics or {})
+    for m in models:
+        recorded.update(estimate_topics(f"/{m}/"))
+    rec = g.node(Recorder, recorded)
+    outs = [getattr(e, p) for e in ests.values() for p in ("pub_coefficients", "pub_coefficient_sigmas", "pub_state")]
+    g.spin_until(lambda: all(p.get_subscription_count() > 0 for p in outs), 10.0, "the recorder")
+    return ests, rec
+
+
 def simulator_node(g, rate_factor=0.0, **params):
     from reentry_estimator.nodes.simulator import SimulatorNode
     overrides = [Parameter("simulator.rate_factor", value=float(rate_factor))]

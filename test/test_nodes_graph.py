@@ -15,9 +15,9 @@ import time
 
 import pytest
 
-from ros_fixtures import (Graph, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
-                          expected_estimates, join_recorded, max_difference, offline, published_estimates,
-                          samples_from_messages, sim_wanted, simulator_when_matched, table1_case)
+from ros_fixtures import (Graph, convert, estimator_cfg, expected_estimates, join_recorded, max_difference,
+                          offline, published_estimates, recorded_estimators, samples_from_messages, sim_wanted,
+                          simulator_when_matched, table1_case)
 from reentry_estimator.core.estimator import flight_samples, to_stamp
 from reentry_estimator.core.paper import REFERENCE_TABLE2
 from reentry_estimator.core.truth import simulate
@@ -41,20 +41,13 @@ def flight(executor, rate_factor, sim_time):
     """One Table 1 flight through the nodes; plain data out, the graph torn down."""
     g = Graph(executor)
     try:
-        ests = {m: estimator_node(g, m, namespace=m, sim_time=sim_time) for m in MODELS}
-        topics = dict(SIM_INPUTS)
-        for m in MODELS:
-            topics.update(estimate_topics(f"/{m}/"))
-        rec = g.node(Recorder, topics)
-        outs = [getattr(e, p) for e in ests.values() for p in ("pub_coefficients", "pub_coefficient_sigmas",
-                                                                "pub_state")]
-        g.spin_until(lambda: all(p.get_subscription_count() > 0 for p in outs), 10.0, "the recorder")
+        ests, rec = recorded_estimators(g, MODELS, sim_time, SIM_INPUTS)
         sim = simulator_when_matched(g, sim_wanted(list(MODELS), sim_time, extra=1), rate_factor)
         n = len(sim.samples) - 1
         start = time.monotonic()
         g.spin_until(lambda: sim.done.done(), 30.0, "the simulator to finish the flight")
         flight_wall = time.monotonic() - start
-        g.spin_until(lambda: all(rec.count(t) >= n for t in topics if t.startswith(("/ratio", "/kelsey"))),
+        g.spin_until(lambda: all(rec.count(t) >= n for t in rec.msgs if t.startswith(("/ratio", "/kelsey"))),
                      10.0, f"{n} estimates on every estimate topic of both estimators")
         g.spin_for(0.05)  # anything extra would show up as a count mismatch below
         out = {"wall": flight_wall, "n": n, "start_time": sim.settings.start_time,

@@ -29,7 +29,7 @@ import pytest
 
 from ros_fixtures import make_graph  # noqa: F401 - the fixture
 from ros_fixtures import (CONFIG, Graph, Recorder, convert, estimate_topics, estimator_node, max_difference,
-                          published_estimates)
+                          published_estimates, recorded_estimators)
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from test_bag_reader import BAGS, FIXTURES, assert_same, write_mcap, text
@@ -411,21 +411,14 @@ def played_group(group):
     """Table 2 group ``group`` played unpaced into both estimators on sim time; plain data out."""
     g = Graph()
     try:
-        ests = {m: estimator_node(g, m, namespace=m, sim_time=True, **group_overrides(group)) for m in MODELS}
-        topics = {}
-        for m in MODELS:
-            topics.update(estimate_topics(f"/{m}/"))
-        rec = g.node(Recorder, topics)
-        outs = [getattr(e, p) for e in ests.values() for p in ("pub_coefficients", "pub_coefficient_sigmas",
-                                                                "pub_state")]
-        g.spin_until(lambda: all(p.get_subscription_count() > 0 for p in outs), 10.0, "the recorder")
+        ests, rec = recorded_estimators(g, MODELS, **group_overrides(group))
         n = {m: len(offline_run(group, m).runs[0].estimates) for m in MODELS}
         start = time.monotonic()
         player = player_node(g, OUR_BAGS / f"table2_group{group}", clock_subscribers=len(MODELS), rate=0.0,
                              wait_for_subscribers=3 * len(MODELS))
         wait_done(g, player)
-        g.spin_until(lambda: all(rec.count(t) >= n[t.split("/")[1]] for t in topics), 10.0,
-                     lambda: f"the estimates of both models ({n}; have {[rec.count(t) for t in topics]})")
+        g.spin_until(lambda: all(rec.count(t) >= n[t.split("/")[1]] for t in rec.msgs), 10.0,
+                     lambda: f"the estimates of both models ({n}; have {[rec.count(t) for t in rec.msgs]})")
         wall = time.monotonic() - start
         g.spin_for(0.05)
         return {"wall": wall, "sent": player.count,
