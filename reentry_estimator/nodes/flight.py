@@ -50,7 +50,11 @@ class Watcher(Node):
                                      lambda msg, m=m: self._on_estimate(m, msg), qos)
             self.create_subscription(convert.Bool, f"/{m}/estimate/converged",
                                      lambda msg, m=m: self.converged.__setitem__(m, msg.data), latched)
-        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics, latched)
+        # One reader for both estimators' latched diagnostics: deep enough that one writer's
+        # message never pushes the other's out before it is taken.
+        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
 
     def _on_estimate(self, model, msg):
         self.coefficients[model].append((convert.from_time(msg.header.stamp), msg.vector.x, msg.vector.y))
