@@ -48,10 +48,8 @@ def test_simulator_and_estimators_in_separate_processes_converge(tmp_path, ros_e
     for r in data["results"]:
         ref_tf = REFERENCE_TABLE2[1][r["model"]][0][0]
         assert r["converged"], r
-        assert abs(r["Cma_final"] / -0.7 - 1.0) < 0.01, r
-        if r["Tf_s"] is not None:            # from /diagnostics, which a loaded machine may deliver late
-            assert abs(r["Tf_s"] - ref_tf) <= 0.15, r
-            assert abs(r["Cma_at_convergence"] / -0.7 - 1.0) < 0.01, r
+        assert abs(r["Tf_s"] - ref_tf) <= 0.15, r
+        assert abs(r["Cma_at_convergence"] / -0.7 - 1.0) < 0.01, r
         # Under load DDS may still lose or reorder a message: handled, counted, and rare.
         assert r["samples"] + sum(r["dropped"].values()) >= 100 and r["samples"] >= 95, r
     assert "Table 1 flight through the nodes" in run.stdout
