@@ -3,10 +3,13 @@
 import sys
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 
 from ..bag.reader import BagError
 from ..core.params import ParameterError
+
+ACK_TIMEOUT = 5.0   # s to wait, per publisher, for the subscribers to acknowledge the last messages
 
 
 def run_node(name, make_node, args=None):
@@ -28,6 +31,10 @@ def run_node(name, make_node, args=None):
             rclpy.spin(node)
         else:
             rclpy.spin_until_future_complete(node, done)
+            # A writer that exits takes its unacknowledged messages with it: a subscriber still
+            # behind (a loaded machine, an unpaced run) would lose the end of the data.
+            for publisher in node.publishers:
+                publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
