@@ -54,7 +54,7 @@ def run_graph(executor_class, consumer, duration, domain_id):
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     overrides = [Parameter("sampling.duration", value=duration), Parameter("simulator.rate_factor", value=0.0),
-                 Parameter("simulator.wait_for_subscribers", value=1)]
+                 Parameter("simulator.wait_for_subscribers", value=3)]
     sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
     if consumer == "estimator":
         node = EstimatorNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),

@@ -10,4 +10,4 @@
       publish_orientation: false         # IMU orientation: true attitude, or unknown (REP 145)
       publish_clock: true                # publish /clock at every sample (the sim-time source)
       qos_depth: 1000                    # history depth of every publisher (reliable)
-      wait_for_subscribers: 0            # hold the flight until this many subscribers are on 'imu'
+      wait_for_subscribers: 0            # hold the flight until this many subscriptions (all sensor topics)

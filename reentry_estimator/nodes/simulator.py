@@ -71,7 +71,6 @@ class SimulatorNode(Node):
         self.publishers_by_topic = {
             topic: self.create_publisher(cls, topic, qos_truth if topic.startswith("truth/") else qos)
             for topic, cls in convert.FLIGHT_TOPICS.items()}
-        self.pub_imu = self.publishers_by_topic["imu"]
         self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.publish_clock else None
         period = 0.0 if s.rate_factor == 0.0 else self.case.dt / s.rate_factor
         # Pacing runs on the steady clock: this node is the sim-time source, not a follower.
@@ -82,7 +81,7 @@ class SimulatorNode(Node):
             f"rate factor {s.rate_factor or 'unpaced'}")
 
     def _tick(self):
-        if self.k == 0 and self.pub_imu.get_subscription_count() < self.settings.wait_for_subscribers:
+        if self.k == 0 and self.subscriptions_matched() < self.settings.wait_for_subscribers:
             return
         n = len(self.samples)
         if self.k == n and self.settings.loop:
@@ -101,6 +100,12 @@ class SimulatorNode(Node):
             self.done.set_result(True)
             return
         self.k += 1
+
+    def subscriptions_matched(self):
+        """Subscriptions on the sensor topics (not the truth): a sample is lost to a subscriber of
+        one topic that has not matched yet, even if the others have."""
+        return sum(p.get_subscription_count() for t, p in self.publishers_by_topic.items()
+                   if not t.startswith("truth/"))
 
     def publish_sample(self, k):
         """Every topic of sample k, then /clock at its stamp."""
