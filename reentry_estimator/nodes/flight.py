@@ -89,7 +89,9 @@ class Watcher(Node):
         if series:
             t0 = series[0][0]
             final = series[-1]
-            out |= {"Cl_final": final[1], "Cma_final": final[2]}
+            out |= {"Cl_final": final[1], "Cma_final": final[2], "first_stamp_ns": t0, "last_stamp_ns": final[0],
+                    "gaps_s": [round((b[0] - a[0]) * 1e-9, 6) for a, b in zip(series, series[1:])
+                               if b[0] - a[0] > 1.5 * (series[1][0] - series[0][0])]}
             if tf is not None:
                 dt = (series[1][0] - t0) if len(series) > 1 else 0
                 at = min(series, key=lambda s: abs((s[0] - t0 + dt) * 1e-9 - tf))
