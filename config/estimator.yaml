@@ -37,7 +37,7 @@
       input:                             # joining the input topics into samples (core/assembler.py)
         tolerance: 0.0001                # s: stamps this close belong to one sample
         reorder: 0.1                     # s: how far a topic's messages may arrive out of order
-        timeout: 1.0                     # s of data time a sample may wait for a silent input topic
+        timeout: 5.0                     # s of data time a sample may wait for a silent input topic
         backward_jump: 0.5               # s: an input this much older than the last sample resets
     estimator_node:                      # ROS-only settings of the estimator node
       timer_period: 0.02                 # s (node clock; sim time under use_sim_time)

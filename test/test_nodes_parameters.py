@@ -160,7 +160,7 @@ START_UP = [
     ("vehicle.mass", "heavy"),
     ("estimator.model", "nonsense"),
     ("estimator.convergence.threshold", -1.0),
-    ("estimator.input.tolerance", 1.5),
+    ("estimator.input.tolerance", 6.0),
     ("estimator_node.qos_reliability", "sometimes"),
     ("estimator_node.diagnostics.nis_window", 0),
 ]
