@@ -11,3 +11,4 @@
       publish_clock: true                # publish /clock at every sample (the sim-time source)
       qos_depth: 1000                    # history depth of every publisher (reliable)
       wait_for_subscribers: 0            # hold the flight until this many subscriptions (all sensor topics)
+      start_delay: 0.0                   # s of wall time to wait after that, for the readers' side to match

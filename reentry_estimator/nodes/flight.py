@@ -158,7 +158,8 @@ def main(argv=None):
         while not watcher.subscribed() and time.monotonic() < deadline:   # hear the estimators first
             executor.spin_once(timeout_sec=0.05)
         procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
-                                         "-p", f"simulator.wait_for_subscribers:={3 * len(MODELS)}"], env))
+                                         "-p", f"simulator.wait_for_subscribers:={3 * len(MODELS)}",
+                                         "-p", "simulator.start_delay:=0.5"], env))
         expected = round(case.duration / case.dt)      # one estimate per sample interval
         progress, last_progress = None, time.monotonic()
         while min(len(c) for c in watcher.coefficients.values()) < expected:

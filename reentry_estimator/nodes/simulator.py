@@ -39,6 +39,7 @@ class SimulatorSettings:
     publish_clock: bool
     qos_depth: int
     wait_for_subscribers: int
+    start_delay: float
 
 
 def read_settings(params):
@@ -49,7 +50,8 @@ def read_settings(params):
                           publish_orientation=r.flag("publish_orientation"),
                           publish_clock=r.flag("publish_clock"),
                           qos_depth=r.integer("qos_depth", minimum=1),
-                          wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0))
+                          wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
+                          start_delay=r.number("start_delay", nonnegative=True))
     r.check_unknown()
     return s
 
@@ -63,6 +65,7 @@ class SimulatorNode(Node):
         self.flight = simulate(self.case)
         self.samples = flight_samples(self.flight, s.start_time)
         self.k = 0
+        self.matched_at = None
         self.done = Future()
         qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         # The truth is for evaluation: it keeps its history for a late-joining evaluator.
@@ -81,8 +84,15 @@ class SimulatorNode(Node):
             f"rate factor {s.rate_factor or 'unpaced'}")
 
     def _tick(self):
-        if self.k == 0 and self.subscriptions_matched() < self.settings.wait_for_subscribers:
-            return
+        if self.k == 0:
+            if self.subscriptions_matched() < self.settings.wait_for_subscribers:
+                return
+            # Matching is seen from each side on its own: a reader may not yet know a writer that
+            # already knows it, and would get the first messages late, resent out of order.
+            if self.matched_at is None:
+                self.matched_at = self.steady.now()
+            if (self.steady.now() - self.matched_at).nanoseconds < self.settings.start_delay * 1e9:
+                return
         n = len(self.samples)
         if self.k == n and self.settings.loop:
             self.k = 0
