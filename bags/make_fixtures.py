@@ -36,8 +36,8 @@ def write_case(path, case):
     """A params file of the case's sampling and noise (what the group changed in the flight)."""
     body = {"sampling": {"dt": case.dt, "duration": case.duration, "truth_step": case.truth_step},
             "noise": {"velocity": case.sigma_velocity, "rate": case.sigma_rate,
-                      "lateral_acceleration": case.sigma_lateral_acceleration, "altitude": case.sigma_altitude,
-                      "specific_force": case.sigma_specific_force, "seed": case.seed}}
+                      "altitude": case.sigma_altitude, "specific_force": case.sigma_specific_force,
+                      "specific_force_bias": list(case.specific_force_bias), "seed": case.seed}}
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": body}}, sort_keys=False), encoding="utf-8")
 
 

@@ -6,12 +6,20 @@
       cx: -0.06
       cn_alpha: 4.0                      # the filter's CN_alpha (Table 3 varies it)
       cm_q: -20.0
+      gravity: 9.8066352                 # m/s^2 (32.174 ft/s^2), flight form with gravity: attitude
     estimator:
+      form: flight                       # 'flight': gravity, accelerometers as sensors, process noise,
+                                         # consistency-checked convergence (core/flight_models.py);
+                                         # 'paper': Eqs. 2-7 / 14-19 exactly, as in Tables 2 and 3
       model: ratio                       # 'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)
       atmosphere: kelsey                 # the K-model's density law: 'kelsey' is Eq. 7
+      gravity: attitude                  # flight form: 'attitude' (roll and pitch carried by the
+                                         # filter, or measured by Imu.orientation) or 'neglect'
       initial_estimate:                  # one initial sigma off the truth (coefficient form)
-        state: case                      # u v w p q r: 'case' (initial.* of the case file, the
-                                         # paper's true initial state) or 'first_sample' (measured)
+        state: case                      # u v w p q r phi theta: 'case' (initial.* of the case file,
+                                         # the true initial state) or 'first_sample' (measured)
+        phi: 0.0                         # rad: the attitude with 'first_sample' when the IMU gives
+        theta: -0.5                      # no orientation
         cl: 0.1
         cm_alpha: -0.435
       initial_sigma:                     # Table 1, nominal standard deviations
@@ -23,17 +31,45 @@
         r: 0.707
         cl: 0.1
         cm_alpha: 0.265                  # per rad
+        phi: 0.0174533                   # rad (1 deg): flight form with gravity: attitude
+        theta: 0.0174533
+        ln_g: 0.1                        # ln G, G = qbar S CN_alpha / m, started from the first a_x
+        ln_g_rate: 1.0                   # 1/s
       measurement_sigma:                 # R: Table 1 measurement noise
         velocity: 0.963168               # 3.16 ft/s
         rate: 0.1                        # rad/s
-      process_noise:                     # Q spectral densities (zero: the paper's filter)
-        state: 0.0
-        parameter: 0.0
-      eta_floor: 0.0002                  # rad; regularises A/eta where eta -> 0 (see core/models.py)
-      substeps: 1                        # RK4 steps per sample interval
-      convergence:                       # running mean of |eps_k| / initial sigma of Cm_alpha
+        specific_force: 0.05             # m/s^2 per accelerometer axis (flight-form ratio model)
+        attitude: 0.0174533              # rad: an Imu.orientation that carries no covariance
+      # Flight form: white-noise spectral densities of what each state's model leaves out.
+      # Against a flat-earth rigid-body truth that is only the discretisation: RK4 at Dt = 0.02 s
+      # on a 10 rad/s coning leaves ~(p Dt)^5/120 of the 64 m/s lateral velocity per step,
+      # 1.7e-4 m/s, i.e. (1.7e-4)^2 / Dt = 1.4e-6 m^2/s^3; of the ~0.5 rad/s q, r swing,
+      # 1.3e-6 rad/s, 1e-10 rad^2/s^3; the Euler kinematics are exact. ln G is carried at constant
+      # rate: what that leaves out is d2 ln G/dt2, ~1.5e-3 /s^2 on this trajectory (the descent's
+      # h'' / H plus the drag's V'' / V), held over ~1 s: (1.5e-3)^2 * 1 s = 2.3e-6 /s^3.
+      # The coefficients are constant. A real flight leaves out more (Earth rotation, wind,
+      # Mach effects): raise these to what yours leaves out.
+      process_noise:
+        velocity: 1.4e-6                 # m^2/s^3
+        rate: 1.0e-10                    # rad^2/s^3
+        attitude: 1.0e-10                # rad^2/s
+        ln_g: 0.0                        # 1/s
+        ln_g_rate: 5.0e-3                 # 1/s^3
+        cl: 0.0                          # 1/s
+        cm_alpha: 0.0                    # 1/(rad^2 s)
+      eta_floor: 0.0002                  # rad; paper form: regularises A/eta where eta -> 0 (core/models.py)
+      substeps: 4                        # RK4 steps per sample interval (one leaves a +0.05% bias
+                                         # in Cm_alpha on the 10 rad/s coning; the paper form uses 1)
+      excitation_quantile: 0.99          # flight form: Cm_alpha is held while the incidence is not
+                                         # resolved from zero at this chi-square(2) level
+      consistency:                       # windowed mean NIS against its chi-square quantile
+        window: 20                       # samples
+        quantile: 0.999                  # above: inconsistent (ERROR), never 'converged'
+      convergence:                       # paper form: running mean of |eps_k| / initial sigma of Cm_alpha
         window: 10                       # samples
         threshold: 0.007                 # chosen on group 1 of Table 2, then fixed
+        relative_sigma: 0.01             # flight form: converged once sigma(Cm_alpha) <= 1% of |Cm_alpha|
+                                         # while the filter is consistent (a precision requirement)
       input:                             # joining the input topics into samples (core/assembler.py)
         tolerance: 0.0001                # s: stamps this close belong to one sample
         reorder: 0.1                     # s: how far a topic's messages may arrive out of order
@@ -48,5 +84,3 @@
       diagnostics:
         period: 1.0                      # s between /diagnostics messages (node clock)
         stale_timeout: 0.5               # s without a new sample before inputs count as stale
-        nis_window: 10                   # samples in the running mean of the normalised innovation
-        nis_limit: 100.0                 # mean NIS above this: diverged (consistent: about 6)

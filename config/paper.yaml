@@ -14,3 +14,10 @@
       group7: {case: "2.0 P0", dt: 0.02, noise_variance: 1.0, p0: 2.0}
     table3:
       cn_alpha: [4.0, 4.4, 6.4]          # CN_alpha in the filter; the truth keeps aero.cn_alpha
+    # The paper's form of the filter and of the data: its models exactly (no gravity, A as an
+    # exact input, one RK4 step per sample, the eps rule) and its noise-free A (Fig. 3).
+    estimator:
+      form: paper
+      substeps: 1
+    noise:
+      specific_force: 0.0

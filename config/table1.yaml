@@ -39,7 +39,9 @@
     noise:                               # 1-sigma, Gaussian, from the seeded generator
       velocity: 0.963168                 # u v w: 3.16 ft/s
       rate: 0.1                          # p q r: rad/s
-      lateral_acceleration: 0.0          # A: noise-free, as in the paper (m/s^2)
       altitude: 0.0                      # h for the K-model: noise-free, as in the paper (m)
-      specific_force: 0.0                # a_x a_y a_z published by the simulator (m/s^2)
+      specific_force: 0.05               # m/s^2 per accelerometer axis (~5 mg, tactical grade); A =
+                                         # hypot(a_y, a_z) of the noisy axes. The paper's A is
+                                         # noise-free: the paper command and Table 2 bags use 0
+      specific_force_bias: [0.0, 0.0, 0.0]   # m/s^2, constant accelerometer bias a_x a_y a_z
       seed: 1

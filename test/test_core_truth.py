@@ -125,7 +125,7 @@ def test_lateral_acceleration_is_qbar_s_cna_eta_over_m(case, fine_flight):
     expected = qbar * case.vehicle.reference_area * case.aero.cn_alpha * eta / case.vehicle.mass
     assert np.allclose(f.true_lateral_acceleration, expected, rtol=1e-12, atol=0)
     # A is noise-free in Table 1, so the measured A is the true one.
-    assert case.sigma_lateral_acceleration == 0.0
+    assert case.sigma_specific_force == 0.0 and case.specific_force_bias == (0.0, 0.0, 0.0)
     assert np.array_equal(f.lateral_acceleration, f.true_lateral_acceleration)
     # The axial specific force is Cx qbar S / m.
     assert np.allclose(f.specific_force[:, 0], case.aero.cx * qbar * case.vehicle.reference_area
@@ -165,6 +165,22 @@ def test_same_seed_same_arrays_other_seed_other_noise(case):
     assert np.array_equal(c.truth, a.truth)                 # the flight itself does not change
     noise_a, noise_c = a.measured - a.truth[:, :6], c.measured - c.truth[:, :6]
     assert not np.any(noise_a == noise_c)
+
+
+def test_accelerometer_axes_have_their_own_noise_and_bias_and_a_comes_from_them(case):
+    """A real IMU: independent noise per axis, a constant bias, and A = hypot of the noisy a_y, a_z."""
+    noisy = replace(case, sigma_specific_force=0.5, specific_force_bias=(0.1, -0.2, 0.3), dt=0.002)
+    f = simulate(noisy)
+    err = f.measured_specific_force - f.specific_force
+    assert np.allclose(err.mean(axis=0), [0.1, -0.2, 0.3], atol=4 * 0.5 / math.sqrt(len(f.t)))
+    assert np.allclose(err.std(axis=0), 0.5, rtol=0.1)
+    assert abs(np.corrcoef(err.T)[0, 1]) < 0.1 and abs(np.corrcoef(err.T)[1, 2]) < 0.1
+    assert np.array_equal(f.measured_lateral, f.measured_specific_force[:, 1:])
+    assert np.array_equal(f.lateral_acceleration, np.hypot(*f.measured_specific_force[:, 1:].T))
+    # Noise on the components biases |A| upwards (E A^2 = A_true^2 + 2 sigma^2 without bias).
+    clean = simulate(replace(noisy, specific_force_bias=(0.0, 0.0, 0.0)))
+    excess = np.mean(clean.lateral_acceleration ** 2 - clean.true_lateral_acceleration ** 2)
+    assert excess == pytest.approx(2 * 0.25, rel=0.15)
 
 
 def test_noise_statistics(case):

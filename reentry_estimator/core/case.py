@@ -13,6 +13,8 @@ from .atmosphere import ATMOSPHERES
 from .params import ParameterError, Reader
 
 MODELS = ("ratio", "kelsey")
+FORMS = ("flight", "paper")
+PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cl", "cm_alpha")
 
 
 @dataclass(frozen=True)
@@ -49,16 +51,15 @@ class Case:
     truth_step: float
     sigma_velocity: float
     sigma_rate: float
-    sigma_lateral_acceleration: float
     sigma_altitude: float
-    sigma_specific_force: float
+    sigma_specific_force: float    # per accelerometer axis
+    specific_force_bias: tuple     # constant accelerometer bias, a_x a_y a_z
     seed: int
 
     def scaled_noise(self, variance_scale):
         """The same case with every measurement noise variance multiplied (Table 2, groups 4-5)."""
         s = float(np.sqrt(variance_scale))
         return replace(self, sigma_velocity=self.sigma_velocity * s, sigma_rate=self.sigma_rate * s,
-                       sigma_lateral_acceleration=self.sigma_lateral_acceleration * s,
                        sigma_altitude=self.sigma_altitude * s,
                        sigma_specific_force=self.sigma_specific_force * s)
 
@@ -108,9 +109,9 @@ def read_case(params):
                 state0=state0, altitude0=altitude0, dt=dt, duration=duration, truth_step=truth_step,
                 sigma_velocity=noise.number("velocity", nonnegative=True),
                 sigma_rate=noise.number("rate", nonnegative=True),
-                sigma_lateral_acceleration=noise.number("lateral_acceleration", nonnegative=True),
                 sigma_altitude=noise.number("altitude", nonnegative=True),
                 sigma_specific_force=noise.number("specific_force", nonnegative=True),
+                specific_force_bias=tuple(noise.numbers("specific_force_bias", 3)),
                 seed=noise.integer("seed", minimum=0))
     noise.check_unknown()
     return case
@@ -123,6 +124,8 @@ class EstimatorConfig:
     The ratio model divides ``cx``, ``cm_q``, the initial coefficients and their sigmas by the
     filter's ``cn_alpha`` (Eq. 14): so a wrong ``cn_alpha`` (Table 3) enters the ratio model
     only through those known ratios and through the ratio-to-coefficient conversion.
+    ``form`` picks the paper's models or the flight-grade ones (core/flight_models.py); the
+    fields after ``initial_state`` are the flight form's.
     """
     model: str
     vehicle: Vehicle
@@ -137,18 +140,31 @@ class EstimatorConfig:
     sigma0_cm_alpha: float
     sigma_velocity: float
     sigma_rate: float
-    process_noise_state: float
-    process_noise_parameter: float
     eta_floor: float
     substeps: int
     convergence_window: int
     convergence_threshold: float
-    initial_state: tuple = None    # u v w p q r to start from; None: the first sample's measurement
+    initial_state: tuple = None    # u v w p q r phi theta to start from; None: the first sample's
+    form: str = "paper"
+    gravity: str = "neglect"
+    g: float = 0.0
+    initial_attitude: tuple = (0.0, 0.0)      # phi theta when the first sample gives none
+    sigma0_attitude: tuple = (0.0174533, 0.0174533)
+    sigma0_ln_g: float = 0.1
+    sigma0_ln_g_rate: float = 1.0
+    sigma_specific_force: float = 0.05
+    sigma_attitude: float = 0.0174533
+    process_noise: tuple = (0.0,) * len(PROCESS_NOISE)     # spectral densities, PROCESS_NOISE order
+    excitation_quantile: float = 0.99
+    consistency_window: int = 20
+    consistency_quantile: float = 0.999
+    relative_sigma: float = 0.01
 
     def scaled(self, noise_variance=1.0, p0=1.0):
         """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
         sr, sp = float(np.sqrt(noise_variance)), float(np.sqrt(p0))
         return replace(self, sigma_velocity=self.sigma_velocity * sr, sigma_rate=self.sigma_rate * sr,
+                       sigma_specific_force=self.sigma_specific_force * sr,
                        sigma0_state=tuple(s * sp for s in self.sigma0_state),
                        sigma0_cl=self.sigma0_cl * sp, sigma0_cm_alpha=self.sigma0_cm_alpha * sp)
 
@@ -157,11 +173,16 @@ def read_estimator(params):
     """The estimator settings from flat parameters (``vehicle.*``, ``known.*``, ``estimator.*``)."""
     vehicle = read_vehicle(params)
     k = Reader(params, "known.")
-    known = dict(cx=k.number("cx"), cn_alpha=k.number("cn_alpha", positive=True), cm_q=k.number("cm_q"))
+    known = dict(cx=k.number("cx"), cn_alpha=k.number("cn_alpha", positive=True), cm_q=k.number("cm_q"),
+                 g=k.number("gravity", nonnegative=True))
     k.check_unknown()
     r = Reader(params, "estimator.")
+    form = r.choice("form", FORMS)
+    gravity = r.choice("gravity", ("attitude", "neglect"))
+    if form == "paper":
+        gravity = "neglect"               # the paper's models neglect gravity (Eqs. 2 and 15)
     cfg = EstimatorConfig(
-        model=r.choice("model", MODELS), vehicle=vehicle, **known,
+        model=r.choice("model", MODELS), vehicle=vehicle, **known, form=form, gravity=gravity,
         atmosphere=r.choice("atmosphere", tuple(ATMOSPHERES)),
         cl0=r.number("initial_estimate.cl"), cm_alpha0=r.number("initial_estimate.cm_alpha"),
         sigma0_state=tuple(r.number(f"initial_sigma.{n}", positive=True) for n in "uvwpqr"),
@@ -169,20 +190,36 @@ def read_estimator(params):
         sigma0_cm_alpha=r.number("initial_sigma.cm_alpha", positive=True),
         sigma_velocity=r.number("measurement_sigma.velocity", positive=True),
         sigma_rate=r.number("measurement_sigma.rate", positive=True),
-        process_noise_state=r.number("process_noise.state", nonnegative=True),
-        process_noise_parameter=r.number("process_noise.parameter", nonnegative=True),
         eta_floor=r.number("eta_floor", positive=True),
         substeps=r.integer("substeps", minimum=1),
         convergence_window=r.integer("convergence.window", minimum=1),
         convergence_threshold=r.number("convergence.threshold", positive=True),
-        initial_state=read_initial_state(params, r.choice("initial_estimate.state", ("case", "first_sample"))))
+        initial_state=read_initial_state(params, r.choice("initial_estimate.state", ("case", "first_sample"))),
+        initial_attitude=(r.number("initial_estimate.phi"), r.number("initial_estimate.theta")),
+        sigma0_attitude=(r.number("initial_sigma.phi", positive=True), r.number("initial_sigma.theta", positive=True)),
+        sigma0_ln_g=r.number("initial_sigma.ln_g", positive=True),
+        sigma0_ln_g_rate=r.number("initial_sigma.ln_g_rate", positive=True),
+        sigma_specific_force=r.number("measurement_sigma.specific_force", positive=True),
+        sigma_attitude=r.number("measurement_sigma.attitude", positive=True),
+        process_noise=tuple(r.number(f"process_noise.{n}", nonnegative=True) for n in PROCESS_NOISE),
+        excitation_quantile=_probability(r, "excitation_quantile"),
+        consistency_window=r.integer("consistency.window", minimum=1),
+        consistency_quantile=_probability(r, "consistency.quantile"),
+        relative_sigma=r.number("convergence.relative_sigma", positive=True))
     r.check_unknown(ignore=("estimator.input.",))
     return cfg
 
 
+def _probability(reader, key):
+    value = reader.number(key)
+    if not 0.0 < value < 1.0:
+        raise ParameterError(f"parameter '{reader.prefix}{key}' = {value!r}: must be a probability in (0, 1)")
+    return value
+
+
 def read_initial_state(params, source):
-    """The filter's initial u v w p q r: the case's ``initial.*`` or None (the first sample)."""
+    """The filter's initial u v w p q r phi theta: the case's ``initial.*`` or None (the first sample)."""
     if source == "first_sample":
         return None
     ini = Reader(params, "initial.")
-    return tuple(ini.number(k) for k in ("u", "v", "w", "p", "q", "r"))
+    return tuple(ini.number(k) for k in ("u", "v", "w", "p", "q", "r", "phi", "theta"))

@@ -10,7 +10,10 @@ for the K-model in groups 3 and 5). We report the first crossing (Tf, k: the fla
 there) and the last one after which the mean stayed below until the end of the data.
 """
 
+import math
 from collections import deque
+
+from scipy.stats import chi2
 
 
 class ConvergenceMonitor:
@@ -31,6 +34,10 @@ class ConvergenceMonitor:
     def converged(self):
         return self.first is not None
 
+    @property
+    def index(self):
+        return self.mean
+
     def update(self, eps):
         """Feed eps_k of the monitored parameter; returns whether convergence has been reached."""
         self.k += 1
@@ -38,6 +45,79 @@ class ConvergenceMonitor:
         self.mean = sum(self._values) / len(self._values)
         below = len(self._values) == self.window and self.mean < self.threshold
         if below:
+            if self.first is None:
+                self.first = self.k
+            if self.settled is None:
+                self.settled = self.k
+        else:
+            self.settled = None
+        return self.converged
+
+
+class ConsistencyWindow:
+    """The windowed mean of the normalised innovation squared against its chi-square limit.
+
+    For a consistent filter the NIS of each update is chi-square with as many degrees of
+    freedom as that update had measurements, independent between updates, so the sum over the
+    last ``window`` updates is chi-square with the summed dof. The limit is its ``quantile``,
+    divided by the window to compare with the mean: a stated false-alarm rate, not a tuned value.
+    """
+
+    def __init__(self, window, quantile):
+        if window < 1 or not 0.0 < quantile < 1.0:
+            raise ValueError(f"consistency needs window >= 1 and 0 < quantile < 1, got {window!r}, {quantile!r}")
+        self.quantile = float(quantile)
+        self._nis = deque(maxlen=int(window))
+        self._dof = deque(maxlen=int(window))
+        self._limits = {}
+        self.mean = 0.0
+        self.limit = math.inf
+
+    @property
+    def full(self):
+        return len(self._nis) == self._nis.maxlen
+
+    @property
+    def consistent(self):
+        """Not (yet) shown inconsistent: a window not yet full proves nothing either way."""
+        return not (self.full and self.mean > self.limit)
+
+    def update(self, nis, dof):
+        self._nis.append(float(nis))
+        self._dof.append(int(dof))
+        n, total = len(self._nis), sum(self._dof)
+        if total not in self._limits:
+            self._limits[total] = float(chi2.ppf(self.quantile, total))
+        self.mean = sum(self._nis) / n
+        self.limit = self._limits[total] / n
+
+
+class PrecisionConvergence:
+    """The flight form's rule, stated before it was measured: converged while the estimate is
+    as precise as asked and the filter is consistent.
+
+    Precision: the filter's own 1-sigma of Cm_alpha (or its ratio) at most ``relative_sigma`` of
+    the estimate's magnitude, a requirement a user states (1% by default). Consistency: the
+    windowed NIS within its chi-square limit (:class:`ConsistencyWindow`); a filter whose sigma
+    is small but that does not explain its measurements has not converged, it is wrong. Tf is
+    the first sample where both hold; the flag follows the rule at every sample.
+    """
+
+    def __init__(self, relative_sigma):
+        if not relative_sigma > 0.0:
+            raise ValueError(f"relative_sigma must be > 0, got {relative_sigma!r}")
+        self.relative_sigma = float(relative_sigma)
+        self.index = math.inf     # sigma / |estimate|
+        self.converged = False
+        self.first = None
+        self.settled = None
+        self.k = 0
+
+    def update(self, value, sigma, consistent):
+        self.k += 1
+        self.index = sigma / abs(value) if value else math.inf
+        self.converged = self.index <= self.relative_sigma and consistent
+        if self.converged:
             if self.first is None:
                 self.first = self.k
             if self.settled is None:

@@ -4,8 +4,12 @@ Between samples the model ODE is integrated with classical RK4 (``substeps`` ste
 interval), the exogenous input (A or the altitude) interpolated between samples by
 :func:`interpolator`. The covariance is carried by the exact tangent of that RK4 map, Phi = dx_k/dx_{k-1}
 (so the linearisation is the one of the discrete propagation actually used), then
-P- = Phi P Phi^T + Q dt. The update with h = [u v w p q r] (H = [I 0]) uses the Joseph form,
-which keeps P symmetric positive definite under round-off.
+P- = Phi P Phi^T + Q dt. The update uses the Joseph form, which keeps P symmetric positive
+definite under round-off and stays the exact covariance for any gain: so a state may be held
+(its gain row set to zero, a Schmidt "consider" update) without the covariance lying about it.
+The paper's models measure h = [u v w p q r] (H = [I 0]); a model with other measurements
+passes ``measurement(x) -> (h, H)``. Each step keeps Phi and the prediction (x-, P-) for
+the post-flight smoother.
 """
 
 import math
@@ -13,9 +17,7 @@ import math
 import numpy as np
 from scipy.linalg.lapack import dposv, dpotrs
 
-from .models import N_STATE
-
-N_MEAS = 6
+N_MEAS = 6      # u v w p q r: the measurements every model takes
 
 
 def interpolator(times, values, smooth):
@@ -49,14 +51,16 @@ class ContinuousDiscreteEKF:
 
     def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
         self.model = model
+        n = self.n = model.n_state
         self.x = [float(v) for v in x0]
         self.P = np.array(P0, dtype=float)
         self.R = np.array(R, dtype=float)
-        if np.count_nonzero(self.R - np.diag(np.diag(self.R))):
+        if self.R.ndim != 2 or np.count_nonzero(self.R - np.diag(np.diag(self.R))):
             raise ValueError("R must be diagonal (independent measurement noises)")
         self._r_diag = np.diag(self.R).copy()
-        if len(self.x) != N_STATE or self.P.shape != (N_STATE, N_STATE) or self.R.shape != (N_MEAS, N_MEAS):
-            raise ValueError("x0 needs 8 values, P0 8x8 and R 6x6")
+        self.m = getattr(model, "n_meas", N_MEAS)
+        if len(self.x) != n or self.P.shape != (n, n) or len(self._r_diag) != self.m:
+            raise ValueError(f"x0 needs {n} values, P0 {n}x{n} and R {self.m}x{self.m}")
         for name, mat in (("P0", self.P), ("R", self.R)):
             if not np.all(np.isfinite(mat)) or not np.allclose(mat, mat.T):
                 raise ValueError(f"{name} must be finite and symmetric")
@@ -66,19 +70,26 @@ class ContinuousDiscreteEKF:
                 raise ValueError(f"{name} is not positive definite") from None
         if not all(math.isfinite(v) for v in self.x):
             raise ValueError(f"x0 = {self.x!r} must be finite")
-        self.Q = np.zeros(N_STATE) if Q is None else np.asarray(Q, dtype=float)
+        self.Q = np.zeros(n) if Q is None else np.asarray(Q, dtype=float)
+        if self.Q.shape != (n,) or not np.all(np.isfinite(self.Q)) or np.any(self.Q < 0.0):
+            raise ValueError(f"Q must be {n} finite spectral densities >= 0")
         self._has_q = bool(self.Q.any())
         self.substeps = int(substeps)
         self.t = float(t0)
         # The two newest samples' times and inputs: the interpolation anchors.
         self._times, self._values = [self.t], [float(exo0)]
-        self.eps = np.zeros(N_STATE)
-        self.nu = np.zeros(N_MEAS)
+        self.eps = np.zeros(n)
+        self.nu = np.zeros(self.m)
         self.nis = 0.0
         self.k = 0
-        self._eye = np.eye(N_STATE)
-        # Jacobian buffers of the four RK4 stages; rhs fills their first six rows.
-        self._jac = tuple(np.zeros((N_STATE, N_STATE)) for _ in range(4))
+        self._eye = np.eye(n)
+        self._H0 = self._eye[:self.m]           # H = [I 0] of the paper's measurements
+        # What the last step predicted (the smoother's input): Phi, x-, P-.
+        self.phi = self._eye
+        self.x_pred = list(self.x)
+        self.P_pred = self.P
+        # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
+        self._jac = tuple(np.zeros((n, n)) for _ in range(4))
         self._jac_flat = tuple(J.reshape(-1) for J in self._jac)
 
     def propagate(self, x, t1, exo1):
@@ -117,46 +128,65 @@ class ContinuousDiscreteEKF:
         return x, phi
 
     def _set_variances(self, variances):
-        r = [v if (math.isfinite(v) and v > 0.0) else old for v, old in zip(variances, self._r_diag)]
-        if r != self._r_diag.tolist():
+        old = self._r_diag.tolist()
+        r = [v if (math.isfinite(v) and v > 0.0) else o for v, o in zip(variances, old)] + old[len(variances):]
+        if r != old:
             self._r_diag = np.array(r)
             self.R = np.diag(self._r_diag)
 
-    def step(self, t, z, exo, variances=None):
-        """Propagate to sample time t and update with measurement z = [u v w p q r].
+    def step(self, t, z, exo, variances=None, measurement=None, hold=()):
+        """Propagate to sample time t and update with measurement z (u v w p q r first).
 
-        ``variances`` replaces the diagonal of R from this sample on (a value <= 0 or not finite
-        keeps the one in use: a zero covariance in a ROS message means "unknown").
+        ``variances`` replaces the first diagonal entries of R from this sample on (a value <= 0
+        or not finite keeps the one in use: a zero covariance in a ROS message means "unknown").
+        ``measurement(x) -> (z, h, H, r)`` gives the measurement (``z`` is then None), its
+        prediction at the propagated x, its Jacobian and the variances of any rows beyond the
+        model's own m (default h = x[:m], H = [I 0]); ``hold`` lists states whose estimate this
+        update must not move.
 
         Raises ValueError, leaving the filter untouched, for a non-increasing time or a
         non-finite input.
         """
         if not (t > self.t and math.isfinite(t)):
             raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
-        if not math.isfinite(exo + sum(z)):      # NaN and inf survive the sum
-            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
+        if not math.isfinite(exo + sum(z if z is not None else ())):      # NaN and inf survive the sum
+            raise ValueError(f"non-finite or wrong-sized input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
         if variances is not None:
             self._set_variances(variances)
         x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
-            P.flat[::N_STATE + 1] += self.Q * (t - self.t)
-        nu = np.array(z, dtype=float) - x[:N_MEAS]
+            P.flat[::self.n + 1] += self.Q * (t - self.t)
+        r = self._r_diag
+        if measurement is None:
+            h, H = x[:self.m], self._H0
+        else:
+            z, h, H, extra = measurement(x)
+            if len(extra):
+                r = np.concatenate([r, extra])
+        if len(z) != len(h):
+            raise ValueError(f"{len(z)} measurements at t = {t!r}, the model predicts {len(h)}")
+        nu = np.array(z, dtype=float) - h
+        PHt = P.dot(H.T)
+        S = H.dot(PHt)
+        S.flat[::len(r) + 1] += r
         # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
-        # since numpy.linalg's checks cost more than the 6x6 solve itself.
-        chol, kt, info = dposv(P[:N_MEAS, :N_MEAS] + self.R, P[:N_MEAS, :])
+        # since numpy.linalg's checks cost more than the small solve itself.
+        chol, kt, info = dposv(S, PHt.T)
         if info != 0:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+        if len(hold):
+            kt[:, list(hold)] = 0.0
         K = kt.T
         eps = K.dot(nu)
-        nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, 6 dof if consistent
-        # Joseph form (I - KH) P (I - KH)^T + K R K^T, with H = [I 0] multiplied out:
-        # M = (I - KH) P, then M (I - KH)^T = M - M[:, :6] K^T.
-        M = P - K.dot(P[:N_MEAS, :])
-        P = M + (K * self._r_diag - M[:, :N_MEAS]).dot(kt)
-        P += P.T                                  # symmetrise against round-off
-        P *= 0.5
-        self.P = P
+        nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T, valid for any K (a held row included).
+        M = P - K.dot(H.dot(P))
+        P_new = M - M.dot(H.T).dot(kt) + (K * r).dot(kt)
+        P_new += P_new.T                          # symmetrise against round-off
+        P_new *= 0.5
+        self.phi, self.x_pred, self.P_pred = phi, x, P
+        self.P = P_new
         self.x = [a + b for a, b in zip(x, eps.tolist())]
         self.eps = eps
         self.nu = nu

@@ -1,17 +1,23 @@
 """The estimation pipeline for one flight: samples in, coefficient estimates out.
 
-It joins the model, the EKF and the convergence monitor, so the offline CLI, the paper's
-tables and the ROS estimator node all run exactly the same arithmetic on the same samples.
+It joins the model, the EKF, the consistency window and the convergence rule, so the offline
+CLI, the paper's tables and the ROS estimator node all run exactly the same arithmetic on the
+same samples. The paper's form (``estimator.form: paper``) is Eqs. 2-7 / 14-19 with the
+eps-based rule of Table 2; the flight form (the default) is core/flight_models.py with process
+noise, Cm_alpha held where the data cannot resolve it, and convergence that requires a
+consistent filter (:class:`convergence.PrecisionConvergence`).
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
-from .convergence import ConvergenceMonitor
+from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence
 from .ekf import ContinuousDiscreteEKF
-from .models import make_model
+from .flight_models import FlightKelseyModel, FlightRatioModel
+from .models import make_model as make_paper_model
 
 
 @dataclass(frozen=True)
@@ -21,12 +27,15 @@ class Sample:
     ``stamp`` is integer nanoseconds, as ROS stamps are; the filter runs on seconds since its
     first sample, so a large epoch costs no precision. An input the model does not use may be
     NaN. ``variances`` optionally gives the six measurement variances of this sample (R).
+    ``specific_force`` is the IMU's a_x a_y a_z and ``attitude`` its (phi, theta), when it has them.
     """
     stamp: int
     measured: tuple
     lateral_acceleration: float
     altitude: float
     variances: tuple = None
+    specific_force: tuple = None
+    attitude: tuple = None
 
 
 @dataclass(slots=True)
@@ -41,9 +50,16 @@ class Estimate:
     coefficients: tuple       # (Cl, Cm_alpha) implied
     coefficient_sigmas: tuple
     eps: tuple                # gain-innovation product of the two parameters
-    convergence_index: float  # running mean of |eps| / sigma_0 of the monitored parameter
+    convergence_index: float  # paper: running mean of |eps| / sigma_0; flight: sigma / |Cm_alpha|
     converged: bool
     nis: float                # normalised innovation squared of this update
+    nis_dof: int = 6          # its degrees of freedom (the measurements of this sample)
+    nis_mean: float = 0.0     # windowed mean NIS ...
+    nis_limit: float = math.inf   # ... and its chi-square limit at the configured quantile
+    consistent: bool = True   # nis_mean within nis_limit (or the window not yet full)
+    excited: bool = True      # Cm_alpha updated by this sample (flight form), not held
+    x: tuple = ()             # the whole filter state, layout ``state_names``
+    P: object = field(default=None, compare=False, repr=False)   # its covariance (n x n ndarray)
 
 
 def to_stamp(seconds):
@@ -51,27 +67,56 @@ def to_stamp(seconds):
     return int(round(seconds * 1e9))
 
 
-def flight_samples(flight, start_time=0.0):
-    """The samples a simulated flight yields, in time order, stamped from ``start_time`` (s)."""
+def flight_samples(flight, start_time=0.0, attitude=False):
+    """The samples a simulated flight yields, in time order, stamped from ``start_time`` (s).
+
+    ``attitude``: the IMU reports its orientation (the true roll and pitch).
+    """
     start = to_stamp(start_time)
-    return [Sample(start + to_stamp(t), tuple(m), float(a), float(h)) for t, m, a, h in
+    att = flight.truth[:, 6:8].tolist() if attitude else [None] * len(flight.t)
+    return [Sample(start + to_stamp(t), tuple(m), float(a), float(h), specific_force=tuple(sf),
+                   attitude=None if o is None else tuple(o)) for t, m, a, h, sf, o in
             zip(flight.t.tolist(), flight.measured.tolist(), flight.lateral_acceleration.tolist(),
-                flight.altitude.tolist())]
+                flight.altitude.tolist(), flight.measured_specific_force.tolist(), att)]
+
+
+def make_model(cfg):
+    """The identification model of ``cfg``: the paper's form, or the flight-grade one."""
+    if cfg.form == "paper":
+        return make_paper_model(cfg)
+    known = dict(vehicle=cfg.vehicle, cx=cfg.cx, cn_alpha=cfg.cn_alpha, cm_q=cfg.cm_q, gravity=cfg.gravity,
+                 g=cfg.g)
+    if cfg.model == "kelsey":
+        return FlightKelseyModel(atmosphere=cfg.atmosphere, **known)
+    if cfg.model == "ratio":
+        return FlightRatioModel(**known)
+    raise ValueError(f"unknown model {cfg.model!r}; known: ratio, kelsey")
+
+
+def required_inputs(cfg):
+    """The input topics a configuration needs: the flight-form ratio model takes A from the IMU."""
+    if cfg.model == "kelsey":
+        return ("rates", "velocity", "altitude")
+    return ("rates", "velocity") if cfg.form == "flight" else ("rates", "velocity", "lateral_acceleration")
 
 
 class Estimator:
     """Initialised by the first sample (the filter's t0 and interpolation anchor), stepped by the rest.
 
     The initial state is ``initial_state`` if given, else the configuration's, else the first
-    sample's measurement.
+    sample's measurement (u v w p q r; then phi theta if given, else the first sample's
+    orientation, else ``estimator.initial_estimate.phi/theta``). ``initial_offset``, if given,
+    is added to the initial estimate (a Monte Carlo draw from P0, in the filter's state layout).
     """
 
-    def __init__(self, cfg, initial_state=None):
+    def __init__(self, cfg, initial_state=None, initial_offset=None):
         self.cfg = cfg
         self.model = make_model(cfg)
+        self.flight_form = cfg.form == "flight"
         if initial_state is None:
             initial_state = cfg.initial_state
         self.initial_state = None if initial_state is None else tuple(float(v) for v in initial_state)
+        self.initial_offset = initial_offset
         self.ekf = None
         self.monitor = None
         self.stamp0 = None
@@ -79,22 +124,75 @@ class Estimator:
         scale = self.model.parameter_scale
         self.parameter0 = (cfg.cl0 / scale, cfg.cm_alpha0 / scale)
         self.parameter_sigma0 = (cfg.sigma0_cl / scale, cfg.sigma0_cm_alpha / scale)
+        n = self.model.n_state
+        self.i_param = n - 2
+        self.excitation_threshold = float(chi2.ppf(cfg.excitation_quantile, 2))
 
     def _exo(self, sample):
-        return sample.altitude if self.model.exo_name == "altitude" else sample.lateral_acceleration
+        name = self.model.exo_name
+        if name is None:
+            return 0.0
+        return sample.altitude if name == "altitude" else sample.lateral_acceleration
+
+    def initial(self, sample):
+        """(x0, sigma0) of the filter started on ``sample``, in the model's state layout."""
+        cfg, names = self.cfg, self.model.state_names
+        state = self.initial_state if self.initial_state is not None else tuple(sample.measured)
+        x0, sigma0 = list(state[:6]), list(cfg.sigma0_state)
+        if "phi" in names:
+            if len(state) >= 8:
+                att = state[6:8]
+            else:
+                att = sample.attitude if sample.attitude is not None else cfg.initial_attitude
+            x0 += list(att)
+            sigma0 += list(cfg.sigma0_attitude)
+        if "ln_g" in names:
+            x0 += [self.initial_ln_g(sample), 0.0]
+            sigma0 += [cfg.sigma0_ln_g, cfg.sigma0_ln_g_rate]
+        return x0 + list(self.parameter0), sigma0 + list(self.parameter_sigma0)
+
+    def initial_ln_g(self, sample):
+        """ln G from the first sample: the drag a_x = (Cx/CN_alpha) G, or A / eta if that says nothing."""
+        if sample.specific_force is None:
+            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
+                             f"acceleration), which the flight-grade ratio model measures")
+        ax, ay, az = sample.specific_force
+        g = ax / self.model.cx_bar if self.model.cx_bar else 0.0
+        if not g > 0.0:
+            u, v, w = sample.measured[:3]
+            eta = math.hypot(v, w) / u
+            g = math.hypot(ay, az) / eta if eta > 0.0 else 0.0
+        if not (g > 0.0 and math.isfinite(g)):
+            raise ValueError(f"first sample at {sample.stamp} ns: no dynamic pressure in the accelerations "
+                             f"{sample.specific_force!r}")
+        return math.log(g)
+
+    def process_noise(self):
+        """Q of the flight form per state (PROCESS_NOISE of case.py), in the filter's units."""
+        names, cfg, scale = self.model.state_names, self.cfg, self.model.parameter_scale
+        q = dict(zip(("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cl", "cm_alpha"), cfg.process_noise))
+        group = {"u": "velocity", "v": "velocity", "w": "velocity", "p": "rate", "q": "rate", "r": "rate",
+                 "phi": "attitude", "theta": "attitude", "ln_g": "ln_g", "ln_g_rate": "ln_g_rate"}
+        Q = [q[group[n]] for n in names[:-2]]
+        return Q + [q["cl"] / scale ** 2, q["cm_alpha"] / scale ** 2]
 
     def start(self, sample):
         cfg = self.cfg
-        state = self.initial_state if self.initial_state is not None else tuple(sample.measured)
-        x0 = list(state) + list(self.parameter0)
-        P0 = np.diag(np.square(list(cfg.sigma0_state) + list(self.parameter_sigma0)))
-        R = np.diag(np.square([cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3))
-        Q = [cfg.process_noise_state] * 6 + [cfg.process_noise_parameter * s for s in self.parameter_sigma0]
+        x0, sigma0 = self.initial(sample)
+        if self.initial_offset is not None:
+            x0 = [a + b for a, b in zip(x0, self.initial_offset)]
+        P0 = np.diag(np.square(sigma0))
+        r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * (self.model.n_meas - 6)
+        Q = self.process_noise() if self.flight_form else None
         self.stamp0 = sample.stamp
-        self.ekf = ContinuousDiscreteEKF(self.model, x0, P0, R, 0.0, self._exo(sample),
+        self.ekf = ContinuousDiscreteEKF(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample),
                                          Q=Q, substeps=cfg.substeps)
-        self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
-                                          self.parameter_sigma0[1])
+        self.consistency = ConsistencyWindow(cfg.consistency_window, cfg.consistency_quantile)
+        if self.flight_form:
+            self.monitor = PrecisionConvergence(cfg.relative_sigma)
+        else:
+            self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
+                                              self.parameter_sigma0[1])
 
     def add(self, sample):
         """Consume one sample; returns the new Estimate, or None for the first (initialising) one."""
@@ -103,21 +201,39 @@ class Estimator:
                 raise ValueError(f"non-finite first sample at stamp {sample.stamp} ns")
             self.start(sample)
             return None
-        ekf = self.ekf
-        ekf.step((sample.stamp - self.stamp0) * 1e-9, sample.measured, self._exo(sample),
-                 sample.variances)
-        if self.monitor.update(ekf.eps[7]) and self.tf is None:
+        ekf, c = self.ekf, self.i_param
+        t = (sample.stamp - self.stamp0) * 1e-9
+        if self.flight_form:
+            model = self.model
+            z = list(sample.measured) + list(sample.specific_force or ()) + list(sample.attitude or ())
+            if not all(math.isfinite(v) for v in z):
+                raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
+            excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
+            ekf.step(t, None, self._exo(sample), sample.variances,
+                     measurement=lambda x: model.measure(x, sample, self.cfg.sigma_attitude),
+                     hold=() if excited else (c + 1,))
+        else:
+            excited = True
+            ekf.step(t, sample.measured, self._exo(sample), sample.variances)
+        self.consistency.update(ekf.nis, len(ekf.nu))
+        if self.flight_form:
+            done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P[c + 1, c + 1]), self.consistency.consistent)
+        else:
+            done = self.monitor.update(ekf.eps[c + 1])
+        if done and self.tf is None:
             self.tf = ekf.t
-        return self.estimate(sample.stamp)
+        return self.estimate(sample.stamp, excited)
 
-    def estimate(self, stamp):
-        ekf, scale = self.ekf, self.model.parameter_scale
-        params = (ekf.x[6], ekf.x[7])
-        sigmas = (math.sqrt(ekf.P[6, 6]), math.sqrt(ekf.P[7, 7]))
+    def estimate(self, stamp, excited=True):
+        ekf, scale, c = self.ekf, self.model.parameter_scale, self.i_param
+        params = (ekf.x[c], ekf.x[c + 1])
+        sigmas = (math.sqrt(ekf.P[c, c]), math.sqrt(ekf.P[c + 1, c + 1]))
+        w = self.consistency
         return Estimate(stamp=stamp, t=ekf.t, k=ekf.k, state=tuple(ekf.x[:6]), parameters=params,
                         parameter_sigmas=sigmas,
                         coefficients=(params[0] * scale, params[1] * scale),
                         coefficient_sigmas=(sigmas[0] * scale, sigmas[1] * scale),
-                        eps=(float(ekf.eps[6]), float(ekf.eps[7])),
-                        convergence_index=self.monitor.mean, converged=self.monitor.converged,
-                        nis=ekf.nis)
+                        eps=(float(ekf.eps[c]), float(ekf.eps[c + 1])),
+                        convergence_index=self.monitor.index, converged=self.monitor.converged,
+                        nis=ekf.nis, nis_dof=len(ekf.nu), nis_mean=w.mean, nis_limit=w.limit,
+                        consistent=w.consistent, excited=excited, x=tuple(ekf.x), P=ekf.P)

@@ -34,6 +34,10 @@ class KelseyModel:
     """Eqs. 2-7: aerodynamics through qbar = rho(h) V^2 / 2 with rho from an assumed atmosphere."""
 
     name = "kelsey"
+    form = "paper"
+    n_state = N_STATE
+    n_meas = 6
+    state_names = ("u", "v", "w", "p", "q", "r", "cl", "cm_alpha")
     exo_name = "altitude"
     exo_smooth = (float, float)        # the altitude is smooth as it is
 
@@ -120,6 +124,10 @@ class RatioModel:
     """
 
     name = "ratio"
+    form = "paper"
+    n_state = N_STATE
+    n_meas = 6
+    state_names = ("u", "v", "w", "p", "q", "r", "cl_ratio", "cm_alpha_ratio")
     exo_name = "lateral_acceleration"
     # A^2 = a_y^2 + a_z^2 is smooth where A is not (see ekf.interpolator).
     exo_smooth = (lambda a: a * a, lambda y: math.sqrt(y) if y > 0.0 else 0.0)

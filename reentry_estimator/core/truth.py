@@ -8,7 +8,10 @@ in body axes is X = Cx qS, Y = -CN_alpha beta qS, Z = -CN_alpha alpha qS: the si
 mirrors the normal force, as a body of revolution requires. Moments: L = Cl qSd,
 M = qSd (Cm_alpha alpha + Cm_q q d/2V), N = qSd (-Cm_alpha beta + Cm_q r d/2V).
 The accelerometers sense the specific force of the aerodynamic force alone (gravity is not
-felt): a = (X, Y, Z)/m, and A = sqrt(a_y^2 + a_z^2) is Eq. 12.
+felt): a = (X, Y, Z)/m, and A = sqrt(a_y^2 + a_z^2) is Eq. 12. As a real IMU does, each axis
+gets its own noise (``noise.specific_force``) and constant bias (``noise.specific_force_bias``),
+and the measured A comes from those noisy components (so |A| is biased upwards by the noise,
+as it is in flight; the paper's A is noise-free, which is the zero-noise case).
 
 The state is integrated with classical RK4 on a fixed grid of step ``truth_step``; a sample
 time between grid points is reached by one partial step from the grid point before it, so the
@@ -97,10 +100,18 @@ class Flight:
     truth: np.ndarray               # (N+1, 12) TRUTH_STATES
     specific_force: np.ndarray      # (N+1, 3) true a_x a_y a_z
     measured: np.ndarray            # (N+1, 6) u v w p q r with noise
-    lateral_acceleration: np.ndarray  # (N+1,) measured A
-    measured_lateral: np.ndarray    # (N+1, 2) measured (a_y, a_z): the true direction, length A
+    measured_specific_force: np.ndarray  # (N+1, 3) a_x a_y a_z with per-axis noise and bias
     altitude: np.ndarray            # (N+1,) measured h
-    measured_specific_force: np.ndarray  # (N+1, 3)
+
+    @property
+    def measured_lateral(self):
+        """Measured (a_y, a_z): the lateral components of the accelerometer."""
+        return self.measured_specific_force[:, 1:3]
+
+    @property
+    def lateral_acceleration(self):
+        """Measured A = hypot(a_y, a_z) (Eq. 12) from the noisy components."""
+        return np.hypot(self.measured_specific_force[:, 1], self.measured_specific_force[:, 2])
 
     @property
     def true_lateral_acceleration(self):
@@ -138,21 +149,15 @@ def simulate(case):
     # Draw every noise stream, always in this order, so one sigma never changes another's draws.
     z_vel = rng.standard_normal((n + 1, 3))
     z_rate = rng.standard_normal((n + 1, 3))
-    z_lat = rng.standard_normal(n + 1)
+    rng.standard_normal(n + 1)           # a stream once used for noise on A alone: kept for the order
     z_alt = rng.standard_normal(n + 1)
     z_sf = rng.standard_normal((n + 1, 3))
     measured = np.hstack([truth[:, 0:3] + case.sigma_velocity * z_vel,
                           truth[:, 3:6] + case.sigma_rate * z_rate])
-    true_lateral = np.hypot(sforce[:, 1], sforce[:, 2])
-    lateral = true_lateral + case.sigma_lateral_acceleration * z_lat
-    # The paper measures A only; its components keep the true direction (z when A is zero).
-    direction = np.where(true_lateral[:, None] > 0.0,
-                         sforce[:, 1:3] / np.where(true_lateral > 0.0, true_lateral, 1.0)[:, None],
-                         np.array([0.0, 1.0]))
     return Flight(case=case, t=times, truth=truth, specific_force=sforce, measured=measured,
-                  lateral_acceleration=lateral, measured_lateral=direction * lateral[:, None],
-                  altitude=-truth[:, 11] + case.sigma_altitude * z_alt,
-                  measured_specific_force=sforce + case.sigma_specific_force * z_sf)
+                  measured_specific_force=sforce + case.sigma_specific_force * z_sf
+                  + np.asarray(case.specific_force_bias),
+                  altitude=-truth[:, 11] + case.sigma_altitude * z_alt)
 
 
 def quaternion_from_euler(phi, theta, psi):
