@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from .bag.messages import decode
 from .bag.reader import BagError, BagReader
 from .core.assembler import RESET, SampleAssembler
-from .core.estimator import Estimator
+from .core.estimator import Estimator, required_inputs
 from .nodes import convert
 
 TRUTH_TOPIC = "/truth/coefficients"
@@ -125,7 +125,7 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
     """
     remaps = parse_remaps(remaps)
     with BagReader(path) as reader:
-        assembler = SampleAssembler(cfg.model, input_cfg)
+        assembler = SampleAssembler(required_inputs(cfg), input_cfg)
         topics = input_topics(reader, assembler.required, remaps)
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
@@ -136,8 +136,8 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
                 truth = truth or (decoded.vector.x, decoded.vector.y, decoded.vector.z)
                 continue
             name = topics[msg.topic]
-            stamp, values, variances = convert.INPUTS[name][2](decoded)
-            assembler.add(name, stamp, values, variances if sigma_from_messages else None)
+            stamp, values, variances, extras = convert.INPUTS[name][2](decoded)
+            assembler.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
             runs.step(assembler.pop_ready())
         runs.step(assembler.pop_ready(flush=True))
         runs.finish()

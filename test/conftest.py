@@ -16,7 +16,8 @@ PAPER_FILE = CONFIG / "paper.yaml"
 
 @pytest.fixture(scope="session")
 def loaded():
-    """(case, estimator config, (groups, table-3 CN_alpha values)) from the three params files."""
+    """(case, estimator config, (groups, table-3 CN_alpha values)) from the three params files:
+    the paper's form of the filter and its noise-free A (config/paper.yaml)."""
     from reentry_estimator.core import paper
     return paper.load(str(CASE_FILE), str(ESTIMATOR_FILE), str(PAPER_FILE))
 
@@ -24,6 +25,22 @@ def loaded():
 @pytest.fixture(scope="session")
 def case(loaded):
     return loaded[0]
+
+
+@pytest.fixture(scope="session")
+def flight_case():
+    """The Table 1 case as users get it (config/table1.yaml: accelerometer noise included)."""
+    from reentry_estimator.core.case import read_case
+    from reentry_estimator.core.params import load_params
+    return read_case(load_params(str(CASE_FILE)))
+
+
+@pytest.fixture(scope="session")
+def flight_cfg():
+    """The estimator as users get it: the flight form of config/estimator.yaml."""
+    from reentry_estimator.core.case import read_estimator
+    from reentry_estimator.core.params import load_params
+    return read_estimator(load_params(str(CASE_FILE), str(ESTIMATOR_FILE)))
 
 
 @pytest.fixture(scope="session")

@@ -127,12 +127,13 @@ def flight_messages(case=None, start_time=0.0):
 
 def sample_from_messages(imu, velocity, lateral=None, altitude=None):
     """One core Sample from the messages of one stamp, through nodes/convert's converters."""
-    stamp, rates, _ = convert.rates_from_imu(imu)
-    vstamp, vel, _ = convert.velocity_from_twist(velocity)
+    stamp, rates, _, extras = convert.rates_from_imu(imu)
+    vstamp, vel, _, _ = convert.velocity_from_twist(velocity)
     assert vstamp == stamp, (vstamp, stamp)
     a = convert.lateral_from_vector(lateral)[1][0] if lateral is not None else math.nan
     h = convert.altitude_from_point(altitude)[1][0] if altitude is not None else math.nan
-    return Sample(stamp=stamp, measured=tuple(vel) + tuple(rates), lateral_acceleration=a, altitude=h)
+    return Sample(stamp=stamp, measured=tuple(vel) + tuple(rates), lateral_acceleration=a, altitude=h,
+                  specific_force=extras["specific_force"], attitude=extras["attitude"])
 
 
 def samples_from_messages(per_sample):

@@ -411,7 +411,7 @@ def test_an_input_far_older_than_the_last_sample_resets():
     counts = dict(asm.counts)
     assert asm.add("rates", last - JUMP - 1, (0.5, 0.5, 0.5)) == RESET
     assert asm.counts["resets"] == 1
-    assert asm.last is None and asm.queues == {"rates": [(last - JUMP - 1, (0.5, 0.5, 0.5), None)],
+    assert asm.last is None and asm.queues == {"rates": [(last - JUMP - 1, (0.5, 0.5, 0.5), None, (None, None))],
                                                "velocity": [], "altitude": []}
     assert asm.counts["incomplete"] == counts["incomplete"] + 1    # the waiting sample 30: discarded
     assert asm.counts[ACCEPTED] == counts[ACCEPTED] + 1            # the input starts the new run

@@ -49,6 +49,7 @@ TABLE1_ESTIMATOR = {
     "known.cx": (-0.06, 1.0),
     "known.cn_alpha": (4.0, 1.0),
     "known.cm_q": (-20.0, 1.0),
+    "known.gravity": (32.174, units.FT),               # g = 32.174 ft/s^2
     # "Nominal standard deviations", initial states and initial aerodynamic coefficients
     "estimator.initial_sigma.u": (14.14, units.FT),    # 14.14 ft/s
     "estimator.initial_sigma.v": (10.0, units.FT),     # 10.0 ft/s
@@ -106,7 +107,11 @@ def test_estimator_sigmas_are_all_checked():
     params = load_params(str(ESTIMATOR_FILE))
     sigmas = sorted(k for k in params if k.startswith(("estimator.initial_sigma.",
                                                        "estimator.measurement_sigma.", "known.")))
-    assert sigmas == sorted(TABLE1_ESTIMATOR)
+    # The flight form's sigmas of what Table 1 does not have (attitude, G, accelerometers).
+    flight_only = {f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g", "ln_g_rate")} | \
+        {"estimator.measurement_sigma.specific_force", "estimator.measurement_sigma.attitude"}
+    assert sorted(set(sigmas) - flight_only) == sorted(TABLE1_ESTIMATOR)
+    assert all(params[k] > 0 for k in flight_only)
 
 
 def test_initial_estimate_is_one_sigma_off_the_truth():
@@ -124,12 +129,15 @@ def test_initial_angle_of_attack_is_one_degree(case):
     assert math.degrees(math.atan(w / u)) == pytest.approx(1.0, abs=1e-4)
 
 
-def test_read_case_and_estimator_carry_the_file_values(case, cfg):
+def test_read_case_and_estimator_carry_the_file_values(flight_case, flight_cfg):
+    case, cfg = flight_case, flight_cfg
     p = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
     assert case.vehicle.mass == p["vehicle.mass"] and cfg.vehicle == case.vehicle
     assert case.state0 == tuple(p[f"initial.{n}"] for n in ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi"))
     assert case.altitude0 == p["initial.altitude"]
     assert case.sigma_velocity == cfg.sigma_velocity == p["noise.velocity"]
+    assert case.sigma_specific_force == cfg.sigma_specific_force == p["noise.specific_force"]
+    assert cfg.form == "flight" and cfg.gravity == "attitude" and cfg.g == case.gravity
     assert cfg.sigma0_state == tuple(p[f"estimator.initial_sigma.{n}"] for n in "uvwpqr")
     # Reading the same files twice gives equal, independent values.
     assert read_case(p) == case and read_estimator(p) == cfg

@@ -1,8 +1,9 @@
 """The estimator's health (core/health.py): waiting, converging, converged, diverged, stale.
 
-Fake estimates exercise every level and their precedence; real runs check the NIS limit of
-config/estimator.yaml against the Table 1 flight (both models stay under it) and against the
-K-model flown through the 1976 atmosphere it does not assume (it climbs far past it).
+Fake estimates exercise every level and their precedence; the consistency window is checked
+against chi-square; real runs check that the flight form stays consistent on the Table 1
+flight (over many seeds), while the K-model flown through the 1976 atmosphere it does not
+assume, and the paper's form (which neglects gravity), are reported inconsistent and never OK.
 """
 
 import math
@@ -10,55 +11,52 @@ from dataclasses import replace
 
 import pytest
 
+import numpy as np
+from scipy.stats import chi2
+
+from reentry_estimator.core.convergence import ConsistencyWindow
 from reentry_estimator.core.estimator import Estimate, Estimator, flight_samples
 from reentry_estimator.core.health import ERROR, OK, WARN, Health
-from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
-
-from conftest import ESTIMATOR_FILE
 
 MODELS = ("ratio", "kelsey")
 
 
-def fake(k=10, nis=6.0, converged=False, state=None, parameters=None):
+def fake(k=10, nis=6.0, converged=False, state=None, parameters=None, consistent=True, excited=True):
     """A plausible Estimate after k samples of the Table 1 flight (ratio model, CN_alpha = 4)."""
     return Estimate(stamp=k * 20_000_000, t=0.02 * k, k=k,
                     state=state or (3657.0, 1.5, 63.0, 10.0, 0.05, -0.02),
                     parameters=parameters or (0.001, -0.17), parameter_sigmas=(0.01, 0.02),
                     coefficients=(0.004, -0.68), coefficient_sigmas=(0.04, 0.08),
                     eps=(1e-4, -3e-4), convergence_index=0.005 if converged else 0.05,
-                    converged=converged, nis=nis)
-
-
-@pytest.fixture(scope="module")
-def diagnostics():
-    params = load_params(str(ESTIMATOR_FILE))
-    return (params["estimator_node.diagnostics.nis_window"],
-            params["estimator_node.diagnostics.nis_limit"])
+                    converged=converged, nis=nis, nis_mean=nis, nis_limit=10.0, consistent=consistent,
+                    excited=excited)
 
 
 # Levels from fake estimates.
 
 
 def test_waiting_before_the_first_estimate():
-    h = Health(10, 100.0)
+    h = Health()
     assert h.last is None and h.nis_mean == 0.0
     assert h.status(False) == (WARN, "waiting for samples")
     level, message = h.status(True)
     assert level == ERROR and "stale" in message
 
 
-def test_converging_then_converged():
-    h = Health(10, 100.0)
+def test_converging_holding_then_converged():
+    h = Health()
     h.update(fake(converged=False))
     assert h.status(False) == (WARN, "converging")
+    h.update(fake(converged=False, excited=False))
+    assert h.status(False) == (WARN, "holding Cm_alpha: the incidence is not resolved from zero")
     h.update(fake(k=11, converged=True))
     assert h.status(False) == (OK, "converged")
     assert h.last.k == 11
 
 
 def test_stale_inputs_are_an_error_even_when_converged():
-    h = Health(10, 100.0)
+    h = Health()
     h.update(fake(converged=True))
     level, message = h.status(True)
     assert level == ERROR and message == "inputs stale: no complete sample recently"
@@ -68,107 +66,98 @@ def test_stale_inputs_are_an_error_even_when_converged():
 @pytest.mark.parametrize("where, index, bad", [("state", 0, math.nan), ("state", 5, math.inf),
                                                ("parameters", 1, math.nan), ("parameters", 0, -math.inf)])
 def test_a_nonfinite_state_is_an_error_before_anything_else(where, index, bad):
-    good = fake(converged=True)
+    good = fake(converged=True, consistent=False, nis=1e6)
     values = list(getattr(good, where))
     values[index] = bad
-    h = Health(3, 100.0)
-    h.update(fake(nis=1e6))
-    h.update(fake(nis=1e6))
-    h.update(replace(good, **{where: tuple(values)}, nis=1e6))   # the NIS window is full and over
+    h = Health()
+    h.update(replace(good, **{where: tuple(values)}))
     for stale in (False, True):
         assert h.status(stale) == (ERROR, "diverged: the filter state is not finite")
 
 
-def test_nis_mean_over_the_limit_is_an_error_once_the_window_is_full():
-    h = Health(3, 10.0)
-    h.update(fake(nis=50.0, converged=True))
-    h.update(fake(nis=50.0, converged=True))
-    assert h.nis_mean == 50.0
-    assert h.status(False) == (OK, "converged")               # two of three: not judged yet
-    h.update(fake(nis=50.0, converged=True))
+def test_an_inconsistent_filter_is_an_error_even_if_it_says_converged():
+    h = Health()
+    h.update(fake(nis=50.0, converged=True, consistent=False))
     level, message = h.status(False)
-    assert level == ERROR
-    assert message == "diverged: mean normalised innovation 50.0 > 10 over 3 samples"
-    assert h.status(True)[1].startswith("diverged: mean")     # divergence is reported before staleness
+    assert level == ERROR and message.startswith("inconsistent: mean normalised innovation 50.0 > 10.0")
+    assert h.status(True)[1].startswith("inconsistent")      # reported before staleness
 
 
-def test_nis_mean_is_a_running_mean_over_the_window_and_the_limit_is_strict():
-    h = Health(4, 10.0)
-    for nis in (40.0, 0.0, 0.0, 0.0):
-        h.update(fake(nis=nis))
-    assert h.nis_mean == 10.0                                  # at the limit: not over it
-    assert h.status(False) == (WARN, "converging")
-    h.update(fake(nis=0.5))                                    # the 40 leaves the window
-    assert h.nis_mean == pytest.approx(0.125)
-    for nis in (20.0, 20.0, 20.0):
-        h.update(fake(nis=nis))
-    assert h.nis_mean == pytest.approx(15.125)
-    assert h.status(False)[0] == ERROR
-    for nis in (1.0, 1.0, 1.0, 1.0):                           # consistent again: recovers
-        h.update(fake(nis=nis, converged=True))
-    assert h.nis_mean == 1.0 and h.status(False) == (OK, "converged")
+def test_consistency_window_limit_is_the_chi_square_quantile_of_its_summed_dof():
+    w = ConsistencyWindow(4, 0.999)
+    for dof in (6, 9, 9):
+        w.update(1.0, dof)
+        assert w.consistent and not w.full
+    assert w.limit == pytest.approx(chi2.ppf(0.999, 24) / 3)   # judged on the dof it has
+    w.update(100.0, 8)
+    assert w.full and w.mean == pytest.approx(103.0 / 4)
+    assert w.limit == pytest.approx(chi2.ppf(0.999, 32) / 4)
+    assert not w.consistent
+    for _ in range(4):
+        w.update(6.0, 6)
+    assert w.consistent and w.mean == 6.0
 
 
-# Real runs against the limit of config/estimator.yaml.
+def test_consistency_window_false_alarm_rate_is_the_stated_quantile():
+    """Chi-square draws of the right dof trip a 0.99 window about 1% of the time (binomial band)."""
+    rng = np.random.default_rng(3)
+    w = ConsistencyWindow(1, 0.99)
+    trips = 0
+    n = 20000
+    for x in rng.chisquare(9, n):
+        w.update(x, 9)
+        trips += not w.consistent
+    sd = math.sqrt(n * 0.01 * 0.99)
+    assert abs(trips - n * 0.01) < 4 * sd, trips
 
 
-def monitored(cfg, flight, model, window, limit):
-    """Run the Estimator over the flight with a Health: (levels, full-window NIS means, health)."""
+# Real runs.
+
+
+def levels_of(cfg, flight, model):
+    """Run the Estimator over the flight with a Health: (levels, health)."""
     est = Estimator(replace(cfg, model=model))
-    h = Health(window, limit)
-    levels, means = [], []
+    h = Health()
+    levels = []
     for sample in flight_samples(flight):
         e = est.add(sample)
         if e is None:
             continue
         h.update(e)
         levels.append(h.status(False)[0])
-        if len(h._nis) == window:
-            means.append(h.nis_mean)
     assert len(levels) == len(flight.t) - 1
-    return levels, means, h
+    return levels, h
 
 
 @pytest.fixture(scope="module")
-def table1_flight(case):
-    return simulate(case)
-
-
-@pytest.fixture(scope="module")
-def us1976_flight(case):
-    return simulate(replace(case, atmosphere="us1976"))
-
-
-def test_the_default_limit_is_far_above_the_consistent_mean(diagnostics):
-    window, limit = diagnostics
-    assert (window, limit) == (10, 100.0)
-    assert limit > 6.0                                          # chi-square with 6 dof: mean 6
+def us1976_flight(flight_case):
+    return simulate(replace(flight_case, atmosphere="us1976"))
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_table1_flight_stays_healthy_for_both_models(cfg, table1_flight, diagnostics, model):
-    """Measured: the full-window mean peaks at 33.6 (ratio) and 33.6 (kelsey), under 100."""
-    window, limit = diagnostics
-    levels, means, h = monitored(cfg, table1_flight, model, window, limit)
-    assert max(means) < limit, max(means)
-    assert ERROR not in levels
-    assert levels[0] == WARN and h.status(False) == (OK, "converged")
+def test_table1_flight_form_stays_consistent_over_many_seeds(flight_cfg, flight_case, model):
+    """20 seeds: a consistent filter trips its 0.999 window rarely; each run ends converged."""
+    inconsistent = 0
+    for seed in range(1, 21):
+        levels, h = levels_of(flight_cfg, simulate(replace(flight_case, seed=seed)), model)
+        inconsistent += ERROR in levels
+        assert levels[0] == WARN and h.status(False) == (OK, "converged"), (seed, h.status(False))
+    assert inconsistent <= 3, inconsistent
 
 
-def test_kelsey_model_through_the_1976_atmosphere_diverges(cfg, us1976_flight, diagnostics):
-    """Measured: the full-window mean ends at 343.4 (limit 100); it first trips at sample 71."""
-    window, limit = diagnostics
-    levels, means, h = monitored(cfg, us1976_flight, "kelsey", window, limit)
-    assert max(means) > limit, max(means)
-    assert h.nis_mean > limit
+def test_kelsey_model_through_the_1976_atmosphere_is_never_ok(flight_cfg, us1976_flight):
+    levels, h = levels_of(flight_cfg, us1976_flight, "kelsey")
     level, message = h.status(False)
-    assert level == ERROR and message.startswith("diverged: mean normalised innovation")
-    assert OK not in levels                                     # never converged either
-    assert levels.index(ERROR) >= window - 1                    # judged only once the window is full
+    assert level == ERROR and message.startswith("inconsistent: mean normalised innovation")
+    assert OK not in levels and not h.last.converged
 
 
-def test_ratio_model_needs_no_atmosphere_and_stays_healthy_through_1976(cfg, us1976_flight, diagnostics):
-    window, limit = diagnostics
-    levels, means, h = monitored(cfg, us1976_flight, "ratio", window, limit)
-    assert max(means) < limit, max(means)
+def test_the_papers_form_neglecting_gravity_is_reported_inconsistent(cfg, case):
+    levels, h = levels_of(cfg, simulate(case), "ratio")
+    assert cfg.form == "paper"
+    assert h.status(False)[0] == ERROR and "inconsistent" in h.status(False)[1]
+
+
+def test_ratio_model_needs_no_atmosphere_and_stays_healthy_through_1976(flight_cfg, us1976_flight):
+    levels, h = levels_of(flight_cfg, us1976_flight, "ratio")
     assert ERROR not in levels and h.status(False) == (OK, "converged")

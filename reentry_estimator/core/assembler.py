@@ -69,7 +69,8 @@ class SampleAssembler:
     """Queues inputs per topic and hands out complete samples in stamp order."""
 
     def __init__(self, model, cfg):
-        self.required = ("rates", "velocity", EXO_INPUT[model])
+        """``model``: the paper form's model name, or the inputs needed (estimator.required_inputs)."""
+        self.required = ("rates", "velocity", EXO_INPUT[model]) if isinstance(model, str) else tuple(model)
         self.others = self.required[1:]
         self.tol = int(round(cfg.tolerance * 1e9))
         self.reorder = max(self.tol, int(round(cfg.reorder * 1e9)))
@@ -80,7 +81,7 @@ class SampleAssembler:
 
     def clear(self):
         """Forget everything waiting and the last sample handed out (counters are kept)."""
-        self.queues = {name: [] for name in self.required}   # [(stamp, values, variances)]
+        self.queues = {name: [] for name in self.required}   # [(stamp, values, variances, imu extras)]
         self.ready = []
         self.last = None          # stamp of the last sample handed out (or dropped)
         self.newest = None        # newest stamp seen since the last clear
@@ -94,15 +95,17 @@ class SampleAssembler:
         """How many inputs wait for their sample to complete."""
         return sum(len(q) for q in self.queues.values())
 
-    def add(self, name, stamp, values, variances=None):
+    def add(self, name, stamp, values, variances=None, specific_force=None, attitude=None):
         """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter).
 
         ``variances`` (optional, per value) become the sample's measurement variances when both
-        the velocity and the rates carry them.
+        the velocity and the rates carry them. The IMU's ``specific_force`` (a_x a_y a_z) and
+        ``attitude`` (phi, theta), when given with the rates, go into the sample as they are.
         """
         if name not in self.required:
             raise ValueError(f"input {name!r} is not one of {self.required}")
-        if not all(math.isfinite(v) for v in values):
+        extras = tuple(specific_force or ()) + tuple(attitude or ())
+        if not all(math.isfinite(v) for v in tuple(values) + extras):
             self.counts[NONFINITE] += 1
             return NONFINITE
         outcome = ACCEPTED
@@ -121,7 +124,7 @@ class SampleAssembler:
             self.counts["resets"] += 1
             waiting = [q[0] for q in self.queues["rates"]]      # samples cut off by the reset
             self.counts["incomplete"] += len(waiting)
-            self._count_orphans([t for n in self.others for t, _, _ in self.queues[n]
+            self._count_orphans([t for n in self.others for t, *_ in self.queues[n]
                                  if not any(abs(t - r) <= self.tol for r in waiting)])
             old_run = {n: t for n, t in self.newest_by_input.items() if n != name}
             ready = self.ready
@@ -135,7 +138,9 @@ class SampleAssembler:
         if any(abs(queue[j][0] - stamp) <= self.tol for j in (i - 1, i) if 0 <= j < len(queue)):
             return self._drop(DUPLICATE)
         queue.insert(i, (stamp, tuple(float(v) for v in values),
-                         None if variances is None else tuple(float(v) for v in variances)))
+                         None if variances is None else tuple(float(v) for v in variances),
+                         (None if specific_force is None else tuple(float(v) for v in specific_force),
+                          None if attitude is None else tuple(float(v) for v in attitude))))
         self.newest = stamp if self.newest is None else max(self.newest, stamp)
         self.newest_by_input[name] = max(stamp, self.newest_by_input.get(name, stamp))
         self.counts[ACCEPTED] += 1
@@ -205,4 +210,5 @@ class SampleAssembler:
         variances = var["velocity"] + rates[2] if var["velocity"] is not None and rates[2] is not None else None
         self.ready.append(Sample(stamp=stamp, measured=v["velocity"] + rates[1],
                                  lateral_acceleration=v.get("lateral_acceleration", (math.nan,))[0],
-                                 altitude=v.get("altitude", (math.nan,))[0], variances=variances))
+                                 altitude=v.get("altitude", (math.nan,))[0], variances=variances,
+                                 specific_force=rates[3][0], attitude=rates[3][1]))

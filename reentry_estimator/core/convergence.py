@@ -79,8 +79,8 @@ class ConsistencyWindow:
 
     @property
     def consistent(self):
-        """Not (yet) shown inconsistent: a window not yet full proves nothing either way."""
-        return not (self.full and self.mean > self.limit)
+        """The mean within its limit; a window still filling is judged on its own (smaller) dof."""
+        return self.mean <= self.limit
 
     def update(self, nis, dof):
         self._nis.append(float(nis))
@@ -99,8 +99,9 @@ class PrecisionConvergence:
     Precision: the filter's own 1-sigma of Cm_alpha (or its ratio) at most ``relative_sigma`` of
     the estimate's magnitude, a requirement a user states (1% by default). Consistency: the
     windowed NIS within its chi-square limit (:class:`ConsistencyWindow`); a filter whose sigma
-    is small but that does not explain its measurements has not converged, it is wrong. Tf is
-    the first sample where both hold; the flag follows the rule at every sample.
+    is small but that does not explain its measurements has not converged, it is wrong; and the
+    window must be full, so that consistency has been shown on as many samples as it asks. Tf
+    is the first sample where both hold; the flag follows the rule at every sample.
     """
 
     def __init__(self, relative_sigma):

@@ -217,7 +217,8 @@ class Estimator:
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
         self.consistency.update(ekf.nis, len(ekf.nu))
         if self.flight_form:
-            done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P[c + 1, c + 1]), self.consistency.consistent)
+            done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P[c + 1, c + 1]),
+                                       self.consistency.full and self.consistency.consistent)
         else:
             done = self.monitor.update(ekf.eps[c + 1])
         if done and self.tf is None:

@@ -20,7 +20,10 @@ What they add to :mod:`models` (which stays the paper's form, for Tables 2 and 3
   an atmosphere: it estimates the same ratios Cl/CN_alpha and Cm_alpha/CN_alpha. alpha and beta are
   atan(w/u), atan(v/u) (Eqs. 4-5) rather than the small-angle Eqs. 17-18.
 * The K-model keeps the altitude and its assumed atmosphere (that is its premise), and gains
-  gravity and attitude the same way.
+  gravity and attitude the same way, and the accelerometers as measurements of the forces its
+  qbar implies (a = (Cx, -CN_alpha beta, -CN_alpha alpha) qbar S / m): a flight carries them,
+  and they expose a wrong density law at once, which the velocities alone reveal only slowly
+  (a 2x error in qbar is absorbed by a 0.002 rad/s bias in q and a Cm_alpha twice too large).
 
 State layout: u v w p q r [phi theta] [ln G, d ln G/dt] c1 c2, the parameters last.
 ``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and returns the derivative;
@@ -114,7 +117,7 @@ class FlightKelseyModel(_FlightModel):
     exo_name = "altitude"
     exo_smooth = (float, float)
     parameter_names = ("cl", "cm_alpha")
-    n_meas = 6
+    n_meas = 9
 
     def __init__(self, vehicle, cx, cn_alpha, cm_q, gravity, g, atmosphere="kelsey"):
         super().__init__(vehicle, cx, cn_alpha, cm_q, gravity, g, ())
@@ -185,9 +188,27 @@ class FlightKelseyModel(_FlightModel):
         return incidence_resolved(x, P, threshold)
 
     def measure(self, x, sample, sigma_attitude):
-        z, h = list(sample.measured), list(x[:6])
-        H = np.zeros((6, self.n_state))
-        H[:, :6] = np.eye(6)
+        """u v w p q r, then a_x a_y a_z as qbar(altitude) implies them, then the orientation."""
+        if sample.specific_force is None:
+            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
+                             f"acceleration), which the flight-grade K-model measures")
+        u, v, w = x[0], x[1], x[2]
+        rho = self.atmosphere.density(sample.altitude)
+        qbar = 0.5 * rho * (u * u + v * v + w * w)
+        uw, uv = u * u + w * w, u * u + v * v
+        alpha, beta = math.atan(w / u), math.atan(v / u)
+        d_alpha = (-w / uw, 0.0, u / uw)
+        d_beta = (-v / uv, u / uv, 0.0)
+        cxa, cna = self.cx * self.s_m, self.cn_alpha * self.s_m
+        z = list(sample.measured) + list(sample.specific_force)
+        h = list(x[:6]) + [cxa * qbar, -cna * beta * qbar, -cna * alpha * qbar]
+        H = np.zeros((9, self.n_state))
+        H[:6, :6] = np.eye(6)
+        for j in range(3):
+            qr = rho * x[j]
+            H[6, j] = cxa * qr
+            H[7, j] = -cna * (d_beta[j] * qbar + beta * qr)
+            H[8, j] = -cna * (d_alpha[j] * qbar + alpha * qr)
         extra = []
         att = self.attitude_rows(x, sample, sigma_attitude)
         if att is not None:

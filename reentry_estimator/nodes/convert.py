@@ -170,27 +170,40 @@ def flight_messages(flight, samples, k, frame_id="base_link_frd", world_frame_id
     }
 
 
-# Estimator side: messages to core values. Each returns (stamp, values, variances).
+# Estimator side: messages to core values. Each returns (stamp, values, variances, extras), the
+# extras being keyword arguments of SampleAssembler.add.
+
+def euler_from_quaternion(x, y, z, w):
+    """3-2-1 roll phi and pitch theta of a body FRD attitude relative to NED (quaternion_from_euler's inverse)."""
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    return phi, theta
+
 
 def rates_from_imu(msg):
+    """Rates, and the IMU's specific force and (REP 145: unless covariance[0] is -1) its attitude."""
     w = msg.angular_velocity
     c = msg.angular_velocity_covariance
-    return from_time(msg.header.stamp), (w.x, w.y, w.z), (c[0], c[4], c[8])
+    a = msg.linear_acceleration
+    o = msg.orientation
+    attitude = None if msg.orientation_covariance[0] == -1.0 else euler_from_quaternion(o.x, o.y, o.z, o.w)
+    return (from_time(msg.header.stamp), (w.x, w.y, w.z), (c[0], c[4], c[8]),
+            {"specific_force": (a.x, a.y, a.z), "attitude": attitude})
 
 
 def velocity_from_twist(msg):
     v = msg.twist.twist.linear
     c = msg.twist.covariance
-    return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14])
+    return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14]), {}
 
 
 def lateral_from_vector(msg):
     """A = sqrt(a_y^2 + a_z^2), Eq. 12."""
-    return from_time(msg.header.stamp), (math.hypot(msg.vector.y, msg.vector.z),), None
+    return from_time(msg.header.stamp), (math.hypot(msg.vector.y, msg.vector.z),), None, {}
 
 
 def altitude_from_point(msg):
-    return from_time(msg.header.stamp), (msg.point.z,), None
+    return from_time(msg.header.stamp), (msg.point.z,), None, {}
 
 
 # Input name (core/assembler.py) -> (topic relative to the node, message class, converter).

@@ -22,7 +22,7 @@ from std_srvs.srv import Trigger
 
 from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
 from ..core.case import read_estimator
-from ..core.estimator import Estimator
+from ..core.estimator import Estimator, required_inputs
 from ..core.health import Health
 from ..core.params import ParameterError, Reader
 from . import convert
@@ -41,8 +41,6 @@ class NodeSettings:
     sigma_from_messages: bool
     diagnostics_period: float
     stale_timeout: float
-    nis_window: int
-    nis_limit: float
 
 
 def read_node_settings(params):
@@ -53,9 +51,7 @@ def read_node_settings(params):
                      sigma_from_messages=r.choice("measurement_sigma_source",
                                                   ("parameters", "messages")) == "messages",
                      diagnostics_period=r.number("diagnostics.period", positive=True),
-                     stale_timeout=r.number("diagnostics.stale_timeout", positive=True),
-                     nis_window=r.integer("diagnostics.nis_window", minimum=1),
-                     nis_limit=r.number("diagnostics.nis_limit", positive=True))
+                     stale_timeout=r.number("diagnostics.stale_timeout", positive=True))
     r.check_unknown()
     return s
 
@@ -122,11 +118,11 @@ class EstimatorNode(Node):
     def start_filter(self, keep_inputs=False):
         """A fresh filter; a fresh assembler too unless ``keep_inputs`` (its counters carry on)."""
         self.estimator = Estimator(self.cfg)
-        self.health = Health(self.settings.nis_window, self.settings.nis_limit)
+        self.health = Health()
         self.estimate = None
         if not keep_inputs:
             previous = self.assembler
-            self.assembler = SampleAssembler(self.cfg.model, self.input_cfg)
+            self.assembler = SampleAssembler(required_inputs(self.cfg), self.input_cfg)
             if previous is not None:
                 self.assembler.counts = previous.counts
 
@@ -151,7 +147,7 @@ class EstimatorNode(Node):
     def _validate(self, proposed):
         read_all(proposed)
         # The model decides which topics the node subscribes to; QoS is set on them at creation.
-        fixed = ("estimator.model", "estimator_node.qos_depth", "estimator_node.qos_reliability")
+        fixed = ("estimator.model", "estimator.form", "estimator_node.qos_depth", "estimator_node.qos_reliability")
         for name in fixed:
             if proposed[name] != self.params[name]:
                 raise ParameterError(f"parameter '{name}' is fixed at start-up; restart the node to change it")
@@ -174,8 +170,9 @@ class EstimatorNode(Node):
 
     def _input_callback(self, name, topic, to_values):
         def callback(msg):
-            stamp, vals, variances = to_values(msg)
-            outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None)
+            stamp, vals, variances, extras = to_values(msg)
+            outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None,
+                                         **extras)
             if outcome == RESET:
                 self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
             elif outcome != ACCEPTED:
@@ -261,6 +258,7 @@ class EstimatorNode(Node):
                       ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index),
                       ("converged", e.converged), ("k", mon.first if mon.first else ""),
                       ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
+                      ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
                       ("t s", e.t)]
         return convert.diagnostics_message(now.nanoseconds, f"{self.get_name()}: aerodynamic estimator",
                                            self.get_fully_qualified_name(), level, message, items)

@@ -1,0 +1,188 @@
+"""The RTS smoother: exact against the batch posterior of a linear Gaussian system, never less
+certain than the filter, statistically consistent over Monte Carlo runs, and loud on bad input.
+
+A linear Kalman filter written here produces the history (the same quantities the EKF stores),
+so any difference from the batch solution is the smoother's.
+"""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from reentry_estimator.core.smoother import rts_smooth, smoothed_sigmas
+
+
+def random_spd(rng, n, lo, hi):
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    return Q @ np.diag(rng.uniform(lo, hi, n)) @ Q.T
+
+
+def random_system(rng, n=4, m=2, N=30):
+    """Time-varying Phi_k (stable: spectral norm < 1), Q_k, R_k, H_k and a prior (m0, P0)."""
+    phi = np.full((N, n, n), np.nan)  # row 0 unused: NaN proves the smoother never reads it
+    Q = np.full((N, n, n), np.nan)
+    for k in range(1, N):
+        U, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        V, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        phi[k] = U @ np.diag(rng.uniform(0.5, 0.95, n)) @ V.T
+        Q[k] = random_spd(rng, n, 0.1, 1.0)
+    H = rng.standard_normal((N, m, n))
+    R = np.array([random_spd(rng, m, 0.1, 1.0) for _ in range(N)])
+    m0 = rng.standard_normal(n)
+    P0 = random_spd(rng, n, 0.5, 2.0)
+    return phi, Q, H, R, m0, P0
+
+
+def simulate(rng, phi, Q, H, R, m0, P0):
+    N, n = phi.shape[:2]
+    x = np.empty((N, n))
+    y = np.empty(H.shape[:2])
+    x[0] = rng.multivariate_normal(m0, P0)
+    for k in range(N):
+        if k:
+            x[k] = phi[k] @ x[k - 1] + rng.multivariate_normal(np.zeros(n), Q[k])
+        y[k] = H[k] @ x[k] + rng.multivariate_normal(np.zeros(len(y[k])), R[k])
+    return x, y
+
+
+def kalman(phi, Q, H, R, m0, P0, y):
+    """Linear KF (Joseph update), storing the history as the EKF does; row 0 of the predictions NaN."""
+    N, n = phi.shape[:2]
+    x_pred = np.full((N, n), np.nan)
+    P_pred = np.full((N, n, n), np.nan)
+    x_filt = np.empty((N, n))
+    P_filt = np.empty((N, n, n))
+    x, P = m0, P0
+    for k in range(N):
+        if k:
+            x = phi[k] @ x
+            P = phi[k] @ P @ phi[k].T + Q[k]
+            x_pred[k], P_pred[k] = x, P
+        S = H[k] @ P @ H[k].T + R[k]
+        K = np.linalg.solve(S, H[k] @ P).T
+        x = x + K @ (y[k] - H[k] @ x)
+        IKH = np.eye(n) - K @ H[k]
+        P = IKH @ P @ IKH.T + K @ R[k] @ K.T
+        P = 0.5 * (P + P.T)
+        x_filt[k], P_filt[k] = x, P
+    return x_filt, P_filt, x_pred, P_pred
+
+
+def batch_posterior(phi, Q, H, R, m0, P0, y):
+    """Exact posterior of the stacked trajectory [x_0 .. x_{N-1}] in information form."""
+    N, n = phi.shape[:2]
+    L = np.zeros((N * n, N * n))
+    b = np.zeros(N * n)
+    blk = lambda k: slice(k * n, (k + 1) * n)  # noqa: E731
+    W0 = np.linalg.inv(P0)
+    L[blk(0), blk(0)] += W0
+    b[blk(0)] += W0 @ m0
+    for k in range(1, N):  # x_k - phi_k x_{k-1} ~ N(0, Q_k)
+        A = np.zeros((n, N * n))
+        A[:, blk(k)] = np.eye(n)
+        A[:, blk(k - 1)] = -phi[k]
+        L += A.T @ np.linalg.solve(Q[k], A)
+    for k in range(N):  # y_k - H_k x_k ~ N(0, R_k)
+        Ri = np.linalg.inv(R[k])
+        L[blk(k), blk(k)] += H[k].T @ Ri @ H[k]
+        b[blk(k)] += H[k].T @ Ri @ y[k]
+    mean = np.linalg.solve(L, b).reshape(N, n)
+    cov = np.linalg.solve(L, np.eye(N * n))
+    return mean, np.array([cov[blk(k), blk(k)] for k in range(N)])
+
+
+@pytest.fixture(scope="module")
+def ltv():
+    rng = np.random.default_rng(20240611)
+    system = random_system(rng)
+    _, y = simulate(rng, *system)
+    hist = kalman(*system, y)
+    return system, y, hist, rts_smooth(*hist, system[0])
+
+
+def rel(a, b):
+    return np.linalg.norm(a - b) / np.linalg.norm(b)
+
+
+def test_matches_batch_posterior(ltv):
+    system, y, _, (x_s, P_s) = ltv
+    mean, cov = batch_posterior(*system, y)
+    for k in range(len(y)):
+        assert rel(x_s[k], mean[k]) < 1e-9, k
+        assert rel(P_s[k], cov[k]) < 1e-9, k
+
+
+def test_never_less_certain_than_filter(ltv):
+    _, _, (x_f, P_f, _, _), (x_s, P_s) = ltv
+    var_s = np.diagonal(P_s, axis1=1, axis2=2)
+    var_f = np.diagonal(P_f, axis1=1, axis2=2)
+    assert (var_s <= var_f * (1 + 1e-12)).all()
+    assert (var_s[:-1] < var_f[:-1]).any()  # the future measurements did help somewhere
+    np.testing.assert_array_equal(x_s[-1], x_f[-1])
+    np.testing.assert_array_equal(P_s[-1], P_f[-1])
+    np.testing.assert_array_equal(P_s, np.swapaxes(P_s, 1, 2))
+    assert (np.linalg.eigvalsh(P_s) > 0).all()
+    np.testing.assert_array_equal(smoothed_sigmas(P_s), np.sqrt(var_s))
+
+
+def test_nees_consistent_over_monte_carlo():
+    rng = np.random.default_rng(7)
+    n, N, runs, dt = 2, 25, 200, 0.1
+    phi = np.tile(np.array([[1.0, dt], [0.0, 1.0]]), (N, 1, 1))  # constant-velocity model
+    Q = np.tile(0.5 * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]]), (N, 1, 1))
+    H = np.tile(np.array([[1.0, 0.0]]), (N, 1, 1))
+    R = np.tile(np.array([[0.04]]), (N, 1, 1))
+    m0, P0 = np.array([0.0, 1.0]), np.diag([0.25, 0.25])
+    ks = [0, N // 2, N - 1]
+    nees = np.zeros(len(ks))
+    for _ in range(runs):
+        x, y = simulate(rng, phi, Q, H, R, m0, P0)
+        x_s, P_s = rts_smooth(*kalman(phi, Q, H, R, m0, P0, y), phi)
+        for j, k in enumerate(ks):
+            e = x[k] - x_s[k]
+            nees[j] += e @ np.linalg.solve(P_s[k], e)
+    lo, hi = chi2.ppf([0.025, 0.975], n * runs) / runs
+    assert ((lo < nees / runs) & (nees / runs < hi)).all(), (nees / runs, lo, hi)
+
+
+def test_single_sample_returns_copies():
+    x_f, P_f = np.ones((1, 3)), np.eye(3)[None]
+    x_p, P_p, phi = np.full((1, 3), np.nan), np.full((1, 3, 3), np.nan), np.full((1, 3, 3), np.nan)
+    x_s, P_s = rts_smooth(x_f, P_f, x_p, P_p, phi)
+    np.testing.assert_array_equal(x_s, x_f)
+    np.testing.assert_array_equal(P_s, P_f)
+    assert not np.shares_memory(x_s, x_f) and not np.shares_memory(P_s, P_f)
+
+
+def test_bad_input_raises(ltv):
+    system, _, hist, _ = ltv
+    args = list(hist) + [system[0]]
+
+    def call(i, value):
+        a = list(args)
+        a[i] = value
+        return rts_smooth(*a)
+
+    with pytest.raises(ValueError, match=r"P_pred must have shape \(30, 4, 4\)"):
+        call(3, args[3][:, :3, :3])
+    with pytest.raises(ValueError, match=r"phi must have shape"):
+        call(4, args[4][:-1])
+    with pytest.raises(ValueError, match=r"x_filt must be 2-D"):
+        call(0, args[0][0])
+    with pytest.raises(ValueError, match=r"N >= 1"):
+        rts_smooth(np.empty((0, 4)), np.empty((0, 4, 4)), np.empty((0, 4)),
+                   np.empty((0, 4, 4)), np.empty((0, 4, 4)))
+    bad = args[1].copy()
+    bad[7, 1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"P_filt\[7\] holds NaN or inf"):
+        call(1, bad)
+    bad = args[2].copy()
+    bad[5, 0] = np.inf
+    with pytest.raises(ValueError, match=r"x_pred\[5\] holds NaN or inf"):
+        call(2, bad)
+    bad = args[3].copy()
+    bad[12] = -np.eye(4)
+    with pytest.raises(ValueError, match=r"P_pred\[12\] is not positive definite.*k = 11"):
+        call(3, bad)
+    with pytest.raises(ValueError, match=r"P_smooth\[0\] has variance -1.0 of state 0"):
+        smoothed_sigmas(-np.eye(2)[None])
