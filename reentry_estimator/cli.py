@@ -125,6 +125,41 @@ def cmd_estimate(args):
     return 0
 
 
+def cmd_montecarlo(args):
+    """N runs (noise seeds 1..N) of the filter against the truth: runs.csv, summary.csv and two plots."""
+    import time
+
+    from .core import montecarlo
+    from .plot_montecarlo import plot_consistency, plot_histories
+    if args.runs < 1:
+        raise ValueError(f"--runs {args.runs}: needs at least one run")
+    params = load_params(*args.params_file)
+    if args.model:
+        params["estimator.model"] = args.model
+    case, cfg = read_case(params), read_estimator(params)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)          # fail before the work, not after it
+    start, tty = time.monotonic(), sys.stderr.isatty()
+
+    def progress(i, end=False):
+        if tty or end:
+            bar = "=" * round(24 * i / args.runs)
+            print(f"\r  runs {i}/{args.runs} [{bar:<24}] {time.monotonic() - start:.1f} s",
+                  end="\n" if end else "", file=sys.stderr, flush=True)
+    rows = montecarlo.run_many(case, cfg, args.runs, args.random_initial, progress)
+    progress(args.runs, end=True)
+    summary = montecarlo.summarize(rows, args.runs)
+    montecarlo.write_runs_csv(out / "runs.csv", rows)
+    montecarlo.write_summary_csv(out / "summary.csv", summary)
+    plot_histories(rows, out / "histories.png")
+    plot_consistency(rows, out / "consistency.png", args.runs)
+    start_from = "config + N(0, P0) draw" if args.random_initial else "config"
+    print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs, "
+                                             f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
+    print(f"wrote {', '.join(str(out / f) for f in ('runs.csv', 'summary.csv', 'histories.png', 'consistency.png'))}")
+    return 0
+
+
 def build_parser():
     cfg = config_dir()
     parser = argparse.ArgumentParser(prog="reentry-estimator", description=__doc__.splitlines()[0])
@@ -152,6 +187,16 @@ def build_parser():
                    help="take an input from another topic, e.g. /imu/data:=/imu")
     p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
     p.set_defaults(func=cmd_estimate)
+    p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency")
+    p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")
+    p.add_argument("--out", required=True, help="directory for runs.csv, summary.csv and the PNG plots")
+    p.add_argument("--params-file", action="append", default=None,
+                   help="params file (repeatable, later files win; default config/table1.yaml and "
+                        "config/estimator.yaml)")
+    p.add_argument("--random-initial", action="store_true",
+                   help="add a draw from N(0, P0) to each run's initial estimate")
+    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
+    p.set_defaults(func=cmd_montecarlo)
     return parser
 
 

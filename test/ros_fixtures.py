@@ -366,7 +366,7 @@ def simulator_when_matched(g, wanted, rate_factor=0.0, **params):
 def sim_wanted(models, sim_time=True, extra=0):
     """Subscriber counts for simulator_when_matched: estimators of ``models`` (+ ``extra`` recorders)."""
     wanted = {"imu": len(models) + extra, "velocity": len(models) + extra,
-              "lateral_acceleration": models.count("ratio") + extra, "altitude": models.count("kelsey") + extra}
+              "lateral_acceleration": extra, "altitude": models.count("kelsey") + extra}
     if sim_time:
         wanted["/clock"] = len(models)
     return {k: v for k, v in wanted.items() if v}
@@ -377,9 +377,12 @@ def diagnostic_level(status):
     return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
 
 
-def feed_topics(model):
-    """The input topics the estimator of ``model`` subscribes to."""
-    return ("imu", "velocity", "lateral_acceleration" if model == "ratio" else "altitude")
+def feed_topics(model, form="flight"):
+    """The input topics the estimator of ``model`` subscribes to (the flight form's ratio model
+    takes its accelerations from the IMU; the paper's takes A from lateral_acceleration)."""
+    if model == "kelsey":
+        return ("imu", "velocity", "altitude")
+    return ("imu", "velocity") if form == "flight" else ("imu", "velocity", "lateral_acceleration")
 
 
 def estimate_topics(prefix=""):

@@ -126,7 +126,7 @@ def test_lateral_acceleration_is_qbar_s_cna_eta_over_m(case, fine_flight):
     assert np.allclose(f.true_lateral_acceleration, expected, rtol=1e-12, atol=0)
     # A is noise-free in Table 1, so the measured A is the true one.
     assert case.sigma_specific_force == 0.0 and case.specific_force_bias == (0.0, 0.0, 0.0)
-    assert np.array_equal(f.lateral_acceleration, f.true_lateral_acceleration)
+    assert np.allclose(f.lateral_acceleration, f.true_lateral_acceleration, rtol=1e-15, atol=0)
     # The axial specific force is Cx qbar S / m.
     assert np.allclose(f.specific_force[:, 0], case.aero.cx * qbar * case.vehicle.reference_area
                        / case.vehicle.mass, rtol=1e-12, atol=0)
@@ -176,7 +176,7 @@ def test_accelerometer_axes_have_their_own_noise_and_bias_and_a_comes_from_them(
     assert np.allclose(err.std(axis=0), 0.5, rtol=0.1)
     assert abs(np.corrcoef(err.T)[0, 1]) < 0.1 and abs(np.corrcoef(err.T)[1, 2]) < 0.1
     assert np.array_equal(f.measured_lateral, f.measured_specific_force[:, 1:])
-    assert np.array_equal(f.lateral_acceleration, np.hypot(*f.measured_specific_force[:, 1:].T))
+    assert np.allclose(f.lateral_acceleration, np.hypot(*f.measured_specific_force[:, 1:].T), rtol=1e-15, atol=0)
     # Noise on the components biases |A| upwards (E A^2 = A_true^2 + 2 sigma^2 without bias).
     clean = simulate(replace(noisy, specific_force_bias=(0.0, 0.0, 0.0)))
     excess = np.mean(clean.lateral_acceleration ** 2 - clean.true_lateral_acceleration ** 2)

@@ -83,7 +83,7 @@ def test_diagnostics_warn_ok_then_stale(graph):
                               "dropped incomplete", "resets", "failed steps")} == \
         {"samples used": str(n), "dropped nonfinite": "0", "dropped old": "0", "dropped duplicate": "0",
          "dropped incomplete": "0", "resets": "0", "failed steps": "0"}
-    assert 0.0 < float(v["nis mean"]) < 100.0
+    assert 0.0 < float(v["nis mean"]) < float(v["nis limit"]) and v["consistent"] == "True"
 
     s = wait(ERROR, n, "once the inputs stop")
     assert s.message.startswith("inputs stale")
@@ -117,7 +117,7 @@ def divergence():
         g.close()
 
 
-def test_kelsey_diverges_in_the_1976_atmosphere(divergence):
+def test_kelsey_is_inconsistent_and_never_ok_in_the_1976_atmosphere(divergence):
     statuses = divergence["kelsey"]
     final = statuses[-1]
     v = values(final)
@@ -125,11 +125,10 @@ def test_kelsey_diverges_in_the_1976_atmosphere(divergence):
     print("kelsey/us1976 final /diagnostics:", levels[-1], final.message, {k: v[k] for k in
           ("nis mean", "Tf s", "cm_alpha", "samples used")}, "levels:", levels)
     assert diagnostic_level(final) == ERROR, (final.level, final.message)
-    assert final.message.startswith("diverged: mean normalised innovation")
-    assert float(v["nis mean"]) > 100.0
+    assert final.message.startswith("inconsistent: mean normalised innovation")
+    assert float(v["nis mean"]) > float(v["nis limit"]) and v["consistent"] == "False"
     assert v["samples used"] == str(divergence["n"]) and v["dropped incomplete"] == "0" and v["resets"] == "0"
-    assert levels[0] == WARN               # it starts out converging, like any other flight
-    assert ERROR in levels
+    assert OK not in levels and v["converged"] == "False"   # a wrong answer is never certified
 
 
 def test_ratio_stays_healthy_in_the_1976_atmosphere(divergence):
@@ -138,5 +137,5 @@ def test_ratio_stays_healthy_in_the_1976_atmosphere(divergence):
     print("ratio/us1976 final /diagnostics:", diagnostic_level(final), final.message,
           {k: v[k] for k in ("nis mean", "Tf s", "cm_alpha")})
     assert diagnostic_level(final) == OK and final.message == "converged"
-    assert float(v["nis mean"]) < 100.0
-    assert abs(float(v["cm_alpha"]) / -0.7 - 1.0) < 0.01
+    assert float(v["nis mean"]) < float(v["nis limit"])
+    assert abs(float(v["cm_alpha"]) / -0.7 - 1.0) < 0.003

@@ -4,7 +4,9 @@ A test publisher (not the simulator) feeds the estimator the Table 1 flight mess
 so each test controls exactly what arrives and when; the estimator runs on the wall clock. The
 clean reference is the offline core on the samples rebuilt from the same messages (test_nodes_graph
 shows the node equals it on a clean flight). Each test checks the published estimate sequence,
-the node's ``assembler.counts`` and the /diagnostics key values.
+the node's ``assembler.counts`` and the /diagnostics key values. The estimator runs the paper's
+form of the ratio model here: its three input topics (IMU, velocity, lateral acceleration) are
+the assembler's hardest case.
 """
 
 import copy
@@ -36,7 +38,7 @@ def messages():
 
 @functools.lru_cache(maxsize=None)
 def clean_reference(model="ratio", skip=()):
-    cfg = estimator_cfg(estimator__model=model)
+    cfg = estimator_cfg(estimator__model=model, estimator__form="paper", estimator__substeps=1)
     samples = [s for k, s in enumerate(samples_from_messages(clean_messages())) if k not in skip]
     ref, est = offline(cfg, samples)
     return expected_estimates(ref, cfg.cn_alpha), est
@@ -47,6 +49,8 @@ class Rig:
 
     def __init__(self, g, model="ratio", **params):
         params.setdefault("estimator_node__diagnostics__period", 0.001)   # every timer tick
+        params.setdefault("estimator__form", "paper")
+        params.setdefault("estimator__substeps", 1)
         self.g, self.model = g, model
         self.est = estimator_node(g, model, **params)
         topics = estimate_topics("/")
@@ -57,7 +61,7 @@ class Rig:
         outs = [self.est.pub_coefficients, self.est.pub_coefficient_sigmas, self.est.pub_state,
                 self.est.pub_diagnostics]
         g.spin_until(lambda: all(p.get_subscription_count() > 0 for p in outs), 10.0, "the recorder")
-        g.wait_matched([self.feed.pubs[t] for t in feed_topics(model)])
+        g.wait_matched([self.feed.pubs[t] for t in feed_topics(model, params["estimator__form"])])
 
     @property
     def counts(self):

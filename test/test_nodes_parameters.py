@@ -162,7 +162,9 @@ START_UP = [
     ("estimator.convergence.threshold", -1.0),
     ("estimator.input.tolerance", 6.0),
     ("estimator_node.qos_reliability", "sometimes"),
-    ("estimator_node.diagnostics.nis_window", 0),
+    ("estimator.consistency.window", 0),
+    ("estimator.consistency.quantile", 1.5),
+    ("estimator.form", "approximate"),
 ]
 
 

@@ -110,8 +110,9 @@ class Flight:
 
     @property
     def lateral_acceleration(self):
-        """Measured A = hypot(a_y, a_z) (Eq. 12) from the noisy components."""
-        return np.hypot(self.measured_specific_force[:, 1], self.measured_specific_force[:, 2])
+        """Measured A = hypot(a_y, a_z) (Eq. 12) from the noisy components, by math.hypot exactly
+        as a receiver computes it from the lateral_acceleration message (numpy's may differ in the last bit)."""
+        return np.array([math.hypot(y, z) for y, z in self.measured_specific_force[:, 1:3].tolist()])
 
     @property
     def true_lateral_acceleration(self):

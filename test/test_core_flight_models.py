@@ -1,0 +1,143 @@
+"""The flight-grade models (core/flight_models.py): Jacobians, measurements, attitude, excitation.
+
+The statistics over many seeds (mean error, NEES, NIS against their bands) are in
+test_core_montecarlo.py; here each piece is checked on its own.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from reentry_estimator.core.estimator import Estimator, flight_samples, make_model
+from reentry_estimator.core.flight_models import wrap
+from reentry_estimator.core.truth import simulate
+
+MODELS = ("ratio", "kelsey")
+
+
+def central_jacobian(f, x, steps):
+    cols = []
+    for i, h in enumerate(steps):
+        xp, xm = list(x), list(x)
+        xp[i] += h
+        xm[i] -= h
+        cols.append((np.array(f(xp)) - np.array(f(xm))) / (2 * h))
+    return np.array(cols).T
+
+
+def a_state(model):
+    """A plausible mid-flight state in the model's layout, away from any symmetry."""
+    values = {"u": 3600.0, "v": 25.0, "w": -48.0, "p": 9.7, "q": 0.3, "r": -0.2, "phi": 1.1, "theta": -0.52,
+              "ln_g": math.log(450.0), "ln_g_rate": 0.45, "cl": 0.002, "cm_alpha": -0.68,
+              "cl_ratio": 0.0005, "cm_alpha_ratio": -0.17}
+    return [values[n] for n in model.state_names]
+
+
+def steps_for(x):
+    return [1e-6 * max(abs(v), 1.0) for v in x]
+
+
+@pytest.mark.parametrize("gravity", ["attitude", "neglect"])
+@pytest.mark.parametrize("model_name", MODELS)
+def test_rhs_jacobian_is_the_derivative_of_rhs(flight_cfg, model_name, gravity):
+    model = make_model(replace(flight_cfg, model=model_name, gravity=gravity))
+    n = model.n_state
+    assert n == 6 + 2 * (gravity == "attitude") + 2 * (model_name == "ratio") + 2
+    x = a_state(model)
+    J = np.zeros((n, n))
+    model.rhs(x, 29000.0, J.reshape(-1))
+    fd = central_jacobian(lambda y: model.rhs(y, 29000.0, np.zeros(n * n)), x, steps_for(x))
+    assert np.allclose(J, fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max()), np.abs(J - fd).max()
+
+
+@pytest.mark.parametrize("attitude", [False, True])
+@pytest.mark.parametrize("model_name", MODELS)
+def test_measurement_jacobian_is_the_derivative_of_the_prediction(flight_cfg, flight_case, model_name, attitude):
+    model = make_model(replace(flight_cfg, model=model_name))
+    sample = flight_samples(simulate(replace(flight_case, duration=0.04)), attitude=attitude)[1]
+    x = a_state(model)
+    z, h, H, extra = model.measure(x, sample, 0.01)
+    assert len(z) == len(h) == H.shape[0] == 9 + 2 * attitude and len(extra) == 2 * attitude
+    fd = central_jacobian(lambda y: model.measure(y, sample, 0.01)[1], x, steps_for(x))
+    assert np.allclose(H, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
+
+
+def test_the_flight_ratio_model_predicts_the_truths_accelerations_exactly(flight_case, flight_cfg):
+    """a = (Cx/CN_alpha, -beta, -alpha) G with G = qbar S CN_alpha / m is the truth's own force law."""
+    from reentry_estimator.core.truth import TruthDynamics
+    case = replace(flight_case, duration=0.1)
+    f = simulate(case)
+    model = make_model(replace(flight_cfg, model="ratio"))
+    dyn = TruthDynamics(case)
+    for k in (0, 3, 5):
+        row = f.truth[k]
+        qbar = dyn.air(row)[0]
+        g = qbar * case.vehicle.reference_area * case.aero.cn_alpha / case.vehicle.mass
+        x = list(row[:8]) + [math.log(g), 0.0, 0.0, case.aero.cm_alpha / case.aero.cn_alpha]
+        h = model.measure(x, flight_samples(f)[k], 0.01)[1]
+        assert np.allclose(h[6:9], f.specific_force[k], rtol=1e-12, atol=1e-12)
+
+
+def test_angle_innovations_go_the_short_way_round():
+    assert wrap(2 * math.pi + 0.1) == pytest.approx(0.1)
+    assert wrap(-math.pi - 0.1) == pytest.approx(math.pi - 0.1)
+    assert -math.pi <= wrap(math.pi) < math.pi
+
+
+def run(cfg, flight, **kwargs):
+    est = Estimator(cfg)
+    out = [e for e in (est.add(s) for s in flight_samples(flight, **kwargs)) if e is not None]
+    return est, out
+
+
+def test_an_imu_orientation_is_used_and_sharpens_the_attitude(flight_case, flight_cfg):
+    """Measured roll and pitch (REP 145 orientation present): smaller attitude sigma, 11 measurements."""
+    f = simulate(flight_case)
+    est_a, out_a = run(flight_cfg, f)
+    est_b, out_b = run(flight_cfg, f, attitude=True)
+    i = est_a.model.state_names.index("theta")
+    assert out_a[-1].nis_dof == 9 and out_b[-1].nis_dof == 11
+    assert math.sqrt(out_b[-1].P[i, i]) < 0.5 * math.sqrt(out_a[-1].P[i, i])
+    assert abs(out_b[-1].x[i] - f.truth[-1, 7]) < 3 * math.sqrt(out_b[-1].P[i, i])
+
+
+def test_gravity_neglect_drops_the_attitude_and_is_biased_with_gravity_in_the_truth(flight_case, flight_cfg):
+    f = simulate(flight_case)
+    est, out = run(replace(flight_cfg, gravity="neglect"), f)
+    assert "phi" not in est.model.state_names and "theta" not in est.model.state_names
+    # The neglected g sin(theta) makes the filter inconsistent: its own windowed NIS says so.
+    assert not out[-1].consistent
+
+
+def test_a_first_sample_without_specific_force_is_refused_with_the_reason(flight_case, flight_cfg):
+    sample = replace(flight_samples(simulate(replace(flight_case, duration=0.04)))[0], specific_force=None)
+    with pytest.raises(ValueError, match="specific force"):
+        Estimator(replace(flight_cfg, model="ratio")).add(sample)
+
+
+@pytest.fixture(scope="module")
+def damped_coning(flight_case):
+    """Level flight, no gravity, a stiff damping: the coning dies out and eta falls to zero."""
+    case = replace(flight_case, gravity=0.0, duration=8.0, dt=0.02, truth_step=0.002,
+                   aero=replace(flight_case.aero, cm_q=-2000.0),
+                   state0=(3657.6, 0.0, 63.843408, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    return case, simulate(case)
+
+
+def test_cm_alpha_is_held_once_the_incidence_is_gone(damped_coning, flight_cfg):
+    """No drift with a shrinking sigma where the data cannot resolve Cm_alpha: it is held instead."""
+    case, f = damped_coning
+    eta = f.resultant_angle_of_attack
+    assert math.degrees(eta[-1]) < 0.001 and math.degrees(eta[0]) > 0.9
+    cfg = replace(flight_cfg, model="ratio", gravity="neglect", cm_q=case.aero.cm_q)
+    est, out = run(cfg, f)
+    held = [e for e in out if not e.excited]
+    assert len(held) > len(out) // 3                     # most of the late flight is held
+    first = held[0]
+    truth = case.aero.cm_alpha
+    for e in held:
+        assert e.coefficient_sigmas[1] == pytest.approx(first.coefficient_sigmas[1], rel=1e-9)
+        assert e.coefficients[1] == pytest.approx(first.coefficients[1], rel=1e-9)
+    assert abs(out[-1].coefficients[1] - truth) < 3 * out[-1].coefficient_sigmas[1]
