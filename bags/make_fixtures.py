@@ -4,7 +4,7 @@
 
 Each bag is a rosbag2 folder (zstd chunks) holding every topic the simulator publishes, so it
 feeds both models. Each Table 2 group also gets a params file beside its bag with the
-estimator settings of that group (R and P0): `reentry-estimator estimate bags/table2_group4
+estimator settings of that group (the paper's form, R and P0): `reentry-estimator estimate bags/table2_group4
 --params-file config/table1.yaml --params-file config/estimator.yaml --params-file
 bags/table2_group4.yaml`.
 """
@@ -26,7 +26,8 @@ from reentry_estimator.share import config_dir  # noqa: E402
 def group_overrides(cfg, group):
     """The estimator parameters a Table 2 group changes, as a params file body."""
     g = cfg.scaled(noise_variance=group.noise_variance, p0=group.p0)
-    est = {"measurement_sigma": {"velocity": g.sigma_velocity, "rate": g.sigma_rate},
+    est = {"form": "paper", "substeps": g.substeps,          # the paper's filter, for Table 2
+           "measurement_sigma": {"velocity": g.sigma_velocity, "rate": g.sigma_rate},
            "initial_sigma": {**dict(zip("uvwpqr", g.sigma0_state)), "cl": g.sigma0_cl,
                              "cm_alpha": g.sigma0_cm_alpha}}
     return {"/**": {"ros__parameters": {"estimator": est}}}

@@ -1,6 +1,8 @@
 /**:
   ros__parameters:
     estimator:
+      form: paper
+      substeps: 1
       measurement_sigma:
         velocity: 0.963168
         rate: 0.1

@@ -1,6 +1,8 @@
 /**:
   ros__parameters:
     estimator:
+      form: paper
+      substeps: 1
       measurement_sigma:
         velocity: 0.6810626242218847
         rate: 0.07071067811865477

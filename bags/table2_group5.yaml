@@ -1,6 +1,8 @@
 /**:
   ros__parameters:
     estimator:
+      form: paper
+      substeps: 1
       measurement_sigma:
         velocity: 1.3621252484437694
         rate: 0.14142135623730953

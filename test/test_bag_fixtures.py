@@ -86,14 +86,14 @@ def test_table2_from_the_bags_alone_is_the_cores_table2(case, table2, number, mo
     assert not any(result.counts[k] for k in ("nonfinite", "old", "duplicate", "incomplete", "resets"))
 
 
-def test_a_recorded_flight_estimates_as_the_flight_itself(case, cfg, tmp_path):
+def test_a_recorded_flight_estimates_as_the_flight_itself(flight_case, flight_cfg, tmp_path):
     """Bag written by 'simulate', estimated by 'estimate': equal to the core on the flight to 1e-12."""
     bag = tmp_path / "flight"
     assert cli.main(["simulate", "--config", str(CASE_FILE), "--out", str(bag)]) == 0
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
     result = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True)
-    est = Estimator(cfg)
-    reference = [e for e in map(est.add, flight_samples(simulate(case))) if e is not None]
+    est = Estimator(flight_cfg)
+    reference = [e for e in map(est.add, flight_samples(simulate(flight_case))) if e is not None]
     (run,) = result.runs
     assert len(run.estimates) == len(reference)
     for ours, theirs in zip(run.estimates, reference):
@@ -105,7 +105,9 @@ def test_a_recorded_flight_estimates_as_the_flight_itself(case, cfg, tmp_path):
 
 def test_estimate_writes_the_history_and_its_plot(tmp_path, capsys):
     out = tmp_path / "out"
-    assert cli.main(["estimate", str(BAGS / "table2_group1"), "--model", "kelsey", "--out", str(out)]) == 0
+    assert cli.main(["estimate", str(BAGS / "table2_group1"), "--model", "kelsey", "--out", str(out),
+                     "--params-file", str(CASE_FILE), "--params-file", str(ESTIMATOR_FILE),
+                     "--params-file", str(BAGS / "table2_group1.yaml")]) == 0
     text = capsys.readouterr().out
     assert "kelsey model" in text and "Tf 0.660 s (k = 33)" in text and "at convergence" in text
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
@@ -151,7 +153,8 @@ def test_a_real_imu_bag_without_our_inputs_says_which_topics_are_missing(capsys)
     bag = FIXTURES / "imu" / "jackal_rl_test2"
     assert cli.main(["estimate", str(bag), "--remap", "/imu/data:=/imu"]) == 2
     err = capsys.readouterr().err
-    assert "'/velocity'" in err and "'/lateral_acceleration'" in err and "/imu/data" in err
+    assert "'/velocity'" in err and "/imu/data" in err
+    assert "'/lateral_acceleration'" not in err           # the flight form takes A from the IMU
     assert "'/imu'" not in err.split("(topics:")[0]
 
 
