@@ -127,6 +127,46 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
+    def update(self, z, measurement=None, hold=()):
+        """A measurement update at the filter's own time, with no propagation (the first sample)."""
+        if not math.isfinite(sum(z if z is not None else ())):
+            raise ValueError(f"non-finite input at t = {self.t!r}: z = {list(z)!r}")
+        self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t)
+
+    def _update(self, x, P, z, measurement, hold, t):
+        """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
+        r = self._r_diag
+        if measurement is None:
+            h, H = x[:self.m], self._H0
+        else:
+            z, h, H, extra = measurement(x)
+            if len(extra):
+                r = np.concatenate([r, extra])
+        if len(z) != len(h):
+            raise ValueError(f"{len(z)} measurements at t = {t!r}, the model predicts {len(h)}")
+        nu = np.array(z, dtype=float) - h
+        PHt = P.dot(H.T)
+        S = H.dot(PHt)
+        S.flat[::len(r) + 1] += r
+        # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
+        # since numpy.linalg's checks cost more than the small solve itself.
+        chol, kt, info = dposv(S, PHt.T)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+        if len(hold):
+            kt[:, list(hold)] = 0.0
+        K = kt.T
+        eps = K.dot(nu)
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T, valid for any K (a held row included).
+        M = P - K.dot(H.dot(P))
+        P_new = M - M.dot(H.T).dot(kt) + (K * r).dot(kt)
+        P_new += P_new.T                          # symmetrise against round-off
+        P_new *= 0.5
+        self.eps = eps
+        self.nu = nu
+        self.nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
+        return [a + b for a, b in zip(x, eps.tolist())], P_new
+
     def _set_variances(self, variances):
         old = self._r_diag.tolist()
         r = [v if (math.isfinite(v) and v > 0.0) else o for v, o in zip(variances, old)] + old[len(variances):]
@@ -157,40 +197,9 @@ class ContinuousDiscreteEKF:
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
             P.flat[::self.n + 1] += self.Q * (t - self.t)
-        r = self._r_diag
-        if measurement is None:
-            h, H = x[:self.m], self._H0
-        else:
-            z, h, H, extra = measurement(x)
-            if len(extra):
-                r = np.concatenate([r, extra])
-        if len(z) != len(h):
-            raise ValueError(f"{len(z)} measurements at t = {t!r}, the model predicts {len(h)}")
-        nu = np.array(z, dtype=float) - h
-        PHt = P.dot(H.T)
-        S = H.dot(PHt)
-        S.flat[::len(r) + 1] += r
-        # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
-        # since numpy.linalg's checks cost more than the small solve itself.
-        chol, kt, info = dposv(S, PHt.T)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
-        if len(hold):
-            kt[:, list(hold)] = 0.0
-        K = kt.T
-        eps = K.dot(nu)
-        nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
-        # Joseph form (I - KH) P (I - KH)^T + K R K^T, valid for any K (a held row included).
-        M = P - K.dot(H.dot(P))
-        P_new = M - M.dot(H.T).dot(kt) + (K * r).dot(kt)
-        P_new += P_new.T                          # symmetrise against round-off
-        P_new *= 0.5
+        x_new, P_new = self._update(x, P, z, measurement, hold, t)
         self.phi, self.x_pred, self.P_pred = phi, x, P
-        self.P = P_new
-        self.x = [a + b for a, b in zip(x, eps.tolist())]
-        self.eps = eps
-        self.nu = nu
-        self.nis = nis
+        self.P, self.x = P_new, x_new
         self.t = float(t)
         self._times = [self._times[-1], self.t]
         self._values = [self._values[-1], float(exo)]

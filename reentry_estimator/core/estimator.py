@@ -190,6 +190,10 @@ class Estimator:
         self.consistency = ConsistencyWindow(cfg.consistency_window, cfg.consistency_quantile)
         if self.flight_form:
             self.monitor = PrecisionConvergence(cfg.relative_sigma)
+            # The first sample's measurements are data too: used before the first propagation, they
+            # take the rates from P0's 0.7 rad/s to the gyros' 0.1, so that first step's
+            # linearisation (p times v and w, Cl times G) is made on far smaller errors.
+            self._update(sample)
         else:
             self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
                                               self.parameter_sigma0[1])
@@ -204,18 +208,11 @@ class Estimator:
         ekf, c = self.ekf, self.i_param
         t = (sample.stamp - self.stamp0) * 1e-9
         if self.flight_form:
-            model = self.model
-            z = list(sample.measured) + list(sample.specific_force or ()) + list(sample.attitude or ())
-            if not all(math.isfinite(v) for v in z):
-                raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
-            excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
-            ekf.step(t, None, self._exo(sample), sample.variances,
-                     measurement=lambda x: model.measure(x, sample, self.cfg.sigma_attitude),
-                     hold=() if excited else (c + 1,))
+            excited = self._update(sample, t)
         else:
             excited = True
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
-        self.consistency.update(ekf.nis, len(ekf.nu))
+            self.consistency.update(ekf.nis, len(ekf.nu))
         if self.flight_form:
             done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P[c + 1, c + 1]),
                                        self.consistency.full and self.consistency.consistent)
@@ -224,6 +221,23 @@ class Estimator:
         if done and self.tf is None:
             self.tf = ekf.t
         return self.estimate(sample.stamp, excited)
+
+    def _update(self, sample, t=None):
+        """The flight form's step to ``sample`` (only its update at the start, ``t`` None): every
+        sensor measured, Cm_alpha held unless the incidence is resolved. Returns whether it was."""
+        ekf, model = self.ekf, self.model
+        z = list(sample.measured) + list(sample.specific_force or ()) + list(sample.attitude or ())
+        if not all(math.isfinite(v) for v in z):
+            raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
+        excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
+        kwargs = dict(measurement=lambda x: model.measure(x, sample, self.cfg.sigma_attitude),
+                      hold=() if excited else (self.i_param + 1,))
+        if t is None:
+            ekf.update(None, **kwargs)
+        else:
+            ekf.step(t, None, self._exo(sample), sample.variances, **kwargs)
+        self.consistency.update(ekf.nis, len(ekf.nu))
+        return excited
 
     def estimate(self, stamp, excited=True):
         ekf, scale, c = self.ekf, self.model.parameter_scale, self.i_param

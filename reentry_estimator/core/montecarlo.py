@@ -74,17 +74,25 @@ def nees(err, P, idx):
     return float(err.dot(np.linalg.solve(Pm, err)))
 
 
-def initial_offset(est, sample, seed):
-    """A draw from N(0, P0) of the filter started on ``sample``, deterministic per run seed."""
-    _, sigma0 = est.initial(sample)
+def initial_offset(est, flight, sample, seed):
+    """The offset that puts the filter's initial estimate at truth + a draw from N(0, P0).
+
+    The draw is deterministic per run seed. States without a truth (ln G, its rate: the filter
+    takes them from the first sample's accelerometer) keep the filter's own start plus the draw.
+    """
+    x0, sigma0 = est.initial(sample)
+    truth, idx = truth_vector(est, flight, 0)
+    to_truth = np.zeros(len(x0))
+    to_truth[idx] = truth - np.asarray(x0)[idx]
     rng = np.random.default_rng(seed)
-    return (np.asarray(sigma0) * rng.standard_normal(len(sigma0))).tolist()
+    return (to_truth + np.asarray(sigma0) * rng.standard_normal(len(sigma0))).tolist()
 
 
 def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None):
     """Fly noise seed ``seed``, filter it; one row (dict) per sample, t = 0 (the initial estimate) first.
 
-    ``random_initial`` adds a draw from N(0, P0) to the filter's initial estimate, from
+    ``random_initial`` starts the filter at the truth plus a draw from N(0, P0) (the paper's
+    Fig. 6, and what a NEES test of the initial covariance assumes), drawn from
     ``numpy.random.default_rng(rng_seed)`` (default seed + 1_000_000: the same draw for a
     seed every time, independent of the flight's noise). ``tf_s`` of every row is the run's
     convergence time (None if it never converged). The t = 0 row has NaN NIS (no update yet).
@@ -93,7 +101,7 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None):
     samples = flight_samples(flight)
     est = Estimator(cfg)
     if random_initial:
-        offset = initial_offset(est, samples[0], seed + 1_000_000 if rng_seed is None else rng_seed)
+        offset = initial_offset(est, flight, samples[0], seed + 1_000_000 if rng_seed is None else rng_seed)
         est = Estimator(cfg, initial_offset=offset)
     scale = est.model.parameter_scale
     c = est.i_param
