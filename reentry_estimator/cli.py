@@ -71,31 +71,56 @@ def cmd_simulate(args):
     return 0
 
 
+SMOOTHED_COLUMNS = ("cl_smoothed", "cm_alpha_smoothed", "cl_smoothed_sigma", "cm_alpha_smoothed_sigma")
+
+
+def history_row(run, e, cna, smoothed=None):
+    """One estimates.csv row (HISTORY_COLUMNS, then SMOOTHED_COLUMNS with ``smoothed``)."""
+    row = (run + 1, e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas, e.coefficients[0] / cna,
+           e.coefficients[1] / cna, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state)
+    return row if smoothed is None else row + (*smoothed.coefficients, *smoothed.coefficient_sigmas)
+
+
 def cmd_estimate(args):
     params = load_params(*args.params_file)
     if args.model:
         params["estimator.model"] = args.model
     cfg = read_estimator(params)
     out = Path(args.out) if args.out else None
+    cna = cfg.cn_alpha
     histories = []
-    with ExitStack() as stack:
-        sink = None
+    sigma_from_messages = params.get("estimator_node.measurement_sigma_source") == "messages"
+    if args.smooth:
+        # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
+        result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap, sigma_from_messages,
+                              keep=True, smoothing=True)
         if out:
             out.mkdir(parents=True, exist_ok=True)
-            rows = csv.writer(stack.enter_context(open(out / "estimates.csv", "w", newline="", encoding="utf-8")))
-            rows.writerow(HISTORY_COLUMNS)
-            cna = cfg.cn_alpha
-
-            def write(run, e):                      # stream: a long bag never sits in memory
-                if run == len(histories):
+            with open(out / "estimates.csv", "w", newline="", encoding="utf-8") as handle:
+                rows = csv.writer(handle)
+                rows.writerow(HISTORY_COLUMNS + SMOOTHED_COLUMNS)
+                for i, run in enumerate(result.runs):
                     histories.append(History())
-                histories[run].add(e)
-                rows.writerow((run + 1, e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas,
-                               e.coefficients[0] / cna, e.coefficients[1] / cna, *e.eps, e.convergence_index,
-                               int(e.converged), e.nis, *e.state))
-            sink = write
-        result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap,
-                              params.get("estimator_node.measurement_sigma_source") == "messages", sink=sink)
+                    for e, sm in zip(run.estimates, run.smoothed):
+                        histories[i].add(e, sm)
+                        rows.writerow(history_row(i, e, cna, sm))
+    else:
+        with ExitStack() as stack:
+            sink = None
+            if out:
+                out.mkdir(parents=True, exist_ok=True)
+                rows = csv.writer(stack.enter_context(open(out / "estimates.csv", "w", newline="",
+                                                           encoding="utf-8")))
+                rows.writerow(HISTORY_COLUMNS)
+
+                def write(run, e):                      # stream: a long bag never sits in memory
+                    if run == len(histories):
+                        histories.append(History())
+                    histories[run].add(e)
+                    rows.writerow(history_row(run, e, cna))
+                sink = write
+            result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap, sigma_from_messages,
+                                  sink=sink)
     counts = result.counts
     print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
     print(f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
@@ -116,6 +141,12 @@ def cmd_estimate(args):
               f"Cm_alpha {e.coefficients[1]:.6g} +- {e.coefficient_sigmas[1]:.2g} "
               f"(ratios {e.coefficients[0] / cfg.cn_alpha:.6g}, {e.coefficients[1] / cfg.cn_alpha:.6g})"
               + ("" if result.truth is None else f"; truth Cl {result.truth[0]:g}, Cm_alpha {result.truth[1]:g}"))
+        if run.smoothed:
+            first = run.smoothed[0]
+            print(f"    smoothed, at the first estimate: Cl {first.coefficients[0]:.6g} +- "
+                  f"{first.coefficient_sigmas[0]:.2g}, Cm_alpha {first.coefficients[1]:.6g} +- "
+                  f"{first.coefficient_sigmas[1]:.2g} (the filter's there: Cm_alpha "
+                  f"{run.estimates[0].coefficients[1]:.6g} +- {run.estimates[0].coefficient_sigmas[1]:.2g})")
         if out and i < len(histories):
             png = out / ("estimates.png" if i == 0 else f"estimates_run{i + 1}.png")
             plot_history(histories[i], png, f"{Path(args.bag).name}: {cfg.model} model", result.truth, run.tf)
@@ -153,7 +184,7 @@ def cmd_montecarlo(args):
     montecarlo.write_summary_csv(out / "summary.csv", summary)
     plot_histories(rows, out / "histories.png")
     plot_consistency(rows, out / "consistency.png", args.runs)
-    start_from = "config + N(0, P0) draw" if args.random_initial else "config"
+    start_from = "truth + N(0, P0) draw" if args.random_initial else "config (initial_estimate.*)"
     print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs, "
                                              f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
     print(f"wrote {', '.join(str(out / f) for f in ('runs.csv', 'summary.csv', 'histories.png', 'consistency.png'))}")
@@ -186,6 +217,9 @@ def build_parser():
     p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                    help="take an input from another topic, e.g. /imu/data:=/imu")
     p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
+    p.add_argument("--smooth", action="store_true",
+                   help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
+                        "the CSV and on the plot (holds each run in memory)")
     p.set_defaults(func=cmd_estimate)
     p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency")
     p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")

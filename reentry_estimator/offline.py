@@ -6,13 +6,17 @@ samples by the core's assembler and stepped through the core's filter. So a bag 
 here and replayed through the player and estimator nodes gives the same numbers.
 """
 
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from .bag.messages import decode
 from .bag.reader import BagError, BagReader
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import Estimator, required_inputs
+from .core.smoother import rts_smooth
 from .nodes import convert
 
 TRUTH_TOPIC = "/truth/coefficients"
@@ -32,6 +36,25 @@ class Run:
     k: int               # samples to convergence, or None
     tc: float            # measured filter wall time up to convergence (or over the run), s
     estimates: list      # every Estimate if kept, else empty
+    smoothed: list = field(default_factory=list)   # with smoothing: Smoothed per estimate
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """The fixed-interval smoother's estimate of one sample, in coefficient form."""
+    coefficients: tuple         # (Cl, Cm_alpha)
+    coefficient_sigmas: tuple
+    state: tuple                # u v w p q r
+
+
+def smooth(history, scale):
+    """RTS over one run's (x, P, x-, P-, Phi) records (core/smoother.py): a Smoothed per record."""
+    x, P, xp, Pp, phi = (np.array([h[i] for h in history], dtype=float) for i in range(5))
+    xs, Ps = rts_smooth(x, P, xp, Pp, phi)
+    c = x.shape[1] - 2
+    return [Smoothed(coefficients=(xs[k, c] * scale, xs[k, c + 1] * scale),
+                     coefficient_sigmas=(math.sqrt(Ps[k, c, c]) * scale, math.sqrt(Ps[k, c + 1, c + 1]) * scale),
+                     state=tuple(xs[k, :6].tolist())) for k in range(len(history))]
 
 
 @dataclass
@@ -75,14 +98,15 @@ def input_topics(reader, required, remaps):
 class _Runs:
     """Steps samples through the filter, timing it, and starts a new run at each RESET."""
 
-    def __init__(self, cfg, keep, sink):
-        self.cfg, self.keep, self.sink = cfg, keep, sink
+    def __init__(self, cfg, keep, sink, smoothing=False):
+        self.cfg, self.keep, self.sink, self.smoothing = cfg, keep, sink, smoothing
         self.runs = []
         self._start()
 
     def _start(self):
         self.estimator = Estimator(self.cfg)
         self.estimates = []
+        self.history = []
         self.count = 0
         self.first = self.last = None
         self.clock = 0.0
@@ -93,7 +117,8 @@ class _Runs:
         if self.count or not self.runs:
             self.runs.append(Run(self.count, self.first, self.last, est.tf,
                                  est.monitor.first if est.monitor else None,
-                                 self.clock if self.tc is None else self.tc, self.estimates))
+                                 self.clock if self.tc is None else self.tc, self.estimates,
+                                 smooth(self.history, est.model.parameter_scale) if self.history else []))
         self._start()
 
     def step(self, samples):
@@ -108,6 +133,9 @@ class _Runs:
                 continue
             self.count += 1
             self.last = estimate
+            if self.smoothing:
+                ekf = self.estimator.ekf
+                self.history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
             if self.keep:
                 self.estimates.append(estimate)
             if self.sink is not None:
@@ -117,11 +145,14 @@ class _Runs:
                 self.first = estimate
 
 
-def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, keep=False, sink=None):
+def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, keep=False, sink=None,
+                 smoothing=False):
     """Run the filter configured by ``cfg`` over the bag at ``path``.
 
     ``keep``: hold every estimate in the result's runs; ``sink(run_index, estimate)``: called
     for each estimate as it comes (a CSV writer, a plot's arrays) while memory stays flat.
+    ``smoothing``: also run the RTS smoother over each run (its history is held in memory,
+    n^2 floats three times a sample), into ``Run.smoothed``.
     """
     remaps = parse_remaps(remaps)
     with BagReader(path) as reader:
@@ -129,7 +160,7 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
         topics = input_topics(reader, assembler.required, remaps)
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
-        runs = _Runs(cfg, keep, sink)
+        runs = _Runs(cfg, keep, sink, smoothing)
         for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
             decoded = decode(msg.type, msg.data)
             if msg.topic == truth_topic:

@@ -163,3 +163,21 @@ def test_a_remapped_input_of_the_wrong_type_is_refused(tmp_path):
     with pytest.raises(BagError, match="truth/state.*nav_msgs/msg/Odometry"):
         estimate_bag(BAGS / "table2_group1", read_estimator(params), read_assembler(params),
                      remaps=["/truth/state:=/velocity"])
+
+
+def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):
+    """--smooth: the RTS estimates and sigmas beside the filter's, the sigma never above it, and
+    at the end (where both have seen every sample) equal to the filter's."""
+    out = tmp_path / "out"
+    bag = tmp_path / "flight"
+    assert cli.main(["simulate", "--out", str(bag)]) == 0
+    assert cli.main(["estimate", str(bag), "--smooth", "--out", str(out)]) == 0
+    assert "smoothed, at the first estimate" in capsys.readouterr().out
+    with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + cli.SMOOTHED_COLUMNS and len(rows) == 100
+    for r in rows:
+        assert float(r["cm_alpha_smoothed_sigma"]) <= float(r["cm_alpha_sigma"]) * (1 + 1e-9)
+    assert float(rows[-1]["cm_alpha_smoothed"]) == pytest.approx(float(rows[-1]["cm_alpha"]), rel=1e-12)
+    assert float(rows[0]["cm_alpha_smoothed_sigma"]) < 0.01 * float(rows[0]["cm_alpha_sigma"])
+    assert (out / "estimates.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -239,3 +239,14 @@ def test_cli_montecarlo_errors_exit_2_in_one_line(tmp_path, capsys, argv, messag
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and err[0].startswith("reentry-estimator: error:")
     assert not (tmp_path / "mc").exists()
+
+
+@pytest.mark.parametrize("time", ("0.5", "1", "2"))
+def test_the_smoother_is_consistent_and_never_less_sure_than_the_filter(random_ensemble, time):
+    """The RTS pass over each run: its NEES (Cm_alpha and state) in band; its variance of every
+    state at every sample of every run at most the filter's."""
+    rows, summary = random_ensemble
+    s = summary[time]
+    assert s["nees_cm_alpha_smoothed_in_band"], describe(s, "nees_cm_alpha_smoothed")
+    assert s["nees_state_smoothed_in_band"], describe(s, "nees_state_smoothed")
+    assert all(r["smoothed_sigma_le_filter"] for r in rows)

@@ -17,17 +17,22 @@ from scipy.stats import chi2
 
 from .estimator import Estimator, flight_samples
 from .flight_models import wrap
+from .smoother import rts_smooth
 from .truth import simulate
 
 TIMES = (0.5, 1.0, 2.0)           # s: where summarize() looks, besides each run's Tf
 ANGLES = ("phi", "theta")
 RUN_COLUMNS = ("run", "seed", "model", "t_s", "cm_alpha", "cm_alpha_sigma", "cm_alpha_true", "cl", "cl_sigma",
                "nis", "converged", "k", "cl_true", "nis_dof", "excited", "nees_cm_alpha", "nees_state",
-               "nees_dof", "tf_s")
+               "nees_dof", "tf_s", "cm_alpha_smoothed", "cm_alpha_smoothed_sigma", "nees_cm_alpha_smoothed",
+               "nees_state_smoothed", "smoothed_sigma_le_filter")
 SUMMARY_COLUMNS = ("time", "t_s", "n", "runs", "converged", "cm_alpha_err_mean_pct", "cm_alpha_err_sd_pct",
                    "nees_cm_alpha", "nees_cm_alpha_lo", "nees_cm_alpha_hi", "nees_cm_alpha_in_band",
                    "nees_state", "nees_state_dof", "nees_state_lo", "nees_state_hi", "nees_state_in_band",
-                   "nis", "nis_dof", "nis_lo", "nis_hi", "nis_in_band", "max_abs_z", "frac_within_95")
+                   "nis", "nis_dof", "nis_lo", "nis_hi", "nis_in_band", "max_abs_z", "frac_within_95",
+                   "nees_cm_alpha_smoothed", "nees_cm_alpha_smoothed_lo", "nees_cm_alpha_smoothed_hi",
+                   "nees_cm_alpha_smoothed_in_band", "nees_state_smoothed", "nees_state_smoothed_lo",
+                   "nees_state_smoothed_hi", "nees_state_smoothed_in_band", "smoothed_sigma_le_filter")
 
 
 def band(n, dof, level=0.95):
@@ -120,12 +125,22 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None):
                     nees_state=nees(err, P, idx), nees_dof=len(idx), tf_s=None)
 
     est.add(samples[0])
-    rows.append(row(0, 0.0, est.ekf.x, est.ekf.P, math.nan, 0, False, True))
+    ekf = est.ekf
+    rows.append(row(0, 0.0, ekf.x, ekf.P, math.nan, 0, False, True))
+    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)))]       # the smoother's records
     for k, sample in enumerate(samples[1:], start=1):
         e = est.add(sample)
         rows.append(row(k, e.t, e.x, e.P, e.nis, e.nis_dof, e.converged, e.excited))
-    for r in rows:
+        history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+    xs, Ps = rts_smooth(*(np.array([h[i] for h in history]) for i in range(5)))
+    for k, r in enumerate(rows):
         r["tf_s"] = est.tf
+        truth, idx = truth_vector(est, flight, k)
+        sigma = math.sqrt(Ps[k, c + 1, c + 1]) * scale
+        r["cm_alpha_smoothed"], r["cm_alpha_smoothed_sigma"] = xs[k, c + 1] * scale, sigma
+        r["nees_cm_alpha_smoothed"] = ((xs[k, c + 1] * scale - aero.cm_alpha) / sigma) ** 2
+        r["nees_state_smoothed"] = nees(state_error(est, xs[k], truth, idx), Ps[k], idx)
+        r["smoothed_sigma_le_filter"] = int(np.all(np.diag(Ps[k]) <= np.diag(history[k][1]) * (1 + 1e-9)))
     return rows
 
 
@@ -162,7 +177,8 @@ def statistics(picked, runs, label, t):
     nan = math.nan
     if n == 0:
         out.update({k: nan for k in SUMMARY_COLUMNS if k not in out})
-        for k in ("nees_cm_alpha_in_band", "nees_state_in_band", "nis_in_band"):
+        for k in ("nees_cm_alpha_in_band", "nees_state_in_band", "nis_in_band", "nees_cm_alpha_smoothed_in_band",
+                  "nees_state_smoothed_in_band", "smoothed_sigma_le_filter"):
             out[k] = False
         return out
     err = np.array([100.0 * (r["cm_alpha"] - r["cm_alpha_true"]) / r["cm_alpha_true"] for r in picked])
@@ -170,7 +186,9 @@ def statistics(picked, runs, label, t):
     out.update(cm_alpha_err_mean_pct=float(err.mean()), cm_alpha_err_sd_pct=float(err.std(ddof=1)) if n > 1 else nan,
                max_abs_z=float(np.sqrt(z2.max())),
                frac_within_95=float(np.mean(z2 <= chi2.ppf(0.95, 1))))
-    for key, dof_key in (("nees_cm_alpha", None), ("nees_state", "nees_dof"), ("nis", "nis_dof")):
+    out["smoothed_sigma_le_filter"] = all(r["smoothed_sigma_le_filter"] for r in picked)
+    for key, dof_key in (("nees_cm_alpha", None), ("nees_state", "nees_dof"), ("nis", "nis_dof"),
+                         ("nees_cm_alpha_smoothed", None), ("nees_state_smoothed", "nees_dof")):
         values = np.array([r[key] for r in picked], dtype=float)
         dof = n if dof_key is None else sum(r[dof_key] for r in picked)
         mean = float(values.mean())
@@ -261,7 +279,8 @@ def write_summary_csv(path, summary):
 def format_summary(summary, title=""):
     """The summary as a compact fixed-width table, one line per time."""
     head = (f"{'time':>5} {'t_s':>6} {'n':>4} {'conv':>4} {'err%':>8} {'sd%':>7} {'max|z|':>6}  "
-            f"{'NEES Cma [95% band]':<27} {'NEES state [band]':<29} {'NIS [band]':<27}")
+            f"{'NEES Cma [95% band]':<27} {'NEES state [band]':<29} {'NIS [band]':<27} "
+            f"{'smoothed: NEES Cma, NEES state':<31}")
     lines = ([title] if title else []) + [head]
 
     def stat(s, key):
@@ -276,5 +295,8 @@ def format_summary(summary, title=""):
         lines.append(f"{s['time']:>5} {s['t_s']:6.3f} {s['n']:4d} {s['converged']:4d} "
                      f"{s['cm_alpha_err_mean_pct']:8.4f} {s['cm_alpha_err_sd_pct']:7.4f} {s['max_abs_z']:6.2f}  "
                      f"{stat(s, 'nees_cm_alpha'):<27} {stat(s, 'nees_state') + ' ' + dof:<29} "
-                     f"{stat(s, 'nis'):<27}")
+                     f"{stat(s, 'nis'):<27} {s['nees_cm_alpha_smoothed']:6.3f} "
+                     f"{'ok' if s['nees_cm_alpha_smoothed_in_band'] else 'OUT':<3} {s['nees_state_smoothed']:6.2f} "
+                     f"{'ok' if s['nees_state_smoothed_in_band'] else 'OUT':<3}"
+                     f"{'' if s['smoothed_sigma_le_filter'] else ' sigma above the filter!'}")
     return "\n".join(lines)

@@ -15,13 +15,15 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.case import read_case
+from ..core.case import read_case, read_estimator
+from ..core.estimator import required_inputs
 from ..core.paper import REFERENCE_TABLE2
 from ..core.params import load_params
 from ..executables import find_executable
@@ -117,8 +119,9 @@ def stop(procs, timeout=5.0):
             p.wait()
 
 
-def report(results, truth):
-    lines = ["Table 1 flight through the nodes (simulator -> estimators over DDS), group 1 of Table 2:",
+def report(results, truth, form):
+    lines = [f"Table 1 flight through the nodes (simulator -> estimators over DDS), the {form} form of the filter;",
+             "the paper's columns are its Table 2, group 1 (its form and rule: 'reentry-estimator paper'):",
              f"{'model':<7} {'Tf s':>5} {'k':>4} | {'paper':>5} {'k':>3} | {'Cm_alpha':>9} {'/ true':>7}"
              f" {'Cl':>10} | {'paper':>7} | {'final Cma':>9}  diagnostics"]
     for r in results:
@@ -141,7 +144,10 @@ def main(argv=None):
     parser.add_argument("--json", help="write the results to this file")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
     args = parser.parse_args(rclpy.utilities.remove_ros_args(argv if argv is not None else sys.argv)[1:])
-    case = read_case(load_params(config_dir() / "table1.yaml", *args.params_file))
+    params = load_params(config_dir() / "table1.yaml", config_dir() / "estimator.yaml", *args.params_file)
+    case, cfg = read_case(params), read_estimator(params)
+    # The simulator waits for every input subscription of both estimators (their form decides which).
+    subscriptions = sum(len(required_inputs(replace(cfg, model=m))) for m in MODELS)
     env = dict(os.environ)
     files = [a for f in args.params_file for a in ("--params-file", f)]
     remaps = [a for t in INPUT_TOPICS for a in ("-r", f"{t}:=/{t}")]
@@ -158,7 +164,7 @@ def main(argv=None):
         while not watcher.subscribed() and time.monotonic() < deadline:   # hear the estimators first
             executor.spin_once(timeout_sec=0.05)
         procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
-                                         "-p", f"simulator.wait_for_subscribers:={3 * len(MODELS)}",
+                                         "-p", f"simulator.wait_for_subscribers:={subscriptions}",
                                          "-p", "simulator.start_delay:=0.5"], env))
         expected = round(case.duration / case.dt)      # one estimate per sample interval
         progress, last_progress = None, time.monotonic()
@@ -185,7 +191,7 @@ def main(argv=None):
                 return 1
         results = [watcher.result(m) for m in MODELS]
         truth = (case.aero.cl, case.aero.cm_alpha, case.aero.cn_alpha)
-        print(report(results, truth))
+        print(report(results, truth, cfg.form))
         if args.json:
             with open(args.json, "w", encoding="utf-8") as handle:
                 json.dump({"truth": truth, "results": results}, handle, indent=2)
