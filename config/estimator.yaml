@@ -47,21 +47,28 @@
       # 1.3e-6 rad/s, 1e-10 rad^2/s^3; the Euler kinematics are exact. ln G is carried at constant
       # rate: what that leaves out is d2 ln G/dt2, ~1.5e-3 /s^2 on this trajectory (the descent's
       # h'' / H plus the drag's V'' / V), held over ~1 s: (1.5e-3)^2 * 1 s = 2.3e-6 /s^3.
-      # The coefficients are constant. A real flight leaves out more (Earth rotation, wind,
-      # Mach effects): raise these to what yours leaves out.
+      # The coefficients are constant over the 2 s arc, not over a descent: Mach, Reynolds and
+      # rarefaction move them by ~1% in a few minutes, a random walk of 3.2e-5 /rad/sqrt(s) for
+      # Cm_alpha (0.045% in 100 s, 1% in 1.5 h at most) and 3.2e-7 /sqrt(s) for Cl. That also gives
+      # the filter a finite memory: over a long run its sigma levels off instead of shrinking
+      # below the model errors.
+      # A real flight leaves out more (Earth rotation, wind): raise these to what yours leaves out.
       process_noise:
         velocity: 1.4e-6                 # m^2/s^3
         rate: 1.0e-10                    # rad^2/s^3
         attitude: 1.0e-10                # rad^2/s
         ln_g: 0.0                        # 1/s
         ln_g_rate: 5.0e-3                 # 1/s^3
-        cl: 0.0                          # 1/s
-        cm_alpha: 0.0                    # 1/(rad^2 s)
+        cl: 1.0e-13                      # 1/s
+        cm_alpha: 1.0e-9                 # 1/(rad^2 s)
       eta_floor: 0.0002                  # rad; paper form: regularises A/eta where eta -> 0 (core/models.py)
       substeps: 4                        # RK4 steps per sample interval (one leaves a +0.05% bias
                                          # in Cm_alpha on the 10 rad/s coning; the paper form uses 1)
       excitation_quantile: 0.99          # flight form: Cm_alpha is held while the incidence is not
                                          # resolved from zero at this chi-square(2) level
+      jump_false_alarm: 1.0e-9           # flight form: an update whose NIS a consistent filter exceeds
+                                         # with this probability means the state jumped (a looped
+                                         # replay, a gap): the states restart, the coefficients stay
       consistency:                       # windowed mean NIS against its chi-square quantile
         window: 20                       # samples
         quantile: 0.999                  # above: inconsistent (ERROR), never 'converged'

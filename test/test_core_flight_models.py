@@ -137,7 +137,9 @@ def test_cm_alpha_is_held_once_the_incidence_is_gone(damped_coning, flight_cfg):
     assert len(held) > len(out) // 3                     # most of the late flight is held
     first = held[0]
     truth = case.aero.cm_alpha
-    for e in held:
-        assert e.coefficient_sigmas[1] == pytest.approx(first.coefficient_sigmas[1], rel=1e-9)
-        assert e.coefficients[1] == pytest.approx(first.coefficients[1], rel=1e-9)
+    for a, b in zip(held, held[1:]):                   # sigma grows by its process noise alone
+        assert b.coefficient_sigmas[1] >= a.coefficient_sigmas[1]
+    assert held[-1].coefficient_sigmas[1] < 1.01 * first.coefficient_sigmas[1]
+    for e in held[len(held) // 10:]:
+        assert e.coefficients[1] == pytest.approx(held[len(held) // 10].coefficients[1], rel=1e-4)
     assert abs(out[-1].coefficients[1] - truth) < 3 * out[-1].coefficient_sigmas[1]

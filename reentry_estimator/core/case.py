@@ -159,6 +159,7 @@ class EstimatorConfig:
     consistency_window: int = 20
     consistency_quantile: float = 0.999
     relative_sigma: float = 0.01
+    jump_false_alarm: float = 1e-9
 
     def scaled(self, noise_variance=1.0, p0=1.0):
         """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
@@ -205,7 +206,8 @@ def read_estimator(params):
         excitation_quantile=_probability(r, "excitation_quantile"),
         consistency_window=r.integer("consistency.window", minimum=1),
         consistency_quantile=_probability(r, "consistency.quantile"),
-        relative_sigma=r.number("convergence.relative_sigma", positive=True))
+        relative_sigma=r.number("convergence.relative_sigma", positive=True),
+        jump_false_alarm=_probability(r, "jump_false_alarm"))
     r.check_unknown(ignore=("estimator.input.",))
     return cfg
 

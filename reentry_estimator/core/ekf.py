@@ -20,6 +20,14 @@ from scipy.linalg.lapack import dposv, dpotrs
 N_MEAS = 6      # u v w p q r: the measurements every model takes
 
 
+class Jump(ValueError):
+    """An innovation no consistent filter produces (NIS above the gate): the state jumped."""
+
+    def __init__(self, t, nis, gate):
+        super().__init__(f"innovation at t = {t!r} s: NIS {nis:.1f} above the jump gate {gate:.1f}")
+        self.t, self.nis = t, nis
+
+
 def interpolator(times, values, smooth):
     """The exogenous input between the last two sample times, as a function of the fraction s.
 
@@ -133,7 +141,15 @@ class ContinuousDiscreteEKF:
             raise ValueError(f"non-finite input at t = {self.t!r}: z = {list(z)!r}")
         self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t)
 
-    def _update(self, x, P, z, measurement, hold, t):
+    def restart(self, t, x, P, exo):
+        """Carry on from (x, P) at time t, the interpolation of the input starting afresh there."""
+        self.x, self.P = [float(v) for v in x], np.array(P, dtype=float)
+        self.t = float(t)
+        self._times, self._values = [self.t], [float(exo)]
+        self.phi, self.x_pred, self.P_pred = self._eye, list(self.x), self.P
+        self.k += 1
+
+    def _update(self, x, P, z, measurement, hold, t, gate=None):
         """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
         r = self._r_diag
         if measurement is None:
@@ -153,6 +169,9 @@ class ContinuousDiscreteEKF:
         chol, kt, info = dposv(S, PHt.T)
         if info != 0:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+        nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
+        if gate is not None and nis > gate:
+            raise Jump(t, nis, gate)
         if len(hold):
             kt[:, list(hold)] = 0.0
         K = kt.T
@@ -164,7 +183,7 @@ class ContinuousDiscreteEKF:
         P_new *= 0.5
         self.eps = eps
         self.nu = nu
-        self.nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
+        self.nis = nis
         return [a + b for a, b in zip(x, eps.tolist())], P_new
 
     def _set_variances(self, variances):
@@ -174,7 +193,7 @@ class ContinuousDiscreteEKF:
             self._r_diag = np.array(r)
             self.R = np.diag(self._r_diag)
 
-    def step(self, t, z, exo, variances=None, measurement=None, hold=()):
+    def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
         """Propagate to sample time t and update with measurement z (u v w p q r first).
 
         ``variances`` replaces the first diagonal entries of R from this sample on (a value <= 0
@@ -182,10 +201,10 @@ class ContinuousDiscreteEKF:
         ``measurement(x) -> (z, h, H, r)`` gives the measurement (``z`` is then None), its
         prediction at the propagated x, its Jacobian and the variances of any rows beyond the
         model's own m (default h = x[:m], H = [I 0]); ``hold`` lists states whose estimate this
-        update must not move.
+        update must not move. ``gate``: an NIS above it raises :class:`Jump`.
 
-        Raises ValueError, leaving the filter untouched, for a non-increasing time or a
-        non-finite input.
+        Raises ValueError (Jump included), leaving the filter untouched, for a non-increasing
+        time, a non-finite input or an innovation beyond the gate.
         """
         if not (t > self.t and math.isfinite(t)):
             raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
@@ -197,7 +216,7 @@ class ContinuousDiscreteEKF:
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
             P.flat[::self.n + 1] += self.Q * (t - self.t)
-        x_new, P_new = self._update(x, P, z, measurement, hold, t)
+        x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P
         self.P, self.x = P_new, x_new
         self.t = float(t)

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence
-from .ekf import ContinuousDiscreteEKF
+from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import FlightKelseyModel, FlightRatioModel
 from .models import make_model as make_paper_model
 
@@ -127,6 +127,8 @@ class Estimator:
         n = self.model.n_state
         self.i_param = n - 2
         self.excitation_threshold = float(chi2.ppf(cfg.excitation_quantile, 2))
+        self._gates = {}
+        self.jumps = 0            # samples at which the state was found to have jumped
 
     def _exo(self, sample):
         name = self.model.exo_name
@@ -134,10 +136,11 @@ class Estimator:
             return 0.0
         return sample.altitude if name == "altitude" else sample.lateral_acceleration
 
-    def initial(self, sample):
-        """(x0, sigma0) of the filter started on ``sample``, in the model's state layout."""
+    def initial(self, sample, measured=False):
+        """(x0, sigma0) of the filter started on ``sample``, in the model's state layout
+        (``measured``: from the sample's measurement whatever the configuration says)."""
         cfg, names = self.cfg, self.model.state_names
-        state = self.initial_state if self.initial_state is not None else tuple(sample.measured)
+        state = self.initial_state if self.initial_state is not None and not measured else tuple(sample.measured)
         x0, sigma0 = list(state[:6]), list(cfg.sigma0_state)
         if "phi" in names:
             if len(state) >= 8:
@@ -235,9 +238,33 @@ class Estimator:
         if t is None:
             ekf.update(None, **kwargs)
         else:
-            ekf.step(t, None, self._exo(sample), sample.variances, **kwargs)
+            try:
+                ekf.step(t, None, self._exo(sample), sample.variances, gate=self._gate(len(z)), **kwargs)
+            except Jump:
+                self.jumps += 1
+                self._restart_states(sample, t)
+                excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
+                ekf.update(None, kwargs["measurement"], () if excited else (self.i_param + 1,))
         self.consistency.update(ekf.nis, len(ekf.nu))
         return excited
+
+    def _gate(self, m):
+        """The NIS no consistent update of m measurements exceeds but with ``jump_false_alarm``."""
+        if m not in self._gates:
+            self._gates[m] = float(chi2.isf(self.cfg.jump_false_alarm, m))
+        return self._gates[m]
+
+    def _restart_states(self, sample, t):
+        """After a jump (a looped replay, a telemetry gap, a restart upstream): the dynamic states
+        start again from this sample as at start-up, with their initial sigmas; the coefficients,
+        which a jump of the state does not change, keep their estimate and covariance."""
+        ekf, c = self.ekf, self.i_param
+        x0, sigma0 = self.initial(sample, measured=True)
+        P = np.diag(np.square(sigma0))
+        P[c:, c:] = ekf.P[c:, c:]
+        if ekf._has_q:
+            P[c:, c:] += np.diag(ekf.Q[c:]) * (t - ekf.t)
+        ekf.restart(t, x0[:c] + list(ekf.x[c:]), P, self._exo(sample))
 
     def estimate(self, stamp, excited=True):
         ekf, scale, c = self.ekf, self.model.parameter_scale, self.i_param

@@ -127,6 +127,11 @@ class Flight:
 
 def simulate(case):
     """Fly ``case`` and sample it every Dt; noise comes from ``case.seed`` alone."""
+    return measure(case, fly(case))
+
+
+def fly(case):
+    """The true flight of ``case`` sampled every Dt: (times, truth (N+1, 12), specific force (N+1, 3))."""
     dyn = TruthDynamics(case)
     n = int(round(case.duration / case.dt))
     times = case.dt * np.arange(n + 1)
@@ -146,6 +151,14 @@ def simulate(case):
             raise FloatingPointError(f"truth flight diverged at t = {tk:.6f} s")
         truth[k] = xs
         sforce[k] = dyn.air(xs)[3]
+    return times, truth, sforce
+
+
+def measure(case, path):
+    """What the sensors make of a true flight ``path`` (from :func:`fly`), with the noise of
+    ``case.seed``: another seed is the same flight measured again."""
+    times, truth, sforce = path
+    n = len(times) - 1
     rng = np.random.default_rng(case.seed)
     # Draw every noise stream, always in this order, so one sigma never changes another's draws.
     z_vel = rng.standard_normal((n + 1, 3))
