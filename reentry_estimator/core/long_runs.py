@@ -2,10 +2,13 @@
 
 Three flights, each far longer than a re-entry lasts, so each is built to stay physical that long:
 
-* ``undamped``: level flight without gravity at constant altitude, Cm_q = 0: the coning never
-  decays (the filter is told the same Cm_q), so the data keep resolving Cm_alpha throughout.
-* ``damped``: the same with a stiff Cm_q: the incidence dies out within seconds and stays at
-  zero, where Cm_alpha is not observable and must be held, not drift.
+* ``undamped``: level flight without gravity at constant altitude, sampled at 500 Hz (10^5
+  samples: 200 s, in which drag takes u from 3658 to 1908 m/s). The normal force damps the
+  incidence (in 100 s with Cm_q = 0); Cm_q = +12 cancels that (2 I CN_alpha / (m d^2) = 12.8 for
+  a planar oscillation), so the coning stays between 0.8 and 1 deg throughout and the data keep
+  resolving Cm_alpha. The filter is told the same Cm_q.
+* ``damped``: the same with a stiff Cm_q = -2000: the incidence dies out within seconds and stays
+  at zero, where Cm_alpha is not observable and must be held, not drift.
 * ``looped``: the Table 1 flight (with gravity) flown again and again with its stamps going on,
   no reset: every pass starts with a jump of the state back to the initial one. Each pass is
   measured with its own noise (seed + pass), as a flight flown again would be.
@@ -42,8 +45,9 @@ def scenario(name, case, cfg, steps):
             one = flight_samples(measure(replace(case, seed=seed), path))
             samples += [replace(s, stamp=s.stamp + i * period) for s in one]
         return samples[:steps], cfg
-    cm_q = 0.0 if name == "undamped" else -2000.0
-    long_case = replace(case, gravity=0.0, duration=case.dt * (steps - 1), truth_step=case.dt / cfg.substeps,
+    cm_q = 12.0 if name == "undamped" else -2000.0
+    dt = case.dt / 10.0
+    long_case = replace(case, gravity=0.0, dt=dt, duration=dt * (steps - 1), truth_step=dt / cfg.substeps,
                         aero=replace(case.aero, cm_q=cm_q),
                         state0=(case.state0[0], 0.0, case.state0[2], case.state0[3], 0.0, 0.0, 0.0, 0.0, 0.0))
     if name not in SCENARIOS:
