@@ -16,7 +16,26 @@ from collections import deque
 from scipy.stats import chi2
 
 
-class ConvergenceMonitor:
+class _Crossings:
+    """The first sample k where a rule held, and the one after which it held to the end."""
+
+    def __init__(self):
+        self.first = None
+        self.settled = None
+        self.k = 0
+
+    def _record(self, holds):
+        self.k += 1
+        if holds:
+            if self.first is None:
+                self.first = self.k
+            if self.settled is None:
+                self.settled = self.k
+        else:
+            self.settled = None
+
+
+class ConvergenceMonitor(_Crossings):
     def __init__(self, window, threshold, scale):
         if window < 1 or not threshold > 0.0 or not scale > 0.0:
             raise ValueError(f"convergence needs window >= 1, threshold > 0 and scale > 0, "
@@ -26,9 +45,7 @@ class ConvergenceMonitor:
         self.scale = float(scale)
         self._values = deque(maxlen=self.window)
         self.mean = float("inf")
-        self.first = None        # sample count k of the first crossing
-        self.settled = None      # k after which the mean never rose above the threshold again
-        self.k = 0
+        super().__init__()
 
     @property
     def converged(self):
@@ -40,17 +57,9 @@ class ConvergenceMonitor:
 
     def update(self, eps):
         """Feed eps_k of the monitored parameter; returns whether convergence has been reached."""
-        self.k += 1
         self._values.append(abs(eps) / self.scale)
         self.mean = sum(self._values) / len(self._values)
-        below = len(self._values) == self.window and self.mean < self.threshold
-        if below:
-            if self.first is None:
-                self.first = self.k
-            if self.settled is None:
-                self.settled = self.k
-        else:
-            self.settled = None
+        self._record(len(self._values) == self.window and self.mean < self.threshold)
         return self.converged
 
 
@@ -92,7 +101,7 @@ class ConsistencyWindow:
         self.limit = self._limits[total] / n
 
 
-class PrecisionConvergence:
+class PrecisionConvergence(_Crossings):
     """The flight form's rule, stated before it was measured: converged while the estimate is
     as precise as asked and the filter is consistent.
 
@@ -110,19 +119,10 @@ class PrecisionConvergence:
         self.relative_sigma = float(relative_sigma)
         self.index = math.inf     # sigma / |estimate|
         self.converged = False
-        self.first = None
-        self.settled = None
-        self.k = 0
+        super().__init__()
 
     def update(self, value, sigma, consistent):
-        self.k += 1
         self.index = sigma / abs(value) if value else math.inf
         self.converged = self.index <= self.relative_sigma and consistent
-        if self.converged:
-            if self.first is None:
-                self.first = self.k
-            if self.settled is None:
-                self.settled = self.k
-        else:
-            self.settled = None
+        self._record(self.converged)
         return self.converged

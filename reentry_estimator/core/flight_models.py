@@ -97,17 +97,27 @@ class _FlightModel:
         J[row + 5] = -sf
         J[row + a] = -qs_rc
 
-    def attitude_rows(self, x, sample, sigma_attitude):
-        """(z, h, H rows, variances) of an orientation measurement, or None without one."""
+    def excited(self, x, P, threshold):
+        """Whether the incidence is resolved from zero (see :func:`incidence_resolved`)."""
+        return incidence_resolved(x, P, threshold)
+
+    def specific_force(self, sample):
+        if sample.specific_force is None:
+            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
+                             f"acceleration), which the flight-grade {self.name} model measures")
+        return list(sample.specific_force)
+
+    def with_attitude(self, x, sample, sigma_attitude, z, h, H):
+        """(z, h, H, extra variances) with the orientation's roll and pitch appended when it came."""
         if not self.attitude or sample.attitude is None:
-            return None
-        a, n = self.i_att, self.n_state
+            return z, np.array(h), H, np.zeros(0)
+        a = self.i_att
         phi_m, theta_m = sample.attitude
         # The innovation of an angle is taken the short way round.
-        z = [x[a] + wrap(phi_m - x[a]), x[a + 1] + wrap(theta_m - x[a + 1])]
-        H = np.zeros((2, n))
-        H[0, a] = H[1, a + 1] = 1.0
-        return z, [x[a], x[a + 1]], H, [sigma_attitude ** 2] * 2
+        z = z + [x[a] + wrap(phi_m - x[a]), x[a + 1] + wrap(theta_m - x[a + 1])]
+        rows = np.zeros((2, self.n_state))
+        rows[0, a] = rows[1, a + 1] = 1.0
+        return z, np.array(h + [x[a], x[a + 1]]), np.vstack([H, rows]), np.full(2, sigma_attitude ** 2)
 
 
 class FlightKelseyModel(_FlightModel):
@@ -183,15 +193,9 @@ class FlightKelseyModel(_FlightModel):
         self._gravity(x, f, J)
         return f
 
-    def excited(self, x, P, threshold):
-        """Whether the incidence is resolved from zero (see :func:`incidence_resolved`)."""
-        return incidence_resolved(x, P, threshold)
-
     def measure(self, x, sample, sigma_attitude):
         """u v w p q r, then a_x a_y a_z as qbar(altitude) implies them, then the orientation."""
-        if sample.specific_force is None:
-            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
-                             f"acceleration), which the flight-grade K-model measures")
+        z = list(sample.measured) + self.specific_force(sample)
         u, v, w = x[0], x[1], x[2]
         rho = self.atmosphere.density(sample.altitude)
         qbar = 0.5 * rho * (u * u + v * v + w * w)
@@ -200,7 +204,6 @@ class FlightKelseyModel(_FlightModel):
         d_alpha = (-w / uw, 0.0, u / uw)
         d_beta = (-v / uv, u / uv, 0.0)
         cxa, cna = self.cx * self.s_m, self.cn_alpha * self.s_m
-        z = list(sample.measured) + list(sample.specific_force)
         h = list(x[:6]) + [cxa * qbar, -cna * beta * qbar, -cna * alpha * qbar]
         H = np.zeros((9, self.n_state))
         H[:6, :6] = np.eye(6)
@@ -209,14 +212,7 @@ class FlightKelseyModel(_FlightModel):
             H[6, j] = cxa * qr
             H[7, j] = -cna * (d_beta[j] * qbar + beta * qr)
             H[8, j] = -cna * (d_alpha[j] * qbar + alpha * qr)
-        extra = []
-        att = self.attitude_rows(x, sample, sigma_attitude)
-        if att is not None:
-            z += att[0]
-            h += att[1]
-            H = np.vstack([H, att[2]])
-            extra += att[3]
-        return z, np.array(h), H, np.array(extra)
+        return self.with_attitude(x, sample, sigma_attitude, z, h, H)
 
 
 class FlightRatioModel(_FlightModel):
@@ -285,34 +281,21 @@ class FlightRatioModel(_FlightModel):
         self._gravity(x, f, J)
         return f
 
-    def excited(self, x, P, threshold):
-        return incidence_resolved(x, P, threshold)
-
     def measure(self, x, sample, sigma_attitude):
         """u v w p q r, then the accelerometer's a_x a_y a_z, then the orientation if it came."""
-        if sample.specific_force is None:
-            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
-                             f"acceleration), which the flight-grade ratio model measures")
+        z = list(sample.measured) + self.specific_force(sample)
         n, ig = self.n_state, self.i_g
         u, v, w = x[0], x[1], x[2]
         G = math.exp(x[ig])
         uw, uv = u * u + w * w, u * u + v * v
         alpha, beta = math.atan(w / u), math.atan(v / u)
-        z = list(sample.measured) + list(sample.specific_force)
         h = list(x[:6]) + [self.cx_bar * G, -beta * G, -alpha * G]
         H = np.zeros((9, n))
         H[:6, :6] = np.eye(6)
         H[6, ig] = self.cx_bar * G
         H[7, 0], H[7, 1], H[7, ig] = v / uv * G, -u / uv * G, -beta * G
         H[8, 0], H[8, 2], H[8, ig] = w / uw * G, -u / uw * G, -alpha * G
-        extra = []
-        att = self.attitude_rows(x, sample, sigma_attitude)
-        if att is not None:
-            z += att[0]
-            h += att[1]
-            H = np.vstack([H, att[2]])
-            extra += att[3]
-        return z, np.array(h), H, np.array(extra)
+        return self.with_attitude(x, sample, sigma_attitude, z, h, H)
 
 
 def incidence_resolved(x, P, threshold):
