@@ -250,6 +250,7 @@ class EstimatorNode(Node):
         items = [("model", self.cfg.model), ("samples used", counts["samples"]),
                  *((f"dropped {k}", v) for k, v in self.dropped().items()),
                  ("resets", counts["resets"]), ("failed steps", self.errors),
+                 ("state jumps", self.estimator.jumps),
                  ("parameter change pending reset", self.pending_change)]
         if e is not None:
             tf = self.estimator.tf
