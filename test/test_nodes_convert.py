@@ -1,0 +1,27 @@
+"""nodes/convert: the IMU's specific force and orientation reach the core as the flight form needs them."""
+
+import math
+
+import pytest
+
+from reentry_estimator.core.truth import quaternion_from_euler
+from reentry_estimator.nodes import convert
+
+
+@pytest.mark.parametrize("phi, theta, psi", [(0.0, -0.5, 0.0), (2.9, 0.3, -1.0), (-3.0, -1.2, 2.5), (20.0, -0.5, 0.1)])
+def test_roll_and_pitch_come_back_from_the_quaternion(phi, theta, psi):
+    got = convert.euler_from_quaternion(*quaternion_from_euler(phi, theta, psi))
+    assert math.remainder(got[0] - phi, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    assert got[1] == pytest.approx(theta, abs=1e-12)
+
+
+def test_the_imu_gives_rates_specific_force_and_only_a_provided_orientation():
+    """REP 145: orientation_covariance[0] = -1 marks the orientation as not provided."""
+    none = convert.imu_message(20_000_000, "base_link_frd", (10.0, 0.1, -0.2), (-7.2, 0.5, -3.9), 0.01, 0.0025)
+    stamp, rates, variances, extras = convert.rates_from_imu(none)
+    assert stamp == 20_000_000 and rates == (10.0, 0.1, -0.2) and variances == (0.01, 0.01, 0.01)
+    assert extras == {"specific_force": (-7.2, 0.5, -3.9), "attitude": None}
+    given = convert.imu_message(20_000_000, "base_link_frd", (10.0, 0.1, -0.2), (-7.2, 0.5, -3.9), 0.01, 0.0025,
+                                orientation=quaternion_from_euler(1.0, -0.5, 0.2))
+    attitude = convert.rates_from_imu(given)[3]["attitude"]
+    assert attitude == pytest.approx((1.0, -0.5), abs=1e-12)
