@@ -5,8 +5,7 @@
 Each bag is a rosbag2 folder (zstd chunks) holding every topic the simulator publishes, so it
 feeds both models. Each Table 2 group also gets a params file beside its bag with the
 estimator settings of that group (the paper's form, R and P0): `reentry-estimator estimate bags/table2_group4
---params-file config/table1.yaml --params-file config/estimator.yaml --params-file
-bags/table2_group4.yaml`.
+--params-file bags/table2_group4.yaml` (the defaults of config/ beneath it).
 """
 
 import shutil

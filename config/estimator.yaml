@@ -18,8 +18,8 @@
       initial_estimate:                  # one initial sigma off the truth (coefficient form)
         state: case                      # u v w p q r phi theta: 'case' (initial.* of the case file,
                                          # the true initial state) or 'first_sample' (measured)
-        phi: 0.0                         # rad: the attitude with 'first_sample' when the IMU gives
-        theta: -0.5                      # no orientation
+        phi: 0.0                         # rad: roll with 'first_sample' and no IMU orientation
+        theta: -0.5                      # rad: pitch with 'first_sample' and no IMU orientation
         cl: 0.1
         cm_alpha: -0.435
       initial_sigma:                     # Table 1, nominal standard deviations

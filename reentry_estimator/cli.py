@@ -203,7 +203,7 @@ def build_parser():
     p.set_defaults(func=cmd_paper)
     p = sub.add_parser("simulate", help="write a simulated flight as a rosbag2 MCAP bag")
     p.add_argument("--config", action="append", default=None,
-                   help="case params file (repeatable, later files win; default config/table1.yaml)")
+                   help="case params file, layered on config/table1.yaml (repeatable, later files win)")
     p.add_argument("--out", required=True, help="bag folder to create, or a path ending in .mcap")
     p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
     p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
@@ -211,8 +211,8 @@ def build_parser():
     p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph")
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
     p.add_argument("--params-file", action="append", default=None,
-                   help="params file (repeatable, later files win; default config/table1.yaml and "
-                        "config/estimator.yaml)")
+                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
+                        "(repeatable, later files win)")
     p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
     p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                    help="take an input from another topic, e.g. /imu/data:=/imu")
@@ -225,10 +225,10 @@ def build_parser():
     p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")
     p.add_argument("--out", required=True, help="directory for runs.csv, summary.csv and the PNG plots")
     p.add_argument("--params-file", action="append", default=None,
-                   help="params file (repeatable, later files win; default config/table1.yaml and "
-                        "config/estimator.yaml)")
+                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
+                        "(repeatable, later files win)")
     p.add_argument("--random-initial", action="store_true",
-                   help="add a draw from N(0, P0) to each run's initial estimate")
+                   help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
     p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
     p.set_defaults(func=cmd_montecarlo)
     return parser
@@ -237,10 +237,12 @@ def build_parser():
 def main(argv=None):
     args = build_parser().parse_args(argv)
     cfg = config_dir()
-    if getattr(args, "config", "") is None:
-        args.config = [str(cfg / "table1.yaml")]
-    if getattr(args, "params_file", "") is None:
-        args.params_file = [str(cfg / "table1.yaml"), str(cfg / "estimator.yaml")]
+    # Given params files layer on the defaults, as --params-file does on a node's declared
+    # defaults: a one-line override is a complete configuration.
+    if hasattr(args, "config"):
+        args.config = [str(cfg / "table1.yaml")] + (args.config or [])
+    if hasattr(args, "params_file"):
+        args.params_file = [str(cfg / "table1.yaml"), str(cfg / "estimator.yaml")] + (args.params_file or [])
     try:
         return args.func(args)
     except (ParameterError, ValueError, FloatingPointError, OSError, BagError) as error:

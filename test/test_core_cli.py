@@ -212,3 +212,19 @@ def test_out_that_is_a_file_exits_2_naming_it(tmp_path, capsys):
     taken.write_text("not a directory", encoding="utf-8")
     assert cli.main(paper_args(out=str(taken))) == 2
     assert str(taken) in capsys.readouterr().err
+
+
+def test_a_one_line_params_file_layers_on_the_defaults(tmp_path, capsys):
+    """--params-file adds to config/'s defaults (as on a node), so one override is enough."""
+    from reentry_estimator import cli
+    bag = tmp_path / "flight"
+    assert cli.main(["simulate", "--out", str(bag)]) == 0
+    override = tmp_path / "kelsey.yaml"
+    override.write_text("/**:\n  ros__parameters:\n    estimator:\n      model: kelsey\n", encoding="utf-8")
+    capsys.readouterr()
+    assert cli.main(["estimate", str(bag), "--params-file", str(override)]) == 0
+    assert "kelsey model" in capsys.readouterr().out
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/**:\n  ros__parameters:\n    estimator:\n      modle: kelsey\n", encoding="utf-8")
+    assert cli.main(["estimate", str(bag), "--params-file", str(typo)]) == 2
+    assert "estimator.modle" in capsys.readouterr().err

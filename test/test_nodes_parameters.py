@@ -15,16 +15,18 @@ from reentry_estimator.core.params import ParameterError
 from std_srvs.srv import Trigger
 
 INVALID = [  # (parameter, value, what the reason must say besides the name)
-    ("estimator.convergence.threshold", -1.0, "must be > 0"),
-    ("estimator.model", "nonsense", "must be one of"),
-    ("vehicle.mass", 0.0, "must be > 0"),
+    ("estimator.convergence.threshold", -1.0, "out of range"),      # the descriptor's range (rclpy)
+    ("estimator.atmosphere", "nonsense", "must be one of"),
+    ("vehicle.mass", 0.0, "must be > 0"),                            # at the range's edge: the core's rule
     ("vehicle.mass", "heavy", "must be a number"),
-    ("known.cn_alpha", math.nan, "must be finite"),
+    ("known.cn_alpha", math.nan, "out of range"),
+    ("known.cx", math.inf, "must be finite"),
     ("estimator.substeps", 1.5, "must be an integer"),
     ("estimator.input.timeout", 0.00005, "must be below"),
     ("estimator_node.timer_period", 0.0, "must be > 0"),
     ("estimator_node.measurement_sigma_source", "guess", "must be one of"),
-    ("estimator_node.qos_depth", 10, "fixed at start-up"),
+    ("estimator_node.qos_depth", 10, "read-only"),                   # fixed at start-up
+    ("estimator.model", "kelsey", "read-only"),
 ]
 
 
@@ -51,7 +53,7 @@ def test_invalid_value_in_a_batch_refuses_the_batch(graph):
     before = dict(node.params)
     result = node.set_parameters_atomically([Parameter("estimator.convergence.threshold", value=0.01),
                                              Parameter("vehicle.mass", value=-1.0)])
-    assert not result.successful and "'vehicle.mass'" in result.reason
+    assert not result.successful and "vehicle.mass" in result.reason
     assert node.params == before and node.get_parameter("estimator.convergence.threshold").value == 0.007
 
 
@@ -127,7 +129,7 @@ def test_model_change_at_runtime_is_refused_naming_it(graph):
     """The model decides which topics the node subscribes to: it is fixed at start-up."""
     node = estimator_node(graph)
     result = node.set_parameters([Parameter("estimator.model", value="kelsey")])[0]
-    assert not result.successful and "'estimator.model'" in result.reason, result.reason
+    assert not result.successful and "estimator.model" in result.reason and "read-only" in result.reason
     assert node.cfg.model == "ratio"
 
 
@@ -179,3 +181,76 @@ def test_invalid_start_up_parameter_raises_naming_it(graph, name, value):
 def test_simulator_invalid_start_up_parameter_raises_naming_it(graph, name, value):
     with pytest.raises(ParameterError, match=re.escape(f"'{name}'")):
         simulator_node(graph, **{name.replace(".", "__"): value})
+
+
+# Through the parameter services, as `ros2 param` calls them.
+
+
+def call(graph, client_node, srv_type, name, request):
+    client = client_node.create_client(srv_type, name)
+    graph.spin_until(lambda: client.service_is_ready(), 10.0, f"the service {name}")
+    future = client.call_async(request)
+    graph.spin_until(lambda: future.done(), 10.0, f"the answer of {name}")
+    return future.result()
+
+
+def test_every_parameter_describes_itself_through_the_services(graph):
+    from rcl_interfaces.srv import DescribeParameters, GetParameterTypes, GetParameters, ListParameters
+    node = estimator_node(graph)
+    client = graph.node(Feeder)
+    listed = call(graph, client, ListParameters, "/est_ratio/list_parameters", ListParameters.Request()).result.names
+    assert set(node.params) <= set(listed)
+    # Only what the estimator reads: not the truth's aerodynamics, noise, sampling or environment.
+    assert not [n for n in listed if n.startswith(("aero.", "noise.", "sampling.", "environment.", "simulator."))]
+    names = ["estimator.measurement_sigma.velocity", "estimator.substeps", "estimator.model",
+             "estimator.process_noise.cm_alpha", "vehicle.mass", "estimator_node.qos_depth"]
+    described = call(graph, client, DescribeParameters, "/est_ratio/describe_parameters",
+                     DescribeParameters.Request(names=names)).descriptors
+    by_name = {d.name: d for d in described}
+    assert [d.name for d in described] == names                       # each its own descriptor
+    assert "3.16 ft/s" in by_name["estimator.measurement_sigma.velocity"].description
+    assert "> 0" in by_name["estimator.measurement_sigma.velocity"].description
+    assert by_name["estimator.measurement_sigma.velocity"].floating_point_range[0].from_value == 0.0
+    assert by_name["estimator.substeps"].integer_range[0].from_value == 1
+    assert "1/(rad^2 s)" in by_name["estimator.process_noise.cm_alpha"].description
+    assert by_name["estimator.model"].read_only and by_name["estimator_node.qos_depth"].read_only
+    assert not by_name["vehicle.mass"].read_only and "one of ratio, kelsey" in by_name["estimator.model"].description
+    assert len({d.description for d in described}) == len(names)
+    types = call(graph, client, GetParameterTypes, "/est_ratio/get_parameter_types",
+                 GetParameterTypes.Request(names=list(node.params))).types
+    assert len(types) == len(node.params) and all(t != 0 for t in types)
+    got = call(graph, client, GetParameters, "/est_ratio/get_parameters",
+               GetParameters.Request(names=["estimator.substeps", "vehicle.mass"])).values
+    assert (got[0].integer_value, got[1].double_value) == (node.params["estimator.substeps"],
+                                                           node.params["vehicle.mass"])
+
+
+def test_set_through_the_service_is_validated_by_the_core(graph):
+    from rcl_interfaces.srv import SetParameters
+    node = estimator_node(graph)
+    client = graph.node(Feeder)
+    bad = Parameter("estimator.convergence.relative_sigma", value=-0.5).to_parameter_msg()
+    good = Parameter("estimator.convergence.relative_sigma", value=0.02).to_parameter_msg()
+    results = call(graph, client, SetParameters, "/est_ratio/set_parameters",
+                   SetParameters.Request(parameters=[bad])).results
+    assert not results[0].successful and "estimator.convergence.relative_sigma" in results[0].reason
+    results = call(graph, client, SetParameters, "/est_ratio/set_parameters",
+                   SetParameters.Request(parameters=[good])).results
+    assert results[0].successful and node.params["estimator.convergence.relative_sigma"] == 0.02
+    assert node.pending_change
+
+
+@pytest.mark.parametrize("name, hint", [("estimator.convergence.relative_sigmaa", "estimator.convergence.relative_sigma"),
+                                        ("estimator_node.timer_perod", "estimator_node.timer_period"),
+                                        ("known.cn_alfa", "known.cn_alpha")])
+def test_a_misspelt_parameter_of_the_node_stops_it_naming_the_nearest(graph, name, hint):
+    with pytest.raises(ParameterError, match=re.escape(f"'{name}' (did you mean '{hint}'?)")):
+        estimator_node(graph, **{name.replace(".", "__"): 1.0})
+
+
+def test_parameters_of_other_nodes_and_of_rclpy_are_left_alone(graph):
+    """A params file shared by every node (the case file, a dump) holds the simulator's and
+    rclpy's own parameters: the estimator neither declares nor refuses them."""
+    node = estimator_node(graph, aero__cm_alpha=-0.9, simulator__rate_factor=2.0,
+                          start_type_description_service=True)
+    assert not node.has_parameter("aero.cm_alpha") and not node.has_parameter("simulator.rate_factor")

@@ -13,6 +13,7 @@ from .atmosphere import ATMOSPHERES
 from .params import ParameterError, Reader
 
 MODELS = ("ratio", "kelsey")
+CASE_NAMESPACES = ("vehicle.", "aero.", "environment.", "initial.", "sampling.", "noise.")   # the flight's
 FORMS = ("flight", "paper")
 PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cl", "cm_alpha")
 
@@ -214,6 +215,7 @@ def read_estimator(params):
 
 def _probability(reader, key):
     value = reader.number(key)
+    reader._note(key, "float", 0.0, 1.0, "a probability in (0, 1)")
     if not 0.0 < value < 1.0:
         raise ParameterError(f"parameter '{reader.prefix}{key}' = {value!r}: must be a probability in (0, 1)")
     return value

@@ -6,6 +6,7 @@ offline CLI and the nodes see the same names.
 """
 
 import math
+import re
 
 import yaml
 
@@ -53,6 +54,47 @@ def load_params(*paths, node="/**"):
     return merged
 
 
+class Schema(dict):
+    """Flat parameters that also keep what the readers asked of each one they read.
+
+    Running a node's readers once over its defaults in a Schema gives the exact list of the
+    parameters it reads, with their kind and bounds (``fields``: name -> dict), which is what a
+    ROS parameter descriptor wants; the readers stay the one place where a rule is written.
+    """
+
+    def __init__(self, params):
+        super().__init__(params)
+        self.fields = {}
+
+
+KEY_LINE = re.compile(r"^(\s*)([A-Za-z_][\w]*):(.*)$")
+
+
+def comments(path):
+    """{flat name: its trailing comment} of a params file, the comment lines below it appended."""
+    out, stack, last = {}, [], None
+    with open(path, encoding="utf-8") as handle:
+        for line in handle:
+            match = KEY_LINE.match(line)
+            if match:
+                indent, key, rest = len(match.group(1)), match.group(2), match.group(3)
+                while stack and stack[-1][0] >= indent:
+                    stack.pop()
+                stack.append((indent, key))
+                last = None
+                if "#" in rest:
+                    name = ".".join(k for _, k in stack if k not in ("/**", "ros__parameters"))
+                    out[name] = rest.split("#", 1)[1].strip()
+                    last = name, line.index("#")
+                continue
+            text = line.strip()
+            if text.startswith("#") and last and line.index("#") == last[1]:
+                out[last[0]] += " " + text[1:].strip()
+            else:
+                last = None
+    return {k.removeprefix("ros__parameters."): v for k, v in out.items()}
+
+
 class Reader:
     """Takes typed, checked values out of a flat parameter dict and reports leftovers."""
 
@@ -60,6 +102,11 @@ class Reader:
         self.params = params
         self.prefix = prefix
         self.used = set()
+
+    def _note(self, key, kind, low=None, high=None, rule=None):
+        fields = getattr(self.params, "fields", None)
+        if fields is not None:
+            fields[self.prefix + key] = {"kind": kind, "low": low, "high": high, "rule": rule}
 
     def _raw(self, key, default):
         name = self.prefix + key
@@ -71,6 +118,8 @@ class Reader:
         return name, default
 
     def number(self, key, default=None, *, positive=False, nonnegative=False):
+        self._note(key, "float", 0.0 if positive or nonnegative else None, None,
+                   "> 0" if positive else ">= 0" if nonnegative else "finite")
         name, value = self._raw(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"parameter '{name}' = {value!r}: must be a number")
@@ -84,6 +133,7 @@ class Reader:
         return value
 
     def integer(self, key, default=None, *, minimum=None):
+        self._note(key, "integer", minimum, None, None if minimum is None else f">= {minimum}")
         name, value = self._raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ParameterError(f"parameter '{name}' = {value!r}: must be an integer")
@@ -92,12 +142,14 @@ class Reader:
         return value
 
     def flag(self, key, default=None):
+        self._note(key, "bool")
         name, value = self._raw(key, default)
         if not isinstance(value, bool):
             raise ParameterError(f"parameter '{name}' = {value!r}: must be true or false")
         return value
 
     def text(self, key, default=None):
+        self._note(key, "string", rule="non-empty")
         name, value = self._raw(key, default)
         if not isinstance(value, str) or not value:
             raise ParameterError(f"parameter '{name}' = {value!r}: must be a non-empty string")
@@ -105,6 +157,7 @@ class Reader:
 
     def texts(self, key, default=None):
         """A list of strings, empty entries left out (a params file cannot hold an empty list)."""
+        self._note(key, "strings")
         name, value = self._raw(key, default)
         if isinstance(value, (bytes, bytearray)) and not value:     # rclpy's type for []
             value = []
@@ -113,12 +166,14 @@ class Reader:
         return tuple(v for v in value if v)
 
     def choice(self, key, choices, default=None):
+        self._note(key, "string", rule="one of " + ", ".join(choices))
         name, value = self._raw(key, default)
         if value not in choices:
             raise ParameterError(f"parameter '{name}' = {value!r}: must be one of {', '.join(choices)}")
         return value
 
     def numbers(self, key, length, default=None):
+        self._note(key, "floats", rule=f"{length} finite numbers")
         name, value = self._raw(key, default)
         if not isinstance(value, (list, tuple)) or len(value) != length:
             raise ParameterError(f"parameter '{name}' = {value!r}: must be a list of {length} numbers")

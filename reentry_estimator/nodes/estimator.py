@@ -30,6 +30,9 @@ from .run import run_node
 from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
+OWNED = ("known.", "estimator.", "estimator_node.")
+# The model decides which topics the node subscribes to; QoS is set on them at creation.
+FIXED = ("estimator.model", "estimator.form", "estimator_node.qos_depth", "estimator_node.qos_reliability")
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,7 @@ def read_all(params):
 class EstimatorNode(Node):
     def __init__(self, node_name="estimator", **kwargs):
         super().__init__(node_name, **kwargs)
-        self.params = declare_from_files(self, FILES)
+        self.params = declare_from_files(self, FILES, read_all, OWNED, read_only=FIXED)
         self.cfg, self.input_cfg, self.settings = read_all(self.params)
         s = self.settings
         reliability = ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
@@ -145,12 +148,7 @@ class EstimatorNode(Node):
         return response
 
     def _validate(self, proposed):
-        read_all(proposed)
-        # The model decides which topics the node subscribes to; QoS is set on them at creation.
-        fixed = ("estimator.model", "estimator.form", "estimator_node.qos_depth", "estimator_node.qos_reliability")
-        for name in fixed:
-            if proposed[name] != self.params[name]:
-                raise ParameterError(f"parameter '{name}' is fixed at start-up; restart the node to change it")
+        read_all(proposed)       # FIXED parameters are read-only: rclpy refuses them before this
 
     def _accept(self, proposed):
         old = self.params

@@ -1,28 +1,78 @@
 """ROS parameters declared from the package's params files, validated by the core.
 
-Every parameter a node has is declared with its default taken from the installed
-``config/*.yaml``, so the files are the one list of parameters and defaults, for
-``--params-file`` and the offline CLI alike. Types are checked by the core's readers (which
-name the parameter and the value), not by rclpy, so an integer where a float is expected is
-accepted and a string is refused with a clear reason.
+A node declares exactly the parameters its readers read (found by running them once over the
+defaults in a :class:`~reentry_estimator.core.params.Schema`), each with its own descriptor:
+the description and unit from the comment beside it in ``config/*.yaml``, the rule the reader
+enforces, a FloatingPointRange / IntegerRange where it has a bound, and read-only where it is
+fixed at start-up. So ``ros2 param describe`` tells the truth, the files stay the one list of
+parameters and defaults (for ``--params-file`` and the offline CLI alike), and the core's readers
+stay the one place where a rule is written. Types are checked by those readers (which name the
+parameter and the value), not by rclpy: an integer where a float is expected is accepted.
 """
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+import difflib
 
-from ..core.params import ParameterError, load_params
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterValueException
+
+from ..core.params import ParameterError, Schema, comments, load_params
 from ..share import config_dir
 
+# Parameters every rclpy node has (or that rclpy reads from a params file for it).
+RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service", "qos_overrides")
 
-def declare_from_files(node, files, read_only=False):
-    """Declare every parameter of ``files`` (names in config/); returns the flat values in force."""
-    defaults = load_params(*(config_dir() / name for name in files))
-    descriptor = ParameterDescriptor(dynamic_typing=True, read_only=read_only)
-    for name, value in defaults.items():
-        node.declare_parameter(name, value, descriptor)
-    unknown = sorted(set(getattr(node, "_parameter_overrides", {})) - set(defaults) - {"use_sim_time"})
+
+def description(comment, rule):
+    text = comment or ""
+    if rule:
+        text = f"{text} [{rule}]" if text else f"[{rule}]"
+    return text
+
+
+def descriptor(name, field, comment, read_only):
+    d = ParameterDescriptor(name=name, description=description(comment, field["rule"]),
+                            dynamic_typing=True, read_only=read_only)
+    low, high = field["low"], field["high"]
+    if field["kind"] == "float" and low is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                     to_value=float("inf") if high is None else float(high))]
+    elif field["kind"] == "integer" and low is not None:
+        d.integer_range = [IntegerRange(from_value=int(low), to_value=2 ** 63 - 1 if high is None else int(high))]
+    return d
+
+
+def declare_from_files(node, files, read, owned, read_only=()):
+    """Declare what ``read(params)`` reads of ``files`` (names in config/); returns the values in force.
+
+    ``owned``: the namespaces (prefixes) this node owns: a parameter given to it there that it
+    does not read is a ParameterError naming the nearest valid one (a params file shared with
+    other nodes may hold theirs, which are left alone). ``read_only``: names, or ``True`` for all,
+    fixed at start-up.
+    """
+    paths = [config_dir() / name for name in files]
+    defaults = load_params(*paths)
+    schema = Schema(defaults)
+    read(schema)
+    notes = {}
+    for path in paths:
+        notes.update(comments(path))
+    names = [n for n in defaults if n in schema.fields]
+    overrides = set(getattr(node, "_parameter_overrides", {}))
+    unknown = sorted(n for n in overrides - set(names)
+                     if n.startswith(tuple(owned)) and not n.startswith(RCLPY_PARAMETERS))
     if unknown:
-        node.get_logger().warning(f"ignoring unknown parameter(s): {', '.join(unknown)}")
-    return values(node, defaults)
+        hints = [f"'{n}'" + (f" (did you mean '{m[0]}'?)" if (m := difflib.get_close_matches(n, names, 1)) else "")
+                 for n in unknown]
+        raise ParameterError(f"unknown parameter(s): {', '.join(hints)}")
+    for name in names:
+        section = name.rsplit(".", 1)[0]
+        comment = notes.get(name) or notes.get(section)
+        fixed = read_only is True or name in read_only
+        try:
+            node.declare_parameter(name, defaults[name], descriptor(name, schema.fields[name], comment, fixed))
+        except InvalidParameterValueException as error:
+            raise ParameterError(f"parameter '{name}': {error}") from None
+    return values(node, names)
 
 
 def values(node, names):
@@ -30,10 +80,16 @@ def values(node, names):
 
 
 def validating_callback(current, validate, on_accept):
-    """An on-set-parameters callback: the proposed set must pass ``validate`` as a whole."""
+    """An on-set-parameters callback: the proposed set must pass ``validate`` as a whole.
+
+    Parameters this node does not own (rclpy's own, such as use_sim_time) pass through.
+    """
     def callback(params):
+        mine = {p.name: p.value for p in params if p.name in current()}
+        if not mine:
+            return SetParametersResult(successful=True)
         proposed = dict(current())
-        proposed.update({p.name: p.value for p in params})
+        proposed.update(mine)
         try:
             validate(proposed)
         except (ParameterError, ValueError) as error:

@@ -68,7 +68,8 @@ def read_settings(params):
 class PlayerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("player", **kwargs)
-        self.settings = s = read_settings(declare_from_files(self, ("player.yaml",), read_only=True))
+        self.settings = s = read_settings(declare_from_files(self, ("player.yaml",), read_settings, ("player.",),
+                                                            read_only=True))
         self.reader = BagReader(s.bag)
         qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.publishers_by_topic = {}

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
-from ..core.case import read_case
+from ..core.case import CASE_NAMESPACES, read_case
 from ..core.estimator import flight_samples, to_stamp
 from ..core.params import Reader
 from ..core.truth import simulate
@@ -59,7 +59,8 @@ def read_settings(params):
 class SimulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("simulator", **kwargs)
-        params = declare_from_files(self, ("table1.yaml", "simulator.yaml"), read_only=True)
+        params = declare_from_files(self, ("table1.yaml", "simulator.yaml"), lambda p: (read_case(p), read_settings(p)),
+                                    CASE_NAMESPACES + ("simulator.",), read_only=True)
         self.case = read_case(params)
         self.settings = s = read_settings(params)
         self.flight = simulate(self.case)
