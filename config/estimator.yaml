@@ -90,4 +90,5 @@
       measurement_sigma_source: parameters   # R from 'parameters' or from the 'messages' covariances
       diagnostics:
         period: 1.0                      # s between /diagnostics messages (node clock)
-        stale_timeout: 0.5               # s without a new sample before inputs count as stale
+        stale_timeout: 0.5               # s without a new sample: inputs stale (wall time), and what
+                                         # waits for an input is given up (node clock)

@@ -109,6 +109,10 @@ def divergence():
             any(d.status[0].name.startswith(f"est_{m}:") and values(d.status[0])["samples used"] ==
                 str(len(sim.samples)) for d in rec.msgs["/diagnostics"]) for m in ests), 5.0,
             "/diagnostics of both estimators after the last sample")
+        # The sim clock has stopped with the flight: the steady clock still turns the inputs stale.
+        g.spin_until(lambda: any(d.status[0].name.startswith("est_ratio:") and
+                                 d.status[0].message.startswith("inputs stale") for d in rec.msgs["/diagnostics"]),
+                     10.0, "the ratio estimator to report its inputs stale once the replay stopped")
         out = {m: [d.status[0] for d in rec.msgs["/diagnostics"] if d.status[0].name.startswith(f"est_{m}:")]
                for m in ests}
         out["n"] = len(sim.samples)
@@ -131,8 +135,10 @@ def test_kelsey_is_inconsistent_and_never_ok_in_the_1976_atmosphere(divergence):
     assert OK not in levels and v["converged"] == "False"   # a wrong answer is never certified
 
 
-def test_ratio_stays_healthy_in_the_1976_atmosphere(divergence):
-    final = divergence["ratio"][-1]
+def test_ratio_stays_healthy_in_the_1976_atmosphere_then_turns_stale_when_the_replay_stops(divergence):
+    statuses = divergence["ratio"]
+    assert statuses[-1].message.startswith("inputs stale") and diagnostic_level(statuses[-1]) == ERROR
+    final = [s for s in statuses if not s.message.startswith("inputs stale")][-1]
     v = values(final)
     print("ratio/us1976 final /diagnostics:", diagnostic_level(final), final.message,
           {k: v[k] for k in ("nis mean", "Tf s", "cm_alpha")})

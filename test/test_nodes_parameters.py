@@ -113,7 +113,7 @@ def test_valid_change_applies_at_next_reset(graph):
     response = graph.call(client, Trigger.Request())
     assert response.success, response.message
     assert not node.pending_change and node.cfg == new_cfg and node.estimator.cfg == new_cfg
-    assert node.assembler.counts["resets"] == 0   # a requested reset is not a time jump
+    assert node.assembler.counts["resets"] == 1   # every reset counts, a requested one too
     graph.spin_until(lambda: diag().get("parameter change pending reset") == "False", 5.0,
                      "/diagnostics reporting no pending change")
 
@@ -154,7 +154,7 @@ def test_reset_service_restarts_the_filter(graph):
     graph.spin_until(lambda: rec.count("/estimate/state") >= 38, 10.0, "19 more estimates")
     est = published_estimates(rec, "/")
     assert est[19:] == est[:19]
-    assert node.assembler.counts["resets"] == 0 and node.assembler.counts["samples"] == 40
+    assert node.assembler.counts["resets"] == 1 and node.assembler.counts["samples"] == 40   # it counts
 
 
 START_UP = [

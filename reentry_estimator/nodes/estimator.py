@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.estimator import Estimator, required_inputs
-from ..core.health import Health
+from ..core.health import ERROR, Health
 from ..core.params import ParameterError, Reader
 from . import convert
 from .run import run_node
@@ -99,8 +99,12 @@ class EstimatorNode(Node):
         self.errors = 0
         self.converged_sent = None
         self._publish_converged(False)
-        self.last_sample_time = None
-        self.last_diagnostics = None
+        # Liveness runs on the steady clock too: under sim time the node clock stops with the
+        # replay, and a stopped replay must still turn stale and keep /diagnostics coming.
+        self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.last_sample_time = None      # node clock: when waiting inputs are given up
+        self.last_sample_steady = None    # steady clock: when the inputs count as stale
+        self.last_diagnostics = None      # steady clock
         self.last_level = None
         self._start_timers(s.timer_period)
         self.get_logger().info(f"{self.cfg.model} model, inputs: "
@@ -109,12 +113,12 @@ class EstimatorNode(Node):
     def _start_timers(self, period):
         """The filter runs in the timer callback, on the node's clock. Under sim time a second,
         steady-clock timer runs the same callback: when the clock stops (a replay ends) while
-        inputs are still being taken, their samples are processed all the same. Which timer
-        fires changes nothing in the estimates: samples are taken in stamp order either way."""
+        inputs are still being taken, their samples are processed all the same, and /diagnostics
+        goes on. Which timer fires changes nothing in the estimates: samples are taken in stamp
+        order either way."""
         self.timers_running = [self.create_timer(period, self._on_timer)]
         if self.get_parameter("use_sim_time").value:
-            steady = RclClock(clock_type=ClockType.STEADY_TIME)
-            self.timers_running.append(self.create_timer(period, self._on_timer, clock=steady))
+            self.timers_running.append(self.create_timer(period, self._on_timer, clock=self.steady))
 
     # Filter life cycle.
 
@@ -143,6 +147,7 @@ class EstimatorNode(Node):
         self.get_logger().info(f"filter reset: {why}")
 
     def _on_reset(self, request, response):
+        self.assembler.counts["resets"] += 1
         self.reset("~/reset service called")
         response.success, response.message = True, "filter reset"
         return response
@@ -187,7 +192,7 @@ class EstimatorNode(Node):
 
     def _on_timer(self):
         # Inputs gone quiet: settle what waits (a sample missing an input at the end of the data).
-        for sample in self.assembler.pop_ready(flush=self.inputs_stale(self.get_clock().now())):
+        for sample in self.assembler.pop_ready(flush=self._give_up_waiting()):
             if sample is RESET:
                 self.reset("time went back", keep_inputs=True)
                 continue
@@ -198,7 +203,7 @@ class EstimatorNode(Node):
                 self.get_logger().error(f"filter step failed at {sample.stamp * 1e-9:.6f} s: {error}")
                 self.reset("after a failed step", keep_inputs=True)
                 continue
-            self.last_sample_time = self.get_clock().now()
+            self.last_sample_time, self.last_sample_steady = self.get_clock().now(), self.steady.now()
             if estimate is not None:
                 self.estimate = estimate
                 self.health.update(estimate)
@@ -217,6 +222,13 @@ class EstimatorNode(Node):
                                                        out["r"]))
         self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, s[0] / cna, s[1] / cna, 0.0,
                                                              out["rs"]))
+        if e.converged and not self.converged_sent:
+            self.get_logger().info(
+                f"converged at Tf = {self.estimator.tf:.3f} s (k = {self.estimator.monitor.first}): "
+                f"Cl = {c[0]:.6g} +- {s[0]:.2g}, Cm_alpha = {c[1]:.6g} +- {s[1]:.2g} "
+                f"(Cm_alpha/CN_alpha = {c[1] / cna:.6g} +- {s[1] / cna:.2g})")
+        elif self.converged_sent and not e.converged:
+            self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status()[1]}")
         self._publish_converged(e.converged)
 
     def _publish_converged(self, flag):
@@ -225,22 +237,34 @@ class EstimatorNode(Node):
             self.converged_sent = flag
 
     def _maybe_diagnostics(self):
-        """Every diagnostics period, and at once when the level changes (convergence, divergence)."""
-        now = self.get_clock().now()
-        level, message = self.status(now)
+        """Every diagnostics period (steady clock), and at once when the level changes; an
+        ERROR (inconsistent, diverged, stale) is logged when it begins, and its end."""
+        steady = self.steady.now()
+        level, message = self.status()
         due = self.last_diagnostics is None or \
-            (now - self.last_diagnostics).nanoseconds >= self.settings.diagnostics_period * 1e9
+            (steady - self.last_diagnostics).nanoseconds >= self.settings.diagnostics_period * 1e9
+        if level != self.last_level:
+            if level == ERROR:
+                self.get_logger().error(message)
+            elif self.last_level == ERROR:
+                self.get_logger().info(f"recovered: {message}")
         if due or level != self.last_level:
-            self.last_diagnostics, self.last_level = now, level
-            self.pub_diagnostics.publish(self.diagnostics(now, level, message))
+            self.last_diagnostics, self.last_level = steady, level
+            self.pub_diagnostics.publish(self.diagnostics(self.get_clock().now(), level, message))
 
-    def inputs_stale(self, now):
-        """No complete sample for ``stale_timeout`` (node clock) after the first one."""
+    def _give_up_waiting(self):
+        """No complete sample for ``stale_timeout`` of the node's clock (data time under sim time):
+        what still waits for an input will not be completed."""
         return self.last_sample_time is not None and \
-            (now - self.last_sample_time).nanoseconds > self.settings.stale_timeout * 1e9
+            (self.get_clock().now() - self.last_sample_time).nanoseconds > self.settings.stale_timeout * 1e9
 
-    def status(self, now):
-        return self.health.status(self.inputs_stale(now))
+    def inputs_stale(self):
+        """No complete sample for ``stale_timeout`` of wall time (steady clock) after the first one."""
+        return self.last_sample_steady is not None and \
+            (self.steady.now() - self.last_sample_steady).nanoseconds > self.settings.stale_timeout * 1e9
+
+    def status(self):
+        return self.health.status(self.inputs_stale())
 
     def diagnostics(self, now, level, message):
         e, mon = self.estimate, self.estimator.monitor
