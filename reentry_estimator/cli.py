@@ -191,6 +191,11 @@ def cmd_montecarlo(args):
     return 0
 
 
+def cmd_watch(args):
+    from .nodes.watch import run      # rclpy is imported only by the one command that needs it
+    return run(args)
+
+
 def build_parser():
     cfg = config_dir()
     parser = argparse.ArgumentParser(prog="reentry-estimator", description=__doc__.splitlines()[0])
@@ -231,6 +236,12 @@ def build_parser():
                    help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
     p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
     p.set_defaults(func=cmd_montecarlo)
+    p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
+    p.add_argument("--namespace", default="", help="the estimator's namespace, e.g. ratio")
+    p.add_argument("--period", type=float, default=0.1, help="s of data time between estimate lines")
+    p.add_argument("--count", type=int, help="exit after this many lines (default: until Ctrl-C)")
+    p.add_argument("--timeout", type=float, help="exit (code 1) after this many s without a line")
+    p.set_defaults(func=cmd_watch)
     return parser
 
 

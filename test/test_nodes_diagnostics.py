@@ -145,3 +145,25 @@ def test_ratio_stays_healthy_in_the_1976_atmosphere_then_turns_stale_when_the_re
     assert diagnostic_level(final) == OK and final.message == "converged"
     assert float(v["nis mean"]) < float(v["nis limit"])
     assert abs(float(v["cm_alpha"]) / -0.7 - 1.0) < 0.003
+
+
+def test_watch_prints_a_line_per_change_of_the_estimate_and_of_the_health(graph):
+    """`reentry-estimator watch`: the estimates (at most every --period of data time) and every
+    change of level or message, from the estimator's own topics."""
+    from reentry_estimator.nodes.watch import HEADER, Watch
+    est = estimator_node(graph, namespace="ratio", estimator_node__diagnostics__period=0.001)
+    lines = []
+    graph.node(Watch, namespace="ratio", period=0.2, emit=lines.append)
+    feed = graph.node(Feeder)
+    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    graph.spin_until(lambda: est.pub_coefficients.get_subscription_count() > 0, 10.0, "the watch")
+    msgs = flight_messages()
+    for m in msgs:
+        feed.publish_sample(m)
+    graph.spin_until(lambda: any("converged" in line for line in lines) and
+                     any(line.split()[0] == "2.000" for line in lines[1:]), 20.0, "the watch to show the flight")
+    assert lines[0] == HEADER
+    shown = [float(line.split()[0]) for line in lines[1:] if line.split()[0] != "-"]
+    assert shown[0] == 0.02 and 2.0 in shown
+    assert any(" WARN  " in line for line in lines), "\n".join(lines)     # waiting or converging first
+    assert any(" yes  OK    converged" in line for line in lines), "\n".join(lines)
