@@ -1,7 +1,7 @@
 # reentry_estimator: set-up, demo, tests and benchmarks.
 #
-#   make demo    set up .venv if needed, then fly Table 1 through the nodes (three processes)
-#                and run the paper's Tables 2 and 3 offline, results in out/
+#   make demo    set up .venv if needed, then fly Table 1 through the nodes (three processes),
+#                run the paper's Tables 2 and 3 offline and plot the flight (Figs. 4, 5): out/
 #   make test    set up .venv if needed, then run pytest on test/
 #   make bench   set up .venv if needed, then run bench/bench_ekf.py, bench_nodes.py and bench_bag.py
 #   make venv    only the set-up; make clean removes it
@@ -44,6 +44,9 @@ demo: venv
 	mkdir -p out
 	$(ROS_ENV) $(VENV)/lib/reentry_estimator/flight --json out/flight.json
 	$(ROS_ENV) reentry-estimator paper --out out/
+	rm -rf out/flight_bag
+	$(ROS_ENV) reentry-estimator simulate --out out/flight_bag
+	$(ROS_ENV) reentry-estimator estimate out/flight_bag --smooth --out out/
 
 test: venv
 	$(ROS_ENV) ROS_PYTHON_CHECK_FIELDS=1 $(VENV)/bin/pytest test/ $(PYTEST_ARGS)

@@ -11,20 +11,31 @@
   <maintainer email="dev@reentry-estimator.invalid">reentry_estimator developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!--
+    Every exec_depend is imported by a module of reentry_estimator/ and every
+    third-party import has one: test/test_package_deps.py checks both ways.
+  -->
+  <!-- ROS packages -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
+  <!-- Python libraries, by their rosdep keys -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!--
-    fluids (US 1976 standard atmosphere) and mcap (bag files) have no rosdep
-    keys in ros/rosdistro's rosdep/python.yaml (checked: no python3-fluids,
+    fluids (US 1976 standard atmosphere) and mcap (bag files) are the only
+    imports without an exec_depend here: they have no rosdep keys in
+    ros/rosdistro's rosdep/python.yaml (checked: no python3-fluids,
     python3-mcap or *-pip keys). They are declared in setup.py's
     install_requires and pinned in requirements.txt, which `make venv` installs.
   -->

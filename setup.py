@@ -36,10 +36,11 @@ package_name = 'reentry_estimator'
 
 CONSOLE_SCRIPTS = [
     'reentry-estimator = reentry_estimator.cli:main',
-    'simulator = reentry_estimator.nodes.simulator:main',
-    'estimator = reentry_estimator.nodes.estimator:main',
-    'flight = reentry_estimator.nodes.flight:main',
-    'player = reentry_estimator.nodes.player:main',
+    # Through executables: its signal handling is in place before the node's (heavy) imports.
+    'simulator = reentry_estimator.executables:simulator',
+    'estimator = reentry_estimator.executables:estimator',
+    'flight = reentry_estimator.executables:flight',
+    'player = reentry_estimator.executables:player',
 ]
 
 WRAPPER = """\

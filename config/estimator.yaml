@@ -88,6 +88,8 @@
       qos_depth: 1000                    # input and output history depth (reliable)
       qos_reliability: reliable          # input reliability: 'reliable' or 'best_effort'
       measurement_sigma_source: parameters   # R from 'parameters' or from the 'messages' covariances
+      velocity_type: TwistWithCovarianceStamped   # the 'velocity' topic's type: that, TwistStamped or
+                                         # Odometry (its body-frame twist, REP 105)
       diagnostics:
         period: 1.0                      # s between /diagnostics messages (node clock)
         stale_timeout: 0.5               # s without a new sample: inputs stale (wall time), and what

@@ -8,6 +8,8 @@
       frame_id: base_link_frd            # body FRD axes (REP 147)
       world_frame_id: map_ned            # the flat-earth NED frame of the truth pose
       publish_orientation: false         # IMU orientation: true attitude, or unknown (REP 145)
+      velocity_type: TwistWithCovarianceStamped   # the 'velocity' topic's type: that, TwistStamped or
+                                         # Odometry (a navigation solution's layout)
       publish_clock: true                # publish /clock at every sample (the sim-time source)
       qos_depth: 1000                    # history depth of every publisher (reliable)
       wait_for_subscribers: 0            # hold the flight until this many subscriptions (all sensor topics)

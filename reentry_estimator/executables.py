@@ -1,12 +1,22 @@
-"""Finding the package's executables the way ``ros2 run`` does.
+"""Finding the package's executables the way ``ros2 run`` does, and their signal edges.
 
 ros2run asks the ament index for the package prefix and runs ``<prefix>/lib/<package>/<name>``;
 no PATH lookup is involved, so this works for a colcon install and for ``pip install .`` alike.
+
+SIGINT and SIGTERM end every executable with one line on stderr and 128 + the signal number
+(the shell's code for it), never a traceback. The handling lives here, importing nothing but
+the standard library, so that ``launch`` can install it before a node's module is imported:
+that import (scipy) is most of a second of every start-up.
 """
 
+import contextlib
+import importlib
 import os
+import signal
+import sys
 
 PACKAGE = "reentry_estimator"
+SIGNALS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
 
 
 def find_executable(name):
@@ -21,3 +31,99 @@ def find_executable(name):
     if not (os.path.isfile(path) and os.access(path, os.X_OK)):
         raise LookupError(f"no executable '{name}' in {os.path.dirname(path)}")
     return path
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM, raised in the main thread as Ctrl-C is; ``signum`` gives the exit code."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+_deferring = 0       # > 0: signals are recorded, not raised (a cleanup, starting a child)
+received = []        # signal numbers received so far
+
+
+def _on_signal(signum, frame):
+    received.append(signum)
+    if not _deferring:
+        raise Interrupted(signum)
+
+
+def handle_signals():
+    """SIGINT and SIGTERM raise Interrupted from now on (SIGTERM's default kills, no cleanup).
+
+    Installed before ``rclpy.init``: rclpy's own handlers call these after waking its executors.
+    """
+    for signum in SIGNALS:
+        signal.signal(signum, _on_signal)
+
+
+@contextlib.contextmanager
+def deferred_signals():
+    """Signals in the block are held, so it is never cut in half (a child started but not
+    recorded); the first one is raised at the end."""
+    global _deferring
+    _deferring += 1
+    before = len(received)
+    try:
+        yield
+    finally:
+        _deferring -= 1
+    if not _deferring and len(received) > before:
+        raise Interrupted(received[before])
+
+
+def hold_signals():
+    """Signals are only recorded from now on: for a cleanup, and the exit after it."""
+    global _deferring
+    _deferring += 1
+
+
+def interruption(error=None):
+    """The signal number an Interrupted (or a bare Ctrl-C's KeyboardInterrupt) stands for."""
+    return getattr(error, "signum", None) or (received[0] if received else signal.SIGINT)
+
+
+def say(line):
+    """One line on stderr in one write: children share their parent's stderr, and print()
+    writes the newline apart, so two lines at once would interleave."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
+def interrupted(name, signum):
+    """``NAME: interrupted`` (or ``terminated``) on stderr; 128 + the signal number."""
+    say(f"{name}: {SIGNALS.get(signum, 'interrupted')}")
+    return 128 + signum
+
+
+def launch(name, argv=None):
+    """Run executable ``name`` (a module of nodes/) with the signals handled from the first instant.
+
+    For console scripts: ``simulator = reentry_estimator.executables:simulator`` in setup.py.
+    """
+    handle_signals()
+    try:
+        module = importlib.import_module(f"{PACKAGE}.nodes.{name}")
+    except KeyboardInterrupt as error:
+        hold_signals()
+        return interrupted(name, interruption(error))
+    return module.main(argv)
+
+
+def simulator():
+    return launch("simulator")
+
+
+def estimator():
+    return launch("estimator")
+
+
+def player():
+    return launch("player")
+
+
+def flight():
+    return launch("flight")

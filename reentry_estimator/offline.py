@@ -77,18 +77,20 @@ def parse_remaps(remaps):
 
 
 def input_topics(reader, required, remaps):
-    """{bag topic: input name} for the inputs ``required``, checking each topic's type."""
+    """{bag topic: (input name, converter)} for the inputs ``required``, checking each topic's type
+    (a velocity may be any of nodes/convert's VELOCITY_TYPES)."""
     wanted = {"/" + convert.INPUTS[name][0]: name for name in required}
     found = {}
     for topic, info in reader.topics.items():
         name = wanted.get(remaps.get(topic, topic))
         if name is None:
             continue
-        expected = convert.type_name(convert.INPUTS[name][1])
-        if info.type != expected:
-            raise BagError(f"{reader.files[0]}: topic '{topic}' is {info.type}, the '{name}' input needs {expected}")
-        found[topic] = name
-    missing = [f"'{t}'" for t, n in wanted.items() if n not in found.values()]
+        kinds = convert.accepted(name)
+        if info.type not in kinds:
+            raise BagError(f"{reader.files[0]}: topic '{topic}' is {info.type}, the '{name}' input needs "
+                           f"{' or '.join(kinds)}")
+        found[topic] = (name, kinds[info.type][1])
+    missing = [f"'{t}'" for t, n in wanted.items() if n not in (v[0] for v in found.values())]
     if missing:
         raise BagError(f"{reader.files[0]}: no topic for {', '.join(missing)} (topics: "
                        f"{', '.join(sorted(reader.topics))}); map one with --remap FROM:=TO")
@@ -166,11 +168,11 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
             if msg.topic == truth_topic:
                 truth = truth or (decoded.vector.x, decoded.vector.y, decoded.vector.z)
                 continue
-            name = topics[msg.topic]
-            stamp, values, variances, extras = convert.INPUTS[name][2](decoded)
+            name, to_values = topics[msg.topic]
+            stamp, values, variances, extras = to_values(decoded)
             assembler.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
             runs.step(assembler.pop_ready())
         runs.step(assembler.pop_ready(flush=True))
         runs.finish()
     return OfflineResult(runs=runs.runs, counts=dict(assembler.counts), truth=truth,
-                         topics={n: t for t, n in topics.items()})
+                         topics={n: t for t, (n, _) in topics.items()})

@@ -1,24 +1,47 @@
 """Monte Carlo plots: the paper's Fig. 6 (every run's Cm_alpha history against the truth) and
-the consistency of the ensemble (mean NEES and NIS against their chi-square bands)."""
+the consistency of the ensemble (mean NEES and NIS against their chi-square bands).
+
+Built on :class:`matplotlib.figure.Figure` directly, as plot.py: each function writes its PNG
+and returns the Figure.
+"""
+
+import math
 
 import matplotlib
+import numpy as np
+from matplotlib import ticker
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")                 # files only, as plot.py
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from .core.montecarlo import by_run, band, time_series
+from .plot import settled_from
 
-from .core.montecarlo import by_run, band, time_series  # noqa: E402
 
-ZOOM_FROM = 0.5       # s: the second panel, where the estimates have left the initial transient
+class _PlainLog(ticker.LogFormatter):
+    """The log axis' own choice of labelled ticks, written as plain numbers: 0.5, 2, 10."""
+
+    def __call__(self, x, pos=None):
+        return f"{x:g}" if super().__call__(x, pos) else ""
+
+
+def zoom_start(runs, t):
+    """Where the zoom panel starts: the median Tf of the runs that converged, else the start of
+    the last 60% of the runs (:func:`reentry_estimator.plot.settled_from`)."""
+    tfs = [rs[0]["tf_s"] for rs in runs.values() if rs[0].get("tf_s") is not None]
+    tfs = [tf for tf in tfs if math.isfinite(tf)]
+    return settled_from(t, float(np.median(tfs)) if tfs else None), bool(tfs)
 
 
 def plot_histories(rows, path):
     """Fig. 6: each run's Cm_alpha estimate (thin), truth +- that run's sigma (dotted), the truth;
-    the lower panel zoomed on t >= 0.5 s, where the first panel's scale hides the spread."""
+    the lower panel zoomed on the settled part (from the runs' median Tf, else the last 60%), where
+    the first panel's scale hides the spread."""
     runs = by_run(rows)
     truth = next(iter(runs.values()))[0]["cm_alpha_true"]
-    fig, axes = plt.subplots(2, 1, figsize=(10, 8))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig = Figure(figsize=(10, 8))
+    axes = fig.subplots(2, 1)
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    t_all = np.array(sorted({r["t_s"] for r in rows}))
+    start, from_tf = zoom_start(runs, t_all)
     lo, hi = [], []
     for i, rs in enumerate(runs.values()):
         t = np.array([r["t_s"] for r in rs])
@@ -29,28 +52,30 @@ def plot_histories(rows, path):
             ax.plot(t, v, color=color, linewidth=0.6, alpha=0.8)
             ax.plot(t, truth + s, color=color, linewidth=0.6, linestyle=":", alpha=0.8)
             ax.plot(t, truth - s, color=color, linewidth=0.6, linestyle=":", alpha=0.8)
-        late = t >= ZOOM_FROM
+        late = t >= start
         if late.any():
             lo.append(min(v[late].min(), truth - s[late].max()))
             hi.append(max(v[late].max(), truth + s[late].max()))
-    for ax in axes:
+    for ax, label in zip(axes, ("Cm_alpha", "Cm_alpha zoom")):
         ax.axhline(truth, color="k", linewidth=1.2, label=f"truth {truth:g}")
         ax.set_ylabel("Cm_alpha (1/rad)")
         ax.set_xlabel("t (s)")
         ax.grid(True, linewidth=0.4)
+        ax.set_label(label)
     axes[0].plot([], [], color="gray", linewidth=0.6, label="estimate (one line per run)")
     axes[0].plot([], [], color="gray", linewidth=0.6, linestyle=":", label="truth +- the run's 1 sigma")
     axes[0].legend(loc="best", fontsize=8)
     axes[0].set_title(f"Cm_alpha estimates of {len(runs)} Monte Carlo runs")
     if lo:
-        pad = 0.05 * (max(hi) - min(lo)) or 1e-6
+        pad = 0.05 * (max(hi) - min(lo)) or max(1e-12, 1e-3 * abs(truth))
         axes[1].set_ylim(min(lo) - pad, max(hi) + pad)
-        t_end = max(r["t_s"] for r in rows)
-        axes[1].set_xlim(ZOOM_FROM, t_end)
-    axes[1].set_title(f"zoom: t >= {ZOOM_FROM:g} s")
+        if t_all[-1] > start:
+            axes[1].set_xlim(start, t_all[-1])
+    since = "the runs' median Tf" if from_tf else "the last 60%"
+    axes[1].set_title(f"zoom on the settled part: t >= {start:.3g} s ({since})")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def plot_consistency(rows, path, runs):
@@ -58,7 +83,8 @@ def plot_consistency(rows, path, runs):
     two-sided 95% chi-square band for that many runs (shaded): inside means consistent."""
     ts = time_series(rows)
     t, n = ts["t"], ts["n"]
-    fig, axes = plt.subplots(3, 1, figsize=(10, 10), sharex=True)
+    fig = Figure(figsize=(10, 10))
+    axes = fig.subplots(3, 1, sharex=True)
     panels = (("nees_cm_alpha", n, "NEES Cm_alpha", "mean NEES of Cm_alpha (1 dof)"),
               ("nees_state", ts["nees_state_dof"], "NEES state",
                f"mean NEES of the states with a truth ({ts['nees_state_dof'][0] / n[0]:g} dof)"),
@@ -71,11 +97,14 @@ def plot_consistency(rows, path, runs):
         ax.plot(t[ok], (dof[ok] / n[ok]), color="C2", linewidth=0.8, linestyle="--", label="expected (dof)")
         ax.plot(t[ok], ts[key][ok], color="C0", linewidth=1.0, label=label)
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(_PlainLog())                 # 0.5, 2: not 5 x 10^-1, 2 x 10^0
+        ax.yaxis.set_minor_formatter(_PlainLog(labelOnlyBase=False))
         ax.set_ylabel(f"mean {short} (-)")
+        ax.set_label(short)
         ax.grid(True, which="both", linewidth=0.4)
         ax.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("t (s)")
     axes[0].set_title(f"Consistency over {runs} Monte Carlo runs")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig

@@ -160,9 +160,10 @@ def test_a_real_imu_bag_without_our_inputs_says_which_topics_are_missing(capsys)
 
 def test_a_remapped_input_of_the_wrong_type_is_refused(tmp_path):
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
-    with pytest.raises(BagError, match="truth/state.*nav_msgs/msg/Odometry"):
+    with pytest.raises(BagError, match="truth/coefficients.*Vector3Stamped.*TwistWithCovarianceStamped or "
+                                       "geometry_msgs/msg/TwistStamped or nav_msgs/msg/Odometry"):
         estimate_bag(BAGS / "table2_group1", read_estimator(params), read_assembler(params),
-                     remaps=["/truth/state:=/velocity"])
+                     remaps=["/truth/coefficients:=/velocity"])
 
 
 def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):

@@ -472,3 +472,51 @@ def test_a_looping_bag_plays_twice_and_both_passes_give_identical_estimates(make
     assert est.assembler.counts["resets"] >= 1, est.assembler.counts
     print(f"loop: {player.count} messages sent, resets {est.assembler.counts['resets']}, "
           f"{len(published)} estimates, pass 1 == pass 2, vs offline {diff:.1e}")
+
+
+def real_layout_bag(tmp_path):
+    """A flight recorded as a real vehicle's would be: sensor_msgs/Imu on /imu/data (rates and
+    specific force, no orientation) and a navigation solution as nav_msgs/Odometry on /odom."""
+    from reentry_estimator.bag.writer import BagWriter
+    from ros_fixtures import flight_messages
+    bag = tmp_path / "real_layout"
+    with BagWriter(bag) as out:
+        out.add_topic("/imu/data", "sensor_msgs/msg/Imu")
+        out.add_topic("/odom", "nav_msgs/msg/Odometry")
+        for m in flight_messages():
+            stamp = convert.from_time(m["imu"].header.stamp)
+            out.write("/imu/data", m["imu"], stamp)
+            out.write("/odom", convert.velocity_as(convert.Odometry, m["velocity"]), stamp)
+    return bag
+
+
+def test_a_real_recording_layout_gives_the_same_estimates_offline_and_through_the_nodes(tmp_path):
+    """Imu + Odometry, remapped onto the inputs: the flight form needs nothing else, `estimate`
+    gives our own layout's numbers, and player -> estimator (velocity_type Odometry) gives estimate's."""
+    from reentry_estimator.nodes.estimator import EstimatorNode
+    bag = real_layout_bag(tmp_path)
+    params = load_params(CONFIG / "table1.yaml", CONFIG / "estimator.yaml")
+    cfg, inputs = read_estimator(params), read_assembler(params)
+    ours = tmp_path / "ours"
+    from reentry_estimator import cli
+    assert cli.main(["simulate", "--out", str(ours)]) == 0
+    reference = estimate_bag(ours, cfg, inputs, keep=True).runs[0].estimates
+    offline = estimate_bag(bag, cfg, inputs, remaps=["/imu/data:=/imu", "/odom:=/velocity"], keep=True)
+    assert offline.topics == {"rates": "/imu/data", "velocity": "/odom"}
+    assert [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in offline.runs[0].estimates] == \
+        [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in reference]
+    g = Graph()
+    try:
+        est = g.node(EstimatorNode, node_name="est_real", parameter_overrides=[
+            Parameter("use_sim_time", value=True), Parameter("estimator_node.velocity_type", value="Odometry")],
+            cli_args=["--ros-args", "-r", "imu:=/imu/data", "-r", "velocity:=/odom"])
+        rec = g.node(Recorder, estimate_topics("/"))
+        g.spin_until(lambda: est.pub_coefficients.get_subscription_count() > 0, 10.0, "the recorder")
+        player = player_node(g, bag, clock_subscribers=1, rate=0.0, wait_for_subscribers=2)
+        wait_done(g, player)
+        n = len(reference)
+        g.spin_until(lambda: all(rec.count(t) >= n for t in rec.msgs), 10.0, f"{n} estimates")
+        published = [(p[0], p[1][:2], p[2][:2]) for p in published_estimates(rec, "/")]
+        assert published == [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in offline.runs[0].estimates]
+    finally:
+        g.close()

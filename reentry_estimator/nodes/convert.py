@@ -28,7 +28,7 @@ import math
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, TwistWithCovarianceStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, TwistStamped, TwistWithCovarianceStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
@@ -36,7 +36,7 @@ from std_msgs.msg import Bool
 
 from ..core.truth import quaternion_from_euler
 
-__all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped",
+__all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped", "TwistStamped",
            "TwistWithCovarianceStamped", "Vector3Stamped"]
 
 
@@ -197,6 +197,33 @@ def velocity_from_twist(msg):
     return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14]), {}
 
 
+def velocity_from_twist_stamped(msg):
+    """No covariance in the message: the variances are 'unknown' (0), so the parameters' hold."""
+    v = msg.twist.linear
+    return from_time(msg.header.stamp), (v.x, v.y, v.z), (0.0, 0.0, 0.0), {}
+
+
+def velocity_from_odometry(msg):
+    """REP 105: the twist of an Odometry is in its child (body) frame, as the filter's u v w are."""
+    v = msg.twist.twist.linear
+    c = msg.twist.covariance
+    return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14]), {}
+
+
+def velocity_as(kind, msg, world_frame_id="map_ned"):
+    """The simulator's TwistWithCovarianceStamped ``msg`` as a message of class ``kind``."""
+    if kind is TwistWithCovarianceStamped:
+        return msg
+    if kind is TwistStamped:
+        out = TwistStamped(header=msg.header)
+        out.twist = msg.twist.twist
+        return out
+    out = Odometry(header=msg.header, child_frame_id=msg.header.frame_id)
+    out.header.frame_id = world_frame_id
+    out.twist = msg.twist
+    return out
+
+
 def lateral_from_vector(msg):
     """A = sqrt(a_y^2 + a_z^2), Eq. 12."""
     return from_time(msg.header.stamp), (math.hypot(msg.vector.y, msg.vector.z),), None, {}
@@ -204,6 +231,20 @@ def lateral_from_vector(msg):
 
 def altitude_from_point(msg):
     return from_time(msg.header.stamp), (msg.point.z,), None, {}
+
+
+# The message types a velocity may come in (a navigation solution's, a recording's), by name.
+VELOCITY_TYPES = {"TwistWithCovarianceStamped": (TwistWithCovarianceStamped, velocity_from_twist),
+                  "TwistStamped": (TwistStamped, velocity_from_twist_stamped),
+                  "Odometry": (Odometry, velocity_from_odometry)}
+
+
+def accepted(name):
+    """{ROS type name: (class, converter)} an input may be given as."""
+    if name == "velocity":
+        return {type_name(cls): (cls, fn) for cls, fn in VELOCITY_TYPES.values()}
+    _, cls, fn = INPUTS[name]
+    return {type_name(cls): (cls, fn)}
 
 
 # Input name (core/assembler.py) -> (topic relative to the node, message class, converter).

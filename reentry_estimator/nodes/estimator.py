@@ -32,7 +32,8 @@ from .parameters import declare_from_files, validating_callback
 FILES = ("table1.yaml", "estimator.yaml")
 OWNED = ("known.", "estimator.", "estimator_node.")
 # The model decides which topics the node subscribes to; QoS is set on them at creation.
-FIXED = ("estimator.model", "estimator.form", "estimator_node.qos_depth", "estimator_node.qos_reliability")
+FIXED = ("estimator.model", "estimator.form", "estimator_node.qos_depth", "estimator_node.qos_reliability",
+         "estimator_node.velocity_type")
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class NodeSettings:
     qos_depth: int
     qos_reliability: str
     sigma_from_messages: bool
+    velocity_type: str
     diagnostics_period: float
     stale_timeout: float
 
@@ -53,6 +55,7 @@ def read_node_settings(params):
                      qos_reliability=r.choice("qos_reliability", ("reliable", "best_effort")),
                      sigma_from_messages=r.choice("measurement_sigma_source",
                                                   ("parameters", "messages")) == "messages",
+                     velocity_type=r.choice("velocity_type", tuple(convert.VELOCITY_TYPES)),
                      diagnostics_period=r.number("diagnostics.period", positive=True),
                      stale_timeout=r.number("diagnostics.stale_timeout", positive=True))
     r.check_unknown()
@@ -81,6 +84,8 @@ class EstimatorNode(Node):
         self.start_filter()
         for name in self.assembler.required:
             topic, kind, to_values = convert.INPUTS[name]
+            if name == "velocity":
+                kind, to_values = convert.VELOCITY_TYPES[s.velocity_type]
             self.create_subscription(kind, topic, self._input_callback(name, topic, to_values), qos_in)
         pub = self.create_publisher
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
@@ -288,7 +293,7 @@ class EstimatorNode(Node):
 
 
 def main(args=None):
-    return run_node("estimator", EstimatorNode, args)
+    return run_node("estimator", EstimatorNode, args, files=FILES, doc=__doc__)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ a file. Everything talks over DDS on this machine only.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -25,10 +26,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ..core.case import read_case, read_estimator
 from ..core.estimator import required_inputs
 from ..core.paper import REFERENCE_TABLE2
-from ..core.params import load_params
-from ..executables import find_executable
+from ..core.params import ParameterError, load_params
+from ..executables import (deferred_signals, find_executable, handle_signals, hold_signals, interrupted,
+                           interruption, received, say)
 from ..share import config_dir
 from . import convert
+from .run import split_ros_args
 
 MODELS = ("ratio", "kelsey")
 INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
@@ -107,9 +110,11 @@ def start(name, args, env):
 
 
 def stop(procs, timeout=5.0):
+    """SIGTERM to each child still running, SIGKILL after ``timeout``; every one is reaped. SIGTERM,
+    not SIGINT: a child still importing its modules dies quietly, where Ctrl-C prints a traceback."""
     for p in procs:
         if p.poll() is None:
-            os.killpg(p.pid, signal.SIGINT)
+            os.killpg(p.pid, signal.SIGTERM)
     deadline = time.monotonic() + timeout
     for p in procs:
         try:
@@ -137,13 +142,49 @@ def report(results, truth, form):
 
 
 def main(argv=None):
+    """0 on success, 1 if the flight failed, 2 on bad arguments; on SIGINT / SIGTERM at any moment
+    the children are stopped first, then one line and 128 + the signal number (130 / 143)."""
+    handle_signals()
+    argv = list(sys.argv if argv is None else argv)
+    own, ros = split_ros_args(argv)
     parser = argparse.ArgumentParser(prog="flight", description=__doc__.splitlines()[0])
     parser.add_argument("--rate-factor", type=float, default=1.0, help="1: real time; 0: unpaced")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file for all three nodes (repeatable)")
     parser.add_argument("--json", help="write the results to this file")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
-    args = parser.parse_args(rclpy.utilities.remove_ros_args(argv if argv is not None else sys.argv)[1:])
+    procs, graph, signum = [], [], None
+    try:
+        args = parser.parse_args(own[1:])
+        code = fly(args, own[:1] + ros, procs, graph)
+    except KeyboardInterrupt as error:
+        signum = interruption(error)
+    except ParameterError as error:              # a params file that cannot be read or used
+        say(f"flight: error: {error}")
+        code = 2
+    except Exception:
+        if not received:
+            raise
+        signum = received[0]                     # rclpy shut the context down under a call
+    finally:
+        hold_signals()                           # the children must be stopped, whatever comes
+        stop(procs)
+        for item in reversed(graph):             # the executor, then the watcher
+            with contextlib.suppress(Exception):
+                if isinstance(item, SingleThreadedExecutor):
+                    item.shutdown()
+                else:
+                    item.destroy_node()
+        with contextlib.suppress(Exception):
+            rclpy.try_shutdown()
+    if signum or received:                       # the last line, after the children's
+        return interrupted("flight", signum or received[0])
+    return code
+
+
+def fly(args, rcl_args, procs, graph):
+    """The flight; every child started is in ``procs`` and the watcher's graph in ``graph``
+    (for main to clean up, even when interrupted half-way)."""
     params = load_params(config_dir() / "table1.yaml", config_dir() / "estimator.yaml", *args.params_file)
     case, cfg = read_case(params), read_estimator(params)
     # The simulator waits for every input subscription of both estimators (their form decides which).
@@ -151,56 +192,55 @@ def main(argv=None):
     env = dict(os.environ)
     files = [a for f in args.params_file for a in ("--params-file", f)]
     remaps = [a for t in INPUT_TOPICS for a in ("-r", f"{t}:=/{t}")]
-    rclpy.init()
-    watcher = Watcher()
+    rclpy.init(args=rcl_args)
+    watcher = Watcher.__new__(Watcher)           # recorded before it is built: destroyed if cut short
+    graph.append(watcher)
+    watcher.__init__()
     executor = SingleThreadedExecutor()
+    graph.append(executor)
     executor.add_node(watcher)
-    procs = []
-    try:
-        for m in MODELS:
+    for m in MODELS:
+        with deferred_signals():                 # never a child started but not in procs
             procs.append(start("estimator", [*files, "-r", f"__node:=estimator_{m}", "-r", f"__ns:=/{m}",
-                                             *remaps, "-p", f"estimator.model:={m}", "-p", "use_sim_time:=true"], env))
-        deadline = time.monotonic() + args.timeout
-        while not watcher.subscribed() and time.monotonic() < deadline:   # hear the estimators first
-            executor.spin_once(timeout_sec=0.05)
+                                             *remaps, "-p", f"estimator.model:={m}", "-p", "use_sim_time:=true"],
+                               env))
+    deadline = time.monotonic() + args.timeout
+    while not watcher.subscribed() and time.monotonic() < deadline:   # hear the estimators first
+        executor.spin_once(timeout_sec=0.05)
+    with deferred_signals():
         procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
                                          "-p", f"simulator.wait_for_subscribers:={subscriptions}",
                                          "-p", "simulator.start_delay:=0.5"], env))
-        expected = round(case.duration / case.dt)      # one estimate per sample interval
-        progress, last_progress = None, time.monotonic()
-        while min(len(c) for c in watcher.coefficients.values()) < expected:
-            counts = {m: len(c) for m, c in watcher.coefficients.items()}
-            if tuple(counts.values()) != progress:
-                progress, last_progress = tuple(counts.values()), time.monotonic()
-            if procs[-1].poll() is not None and time.monotonic() - last_progress > STALL:
-                # The flight is over and no more estimates come: samples were dropped (counted
-                # in the diagnostics); report what there is, if every estimator said something.
-                print(f"flight: {counts} of {expected} estimates; see 'dropped' below", file=sys.stderr)
-                if not all(counts.values()):
-                    return 1
-                break
-            if time.monotonic() > deadline:
-                print(f"flight: gave up after {args.timeout} s with {counts} of {expected} estimates",
-                      file=sys.stderr)
+    expected = round(case.duration / case.dt)      # one estimate per sample interval
+    progress, last_progress = None, time.monotonic()
+    while min(len(c) for c in watcher.coefficients.values()) < expected:
+        counts = {m: len(c) for m, c in watcher.coefficients.items()}
+        if tuple(counts.values()) != progress:
+            progress, last_progress = tuple(counts.values()), time.monotonic()
+        if procs[-1].poll() is not None and time.monotonic() - last_progress > STALL:
+            # The flight is over and no more estimates come: samples were dropped (counted
+            # in the diagnostics); report what there is, if every estimator said something.
+            print(f"flight: {counts} of {expected} estimates; see 'dropped' below", file=sys.stderr)
+            if not all(counts.values()):
                 return 1
-            executor.spin_once(timeout_sec=0.05)
-        watcher.settle(executor)
-        for p, name in zip(procs, ("estimator_ratio", "estimator_kelsey", "simulator")):
-            if p.poll() not in (None, 0):
-                print(f"flight: {name} exited with {p.returncode}", file=sys.stderr)
-                return 1
-        results = [watcher.result(m) for m in MODELS]
-        truth = (case.aero.cl, case.aero.cm_alpha, case.aero.cn_alpha)
-        print(report(results, truth, cfg.form))
-        if args.json:
-            with open(args.json, "w", encoding="utf-8") as handle:
-                json.dump({"truth": truth, "results": results}, handle, indent=2)
-        return 0
-    finally:
-        stop(procs)
-        executor.shutdown()
-        watcher.destroy_node()
-        rclpy.try_shutdown()
+            break
+        if time.monotonic() > deadline:
+            print(f"flight: gave up after {args.timeout} s with {counts} of {expected} estimates",
+                  file=sys.stderr)
+            return 1
+        executor.spin_once(timeout_sec=0.05)
+    watcher.settle(executor)
+    for p, name in zip(procs, ("estimator_ratio", "estimator_kelsey", "simulator")):
+        if p.poll() not in (None, 0):
+            print(f"flight: {name} exited with {p.returncode}", file=sys.stderr)
+            return 1
+    results = [watcher.result(m) for m in MODELS]
+    truth = (case.aero.cl, case.aero.cm_alpha, case.aero.cn_alpha)
+    print(report(results, truth, cfg.form))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as handle:
+            json.dump({"truth": truth, "results": results}, handle, indent=2)
+    return 0
 
 
 if __name__ == "__main__":

@@ -51,14 +51,16 @@ def declare_from_files(node, files, read, owned, read_only=()):
     """
     paths = [config_dir() / name for name in files]
     defaults = load_params(*paths)
-    schema = Schema(defaults)
+    given = getattr(node, "_parameter_overrides", {})
+    # The readers run once over the values the node will have (defaults under what it was given):
+    # what they read is what it declares, and a bad value is refused here already.
+    schema = Schema({**defaults, **{n: given[n].value for n in defaults if n in given}})
     read(schema)
     notes = {}
     for path in paths:
         notes.update(comments(path))
     names = [n for n in defaults if n in schema.fields]
-    overrides = set(getattr(node, "_parameter_overrides", {}))
-    unknown = sorted(n for n in overrides - set(names)
+    unknown = sorted(n for n in set(given) - set(names)
                      if n.startswith(tuple(owned)) and not n.startswith(RCLPY_PARAMETERS))
     if unknown:
         hints = [f"'{n}'" + (f" (did you mean '{m[0]}'?)" if (m := difflib.get_close_matches(n, names, 1)) else "")

@@ -12,7 +12,6 @@ import argparse
 import sys
 from dataclasses import dataclass
 
-import rclpy
 from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -157,7 +156,11 @@ class PlayerNode(Node):
 
 def parse_args(argv):
     """``player BAG [--rate R] ...`` as parameter overrides (the ros2 bag play habits)."""
-    parser = argparse.ArgumentParser(prog="player", description=__doc__.splitlines()[0])
+    from ..share import config_dir
+    parser = argparse.ArgumentParser(
+        prog="player", description=__doc__.splitlines()[0],
+        epilog=f"Every option is a parameter of the node 'player' (defaults in {config_dir() / 'player.yaml'}); "
+               "ROS arguments follow: --ros-args --params-file F -p player.rate:=2.0")
     parser.add_argument("bag", nargs="?", help="a .mcap file, a bag folder or a folder of split .mcap files")
     parser.add_argument("--rate", type=float, help="1: recorded pace; 0: unpaced")
     parser.add_argument("--start-offset", type=float, help="s after the bag's first message")
@@ -166,7 +169,9 @@ def parse_args(argv):
     parser.add_argument("--remap", nargs="+", metavar="FROM:=TO", help="publish a topic under another name")
     parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
     parser.add_argument("--wait-for-subscribers", type=int)
-    args = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    from .run import split_ros_args
+    # Only what is outside --ros-args: rcl would take '--remap FROM:=TO' for its deprecated syntax.
+    args = parser.parse_args(split_ros_args(argv)[0][1:])
     values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
               "topics": args.topics, "remap": args.remap, "clock": args.clock,
               "wait_for_subscribers": args.wait_for_subscribers}
@@ -176,7 +181,7 @@ def parse_args(argv):
 def main(argv=None):
     argv = sys.argv if argv is None else argv
     overrides = parse_args(argv)
-    return run_node("player", lambda: PlayerNode(parameter_overrides=overrides), argv)
+    return run_node("player", PlayerNode, argv, node_kwargs={"parameter_overrides": overrides})
 
 
 if __name__ == "__main__":

@@ -1,43 +1,142 @@
-"""The life of a node executable: init, build (refusing bad parameters), spin, shut down."""
+"""The life of a node executable: init, build (refusing bad parameters), spin, shut down.
 
+Also the edges every node executable shares: ``--help`` without starting ROS, a params file
+that cannot be read refused in one line, and SIGINT / SIGTERM at any moment (from the start
+with ``executables.launch``) ending in one line and 128 + the signal number, no traceback.
+"""
+
+import contextlib
 import sys
 
 import rclpy
+import yaml
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 
 from ..bag.reader import BagError
 from ..core.params import ParameterError
+from ..executables import handle_signals, hold_signals, interrupted, interruption, received, say
+from ..share import config_dir
 
 ACK_TIMEOUT = 5.0   # s to wait, per publisher, for the subscribers to acknowledge the last messages
 
 
-def run_node(name, make_node, args=None):
-    """Exit code 2 (and the reason on stderr) if the node cannot start, 1 if it failed, else 0.
+def split_ros_args(argv):
+    """(the program's own arguments, argv[0] first; the ROS arguments) as rcl splits them:
+    from each ``--ros-args`` up to ``--`` or the end.
+
+    rclpy.init gets only argv[0] and the ROS part: rcl reads ``FROM:=TO`` outside ``--ros-args``
+    as its deprecated remap syntax, and would take the player's ``--remap FROM:=TO`` for one.
+    """
+    own, ros, inside = list(argv[:1]), [], False
+    for arg in argv[1:]:
+        if arg == "--ros-args":
+            inside = True
+            ros.append(arg)
+        elif inside and arg == "--":
+            inside = False
+        elif inside:
+            ros.append(arg)
+        else:
+            own.append(arg)
+    return own, ros
+
+
+def params_file_error(ros_args):
+    """Why a ``--params-file`` given cannot be read (None if all can): checked before rcl, which
+    would fail with a traceback naming its own sources."""
+    if ros_args[-1:] == ["--params-file"]:
+        return "--params-file needs a file"
+    for flag, path in zip(ros_args, ros_args[1:]):
+        if flag != "--params-file":
+            continue
+        try:
+            with open(path, encoding="utf-8") as handle:
+                yaml.safe_load(handle)
+        except OSError as error:
+            return f"params file {path}: {error.strerror}"
+        except (yaml.YAMLError, UnicodeDecodeError) as error:
+            return f"params file {path}: not valid YAML: {' '.join(str(error).split())}"
+    return None
+
+
+def usage(name, doc, files):
+    """The ``--help`` text of a node executable configured by ROS parameters only (``doc``: its
+    module docstring, whose first line says what it does after the command)."""
+    description = (doc or "").strip().splitlines()[0].split("``: ", 1)[-1] if doc else ""
+    lines = [f"usage: {name} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE] [-r FROM:=TO] ...]",
+             "", f"The ROS 2 node '{name}': {description}", "",
+             "Its parameters and their defaults are in:"]
+    lines += [f"  {config_dir() / f}" for f in files]
+    lines += ["", "Change them with ROS arguments, files first, later ones winning:",
+              f"  ros2 run reentry_estimator {name} --ros-args --params-file F -p name:=value",
+              "", "options:", "  -h, --help  show this help and exit (ROS is not started)"]
+    return "\n".join(lines)
+
+
+def run_node(name, node_class, args=None, node_kwargs=None, files=(), doc=None):
+    """Exit code 2 (and the reason on stderr) if the node cannot start, 1 if it failed, else 0;
+    128 + the signal on SIGINT / SIGTERM; 0 after ``--help`` (``files``: its params files).
 
     A node with a ``done`` future spins until it completes (the simulator and the player end by
     themselves); the others spin until Ctrl-C or shutdown.
     """
-    rclpy.init(args=args)
+    handle_signals()
+    built, signum = [], None
     try:
-        node = make_node()
-    except (ParameterError, ValueError, BagError) as error:
-        print(f"{name}: error: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
+        code = _life(name, node_class, list(sys.argv if args is None else args), node_kwargs or {}, files, doc,
+                     built)
+    except KeyboardInterrupt as error:
+        signum = interruption(error)
+    except ExternalShutdownException:
+        code = 0
+    except Exception:
+        if not received:         # a real failure: its traceback is wanted
+            raise
+        signum = received[0]     # rclpy shut the context down under a call, on the signal
+    finally:
+        hold_signals()           # for good: nothing may cut the cleanup, nor the exit after it
+        for node in built:
+            with contextlib.suppress(Exception):
+                node.destroy_node()
+        with contextlib.suppress(Exception):
+            rclpy.try_shutdown()
+    if signum or received:       # also one that came during the cleanup
+        return interrupted(name, signum or received[0])
+    return code
+
+
+def _life(name, node_class, argv, node_kwargs, files, doc, built):
+    own, ros = split_ros_args(argv)
+    if "-h" in own[1:] or "--help" in own[1:]:
+        print(usage(name, doc, files))
+        return 0
+    error = params_file_error(ros)
+    if error:
+        say(f"{name}: error: {error}")
         return 2
     try:
-        done = getattr(node, "done", None)
-        if done is None:
-            rclpy.spin(node)
-        else:
-            rclpy.spin_until_future_complete(node, done)
-            # A writer that exits takes its unacknowledged messages with it: a subscriber still
-            # behind (a loaded machine, an unpaced run) would lose the end of the data.
-            for publisher in node.publishers:
-                publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        rclpy.init(args=own[:1] + ros)
+    except RuntimeError as error:            # rclpy's RCLError: arguments rcl refuses
+        if received:
+            raise
+        say(f"{name}: error: {str(error).splitlines()[0] if str(error) else repr(error)}")
+        return 2
+    # Built in two steps so that a node interrupted half-way is still destroyed.
+    node = node_class.__new__(node_class)
+    built.append(node)
+    try:
+        node.__init__(**node_kwargs)
+    except (ParameterError, ValueError, BagError) as error:
+        say(f"{name}: error: {error}")
+        return 2
+    done = getattr(node, "done", None)
+    if done is None:
+        rclpy.spin(node)
+    else:
+        rclpy.spin_until_future_complete(node, done)
+        # A writer that exits takes its unacknowledged messages with it: a subscriber still
+        # behind (a loaded machine, an unpaced run) would lose the end of the data.
+        for publisher in node.publishers:
+            publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
     return 1 if getattr(node, "failed", None) else 0

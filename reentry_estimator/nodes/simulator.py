@@ -36,6 +36,7 @@ class SimulatorSettings:
     frame_id: str
     world_frame_id: str
     publish_orientation: bool
+    velocity_type: str
     publish_clock: bool
     qos_depth: int
     wait_for_subscribers: int
@@ -48,6 +49,7 @@ def read_settings(params):
                           start_time=r.number("start_time", nonnegative=True),
                           frame_id=r.text("frame_id"), world_frame_id=r.text("world_frame_id"),
                           publish_orientation=r.flag("publish_orientation"),
+                          velocity_type=r.choice("velocity_type", tuple(convert.VELOCITY_TYPES)),
                           publish_clock=r.flag("publish_clock"),
                           qos_depth=r.integer("qos_depth", minimum=1),
                           wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
@@ -72,9 +74,11 @@ class SimulatorNode(Node):
         # The truth is for evaluation: it keeps its history for a late-joining evaluator.
         qos_truth = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.velocity_class = convert.VELOCITY_TYPES[s.velocity_type][0]
+        classes = dict(convert.FLIGHT_TOPICS, velocity=self.velocity_class)
         self.publishers_by_topic = {
             topic: self.create_publisher(cls, topic, qos_truth if topic.startswith("truth/") else qos)
-            for topic, cls in convert.FLIGHT_TOPICS.items()}
+            for topic, cls in classes.items()}
         self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.publish_clock else None
         period = 0.0 if s.rate_factor == 0.0 else self.case.dt / s.rate_factor
         # Pacing runs on the steady clock: this node is the sim-time source, not a follower.
@@ -121,15 +125,17 @@ class SimulatorNode(Node):
     def publish_sample(self, k):
         """Every topic of sample k, then /clock at its stamp."""
         s = self.settings
-        for topic, msg in convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
-                                                  s.publish_orientation).items():
+        msgs = convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
+                                       s.publish_orientation)
+        msgs["velocity"] = convert.velocity_as(self.velocity_class, msgs["velocity"], s.world_frame_id)
+        for topic, msg in msgs.items():
             self.publishers_by_topic[topic].publish(msg)
         if self.pub_clock:
             self.pub_clock.publish(convert.clock_message(self.samples[k].stamp))
 
 
 def main(args=None):
-    return run_node("simulator", SimulatorNode, args)
+    return run_node("simulator", SimulatorNode, args, files=("table1.yaml", "simulator.yaml"), doc=__doc__)
 
 
 if __name__ == "__main__":
