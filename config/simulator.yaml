@@ -12,5 +12,7 @@
                                          # Odometry (a navigation solution's layout)
       publish_clock: true                # publish /clock at every sample (the sim-time source)
       qos_depth: 1000                    # history depth of every publisher (reliable)
-      wait_for_subscribers: 0            # hold the flight until this many subscriptions (all sensor topics)
-      start_delay: 0.0                   # s of wall time to wait after that, for the readers' side to match
+      wait_for_subscribers: 2            # hold the flight until this many subscriptions on the sensor
+                                         # topics (2: one flight-form estimator's imu and velocity;
+                                         # 0: fly at once, whoever listens)
+      start_delay: 0.5                   # s of wall time after that, for the readers' side to match too
