@@ -48,10 +48,13 @@ def main():
         env = dict(os.environ, ROS_PYTHON_CHECK_FIELDS="1")
         for i in range(args.test_rounds):
             start = time.monotonic()
-            run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *TESTS],
+            run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rf", "-p", "no:cacheprovider", *TESTS],
                                  cwd=REPO, env=env, capture_output=True, text=True)
             last = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else run.stderr[-300:]
             print(f"test round {i + 1}: exit {run.returncode} in {time.monotonic() - start:.0f} s: {last}", flush=True)
+            for line in run.stdout.splitlines():
+                if line.startswith(("FAILED", "ERROR", "E   ")) and len(line) < 400:
+                    print("   ", line, flush=True)
             failed |= run.returncode != 0
         lost = 0
         with tempfile.TemporaryDirectory() as tmp:

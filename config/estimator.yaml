@@ -92,5 +92,5 @@
                                          # Odometry (its body-frame twist, REP 105)
       diagnostics:
         period: 1.0                      # s between /diagnostics messages (node clock)
-        stale_timeout: 0.5               # s without a new sample: inputs stale (wall time), and what
-                                         # waits for an input is given up (node clock)
+        stale_timeout: 0.5               # s of wall time without a new sample: inputs stale; with no
+                                         # input at all over two timer ticks, what waits is given up

@@ -107,8 +107,10 @@ class EstimatorNode(Node):
         # Liveness runs on the steady clock too: under sim time the node clock stops with the
         # replay, and a stopped replay must still turn stale and keep /diagnostics coming.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
-        self.last_sample_time = None      # node clock: when waiting inputs are given up
         self.last_sample_steady = None    # steady clock: when the inputs count as stale
+        self.inputs_taken = 0             # inputs handed to the assembler, and that count at the
+        self._inputs_at_tick = 0          # last timer tick: data still flowing?
+        self._quiet_ticks = 0
         self.last_diagnostics = None      # steady clock
         self.last_level = None
         self._start_timers(s.timer_period)
@@ -178,6 +180,7 @@ class EstimatorNode(Node):
 
     def _input_callback(self, name, topic, to_values):
         def callback(msg):
+            self.inputs_taken += 1
             stamp, vals, variances, extras = to_values(msg)
             outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None,
                                          **extras)
@@ -208,7 +211,7 @@ class EstimatorNode(Node):
                 self.get_logger().error(f"filter step failed at {sample.stamp * 1e-9:.6f} s: {error}")
                 self.reset("after a failed step", keep_inputs=True)
                 continue
-            self.last_sample_time, self.last_sample_steady = self.get_clock().now(), self.steady.now()
+            self.last_sample_steady = self.steady.now()
             if estimate is not None:
                 self.estimate = estimate
                 self.health.update(estimate)
@@ -258,10 +261,18 @@ class EstimatorNode(Node):
             self.pub_diagnostics.publish(self.diagnostics(self.get_clock().now(), level, message))
 
     def _give_up_waiting(self):
-        """No complete sample for ``stale_timeout`` of the node's clock (data time under sim time):
-        what still waits for an input will not be completed."""
-        return self.last_sample_time is not None and \
-            (self.get_clock().now() - self.last_sample_time).nanoseconds > self.settings.stale_timeout * 1e9
+        """Whether the data have ended, so that what still waits for an input will never be
+        completed: inputs stale (steady clock) and not one input taken over two timer ticks.
+
+        Not the node's clock: under sim time /clock is a topic of its own, which a loaded machine
+        delivers ahead of the data, and a sample whose last input was still in flight was given
+        up (the rare lost sample of the multi-process flights). Two quiet ticks, not one: after the
+        process was starved, the timer may run before the subscriptions' pending messages are taken.
+        """
+        flowing = self.inputs_taken != self._inputs_at_tick
+        self._inputs_at_tick = self.inputs_taken
+        self._quiet_ticks = 0 if flowing or not self.inputs_stale() else self._quiet_ticks + 1
+        return self._quiet_ticks >= 2
 
     def inputs_stale(self):
         """No complete sample for ``stale_timeout`` of wall time (steady clock) after the first one."""
