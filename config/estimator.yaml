@@ -80,7 +80,8 @@
       input:                             # joining the input topics into samples (core/assembler.py)
         tolerance: 0.0001                # s: stamps this close belong to one sample
         reorder: 0.1                     # s: how far a topic's messages may arrive out of order
-        timeout: 5.0                     # s of data time a sample may wait for a silent input topic
+        timeout: 60.0                    # s of data time a sample may wait for a silent input topic:
+                                         # the bound on what waits, far beyond any delay in transit
         backward_jump: 0.5               # s: an input this much older than the last sample resets
     estimator_node:                      # ROS-only settings of the estimator node
       timer_period: 0.02                 # s (node clock; sim time under use_sim_time)

@@ -137,7 +137,7 @@ def samples(flight):
 def test_read_assembler_takes_the_defaults_of_estimator_yaml():
     params = load_params(str(ESTIMATOR_FILE))
     inputs = {k: v for k, v in params.items() if k.startswith("estimator.input.")}
-    assert read_assembler(inputs) == AssemblerConfig(tolerance=1e-4, reorder=0.1, timeout=5.0, backward_jump=0.5)
+    assert read_assembler(inputs) == AssemblerConfig(tolerance=1e-4, reorder=0.1, timeout=60.0, backward_jump=0.5)
     assert read_assembler(params).tolerance == 1e-4   # other namespaces are not its business
 
 
