@@ -162,7 +162,7 @@ START_UP = [
     ("vehicle.mass", "heavy"),
     ("estimator.model", "nonsense"),
     ("estimator.convergence.threshold", -1.0),
-    ("estimator.input.tolerance", 6.0),
+    ("estimator.input.tolerance", 70.0),
     ("estimator_node.qos_reliability", "sometimes"),
     ("estimator.consistency.window", 0),
     ("estimator.consistency.quantile", 1.5),
