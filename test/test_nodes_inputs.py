@@ -76,7 +76,7 @@ class Rig:
         self.g.spin_until(lambda: self.counts["samples"] >= n, timeout,
                           lambda: f"{n} samples handed to the filter (have {self.counts['samples']})")
 
-    def wait_estimates(self, n, timeout=10.0):
+    def wait_estimates(self, n, timeout=30.0):
         self.g.spin_until(lambda: self.rec.count("/estimate/state") >= n, timeout,
                           lambda: f"{n} published estimates (have {self.rec.count('/estimate/state')})")
 
@@ -284,8 +284,7 @@ def test_fast_loop_keeps_the_first_pass(graph):
     rig.publish(enumerate(msgs))            # ... and pass 2, before the timer runs again
     rig.g.spin_until(lambda: arrived(rig) >= 6 * n, 10.0, "both passes to arrive")
     assert rig.est.set_parameters(drain)[0].successful
-    rig.g.spin_until(lambda: rig.counts["samples"] >= n + 50, 5.0, "the filter to drain")
-    rig.g.spin_for(0.2)
+    rig.wait_estimates(2 * (n - 1))          # waits for the data, however loaded the machine
     est = rig.estimates()
     stamps = [e[0] for e in est]
     pass1 = stamps[:next((i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1]), len(stamps))]
