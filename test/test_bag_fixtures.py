@@ -182,3 +182,23 @@ def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):
     assert float(rows[-1]["cm_alpha_smoothed"]) == pytest.approx(float(rows[-1]["cm_alpha"]), rel=1e-12)
     assert float(rows[0]["cm_alpha_smoothed_sigma"]) < 0.01 * float(rows[0]["cm_alpha_sigma"])
     assert (out / "estimates.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_covariances_from_the_messages_include_the_accelerometers(tmp_path, flight_cfg):
+    """measurement_sigma_source 'messages': R from the IMU's angular velocity and linear
+    acceleration covariances and the velocity's. The simulator writes the sigmas the filter's
+    parameters hold, so both sources agree exactly; a bag claiming noisier accelerometers does not."""
+    import dataclasses
+    bag = tmp_path / "flight"
+    assert cli.main(["simulate", "--out", str(bag)]) == 0
+    params = load_params(CASE_FILE, ESTIMATOR_FILE)
+    inputs = read_assembler(params)
+    from_params = estimate_bag(bag, flight_cfg, inputs, keep=True).runs[0].estimates
+    from_messages = estimate_bag(bag, flight_cfg, inputs, sigma_from_messages=True, keep=True).runs[0].estimates
+    assert [e.coefficients for e in from_messages] == [e.coefficients for e in from_params]
+    noisier = dataclasses.replace(flight_cfg, sigma_specific_force=2 * flight_cfg.sigma_specific_force)
+    changed = estimate_bag(bag, noisier, inputs, keep=True).runs[0].estimates
+    assert [e.coefficients for e in changed] != [e.coefficients for e in from_params]
+    # With the noisier parameter, the messages' covariances (0.05 m/s^2) win again.
+    again = estimate_bag(bag, noisier, inputs, sigma_from_messages=True, keep=True).runs[0].estimates
+    assert [e.coefficients for e in again] == [e.coefficients for e in from_params]

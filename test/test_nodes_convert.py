@@ -19,7 +19,8 @@ def test_the_imu_gives_rates_specific_force_and_only_a_provided_orientation():
     """REP 145: orientation_covariance[0] = -1 marks the orientation as not provided."""
     none = convert.imu_message(20_000_000, "base_link_frd", (10.0, 0.1, -0.2), (-7.2, 0.5, -3.9), 0.01, 0.0025)
     stamp, rates, variances, extras = convert.rates_from_imu(none)
-    assert stamp == 20_000_000 and rates == (10.0, 0.1, -0.2) and variances == (0.01, 0.01, 0.01)
+    assert stamp == 20_000_000 and rates == (10.0, 0.1, -0.2)
+    assert variances == (0.01, 0.01, 0.01, 0.0025, 0.0025, 0.0025)      # gyros, then accelerometers
     assert extras == {"specific_force": (-7.2, 0.5, -3.9), "attitude": None}
     given = convert.imu_message(20_000_000, "base_link_frd", (10.0, 0.1, -0.2), (-7.2, 0.5, -3.9), 0.01, 0.0025,
                                 orientation=quaternion_from_euler(1.0, -0.5, 0.2))

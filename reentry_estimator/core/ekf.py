@@ -135,10 +135,12 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
-    def update(self, z, measurement=None, hold=()):
+    def update(self, z, measurement=None, hold=(), variances=None):
         """A measurement update at the filter's own time, with no propagation (the first sample)."""
         if not math.isfinite(sum(z if z is not None else ())):
             raise ValueError(f"non-finite input at t = {self.t!r}: z = {list(z)!r}")
+        if variances is not None:
+            self._set_variances(variances)
         self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t)
 
     def restart(self, t, x, P, exo):

@@ -26,7 +26,8 @@ class Sample:
 
     ``stamp`` is integer nanoseconds, as ROS stamps are; the filter runs on seconds since its
     first sample, so a large epoch costs no precision. An input the model does not use may be
-    NaN. ``variances`` optionally gives the six measurement variances of this sample (R).
+    NaN. ``variances`` optionally gives the measurement variances of this sample (R): u v w p q r,
+    then a_x a_y a_z when the IMU gave them (a model uses as many as it measures).
     ``specific_force`` is the IMU's a_x a_y a_z and ``attitude`` its (phi, theta), when it has them.
     """
     stamp: int
@@ -236,7 +237,7 @@ class Estimator:
         kwargs = dict(measurement=lambda x: model.measure(x, sample, self.cfg.sigma_attitude),
                       hold=() if excited else (self.i_param + 1,))
         if t is None:
-            ekf.update(None, **kwargs)
+            ekf.update(None, variances=sample.variances, **kwargs)
         else:
             try:
                 ekf.step(t, None, self._exo(sample), sample.variances, gate=self._gate(len(z)), **kwargs)

@@ -181,13 +181,17 @@ def euler_from_quaternion(x, y, z, w):
 
 
 def rates_from_imu(msg):
-    """Rates, and the IMU's specific force and (REP 145: unless covariance[0] is -1) its attitude."""
+    """Rates, and the IMU's specific force and (REP 145: unless covariance[0] is -1) its attitude.
+
+    The variances are those of p q r, then of a_x a_y a_z (the flight form measures them too).
+    """
     w = msg.angular_velocity
     c = msg.angular_velocity_covariance
     a = msg.linear_acceleration
+    ca = msg.linear_acceleration_covariance
     o = msg.orientation
     attitude = None if msg.orientation_covariance[0] == -1.0 else euler_from_quaternion(o.x, o.y, o.z, o.w)
-    return (from_time(msg.header.stamp), (w.x, w.y, w.z), (c[0], c[4], c[8]),
+    return (from_time(msg.header.stamp), (w.x, w.y, w.z), (c[0], c[4], c[8], ca[0], ca[4], ca[8]),
             {"specific_force": (a.x, a.y, a.z), "attitude": attitude})
 
 
