@@ -10,13 +10,11 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from .bag.messages import decode
 from .bag.reader import BagError, BagReader
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import Estimator, required_inputs
-from .core.smoother import rts_smooth
+from .core.smoother import smooth_records
 from .nodes import convert
 
 TRUTH_TOPIC = "/truth/coefficients"
@@ -49,9 +47,8 @@ class Smoothed:
 
 def smooth(history, scale):
     """RTS over one run's (x, P, x-, P-, Phi) records (core/smoother.py): a Smoothed per record."""
-    x, P, xp, Pp, phi = (np.array([h[i] for h in history], dtype=float) for i in range(5))
-    xs, Ps = rts_smooth(x, P, xp, Pp, phi)
-    c = x.shape[1] - 2
+    xs, Ps = smooth_records(history)
+    c = xs.shape[1] - 2
     return [Smoothed(coefficients=(xs[k, c] * scale, xs[k, c + 1] * scale),
                      coefficient_sigmas=(math.sqrt(Ps[k, c, c]) * scale, math.sqrt(Ps[k, c + 1, c + 1]) * scale),
                      state=tuple(xs[k, :6].tolist())) for k in range(len(history))]

@@ -211,7 +211,7 @@ class ContinuousDiscreteEKF:
         if not (t > self.t and math.isfinite(t)):
             raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
         if not math.isfinite(exo + sum(z if z is not None else ())):      # NaN and inf survive the sum
-            raise ValueError(f"non-finite or wrong-sized input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
+            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
         if variances is not None:
             self._set_variances(variances)
         x, phi = self.propagate(self.x, t, exo)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
+from .case import PROCESS_NOISE
 from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence
 from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import FlightKelseyModel, FlightRatioModel
@@ -174,7 +175,7 @@ class Estimator:
     def process_noise(self):
         """Q of the flight form per state (PROCESS_NOISE of case.py), in the filter's units."""
         names, cfg, scale = self.model.state_names, self.cfg, self.model.parameter_scale
-        q = dict(zip(("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cl", "cm_alpha"), cfg.process_noise))
+        q = dict(zip(PROCESS_NOISE, cfg.process_noise))
         group = {"u": "velocity", "v": "velocity", "w": "velocity", "p": "rate", "q": "rate", "r": "rate",
                  "phi": "attitude", "theta": "attitude", "ln_g": "ln_g", "ln_g_rate": "ln_g_rate"}
         Q = [q[group[n]] for n in names[:-2]]

@@ -17,7 +17,7 @@ from scipy.stats import chi2
 
 from .estimator import Estimator, flight_samples
 from .flight_models import wrap
-from .smoother import rts_smooth
+from .smoother import smooth_records
 from .truth import simulate
 
 TIMES = (0.5, 1.0, 2.0)           # s: where summarize() looks, besides each run's Tf
@@ -113,9 +113,10 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None):
     aero = case.aero
     run = seed if run is None else run
     rows = []
+    truths = [truth_vector(est, flight, k) for k in range(len(samples))]
 
     def row(k, t, x, P, nis, nis_dof, converged, excited):
-        truth, idx = truth_vector(est, flight, k)
+        truth, idx = truths[k]
         err = state_error(est, x, truth, idx)
         cma, cma_sigma = x[c + 1] * scale, math.sqrt(P[c + 1, c + 1]) * scale
         return dict(run=run, seed=seed, model=cfg.model, t_s=t, cm_alpha=cma, cm_alpha_sigma=cma_sigma,
@@ -132,10 +133,10 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None):
         e = est.add(sample)
         rows.append(row(k, e.t, e.x, e.P, e.nis, e.nis_dof, e.converged, e.excited))
         history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
-    xs, Ps = rts_smooth(*(np.array([h[i] for h in history]) for i in range(5)))
+    xs, Ps = smooth_records(history)
     for k, r in enumerate(rows):
         r["tf_s"] = est.tf
-        truth, idx = truth_vector(est, flight, k)
+        truth, idx = truths[k]
         sigma = math.sqrt(Ps[k, c + 1, c + 1]) * scale
         r["cm_alpha_smoothed"], r["cm_alpha_smoothed_sigma"] = xs[k, c + 1] * scale, sigma
         r["nees_cm_alpha_smoothed"] = ((xs[k, c + 1] * scale - aero.cm_alpha) / sigma) ** 2

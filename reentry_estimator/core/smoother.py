@@ -74,6 +74,11 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi):
     return x_s, P_s
 
 
+def smooth_records(records):
+    """RTS over a filter's stored (x, P, x-, P-, Phi) per sample (the EKF keeps them each step)."""
+    return rts_smooth(*(np.array([r[i] for r in records], dtype=float) for i in range(5)))
+
+
 def smoothed_sigmas(P_smooth):
     """Standard deviations sqrt(diag P_smooth[k]), shape (N, n), for plotting error bands.
 

@@ -196,6 +196,8 @@ def rates_from_imu(msg):
 
 
 def velocity_from_twist(msg):
+    """A TwistWithCovarianceStamped, or an Odometry: REP 105 puts its twist in the child (body)
+    frame, as the filter's u v w are, and both hold it as ``msg.twist`` with its covariance."""
     v = msg.twist.twist.linear
     c = msg.twist.covariance
     return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14]), {}
@@ -206,12 +208,6 @@ def velocity_from_twist_stamped(msg):
     v = msg.twist.linear
     return from_time(msg.header.stamp), (v.x, v.y, v.z), (0.0, 0.0, 0.0), {}
 
-
-def velocity_from_odometry(msg):
-    """REP 105: the twist of an Odometry is in its child (body) frame, as the filter's u v w are."""
-    v = msg.twist.twist.linear
-    c = msg.twist.covariance
-    return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14]), {}
 
 
 def velocity_as(kind, msg, world_frame_id="map_ned"):
@@ -240,7 +236,7 @@ def altitude_from_point(msg):
 # The message types a velocity may come in (a navigation solution's, a recording's), by name.
 VELOCITY_TYPES = {"TwistWithCovarianceStamped": (TwistWithCovarianceStamped, velocity_from_twist),
                   "TwistStamped": (TwistStamped, velocity_from_twist_stamped),
-                  "Odometry": (Odometry, velocity_from_odometry)}
+                  "Odometry": (Odometry, velocity_from_twist)}
 
 
 def accepted(name):
