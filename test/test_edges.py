@@ -245,6 +245,39 @@ def test_a_signal_to_flight_stops_its_children(moment, sig, ros_env):
             p.popen.kill()
 
 
+@SIGS
+def test_a_signal_to_watch(sig, ros_env):
+    p = Process([find_executable("reentry-estimator"), "watch"], ros_env)
+    p.wait_until(lambda: dds_up(p.pid) and p.out, "the watch to print its header")
+    p.popen.send_signal(sig)
+    assert_ended_by(p.finish(), p.stderr, "watch", sig)
+
+
+def test_a_signal_while_an_executor_is_built_waits_until_it_is_whole(monkeypatch):
+    """rclpy's Executor cut in its __init__ raises from its __del__ (a traceback on stderr, seen
+    once in CI on a SIGINT right after the simulator's 'flying'); the signal is raised after."""
+    from reentry_estimator import executables
+    from reentry_estimator.nodes import run as node_run
+
+    class Executor:
+        def __init__(self):
+            signal.raise_signal(signal.SIGINT)
+            self.whole = True
+
+    monkeypatch.setattr(node_run, "SingleThreadedExecutor", Executor)
+    handlers = {s: signal.getsignal(s) for s in executables.SIGNALS}
+    graph = []
+    try:
+        executables.handle_signals()
+        with pytest.raises(executables.Interrupted):
+            node_run.new_executor(graph)
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+        executables.received.clear()
+    assert len(graph) == 1 and graph[0].whole
+
+
 # ----------------------------------------------------------------------------- the README's player remap
 
 def readme_player_line():

@@ -9,7 +9,6 @@ a file. Everything talks over DDS on this machine only.
 """
 
 import argparse
-import contextlib
 import json
 import os
 import signal
@@ -19,7 +18,6 @@ import time
 from dataclasses import replace
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -31,7 +29,7 @@ from ..executables import (deferred_signals, find_executable, handle_signals, ho
                            interruption, received, say)
 from ..share import config_dir
 from . import convert
-from .run import split_ros_args
+from .run import new_executor, release, split_ros_args
 
 MODELS = ("ratio", "kelsey")
 INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
@@ -169,14 +167,7 @@ def main(argv=None):
     finally:
         hold_signals()                           # the children must be stopped, whatever comes
         stop(procs)
-        for item in reversed(graph):             # the executor, then the watcher
-            with contextlib.suppress(Exception):
-                if isinstance(item, SingleThreadedExecutor):
-                    item.shutdown()
-                else:
-                    item.destroy_node()
-        with contextlib.suppress(Exception):
-            rclpy.try_shutdown()
+        release(graph)                           # the executor, then the watcher
     if signum or received:                       # the last line, after the children's
         return interrupted("flight", signum or received[0])
     return code
@@ -196,8 +187,7 @@ def fly(args, rcl_args, procs, graph):
     watcher = Watcher.__new__(Watcher)           # recorded before it is built: destroyed if cut short
     graph.append(watcher)
     watcher.__init__()
-    executor = SingleThreadedExecutor()
-    graph.append(executor)
+    executor = new_executor(graph)
     executor.add_node(watcher)
     for m in MODELS:
         with deferred_signals():                 # never a child started but not in procs

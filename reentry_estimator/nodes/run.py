@@ -11,11 +11,11 @@ import sys
 import rclpy
 import yaml
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 
 from ..bag.reader import BagError
 from ..core.params import ParameterError
-from ..executables import handle_signals, hold_signals, interrupted, interruption, received, say
+from ..executables import deferred_signals, handle_signals, hold_signals, interrupted, interruption, received, say
 from ..share import config_dir
 
 ACK_TIMEOUT = 5.0   # s to wait, per publisher, for the subscribers to acknowledge the last messages
@@ -96,14 +96,31 @@ def run_node(name, node_class, args=None, node_kwargs=None, files=(), doc=None):
         signum = received[0]     # rclpy shut the context down under a call, on the signal
     finally:
         hold_signals()           # for good: nothing may cut the cleanup, nor the exit after it
-        for node in built:
-            with contextlib.suppress(Exception):
-                node.destroy_node()
-        with contextlib.suppress(Exception):
-            rclpy.try_shutdown()
+        release(built)
     if signum or received:       # also one that came during the cleanup
         return interrupted(name, signum or received[0])
     return code
+
+
+def new_executor(graph):
+    """A SingleThreadedExecutor, recorded in ``graph``; a signal waits until it is built, since
+    one cut short in its ``__init__`` prints a traceback from its ``__del__``."""
+    with deferred_signals():
+        executor = SingleThreadedExecutor()
+        graph.append(executor)
+    return executor
+
+
+def release(graph):
+    """Shut down what ``graph`` holds, newest first (executors, nodes), then rclpy; never raises."""
+    for item in reversed(graph):
+        with contextlib.suppress(Exception):
+            if isinstance(item, Executor):
+                item.shutdown()
+            else:
+                item.destroy_node()
+    with contextlib.suppress(Exception):
+        rclpy.try_shutdown()
 
 
 def _life(name, node_class, argv, node_kwargs, files, doc, built):
@@ -130,11 +147,13 @@ def _life(name, node_class, argv, node_kwargs, files, doc, built):
     except (ParameterError, ValueError, BagError) as error:
         say(f"{name}: error: {error}")
         return 2
+    executor = new_executor(built)
+    executor.add_node(node)
     done = getattr(node, "done", None)
     if done is None:
-        rclpy.spin(node)
+        executor.spin()
     else:
-        rclpy.spin_until_future_complete(node, done)
+        executor.spin_until_future_complete(done)
         # A writer that exits takes its unacknowledged messages with it: a subscriber still
         # behind (a loaded machine, an unpaced run) would lose the end of the data.
         for publisher in node.publishers:

@@ -82,23 +82,36 @@ class Watch(Node):
 
 
 def run(args):
-    """The ``watch`` command (cli.py): 0 after ``--count`` lines, 1 on ``--timeout``, 130 on Ctrl-C."""
+    """The ``watch`` command (cli.py): 0 after ``--count`` lines, 1 on ``--timeout``; on SIGINT or
+    SIGTERM one line and 130 / 143, as the node executables."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    rclpy.init()
-    node = Watch(args.namespace, args.period, lambda line: print(line, flush=True))
+
+    from ..executables import handle_signals, hold_signals, interrupted, interruption, received
+    from .run import new_executor, release
+    handle_signals()
+    graph, signum = [], None
     try:
+        rclpy.init()
+        node = Watch.__new__(Watch)         # recorded before it is built: destroyed if cut short
+        graph.append(node)
+        node.__init__(args.namespace, args.period, lambda line: print(line, flush=True))
+        executor = new_executor(graph)
+        executor.add_node(node)
         seen, since = node.lines, time.monotonic()
         while args.count is None or node.lines < args.count:
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
             if node.lines != seen:
                 seen, since = node.lines, time.monotonic()
             elif args.timeout is not None and time.monotonic() - since >= args.timeout:
                 print(f"watch: nothing from '{node.namespace or '/'}' for {args.timeout:g} s", file=sys.stderr)
                 return 1
         return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
+    except KeyboardInterrupt as error:
+        signum = interruption(error)
+    except ExternalShutdownException:
+        signum = received[0] if received else None
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        hold_signals()
+        release(graph)
+    return interrupted("watch", signum) if signum else 0
