@@ -26,27 +26,36 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from reentry_estimator.core.case import read_estimator  # noqa: E402
+from reentry_estimator.core.estimator import required_inputs  # noqa: E402
+from reentry_estimator.core.params import load_params  # noqa: E402
 from reentry_estimator.nodes import convert  # noqa: E402
 from reentry_estimator.nodes.estimator import EstimatorNode  # noqa: E402
 from reentry_estimator.nodes.simulator import SimulatorNode  # noqa: E402
 
 
+REPO = Path(__file__).resolve().parent.parent
+# The inputs the estimator node subscribes to with its default configuration (the flight form).
+INPUTS = required_inputs(read_estimator(load_params(REPO / "config" / "table1.yaml",
+                                                    REPO / "config" / "estimator.yaml")))
+
+
 class PassThrough(Node):
-    """Receives what the ratio-model estimator receives, and does nothing with it."""
+    """Receives what the estimator receives (its default inputs), and does nothing with it."""
 
     def __init__(self, **kwargs):
         super().__init__("pass_through", **kwargs)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.count = 0
-        for topic, kind in (("imu", convert.Imu), ("velocity", convert.TwistWithCovarianceStamped),
-                            ("lateral_acceleration", convert.Vector3Stamped)):
+        for name in INPUTS:
+            topic, kind, _ = convert.INPUTS[name]
             self.create_subscription(kind, topic, self._on_message, qos)
 
     def _on_message(self, msg):
         self.count += 1
 
     def consumed(self):
-        return self.count // 3
+        return self.count // len(INPUTS)
 
 
 def run_graph(executor_class, consumer, duration, domain_id):
@@ -54,7 +63,7 @@ def run_graph(executor_class, consumer, duration, domain_id):
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     overrides = [Parameter("sampling.duration", value=duration), Parameter("simulator.rate_factor", value=0.0),
-                 Parameter("simulator.wait_for_subscribers", value=3)]
+                 Parameter("simulator.wait_for_subscribers", value=len(INPUTS))]
     sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
     if consumer == "estimator":
         node = EstimatorNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
@@ -74,9 +83,9 @@ def run_graph(executor_class, consumer, duration, domain_id):
             executor.spin_once(timeout_sec=0.01)
             if start is None and sim.k > 0:
                 start = time.perf_counter()
-        elapsed = time.perf_counter() - start
         if consumed() < n:
-            raise RuntimeError(f"{consumer}: only {consumed()} of {n} samples consumed")
+            raise RuntimeError(f"{consumer}: only {consumed()} of {n} samples consumed in 120 s")
+        elapsed = time.perf_counter() - start
     finally:
         executor.shutdown()
         sim.destroy_node()
