@@ -10,6 +10,7 @@ for the K-model in groups 3 and 5). We report the first crossing (Tf, k: the fla
 there) and the last one after which the mean stayed below until the end of the data.
 """
 
+import functools
 import math
 from collections import deque
 
@@ -63,6 +64,13 @@ class ConvergenceMonitor(_Crossings):
         return self.converged
 
 
+@functools.lru_cache(maxsize=1024)
+def chi2_quantile(q, dof):
+    """chi2.ppf(q, dof), once per process: scipy takes about 100 us a call, and every new filter
+    (a reset, each Monte Carlo run) asks for the same few."""
+    return float(chi2.ppf(q, dof))
+
+
 class ConsistencyWindow:
     """The windowed mean of the normalised innovation squared against its chi-square limit.
 
@@ -78,7 +86,6 @@ class ConsistencyWindow:
         self.quantile = float(quantile)
         self._nis = deque(maxlen=int(window))
         self._dof = deque(maxlen=int(window))
-        self._limits = {}
         self.mean = 0.0
         self.limit = math.inf
 
@@ -95,10 +102,8 @@ class ConsistencyWindow:
         self._nis.append(float(nis))
         self._dof.append(int(dof))
         n, total = len(self._nis), sum(self._dof)
-        if total not in self._limits:
-            self._limits[total] = float(chi2.ppf(self.quantile, total))
         self.mean = sum(self._nis) / n
-        self.limit = self._limits[total] / n
+        self.limit = chi2_quantile(self.quantile, total) / n
 
 
 class PrecisionConvergence(_Crossings):
