@@ -93,7 +93,7 @@ def cmd_estimate(args):
     if args.smooth:
         # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
         result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap, sigma_from_messages,
-                              keep=True, smoothing=True)
+                              keep=True, smoothing=True, salvage=args.salvage)
         if out:
             out.mkdir(parents=True, exist_ok=True)
             with open(out / "estimates.csv", "w", newline="", encoding="utf-8") as handle:
@@ -120,7 +120,7 @@ def cmd_estimate(args):
                     rows.writerow(history_row(run, e, cna))
                 sink = write
             result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap, sigma_from_messages,
-                                  sink=sink)
+                                  sink=sink, salvage=args.salvage)
     counts = result.counts
     print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
     print(f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
@@ -225,6 +225,9 @@ def build_parser():
     p.add_argument("--smooth", action="store_true",
                    help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
                         "the CSV and on the plot (holds each run in memory)")
+    p.add_argument("--salvage", action="store_true",
+                   help="estimate from what a damaged bag still holds, warning what was lost "
+                        "(default: refuse it)")
     p.set_defaults(func=cmd_estimate)
     p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency")
     p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")

@@ -7,11 +7,12 @@ here and replayed through the player and estimator nodes gives the same numbers.
 """
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
 from .bag.messages import decode
-from .bag.reader import BagError, BagReader
+from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import Estimator, required_inputs
 from .core.smoother import smooth_records
@@ -63,20 +64,31 @@ class OfflineResult:
 
 
 def parse_remaps(remaps):
-    """['FROM:=TO', ...] -> {absolute FROM: absolute TO}; a malformed one is a ValueError."""
+    """['FROM:=TO', ...] -> {absolute FROM: absolute TO} (names resolved as the reader resolves
+    the bag's); a malformed one is a ValueError."""
     out = {}
     for item in remaps or ():
         src, sep, dst = item.partition(":=")
         if not sep or not src or not dst:
             raise ValueError(f"remap {item!r} is not of the form FROM:=TO")
-        out["/" + src.lstrip("/")] = "/" + dst.lstrip("/")
+        out[resolve_topic(src)] = resolve_topic(dst)
     return out
 
 
-def input_topics(reader, required, remaps):
+def warn_on_stderr(line):
+    print(f"warning: {line}", file=sys.stderr)
+
+
+def input_topics(reader, required, remaps, warn=warn_on_stderr):
     """{bag topic: (input name, converter)} for the inputs ``required``, checking each topic's type
-    (a velocity may be any of nodes/convert's VELOCITY_TYPES)."""
+    (a velocity may be any of nodes/convert's VELOCITY_TYPES). A channel the reader cannot read is
+    refused if it is an input, else ``warn``-ed about once."""
     wanted = {"/" + convert.INPUTS[name][0]: name for name in required}
+    for topic, reason in reader.skipped.items():
+        name = wanted.get(remaps.get(topic, topic))
+        if name is not None:
+            raise BagError(f"{reader.path}: topic '{printable(topic)}', the '{name}' input, cannot be read: {reason}")
+        warn(f"{reader.path}: topic '{printable(topic)}' skipped: {reason}")
     found = {}
     for topic, info in reader.topics.items():
         name = wanted.get(remaps.get(topic, topic))
@@ -84,14 +96,23 @@ def input_topics(reader, required, remaps):
             continue
         kinds = convert.accepted(name)
         if info.type not in kinds:
-            raise BagError(f"{reader.files[0]}: topic '{topic}' is {info.type}, the '{name}' input needs "
-                           f"{' or '.join(kinds)}")
+            raise BagError(f"{reader.path}: topic '{printable(topic)}' is {printable(info.type)}, the '{name}' "
+                           f"input needs {' or '.join(kinds)}")
         found[topic] = (name, kinds[info.type][1])
     missing = [f"'{t}'" for t, n in wanted.items() if n not in (v[0] for v in found.values())]
     if missing:
-        raise BagError(f"{reader.files[0]}: no topic for {', '.join(missing)} (topics: "
-                       f"{', '.join(sorted(reader.topics))}); map one with --remap FROM:=TO")
+        raise BagError(f"{reader.path}: no topic for {', '.join(missing)} (topics: "
+                       f"{', '.join(printable(t) for t in sorted(reader.topics))}); map one with --remap FROM:=TO")
     return found
+
+
+def _decoded(msg):
+    """The message of ``msg``; a decoding error names its file, topic and log time."""
+    try:
+        return decode(msg.type, msg.data)
+    except BagError as error:
+        raise BagError(f"{msg.path}: topic '{printable(msg.topic)}' at log time {msg.log_time} ns: {error}") \
+            from None
 
 
 class _Runs:
@@ -145,23 +166,24 @@ class _Runs:
 
 
 def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, keep=False, sink=None,
-                 smoothing=False):
+                 smoothing=False, salvage=False, warn=warn_on_stderr):
     """Run the filter configured by ``cfg`` over the bag at ``path``.
 
     ``keep``: hold every estimate in the result's runs; ``sink(run_index, estimate)``: called
     for each estimate as it comes (a CSV writer, a plot's arrays) while memory stays flat.
     ``smoothing``: also run the RTS smoother over each run (its history is held in memory,
-    n^2 floats three times a sample), into ``Run.smoothed``.
+    n^2 floats three times a sample), into ``Run.smoothed``. ``salvage``: estimate from what a
+    damaged bag still holds, ``warn``-ing what was lost, instead of refusing it.
     """
     remaps = parse_remaps(remaps)
-    with BagReader(path) as reader:
+    with BagReader(path, salvage=warn if salvage else None) as reader:
         assembler = SampleAssembler(required_inputs(cfg), input_cfg)
-        topics = input_topics(reader, assembler.required, remaps)
+        topics = input_topics(reader, assembler.required, remaps, warn)
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
         runs = _Runs(cfg, keep, sink, smoothing)
         for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
-            decoded = decode(msg.type, msg.data)
+            decoded = _decoded(msg)
             if msg.topic == truth_topic:
                 truth = truth or (decoded.vector.x, decoded.vector.y, decoded.vector.z)
                 continue

@@ -212,12 +212,14 @@ def test_messages_of_a_type_not_installed_are_still_iterated_raw(fixtures, tmp_p
 
 
 @pytest.mark.parametrize("where", ["rosbag2/wrong_rmw_test", "rosbag2/wrong_rmw_test/wrong_rmw_test_0.mcap"])
-def test_a_channel_not_in_cdr_is_refused_naming_file_topic_and_encoding(fixtures, where):
-    with pytest.raises(BagError) as error:
-        BagReader(fixtures / where)
-    message = str(error.value)
-    assert "wrong_rmw_test_0.mcap" in message and "'wrong_format'" in message
-    assert "/test_topic" in message and "/array_topic" in message and "'cdr'" in message
+def test_a_channel_not_in_cdr_is_listed_as_skipped_with_its_encoding(fixtures, where):
+    with BagReader(fixtures / where) as reader:
+        assert reader.topics == {} and reader.message_count == 0 and list(reader.messages()) == []
+        assert sorted(reader.skipped) == ["/array_topic", "/test_topic"]
+        assert all("message encoding 'wrong_format'" in r and "'cdr'" in r for r in reader.skipped.values())
+        with pytest.raises(BagError, match=r"no topic /test_topic .*cannot read /test_topic \(message encoding "
+                                           r"'wrong_format'"):
+            reader.messages(topics="test_topic")
 
 
 def test_filters_by_topic_and_start_time(fixtures):

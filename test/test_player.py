@@ -36,7 +36,7 @@ from test_bag_reader import BAGS, FIXTURES, assert_same, write_mcap, text
 from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator.bag.messages import message_class
-from reentry_estimator.bag.reader import BagReader
+from reentry_estimator.bag.reader import BagError, BagReader
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
 from reentry_estimator.core.estimator import to_stamp
@@ -224,7 +224,7 @@ def test_topic_selection_remap_and_start_offset_at_twenty_times_the_pace(fixture
     # The pace, loosely: a message is never sent before its time, and nothing takes ages.
     schedule = (expected[-1][0] - start) / rate * 1e-9
     assert 0.9 * schedule <= wall <= 10.0 * schedule + 10.0, f"{wall:.2f} s for a {schedule:.2f} s schedule"
-    assert "no topic '/no/such/topic' in the bag; skipped" in capfd.readouterr().err
+    assert "topic '/no/such/topic' skipped: not in the bag" in capfd.readouterr().err
     print(f"{len(expected)} messages from {offset} s at rate {rate:g}: {wall:.2f} s wall for {schedule:.2f} s due")
 
 
@@ -252,6 +252,40 @@ def test_wait_for_subscribers_holds_playback_until_they_match(fixtures, make_gra
     rec = g.node(Recorder, {"/topic": String})
     wait_done(g, player)
     assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
+
+
+def test_waiting_gives_up_after_its_timeout_naming_what_it_waited_for(fixtures, make_graph):
+    g = make_graph()
+    began = time.monotonic()
+    player = player_node(g, fixtures / BAGS["talker"][0], rate=0.0, topics=["topic"], wait_for_subscribers=2,
+                         wait_timeout=0.5)
+    wait_done(g, player, timeout=10.0)
+    assert 0.5 <= time.monotonic() - began < 5.0 and player.count == 0
+    assert player.done.result() is False
+    assert player.failed == "waited 0.5 s for 2 subscription(s) to /topic; 0 matched"
+
+
+def test_nothing_playable_is_an_error_not_a_wait(fixtures, make_graph):
+    g = make_graph()
+    with pytest.raises(BagError, match=r"talker: no topic to play: topic '/no/such' skipped: not in the bag$"):
+        player_node(g, fixtures / BAGS["talker"][0], topics=["no/such"], wait_for_subscribers=1)
+
+
+def test_topics_named_without_a_slash_play_select_and_remap(tmp_path, make_graph):
+    """'AAA' and 'groundtruth', as other writers store them: resolved to /AAA and /groundtruth."""
+    bag = write_mcap(tmp_path / "relative.mcap", [("AAA", 1, text("a1")), ("groundtruth", 2, text("g1")),
+                                                  ("AAA", 3, text("a2")), ("other", 4, text("o1"))])
+    g = make_graph()
+    rec = g.node(Recorder, {"/renamed": String, "/groundtruth": String, "/other": String, "/AAA": String,
+                            "/clock": convert.Clock})
+    player = player_node(g, bag, clock_subscribers=1, rate=0.0, topics=["AAA", "/groundtruth"],
+                         remap=["AAA:=renamed"], wait_for_subscribers=2)
+    wait_done(g, player)
+    assert player.done.result() is True and sorted(player.publishers_by_topic) == ["/AAA", "/groundtruth"]
+    assert [m.data for m in rec.msgs["/renamed"]] == ["a1", "a2"]
+    assert [m.data for m in rec.msgs["/groundtruth"]] == ["g1"]
+    assert rec.count("/other") == 0 and rec.count("/AAA") == 0
+    assert clock_stamps(rec) == with_tail([1, 2, 3])
 
 
 # ----------------------------------------------------------------------------- broken bags, as a process
@@ -282,11 +316,11 @@ def missing(fixtures, tmp_path):
 
 def wrong_encoding(fixtures, tmp_path):
     folder = fixtures / "rosbag2/wrong_rmw_test"
-    return folder, folder / "wrong_rmw_test_0.mcap"
+    return folder, folder
 
 
 @pytest.mark.parametrize("make_bag, shown", [
-    (wrong_encoding, ": topic '/test_topic' has message encoding 'wrong_format'"),
+    (wrong_encoding, ": no topic to play: topic '/array_topic' skipped: message encoding 'wrong_format'"),
     (truncated, ": truncated: it does not end with an MCAP footer"),
     (garbage, ": not an MCAP file"),
     (framed_garbage, ": corrupt MCAP file (reading the header and summary)"),
@@ -317,6 +351,28 @@ def test_a_corrupt_chunk_met_while_playing_stops_the_executable_naming_the_file(
     assert run.returncode == 1, run.stdout + run.stderr
     assert f"stopped: {bag}: corrupt MCAP file (reading messages)" in run.stderr, run.stderr
     print(f"{bag.name}: exit {run.returncode} after {wall:.2f} s")
+
+
+def test_a_damaged_bag_stops_the_player_and_salvage_plays_the_rest_saying_what_was_lost(tmp_path, player_executable,
+                                                                                          ros_env):
+    import struct
+    from test_bag_integrity import chunk_indexes, message_records, rosbag2_layout
+    mcap = rosbag2_layout(tmp_path / "flight")
+    data = bytearray(mcap.read_bytes())
+    chunk = chunk_indexes(mcap)[3]
+    at, length = message_records(data, chunk)[2]
+    struct.pack_into("<Q", data, at + 1, length + 40)      # a record length, in a chunk with CRC 0
+    mcap.write_bytes(bytes(data))
+    run, _ = run_player(player_executable, ros_env, mcap.parent, "--rate", "0")
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert f"stopped: {mcap}: corrupt MCAP file (reading messages): the chunk at byte {chunk.chunk_start_offset}" \
+        in run.stderr and "Traceback" not in run.stderr, run.stderr
+    run, _ = run_player(player_executable, ros_env, mcap.parent, "--rate", "0", "--salvage")
+    assert run.returncode == 0 and "Traceback" not in run.stderr, run.stdout + run.stderr
+    warnings = [line for line in run.stderr.splitlines() if "WARN" in line]
+    assert f"{mcap}: damaged the chunk at byte {chunk.chunk_start_offset}" in warnings[0], warnings
+    assert any(f"{mcap}: topic '/" in line and "': recovered " in line and " of its 101 messages (" in line
+               for line in warnings), warnings
 
 
 def test_a_good_bag_plays_to_the_end_and_exits_zero(fixtures, player_executable, ros_env):

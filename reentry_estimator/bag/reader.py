@@ -1,44 +1,67 @@
-"""Reading rosbag2 MCAP bags as one stream of raw CDR messages in log-time order.
+"""Reading rosbag2 MCAP bags as one stream of raw CDR messages in log-time order, whole or not at all.
 
 A bag is a bare ``.mcap`` file, a bag folder whose ``metadata.yaml`` lists its files, or a split
 bag folder of ``.mcap`` files without one (taken in natural order: ``_2`` before ``_10``). The
 MCAP files are the truth: topics, types, QoS and counts come from each file's summary, and
 ``metadata.yaml`` only says which files make the bag (and fills a type hash a file lacks).
 
+Names are given as ROS resolves them: a relative topic name (``groundtruth``, as some writers
+store it) is relative to the root namespace, ``/groundtruth``; a legacy type name ``pkg/Type``
+is ``pkg/msg/Type``. A channel that cannot be a ROS 2 topic (not CDR, no schema) is not read:
+it is listed in ``BagReader.skipped`` with the reason, for the tools to warn about or refuse.
+
+Integrity. rosbag2 writes chunks without CRCs, so one damaged byte is covered by nothing but
+the file's own structure; the ``mcap`` library's readers trust that structure (an over-long
+record length inside a chunk is taken as "the rest of the chunk"), so records are framed here,
+strictly: every length is checked against its chunk and the file, every field against its
+record. Each chunk is checked against its chunk index and its message indexes (channel, log time
+and place of every message), chunk and summary CRCs where set, the data section CRC on linear
+reads, and at the end of a file the messages read per channel against its statistics. So a bag is
+read whole, or a ``BagError`` names the file and what is wrong; with ``salvage``, damage inside
+chunks is reported instead (each damaged chunk, then each channel's count recovered) and reading
+goes on. A payload byte that no CRC covers cannot be checked by anyone, and is not.
+
 Memory stays flat however large the bag: nothing is read at open but headers and summaries
 (a file without a usable summary is scanned once, keeping only counts), and messages are read
-lazily, a chunk at a time, each file through the ``mcap`` library's index-driven log-time
-reader, files merged with ``heapq.merge``. Files whose time ranges do not overlap, as in a
-split recording, are read one after the other, so one file is open at a time.
-
-The ``mcap`` library must never fall back to its own linear reader here: sorting an unindexed
-file, it holds every message of it in memory. Unindexed files are read in file order through a
-bounded reordering window instead, and a file out of order by more than that window is refused.
-
-Every failure is a ``BagError`` naming the file and what was wrong. A corrupt file can make the
-``mcap`` parser fail in many ways (``EndOfFile``, ``struct.error``, zstd errors, a dangling id),
-so its errors are caught at the boundary and reworded, never passed on raw.
+lazily, a chunk at a time, each file in log-time order through its chunk indexes, files merged
+with ``heapq.merge``. Files whose time ranges do not overlap, as in a split recording, are read
+one after the other, so one file is open at a time. Unindexed files are read in file order
+through a bounded reordering window, and a file out of order by more than that is refused.
 """
 
 import heapq
 import io
 import itertools
+import os
 import re
 import struct
 import weakref
+import zlib
+from collections import Counter
 from contextlib import contextmanager
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, field
+from pathlib import Path, PurePath
 
 import yaml
+from mcap import stream_reader as mcap_compressors   # its optional zstandard and lz4.frame, None if absent
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Header, Message, MessageIndex, Schema, Statistics
+
+from .schemas import full_type_name
 
 _MAGIC = b"\x89MCAP0\r\n"
-_FOOTER_SIZE = 1 + 8 + 8 + 8 + 4     # opcode, length, summary_start, summary_offset_start, crc
+_RECORD = struct.Struct("<BQ")                  # opcode, length of the body
+_MESSAGE = struct.Struct("<HIQQ")               # channel id, sequence, log time, publish time
+_FOOTER = struct.Struct("<BQQQI")               # opcode, length, summary_start, summary_offset_start, crc
+_FOOTER_LENGTH = _FOOTER.size - _RECORD.size
 _SERIALIZATION = "cdr"
+_PARSED = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk,
+           Opcode.MESSAGE_INDEX: MessageIndex, Opcode.CHUNK_INDEX: ChunkIndex, Opcode.STATISTICS: Statistics,
+           Opcode.DATA_END: DataEnd}
+# A chunk is decompressed whole; a size beyond this is a damaged field, not a chunk to allocate.
+_MAX_CHUNK = 1 << 32
 # Reordering window of an unindexed file: writers append in arrival order, which can be a
 # little behind log time across topics; this much is held to sort it, and no more.
 _WINDOW_MESSAGES = 4096
@@ -50,12 +73,17 @@ class BagError(Exception):
     """A bag that cannot be read as asked; the message names the file and what was wrong."""
 
 
+class _Fault(Exception):
+    """Damage found inside a file; the reader turns it into a BagError, or a salvage report."""
+
+
 @dataclass(frozen=True)
 class BagTopic:
     """One topic of the bag, as rosbag2's TopicMetadata, with its message count over all files.
 
-    ``offered_qos_profiles`` is the channel's YAML text as stored (int or string enums, by
-    version); ``type_hash`` is ``RIHS01_...`` or ``''`` when neither file nor metadata has one.
+    ``name`` is the resolved (absolute) name; ``offered_qos_profiles`` is the channel's YAML text
+    as stored (int or string enums, by version); ``type_hash`` is ``RIHS01_...`` or ``''`` when
+    neither file nor metadata has one.
     """
 
     name: str
@@ -68,13 +96,15 @@ class BagTopic:
 
 @dataclass(frozen=True)
 class BagMessage:
-    """One message: times in integer ns (log time = receive time, rosbag2's order), raw CDR data."""
+    """One message: times in integer ns (log time = receive time, rosbag2's order), raw CDR data,
+    and the file it came from (for errors; not part of its value)."""
 
     topic: str
     type: str
     log_time: int
     publish_time: int
     data: bytes
+    path: Path = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -92,15 +122,36 @@ class _File:
     path: Path
     size: int
     mtime_ns: int
-    channels: dict       # channel id -> _Channel
+    channels: dict       # channel id -> _Channel, the readable ones
+    skipped: dict        # resolved topic -> why it cannot be read
+    records: tuple       # (schema id -> Schema, channel id -> Channel) as the summary has them
     counts: dict         # channel id -> message count
     start: int
     end: int
-    indexed: bool        # chunk indexes cover every chunk: the mcap seeking reader sorts it
+    chunks: tuple        # ChunkIndex records in log-time order, if they cover every chunk
+    data_end: int        # where the data section ends: the summary, or the footer
 
     @property
     def message_count(self):
         return sum(self.counts.values())
+
+
+def resolve_topic(name):
+    """The absolute name ROS gives ``name``: a relative name is relative to the root namespace."""
+    return name if name.startswith("/") else "/" + name
+
+
+def printable(text):
+    """``text`` with its control characters escaped: a name from a file must not garble a terminal."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+
+
+def _type_name(name):
+    """'pkg/msg/Type' for a legacy 'pkg/Type' (older rosbag2), so every tool sees one form."""
+    try:
+        return full_type_name(name)
+    except ValueError:
+        return name
 
 
 def _natural_key(path):
@@ -117,15 +168,76 @@ def _describe(error):
 
 @contextmanager
 def _parsing(path, doing):
-    """Turns whatever the mcap parser raises on bad bytes into a BagError naming the file."""
+    """Turns damage, and whatever a decompressor raises on bad bytes, into a BagError naming the file."""
     try:
         yield
     except BagError:
         raise
+    except _Fault as fault:
+        raise BagError(f"{path}: corrupt MCAP file ({doing}): {fault}") from None
     except OSError as error:
         raise BagError(f"{path}: {doing}: {error.strerror or error}") from error
-    except Exception as error:   # a corrupt file fails the parser in arbitrary ways
+    except Exception as error:   # a corrupt file fails a decompressor in arbitrary ways
         raise BagError(f"{path}: corrupt MCAP file ({doing}): {_describe(error)}") from error
+
+
+class _Exact(ReadDataStream):
+    """mcap's field reader, refusing a field that runs past its record (its own returns what is there)."""
+
+    def read(self, length):
+        data = super().read(length)
+        if len(data) != length:
+            raise EndOfFile()
+        return data
+
+
+def _opcode_name(opcode):
+    try:
+        return Opcode(opcode).name.replace("_", " ").title().replace(" ", "")
+    except ValueError:
+        return f"opcode 0x{opcode:02x}"
+
+
+def _parse(opcode, body, where):
+    """The mcap record of ``body``, its fields read strictly within it; None for one not needed here."""
+    cls = _PARSED.get(opcode)
+    if cls is None:
+        return None
+    try:
+        return cls.read(_Exact(io.BytesIO(body)))
+    except (EndOfFile, struct.error, UnicodeDecodeError) as error:
+        raise _Fault(f"the {_opcode_name(opcode)} record at {where} is malformed "
+                     f"({_describe(error)})") from None
+
+
+def _message(view, at, length, where):
+    if length < _MESSAGE.size:
+        raise _Fault(f"the Message record at {where} is {length} bytes, shorter than its {_MESSAGE.size} "
+                     "bytes of fields")
+    channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(view, at)
+    return Message(channel_id, log_time, bytes(view[at + _MESSAGE.size:at + length]), publish_time, sequence)
+
+
+def _records(handle, start, end, what):
+    """(offset, opcode, body) of the records of a file from ``start`` up to ``end``, which the last
+    must end at exactly; a length past ``end`` is damage, never read."""
+    handle.seek(start)
+    at = start
+    while at < end:
+        head = handle.read(_RECORD.size)
+        if end - at < _RECORD.size or len(head) < _RECORD.size:
+            raise _Fault(f"a record header at byte {at} is cut by the end of {what} at byte {end}")
+        opcode, length = _RECORD.unpack(head)
+        if opcode == 0:
+            raise _Fault(f"a record at byte {at} has opcode 0x00, which the MCAP format reserves")
+        if length > end - at - _RECORD.size:
+            raise _Fault(f"the {_opcode_name(opcode)} record at byte {at} claims {length} bytes, past the end "
+                         f"of {what} at byte {end}")
+        body = handle.read(length)
+        if len(body) != length:
+            raise _Fault(f"the {_opcode_name(opcode)} record at byte {at} is cut short by the end of the file")
+        yield at, opcode, body
+        at += _RECORD.size + length
 
 
 def _read_yaml(meta):
@@ -134,7 +246,7 @@ def _read_yaml(meta):
     except OSError as error:
         raise BagError(f"{meta}: cannot read: {error.strerror}") from None
     except (yaml.YAMLError, UnicodeDecodeError) as error:
-        raise BagError(f"{meta}: not valid YAML: {error}") from None
+        raise BagError(f"{meta}: not valid YAML: {' '.join(str(error).split())}") from None
     info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
     if not isinstance(info, dict):
         raise BagError(f"{meta}: no 'rosbag2_bagfile_information' mapping: not a rosbag2 metadata file")
@@ -142,23 +254,30 @@ def _read_yaml(meta):
 
 
 def _files_from_metadata(folder, meta, info):
+    """The files metadata.yaml lists, each once, none outside the bag folder."""
     storage = info.get("storage_identifier", "mcap")
     if storage != "mcap":
-        raise BagError(f"{meta}: storage '{storage}' is not MCAP; only MCAP bags can be read")
+        raise BagError(f"{meta}: storage '{printable(storage)}' is not MCAP; only MCAP bags can be read")
     if info.get("compression_mode"):
-        raise BagError(f"{meta}: compression_mode '{info['compression_mode']}': compressed bag files "
-                       "are not supported (decompress them, or record with MCAP chunk compression)")
+        raise BagError(f"{meta}: compression_mode '{printable(info['compression_mode'])}': compressed bag "
+                       "files are not supported (decompress them, or record with MCAP chunk compression)")
     names = info.get("relative_file_paths")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
         raise BagError(f"{meta}: 'relative_file_paths' must be a non-empty list of file names")
     files = []
     for name in names:
+        parts = PurePath(name).parts
+        if PurePath(name).is_absolute() or ".." in parts:
+            raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder}")
         # Relative to the bag folder; before metadata version 4 they began with its name.
-        candidates = (folder / name, folder.parent / name, folder / Path(name).name)
+        candidates = [folder / name, folder / parts[-1]]
+        if len(parts) > 1 and parts[0] == folder.name:
+            candidates.insert(1, folder.joinpath(*parts[1:]))
         found = next((c for c in candidates if c.is_file()), None)
         if found is None:
-            raise BagError(f"{meta}: lists '{name}', which is not in {folder}")
-        files.append(found)
+            raise BagError(f"{meta}: lists '{printable(name)}', which is not in {folder}")
+        if not any(os.path.samefile(found, f) for f in files):    # listed twice, read once
+            files.append(found)
     return files
 
 
@@ -188,32 +307,98 @@ def _hashes_from_metadata(info):
     hashes = {}
     for entry in (info or {}).get("topics_with_message_count") or []:
         topic = entry.get("topic_metadata") if isinstance(entry, dict) else None
-        if isinstance(topic, dict) and isinstance(topic.get("type_description_hash"), str):
-            hashes[topic.get("name")] = topic["type_description_hash"].strip()
+        if isinstance(topic, dict) and isinstance(topic.get("type_description_hash"), str) \
+                and isinstance(topic.get("name"), str):
+            hashes[resolve_topic(topic["name"])] = topic["type_description_hash"].strip()
     return hashes
 
 
-def _channels(path, channel_records, schemas):
-    """channel id -> _Channel, refusing what cannot be a ROS 2 topic: no schema, not CDR."""
-    channels, wrong = {}, []
-    for record in channel_records:
-        if record.message_encoding != _SERIALIZATION:
-            wrong.append(f"topic '{record.topic}' has message encoding '{record.message_encoding}'")
-            continue
+def _channels(channel_records, schemas):
+    """(channel id -> _Channel, topic -> why it is skipped): no schema or not CDR cannot be ROS 2."""
+    channels, skipped = {}, {}
+    for record in channel_records.values():
+        topic = resolve_topic(record.topic)
         schema = schemas.get(record.schema_id)
-        if schema is None:
-            raise BagError(f"{path}: topic '{record.topic}' has no schema (id {record.schema_id}), "
-                           "so its message type is unknown")
-        channels[record.id] = _Channel(record.topic, schema.name,
-                                       record.metadata.get("offered_qos_profiles", ""),
-                                       record.metadata.get("topic_type_hash", ""))
-    if wrong:
-        raise BagError(f"{path}: {'; '.join(wrong)}: only '{_SERIALIZATION}' (the ROS 2 "
-                       "serialization) can be read")
-    return channels
+        if record.message_encoding != _SERIALIZATION:
+            skipped[topic] = (f"message encoding '{printable(record.message_encoding)}' (only "
+                              f"'{_SERIALIZATION}', the ROS 2 serialization, can be read)")
+        elif schema is None:
+            skipped[topic] = "no schema, so its message type is unknown"
+        else:
+            channels[record.id] = _Channel(topic, _type_name(schema.name),
+                                           record.metadata.get("offered_qos_profiles", ""),
+                                           record.metadata.get("topic_type_hash", ""))
+    return channels, skipped
 
 
-def _open(path):
+def _footer(path, handle, size):
+    """(summary_start, footer offset) after checking the file's framing and its summary CRC."""
+    if handle.read(len(_MAGIC)) != _MAGIC:
+        raise BagError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
+    if size < 2 * len(_MAGIC) + _FOOTER.size:
+        raise BagError(f"{path}: truncated: {size} bytes is too short for an MCAP file ({_RECOVER_HINT})")
+    footer_at = size - len(_MAGIC) - _FOOTER.size
+    handle.seek(footer_at)
+    tail = handle.read(_FOOTER.size + len(_MAGIC))
+    opcode, length, summary_start, _, crc = _FOOTER.unpack(tail[:_FOOTER.size])
+    if tail[_FOOTER.size:] != _MAGIC:
+        raise BagError(f"{path}: truncated: it does not end with an MCAP footer ({_RECOVER_HINT})")
+    if opcode != Opcode.FOOTER or length != _FOOTER_LENGTH:
+        raise BagError(f"{path}: corrupt MCAP file (reading the header and summary): no Footer record "
+                       "before its closing magic bytes")
+    if summary_start and not len(_MAGIC) < summary_start <= footer_at:
+        raise BagError(f"{path}: corrupt MCAP file: its footer puts the summary at byte {summary_start}, "
+                       f"outside the file's {len(_MAGIC)}..{footer_at}")
+    if crc:
+        covered = summary_start or footer_at
+        handle.seek(covered)
+        actual = zlib.crc32(handle.read(size - len(_MAGIC) - 4 - covered))
+        if actual != crc:
+            raise BagError(f"{path}: corrupt MCAP file: summary CRC {actual:#010x}, the footer says {crc:#010x}")
+    return summary_start, footer_at
+
+
+def _summary(handle, summary_start, footer_at):
+    """(schemas, channels, statistics, chunk indexes) of the summary section, read strictly."""
+    schemas, channels, statistics, chunks = {}, {}, None, []
+    for at, opcode, body in _records(handle, summary_start, footer_at, "the summary"):
+        record = _parse(opcode, body, f"byte {at}")
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Statistics):
+            statistics = record
+        elif isinstance(record, ChunkIndex):
+            chunks.append(record)
+    return schemas, channels, statistics, chunks
+
+
+def _usable(schemas, channels, statistics):
+    """Whether the summary alone describes the file: statistics, and every channel and schema.
+
+    rosbag2's storage options can leave any of them out (noSummary, noStatistics,
+    noRepeatedChannels, noRepeatedSchemas); the file is then scanned instead.
+    """
+    if statistics is None:
+        return False
+    counts = statistics.channel_message_counts
+    return (set(counts) <= set(channels) and sum(counts.values()) == statistics.message_count
+            and all(c.schema_id == 0 or c.schema_id in schemas for c in channels.values()))
+
+
+def _check_chunk_indexes(path, chunks, data_end):
+    """Chunk indexes that point inside the data section, at chunks that do not overlap."""
+    last_end = len(_MAGIC)
+    for index in sorted(chunks, key=lambda c: c.chunk_start_offset):
+        start, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+        if start < last_end or end + index.message_index_length > data_end:
+            raise BagError(f"{path}: corrupt MCAP summary: a chunk index points at bytes {start}..{end}, "
+                           f"overlapping another chunk or outside the data section ({len(_MAGIC)}..{data_end})")
+        last_end = end + index.message_index_length
+
+
+def _open(path, salvage):
     """Checks one file's framing and reads its summary, scanning it only if it has none usable."""
     try:
         stat = path.stat()
@@ -221,69 +406,247 @@ def _open(path):
     except OSError as error:
         raise BagError(f"{path}: cannot open: {error.strerror}") from None
     with handle:
-        if handle.read(len(_MAGIC)) != _MAGIC:
-            raise BagError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
-        # Checked here, not left to the parser: reading a footer out of the middle of a record,
-        # it takes garbage for lengths and may try to read gigabytes.
-        if stat.st_size < 2 * len(_MAGIC) + _FOOTER_SIZE:
-            raise BagError(f"{path}: truncated: {stat.st_size} bytes is too short for an MCAP file "
-                           f"({_RECOVER_HINT})")
-        handle.seek(-len(_MAGIC), io.SEEK_END)
-        if handle.read(len(_MAGIC)) != _MAGIC:
-            raise BagError(f"{path}: truncated: it does not end with an MCAP footer ({_RECOVER_HINT})")
-        handle.seek(0)
+        summary_start, footer_at = _footer(path, handle, stat.st_size)
+        data_end = summary_start or footer_at
         with _parsing(path, "reading the header and summary"):
-            reader = SeekingReader(handle, validate_crcs=True, record_size_limit=stat.st_size)
-            reader.get_header()
-            summary = reader.get_summary()
-        if not _usable(summary):
-            return _scan(path, handle, stat)
-        statistics = summary.statistics
-        channels = _channels(path, summary.channels.values(), summary.schemas)
-        counts = dict(statistics.channel_message_counts)
-        chunks = summary.chunk_indexes
-        if any(c.chunk_start_offset + c.chunk_length > stat.st_size for c in chunks):
-            raise BagError(f"{path}: corrupt MCAP summary: a chunk index points past the end of the file")
+            first = next(_records(handle, len(_MAGIC), data_end, "the data section"), None)
+            if first is None or first[1] != Opcode.HEADER:
+                raise _Fault("it does not begin with a Header record")
+            _parse(first[1], first[2], f"byte {first[0]}")
+            schemas, channel_records, statistics, chunks = \
+                _summary(handle, summary_start, footer_at) if summary_start else ({}, {}, None, [])
+        if not _usable(schemas, channel_records, statistics):
+            return _scan(path, handle, stat, data_end, salvage)
+        channels, skipped = _channels(channel_records, schemas)
+        _check_chunk_indexes(path, chunks, data_end)
         indexed = statistics.chunk_count > 0 and len(chunks) == statistics.chunk_count
-        return _File(path, stat.st_size, stat.st_mtime_ns, channels, counts,
-                     statistics.message_start_time, statistics.message_end_time, indexed)
+        order = tuple(sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))) if indexed else ()
+        return _File(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (schemas, channel_records),
+                     dict(statistics.channel_message_counts), statistics.message_start_time,
+                     statistics.message_end_time, order, data_end)
 
 
-def _usable(summary):
-    """Whether the summary alone describes the file: statistics, and every channel and schema.
-
-    rosbag2's storage options can leave any of them out (noSummary, noStatistics,
-    noRepeatedChannels, noRepeatedSchemas); the file is then scanned instead.
-    """
-    if summary is None or summary.statistics is None:
-        return False
-    channels = summary.channels
-    return (set(summary.statistics.channel_message_counts) <= set(channels)
-            and all(c.schema_id == 0 or c.schema_id in summary.schemas for c in channels.values()))
-
-
-def _scan(path, handle, stat):
+def _scan(path, handle, stat, data_end, salvage):
     """Counts a file without a summary by reading it through once; no message is kept."""
-    schemas, channel_records, counts = {}, {}, {}
-    start = end = None
-    handle.seek(0)
+    bare = _File(path, stat.st_size, stat.st_mtime_ns, {}, {}, ({}, {}), {}, 0, 0, (), data_end)
+    scan = _Pass(bare, handle, None, salvage)
+    counts, start, end = Counter(), None, None
     with _parsing(path, "scanning a file without summary"):
-        for record in StreamReader(handle, validate_crcs=True, record_size_limit=stat.st_size).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channel_records[record.id] = record
-            elif isinstance(record, Message):
-                if record.channel_id not in channel_records:
-                    raise BagError(f"{path}: corrupt MCAP file: a message on channel id "
-                                   f"{record.channel_id} comes before any Channel record of that id")
-                counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
-                start = record.log_time if start is None else min(start, record.log_time)
-                end = record.log_time if end is None else max(end, record.log_time)
-    channels = _channels(path, channel_records.values(), schemas)
-    if start is None:
-        start = end = 0
-    return _File(path, stat.st_size, stat.st_mtime_ns, channels, counts, start, end, False)
+        for channel_id, message in scan.linear():
+            counts[channel_id] += 1
+            start = message.log_time if start is None else min(start, message.log_time)
+            end = message.log_time if end is None else max(end, message.log_time)
+    channels, skipped = _channels(scan.channel_records, scan.schemas)
+    return _File(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (scan.schemas, scan.channel_records),
+                 dict(counts), start or 0, end or 0, (), data_end)
+
+
+class _Pass:
+    """One read of one file: its records checked as they come, the messages counted per channel.
+
+    ``wanted``: channel ids whose messages are yielded (None: every channel, for a scan).
+    ``salvage``: None to raise on damage, else called with a one-line report of each damaged
+    chunk, whose messages that check out are kept.
+    """
+
+    def __init__(self, info, handle, wanted, salvage):
+        self.info, self.handle, self.wanted, self.salvage = info, handle, wanted, salvage
+        self.schemas, self.channel_records = (dict(r) for r in info.records)
+        self.got = Counter()
+
+    def _define(self, record, where):
+        """A Schema or Channel met in the data: a copy of the summary's must equal it."""
+        table = self.schemas if isinstance(record, Schema) else self.channel_records
+        known = table.setdefault(record.id, record)
+        if known != record:
+            raise _Fault(f"the {type(record).__name__} record of id {record.id} at {where} differs from "
+                         "the one in the summary")
+
+    def _keep(self, channel_id, where):
+        if channel_id not in self.channel_records:
+            raise _Fault(f"a message at {where} is on channel id {channel_id}, which the file does not define")
+        if self.wanted is None or channel_id in self.wanted:
+            self.got[channel_id] += 1
+            return True
+        return False
+
+    def _damaged(self, where, fault, kept):
+        if self.salvage is None:
+            raise _Fault(f"{where}: {fault}")
+        self.salvage(f"{self.info.path}: damaged {where}: {fault}; {kept} of its messages kept")
+
+    def chunk(self, at, chunk, message_indexes, index=None):
+        """(channel id, Message) of one chunk's wanted messages, in record order, after checking it
+        against its chunk index and message indexes (channel -> MessageIndex) where given."""
+        where = f"the chunk at byte {at}"
+        if index is not None:
+            told = (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
+                    index.compressed_size)
+            found = (chunk.message_start_time, chunk.message_end_time, chunk.compression, chunk.uncompressed_size,
+                     len(chunk.data))
+            if told != found:
+                self._damaged(where, "it does not match its chunk index (times, compression or sizes)", 0)
+                return []
+        try:
+            data = _decompress(chunk)
+        except _Fault as fault:
+            self._damaged(where, str(fault), 0)
+            return []
+        except Exception as error:   # a decompressor fails on bad bytes in arbitrary ways
+            self._damaged(where, f"cannot decompress it ({_describe(error)})", 0)
+            return []
+        if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+            self._damaged(where, f"CRC {zlib.crc32(data):#010x}, the chunk says {chunk.uncompressed_crc:#010x}", 0)
+            return []
+        found, fault = self._chunk_records(data, at, chunk)
+        if message_indexes:
+            listed = {(m.channel_id, offset, time) for m in message_indexes.values() for time, offset in m.records}
+            if fault is None and listed != {(m.channel_id, offset, m.log_time) for offset, m in found} \
+                    or any(m.channel_id != cid for cid, m in message_indexes.items()):
+                fault = "its messages do not match its message index (channel, log time or place)"
+            found = [(offset, m) for offset, m in found if (m.channel_id, offset, m.log_time) in listed]
+        kept = []
+        for offset, message in found:
+            if self._keep(message.channel_id, f"byte {offset} of {where}"):
+                kept.append((message.channel_id, message))
+        if fault is not None:
+            self._damaged(where, fault, len(found))
+        return kept
+
+    def _chunk_records(self, data, at, chunk):
+        """([(offset in the chunk, Message)], the fault that ended it or None): framed strictly."""
+        view, end, offset, found = memoryview(data), len(data), 0, []
+        try:
+            while offset < end:
+                where = f"byte {offset} of the chunk at byte {at}"
+                if end - offset < _RECORD.size:
+                    raise _Fault(f"a record header at byte {offset} is cut by the end of the chunk")
+                opcode, length = _RECORD.unpack_from(view, offset)
+                body = offset + _RECORD.size
+                if length > end - body:
+                    raise _Fault(f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
+                                 f"{end - body} are left in the chunk")
+                if opcode == Opcode.MESSAGE:
+                    message = _message(view, body, length, where)
+                    if not chunk.message_start_time <= message.log_time <= chunk.message_end_time:
+                        raise _Fault(f"a message at byte {offset} has log time {message.log_time} ns, outside "
+                                     f"the chunk's {chunk.message_start_time}..{chunk.message_end_time} ns")
+                    found.append((offset, message))
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    self._define(_parse(opcode, bytes(view[body:body + length]), where), where)
+                else:      # the spec allows nothing else in a chunk; a payload cut short can look like one
+                    raise _Fault(f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
+                                 "Schema, Channel and Message records")
+                offset = body + length
+        except _Fault as fault:
+            # The length that broke the framing may be the last record's own: its message is not kept.
+            return found[:-1], str(fault)
+        return found, None
+
+    def indexed(self):
+        """(channel id, Message) in log-time order through the chunk indexes; ties in file order."""
+        heap, chunks, i = [], self.info.chunks, 0
+        while i < len(chunks) or heap:
+            while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
+                index = chunks[i]
+                i += 1
+                if self.wanted is not None and index.message_index_offsets \
+                        and not self.wanted.intersection(index.message_index_offsets):
+                    continue
+                at = index.chunk_start_offset
+                try:
+                    chunk, message_indexes = self._read_chunk(index)
+                except _Fault as fault:
+                    self._damaged(f"the chunk at byte {at}", str(fault), 0)
+                    continue
+                for rank, (channel_id, message) in enumerate(self.chunk(at, chunk, message_indexes, index)):
+                    heapq.heappush(heap, (message.log_time, at, rank, channel_id, message))
+            if heap:
+                _, _, _, channel_id, message = heapq.heappop(heap)
+                yield channel_id, message
+
+    def _read_chunk(self, index):
+        """(Chunk, its message indexes) at ``index``, both framed where the index says."""
+        at, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+        records = list(_records(self.handle, at, end, f"the chunk at byte {at} (as its index says)"))
+        if len(records) != 1 or records[0][1] != Opcode.CHUNK:
+            raise _Fault(f"the chunk index points at byte {at}, where there is no chunk of {index.chunk_length} bytes")
+        chunk = _parse(Opcode.CHUNK, records[0][2], f"byte {at}")
+        message_indexes = {}
+        places = {}
+        for offset, opcode, body in _records(self.handle, end, end + index.message_index_length,
+                                             f"the message indexes of the chunk at byte {at}"):
+            record = _parse(opcode, body, f"byte {offset}")
+            if isinstance(record, MessageIndex):
+                message_indexes[record.channel_id] = record
+                places[record.channel_id] = offset
+        if places != index.message_index_offsets:
+            raise _Fault(f"the message indexes of the chunk at byte {at} are not where its chunk index says")
+        return chunk, message_indexes
+
+    def linear(self):
+        """(channel id, Message) in file order, every record of the data section framed and checked,
+        up to the DataEnd record (whose data section CRC is checked where set)."""
+        crc = zlib.crc32(_MAGIC)
+        pending = None        # (offset, Chunk, {channel id: MessageIndex}): indexes follow their chunk
+        for at, opcode, body in _records(self.handle, len(_MAGIC), self.info.data_end, "the data section"):
+            if pending is not None and opcode != Opcode.MESSAGE_INDEX:
+                yield from self.chunk(*pending)
+                pending = None
+            where = f"byte {at}"
+            if opcode == Opcode.MESSAGE:
+                message = _message(memoryview(body), 0, len(body), where)
+                if self._keep(message.channel_id, where):
+                    yield message.channel_id, message
+            elif opcode == Opcode.CHUNK:
+                try:
+                    pending = (at, _parse(opcode, body, where), {})
+                except _Fault as fault:
+                    self._damaged(f"the chunk at byte {at}", str(fault), 0)
+            elif opcode == Opcode.MESSAGE_INDEX:
+                record = _parse(opcode, body, where)
+                if pending is not None:
+                    pending[2][record.channel_id] = record
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                self._define(_parse(opcode, body, where), where)
+            elif opcode == Opcode.DATA_END:
+                expected = _parse(opcode, body, where).data_section_crc
+                if expected and expected != crc:
+                    raise _Fault(f"data section CRC {crc:#010x}, its DataEnd record says {expected:#010x}")
+                return
+            crc = zlib.crc32(body, zlib.crc32(_RECORD.pack(opcode, len(body)), crc))
+        if pending is not None:
+            yield from self.chunk(*pending)
+
+    def check_counts(self):
+        """At the end of a file: every wanted channel read as many times as its statistics say."""
+        for channel_id in sorted(self.wanted):
+            expected, got = self.info.counts.get(channel_id, 0), self.got[channel_id]
+            if got == expected:
+                continue
+            topic = printable(self.info.channels[channel_id].topic)
+            if got > expected or self.salvage is None:
+                raise BagError(f"{self.info.path}: topic '{topic}': {got} messages read, the file's statistics "
+                               f"count {expected}")
+            self.salvage(f"{self.info.path}: topic '{topic}': recovered {got} of its {expected} messages "
+                         f"({expected - got} lost)")
+
+
+def _decompress(chunk):
+    if chunk.uncompressed_size > _MAX_CHUNK:
+        raise _Fault(f"it claims {chunk.uncompressed_size} bytes uncompressed")
+    zstd, lz4 = mcap_compressors.zstandard, mcap_compressors.lz4
+    if chunk.compression == "":
+        data = chunk.data
+    elif chunk.compression == "zstd" and zstd is not None:
+        data = zstd.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4" and lz4 is not None:
+        data = lz4.decompress(chunk.data)
+    else:
+        raise _Fault(f"compression '{printable(chunk.compression)}' is not supported here")
+    if len(data) != chunk.uncompressed_size:
+        raise _Fault(f"it holds {len(data)} bytes uncompressed, it says {chunk.uncompressed_size}")
+    return data
 
 
 def _topics(bag, files, metadata):
@@ -294,8 +657,8 @@ def _topics(bag, files, metadata):
         for cid, channel in info.channels.items():
             entry = found.setdefault(channel.topic, [channel.type, channel.qos, channel.type_hash, 0, info.path])
             if entry[0] != channel.type:
-                raise BagError(f"{bag}: topic '{channel.topic}' has type {channel.type} in {info.path} "
-                               f"but {entry[0]} in {entry[4]}")
+                raise BagError(f"{bag}: topic '{printable(channel.topic)}' has type {printable(channel.type)} in "
+                               f"{info.path} but {printable(entry[0])} in {entry[4]}")
             entry[1] = entry[1] or channel.qos
             entry[2] = entry[2] or channel.type_hash
             entry[3] += info.counts.get(cid, 0)
@@ -323,20 +686,43 @@ def _groups(files):
     return groups
 
 
+def _once(report):
+    """``report`` called once per distinct line: a bag played in a loop reports its damage once."""
+    if report is None:
+        return None
+    seen = set()
+
+    def once(line):
+        if line not in seen:
+            seen.add(line)
+            report(line)
+    return once
+
+
 class BagReader:
     """A rosbag2 MCAP bag (bare file, bag folder or split folder), read lazily in log-time order.
 
     Opening reads only headers and summaries and refuses, with a ``BagError``, anything that
     is not a readable bag. ``messages()`` may be called any number of times; each call opens
     the files again and holds at most the files of one overlapping run open.
+
+    ``salvage``: None (the default) to refuse a damaged bag; or a function called with a one-line
+    report of each damaged chunk and of each channel read short of its count, reading on.
+    ``skipped``: topic -> why its channel cannot be read (no schema, not CDR).
     """
 
-    def __init__(self, path):
+    def __init__(self, path, salvage=None):
         self.path = Path(path)
+        self._salvage = _once(salvage)
         self.files, metadata = _resolve(self.path)
-        self._files = [_open(f) for f in self.files]
+        self._files = [_open(f, self._salvage) for f in self.files]
         self.topics = _topics(self.path, self._files, metadata)
-        self.message_count = sum(f.message_count for f in self._files)
+        self.skipped = {}
+        for info in self._files:
+            for topic, reason in info.skipped.items():
+                if topic not in self.topics:
+                    self.skipped.setdefault(topic, reason)
+        self.message_count = sum(f.counts.get(c, 0) for f in self._files for c in f.channels)
         with_messages = [f for f in self._files if f.message_count]
         self.start_time = min((f.start for f in with_messages), default=0)
         self.end_time = max((f.end for f in with_messages), default=0)
@@ -349,29 +735,35 @@ class BagReader:
     def messages(self, topics=None, start_time=None):
         """Iterator of BagMessage in log-time order over all files, ties in file then record order.
 
-        ``topics``: names to keep (a name, or an iterable of names; every one must be in the
-        bag, so a typo is an error rather than silence). ``start_time``: skip messages logged
-        before it (ns). A corrupt chunk met on the way raises BagError naming its file.
+        ``topics``: names to keep (a name, or an iterable of names, relative ones resolved; every
+        one must be in the bag, so a typo is an error rather than silence). ``start_time``: skip
+        messages logged before it (ns); they are still read and counted, so that the checks hold.
+        Damage met on the way raises BagError naming its file (or, salvaging, is reported).
         """
         if self._closed:
             raise ValueError(f"BagReader of {self.path} is closed")
         wanted = None
         if topics is not None:
-            wanted = {topics} if isinstance(topics, str) else set(topics)
-            unknown = wanted - set(self.topics)
+            wanted = {resolve_topic(t) for t in ([topics] if isinstance(topics, str) else topics)}
+            unknown = sorted(wanted - set(self.topics))
             if unknown:
-                raise BagError(f"{self.path}: no topic {', '.join(sorted(unknown))} in this bag "
-                               f"(it has {', '.join(self.topics) or 'none'})")
-        selected = [f for f in self._files
-                    if any(n and (wanted is None or f.channels[c].topic in wanted) for c, n in f.counts.items())
-                    and (start_time is None or f.end >= start_time)]
-        iterator = self._iterate(_groups(selected), wanted, start_time)
+                why = [f"{printable(t)} ({self.skipped[t]})" for t in unknown if t in self.skipped]
+                raise BagError(f"{self.path}: no topic {', '.join(printable(t) for t in unknown)} in this bag "
+                               f"(it has {', '.join(printable(t) for t in self.topics) or 'none'})"
+                               + (f"; cannot read {'; '.join(why)}" if why else ""))
+        selected = []
+        for f in self._files:
+            ids = frozenset(c for c, ch in f.channels.items() if wanted is None or ch.topic in wanted)
+            if any(f.counts.get(c) for c in ids) and (start_time is None or f.end >= start_time):
+                selected.append((f, ids))
+        iterator = self._iterate(selected, start_time)
         self._iterators.add(iterator)
         return iterator
 
-    def _iterate(self, groups, wanted, start_time):
-        for group in groups:
-            streams = [_file_messages(f, wanted, start_time) for f in group]
+    def _iterate(self, selected, start_time):
+        ids = {id(f): wanted for f, wanted in selected}
+        for group in _groups([f for f, _ in selected]):
+            streams = [_file_messages(f, ids[id(f)], start_time, self._salvage) for f in group]
             try:
                 if len(streams) == 1:
                     yield from streams[0]
@@ -397,8 +789,9 @@ class BagReader:
         self.close()
 
 
-def _file_messages(info, wanted, start_time):
-    """BagMessages of one file in log-time order, each checked against the file's summary.
+def _file_messages(info, wanted, start_time, salvage):
+    """BagMessages of one file in log-time order, each checked against the file's summary, and at
+    the end the counts per channel against its statistics.
 
     The checks (within the summary's time range, never going back) are what make the merge
     of files correct by construction: a file that lies about itself is refused, not misplayed.
@@ -412,55 +805,40 @@ def _file_messages(info, wanted, start_time):
     with handle:
         if (stat.st_size, stat.st_mtime_ns) != (info.size, info.mtime_ns):
             raise BagError(f"{path}: the file changed since the bag was opened")
+        read = _Pass(info, handle, wanted, salvage)
         last = None
         with _parsing(path, "reading messages"):
-            records = (_indexed if info.indexed else _unindexed)(info, handle, wanted, start_time)
-            for channel, message in records:
+            records = read.indexed() if info.chunks else _unindexed(read)
+            for channel_id, message in records:
+                channel = info.channels[channel_id]
                 time = message.log_time
                 if not info.start <= time <= info.end:
-                    raise BagError(f"{path}: corrupt MCAP file: a message on '{channel.topic}' at log time "
-                                   f"{time} ns, outside the summary's {info.start}..{info.end} ns")
+                    raise _Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns, outside the "
+                                 f"summary's {info.start}..{info.end} ns")
                 if last is not None and time < last:
-                    raise BagError(f"{path}: corrupt MCAP file: a message on '{channel.topic}' at log time "
-                                   f"{time} ns comes after one at {last} ns, against its chunk index")
+                    raise _Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns comes after "
+                                 f"one at {last} ns, against its chunk index")
                 last = time
-                yield BagMessage(channel.topic, channel.type, time, message.publish_time, message.data)
+                if start_time is None or time >= start_time:
+                    yield BagMessage(channel.topic, channel.type, time, message.publish_time, message.data, path)
+        read.check_counts()
 
 
-def _indexed(info, handle, wanted, start_time):
-    """(channel, Message) through mcap's chunk-index reader: one chunk decompressed at a time."""
-    reader = SeekingReader(handle, validate_crcs=True, record_size_limit=info.size)
-    records = reader.iter_messages(topics=wanted, starting_at=start_time, log_time_order=True)
-    for _, channel, message in records:
-        yield info.channels[channel.id], message
-
-
-def _unindexed(info, handle, wanted, start_time):
-    """(channel, Message) of a file without chunk indexes: file order, sorted in a bounded window."""
+def _unindexed(read):
+    """(channel id, Message) of a file without chunk indexes: file order, sorted in a bounded window."""
     window, held, last, order = [], 0, None, itertools.count()
-    stream = StreamReader(handle, validate_crcs=True, record_size_limit=info.size)
-    for record in stream.records:
-        if not isinstance(record, Message):
-            continue
-        channel = info.channels.get(record.channel_id)
-        if channel is None:
-            raise BagError(f"{info.path}: corrupt MCAP file: a message on channel id {record.channel_id}, "
-                           "which the file does not define")
-        if wanted is not None and channel.topic not in wanted:
-            continue
-        if start_time is not None and record.log_time < start_time:
-            continue
+    for channel_id, record in read.linear():
         if last is not None and record.log_time < last:
-            raise BagError(f"{info.path}: messages are out of log-time order (one at {record.log_time} ns "
+            raise BagError(f"{read.info.path}: messages are out of log-time order (one at {record.log_time} ns "
                            f"after {last} ns), further than the reader sorts without an index "
                            f"({_WINDOW_MESSAGES} messages or {_WINDOW_BYTES >> 20} MiB), and the file has "
                            "no chunk index")
-        heapq.heappush(window, (record.log_time, next(order), channel, record))
+        heapq.heappush(window, (record.log_time, next(order), channel_id, record))
         held += len(record.data)
         while len(window) > _WINDOW_MESSAGES or held > _WINDOW_BYTES:
             last, _, oldest_channel, oldest = heapq.heappop(window)
             held -= len(oldest.data)
             yield oldest_channel, oldest
     while window:
-        _, _, channel, record = heapq.heappop(window)
-        yield channel, record
+        _, _, channel_id, record = heapq.heappop(window)
+        yield channel_id, record

@@ -3,9 +3,12 @@
 Messages go out in log-time order, as the recorded serialized CDR (nothing is decoded), at
 the recorded pace times ``rate``, or unpaced. ``/clock`` follows every message, so sim-time
 nodes see each one, and goes on for ``END_TICKS`` more ticks after the last (see the
-simulator). A topic whose type is not installed is skipped with one warning while the rest
-plays. A bag that cannot be read (missing, not MCAP, corrupt, a wrong message encoding)
-stops the player with an error naming the file; it never hangs.
+simulator). Topic names are matched as ROS resolves them (``imu`` is ``/imu``). A topic whose
+type is not installed, or whose channel cannot be read (not CDR, no schema), is skipped with one
+warning while the rest plays; a bag with nothing to play is an error. A bag that cannot be read
+(missing, not MCAP, corrupt) stops the player with an error naming the file, unless ``salvage``
+plays what is left, warning what was lost. It never hangs: waiting for subscribers gives up after
+``wait_timeout`` s, naming what it waited for.
 """
 
 import argparse
@@ -21,7 +24,7 @@ from rclpy.task import Future
 from rclpy.validate_topic_name import validate_topic_name
 
 from ..bag.messages import message_class
-from ..bag.reader import BagError, BagReader
+from ..bag.reader import BagError, BagReader, printable, resolve_topic
 from ..core.params import ParameterError, Reader
 from ..offline import parse_remaps
 from . import convert
@@ -43,6 +46,8 @@ class PlayerSettings:
     clock: bool
     qos_depth: int
     wait_for_subscribers: int
+    wait_timeout: float
+    salvage: bool
 
 
 def read_settings(params):
@@ -59,7 +64,8 @@ def read_settings(params):
                        start_offset=r.number("start_offset", nonnegative=True), loop=r.flag("loop"),
                        topics=r.texts("topics"), remaps=remaps, clock=r.flag("clock"),
                        qos_depth=r.integer("qos_depth", minimum=1),
-                       wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0))
+                       wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
+                       wait_timeout=r.number("wait_timeout", positive=True), salvage=r.flag("salvage"))
     r.check_unknown()
     return s
 
@@ -69,22 +75,27 @@ class PlayerNode(Node):
         super().__init__("player", **kwargs)
         self.settings = s = read_settings(declare_from_files(self, ("player.yaml",), read_settings, ("player.",),
                                                             read_only=True))
-        self.reader = BagReader(s.bag)
+        self.reader = BagReader(s.bag, salvage=self.get_logger().warning if s.salvage else None)
         qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.publishers_by_topic = {}
-        for topic in s.topics or sorted(self.reader.topics):
-            info = self.reader.topics.get("/" + topic.lstrip("/"))
-            if info is None:
-                self.get_logger().warning(f"{s.bag}: no topic '{topic}' in the bag; skipped")
-                continue
+        skipped = []
+        names = dict.fromkeys(map(resolve_topic, s.topics)) if s.topics else \
+            sorted({*self.reader.topics, *self.reader.skipped})
+        for name in names:
+            info = self.reader.topics.get(name)
             try:
+                if info is None:
+                    raise BagError(self.reader.skipped.get(name, "not in the bag"))
                 cls = message_class(info.type)
                 if cls is None:
                     raise BagError(f"type {info.type} is not installed")
                 self.publishers_by_topic[info.name] = self.create_publisher(
                     cls, s.remaps.get(info.name, info.name), qos)
             except (BagError, InvalidTopicNameException) as error:   # e.g. a ROS 1 topic name
-                self.get_logger().warning(f"{s.bag}: topic '{info.name}' skipped: {error}")
+                skipped.append(f"topic '{printable(name)}' skipped: {printable(error)}")
+                self.get_logger().warning(f"{s.bag}: {skipped[-1]}")
+        if not self.publishers_by_topic:
+            raise BagError(f"{s.bag}: no topic to play: {'; '.join(skipped) or 'the bag has none'}")
         self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.clock else None
         self.start = self.reader.start_time + int(round(s.start_offset * 1e9))
         self.count = 0
@@ -92,6 +103,7 @@ class PlayerNode(Node):
         self.failed = None
         self._begin()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.waiting_since = self.steady.now().nanoseconds
         self.timer = self.create_timer(0.0 if s.rate == 0.0 else 0.001, self._tick, clock=self.steady)
         self.get_logger().info(f"playing {s.bag}: {len(self.publishers_by_topic)} of {len(self.reader.topics)} "
                                f"topics, rate {s.rate or 'unpaced'}")
@@ -117,6 +129,11 @@ class PlayerNode(Node):
     def _play(self):
         if self.wall0 is None:
             if not self._subscribed():
+                if self.steady.now().nanoseconds - self.waiting_since > self.settings.wait_timeout * 1e9:
+                    matched = sum(p.get_subscription_count() for p in self.publishers_by_topic.values())
+                    raise BagError(f"waited {self.settings.wait_timeout:g} s for {self.settings.wait_for_subscribers} "
+                                   f"subscription(s) to {', '.join(map(printable, self.publishers_by_topic))}; "
+                                   f"{matched} matched")
                 return
             self.wall0 = self.steady.now().nanoseconds
         rate, sent = self.settings.rate, 0
@@ -169,12 +186,16 @@ def parse_args(argv):
     parser.add_argument("--remap", nargs="+", metavar="FROM:=TO", help="publish a topic under another name")
     parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
     parser.add_argument("--wait-for-subscribers", type=int)
+    parser.add_argument("--wait-timeout", type=float, help="s to wait for them before giving up")
+    parser.add_argument("--salvage", action="store_true", default=None,
+                        help="play what a damaged bag still holds, warning what was lost (default: stop)")
     from .run import split_ros_args
     # Only what is outside --ros-args: rcl would take '--remap FROM:=TO' for its deprecated syntax.
     args = parser.parse_args(split_ros_args(argv)[0][1:])
     values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
               "topics": args.topics, "remap": args.remap, "clock": args.clock,
-              "wait_for_subscribers": args.wait_for_subscribers}
+              "wait_for_subscribers": args.wait_for_subscribers, "wait_timeout": args.wait_timeout,
+              "salvage": args.salvage}
     return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
 
 

@@ -1,0 +1,309 @@
+"""A bag is read whole or the user is told exactly what was not: damage, names and odd channels.
+
+The damaged bags are copies of the Table 1 flight (bags/table2_group1) laid out as ``ros2 bag
+record`` writes them: uncompressed chunks whose CRC is 0, so nothing but the file's structure
+covers a damaged byte. ``rosbag2_layout`` makes one; the fuzz test (test_bag_fuzz.py) uses it too.
+"""
+
+import shutil
+import struct
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from reentry_estimator import cli
+from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.writer import BagWriter
+from reentry_estimator.core.assembler import read_assembler
+from reentry_estimator.core.case import read_estimator
+from reentry_estimator.core.params import load_params
+from reentry_estimator.offline import estimate_bag
+
+from conftest import CASE_FILE, ESTIMATOR_FILE
+
+REPO = Path(__file__).resolve().parents[1]
+GROUP1 = REPO / "bags" / "table2_group1"
+FIXTURES = REPO.parent / "shared" / "fixtures"
+CHUNK_CRC = 1 + 8 + 8 + 8 + 8       # opcode, length, start, end, uncompressed size: then the CRC
+FINAL_CM_ALPHA = -0.703394           # group 1's final Cm_alpha, whole
+# rosbags imports lark, which imports the deprecated sre_parse: noise, not ours.
+pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
+
+
+def rosbag2_layout(folder, chunk_size=8192):
+    """Group 1 as a bag folder of one MCAP file with ``ros2 bag record``'s layout: uncompressed
+    chunks with CRC 0 (and a summary CRC, as libmcap writes); returns the .mcap path."""
+    with BagReader(GROUP1) as source, BagWriter(folder, compression="none", chunk_size=chunk_size) as bag:
+        for topic in source.topics.values():
+            bag.add_topic(topic.name, topic.type)
+        for m in source.messages():
+            bag.write(m.topic, m.data, m.log_time)
+    path = bag.mcap_path
+    data = bytearray(path.read_bytes())
+    for chunk in chunk_indexes(path):
+        data[chunk.chunk_start_offset + CHUNK_CRC:chunk.chunk_start_offset + CHUNK_CRC + 4] = bytes(4)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def chunk_indexes(path):
+    with open(path, "rb") as handle:
+        return make_reader(handle).get_summary().chunk_indexes
+
+
+def message_records(data, chunk):
+    """[(file offset, length)] of the Message records of an uncompressed chunk."""
+    at = chunk.chunk_start_offset + CHUNK_CRC + 4 + 4 + len(chunk.compression) + 8
+    end = chunk.chunk_start_offset + chunk.chunk_length
+    found = []
+    while at < end:
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        if opcode == 0x05:
+            found.append((at, length))
+        at += 9 + length
+    return found
+
+
+def params():
+    return load_params(CASE_FILE, ESTIMATOR_FILE, REPO / "bags" / "table2_group1.yaml")
+
+
+def estimate(bag, **options):
+    p = params()
+    return estimate_bag(bag, read_estimator(p), read_assembler(p), **options)
+
+
+def per_topic(path, **options):
+    with BagReader(path, **options) as reader:
+        return Counter(m.topic for m in reader.messages())
+
+
+@pytest.fixture
+def layout(tmp_path):
+    return rosbag2_layout(tmp_path / "flight")
+
+
+# ----------------------------------------------------------------------------- damage
+
+def test_the_layout_has_crc_less_chunks_and_reads_as_the_original(layout):
+    chunks = chunk_indexes(layout)
+    assert len(chunks) > 10 and {c.compression for c in chunks} == {""}
+    data = layout.read_bytes()
+    assert all(data[c.chunk_start_offset + CHUNK_CRC:c.chunk_start_offset + CHUNK_CRC + 4] == bytes(4) for c in chunks)
+    with BagReader(GROUP1) as a, BagReader(layout.parent) as b:
+        assert list(a.messages()) == list(b.messages()) and b.message_count == 606
+    assert estimate(layout.parent).runs[0].last.coefficients[1] == pytest.approx(FINAL_CM_ALPHA, abs=5e-7)
+
+
+@pytest.mark.parametrize("grow", [1, 200, 1 << 16, -1])
+def test_a_record_length_wrong_in_a_crc_less_chunk_is_refused_or_salvaged_with_the_count_lost(layout, grow):
+    """The silent truncation of issue 9: one record length in the third chunk, longer or shorter."""
+    data = bytearray(layout.read_bytes())
+    chunk = chunk_indexes(layout)[2]
+    at, length = message_records(data, chunk)[3]
+    struct.pack_into("<Q", data, at + 1, length + grow)
+    layout.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=rf"^{layout}: corrupt MCAP file \(reading messages\): the chunk at byte "
+                                       rf"{chunk.chunk_start_offset}: "):
+        per_topic(layout.parent)
+    reports = []
+    got = per_topic(layout.parent, salvage=reports.append)
+    lost = 606 - sum(got.values())
+    assert 0 < lost < 40, got
+    assert reports[0].startswith(f"{layout}: damaged the chunk at byte {chunk.chunk_start_offset}: ")
+    short = {topic: n for topic, n in got.items() if n < 101}
+    assert len(reports) == 1 + len(short)
+    for topic, n in short.items():     # the exact count, per topic
+        assert f"{layout}: topic '{topic}': recovered {n} of its 101 messages ({101 - n} lost)" in reports
+
+
+def test_estimate_refuses_a_damaged_bag_in_one_line_and_salvage_says_what_was_lost(layout, capsys):
+    data = bytearray(layout.read_bytes())
+    at, length = message_records(data, chunk_indexes(layout)[5])[0]
+    struct.pack_into("<Q", data, at + 1, length + 7)
+    layout.write_bytes(bytes(data))
+    group = ["--params-file", str(REPO / "bags" / "table2_group1.yaml")]
+    assert cli.main(["estimate", str(layout.parent), *group]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"reentry-estimator: error: {layout}: corrupt MCAP file"), err
+    assert cli.main(["estimate", str(layout.parent), "--salvage", *group]) == 0
+    captured = capsys.readouterr()
+    warnings = captured.err.splitlines()
+    assert warnings[0].startswith(f"warning: {layout}: damaged the chunk at byte ")
+    lost = {line.split("'")[1]: int(line.split("(")[-1].split()[0]) for line in warnings[1:]}
+    assert lost and all(0 < n < 10 for n in lost.values()), warnings
+    used = int(captured.out.split("samples used ")[1].split(",")[0])
+    assert 101 - max(lost.values()) - 2 <= used < 101     # what was recovered, no more
+
+
+def test_a_message_index_that_disagrees_with_its_chunk_is_refused(layout):
+    """A log time changed by 1 ns stays inside every range: only the message index tells."""
+    data = bytearray(layout.read_bytes())
+    at, _ = message_records(data, chunk_indexes(layout)[4])[2]
+    data[at + 9 + 2 + 4] ^= 0x01                   # the lowest byte of its log time
+    layout.write_bytes(bytes(data))
+    with pytest.raises(BagError, match="its messages do not match its message index"):
+        per_topic(layout.parent)
+
+
+def test_chunk_and_summary_crcs_are_checked_where_set(tmp_path):
+    path = tmp_path / "crc.mcap"
+    with BagReader(GROUP1) as source, BagWriter(path, compression="none", chunk_size=8192) as bag:
+        for topic in source.topics.values():
+            bag.add_topic(topic.name, topic.type)
+        for m in source.messages():
+            bag.write(m.topic, m.data, m.log_time)
+    data = bytearray(path.read_bytes())
+    at, length = message_records(data, chunk_indexes(path)[1])[0]
+    payload = bytearray(data)
+    payload[at + 9 + length - 1] ^= 0xFF          # a payload byte: the chunk CRC covers it
+    (tmp_path / "payload.mcap").write_bytes(bytes(payload))
+    with pytest.raises(BagError, match=r"the chunk at byte \d+: CRC 0x[0-9a-f]{8}, the chunk says"):
+        per_topic(tmp_path / "payload.mcap")
+    with open(path, "rb") as handle:
+        handle.seek(-8 - 29, 2)
+        summary_start = struct.unpack("<BQQQI", handle.read(29))[2]
+    summary = bytearray(data)
+    summary[summary_start + 20] ^= 0x01
+    (tmp_path / "summary.mcap").write_bytes(bytes(summary))
+    with pytest.raises(BagError, match=r"summary.mcap: corrupt MCAP file: summary CRC 0x[0-9a-f]{8}, the footer"):
+        BagReader(tmp_path / "summary.mcap")
+
+
+def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
+    path = tmp_path / "bad_imu.mcap"
+    with BagReader(GROUP1) as source, BagWriter(path) as bag:
+        for topic in source.topics.values():
+            bag.add_topic(topic.name, topic.type)
+        for m in source.messages():
+            bad = m.topic == "/imu" and m.log_time == 200_000_000
+            bag.write(m.topic, b"\x00\x01\x00\x00\x07" if bad else m.data, m.log_time)
+    with pytest.raises(BagError, match=rf"^{path}: topic '/imu' at log time 200000000 ns: cannot decode 5 bytes "
+                                       "as sensor_msgs/msg/Imu"):
+        estimate(path)
+
+
+# ----------------------------------------------------------------------------- names and odd channels
+
+def write_raw(path, channels, messages):
+    """An MCAP file: ``channels`` topic -> (message encoding, schema name or None, schema text);
+    ``messages`` [(topic, log time, data)]."""
+    with open(path, "wb") as handle:
+        writer = Writer(handle, compression=CompressionType.NONE)
+        writer.start(profile="ros2", library="test_bag_integrity")
+        ids = {}
+        for topic, (encoding, schema_name, text) in channels.items():
+            schema = writer.register_schema(schema_name, "ros2msg", text) if schema_name else 0
+            ids[topic] = writer.register_channel(topic, encoding, schema, {"offered_qos_profiles": ""})
+        for topic, log_time, data in messages:
+            writer.add_message(ids[topic], log_time, data, log_time)
+        writer.finish()
+    return path
+
+
+def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None):
+    """Group 1 rewritten: topics renamed, types in the legacy 'pkg/Type' form, channels added
+    (``extra``: topic -> (encoding, schema name, text, [(log time, data)])), some re-encoded."""
+    with BagReader(GROUP1) as source, open(source.files[0], "rb") as handle:
+        schemas = {s.name: s.data for s in make_reader(handle).get_summary().schemas.values()}
+        channels, messages = {}, []
+        for topic in source.topics.values():
+            name = topic.type.replace("/msg/", "/") if legacy else topic.type
+            channels[rename(topic.name)] = ((encoding or {}).get(topic.name, "cdr"), name, schemas[topic.type])
+        messages = [(rename(m.topic), m.log_time, m.data) for m in source.messages()]
+    for topic, (enc, schema_name, text, items) in (extra or {}).items():
+        channels[topic] = (enc, schema_name, text)
+        messages += [(topic, t, d) for t, d in items]
+    return write_raw(path, channels, sorted(messages, key=lambda m: m[1]))
+
+
+def test_relative_topic_names_and_legacy_type_names_estimate_as_the_original(tmp_path):
+    bag = group1_as(tmp_path / "relative.mcap", rename=lambda t: t.lstrip("/"), legacy=True)
+    with open(bag, "rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert {c.topic for c in summary.channels.values()} >= {"imu", "velocity"}
+    assert "sensor_msgs/Imu" in {s.name for s in summary.schemas.values()}
+    with BagReader(bag) as reader:
+        assert reader.topics["/imu"].type == "sensor_msgs/msg/Imu"
+        assert [m.log_time for m in reader.messages(topics=["imu"])] == \
+               [m.log_time for m in reader.messages(topics=["/imu"])] and reader.topics["/imu"].message_count == 101
+    ours, original = estimate(bag), estimate(GROUP1)
+    assert ours.topics == original.topics and ours.topics["rates"] == "/imu"
+    assert ours.runs[0].last.coefficients == original.runs[0].last.coefficients
+    moved = group1_as(tmp_path / "moved.mcap", rename=lambda t: "sensors/imu0" if t == "/imu" else t)
+    assert estimate(moved, remaps=["sensors/imu0:=imu"]).runs[0].last.coefficients == \
+        original.runs[0].last.coefficients
+
+
+def test_a_json_and_a_schemaless_channel_are_skipped_with_one_warning_each(tmp_path):
+    extra = {"/debug": ("json", None, b"", [(0, b'{"a": 1}')]),
+             "/raw\x1b[2J": ("cdr", None, b"", [(0, b"\x00\x01\x00\x00")])}
+    bag = group1_as(tmp_path / "odd.mcap", extra=extra)
+    warnings = []
+    result = estimate(bag, warn=warnings.append)
+    assert result.runs[0].last.coefficients[1] == pytest.approx(FINAL_CM_ALPHA, abs=5e-7)
+    assert sorted(warnings) == [f"{bag}: topic '/debug' skipped: message encoding 'json' (only 'cdr', the ROS 2 "
+                                "serialization, can be read)",
+                                f"{bag}: topic '/raw\\x1b[2J' skipped: no schema, so its message type is unknown"]
+
+
+def test_an_input_on_a_channel_that_cannot_be_read_is_refused_naming_topic_and_encoding(tmp_path):
+    bag = group1_as(tmp_path / "json_imu.mcap", encoding={"/imu": "json"})
+    with pytest.raises(BagError, match=rf"^{bag}: topic '/imu', the 'rates' input, cannot be read: message "
+                                       "encoding 'json'"):
+        estimate(bag)
+
+
+@pytest.mark.skipif(not FIXTURES.is_dir(), reason="../shared/fixtures is not beside the repository")
+def test_the_no_topic_error_of_a_split_bag_names_the_bag(capsys):
+    folder = FIXTURES / "rosbag2" / "multiple_files"
+    assert cli.main(["estimate", str(folder)]) == 2
+    assert capsys.readouterr().err.startswith(f"reentry-estimator: error: {folder}: no topic for '/imu'")
+
+
+@pytest.mark.skipif(not FIXTURES.is_dir(), reason="../shared/fixtures is not beside the repository")
+def test_the_converted_imu_bag_is_read_whole():
+    with BagReader(FIXTURES / "imu" / "jackal_rl_test2") as reader:
+        assert reader.message_count == 6121
+        assert per_topic(reader.path) == {"/imu/data": 3061, "/jackal_velocity_controller/odom": 3060}
+
+
+# ----------------------------------------------------------------------------- metadata.yaml
+
+def edit_metadata(folder, edit):
+    meta = folder / "metadata.yaml"
+    document = yaml.safe_load(meta.read_text())
+    edit(document["rosbag2_bagfile_information"])
+    meta.write_text(yaml.safe_dump(document))
+
+
+@pytest.mark.parametrize("name", ["../../../../etc/passwd", "../flight/flight_0.mcap", "/etc/passwd"])
+def test_metadata_paths_outside_the_bag_folder_are_refused_naming_them(layout, name):
+    folder = layout.parent
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, name]))
+    with pytest.raises(BagError, match=rf"metadata.yaml: lists '{name}', a path outside the bag folder"):
+        BagReader(folder)
+
+
+def test_a_file_listed_twice_is_read_once_and_a_missing_one_is_named(layout):
+    folder = layout.parent
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, f"./{layout.name}",
+                                                                        f"{folder.name}/{layout.name}"]))
+    with BagReader(folder) as reader:
+        assert reader.files == [layout] and reader.message_count == 606
+        assert sum(per_topic(folder).values()) == 606
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, "flight_1.mcap"]))
+    with pytest.raises(BagError, match=r"metadata.yaml: lists 'flight_1.mcap', which is not in"):
+        BagReader(folder)
+
+
+def test_a_split_copy_reads_as_one_bag(tmp_path, layout):
+    """Two files of the same flight, the second a copy under another name: twice the messages."""
+    folder = layout.parent
+    shutil.copy(layout, folder / "flight_1.mcap")
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, "flight_1.mcap"]))
+    assert per_topic(folder) == {t: 202 for t in per_topic(layout)}
