@@ -80,6 +80,9 @@ $(VENV)/.requirements.stamp: requirements.txt | $(PY)
 $(VENV)/.install.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
 	rm -rf build/lib build/lib-wrappers
 	$(PIP) install --disable-pip-version-check --no-build-isolation .
+	# Compile the numba kernels into the installed copy's cache (-I: not the source tree), so
+	# that no node, test or worker process pays the compile.
+	$(PY) -I -m reentry_estimator.core.kernels
 	touch $@
 
 clean:

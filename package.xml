@@ -33,11 +33,16 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!--
-    fluids (US 1976 standard atmosphere) and mcap (bag files) are the only
-    imports without an exec_depend here: they have no rosdep keys in
-    ros/rosdistro's rosdep/python.yaml (checked: no python3-fluids,
-    python3-mcap or *-pip keys). They are declared in setup.py's
-    install_requires and pinned in requirements.txt, which `make venv` installs.
+    fluids (US 1976 standard atmosphere), mcap (bag files) and distributed
+    (Dask, for `reentry-estimator batch` and `montecarlo` on a cluster;
+    imported only by those commands) are the only imports without an
+    exec_depend here: they have no rosdep keys in ros/rosdistro's
+    rosdep/python.yaml (checked: no python3-fluids, python3-mcap,
+    python3-dask, python3-distributed or *-pip keys). numba is one too:
+    its python3-numba key resolves on Debian and on Ubuntu bionic and focal
+    only, not on noble, Jazzy's Ubuntu. They are declared in
+    setup.py's install_requires and pinned in requirements.txt, which
+    `make venv` installs.
   -->
 
   <test_depend>python3-pytest</test_depend>

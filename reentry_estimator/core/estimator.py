@@ -18,6 +18,7 @@ from .case import PROCESS_NOISE
 from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence
 from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import FlightKelseyModel, FlightRatioModel
+from .kernels import wanted as compiled_wanted
 from .models import make_model as make_paper_model
 
 
@@ -109,11 +110,15 @@ class Estimator:
     sample's measurement (u v w p q r; then phi theta if given, else the first sample's
     orientation, else ``estimator.initial_estimate.phi/theta``). ``initial_offset``, if given,
     is added to the initial estimate (a Monte Carlo draw from P0, in the filter's state layout).
+    ``compiled``: step the compiled filter (core/kernels) or the Python reference
+    (:class:`ContinuousDiscreteEKF`); None leaves the choice to ``kernels.wanted`` (the
+    environment, compiled by default).
     """
 
-    def __init__(self, cfg, initial_state=None, initial_offset=None):
+    def __init__(self, cfg, initial_state=None, initial_offset=None, compiled=None):
         self.cfg = cfg
         self.model = make_model(cfg)
+        self.compiled = compiled_wanted(compiled)
         self.flight_form = cfg.form == "flight"
         if initial_state is None:
             initial_state = cfg.initial_state
@@ -190,8 +195,12 @@ class Estimator:
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * (self.model.n_meas - 6)
         Q = self.process_noise() if self.flight_form else None
         self.stamp0 = sample.stamp
-        self.ekf = ContinuousDiscreteEKF(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample),
-                                         Q=Q, substeps=cfg.substeps)
+        if self.compiled:
+            from .kernels.ekf import CompiledEKF as Filter     # numba loads only for this path
+        else:
+            Filter = ContinuousDiscreteEKF
+        self.ekf = Filter(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
+                          substeps=cfg.substeps)
         self.consistency = ConsistencyWindow(cfg.consistency_window, cfg.consistency_quantile)
         if self.flight_form:
             self.monitor = PrecisionConvergence(cfg.relative_sigma)
@@ -235,7 +244,7 @@ class Estimator:
         if not all(math.isfinite(v) for v in z):
             raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
-        kwargs = dict(measurement=lambda x: model.measure(x, sample, self.cfg.sigma_attitude),
+        kwargs = dict(measurement=model.measurement(sample, self.cfg.sigma_attitude),
                       hold=() if excited else (self.i_param + 1,))
         if t is None:
             ekf.update(None, variances=sample.variances, **kwargs)

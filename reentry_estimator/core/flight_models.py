@@ -97,6 +97,10 @@ class _FlightModel:
         J[row + 5] = -sf
         J[row + a] = -qs_rc
 
+    def measurement(self, sample, sigma_attitude):
+        """What the filter measures at ``sample`` (see :class:`Measurement`)."""
+        return Measurement(self, sample, sigma_attitude)
+
     def excited(self, x, P, threshold):
         """Whether the incidence is resolved from zero (see :func:`incidence_resolved`)."""
         return incidence_resolved(x, P, threshold)
@@ -118,6 +122,20 @@ class _FlightModel:
         rows = np.zeros((2, self.n_state))
         rows[0, a] = rows[1, a + 1] = 1.0
         return z, np.array(h + [x[a], x[a + 1]]), np.vstack([H, rows]), np.full(2, sigma_attitude ** 2)
+
+
+class Measurement:
+    """One sample as a flight-grade model measures it: the EKF's ``measurement(x) -> (z, h, H, r)``
+    (:meth:`measure`), and the model and sample themselves, from which the compiled filter
+    (core/kernels) evaluates the same measurement inside its step."""
+
+    __slots__ = ("model", "sample", "sigma_attitude")
+
+    def __init__(self, model, sample, sigma_attitude):
+        self.model, self.sample, self.sigma_attitude = model, sample, sigma_attitude
+
+    def __call__(self, x):
+        return self.model.measure(x, self.sample, self.sigma_attitude)
 
 
 class FlightKelseyModel(_FlightModel):

@@ -5,11 +5,13 @@ every measurement of the flight, before and after it, instead of only on the pas
 filter's is). The backward pass uses the filter's own stored predictions and transition
 matrices Phi, so it is the smoother of exactly the linearisation the filter used: for a linear
 Gaussian system it is the exact posterior of the trajectory, for the EKF its first-order one.
-Plain numpy/scipy, no ROS import.
+Plain numpy/scipy, no ROS import; the backward pass also exists compiled (core/kernels).
 """
 
 import numpy as np
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+from .kernels import wanted as compiled_wanted
 
 
 def _as_float(name, value, ndim):
@@ -26,7 +28,7 @@ def _check_finite(name, arr, first_row):
         raise ValueError(f"{name}[{k}] holds NaN or inf")
 
 
-def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi):
+def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, compiled=None):
     """x_filt (N, n), P_filt (N, n, n): the filter's estimates after each update k = 0..N-1.
     x_pred (N, n), P_pred (N, n, n): the prediction for sample k before its update (row 0 unused).
     phi (N, n, n): phi[k] is the transition from sample k-1 to sample k (row 0 unused).
@@ -36,7 +38,8 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi):
     nothing precedes sample 0. The gain C = P_f[k] phi[k+1]^T P_p[k+1]^-1 is computed by a
     Cholesky solve, not an explicit inverse, which is both more accurate and a check that the
     prediction covariance is positive definite. Raises ValueError on wrong shapes, non-finite
-    values or a P_pred[k+1] that is not positive definite.
+    values or a P_pred[k+1] that is not positive definite. ``compiled``: the pass of
+    core/kernels/smoother.py (the default, see ``kernels.wanted``) or the one here.
     """
     x_f = _as_float("x_filt", x_filt, 2)
     N, n = x_f.shape
@@ -60,6 +63,12 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi):
 
     x_s = x_f.copy()
     P_s = P_f.copy()
+    if compiled_wanted(compiled):
+        from .kernels.smoother import rts            # numba loads only for this path
+        bad = rts(*map(np.ascontiguousarray, (x_f, P_f, x_p, P_p, F)), x_s, P_s)
+        if bad >= 0:
+            raise ValueError(f"P_pred[{bad}] is not positive definite (needed to smooth sample k = {bad - 1})")
+        return x_s, P_s
     for k in range(N - 2, -1, -1):
         try:
             factor = cho_factor(P_p[k + 1], lower=True, check_finite=False)
@@ -74,9 +83,9 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi):
     return x_s, P_s
 
 
-def smooth_records(records):
+def smooth_records(records, compiled=None):
     """RTS over a filter's stored (x, P, x-, P-, Phi) per sample (the EKF keeps them each step)."""
-    return rts_smooth(*(np.array([r[i] for r in records], dtype=float) for i in range(5)))
+    return rts_smooth(*(np.array([r[i] for r in records], dtype=float) for i in range(5)), compiled=compiled)
 
 
 def smoothed_sigmas(P_smooth):

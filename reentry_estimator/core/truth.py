@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .atmosphere import make_atmosphere
+from .kernels import wanted as compiled_wanted
 
 TRUTH_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "north", "east", "down")
 
@@ -125,17 +126,27 @@ class Flight:
         return np.hypot(np.arctan(w / u), np.arctan(v / u))
 
 
-def simulate(case):
+def simulate(case, compiled=None):
     """Fly ``case`` and sample it every Dt; noise comes from ``case.seed`` alone."""
-    return measure(case, fly(case))
+    return measure(case, fly(case, compiled))
 
 
-def fly(case):
-    """The true flight of ``case`` sampled every Dt: (times, truth (N+1, 12), specific force (N+1, 3))."""
+def fly(case, compiled=None):
+    """The true flight of ``case`` sampled every Dt: (times, truth (N+1, 12), specific force (N+1, 3)).
+
+    ``compiled``: march in core/kernels/truth.py (the default, see ``kernels.wanted``) or here.
+    """
     dyn = TruthDynamics(case)
     n = int(round(case.duration / case.dt))
     times = case.dt * np.arange(n + 1)
     h = case.truth_step
+    if compiled_wanted(compiled):
+        from .kernels import truth as kernel          # numba loads only for this path
+        truth, sforce = np.empty((n + 1, 12)), np.empty((n + 1, 3))
+        x0 = np.array(tuple(case.state0) + (0.0, 0.0, -case.altitude0), dtype=float)
+        if kernel.fly(kernel.pack(dyn), x0, times, float(h), truth, sforce):
+            return times, truth, sforce
+        # Not finite somewhere: the reference below raises its own error there.
     x = tuple(case.state0) + (0.0, 0.0, -case.altitude0)
     grid_t = 0.0
     grid_i = 0

@@ -1,0 +1,430 @@
+"""The EKF step of core/ekf.py compiled: RK4 with its exact tangent, P- = Phi P Phi^T + Q dt, the
+Joseph update, NIS, gate and held gain rows, all in one kernel call per sample.
+
+:class:`CompiledEKF` is a :class:`ContinuousDiscreteEKF` (same construction, checks, attributes
+and errors) whose ``step`` and ``update`` run :func:`step` instead of the Python arithmetic.
+One call returns the new covariance and one record buffer holding x+, eps, x-, nu, Phi and P-;
+the last four are views into it made only when read (the smoother reads them, the node does not),
+since on this scale making an array costs as much as the whole compiled step.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..ekf import ContinuousDiscreteEKF, Jump
+from .models import PAPER_RATIO, P_N, measure, pack, rhs
+
+OK, JUMPED, NOT_POSITIVE_DEFINITE, OUTSIDE_MODEL = range(4)
+
+
+@njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
+def matmul(A, B, C):
+    """C = A B, skipping the zeros of A (the Jacobians and H are mostly zeros)."""
+    C[:, :] = 0.0
+    for i in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(B.shape[1]):
+                    C[i, j] += a * B[k, j]
+
+
+@njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
+def matmul_bt(A, B, C):
+    """C = A B^T, skipping the zeros of B (H); row updates, not dot products, so nothing waits
+    on the sum before it."""
+    C[:, :] = 0.0
+    for r in range(B.shape[0]):
+        for j in range(B.shape[1]):
+            b = B[r, j]
+            if b != 0.0:
+                for i in range(A.shape[0]):
+                    C[i, r] += A[i, j] * b
+
+
+@njit("boolean(float64[:, ::1])", cache=True)
+def cholesky(S):
+    """S = L L^T in place (lower triangle); False unless S is positive definite."""
+    m = S.shape[0]
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= S[j, k] * S[j, k]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        S[j, j] = d
+        for i in range(j + 1, m):
+            s = S[i, j]
+            for k in range(j):
+                s -= S[i, k] * S[j, k]
+            S[i, j] = s / d
+    return True
+
+
+@njit("void(float64[:, ::1], float64[:, ::1])", cache=True)
+def cho_solve(L, B):
+    """B = (L L^T)^-1 B in place, every column at once (by reciprocals: a division costs ten products)."""
+    m, k = B.shape
+    for i in range(m):
+        for j in range(i):
+            a = L[i, j]
+            for c in range(k):
+                B[i, c] -= a * B[j, c]
+        d = 1.0 / L[i, i]
+        for c in range(k):
+            B[i, c] *= d
+    for i in range(m - 1, -1, -1):
+        for j in range(i + 1, m):
+            a = L[j, i]
+            for c in range(k):
+                B[i, c] -= a * B[j, c]
+        d = 1.0 / L[i, i]
+        for c in range(k):
+            B[i, c] *= d
+
+
+@njit("float64(float64, boolean)", cache=True)
+def smoothed(v, square):
+    return v * v if square else v
+
+
+@njit("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, boolean)",
+      cache=True)
+def input_at(s, t0, t1, t2, c0, c1, c2, y0, y1, square):
+    """ekf.interpolator's value at fraction s: the parabola (c0, c1, c2) through (t0, t1, t2), or,
+    with t0 NaN, the line from y0 to y1; then the inverse of the smoothing map."""
+    if math.isnan(t0):
+        y = y0 + s * (y1 - y0)
+    else:
+        t = t1 + s * (t2 - t1)
+        y = c0 * (t - t1) * (t - t2) + c1 * (t - t0) * (t - t2) + c2 * (t - t0) * (t - t1)
+    if square:
+        return math.sqrt(y) if y > 0.0 else 0.0
+    return y
+
+
+@njit("float64[:, ::1](float64[::1], int64, int64, int64)", cache=True)
+def scratch(ws, start, rows, cols):
+    """A rows x cols matrix of the workspace from ``start`` (no allocation per step)."""
+    return ws[start:start + rows * cols].reshape((rows, cols))
+
+
+def workspace(n, m):
+    """The scratch that :func:`step` carves its temporaries from, one per filter."""
+    return np.empty(8 * (n + m) ** 2)
+
+
+@njit("int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
+      " int64, float64[::1], float64[:, ::1], float64[::1])", cache=True)
+def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, ws):
+    """ContinuousDiscreteEKF.propagate: x at t1 into x_out, its transition matrix into phi."""
+    n = int(prm[P_N])
+    square = code == PAPER_RATIO
+    h = (t1 - tc) / nsub
+    if nanch == 2:
+        y0, y1, y2 = smoothed(vp, square), smoothed(vc, square), smoothed(exo1, square)
+        t0 = tp
+        c0 = y0 / ((t0 - tc) * (t0 - t1))
+        c1 = y1 / ((tc - t0) * (tc - t1))
+        c2 = y2 / ((t1 - t0) * (t1 - tc))
+    else:
+        t0 = math.nan
+        y0, y1 = smoothed(vc, square), smoothed(exo1, square)
+        c0 = c1 = c2 = 0.0
+    vectors = scratch(ws, 0, 5, n)
+    k1, k2, k3, k4, xt = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4]
+    nn = n * n
+    J1, J2, J3, J4 = (scratch(ws, 5 * n, n, n), scratch(ws, 5 * n + nn, n, n), scratch(ws, 5 * n + 2 * nn, n, n),
+                      scratch(ws, 5 * n + 3 * nn, n, n))
+    D, E, acc, prod = (scratch(ws, 5 * n + 4 * nn, n, n), scratch(ws, 5 * n + 5 * nn, n, n),
+                       scratch(ws, 5 * n + 6 * nn, n, n), scratch(ws, 5 * n + 7 * nn, n, n))
+    j1, j2, j3, j4 = J1.reshape(nn), J2.reshape(nn), J3.reshape(nn), J4.reshape(nn)
+    for a in range(n):
+        x_out[a] = x[a]
+    for i in range(nsub):
+        e0 = input_at(i / nsub, t0, tc, t1, c0, c1, c2, y0, y1, square)
+        em = input_at((i + 0.5) / nsub, t0, tc, t1, c0, c1, c2, y0, y1, square)
+        e1 = input_at((i + 1) / nsub, t0, tc, t1, c0, c1, c2, y0, y1, square)
+        ok = rhs(code, prm, x_out, e0, k1, j1)
+        for a in range(n):
+            xt[a] = x_out[a] + 0.5 * h * k1[a]
+        ok &= rhs(code, prm, xt, em, k2, j2)
+        for a in range(n):
+            xt[a] = x_out[a] + 0.5 * h * k2[a]
+        ok &= rhs(code, prm, xt, em, k3, j3)
+        for a in range(n):
+            xt[a] = x_out[a] + h * k3[a]
+        ok &= rhs(code, prm, xt, e1, k4, j4)
+        if not ok:
+            return OUTSIDE_MODEL
+        for a in range(n):
+            x_out[a] = x_out[a] + h / 6.0 * (k1[a] + 2.0 * k2[a] + 2.0 * k3[a] + k4[a])
+        # The tangent of this RK4 step, chained through the stages as the reference does.
+        matmul(J2, J1, D)
+        for a in range(n):
+            for b in range(n):
+                D[a, b] = D[a, b] * (0.5 * h) + J2[a, b]
+                acc[a, b] = D[a, b] + J1[a, b] * 0.5
+        matmul(J3, D, E)
+        for a in range(n):
+            for b in range(n):
+                E[a, b] = E[a, b] * (0.5 * h) + J3[a, b]
+                acc[a, b] += E[a, b]
+        matmul(J4, E, D)
+        for a in range(n):
+            for b in range(n):
+                D[a, b] = D[a, b] * h + J4[a, b]
+                acc[a, b] = (acc[a, b] + D[a, b] * 0.5) * (h / 3.0)
+            acc[a, a] += 1.0
+        if i == 0:
+            phi[:, :] = acc
+        else:
+            matmul(acc, phi, prod)
+            phi[:, :] = prod
+    return OK
+
+
+@njit("Tuple((int64, float64, float64[:, ::1], float64[::1]))(int64, float64[::1], int64, float64[::1],"
+      " float64[:, :], float64[::1], float64[::1], float64, float64, float64, float64, int64, float64, float64,"
+      " float64[::1], float64, int64, float64, boolean, int64, float64, boolean, float64[::1])", cache=True)
+def step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att,
+         model_measurement, hold, gate, propagated, ws):
+    """One sample: propagate (if ``propagated``) from tc to t1, then the Joseph update with z.
+
+    Returns (status, nis, P+, record), the record x+ | eps | x- | nu | Phi | P- (n, n, n, m, n^2,
+    n^2). ``model_measurement``: the flight-grade models' measurement of ``z_in`` (u v w p q r,
+    a_x a_y a_z, ``n_att`` angles), else h = x[:m], H = [I 0]. ``hold`` is a bit mask of the
+    states whose gain row is zeroed; an NIS above ``gate`` stops with status JUMPED, an S not
+    positive definite with NOT_POSITIVE_DEFINITE, a state outside the model's domain (the
+    altitude above the atmosphere's ceiling) with OUTSIDE_MODEL. ``ws``: :func:`workspace`.
+    """
+    n = int(prm[P_N])
+    m = z_in.size
+    nn = n * n
+    rec = np.empty(3 * n + m + 2 * nn)
+    P_new = np.empty((n, n))
+    x_new, eps, x_pred, nu = rec[:n], rec[n:2 * n], rec[2 * n:3 * n], rec[3 * n:3 * n + m]
+    phi = rec[3 * n + m:3 * n + m + nn].reshape((n, n))
+    P_pred = rec[3 * n + m + nn:].reshape((n, n))
+    if propagated:
+        if propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_pred, phi, ws) != OK:
+            return OUTSIDE_MODEL, 0.0, P_new, rec
+        work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
+        P_c[:, :] = P
+        matmul(phi, P_c, work)
+        # (Phi P) Phi^T, its upper triangle mirrored: P- is symmetric.
+        for a in range(n):
+            for b in range(a, n):
+                s = 0.0
+                for j in range(n):
+                    s += work[a, j] * phi[b, j]
+                P_pred[a, b] = s
+                P_pred[b, a] = s
+        has_q = False
+        for a in range(n):
+            has_q |= q[a] != 0.0
+        if has_q:
+            for a in range(n):
+                P_pred[a, a] += q[a] * (t1 - tc)
+    else:
+        for a in range(n):
+            x_pred[a] = x[a]
+        P_pred[:, :] = P
+        phi[:, :] = 0.0
+        for a in range(n):
+            phi[a, a] = 1.0
+    # The measurement, its prediction and Jacobian, and the variances of its rows.
+    vectors = scratch(ws, 0, 3, m)
+    z, h, rr = vectors[0], vectors[1], vectors[2]
+    at = 3 * m
+    H = scratch(ws, at, m, n)
+    at += m * n
+    if model_measurement:
+        if not measure(code, prm, x_pred, altitude, z_in, n_att, z, h, H):
+            return OUTSIDE_MODEL, 0.0, P_new, rec
+    else:
+        H[:, :] = 0.0
+        for i in range(m):
+            z[i] = z_in[i]
+            h[i] = x_pred[i]
+            H[i, i] = 1.0
+    for i in range(m):
+        rr[i] = r[i] if i < r.size else var_att
+        nu[i] = z[i] - h[i]
+    PHt = scratch(ws, at, n, m)
+    at += n * m
+    matmul_bt(P_pred, H, PHt)
+    S = scratch(ws, at, m, m)
+    at += m * m
+    matmul(H, PHt, S)
+    for i in range(m):
+        S[i, i] += rr[i]
+    if not cholesky(S):
+        return NOT_POSITIVE_DEFINITE, 0.0, P_new, rec
+    # [K^T | S^-1 nu] = S^-1 [H P- | nu], then nis = nu^T S^-1 nu.
+    B = scratch(ws, at, m, n + 1)
+    at += m * (n + 1)
+    for i in range(m):
+        for j in range(n):
+            B[i, j] = PHt[j, i]
+        B[i, n] = nu[i]
+    cho_solve(S, B)
+    kt = scratch(ws, at, m, n)
+    at += m * n
+    kt[:, :] = B[:, :n]
+    nis = 0.0
+    for i in range(m):
+        nis += nu[i] * B[i, n]
+    if nis > gate:
+        return JUMPED, nis, P_new, rec
+    for j in range(n):
+        if (hold >> j) & 1:
+            kt[:, j] = 0.0
+    eps[:] = 0.0
+    for i in range(m):
+        for j in range(n):
+            eps[j] += kt[i, j] * nu[i]
+    for j in range(n):
+        x_new[j] = x_pred[j] + eps[j]
+    # Joseph form: M = P- - K H P-, P+ = M - M H^T K^T + K R K^T, then symmetrised.
+    HP = scratch(ws, at, m, n)
+    at += m * n
+    matmul(H, P_pred, HP)
+    KHP, M, MHt_kt, KR_kt = (scratch(ws, at, n, n), scratch(ws, at + nn, n, n), scratch(ws, at + 2 * nn, n, n),
+                             scratch(ws, at + 3 * nn, n, n))
+    at += 4 * nn
+    MHt = scratch(ws, at, n, m)
+    KHP[:, :] = 0.0
+    for i in range(m):
+        for a in range(n):
+            c = kt[i, a]
+            if c != 0.0:
+                for b in range(n):
+                    KHP[a, b] += c * HP[i, b]
+    for a in range(n):
+        for b in range(n):
+            M[a, b] = P_pred[a, b] - KHP[a, b]
+    matmul_bt(M, H, MHt)
+    matmul(MHt, kt, MHt_kt)
+    KR_kt[:, :] = 0.0
+    for i in range(m):
+        for a in range(n):
+            c = kt[i, a] * rr[i]
+            if c != 0.0:
+                for b in range(n):
+                    KR_kt[a, b] += c * kt[i, b]
+    for a in range(n):
+        for b in range(n):
+            P_new[a, b] = (M[a, b] - MHt_kt[a, b] + KR_kt[a, b] + (M[b, a] - MHt_kt[b, a] + KR_kt[b, a])) * 0.5
+    return OK, nis, P_new, rec
+
+
+class _Record:
+    """An attribute read lazily from the last kernel record: (first index, shape) of the dimensions."""
+
+    def __init__(self, where):
+        self.where = where
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, ekf, owner=None):
+        if ekf is None:
+            return self
+        value = ekf._views.get(self.name)
+        if value is None:
+            start, shape = self.where(ekf.n, ekf._m)
+            size = math.prod(shape)
+            value = ekf._views[self.name] = ekf._rec[start:start + size].reshape(shape)
+        return value
+
+    def __set__(self, ekf, value):
+        ekf.__dict__.setdefault("_views", {})[self.name] = value
+
+
+class CompiledEKF(ContinuousDiscreteEKF):
+    """The filter of core/ekf.py with its step in one compiled kernel call.
+
+    ``measurement`` must be None (h = x[:m], H = [I 0]) or a flight-grade model's
+    :class:`flight_models.Measurement`, which the kernel evaluates itself; for any other
+    ``measurement(x)`` use :class:`ContinuousDiscreteEKF`. ``propagate`` stays the reference's.
+    """
+
+    eps = _Record(lambda n, m: (n, (n,)))
+    x_pred = _Record(lambda n, m: (2 * n, (n,)))
+    nu = _Record(lambda n, m: (3 * n, (m,)))
+    phi = _Record(lambda n, m: (3 * n + m, (n, n)))
+    P_pred = _Record(lambda n, m: (3 * n + m + n * n, (n, n)))
+
+    def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
+        super().__init__(model, x0, P0, R, t0, exo0, Q=Q, substeps=substeps)
+        self._code, self._prm = pack(model)
+        self._rec = self._x_rec = None      # the last record, and the list its x+ was read into
+        self._m = self.m
+        self._ws = workspace(self.n, self.m + 2)
+
+    def _flight_inputs(self, measurement):
+        """(z, attitude angles in it, their variance, the altitude) of a flight-grade Measurement."""
+        sample, model = getattr(measurement, "sample", None), self.model
+        if sample is None or getattr(measurement, "model", None) is not model:
+            raise TypeError("the compiled filter evaluates only its own flight-grade model's Measurement; "
+                            "use ContinuousDiscreteEKF for another measurement(x)")
+        att = sample.attitude if model.attitude and sample.attitude is not None else ()
+        z = np.array([*sample.measured, *model.specific_force(sample), *att], dtype=float)
+        return z, len(att), measurement.sigma_attitude ** 2, sample.altitude
+
+    def _run(self, t, z, exo, measurement, hold, gate, propagated):
+        """The kernel's step (or update alone); False where the model rejects the state."""
+        if measurement is None:
+            if len(z) != self.m:
+                raise ValueError(f"{len(z)} measurements at t = {t!r}, the model predicts {self.m}")
+            z_in, n_att, var_att, altitude = np.array(z, dtype=float), 0, 0.0, 0.0
+        else:
+            z_in, n_att, var_att, altitude = self._flight_inputs(measurement)
+        times, values = self._times, self._values
+        two = len(times) == 2
+        mask = 0
+        for i in hold:
+            mask |= 1 << i
+        status, nis, P_new, rec = step(
+            self._code, self._prm, self.substeps, self._rec if self._x_rec is self.x else np.array(self.x, dtype=float),
+            self.P, self._r_diag, self.Q, times[0] if two else 0.0, times[-1], values[0] if two else 0.0,
+            values[-1], 2 if two else 1, t, exo, z_in, altitude, n_att, var_att, measurement is not None, mask,
+            math.inf if gate is None else gate, propagated, self._ws)
+        if status:
+            if status == JUMPED:
+                raise Jump(t, nis, gate)
+            if status == NOT_POSITIVE_DEFINITE:
+                raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+            return False
+        self._views = {} if propagated else {k: getattr(self, k) for k in ("x_pred", "P_pred", "phi")}
+        self._rec, self._m = rec, len(z_in)
+        self.x = self._x_rec = rec[:self.n].tolist()
+        self.P, self.nis = P_new, nis
+        return True
+
+    def update(self, z, measurement=None, hold=(), variances=None):
+        if not math.isfinite(sum(z if z is not None else ())):
+            raise ValueError(f"non-finite input at t = {self.t!r}: z = {list(z)!r}")
+        if variances is not None:
+            self._set_variances(variances)
+        if not self._run(self.t, z, self._values[-1], measurement, hold, None, False):
+            super().update(z, measurement, hold)      # the reference raises what the model rejects
+
+    def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
+        if not (t > self.t and math.isfinite(t)):
+            raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
+        if not math.isfinite(exo + sum(z if z is not None else ())):
+            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
+        if variances is not None:
+            self._set_variances(variances)
+        if not self._run(t, z, exo, measurement, hold, gate, True):
+            # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).
+            return super().step(t, z, exo, measurement=measurement, hold=hold, gate=gate)
+        self.t = float(t)
+        self._times = [self._times[-1], self.t]
+        self._values = [self._values[-1], float(exo)]
+        self.k += 1

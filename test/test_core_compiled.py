@@ -1,0 +1,214 @@
+"""The compiled hot paths (core/kernels) against the plain-Python reference they restate.
+
+Every estimate of every model, both forms, and the truth agree to 1e-12 relative: each
+component relative to its own size, or, where it passes through zero, to its standard deviation
+(a covariance entry to sqrt(P_ii P_jj)), since a relative error of a zero is no measure. The
+smoother is held to what its conditioning allows: its gain solves with P- of condition ~1e12
+(variances from ~1 m^2/s^2 to ~1e-12 for the coefficients) and subtracts nearly equal
+covariances, so the two orders of rounding (our loops, LAPACK's) part at ~1e-11 in x and ~1e-8
+in P; SMOOTHED_X and SMOOTHED_P bound that. Also: the densities, the errors the reference
+raises, and how the path is selected.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from fluids.atmosphere import ATMOSPHERE_1976
+
+from reentry_estimator.core import kernels, long_runs
+from reentry_estimator.core.atmosphere import KELSEY_CEILING, make_atmosphere
+from reentry_estimator.core.ekf import ContinuousDiscreteEKF, Jump
+from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.kernels import models as kernel_models
+from reentry_estimator.core.kernels.ekf import CompiledEKF
+from reentry_estimator.core.smoother import rts_smooth, smooth_records
+from reentry_estimator.core.truth import fly, simulate
+
+REL = 1e-12
+SMOOTHED_X, SMOOTHED_P = 1e-10, 1e-7
+
+
+def assert_close(ref, got, scale, what, rel=REL):
+    ref, got = np.asarray(ref, dtype=float), np.asarray(got, dtype=float)
+    bound = rel * np.maximum(np.abs(ref), scale)
+    bad = np.abs(ref - got) > bound
+    assert not bad.any(), (what, ref[bad], got[bad], bound[bad])
+
+
+def assert_estimates_agree(ref, got):
+    assert len(ref) == len(got)
+    for k, (a, b) in enumerate(zip(ref, got)):
+        sigma = np.sqrt(np.diag(a.P))
+        assert_close(a.x, b.x, sigma, ("x", k))
+        assert_close(a.P, b.P, np.outer(sigma, sigma), ("P", k))
+        assert_close(a.eps, b.eps, sigma[-2:], ("eps", k))
+        assert_close(a.coefficients, b.coefficients, a.coefficient_sigmas, ("coefficients", k))
+        assert_close(a.coefficient_sigmas, b.coefficient_sigmas, 0.0, ("sigmas", k))
+        assert_close(a.nis, b.nis, 0.0, ("nis", k))
+        assert (a.stamp, a.k, a.nis_dof, a.converged, a.excited, a.consistent) == \
+               (b.stamp, b.k, b.nis_dof, b.converged, b.excited, b.consistent), k
+
+
+def run(cfg, samples, compiled, initial_state=None):
+    """Every estimate, and the smoother's records, of one run."""
+    est = Estimator(cfg, initial_state=initial_state, compiled=compiled)
+    estimates, records = [], []
+    for s in samples:
+        e = est.add(s)
+        if e is not None:
+            estimates.append(e)
+            ekf = est.ekf
+            records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+    assert isinstance(est.ekf, CompiledEKF if compiled else ContinuousDiscreteEKF)
+    return estimates, records, est
+
+
+@pytest.fixture(scope="module")
+def paper_flight(case):
+    return simulate(case)
+
+
+@pytest.fixture(scope="module")
+def imu_flight(flight_case):
+    return simulate(flight_case)
+
+
+@pytest.mark.parametrize("model, atmosphere", [("ratio", "kelsey"), ("kelsey", "kelsey"), ("kelsey", "us1976")])
+def test_paper_form_estimates_agree(cfg, paper_flight, model, atmosphere):
+    c = replace(cfg, model=model, atmosphere=atmosphere)
+    samples = flight_samples(paper_flight)
+    ref, ref_records, _ = run(c, samples, False, paper_flight.case.state0[:6])
+    got, got_records, _ = run(c, samples, True, paper_flight.case.state0[:6])
+    assert_estimates_agree(ref, got)
+    for k, (a, b) in enumerate(zip(ref_records, got_records)):
+        sigma = np.sqrt(np.diag(a[3]))
+        assert_close(a[2], b[2], sigma, ("x-", k))
+        assert_close(a[3], b[3], np.outer(sigma, sigma), ("P-", k))
+        assert_close(a[4], b[4], 1.0, ("Phi", k))
+    assert_smoothed_agree(ref_records)
+
+
+@pytest.mark.parametrize("model, gravity, attitude", [("ratio", "attitude", True), ("ratio", "neglect", False),
+                                                      ("kelsey", "attitude", False), ("kelsey", "attitude", True)])
+def test_flight_form_estimates_agree(flight_cfg, imu_flight, model, gravity, attitude):
+    """Process noise, every sensor measured (the IMU's orientation too), the jump gate armed."""
+    c = replace(flight_cfg, model=model, gravity=gravity)
+    samples = flight_samples(imu_flight, attitude=attitude)
+    ref, ref_records, _ = run(c, samples, False)
+    got, _, _ = run(c, samples, True)
+    assert_estimates_agree(ref, got)
+    assert_smoothed_agree(ref_records)
+
+
+@pytest.mark.parametrize("model", ["ratio", "kelsey"])
+def test_a_held_coefficient_is_held_alike(flight_case, flight_cfg, model):
+    """The damped flight: the incidence dies out and Cm_alpha's gain row is zeroed."""
+    samples, c = long_runs.scenario("damped", flight_case, replace(flight_cfg, model=model), 1200)
+    ref, _, _ = run(c, samples, False)
+    got, _, _ = run(c, samples, True)
+    assert sum(not e.excited for e in ref) > 100, sum(not e.excited for e in ref)
+    assert_estimates_agree(ref, got)
+
+
+def test_a_jump_restarts_both_paths_alike(flight_case, flight_cfg):
+    """The looped replay: each pass starts with a jump the gate catches, and the states restart."""
+    samples, c = long_runs.scenario("looped", flight_case, flight_cfg, 230)
+    ref, _, ref_est = run(c, samples, False)
+    got, _, got_est = run(c, samples, True)
+    assert ref_est.jumps == got_est.jumps == 2
+    assert_estimates_agree(ref, got)
+
+
+def assert_smoothed_agree(records):
+    xs, Ps = smooth_records(records, compiled=False)
+    xc, Pc = smooth_records(records, compiled=True)
+    sigma = np.sqrt(np.diagonal(Ps, axis1=1, axis2=2))
+    assert_close(xs, xc, sigma, "smoothed x", SMOOTHED_X)
+    assert_close(Ps, Pc, sigma[:, :, None] * sigma[:, None, :], "smoothed P", SMOOTHED_P)
+    print("smoothed: x", (np.abs(xs - xc) / np.maximum(np.abs(xs), sigma)).max(),
+          "P", (np.abs(Ps - Pc) / (sigma[:, :, None] * sigma[:, None, :])).max())
+
+
+def test_smoother_rejects_what_the_reference_rejects():
+    n, N = 3, 5
+    x = np.zeros((N, n))
+    P = np.broadcast_to(np.eye(n), (N, n, n)).copy()
+    bad = P.copy()
+    bad[3] = -np.eye(n)
+    for compiled in (False, True):
+        with pytest.raises(ValueError, match=r"P_pred\[3\] is not positive definite.*k = 2"):
+            rts_smooth(x, P, x, bad, P, compiled=compiled)
+
+
+@pytest.mark.parametrize("atmosphere", ["kelsey", "us1976"])
+def test_truth_agrees(case, atmosphere):
+    """Off-grid samples too (Dt not a multiple of the truth step)."""
+    c = replace(case, atmosphere=atmosphere, dt=0.0125, duration=0.5)
+    ref, got = fly(c, compiled=False), fly(c, compiled=True)
+    assert np.array_equal(ref[0], got[0])
+    for a, b in zip(ref[1:], got[1:]):
+        assert_close(a, b, np.abs(a).max(axis=0), "truth")
+
+
+def test_a_truth_the_kernel_cannot_fly_raises_as_the_reference_does(case):
+    with pytest.raises(ValueError, match="ceiling"):
+        fly(replace(case, altitude0=KELSEY_CEILING + 10.0, duration=0.1), compiled=True)
+
+
+def test_densities_are_the_references():
+    for z in np.linspace(-500.0, 120e3, 997):
+        assert kernel_models.us1976_density(z) == pytest.approx(ATMOSPHERE_1976(z).rho, rel=REL)
+    kelsey = make_atmosphere("kelsey")
+    for z in np.linspace(-500.0, KELSEY_CEILING - 1.0, 301):
+        assert kernel_models.kelsey_density(z) == pytest.approx(kelsey.density(z), rel=REL)
+    assert math.isnan(kernel_models.kelsey_density(KELSEY_CEILING + 1.0))
+
+
+def test_angle_wrap_is_the_references():
+    from reentry_estimator.core.flight_models import wrap
+    for a in np.linspace(-20.0, 20.0, 401).tolist() + [math.pi, -math.pi, 3 * math.pi]:
+        assert kernel_models.wrap(a) == wrap(a)
+
+
+def started_filters(cfg, flight):
+    """The paper's ratio-model filter, Python and compiled, after the first sample."""
+    out = []
+    for compiled in (False, True):
+        est = Estimator(cfg, initial_state=flight.case.state0[:6], compiled=compiled)
+        est.add(flight_samples(flight)[0])
+        out.append(est.ekf)
+    return out
+
+
+def test_gate_and_errors_leave_both_filters_untouched(cfg, paper_flight):
+    sample = flight_samples(paper_flight)[1]
+    for ekf in started_filters(cfg, paper_flight):
+        before = (list(ekf.x), ekf.P.copy(), ekf.t, ekf.k)
+        with pytest.raises(Jump):
+            ekf.step(0.02, [v + 100.0 for v in sample.measured], sample.lateral_acceleration, gate=20.0)
+        with pytest.raises(ValueError, match="7 measurements"):
+            ekf.step(0.02, list(sample.measured) + [0.0], sample.lateral_acceleration)
+        with pytest.raises(ValueError, match="non-finite"):
+            ekf.step(0.02, sample.measured, math.nan)
+        assert (ekf.x, ekf.t, ekf.k) == (before[0], before[2], before[3])
+        assert np.array_equal(ekf.P, before[1])
+
+
+def test_compiled_filter_refuses_a_measurement_it_cannot_evaluate(cfg, paper_flight):
+    ekf = started_filters(cfg, paper_flight)[1]
+    sample = flight_samples(paper_flight)[1]
+    with pytest.raises(TypeError, match="ContinuousDiscreteEKF"):
+        ekf.step(0.02, None, sample.lateral_acceleration, measurement=lambda x: None)
+
+
+def test_the_environment_selects_the_path(monkeypatch, cfg):
+    monkeypatch.delenv(kernels.ENV, raising=False)
+    assert kernels.wanted() and Estimator(cfg).compiled
+    monkeypatch.setenv(kernels.ENV, "0")
+    assert not kernels.wanted() and not Estimator(cfg).compiled
+    assert kernels.wanted(True) and Estimator(cfg, compiled=True).compiled
+    monkeypatch.setenv(kernels.ENV, "maybe")
+    with pytest.raises(ValueError, match=kernels.ENV):
+        kernels.wanted()
