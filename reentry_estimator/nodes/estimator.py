@@ -107,11 +107,11 @@ class EstimatorNode(Node):
         # Liveness runs on the steady clock too: under sim time the node clock stops with the
         # replay, and a stopped replay must still turn stale and keep /diagnostics coming.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
-        self.last_sample_steady = None    # steady clock: when the inputs count as stale
+        self.last_sample_steady = None    # steady clock, ns: when the inputs count as stale
         self.inputs_taken = 0             # inputs handed to the assembler, and that count at the
         self._inputs_at_tick = 0          # last timer tick: data still flowing?
         self._quiet_ticks = 0
-        self.last_diagnostics = None      # steady clock
+        self.last_diagnostics = None      # steady clock, ns
         self.last_level = None
         self._start_timers(s.timer_period)
         self.get_logger().info(f"{self.cfg.model} model, inputs: "
@@ -199,8 +199,10 @@ class EstimatorNode(Node):
     # The filter, in the timer callback.
 
     def _on_timer(self):
+        # The steady clock is read once per tick, not per sample: a tick may take many samples.
         # Inputs gone quiet: settle what waits (a sample missing an input at the end of the data).
-        for sample in self.assembler.pop_ready(flush=self._give_up_waiting()):
+        used = False
+        for sample in self.assembler.pop_ready(flush=self._give_up_waiting(self.steady_ns())):
             if sample is RESET:
                 self.reset("time went back", keep_inputs=True)
                 continue
@@ -211,12 +213,18 @@ class EstimatorNode(Node):
                 self.get_logger().error(f"filter step failed at {sample.stamp * 1e-9:.6f} s: {error}")
                 self.reset("after a failed step", keep_inputs=True)
                 continue
-            self.last_sample_steady = self.steady.now()
+            used = True
             if estimate is not None:
                 self.estimate = estimate
                 self.health.update(estimate)
                 self._publish(estimate)
-        self._maybe_diagnostics()
+        now = self.steady_ns()
+        if used:
+            self.last_sample_steady = now
+        self._maybe_diagnostics(now)
+
+    def steady_ns(self):
+        return self.steady.now().nanoseconds
 
     def _publish(self, e):
         """Every output of one estimate, refilling one message per topic (publish copies it out)."""
@@ -236,7 +244,7 @@ class EstimatorNode(Node):
                 f"Cl = {c[0]:.6g} +- {s[0]:.2g}, Cm_alpha = {c[1]:.6g} +- {s[1]:.2g} "
                 f"(Cm_alpha/CN_alpha = {c[1] / cna:.6g} +- {s[1] / cna:.2g})")
         elif self.converged_sent and not e.converged:
-            self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status()[1]}")
+            self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status(self.steady_ns())[1]}")
         self._publish_converged(e.converged)
 
     def _publish_converged(self, flag):
@@ -244,13 +252,12 @@ class EstimatorNode(Node):
             self.pub_converged.publish(convert.Bool(data=flag))
             self.converged_sent = flag
 
-    def _maybe_diagnostics(self):
-        """Every diagnostics period (steady clock), and at once when the level changes; an
-        ERROR (inconsistent, diverged, stale) is logged when it begins, and its end."""
-        steady = self.steady.now()
-        level, message = self.status()
+    def _maybe_diagnostics(self, steady):
+        """Every diagnostics period (``steady``: the steady clock now, ns), and at once when the
+        level changes; an ERROR (inconsistent, diverged, stale) is logged when it begins, and its end."""
+        level, message = self.status(steady)
         due = self.last_diagnostics is None or \
-            (steady - self.last_diagnostics).nanoseconds >= self.settings.diagnostics_period * 1e9
+            steady - self.last_diagnostics >= self.settings.diagnostics_period * 1e9
         if level != self.last_level:
             if level == ERROR:
                 self.get_logger().error(message)
@@ -260,7 +267,7 @@ class EstimatorNode(Node):
             self.last_diagnostics, self.last_level = steady, level
             self.pub_diagnostics.publish(self.diagnostics(self.get_clock().now(), level, message))
 
-    def _give_up_waiting(self):
+    def _give_up_waiting(self, steady):
         """Whether the data have ended, so that what still waits for an input will never be
         completed: inputs stale (steady clock) and not one input taken over two timer ticks.
 
@@ -271,16 +278,17 @@ class EstimatorNode(Node):
         """
         flowing = self.inputs_taken != self._inputs_at_tick
         self._inputs_at_tick = self.inputs_taken
-        self._quiet_ticks = 0 if flowing or not self.inputs_stale() else self._quiet_ticks + 1
+        self._quiet_ticks = 0 if flowing or not self.inputs_stale(steady) else self._quiet_ticks + 1
         return self._quiet_ticks >= 2
 
-    def inputs_stale(self):
-        """No complete sample for ``stale_timeout`` of wall time (steady clock) after the first one."""
+    def inputs_stale(self, steady):
+        """No complete sample for ``stale_timeout`` of wall time (``steady``: the steady clock now,
+        ns) after the first one."""
         return self.last_sample_steady is not None and \
-            (self.steady.now() - self.last_sample_steady).nanoseconds > self.settings.stale_timeout * 1e9
+            steady - self.last_sample_steady > self.settings.stale_timeout * 1e9
 
-    def status(self):
-        return self.health.status(self.inputs_stale())
+    def status(self, steady):
+        return self.health.status(self.inputs_stale(steady))
 
     def diagnostics(self, now, level, message):
         e, mon = self.estimate, self.estimator.monitor
