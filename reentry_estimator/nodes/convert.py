@@ -13,15 +13,15 @@ Topic table (relative names, so a namespace or remapping moves them):
 | estimate/state                 | geometry_msgs/TwistWithCovarianceStamped | estimated u v w p q r and covariance       |
 | estimate/coefficients          | geometry_msgs/Vector3Stamped           | (Cl, Cm_alpha, CN_alpha of the filter)       |
 | estimate/coefficient_sigmas    | geometry_msgs/Vector3Stamped           | 1-sigma of (Cl, Cm_alpha), z = 0             |
-| estimate/coefficient_ratios    | geometry_msgs/Vector3Stamped           | (Cl/CN_alpha, Cm_alpha/CN_alpha, 1/CN_alpha) |
-| estimate/ratio_sigmas          | geometry_msgs/Vector3Stamped           | 1-sigma of the ratios, z = 0                 |
 | estimate/converged             | std_msgs/Bool (transient local)        | the convergence flag                         |
 | /diagnostics                   | diagnostic_msgs/DiagnosticArray        | level, counters, eps, Tf                     |
 
 TwistWithCovarianceStamped is the standard stamped type for a body velocity with its
 covariance; the velocity "twist" carries the measured rates as well, so it is a complete
-body-rate-and-velocity measurement on its own. Vector3Stamped carries the pairs of
-coefficients, the third component holding what converts one form into the other.
+body-rate-and-velocity measurement on its own. Vector3Stamped carries the pair of
+coefficients, the third component holding CN_alpha, which converts them into the ratio model's
+ratios (Cl/CN_alpha, Cm_alpha/CN_alpha): no topic of their own, for a division (each topic is
+a tenth of the node's cost per sample).
 """
 
 import math

@@ -91,12 +91,10 @@ class EstimatorNode(Node):
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
         self.pub_coefficients = pub(convert.Vector3Stamped, "estimate/coefficients", qos_out)
         self.pub_coefficient_sigmas = pub(convert.Vector3Stamped, "estimate/coefficient_sigmas", qos_out)
-        self.pub_ratios = pub(convert.Vector3Stamped, "estimate/coefficient_ratios", qos_out)
-        self.pub_ratio_sigmas = pub(convert.Vector3Stamped, "estimate/ratio_sigmas", qos_out)
         self.pub_converged = pub(convert.Bool, "estimate/converged", latched)
         self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", latched)  # the latest, for late joiners
         self._out = {"state": convert.TwistWithCovarianceStamped(),
-                     **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")}}
+                     **{k: convert.Vector3Stamped() for k in ("c", "cs")}}
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.add_on_set_parameters_callback(
             validating_callback(lambda: self.params, self._validate, self._accept))
@@ -234,10 +232,6 @@ class EstimatorNode(Node):
         c, s = e.coefficients, e.coefficient_sigmas
         self.pub_coefficients.publish(convert.vector_message(e.stamp, frame, *c, cna, out["c"]))
         self.pub_coefficient_sigmas.publish(convert.vector_message(e.stamp, frame, *s, 0.0, out["cs"]))
-        self.pub_ratios.publish(convert.vector_message(e.stamp, frame, c[0] / cna, c[1] / cna, 1.0 / cna,
-                                                       out["r"]))
-        self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, s[0] / cna, s[1] / cna, 0.0,
-                                                             out["rs"]))
         if e.converged and not self.converged_sent:
             self.get_logger().info(
                 f"converged at Tf = {self.estimator.tf:.3f} s (k = {self.estimator.monitor.first}): "
