@@ -33,8 +33,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!--
-    fluids (US 1976 standard atmosphere), mcap (bag files) and distributed
-    (Dask, for `reentry-estimator batch` and `montecarlo` on a cluster;
+    fluids (US 1976 standard atmosphere), mcap (bag files), dask and
+    distributed (for `reentry-estimator batch` and `montecarlo` on a cluster;
     imported only by those commands) are the only imports without an
     exec_depend here: they have no rosdep keys in ros/rosdistro's
     rosdep/python.yaml (checked: no python3-fluids, python3-mcap,

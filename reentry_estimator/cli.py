@@ -3,7 +3,8 @@
 ``paper`` runs the paper's Table 2 and Table 3 experiments and the 1976-atmosphere check,
 prints them beside the paper's numbers, and with ``--out DIR`` writes CSV files.
 ``simulate`` writes a simulated flight as a rosbag2 MCAP bag; ``estimate`` runs the filter
-over a bag (ours or a real flight's) and writes the estimate history as CSV and PNG.
+over a bag (ours or a real flight's) and writes the estimate history as CSV and PNG; ``batch``
+estimates many bags, and ``montecarlo`` flies many noise seeds, as tasks on Dask (fleet.py).
 """
 
 import argparse
@@ -12,6 +13,7 @@ import sys
 from contextlib import ExitStack
 from pathlib import Path
 
+from . import fleet
 from .bag.reader import BagError
 from .bag.writer import BagWriter
 from .core import paper
@@ -21,7 +23,7 @@ from .core.estimator import flight_samples
 from .core.params import ParameterError, load_params
 from .core.truth import simulate
 from .nodes import convert
-from .offline import estimate_bag
+from .offline import estimate_bag, parse_remaps
 from .plot import History, plot_history
 from .share import config_dir
 
@@ -81,18 +83,23 @@ def history_row(run, e, cna, smoothed=None):
     return row if smoothed is None else row + (*smoothed.coefficients, *smoothed.coefficient_sigmas)
 
 
+def estimate_settings(params, model=None):
+    """(estimator config, input config, measurement sigmas from the messages?) from loaded params
+    and a --model override: what ``estimate`` and ``batch`` hand to ``offline.estimate_bag``."""
+    if model:
+        params = {**params, "estimator.model": model}
+    return (read_estimator(params), read_assembler(params),
+            params.get("estimator_node.measurement_sigma_source") == "messages")
+
+
 def cmd_estimate(args):
-    params = load_params(*args.params_file)
-    if args.model:
-        params["estimator.model"] = args.model
-    cfg = read_estimator(params)
+    cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
     out = Path(args.out) if args.out else None
     cna = cfg.cn_alpha
     histories = []
-    sigma_from_messages = params.get("estimator_node.measurement_sigma_source") == "messages"
     if args.smooth:
         # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
-        result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap, sigma_from_messages,
+        result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                               keep=True, smoothing=True, salvage=args.salvage)
         if out:
             out.mkdir(parents=True, exist_ok=True)
@@ -119,7 +126,7 @@ def cmd_estimate(args):
                     histories[run].add(e)
                     rows.writerow(history_row(run, e, cna))
                 sink = write
-            result = estimate_bag(args.bag, cfg, read_assembler(params), args.remap, sigma_from_messages,
+            result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   sink=sink, salvage=args.salvage)
     counts = result.counts
     print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
@@ -156,10 +163,48 @@ def cmd_estimate(args):
     return 0
 
 
-def cmd_montecarlo(args):
-    """N runs (noise seeds 1..N) of the filter against the truth: runs.csv, summary.csv and two plots."""
-    import time
+def beside(bag):
+    """The params file that goes with a bag: BAG.yaml beside a bag folder, NAME.yaml beside NAME.mcap."""
+    path = Path(bag)
+    return path.with_name((path.stem if path.suffix == ".mcap" else path.name) + ".yaml")
 
+
+def cmd_batch(args):
+    """Every bag estimated as a Dask task: summary.csv, one row per bag in the order given; exit 1 if any failed."""
+    params = load_params(*args.params_file)
+    common = estimate_settings(params, args.model)      # bad parameters: fail before the work
+    parse_remaps(args.remap)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def settings(bag):
+        own = beside(bag) if args.bag_params else None
+        # Layered as load_params layers files (later keys win), without parsing the common ones again.
+        cfg, input_cfg, sigma_from_messages = (estimate_settings({**params, **load_params(str(own))}, args.model)
+                                               if own is not None and own.is_file() else common)
+        return cfg, input_cfg, args.remap, sigma_from_messages
+
+    failed = 0
+    with fleet.client(args.scheduler, args.workers) as client:
+        progress = fleet.Progress(len(args.bag), "bags")
+
+        def rows():
+            nonlocal failed
+            for row in fleet.run_batch(client, args.bag, settings, progress.add):
+                if row["status"] != "ok":
+                    failed += 1
+                    progress.note(f"  FAILED {row['bag']}: {row['reason']}")
+                yield [row.get(c) for c in fleet.BATCH_COLUMNS]
+        write_csv(out / "summary.csv", fleet.BATCH_COLUMNS, rows())
+        progress.close()
+        ran = fleet.where(client)
+    print(f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
+          f"wrote {out / 'summary.csv'}")
+    return 1 if failed else 0
+
+
+def cmd_montecarlo(args):
+    """N runs (noise seeds 1..N) of the filter against the truth, as Dask tasks: runs.csv, summary.csv and two plots."""
     from .core import montecarlo
     from .plot_montecarlo import plot_consistency, plot_histories
     if args.runs < 1:
@@ -170,15 +215,10 @@ def cmd_montecarlo(args):
     case, cfg = read_case(params), read_estimator(params)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)          # fail before the work, not after it
-    start, tty = time.monotonic(), sys.stderr.isatty()
-
-    def progress(i, end=False):
-        if tty or end:
-            bar = "=" * round(24 * i / args.runs)
-            print(f"\r  runs {i}/{args.runs} [{bar:<24}] {time.monotonic() - start:.1f} s",
-                  end="\n" if end else "", file=sys.stderr, flush=True)
-    rows = montecarlo.run_many(case, cfg, args.runs, args.random_initial, progress)
-    progress(args.runs, end=True)
+    with fleet.client(args.scheduler, args.workers) as client:
+        progress = fleet.Progress(args.runs, "runs")
+        rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add)
+        progress.close()
     summary = montecarlo.summarize(rows, args.runs)
     montecarlo.write_runs_csv(out / "runs.csv", rows)
     montecarlo.write_summary_csv(out / "summary.csv", summary)
@@ -194,6 +234,14 @@ def cmd_montecarlo(args):
 def cmd_watch(args):
     from .nodes.watch import run      # rclpy is imported only by the one command that needs it
     return run(args)
+
+
+def add_cluster_arguments(p):
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the embedded Dask cluster (default: one per core); "
+                        "0: serially, in this process")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786) instead")
 
 
 def build_parser():
@@ -238,7 +286,21 @@ def build_parser():
     p.add_argument("--random-initial", action="store_true",
                    help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
     p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
+    add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
+    p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag")
+    p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
+    p.add_argument("--out", required=True, help="directory for summary.csv")
+    p.add_argument("--params-file", action="append", default=None,
+                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
+                        "(repeatable, later files win)")
+    p.add_argument("--bag-params", action="store_true",
+                   help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there is one")
+    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
+    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
+                   help="take an input from another topic, e.g. /imu/data:=/imu")
+    add_cluster_arguments(p)
+    p.set_defaults(func=cmd_batch)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
     p.add_argument("--namespace", default="", help="the estimator's namespace, e.g. ratio")
     p.add_argument("--period", type=float, default=0.1, help="s of data time between estimate lines")
@@ -259,7 +321,7 @@ def main(argv=None):
         args.params_file = [str(cfg / "table1.yaml"), str(cfg / "estimator.yaml")] + (args.params_file or [])
     try:
         return args.func(args)
-    except (ParameterError, ValueError, FloatingPointError, OSError, BagError) as error:
+    except (ParameterError, ValueError, FloatingPointError, OSError, BagError, fleet.FleetError) as error:
         print(f"reentry-estimator: error: {error}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,271 @@
+"""Many bags or flights at once, as Dask tasks: ``batch`` and ``montecarlo`` on a cluster.
+
+A task is a plain top-level function of picklable arguments (a bag's path, the config
+dataclasses, seeds), so any Dask worker that has this package installed can run it; bags
+are passed as absolute paths, so workers on other hosts need them at the same path. The
+client keeps a bounded window of tasks in flight and hands results back in the order the
+work was given, so a run is the serial run, row for row, and memory stays flat however
+many bags there are. Dask is imported only here and only when a cluster is asked for:
+the nodes and the core never need it.
+"""
+
+import logging
+import os
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from .bag.reader import BagError
+from .core import montecarlo
+from .core.params import ParameterError
+from .offline import estimate_bag
+
+CONNECT_TIMEOUT = 10.0     # s to reach a running scheduler: an unreachable one is an error, not a hang
+WORKER_TIMEOUT = 30.0      # s for a running scheduler to have at least one worker
+WINDOW_PER_THREAD = 4      # tasks in flight (or done, waiting for an earlier one) per worker thread
+CHUNKS_PER_THREAD = 8      # Monte Carlo tasks per worker thread: few enough that a task outweighs its overhead
+PROGRESS_PERIOD = 10.0     # s between progress lines when stderr is not a terminal
+
+# Errors whose message says it all (as the CLI prints them); any other shows its type too.
+PLAIN_ERRORS = (BagError, OSError, ParameterError, ValueError, FloatingPointError)
+
+BATCH_COLUMNS = ("bag", "status", "reason", "model", "runs", "samples", "estimates", "tf_s", "k", "cl",
+                 "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "incomplete",
+                 "resets")
+
+
+class FleetError(Exception):
+    """The cluster could not be reached or used, or a Monte Carlo task failed."""
+
+
+def one_line(error):
+    """An exception as one line of text, for a summary cell or a report line."""
+    text = " ".join(str(error).split()) or "(no message)"
+    return text if isinstance(error, PLAIN_ERRORS) else f"{type(error).__name__}: {text}"
+
+
+def default_workers():
+    """One worker process per core this process may run on."""
+    return len(os.sched_getaffinity(0))
+
+
+@contextmanager
+def client(scheduler=None, workers=None):
+    """A Dask client: of the running scheduler at ``scheduler``, else of an embedded LocalCluster
+    of ``workers`` single-threaded processes (default one per core); None for ``workers == 0``,
+    the serial path, in this process.
+
+    Single-threaded workers because the filter is pure Python and numpy on small arrays: threads
+    would only share one interpreter lock.
+    """
+    if scheduler is None and workers == 0:
+        yield None
+        return
+    if workers is not None and workers < 0:
+        raise ValueError(f"--workers {workers}: give 0 (serial) or more")
+    if scheduler is not None and workers is not None:
+        raise ValueError("--workers is for the embedded cluster: a running scheduler has its own workers")
+    from distributed import Client, LocalCluster
+    if scheduler is not None:
+        try:
+            dask_client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except Exception as error:      # refused, timed out, a malformed address, not a Dask scheduler
+            raise FleetError(f"cannot reach the Dask scheduler at {scheduler}: {one_line(error)}") from None
+        with dask_client:
+            try:
+                dask_client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
+            except TimeoutError:
+                raise FleetError(f"the Dask scheduler at {scheduler} has no worker "
+                                 f"(none joined within {WORKER_TIMEOUT:g} s)") from None
+            yield dask_client
+        return
+    import dask
+    try:
+        # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
+        # which took a quarter of a worker's time on this pure-Python filter (measured).
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
+                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    except Exception as error:
+        raise FleetError(f"cannot start a local Dask cluster: {one_line(error)}") from None
+    with cluster, Client(cluster) as dask_client:
+        yield dask_client
+
+
+def where(dask_client):
+    """Where the work ran, for the closing line."""
+    if dask_client is None:
+        return "serial, in this process"
+    n = len(dask_client.nthreads())
+    return f"{n} Dask worker{'s' if n != 1 else ''} at {dask_client.scheduler.address}"
+
+
+def ordered_map(dask_client, fn, items, done=None):
+    """``fn(*item)`` for each item: yields (result, None), or (None, reason) for a task that failed
+    (a worker lost, the function raised), in the order of ``items``.
+
+    On Dask, at most WINDOW_PER_THREAD tasks a worker thread are in flight or done and waiting for
+    an earlier one to finish, so neither the scheduler nor this process holds more than that.
+    Without a client (the serial path) each runs here in turn and an exception propagates.
+    ``done(index)`` is called as each item finishes, in whatever order they do.
+    """
+    if dask_client is None:
+        for i, item in enumerate(items):
+            result = fn(*item)
+            if done is not None:
+                done(i)
+            yield result, None
+        return
+    from distributed import as_completed
+    window = WINDOW_PER_THREAD * max(1, sum(dask_client.nthreads().values()))
+    pending = iter(enumerate(items))
+    index = {}            # future key -> item index
+    finished = {}         # item index -> (result, reason), until its turn
+    next_out = submitted = 0
+    running = as_completed()
+
+    def submit():
+        nonlocal submitted
+        while submitted - next_out < window:
+            item = next(pending, None)
+            if item is None:
+                return
+            future = dask_client.submit(fn, *item[1], pure=False)
+            index[future.key] = item[0]
+            running.add(future)
+            submitted += 1
+
+    submit()
+    for future in running:
+        i = index.pop(future.key)
+        try:
+            finished[i] = (future.result(), None)
+        except Exception as error:
+            finished[i] = (None, one_line(error))
+        future.release()
+        if done is not None:
+            done(i)
+        while next_out in finished:
+            yield finished.pop(next_out)
+            next_out += 1
+        submit()
+
+
+class Progress:
+    """Progress on stderr: a bar redrawn in place on a terminal, else a plain line every
+    PROGRESS_PERIOD s (a log stays readable), and a last line with the time taken either way."""
+
+    def __init__(self, total, label, stream=None):
+        self.total, self.label = total, label
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = self.stream.isatty()
+        self.count = 0
+        self.start = self.shown = time.monotonic()
+
+    def _line(self):
+        bar = "=" * round(24 * self.count / self.total) if self.total else ""
+        return f"  {self.label} {self.count}/{self.total} [{bar:<24}] {time.monotonic() - self.start:.1f} s"
+
+    def add(self, n=1):
+        self.count += n
+        if self.tty:
+            print("\r" + self._line(), end="", file=self.stream, flush=True)
+        elif time.monotonic() - self.shown >= PROGRESS_PERIOD:
+            self.shown = time.monotonic()
+            print(self._line(), file=self.stream, flush=True)
+
+    def note(self, text):
+        """A line of its own (a failed bag), above the bar."""
+        print(("\r\033[K" if self.tty else "") + text, file=self.stream, flush=True)
+        if self.tty:
+            print("\r" + self._line(), end="", file=self.stream, flush=True)
+
+    def close(self):
+        print(("\r" if self.tty else "") + self._line(), file=self.stream, flush=True)
+
+
+# --- batch: one task per bag ---------------------------------------------------------------------
+
+def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
+    """A bag's summary row (BATCH_COLUMNS but ``bag``): ``offline.estimate_bag``, as ``estimate`` runs it.
+
+    The values are the last run's (a bag that loops holds several): the estimate it ends with.
+    It never raises: a bag that cannot be estimated is a failed row that says why, so one bad bag
+    neither stops the others nor puts a traceback in a worker's log.
+    """
+    try:
+        result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages)
+    except Exception as error:
+        return dict(status="failed", reason=one_line(error), model=cfg.model)
+    counts = result.counts
+    row = dict(status="ok", reason="", model=cfg.model, runs=len(result.runs),
+               **{k: counts[k] for k in ("samples", "nonfinite", "old", "duplicate", "incomplete", "resets")})
+    run = result.runs[-1]
+    if run.last is None:
+        row.update(status="failed", reason="no estimate (fewer than two complete samples)", estimates=0)
+        return row
+    e = run.last
+    row.update(estimates=run.count, tf_s=run.tf, k=run.k, cl=e.coefficients[0], cm_alpha=e.coefficients[1],
+               cl_sigma=e.coefficient_sigmas[0], cm_alpha_sigma=e.coefficient_sigmas[1])
+    return row
+
+
+def run_batch(dask_client, bags, settings, done=None):
+    """Summary rows of ``bags``, in their order, one task per bag; ``done()`` as each bag ends.
+
+    ``settings(bag)``: the bag's (cfg, input_cfg, remaps, sigma_from_messages), or raises for a
+    bag whose parameters are bad: that bag is a failed row, and is not sent.
+    """
+    rows, jobs = [], []                 # a row, or None where a job's result goes; the jobs, in order
+    for bag in bags:
+        try:
+            jobs.append((str(Path(bag).absolute()), *settings(bag)))
+            rows.append(None)
+        except Exception as error:
+            rows.append(dict(status="failed", reason=one_line(error)))
+    results = ordered_map(dask_client, estimate_one, jobs, None if done is None else (lambda i: done()))
+    for bag, row in zip(bags, rows):
+        if row is None:
+            result, reason = next(results)
+            row = result if reason is None else dict(status="failed", reason=reason)
+        elif done is not None:
+            done()
+        yield dict(bag=str(bag), **row)
+
+
+# --- montecarlo: runs in chunks of seeds -------------------------------------------------------
+
+def montecarlo_runs(case, cfg, first, stop, random_initial):
+    """Runs with seeds first..stop-1, as ``run_many`` runs them (one task): their rows, in order, as
+    (keys, [values of a row]).
+
+    Tuples, not dicts, because they are unpickled by the client: a hundred thousand dicts cost it
+    ten times as much, most of it in the garbage collector, while the workers wait.
+    """
+    rows = [r for seed in range(first, stop) for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed)]
+    keys = tuple(rows[0]) if rows else ()
+    return keys, [tuple(r[k] for k in keys) for r in rows]
+
+
+def run_montecarlo(dask_client, case, cfg, runs, random_initial=False, progress=None):
+    """``montecarlo.run_many`` on Dask: the same rows, in the same order; ``progress(n)`` as n more runs end.
+
+    Without a client it is ``run_many`` itself, the reference. A task that fails is a FleetError:
+    an ensemble with a run missing would be another ensemble.
+    """
+    if dask_client is None:
+        return montecarlo.run_many(case, cfg, runs, random_initial,
+                                   None if progress is None else (lambda i: progress(1)))
+    threads = max(1, sum(dask_client.nthreads().values()))
+    size = -(-runs // (CHUNKS_PER_THREAD * threads))       # ceil: at most CHUNKS_PER_THREAD chunks a thread
+    chunks = [(case, cfg, first, min(first + size, runs + 1), random_initial) for first in range(1, runs + 1, size)]
+    rows = []
+    results = ordered_map(dask_client, montecarlo_runs, chunks,
+                          None if progress is None else (lambda i: progress(chunks[i][3] - chunks[i][2])))
+    for chunk, (result, reason) in zip(chunks, results):
+        if reason is not None:
+            raise FleetError(f"Monte Carlo runs {chunk[2]} to {chunk[3] - 1}: {reason}")
+        keys, values = result
+        rows += [dict(zip(keys, v)) for v in values]
+    return rows
