@@ -113,7 +113,7 @@ def main():
         for k, v in rates.items():
             print(f"    {k:<13} {med[k]:8.0f}/s ({min(v):.0f}-{max(v):.0f})   {med[k] * dt:6.1f} x real time")
         print(f"    estimator / pass-through: {med['estimator'] / med['pass-through']:.2f}"
-              f"   (targets: >= 0.60, and >= 20 x real time)")
+              f"   (targets: >= 0.60, and >= 50 x real time)")
 
 
 if __name__ == "__main__":
