@@ -16,12 +16,16 @@ For each bag size, each measurement runs in a fresh Python process (so its peak 
 own), interleaved over the repeats, timed from opening the bag to the last message:
 
 * bare read: ``BagReader.messages()`` over every message, raw CDR, nothing decoded;
-* offline estimation: ``offline.estimate_bag`` with the default config (ratio model);
+* offline estimation: ``offline.estimate_bag`` with the default config (flight form, ratio
+  model, inputs /imu and /velocity), the compiled filter loaded with the imports (its load from
+  the cache is start-up, measured by bench/startup.py, not estimation);
 * the same keeping every estimate in memory (``keep=True``, as a caller that wants the whole
   history in Python would): what grows with the bag is then the history, not the pipeline.
 
 Printed: messages/s, median (min-max) over the repeats (one run for bags over 100k messages),
-the ratio to the bare read of the same bag, and the peak RSS of the process with its rise
+the ratio to the bare read of the same bag; samples/s of estimation (a sample: one IMU message
+and its velocity), median (min-max), beside the bare read's (the bag's samples over its read
+time) and their ratio; and the peak RSS of the process with its rise
 over the process's RSS right after its imports (what the work itself takes); then the peak
 memory of the largest bag over the smallest. Last, player -> estimator through the graph (one process,
 EventsExecutor, player unpaced with wait_for_subscribers, estimator on sim time) on the
@@ -93,7 +97,8 @@ def child_read(bag):
     with BagReader(bag) as reader:
         for _ in reader.messages():
             n += 1
-    return dict(elapsed=time.perf_counter() - start, messages=n, mark=mark)
+        samples = reader.topics["/imu"].message_count
+    return dict(elapsed=time.perf_counter() - start, messages=n, samples=samples, mark=mark)
 
 
 def _config():
@@ -108,6 +113,9 @@ def _config():
 def child_estimate(bag, keep=False):
     from reentry_estimator import offline
     from reentry_estimator.bag.reader import BagReader
+    from reentry_estimator.core import kernels
+    if kernels.wanted():
+        from reentry_estimator.core.kernels import ekf    # noqa: F401 (loaded as an import is)
     cfg, input_cfg = _config()
     with BagReader(bag) as reader:
         n = reader.message_count
@@ -116,7 +124,8 @@ def child_estimate(bag, keep=False):
     result = offline.estimate_bag(bag, cfg, input_cfg, keep=keep)
     elapsed = time.perf_counter() - start
     first = result.runs[0]
-    return dict(elapsed=elapsed, messages=n, mark=mark, runs=len(result.runs), counts=result.counts,
+    return dict(elapsed=elapsed, messages=n, samples=result.counts["samples"], mark=mark, runs=len(result.runs),
+                counts=result.counts,
                 tf=first.tf, k=first.k, first_final=list(first.last.coefficients),
                 final=list(result.runs[-1].last.coefficients))
 
@@ -235,8 +244,8 @@ def write_bag(path, flights_, size, compression):
 
 # The report.
 
-def rates(results):
-    return [r["messages"] / r["elapsed"] for r in results]
+def rates(results, per="messages"):
+    return [r[per] / r["elapsed"] for r in results]
 
 
 def rate_text(values):
@@ -307,6 +316,12 @@ def main():
                 rise = max(r["rise"] for r in runs[kind])
                 print(f"    {label:<27} {text} {1e6 / med:6.1f} us/msg  x{med / base_rate:.3f} of bare read   "
                       f"peak {peak:6.1f} MiB (+{rise:6.1f})")
+            read_samples = statistics.median(rates(runs["read"], "samples"))
+            print(f"    samples per second (bare read: {read_samples:.0f}/s, the bag's samples over its read time):")
+            for kind in ("estimate", "keep"):
+                med, text = rate_text(rates(runs[kind], "samples"))
+                print(f"    {KINDS[kind]:<27} {text} {1e6 / med:6.1f} us/sample  "
+                      f"x{med / read_samples:.3f} of bare read")
             e = runs["estimate"][0]
             c = e["counts"]
             dropped = c["incomplete"] + c["old"] + c["duplicate"] + c["nonfinite"]

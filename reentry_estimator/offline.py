@@ -11,6 +11,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+from .bag import cdr
 from .bag.messages import decode
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
@@ -19,6 +20,11 @@ from .core.smoother import smooth_records
 from .nodes import convert
 
 TRUTH_TOPIC = "/truth/coefficients"
+# Samples handed to the filter at once. Stepping the compiled filter between every two messages
+# read and decoded in Python cost a quarter more time than in batches (each evicts the other from
+# the caches); the assembler decides on each input as it comes, never on when it is asked, so the
+# samples, and so the estimates, are the same.
+_BATCH = 512
 
 
 @dataclass
@@ -107,9 +113,11 @@ def input_topics(reader, required, remaps, warn=warn_on_stderr):
 
 
 def _decoded(msg):
-    """The message of ``msg``; a decoding error names its file, topic and log time."""
+    """The message of ``msg`` (bag/cdr's light one where it takes it, else rclpy's); a decoding
+    error names its file, topic and log time."""
     try:
-        return decode(msg.type, msg.data)
+        light = cdr.decode(msg.type, msg.data)
+        return light if light is not None else decode(msg.type, msg.data)
     except BagError as error:
         raise BagError(f"{msg.path}: topic '{printable(msg.topic)}' at log time {msg.log_time} ns: {error}") \
             from None
@@ -182,15 +190,21 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
         runs = _Runs(cfg, keep, sink, smoothing)
-        for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
-            decoded = _decoded(msg)
-            if msg.topic == truth_topic:
-                truth = truth or (decoded.vector.x, decoded.vector.y, decoded.vector.z)
-                continue
-            name, to_values = topics[msg.topic]
-            stamp, values, variances, extras = to_values(decoded)
-            assembler.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
-            runs.step(assembler.pop_ready())
+        try:
+            for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
+                if msg.topic == truth_topic:     # read to its end (so that the bag is checked), used once
+                    if truth is None:
+                        vector = _decoded(msg).vector
+                        truth = (vector.x, vector.y, vector.z)
+                    continue
+                name, to_values = topics[msg.topic]
+                stamp, values, variances, extras = to_values(_decoded(msg))
+                assembler.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
+                if len(assembler.ready) >= _BATCH:
+                    runs.step(assembler.pop_ready())
+        except BagError:
+            runs.step(assembler.pop_ready())     # what came before the damage is stepped first, as it was
+            raise
         runs.step(assembler.pop_ready(flush=True))
         runs.finish()
     return OfflineResult(runs=runs.runs, counts=dict(assembler.counts), truth=truth,

@@ -29,9 +29,12 @@ one after the other, so one file is open at a time. Unindexed files are read in 
 through a bounded reordering window, and a file out of order by more than that is refused.
 """
 
+import bisect
 import heapq
 import io
 import itertools
+import math
+import operator
 import os
 import re
 import struct
@@ -47,19 +50,21 @@ from mcap import stream_reader as mcap_compressors   # its optional zstandard an
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Header, Message, MessageIndex, Schema, Statistics
+from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Header, MessageIndex, Schema, Statistics
 
 from .schemas import full_type_name
 
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")                  # opcode, length of the body
 _MESSAGE = struct.Struct("<HIQQ")               # channel id, sequence, log time, publish time
+_INDEX = struct.Struct("<HI")                   # a MessageIndex's channel id, length of its entries
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)           # a plain int: the enum's compares slower, once a record
+_first, _second = operator.itemgetter(0), operator.itemgetter(1)
 _FOOTER = struct.Struct("<BQQQI")               # opcode, length, summary_start, summary_offset_start, crc
 _FOOTER_LENGTH = _FOOTER.size - _RECORD.size
 _SERIALIZATION = "cdr"
 _PARSED = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk,
-           Opcode.MESSAGE_INDEX: MessageIndex, Opcode.CHUNK_INDEX: ChunkIndex, Opcode.STATISTICS: Statistics,
-           Opcode.DATA_END: DataEnd}
+           Opcode.CHUNK_INDEX: ChunkIndex, Opcode.STATISTICS: Statistics, Opcode.DATA_END: DataEnd}
 # A chunk is decompressed whole; a size beyond this is a damaged field, not a chunk to allocate.
 _MAX_CHUNK = 1 << 32
 # Reordering window of an unindexed file: writers append in arrival order, which can be a
@@ -67,6 +72,9 @@ _MAX_CHUNK = 1 << 32
 _WINDOW_MESSAGES = 4096
 _WINDOW_BYTES = 64 * 2**20
 _RECOVER_HINT = "was the recording interrupted? `mcap recover` can salvage what was written"
+# libyaml's safe loader where PyYAML has it: the pure-Python one takes longer over a bag's
+# metadata.yaml than reading a short bag's messages.
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 class BagError(Exception):
@@ -199,7 +207,10 @@ def _opcode_name(opcode):
 
 
 def _parse(opcode, body, where):
-    """The mcap record of ``body``, its fields read strictly within it; None for one not needed here."""
+    """The mcap record of ``body``, its fields read strictly within it; None for one not needed here
+    (a MessageIndex is read by :func:`_message_index`)."""
+    if opcode == Opcode.MESSAGE_INDEX:
+        return _message_index(body, where)
     cls = _PARSED.get(opcode)
     if cls is None:
         return None
@@ -210,12 +221,28 @@ def _parse(opcode, body, where):
                      f"({_describe(error)})") from None
 
 
-def _message(view, at, length, where):
+def _message_index(body, where):
+    """What mcap's MessageIndex.read gives, unpacked at once: its field reader, one call per entry,
+    cost more than framing the chunk's messages."""
+    if len(body) >= _INDEX.size:
+        channel_id, length = _INDEX.unpack_from(body)
+        pairs = -(-length // 16)        # as mcap reads them: whole entries until the length is passed
+        if _INDEX.size + 16 * pairs <= len(body):
+            flat = struct.unpack_from(f"<{2 * pairs}Q", body, _INDEX.size)
+            return MessageIndex(channel_id, list(zip(flat[::2], flat[1::2])))
+    raise _Fault(f"the {_opcode_name(Opcode.MESSAGE_INDEX)} record at {where} is malformed (unexpected end of data)")
+
+
+def _message(view, at, length, where, wanted):
+    """(channel id, log time, publish time, data) of the Message record body at ``at``; data is None
+    for a channel not ``wanted`` (None: all are), which is framed and checked but not copied.
+    ``where()`` names the place, made only for an error."""
     if length < _MESSAGE.size:
-        raise _Fault(f"the Message record at {where} is {length} bytes, shorter than its {_MESSAGE.size} "
+        raise _Fault(f"the Message record at {where()} is {length} bytes, shorter than its {_MESSAGE.size} "
                      "bytes of fields")
-    channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(view, at)
-    return Message(channel_id, log_time, bytes(view[at + _MESSAGE.size:at + length]), publish_time, sequence)
+    channel_id, _, log_time, publish_time = _MESSAGE.unpack_from(view, at)
+    copy = wanted is None or channel_id in wanted
+    return channel_id, log_time, publish_time, bytes(view[at + _MESSAGE.size:at + length]) if copy else None
 
 
 def _records(handle, start, end, what):
@@ -242,7 +269,7 @@ def _records(handle, start, end, what):
 
 def _read_yaml(meta):
     try:
-        document = yaml.safe_load(meta.read_text(encoding="utf-8"))
+        document = yaml.load(meta.read_text(encoding="utf-8"), Loader=_YAML_LOADER)
     except OSError as error:
         raise BagError(f"{meta}: cannot read: {error.strerror}") from None
     except (yaml.YAMLError, UnicodeDecodeError) as error:
@@ -432,10 +459,10 @@ def _scan(path, handle, stat, data_end, salvage):
     scan = _Pass(bare, handle, None, salvage)
     counts, start, end = Counter(), None, None
     with _parsing(path, "scanning a file without summary"):
-        for channel_id, message in scan.linear():
+        for channel_id, time, _, _ in scan.linear():
             counts[channel_id] += 1
-            start = message.log_time if start is None else min(start, message.log_time)
-            end = message.log_time if end is None else max(end, message.log_time)
+            start = time if start is None else min(start, time)
+            end = time if end is None else max(end, time)
     channels, skipped = _channels(scan.channel_records, scan.schemas)
     return _File(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (scan.schemas, scan.channel_records),
                  dict(counts), start or 0, end or 0, (), data_end)
@@ -462,13 +489,17 @@ class _Pass:
             raise _Fault(f"the {type(record).__name__} record of id {record.id} at {where} differs from "
                          "the one in the summary")
 
-    def _keep(self, channel_id, where):
-        if channel_id not in self.channel_records:
-            raise _Fault(f"a message at {where} is on channel id {channel_id}, which the file does not define")
-        if self.wanted is None or channel_id in self.wanted:
-            self.got[channel_id] += 1
-            return True
-        return False
+    def _keep(self, offsets, messages, where):
+        """The wanted ones of ``messages`` (found at ``offsets``), counted per channel; each must be on
+        a channel the file defines (``where(offset)`` names the place of one that is not)."""
+        records = self.channel_records
+        if not records.keys() >= set(map(_first, messages)):
+            offset, message = next((o, m) for o, m in zip(offsets, messages) if m[0] not in records)
+            raise _Fault(f"a message at {where(offset)} is on channel id {message[0]}, which the file does "
+                         "not define")
+        kept = [m for m in messages if m[3] is not None]       # _message copied only the wanted ones
+        self.got.update(map(_first, kept))
+        return kept
 
     def _damaged(self, where, fault, kept):
         if self.salvage is None:
@@ -476,8 +507,8 @@ class _Pass:
         self.salvage(f"{self.info.path}: damaged {where}: {fault}; {kept} of its messages kept")
 
     def chunk(self, at, chunk, message_indexes, index=None):
-        """(channel id, Message) of one chunk's wanted messages, in record order, after checking it
-        against its chunk index and message indexes (channel -> MessageIndex) where given."""
+        """(channel id, log time, publish time, data) of one chunk's wanted messages, in record order,
+        after checking it against its chunk index and message indexes (channel -> MessageIndex) where given."""
         where = f"the chunk at byte {at}"
         if index is not None:
             told = (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
@@ -498,53 +529,65 @@ class _Pass:
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             self._damaged(where, f"CRC {zlib.crc32(data):#010x}, the chunk says {chunk.uncompressed_crc:#010x}", 0)
             return []
-        found, fault = self._chunk_records(data, at, chunk)
+        offsets, messages, fault = self._chunk_records(data, at, chunk)
         if message_indexes:
-            listed = {(m.channel_id, offset, time) for m in message_indexes.values() for time, offset in m.records}
-            if fault is None and listed != {(m.channel_id, offset, m.log_time) for offset, m in found} \
+            listed = set()           # (channel id, offset, log time) of every message, by its index
+            for m in message_indexes.values():
+                listed.update(zip(itertools.repeat(m.channel_id), map(_second, m.records), map(_first, m.records)))
+            # The messages' keys are distinct (each its own offset): they are the listed ones if as
+            # many and all listed.
+            if fault is None and not (len(listed) == len(offsets) and listed.issuperset(
+                    zip(map(_first, messages), offsets, map(_second, messages)))) \
                     or any(m.channel_id != cid for cid, m in message_indexes.items()):
                 fault = "its messages do not match its message index (channel, log time or place)"
-            found = [(offset, m) for offset, m in found if (m.channel_id, offset, m.log_time) in listed]
-        kept = []
-        for offset, message in found:
-            if self._keep(message.channel_id, f"byte {offset} of {where}"):
-                kept.append((message.channel_id, message))
+            if fault is not None:
+                listed_here = [key in listed for key in zip(map(_first, messages), offsets, map(_second, messages))]
+                offsets, messages = list(itertools.compress(offsets, listed_here)), \
+                    list(itertools.compress(messages, listed_here))
+        kept = self._keep(offsets, messages, lambda offset: f"byte {offset} of {where}")
         if fault is not None:
-            self._damaged(where, fault, len(found))
+            self._damaged(where, fault, len(messages))
         return kept
 
     def _chunk_records(self, data, at, chunk):
-        """([(offset in the chunk, Message)], the fault that ended it or None): framed strictly."""
-        view, end, offset, found = memoryview(data), len(data), 0, []
+        """(offsets in the chunk, messages (channel id, log time, publish time, data), the fault that
+        ended it or None): framed strictly; data only of the wanted channels (None for the others)."""
+        view, end, offset, offsets, messages = memoryview(data), len(data), 0, [], []
+        wanted, first, last = self.wanted, chunk.message_start_time, chunk.message_end_time
+
+        def place():
+            return f"byte {offset} of the chunk at byte {at}"
+        head, head_size = _RECORD.unpack_from, _RECORD.size
         try:
             while offset < end:
-                where = f"byte {offset} of the chunk at byte {at}"
-                if end - offset < _RECORD.size:
+                if end - offset < head_size:
                     raise _Fault(f"a record header at byte {offset} is cut by the end of the chunk")
-                opcode, length = _RECORD.unpack_from(view, offset)
-                body = offset + _RECORD.size
+                opcode, length = head(view, offset)
+                body = offset + head_size
                 if length > end - body:
                     raise _Fault(f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
                                  f"{end - body} are left in the chunk")
-                if opcode == Opcode.MESSAGE:
-                    message = _message(view, body, length, where)
-                    if not chunk.message_start_time <= message.log_time <= chunk.message_end_time:
-                        raise _Fault(f"a message at byte {offset} has log time {message.log_time} ns, outside "
-                                     f"the chunk's {chunk.message_start_time}..{chunk.message_end_time} ns")
-                    found.append((offset, message))
+                if opcode == _MESSAGE_OPCODE:
+                    message = _message(view, body, length, place, wanted)
+                    if not first <= message[1] <= last:
+                        raise _Fault(f"a message at byte {offset} has log time {message[1]} ns, outside "
+                                     f"the chunk's {first}..{last} ns")
+                    offsets.append(offset)
+                    messages.append(message)
                 elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                    self._define(_parse(opcode, bytes(view[body:body + length]), where), where)
+                    self._define(_parse(opcode, bytes(view[body:body + length]), place()), place())
                 else:      # the spec allows nothing else in a chunk; a payload cut short can look like one
                     raise _Fault(f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
                                  "Schema, Channel and Message records")
                 offset = body + length
         except _Fault as fault:
             # The length that broke the framing may be the last record's own: its message is not kept.
-            return found[:-1], str(fault)
-        return found, None
+            return offsets[:-1], messages[:-1], str(fault)
+        return offsets, messages, None
 
     def indexed(self):
-        """(channel id, Message) in log-time order through the chunk indexes; ties in file order."""
+        """(channel id, log time, publish time, data) in log-time order through the chunk indexes; ties
+        in file order."""
         heap, chunks, i = [], self.info.chunks, 0
         while i < len(chunks) or heap:
             while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
@@ -559,11 +602,16 @@ class _Pass:
                 except _Fault as fault:
                     self._damaged(f"the chunk at byte {at}", str(fault), 0)
                     continue
-                for rank, (channel_id, message) in enumerate(self.chunk(at, chunk, message_indexes, index)):
-                    heapq.heappush(heap, (message.log_time, at, rank, channel_id, message))
+                # What is held and this chunk's, in order (a sorted list is a heap); what comes before
+                # the next chunk's first message can meet no other chunk's, and goes out at once.
+                heap += [(message[1], at, rank, message)
+                         for rank, message in enumerate(self.chunk(at, chunk, message_indexes, index))]
+                heap.sort()
+                cut = bisect.bisect_left(heap, (chunks[i].message_start_time if i < len(chunks) else math.inf,))
+                yield from (entry[3] for entry in heap[:cut])
+                del heap[:cut]
             if heap:
-                _, _, _, channel_id, message = heapq.heappop(heap)
-                yield channel_id, message
+                yield heapq.heappop(heap)[3]
 
     def _read_chunk(self, index):
         """(Chunk, its message indexes) at ``index``, both framed where the index says."""
@@ -585,8 +633,8 @@ class _Pass:
         return chunk, message_indexes
 
     def linear(self):
-        """(channel id, Message) in file order, every record of the data section framed and checked,
-        up to the DataEnd record (whose data section CRC is checked where set)."""
+        """(channel id, log time, publish time, data) in file order, every record of the data section
+        framed and checked, up to the DataEnd record (whose data section CRC is checked where set)."""
         crc = zlib.crc32(_MAGIC)
         pending = None        # (offset, Chunk, {channel id: MessageIndex}): indexes follow their chunk
         for at, opcode, body in _records(self.handle, len(_MAGIC), self.info.data_end, "the data section"):
@@ -595,9 +643,8 @@ class _Pass:
                 pending = None
             where = f"byte {at}"
             if opcode == Opcode.MESSAGE:
-                message = _message(memoryview(body), 0, len(body), where)
-                if self._keep(message.channel_id, where):
-                    yield message.channel_id, message
+                yield from self._keep([at], [_message(memoryview(body), 0, len(body), lambda: where, self.wanted)],
+                                      lambda offset: f"byte {offset}")
             elif opcode == Opcode.CHUNK:
                 try:
                     pending = (at, _parse(opcode, body, where), {})
@@ -809,36 +856,36 @@ def _file_messages(info, wanted, start_time, salvage):
         last = None
         with _parsing(path, "reading messages"):
             records = read.indexed() if info.chunks else _unindexed(read)
-            for channel_id, message in records:
-                channel = info.channels[channel_id]
-                time = message.log_time
-                if not info.start <= time <= info.end:
+            channels, first, final = info.channels, info.start, info.end
+            for channel_id, time, publish_time, data in records:
+                channel = channels[channel_id]
+                if not first <= time <= final:
                     raise _Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns, outside the "
-                                 f"summary's {info.start}..{info.end} ns")
+                                 f"summary's {first}..{final} ns")
                 if last is not None and time < last:
                     raise _Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns comes after "
                                  f"one at {last} ns, against its chunk index")
                 last = time
                 if start_time is None or time >= start_time:
-                    yield BagMessage(channel.topic, channel.type, time, message.publish_time, message.data, path)
+                    yield BagMessage(channel.topic, channel.type, time, publish_time, data, path)
         read.check_counts()
 
 
 def _unindexed(read):
-    """(channel id, Message) of a file without chunk indexes: file order, sorted in a bounded window."""
+    """(channel id, log time, publish time, data) of a file without chunk indexes: file order, sorted
+    in a bounded window."""
     window, held, last, order = [], 0, None, itertools.count()
-    for channel_id, record in read.linear():
-        if last is not None and record.log_time < last:
-            raise BagError(f"{read.info.path}: messages are out of log-time order (one at {record.log_time} ns "
+    for record in read.linear():
+        if last is not None and record[1] < last:
+            raise BagError(f"{read.info.path}: messages are out of log-time order (one at {record[1]} ns "
                            f"after {last} ns), further than the reader sorts without an index "
                            f"({_WINDOW_MESSAGES} messages or {_WINDOW_BYTES >> 20} MiB), and the file has "
                            "no chunk index")
-        heapq.heappush(window, (record.log_time, next(order), channel_id, record))
-        held += len(record.data)
+        heapq.heappush(window, (record[1], next(order), record))
+        held += len(record[3])
         while len(window) > _WINDOW_MESSAGES or held > _WINDOW_BYTES:
-            last, _, oldest_channel, oldest = heapq.heappop(window)
-            held -= len(oldest.data)
-            yield oldest_channel, oldest
+            last, _, oldest = heapq.heappop(window)
+            held -= len(oldest[3])
+            yield oldest
     while window:
-        _, _, channel_id, record = heapq.heappop(window)
-        yield channel_id, record
+        yield heapq.heappop(window)[2]

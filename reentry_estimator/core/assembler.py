@@ -104,8 +104,10 @@ class SampleAssembler:
         """
         if name not in self.required:
             raise ValueError(f"input {name!r} is not one of {self.required}")
-        extras = tuple(specific_force or ()) + tuple(attitude or ())
-        if not all(math.isfinite(v) for v in tuple(values) + extras):
+        offered = (*values, *(specific_force or ()), *(attitude or ()))
+        # A finite sum means every value is finite (a NaN or an inf anywhere makes it one);
+        # only an overflowing sum of finite values needs the values looked at one by one.
+        if not (math.isfinite(sum(offered)) or all(map(math.isfinite, offered))):
             self.counts[NONFINITE] += 1
             return NONFINITE
         outcome = ACCEPTED
@@ -135,14 +137,17 @@ class SampleAssembler:
             outcome = RESET
         queue = self.queues[name]
         i = bisect.bisect_left(queue, (stamp,))
-        if any(abs(queue[j][0] - stamp) <= self.tol for j in (i - 1, i) if 0 <= j < len(queue)):
+        if i and abs(queue[i - 1][0] - stamp) <= self.tol or i < len(queue) and abs(queue[i][0] - stamp) <= self.tol:
             return self._drop(DUPLICATE)
-        queue.insert(i, (stamp, tuple(float(v) for v in values),
-                         None if variances is None else tuple(float(v) for v in variances),
-                         (None if specific_force is None else tuple(float(v) for v in specific_force),
-                          None if attitude is None else tuple(float(v) for v in attitude))))
-        self.newest = stamp if self.newest is None else max(self.newest, stamp)
-        self.newest_by_input[name] = max(stamp, self.newest_by_input.get(name, stamp))
+        queue.insert(i, (stamp, tuple(map(float, values)),
+                         None if variances is None else tuple(map(float, variances)),
+                         (None if specific_force is None else tuple(map(float, specific_force)),
+                          None if attitude is None else tuple(map(float, attitude)))))
+        if self.newest is None or stamp > self.newest:
+            self.newest = stamp
+        known = self.newest_by_input.get(name)
+        if known is None or stamp > known:
+            self.newest_by_input[name] = stamp
         self.counts[ACCEPTED] += 1
         self._settle(flush=False)
         return outcome
@@ -157,24 +162,29 @@ class SampleAssembler:
         if flush:
             self._settle(flush=True)
         ready, self.ready = self.ready, []
-        self.counts["samples"] += sum(1 for s in ready if s is not RESET)
+        if ready:
+            self.counts["samples"] += sum(1 for s in ready if s is not RESET)
         return ready
 
     def _moved_on(self, name, stamp):
         return self.newest_by_input.get(name, stamp) > stamp + self.reorder
 
     def _settle(self, flush):
-        rates = self.queues["rates"]
+        queues, tol = self.queues, self.tol
+        rates = queues["rates"]
         while rates:
             r = rates[0][0]
-            self._drop_orphans(lambda t: t < r - self.tol)     # their rates will never come
-            heads = {n: self.queues[n][0] for n in self.others
-                     if self.queues[n] and abs(self.queues[n][0][0] - r) <= self.tol}
+            self._drop_orphans(lambda t: t < r - tol)     # their rates will never come
+            heads = {}
+            for n in self.others:
+                q = queues[n]
+                if q and abs(q[0][0] - r) <= tol:
+                    heads[n] = q[0]
             if len(heads) == len(self.others):
                 self._take(rates.pop(0), heads)
                 continue
-            missing = [n for n in self.others if n not in heads]
-            if flush or all(self._moved_on(n, r) for n in missing) or self.newest - r > self.timeout:
+            if flush or all(self._moved_on(n, r) for n in self.others if n not in heads) \
+                    or self.newest - r > self.timeout:
                 rates.pop(0)
                 for n in heads:
                     self.queues[n].pop(0)
@@ -192,7 +202,8 @@ class SampleAssembler:
             q = self.queues[name]
             while q and doomed(q[0][0]):
                 stamps.append(q.pop(0)[0])
-        self._count_orphans(stamps)
+        if stamps:
+            self._count_orphans(stamps)
 
     def _count_orphans(self, stamps):
         for stamp in sorted(stamps):
@@ -203,12 +214,9 @@ class SampleAssembler:
     def _take(self, rates, heads):
         for n in heads:
             self.queues[n].pop(0)
-        v = {n: h[1] for n, h in heads.items()}
-        var = {n: h[2] for n, h in heads.items()}
-        stamp = rates[0]
+        stamp, velocity = rates[0], heads["velocity"]
         self.last = stamp
-        variances = var["velocity"] + rates[2] if var["velocity"] is not None and rates[2] is not None else None
-        self.ready.append(Sample(stamp=stamp, measured=v["velocity"] + rates[1],
-                                 lateral_acceleration=v.get("lateral_acceleration", (math.nan,))[0],
-                                 altitude=v.get("altitude", (math.nan,))[0], variances=variances,
-                                 specific_force=rates[3][0], attitude=rates[3][1]))
+        variances = velocity[2] + rates[2] if velocity[2] is not None and rates[2] is not None else None
+        lateral, altitude = heads.get("lateral_acceleration"), heads.get("altitude")
+        self.ready.append(Sample(stamp, velocity[1] + rates[1], math.nan if lateral is None else lateral[1][0],
+                                 math.nan if altitude is None else altitude[1][0], variances, *rates[3]))

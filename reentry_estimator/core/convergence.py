@@ -71,6 +71,12 @@ def chi2_quantile(q, dof):
     return float(chi2.ppf(q, dof))
 
 
+@functools.lru_cache(maxsize=1024)
+def chi2_exceeded(p, dof):
+    """chi2.isf(p, dof), the value exceeded with probability p, once per process (as chi2_quantile)."""
+    return float(chi2.isf(p, dof))
+
+
 class ConsistencyWindow:
     """The windowed mean of the normalised innovation squared against its chi-square limit.
 

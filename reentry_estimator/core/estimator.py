@@ -12,10 +12,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
-
 from .case import PROCESS_NOISE
-from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence
+from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence, chi2_exceeded, chi2_quantile
 from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import FlightKelseyModel, FlightRatioModel
 from .kernels import wanted as compiled_wanted
@@ -133,8 +131,7 @@ class Estimator:
         self.parameter_sigma0 = (cfg.sigma0_cl / scale, cfg.sigma0_cm_alpha / scale)
         n = self.model.n_state
         self.i_param = n - 2
-        self.excitation_threshold = float(chi2.ppf(cfg.excitation_quantile, 2))
-        self._gates = {}
+        self.excitation_threshold = chi2_quantile(cfg.excitation_quantile, 2)
         self.jumps = 0            # samples at which the state was found to have jumped
 
     def _exo(self, sample):
@@ -240,8 +237,8 @@ class Estimator:
         """The flight form's step to ``sample`` (only its update at the start, ``t`` None): every
         sensor measured, Cm_alpha held unless the incidence is resolved. Returns whether it was."""
         ekf, model = self.ekf, self.model
-        z = list(sample.measured) + list(sample.specific_force or ()) + list(sample.attitude or ())
-        if not all(math.isfinite(v) for v in z):
+        z = [*sample.measured, *(sample.specific_force or ()), *(sample.attitude or ())]
+        if not (math.isfinite(sum(z)) or all(map(math.isfinite, z))):    # a finite sum: all are finite
             raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
         kwargs = dict(measurement=model.measurement(sample, self.cfg.sigma_attitude),
@@ -261,9 +258,7 @@ class Estimator:
 
     def _gate(self, m):
         """The NIS no consistent update of m measurements exceeds but with ``jump_false_alarm``."""
-        if m not in self._gates:
-            self._gates[m] = float(chi2.isf(self.cfg.jump_false_alarm, m))
-        return self._gates[m]
+        return chi2_exceeded(self.cfg.jump_false_alarm, m)
 
     def _restart_states(self, sample, t):
         """After a jump (a looped replay, a telemetry gap, a restart upstream): the dynamic states
