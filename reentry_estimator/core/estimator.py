@@ -225,7 +225,7 @@ class Estimator:
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
             self.consistency.update(ekf.nis, len(ekf.nu))
         if self.flight_form:
-            done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P[c + 1, c + 1]),
+            done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P.item(c + 1, c + 1)),
                                        self.consistency.full and self.consistency.consistent)
         else:
             done = self.monitor.update(ekf.eps[c + 1])
@@ -274,14 +274,16 @@ class Estimator:
 
     def estimate(self, stamp, excited=True):
         ekf, scale, c = self.ekf, self.model.parameter_scale, self.i_param
-        params = (ekf.x[c], ekf.x[c + 1])
-        sigmas = (math.sqrt(ekf.P[c, c]), math.sqrt(ekf.P[c + 1, c + 1]))
+        x, P = ekf.x, ekf.P
+        params = (x[c], x[c + 1])
+        sigmas = (math.sqrt(P.item(c, c)), math.sqrt(P.item(c + 1, c + 1)))
+        eps = ekf.eps
         w = self.consistency
-        return Estimate(stamp=stamp, t=ekf.t, k=ekf.k, state=tuple(ekf.x[:6]), parameters=params,
+        return Estimate(stamp=stamp, t=ekf.t, k=ekf.k, state=tuple(x[:6]), parameters=params,
                         parameter_sigmas=sigmas,
                         coefficients=(params[0] * scale, params[1] * scale),
                         coefficient_sigmas=(sigmas[0] * scale, sigmas[1] * scale),
-                        eps=(float(ekf.eps[c]), float(ekf.eps[c + 1])),
+                        eps=(eps.item(c), eps.item(c + 1)),
                         convergence_index=self.monitor.index, converged=self.monitor.converged,
                         nis=ekf.nis, nis_dof=len(ekf.nu), nis_mean=w.mean, nis_limit=w.limit,
-                        consistent=w.consistent, excited=excited, x=tuple(ekf.x), P=ekf.P)
+                        consistent=w.consistent, excited=excited, x=tuple(x), P=P)

@@ -326,7 +326,7 @@ def incidence_resolved(x, P, threshold):
     true lateral velocity is zero; ``threshold`` is its quantile (estimator.excitation).
     """
     v, w = x[1], x[2]
-    a, b, d = P[1, 1], P[1, 2], P[2, 2]
+    a, b, d = P.item(1, 1), P.item(1, 2), P.item(2, 2)     # floats: numpy scalars' arithmetic is slower
     det = a * d - b * b
     if not det > 0.0:
         return False

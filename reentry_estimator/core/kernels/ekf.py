@@ -3,9 +3,10 @@ Joseph update, NIS, gate and held gain rows, all in one kernel call per sample.
 
 :class:`CompiledEKF` is a :class:`ContinuousDiscreteEKF` (same construction, checks, attributes
 and errors) whose ``step`` and ``update`` run :func:`step` instead of the Python arithmetic.
-One call returns the new covariance and one record buffer holding x+, eps, x-, nu, Phi and P-;
-the last four are views into it made only when read (the smoother reads them, the node does not),
-since on this scale making an array costs as much as the whole compiled step.
+Each filter owns one buffer (:func:`layout`) holding its constants, its x and P, the last
+record (x+, eps, x-, nu, Phi, P-) and the kernel's scratch, so a call passes that buffer, z and
+scalars and returns a status: boxing arrays in and out cost as much as the compiled work. The
+record's fields are copied out only when read (the smoother reads them, the node does not).
 """
 
 import math
@@ -14,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from ..ekf import ContinuousDiscreteEKF, Jump
-from .models import PAPER_RATIO, P_N, measure, pack, rhs
+from .models import N_PARAMS, PAPER_RATIO, P_N, measure, pack, rhs
 
 OK, JUMPED, NOT_POSITIVE_DEFINITE, OUTSIDE_MODEL = range(4)
 
@@ -112,9 +113,33 @@ def scratch(ws, start, rows, cols):
     return ws[start:start + rows * cols].reshape((rows, cols))
 
 
-def workspace(n, m):
-    """The scratch that :func:`step` carves its temporaries from, one per filter."""
-    return np.empty(8 * (n + m) ** 2)
+# The header of a filter's buffer: constants and offsets (as floats), then the last NIS.
+B_CODE, B_NSUB, B_N, B_MMAX, B_PRM, B_R, B_NR, B_Q, B_REC, B_NEW, B_WS, B_NIS = range(12)
+HEADER = 12
+
+
+@njit("int64(int64, int64)", cache=True)
+def record_size(n, m_max):
+    """x+ | eps | x- | nu (m_max) | Phi | P- | P+."""
+    return 3 * n + m_max + 3 * n * n
+
+
+def layout(code, prm, nsub, n, m, m_max):
+    """A filter's buffer for :func:`step`: its header filled, r and q still to be written.
+
+    After the header: prm, r (m), q (n), the published record (what the last successful step
+    left), the record a step writes into (published only if it succeeds, so a rejected sample
+    leaves the filter untouched), and the workspace :func:`step` carves its temporaries from.
+    """
+    size = record_size(n, m_max)
+    offsets = [HEADER]
+    for length in (N_PARAMS, m, n, size, size):
+        offsets.append(offsets[-1] + length)
+    buf = np.zeros(offsets[-1] + 8 * (n + m_max) ** 2)
+    (buf[B_CODE], buf[B_NSUB], buf[B_N], buf[B_MMAX], buf[B_NR]) = code, nsub, n, m_max, m
+    buf[B_PRM], buf[B_R], buf[B_Q], buf[B_REC], buf[B_NEW], buf[B_WS] = offsets
+    buf[offsets[0]:offsets[1]] = prm
+    return buf
 
 
 @njit("int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
@@ -187,31 +212,19 @@ def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, w
     return OK
 
 
-@njit("Tuple((int64, float64, float64[:, ::1], float64[::1]))(int64, float64[::1], int64, float64[::1],"
-      " float64[:, :], float64[::1], float64[::1], float64, float64, float64, float64, int64, float64, float64,"
-      " float64[::1], float64, int64, float64, boolean, int64, float64, boolean, float64[::1])", cache=True)
-def step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att,
-         model_measurement, hold, gate, propagated, ws):
-    """One sample: propagate (if ``propagated``) from tc to t1, then the Joseph update with z.
-
-    Returns (status, nis, P+, record), the record x+ | eps | x- | nu | Phi | P- (n, n, n, m, n^2,
-    n^2). ``model_measurement``: the flight-grade models' measurement of ``z_in`` (u v w p q r,
-    a_x a_y a_z, ``n_att`` angles), else h = x[:m], H = [I 0]. ``hold`` is a bit mask of the
-    states whose gain row is zeroed; an NIS above ``gate`` stops with status JUMPED, an S not
-    positive definite with NOT_POSITIVE_DEFINITE, a state outside the model's domain (the
-    altitude above the atmosphere's ceiling) with OUTSIDE_MODEL. ``ws``: :func:`workspace`.
-    """
+@njit("Tuple((int64, float64))(int64, float64[::1], int64, float64[::1], float64[:, ::1], float64[::1],"
+      " float64[::1], float64, float64, float64, float64, int64, float64, float64, float64[::1], float64, int64,"
+      " float64, boolean, int64, float64, boolean, float64[::1], float64[::1], float64[::1], float64[::1],"
+      " float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
+def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att,
+          model_measurement, hold, gate, propagated, ws, x_new, eps, x_pred, nu, phi, P_pred, P_new):
+    """:func:`step`'s arithmetic on the arrays it unpacked; returns (status, nis)."""
     n = int(prm[P_N])
     m = z_in.size
     nn = n * n
-    rec = np.empty(3 * n + m + 2 * nn)
-    P_new = np.empty((n, n))
-    x_new, eps, x_pred, nu = rec[:n], rec[n:2 * n], rec[2 * n:3 * n], rec[3 * n:3 * n + m]
-    phi = rec[3 * n + m:3 * n + m + nn].reshape((n, n))
-    P_pred = rec[3 * n + m + nn:].reshape((n, n))
     if propagated:
         if propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_pred, phi, ws) != OK:
-            return OUTSIDE_MODEL, 0.0, P_new, rec
+            return OUTSIDE_MODEL, 0.0
         work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
         P_c[:, :] = P
         matmul(phi, P_c, work)
@@ -244,7 +257,7 @@ def step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, alt
     at += m * n
     if model_measurement:
         if not measure(code, prm, x_pred, altitude, z_in, n_att, z, h, H):
-            return OUTSIDE_MODEL, 0.0, P_new, rec
+            return OUTSIDE_MODEL, 0.0
     else:
         H[:, :] = 0.0
         for i in range(m):
@@ -263,7 +276,7 @@ def step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, alt
     for i in range(m):
         S[i, i] += rr[i]
     if not cholesky(S):
-        return NOT_POSITIVE_DEFINITE, 0.0, P_new, rec
+        return NOT_POSITIVE_DEFINITE, 0.0
     # [K^T | S^-1 nu] = S^-1 [H P- | nu], then nis = nu^T S^-1 nu.
     B = scratch(ws, at, m, n + 1)
     at += m * (n + 1)
@@ -279,7 +292,7 @@ def step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, alt
     for i in range(m):
         nis += nu[i] * B[i, n]
     if nis > gate:
-        return JUMPED, nis, P_new, rec
+        return JUMPED, nis
     for j in range(n):
         if (hold >> j) & 1:
             kt[:, j] = 0.0
@@ -319,11 +332,44 @@ def step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, alt
     for a in range(n):
         for b in range(n):
             P_new[a, b] = (M[a, b] - MHt_kt[a, b] + KR_kt[a, b] + (M[b, a] - MHt_kt[b, a] + KR_kt[b, a])) * 0.5
-    return OK, nis, P_new, rec
+    return OK, nis
+
+@njit("int64(float64[::1], float64[::1], float64, float64, float64, float64, int64, float64, float64, float64,"
+      " int64, float64, boolean, int64, float64, boolean)", cache=True)
+def step(buf, z_in, tp, tc, vp, vc, nanch, t1, exo1, altitude, n_att, var_att, model_measurement, hold, gate,
+         propagated):
+    """One sample of the filter whose buffer (:func:`layout`) is ``buf``: propagate (if
+    ``propagated``) from tc to t1, then the Joseph update with z; the record is published and
+    the NIS left in ``buf[B_NIS]``. Returns the status.
+
+    ``model_measurement``: the flight-grade models' measurement of ``z_in`` (u v w p q r,
+    a_x a_y a_z, ``n_att`` angles), else h = x[:m], H = [I 0]. ``hold`` is a bit mask of the
+    states whose gain row is zeroed; an NIS above ``gate`` stops with status JUMPED, an S not
+    positive definite with NOT_POSITIVE_DEFINITE, a state outside the model's domain (the
+    altitude above the atmosphere's ceiling) with OUTSIDE_MODEL; all three publish nothing.
+    """
+    n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
+    size = record_size(n, m_max)
+    prm = buf[int(buf[B_PRM]):int(buf[B_PRM]) + N_PARAMS]
+    r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
+    q = buf[int(buf[B_Q]):int(buf[B_Q]) + n]
+    old = buf[int(buf[B_REC]):int(buf[B_REC]) + size]
+    new = buf[int(buf[B_NEW]):int(buf[B_NEW]) + size]
+    at = 3 * n + m_max
+    status, nis = _step(int(buf[B_CODE]), prm, int(buf[B_NSUB]), old[:n], old[at + 2 * nn:].reshape((n, n)), r, q,
+                        tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att, model_measurement, hold,
+                        gate, propagated, buf[int(buf[B_WS]):], new[:n], new[n:2 * n], new[2 * n:3 * n],
+                        new[3 * n:3 * n + z_in.size], new[at:at + nn].reshape((n, n)),
+                        new[at + nn:at + 2 * nn].reshape((n, n)), new[at + 2 * nn:].reshape((n, n)))
+    buf[B_NIS] = nis
+    if status == OK:
+        old[:] = new
+    return status
 
 
 class _Record:
-    """An attribute read lazily from the last kernel record: (first index, shape) of the dimensions."""
+    """An attribute read lazily from the published record, as a copy (the next step overwrites
+    it): (first index, shape) of the dimensions (n, the record's m, the nu of the last step)."""
 
     def __init__(self, where):
         self.where = where
@@ -336,9 +382,9 @@ class _Record:
             return self
         value = ekf._views.get(self.name)
         if value is None:
-            start, shape = self.where(ekf.n, ekf._m)
+            start, shape = self.where(ekf.n, ekf._m_max, ekf._m)
             size = math.prod(shape)
-            value = ekf._views[self.name] = ekf._rec[start:start + size].reshape(shape)
+            value = ekf._views[self.name] = ekf._rec[start:start + size].reshape(shape).copy()
         return value
 
     def __set__(self, ekf, value):
@@ -353,18 +399,26 @@ class CompiledEKF(ContinuousDiscreteEKF):
     ``measurement(x)`` use :class:`ContinuousDiscreteEKF`. ``propagate`` stays the reference's.
     """
 
-    eps = _Record(lambda n, m: (n, (n,)))
-    x_pred = _Record(lambda n, m: (2 * n, (n,)))
-    nu = _Record(lambda n, m: (3 * n, (m,)))
-    phi = _Record(lambda n, m: (3 * n + m, (n, n)))
-    P_pred = _Record(lambda n, m: (3 * n + m + n * n, (n, n)))
+    eps = _Record(lambda n, mm, m: (n, (n,)))
+    x_pred = _Record(lambda n, mm, m: (2 * n, (n,)))
+    nu = _Record(lambda n, mm, m: (3 * n, (m,)))
+    phi = _Record(lambda n, mm, m: (3 * n + mm, (n, n)))
+    P_pred = _Record(lambda n, mm, m: (3 * n + mm + n * n, (n, n)))
 
     def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
         super().__init__(model, x0, P0, R, t0, exo0, Q=Q, substeps=substeps)
-        self._code, self._prm = pack(model)
-        self._rec = self._x_rec = None      # the last record, and the list its x+ was read into
-        self._m = self.m
-        self._ws = workspace(self.n, self.m + 2)
+        n, m = self.n, self.m
+        self._m = m
+        self._m_max = m + 2       # the orientation's two angles
+        self._buf = buf = layout(*pack(model), self.substeps, n, m, self._m_max)
+        q = int(buf[B_Q])
+        buf[q:q + n] = self.Q
+        rec = int(buf[B_REC])
+        self._rec = buf[rec:rec + record_size(n, self._m_max)]
+        self._x_slot = self._rec[:n]
+        self._P_slot = self._rec[3 * n + self._m_max + 2 * n * n:].reshape((n, n))
+        self._r_slot = buf[int(buf[B_R]):int(buf[B_R]) + m]
+        self._x_rec = self._r_in = None    # the x list read from the buffer, the r written to it
 
     def _flight_inputs(self, measurement):
         """(z, attitude angles in it, their variance, the altitude) of a flight-grade Measurement."""
@@ -384,26 +438,33 @@ class CompiledEKF(ContinuousDiscreteEKF):
             z_in, n_att, var_att, altitude = np.array(z, dtype=float), 0, 0.0, 0.0
         else:
             z_in, n_att, var_att, altitude = self._flight_inputs(measurement)
+        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
+            self._x_slot[:] = self.x
+        np.copyto(self._P_slot, self.P)
+        if self._r_in is not self._r_diag:
+            self._r_slot[:] = self._r_in = self._r_diag
+        if not propagated:                     # an update keeps the last step's prediction
+            for k in ("x_pred", "P_pred", "phi"):
+                getattr(self, k)
         times, values = self._times, self._values
         two = len(times) == 2
         mask = 0
         for i in hold:
             mask |= 1 << i
-        status, nis, P_new, rec = step(
-            self._code, self._prm, self.substeps, self._rec if self._x_rec is self.x else np.array(self.x, dtype=float),
-            self.P, self._r_diag, self.Q, times[0] if two else 0.0, times[-1], values[0] if two else 0.0,
-            values[-1], 2 if two else 1, t, exo, z_in, altitude, n_att, var_att, measurement is not None, mask,
-            math.inf if gate is None else gate, propagated, self._ws)
+        status = step(self._buf, z_in, times[0] if two else 0.0, times[-1], values[0] if two else 0.0, values[-1],
+                      2 if two else 1, t, exo, altitude, n_att, var_att, measurement is not None, mask,
+                      math.inf if gate is None else gate, propagated)
         if status:
             if status == JUMPED:
-                raise Jump(t, nis, gate)
+                raise Jump(t, self._buf.item(B_NIS), gate)
             if status == NOT_POSITIVE_DEFINITE:
                 raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
             return False
-        self._views = {} if propagated else {k: getattr(self, k) for k in ("x_pred", "P_pred", "phi")}
-        self._rec, self._m = rec, len(z_in)
-        self.x = self._x_rec = rec[:self.n].tolist()
-        self.P, self.nis = P_new, nis
+        views = self._views
+        self._views = {} if propagated else {k: views[k] for k in ("x_pred", "P_pred", "phi")}
+        self._m = len(z_in)
+        self.x = self._x_rec = self._x_slot.tolist()
+        self.P, self.nis = self._P_slot.copy(), self._buf.item(B_NIS)
         return True
 
     def update(self, z, measurement=None, hold=(), variances=None):
