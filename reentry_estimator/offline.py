@@ -6,7 +6,6 @@ samples by the core's assembler and stepped through the core's filter. So a bag 
 here and replayed through the player and estimator nodes gives the same numbers.
 """
 
-import importlib
 import math
 import sys
 import time
@@ -15,7 +14,6 @@ from dataclasses import dataclass, field
 from .bag import cdr
 from .bag.messages import decode
 from .bag.reader import BagError, BagReader, printable, resolve_topic
-from .core import kernels
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import Estimator, required_inputs
 from .core.smoother import smooth_records
@@ -131,10 +129,6 @@ class _Runs:
     def __init__(self, cfg, keep, sink, smoothing=False):
         self.cfg, self.keep, self.sink, self.smoothing = cfg, keep, sink, smoothing
         self.runs = []
-        if kernels.wanted():
-            # The filter loads its kernels from numba's cache at its first step (0.3-0.4 s):
-            # start-up, not the filter's computing time Tc.
-            importlib.import_module(".core.kernels.ekf", __package__)
         self._start()
 
     def _start(self):

@@ -117,6 +117,13 @@ class Estimator:
         self.cfg = cfg
         self.model = make_model(cfg)
         self.compiled = compiled_wanted(compiled)
+        if self.compiled:
+            # numba loads only for this path, here rather than at the first sample: loading the
+            # kernels from the cache takes 0.3-0.4 s, which is start-up, not a step's time.
+            from .kernels.ekf import CompiledEKF
+            self.filter_class = CompiledEKF
+        else:
+            self.filter_class = ContinuousDiscreteEKF
         self.flight_form = cfg.form == "flight"
         if initial_state is None:
             initial_state = cfg.initial_state
@@ -192,12 +199,8 @@ class Estimator:
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * (self.model.n_meas - 6)
         Q = self.process_noise() if self.flight_form else None
         self.stamp0 = sample.stamp
-        if self.compiled:
-            from .kernels.ekf import CompiledEKF as Filter     # numba loads only for this path
-        else:
-            Filter = ContinuousDiscreteEKF
-        self.ekf = Filter(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
-                          substeps=cfg.substeps)
+        self.ekf = self.filter_class(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
+                                     substeps=cfg.substeps)
         self.consistency = ConsistencyWindow(cfg.consistency_window, cfg.consistency_quantile)
         if self.flight_form:
             self.monitor = PrecisionConvergence(cfg.relative_sigma)
