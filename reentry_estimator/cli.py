@@ -236,6 +236,17 @@ def cmd_watch(args):
     return run(args)
 
 
+def add_estimator_arguments(p, remap):
+    """--params-file and --model (and --remap, for the commands that read bags): the same in each."""
+    p.add_argument("--params-file", action="append", default=None,
+                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
+                        "(repeatable, later files win)")
+    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
+    if remap:
+        p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
+                       help="take an input from another topic, e.g. /imu/data:=/imu")
+
+
 def add_cluster_arguments(p):
     p.add_argument("--workers", type=int, metavar="N",
                    help="worker processes of the embedded Dask cluster (default: one per core); "
@@ -263,12 +274,7 @@ def build_parser():
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph")
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
-    p.add_argument("--params-file", action="append", default=None,
-                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
-                        "(repeatable, later files win)")
-    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
-                   help="take an input from another topic, e.g. /imu/data:=/imu")
+    add_estimator_arguments(p, remap=True)
     p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
     p.add_argument("--smooth", action="store_true",
                    help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
@@ -280,25 +286,17 @@ def build_parser():
     p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency")
     p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")
     p.add_argument("--out", required=True, help="directory for runs.csv, summary.csv and the PNG plots")
-    p.add_argument("--params-file", action="append", default=None,
-                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
-                        "(repeatable, later files win)")
+    add_estimator_arguments(p, remap=False)
     p.add_argument("--random-initial", action="store_true",
                    help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
-    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
     p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag")
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
     p.add_argument("--out", required=True, help="directory for summary.csv")
-    p.add_argument("--params-file", action="append", default=None,
-                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
-                        "(repeatable, later files win)")
+    add_estimator_arguments(p, remap=True)
     p.add_argument("--bag-params", action="store_true",
                    help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there is one")
-    p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
-                   help="take an input from another topic, e.g. /imu/data:=/imu")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_batch)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
