@@ -37,7 +37,7 @@ import bisect
 import math
 from dataclasses import dataclass
 
-from .estimator import Sample
+from .estimator import Sample, all_finite
 from .params import ParameterError, Reader
 
 ACCEPTED, NONFINITE, OLD, DUPLICATE, RESET = "accepted", "nonfinite", "old", "duplicate", "reset"
@@ -105,9 +105,7 @@ class SampleAssembler:
         if name not in self.required:
             raise ValueError(f"input {name!r} is not one of {self.required}")
         offered = (*values, *(specific_force or ()), *(attitude or ()))
-        # A finite sum means every value is finite (a NaN or an inf anywhere makes it one);
-        # only an overflowing sum of finite values needs the values looked at one by one.
-        if not (math.isfinite(sum(offered)) or all(map(math.isfinite, offered))):
+        if not all_finite(offered):
             self.counts[NONFINITE] += 1
             return NONFINITE
         outcome = ACCEPTED

@@ -39,6 +39,12 @@ class Sample:
     attitude: tuple = None
 
 
+def all_finite(values):
+    """Whether no value is NaN or inf, for the inputs of every sample: a finite sum proves it (a
+    NaN or an inf anywhere makes the sum one), so only a sum that overflowed is looked through."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
+
+
 @dataclass(slots=True)
 class Estimate:
     """The filter's output after one sample."""
@@ -241,7 +247,7 @@ class Estimator:
         sensor measured, Cm_alpha held unless the incidence is resolved. Returns whether it was."""
         ekf, model = self.ekf, self.model
         z = [*sample.measured, *(sample.specific_force or ()), *(sample.attitude or ())]
-        if not (math.isfinite(sum(z)) or all(map(math.isfinite, z))):    # a finite sum: all are finite
+        if not all_finite(z):
             raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
         kwargs = dict(measurement=model.measurement(sample, self.cfg.sigma_attitude),
