@@ -137,11 +137,30 @@ class ContinuousDiscreteEKF:
 
     def update(self, z, measurement=None, hold=(), variances=None):
         """A measurement update at the filter's own time, with no propagation (the first sample)."""
-        if not math.isfinite(sum(z if z is not None else ())):
-            raise ValueError(f"non-finite input at t = {self.t!r}: z = {list(z)!r}")
+        self._accept(self.t, z, None, variances)
+        self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t)
+
+    def _accept(self, t, z, exo, variances):
+        """Refuse a non-finite input (ValueError, the filter untouched), then take the variances;
+        ``exo`` None for an update, which has no propagation and so no input."""
+        if not math.isfinite((exo or 0.0) + sum(z if z is not None else ())):   # NaN and inf survive the sum
+            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}"
+                             + ("" if exo is None else f", exo = {exo!r}"))
         if variances is not None:
             self._set_variances(variances)
-        self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t)
+
+    def _accept_sample(self, t, z, exo, variances):
+        """As :meth:`_accept`, for a sample that must also come after the last one."""
+        if not (t > self.t and math.isfinite(t)):
+            raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
+        self._accept(t, z, exo, variances)
+
+    def _advance(self, t, exo):
+        """The filter is now at sample time t, whose input was exo."""
+        self.t = float(t)
+        self._times = [self._times[-1], self.t]
+        self._values = [self._values[-1], float(exo)]
+        self.k += 1
 
     def restart(self, t, x, P, exo):
         """Carry on from (x, P) at time t, the interpolation of the input starting afresh there."""
@@ -208,12 +227,7 @@ class ContinuousDiscreteEKF:
         Raises ValueError (Jump included), leaving the filter untouched, for a non-increasing
         time, a non-finite input or an innovation beyond the gate.
         """
-        if not (t > self.t and math.isfinite(t)):
-            raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
-        if not math.isfinite(exo + sum(z if z is not None else ())):      # NaN and inf survive the sum
-            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
-        if variances is not None:
-            self._set_variances(variances)
+        self._accept_sample(t, z, exo, variances)
         x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
@@ -221,7 +235,4 @@ class ContinuousDiscreteEKF:
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P
         self.P, self.x = P_new, x_new
-        self.t = float(t)
-        self._times = [self._times[-1], self.t]
-        self._values = [self._values[-1], float(exo)]
-        self.k += 1
+        self._advance(t, exo)

@@ -468,24 +468,13 @@ class CompiledEKF(ContinuousDiscreteEKF):
         return True
 
     def update(self, z, measurement=None, hold=(), variances=None):
-        if not math.isfinite(sum(z if z is not None else ())):
-            raise ValueError(f"non-finite input at t = {self.t!r}: z = {list(z)!r}")
-        if variances is not None:
-            self._set_variances(variances)
+        self._accept(self.t, z, None, variances)
         if not self._run(self.t, z, self._values[-1], measurement, hold, None, False):
             super().update(z, measurement, hold)      # the reference raises what the model rejects
 
     def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
-        if not (t > self.t and math.isfinite(t)):
-            raise ValueError(f"sample time {t!r} is not a finite time after the last one {self.t!r}")
-        if not math.isfinite(exo + sum(z if z is not None else ())):
-            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}, exo = {exo!r}")
-        if variances is not None:
-            self._set_variances(variances)
+        self._accept_sample(t, z, exo, variances)
         if not self._run(t, z, exo, measurement, hold, gate, True):
             # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).
             return super().step(t, z, exo, measurement=measurement, hold=hold, gate=gate)
-        self.t = float(t)
-        self._times = [self._times[-1], self.t]
-        self._values = [self._values[-1], float(exo)]
-        self.k += 1
+        self._advance(t, exo)
