@@ -56,8 +56,8 @@ def client(scheduler=None, workers=None):
     of ``workers`` single-threaded processes (default one per core); None for ``workers == 0``,
     the serial path, in this process.
 
-    Single-threaded workers because the filter is pure Python and numpy on small arrays: threads
-    would only share one interpreter lock.
+    Single-threaded workers because the filter is Python around small compiled kernels that hold
+    the interpreter lock: threads would only share it.
     """
     if scheduler is None and workers == 0:
         yield None
@@ -83,7 +83,7 @@ def client(scheduler=None, workers=None):
     import dask
     try:
         # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
-        # which took a quarter of a worker's time on this pure-Python filter (measured).
+        # which took a quarter of a worker's time on this filter's Python (measured).
         with dask.config.set({"distributed.worker.profile.enabled": False}):
             cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
                                    dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)

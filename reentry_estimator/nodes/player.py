@@ -114,9 +114,8 @@ class PlayerNode(Node):
         self.wall0 = None         # steady time of the first message of this pass
         self.tail = 0
 
-    def _subscribed(self):
-        total = sum(p.get_subscription_count() for p in self.publishers_by_topic.values())
-        return total >= self.settings.wait_for_subscribers
+    def _matched(self):
+        return sum(p.get_subscription_count() for p in self.publishers_by_topic.values())
 
     def _tick(self):
         try:
@@ -128,9 +127,9 @@ class PlayerNode(Node):
 
     def _play(self):
         if self.wall0 is None:
-            if not self._subscribed():
+            matched = self._matched()
+            if matched < self.settings.wait_for_subscribers:
                 if self.steady.now().nanoseconds - self.waiting_since > self.settings.wait_timeout * 1e9:
-                    matched = sum(p.get_subscription_count() for p in self.publishers_by_topic.values())
                     raise BagError(f"waited {self.settings.wait_timeout:g} s for {self.settings.wait_for_subscribers} "
                                    f"subscription(s) to {', '.join(map(printable, self.publishers_by_topic))}; "
                                    f"{matched} matched")
