@@ -24,7 +24,7 @@ from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, Health
-from ..core.params import ParameterError, Reader
+from ..core.params import Reader
 from . import convert
 from .run import run_node
 from .parameters import declare_from_files, validating_callback
