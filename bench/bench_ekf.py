@@ -2,7 +2,8 @@
 
 Prints medians and spreads, and ratios measured in the same run: each model's compiled step
 (core/kernels) against its numpy step (core/ekf.py), the filter's ``step`` alone and the whole
-``Estimator.add``; a plain linear Kalman step of the paper's size (fixed transition, same H and
+``Estimator.add``, and the batched forms the estimator runs (``CompiledEKF.steps``, one kernel
+call over a run of samples, and ``Estimator.run``), per sample; a plain linear Kalman step of the paper's size (fixed transition, same H and
 R) as the floor numpy's call overhead sets; then the truth integration, the RTS pass and one
 Monte Carlo run, both paths. Never asserts on time.
 
@@ -38,8 +39,9 @@ def spread(values_us):
 
 def time_filter(cfg, samples, repeats, compiled, initial_state=None):
     """Per-sample times (us) of the filter's ``step`` and of the whole ``Estimator.add`` over every
-    step of ``repeats`` runs, and whole-run times (s)."""
-    steps, adds, runs = [], [], []
+    step of ``repeats`` runs, and whole-run times (s); for the compiled path also the batched
+    forms, per sample: one ``CompiledEKF.steps`` call over the run, and ``Estimator.run``."""
+    steps, adds, runs, batched, batched_runs = [], [], [], [], []
     clock = time.perf_counter_ns
     for _ in range(repeats):
         est = Estimator(cfg, initial_state=initial_state, compiled=compiled)
@@ -58,7 +60,23 @@ def time_filter(cfg, samples, repeats, compiled, initial_state=None):
             est.add(sample)
             adds.append((clock() - t0) / 1e3)
         runs.append((clock() - start) / 1e9)
-    return steps, adds, runs
+        if not compiled:
+            continue
+        est = Estimator(cfg, initial_state=initial_state, compiled=True)
+        est.add(samples[0])
+        inner_steps = est.ekf.steps
+
+        def timed_steps(t, *args, **kwargs):
+            t0 = clock()
+            out = inner_steps(t, *args, **kwargs)
+            batched.append((clock() - t0) / 1e3 / max(out[0], 1))
+            return out
+        est.ekf.steps = timed_steps
+        start = clock()
+        for _ in est.run(samples[1:]):
+            pass
+        batched_runs.append((clock() - start) / 1e3 / (len(samples) - 1))
+    return steps, adds, runs, batched, batched_runs
 
 
 def best_of(fn, repeats):
@@ -144,6 +162,13 @@ def main():
                 print(f"  {form + ' ' + m + ' ' + what + (' compiled' if c else ' numpy'):<44} {med:7.1f}  "
                       f"IQR {iqr:5.1f}  p10-p90 {p10:6.1f}-{p90:6.1f}")
             print(f"  {'':<44} compiled x{line[0] / line[1]:.1f} faster")
+        numpy_step = statistics.median(by_path[False][0])
+        for what, i, against in (("ekf.steps (batched)", 3, numpy_step),
+                                 ("Estimator.run (batched)", 4, statistics.median(by_path[False][1]))):
+            med, iqr, p10, p90 = spread(by_path[True][i])
+            print(f"  {form + ' ' + m + ' ' + what + ' compiled':<44} {med:7.1f}  IQR {iqr:5.1f}  "
+                  f"p10-p90 {p10:6.1f}-{p90:6.1f}  per sample, x{against / med:.1f} the numpy "
+                  f"{'ekf.step' if i == 3 else 'Estimator.add'}")
     paper_ratio = {c: statistics.median(results["paper", "ratio"][c][0]) /
                    statistics.median(results["paper", "kelsey"][c][0]) for c in (False, True)}
     print(f"  paper ratio model / K-model step cost: numpy {paper_ratio[False]:.3f}, compiled "

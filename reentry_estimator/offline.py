@@ -8,23 +8,22 @@ here and replayed through the player and estimator nodes gives the same numbers.
 
 import math
 import sys
-import time
 from dataclasses import dataclass, field
 
 from .bag import cdr
 from .bag.messages import decode
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
-from .core.estimator import Estimator, required_inputs
+from .core.estimator import BATCH, Estimator, required_inputs
 from .core.smoother import smooth_records
 from .nodes import convert
 
 TRUTH_TOPIC = "/truth/coefficients"
-# Samples handed to the filter at once. Stepping the compiled filter between every two messages
-# read and decoded in Python cost a quarter more time than in batches (each evicts the other from
-# the caches); the assembler decides on each input as it comes, never on when it is asked, so the
-# samples, and so the estimates, are the same.
-_BATCH = 512
+# Samples are handed to the filter a batch (estimator.BATCH) at once: one call of the compiled
+# filter steps them, and stepping between every two messages read and decoded in Python cost a
+# quarter more time even before that (each evicts the other from the caches). The assembler decides
+# on each input as it comes, never on when it is asked, so the samples, and so the estimates, are
+# the same.
 
 
 @dataclass
@@ -137,26 +136,30 @@ class _Runs:
         self.history = []
         self.count = 0
         self.first = self.last = None
-        self.clock = 0.0
-        self.tc = None
 
     def finish(self):
         est = self.estimator
         if self.count or not self.runs:
             self.runs.append(Run(self.count, self.first, self.last, est.tf,
                                  est.monitor.first if est.monitor else None,
-                                 self.clock if self.tc is None else self.tc, self.estimates,
+                                 est.clock if est.tc is None else est.tc, self.estimates,
                                  smooth(self.history, est.model.parameter_scale) if self.history else []))
         self._start()
 
     def step(self, samples):
+        run = []
         for sample in samples:
             if sample is RESET:
+                self._run(run)
+                run = []
                 self.finish()
-                continue
-            start = time.perf_counter()
-            estimate = self.estimator.add(sample)
-            self.clock += time.perf_counter() - start
+            else:
+                run.append(sample)
+        self._run(run)
+
+    def _run(self, samples):
+        # The smoother's history is the filter's record after each sample: stepped one by one.
+        for estimate in self.estimator.run(samples, batch=1 if self.smoothing else BATCH):
             if estimate is None:
                 continue
             self.count += 1
@@ -168,8 +171,7 @@ class _Runs:
                 self.estimates.append(estimate)
             if self.sink is not None:
                 self.sink(len(self.runs), estimate)
-            if estimate.converged and self.tc is None:
-                self.tc = self.clock
+            if estimate.converged and self.first is None:
                 self.first = estimate
 
 
@@ -200,7 +202,7 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
                 name, to_values = topics[msg.topic]
                 stamp, values, variances, extras = to_values(_decoded(msg))
                 assembler.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
-                if len(assembler.ready) >= _BATCH:
+                if len(assembler.ready) >= BATCH:
                     runs.step(assembler.pop_ready())
         except BagError:
             runs.step(assembler.pop_ready())     # what came before the damage is stepped first, as it was

@@ -6,7 +6,8 @@ component relative to its own size, or, where it passes through zero, to its sta
 smoother is held to what its conditioning allows: its gain solves with P- of condition ~1e12
 (variances from ~1 m^2/s^2 to ~1e-12 for the coefficients) and subtracts nearly equal
 covariances, so the two orders of rounding (our loops, LAPACK's) part at ~1e-11 in x and ~1e-8
-in P; SMOOTHED_X and SMOOTHED_P bound that. Also: the densities, the errors the reference
+in P; SMOOTHED_X and SMOOTHED_P bound that. The batched path (Estimator.run, many samples a
+kernel call) gives what the per-sample one gives, bit for bit. Also: the densities, the errors the reference
 raises, and how the path is selected.
 """
 
@@ -212,3 +213,60 @@ def test_the_environment_selects_the_path(monkeypatch, cfg):
     monkeypatch.setenv(kernels.ENV, "maybe")
     with pytest.raises(ValueError, match=kernels.ENV):
         kernels.wanted()
+
+
+def assert_identical(ref, got):
+    """Bit for bit: every field, and the covariance."""
+    assert len(ref) == len(got)
+    for k, (a, b) in enumerate(zip(ref, got)):
+        assert a == b, k
+        if a is not None:
+            assert np.array_equal(a.P, b.P), k
+
+
+def batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
+    """(name, cfg, samples, initial state): both forms, every model, held rows and jumps."""
+    yield "paper ratio", cfg, flight_samples(paper_flight), paper_flight.case.state0[:6]
+    yield "paper kelsey us1976", replace(cfg, model="kelsey", atmosphere="us1976"), flight_samples(paper_flight), \
+        paper_flight.case.state0[:6]
+    for model, attitude in (("ratio", True), ("kelsey", False)):
+        yield f"flight {model}", replace(flight_cfg, model=model), flight_samples(imu_flight, attitude=attitude), None
+    for name in ("damped", "looped"):
+        samples, c = long_runs.scenario(name, flight_case, flight_cfg, 1200 if name == "damped" else 230)
+        yield name, c, samples, None
+
+
+def test_batched_steps_are_the_per_sample_steps(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
+    """Estimator.run (runs of samples in one kernel call) gives what add gives sample by sample."""
+    for name, c, samples, init in batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
+        one, many = Estimator(c, initial_state=init), Estimator(c, initial_state=init)
+        ref = [one.add(s) for s in samples]
+        got = list(many.run(samples, batch=97))       # batches that end anywhere, the jumps included
+        assert_identical(ref, got)
+        assert (one.tf, one.jumps, one.ekf.x, one.ekf.t, one.ekf.k) == \
+               (many.tf, many.jumps, many.ekf.x, many.ekf.t, many.ekf.k), name
+        assert many.tc is not None and 0.0 < many.tc <= many.clock, name
+
+
+@pytest.mark.parametrize("form", ["paper", "flight"])
+def test_a_batch_stops_where_a_sample_is_refused(cfg, flight_cfg, paper_flight, imu_flight, form):
+    """A non-finite input raises at its own sample, the ones before it stepped; the run goes on
+    after it as add's would; the variances a sample brings change R from there on, alike."""
+    c, flight, init = (cfg, paper_flight, paper_flight.case.state0[:6]) if form == "paper" else \
+        (flight_cfg, imu_flight, None)
+    samples = flight_samples(flight)
+    samples[5:9] = [replace(s, variances=(0.2, 0.3, 0.4, 1e-4, -1.0, math.nan, 0.01, 0.02, 0.03)) for s in samples[5:9]]
+    samples[30] = replace(samples[30], measured=(math.nan,) + samples[30].measured[1:])
+    one, many = Estimator(c, initial_state=init), Estimator(c, initial_state=init)
+    ref = [one.add(s) for s in samples[:30]]
+    with pytest.raises(ValueError, match="non-finite"):
+        one.add(samples[30])
+    ref += [one.add(s) for s in samples[31:]]
+    got, run = [], many.run(samples)
+    with pytest.raises(ValueError, match="non-finite"):
+        for e in run:
+            got.append(e)
+    assert len(got) == 30
+    got += list(many.run(samples[31:]))
+    assert_identical(ref, got)
+    assert np.array_equal(one.ekf.R, many.ekf.R) and one.ekf.R[0, 0] == 0.2

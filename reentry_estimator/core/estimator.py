@@ -9,6 +9,7 @@ consistent filter (:class:`convergence.PrecisionConvergence`).
 """
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,9 @@ class Sample:
     variances: tuple = None
     specific_force: tuple = None
     attitude: tuple = None
+
+
+BATCH = 512      # samples per call of the compiled filter's steps: its arrays stay in the cache
 
 
 def all_finite(values):
@@ -139,6 +143,7 @@ class Estimator:
         self.monitor = None
         self.stamp0 = None
         self.tf = None            # s from the first sample to convergence (Tf), once converged
+        self.clock, self.tc = 0.0, None   # the filter's own time in run() (s), and at convergence (Tc)
         scale = self.model.parameter_scale
         self.parameter0 = (cfg.cl0 / scale, cfg.cm_alpha0 / scale)
         self.parameter_sigma0 = (cfg.sigma0_cl / scale, cfg.sigma0_cm_alpha / scale)
@@ -282,17 +287,110 @@ class Estimator:
         ekf.restart(t, x0[:c] + list(ekf.x[c:]), P, self._exo(sample))
 
     def estimate(self, stamp, excited=True):
-        ekf, scale, c = self.ekf, self.model.parameter_scale, self.i_param
-        x, P = ekf.x, ekf.P
+        ekf, c = self.ekf, self.i_param
+        return self._estimate(stamp, ekf.t, ekf.k, ekf.x, ekf.P, (ekf.eps.item(c), ekf.eps.item(c + 1)), ekf.nis,
+                              len(ekf.nu), excited)
+
+    def _estimate(self, stamp, t, k, x, P, eps, nis, dof, excited):
+        scale, c = self.model.parameter_scale, self.i_param
         params = (x[c], x[c + 1])
         sigmas = (math.sqrt(P.item(c, c)), math.sqrt(P.item(c + 1, c + 1)))
-        eps = ekf.eps
         w = self.consistency
-        return Estimate(stamp=stamp, t=ekf.t, k=ekf.k, state=tuple(x[:6]), parameters=params,
+        return Estimate(stamp=stamp, t=t, k=k, state=tuple(x[:6]), parameters=params,
                         parameter_sigmas=sigmas,
                         coefficients=(params[0] * scale, params[1] * scale),
                         coefficient_sigmas=(sigmas[0] * scale, sigmas[1] * scale),
-                        eps=(eps.item(c), eps.item(c + 1)),
-                        convergence_index=self.monitor.index, converged=self.monitor.converged,
-                        nis=ekf.nis, nis_dof=len(ekf.nu), nis_mean=w.mean, nis_limit=w.limit,
+                        eps=eps, convergence_index=self.monitor.index, converged=self.monitor.converged,
+                        nis=nis, nis_dof=dof, nis_mean=w.mean, nis_limit=w.limit,
                         consistent=w.consistent, excited=excited, x=tuple(x), P=P)
+
+    def run(self, samples, batch=BATCH):
+        """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
+        :meth:`add` gives them, the compiled filter stepping runs of up to ``batch`` samples in one
+        kernel call: calling the kernel costs as much as its work. A generator: a sample that
+        raises ends it, the samples before it consumed. Between its yields the filter may be
+        ahead of the estimate just yielded: a caller reads the estimate, not the filter (or
+        passes ``batch=1``, which steps every sample on its own).
+
+        It keeps the filter's time: ``clock``, the seconds spent in it (a batch's shared out
+        evenly over its samples), and ``tc``, the clock at the first converged estimate.
+        """
+        i, count = 0, len(samples)
+        clock = time.perf_counter
+        while i < count:
+            if self.compiled and self.ekf is not None and count - i > 1 and batch > 1:
+                start = clock()
+                estimates = self._steps(samples[i:i + batch])
+                each = (clock() - start) / max(len(estimates), 1)
+                i += len(estimates)
+                for e in estimates:
+                    self._spent(each, e)
+                    yield e
+                if i == count or len(estimates) == batch:
+                    continue
+            start = clock()
+            e = self.add(samples[i])      # what the kernel does not take: the per-sample path
+            self._spent(clock() - start, e)
+            i += 1
+            yield e
+
+    def _spent(self, seconds, estimate):
+        self.clock += seconds
+        if self.tc is None and estimate is not None and estimate.converged:
+            self.tc = self.clock
+
+    def _steps(self, batch):
+        """The estimates of the leading samples of ``batch`` that one call of the compiled
+        filter's ``steps`` takes (see CompiledEKF.steps); the rest are left to :meth:`add`."""
+        ekf, model, c, cfg = self.ekf, self.model, self.i_param, self.cfg
+        m = ekf.m
+        if self.flight_form:
+            rows, n_att, gates = [], [], []
+            for sample in batch:
+                force, att = sample.specific_force, sample.attitude
+                if force is None or not all_finite([*sample.measured, *force, *(att or ())]):
+                    break                    # add() says what is wrong with it
+                used = model.attitude and att is not None
+                rows.append((*sample.measured, *force, *(att if used else (0.0, 0.0))))
+                n_att.append(2 if used else 0)
+                gates.append(self._gate(m + n_att[-1]))
+            batch = batch[:len(rows)]
+            if not batch:
+                return []
+            z, n_att = np.array(rows), np.array(n_att, dtype=np.int64)
+            extra = dict(n_att=n_att, altitude=np.array([s.altitude for s in batch], dtype=float),
+                         gate=np.array(gates), var_att=cfg.sigma_attitude ** 2, held=c + 1,
+                         threshold=self.excitation_threshold)
+        else:
+            try:
+                z = np.array([s.measured for s in batch], dtype=float).reshape(len(batch), m)
+            except ValueError:               # a sample of another length: add() refuses it
+                return []
+            extra = {}
+        k = len(batch)
+        t = (np.fromiter((s.stamp for s in batch), dtype=np.int64, count=k) - self.stamp0) * 1e-9
+        exo = np.fromiter((self._exo(s) for s in batch), dtype=float, count=k)
+        variances = np.full((k, m), math.nan)
+        for i, sample in enumerate(batch):
+            if sample.variances is not None:
+                v = sample.variances[:m]
+                variances[i, :len(v)] = v
+        done, X, PP, EPS, NIS, excited = ekf.steps(t, z, exo, variances, **extra)
+        if not done:
+            return []
+        w, mon, k0 = self.consistency, self.monitor, ekf.k - done
+        dofs = (m + n_att[:done]).tolist() if self.flight_form else [m] * done
+        estimates = []
+        for i, (x, eps, nis, dof, ok, tt) in enumerate(zip(X.tolist(), EPS[:, c:c + 2].tolist(), NIS.tolist(), dofs,
+                                                           excited.tolist(), t.tolist())):
+            P = PP[i]
+            w.update(nis, dof)
+            if self.flight_form:
+                converged = mon.update(x[c + 1], math.sqrt(P.item(c + 1, c + 1)), w.full and w.consistent)
+            else:
+                converged = mon.update(eps[1])
+            if converged and self.tf is None:
+                self.tf = tt
+            estimates.append(self._estimate(batch[i].stamp, tt, k0 + i + 1, x, P, tuple(eps), nis, dof,
+                                            ok if self.flight_form else True))
+        return estimates

@@ -7,6 +7,8 @@ Each filter owns one buffer (:func:`layout`) holding its constants, its x and P,
 record (x+, eps, x-, nu, Phi, P-) and the kernel's scratch, so a call passes that buffer, z and
 scalars and returns a status: boxing arrays in and out cost as much as the compiled work. The
 record's fields are copied out only when read (the smoother reads them, the node does not).
+:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call, since
+calling a kernel from Python costs as much as the paper form's whole step.
 """
 
 import math
@@ -255,24 +257,29 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
     at = 3 * m
     H = scratch(ws, at, m, n)
     at += m * n
+    PHt = scratch(ws, at, n, m)
+    at += n * m
+    S = scratch(ws, at, m, m)
+    at += m * m
     if model_measurement:
         if not measure(code, prm, x_pred, altitude, z_in, n_att, z, h, H):
             return OUTSIDE_MODEL, 0.0
+        matmul_bt(P_pred, H, PHt)
+        matmul(H, PHt, S)
     else:
-        H[:, :] = 0.0
+        # H = [I 0]: its products are P-'s own entries (what the general ones give, exactly).
         for i in range(m):
             z[i] = z_in[i]
             h[i] = x_pred[i]
-            H[i, i] = 1.0
+        for j in range(n):
+            for i in range(m):
+                PHt[j, i] = P_pred[j, i]
+        for i in range(m):
+            for j in range(m):
+                S[i, j] = P_pred[i, j]
     for i in range(m):
         rr[i] = r[i] if i < r.size else var_att
         nu[i] = z[i] - h[i]
-    PHt = scratch(ws, at, n, m)
-    at += n * m
-    matmul_bt(P_pred, H, PHt)
-    S = scratch(ws, at, m, m)
-    at += m * m
-    matmul(H, PHt, S)
     for i in range(m):
         S[i, i] += rr[i]
     if not cholesky(S):
@@ -305,7 +312,12 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
     # Joseph form: M = P- - K H P-, P+ = M - M H^T K^T + K R K^T, then symmetrised.
     HP = scratch(ws, at, m, n)
     at += m * n
-    matmul(H, P_pred, HP)
+    if model_measurement:
+        matmul(H, P_pred, HP)
+    else:
+        for i in range(m):
+            for j in range(n):
+                HP[i, j] = P_pred[i, j]
     KHP, M, MHt_kt, KR_kt = (scratch(ws, at, n, n), scratch(ws, at + nn, n, n), scratch(ws, at + 2 * nn, n, n),
                              scratch(ws, at + 3 * nn, n, n))
     at += 4 * nn
@@ -320,7 +332,12 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
     for a in range(n):
         for b in range(n):
             M[a, b] = P_pred[a, b] - KHP[a, b]
-    matmul_bt(M, H, MHt)
+    if model_measurement:
+        matmul_bt(M, H, MHt)
+    else:
+        for a in range(n):
+            for i in range(m):
+                MHt[a, i] = M[a, i]
     matmul(MHt, kt, MHt_kt)
     KR_kt[:, :] = 0.0
     for i in range(m):
@@ -365,6 +382,62 @@ def step(buf, z_in, tp, tc, vp, vc, nanch, t1, exo1, altitude, n_att, var_att, m
     if status == OK:
         old[:] = new
     return status
+
+
+@njit("boolean(float64[::1], float64[:, ::1], float64)", cache=True)
+def incidence_resolved(x, P, threshold):
+    """flight_models.incidence_resolved."""
+    v, w = x[1], x[2]
+    a, b, d = P[1, 1], P[1, 2], P[2, 2]
+    det = a * d - b * b
+    if not det > 0.0:
+        return False
+    return (d * v * v - 2.0 * b * v * w + a * w * w) / det > threshold
+
+
+@njit("int64(float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1],"
+      " float64[::1], float64, boolean, float64, int64, float64, float64, float64, float64, int64,"
+      " float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1])", cache=True)
+def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, i_held, tp, tc, vp, vc,
+          nanch, X, PP, EPS, NIS, EXCITED):
+    """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
+
+    Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
+    ``n_att[i]``), time T[i], input exo[i], the altitude, the variances V[i] that replace r's
+    (a value not finite or <= 0 keeps the one in use, as ContinuousDiscreteEKF._set_variances)
+    and the jump gate. ``i_held`` >= 0: that state's gain row is zeroed unless
+    :func:`incidence_resolved` (the flight form's Cm_alpha, tested before each step). The
+    interpolation anchors start at (tp, vp; tc, vc; nanch) and move on with each sample. Each
+    success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
+    outputs. Returns the number of samples stepped.
+    """
+    n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
+    rec = int(buf[B_REC])
+    x = buf[rec:rec + n]
+    P = buf[rec + 3 * n + m_max + 2 * nn:rec + 3 * n + m_max + 3 * nn].reshape((n, n))
+    eps = buf[rec + n:rec + 2 * n]
+    r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
+    m_full = Z.shape[1]
+    for i in range(T.size):
+        for j in range(r.size):
+            v = V[i, j]
+            if math.isfinite(v) and v > 0.0:
+                r[j] = v
+        hold = 0
+        EXCITED[i] = True
+        if i_held >= 0 and not incidence_resolved(x, P, threshold):
+            hold = 1 << i_held
+            EXCITED[i] = False
+        status = step(buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], tp, tc, vp, vc, nanch, T[i],
+                      exo[i], altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
+        if status != OK:
+            return i
+        X[i] = x
+        PP[i] = P
+        EPS[i] = eps
+        NIS[i] = buf[B_NIS]
+        tp, vp, tc, vc, nanch = tc, vc, T[i], exo[i], 2
+    return T.size
 
 
 class _Record:
@@ -466,6 +539,66 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self.x = self._x_rec = self._x_slot.tolist()
         self.P, self.nis = self._P_slot.copy(), self._buf.item(B_NIS)
         return True
+
+    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=-1, threshold=0.0):
+        """Step samples i = 0, 1, ... in one kernel call (:func:`steps`), up to the first that the
+        per-sample :meth:`step` must take instead: an input it refuses, or a step the kernel does
+        not complete (a jump, an S not positive definite, a state outside the model), which
+        :meth:`step` then raises or the caller handles as it would from :meth:`step`.
+
+        Arrays, a row per sample: times t, measurements z (the paper's form: h = x[:m]; with
+        ``n_att`` given, a flight-grade model's u v w p q r a_x a_y a_z and n_att[i] angles, the
+        row padded to m + 2), inputs exo, ``variances`` (m columns, NaN where a sample gave none),
+        and for the flight form the altitude and the jump ``gate``. ``held`` >= 0: that state is
+        held wherever the incidence is not resolved at ``threshold``. Returns the count stepped
+        and, per sample stepped, x+, P+, eps, the NIS and whether ``held`` was updated.
+        """
+        k = len(t)
+        if k == 0:
+            return 0, None, None, None, None, None
+        prev = np.empty(k)
+        prev[0] = self.t
+        prev[1:] = t[:-1]
+        good = np.isfinite(z).all(axis=1) & np.isfinite(exo) & np.isfinite(t) & (t > prev)
+        flight = n_att is not None
+        if not good.all():
+            k = int(np.argmin(good))
+            t, z, exo, variances = t[:k], z[:k], exo[:k], variances[:k]
+            if flight:
+                n_att, altitude, gate = n_att[:k], altitude[:k], gate[:k]
+        n = self.n
+        X, PP, EPS = np.empty((k, n)), np.empty((k, n, n)), np.empty((k, n))
+        NIS, excited = np.empty(k), np.empty(k, dtype=np.bool_)
+        if k == 0:
+            return 0, X, PP, EPS, NIS, excited
+        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
+            self._x_slot[:] = self.x
+        np.copyto(self._P_slot, self.P)
+        if self._r_in is not self._r_diag:
+            self._r_slot[:] = self._r_in = self._r_diag
+        times, values = self._times, self._values
+        two = len(times) == 2
+        zero = np.zeros(k)
+        done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
+                     altitude if flight else zero, variances, gate if flight else np.full(k, math.inf), var_att, flight,
+                     threshold, held, times[0] if two else 0.0, times[-1], values[0] if two else 0.0, values[-1],
+                     2 if two else 1, X, PP, EPS, NIS, excited)
+        # A step the kernel did not complete had taken its variances, as the reference's step
+        # takes them before it raises.
+        if not np.array_equal(self._r_slot, self._r_diag):
+            self._r_diag = self._r_in = self._r_slot.copy()
+            self.R = np.diag(self._r_diag)
+        if done:
+            last = done - 1
+            self._views = {}
+            self._m = self.m + int(n_att[last]) if flight else self.m
+            self.x = self._x_rec = X[last].tolist()
+            self.P, self.nis = PP[last].copy(), float(NIS[last])
+            self.t = float(t[last])
+            self._times = [float(t[last - 1]) if done > 1 else times[-1], self.t]
+            self._values = [float(exo[last - 1]) if done > 1 else values[-1], float(exo[last])]
+            self.k += done
+        return done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done]
 
     def update(self, z, measurement=None, hold=(), variances=None):
         self._accept(self.t, z, None, variances)
