@@ -158,15 +158,11 @@ class _Runs:
         self._run(run)
 
     def _run(self, samples):
-        # The smoother's history is the filter's record after each sample: stepped one by one.
-        for estimate in self.estimator.run(samples, batch=1 if self.smoothing else BATCH):
+        for estimate in self.estimator.run(samples, history=self.history if self.smoothing else None):
             if estimate is None:
                 continue
             self.count += 1
             self.last = estimate
-            if self.smoothing:
-                ekf = self.estimator.ekf
-                self.history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
             if self.keep:
                 self.estimates.append(estimate)
             if self.sink is not None:

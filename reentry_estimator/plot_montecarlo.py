@@ -10,6 +10,7 @@ import math
 import matplotlib
 import numpy as np
 from matplotlib import ticker
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from .core.montecarlo import by_run, band, time_series
@@ -43,19 +44,25 @@ def plot_histories(rows, path):
     t_all = np.array(sorted({r["t_s"] for r in rows}))
     start, from_tf = zoom_start(runs, t_all)
     lo, hi = [], []
+    estimates, bounds, run_colors = [], [], []
     for i, rs in enumerate(runs.values()):
         t = np.array([r["t_s"] for r in rs])
         v = np.array([r["cm_alpha"] for r in rs])
         s = np.array([r["cm_alpha_sigma"] for r in rs])
-        color = colors[i % len(colors)]
-        for ax in axes:
-            ax.plot(t, v, color=color, linewidth=0.6, alpha=0.8)
-            ax.plot(t, truth + s, color=color, linewidth=0.6, linestyle=":", alpha=0.8)
-            ax.plot(t, truth - s, color=color, linewidth=0.6, linestyle=":", alpha=0.8)
+        estimates.append(np.column_stack([t, v]))
+        bounds += [np.column_stack([t, truth + s]), np.column_stack([t, truth - s])]
+        run_colors.append(colors[i % len(colors)])
         late = t >= start
         if late.any():
             lo.append(min(v[late].min(), truth - s[late].max()))
             hi.append(max(v[late].max(), truth + s[late].max()))
+    # One collection of lines per kind, not a line per run: a thousand runs' 6000 artists took
+    # seconds to draw, most of the montecarlo command's time after its runs.
+    for ax in axes:
+        ax.add_collection(LineCollection(estimates, colors=run_colors, linewidths=0.6, alpha=0.8))
+        ax.add_collection(LineCollection(bounds, colors=[c for c in run_colors for _ in (0, 1)], linewidths=0.6,
+                                         linestyles=":", alpha=0.8))
+        ax.autoscale_view()
     for ax, label in zip(axes, ("Cm_alpha", "Cm_alpha zoom")):
         ax.axhline(truth, color="k", linewidth=1.2, label=f"truth {truth:g}")
         ax.set_ylabel("Cm_alpha (1/rad)")

@@ -240,9 +240,18 @@ def test_batched_steps_are_the_per_sample_steps(cfg, flight_cfg, paper_flight, f
     """Estimator.run (runs of samples in one kernel call) gives what add gives sample by sample."""
     for name, c, samples, init in batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
         one, many = Estimator(c, initial_state=init), Estimator(c, initial_state=init)
-        ref = [one.add(s) for s in samples]
-        got = list(many.run(samples, batch=97))       # batches that end anywhere, the jumps included
+        ref, ref_records = [], []
+        for s in samples:
+            ref.append(one.add(s))
+            if ref[-1] is not None:
+                ekf = one.ekf
+                ref_records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+        got_records = []
+        got = list(many.run(samples, batch=97, history=got_records))   # batches that end anywhere, jumps too
         assert_identical(ref, got)
+        assert len(ref_records) == len(got_records)
+        for k, (a, b) in enumerate(zip(ref_records, got_records)):
+            assert all(np.array_equal(u, v) for u, v in zip(a, b)), (name, k)
         assert (one.tf, one.jumps, one.ekf.x, one.ekf.t, one.ekf.k) == \
                (many.tf, many.jumps, many.ekf.x, many.ekf.t, many.ekf.k), name
         assert many.tc is not None and 0.0 < many.tc <= many.clock, name

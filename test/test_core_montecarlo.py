@@ -91,7 +91,7 @@ def test_angle_errors_are_wrapped():
     x = np.zeros(len(est.model.state_names))
     x[idx] = truth
     x[6] += 2.0 * math.pi + 0.01
-    err = mc.state_error(est, x, truth, idx)
+    err = mc.state_errors(est, x[None], truth[None], idx)[0]
     assert err[6] == pytest.approx(0.01) and not np.any(err[[0, 1, 2, 3, 4, 5, 7, 8, 9]])
 
 

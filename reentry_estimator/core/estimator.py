@@ -304,13 +304,14 @@ class Estimator:
                         nis=nis, nis_dof=dof, nis_mean=w.mean, nis_limit=w.limit,
                         consistent=w.consistent, excited=excited, x=tuple(x), P=P)
 
-    def run(self, samples, batch=BATCH):
+    def run(self, samples, batch=BATCH, history=None):
         """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
         :meth:`add` gives them, the compiled filter stepping runs of up to ``batch`` samples in one
         kernel call: calling the kernel costs as much as its work. A generator: a sample that
         raises ends it, the samples before it consumed. Between its yields the filter may be
         ahead of the estimate just yielded: a caller reads the estimate, not the filter (or
-        passes ``batch=1``, which steps every sample on its own).
+        passes ``batch=1``, which steps every sample on its own). ``history``, a list, gets the
+        smoother's record of each estimate (x, P, x-, P-, Phi) before it is yielded.
 
         It keeps the filter's time: ``clock``, the seconds spent in it (a batch's shared out
         evenly over its samples), and ``tc``, the clock at the first converged estimate.
@@ -320,7 +321,7 @@ class Estimator:
         while i < count:
             if self.compiled and self.ekf is not None and count - i > 1 and batch > 1:
                 start = clock()
-                estimates = self._steps(samples[i:i + batch])
+                estimates = self._steps(samples[i:i + batch], history)
                 each = (clock() - start) / max(len(estimates), 1)
                 i += len(estimates)
                 for e in estimates:
@@ -331,6 +332,9 @@ class Estimator:
             start = clock()
             e = self.add(samples[i])      # what the kernel does not take: the per-sample path
             self._spent(clock() - start, e)
+            if history is not None and e is not None:
+                ekf = self.ekf
+                history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
             i += 1
             yield e
 
@@ -339,9 +343,10 @@ class Estimator:
         if self.tc is None and estimate is not None and estimate.converged:
             self.tc = self.clock
 
-    def _steps(self, batch):
+    def _steps(self, batch, history=None):
         """The estimates of the leading samples of ``batch`` that one call of the compiled
-        filter's ``steps`` takes (see CompiledEKF.steps); the rest are left to :meth:`add`."""
+        filter's ``steps`` takes (see CompiledEKF.steps), their records appended to ``history``
+        if it is a list; the rest are left to :meth:`add`."""
         ekf, model, c, cfg = self.ekf, self.model, self.i_param, self.cfg
         m = ekf.m
         if self.flight_form:
@@ -375,9 +380,12 @@ class Estimator:
             if sample.variances is not None:
                 v = sample.variances[:m]
                 variances[i, :len(v)] = v
-        done, X, PP, EPS, NIS, excited = ekf.steps(t, z, exo, variances, **extra)
+        done, X, PP, EPS, NIS, excited, records = ekf.steps(t, z, exo, variances, records=history is not None,
+                                                            **extra)
         if not done:
             return []
+        if records is not None:
+            history += zip(X.tolist(), PP, *records)
         w, mon, k0 = self.consistency, self.monitor, ekf.k - done
         dofs = (m + n_att[:done]).tolist() if self.flight_form else [m] * done
         estimates = []

@@ -63,20 +63,22 @@ def truth_vector(est, flight, k):
     return np.array([known[est.model.state_names[i]] for i in idx]), idx
 
 
-def state_error(est, x, truth, idx):
-    """x - truth over ``idx``, angles taken the short way round ([-pi, pi))."""
+def state_errors(est, x, truth, idx):
+    """x - truth over ``idx``, a row per sample, angles taken the short way round ([-pi, pi))."""
     names = est.model.state_names
-    err = np.asarray(x, dtype=float)[idx] - truth
+    err = np.asarray(x, dtype=float)[:, idx] - truth
     for j, i in enumerate(idx):
         if names[i] in ANGLES:
-            err[j] = wrap(err[j])
+            err[:, j] = [wrap(v) for v in err[:, j].tolist()]
     return err
 
 
-def nees(err, P, idx):
-    """err^T P_m^-1 err with P_m the marginal covariance of ``idx`` (a solve, not an inverse)."""
-    Pm = np.asarray(P)[np.ix_(idx, idx)]
-    return float(err.dot(np.linalg.solve(Pm, err)))
+def nees(est, x, P, truth, idx):
+    """Per sample: e^T P_m^-1 e, e the :func:`state_errors` and P_m the marginal covariance of
+    ``idx`` (a solve, not an inverse); one batched solve over the stack P of a whole run."""
+    err = state_errors(est, x, truth, idx)
+    Pm = np.asarray(P)[:, idx][:, :, idx]
+    return np.einsum("ki,ki->k", err, np.linalg.solve(Pm, err[:, :, None])[:, :, 0])
 
 
 def initial_offset(est, flight, sample, seed):
@@ -112,36 +114,32 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None):
     c = est.i_param
     aero = case.aero
     run = seed if run is None else run
-    rows = []
-    truths = [truth_vector(est, flight, k) for k in range(len(samples))]
-
-    def row(k, t, x, P, nis, nis_dof, converged, excited):
-        truth, idx = truths[k]
-        err = state_error(est, x, truth, idx)
-        cma, cma_sigma = x[c + 1] * scale, math.sqrt(P[c + 1, c + 1]) * scale
-        return dict(run=run, seed=seed, model=cfg.model, t_s=t, cm_alpha=cma, cm_alpha_sigma=cma_sigma,
-                    cm_alpha_true=aero.cm_alpha, cl=x[c] * scale, cl_sigma=math.sqrt(P[c, c]) * scale,
-                    nis=nis, converged=int(converged), k=k, cl_true=aero.cl, nis_dof=nis_dof,
-                    excited=int(excited), nees_cm_alpha=((cma - aero.cm_alpha) / cma_sigma) ** 2,
-                    nees_state=nees(err, P, idx), nees_dof=len(idx), tf_s=None)
-
     est.add(samples[0])
     ekf = est.ekf
-    rows.append(row(0, 0.0, ekf.x, ekf.P, math.nan, 0, False, True))
     history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)))]       # the smoother's records
-    for k, sample in enumerate(samples[1:], start=1):
-        e = est.add(sample)
-        rows.append(row(k, e.t, e.x, e.P, e.nis, e.nis_dof, e.converged, e.excited))
-        history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+    estimates = [None] + list(est.run(samples[1:], history=history))
     xs, Ps = smooth_records(history)
-    for k, r in enumerate(rows):
-        r["tf_s"] = est.tf
-        truth, idx = truths[k]
+    X, P = np.array([h[0] for h in history]), np.array([h[1] for h in history])
+    truths = [truth_vector(est, flight, k) for k in range(len(samples))]
+    idx = truths[0][1]
+    truth = np.array([t for t, _ in truths])
+    nees_state, nees_smoothed = nees(est, X, P, truth, idx).tolist(), nees(est, xs, Ps, truth, idx).tolist()
+    rows = []
+    for k, e in enumerate(estimates):
+        x, Pk = history[k][0], P[k]
+        cma, cma_sigma = x[c + 1] * scale, math.sqrt(Pk[c + 1, c + 1]) * scale
         sigma = math.sqrt(Ps[k, c + 1, c + 1]) * scale
-        r["cm_alpha_smoothed"], r["cm_alpha_smoothed_sigma"] = xs[k, c + 1] * scale, sigma
-        r["nees_cm_alpha_smoothed"] = ((xs[k, c + 1] * scale - aero.cm_alpha) / sigma) ** 2
-        r["nees_state_smoothed"] = nees(state_error(est, xs[k], truth, idx), Ps[k], idx)
-        r["smoothed_sigma_le_filter"] = int(np.all(np.diag(Ps[k]) <= np.diag(history[k][1]) * (1 + 1e-9)))
+        rows.append(dict(run=run, seed=seed, model=cfg.model, t_s=0.0 if e is None else e.t, cm_alpha=cma,
+                         cm_alpha_sigma=cma_sigma, cm_alpha_true=aero.cm_alpha, cl=x[c] * scale,
+                         cl_sigma=math.sqrt(Pk[c, c]) * scale, nis=math.nan if e is None else e.nis,
+                         converged=int(e is not None and e.converged), k=k, cl_true=aero.cl,
+                         nis_dof=0 if e is None else e.nis_dof, excited=int(e is None or e.excited),
+                         nees_cm_alpha=((cma - aero.cm_alpha) / cma_sigma) ** 2, nees_state=nees_state[k],
+                         nees_dof=len(idx), tf_s=est.tf, cm_alpha_smoothed=xs[k, c + 1] * scale,
+                         cm_alpha_smoothed_sigma=sigma,
+                         nees_cm_alpha_smoothed=((xs[k, c + 1] * scale - aero.cm_alpha) / sigma) ** 2,
+                         nees_state_smoothed=nees_smoothed[k],
+                         smoothed_sigma_le_filter=int(np.all(np.diag(Ps[k]) <= np.diag(P[k]) * (1 + 1e-9)))))
     return rows
 
 
@@ -251,20 +249,13 @@ def time_series(rows):
     return {k: np.array(v) for k, v in out.items()}
 
 
-def _cell(v):
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return int(v)
-    return v
-
-
 def _write(path, columns, records):
+    """None as an empty cell, a bool as 1/0; inline, since a thousand runs are three million cells."""
     with open(path, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(columns)
-        for rec in records:
-            writer.writerow([_cell(rec.get(c)) for c in columns])
+        writer.writerows(["" if v is None else int(v) if isinstance(v, bool) else v for v in map(rec.get, columns)]
+                         for rec in records)
 
 
 def write_runs_csv(path, rows):

@@ -397,9 +397,10 @@ def incidence_resolved(x, P, threshold):
 
 @njit("int64(float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1],"
       " float64[::1], float64, boolean, float64, int64, float64, float64, float64, float64, int64,"
-      " float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1])", cache=True)
+      " float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1],"
+      " float64[:, :, ::1], float64[:, :, ::1])", cache=True)
 def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, i_held, tp, tc, vp, vc,
-          nanch, X, PP, EPS, NIS, EXCITED):
+          nanch, X, PP, EPS, NIS, EXCITED, XP, PPRED, PHI):
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
@@ -409,13 +410,19 @@ def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, 
     :func:`incidence_resolved` (the flight form's Cm_alpha, tested before each step). The
     interpolation anchors start at (tp, vp; tc, vc; nanch) and move on with each sample. Each
     success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
-    outputs. Returns the number of samples stepped.
+    outputs, and, if they have rows, x-, P- and Phi (the smoother's records) in XP, PPRED, PHI.
+    Returns the number of samples stepped.
     """
     n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
     rec = int(buf[B_REC])
     x = buf[rec:rec + n]
     P = buf[rec + 3 * n + m_max + 2 * nn:rec + 3 * n + m_max + 3 * nn].reshape((n, n))
     eps = buf[rec + n:rec + 2 * n]
+    at = rec + 3 * n + m_max
+    x_pred = buf[rec + 2 * n:rec + 3 * n]
+    phi = buf[at:at + nn].reshape((n, n))
+    P_pred = buf[at + nn:at + 2 * nn].reshape((n, n))
+    records = XP.shape[0] > 0
     r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
     m_full = Z.shape[1]
     for i in range(T.size):
@@ -436,6 +443,10 @@ def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, 
         PP[i] = P
         EPS[i] = eps
         NIS[i] = buf[B_NIS]
+        if records:
+            XP[i] = x_pred
+            PPRED[i] = P_pred
+            PHI[i] = phi
         tp, vp, tc, vc, nanch = tc, vc, T[i], exo[i], 2
     return T.size
 
@@ -540,7 +551,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self.P, self.nis = self._P_slot.copy(), self._buf.item(B_NIS)
         return True
 
-    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=-1, threshold=0.0):
+    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=-1, threshold=0.0,
+              records=False):
         """Step samples i = 0, 1, ... in one kernel call (:func:`steps`), up to the first that the
         per-sample :meth:`step` must take instead: an input it refuses, or a step the kernel does
         not complete (a jump, an S not positive definite, a state outside the model), which
@@ -551,13 +563,12 @@ class CompiledEKF(ContinuousDiscreteEKF):
         row padded to m + 2), inputs exo, ``variances`` (m columns, NaN where a sample gave none),
         and for the flight form the altitude and the jump ``gate``. ``held`` >= 0: that state is
         held wherever the incidence is not resolved at ``threshold``. Returns the count stepped
-        and, per sample stepped, x+, P+, eps, the NIS and whether ``held`` was updated.
+        and, per sample stepped, x+, P+, eps, the NIS, whether ``held`` was updated and, with
+        ``records``, the smoother's (x-, P-, Phi), else None.
         """
         k = len(t)
-        if k == 0:
-            return 0, None, None, None, None, None
         prev = np.empty(k)
-        prev[0] = self.t
+        prev[:1] = self.t
         prev[1:] = t[:-1]
         good = np.isfinite(z).all(axis=1) & np.isfinite(exo) & np.isfinite(t) & (t > prev)
         flight = n_att is not None
@@ -569,8 +580,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
         n = self.n
         X, PP, EPS = np.empty((k, n)), np.empty((k, n, n)), np.empty((k, n))
         NIS, excited = np.empty(k), np.empty(k, dtype=np.bool_)
+        r = k if records else 0
+        XP, PPRED, PHI = np.empty((r, n)), np.empty((r, n, n)), np.empty((r, n, n))
         if k == 0:
-            return 0, X, PP, EPS, NIS, excited
+            return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI) if records else None
         if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
             self._x_slot[:] = self.x
         np.copyto(self._P_slot, self.P)
@@ -582,7 +595,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
                      altitude if flight else zero, variances, gate if flight else np.full(k, math.inf), var_att, flight,
                      threshold, held, times[0] if two else 0.0, times[-1], values[0] if two else 0.0, values[-1],
-                     2 if two else 1, X, PP, EPS, NIS, excited)
+                     2 if two else 1, X, PP, EPS, NIS, excited, XP, PPRED, PHI)
         # A step the kernel did not complete had taken its variances, as the reference's step
         # takes them before it raises.
         if not np.array_equal(self._r_slot, self._r_diag):
@@ -598,7 +611,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
             self._times = [float(t[last - 1]) if done > 1 else times[-1], self.t]
             self._values = [float(exo[last - 1]) if done > 1 else values[-1], float(exo[last])]
             self.k += done
-        return done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done]
+        return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
+                (XP[:done], PPRED[:done], PHI[:done]) if records else None)
 
     def update(self, z, measurement=None, hold=(), variances=None):
         self._accept(self.t, z, None, variances)
