@@ -350,22 +350,24 @@ class Estimator:
         ekf, model, c, cfg = self.ekf, self.model, self.i_param, self.cfg
         m = ekf.m
         if self.flight_form:
-            rows, n_att, gates = [], [], []
+            rows, n_att, angles = [], [], model.attitude
             for sample in batch:
                 force, att = sample.specific_force, sample.attitude
-                if force is None or not all_finite([*sample.measured, *force, *(att or ())]):
+                if force is None:
                     break                    # add() says what is wrong with it
-                used = model.attitude and att is not None
-                rows.append((*sample.measured, *force, *(att if used else (0.0, 0.0))))
-                n_att.append(2 if used else 0)
-                gates.append(self._gate(m + n_att[-1]))
+                # Angles the model does not use still pad the row: they must be finite too.
+                row = (*sample.measured, *force, *(att or (0.0, 0.0)))
+                if not all_finite(row):
+                    break
+                rows.append(row)
+                n_att.append(2 if angles and att is not None else 0)
             batch = batch[:len(rows)]
             if not batch:
                 return []
             z, n_att = np.array(rows), np.array(n_att, dtype=np.int64)
             extra = dict(n_att=n_att, altitude=np.array([s.altitude for s in batch], dtype=float),
-                         gate=np.array(gates), var_att=cfg.sigma_attitude ** 2, held=c + 1,
-                         threshold=self.excitation_threshold)
+                         gate=np.where(n_att == 2, self._gate(m + 2), self._gate(m)),
+                         var_att=cfg.sigma_attitude ** 2, held=c + 1, threshold=self.excitation_threshold)
         else:
             try:
                 z = np.array([s.measured for s in batch], dtype=float).reshape(len(batch), m)
