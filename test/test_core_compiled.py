@@ -229,8 +229,10 @@ def batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
     yield "paper ratio", cfg, flight_samples(paper_flight), paper_flight.case.state0[:6]
     yield "paper kelsey us1976", replace(cfg, model="kelsey", atmosphere="us1976"), flight_samples(paper_flight), \
         paper_flight.case.state0[:6]
-    for model, attitude in (("ratio", True), ("kelsey", False)):
-        yield f"flight {model}", replace(flight_cfg, model=model), flight_samples(imu_flight, attitude=attitude), None
+    for model, gravity, attitude in (("ratio", "attitude", True), ("kelsey", "attitude", False),
+                                     ("ratio", "neglect", True)):      # angles given, not used
+        yield f"flight {model} {gravity}", replace(flight_cfg, model=model, gravity=gravity), \
+            flight_samples(imu_flight, attitude=attitude), None
     for name in ("damped", "looped"):
         samples, c = long_runs.scenario(name, flight_case, flight_cfg, 1200 if name == "damped" else 230)
         yield name, c, samples, None
