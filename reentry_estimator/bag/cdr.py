@@ -16,12 +16,13 @@ the message or says what is wrong with it: so a corrupt message gets rclpy's ver
 different one from here.
 """
 
+import functools
 import struct
 from collections import namedtuple
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"    # CDR_LE, no options
 _ORIGIN = len(_ENCAPSULATION)           # CDR aligns relative to the end of the encapsulation header
-_HEADER = struct.Struct("<iII")         # header.stamp.sec, .nanosec, frame_id's length (its NUL included)
+_HEADER = struct.Struct("<4siII")       # encapsulation, header.stamp.sec, .nanosec, frame_id length (NUL included)
 _LENGTH = struct.Struct("<I")
 
 Time = namedtuple("Time", "sec nanosec")
@@ -45,25 +46,27 @@ _new = tuple.__new__     # a named tuple made from its fields' tuple: what _make
 
 def _text(data, start, end):
     """The string of the bytes start..end (its NUL last), or None unless it is UTF-8 without another NUL."""
-    if end > len(data) or end <= start or data[end - 1] != 0:
-        return None
-    raw = data[start:end - 1]
-    if b"\x00" in raw:
+    return _string(bytes(data[start:end])) if start < end <= len(data) else None
+
+
+@functools.lru_cache(maxsize=64)
+def _string(raw):
+    """_text of these bytes, cached: a bag's frame ids are a few strings, met in every message."""
+    if raw.find(b"\x00") != len(raw) - 1:
         return None
     try:
-        return raw.decode("utf-8")
+        return raw[:-1].decode("utf-8")
     except UnicodeDecodeError:
         return None
 
 
 def _header(data):
     """(the std_msgs/Header that every one of these types begins with, where its frame_id ends), or None."""
-    if len(data) < _ORIGIN + _HEADER.size or data[:_ORIGIN] != _ENCAPSULATION:
+    if len(data) < _HEADER.size:
         return None
-    sec, nanosec, length = _HEADER.unpack_from(data, _ORIGIN)
-    start = _ORIGIN + _HEADER.size
-    frame_id = _text(data, start, start + length)
-    return None if frame_id is None else (_new(Header, (_new(Time, (sec, nanosec)), frame_id)), start + length)
+    encapsulation, sec, nanosec, length = _HEADER.unpack_from(data)
+    frame_id = _text(data, _HEADER.size, _HEADER.size + length) if encapsulation == _ENCAPSULATION else None
+    return None if frame_id is None else (_new(Header, (_new(Time, (sec, nanosec)), frame_id)), _HEADER.size + length)
 
 
 def _floats(count):

@@ -14,12 +14,14 @@ Integrity. rosbag2 writes chunks without CRCs, so one damaged byte is covered by
 the file's own structure; the ``mcap`` library's readers trust that structure (an over-long
 record length inside a chunk is taken as "the rest of the chunk"), so records are framed here,
 strictly: every length is checked against its chunk and the file, every field against its
-record. Each chunk is checked against its chunk index and its message indexes (channel, log time
-and place of every message), chunk and summary CRCs where set, the data section CRC on linear
-reads, and at the end of a file the messages read per channel against its statistics. So a bag is
-read whole, or a ``BagError`` names the file and what is wrong; with ``salvage``, damage inside
-chunks is reported instead (each damaged chunk, then each channel's count recovered) and reading
-goes on. A payload byte that no CRC covers cannot be checked by anyone, and is not.
+record (where a chunk's message indexes place all of its messages, those places are checked at
+once, and only the records between them are framed one by one). Each chunk is checked against
+its chunk index and its message indexes (channel, log time and place of every message), chunk
+and summary CRCs where set, the data section CRC on linear reads, and at the end of a file the
+messages read per channel against its statistics. So a bag is read whole, or a ``BagError``
+names the file and what is wrong; with ``salvage``, damage inside chunks is reported instead
+(each damaged chunk, then each channel's count recovered) and reading goes on. A payload byte
+that no CRC covers cannot be checked by anyone, and is not.
 
 Memory stays flat however large the bag: nothing is read at open but headers and summaries
 (a file without a usable summary is scanned once, keeping only counts), and messages are read
@@ -40,17 +42,18 @@ import re
 import struct
 import weakref
 import zlib
-from collections import Counter
+from collections import Counter, namedtuple
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePath
 
+import numpy as np
 import yaml
 from mcap import stream_reader as mcap_compressors   # its optional zstandard and lz4.frame, None if absent
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Header, MessageIndex, Schema, Statistics
+from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Header, Schema, Statistics
 
 from .schemas import full_type_name
 
@@ -60,6 +63,9 @@ _MESSAGE = struct.Struct("<HIQQ")               # channel id, sequence, log time
 _INDEX = struct.Struct("<HI")                   # a MessageIndex's channel id, length of its entries
 _MESSAGE_OPCODE = int(Opcode.MESSAGE)           # a plain int: the enum's compares slower, once a record
 _first, _second = operator.itemgetter(0), operator.itemgetter(1)
+# A Message record as it lies in a chunk: opcode, length, then _MESSAGE's fields; the data follows.
+_MESSAGE_RECORD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                            ("log_time", "<u8"), ("publish_time", "<u8")])
 _FOOTER = struct.Struct("<BQQQI")               # opcode, length, summary_start, summary_offset_start, crc
 _FOOTER_LENGTH = _FOOTER.size - _RECORD.size
 _SERIALIZATION = "cdr"
@@ -113,6 +119,16 @@ class BagMessage:
     publish_time: int
     data: bytes
     path: Path = field(default=None, compare=False, repr=False)
+
+
+def _bag_message(topic, type_, log_time, publish_time, data, path, _new=object.__new__, _set=object.__setattr__):
+    """BagMessage(topic, type_, log_time, publish_time, data, path) at half the cost, made once per
+    message read: a frozen dataclass's __init__ sets each field by a call of object.__setattr__,
+    this sets its __dict__ whole."""
+    message = _new(BagMessage)
+    _set(message, "__dict__", {"topic": topic, "type": type_, "log_time": log_time, "publish_time": publish_time,
+                               "data": data, "path": path})
+    return message
 
 
 @dataclass(frozen=True)
@@ -221,15 +237,20 @@ def _parse(opcode, body, where):
                      f"({_describe(error)})") from None
 
 
+# A MessageIndex record: its channel, and its entries' log times and offsets in the chunk (uint64 arrays).
+_MessageIndex = namedtuple("_MessageIndex", "channel_id log_times offsets")
+
+
 def _message_index(body, where):
-    """What mcap's MessageIndex.read gives, unpacked at once: its field reader, one call per entry,
-    cost more than framing the chunk's messages."""
+    """The _MessageIndex of ``body``, with the entries mcap's MessageIndex.read would give (whole
+    entries until the length is passed), unpacked at once: a Python object per entry cost more
+    than framing the chunk's messages."""
     if len(body) >= _INDEX.size:
         channel_id, length = _INDEX.unpack_from(body)
-        pairs = -(-length // 16)        # as mcap reads them: whole entries until the length is passed
+        pairs = -(-length // 16)
         if _INDEX.size + 16 * pairs <= len(body):
-            flat = struct.unpack_from(f"<{2 * pairs}Q", body, _INDEX.size)
-            return MessageIndex(channel_id, list(zip(flat[::2], flat[1::2])))
+            entries = np.frombuffer(body, "<u8", 2 * pairs, _INDEX.size)
+            return _MessageIndex(channel_id, entries[0::2], entries[1::2])
     raise _Fault(f"the {_opcode_name(Opcode.MESSAGE_INDEX)} record at {where} is malformed (unexpected end of data)")
 
 
@@ -508,7 +529,7 @@ class _Pass:
 
     def chunk(self, at, chunk, message_indexes, index=None):
         """(channel id, log time, publish time, data) of one chunk's wanted messages, in record order,
-        after checking it against its chunk index and message indexes (channel -> MessageIndex) where given."""
+        after checking it against its chunk index and message indexes (channel -> _MessageIndex) where given."""
         where = f"the chunk at byte {at}"
         if index is not None:
             told = (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
@@ -529,11 +550,14 @@ class _Pass:
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             self._damaged(where, f"CRC {zlib.crc32(data):#010x}, the chunk says {chunk.uncompressed_crc:#010x}", 0)
             return []
+        kept = self._listed(data, at, chunk, message_indexes) if message_indexes else None
+        if kept is not None:
+            return kept
         offsets, messages, fault = self._chunk_records(data, at, chunk)
         if message_indexes:
             listed = set()           # (channel id, offset, log time) of every message, by its index
             for m in message_indexes.values():
-                listed.update(zip(itertools.repeat(m.channel_id), map(_second, m.records), map(_first, m.records)))
+                listed.update(zip(itertools.repeat(m.channel_id), m.offsets.tolist(), m.log_times.tolist()))
             # The messages' keys are distinct (each its own offset): they are the listed ones if as
             # many and all listed.
             if fault is None and not (len(listed) == len(offsets) and listed.issuperset(
@@ -549,10 +573,52 @@ class _Pass:
             self._damaged(where, fault, len(messages))
         return kept
 
-    def _chunk_records(self, data, at, chunk):
+    def _listed(self, data, at, chunk, message_indexes):
+        """The chunk's wanted messages as the framing and the check against its message indexes would
+        give them when both pass, found without framing each message in Python (most of a read's
+        time, for messages mostly not wanted): every listed place is checked at once (a Message
+        record of the listed channel and log time, within the chunk's times, ending at or before the
+        next), and only what lies between them is framed, which must be Schema and Channel records.
+        None at the first disagreement, for the full framing to find and report it."""
+        size, end = _MESSAGE_RECORD.itemsize, len(data)
+        indexes = [m for m in message_indexes.values() if len(m.offsets)]
+        offsets = np.concatenate([m.offsets for m in indexes] or [np.empty(0, np.uint64)])
+        if len(offsets) and not (end >= size and offsets.max() <= end - size):
+            return None
+        order = np.argsort(offsets, kind="stable")
+        offsets = offsets[order].astype(np.int64)
+        channels = np.repeat([m.channel_id for m in indexes], [len(m.offsets) for m in indexes])[order]
+        times = np.concatenate([m.log_times for m in indexes] or [np.empty(0, np.uint64)])[order]
+        records = np.frombuffer(data, np.uint8)[offsets[:, None] + np.arange(size)].view(_MESSAGE_RECORD)[:, 0]
+        lengths = records["length"]
+        if not (np.all(records["opcode"] == _MESSAGE_OPCODE) & np.all(lengths >= _MESSAGE.size)
+                & np.all(lengths <= end) & np.all(records["channel"] == channels)
+                & np.all(records["log_time"] == times) & np.all(times >= chunk.message_start_time)
+                & np.all(times <= chunk.message_end_time)):
+            return None
+        ends = offsets + _RECORD.size + lengths.astype(np.int64)
+        starts, stops = np.concatenate(([0], ends)), np.concatenate((offsets, [end]))   # what lies between
+        if np.any(stops < starts):
+            return None
+        between = stops > starts
+        for start, stop in zip(starts[between].tolist(), stops[between].tolist()):
+            if self._chunk_records(data, at, chunk, start, stop) != ([], [], None):
+                return None
+        if not self.channel_records.keys() >= {m.channel_id for m in indexes}:
+            return None
+        if self.wanted is not None:
+            keep = np.isin(channels, list(self.wanted))
+            channels, records, offsets, ends = channels[keep], records[keep], offsets[keep], ends[keep]
+        for channel_id, count in zip(*np.unique(channels, return_counts=True)):
+            self.got[int(channel_id)] += int(count)
+        return list(zip(channels.tolist(), records["log_time"].tolist(), records["publish_time"].tolist(),
+                        map(data.__getitem__, map(slice, (offsets + size).tolist(), ends.tolist()))))
+
+    def _chunk_records(self, data, at, chunk, start=0, stop=None):
         """(offsets in the chunk, messages (channel id, log time, publish time, data), the fault that
-        ended it or None): framed strictly; data only of the wanted channels (None for the others)."""
-        view, end, offset, offsets, messages = memoryview(data), len(data), 0, [], []
+        ended it or None) of the records from ``start`` up to ``stop`` (the chunk's end), framed
+        strictly; data only of the wanted channels (None for the others)."""
+        view, end, offset, offsets, messages = memoryview(data), len(data) if stop is None else stop, start, [], []
         wanted, first, last = self.wanted, chunk.message_start_time, chunk.message_end_time
 
         def place():
@@ -604,10 +670,22 @@ class _Pass:
                     continue
                 # What is held and this chunk's, in order (a sorted list is a heap); what comes before
                 # the next chunk's first message can meet no other chunk's, and goes out at once.
-                heap += [(message[1], at, rank, message)
-                         for rank, message in enumerate(self.chunk(at, chunk, message_indexes, index))]
+                # Sorted stably by log time, the chunk's messages are in the order their ranks give.
+                messages = sorted(self.chunk(at, chunk, message_indexes, index), key=_second)
+                following = chunks[i].message_start_time if i < len(chunks) else math.inf
+                if heap and heap[-1][0] < following and (not messages or heap[-1] < (messages[0][1], at)):
+                    yield from (entry[3] for entry in heap)       # all held come before this chunk's
+                    heap = []
+                if not heap:
+                    # The usual case (chunks one after another in time): no entry made for the
+                    # messages that go out at once.
+                    cut = bisect.bisect_left(messages, following, key=_second)
+                    yield from messages[:cut]
+                    heap = [(message[1], at, rank, message) for rank, message in enumerate(messages[cut:])]
+                    continue
+                heap += [(message[1], at, rank, message) for rank, message in enumerate(messages)]
                 heap.sort()
-                cut = bisect.bisect_left(heap, (chunks[i].message_start_time if i < len(chunks) else math.inf,))
+                cut = bisect.bisect_left(heap, (following,))
                 yield from (entry[3] for entry in heap[:cut])
                 del heap[:cut]
             if heap:
@@ -625,7 +703,7 @@ class _Pass:
         for offset, opcode, body in _records(self.handle, end, end + index.message_index_length,
                                              f"the message indexes of the chunk at byte {at}"):
             record = _parse(opcode, body, f"byte {offset}")
-            if isinstance(record, MessageIndex):
+            if isinstance(record, _MessageIndex):
                 message_indexes[record.channel_id] = record
                 places[record.channel_id] = offset
         if places != index.message_index_offsets:
@@ -636,7 +714,7 @@ class _Pass:
         """(channel id, log time, publish time, data) in file order, every record of the data section
         framed and checked, up to the DataEnd record (whose data section CRC is checked where set)."""
         crc = zlib.crc32(_MAGIC)
-        pending = None        # (offset, Chunk, {channel id: MessageIndex}): indexes follow their chunk
+        pending = None        # (offset, Chunk, {channel id: _MessageIndex}): indexes follow their chunk
         for at, opcode, body in _records(self.handle, len(_MAGIC), self.info.data_end, "the data section"):
             if pending is not None and opcode != Opcode.MESSAGE_INDEX:
                 yield from self.chunk(*pending)
@@ -867,7 +945,7 @@ def _file_messages(info, wanted, start_time, salvage):
                                  f"one at {last} ns, against its chunk index")
                 last = time
                 if start_time is None or time >= start_time:
-                    yield BagMessage(channel.topic, channel.type, time, publish_time, data, path)
+                    yield _bag_message(channel.topic, channel.type, time, publish_time, data, path)
         read.check_counts()
 
 

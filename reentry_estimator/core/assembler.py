@@ -104,8 +104,10 @@ class SampleAssembler:
         """
         if name not in self.required:
             raise ValueError(f"input {name!r} is not one of {self.required}")
-        offered = (*values, *(specific_force or ()), *(attitude or ()))
-        if not all_finite(offered):
+        values = tuple(map(float, values))
+        extras = (None if specific_force is None else tuple(map(float, specific_force)),
+                  None if attitude is None else tuple(map(float, attitude)))
+        if not all_finite(values + (extras[0] or ()) + (extras[1] or ())):
             self.counts[NONFINITE] += 1
             return NONFINITE
         outcome = ACCEPTED
@@ -134,20 +136,22 @@ class SampleAssembler:
             self.run_start = stamp
             outcome = RESET
         queue = self.queues[name]
-        i = bisect.bisect_left(queue, (stamp,))
-        if i and abs(queue[i - 1][0] - stamp) <= self.tol or i < len(queue) and abs(queue[i][0] - stamp) <= self.tol:
-            return self._drop(DUPLICATE)
-        queue.insert(i, (stamp, tuple(map(float, values)),
-                         None if variances is None else tuple(map(float, variances)),
-                         (None if specific_force is None else tuple(map(float, specific_force)),
-                          None if attitude is None else tuple(map(float, attitude)))))
+        entry = (stamp, values, None if variances is None else tuple(map(float, variances)), extras)
+        if not queue or queue[-1][0] < stamp - self.tol:      # the usual case: newer than all waiting
+            queue.append(entry)
+        else:
+            i = bisect.bisect_left(queue, (stamp,))
+            tol = self.tol
+            if i and abs(queue[i - 1][0] - stamp) <= tol or i < len(queue) and abs(queue[i][0] - stamp) <= tol:
+                return self._drop(DUPLICATE)
+            queue.insert(i, entry)
         if self.newest is None or stamp > self.newest:
             self.newest = stamp
         known = self.newest_by_input.get(name)
         if known is None or stamp > known:
             self.newest_by_input[name] = stamp
         self.counts[ACCEPTED] += 1
-        self._settle(flush=False)
+        self._settle(False)
         return outcome
 
     def _drop(self, kind):
@@ -168,30 +172,35 @@ class SampleAssembler:
         return self.newest_by_input.get(name, stamp) > stamp + self.reorder
 
     def _settle(self, flush):
-        queues, tol = self.queues, self.tol
+        queues, tol, others = self.queues, self.tol, self.others
         rates = queues["rates"]
         while rates:
             r = rates[0][0]
-            self._drop_orphans(lambda t: t < r - tol)     # their rates will never come
-            heads = {}
-            for n in self.others:
+            heads, orphans = {}, False
+            for n in others:
                 q = queues[n]
-                if q and abs(q[0][0] - r) <= tol:
+                if q and q[0][0] <= r + tol:
                     heads[n] = q[0]
-            if len(heads) == len(self.others):
+                    orphans = orphans or q[0][0] < r - tol
+            if orphans:
+                self._drop_orphans(lambda t: t < r - tol)     # their rates will never come
+                continue
+            if len(heads) == len(others):
                 self._take(rates.pop(0), heads)
                 continue
-            if flush or all(self._moved_on(n, r) for n in self.others if n not in heads) \
-                    or self.newest - r > self.timeout:
-                rates.pop(0)
-                for n in heads:
-                    self.queues[n].pop(0)
-                self.counts["incomplete"] += 1
-                self.last = r
-                continue
-            return
+            if not (flush or self.newest - r > self.timeout
+                    or all(self._moved_on(n, r) for n in others if n not in heads)):
+                return
+            rates.pop(0)
+            for n in heads:
+                queues[n].pop(0)
+            self.counts["incomplete"] += 1
+            self.last = r
         # No rates waiting: the others wait for theirs, unless the rates topic moved past them.
-        self._drop_orphans(lambda t: flush or self._moved_on("rates", t) or self.newest - t > self.timeout)
+        for n in others:
+            if queues[n]:
+                self._drop_orphans(lambda t: flush or self._moved_on("rates", t) or self.newest - t > self.timeout)
+                return
 
     def _drop_orphans(self, doomed):
         """Drop the inputs without rates that ``doomed(stamp)`` condemns, counted once per stamp."""

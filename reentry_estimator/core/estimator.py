@@ -393,7 +393,7 @@ class Estimator:
         estimates = []
         for i, (x, eps, nis, dof, ok, tt) in enumerate(zip(X.tolist(), EPS[:, c:c + 2].tolist(), NIS.tolist(), dofs,
                                                            excited.tolist(), t.tolist())):
-            P = PP[i]
+            P = PP[i].copy()     # its own: a view would keep the whole batch's stack alive with it
             w.update(nis, dof)
             if self.flight_form:
                 converged = mon.update(x[c + 1], math.sqrt(P.item(c + 1, c + 1)), w.full and w.consistent)
