@@ -2,10 +2,11 @@
 
 Both graphs run in one process on one executor, the simulator unpaced (as fast as the graph
 takes it): simulator -> estimator (ratio model, sim time, as deployed) and simulator -> a
-node that only receives the same three input topics. Each is timed from the first sample
-to the last one consumed, several times; we print medians and spreads, the ratio of the
-two and the real-time factor at Dt. SingleThreadedExecutor and EventsExecutor both. Never
-asserts on time.
+node that only receives the same input topics. Each is timed from the first sample to the
+last one consumed, several times; we print medians and spreads, the ratio of the two, the
+real-time factor at Dt, and the difference of their times per sample: what the estimator
+adds to the graph's cost (the ratio also moves with the simulator's cost, which both graphs
+pay). SingleThreadedExecutor and EventsExecutor both. Never asserts on time.
 
     python bench/bench_nodes.py [--repeats N] [--duration S]
 """
@@ -114,6 +115,7 @@ def main():
             print(f"    {k:<13} {med[k]:8.0f}/s ({min(v):.0f}-{max(v):.0f})   {med[k] * dt:6.1f} x real time")
         print(f"    estimator / pass-through: {med['estimator'] / med['pass-through']:.2f}"
               f"   (targets: >= 0.60, and >= 50 x real time)")
+        print(f"    the estimator's own cost: {1e6 / med['estimator'] - 1e6 / med['pass-through']:.0f} us per sample")
 
 
 if __name__ == "__main__":

@@ -84,7 +84,8 @@
                                          # the bound on what waits, far beyond any delay in transit
         backward_jump: 0.5               # s: an input this much older than the last sample resets
     estimator_node:                      # ROS-only settings of the estimator node
-      timer_period: 0.02                 # s (node clock; sim time under use_sim_time)
+      timer_period: 0.02                 # s of wall time between filter ticks (steady clock, under
+                                         # use_sim_time too: a tick takes all that has arrived)
       frame_id: base_link_frd            # body FRD axes of the published state (REP 147)
       qos_depth: 1000                    # input and output history depth (reliable)
       qos_reliability: reliable          # input reliability: 'reliable' or 'best_effort'
@@ -92,6 +93,6 @@
       velocity_type: TwistWithCovarianceStamped   # the 'velocity' topic's type: that, TwistStamped or
                                          # Odometry (its body-frame twist, REP 105)
       diagnostics:
-        period: 1.0                      # s between /diagnostics messages (node clock)
+        period: 1.0                      # s of wall time between /diagnostics messages
         stale_timeout: 0.5               # s of wall time without a new sample: inputs stale; with no
                                          # input at all over two timer ticks, what waits is given up

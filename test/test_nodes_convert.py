@@ -26,3 +26,24 @@ def test_the_imu_gives_rates_specific_force_and_only_a_provided_orientation():
                                 orientation=quaternion_from_euler(1.0, -0.5, 0.2))
     attitude = convert.rates_from_imu(given)[3]["attitude"]
     assert attitude == pytest.approx((1.0, -0.5), abs=1e-12)
+
+
+@pytest.mark.parametrize("kind", [convert.TwistWithCovarianceStamped, convert.TwistStamped, convert.Odometry])
+def test_refilled_messages_equal_new_ones(kind):
+    """The simulator refills one message per topic: what it publishes must not depend on what it
+    published before (here a sample with an orientation, in other frames), and the velocity in
+    another layout must leave the message it comes from as it was."""
+    from ros_fixtures import table1_case
+    from reentry_estimator.core.estimator import flight_samples
+    from reentry_estimator.core.truth import simulate
+    flight = simulate(table1_case(duration=0.2))
+    samples = flight_samples(flight, 0.0)
+    out = convert.flight_messages(flight, samples, 2, "body", "world", publish_orientation=True)
+    velocity = convert.velocity_as(kind, out["velocity"], "world")
+    for k in range(len(samples)):
+        out = convert.flight_messages(flight, samples, k, out=out)
+        new = convert.flight_messages(flight, samples, k)
+        assert out == new
+        velocity = convert.velocity_as(kind, out["velocity"], out=velocity)
+        assert velocity == convert.velocity_as(kind, new["velocity"])
+        assert out["velocity"] == convert.flight_messages(flight, samples, k)["velocity"]

@@ -10,6 +10,7 @@ from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
 from ros_fixtures import (Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
                           expected_estimates, feed_topics, flight_messages, offline, published_estimates,
                           samples_from_messages, simulator_node)
+from rclpy.clock import ClockType
 from rclpy.parameter import Parameter
 from reentry_estimator.core.params import ParameterError
 from std_srvs.srv import Trigger
@@ -64,13 +65,16 @@ def test_integer_for_a_float_is_accepted(graph):
     assert node.params["vehicle.mass"] == 117 and node.pending_change
 
 
-def test_node_settings_apply_at_once(graph):
-    node = estimator_node(graph)
+@pytest.mark.parametrize("sim_time", [False, True])
+def test_node_settings_apply_at_once(graph, sim_time):
+    """The new period at once, on the one timer, which runs on the steady clock under sim time too."""
+    node = estimator_node(graph, sim_time=sim_time)
     results = node.set_parameters([Parameter("estimator_node.diagnostics.period", value=0.25),
                                    Parameter("estimator_node.timer_period", value=0.05)])
     assert all(r.successful for r in results), [r.reason for r in results]
     assert node.settings.diagnostics_period == 0.25 and node.settings.timer_period == 0.05
-    assert all(t.timer_period_ns == 50_000_000 and not t.is_canceled() for t in node.timers_running)
+    assert list(node.timers) == [node.timer] and node.timer.clock.clock_type == ClockType.STEADY_TIME
+    assert node.timer.timer_period_ns == 50_000_000 and not node.timer.is_canceled()
     assert node.pending_change is False
 
 

@@ -70,24 +70,31 @@ def _header(msg, stamp, frame_id):
 
 # Simulator side: core values to messages.
 
-def imu_message(stamp, frame_id, rates, specific_force, rate_variance, force_variance, orientation=None):
-    """REP 145: orientation covariance element 0 = -1 marks the orientation as not provided."""
-    msg = _header(Imu(), stamp, frame_id)
+def imu_message(stamp, frame_id, rates, specific_force, rate_variance, force_variance, orientation=None, msg=None):
+    """REP 145: orientation covariance element 0 = -1 marks the orientation as not provided.
+
+    ``msg`` to refill one, here and in every builder below: a publisher's hot path (publish copies
+    it out), where making the message costs more than filling it. A refilled message gets every
+    field a new one would, so what is published never depends on what was published before.
+    """
+    msg = _header(msg or Imu(), stamp, frame_id)
     msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = map(float, rates)
     msg.angular_velocity_covariance = _diag3([rate_variance] * 3)
     a = msg.linear_acceleration
     a.x, a.y, a.z = map(float, specific_force)
     msg.linear_acceleration_covariance = _diag3([force_variance] * 3)
+    o = msg.orientation
     if orientation is None:
+        o.x, o.y, o.z, o.w = 0.0, 0.0, 0.0, 1.0
         msg.orientation_covariance = [-1.0] + [0.0] * 8
     else:
-        o = msg.orientation
         o.x, o.y, o.z, o.w = map(float, orientation)
+        msg.orientation_covariance = [0.0] * 9
     return msg
 
 
-def velocity_message(stamp, frame_id, velocity, rates, velocity_variance, rate_variance):
-    msg = _header(TwistWithCovarianceStamped(), stamp, frame_id)
+def velocity_message(stamp, frame_id, velocity, rates, velocity_variance, rate_variance, msg=None):
+    msg = _header(msg or TwistWithCovarianceStamped(), stamp, frame_id)
     t = msg.twist.twist
     t.linear.x, t.linear.y, t.linear.z = map(float, velocity)
     t.angular.x, t.angular.y, t.angular.z = map(float, rates)
@@ -95,21 +102,19 @@ def velocity_message(stamp, frame_id, velocity, rates, velocity_variance, rate_v
     return msg
 
 
-def lateral_message(stamp, frame_id, a_y, a_z):
-    msg = _header(Vector3Stamped(), stamp, frame_id)
-    msg.vector.y, msg.vector.z = float(a_y), float(a_z)
+def lateral_message(stamp, frame_id, a_y, a_z, msg=None):
+    return vector_message(stamp, frame_id, 0.0, a_y, a_z, msg)
+
+
+def altitude_message(stamp, altitude, frame_id="map", msg=None):
+    msg = _header(msg or PointStamped(), stamp, frame_id)
+    msg.point.x, msg.point.y, msg.point.z = 0.0, 0.0, float(altitude)
     return msg
 
 
-def altitude_message(stamp, altitude, frame_id="map"):
-    msg = _header(PointStamped(), stamp, frame_id)
-    msg.point.z = float(altitude)
-    return msg
-
-
-def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion):
+def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion, msg=None):
     """truth_row: TRUTH_STATES (u v w p q r phi theta psi north east down)."""
-    msg = _header(Odometry(), stamp, world_frame)
+    msg = _header(msg or Odometry(), stamp, world_frame)
     msg.child_frame_id = body_frame
     p = msg.pose.pose.position
     p.x, p.y, p.z = map(float, truth_row[9:12])
@@ -122,14 +127,15 @@ def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion):
 
 
 def vector_message(stamp, frame_id, x, y, z, msg=None):
-    """A Vector3Stamped; ``msg`` to refill one (a publisher's hot path: publish copies it out)."""
     msg = _header(msg or Vector3Stamped(), stamp, frame_id)
     msg.vector.x, msg.vector.y, msg.vector.z = float(x), float(y), float(z)
     return msg
 
 
-def clock_message(stamp):
-    return Clock(clock=to_time(stamp))
+def clock_message(stamp, msg=None):
+    msg = msg or Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(int(stamp), 1_000_000_000)
+    return msg
 
 
 FLIGHT_TOPICS = {  # what a simulated flight publishes (and records), by relative topic name
@@ -148,25 +154,28 @@ def type_name(cls):
 
 
 def flight_messages(flight, samples, k, frame_id="base_link_frd", world_frame_id="map_ned",
-                    publish_orientation=False):
-    """Sample k of a simulated flight as {topic: message}, for FLIGHT_TOPICS.
+                    publish_orientation=False, out=None):
+    """Sample k of a simulated flight as {topic: message}, for FLIGHT_TOPICS; ``out``: the
+    messages of an earlier call, to refill (the simulator's hot path).
 
     ``samples`` are the flight's core samples (their stamps and measured values), so the
     simulator node and a recorded bag carry exactly what the offline core sees.
     """
-    c, f, sample = flight.case, flight, samples[k]
+    c, f, sample, out = flight.case, flight, samples[k], out or {}
     stamp = sample.stamp
     truth = f.truth[k]
     quaternion = quaternion_from_euler(*truth[6:9])
     return {
         "imu": imu_message(stamp, frame_id, sample.measured[3:], f.measured_specific_force[k], c.sigma_rate ** 2,
-                           c.sigma_specific_force ** 2, quaternion if publish_orientation else None),
+                           c.sigma_specific_force ** 2, quaternion if publish_orientation else None, out.get("imu")),
         "velocity": velocity_message(stamp, frame_id, sample.measured[:3], sample.measured[3:],
-                                     c.sigma_velocity ** 2, c.sigma_rate ** 2),
-        "lateral_acceleration": lateral_message(stamp, frame_id, *f.measured_lateral[k]),
-        "altitude": altitude_message(stamp, sample.altitude),
-        "truth/state": truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion),
-        "truth/coefficients": vector_message(stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha),
+                                     c.sigma_velocity ** 2, c.sigma_rate ** 2, out.get("velocity")),
+        "lateral_acceleration": lateral_message(stamp, frame_id, *f.measured_lateral[k],
+                                                out.get("lateral_acceleration")),
+        "altitude": altitude_message(stamp, sample.altitude, msg=out.get("altitude")),
+        "truth/state": truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion, out.get("truth/state")),
+        "truth/coefficients": vector_message(stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha,
+                                             out.get("truth/coefficients")),
     }
 
 
@@ -210,17 +219,21 @@ def velocity_from_twist_stamped(msg):
 
 
 
-def velocity_as(kind, msg, world_frame_id="map_ned"):
-    """The simulator's TwistWithCovarianceStamped ``msg`` as a message of class ``kind``."""
+def velocity_as(kind, msg, world_frame_id="map_ned", out=None):
+    """The simulator's TwistWithCovarianceStamped ``msg`` as a message of class ``kind``; ``out``
+    to refill one. Its header is its own (the Odometry's frame is the world's, not ``msg``'s);
+    its twist is ``msg``'s, shared, not copied."""
     if kind is TwistWithCovarianceStamped:
         return msg
+    out = out or kind()
+    stamp = msg.header.stamp
+    out.header.stamp.sec, out.header.stamp.nanosec = stamp.sec, stamp.nanosec
     if kind is TwistStamped:
-        out = TwistStamped(header=msg.header)
+        out.header.frame_id = msg.header.frame_id
         out.twist = msg.twist.twist
-        return out
-    out = Odometry(header=msg.header, child_frame_id=msg.header.frame_id)
-    out.header.frame_id = world_frame_id
-    out.twist = msg.twist
+    else:
+        out.header.frame_id, out.child_frame_id = world_frame_id, msg.header.frame_id
+        out.twist = msg.twist
     return out
 
 

@@ -12,6 +12,7 @@ refused with the reason if invalid; filter settings then take effect at the next
 QoS settings are fixed at start-up (the model decides which topics the node subscribes to).
 """
 
+import functools
 import sys
 from dataclasses import dataclass
 
@@ -26,7 +27,7 @@ from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, Health
 from ..core.params import Reader
 from . import convert
-from .run import run_node
+from .run import create_output, run_node
 from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
@@ -87,7 +88,7 @@ class EstimatorNode(Node):
             if name == "velocity":
                 kind, to_values = convert.VELOCITY_TYPES[s.velocity_type]
             self.create_subscription(kind, topic, self._input_callback(name, topic, to_values), qos_in)
-        pub = self.create_publisher
+        pub = functools.partial(create_output, self)
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
         self.pub_coefficients = pub(convert.Vector3Stamped, "estimate/coefficients", qos_out)
         self.pub_coefficient_sigmas = pub(convert.Vector3Stamped, "estimate/coefficient_sigmas", qos_out)
@@ -102,8 +103,8 @@ class EstimatorNode(Node):
         self.errors = 0
         self.converged_sent = None
         self._publish_converged(False)
-        # Liveness runs on the steady clock too: under sim time the node clock stops with the
-        # replay, and a stopped replay must still turn stale and keep /diagnostics coming.
+        # The timer and liveness run on the steady clock: under sim time the node clock stops with
+        # the replay, and a stopped replay must still turn stale and keep /diagnostics coming.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.last_sample_steady = None    # steady clock, ns: when the inputs count as stale
         self.inputs_taken = 0             # inputs handed to the assembler, and that count at the
@@ -111,19 +112,25 @@ class EstimatorNode(Node):
         self._quiet_ticks = 0
         self.last_diagnostics = None      # steady clock, ns
         self.last_level = None
-        self._start_timers(s.timer_period)
+        self.timer = None
+        self._start_timer(s.timer_period)
         self.get_logger().info(f"{self.cfg.model} model, inputs: "
                                f"{', '.join(convert.INPUTS[n][0] for n in self.assembler.required)}")
 
-    def _start_timers(self, period):
-        """The filter runs in the timer callback, on the node's clock. Under sim time a second,
-        steady-clock timer runs the same callback: when the clock stops (a replay ends) while
-        inputs are still being taken, their samples are processed all the same, and /diagnostics
-        goes on. Which timer fires changes nothing in the estimates: samples are taken in stamp
-        order either way."""
-        self.timers_running = [self.create_timer(period, self._on_timer)]
-        if self.get_parameter("use_sim_time").value:
-            self.timers_running.append(self.create_timer(period, self._on_timer, clock=self.steady))
+    def _start_timer(self, period):
+        """The filter runs in the timer callback, on the steady clock whatever the node's clock.
+
+        Under sim time the node's clock is /clock, which stops when a replay ends (its last
+        samples must still be processed, /diagnostics must go on) and runs as fast as the replay:
+        a timer on it would tick for every period of data at any speed, its cost paid again every
+        sample or two of an unpaced flight. On the steady clock a tick takes whatever has arrived
+        in one period of wall time: a faster replay's samples in larger batches, at real time
+        about one. Which tick takes a sample changes nothing in the estimates: samples are taken
+        in stamp order, and each estimate is published with its own stamp.
+        """
+        if self.timer is not None:
+            self.destroy_timer(self.timer)
+        self.timer = self.create_timer(period, self._on_timer, clock=self.steady)
 
     # Filter life cycle.
 
@@ -167,9 +174,7 @@ class EstimatorNode(Node):
         self.pending_change = self.pending_change or bool(filter_keys)
         s = read_node_settings(proposed)
         if s.timer_period != self.settings.timer_period:
-            for timer in self.timers_running:
-                timer.cancel()
-            self._start_timers(s.timer_period)
+            self._start_timer(s.timer_period)
         self.settings = s
         if filter_keys:
             self.get_logger().info(f"{', '.join(filter_keys)} changed: takes effect at the next reset")
@@ -200,22 +205,29 @@ class EstimatorNode(Node):
         # The steady clock is read once per tick, not per sample: a tick may take many samples.
         # Inputs gone quiet: settle what waits (a sample missing an input at the end of the data).
         used = False
-        for sample in self.assembler.pop_ready(flush=self._give_up_waiting(self.steady_ns())):
-            if sample is RESET:
+        ready = self.assembler.pop_ready(flush=self._give_up_waiting(self.steady_ns()))
+        i = 0
+        while i < len(ready):
+            if ready[i] is RESET:
                 self.reset("time went back", keep_inputs=True)
+                i += 1
                 continue
+            end = ready.index(RESET, i) if RESET in ready[i:] else len(ready)
+            # The samples up to the next reset, many a kernel call (Estimator.run); a failed step
+            # resets the filter, and the samples after it go on into the new one.
             try:
-                estimate = self.estimator.add(sample)
+                for estimate in self.estimator.run(ready[i:end]):
+                    i += 1
+                    used = True
+                    if estimate is not None:
+                        self.estimate = estimate
+                        self.health.update(estimate)
+                        self._publish(estimate)
             except (ValueError, ArithmeticError) as error:
                 self.errors += 1
-                self.get_logger().error(f"filter step failed at {sample.stamp * 1e-9:.6f} s: {error}")
+                self.get_logger().error(f"filter step failed at {ready[i].stamp * 1e-9:.6f} s: {error}")
                 self.reset("after a failed step", keep_inputs=True)
-                continue
-            used = True
-            if estimate is not None:
-                self.estimate = estimate
-                self.health.update(estimate)
-                self._publish(estimate)
+                i += 1
         now = self.steady_ns()
         if used:
             self.last_sample_steady = now
@@ -225,9 +237,11 @@ class EstimatorNode(Node):
         return self.steady.now().nanoseconds
 
     def _publish(self, e):
-        """Every output of one estimate, refilling one message per topic (publish copies it out)."""
+        """Every output of one estimate, refilling one message per topic (publish copies it out).
+        The covariance is the estimate's own, not the filter's: a batched step leaves the filter
+        at its last sample."""
         frame, cna, out = self.settings.frame_id, self.cfg.cn_alpha, self._out
-        cov = self.estimator.ekf.P[:6, :6].flatten()
+        cov = e.P[:6, :6].flatten()
         self.pub_state.publish(convert.state_message(e.stamp, frame, e.state, cov, out["state"]))
         c, s = e.coefficients, e.coefficient_sigmas
         self.pub_coefficients.publish(convert.vector_message(e.stamp, frame, *c, cna, out["c"]))

@@ -2,7 +2,8 @@
 
 Also the edges every node executable shares: ``--help`` without starting ROS, a params file
 that cannot be read refused in one line, and SIGINT / SIGTERM at any moment (from the start
-with ``executables.launch``) ending in one line and 128 + the signal number, no traceback.
+with ``executables.launch``) ending in one line and 128 + the signal number, no traceback;
+and how the nodes make their publishers (``create_output``).
 """
 
 import contextlib
@@ -11,6 +12,7 @@ import sys
 import rclpy
 import yaml
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 
 from ..bag.reader import BagError
@@ -100,6 +102,16 @@ def run_node(name, node_class, args=None, node_kwargs=None, files=(), doc=None):
     if signum or received:       # also one that came during the cleanup
         return interrupted(name, signum or received[0])
     return code
+
+
+def create_output(node, kind, topic, qos):
+    """``node``'s publisher of ``kind`` on ``topic``, without rclpy's default event handlers
+    (incompatible QoS, incompatible type), which only log: the subscriber's own handlers log
+    the same mismatch. Each is a waitable that a SingleThreadedExecutor adds to the wait set it
+    rebuilds in Python for every batch of callbacks, so two per publisher cost a graph of
+    unpaced nodes more per sample than a callback does."""
+    return node.create_publisher(kind, topic, qos,
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
 
 def new_executor(graph):

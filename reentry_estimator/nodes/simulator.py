@@ -24,7 +24,7 @@ from ..core.estimator import flight_samples, to_stamp
 from ..core.params import Reader
 from ..core.truth import simulate
 from . import convert
-from .run import run_node
+from .run import create_output, run_node
 from .parameters import declare_from_files
 
 
@@ -77,9 +77,11 @@ class SimulatorNode(Node):
         self.velocity_class = convert.VELOCITY_TYPES[s.velocity_type][0]
         classes = dict(convert.FLIGHT_TOPICS, velocity=self.velocity_class)
         self.publishers_by_topic = {
-            topic: self.create_publisher(cls, topic, qos_truth if topic.startswith("truth/") else qos)
+            topic: create_output(self, cls, topic, qos_truth if topic.startswith("truth/") else qos)
             for topic, cls in classes.items()}
-        self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.publish_clock else None
+        self.pub_clock = create_output(self, convert.Clock, "/clock", qos) if s.publish_clock else None
+        # One message per topic, refilled for every sample: publish copies it out.
+        self.messages, self.velocity_msg, self.clock_msg = None, None, None
         period = 0.0 if s.rate_factor == 0.0 else self.case.dt / s.rate_factor
         # Pacing runs on the steady clock: this node is the sim-time source, not a follower.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -107,9 +109,7 @@ class SimulatorNode(Node):
             if self.k == n and self.timer.timer_period_ns < END_TICK_PERIOD * 1e9:
                 self.timer.cancel()
                 self.timer = self.create_timer(END_TICK_PERIOD, self._tick, clock=self.steady)
-            if self.pub_clock:
-                extra = to_stamp((self.k - n + 1) * self.case.dt)
-                self.pub_clock.publish(convert.clock_message(self.samples[-1].stamp + extra))
+            self.publish_clock(self.samples[-1].stamp + to_stamp((self.k - n + 1) * self.case.dt))
         else:
             self.timer.cancel()
             self.done.set_result(True)
@@ -125,13 +125,18 @@ class SimulatorNode(Node):
     def publish_sample(self, k):
         """Every topic of sample k, then /clock at its stamp."""
         s = self.settings
-        msgs = convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
-                                       s.publish_orientation)
-        msgs["velocity"] = convert.velocity_as(self.velocity_class, msgs["velocity"], s.world_frame_id)
+        self.messages = msgs = convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
+                                                       s.publish_orientation, self.messages)
+        self.velocity_msg = convert.velocity_as(self.velocity_class, msgs["velocity"], s.world_frame_id,
+                                                self.velocity_msg)
         for topic, msg in msgs.items():
-            self.publishers_by_topic[topic].publish(msg)
+            self.publishers_by_topic[topic].publish(self.velocity_msg if topic == "velocity" else msg)
+        self.publish_clock(self.samples[k].stamp)
+
+    def publish_clock(self, stamp):
         if self.pub_clock:
-            self.pub_clock.publish(convert.clock_message(self.samples[k].stamp))
+            self.clock_msg = convert.clock_message(stamp, self.clock_msg)
+            self.pub_clock.publish(self.clock_msg)
 
 
 def main(args=None):
