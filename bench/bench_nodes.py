@@ -6,12 +6,17 @@ node that only receives the same input topics. Each is timed from the first samp
 last one consumed, several times; we print medians and spreads, the ratio of the two, the
 real-time factor at Dt, and the difference of their times per sample: what the estimator
 adds to the graph's cost (the ratio also moves with the simulator's cost, which both graphs
-pay). SingleThreadedExecutor and EventsExecutor both. Never asserts on time.
+pay). SingleThreadedExecutor and EventsExecutor both, with the simulator publishing one
+sample per tick (its default) and ten (``simulator.unpaced_burst``): with one, every sample
+costs the graph a whole executor wait, which a SingleThreadedExecutor rebuilds in Python; with
+ten, a wait serves ten samples, as both consumers drain their inputs (run.drain). Never asserts
+on time.
 
     python bench/bench_nodes.py [--repeats N] [--duration S]
 """
 
 import argparse
+import itertools
 import os
 import statistics
 import sys
@@ -32,6 +37,7 @@ from reentry_estimator.core.estimator import required_inputs  # noqa: E402
 from reentry_estimator.core.params import load_params  # noqa: E402
 from reentry_estimator.nodes import convert  # noqa: E402
 from reentry_estimator.nodes.estimator import EstimatorNode  # noqa: E402
+from reentry_estimator.nodes.run import drain  # noqa: E402
 from reentry_estimator.nodes.simulator import SimulatorNode  # noqa: E402
 
 
@@ -48,23 +54,27 @@ class PassThrough(Node):
         super().__init__("pass_through", **kwargs)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.count = 0
+        self.inputs = {}
         for name in INPUTS:
             topic, kind, _ = convert.INPUTS[name]
-            self.create_subscription(kind, topic, self._on_message, qos)
+            self.inputs[name] = self.create_subscription(kind, topic, self._on_message(name), qos)
 
-    def _on_message(self, msg):
-        self.count += 1
+    def _on_message(self, name):
+        def callback(msg):        # the estimator drains its inputs (run.drain): so does this
+            self.count += 1 + sum(1 for _ in drain(self.inputs[name]))
+        return callback
 
     def consumed(self):
         return self.count // len(INPUTS)
 
 
-def run_graph(executor_class, consumer, duration, domain_id):
+def run_graph(executor_class, consumer, duration, domain_id, burst=1):
     """Seconds for the whole flight to be consumed, and the number of samples."""
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     overrides = [Parameter("sampling.duration", value=duration), Parameter("simulator.rate_factor", value=0.0),
-                 Parameter("simulator.wait_for_subscribers", value=len(INPUTS))]
+                 Parameter("simulator.wait_for_subscribers", value=len(INPUTS)),
+                 Parameter("simulator.unpaced_burst", value=burst)]
     sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
     if consumer == "estimator":
         node = EstimatorNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
@@ -99,18 +109,20 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--duration", type=float, default=10.0, help="flight seconds per run")
+    parser.add_argument("--bursts", type=int, nargs="+", default=[1, 10],
+                        help="simulator.unpaced_burst values: samples published per simulator tick")
     args = parser.parse_args()
     domain = int(os.environ.get("ROS_DOMAIN_ID", "0")) or 232
     dt = 0.02
     print(f"Samples per second, simulator unpaced, {args.duration:g} s flights (Dt = {dt} s), "
           f"{args.repeats} runs each: median (min-max)")
-    for executor_class in (SingleThreadedExecutor, EventsExecutor):
+    for executor_class, burst in itertools.product((SingleThreadedExecutor, EventsExecutor), args.bursts):
         rates = {}
         for consumer in ("pass-through", "estimator"):
-            runs = [run_graph(executor_class, consumer, args.duration, domain) for _ in range(args.repeats)]
+            runs = [run_graph(executor_class, consumer, args.duration, domain, burst) for _ in range(args.repeats)]
             rates[consumer] = [n / t for t, n in runs]
         med = {k: statistics.median(v) for k, v in rates.items()}
-        print(f"  {executor_class.__name__}:")
+        print(f"  {executor_class.__name__}, simulator.unpaced_burst {burst}:")
         for k, v in rates.items():
             print(f"    {k:<13} {med[k]:8.0f}/s ({min(v):.0f}-{max(v):.0f})   {med[k] * dt:6.1f} x real time")
         print(f"    estimator / pass-through: {med['estimator'] / med['pass-through']:.2f}"

@@ -16,3 +16,7 @@
                                          # topics (2: one flight-form estimator's imu and velocity;
                                          # 0: fly at once, whoever listens)
       start_delay: 0.5                   # s of wall time after that, for the readers' side to match too
+      unpaced_burst: 1                   # samples per timer tick when unpaced, /clock after the last:
+                                         # more keeps an executor's wait cost off every sample, but a
+                                         # subscriber that takes one message a wait (not the
+                                         # estimator: it drains its inputs) then falls behind

@@ -10,8 +10,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 
-from .bag import cdr
-from .bag.messages import decode
+from .bag.messages import decode_light
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, Estimator, required_inputs
@@ -112,11 +111,10 @@ def input_topics(reader, required, remaps, warn=warn_on_stderr):
 
 
 def _decoded(msg):
-    """The message of ``msg`` (bag/cdr's light one where it takes it, else rclpy's); a decoding
-    error names its file, topic and log time."""
+    """The message of ``msg`` (messages.decode_light); a decoding error names its file, topic
+    and log time."""
     try:
-        light = cdr.decode(msg.type, msg.data)
-        return light if light is not None else decode(msg.type, msg.data)
+        return decode_light(msg.type, msg.data)
     except BagError as error:
         raise BagError(f"{msg.path}: topic '{printable(msg.topic)}' at log time {msg.log_time} ns: {error}") \
             from None

@@ -25,24 +25,27 @@ from reentry_estimator.core.truth import simulate
 MODELS = ("ratio", "kelsey")
 SIM_INPUTS = {"/imu": convert.Imu, "/velocity": convert.TwistWithCovarianceStamped,
               "/lateral_acceleration": convert.Vector3Stamped, "/altitude": convert.PointStamped}
-# (executor, simulator rate factor, estimators on sim time): real time and unpaced, both
-# executors, on sim time; and ten times real time with the estimators on the wall clock.
+# (executor, simulator rate factor, estimators on sim time[, simulator.unpaced_burst]): real
+# time and unpaced, both executors, on sim time; ten times real time with the estimators on the
+# wall clock; and unpaced in bursts of ten samples a simulator tick (the estimators drain them).
 RUNS = [("single", 0.0, True), ("events", 0.0, True), ("single", 1.0, True), ("events", 1.0, True),
-        ("events", 10.0, False)]
+        ("events", 10.0, False), ("single", 0.0, True, 10)]
 
 
 def run_id(run):
-    ex, rate, sim_time = run
-    return f"{ex}-{'unpaced' if rate == 0 else f'x{rate:g}'}-{'simtime' if sim_time else 'wallclock'}"
+    ex, rate, sim_time, *burst = run
+    return (f"{ex}-{'unpaced' if rate == 0 else f'x{rate:g}'}-{'simtime' if sim_time else 'wallclock'}"
+            + "".join(f"-burst{b}" for b in burst))
 
 
 @functools.lru_cache(maxsize=None)
-def flight(executor, rate_factor, sim_time):
+def flight(executor, rate_factor, sim_time, burst=1):
     """One Table 1 flight through the nodes; plain data out, the graph torn down."""
     g = Graph(executor)
     try:
         ests, rec = recorded_estimators(g, MODELS, sim_time, SIM_INPUTS)
-        sim = simulator_when_matched(g, sim_wanted(list(MODELS), sim_time, extra=1), rate_factor)
+        sim = simulator_when_matched(g, sim_wanted(list(MODELS), sim_time, extra=1), rate_factor,
+                                     simulator__unpaced_burst=burst)
         n = len(sim.samples) - 1
         start = time.monotonic()
         g.spin_until(lambda: sim.done.done(), 30.0, "the simulator to finish the flight")

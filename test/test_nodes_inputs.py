@@ -141,6 +141,35 @@ def test_inf_imu_is_dropped(rig):
     assert rig.estimates() == clean_reference()[0]
 
 
+def test_bytes_that_do_not_decode_are_dropped(rig):
+    """Inputs are taken raw and decoded as offline (messages.decode_light): bytes that are no Imu
+    are logged, counted as 'dropped undecodable', and nothing else changes."""
+    msgs = messages()
+    k = 50
+    rig.publish(enumerate(msgs[:k]))
+    rig.feed.pubs["imu"].publish(b"\x00\x01\x00\x00\xff\xff\xff")      # serialized bytes, published as they are
+    rig.publish(enumerate(msgs[k:], k))
+    rig.wait_estimates(len(msgs) - 1)
+    rig.check_counts(len(msgs))
+    assert rig.diagnostics_values(len(msgs))["dropped undecodable"] == "1"
+    assert rig.estimates() == clean_reference()[0]
+
+
+def test_a_burst_is_taken_in_few_callbacks(rig):
+    """The whole flight published before the executor runs: each input callback drains its
+    queue (run.drain), so a wait takes a burst, not one message of it."""
+    calls = []
+    for name, sub in rig.est.inputs.items():
+        inner = sub.callback
+        sub.callback = lambda data, inner=inner: (calls.append(1), inner(data))
+    msgs = messages()
+    rig.publish(enumerate(msgs))
+    rig.wait_estimates(len(msgs) - 1)
+    rig.check_counts(len(msgs))
+    assert rig.est.inputs_taken == 3 * len(msgs) and len(calls) < len(msgs), (rig.est.inputs_taken, len(calls))
+    assert rig.estimates() == clean_reference()[0]
+
+
 def test_message_older_than_last_sample_is_dropped(rig):
     msgs = messages()
     k = 60

@@ -181,7 +181,7 @@ def test_invalid_start_up_parameter_raises_naming_it(graph, name, value):
 
 
 @pytest.mark.parametrize("name, value", [("simulator.rate_factor", -1.0), ("sampling.dt", 5.0),
-                                         ("environment.atmosphere", "mars")])
+                                         ("environment.atmosphere", "mars"), ("simulator.unpaced_burst", 0)])
 def test_simulator_invalid_start_up_parameter_raises_naming_it(graph, name, value):
     with pytest.raises(ParameterError, match=re.escape(f"'{name}'")):
         simulator_node(graph, **{name.replace(".", "__"): value})

@@ -1,4 +1,5 @@
-"""Bag type names to the installed Python message classes, and CDR decoding through rclpy.
+"""Bag type names to the installed Python message classes, and CDR decoding (rclpy's, and
+bag/cdr's light one for the estimator's input types).
 
 A bag names its types ``pkg/msg/Type``; the generated class is ``Type`` in module ``pkg.msg``.
 A type whose package is not installed here is no error for reading a bag (its messages stay raw
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from rclpy.serialization import deserialize_message
 
+from . import cdr
 from .reader import BagError
 
 _NAME = r"[A-Za-z][A-Za-z0-9_]*"
@@ -77,3 +79,11 @@ def decode(type_name, data):
         return deserialize_message(bytes(data), cls)
     except (RuntimeError, ValueError) as error:   # rclpy's RMWError is a RuntimeError
         raise BagError(f"cannot decode {len(data)} bytes as {type_name}: {error}") from None
+
+
+def decode_light(type_name, data):
+    """The message of CDR ``data`` as bag/cdr decodes it where it takes the type (a light named
+    tuple with the same fields, several times faster), else as :func:`decode` does: what the
+    estimator's inputs are read through, in a bag and on a topic alike."""
+    light = cdr.decode(type_name, data)
+    return light if light is not None else decode(type_name, data)

@@ -1,9 +1,11 @@
 """``ros2 run reentry_estimator estimator``: the ratio-model (or K-model) EKF as a ROS node.
 
-Subscriptions only hand their message, converted, to the core's sample assembler; the
-timer callback takes every complete sample in stamp order and steps the filter once for
-each, then publishes. What the filter sees therefore depends on the messages alone, never
-on when they arrived or how fast the graph ran.
+Subscriptions only hand their messages, decoded from their raw bytes as offline and
+converted, to the core's sample assembler (a callback takes all that waits on every input);
+the timer callback, on the steady clock, takes every complete sample in stamp order and steps
+the filter over them (``Estimator.run``: many samples a kernel call), then publishes each
+estimate with its own stamp. What the filter sees therefore depends on the messages alone,
+never on when they arrived or how fast the graph ran.
 
 Parameters: every key of config/table1.yaml (vehicle.*, initial.*) and config/estimator.yaml
 (known.*, estimator.*, estimator_node.*). A change at runtime is validated as a whole and
@@ -13,6 +15,7 @@ QoS settings are fixed at start-up (the model decides which topics the node subs
 """
 
 import functools
+import heapq
 import sys
 from dataclasses import dataclass
 
@@ -21,13 +24,15 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from ..bag.messages import decode_light
+from ..bag.reader import BagError
 from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, Health
 from ..core.params import Reader
 from . import convert
-from .run import create_output, run_node
+from .run import create_output, drain, run_node
 from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
@@ -68,6 +73,10 @@ def read_all(params):
     return read_estimator(params), read_assembler(params), read_node_settings(params)
 
 
+def _first(item):
+    return item[0]
+
+
 class EstimatorNode(Node):
     def __init__(self, node_name="estimator", **kwargs):
         super().__init__(node_name, **kwargs)
@@ -83,11 +92,15 @@ class EstimatorNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.assembler = None
         self.start_filter()
+        self.inputs, self.input_types = {}, {}   # by input name: its subscription; (topic, type, converter)
         for name in self.assembler.required:
             topic, kind, to_values = convert.INPUTS[name]
             if name == "velocity":
                 kind, to_values = convert.VELOCITY_TYPES[s.velocity_type]
-            self.create_subscription(kind, topic, self._input_callback(name, topic, to_values), qos_in)
+            self.input_types[name] = (topic, convert.type_name(kind), to_values)
+            # Raw: the CDR bytes are decoded by bag/cdr as offline (messages.decode_light), several
+            # times faster than rclpy's message objects, to the same values.
+            self.inputs[name] = self.create_subscription(kind, topic, self._input_callback(name), qos_in, raw=True)
         pub = functools.partial(create_output, self)
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
         self.pub_coefficients = pub(convert.Vector3Stamped, "estimate/coefficients", qos_out)
@@ -107,6 +120,7 @@ class EstimatorNode(Node):
         # the replay, and a stopped replay must still turn stale and keep /diagnostics coming.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.last_sample_steady = None    # steady clock, ns: when the inputs count as stale
+        self.undecodable = 0              # input messages whose bytes did not decode
         self.inputs_taken = 0             # inputs handed to the assembler, and that count at the
         self._inputs_at_tick = 0          # last timer tick: data still flowing?
         self._quiet_ticks = 0
@@ -181,23 +195,46 @@ class EstimatorNode(Node):
 
     # Inputs.
 
-    def _input_callback(self, name, topic, to_values):
-        def callback(msg):
-            self.inputs_taken += 1
-            stamp, vals, variances, extras = to_values(msg)
-            outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None,
-                                         **extras)
-            if outcome == RESET:
-                self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
-            elif outcome != ACCEPTED:
-                self.get_logger().warning(
-                    f"dropped a {outcome} message on '{topic}' (stamp {stamp * 1e-9:.6f} s); "
-                    f"dropped so far: {self.dropped()}", throttle_duration_sec=1.0)
+    def _input_callback(self, name):
+        def callback(data):
+            # Every input's queue is taken now, not this message alone (a burst costs one wait:
+            # run.drain), and the queues merged in the order the messages were received, as one
+            # by one they would have been taken: one topic's burst must not run ahead of the
+            # others' data (by the assembler's timeout, it would give their samples up). This
+            # message comes first, as the executor took it first (its own receive time is not
+            # given: rclpy's EventsExecutor fails on callbacks that take the message info).
+            queues = []
+            for n, sub in self.inputs.items():
+                queue = [(i["received_timestamp"], d, n) for d, i in drain(sub)]
+                queues.append([(-1, data, n)] + queue if n == name else queue)
+            for _, d, n in heapq.merge(*queues, key=_first):
+                self._take(n, d)
         return callback
+
+    def _take(self, name, data):
+        """One input message's bytes to the assembler; bytes that do not decode are logged, counted
+        and left out."""
+        topic, type_name, to_values = self.input_types[name]
+        self.inputs_taken += 1
+        try:
+            stamp, vals, variances, extras = to_values(decode_light(type_name, data))
+        except BagError as error:
+            self.undecodable += 1
+            self.get_logger().error(f"dropped a message on '{topic}' that does not decode: {error}",
+                                    throttle_duration_sec=1.0)
+            return
+        outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None,
+                                     **extras)
+        if outcome == RESET:
+            self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
+        elif outcome != ACCEPTED:
+            self.get_logger().warning(
+                f"dropped a {outcome} message on '{topic}' (stamp {stamp * 1e-9:.6f} s); "
+                f"dropped so far: {self.dropped()}", throttle_duration_sec=1.0)
 
     def dropped(self):
         c = self.assembler.counts
-        return {k: c[k] for k in ("nonfinite", "old", "duplicate", "incomplete")}
+        return {**{k: c[k] for k in ("nonfinite", "old", "duplicate", "incomplete")}, "undecodable": self.undecodable}
 
     # The filter, in the timer callback.
 

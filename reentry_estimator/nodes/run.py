@@ -3,7 +3,7 @@
 Also the edges every node executable shares: ``--help`` without starting ROS, a params file
 that cannot be read refused in one line, and SIGINT / SIGTERM at any moment (from the start
 with ``executables.launch``) ending in one line and 128 + the signal number, no traceback;
-and how the nodes make their publishers (``create_output``).
+and how the nodes make their publishers (``create_output``) and drain their inputs (``drain``).
 """
 
 import contextlib
@@ -112,6 +112,24 @@ def create_output(node, kind, topic, qos):
     unpaced nodes more per sample than a callback does."""
     return node.create_publisher(kind, topic, qos,
                                  event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def drain(subscription):
+    """The messages waiting in ``subscription``'s queue, taken now, in order, with their
+    message info (a dict: ``received_timestamp``, ...).
+
+    rclpy's executors take one message per subscription per wait, and a SingleThreadedExecutor
+    rebuilds its wait set in Python for every wait: a subscriber that takes only what its
+    callback is given falls behind a burst (a replay, a publisher in a faster process) by all
+    but one message a wait, until its queue's depth drops the oldest. Taking the rest in the
+    callback keeps up. The take is the one the executors make (``handle.take_message``).
+    """
+    while True:
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        if taken is None:
+            return
+        yield taken
 
 
 def new_executor(graph):

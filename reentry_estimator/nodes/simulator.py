@@ -1,9 +1,10 @@
 """``ros2 run reentry_estimator simulator``: flies the truth and publishes what the sensors see.
 
 The whole flight is computed by the core at start-up; the node only paces it out, one
-sample per timer tick, stamped with the sample time. It is the sim-time source: ``/clock``
-follows every sample. After the last sample the clock goes on for ``END_TICKS`` more sample
-intervals, at least ``END_TICK_PERIOD`` of wall time apart: topics are not ordered against
+sample per timer tick (``unpaced_burst`` a tick when unpaced), stamped with the sample time.
+It is the sim-time source: ``/clock`` follows every tick's last sample. After the last sample
+the clock goes on for ``END_TICKS`` more sample intervals, at least ``END_TICK_PERIOD`` of wall
+time apart: topics are not ordered against
 each other, so a sim-time timer downstream may hear a sample's clock before its data, and
 these ticks let it run again once the last data are in.
 """
@@ -41,6 +42,7 @@ class SimulatorSettings:
     qos_depth: int
     wait_for_subscribers: int
     start_delay: float
+    unpaced_burst: int
 
 
 def read_settings(params):
@@ -53,7 +55,8 @@ def read_settings(params):
                           publish_clock=r.flag("publish_clock"),
                           qos_depth=r.integer("qos_depth", minimum=1),
                           wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
-                          start_delay=r.number("start_delay", nonnegative=True))
+                          start_delay=r.number("start_delay", nonnegative=True),
+                          unpaced_burst=r.integer("unpaced_burst", minimum=1))
     r.check_unknown()
     return s
 
@@ -104,7 +107,10 @@ class SimulatorNode(Node):
         if self.k == n and self.settings.loop:
             self.k = 0
         if self.k < n:
-            self.publish_sample(self.k)
+            burst = min(self.settings.unpaced_burst, n - self.k) if self.settings.rate_factor == 0.0 else 1
+            for j in range(burst):
+                self.publish_sample(self.k + j, clock=j == burst - 1)
+            self.k += burst - 1
         elif self.k - n < END_TICKS:
             if self.k == n and self.timer.timer_period_ns < END_TICK_PERIOD * 1e9:
                 self.timer.cancel()
@@ -122,8 +128,8 @@ class SimulatorNode(Node):
         return sum(p.get_subscription_count() for t, p in self.publishers_by_topic.items()
                    if not t.startswith("truth/"))
 
-    def publish_sample(self, k):
-        """Every topic of sample k, then /clock at its stamp."""
+    def publish_sample(self, k, clock=True):
+        """Every topic of sample k, then (``clock``) /clock at its stamp."""
         s = self.settings
         self.messages = msgs = convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
                                                        s.publish_orientation, self.messages)
@@ -131,7 +137,8 @@ class SimulatorNode(Node):
                                                 self.velocity_msg)
         for topic, msg in msgs.items():
             self.publishers_by_topic[topic].publish(self.velocity_msg if topic == "velocity" else msg)
-        self.publish_clock(self.samples[k].stamp)
+        if clock:
+            self.publish_clock(self.samples[k].stamp)
 
     def publish_clock(self, stamp):
         if self.pub_clock:
