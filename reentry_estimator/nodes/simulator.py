@@ -4,9 +4,8 @@ The whole flight is computed by the core at start-up; the node only paces it out
 sample per timer tick (``unpaced_burst`` a tick when unpaced), stamped with the sample time.
 It is the sim-time source: ``/clock`` follows every tick's last sample. After the last sample
 the clock goes on for ``END_TICKS`` more sample intervals, at least ``END_TICK_PERIOD`` of wall
-time apart: topics are not ordered against
-each other, so a sim-time timer downstream may hear a sample's clock before its data, and
-these ticks let it run again once the last data are in.
+time apart: topics are not ordered against each other, so a sim-time timer downstream may hear
+a sample's clock before its data, and these ticks let it run again once the last data are in.
 """
 
 END_TICKS = 10
