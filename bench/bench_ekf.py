@@ -3,9 +3,9 @@
 Prints medians and spreads, and ratios measured in the same run: each model's compiled step
 (core/kernels) against its numpy step (core/ekf.py), the filter's ``step`` alone and the whole
 ``Estimator.add``, and the batched forms the estimator runs (``CompiledEKF.steps``, one kernel
-call over a run of samples, and ``Estimator.run``), per sample; a plain linear Kalman step of the paper's size (fixed transition, same H and
-R) as the floor numpy's call overhead sets; then the truth integration, the RTS pass and one
-Monte Carlo run, both paths. Never asserts on time.
+call over a run of samples, and ``Estimator.run``), per sample; a plain linear Kalman step of
+the paper's size (fixed transition, same H and R) as the floor numpy's call overhead sets; then
+the truth integration, the RTS pass and one Monte Carlo run, both paths. Never asserts on time.
 
     python bench/bench_ekf.py [--repeats N]
 """
