@@ -16,10 +16,13 @@ import math
 import pytest
 
 from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import (Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
+from ros_fixtures import (RELIABLE, Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
                           expected_estimates, feed_topics, flight_messages, offline, published_estimates,
                           samples_from_messages)
+from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from reentry_estimator.nodes.run import drain
 
 COUNTERS = ("nonfinite", "old", "duplicate", "incomplete", "resets")
 DIAG_KEYS = {"nonfinite": "dropped nonfinite", "old": "dropped old", "duplicate": "dropped duplicate",
@@ -168,6 +171,25 @@ def test_a_burst_is_taken_in_few_callbacks(rig):
     rig.check_counts(len(msgs))
     assert rig.est.inputs_taken == 3 * len(msgs) and len(calls) < len(msgs), (rig.est.inputs_taken, len(calls))
     assert rig.estimates() == clean_reference()[0]
+
+
+def test_drain_takes_what_waits_in_order_and_nothing_once_destroyed(graph):
+    """run.drain on a subscription no executor serves: every queued message, in order, with its
+    receive time; a destroyed subscription gives nothing (a node shutting down), no error."""
+    feed = graph.node(Feeder)
+    node = Node("drained", context=graph.context)      # not on the executor: its queue fills
+    sub = node.create_subscription(convert.Vector3Stamped, "/lateral_acceleration", lambda msg: None, RELIABLE)
+    graph.wait_matched([feed.pubs["lateral_acceleration"]])
+    for k in range(5):
+        feed.publish("lateral_acceleration", convert.vector_message(k, "base_link_frd", 0.0, float(k), 0.0))
+    taken = []
+    graph.spin_until(lambda: taken.extend(drain(sub)) or len(taken) >= 5, 10.0, "five messages to drain")
+    assert [msg.vector.y for msg, _ in taken] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    received = [info["received_timestamp"] for _, info in taken]
+    assert received == sorted(received) and received[0] > 0
+    node.destroy_subscription(sub)
+    assert list(drain(sub)) == []
+    node.destroy_node()
 
 
 def test_message_older_than_last_sample_is_dropped(rig):

@@ -13,6 +13,7 @@ import rclpy
 import yaml
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 
 from ..bag.reader import BagError
@@ -125,8 +126,11 @@ def drain(subscription):
     callback keeps up. The take is the one the executors make (``handle.take_message``).
     """
     while True:
-        with subscription.handle:
-            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        try:
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        except InvalidHandle:         # destroyed meanwhile (the node shutting down): nothing waits
+            return
         if taken is None:
             return
         yield taken
