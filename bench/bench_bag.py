@@ -28,13 +28,15 @@ and its velocity), median (min-max), beside the bare read's (the bag's samples o
 time) and their ratio; and the peak RSS of the process with its rise
 over the process's RSS right after its imports (what the work itself takes); then the peak
 memory of the largest bag over the smallest. Last, player -> estimator through the graph (one process,
-EventsExecutor, player unpaced with wait_for_subscribers, estimator on sim time) on the
-smallest bag, messages/s beside its bare read. Never asserts on time.
+EventsExecutor, player unpaced with wait_for_subscribers, one message a tick and ten
+(``player.unpaced_burst``), estimator on sim time) on the smallest bag, messages/s beside its
+bare read. Never asserts on time.
 
     python bench/bench_bag.py [--sizes N ...] [--quick] [--graph-sizes N ...] [--repeats N]
 """
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -130,7 +132,7 @@ def child_estimate(bag, keep=False):
                 final=list(result.runs[-1].last.coefficients))
 
 
-def child_graph(bag, domain_id):
+def child_graph(bag, domain_id, burst=1):
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -150,7 +152,7 @@ def child_graph(bag, domain_id):
     inputs = len(est.assembler.required)
     player = PlayerNode(context=ctx, parameter_overrides=[
         Parameter("player.bag", value=str(bag)), Parameter("player.rate", value=0.0),
-        Parameter("player.wait_for_subscribers", value=inputs)])
+        Parameter("player.wait_for_subscribers", value=inputs), Parameter("player.unpaced_burst", value=burst)])
     executor = EventsExecutor(context=ctx)
     executor.add_node(player)
     executor.add_node(est)
@@ -193,8 +195,8 @@ def child_main(kind, bag, domain_id):
         result = child_estimate(bag)
     elif kind == "keep":
         result = child_estimate(bag, keep=True)
-    elif kind == "graph":
-        result = child_graph(bag, domain_id)
+    elif kind.startswith("graph"):           # graph, or graph-N: player.unpaced_burst N
+        result = child_graph(bag, domain_id, int(kind.partition("-")[2] or 1))
     else:
         raise SystemExit(f"unknown kind {kind!r}")
     result.update(memory_result(result.pop("mark")))
@@ -340,15 +342,15 @@ def main():
         if graph_sizes:
             print("\nPlayer -> estimator through the graph (one process, EventsExecutor, player unpaced, "
                   "estimator on sim time),\nfrom the first message published to the last sample consumed:")
-        for size in graph_sizes:
+        for size, burst in itertools.product(graph_sizes, (1, 10)):
             repeats = args.repeats if counts[size] <= SINGLE_RUN_ABOVE else 1
-            runs = [run_child("graph", bags[size], domain) for _ in range(repeats)]
+            runs = [run_child(f"graph-{burst}", bags[size], domain) for _ in range(repeats)]
             base_rate = statistics.median(rates(results[size]["read"]))
             med, text = rate_text(rates(runs))
             g = runs[0]
             offline_final = results[size]["estimate"][0]["final"]
             same = g["final"] == offline_final     # the same arithmetic on the same messages: bit for bit
-            print(f"  {counts[size]} messages: {text} {1e6 / med:6.1f} us/msg  x{med / base_rate:.3f} of bare read "
+            print(f"  {counts[size]} messages, player.unpaced_burst {burst}: {text} {1e6 / med:6.1f} us/msg  x{med / base_rate:.3f} of bare read "
                   f"({base_rate:.0f}/s)   peak {max(r['peak'] for r in runs):6.1f} MiB "
                   f"(+{max(r['rise'] for r in runs):5.1f})")
             print(f"    {med / TOPICS_PER_SAMPLE * dt * 1e-9:.1f} x real time; samples {g['samples']}, resets "

@@ -13,3 +13,7 @@
       wait_for_subscribers: 0            # hold playback until this many subscriptions are matched
       wait_timeout: 60.0                 # s to hold it before giving up (an error naming what it waited for)
       salvage: false                     # play what a damaged bag still holds, warning what was lost
+      unpaced_burst: 1                   # messages per timer tick when unpaced, /clock after the last:
+                                         # more keeps an executor's wait cost off every message, but a
+                                         # subscriber that takes one message a wait (not the
+                                         # estimator: it drains its inputs) then falls behind

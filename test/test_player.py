@@ -254,6 +254,21 @@ def test_wait_for_subscribers_holds_playback_until_they_match(fixtures, make_gra
     assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
 
 
+def test_unpaced_bursts_play_everything_with_a_clock_per_burst(fixtures, make_graph):
+    """player.unpaced_burst 7: every message, in order, and /clock at each burst's last message
+    (and the bag's last), then the tail."""
+    with BagReader(fixtures / BAGS["talker"][0]) as reader:
+        log_times = [m.log_time for m in reader.messages(topics=["/topic"])]
+    g = make_graph()
+    rec = g.node(Recorder, {"/topic": String, "/clock": convert.Clock})
+    player = player_node(g, fixtures / BAGS["talker"][0], clock_subscribers=1, rate=0.0, topics=["/topic"],
+                         wait_for_subscribers=1, unpaced_burst=7)
+    wait_done(g, player)
+    assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
+    lasts = sorted(set(log_times[6::7]) | {log_times[-1]})
+    assert clock_stamps(rec) == with_tail(lasts)
+
+
 def test_waiting_gives_up_after_its_timeout_naming_what_it_waited_for(fixtures, make_graph):
     g = make_graph()
     began = time.monotonic()
@@ -405,6 +420,12 @@ def test_a_remap_to_an_invalid_topic_name_is_a_parameter_error(fixtures, player_
                         "--remap", "/topic:=/1bad")
     assert "Traceback" not in run.stderr, run.stderr[-2000:]
     assert run.returncode == 2 and "player: error: parameter 'player.remap'" in run.stderr, run.stderr[-2000:]
+
+
+def test_a_burst_of_none_is_a_parameter_error(fixtures, player_executable, ros_env):
+    run, _ = run_player(player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0", "--unpaced-burst", "0")
+    assert "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert run.returncode == 2 and "parameter 'player.unpaced_burst'" in run.stderr, run.stderr[-2000:]
 
 # ----------------------------------------------------------------------------- estimation from bags
 

@@ -1,8 +1,9 @@
 """``ros2 run reentry_estimator player BAG``: plays a rosbag2 MCAP bag onto its topics.
 
 Messages go out in log-time order, as the recorded serialized CDR (nothing is decoded), at
-the recorded pace times ``rate``, or unpaced. ``/clock`` follows every message, so sim-time
-nodes see each one, and goes on for ``END_TICKS`` more ticks after the last (see the
+the recorded pace times ``rate``, or unpaced (``unpaced_burst`` messages a timer tick).
+``/clock`` follows every message (unpaced, each tick's last), so sim-time nodes see them, and
+goes on for ``END_TICKS`` more ticks after the last (see the
 simulator). Topic names are matched as ROS resolves them (``imu`` is ``/imu``). A topic whose
 type is not installed, or whose channel cannot be read (not CDR, no schema), is skipped with one
 warning while the rest plays; a bag with nothing to play is an error. A bag that cannot be read
@@ -32,9 +33,6 @@ from .run import run_node
 from .parameters import declare_from_files
 from .simulator import END_TICK_PERIOD, END_TICKS
 
-UNPACED_BATCH = 1          # messages per timer tick when unpaced: subscribers run between ticks
-
-
 @dataclass(frozen=True)
 class PlayerSettings:
     bag: str
@@ -48,6 +46,7 @@ class PlayerSettings:
     wait_for_subscribers: int
     wait_timeout: float
     salvage: bool
+    unpaced_burst: int
 
 
 def read_settings(params):
@@ -65,7 +64,8 @@ def read_settings(params):
                        topics=r.texts("topics"), remaps=remaps, clock=r.flag("clock"),
                        qos_depth=r.integer("qos_depth", minimum=1),
                        wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
-                       wait_timeout=r.number("wait_timeout", positive=True), salvage=r.flag("salvage"))
+                       wait_timeout=r.number("wait_timeout", positive=True), salvage=r.flag("salvage"),
+                       unpaced_burst=r.integer("unpaced_burst", minimum=1))
     r.check_unknown()
     return s
 
@@ -135,22 +135,22 @@ class PlayerNode(Node):
                                    f"{matched} matched")
                 return
             self.wall0 = self.steady.now().nanoseconds
-        rate, sent = self.settings.rate, 0
+        rate, burst, sent = self.settings.rate, self.settings.unpaced_burst, 0
         while self.next is not None:
             msg = self.next
             if rate:
                 due = self.wall0 + (msg.log_time - self.start) / rate
                 if self.steady.now().nanoseconds < due:
                     return
-            elif sent == UNPACED_BATCH:
+            elif sent == burst:
                 return
             self.publishers_by_topic[msg.topic].publish(msg.data)
-            if self.pub_clock:
-                self.pub_clock.publish(convert.clock_message(msg.log_time))
             self.last_time = msg.log_time
             self.count += 1
             sent += 1
             self.next = next(self.messages, None)
+            if self.pub_clock and (rate or sent == burst or self.next is None):
+                self.pub_clock.publish(convert.clock_message(msg.log_time))
         if self.settings.loop and self.count:
             self._begin()
             return
@@ -186,6 +186,7 @@ def parse_args(argv):
     parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
     parser.add_argument("--wait-for-subscribers", type=int)
     parser.add_argument("--wait-timeout", type=float, help="s to wait for them before giving up")
+    parser.add_argument("--unpaced-burst", type=int, help="messages per tick when unpaced (/clock after the last)")
     parser.add_argument("--salvage", action="store_true", default=None,
                         help="play what a damaged bag still holds, warning what was lost (default: stop)")
     from .run import split_ros_args
@@ -194,7 +195,7 @@ def parse_args(argv):
     values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
               "topics": args.topics, "remap": args.remap, "clock": args.clock,
               "wait_for_subscribers": args.wait_for_subscribers, "wait_timeout": args.wait_timeout,
-              "salvage": args.salvage}
+              "salvage": args.salvage, "unpaced_burst": args.unpaced_burst}
     return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
 
 
