@@ -7,6 +7,7 @@ nothing), and meet the paper's acceptance.
 
 import csv
 import math
+import sys
 from pathlib import Path
 
 import pytest
@@ -31,10 +32,16 @@ FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
 
 
 def load_make_fixtures():
+    """bags/make_fixtures.py as a module, without leaving its bytecode in bags/ (where the test
+    below compares the folder's listing) whatever PYTHONDONTWRITEBYTECODE says."""
     import importlib.util
     spec = importlib.util.spec_from_file_location("make_fixtures", BAGS / "make_fixtures.py")
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    writes, sys.dont_write_bytecode = sys.dont_write_bytecode, True
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.dont_write_bytecode = writes
     return module
 
 
