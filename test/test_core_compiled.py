@@ -241,16 +241,11 @@ def batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
 def test_batched_steps_are_the_per_sample_steps(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
     """Estimator.run (runs of samples in one kernel call) gives what add gives sample by sample."""
     for name, c, samples, init in batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
-        one, many = Estimator(c, initial_state=init), Estimator(c, initial_state=init)
-        ref, ref_records = [], []
-        for s in samples:
-            ref.append(one.add(s))
-            if ref[-1] is not None:
-                ekf = one.ekf
-                ref_records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
-        got_records = []
+        ref, ref_records, one = run(c, samples, True, init)
+        many, got_records = Estimator(c, initial_state=init), []
         got = list(many.run(samples, batch=97, history=got_records))   # batches that end anywhere, jumps too
-        assert_identical(ref, got)
+        assert got[0] is None
+        assert_identical(ref, got[1:])
         assert len(ref_records) == len(got_records)
         for k, (a, b) in enumerate(zip(ref_records, got_records)):
             assert all(np.array_equal(u, v) for u, v in zip(a, b)), (name, k)

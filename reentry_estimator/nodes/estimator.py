@@ -249,7 +249,7 @@ class EstimatorNode(Node):
                 self.reset("time went back", keep_inputs=True)
                 i += 1
                 continue
-            end = ready.index(RESET, i) if RESET in ready[i:] else len(ready)
+            end = next((j for j in range(i, len(ready)) if ready[j] is RESET), len(ready))
             # The samples up to the next reset, many a kernel call (Estimator.run); a failed step
             # resets the filter, and the samples after it go on into the new one.
             try:

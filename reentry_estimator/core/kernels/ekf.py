@@ -522,21 +522,13 @@ class CompiledEKF(ContinuousDiscreteEKF):
             z_in, n_att, var_att, altitude = np.array(z, dtype=float), 0, 0.0, 0.0
         else:
             z_in, n_att, var_att, altitude = self._flight_inputs(measurement)
-        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
-            self._x_slot[:] = self.x
-        np.copyto(self._P_slot, self.P)
-        if self._r_in is not self._r_diag:
-            self._r_slot[:] = self._r_in = self._r_diag
         if not propagated:                     # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
-        times, values = self._times, self._values
-        two = len(times) == 2
         mask = 0
         for i in hold:
             mask |= 1 << i
-        status = step(self._buf, z_in, times[0] if two else 0.0, times[-1], values[0] if two else 0.0, values[-1],
-                      2 if two else 1, t, exo, altitude, n_att, var_att, measurement is not None, mask,
+        status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None, mask,
                       math.inf if gate is None else gate, propagated)
         if status:
             if status == JUMPED:
@@ -546,10 +538,28 @@ class CompiledEKF(ContinuousDiscreteEKF):
             return False
         views = self._views
         self._views = {} if propagated else {k: views[k] for k in ("x_pred", "P_pred", "phi")}
-        self._m = len(z_in)
-        self.x = self._x_rec = self._x_slot.tolist()
-        self.P, self.nis = self._P_slot.copy(), self._buf.item(B_NIS)
+        self._stepped(len(z_in), self._buf.item(B_NIS))
         return True
+
+    def _load(self):
+        """Write into the kernel's buffer what Python replaced (x on a restart, P, r); returns the
+        interpolation anchors as the kernels take them: (tp, tc, vp, vc, their count)."""
+        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
+            self._x_slot[:] = self.x
+        np.copyto(self._P_slot, self.P)
+        if self._r_in is not self._r_diag:
+            self._r_slot[:] = self._r_in = self._r_diag
+        times, values = self._times, self._values
+        if len(times) == 2:
+            return times[0], times[1], values[0], values[1], 2
+        return 0.0, times[-1], 0.0, values[-1], 1
+
+    def _stepped(self, m, nis):
+        """The buffer's published record (the last completed step: its m measurements, NIS nis)
+        becomes the filter's x and P."""
+        self._m = m
+        self.x = self._x_rec = self._x_slot.tolist()
+        self.P, self.nis = self._P_slot.copy(), nis
 
     def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=-1, threshold=0.0,
               records=False):
@@ -584,18 +594,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
         XP, PPRED, PHI = np.empty((r, n)), np.empty((r, n, n)), np.empty((r, n, n))
         if k == 0:
             return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI) if records else None
-        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
-            self._x_slot[:] = self.x
-        np.copyto(self._P_slot, self.P)
-        if self._r_in is not self._r_diag:
-            self._r_slot[:] = self._r_in = self._r_diag
         times, values = self._times, self._values
-        two = len(times) == 2
-        zero = np.zeros(k)
         done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
-                     altitude if flight else zero, variances, gate if flight else np.full(k, math.inf), var_att, flight,
-                     threshold, held, times[0] if two else 0.0, times[-1], values[0] if two else 0.0, values[-1],
-                     2 if two else 1, X, PP, EPS, NIS, excited, XP, PPRED, PHI)
+                     altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf), var_att,
+                     flight, threshold, held, *self._load(), X, PP, EPS, NIS, excited, XP, PPRED, PHI)
         # A step the kernel did not complete had taken its variances, as the reference's step
         # takes them before it raises.
         if not np.array_equal(self._r_slot, self._r_diag):
@@ -604,9 +606,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if done:
             last = done - 1
             self._views = {}
-            self._m = self.m + int(n_att[last]) if flight else self.m
-            self.x = self._x_rec = X[last].tolist()
-            self.P, self.nis = PP[last].copy(), float(NIS[last])
+            self._stepped(self.m + int(n_att[last]) if flight else self.m, float(NIS[last]))
             self.t = float(t[last])
             self._times = [float(t[last - 1]) if done > 1 else times[-1], self.t]
             self._values = [float(exo[last - 1]) if done > 1 else values[-1], float(exo[last])]
