@@ -2,16 +2,25 @@
 # The vehicle constants (vehicle.*) come from the case file (config/table1.yaml); pass both.
 /**:
   ros__parameters:
-    known:                               # coefficients the filter takes as known (Eq. 2 / Eq. 14)
+    known:                               # a priori coefficients: taken as known (Eq. 2 / Eq. 14) unless
+                                         # estimator.parameters lists them, then the initial estimate
       cx: -0.06
-      cn_alpha: 4.0                      # the filter's CN_alpha (Table 3 varies it)
-      cm_q: -20.0
+      cn_alpha: 4.0                      # the filter's CN_alpha (Table 3 varies it); only turns ratios
+                                         # into coefficients when the ratio model estimates cx
+      cm_q: -20.0                        # per rad
+      cm_0: 0.0                          # trim moment fixed in the body about its y axis
+      cm_alpha3: 0.0                     # per rad^3: Cm = Cm_alpha eta + Cm_alpha3 eta^3
       gravity: 9.8066352                 # m/s^2 (32.174 ft/s^2), flight form with gravity: attitude
     estimator:
       form: flight                       # 'flight': gravity, accelerometers as sensors, process noise,
                                          # consistency-checked convergence (core/flight_models.py);
                                          # 'paper': Eqs. 2-7 / 14-19 exactly, as in Tables 2 and 3
       model: ratio                       # 'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)
+      parameters: [cx, cl, cm_alpha, bias_ax, bias_ay, bias_az]   # flight form: what the filter
+                                         # estimates, of cx cl cm_alpha cm_q cm_0 cm_alpha3 (ratios
+                                         # over CN_alpha in the ratio model) and the accelerometer
+                                         # biases bias_ax bias_ay bias_az; the rest are known.*
+                                         # (cl, cm_alpha: initial_estimate.*). The paper form is Eq. 21
       atmosphere: kelsey                 # the K-model's density law: 'kelsey' is Eq. 7
       gravity: attitude                  # flight form: 'attitude' (roll and pitch carried by the
                                          # filter, or measured by Imu.orientation) or 'neglect'
@@ -31,9 +40,15 @@
         r: 0.707
         cl: 0.1
         cm_alpha: 0.265                  # per rad
+        cx: 0.012                        # 20% of known.cx: a prediction's typical error
+        cm_q: 5.0                        # per rad: 25%, damping derivatives are the least certain
+        cm_0: 0.002                      # a 1 mm CG offset on this body gives ~2e-4
+        cm_alpha3: 20.0                  # per rad^3: 1% of Cm_alpha at 1 deg of incidence
+        bias: 0.1                        # m/s^2 (10 mg) per accelerometer axis, turn-on bias
         phi: 0.0174533                   # rad (1 deg): flight form with gravity: attitude
         theta: 0.0174533
-        ln_g: 0.1                        # ln G, G = qbar S CN_alpha / m, started from the first a_x
+        ln_g: 0.1                        # ln G, G = qbar S CN_alpha / m, beyond what the first
+                                         # sample's accelerations and velocity leave (added to it)
         ln_g_rate: 1.0                   # 1/s
       measurement_sigma:                 # R: Table 1 measurement noise
         velocity: 0.963168               # 3.16 ft/s
@@ -61,6 +76,16 @@
         ln_g_rate: 5.0e-3                 # 1/s^3
         cl: 1.0e-13                      # 1/s
         cm_alpha: 1.0e-9                 # 1/(rad^2 s)
+        cx: 7.5e-12                      # 1/s: the same 4.6e-5 relative per sqrt(s) as cm_alpha
+        cm_q: 8.4e-7                     # 1/(rad^2 s): the same
+        cm_0: 0.0                        # 1/s: a trim offset does not drift
+        cm_alpha3: 0.0                   # 1/(rad^6 s)
+      bias_instability:                  # each accelerometer bias is a random walk of density
+        value: 1.0e-3                    # m/s^2 (0.1 mg, tactical grade) reached ...
+        time: 100.0                      # s: ... over this time: q = value^2 / time
+      identified_fraction: 0.5           # a parameter is 'identified' once its sigma is below this
+                                         # fraction of its prior: the data then hold at least three
+                                         # times the prior's information
       eta_floor: 0.0002                  # rad; paper form: regularises A/eta where eta -> 0 (core/models.py)
       substeps: 4                        # RK4 steps per sample interval (one leaves a +0.05% bias
                                          # in Cm_alpha on the 10 rad/s coning; the paper form uses 1)

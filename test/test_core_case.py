@@ -107,11 +107,15 @@ def test_estimator_sigmas_are_all_checked():
     params = load_params(str(ESTIMATOR_FILE))
     sigmas = sorted(k for k in params if k.startswith(("estimator.initial_sigma.",
                                                        "estimator.measurement_sigma.", "known.")))
-    # The flight form's sigmas of what Table 1 does not have (attitude, G, accelerometers).
-    flight_only = {f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g", "ln_g_rate")} | \
+    # The flight form's sigmas of what Table 1 does not have (attitude, G, accelerometers, the rest
+    # of Eq. 20's vector and the closing paragraph's terms), and the a priori values of those terms.
+    flight_only = {f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g", "ln_g_rate", "cx", "cm_q",
+                                                             "cm_0", "cm_alpha3", "bias")} | \
         {"estimator.measurement_sigma.specific_force", "estimator.measurement_sigma.attitude"}
-    assert sorted(set(sigmas) - flight_only) == sorted(TABLE1_ESTIMATOR)
+    beyond_the_paper = {"known.cm_0": 0.0, "known.cm_alpha3": 0.0}
+    assert sorted(set(sigmas) - flight_only - set(beyond_the_paper)) == sorted(TABLE1_ESTIMATOR)
     assert all(params[k] > 0 for k in flight_only)
+    assert {k: params[k] for k in beyond_the_paper} == beyond_the_paper
 
 
 def test_initial_estimate_is_one_sigma_off_the_truth():

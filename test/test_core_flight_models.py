@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from reentry_estimator.core.estimator import Estimator, flight_samples, make_model
-from reentry_estimator.core.flight_models import wrap
+from reentry_estimator.core.flight_models import PARAMETERS, wrap
 from reentry_estimator.core.truth import simulate
 
 MODELS = ("ratio", "kelsey")
+VECTORS = (("cl", "cm_alpha"), PARAMETERS)      # the paper's pair, and every parameter at once
 
 
 def central_jacobian(f, x, steps):
@@ -30,8 +31,9 @@ def central_jacobian(f, x, steps):
 def a_state(model):
     """A plausible mid-flight state in the model's layout, away from any symmetry."""
     values = {"u": 3600.0, "v": 25.0, "w": -48.0, "p": 9.7, "q": 0.3, "r": -0.2, "phi": 1.1, "theta": -0.52,
-              "ln_g": math.log(450.0), "ln_g_rate": 0.45, "cl": 0.002, "cm_alpha": -0.68,
-              "cl_ratio": 0.0005, "cm_alpha_ratio": -0.17}
+              "ln_g": math.log(450.0), "ln_g_rate": 0.45, "cx": -0.061, "cl": 0.002, "cm_alpha": -0.68,
+              "cm_q": -19.0, "cm_0": 0.003, "cm_alpha3": 40.0, "bias_ax": 0.05, "bias_ay": -0.07, "bias_az": 0.11}
+    values.update({f"{k}_ratio": values[k] / 4.0 for k in ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")})
     return [values[n] for n in model.state_names]
 
 
@@ -39,12 +41,13 @@ def steps_for(x):
     return [1e-6 * max(abs(v), 1.0) for v in x]
 
 
+@pytest.mark.parametrize("vector", VECTORS)
 @pytest.mark.parametrize("gravity", ["attitude", "neglect"])
 @pytest.mark.parametrize("model_name", MODELS)
-def test_rhs_jacobian_is_the_derivative_of_rhs(flight_cfg, model_name, gravity):
-    model = make_model(replace(flight_cfg, model=model_name, gravity=gravity))
+def test_rhs_jacobian_is_the_derivative_of_rhs(flight_cfg, model_name, gravity, vector):
+    model = make_model(replace(flight_cfg, model=model_name, gravity=gravity, parameters=vector))
     n = model.n_state
-    assert n == 6 + 2 * (gravity == "attitude") + 2 * (model_name == "ratio") + 2
+    assert n == 6 + 2 * (gravity == "attitude") + 2 * (model_name == "ratio") + len(vector)
     x = a_state(model)
     J = np.zeros((n, n))
     model.rhs(x, 29000.0, J.reshape(-1))
@@ -52,10 +55,12 @@ def test_rhs_jacobian_is_the_derivative_of_rhs(flight_cfg, model_name, gravity):
     assert np.allclose(J, fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max()), np.abs(J - fd).max()
 
 
+@pytest.mark.parametrize("vector", VECTORS)
 @pytest.mark.parametrize("attitude", [False, True])
 @pytest.mark.parametrize("model_name", MODELS)
-def test_measurement_jacobian_is_the_derivative_of_the_prediction(flight_cfg, flight_case, model_name, attitude):
-    model = make_model(replace(flight_cfg, model=model_name))
+def test_measurement_jacobian_is_the_derivative_of_the_prediction(flight_cfg, flight_case, model_name, attitude,
+                                                                  vector):
+    model = make_model(replace(flight_cfg, model=model_name, parameters=vector))
     sample = flight_samples(simulate(replace(flight_case, duration=0.04)), attitude=attitude)[1]
     x = a_state(model)
     z, h, H, extra = model.measure(x, sample, 0.01)
@@ -69,13 +74,14 @@ def test_the_flight_ratio_model_predicts_the_truths_accelerations_exactly(flight
     from reentry_estimator.core.truth import TruthDynamics
     case = replace(flight_case, duration=0.1)
     f = simulate(case)
-    model = make_model(replace(flight_cfg, model="ratio"))
+    model = make_model(replace(flight_cfg, model="ratio", parameters=("cx", "cl", "cm_alpha")))
     dyn = TruthDynamics(case)
+    a = case.aero
     for k in (0, 3, 5):
         row = f.truth[k]
         qbar = dyn.air(row)[0]
-        g = qbar * case.vehicle.reference_area * case.aero.cn_alpha / case.vehicle.mass
-        x = list(row[:8]) + [math.log(g), 0.0, 0.0, case.aero.cm_alpha / case.aero.cn_alpha]
+        g = qbar * case.vehicle.reference_area * a.cn_alpha / case.vehicle.mass
+        x = list(row[:8]) + [math.log(g), 0.0, a.cx / a.cn_alpha, 0.0, a.cm_alpha / a.cn_alpha]
         h = model.measure(x, flight_samples(f)[k], 0.01)[1]
         assert np.allclose(h[6:9], f.specific_force[k], rtol=1e-12, atol=1e-12)
 

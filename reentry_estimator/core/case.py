@@ -10,12 +10,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .atmosphere import ATMOSPHERES
+from .flight_models import BIASES, PARAMETERS
 from .params import ParameterError, Reader
 
 MODELS = ("ratio", "kelsey")
 CASE_NAMESPACES = ("vehicle.", "aero.", "environment.", "initial.", "sampling.", "noise.")   # the flight's
 FORMS = ("flight", "paper")
-PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cl", "cm_alpha")
+PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cx", "cl", "cm_alpha", "cm_q", "cm_0",
+                 "cm_alpha3")
+PRIOR_PARAMETERS = ("cx", "cm_q", "cm_0", "cm_alpha3")   # a priori from known.*, with initial_sigma.*
+PAPER_PARAMETERS = ("cl", "cm_alpha")                    # Eq. 21
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,29 @@ class EstimatorConfig:
     consistency_quantile: float = 0.999
     relative_sigma: float = 0.01
     jump_false_alarm: float = 1e-9
+    parameters: tuple = PAPER_PARAMETERS     # the flight form's estimated parameters (flight_models.PARAMETERS)
+    cm_0: float = 0.0
+    cm_alpha3: float = 0.0
+    sigma0_priors: tuple = (0.012, 4.0, 0.005, 1.0)     # initial sigma of PRIOR_PARAMETERS
+    sigma0_bias: float = 0.1                  # m/s^2, each accelerometer axis
+    bias_noise: float = 0.0                   # (m/s^2)^2/s, the biases' random walk
+    identified_fraction: float = 0.5
+
+    def prior(self, name):
+        """(initial estimate, its sigma) of a parameter, coefficient form (biases in m/s^2)."""
+        if name in BIASES:
+            return 0.0, self.sigma0_bias
+        if name == "cl":
+            return self.cl0, self.sigma0_cl
+        if name == "cm_alpha":
+            return self.cm_alpha0, self.sigma0_cm_alpha
+        return getattr(self, name), self.sigma0_priors[PRIOR_PARAMETERS.index(name)]
+
+    @property
+    def known(self):
+        """Every coefficient's value where it is not estimated: known.*, or the initial estimate."""
+        return dict(cx=self.cx, cl=self.cl0, cm_alpha=self.cm_alpha0, cm_q=self.cm_q, cm_0=self.cm_0,
+                    cm_alpha3=self.cm_alpha3)
 
     def scaled(self, noise_variance=1.0, p0=1.0):
         """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
@@ -168,7 +195,8 @@ class EstimatorConfig:
         return replace(self, sigma_velocity=self.sigma_velocity * sr, sigma_rate=self.sigma_rate * sr,
                        sigma_specific_force=self.sigma_specific_force * sr,
                        sigma0_state=tuple(s * sp for s in self.sigma0_state),
-                       sigma0_cl=self.sigma0_cl * sp, sigma0_cm_alpha=self.sigma0_cm_alpha * sp)
+                       sigma0_cl=self.sigma0_cl * sp, sigma0_cm_alpha=self.sigma0_cm_alpha * sp,
+                       sigma0_priors=tuple(s * sp for s in self.sigma0_priors), sigma0_bias=self.sigma0_bias * sp)
 
 
 def read_estimator(params):
@@ -176,7 +204,7 @@ def read_estimator(params):
     vehicle = read_vehicle(params)
     k = Reader(params, "known.")
     known = dict(cx=k.number("cx"), cn_alpha=k.number("cn_alpha", positive=True), cm_q=k.number("cm_q"),
-                 g=k.number("gravity", nonnegative=True))
+                 cm_0=k.number("cm_0"), cm_alpha3=k.number("cm_alpha3"), g=k.number("gravity", nonnegative=True))
     k.check_unknown()
     r = Reader(params, "estimator.")
     form = r.choice("form", FORMS)
@@ -208,9 +236,27 @@ def read_estimator(params):
         consistency_window=r.integer("consistency.window", minimum=1),
         consistency_quantile=_probability(r, "consistency.quantile"),
         relative_sigma=r.number("convergence.relative_sigma", positive=True),
-        jump_false_alarm=_probability(r, "jump_false_alarm"))
+        jump_false_alarm=_probability(r, "jump_false_alarm"),
+        parameters=(read_parameters(r), PAPER_PARAMETERS)[form == "paper"],
+        sigma0_priors=tuple(r.number(f"initial_sigma.{n}", positive=True) for n in PRIOR_PARAMETERS),
+        sigma0_bias=r.number("initial_sigma.bias", positive=True),
+        bias_noise=r.number("bias_instability.value", nonnegative=True) ** 2
+        / r.number("bias_instability.time", positive=True),
+        identified_fraction=_probability(r, "identified_fraction"))
     r.check_unknown(ignore=("estimator.input.",))
     return cfg
+
+
+def read_parameters(reader):
+    """The flight form's estimated parameters: each of flight_models.PARAMETERS at most once
+    (read and checked in the paper's form too, which estimates Eq. 21's pair whatever it says)."""
+    names = reader.texts("parameters")
+    reader._note("parameters", "strings", rule="any of " + ", ".join(PARAMETERS) + ", each once")
+    bad = [n for n in names if n not in PARAMETERS]
+    if bad or len(set(names)) != len(names) or not names:
+        raise ParameterError(f"parameter '{reader.prefix}parameters' = {list(names)!r}: must list each of "
+                             f"{', '.join(PARAMETERS)} at most once (at least one)")
+    return tuple(p for p in PARAMETERS if p in names)
 
 
 def _probability(reader, key):

@@ -135,10 +135,13 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
-    def update(self, z, measurement=None, hold=(), variances=None):
-        """A measurement update at the filter's own time, with no propagation (the first sample)."""
+    def update(self, z, measurement=None, hold=(), variances=None, rows=None):
+        """A measurement update at the filter's own time, with no propagation (the first sample).
+
+        ``rows``: the measurement rows to use (default all): a row whose value started a state
+        is not used again to update it."""
         self._accept(self.t, z, None, variances)
-        self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t)
+        self.x, self.P = self._update(self.x, self.P, z, measurement, hold, self.t, rows=rows)
 
     def _accept(self, t, z, exo, variances):
         """Refuse a non-finite input (ValueError, the filter untouched), then take the variances;
@@ -170,7 +173,7 @@ class ContinuousDiscreteEKF:
         self.phi, self.x_pred, self.P_pred = self._eye, list(self.x), self.P
         self.k += 1
 
-    def _update(self, x, P, z, measurement, hold, t, gate=None):
+    def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
         """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
         r = self._r_diag
         if measurement is None:
@@ -181,6 +184,9 @@ class ContinuousDiscreteEKF:
                 r = np.concatenate([r, extra])
         if len(z) != len(h):
             raise ValueError(f"{len(z)} measurements at t = {t!r}, the model predicts {len(h)}")
+        if rows is not None:
+            rows = list(rows)
+            z, h, H, r = np.asarray(z, dtype=float)[rows], np.asarray(h)[rows], H[rows], r[rows]
         nu = np.array(z, dtype=float) - h
         PHt = P.dot(H.T)
         S = H.dot(PHt)

@@ -16,7 +16,7 @@ import numpy as np
 from .case import PROCESS_NOISE
 from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence, chi2_exceeded, chi2_quantile
 from .ekf import ContinuousDiscreteEKF, Jump
-from .flight_models import FlightKelseyModel, FlightRatioModel
+from .flight_models import BIASES, FlightKelseyModel, FlightRatioModel
 from .kernels import wanted as compiled_wanted
 from .models import make_model as make_paper_model
 
@@ -49,6 +49,17 @@ def all_finite(values):
     return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
+@dataclass(frozen=True)
+class Layout:
+    """Where a filter keeps its estimated parameters, and how to read them (one per filter)."""
+    names: tuple          # the estimated parameters (flight_models.PARAMETERS; the paper's cl, cm_alpha)
+    index: tuple          # their state indices
+    scales: tuple         # state times scale: the value (coefficient; bias in m/s^2)
+    cn_alpha: float       # the filter's CN_alpha, which turns coefficients into ratios
+    prior_sigmas: tuple   # initial sigmas, value units
+    fraction: float       # identified once sigma < fraction * prior sigma
+
+
 @dataclass(slots=True)
 class Estimate:
     """The filter's output after one sample."""
@@ -71,6 +82,51 @@ class Estimate:
     excited: bool = True      # Cm_alpha updated by this sample (flight form), not held
     x: tuple = ()             # the whole filter state, layout ``state_names``
     P: object = field(default=None, compare=False, repr=False)   # its covariance (n x n ndarray)
+    layout: Layout = field(default=None, compare=False, repr=False)
+
+    # The whole estimated vector, read from x and P on demand (an estimate a sample must stay cheap).
+    @property
+    def names(self):
+        return self.layout.names
+
+    @property
+    def values(self):
+        """Every estimated parameter: coefficients, and biases in m/s^2."""
+        return tuple(self.x[i] * s for i, s in zip(self.layout.index, self.layout.scales))
+
+    @property
+    def sigmas(self):
+        P = self.P
+        return tuple(math.sqrt(P.item(i, i)) * abs(s) for i, s in zip(self.layout.index, self.layout.scales))
+
+    @property
+    def ratios(self):
+        """Each coefficient over the filter's CN_alpha (NaN for a bias): the ratio model's own states."""
+        cna = self.layout.cn_alpha
+        return tuple(math.nan if n in BIASES else v / cna for n, v in zip(self.names, self.values))
+
+    @property
+    def ratio_sigmas(self):
+        cna = self.layout.cn_alpha
+        return tuple(math.nan if n in BIASES else s / cna for n, s in zip(self.names, self.sigmas))
+
+    @property
+    def prior_sigmas(self):
+        return self.layout.prior_sigmas
+
+    @property
+    def identified(self):
+        """Per parameter: whether its sigma has fallen below the stated fraction of its prior."""
+        f = self.layout.fraction
+        return tuple(s < f * s0 for s, s0 in zip(self.sigmas, self.layout.prior_sigmas))
+
+    @property
+    def correlation(self):
+        """The estimated parameters' correlation matrix."""
+        idx = list(self.layout.index)
+        C = self.P[np.ix_(idx, idx)]
+        d = np.sqrt(np.diag(C))
+        return C / np.outer(d, d)
 
 
 def to_stamp(seconds):
@@ -95,8 +151,11 @@ def make_model(cfg):
     """The identification model of ``cfg``: the paper's form, or the flight-grade one."""
     if cfg.form == "paper":
         return make_paper_model(cfg)
-    known = dict(vehicle=cfg.vehicle, cx=cfg.cx, cn_alpha=cfg.cn_alpha, cm_q=cfg.cm_q, gravity=cfg.gravity,
-                 g=cfg.g)
+    if "cm_alpha" not in cfg.parameters:
+        raise ValueError(f"parameters {list(cfg.parameters)!r}: the flight form estimates cm_alpha at least "
+                         f"(its convergence is Cm_alpha's precision)")
+    known = dict(vehicle=cfg.vehicle, known=cfg.known, cn_alpha=cfg.cn_alpha, estimated=cfg.parameters,
+                 gravity=cfg.gravity, g=cfg.g)
     if cfg.model == "kelsey":
         return FlightKelseyModel(atmosphere=cfg.atmosphere, **known)
     if cfg.model == "ratio":
@@ -144,11 +203,22 @@ class Estimator:
         self.stamp0 = None
         self.tf = None            # s from the first sample to convergence (Tf), once converged
         self.clock, self.tc = 0.0, None   # the filter's own time in run() (s), and at convergence (Tc)
-        scale = self.model.parameter_scale
-        self.parameter0 = (cfg.cl0 / scale, cfg.cm_alpha0 / scale)
-        self.parameter_sigma0 = (cfg.sigma0_cl / scale, cfg.sigma0_cm_alpha / scale)
-        n = self.model.n_state
-        self.i_param = n - 2
+        model = self.model
+        if self.flight_form:
+            names, self.i_param, scales = model.estimated, model.i_param, [model.scale(p) for p in model.estimated]
+        else:
+            names, self.i_param = ("cl", "cm_alpha"), model.n_state - 2
+            scales = [model.parameter_scale] * 2
+        priors = [cfg.prior(p) for p in names]
+        self.parameter0 = [v / s for (v, _), s in zip(priors, scales)]
+        self.parameter_sigma0 = [sigma / abs(s) for (_, sigma), s in zip(priors, scales)]
+        self.layout = Layout(names=tuple(names), index=tuple(range(self.i_param, self.i_param + len(names))),
+                             scales=tuple(scales), cn_alpha=cfg.cn_alpha,
+                             prior_sigmas=tuple(sigma for _, sigma in priors), fraction=cfg.identified_fraction)
+        where = dict(zip(names, self.layout.index))
+        self.i_cl, self.i_cma = where.get("cl"), where["cm_alpha"]
+        self.cl_scale = model.parameter_scale
+        self.held = model.held if self.flight_form else ()
         self.excitation_threshold = chi2_quantile(cfg.excitation_quantile, 2)
         self.jumps = 0            # samples at which the state was found to have jumped
 
@@ -159,54 +229,102 @@ class Estimator:
         return sample.altitude if name == "altitude" else sample.lateral_acceleration
 
     def initial(self, sample, measured=False):
-        """(x0, sigma0) of the filter started on ``sample``, in the model's state layout
-        (``measured``: from the sample's measurement whatever the configuration says)."""
+        """(x0, P0, rows) of the filter started on ``sample``, in the model's state layout
+        (``measured``: from the sample's measurement whatever the configuration says). ``rows``
+        are the sample's measurement rows that started no state, which its first update may use:
+        a value is used once, to start a state or to update it."""
         cfg, names = self.cfg, self.model.state_names
-        state = self.initial_state if self.initial_state is not None and not measured else tuple(sample.measured)
-        x0, sigma0 = list(state[:6]), list(cfg.sigma0_state)
+        from_sample = self.initial_state is None or measured
+        state = tuple(sample.measured) if from_sample else self.initial_state
+        x0 = list(state[:6])
+        # A state started from a measurement is as uncertain as that measurement.
+        # (The paper's form keeps its Table 1 sigmas, and uses every measurement: Eqs. 8-9 as they are.)
+        if from_sample and self.flight_form:
+            sigma0, used = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3, set(range(6))
+        else:
+            sigma0, used = list(cfg.sigma0_state), set()
         if "phi" in names:
-            if len(state) >= 8:
-                att = state[6:8]
+            if len(state) >= 8 and not from_sample:
+                x0 += list(state[6:8])
+                sigma0 += list(cfg.sigma0_attitude)
+            elif sample.attitude is not None:
+                x0 += list(sample.attitude)
+                sigma0 += [cfg.sigma_attitude] * 2
+                used |= {9, 10}
             else:
-                att = sample.attitude if sample.attitude is not None else cfg.initial_attitude
-            x0 += list(att)
-            sigma0 += list(cfg.sigma0_attitude)
+                x0 += list(cfg.initial_attitude)
+                sigma0 += list(cfg.sigma0_attitude)
         if "ln_g" in names:
-            x0 += [self.initial_ln_g(sample), 0.0]
+            x0 += [0.0, 0.0]          # ln G itself from the accelerometers, below
             sigma0 += [cfg.sigma0_ln_g, cfg.sigma0_ln_g_rate]
-        return x0 + list(self.parameter0), sigma0 + list(self.parameter_sigma0)
+        x0 += list(self.parameter0)
+        sigma0 += list(self.parameter_sigma0)
+        P0 = np.diag(np.square(sigma0))
+        if "ln_g" in names:
+            used |= self._start_ln_g(sample, x0, P0)
+        m = self.model.n_meas + (2 if sample.attitude is not None and self.model.attitude else 0)
+        return x0, P0, [i for i in range(m) if i not in used]
 
-    def initial_ln_g(self, sample):
-        """ln G from the first sample: the drag a_x = (Cx/CN_alpha) G, or A / eta if that says nothing."""
+    def _start_ln_g(self, sample, x, P):
+        """ln G from the sample's accelerometers, into x and P (with its correlations); returns the
+        measurement rows it used.
+
+        From the drag, a_x = (Cx/CN_alpha) G + b_x, where Cx is known; else (Cx estimated, or
+        no drag) from Eq. 11, G = A / eta with A the lateral specific force less its biases and
+        eta from the velocity state. Its variance is the configured ln G sigma (what the relation
+        leaves out) plus what the accelerometer's noise, the biases' and the velocity's
+        uncertainty give through the relation's gradient, and its covariance with those states
+        follows from the same gradient."""
+        model, cfg = self.model, self.cfg
         if sample.specific_force is None:
             raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
                              f"acceleration), which the flight-grade ratio model measures")
+        ig = model.i_g
         ax, ay, az = sample.specific_force
-        g = ax / self.model.cx_bar if self.model.cx_bar else 0.0
-        if not g > 0.0:
-            u, v, w = sample.measured[:3]
-            eta = math.hypot(v, w) / u
-            g = math.hypot(ay, az) / eta if eta > 0.0 else 0.0
-        if not (g > 0.0 and math.isfinite(g)):
-            raise ValueError(f"first sample at {sample.stamp} ns: no dynamic pressure in the accelerations "
+        b = [x[i] if i >= 0 else 0.0 for i in model.b_index]
+        cx_index, cx_bar = model.c_index[0], model.c_fixed[0]
+        var_a = cfg.sigma_specific_force ** 2
+        grad = {}                 # d ln G / d state
+        if cx_index < 0 and cx_bar and (ax - b[0]) / cx_bar > 0.0:
+            g = (ax - b[0]) / cx_bar
+            var_meas, rows = var_a / (ax - b[0]) ** 2, {6}
+            grad[model.b_index[0]] = -1.0 / (ax - b[0])
+        else:
+            u, v, w = x[0], x[1], x[2]
+            lat2, ly, lz = v * v + w * w, ay - b[1], az - b[2]
+            a2 = ly * ly + lz * lz
+            g = math.sqrt(a2 / lat2) * u if lat2 > 0.0 else 0.0
+            var_meas, rows = var_a / a2 if a2 > 0.0 else math.inf, {7, 8}
+            if lat2 > 0.0 and a2 > 0.0:
+                grad.update({0: 1.0 / u, 1: -v / lat2, 2: -w / lat2,
+                             model.b_index[1]: -ly / a2, model.b_index[2]: -lz / a2})
+        if not (g > 0.0 and math.isfinite(g) and math.isfinite(var_meas)):
+            raise ValueError(f"sample at {sample.stamp} ns: no dynamic pressure in the accelerations "
                              f"{sample.specific_force!r}")
-        return math.log(g)
+        grad.pop(-1, None)        # a bias the model does not estimate
+        x[ig] = math.log(g)
+        idx = list(grad)
+        J = np.array([grad[i] for i in idx])
+        cross = P[idx][:, idx].dot(J) if idx else np.zeros(0)
+        P[ig, ig] += var_meas + float(J.dot(cross)) if idx else var_meas
+        for i, c in zip(idx, cross):
+            P[ig, i] = P[i, ig] = c
+        return rows
 
     def process_noise(self):
         """Q of the flight form per state (PROCESS_NOISE of case.py), in the filter's units."""
-        names, cfg, scale = self.model.state_names, self.cfg, self.model.parameter_scale
+        model, cfg = self.model, self.cfg
         q = dict(zip(PROCESS_NOISE, cfg.process_noise))
         group = {"u": "velocity", "v": "velocity", "w": "velocity", "p": "rate", "q": "rate", "r": "rate",
                  "phi": "attitude", "theta": "attitude", "ln_g": "ln_g", "ln_g_rate": "ln_g_rate"}
-        Q = [q[group[n]] for n in names[:-2]]
-        return Q + [q["cl"] / scale ** 2, q["cm_alpha"] / scale ** 2]
+        Q = [q[group[n]] for n in model.state_names[:self.i_param]]
+        return Q + [cfg.bias_noise if p in BIASES else q[p] / model.scale(p) ** 2 for p in model.estimated]
 
     def start(self, sample):
         cfg = self.cfg
-        x0, sigma0 = self.initial(sample)
+        x0, P0, rows = self.initial(sample)
         if self.initial_offset is not None:
             x0 = [a + b for a, b in zip(x0, self.initial_offset)]
-        P0 = np.diag(np.square(sigma0))
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * (self.model.n_meas - 6)
         Q = self.process_noise() if self.flight_form else None
         self.stamp0 = sample.stamp
@@ -217,8 +335,9 @@ class Estimator:
             self.monitor = PrecisionConvergence(cfg.relative_sigma)
             # The first sample's measurements are data too: used before the first propagation, they
             # take the rates from P0's 0.7 rad/s to the gyros' 0.1, so that first step's
-            # linearisation (p times v and w, Cl times G) is made on far smaller errors.
-            self._update(sample)
+            # linearisation (p times v and w, Cl times G) is made on far smaller errors. Only the
+            # rows that started no state: the others are in P0 already.
+            self._update(sample, rows=rows)
         else:
             self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
                                               self.parameter_sigma0[1])
@@ -230,43 +349,42 @@ class Estimator:
                 raise ValueError(f"non-finite first sample at stamp {sample.stamp} ns")
             self.start(sample)
             return None
-        ekf, c = self.ekf, self.i_param
+        ekf, c = self.ekf, self.i_cma
         t = (sample.stamp - self.stamp0) * 1e-9
         if self.flight_form:
             excited = self._update(sample, t)
+            done = self.monitor.update(ekf.x[c], math.sqrt(ekf.P.item(c, c)),
+                                       self.consistency.full and self.consistency.consistent)
         else:
             excited = True
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
             self.consistency.update(ekf.nis, len(ekf.nu))
-        if self.flight_form:
-            done = self.monitor.update(ekf.x[c + 1], math.sqrt(ekf.P.item(c + 1, c + 1)),
-                                       self.consistency.full and self.consistency.consistent)
-        else:
-            done = self.monitor.update(ekf.eps[c + 1])
+            done = self.monitor.update(ekf.eps[c])
         if done and self.tf is None:
             self.tf = ekf.t
         return self.estimate(sample.stamp, excited)
 
-    def _update(self, sample, t=None):
-        """The flight form's step to ``sample`` (only its update at the start, ``t`` None): every
-        sensor measured, Cm_alpha held unless the incidence is resolved. Returns whether it was."""
+    def _update(self, sample, t=None, rows=None):
+        """The flight form's step to ``sample`` (only its update at the start, ``t`` None, with
+        the measurement ``rows`` given): every sensor measured, the incidence's coefficients held
+        unless the incidence is resolved. Returns whether it was."""
         ekf, model = self.ekf, self.model
         z = [*sample.measured, *(sample.specific_force or ()), *(sample.attitude or ())]
         if not all_finite(z):
             raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
-        kwargs = dict(measurement=model.measurement(sample, self.cfg.sigma_attitude),
-                      hold=() if excited else (self.i_param + 1,))
+        measurement = model.measurement(sample, self.cfg.sigma_attitude)
         if t is None:
-            ekf.update(None, variances=sample.variances, **kwargs)
+            ekf.update(None, measurement, () if excited else self.held, sample.variances, rows)
         else:
             try:
-                ekf.step(t, None, self._exo(sample), sample.variances, gate=self._gate(len(z)), **kwargs)
+                ekf.step(t, None, self._exo(sample), sample.variances, measurement, () if excited else self.held,
+                         gate=self._gate(len(z)))
             except Jump:
                 self.jumps += 1
-                self._restart_states(sample, t)
+                rows = self._restart_states(sample, t)
                 excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
-                ekf.update(None, kwargs["measurement"], () if excited else (self.i_param + 1,))
+                ekf.update(None, measurement, () if excited else self.held, rows=rows)
         self.consistency.update(ekf.nis, len(ekf.nu))
         return excited
 
@@ -276,25 +394,30 @@ class Estimator:
 
     def _restart_states(self, sample, t):
         """After a jump (a looped replay, a telemetry gap, a restart upstream): the dynamic states
-        start again from this sample as at start-up, with their initial sigmas; the coefficients,
-        which a jump of the state does not change, keep their estimate and covariance."""
+        start again from this sample as at start-up; the parameters, which a jump of the state
+        does not change, keep their estimate and covariance. Returns the rows still to update with."""
         ekf, c = self.ekf, self.i_param
-        x0, sigma0 = self.initial(sample, measured=True)
-        P = np.diag(np.square(sigma0))
+        x0, P, rows = self.initial(sample, measured=True)
+        P[c:, :] = P[:, c:] = 0.0
         P[c:, c:] = ekf.P[c:, c:]
         if ekf._has_q:
             P[c:, c:] += np.diag(ekf.Q[c:]) * (t - ekf.t)
         ekf.restart(t, x0[:c] + list(ekf.x[c:]), P, self._exo(sample))
+        return rows
 
     def estimate(self, stamp, excited=True):
-        ekf, c = self.ekf, self.i_param
-        return self._estimate(stamp, ekf.t, ekf.k, ekf.x, ekf.P, (ekf.eps.item(c), ekf.eps.item(c + 1)), ekf.nis,
-                              len(ekf.nu), excited)
+        ekf = self.ekf
+        return self._estimate(stamp, ekf.t, ekf.k, ekf.x, ekf.P, ekf.eps.tolist(), ekf.nis, len(ekf.nu), excited)
 
     def _estimate(self, stamp, t, k, x, P, eps, nis, dof, excited):
-        scale, c = self.model.parameter_scale, self.i_param
-        params = (x[c], x[c + 1])
-        sigmas = (math.sqrt(P.item(c, c)), math.sqrt(P.item(c + 1, c + 1)))
+        """The Estimate of filter state (x, P); ``eps`` is the whole state's gain-innovation product."""
+        scale, cl, cma = self.cl_scale, self.i_cl, self.i_cma
+        if cl is None:             # Cl known: the paper's pair still reads (Cl, Cm_alpha), Cl's sigma 0
+            params, sigmas = (self.cfg.cl0 / scale, x[cma]), (0.0, math.sqrt(P.item(cma, cma)))
+            eps = (0.0, eps[cma])
+        else:
+            params, sigmas = (x[cl], x[cma]), (math.sqrt(P.item(cl, cl)), math.sqrt(P.item(cma, cma)))
+            eps = (eps[cl], eps[cma])
         w = self.consistency
         return Estimate(stamp=stamp, t=t, k=k, state=tuple(x[:6]), parameters=params,
                         parameter_sigmas=sigmas,
@@ -302,7 +425,7 @@ class Estimator:
                         coefficient_sigmas=(sigmas[0] * scale, sigmas[1] * scale),
                         eps=eps, convergence_index=self.monitor.index, converged=self.monitor.converged,
                         nis=nis, nis_dof=dof, nis_mean=w.mean, nis_limit=w.limit,
-                        consistent=w.consistent, excited=excited, x=tuple(x), P=P)
+                        consistent=w.consistent, excited=excited, x=tuple(x), P=P, layout=self.layout)
 
     def run(self, samples, batch=BATCH, history=None):
         """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
@@ -347,7 +470,7 @@ class Estimator:
         """The estimates of the leading samples of ``batch`` that one call of the compiled
         filter's ``steps`` takes (see CompiledEKF.steps), their records appended to ``history``
         if it is a list; the rest are left to :meth:`add`."""
-        ekf, model, c, cfg = self.ekf, self.model, self.i_param, self.cfg
+        ekf, model, cfg = self.ekf, self.model, self.cfg
         m = ekf.m
         if self.flight_form:
             rows, n_att, angles = [], [], model.attitude
@@ -367,7 +490,7 @@ class Estimator:
             z, n_att = np.array(rows), np.array(n_att, dtype=np.int64)
             extra = dict(n_att=n_att, altitude=np.array([s.altitude for s in batch], dtype=float),
                          gate=np.where(n_att == 2, self._gate(m + 2), self._gate(m)),
-                         var_att=cfg.sigma_attitude ** 2, held=c + 1, threshold=self.excitation_threshold)
+                         var_att=cfg.sigma_attitude ** 2, held=self.held, threshold=self.excitation_threshold)
         else:
             try:
                 z = np.array([s.measured for s in batch], dtype=float).reshape(len(batch), m)
@@ -388,19 +511,19 @@ class Estimator:
             return []
         if records is not None:
             history += zip(X.tolist(), PP, *records)
-        w, mon, k0 = self.consistency, self.monitor, ekf.k - done
+        w, mon, k0, c = self.consistency, self.monitor, ekf.k - done, self.i_cma
         dofs = (m + n_att[:done]).tolist() if self.flight_form else [m] * done
         estimates = []
-        for i, (x, eps, nis, dof, ok, tt) in enumerate(zip(X.tolist(), EPS[:, c:c + 2].tolist(), NIS.tolist(), dofs,
+        for i, (x, eps, nis, dof, ok, tt) in enumerate(zip(X.tolist(), EPS.tolist(), NIS.tolist(), dofs,
                                                            excited.tolist(), t.tolist())):
             P = PP[i].copy()     # its own: a view would keep the whole batch's stack alive with it
             w.update(nis, dof)
             if self.flight_form:
-                converged = mon.update(x[c + 1], math.sqrt(P.item(c + 1, c + 1)), w.full and w.consistent)
+                converged = mon.update(x[c], math.sqrt(P.item(c, c)), w.full and w.consistent)
             else:
-                converged = mon.update(eps[1])
+                converged = mon.update(eps[c])
             if converged and self.tf is None:
                 self.tf = tt
-            estimates.append(self._estimate(batch[i].stamp, tt, k0 + i + 1, x, P, tuple(eps), nis, dof,
+            estimates.append(self._estimate(batch[i].stamp, tt, k0 + i + 1, x, P, eps, nis, dof,
                                             ok if self.flight_form else True))
         return estimates

@@ -25,9 +25,27 @@ What they add to :mod:`models` (which stays the paper's form, for Tables 2 and 3
   and they expose a wrong density law at once, which the velocities alone reveal only slowly
   (a 2x error in qbar is absorbed by a 0.002 rad/s bias in q and a Cm_alpha twice too large).
 
-State layout: u v w p q r [phi theta] [ln G, d ln G/dt] c1 c2, the parameters last.
-``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and returns the derivative;
-``measure(x, sample)`` gives the measurement vector, its prediction and Jacobian.
+* **The whole coefficient vector** (Eq. 20 and the paper's closing paragraph). Any of
+  :data:`PARAMETERS` is a state (``estimator.parameters``); the rest are taken as known. Both
+  models are written once (:class:`_FlightModel`) around a force scale F, the specific force of
+  CN_alpha at unit incidence: the ratio model's state G, or the K-model's qbar(h) S CN_alpha / m.
+  So every coefficient enters as its ratio over CN_alpha: the ratio model's states are the
+  ratios, the K-model's the coefficients (divided by its known CN_alpha). With ``cx`` estimated
+  the ratio model assumes no aerodynamic coefficient at all: a_x no longer pins G through an
+  assumed Cx/CN_alpha, and G comes from the lateral accelerometers and the lateral dynamics.
+* **Bias and nonlinear moment terms.** ``cm_0`` is a trim moment fixed in the body about its y
+  axis (a centre-of-gravity offset, a small asymmetry): dq/dt gains (m d / I) F Cm_0/CN_alpha.
+  Being body-fixed it rolls with the body, so in non-rolling axes it is a pitch and a yaw moment
+  turning at the roll rate. ``cm_alpha3`` makes the static moment cubic along the resultant
+  incidence, Cm = Cm_alpha eta + Cm_alpha3 eta^3: Cm_alpha becomes Cm_alpha + Cm_alpha3
+  (alpha^2 + beta^2) in both moment equations.
+* **Accelerometer biases** (``bias_ax``, ``bias_ay``, ``bias_az``): constant body-axis offsets
+  of the measured specific force, each a random-walk state.
+
+State layout: u v w p q r [phi theta] [ln G, d ln G/dt], then the estimated parameters in
+:data:`PARAMETERS` order. ``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and
+returns the derivative; ``measure(x, sample)`` gives the measurement vector, its prediction and
+Jacobian.
 """
 
 import math
@@ -37,6 +55,10 @@ import numpy as np
 from .atmosphere import make_atmosphere
 
 GRAVITY_MODES = ("attitude", "neglect")
+COEFFICIENTS = ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")
+BIASES = ("bias_ax", "bias_ay", "bias_az")
+PARAMETERS = COEFFICIENTS + BIASES
+INCIDENCE = ("cm_alpha", "cm_alpha3")     # act through alpha and beta alone: held while those are unresolved
 
 
 def wrap(angle):
@@ -45,24 +67,161 @@ def wrap(angle):
 
 
 class _FlightModel:
-    """Gravity, attitude kinematics and the measurements that both flight-grade models share."""
+    """Both flight-grade models: gravity and attitude, the coefficient vector and the
+    accelerometers, around a force scale F that a subclass gives (:meth:`force`)."""
 
     form = "flight"
+    exo_smooth = (float, float)
+    n_meas = 9
 
-    def __init__(self, vehicle, cx, cn_alpha, cm_q, gravity, g, extra_states):
+    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, extra_states, to_ratio):
+        """``known``: each of :data:`COEFFICIENTS` in coefficient form, taken where it is not
+        estimated; ``estimated``: the names of :data:`PARAMETERS` that are states; a parameter
+        state times ``to_ratio`` is its ratio over CN_alpha."""
         if gravity not in GRAVITY_MODES:
             raise ValueError(f"gravity {gravity!r}: one of {', '.join(GRAVITY_MODES)}")
+        estimated = tuple(estimated)
+        if any(p not in PARAMETERS for p in estimated) or len(set(estimated)) != len(estimated):
+            raise ValueError(f"parameters {list(estimated)!r}: each at most once, of {', '.join(PARAMETERS)}")
         self.attitude = gravity == "attitude"
         self.g = float(g) if self.attitude else 0.0
         self.k = 1.0 - vehicle.ixx / vehicle.iyy
         self.half_d = 0.5 * vehicle.diameter
-        self.cx, self.cn_alpha, self.cm_q = cx, cn_alpha, cm_q
+        self.e = vehicle.mass * vehicle.diameter / vehicle.ixx
+        self.j = vehicle.mass * vehicle.diameter / vehicle.iyy
+        self.cn_alpha = float(cn_alpha)
+        self.known = {c: float(known[c]) for c in COEFFICIENTS}
+        self.to_ratio = float(to_ratio)
+        self.parameter_scale = self.cn_alpha * self.to_ratio   # a coefficient's state times this
         names = ["u", "v", "w", "p", "q", "r"] + (["phi", "theta"] if self.attitude else []) + list(extra_states)
         self.i_att = 6 if self.attitude else None
         self.i_extra = 8 if self.attitude else 6
-        self.state_names = tuple(names + list(self.parameter_names))
+        self.i_param = len(names)
+        self.estimated = tuple(p for p in PARAMETERS if p in estimated)
+        self.index = {p: self.i_param + i for i, p in enumerate(self.estimated)}
+        self.parameter_names = tuple(self.state_name(p) for p in self.estimated)
+        self.state_names = tuple(names) + self.parameter_names
         self.n_state = len(self.state_names)
-        self.i_param = self.n_state - 2
+        # Per coefficient its state (-1: known) and, where known, its ratio; per axis its bias state.
+        self.c_index = tuple(self.index.get(c, -1) for c in COEFFICIENTS)
+        self.c_fixed = tuple(0.0 if c in self.index else self.known[c] / self.cn_alpha for c in COEFFICIENTS)
+        self.b_index = tuple(self.index.get(b, -1) for b in BIASES)
+        self.held = tuple(self.index[c] for c in INCIDENCE if c in self.index)
+
+    def state_name(self, parameter):
+        """A parameter's name among the states."""
+        return parameter
+
+    def scale(self, parameter):
+        """A parameter's state times this is its value: the coefficient, or the bias in m/s^2."""
+        return 1.0 if parameter in BIASES else self.parameter_scale
+
+    def ratios(self, x):
+        """cx cl cm_alpha cm_q cm_0 cm_alpha3 over CN_alpha at x, estimated or known."""
+        s = self.to_ratio
+        return [x[i] * s if i >= 0 else f for i, f in zip(self.c_index, self.c_fixed)]
+
+    def force(self, x, exo):
+        """(F, [(state index, dF/dx_i), ...]): the specific force of CN_alpha at unit incidence."""
+        raise NotImplementedError
+
+    def rhs(self, x, exo, J):
+        n, s = self.n_state, self.to_ratio
+        u, v, w, p, q, r = x[:6]
+        J.fill(0.0)
+        F, dF = self.force(x, exo)
+        cxb, clb, cmab, cmqb, cm0b, cma3b = self.ratios(x)
+        v2 = u * u + v * v + w * w
+        inv_v = 1.0 / math.sqrt(v2)
+        inv_v3 = inv_v / v2
+        uw, uv = u * u + w * w, u * u + v * v
+        alpha, beta = math.atan(w / u), math.atan(v / u)
+        eta2 = alpha * alpha + beta * beta
+        d_alpha = (-w / uw, 0.0, u / uw)
+        d_beta = (-v / uv, u / uv, 0.0)
+        e, jj, k, hd = self.e, self.j, self.k, self.half_d
+        dq_ = cmqb * hd
+        cm = cmab + cma3b * eta2                  # the static moment's slope at this incidence
+        m4 = cm * alpha + dq_ * q * inv_v + cm0b
+        m5 = -cm * beta + dq_ * r * inv_v
+        f = [0.0] * n
+        f[0] = cxb * F - w * q + v * r
+        f[1] = -beta * F - u * r + p * w
+        f[2] = -alpha * F - v * p + q * u
+        f[3] = clb * e * F
+        f[4] = jj * F * m4 + k * p * r
+        f[5] = jj * F * m5 - k * p * q
+        vel = (u, v, w)
+        for i in range(3):
+            d_cm = 2.0 * cma3b * (alpha * d_alpha[i] + beta * d_beta[i])
+            J[n + i] = -d_beta[i] * F
+            J[2 * n + i] = -d_alpha[i] * F
+            J[4 * n + i] = jj * F * (d_cm * alpha + cm * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
+            J[5 * n + i] = jj * F * (-d_cm * beta - cm * d_beta[i] - dq_ * r * vel[i] * inv_v3)
+        for i, d in dF:                           # through F itself
+            J[i] += cxb * d
+            J[n + i] -= beta * d
+            J[2 * n + i] -= alpha * d
+            J[3 * n + i] += clb * e * d
+            J[4 * n + i] += jj * m4 * d
+            J[5 * n + i] += jj * m5 * d
+        J[1] += r
+        J[2] -= q
+        J[4], J[5] = -w, v
+        J[n] -= r
+        J[n + 2] += p
+        J[n + 3], J[n + 5] = w, -u
+        J[2 * n] += q
+        J[2 * n + 1] -= p
+        J[2 * n + 3], J[2 * n + 4] = -v, u
+        J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, jj * F * dq_ * inv_v, k * p
+        J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, jj * F * dq_ * inv_v
+        i_cx, i_cl, i_cma, i_cmq, i_cm0, i_cma3 = self.c_index
+        sF = s * F
+        if i_cx >= 0:
+            J[i_cx] = sF
+        if i_cl >= 0:
+            J[3 * n + i_cl] = sF * e
+        if i_cma >= 0:
+            J[4 * n + i_cma], J[5 * n + i_cma] = sF * jj * alpha, -sF * jj * beta
+        if i_cmq >= 0:
+            J[4 * n + i_cmq], J[5 * n + i_cmq] = sF * jj * hd * q * inv_v, sF * jj * hd * r * inv_v
+        if i_cm0 >= 0:
+            J[4 * n + i_cm0] = sF * jj
+        if i_cma3 >= 0:
+            J[4 * n + i_cma3], J[5 * n + i_cma3] = sF * jj * eta2 * alpha, -sF * jj * eta2 * beta
+        self._extra_rhs(x, f, J)
+        self._gravity(x, f, J)
+        return f
+
+    def _extra_rhs(self, x, f, J):
+        """The derivatives of a subclass's own states (none here)."""
+
+    def measure(self, x, sample, sigma_attitude):
+        """u v w p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the mass,
+        plus the biases), then the orientation if it came."""
+        z = list(sample.measured) + self.specific_force(sample)
+        u, v, w = x[0], x[1], x[2]
+        F, dF = self.force(x, sample.altitude)
+        cxb = self.ratios(x)[0]
+        b = [x[i] if i >= 0 else 0.0 for i in self.b_index]
+        uw, uv = u * u + w * w, u * u + v * v
+        alpha, beta = math.atan(w / u), math.atan(v / u)
+        h = list(x[:6]) + [cxb * F + b[0], -beta * F + b[1], -alpha * F + b[2]]
+        H = np.zeros((9, self.n_state))
+        H[:6, :6] = np.eye(6)
+        H[7, 0], H[7, 1] = v / uv * F, -u / uv * F
+        H[8, 0], H[8, 2] = w / uw * F, -u / uw * F
+        for i, d in dF:
+            H[6, i] += cxb * d
+            H[7, i] -= beta * d
+            H[8, i] -= alpha * d
+        if self.c_index[0] >= 0:
+            H[6, self.c_index[0]] = self.to_ratio * F
+        for row, i in enumerate(self.b_index):
+            if i >= 0:
+                H[6 + row, i] = 1.0
+        return self.with_attitude(x, sample, sigma_attitude, z, h, H)
 
     def _gravity(self, x, f, J):
         """Add gravity to f[0:3] and the Euler kinematics f[phi], f[theta], with their Jacobian rows."""
@@ -139,181 +298,46 @@ class Measurement:
 
 
 class FlightKelseyModel(_FlightModel):
-    """Eqs. 2-7 with gravity: qbar from the measured altitude and an assumed density law."""
+    """Eqs. 2-7 with gravity: F = qbar S CN_alpha / m from the measured altitude and an assumed
+    density law; the states are the coefficients themselves."""
 
     name = "kelsey"
     exo_name = "altitude"
-    exo_smooth = (float, float)
-    parameter_names = ("cl", "cm_alpha")
-    n_meas = 9
 
-    def __init__(self, vehicle, cx, cn_alpha, cm_q, gravity, g, atmosphere="kelsey"):
-        super().__init__(vehicle, cx, cn_alpha, cm_q, gravity, g, ())
+    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, atmosphere="kelsey"):
+        super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, (), 1.0 / cn_alpha)
         self.atmosphere = make_atmosphere(atmosphere)
-        self.s_m = vehicle.reference_area / vehicle.mass
-        self.sd_ix = vehicle.reference_area * vehicle.diameter / vehicle.ixx
-        self.sd_i = vehicle.reference_area * vehicle.diameter / vehicle.iyy
-        self.parameter_scale = 1.0
+        self.f_qbar = vehicle.reference_area * cn_alpha / vehicle.mass     # F per unit qbar
 
-    def rhs(self, x, altitude, J):
-        n, c = self.n_state, self.i_param
-        u, v, w, p, q, r = x[:6]
-        cl, cma = x[c], x[c + 1]
-        J.fill(0.0)
+    def force(self, x, altitude):
         rho = self.atmosphere.density(altitude)
-        v2 = u * u + v * v + w * w
-        inv_v = 1.0 / math.sqrt(v2)
-        inv_v3 = inv_v / v2
-        qbar = 0.5 * rho * v2
-        uw, uv = u * u + w * w, u * u + v * v
-        alpha, beta = math.atan(w / u), math.atan(v / u)
-        a_u, a_w = -w / uw, u / uw
-        b_u, b_v = -v / uv, u / uv
-        qr = (rho * u, rho * v, rho * w)          # d qbar / d(u, v, w)
-        cxa, cna = self.cx * self.s_m, self.cn_alpha * self.s_m
-        b, k, dq_ = self.sd_i, self.k, self.cm_q * self.half_d
-        m4 = cma * alpha + dq_ * q * inv_v
-        m5 = -cma * beta + dq_ * r * inv_v
-        f = [0.0] * n
-        f[0] = cxa * qbar - w * q + v * r
-        f[1] = -cna * beta * qbar - u * r + p * w
-        f[2] = -cna * alpha * qbar - v * p + q * u
-        f[3] = cl * qbar * self.sd_ix
-        f[4] = b * qbar * m4 + k * p * r
-        f[5] = b * qbar * m5 - k * p * q
-        d_alpha = (a_u, 0.0, a_w)
-        d_beta = (b_u, b_v, 0.0)
-        dvel = ((u, v, w), inv_v3)
-        for j in range(3):
-            J[j] = cxa * qr[j]
-            J[n + j] = -cna * (d_beta[j] * qbar + beta * qr[j])
-            J[2 * n + j] = -cna * (d_alpha[j] * qbar + alpha * qr[j])
-            J[3 * n + j] = cl * self.sd_ix * qr[j]
-            J[4 * n + j] = b * (qr[j] * m4 + qbar * (cma * d_alpha[j] - dq_ * q * dvel[0][j] * dvel[1]))
-            J[5 * n + j] = b * (qr[j] * m5 + qbar * (-cma * d_beta[j] - dq_ * r * dvel[0][j] * dvel[1]))
-        J[1] += r
-        J[2] -= q
-        J[4] = -w
-        J[5] = v
-        J[n] -= r
-        J[n + 2] += p
-        J[n + 3] = w
-        J[n + 5] = -u
-        J[2 * n] += q
-        J[2 * n + 1] -= p
-        J[2 * n + 3] = -v
-        J[2 * n + 4] = u
-        J[3 * n + c] = qbar * self.sd_ix
-        J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, b * qbar * dq_ * inv_v, k * p
-        J[4 * n + c + 1] = b * qbar * alpha
-        J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, b * qbar * dq_ * inv_v
-        J[5 * n + c + 1] = -b * qbar * beta
-        self._gravity(x, f, J)
-        return f
-
-    def measure(self, x, sample, sigma_attitude):
-        """u v w p q r, then a_x a_y a_z as qbar(altitude) implies them, then the orientation."""
-        z = list(sample.measured) + self.specific_force(sample)
         u, v, w = x[0], x[1], x[2]
-        rho = self.atmosphere.density(sample.altitude)
-        qbar = 0.5 * rho * (u * u + v * v + w * w)
-        uw, uv = u * u + w * w, u * u + v * v
-        alpha, beta = math.atan(w / u), math.atan(v / u)
-        d_alpha = (-w / uw, 0.0, u / uw)
-        d_beta = (-v / uv, u / uv, 0.0)
-        cxa, cna = self.cx * self.s_m, self.cn_alpha * self.s_m
-        h = list(x[:6]) + [cxa * qbar, -cna * beta * qbar, -cna * alpha * qbar]
-        H = np.zeros((9, self.n_state))
-        H[:6, :6] = np.eye(6)
-        for j in range(3):
-            qr = rho * x[j]
-            H[6, j] = cxa * qr
-            H[7, j] = -cna * (d_beta[j] * qbar + beta * qr)
-            H[8, j] = -cna * (d_alpha[j] * qbar + alpha * qr)
-        return self.with_attitude(x, sample, sigma_attitude, z, h, H)
+        fr = rho * self.f_qbar
+        return 0.5 * fr * (u * u + v * v + w * w), [(0, fr * u), (1, fr * v), (2, fr * w)]
 
 
 class FlightRatioModel(_FlightModel):
-    """Eqs. 14-16 with gravity, G = qbar S CN_alpha / m as a state and a_x a_y a_z as measurements."""
+    """Eqs. 14-16 with gravity: F = G = qbar S CN_alpha / m a state (ln G and its rate), no
+    altitude, no atmosphere; the states are the coefficient ratios."""
 
     name = "ratio"
     exo_name = None
-    exo_smooth = (float, float)
-    parameter_names = ("cl_ratio", "cm_alpha_ratio")
-    n_meas = 9
 
-    def __init__(self, vehicle, cx, cn_alpha, cm_q, gravity, g):
-        super().__init__(vehicle, cx, cn_alpha, cm_q, gravity, g, ("ln_g", "ln_g_rate"))
-        self.e = vehicle.mass * vehicle.diameter / vehicle.ixx
-        self.j = vehicle.mass * vehicle.diameter / vehicle.iyy
-        self.cx_bar = cx / cn_alpha
-        self.cmq_bar = cm_q / cn_alpha
-        self.parameter_scale = cn_alpha
+    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g):
+        super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0)
         self.i_g = self.i_extra
 
-    def rhs(self, x, _exo, J):
-        n, c, ig = self.n_state, self.i_param, self.i_g
-        u, v, w, p, q, r = x[:6]
-        clb, cmab = x[c], x[c + 1]
-        J.fill(0.0)
-        G = math.exp(x[ig])
-        v2 = u * u + v * v + w * w
-        inv_v = 1.0 / math.sqrt(v2)
-        inv_v3 = inv_v / v2
-        uw, uv = u * u + w * w, u * u + v * v
-        alpha, beta = math.atan(w / u), math.atan(v / u)
-        d_alpha = (-w / uw, 0.0, u / uw)
-        d_beta = (-v / uv, u / uv, 0.0)
-        cxb, e, jj, k = self.cx_bar, self.e, self.j, self.k
-        dq_ = self.cmq_bar * self.half_d
-        m4 = cmab * alpha + dq_ * q * inv_v
-        m5 = -cmab * beta + dq_ * r * inv_v
-        f = [0.0] * n
-        f[0] = cxb * G - w * q + v * r
-        f[1] = -beta * G - u * r + p * w
-        f[2] = -alpha * G - v * p + q * u
-        f[3] = clb * e * G
-        f[4] = jj * G * m4 + k * p * r
-        f[5] = jj * G * m5 - k * p * q
-        f[ig] = x[ig + 1]
-        vel = (u, v, w)
-        for i in range(3):
-            J[n + i] = -d_beta[i] * G
-            J[2 * n + i] = -d_alpha[i] * G
-            J[4 * n + i] = jj * G * (cmab * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
-            J[5 * n + i] = jj * G * (-cmab * d_beta[i] - dq_ * r * vel[i] * inv_v3)
-        J[1], J[2], J[4], J[5] = r, -q, -w, v
-        J[ig] = cxb * G
-        J[n] -= r
-        J[n + 2] += p
-        J[n + 3], J[n + 5], J[n + ig] = w, -u, -beta * G
-        J[2 * n] += q
-        J[2 * n + 1] -= p
-        J[2 * n + 3], J[2 * n + 4], J[2 * n + ig] = -v, u, -alpha * G
-        J[3 * n + ig], J[3 * n + c] = clb * e * G, e * G
-        J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, jj * G * dq_ * inv_v, k * p
-        J[4 * n + ig], J[4 * n + c + 1] = jj * G * m4, jj * G * alpha
-        J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, jj * G * dq_ * inv_v
-        J[5 * n + ig], J[5 * n + c + 1] = jj * G * m5, -jj * G * beta
-        J[ig * n + ig + 1] = 1.0
-        self._gravity(x, f, J)
-        return f
+    def state_name(self, parameter):
+        return parameter if parameter in BIASES else f"{parameter}_ratio"
 
-    def measure(self, x, sample, sigma_attitude):
-        """u v w p q r, then the accelerometer's a_x a_y a_z, then the orientation if it came."""
-        z = list(sample.measured) + self.specific_force(sample)
-        n, ig = self.n_state, self.i_g
-        u, v, w = x[0], x[1], x[2]
-        G = math.exp(x[ig])
-        uw, uv = u * u + w * w, u * u + v * v
-        alpha, beta = math.atan(w / u), math.atan(v / u)
-        h = list(x[:6]) + [self.cx_bar * G, -beta * G, -alpha * G]
-        H = np.zeros((9, n))
-        H[:6, :6] = np.eye(6)
-        H[6, ig] = self.cx_bar * G
-        H[7, 0], H[7, 1], H[7, ig] = v / uv * G, -u / uv * G, -beta * G
-        H[8, 0], H[8, 2], H[8, ig] = w / uw * G, -u / uw * G, -alpha * G
-        return self.with_attitude(x, sample, sigma_attitude, z, h, H)
+    def force(self, x, _exo):
+        G = math.exp(x[self.i_g])
+        return G, [(self.i_g, G)]
+
+    def _extra_rhs(self, x, f, J):
+        ig = self.i_g
+        f[ig] = x[ig + 1]
+        J[ig * self.n_state + ig + 1] = 1.0
 
 
 def incidence_resolved(x, P, threshold):

@@ -399,15 +399,15 @@ def incidence_resolved(x, P, threshold):
       " float64[::1], float64, boolean, float64, int64, float64, float64, float64, float64, int64,"
       " float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1],"
       " float64[:, :, ::1], float64[:, :, ::1])", cache=True)
-def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, i_held, tp, tc, vp, vc,
+def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, held, tp, tc, vp, vc,
           nanch, X, PP, EPS, NIS, EXCITED, XP, PPRED, PHI):
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
     ``n_att[i]``), time T[i], input exo[i], the altitude, the variances V[i] that replace r's
     (a value not finite or <= 0 keeps the one in use, as ContinuousDiscreteEKF._set_variances)
-    and the jump gate. ``i_held`` >= 0: that state's gain row is zeroed unless
-    :func:`incidence_resolved` (the flight form's Cm_alpha, tested before each step). The
+    and the jump gate. ``held``, a bit mask: those states' gain rows are zeroed unless
+    :func:`incidence_resolved` (the flight form's incidence coefficients, tested before each step). The
     interpolation anchors start at (tp, vp; tc, vc; nanch) and move on with each sample. Each
     success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
     outputs, and, if they have rows, x-, P- and Phi (the smoother's records) in XP, PPRED, PHI.
@@ -432,8 +432,8 @@ def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, 
                 r[j] = v
         hold = 0
         EXCITED[i] = True
-        if i_held >= 0 and not incidence_resolved(x, P, threshold):
-            hold = 1 << i_held
+        if held != 0 and not incidence_resolved(x, P, threshold):
+            hold = held
             EXCITED[i] = False
         status = step(buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], tp, tc, vp, vc, nanch, T[i],
                       exo[i], altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
@@ -449,6 +449,14 @@ def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, 
             PHI[i] = phi
         tp, vp, tc, vc, nanch = tc, vc, T[i], exo[i], 2
     return T.size
+
+
+def _mask(states):
+    """The kernels' bit mask of state indices."""
+    mask = 0
+    for i in states:
+        mask |= 1 << i
+    return mask
 
 
 class _Record:
@@ -525,10 +533,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not propagated:                     # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
-        mask = 0
-        for i in hold:
-            mask |= 1 << i
-        status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None, mask,
+        status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None,
+                      _mask(hold),
                       math.inf if gate is None else gate, propagated)
         if status:
             if status == JUMPED:
@@ -561,7 +567,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self.x = self._x_rec = self._x_slot.tolist()
         self.P, self.nis = self._P_slot.copy(), nis
 
-    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=-1, threshold=0.0,
+    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=(), threshold=0.0,
               records=False):
         """Step samples i = 0, 1, ... in one kernel call (:func:`steps`), up to the first that the
         per-sample :meth:`step` must take instead: an input it refuses, or a step the kernel does
@@ -571,8 +577,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
         Arrays, a row per sample: times t, measurements z (the paper's form: h = x[:m]; with
         ``n_att`` given, a flight-grade model's u v w p q r a_x a_y a_z and n_att[i] angles, the
         row padded to m + 2), inputs exo, ``variances`` (m columns, NaN where a sample gave none),
-        and for the flight form the altitude and the jump ``gate``. ``held`` >= 0: that state is
-        held wherever the incidence is not resolved at ``threshold``. Returns the count stepped
+        and for the flight form the altitude and the jump ``gate``. ``held``: the states held
+        wherever the incidence is not resolved at ``threshold``. Returns the count stepped
         and, per sample stepped, x+, P+, eps, the NIS, whether ``held`` was updated and, with
         ``records``, the smoother's (x-, P-, Phi), else None.
         """
@@ -597,7 +603,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         times, values = self._times, self._values
         done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
                      altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf), var_att,
-                     flight, threshold, held, *self._load(), X, PP, EPS, NIS, excited, XP, PPRED, PHI)
+                     flight, threshold, _mask(held), *self._load(), X, PP, EPS, NIS, excited, XP, PPRED, PHI)
         # A step the kernel did not complete had taken its variances, as the reference's step
         # takes them before it raises.
         if not np.array_equal(self._r_slot, self._r_diag):
@@ -614,7 +620,9 @@ class CompiledEKF(ContinuousDiscreteEKF):
         return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
                 (XP[:done], PPRED[:done], PHI[:done]) if records else None)
 
-    def update(self, z, measurement=None, hold=(), variances=None):
+    def update(self, z, measurement=None, hold=(), variances=None, rows=None):
+        if rows is not None:          # a start's partial update, once a flight: the reference's
+            return super().update(z, measurement, hold, variances, rows)
         self._accept(self.t, z, None, variances)
         if not self._run(self.t, z, self._values[-1], measurement, hold, None, False):
             super().update(z, measurement, hold)      # the reference raises what the model rejects

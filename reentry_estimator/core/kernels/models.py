@@ -24,11 +24,14 @@ ATMOSPHERE_CODES = {"kelsey": 0, "us1976": 1}
 
 # The parameter vector: one layout for every model (an entry a model does not use stays 0).
 (P_N, P_I_PARAM, P_ATTITUDE, P_I_ATT, P_G, P_K, P_HALF_D, P_ATM, P_S_M, P_SD_IX, P_SD_I, P_CX,
- P_CN_ALPHA, P_CM_Q, P_E, P_J, P_CX_BAR, P_CMQ_BAR, P_EPS2, P_I_G) = range(20)
-N_PARAMS = 20
+ P_CN_ALPHA, P_CM_Q, P_E, P_J, P_CX_BAR, P_CMQ_BAR, P_EPS2, P_I_G, P_TO_RATIO, P_F_QBAR) = range(22)
+P_C_INDEX = 22          # the flight models' six coefficients: state index (-1: known) ...
+P_C_FIXED = 28          # ... and ratio where known (flight_models.COEFFICIENTS order)
+P_B_INDEX = 34          # the three accelerometer biases' state indices (-1: none)
+N_PARAMS = 37
 _ATTRIBUTES = {P_G: "g", P_K: "k", P_HALF_D: "half_d", P_S_M: "s_m", P_SD_IX: "sd_ix", P_SD_I: "sd_i",
                P_CX: "cx", P_CN_ALPHA: "cn_alpha", P_CM_Q: "cm_q", P_E: "e", P_J: "j", P_CX_BAR: "cx_bar",
-               P_CMQ_BAR: "cmq_bar", P_EPS2: "eps2", P_I_G: "i_g"}
+               P_CMQ_BAR: "cmq_bar", P_EPS2: "eps2", P_I_G: "i_g", P_TO_RATIO: "to_ratio", P_F_QBAR: "f_qbar"}
 
 # The 1976 atmosphere's layers, read from fluids itself (only its few lines of arithmetic are
 # restated below: fluids' own numba port execs rewritten source, which numba cannot cache).
@@ -57,6 +60,9 @@ def pack(model):
     if code in (FLIGHT_KELSEY, FLIGHT_RATIO):
         prm[P_ATTITUDE] = float(model.attitude)
         prm[P_I_ATT] = model.i_att if model.attitude else 0
+        prm[P_C_INDEX:P_C_INDEX + 6] = model.c_index
+        prm[P_C_FIXED:P_C_FIXED + 6] = model.c_fixed
+        prm[P_B_INDEX:P_B_INDEX + 3] = model.b_index
     if code in (PAPER_KELSEY, FLIGHT_KELSEY):
         prm[P_ATM] = ATMOSPHERE_CODES[model.atmosphere.name]
     return code, prm
@@ -243,114 +249,114 @@ def gravity(prm, x, f, J):
     J[row + a] = -qs_rc
 
 
-@njit("float64(float64[::1], float64[::1], float64, float64[::1], float64[::1])", cache=True)
-def flight_kelsey_rhs(prm, x, altitude, f, J):
-    """flight_models.FlightKelseyModel.rhs; returns rho (NaN: outside the atmosphere)."""
-    n, c = int(prm[P_N]), int(prm[P_I_PARAM])
-    u, v, w, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
-    cl, cma = x[c], x[c + 1]
-    J[:] = 0.0
-    rho = density(int(prm[P_ATM]), altitude)
-    v2 = u * u + v * v + w * w
-    inv_v = 1.0 / math.sqrt(v2)
-    inv_v3 = inv_v / v2
-    qbar = 0.5 * rho * v2
-    uw, uv = u * u + w * w, u * u + v * v
-    alpha, beta = math.atan(w / u), math.atan(v / u)
-    a_u, a_w = -w / uw, u / uw
-    b_u, b_v = -v / uv, u / uv
-    qr = (rho * u, rho * v, rho * w)
-    sd_ix = prm[P_SD_IX]
-    cxa, cna = prm[P_CX] * prm[P_S_M], prm[P_CN_ALPHA] * prm[P_S_M]
-    b, k, dq_ = prm[P_SD_I], prm[P_K], prm[P_CM_Q] * prm[P_HALF_D]
-    m4 = cma * alpha + dq_ * q * inv_v
-    m5 = -cma * beta + dq_ * r * inv_v
-    f[:] = 0.0
-    f[0] = cxa * qbar - w * q + v * r
-    f[1] = -cna * beta * qbar - u * r + p * w
-    f[2] = -cna * alpha * qbar - v * p + q * u
-    f[3] = cl * qbar * sd_ix
-    f[4] = b * qbar * m4 + k * p * r
-    f[5] = b * qbar * m5 - k * p * q
-    d_alpha = (a_u, 0.0, a_w)
-    d_beta = (b_u, b_v, 0.0)
-    vel = (u, v, w)
-    for j in range(3):
-        J[j] = cxa * qr[j]
-        J[n + j] = -cna * (d_beta[j] * qbar + beta * qr[j])
-        J[2 * n + j] = -cna * (d_alpha[j] * qbar + alpha * qr[j])
-        J[3 * n + j] = cl * sd_ix * qr[j]
-        J[4 * n + j] = b * (qr[j] * m4 + qbar * (cma * d_alpha[j] - dq_ * q * vel[j] * inv_v3))
-        J[5 * n + j] = b * (qr[j] * m5 + qbar * (-cma * d_beta[j] - dq_ * r * vel[j] * inv_v3))
-    J[1] += r
-    J[2] -= q
-    J[4] = -w
-    J[5] = v
-    J[n] -= r
-    J[n + 2] += p
-    J[n + 3] = w
-    J[n + 5] = -u
-    J[2 * n] += q
-    J[2 * n + 1] -= p
-    J[2 * n + 3] = -v
-    J[2 * n + 4] = u
-    J[3 * n + c] = qbar * sd_ix
-    J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, b * qbar * dq_ * inv_v, k * p
-    J[4 * n + c + 1] = b * qbar * alpha
-    J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, b * qbar * dq_ * inv_v
-    J[5 * n + c + 1] = -b * qbar * beta
-    gravity(prm, x, f, J)
-    return rho
+@njit("float64(int64, float64[::1], float64[::1], float64, float64[::1])", cache=True)
+def force(code, prm, x, altitude, dF):
+    """flight_models.*.force: F, its gradient into dF (u v w for the K-model, ln G for the ratio
+    model's); NaN where the altitude is outside the K-model's atmosphere."""
+    if code == FLIGHT_KELSEY:
+        rho = density(int(prm[P_ATM]), altitude)
+        fr = rho * prm[P_F_QBAR]
+        u, v, w = x[0], x[1], x[2]
+        dF[0], dF[1], dF[2] = fr * u, fr * v, fr * w
+        return 0.5 * fr * (u * u + v * v + w * w)
+    G = math.exp(x[int(prm[P_I_G])])
+    dF[0] = G
+    return G
 
 
-@njit("void(float64[::1], float64[::1], float64[::1], float64[::1])", cache=True)
-def flight_ratio_rhs(prm, x, f, J):
-    """flight_models.FlightRatioModel.rhs (no exogenous input)."""
-    n, c, ig = int(prm[P_N]), int(prm[P_I_PARAM]), int(prm[P_I_G])
+@njit("void(float64[::1], float64[::1], float64[::1])", cache=True)
+def ratios(prm, x, out):
+    """flight_models._FlightModel.ratios into out."""
+    s = prm[P_TO_RATIO]
+    for c in range(6):
+        i = int(prm[P_C_INDEX + c])
+        out[c] = x[i] * s if i >= 0 else prm[P_C_FIXED + c]
+
+
+@njit("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])", cache=True)
+def flight_rhs(code, prm, x, altitude, f, J):
+    """flight_models._FlightModel.rhs; False where F is not defined (no atmosphere there)."""
+    n, s = int(prm[P_N]), prm[P_TO_RATIO]
     u, v, w, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
-    clb, cmab = x[c], x[c + 1]
     J[:] = 0.0
-    G = math.exp(x[ig])
+    dF = np.empty(3)
+    F = force(code, prm, x, altitude, dF)
+    if math.isnan(F):
+        return False
+    cb = np.empty(6)
+    ratios(prm, x, cb)
+    cxb, clb, cmab, cmqb, cm0b, cma3b = cb[0], cb[1], cb[2], cb[3], cb[4], cb[5]
     v2 = u * u + v * v + w * w
     inv_v = 1.0 / math.sqrt(v2)
     inv_v3 = inv_v / v2
     uw, uv = u * u + w * w, u * u + v * v
     alpha, beta = math.atan(w / u), math.atan(v / u)
+    eta2 = alpha * alpha + beta * beta
     d_alpha = (-w / uw, 0.0, u / uw)
     d_beta = (-v / uv, u / uv, 0.0)
-    cxb, e, jj, k = prm[P_CX_BAR], prm[P_E], prm[P_J], prm[P_K]
-    dq_ = prm[P_CMQ_BAR] * prm[P_HALF_D]
-    m4 = cmab * alpha + dq_ * q * inv_v
-    m5 = -cmab * beta + dq_ * r * inv_v
+    e, jj, k, hd = prm[P_E], prm[P_J], prm[P_K], prm[P_HALF_D]
+    dq_ = cmqb * hd
+    cm = cmab + cma3b * eta2
+    m4 = cm * alpha + dq_ * q * inv_v + cm0b
+    m5 = -cm * beta + dq_ * r * inv_v
     f[:] = 0.0
-    f[0] = cxb * G - w * q + v * r
-    f[1] = -beta * G - u * r + p * w
-    f[2] = -alpha * G - v * p + q * u
-    f[3] = clb * e * G
-    f[4] = jj * G * m4 + k * p * r
-    f[5] = jj * G * m5 - k * p * q
-    f[ig] = x[ig + 1]
+    f[0] = cxb * F - w * q + v * r
+    f[1] = -beta * F - u * r + p * w
+    f[2] = -alpha * F - v * p + q * u
+    f[3] = clb * e * F
+    f[4] = jj * F * m4 + k * p * r
+    f[5] = jj * F * m5 - k * p * q
     vel = (u, v, w)
     for i in range(3):
-        J[n + i] = -d_beta[i] * G
-        J[2 * n + i] = -d_alpha[i] * G
-        J[4 * n + i] = jj * G * (cmab * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
-        J[5 * n + i] = jj * G * (-cmab * d_beta[i] - dq_ * r * vel[i] * inv_v3)
-    J[1], J[2], J[4], J[5] = r, -q, -w, v
-    J[ig] = cxb * G
+        d_cm = 2.0 * cma3b * (alpha * d_alpha[i] + beta * d_beta[i])
+        J[n + i] = -d_beta[i] * F
+        J[2 * n + i] = -d_alpha[i] * F
+        J[4 * n + i] = jj * F * (d_cm * alpha + cm * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
+        J[5 * n + i] = jj * F * (-d_cm * beta - cm * d_beta[i] - dq_ * r * vel[i] * inv_v3)
+    if code == FLIGHT_KELSEY:
+        first, count = 0, 3
+    else:
+        first, count = int(prm[P_I_G]), 1
+    for a in range(count):
+        i, d = first + a, dF[a]
+        J[i] += cxb * d
+        J[n + i] -= beta * d
+        J[2 * n + i] -= alpha * d
+        J[3 * n + i] += clb * e * d
+        J[4 * n + i] += jj * m4 * d
+        J[5 * n + i] += jj * m5 * d
+    J[1] += r
+    J[2] -= q
+    J[4], J[5] = -w, v
     J[n] -= r
     J[n + 2] += p
-    J[n + 3], J[n + 5], J[n + ig] = w, -u, -beta * G
+    J[n + 3], J[n + 5] = w, -u
     J[2 * n] += q
     J[2 * n + 1] -= p
-    J[2 * n + 3], J[2 * n + 4], J[2 * n + ig] = -v, u, -alpha * G
-    J[3 * n + ig], J[3 * n + c] = clb * e * G, e * G
-    J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, jj * G * dq_ * inv_v, k * p
-    J[4 * n + ig], J[4 * n + c + 1] = jj * G * m4, jj * G * alpha
-    J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, jj * G * dq_ * inv_v
-    J[5 * n + ig], J[5 * n + c + 1] = jj * G * m5, -jj * G * beta
-    J[ig * n + ig + 1] = 1.0
+    J[2 * n + 3], J[2 * n + 4] = -v, u
+    J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, jj * F * dq_ * inv_v, k * p
+    J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, jj * F * dq_ * inv_v
+    i_cx, i_cl, i_cma = int(prm[P_C_INDEX]), int(prm[P_C_INDEX + 1]), int(prm[P_C_INDEX + 2])
+    i_cmq, i_cm0, i_cma3 = int(prm[P_C_INDEX + 3]), int(prm[P_C_INDEX + 4]), int(prm[P_C_INDEX + 5])
+    sF = s * F
+    if i_cx >= 0:
+        J[i_cx] = sF
+    if i_cl >= 0:
+        J[3 * n + i_cl] = sF * e
+    if i_cma >= 0:
+        J[4 * n + i_cma], J[5 * n + i_cma] = sF * jj * alpha, -sF * jj * beta
+    if i_cmq >= 0:
+        J[4 * n + i_cmq], J[5 * n + i_cmq] = sF * jj * hd * q * inv_v, sF * jj * hd * r * inv_v
+    if i_cm0 >= 0:
+        J[4 * n + i_cm0] = sF * jj
+    if i_cma3 >= 0:
+        J[4 * n + i_cma3], J[5 * n + i_cma3] = sF * jj * eta2 * alpha, -sF * jj * eta2 * beta
+    if code == FLIGHT_RATIO:
+        ig = int(prm[P_I_G])
+        f[ig] = x[ig + 1]
+        J[ig * n + ig + 1] = 1.0
     gravity(prm, x, f, J)
+    return True
 
 
 @njit("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])", cache=True)
@@ -359,12 +365,10 @@ def rhs(code, prm, x, exo, f, J):
     False where the reference raises (the altitude outside the assumed atmosphere)."""
     if code == PAPER_RATIO:
         paper_ratio_rhs(prm, x, exo, f, J)
-    elif code == FLIGHT_RATIO:
-        flight_ratio_rhs(prm, x, f, J)
     elif code == PAPER_KELSEY:
         return not math.isnan(paper_kelsey_rhs(prm, x, exo, f, J))
     else:
-        return not math.isnan(flight_kelsey_rhs(prm, x, exo, f, J))
+        return flight_rhs(code, prm, x, exo, f, J)
     return True
 
 
@@ -389,30 +393,35 @@ def measure(code, prm, x, altitude, z_in, n_att, z, h, H):
         H[i, i] = 1.0
     for i in range(6, 9):
         z[i] = z_in[i]
+    dF = np.empty(3)
+    F = force(code, prm, x, altitude, dF)
+    if math.isnan(F):
+        return False
+    cb = np.empty(6)
+    ratios(prm, x, cb)
+    cxb = cb[0]
     uw, uv = u * u + w * w, u * u + v * v
     alpha, beta = math.atan(w / u), math.atan(v / u)
+    h[6], h[7], h[8] = cxb * F, -beta * F, -alpha * F
+    H[7, 0], H[7, 1] = v / uv * F, -u / uv * F
+    H[8, 0], H[8, 2] = w / uw * F, -u / uw * F
     if code == FLIGHT_KELSEY:
-        rho = density(int(prm[P_ATM]), altitude)
-        if math.isnan(rho):
-            return False
-        qbar = 0.5 * rho * (u * u + v * v + w * w)
-        d_alpha = (-w / uw, 0.0, u / uw)
-        d_beta = (-v / uv, u / uv, 0.0)
-        cxa, cna = prm[P_CX] * prm[P_S_M], prm[P_CN_ALPHA] * prm[P_S_M]
-        h[6], h[7], h[8] = cxa * qbar, -cna * beta * qbar, -cna * alpha * qbar
-        for j in range(3):
-            qr = rho * x[j]
-            H[6, j] = cxa * qr
-            H[7, j] = -cna * (d_beta[j] * qbar + beta * qr)
-            H[8, j] = -cna * (d_alpha[j] * qbar + alpha * qr)
+        first, count = 0, 3
     else:
-        ig = int(prm[P_I_G])
-        G = math.exp(x[ig])
-        cx_bar = prm[P_CX_BAR]
-        h[6], h[7], h[8] = cx_bar * G, -beta * G, -alpha * G
-        H[6, ig] = cx_bar * G
-        H[7, 0], H[7, 1], H[7, ig] = v / uv * G, -u / uv * G, -beta * G
-        H[8, 0], H[8, 2], H[8, ig] = w / uw * G, -u / uw * G, -alpha * G
+        first, count = int(prm[P_I_G]), 1
+    for a in range(count):
+        i, d = first + a, dF[a]
+        H[6, i] += cxb * d
+        H[7, i] -= beta * d
+        H[8, i] -= alpha * d
+    i_cx = int(prm[P_C_INDEX])
+    if i_cx >= 0:
+        H[6, i_cx] = prm[P_TO_RATIO] * F
+    for row in range(3):
+        i = int(prm[P_B_INDEX + row])
+        if i >= 0:
+            h[6 + row] += x[i]
+            H[6 + row, i] = 1.0
     if n_att:
         a = int(prm[P_I_ATT])
         for i in range(2):
