@@ -143,6 +143,10 @@ def main():
             for m in ("ratio", "kelsey")}
     runs.update({("flight", m): (replace(flight_cfg, model=m), flight_samples(imu_flight, attitude=True), None)
                  for m in ("ratio", "kelsey")})
+    # The flight form with only the paper's pair estimated: the cost the whole vector adds (issue 14: <= 2x).
+    runs.update({("flight cl+cm_alpha", m): (replace(flight_cfg, model=m, parameters=("cl", "cm_alpha")),
+                                             flight_samples(imu_flight, attitude=True), None)
+                 for m in ("ratio", "kelsey")})
     gc.disable()
     base = time_linear_kf(n_steps, args.repeats)
     results = {key: {c: time_filter(c_cfg, samples, args.repeats, c, init) for c in (False, True)}
@@ -169,6 +173,10 @@ def main():
             print(f"  {form + ' ' + m + ' ' + what + ' compiled':<44} {med:7.1f}  IQR {iqr:5.1f}  "
                   f"p10-p90 {p10:6.1f}-{p90:6.1f}  per sample, x{against / med:.1f} the numpy "
                   f"{'ekf.step' if i == 3 else 'Estimator.add'}")
+    for m in ("ratio", "kelsey"):
+        whole, pair = (statistics.median(results[f, m][True][3]) for f in ("flight", "flight cl+cm_alpha"))
+        print(f"  flight {m} batched step, the default vector {flight_cfg.parameters} against the paper's pair: "
+              f"x{whole / pair:.2f} the cost")
     paper_ratio = {c: statistics.median(results["paper", "ratio"][c][0]) /
                    statistics.median(results["paper", "kelsey"][c][0]) for c in (False, True)}
     print(f"  paper ratio model / K-model step cost: numpy {paper_ratio[False]:.3f}, compiled "

@@ -21,6 +21,10 @@
                                          # over CN_alpha in the ratio model) and the accelerometer
                                          # biases bias_ax bias_ay bias_az; the rest are known.*
                                          # (cl, cm_alpha: initial_estimate.*). The paper form is Eq. 21
+      measurements: velocity             # flight form: 'velocity' (u v w and the IMU, Eq. 20's h) or
+                                         # 'imu' (the IMU alone, h = [a_x a_y a_z p q r]: the paper's
+                                         # closing model; u v w start from the entry state initial.*
+                                         # with initial_sigma.u/v/w, as tracked before the flight)
       atmosphere: kelsey                 # the K-model's density law: 'kelsey' is Eq. 7
       gravity: attitude                  # flight form: 'attitude' (roll and pitch carried by the
                                          # filter, or measured by Imu.orientation) or 'neglect'

@@ -5,13 +5,15 @@ the params files must equal them times the exact factors of core/units.py (rel 1
 """
 
 import math
+from dataclasses import replace
 from fractions import Fraction
 
 import pytest
 
 from reentry_estimator.core import units
 from reentry_estimator.core.case import read_case, read_estimator
-from reentry_estimator.core.params import load_params
+from reentry_estimator.core.estimator import Estimator
+from reentry_estimator.core.params import ParameterError, load_params
 
 from conftest import CASE_FILE, ESTIMATOR_FILE
 
@@ -160,3 +162,33 @@ def test_variance_scalings(case, cfg):
     assert scaled.sigma0_cm_alpha == pytest.approx(cfg.sigma0_cm_alpha * s2, rel=1e-15)
     assert scaled.sigma0_cl == pytest.approx(cfg.sigma0_cl * s2, rel=1e-15)
     assert (scaled.cl0, scaled.cm_alpha0) == (cfg.cl0, cfg.cm_alpha0)
+    assert scaled.sigma0_priors == pytest.approx([s * s2 for s in cfg.sigma0_priors], rel=1e-15)
+    assert scaled.sigma0_bias == pytest.approx(cfg.sigma0_bias * s2, rel=1e-15)
+
+
+def estimator_params(**changes):
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    params.update({f"estimator.{k}": v for k, v in changes.items()})
+    return params
+
+
+def test_the_parameter_vector_and_the_measurements_are_read_and_checked():
+    cfg = read_estimator(estimator_params(parameters=["bias_az", "cm_alpha", "cx"]))
+    assert cfg.parameters == ("cx", "cm_alpha", "bias_az")       # in flight_models.PARAMETERS order
+    assert cfg.bias_noise == pytest.approx(1.0e-3 ** 2 / 100.0, rel=1e-15)
+    assert read_estimator(estimator_params(form="paper", parameters=["cx"])).parameters == ("cl", "cm_alpha")
+    for bad, match in ((dict(parameters=["cm_alfa"]), "estimator.parameters"),
+                       (dict(parameters=["cx", "cx"]), "estimator.parameters"),
+                       (dict(parameters=[]), "estimator.parameters"),
+                       (dict(measurements="gps"), "estimator.measurements"),
+                       (dict(form="paper", measurements="imu"), "paper's form measures u v w"),
+                       (dict(measurements="imu", **{"initial_estimate.state": "first_sample"}), "entry state"),
+                       (dict(**{"bias_instability.time": 0.0}), "bias_instability.time"),
+                       (dict(identified_fraction=1.0), "identified_fraction")):
+        with pytest.raises(ParameterError, match=match):
+            read_estimator(estimator_params(**bad))
+
+
+def test_a_flight_form_without_cm_alpha_is_refused(flight_cfg):
+    with pytest.raises(ValueError, match="cm_alpha at least"):
+        Estimator(replace(flight_cfg, parameters=("cx", "cl")))

@@ -24,6 +24,7 @@ from reentry_estimator.core import kernels, long_runs
 from reentry_estimator.core.atmosphere import KELSEY_CEILING, make_atmosphere
 from reentry_estimator.core.ekf import ContinuousDiscreteEKF, Jump
 from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.flight_models import PARAMETERS
 from reentry_estimator.core.kernels import models as kernel_models
 from reentry_estimator.core.kernels.ekf import CompiledEKF
 from reentry_estimator.core.smoother import rts_smooth, smooth_records
@@ -103,6 +104,19 @@ def test_flight_form_estimates_agree(flight_cfg, imu_flight, model, gravity, att
     got, _, _ = run(c, samples, True)
     assert_estimates_agree(ref, got)
     assert_smoothed_agree(ref_records)
+
+
+@pytest.mark.parametrize("measurements", ["velocity", "imu"])
+@pytest.mark.parametrize("model", ["ratio", "kelsey"])
+def test_every_parameter_and_the_imu_alone_agree(flight_cfg, imu_flight, model, measurements):
+    """The whole vector (Eq. 20, the trim and cubic moments, the biases), and the IMU-only model."""
+    c = replace(flight_cfg, model=model, measurements=measurements, parameters=PARAMETERS)
+    samples = flight_samples(imu_flight, attitude=True)
+    ref, _, _ = run(c, samples, False)
+    got, _, _ = run(c, samples, True)
+    assert_estimates_agree(ref, got)
+    batched = [e for e in Estimator(c, compiled=True).run(samples) if e is not None]
+    assert [e.x for e in batched] == [e.x for e in got]
 
 
 @pytest.mark.parametrize("model", ["ratio", "kelsey"])

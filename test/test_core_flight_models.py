@@ -149,3 +149,60 @@ def test_cm_alpha_is_held_once_the_incidence_is_gone(damped_coning, flight_cfg):
     for e in held[len(held) // 10:]:
         assert e.coefficients[1] == pytest.approx(held[len(held) // 10].coefficients[1], rel=1e-4)
     assert abs(out[-1].coefficients[1] - truth) < 3 * out[-1].coefficient_sigmas[1]
+
+
+@pytest.mark.parametrize("vector, ln_g_rows", [(("cl", "cm_alpha"), (6,)), (("cx", "cl", "cm_alpha"), (7, 8))])
+def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(flight_case, flight_cfg, vector,
+                                                                             ln_g_rows):
+    """With Cx known, ln G comes from the drag a_x; with Cx estimated, from A / eta (a_y, a_z and
+    the velocity state). Either way those rows do not update the first sample again, ln G's
+    variance holds the accelerometer noise (and the velocity's through eta), and its covariance
+    with the states it came from is the relation's gradient."""
+    cfg = replace(flight_cfg, parameters=vector + ("bias_ax", "bias_ay", "bias_az"))
+    sample = flight_samples(simulate(replace(flight_case, duration=0.04)))[0]
+    est = Estimator(cfg)
+    x0, P0, rows = est.initial(sample)
+    assert rows == [i for i in range(9) if i not in ln_g_rows]
+    ig = est.model.i_g
+    ax, ay, az = sample.specific_force
+    sf2, b2 = cfg.sigma_specific_force ** 2, cfg.sigma0_bias ** 2
+    if ln_g_rows == (6,):
+        assert math.exp(x0[ig]) == pytest.approx(ax / (cfg.cx / cfg.cn_alpha), rel=1e-12)
+        meas = (sf2 + b2) / ax ** 2
+    else:
+        u, v, w = x0[:3]
+        lat2, a2 = v * v + w * w, ay * ay + az * az
+        assert math.exp(x0[ig]) == pytest.approx(math.sqrt(a2 / lat2) * u, rel=1e-12)
+        s = cfg.sigma0_state
+        meas = sf2 / a2 + (s[0] / u) ** 2 + (v * s[1] / lat2) ** 2 + (w * s[2] / lat2) ** 2 + b2 / a2
+        assert P0[ig, 1] == pytest.approx(-v / lat2 * s[1] ** 2, rel=1e-12)
+        assert P0[ig, 2] == pytest.approx(-w / lat2 * s[2] ** 2, rel=1e-12)
+    assert P0[ig, ig] == pytest.approx(cfg.sigma0_ln_g ** 2 + meas, rel=1e-12)
+    np.linalg.cholesky(P0)
+    est.add(sample)
+    assert len(est.ekf.nu) == 9 - len(ln_g_rows)
+
+
+def test_a_state_started_from_the_first_sample_is_not_updated_with_it(flight_case, flight_cfg):
+    """initial_estimate.state 'first_sample': u v w p q r are that sample's measurement, with the
+    measurement's sigmas, and its first update uses only what started nothing."""
+    sample = flight_samples(simulate(replace(flight_case, duration=0.04)))[0]
+    x0, P0, rows = Estimator(replace(flight_cfg, initial_state=None)).initial(sample)
+    assert x0[:6] == list(sample.measured)
+    assert np.sqrt(np.diag(P0)[:6]).tolist() == [flight_cfg.sigma_velocity] * 3 + [flight_cfg.sigma_rate] * 3
+    assert rows == [6]                       # a_x: a_y, a_z started ln G (Cx estimated)
+
+
+def test_the_imu_alone_measures_rates_and_specific_force(flight_case, flight_cfg):
+    """estimator.measurements 'imu': h = [p q r a_x a_y a_z], the velocity never read (NaN here)."""
+    cfg = replace(flight_cfg, measurements="imu")
+    model = make_model(cfg)
+    f = simulate(replace(flight_case, duration=0.2))
+    samples = [replace(s, measured=(math.nan,) * 3 + s.measured[3:]) for s in flight_samples(f)]
+    z, h, H, extra = model.measure(a_state(model), samples[1], 0.01)
+    assert len(z) == len(h) == 6 and H.shape == (6, model.n_state)
+    assert z == list(samples[1].measured[3:]) + list(samples[1].specific_force)
+    est = Estimator(cfg)
+    out = [e for e in est.run(samples) if e is not None]
+    assert len(out) == len(samples) - 1 and all(e.nis_dof == 6 for e in out)
+    assert all(math.isfinite(v) for e in out for v in e.x)

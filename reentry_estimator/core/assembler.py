@@ -52,6 +52,9 @@ class AssemblerConfig:
     backward_jump: float   # s: an input this much older than the last sample restarts the run
 
 
+NO_VELOCITY = (None, (math.nan,) * 3, (math.nan,) * 3)   # the IMU alone: u v w unmeasured (and their variances)
+
+
 def read_assembler(params):
     r = Reader(params, "estimator.input.")
     cfg = AssemblerConfig(tolerance=r.number("tolerance", nonnegative=True),
@@ -221,7 +224,7 @@ class SampleAssembler:
     def _take(self, rates, heads):
         for n in heads:
             self.queues[n].pop(0)
-        stamp, velocity = rates[0], heads["velocity"]
+        stamp, velocity = rates[0], heads.get("velocity", NO_VELOCITY)
         self.last = stamp
         variances = velocity[2] + rates[2] if velocity[2] is not None and rates[2] is not None else None
         lateral, altitude = heads.get("lateral_acceleration"), heads.get("altitude")

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .atmosphere import ATMOSPHERES
-from .flight_models import BIASES, PARAMETERS
+from .flight_models import BIASES, MEASUREMENTS, PARAMETERS
 from .params import ParameterError, Reader
 
 MODELS = ("ratio", "kelsey")
@@ -172,6 +172,7 @@ class EstimatorConfig:
     sigma0_bias: float = 0.1                  # m/s^2, each accelerometer axis
     bias_noise: float = 0.0                   # (m/s^2)^2/s, the biases' random walk
     identified_fraction: float = 0.5
+    measurements: str = "velocity"            # flight form: u v w and the IMU, or 'imu' alone
 
     def prior(self, name):
         """(initial estimate, its sigma) of a parameter, coefficient form (biases in m/s^2)."""
@@ -242,8 +243,16 @@ def read_estimator(params):
         sigma0_bias=r.number("initial_sigma.bias", positive=True),
         bias_noise=r.number("bias_instability.value", nonnegative=True) ** 2
         / r.number("bias_instability.time", positive=True),
-        identified_fraction=_probability(r, "identified_fraction"))
+        identified_fraction=_probability(r, "identified_fraction"),
+        measurements=r.choice("measurements", MEASUREMENTS))
     r.check_unknown(ignore=("estimator.input.",))
+    if cfg.form == "paper" and cfg.measurements != "velocity":
+        raise ParameterError("parameter 'estimator.measurements' = 'imu': the paper's form measures u v w "
+                             "(Eq. 20); the IMU alone is the flight form's")
+    if cfg.measurements == "imu" and cfg.initial_state is None:
+        raise ParameterError("parameter 'estimator.initial_estimate.state' = 'first_sample': with "
+                             "estimator.measurements 'imu' no sample has a velocity; start from the entry "
+                             "state ('case': initial.* with initial_sigma.u/v/w, as tracked before the flight)")
     return cfg
 
 

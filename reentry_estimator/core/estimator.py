@@ -155,7 +155,7 @@ def make_model(cfg):
         raise ValueError(f"parameters {list(cfg.parameters)!r}: the flight form estimates cm_alpha at least "
                          f"(its convergence is Cm_alpha's precision)")
     known = dict(vehicle=cfg.vehicle, known=cfg.known, cn_alpha=cfg.cn_alpha, estimated=cfg.parameters,
-                 gravity=cfg.gravity, g=cfg.g)
+                 gravity=cfg.gravity, g=cfg.g, measurements=cfg.measurements)
     if cfg.model == "kelsey":
         return FlightKelseyModel(atmosphere=cfg.atmosphere, **known)
     if cfg.model == "ratio":
@@ -164,10 +164,12 @@ def make_model(cfg):
 
 
 def required_inputs(cfg):
-    """The input topics a configuration needs: the flight-form ratio model takes A from the IMU."""
+    """The input topics a configuration needs: the flight-form ratio model takes A from the IMU,
+    and with ``measurements: imu`` the IMU is all it takes."""
+    velocity = () if cfg.form == "flight" and cfg.measurements == "imu" else ("velocity",)
     if cfg.model == "kelsey":
-        return ("rates", "velocity", "altitude")
-    return ("rates", "velocity") if cfg.form == "flight" else ("rates", "velocity", "lateral_acceleration")
+        return ("rates", *velocity, "altitude")
+    return ("rates", *velocity) if cfg.form == "flight" else ("rates", "velocity", "lateral_acceleration")
 
 
 class Estimator:
@@ -233,14 +235,19 @@ class Estimator:
         (``measured``: from the sample's measurement whatever the configuration says). ``rows``
         are the sample's measurement rows that started no state, which its first update may use:
         a value is used once, to start a state or to update it."""
-        cfg, names = self.cfg, self.model.state_names
+        cfg, model, names = self.cfg, self.model, self.model.state_names
         from_sample = self.initial_state is None or measured
         state = tuple(sample.measured) if from_sample else self.initial_state
+        velocity = getattr(model, "velocity", True)
+        if from_sample and not velocity:         # the IMU alone: u v w from the filter, or the entry state
+            state = (tuple(self.ekf.x[:3]) if self.ekf is not None else self.initial_state[:3]) + state[3:6]
         x0 = list(state[:6])
         # A state started from a measurement is as uncertain as that measurement.
         # (The paper's form keeps its Table 1 sigmas, and uses every measurement: Eqs. 8-9 as they are.)
         if from_sample and self.flight_form:
             sigma0, used = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3, set(range(6))
+            if not velocity:
+                sigma0[:3], used = cfg.sigma0_state[:3], {3, 4, 5}
         else:
             sigma0, used = list(cfg.sigma0_state), set()
         if "phi" in names:
@@ -262,8 +269,10 @@ class Estimator:
         P0 = np.diag(np.square(sigma0))
         if "ln_g" in names:
             used |= self._start_ln_g(sample, x0, P0)
-        m = self.model.n_meas + (2 if sample.attitude is not None and self.model.attitude else 0)
-        return x0, P0, [i for i in range(m) if i not in used]
+        # ``used`` counts rows as u v w p q r a_x a_y a_z phi theta; the IMU alone has no u v w rows.
+        first = 0 if velocity else 3
+        m = 9 + (2 if sample.attitude is not None and getattr(model, "attitude", False) else 0)
+        return x0, P0, [i - first for i in range(first, m) if i not in used]
 
     def _start_ln_g(self, sample, x, P):
         """ln G from the sample's accelerometers, into x and P (with its correlations); returns the
@@ -325,7 +334,8 @@ class Estimator:
         x0, P0, rows = self.initial(sample)
         if self.initial_offset is not None:
             x0 = [a + b for a, b in zip(x0, self.initial_offset)]
-        r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * (self.model.n_meas - 6)
+        r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * 3
+        r = r[9 - self.model.n_meas:] if self.flight_form else r[:6]
         Q = self.process_noise() if self.flight_form else None
         self.stamp0 = sample.stamp
         self.ekf = self.filter_class(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
@@ -345,7 +355,8 @@ class Estimator:
     def add(self, sample):
         """Consume one sample; returns the new Estimate, or None for the first (initialising) one."""
         if self.ekf is None:
-            if not all(math.isfinite(v) for v in (self._exo(sample), *sample.measured)):
+            values = self.model.measured(sample) if self.flight_form else sample.measured
+            if not all(math.isfinite(v) for v in (self._exo(sample), *values)):
                 raise ValueError(f"non-finite first sample at stamp {sample.stamp} ns")
             self.start(sample)
             return None
@@ -369,16 +380,17 @@ class Estimator:
         the measurement ``rows`` given): every sensor measured, the incidence's coefficients held
         unless the incidence is resolved. Returns whether it was."""
         ekf, model = self.ekf, self.model
-        z = [*sample.measured, *(sample.specific_force or ()), *(sample.attitude or ())]
+        z = model.measured(sample)
         if not all_finite(z):
             raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
         measurement = model.measurement(sample, self.cfg.sigma_attitude)
+        variances = self._variances(sample)
         if t is None:
-            ekf.update(None, measurement, () if excited else self.held, sample.variances, rows)
+            ekf.update(None, measurement, () if excited else self.held, variances, rows)
         else:
             try:
-                ekf.step(t, None, self._exo(sample), sample.variances, measurement, () if excited else self.held,
+                ekf.step(t, None, self._exo(sample), variances, measurement, () if excited else self.held,
                          gate=self._gate(len(z)))
             except Jump:
                 self.jumps += 1
@@ -387,6 +399,11 @@ class Estimator:
                 ekf.update(None, measurement, () if excited else self.held, rows=rows)
         self.consistency.update(ekf.nis, len(ekf.nu))
         return excited
+
+    def _variances(self, sample):
+        """The sample's variances in the model's measurement order (u v w ... a_z, or p q r ... a_z)."""
+        v = sample.variances
+        return v if v is None or self.model.velocity else v[3:]
 
     def _gate(self, m):
         """The NIS no consistent update of m measurements exceeds but with ``jump_false_alarm``."""
@@ -473,17 +490,17 @@ class Estimator:
         ekf, model, cfg = self.ekf, self.model, self.cfg
         m = ekf.m
         if self.flight_form:
-            rows, n_att, angles = [], [], model.attitude
+            rows, n_att, angles, first = [], [], model.attitude, 0 if model.velocity else 3
             for sample in batch:
                 force, att = sample.specific_force, sample.attitude
                 if force is None:
                     break                    # add() says what is wrong with it
-                # Angles the model does not use still pad the row: they must be finite too.
-                row = (*sample.measured, *force, *(att or (0.0, 0.0)))
+                used = angles and att is not None
+                row = (*sample.measured[first:], *force, *(att if used else (0.0, 0.0)))
                 if not all_finite(row):
                     break
                 rows.append(row)
-                n_att.append(2 if angles and att is not None else 0)
+                n_att.append(2 if used else 0)
             batch = batch[:len(rows)]
             if not batch:
                 return []
@@ -502,8 +519,9 @@ class Estimator:
         exo = np.fromiter((self._exo(s) for s in batch), dtype=float, count=k)
         variances = np.full((k, m), math.nan)
         for i, sample in enumerate(batch):
-            if sample.variances is not None:
-                v = sample.variances[:m]
+            v = sample.variances
+            if v is not None:
+                v = (self._variances(sample) if self.flight_form else v)[:m]
                 variances[i, :len(v)] = v
         done, X, PP, EPS, NIS, excited, records = ekf.steps(t, z, exo, variances, records=history is not None,
                                                             **extra)

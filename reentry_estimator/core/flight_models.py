@@ -41,6 +41,9 @@ What they add to :mod:`models` (which stays the paper's form, for Tables 2 and 3
   (alpha^2 + beta^2) in both moment equations.
 * **Accelerometer biases** (``bias_ax``, ``bias_ay``, ``bias_az``): constant body-axis offsets
   of the measured specific force, each a random-walk state.
+* **The IMU alone** (``measurements = "imu"``, the paper's closing model): h = [p q r a_x a_y
+  a_z], no velocity measured; u v w start from an entry state (tracking before the flight) and
+  are then carried by the dynamics, which the accelerometers and gyros observe.
 
 State layout: u v w p q r [phi theta] [ln G, d ln G/dt], then the estimated parameters in
 :data:`PARAMETERS` order. ``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and
@@ -58,6 +61,7 @@ GRAVITY_MODES = ("attitude", "neglect")
 COEFFICIENTS = ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")
 BIASES = ("bias_ax", "bias_ay", "bias_az")
 PARAMETERS = COEFFICIENTS + BIASES
+MEASUREMENTS = ("velocity", "imu")         # u v w and the IMU, or the IMU alone
 INCIDENCE = ("cm_alpha", "cm_alpha3")     # act through alpha and beta alone: held while those are unresolved
 
 
@@ -72,14 +76,19 @@ class _FlightModel:
 
     form = "flight"
     exo_smooth = (float, float)
-    n_meas = 9
 
-    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, extra_states, to_ratio):
+    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, extra_states, to_ratio,
+                 measurements="velocity"):
         """``known``: each of :data:`COEFFICIENTS` in coefficient form, taken where it is not
         estimated; ``estimated``: the names of :data:`PARAMETERS` that are states; a parameter
-        state times ``to_ratio`` is its ratio over CN_alpha."""
+        state times ``to_ratio`` is its ratio over CN_alpha; ``measurements``: of
+        :data:`MEASUREMENTS`."""
         if gravity not in GRAVITY_MODES:
             raise ValueError(f"gravity {gravity!r}: one of {', '.join(GRAVITY_MODES)}")
+        if measurements not in MEASUREMENTS:
+            raise ValueError(f"measurements {measurements!r}: one of {', '.join(MEASUREMENTS)}")
+        self.velocity = measurements == "velocity"
+        self.n_meas = 9 if self.velocity else 6
         estimated = tuple(estimated)
         if any(p not in PARAMETERS for p in estimated) or len(set(estimated)) != len(estimated):
             raise ValueError(f"parameters {list(estimated)!r}: each at most once, of {', '.join(PARAMETERS)}")
@@ -197,30 +206,37 @@ class _FlightModel:
     def _extra_rhs(self, x, f, J):
         """The derivatives of a subclass's own states (none here)."""
 
+    def measured(self, sample):
+        """The sample's values this model measures: [u v w] p q r a_x a_y a_z [phi theta]."""
+        att = sample.attitude if self.attitude and sample.attitude is not None else ()
+        return list(sample.measured[0 if self.velocity else 3:]) + self.specific_force(sample) + list(att)
+
     def measure(self, x, sample, sigma_attitude):
-        """u v w p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the mass,
-        plus the biases), then the orientation if it came."""
-        z = list(sample.measured) + self.specific_force(sample)
+        """[u v w] p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the
+        mass, plus the biases), then the orientation if it came."""
+        nv = 3 if self.velocity else 0
+        z = list(sample.measured[3 - nv:]) + self.specific_force(sample)
         u, v, w = x[0], x[1], x[2]
         F, dF = self.force(x, sample.altitude)
         cxb = self.ratios(x)[0]
         b = [x[i] if i >= 0 else 0.0 for i in self.b_index]
         uw, uv = u * u + w * w, u * u + v * v
         alpha, beta = math.atan(w / u), math.atan(v / u)
-        h = list(x[:6]) + [cxb * F + b[0], -beta * F + b[1], -alpha * F + b[2]]
-        H = np.zeros((9, self.n_state))
-        H[:6, :6] = np.eye(6)
-        H[7, 0], H[7, 1] = v / uv * F, -u / uv * F
-        H[8, 0], H[8, 2] = w / uw * F, -u / uw * F
+        h = list(x[3 - nv:6]) + [cxb * F + b[0], -beta * F + b[1], -alpha * F + b[2]]
+        H = np.zeros((nv + 6, self.n_state))
+        H[:nv + 3, 3 - nv:6] = np.eye(nv + 3)
+        a = nv + 3                                # the accelerometer's rows
+        H[a + 1, 0], H[a + 1, 1] = v / uv * F, -u / uv * F
+        H[a + 2, 0], H[a + 2, 2] = w / uw * F, -u / uw * F
         for i, d in dF:
-            H[6, i] += cxb * d
-            H[7, i] -= beta * d
-            H[8, i] -= alpha * d
+            H[a, i] += cxb * d
+            H[a + 1, i] -= beta * d
+            H[a + 2, i] -= alpha * d
         if self.c_index[0] >= 0:
-            H[6, self.c_index[0]] = self.to_ratio * F
+            H[a, self.c_index[0]] = self.to_ratio * F
         for row, i in enumerate(self.b_index):
             if i >= 0:
-                H[6 + row, i] = 1.0
+                H[a + row, i] = 1.0
         return self.with_attitude(x, sample, sigma_attitude, z, h, H)
 
     def _gravity(self, x, f, J):
@@ -304,8 +320,8 @@ class FlightKelseyModel(_FlightModel):
     name = "kelsey"
     exo_name = "altitude"
 
-    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, atmosphere="kelsey"):
-        super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, (), 1.0 / cn_alpha)
+    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, atmosphere="kelsey", measurements="velocity"):
+        super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, (), 1.0 / cn_alpha, measurements)
         self.atmosphere = make_atmosphere(atmosphere)
         self.f_qbar = vehicle.reference_area * cn_alpha / vehicle.mass     # F per unit qbar
 
@@ -323,8 +339,8 @@ class FlightRatioModel(_FlightModel):
     name = "ratio"
     exo_name = None
 
-    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g):
-        super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0)
+    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, measurements="velocity"):
+        super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0, measurements)
         self.i_g = self.i_extra
 
     def state_name(self, parameter):

@@ -518,9 +518,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if sample is None or getattr(measurement, "model", None) is not model:
             raise TypeError("the compiled filter evaluates only its own flight-grade model's Measurement; "
                             "use ContinuousDiscreteEKF for another measurement(x)")
-        att = sample.attitude if model.attitude and sample.attitude is not None else ()
-        z = np.array([*sample.measured, *model.specific_force(sample), *att], dtype=float)
-        return z, len(att), measurement.sigma_attitude ** 2, sample.altitude
+        z = np.array(model.measured(sample), dtype=float)
+        return z, len(z) - model.n_meas, measurement.sigma_attitude ** 2, sample.altitude
 
     def _run(self, t, z, exo, measurement, hold, gate, propagated):
         """The kernel's step (or update alone); False where the model rejects the state."""

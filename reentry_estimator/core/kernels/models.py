@@ -28,7 +28,8 @@ ATMOSPHERE_CODES = {"kelsey": 0, "us1976": 1}
 P_C_INDEX = 22          # the flight models' six coefficients: state index (-1: known) ...
 P_C_FIXED = 28          # ... and ratio where known (flight_models.COEFFICIENTS order)
 P_B_INDEX = 34          # the three accelerometer biases' state indices (-1: none)
-N_PARAMS = 37
+P_VELOCITY = 37         # 1: u v w measured; 0: the IMU alone
+N_PARAMS = 38
 _ATTRIBUTES = {P_G: "g", P_K: "k", P_HALF_D: "half_d", P_S_M: "s_m", P_SD_IX: "sd_ix", P_SD_I: "sd_i",
                P_CX: "cx", P_CN_ALPHA: "cn_alpha", P_CM_Q: "cm_q", P_E: "e", P_J: "j", P_CX_BAR: "cx_bar",
                P_CMQ_BAR: "cmq_bar", P_EPS2: "eps2", P_I_G: "i_g", P_TO_RATIO: "to_ratio", P_F_QBAR: "f_qbar"}
@@ -63,6 +64,7 @@ def pack(model):
         prm[P_C_INDEX:P_C_INDEX + 6] = model.c_index
         prm[P_C_FIXED:P_C_FIXED + 6] = model.c_fixed
         prm[P_B_INDEX:P_B_INDEX + 3] = model.b_index
+        prm[P_VELOCITY] = float(model.velocity)
     if code in (PAPER_KELSEY, FLIGHT_KELSEY):
         prm[P_ATM] = ATMOSPHERE_CODES[model.atmosphere.name]
     return code, prm
@@ -249,28 +251,25 @@ def gravity(prm, x, f, J):
     J[row + a] = -qs_rc
 
 
-@njit("float64(int64, float64[::1], float64[::1], float64, float64[::1])", cache=True)
-def force(code, prm, x, altitude, dF):
-    """flight_models.*.force: F, its gradient into dF (u v w for the K-model, ln G for the ratio
-    model's); NaN where the altitude is outside the K-model's atmosphere."""
+@njit("UniTuple(float64, 4)(int64, float64[::1], float64[::1], float64)", cache=True)
+def force(code, prm, x, altitude):
+    """flight_models.*.force: (F, its gradient): by u v w for the K-model, by ln G (then 0, 0)
+    for the ratio model; F NaN where the altitude is outside the K-model's atmosphere. Tuples,
+    not arrays: the step calls this 17 times and an array would be a heap allocation each."""
     if code == FLIGHT_KELSEY:
         rho = density(int(prm[P_ATM]), altitude)
         fr = rho * prm[P_F_QBAR]
         u, v, w = x[0], x[1], x[2]
-        dF[0], dF[1], dF[2] = fr * u, fr * v, fr * w
-        return 0.5 * fr * (u * u + v * v + w * w)
+        return 0.5 * fr * (u * u + v * v + w * w), fr * u, fr * v, fr * w
     G = math.exp(x[int(prm[P_I_G])])
-    dF[0] = G
-    return G
+    return G, G, 0.0, 0.0
 
 
-@njit("void(float64[::1], float64[::1], float64[::1])", cache=True)
-def ratios(prm, x, out):
-    """flight_models._FlightModel.ratios into out."""
-    s = prm[P_TO_RATIO]
-    for c in range(6):
-        i = int(prm[P_C_INDEX + c])
-        out[c] = x[i] * s if i >= 0 else prm[P_C_FIXED + c]
+@njit("float64(float64[::1], float64[::1], int64)", cache=True)
+def ratio(prm, x, c):
+    """flight_models._FlightModel.ratios' coefficient c."""
+    i = int(prm[P_C_INDEX + c])
+    return x[i] * prm[P_TO_RATIO] if i >= 0 else prm[P_C_FIXED + c]
 
 
 @njit("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])", cache=True)
@@ -279,13 +278,11 @@ def flight_rhs(code, prm, x, altitude, f, J):
     n, s = int(prm[P_N]), prm[P_TO_RATIO]
     u, v, w, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
     J[:] = 0.0
-    dF = np.empty(3)
-    F = force(code, prm, x, altitude, dF)
+    F, dF0, dF1, dF2 = force(code, prm, x, altitude)
     if math.isnan(F):
         return False
-    cb = np.empty(6)
-    ratios(prm, x, cb)
-    cxb, clb, cmab, cmqb, cm0b, cma3b = cb[0], cb[1], cb[2], cb[3], cb[4], cb[5]
+    cxb, clb, cmab = ratio(prm, x, 0), ratio(prm, x, 1), ratio(prm, x, 2)
+    cmqb, cm0b, cma3b = ratio(prm, x, 3), ratio(prm, x, 4), ratio(prm, x, 5)
     v2 = u * u + v * v + w * w
     inv_v = 1.0 / math.sqrt(v2)
     inv_v3 = inv_v / v2
@@ -317,6 +314,7 @@ def flight_rhs(code, prm, x, altitude, f, J):
         first, count = 0, 3
     else:
         first, count = int(prm[P_I_G]), 1
+    dF = (dF0, dF1, dF2)
     for a in range(count):
         i, d = first + a, dF[a]
         J[i] += cxb * d
@@ -381,51 +379,51 @@ def wrap(angle):
 @njit("boolean(int64, float64[::1], float64[::1], float64, float64[::1], int64, float64[::1], float64[::1],"
       " float64[:, ::1])", cache=True)
 def measure(code, prm, x, altitude, z_in, n_att, z, h, H):
-    """The flight-grade ``measure(x, sample)``: u v w p q r, a_x a_y a_z, then (phi, theta) when
-    ``n_att`` = 2. ``z_in`` holds the sample's values (the angles as measured); z gets them with
-    the angles' innovations taken the short way round, h the prediction, H its Jacobian (zeroed
-    here). False where the reference raises (the altitude outside the assumed atmosphere)."""
+    """The flight-grade ``measure(x, sample)``: [u v w] p q r, a_x a_y a_z, then (phi, theta)
+    when ``n_att`` = 2. ``z_in`` holds the sample's values (the angles as measured); z gets them
+    with the angles' innovations taken the short way round, h the prediction, H its Jacobian
+    (zeroed here). False where the reference raises (the altitude outside the assumed atmosphere)."""
     u, v, w = x[0], x[1], x[2]
+    nv = 3 if prm[P_VELOCITY] != 0.0 else 0
     H[:, :] = 0.0
-    for i in range(6):
+    for i in range(nv + 3):
         z[i] = z_in[i]
-        h[i] = x[i]
-        H[i, i] = 1.0
-    for i in range(6, 9):
+        h[i] = x[3 - nv + i]
+        H[i, 3 - nv + i] = 1.0
+    ra = nv + 3
+    for i in range(ra, ra + 3):
         z[i] = z_in[i]
-    dF = np.empty(3)
-    F = force(code, prm, x, altitude, dF)
+    F, dF0, dF1, dF2 = force(code, prm, x, altitude)
     if math.isnan(F):
         return False
-    cb = np.empty(6)
-    ratios(prm, x, cb)
-    cxb = cb[0]
+    cxb = ratio(prm, x, 0)
+    dF = (dF0, dF1, dF2)
     uw, uv = u * u + w * w, u * u + v * v
     alpha, beta = math.atan(w / u), math.atan(v / u)
-    h[6], h[7], h[8] = cxb * F, -beta * F, -alpha * F
-    H[7, 0], H[7, 1] = v / uv * F, -u / uv * F
-    H[8, 0], H[8, 2] = w / uw * F, -u / uw * F
+    h[ra], h[ra + 1], h[ra + 2] = cxb * F, -beta * F, -alpha * F
+    H[ra + 1, 0], H[ra + 1, 1] = v / uv * F, -u / uv * F
+    H[ra + 2, 0], H[ra + 2, 2] = w / uw * F, -u / uw * F
     if code == FLIGHT_KELSEY:
         first, count = 0, 3
     else:
         first, count = int(prm[P_I_G]), 1
     for a in range(count):
         i, d = first + a, dF[a]
-        H[6, i] += cxb * d
-        H[7, i] -= beta * d
-        H[8, i] -= alpha * d
+        H[ra, i] += cxb * d
+        H[ra + 1, i] -= beta * d
+        H[ra + 2, i] -= alpha * d
     i_cx = int(prm[P_C_INDEX])
     if i_cx >= 0:
-        H[6, i_cx] = prm[P_TO_RATIO] * F
+        H[ra, i_cx] = prm[P_TO_RATIO] * F
     for row in range(3):
         i = int(prm[P_B_INDEX + row])
         if i >= 0:
-            h[6 + row] += x[i]
-            H[6 + row, i] = 1.0
+            h[ra + row] += x[i]
+            H[ra + row, i] = 1.0
     if n_att:
         a = int(prm[P_I_ATT])
         for i in range(2):
-            z[9 + i] = x[a + i] + wrap(z_in[9 + i] - x[a + i])
-            h[9 + i] = x[a + i]
-            H[9 + i, a + i] = 1.0
+            z[ra + 3 + i] = x[a + i] + wrap(z_in[ra + 3 + i] - x[a + i])
+            h[ra + 3 + i] = x[a + i]
+            H[ra + 3 + i, a + i] = 1.0
     return True
