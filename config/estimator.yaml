@@ -51,8 +51,11 @@
         bias: 0.1                        # m/s^2 (10 mg) per accelerometer axis, turn-on bias
         phi: 0.0174533                   # rad (1 deg): flight form with gravity: attitude
         theta: 0.0174533
-        ln_g: 0.1                        # ln G, G = qbar S CN_alpha / m, beyond what the first
-                                         # sample's accelerations and velocity leave (added to it)
+        ln_g: 0.0                        # ln G, G = qbar S CN_alpha / m, beyond what the first
+                                         # sample's accelerations and velocity leave (added to it):
+                                         # Eq. 10 is exact within the model, so nothing; a real
+                                         # vehicle's departures from it (a normal force not linear
+                                         # in incidence) belong here
         ln_g_rate: 1.0                   # 1/s
       measurement_sigma:                 # R: Table 1 measurement noise
         velocity: 0.963168               # 3.16 ft/s

@@ -111,10 +111,11 @@ def test_estimator_sigmas_are_all_checked():
                                                        "estimator.measurement_sigma.", "known.")))
     # The flight form's sigmas of what Table 1 does not have (attitude, G, accelerometers, the rest
     # of Eq. 20's vector and the closing paragraph's terms), and the a priori values of those terms.
-    flight_only = {f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g", "ln_g_rate", "cx", "cm_q",
+    flight_only = {f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g_rate", "cx", "cm_q",
                                                              "cm_0", "cm_alpha3", "bias")} | \
         {"estimator.measurement_sigma.specific_force", "estimator.measurement_sigma.attitude"}
-    beyond_the_paper = {"known.cm_0": 0.0, "known.cm_alpha3": 0.0}
+    # (ln G's own sigma is 0: its start's uncertainty is the accelerometers' and the velocity's.)
+    beyond_the_paper = {"known.cm_0": 0.0, "known.cm_alpha3": 0.0, "estimator.initial_sigma.ln_g": 0.0}
     assert sorted(set(sigmas) - flight_only - set(beyond_the_paper)) == sorted(TABLE1_ESTIMATOR)
     assert all(params[k] > 0 for k in flight_only)
     assert {k: params[k] for k in beyond_the_paper} == beyond_the_paper

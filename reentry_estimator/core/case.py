@@ -155,7 +155,7 @@ class EstimatorConfig:
     g: float = 0.0
     initial_attitude: tuple = (0.0, 0.0)      # phi theta when the first sample gives none
     sigma0_attitude: tuple = (0.0174533, 0.0174533)
-    sigma0_ln_g: float = 0.1
+    sigma0_ln_g: float = 0.0
     sigma0_ln_g_rate: float = 1.0
     sigma_specific_force: float = 0.05
     sigma_attitude: float = 0.0174533
@@ -228,7 +228,7 @@ def read_estimator(params):
         initial_state=read_initial_state(params, r.choice("initial_estimate.state", ("case", "first_sample"))),
         initial_attitude=(r.number("initial_estimate.phi"), r.number("initial_estimate.theta")),
         sigma0_attitude=(r.number("initial_sigma.phi", positive=True), r.number("initial_sigma.theta", positive=True)),
-        sigma0_ln_g=r.number("initial_sigma.ln_g", positive=True),
+        sigma0_ln_g=r.number("initial_sigma.ln_g", nonnegative=True),
         sigma0_ln_g_rate=r.number("initial_sigma.ln_g_rate", positive=True),
         sigma_specific_force=r.number("measurement_sigma.specific_force", positive=True),
         sigma_attitude=r.number("measurement_sigma.attitude", positive=True),
