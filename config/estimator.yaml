@@ -16,7 +16,7 @@
                                          # consistency-checked convergence (core/flight_models.py);
                                          # 'paper': Eqs. 2-7 / 14-19 exactly, as in Tables 2 and 3
       model: ratio                       # 'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)
-      parameters: [cx, cl, cm_alpha, bias_ax, bias_ay, bias_az]   # flight form: what the filter
+      parameters: [cx, cl, cm_alpha, cm_q, bias_ax, bias_ay, bias_az]   # flight form: what the filter
                                          # estimates, of cx cl cm_alpha cm_q cm_0 cm_alpha3 (ratios
                                          # over CN_alpha in the ratio model) and the accelerometer
                                          # biases bias_ax bias_ay bias_az; the rest are known.*

@@ -157,7 +157,8 @@ def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(
     """With Cx known, ln G comes from the drag a_x; with Cx estimated, from A / eta (a_y, a_z and
     the velocity state). Either way those rows do not update the first sample again, ln G's
     variance holds the accelerometer noise (and the velocity's through eta), and its covariance
-    with the states it came from is the relation's gradient."""
+    with the states it came from is the relation's gradient. At the start itself ln G is taken
+    again, after the rows it does not depend on (velocity, rates), from their posterior."""
     cfg = replace(flight_cfg, parameters=vector + ("bias_ax", "bias_ay", "bias_az"))
     sample = flight_samples(simulate(replace(flight_case, duration=0.04)))[0]
     est = Estimator(cfg)
@@ -180,7 +181,12 @@ def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(
     assert P0[ig, ig] == pytest.approx(cfg.sigma0_ln_g ** 2 + meas, rel=1e-12)
     np.linalg.cholesky(P0)
     est.add(sample)
-    assert len(est.ekf.nu) == 9 - len(ln_g_rows)
+    assert list(est.consistency._dof) == [9 - len(ln_g_rows)]          # the start's rows, each once
+    x, P = est.ekf.x, est.ekf.P
+    if ln_g_rows == (7, 8):                   # from the posterior velocity, then moved by a_x alone
+        before = math.log(math.sqrt(a2 / (x[1] ** 2 + x[2] ** 2)) * x[0])
+        assert abs(x[ig] - before) < 3 * math.sqrt(P[ig, ig])
+        assert math.sqrt(P[ig, ig]) < math.sqrt(P0[ig, ig])
 
 
 def test_a_state_started_from_the_first_sample_is_not_updated_with_it(flight_case, flight_cfg):

@@ -230,11 +230,13 @@ class Estimator:
             return 0.0
         return sample.altitude if name == "altitude" else sample.lateral_acceleration
 
-    def initial(self, sample, measured=False):
+    def initial(self, sample, measured=False, offset=None):
         """(x0, P0, rows) of the filter started on ``sample``, in the model's state layout
         (``measured``: from the sample's measurement whatever the configuration says). ``rows``
         are the sample's measurement rows that started no state, which its first update may use:
-        a value is used once, to start a state or to update it."""
+        a value is used once, to start a state or to update it. ``offset`` is added to x0 (a
+        Monte Carlo draw): before ln G is taken from the accelerometers, which it then starts
+        from the offset biases and velocity, as a filter started there would."""
         cfg, model, names = self.cfg, self.model, self.model.state_names
         from_sample = self.initial_state is None or measured
         state = tuple(sample.measured) if from_sample else self.initial_state
@@ -266,9 +268,13 @@ class Estimator:
             sigma0 += [cfg.sigma0_ln_g, cfg.sigma0_ln_g_rate]
         x0 += list(self.parameter0)
         sigma0 += list(self.parameter_sigma0)
+        if offset is not None:
+            x0 = [a + b for a, b in zip(x0, offset)]
         P0 = np.diag(np.square(sigma0))
         if "ln_g" in names:
             used |= self._start_ln_g(sample, x0, P0)
+            if offset is not None:
+                x0[model.i_g] += offset[model.i_g]
         # ``used`` counts rows as u v w p q r a_x a_y a_z phi theta; the IMU alone has no u v w rows.
         first = 0 if velocity else 3
         m = 9 + (2 if sample.attitude is not None and getattr(model, "attitude", False) else 0)
@@ -314,10 +320,10 @@ class Estimator:
         x[ig] = math.log(g)
         idx = list(grad)
         J = np.array([grad[i] for i in idx])
-        cross = P[idx][:, idx].dot(J) if idx else np.zeros(0)
-        P[ig, ig] += var_meas + float(J.dot(cross)) if idx else var_meas
-        for i, c in zip(idx, cross):
-            P[ig, i] = P[i, ig] = c
+        P[ig, :] = P[:, ig] = 0.0
+        cross = P[:, idx].dot(J)
+        P[ig, :] = P[:, ig] = cross
+        P[ig, ig] = self.cfg.sigma0_ln_g ** 2 + var_meas + float(J.dot(cross[idx]))
         return rows
 
     def process_noise(self):
@@ -331,9 +337,7 @@ class Estimator:
 
     def start(self, sample):
         cfg = self.cfg
-        x0, P0, rows = self.initial(sample)
-        if self.initial_offset is not None:
-            x0 = [a + b for a, b in zip(x0, self.initial_offset)]
+        x0, P0, rows = self.initial(sample, offset=self.initial_offset)
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * 3
         r = r[9 - self.model.n_meas:] if self.flight_form else r[:6]
         Q = self.process_noise() if self.flight_form else None
@@ -386,19 +390,42 @@ class Estimator:
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
         measurement = model.measurement(sample, self.cfg.sigma_attitude)
         variances = self._variances(sample)
+        hold = () if excited else self.held
         if t is None:
-            ekf.update(None, measurement, () if excited else self.held, variances, rows)
+            nis, dof = self._start_update(sample, measurement, hold, variances, rows)
         else:
             try:
-                ekf.step(t, None, self._exo(sample), variances, measurement, () if excited else self.held,
-                         gate=self._gate(len(z)))
+                ekf.step(t, None, self._exo(sample), variances, measurement, hold, gate=self._gate(len(z)))
+                nis, dof = ekf.nis, len(ekf.nu)
             except Jump:
                 self.jumps += 1
                 rows = self._restart_states(sample, t)
                 excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
-                ekf.update(None, measurement, () if excited else self.held, rows=rows)
-        self.consistency.update(ekf.nis, len(ekf.nu))
+                nis, dof = self._start_update(sample, measurement, () if excited else self.held, None, rows)
+        self.consistency.update(nis, dof)
         return excited
+
+    def _start_update(self, sample, measurement, hold, variances, rows):
+        """The update of a (re)start at ``sample`` with the measurement ``rows`` that started no
+        state; returns its (NIS, dof). ln G is then started again, from the posterior of the rows
+        that do not depend on it (velocity, rates, attitude: the velocity gives eta of Eq. 11),
+        and the accelerometer rows it did not take update last: every row is used once, and
+        G's start carries the velocity's error after the sample, not before it."""
+        ekf, model = self.ekf, self.model
+        if "ln_g" not in model.state_names:
+            ekf.update(None, measurement, hold, variances, rows)
+            return ekf.nis, len(ekf.nu)
+        acc = range(model.n_meas - 3, model.n_meas)
+        nis = dof = 0
+        for part in ([r for r in rows if r not in acc], None, [r for r in rows if r in acc]):
+            if part is None:
+                x, P = list(ekf.x), ekf.P.copy()
+                self._start_ln_g(sample, x, P)
+                ekf.x, ekf.P = x, P
+            elif part:
+                ekf.update(None, measurement, hold, variances, part)
+                nis, dof = nis + ekf.nis, dof + len(ekf.nu)
+        return nis, dof
 
     def _variances(self, sample):
         """The sample's variances in the model's measurement order (u v w ... a_z, or p q r ... a_z)."""
