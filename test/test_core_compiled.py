@@ -167,6 +167,12 @@ def test_densities_are_the_references():
     assert math.isnan(kernel_models.kelsey_density(KELSEY_CEILING + 1.0))
 
 
+def test_the_speed_of_sound_is_the_references():
+    for z in np.linspace(-500.0, 120e3, 997):
+        assert kernel_models.us1976_sonic_speed(z) == pytest.approx(ATMOSPHERE_1976(z).v_sonic, rel=REL)
+    assert math.isnan(kernel_models.us1976_sonic_speed(math.nan))
+
+
 def test_angle_wrap_is_the_references():
     from reentry_estimator.core.flight_models import wrap
     for a in np.linspace(-20.0, 20.0, 401).tolist() + [math.pi, -math.pi, 3 * math.pi]:

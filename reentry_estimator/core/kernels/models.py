@@ -41,6 +41,7 @@ _G0 = float(fluids_atmosphere.g0)
 _M0 = float(fluids_atmosphere.M0)
 _R_GAS = 8314.32                   # J/(kmol K), as ATMOSPHERE_1976.__init__ has it
 _M0_OVER_R = 0.00348367635597379   # as ATMOSPHERE_1976.density has it
+_GAMMA_R_OVER_M0 = 401.87430086589046   # as ATMOSPHERE_1976.sonic_velocity has it
 
 
 def pack(model):
@@ -71,11 +72,9 @@ def kelsey_density(altitude):
     return KELSEY_RHO0 * base ** KELSEY_EXPONENT
 
 
-@njit("float64(float64)", cache=True)
-def us1976_density(z):
-    """fluids.atmosphere.ATMOSPHERE_1976(z).rho (dT = 0), in its own order of operations."""
-    if not math.isfinite(z):
-        return math.nan
+@njit("Tuple((int64, float64))(float64)", cache=True)
+def us1976_layer(z):
+    """ATMOSPHERE_1976's layer at geometric altitude z: its index and the geopotential height above its base."""
     h = _R0 * z / (_R0 + z)
     i = 7
     if h <= 0.0:
@@ -85,14 +84,31 @@ def us1976_density(z):
             if _H_STD[ind] >= h:
                 i = ind - 1
                 break
+    return i, h - _H_STD[i]
+
+
+@njit("float64(float64)", cache=True)
+def us1976_density(z):
+    """fluids.atmosphere.ATMOSPHERE_1976(z).rho (dT = 0), in its own order of operations."""
+    if not math.isfinite(z):
+        return math.nan
+    i, above = us1976_layer(z)
     t_layer, t_increase, p_layer = _T_STD[i], _T_GRAD[i], _P_STD[i]
-    above = h - _H_STD[i]
     t = t_layer + t_increase * above
     if t_increase == 0.0:
         p = p_layer * math.exp(-_G0 * _M0 * above / (_R_GAS * t_layer))
     else:
         p = p_layer * (t_layer / t) ** (_G0 * _M0 / (_R_GAS * t_increase))
     return p * _M0_OVER_R / t
+
+
+@njit("float64(float64)", cache=True)
+def us1976_sonic_speed(z):
+    """fluids.atmosphere.ATMOSPHERE_1976(z).v_sonic (dT = 0): sqrt(gamma R T / M0) of the layer's temperature."""
+    if not math.isfinite(z):
+        return math.nan
+    i, above = us1976_layer(z)
+    return math.sqrt(_GAMMA_R_OVER_M0 * (_T_STD[i] + _T_GRAD[i] * above))
 
 
 @njit("float64(int64, float64)", cache=True)
