@@ -18,6 +18,15 @@
       cm_alpha: -0.7
       cm_q: -20.0
       cl: 0.0
+      cm_0: 0.0                          # trim moment about the body y axis (body-fixed)
+      cm_alpha3: 0.0                     # per rad^3: Cm = Cm_alpha eta + Cm_alpha3 eta^3
+      cx_per_mach: 0.0                   # per Mach: Cx(M) = cx + this (M - M0), M = V / a(h) with a
+                                         # from the 1976 atmosphere whatever gives the density,
+                                         # M0 the initial state's (aero.* hold at the start)
+      cn_alpha_per_mach: 0.0             # per rad per Mach: CN_alpha(M) = cn_alpha + this (M - M0)
+      cm_alpha_per_mach: 0.0             # per rad per Mach: Cm_alpha(M) = cm_alpha + this (M - M0)
+      cm_q_per_mach: 0.0                 # per Mach: Cm_q(M) = cm_q + this (M - M0)
+      cl_per_mach: 0.0                   # per Mach: Cl(M) = cl + this (M - M0)
     environment:
       gravity: 9.8066352                 # g = 32.174 ft/s^2
       atmosphere: kelsey                 # Eq. 7 ('us1976': U.S. Standard Atmosphere 1976)

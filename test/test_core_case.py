@@ -10,8 +10,8 @@ from fractions import Fraction
 import pytest
 
 from reentry_estimator.core import units
-from reentry_estimator.core.case import read_case, read_estimator
-from reentry_estimator.core.params import load_params
+from reentry_estimator.core.case import MACH_COEFFICIENTS, read_case, read_estimator
+from reentry_estimator.core.params import ParameterError, load_params
 
 from conftest import CASE_FILE, ESTIMATOR_FILE
 
@@ -30,6 +30,10 @@ TABLE1_CASE = {
     "aero.cm_alpha": (-0.7, 1.0),
     "aero.cn_alpha": (4.0, 1.0),
     "aero.cl": (0.0, 1.0),
+    # Not in Table 1: the paper's aerodynamics are untrimmed, linear and Mach-independent.
+    "aero.cm_0": (0.0, 1.0),
+    "aero.cm_alpha3": (0.0, 1.0),
+    **{f"aero.{c}_per_mach": (0.0, 1.0) for c in MACH_COEFFICIENTS},
     "initial.u": (12000.0, units.FT),                  # u = 12,000 ft/s
     "initial.v": (0.0, units.FT),
     "initial.w": (209.46, units.FT),                   # w = 209.46 ft/s
@@ -156,3 +160,26 @@ def test_variance_scalings(case, cfg):
     assert scaled.sigma0_cm_alpha == pytest.approx(cfg.sigma0_cm_alpha * s2, rel=1e-15)
     assert scaled.sigma0_cl == pytest.approx(cfg.sigma0_cl * s2, rel=1e-15)
     assert (scaled.cl0, scaled.cm_alpha0) == (cfg.cl0, cfg.cm_alpha0)
+
+
+NEW_AERO = ("aero.cm_0", "aero.cm_alpha3") + tuple(f"aero.{c}_per_mach" for c in MACH_COEFFICIENTS)
+
+
+@pytest.mark.parametrize("name", NEW_AERO)
+def test_the_aero_terms_beyond_eq2_take_any_finite_value(name):
+    params = load_params(str(CASE_FILE))
+    for value in (-2.5, 3):
+        aero = read_case({**params, name: value}).aero
+        assert getattr(aero, name.removeprefix("aero.")) == float(value)
+    for value in (math.nan, math.inf, -math.inf, "0.1", True):
+        with pytest.raises(ParameterError, match=rf"parameter '{name}' = .*must be (finite|a number)"):
+            read_case({**params, name: value})
+    # A params file from before these terms flies Eq. 2.
+    older = {k: v for k, v in params.items() if k not in NEW_AERO}
+    assert read_case(older) == read_case(params)
+
+
+@pytest.mark.parametrize("value", [0.0, -4.0, math.nan])
+def test_a_normal_force_slope_that_does_not_restore_is_refused(value):
+    with pytest.raises(ParameterError, match=r"parameter 'aero.cn_alpha' = .*must be"):
+        read_case({**load_params(str(CASE_FILE)), "aero.cn_alpha": value})

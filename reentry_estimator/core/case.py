@@ -28,14 +28,27 @@ class Vehicle:
     iyy: float
 
 
+MACH_COEFFICIENTS = ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")   # those with an ``<name>_per_mach`` slope
+
+
 @dataclass(frozen=True)
 class Aero:
-    """Linear, symmetric aerodynamics of Eq. 2 (per radian where it applies)."""
+    """The truth's aerodynamics: Eq. 2's linear, symmetric coefficients (per radian where it
+    applies) at the initial Mach number, and what the paper leaves out (core/truth.py says how
+    each enters; all 0 is Eq. 2): a trim moment ``cm_0``, a cubic static moment ``cm_alpha3``
+    (per rad^3) and linear Mach slopes ``<c>_per_mach`` of MACH_COEFFICIENTS."""
     cx: float
     cn_alpha: float
     cm_alpha: float
     cm_q: float
     cl: float
+    cm_0: float = 0.0
+    cm_alpha3: float = 0.0
+    cx_per_mach: float = 0.0
+    cn_alpha_per_mach: float = 0.0
+    cm_alpha_per_mach: float = 0.0
+    cm_q_per_mach: float = 0.0
+    cl_per_mach: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -87,7 +100,9 @@ def read_case(params):
     vehicle = read_vehicle(params)
     r = Reader(params, "aero.")
     aero = Aero(cx=r.number("cx"), cn_alpha=r.number("cn_alpha", positive=True),
-                cm_alpha=r.number("cm_alpha"), cm_q=r.number("cm_q"), cl=r.number("cl"))
+                cm_alpha=r.number("cm_alpha"), cm_q=r.number("cm_q"), cl=r.number("cl"),
+                cm_0=r.number("cm_0", 0.0), cm_alpha3=r.number("cm_alpha3", 0.0),
+                **{f"{c}_per_mach": r.number(f"{c}_per_mach", 0.0) for c in MACH_COEFFICIENTS})
     r.check_unknown()
     env = Reader(params, "environment.")
     gravity = env.number("gravity", nonnegative=True)
