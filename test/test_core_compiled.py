@@ -27,6 +27,8 @@ from reentry_estimator.core.kernels.ekf import CompiledEKF
 from reentry_estimator.core.smoother import rts_smooth, smooth_records
 from reentry_estimator.core.truth import fly, simulate
 
+from test_core_truth import NEW_TERMS
+
 REL = 1e-12
 SMOOTHED_X, SMOOTHED_P = 1e-10, 1e-7
 
@@ -143,10 +145,11 @@ def test_smoother_rejects_what_the_reference_rejects():
             rts_smooth(x, P, x, bad, P, compiled=compiled)
 
 
+@pytest.mark.parametrize("terms", [{}, NEW_TERMS, dict(cx_per_mach=0.5)], ids=["eq2", "new-terms", "one-slope"])
 @pytest.mark.parametrize("atmosphere", ["kelsey", "us1976"])
-def test_truth_agrees(case, atmosphere):
+def test_truth_agrees(case, atmosphere, terms):
     """Off-grid samples too (Dt not a multiple of the truth step)."""
-    c = replace(case, atmosphere=atmosphere, dt=0.0125, duration=0.5)
+    c = replace(case, atmosphere=atmosphere, dt=0.0125, duration=0.5, aero=replace(case.aero, **terms))
     ref, got = fly(c, compiled=False), fly(c, compiled=True)
     assert np.array_equal(ref[0], got[0])
     for a, b in zip(ref[1:], got[1:]):

@@ -1,14 +1,18 @@
-"""The truth simulator: physics checks, Dt independence, eta minima, A, and the seeded noise."""
+"""The truth simulator: physics checks, Dt independence, eta minima, A, the seeded noise, and
+the terms beyond Eq. 2 (trim moment, cubic static moment, Mach slopes)."""
 
+import hashlib
 import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from fluids.atmosphere import ATMOSPHERE_1976
 
+from reentry_estimator.core import truth as truth_module
 from reentry_estimator.core.atmosphere import make_atmosphere
-from reentry_estimator.core.case import Aero
-from reentry_estimator.core.truth import TRUTH_STATES, TruthDynamics, simulate
+from reentry_estimator.core.case import MACH_COEFFICIENTS, Aero
+from reentry_estimator.core.truth import TRUTH_STATES, TruthDynamics, fly, simulate, true_coefficients
 
 ZERO_AERO = Aero(cx=0.0, cn_alpha=0.0, cm_alpha=0.0, cm_q=0.0, cl=0.0)
 
@@ -209,3 +213,151 @@ def test_noise_streams_are_independent_of_each_other(case):
 def test_diverging_flight_raises(case):
     with pytest.raises((FloatingPointError, ValueError, OverflowError, ZeroDivisionError)):
         simulate(replace(case, state0=(3657.6, 0.0, 63.8, 1e200, 1e200, 0.0, 0.0, -0.5, 0.0)))
+
+
+# The aero.* beyond Eq. 2, all non-zero (slopes large enough to show within a 2 s flight).
+NEW_TERMS = dict(cm_0=0.004, cm_alpha3=-30.0, cx_per_mach=0.5, cn_alpha_per_mach=-2.0,
+                 cm_alpha_per_mach=0.3, cm_q_per_mach=40.0, cl_per_mach=0.01)
+
+# sha256 of truth + specific force of config/table1.yaml's flight as commit 0e3cd30 flew it,
+# before these terms: both atmospheres, either path (the two agreed to the bit there).
+TODAY = {"kelsey": "e0d1fb56cde2e284", "us1976": "6b003e138809f135"}
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["reference", "compiled"])
+@pytest.mark.parametrize("atmosphere", ["kelsey", "us1976"])
+def test_with_the_new_terms_zero_the_flight_is_todays_to_the_bit(flight_case, monkeypatch, atmosphere, compiled):
+    """And no Mach number is computed: the reference never asks for a speed of sound."""
+    from reentry_estimator.core.kernels import truth as kernel
+    c = replace(flight_case, atmosphere=atmosphere)
+    assert c.aero == Aero(**{n: getattr(c.aero, n) for n in MACH_COEFFICIENTS})
+    monkeypatch.setattr(truth_module, "ATMOSPHERE_1976", None)
+    _, truth, sforce = fly(c, compiled=compiled)
+    assert hashlib.sha256(truth.tobytes() + sforce.tobytes()).hexdigest()[:16] == TODAY[atmosphere]
+    assert kernel.pack(TruthDynamics(c))[1] is None         # the march compiled without Mach code
+
+
+def mach_of(x, altitude):
+    """An independent M = V / a(h) from fluids' 1976 speed of sound."""
+    return math.sqrt(x[0] ** 2 + x[1] ** 2 + x[2] ** 2) / ATMOSPHERE_1976(altitude).v_sonic
+
+
+def test_the_new_terms_enter_the_rhs_as_defined(case):
+    """Hand-written moments and forces at a state off the initial one (another Mach number)."""
+    c = replace(case, aero=replace(case.aero, **NEW_TERMS))
+    dyn = TruthDynamics(c)
+    x = (3500.0, 40.0, -60.0, 5.0, 0.3, -0.2, 0.3, -0.4, 0.1, 100.0, 20.0, -28000.0)
+    d = dyn(x)
+    veh, a, g = c.vehicle, c.aero, c.gravity
+    u, v, w, p, q, r, phi, theta = x[:8]
+    v2 = u * u + v * v + w * w
+    qbar = 0.5 * make_atmosphere(c.atmosphere).density(28000.0) * v2
+    alpha, beta = math.atan(w / u), math.atan(v / u)
+    dm = mach_of(x, 28000.0) - mach_of(c.state0, c.altitude0)
+    assert abs(dm) > 0.3
+    cx, cna, cma, cmq, cl = (getattr(a, n) + getattr(a, n + "_per_mach") * dm for n in MACH_COEFFICIENTS)
+    cma_eff = cma + a.cm_alpha3 * (alpha ** 2 + beta ** 2)
+    qs_m, qsd_i = qbar * veh.reference_area / veh.mass, qbar * veh.reference_area * veh.diameter / veh.iyy
+    k, rate = 1.0 - veh.ixx / veh.iyy, veh.diameter / (2.0 * math.sqrt(v2))
+    expected = (cx * qs_m - g * math.sin(theta) - w * q + v * r,
+                -cna * beta * qs_m + g * math.sin(phi) * math.cos(theta) - u * r + p * w,
+                -cna * alpha * qs_m + g * math.cos(phi) * math.cos(theta) - v * p + q * u,
+                cl * qbar * veh.reference_area * veh.diameter / veh.ixx,
+                qsd_i * (a.cm_0 + cma_eff * alpha + cmq * q * rate) + k * p * r,
+                qsd_i * (-cma_eff * beta + cmq * r * rate) - k * p * q)
+    assert d[:6] == pytest.approx(expected, rel=1e-13)
+    # The trim moment is about the body y axis alone, qbar S d Cm_0 / I_y, whatever the roll angle.
+    untrimmed = TruthDynamics(replace(c, aero=replace(c.aero, cm_0=0.0)))(x)
+    assert d[4] - untrimmed[4] == pytest.approx(qsd_i * a.cm_0, rel=1e-9)
+    assert d[:4] + d[5:] == untrimmed[:4] + untrimmed[5:]
+    # The accelerometer's specific force is the one of the Mach-dependent Cx and CN_alpha.
+    assert dyn.air(x)[3] == pytest.approx((cx * qs_m, -cna * beta * qs_m, -cna * alpha * qs_m), rel=1e-13)
+
+
+def planar(case, alpha0=0.0):
+    """The Table 1 case without roll, starting at incidence alpha0 in the pitch plane."""
+    u = case.state0[0]
+    return replace(case, state0=(u, 0.0, u * math.tan(alpha0), 0.0, 0.0, 0.0, 0.0, case.state0[7], 0.0), dt=0.001)
+
+
+def test_a_trim_moment_holds_the_body_at_its_trim_incidence(case):
+    """Without roll, Cm_0 > 0 makes the body oscillate about alpha_trim = -Cm_0 / Cm_alpha (the
+    static balance; the pitch damping and the turning flight path move it by a few percent),
+    nose up, and the path bends up: the mean pitch rate rises."""
+    cm_0 = 0.01
+    base = simulate(planar(case))
+    trimmed = simulate(planar(replace(case, aero=replace(case.aero, cm_0=cm_0))))
+    alpha_trim = -cm_0 / case.aero.cm_alpha
+    mean_alpha = [np.arctan(f.truth[:, 2] / f.truth[:, 0]).mean() for f in (base, trimmed)]
+    assert abs(mean_alpha[0]) < 0.01 * alpha_trim
+    assert mean_alpha[1] == pytest.approx(alpha_trim, rel=0.05)
+    assert trimmed.truth[:, 4].mean() - base.truth[:, 4].mean() > 0.005
+
+
+def alpha_zero_crossings(flight):
+    a = np.arctan(flight.truth[:, 2] / flight.truth[:, 0])
+    i = np.where(np.sign(a[1:]) != np.sign(a[:-1]))[0]
+    return flight.t[i] - a[i] * (flight.t[i + 1] - flight.t[i]) / (a[i + 1] - a[i])
+
+
+def test_the_cubic_moment_stiffens_as_harmonic_balance_says(case):
+    """A 5 deg pitch oscillation with Cm_alpha3 < 0 runs at the frequency of the linear moment
+    Cm_alpha + 3/4 Cm_alpha3 A^2 (first harmonic of a Duffing oscillator of amplitude A), not at
+    Cm_alpha's: the first quarter period agrees with the former to 0.5 %, 10 % off the latter."""
+    A, cm_alpha3 = math.radians(5.0), NEW_TERMS["cm_alpha3"]
+    cubic = replace(case.aero, cm_alpha3=cm_alpha3)
+    equivalent = replace(case.aero, cm_alpha=case.aero.cm_alpha + 0.75 * cm_alpha3 * A * A)
+    t_lin, t_cubic, t_eq = (alpha_zero_crossings(simulate(planar(replace(case, aero=a), A)))[0]
+                            for a in (case.aero, cubic, equivalent))
+    assert t_cubic == pytest.approx(t_eq, rel=0.005)
+    assert t_lin / t_eq - 1.0 > 0.1
+
+
+def independent_coefficients(flight):
+    """c + slope (M - M0) per sample, M from the truth states and fluids."""
+    c = flight.case
+    mach = np.array([mach_of(x, -x[11]) for x in flight.truth])
+    dm = mach - mach_of(c.state0, c.altitude0)
+    return mach, {n: getattr(c.aero, n) + getattr(c.aero, n + "_per_mach") * dm for n in MACH_COEFFICIENTS}
+
+
+def test_mach_slopes_move_the_coefficients_with_the_true_mach_number(case):
+    """A level flight: drag slows it, so M falls from M0 and each coefficient moves by
+    slope (M - M0); the accelerometer senses the Mach-dependent Cx and CN_alpha, and the
+    extra drag of Cx's slope (Cx more negative as M falls) costs the speed it integrates to."""
+    level = replace(case, state0=case.state0[:7] + (0.0, 0.0), dt=0.01)
+    base = simulate(level)
+    flight = simulate(replace(level, aero=replace(level.aero, **NEW_TERMS)))
+    got = true_coefficients(flight)
+    mach, expected = independent_coefficients(flight)
+    assert np.all(np.diff(got["mach"]) < 0) and got["mach"][0] - got["mach"][-1] > 0.01
+    assert np.allclose(got["mach"], mach, rtol=1e-14, atol=0)
+    for n in MACH_COEFFICIENTS:
+        assert got[n][0] == getattr(level.aero, n)              # the aero.* values hold at the start
+        assert np.allclose(got[n], expected[n], rtol=1e-12, atol=1e-15), n
+    assert np.all(got["cx"][1:] < level.aero.cx) and np.all(got["cn_alpha"][1:] > level.aero.cn_alpha)
+    assert np.array_equal(got["cm_0"], np.full(len(flight.t), NEW_TERMS["cm_0"]))
+    assert np.array_equal(got["cm_alpha3"], np.full(len(flight.t), NEW_TERMS["cm_alpha3"]))
+    u, v, w = flight.truth[:, :3].T
+    rho = np.array([make_atmosphere(level.atmosphere).density(h) for h in -flight.truth[:, 11]])
+    qs_m = 0.5 * rho * (u * u + v * v + w * w) * level.vehicle.reference_area / level.vehicle.mass
+    assert np.allclose(flight.specific_force[:, 0], got["cx"] * qs_m, rtol=1e-12, atol=0)
+    assert np.allclose(flight.true_lateral_acceleration, got["cn_alpha"] * qs_m * flight.resultant_angle_of_attack,
+                       rtol=1e-12, atol=0)
+    drag_only = simulate(replace(level, aero=replace(level.aero, cx_per_mach=NEW_TERMS["cx_per_mach"])))
+    speed = [np.sqrt((f.truth[-1, :3] ** 2).sum()) for f in (base, drag_only)]
+    extra = np.trapezoid(drag_only.specific_force[:, 0] - base.specific_force[:, 0], drag_only.t)
+    assert extra < -0.1
+    assert speed[1] - speed[0] == pytest.approx(extra, rel=0.01)
+
+
+def test_without_slopes_the_true_coefficients_are_constant(case):
+    """The Table 1 flight: descending into colder air its M rises (the speed of sound falls
+    faster than drag and gravity change the speed), and with no slope nothing follows it."""
+    flight = simulate(replace(case, aero=replace(case.aero, cm_0=0.001, cm_alpha3=-5.0)))
+    got = true_coefficients(flight)
+    mach, _ = independent_coefficients(flight)
+    assert np.allclose(got["mach"], mach, rtol=1e-14, atol=0) and got["mach"][-1] > got["mach"][0]
+    for n in MACH_COEFFICIENTS + ("cm_0", "cm_alpha3"):
+        assert np.array_equal(got[n], np.full(len(flight.t), getattr(flight.case.aero, n))), n
+    assert set(got) == set(MACH_COEFFICIENTS) | {"cm_0", "cm_alpha3", "mach"}

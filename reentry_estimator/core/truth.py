@@ -6,7 +6,24 @@ Angle of attack alpha = atan(w/u), sideslip beta = atan(v/u) (Eqs. 4-5). The aer
 in body axes is X = Cx qS, Y = -CN_alpha beta qS, Z = -CN_alpha alpha qS: the side force
 *restores* (a positive v pushes back toward -y), the physical sign noted under Eq. 2, and it
 mirrors the normal force, as a body of revolution requires. Moments: L = Cl qSd,
-M = qSd (Cm_alpha alpha + Cm_q q d/2V), N = qSd (-Cm_alpha beta + Cm_q r d/2V).
+M = qSd (Cm_0 + Cm_alpha' alpha + Cm_q q d/2V), N = qSd (-Cm_alpha' beta + Cm_q r d/2V).
+
+Beyond Eq. 2 (each 0 in Table 1, where these reduce to the paper's):
+
+* Cubic static moment: Cm = Cm_alpha eta + Cm_alpha3 eta^3 along the resultant incidence,
+  eta^2 = alpha^2 + beta^2, so that Cm_alpha' = Cm_alpha + Cm_alpha3 eta^2 in both planes.
+* Trim moment Cm_0 (a centre-of-gravity offset, a small asymmetry): fixed in the body, about
+  its y axis: dq/dt gains qbar S d Cm_0 / I_y. Being body-fixed it rolls with the body: in
+  non-rolling axes it appears in pitch and in yaw alike, turning at the roll rate p (the trim
+  incidence a non-rolling body would hold becomes a coning at p; roll resonance where p nears
+  the pitch frequency).
+* Mach dependence: c(M) = c + c_per_mach (M - M0) for c in Cx, CN_alpha, Cm_alpha, Cm_q, Cl,
+  with M = V / a(h) and M0 the initial state's, so the ``aero.*`` values hold at the start.
+  The speed of sound a = sqrt(gamma R T) is the 1976 Standard Atmosphere's (fluids'
+  ``v_sonic``) whichever atmosphere gives the density: Eq. 7 has a density and no temperature,
+  and one speed of sound keeps a case's Mach numbers the same whichever density it flies.
+  With every slope 0, M is not computed (the flight is Eq. 2's to the bit).
+
 The accelerometers sense the specific force of the aerodynamic force alone (gravity is not
 felt): a = (X, Y, Z)/m, and A = sqrt(a_y^2 + a_z^2) is Eq. 12. As a real IMU does, each axis
 gets its own noise (``noise.specific_force``) and constant bias (``noise.specific_force_bias``),
@@ -22,8 +39,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from fluids.atmosphere import ATMOSPHERE_1976
 
 from .atmosphere import make_atmosphere
+from .case import MACH_COEFFICIENTS
 from .kernels import wanted as compiled_wanted
 
 TRUTH_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "north", "east", "down")
@@ -42,22 +61,43 @@ class TruthDynamics:
         self.k = 1.0 - v.ixx / v.iyy
         self.half_d = 0.5 * v.diameter
         self.g = case.gravity
+        a = case.aero
+        self.cm_0, self.cm_alpha3 = a.cm_0, a.cm_alpha3
+        self.coefficients0 = tuple(getattr(a, c) for c in MACH_COEFFICIENTS)
+        self.slopes = tuple(getattr(a, f"{c}_per_mach") for c in MACH_COEFFICIENTS)
+        self.x0 = tuple(case.state0) + (0.0, 0.0, -case.altitude0)
+        self.mach0 = self.mach(self.x0) if any(self.slopes) else None
+
+    @staticmethod
+    def mach(x):
+        """M = V / a(h), a the 1976 Standard Atmosphere's speed of sound whatever gives the density."""
+        u, v, w = x[0], x[1], x[2]
+        return math.sqrt(u * u + v * v + w * w) / ATMOSPHERE_1976(-x[11]).v_sonic
+
+    def coefficients(self, x):
+        """Cx CN_alpha Cm_alpha Cm_q Cl (MACH_COEFFICIENTS) at state x: the ``aero.*`` values
+        moved along their Mach slopes from M0; those values themselves when every slope is 0."""
+        if self.mach0 is None:
+            return self.coefficients0
+        dm = self.mach(x) - self.mach0
+        return tuple(c + s * dm for c, s in zip(self.coefficients0, self.slopes))
 
     def air(self, x):
-        """Dynamic pressure, alpha, beta and the body aerodynamic specific force at state x."""
+        """Dynamic pressure, alpha, beta, the body aerodynamic specific force and the coefficients
+        (:meth:`coefficients`) at state x."""
         u, v, w = x[0], x[1], x[2]
         speed2 = u * u + v * v + w * w
         qbar = 0.5 * self.atmosphere.density(-x[11]) * speed2
         alpha = math.atan(w / u)
         beta = math.atan(v / u)
-        a = self.case.aero
+        c = self.coefficients(x)
         f = qbar * self.s_m
-        return qbar, alpha, beta, (a.cx * f, -a.cn_alpha * beta * f, -a.cn_alpha * alpha * f)
+        return qbar, alpha, beta, (c[0] * f, -c[1] * beta * f, -c[1] * alpha * f), c
 
     def __call__(self, x):
         u, v, w, p, q, r, phi, theta, psi = x[:9]
-        qbar, alpha, beta, (ax, ay, az) = self.air(x)
-        a = self.case.aero
+        qbar, alpha, beta, (ax, ay, az), (_, _, cm_alpha, cm_q, cl) = self.air(x)
+        cm_alpha += self.cm_alpha3 * (alpha * alpha + beta * beta)
         inv_v = 1.0 / math.sqrt(u * u + v * v + w * w)
         sphi, cphi = math.sin(phi), math.cos(phi)
         sth, cth = math.sin(theta), math.cos(theta)
@@ -66,9 +106,9 @@ class TruthDynamics:
         du = ax - g * sth - w * q + v * r
         dv = ay + g * sphi * cth - u * r + p * w
         dw = az + g * cphi * cth - v * p + q * u
-        dp = a.cl * qbar * self.sd_ix
-        dq = qbar * self.sd_i * (a.cm_alpha * alpha + a.cm_q * q * self.half_d * inv_v) + self.k * p * r
-        dr = qbar * self.sd_i * (-a.cm_alpha * beta + a.cm_q * r * self.half_d * inv_v) - self.k * p * q
+        dp = cl * qbar * self.sd_ix
+        dq = qbar * self.sd_i * (self.cm_0 + cm_alpha * alpha + cm_q * q * self.half_d * inv_v) + self.k * p * r
+        dr = qbar * self.sd_i * (-cm_alpha * beta + cm_q * r * self.half_d * inv_v) - self.k * p * q
         dphi = p + (q * sphi + r * cphi) * math.tan(theta)
         dtheta = q * cphi - r * sphi
         dpsi = (q * sphi + r * cphi) / cth
@@ -143,11 +183,10 @@ def fly(case, compiled=None):
     if compiled_wanted(compiled):
         from .kernels import truth as kernel          # numba loads only for this path
         truth, sforce = np.empty((n + 1, 12)), np.empty((n + 1, 3))
-        x0 = np.array(tuple(case.state0) + (0.0, 0.0, -case.altitude0), dtype=float)
-        if kernel.fly(kernel.pack(dyn), x0, times, float(h), truth, sforce):
+        if kernel.fly(*kernel.pack(dyn), np.array(dyn.x0, dtype=float), times, float(h), truth, sforce):
             return times, truth, sforce
         # Not finite somewhere: the reference below raises its own error there.
-    x = tuple(case.state0) + (0.0, 0.0, -case.altitude0)
+    x = dyn.x0
     grid_t = 0.0
     grid_i = 0
     truth = np.empty((n + 1, 12))
@@ -163,6 +202,19 @@ def fly(case, compiled=None):
         truth[k] = xs
         sforce[k] = dyn.air(xs)[3]
     return times, truth, sforce
+
+
+def true_coefficients(flight):
+    """The truth's coefficients at every sample of ``flight``, at its true Mach number, as an
+    estimate is to be judged against: {name: (N+1,) array} for MACH_COEFFICIENTS, ``cm_0`` and
+    ``cm_alpha3`` (constant where nothing depends on Mach), and ``mach``."""
+    dyn = TruthDynamics(flight.case)
+    rows = flight.truth.tolist()
+    out = dict(zip(MACH_COEFFICIENTS, np.array([dyn.coefficients(x) for x in rows]).T))
+    n = len(rows)
+    out.update(cm_0=np.full(n, dyn.cm_0), cm_alpha3=np.full(n, dyn.cm_alpha3),
+               mach=np.array([dyn.mach(x) for x in rows]))
+    return out
 
 
 def measure(case, path):
