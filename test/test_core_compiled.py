@@ -30,6 +30,8 @@ from reentry_estimator.core.kernels.ekf import CompiledEKF
 from reentry_estimator.core.smoother import rts_smooth, smooth_records
 from reentry_estimator.core.truth import fly, simulate
 
+from test_core_truth import NEW_TERMS
+
 REL = 3e-12
 SMOOTHED_X, SMOOTHED_P = 1e-10, 1e-7
 
@@ -162,10 +164,11 @@ def test_smoother_rejects_what_the_reference_rejects():
             rts_smooth(x, P, x, bad, P, compiled=compiled)
 
 
+@pytest.mark.parametrize("terms", [{}, NEW_TERMS, dict(cx_per_mach=0.5)], ids=["eq2", "new-terms", "one-slope"])
 @pytest.mark.parametrize("atmosphere", ["kelsey", "us1976"])
-def test_truth_agrees(case, atmosphere):
+def test_truth_agrees(case, atmosphere, terms):
     """Off-grid samples too (Dt not a multiple of the truth step)."""
-    c = replace(case, atmosphere=atmosphere, dt=0.0125, duration=0.5)
+    c = replace(case, atmosphere=atmosphere, dt=0.0125, duration=0.5, aero=replace(case.aero, **terms))
     ref, got = fly(c, compiled=False), fly(c, compiled=True)
     assert np.array_equal(ref[0], got[0])
     for a, b in zip(ref[1:], got[1:]):
@@ -184,6 +187,12 @@ def test_densities_are_the_references():
     for z in np.linspace(-500.0, KELSEY_CEILING - 1.0, 301):
         assert kernel_models.kelsey_density(z) == pytest.approx(kelsey.density(z), rel=REL)
     assert math.isnan(kernel_models.kelsey_density(KELSEY_CEILING + 1.0))
+
+
+def test_the_speed_of_sound_is_the_references():
+    for z in np.linspace(-500.0, 120e3, 997):
+        assert kernel_models.us1976_sonic_speed(z) == pytest.approx(ATMOSPHERE_1976(z).v_sonic, rel=REL)
+    assert math.isnan(kernel_models.us1976_sonic_speed(math.nan))
 
 
 def test_angle_wrap_is_the_references():
