@@ -298,18 +298,22 @@ class Estimator:
         ax, ay, az = sample.specific_force
         b = [x[i] if i >= 0 else 0.0 for i in model.b_index]
         cx_index, cx_bar = model.c_index[0], model.c_fixed[0]
-        var_a = cfg.sigma_specific_force ** 2
+        # The accelerometer's variances: the sample's own where it gave them (R from the messages).
+        var_a = [cfg.sigma_specific_force ** 2] * 3
+        if sample.variances is not None:
+            var_a = [v if math.isfinite(v) and v > 0.0 else d for v, d in zip(sample.variances[6:9], var_a)]
         grad = {}                 # d ln G / d state
         if cx_index < 0 and cx_bar and (ax - b[0]) / cx_bar > 0.0:
             g = (ax - b[0]) / cx_bar
-            var_meas, rows = var_a / (ax - b[0]) ** 2, {6}
+            var_meas, rows = var_a[0] / (ax - b[0]) ** 2, {6}
             grad[model.b_index[0]] = -1.0 / (ax - b[0])
         else:
             u, v, w = x[0], x[1], x[2]
             lat2, ly, lz = v * v + w * w, ay - b[1], az - b[2]
             a2 = ly * ly + lz * lz
             g = math.sqrt(a2 / lat2) * u if lat2 > 0.0 else 0.0
-            var_meas, rows = var_a / a2 if a2 > 0.0 else math.inf, {7, 8}
+            var_meas = (ly * ly * var_a[1] + lz * lz * var_a[2]) / (a2 * a2) if a2 > 0.0 else math.inf
+            rows = {7, 8}
             if lat2 > 0.0 and a2 > 0.0:
                 grad.update({0: 1.0 / u, 1: -v / lat2, 2: -w / lat2,
                              model.b_index[1]: -ly / a2, model.b_index[2]: -lz / a2})
