@@ -9,6 +9,7 @@ estimates many bags, and ``montecarlo`` flies many noise seeds, as tasks on Dask
 
 import argparse
 import csv
+import math
 import sys
 from contextlib import ExitStack
 from pathlib import Path
@@ -19,11 +20,12 @@ from .bag.writer import BagWriter
 from .core import paper
 from .core.assembler import read_assembler
 from .core.case import read_case, read_estimator
-from .core.estimator import flight_samples
+from .core.estimator import Estimator, flight_samples
+from .core.flight_models import BIASES
 from .core.params import ParameterError, load_params
 from .core.truth import simulate
 from .nodes import convert
-from .offline import estimate_bag, parse_remaps
+from .offline import estimate_bag, parameter_cells, parameter_columns, parse_remaps
 from .plot import History, plot_history
 from .share import config_dir
 
@@ -76,11 +78,38 @@ def cmd_simulate(args):
 SMOOTHED_COLUMNS = ("cl_smoothed", "cm_alpha_smoothed", "cl_smoothed_sigma", "cm_alpha_smoothed_sigma")
 
 
-def history_row(run, e, cna, smoothed=None):
-    """One estimates.csv row (HISTORY_COLUMNS, then SMOOTHED_COLUMNS with ``smoothed``)."""
+def parameter_history_columns(names):
+    """The estimates.csv columns of the estimated parameters ``names`` that HISTORY_COLUMNS does
+    not already hold (those keep their place there)."""
+    return tuple(c for c in parameter_columns(names) if c not in HISTORY_COLUMNS)
+
+
+def history_row(run, e, cna, parameters, smoothed=None):
+    """One estimates.csv row: HISTORY_COLUMNS, the ``parameters`` columns
+    (:func:`parameter_history_columns`), then SMOOTHED_COLUMNS with ``smoothed``."""
+    cells = parameter_cells(e)
     row = (run + 1, e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas, e.coefficients[0] / cna,
-           e.coefficients[1] / cna, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state)
+           e.coefficients[1] / cna, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state,
+           *(cells[c] for c in parameters))
     return row if smoothed is None else row + (*smoothed.coefficients, *smoothed.coefficient_sigmas)
+
+
+def final_lines(e):
+    """The final lines of a run ending with Estimate ``e``: what converged, every estimated
+    parameter with its sigma, prior sigma, ratio over CN_alpha (coefficients) and whether the data
+    identified it, then the correlation matrix of the parameters."""
+    status = convert.converged_message(e) if e.converged else "not converged"
+    lines = [f"    final, t = {e.t:.3f} s, {status}; ratios over the filter's CN_alpha {e.layout.cn_alpha:g}:",
+             f"      {'parameter':<10} {'unit':<5} {'value':>12} {'sigma':>9} {'prior':>9} {'ratio':>12} {'sigma':>9}"]
+    for name, v, sd, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
+                                          e.identified):
+        ratio = f"{'-':>12} {'-':>9}" if math.isnan(r) else f"{r:>12.6g} {rs:>9.2g}"
+        unit = "m/s^2" if name in BIASES else "-"
+        lines.append(f"      {name:<10} {unit:<5} {v:>12.6g} {sd:>9.2g} {s0:>9.3g} {ratio}  {convert.identification(ok)}")
+    corr = e.correlation.tolist()
+    lines.append(f"    {'correlation':<16} " + " ".join(f"{n:>9}" for n in e.names))
+    lines += [f"      {a:<14} " + " ".join(f"{c:>9.3f}" for c in corr[i][:i + 1]) for i, a in enumerate(e.names)]
+    return lines
 
 
 def estimate_settings(params, model=None):
@@ -96,6 +125,7 @@ def cmd_estimate(args):
     cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
     out = Path(args.out) if args.out else None
     cna = cfg.cn_alpha
+    parameters = parameter_history_columns(Estimator(cfg).layout.names)
     histories = []
     if args.smooth:
         # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
@@ -105,12 +135,12 @@ def cmd_estimate(args):
             out.mkdir(parents=True, exist_ok=True)
             with open(out / "estimates.csv", "w", newline="", encoding="utf-8") as handle:
                 rows = csv.writer(handle)
-                rows.writerow(HISTORY_COLUMNS + SMOOTHED_COLUMNS)
+                rows.writerow(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS)
                 for i, run in enumerate(result.runs):
                     histories.append(History())
                     for e, sm in zip(run.estimates, run.smoothed):
                         histories[i].add(e, sm)
-                        rows.writerow(history_row(i, e, cna, sm))
+                        rows.writerow(history_row(i, e, cna, parameters, sm))
     else:
         with ExitStack() as stack:
             sink = None
@@ -118,13 +148,13 @@ def cmd_estimate(args):
                 out.mkdir(parents=True, exist_ok=True)
                 rows = csv.writer(stack.enter_context(open(out / "estimates.csv", "w", newline="",
                                                            encoding="utf-8")))
-                rows.writerow(HISTORY_COLUMNS)
+                rows.writerow(HISTORY_COLUMNS + parameters)
 
                 def write(run, e):                      # stream: a long bag never sits in memory
                     if run == len(histories):
                         histories.append(History())
                     histories[run].add(e)
-                    rows.writerow(history_row(run, e, cna))
+                    rows.writerow(history_row(run, e, cna, parameters))
                 sink = write
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   sink=sink, salvage=args.salvage)
@@ -143,11 +173,15 @@ def cmd_estimate(args):
               + ("" if run.tf is None else f", Tc/Tf {run.tc / run.tf:.5f}"))
         if run.at_convergence is not None:
             c = run.at_convergence
-            print(f"    at convergence: Cl {c.coefficients[0]:.6g}, Cm_alpha {c.coefficients[1]:.6g}")
-        print(f"    final: Cl {e.coefficients[0]:.6g} +- {e.coefficient_sigmas[0]:.2g}, "
-              f"Cm_alpha {e.coefficients[1]:.6g} +- {e.coefficient_sigmas[1]:.2g} "
-              f"(ratios {e.coefficients[0] / cfg.cn_alpha:.6g}, {e.coefficients[1] / cfg.cn_alpha:.6g})"
-              + ("" if result.truth is None else f"; truth Cl {result.truth[0]:g}, Cm_alpha {result.truth[1]:g}"))
+            where = dict(zip(c.names, zip(c.values, c.identified)))
+            print("    at convergence: " + ", ".join(
+                f"{label} {where[n][0]:.6g}" + ("" if where[n][1] else " (not identified)")
+                for label, n in (("Cl", "cl"), ("Cm_alpha", "cm_alpha")) if n in where))
+        print("\n".join(final_lines(e)))
+        if result.truth is not None:
+            cl, cma, cn_alpha = result.truth
+            print(f"    truth: Cl {cl:g}, Cm_alpha {cma:g}, CN_alpha {cn_alpha:g} (ratios {cl / cn_alpha:.6g}, "
+                  f"{cma / cn_alpha:.6g})")
         if run.smoothed:
             first = run.smoothed[0]
             print(f"    smoothed, at the first estimate: Cl {first.coefficients[0]:.6g} +- "

@@ -14,6 +14,7 @@ from .bag.messages import decode_light
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, Estimator, required_inputs
+from .core.flight_models import BIASES
 from .core.smoother import smooth_records
 from .nodes import convert
 
@@ -50,13 +51,46 @@ class Smoothed:
     state: tuple                # u v w p q r
 
 
-def smooth(history, scale):
-    """RTS over one run's (x, P, x-, P-, Phi) records (core/smoother.py): a Smoothed per record."""
+def smooth(history, estimator):
+    """RTS over one run's (x, P, x-, P-, Phi) records (core/smoother.py): a Smoothed per record,
+    read where the run's ``estimator`` keeps Cl and Cm_alpha (Cl known: its value, sigma 0, as
+    in the filter's Estimate)."""
     xs, Ps = smooth_records(history)
-    c = xs.shape[1] - 2
-    return [Smoothed(coefficients=(xs[k, c] * scale, xs[k, c + 1] * scale),
-                     coefficient_sigmas=(math.sqrt(Ps[k, c, c]) * scale, math.sqrt(Ps[k, c + 1, c + 1]) * scale),
-                     state=tuple(xs[k, :6].tolist())) for k in range(len(history))]
+    layout, cl, cma = estimator.layout, estimator.i_cl, estimator.i_cma
+    scales = dict(zip(layout.index, layout.scales))
+
+    def read(k, i):
+        return xs[k, i] * scales[i], math.sqrt(Ps[k, i, i]) * abs(scales[i])
+    known = (estimator.cfg.known["cl"], 0.0)
+    out = []
+    for k in range(len(history)):
+        (vl, sl), (vm, sm) = known if cl is None else read(k, cl), read(k, cma)
+        out.append(Smoothed(coefficients=(vl, vm), coefficient_sigmas=(sl, sm), state=tuple(xs[k, :6].tolist())))
+    return out
+
+
+def parameter_columns(names):
+    """CSV columns of the estimated parameters ``names``: per parameter P, P_sigma, P_prior_sigma,
+    for a coefficient P_ratio and P_ratio_sigma (over the filter's CN_alpha), and P_identified
+    (1 or 0); then the correlation of every pair, corr_A_B."""
+    columns = []
+    for name in names:
+        ratio = () if name in BIASES else (f"{name}_ratio", f"{name}_ratio_sigma")
+        columns += [name, f"{name}_sigma", f"{name}_prior_sigma", *ratio, f"{name}_identified"]
+    return tuple(columns) + tuple(f"corr_{a}_{b}" for i, a in enumerate(names) for b in names[i + 1:])
+
+
+def parameter_cells(e):
+    """{column of :func:`parameter_columns`: value} of an Estimate."""
+    cells = {}
+    for name, v, s, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
+                                         e.identified):
+        cells.update({name: v, f"{name}_sigma": s, f"{name}_prior_sigma": s0, f"{name}_identified": int(ok)})
+        if name not in BIASES:
+            cells.update({f"{name}_ratio": r, f"{name}_ratio_sigma": rs})
+    names, corr = e.names, e.correlation.tolist()
+    cells.update({f"corr_{a}_{names[j]}": corr[i][j] for i, a in enumerate(names) for j in range(i + 1, len(names))})
+    return cells
 
 
 @dataclass
@@ -141,7 +175,7 @@ class _Runs:
             self.runs.append(Run(self.count, self.first, self.last, est.tf,
                                  est.monitor.first if est.monitor else None,
                                  est.clock if est.tc is None else est.tc, self.estimates,
-                                 smooth(self.history, est.model.parameter_scale) if self.history else []))
+                                 smooth(self.history, est) if self.history else []))
         self._start()
 
     def step(self, samples):

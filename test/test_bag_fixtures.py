@@ -119,7 +119,11 @@ def test_estimate_writes_the_history_and_its_plot(tmp_path, capsys):
     assert "kelsey model" in text and "Tf 0.660 s (k = 33)" in text and "at convergence" in text
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert tuple(rows[0]) == cli.HISTORY_COLUMNS and len(rows) == 100 and {r["run"] for r in rows} == {"1"}
+    # The paper's form estimates Eq. 21's pair: their columns beyond HISTORY_COLUMNS, and their correlation.
+    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + (
+        "cl_prior_sigma", "cl_ratio_sigma", "cl_identified", "cm_alpha_prior_sigma", "cm_alpha_ratio_sigma",
+        "cm_alpha_identified", "corr_cl_cm_alpha")
+    assert len(rows) == 100 and {r["run"] for r in rows} == {"1"}
     assert [int(r["k"]) for r in rows] == list(range(1, 101))
     assert math.isclose(float(rows[-1]["cm_alpha"]) / float(rows[-1]["cm_alpha_ratio"]), 4.0)
     assert (out / "estimates.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -183,7 +187,9 @@ def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):
     assert "smoothed, at the first estimate" in capsys.readouterr().out
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + cli.SMOOTHED_COLUMNS and len(rows) == 100
+    header = tuple(rows[0])
+    assert header[:len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS and len(rows) == 100
+    assert header[-len(cli.SMOOTHED_COLUMNS):] == cli.SMOOTHED_COLUMNS
     for r in rows:
         assert float(r["cm_alpha_smoothed_sigma"]) <= float(r["cm_alpha_sigma"]) * (1 + 1e-9)
     assert float(rows[-1]["cm_alpha_smoothed"]) == pytest.approx(float(rows[-1]["cm_alpha"]), rel=1e-12)

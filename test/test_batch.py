@@ -112,6 +112,43 @@ def test_batch_on_a_running_cluster_equals_serial_and_estimate(scheduler, tmp_pa
     assert (float(row["cm_alpha"]), float(row["cm_alpha_sigma"])) == (run.last.coefficients[1],
                                                                       run.last.coefficient_sigmas[1])
     assert (float(row["tf_s"]), int(row["k"]), int(row["samples"])) == (run.tf, run.k, 101)
+    e = run.last                      # the paper's form: Eq. 21's pair, and nothing else
+    assert (float(row["cm_alpha_ratio"]), float(row["cl_ratio_sigma"]), float(row["corr_cl_cm_alpha"])) == \
+        (e.ratios[1], e.ratio_sigmas[0], e.correlation[0, 1])
+    assert (row["cl_identified"], row["cm_alpha_identified"]) == ("1", "1")
+    assert row["cx"] == row["bias_ax"] == row["corr_cx_cl"] == "" and rows[1]["cm_alpha"] == ""
+
+
+def test_batch_rows_hold_every_parameter_of_the_final_estimate(tmp_path, capsys):
+    """Every parameter a filter may estimate has its columns; those this one estimates hold the
+    final estimate's value, sigma, prior sigma, ratio, identification and correlations, the
+    others are empty."""
+    from reentry_estimator.core.flight_models import PARAMETERS
+    names = ("cl", "cm_alpha", "cm_alpha3", "bias_ax", "bias_ay", "bias_az")
+    override = tmp_path / "parameters.yaml"
+    override.write_text("/**:\n  ros__parameters:\n    estimator:\n      parameters: [" + ", ".join(names) + "]\n",
+                        encoding="utf-8")
+    status, _, text = batch(capsys, tmp_path / "out", BATCH_BAGS[0], "--params-file", str(override), "--workers", "0")
+    assert status == 0
+    (row,) = csv.DictReader(io.StringIO(text))
+    for name in PARAMETERS:
+        ratio = () if name.startswith("bias_") else (f"{name}_ratio", f"{name}_ratio_sigma")
+        for column in (name, f"{name}_sigma", f"{name}_prior_sigma", *ratio, f"{name}_identified"):
+            assert column in row and (row[column] == "") == (name not in names), column
+    assert sum(k.startswith("corr_") for k in row) == len(PARAMETERS) * (len(PARAMETERS) - 1) // 2
+    cfg, input_cfg, from_messages = cli.estimate_settings(cli.load_params(
+        str(cli.config_dir() / "table1.yaml"), str(cli.config_dir() / "estimator.yaml"), str(override)))
+    e = estimate_bag(BATCH_BAGS[0], cfg, input_cfg, None, from_messages).runs[-1].last
+    assert e.names == names
+    for i, name in enumerate(names):
+        assert (float(row[name]), float(row[f"{name}_sigma"]), float(row[f"{name}_prior_sigma"])) == \
+            (e.values[i], e.sigmas[i], e.prior_sigmas[i])
+        assert row[f"{name}_identified"] == str(int(e.identified[i]))
+        if not name.startswith("bias_"):
+            assert (float(row[f"{name}_ratio"]), float(row[f"{name}_ratio_sigma"])) == (e.ratios[i], e.ratio_sigmas[i])
+        for j in range(i + 1, len(names)):
+            assert float(row[f"corr_{name}_{names[j]}"]) == e.correlation[i, j]
+    assert row["cm_alpha3_identified"] == "0" and row["corr_cx_cl"] == ""
 
 
 def test_montecarlo_on_a_running_cluster_equals_serial(scheduler, tmp_path, capsys):

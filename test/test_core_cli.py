@@ -228,3 +228,109 @@ def test_a_one_line_params_file_layers_on_the_defaults(tmp_path, capsys):
     typo.write_text("/**:\n  ros__parameters:\n    estimator:\n      modle: kelsey\n", encoding="utf-8")
     assert cli.main(["estimate", str(bag), "--params-file", str(typo)]) == 2
     assert "estimator.modle" in capsys.readouterr().err
+
+
+# --- estimate: every estimated parameter ---------------------------------------------------------
+
+# cx taken as known, and a cubic moment that the 2 s flight leaves near its prior: "not identified".
+UNRESOLVED = ("cl", "cm_alpha", "cm_alpha3", "bias_ax", "bias_ay", "bias_az")
+
+
+def parameters_file(path, names):
+    path.write_text("/**:\n  ros__parameters:\n    estimator:\n      parameters: [" + ", ".join(names) + "]\n",
+                    encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def unresolved(tmp_path_factory):
+    """A simulated flight estimated with UNRESOLVED by the command (--smooth --out) and by
+    offline.estimate_bag: (its printed lines, estimates.csv's rows as dicts, the offline run)."""
+    from reentry_estimator.core.assembler import read_assembler
+    from reentry_estimator.core.case import read_estimator
+    from reentry_estimator.offline import estimate_bag
+    tmp = tmp_path_factory.mktemp("unresolved")
+    bag, out = tmp / "flight", tmp / "out"
+    assert cli.main(["simulate", "--out", str(bag)]) == 0
+    override = parameters_file(tmp / "parameters.yaml", UNRESOLVED)
+    import contextlib
+    import io
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert cli.main(["estimate", str(bag), "--params-file", str(override), "--smooth", "--out", str(out)]) == 0
+    params = load_params(CASE_FILE, ESTIMATOR_FILE, override)
+    result = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True, smoothing=True)
+    with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    return text.getvalue().splitlines(), rows, result.runs[0]
+
+
+def test_estimate_prints_every_parameter_with_its_identification_and_correlations(unresolved):
+    lines, _, run = unresolved
+    e = run.last
+    assert e.names == UNRESOLVED and e.identified == (True, True, False, True, True, True)
+    at = lines.index(next(line for line in lines if line.startswith("    final, t = 2.000 s, ")))
+    assert lines[at] == ("    final, t = 2.000 s, converged: cm_alpha (identified: cl, cm_alpha, bias_ax, bias_ay, "
+                         "bias_az; not identified: cm_alpha3); ratios over the filter's CN_alpha 4:")
+    assert lines[at + 1].split() == ["parameter", "unit", "value", "sigma", "prior", "ratio", "sigma"]
+    for i, name in enumerate(e.names):
+        fields = lines[at + 2 + i].split()
+        bias = name.startswith("bias_")
+        ratio = ["-", "-"] if bias else [f"{e.ratios[i]:.6g}", f"{e.ratio_sigmas[i]:.2g}"]
+        assert fields[:7] == [name, "m/s^2" if bias else "-", f"{e.values[i]:.6g}", f"{e.sigmas[i]:.2g}",
+                              f"{e.prior_sigmas[i]:.3g}", *ratio]
+        assert " ".join(fields[7:]) == ("not identified" if name == "cm_alpha3" else "identified")
+    corr = lines[at + 2 + len(e.names):at + 3 + 2 * len(e.names)]
+    assert corr[0].split() == ["correlation", *e.names]
+    for i, line in enumerate(corr[1:]):
+        assert line.split() == [e.names[i], *(f"{c:.3f}" for c in e.correlation[i, :i + 1])]
+    assert lines[at + 3 + 2 * len(e.names)] == "    truth: Cl 0, Cm_alpha -0.7, CN_alpha 4 (ratios 0, -0.175)"
+    # Reported only with the words (the correlations are no estimate of it).
+    assert all("not identified" in line for line in lines if "cm_alpha3" in line and line not in corr)
+
+
+def test_estimates_csv_has_every_parameter_and_correlation_at_each_sample(unresolved):
+    _, rows, run = unresolved
+    names = run.last.names
+    per = {n: [n, f"{n}_sigma", f"{n}_prior_sigma"] + ([] if n.startswith("bias_") else [f"{n}_ratio",
+           f"{n}_ratio_sigma"]) + [f"{n}_identified"] for n in names}
+    new = [c for n in names for c in per[n] if c not in cli.HISTORY_COLUMNS]
+    new += [f"corr_{a}_{b}" for i, a in enumerate(names) for b in names[i + 1:]]
+    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + tuple(new) + cli.SMOOTHED_COLUMNS
+    assert "cx" not in rows[0] and "corr_cl_cm_alpha3" in rows[0] and len(rows) == len(run.estimates) == 100
+    for row, e in zip(rows, run.estimates):
+        for i, n in enumerate(names):
+            assert (float(row[n]), float(row[f"{n}_sigma"]), float(row[f"{n}_prior_sigma"])) == \
+                (e.values[i], e.sigmas[i], e.prior_sigmas[i])
+            assert row[f"{n}_identified"] == str(int(e.identified[i]))
+            if not n.startswith("bias_"):
+                assert (float(row[f"{n}_ratio"]), float(row[f"{n}_ratio_sigma"])) == (e.ratios[i], e.ratio_sigmas[i])
+            for j in range(i + 1, len(names)):
+                assert float(row[f"corr_{n}_{names[j]}"]) == e.correlation[i, j]
+        assert (float(row["cl"]), float(row["cm_alpha_sigma"])) == (e.coefficients[0], e.coefficient_sigmas[1])
+    assert rows[-1]["cm_alpha3_identified"] == "0" and rows[-1]["cm_alpha_identified"] == "1"
+    assert rows[0]["cm_alpha_identified"] == "0"          # at the first sample, nothing is yet
+
+
+def test_the_smoother_reads_cl_and_cm_alpha_where_the_layout_has_them(tmp_path):
+    """The smoothed columns are Cl's and Cm_alpha's wherever the parameters put them (not the last
+    two states): at the last sample equal to the filter's, which has seen the same data; with Cl
+    not estimated, its known value with sigma 0."""
+    from dataclasses import replace
+    from reentry_estimator.core.assembler import read_assembler
+    from reentry_estimator.core.case import read_estimator
+    from reentry_estimator.offline import estimate_bag
+    bag = tmp_path / "flight"
+    assert cli.main(["simulate", "--out", str(bag)]) == 0
+    params = load_params(CASE_FILE, ESTIMATOR_FILE)
+    cfg = read_estimator(params)
+    for names in (("cx", "cl", "cm_alpha", "cm_q", "bias_az"), ("cx", "cm_alpha", "bias_ax")):
+        (run,) = estimate_bag(bag, replace(cfg, parameters=names), read_assembler(params), keep=True,
+                              smoothing=True).runs
+        last, smoothed = run.estimates[-1], run.smoothed[-1]
+        assert smoothed.coefficients == pytest.approx(last.coefficients, rel=1e-12, abs=1e-15)
+        assert smoothed.coefficient_sigmas == pytest.approx(last.coefficient_sigmas, rel=1e-9, abs=1e-15)
+        if "cl" not in names:
+            assert all(s.coefficients[0] == cfg.cl0 and s.coefficient_sigmas[0] == 0.0 for s in run.smoothed)
+        else:
+            assert run.smoothed[0].coefficient_sigmas[0] < run.estimates[0].coefficient_sigmas[0]

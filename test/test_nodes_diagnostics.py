@@ -1,6 +1,11 @@
-"""estimate/converged is latched; /diagnostics says WARN while converging, OK once converged,
-ERROR when the inputs go stale or the filter diverges, and carries the counters as key values."""
+"""estimate/converged is latched; /diagnostics says WARN while converging, OK once converged
+(naming what that covers and what is identified), ERROR when the inputs go stale or the filter
+diverges, and carries the counters and every estimated parameter as key values; estimate/ratios
+carries the ratios over CN_alpha, NaN for a coefficient taken as known."""
 
+import math
+
+import numpy as np
 import pytest
 
 from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
@@ -15,6 +20,33 @@ VOLATILE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 def values(status):
     return {kv.key: kv.value for kv in status.values}
+
+
+def converged_text(e):
+    """The OK status of Estimate ``e``, as the README states it."""
+    ok = [n for n, i in zip(e.names, e.identified) if i]
+    no = [n for n, i in zip(e.names, e.identified) if not i]
+    return f"converged: cm_alpha (identified: {', '.join(ok)}" + (f"; not identified: {', '.join(no)}" if no else "") + ")"
+
+
+def assert_parameters(v, e):
+    """The /diagnostics values ``v`` hold every estimated parameter of Estimate ``e``, exactly (the
+    numbers as repr), the words of its identification, and every correlation of two of them."""
+    assert v["parameters"] == ", ".join(e.names) and v["converged covers"] == "cm_alpha"
+    for name, value, sigma, ratio, ratio_sigma, prior, ok in zip(e.names, e.values, e.sigmas, e.ratios,
+                                                                 e.ratio_sigmas, e.prior_sigmas, e.identified):
+        assert (float(v[name]), float(v[f"{name} sigma"]), float(v[f"{name} prior sigma"])) == (value, sigma, prior)
+        assert v[f"{name} identified"] == ("identified" if ok else "not identified")
+        if name.startswith("bias_"):
+            assert f"{name} ratio" not in v and f"{name} ratio sigma" not in v
+        else:
+            assert (float(v[f"{name} ratio"]), float(v[f"{name} ratio sigma"])) == (ratio, ratio_sigma)
+    n = len(e.names)
+    corr = {k: float(x) for k, x in v.items() if k.startswith("corr ")}
+    assert len(corr) == n * (n - 1) // 2
+    for i in range(n):
+        for j in range(i + 1, n):
+            assert corr[f"corr {e.names[i]} {e.names[j]}"] == e.correlation[i, j]
 
 
 def test_converged_is_latched(graph):
@@ -71,8 +103,9 @@ def test_diagnostics_warn_ok_then_stale(graph):
     ref, offline_est = offline(estimator_cfg(), samples_from_messages(msgs))
     last = ref[-1][0]
     v = values(s)
-    assert s.message == "converged"
+    assert s.message == converged_text(last)
     assert v["model"] == "ratio" and v["converged"] == "True"
+    assert_parameters(v, last)
     assert v["Tf s"] == f"{offline_est.tf:.6f}" and v["k"] == str(offline_est.monitor.first)
     assert float(v["cm_alpha"]) == last.coefficients[1] and float(v["cl"]) == last.coefficients[0]
     assert float(v["cm_alpha sigma"]) == last.coefficient_sigmas[1]
@@ -87,6 +120,54 @@ def test_diagnostics_warn_ok_then_stale(graph):
 
     s = wait(ERROR, n, "once the inputs stop")
     assert s.message.startswith("inputs stale")
+
+
+# cx taken as known (Cx/CN_alpha NaN), and a cubic moment that a 2 s flight leaves near its prior.
+UNRESOLVED = ["cl", "cm_alpha", "cm_alpha3", "bias_ax", "bias_ay", "bias_az"]
+
+
+@pytest.mark.parametrize("parameters", [None, UNRESOLVED], ids=["default", "cx-known-cm_alpha3"])
+def test_ratios_and_every_parameter_are_published(graph, parameters):
+    """estimate/ratios and estimate/ratio_sigmas: (Cx, Cl, Cm_alpha) over CN_alpha of every
+    estimate, as the core has them, NaN where the coefficient is not estimated; the last
+    /diagnostics: every parameter, its identification and correlations, and the converged
+    status naming what is covered and what is not identified."""
+    extra = {} if parameters is None else {"estimator__parameters": parameters}
+    est = estimator_node(graph, estimator_node__diagnostics__period=0.001, **extra)
+    topics = {"/estimate/ratios": convert.Vector3Stamped, "/estimate/ratio_sigmas": convert.Vector3Stamped,
+              "/diagnostics": convert.DiagnosticArray}
+    rec = graph.node(Recorder, topics)
+    feed = graph.node(Feeder)
+    graph.spin_until(lambda: all(p.get_subscription_count() > 0 for p in (est.pub_ratios, est.pub_ratio_sigmas,
+                                                                          est.pub_diagnostics)), 10.0, "the recorder")
+    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    msgs = flight_messages()
+    for m in msgs:
+        feed.publish_sample(m)
+    n = len(msgs)
+    graph.spin_until(lambda: rec.count("/estimate/ratio_sigmas") == n - 1 and rec.msgs["/diagnostics"] and
+                     values(rec.msgs["/diagnostics"][-1].status[0])["samples used"] == str(n), 10.0,
+                     "every estimate and the last /diagnostics")
+    ref, _ = offline(estimator_cfg(**extra), samples_from_messages(msgs))
+    estimates = [e for e, _ in ref]
+    published = [[(convert.from_time(m.header.stamp), (m.vector.x, m.vector.y, m.vector.z)) for m in rec.msgs[t]]
+                 for t in ("/estimate/ratios", "/estimate/ratio_sigmas")]
+    nan = math.nan
+    for e, (stamp, ratios), (stamp_s, sigmas) in zip(estimates, *published):
+        where = dict(zip(e.names, zip(e.ratios, e.ratio_sigmas)))
+        expected = [where.get(c, (nan, nan)) for c in ("cx", "cl", "cm_alpha")]
+        assert stamp == stamp_s == e.stamp
+        np.testing.assert_array_equal(ratios, [r for r, _ in expected])      # NaN where NaN
+        np.testing.assert_array_equal(sigmas, [s for _, s in expected])
+    assert len(published[0]) == len(estimates) == n - 1
+    assert math.isnan(published[0][-1][1][0]) == (parameters is not None)
+    last = estimates[-1]
+    status = rec.msgs["/diagnostics"][-1].status[0]
+    assert diagnostic_level(status) == OK and status.message == converged_text(last)
+    assert_parameters(values(status), last)
+    if parameters is not None:
+        assert values(status)["cm_alpha3 identified"] == "not identified" and "cx" not in values(status)
+        assert status.message.endswith("; not identified: cm_alpha3)")
 
 
 @pytest.fixture(scope="module")
@@ -142,28 +223,47 @@ def test_ratio_stays_healthy_in_the_1976_atmosphere_then_turns_stale_when_the_re
     v = values(final)
     print("ratio/us1976 final /diagnostics:", diagnostic_level(final), final.message,
           {k: v[k] for k in ("nis mean", "Tf s", "cm_alpha")})
-    assert diagnostic_level(final) == OK and final.message == "converged"
+    assert diagnostic_level(final) == OK and final.message.startswith("converged: cm_alpha (identified: ")
     assert float(v["nis mean"]) < float(v["nis limit"])
     assert abs(float(v["cm_alpha"]) / -0.7 - 1.0) < 0.003
 
 
 def test_watch_prints_a_line_per_change_of_the_estimate_and_of_the_health(graph):
-    """`reentry-estimator watch`: the estimates (at most every --period of data time) and every
-    change of level or message, from the estimator's own topics."""
+    """`reentry-estimator watch`: the estimates (at most every --period of data time: the ratios,
+    '-' for Cx/CN_alpha, which is not estimated here, and Cm_alpha) and every change of level or
+    message, with what is not identified, from the estimator's own topics."""
     from reentry_estimator.nodes.watch import HEADER, Watch
-    est = estimator_node(graph, namespace="ratio", estimator_node__diagnostics__period=0.001)
+    est = estimator_node(graph, namespace="ratio", estimator_node__diagnostics__period=0.001,
+                         estimator_node__diagnostics__stale_timeout=0.3, estimator__parameters=UNRESOLVED)
     lines = []
     graph.node(Watch, namespace="ratio", period=0.2, emit=lines.append)
     feed = graph.node(Feeder)
     graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
-    graph.spin_until(lambda: est.pub_coefficients.get_subscription_count() > 0, 10.0, "the watch")
+    graph.spin_until(lambda: est.pub_ratio_sigmas.get_subscription_count() > 0, 10.0, "the watch")
     msgs = flight_messages()
     for m in msgs:
         feed.publish_sample(m)
-    graph.spin_until(lambda: any("converged" in line for line in lines) and
+    graph.spin_until(lambda: any("inputs stale" in line for line in lines) and
                      any(line.split()[0] == "2.000" for line in lines[1:]), 20.0, "the watch to show the flight")
+    text = "\n".join(lines)
     assert lines[0] == HEADER
     shown = [float(line.split()[0]) for line in lines[1:] if line.split()[0] != "-"]
     assert shown[0] == 0.02 and 2.0 in shown
-    assert any(" WARN  " in line for line in lines), "\n".join(lines)     # waiting or converging first
-    assert any(" yes  OK    converged" in line for line in lines), "\n".join(lines)
+    assert any(" WARN  " in line for line in lines), text     # waiting or converging first
+    ok = [line for line in lines if " yes  OK    converged: cm_alpha (identified: " in line]
+    assert ok and all(line.endswith("; not identified: cm_alpha3)") for line in ok), text
+    stale = [line for line in lines if " ERROR inputs stale" in line]
+    assert stale and stale[-1].endswith(" (not identified: cm_alpha3)"), text
+    ref, _ = offline(estimator_cfg(estimator__parameters=UNRESOLVED), samples_from_messages(msgs))
+    by_time = {f"{e.t:.3f}": e for e, _ in ref}
+    cl, cma = (ref[0][0].names.index(n) for n in ("cl", "cm_alpha"))
+
+    def expected(e):
+        return [f"{e.t:.3f}", "-", f"{e.ratios[cl]:.4g}", f"{e.ratios[cma]:.6g}", f"{e.ratio_sigmas[cma]:.2g}",
+                f"{e.values[cma]:.6g}", f"{e.sigmas[cma]:.2g}"]
+    estimates = [line.split() for line in lines[1:] if len(line.split()) == 9]     # no message: the topics'
+    assert len(estimates) >= 10, text
+    for fields in estimates:
+        assert fields[:7] == expected(by_time[fields[0]]), text
+    at_end = [line.split()[:7] for line in lines if line.startswith("   2.000 ")]     # /diagnostics' own, stale
+    assert at_end and at_end == [expected(ref[-1][0])] * len(at_end), text

@@ -80,3 +80,27 @@ def test_the_readme_commands_in_either_order_give_the_whole_flight(first, offlin
         outputs = [p.communicate(timeout=30)[0] for p in procs]
         g.close()
     assert all("Traceback" not in out for out in outputs), outputs
+
+
+def readme_topics(source):
+    """{name: type} of the README's topic table rows published by ``source`` (its 'from' column)."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    table = text.split("| topic | type | from | content", 1)[1].split("\n\n", 1)[0]
+    rows = [line.split("|")[1:4] for line in table.splitlines() if line.startswith("| `")]
+    return {name.strip().strip("`"): kind.split()[0] for name, kind, src in rows if src.strip() == source}
+
+
+def test_the_readme_table_lists_what_the_estimator_publishes():
+    """Every topic the estimator node publishes is in the README's table with its type, and
+    every estimator topic of the table is published (the service aside)."""
+    from ros_fixtures import estimator_node
+    g = Graph()
+    try:
+        est = estimator_node(g)
+        published = {name: kinds for name, kinds in est.get_publisher_names_and_types_by_node(est.get_name(), "/")
+                     if name not in ("/rosout", "/parameter_events")}
+        table = {("/" + n).replace("//", "/"): t for n, t in readme_topics("estimator").items() if n != "~/reset"}
+        assert {n: [t.replace("/", "/msg/")] for n, t in table.items()} == published
+        assert {"/estimate/ratios", "/estimate/ratio_sigmas"} <= set(published)
+    finally:
+        g.close()

@@ -13,15 +13,22 @@ Topic table (relative names, so a namespace or remapping moves them):
 | estimate/state                 | geometry_msgs/TwistWithCovarianceStamped | estimated u v w p q r and covariance       |
 | estimate/coefficients          | geometry_msgs/Vector3Stamped           | (Cl, Cm_alpha, CN_alpha of the filter)       |
 | estimate/coefficient_sigmas    | geometry_msgs/Vector3Stamped           | 1-sigma of (Cl, Cm_alpha), z = 0             |
+| estimate/ratios                | geometry_msgs/Vector3Stamped           | (Cx, Cl, Cm_alpha) / CN_alpha, NaN if known  |
+| estimate/ratio_sigmas          | geometry_msgs/Vector3Stamped           | their 1-sigma, NaN likewise                  |
 | estimate/converged             | std_msgs/Bool (transient local)        | the convergence flag                         |
-| /diagnostics                   | diagnostic_msgs/DiagnosticArray        | level, counters, eps, Tf                     |
+| /diagnostics                   | diagnostic_msgs/DiagnosticArray        | level, counters, eps, Tf, every parameter    |
 
 TwistWithCovarianceStamped is the standard stamped type for a body velocity with its
 covariance; the velocity "twist" carries the measured rates as well, so it is a complete
 body-rate-and-velocity measurement on its own. Vector3Stamped carries the pair of
-coefficients, the third component holding CN_alpha, which converts them into the ratio model's
-ratios (Cl/CN_alpha, Cm_alpha/CN_alpha): no topic of their own, for a division (each topic is
-a tenth of the node's cost per sample).
+coefficients, the third component holding CN_alpha, and the ratios over CN_alpha of Eq. 20's
+Cx, Cl and Cm_alpha: the ratio model's own states, which need no CN_alpha (with Cx estimated
+it assumes no coefficient at all; only the coefficients take CN_alpha). A coefficient the
+filter takes as known has NaN there: its value is a parameter, not an estimate. The whole
+estimated vector (biases, Cm_q, ...) with prior sigmas, identification and correlations goes in
+/diagnostics, as named values: a Float64MultiArray would have no stamp to join it to the
+estimates and no names for its elements, and every topic costs the node about a tenth of its
+time per sample.
 """
 
 import math
@@ -34,6 +41,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool
 
+from ..core.flight_models import BIASES
 from ..core.truth import quaternion_from_euler
 
 __all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped", "TwistStamped",
@@ -278,6 +286,51 @@ def state_message(stamp, frame_id, state, covariance6, msg=None):
     t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = map(float, state)
     msg.twist.covariance = covariance6
     return msg
+
+
+RATIO_AXES = ("cx", "cl", "cm_alpha")      # estimate/ratios' x y z
+# What "converged" certifies: the core's convergence rule is Cm_alpha's precision (flight form)
+# or its gain-innovation product (the paper's), whatever else the filter estimates.
+CONVERGED_ON = ("cm_alpha",)
+
+
+def ratio_vectors(e):
+    """(ratios, sigmas) of estimate/ratios and estimate/ratio_sigmas from an Estimate: RATIO_AXES
+    over the filter's CN_alpha, NaN for one the filter does not estimate."""
+    where = dict(zip(e.names, zip(e.ratios, e.ratio_sigmas)))
+    pairs = [where.get(n, (math.nan, math.nan)) for n in RATIO_AXES]
+    return tuple(r for r, _ in pairs), tuple(s for _, s in pairs)
+
+
+def identification(identified):
+    """The word a parameter is reported with: a sigma still near its prior's is no estimate."""
+    return "identified" if identified else "not identified"
+
+
+def parameter_items(e):
+    """/diagnostics (key, value) of every estimated parameter of an Estimate: value, sigma, ratio
+    over CN_alpha and its sigma (coefficients), prior sigma and identification; then the
+    correlation of every pair, 'corr A B'."""
+    items = [("parameters", ", ".join(e.names))]
+    for name, v, s, r, rs, s0, ok in zip(e.names, e.values, e.sigmas, e.ratios, e.ratio_sigmas, e.prior_sigmas,
+                                         e.identified):
+        items += [(name, v), (f"{name} sigma", s)]
+        if name not in BIASES:
+            items += [(f"{name} ratio", r), (f"{name} ratio sigma", rs)]
+        items += [(f"{name} prior sigma", s0), (f"{name} identified", identification(ok))]
+    names, corr = e.names, e.correlation.tolist()
+    items += [(f"corr {a} {names[j]}", corr[i][j]) for i, a in enumerate(names) for j in range(i + 1, len(names))]
+    return items
+
+
+def converged_message(e):
+    """The status of a converged Estimate: what the convergence covers, and which parameters are
+    identified (and which not)."""
+    split = {True: [], False: []}
+    for name, ok in zip(e.names, e.identified):
+        split[ok].append(name)
+    unresolved = f"; not identified: {', '.join(split[False])}" if split[False] else ""
+    return f"converged: {', '.join(CONVERGED_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
 
 
 def diagnostics_message(stamp, name, hardware_id, level, message, values):

@@ -16,6 +16,7 @@ QoS settings are fixed at start-up (the model decides which topics the node subs
 
 import functools
 import heapq
+import math
 import sys
 from dataclasses import dataclass
 
@@ -29,7 +30,7 @@ from ..bag.reader import BagError
 from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.estimator import Estimator, required_inputs
-from ..core.health import ERROR, Health
+from ..core.health import ERROR, OK, Health
 from ..core.params import Reader
 from . import convert
 from .run import create_output, drain, run_node
@@ -105,10 +106,12 @@ class EstimatorNode(Node):
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
         self.pub_coefficients = pub(convert.Vector3Stamped, "estimate/coefficients", qos_out)
         self.pub_coefficient_sigmas = pub(convert.Vector3Stamped, "estimate/coefficient_sigmas", qos_out)
+        self.pub_ratios = pub(convert.Vector3Stamped, "estimate/ratios", qos_out)
+        self.pub_ratio_sigmas = pub(convert.Vector3Stamped, "estimate/ratio_sigmas", qos_out)
         self.pub_converged = pub(convert.Bool, "estimate/converged", latched)
         self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", latched)  # the latest, for late joiners
         self._out = {"state": convert.TwistWithCovarianceStamped(),
-                     **{k: convert.Vector3Stamped() for k in ("c", "cs")}}
+                     **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")}}
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.add_on_set_parameters_callback(
             validating_callback(lambda: self.params, self._validate, self._accept))
@@ -283,11 +286,16 @@ class EstimatorNode(Node):
         c, s = e.coefficients, e.coefficient_sigmas
         self.pub_coefficients.publish(convert.vector_message(e.stamp, frame, *c, cna, out["c"]))
         self.pub_coefficient_sigmas.publish(convert.vector_message(e.stamp, frame, *s, 0.0, out["cs"]))
+        ratios, ratio_sigmas = convert.ratio_vectors(e)
+        self.pub_ratios.publish(convert.vector_message(e.stamp, frame, *ratios, out["r"]))
+        self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, *ratio_sigmas, out["rs"]))
         if e.converged and not self.converged_sent:
-            self.get_logger().info(
-                f"converged at Tf = {self.estimator.tf:.3f} s (k = {self.estimator.monitor.first}): "
-                f"Cl = {c[0]:.6g} +- {s[0]:.2g}, Cm_alpha = {c[1]:.6g} +- {s[1]:.2g} "
-                f"(Cm_alpha/CN_alpha = {c[1] / cna:.6g} +- {s[1] / cna:.2g})")
+            estimates = ", ".join(
+                f"{n} = {v:.6g} +- {sd:.2g}" + ("" if math.isnan(r) else f" (ratio {r:.6g})")
+                + ("" if ok else " (not identified)")
+                for n, v, sd, r, ok in zip(e.names, e.values, e.sigmas, e.ratios, e.identified))
+            self.get_logger().info(f"{convert.converged_message(e)} at Tf = {self.estimator.tf:.3f} s "
+                                   f"(k = {self.estimator.monitor.first}): {estimates}")
         elif self.converged_sent and not e.converged:
             self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status(self.steady_ns())[1]}")
         self._publish_converged(e.converged)
@@ -333,7 +341,9 @@ class EstimatorNode(Node):
             steady - self.last_sample_steady > self.settings.stale_timeout * 1e9
 
     def status(self, steady):
-        return self.health.status(self.inputs_stale(steady))
+        """(level, message); OK, converged, says what it covers and what is identified."""
+        level, message = self.health.status(self.inputs_stale(steady))
+        return level, convert.converged_message(self.estimate) if level == OK else message
 
     def diagnostics(self, now, level, message):
         e, mon = self.estimate, self.estimator.monitor
@@ -345,10 +355,10 @@ class EstimatorNode(Node):
                  ("parameter change pending reset", self.pending_change)]
         if e is not None:
             tf = self.estimator.tf
-            items += [("cl", e.coefficients[0]), ("cm_alpha", e.coefficients[1]),
-                      ("cl sigma", e.coefficient_sigmas[0]), ("cm_alpha sigma", e.coefficient_sigmas[1]),
+            items += [*convert.parameter_items(e),
                       ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index),
-                      ("converged", e.converged), ("k", mon.first if mon.first else ""),
+                      ("converged", e.converged), ("converged covers", ", ".join(convert.CONVERGED_ON)),
+                      ("k", mon.first if mon.first else ""),
                       ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
                       ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
                       ("t s", e.t)]

@@ -1,26 +1,36 @@
 """``reentry-estimator watch [--namespace NS]``: the live estimates and health in a terminal.
 
 For the pip set-up, which has no ``ros2 topic echo``: one line per change of what an
-estimator says, as a compact table: the sample time, Cl and Cm_alpha with their sigmas, the
-convergence flag and the /diagnostics level and message. Estimates are shown at most every
-``--period`` s of data time (the first and any that change the flag always); a level change
-always prints. Late joiners see the history the estimator keeps (its outputs are transient local).
+estimator says, as a compact table: the sample time, the ratios Cx/CN_alpha, Cl/CN_alpha and
+Cm_alpha/CN_alpha (with its sigma), Cm_alpha with its sigma ('-' for what the filter does not
+estimate), the convergence flag and the /diagnostics level. Estimates are shown at most every
+``--period`` s of data time; a change of level, message or of the parameters not identified
+always prints, with the message and the parameters not identified (the message, long, only
+there). Late joiners see the history the estimator keeps (its outputs are transient local).
 """
 
+import math
 import sys
 import time
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from ..core.health import ERROR, OK, WARN
 from . import convert
 
-LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
-HEADER = f"{'t s':>8} {'Cl':>10} {'+-':>8} {'Cm_alpha':>10} {'+-':>8} {'conv':>4}  {'level':<5} message"
+LEVELS = {OK: "OK", WARN: "WARN", ERROR: "ERROR", 3: "STALE"}
+HEADER = (f"{'t s':>8} {'Cx/CNa':>10} {'Cl/CNa':>10} {'Cma/CNa':>10} {'+-':>8} {'Cm_alpha':>10} {'+-':>8} "
+          f"{'conv':>4}  {'level':<5} message")
+TOPICS = {"c": "coefficients", "s": "coefficient_sigmas", "r": "ratios", "rs": "ratio_sigmas"}   # estimate/*
+
+
+def _cell(value, width, spec):
+    return f"{'-' if math.isnan(value) else format(value, spec):>{width}}"
 
 
 class Watch(Node):
-    """Joins coefficients and sigmas by stamp; ``emit(line)`` gets each line of the table."""
+    """Joins the estimate topics by stamp; ``emit(line)`` gets each line of the table."""
 
     def __init__(self, namespace="", period=0.1, emit=print, **kwargs):
         super().__init__("estimate_watch", **kwargs)
@@ -28,15 +38,14 @@ class Watch(Node):
         self.namespace, self.period_ns, self.emit = ns, int(period * 1e9), emit
         history = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.create_subscription(convert.Vector3Stamped, f"{ns}/estimate/coefficients",
-                                 lambda m: self._on_vector("c", m), history)
-        self.create_subscription(convert.Vector3Stamped, f"{ns}/estimate/coefficient_sigmas",
-                                 lambda m: self._on_vector("s", m), history)
+        for kind, topic in TOPICS.items():
+            self.create_subscription(convert.Vector3Stamped, f"{ns}/estimate/{topic}",
+                                     lambda m, kind=kind: self._on_vector(kind, m), history)
         self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self.pending = {}            # stamp -> {"c": vector, "s": vector}
-        self.level, self.message, self.converged = None, "", None
+        self.pending = {}            # stamp -> {kind of TOPICS: vector}
+        self.level, self.message, self.converged, self.unidentified = None, "", None, ()
         self.last_shown = None       # stamp of the last estimate shown
         self.lines = 0
         self.emit(HEADER)
@@ -45,15 +54,13 @@ class Watch(Node):
         stamp = convert.from_time(msg.header.stamp)
         entry = self.pending.setdefault(stamp, {})
         entry[kind] = msg.vector
-        if len(entry) == 2:
+        if len(entry) == len(TOPICS):
             del self.pending[stamp]
-            self._estimate(stamp, entry["c"], entry["s"])
-
-    def _estimate(self, stamp, c, s):
-        due = self.last_shown is None or stamp - self.last_shown >= self.period_ns
-        if due:
-            self.last_shown = stamp
-            self._line(stamp * 1e-9, c, s)
+            due = self.last_shown is None or stamp - self.last_shown >= self.period_ns
+            if due:
+                self.last_shown = stamp
+                c, s, r, rs = (entry[k] for k in TOPICS)
+                self._line(stamp * 1e-9, (r.x, r.y, r.z, rs.z, c.y, s.y))
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
@@ -62,22 +69,27 @@ class Watch(Node):
             level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
             values = {kv.key: kv.value for kv in status.values}
             converged = values.get("converged") == "True"
-            if (level, status.message, converged) != (self.level, self.message, self.converged):
+            names = values.get("parameters", "")
+            unidentified = tuple(n for n in names.split(", ") if values.get(f"{n} identified") == "not identified")
+            if (level, status.message, converged, unidentified) != \
+                    (self.level, self.message, self.converged, self.unidentified):
                 self.level, self.message, self.converged = level, status.message, converged
-                self._line(float(values["t s"]) if "t s" in values else None, None, None, values)
+                self.unidentified = unidentified
+                keys = ("cx ratio", "cl ratio", "cm_alpha ratio", "cm_alpha ratio sigma", "cm_alpha", "cm_alpha sigma")
+                message = status.message
+                if unidentified and level != OK:       # an OK message names them itself
+                    message += f" (not identified: {', '.join(unidentified)})"
+                self._line(float(values["t s"]) if "t s" in values else None,
+                           tuple(float(values.get(k, "nan")) for k in keys), message)
 
-    def _line(self, t, c, s, values=None):
-        if c is None and values and "cl" in values:
-            cl, cma = float(values["cl"]), float(values["cm_alpha"])
-            scl, scma = float(values["cl sigma"]), float(values["cm_alpha sigma"])
-        elif c is not None:
-            cl, cma, scl, scma = c.x, c.y, s.x, s.y
-        else:
-            cl = cma = scl = scma = float("nan")
+    def _line(self, t, numbers, message=""):
+        """One line: (Cx/CNa, Cl/CNa, Cma/CNa, its sigma, Cm_alpha, its sigma) at ``t``."""
         when = "-" if t is None else f"{t:.3f}"
         conv = "-" if self.converged is None else ("yes" if self.converged else "no")
-        level = LEVELS.get(self.level, "-")
-        self.emit(f"{when:>8} {cl:>10.4g} {scl:>8.2g} {cma:>10.6g} {scma:>8.2g} {conv:>4}  {level:<5} {self.message}")
+        rx, ry, rz, srz, cma, scma = numbers
+        line = (f"{when:>8} {_cell(rx, 10, '.4g')} {_cell(ry, 10, '.4g')} {_cell(rz, 10, '.6g')} {_cell(srz, 8, '.2g')} "
+                f"{_cell(cma, 10, '.6g')} {_cell(scma, 8, '.2g')} {conv:>4}  {LEVELS.get(self.level, '-'):<5} {message}")
+        self.emit(line.rstrip())
         self.lines += 1
 
 
