@@ -9,6 +9,15 @@ Three flights, each far longer than a re-entry lasts, so each is built to stay p
   resolving Cm_alpha. The filter is told the same Cm_q.
 * ``damped``: the same with a stiff Cm_q = -2000: the incidence dies out within seconds and stays
   at zero, where Cm_alpha is not observable and must be held, not drift.
+
+  Both fly at constant altitude, so F (the ratio model's G, the K-model's qbar S CN_alpha / m)
+  changes only as drag slows the body (4% in the first 10^4 samples): a_x = (Cx/CN_alpha) F + b_x
+  then makes Cx and the a_x bias one unknown (their correlation -0.997 to -0.999 at 2 s, still
+  -0.76 to -0.92 at 20 s),
+  and once the incidence is gone the ratio model's G is left to that product alone. So there the
+  filter is told Cx, as it is told Cm_q (the truth's, the scenario's premise), and estimates the
+  rest of ``estimator.parameters``: the a_x bias then comes from a_x against du/dt = (Cx/CN_alpha)
+  F, and every state stays observable for the whole run.
 * ``looped``: the Table 1 flight (with gravity) flown again and again with its stamps going on,
   no reset: every pass starts with a jump of the state back to the initial one. Each pass is
   measured with its own noise (seed + pass), as a flight flown again would be.
@@ -52,7 +61,10 @@ def scenario(name, case, cfg, steps):
                         state0=(case.state0[0], 0.0, case.state0[2], case.state0[3], 0.0, 0.0, 0.0, 0.0, 0.0))
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
-    return flight_samples(simulate(long_case)), replace(cfg, cm_q=cm_q, gravity="neglect", initial_state=None)
+    told = ("cx", "cm_q")
+    return flight_samples(simulate(long_case)), replace(cfg, cm_q=cm_q, cx=case.aero.cx, gravity="neglect",
+                                                        initial_state=None,
+                                                        parameters=tuple(p for p in cfg.parameters if p not in told))
 
 
 @dataclass
@@ -96,7 +108,7 @@ def run(estimator, samples, cm_alpha_true, settle=2.0, every=1):
         if sample.stamp - samples[0].stamp > t_settle:
             max_z = max(max_z, z)
         if sigma0 is None:
-            sigma0 = np.array(estimator.initial(sample)[1])
+            sigma0 = np.sqrt(np.diag(estimator.initial(sample)[1]))
         if k % every == 0 or k == len(samples) - 1:
             P = e.P
             cond, low = _condition(P)
