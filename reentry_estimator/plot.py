@@ -1,7 +1,7 @@
 """The estimate history as the paper draws it (Figs. 4 and 5): estimate with its 1-sigma
 band, the same zoomed on the settled part, gain-innovation product, and standard deviation,
-for Cm_alpha and for Cl; with the post-flight smoother's estimate and sigma beside the
-filter's when it ran.
+for Cm_alpha and for Cl (its known value, sigma 0, where the filter does not estimate it); with
+the post-flight smoother's estimate and sigma beside the filter's when it ran.
 
 The figures are built on :class:`matplotlib.figure.Figure` directly, not through pyplot: no
 global figure state, no backend to choose (saving renders with Agg), nothing to close.
@@ -140,9 +140,14 @@ def plot_history(history, path, title, truth=None, tf=None):
         eps_ax.set_title(f"eps {name}: gain x innovation, the update's step of the estimate", fontsize=9)
         eps_ax.set_label(f"eps {name}")
 
-        sigma_ax.semilogy(t, sigma, label="filter")
+        # A coefficient the filter takes as known has sigma 0 throughout: nothing to draw on a log scale.
+        known = not any(sd > 0.0 for sd in sigma)
+        draw = sigma_ax.plot if known else sigma_ax.semilogy
+        draw(t, sigma, label="filter")
+        if known:
+            sigma_ax.set_title(f"{name} taken as known (not estimated): sigma 0", fontsize=9)
         if smoothed:
-            sigma_ax.semilogy(t, smoothed_sigma, color="tab:red", label="smoothed")
+            draw(t, smoothed_sigma, color="tab:red", label="smoothed")
             sigma_ax.legend(loc="best", fontsize=8)
         sigma_ax.set_ylabel(f"sigma {name} ({unit})")
         sigma_ax.set_xlabel(T_LABEL)

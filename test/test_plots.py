@@ -115,6 +115,24 @@ def test_plot_history_without_truth_and_with_two_samples(tmp_path):
     assert_axes_complete(fig)
 
 
+@pytest.mark.parametrize("smoothed", (False, True), ids=("filter", "smoothed"))
+def test_plot_history_of_a_known_cl(tmp_path, smoothed):
+    """Cl taken as known (its value, sigma 0, as the Estimate gives it): a linear sigma axis that
+    says so, no warning of a log scale without positive values, Cm_alpha's as ever."""
+    import warnings
+    h = plot.History()
+    for k in range(N):
+        known = SimpleNamespace(**{**vars(estimate(k)), "coefficient_sigmas": (0.0, estimate(k).coefficient_sigmas[1])})
+        h.add(known, known if smoothed else None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = plot.plot_history(h, tmp_path / "estimates.png", "Cl known", TRUTH, TF)
+    assert_axes_complete(fig)
+    axes = by_label(fig)
+    assert axes["sigma Cl"].get_yscale() == "linear" and "taken as known" in axes["sigma Cl"].get_title()
+    assert axes["sigma Cm_alpha"].get_yscale() == "log" and not axes["sigma Cm_alpha"].get_title()
+
+
 def test_history_keeps_eps_in_the_coefficient_unit():
     """The ratio model's eps is of Cm_alpha/CN_alpha: scaled by CN_alpha it is the step of Cm_alpha."""
     ratio, kelsey = history(cn_alpha=4.0), history(cn_alpha=1.0)
