@@ -14,7 +14,6 @@ from .bag.messages import decode_light
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, Estimator, required_inputs
-from .core.flight_models import BIASES
 from .core.smoother import smooth_records
 from .nodes import convert
 
@@ -70,27 +69,15 @@ def smooth(history, estimator):
 
 
 def parameter_columns(names):
-    """CSV columns of the estimated parameters ``names``: per parameter P, P_sigma, P_prior_sigma,
-    for a coefficient P_ratio and P_ratio_sigma (over the filter's CN_alpha), and P_identified
-    (1 or 0); then the correlation of every pair, corr_A_B."""
-    columns = []
-    for name in names:
-        ratio = () if name in BIASES else (f"{name}_ratio", f"{name}_ratio_sigma")
-        columns += [name, f"{name}_sigma", f"{name}_prior_sigma", *ratio, f"{name}_identified"]
-    return tuple(columns) + tuple(f"corr_{a}_{b}" for i, a in enumerate(names) for b in names[i + 1:])
+    """CSV columns of the estimated parameters ``names`` (convert.parameter_fields): P, P_sigma,
+    P_prior_sigma, for a coefficient P_ratio and P_ratio_sigma, P_identified, then corr_A_B."""
+    return tuple("_".join(f) for f in convert.parameter_fields(names))
 
 
 def parameter_cells(e):
-    """{column of :func:`parameter_columns`: value} of an Estimate."""
-    cells = {}
-    for name, v, s, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
-                                         e.identified):
-        cells.update({name: v, f"{name}_sigma": s, f"{name}_prior_sigma": s0, f"{name}_identified": int(ok)})
-        if name not in BIASES:
-            cells.update({f"{name}_ratio": r, f"{name}_ratio_sigma": rs})
-    names, corr = e.names, e.correlation.tolist()
-    cells.update({f"corr_{a}_{names[j]}": corr[i][j] for i, a in enumerate(names) for j in range(i + 1, len(names))})
-    return cells
+    """{column of :func:`parameter_columns`: value} of an Estimate, identified as 1 or 0."""
+    return {"_".join(f): int(v) if f[-1] == "identified" else v
+            for f, v in zip(convert.parameter_fields(e.names), convert.parameter_values(e))}
 
 
 @dataclass

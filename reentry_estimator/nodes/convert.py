@@ -307,20 +307,34 @@ def identification(identified):
     return "identified" if identified else "not identified"
 
 
-def parameter_items(e):
-    """/diagnostics (key, value) of every estimated parameter of an Estimate: value, sigma, ratio
-    over CN_alpha and its sigma (coefficients), prior sigma and identification; then the
-    correlation of every pair, 'corr A B'."""
-    items = [("parameters", ", ".join(e.names))]
-    for name, v, s, r, rs, s0, ok in zip(e.names, e.values, e.sigmas, e.ratios, e.ratio_sigmas, e.prior_sigmas,
+def parameter_fields(names):
+    """What is reported of the estimated parameters ``names``, in order, each as a tuple of words
+    (a key: joined by spaces in /diagnostics, by '_' in the CSVs): per parameter P its value (P),
+    sigma, prior sigma, for a coefficient its ratio over CN_alpha and that sigma, and whether it
+    is identified; then the correlation of every pair (corr A B)."""
+    fields = []
+    for name in names:
+        ratio = () if name in BIASES else ((name, "ratio"), (name, "ratio", "sigma"))
+        fields += [(name,), (name, "sigma"), (name, "prior", "sigma"), *ratio, (name, "identified")]
+    return fields + [("corr", a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+
+
+def parameter_values(e):
+    """The values of ``parameter_fields(e.names)`` of an Estimate, in that order (identified: a bool)."""
+    values = []
+    for name, v, s, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
                                          e.identified):
-        items += [(name, v), (f"{name} sigma", s)]
-        if name not in BIASES:
-            items += [(f"{name} ratio", r), (f"{name} ratio sigma", rs)]
-        items += [(f"{name} prior sigma", s0), (f"{name} identified", identification(ok))]
-    names, corr = e.names, e.correlation.tolist()
-    items += [(f"corr {a} {names[j]}", corr[i][j]) for i, a in enumerate(names) for j in range(i + 1, len(names))]
-    return items
+        values += [v, s, s0, *(() if name in BIASES else (r, rs)), ok]
+    n, corr = len(e.names), e.correlation.tolist()
+    return values + [corr[i][j] for i in range(n) for j in range(i + 1, n)]
+
+
+def parameter_items(e):
+    """/diagnostics (key, value) of every estimated parameter of an Estimate (parameter_fields),
+    after their names; identification in words."""
+    return [("parameters", ", ".join(e.names))] + [
+        (" ".join(f), identification(v) if f[-1] == "identified" else v)
+        for f, v in zip(parameter_fields(e.names), parameter_values(e))]
 
 
 def converged_message(e):
