@@ -8,6 +8,8 @@
       cn_alpha: 4.0                      # the filter's CN_alpha (Table 3 varies it); only turns ratios
                                          # into coefficients when the ratio model estimates cx
       cm_q: -20.0                        # per rad
+      cl: 0.0                            # where cl is not estimated (estimated, it starts from
+                                         # initial_estimate.cl): a body of revolution rolls freely
       cm_0: 0.0                          # trim moment fixed in the body about its y axis
       cm_alpha3: 0.0                     # per rad^3: Cm = Cm_alpha eta + Cm_alpha3 eta^3
       gravity: 9.8066352                 # m/s^2 (32.174 ft/s^2), flight form with gravity: attitude
@@ -20,7 +22,7 @@
                                          # estimates, of cx cl cm_alpha cm_q cm_0 cm_alpha3 (ratios
                                          # over CN_alpha in the ratio model) and the accelerometer
                                          # biases bias_ax bias_ay bias_az; the rest are known.*
-                                         # (cl, cm_alpha: initial_estimate.*). The paper form is Eq. 21
+                                         # (cm_alpha is always estimated). The paper form is Eq. 21
       measurements: velocity             # flight form: 'velocity' (u v w and the IMU, Eq. 20's h) or
                                          # 'imu' (the IMU alone, h = [a_x a_y a_z p q r]: the paper's
                                          # closing model; u v w start from the entry state initial.*

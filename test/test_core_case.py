@@ -119,7 +119,7 @@ def test_estimator_sigmas_are_all_checked():
                                                              "cm_0", "cm_alpha3", "bias")} | \
         {"estimator.measurement_sigma.specific_force", "estimator.measurement_sigma.attitude"}
     # (ln G's own sigma is 0: its start's uncertainty is the accelerometers' and the velocity's.)
-    beyond_the_paper = {"known.cm_0": 0.0, "known.cm_alpha3": 0.0, "estimator.initial_sigma.ln_g": 0.0}
+    beyond_the_paper = {"known.cl": 0.0, "known.cm_0": 0.0, "known.cm_alpha3": 0.0, "estimator.initial_sigma.ln_g": 0.0}
     assert sorted(set(sigmas) - flight_only - set(beyond_the_paper)) == sorted(TABLE1_ESTIMATOR)
     assert all(params[k] > 0 for k in flight_only)
     assert {k: params[k] for k in beyond_the_paper} == beyond_the_paper

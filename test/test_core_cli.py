@@ -331,6 +331,6 @@ def test_the_smoother_reads_cl_and_cm_alpha_where_the_layout_has_them(tmp_path):
         assert smoothed.coefficients == pytest.approx(last.coefficients, rel=1e-12, abs=1e-15)
         assert smoothed.coefficient_sigmas == pytest.approx(last.coefficient_sigmas, rel=1e-9, abs=1e-15)
         if "cl" not in names:
-            assert all(s.coefficients[0] == cfg.cl0 and s.coefficient_sigmas[0] == 0.0 for s in run.smoothed)
+            assert all(s.coefficients[0] == cfg.cl and s.coefficient_sigmas[0] == 0.0 for s in run.smoothed)
         else:
             assert run.smoothed[0].coefficient_sigmas[0] < run.estimates[0].coefficient_sigmas[0]

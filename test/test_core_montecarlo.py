@@ -181,7 +181,7 @@ def test_rows_carry_every_estimated_parameter():
 def test_a_known_cl_reads_as_its_value_with_no_sigma():
     case, cfg = setup("kelsey", estimator__parameters=["cm_alpha"])
     r = mc.run_one(case, cfg, 1)[10]
-    assert (r["cl"], r["cl_sigma"]) == (cfg.cl0, 0.0) and r["nees_parameters_dof"] == 1
+    assert (r["cl"], r["cl_sigma"]) == (cfg.cl, 0.0) and r["nees_parameters_dof"] == 1
     assert r["nees_parameters"] == pytest.approx(r["nees_cm_alpha"], rel=1e-12)
 
 

@@ -183,6 +183,7 @@ class EstimatorConfig:
     parameters: tuple = PAPER_PARAMETERS     # the flight form's estimated parameters (flight_models.PARAMETERS)
     cm_0: float = 0.0
     cm_alpha3: float = 0.0
+    cl: float = 0.0                           # Cl where it is not estimated
     sigma0_priors: tuple = (0.012, 4.0, 0.005, 1.0)     # initial sigma of PRIOR_PARAMETERS
     sigma0_bias: float = 0.1                  # m/s^2, each accelerometer axis
     bias_noise: float = 0.0                   # (m/s^2)^2/s, the biases' random walk
@@ -201,8 +202,8 @@ class EstimatorConfig:
 
     @property
     def known(self):
-        """Every coefficient's value where it is not estimated: known.*, or the initial estimate."""
-        return dict(cx=self.cx, cl=self.cl0, cm_alpha=self.cm_alpha0, cm_q=self.cm_q, cm_0=self.cm_0,
+        """Every coefficient's value where it is not estimated: known.* (Cm_alpha always is)."""
+        return dict(cx=self.cx, cl=self.cl, cm_alpha=self.cm_alpha0, cm_q=self.cm_q, cm_0=self.cm_0,
                     cm_alpha3=self.cm_alpha3)
 
     def scaled(self, noise_variance=1.0, p0=1.0):
@@ -220,7 +221,8 @@ def read_estimator(params):
     vehicle = read_vehicle(params)
     k = Reader(params, "known.")
     known = dict(cx=k.number("cx"), cn_alpha=k.number("cn_alpha", positive=True), cm_q=k.number("cm_q"),
-                 cm_0=k.number("cm_0"), cm_alpha3=k.number("cm_alpha3"), g=k.number("gravity", nonnegative=True))
+                 cl=k.number("cl"), cm_0=k.number("cm_0"), cm_alpha3=k.number("cm_alpha3"),
+                 g=k.number("gravity", nonnegative=True))
     k.check_unknown()
     r = Reader(params, "estimator.")
     form = r.choice("form", FORMS)

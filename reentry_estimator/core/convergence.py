@@ -112,6 +112,11 @@ class ConsistencyWindow:
         self.limit = chi2_quantile(self.quantile, total) / n
 
 
+# What "converged" certifies, in both forms: Cm_alpha's precision (flight) or its
+# gain-innovation product (paper), whatever else the filter estimates.
+CONVERGES_ON = ("cm_alpha",)
+
+
 class PrecisionConvergence(_Crossings):
     """The flight form's rule, stated before it was measured: converged while the estimate is
     as precise as asked and the filter is consistent.

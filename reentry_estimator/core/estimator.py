@@ -461,7 +461,7 @@ class Estimator:
         """The Estimate of filter state (x, P); ``eps`` is the whole state's gain-innovation product."""
         scale, cl, cma = self.cl_scale, self.i_cl, self.i_cma
         if cl is None:             # Cl known: the paper's pair still reads (Cl, Cm_alpha), Cl's sigma 0
-            params, sigmas = (self.cfg.cl0 / scale, x[cma]), (0.0, math.sqrt(P.item(cma, cma)))
+            params, sigmas = (self.cfg.cl / scale, x[cma]), (0.0, math.sqrt(P.item(cma, cma)))
             eps = (0.0, eps[cma])
         else:
             params, sigmas = (x[cl], x[cma]), (math.sqrt(P.item(cl, cl)), math.sqrt(P.item(cma, cma)))

@@ -196,7 +196,7 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     for (a, ia), (b, ib) in itertools.combinations(zip(layout.names, index), 2):
         cols[f"corr_{a}_{b}"] = P[:, ia, ib] / np.sqrt(P[:, ia, ia] * P[:, ib, ib])
     if "cl" not in cols:           # known: its value, with no sigma (as Estimate.coefficients)
-        cols.update(cl=np.full(len(X), cfg.cl0), cl_sigma=np.zeros(len(X)))
+        cols.update(cl=np.full(len(X), cfg.cl), cl_sigma=np.zeros(len(X)))
     smoothed, filtered = np.diagonal(Ps, axis1=1, axis2=2), np.diagonal(P, axis1=1, axis2=2)
     cols.update(cl_true=true["cl"], smoothed_sigma_le_filter=np.all(
         (smoothed >= 0.0) & (smoothed <= filtered * (1 + 1e-9)), axis=1).astype(int))

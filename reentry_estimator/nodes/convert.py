@@ -41,6 +41,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool
 
+from ..core.convergence import CONVERGES_ON
 from ..core.flight_models import BIASES
 from ..core.truth import quaternion_from_euler
 
@@ -289,9 +290,6 @@ def state_message(stamp, frame_id, state, covariance6, msg=None):
 
 
 RATIO_AXES = ("cx", "cl", "cm_alpha")      # estimate/ratios' x y z
-# What "converged" certifies: the core's convergence rule is Cm_alpha's precision (flight form)
-# or its gain-innovation product (the paper's), whatever else the filter estimates.
-CONVERGED_ON = ("cm_alpha",)
 
 
 def ratio_vectors(e):
@@ -344,7 +342,7 @@ def converged_message(e):
     for name, ok in zip(e.names, e.identified):
         split[ok].append(name)
     unresolved = f"; not identified: {', '.join(split[False])}" if split[False] else ""
-    return f"converged: {', '.join(CONVERGED_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
+    return f"converged: {', '.join(CONVERGES_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
 
 
 def diagnostics_message(stamp, name, hardware_id, level, message, values):

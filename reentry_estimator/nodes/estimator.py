@@ -357,7 +357,7 @@ class EstimatorNode(Node):
             tf = self.estimator.tf
             items += [*convert.parameter_items(e),
                       ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index),
-                      ("converged", e.converged), ("converged covers", ", ".join(convert.CONVERGED_ON)),
+                      ("converged", e.converged), ("converged covers", ", ".join(convert.CONVERGES_ON)),
                       ("k", mon.first if mon.first else ""),
                       ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
                       ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
