@@ -69,8 +69,9 @@
       # on a 10 rad/s coning leaves ~(p Dt)^5/120 of the 64 m/s lateral velocity per step,
       # 1.7e-4 m/s, i.e. (1.7e-4)^2 / Dt = 1.4e-6 m^2/s^3; of the ~0.5 rad/s q, r swing,
       # 1.3e-6 rad/s, 1e-10 rad^2/s^3; the Euler kinematics are exact. ln G is carried at constant
-      # rate: what that leaves out is d2 ln G/dt2, ~1.5e-3 /s^2 on this trajectory (the descent's
-      # h'' / H plus the drag's V'' / V), held over ~1 s: (1.5e-3)^2 * 1 s = 2.3e-6 /s^3.
+      # rate: what that leaves out is d2 ln G/dt2, -0.07 to -0.05 /s^2 measured on this descent
+      # (Eq. 7's curvature d2 ln rho/dh2 h'^2, h' = -1.76 km/s), held over ~1 s: 0.07^2 * 1 s =
+      # 5e-3 /s^3. (A third state for that derivative was tried: no change in 100 runs.)
       # The coefficients are constant over the 2 s arc, not over a descent: Mach, Reynolds and
       # rarefaction move them by ~1% in a few minutes, a random walk of 3.2e-5 /rad/sqrt(s) for
       # Cm_alpha (0.045% in 100 s, 1% in 1.5 h at most) and 3.2e-7 /sqrt(s) for Cl. That also gives
