@@ -27,7 +27,7 @@ from . import truth as truth_module
 from .estimator import Estimator, flight_samples
 from .flight_models import BIASES, COEFFICIENTS, PARAMETERS, wrap
 from .smoother import smooth_records
-from .truth import simulate
+from .truth import TruthDynamics, simulate
 
 TIMES = (0.5, 1.0, 2.0)           # s: where summarize() looks, besides each run's Tf
 ANGLES = ("phi", "theta")
@@ -45,6 +45,9 @@ SUMMARY_COLUMNS = ("time", "t_s", "n", "runs", "converged", "cm_alpha_err_mean_p
                    "converged_beyond_3_sigma", "nees_parameters", "nees_parameters_dof", "nees_parameters_lo",
                    "nees_parameters_hi", "nees_parameters_in_band")
 Z2_3_SIGMA = 9.0                  # NEES of one parameter at 3 sigma
+LN_G_COLUMNS = ("ln_g", "ln_g_sigma", "ln_g_true", "nees_ln_g")     # run_one(ln_g=True), ratio model
+LN_G_SUMMARY_COLUMNS = ("ln_g_error_mean", "ln_g_error_se", "nees_ln_g", "nees_ln_g_lo", "nees_ln_g_hi",
+                        "nees_ln_g_in_band")                         # summarize() of such runs
 
 
 def band(n, dof, level=0.95):
@@ -81,19 +84,34 @@ def is_ratio(model, parameter):
     return model == "ratio" and parameter in COEFFICIENTS
 
 
-def truth_states(est, flight, true=None):
+def true_ln_g(flight, true=None):
+    """(N+1,) ln G of the truth at every sample, G = qbar S CN_alpha / m: the ratio model's force
+    scale (its a_y = -beta G, a_z = -alpha G) as the truth has it, qbar = rho(h) V^2 / 2 from the
+    truth's state and *its* atmosphere (``environment.atmosphere``), CN_alpha the true one at the
+    sample's Mach number (:func:`true_values`, ``true`` if already taken)."""
+    true = true_values(flight) if true is None else true
+    dyn = TruthDynamics(flight.case)
+    x = flight.truth
+    rho = np.array([dyn.atmosphere.density(h) for h in (-x[:, 11]).tolist()])
+    qbar = 0.5 * rho * np.einsum("ij,ij->i", x[:, 0:3], x[:, 0:3])
+    return np.log(qbar * dyn.s_m * np.asarray(true["cn_alpha"], dtype=float))
+
+
+def truth_states(est, flight, true=None, ln_g=False):
     """(truth (N+1, m), their indices in the filter's state): the states that have a truth.
 
     u v w p q r and phi theta come from the truth flight, each estimated parameter from
     :func:`true_values` (``true``, if already taken) as its state holds it: the ratio model's
-    coefficients over the *true* CN_alpha, the K-model's coefficients, the biases. ln G and its
-    rate have no truth here: they are left out, and the NEES is taken over the marginal of the
-    others, which is fair: any marginal of a consistent Gaussian estimate is itself consistent
-    (with fewer dof).
+    coefficients over the *true* CN_alpha, the K-model's coefficients, the biases. ln G has a
+    truth (:func:`true_ln_g`) when ``ln_g`` is set; without it, and for its rate always, the
+    state is left out, and the NEES is taken over the marginal of the others, which is fair: any
+    marginal of a consistent Gaussian estimate is itself consistent (with fewer dof).
     """
     true = true_values(flight) if true is None else true
     names = est.model.state_names
     columns = dict(zip(("u", "v", "w", "p", "q", "r", "phi", "theta"), flight.truth[:, 0:8].T))
+    if ln_g and "ln_g" in names:
+        columns["ln_g"] = true_ln_g(flight, true)
     for p, i, s in zip(est.layout.names, est.layout.index, est.layout.scales):
         columns[names[i]] = true[p] / true["cn_alpha"] if is_ratio(est.cfg.model, p) else true[p] / s
     idx = [i for i, name in enumerate(names) if name in columns]
@@ -145,7 +163,7 @@ def initial_offset(est, flight, sample, seed, own_start=()):
     return offset.tolist()
 
 
-def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_start=()):
+def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_start=(), ln_g=False):
     """Fly noise seed ``seed``, filter it; one row (dict) per sample, t = 0 (the initial estimate) first.
 
     ``random_initial`` starts the filter at the truth plus a draw from N(0, P0) (the paper's
@@ -155,6 +173,8 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     convergence time (None if it never converged). The t = 0 row has NaN NIS (no update yet).
     ``own_start``: parameters started from the filter's own estimate (see :func:`initial_offset`).
     Besides RUN_COLUMNS a row has :func:`parameter_columns` of the estimated parameters.
+    ``ln_g``: ln G (ratio model) is judged against its truth (:func:`true_ln_g`): it joins the
+    state NEES (one more dof), and a row has LN_G_COLUMNS besides.
     """
     flight = simulate(replace(case, seed=seed))
     samples = flight_samples(flight)
@@ -171,13 +191,19 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     xs, Ps = smooth_records(history)
     X, P = np.array([h[0] for h in history]), np.array([h[1] for h in history])
     true = true_values(flight)
-    truth, idx = truth_states(est, flight, true)
+    truth, idx = truth_states(est, flight, true, ln_g=ln_g)
     layout = est.layout
     index = list(layout.index)
     at = [idx.index(i) for i in index]
     cols = dict(nees_state=nees(est, X, P, truth, idx), nees_state_smoothed=nees(est, xs, Ps, truth, idx),
                 nees_parameters=nees(est, X, P, truth[:, at], index))
     cna, true_cna = layout.cn_alpha, true["cn_alpha"]
+    with_ln_g = ln_g and "ln_g" in est.model.state_names
+    if with_ln_g:
+        i = est.model.state_names.index("ln_g")
+        j = idx.index(i)
+        cols.update(ln_g=X[:, i], ln_g_sigma=np.sqrt(P[:, i, i]), ln_g_true=truth[:, j],
+                    nees_ln_g=(X[:, i] - truth[:, j]) ** 2 / P[:, i, i])
     for p, i, s, prior, j in zip(layout.names, index, layout.scales, layout.prior_sigmas, at):
         var = P[:, i, i]
         cols[p], cols[p + "_sigma"], cols[p + "_true"] = X[:, i] * s, np.sqrt(var) * abs(s), true[p]
@@ -207,7 +233,8 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     cols["k"] = list(range(len(X)))
     constant = dict(run=run, seed=seed, model=cfg.model, nees_dof=len(idx), tf_s=est.tf,
                     nees_parameters_dof=len(index))
-    keys = [c for c in RUN_COLUMNS + parameter_columns(layout.names) if c not in constant]
+    keys = [c for c in RUN_COLUMNS + parameter_columns(layout.names) + (LN_G_COLUMNS if with_ln_g else ())
+            if c not in constant]
     values = [cols[c].tolist() if isinstance(cols[c], np.ndarray) else cols[c] for c in keys]
     return [dict(zip(keys, row), **constant) for row in zip(*values)]
 
@@ -233,14 +260,14 @@ def estimated(row):
     return [p for p in PARAMETERS if "nees_" + p in row]
 
 
-def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=()):
+def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=(), ln_g=False):
     """Runs with seeds 1..runs, one after the other; ``progress(i)`` after the i-th. All rows, in order.
-    ``random_initial``, ``own_start``: as :func:`run_one`."""
+    ``random_initial``, ``own_start``, ``ln_g``: as :func:`run_one`."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ValueError(f"Monte Carlo needs at least one run, got runs = {runs!r}")
     rows = []
     for i in range(1, runs + 1):
-        rows += run_one(case, cfg, i, random_initial, run=i, own_start=own_start)
+        rows += run_one(case, cfg, i, random_initial, run=i, own_start=own_start, ln_g=ln_g)
         if progress is not None:
             progress(i)
     return rows
@@ -310,6 +337,10 @@ def statistics(picked, runs, label, t, names=()):
         out[p + "_identified"] = sum(r[p + "_identified"] for r in picked)
         if p != "cm_alpha":
             nees_keys.append(("nees_" + p, None))
+    if "nees_ln_g" in picked[0]:
+        out["ln_g_error_mean"], out["ln_g_error_se"] = _mean_and_se(np.array([r["ln_g"] - r["ln_g_true"]
+                                                                              for r in picked]))
+        nees_keys.append(("nees_ln_g", None))
     for key, dof_key in nees_keys:
         values = np.array([r[key] for r in picked], dtype=float)
         dof = n if dof_key is None else sum(r[dof_key] for r in picked)
