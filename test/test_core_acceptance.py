@@ -4,7 +4,8 @@
 Every ensemble has fixed seeds (noise 1..100, initial draws seed + 10^6), so every test here is
 deterministic: on a given code it always passes or always fails. A failure is then either a
 property of the code or one of the false alarms a consistent filter has on these seeds, which
-the figures in each message (and each xfail reason) let one tell apart.
+the figures in each message (and each xfail reason) let one tell apart. The ratio model's ln G
+is judged against its truth (``montecarlo.true_ln_g``), so its state NEES has ln G's dof too.
 
 What a consistent, unbiased filter fails, per check:
 
@@ -18,20 +19,27 @@ What a consistent, unbiased filter fails, per check:
 * a mean error beyond the issue's tolerance (0.3%, 0.1%): a stated requirement, not a
   statistic; its standard error over the runs is in the message.
 
-The tests below make 58 band checks (32 of them in the default case: the vector and each of the
-default vector's 7 parameters, at 1 and 2 s, both models) and 8 binomial ones; taken as
-independent, a consistent filter fails at least one with probability
-1 - 0.95^58 * 0.970^8 = 96%. So one figure just outside its band is weak evidence by itself;
-the gaps marked xfail below are far outside, at every time, and their cause is seen.
+* a mean error beyond 2 of its standard errors (test_moment_terms): 4.6%.
+
+The tests below make 148 band checks (32 of them in the default case: the vector and each of the
+default vector's 7 parameters, at 1 and 2 s, both models; 32 on the 10 s flight), 14 binomial
+ones and 28 of a mean error within 2 standard errors; taken as independent, a consistent filter
+fails at least one with probability 1 - 0.95^148 * 0.969^14 * 0.954^28 > 99.9%. So one figure
+just outside its band is weak evidence by itself. The gaps marked xfail below are of two kinds,
+each reason says which: far outside, at every time, with their cause seen; or just outside on
+these seeds and inside on seeds 101-400 (measured with the same checks, their figures in the
+reason): these seeds' false alarms, kept as they fell rather than re-seeded away.
 """
 
 import functools
+import math
 
 import pytest
 from scipy.stats import binom
 
 from reentry_estimator.core import montecarlo as mc
-from reentry_estimator.core.case import read_case, read_estimator
+from reentry_estimator.core import truth
+from reentry_estimator.core.case import PROCESS_NOISE, read_case, read_estimator
 from reentry_estimator.core.flight_models import BIASES
 from reentry_estimator.core.params import load_params
 
@@ -51,7 +59,15 @@ SCENARIOS = {
     "noise_1": (dict(noise__specific_force=1.0, estimator__measurement_sigma__specific_force=1.0), ()),
     "noise_05": (dict(noise__specific_force=0.5, estimator__measurement_sigma__specific_force=0.5), ()),
     "default": ({}, ()),
+    "imu": (dict(estimator__measurements="imu"), ()),
+    "cm_0": (dict(aero__cm_0=0.002, estimator__parameters="with cm_0"), ()),
+    "cm_alpha3": (dict(aero__cm_alpha3=-30.0, estimator__parameters="with cm_alpha3"), ()),
+    "zero_terms": (dict(estimator__parameters="with cm_0 cm_alpha3"), ()),
+    "mach_10s": (lambda: dict(sampling__duration=LONG, **mach_slopes()[0]), ()),
 }
+LONG = 10.0                                     # s: the long flight
+TIMES = {"mach_10s": (5.0, LONG)}               # s: where a scenario is looked at, if not at mc.TIMES
+MACH_SLOPED = ("cx", "cm_alpha", "cm_q", "cl")  # given a Mach slope in mach_10s (cn_alpha: none)
 
 
 def setup(model, **overrides):
@@ -59,23 +75,33 @@ def setup(model, **overrides):
     params["estimator.model"] = model
     if overrides.get("estimator__parameters") == "without cx":      # the default vector, Cx assumed
         overrides["estimator__parameters"] = [p for p in params["estimator.parameters"] if p != "cx"]
+    elif str(overrides.get("estimator__parameters", "")).startswith("with "):    # the default vector and these
+        overrides["estimator__parameters"] = (list(params["estimator.parameters"])
+                                              + overrides["estimator__parameters"].split()[1:])
     params.update({k.replace("__", "."): v for k, v in overrides.items()})
     return read_case(params), read_estimator(params)
 
 
 @functools.cache
 def summary(name, model):
-    """{time: summary} of scenario ``name``: N runs, random initial."""
+    """{time: summary} of scenario ``name``: N runs, random initial, ln G judged against its
+    truth (the ratio model's state NEES has its dof), at TIMES.get(name, mc.TIMES); besides,
+    under "anywhere", the (run, sample) pairs and the runs reported converged with Cm_alpha
+    beyond 3 sigma at any sample."""
     overrides, own_start = SCENARIOS[name]
-    case, cfg = setup(model, **overrides)
-    rows = mc.run_many(case, cfg, N, random_initial=True, own_start=own_start)
-    return {s["time"]: s for s in mc.summarize(rows, N)}
+    case, cfg = setup(model, **(overrides() if callable(overrides) else overrides))
+    rows = mc.run_many(case, cfg, N, random_initial=True, own_start=own_start, ln_g=True)
+    out = {s["time"]: s for s in mc.summarize(rows, N, TIMES.get(name, mc.TIMES))}
+    beyond = [r["run"] for r in rows if r["converged"] and r["nees_cm_alpha"] > mc.Z2_3_SIGMA]
+    out["anywhere"] = dict(samples=len(beyond), runs=len(set(beyond)))
+    return out
 
 
 def figures(s, key="nees_cm_alpha"):
+    sd = s["cm_alpha_error_se_pct"] * math.sqrt(s["n"])
     return (f"t = {s['time']} s: {key} {s[key]:.3f} [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}], Cm_alpha "
-            f"error {s['cm_alpha_error_mean_pct']:+.3f}% (se {s['cm_alpha_error_se_pct']:.3f}), NIS {s['nis']:.2f} "
-            f"[{s['nis_lo']:.2f}, {s['nis_hi']:.2f}], {s['converged']} converged, "
+            f"error {s['cm_alpha_error_mean_pct']:+.3f}% (se {s['cm_alpha_error_se_pct']:.3f}, sd {sd:.2f}), "
+            f"NIS {s['nis']:.2f} [{s['nis_lo']:.2f}, {s['nis_hi']:.2f}], {s['converged']} converged, "
             f"{s['converged_beyond_3_sigma']} of them beyond 3 sigma")
 
 
@@ -100,8 +126,9 @@ def gap(name, model, reason):
 # a_y = -beta G, a_z = -alpha G give once Cx is estimated (products of two uncertain states at a
 # signal-to-noise ratio of about 8 per sample at 1 m/s^2), is biased high and over-confident,
 # and Cm_alpha/CN_alpha, which the moment equations see as a product with G, inherits it.
-# Measured against the truth's G (qbar S CN_alpha / m): ln G's NEES 3.2 / 6.6 / 7.3 at 0.5 / 1 / 2 s,
-# mean z +0.5 / +0.7 / +1.0 (1 m/s^2; 1.5 / 2.3 / 2.3 at 0.5 m/s^2).
+# Measured against the truth's G (qbar S CN_alpha / m, montecarlo.true_ln_g; test_ln_g_against_its_truth):
+# ln G's NEES 3.02 / 6.00 / 6.83 at 0.5 / 1 / 2 s, mean error +0.021 / +0.014 / +0.017 (se 0.009 / 0.008 /
+# 0.006) at 1 m/s^2; 1.35 / 2.02 / 1.84, +0.006 / +0.005 / +0.007 (se 0.005 / 0.004 / 0.002) at 0.5 m/s^2.
 NOISE_GAP = "ratio model, ln G biased high and over-confident at high accelerometer noise: "
 
 @pytest.mark.parametrize("name, model", [
@@ -171,3 +198,181 @@ def test_the_default_vector_is_identified_at_2s(model):
     has its sigma below ``identified_fraction`` of its prior in every run."""
     s = summary("default", model)["2"]
     assert {p: s[p + "_identified"] for p in mc.estimated(s)} == {p: N for p in mc.estimated(s)}
+
+
+def term_figures(s, p):
+    """Parameter ``p``'s figures in summary ``s``: what is estimated (the ratio model's ratio)."""
+    return (f"t = {s['time']} s: {p} error {s[p + '_error_mean']:+.3e} (se {s[p + '_error_se']:.1e}), NEES "
+            f"{s['nees_' + p]:.3f} [{s['nees_' + p + '_lo']:.3f}, {s['nees_' + p + '_hi']:.3f}]")
+
+
+# The IMU alone, ratio model: nothing measures the incidence's scale but products of states.
+# The accelerometers see a_y = -beta G and a_z = -alpha G, products of the lateral velocity and
+# G; the gyros see the moments, products of G and the coefficient ratios. Measured per state
+# (NEES at 0.5 / 1 / 2 s): v 2.3 / 1.7 / 3.6, w 1.8 / 4.1 / 5.5, ln G 4.5 / 5.1 / 5.7 (error
+# -1.2 / -1.4 / -1.4%, sd 5.6-5.9%), Cx 3.0 / 3.6 / 5.5, Cm_alpha 4.7 / 5.2 / 5.8, q and r 5.2 and
+# 4.5 at 2 s; u, p, the attitude, Cl and the biases near 1. Seeds 101-400 give the same (Cm_alpha 3.3-5.8, error
+# +1.2 to +1.7%).
+IMU_GAP = ("the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
+           "are over-confident (NEES of w 1.8 / 4.1 / 5.5, ln G 4.5 / 5.1 / 5.7, its error -1.4%, sd 5.6%), "
+           "and Cm_alpha/CN_alpha, seen as a product with G, inherits it: Cm_alpha NEES 4.68 / 5.15 / 5.77 at "
+           "0.5 / 1 / 2 s (band 0.74-1.30), error +1.39 / +1.56 / +1.61% (se 0.60 / 0.58 / 0.56; sd 6.0 / 5.8 / "
+           "5.6%), vector NEES 11.5 / 12.4 / 12.9 (band 6.29-7.75), NIS in band (6.06 / 6.39 / 5.42, band "
+           "5.34-6.70), 0 of 100 converged at any time (so none beyond 3 sigma)")
+
+
+@pytest.mark.parametrize("model", [
+    pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=IMU_GAP)),
+    pytest.param("kelsey", marks=pytest.mark.xfail(strict=True, reason=(
+        "seeds 1-100: Cm_alpha NEES 1.40 at 0.5 s (band 0.74-1.30; 1.10 / 1.17 at 1 / 2 s), 2 of 100 converged "
+        "beyond 3 sigma at 1 s (1 allowed; 0 at 0.5 s, 1 at 2 s); vector NEES 7.38 / 7.17 / 7.12, NIS 6.15 / "
+        "6.35 / 5.57, all in band; 100 of 100 converged from 0.5 s; Cm_alpha error -0.05 / -0.005 / -0.007% "
+        "(sd 0.90 / 0.32 / 0.27%). Seeds 101-400 give Cm_alpha NEES 1.02-1.12 at 0.5 s and 0.89-1.22 "
+        "at 1 and 2 s, 0 or 1 beyond 3 sigma: by this count these seeds' false alarm (P(count >= 2) = "
+        "3.1%), though the pooled 400 runs' vector NEES at 1 s, 7.53, is above their band (6.63-7.37)"))),
+])
+def test_the_imu_alone(model):
+    """``estimator.measurements: imu`` (the paper's closing model: p q r a_x a_y a_z, no
+    velocity; u v w from the entry state with its sigma), the default vector: Cm_alpha's NEES
+    (of Cm_alpha/CN_alpha in the ratio model), the vector's NEES and the NIS in band at 0.5, 1
+    and 2 s, and no more runs converged beyond 3 sigma than a consistent filter gives. Its mean
+    error and sd, and the converged counts, are in the figures."""
+    failed = check("imu", model, ("0.5", "1", "2"), keys=("nees_cm_alpha", "nees_parameters", "nis"),
+                   beyond_3_sigma=True)
+    assert not failed, failed
+
+
+def test_the_imu_alone_never_reports_converged_beyond_3_sigma():
+    """The ratio model with the IMU alone is over-confident (test_the_imu_alone), so what its
+    "converged" claims matters: at no sample of any run is it converged with Cm_alpha/CN_alpha
+    beyond 3 of its own sigmas. (Of a consistent filter, the K-model here, "never" at every
+    sample cannot be asked: 0.27% of its samples are beyond 3 sigma whether converged or not; its
+    count at the check times is in test_the_imu_alone.)"""
+    s = summary("imu", "ratio")
+    anywhere = s["anywhere"]
+    assert anywhere["samples"] == 0, (anywhere, [figures(s[t]) for t in ("0.5", "1", "2")])
+
+
+# The non-zero moment terms: seeds 101-400 (the same checks) give cm_0 NEES 0.80 / 0.83 / 1.18 at
+# 1 s and 1.00 / 0.89 / 1.09 at 2 s (ratio model); the K-model with cm_alpha3 = -30: Cm_alpha NEES
+# 1.16 / 0.99 / 0.88 at 1 s, 1.01 / 0.75 / 0.88 at 2 s, cm_alpha3 1.18 / 1.01 / 0.93 and 0.99 / 0.81 /
+# 0.96. Pooled over 400 runs (band about 0.87-1.14): cm_0 0.87 and 0.94, the K-model's Cm_alpha 0.94
+# and 0.84 and cm_alpha3 0.94 and 0.87 at 1 and 2 s: the K-model's figures at 2 s are weak
+# evidence of a slight under-confidence with the cubic term, the ratio model's none.
+@pytest.mark.parametrize("name, model", [
+    gap("cm_0", "ratio", "seeds 1-100: cm_0 NEES 0.68 at 1 s (band 0.74-1.30; 0.77 at 2 s), its error -1.1e-07 "
+        "(se 5.7e-07) and -3.1e-08 (se 2.7e-07) in ratio; Cm_alpha NEES 1.03 / 0.90, error +0.04 / +0.01% (se 0.05 / "
+        "0.03); seeds 101-400 in band (0.80-1.18): these seeds' low figure, not seen on others"),
+    ("cm_0", "kelsey"),
+    ("cm_alpha3", "ratio"),
+    gap("cm_alpha3", "kelsey", "seeds 1-100: Cm_alpha NEES 0.73 / 0.71 and cm_alpha3 NEES 0.65 / 0.72 at 1 / 2 s "
+        "(band 0.74-1.30), the vector's 7.13 at 2 s (band 7.24-8.80): under-confident; errors within 2 se "
+        "(Cm_alpha +0.04 / +0.004%, cm_alpha3 +1.1 (se 1.6) / +0.14 (se 1.1) per rad^3); seeds 101-400 in band "
+        "but 0.75 at 2 s on seeds 201-300"),
+    ("zero_terms", "ratio"),
+    ("zero_terms", "kelsey"),
+])
+def test_moment_terms(name, model):
+    """``cm_0`` (0.002, a trim moment) and ``cm_alpha3`` (-30 per rad^3, Cm = Cm_alpha eta +
+    Cm_alpha3 eta^3) in the truth and estimated, each beside the default vector; and both 0 in
+    the truth but estimated. At 1 and 2 s each estimated term's and Cm_alpha's mean error (of
+    what is estimated: the ratio model's ratio) within 2 of its standard errors of 0, and its
+    NEES in band; with both terms 0 in the truth, Cm_alpha's mean error within 0.1 percentage
+    point of the default case's (the terms cost no accuracy when absent)."""
+    s, default = summary(name, model), summary("default", model)
+    terms = [p for p in ("cm_alpha", "cm_0", "cm_alpha3") if "nees_" + p in s["2"]]
+    assert len(terms) == (3 if name == "zero_terms" else 2), terms
+    failed = []
+    for t in ("1", "2"):
+        for p in terms:
+            if not abs(s[t][p + "_error_mean"]) <= 2.0 * s[t][p + "_error_se"]:
+                failed.append("mean error beyond 2 se: " + term_figures(s[t], p))
+            if not s[t]["nees_" + p + "_in_band"]:
+                failed.append(term_figures(s[t], p))
+        shift = s[t]["cm_alpha_error_mean_pct"] - default[t]["cm_alpha_error_mean_pct"]
+        if name == "zero_terms" and not abs(shift) <= 0.1:
+            failed.append(f"Cm_alpha moved {shift:+.3f} percentage points from the default case: {figures(s[t])}; "
+                          f"default {figures(default[t])}")
+    assert not failed, failed
+
+
+@functools.cache
+def mach_slopes():
+    """({aero.<c>_per_mach: slope} for MACH_SLOPED, the Mach change dM over the LONG flight).
+
+    dM from the truth's Mach of the Table 1 flight over LONG s with constant coefficients (the
+    slopes move it by 1e-5 of itself); each slope sqrt(q_c LONG) / |dM|, q_c the filter's
+    estimator.process_noise.<c> (coefficient units, as the truth's slope)."""
+    case, cfg = setup("ratio", sampling__duration=LONG)
+    mach = truth.true_coefficients(truth.simulate(case))["mach"]
+    dm = float(mach[-1] - mach[0])
+    q = dict(zip(PROCESS_NOISE, cfg.process_noise))
+    return {f"aero__{c}_per_mach": math.sqrt(q[c] * LONG) / abs(dm) for c in MACH_SLOPED}, dm
+
+
+# What the 10 s flight gives, both models alike (the ratio model's figures in parentheses):
+# At 5 s Mach is 12.23, up 0.11 from M0 = 12.11 (it climbs for 2 s as the body dives, then falls),
+# so the truth has moved 0.14 of sqrt(q T) the wrong way, against the random walk's 0.71 at 5 s:
+# nearly constant, and the NEES is the constant truth's (Cl 0.24, the K-model's Cm_alpha 0.71,
+# the vector 6.20 (6.11), band 6.29-7.75). By 10 s Mach has fallen 0.90 in 5 s, a ramp the same
+# in every run, which the filter lags wherever the data resolve the coefficient in less than the
+# flight: Cl NEES 2.55 (2.55), its mean error +6.1e-07 (se 2.2e-08) against its sigma 4.0e-07 and
+# its drift 1.0e-06; the K-model's Cm_alpha 1.75 (error +1.06e-04, se 4.4e-06, sigma 8.6e-05, drift
+# 1.0e-04); the vector 9.42 (7.79), band 6.29-7.75. In band throughout: Cx, Cm_q, the biases, the
+# ratio model's Cm_alpha/CN_alpha (0.92 / 0.92: its sigma, 0.25%, is 17 times the drift). A slope
+# drawn per run from N(0, (sqrt(q T)/dM)^2) instead gives the same: Cl 2.74 (2.74), the K-model's
+# Cm_alpha 1.64 at 10 s. The filter's random walk has a white-noise *rate*; a ramp sustained over
+# its memory is not a draw of it, however small its size at T.
+MACH_GAP = ("the ramp in Mach is not a random walk: at 5 s the truth has barely moved (Cl NEES 0.24, the "
+            "constant truth's), at 10 s the filter lags the 5 s fall of Mach 0.90 the same way in every run "
+            "where it resolves the coefficient faster than the flight: Cl NEES 2.55 (in coefficient units: error "
+            "+6.1e-07, se 2.2e-08, sigma 4.0e-07, drift 1.0e-06)")
+
+
+@pytest.mark.parametrize("model", [
+    pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; vector NEES 6.11 / 7.79 at 5 / "
+                 "10 s (band 6.29-7.75); Cm_alpha/CN_alpha 0.92 / 0.92, Cx, Cm_q, biases in band")),
+    pytest.param("kelsey", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; Cm_alpha NEES 0.71 / 1.75 "
+                 "(error +1.06e-04, se 4.4e-06, sigma 8.6e-05); vector NEES 6.20 / 9.42 at 5 / 10 s (band "
+                 "6.29-7.75); Cx, Cm_q, biases in band")),
+])
+def test_mach_dependent_coefficients_over_10s(model):
+    """A 10 s flight whose true Cx, Cm_alpha, Cm_q and Cl vary linearly with Mach: every
+    estimated parameter's NEES and the vector's in band at 5 and 10 s.
+
+    The design, from the filter's own model: its coefficients follow random walks of density
+    q_c (``estimator.process_noise.<c>``), whose sigma over a time T is sqrt(q_c T). A truth
+    whose drift over the flight, slope dM, is of that size is one the filter's model admits
+    in size, so each slope is sqrt(q_c T) / |dM| for T = 10 s, with dM the Mach change of this
+    flight (``mach_slopes``: from the config's q and the truth, not typed in). CN_alpha keeps
+    slope 0: the ratio model's true ratios then change only by their numerators."""
+    slopes, dm = mach_slopes()
+    s = summary("mach_10s", model)
+    keys = ["nees_parameters"] + ["nees_" + p for p in mc.estimated(s["10"])]
+    failed = [f"{figures(s[t], k)}; {k[5:]} error {s[t][k[5:] + '_error_mean']:+.2e} (se "
+              f"{s[t][k[5:] + '_error_se']:.1e})" if k != "nees_parameters" else figures(s[t], k)
+              for t in ("5", "10") for k in keys if not s[t][k + "_in_band"]]
+    assert not failed, (f"dM {dm:+.4f}, slopes {slopes}", failed)
+
+
+def ln_g_gap(name, reason):
+    return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
+
+
+@pytest.mark.parametrize("name", [
+    "default",
+    ln_g_gap("noise_05", NOISE_GAP + "ln G NEES 1.35 / 2.02 / 1.84 at 0.5 / 1 / 2 s (band 0.74-1.30), error +0.006 / "
+             "+0.005 / +0.007 (se 0.005 / 0.004 / 0.002)"),
+    ln_g_gap("noise_1", NOISE_GAP + "ln G NEES 3.02 / 6.00 / 6.83 at 0.5 / 1 / 2 s (band 0.74-1.30), error +0.021 / "
+             "+0.014 / +0.017 (se 0.009 / 0.008 / 0.006)"),
+    ln_g_gap("imu", "the IMU alone: ln G NEES 4.54 / 5.09 / 5.74 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.012 / "
+             "-0.014 / -0.014 (se 0.006): the incidence-G product (IMU_GAP)"),
+])
+def test_ln_g_against_its_truth(name):
+    """The ratio model's ln G against the truth's G = qbar S CN_alpha / m (from the truth's
+    state, its atmosphere and its CN_alpha at the sample's Mach): NEES in band at 0.5, 1 and 2 s."""
+    s = summary(name, "ratio")
+    failed = [f"t = {t} s: ln G error {s[t]['ln_g_error_mean']:+.4f} (se {s[t]['ln_g_error_se']:.4f}), NEES "
+              f"{s[t]['nees_ln_g']:.2f} [{s[t]['nees_ln_g_lo']:.2f}, {s[t]['nees_ln_g_hi']:.2f}]; "
+              + figures(s[t]) for t in ("0.5", "1", "2") if not s[t]["nees_ln_g_in_band"]]
+    assert not failed, failed
