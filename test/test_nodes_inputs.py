@@ -10,6 +10,7 @@ the assembler's hardest case.
 """
 
 import copy
+import dataclasses
 import functools
 import math
 
@@ -25,6 +26,7 @@ from rclpy.parameter import Parameter
 from reentry_estimator.nodes.run import drain
 
 COUNTERS = ("nonfinite", "old", "duplicate", "incomplete", "resets")
+INPUT_NAMES = ("/imu", "/velocity", "/lateral_acceleration", "/altitude")
 DIAG_KEYS = {"nonfinite": "dropped nonfinite", "old": "dropped old", "duplicate": "dropped duplicate",
              "incomplete": "dropped incomplete", "resets": "resets"}
 
@@ -366,3 +368,27 @@ def test_node_keeps_publishing_after_bad_inputs(rig):
     rig.check_counts(n - 1, nonfinite=2, old=3, duplicate=3, incomplete=1)
     assert rig.estimates() == clean_reference(skip=(30,))[0]
     assert rig.estimates()[-1][0] == convert.from_time(msgs[-1]["imu"].header.stamp)
+
+
+def test_the_imu_alone_is_all_the_node_subscribes_to_and_it_estimates_as_offline(graph):
+    """estimator.measurements 'imu' (the paper's closing model): the node subscribes to /imu and
+    nothing else, every IMU message makes a sample, and the estimates are the core's on the same
+    samples with the velocity unmeasured; the setting is fixed at start-up (it decides the
+    subscriptions)."""
+    est = estimator_node(graph, "ratio", estimator__measurements="imu")
+    assert sorted(s.topic_name for s in est.subscriptions if s.topic_name in INPUT_NAMES) == ["/imu"]
+    assert est.describe_parameter("estimator.measurements").read_only
+    rec = graph.node(Recorder, estimate_topics("/"))
+    graph.spin_until(lambda: est.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
+    feed = graph.node(Feeder)
+    graph.wait_matched([feed.pubs["imu"]])
+    msgs = messages()
+    for m in msgs:
+        feed.publish("imu", m["imu"])
+    n = len(msgs) - 1
+    graph.spin_until(lambda: rec.count("/estimate/state") >= n, 30.0,
+                     lambda: f"{n} estimates (have {rec.count('/estimate/state')})")
+    samples = [dataclasses.replace(s, measured=(math.nan,) * 3 + s.measured[3:])
+               for s in samples_from_messages(msgs)]
+    ref, _ = offline(estimator_cfg(estimator__measurements="imu"), samples)
+    assert published_estimates(rec, "/") == expected_estimates(ref, ref[0][0].layout.cn_alpha)

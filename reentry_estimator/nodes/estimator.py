@@ -38,8 +38,9 @@ from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
 OWNED = ("known.", "estimator.", "estimator_node.")
-# The model decides which topics the node subscribes to; QoS is set on them at creation.
-FIXED = ("estimator.model", "estimator.form", "estimator_node.qos_depth", "estimator_node.qos_reliability",
+# The model and the measurements decide which topics the node subscribes to; QoS is set on them at creation.
+FIXED = ("estimator.model", "estimator.form", "estimator.measurements", "estimator_node.qos_depth",
+         "estimator_node.qos_reliability",
          "estimator_node.velocity_type")
 
 
