@@ -317,6 +317,9 @@ def _files_from_metadata(folder, meta, info):
         parts = PurePath(name).parts
         if PurePath(name).is_absolute() or ".." in parts:
             raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder}")
+        if not parts:                       # '.', './': the folder itself
+            raise BagError(f"{meta}: lists '{printable(name)}', which names no file (each entry of "
+                           f"'relative_file_paths' is a file in {folder})")
         # Relative to the bag folder; before metadata version 4 they began with its name.
         candidates = [folder / name, folder / parts[-1]]
         if len(parts) > 1 and parts[0] == folder.name:
