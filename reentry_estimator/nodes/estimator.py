@@ -233,7 +233,8 @@ class EstimatorNode(Node):
             self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
         elif outcome != ACCEPTED:
             self.get_logger().warning(
-                f"dropped a {outcome} message on '{topic}' (stamp {stamp * 1e-9:.6f} s); "
+                f"dropped {'an' if outcome[0] in 'aeiou' else 'a'} {outcome} message on '{topic}' "
+                f"(stamp {stamp * 1e-9:.6f} s); "
                 f"dropped so far: {self.dropped()}", throttle_duration_sec=1.0)
 
     def dropped(self):
