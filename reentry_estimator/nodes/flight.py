@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
@@ -102,6 +103,35 @@ class Watcher(Node):
         return out
 
 
+def json_problem(path):
+    """Why ``--json path`` cannot be written (it is checked before the flight, not after), or None:
+    it must be a file path (not a folder) in an existing, writable folder."""
+    target = Path(path)
+    folder = target.parent
+    if target.is_dir():
+        return "is a folder; give the path of a file"
+    if target.exists() and not target.is_file():
+        return "is not a regular file"
+    if not folder.is_dir():
+        return f"no folder {folder} to write it in"
+    if not os.access(folder, os.W_OK | os.X_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        return "not writable"
+    return None
+
+
+def write_json(path, data):
+    """``data`` to ``path`` whole or not at all: a temporary file beside it, renamed into place."""
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.partial")
+    try:
+        with open(tmp, "w", encoding="utf-8") as handle:
+            json.dump(data, handle, indent=2)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def start(name, args, env):
     return subprocess.Popen([find_executable(name), "--ros-args", *args], env=env,
                             stdin=subprocess.DEVNULL, start_new_session=True)
@@ -149,12 +179,18 @@ def main(argv=None):
     parser.add_argument("--rate-factor", type=float, default=1.0, help="1: real time; 0: unpaced")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file for all three nodes (repeatable)")
-    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write the results to this file (its folder must exist; checked before the flight)")
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
     procs, graph, signum = [], [], None
     try:
         args = parser.parse_args(own[1:])
-        code = fly(args, own[:1] + ros, procs, graph)
+        problem = args.json and json_problem(args.json)
+        if problem:                              # before the flight, not after it
+            say(f"flight: error: --json {args.json}: {problem}")
+            code = 2
+        else:
+            code = fly(args, own[:1] + ros, procs, graph)
     except KeyboardInterrupt as error:
         signum = interruption(error)
     except ParameterError as error:              # a params file that cannot be read or used
@@ -228,8 +264,11 @@ def fly(args, rcl_args, procs, graph):
     truth = (case.aero.cl, case.aero.cm_alpha, case.aero.cn_alpha)
     print(report(results, truth, cfg.form))
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump({"truth": truth, "results": results}, handle, indent=2)
+        try:
+            write_json(args.json, {"truth": truth, "results": results})
+        except OSError as error:                 # checked before the flight, but the disk may fill
+            say(f"flight: error: --json {args.json}: {error.strerror or error}")
+            return 2
     return 0
 
 
