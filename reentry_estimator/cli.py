@@ -10,8 +10,11 @@ estimates many bags, and ``montecarlo`` flies many noise seeds, as tasks on Dask
 import argparse
 import csv
 import math
+import os
+import secrets
+import shutil
 import sys
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from . import fleet
@@ -37,11 +40,47 @@ def write_csv(path, columns, rows):
         writer.writerows(["" if v is None else v for v in row] for row in rows)
 
 
+def check_out(out):
+    """``--out`` as a Path, once it is known to be usable as the folder of the outputs: an existing
+    folder, or a path whose nearest existing parent is a writable folder. Nothing is created: the
+    folder is made when there is something to write (:func:`staged`). A ValueError naming the path."""
+    path = Path(out)
+    probe = path
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"--out {path}: " + ("exists and is not a folder" if probe == path
+                                              else f"{probe} is not a folder"))
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {path}: {probe} is not writable")
+    return path
+
+
+def _partial(path):
+    """A fresh name beside ``path`` (hidden, same suffix) to write it under until it is whole."""
+    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial{path.suffix}")
+
+
+@contextmanager
+def staged(path):
+    """A temporary path beside ``path`` to write it under (its folder made first); renamed onto
+    ``path`` when the block ends, removed if it ends with an exception (Ctrl-C too): an output is
+    replaced whole or not at all, and an earlier run's stays as it was until then."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _partial(path)
+    try:
+        yield tmp
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if tmp.exists():
+        os.replace(tmp, path)
+
+
 def cmd_paper(args):
     case, cfg, (groups, cn_alphas) = paper.load(args.case, args.estimator, args.experiments)
-    out = Path(args.out) if args.out else None
-    if out:
-        out.mkdir(parents=True, exist_ok=True)      # fail before the work, not after it
+    out = check_out(args.out) if args.out else None      # fail before the work, not after it
     truth_cma = case.aero.cm_alpha
     table2 = paper.run_table2(case, cfg, groups)
     print(paper.format_table2(groups, table2, truth_cma), end="\n\n")
@@ -49,8 +88,9 @@ def cmd_paper(args):
     print(paper.format_table3(table3), end="\n\n")
     print(paper.format_atmosphere(paper.run_atmosphere_check(case, cfg), truth_cma))
     if out:
-        write_csv(out / "table2.csv", paper.TABLE2_COLUMNS, paper.table2_rows(groups, table2, truth_cma))
-        write_csv(out / "table3.csv", paper.TABLE3_COLUMNS, paper.table3_rows(table3))
+        with staged(out / "table2.csv") as table2_csv, staged(out / "table3.csv") as table3_csv:
+            write_csv(table2_csv, paper.TABLE2_COLUMNS, paper.table2_rows(groups, table2, truth_cma))
+            write_csv(table3_csv, paper.TABLE3_COLUMNS, paper.table3_rows(table3))
         print(f"\nwrote {out / 'table2.csv'} and {out / 'table3.csv'}")
     return 0
 
@@ -60,16 +100,36 @@ HISTORY_COLUMNS = ("run", "stamp_ns", "t_s", "k", "cl", "cm_alpha", "cl_sigma", 
                    "u", "v", "w", "p", "q", "r")
 
 
+def check_new_bag(out):
+    """``--out`` of ``simulate`` as a Path: nothing there yet, and a folder to make it in."""
+    path = Path(out)
+    if path.exists() or path.is_symlink():
+        raise ValueError(f"--out {path}: already exists: refusing to overwrite it")
+    check_out(path)
+    return path
+
+
 def cmd_simulate(args):
     case = read_case(load_params(*args.config))
+    out = check_new_bag(args.out)                    # before the work
     flight = simulate(case)
     samples = flight_samples(flight, args.start_time)
-    with BagWriter(args.out, compression=args.compression) as bag:
-        for topic, cls in convert.FLIGHT_TOPICS.items():
-            bag.add_topic("/" + topic, convert.type_name(cls))
-        for k, sample in enumerate(samples):
-            for topic, msg in convert.flight_messages(flight, samples, k).items():
-                bag.write("/" + topic, msg, sample.stamp)
+    # Written under a temporary folder beside it, then moved into place whole (a bag folder keeps
+    # its name: its files are named after it); what an error leaves half-written is removed.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scratch = out.with_name(f".{out.name}.{secrets.token_hex(4)}.partial")
+    scratch.mkdir()
+    try:
+        with BagWriter(scratch / out.name, compression=args.compression) as bag:
+            for topic, cls in convert.FLIGHT_TOPICS.items():
+                bag.add_topic("/" + topic, convert.type_name(cls))
+            for k, sample in enumerate(samples):
+                for topic, msg in convert.flight_messages(flight, samples, k).items():
+                    bag.write("/" + topic, msg, sample.stamp)
+        check_new_bag(out)
+        os.rename(scratch / out.name, out)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     print(f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
           f"{case.duration} s at Dt = {case.dt} s, atmosphere {case.atmosphere}")
     return 0
@@ -122,35 +182,43 @@ def estimate_settings(params, model=None):
 
 
 def cmd_estimate(args):
+    """0: estimated; 1: no estimate (as ``batch`` counts a failed bag); 2: a usage, parameter or bag error.
+
+    Nothing in ``--out`` is touched until the first estimate: estimates.csv is written beside
+    itself under a temporary name and renamed into place once complete, so an error leaves an
+    earlier run's files as they were."""
     cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
-    out = Path(args.out) if args.out else None
+    out = check_out(args.out) if args.out else None
     cna = cfg.cn_alpha
     parameters = parameter_history_columns(Estimator(cfg).layout.names)
     histories = []
-    if args.smooth:
-        # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
-        result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
-                              keep=True, smoothing=True, salvage=args.salvage)
-        if out:
-            out.mkdir(parents=True, exist_ok=True)
-            with open(out / "estimates.csv", "w", newline="", encoding="utf-8") as handle:
-                rows = csv.writer(handle)
-                rows.writerow(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS)
+    with ExitStack() as stack:
+        def open_csv(columns):
+            handle = stack.enter_context(open(stack.enter_context(staged(out / "estimates.csv")), "w",
+                                              newline="", encoding="utf-8"))
+            rows = csv.writer(handle)
+            rows.writerow(columns)
+            return rows
+        if args.smooth:
+            # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
+            result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
+                                  keep=True, smoothing=True, salvage=args.salvage)
+            if out and any(run.estimates for run in result.runs):
+                rows = open_csv(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS)
                 for i, run in enumerate(result.runs):
                     histories.append(History())
                     for e, sm in zip(run.estimates, run.smoothed):
                         histories[i].add(e, sm)
                         rows.writerow(history_row(i, e, cna, parameters, sm))
-    else:
-        with ExitStack() as stack:
+        else:
             sink = None
             if out:
-                out.mkdir(parents=True, exist_ok=True)
-                rows = csv.writer(stack.enter_context(open(out / "estimates.csv", "w", newline="",
-                                                           encoding="utf-8")))
-                rows.writerow(HISTORY_COLUMNS + parameters)
+                rows = None
 
                 def write(run, e):                      # stream: a long bag never sits in memory
+                    nonlocal rows
+                    if rows is None:                    # the first estimate: now there is something to write
+                        rows = open_csv(HISTORY_COLUMNS + parameters)
                     if run == len(histories):
                         histories.append(History())
                     histories[run].add(e)
@@ -190,8 +258,12 @@ def cmd_estimate(args):
                   f"{run.estimates[0].coefficients[1]:.6g} +- {run.estimates[0].coefficient_sigmas[1]:.2g})")
         if out and i < len(histories):
             png = out / ("estimates.png" if i == 0 else f"estimates_run{i + 1}.png")
-            plot_history(histories[i], png, f"{Path(args.bag).name}: {cfg.model} model", result.truth, run.tf)
+            with staged(png) as tmp:
+                plot_history(histories[i], tmp, f"{Path(args.bag).name}: {cfg.model} model", result.truth, run.tf)
             print(f"    wrote {png}")
+    if all(run.last is None for run in result.runs):
+        print("  no estimate" + (f": nothing written to {out}" if out else ""))
+        return 1
     if out:
         print(f"  wrote {out / 'estimates.csv'}")
     return 0
@@ -203,13 +275,27 @@ def beside(bag):
     return path.with_name((path.stem if path.suffix == ".mcap" else path.name) + ".yaml")
 
 
+def params_among_bags(bags):
+    """The arguments among ``bags`` that are the params file beside another of them (what
+    ``--bag-params`` reads): a shell glob such as ``bags/table2_group*`` gives both."""
+    own = {os.path.abspath(beside(b)) for b in bags}
+    return [b for b in bags if os.path.abspath(b) in own and Path(b).is_file()]
+
+
 def cmd_batch(args):
     """Every bag estimated as a Dask task: summary.csv, one row per bag in the order given; exit 1 if any failed."""
     params = load_params(*args.params_file)
     common = estimate_settings(params, args.model)      # bad parameters: fail before the work
     parse_remaps(args.remap)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    fleet.check_cluster(args.scheduler, args.workers)
+    out = check_out(args.out)
+    if args.bag_params:
+        skipped = params_among_bags(args.bag)
+        if skipped:
+            n = len(skipped)
+            print(f"batch: skipping {n} params file{'s' if n != 1 else ''} given among the bags "
+                  f"(--bag-params reads each beside its bag): {', '.join(skipped)}", file=sys.stderr)
+            args.bag = [b for b in args.bag if b not in skipped]
 
     def settings(bag):
         own = beside(bag) if args.bag_params else None
@@ -229,7 +315,8 @@ def cmd_batch(args):
                     failed += 1
                     progress.note(f"  FAILED {row['bag']}: {row['reason']}")
                 yield [row.get(c) for c in fleet.BATCH_COLUMNS]
-        write_csv(out / "summary.csv", fleet.BATCH_COLUMNS, rows())
+        with staged(out / "summary.csv") as summary:      # in place only once complete
+            write_csv(summary, fleet.BATCH_COLUMNS, rows())
         progress.close()
         ran = fleet.where(client)
     print(f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
@@ -247,17 +334,21 @@ def cmd_montecarlo(args):
     if args.model:
         params["estimator.model"] = args.model
     case, cfg = read_case(params), read_estimator(params)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)          # fail before the work, not after it
+    fleet.check_cluster(args.scheduler, args.workers)
+    out = check_out(args.out)                       # fail before the work, not after it
     with fleet.client(args.scheduler, args.workers) as client:
         progress = fleet.Progress(args.runs, "runs")
         rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add)
         progress.close()
     summary = montecarlo.summarize(rows, args.runs)
-    montecarlo.write_runs_csv(out / "runs.csv", rows)
-    montecarlo.write_summary_csv(out / "summary.csv", summary)
-    plot_histories(rows, out / "histories.png")
-    plot_consistency(rows, out / "consistency.png", args.runs)
+    with ExitStack() as stack:                      # the four in place together, once all are written
+        runs_csv, summary_csv, histories_png, consistency_png = (
+            stack.enter_context(staged(out / f)) for f in ("runs.csv", "summary.csv", "histories.png",
+                                                           "consistency.png"))
+        montecarlo.write_runs_csv(runs_csv, rows)
+        montecarlo.write_summary_csv(summary_csv, summary)
+        plot_histories(rows, histories_png)
+        plot_consistency(rows, consistency_png, args.runs)
     start_from = "truth + N(0, P0) draw" if args.random_initial else "config (initial_estimate.*)"
     print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs, "
                                              f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
@@ -306,7 +397,12 @@ def build_parser():
     p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
     p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph")
+    p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph",
+                       description="Run the filter over a bag, without a ROS graph. Exit code 0 when it "
+                                   "estimated; exit code 1 when it produced no estimate (fewer than two "
+                                   "complete samples: batch counts that as a failed bag) and wrote nothing; "
+                                   "exit code 2 for a usage, parameter or bag error, with nothing in --out "
+                                   "touched.")
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
     add_estimator_arguments(p, remap=True)
     p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
@@ -330,7 +426,8 @@ def build_parser():
     p.add_argument("--out", required=True, help="directory for summary.csv")
     add_estimator_arguments(p, remap=True)
     p.add_argument("--bag-params", action="store_true",
-                   help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there is one")
+                   help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there "
+                        "is one; such a file given among the bags (bags/table2_group*) is skipped")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_batch)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")

@@ -53,6 +53,15 @@ def default_workers():
     return len(os.sched_getaffinity(0))
 
 
+def check_cluster(scheduler=None, workers=None):
+    """A ValueError for --scheduler / --workers that :func:`client` cannot use: for the commands to
+    call before they create anything."""
+    if workers is not None and workers < 0:
+        raise ValueError(f"--workers {workers}: give 0 (serial) or more")
+    if scheduler is not None and workers is not None:
+        raise ValueError("--workers is for the embedded cluster: a running scheduler has its own workers")
+
+
 @contextmanager
 def client(scheduler=None, workers=None):
     """A Dask client: of the running scheduler at ``scheduler``, else of an embedded LocalCluster
@@ -62,13 +71,10 @@ def client(scheduler=None, workers=None):
     Single-threaded workers because the filter is Python around small compiled kernels that hold
     the interpreter lock: threads would only share it.
     """
+    check_cluster(scheduler, workers)
     if scheduler is None and workers == 0:
         yield None
         return
-    if workers is not None and workers < 0:
-        raise ValueError(f"--workers {workers}: give 0 (serial) or more")
-    if scheduler is not None and workers is not None:
-        raise ValueError("--workers is for the embedded cluster: a running scheduler has its own workers")
     from distributed import Client, LocalCluster
     if scheduler is not None:
         try:

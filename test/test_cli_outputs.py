@@ -1,0 +1,274 @@
+"""The commands' outputs and exit codes at their edges (issue 15, "Commands that end in a traceback
+or lose data"): nothing in --out is touched until there is something to write, and then it is
+written whole or not at all; bad paths and values are one line and exit 2, before any work;
+``estimate`` without an estimate fails as ``batch`` counts it; ``batch --bag-params`` as the
+README prints it; a metadata.yaml entry that names no file; the estimator's drop message."""
+
+import glob
+import shutil
+import subprocess
+import types
+from pathlib import Path
+
+import pytest
+import yaml
+
+from reentry_estimator import cli
+from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.writer import BagWriter
+from reentry_estimator.core.case import read_case
+from reentry_estimator.core.estimator import flight_samples
+from reentry_estimator.core.params import load_params
+from reentry_estimator.core.truth import simulate
+from reentry_estimator.executables import find_executable
+from reentry_estimator.nodes import convert
+from test_processes import ros_env  # noqa: F401 - the fixture
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
+GROUP1 = BAGS / "table2_group1"
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def one_error_line(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0] and "[Errno" not in err[0], err
+    return err[0]
+
+
+def snapshot(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+@pytest.fixture
+def old_out(tmp_path):
+    """An --out folder holding an earlier run's results."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "estimates.csv").write_text("run,stamp_ns\n1,0\n1,1\n", encoding="utf-8")
+    (out / "estimates.png").write_bytes(b"an earlier plot")
+    return out
+
+
+# --- 1. nothing in --out is touched until there is something to write ---------------------------
+
+@pytest.mark.parametrize("smooth", [[], ["--smooth"]], ids=["stream", "smooth"])
+def test_estimate_of_a_missing_bag_leaves_out_as_it_was(old_out, tmp_path, capsys, smooth):
+    before = snapshot(old_out)
+    assert cli.main(["estimate", str(tmp_path / "myflihgt"), "--out", str(old_out), *smooth]) == 2
+    assert "myflihgt: no such file or folder" in one_error_line(capsys)
+    assert snapshot(old_out) == before
+
+
+def test_estimate_of_a_missing_bag_creates_no_out(tmp_path, capsys):
+    assert cli.main(["estimate", str(tmp_path / "myflihgt"), "--out", str(tmp_path / "new" / "out")]) == 2
+    one_error_line(capsys)
+    assert not (tmp_path / "new").exists()
+
+
+def test_estimate_failing_half_way_keeps_the_old_csv_and_leaves_no_temporary(old_out, capsys, monkeypatch):
+    real = cli.estimate_bag
+
+    def failing(*args, sink=None, **kwargs):
+        count = []
+
+        def counting(run, e):
+            sink(run, e)
+            count.append(1)
+            if len(count) == 5:
+                raise BagError("damaged after five estimates")
+        return real(*args, sink=counting, **kwargs)
+    monkeypatch.setattr(cli, "estimate_bag", failing)
+    before = snapshot(old_out)
+    assert cli.main(["estimate", str(GROUP1), "--out", str(old_out)]) == 2
+    assert "damaged after five estimates" in one_error_line(capsys)
+    assert snapshot(old_out) == before
+
+
+def test_estimate_replaces_the_old_csv_whole(old_out, capsys):
+    assert cli.main(["estimate", str(GROUP1), "--out", str(old_out)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in old_out.iterdir()) == ["estimates.csv", "estimates.png"]
+    lines = (old_out / "estimates.csv").read_text(encoding="utf-8").splitlines()
+    assert lines[0].startswith(",".join(cli.HISTORY_COLUMNS)) and len(lines) == 101
+
+
+def test_simulate_failing_half_way_leaves_nothing(tmp_path, capsys, monkeypatch):
+    real, written = BagWriter.write, []
+
+    def write(self, *args, **kwargs):
+        written.append(1)
+        if len(written) == 50:
+            raise OSError("No space left on device")
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(BagWriter, "write", write)
+    for out in (tmp_path / "myflight", tmp_path / "flight.mcap"):
+        written.clear()
+        assert cli.main(["simulate", "--out", str(out)]) == 2
+        assert "No space left on device" in one_error_line(capsys)
+        assert list(tmp_path.iterdir()) == []
+
+
+def test_simulate_writes_the_bag_where_asked(tmp_path, capsys):
+    for out in (tmp_path / "myflight", tmp_path / "sub" / "flight.mcap"):
+        assert cli.main(["simulate", "--out", str(out)]) == 0
+        capsys.readouterr()
+        with BagReader(out) as reader:
+            assert sum(1 for _ in reader.messages()) > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["myflight", "sub"]
+    assert sorted(p.name for p in (tmp_path / "sub").iterdir()) == ["flight.mcap"]
+
+
+def test_simulate_onto_an_existing_bag_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    (tmp_path / "myflight").mkdir()
+    monkeypatch.setattr(cli, "simulate", lambda case: pytest.fail("simulated before checking --out"))
+    assert cli.main(["simulate", "--out", str(tmp_path / "myflight")]) == 2
+    assert f"{tmp_path / 'myflight'}" in one_error_line(capsys)
+
+
+def test_batch_that_cannot_start_creates_no_out(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(GROUP1), "--out", str(out), "--workers", "-1"]) == 2
+    assert "--workers -1" in one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_batch_replaces_summary_whole(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(GROUP1), "--out", str(out), "--workers", "0"]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in out.iterdir()) == ["summary.csv"]
+    assert len((out / "summary.csv").read_text(encoding="utf-8").splitlines()) == 2
+
+
+# --- 3. exit codes, --workers, an --out that is a file ------------------------------------------
+
+def first_sample_bag(path):
+    """A bag of one sample: no estimate (the filter needs two)."""
+    case = read_case(load_params(CONFIG / "table1.yaml"))
+    flight = simulate(case)
+    samples = flight_samples(flight, 0.0)
+    with BagWriter(path) as bag:
+        for topic, cls in convert.FLIGHT_TOPICS.items():
+            bag.add_topic("/" + topic, convert.type_name(cls))
+        for topic, msg in convert.flight_messages(flight, samples, 0).items():
+            bag.write("/" + topic, msg, samples[0].stamp)
+    return path
+
+
+def test_estimate_without_an_estimate_exits_1_and_writes_nothing(tmp_path, capsys):
+    bag = first_sample_bag(tmp_path / "short")
+    out = tmp_path / "out"
+    assert cli.main(["estimate", str(bag), "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "no estimate" in captured.out
+    assert not out.exists()
+
+
+def test_estimate_help_states_the_exit_codes(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["estimate", "--help"])
+    text = " ".join(capsys.readouterr().out.split()).lower()
+    assert "exit code 1" in text and "no estimate" in text
+
+
+def test_montecarlo_with_negative_workers_creates_nothing(tmp_path, capsys):
+    out = tmp_path / "mc"
+    assert cli.main(["montecarlo", "--runs", "2", "--out", str(out), "--workers", "-1"]) == 2
+    assert "--workers -1" in one_error_line(capsys)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["estimate", str(GROUP1)], ["estimate", str(GROUP1), "--smooth"], ["batch", str(GROUP1), "--workers", "0"],
+    ["montecarlo", "--runs", "1", "--workers", "0"], ["paper"]], ids=lambda a: " ".join(a[:1] + a[2:]))
+def test_an_out_that_is_a_file_is_one_line_naming_it(tmp_path, capsys, argv):
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder", encoding="utf-8")
+    assert cli.main([*argv, "--out", str(taken)]) == 2
+    line = one_error_line(capsys)
+    assert str(taken) in line and "not a folder" in line
+    assert taken.read_text(encoding="utf-8") == "not a folder"
+
+
+def test_an_out_under_a_file_is_one_line_naming_it(tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("not a folder", encoding="utf-8")
+    assert cli.main(["estimate", str(GROUP1), "--out", str(taken / "est")]) == 2
+    line = one_error_line(capsys)
+    assert str(taken) in line and "not a folder" in line
+
+
+# --- 4. batch bags/table2_group* --bag-params, as the README prints it -------------------------
+
+def test_batch_with_bag_params_skips_the_params_files_the_glob_picks_up(tmp_path, capsys):
+    bags = sorted(glob.glob(str(BAGS / "table2_group*")))
+    assert len(bags) == 14                      # the seven bags and their params files
+    out = tmp_path / "out"
+    assert cli.main(["batch", *bags, "--bag-params", "--workers", "0", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "batch: 7 bags, 7 estimated, 0 failed" in captured.out
+    notes = [line for line in captured.err.splitlines() if "params file" in line]
+    assert len(notes) == 1 and "7 params files" in notes[0], captured.err
+    rows = (out / "summary.csv").read_text(encoding="utf-8").splitlines()[1:]
+    assert [r.split(",")[0] for r in rows] == [b for b in bags if not b.endswith(".yaml")]
+
+
+def test_batch_without_bag_params_still_takes_a_yaml_as_a_bag(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(GROUP1), str(GROUP1) + ".yaml", "--workers", "0", "--out", str(out)]) == 1
+    assert "2 bags, 1 estimated, 1 failed" in capsys.readouterr().out
+
+
+# --- 5. metadata.yaml listing '.' ---------------------------------------------------------------
+
+@pytest.mark.parametrize("entry", [".", "./", "./."])
+def test_a_metadata_entry_that_names_no_file_is_a_bag_error(tmp_path, capsys, entry):
+    bag = tmp_path / "bag"
+    shutil.copytree(GROUP1, bag)
+    meta = bag / "metadata.yaml"
+    info = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    info["rosbag2_bagfile_information"]["relative_file_paths"] = [entry]
+    meta.write_text(yaml.safe_dump(info), encoding="utf-8")
+    with pytest.raises(BagError, match=f"lists '{entry}', which names no file"):
+        BagReader(bag).close()
+    assert cli.main(["estimate", str(bag)]) == 2
+    assert "which names no file" in one_error_line(capsys)
+
+
+# --- 2. flight --json checked before the flight -----------------------------------------------
+
+@pytest.mark.parametrize("where, why", [("folder", "is a folder"), ("missing/flight.json", "no folder")])
+def test_flight_json_path_is_checked_before_the_flight(tmp_path, ros_env, where, why):
+    target = tmp_path / where
+    if where == "folder":
+        target.mkdir()
+    run = subprocess.run([find_executable("flight"), "--rate-factor", "0", "--json", str(target)], env=ros_env,
+                         stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert run.stdout == ""                      # no flight flown
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("flight: error: --json ") and str(target) in lines[0] \
+        and why in lines[0], run.stderr
+
+
+# --- 6. the estimator's drop message ------------------------------------------------------------
+
+@pytest.mark.parametrize("outcome, words", [("old", "dropped an old message"),
+                                            ("incomplete", "dropped an incomplete message"),
+                                            ("nonfinite", "dropped a nonfinite message"),
+                                            ("duplicate", "dropped a duplicate message")])
+def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, words):
+    from reentry_estimator.nodes import estimator
+    logged = []
+    logger = types.SimpleNamespace(warning=lambda text, **kw: logged.append(text),
+                                   info=lambda text, **kw: logged.append(text),
+                                   error=lambda text, **kw: logged.append(text))
+    monkeypatch.setattr(estimator, "decode_light", lambda type_name, data: None)
+    node = types.SimpleNamespace(
+        input_types={"imu": ("/imu", "sensor_msgs/msg/Imu", lambda msg: (5_000_000_000, (), (), {}))},
+        inputs_taken=0, settings=types.SimpleNamespace(sigma_from_messages=False),
+        assembler=types.SimpleNamespace(add=lambda *a, **kw: outcome, counts={}),
+        get_logger=lambda: logger, dropped=lambda: {})
+    estimator.EstimatorNode._take(node, "imu", b"")
+    assert len(logged) == 1 and logged[0].startswith(words + " on '/imu'"), logged
