@@ -5,6 +5,7 @@ record`` writes them: uncompressed chunks whose CRC is 0, so nothing but the fil
 covers a damaged byte. ``rosbag2_layout`` makes one; the fuzz test (test_bag_fuzz.py) uses it too.
 """
 
+import os
 import shutil
 import struct
 from collections import Counter
@@ -307,3 +308,62 @@ def test_a_split_copy_reads_as_one_bag(tmp_path, layout):
     shutil.copy(layout, folder / "flight_1.mcap")
     edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, "flight_1.mcap"]))
     assert per_topic(folder) == {t: 202 for t in per_topic(layout)}
+
+
+# ----------------------------------------------------------------------------- confinement by real path
+
+def other_flight(tmp_path):
+    """A second flight outside the bag folder: a file that must not be merged in."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    source = next((tmp_path / "flight").glob("*.mcap"))
+    shutil.copy(source, elsewhere / "other.mcap")
+    return elsewhere / "other.mcap"
+
+
+@pytest.mark.parametrize("how", ["link to a file", "link to /etc/passwd", "through a linked subfolder"])
+def test_a_listed_symlink_leading_outside_the_bag_folder_is_refused(tmp_path, layout, how):
+    folder = layout.parent
+    other = other_flight(tmp_path)
+    if how == "link to a file":
+        (folder / "flight_1.mcap").symlink_to(other)
+        name = "flight_1.mcap"
+    elif how == "link to /etc/passwd":
+        (folder / "flight_1.mcap").symlink_to("/etc/passwd")
+        name = "flight_1.mcap"
+    else:
+        (folder / "sub").symlink_to(other.parent, target_is_directory=True)
+        name = "sub/other.mcap"
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, name]))
+    with pytest.raises(BagError, match=rf"metadata.yaml: lists '{name}', a path outside the bag folder {folder} "
+                                       rf"\(it leads to {os.path.realpath(folder / name)}\)"):
+        BagReader(folder)
+
+
+def test_a_symlinked_mcap_leading_outside_a_folder_without_metadata_is_refused(tmp_path, layout):
+    folder = layout.parent
+    (folder / "metadata.yaml").unlink()
+    other = other_flight(tmp_path)
+    (folder / "flight_1.mcap").symlink_to(other)
+    with pytest.raises(BagError, match=rf"^{folder / 'flight_1.mcap'}: a link to {other}, outside the bag folder"):
+        BagReader(folder)
+
+
+def test_a_metadata_yaml_linked_from_outside_is_refused(tmp_path, layout):
+    folder = layout.parent
+    (tmp_path / "metadata.yaml").write_bytes((folder / "metadata.yaml").read_bytes())
+    (folder / "metadata.yaml").unlink()
+    (folder / "metadata.yaml").symlink_to(tmp_path / "metadata.yaml")
+    with pytest.raises(BagError, match=r"metadata.yaml: a link to .*, outside the bag folder"):
+        BagReader(folder)
+
+
+def test_symlinks_that_stay_inside_the_bag_folder_are_read(tmp_path, layout):
+    """A link within the folder, and a bag folder that is itself a link, read as the original."""
+    folder = layout.parent
+    (folder / "sub").mkdir()
+    (folder / "sub" / "copy.mcap").symlink_to(layout)
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=["sub/copy.mcap"]))
+    assert sum(per_topic(folder).values()) == 606
+    (tmp_path / "alias").symlink_to(folder, target_is_directory=True)
+    assert sum(per_topic(tmp_path / "alias").values()) == 606

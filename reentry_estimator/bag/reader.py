@@ -312,6 +312,7 @@ def _files_from_metadata(folder, meta, info):
     names = info.get("relative_file_paths")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
         raise BagError(f"{meta}: 'relative_file_paths' must be a non-empty list of file names")
+    root = os.path.realpath(folder)
     files = []
     for name in names:
         parts = PurePath(name).parts
@@ -320,6 +321,12 @@ def _files_from_metadata(folder, meta, info):
         if not parts:                       # '.', './': the folder itself
             raise BagError(f"{meta}: lists '{printable(name)}', which names no file (each entry of "
                            f"'relative_file_paths' is a file in {folder})")
+        # Judged by where it leads, as the system opens it (symlinks followed, then '..'), not by
+        # its spelling: 'sub/../x.mcap' stays in, a link to a file elsewhere does not.
+        outside = _outside(root, folder / name)
+        if outside:
+            raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder}"
+                           + (f" (it leads to {printable(outside)})" if not PurePath(name).is_absolute() else ""))
         # Relative to the bag folder; before metadata version 4 they began with its name.
         candidates = [folder / name, folder / parts[-1]]
         if len(parts) > 1 and parts[0] == folder.name:
@@ -327,9 +334,19 @@ def _files_from_metadata(folder, meta, info):
         found = next((c for c in candidates if c.is_file()), None)
         if found is None:
             raise BagError(f"{meta}: lists '{printable(name)}', which is not in {folder}")
+        outside = _outside(root, found)
+        if outside:
+            raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder} "
+                           f"(it leads to {printable(outside)})")
         if not any(os.path.samefile(found, f) for f in files):    # listed twice, read once
             files.append(found)
     return files
+
+
+def _outside(root, path):
+    """The real path of ``path`` if it lies outside the real folder ``root``, else ''."""
+    real = os.path.realpath(path)
+    return "" if os.path.commonpath([root, real]) == root else real
 
 
 def _resolve(path):
@@ -340,8 +357,11 @@ def _resolve(path):
         return [path], None
     if not path.is_dir():
         raise BagError(f"{path}: neither a file nor a folder")
+    root = os.path.realpath(path)
     meta = path / "metadata.yaml"
     if meta.is_file():
+        if _outside(root, meta):
+            raise BagError(f"{meta}: a link to {printable(_outside(root, meta))}, outside the bag folder {path}")
         info = _read_yaml(meta)
         return _files_from_metadata(path, meta, info), info
     try:
@@ -350,6 +370,10 @@ def _resolve(path):
         raise BagError(f"{path}: cannot list the folder: {error.strerror}") from None
     if not files:
         raise BagError(f"{path}: not a bag: the folder has no metadata.yaml and no .mcap files")
+    for file in files:
+        outside = _outside(root, file)
+        if outside:
+            raise BagError(f"{file}: a link to {printable(outside)}, outside the bag folder {path}")
     return files, None
 
 
