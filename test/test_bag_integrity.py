@@ -282,7 +282,7 @@ def edit_metadata(folder, edit):
     meta.write_text(yaml.safe_dump(document))
 
 
-@pytest.mark.parametrize("name", ["../../../../etc/passwd", "../flight/flight_0.mcap", "/etc/passwd"])
+@pytest.mark.parametrize("name", ["../../../../etc/passwd", "../flight_0.mcap", "/etc/passwd"])
 def test_metadata_paths_outside_the_bag_folder_are_refused_naming_them(layout, name):
     folder = layout.parent
     edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, name]))
@@ -367,3 +367,13 @@ def test_symlinks_that_stay_inside_the_bag_folder_are_read(tmp_path, layout):
     assert sum(per_topic(folder).values()) == 606
     (tmp_path / "alias").symlink_to(folder, target_is_directory=True)
     assert sum(per_topic(tmp_path / "alias").values()) == 606
+
+
+@pytest.mark.parametrize("name", ["sub/../flight_0.mcap", "../flight/flight_0.mcap", "./sub/./../flight_0.mcap"])
+def test_a_path_spelled_with_dot_dot_that_stays_inside_the_bag_folder_is_read(layout, name):
+    folder = layout.parent
+    (folder / "sub").mkdir()
+    edit_metadata(folder, lambda info: info.update(relative_file_paths=[name]))
+    with BagReader(folder) as reader:
+        assert len(reader.files) == 1 and os.path.samefile(reader.files[0], layout)
+    assert sum(per_topic(folder).values()) == 606

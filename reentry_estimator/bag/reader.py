@@ -316,8 +316,6 @@ def _files_from_metadata(folder, meta, info):
     files = []
     for name in names:
         parts = PurePath(name).parts
-        if PurePath(name).is_absolute() or ".." in parts:
-            raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder}")
         if not parts:                       # '.', './': the folder itself
             raise BagError(f"{meta}: lists '{printable(name)}', which names no file (each entry of "
                            f"'relative_file_paths' is a file in {folder})")
