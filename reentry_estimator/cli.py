@@ -27,6 +27,7 @@ from .core.estimator import Estimator, flight_samples
 from .core.flight_models import BIASES
 from .core.params import ParameterError, load_params
 from .core.truth import simulate
+from .executables import plain
 from .nodes import convert
 from .offline import estimate_bag, parameter_cells, parameter_columns, parse_remaps
 from .plot import History, plot_history
@@ -382,7 +383,7 @@ def add_cluster_arguments(p):
 
 def build_parser():
     cfg = config_dir()
-    parser = argparse.ArgumentParser(prog="reentry-estimator", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="reentry-estimator", description=plain(__doc__.splitlines()[0]))
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="reproduce the paper's Tables 2 and 3")
     p.add_argument("--case", default=str(cfg / "table1.yaml"), help="truth case params file")

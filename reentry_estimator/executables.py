@@ -12,6 +12,7 @@ that import (scipy) is most of a second of every start-up.
 import contextlib
 import importlib
 import os
+import re
 import signal
 import sys
 
@@ -84,6 +85,12 @@ def hold_signals():
 def interruption(error=None):
     """The signal number an Interrupted (or a bare Ctrl-C's KeyboardInterrupt) stands for."""
     return getattr(error, "signum", None) or (received[0] if received else signal.SIGINT)
+
+
+def plain(text):
+    """``text`` (a docstring's line, for ``--help``) as plain text for a terminal: RST's double
+    backticks dropped, the words they marked kept."""
+    return re.sub(r"``(.+?)``", r"\1", text)
 
 
 def say(line):

@@ -27,7 +27,7 @@ from ..core.estimator import required_inputs
 from ..core.paper import REFERENCE_TABLE2
 from ..core.params import ParameterError, load_params
 from ..executables import (deferred_signals, find_executable, handle_signals, hold_signals, interrupted,
-                           interruption, received, say)
+                           interruption, plain, received, say)
 from ..share import config_dir
 from . import convert
 from .run import new_executor, release, split_ros_args
@@ -175,7 +175,7 @@ def main(argv=None):
     handle_signals()
     argv = list(sys.argv if argv is None else argv)
     own, ros = split_ros_args(argv)
-    parser = argparse.ArgumentParser(prog="flight", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="flight", description=plain(__doc__.splitlines()[0]))
     parser.add_argument("--rate-factor", type=float, default=1.0, help="1: real time; 0: unpaced")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra params file for all three nodes (repeatable)")

@@ -27,6 +27,7 @@ from rclpy.validate_topic_name import validate_topic_name
 from ..bag.messages import message_class
 from ..bag.reader import BagError, BagReader, printable, resolve_topic
 from ..core.params import ParameterError, Reader
+from ..executables import plain
 from ..offline import parse_remaps
 from . import convert
 from .run import run_node
@@ -174,17 +175,19 @@ def parse_args(argv):
     """``player BAG [--rate R] ...`` as parameter overrides (the ros2 bag play habits)."""
     from ..share import config_dir
     parser = argparse.ArgumentParser(
-        prog="player", description=__doc__.splitlines()[0],
+        prog="player", description=plain(__doc__.splitlines()[0]),
         epilog=f"Every option is a parameter of the node 'player' (defaults in {config_dir() / 'player.yaml'}); "
                "ROS arguments follow: --ros-args --params-file F -p player.rate:=2.0")
     parser.add_argument("bag", nargs="?", help="a .mcap file, a bag folder or a folder of split .mcap files")
     parser.add_argument("--rate", type=float, help="1: recorded pace; 0: unpaced")
     parser.add_argument("--start-offset", type=float, help="s after the bag's first message")
-    parser.add_argument("--loop", action="store_true", default=None)
+    parser.add_argument("--loop", action="store_true", default=None,
+                        help="play again from the start offset at each end (time goes back: a new flight)")
     parser.add_argument("--topics", nargs="+", help="topics to play (default: all)")
     parser.add_argument("--remap", nargs="+", metavar="FROM:=TO", help="publish a topic under another name")
     parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
-    parser.add_argument("--wait-for-subscribers", type=int)
+    parser.add_argument("--wait-for-subscribers", type=int, metavar="N",
+                        help="hold playback until N subscriptions to the played topics are matched")
     parser.add_argument("--wait-timeout", type=float, help="s to wait for them before giving up")
     parser.add_argument("--unpaced-burst", type=int, help="messages per tick when unpaced (/clock after the last)")
     parser.add_argument("--salvage", action="store_true", default=None,

@@ -18,7 +18,8 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 
 from ..bag.reader import BagError
 from ..core.params import ParameterError
-from ..executables import deferred_signals, handle_signals, hold_signals, interrupted, interruption, received, say
+from ..executables import (deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain,
+                           received, say)
 from ..share import config_dir
 
 ACK_TIMEOUT = 5.0   # s to wait, per publisher, for the subscribers to acknowledge the last messages
@@ -66,7 +67,7 @@ def params_file_error(ros_args):
 def usage(name, doc, files):
     """The ``--help`` text of a node executable configured by ROS parameters only (``doc``: its
     module docstring, whose first line says what it does after the command)."""
-    description = (doc or "").strip().splitlines()[0].split("``: ", 1)[-1] if doc else ""
+    description = plain((doc or "").strip().splitlines()[0].split("``: ", 1)[-1]) if doc else ""
     lines = [f"usage: {name} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE] [-r FROM:=TO] ...]",
              "", f"The ROS 2 node '{name}': {description}", "",
              "Its parameters and their defaults are in:"]
