@@ -32,7 +32,7 @@ EventsExecutor, player unpaced with wait_for_subscribers, one message a tick and
 (``player.unpaced_burst``), estimator on sim time) on the smallest bag, messages/s beside its
 bare read. Never asserts on time.
 
-    python bench/bench_bag.py [--sizes N ...] [--quick] [--graph-sizes N ...] [--repeats N]
+    .venv/bin/python bench/bench_bag.py [--sizes N ...] [--quick] [--graph-sizes N ...] [--repeats N]
 """
 
 import argparse

@@ -22,7 +22,7 @@ process: the steady state.
 Every command is a fresh process run from the repo (the source tree, as the other benchmarks).
 Never asserts on time.
 
-    python bench/bench_batch.py [--copies N] [--runs N] [--models ratio kelsey] [--skip-batch]
+    .venv/bin/python bench/bench_batch.py [--copies N] [--runs N] [--models ratio kelsey] [--skip-batch]
                                 [--skip-montecarlo]
 """
 
@@ -226,8 +226,8 @@ def main():
     parser.add_argument("--copies", type=int, default=20, help="copies of each bags/ group (default 20: 140 bags)")
     parser.add_argument("--runs", type=int, default=1000, help="Monte Carlo runs of each model (default 1000)")
     parser.add_argument("--models", nargs="+", default=["ratio", "kelsey"], choices=("ratio", "kelsey"))
-    parser.add_argument("--skip-batch", action="store_true")
-    parser.add_argument("--skip-montecarlo", action="store_true")
+    parser.add_argument("--skip-batch", action="store_true", help="measure montecarlo only")
+    parser.add_argument("--skip-montecarlo", action="store_true", help="measure batch only")
     args = parser.parse_args()
     print("load average (1, 5, 15 min) %.2f %.2f %.2f: other work on the machine skews every ratio" % os.getloadavg())
     if not args.skip_batch:

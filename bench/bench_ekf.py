@@ -7,7 +7,7 @@ call over a run of samples, and ``Estimator.run``), per sample; a plain linear K
 the paper's size (fixed transition, same H and R) as the floor numpy's call overhead sets; then
 the truth integration, the RTS pass and one Monte Carlo run, both paths. Never asserts on time.
 
-    python bench/bench_ekf.py [--repeats N]
+    .venv/bin/python bench/bench_ekf.py [--repeats N]
 """
 
 import argparse

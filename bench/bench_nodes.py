@@ -12,7 +12,7 @@ costs the graph a whole executor wait, which a SingleThreadedExecutor rebuilds i
 ten, a wait serves ten samples, as both consumers drain their inputs (run.drain). Never asserts
 on time.
 
-    python bench/bench_nodes.py [--repeats N] [--duration S]
+    .venv/bin/python bench/bench_nodes.py [--repeats N] [--duration S]
 """
 
 import argparse
@@ -107,7 +107,7 @@ def run_graph(executor_class, consumer, duration, domain_id, burst=1):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5, help="runs per configuration (the median and range are reported)")
     parser.add_argument("--duration", type=float, default=10.0, help="flight seconds per run")
     parser.add_argument("--bursts", type=int, nargs="+", default=[1, 10],
                         help="simulator.unpaced_burst values: samples published per simulator tick")

@@ -5,7 +5,7 @@ initial sigmas, and of its correlations), its asymmetry, the largest |Cm_alpha e
 after the first 2 s, the final estimate and how often Cm_alpha was held or the state jumped.
 Asserts nothing; test/test_core_long_runs.py holds the same runs, shorter, to the rules.
 
-    python bench/long_runs.py [--steps N] [--every K]
+    .venv/bin/python bench/long_runs.py [--steps N] [--every K]
 """
 
 import argparse
@@ -24,7 +24,7 @@ from reentry_estimator.share import config_dir  # noqa: E402
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--steps", type=int, default=100_000, help="samples per scenario")
     parser.add_argument("--every", type=int, default=1, help="examine P at every K-th sample")
     args = parser.parse_args()
     params = load_params(config_dir() / "table1.yaml", config_dir() / "estimator.yaml")

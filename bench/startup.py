@@ -6,7 +6,7 @@ took; NUMBA_CACHE_DIR points both at one new temporary directory, so the first c
 kernel and the second loads them. The Python reference start (REENTRY_ESTIMATOR_COMPILED=0) is
 the third line. Never asserts on time.
 
-    python bench/startup.py
+    .venv/bin/python bench/startup.py
 """
 
 import os

@@ -6,10 +6,10 @@ Starts ``--hogs`` CPU-bound processes (busy loops) for the whole run, then
 2. flies ``--flights`` multi-process flights (the ``flight`` executable, unpaced) and counts,
    per flight and model, the estimates received and the inputs the estimators dropped.
 Prints what it saw and exits 1 if a test round failed or a flight lost a sample. Meant to be
-run by hand or by CI (``python bench/stress.py``, from an installed ``make venv``); no timing is
-asserted, only losses.
+run by hand or by CI, from an installed ``make venv`` (the executables are found through the
+ament index, hence the prefix); no timing is asserted, only losses.
 
-    python bench/stress.py [--hogs 2] [--test-rounds 3] [--flights 50]
+    AMENT_PREFIX_PATH=.venv .venv/bin/python bench/stress.py [--hogs 2] [--test-rounds 3] [--flights 50]
 """
 
 import argparse
@@ -34,9 +34,9 @@ def hog():
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--hogs", type=int, default=2)
-    parser.add_argument("--test-rounds", type=int, default=3)
-    parser.add_argument("--flights", type=int, default=50)
+    parser.add_argument("--hogs", type=int, default=2, help="CPU-bound busy-loop processes beside the run")
+    parser.add_argument("--test-rounds", type=int, default=3, help="rounds of the node and process tests")
+    parser.add_argument("--flights", type=int, default=50, help="multi-process flights (the flight executable, unpaced)")
     args = parser.parse_args()
     sys.path.insert(0, str(REPO))
     from reentry_estimator.executables import find_executable
