@@ -125,6 +125,8 @@
       qos_depth: 1000                    # input and output history depth (reliable)
       qos_reliability: reliable          # input reliability: 'reliable' or 'best_effort'
       measurement_sigma_source: parameters   # R from 'parameters' or from the 'messages' covariances
+      reset_keeps_parameters: true       # ~/reset restarts the states from the next sample and keeps
+                                         # the parameters' estimates (flight form); false: all anew
       velocity_type: TwistWithCovarianceStamped   # the 'velocity' topic's type: that, TwistStamped or
                                          # Odometry (its body-frame twist, REP 105)
       diagnostics:

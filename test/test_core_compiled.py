@@ -23,7 +23,7 @@ from fluids.atmosphere import ATMOSPHERE_1976
 from reentry_estimator.core import kernels, long_runs
 from reentry_estimator.core.atmosphere import KELSEY_CEILING, make_atmosphere
 from reentry_estimator.core.ekf import ContinuousDiscreteEKF, Jump
-from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.estimator import Estimator, Rejected, flight_samples
 from reentry_estimator.core.flight_models import PARAMETERS
 from reentry_estimator.core.kernels import models as kernel_models
 from reentry_estimator.core.kernels.ekf import CompiledEKF
@@ -58,11 +58,15 @@ def assert_estimates_agree(ref, got):
 
 
 def run(cfg, samples, compiled, initial_state=None):
-    """Every estimate, and the smoother's records, of one run."""
+    """Every estimate, and the smoother's records, of one run (a rejected sample skipped, as
+    Estimator.run skips it)."""
     est = Estimator(cfg, initial_state=initial_state, compiled=compiled)
     estimates, records = [], []
     for s in samples:
-        e = est.add(s)
+        try:
+            e = est.add(s)
+        except Rejected:
+            continue
         if e is not None:
             estimates.append(e)
             ekf = est.ekf
@@ -292,15 +296,22 @@ def test_a_batch_stops_where_a_sample_is_refused(cfg, flight_cfg, paper_flight, 
     samples[5:9] = [replace(s, variances=(0.2, 0.3, 0.4, 1e-4, -1.0, math.nan, 0.01, 0.02, 0.03)) for s in samples[5:9]]
     samples[30] = replace(samples[30], measured=(math.nan,) + samples[30].measured[1:])
     one, many = Estimator(c, initial_state=init), Estimator(c, initial_state=init)
-    ref = [one.add(s) for s in samples[:30]]
+
+    def add(s):
+        try:
+            return [one.add(s)]
+        except Rejected:          # the variances of samples 5-9 make outliers of some (skipped alike)
+            return []
+    ref = [e for s in samples[:30] for e in add(s)]
+    before = sum(one.rejected.values())
     with pytest.raises(ValueError, match="non-finite"):
         one.add(samples[30])
-    ref += [one.add(s) for s in samples[31:]]
+    ref += [e for s in samples[31:] for e in add(s)]
     got, run = [], many.run(samples)
     with pytest.raises(ValueError, match="non-finite"):
         for e in run:
             got.append(e)
-    assert len(got) == 30
+    assert len(got) == 30 - before
     got += list(many.run(samples[31:]))
     assert_identical(ref, got)
     assert np.array_equal(one.ekf.R, many.ekf.R) and one.ekf.R[0, 0] == 0.2

@@ -94,7 +94,7 @@ def test_angle_innovations_go_the_short_way_round():
 
 def run(cfg, flight, **kwargs):
     est = Estimator(cfg)
-    out = [e for e in (est.add(s) for s in flight_samples(flight, **kwargs)) if e is not None]
+    out = [e for e in est.run(flight_samples(flight, **kwargs)) if e is not None]
     return est, out
 
 

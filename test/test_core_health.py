@@ -119,13 +119,12 @@ def levels_of(cfg, flight, model):
     est = Estimator(replace(cfg, model=model))
     h = Health()
     levels = []
-    for sample in flight_samples(flight):
-        e = est.add(sample)
+    for e in est.run(flight_samples(flight)):
         if e is None:
             continue
         h.update(e)
         levels.append(h.status(False)[0])
-    assert len(levels) == len(flight.t) - 1
+    assert len(levels) == len(flight.t) - 1 - sum(est.rejected.values())
     return levels, h
 
 

@@ -35,7 +35,11 @@ def test_ten_thousand_samples_stay_positive_definite_and_near_the_truth(flight_c
     if name == "damped":
         assert r.held > 0.8 * STEPS                     # the incidence is gone: Cm_alpha held
     if name == "looped":
-        assert r.jumps == STEPS // len(long_runs.fly(flight_case)[0])   # every pass's start
+        # Every pass's start: its first sample is rejected as an outlier, its second (beyond the
+        # gate again) is the jump; a pass starting at the last sample has no second.
+        n = len(long_runs.fly(flight_case)[0])
+        starts = range(n, STEPS, n)
+        assert r.jumps == sum(1 for k in starts if k + 1 < STEPS)
 
 
 def test_constant_altitude_scenarios_are_told_cx(flight_case, flight_cfg):

@@ -23,6 +23,7 @@ from ros_fixtures import (RELIABLE, Feeder, Recorder, convert, estimate_topics, 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.nodes.run import drain
 
 COUNTERS = ("nonfinite", "old", "duplicate", "incomplete", "resets")
@@ -392,3 +393,24 @@ def test_the_imu_alone_is_all_the_node_subscribes_to_and_it_estimates_as_offline
                for s in samples_from_messages(msgs)]
     ref, _ = offline(estimator_cfg(estimator__measurements="imu"), samples)
     assert published_estimates(rec, "/") == expected_estimates(ref, ref[0][0].layout.cn_alpha)
+
+
+@pytest.mark.parametrize("field, value, reason", [("x", 0.0, "implausible"), ("y", 1e30, "outlier")])
+def test_one_wild_velocity_message_is_rejected_counted_and_costs_nothing_else(graph, field, value, reason):
+    """The flight form through the node: a u = 0 or a v = 1e30 in one message mid-flight is that
+    sample rejected (counted in /diagnostics), not a reset; every other sample is estimated as
+    the core estimates the same samples."""
+    rig = Rig(graph, estimator__form="flight", estimator__substeps=4)
+    msgs = messages()
+    setattr(msgs[50]["velocity"].twist.twist.linear, field, value)
+    rig.publish(enumerate(msgs))
+    rig.wait_samples(len(msgs))
+    rig.wait_estimates(len(msgs) - 2)
+    ref_est = Estimator(estimator_cfg())
+    ref = [(e, [float(v) for v in e.P[:6, :6].reshape(-1)])
+           for e in ref_est.run(samples_from_messages(msgs)) if e is not None]
+    assert ref_est.rejected[reason] == 1 and len(ref) == len(msgs) - 2
+    assert rig.estimates() == expected_estimates(ref, ref[0][0].layout.cn_alpha)
+    values = rig.diagnostics_values(len(msgs))
+    assert values[f"rejected {reason}"] == "1" and values["resets"] == "0" and values["failed steps"] == "0"
+    assert values["state jumps"] == "0"

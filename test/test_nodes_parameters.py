@@ -138,8 +138,9 @@ def test_model_change_at_runtime_is_refused_naming_it(graph):
 
 
 def test_reset_service_restarts_the_filter(graph):
-    """After ~/reset the filter starts again: the same samples again give the same estimates."""
-    node = estimator_node(graph)
+    """With estimator_node.reset_keeps_parameters false, after ~/reset the filter starts again:
+    the same samples again give the same estimates."""
+    node = estimator_node(graph, estimator_node__reset_keeps_parameters=False)
     rec = graph.node(Recorder, estimate_topics("/"))
     feed = graph.node(Feeder)
     client = feed.create_client(Trigger, "/est_ratio/reset")
@@ -258,3 +259,29 @@ def test_parameters_of_other_nodes_and_of_rclpy_are_left_alone(graph):
     node = estimator_node(graph, aero__cm_alpha=-0.9, simulator__rate_factor=2.0,
                           start_type_description_service=True)
     assert not node.has_parameter("aero.cm_alpha") and not node.has_parameter("simulator.rate_factor")
+
+
+def test_reset_service_restarts_the_states_and_keeps_the_parameters(graph):
+    """~/reset by default: the states restart from the next sample (whatever its stamp), the
+    parameters keep what the filter learnt, every sample after it is estimated, no jump."""
+    node = estimator_node(graph)
+    rec = graph.node(Recorder, estimate_topics("/"))
+    feed = graph.node(Feeder)
+    client = feed.create_client(Trigger, "/est_ratio/reset")
+    graph.spin_until(lambda: node.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
+    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    msgs = flight_messages()[:40]
+    for m in msgs:
+        feed.publish_sample(m)
+    graph.spin_until(lambda: rec.count("/estimate/state") >= 39, 10.0, "39 estimates")
+    learnt = node.estimate
+    response = graph.call(client, Trigger.Request())
+    assert response.success and response.message == "states reset, parameters kept"
+    assert node.assembler.counts["resets"] == 1
+    for m in msgs:        # the same stamps again: a new run of the same filter
+        feed.publish_sample(m)
+    graph.spin_until(lambda: rec.count("/estimate/state") >= 79, 10.0, "40 more estimates")
+    after = node.estimate
+    assert node.estimator.jumps == 0 and sum(node.estimator.rejected.values()) == 0
+    assert all(s <= s0 * 1.01 for s, s0 in zip(after.sigmas, learnt.sigmas))    # nothing learnt is lost
+    assert all(s < p for s, p in zip(after.sigmas, after.prior_sigmas))

@@ -41,6 +41,17 @@ class Sample:
 
 
 BATCH = 512      # samples per call of the compiled filter's steps: its arrays stay in the cache
+IMPLAUSIBLE, OUTLIER = "implausible", "outlier"
+
+
+class Rejected(ValueError):
+    """A sample the filter refuses, leaving itself untouched: one no flight produces
+    (``implausible``: u <= 0, where alpha and beta have no meaning) or one whose innovation lies
+    beyond the outlier gate (``outlier``). :meth:`Estimator.run` skips it; ``add`` raises it."""
+
+    def __init__(self, reason, message):
+        super().__init__(message)
+        self.reason = reason
 
 
 def all_finite(values):
@@ -223,6 +234,11 @@ class Estimator:
         self.held = model.held if self.flight_form else ()
         self.excitation_threshold = chi2_quantile(cfg.excitation_quantile, 2)
         self.jumps = 0            # samples at which the state was found to have jumped
+        self.rejected = {IMPLAUSIBLE: 0, OUTLIER: 0}
+        self.last_rejection = None  # why the last sample was rejected
+        self._beyond_gate = 0     # consecutive updates beyond the gate
+        self._restart_next = False
+        self._first_measured = 0 if getattr(model, "velocity", True) else 3   # u's column, if measured
 
     def _exo(self, sample):
         name = self.model.exo_name
@@ -360,8 +376,27 @@ class Estimator:
             self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
                                               self.parameter_sigma0[1])
 
+    def reset_states(self):
+        """Make the next sample restart the dynamic states from what it measures, as after a jump,
+        the parameters keeping their estimate and covariance (a node's ~/reset: a flight restarted
+        upstream must not cost what the filter has learnt). The paper's form restarts whole."""
+        if self.flight_form and self.ekf is not None:
+            self._restart_next = True
+        else:
+            self.__init__(self.cfg, self.initial_state, self.initial_offset, self.compiled)
+
+    def _check_plausible(self, sample):
+        """Refuse a sample no flight produces (the filter untouched): u <= 0 where u is measured
+        (a NaN is the finiteness check's)."""
+        if self._first_measured == 0 and sample.measured[0] <= 0.0:
+            self.rejected[IMPLAUSIBLE] += 1
+            raise Rejected(IMPLAUSIBLE, f"sample at {sample.stamp} ns: u = {sample.measured[0]!r} m/s, not > 0 "
+                                        f"(flying forward): alpha and beta have no meaning")
+
     def add(self, sample):
-        """Consume one sample; returns the new Estimate, or None for the first (initialising) one."""
+        """Consume one sample; returns the new Estimate, or None for the first (initialising) one.
+        Raises :class:`Rejected` for a sample it refuses (the filter untouched)."""
+        self._check_plausible(sample)
         if self.ekf is None:
             values = self.model.measured(sample) if self.flight_form else sample.measured
             if not all(math.isfinite(v) for v in (self._exo(sample), *values)):
@@ -398,14 +433,29 @@ class Estimator:
         if t is None:
             nis, dof = self._start_update(sample, measurement, hold, variances, rows)
         else:
-            try:
-                ekf.step(t, None, self._exo(sample), variances, measurement, hold, gate=self._gate(len(z)))
-                nis, dof = ekf.nis, len(ekf.nu)
-            except Jump:
-                self.jumps += 1
+            restart = self._restart_next
+            if not restart:
+                try:
+                    ekf.step(t, None, self._exo(sample), variances, measurement, hold, gate=self._gate(len(z)))
+                except Jump as jump:
+                    self._beyond_gate += 1
+                    # The window hears every innovation: a filter that rejects what it cannot explain
+                    # is no more consistent for it.
+                    self.consistency.update(jump.nis, len(z))
+                    if self._beyond_gate < 2:
+                        self.rejected[OUTLIER] += 1
+                        raise Rejected(OUTLIER, f"sample at {sample.stamp} ns: {jump}; rejected as an outlier "
+                                                f"(the filter untouched)") from None
+                    restart = True          # twice in a row: the state jumped
+                    self.jumps += 1
+            self._beyond_gate = 0
+            if restart:
+                self._restart_next = False
                 rows = self._restart_states(sample, t)
                 excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
                 nis, dof = self._start_update(sample, measurement, () if excited else self.held, None, rows)
+            else:
+                nis, dof = ekf.nis, len(ekf.nu)
         self.consistency.update(nis, dof)
         return excited
 
@@ -437,7 +487,9 @@ class Estimator:
         return v if v is None or self.model.velocity else v[3:]
 
     def _gate(self, m):
-        """The NIS no consistent update of m measurements exceeds but with ``jump_false_alarm``."""
+        """The NIS no consistent update of m measurements exceeds but with ``jump_false_alarm``:
+        once, the sample is an outlier (rejected, counted); twice in a row, which a consistent
+        filter does with that probability squared, the state jumped (its states restart)."""
         return chi2_exceeded(self.cfg.jump_false_alarm, m)
 
     def _restart_states(self, sample, t):
@@ -479,7 +531,10 @@ class Estimator:
         """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
         :meth:`add` gives them, the compiled filter stepping runs of up to ``batch`` samples in one
         kernel call: calling the kernel costs as much as its work. A generator: a sample that
-        raises ends it, the samples before it consumed. Between its yields the filter may be
+        raises ends it, the samples before it consumed; a :class:`Rejected` one is skipped (and
+        counted in ``rejected``), so ``consumed`` says how many of ``samples`` are behind it (at
+        each yield, and where it raised: the failing sample is ``samples[consumed]``). Between its
+        yields the filter may be
         ahead of the estimate just yielded: a caller reads the estimate, not the filter (or
         passes ``batch=1``, which steps every sample on its own). ``history``, a list, gets the
         smoother's record of each estimate (x, P, x-, P-, Phi) before it is yielded.
@@ -488,25 +543,34 @@ class Estimator:
         evenly over its samples), and ``tc``, the clock at the first converged estimate.
         """
         i, count = 0, len(samples)
+        self.consumed = 0
         clock = time.perf_counter
         while i < count:
-            if self.compiled and self.ekf is not None and count - i > 1 and batch > 1:
+            if self.compiled and self.ekf is not None and count - i > 1 and batch > 1 and not self._restart_next:
                 start = clock()
                 estimates = self._steps(samples[i:i + batch], history)
                 each = (clock() - start) / max(len(estimates), 1)
-                i += len(estimates)
                 for e in estimates:
+                    i += 1
+                    self.consumed = i
                     self._spent(each, e)
                     yield e
                 if i == count or len(estimates) == batch:
                     continue
             start = clock()
-            e = self.add(samples[i])      # what the kernel does not take: the per-sample path
+            try:
+                e = self.add(samples[i])      # what the kernel does not take: the per-sample path
+            except Rejected as rejection:
+                self.last_rejection = str(rejection)
+                i += 1
+                self.consumed = i
+                continue
             self._spent(clock() - start, e)
             if history is not None and e is not None:
                 ekf = self.ekf
                 history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
             i += 1
+            self.consumed = i
             yield e
 
     def _spent(self, seconds, estimate):
@@ -521,10 +585,10 @@ class Estimator:
         ekf, model, cfg = self.ekf, self.model, self.cfg
         m = ekf.m
         if self.flight_form:
-            rows, n_att, angles, first = [], [], model.attitude, 0 if model.velocity else 3
+            rows, n_att, angles, first = [], [], model.attitude, self._first_measured
             for sample in batch:
                 force, att = sample.specific_force, sample.attitude
-                if force is None:
+                if force is None or first == 0 and not sample.measured[0] > 0.0:
                     break                    # add() says what is wrong with it
                 used = angles and att is not None
                 row = (*sample.measured[first:], *force, *(att if used else (0.0, 0.0)))
@@ -544,6 +608,11 @@ class Estimator:
                 z = np.array([s.measured for s in batch], dtype=float).reshape(len(batch), m)
             except ValueError:               # a sample of another length: add() refuses it
                 return []
+            bad = np.flatnonzero(~(z[:, 0] > 0.0))      # u <= 0 (or NaN): add() refuses it
+            if bad.size:
+                batch, z = batch[:bad[0]], z[:bad[0]]
+                if not batch:
+                    return []
             extra = {}
         k = len(batch)
         t = (np.fromiter((s.stamp for s in batch), dtype=np.int64, count=k) - self.stamp0) * 1e-9
@@ -558,6 +627,7 @@ class Estimator:
                                                             **extra)
         if not done:
             return []
+        self._beyond_gate = 0              # an update within the gate ends a run of outliers
         if records is not None:
             history += zip(X.tolist(), PP, *records)
         w, mon, k0, c = self.consistency, self.monitor, ekf.k - done, self.i_cma

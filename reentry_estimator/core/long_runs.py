@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .estimator import flight_samples, to_stamp
+from .estimator import Rejected, flight_samples, to_stamp
 from .truth import fly, measure, simulate
 
 SCENARIOS = ("undamped", "damped", "looped", "looped_identical")
@@ -100,7 +100,10 @@ def run(estimator, samples, cm_alpha_true, settle=2.0, every=1):
     e = None
     t_settle = to_stamp(settle)
     for k, sample in enumerate(samples):
-        e = estimator.add(sample)
+        try:
+            e = estimator.add(sample)
+        except Rejected:              # an outlier, or the first sample after a jump: skipped, counted
+            continue
         if e is None:
             continue
         held += not e.excited

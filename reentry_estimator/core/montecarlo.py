@@ -188,10 +188,15 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     ekf = est.ekf
     history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)))]       # the smoother's records
     estimates = [None] + list(est.run(samples[1:], history=history))
+    # The samples with an estimate (a rejected one has none, and no record): the rows, and the truth rows.
+    position = {s.stamp: k for k, s in enumerate(samples)}
+    kept = [0] + [position[e.stamp] for e in estimates[1:]]
     xs, Ps = smooth_records(history)
     X, P = np.array([h[0] for h in history]), np.array([h[1] for h in history])
     true = true_values(flight)
     truth, idx = truth_states(est, flight, true, ln_g=ln_g)
+    truth = truth[kept]
+    true = {k: v[kept] if isinstance(v, np.ndarray) and v.shape[:1] == (len(samples),) else v for k, v in true.items()}
     layout = est.layout
     index = list(layout.index)
     at = [idx.index(i) for i in index]
@@ -230,7 +235,7 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     cols.update(t_s=[0.0] + [e.t for e in later], nis=[math.nan] + [e.nis for e in later],
                 converged=[0] + [int(e.converged) for e in later], nis_dof=[0] + [e.nis_dof for e in later],
                 excited=[1] + [int(e.excited) for e in later])
-    cols["k"] = list(range(len(X)))
+    cols["k"] = kept
     constant = dict(run=run, seed=seed, model=cfg.model, nees_dof=len(idx), tf_s=est.tf,
                     nees_parameters_dof=len(index))
     keys = [c for c in RUN_COLUMNS + parameter_columns(layout.names) + (LN_G_COLUMNS if with_ln_g else ())

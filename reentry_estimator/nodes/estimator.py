@@ -54,6 +54,7 @@ class NodeSettings:
     velocity_type: str
     diagnostics_period: float
     stale_timeout: float
+    reset_keeps_parameters: bool
 
 
 def read_node_settings(params):
@@ -65,7 +66,8 @@ def read_node_settings(params):
                                                   ("parameters", "messages")) == "messages",
                      velocity_type=r.choice("velocity_type", tuple(convert.VELOCITY_TYPES)),
                      diagnostics_period=r.number("diagnostics.period", positive=True),
-                     stale_timeout=r.number("diagnostics.stale_timeout", positive=True))
+                     stale_timeout=r.number("diagnostics.stale_timeout", positive=True),
+                     reset_keeps_parameters=r.flag("reset_keeps_parameters"))
     r.check_unknown()
     return s
 
@@ -93,6 +95,7 @@ class EstimatorNode(Node):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.assembler = None
+        self._rejected_logged = 0
         self.start_filter()
         self.inputs, self.input_types = {}, {}   # by input name: its subscription; (topic, type, converter)
         for name in self.assembler.required:
@@ -153,8 +156,12 @@ class EstimatorNode(Node):
     # Filter life cycle.
 
     def start_filter(self, keep_inputs=False):
-        """A fresh filter; a fresh assembler too unless ``keep_inputs`` (its counters carry on)."""
+        """A fresh filter; a fresh assembler too unless ``keep_inputs`` (its counters carry on, as
+        the filter's counts of rejected samples do)."""
+        previous = getattr(self, "estimator", None)
         self.estimator = Estimator(self.cfg)
+        if previous is not None:
+            self.estimator.rejected = previous.rejected
         self.health = Health()
         self.estimate = None
         if not keep_inputs:
@@ -177,9 +184,22 @@ class EstimatorNode(Node):
         self.get_logger().info(f"filter reset: {why}")
 
     def _on_reset(self, request, response):
+        """Restart the dynamic states from the next sample, keeping the parameters' estimates and
+        covariance (``estimator_node.reset_keeps_parameters``, and no parameter change pending);
+        else restart the filter whole. Either way the inputs waiting are discarded and the next
+        ones start a new run, whatever their stamps."""
         self.assembler.counts["resets"] += 1
-        self.reset("~/reset service called")
-        response.success, response.message = True, "filter reset"
+        if self.settings.reset_keeps_parameters and not self.pending_change and self.cfg.form == "flight":
+            previous = self.assembler
+            self.assembler = SampleAssembler(required_inputs(self.cfg), self.input_cfg)
+            self.assembler.counts = previous.counts
+            self.estimator.reset_states()
+            self.get_logger().info("filter reset (~/reset): the states restart from the next sample, "
+                                   "the parameters keep their estimates")
+            response.success, response.message = True, "states reset, parameters kept"
+        else:
+            self.reset("~/reset service called")
+            response.success, response.message = True, "filter reset"
         return response
 
     def _validate(self, proposed):
@@ -257,19 +277,27 @@ class EstimatorNode(Node):
             end = next((j for j in range(i, len(ready)) if ready[j] is RESET), len(ready))
             # The samples up to the next reset, many a kernel call (Estimator.run); a failed step
             # resets the filter, and the samples after it go on into the new one.
+            first, estimator = i, self.estimator
             try:
-                for estimate in self.estimator.run(ready[i:end]):
-                    i += 1
+                for estimate in estimator.run(ready[i:end]):
                     used = True
                     if estimate is not None:
                         self.estimate = estimate
                         self.health.update(estimate)
                         self._publish(estimate)
+                used |= end > i
+                i = end          # every sample consumed, the rejected ones too
             except (ValueError, ArithmeticError) as error:
+                i = first + estimator.consumed
                 self.errors += 1
                 self.get_logger().error(f"filter step failed at {ready[i].stamp * 1e-9:.6f} s: {error}")
                 self.reset("after a failed step", keep_inputs=True)
                 i += 1
+        rejected = sum(self.estimator.rejected.values())
+        if rejected > self._rejected_logged:
+            self._rejected_logged = rejected
+            self.get_logger().warning(f"{self.estimator.last_rejection}; rejected so far: "
+                                      f"{self.estimator.rejected}", throttle_duration_sec=1.0)
         now = self.steady_ns()
         if used:
             self.last_sample_steady = now
@@ -352,6 +380,7 @@ class EstimatorNode(Node):
         counts = self.assembler.counts
         items = [("model", self.cfg.model), ("samples used", counts["samples"]),
                  *((f"dropped {k}", v) for k, v in self.dropped().items()),
+                 *((f"rejected {k}", v) for k, v in self.estimator.rejected.items()),
                  ("resets", counts["resets"]), ("failed steps", self.errors),
                  ("state jumps", self.estimator.jumps),
                  ("parameter change pending reset", self.pending_change)]
