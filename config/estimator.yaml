@@ -102,8 +102,9 @@
       excitation_quantile: 0.99          # flight form: Cm_alpha is held while the incidence is not
                                          # resolved from zero at this chi-square(2) level
       jump_false_alarm: 1.0e-9           # flight form: an update whose NIS a consistent filter exceeds
-                                         # with this probability means the state jumped (a looped
-                                         # replay, a gap): the states restart, the coefficients stay
+                                         # with this probability is an outlier (rejected, counted);
+                                         # twice in a row the state jumped (a looped replay, a gap):
+                                         # the states restart, the parameters stay
       consistency:                       # windowed mean NIS against its chi-square quantile
         window: 20                       # samples
         quantile: 0.999                  # above: inconsistent (ERROR), never 'converged'
