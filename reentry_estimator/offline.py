@@ -207,21 +207,35 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
         runs = _Runs(cfg, keep, sink, smoothing)
+        undecodable = {}      # salvaging: topic -> [messages skipped, the first one's error]
         try:
             for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
-                if msg.topic == truth_topic:     # read to its end (so that the bag is checked), used once
-                    if truth is None:
-                        vector = _decoded(msg).vector
-                        truth = (vector.x, vector.y, vector.z)
+                if msg.topic == truth_topic and truth is not None:
+                    continue                     # read to its end (so that the bag is checked), used once
+                try:
+                    decoded = _decoded(msg)
+                except BagError as error:
+                    if not salvage:
+                        raise
+                    undecodable.setdefault(msg.topic, [0, f"at log time {msg.log_time} ns: "
+                                                          f"{str(error).split(' ns: ', 1)[-1]}"])[0] += 1
+                    continue
+                if msg.topic == truth_topic:
+                    vector = decoded.vector
+                    truth = (vector.x, vector.y, vector.z)
                     continue
                 name, to_values = topics[msg.topic]
-                stamp, values, variances, extras = to_values(_decoded(msg))
+                stamp, values, variances, extras = to_values(decoded)
                 assembler.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
                 if len(assembler.ready) >= BATCH:
                     runs.step(assembler.pop_ready())
         except BagError:
             runs.step(assembler.pop_ready())     # what came before the damage is stepped first, as it was
             raise
+        finally:
+            for topic, (n, error) in undecodable.items():   # counted, as the reader counts what it lost
+                warn(f"{path}: topic '{printable(topic)}': {n} message{'s' * (n != 1)} that could not be decoded "
+                     f"skipped (the first {error})")
         runs.step(assembler.pop_ready(flush=True))
         runs.finish()
     return OfflineResult(runs=runs.runs, counts=dict(assembler.counts), truth=truth,

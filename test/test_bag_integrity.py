@@ -138,7 +138,10 @@ def test_estimate_refuses_a_damaged_bag_in_one_line_and_salvage_says_what_was_lo
     lost = {line.split("'")[1]: int(line.split("(")[-1].split()[0]) for line in warnings[1:]}
     assert lost and all(0 < n < 10 for n in lost.values()), warnings
     used = int(captured.out.split("samples used ")[1].split(",")[0])
-    assert 101 - max(lost.values()) - 2 <= used < 101     # what was recovered, no more
+    # What was recovered, no more: framing resumes after the damaged record (issue 15), so the
+    # samples lost are those of the input messages lost, if any.
+    inputs_lost = max((n for topic, n in lost.items() if not topic.startswith("/truth/")), default=0)
+    assert 101 - inputs_lost - 2 <= used <= 101 - inputs_lost
 
 
 def test_a_message_index_that_disagrees_with_its_chunk_is_refused(layout):

@@ -19,9 +19,14 @@ once, and only the records between them are framed one by one). Each chunk is ch
 its chunk index and its message indexes (channel, log time and place of every message), chunk
 and summary CRCs where set, the data section CRC on linear reads, and at the end of a file the
 messages read per channel against its statistics. So a bag is read whole, or a ``BagError``
-names the file and what is wrong; with ``salvage``, damage inside chunks is reported instead
-(each damaged chunk, then each channel's count recovered) and reading goes on. A payload byte
-that no CRC covers cannot be checked by anyone, and is not.
+names the file and what is wrong; with ``salvage``, damage is reported instead (each damaged
+chunk, then each channel's count recovered) and reading goes on: a damaged chunk is framed record
+by record (taken as its chunk index describes it where its own fields are damaged, without its
+message indexes where they are; a damaged Schema or Channel record skipped, framing resumed where
+the message indexes place the next message after a damaged length), and every message that frames
+is kept; a file that is truncated or whose footer or summary is damaged is read as ``mcap recover``
+does, its data section record by record, the summary ignored; salvage that recovers no message at
+all is a ``BagError``. A payload byte that no CRC covers cannot be checked by anyone, and is not.
 
 Memory stays flat however large the bag: nothing is read at open but headers and summaries
 (a file without a usable summary is scanned once, keeping only counts), and messages are read
@@ -154,6 +159,7 @@ class _File:
     end: int
     chunks: tuple        # ChunkIndex records in log-time order, if they cover every chunk
     data_end: int        # where the data section ends: the summary, or the footer
+    recovered: bool = False   # salvaged without its summary: the counts are what could be read
 
     @property
     def message_count(self):
@@ -479,24 +485,69 @@ def _open(path, salvage):
     except OSError as error:
         raise BagError(f"{path}: cannot open: {error.strerror}") from None
     with handle:
-        summary_start, footer_at = _footer(path, handle, stat.st_size)
-        data_end = summary_start or footer_at
-        with _parsing(path, "reading the header and summary"):
-            first = next(_records(handle, len(_MAGIC), data_end, "the data section"), None)
-            if first is None or first[1] != Opcode.HEADER:
-                raise _Fault("it does not begin with a Header record")
-            _parse(first[1], first[2], f"byte {first[0]}")
-            schemas, channel_records, statistics, chunks = \
-                _summary(handle, summary_start, footer_at) if summary_start else ({}, {}, None, [])
-        if not _usable(schemas, channel_records, statistics):
-            return _scan(path, handle, stat, data_end, salvage)
-        channels, skipped = _channels(channel_records, schemas)
-        _check_chunk_indexes(path, chunks, data_end)
-        indexed = statistics.chunk_count > 0 and len(chunks) == statistics.chunk_count
-        order = tuple(sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))) if indexed else ()
-        return _File(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (schemas, channel_records),
-                     dict(statistics.channel_message_counts), statistics.message_start_time,
-                     statistics.message_end_time, order, data_end)
+        try:
+            return _open_file(path, handle, stat, salvage)
+        except BagError as error:
+            if salvage is None:
+                raise
+            return _recover(path, handle, stat, salvage, str(error))
+
+
+def _open_file(path, handle, stat, salvage):
+    summary_start, footer_at = _footer(path, handle, stat.st_size)
+    data_end = summary_start or footer_at
+    with _parsing(path, "reading the header and summary"):
+        first = next(_records(handle, len(_MAGIC), data_end, "the data section"), None)
+        if first is None or first[1] != Opcode.HEADER:
+            raise _Fault("it does not begin with a Header record")
+        _parse(first[1], first[2], f"byte {first[0]}")
+        schemas, channel_records, statistics, chunks = \
+            _summary(handle, summary_start, footer_at) if summary_start else ({}, {}, None, [])
+    if not _usable(schemas, channel_records, statistics):
+        return _scan(path, handle, stat, data_end, salvage)
+    channels, skipped = _channels(channel_records, schemas)
+    _check_chunk_indexes(path, chunks, data_end)
+    indexed = statistics.chunk_count > 0 and len(chunks) == statistics.chunk_count
+    order = tuple(sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))) if indexed else ()
+    return _File(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (schemas, channel_records),
+                 dict(statistics.channel_message_counts), statistics.message_start_time,
+                 statistics.message_end_time, order, data_end)
+
+
+# Records that belong to the data section; any other ends it (the summary, or damage).
+_DATA_RECORDS = {int(Opcode.HEADER), int(Opcode.SCHEMA), int(Opcode.CHANNEL), int(Opcode.MESSAGE), int(Opcode.CHUNK),
+                 int(Opcode.MESSAGE_INDEX), int(Opcode.ATTACHMENT), int(Opcode.METADATA)}
+
+
+def _recover(path, handle, stat, salvage, why):
+    """Salvaging a file that cannot be opened (truncated, its footer or summary damaged): as
+    ``mcap recover`` does, its data section is read record by record from the start, the summary
+    ignored, up to the first record that does not frame or does not belong there."""
+    handle.seek(0)
+    if handle.read(len(_MAGIC)) != _MAGIC:
+        raise BagError(why)
+    at, size, stop = len(_MAGIC), stat.st_size, None
+    while stop is None:
+        handle.seek(at)
+        head = handle.read(_RECORD.size)
+        if len(head) < _RECORD.size:
+            stop = "the end of the file" if not head else f"a record header cut by the end of the file at byte {at}"
+            break
+        opcode, length = _RECORD.unpack(head)
+        if at == len(_MAGIC) and opcode != Opcode.HEADER:
+            raise BagError(f"{why}; nothing to recover: it does not begin with a Header record")
+        if opcode == Opcode.DATA_END or (opcode not in _DATA_RECORDS and opcode < 0x80):
+            stop = f"its {_opcode_name(opcode)} record at byte {at}"
+        elif length > size - at - _RECORD.size:
+            stop = f"the {_opcode_name(opcode)} record at byte {at}, cut by the end of the file"
+        else:
+            at += _RECORD.size + length
+    if at == len(_MAGIC):
+        raise BagError(f"{why}; nothing to recover: {stop}")
+    salvage(f"{why.replace(f' ({_RECOVER_HINT})', '')}; recovering: its data section read record by record up to "
+            f"{stop} (byte {at}), its summary ignored")
+    info = _scan(path, handle, stat, at, salvage)
+    return _File(**{**info.__dict__, "recovered": True})
 
 
 def _scan(path, handle, stat, data_end, salvage):
@@ -535,11 +586,17 @@ class _Pass:
             raise _Fault(f"the {type(record).__name__} record of id {record.id} at {where} differs from "
                          "the one in the summary")
 
-    def _keep(self, offsets, messages, where):
+    def _keep(self, offsets, messages, where, notes=None):
         """The wanted ones of ``messages`` (found at ``offsets``), counted per channel; each must be on
         a channel the file defines (``where(offset)`` names the place of one that is not)."""
         records = self.channel_records
         if not records.keys() >= set(map(_first, messages)):
+            if self.salvage is not None and notes is not None:
+                unknown = [m for m in messages if m[0] not in records]
+                notes.append(f"{len(unknown)} message(s) on channel ids the file does not define "
+                             f"({', '.join(map(str, sorted({m[0] for m in unknown})))}) dropped")
+                messages = [m for m in messages if m[0] in records]
+                return self._keep(offsets, messages, where)
             offset, message = next((o, m) for o, m in zip(offsets, messages) if m[0] not in records)
             raise _Fault(f"a message at {where(offset)} is on channel id {message[0]}, which the file does "
                          "not define")
@@ -552,10 +609,17 @@ class _Pass:
             raise _Fault(f"{where}: {fault}")
         self.salvage(f"{self.info.path}: damaged {where}: {fault}; {kept} of its messages kept")
 
-    def chunk(self, at, chunk, message_indexes, index=None):
+    def chunk(self, at, chunk, message_indexes, index=None, notes=None):
         """(channel id, log time, publish time, data) of one chunk's wanted messages, in record order,
-        after checking it against its chunk index and message indexes (channel -> _MessageIndex) where given."""
+        after checking it against its chunk index and message indexes (channel -> _MessageIndex) where given.
+
+        Salvaging, damage already met in its record (``notes``, a list) and found here is reported
+        once, with the number of messages kept: an uncompressed chunk is framed whatever its size or
+        CRC says, and framing skips a damaged Schema or Channel record, a message outside the chunk's
+        times, and (where its message indexes say where the next message lies) a damaged length."""
         where = f"the chunk at byte {at}"
+        if self.salvage is not None:
+            return self._salvage_chunk(at, chunk, message_indexes, [] if notes is None else notes)
         if index is not None:
             told = (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
                     index.compressed_size)
@@ -596,6 +660,46 @@ class _Pass:
         kept = self._keep(offsets, messages, lambda offset: f"byte {offset} of {where}")
         if fault is not None:
             self._damaged(where, fault, len(messages))
+        return kept
+
+    def _salvage_chunk(self, at, chunk, message_indexes, notes):
+        where = f"the chunk at byte {at}"
+        if chunk.compression == "":
+            data = chunk.data
+            if len(data) != chunk.uncompressed_size:
+                notes.append(f"it holds {len(data)} bytes, it says {chunk.uncompressed_size}")
+        else:
+            try:
+                data = _decompress(chunk)
+            except Exception as error:   # a decompressor fails on bad bytes in arbitrary ways
+                self._damaged(where, "; ".join(notes + [f"cannot decompress it ({_describe(error)})"]), 0)
+                return []
+        if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+            notes.append(f"CRC {zlib.crc32(data):#010x}, the chunk says {chunk.uncompressed_crc:#010x}")
+        kept = self._listed(data, at, chunk, message_indexes) if message_indexes else None
+        if kept is not None:
+            if notes:
+                self._damaged(where, "; ".join(notes), len(kept))
+            return kept
+        listed = set()           # (channel id, offset, log time) of every message, by its index
+        for m in message_indexes.values():
+            listed.update(zip(itertools.repeat(m.channel_id), m.offsets.tolist(), m.log_times.tolist()))
+        resume = sorted({offset for _, offset, _ in listed})
+        offsets, messages, fault = self._chunk_records(data, at, chunk, notes=notes, resume=resume)
+        if message_indexes:
+            keys = list(zip(map(_first, messages), offsets, map(_second, messages)))
+            if not (len(listed) == len(keys) and listed.issuperset(keys)):
+                if fault is None:     # framed whole: the framing is believed, not the index
+                    notes.append("its messages do not match its message index (channel, log time or place)")
+                else:                 # past a damaged length only the places the index gives are believed
+                    listed_here = [key in listed for key in keys]
+                    offsets = list(itertools.compress(offsets, listed_here))
+                    messages = list(itertools.compress(messages, listed_here))
+        if fault is not None:
+            notes.insert(0, fault)
+        kept = self._keep(offsets, messages, lambda offset: f"byte {offset} of {where}", notes)
+        if notes:
+            self._damaged(where, "; ".join(notes), sum(1 for m in messages if m[0] in self.channel_records))
         return kept
 
     def _listed(self, data, at, chunk, message_indexes):
@@ -639,10 +743,16 @@ class _Pass:
         return list(zip(channels.tolist(), records["log_time"].tolist(), records["publish_time"].tolist(),
                         map(data.__getitem__, map(slice, (offsets + size).tolist(), ends.tolist()))))
 
-    def _chunk_records(self, data, at, chunk, start=0, stop=None):
+    def _chunk_records(self, data, at, chunk, start=0, stop=None, notes=None, resume=()):
         """(offsets in the chunk, messages (channel id, log time, publish time, data), the fault that
         ended it or None) of the records from ``start`` up to ``stop`` (the chunk's end), framed
-        strictly; data only of the wanted channels (None for the others)."""
+        strictly; data only of the wanted channels (None for the others).
+
+        With ``notes`` (salvaging), a damaged Schema or Channel record and a message outside the
+        chunk's times are noted and skipped, and after a record that does not frame, framing goes on
+        at the next of the offsets ``resume`` (its message indexes' places), if any."""
+        if notes is not None:
+            return self._salvage_records(data, at, chunk, notes, resume)
         view, end, offset, offsets, messages = memoryview(data), len(data) if stop is None else stop, start, [], []
         wanted, first, last = self.wanted, chunk.message_start_time, chunk.message_end_time
 
@@ -676,6 +786,61 @@ class _Pass:
             return offsets[:-1], messages[:-1], str(fault)
         return offsets, messages, None
 
+    def _salvage_records(self, data, at, chunk, notes, resume):
+        view, end, offset, offsets, messages = memoryview(data), len(data), 0, [], []
+        wanted, first, last = self.wanted, chunk.message_start_time, chunk.message_end_time
+        head, head_size = _RECORD.unpack_from, _RECORD.size
+        fault, skipped, outside, after_message = None, 0, 0, False
+        while offset < end:
+            problem, was_message, after_message = None, after_message, False
+            if end - offset < head_size:
+                problem = f"a record header at byte {offset} is cut by the end of the chunk"
+            else:
+                opcode, length = head(view, offset)
+                body = offset + head_size
+                if length > end - body:
+                    problem = (f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
+                               f"{end - body} are left in the chunk")
+                elif opcode == _MESSAGE_OPCODE:
+                    if length < _MESSAGE.size:
+                        problem = f"the Message record at byte {offset} is {length} bytes, shorter than its fields"
+                    else:
+                        message = _message(view, body, length, None, wanted)
+                        if first <= message[1] <= last:
+                            offsets.append(offset)
+                            messages.append(message)
+                            after_message = True
+                        else:
+                            outside += 1
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    place = f"byte {offset} of the chunk at byte {at}"
+                    try:
+                        self._define(_parse(opcode, bytes(view[body:body + length]), place), place)
+                    except _Fault as error:
+                        notes.append(f"{error} (skipped)")
+                else:
+                    problem = (f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
+                               "Schema, Channel and Message records")
+            if problem is None:
+                offset = body + length
+                continue
+            fault = fault or problem
+            if was_message:
+                # The length that broke the framing may be the message's just before: not kept, and
+                # framing resumes at the message its index places after that one's start.
+                offset = offsets.pop()
+                messages.pop()
+            following = bisect.bisect_right(resume, offset)
+            if following == len(resume):
+                break
+            skipped += 1
+            offset = resume[following]
+        if outside:
+            notes.append(f"{outside} message(s) outside the chunk's {first}..{last} ns dropped")
+        if skipped:
+            fault += f" (framing resumed {skipped} time(s) where its message indexes place the next message)"
+        return offsets, messages, fault
+
     def indexed(self):
         """(channel id, log time, publish time, data) in log-time order through the chunk indexes; ties
         in file order."""
@@ -688,15 +853,16 @@ class _Pass:
                         and not self.wanted.intersection(index.message_index_offsets):
                     continue
                 at = index.chunk_start_offset
+                notes = None if self.salvage is None else []
                 try:
-                    chunk, message_indexes = self._read_chunk(index)
+                    chunk, message_indexes = self._read_chunk(index, notes)
                 except _Fault as fault:
-                    self._damaged(f"the chunk at byte {at}", str(fault), 0)
+                    self._damaged(f"the chunk at byte {at}", "; ".join((notes or []) + [str(fault)]), 0)
                     continue
                 # What is held and this chunk's, in order (a sorted list is a heap); what comes before
                 # the next chunk's first message can meet no other chunk's, and goes out at once.
                 # Sorted stably by log time, the chunk's messages are in the order their ranks give.
-                messages = sorted(self.chunk(at, chunk, message_indexes, index), key=_second)
+                messages = sorted(self.chunk(at, chunk, message_indexes, index, notes), key=_second)
                 following = chunks[i].message_start_time if i < len(chunks) else math.inf
                 if heap and heap[-1][0] < following and (not messages or heap[-1] < (messages[0][1], at)):
                     yield from (entry[3] for entry in heap)       # all held come before this chunk's
@@ -716,8 +882,15 @@ class _Pass:
             if heap:
                 yield heapq.heappop(heap)[3]
 
-    def _read_chunk(self, index):
-        """(Chunk, its message indexes) at ``index``, both framed where the index says."""
+    def _read_chunk(self, index, notes=None):
+        """(Chunk, its message indexes) at ``index``, both framed where the index says.
+
+        Salvaging (``notes``, a list the damage is noted in): a chunk record whose framing or fields
+        are damaged is taken as its index describes it (times, compression, sizes; its records the
+        last bytes of its body), and message indexes that do not frame or are not where the chunk
+        index says are left out (the chunk is then framed without them)."""
+        if notes is not None:
+            return self._salvage_read_chunk(index, notes)
         at, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
         records = list(_records(self.handle, at, end, f"the chunk at byte {at} (as its index says)"))
         if len(records) != 1 or records[0][1] != Opcode.CHUNK:
@@ -735,6 +908,47 @@ class _Pass:
             raise _Fault(f"the message indexes of the chunk at byte {at} are not where its chunk index says")
         return chunk, message_indexes
 
+    def _salvage_read_chunk(self, index, notes):
+        at, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+        self.handle.seek(at)
+        raw = self.handle.read(index.chunk_length)
+        opcode, length = _RECORD.unpack_from(raw) if len(raw) >= _RECORD.size else (None, None)
+        if opcode != Opcode.CHUNK or length != index.chunk_length - _RECORD.size:
+            notes.append(f"its record header does not match its chunk index (opcode {opcode}, length {length})")
+        body = raw[_RECORD.size:]
+        chunk = None
+        try:
+            chunk = _parse(Opcode.CHUNK, body, f"byte {at}")
+        except _Fault as fault:
+            notes.append(str(fault))
+        if chunk is None or (chunk.message_start_time, chunk.message_end_time, chunk.compression,
+                             chunk.uncompressed_size, len(chunk.data)) != \
+                (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
+                 index.compressed_size):
+            if chunk is not None:
+                notes.append("it does not match its chunk index (times, compression or sizes): taken as its index says")
+            if index.compressed_size > len(body):
+                raise _Fault(f"its chunk index gives it {index.compressed_size} bytes of records, more than its "
+                             f"{len(body)} bytes")
+            chunk = Chunk(message_start_time=index.message_start_time, message_end_time=index.message_end_time,
+                          uncompressed_size=index.uncompressed_size,
+                          uncompressed_crc=chunk.uncompressed_crc if chunk is not None else 0,
+                          compression=index.compression, data=body[len(body) - index.compressed_size:])
+        message_indexes, places = {}, {}
+        try:
+            for offset, opcode, body in _records(self.handle, end, end + index.message_index_length,
+                                                 f"the message indexes of the chunk at byte {at}"):
+                record = _parse(opcode, body, f"byte {offset}")
+                if isinstance(record, _MessageIndex):
+                    message_indexes[record.channel_id] = record
+                    places[record.channel_id] = offset
+            if places != index.message_index_offsets:
+                raise _Fault("they are not where its chunk index says")
+        except _Fault as fault:
+            notes.append(f"its message indexes are damaged ({fault}): its records framed without them")
+            message_indexes = {}
+        return chunk, message_indexes
+
     def linear(self):
         """(channel id, log time, publish time, data) in file order, every record of the data section
         framed and checked, up to the DataEnd record (whose data section CRC is checked where set)."""
@@ -742,7 +956,7 @@ class _Pass:
         pending = None        # (offset, Chunk, {channel id: _MessageIndex}): indexes follow their chunk
         for at, opcode, body in _records(self.handle, len(_MAGIC), self.info.data_end, "the data section"):
             if pending is not None and opcode != Opcode.MESSAGE_INDEX:
-                yield from self.chunk(*pending)
+                yield from self._pending(pending)
                 pending = None
             where = f"byte {at}"
             if opcode == Opcode.MESSAGE:
@@ -752,21 +966,48 @@ class _Pass:
                 try:
                     pending = (at, _parse(opcode, body, where), {})
                 except _Fault as fault:
-                    self._damaged(f"the chunk at byte {at}", str(fault), 0)
+                    chunk = _lenient_chunk(body) if self.salvage is not None else None
+                    if chunk is None:
+                        self._damaged(f"the chunk at byte {at}", str(fault), 0)
+                    else:
+                        pending = (at, chunk, {}, [f"{fault}: its records taken as the rest of its body"])
             elif opcode == Opcode.MESSAGE_INDEX:
-                record = _parse(opcode, body, where)
-                if pending is not None:
+                try:
+                    record = _parse(opcode, body, where)
+                except _Fault as fault:
+                    if self.salvage is None:
+                        raise
+                    if pending is not None:       # the chunk framed without its message indexes
+                        pending = (*pending[:2], None, [*(pending[3:] or [[]])[0], str(fault)])
+                    continue
+                if pending is not None and pending[2] is not None:
                     pending[2][record.channel_id] = record
             elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                self._define(_parse(opcode, body, where), where)
+                try:
+                    self._define(_parse(opcode, body, where), where)
+                except _Fault as fault:
+                    if self.salvage is None:
+                        raise
+                    self.salvage(f"{self.info.path}: damaged: {fault}; skipped")
             elif opcode == Opcode.DATA_END:
                 expected = _parse(opcode, body, where).data_section_crc
                 if expected and expected != crc:
-                    raise _Fault(f"data section CRC {crc:#010x}, its DataEnd record says {expected:#010x}")
+                    fault = f"data section CRC {crc:#010x}, its DataEnd record says {expected:#010x}"
+                    if self.salvage is None:
+                        raise _Fault(fault)
+                    self.salvage(f"{self.info.path}: damaged: {fault}")
                 return
             crc = zlib.crc32(body, zlib.crc32(_RECORD.pack(opcode, len(body)), crc))
         if pending is not None:
-            yield from self.chunk(*pending)
+            yield from self._pending(pending)
+
+    def _pending(self, pending):
+        """The messages of a chunk met reading linearly: (offset, Chunk, message indexes or None when
+        damaged, [notes] salvaging one whose record is damaged)."""
+        at, chunk, message_indexes, *notes = pending
+        if self.salvage is None:
+            return self.chunk(at, chunk, message_indexes)
+        return self.chunk(at, chunk, message_indexes or {}, None, list(notes[0]) if notes else [])
 
     def check_counts(self):
         """At the end of a file: every wanted channel read as many times as its statistics say."""
@@ -780,6 +1021,24 @@ class _Pass:
                                f"count {expected}")
             self.salvage(f"{self.info.path}: topic '{topic}': recovered {got} of its {expected} messages "
                          f"({expected - got} lost)")
+
+
+def _lenient_chunk(body):
+    """A Chunk of a body whose fields do not parse, salvaging: its times, sizes, CRC and compression
+    as they read, its records the rest of the body (their length field is not believed); None
+    where even its compression does not read."""
+    fixed = struct.Struct("<QQQII")
+    if len(body) < fixed.size + 8:
+        return None
+    start, end, size, crc, length = fixed.unpack_from(body)
+    if length > len(body) - fixed.size - 8:
+        return None
+    try:
+        compression = str(body[fixed.size:fixed.size + length], "utf-8")
+    except UnicodeDecodeError:
+        return None
+    return Chunk(message_start_time=start, message_end_time=end, uncompressed_size=size, uncompressed_crc=crc,
+                 compression=compression, data=body[fixed.size + length + 8:])
 
 
 def _decompress(chunk):
@@ -912,8 +1171,15 @@ class BagReader:
 
     def _iterate(self, selected, start_time):
         ids = {id(f): wanted for f, wanted in selected}
+        tally = [0, 0] if self._salvage is not None else None     # messages read, messages counted
+        yield from self._groups(selected, ids, start_time, tally)
+        if tally is not None and tally[1] and not tally[0]:
+            raise BagError(f"{self.path}: nothing could be salvaged: none of its {tally[1]} messages (of the topics "
+                           "asked) could be read")
+
+    def _groups(self, selected, ids, start_time, tally):
         for group in _groups([f for f, _ in selected]):
-            streams = [_file_messages(f, ids[id(f)], start_time, self._salvage) for f in group]
+            streams = [_file_messages(f, ids[id(f)], start_time, self._salvage, tally) for f in group]
             try:
                 if len(streams) == 1:
                     yield from streams[0]
@@ -939,7 +1205,7 @@ class BagReader:
         self.close()
 
 
-def _file_messages(info, wanted, start_time, salvage):
+def _file_messages(info, wanted, start_time, salvage, tally=None):
     """BagMessages of one file in log-time order, each checked against the file's summary, and at
     the end the counts per channel against its statistics.
 
@@ -960,18 +1226,33 @@ def _file_messages(info, wanted, start_time, salvage):
         with _parsing(path, "reading messages"):
             records = read.indexed() if info.chunks else _unindexed(read)
             channels, first, final = info.channels, info.start, info.end
+            dropped = Counter()
             for channel_id, time, publish_time, data in records:
                 channel = channels[channel_id]
                 if not first <= time <= final:
+                    if salvage is not None:
+                        dropped[channel_id] += 1
+                        read.got[channel_id] -= 1
+                        continue
                     raise _Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns, outside the "
                                  f"summary's {first}..{final} ns")
                 if last is not None and time < last:
+                    if salvage is not None:
+                        dropped[channel_id] += 1
+                        read.got[channel_id] -= 1
+                        continue
                     raise _Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns comes after "
                                  f"one at {last} ns, against its chunk index")
                 last = time
                 if start_time is None or time >= start_time:
                     yield _bag_message(channel.topic, channel.type, time, publish_time, data, path)
+            for channel_id, n in sorted(dropped.items()):
+                salvage(f"{path}: topic '{printable(channels[channel_id].topic)}': {n} message(s) dropped, their log "
+                        f"times outside the summary's {first}..{final} ns or against the chunk indexes' order")
         read.check_counts()
+        if tally is not None:
+            tally[0] += sum(read.got.values())
+            tally[1] += sum(info.counts.get(c, 0) for c in wanted)
 
 
 def _unindexed(read):
