@@ -17,21 +17,33 @@ import sys
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
-from . import fleet
-from .bag.reader import BagError
-from .bag.writer import BagWriter
-from .core import paper
-from .core.assembler import read_assembler
-from .core.case import read_case, read_estimator
-from .core.estimator import Estimator, flight_samples
-from .core.flight_models import BIASES
-from .core.params import ParameterError, load_params
-from .core.truth import simulate
-from .executables import plain
-from .nodes import convert
-from .offline import estimate_bag, parameter_cells, parameter_columns, parse_remaps
-from .plot import History, plot_history
-from .share import config_dir
+from .executables import deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain
+
+# Run as the command (the console script, or python -m): SIGINT and SIGTERM end it with one line
+# and 130 / 143 from here on, before the imports below (numpy, scipy, numba: most of a second),
+# held until main() has parsed its arguments. Imported by other code (tests), the signals are
+# left as they are.
+AS_COMMAND = __name__ == "__main__" or Path(sys.argv[0] if sys.argv else "").name == "reentry-estimator"
+_starting = None
+if AS_COMMAND:
+    handle_signals(hold_after_first=True)      # a cleanup on the way out is not cut by a second one
+    _starting = deferred_signals()
+    _starting.__enter__()
+
+from . import fleet  # noqa: E402 - after the signals
+from .bag.reader import BagError  # noqa: E402
+from .bag.writer import BagWriter  # noqa: E402
+from .core import paper  # noqa: E402
+from .core.assembler import read_assembler  # noqa: E402
+from .core.case import read_case, read_estimator  # noqa: E402
+from .core.estimator import Estimator, flight_samples  # noqa: E402
+from .core.flight_models import BIASES  # noqa: E402
+from .core.params import ParameterError, load_params  # noqa: E402
+from .core.truth import simulate  # noqa: E402
+from .nodes import convert  # noqa: E402
+from .offline import estimate_bag, parameter_cells, parameter_columns, parse_remaps  # noqa: E402
+from .plot import History, plot_history  # noqa: E402
+from .share import config_dir  # noqa: E402
 
 
 def write_csv(path, columns, rows):
@@ -441,7 +453,26 @@ def build_parser():
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    """The command's exit code; as the command, SIGINT / SIGTERM at any moment end it with one
+    line (``reentry-estimator: interrupted``, ``watch: ...`` for watch) and 130 / 143, once what
+    it started is shut down (Dask workers, the embedded cluster) and its partial outputs removed."""
+    global _starting
+    name = "reentry-estimator"
+    try:
+        args = build_parser().parse_args(argv)
+        name = "watch" if args.command == "watch" else name
+        if _starting is not None:
+            starting, _starting = _starting, None
+            starting.__exit__(None, None, None)       # a signal during the imports is raised here
+        return _command(args)
+    except KeyboardInterrupt as error:
+        if not AS_COMMAND:
+            raise
+        hold_signals()
+        return interrupted(name, interruption(error))
+
+
+def _command(args):
     cfg = config_dir()
     # Given params files layer on the defaults, as --params-file does on a node's declared
     # defaults: a one-line override is a complete configuration.

@@ -43,20 +43,29 @@ class Interrupted(KeyboardInterrupt):
 
 
 _deferring = 0       # > 0: signals are recorded, not raised (a cleanup, starting a child)
+_hold_after_first = False
 received = []        # signal numbers received so far
 
 
 def _on_signal(signum, frame):
+    global _deferring
     received.append(signum)
     if not _deferring:
+        if _hold_after_first:
+            _deferring += 1      # for good: the cleanup on the way out is not cut by another
         raise Interrupted(signum)
 
 
-def handle_signals():
+def handle_signals(hold_after_first=False):
     """SIGINT and SIGTERM raise Interrupted from now on (SIGTERM's default kills, no cleanup).
 
     Installed before ``rclpy.init``: rclpy's own handlers call these after waking its executors.
+    ``hold_after_first``: only the first signal raises, later ones are only recorded, for code
+    whose cleanup runs as the exception goes up (context managers: a Dask cluster shut down, a
+    temporary file removed) before anything can call :func:`hold_signals`.
     """
+    global _hold_after_first
+    _hold_after_first = _hold_after_first or hold_after_first
     for signum in SIGNALS:
         signal.signal(signum, _on_signal)
 

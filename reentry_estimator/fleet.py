@@ -11,15 +11,18 @@ the nodes and the core never need it.
 
 import logging
 import os
+import signal
 import sys
+import threading
 import time
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from .bag.reader import BagError
 from .core import montecarlo
 from .core.flight_models import PARAMETERS
 from .core.params import ParameterError
+from .executables import deferred_signals
 from .offline import estimate_bag, parameter_cells, parameter_columns
 
 CONNECT_TIMEOUT = 10.0     # s to reach a running scheduler: an unreachable one is an error, not a hang
@@ -90,16 +93,33 @@ def client(scheduler=None, workers=None):
             yield dask_client
         return
     import dask
-    try:
-        # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
-        # which took a quarter of a worker's time on this filter's Python (measured).
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
-            cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
-                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
-    except Exception as error:
-        raise FleetError(f"cannot start a local Dask cluster: {one_line(error)}") from None
-    with cluster, Client(cluster) as dask_client:
-        yield dask_client
+    cluster, failed = None, None
+    with ExitStack() as stack:
+        # The start is not cut by a signal (executables.deferred_signals, as the node executables
+        # build their executors): one that comes meanwhile is raised once the cluster is whole and
+        # in the stack, which shuts it down. SIGINT is also blocked meanwhile, so the cluster's
+        # event-loop thread, and through it every worker process it spawns, inherit it blocked: a
+        # Ctrl-C, which the terminal sends to the whole process group, reaches this process alone,
+        # and the workers print no traceback of their own.
+        with deferred_signals():
+            blocked = (signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                       if threading.current_thread() is threading.main_thread() else None)
+            try:
+                # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
+                # which took a quarter of a worker's time on this filter's Python (measured).
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                           processes=True, dashboard_address="127.0.0.1:0",
+                                           silence_logs=logging.ERROR)
+                stack.enter_context(cluster)
+            except Exception as error:         # raised below, unless a signal (raised first) is the cause
+                failed = error
+            finally:
+                if blocked is not None:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        if failed is not None:
+            raise FleetError(f"cannot start a local Dask cluster: {one_line(failed)}")
+        yield stack.enter_context(Client(cluster))
 
 
 def where(dask_client):

@@ -16,7 +16,7 @@ from scipy.stats import chi2
 
 from reentry_estimator.core.convergence import ConsistencyWindow
 from reentry_estimator.core.estimator import Estimate, Estimator, flight_samples
-from reentry_estimator.core.health import ERROR, OK, WARN, Health
+from reentry_estimator.core.health import ERROR, OK, STALE, WARN, Health, inputs_status
 from reentry_estimator.core.truth import simulate
 
 MODELS = ("ratio", "kelsey")
@@ -39,28 +39,27 @@ def fake(k=10, nis=6.0, converged=False, state=None, parameters=None, consistent
 def test_waiting_before_the_first_estimate():
     h = Health()
     assert h.last is None and h.nis_mean == 0.0
-    assert h.status(False) == (WARN, "waiting for samples")
-    level, message = h.status(True)
-    assert level == ERROR and "stale" in message
+    assert h.status() == (WARN, "waiting for samples")
 
 
 def test_converging_holding_then_converged():
     h = Health()
     h.update(fake(converged=False))
-    assert h.status(False) == (WARN, "converging")
+    assert h.status() == (WARN, "converging")
     h.update(fake(converged=False, excited=False))
-    assert h.status(False) == (WARN, "holding Cm_alpha: the incidence is not resolved from zero")
+    assert h.status() == (WARN, "holding Cm_alpha: the incidence is not resolved from zero")
     h.update(fake(k=11, converged=True))
-    assert h.status(False) == (OK, "converged")
+    assert h.status() == (OK, "converged")
     assert h.last.k == 11
 
 
-def test_stale_inputs_are_an_error_even_when_converged():
+def test_stale_inputs_are_their_own_status_and_leave_the_verdict():
+    """diagnostic_msgs' STALE for the inputs; a flight that ended converged stays OK converged."""
     h = Health()
     h.update(fake(converged=True))
-    level, message = h.status(True)
-    assert level == ERROR and message == "inputs stale: no complete sample recently"
-    assert h.status(False)[0] == OK
+    assert h.status() == (OK, "converged")
+    assert inputs_status(True, 0.5) == (STALE, "inputs stale: no complete sample for 0.5 s")
+    assert inputs_status(False, 0.5) == (OK, "inputs arriving")
 
 
 @pytest.mark.parametrize("where, index, bad", [("state", 0, math.nan), ("state", 5, math.inf),
@@ -71,16 +70,14 @@ def test_a_nonfinite_state_is_an_error_before_anything_else(where, index, bad):
     values[index] = bad
     h = Health()
     h.update(replace(good, **{where: tuple(values)}))
-    for stale in (False, True):
-        assert h.status(stale) == (ERROR, "diverged: the filter state is not finite")
+    assert h.status() == (ERROR, "diverged: the filter state is not finite")
 
 
 def test_an_inconsistent_filter_is_an_error_even_if_it_says_converged():
     h = Health()
     h.update(fake(nis=50.0, converged=True, consistent=False))
-    level, message = h.status(False)
+    level, message = h.status()
     assert level == ERROR and message.startswith("inconsistent: mean normalised innovation 50.0 > 10.0")
-    assert h.status(True)[1].startswith("inconsistent")      # reported before staleness
 
 
 def test_consistency_window_limit_is_the_chi_square_quantile_of_its_summed_dof():
@@ -123,7 +120,7 @@ def levels_of(cfg, flight, model):
         if e is None:
             continue
         h.update(e)
-        levels.append(h.status(False)[0])
+        levels.append(h.status()[0])
     assert len(levels) == len(flight.t) - 1 - sum(est.rejected.values())
     return levels, h
 
@@ -140,13 +137,13 @@ def test_table1_flight_form_stays_consistent_over_many_seeds(flight_cfg, flight_
     for seed in range(1, 21):
         levels, h = levels_of(flight_cfg, simulate(replace(flight_case, seed=seed)), model)
         inconsistent += ERROR in levels
-        assert levels[0] == WARN and h.status(False) == (OK, "converged"), (seed, h.status(False))
+        assert levels[0] == WARN and h.status() == (OK, "converged"), (seed, h.status())
     assert inconsistent <= 3, inconsistent
 
 
 def test_kelsey_model_through_the_1976_atmosphere_is_never_ok(flight_cfg, us1976_flight):
     levels, h = levels_of(flight_cfg, us1976_flight, "kelsey")
-    level, message = h.status(False)
+    level, message = h.status()
     assert level == ERROR and message.startswith("inconsistent: mean normalised innovation")
     assert OK not in levels and not h.last.converged
 
@@ -154,9 +151,9 @@ def test_kelsey_model_through_the_1976_atmosphere_is_never_ok(flight_cfg, us1976
 def test_the_papers_form_neglecting_gravity_is_reported_inconsistent(cfg, case):
     levels, h = levels_of(cfg, simulate(case), "ratio")
     assert cfg.form == "paper"
-    assert h.status(False)[0] == ERROR and "inconsistent" in h.status(False)[1]
+    assert h.status()[0] == ERROR and "inconsistent" in h.status()[1]
 
 
 def test_ratio_model_needs_no_atmosphere_and_stays_healthy_through_1976(flight_cfg, us1976_flight):
     levels, h = levels_of(flight_cfg, us1976_flight, "ratio")
-    assert ERROR not in levels and h.status(False) == (OK, "converged")
+    assert ERROR not in levels and h.status() == (OK, "converged")

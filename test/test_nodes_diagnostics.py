@@ -1,6 +1,6 @@
 """estimate/converged is latched; /diagnostics says WARN while converging, OK once converged
-(naming what that covers and what is identified), ERROR when the inputs go stale or the filter
-diverges, and carries the counters and every estimated parameter as key values; estimate/ratios
+(naming what that covers and what is identified), ERROR when the filter diverges or is
+inconsistent, and in a status of the inputs' own STALE when they stop (the verdict stands); it carries the counters and every estimated parameter as key values; estimate/ratios
 carries the ratios over CN_alpha, NaN for a coefficient taken as known."""
 
 import math
@@ -13,7 +13,7 @@ from ros_fixtures import (LATCHED, Feeder, Graph, Recorder, convert, diagnostic_
                           estimator_node, feed_topics, flight_messages, offline, samples_from_messages, sim_wanted,
                           simulator_when_matched)
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from reentry_estimator.core.health import ERROR, OK, WARN
+from reentry_estimator.core.health import ERROR, OK, STALE, WARN
 
 VOLATILE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -65,7 +65,8 @@ def test_converged_is_latched(graph):
 
 
 def test_diagnostics_warn_ok_then_stale(graph):
-    """Wall clock, test publisher: WARN waiting, WARN converging, OK converged, ERROR stale."""
+    """Wall clock, test publisher: WARN waiting, WARN converging, OK converged; when the inputs
+    stop, the inputs' own status turns STALE and the filter's verdict stays OK converged."""
     est = estimator_node(graph, estimator_node__diagnostics__period=0.001,
                          estimator_node__diagnostics__stale_timeout=0.2)
     rec = graph.node(Recorder, {"/diagnostics": convert.DiagnosticArray})
@@ -118,8 +119,13 @@ def test_diagnostics_warn_ok_then_stale(graph):
          "dropped incomplete": "0", "resets": "0", "failed steps": "0"}
     assert 0.0 < float(v["nis mean"]) < float(v["nis limit"]) and v["consistent"] == "True"
 
-    s = wait(ERROR, n, "once the inputs stop")
-    assert s.message.startswith("inputs stale")
+    graph.spin_until(lambda: diagnostic_level(rec.msgs["/diagnostics"][-1].status[1]) == STALE, 5.0,
+                     "the inputs' status STALE once the inputs stop")
+    filter_status, inputs = rec.msgs["/diagnostics"][-1].status
+    assert diagnostic_level(filter_status) == OK and filter_status.message == converged_text(last)
+    assert inputs.name == "est_ratio: inputs" and inputs.hardware_id == "/est_ratio"
+    assert inputs.message == "inputs stale: no complete sample for 0.2 s"
+    assert all(diagnostic_level(d.status[0]) != ERROR for d in rec.msgs["/diagnostics"])
 
 
 # cx taken as known (Cx/CN_alpha NaN), and a cubic moment that a 2 s flight leaves near its prior.
@@ -192,9 +198,9 @@ def divergence():
             "/diagnostics of both estimators after the last sample")
         # The sim clock has stopped with the flight: the steady clock still turns the inputs stale.
         g.spin_until(lambda: any(d.status[0].name.startswith("est_ratio:") and
-                                 d.status[0].message.startswith("inputs stale") for d in rec.msgs["/diagnostics"]),
+                                 diagnostic_level(d.status[1]) == STALE for d in rec.msgs["/diagnostics"]),
                      10.0, "the ratio estimator to report its inputs stale once the replay stopped")
-        out = {m: [d.status[0] for d in rec.msgs["/diagnostics"] if d.status[0].name.startswith(f"est_{m}:")]
+        out = {m: [d.status for d in rec.msgs["/diagnostics"] if d.status[0].name.startswith(f"est_{m}:")]
                for m in ests}
         out["n"] = len(sim.samples)
         return out
@@ -203,7 +209,7 @@ def divergence():
 
 
 def test_kelsey_is_inconsistent_and_never_ok_in_the_1976_atmosphere(divergence):
-    statuses = divergence["kelsey"]
+    statuses = [s[0] for s in divergence["kelsey"]]
     final = statuses[-1]
     v = values(final)
     levels = [diagnostic_level(s) for s in statuses]
@@ -217,9 +223,9 @@ def test_kelsey_is_inconsistent_and_never_ok_in_the_1976_atmosphere(divergence):
 
 
 def test_ratio_stays_healthy_in_the_1976_atmosphere_then_turns_stale_when_the_replay_stops(divergence):
-    statuses = divergence["ratio"]
-    assert statuses[-1].message.startswith("inputs stale") and diagnostic_level(statuses[-1]) == ERROR
-    final = [s for s in statuses if not s.message.startswith("inputs stale")][-1]
+    filter_status, inputs = divergence["ratio"][-1]
+    assert diagnostic_level(inputs) == STALE and inputs.message.startswith("inputs stale")
+    final = filter_status                 # the verdict stands after the data end
     v = values(final)
     print("ratio/us1976 final /diagnostics:", diagnostic_level(final), final.message,
           {k: v[k] for k in ("nis mean", "Tf s", "cm_alpha")})
@@ -252,8 +258,8 @@ def test_watch_prints_a_line_per_change_of_the_estimate_and_of_the_health(graph)
     assert any(" WARN  " in line for line in lines), text     # waiting or converging first
     ok = [line for line in lines if " yes  OK    converged: cm_alpha (identified: " in line]
     assert ok and all(line.endswith("; not identified: cm_alpha3)") for line in ok), text
-    stale = [line for line in lines if " ERROR inputs stale" in line]
-    assert stale and stale[-1].endswith(" (not identified: cm_alpha3)"), text
+    stale = [line for line in lines if " STALE inputs stale: no complete sample for 0.3 s" in line]
+    assert len(stale) == 1 and not any(" ERROR " in line for line in lines), text
     ref, _ = offline(estimator_cfg(estimator__parameters=UNRESOLVED), samples_from_messages(msgs))
     by_time = {f"{e.t:.3f}": e for e, _ in ref}
     cl, cma = (ref[0][0].names.index(n) for n in ("cl", "cm_alpha"))

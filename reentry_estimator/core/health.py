@@ -1,4 +1,4 @@
-"""The estimator's health: converging, converged, holding, inconsistent or starved of inputs.
+"""The estimator's health: converging, converged, holding or inconsistent; and, apart, its inputs.
 
 Consistency is judged as the filter itself judges it (core/convergence.py's
 ConsistencyWindow): the windowed mean of the normalised innovation squared against its
@@ -6,11 +6,15 @@ chi-square limit at a stated quantile. A filter above it does not explain its me
 whatever its sigmas say, so it is an ERROR and never 'converged': with the Table 1 flight the
 flight form stays inside it, while the K-model flown through the 1976 atmosphere it does not
 assume (and the paper's form, which neglects gravity) do not.
+
+Inputs that stopped arriving are not a verdict on the estimate: the last verdict stands (a
+flight that ended converged stays OK "converged"), and the staleness is reported on its own,
+as diagnostic_msgs' STALE (:func:`inputs_status`).
 """
 
 import math
 
-OK, WARN, ERROR = 0, 1, 2
+OK, WARN, ERROR, STALE = 0, 1, 2, 3     # diagnostic_msgs/DiagnosticStatus levels
 
 
 class Health:
@@ -24,16 +28,14 @@ class Health:
     def nis_mean(self):
         return 0.0 if self.last is None else self.last.nis_mean
 
-    def status(self, stale):
-        """(level, message) for the newest estimate; ``stale``: inputs stopped arriving."""
+    def status(self):
+        """(level, message): the verdict on the newest estimate."""
         e = self.last
         if e is not None and not all(math.isfinite(v) for v in e.state + e.parameters):
             return ERROR, "diverged: the filter state is not finite"
         if e is not None and not e.consistent:
             return ERROR, (f"inconsistent: mean normalised innovation {e.nis_mean:.1f} > "
                            f"{e.nis_limit:.1f} (its chi-square limit); estimates not trustworthy")
-        if stale:
-            return ERROR, "inputs stale: no complete sample recently"
         if e is None:
             return WARN, "waiting for samples"
         if e.converged:
@@ -41,3 +43,10 @@ class Health:
         if not e.excited:
             return WARN, "holding Cm_alpha: the incidence is not resolved from zero"
         return WARN, "converging"
+
+
+def inputs_status(stale, timeout):
+    """(level, message) of the inputs: STALE once no complete sample came for ``timeout`` s."""
+    if stale:
+        return STALE, f"inputs stale: no complete sample for {timeout:g} s"
+    return OK, "inputs arriving"

@@ -345,9 +345,14 @@ def converged_message(e):
     return f"converged: {', '.join(CONVERGES_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
 
 
-def diagnostics_message(stamp, name, hardware_id, level, message, values):
-    status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id=hardware_id,
-                              values=[KeyValue(key=k, value=str(v)) for k, v in values])
-    msg = DiagnosticArray(status=[status])
+INPUTS_STATUS = ": inputs"    # the name's end of an estimator's inputs status (beside its filter's)
+
+
+def diagnostics_message(stamp, name, hardware_id, level, message, values, more=()):
+    """A DiagnosticArray of one status, and of ``more`` (name, level, message, values) of the same hardware."""
+    statuses = [DiagnosticStatus(level=bytes([lv]), name=n, message=m, hardware_id=hardware_id,
+                                 values=[KeyValue(key=k, value=str(v)) for k, v in vals])
+                for n, lv, m, vals in [(name, level, message, values), *more]]
+    msg = DiagnosticArray(status=statuses)
     msg.header.stamp = to_time(stamp)
     return msg

@@ -30,7 +30,7 @@ from ..bag.reader import BagError
 from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.estimator import Estimator, required_inputs
-from ..core.health import ERROR, OK, Health
+from ..core.health import ERROR, OK, STALE, Health, inputs_status
 from ..core.params import Reader
 from . import convert
 from .run import create_output, drain, run_node
@@ -327,7 +327,7 @@ class EstimatorNode(Node):
             self.get_logger().info(f"{convert.converged_message(e)} at Tf = {self.estimator.tf:.3f} s "
                                    f"(k = {self.estimator.monitor.first}): {estimates}")
         elif self.converged_sent and not e.converged:
-            self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status(self.steady_ns())[1]}")
+            self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status()[1]}")
         self._publish_converged(e.converged)
 
     def _publish_converged(self, flag):
@@ -338,17 +338,24 @@ class EstimatorNode(Node):
     def _maybe_diagnostics(self, steady):
         """Every diagnostics period (``steady``: the steady clock now, ns), and at once when the
         level changes; an ERROR (inconsistent, diverged, stale) is logged when it begins, and its end."""
-        level, message = self.status(steady)
+        level, message = self.status()
+        inputs = inputs_status(self.inputs_stale(steady), self.settings.stale_timeout)
+        levels = (level, inputs[0])
         due = self.last_diagnostics is None or \
             steady - self.last_diagnostics >= self.settings.diagnostics_period * 1e9
-        if level != self.last_level:
+        last = self.last_level or (None, None)
+        if level != last[0]:
             if level == ERROR:
                 self.get_logger().error(message)
-            elif self.last_level == ERROR:
+            elif last[0] == ERROR:
                 self.get_logger().info(f"recovered: {message}")
-        if due or level != self.last_level:
-            self.last_diagnostics, self.last_level = steady, level
-            self.pub_diagnostics.publish(self.diagnostics(self.get_clock().now(), level, message))
+        if inputs[0] == STALE and last[1] != STALE:
+            self.get_logger().warning(inputs[1])
+        elif last[1] == STALE and inputs[0] != STALE:
+            self.get_logger().info(inputs[1])
+        if due or levels != last:
+            self.last_diagnostics, self.last_level = steady, levels
+            self.pub_diagnostics.publish(self.diagnostics(self.get_clock().now(), level, message, inputs))
 
     def _give_up_waiting(self, steady):
         """Whether the data have ended, so that what still waits for an input will never be
@@ -370,12 +377,14 @@ class EstimatorNode(Node):
         return self.last_sample_steady is not None and \
             steady - self.last_sample_steady > self.settings.stale_timeout * 1e9
 
-    def status(self, steady):
-        """(level, message); OK, converged, says what it covers and what is identified."""
-        level, message = self.health.status(self.inputs_stale(steady))
+    def status(self):
+        """(level, message) of the filter; OK, converged, says what it covers and what is identified."""
+        level, message = self.health.status()
         return level, convert.converged_message(self.estimate) if level == OK else message
 
-    def diagnostics(self, now, level, message):
+    def diagnostics(self, now, level, message, inputs):
+        """/diagnostics: the filter's status (its verdict stands when the data end), then the
+        inputs' own (STALE once no complete sample arrives)."""
         e, mon = self.estimate, self.estimator.monitor
         counts = self.assembler.counts
         items = [("model", self.cfg.model), ("samples used", counts["samples"]),
@@ -393,8 +402,10 @@ class EstimatorNode(Node):
                       ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
                       ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
                       ("t s", e.t)]
-        return convert.diagnostics_message(now.nanoseconds, f"{self.get_name()}: aerodynamic estimator",
-                                           self.get_fully_qualified_name(), level, message, items)
+        name, hardware = self.get_name(), self.get_fully_qualified_name()
+        return convert.diagnostics_message(now.nanoseconds, f"{name}: aerodynamic estimator", hardware, level,
+                                           message, items,
+                                           more=[(f"{name}: inputs", *inputs, [("stale timeout s", self.settings.stale_timeout)])])
 
 
 def main(args=None):

@@ -65,6 +65,8 @@ class Watcher(Node):
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
+            if status.name.endswith(convert.INPUTS_STATUS):
+                continue
             model = status.name.split(":")[0].replace("estimator_", "")
             self.diagnostics[model] = {kv.key: kv.value for kv in status.values} | {
                 "level": status.level[0], "message": status.message}

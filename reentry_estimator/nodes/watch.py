@@ -46,6 +46,7 @@ class Watch(Node):
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.pending = {}            # stamp -> {kind of TOPICS: vector}
         self.level, self.message, self.converged, self.unidentified = None, "", None, ()
+        self.inputs_level = None
         self.last_shown = None       # stamp of the last estimate shown
         self.lines = 0
         self.emit(HEADER)
@@ -67,6 +68,14 @@ class Watch(Node):
             if not status.hardware_id.startswith(self.namespace + "/"):
                 continue
             level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
+            if status.name.endswith(convert.INPUTS_STATUS):
+                # The inputs' own status: a line when they turn STALE and when they come back,
+                # the filter's verdict left as it stands.
+                if level != self.inputs_level:
+                    if self.inputs_level is not None or level != OK:
+                        self._line(None, (math.nan,) * 6, status.message, level)
+                    self.inputs_level = level
+                continue
             values = {kv.key: kv.value for kv in status.values}
             converged = values.get("converged") == "True"
             names = values.get("parameters", "")
@@ -82,13 +91,14 @@ class Watch(Node):
                 self._line(float(values["t s"]) if "t s" in values else None,
                            tuple(float(values.get(k, "nan")) for k in keys), message)
 
-    def _line(self, t, numbers, message=""):
-        """One line: (Cx/CNa, Cl/CNa, Cma/CNa, its sigma, Cm_alpha, its sigma) at ``t``."""
+    def _line(self, t, numbers, message="", level=None):
+        """One line: (Cx/CNa, Cl/CNa, Cma/CNa, its sigma, Cm_alpha, its sigma) at ``t``, at the
+        filter's level or ``level``."""
         when = "-" if t is None else f"{t:.3f}"
         conv = "-" if self.converged is None else ("yes" if self.converged else "no")
         rx, ry, rz, srz, cma, scma = numbers
         line = (f"{when:>8} {_cell(rx, 10, '.4g')} {_cell(ry, 10, '.4g')} {_cell(rz, 10, '.6g')} {_cell(srz, 8, '.2g')} "
-                f"{_cell(cma, 10, '.6g')} {_cell(scma, 8, '.2g')} {conv:>4}  {LEVELS.get(self.level, '-'):<5} {message}")
+                f"{_cell(cma, 10, '.6g')} {_cell(scma, 8, '.2g')} {conv:>4}  {LEVELS.get(self.level if level is None else level, '-'):<5} {message}")
         self.emit(line.rstrip())
         self.lines += 1
 
@@ -98,13 +108,18 @@ def run(args):
     SIGTERM one line and 130 / 143, as the node executables."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     from ..executables import handle_signals, hold_signals, interrupted, interruption, received
     from .run import new_executor, release
     handle_signals()
     graph, signum = [], None
     try:
-        rclpy.init()
+        # Without rclpy's signal handlers, which shut the context down at once, under whatever
+        # call is running (an executor being built fails in rcl, with tracebacks from its
+        # __del__): the signal is raised by ours, in this thread, held while an executor is built
+        # (new_executor), within 0.1 s of the wait it interrupts.
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = Watch.__new__(Watch)         # recorded before it is built: destroyed if cut short
         graph.append(node)
         node.__init__(args.namespace, args.period, lambda line: print(line, flush=True))
@@ -123,6 +138,10 @@ def run(args):
         signum = interruption(error)
     except ExternalShutdownException:
         signum = received[0] if received else None
+    except Exception:
+        if not received:         # a real failure: its traceback is wanted
+            raise
+        signum = received[0]     # something shut down under a call, on the signal
     finally:
         hold_signals()
         release(graph)
