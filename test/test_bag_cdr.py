@@ -29,7 +29,7 @@ from conftest import CASE_FILE, ESTIMATOR_FILE
 from ros_fixtures import flight_messages, table1_case
 
 REPO = Path(__file__).resolve().parents[1]
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
+FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
 FRAMES = ["", "a", "ab", "abc", "abcd", "abcde", "abcdef", "abcdefg", "base_link_frd", "bäse"]
 
 
@@ -100,7 +100,6 @@ def test_the_recorded_bags_decode_as_rclpy_does():
         assert compare_bag(REPO / "bags" / f"table2_group{group}")
 
 
-@pytest.mark.skipif(not FIXTURES.is_dir(), reason="../shared/fixtures is not beside the repository")
 def test_a_real_recording_by_another_tool_decodes_as_rclpy_does():
     """Imu and Odometry of a robot, written by rosbags-convert: another serializer, real frame ids."""
     counts = compare_bag(FIXTURES / "imu" / "jackal_rl_test2")
@@ -162,5 +161,7 @@ def test_estimates_are_the_same_bit_for_bit_with_rclpy_decoding(layouts, velocit
     remaps = [] if velocity == "/velocity" else [f"{velocity}:=/velocity", "/velocity:=/unused"]
     light = estimates(layouts, cfg, inputs, remaps)
     monkeypatch.setattr(cdr, "decode", lambda type_name, data: None)
-    assert len(light[0]) == 40
+    # Every other IMU carries an orientation no flight has (pitch -0.02 rad against the flight's
+    # -0.5): the filter rejects those 20 samples as outliers, the same with either decoding.
+    assert len(light[0]) == 20 and light[1]["samples"] == 41
     assert light == estimates(layouts, cfg, inputs, remaps)

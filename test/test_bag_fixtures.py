@@ -28,7 +28,7 @@ from conftest import CASE_FILE, ESTIMATOR_FILE
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
 GROUPS = range(1, 8)
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
+FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
 
 
 def load_make_fixtures():
@@ -159,7 +159,6 @@ def test_command_errors_exit_2_naming_the_culprit(argv, named, capsys):
     assert named in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not FIXTURES.is_dir(), reason="../shared/fixtures is not beside the repository")
 def test_a_real_imu_bag_without_our_inputs_says_which_topics_are_missing(capsys):
     bag = FIXTURES / "imu" / "jackal_rl_test2"
     assert cli.main(["estimate", str(bag), "--remap", "/imu/data:=/imu"]) == 2

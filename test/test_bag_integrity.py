@@ -28,7 +28,7 @@ from conftest import CASE_FILE, ESTIMATOR_FILE
 
 REPO = Path(__file__).resolve().parents[1]
 GROUP1 = REPO / "bags" / "table2_group1"
-FIXTURES = REPO.parent / "shared" / "fixtures"
+FIXTURES = REPO / "test" / "fixtures"   # copies of ../shared/fixtures (README there)
 CHUNK_CRC = 1 + 8 + 8 + 8 + 8       # opcode, length, start, end, uncompressed size: then the CRC
 FINAL_CM_ALPHA = -0.703394           # group 1's final Cm_alpha, whole
 # rosbags imports lark, which imports the deprecated sre_parse: noise, not ours.
@@ -262,14 +262,12 @@ def test_an_input_on_a_channel_that_cannot_be_read_is_refused_naming_topic_and_e
         estimate(bag)
 
 
-@pytest.mark.skipif(not FIXTURES.is_dir(), reason="../shared/fixtures is not beside the repository")
 def test_the_no_topic_error_of_a_split_bag_names_the_bag(capsys):
     folder = FIXTURES / "rosbag2" / "multiple_files"
     assert cli.main(["estimate", str(folder)]) == 2
     assert capsys.readouterr().err.startswith(f"reentry-estimator: error: {folder}: no topic for '/imu'")
 
 
-@pytest.mark.skipif(not FIXTURES.is_dir(), reason="../shared/fixtures is not beside the repository")
 def test_the_converted_imu_bag_is_read_whole():
     with BagReader(FIXTURES / "imu" / "jackal_rl_test2") as reader:
         assert reader.message_count == 6121

@@ -1,5 +1,5 @@
-"""The bag reader on real bags written by other tools (../shared/fixtures), on damaged copies of
-them, and on small MCAP files written here to reach what the fixtures do not (unindexed files,
+"""The bag reader on real bags written by other tools (test/fixtures, copies of ../shared/fixtures),
+on damaged copies of them, and on small MCAP files written here to reach what the fixtures do not (unindexed files,
 overlapping split files, ties, a large bag).
 
 Payloads are checked against rosbags, an independent reader, by comparing decoded fields (NaN
@@ -27,7 +27,7 @@ from reentry_estimator.bag import reader as reader_module
 from reentry_estimator.bag.messages import decode, message_class
 from reentry_estimator.bag.reader import BagError, BagMessage, BagReader, BagTopic
 
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
+FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
 SPLIT = ["multiple_files_0.mcap", "multiple_files_1.mcap", "multiple_files_2.mcap"]
 # bag -> (the path BagReader opens, the paths rosbags reads: it yields nothing for the talker
 # folder, whose metadata.yaml QoS differs from its channel's, and needs metadata.yaml for folders)
@@ -44,8 +44,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"
 
 @pytest.fixture(scope="module")
 def fixtures():
-    if not FIXTURES.is_dir():
-        pytest.skip(f"the real bags are not here: {FIXTURES} (the shared folder beside the repo) is absent")
+    assert FIXTURES.is_dir(), f"the real bags are not here: {FIXTURES} (test/fixtures, in the repository)"
     return FIXTURES
 
 

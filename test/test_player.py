@@ -63,8 +63,7 @@ WRITE_SPLIT = "rosbag2_interfaces/msg/WriteSplitEvent"
 
 @pytest.fixture(scope="module")
 def fixtures():
-    if not FIXTURES.is_dir():
-        pytest.skip(f"the real bags are not here: {FIXTURES} (the shared folder beside the repo) is absent")
+    assert FIXTURES.is_dir(), f"the real bags are not here: {FIXTURES} (test/fixtures, in the repository)"
     return FIXTURES
 
 
@@ -87,8 +86,10 @@ def player_node(g, bag, clock_subscribers=0, **params):
     """A PlayerNode of ``bag`` in graph ``g``, params as name=value under ``player.``.
 
     It joins the executor, and so starts playing, once ``clock_subscribers`` subscriptions to its
-    /clock have matched (``player.wait_for_subscribers`` waits for the played topics only).
+    /clock have matched (``player.wait_for_subscribers`` waits for the played topics only). It
+    waits for no topic unless ``wait_for_topics`` is given (the default waits for an estimator).
     """
+    params.setdefault("wait_for_topics", [""])
     overrides = [Parameter("player.bag", value=str(bag))]
     overrides += [Parameter(f"player.{k}", value=v) for k, v in params.items()]
     player = PlayerNode(context=g.context, parameter_overrides=overrides)
@@ -140,7 +141,10 @@ def player_executable():
 
 
 def run_player(executable, env, *args, timeout=30.0):
+    """The player executable run to its end; ``--no-wait`` (no estimator listens) unless it is told
+    what to wait for."""
     start = time.monotonic()
+    args = (*args, *([] if {"--wait-for-topics", "--no-wait"} & set(map(str, args)) else ["--no-wait"]))
     run = subprocess.run([executable, *map(str, args)], env=env, stdin=subprocess.DEVNULL, capture_output=True,
                          text=True, timeout=timeout)
     return run, time.monotonic() - start
