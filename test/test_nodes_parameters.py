@@ -285,3 +285,14 @@ def test_reset_service_restarts_the_states_and_keeps_the_parameters(graph):
     assert node.estimator.jumps == 0 and sum(node.estimator.rejected.values()) == 0
     assert all(s <= s0 * 1.01 for s, s0 in zip(after.sigmas, learnt.sigmas))    # nothing learnt is lost
     assert all(s < p for s, p in zip(after.sigmas, after.prior_sigmas))
+
+
+def test_an_integer_for_a_float_parameter_stays_a_double(graph):
+    """`ros2 param set /estimator estimator.convergence.relative_sigma 1`: accepted, and the
+    parameter is still a double afterwards (describe and dump say so), its value 1.0."""
+    node = estimator_node(graph)
+    assert node.set_parameters([Parameter("estimator.convergence.relative_sigma", value=1)])[0].successful
+    p = node.get_parameter("estimator.convergence.relative_sigma")
+    assert p.type_ == Parameter.Type.DOUBLE and p.value == 1.0 and isinstance(p.value, float)
+    assert node.set_parameters([Parameter("estimator.consistency.window", value=30)])[0].successful
+    assert node.get_parameter("estimator.consistency.window").type_ == Parameter.Type.INTEGER   # integers stay

@@ -7,13 +7,15 @@ enforces, a FloatingPointRange / IntegerRange where it has a bound, and read-onl
 fixed at start-up. So ``ros2 param describe`` tells the truth, the files stay the one list of
 parameters and defaults (for ``--params-file`` and the offline CLI alike), and the core's readers
 stay the one place where a rule is written. Types are checked by those readers (which name the
-parameter and the value), not by rclpy: an integer where a float is expected is accepted.
+parameter and the value), not by rclpy: an integer where a float is expected is accepted, and
+stored as the float it stands for (``ros2 param set ... relative_sigma 1`` leaves a double).
 """
 
 import difflib
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
+from rclpy.parameter import Parameter
 
 from ..core.params import ParameterError, Schema, comments, load_params
 from ..share import config_dir
@@ -74,7 +76,16 @@ def declare_from_files(node, files, read, owned, read_only=()):
             node.declare_parameter(name, defaults[name], descriptor(name, schema.fields[name], comment, fixed))
         except InvalidParameterValueException as error:
             raise ParameterError(f"parameter '{name}': {error}") from None
+    floats = {n for n in names if schema.fields[n]["kind"] == "float"}
+    node.add_pre_set_parameters_callback(lambda params: [as_double(p) if p.name in floats else p for p in params])
     return values(node, names)
+
+
+def as_double(parameter):
+    """An integer given for a float parameter, as that float (its type stays double)."""
+    if parameter.type_ == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    return parameter
 
 
 def values(node, names):
