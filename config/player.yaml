@@ -11,6 +11,8 @@
       clock: true                        # publish /clock at every message (the sim-time source)
       qos_depth: 1000                    # history depth of every publisher (reliable)
       wait_for_subscribers: 0            # hold playback until this many subscriptions are matched
+      wait_for_topics: ["/imu", "/velocity"]  # hold playback until each of these that it plays (as
+                                         # published, after remap) has a subscriber ("": none)
       wait_timeout: 60.0                 # s to hold it before giving up (an error naming what it waited for)
       salvage: false                     # play what a damaged bag still holds, warning what was lost
       unpaced_burst: 1                   # messages per timer tick when unpaced, /clock after the last:

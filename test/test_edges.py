@@ -323,3 +323,57 @@ def test_the_readme_player_remap_works_as_printed(tmp_path, ros_env):
     for src, dst in remap.items():
         assert rec.count(dst) > 0 and rec.count(src) == 0, {t: rec.count(t) for t in listened}
     assert rec.count("/velocity") > 0, {t: rec.count(t) for t in listened}
+
+
+# ----------------------------------------------------------------------------- the README's player and estimator
+
+@pytest.mark.parametrize("first", ["player", "estimator"])
+def test_the_readme_player_and_estimator_started_together_give_the_whole_flight(first, tmp_path, ros_env):
+    """``player myflight --rate 10`` as the README prints it and the README's estimator, either
+    started first (the player waits, saying for what; the estimator is up): every estimate of the
+    flight, as offline."""
+    from reentry_estimator import cli
+    from reentry_estimator.core.assembler import read_assembler
+    from reentry_estimator.core.case import read_estimator
+    from reentry_estimator.core.params import load_params
+    from reentry_estimator.offline import estimate_bag
+    from ros_fixtures import estimate_topics, published_estimates
+    from test_readme_nodes import HISTORY, readme_commands
+    line = next(x.strip() for x in (REPO / "README.md").read_text().splitlines()
+                if x.strip().startswith("ros2 run reentry_estimator player myflight"))
+    words = shlex.split(line.split("#", 1)[0])
+    assert words[:5] == ["ros2", "run", "reentry_estimator", "player", "myflight"], words
+    assert cli.main(["simulate", "--out", str(tmp_path / "myflight")]) == 0
+    params = load_params(REPO / "config" / "table1.yaml", REPO / "config" / "estimator.yaml")
+    offline = estimate_bag(tmp_path / "myflight", read_estimator(params), read_assembler(params), keep=True).runs[0]
+    graph = Graph()
+    procs = []
+    try:
+        env = dict(ros_env, ROS_DOMAIN_ID=str(graph.domain_id))
+        rec = graph.node(Recorder, estimate_topics("/"), qos=HISTORY)
+        for name in (first, "estimator" if first == "player" else "player"):
+            if name == "player":
+                player = Process([find_executable("player"), *words[4:]], env, cwd=tmp_path)
+                procs.append(player)
+                if first == "player":
+                    player.wait_until(lambda: player.said("waiting up to 60 s for a subscriber on /imu, /velocity"),
+                                      "the player to say what it waits for")
+            else:
+                estimator = Process(readme_commands()["estimator"], env, cwd=REPO)
+                procs.append(estimator)
+                if first == "estimator":
+                    estimator.wait_until(lambda: estimator.said(RUNNING["estimator"]), "the estimator to run")
+        graph.spin_until(lambda: player.popen.poll() is not None, 90.0, "the player to finish")
+        n = len(offline.estimates)
+        graph.spin_until(lambda: all(rec.count(t) >= n for t in rec.msgs), 30.0,
+                         lambda: f"{n} estimates on every topic (have {[rec.count(t) for t in rec.msgs]})")
+        assert player.finish() == 0, player.stderr
+        published = published_estimates(rec, "/")
+        assert [(p[0], p[1][:2]) for p in published] == [(e.stamp, e.coefficients) for e in offline.estimates]
+    finally:
+        for p in procs:
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGTERM)
+            p.finish()
+        graph.close()
+    assert all("Traceback" not in p.stderr for p in procs), [p.stderr for p in procs]

@@ -8,8 +8,10 @@ simulator). Topic names are matched as ROS resolves them (``imu`` is ``/imu``). 
 type is not installed, or whose channel cannot be read (not CDR, no schema), is skipped with one
 warning while the rest plays; a bag with nothing to play is an error. A bag that cannot be read
 (missing, not MCAP, corrupt) stops the player with an error naming the file, unless ``salvage``
-plays what is left, warning what was lost. It never hangs: waiting for subscribers gives up after
-``wait_timeout`` s, naming what it waited for.
+plays what is left, warning what was lost. By default it holds playback until each topic of
+``wait_for_topics`` that it plays has a subscriber (a flight-form estimator's ``/imu`` and
+``/velocity``), so an estimator started with it gets the whole flight; it says what it waits
+for, and never hangs: waiting gives up after ``wait_timeout`` s, naming what it waited for.
 """
 
 import argparse
@@ -45,6 +47,7 @@ class PlayerSettings:
     clock: bool
     qos_depth: int
     wait_for_subscribers: int
+    wait_for_topics: tuple
     wait_timeout: float
     salvage: bool
     unpaced_burst: int
@@ -65,6 +68,7 @@ def read_settings(params):
                        topics=r.texts("topics"), remaps=remaps, clock=r.flag("clock"),
                        qos_depth=r.integer("qos_depth", minimum=1),
                        wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
+                       wait_for_topics=tuple(map(resolve_topic, r.texts("wait_for_topics"))),
                        wait_timeout=r.number("wait_timeout", positive=True), salvage=r.flag("salvage"),
                        unpaced_burst=r.integer("unpaced_burst", minimum=1))
     r.check_unknown()
@@ -98,6 +102,9 @@ class PlayerNode(Node):
         if not self.publishers_by_topic:
             raise BagError(f"{s.bag}: no topic to play: {'; '.join(skipped) or 'the bag has none'}")
         self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.clock else None
+        # The topics to hold playback for, as published (after --remap): those of wait_for_topics it plays.
+        published = {s.remaps.get(name, name): pub for name, pub in self.publishers_by_topic.items()}
+        self.wait_for = {t: published[t] for t in s.wait_for_topics if t in published}
         self.start = self.reader.start_time + int(round(s.start_offset * 1e9))
         self.count = 0
         self.done = Future()
@@ -108,6 +115,8 @@ class PlayerNode(Node):
         self.timer = self.create_timer(0.0 if s.rate == 0.0 else 0.001, self._tick, clock=self.steady)
         self.get_logger().info(f"playing {s.bag}: {len(self.publishers_by_topic)} of {len(self.reader.topics)} "
                                f"topics, rate {s.rate or 'unpaced'}")
+        if self._waiting_for():
+            self.get_logger().info(f"waiting up to {s.wait_timeout:g} s for {self._waiting_for()}")
 
     def _begin(self):
         self.messages = self.reader.messages(topics=list(self.publishers_by_topic), start_time=self.start)
@@ -117,6 +126,17 @@ class PlayerNode(Node):
 
     def _matched(self):
         return sum(p.get_subscription_count() for p in self.publishers_by_topic.values())
+
+    def _waiting_for(self):
+        """What playback still waits for, in words ('' once nothing)."""
+        missing = [t for t, p in self.wait_for.items() if p.get_subscription_count() == 0]
+        needed = self.settings.wait_for_subscribers
+        matched = self._matched() if needed else 0
+        parts = [f"a subscriber on {', '.join(map(printable, missing))}"] if missing else []
+        if matched < needed:
+            parts.append(f"{needed} subscription(s) to {', '.join(map(printable, self.publishers_by_topic))}; "
+                         f"{matched} matched")
+        return " and ".join(parts)
 
     def _tick(self):
         try:
@@ -128,12 +148,10 @@ class PlayerNode(Node):
 
     def _play(self):
         if self.wall0 is None:
-            matched = self._matched()
-            if matched < self.settings.wait_for_subscribers:
+            waiting = self._waiting_for()
+            if waiting:
                 if self.steady.now().nanoseconds - self.waiting_since > self.settings.wait_timeout * 1e9:
-                    raise BagError(f"waited {self.settings.wait_timeout:g} s for {self.settings.wait_for_subscribers} "
-                                   f"subscription(s) to {', '.join(map(printable, self.publishers_by_topic))}; "
-                                   f"{matched} matched")
+                    raise BagError(f"waited {self.settings.wait_timeout:g} s for {waiting}")
                 return
             self.wall0 = self.steady.now().nanoseconds
         rate, burst, sent = self.settings.rate, self.settings.unpaced_burst, 0
@@ -188,6 +206,11 @@ def parse_args(argv):
     parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
     parser.add_argument("--wait-for-subscribers", type=int, metavar="N",
                         help="hold playback until N subscriptions to the played topics are matched")
+    parser.add_argument("--wait-for-topics", nargs="+", metavar="TOPIC",
+                        help="hold playback until each of these topics it plays (as published) has a "
+                             "subscriber (default /imu /velocity: a flight-form estimator's inputs)")
+    parser.add_argument("--no-wait", action="store_true", default=None,
+                        help="play at once: wait for no topic (--wait-for-subscribers still holds)")
     parser.add_argument("--wait-timeout", type=float, help="s to wait for them before giving up")
     parser.add_argument("--unpaced-burst", type=int, help="messages per tick when unpaced (/clock after the last)")
     parser.add_argument("--salvage", action="store_true", default=None,
@@ -198,6 +221,7 @@ def parse_args(argv):
     values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
               "topics": args.topics, "remap": args.remap, "clock": args.clock,
               "wait_for_subscribers": args.wait_for_subscribers, "wait_timeout": args.wait_timeout,
+              "wait_for_topics": [""] if args.no_wait else args.wait_for_topics,
               "salvage": args.salvage, "unpaced_burst": args.unpaced_burst}
     return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
 
