@@ -13,7 +13,8 @@
       publish_clock: true                # publish /clock at every sample (the sim-time source)
       qos_depth: 1000                    # history depth of every publisher (reliable)
       wait_for_subscribers: 2            # hold the flight until this many subscriptions on the sensor
-                                         # topics (2: one flight-form estimator's imu and velocity;
+                                         # topics, of nodes that read the IMU (2: one flight-form
+                                         # estimator's imu and velocity; 1: one reading the IMU alone;
                                          # 0: fly at once, whoever listens)
       start_delay: 0.5                   # s of wall time after that, for the readers' side to match too
       unpaced_burst: 1                   # samples per timer tick when unpaced, /clock after the last:

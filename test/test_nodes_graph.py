@@ -15,8 +15,10 @@ import time
 
 import pytest
 
-from ros_fixtures import (Graph, convert, estimator_cfg, expected_estimates, feed_topics, join_recorded, max_difference,
-                          offline, published_estimates, recorded_estimators, samples_from_messages, sim_wanted,
+from ros_fixtures import make_graph  # noqa: F401 - the fixture
+from ros_fixtures import (Graph, Recorder, convert, estimate_topics, estimator_cfg, estimator_node, expected_estimates,
+                          feed_topics, join_recorded, max_difference, offline, published_estimates,
+                          recorded_estimators, samples_from_messages, sim_wanted, simulator_node,
                           simulator_when_matched, table1_case)
 from reentry_estimator.core.estimator import flight_samples, to_stamp
 from reentry_estimator.core.paper import REFERENCE_TABLE2
@@ -126,3 +128,23 @@ def test_real_time_run_is_paced():
     """The rate factor does what it says: the real-time flight takes the flight's 2 s of wall time."""
     assert flight("single", 1.0, True)["wall"] > 1.9
     assert flight("events", 0.0, True)["wall"] < 1.9
+
+
+def test_the_simulator_waits_for_an_estimator_not_for_any_subscriber(make_graph):
+    """A tool on each sensor topic (as `ros2 topic hz /imu` and `ros2 topic hz /velocity` run side
+    by side) is not an estimator: only subscriptions of nodes that read the IMU count, so the
+    flight holds until the estimator's imu and velocity have matched, and it gets the whole flight."""
+    g = make_graph()
+    tools = [g.node(Recorder, {"/imu": convert.Imu}, name="hz_imu"),
+             g.node(Recorder, {"/velocity": convert.TwistWithCovarianceStamped}, name="hz_velocity")]
+    sim = simulator_node(g, 0.0)
+    g.spin_until(lambda: all(sim.publishers_by_topic[t].get_subscription_count() >= 1 for t in ("imu", "velocity")),
+                 10.0, "the tools on /imu and /velocity")
+    assert sim.subscriptions_matched() == 1 < sim.settings.wait_for_subscribers     # the imu tool's own
+    assert sim.k == 0                                                                # the flight holds
+    est = estimator_node(g, "ratio", sim_time=True)
+    rec = g.node(Recorder, estimate_topics("/"))
+    g.spin_until(lambda: sim.done.done(), 30.0, "the simulator to fly once the estimator matched")
+    n = len(sim.samples) - 1
+    g.spin_until(lambda: rec.count("/estimate/state") >= n, 10.0, f"{n} estimates")
+    assert est.assembler.counts["samples"] == n + 1 and all(len(t.msgs[next(iter(t.msgs))]) == n + 1 for t in tools)

@@ -122,10 +122,15 @@ class SimulatorNode(Node):
         self.k += 1
 
     def subscriptions_matched(self):
-        """Subscriptions on the sensor topics (not the truth): a sample is lost to a subscriber of
-        one topic that has not matched yet, even if the others have."""
-        return sum(p.get_subscription_count() for t, p in self.publishers_by_topic.items()
-                   if not t.startswith("truth/"))
+        """Subscriptions on the sensor topics (not the truth) of the nodes that read the IMU: a
+        sample is lost to a subscriber of one topic that has not matched yet, even if the others
+        have; and every estimator reads the IMU (its samples are the IMU's), where a tool
+        watching one other topic (``ros2 topic hz /velocity``) does not, and is not waited for."""
+        imu = self.publishers_by_topic["imu"]
+        readers = {(e.node_namespace, e.node_name) for e in self.get_subscriptions_info_by_topic(imu.topic_name)}
+        return sum(sum((e.node_namespace, e.node_name) in readers
+                       for e in self.get_subscriptions_info_by_topic(p.topic_name))
+                   for t, p in self.publishers_by_topic.items() if not t.startswith("truth/"))
 
     def publish_sample(self, k, clock=True):
         """Every topic of sample k, then (``clock``) /clock at its stamp."""
