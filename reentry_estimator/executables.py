@@ -56,6 +56,26 @@ def _on_signal(signum, frame):
         raise Interrupted(signum)
 
 
+def _again(signum, frame):
+    """SIGALRM after our Interrupted was swallowed: raise it anew, from wherever the code is now."""
+    global _deferring
+    if not _deferring:
+        _deferring += 1
+        raise Interrupted(received[0])
+
+
+def _on_unraisable(unraisable, previous=sys.unraisablehook):
+    """Our Interrupted raised where Python ignores exceptions (a gc callback, a ``__del__``) would
+    be lost, the command going on: raised again in 10 ms, elsewhere (hold_after_first mode)."""
+    global _deferring
+    if isinstance(unraisable.exc_value, Interrupted) and _hold_after_first and received:
+        _deferring = max(0, _deferring - 1)      # the hold taken when it was raised
+        signal.signal(signal.SIGALRM, _again)
+        signal.setitimer(signal.ITIMER_REAL, 0.01)
+        return
+    previous(unraisable)
+
+
 def handle_signals(hold_after_first=False):
     """SIGINT and SIGTERM raise Interrupted from now on (SIGTERM's default kills, no cleanup).
 
@@ -66,6 +86,8 @@ def handle_signals(hold_after_first=False):
     """
     global _hold_after_first
     _hold_after_first = _hold_after_first or hold_after_first
+    if hold_after_first and sys.unraisablehook is not _on_unraisable:
+        sys.unraisablehook = _on_unraisable
     for signum in SIGNALS:
         signal.signal(signum, _on_signal)
 

@@ -11,9 +11,7 @@ the nodes and the core never need it.
 
 import logging
 import os
-import signal
 import sys
-import threading
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -96,14 +94,9 @@ def client(scheduler=None, workers=None):
     cluster, failed = None, None
     with ExitStack() as stack:
         # The start is not cut by a signal (executables.deferred_signals, as the node executables
-        # build their executors): one that comes meanwhile is raised once the cluster is whole and
-        # in the stack, which shuts it down. SIGINT is also blocked meanwhile, so the cluster's
-        # event-loop thread, and through it every worker process it spawns, inherit it blocked: a
-        # Ctrl-C, which the terminal sends to the whole process group, reaches this process alone,
-        # and the workers print no traceback of their own.
+        # build their executors; cut, it left the nanny's tasks to print tracebacks): one that
+        # comes meanwhile is raised once the cluster is whole and in the stack, which shuts it down.
         with deferred_signals():
-            blocked = (signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-                       if threading.current_thread() is threading.main_thread() else None)
             try:
                 # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
                 # which took a quarter of a worker's time on this filter's Python (measured).
@@ -114,9 +107,6 @@ def client(scheduler=None, workers=None):
                 stack.enter_context(cluster)
             except Exception as error:         # raised below, unless a signal (raised first) is the cause
                 failed = error
-            finally:
-                if blocked is not None:
-                    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         if failed is not None:
             raise FleetError(f"cannot start a local Dask cluster: {one_line(failed)}")
         yield stack.enter_context(Client(cluster))

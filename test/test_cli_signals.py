@@ -6,7 +6,7 @@ LocalCluster shut down), and no partial output left in ``--out``.
 Moments are recognised, never slept for: "start-up" is when Python reports (PYTHONPROFILEIMPORTTIME)
 that ``reentry_estimator.fleet`` is imported, the first of the command's heavy imports, so the
 rest are still to come; "writing" is when the output's temporary file (or folder) exists;
-"working" is when the Dask workers are up. A Ctrl-C is sent to the process group, as a terminal
+"working" is when the Dask workers are up (past their interpreters' start-up). A Ctrl-C is sent to the process group, as a terminal
 sends it; a SIGTERM to the command alone, as ``kill`` does.
 """
 
@@ -45,15 +45,19 @@ def descendants(pid):
 
 
 def workers_up(pid):
-    """Dask's worker processes (multiprocessing spawns) run below ``pid``."""
+    """Dask's worker processes (multiprocessing spawns) run below ``pid``, each past its
+    interpreter's start-up (it has threads: Python starts with one). A Ctrl-C to the group while
+    a worker's interpreter is still starting (importing site) gets a 'Fatal Python error' from
+    that worker: not covered."""
+    workers = []
     for child in descendants(pid):
         try:
             with open(f"/proc/{child}/cmdline", "rb") as handle:
                 if b"multiprocessing.spawn" in handle.read():
-                    return True
+                    workers.append(len(os.listdir(f"/proc/{child}/task")))
         except OSError:
             pass
-    return False
+    return bool(workers) and min(workers) > 1
 
 
 def send(p, sig):
@@ -166,3 +170,33 @@ def test_a_signal_during_a_long_batch_leaves_no_summary(sig, ros_env, tmp_path):
     send(p, sig)
     ended_with_nothing_left(p, sig, CLI, seen)
     assert hidden_partials(out) == [] and not (out / "summary.csv").exists()
+
+
+def test_a_signal_raised_where_python_ignores_exceptions_is_raised_again(monkeypatch):
+    """Interrupted raised in a ``__del__`` or a gc callback (seen in distributed's GC diagnosis,
+    the batch then running to its end) is not lost: it comes again, from the code that runs next."""
+    import sys
+
+    from reentry_estimator import executables
+    handlers = {s: signal.getsignal(s) for s in (*executables.SIGNALS, signal.SIGALRM)}
+    monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)
+    monkeypatch.setattr(executables, "_hold_after_first", False)
+    monkeypatch.setattr(executables, "_deferring", 0)
+    monkeypatch.setattr(executables, "received", [])
+
+    class Dies:
+        def __del__(self):
+            signal.raise_signal(signal.SIGINT)      # the handler raises here, where it is ignored
+
+    try:
+        executables.handle_signals(hold_after_first=True)
+        with pytest.raises(executables.Interrupted) as caught:
+            Dies()
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                time.sleep(0.001)
+        assert caught.value.signum == signal.SIGINT
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        for s, h in handlers.items():
+            signal.signal(s, h)
