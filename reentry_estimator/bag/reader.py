@@ -896,8 +896,13 @@ class _Pass:
         if len(records) != 1 or records[0][1] != Opcode.CHUNK:
             raise _Fault(f"the chunk index points at byte {at}, where there is no chunk of {index.chunk_length} bytes")
         chunk = _parse(Opcode.CHUNK, records[0][2], f"byte {at}")
-        message_indexes = {}
-        places = {}
+        return chunk, self._message_indexes(index, f"the message indexes of the chunk at byte {at} are")
+
+    def _message_indexes(self, index, what):
+        """{channel id: message index} of the chunk of ``index``; a _Fault if they do not frame or
+        are not where the chunk index says (``what`` names them in that message)."""
+        at, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+        message_indexes, places = {}, {}
         for offset, opcode, body in _records(self.handle, end, end + index.message_index_length,
                                              f"the message indexes of the chunk at byte {at}"):
             record = _parse(opcode, body, f"byte {offset}")
@@ -905,11 +910,11 @@ class _Pass:
                 message_indexes[record.channel_id] = record
                 places[record.channel_id] = offset
         if places != index.message_index_offsets:
-            raise _Fault(f"the message indexes of the chunk at byte {at} are not where its chunk index says")
-        return chunk, message_indexes
+            raise _Fault(f"{what} not where its chunk index says")
+        return message_indexes
 
     def _salvage_read_chunk(self, index, notes):
-        at, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+        at = index.chunk_start_offset
         self.handle.seek(at)
         raw = self.handle.read(index.chunk_length)
         opcode, length = _RECORD.unpack_from(raw) if len(raw) >= _RECORD.size else (None, None)
@@ -934,16 +939,8 @@ class _Pass:
                           uncompressed_size=index.uncompressed_size,
                           uncompressed_crc=chunk.uncompressed_crc if chunk is not None else 0,
                           compression=index.compression, data=body[len(body) - index.compressed_size:])
-        message_indexes, places = {}, {}
         try:
-            for offset, opcode, body in _records(self.handle, end, end + index.message_index_length,
-                                                 f"the message indexes of the chunk at byte {at}"):
-                record = _parse(opcode, body, f"byte {offset}")
-                if isinstance(record, _MessageIndex):
-                    message_indexes[record.channel_id] = record
-                    places[record.channel_id] = offset
-            if places != index.message_index_offsets:
-                raise _Fault("they are not where its chunk index says")
+            message_indexes = self._message_indexes(index, "they are")
         except _Fault as fault:
             notes.append(f"its message indexes are damaged ({fault}): its records framed without them")
             message_indexes = {}
