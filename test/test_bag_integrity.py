@@ -178,14 +178,19 @@ def test_chunk_and_summary_crcs_are_checked_where_set(tmp_path):
         BagReader(tmp_path / "summary.mcap")
 
 
-def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
-    path = tmp_path / "bad_imu.mcap"
+def with_an_undecodable_imu(path):
+    """Group 1's bag at ``path`` with its IMU message at log time 0.2 s five bytes of no Imu."""
     with BagReader(GROUP1) as source, BagWriter(path) as bag:
         for topic in source.topics.values():
             bag.add_topic(topic.name, topic.type)
         for m in source.messages():
             bad = m.topic == "/imu" and m.log_time == 200_000_000
             bag.write(m.topic, b"\x00\x01\x00\x00\x07" if bad else m.data, m.log_time)
+    return path
+
+
+def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
+    path = with_an_undecodable_imu(tmp_path / "bad_imu.mcap")
     with pytest.raises(BagError, match=rf"^{path}: topic '/imu' at log time 200000000 ns: cannot decode 5 bytes "
                                        "as sensor_msgs/msg/Imu"):
         estimate(path)

@@ -10,11 +10,11 @@ import pytest
 
 from reentry_estimator import cli
 from reentry_estimator.bag.reader import BagError, BagReader
-from reentry_estimator.bag.writer import BagWriter
 
 from test_player import player_executable, run_player  # noqa: F401 - the fixture
 from test_processes import ros_env  # noqa: F401 - the fixture
-from test_bag_integrity import GROUP1, REPO, chunk_indexes, estimate, message_records, rosbag2_layout
+from test_bag_integrity import (GROUP1, REPO, chunk_indexes, estimate, message_records, rosbag2_layout,
+                                with_an_undecodable_imu)
 
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
 ONE_CHUNK = 768 * 1024          # rosbag2's default chunk size: group 1 (606 messages) is one chunk
@@ -161,13 +161,7 @@ def test_salvage_that_recovers_nothing_is_an_error(one_chunk):
 
 
 def test_estimate_salvage_skips_and_counts_an_undecodable_message(tmp_path, capsys):
-    path = tmp_path / "bad_imu.mcap"
-    with BagReader(GROUP1) as source, BagWriter(path) as bag:
-        for topic in source.topics.values():
-            bag.add_topic(topic.name, topic.type)
-        for m in source.messages():
-            bad = m.topic == "/imu" and m.log_time == 200_000_000
-            bag.write(m.topic, b"\x00\x01\x00\x00\x07" if bad else m.data, m.log_time)
+    path = with_an_undecodable_imu(tmp_path / "bad_imu.mcap")
     with pytest.raises(BagError, match="cannot decode"):
         estimate(path)
     warnings = []

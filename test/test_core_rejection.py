@@ -87,3 +87,14 @@ def test_reset_states_keeps_the_parameters_and_no_nis_after_it_exceeds_its_limit
     assert all(e.nis_mean <= e.nis_limit for e in after), max(e.nis_mean / e.nis_limit for e in after)
     i = before.names.index("cm_alpha")
     assert abs(after[-1].values[i] - clean[-1].values[i]) < clean[-1].sigmas[i]
+
+
+def test_what_the_gate_rejects_still_counts_against_consistency(flight_cfg, samples):
+    """A filter that cannot explain its data (Cl taken as known and 0.1 where it is 0) has every
+    other sample beyond the gate and jumps on the next: rejecting them must not make it look
+    consistent, so their innovations enter the windowed NIS, and it is never converged."""
+    est = Estimator(replace(flight_cfg, parameters=("cx", "cm_alpha", "cm_q"), cl=0.1))
+    out = [e for e in est.run(samples) if e is not None]
+    assert est.rejected[OUTLIER] > 10 and est.jumps > 10
+    assert not out[-1].consistent and out[-1].nis_mean > 10 * out[-1].nis_limit
+    assert not any(e.converged for e in out)

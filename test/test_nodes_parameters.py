@@ -137,15 +137,21 @@ def test_model_change_at_runtime_is_refused_naming_it(graph):
     assert node.cfg.model == "ratio"
 
 
-def test_reset_service_restarts_the_filter(graph):
-    """With estimator_node.reset_keeps_parameters false, after ~/reset the filter starts again:
-    the same samples again give the same estimates."""
-    node = estimator_node(graph, estimator_node__reset_keeps_parameters=False)
+def reset_rig(graph, **params):
+    """(estimator node, recorder of its estimates, feeder, client of its ~/reset), all matched."""
+    node = estimator_node(graph, **params)
     rec = graph.node(Recorder, estimate_topics("/"))
     feed = graph.node(Feeder)
     client = feed.create_client(Trigger, "/est_ratio/reset")
     graph.spin_until(lambda: node.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
     graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    return node, rec, feed, client
+
+
+def test_reset_service_restarts_the_filter(graph):
+    """With estimator_node.reset_keeps_parameters false, after ~/reset the filter starts again:
+    the same samples again give the same estimates."""
+    node, rec, feed, client = reset_rig(graph, estimator_node__reset_keeps_parameters=False)
     msgs = flight_messages()[:20]
     for m in msgs:
         feed.publish_sample(m)
@@ -264,12 +270,7 @@ def test_parameters_of_other_nodes_and_of_rclpy_are_left_alone(graph):
 def test_reset_service_restarts_the_states_and_keeps_the_parameters(graph):
     """~/reset by default: the states restart from the next sample (whatever its stamp), the
     parameters keep what the filter learnt, every sample after it is estimated, no jump."""
-    node = estimator_node(graph)
-    rec = graph.node(Recorder, estimate_topics("/"))
-    feed = graph.node(Feeder)
-    client = feed.create_client(Trigger, "/est_ratio/reset")
-    graph.spin_until(lambda: node.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
-    graph.wait_matched([feed.pubs[t] for t in feed_topics("ratio")])
+    node, rec, feed, client = reset_rig(graph)
     msgs = flight_messages()[:40]
     for m in msgs:
         feed.publish_sample(m)

@@ -256,7 +256,7 @@ class Estimator:
         cfg, model, names = self.cfg, self.model, self.model.state_names
         from_sample = self.initial_state is None or measured
         state = tuple(sample.measured) if from_sample else self.initial_state
-        velocity = getattr(model, "velocity", True)
+        velocity = self._first_measured == 0
         if from_sample and not velocity:         # the IMU alone: u v w from the filter, or the entry state
             state = (tuple(self.ekf.x[:3]) if self.ekf is not None else self.initial_state[:3]) + state[3:6]
         x0 = list(state[:6])
@@ -292,7 +292,7 @@ class Estimator:
             if offset is not None:
                 x0[model.i_g] += offset[model.i_g]
         # ``used`` counts rows as u v w p q r a_x a_y a_z phi theta; the IMU alone has no u v w rows.
-        first = 0 if velocity else 3
+        first = self._first_measured
         m = 9 + (2 if sample.attitude is not None and getattr(model, "attitude", False) else 0)
         return x0, P0, [i - first for i in range(first, m) if i not in used]
 
