@@ -32,15 +32,14 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!--
     fluids (US 1976 standard atmosphere), mcap (bag files), dask and
     distributed (for `reentry-estimator batch` and `montecarlo` on a cluster;
     imported only by those commands) are the only imports without an
     exec_depend here: they have no rosdep keys in ros/rosdistro's
     rosdep/python.yaml (checked: no python3-fluids, python3-mcap,
-    python3-dask, python3-distributed or *-pip keys). numba is one too:
-    its python3-numba key resolves on Debian and on Ubuntu bionic and focal
-    only, not on noble, Jazzy's Ubuntu. They are declared in
+    python3-dask, python3-distributed or *-pip keys). They are declared in
     setup.py's install_requires and pinned in requirements.txt, which
     `make venv` installs.
   -->

@@ -23,11 +23,12 @@ PYTHON_KEYS = {
     "scipy": "python3-scipy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
+    "numba": "python3-numba",    # debian and ubuntu, every release (ros/rosdistro#36477, 2023-03)
 }
 
 # Imported, but deliberately without an exec_depend: PyPI-only, with no rosdep key at all (see
 # the comment in package.xml). setup.py's install_requires and requirements.txt carry them.
-PYPI_ONLY = {"fluids", "mcap", "dask", "distributed", "numba"}
+PYPI_ONLY = {"fluids", "mcap", "dask", "distributed"}
 
 # builtin_interfaces and rosgraph_msgs get no allowance: nodes/convert.py imports both directly
 # (builtin_interfaces.msg.Time, rosgraph_msgs.msg.Clock), so they are ordinary imports here and
