@@ -24,7 +24,7 @@ import pytest
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402  (a hard requirement: an import that fails must fail the tests, not skip them)
 
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402

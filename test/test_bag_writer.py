@@ -16,18 +16,16 @@ from pathlib import Path
 import pytest
 import yaml
 
-pytest.importorskip("rclpy")
-
-from builtin_interfaces.msg import Time  # noqa: E402
-from geometry_msgs.msg import (PointStamped, TwistWithCovarianceStamped,  # noqa: E402
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import (PointStamped, TwistWithCovarianceStamped,
                                Vector3Stamped)
-from mcap.reader import make_reader  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
-from rosbags.highlevel import AnyReader  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import Imu  # noqa: E402
+from mcap.reader import make_reader
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
 
 with warnings.catch_warnings():  # 0.6.0 warns on import (a copy of mcap_ros1's deprecation)
     warnings.simplefilter("ignore", DeprecationWarning)
