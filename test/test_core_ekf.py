@@ -59,20 +59,23 @@ def test_transition_matrix_is_the_jacobian_of_the_propagation(cfg, flight, model
     assert ekf.x == x0 and ekf.k == n_steps
 
 
-def run_with_covariance_checks(flight, cfg):
-    """Step an Estimator over the flight; check P after every step; return its estimates."""
-    est = Estimator(cfg, initial_state=flight.case.state0[:6])
+def run_with_covariance_checks(flight, cfg, compiled=None):
+    """Step an Estimator over the flight; check P after every step; return its estimates.
+
+    P must be exactly symmetric: every update averages the Joseph form with its transpose, and
+    float addition commutes, so any asymmetry at all is a step that did not symmetrise (with the
+    average removed it was 1e-16 relative here, which the former bound of 1e-12 let through, and
+    numpy's Cholesky reads one triangle only)."""
+    est = Estimator(cfg, initial_state=flight.case.state0[:6], compiled=compiled)
     samples = flight_samples(flight)
     est.add(samples[0])
-    estimates, worst_asym = [], 0.0
+    estimates = []
     prev_param_var = np.diag(est.ekf.P)[6:].copy()
     for sample in samples[1:]:
         estimates.append(est.add(sample))
         P = est.ekf.P
         assert P.shape == (N_STATE, N_STATE) and np.all(np.isfinite(P))
-        asym = np.abs(P - P.T).max() / np.abs(P).max()
-        worst_asym = max(worst_asym, asym)
-        assert asym <= 1e-12, (sample.stamp, asym)
+        assert np.array_equal(P, P.T), (sample.stamp, np.abs(P - P.T).max() / np.abs(P).max())
         np.linalg.cholesky(P)                    # raises LinAlgError unless positive definite
         assert np.all(np.diag(P) > 0.0)
         # No process noise on the parameters: their variances can only shrink.
@@ -93,6 +96,12 @@ def test_covariance_stays_symmetric_positive_definite_in_every_table2_run(
     estimates = run_with_covariance_checks(flight, gcfg)
     # These are the very runs of Table 2 (same arithmetic, bit for bit).
     assert estimates == table2[group_number][model].estimates
+
+
+@pytest.mark.parametrize("model", paper.MODELS)
+def test_the_reference_filter_keeps_p_symmetric_positive_definite_too(case, cfg, model):
+    """The same checks on the Python reference, which symmetrises P in its own code (group 1)."""
+    run_with_covariance_checks(simulate(case), replace(cfg, model=model), compiled=False)
 
 
 def make_filter(cfg, model="ratio", P0=None, R=None):
