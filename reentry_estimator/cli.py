@@ -38,10 +38,12 @@ from .core.assembler import read_assembler  # noqa: E402
 from .core.case import read_case, read_estimator  # noqa: E402
 from .core.estimator import Estimator, flight_samples  # noqa: E402
 from .core.flight_models import BIASES  # noqa: E402
+from .core.health import LEVEL_NAMES  # noqa: E402
 from .core.params import ParameterError, load_params  # noqa: E402
 from .core.truth import simulate  # noqa: E402
 from .nodes import convert  # noqa: E402
-from .offline import estimate_bag, parameter_cells, parameter_columns, parse_remaps  # noqa: E402
+from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells, parameter_columns, \
+    parse_remaps  # noqa: E402
 from .plot import History, plot_history  # noqa: E402
 from .share import config_dir  # noqa: E402
 
@@ -157,22 +159,41 @@ def parameter_history_columns(names):
     return tuple(c for c in parameter_columns(names) if c not in HISTORY_COLUMNS)
 
 
-def history_row(run, e, cna, parameters, smoothed=None):
+def history_row(run, e, status, cna, parameters, smoothed=None):
     """One estimates.csv row: HISTORY_COLUMNS, the ``parameters`` columns
-    (:func:`parameter_history_columns`), then SMOOTHED_COLUMNS with ``smoothed``."""
+    (:func:`parameter_history_columns`), SMOOTHED_COLUMNS with ``smoothed``, then the
+    HEALTH_COLUMNS of the estimate's offline.Status ``status``."""
     cells = parameter_cells(e)
     row = (run + 1, e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas, e.coefficients[0] / cna,
            e.coefficients[1] / cna, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state,
            *(cells[c] for c in parameters))
-    return row if smoothed is None else row + (*smoothed.coefficients, *smoothed.coefficient_sigmas)
+    if smoothed is not None:
+        row += (*smoothed.coefficients, *smoothed.coefficient_sigmas)
+    return row + health_cells(e, status)
 
 
-def final_lines(e):
-    """The final lines of a run ending with Estimate ``e``: what converged, every estimated
-    parameter with its sigma, prior sigma, ratio over CN_alpha (coefficients) and whether the data
-    identified it, then the correlation matrix of the parameters."""
-    status = convert.converged_message(e) if e.converged else "not converged"
-    lines = [f"    final, t = {e.t:.3f} s, {status}; ratios over the filter's CN_alpha {e.layout.cn_alpha:g}:",
+def convergence_text(run):
+    """When a run converged, by the rule of Tf: 'Tf' only when the flag held from its first
+    setting to the end; a flag that fell is said to have, when, and whether it came back."""
+    if run.tf is None:
+        return "not converged"
+    if run.held_tf is not None:
+        return f"Tf {run.tf:.3f} s (k = {run.k})"
+    times = "" if run.losses == 1 else f" {run.losses} times, last"
+    end = "not converged at the end" if run.since is None else f"converged again from {run.since:.3f} s to the end"
+    return f"converged at {run.tf:.3f} s (k = {run.k}) but lost it{times} at {run.lost:.3f} s, {end}: no Tf"
+
+
+def final_lines(e, status):
+    """The final lines of a run ending with Estimate ``e``: its health (offline.Status
+    ``status``, as /diagnostics has it: the level and message first, so that an estimate the
+    health does not trust is never shown as if it were), every estimated parameter with its
+    sigma, prior sigma, ratio over CN_alpha (coefficients) and whether the data identified it,
+    then the correlation matrix of the parameters."""
+    implausible, outlier = status.rejected
+    updated = "updated" if e.excited else "held (the incidence not resolved from zero)"
+    lines = [f"    final, t = {e.t:.3f} s, {LEVEL_NAMES[status.level]} {status.message}; ratios over the filter's "
+             f"CN_alpha {e.layout.cn_alpha:g}:",
              f"      {'parameter':<10} {'unit':<5} {'value':>12} {'sigma':>9} {'prior':>9} {'ratio':>12} {'sigma':>9}"]
     for name, v, sd, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
                                           e.identified):
@@ -182,6 +203,9 @@ def final_lines(e):
     corr = e.correlation.tolist()
     lines.append(f"    {'correlation':<16} " + " ".join(f"{n:>9}" for n in e.names))
     lines += [f"      {a:<14} " + " ".join(f"{c:>9.3f}" for c in corr[i][:i + 1]) for i, a in enumerate(e.names)]
+    lines.append(f"    health: state jumps {status.jumps}, rejected samples: implausible {implausible}, outlier "
+                 f"{outlier}; Cm_alpha {updated}; mean NIS {e.nis_mean:.1f} (limit {e.nis_limit:.1f}, "
+                 f"{'consistent' if e.consistent else 'inconsistent'})")
     return lines
 
 
@@ -217,25 +241,25 @@ def cmd_estimate(args):
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   keep=True, smoothing=True, salvage=args.salvage)
             if out and any(run.estimates for run in result.runs):
-                rows = open_csv(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS)
+                rows = open_csv(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS + HEALTH_COLUMNS)
                 for i, run in enumerate(result.runs):
                     histories.append(History())
-                    for e, sm in zip(run.estimates, run.smoothed):
+                    for e, sm, status in zip(run.estimates, run.smoothed, run.statuses):
                         histories[i].add(e, sm)
-                        rows.writerow(history_row(i, e, cna, parameters, sm))
+                        rows.writerow(history_row(i, e, status, cna, parameters, sm))
         else:
             sink = None
             if out:
                 rows = None
 
-                def write(run, e):                      # stream: a long bag never sits in memory
+                def write(run, e, status):              # stream: a long bag never sits in memory
                     nonlocal rows
                     if rows is None:                    # the first estimate: now there is something to write
-                        rows = open_csv(HISTORY_COLUMNS + parameters)
+                        rows = open_csv(HISTORY_COLUMNS + parameters + HEALTH_COLUMNS)
                     if run == len(histories):
                         histories.append(History())
                     histories[run].add(e)
-                    rows.writerow(history_row(run, e, cna, parameters))
+                    rows.writerow(history_row(run, e, status, cna, parameters))
                 sink = write
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   sink=sink, salvage=args.salvage)
@@ -249,16 +273,16 @@ def cmd_estimate(args):
         if e is None:
             print(f"  {label}: no estimate (fewer than two complete samples)")
             continue
-        tf = "not converged" if run.tf is None else f"Tf {run.tf:.3f} s (k = {run.k})"
-        print(f"  {label}: {run.count} estimates over {e.t:.2f} s, {tf}, Tc {run.tc * 1e3:.2f} ms"
-              + ("" if run.tf is None else f", Tc/Tf {run.tc / run.tf:.5f}"))
+        print(f"  {label}: {run.count} estimates over {e.t:.2f} s, {convergence_text(run)}, Tc {run.tc * 1e3:.2f} ms"
+              + ("" if run.held_tf is None else f", Tc/Tf {run.tc / run.tf:.5f}"))
         if run.at_convergence is not None:
             c = run.at_convergence
             where = dict(zip(c.names, zip(c.values, c.identified)))
-            print("    at convergence: " + ", ".join(
+            at = "at convergence" if run.held_tf is not None else f"at the first convergence, t = {c.t:.3f} s"
+            print(f"    {at}: " + ", ".join(
                 f"{label} {where[n][0]:.6g}" + ("" if where[n][1] else " (not identified)")
                 for label, n in (("Cl", "cl"), ("Cm_alpha", "cm_alpha")) if n in where))
-        print("\n".join(final_lines(e)))
+        print("\n".join(final_lines(e, run.status)))
         if result.truth is not None:
             cl, cma, cn_alpha = result.truth
             print(f"    truth: Cl {cl:g}, Cm_alpha {cma:g}, CN_alpha {cn_alpha:g} (ratios {cl / cn_alpha:.6g}, "
@@ -272,7 +296,8 @@ def cmd_estimate(args):
         if out and i < len(histories):
             png = out / ("estimates.png" if i == 0 else f"estimates_run{i + 1}.png")
             with staged(png) as tmp:
-                plot_history(histories[i], tmp, f"{Path(args.bag).name}: {cfg.model} model", result.truth, run.tf)
+                plot_history(histories[i], tmp, f"{Path(args.bag).name}: {cfg.model} model", result.truth,
+                             run.held_tf)
             print(f"    wrote {png}")
     if all(run.last is None for run in result.runs):
         print("  no estimate" + (f": nothing written to {out}" if out else ""))

@@ -21,7 +21,7 @@ from .core import montecarlo
 from .core.flight_models import PARAMETERS
 from .core.params import ParameterError
 from .executables import deferred_signals
-from .offline import estimate_bag, parameter_cells, parameter_columns
+from .offline import CONVERGENCE_COLUMNS, HEALTH_COLUMNS, estimate_bag, parameter_cells, parameter_columns, run_cells
 
 CONNECT_TIMEOUT = 10.0     # s to reach a running scheduler: an unreachable one is an error, not a hang
 WORKER_TIMEOUT = 30.0      # s for a running scheduler to have at least one worker
@@ -35,8 +35,10 @@ PLAIN_ERRORS = (BagError, OSError, ParameterError, ValueError, FloatingPointErro
 BAG_COLUMNS = ("bag", "status", "reason", "model", "runs", "samples", "estimates", "tf_s", "k", "cl",
                "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "incomplete", "resets")
 # Then every parameter a filter may estimate (offline.parameter_columns), empty where a bag's does
-# not: one header for bags estimated with different parameters, and for every summary.csv.
-BATCH_COLUMNS = BAG_COLUMNS + tuple(c for c in parameter_columns(PARAMETERS) if c not in BAG_COLUMNS)
+# not: one header for bags estimated with different parameters, and for every summary.csv; then the
+# last run's convergence and health (tf_s only when its flag held to the end: offline.Run.held_tf).
+BATCH_COLUMNS = BAG_COLUMNS + tuple(c for c in parameter_columns(PARAMETERS) if c not in BAG_COLUMNS) \
+    + CONVERGENCE_COLUMNS + HEALTH_COLUMNS
 
 
 class FleetError(Exception):
@@ -225,8 +227,9 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
         row.update(status="failed", reason="no estimate (fewer than two complete samples)", estimates=0)
         return row
     e = run.last
-    row.update(parameter_cells(e))
-    row.update(estimates=run.count, tf_s=run.tf, k=run.k, cl=e.coefficients[0], cm_alpha=e.coefficients[1],
+    row.update(parameter_cells(e), **run_cells(run))
+    row.update(estimates=run.count, tf_s=run.held_tf,
+               k=None if run.held_tf is None else run.k, cl=e.coefficients[0], cm_alpha=e.coefficients[1],
                cl_sigma=e.coefficient_sigmas[0], cm_alpha_sigma=e.coefficient_sigmas[1])
     return row
 

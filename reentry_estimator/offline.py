@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from .bag.messages import decode_light
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
-from .core.estimator import BATCH, Estimator, required_inputs
+from .core.estimator import BATCH, IMPLAUSIBLE, OUTLIER, Estimator, required_inputs
+from .core.health import LEVEL_NAMES, OK, Health
 from .core.smoother import smooth_records
 from .nodes import convert
 
@@ -33,13 +34,24 @@ class Run:
     stays flat however long the bag; ``sink`` sees every estimate as it comes.
     """
     count: int           # estimates in this run
-    at_convergence: object   # the Estimate at convergence, or None
+    at_convergence: object   # the Estimate at (first) convergence, or None
     last: object         # the last Estimate, or None
-    tf: float            # s from the first sample to convergence, or None
+    tf: float            # s from the first sample to the first convergence, or None
     k: int               # samples to convergence, or None
     tc: float            # measured filter wall time up to convergence (or over the run), s
     estimates: list      # every Estimate if kept, else empty
     smoothed: list = field(default_factory=list)   # with smoothing: Smoothed per estimate
+    status: object = None    # the Status the run ends with (None without an estimate)
+    statuses: list = field(default_factory=list)   # with ``keep``: the Status of each estimate
+    losses: int = 0      # times the convergence flag fell after it was set
+    lost: float = None   # t of the last fall, s
+    since: float = None  # t from which the flag held to the end, s (None: not converged at the end)
+
+    @property
+    def held_tf(self):
+        """Tf, only if the convergence flag held from it to the end of the run: a flag that fell
+        afterwards makes the first convergence no time at which the estimate could be trusted."""
+        return self.tf if self.losses == 0 else None
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,46 @@ def smooth(history, estimator):
         (vl, sl), (vm, sm) = known if cl is None else read(k, cl), read(k, cma)
         out.append(Smoothed(coefficients=(vl, vm), coefficient_sigmas=(sl, sm), state=tuple(xs[k, :6].tolist())))
     return out
+
+
+@dataclass(frozen=True)
+class Status:
+    """The health the estimator node publishes in /diagnostics with an estimate, computed by the
+    same code: the core's verdict (core/health.py; an OK one says what converged and what is
+    identified, as the node's does), and the state jumps and rejected samples of the filter so far."""
+    level: int
+    message: str
+    jumps: int
+    rejected: tuple      # (implausible, outlier) samples
+
+
+def status_of(health, estimator):
+    """The Status of ``health`` (a core Health updated with the newest estimate) and ``estimator``."""
+    level, message = health.status()
+    return Status(level, convert.converged_message(health.last) if level == OK else message, estimator.jumps,
+                  (estimator.rejected[IMPLAUSIBLE], estimator.rejected[OUTLIER]))
+
+
+# The Status with an estimate, and of its estimate what /diagnostics says of the filter's health,
+# named as its keys are (joined by '_'); the level in words, the flags as 1 or 0.
+HEALTH_COLUMNS = ("level", "message", "state_jumps", f"rejected_{IMPLAUSIBLE}", f"rejected_{OUTLIER}",
+                  "cm_alpha_updated", "nis_mean", "nis_limit", "consistent")
+# A run's convergence: the flag at its end, when it was first set, when it last fell and since
+# when it held to the end (empty where none).
+CONVERGENCE_COLUMNS = ("converged", "first_converged_s", "last_lost_s", "converged_since_s")
+
+
+def health_cells(e, status):
+    """The HEALTH_COLUMNS of an Estimate and its Status."""
+    return (LEVEL_NAMES[status.level], status.message, status.jumps, *status.rejected, int(e.excited), e.nis_mean,
+            e.nis_limit, int(e.consistent))
+
+
+def run_cells(run):
+    """{column: value} of a run's end (a run with an estimate): CONVERGENCE_COLUMNS, then HEALTH_COLUMNS."""
+    e = run.last
+    return dict(zip(CONVERGENCE_COLUMNS + HEALTH_COLUMNS,
+                    (int(e.converged), run.tf, run.lost, run.since, *health_cells(e, run.status))))
 
 
 def parameter_columns(names):
@@ -142,7 +194,8 @@ def _decoded(msg):
 
 
 class _Runs:
-    """Steps samples through the filter, timing it, and starts a new run at each RESET."""
+    """Steps samples through the filter, timing it, and starts a new run at each RESET; follows
+    each run's health and convergence flag as the node does."""
 
     def __init__(self, cfg, keep, sink, smoothing=False):
         self.cfg, self.keep, self.sink, self.smoothing = cfg, keep, sink, smoothing
@@ -151,10 +204,13 @@ class _Runs:
 
     def _start(self):
         self.estimator = Estimator(self.cfg)
+        self.health = Health()
         self.estimates = []
+        self.statuses = []
         self.history = []
         self.count = 0
         self.first = self.last = None
+        self.losses, self.lost, self.since = 0, None, None
 
     def finish(self):
         est = self.estimator
@@ -162,7 +218,9 @@ class _Runs:
             self.runs.append(Run(self.count, self.first, self.last, est.tf,
                                  est.monitor.first if est.monitor else None,
                                  est.clock if est.tc is None else est.tc, self.estimates,
-                                 smooth(self.history, est) if self.history else []))
+                                 smooth(self.history, est) if self.history else [],
+                                 status_of(self.health, est) if self.last else None, self.statuses,
+                                 self.losses, self.lost, self.since))
         self._start()
 
     def step(self, samples):
@@ -181,11 +239,19 @@ class _Runs:
             if estimate is None:
                 continue
             self.count += 1
+            if estimate.converged and self.since is None:
+                self.since = estimate.t
+            elif not estimate.converged and self.since is not None:
+                self.losses, self.lost, self.since = self.losses + 1, estimate.t, None
             self.last = estimate
+            self.health.update(estimate)
+            # The status of each estimate only for those who take it: the batch's runs need their last.
+            status = status_of(self.health, self.estimator) if self.keep or self.sink else None
             if self.keep:
                 self.estimates.append(estimate)
+                self.statuses.append(status)
             if self.sink is not None:
-                self.sink(len(self.runs), estimate)
+                self.sink(len(self.runs), estimate, status)
             if estimate.converged and self.first is None:
                 self.first = estimate
 
@@ -194,8 +260,9 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
                  smoothing=False, salvage=False, warn=warn_on_stderr):
     """Run the filter configured by ``cfg`` over the bag at ``path``.
 
-    ``keep``: hold every estimate in the result's runs; ``sink(run_index, estimate)``: called
-    for each estimate as it comes (a CSV writer, a plot's arrays) while memory stays flat.
+    ``keep``: hold every estimate (and its Status) in the result's runs; ``sink(run_index,
+    estimate, status)``: called for each estimate, with its Status, as it comes (a CSV writer, a
+    plot's arrays) while memory stays flat.
     ``smoothing``: also run the RTS smoother over each run (its history is held in memory,
     n^2 floats three times a sample), into ``Run.smoothed``. ``salvage``: estimate from what a
     damaged bag still holds, ``warn``-ing what was lost, instead of refusing it.

@@ -21,7 +21,7 @@ from reentry_estimator.core.case import read_estimator
 from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
-from reentry_estimator.offline import estimate_bag
+from reentry_estimator.offline import HEALTH_COLUMNS, estimate_bag
 
 from conftest import CASE_FILE, ESTIMATOR_FILE
 
@@ -122,7 +122,7 @@ def test_estimate_writes_the_history_and_its_plot(tmp_path, capsys):
     # The paper's form estimates Eq. 21's pair: their columns beyond HISTORY_COLUMNS, and their correlation.
     assert tuple(rows[0]) == cli.HISTORY_COLUMNS + (
         "cl_prior_sigma", "cl_ratio_sigma", "cl_identified", "cm_alpha_prior_sigma", "cm_alpha_ratio_sigma",
-        "cm_alpha_identified", "corr_cl_cm_alpha")
+        "cm_alpha_identified", "corr_cl_cm_alpha") + HEALTH_COLUMNS
     assert len(rows) == 100 and {r["run"] for r in rows} == {"1"}
     assert [int(r["k"]) for r in rows] == list(range(1, 101))
     assert math.isclose(float(rows[-1]["cm_alpha"]) / float(rows[-1]["cm_alpha_ratio"]), 4.0)
@@ -188,7 +188,7 @@ def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):
         rows = list(csv.DictReader(handle))
     header = tuple(rows[0])
     assert header[:len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS and len(rows) == 100
-    assert header[-len(cli.SMOOTHED_COLUMNS):] == cli.SMOOTHED_COLUMNS
+    assert header[-len(cli.SMOOTHED_COLUMNS) - len(HEALTH_COLUMNS):-len(HEALTH_COLUMNS)] == cli.SMOOTHED_COLUMNS
     for r in rows:
         assert float(r["cm_alpha_smoothed_sigma"]) <= float(r["cm_alpha_sigma"]) * (1 + 1e-9)
     assert float(rows[-1]["cm_alpha_smoothed"]) == pytest.approx(float(rows[-1]["cm_alpha"]), rel=1e-12)

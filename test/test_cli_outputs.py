@@ -4,6 +4,7 @@ written whole or not at all; bad paths and values are one line and exit 2, befor
 ``estimate`` without an estimate fails as ``batch`` counts it; ``batch --bag-params`` as the
 README prints it; a metadata.yaml entry that names no file; the estimator's drop message."""
 
+import csv
 import glob
 import shutil
 import subprocess
@@ -72,8 +73,8 @@ def test_estimate_failing_half_way_keeps_the_old_csv_and_leaves_no_temporary(old
     def failing(*args, sink=None, **kwargs):
         count = []
 
-        def counting(run, e):
-            sink(run, e)
+        def counting(run, e, status):
+            sink(run, e, status)
             count.append(1)
             if len(count) == 5:
                 raise BagError("damaged after five estimates")
@@ -272,3 +273,107 @@ def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, wo
         get_logger=lambda: logger, dropped=lambda: {})
     estimator.EstimatorNode._take(node, "imu", b"")
     assert len(logged) == 1 and logged[0].startswith(words + " on '/imu'"), logged
+
+
+# --- 7. the health the node publishes, and Tf only while the flag holds (issue 15) --------------
+
+def faulted_bag(path, offset):
+    """The Table 1 flight with ``offset`` m/s^2 added to the IMU's a_z from sample 50 (1 s) on: a
+    fault the converged filter cannot explain. 0.5 makes it lose convergence for good (ERROR
+    inconsistent, one jump, one outlier); 0.2 loses and regains it twice."""
+    case = read_case(load_params(CONFIG / "table1.yaml"))
+    flight = simulate(case)
+    samples = flight_samples(flight, 0.0)
+    with BagWriter(path) as bag:
+        for topic, cls in convert.FLIGHT_TOPICS.items():
+            bag.add_topic("/" + topic, convert.type_name(cls))
+        for k, sample in enumerate(samples):
+            for topic, msg in convert.flight_messages(flight, samples, k).items():
+                if topic == "imu" and k >= 50:
+                    msg.linear_acceleration.z += offset
+                bag.write("/" + topic, msg, sample.stamp)
+    return path
+
+
+@pytest.fixture(scope="module")
+def faulted(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("faulted")
+    return {offset: faulted_bag(tmp / f"fault_{offset}.mcap", offset) for offset in (0.5, 0.2)}
+
+
+def node_statuses(bag):
+    """(level, message, converged) of each estimate as the estimator node publishes them: its core
+    Health updated with the estimate, an OK one saying what converged (EstimatorNode.status)."""
+    from reentry_estimator.core.assembler import read_assembler
+    from reentry_estimator.core.case import read_estimator
+    from reentry_estimator.core.health import OK, Health
+    from reentry_estimator.offline import estimate_bag
+    params = load_params(CONFIG / "table1.yaml", CONFIG / "estimator.yaml")
+    (run,) = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True).runs
+    health, out = Health(), []
+    for e in run.estimates:
+        health.update(e)
+        level, message = health.status()
+        out.append((level, convert.converged_message(e) if level == OK else message, e.converged))
+    return out
+
+
+def test_estimate_prints_and_writes_the_health_that_ends_the_flight(faulted, tmp_path, capsys):
+    """Converged at 0.48 s, lost at 1.02 s for good: no Tf, and the final estimate under its verdict
+    (ERROR inconsistent), with the jumps and rejections; each CSV row has the health published with it."""
+    from reentry_estimator.core.health import ERROR, LEVEL_NAMES
+    from reentry_estimator.offline import HEALTH_COLUMNS
+    out = tmp_path / "out"
+    assert cli.main(["estimate", str(faulted[0.5]), "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    expected = node_statuses(faulted[0.5])
+    level, message, _ = expected[-1]
+    assert level == ERROR and message.startswith("inconsistent: ")
+    run = next(line for line in lines if line.startswith("  run: "))
+    assert "converged at 0.480 s (k = 24) but lost it at 1.020 s, not converged at the end: no Tf," in run, run
+    assert "Tf 0.480" not in run and "Tc/Tf" not in run
+    assert any(line.startswith("    at the first convergence, t = 0.480 s: Cl ") for line in lines), lines
+    final = next(line for line in lines if line.startswith("    final, "))
+    assert final.startswith(f"    final, t = 2.000 s, ERROR {message}; ratios over"), final
+    (health,) = [line for line in lines if line.startswith("    health: ")]
+    assert health.startswith("    health: state jumps 1, rejected samples: implausible 0, outlier 1; "), health
+    with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert tuple(rows[0])[-len(HEALTH_COLUMNS):] == HEALTH_COLUMNS
+    assert tuple(rows[0])[:len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS
+    assert [(r["level"], r["message"], r["converged"]) for r in rows] == \
+        [(LEVEL_NAMES[lv], m, str(int(c))) for lv, m, c in expected]
+    assert (rows[-1]["state_jumps"], rows[-1]["rejected_outlier"], rows[-1]["consistent"]) == ("1", "1", "0")
+    assert rows[0]["state_jumps"] == "0" and rows[0]["level"] == "WARN"
+
+
+def test_estimate_says_when_convergence_came_back_and_gives_tf_only_when_it_held(faulted, capsys):
+    assert cli.main(["estimate", str(faulted[0.2])]) == 0
+    run = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  run: "))
+    assert ("converged at 0.480 s (k = 24) but lost it 2 times, last at 1.820 s, converged again from 1.860 s "
+            "to the end: no Tf,") in run and "Tc/Tf" not in run, run
+    assert cli.main(["estimate", str(GROUP1)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    run = next(line for line in lines if line.startswith("  run: "))
+    assert "Tf 0.480 s (k = 24), Tc " in run and ", Tc/Tf " in run, run
+    assert any(line.startswith("    final, t = 2.000 s, OK converged: cm_alpha (identified: ") for line in lines)
+    assert any(line.startswith("    at convergence: Cl ") for line in lines)
+
+
+def test_batch_summary_has_the_health_and_tf_only_where_the_flag_held(faulted, tmp_path, capsys):
+    out = tmp_path / "out"
+    bags = [str(GROUP1), str(faulted[0.5]), str(faulted[0.2])]
+    assert cli.main(["batch", *bags, "--workers", "0", "--out", str(out)]) == 0
+    capsys.readouterr()
+    from reentry_estimator import fleet
+    with open(out / "summary.csv", newline="", encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert tuple(rows[0]) == fleet.BATCH_COLUMNS and fleet.BATCH_COLUMNS[:len(fleet.BAG_COLUMNS)] == fleet.BAG_COLUMNS
+    when = [(r["tf_s"], r["k"], r["converged"], r["first_converged_s"], r["last_lost_s"], r["converged_since_s"])
+            for r in rows]
+    tf = rows[0]["tf_s"]
+    assert float(tf) == pytest.approx(0.48, abs=1e-9)
+    assert when == [(tf, "24", "1", tf, "", tf), ("", "", "0", tf, "1.02", ""), ("", "", "1", tf, "1.82", "1.86")]
+    assert [(r["level"], r["state_jumps"], r["rejected_outlier"]) for r in rows] == \
+        [("OK", "0", "0"), ("ERROR", "1", "1"), ("OK", "0", "0")]
+    assert rows[1]["message"] == node_statuses(faulted[0.5])[-1][1]

@@ -270,7 +270,7 @@ def test_estimate_prints_every_parameter_with_its_identification_and_correlation
     e = run.last
     assert e.names == UNRESOLVED and e.identified == (True, True, False, True, True, True)
     at = lines.index(next(line for line in lines if line.startswith("    final, t = 2.000 s, ")))
-    assert lines[at] == ("    final, t = 2.000 s, converged: cm_alpha (identified: cl, cm_alpha, bias_ax, bias_ay, "
+    assert lines[at] == ("    final, t = 2.000 s, OK converged: cm_alpha (identified: cl, cm_alpha, bias_ax, bias_ay, "
                          "bias_az; not identified: cm_alpha3); ratios over the filter's CN_alpha 4:")
     assert lines[at + 1].split() == ["parameter", "unit", "value", "sigma", "prior", "ratio", "sigma"]
     for i, name in enumerate(e.names):
@@ -284,7 +284,9 @@ def test_estimate_prints_every_parameter_with_its_identification_and_correlation
     assert corr[0].split() == ["correlation", *e.names]
     for i, line in enumerate(corr[1:]):
         assert line.split() == [e.names[i], *(f"{c:.3f}" for c in e.correlation[i, :i + 1])]
-    assert lines[at + 3 + 2 * len(e.names)] == "    truth: Cl 0, Cm_alpha -0.7, CN_alpha 4 (ratios 0, -0.175)"
+    assert lines[at + 3 + 2 * len(e.names)].startswith("    health: state jumps 0, rejected samples: implausible 0, "
+                                                       "outlier 0; Cm_alpha updated; mean NIS ")
+    assert lines[at + 4 + 2 * len(e.names)] == "    truth: Cl 0, Cm_alpha -0.7, CN_alpha 4 (ratios 0, -0.175)"
     # Reported only with the words (the correlations are no estimate of it).
     assert all("not identified" in line for line in lines if "cm_alpha3" in line and line not in corr)
 
@@ -296,7 +298,7 @@ def test_estimates_csv_has_every_parameter_and_correlation_at_each_sample(unreso
            f"{n}_ratio_sigma"]) + [f"{n}_identified"] for n in names}
     new = [c for n in names for c in per[n] if c not in cli.HISTORY_COLUMNS]
     new += [f"corr_{a}_{b}" for i, a in enumerate(names) for b in names[i + 1:]]
-    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + tuple(new) + cli.SMOOTHED_COLUMNS
+    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + tuple(new) + cli.SMOOTHED_COLUMNS + cli.HEALTH_COLUMNS
     assert "cx" not in rows[0] and "corr_cl_cm_alpha3" in rows[0] and len(rows) == len(run.estimates) == 100
     for row, e in zip(rows, run.estimates):
         for i, n in enumerate(names):

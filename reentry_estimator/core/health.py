@@ -15,6 +15,7 @@ as diagnostic_msgs' STALE (:func:`inputs_status`).
 import math
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3     # diagnostic_msgs/DiagnosticStatus levels
+LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
 class Health:
