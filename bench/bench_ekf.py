@@ -195,7 +195,7 @@ def main():
     for sample in flight_samples(imu_flight):
         if est.add(sample) is not None:
             ekf = est.ekf
-            records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+            records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi, ekf.Q_pred))
     jobs = (("truth.fly", lambda c: fly(flight_case, compiled=c), 5),
             ("smooth_records", lambda c: smooth_records(records, compiled=c), 5),
             ("montecarlo.run_one (flight ratio)", lambda c: python_reference(

@@ -5,11 +5,19 @@ A linear Kalman filter written here produces the history (the same quantities th
 so any difference from the batch solution is the smoother's.
 """
 
+import csv
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from reentry_estimator.core.smoother import rts_smooth, smoothed_sigmas
+from reentry_estimator import cli
+from reentry_estimator.bag.writer import BagWriter
+from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.smoother import rts_smooth, smooth_records, smoothed_sigmas
+from reentry_estimator.core.truth import simulate as simulate_flight
+from reentry_estimator.nodes import convert
 
 
 def random_spd(rng, n, lo, hi):
@@ -97,7 +105,7 @@ def ltv():
     system = random_system(rng)
     _, y = simulate(rng, *system)
     hist = kalman(*system, y)
-    return system, y, hist, rts_smooth(*hist, system[0])
+    return system, y, hist, rts_smooth(*hist, *system[:2])
 
 
 def rel(a, b):
@@ -137,7 +145,7 @@ def test_nees_consistent_over_monte_carlo():
     nees = np.zeros(len(ks))
     for _ in range(runs):
         x, y = simulate(rng, phi, Q, H, R, m0, P0)
-        x_s, P_s = rts_smooth(*kalman(phi, Q, H, R, m0, P0, y), phi)
+        x_s, P_s = rts_smooth(*kalman(phi, Q, H, R, m0, P0, y), phi, Q)
         for j, k in enumerate(ks):
             e = x[k] - x_s[k]
             nees[j] += e @ np.linalg.solve(P_s[k], e)
@@ -148,7 +156,7 @@ def test_nees_consistent_over_monte_carlo():
 def test_single_sample_returns_copies():
     x_f, P_f = np.ones((1, 3)), np.eye(3)[None]
     x_p, P_p, phi = np.full((1, 3), np.nan), np.full((1, 3, 3), np.nan), np.full((1, 3, 3), np.nan)
-    x_s, P_s = rts_smooth(x_f, P_f, x_p, P_p, phi)
+    x_s, P_s = rts_smooth(x_f, P_f, x_p, P_p, phi, phi)
     np.testing.assert_array_equal(x_s, x_f)
     np.testing.assert_array_equal(P_s, P_f)
     assert not np.shares_memory(x_s, x_f) and not np.shares_memory(P_s, P_f)
@@ -156,7 +164,7 @@ def test_single_sample_returns_copies():
 
 def test_bad_input_raises(ltv):
     system, _, hist, _ = ltv
-    args = list(hist) + [system[0]]
+    args = list(hist) + list(system[:2])
 
     def call(i, value):
         a = list(args)
@@ -167,11 +175,13 @@ def test_bad_input_raises(ltv):
         call(3, args[3][:, :3, :3])
     with pytest.raises(ValueError, match=r"phi must have shape"):
         call(4, args[4][:-1])
+    with pytest.raises(ValueError, match=r"Q must have shape"):
+        call(5, args[5][:, :3])
     with pytest.raises(ValueError, match=r"x_filt must be 2-D"):
         call(0, args[0][0])
     with pytest.raises(ValueError, match=r"N >= 1"):
         rts_smooth(np.empty((0, 4)), np.empty((0, 4, 4)), np.empty((0, 4)),
-                   np.empty((0, 4, 4)), np.empty((0, 4, 4)))
+                   np.empty((0, 4, 4)), np.empty((0, 4, 4)), np.empty((0, 4, 4)))
     bad = args[1].copy()
     bad[7, 1, 2] = np.nan
     with pytest.raises(ValueError, match=r"P_filt\[7\] holds NaN or inf"):
@@ -180,9 +190,128 @@ def test_bad_input_raises(ltv):
     bad[5, 0] = np.inf
     with pytest.raises(ValueError, match=r"x_pred\[5\] holds NaN or inf"):
         call(2, bad)
+    bad = args[5].copy()
+    bad[9, 3, 3] = np.nan
+    with pytest.raises(ValueError, match=r"Q\[9\] holds NaN or inf"):
+        call(5, bad)
     bad = args[3].copy()
     bad[12] = -np.eye(4)
     with pytest.raises(ValueError, match=r"P_pred\[12\] is not positive definite.*k = 11"):
         call(3, bad)
     with pytest.raises(ValueError, match=r"P_smooth\[0\] has variance -1.0 of state 0"):
         smoothed_sigmas(-np.eye(2)[None])
+
+
+def test_a_restart_is_a_step_with_a_zero_transition():
+    """A restart as ContinuousDiscreteEKF.restart records it (Phi zero on the restarted states,
+    identity on the kept ones; Q the restarted states' new covariance): the smoother over such
+    records is still the exact posterior, the states before it smoothed only through the kept ones."""
+    rng = np.random.default_rng(20261218)
+    phi, Q, H, R, m0, P0 = random_system(rng)
+    r, kept = 17, [2, 3]
+    phi[r] = np.diag([0.0, 0.0, 1.0, 1.0])
+    Q[r] = np.zeros((4, 4))
+    Q[r][:2, :2] = random_spd(rng, 2, 0.5, 2.0)
+    Q[r][kept, kept] = [0.01, 0.02]
+    _, y = simulate(rng, phi, Q, H, R, m0, P0)
+    x_s, P_s = rts_smooth(*kalman(phi, Q, H, R, m0, P0, y), phi, Q)
+    mean, cov = batch_posterior(phi, Q, H, R, m0, P0, y)
+    for k in range(len(y)):
+        assert rel(x_s[k], mean[k]) < 1e-9, k
+        assert rel(P_s[k], cov[k]) < 1e-9, k
+
+
+def records_with_a_restart(flight_cfg, samples, compiled):
+    """The smoother's records of a flight whose states restart at sample 51 (``reset_states``, as
+    after a jump), the index of the restart's record and how many states it restarts."""
+    est = Estimator(flight_cfg, compiled=compiled)
+    est.add(samples[0])
+    e = est.ekf
+    history = [(e.x, e.P, e.x, e.P, np.eye(e.n), e.Q_pred)]
+    list(est.run(samples[1:51], history=history))
+    at = len(history)
+    est.reset_states()
+    list(est.run(samples[51:], history=history))
+    assert len(history) == len(samples) and est.jumps == 0
+    return history, at, est.i_param
+
+
+@pytest.fixture(scope="module")
+def flight(flight_case):
+    return flight_samples(simulate_flight(flight_case))
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_records_hold_the_prediction_across_a_restart(flight_cfg, flight, compiled):
+    """P- = Phi P Phi^T + Q at every record, the restart's too (to the rounding of Phi P Phi^T),
+    which is what the smoother's Joseph form rests on; the restart's Phi is zero on the states
+    it restarts and the identity on the parameters, which carry on."""
+    history, at, c = records_with_a_restart(flight_cfg, flight, compiled)
+    x, P, _, P_pred, phi, Q = (np.array([h[i] for h in history]) for i in range(6))
+    predicted = phi[1:] @ P[:-1] @ np.swapaxes(phi[1:], 1, 2) + Q[1:]
+    scale = np.sqrt(np.diagonal(P_pred[1:], axis1=1, axis2=2))
+    error = np.abs(predicted - P_pred[1:]) / (scale[:, :, None] * scale[:, None, :])
+    assert error.max() < 1e-12, (error.max(), np.unravel_index(error.argmax(), error.shape))
+    n = len(x[0])
+    np.testing.assert_array_equal(phi[at], np.diag([0.0] * c + [1.0] * (n - c)))
+
+
+def test_smoothing_across_a_restart_loses_no_variance_on_either_path(flight_cfg, flight):
+    """Across a restart every smoothed variance is positive and at most the filter's, and the
+    two paths agree."""
+    history, _, _ = records_with_a_restart(flight_cfg, flight, True)
+    xs, Ps = smooth_records(history, compiled=False)
+    xc, Pc = smooth_records(history, compiled=True)
+    var_s, var_f = np.diagonal(Ps, axis1=1, axis2=2), np.array([np.diag(h[1]) for h in history])
+    assert (var_s > 0).all() and (var_s <= var_f * (1 + 1e-9)).all()
+    sigma = np.sqrt(var_s)
+    assert (np.abs(xs - xc) / sigma).max() < 1e-9
+    assert (np.abs(Ps - Pc) / (sigma[:, :, None] * sigma[:, None, :])).max() < 1e-9
+    np.testing.assert_array_equal(smoothed_sigmas(Ps), sigma)
+
+
+def test_a_precise_measurement_leaves_no_variance_negative():
+    """The next sample measured far more precisely than it was predicted (r = 1e-18 of P-): the
+    smoothed variance is about r, below the round-off of P- that the textbook form
+    P_f + C (P_s - P_p) C^T subtracts, which left it negative in 137 of 200 such draws; the
+    Joseph form adds positive semi-definite terms and leaves none negative, on either path."""
+    n, r = 3, 1e-14
+    for seed in range(50):
+        rng = np.random.default_rng(seed)
+        A = rng.standard_normal((n, n))
+        P0 = 1e4 * (A @ A.T + 0.1 * np.eye(n))
+        F = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+        P_p = F @ P0 @ F.T
+        K = P_p @ np.linalg.inv(P_p + r * np.eye(n))
+        M = np.eye(n) - K
+        P1 = M @ P_p @ M.T + r * K @ K.T
+        args = (np.zeros((2, n)), np.array([P0, 0.5 * (P1 + P1.T)]), np.zeros((2, n)), np.array([np.eye(n), P_p]),
+                np.array([np.eye(n), F]), np.zeros((2, n, n)))
+        for compiled in (False, True):
+            _, P_s = rts_smooth(*args, compiled=compiled)
+            assert (np.diag(P_s[0]) > 0).all(), (seed, compiled, np.diag(P_s[0]))
+
+
+def test_estimate_smooth_over_a_jump(tmp_path, capsys, flight_case):
+    """A bag whose flight loops back to its start mid-way (a jump, the states restarted):
+    ``estimate --smooth`` exits 0 with every smoothed sigma at most the filter's."""
+    flight = simulate_flight(flight_case)
+    samples = flight_samples(flight)
+    later = [replace(s, stamp=s.stamp + samples[60].stamp - samples[0].stamp) for s in samples]
+    bag = tmp_path / "looped"
+    with BagWriter(bag) as writer:
+        for topic, cls in convert.FLIGHT_TOPICS.items():
+            writer.add_topic("/" + topic, convert.type_name(cls))
+        for stream, ks in ((samples, range(60)), (later, range(41))):
+            for k in ks:
+                for topic, msg in convert.flight_messages(flight, stream, k).items():
+                    writer.write("/" + topic, msg, stream[k].stamp)
+    out = tmp_path / "out"
+    assert cli.main(["estimate", str(bag), "--smooth", "--out", str(out)]) == 0
+    assert "state jumps 1," in capsys.readouterr().out
+    with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) >= 95
+    for key in ("cm_alpha", "cl"):
+        for r in rows:
+            assert 0.0 < float(r[key + "_smoothed_sigma"]) <= float(r[key + "_sigma"]) * (1 + 1e-9), (key, r["t_s"])

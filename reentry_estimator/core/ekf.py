@@ -8,8 +8,8 @@ P- = Phi P Phi^T + Q dt. The update uses the Joseph form, which keeps P symmetri
 definite under round-off and stays the exact covariance for any gain: so a state may be held
 (its gain row set to zero, a Schmidt "consider" update) without the covariance lying about it.
 The paper's models measure h = [u v w p q r] (H = [I 0]); a model with other measurements
-passes ``measurement(x) -> (h, H)``. Each step keeps Phi and the prediction (x-, P-) for
-the post-flight smoother.
+passes ``measurement(x) -> (h, H)``. Each step keeps Phi, the prediction (x-, P-) and its
+process noise Q (P- = Phi P Phi^T + Q) for the post-flight smoother.
 """
 
 import math
@@ -92,10 +92,11 @@ class ContinuousDiscreteEKF:
         self.k = 0
         self._eye = np.eye(n)
         self._H0 = self._eye[:self.m]           # H = [I 0] of the paper's measurements
-        # What the last step predicted (the smoother's input): Phi, x-, P-.
+        # What the last step predicted (the smoother's input): Phi, x-, P- and its process noise.
         self.phi = self._eye
         self.x_pred = list(self.x)
         self.P_pred = self.P
+        self.Q_pred = np.zeros((n, n))
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
         self._jac_flat = tuple(J.reshape(-1) for J in self._jac)
@@ -165,13 +166,36 @@ class ContinuousDiscreteEKF:
         self._values = [self._values[-1], float(exo)]
         self.k += 1
 
-    def restart(self, t, x, P, exo):
-        """Carry on from (x, P) at time t, the interpolation of the input starting afresh there."""
-        self.x, self.P = [float(v) for v in x], np.array(P, dtype=float)
+    def restart(self, t, x, P, exo, kept=()):
+        """Carry on from x at time t, the interpolation of the input starting afresh there.
+
+        The states not in ``kept`` restart with covariance P (its rows and columns of ``kept``
+        are not read); those in ``kept`` (constant in the model: the parameters) carry on as a
+        step carries them, their covariance the filter's plus the interval's process noise, and
+        uncorrelated with the restarted ones. The smoother's record says just that, so that
+        P- = Phi P Phi^T + Q holds across the restart as across any step: Phi is the identity on
+        ``kept`` and zero elsewhere (nothing before the restart predicts a restarted state), Q
+        the restarted states' new covariance and the kept ones' process noise.
+        """
+        kept = list(kept)
+        dt = float(t) - self.t
+        noise = np.array(P, dtype=float)
+        noise[kept, :] = 0.0
+        noise[:, kept] = 0.0
+        noise[kept, kept] = self.Q[kept] * dt
+        phi = np.zeros((self.n, self.n))
+        phi[kept, kept] = 1.0
+        P = noise.copy()
+        P[np.ix_(kept, kept)] += self.P[np.ix_(kept, kept)]
+        self.x, self.P = [float(v) for v in x], P
         self.t = float(t)
         self._times, self._values = [self.t], [float(exo)]
-        self.phi, self.x_pred, self.P_pred = self._eye, list(self.x), self.P
+        self.phi, self.x_pred, self.P_pred, self.Q_pred = phi, list(self.x), P, noise
         self.k += 1
+
+    def _process_noise(self, dt):
+        """The process noise a prediction over dt adds, Q dt (the record's Q)."""
+        return np.diag(self.Q * dt)
 
     def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
         """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
@@ -239,6 +263,6 @@ class ContinuousDiscreteEKF:
         if self._has_q:
             P.flat[::self.n + 1] += self.Q * (t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
-        self.phi, self.x_pred, self.P_pred = phi, x, P
+        self.phi, self.x_pred, self.P_pred, self.Q_pred = phi, x, P, self._process_noise(t - self.t)
         self.P, self.x = P_new, x_new
         self._advance(t, exo)

@@ -498,11 +498,7 @@ class Estimator:
         does not change, keep their estimate and covariance. Returns the rows still to update with."""
         ekf, c = self.ekf, self.i_param
         x0, P, rows = self.initial(sample, measured=True)
-        P[c:, :] = P[:, c:] = 0.0
-        P[c:, c:] = ekf.P[c:, c:]
-        if ekf._has_q:
-            P[c:, c:] += np.diag(ekf.Q[c:]) * (t - ekf.t)
-        ekf.restart(t, x0[:c] + list(ekf.x[c:]), P, self._exo(sample))
+        ekf.restart(t, x0[:c] + list(ekf.x[c:]), P, self._exo(sample), kept=range(c, ekf.n))
         return rows
 
     def estimate(self, stamp, excited=True):
@@ -537,7 +533,7 @@ class Estimator:
         yields the filter may be
         ahead of the estimate just yielded: a caller reads the estimate, not the filter (or
         passes ``batch=1``, which steps every sample on its own). ``history``, a list, gets the
-        smoother's record of each estimate (x, P, x-, P-, Phi) before it is yielded.
+        smoother's record of each estimate (x, P, x-, P-, Phi, Q) before it is yielded.
 
         It keeps the filter's time: ``clock``, the seconds spent in it (a batch's shared out
         evenly over its samples), and ``tc``, the clock at the first converged estimate.
@@ -568,7 +564,7 @@ class Estimator:
             self._spent(clock() - start, e)
             if history is not None and e is not None:
                 ekf = self.ekf
-                history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+                history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi, ekf.Q_pred))
             i += 1
             self.consumed = i
             yield e

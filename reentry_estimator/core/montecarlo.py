@@ -186,7 +186,7 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     run = seed if run is None else run
     est.add(samples[0])
     ekf = est.ekf
-    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)))]       # the smoother's records
+    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]   # the smoother's records
     estimates = [None] + list(est.run(samples[1:], history=history))
     # The samples with an estimate (a rejected one has none, and no record): the rows, and the truth rows.
     position = {s.stamp: k for k, s in enumerate(samples)}

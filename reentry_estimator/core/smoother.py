@@ -2,9 +2,12 @@
 
 Post-flight the whole record is available, so each sample's estimate can be conditioned on
 every measurement of the flight, before and after it, instead of only on the past (as the
-filter's is). The backward pass uses the filter's own stored predictions and transition
-matrices Phi, so it is the smoother of exactly the linearisation the filter used: for a linear
-Gaussian system it is the exact posterior of the trajectory, for the EKF its first-order one.
+filter's is). The backward pass uses the filter's own stored predictions, transition
+matrices Phi and process noises Q, so it is the smoother of exactly the linearisation the filter
+used: for a linear Gaussian system it is the exact posterior of the trajectory, for the EKF its
+first-order one. A restart of the filter's states is a step like any other in those records (its
+Phi zero on the restarted states, its Q their new covariance: see ContinuousDiscreteEKF.restart),
+so nothing is subtracted across it that the relation P- = Phi P Phi^T + Q does not hold for.
 Plain numpy/scipy, no ROS import; the backward pass also exists compiled (core/kernels).
 """
 
@@ -28,16 +31,21 @@ def _check_finite(name, arr, first_row):
         raise ValueError(f"{name}[{k}] holds NaN or inf")
 
 
-def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, compiled=None):
+def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
     """x_filt (N, n), P_filt (N, n, n): the filter's estimates after each update k = 0..N-1.
     x_pred (N, n), P_pred (N, n, n): the prediction for sample k before its update (row 0 unused).
     phi (N, n, n): phi[k] is the transition from sample k-1 to sample k (row 0 unused).
-    Returns (x_smooth (N, n), P_smooth (N, n, n)).
+    Q (N, n, n): the process noise of that prediction, P_pred[k] = phi[k] P_filt[k-1] phi[k]^T + Q[k]
+    (row 0 unused). Returns (x_smooth (N, n), P_smooth (N, n, n)).
 
-    Row 0 of x_pred, P_pred and phi is neither read nor validated (it may hold NaN), since
+    Row 0 of x_pred, P_pred, phi and Q is neither read nor validated (it may hold NaN), since
     nothing precedes sample 0. The gain C = P_f[k] phi[k+1]^T P_p[k+1]^-1 is computed by a
     Cholesky solve, not an explicit inverse, which is both more accurate and a check that the
-    prediction covariance is positive definite. Raises ValueError on wrong shapes, non-finite
+    prediction covariance is positive definite. The covariance is the Joseph form of the RTS
+    step, P_s[k] = (I - C phi) P_f[k] (I - C phi)^T + C (Q + P_s[k+1]) C^T: a sum of congruences
+    of positive semi-definite matrices, so no variance goes negative, where the textbook
+    P_f + C (P_s[k+1] - P_p[k+1]) C^T subtracts two near-equal matrices, whose round-off can
+    exceed a small smoothed variance and leave it negative. Raises ValueError on wrong shapes, non-finite
     values or a P_pred[k+1] that is not positive definite. ``compiled``: the pass of
     core/kernels/smoother.py (the default, see ``kernels.wanted``) or the one here.
     """
@@ -49,8 +57,9 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, compiled=None):
     x_p = _as_float("x_pred", x_pred, 2)
     P_p = _as_float("P_pred", P_pred, 3)
     F = _as_float("phi", phi, 3)
+    W = _as_float("Q", Q, 3)
     for name, arr, shape in (("P_filt", P_f, (N, n, n)), ("x_pred", x_p, (N, n)),
-                             ("P_pred", P_p, (N, n, n)), ("phi", F, (N, n, n))):
+                             ("P_pred", P_p, (N, n, n)), ("phi", F, (N, n, n)), ("Q", W, (N, n, n))):
         if arr.shape != shape:
             raise ValueError(f"{name} must have shape {shape} to match x_filt {x_f.shape}, "
                              f"got {arr.shape}")
@@ -60,15 +69,17 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, compiled=None):
         _check_finite("x_pred", x_p, 1)
         _check_finite("P_pred", P_p, 1)
         _check_finite("phi", F, 1)
+        _check_finite("Q", W, 1)
 
     x_s = x_f.copy()
     P_s = P_f.copy()
     if compiled_wanted(compiled):
         from .kernels.smoother import rts            # numba loads only for this path
-        bad = rts(*map(np.ascontiguousarray, (x_f, P_f, x_p, P_p, F)), x_s, P_s)
+        bad = rts(*map(np.ascontiguousarray, (x_f, P_f, x_p, P_p, F, W)), x_s, P_s)
         if bad >= 0:
             raise ValueError(f"P_pred[{bad}] is not positive definite (needed to smooth sample k = {bad - 1})")
         return x_s, P_s
+    eye = np.eye(n)
     for k in range(N - 2, -1, -1):
         try:
             factor = cho_factor(P_p[k + 1], lower=True, check_finite=False)
@@ -78,14 +89,15 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, compiled=None):
         # C^T = P_p^-1 (P_f phi^T)^T, as P_p is symmetric.
         C = cho_solve(factor, F[k + 1] @ P_f[k].T, check_finite=False).T
         x_s[k] = x_f[k] + C @ (x_s[k + 1] - x_p[k + 1])
-        P = P_f[k] + C @ (P_s[k + 1] - P_p[k + 1]) @ C.T
+        A = eye - C @ F[k + 1]
+        P = A @ P_f[k] @ A.T + C @ (W[k + 1] + P_s[k + 1]) @ C.T
         P_s[k] = 0.5 * (P + P.T)
     return x_s, P_s
 
 
 def smooth_records(records, compiled=None):
-    """RTS over a filter's stored (x, P, x-, P-, Phi) per sample (the EKF keeps them each step)."""
-    return rts_smooth(*(np.array([r[i] for r in records], dtype=float) for i in range(5)), compiled=compiled)
+    """RTS over a filter's stored (x, P, x-, P-, Phi, Q) per sample (the EKF keeps them each step)."""
+    return rts_smooth(*(np.array([r[i] for r in records], dtype=float) for i in range(6)), compiled=compiled)
 
 
 def smoothed_sigmas(P_smooth):

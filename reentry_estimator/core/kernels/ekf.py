@@ -579,7 +579,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         and for the flight form the altitude and the jump ``gate``. ``held``: the states held
         wherever the incidence is not resolved at ``threshold``. Returns the count stepped
         and, per sample stepped, x+, P+, eps, the NIS, whether ``held`` was updated and, with
-        ``records``, the smoother's (x-, P-, Phi), else None.
+        ``records``, the smoother's (x-, P-, Phi, Q), else None.
         """
         k = len(t)
         prev = np.empty(k)
@@ -598,7 +598,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         r = k if records else 0
         XP, PPRED, PHI = np.empty((r, n)), np.empty((r, n, n)), np.empty((r, n, n))
         if k == 0:
-            return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI) if records else None
+            return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
         times, values = self._times, self._values
         done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
                      altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf), var_att,
@@ -612,12 +612,16 @@ class CompiledEKF(ContinuousDiscreteEKF):
             last = done - 1
             self._views = {}
             self._stepped(self.m + int(n_att[last]) if flight else self.m, float(NIS[last]))
+            self.Q_pred = self._process_noise(t[last] - prev[last])
             self.t = float(t[last])
             self._times = [float(t[last - 1]) if done > 1 else times[-1], self.t]
             self._values = [float(exo[last - 1]) if done > 1 else values[-1], float(exo[last])]
             self.k += done
+        if records:
+            noise = np.zeros((done, n, n))
+            noise[:, range(n), range(n)] = self.Q * (t[:done] - prev[:done])[:, None]
         return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
-                (XP[:done], PPRED[:done], PHI[:done]) if records else None)
+                (XP[:done], PPRED[:done], PHI[:done], noise) if records else None)
 
     def update(self, z, measurement=None, hold=(), variances=None, rows=None):
         if rows is not None:          # a start's partial update, once a flight: the reference's
@@ -631,4 +635,5 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not self._run(t, z, exo, measurement, hold, gate, True):
             # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).
             return super().step(t, z, exo, measurement=measurement, hold=hold, gate=gate)
+        self.Q_pred = self._process_noise(t - self.t)
         self._advance(t, exo)
