@@ -23,7 +23,7 @@ from fluids.atmosphere import ATMOSPHERE_1976
 from reentry_estimator.core import kernels, long_runs
 from reentry_estimator.core.atmosphere import KELSEY_CEILING, make_atmosphere
 from reentry_estimator.core.ekf import ContinuousDiscreteEKF, Jump
-from reentry_estimator.core.estimator import Estimator, Rejected, flight_samples
+from reentry_estimator.core.estimator import OUTLIER, Estimator, Rejected, flight_samples
 from reentry_estimator.core.flight_models import PARAMETERS
 from reentry_estimator.core.kernels import models as kernel_models
 from reentry_estimator.core.kernels.ekf import CompiledEKF
@@ -70,7 +70,7 @@ def run(cfg, samples, compiled, initial_state=None):
         if e is not None:
             estimates.append(e)
             ekf = est.ekf
-            records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi))
+            records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi, ekf.Q_pred))
     assert isinstance(est.ekf, CompiledEKF if compiled else ContinuousDiscreteEKF)
     return estimates, records, est
 
@@ -165,7 +165,7 @@ def test_smoother_rejects_what_the_reference_rejects():
     bad[3] = -np.eye(n)
     for compiled in (False, True):
         with pytest.raises(ValueError, match=r"P_pred\[3\] is not positive definite.*k = 2"):
-            rts_smooth(x, P, x, bad, P, compiled=compiled)
+            rts_smooth(x, P, x, bad, P, 0 * P, compiled=compiled)
 
 
 @pytest.mark.parametrize("terms", [{}, NEW_TERMS, dict(cx_per_mach=0.5)], ids=["eq2", "new-terms", "one-slope"])
@@ -315,3 +315,81 @@ def test_a_batch_stops_where_a_sample_is_refused(cfg, flight_cfg, paper_flight, 
     got += list(many.run(samples[31:]))
     assert_identical(ref, got)
     assert np.array_equal(one.ekf.R, many.ekf.R) and one.ekf.R[0, 0] == 0.2
+
+
+@pytest.mark.parametrize("form", ["paper", "flight"])
+def test_the_default_path_steps_in_the_compiled_kernels(monkeypatch, cfg, flight_cfg, paper_flight, imu_flight, form):
+    """With numba installed, an Estimator left to its default steps every sample after the first
+    in the compiled kernels, batched (run) and one by one (add), the reference's update running
+    only for a flight-form start's own partial update. Counted by calls, never by time: a bypass
+    once showed only as a run five times slower, with every test still green."""
+    from reentry_estimator.core.kernels import ekf as kernel_ekf
+    monkeypatch.delenv(kernels.ENV, raising=False)
+    calls = {"steps": [], "step": [], "_update": []}
+
+    def counted(name, function, record):
+        def wrapper(*args, **kwargs):
+            out = function(*args, **kwargs)
+            calls[name].append(record(out))
+            return out
+        return wrapper
+    stepped = lambda: len(calls["steps"]) + len(calls["step"])
+    monkeypatch.setattr(kernel_ekf, "steps", counted("steps", kernel_ekf.steps, lambda done: done))
+    monkeypatch.setattr(kernel_ekf, "step", counted("step", kernel_ekf.step, lambda status: status))
+    monkeypatch.setattr(ContinuousDiscreteEKF, "_update",
+                        counted("_update", ContinuousDiscreteEKF._update, lambda out: stepped()))
+    c, flight, init = (cfg, paper_flight, paper_flight.case.state0[:6]) if form == "paper" else \
+        (flight_cfg, imu_flight, None)
+    samples = flight_samples(flight)
+    est = Estimator(c, initial_state=init)
+    assert len(list(est.run(samples))) == len(samples)
+    one = Estimator(c, initial_state=init)
+    for s in samples:
+        one.add(s)
+    assert type(est.ekf) is type(one.ekf) is CompiledEKF
+    assert sum(calls["steps"]) == len(samples) - 1, calls["steps"]
+    assert calls["step"] == [0] * (len(samples) - 1), calls["step"]      # each completed (status 0)
+    starts = [0, len(calls["steps"])]      # where each estimator started: no kernel call had been made yet
+    assert set(calls["_update"]) <= (set() if form == "paper" else set(starts)), calls["_update"]
+
+
+# The jump gate's dof: the measurements of one update, stated per configuration (the flight form's
+# model.measured: u v w p q r a_x a_y a_z, or p q r a_x a_y a_z with the IMU alone, then the IMU's
+# roll and pitch when it gives them). The paper's form has no gate (Eqs. 2-7 as they are).
+GATED = {"velocity": 9, "velocity, orientation": 11, "imu": 6, "imu, orientation": 8}
+
+
+@pytest.mark.parametrize("what", list(GATED))
+def test_the_gate_is_the_chi_square_quantile_of_its_dof(flight_cfg, imu_flight, what):
+    """An update whose NIS is the gate chi2.isf(jump_false_alarm, m) times (1 + 1e-6) is rejected
+    as an outlier, one at (1 - 1e-6) times it is taken, on both paths, for the m of each
+    configuration. The perturbation that puts the NIS there is found on the reference, ungated:
+    the NIS is a quadratic in an offset d added to the measured q (S does not depend on z)."""
+    from scipy.stats import chi2
+    m = GATED[what]
+    c = replace(flight_cfg, measurements=what.split(",")[0])
+    samples = flight_samples(imu_flight, attitude="orientation" in what)
+    k = 50
+    assert len(Estimator(c).model.measured(samples[k])) == m
+    gate = chi2.isf(c.jump_false_alarm, m)
+
+    def offset(d):
+        s = samples[k]
+        return replace(s, measured=s.measured[:4] + (s.measured[4] + d,) + s.measured[5:])
+
+    def ungated_nis(d):
+        est = Estimator(c, compiled=False)     # replayed: a deepcopy shares the filter's workspaces
+        est._gate = lambda dof: math.inf
+        list(est.run(samples[:k]))
+        return est.add(offset(d)).nis
+    h = 10 * c.sigma_rate
+    lo, mid, hi = (ungated_nis(d) for d in (-h, 0.0, h))
+    a, b = (hi + lo - 2 * mid) / (2 * h * h), (hi - lo) / (2 * h)
+    for factor, outlier in ((1 + 1e-6, True), (1 - 1e-6, False)):
+        d = (-b + math.sqrt(b * b - 4 * a * (mid - factor * gate))) / (2 * a)
+        assert ungated_nis(d) == pytest.approx(factor * gate, rel=1e-9)
+        for compiled in (False, True):
+            est = Estimator(c, compiled=compiled)
+            out = list(est.run(samples[:k] + [offset(d)]))
+            assert est.rejected[OUTLIER] == outlier and est.jumps == 0, (what, factor, compiled)
+            assert len(out) == k + (not outlier)
