@@ -27,7 +27,7 @@ from dataclasses import astuple, replace
 
 import pytest
 
-from reentry_estimator.core.assembler import (ACCEPTED, DUPLICATE, EXO_INPUT, NONFINITE, OLD, RESET,
+from reentry_estimator.core.assembler import (ACCEPTED, DUPLICATE, EXO_INPUT, HELD, NONFINITE, OLD, RESET, STAMP,
                                               AssemblerConfig, SampleAssembler, read_assembler)
 from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.params import ParameterError, load_params
@@ -119,6 +119,13 @@ def synthetic(k, model="kelsey", stamp=None):
 
 def fresh(model="kelsey", cfg=CFG):
     return SampleAssembler(model, cfg)
+
+
+def went_back(asm, k):
+    """The rates topic goes back to synthetic sample k: that input is held (far from its
+    stream), and the next, k + 1, continues it: time went back."""
+    assert asm.add(*synthetic(k)[0]) == HELD
+    assert asm.add(*synthetic(k + 1)[0]) == RESET
 
 
 @pytest.fixture(scope="module")
@@ -409,19 +416,23 @@ def test_an_input_far_older_than_the_last_sample_resets():
     last = asm.last
     assert last == 29 * DT and queued(asm) == {"rates": [30 * DT], "velocity": [], "altitude": []}
     counts = dict(asm.counts)
-    assert asm.add("rates", last - JUMP - 1, (0.5, 0.5, 0.5)) == RESET
-    assert asm.counts["resets"] == 1
-    assert asm.last is None and asm.queues == {"rates": [(last - JUMP - 1, (0.5, 0.5, 0.5), None, (None, None))],
+    back = last - JUMP - 1
+    assert asm.add("rates", back, (0.5, 0.5, 0.5)) == HELD           # one such input may be an outlier
+    assert asm.counts == counts and asm.held == 1
+    assert asm.add("rates", back + DT, (0.6, 0.6, 0.6)) == RESET     # the next continues it: time went back
+    assert asm.counts["resets"] == 1 and asm.held == 0
+    assert asm.last is None and asm.queues == {"rates": [(back, (0.5, 0.5, 0.5), None, (None, None)),
+                                                         (back + DT, (0.6, 0.6, 0.6), None, (None, None))],
                                                "velocity": [], "altitude": []}
     assert asm.counts["incomplete"] == counts["incomplete"] + 1    # the waiting sample 30: discarded
-    assert asm.counts[ACCEPTED] == counts[ACCEPTED] + 1            # the input starts the new run
+    assert asm.counts[ACCEPTED] == counts[ACCEPTED] + 2            # both start the new run
     assert asm.old_run == {"velocity": 29 * DT, "altitude": 29 * DT}   # still on the old run
-    asm.add("velocity", last - JUMP - 1, (7.0, 7.0, 7.0))
-    asm.add("altitude", last - JUMP - 1, (7.0,))
+    asm.add("velocity", back, (7.0, 7.0, 7.0))
+    asm.add("altitude", back, (7.0,))
     assert asm.old_run == {}                           # both went back (below their old-run stamp)
     marker, s = asm.pop_ready()                        # RESET first: the caller restarts its filter
     assert marker is RESET
-    assert s.stamp == last - JUMP - 1 and s.measured == (7.0, 7.0, 7.0, 0.5, 0.5, 0.5)
+    assert s.stamp == back and s.measured == (7.0, 7.0, 7.0, 0.5, 0.5, 0.5)
     assert asm.counts["samples"] == 31                 # the marker is not a sample
 
 
@@ -430,14 +441,14 @@ def test_samples_not_yet_popped_at_a_reset_come_out_before_the_reset_marker():
     for k in range(30):
         for m in synthetic(k):
             asm.add(*m)                                # nobody pops
-    assert asm.add(*synthetic(0)[0]) == RESET
-    for m in synthetic(0)[1:] + synthetic(1)[:1]:
-        assert asm.add(*m) == ACCEPTED
+    assert [asm.add(*m) for m in synthetic(0) + synthetic(1)[:1]] == [HELD, HELD, HELD, RESET]
+    for m in synthetic(1)[1:]:
+        assert asm.add(*m) == ACCEPTED                 # each continues its topic's held input
     out = asm.pop_ready()
-    assert stamps(out) == [k * DT for k in range(30)] + [RESET, 0]
-    assert asm.add("rates", 40 * DT, (0.0, 0.0, 0.0)) == ACCEPTED  # an input starts a new run once only
+    assert stamps(out) == [k * DT for k in range(30)] + [RESET, 0, DT]
+    assert asm.add("rates", 2 * DT, (0.0, 0.0, 0.0)) == ACCEPTED   # an input starts a new run once only
     assert asm.pop_ready(flush=True) == [] and asm.counts["resets"] == 1
-    assert asm.counts["samples"] == 31 and asm.counts["incomplete"] == 2   # 1 and 40 at the flush
+    assert asm.counts["samples"] == 32 and asm.counts["incomplete"] == 1   # 2 at the flush
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -448,9 +459,10 @@ def test_a_flight_replayed_twice_gives_its_samples_twice(samples, model, pop_eac
     out, outcomes = feed(asm, msgs + msgs, pop_each=pop_each)
     ref = [key(s, model) for s in samples]
     assert keys(out, model) == ref + [RESET] + ref
-    assert outcomes.count(RESET) == 1 and outcomes[len(msgs)] == RESET
+    # The replay's first inputs are held, far from their topics' streams, until the next rates continue them.
+    assert outcomes.count(RESET) == 1 and outcomes[len(msgs):len(msgs) + 4] == [HELD] * 3 + [RESET]
     assert asm.counts["resets"] == 1 and asm.counts["samples"] == 2 * len(samples)
-    assert all(asm.counts[k] == 0 for k in ("nonfinite", "old", "duplicate", "incomplete"))
+    assert all(asm.counts[k] == 0 for k in ("nonfinite", "old", "duplicate", "stamp", "incomplete"))
 
 
 # Variances.
@@ -544,9 +556,10 @@ def messy(samples, model, seed):
     """A flight's messages through a lossy transport, then replayed in order: delays up to 150 ms
     (beyond the timeout), 5% lost, 2% NaN, 3% sent twice, and a straggler after the reset: the
     first run's last non-rates message (every copy of it) held back in flight until after the
-    replay's rates (which resets) and before the first replay message of its own topic, so every
-    topic keeps its own order. It is newer than its topic's last input, so 'old' (a copy of that
-    last input, at its stamp, would mean the topic went back)."""
+    replay's first two rates (the second continues the first, far from the old run: it resets)
+    and before the first replay message of its own topic, so every topic keeps its own order. It
+    is newer than its topic's last input, so 'old' (a copy of that last input, at its stamp, would
+    mean the topic went back)."""
     rng = random.Random(seed)
     out = []
     for name, stamp, values in delayed(messages(samples, model), 150 * MS, seed):
@@ -562,7 +575,7 @@ def messy(samples, model, seed):
     name, stamp, _ = next(m for m in reversed(out) if m[0] != "rates")
     straggler = next(m for m in replay if m[:2] == (name, stamp))     # its finite values
     out = [m for m in out if m[:2] != (name, stamp)]
-    return out + replay[:1] + [straggler] + replay[1:]
+    return out + [replay[0], replay[3], straggler] + replay[1:3] + replay[4:]
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -574,8 +587,8 @@ def test_the_same_messages_in_the_same_order_give_the_same_samples_whenever_pop_
     ref, ref_outcomes = feed(ref_asm, msgs, pop_each=True)
     assert all(ref_asm.counts[k] > 0 for k in ("nonfinite", "old", "duplicate", "incomplete", "resets"))
     assert ref.count(RESET) == 1
-    at = len(msgs) - 3 * len(samples)                   # the straggler, after the replay's rates 0
-    assert ref_outcomes[at - 1:at + 1] == [RESET, OLD] and ref_outcomes.count(OLD) == 1
+    at = len(msgs) - 3 * len(samples) + 1               # the straggler, after the replay's rates 0 and 1
+    assert ref_outcomes[at - 2:at + 1] == [HELD, RESET, OLD] and ref_outcomes.count(OLD) == 1
     assert keys(ref, model)[ref.index(RESET) + 1:] == [key(s, model) for s in samples]
     rng = random.Random(seed)
     calls = [(i, rng.random() < 0.3) for i in range(len(msgs))]
@@ -628,7 +641,11 @@ def test_a_flight_replayed_with_no_pause_and_delayed_arrival_gives_the_whole_rep
         r = outcomes.index(RESET)
         assert order[r] >= len(msgs) and outcomes.count(RESET) == 1 and asm.counts["resets"] == 1
         triggers.add(arrived[r][0])
-        assert all(o == ACCEPTED for j, o in zip(order, outcomes) if j >= len(msgs) and o is not RESET)
+        # A topic's first replay input is held if it comes before the reset (far from its stream).
+        firsts = {min(j for j in order if j >= len(msgs) and both[j][0] == name) for name in asm.required}
+        assert all(o == ACCEPTED or o == HELD and j in firsts
+                   for j, o in zip(order, outcomes) if j >= len(msgs) and o is not RESET)
+        assert asm.counts[STAMP] == 0
         assert all(o == (ACCEPTED if k < r else OLD) for k, (j, o) in enumerate(zip(order, outcomes))
                    if j < len(msgs))
         # The cut samples: each with an input waiting at the reset is counted 'incomplete' once
@@ -668,34 +685,35 @@ def test_the_timeout_does_not_depend_on_when_pop_ready_is_called():
 def test_a_straggler_of_the_previous_run_does_not_wipe_out_the_replay(samples, model):
     msgs = messages(samples, model)
     straggler = msgs[-1]                                # run 1's last exogenous input, delayed
-    arrived = msgs[:-1] + msgs[:1] + [straggler] + msgs[1:]
+    arrived = msgs[:-1] + [msgs[0], msgs[3], straggler] + msgs[1:3] + msgs[4:]   # after the replay's reset
     asm = fresh(model)
     out, outcomes = feed(asm, arrived)
-    assert outcomes[len(msgs) - 1] == RESET and outcomes[len(msgs)] == OLD
+    assert outcomes[len(msgs) - 1:len(msgs) + 2] == [HELD, RESET, OLD]
     ref = [key(s, model) for s in samples]
     # An earlier version took the straggler as the replay's 2.00 s future, and the replay's
     # other 100 samples were given up 'incomplete'.
     assert keys(out, model) == ref[:-1] + [RESET] + ref
     # Run 1's last sample, waiting for the straggler at the reset, is discarded as 'incomplete'.
     assert asm.counts[OLD] == 1 and asm.counts["incomplete"] == 1
-    assert asm.old_run == {} and set(outcomes[len(msgs) + 1:]) == {ACCEPTED}
+    assert asm.old_run == {} and set(outcomes[len(msgs) + 2:]) == {ACCEPTED}
 
 
 def restarted(start=0, run=50, lag=4):
     """An assembler whose first run went 0..(run-1) Dt, its velocity and altitude topics lagging
     ``lag`` samples behind the rates (their last ``lag`` inputs still in flight), and whose rates
-    topic has just gone back to ``start``: the rates still waiting are discarded, counted
-    'incomplete', and the two other topics are still on the old run, at their newest stamp."""
+    topic has just gone back to ``start`` (its inputs at ``start`` and ``start`` + Dt): the rates
+    still waiting are discarded, counted 'incomplete', and the two other topics are still on the
+    old run, at their newest stamp."""
     asm = fresh()
     first = [m for k in range(run) for m in synthetic(k) if m[0] == "rates" or k < run - lag]
     out, _ = feed(asm, first, flush=False)
     end = (run - lag - 1) * DT
     assert stamps(out) == [k * DT for k in range(run - lag)] and asm.last == end
     assert queued(asm)["rates"] == [k * DT for k in range(run - lag, run)]
-    assert asm.add(*synthetic(start // DT)[0]) == RESET
+    went_back(asm, start // DT)
     assert asm.pop_ready() == [RESET] and asm.counts["incomplete"] == lag
     assert asm.old_run == {"velocity": end, "altitude": end}
-    assert queued(asm) == {"rates": [start], "velocity": [], "altitude": []} and asm.newest == start
+    assert queued(asm) == {"rates": [start, start + DT], "velocity": [], "altitude": []} and asm.newest == start + DT
     return asm
 
 
@@ -711,10 +729,10 @@ def test_a_topic_still_on_the_old_run_has_its_inputs_dropped_as_old_until_it_goe
         values = dict((m[0], m[2]) for m in synthetic(0))
         for stamp in (end + 1, 46 * DT, 47 * DT, 49 * DT, 49 * DT + TOL + 1):
             assert asm.add(name, stamp, values[name]) == OLD, (name, stamp)
-        assert asm.waiting == 1 and asm.newest == 0 and asm.counts[OLD] == 5
+        assert asm.waiting == 2 and asm.newest == DT and asm.counts[OLD] == 5
         assert asm.old_run == {name: 49 * DT + TOL + 1, other: end}
         assert asm.add(name, 2 * 49 * DT, values[name]) == OLD
-        assert asm.old_run[name] == 2 * 49 * DT and asm.counts[OLD] == 6 and asm.newest == 0
+        assert asm.old_run[name] == 2 * 49 * DT and asm.counts[OLD] == 6 and asm.newest == DT
         assert asm.add(name, 0, values[name]) == ACCEPTED              # it went back: its new run
         assert asm.old_run == {other: end} and asm.add(other, 46 * DT, values[other]) == OLD
         assert asm.add(other, 0, values[other]) == ACCEPTED
@@ -740,10 +758,10 @@ def test_every_topic_is_on_the_new_run_once_the_new_run_is_timeout_old():
     asm = fresh()
     feed(asm, [m for k in range(50) for m in (synthetic(k) if k < 6 else synthetic(k)[:2])], flush=False)
     assert asm.last == 43 * DT and asm.newest_by_input["altitude"] == 5 * DT
-    assert asm.add(*synthetic(15)[0]) == RESET                         # 560 ms back
+    went_back(asm, 15)                                                 # 560 ms back
     assert asm.old_run == {"velocity": 49 * DT, "altitude": 5 * DT} and asm.run_start == 15 * DT
     incomplete = asm.counts["incomplete"]
-    msgs = synthetic(15)[1:] + [m for k in range(16, 40) for m in synthetic(k)]
+    msgs = synthetic(15)[1:] + synthetic(16)[1:] + [m for k in range(17, 40) for m in synthetic(k)]
     out, outcomes = feed(asm, msgs)
     assert outcomes == [OLD if name == "altitude" and stamp <= 20 * DT else ACCEPTED for name, stamp, _ in msgs]
     assert stamps(out) == [RESET] + [k * DT for k in range(21, 40)]
@@ -758,8 +776,9 @@ def test_each_topic_leaves_the_old_run_with_its_own_first_input_of_the_new_run()
     asm = restarted()
     late = {name: [(m, OLD) for k in range(46, 50) for m in synthetic(k) if m[0] == name]
             for name in ("velocity", "altitude")}
-    new = [(m, ACCEPTED) for k in range(60) for m in synthetic(k)][1:]   # its rates 0 came with restarted()
-    # velocity's tail, velocity 0 (it goes back), altitude's tail around rates 20 ms, altitude 0, ...
+    new = [(m, ACCEPTED) for k in range(60) for m in synthetic(k)
+           if m[0] != "rates" or k > 1]                     # its rates 0 and 20 ms came with restarted()
+    # velocity's tail, velocity 0 (it goes back), altitude's tail around velocity 20 ms, altitude 0, ...
     arrived = (late["velocity"] + new[:1] + late["altitude"][:2] + new[2:3] + late["altitude"][2:]
                + new[1:2] + new[3:])
     msgs = [m for m, _ in arrived]
@@ -777,7 +796,8 @@ def test_a_straggler_within_backward_jump_of_the_new_run_does_not_wipe_it_out():
     topic's order, and the new run's samples up to its stamp were dropped 'incomplete' (though
     they complete). The altitude topic is still on the old run: 'old'."""
     asm = restarted(start=19 * DT)
-    head = [m for k in range(19, 24) for m in synthetic(k)[:2]][1:]    # rates 380 came with restarted()
+    head = [m for k in range(19, 24) for m in synthetic(k)[:2]
+            if m[0] != "rates" or k > 20]                   # rates 380 and 400 came with restarted()
     stragglers = [synthetic(k)[2] for k in range(46, 50)]
     rest = [synthetic(k)[2] for k in range(19, 24)] + [m for k in range(24, 50) for m in synthetic(k)]
     out, outcomes = feed(asm, head, flush=False)
@@ -798,9 +818,9 @@ def test_a_topic_silent_before_a_reset_rejoins_the_new_run():
     asm = fresh()
     feed(asm, [m for k in range(35) for m in (synthetic(k) if k < 25 else synthetic(k)[:2])], flush=False)
     assert asm.last == 28 * DT and asm.newest_by_input["altitude"] == 24 * DT
-    assert asm.add(*synthetic(0)[0]) == RESET
+    went_back(asm, 0)
     assert asm.old_run == {"velocity": 34 * DT, "altitude": 24 * DT}
-    out, outcomes = feed(asm, synthetic(0)[1:] + [m for k in range(1, 50) for m in synthetic(k)])
+    out, outcomes = feed(asm, synthetic(0)[1:] + synthetic(1)[1:] + [m for k in range(2, 50) for m in synthetic(k)])
     assert stamps(out) == [RESET] + [k * DT for k in range(50)]
     assert set(outcomes) == {ACCEPTED} and asm.old_run == {}
 
@@ -812,9 +832,9 @@ def test_inputs_waiting_without_their_rates_at_a_reset_are_counted_incomplete():
     asm = fresh()
     feed(asm, [m for k in range(50) for m in synthetic(k)] + synthetic(50)[1:], flush=False)
     assert queued(asm) == {"rates": [], "velocity": [50 * DT], "altitude": [50 * DT]}
-    assert asm.add(*synthetic(0)[0]) == RESET
-    out, _ = feed(asm, synthetic(0)[1:])
-    assert stamps(out) == [RESET, 0]
+    went_back(asm, 0)
+    out, _ = feed(asm, synthetic(0)[1:] + synthetic(1)[1:])
+    assert stamps(out) == [RESET, 0, DT]
     assert asm.counts["incomplete"] == 1
 
 
@@ -823,8 +843,81 @@ def test_a_sample_waiting_with_its_rates_at_a_reset_is_counted_once():
     feed(asm, [m for k in range(30) for m in synthetic(k)] + synthetic(30)[:2], flush=False)
     assert queued(asm) == {"rates": [30 * DT], "velocity": [30 * DT], "altitude": []}
     assert asm.counts["incomplete"] == 0
-    assert asm.add(*synthetic(0)[0]) == RESET
+    went_back(asm, 0)
     assert asm.counts["incomplete"] == 1                 # fails: 2
+
+
+# Stamps far from their topic's stream.
+
+
+@pytest.mark.parametrize("name", ["rates", "velocity"])
+@pytest.mark.parametrize("off", [10 ** 15, -10 ** 9, JUMP + 1, -JUMP - 1])
+def test_one_input_far_from_its_stream_is_one_outlier(name, off):
+    """Sample 20's input stamped ``off`` from its topic's stream, sample 19 (1e6 s ahead, 1 s
+    old, just beyond backward_jump either way), is held, then dropped 'stamp' when its topic's
+    next input does not continue it: no reset, and only sample 20 (missing that input) is lost."""
+    msgs = [m for k in range(30) for m in synthetic(k)]
+    at = msgs.index(next(m for m in synthetic(20) if m[0] == name))
+    msgs[at] = (name, 19 * DT + off, msgs[at][2])
+    asm = fresh()
+    out, outcomes = feed(asm, msgs)
+    assert outcomes[at] == HELD and outcomes.count(HELD) == 1 and set(outcomes) == {ACCEPTED, HELD}
+    assert stamps(out) == [k * DT for k in range(30) if k != 20]
+    assert asm.counts[STAMP] == 1 and asm.counts["resets"] == 0 and asm.counts["incomplete"] == 1
+    assert asm.last_outlier == (name, 19 * DT + off, 19 * DT) and asm.held == 0
+
+
+@pytest.mark.parametrize("shift", [JUMP, -JUMP])
+def test_an_input_backward_jump_from_its_stream_is_in_it(shift):
+    asm = fresh()
+    feed(asm, [m for k in range(30) for m in synthetic(k)], flush=False)
+    assert asm.add("velocity", 29 * DT + shift, (1.0, 1.0, 1.0)) == (ACCEPTED if shift > 0 else OLD)
+
+
+def test_a_sustained_jump_forward_is_a_gap_and_loses_nothing():
+    """Every topic 2 s ahead from sample 10 on (a link that came back): each topic's first input
+    there is held, the next continues it, and every sample is kept."""
+    msgs = [m for k in range(20) for m in synthetic(k, stamp=k * DT + (2 * 10 ** 9 if k >= 10 else 0))]
+    asm = fresh()
+    out, outcomes = feed(asm, msgs)
+    assert outcomes[30:33] == [HELD] * 3 and outcomes.count(HELD) == 3
+    assert len(out) == 20 and RESET not in out
+    assert asm.counts[STAMP] == 0 and asm.counts["incomplete"] == 0 and asm.counts["resets"] == 0
+
+
+def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard():
+    for end in ("flush", "discard"):
+        asm = fresh()
+        feed(asm, [m for k in range(40) for m in synthetic(k)] + synthetic(40)[:2], flush=False)
+        assert asm.add("rates", 0, (0.0, 0.0, 0.0)) == HELD and asm.held == 1
+        asm.pop_ready(flush=True) if end == "flush" else asm.discard()
+        assert asm.held == 0 and asm.counts[STAMP] == 1 and asm.counts["incomplete"] == 1, end
+        assert asm.last_outlier == ("rates", 0, 40 * DT) and asm.counts["resets"] == 0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_every_input_is_counted_once_whatever_its_stamp(seed):
+    """Random stamps (near the stream, far from it, negative, repeated) and values (NaN among
+    them): every input offered is accepted, dropped for one reason or still held, and counted
+    as such; flushed, nothing is held and nothing waits."""
+    rng = random.Random(seed)
+    asm = fresh()
+    offered = 0
+    for k in range(400):
+        name = rng.choice(asm.required)
+        stamp = rng.choice([k * DT, k * DT, k * DT - rng.randrange(JUMP), rng.randrange(-10 ** 12, 10 ** 12),
+                            rng.choice([0, -1, 2 ** 62]), (k - 1) * DT])
+        values = [rng.choice([1.0] * 20 + [math.nan, 1e30, -0.0, 5e-324])
+                  for _ in range(3 if name != "altitude" else 1)]
+        outcome = asm.add(name, stamp, values)
+        offered += 1
+        assert outcome in (ACCEPTED, HELD, NONFINITE, OLD, DUPLICATE, RESET)
+        asm.pop_ready(flush=rng.random() < 0.05)
+        c = asm.counts
+        assert offered == sum(c[k] for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP)) + asm.held
+    asm.pop_ready(flush=True)
+    assert asm.held == 0 and asm.waiting == 0
+    assert all(asm.counts[k] > 0 for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP)), asm.counts
 
 
 # Inputs whose rates never come.

@@ -102,7 +102,7 @@ def test_node_estimates_equal_offline_core(run, model):
     r = data[model]
     n = data["n"]
     assert r["counts"] == {"accepted": len(feed_topics(model)) * (n + 1), "nonfinite": 0, "old": 0, "duplicate": 0,
-                           "incomplete": 0, "resets": 0, "samples": n + 1}, r["counts"]
+                           "stamp": 0, "incomplete": 0, "resets": 0, "samples": n + 1}, r["counts"]
     assert len(r["published"]) == n, f"{len(r['published'])} estimates published, {n} expected"
     # What the simulator published is what the core would have used offline.
     samples = samples_from_messages(data["inputs"])

@@ -22,15 +22,31 @@ Rules (the counters name them):
   ``pop_ready(flush=True)``. Inputs whose ``rates`` never came are dropped
   the same way (counted once per stamp). The filter then propagates across the gap to the
   next complete sample, losing nothing but that sample's information.
-* ``resets``: an input more than ``backward_jump`` seconds older than the last sample handed
-  out means time went back (a bag that loops, a restarted simulator): everything waiting is
-  discarded (counted ``incomplete``) and the input starts the new run. ``pop_ready`` then
-  yields ``RESET`` between the last sample of the old run and the first of the new one, where
-  the caller restarts its filter, so the old run's completed samples are used however late the
-  caller asks for them. Each other topic is still on the old run until its own time goes back
-  too: until then its inputs newer than its last one (late inputs of the old run, in order)
-  are dropped as ``old``. Late inputs are in flight, so once the new run is ``timeout`` old
-  every topic counts as on the new run.
+* ``stamp``: an input whose stamp is far from its topic's stream is one outlier, unless the
+  stream itself moved. A topic's inputs come every Dt (0.02 s in Table 1), in stamp order up
+  to ``reorder``, and a gap of lost messages is a few Dt: an input more than ``backward_jump``
+  seconds (25 Dt) from its topic's newest input, either way, is not its stream's next one. It
+  is held, and the topic's next input decides: if that one continues it (newer, and within
+  ``backward_jump`` of it), two consecutive inputs agree with each other and not with the
+  stream, which a wrong stamp cannot do (a corrupted stamp lands within ``backward_jump`` of
+  the one before it by chance only), so the stream moved and both go on as below, the held
+  one first; else the held one is dropped, counted ``stamp``. Once, an outlier; twice in a
+  row, the stream: the rule the filter's innovation gate applies to values. A held input
+  that nothing follows (``pop_ready(flush=True)``, :meth:`discard`) is dropped the same way.
+  A topic with no input yet in this run has no stream to be far from.
+* ``resets``: an input (so confirmed, as above) more than ``backward_jump`` seconds older than
+  the last sample handed out means time went back (a bag that loops, a restarted simulator):
+  everything waiting is discarded (counted ``incomplete``) and the input starts the new run.
+  ``pop_ready`` then yields ``RESET`` between the last sample of the old run and the first of
+  the new one, where the caller restarts its filter, so the old run's completed samples are
+  used however late the caller asks for them. Each other topic is still on the old run until
+  its own time goes back too: until then its inputs newer than its last one (late inputs of
+  the old run, in order) are dropped as ``old``. Late inputs are in flight, so once the new
+  run is ``timeout`` old every topic counts as on the new run.
+
+Every input offered is counted once, when its fate is known: ``accepted`` (into a queue: it
+then ends in a sample or in an ``incomplete`` one), ``nonfinite``, ``old``, ``duplicate`` or
+``stamp``; :attr:`SampleAssembler.held` are those still undecided.
 """
 
 import bisect
@@ -40,7 +56,8 @@ from dataclasses import dataclass
 from .estimator import Sample, all_finite
 from .params import ParameterError, Reader
 
-ACCEPTED, NONFINITE, OLD, DUPLICATE, RESET = "accepted", "nonfinite", "old", "duplicate", "reset"
+ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP, RESET = "accepted", "nonfinite", "old", "duplicate", "stamp", "reset"
+HELD = "held"     # add()'s outcome for an input far from its topic's stream: the topic's next input decides
 EXO_INPUT = {"ratio": "lateral_acceleration", "kelsey": "altitude"}
 
 
@@ -49,7 +66,8 @@ class AssemblerConfig:
     tolerance: float       # s: stamps closer than this belong to one sample
     reorder: float         # s: how far one topic's inputs may arrive out of their own order
     timeout: float         # s of data time a sample may wait for a silent input
-    backward_jump: float   # s: an input this much older than the last sample restarts the run
+    backward_jump: float   # s: an input this far from its topic's stream is an outlier unless the next
+                           # continues it; this much older than the last sample, it restarts the run
 
 
 NO_VELOCITY = (None, (math.nan,) * 3, (math.nan,) * 3)   # the IMU alone: u v w unmeasured (and their variances)
@@ -79,11 +97,14 @@ class SampleAssembler:
         self.reorder = max(self.tol, int(round(cfg.reorder * 1e9)))
         self.timeout = int(round(cfg.timeout * 1e9))
         self.jump = int(round(cfg.backward_jump * 1e9))
-        self.counts = {k: 0 for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, "incomplete", "resets", "samples")}
+        self.counts = {k: 0 for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP, "incomplete", "resets", "samples")}
+        self.holding = {}         # topic -> its input far from its stream, until the next decides
+        self.last_outlier = None  # (topic, stamp, its stream's stamp) of the last input dropped 'stamp'
         self.clear()
 
     def clear(self):
-        """Forget everything waiting and the last sample handed out (counters are kept)."""
+        """Forget everything waiting and the last sample handed out (counters are kept; held
+        inputs too: at a reset, the other topics' are the new run's first)."""
         self.queues = {name: [] for name in self.required}   # [(stamp, values, variances, imu extras)]
         self.ready = []
         self.last = None          # stamp of the last sample handed out (or dropped)
@@ -98,8 +119,20 @@ class SampleAssembler:
         """How many inputs wait for their sample to complete."""
         return sum(len(q) for q in self.queues.values())
 
+    @property
+    def held(self):
+        """How many inputs, far from their topic's stream, wait for the next to decide."""
+        return len(self.holding)
+
+    def discard(self):
+        """Drop everything waiting and held, counted (a restart the caller asked for)."""
+        self._drop_held()
+        self._discard_waiting()
+        self.clear()
+
     def add(self, name, stamp, values, variances=None, specific_force=None, attitude=None):
-        """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter).
+        """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter;
+        HELD: far from its topic's stream, decided by the topic's next input).
 
         ``variances`` (optional, per value) become the sample's measurement variances when both
         the velocity and the rates carry them. The IMU's ``specific_force`` (a_x a_y a_z) and
@@ -107,12 +140,29 @@ class SampleAssembler:
         """
         if name not in self.required:
             raise ValueError(f"input {name!r} is not one of {self.required}")
-        values = tuple(map(float, values))
-        extras = (None if specific_force is None else tuple(map(float, specific_force)),
-                  None if attitude is None else tuple(map(float, attitude)))
+        entry = (stamp, tuple(map(float, values)), None if variances is None else tuple(map(float, variances)),
+                 (None if specific_force is None else tuple(map(float, specific_force)),
+                  None if attitude is None else tuple(map(float, attitude))))
+        values, extras = entry[1], entry[3]
         if not all_finite(values + (extras[0] or ()) + (extras[1] or ())):
             self.counts[NONFINITE] += 1
             return NONFINITE
+        held = self.holding.pop(name, None)
+        if held is not None:
+            if held[0] < stamp <= held[0] + self.jump:        # it continues the held one: the stream moved
+                first = self._add(name, held)
+                outcome = self._add(name, entry)
+                return RESET if RESET in (first, outcome) else outcome
+            self._drop_held({name: held})
+        stream = self.newest_by_input.get(name)
+        if stream is not None and abs(stamp - stream) > self.jump:
+            self.holding[name] = entry
+            return HELD
+        return self._add(name, entry)
+
+    def _add(self, name, entry):
+        """One input in its topic's stream (``entry`` as queued): the old, duplicate and reset rules."""
+        stamp = entry[0]
         outcome = ACCEPTED
         if self.old_run and self.newest - self.run_start > self.timeout:
             self.old_run.clear()
@@ -127,10 +177,7 @@ class SampleAssembler:
             if stamp >= self.last - self.jump:
                 return self._drop(OLD)
             self.counts["resets"] += 1
-            waiting = [q[0] for q in self.queues["rates"]]      # samples cut off by the reset
-            self.counts["incomplete"] += len(waiting)
-            self._count_orphans([t for n in self.others for t, *_ in self.queues[n]
-                                 if not any(abs(t - r) <= self.tol for r in waiting)])
+            self._discard_waiting()
             old_run = {n: t for n, t in self.newest_by_input.items() if n != name}
             ready = self.ready
             self.clear()
@@ -139,7 +186,6 @@ class SampleAssembler:
             self.run_start = stamp
             outcome = RESET
         queue = self.queues[name]
-        entry = (stamp, values, None if variances is None else tuple(map(float, variances)), extras)
         if not queue or queue[-1][0] < stamp - self.tol:      # the usual case: newer than all waiting
             queue.append(entry)
         else:
@@ -161,10 +207,27 @@ class SampleAssembler:
         self.counts[kind] += 1
         return kind
 
+    def _drop_held(self, held=None):
+        """Drop held inputs (``held``: {topic: entry}; all by default) as ``stamp``."""
+        held = self.holding if held is None else held
+        for name, entry in held.items():
+            self.last_outlier = (name, entry[0], self.newest_by_input.get(name))
+            self._drop(STAMP)
+        if held is self.holding:
+            self.holding = {}
+
+    def _discard_waiting(self):
+        """Count what waits as ``incomplete`` (once per stamp): a reset discards it."""
+        waiting = [q[0] for q in self.queues["rates"]]      # samples cut off by the reset
+        self.counts["incomplete"] += len(waiting)
+        self._count_orphans([t for n in self.others for t, *_ in self.queues[n]
+                             if not any(abs(t - r) <= self.tol for r in waiting)])
+
     def pop_ready(self, flush=False):
         """The samples completed since the last call, oldest first, with ``RESET`` where time went
         back; ``flush`` settles everything still waiting."""
         if flush:
+            self._drop_held()
             self._settle(flush=True)
         ready, self.ready = self.ready, []
         if ready:

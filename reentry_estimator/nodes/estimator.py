@@ -12,6 +12,9 @@ Parameters: every key of config/table1.yaml (vehicle.*, initial.*) and config/es
 refused with the reason if invalid; filter settings then take effect at the next reset
 (``~/reset``, or time jumping back), ``estimator_node.*`` settings at once. The model and the
 QoS settings are fixed at start-up (the model decides which topics the node subscribes to).
+
+At DEBUG it logs what became of every input (accepted, held, dropped and why) and of every
+sample (used, with its NIS; rejected, with why; a state jump); off, those lines cost nothing.
 """
 
 import functools
@@ -21,13 +24,14 @@ import sys
 from dataclasses import dataclass
 
 from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from ..bag.messages import decode_light
 from ..bag.reader import BagError
-from ..core.assembler import ACCEPTED, RESET, SampleAssembler, read_assembler
+from ..core.assembler import ACCEPTED, HELD, RESET, STAMP, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, OK, STALE, Health, inputs_status
@@ -96,6 +100,7 @@ class EstimatorNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.assembler = None
         self._rejected_logged = 0
+        self._stamps_logged = 0     # inputs dropped 'stamp' already warned about
         self.start_filter()
         self.inputs, self.input_types = {}, {}   # by input name: its subscription; (topic, type, converter)
         for name in self.assembler.required:
@@ -165,10 +170,18 @@ class EstimatorNode(Node):
         self.health = Health()
         self.estimate = None
         if not keep_inputs:
-            previous = self.assembler
-            self.assembler = SampleAssembler(required_inputs(self.cfg), self.input_cfg)
-            if previous is not None:
-                self.assembler.counts = previous.counts
+            self._new_assembler()
+
+    def _new_assembler(self):
+        """A fresh assembler (its settings may have changed), the counters carried on; what the
+        old one still held is counted as discarded (assembler.discard), so every input stays
+        accounted for."""
+        previous = self.assembler
+        self.assembler = SampleAssembler(required_inputs(self.cfg), self.input_cfg)
+        if previous is not None:
+            previous.discard()
+            self.assembler.counts = previous.counts
+            self._log_stamp_drops(previous)
 
     def reset(self, why, keep_inputs=False):
         """Restart the filter from the configuration now in force.
@@ -190,9 +203,7 @@ class EstimatorNode(Node):
         ones start a new run, whatever their stamps."""
         self.assembler.counts["resets"] += 1
         if self.settings.reset_keeps_parameters and not self.pending_change and self.cfg.form == "flight":
-            previous = self.assembler
-            self.assembler = SampleAssembler(required_inputs(self.cfg), self.input_cfg)
-            self.assembler.counts = previous.counts
+            self._new_assembler()
             self.estimator.reset_states()
             self.get_logger().info("filter reset (~/reset): the states restart from the next sample, "
                                    "the parameters keep their estimates")
@@ -247,27 +258,53 @@ class EstimatorNode(Node):
             self.get_logger().error(f"dropped a message on '{topic}' that does not decode: {error}",
                                     throttle_duration_sec=1.0)
             return
-        outcome = self.assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None,
-                                     **extras)
+        assembler = self.assembler
+        outcome = assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None, **extras)
+        if self._debug:
+            self.get_logger().debug(f"input '{topic}' stamp {stamp * 1e-9:.6f} s: {outcome}"
+                                    + (" (far from its topic's stream: the topic's next input decides)"
+                                       if outcome == HELD else ""))
+        self._log_stamp_drops(assembler)
         if outcome == RESET:
             self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
-        elif outcome != ACCEPTED:
+        elif outcome not in (ACCEPTED, HELD):
             self.get_logger().warning(
                 f"dropped {'an' if outcome[0] in 'aeiou' else 'a'} {outcome} message on '{topic}' "
                 f"(stamp {stamp * 1e-9:.6f} s); "
                 f"dropped so far: {self.dropped()}", throttle_duration_sec=1.0)
 
+    def _log_stamp_drops(self, asm):
+        """A throttled warning if ``asm`` dropped inputs as 'stamp' since the last one (at DEBUG, each)."""
+        if asm.counts[STAMP] == self._stamps_logged:
+            return
+        name, stamp, stream = asm.last_outlier
+        where = f"{stamp * 1e-9:.6f} s" + ("" if stream is None else f", {(stamp - stream) * 1e-9:+.6g} s from "
+                                                                    f"its stream at {stream * 1e-9:.6f} s")
+        self._stamps_logged = asm.counts[STAMP]
+        text = (f"dropped a message on '{self.input_types[name][0]}' stamped {where}: far from its topic's stream "
+                f"and not continued by its next input, one outlier; dropped so far: {self.dropped()}")
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+        if self._debug:
+            self.get_logger().debug(text)
+
+    @property
+    def _debug(self):
+        """Whether DEBUG is on: checked before building a DEBUG line, so that off they cost nothing."""
+        return self.get_logger().is_enabled_for(LoggingSeverity.DEBUG)
+
     def dropped(self):
         c = self.assembler.counts
-        return {**{k: c[k] for k in ("nonfinite", "old", "duplicate", "incomplete")}, "undecodable": self.undecodable}
+        return {**{k: c[k] for k in ("nonfinite", "old", "duplicate", "stamp", "incomplete")},
+                "undecodable": self.undecodable}
 
     # The filter, in the timer callback.
 
     def _on_timer(self):
         # The steady clock is read once per tick, not per sample: a tick may take many samples.
         # Inputs gone quiet: settle what waits (a sample missing an input at the end of the data).
-        used = False
+        used, debug = False, self._debug
         ready = self.assembler.pop_ready(flush=self._give_up_waiting(self.steady_ns()))
+        self._log_stamp_drops(self.assembler)
         i = 0
         while i < len(ready):
             if ready[i] is RESET:
@@ -278,13 +315,18 @@ class EstimatorNode(Node):
             # The samples up to the next reset, many a kernel call (Estimator.run); a failed step
             # resets the filter, and the samples after it go on into the new one.
             first, estimator = i, self.estimator
+            seen = (0, estimator.jumps)         # DEBUG: samples consumed and jumps, logged so far
             try:
                 for estimate in estimator.run(ready[i:end]):
                     used = True
+                    if debug:
+                        seen = self._debug_samples(ready[first:end], seen, estimator, estimate)
                     if estimate is not None:
                         self.estimate = estimate
                         self.health.update(estimate)
                         self._publish(estimate)
+                if debug:
+                    self._debug_samples(ready[first:end], seen, estimator)
                 used |= end > i
                 i = end          # every sample consumed, the rejected ones too
             except (ValueError, ArithmeticError) as error:
@@ -302,6 +344,24 @@ class EstimatorNode(Node):
         if used:
             self.last_sample_steady = now
         self._maybe_diagnostics(now)
+
+    def _debug_samples(self, samples, seen, estimator, estimate=False):
+        """DEBUG lines for the ``samples`` that ``estimator.run(samples)`` consumed since ``seen``
+        (consumed, jumps) was returned: the rejected ones with why, then, if ``estimate`` (False:
+        none) was yielded, the last one's use with its NIS. Returns the new ``seen``."""
+        logger, (done, jumps) = self.get_logger(), seen
+        used = estimator.consumed - (estimate is not False)
+        for sample in samples[done:used]:
+            logger.debug(f"sample {sample.stamp * 1e-9:.6f} s rejected: {estimator.last_rejection}")
+        if estimate is None:
+            logger.debug(f"sample {samples[used].stamp * 1e-9:.6f} s used: the filter's first")
+        elif estimate is not False:
+            jumped = (f"; the state jumped (beyond the gate twice in a row): the states restarted from "
+                      f"this sample, {estimator.jumps} jumps so far") if estimator.jumps != jumps else ""
+            logger.debug(f"sample {estimate.stamp * 1e-9:.6f} s used: NIS {estimate.nis:.3g} ({estimate.nis_dof} "
+                         f"dof), windowed mean {estimate.nis_mean:.3g} (limit {estimate.nis_limit:.3g}), "
+                         f"{'converged' if estimate.converged else 'not converged'}{jumped}")
+        return estimator.consumed, estimator.jumps
 
     def steady_ns(self):
         return self.steady.now().nanoseconds
