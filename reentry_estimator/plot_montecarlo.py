@@ -41,7 +41,7 @@ def plot_histories(rows, path):
     fig = Figure(figsize=(10, 8))
     axes = fig.subplots(2, 1)
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-    t_all = np.array(sorted({r["t_s"] for r in rows}))
+    t_all = np.array(sorted({r["t_s"] for rs in runs.values() for r in rs}))     # a failed run has none
     start, from_tf = zoom_start(runs, t_all)
     lo, hi = [], []
     estimates, bounds, run_colors = [], [], []

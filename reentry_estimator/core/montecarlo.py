@@ -13,6 +13,10 @@ ratios over CN_alpha, and their truth is the true coefficient over the *true* CN
 filter whose CN_alpha is wrong is right if its ratio is (Table 3); the K-model's are the
 coefficients, the biases m/s^2. ``nees_<P>`` (``nees_cm_alpha`` too) is that NEES: it is the
 coefficient's whenever the filter's CN_alpha is the truth's.
+
+A run that fails (its filter, smoother or statistics raise one of FAILURES on its seed's data)
+is one row saying so, with its seed and the reason, and the other runs go on: an ensemble is
+judged on the runs that completed, and says how many did not.
 """
 
 import csv
@@ -34,7 +38,8 @@ ANGLES = ("phi", "theta")
 RUN_COLUMNS = ("run", "seed", "model", "t_s", "cm_alpha", "cm_alpha_sigma", "cm_alpha_true", "cl", "cl_sigma",
                "nis", "converged", "k", "cl_true", "nis_dof", "excited", "nees_cm_alpha", "nees_state",
                "nees_dof", "tf_s", "cm_alpha_smoothed", "cm_alpha_smoothed_sigma", "nees_cm_alpha_smoothed",
-               "nees_state_smoothed", "smoothed_sigma_le_filter", "nees_parameters", "nees_parameters_dof")
+               "nees_state_smoothed", "smoothed_sigma_le_filter", "nees_parameters", "nees_parameters_dof",
+               "failed", "reason")
 SUMMARY_COLUMNS = ("time", "t_s", "n", "runs", "converged", "cm_alpha_err_mean_pct", "cm_alpha_err_sd_pct",
                    "nees_cm_alpha", "nees_cm_alpha_lo", "nees_cm_alpha_hi", "nees_cm_alpha_in_band",
                    "nees_state", "nees_state_dof", "nees_state_lo", "nees_state_hi", "nees_state_in_band",
@@ -43,11 +48,17 @@ SUMMARY_COLUMNS = ("time", "t_s", "n", "runs", "converged", "cm_alpha_err_mean_p
                    "nees_cm_alpha_smoothed_in_band", "nees_state_smoothed", "nees_state_smoothed_lo",
                    "nees_state_smoothed_hi", "nees_state_smoothed_in_band", "smoothed_sigma_le_filter",
                    "converged_beyond_3_sigma", "nees_parameters", "nees_parameters_dof", "nees_parameters_lo",
-                   "nees_parameters_hi", "nees_parameters_in_band")
+                   "nees_parameters_hi", "nees_parameters_in_band", "failed")
 Z2_3_SIGMA = 9.0                  # NEES of one parameter at 3 sigma
 LN_G_COLUMNS = ("ln_g", "ln_g_sigma", "ln_g_true", "nees_ln_g")     # run_one(ln_g=True), ratio model
 LN_G_SUMMARY_COLUMNS = ("ln_g_error_mean", "ln_g_error_se", "nees_ln_g", "nees_ln_g_lo", "nees_ln_g_hi",
                         "nees_ln_g_in_band")                         # summarize() of such runs
+
+
+# What a run's data can make the filter, the smoother or the statistics raise: ValueError (the
+# filter's FilterError of a numerical failure, a smoother's prediction not positive definite, a
+# refused input) and arithmetic errors. Anything else is a bug, and stops the ensemble.
+FAILURES = (ValueError, ArithmeticError)
 
 
 def band(n, dof, level=0.95):
@@ -174,8 +185,29 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     ``own_start``: parameters started from the filter's own estimate (see :func:`initial_offset`).
     Besides RUN_COLUMNS a row has :func:`parameter_columns` of the estimated parameters.
     ``ln_g``: ln G (ratio model) is judged against its truth (:func:`true_ln_g`): it joins the
-    state NEES (one more dof), and a row has LN_G_COLUMNS besides.
+    state NEES (one more dof), and a row has LN_G_COLUMNS besides. A run that raises one of
+    FAILURES is one row: its run, seed and model, ``failed`` 1 and the ``reason``, every other
+    cell None; a completed run's rows have ``failed`` 0 and an empty reason.
     """
+    run = seed if run is None else run
+    try:
+        return _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g)
+    except FAILURES as error:
+        row = dict.fromkeys(row_columns(Estimator(cfg), ln_g))
+        row.update(run=run, seed=seed, model=cfg.model, failed=1,
+                   reason=f"{type(error).__name__}: {' '.join(str(error).split())}")
+        return [row]
+
+
+def row_columns(est, ln_g=False):
+    """The columns of a run's rows with estimator ``est``: RUN_COLUMNS, :func:`parameter_columns`,
+    and LN_G_COLUMNS if ``ln_g`` and the model has ln G."""
+    with_ln_g = ln_g and "ln_g" in est.model.state_names
+    return RUN_COLUMNS + parameter_columns(est.layout.names) + (LN_G_COLUMNS if with_ln_g else ())
+
+
+def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g):
+    """:func:`run_one` of a run that completes (what fails raises)."""
     flight = simulate(replace(case, seed=seed))
     samples = flight_samples(flight)
     est = Estimator(cfg)
@@ -183,7 +215,6 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
         offset = initial_offset(est, flight, samples[0], seed + 1_000_000 if rng_seed is None else rng_seed,
                                 own_start)
         est = Estimator(cfg, initial_offset=offset)
-    run = seed if run is None else run
     est.add(samples[0])
     ekf = est.ekf
     history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]   # the smoother's records
@@ -237,9 +268,8 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
                 excited=[1] + [int(e.excited) for e in later])
     cols["k"] = kept
     constant = dict(run=run, seed=seed, model=cfg.model, nees_dof=len(idx), tf_s=est.tf,
-                    nees_parameters_dof=len(index))
-    keys = [c for c in RUN_COLUMNS + parameter_columns(layout.names) + (LN_G_COLUMNS if with_ln_g else ())
-            if c not in constant]
+                    nees_parameters_dof=len(index), failed=0, reason="")
+    keys = [c for c in row_columns(est, ln_g) if c not in constant]
     values = [cols[c].tolist() if isinstance(cols[c], np.ndarray) else cols[c] for c in keys]
     return [dict(zip(keys, row), **constant) for row in zip(*values)]
 
@@ -279,11 +309,17 @@ def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=(),
 
 
 def by_run(rows):
-    """Rows grouped per run, in order: {run: [rows]}."""
+    """The rows of the runs that completed, grouped per run, in order: {run: [rows]}."""
     runs = {}
     for r in rows:
-        runs.setdefault(r["run"], []).append(r)
+        if not r["failed"]:
+            runs.setdefault(r["run"], []).append(r)
     return runs
+
+
+def failures(rows):
+    """The rows of the runs that failed (one each), in order."""
+    return [r for r in rows if r["failed"]]
 
 
 def _nearest(rows, t, half):
@@ -364,11 +400,14 @@ def summarize(rows, runs, times=TIMES):
 
     At a time, each run contributes its sample nearest to it (within half a sample interval);
     at "Tf", each run that converged contributes its sample at its Tf (t_s is then their mean
-    Tf). Bands are for the number of runs that contributed (:func:`band`).
+    Tf). Bands are for the number of runs that contributed (:func:`band`). Every dict also
+    has ``failed``, the count of runs that failed, and ``failures``, their rows (which
+    :func:`format_summary` lists; not a CSV column).
     """
-    per_run = by_run(rows)
+    per_run, failed = by_run(rows), failures(rows)
     if not per_run:
-        raise ValueError("no Monte Carlo rows to summarize")
+        raise ValueError(f"no Monte Carlo run to summarize: {len(failed)} failed"
+                         + (f", the first (seed {failed[0]['seed']}): {failed[0]['reason']}" if failed else ""))
     first = next(iter(per_run.values()))
     names = estimated(first[0])
     dt = float(np.median(np.diff([r["t_s"] for r in first]))) if len(first) > 1 else 0.0
@@ -386,6 +425,8 @@ def summarize(rows, runs, times=TIMES):
     at_tf = [p for p in at_tf if p is not None]
     tf = float(np.mean([p["t_s"] for p in at_tf])) if at_tf else math.nan
     out.append(statistics(at_tf, runs, "Tf", tf, names))
+    for s in out:
+        s.update(failed=len(failed), failures=failed)
     return out
 
 
@@ -393,8 +434,9 @@ def time_series(rows):
     """Per sample time over the runs: t, n, mean NEES of Cm_alpha and of the state, mean NIS, and
     the total dof of each (for :func:`band`): what plot_consistency draws."""
     groups = {}
-    for r in rows:
-        groups.setdefault(round(r["t_s"], 9), []).append(r)
+    for rs in by_run(rows).values():
+        for r in rs:
+            groups.setdefault(round(r["t_s"], 9), []).append(r)
     ts = sorted(groups)
     out = {k: [] for k in ("t", "n", "nees_cm_alpha", "nees_state", "nees_state_dof", "nis", "nis_dof")}
     for t in ts:
@@ -460,6 +502,11 @@ def format_summary(summary, title=""):
                      f"{'ok' if s['nees_state_smoothed_in_band'] else 'OUT':<3}"
                      f"{'' if s['smoothed_sigma_le_filter'] else ' sigma above the filter!'}")
     lines += _format_parameters(summary)
+    failed = summary[0]["failures"]
+    if failed:
+        lines.append(f"{len(failed)} of {summary[0]['runs']} runs failed (left out above; runs.csv has them, "
+                     f"failed 1):")
+        lines += [f"  run {r['run']} (seed {r['seed']}): {r['reason']}" for r in failed]
     return "\n".join(lines)
 
 
