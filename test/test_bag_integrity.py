@@ -21,7 +21,9 @@ from reentry_estimator.bag.reader import BagError, BagReader
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
+from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.params import load_params
+from reentry_estimator.core.truth import simulate
 from reentry_estimator.offline import estimate_bag
 
 from conftest import CASE_FILE, ESTIMATOR_FILE
@@ -30,7 +32,6 @@ REPO = Path(__file__).resolve().parents[1]
 GROUP1 = REPO / "bags" / "table2_group1"
 FIXTURES = REPO / "test" / "fixtures"   # copies of ../shared/fixtures (README there)
 CHUNK_CRC = 1 + 8 + 8 + 8 + 8       # opcode, length, start, end, uncompressed size: then the CRC
-FINAL_CM_ALPHA = -0.703394           # group 1's final Cm_alpha, whole
 # rosbags imports lark, which imports the deprecated sre_parse: noise, not ours.
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
 
@@ -83,6 +84,15 @@ def per_topic(path, **options):
         return Counter(m.topic for m in reader.messages())
 
 
+@pytest.fixture(scope="module")
+def final_cm_alpha(case):
+    """Group 1's final Cm_alpha from the core alone, no bag in between: the flight the bag was
+    recorded from (bags/make_fixtures.py: the simulator on the paper's case) simulated again and
+    filtered with the bag's params file. A bag read whole gives it bit for bit."""
+    est = Estimator(read_estimator(params()))
+    return [e for e in est.run(flight_samples(simulate(case))) if e is not None][-1].coefficients[1]
+
+
 @pytest.fixture
 def layout(tmp_path):
     return rosbag2_layout(tmp_path / "flight")
@@ -90,14 +100,14 @@ def layout(tmp_path):
 
 # ----------------------------------------------------------------------------- damage
 
-def test_the_layout_has_crc_less_chunks_and_reads_as_the_original(layout):
+def test_the_layout_has_crc_less_chunks_and_reads_as_the_original(layout, final_cm_alpha):
     chunks = chunk_indexes(layout)
     assert len(chunks) > 10 and {c.compression for c in chunks} == {""}
     data = layout.read_bytes()
     assert all(data[c.chunk_start_offset + CHUNK_CRC:c.chunk_start_offset + CHUNK_CRC + 4] == bytes(4) for c in chunks)
     with BagReader(GROUP1) as a, BagReader(layout.parent) as b:
         assert list(a.messages()) == list(b.messages()) and b.message_count == 606
-    assert estimate(layout.parent).runs[0].last.coefficients[1] == pytest.approx(FINAL_CM_ALPHA, abs=5e-7)
+    assert estimate(layout.parent).runs[0].last.coefficients[1] == final_cm_alpha
 
 
 @pytest.mark.parametrize("grow", [1, 200, 1 << 16, -1])
@@ -198,9 +208,10 @@ def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
 
 # ----------------------------------------------------------------------------- names and odd channels
 
-def write_raw(path, channels, messages):
+def write_raw(path, channels, messages, miscount=None):
     """An MCAP file: ``channels`` topic -> (message encoding, schema name or None, schema text);
-    ``messages`` [(topic, log time, data)]."""
+    ``messages`` [(topic, log time, data)]; ``miscount`` topic -> what its statistics add to its
+    true count (the total too, so that the summary still describes the file)."""
     with open(path, "wb") as handle:
         writer = Writer(handle, compression=CompressionType.NONE)
         writer.start(profile="ros2", library="test_bag_integrity")
@@ -210,13 +221,18 @@ def write_raw(path, channels, messages):
             ids[topic] = writer.register_channel(topic, encoding, schema, {"offered_qos_profiles": ""})
         for topic, log_time, data in messages:
             writer.add_message(ids[topic], log_time, data, log_time)
+        statistics = writer._Writer__statistics          # what finish() writes, summary CRC included
+        for topic, delta in (miscount or {}).items():
+            statistics.channel_message_counts[ids[topic]] += delta
+            statistics.message_count += delta
         writer.finish()
     return path
 
 
-def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None):
+def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None):
     """Group 1 rewritten: topics renamed, types in the legacy 'pkg/Type' form, channels added
-    (``extra``: topic -> (encoding, schema name, text, [(log time, data)])), some re-encoded."""
+    (``extra``: topic -> (encoding, schema name, text, [(log time, data)])), some re-encoded, some
+    miscounted (``miscount``, as write_raw's)."""
     with BagReader(GROUP1) as source, open(source.files[0], "rb") as handle:
         schemas = {s.name: s.data for s in make_reader(handle).get_summary().schemas.values()}
         channels, messages = {}, []
@@ -227,7 +243,25 @@ def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None)
     for topic, (enc, schema_name, text, items) in (extra or {}).items():
         channels[topic] = (enc, schema_name, text)
         messages += [(topic, t, d) for t, d in items]
-    return write_raw(path, channels, sorted(messages, key=lambda m: m[1]))
+    return write_raw(path, channels, sorted(messages, key=lambda m: m[1]), miscount)
+
+
+@pytest.mark.parametrize("delta", [1, -1])
+def test_statistics_that_miscount_one_topic_are_refused_and_a_loss_is_counted_under_salvage(tmp_path, delta):
+    """The count per channel at the end of a file: /imu's statistics one above its 101 messages
+    (one lost: refused, salvage reports it and keeps the rest) or one below (more read than
+    recorded: refused either way)."""
+    bag = group1_as(tmp_path / "miscounted.mcap", miscount={"/imu": delta})
+    refusal = rf"^{bag}: topic '/imu': 101 messages read, the file's statistics count {101 + delta}$"
+    with pytest.raises(BagError, match=refusal):
+        per_topic(bag)
+    reports = []
+    if delta < 0:
+        with pytest.raises(BagError, match=refusal):
+            per_topic(bag, salvage=reports.append)
+    else:
+        assert per_topic(bag, salvage=reports.append) == per_topic(GROUP1)
+    assert reports == ([f"{bag}: topic '/imu': recovered 101 of its 102 messages (1 lost)"] if delta > 0 else [])
 
 
 def test_relative_topic_names_and_legacy_type_names_estimate_as_the_original(tmp_path):
@@ -248,13 +282,13 @@ def test_relative_topic_names_and_legacy_type_names_estimate_as_the_original(tmp
         original.runs[0].last.coefficients
 
 
-def test_a_json_and_a_schemaless_channel_are_skipped_with_one_warning_each(tmp_path):
+def test_a_json_and_a_schemaless_channel_are_skipped_with_one_warning_each(tmp_path, final_cm_alpha):
     extra = {"/debug": ("json", None, b"", [(0, b'{"a": 1}')]),
              "/raw\x1b[2J": ("cdr", None, b"", [(0, b"\x00\x01\x00\x00")])}
     bag = group1_as(tmp_path / "odd.mcap", extra=extra)
     warnings = []
     result = estimate(bag, warn=warnings.append)
-    assert result.runs[0].last.coefficients[1] == pytest.approx(FINAL_CM_ALPHA, abs=5e-7)
+    assert result.runs[0].last.coefficients[1] == final_cm_alpha
     assert sorted(warnings) == [f"{bag}: topic '/debug' skipped: message encoding 'json' (only 'cdr', the ROS 2 "
                                 "serialization, can be read)",
                                 f"{bag}: topic '/raw\\x1b[2J' skipped: no schema, so its message type is unknown"]
