@@ -440,7 +440,13 @@ def build_parser():
                                    "estimated; exit code 1 when it produced no estimate (fewer than two "
                                    "complete samples: batch counts that as a failed bag) and wrote nothing; "
                                    "exit code 2 for a usage, parameter or bag error, with nothing in --out "
-                                   "touched.")
+                                   "touched. Each run's final estimate is printed under the health the "
+                                   "estimator node publishes for it (OK converged, WARN converging, ERROR "
+                                   "inconsistent ...; the state jumps, rejected samples and mean NIS), which "
+                                   "estimates.csv holds for every estimate. Tf (first sample to convergence) is "
+                                   "given only when the convergence flag held from it to the end of the run; "
+                                   "one that fell is said to have: when it first converged, when it last lost "
+                                   "it, and whether it came back.")
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
     add_estimator_arguments(p, remap=True)
     p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
@@ -459,7 +465,11 @@ def build_parser():
                    help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
-    p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag")
+    p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag",
+                       description="Estimate many bags as Dask tasks, as estimate does: summary.csv, one row "
+                                   "per bag, with its last run's final estimate, convergence and health; tf_s "
+                                   "and k only where the convergence flag held to the end (first_converged_s, "
+                                   "last_lost_s and converged_since_s say when it did what).")
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
     p.add_argument("--out", required=True, help="directory for summary.csv")
     add_estimator_arguments(p, remap=True)
@@ -470,7 +480,8 @@ def build_parser():
     p.set_defaults(func=cmd_batch)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
     p.add_argument("--namespace", default="", help="the estimator's namespace, e.g. ratio")
-    p.add_argument("--period", type=float, default=0.1, help="s of data time between estimate lines")
+    p.add_argument("--period", type=float, default=0.1,
+                   help="s of data time between estimate lines (the last before the data end always shown)")
     p.add_argument("--count", type=int, help="exit after this many lines (default: until Ctrl-C)")
     p.add_argument("--timeout", type=float, help="exit (code 1) after this many s without a line")
     p.set_defaults(func=cmd_watch)

@@ -171,6 +171,7 @@ def test_estimate_help_states_the_exit_codes(capsys):
         cli.main(["estimate", "--help"])
     text = " ".join(capsys.readouterr().out.split()).lower()
     assert "exit code 1" in text and "no estimate" in text
+    assert "tf (first sample to convergence) is given only when the convergence flag held from it to the end" in text
 
 
 def test_montecarlo_with_negative_workers_creates_nothing(tmp_path, capsys):
