@@ -271,7 +271,7 @@ def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, wo
         input_types={"imu": ("/imu", "sensor_msgs/msg/Imu", lambda msg: (5_000_000_000, (), (), {}))},
         inputs_taken=0, settings=types.SimpleNamespace(sigma_from_messages=False),
         assembler=types.SimpleNamespace(add=lambda *a, **kw: outcome, counts={}),
-        get_logger=lambda: logger, dropped=lambda: {})
+        get_logger=lambda: logger, dropped=lambda: {}, _debug=False, _log_stamp_drops=lambda assembler: None)
     estimator.EstimatorNode._take(node, "imu", b"")
     assert len(logged) == 1 and logged[0].startswith(words + " on '/imu'"), logged
 
