@@ -5,7 +5,9 @@ every spin) with the player, a recorder and, for the estimation tests, estimator
 time, all in one executor. What arrives is compared with what ``rosbags`` (an independent
 reader) reads from the same files, field by field, never as bytes (CDR padding is
 uninitialised). Broken bags are given to the installed ``player`` executable, run as a process
-in its own domain with a timeout, so a hang fails rather than blocks.
+in its own domain with a timeout, so a hang fails rather than blocks; so is the player facing a
+subscriber process that stops itself (SIGSTOP) and so acknowledges nothing, as a process a loaded
+machine does not run.
 
 Playback is unpaced, with ``player.wait_for_subscribers`` so that nothing goes out before the
 subscriptions match; that parameter counts the played topics only, so the player also joins the
@@ -19,8 +21,12 @@ through the player and both estimator nodes on sim time for some, which must equ
 """
 
 import functools
+import os
 import random
+import re
+import signal
 import subprocess
+import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -430,6 +436,116 @@ def test_a_burst_of_none_is_a_parameter_error(fixtures, player_executable, ros_e
     run, _ = run_player(player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0", "--unpaced-burst", "0")
     assert "Traceback" not in run.stderr, run.stderr[-2000:]
     assert run.returncode == 2 and "parameter 'player.unpaced_burst'" in run.stderr, run.stderr[-2000:]
+
+# ----------------------------------------------------------------------------- a subscriber that stops acknowledging
+
+# A subscriber process that stops itself (SIGSTOP) once it has taken its first message: the player
+# then gets no acknowledgement from it, as from a process a loaded machine does not run. It prints
+# every message it takes and exits once it has them all. Its own queue (KEEP_LAST, that deep) loses
+# nothing, so whatever it misses is the player's.
+STOPPING_SUBSCRIBER = """
+import os, signal, sys
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+reliability, expected = sys.argv[1], int(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node("stopping_subscriber")
+got = []
+def on_message(msg):
+    got.append(msg.data)
+    print(msg.data, flush=True)
+    if len(got) == 1:
+        os.kill(os.getpid(), signal.SIGSTOP)
+node.create_subscription(String, "/chatter", on_message,
+                         QoSProfile(depth=expected, reliability=ReliabilityPolicy[reliability]))
+while len(got) < expected:
+    rclpy.spin_once(node, timeout_sec=0.1)
+"""
+DEPTH = 10                   # player.qos_depth: it may have 10 messages unacknowledged, so it waits at the 11th
+GAP = 0.3                    # s from the first message to the rest: the subscriber has stopped long before
+UNCONFIRMED = r"10 message\(s\) of /chatter from log time (?P<at>\d+) ns \((?P<offset>\S+) s into the bag\)"
+
+
+def stopping_subscriber_and_player(tmp_path, player_executable, env, reliability, *args):
+    """A bag of 1000 messages on /chatter, the first GAP s before the rest (0.1 ms apart, faster than
+    the player goes); the stopping subscriber (its ``reliability``) and the player (rate 1, qos_depth
+    DEPTH, waiting for the subscriber, ``args`` more) started; returns once the subscriber has
+    stopped itself. (The bag's log times, the subscriber, the player.)"""
+    from test_edges import Process
+    log_times = [1_000_000_000] + [1_000_000_000 + round((GAP + i * 1e-4) * 1e9) for i in range(999)]
+    bag = write_mcap(tmp_path / "chatter.mcap", [("/chatter", t, text(str(i))) for i, t in enumerate(log_times)])
+    sub = Process([sys.executable, "-c", STOPPING_SUBSCRIBER, reliability, str(len(log_times))], env)
+    player = Process([player_executable, str(bag), "--rate", "1", "--no-clock", "--wait-for-topics", "/chatter",
+                      *args, "--ros-args", "-p", f"player.qos_depth:={DEPTH}"], env)
+    sub.wait_until(lambda: stopped(sub.pid), "the subscriber to stop itself at its first message")
+    return log_times, sub, player
+
+
+def stopped(pid):
+    with open(f"/proc/{pid}/stat") as handle:
+        return handle.read().rsplit(")", 1)[1].split()[0] == "T"
+
+
+def end(*processes):
+    """Killed (SIGKILL ends a stopped process too) and reaped."""
+    for process in processes:
+        process.popen.kill()
+        process.popen.wait()
+
+
+def first_unconfirmed(said, log_times):
+    """The log time a report names as the first unconfirmed message: one that began a window of DEPTH."""
+    at, offset = int(said["at"]), float(said["offset"])
+    assert at in log_times[::DEPTH] and offset == pytest.approx((at - log_times[0]) * 1e-9, abs=1e-9), said[0]
+    return at
+
+
+def test_a_reliable_subscriber_that_stops_acknowledging_is_waited_for_and_gets_every_message(
+        tmp_path, player_executable, ros_env):
+    """Without the wait, the 999 messages sent while it is stopped overflow its transport queue (the
+    shared-memory port drops what does not fit: 487 lost in a try) and the player's history of 10
+    no longer holds them when it asks again; with it, playback holds, says so, and goes on when the
+    subscriber does."""
+    log_times, sub, player = stopping_subscriber_and_player(tmp_path, player_executable, ros_env, "RELIABLE")
+    try:
+        player.wait_until(lambda: "to acknowledge" in player.stderr, "the player to wait for the subscriber")
+        waiting = re.search(r"waiting up to 10 s for the subscribers to acknowledge " + UNCONFIRMED, player.stderr)
+        assert waiting and first_unconfirmed(waiting, log_times) < log_times[-1], player.stderr
+        os.kill(sub.pid, signal.SIGCONT)
+        assert sub.finish(60.0) == 0 and [line.strip() for line in sub.out] == [str(i) for i in range(1000)], \
+            (len(sub.out), player.stderr)
+        assert player.finish(30.0) == 0, player.stderr
+    finally:
+        end(sub, player)
+
+
+def test_a_subscriber_stopped_past_ack_timeout_stops_the_player_naming_what_is_unconfirmed(
+        tmp_path, player_executable, ros_env):
+    log_times, sub, player = stopping_subscriber_and_player(tmp_path, player_executable, ros_env, "RELIABLE",
+                                                            "--ack-timeout", "1")
+    try:
+        player.wait_until(lambda: "stopped: " in player.stderr, "the player to give up")
+        os.kill(sub.pid, signal.SIGCONT)       # so that its exit need not wait for them either
+        assert player.finish(30.0) == 1, player.stderr
+        said = re.search(r"\[ERROR\] .*\[player\]: stopped: (.*): not acknowledged by the subscribers in 1 s, so "
+                         r"perhaps not delivered: " + UNCONFIRMED + "$", player.stderr, re.MULTILINE)
+        assert said and said[1] == str(tmp_path / "chatter.mcap"), player.stderr
+        first_unconfirmed(said, log_times)
+        assert "Traceback" not in player.stderr
+    finally:
+        end(sub, player)
+
+
+def test_a_best_effort_subscriber_that_stops_is_not_waited_for(tmp_path, player_executable, ros_env):
+    log_times, sub, player = stopping_subscriber_and_player(tmp_path, player_executable, ros_env, "BEST_EFFORT",
+                                                            "--ack-timeout", "1")
+    try:
+        assert player.finish(30.0) == 0, player.stderr
+        assert "acknowledge" not in player.stderr and stopped(sub.pid), player.stderr
+    finally:
+        end(sub, player)
+
 
 # ----------------------------------------------------------------------------- estimation from bags
 

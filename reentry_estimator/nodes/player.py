@@ -12,6 +12,17 @@ plays what is left, warning what was lost. By default it holds playback until ea
 ``wait_for_topics`` that it plays has a subscriber (a flight-form estimator's ``/imu`` and
 ``/velocity``), so an estimator started with it gets the whole flight; it says what it waits
 for, and never hangs: waiting gives up after ``wait_timeout`` s, naming what it waited for.
+
+Every topic is published reliable, volatile, KEEP_LAST ``qos_depth`` (the bag's offered QoS is
+not used). A KEEP_LAST writer drops its oldest sample to make room, acknowledged or not: a
+reliable subscriber that falls behind (its process not scheduled, under load) would lose, with
+nothing said, each message its transport dropped meanwhile, which the writer no longer holds to
+send again. So a topic never has more than ``qos_depth`` messages out that its reliable
+subscribers have not all acknowledged: at that count, and at the end, the player waits for their
+acknowledgements (best-effort subscribers send none and are not waited for; nor is /clock, a value
+whose next sample supersedes a lost one). A wait longer than ``ACK_SLICE`` (0.1 s) is logged; one
+longer than ``ack_timeout`` stops the player (exit 1) naming each topic whose messages are not
+confirmed, how many and from where in the bag.
 """
 
 import argparse
@@ -19,6 +30,7 @@ import sys
 from dataclasses import dataclass
 
 from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -36,6 +48,10 @@ from .run import run_node
 from .parameters import declare_from_files
 from .simulator import END_TICK_PERIOD, END_TICKS
 
+# s one tick waits for acknowledgements before it lets the executor run (signals, other nodes) and
+# waits again: a wait returns as soon as they arrive, so this bounds only a stalled one's turn.
+ACK_SLICE = 0.1
+
 @dataclass(frozen=True)
 class PlayerSettings:
     bag: str
@@ -49,6 +65,7 @@ class PlayerSettings:
     wait_for_subscribers: int
     wait_for_topics: tuple
     wait_timeout: float
+    ack_timeout: float
     salvage: bool
     unpaced_burst: int
 
@@ -69,7 +86,8 @@ def read_settings(params):
                        qos_depth=r.integer("qos_depth", minimum=1),
                        wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
                        wait_for_topics=tuple(map(resolve_topic, r.texts("wait_for_topics"))),
-                       wait_timeout=r.number("wait_timeout", positive=True), salvage=r.flag("salvage"),
+                       wait_timeout=r.number("wait_timeout", positive=True),
+                       ack_timeout=r.number("ack_timeout", positive=True), salvage=r.flag("salvage"),
                        unpaced_burst=r.integer("unpaced_burst", minimum=1))
     r.check_unknown()
     return s
@@ -107,6 +125,10 @@ class PlayerNode(Node):
         self.wait_for = {t: published[t] for t in s.wait_for_topics if t in published}
         self.start = self.reader.start_time + int(round(s.start_offset * 1e9))
         self.count = 0
+        # Per topic: messages sent since its subscribers last acknowledged all, and the first one's log time.
+        self.unconfirmed = dict.fromkeys(self.publishers_by_topic, 0)
+        self.first_unconfirmed = {}
+        self.stalled_since = None     # steady time the current wait for acknowledgements began
         self.done = Future()
         self.failed = None
         self._begin()
@@ -163,7 +185,12 @@ class PlayerNode(Node):
                     return
             elif sent == burst:
                 return
+            if self.unconfirmed[msg.topic] >= self.settings.qos_depth and not self._acknowledged(msg.topic):
+                return
             self.publishers_by_topic[msg.topic].publish(msg.data)
+            if not self.unconfirmed[msg.topic]:
+                self.first_unconfirmed[msg.topic] = msg.log_time
+            self.unconfirmed[msg.topic] += 1
             self.last_time = msg.log_time
             self.count += 1
             sent += 1
@@ -173,6 +200,8 @@ class PlayerNode(Node):
         if self.settings.loop and self.count:
             self._begin()
             return
+        if not all(self._acknowledged(t) for t, n in self.unconfirmed.items() if n):
+            return
         if self.tail == 0 and self.timer.timer_period_ns < END_TICK_PERIOD * 1e9:
             self.timer.cancel()
             self.timer = self.create_timer(END_TICK_PERIOD, self._tick, clock=self.steady)
@@ -181,6 +210,32 @@ class PlayerNode(Node):
             self.pub_clock.publish(convert.clock_message(self.last_time + int(self.tail * END_TICK_PERIOD * 1e9)))
             return
         self._finish()
+
+    def _acknowledged(self, topic):
+        """Whether ``topic``'s subscribers have acknowledged every message it sent (then none is
+        unconfirmed), after waiting up to ACK_SLICE; BagError once a wait has lasted ack_timeout."""
+        began = self.stalled_since or self.steady.now().nanoseconds
+        if self.publishers_by_topic[topic].wait_for_all_acked(Duration(seconds=ACK_SLICE)):
+            self.unconfirmed[topic] = 0
+            self.stalled_since = None
+            return True
+        if self.stalled_since is None:
+            self.stalled_since = began
+            self.get_logger().info(f"waiting up to {self.settings.ack_timeout:g} s for the subscribers to "
+                                   f"acknowledge {self._unconfirmed(topic)}")
+        if self.steady.now().nanoseconds - began > self.settings.ack_timeout * 1e9:
+            late = [topic] + [t for t, n in self.unconfirmed.items() if n and t != topic
+                              and not self.publishers_by_topic[t].wait_for_all_acked(Duration())]
+            raise BagError(f"{self.settings.bag}: not acknowledged by the subscribers in "
+                           f"{self.settings.ack_timeout:g} s, so perhaps not delivered: "
+                           + "; ".join(map(self._unconfirmed, late)))
+        return False
+
+    def _unconfirmed(self, topic):
+        """``topic``'s unconfirmed messages in words: how many, and from where in the bag."""
+        first = self.first_unconfirmed[topic]
+        return (f"{self.unconfirmed[topic]} message(s) of {printable(topic)} from log time {first} ns "
+                f"({(first - self.reader.start_time) * 1e-9:.9f} s into the bag)")
 
     def _finish(self):
         self.timer.cancel()
@@ -212,6 +267,9 @@ def parse_args(argv):
     parser.add_argument("--no-wait", action="store_true", default=None,
                         help="play at once: wait for no topic (--wait-for-subscribers still holds)")
     parser.add_argument("--wait-timeout", type=float, help="s to wait for them before giving up")
+    parser.add_argument("--ack-timeout", type=float,
+                        help="s to wait for reliable subscribers to acknowledge a topic's last qos_depth "
+                             "messages before stopping (exit 1), naming what is unconfirmed")
     parser.add_argument("--unpaced-burst", type=int, help="messages per tick when unpaced (/clock after the last)")
     parser.add_argument("--salvage", action="store_true", default=None,
                         help="play what a damaged bag still holds, warning what was lost (default: stop)")
@@ -221,6 +279,7 @@ def parse_args(argv):
     values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
               "topics": args.topics, "remap": args.remap, "clock": args.clock,
               "wait_for_subscribers": args.wait_for_subscribers, "wait_timeout": args.wait_timeout,
+              "ack_timeout": args.ack_timeout,
               "wait_for_topics": [""] if args.no_wait else args.wait_for_topics,
               "salvage": args.salvage, "unpaced_burst": args.unpaced_burst}
     return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
