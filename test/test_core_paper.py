@@ -41,11 +41,18 @@ def test_table2_estimates_stay_accurate_after_convergence(case, table2, model):
 
 
 def test_table2_reports_tc_over_tf(groups, table2, case):
+    """Tc/Tf as the rows and the printed table give it: each run's measured Tc (its filter's wall
+    time up to convergence, less than its whole time when it converged before the end; the value
+    itself is never asserted) over its Tf, the same run's, in every row and printed to the 5
+    decimals shown."""
     rows = list(paper.table2_rows(groups, table2, case.aero.cm_alpha))
-    assert len(rows) == 14
-    for row in rows:
-        tc, tc_over_tf = row[5], row[6]
-        assert tc > 0.0 and tc_over_tf > 0.0          # measured here; the value is not asserted
+    printed = paper.format_table2(groups, table2, case.aero.cm_alpha).splitlines()[3:]
+    assert len(rows) == len(printed) == 14
+    for row, line in zip(rows, printed):
+        r = table2[row[0]][row[2]]
+        assert row[3:7] == (r.k, r.tf, r.tc, r.tc / r.tf)
+        assert 0.0 < r.tc <= r.tc_total and (r.tc < r.tc_total) == (r.k < len(r.estimates))   # up to k only
+        assert line.split("|")[1].split()[-1] == f"{r.tc / r.tf:.5f}", line
 
 
 @pytest.fixture(scope="module")
