@@ -895,6 +895,15 @@ def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard():
         assert asm.last_outlier == ("rates", 0, 40 * DT) and asm.counts["resets"] == 0
 
 
+def test_discard_counts_the_samples_complete_but_not_popped_and_those_waiting():
+    asm = fresh()
+    for m in [m for k in range(5) for m in synthetic(k)] + synthetic(5)[:2]:
+        asm.add(*m)                                      # nobody pops
+    assert len(asm.ready) == 5 and asm.waiting == 2
+    asm.discard()
+    assert asm.counts["incomplete"] == 6 and asm.counts["samples"] == 0 and asm.ready == [] and asm.waiting == 0
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_every_input_is_counted_once_whatever_its_stamp(seed):
     """Random stamps (near the stream, far from it, negative, repeated) and values (NaN among

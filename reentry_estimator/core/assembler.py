@@ -125,9 +125,11 @@ class SampleAssembler:
         return len(self.holding)
 
     def discard(self):
-        """Drop everything waiting and held, counted (a restart the caller asked for)."""
+        """Drop everything waiting and held, counted (a restart the caller asked for): held inputs
+        as ``stamp``, samples waiting or complete but not yet popped as ``incomplete``."""
         self._drop_held()
         self._discard_waiting()
+        self.counts["incomplete"] += sum(1 for s in self.ready if s is not RESET)
         self.clear()
 
     def add(self, name, stamp, values, variances=None, specific_force=None, attitude=None):

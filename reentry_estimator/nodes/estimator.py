@@ -126,6 +126,8 @@ class EstimatorNode(Node):
             validating_callback(lambda: self.params, self._validate, self._accept))
         self.pending_change = False
         self.errors = 0
+        self.starts = 0                   # samples that started a filter (every other one handed out
+                                          # gives an estimate, is rejected, or failed: errors)
         self.converged_sent = None
         self._publish_converged(False)
         # The timer and liveness run on the steady clock: under sim time the node clock stops with
@@ -321,7 +323,9 @@ class EstimatorNode(Node):
                     used = True
                     if debug:
                         seen = self._debug_samples(ready[first:end], seen, estimator, estimate)
-                    if estimate is not None:
+                    if estimate is None:
+                        self.starts += 1
+                    else:
                         self.estimate = estimate
                         self.health.update(estimate)
                         self._publish(estimate)
@@ -450,7 +454,7 @@ class EstimatorNode(Node):
         items = [("model", self.cfg.model), ("samples used", counts["samples"]),
                  *((f"dropped {k}", v) for k, v in self.dropped().items()),
                  *((f"rejected {k}", v) for k, v in self.estimator.rejected.items()),
-                 ("resets", counts["resets"]), ("failed steps", self.errors),
+                 ("resets", counts["resets"]), ("filter starts", self.starts), ("failed steps", self.errors),
                  ("state jumps", self.estimator.jumps),
                  ("parameter change pending reset", self.pending_change)]
         if e is not None:
