@@ -13,11 +13,43 @@ process noise Q (P- = Phi P Phi^T + Q) for the post-flight smoother.
 """
 
 import math
+from contextlib import contextmanager
 
 import numpy as np
 from scipy.linalg.lapack import dposv, dpotrs
 
 N_MEAS = 6      # u v w p q r: the measurements every model takes
+
+# What FilterError says failed, the same words from both paths.
+DIVISION = "division by zero"
+NOT_FINITE = "a value not finite (an overflow or a NaN) in the innovation or its covariance"
+NOT_POSITIVE_DEFINITE = "innovation covariance not positive definite"
+
+
+class FilterError(ValueError):
+    """The filter's arithmetic failed on its inputs: a division by zero, a value not finite in the
+    innovation or its covariance (where a state or covariance that is not finite shows: the
+    innovation is the measurement less the propagated state's prediction, its covariance
+    H P- H^T + R), an innovation covariance not positive definite. The reference and the
+    compiled filter raise it alike, with the same message, the filter untouched. A ValueError,
+    as every refusal of data is, so that a caller catching those catches it too."""
+
+    def __init__(self, what, t):
+        super().__init__(f"{what} at t = {t!r}")
+        self.what, self.t = what, t
+
+
+@contextmanager
+def arithmetic(t):
+    """Python's own arithmetic errors (a float division by zero, math.exp overflowing) as the
+    FilterError that the compiled kernel's status gives for the same inputs (numba raises the
+    division too; an overflow there is an inf, which the innovation's finiteness check finds)."""
+    try:
+        yield
+    except ZeroDivisionError:
+        raise FilterError(DIVISION, t) from None
+    except OverflowError:
+        raise FilterError(NOT_FINITE, t) from None
 
 
 class Jump(ValueError):
@@ -203,7 +235,8 @@ class ContinuousDiscreteEKF:
         if measurement is None:
             h, H = x[:self.m], self._H0
         else:
-            z, h, H, extra = measurement(x)
+            with arithmetic(t):
+                z, h, H, extra = measurement(x)
             if len(extra):
                 r = np.concatenate([r, extra])
         if len(z) != len(h):
@@ -215,11 +248,13 @@ class ContinuousDiscreteEKF:
         PHt = P.dot(H.T)
         S = H.dot(PHt)
         S.flat[::len(r) + 1] += r
+        if not math.isfinite(S.sum() + nu.sum()):     # dposv factors a NaN without a word
+            raise FilterError(NOT_FINITE, t)
         # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
         # since numpy.linalg's checks cost more than the small solve itself.
         chol, kt, info = dposv(S, PHt.T)
         if info != 0:
-            raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+            raise FilterError(NOT_POSITIVE_DEFINITE, t)
         nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
         if gate is not None and nis > gate:
             raise Jump(t, nis, gate)
@@ -255,10 +290,12 @@ class ContinuousDiscreteEKF:
         update must not move. ``gate``: an NIS above it raises :class:`Jump`.
 
         Raises ValueError (Jump included), leaving the filter untouched, for a non-increasing
-        time, a non-finite input or an innovation beyond the gate.
+        time, a non-finite input or an innovation beyond the gate, and FilterError where the
+        arithmetic fails.
         """
         self._accept_sample(t, z, exo, variances)
-        x, phi = self.propagate(self.x, t, exo)
+        with arithmetic(t):
+            x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
             P.flat[::self.n + 1] += self.Q * (t - self.t)

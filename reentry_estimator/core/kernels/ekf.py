@@ -16,10 +16,11 @@ import math
 import numpy as np
 from numba import njit
 
-from ..ekf import ContinuousDiscreteEKF, Jump
+from ..ekf import DIVISION, NOT_FINITE, NOT_POSITIVE_DEFINITE, ContinuousDiscreteEKF, FilterError, Jump
 from .models import N_PARAMS, PAPER_RATIO, P_N, measure, pack, rhs
 
-OK, JUMPED, NOT_POSITIVE_DEFINITE, OUTSIDE_MODEL = range(4)
+OK, JUMPED, NOT_PD, OUTSIDE_MODEL, NON_FINITE = range(5)
+FAILED = {NOT_PD: NOT_POSITIVE_DEFINITE, NON_FINITE: NOT_FINITE}     # status: what the FilterError says
 
 
 @njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
@@ -280,10 +281,16 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
     for i in range(m):
         rr[i] = r[i] if i < r.size else var_att
         nu[i] = z[i] - h[i]
+    total = 0.0                                 # the reference's check: sum(S) + sum(nu) finite
     for i in range(m):
         S[i, i] += rr[i]
+        total += nu[i]
+        for j in range(m):
+            total += S[i, j]
+    if not math.isfinite(total):
+        return NON_FINITE, 0.0
     if not cholesky(S):
-        return NOT_POSITIVE_DEFINITE, 0.0
+        return NOT_PD, 0.0
     # [K^T | S^-1 nu] = S^-1 [H P- | nu], then nis = nu^T S^-1 nu.
     B = scratch(ws, at, m, n + 1)
     at += m * (n + 1)
@@ -362,8 +369,10 @@ def step(buf, z_in, tp, tc, vp, vc, nanch, t1, exo1, altitude, n_att, var_att, m
     ``model_measurement``: the flight-grade models' measurement of ``z_in`` (u v w p q r,
     a_x a_y a_z, ``n_att`` angles), else h = x[:m], H = [I 0]. ``hold`` is a bit mask of the
     states whose gain row is zeroed; an NIS above ``gate`` stops with status JUMPED, an S not
-    positive definite with NOT_POSITIVE_DEFINITE, a state outside the model's domain (the
-    altitude above the atmosphere's ceiling) with OUTSIDE_MODEL; all three publish nothing.
+    positive definite with NOT_PD, a value not finite in the innovation or S with NON_FINITE,
+    a state outside the model's domain (the altitude above the atmosphere's ceiling) with
+    OUTSIDE_MODEL; all four publish nothing. A division by zero raises
+    ZeroDivisionError (numba's), which also publishes nothing.
     """
     n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
     size = record_size(n, m_max)
@@ -532,14 +541,16 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not propagated:                     # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
-        status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None,
-                      _mask(hold),
-                      math.inf if gate is None else gate, propagated)
+        try:
+            status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None,
+                          _mask(hold), math.inf if gate is None else gate, propagated)
+        except ZeroDivisionError:
+            raise FilterError(DIVISION, t) from None
         if status:
             if status == JUMPED:
                 raise Jump(t, self._buf.item(B_NIS), gate)
-            if status == NOT_POSITIVE_DEFINITE:
-                raise np.linalg.LinAlgError(f"innovation covariance not positive definite at t = {t!r}")
+            if status in FAILED:
+                raise FilterError(FAILED[status], t)
             return False
         views = self._views
         self._views = {} if propagated else {k: views[k] for k in ("x_pred", "P_pred", "phi")}
@@ -594,15 +605,21 @@ class CompiledEKF(ContinuousDiscreteEKF):
                 n_att, altitude, gate = n_att[:k], altitude[:k], gate[:k]
         n = self.n
         X, PP, EPS = np.empty((k, n)), np.empty((k, n, n)), np.empty((k, n))
-        NIS, excited = np.empty(k), np.empty(k, dtype=np.bool_)
+        NIS, excited = np.full(k, math.nan), np.empty(k, dtype=np.bool_)
         r = k if records else 0
         XP, PPRED, PHI = np.empty((r, n)), np.empty((r, n, n)), np.empty((r, n, n))
         if k == 0:
             return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
         times, values = self._times, self._values
-        done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
-                     altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf), var_att,
-                     flight, threshold, _mask(held), *self._load(), X, PP, EPS, NIS, excited, XP, PPRED, PHI)
+        try:
+            done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
+                         altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf),
+                         var_att, flight, threshold, _mask(held), *self._load(), X, PP, EPS, NIS, excited, XP, PPRED,
+                         PHI)
+        except ZeroDivisionError:
+            # Raised inside sample i's step, which published nothing: the ones before it stepped
+            # (each left its finite NIS), and step() raises the FilterError for sample i.
+            done = int(np.argmax(np.isnan(NIS)))
         # A step the kernel did not complete had taken its variances, as the reference's step
         # takes them before it raises.
         if not np.array_equal(self._r_slot, self._r_diag):
