@@ -4,6 +4,9 @@ before it, a health change as a line of its own at the estimate it came with; no
 estimates come; the final estimate when the data end (the inputs' STALE), whatever --period says;
 and the same for a watch that joins after the flight."""
 
+import os
+import subprocess
+
 import pytest
 
 from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
@@ -91,23 +94,24 @@ def test_watch_joining_after_the_flight_prints_its_history_in_order_then_the_end
     check(lines, by_time)
 
 
-def test_estimates_no_status_follows_are_shown_by_flush_in_order(graph):
-    """Estimates held for a status that does not come (no /diagnostics heard: the command flushes
-    after QUIET_FLUSH s without one) are all shown, in their order, by flush."""
+def test_the_command_shows_estimates_no_status_follows(graph):
+    """`reentry-estimator watch` itself: estimates held for a status that does not come (no
+    /diagnostics heard) are shown, in order, once none has come for QUIET_FLUSH s."""
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from reentry_estimator.executables import find_executable
     from reentry_estimator.nodes import convert
     from reentry_estimator.nodes.watch import TOPICS
-    watch_lines = []
-    watch = graph.node(Watch, namespace="w", period=0.0, emit=watch_lines.append)
     source = graph.node(Node, "estimates_only", namespace="w")
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     pubs = [source.create_publisher(convert.Vector3Stamped, f"estimate/{t}", qos) for t in TOPICS.values()]
-    graph.spin_until(lambda: all(p.get_subscription_count() for p in pubs), 10.0, "the watch")
-    for k in (1, 2, 3):
+    for k in (1, 2, 3):            # kept for the watch, which joins late (transient local)
         for p in pubs:
             p.publish(convert.vector_message(k * 20_000_000, "base_link_frd", 0.1 * k, 0.2 * k, 0.3 * k))
-    graph.spin_until(lambda: len(watch.arrived) == 3, 10.0, "the three estimates")
-    assert watch_lines == [HEADER]
-    watch.flush()
-    assert [line.split()[0] for line in watch_lines[1:]] == ["0.020", "0.040", "0.060"], watch_lines
+    env = dict(os.environ, ROS_DOMAIN_ID=str(graph.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    run = subprocess.run([find_executable("reentry-estimator"), "watch", "--namespace", "w", "--period", "0",
+                          "--count", "3", "--timeout", "30"], env=env, stdin=subprocess.DEVNULL,
+                         capture_output=True, text=True, timeout=90)
+    assert run.returncode == 0, run.stdout + run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[0] == HEADER and [line.split()[0] for line in lines[1:]] == ["0.020", "0.040", "0.060"], run.stdout
