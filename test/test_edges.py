@@ -5,8 +5,10 @@ Each run is the installed executable (found as ``ros2 run`` finds it) in its own
 (test_processes' ``ros_env``), stdin closed, with a timeout: a hang fails rather than blocks.
 Moments are recognised, not slept for: "start-up" is once the process has its DDS threads (rcl is
 up, the node is being built) and, for the simulator, before it logs 'flying' (its constructor
-computes the flight; a fine truth step makes that last); "running" is after the node's own log
-line. The expected ending is one line, ``NAME: interrupted`` (SIGINT) or ``NAME: terminated``
+computes the flight; a fine truth step makes that last); "right after launch" is while the
+node's module is being imported (numpy mapped into the process, rclpy and scipy still to come);
+"running" is after the node's own log line. The expected ending is one line,
+``NAME: interrupted`` (SIGINT) or ``NAME: terminated``
 (SIGTERM), and 130 or 143, the shell's 128 + signal number.
 """
 
@@ -104,6 +106,17 @@ def dds_up(pid):
         except OSError:
             pass
     return False
+
+
+def importing(pid):
+    """The process is importing the node's module: numpy's extension is mapped into it, which the
+    package's modules import and neither the interpreter nor executables.launch does; the rest
+    (rclpy, scipy) still takes most of a second."""
+    try:
+        with open(f"/proc/{pid}/maps") as handle:
+            return "_multiarray_umath" in handle.read()
+    except OSError:
+        return False
 
 
 def children(pid):
@@ -205,7 +218,7 @@ def test_a_signal_right_after_launch_through_executables_launch(name, sig, ros_e
     """``executables.launch`` handles the signals before the node's module (scipy: most of a second)."""
     code = f"import sys; from reentry_estimator.executables import launch; sys.exit(launch({name!r}))"
     p = Process([sys.executable, "-c", code], ros_env)
-    time.sleep(0.3)
+    p.wait_until(lambda: importing(p.pid), "the node's imports")
     p.popen.send_signal(sig)
     assert_ended_by(p.finish(), p.stderr, name, sig)
     assert not p.said("flying")
@@ -213,9 +226,10 @@ def test_a_signal_right_after_launch_through_executables_launch(name, sig, ros_e
 
 def test_a_signal_right_after_launch_of_the_installed_executable(ros_env):
     p = Process([find_executable("simulator")], ros_env)
-    time.sleep(0.3)
+    p.wait_until(lambda: importing(p.pid), "the node's imports")
     p.popen.send_signal(signal.SIGINT)
     assert_ended_by(p.finish(), p.stderr, "simulator", signal.SIGINT)
+    assert not p.said("flying")
 
 
 @SIGS
