@@ -266,7 +266,8 @@ def cmd_estimate(args):
     counts = result.counts
     print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
     print(f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
-          f"duplicate {counts['duplicate']}, incomplete {counts['incomplete']}; resets {counts['resets']}")
+          f"duplicate {counts['duplicate']}, stamp {counts['stamp']}, incomplete {counts['incomplete']}; "
+          f"resets {counts['resets']}")
     for i, run in enumerate(result.runs):
         label = f"run {i + 1}" if len(result.runs) > 1 else "run"
         e = run.last

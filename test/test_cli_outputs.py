@@ -278,10 +278,8 @@ def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, wo
 
 # --- 7. the health the node publishes, and Tf only while the flag holds (issue 15) --------------
 
-def faulted_bag(path, offset):
-    """The Table 1 flight with ``offset`` m/s^2 added to the IMU's a_z from sample 50 (1 s) on: a
-    fault the converged filter cannot explain. 0.5 makes it lose convergence for good (ERROR
-    inconsistent, one jump, one outlier); 0.2 loses and regains it twice."""
+def changed_bag(path, change):
+    """The Table 1 flight with ``change(k, topic, msg)`` applied to each message before it is written."""
     case = read_case(load_params(CONFIG / "table1.yaml"))
     flight = simulate(case)
     samples = flight_samples(flight, 0.0)
@@ -290,16 +288,37 @@ def faulted_bag(path, offset):
             bag.add_topic("/" + topic, convert.type_name(cls))
         for k, sample in enumerate(samples):
             for topic, msg in convert.flight_messages(flight, samples, k).items():
-                if topic == "imu" and k >= 50:
-                    msg.linear_acceleration.z += offset
+                change(k, topic, msg)
                 bag.write("/" + topic, msg, sample.stamp)
     return path
+
+
+def faulted_bag(path, offset):
+    """``offset`` m/s^2 added to the IMU's a_z from sample 50 (1 s) on: a fault the converged
+    filter cannot explain. 0.5 makes it lose convergence for good (ERROR inconsistent, one jump,
+    one outlier); 0.2 loses and regains it twice."""
+    def fault(k, topic, msg):
+        if topic == "imu" and k >= 50:
+            msg.linear_acceleration.z += offset
+    return changed_bag(path, fault)
 
 
 @pytest.fixture(scope="module")
 def faulted(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("faulted")
     return {offset: faulted_bag(tmp / f"fault_{offset}.mcap", offset) for offset in (0.5, 0.2)}
+
+
+def test_estimate_counts_a_far_stamp_among_the_dropped(tmp_path, capsys):
+    """One IMU message stamped 1e6 s ahead is one input dropped 'stamp', as /diagnostics counts it."""
+    def far(k, topic, msg):
+        if topic == "imu" and k == 50:
+            msg.header.stamp.sec += 1_000_000
+    bag = changed_bag(tmp_path / "far.mcap", far)
+    assert cli.main(["estimate", str(bag)]) == 0
+    (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  samples used ")]
+    assert line == ("  samples used 100, dropped: nonfinite 0, old 0, duplicate 0, stamp 1, incomplete 1; "
+                    "resets 0"), line
 
 
 def node_statuses(bag):
