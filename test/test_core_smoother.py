@@ -292,26 +292,40 @@ def test_a_precise_measurement_leaves_no_variance_negative():
             assert (np.diag(P_s[0]) > 0).all(), (seed, compiled, np.diag(P_s[0]))
 
 
-def test_estimate_smooth_over_a_jump(tmp_path, capsys, flight_case):
-    """A bag whose flight loops back to its start mid-way (a jump, the states restarted):
-    ``estimate --smooth`` exits 0 with every smoothed sigma at most the filter's."""
-    flight = simulate_flight(flight_case)
-    samples = flight_samples(flight)
-    later = [replace(s, stamp=s.stamp + samples[60].stamp - samples[0].stamp) for s in samples]
-    bag = tmp_path / "looped"
-    with BagWriter(bag) as writer:
+def write_bag(path, flight, passes):
+    """A bag of ``flight``'s messages: ``passes`` of (samples, indices) in turn."""
+    with BagWriter(path) as writer:
         for topic, cls in convert.FLIGHT_TOPICS.items():
             writer.add_topic("/" + topic, convert.type_name(cls))
-        for stream, ks in ((samples, range(60)), (later, range(41))):
+        for stream, ks in passes:
             for k in ks:
                 for topic, msg in convert.flight_messages(flight, stream, k).items():
                     writer.write("/" + topic, msg, stream[k].stamp)
-    out = tmp_path / "out"
-    assert cli.main(["estimate", str(bag), "--smooth", "--out", str(out)]) == 0
-    assert "state jumps 1," in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("case", ["a jump", "a wrong known Cx"])
+def test_estimate_smooth_of_the_cases_that_failed(tmp_path, capsys, flight_case, case):
+    """``estimate --smooth`` exits 0, every smoothed sigma positive and at most the filter's, over
+    the two cases that ended it with a negative variance: a bag whose flight loops back to its
+    start mid-way (a jump: the states restart), and a known Cx 5% off the truth, Cx not estimated."""
+    flight = simulate_flight(flight_case)
+    samples = flight_samples(flight)
+    bag, out, argv = tmp_path / "bag", tmp_path / "out", []
+    if case == "a jump":
+        later = [replace(s, stamp=s.stamp + samples[60].stamp - samples[0].stamp) for s in samples]
+        write_bag(bag, flight, ((samples, range(60)), (later, range(41))))
+    else:
+        write_bag(bag, flight, ((samples, range(len(samples))),))
+        params = tmp_path / "wrong_cx.yaml"
+        params.write_text("/**:\n  ros__parameters:\n    known:\n      cx: -0.063\n    estimator:\n"
+                          "      parameters: [cl, cm_alpha, cm_q, bias_ax, bias_ay, bias_az]\n")
+        argv = ["--params-file", str(params)]
+        assert flight_case.aero.cx == -0.06
+    assert cli.main(["estimate", str(bag), "--smooth", "--out", str(out), *argv]) == 0
+    assert f"state jumps {1 if case == 'a jump' else 0}," in capsys.readouterr().out
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) >= 95
+    assert len(rows) >= 95 and ("cx_sigma" in rows[0]) == (case == "a jump")     # the params file taken
     for key in ("cm_alpha", "cl"):
         for r in rows:
             assert 0.0 < float(r[key + "_smoothed_sigma"]) <= float(r[key + "_sigma"]) * (1 + 1e-9), (key, r["t_s"])
