@@ -11,8 +11,12 @@ from pathlib import Path
 
 import pytest
 
+from reentry_estimator.core.case import read_case
+from reentry_estimator.core.estimator import flight_samples
+from reentry_estimator.core.params import load_params
+from reentry_estimator.core.truth import simulate
 from reentry_estimator.executables import find_executable
-from ros_fixtures import next_domain_id
+from ros_fixtures import CONFIG, next_domain_id
 
 EXECUTABLES = ("simulator", "estimator", "flight", "reentry-estimator")
 
@@ -43,15 +47,21 @@ def test_simulator_and_estimators_in_separate_processes_converge(tmp_path, ros_e
                          env=ros_env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stdout + run.stderr
     data = json.loads(out.read_text())
+    samples = flight_samples(simulate(read_case(load_params(CONFIG / "table1.yaml"))))   # what the simulator flies
     assert data["truth"] == [0.0, -0.7, 4.0]
     for r in data["results"]:
         assert r["converged"] and r["Tf_s"] is not None, r       # the flight form's own rule
         assert abs(r["Cma_at_convergence"] / -0.7 - 1.0) < 0.03, r
         assert abs(r["Cma_final"] / -0.7 - 1.0) < 0.003, r
-        # Unpaced across processes on a loaded machine, the last sample or two are now and then
-        # missing (not yet understood, see the closing note of the session that wrote this);
-        # what this test proves is that the processes find each other and converge.
-        assert r["samples"] >= 95, r
+        # Every sample, none dropped: reliable inputs of depth 1000 (the 404 messages fit), the
+        # simulator starting 0.5 s after every input subscription of both estimators matched, and
+        # the filter on a steady-clock timer, which takes the last samples after /clock stops.
+        # (The 1-5 samples once missed here, 91e5f75, were before the filter's timer moved to the
+        # steady clock alone, b43e53b, and the simulator waited for the estimators' own
+        # subscriptions, 45a3068: 32 of 32 runs since, two flights at once, had all 100.)
+        assert (r["samples"], r["first_stamp_ns"], r["last_stamp_ns"]) == (
+            len(samples) - 1, samples[1].stamp, samples[-1].stamp), r
+        assert not any(r["dropped"].values()) and r["gaps_s"] == [], r
     assert "Table 1 flight through the nodes" in run.stdout
 
 
