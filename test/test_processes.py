@@ -58,7 +58,7 @@ def test_simulator_and_estimators_in_separate_processes_converge(tmp_path, ros_e
         # the filter on a steady-clock timer, which takes the last samples after /clock stops.
         # (The 1-5 samples once missed here, 91e5f75, were before the filter's timer moved to the
         # steady clock alone, b43e53b, and the simulator waited for the estimators' own
-        # subscriptions, 45a3068: 32 of 32 runs since, two flights at once, had all 100.)
+        # subscriptions, 45a3068: since then 16 flights here, two at once, had all 100 in both models.)
         assert (r["samples"], r["first_stamp_ns"], r["last_stamp_ns"]) == (
             len(samples) - 1, samples[1].stamp, samples[-1].stamp), r
         assert not any(r["dropped"].values()) and r["gaps_s"] == [], r
