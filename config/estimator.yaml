@@ -118,10 +118,11 @@
         reorder: 0.1                     # s: how far a topic's messages may arrive out of order
         timeout: 60.0                    # s of data time a sample may wait for a silent input topic:
                                          # the bound on what waits, far beyond any delay in transit
-        backward_jump: 0.5               # s (25 samples at Dt = 0.02 s): an input this far from its
-                                         # topic's newest is one outlier (dropped, counted 'stamp')
-                                         # unless the topic's next input continues it; then, this
-                                         # much older than the last sample, time went back: a new run
+        backward_jump: 0.5               # s (25 samples at Dt = 0.02 s; several Dt of any stream): an
+                                         # input this far from its topic's newest is one outlier
+                                         # (dropped, counted 'stamp') unless the topic's next input
+                                         # continues it; then, this much older than the last sample,
+                                         # time went back: a new run
     estimator_node:                      # ROS-only settings of the estimator node
       timer_period: 0.02                 # s of wall time between filter ticks (steady clock, under
                                          # use_sim_time too: a tick takes all that has arrived)

@@ -885,7 +885,7 @@ def test_a_sustained_jump_forward_is_a_gap_and_loses_nothing():
     assert asm.counts[STAMP] == 0 and asm.counts["incomplete"] == 0 and asm.counts["resets"] == 0
 
 
-def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard():
+def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard_unless_kept():
     for end in ("flush", "discard"):
         asm = fresh()
         feed(asm, [m for k in range(40) for m in synthetic(k)] + synthetic(40)[:2], flush=False)
@@ -893,6 +893,11 @@ def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard():
         asm.pop_ready(flush=True) if end == "flush" else asm.discard()
         assert asm.held == 0 and asm.counts[STAMP] == 1 and asm.counts["incomplete"] == 1, end
         assert asm.last_outlier == ("rates", 0, 40 * DT) and asm.counts["resets"] == 0
+    asm = fresh()                                        # a flush that only guesses the data ended
+    feed(asm, [m for k in range(40) for m in synthetic(k)], flush=False)
+    assert asm.add(*synthetic(0)[0]) == HELD
+    assert asm.pop_ready(flush=True, keep_held=True) == [] and asm.held == 1
+    assert asm.add(*synthetic(1)[0]) == RESET and asm.counts[STAMP] == 0
 
 
 def test_discard_counts_the_samples_complete_but_not_popped_and_those_waiting():

@@ -150,3 +150,21 @@ def test_debug_logs_say_what_became_of_every_input_and_sample(graph, capfd):
     est.get_logger().set_level(LoggingSeverity.INFO)
     fly(graph, est, rec, feed, msgs[:5], len(clean()) - 3 + 4)   # time went back: a new flight
     assert "[DEBUG]" not in capfd.readouterr().err
+
+
+def test_a_replay_paused_after_its_first_message_is_still_a_new_flight(graph):
+    """The flight, then again, the second pass pausing after its first message until the node
+    has given up waiting (inputs stale, two quiet timer ticks: a slow replay): that first
+    message, held, is continued by the next when it comes, and the second pass is the first."""
+    est, rec, feed = rig(graph)
+    n = len(clean()) - 1
+    fly(graph, est, rec, feed, clean(), n)
+    fly(graph, est, rec, feed, clean()[:1], n)
+    graph.spin_until(lambda: est.inputs_taken == 2 * (n + 2) and est._quiet_ticks >= 2, 10.0,
+                     "the node to give up waiting after the second pass's first message")
+    assert est.assembler.held == 2
+    fly(graph, est, rec, feed, clean()[1:], 2 * n)
+    c = est.assembler.counts
+    assert (c["resets"], c["stamp"], c["incomplete"]) == (1, 0, 0), c
+    published = published_estimates(rec, "/")
+    assert published[n:] == published[:n] == expected_estimates(reference(), reference()[0][0].layout.cn_alpha)

@@ -33,7 +33,8 @@ Rules (the counters name them):
   one first; else the held one is dropped, counted ``stamp``. Once, an outlier; twice in a
   row, the stream: the rule the filter's innovation gate applies to values. A held input
   that nothing follows (``pop_ready(flush=True)``, :meth:`discard`) is dropped the same way.
-  A topic with no input yet in this run has no stream to be far from.
+  A topic with no input yet in this run has no stream to be far from. The rule needs
+  ``backward_jump`` to span several sample intervals: a slower stream needs it raised.
 * ``resets``: an input (so confirmed, as above) more than ``backward_jump`` seconds older than
   the last sample handed out means time went back (a bag that loops, a restarted simulator):
   everything waiting is discarded (counted ``incomplete``) and the input starts the new run.
@@ -225,11 +226,14 @@ class SampleAssembler:
         self._count_orphans([t for n in self.others for t, *_ in self.queues[n]
                              if not any(abs(t - r) <= self.tol for r in waiting)])
 
-    def pop_ready(self, flush=False):
+    def pop_ready(self, flush=False, keep_held=False):
         """The samples completed since the last call, oldest first, with ``RESET`` where time went
-        back; ``flush`` settles everything still waiting."""
+        back; ``flush`` settles everything still waiting: the data ended. ``keep_held``: a flush
+        that only guesses so (a live stream gone quiet may resume) leaves each held input to its
+        topic's next one, as a slow replay's next pass needs its first input continued."""
         if flush:
-            self._drop_held()
+            if not keep_held:
+                self._drop_held()
             self._settle(flush=True)
         ready, self.ready = self.ready, []
         if ready:

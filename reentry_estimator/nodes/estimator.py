@@ -305,7 +305,8 @@ class EstimatorNode(Node):
         # The steady clock is read once per tick, not per sample: a tick may take many samples.
         # Inputs gone quiet: settle what waits (a sample missing an input at the end of the data).
         used, debug = False, self._debug
-        ready = self.assembler.pop_ready(flush=self._give_up_waiting(self.steady_ns()))
+        # Quiet is only a guess that the data ended: an input held for its stamp waits for its topic's next.
+        ready = self.assembler.pop_ready(flush=self._give_up_waiting(self.steady_ns()), keep_held=True)
         self._log_stamp_drops(self.assembler)
         i = 0
         while i < len(ready):
