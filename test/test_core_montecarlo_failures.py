@@ -11,7 +11,6 @@ inconsistent on purpose): only that every run completes with every smoothed vari
 import math
 from dataclasses import replace
 
-import numpy as np
 import pytest
 
 from reentry_estimator import fleet
