@@ -96,7 +96,7 @@ def test_the_flight_twice_in_a_bag_is_two_flights(tmp_path):
 def rig(g, **params):
     """A flight-form estimator, a recorder of its estimates and a feeder, matched."""
     est = estimator_node(g, "ratio", **params)
-    rec = g.node(Recorder, estimate_topics("/"))
+    rec = g.node(Recorder, {**estimate_topics("/"), "/diagnostics": convert.DiagnosticArray})
     feed = g.node(Feeder)
     g.spin_until(lambda: est.pub_state.get_subscription_count() > 0, 10.0, "the recorder")
     g.wait_matched([feed.pubs[t] for t in TOPICS])
@@ -112,9 +112,16 @@ def fly(g, est, rec, feed, msgs, estimates):
 
 @pytest.mark.parametrize("topic, shift", CASES)
 def test_one_far_stamp_through_the_node_is_one_outlier(graph, capfd, topic, shift):
-    est, rec, feed = rig(graph)
+    est, rec, feed = rig(graph, estimator_node__diagnostics__period=0.001)   # every timer tick
     fly(graph, est, rec, feed, spoilt(topic, shift), len(clean()) - 2)
-    graph.spin_until(lambda: est.assembler.counts["stamp"] == 1, 10.0, "the outlier's verdict")
+
+    def diagnostics():
+        msgs = rec.msgs["/diagnostics"]
+        return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
+    graph.spin_until(lambda: diagnostics().get("samples used") == str(len(clean()) - 1), 10.0,
+                     lambda: f"/diagnostics of the whole flight (newest {diagnostics()})")
+    d = diagnostics()
+    assert (d["dropped stamp"], d["resets"], d["dropped incomplete"], d["converged"]) == ("1", "0", "1", "True"), d
     ref = reference(skip=(K,))
     assert published_estimates(rec, "/") == expected_estimates(ref, ref[0][0].layout.cn_alpha)
     c = est.assembler.counts
