@@ -244,13 +244,14 @@ class EstimatorNode(Node):
             for n, sub in self.inputs.items():
                 queue = [(i["received_timestamp"], d, n) for d, i in drain(sub)]
                 queues.append([(-1, data, n)] + queue if n == name else queue)
+            debug = self._debug       # once a callback: asking costs 2 us
             for _, d, n in heapq.merge(*queues, key=_first):
-                self._take(n, d)
+                self._take(n, d, debug)
         return callback
 
-    def _take(self, name, data):
+    def _take(self, name, data, debug=False):
         """One input message's bytes to the assembler; bytes that do not decode are logged, counted
-        and left out."""
+        and left out. ``debug``: log its outcome at DEBUG."""
         topic, type_name, to_values = self.input_types[name]
         self.inputs_taken += 1
         try:
@@ -262,7 +263,7 @@ class EstimatorNode(Node):
             return
         assembler = self.assembler
         outcome = assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None, **extras)
-        if self._debug:
+        if debug:
             self.get_logger().debug(f"input '{topic}' stamp {stamp * 1e-9:.6f} s: {outcome}"
                                     + (" (far from its topic's stream: the topic's next input decides)"
                                        if outcome == HELD else ""))
