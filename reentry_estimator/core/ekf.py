@@ -128,7 +128,7 @@ class ContinuousDiscreteEKF:
         self.phi = self._eye
         self.x_pred = list(self.x)
         self.P_pred = self.P
-        self.Q_pred = np.zeros((n, n))
+        self._q_dt, self._q_restart = 0.0, None     # what Q_pred is made of
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
         self._jac_flat = tuple(J.reshape(-1) for J in self._jac)
@@ -222,12 +222,15 @@ class ContinuousDiscreteEKF:
         self.x, self.P = [float(v) for v in x], P
         self.t = float(t)
         self._times, self._values = [self.t], [float(exo)]
-        self.phi, self.x_pred, self.P_pred, self.Q_pred = phi, list(self.x), P, noise
+        self.phi, self.x_pred, self.P_pred, self._q_restart = phi, list(self.x), P, noise
         self.k += 1
 
-    def _process_noise(self, dt):
-        """The process noise a prediction over dt adds, Q dt (the record's Q)."""
-        return np.diag(self.Q * dt)
+    @property
+    def Q_pred(self):
+        """The process noise of the last prediction, P- = Phi P Phi^T + Q (the smoother's Q): Q dt
+        over its interval, or a restart's. Made when read (only the smoother's records read it):
+        an n x n matrix built every step cost the compiled per-sample step microseconds."""
+        return np.diag(self.Q * self._q_dt) if self._q_restart is None else self._q_restart
 
     def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
         """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
@@ -300,6 +303,7 @@ class ContinuousDiscreteEKF:
         if self._has_q:
             P.flat[::self.n + 1] += self.Q * (t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
-        self.phi, self.x_pred, self.P_pred, self.Q_pred = phi, x, P, self._process_noise(t - self.t)
+        self.phi, self.x_pred, self.P_pred = phi, x, P
+        self._q_dt, self._q_restart = t - self.t, None
         self.P, self.x = P_new, x_new
         self._advance(t, exo)

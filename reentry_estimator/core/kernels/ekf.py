@@ -629,7 +629,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
             last = done - 1
             self._views = {}
             self._stepped(self.m + int(n_att[last]) if flight else self.m, float(NIS[last]))
-            self.Q_pred = self._process_noise(t[last] - prev[last])
+            self._q_dt, self._q_restart = float(t[last] - prev[last]), None
             self.t = float(t[last])
             self._times = [float(t[last - 1]) if done > 1 else times[-1], self.t]
             self._values = [float(exo[last - 1]) if done > 1 else values[-1], float(exo[last])]
@@ -652,5 +652,5 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not self._run(t, z, exo, measurement, hold, gate, True):
             # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).
             return super().step(t, z, exo, measurement=measurement, hold=hold, gate=gate)
-        self.Q_pred = self._process_noise(t - self.t)
+        self._q_dt, self._q_restart = t - self.t, None
         self._advance(t, exo)
