@@ -364,7 +364,10 @@ def cmd_batch(args):
 
 
 def cmd_montecarlo(args):
-    """N runs (noise seeds 1..N) of the filter against the truth, as Dask tasks: runs.csv, summary.csv and two plots."""
+    """N runs (noise seeds 1..N) of the filter against the truth, as Dask tasks: runs.csv, summary.csv and two plots.
+
+    Exit 1 if any run failed (each is a row with its seed and reason; the others go on), as
+    ``batch`` does for a failed bag."""
     from .core import montecarlo
     from .plot_montecarlo import plot_consistency, plot_histories
     if args.runs < 1:
@@ -392,7 +395,7 @@ def cmd_montecarlo(args):
     print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs, "
                                              f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
     print(f"wrote {', '.join(str(out / f) for f in ('runs.csv', 'summary.csv', 'histories.png', 'consistency.png'))}")
-    return 0
+    return 1 if summary[0]["failed"] else 0
 
 
 def cmd_watch(args):
@@ -458,7 +461,10 @@ def build_parser():
                    help="estimate from what a damaged bag still holds, warning what was lost "
                         "(default: refuse it)")
     p.set_defaults(func=cmd_estimate)
-    p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency")
+    p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency",
+                       description="N simulated flights through the filter: bias and consistency. A run that "
+                                   "fails is a row of runs.csv with its seed and reason, the others go on; "
+                                   "exit code 1 if any failed, 2 on a usage or parameter error.")
     p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")
     p.add_argument("--out", required=True, help="directory for runs.csv, summary.csv and the PNG plots")
     add_estimator_arguments(p, remap=False)

@@ -397,3 +397,23 @@ def test_batch_summary_has_the_health_and_tf_only_where_the_flag_held(faulted, t
     assert [(r["level"], r["state_jumps"], r["rejected_outlier"]) for r in rows] == \
         [("OK", "0", "0"), ("ERROR", "1", "1"), ("OK", "0", "0")]
     assert rows[1]["message"] == node_statuses(faulted[0.5])[-1][1]
+
+
+def test_montecarlo_with_a_failed_run_writes_its_row_and_exits_1(tmp_path, capsys, monkeypatch):
+    from reentry_estimator.core import montecarlo
+    run_one = montecarlo._run_one
+
+    def second_fails(case, cfg, seed, *rest):
+        if seed == 2:
+            raise ZeroDivisionError("float division by zero")
+        return run_one(case, cfg, seed, *rest)
+    monkeypatch.setattr(montecarlo, "_run_one", second_fails)
+    out = tmp_path / "mc"
+    assert cli.main(["montecarlo", "--runs", "3", "--workers", "0", "--out", str(out)]) == 1
+    printed = capsys.readouterr().out
+    assert "1 of 3 runs failed" in printed and "float division by zero" in printed
+    with open(out / "runs.csv", newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    failed = [r for r in rows if r["failed"] == "1"]
+    assert [(r["seed"], r["reason"]) for r in failed] == [("2", "ZeroDivisionError: float division by zero")]
+    assert {r["seed"] for r in rows} == {"1", "2", "3"}
