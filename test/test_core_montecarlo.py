@@ -1,8 +1,16 @@
 """Monte Carlo consistency of the flight-form filter, and the `montecarlo` command.
 
-The statistical checks use the two-sided 95% chi-square band for the number of runs: with N
-runs a consistent filter's mean NEES/NIS falls outside it 5% of the time, so each check is a
-fixed-seed regression with a stated false-alarm rate, not a tuned tolerance.
+The statistical checks, 53 in all: 45 of a mean NEES or NIS within its two-sided chi-square band
+for the number of runs (mc.band), and 8 of no run's |Cm_alpha error| / sigma beyond Z_MAX. Each
+is run at the level LEVEL that makes their family-wise false-alarm rate FAMILY = 5%: Sidak's
+LEVEL = 0.95^(1/53) = 0.99903 per check (the bands at 95% each, and |z| < 4, had given 1 -
+0.95^45 x 0.99369^8 = 90.5% had the checks been independent). The seeds are fixed, so the tests
+are deterministic: the rate is the probability that a correct filter fails at least one check
+on a fresh set of seeds (another N, another seed base, a change that draws the noise in
+another order), which is what a failure here must be weighed against. The checks share runs
+(the same runs at 0.5, 1 and 2 s), so they are positively correlated and the true family-wise
+rate is below 5%. The mean-error bounds (0.1% and 0.3% of Cm_alpha) are accuracy
+requirements, not part of that family.
 """
 
 import csv
@@ -11,7 +19,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
 
 from reentry_estimator import cli
 from reentry_estimator.core import montecarlo as mc
@@ -50,8 +58,22 @@ def random_ensemble(request):
     return rows, {s["time"]: s for s in mc.summarize(rows, N)}
 
 
-def describe(s, key):
-    return f"mean {key} {s[key]:.4f}, band [{s[key + '_lo']:.4f}, {s[key + '_hi']:.4f}] at t = {s['t_s']} s"
+FAMILY, CHECKS = 0.05, 53     # the family-wise false-alarm rate, and the checks it covers (docstring)
+LEVEL = (1.0 - FAMILY) ** (1.0 / CHECKS)               # Sidak: each check's level
+Z_MAX = float(norm.isf(0.5 * (1.0 - LEVEL ** (1.0 / N))))   # all N runs' |z| below it with LEVEL: 4.42
+
+
+def assert_in_band(s, key, what=""):
+    """The mean of ``key`` within its two-sided band at LEVEL for the runs and dof of summary ``s``
+    (dof: per run as the summary gives it, else 1)."""
+    n = s["n"]
+    lo, hi = mc.band(n, n * s.get(key + "_dof", 1), LEVEL)
+    assert lo <= s[key] <= hi, f"{what}mean {key} {s[key]:.4f}, band [{lo:.4f}, {hi:.4f}] at t = {s['t_s']} s"
+
+
+def test_the_family_wise_level_is_sidaks_for_the_checks_counted():
+    assert 1.0 - LEVEL ** CHECKS == pytest.approx(FAMILY, rel=1e-12)
+    assert 4.42 < Z_MAX < 4.43
 
 
 def test_band_is_the_chi_square_band_for_n_runs():
@@ -194,45 +216,45 @@ def test_cm_alpha_unbiased_at_2s(ensemble):
 def test_cm_alpha_nees_in_band_at_2s(ensemble):
     model, _, summary = ensemble
     s = summary["2"]
-    assert s["nees_cm_alpha_in_band"], f"{model}: {describe(s, 'nees_cm_alpha')}"
+    assert_in_band(s, "nees_cm_alpha", f"{model}: ")
 
 
 def test_nis_in_band_at_2s(ensemble):
     model, _, summary = ensemble
     s = summary["2"]
-    assert s["nis_in_band"], f"{model}: {describe(s, 'nis')}"
+    assert_in_band(s, "nis", f"{model}: ")
 
 
 @pytest.mark.parametrize("time", ("0.5", "1", "2"))
 def test_random_initial_cm_alpha_nees_in_band(random_ensemble, time):
     s = random_ensemble[1][time]
-    assert s["nees_cm_alpha_in_band"], describe(s, "nees_cm_alpha")
+    assert_in_band(s, "nees_cm_alpha")
 
 
 @pytest.mark.parametrize("time", ("0.5", "1", "2"))
 def test_random_initial_state_nees_in_band(random_ensemble, time):
     s = random_ensemble[1][time]
-    assert s["nees_state_in_band"], describe(s, "nees_state")
+    assert_in_band(s, "nees_state")
 
 
 @pytest.mark.parametrize("time", ("0.5", "1", "2"))
-def test_random_initial_nis_in_band_and_no_run_beyond_4_sigma(random_ensemble, time):
+def test_random_initial_nis_in_band_and_no_run_beyond_z_max(random_ensemble, time):
     s = random_ensemble[1][time]
-    assert s["nis_in_band"], describe(s, "nis")
-    assert s["max_abs_z"] < 4.0 and abs(s["cm_alpha_err_mean_pct"]) <= 0.3
+    assert_in_band(s, "nis")
+    assert s["max_abs_z"] < Z_MAX and abs(s["cm_alpha_err_mean_pct"]) <= 0.3
 
 
 def test_cm_alpha_nees_and_nis_in_band_at_half_and_one_second(ensemble):
     model, _, summary = ensemble
     for time in ("0.5", "1"):
         s = summary[time]
-        assert s["nees_cm_alpha_in_band"], f"{model}: {describe(s, 'nees_cm_alpha')}"
-        assert s["nis_in_band"], f"{model}: {describe(s, 'nis')}"
+        assert_in_band(s, "nees_cm_alpha", f"{model}: ")
+        assert_in_band(s, "nis", f"{model}: ")
 
 
-def test_no_run_ends_beyond_4_sigma(ensemble):
+def test_no_run_ends_beyond_z_max(ensemble):
     model, _, summary = ensemble
-    assert summary["2"]["max_abs_z"] < 4.0, model
+    assert summary["2"]["max_abs_z"] < Z_MAX, model
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -245,8 +267,8 @@ def test_accelerometer_noise_of_half_a_metre_per_second_squared_per_axis():
     rows = mc.run_many(case, cfg, N)
     s = {x["time"]: x for x in mc.summarize(rows, N)}["2"]
     assert abs(s["cm_alpha_err_mean_pct"]) <= 0.3, s["cm_alpha_err_mean_pct"]
-    assert s["nees_cm_alpha_in_band"], describe(s, "nees_cm_alpha")
-    assert s["nis_in_band"], describe(s, "nis")
+    assert_in_band(s, "nees_cm_alpha")
+    assert_in_band(s, "nis")
 
 
 def test_truth_in_the_1976_atmosphere():
@@ -257,7 +279,8 @@ def test_truth_in_the_1976_atmosphere():
         rows = mc.run_many(case, cfg, n)
         s = {x["time"]: x for x in mc.summarize(rows, n)}["2"]
         if model == "ratio":
-            assert abs(s["cm_alpha_err_mean_pct"]) <= 0.3 and s["nees_cm_alpha_in_band"], s
+            assert abs(s["cm_alpha_err_mean_pct"]) <= 0.3, s
+            assert_in_band(s, "nees_cm_alpha")
             assert s["converged"] == n
         else:
             assert not any(r["converged"] for r in rows), "the K-model certified a wrong answer"
@@ -378,6 +401,6 @@ def test_the_smoother_is_consistent_and_never_less_sure_than_the_filter(random_e
     state at every sample of every run at most the filter's."""
     rows, summary = random_ensemble
     s = summary[time]
-    assert s["nees_cm_alpha_smoothed_in_band"], describe(s, "nees_cm_alpha_smoothed")
-    assert s["nees_state_smoothed_in_band"], describe(s, "nees_state_smoothed")
+    assert_in_band(s, "nees_cm_alpha_smoothed")
+    assert_in_band(s, "nees_state_smoothed")
     assert all(r["smoothed_sigma_le_filter"] for r in rows)
