@@ -5,6 +5,11 @@ exactly symmetric and positive definite, its condition number in units of the in
 after the first 2 s the Cm_alpha estimate within 3 of its own sigmas of the truth, the held one
 (damped: no incidence left) included, whose sigma grows by its process noise instead. The
 default parameter vector, less what a constant altitude leaves unresolved (core/long_runs.py).
+
+The |z| < 3 bound is one run's, not a check with a family-wise rate: a consistent filter's z
+exceeds 3 at a given sample with probability 0.27%, but one run's z are a strongly correlated
+series (the estimate moves little from sample to sample), so no rate for 10^4 independent draws
+applies to its maximum; the Monte Carlo tests (test_core_montecarlo.py) carry the stated rates.
 """
 
 from dataclasses import replace
