@@ -159,10 +159,11 @@ def test_debug_logs_say_what_became_of_every_input_and_sample(graph, capfd):
     assert "[DEBUG]" not in capfd.readouterr().err
 
 
-def test_a_replay_paused_after_its_first_message_is_still_a_new_flight(graph):
+def test_a_replay_paused_after_its_first_message_is_still_a_new_flight(graph, capfd):
     """The flight, then again, the second pass pausing after its first message until the node
     has given up waiting (inputs stale, two quiet timer ticks: a slow replay): that first
-    message, held, is continued by the next when it comes, and the second pass is the first."""
+    message, held, is continued by the next when it comes, and the second pass is the first.
+    The node says where time went back from, and to."""
     est, rec, feed = rig(graph)
     n = len(clean()) - 1
     fly(graph, est, rec, feed, clean(), n)
@@ -175,3 +176,5 @@ def test_a_replay_paused_after_its_first_message_is_still_a_new_flight(graph):
     assert (c["resets"], c["stamp"], c["incomplete"]) == (1, 0, 0), c
     published = published_estimates(rec, "/")
     assert published[n:] == published[:n] == expected_estimates(reference(), reference()[0][0].layout.cn_alpha)
+    assert "time went back on 'imu' (stamp 0.020000 s, -1.98 s from the last sample at 2.000000 s): a new run" \
+        in capfd.readouterr().err

@@ -262,6 +262,7 @@ class EstimatorNode(Node):
                                     throttle_duration_sec=1.0)
             return
         assembler = self.assembler
+        last = assembler.last           # the last sample's stamp, for a reset's line
         outcome = assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None, **extras)
         if debug:
             self.get_logger().debug(f"input '{topic}' stamp {stamp * 1e-9:.6f} s: {outcome}"
@@ -269,7 +270,9 @@ class EstimatorNode(Node):
                                        if outcome == HELD else ""))
         self._log_stamp_drops(assembler)
         if outcome == RESET:
-            self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s)")
+            after = "" if last is None else \
+                f", {(stamp - last) * 1e-9:+.6g} s from the last sample at {last * 1e-9:.6f} s"
+            self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s{after}): a new run")
         elif outcome not in (ACCEPTED, HELD):
             self.get_logger().warning(
                 f"dropped {'an' if outcome[0] in 'aeiou' else 'a'} {outcome} message on '{topic}' "
