@@ -1,15 +1,19 @@
 """The estimate history as the paper draws it (Figs. 4 and 5): estimate with its 1-sigma
 band, the same zoomed on the settled part, gain-innovation product, and standard deviation,
 for Cm_alpha and for Cl (its known value, sigma 0, where the filter does not estimate it); with
-the post-flight smoother's estimate and sigma beside the filter's when it ran.
+the post-flight smoother's estimate and sigma beside the filter's when it ran. Several histories
+(the K-model and the ratio model, as the paper sets them side by side) overlay on one figure.
 
 The figures are built on :class:`matplotlib.figure.Figure` directly, not through pyplot: no
 global figure state, no backend to choose (saving renders with Agg), nothing to close.
 """
 
 from array import array
+import io
 import math
+from pathlib import Path
 
+from matplotlib import ticker
 from matplotlib.figure import Figure
 
 # (index in Estimate.coefficients, name, unit): Cm_alpha per radian of angle of attack, Cl a
@@ -17,6 +21,63 @@ from matplotlib.figure import Figure
 COEFFICIENTS = ((1, "Cm_alpha", "1/rad"), (0, "Cl", "-"))
 SETTLED_FRACTION = 0.6      # the zoom without a Tf: the last 60% of the history
 T_LABEL = "t since first sample (s)"
+MIN_LABELS = 4              # labelled ticks an axis shows at least (ReadableLogLocator)
+# One style per overlaid history, as the paper's Fig. 4 (solid: the present model, dotted: the K-model).
+STYLES = (("tab:blue", "-"), ("tab:orange", ":"), ("tab:purple", "--"), ("tab:brown", "-."))
+
+
+class ReadableLogLocator(ticker.Locator):
+    """Major ticks of a log axis at least MIN_LABELS of which fall in its view, whatever its span:
+    matplotlib's own labels only the decades (or, under one decade, a few of 1..9 x 10^n), which
+    leaves a band of 0.74 .. 1.30 with the labels 0.8, 0.9, 1 to read it against. Under a decade:
+    evenly spaced round values (1-2-2.5-5 steps); up to 2.5 decades 1, 2, 3, 5 x 10^n (four a
+    decade); up to 5 decades 1, 3 x 10^n; beyond, the decades (at least five)."""
+
+    def __call__(self):
+        lo, hi = sorted(self.axis.get_view_interval())
+        return self.tick_values(lo, hi)
+
+    def tick_values(self, vmin, vmax):
+        vmin, vmax = sorted((vmin, vmax))
+        if not (vmin > 0 and math.isfinite(vmax)):
+            return ticker.LogLocator().tick_values(vmin, vmax)
+        decades = math.log10(vmax / vmin)
+        if decades < 1:
+            return ticker.MaxNLocator(nbins=2 * MIN_LABELS, steps=(1, 2, 2.5, 5, 10)).tick_values(vmin, vmax)
+        subs = (1, 2, 3, 5) if decades < 2.5 else (1, 3) if decades < 5 else (1,)
+        return ticker.LogLocator(subs=subs, numticks=100).tick_values(vmin, vmax)
+
+
+def readable_log(ax):
+    """A log y axis labelled by :class:`ReadableLogLocator` in plain numbers, unlabelled minor ticks."""
+    ax.set_yscale("log")
+    ax.yaxis.set_major_locator(ReadableLogLocator())
+    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda x, pos=None: f"{x:.6g}"))   # 1.005, 3e-05
+    ax.yaxis.set_minor_locator(ticker.LogLocator(subs="all", numticks=100))
+    ax.yaxis.set_minor_formatter(ticker.NullFormatter())
+
+
+def plain_linear(ax):
+    """Tick labels that read as the values themselves: no offset (-0.7 + 1e-3 x ...) on a narrow
+    range, no multiplier (x 1e-6) above a small one."""
+    for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+        if axis.get_scale() == "linear":
+            ax.ticklabel_format(axis=name, style="plain", useOffset=False)
+
+
+def save(fig, path, dpi=80):
+    """Write ``fig`` to ``path``; a PNG in 256 colours (Pillow, matplotlib's own PNG writer): bands,
+    lines and text need no more, and the file is a third of the full-colour one's size (the README's
+    figures are committed)."""
+    if Path(path).suffix.lower() not in ("", ".png"):
+        fig.savefig(path, dpi=dpi)
+        return
+    from PIL import Image
+    full = io.BytesIO()
+    fig.savefig(full, format="png", dpi=dpi)
+    full.seek(0)
+    with Image.open(full) as image:
+        image.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(path, format="png", optimize=True)
 
 
 def _parameter_scale(e):
@@ -91,76 +152,97 @@ def _band(ax, t, value, sigma, **kwargs):
 
 
 def plot_history(history, path, title, truth=None, tf=None):
-    """Write a PNG of a :class:`History` to ``path``; returns the :class:`~matplotlib.figure.Figure`.
+    """Write a PNG of one :class:`History` to ``path`` (:func:`plot_overlay`); returns the Figure."""
+    return plot_overlay([(None, history, tf)], path, title, truth)
+
+
+def plot_overlay(models, path, title, truth=None):
+    """Write a PNG of the histories ``models`` [(label or None, History, Tf or None)] overlaid, one
+    colour and line style each, to ``path``; returns the :class:`~matplotlib.figure.Figure`.
 
     Columns Cm_alpha and Cl; rows: the estimate with its 1-sigma band over the whole history, the
-    same zoomed on the settled part (from Tf, else the last 60%: y-range from the estimates and
-    bands there and the truth), the gain-innovation product, the sigma (log scale). The smoothed
-    estimate and sigma are drawn too when the history has them; Tf is the green line.
+    same zoomed on the settled part (from the latest Tf, else the last 60%: y-range from the
+    estimates and bands there and the truth), the gain-innovation product, the sigma (log scale).
+    Every axis has its own time label and tick labels; the whole-history rows share one time axis
+    per column (the zoom has its own). The smoothed estimate and sigma are drawn too when a history
+    has them; each Tf is a vertical line in its history's colour, labelled with its value.
     """
-    t = history.t
-    fig = Figure(figsize=(12, 11))
+    fig = Figure(figsize=(12, 13))
     axes = fig.subplots(4, 2)
-    start = settled_from(t, tf)
+    tfs = [tf for _, _, tf in models if tf is not None and math.isfinite(tf)]
+    t_end = max((h.t[-1] for _, h, _ in models if len(h.t)), default=None)
+    longest = max((h.t for _, h, _ in models), key=len)
+    start = settled_from(longest, max(tfs) if tfs else None)
     for col, (i, name, unit) in enumerate(COEFFICIENTS):
         top, zoom, eps_ax, sigma_ax = axes[:, col]
         for ax in (eps_ax, sigma_ax):
             ax.sharex(top)
-        value, sigma = history.value[i], history.sigma[i]
-        smoothed, smoothed_sigma = history.smoothed[i], history.smoothed_sigma[i]
-        for ax in (top, zoom):
-            ax.plot(t, value, label=f"{name} estimate")
-            _band(ax, t, value, sigma, alpha=0.3, label="1 sigma")
+        bands, known = [], True
+        for m, (label, h, tf) in enumerate(models):
+            color, style = STYLES[m % len(STYLES)]
+            who = "" if label is None else f"{label}: "
+            t, value, sigma = h.t, h.value[i], h.sigma[i]
+            smoothed, smoothed_sigma = h.smoothed[i], h.smoothed_sigma[i]
+            for ax in (top, zoom):
+                ax.plot(t, value, color=color, linestyle=style, label=f"{who}{name} estimate")
+                _band(ax, t, value, sigma, color=color, alpha=0.25, label=f"{who}1 sigma")
+                if smoothed:
+                    ax.plot(t, smoothed, color="tab:red", linestyle=style, label=f"{who}{name} smoothed (RTS)")
+                    _band(ax, t, smoothed, smoothed_sigma, color="tab:red", alpha=0.15, label=f"{who}smoothed 1 sigma")
+            if start is not None:
+                late = [k for k in range(len(t)) if t[k] >= start]
+                bands.append(([value[k] for k in late], [sigma[k] for k in late]))
+                if smoothed:
+                    bands.append(([smoothed[k] for k in late], [smoothed_sigma[k] for k in late]))
+            eps_ax.plot(t, h.eps[i], color=color, linestyle=style, label=f"{who}eps" if label else None)
+            # A coefficient the filter takes as known has sigma 0 throughout: nothing to draw on a log scale.
+            known = known and not any(sd > 0.0 for sd in sigma)
+            sigma_ax.plot(t, sigma, color=color, linestyle=style, label=f"{who}filter")
             if smoothed:
-                ax.plot(t, smoothed, color="tab:red", label=f"{name} smoothed (RTS)")
-                _band(ax, t, smoothed, smoothed_sigma, color="tab:red", alpha=0.2, label="smoothed 1 sigma")
+                sigma_ax.plot(t, smoothed_sigma, color="tab:red", linestyle=style, label=f"{who}smoothed")
+            if tf is not None:
+                for ax in axes[:, col]:
+                    ax.axvline(tf, color="g" if label is None else color, linewidth=0.8,
+                               label=f"{who}Tf {tf:.2f} s" if ax is top else None)
+        for ax in (top, zoom):
             if truth is not None:
                 ax.axhline(truth[i], color="k", linestyle="--", linewidth=1, label=f"truth {truth[i]:g}")
             ax.set_ylabel(f"{name} ({unit})")
         top.set_label(name)
-        top.legend(loc="best", fontsize=8)
+        top.set_title(f"{name}: estimate and 1 sigma, whole history", fontsize=9)
+        top.legend(loc="best", fontsize=7)
 
         zoom.set_label(f"{name} zoom")
         if start is not None:
-            late = [k for k in range(len(t)) if t[k] >= start]
-            bands = [([value[k] for k in late], [sigma[k] for k in late])]
-            if smoothed:
-                bands.append(([smoothed[k] for k in late], [smoothed_sigma[k] for k in late]))
             limits = band_limits(bands, () if truth is None else (truth[i],))
-            if t[-1] > start:
-                zoom.set_xlim(start, t[-1])
+            if t_end > start:
+                zoom.set_xlim(start, t_end)
             if limits is not None:
                 zoom.set_ylim(*limits)
-            since = "Tf" if start == tf else f"the last {SETTLED_FRACTION:.0%}"
+            since = "Tf" if tfs and start == max(tfs) else f"the last {SETTLED_FRACTION:.0%}"
             zoom.set_title(f"{name}, settled part: t >= {start:.3g} s ({since})", fontsize=9)
-        zoom.set_xlabel(T_LABEL)
 
-        eps_ax.plot(t, history.eps[i])
         eps_ax.set_ylabel(f"eps {name} ({unit})")
         eps_ax.set_title(f"eps {name}: gain x innovation, the update's step of the estimate", fontsize=9)
         eps_ax.set_label(f"eps {name}")
+        if len(models) > 1:
+            eps_ax.legend(loc="best", fontsize=7)
 
-        # A coefficient the filter takes as known has sigma 0 throughout: nothing to draw on a log scale.
-        known = not any(sd > 0.0 for sd in sigma)
-        draw = sigma_ax.plot if known else sigma_ax.semilogy
-        draw(t, sigma, label="filter")
         if known:
             sigma_ax.set_title(f"{name} taken as known (not estimated): sigma 0", fontsize=9)
-        if smoothed:
-            draw(t, smoothed_sigma, color="tab:red", label="smoothed")
-            sigma_ax.legend(loc="best", fontsize=8)
+        else:
+            readable_log(sigma_ax)
+        if any(h.smoothed[i] for _, h, _ in models) or len(models) > 1:
+            sigma_ax.legend(loc="best", fontsize=7)
         sigma_ax.set_ylabel(f"sigma {name} ({unit})")
-        sigma_ax.set_xlabel(T_LABEL)
         sigma_ax.set_label(f"sigma {name}")
 
-        top.tick_params(labelbottom=False)
-        eps_ax.tick_params(labelbottom=False)
         for ax in axes[:, col]:
+            ax.set_xlabel(T_LABEL)
             ax.grid(True, which="major", linewidth=0.4)
-            if tf is not None:
-                ax.axvline(tf, color="g", linewidth=0.8)
+            plain_linear(ax)
         sigma_ax.grid(True, which="minor", linewidth=0.2, alpha=0.5)
-    fig.suptitle(title + ("" if tf is None else f"  (converged at Tf = {tf:.2f} s, green)"))
+    fig.suptitle(title)
     fig.tight_layout(w_pad=2.0)
-    fig.savefig(path, dpi=100)
+    save(fig, path)
     return fig

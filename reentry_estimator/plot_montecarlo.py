@@ -9,19 +9,11 @@ import math
 
 import matplotlib
 import numpy as np
-from matplotlib import ticker
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from .core.montecarlo import by_run, band, time_series
-from .plot import settled_from
-
-
-class _PlainLog(ticker.LogFormatter):
-    """The log axis' own choice of labelled ticks, written as plain numbers: 0.5, 2, 10."""
-
-    def __call__(self, x, pos=None):
-        return f"{x:g}" if super().__call__(x, pos) else ""
+from .plot import plain_linear, readable_log, save, settled_from
 
 
 def zoom_start(runs, t):
@@ -69,6 +61,7 @@ def plot_histories(rows, path):
         ax.set_xlabel("t (s)")
         ax.grid(True, linewidth=0.4)
         ax.set_label(label)
+        plain_linear(ax)
     axes[0].plot([], [], color="gray", linewidth=0.6, label="estimate (one line per run)")
     axes[0].plot([], [], color="gray", linewidth=0.6, linestyle=":", label="truth +- the run's 1 sigma")
     axes[0].legend(loc="best", fontsize=8)
@@ -81,7 +74,7 @@ def plot_histories(rows, path):
     since = "the runs' median Tf" if from_tf else "the last 60%"
     axes[1].set_title(f"zoom on the settled part: t >= {start:.3g} s ({since})")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save(fig, path)
     return fig
 
 
@@ -103,15 +96,14 @@ def plot_consistency(rows, path, runs):
                         label=f"95% band, {runs} runs")
         ax.plot(t[ok], (dof[ok] / n[ok]), color="C2", linewidth=0.8, linestyle="--", label="expected (dof)")
         ax.plot(t[ok], ts[key][ok], color="C0", linewidth=1.0, label=label)
-        ax.set_yscale("log")
-        ax.yaxis.set_major_formatter(_PlainLog())                 # 0.5, 2: not 5 x 10^-1, 2 x 10^0
-        ax.yaxis.set_minor_formatter(_PlainLog(labelOnlyBase=False))
+        readable_log(ax)                     # 0.74 .. 1.30 read against 0.7, 0.8, ..., 1.3, not 0.8, 0.9, 1
         ax.set_ylabel(f"mean {short} (-)")
         ax.set_label(short)
         ax.grid(True, which="both", linewidth=0.4)
         ax.legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("t (s)")
+        ax.set_xlabel("t (s)")                       # each its own, on the one time axis they share
+        ax.tick_params(labelbottom=True)
     axes[0].set_title(f"Consistency over {runs} Monte Carlo runs")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save(fig, path)
     return fig

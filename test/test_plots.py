@@ -1,18 +1,21 @@
 """The plots (estimates.png, histories.png, consistency.png) on synthetic data: no ROS graph, no flight.
 
 Each plotting function writes its PNG and returns the matplotlib Figure, which is checked here:
-a unit in parentheses on every y axis, a time label on the bottom row, grid lines on every axis,
-and a zoom panel on the settled part of Cm_alpha whose range shows the truth and the band.
+a unit in parentheses on every y axis, a time label and time tick labels of its own on every
+axis, at least plot.MIN_LABELS labelled ticks in view on each axis (the issue-19 defect: a log
+axis labelled 0.8 / 0.9 / 1 only), grid lines on every axis, the Tf line where Tf is, and a zoom
+panel on the settled part of Cm_alpha whose range shows the truth and the band.
 """
 
 import math
 import re
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from reentry_estimator import plot, plot_montecarlo
-from reentry_estimator.core.montecarlo import RUN_COLUMNS
+from reentry_estimator.core.montecarlo import RUN_COLUMNS, band
 
 PNG = b"\x89PNG\r\n\x1a\n"
 UNIT = re.compile(r"\(([^()]+)\)\s*$")          # "... (1/rad)", "... (-)", "... (s)"
@@ -45,18 +48,56 @@ def by_label(fig):
     return {ax.get_label(): ax for ax in fig.axes if ax.get_label()}
 
 
+def labelled_ticks(axis):
+    """{tick value: its label} of the ticks in the axis' view whose label is not empty, as drawn:
+    the axis' own locator and formatter (major and minor) at its final view limits."""
+    lo, hi = sorted(axis.get_view_interval())
+    labelled = {}
+    for locator, formatter in ((axis.get_major_locator(), axis.get_major_formatter()),
+                               (axis.get_minor_locator(), axis.get_minor_formatter())):
+        locs = [x for x in locator() if lo - 1e-9 * abs(hi - lo) <= x <= hi + 1e-9 * abs(hi - lo)]
+        formatter.set_locs(locs)
+        labelled.update({x: text for x, text in zip(locs, formatter.format_ticks(locs)) if text.strip()})
+    return labelled
+
+
+def tick_number(text):
+    return float(text.replace("\u2212", "-"))       # matplotlib writes a minus as U+2212
+
+
 def assert_axes_complete(fig):
-    """Every axis: a ylabel ending in a unit in parentheses, grid lines on; the bottom row: a t (s) label."""
+    """Every axis: a ylabel ending in a unit in parentheses, grid lines on, an xlabel t ... (s) of
+    its own with its tick labels shown, and at least MIN_LABELS labelled ticks in view on x and y,
+    each label the value at its tick (so that no axis is read against another's labels)."""
     assert fig.axes
     for ax in fig.axes:
+        name = ax.get_label()
         ylabel = ax.get_ylabel()
-        assert UNIT.search(ylabel), f"axis {ax.get_label()!r}: ylabel {ylabel!r} has no unit in parentheses"
+        assert UNIT.search(ylabel), f"axis {name!r}: ylabel {ylabel!r} has no unit in parentheses"
         for grid in (ax.xaxis.get_gridlines(), ax.yaxis.get_gridlines()):
-            assert grid and all(line.get_visible() for line in grid), f"axis {ax.get_label()!r}: grid off"
-        if ax.get_subplotspec().is_last_row():
-            xlabel = ax.get_xlabel()
-            assert xlabel.startswith("t") and UNIT.search(xlabel).group(1) == "s", (
-                f"bottom-row axis {ax.get_label()!r}: xlabel {xlabel!r}")
+            assert grid and all(line.get_visible() for line in grid), f"axis {name!r}: grid off"
+        xlabel = ax.get_xlabel()
+        assert xlabel.startswith("t") and UNIT.search(xlabel).group(1) == "s", f"axis {name!r}: xlabel {xlabel!r}"
+        assert all(tick.label1.get_visible() for tick in ax.xaxis.get_major_ticks()), f"axis {name!r}: x labels hidden"
+        for axis in (ax.xaxis, ax.yaxis):
+            labelled = labelled_ticks(axis)
+            assert len(labelled) >= plot.MIN_LABELS, f"axis {name!r}: {axis.axis_name} tick labels {labelled}"
+            # A plain value at each tick, no offset or multiplier to add in one's head (a known Cl's
+            # sigma 0 axis excepted: nothing to read there but 0).
+            if axis.get_scale() == "log" or "taken as known" not in ax.get_title():
+                for x, text in labelled.items():
+                    assert tick_number(text) == pytest.approx(x, rel=1e-5, abs=1e-12 * max(map(abs, labelled))), (
+                        f"axis {name!r}: label {text!r} at {x}")
+
+
+def assert_tf_line(ax, tf):
+    """A vertical line at x = tf, in data coordinates, inside the axis' own view."""
+    lines = [line for line in ax.get_lines() if len(line.get_xdata()) == 2 and
+             line.get_xdata()[0] == line.get_xdata()[1] and
+             line.get_transform().contains_branch_seperately(ax.transData)[0]]    # x in data coordinates
+    assert any(line.get_xdata()[0] == pytest.approx(tf) for line in lines), f"axis {ax.get_label()!r}: no Tf line"
+    lo, hi = ax.get_xlim()
+    assert lo <= tf <= hi, f"axis {ax.get_label()!r}: Tf {tf} outside its view {lo}..{hi}"
 
 
 def line_labels(ax):
@@ -80,6 +121,19 @@ def test_plot_history_units_grid_and_zoom(tmp_path, smoothed):
         assert any("smoothed" in label for label in line_labels(axes[name])) == smoothed
 
     full, zoom = axes["Cm_alpha"], axes["Cm_alpha zoom"]
+    # The whole-history rows share one time axis per column, explicitly; the zoom has its own.
+    for name in ("Cm_alpha", "Cl"):
+        top = axes[name]
+        for panel in (f"eps {name}", f"sigma {name}"):
+            assert top.get_shared_x_axes().joined(top, axes[panel])
+            assert axes[panel].get_xlim() == top.get_xlim()
+        assert not top.get_shared_x_axes().joined(top, axes[f"{name} zoom"])
+        for panel in (name, f"{name} zoom", f"eps {name}", f"sigma {name}"):
+            assert_tf_line(axes[panel], TF)
+        # Tf read against the top row's own labels: labelled ticks on both sides of it, within a third of its span.
+        marks = sorted(labelled_ticks(top.xaxis))
+        below, above = max(x for x in marks if x <= TF), min(x for x in marks if x >= TF)
+        assert above - below <= (top.get_xlim()[1] - top.get_xlim()[0]) / 3
     # The zoom starts at Tf, ends with the history, and is far narrower than the whole history...
     assert zoom.get_xlim() == pytest.approx((TF, h.t[-1]))
     lo, hi = zoom.get_ylim()
@@ -195,5 +249,39 @@ def test_montecarlo_consistency_units_and_grid(tmp_path):
     assert set(axes) == {"NEES Cm_alpha", "NEES state", "NIS"}
     for ax in axes.values():
         assert ax.get_ylabel().endswith("(-)") and ax.get_yscale() == "log"
-    # One time axis for the three panels, labelled once, at the bottom.
-    assert [ax.get_xlabel() for ax in fig.axes] == ["", "", "t (s)"]
+    # One time axis for the three panels, each with its label.
+    assert all(fig.axes[0].get_shared_x_axes().joined(fig.axes[0], ax) for ax in fig.axes)
+
+
+def test_montecarlo_consistency_reads_the_band_limits(tmp_path):
+    """The issue-19 case: a mean NEES inside 0.74 .. 1.30 over a narrow log axis is labelled every
+    0.1 or finer, and each band limit lies within 0.1 of a label (read to +- 0.05 by eye); the
+    defect's labels (0.8 / 0.9 / 1) left 1.30 three tenths from the nearest."""
+    rows = mc_rows(runs=100, tf=(None,) * 100)
+    for row in rows:
+        row["nees_cm_alpha"] = 1.0 + 0.2 * math.sin(20 * row["t_s"])
+    fig = plot_montecarlo.plot_consistency(rows, tmp_path / "consistency.png", 100)
+    assert_axes_complete(fig)
+    axis = by_label(fig)["NEES Cm_alpha"].yaxis
+    marks = sorted(labelled_ticks(axis))
+    lo, hi = band(100, 100)        # the band of 100 runs of 1 dof: ~0.74 .. 1.30
+    assert max(np.diff(marks)) <= 0.1 + 1e-12, marks
+    for limit in (lo, hi):
+        assert min(abs(x - limit) for x in marks) <= 0.1, (limit, marks)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_readable_log_locator_labels_any_span(seed):
+    """Over spans from 1.01 to 10^9, MIN_LABELS ticks or more fall in view, with distinct labels."""
+    from matplotlib.figure import Figure
+    rng = np.random.default_rng(seed)
+    ax = Figure().subplots()
+    ax.plot([1e-6, 1e6], [1e-6, 1e6])
+    plot.readable_log(ax)
+    for _ in range(250):
+        lo = 10 ** rng.uniform(-6, 3)
+        hi = lo * 10 ** rng.uniform(math.log10(1.01), 9)
+        ax.set_ylim(lo, hi)
+        labelled = labelled_ticks(ax.yaxis)
+        assert len(labelled) >= plot.MIN_LABELS, (lo, hi, labelled)
+        assert len(set(labelled.values())) == len(labelled), (lo, hi, labelled)
