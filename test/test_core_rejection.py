@@ -10,6 +10,7 @@ limit.
 """
 
 import math
+import re
 from dataclasses import replace
 
 import pytest
@@ -55,6 +56,24 @@ def test_one_bad_sample_is_rejected_counted_and_costs_nothing_else(flight_cfg, s
         Estimator(flight_cfg, compiled=compiled).add(spoil(samples[0])) if reason == IMPLAUSIBLE else \
             _add_until(Estimator(flight_cfg, compiled=compiled), samples[:50] + [spoil(samples[50])])
     assert raised.value.reason == reason and str(samples[0 if reason == IMPLAUSIBLE else 50].stamp) in str(raised.value)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("altitude", [-1e30, -1e6, -611.0, 1e30, 44_400.0])
+def test_an_altitude_outside_the_k_models_atmosphere_is_implausible(flight_cfg, samples, altitude, compiled):
+    """Eq. 7 has a density from the lowest land to its ceiling (44.3 km): an altitude outside is
+    no flight's, rejected before it reaches the filter (it was a failed step and a reset)."""
+    cfg = replace(flight_cfg, model="kelsey")
+    clean = [e for e in Estimator(cfg, compiled=compiled).run(samples) if e is not None]
+    spoilt = list(samples)
+    spoilt[50] = replace(spoilt[50], altitude=altitude)
+    est = Estimator(cfg, compiled=compiled)
+    out = [e for e in est.run(spoilt) if e is not None]
+    assert est.rejected == {IMPLAUSIBLE: 1, OUTLIER: 0} and est.jumps == 0 and len(out) == len(clean) - 1
+    for a, b, s in zip(out[-1].values, clean[-1].values, clean[-1].sigmas):
+        assert abs(a - b) < 0.2 * s, (altitude, a, b, s)
+    with pytest.raises(Rejected, match=re.escape(f"altitude {altitude!r} m outside the kelsey atmosphere")):
+        _add_until(Estimator(cfg, compiled=compiled), samples[:50] + [spoilt[50]])
 
 
 def _add_until(est, samples):

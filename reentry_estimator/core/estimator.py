@@ -386,12 +386,21 @@ class Estimator:
             self.__init__(self.cfg, self.initial_state, self.initial_offset, self.compiled)
 
     def _check_plausible(self, sample):
-        """Refuse a sample no flight produces (the filter untouched): u <= 0 where u is measured
-        (a NaN is the finiteness check's)."""
+        """Refuse a sample no flight produces (the filter untouched): u <= 0 where u is measured,
+        an altitude outside the assumed atmosphere's range where the model reads one (a NaN is
+        the finiteness check's)."""
         if self._first_measured == 0 and sample.measured[0] <= 0.0:
-            self.rejected[IMPLAUSIBLE] += 1
-            raise Rejected(IMPLAUSIBLE, f"sample at {sample.stamp} ns: u = {sample.measured[0]!r} m/s, not > 0 "
-                                        f"(flying forward): alpha and beta have no meaning")
+            self._implausible(f"sample at {sample.stamp} ns: u = {sample.measured[0]!r} m/s, not > 0 "
+                              f"(flying forward): alpha and beta have no meaning")
+        if self.model.exo_name == "altitude":
+            low, high = self.model.atmosphere.altitude_range
+            if math.isfinite(sample.altitude) and not low <= sample.altitude < high:
+                self._implausible(f"sample at {sample.stamp} ns: altitude {sample.altitude!r} m outside "
+                                  f"the {self.model.atmosphere.name} atmosphere's [{low:g}, {high:g}) m")
+
+    def _implausible(self, why):
+        self.rejected[IMPLAUSIBLE] += 1
+        raise Rejected(IMPLAUSIBLE, why)
 
     def add(self, sample):
         """Consume one sample; returns the new Estimate, or None for the first (initialising) one.
