@@ -6,6 +6,7 @@ covers a damaged byte. ``rosbag2_layout`` makes one; the fuzz test (test_bag_fuz
 """
 
 import os
+import re
 import shutil
 import struct
 from collections import Counter
@@ -188,6 +189,44 @@ def test_chunk_and_summary_crcs_are_checked_where_set(tmp_path):
         BagReader(tmp_path / "summary.mcap")
 
 
+def chunk_index_records(data):
+    """(summary start, [offset of each ChunkIndex record's body]) of an MCAP file's bytes."""
+    footer = len(data) - 8 - 29                     # opcode, length, summary start, offset start, CRC; magic
+    summary_start = struct.unpack_from("<Q", data, footer + 9)[0]
+    at, found = summary_start, []
+    while at < footer:
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        if opcode == 0x08:
+            found.append(at + 9)
+        at += 9 + length
+    return summary_start, found
+
+
+@pytest.mark.parametrize("fault", ["outside", "overlapping"])
+def test_a_chunk_index_outside_the_data_section_or_overlapping_another_is_refused(layout, fault):
+    """The last chunk's index one byte longer than the data section leaves (its message indexes
+    then end past it), or the second chunk's start one byte into the first: the summary CRC
+    cleared (0: not set), so that only the index check can tell."""
+    data = bytearray(layout.read_bytes())
+    summary_start, bodies = chunk_index_records(data)
+    indexes = sorted(bodies, key=lambda b: struct.unpack_from("<Q", data, b + 16)[0])
+    body = indexes[-1] if fault == "outside" else indexes[1]
+    start, length = struct.unpack_from("<QQ", data, body + 16)
+    offsets_size = struct.unpack_from("<I", data, body + 32)[0]      # the message index offsets map
+    message_index_length = struct.unpack_from("<Q", data, body + 36 + offsets_size)[0]
+    if fault == "outside":
+        length = summary_start - start - message_index_length + 1
+    else:
+        start -= 1
+    struct.pack_into("<QQ", data, body + 16, start, length)
+    data[-8 - 4:-8] = bytes(4)
+    layout.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=rf"^{layout}: corrupt MCAP summary: a chunk index points at bytes {start}\.\."
+                                       rf"{start + length}, overlapping another chunk or outside the data section "
+                                       rf"\(8\.\.{summary_start}\)$"):
+        BagReader(layout)
+
+
 def with_an_undecodable_imu(path):
     """Group 1's bag at ``path`` with its IMU message at log time 0.2 s five bytes of no Imu."""
     with BagReader(GROUP1) as source, BagWriter(path) as bag:
@@ -210,8 +249,9 @@ def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
 
 def write_raw(path, channels, messages, miscount=None):
     """An MCAP file: ``channels`` topic -> (message encoding, schema name or None, schema text);
-    ``messages`` [(topic, log time, data)]; ``miscount`` topic -> what its statistics add to its
-    true count (the total too, so that the summary still describes the file)."""
+    ``messages`` [(topic, log time, data)], a topic that is an int being a channel id the file
+    does not define (and its statistics do not count); ``miscount`` topic -> what its statistics
+    add to its true count (the total too, so that the summary still describes the file)."""
     with open(path, "wb") as handle:
         writer = Writer(handle, compression=CompressionType.NONE)
         writer.start(profile="ros2", library="test_bag_integrity")
@@ -220,8 +260,10 @@ def write_raw(path, channels, messages, miscount=None):
             schema = writer.register_schema(schema_name, "ros2msg", text) if schema_name else 0
             ids[topic] = writer.register_channel(topic, encoding, schema, {"offered_qos_profiles": ""})
         for topic, log_time, data in messages:
-            writer.add_message(ids[topic], log_time, data, log_time)
+            writer.add_message(ids.get(topic, topic), log_time, data, log_time)   # an int: that channel id
         statistics = writer._Writer__statistics          # what finish() writes, summary CRC included
+        for channel in set(statistics.channel_message_counts) - set(ids.values()):
+            statistics.message_count -= statistics.channel_message_counts.pop(channel)   # no channel, no count
         for topic, delta in (miscount or {}).items():
             statistics.channel_message_counts[ids[topic]] += delta
             statistics.message_count += delta
@@ -229,10 +271,11 @@ def write_raw(path, channels, messages, miscount=None):
     return path
 
 
-def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None):
+def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None, stray=()):
     """Group 1 rewritten: topics renamed, types in the legacy 'pkg/Type' form, channels added
     (``extra``: topic -> (encoding, schema name, text, [(log time, data)])), some re-encoded, some
-    miscounted (``miscount``, as write_raw's)."""
+    miscounted (``miscount``, as write_raw's), messages added on channels it does not define
+    (``stray``: [(channel id, log time, data)])."""
     with BagReader(GROUP1) as source, open(source.files[0], "rb") as handle:
         schemas = {s.name: s.data for s in make_reader(handle).get_summary().schemas.values()}
         channels, messages = {}, []
@@ -243,7 +286,20 @@ def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None,
     for topic, (enc, schema_name, text, items) in (extra or {}).items():
         channels[topic] = (enc, schema_name, text)
         messages += [(topic, t, d) for t, d in items]
-    return write_raw(path, channels, sorted(messages, key=lambda m: m[1]), miscount)
+    return write_raw(path, channels, sorted(messages + list(stray), key=lambda m: m[1]), miscount)
+
+
+def test_a_message_on_a_channel_the_file_does_not_define_is_refused_or_dropped_under_salvage(tmp_path):
+    """Refused naming where it is and its channel id; salvaging, dropped with a note, the rest kept."""
+    bag = group1_as(tmp_path / "stray.mcap", stray=[(c, 1_000_000_000, b"\x00\x01\x00\x00") for c in (99, 98)])
+    with pytest.raises(BagError, match=rf"^{bag}: corrupt MCAP file \(reading messages\): a message at byte \d+ of "
+                                       r"the chunk at byte \d+ is on channel id 99, which the file does not define$"):
+        per_topic(bag)
+    reports = []
+    assert per_topic(bag, salvage=reports.append) == per_topic(GROUP1)
+    assert len(reports) == 1 and re.fullmatch(
+        rf"{bag}: damaged the chunk at byte \d+: 2 message\(s\) on channel ids the file does not define \(98, 99\) "
+        r"dropped; 606 of its messages kept", reports[0]), reports
 
 
 @pytest.mark.parametrize("delta", [1, -1])
