@@ -247,11 +247,12 @@ def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
 
 # ----------------------------------------------------------------------------- names and odd channels
 
-def write_raw(path, channels, messages, miscount=None):
+def write_raw(path, channels, messages, miscount=None, total=None):
     """An MCAP file: ``channels`` topic -> (message encoding, schema name or None, schema text);
     ``messages`` [(topic, log time, data)], a topic that is an int being a channel id the file
     does not define (and its statistics do not count); ``miscount`` topic -> what its statistics
-    add to its true count (the total too, so that the summary still describes the file)."""
+    add to its true count, and ``total`` what they add to the total (by default the same, so that
+    the summary still describes the file)."""
     with open(path, "wb") as handle:
         writer = Writer(handle, compression=CompressionType.NONE)
         writer.start(profile="ros2", library="test_bag_integrity")
@@ -266,15 +267,16 @@ def write_raw(path, channels, messages, miscount=None):
             statistics.message_count -= statistics.channel_message_counts.pop(channel)   # no channel, no count
         for topic, delta in (miscount or {}).items():
             statistics.channel_message_counts[ids[topic]] += delta
-            statistics.message_count += delta
+        statistics.message_count += sum((miscount or {}).values()) if total is None else total
         writer.finish()
     return path
 
 
-def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None, stray=()):
+def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None, total=None,
+              stray=()):
     """Group 1 rewritten: topics renamed, types in the legacy 'pkg/Type' form, channels added
     (``extra``: topic -> (encoding, schema name, text, [(log time, data)])), some re-encoded, some
-    miscounted (``miscount``, as write_raw's), messages added on channels it does not define
+    miscounted (``miscount`` and ``total``, as write_raw's), messages added on channels it does not define
     (``stray``: [(channel id, log time, data)])."""
     with BagReader(GROUP1) as source, open(source.files[0], "rb") as handle:
         schemas = {s.name: s.data for s in make_reader(handle).get_summary().schemas.values()}
@@ -286,7 +288,14 @@ def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None,
     for topic, (enc, schema_name, text, items) in (extra or {}).items():
         channels[topic] = (enc, schema_name, text)
         messages += [(topic, t, d) for t, d in items]
-    return write_raw(path, channels, sorted(messages + list(stray), key=lambda m: m[1]), miscount)
+    return write_raw(path, channels, sorted(messages + list(stray), key=lambda m: m[1]), miscount, total)
+
+
+def test_statistics_whose_channel_counts_do_not_add_up_to_their_total_are_not_believed(tmp_path):
+    """Such a summary does not describe the file (the channels' counts add up to 607, /imu's one
+    too many, the total says 606): the file is scanned instead and read whole, strictly."""
+    bag = group1_as(tmp_path / "inconsistent.mcap", miscount={"/imu": 1}, total=0)
+    assert per_topic(bag) == per_topic(GROUP1)
 
 
 def test_a_message_on_a_channel_the_file_does_not_define_is_refused_or_dropped_under_salvage(tmp_path):
