@@ -5,6 +5,8 @@
 #   make test    set up .venv if needed, then run pytest on test/
 #   make bench   set up .venv if needed, then run bench/bench_ekf.py, bench_nodes.py and bench_bag.py
 #   make venv    only the set-up; make clean removes it
+#   make mutation  mutation testing (mutmut, requirements-mutation.txt) of the decisions listed
+#                in setup.cfg's [mutmut], in a copy of the tracked tree: build/mutation
 #
 # The venv gets the pinned requirements.txt, then the package itself with
 # `pip install .` (non-editable: an editable install drops data_files, which
@@ -38,7 +40,7 @@ PKG_SOURCES := setup.py setup.cfg package.xml resource/reentry_estimator \
 	$(shell find reentry_estimator -name '*.py' -not -path '*/__pycache__/*' 2>/dev/null) \
 	$(shell find reentry_estimator config -type d -not -name __pycache__ 2>/dev/null)
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench venv clean mutation
 
 demo: venv
 	mkdir -p out
@@ -55,6 +57,19 @@ bench: venv
 	$(ROS_ENV) $(PY) bench/bench_ekf.py
 	$(ROS_ENV) $(PY) bench/bench_nodes.py
 	$(ROS_ENV) $(PY) bench/bench_bag.py
+
+# mutmut works in a mutants/ folder beside the sources and caches its verdicts there: it gets a
+# copy of the tracked files (build/ is ignored by git), refreshed each time, so the work tree is
+# never touched and a rerun only tests the mutants whose code or tests changed.
+# MUTMUT_ARGS: mutant names to (re)run, e.g. '"reentry_estimator.core.convergence*"'; the
+# survivors are listed at the end ('mutmut show NAME' in build/mutation shows one's diff).
+MUTATION_DIR := build/mutation
+mutation: venv
+	$(PIP) install --disable-pip-version-check -q -r requirements-mutation.txt
+	mkdir -p $(MUTATION_DIR)
+	git ls-files -z | tar --null -T - -cf - | tar -xf - -C $(MUTATION_DIR)
+	cd $(MUTATION_DIR) && $(ROS_ENV) nice $(VENV_ABS)/bin/mutmut run $(MUTMUT_ARGS); \
+	  status=$$?; $(VENV_ABS)/bin/mutmut results | grep -v ': not checked$$'; exit $$status
 
 venv: $(VENV)/.install.stamp
 
