@@ -398,6 +398,35 @@ def cmd_montecarlo(args):
     return 1 if summary[0]["failed"] else 0
 
 
+def cmd_plot(args):
+    """Overlay estimates.csv files (e.g. both models' of one bag) as the paper's Figs. 4-5 in
+    ``--out``, and every estimated parameter with the final correlations in ``--parameters``."""
+    from . import plot_compare
+    from .plot import plot_overlay
+    labels = args.label or []
+    if len(labels) > len(args.csv):
+        raise ValueError(f"--label given {len(labels)} times for {len(args.csv)} CSV files")
+    labels += [Path(c).parent.name or Path(c).stem for c in args.csv[len(labels):]]
+    outs = [Path(p) for p in (args.out, args.parameters) if p]
+    for out in outs:
+        check_out(out.parent)                       # before the work
+    runs = [plot_compare.read_run(c, args.run) for c in args.csv]
+    truth = None
+    if args.truth:
+        case = read_case(load_params(str(config_dir() / "table1.yaml"), *args.truth))
+        truth = {**{n: getattr(case.aero, n) for n in ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")},
+                 **dict(zip(BIASES, case.specific_force_bias))}
+    title = " vs ".join(labels) + (f", run {args.run}" if args.run != 1 else "")
+    with ExitStack() as stack:                      # in place together, once both are written
+        tmps = [stack.enter_context(staged(p)) for p in outs]
+        plot_overlay([(label, plot_compare.history(c), plot_compare.held_tf(c)) for label, c in zip(labels, runs)],
+                     tmps[0], title, None if truth is None else (truth["cl"], truth["cm_alpha"]))
+        if args.parameters:
+            plot_compare.plot_parameters(list(zip(labels, runs)), tmps[1], truth)
+    print(f"wrote {', '.join(map(str, outs))}")
+    return 0
+
+
 def cmd_watch(args):
     from .nodes.watch import run      # rclpy is imported only by the one command that needs it
     return run(args)
@@ -485,6 +514,22 @@ def build_parser():
                         "is one; such a file given among the bags (bags/table2_group*) is skipped")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_batch)
+    p = sub.add_parser("plot", help="overlay estimates.csv files (e.g. both models): the paper's Figs. 4-5",
+                       description="Overlay the estimate histories of estimates.csv files (as estimate --out "
+                                   "writes them), e.g. the ratio model's and the K-model's of one bag, as the "
+                                   "paper sets them side by side (Figs. 4 and 5): Cm_alpha and Cl, estimate with "
+                                   "1 sigma, the settled part zoomed, eps and sigma, each Tf marked.")
+    p.add_argument("csv", nargs="+", help="estimates.csv files, one line style each")
+    p.add_argument("--out", required=True, help="PNG of the overlaid Cm_alpha and Cl histories")
+    p.add_argument("--parameters", metavar="PNG",
+                   help="also a PNG of every estimated parameter (band, truth, not identified / held spans) "
+                        "and each file's correlation matrix at its last estimate")
+    p.add_argument("--label", action="append", help="name of each CSV in the legends, in order "
+                                                   "(default: its folder's name)")
+    p.add_argument("--truth", action="append", metavar="CASE_YAML",
+                   help="draw the truth of this case params file, layered on config/table1.yaml (repeatable)")
+    p.add_argument("--run", type=int, default=1, help="which run of each CSV (after a reset: 2, 3 ...)")
+    p.set_defaults(func=cmd_plot)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
     p.add_argument("--namespace", default="", help="the estimator's namespace, e.g. ratio")
     p.add_argument("--period", type=float, default=0.1,

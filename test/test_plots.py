@@ -65,12 +65,14 @@ def tick_number(text):
     return float(text.replace("\u2212", "-"))       # matplotlib writes a minus as U+2212
 
 
-def assert_axes_complete(fig):
-    """Every axis: a ylabel ending in a unit in parentheses, grid lines on, an xlabel t ... (s) of
-    its own with its tick labels shown, and at least MIN_LABELS labelled ticks in view on x and y,
-    each label the value at its tick (so that no axis is read against another's labels)."""
-    assert fig.axes
-    for ax in fig.axes:
+def assert_axes_complete(fig, axes=None):
+    """Every axis (of ``axes``, default the figure's): a ylabel ending in a unit in parentheses,
+    grid lines on, an xlabel t ... (s) of its own with its tick labels shown, and at least
+    MIN_LABELS labelled ticks in view on x and y, each label the value at its tick (so that no
+    axis is read against another's labels)."""
+    axes = fig.axes if axes is None else axes
+    assert axes
+    for ax in axes:
         name = ax.get_label()
         ylabel = ax.get_ylabel()
         assert UNIT.search(ylabel), f"axis {name!r}: ylabel {ylabel!r} has no unit in parentheses"
