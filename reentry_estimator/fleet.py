@@ -33,7 +33,7 @@ PROGRESS_PERIOD = 10.0     # s between progress lines when stderr is not a termi
 PLAIN_ERRORS = (BagError, OSError, ParameterError, ValueError, FloatingPointError)
 
 BAG_COLUMNS = ("bag", "status", "reason", "model", "runs", "samples", "estimates", "tf_s", "k", "cl",
-               "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "incomplete", "resets")
+               "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")
 # Then every parameter a filter may estimate (offline.parameter_columns), empty where a bag's does
 # not: one header for bags estimated with different parameters, and for every summary.csv; then the
 # last run's convergence and health (tf_s only when its flag held to the end: offline.Run.held_tf).
@@ -221,7 +221,7 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
         return dict(status="failed", reason=one_line(error), model=cfg.model)
     counts = result.counts
     row = dict(status="ok", reason="", model=cfg.model, runs=len(result.runs),
-               **{k: counts[k] for k in ("samples", "nonfinite", "old", "duplicate", "incomplete", "resets")})
+               **{k: counts[k] for k in ("samples", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")})
     run = result.runs[-1]
     if run.last is None:
         row.update(status="failed", reason="no estimate (fewer than two complete samples)", estimates=0)

@@ -309,8 +309,9 @@ def faulted(tmp_path_factory):
     return {offset: faulted_bag(tmp / f"fault_{offset}.mcap", offset) for offset in (0.5, 0.2)}
 
 
-def test_estimate_counts_a_far_stamp_among_the_dropped(tmp_path, capsys):
-    """One IMU message stamped 1e6 s ahead is one input dropped 'stamp', as /diagnostics counts it."""
+def test_estimate_and_batch_count_a_far_stamp_among_the_dropped(tmp_path, capsys):
+    """One IMU message stamped 1e6 s ahead is one input dropped 'stamp', as /diagnostics counts it,
+    in estimate's line and in batch's summary.csv."""
     def far(k, topic, msg):
         if topic == "imu" and k == 50:
             msg.header.stamp.sec += 1_000_000
@@ -319,6 +320,10 @@ def test_estimate_counts_a_far_stamp_among_the_dropped(tmp_path, capsys):
     (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  samples used ")]
     assert line == ("  samples used 100, dropped: nonfinite 0, old 0, duplicate 0, stamp 1, incomplete 1; "
                     "resets 0"), line
+    assert cli.main(["batch", str(bag), "--workers", "0", "--out", str(tmp_path / "b")]) == 0
+    with open(tmp_path / "b" / "summary.csv", newline="", encoding="utf-8") as f:
+        (row,) = csv.DictReader(f)
+    assert (row["stamp"], row["duplicate"], row["incomplete"]) == ("1", "0", "1")
 
 
 def node_statuses(bag):
