@@ -1,0 +1,429 @@
+"""Post-flight identification by output error: the maximum-likelihood fit of the whole record.
+
+After a flight the whole record is there, and the flight-test standard is not a filter's last
+estimate but an output-error fit (Morelli & Klein, *Aircraft System Identification*, ch. 6):
+the model, integrated from an estimated initial state with no process noise, predicts every
+measured output, and the unknowns are those minimising the ML cost of the residuals v_k = z_k -
+y_k(theta),
+
+    J(theta, R) = 1/2 sum_k v_k^T R^-1 v_k + N/2 ln |R|,
+
+R the (diagonal) measurement noise covariance. For any theta the R minimising J is the mean of
+the residual squares per output, and J there is N/2 sum_j ln R_jj + N m / 2: R is re-estimated
+from the residuals after every step of theta (the relaxation algorithm, ch. 6.4).
+
+* The model is the filter's: core/flight_models.py's equations, the same parameter vector
+  (``estimator.parameters``), and as unknowns besides the parameters the initial state (u v w p
+  q r, ln G and its rate for the ratio model: with no process noise a state fixed at a wrong
+  start would bias every parameter, and nothing would correct it). The initial roll and pitch
+  are unknowns too where the IMU measures its orientation; where it does not they are held at
+  the filter's start (``estimator.initial_estimate``, its prior sigma 1 deg): gravity alone,
+  turning with a roll of 10 rad/s, gives the 2 s record of Table 1 a roll bound of 0.7 rad,
+  and Gauss-Newton then crawls along that valley of sin(phi), correlated 0.98 with r.
+* Integration: the filter's own prediction, classical RK4 with ``estimator.substeps`` steps per
+  sample interval and the altitude interpolated as the filter does (the compiled
+  ``kernels.ekf.propagate`` or the reference ``ContinuousDiscreteEKF.propagate``), so that the
+  fit and the filter differ in nothing but the process noise and the use of the data.
+* Sensitivities: that integrator's exact tangent Phi_k = dx_k/dx_{k-1} over the whole state,
+  parameters included (their derivative is 0, the columns of df/dtheta are in the model's
+  Jacobian), chained: dx_k/dx_0 = Phi_k ... Phi_1, the discrete form of dS/dt = F S + df/dtheta,
+  and so the exact derivative of the simulated outputs: S_k = H_k dx_k/dx_0 with H the
+  measurement Jacobian of the model (``measure``).
+* Gauss-Newton (modified Newton-Raphson): M = sum S_k^T R^-1 S_k, step M^-1 sum S_k^T R^-1 v_k,
+  halved while it does not lower J. Converged when the step left to take is below
+  STEP_TOLERANCE of every unknown's Cramer-Rao bound (the minimum is nearer than anything the
+  data can tell) and the last step lowered J by less than COST_TOLERANCE (a log-likelihood
+  change, which a step of 0.014 bounds gives at the minimum: J rises by delta^2 / 2 there).
+* Error bars: the Cramer-Rao bounds sqrt(diag M^-1) and the correlation matrix; and the
+  covariance corrected for coloured residuals (Morelli & Klein 1997, J. Guidance 20(1)):
+  M^-1 (sum_i sum_j S_i^T R^-1 Rvv(i-j) R^-1 S_j) M^-1, the residual autocorrelation Rvv(tau)
+  = 1/N sum_k v_{k+tau} v_k^T estimated from the residuals over every lag. With white residuals
+  it is M^-1 on average; model error colours the residuals and widens it.
+
+Plain numpy (+ the compiled propagation of core/kernels when that path runs), no ROS.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .ekf import ContinuousDiscreteEKF
+from .estimator import Estimator
+from .flight_models import BIASES
+from .kernels import wanted as compiled_wanted
+from .smoother import smooth_records
+
+STEP_TOLERANCE = 0.01     # the Gauss-Newton step, in Cramer-Rao bounds, below which the fit has converged
+COST_TOLERANCE = 1e-4     # ... with the last step's change of the ML cost (log-likelihood) below this
+MAX_ITERATIONS = 50
+WHITE_BAND = 1.96         # the residual autocorrelation's 95% band for white noise, in 1/sqrt(N)
+# The ratio model's G = qbar S CN_alpha / m is exp(ln G) with ln G's rate a state: constant with no
+# process noise, where the filter lets it wander (estimator.process_noise.ln_g_rate). A re-entry's
+# ln G is curved (density and speed: d^2 ln G/dt^2 = -0.029 /s^2 on Table 1's flight, a 2% error in
+# G from a straight line over 2 s), so the fit takes the rate piecewise constant, stepped by an
+# unknown every RATE_KNOT_SPACING s: ln G piecewise linear follows a curvature c to c L^2 / 8,
+# 1e-4 (0.01% of G, a fifth of the 0.05% asked of Cm_alpha) at c = 0.03 /s^2 for L = 0.16 s.
+RATE_KNOT_SPACING = 0.16
+HALVINGS = 20             # of a step that raised the cost, before the fit says it found no descent
+
+
+class IdentificationError(ValueError):
+    """A record the output-error fit cannot use, or a model it cannot simulate; the message says
+    what and where."""
+
+
+@dataclass
+class Fit:
+    """An output-error fit of one record: the unknowns (the model's whole initial state, in its
+    state layout), their bounds, and the fit's statistics."""
+    names: tuple              # model.state_names
+    theta: np.ndarray         # the initial state estimated (state units), held ones as they were
+    free: tuple               # the indices of the unknowns among names (the rest held)
+    crb: np.ndarray           # Cramer-Rao bounds, sqrt(diag M^-1), per state (0 where held)
+    crb_corrected: np.ndarray  # bounds corrected for coloured residuals
+    covariance: np.ndarray    # M^-1 over all states (0 where held)
+    covariance_corrected: np.ndarray
+    cost: float               # the ML cost at the estimate
+    iterations: int
+    converged: bool
+    reason: str               # why it did not converge ('' if it did)
+    knots: tuple              # s: where the ratio model's d ln G/dt steps (:func:`rate_knots`)
+    increments: np.ndarray    # its steps there (1/s)
+    history: list             # per iteration: (iteration, cost, cost drop, step in bounds, step fraction)
+    outputs: tuple            # names of the measured outputs
+    t: np.ndarray             # s since the first sample
+    measured: np.ndarray      # (N, m) z
+    predicted: np.ndarray     # (N, m) the model's outputs
+    R: np.ndarray             # ML measurement noise variances per output
+    layout: object = field(repr=False, default=None)   # the filter's Layout: where the parameters are
+
+    @property
+    def residuals(self):
+        return self.measured - self.predicted
+
+    @property
+    def rms(self):
+        """Residual RMS per output (the square root of the ML R)."""
+        return np.sqrt(self.R)
+
+    @property
+    def r2(self):
+        """Per output, the fraction of the measured output's variance the model explains."""
+        z = self.measured
+        total = np.sum((z - z.mean(axis=0)) ** 2, axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return 1.0 - np.sum(self.residuals ** 2, axis=0) / total
+
+    @property
+    def correlation(self):
+        """The correlation matrix of the estimated parameters (the filter's Layout)."""
+        idx = list(self.layout.index)
+        C = self.covariance[np.ix_(idx, idx)]
+        d = np.sqrt(np.diag(C))
+        return C / np.outer(d, d)
+
+    # The estimated parameters (the filter's Layout) in value units, as Estimate gives them.
+    @property
+    def parameter_names(self):
+        return self.layout.names
+
+    def _read(self, values):
+        return tuple(float(values[i]) * abs(s) for i, s in zip(self.layout.index, self.layout.scales))
+
+    @property
+    def values(self):
+        return tuple(float(self.theta[i]) * s for i, s in zip(self.layout.index, self.layout.scales))
+
+    @property
+    def sigmas(self):
+        return self._read(self.crb)
+
+    @property
+    def sigmas_corrected(self):
+        return self._read(self.crb_corrected)
+
+    def ratios(self, values):
+        """Each coefficient of ``values`` (value units) over the filter's CN_alpha, NaN for a bias."""
+        cna = self.layout.cn_alpha
+        return tuple(math.nan if n in BIASES else v / cna for n, v in zip(self.layout.names, values))
+
+
+OUTPUTS = ("u", "v", "w", "p", "q", "r", "a_x", "a_y", "a_z", "phi", "theta")
+
+
+class Simulator:
+    """The model's outputs over a record and their sensitivities to its initial state."""
+
+    def __init__(self, model, samples, substeps, sigma_attitude, compiled=None):
+        if len(samples) < 2:
+            raise IdentificationError(f"{len(samples)} sample(s): output error needs a record of two at least")
+        self.model, self.samples, self.substeps, self.sigma_attitude = model, list(samples), int(substeps), sigma_attitude
+        stamps = np.array([s.stamp for s in samples], dtype=np.int64)
+        bad = np.flatnonzero(np.diff(stamps) <= 0)
+        if bad.size:
+            k = int(bad[0]) + 1
+            raise IdentificationError(f"sample {k} (stamp {stamps[k]} ns) is not after the one before it "
+                                      f"({stamps[k - 1]} ns): one run of a flight, in time order")
+        self.t = (stamps - stamps[0]) * 1e-9
+        altitude = model.exo_name == "altitude"
+        self.exo = np.array([s.altitude if altitude else 0.0 for s in samples], dtype=float)
+        m = None
+        for k, s in enumerate(samples):
+            z = model.measured(s)
+            if not all(map(math.isfinite, z)) or not math.isfinite(self.exo[k]):
+                raise IdentificationError(f"sample {k} (stamp {s.stamp} ns): an input not finite: {z!r}")
+            if m is None:
+                m = len(z)
+            elif len(z) != m:
+                raise IdentificationError(f"sample {k} (stamp {s.stamp} ns) measures {len(z)} outputs, the "
+                                          f"first {m}: the IMU's orientation in some samples only")
+        first = 0 if model.velocity else 3
+        self.outputs = OUTPUTS[first:first + m]
+        self.m = m
+        self.compiled = compiled_wanted(compiled)
+        if self.compiled:
+            from .kernels.ekf import OK, propagate
+            from .kernels.models import pack
+            self._kernel, self._ok = propagate, OK
+            self._code, self._prm = pack(model)
+
+    def _stepper(self, x0):
+        """step(x, k) -> (x_k, Phi_k = dx_k/dx_{k-1}): the filter's prediction from sample k-1
+        (at x) to sample k, for k = 1, 2, ... in turn."""
+        n, t, exo = self.model.n_state, self.t, self.exo
+        if self.compiled:
+            ws, phi = np.zeros(5 * n + 8 * n * n), np.empty((n, n))
+
+            def step(x, k):
+                out = np.empty(n)
+                status = self._kernel(self._code, self._prm, self.substeps, x, t[k - 2] if k > 1 else 0.0, t[k - 1],
+                                      exo[k - 2] if k > 1 else 0.0, exo[k - 1], t[k], exo[k], 2 if k > 1 else 1,
+                                      out, phi, ws)
+                if status != self._ok:
+                    raise IdentificationError(f"the simulated state left the model at t = {t[k]:.6g} s")
+                return out, phi
+            return step
+        ekf = ContinuousDiscreteEKF(self.model, x0, np.eye(n), np.eye(self.model.n_meas), 0.0, exo[0],
+                                    substeps=self.substeps)
+
+        def step(x, k):
+            try:
+                x, phi = ekf.propagate(x.tolist(), t[k], exo[k])
+            except (ZeroDivisionError, OverflowError):
+                raise IdentificationError(f"the simulated state left the model at t = {t[k]:.6g} s") from None
+            ekf._advance(t[k], exo[k])
+            return np.array(x), phi
+        return step
+
+    def run(self, x0, jumps=()):
+        """(z (N, m), y (N, m), S (N, m, n + J)): the measured outputs (angles taken the short way
+        round from the prediction), the model's from x0 and their sensitivities to x0 and to the
+        J ``jumps``, (sample k, state i, increment): the state i stepped by the increment at
+        sample k's time (the ratio model's piecewise d ln G/dt, see :func:`rate_knots`)."""
+        model, n, N = self.model, self.model.n_state, len(self.t)
+        Z, Y, S = np.empty((N, self.m)), np.empty((N, self.m)), np.empty((N, self.m, n + len(jumps)))
+        D = np.zeros((n, n + len(jumps)))          # dx_k / d(x0, increments)
+        D[:, :n] = np.eye(n)
+        x = np.array(x0, dtype=float)
+        step = self._stepper(x)
+        for k, sample in enumerate(self.samples):
+            if k:
+                x, phi = step(x, k)
+                D = phi.dot(D)
+            for j, (at, i, increment) in enumerate(jumps):
+                if at == k:
+                    x[i] += increment
+                    D[i, n + j] = 1.0
+            if not np.all(np.isfinite(x)):
+                raise IdentificationError(f"the simulated state is not finite at t = {self.t[k]:.6g} s")
+            try:
+                z, h, H, _ = model.measure(x.tolist(), sample, self.sigma_attitude)
+            except (ZeroDivisionError, OverflowError):
+                raise IdentificationError(f"the model's outputs are not defined at t = {self.t[k]:.6g} s") from None
+            Z[k], Y[k], S[k] = z, h, H.dot(D)
+        return Z, Y, S
+
+
+def ml_cost(v):
+    """(J, R) of residuals v (N, m) at R's ML estimate, the mean residual square per output."""
+    N, m = v.shape
+    R = np.mean(v * v, axis=0)
+    if not np.all(R > 0.0):
+        j = int(np.argmin(R))
+        raise IdentificationError(f"output {j} fitted exactly (residuals all 0): a noise-free output has no "
+                                  f"likelihood; leave it out")
+    return 0.5 * N * float(np.sum(np.log(R))) + 0.5 * N * m, R
+
+
+def information(S, R):
+    """M = sum_k S_k^T R^-1 S_k and R^-1 S_k."""
+    W = S / R[None, :, None]
+    return np.einsum("kmi,kmj->ij", S, W), W
+
+
+def invert(M, names):
+    """M^-1, or an IdentificationError naming what the record does not determine."""
+    d = np.sqrt(np.diag(M))
+    if not np.all(d > 0.0):
+        raise IdentificationError(f"the record holds no information on {names[int(np.argmin(d))]}")
+    scaled = M / np.outer(d, d)
+    w, V = np.linalg.eigh(scaled)
+    if not w[0] > 1e-12 * w[-1]:
+        combo = ", ".join(f"{c:+.2f} {names[i]}" for i, c in enumerate(V[:, 0]) if abs(c) > 0.2)
+        raise IdentificationError(f"the information matrix is singular (condition {w[-1] / max(w[0], 1e-300):.3g}): "
+                                  f"the record does not determine {combo} apart")
+    return (V / w).dot(V.T) / np.outer(d, d)
+
+
+def correlated_lags(v, z=WHITE_BAND):
+    """Per output, the lags over which its residuals are correlated: up to the last before the
+    first lag whose sample autocorrelation lies inside +-z/sqrt(N), where white residuals' fall
+    with probability 95% (Bartlett: each is N(0, 1/N) for white noise). 0 for white residuals."""
+    N = len(v)
+    gamma0 = np.sum(v * v, axis=0)
+    lags = []
+    for j in range(v.shape[1]):
+        rho = np.array([v[tau:, j].dot(v[:N - tau, j]) for tau in range(1, N)]) / gamma0[j]
+        inside = np.flatnonzero(np.abs(rho) < z / math.sqrt(N))
+        lags.append(int(inside[0]) if inside.size else N - 1)
+    return lags
+
+
+def coloured(W, v, Minv):
+    """Morelli & Klein's covariance for coloured residuals: M^-1 (sum_i sum_j W_i^T Rvv(i-j) W_j)
+    M^-1 with W_k = R^-1 S_k and Rvv(tau) = 1/N sum_k v_{k+tau} v_k^T, per output (the outputs'
+    noises are independent, R diagonal), the lags tau < 0 the mirror of tau > 0.
+
+    The sum runs over each output's :func:`correlated_lags`, not over all N: the fitted residuals
+    are orthogonal to the sensitivities (the normal equations, sum W_k^T v_k = 0), so summed over
+    every lag their sample autocorrelation cancels just the part of the score's variance that the
+    bounds are made of (for white noise and a bias, all of it: the sum of a zero-mean series'
+    autocovariances over all lags is 0), and the bounds come out too small (the Table 1 flight:
+    NEES 20 for 7 parameters, where the raw bounds give 7.6). Over the lags the residuals show
+    correlation at, white residuals get M^-1 back exactly, coloured ones their widening."""
+    N = len(v)
+    total = np.zeros_like(Minv)
+    for j, last in enumerate(correlated_lags(v)):
+        for tau in range(last + 1):
+            r = v[tau:, j].dot(v[:N - tau, j]) / N
+            c = r * W[tau:, j].T.dot(W[:N - tau, j])
+            total += c if tau == 0 else c + c.T
+    return Minv.dot(total).dot(Minv)
+
+
+def start(cfg, samples, compiled=None):
+    """The filter's smoothed estimate of the whole state at the first sample: the filter over the
+    record, then its RTS pass (core/smoother.py). Output error's cost is not convex in the
+    parameters that set the motion's frequencies (Cm_alpha: a model that oscillates at another
+    rate drifts out of phase, and a local minimum lies at each phase slip), so Gauss-Newton must
+    start near the answer; the smoother's t0, conditioned on every sample, is the best start the
+    data gives without the fit itself."""
+    est = Estimator(cfg, compiled=compiled)
+    est.add(samples[0])
+    ekf = est.ekf
+    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]
+    for _ in est.run(samples[1:], history=history):
+        pass
+    return smooth_records(history)[0][0].tolist()
+
+
+def held_states(model, attitude_measured):
+    """The states output error holds at their start (see the module docstring): roll and pitch
+    unless the IMU measures them."""
+    return ("phi", "theta") if model.attitude and not attitude_measured else ()
+
+
+def rate_knots(model, t, spacing=None):
+    """[(sample index, state index)] of the ratio model's d ln G/dt steps: one every ``spacing`` s
+    (default RATE_KNOT_SPACING) after the first sample; none for a model without ln G."""
+    if "ln_g_rate" not in model.state_names:
+        return []
+    spacing = RATE_KNOT_SPACING if spacing is None else spacing
+    i = model.state_names.index("ln_g_rate")
+    cells = np.floor(np.asarray(t) / spacing + 1e-9)
+    return [(int(k), i) for k in np.flatnonzero(np.diff(cells) > 0) + 1]
+
+
+def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
+    """The output-error fit of one run's ``samples`` with the flight-form model of ``cfg``.
+
+    ``x0``: the starting guess of the whole initial state (the model's state layout); default
+    :func:`start`. A fit that does
+    not converge returns with ``converged`` False and the ``reason``; a record or model it cannot
+    use raises IdentificationError.
+    """
+    if cfg.form != "flight":
+        raise IdentificationError(f"estimator.form {cfg.form!r}: output error fits the flight-form models")
+    est = Estimator(cfg, compiled=False)
+    model = est.model
+    sim = Simulator(model, samples, cfg.substeps, cfg.sigma_attitude, compiled)
+    if x0 is None:
+        x0 = start(cfg, samples, compiled)
+    theta = np.array(x0, dtype=float)
+    if theta.shape != (model.n_state,) or not np.all(np.isfinite(theta)):
+        raise IdentificationError(f"initial guess {list(x0)!r}: {model.n_state} finite values "
+                                  f"({', '.join(model.state_names)})")
+    held = held_states(model, "phi" in sim.outputs)
+    n = model.n_state
+    free = [i for i, name in enumerate(model.state_names) if name not in held]
+    knots = rate_knots(model, sim.t)
+    columns = free + list(range(n, n + len(knots)))
+    names = [model.state_names[i] for i in free] + [f"ln_g_rate step at {sim.t[k]:.3f} s" for k, _ in knots]
+    if sim.m * len(samples) <= len(names):
+        raise IdentificationError(f"{len(samples)} samples of {sim.m} outputs cannot determine {len(names)} unknowns")
+
+    def simulate(x, steps):
+        z, y, sens = sim.run(x, [(k, i, d) for (k, i), d in zip(knots, steps)])
+        return z, y, sens[:, :, columns]
+    increments = np.zeros(len(knots))
+    Z, Y, S = simulate(theta, increments)
+    v = Z - Y
+    cost, R = ml_cost(v)
+    history, drop, converged, reason = [], math.inf, False, ""
+    iteration = 0
+    while True:
+        M, W = information(S, R)
+        Minv = invert(M, names)
+        crb = np.sqrt(np.diag(Minv))
+        step = Minv.dot(np.einsum("kmi,km->i", W, v))
+        size = float(np.max(np.abs(step) / crb))
+        if size < STEP_TOLERANCE and drop < COST_TOLERANCE:
+            converged = True
+            break
+        if iteration == max_iterations:
+            reason = (f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
+                      f"lowered the cost by {drop:.3g}")
+            break
+        iteration += 1
+        fraction = 1.0
+        for _ in range(HALVINGS + 1):
+            trial, trial_increments = theta.copy(), increments + fraction * step[len(free):]
+            trial[free] += fraction * step[:len(free)]
+            try:
+                Zt, Yt, St = simulate(trial, trial_increments)
+                vt = Zt - Yt
+                cost_t, R_t = ml_cost(vt)
+            except IdentificationError:
+                cost_t = math.inf
+            if cost_t <= cost:
+                break
+            fraction *= 0.5
+        else:
+            reason = (f"no descent at iteration {iteration}: the Gauss-Newton step ({size:.3g} bounds), halved "
+                      f"{HALVINGS} times, never lowered the cost {cost:.6g}")
+            break
+        drop = cost - cost_t
+        theta, increments, v, R, S, cost = trial, trial_increments, vt, R_t, St, cost_t
+        Z, Y = Zt, Yt
+        history.append((iteration, cost, drop, size * fraction, fraction))
+    cov, cov_corrected = np.zeros((n, n)), np.zeros((n, n))
+    f = len(free)
+    corrected = coloured(W, v, Minv)
+    cov[np.ix_(free, free)] = Minv[:f, :f]
+    cov_corrected[np.ix_(free, free)] = corrected[:f, :f]
+    return Fit(names=model.state_names, theta=theta, free=tuple(free), crb=np.sqrt(np.diag(cov)),
+               crb_corrected=np.sqrt(np.diag(cov_corrected)), covariance=cov,
+               covariance_corrected=cov_corrected, cost=cost, iterations=iteration, converged=converged, reason=reason,
+               history=history, knots=tuple(float(sim.t[k]) for k, _ in knots), increments=increments,
+               outputs=sim.outputs, t=sim.t, measured=Z, predicted=Y, R=R, layout=est.layout)
