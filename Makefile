@@ -1,7 +1,8 @@
 # reentry_estimator: set-up, demo, tests and benchmarks.
 #
 #   make demo    set up .venv if needed, then fly Table 1 through the nodes (three processes),
-#                run the paper's Tables 2 and 3 offline and plot the flight (Figs. 4, 5): out/
+#                run the paper's Tables 2 and 3 offline and plot the flight (Figs. 4, 5): out/;
+#                both models side by side: out/compare.png, every parameter: out/parameters.png
 #   make test    set up .venv if needed, then run pytest on test/
 #   make bench   set up .venv if needed, then run bench/bench_ekf.py, bench_nodes.py and bench_bag.py
 #   make venv    only the set-up; make clean removes it
@@ -49,6 +50,9 @@ demo: venv
 	rm -rf out/flight_bag
 	$(ROS_ENV) reentry-estimator simulate --out out/flight_bag
 	$(ROS_ENV) reentry-estimator estimate out/flight_bag --smooth --out out/
+	$(ROS_ENV) reentry-estimator estimate out/flight_bag --smooth --model kelsey --out out/kelsey/
+	$(ROS_ENV) reentry-estimator plot out/estimates.csv out/kelsey/estimates.csv --label ratio --label kelsey \
+		--truth config/table1.yaml --out out/compare.png --parameters out/parameters.png
 
 test: venv
 	$(ROS_ENV) ROS_PYTHON_CHECK_FIELDS=1 $(VENV)/bin/pytest test/ $(PYTEST_ARGS)
