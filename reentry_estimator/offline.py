@@ -14,7 +14,7 @@ from .bag.messages import decode_light
 from .bag.reader import BagError, BagReader, printable, resolve_topic
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, IMPLAUSIBLE, OUTLIER, Estimator, required_inputs
-from .core.health import LEVEL_NAMES, OK, Health
+from .core.health import LEVEL_NAMES, Health, verdict
 from .core.smoother import smooth_records
 from .nodes import convert
 
@@ -46,6 +46,7 @@ class Run:
     losses: int = 0      # times the convergence flag fell after it was set
     lost: float = None   # t of the last fall, s
     since: float = None  # t from which the flag held to the end, s (None: not converged at the end)
+    samples: list = field(default_factory=list)    # with ``samples``: the run's samples (output error fits them)
 
     @property
     def held_tf(self):
@@ -93,8 +94,7 @@ class Status:
 
 def status_of(health, estimator):
     """The Status of ``health`` (a core Health updated with the newest estimate) and ``estimator``."""
-    level, message = health.status()
-    return Status(level, convert.converged_message(health.last) if level == OK else message, estimator.jumps,
+    return Status(*verdict(health), estimator.jumps,
                   (estimator.rejected[IMPLAUSIBLE], estimator.rejected[OUTLIER]))
 
 
@@ -197,8 +197,8 @@ class _Runs:
     """Steps samples through the filter, timing it, and starts a new run at each RESET; follows
     each run's health and convergence flag as the node does."""
 
-    def __init__(self, cfg, keep, sink, smoothing=False):
-        self.cfg, self.keep, self.sink, self.smoothing = cfg, keep, sink, smoothing
+    def __init__(self, cfg, keep, sink, smoothing=False, samples=False):
+        self.cfg, self.keep, self.sink, self.smoothing, self.keep_samples = cfg, keep, sink, smoothing, samples
         self.runs = []
         self._start()
 
@@ -208,6 +208,7 @@ class _Runs:
         self.estimates = []
         self.statuses = []
         self.history = []
+        self.samples = []
         self.count = 0
         self.first = self.last = None
         self.losses, self.lost, self.since = 0, None, None
@@ -220,7 +221,7 @@ class _Runs:
                                  est.clock if est.tc is None else est.tc, self.estimates,
                                  smooth(self.history, est) if self.history else [],
                                  status_of(self.health, est) if self.last else None, self.statuses,
-                                 self.losses, self.lost, self.since))
+                                 self.losses, self.lost, self.since, self.samples))
         self._start()
 
     def step(self, samples):
@@ -235,6 +236,8 @@ class _Runs:
         self._run(run)
 
     def _run(self, samples):
+        if self.keep_samples:
+            self.samples += samples
         for estimate in self.estimator.run(samples, history=self.history if self.smoothing else None):
             if estimate is None:
                 continue
@@ -257,7 +260,7 @@ class _Runs:
 
 
 def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, keep=False, sink=None,
-                 smoothing=False, salvage=False, warn=warn_on_stderr):
+                 smoothing=False, salvage=False, warn=warn_on_stderr, samples=False):
     """Run the filter configured by ``cfg`` over the bag at ``path``.
 
     ``keep``: hold every estimate (and its Status) in the result's runs; ``sink(run_index,
@@ -265,7 +268,8 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
     plot's arrays) while memory stays flat.
     ``smoothing``: also run the RTS smoother over each run (its history is held in memory,
     n^2 floats three times a sample), into ``Run.smoothed``. ``salvage``: estimate from what a
-    damaged bag still holds, ``warn``-ing what was lost, instead of refusing it.
+    damaged bag still holds, ``warn``-ing what was lost, instead of refusing it. ``samples``:
+    keep each run's samples in ``Run.samples`` (the post-flight fit's record).
     """
     remaps = parse_remaps(remaps)
     with BagReader(path, salvage=warn if salvage else None) as reader:
@@ -273,7 +277,7 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
         topics = input_topics(reader, assembler.required, remaps, warn)
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
-        runs = _Runs(cfg, keep, sink, smoothing)
+        runs = _Runs(cfg, keep, sink, smoothing, samples)
         undecodable = {}      # salvaging: topic -> [messages skipped, the first one's error]
         try:
             for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):

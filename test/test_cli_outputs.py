@@ -270,7 +270,7 @@ def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, wo
     node = types.SimpleNamespace(
         input_types={"imu": ("/imu", "sensor_msgs/msg/Imu", lambda msg: (5_000_000_000, (), (), {}))},
         inputs_taken=0, settings=types.SimpleNamespace(sigma_from_messages=False),
-        assembler=types.SimpleNamespace(add=lambda *a, **kw: outcome, counts={}),
+        assembler=types.SimpleNamespace(add=lambda *a, **kw: outcome, counts={}, last=None),
         get_logger=lambda: logger, dropped=lambda: {}, _debug=False, _log_stamp_drops=lambda assembler: None)
     estimator.EstimatorNode._take(node, "imu", b"")
     assert len(logged) == 1 and logged[0].startswith(words + " on '/imu'"), logged
@@ -331,15 +331,14 @@ def node_statuses(bag):
     Health updated with the estimate, an OK one saying what converged (EstimatorNode.status)."""
     from reentry_estimator.core.assembler import read_assembler
     from reentry_estimator.core.case import read_estimator
-    from reentry_estimator.core.health import OK, Health
+    from reentry_estimator.core.health import Health, verdict
     from reentry_estimator.offline import estimate_bag
     params = load_params(CONFIG / "table1.yaml", CONFIG / "estimator.yaml")
     (run,) = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True).runs
     health, out = Health(), []
     for e in run.estimates:
         health.update(e)
-        level, message = health.status()
-        out.append((level, convert.converged_message(e) if level == OK else message, e.converged))
+        out.append((*verdict(health), e.converged))
     return out
 
 

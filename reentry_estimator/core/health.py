@@ -14,6 +14,8 @@ as diagnostic_msgs' STALE (:func:`inputs_status`).
 
 import math
 
+from .convergence import CONVERGES_ON
+
 OK, WARN, ERROR, STALE = 0, 1, 2, 3     # diagnostic_msgs/DiagnosticStatus levels
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
@@ -44,6 +46,23 @@ class Health:
         if not e.excited:
             return WARN, "holding Cm_alpha: the incidence is not resolved from zero"
         return WARN, "converging"
+
+
+def converged_message(e):
+    """The status of a converged Estimate: what the convergence covers, and which parameters are
+    identified (and which not)."""
+    split = {True: [], False: []}
+    for name, ok in zip(e.names, e.identified):
+        split[ok].append(name)
+    unresolved = f"; not identified: {', '.join(split[False])}" if split[False] else ""
+    return f"converged: {', '.join(CONVERGES_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
+
+
+def verdict(health):
+    """(level, message) as /diagnostics publishes them, the node and the offline path alike: the
+    Health's, an OK one saying what converged and what is identified."""
+    level, message = health.status()
+    return level, converged_message(health.last) if level == OK else message
 
 
 def inputs_status(stale, timeout):

@@ -41,7 +41,6 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool
 
-from ..core.convergence import CONVERGES_ON
 from ..core.flight_models import BIASES
 from ..core.truth import quaternion_from_euler
 
@@ -333,16 +332,6 @@ def parameter_items(e):
     return [("parameters", ", ".join(e.names))] + [
         (" ".join(f), identification(v) if f[-1] == "identified" else v)
         for f, v in zip(parameter_fields(e.names), parameter_values(e))]
-
-
-def converged_message(e):
-    """The status of a converged Estimate: what the convergence covers, and which parameters are
-    identified (and which not)."""
-    split = {True: [], False: []}
-    for name, ok in zip(e.names, e.identified):
-        split[ok].append(name)
-    unresolved = f"; not identified: {', '.join(split[False])}" if split[False] else ""
-    return f"converged: {', '.join(CONVERGES_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
 
 
 INPUTS_STATUS = ": inputs"    # the name's end of an estimator's inputs status (beside its filter's)

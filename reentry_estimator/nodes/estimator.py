@@ -33,8 +33,9 @@ from ..bag.messages import decode_light
 from ..bag.reader import BagError
 from ..core.assembler import ACCEPTED, HELD, RESET, STAMP, SampleAssembler, read_assembler
 from ..core.case import read_estimator
+from ..core.convergence import CONVERGES_ON
 from ..core.estimator import Estimator, required_inputs
-from ..core.health import ERROR, OK, STALE, Health, inputs_status
+from ..core.health import ERROR, STALE, Health, converged_message, inputs_status, verdict
 from ..core.params import Reader
 from . import convert
 from .run import create_output, drain, run_node
@@ -393,7 +394,7 @@ class EstimatorNode(Node):
                 f"{n} = {v:.6g} +- {sd:.2g}" + ("" if math.isnan(r) else f" (ratio {r:.6g})")
                 + ("" if ok else " (not identified)")
                 for n, v, sd, r, ok in zip(e.names, e.values, e.sigmas, e.ratios, e.identified))
-            self.get_logger().info(f"{convert.converged_message(e)} at Tf = {self.estimator.tf:.3f} s "
+            self.get_logger().info(f"{converged_message(e)} at Tf = {self.estimator.tf:.3f} s "
                                    f"(k = {self.estimator.monitor.first}): {estimates}")
         elif self.converged_sent and not e.converged:
             self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status()[1]}")
@@ -448,8 +449,7 @@ class EstimatorNode(Node):
 
     def status(self):
         """(level, message) of the filter; OK, converged, says what it covers and what is identified."""
-        level, message = self.health.status()
-        return level, convert.converged_message(self.estimate) if level == OK else message
+        return verdict(self.health)
 
     def diagnostics(self, now, level, message, inputs):
         """/diagnostics: the filter's status (its verdict stands when the data end), then the
@@ -466,7 +466,7 @@ class EstimatorNode(Node):
             tf = self.estimator.tf
             items += [*convert.parameter_items(e),
                       ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index),
-                      ("converged", e.converged), ("converged covers", ", ".join(convert.CONVERGES_ON)),
+                      ("converged", e.converged), ("converged covers", ", ".join(CONVERGES_ON)),
                       ("k", mon.first if mon.first else ""),
                       ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
                       ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
