@@ -155,3 +155,9 @@ def test_plot_command_names_what_is_wrong(tmp_path, csvs, capsys, damage, words)
     err = capsys.readouterr().err
     assert f"{csvs[1]}" in err and words in err, err
     assert not out.exists() and not any(p.name.endswith(".partial.png") for p in tmp_path.iterdir())
+
+
+def test_read_run_names_the_runs_there(csvs):
+    assert plot_compare.read_run(csvs[0], 1)["t_s"][0] == pytest.approx(DT)
+    with pytest.raises(ValueError, match=r"estimates.csv: no run 2 \(runs: 1\)"):
+        plot_compare.read_run(csvs[0], 2)
