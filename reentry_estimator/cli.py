@@ -427,6 +427,79 @@ def cmd_plot(args):
     return 0
 
 
+def identify_columns(names):
+    """identify.csv's columns for the estimated parameters ``names``: the run, the fit's state and
+    statistics, per parameter its output-error value, Cramer-Rao bound (raw and corrected for
+    coloured residuals), the filter's final estimate and sigma, the smoother's (Cl and Cm_alpha,
+    at the first sample, conditioned on the whole record), and per output the residual RMS and R^2."""
+    from .core.output_error import OUTPUTS
+    per = ("", "_crb", "_crb_corrected", "_ekf", "_ekf_sigma", "_rts", "_rts_sigma")
+    return (("bag", "run", "model", "samples", "converged", "reason", "iterations", "cost")
+            + tuple(n + s for n in names for s in per) + tuple(f"{o}_{s}" for o in OUTPUTS for s in ("rms", "r2")))
+
+
+def cmd_identify(args):
+    """Output error over each bag's runs beside the filter: identify.csv, a fit plot per run and a
+    comparison table. 0: every fit converged; 1: a fit did not converge or a bag could not be
+    fitted (said why, its row written); 2: a usage or parameter error, nothing written."""
+    from .core import output_error as oe
+    from .plot_identify import plot_fit
+    cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
+    parse_remaps(args.remap)
+    out = check_out(args.out)
+    names = Estimator(cfg).layout.names
+    columns = identify_columns(names)
+    rows, failed = [], 0
+    with ExitStack() as stack:
+        for bag in args.bag:
+            try:
+                result = estimate_bag(bag, cfg, input_cfg, args.remap, sigma_from_messages, keep=True,
+                                      smoothing=True, salvage=args.salvage, samples=True)
+            except (BagError, ValueError) as error:
+                failed += 1
+                print(f"{bag}: not fitted: {error}")
+                rows.append(dict(bag=bag, model=cfg.model, converged=0, reason=str(error)))
+                continue
+            runs = [r for r in result.runs if r.last is not None]
+            for i, run in enumerate(runs):
+                label = f"{bag}" + (f" run {i + 1}" if len(runs) > 1 else "")
+                row = dict(bag=bag, run=i + 1, model=cfg.model, samples=len(run.samples))
+                try:
+                    fit = oe.fit(cfg, run.samples)
+                except ValueError as error:
+                    failed += 1
+                    print(f"{label}: output error not fitted: {error}")
+                    rows.append({**row, "converged": 0, "reason": str(error)})
+                    continue
+                failed += not fit.converged
+                row.update(converged=int(fit.converged), reason=fit.reason, iterations=fit.iterations, cost=fit.cost)
+                e, rts = run.last, run.smoothed[0]
+                smoothed = dict(zip(("cl", "cm_alpha"), zip(rts.coefficients, rts.coefficient_sigmas)))
+                print(f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; output error "
+                      + (f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}" if fit.converged
+                         else f"NOT converged ({fit.reason}): its values below are no fit"))
+                print(f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}")
+                for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
+                    rv, rs = smoothed.get(n, ("", ""))
+                    row.update({n: v, n + "_crb": s, n + "_crb_corrected": sc, n + "_ekf": ev, n + "_ekf_sigma": es,
+                                n + "_rts": rv, n + "_rts_sigma": rs})
+                    rts_text = f"{rv:>12.6g} +- {rs:<8.2g}" if n in smoothed else f"{'-':>24}"
+                    print(f"  {n:<10} {ev:>12.6g} +- {es:<8.2g} {rts_text} {v:>14.6g} +- {s:<8.2g} ({sc:.2g})")
+                print("  residual RMS (R^2): " + ", ".join(
+                    f"{o} {r:.3g} ({q:.4f})" for o, r, q in zip(fit.outputs, fit.rms, fit.r2)))
+                row.update({f"{o}_rms": r for o, r in zip(fit.outputs, fit.rms)})
+                row.update({f"{o}_r2": q for o, q in zip(fit.outputs, fit.r2)})
+                rows.append(row)
+                stem = Path(bag).stem if Path(bag).suffix == ".mcap" else Path(bag).name
+                png = out / f"{stem}{'' if i == 0 else f'_run{i + 1}'}_fit.png"
+                plot_fit(fit, stack.enter_context(staged(png)), label)
+                print(f"  wrote {png}")
+        with staged(out / "identify.csv") as table:
+            write_csv(table, columns, ([row.get(c) for c in columns] for row in rows))
+    print(f"identify: {len(rows)} fits, {failed} not converged or not fitted; wrote {out / 'identify.csv'}")
+    return 1 if failed else 0
+
+
 def cmd_watch(args):
     from .nodes.watch import run      # rclpy is imported only by the one command that needs it
     return run(args)
@@ -530,6 +603,23 @@ def build_parser():
                    help="draw the truth of this case params file, layered on config/table1.yaml (repeatable)")
     p.add_argument("--run", type=int, default=1, help="which run of each CSV (after a reset: 2, 3 ...)")
     p.set_defaults(func=cmd_plot)
+    p = sub.add_parser("identify", help="post-flight output-error fit of each bag, beside the filter and smoother",
+                       description="Fit each bag's record by output error (maximum likelihood: the filter's "
+                                   "flight-form model integrated from its estimated initial state with no process "
+                                   "noise, R estimated from the residuals, Gauss-Newton), beside the filter's final "
+                                   "estimate and the smoother's: identify.csv (per run: each parameter with its "
+                                   "Cramer-Rao bound, raw and corrected for coloured residuals, the filter's and "
+                                   "smoother's estimates, residual RMS and R^2 per output, iterations, cost), "
+                                   "BAG_fit.png (each output measured and modelled, the residuals below) and a "
+                                   "printed comparison. Exit code 0 when every fit converged; 1 when one did not "
+                                   "or a bag could not be fitted (said why, its row written); 2 for a usage or "
+                                   "parameter error.")
+    p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
+    p.add_argument("--out", required=True, help="directory for identify.csv and the fit plots")
+    add_estimator_arguments(p, remap=True)
+    p.add_argument("--salvage", action="store_true",
+                   help="fit what a damaged bag still holds, warning what was lost (default: refuse it)")
+    p.set_defaults(func=cmd_identify)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
     p.add_argument("--namespace", default="", help="the estimator's namespace, e.g. ratio")
     p.add_argument("--period", type=float, default=0.1,

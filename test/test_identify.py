@@ -1,0 +1,63 @@
+"""``reentry-estimator identify``: output error over bags beside the filter and the smoother.
+
+What it writes is the core's: the fit of the samples the bag gives (offline.estimate_bag, the
+same stream ``estimate`` steps), the filter's final estimate and the smoother's first; a bag
+that cannot be fitted is a row saying why, the others are fitted still; a bad --out is one line
+and exit 2, nothing written.
+"""
+
+import csv
+
+import pytest
+
+from reentry_estimator import cli
+from reentry_estimator.core import output_error as oe
+from reentry_estimator.core.params import load_params
+from reentry_estimator.offline import estimate_bag
+
+from conftest import CASE_FILE, ESTIMATOR_FILE
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    path = tmp_path_factory.mktemp("identify") / "flight"
+    assert cli.main(["simulate", "--out", str(path)]) == 0
+    return path
+
+
+def read_rows(path):
+    with open(path, newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_identify_writes_the_cores_fit_beside_the_filter(bag, tmp_path, capsys):
+    out = tmp_path / "out"
+    missing = tmp_path / "no_such_bag"
+    assert cli.main(["identify", str(bag), str(missing), "--out", str(out)]) == 1
+    text = capsys.readouterr().out
+    good, bad = read_rows(out / "identify.csv")
+    assert (out / "flight_fit.png").stat().st_size > 10_000
+    assert bad["bag"] == str(missing) and bad["converged"] == "0" and "no such file" in bad["reason"]
+    assert "not fitted" in text and "output error converged" in text
+    # The core's numbers on the bag's own samples.
+    cfg, input_cfg, from_messages = cli.estimate_settings(load_params(str(CASE_FILE), str(ESTIMATOR_FILE)))
+    result = estimate_bag(str(bag), cfg, input_cfg, None, from_messages, keep=True, smoothing=True, samples=True)
+    run = result.runs[0]
+    fit = oe.fit(cfg, run.samples)
+    assert good["converged"] == "1" and int(good["iterations"]) == fit.iterations
+    assert int(good["samples"]) == len(run.samples) == 101
+    for n, v, s, sc, ev, es in zip(fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected,
+                                   run.last.values, run.last.sigmas):
+        assert [float(good[n + c]) for c in ("", "_crb", "_crb_corrected", "_ekf", "_ekf_sigma")] == [v, s, sc, ev, es]
+        assert f" {n:<10} " in text
+    assert float(good["cm_alpha_rts"]) == run.smoothed[0].coefficients[1]
+    assert [float(good[f"{o}_rms"]) for o in fit.outputs] == fit.rms.tolist()
+    assert good["phi_rms"] == ""                 # no orientation in the bag: not an output
+
+
+def test_identify_of_a_bad_out_writes_nothing(bag, tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert cli.main(["identify", str(bag), "--out", str(blocker / "out")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == [blocker]
