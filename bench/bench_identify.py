@@ -1,0 +1,60 @@
+"""Benchmark: one 2 s flight (Table 1) fitted by output error, against the filter on the same flight.
+
+Prints, per model, the median and spread (10-90%) of the whole fit (core/output_error.fit: the
+filter and smoother run for its start, the Gauss-Newton iterations, the bounds) over the
+repeats, its iterations, and its ratio to the filter's run over the same samples
+(``Estimator.run``) measured in the same loop; compiled path (the default) unless
+REENTRY_ESTIMATOR_COMPILED=0. Never asserts on time.
+
+    .venv/bin/python bench/bench_identify.py [--repeats N]
+"""
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from reentry_estimator.share import config_dir  # noqa: E402
+from reentry_estimator.core import output_error  # noqa: E402
+from reentry_estimator.core.case import read_case, read_estimator  # noqa: E402
+from reentry_estimator.core.estimator import Estimator, flight_samples  # noqa: E402
+from reentry_estimator.core.params import load_params  # noqa: E402
+from reentry_estimator.core.truth import simulate  # noqa: E402
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    args = parser.parse_args(argv)
+    cfg_dir = config_dir()
+    for model in ("ratio", "kelsey"):
+        params = load_params(str(cfg_dir / "table1.yaml"), str(cfg_dir / "estimator.yaml"))
+        params["estimator.model"] = model
+        case, cfg = read_case(params), read_estimator(params)
+        samples = flight_samples(simulate(case))
+        output_error.fit(cfg, samples)                  # the kernels loaded, not timed
+        fits, filters, iterations = [], [], set()
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            fit = output_error.fit(cfg, samples)
+            t1 = time.perf_counter()
+            for _ in Estimator(cfg).run(samples):
+                pass
+            t2 = time.perf_counter()
+            fits.append(t1 - t0)
+            filters.append(t2 - t1)
+            iterations.add(fit.iterations)
+        q = np.percentile(fits, [10, 50, 90])
+        ratio = statistics.median(f / g for f, g in zip(fits, filters))
+        print(f"{model:6s}: output error fit of {len(samples)} samples {q[1] * 1e3:.1f} ms median "
+              f"(10-90%: {q[0] * 1e3:.1f}-{q[2] * 1e3:.1f} ms), {sorted(iterations)} iterations, "
+              f"converged {fit.converged}; filter run {statistics.median(filters) * 1e3:.2f} ms median; "
+              f"fit / filter {ratio:.0f}x")
+
+
+if __name__ == "__main__":
+    main()
