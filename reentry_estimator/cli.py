@@ -434,14 +434,15 @@ def identify_columns(names):
     at the first sample, conditioned on the whole record), and per output the residual RMS and R^2."""
     from .core.output_error import OUTPUTS
     per = ("", "_crb", "_crb_corrected", "_ekf", "_ekf_sigma", "_rts", "_rts_sigma")
-    return (("bag", "run", "model", "samples", "converged", "reason", "iterations", "cost")
+    return (("bag", "run", "model", "samples", "converged", "reason", "unexplained", "iterations", "cost")
             + tuple(n + s for n in names for s in per) + tuple(f"{o}_{s}" for o in OUTPUTS for s in ("rms", "r2")))
 
 
 def cmd_identify(args):
     """Output error over each bag's runs beside the filter: identify.csv, a fit plot per run and a
-    comparison table. 0: every fit converged; 1: a fit did not converge or a bag could not be
-    fitted (said why, its row written); 2: a usage or parameter error, nothing written."""
+    comparison table. 0: every fit converged and explains its outputs to their noise; 1: a fit did
+    not converge, left outputs unexplained (named) or a bag could not be fitted (said why, its
+    row written); 2: a usage or parameter error, nothing written."""
     from .core import output_error as oe
     from .plot_identify import plot_fit
     cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
@@ -471,13 +472,18 @@ def cmd_identify(args):
                     print(f"{label}: output error not fitted: {error}")
                     rows.append({**row, "converged": 0, "reason": str(error)})
                     continue
-                failed += not fit.converged
-                row.update(converged=int(fit.converged), reason=fit.reason, iterations=fit.iterations, cost=fit.cost)
+                failed += not fit.converged or bool(fit.unexplained)
+                row.update(converged=int(fit.converged), reason=fit.reason, unexplained=" ".join(fit.unexplained),
+                           iterations=fit.iterations, cost=fit.cost)
                 e, rts = run.last, run.smoothed[0]
                 smoothed = dict(zip(("cl", "cm_alpha"), zip(rts.coefficients, rts.coefficient_sigmas)))
                 print(f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; output error "
                       + (f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}" if fit.converged
                          else f"NOT converged ({fit.reason}): its values below are no fit"))
+                if fit.unexplained:
+                    print(f"  NO GOOD FIT: the residuals of {', '.join(fit.unexplained)} exceed the measurement noise "
+                          f"assumed (variance x {', '.join(f'{x:.3g}' for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)}): "
+                          f"the model does not follow this flight, its values below are not its coefficients")
                 print(f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}")
                 for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
                     rv, rs = smoothed.get(n, ("", ""))
@@ -611,9 +617,12 @@ def build_parser():
                                    "Cramer-Rao bound, raw and corrected for coloured residuals, the filter's and "
                                    "smoother's estimates, residual RMS and R^2 per output, iterations, cost), "
                                    "BAG_fit.png (each output measured and modelled, the residuals below) and a "
-                                   "printed comparison. Exit code 0 when every fit converged; 1 when one did not "
-                                   "or a bag could not be fitted (said why, its row written); 2 for a usage or "
-                                   "parameter error.")
+                                   "printed comparison. A fit whose residuals exceed the measurement noise the "
+                                   "filter assumes (estimator.measurement_sigma or the messages' covariances) is "
+                                   "no good fit: its outputs are named (column unexplained). Exit code 0 when "
+                                   "every fit converged and explains its outputs; 1 when one did not, or a bag "
+                                   "could not be fitted (said why, its row written); 2 for a usage or parameter "
+                                   "error.")
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
     p.add_argument("--out", required=True, help="directory for identify.csv and the fit plots")
     add_estimator_arguments(p, remap=True)

@@ -146,3 +146,19 @@ def test_bad_records_are_refused_and_non_convergence_says_why():
         oe.Simulator(Estimator(cfg).model, samples[:1], cfg.substeps, cfg.sigma_attitude)
     fit = oe.fit(cfg, samples, max_iterations=1)
     assert not fit.converged and "not converged in 1 iterations" in fit.reason
+
+
+@pytest.mark.parametrize("model", ("ratio", "kelsey"))
+def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
+    """Truth in the 1976 atmosphere: the ratio model has no atmosphere and fits it as any flight
+    (no output beyond its noise: a false alarm of 0.1%); the K-model's assumed density (Eq. 7)
+    is wrong, its fit converges, but the velocities and lateral accelerations are left far above
+    their noise, and named."""
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    params.update({"estimator.model": model, "environment.atmosphere": "us1976"})
+    fit = oe.fit(read_estimator(params), flight_samples(simulate(read_case(params))))
+    assert fit.converged, fit.reason
+    if model == "ratio":
+        assert fit.unexplained == ()
+    else:
+        assert {"v", "w", "a_y", "a_z"} <= set(fit.unexplained)

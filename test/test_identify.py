@@ -44,7 +44,7 @@ def test_identify_writes_the_cores_fit_beside_the_filter(bag, tmp_path, capsys):
     result = estimate_bag(str(bag), cfg, input_cfg, None, from_messages, keep=True, smoothing=True, samples=True)
     run = result.runs[0]
     fit = oe.fit(cfg, run.samples)
-    assert good["converged"] == "1" and int(good["iterations"]) == fit.iterations
+    assert good["converged"] == "1" and good["unexplained"] == "" and int(good["iterations"]) == fit.iterations
     assert int(good["samples"]) == len(run.samples) == 101
     for n, v, s, sc, ev, es in zip(fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected,
                                    run.last.values, run.last.sigmas):
@@ -53,6 +53,17 @@ def test_identify_writes_the_cores_fit_beside_the_filter(bag, tmp_path, capsys):
     assert float(good["cm_alpha_rts"]) == run.smoothed[0].coefficients[1]
     assert [float(good[f"{o}_rms"]) for o in fit.outputs] == fit.rms.tolist()
     assert good["phi_rms"] == ""                 # no orientation in the bag: not an output
+
+
+def test_identify_names_a_fit_the_model_cannot_make(tmp_path, capsys):
+    """The K-model on a flight in the 1976 atmosphere: converged, and no good fit (exit 1)."""
+    flight, cfg = tmp_path / "us1976", tmp_path / "us1976.yaml"
+    cfg.write_text("/**:\n  ros__parameters:\n    environment:\n      atmosphere: us1976\n")
+    assert cli.main(["simulate", "--out", str(flight), "--config", str(cfg)]) == 0
+    assert cli.main(["identify", str(flight), "--model", "kelsey", "--out", str(tmp_path / "out")]) == 1
+    assert "NO GOOD FIT: the residuals of u, v, w, a_y, a_z exceed" in capsys.readouterr().out
+    (row,) = read_rows(tmp_path / "out" / "identify.csv")
+    assert row["converged"] == "1" and row["unexplained"] == "u v w a_y a_z"
 
 
 def test_identify_of_a_bad_out_writes_nothing(bag, tmp_path, capsys):

@@ -19,7 +19,9 @@ from the residuals after every step of theta (the relaxation algorithm, ch. 6.4)
   are unknowns too where the IMU measures its orientation; where it does not they are held at
   the filter's start (``estimator.initial_estimate``, its prior sigma 1 deg): gravity alone,
   turning with a roll of 10 rad/s, gives the 2 s record of Table 1 a roll bound of 0.7 rad,
-  and Gauss-Newton then crawls along that valley of sin(phi), correlated 0.98 with r.
+  and Gauss-Newton then crawls along that valley of sin(phi), correlated 0.98 with r. They are
+  held at the smoother's estimate at t0 (:func:`start`: the filter's prior and the data), and
+  their uncertainty is then not in the bounds.
 * Integration: the filter's own prediction, classical RK4 with ``estimator.substeps`` steps per
   sample interval and the altitude interpolated as the filter does (the compiled
   ``kernels.ekf.propagate`` or the reference ``ContinuousDiscreteEKF.propagate``), so that the
@@ -39,6 +41,11 @@ from the residuals after every step of theta (the relaxation algorithm, ch. 6.4)
   M^-1 (sum_i sum_j S_i^T R^-1 Rvv(i-j) R^-1 S_j) M^-1, the residual autocorrelation Rvv(tau)
   = 1/N sum_k v_{k+tau} v_k^T estimated from the residuals over every lag. With white residuals
   it is M^-1 on average; model error colours the residuals and widens it.
+* A fit is no good fit when the model cannot follow the flight, however well it converged: the
+  residuals then exceed the measurement noise. With the model right and the noise as the
+  filter assumes it (``estimator.measurement_sigma``, or the messages' covariances), N R_jj /
+  sigma_j^2 is about chi-square(N) per output; an output above chi2.ppf(1 - 0.001/m, N) / N
+  (a family false alarm of 0.1% over the m outputs) is named in ``unexplained``.
 
 Plain numpy (+ the compiled propagation of core/kernels when that path runs), no ROS.
 """
@@ -47,6 +54,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
 from .ekf import ContinuousDiscreteEKF
 from .estimator import Estimator
@@ -57,6 +65,7 @@ from .smoother import smooth_records
 STEP_TOLERANCE = 0.01     # the Gauss-Newton step, in Cramer-Rao bounds, below which the fit has converged
 COST_TOLERANCE = 1e-4     # ... with the last step's change of the ML cost (log-likelihood) below this
 MAX_ITERATIONS = 50
+FALSE_ALARM = 1e-3        # of naming an output whose residuals are within the assumed noise (all outputs)
 WHITE_BAND = 1.96         # the residual autocorrelation's 95% band for white noise, in 1/sqrt(N)
 # The ratio model's G = qbar S CN_alpha / m is exp(ln G) with ln G's rate a state: constant with no
 # process noise, where the filter lets it wander (estimator.process_noise.ln_g_rate). A re-entry's
@@ -96,6 +105,7 @@ class Fit:
     measured: np.ndarray      # (N, m) z
     predicted: np.ndarray     # (N, m) the model's outputs
     R: np.ndarray             # ML measurement noise variances per output
+    noise: np.ndarray         # the variances the filter assumes per output
     layout: object = field(repr=False, default=None)   # the filter's Layout: where the parameters are
 
     @property
@@ -106,6 +116,17 @@ class Fit:
     def rms(self):
         """Residual RMS per output (the square root of the ML R)."""
         return np.sqrt(self.R)
+
+    @property
+    def excess(self):
+        """Per output, the ML noise variance over the one assumed."""
+        return self.R / self.noise
+
+    @property
+    def unexplained(self):
+        """The outputs whose residuals exceed the assumed noise beyond :func:`residual_limit`."""
+        limit = residual_limit(len(self.t), len(self.outputs))
+        return tuple(o for o, x in zip(self.outputs, self.excess) if x > limit)
 
     @property
     def r2(self):
@@ -150,6 +171,27 @@ class Fit:
 
 
 OUTPUTS = ("u", "v", "w", "p", "q", "r", "a_x", "a_y", "a_z", "phi", "theta")
+
+
+def residual_limit(N, m):
+    """The ML variance over the assumed one that an output of N samples exceeds with probability
+    FALSE_ALARM / m when the model is right and the noise as assumed: chi2(N) / N."""
+    return float(chi2.ppf(1.0 - FALSE_ALARM / m, N)) / N
+
+
+def assumed_noise(cfg, sim):
+    """Per output, the measurement variance the filter takes: the samples' own (the mean of
+    those given, ``Sample.variances``) where they carry them, else ``estimator.measurement_sigma``."""
+    sigma = dict(u=cfg.sigma_velocity, v=cfg.sigma_velocity, w=cfg.sigma_velocity, p=cfg.sigma_rate,
+                 q=cfg.sigma_rate, r=cfg.sigma_rate, a_x=cfg.sigma_specific_force, a_y=cfg.sigma_specific_force,
+                 a_z=cfg.sigma_specific_force, phi=cfg.sigma_attitude, theta=cfg.sigma_attitude)
+    out = []
+    for o in sim.outputs:
+        j = OUTPUTS.index(o)
+        given = [s.variances[j] for s in sim.samples if s.variances is not None and len(s.variances) > j
+                 and math.isfinite(s.variances[j]) and s.variances[j] > 0.0]
+        out.append(float(np.mean(given)) if given else sigma[o] ** 2)
+    return np.array(out)
 
 
 class Simulator:
@@ -312,14 +354,14 @@ def coloured(W, v, Minv):
     return Minv.dot(total).dot(Minv)
 
 
-def start(cfg, samples, compiled=None):
+def start(cfg, samples, compiled=None, initial_offset=None):
     """The filter's smoothed estimate of the whole state at the first sample: the filter over the
     record, then its RTS pass (core/smoother.py). Output error's cost is not convex in the
     parameters that set the motion's frequencies (Cm_alpha: a model that oscillates at another
     rate drifts out of phase, and a local minimum lies at each phase slip), so Gauss-Newton must
     start near the answer; the smoother's t0, conditioned on every sample, is the best start the
-    data gives without the fit itself."""
-    est = Estimator(cfg, compiled=compiled)
+    data gives without the fit itself. ``initial_offset``: the filter's (``Estimator``)."""
+    est = Estimator(cfg, initial_offset=initial_offset, compiled=compiled)
     est.add(samples[0])
     ekf = est.ekf
     history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]
@@ -426,4 +468,5 @@ def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
                crb_corrected=np.sqrt(np.diag(cov_corrected)), covariance=cov,
                covariance_corrected=cov_corrected, cost=cost, iterations=iteration, converged=converged, reason=reason,
                history=history, knots=tuple(float(sim.t[k]) for k, _ in knots), increments=increments,
-               outputs=sim.outputs, t=sim.t, measured=Z, predicted=Y, R=R, layout=est.layout)
+               outputs=sim.outputs, t=sim.t, measured=Z, predicted=Y, R=R, noise=assumed_noise(cfg, sim),
+               layout=est.layout)
