@@ -227,6 +227,48 @@ def test_a_chunk_index_outside_the_data_section_or_overlapping_another_is_refuse
         BagReader(layout)
 
 
+@pytest.mark.parametrize("edit, refusal", [
+    (lambda d, f: struct.pack_into("<Q", d, f + 1, 30), "no Footer record before its closing magic bytes"),
+    (lambda d, f: struct.pack_into("<B", d, f, 0x03), "no Footer record before its closing magic bytes"),
+    (lambda d, f: struct.pack_into("<Q", d, f + 9, 8), "its footer puts the summary at byte 8, outside the file's 8..{f}"),
+    (lambda d, f: struct.pack_into("<Q", d, f + 9, f + 1),
+     "its footer puts the summary at byte {f1}, outside the file's 8..{f}")], ids=["length", "opcode", "at 8", "past"])
+def test_a_footer_that_is_not_one_or_puts_the_summary_outside_the_file_is_refused(layout, edit, refusal):
+    """The Footer record's own opcode and length, and where it says the summary starts (the CRC
+    cleared, so that only these checks can tell)."""
+    data = bytearray(layout.read_bytes())
+    footer = len(data) - 8 - 29
+    edit(data, footer)
+    data[-8 - 4:-8] = bytes(4)
+    layout.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=re.escape(f"{layout}: corrupt MCAP file") + ".*: "
+                       + re.escape(refusal.format(f=footer, f1=footer + 1)) + "$"):
+        BagReader(layout)
+
+
+def test_a_summary_starting_at_the_footer_is_an_empty_one(layout):
+    """The last place a summary may start: none is there, so the file is scanned and read whole."""
+    data = bytearray(layout.read_bytes())
+    footer = len(data) - 8 - 29
+    struct.pack_into("<Q", data, footer + 9, footer)
+    data[-8 - 4:-8] = bytes(4)
+    layout.write_bytes(bytes(data))
+    assert per_topic(layout) == per_topic(GROUP1)
+
+
+def test_the_shortest_file_that_can_be_mcap_is_not_called_truncated(tmp_path):
+    """Magic, Footer, magic (45 bytes) is framed as MCAP, and refused for its missing Header; a
+    byte less is too short to be one."""
+    whole = tmp_path / "framed.mcap"
+    whole.write_bytes(b"\x89MCAP0\r\n" + struct.pack("<BQQQI", 0x02, 20, 0, 0, 0) + b"\x89MCAP0\r\n")
+    with pytest.raises(BagError, match="it does not begin with a Header record"):
+        BagReader(whole)
+    short = tmp_path / "short.mcap"
+    short.write_bytes(whole.read_bytes()[:8] + whole.read_bytes()[9:])
+    with pytest.raises(BagError, match=rf"^{short}: truncated: 44 bytes is too short for an MCAP file"):
+        BagReader(short)
+
+
 def with_an_undecodable_imu(path):
     """Group 1's bag at ``path`` with its IMU message at log time 0.2 s five bytes of no Imu."""
     with BagReader(GROUP1) as source, BagWriter(path) as bag:
