@@ -481,9 +481,10 @@ def cmd_identify(args):
                       + (f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}" if fit.converged
                          else f"NOT converged ({fit.reason}): its values below are no fit"))
                 if fit.unexplained:
+                    excess = ", ".join(f"{x:.3g}" for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)
                     print(f"  NO GOOD FIT: the residuals of {', '.join(fit.unexplained)} exceed the measurement noise "
-                          f"assumed (variance x {', '.join(f'{x:.3g}' for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)}): "
-                          f"the model does not follow this flight, its values below are not its coefficients")
+                          f"assumed (variance x {excess}): the model does not follow this flight, its values below "
+                          f"are not its coefficients")
                 print(f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}")
                 for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
                     rv, rs = smoothed.get(n, ("", ""))

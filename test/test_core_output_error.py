@@ -162,3 +162,27 @@ def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
         assert fit.unexplained == ()
     else:
         assert {"v", "w", "a_y", "a_z"} <= set(fit.unexplained)
+
+
+ALL_PARAMETERS = ["cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3", "bias_ax", "bias_ay", "bias_az"]
+
+
+@pytest.mark.parametrize("model", ("ratio", "kelsey"))
+@pytest.mark.parametrize("override", ({"estimator.measurements": "imu"},
+                                      {"noise.specific_force_bias": [0.1, -0.05, 0.08]},
+                                      {"estimator.parameters": ALL_PARAMETERS}),
+                         ids=("imu_alone", "accelerometer_bias", "every_parameter"))
+def test_imu_alone_biases_and_the_nonlinear_terms(model, override):
+    """The IMU-only measurement model, accelerometer biases the filter starts at 0, and the whole
+    parameter vector (cm_0, cm_alpha3): one flight each, every parameter within 4 corrected
+    bounds of its truth (a false alarm of 6e-5 each, 0.3% over the 48 checks) and every output
+    explained."""
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    params.update({"estimator.model": model, **override})
+    flight = simulate(read_case(params))
+    fit = oe.fit(read_estimator(params), flight_samples(flight))
+    assert fit.converged, fit.reason
+    assert fit.unexplained == ()
+    idx = list(fit.layout.index)
+    z = (fit.theta[idx] - truth_of(fit, flight, model)) / fit.crb_corrected[idx]
+    assert np.all(np.abs(z) < 4.0), dict(zip(fit.layout.names, z))

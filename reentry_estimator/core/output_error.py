@@ -200,7 +200,8 @@ class Simulator:
     def __init__(self, model, samples, substeps, sigma_attitude, compiled=None):
         if len(samples) < 2:
             raise IdentificationError(f"{len(samples)} sample(s): output error needs a record of two at least")
-        self.model, self.samples, self.substeps, self.sigma_attitude = model, list(samples), int(substeps), sigma_attitude
+        self.model, self.samples = model, list(samples)
+        self.substeps, self.sigma_attitude = int(substeps), sigma_attitude
         stamps = np.array([s.stamp for s in samples], dtype=np.int64)
         bad = np.flatnonzero(np.diff(stamps) <= 0)
         if bad.size:
