@@ -153,7 +153,9 @@ def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
     """Truth in the 1976 atmosphere: the ratio model has no atmosphere and fits it as any flight
     (no output beyond its noise: a false alarm of 0.1%); the K-model's assumed density (Eq. 7)
     is wrong, its fit converges, but the velocities and lateral accelerations are left far above
-    their noise, and named."""
+    their noise, and named. A wrong known Cx (half the truth's) in either model: named too (the
+    ratio model's v and w at 130 and 220 times their noise variance, its Cm_alpha 49% off; the
+    K-model's u and a_x)."""
     params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
     params.update({"estimator.model": model, "environment.atmosphere": "us1976"})
     fit = oe.fit(read_estimator(params), flight_samples(simulate(read_case(params))))
@@ -162,6 +164,11 @@ def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
         assert fit.unexplained == ()
     else:
         assert {"v", "w", "a_y", "a_z"} <= set(fit.unexplained)
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    params.update({"estimator.model": model, "known.cx": -0.03,
+                   "estimator.parameters": ["cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"]})
+    fit = oe.fit(read_estimator(params), flight_samples(simulate(read_case(params))))
+    assert set(fit.unexplained) == ({"v", "w"} if model == "ratio" else {"u", "a_x"})
 
 
 ALL_PARAMETERS = ["cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3", "bias_ax", "bias_ay", "bias_az"]
