@@ -246,6 +246,24 @@ def test_a_footer_that_is_not_one_or_puts_the_summary_outside_the_file_is_refuse
         BagReader(layout)
 
 
+@pytest.mark.parametrize("grow", [1 << 20, -1], ids=["past the footer", "cut"])
+def test_a_summary_record_of_the_wrong_length_is_refused_naming_it_and_the_summary(layout, grow):
+    """The first record of the summary claiming more than the summary holds, or a byte less than its
+    own fields need (the CRC cleared): refused, naming the record, its byte and the summary."""
+    data = bytearray(layout.read_bytes())
+    footer = len(data) - 8 - 29
+    summary_start = struct.unpack_from("<Q", data, footer + 9)[0]
+    opcode, length = struct.unpack_from("<BQ", data, summary_start)
+    struct.pack_into("<Q", data, summary_start + 1, length + grow)
+    data[-8 - 4:-8] = bytes(4)
+    layout.write_bytes(bytes(data))
+    name = {0x03: "Schema", 0x04: "Channel"}[opcode]
+    refusal = (rf"the {name} record at byte {summary_start} claims {length + grow} bytes, past the end of the "
+               rf"summary at byte {footer}$") if grow > 0 else rf"the {name} record at byte {summary_start} is malformed"
+    with pytest.raises(BagError, match=rf"^{layout}: corrupt MCAP file \(reading the header and summary\): {refusal}"):
+        BagReader(layout)
+
+
 def test_a_summary_starting_at_the_footer_is_an_empty_one(layout):
     """The last place a summary may start: none is there, so the file is scanned and read whole."""
     data = bytearray(layout.read_bytes())
