@@ -8,7 +8,6 @@ and is never "converged", where the same flight at the stated noise converges.
 """
 
 import math
-from dataclasses import replace
 
 import pytest
 from scipy.stats import chi2
