@@ -446,6 +446,8 @@ def cmd_identify(args):
     from .core import output_error as oe
     from .plot_identify import plot_fit
     cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
+    if cfg.form != "flight":
+        raise ParameterError(f"parameter 'estimator.form' = {cfg.form!r}: identify fits the flight-form models")
     parse_remaps(args.remap)
     out = check_out(args.out)
     names = Estimator(cfg).layout.names

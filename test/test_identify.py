@@ -66,9 +66,13 @@ def test_identify_names_a_fit_the_model_cannot_make(tmp_path, capsys):
     assert row["converged"] == "1" and row["unexplained"] == "u v w a_y a_z"
 
 
-def test_identify_of_a_bad_out_writes_nothing(bag, tmp_path, capsys):
+def test_identify_of_a_bad_out_or_form_writes_nothing(bag, tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("")
     assert cli.main(["identify", str(bag), "--out", str(blocker / "out")]) == 2
     assert "is not a folder" in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == [blocker]
+    paper = tmp_path / "paper.yaml"
+    paper.write_text("/**:\n  ros__parameters:\n    estimator:\n      form: paper\n")
+    assert cli.main(["identify", str(bag), "--out", str(tmp_path / "out"), "--params-file", str(paper)]) == 2
+    assert "'estimator.form' = 'paper': identify fits the flight-form models" in capsys.readouterr().err
+    assert sorted(tmp_path.iterdir()) == [blocker, paper]
