@@ -363,6 +363,42 @@ def cmd_batch(args):
     return 1 if failed else 0
 
 
+def montecarlo_output_error(args, case, cfg, out):
+    """``montecarlo --method output-error``: N flights fitted by output error (core/output_error.run_one)
+    as Dask tasks of a few runs each (fleet.ordered_map, in seed order, so any cluster gives the rows
+    of ``--workers 0``): identify_runs.csv and identify_summary.csv. Exit 1 if a fit did not converge."""
+    from .core import output_error as oe
+    with fleet.client(args.scheduler, args.workers) as client:
+        threads = 1 if client is None else max(1, sum(client.nthreads().values()))
+        size = -(-args.runs // (fleet.CHUNKS_PER_THREAD * threads))
+        chunks = [(case, cfg, first, min(first + size, args.runs + 1), args.random_initial)
+                  for first in range(1, args.runs + 1, size)]
+        progress = fleet.Progress(args.runs, "runs")
+        rows = []
+        results = fleet.ordered_map(client, oe.run_chunk, chunks, lambda i: progress.add(chunks[i][3] - chunks[i][2]))
+        for chunk, (result, reason) in zip(chunks, results):
+            if reason is not None:
+                raise fleet.FleetError(f"Monte Carlo runs {chunk[2]} to {chunk[3] - 1}: {reason}")
+            keys, values = result
+            rows += [dict(zip(keys, v)) for v in values]
+        progress.close()
+    columns = oe.run_columns(cfg.model, Estimator(cfg).layout.names)
+    summary = oe.summarize(rows, cfg.model)
+    with staged(out / "identify_runs.csv") as runs_csv, staged(out / "identify_summary.csv") as summary_csv:
+        write_csv(runs_csv, columns, ([r.get(c) for c in columns] for r in rows))
+        write_csv(summary_csv, oe.SUMMARY_COLUMNS, ([s.get(c) for c in oe.SUMMARY_COLUMNS] for s in summary))
+    failed = sum(r["converged"] != 1 for r in rows)
+    print(f"Monte Carlo, output error: {cfg.model} model, {args.runs} runs, {failed} not converged")
+    print(f"  {'parameter':<22} {'error mean':>12} {'error sd':>10} {'CRB':>10} {'NEES':>6} {'corrected':>9}  band")
+    for s in summary:
+        mean = ("" if s["parameter"] == "vector"
+                else f"{s['error_mean']:>12.4g} {s['error_sd']:>10.3g} {s['crb_mean']:>10.3g}")
+        print(f"  {s['judged']:<22} {mean:>34} {s['nees']:>6.2f} {s['nees_corrected']:>9.2f}  "
+              f"{s['nees_lo']:.2f}-{s['nees_hi']:.2f}")
+    print(f"wrote {out / 'identify_runs.csv'}, {out / 'identify_summary.csv'}")
+    return 1 if failed else 0
+
+
 def cmd_montecarlo(args):
     """N runs (noise seeds 1..N) of the filter against the truth, as Dask tasks: runs.csv, summary.csv and two plots.
 
@@ -378,6 +414,8 @@ def cmd_montecarlo(args):
     case, cfg = read_case(params), read_estimator(params)
     fleet.check_cluster(args.scheduler, args.workers)
     out = check_out(args.out)                       # fail before the work, not after it
+    if args.method == "output-error":
+        return montecarlo_output_error(args, case, cfg, out)
     with fleet.client(args.scheduler, args.workers) as client:
         progress = fleet.Progress(args.runs, "runs")
         rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add)
@@ -581,6 +619,9 @@ def build_parser():
     add_estimator_arguments(p, remap=False)
     p.add_argument("--random-initial", action="store_true",
                    help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
+    p.add_argument("--method", choices=("filter", "output-error"), default="filter",
+                   help="output-error: fit each flight by output error instead (identify's fit, started from "
+                        "the filter's smoothed t0): identify_runs.csv and identify_summary.csv")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
     p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag",

@@ -12,6 +12,8 @@ import pytest
 
 from reentry_estimator import cli
 from reentry_estimator.core import output_error as oe
+from reentry_estimator.core.case import read_case, read_estimator
+from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.core.params import load_params
 from reentry_estimator.offline import estimate_bag
 
@@ -76,3 +78,27 @@ def test_identify_of_a_bad_out_or_form_writes_nothing(bag, tmp_path, capsys):
     assert cli.main(["identify", str(bag), "--out", str(tmp_path / "out"), "--params-file", str(paper)]) == 2
     assert "'estimator.form' = 'paper': identify fits the flight-form models" in capsys.readouterr().err
     assert sorted(tmp_path.iterdir()) == [blocker, paper]
+
+
+def test_montecarlo_output_error_on_dask_equals_serial_and_the_core(tmp_path, capsys):
+    """montecarlo --method output-error: identify_runs.csv from one embedded Dask worker is the
+    serial one byte for byte, and its rows are the core's run_one (the issue's columns)."""
+    common = ["montecarlo", "--method", "output-error", "--runs", "3", "--random-initial"]
+    assert cli.main(common + ["--workers", "0", "--out", str(tmp_path / "serial")]) == 0
+    assert cli.main(common + ["--workers", "1", "--out", str(tmp_path / "dask")]) == 0
+    assert "7 parameters" in capsys.readouterr().out
+    serial = (tmp_path / "serial" / "identify_runs.csv").read_bytes()
+    assert (tmp_path / "dask" / "identify_runs.csv").read_bytes() == serial
+    rows = read_rows(tmp_path / "serial" / "identify_runs.csv")
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    case, cfg = read_case(params), read_estimator(params)
+    for seed, row in zip((1, 2, 3), rows, strict=True):
+        core = oe.run_one(case, cfg, seed, random_initial=True)
+        for c in ("run", "seed", "model", "iterations", "converged", "cm_alpha", "cm_alpha_crb",
+                  "cm_alpha_crb_corrected", "cm_alpha_true", "cm_alpha_ratio", "cm_alpha_ratio_crb",
+                  "cm_alpha_ratio_crb_corrected", "cm_alpha_ratio_true", "bias_ax", "bias_ax_crb", "nees",
+                  "nees_corrected"):
+            assert row[c] == str(core[c]), c
+    summary = read_rows(tmp_path / "serial" / "identify_summary.csv")
+    assert [s["parameter"] for s in summary] == list(Estimator(cfg).layout.names) + ["vector"]
+    assert float(summary[-1]["nees"]) == pytest.approx(sum(float(r["nees"]) for r in rows) / 3)

@@ -51,16 +51,18 @@ Plain numpy (+ the compiled propagation of core/kernels when that path runs), no
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
 
+from . import montecarlo
 from .ekf import ContinuousDiscreteEKF
-from .estimator import Estimator
+from .estimator import Estimator, flight_samples
 from .flight_models import BIASES
 from .kernels import wanted as compiled_wanted
 from .smoother import smooth_records
+from .truth import simulate
 
 STEP_TOLERANCE = 0.01     # the Gauss-Newton step, in Cramer-Rao bounds, below which the fit has converged
 COST_TOLERANCE = 1e-4     # ... with the last step's change of the ML cost (log-likelihood) below this
@@ -416,11 +418,11 @@ def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
     if sim.m * len(samples) <= len(names):
         raise IdentificationError(f"{len(samples)} samples of {sim.m} outputs cannot determine {len(names)} unknowns")
 
-    def simulate(x, steps):
+    def outputs(x, steps):
         z, y, sens = sim.run(x, [(k, i, d) for (k, i), d in zip(knots, steps)])
         return z, y, sens[:, :, columns]
     increments = np.zeros(len(knots))
-    Z, Y, S = simulate(theta, increments)
+    Z, Y, S = outputs(theta, increments)
     v = Z - Y
     cost, R = ml_cost(v)
     history, drop, converged, reason = [], math.inf, False, ""
@@ -444,7 +446,7 @@ def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
             trial, trial_increments = theta.copy(), increments + fraction * step[len(free):]
             trial[free] += fraction * step[:len(free)]
             try:
-                Zt, Yt, St = simulate(trial, trial_increments)
+                Zt, Yt, St = outputs(trial, trial_increments)
                 vt = Zt - Yt
                 cost_t, R_t = ml_cost(vt)
             except IdentificationError:
@@ -471,3 +473,98 @@ def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
                history=history, knots=tuple(float(sim.t[k]) for k, _ in knots), increments=increments,
                outputs=sim.outputs, t=sim.t, measured=Z, predicted=Y, R=R, noise=assumed_noise(cfg, sim),
                layout=est.layout)
+
+
+def run_columns(model, names):
+    """identify_runs.csv's columns (``montecarlo --method output-error``): the run, the NEES of the
+    parameter vector against the raw and the corrected covariance, then for each estimated
+    parameter P its fit, raw and corrected bounds and truth, and for a coefficient the
+    same of its ratio over CN_alpha (the ratio model's state, judged against the true ratio)."""
+    out = ("run", "seed", "model", "iterations", "converged", "reason", "unexplained", "nees", "nees_corrected",
+           "nees_dof")
+    for p in names:
+        out += (p, p + "_crb", p + "_crb_corrected", p + "_true")
+        if p not in BIASES:
+            out += (p + "_ratio", p + "_ratio_crb", p + "_ratio_crb_corrected", p + "_ratio_true")
+    return out
+
+
+def run_one(case, cfg, seed, random_initial=False):
+    """Fly noise seed ``seed`` (truth.simulate, as montecarlo.run_one does) and fit it: one row of
+    :func:`run_columns`. ``random_initial``: the filter that gives the fit its start (:func:`start`)
+    starts at the truth plus montecarlo's draw from P0 for that seed. A fit that cannot be made
+    is a row with ``converged`` 0 and the reason, its values empty."""
+    flight = simulate(replace(case, seed=seed))
+    samples = flight_samples(flight)
+    est = Estimator(cfg)
+    offset = montecarlo.initial_offset(est, flight, samples[0], seed + 1_000_000) if random_initial else None
+    row = dict.fromkeys(run_columns(cfg.model, est.layout.names))
+    row.update(run=seed, seed=seed, model=cfg.model)
+    try:
+        fit_ = fit(cfg, samples, x0=start(cfg, samples, initial_offset=offset))
+    except montecarlo.FAILURES as error:
+        row.update(converged=0, reason=f"{type(error).__name__}: {' '.join(str(error).split())}")
+        return row
+    true = montecarlo.true_values(flight)
+    cna, true_cna = cfg.cn_alpha, float(true["cn_alpha"][0])
+    idx = list(fit_.layout.index)
+    error = fit_.theta[idx] - np.array([float(true[p][0]) / true_cna if montecarlo.is_ratio(cfg.model, p)
+                                        else float(true[p][0]) / s for p, s in zip(fit_.parameter_names,
+                                                                                    fit_.layout.scales)])
+    nees = [float(error.dot(np.linalg.solve(c[np.ix_(idx, idx)], error)))
+            for c in (fit_.covariance, fit_.covariance_corrected)]
+    row.update(iterations=fit_.iterations, converged=int(fit_.converged), reason=fit_.reason,
+               unexplained=" ".join(fit_.unexplained), nees=nees[0], nees_corrected=nees[1], nees_dof=len(idx))
+    for p, v, s, sc in zip(fit_.parameter_names, fit_.values, fit_.sigmas, fit_.sigmas_corrected):
+        t = float(true[p][0])
+        row.update({p: v, p + "_crb": s, p + "_crb_corrected": sc, p + "_true": t})
+        if p not in BIASES:
+            row.update({p + "_ratio": v / cna, p + "_ratio_crb": s / cna, p + "_ratio_crb_corrected": sc / cna,
+                        p + "_ratio_true": t / true_cna})
+    return row
+
+
+def run_chunk(case, cfg, first, stop, random_initial):
+    """:func:`run_one` for seeds first..stop-1 (one Dask task): (keys, [values of a row])."""
+    rows = [run_one(case, cfg, seed, random_initial) for seed in range(first, stop)]
+    keys = tuple(rows[0]) if rows else ()
+    return keys, [tuple(r[k] for k in keys) for r in rows]
+
+
+SUMMARY_COLUMNS = ("parameter", "judged", "n", "error_mean", "error_sd", "crb_mean", "crb_corrected_mean",
+                   "nees", "nees_corrected", "nees_lo", "nees_hi", "nees_in_band", "nees_corrected_in_band")
+
+
+def summarize(rows, model):
+    """identify_summary.csv's rows: per estimated parameter, over the runs that converged, the
+    mean and sd of its error, its mean bounds and the mean NEES against the raw and the corrected
+    bounds with the two-sided 95% band for that many runs (montecarlo.band); then the parameter
+    vector's NEES (``parameter`` 'vector'). A parameter is judged as the model estimates it
+    (montecarlo.is_ratio: the ratio model's coefficients as ratios over CN_alpha)."""
+    band, is_ratio = montecarlo.band, montecarlo.is_ratio
+    done = [r for r in rows if r["converged"] == 1]
+    out = []
+    if not done:
+        return out
+    n = len(done)
+    names = [k for k in done[0] if k + "_crb" in done[0] and not k.endswith("_ratio")]
+    for p in names:
+        key = p + "_ratio" if is_ratio(model, p) else p
+        e = np.array([r[key] - r[key + "_true"] for r in done])
+        s = np.array([r[key + "_crb"] for r in done])
+        sc = np.array([r[key + "_crb_corrected"] for r in done])
+        out.append(dict(parameter=p, judged=key, n=n, error_mean=float(e.mean()),
+                        error_sd=float(e.std(ddof=1)) if n > 1 else math.nan, crb_mean=float(s.mean()),
+                        crb_corrected_mean=float(sc.mean()), **_nees_cells(np.mean((e / s) ** 2),
+                                                                           np.mean((e / sc) ** 2), band(n, n))))
+    dof = done[0]["nees_dof"]
+    out.append(dict(parameter="vector", judged=f"{dof} parameters", n=n,
+                    **_nees_cells(np.mean([r["nees"] for r in done]), np.mean([r["nees_corrected"] for r in done]),
+                                  band(n, n * dof))))
+    return out
+
+
+def _nees_cells(raw, corrected, limits):
+    lo, hi = limits
+    return dict(nees=float(raw), nees_corrected=float(corrected), nees_lo=lo, nees_hi=hi,
+                nees_in_band=int(lo <= raw <= hi), nees_corrected_in_band=int(lo <= corrected <= hi))
