@@ -81,7 +81,7 @@ setup(
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
     ],
     python_requires='>=3.11',
     # ROS 2 (rclpy and the message packages) is deliberately absent: it comes

@@ -6,6 +6,7 @@
 # acknowledged: at that count, and after the last message, playback waits for their acknowledgements
 # (best-effort subscribers and /clock are not waited for), logging a wait over 0.1 s; a wait over
 # ack_timeout stops the player (exit 1) naming, per topic, how many are unconfirmed and from where.
+# The executable's writers heartbeat every 50 ms, not Fast DDS's 3 s (player_fastdds.xml, beside this).
 /**:
   ros__parameters:
     player:

@@ -547,6 +547,20 @@ def test_a_best_effort_subscriber_that_stops_is_not_waited_for(tmp_path, player_
         end(sub, player)
 
 
+def test_the_player_process_writers_announce_what_they_sent_within_one_wait_for_acknowledgements():
+    """The Fast DDS profile the player executable gives its process (unless one is set): its writers'
+    heartbeat, which a subscriber needs before it asks again for what it missed and acknowledges,
+    comes within one ACK_SLICE, not after Fast DDS's 3 s (bench_nodes.py: the waits' cost)."""
+    import xml.etree.ElementTree as ElementTree
+    from reentry_estimator.nodes.player import ACK_SLICE
+    from reentry_estimator.share import config_dir
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    writers = ElementTree.parse(config_dir() / "player_fastdds.xml").getroot().findall("p:data_writer", ns)
+    assert [w.get("is_default_profile") for w in writers] == ["true"]
+    period = writers[0].find("p:times/p:heartbeatPeriod", ns)
+    assert int(period.find("p:sec", ns).text) + int(period.find("p:nanosec", ns).text) * 1e-9 < ACK_SLICE
+
+
 # ----------------------------------------------------------------------------- estimation from bags
 
 def group_params(group, model):

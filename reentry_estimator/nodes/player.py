@@ -22,10 +22,13 @@ subscribers have not all acknowledged: at that count, and at the end, the player
 acknowledgements (best-effort subscribers send none and are not waited for; nor is /clock, a value
 whose next sample supersedes a lost one). A wait longer than ``ACK_SLICE`` (0.1 s) is logged; one
 longer than ``ack_timeout`` stops the player (exit 1) naming each topic whose messages are not
-confirmed, how many and from where in the bag.
+confirmed, how many and from where in the bag. The executable's writers tell their subscribers
+what was sent every 50 ms (``use_player_profile``), so a wait that needs a repair is not left to
+Fast DDS's 3 s.
 """
 
 import argparse
+import os
 import sys
 from dataclasses import dataclass
 
@@ -285,9 +288,19 @@ def parse_args(argv):
     return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
 
 
+def use_player_profile():
+    """Fast DDS tells a subscriber what was sent (so that it asks for what it missed, and acknowledges)
+    every 3 s by default, which a wait for acknowledgements would then last: this process's writers
+    do it every 50 ms (config/player_fastdds.xml), unless a profiles file is already given. Before
+    the process's first rclpy.init: Fast DDS reads the file once."""
+    from ..share import config_dir
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(config_dir() / "player_fastdds.xml"))
+
+
 def main(argv=None):
     argv = sys.argv if argv is None else argv
     overrides = parse_args(argv)
+    use_player_profile()
     return run_node("player", PlayerNode, argv, node_kwargs={"parameter_overrides": overrides})
 
 
