@@ -193,3 +193,15 @@ def test_imu_alone_biases_and_the_nonlinear_terms(model, override):
     idx = list(fit.layout.index)
     z = (fit.theta[idx] - truth_of(fit, flight, model)) / fit.crb_corrected[idx]
     assert np.all(np.abs(z) < 4.0), dict(zip(fit.layout.names, z))
+
+
+def test_rate_knots_leave_every_step_determined():
+    """A record of 1.92 s, 12 spacings of 0.16 s: the last rate step would fall on the last
+    sample, where it acts on nothing; it is the last segment's, and the fit is made."""
+    case, cfg = setup()
+    samples = flight_samples(simulate(case))[:97]
+    model = Estimator(cfg).model
+    t = [(s.stamp - samples[0].stamp) * 1e-9 for s in samples]
+    knots = oe.rate_knots(model, t)
+    assert [round(t[k], 3) for k, _ in knots] == [round(0.16 * j, 3) for j in range(1, 12)]
+    assert oe.fit(cfg, samples).converged

@@ -381,13 +381,16 @@ def held_states(model, attitude_measured):
 
 def rate_knots(model, t, spacing=None):
     """[(sample index, state index)] of the ratio model's d ln G/dt steps: one every ``spacing`` s
-    (default RATE_KNOT_SPACING) after the first sample; none for a model without ln G."""
+    (default RATE_KNOT_SPACING) after the first sample, as long as a whole spacing of the record
+    follows (a rate that holds for less than that is the last one's: a step at the last sample
+    would act on nothing, and the record would not determine it); none for a model without ln G."""
     if "ln_g_rate" not in model.state_names:
         return []
     spacing = RATE_KNOT_SPACING if spacing is None else spacing
     i = model.state_names.index("ln_g_rate")
-    cells = np.floor(np.asarray(t) / spacing + 1e-9)
-    return [(int(k), i) for k in np.flatnonzero(np.diff(cells) > 0) + 1]
+    t = np.asarray(t)
+    cells = np.floor(t / spacing + 1e-9)
+    return [(int(k), i) for k in np.flatnonzero(np.diff(cells) > 0) + 1 if t[k] <= t[-1] - spacing + 1e-9]
 
 
 def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
