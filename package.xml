@@ -32,6 +32,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <!--
     fluids (US 1976 standard atmosphere), mcap (bag files), dask and

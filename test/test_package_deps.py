@@ -23,6 +23,7 @@ PYTHON_KEYS = {
     "scipy": "python3-scipy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
+    "PIL": "python3-pil",
     "numba": "python3-numba",    # debian and ubuntu, every release (ros/rosdistro#36477, 2023-03)
 }
 
