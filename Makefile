@@ -37,7 +37,7 @@ ROS_ENV := VIRTUAL_ENV=$(VENV_ABS) PATH=$(VENV_ABS)/bin:$$PATH \
 # What a reinstall depends on. Directory mtimes catch added, removed and
 # renamed modules and configs, which the file list alone would miss.
 PKG_SOURCES := setup.py setup.cfg package.xml resource/reentry_estimator \
-	$(wildcard config/*.yaml) \
+	$(wildcard config/*.yaml) $(wildcard config/*.xml) \
 	$(shell find reentry_estimator -name '*.py' -not -path '*/__pycache__/*' 2>/dev/null) \
 	$(shell find reentry_estimator config -type d -not -name __pycache__ 2>/dev/null)
 
