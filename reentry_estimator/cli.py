@@ -41,7 +41,9 @@ from .core.flight_models import BIASES  # noqa: E402
 from .core.health import LEVEL_NAMES  # noqa: E402
 from .core.params import ParameterError, load_params  # noqa: E402
 from .core.truth import simulate  # noqa: E402
+from .estimates_bag import EstimatesBag  # noqa: E402
 from .nodes import convert  # noqa: E402
+from .nodes.estimator import read_node_settings  # noqa: E402
 from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells, parameter_columns, \
     parse_remaps  # noqa: E402
 from .plot import History, plot_history  # noqa: E402
@@ -223,43 +225,50 @@ def cmd_estimate(args):
 
     Nothing in ``--out`` is touched until the first estimate: estimates.csv is written beside
     itself under a temporary name and renamed into place once complete, so an error leaves an
-    earlier run's files as they were."""
-    cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
+    earlier run's files as they were; estimates.mcap, the estimator node's outputs as a bag
+    (estimates_bag.py), likewise."""
+    params = load_params(*args.params_file)
+    cfg, input_cfg, sigma_from_messages = estimate_settings(params, args.model)
+    node = read_node_settings(params)
     out = check_out(args.out) if args.out else None
     cna = cfg.cn_alpha
     parameters = parameter_history_columns(Estimator(cfg).layout.names)
     histories = []
     with ExitStack() as stack:
-        def open_csv(columns):
+        def open_outputs(columns):
             handle = stack.enter_context(open(stack.enter_context(staged(out / "estimates.csv")), "w",
                                               newline="", encoding="utf-8"))
             rows = csv.writer(handle)
             rows.writerow(columns)
-            return rows
+            bag = stack.enter_context(EstimatesBag(stack.enter_context(staged(out / "estimates.mcap")),
+                                                   node.frame_id, node.qos_depth, cna))
+            return rows, bag
         if args.smooth:
             # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   keep=True, smoothing=True, salvage=args.salvage)
             if out and any(run.estimates for run in result.runs):
-                rows = open_csv(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS + HEALTH_COLUMNS)
+                rows, bag = open_outputs(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS + HEALTH_COLUMNS)
                 for i, run in enumerate(result.runs):
                     histories.append(History())
                     for e, sm, status in zip(run.estimates, run.smoothed, run.statuses):
                         histories[i].add(e, sm)
                         rows.writerow(history_row(i, e, status, cna, parameters, sm))
+                        bag.add(i, e, status)
         else:
             sink = None
             if out:
-                rows = None
+                rows = bag = None
 
                 def write(run, e, status):              # stream: a long bag never sits in memory
-                    nonlocal rows
+                    nonlocal rows, bag
                     if rows is None:                    # the first estimate: now there is something to write
-                        rows = open_csv(HISTORY_COLUMNS + parameters + HEALTH_COLUMNS)
+                        rows, bag = open_outputs(HISTORY_COLUMNS + parameters + HEALTH_COLUMNS)
                     if run == len(histories):
                         histories.append(History())
                     histories[run].add(e)
                     rows.writerow(history_row(run, e, status, cna, parameters))
+                    bag.add(run, e, status)
                 sink = write
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   sink=sink, salvage=args.salvage)
@@ -304,7 +313,7 @@ def cmd_estimate(args):
         print("  no estimate" + (f": nothing written to {out}" if out else ""))
         return 1
     if out:
-        print(f"  wrote {out / 'estimates.csv'}")
+        print(f"  wrote {out / 'estimates.csv'} and {out / 'estimates.mcap'}")
     return 0
 
 
@@ -602,7 +611,9 @@ def build_parser():
                                    "it, and whether it came back.")
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
     add_estimator_arguments(p, remap=True)
-    p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
+    p.add_argument("--out", help="directory for the history (CSV), its plot (PNG), and estimates.mcap: the "
+                                 "estimator node's output topics as a rosbag2 bag, stamped as the node "
+                                 "stamps them (open it beside the input bag in Foxglove or PlotJuggler)")
     p.add_argument("--smooth", action="store_true",
                    help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
                         "the CSV and on the plot (holds each run in memory)")

@@ -89,7 +89,7 @@ def test_estimate_failing_half_way_keeps_the_old_csv_and_leaves_no_temporary(old
 def test_estimate_replaces_the_old_csv_whole(old_out, capsys):
     assert cli.main(["estimate", str(GROUP1), "--out", str(old_out)]) == 0
     capsys.readouterr()
-    assert sorted(p.name for p in old_out.iterdir()) == ["estimates.csv", "estimates.png"]
+    assert sorted(p.name for p in old_out.iterdir()) == ["estimates.csv", "estimates.mcap", "estimates.png"]
     lines = (old_out / "estimates.csv").read_text(encoding="utf-8").splitlines()
     assert lines[0].startswith(",".join(cli.HISTORY_COLUMNS)) and len(lines) == 101
 
