@@ -37,10 +37,11 @@
   <!--
     fluids (US 1976 standard atmosphere), mcap (bag files), dask and
     distributed (for `reentry-estimator batch` and `montecarlo` on a cluster;
-    imported only by those commands) are the only imports without an
-    exec_depend here: they have no rosdep keys in ros/rosdistro's
+    imported only by those commands) and jsbsim (the flight dynamics engine
+    of `simulate` with the jsbsim engine, imported only there) are the only imports
+    without an exec_depend here: they have no rosdep keys in ros/rosdistro's
     rosdep/python.yaml (checked: no python3-fluids, python3-mcap,
-    python3-dask, python3-distributed or *-pip keys). They are declared in
+    python3-dask, python3-distributed or *-pip keys; no jsbsim key, issue 18). They are declared in
     setup.py's install_requires and pinned in requirements.txt, which
     `make venv` installs.
   -->

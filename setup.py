@@ -87,7 +87,7 @@ setup(
     # ROS 2 (rclpy and the message packages) is deliberately absent: it comes
     # from the pinned ros-jazzy-* wheels in requirements.txt, or from a ROS
     # install when built with colcon.
-    install_requires=['numpy', 'scipy', 'pyyaml', 'fluids', 'mcap', 'numba', 'dask', 'distributed'],
+    install_requires=['numpy', 'scipy', 'pyyaml', 'fluids', 'mcap', 'numba', 'dask', 'distributed', 'jsbsim'],
     zip_safe=True,
     maintainer='reentry_estimator developers',
     maintainer_email='dev@reentry-estimator.invalid',

@@ -29,7 +29,7 @@ PYTHON_KEYS = {
 
 # Imported, but deliberately without an exec_depend: PyPI-only, with no rosdep key at all (see
 # the comment in package.xml). setup.py's install_requires and requirements.txt carry them.
-PYPI_ONLY = {"fluids", "mcap", "dask", "distributed"}
+PYPI_ONLY = {"fluids", "mcap", "dask", "distributed", "jsbsim"}
 
 # builtin_interfaces and rosgraph_msgs get no allowance: nodes/convert.py imports both directly
 # (builtin_interfaces.msg.Time, rosgraph_msgs.msg.Clock), so they are ordinary imports here and

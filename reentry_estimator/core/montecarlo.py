@@ -174,7 +174,7 @@ def initial_offset(est, flight, sample, seed, own_start=()):
     return offset.tolist()
 
 
-def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_start=(), ln_g=False):
+def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_start=(), ln_g=False, path=None):
     """Fly noise seed ``seed``, filter it; one row (dict) per sample, t = 0 (the initial estimate) first.
 
     ``random_initial`` starts the filter at the truth plus a draw from N(0, P0) (the paper's
@@ -187,11 +187,13 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
     ``ln_g``: ln G (ratio model) is judged against its truth (:func:`true_ln_g`): it joins the
     state NEES (one more dof), and a row has LN_G_COLUMNS besides. A run that raises one of
     FAILURES is one row: its run, seed and model, ``failed`` 1 and the ``reason``, every other
-    cell None; a completed run's rows have ``failed`` 0 and an empty reason.
+    cell None; a completed run's rows have ``failed`` 0 and an empty reason. ``path``: a true
+    flight (``truth.fly``'s, or another engine's) to measure with the seed's noise instead of
+    flying the case again: one flight, many noise seeds.
     """
     run = seed if run is None else run
     try:
-        return _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g)
+        return _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, path)
     except FAILURES as error:
         row = dict.fromkeys(row_columns(Estimator(cfg), ln_g))
         row.update(run=run, seed=seed, model=cfg.model, failed=1,
@@ -206,9 +208,10 @@ def row_columns(est, ln_g=False):
     return RUN_COLUMNS + parameter_columns(est.layout.names) + (LN_G_COLUMNS if with_ln_g else ())
 
 
-def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g):
+def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, path):
     """:func:`run_one` of a run that completes (what fails raises)."""
-    flight = simulate(replace(case, seed=seed))
+    seeded = replace(case, seed=seed)
+    flight = simulate(seeded) if path is None else truth_module.measure(seeded, path)
     samples = flight_samples(flight)
     est = Estimator(cfg)
     if random_initial:
