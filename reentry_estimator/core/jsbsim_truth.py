@@ -11,19 +11,23 @@ factors of core/units.py (the weight is written as JSBSim turns it back into a m
 
 What differs from core/truth.py, and where it enters:
 
-* Earth: JSBSim's is round and rotating (WGS84 with J2 gravity, varying with latitude and
-  altitude: 9.71 m/s^2 at 30 km against the case's constant g); core/truth.py's is flat, still,
-  with constant g. Over a short flight that changes the motion, not what the sensors feel:
-  the accelerometers feel the aerodynamic force over the mass in both (neither gravity nor
-  the Earth's rotation is a force on the vehicle: they enter the velocity and the attitude,
-  through gravity, the Coriolis and centripetal terms of the equations of motion, and the
-  local vertical turning as the vehicle travels, x/R rad after x metres).
+* Earth: JSBSim's is round and rotating (WGS84 with J2 gravitation, varying with latitude and
+  altitude: 9.73 m/s^2 at 27-30 km on the equator, 9.69-9.70 with the centrifugal term, against
+  the case's constant 9.81); core/truth.py's is flat, still, with constant g. That changes the
+  motion, not what the accelerometers feel: in both they feel every force but gravity (here the
+  aerodynamic one) over the mass, since neither gravity nor the Earth's rotation is a force on
+  the vehicle. They enter the velocity and the attitude: through gravity, the Coriolis and
+  centripetal terms of the equations of motion, and the local vertical turning under a vehicle
+  that travels (x/R rad after x metres).
+* Accelerometer: JSBSim's ``accelerations/a-pilot-*`` are those of the step before (up to
+  0.058 m/s^2 off on the Table 1 spin): the specific force is taken from the forces instead.
 * Atmosphere: JSBSim's own 1976 Standard Atmosphere, whatever ``environment.atmosphere``
   says; a case flown here should say ``us1976`` for core/truth.py to fly the same air
   (Eq. 7's ``kelsey`` is not JSBSim's).
-* Integration: JSBSim's fixed-step multistep integrators (Adams-Bashforth 4 at 2000 Hz by
-  default, converged on the Table 1 spin; its rectangular-Euler default for the rotational
-  rate is not), against RK4 there.
+* Integration: JSBSim's fixed-step integrators, Adams-Bashforth 4 at 2000 Hz by default for
+  the rates and positions alike (on the Table 1 spin within 3e-6 rad of alpha of 4000 Hz;
+  rectangular Euler, JSBSim's own default for the rotational rate, is 0.07 deg off when used
+  throughout), against RK4 there.
 
 The result is the same :class:`truth.Flight` as :func:`truth.simulate` (truth rows in
 TRUTH_STATES, with the noise of :func:`truth.measure`): the body velocity relative to the air
@@ -45,8 +49,8 @@ from fluids.atmosphere import ATMOSPHERE_1976
 from . import units
 from .truth import measure
 
-# JSBSim's integrator codes (FGPropagate::eIntegrateType).
-INTEGRATORS = {"none": 0, "rect_euler": 1, "trapezoidal": 2, "adams_bashforth2": 3, "adams_bashforth3": 4,
+# JSBSim's integrator codes (FGPropagate::eIntegrateType; its 0 integrates nothing).
+INTEGRATORS = {"rect_euler": 1, "trapezoidal": 2, "adams_bashforth2": 3, "adams_bashforth3": 4,
                "adams_bashforth4": 5}
 DEFAULT_INTEGRATOR = "adams_bashforth4"
 DEFAULT_RATE = 2000.0        # Hz
@@ -161,7 +165,6 @@ def fly(case, aircraft=None, integrator=DEFAULT_INTEGRATOR, rate=DEFAULT_RATE, l
             fdm[f"ic/{name}"] = value
         if not fdm.run_ic():
             raise ValueError("JSBSim refused the initial conditions")
-        mass = fdm["inertia/mass-slugs"] * units.SLUG
         times = case.dt * np.arange(n + 1)
         truth, sforce = np.empty((n + 1, 12)), np.empty((n + 1, 3))
         # JSBSim's roll and heading are in [-pi, pi]: followed step by step into the continuous
@@ -172,22 +175,25 @@ def fly(case, aircraft=None, integrator=DEFAULT_INTEGRATOR, rate=DEFAULT_RATE, l
                 fdm.run()
                 for i, name in enumerate(("attitude/phi-rad", "attitude/psi-rad")):
                     angles[i] += math.remainder(fdm[name] - angles[i], 2.0 * math.pi)
-            truth[k], sforce[k] = _state(fdm, mass)
+            truth[k], sforce[k] = _state(fdm)
             truth[k, 6], truth[k, 8] = angles
             if not (np.all(np.isfinite(truth[k])) and np.all(np.isfinite(sforce[k]))):
                 raise FloatingPointError(f"JSBSim flight diverged at t = {times[k]:.6f} s")
     return times, truth, sforce
 
 
-def _state(fdm, mass):
-    """TRUTH_STATES and the specific force (SI) of JSBSim's current state."""
+def _state(fdm):
+    """TRUTH_STATES and the specific force (SI) of JSBSim's current state: every force but gravity
+    (JSBSim's total: aerodynamic, and propulsion or ground in an aircraft file that has them)
+    over the mass at the time, as an accelerometer at the centre of gravity feels them."""
     ft = units.FT
     row = (fdm["velocities/u-aero-fps"] * ft, fdm["velocities/v-aero-fps"] * ft, fdm["velocities/w-aero-fps"] * ft,
            fdm["velocities/pi-rad_sec"], fdm["velocities/qi-rad_sec"], fdm["velocities/ri-rad_sec"],
            fdm["attitude/phi-rad"], fdm["attitude/theta-rad"], fdm["attitude/psi-rad"],
            fdm["position/distance-from-start-lat-mt"], fdm["position/distance-from-start-lon-mt"],
            -fdm["position/h-sl-meters"])
-    f = tuple(fdm[f"forces/fb{a}-aero-lbs"] * units.LBF / mass for a in "xyz")
+    mass = fdm["inertia/mass-slugs"] * units.SLUG
+    f = tuple(fdm[f"forces/fb{a}-total-lbs"] * units.LBF / mass for a in "xyz")
     return row, f
 
 
