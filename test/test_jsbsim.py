@@ -27,10 +27,19 @@ OMEGA = 7.292115e-5          # rad/s, the Earth's rotation (WGS84)
 G_EQUATOR = 9.7803253359     # m/s^2, WGS84 normal gravity at the equator, sea level (centrifugal included)
 
 
+# Beyond Eq. 2, every term the aircraft file carries (Cx's Mach slope left 0: a_x = Cx qbar S / m
+# then gives JSBSim's qbar against the truth's).
+TERMS = dict(cm_0=0.002, cm_alpha3=-30.0, cn_alpha_per_mach=-0.5, cm_alpha_per_mach=0.2, cm_q_per_mach=5.0,
+             cl_per_mach=1e-4)
+
+
 @functools.cache
-def table1_flights():
-    """Table 1 in the 1976 atmosphere, flown by both: (case, JSBSim's path, core/truth.py's path)."""
+def table1_flights(terms=False):
+    """Table 1 in the 1976 atmosphere (with TERMS if ``terms``), flown by both: (case, JSBSim's
+    path, core/truth.py's path)."""
     case = replace(read_case(load_params(str(CASE_FILE))), atmosphere="us1976")
+    if terms:
+        case = replace(case, aero=replace(case.aero, **TERMS))
     return case, jsbsim_truth.fly(case), truth.fly(case)
 
 
@@ -38,9 +47,10 @@ def alpha(x):
     return np.arctan(x[:, 2] / x[:, 0])
 
 
-def test_the_truth_and_jsbsim_fly_the_same_case_alike():
+@pytest.mark.parametrize("terms", (False, True), ids=("eq_2", "every_term"))
+def test_the_truth_and_jsbsim_fly_the_same_case_alike(terms):
     """alpha, q, u, w, altitude and qbar within the bounds of the Earths' differences."""
-    case, (tj, xj, fj), (tt, xt, ft) = table1_flights()
+    case, (tj, xj, fj), (tt, xt, ft) = table1_flights(terms)
     assert np.array_equal(tj, tt)
     v, T, h0 = math.hypot(*case.state0[:3]), case.duration, case.altitude0
     da = abs(case.gravity - G_EQUATOR * (R_EARTH / (R_EARTH + h0)) ** 2) + 2.0 * OMEGA * v
@@ -66,9 +76,9 @@ def test_the_truth_and_jsbsim_fly_the_same_case_alike():
 
 
 def test_the_accelerometer_is_the_aerodynamic_force_at_the_state():
-    """The specific force of a JSBSim sample is that of its own state (JSBSim's aero forces, not
-    the accelerations a step old): core/truth.py's aerodynamics at JSBSim's state, within what
-    the two 1976 atmospheres' densities may differ by (their tables: 1e-4)."""
+    """The specific force of a JSBSim sample is that of its own state (JSBSim's forces, not its
+    accelerations a step old): core/truth.py's aerodynamics at JSBSim's state, within what the
+    two 1976 atmospheres' densities may differ by (their tables: 1e-4)."""
     case, (_, xj, fj), _ = table1_flights()
     dyn = truth.TruthDynamics(case)
     expected = np.array([dyn.air(tuple(x))[3] for x in xj.tolist()])
