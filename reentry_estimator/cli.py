@@ -14,7 +14,7 @@ import os
 import secrets
 import shutil
 import sys
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 
 from .executables import deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain
@@ -48,6 +48,7 @@ from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells
     parse_remaps  # noqa: E402
 from .plot import History, plot_history  # noqa: E402
 from .share import config_dir  # noqa: E402
+from .staging import staged  # noqa: E402
 
 
 def write_csv(path, columns, rows):
@@ -71,28 +72,6 @@ def check_out(out):
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ValueError(f"--out {path}: {probe} is not writable")
     return path
-
-
-def _partial(path):
-    """A fresh name beside ``path`` (hidden, same suffix) to write it under until it is whole."""
-    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial{path.suffix}")
-
-
-@contextmanager
-def staged(path):
-    """A temporary path beside ``path`` to write it under (its folder made first); renamed onto
-    ``path`` when the block ends, removed if it ends with an exception (Ctrl-C too): an output is
-    replaced whole or not at all, and an earlier run's stays as it was until then."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _partial(path)
-    try:
-        yield tmp
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    if tmp.exists():
-        os.replace(tmp, path)
 
 
 def cmd_paper(args):
@@ -330,8 +309,18 @@ def params_among_bags(bags):
     return [b for b in bags if os.path.abspath(b) in own and Path(b).is_file()]
 
 
+def estimates_bags(out, bags):
+    """{row: OUT/estimates/ROW_NAME.mcap} of ``bags``: ROW the bag's row in summary.csv (from 1, as
+    wide as the last, so that a listing sorts as the summary), NAME the bag's (as :func:`beside`
+    names its params file). The row keeps apart bags of one name (a/x, b/x, or one bag given twice)."""
+    width = len(str(len(bags)))
+    return {i: out / "estimates" / f"{i + 1:0{width}d}_{beside(bag).stem}.mcap" for i, bag in enumerate(bags)}
+
+
 def cmd_batch(args):
-    """Every bag estimated as a Dask task: summary.csv, one row per bag in the order given; exit 1 if any failed."""
+    """Every bag estimated as a Dask task: summary.csv, one row per bag in the order given, and each
+    bag's estimates bag (the estimator node's outputs, as ``estimate`` writes estimates.mcap) in
+    OUT/estimates (:func:`estimates_bags`); exit 1 if any failed."""
     params = load_params(*args.params_file)
     common = estimate_settings(params, args.model)      # bad parameters: fail before the work
     parse_remaps(args.remap)
@@ -345,12 +334,16 @@ def cmd_batch(args):
                   f"(--bag-params reads each beside its bag): {', '.join(skipped)}", file=sys.stderr)
             args.bag = [b for b in args.bag if b not in skipped]
 
-    def settings(bag):
+    estimates = estimates_bags(out, args.bag)
+    common_node = read_node_settings(params)
+
+    def settings(i, bag):
         own = beside(bag) if args.bag_params else None
         # Layered as load_params layers files (later keys win), without parsing the common ones again.
-        cfg, input_cfg, sigma_from_messages = (estimate_settings({**params, **load_params(str(own))}, args.model)
-                                               if own is not None and own.is_file() else common)
-        return cfg, input_cfg, args.remap, sigma_from_messages
+        layered = {**params, **load_params(str(own))} if own is not None and own.is_file() else None
+        cfg, input_cfg, sigma_from_messages = common if layered is None else estimate_settings(layered, args.model)
+        node = common_node if layered is None else read_node_settings(layered)
+        return cfg, input_cfg, args.remap, sigma_from_messages, (estimates[i], node.frame_id, node.qos_depth)
 
     failed = 0
     with fleet.client(args.scheduler, args.workers) as client:
@@ -368,7 +361,8 @@ def cmd_batch(args):
         progress.close()
         ran = fleet.where(client)
     print(f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
-          f"wrote {out / 'summary.csv'}")
+          f"wrote {out / 'summary.csv'}" + (f" and the estimates bags in {out / 'estimates'}" if failed < len(args.bag)
+                                             else ""))
     return 1 if failed else 0
 
 
@@ -641,7 +635,9 @@ def build_parser():
                                    "and k only where the convergence flag held to the end (first_converged_s, "
                                    "last_lost_s and converged_since_s say when it did what).")
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
-    p.add_argument("--out", required=True, help="directory for summary.csv")
+    p.add_argument("--out", required=True, help="directory for summary.csv and estimates/ROW_NAME.mcap, each "
+                                                "bag's estimates bag (as estimate --out writes estimates.mcap; "
+                                                "ROW its row in summary.csv, NAME its name)")
     add_estimator_arguments(p, remap=True)
     p.add_argument("--bag-params", action="store_true",
                    help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there "

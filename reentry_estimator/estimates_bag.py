@@ -32,21 +32,26 @@ RATIOS, RATIO_SIGMAS, CONVERGED, DIAGNOSTICS = ("/estimate/ratios", "/estimate/r
 class EstimatesBag:
     """A bag of the node's outputs being written: ``add(run, estimate, status)`` is an offline sink
     (offline.estimate_bag), ``close()`` finishes it. ``frame_id`` and ``depth``: the node's
-    estimator_node.frame_id and qos_depth; ``cn_alpha``: the filter's (estimate/coefficients' z)."""
+    estimator_node.frame_id and qos_depth; ``cn_alpha``: the filter's (estimate/coefficients' z).
+    The file is made at the first estimate: a bag without one leaves nothing behind.
+    """
 
     def __init__(self, path, frame_id, depth, cn_alpha):
-        self.frame_id, self.cn_alpha = frame_id, cn_alpha
-        self.writer = BagWriter(path)
+        self.path, self.frame_id, self.depth, self.cn_alpha = path, frame_id, depth, cn_alpha
+        self.writer = None
+        self.run = None
+        self.converged = None
+
+    def _open(self):
+        self.writer = BagWriter(self.path)
         # The node's output QoS: reliable, transient local, its depth; the latched ones depth 1.
-        history = OfferedQos(depth=depth, durability="transient_local")
+        history = OfferedQos(depth=self.depth, durability="transient_local")
         latched = OfferedQos(depth=1, durability="transient_local")
         for topic, cls, qos in ((STATE, convert.TwistWithCovarianceStamped, history),
                                 *((t, convert.Vector3Stamped, history)
                                   for t in (COEFFICIENTS, COEFFICIENT_SIGMAS, RATIOS, RATIO_SIGMAS)),
                                 (CONVERGED, convert.Bool, latched), (DIAGNOSTICS, convert.DiagnosticArray, latched)):
             self.writer.add_topic(topic, convert.type_name(cls), qos)
-        self.run = None
-        self.converged = None
 
     def __enter__(self):
         return self
@@ -55,10 +60,13 @@ class EstimatesBag:
         self.close()
 
     def close(self):
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
 
     def add(self, run, e, status):
         """Every output of one Estimate and its offline Status, as the node's ``_publish`` builds them."""
+        if self.writer is None:
+            self._open()
         stamp, frame, write = e.stamp, self.frame_id, self.writer.write
         if run != self.run:                      # a new filter: the node publishes False as it starts one
             self.run, self.converged = run, None

@@ -20,8 +20,10 @@ from .bag.reader import BagError
 from .core import montecarlo
 from .core.flight_models import PARAMETERS
 from .core.params import ParameterError
+from .estimates_bag import EstimatesBag
 from .executables import deferred_signals
 from .offline import CONVERGENCE_COLUMNS, HEALTH_COLUMNS, estimate_bag, parameter_cells, parameter_columns, run_cells
+from .staging import staged
 
 CONNECT_TIMEOUT = 10.0     # s to reach a running scheduler: an unreachable one is an error, not a hang
 WORKER_TIMEOUT = 30.0      # s for a running scheduler to have at least one worker
@@ -208,15 +210,23 @@ class Progress:
 
 # --- batch: one task per bag ---------------------------------------------------------------------
 
-def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
+def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=None):
     """A bag's summary row (BATCH_COLUMNS but ``bag``): ``offline.estimate_bag``, as ``estimate`` runs it.
 
     The values are the last run's (a bag that loops holds several): the estimate it ends with.
     It never raises: a bag that cannot be estimated is a failed row that says why, so one bad bag
-    neither stops the others nor puts a traceback in a worker's log.
+    neither stops the others nor puts a traceback in a worker's log. ``estimates``: (path, frame_id,
+    qos depth) to write the estimator node's outputs as a bag there (estimates_bag.py), whole or not
+    at all, as ``estimate --out`` writes estimates.mcap.
     """
     try:
-        result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages)
+        with ExitStack() as stack:
+            sink = None
+            if estimates is not None:
+                path, frame_id, depth = estimates
+                sink = stack.enter_context(EstimatesBag(stack.enter_context(staged(path)), frame_id, depth,
+                                                        cfg.cn_alpha)).add
+            result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, sink=sink)
     except Exception as error:
         return dict(status="failed", reason=one_line(error), model=cfg.model)
     counts = result.counts
@@ -237,13 +247,14 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
 def run_batch(dask_client, bags, settings, done=None):
     """Summary rows of ``bags``, in their order, one task per bag; ``done()`` as each bag ends.
 
-    ``settings(bag)``: the bag's (cfg, input_cfg, remaps, sigma_from_messages), or raises for a
-    bag whose parameters are bad: that bag is a failed row, and is not sent.
+    ``settings(i, bag)``: the ``i``-th bag's (cfg, input_cfg, remaps, sigma_from_messages[, estimates])
+    as :func:`estimate_one` takes them, or raises for a bag whose parameters are bad: that bag is a
+    failed row, and is not sent.
     """
     rows, jobs = [], []                 # a row, or None where a job's result goes; the jobs, in order
-    for bag in bags:
+    for i, bag in enumerate(bags):
         try:
-            jobs.append((str(Path(bag).absolute()), *settings(bag)))
+            jobs.append((str(Path(bag).absolute()), *settings(i, bag)))
             rows.append(None)
         except Exception as error:
             rows.append(dict(status="failed", reason=one_line(error)))

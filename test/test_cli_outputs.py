@@ -138,7 +138,7 @@ def test_batch_replaces_summary_whole(tmp_path, capsys):
     out = tmp_path / "out"
     assert cli.main(["batch", str(GROUP1), "--out", str(out), "--workers", "0"]) == 0
     capsys.readouterr()
-    assert sorted(p.name for p in out.iterdir()) == ["summary.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["estimates", "summary.csv"]
     assert len((out / "summary.csv").read_text(encoding="utf-8").splitlines()) == 2
 
 

@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import re
+import shutil
 import warnings
 from pathlib import Path
 
@@ -184,3 +185,16 @@ def test_the_layout_plots_only_what_the_two_bags_hold(out):
         else:
             stack += [node["first"], node["second"]]
     assert set(layout["configById"]) == placed
+
+
+# --- batch --------------------------------------------------------------------------------------
+
+def test_batch_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys):
+    other = tmp_path / "elsewhere" / GROUP1.name          # bags of one name are kept apart by their row
+    shutil.copytree(GROUP1.with_name("table2_group2"), other)
+    assert cli.main(["batch", str(GROUP1), str(other), "--workers", "0", "--out", str(tmp_path / "out")]) == 0
+    capsys.readouterr()
+    written = tmp_path / "out" / "estimates"
+    assert sorted(p.name for p in written.iterdir()) == ["1_table2_group1.mcap", "2_table2_group1.mcap"]
+    assert ours(written / "1_table2_group1.mcap") == ours(out / "estimates.mcap")
+    assert ours(written / "2_table2_group1.mcap") != ours(out / "estimates.mcap")
