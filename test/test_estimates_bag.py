@@ -198,3 +198,70 @@ def test_batch_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys
     assert sorted(p.name for p in written.iterdir()) == ["1_table2_group1.mcap", "2_table2_group1.mcap"]
     assert ours(written / "1_table2_group1.mcap") == ours(out / "estimates.mcap")
     assert ours(written / "2_table2_group1.mcap") != ours(out / "estimates.mcap")
+
+
+# --- item 5: the node's outputs recorded live are estimates.mcap --------------------------------
+
+STAMPED = ("/estimate/state", "/estimate/coefficients", "/estimate/coefficient_sigmas", "/estimate/ratios",
+           "/estimate/ratio_sigmas")
+
+
+def equal(a, b):
+    """Decoded messages field by field (never their bytes: CDR padding is uninitialised); NaN equals NaN."""
+    if hasattr(a, "get_fields_and_field_types"):
+        return type(a) is type(b) and all(equal(getattr(a, f), getattr(b, f)) for f in a.get_fields_and_field_types())
+    if isinstance(a, float):
+        return same(a, b)
+    if not isinstance(a, (str, bytes)) and hasattr(a, "__len__"):
+        return len(a) == len(b) and all(equal(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def test_the_node_recorded_live_gives_estimates_mcap(out):
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from ros_fixtures import RELIABLE, Graph, Recorder
+    from test_player import player_node, wait_done
+    from reentry_estimator import estimates_bag as eb
+    from reentry_estimator.nodes import convert
+    from reentry_estimator.nodes.estimator import EstimatorNode
+
+    offline = {}
+    for topic, _, msg in ours(out / "estimates.mcap"):
+        offline.setdefault(topic, []).append(msg)
+    # converged and /diagnostics are latched (depth 1, transient local): a recorder's own depth
+    # keeps every one published after it joined, the one before it too.
+    kept = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    g = Graph()
+    try:
+        # The node as its executable names it (its name is in /diagnostics), on the player's /clock.
+        est = g.node(EstimatorNode, node_name=eb.NODE, parameter_overrides=[Parameter("use_sim_time", value=True)])
+        rec = g.node(Recorder, {t: type(offline[t][0]) for t in STAMPED}, qos=RELIABLE)
+        latched = g.node(Recorder, {eb.CONVERGED: convert.Bool, eb.DIAGNOSTICS: convert.DiagnosticArray},
+                         name="latched", qos=kept)
+        outs = [est.pub_state, est.pub_coefficients, est.pub_coefficient_sigmas, est.pub_ratios, est.pub_ratio_sigmas,
+                est.pub_converged, est.pub_diagnostics]
+        g.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in outs), 10.0, "the recorders")
+        player = player_node(g, GROUP1, clock_subscribers=1, rate=0.0, wait_for_subscribers=2)
+        wait_done(g, player)
+        n = len(offline[eb.STATE])
+        last_t = diagnostics_values(offline[eb.DIAGNOSTICS][-1])[2]["t s"]
+        g.spin_until(lambda: all(rec.count(t) >= n for t in STAMPED) and any(
+            diagnostics_values(m)[2].get("t s") == last_t for m in latched.msgs[eb.DIAGNOSTICS]), 30.0,
+            lambda: f"{n} estimates on each topic and the last one's /diagnostics ({[rec.count(t) for t in STAMPED]})")
+        g.spin_for(0.05)       # anything extra shows up in the counts
+        live = {**rec.msgs, **latched.msgs}
+    finally:
+        g.close()
+    for topic in STAMPED:
+        assert len(live[topic]) == n, topic
+        bad = [i for i, (a, b) in enumerate(zip(live[topic], offline[topic])) if not equal(a, b)]
+        assert not bad, f"{topic}: live differs from estimates.mcap at estimates {bad[:5]} of {n}"
+    assert [m.data for m in live[eb.CONVERGED]] == [m.data for m in offline[eb.CONVERGED]]
+    # /diagnostics comes at the node's period, not per estimate: its status after the last estimate
+    # holds every value estimates.mcap's last has, equal.
+    (final,) = [m for m in live[eb.DIAGNOSTICS] if diagnostics_values(m)[2].get("t s") == last_t][-1:]
+    level, message, values = diagnostics_values(final)
+    want_level, want_message, want = diagnostics_values(offline[eb.DIAGNOSTICS][-1])
+    assert (level, message) == (want_level, want_message)
+    assert {k: values.get(k) for k in want} == want
