@@ -33,7 +33,7 @@ if AS_COMMAND:
 from . import fleet  # noqa: E402 - after the signals
 from .bag.reader import BagError  # noqa: E402
 from .bag.writer import BagWriter  # noqa: E402
-from .core import paper  # noqa: E402
+from .core import jsbsim_truth, paper  # noqa: E402 - JSBSim itself loads only when it flies
 from .core.assembler import read_assembler  # noqa: E402
 from .core.case import read_case, read_estimator  # noqa: E402
 from .core.estimator import Estimator, flight_samples  # noqa: E402
@@ -105,10 +105,27 @@ def check_new_bag(out):
     return path
 
 
+def aircraft_out(out):
+    """Where ``simulate --engine jsbsim`` keeps the aircraft file it flew: in a bag folder, or
+    beside a .mcap file, named after it."""
+    return out / "aircraft.xml" if out.suffix != ".mcap" else out.with_suffix(".xml")
+
+
 def cmd_simulate(args):
     case = read_case(load_params(*args.config))
     out = check_new_bag(args.out)                    # before the work
-    flight = simulate(case)
+    if args.engine == "truth":
+        if (args.aircraft, args.integrator, args.rate) != (None, None, None):
+            raise ValueError("--aircraft, --integrator and --rate are options of --engine jsbsim")
+        flight = simulate(case)
+    else:
+        if out.suffix == ".mcap":
+            check_new_bag(aircraft_out(out))
+        options = dict(integrator=args.integrator or jsbsim_truth.DEFAULT_INTEGRATOR,
+                       rate=jsbsim_truth.DEFAULT_RATE if args.rate is None else args.rate)
+        flight = jsbsim_truth.simulate(case, aircraft=args.aircraft, **options)
+        aircraft = (Path(args.aircraft).read_text(encoding="utf-8") if args.aircraft
+                    else jsbsim_truth.aircraft_xml(case))
     samples = flight_samples(flight, args.start_time)
     # Written under a temporary folder beside it, then moved into place whole (a bag folder keeps
     # its name: its files are named after it); what an error leaves half-written is removed.
@@ -122,12 +139,20 @@ def cmd_simulate(args):
             for k, sample in enumerate(samples):
                 for topic, msg in convert.flight_messages(flight, samples, k).items():
                     bag.write("/" + topic, msg, sample.stamp)
+        if args.engine == "jsbsim":
+            aircraft_out(scratch / out.name).write_text(aircraft, encoding="utf-8")
+            if out.suffix == ".mcap":
+                check_new_bag(aircraft_out(out))
+                os.rename(aircraft_out(scratch / out.name), aircraft_out(out))
         check_new_bag(out)
         os.rename(scratch / out.name, out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+    engine = ("" if args.engine == "truth" else
+              f", flown by JSBSim ({options['integrator']} at {options['rate']:g} Hz, its own 1976 atmosphere; "
+              f"aircraft file {aircraft_out(out)})")
     print(f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
-          f"{case.duration} s at Dt = {case.dt} s, atmosphere {case.atmosphere}")
+          f"{case.duration} s at Dt = {case.dt} s, atmosphere {case.atmosphere}{engine}")
     return 0
 
 
@@ -418,10 +443,13 @@ def cmd_montecarlo(args):
     fleet.check_cluster(args.scheduler, args.workers)
     out = check_out(args.out)                       # fail before the work, not after it
     if args.method == "output-error":
+        if args.engine != "truth":
+            raise ValueError(f"--engine {args.engine}: --method output-error flies the project's truth only")
         return montecarlo_output_error(args, case, cfg, out)
+    path = jsbsim_truth.fly(case) if args.engine == "jsbsim" else None      # one flight, noise per seed
     with fleet.client(args.scheduler, args.workers) as client:
         progress = fleet.Progress(args.runs, "runs")
-        rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add)
+        rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add, path=path)
         progress.close()
     summary = montecarlo.summarize(rows, args.runs)
     with ExitStack() as stack:                      # the four in place together, once all are written
@@ -433,7 +461,8 @@ def cmd_montecarlo(args):
         plot_histories(rows, histories_png)
         plot_consistency(rows, consistency_png, args.runs)
     start_from = "truth + N(0, P0) draw" if args.random_initial else "config (initial_estimate.*)"
-    print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs, "
+    flown = "" if path is None else ", flown once by JSBSim"
+    print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs{flown}, "
                                              f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
     print(f"wrote {', '.join(str(out / f) for f in ('runs.csv', 'summary.csv', 'histories.png', 'consistency.png'))}")
     return 1 if summary[0]["failed"] else 0
@@ -590,6 +619,16 @@ def build_parser():
     p.add_argument("--out", required=True, help="bag folder to create, or a path ending in .mcap")
     p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
     p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
+    p.add_argument("--engine", choices=("truth", "jsbsim"), default="truth",
+                   help="what flies the case: the project's flat-earth 6-DOF (truth), or JSBSim (round, "
+                        "rotating Earth, its own 1976 atmosphere; the aircraft file it flew is kept beside the bag)")
+    p.add_argument("--aircraft", help="JSBSim aircraft file to fly instead of the one made from the case "
+                                      "(--engine jsbsim; the initial state, sampling and noise stay the case's)")
+    p.add_argument("--integrator", choices=tuple(jsbsim_truth.INTEGRATORS),
+                   help="JSBSim's integrator of rates and positions "
+                        f"(--engine jsbsim; default {jsbsim_truth.DEFAULT_INTEGRATOR})")
+    p.add_argument("--rate", type=float, help="JSBSim's integration rate, Hz (--engine jsbsim; default "
+                                              f"{jsbsim_truth.DEFAULT_RATE:g}; Dt must be a whole number of its steps)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph",
                        description="Run the filter over a bag, without a ROS graph. Exit code 0 when it "
@@ -627,6 +666,9 @@ def build_parser():
     p.add_argument("--method", choices=("filter", "output-error"), default="filter",
                    help="output-error: fit each flight by output error instead (identify's fit, started from "
                         "the filter's smoothed t0): identify_runs.csv and identify_summary.csv")
+    p.add_argument("--engine", choices=("truth", "jsbsim"), default="truth",
+                   help="what flies the case: the project's truth, or JSBSim once (as simulate --engine jsbsim "
+                        "with its defaults), each run's noise on that one flight")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
     p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag",

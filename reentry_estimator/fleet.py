@@ -270,30 +270,33 @@ def run_batch(dask_client, bags, settings, done=None):
 
 # --- montecarlo: runs in chunks of seeds -------------------------------------------------------
 
-def montecarlo_runs(case, cfg, first, stop, random_initial):
+def montecarlo_runs(case, cfg, first, stop, random_initial, path=None):
     """Runs with seeds first..stop-1, as ``run_many`` runs them (one task): their rows, in order, as
-    (keys, [values of a row]).
+    (keys, [values of a row]). ``path``: the one true flight every run measures (``run_one``'s).
 
     Tuples, not dicts, because they are unpickled by the client: a hundred thousand dicts cost it
     ten times as much, most of it in the garbage collector, while the workers wait.
     """
-    rows = [r for seed in range(first, stop) for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed)]
+    rows = [r for seed in range(first, stop)
+            for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed, path=path)]
     keys = tuple(rows[0]) if rows else ()
     return keys, [tuple(r[k] for k in keys) for r in rows]
 
 
-def run_montecarlo(dask_client, case, cfg, runs, random_initial=False, progress=None):
+def run_montecarlo(dask_client, case, cfg, runs, random_initial=False, progress=None, path=None):
     """``montecarlo.run_many`` on Dask: the same rows, in the same order; ``progress(n)`` as n more runs end.
+    ``path``: the one true flight every run measures (flown once, by JSBSim for instance).
 
     Without a client it is ``run_many`` itself, the reference. A task that fails is a FleetError:
     an ensemble with a run missing would be another ensemble.
     """
     if dask_client is None:
         return montecarlo.run_many(case, cfg, runs, random_initial,
-                                   None if progress is None else (lambda i: progress(1)))
+                                   None if progress is None else (lambda i: progress(1)), path=path)
     threads = max(1, sum(dask_client.nthreads().values()))
     size = -(-runs // (CHUNKS_PER_THREAD * threads))       # ceil: at most CHUNKS_PER_THREAD chunks a thread
-    chunks = [(case, cfg, first, min(first + size, runs + 1), random_initial) for first in range(1, runs + 1, size)]
+    chunks = [(case, cfg, first, min(first + size, runs + 1), random_initial, path)
+              for first in range(1, runs + 1, size)]
     rows = []
     results = ordered_map(dask_client, montecarlo_runs, chunks,
                           None if progress is None else (lambda i: progress(chunks[i][3] - chunks[i][2])))

@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 from fluids.atmosphere import ATMOSPHERE_1976
 
+from reentry_estimator import cli
+from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core import jsbsim_truth, montecarlo as mc, truth
 from reentry_estimator.core.case import read_case, read_estimator
 from reentry_estimator.core.params import load_params
@@ -170,3 +172,40 @@ def test_the_k_model_with_eq_7_is_flagged_on_jsbsim_flights(name):
     s, rows = ensemble(name, "kelsey", "kelsey", K_RUNS)
     assert s["nis"] > s["nis_hi"], figures(s)
     assert not any(r["converged"] for r in rows), figures(s)
+
+
+def test_simulate_engine_jsbsim_writes_the_bag_and_keeps_the_aircraft_file(tmp_path, capsys):
+    """``simulate --engine jsbsim``: a bag, and the aircraft file flown kept in its folder or
+    beside a .mcap; the JSBSim options refused with the project's truth, before the work."""
+    case = table1_flights()[0]
+    for out, kept in ((tmp_path / "flight", tmp_path / "flight" / "aircraft.xml"),
+                      (tmp_path / "f.mcap", tmp_path / "f.xml")):
+        assert cli.main(["simulate", "--engine", "jsbsim", "--out", str(out)]) == 0
+        assert "flown by JSBSim (adams_bashforth4 at 2000 Hz" in capsys.readouterr().out
+        assert kept.read_text(encoding="utf-8") == jsbsim_truth.aircraft_xml(case)
+        with BagReader(out) as reader:
+            assert sum(1 for _ in reader.messages()) > 0
+    assert cli.main(["simulate", "--aircraft", str(kept), "--out", str(tmp_path / "g")]) == 2
+    assert "options of --engine jsbsim" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+
+
+def test_montecarlo_engine_jsbsim_measures_the_one_flight_serially_and_on_dask(tmp_path, capsys):
+    """``montecarlo --engine jsbsim``: its runs.csv is ``run_many``'s on the one JSBSim flight, and
+    ``fleet.run_montecarlo`` gives the same runs on Dask (an in-process cluster: the embedded one's
+    worker processes cost seconds and test nothing more of the flight)."""
+    from distributed import Client
+    from reentry_estimator import fleet
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    case, cfg = read_case(params), read_estimator(params)
+    path = jsbsim_truth.fly(case)
+    reference = mc.run_many(case, cfg, 3, True, path=path)
+    assert cli.main(["montecarlo", "--engine", "jsbsim", "--runs", "3", "--random-initial", "--workers", "0",
+                     "--out", str(tmp_path / "cli")]) == 0
+    assert "flown once by JSBSim" in capsys.readouterr().out
+    with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client:
+        on_dask = fleet.run_montecarlo(client, case, cfg, 3, True, path=path)
+    for name, rows in (("reference", reference), ("dask", on_dask)):
+        mc.write_runs_csv(tmp_path / f"{name}.csv", rows)
+    assert (tmp_path / "cli" / "runs.csv").read_bytes() == (tmp_path / "reference.csv").read_bytes()
+    assert (tmp_path / "dask.csv").read_bytes() == (tmp_path / "reference.csv").read_bytes()

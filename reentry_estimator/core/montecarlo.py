@@ -298,14 +298,14 @@ def estimated(row):
     return [p for p in PARAMETERS if "nees_" + p in row]
 
 
-def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=(), ln_g=False):
+def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=(), ln_g=False, path=None):
     """Runs with seeds 1..runs, one after the other; ``progress(i)`` after the i-th. All rows, in order.
-    ``random_initial``, ``own_start``, ``ln_g``: as :func:`run_one`."""
+    ``random_initial``, ``own_start``, ``ln_g``, ``path``: as :func:`run_one`."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ValueError(f"Monte Carlo needs at least one run, got runs = {runs!r}")
     rows = []
     for i in range(1, runs + 1):
-        rows += run_one(case, cfg, i, random_initial, run=i, own_start=own_start, ln_g=ln_g)
+        rows += run_one(case, cfg, i, random_initial, run=i, own_start=own_start, ln_g=ln_g, path=path)
         if progress is not None:
             progress(i)
     return rows
