@@ -48,12 +48,14 @@ def workers_up(pid):
     """Dask's worker processes (multiprocessing spawns) run below ``pid``, each past its
     interpreter's start-up (it has threads: Python starts with one). A Ctrl-C to the group while
     a worker's interpreter is still starting (importing site) gets a 'Fatal Python error' from
-    that worker: not covered."""
+    that worker: not covered. Where setproctitle is installed (mutmut brings it), distributed
+    renames a worker 'dask worker [...]' once it runs."""
     workers = []
     for child in descendants(pid):
         try:
             with open(f"/proc/{child}/cmdline", "rb") as handle:
-                if b"multiprocessing.spawn" in handle.read():
+                cmdline = handle.read()
+                if b"multiprocessing.spawn" in cmdline or cmdline.startswith(b"dask worker"):
                     workers.append(len(os.listdir(f"/proc/{child}/task")))
         except OSError:
             pass
