@@ -148,11 +148,12 @@ def cmd_simulate(args):
         os.rename(scratch / out.name, out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    engine = ("" if args.engine == "truth" else
-              f", flown by JSBSim ({options['integrator']} at {options['rate']:g} Hz, its own 1976 atmosphere; "
-              f"aircraft file {aircraft_out(out)})")
+    flown = (f"atmosphere {case.atmosphere}" if args.engine == "truth" else
+             f"flown by JSBSim ({options['integrator']} at {options['rate']:g} Hz) in its own 1976 atmosphere"
+             + ("" if case.atmosphere == "us1976" else f", not the case's {case.atmosphere}")
+             + f"; aircraft file {aircraft_out(out)}")
     print(f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
-          f"{case.duration} s at Dt = {case.dt} s, atmosphere {case.atmosphere}{engine}")
+          f"{case.duration} s at Dt = {case.dt} s, {flown}")
     return 0
 
 

@@ -148,6 +148,7 @@ def fly(case, aircraft=None, integrator=DEFAULT_INTEGRATOR, rate=DEFAULT_RATE, l
             path = Path(aircraft)
             if not path.is_file():
                 raise ValueError(f"aircraft file {str(path)!r}: not a file")
+        jsbsim.FGJSBBase().debug_lvl = 0      # process-wide: no banner on stdout, which is the command's
         fdm = jsbsim.FGFDMExec(root)
         fdm.set_debug_level(0)
         fdm.set_aircraft_path(str(path.parent))
