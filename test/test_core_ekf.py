@@ -250,3 +250,18 @@ def test_infinite_sample_time_raises_and_leaves_the_filter_untouched(cfg, model)
         with pytest.raises(ValueError):
             ekf.step(float("inf"), GOOD_Z, exo)
     assert_same(snapshot(ekf), before)
+
+
+@pytest.mark.parametrize("model", ["ratio", "kelsey"])
+def test_a_copied_reference_filter_steps_as_the_original(flight_cfg, flight_case, model):
+    """deepcopy (and pickle) copy numpy views as arrays of their own: a filter that kept flat
+    views of its Jacobian buffers stepped its copy with a stale transition matrix (NIS 6.0903
+    against the original's 6.0828 at sample 50, helper-5's find)."""
+    samples = flight_samples(simulate(flight_case))
+    est = Estimator(replace(flight_cfg, model=model), compiled=False)
+    for s in samples[:50]:
+        est.add(s)
+    twin = copy.deepcopy(est)
+    a, b = est.add(samples[50]), twin.add(samples[50])
+    assert (a.nis, a.values, a.sigmas) == (b.nis, b.values, b.sigmas)
+    assert np.array_equal(est.ekf.phi, twin.ekf.phi)

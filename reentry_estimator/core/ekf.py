@@ -131,7 +131,6 @@ class ContinuousDiscreteEKF:
         self._q_dt, self._q_restart = 0.0, None     # what Q_pred is made of
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
-        self._jac_flat = tuple(J.reshape(-1) for J in self._jac)
 
     def propagate(self, x, t1, exo1):
         """State and transition matrix at t1, from the filter's (t, exo) to (t1, exo1)."""
@@ -139,7 +138,10 @@ class ContinuousDiscreteEKF:
         n = self.substeps
         h = (t1 - self.t) / n
         exo_at = interpolator(self._times + [t1], self._values + [exo1], self.model.exo_smooth)
-        (J1, J2, J3, J4), (j1, j2, j3, j4) = self._jac, self._jac_flat
+        # Flat views made here, not kept: a copy of the filter (deepcopy, pickle) copies views as
+        # arrays of their own, which rhs would then fill while the step reads the old buffers.
+        J1, J2, J3, J4 = self._jac
+        j1, j2, j3, j4 = (J.reshape(-1) for J in self._jac)
         phi = None
         for i in range(n):
             em = exo_at((i + 0.5) / n)
