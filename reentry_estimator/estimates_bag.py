@@ -82,7 +82,7 @@ class EstimatesBag:
                  (f"rejected {OUTLIER}", status.rejected[1]), *convert.parameter_items(e),
                  ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index), ("converged", e.converged),
                  ("nis mean", e.nis_mean), ("nis limit", e.nis_limit), ("consistent", e.consistent),
-                 ("cm_alpha updated", e.excited), ("t s", e.t)]
+                 ("cm_alpha updated", e.excited), ("t s", e.t), ("stamp ns", e.stamp)]
         write(DIAGNOSTICS, convert.diagnostics_message(stamp, f"{NODE}: aerodynamic estimator", f"/{NODE}",
                                                        status.level, status.message, items), stamp)
 

@@ -62,6 +62,7 @@ def test_simulator_and_estimators_in_separate_processes_converge(tmp_path, ros_e
         assert (r["samples"], r["first_stamp_ns"], r["last_stamp_ns"]) == (
             len(samples) - 1, samples[1].stamp, samples[-1].stamp), r
         assert not any(r["dropped"].values()) and r["gaps_s"] == [], r
+        assert r["diagnostics_stamp_ns"] == samples[-1].stamp, r     # the health of the last estimate
     assert "Table 1 flight through the nodes" in run.stdout
 
 

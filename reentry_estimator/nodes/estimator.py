@@ -470,7 +470,7 @@ class EstimatorNode(Node):
                       ("k", mon.first if mon.first else ""),
                       ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
                       ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
-                      ("t s", e.t)]
+                      ("t s", e.t), ("stamp ns", e.stamp)]
         name, hardware = self.get_name(), self.get_fully_qualified_name()
         return convert.diagnostics_message(now.nanoseconds, f"{name}: aerodynamic estimator", hardware, level,
                                            message, items,

@@ -73,10 +73,13 @@ class Watcher(Node):
 
     def settle(self, executor, quiet=0.3, patience=10.0):
         """Spin ``quiet`` s for the latched flags and diagnostics, longer (up to ``patience``) until
-        every estimator's latest diagnostics are in: discovery can be slow on a loaded machine."""
+        every estimator's diagnostics are those of its last estimate (their ``stamp ns``): an
+        earlier one may say a parameter is not yet identified. Discovery can be slow on a loaded
+        machine."""
         def complete(m):
             d = self.diagnostics.get(m)
-            return d is not None and (d.get("Tf s") or not self.converged[m])
+            return (d is not None and bool(self.coefficients[m])
+                    and d.get("stamp ns") == str(self.coefficients[m][-1][0]))
         start = time.monotonic()
         while time.monotonic() - start < quiet or (
                 not all(complete(m) for m in MODELS) and time.monotonic() - start < patience):
@@ -91,7 +94,8 @@ class Watcher(Node):
         out = {"model": model, "samples": len(series), "converged": self.converged[model], "Tf_s": tf,
                "k": int(diag["k"]) if diag.get("k") else None,
                "dropped": {k[8:]: int(v) for k, v in diag.items() if k.startswith("dropped ")},
-               "diagnostics": diag.get("message")}
+               "diagnostics": diag.get("message"),
+               "diagnostics_stamp_ns": int(diag["stamp ns"]) if diag.get("stamp ns") else None}
         if series:
             t0 = series[0][0]
             final = series[-1]
