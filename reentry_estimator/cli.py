@@ -513,10 +513,13 @@ def cmd_identify(args):
     """Output error over each bag's runs beside the filter: identify.csv, a fit plot per run and a
     comparison table. 0: every fit converged and explains its outputs to their noise; 1: a fit did
     not converge, left outputs unexplained (named) or a bag could not be fitted (said why, its
-    row written); 2: a usage or parameter error, nothing written."""
+    row written); 2: a usage or parameter error, nothing written. Beside each bag's fits, the
+    filter's run as the estimator node publishes it: OUT/<bag>_estimates.mcap, as estimate's."""
     from .core import output_error as oe
     from .plot_identify import plot_fit
-    cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
+    params = load_params(*args.params_file)
+    cfg, input_cfg, sigma_from_messages = estimate_settings(params, args.model)
+    node = read_node_settings(params)
     if cfg.form != "flight":
         raise ParameterError(f"parameter 'estimator.form' = {cfg.form!r}: identify fits the flight-form models")
     parse_remaps(args.remap)
@@ -535,6 +538,13 @@ def cmd_identify(args):
                 rows.append(dict(bag=bag, model=cfg.model, converged=0, reason=str(error)))
                 continue
             runs = [r for r in result.runs if r.last is not None]
+            stem = Path(bag).stem if Path(bag).suffix == ".mcap" else Path(bag).name
+            if runs:
+                with EstimatesBag(stack.enter_context(staged(out / f"{stem}_estimates.mcap")), node.frame_id,
+                                  node.qos_depth, cfg.cn_alpha) as estimates:
+                    for i, run in enumerate(runs):
+                        for e, status in zip(run.estimates, run.statuses):
+                            estimates.add(i, e, status)
             for i, run in enumerate(runs):
                 label = f"{bag}" + (f" run {i + 1}" if len(runs) > 1 else "")
                 row = dict(bag=bag, run=i + 1, model=cfg.model, samples=len(run.samples))
@@ -570,7 +580,6 @@ def cmd_identify(args):
                 row.update({f"{o}_rms": r for o, r in zip(fit.outputs, fit.rms)})
                 row.update({f"{o}_r2": q for o, q in zip(fit.outputs, fit.r2)})
                 rows.append(row)
-                stem = Path(bag).stem if Path(bag).suffix == ".mcap" else Path(bag).name
                 png = out / f"{stem}{'' if i == 0 else f'_run{i + 1}'}_fit.png"
                 plot_fit(fit, stack.enter_context(staged(png)), label)
                 print(f"  wrote {png}")

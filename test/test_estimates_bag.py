@@ -200,6 +200,12 @@ def test_batch_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys
     assert ours(written / "2_table2_group1.mcap") != ours(out / "estimates.mcap")
 
 
+def test_identify_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys):
+    cli.main(["identify", str(GROUP1), "--out", str(tmp_path / "id")])     # its fit's verdict is not the point
+    capsys.readouterr()
+    assert ours(tmp_path / "id" / "table2_group1_estimates.mcap") == ours(out / "estimates.mcap")
+
+
 # --- item 5: the node's outputs recorded live are estimates.mcap --------------------------------
 
 STAMPED = ("/estimate/state", "/estimate/coefficients", "/estimate/coefficient_sigmas", "/estimate/ratios",
