@@ -100,7 +100,11 @@ $(VENV)/.install.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
 	rm -rf build/lib build/lib-wrappers
 	$(PIP) install --disable-pip-version-check --no-build-isolation .
 	# Compile the numba kernels into the installed copy's cache (-I: not the source tree), so
-	# that no node, test or worker process pays the compile.
+	# that no node, test or worker process pays the compile. The old cache goes first: numba
+	# keys a kernel on its own file's stamp only, so a kernel that inlines a changed function or
+	# constant of another file (kernels/models.py's parameter slots) would load stale machine
+	# code, and pip leaves the cache files, which no RECORD lists, behind.
+	find $(VENV)/lib/python*/site-packages/reentry_estimator -name '*.nb[ic]' -delete
 	$(PY) -I -m reentry_estimator.core.kernels
 	touch $@
 
