@@ -68,6 +68,8 @@ def smooth(history, estimator):
     read where the run's ``estimator`` keeps Cl and Cm_alpha (Cl known: its value, sigma 0, as
     in the filter's Estimate)."""
     xs, Ps = smooth_records(history)
+    if estimator.flight_form:      # the records' coordinates to the ratios (flight_models.PRODUCTS)
+        xs, Ps = estimator.model.reported(xs, Ps)
     layout, cl, cma = estimator.layout, estimator.i_cl, estimator.i_cma
     scales = dict(zip(layout.index, layout.scales))
 

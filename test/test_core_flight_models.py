@@ -55,6 +55,26 @@ def test_rhs_jacobian_is_the_derivative_of_rhs(flight_cfg, model_name, gravity, 
     assert np.allclose(J, fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max()), np.abs(J - fd).max()
 
 
+def test_the_ratio_models_roll_equation_does_not_tilt_with_ln_g(flight_cfg):
+    """Cl carried as X_l = (Cl/CN_alpha) G (issue 14): p_dot = e X_l, so d p_dot / d ln G is 0
+    whatever Cl_hat (as a ratio it was e G Cl_hat, tilted by each sample's noisy Cl_hat, and the
+    gyro then pinned ln G), and d p_dot / d X_l is e. What it reports, X_l / G with T P T^T, and
+    the filter's coordinates map into each other."""
+    model = make_model(replace(flight_cfg, model="ratio", parameters=PARAMETERS))
+    n, ig, icl = model.n_state, model.i_g, model.index["cl"]
+    x = a_state(model)
+    J = np.zeros((n, n))
+    model.rhs(x, 0.0, J.reshape(-1))
+    tilt = model.e * math.exp(x[ig]) * abs(x[icl])        # what the ratio form's row has there
+    assert abs(J[3, ig]) < 1e-12 * tilt, (J[3, ig], tilt)
+    assert J[3, icl] == pytest.approx(model.e, rel=1e-15)
+    P = np.diag(np.linspace(1.0, 2.0, n)) + 0.1
+    r, Pr = model.reported(x, P)
+    assert r[icl] == pytest.approx(x[icl] / math.exp(x[ig]), rel=1e-15)
+    y, Py = model.internal(r.tolist(), Pr)
+    assert np.allclose(y, x, rtol=1e-13, atol=0.0) and np.allclose(Py, P, rtol=1e-13, atol=1e-13)
+
+
 @pytest.mark.parametrize("vector", VECTORS)
 @pytest.mark.parametrize("attitude", [False, True])
 @pytest.mark.parametrize("model_name", MODELS)

@@ -6,6 +6,7 @@ so any difference from the batch solution is the smoother's.
 """
 
 import csv
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -223,7 +224,7 @@ def test_a_restart_is_a_step_with_a_zero_transition():
 
 def records_with_a_restart(flight_cfg, samples, compiled):
     """The smoother's records of a flight whose states restart at sample 51 (``reset_states``, as
-    after a jump), the index of the restart's record and how many states it restarts."""
+    after a jump), the index of the restart's record and the model."""
     est = Estimator(flight_cfg, compiled=compiled)
     est.add(samples[0])
     e = est.ekf
@@ -233,7 +234,7 @@ def records_with_a_restart(flight_cfg, samples, compiled):
     est.reset_states()
     list(est.run(samples[51:], history=history))
     assert len(history) == len(samples) and est.jumps == 0
-    return history, at, est.i_param
+    return history, at, est.model
 
 
 @pytest.fixture(scope="module")
@@ -245,15 +246,20 @@ def flight(flight_case):
 def test_records_hold_the_prediction_across_a_restart(flight_cfg, flight, compiled):
     """P- = Phi P Phi^T + Q at every record, the restart's too (to the rounding of Phi P Phi^T),
     which is what the smoother's Joseph form rests on; the restart's Phi is zero on the states
-    it restarts and the identity on the parameters, which carry on."""
-    history, at, c = records_with_a_restart(flight_cfg, flight, compiled)
-    x, P, _, P_pred, phi, Q = (np.array([h[i] for h in history]) for i in range(6))
+    it restarts and the identity on the parameters, which carry on, but for the ratio model's
+    X_l = (Cl/CN_alpha) G: its ratio carries on, so X_l follows the new G (G_new/G_old on
+    itself, -X_l,new on the old ln G)."""
+    history, at, model = records_with_a_restart(flight_cfg, flight, compiled)
+    x, P, x_pred, P_pred, phi, Q = (np.array([h[i] for h in history]) for i in range(6))
     predicted = phi[1:] @ P[:-1] @ np.swapaxes(phi[1:], 1, 2) + Q[1:]
     scale = np.sqrt(np.diagonal(P_pred[1:], axis1=1, axis2=2))
     error = np.abs(predicted - P_pred[1:]) / (scale[:, :, None] * scale[:, None, :])
     assert error.max() < 1e-12, (error.max(), np.unravel_index(error.argmax(), error.shape))
-    n = len(x[0])
-    np.testing.assert_array_equal(phi[at], np.diag([0.0] * c + [1.0] * (n - c)))
+    n, c, ig, icl = len(x[0]), model.i_param, model.i_g, model.index["cl"]
+    expected = np.diag([0.0] * c + [1.0] * (n - c))
+    expected[icl, icl] = math.exp(x_pred[at, ig] - x[at - 1, ig])
+    expected[icl, ig] = -x_pred[at, icl]
+    np.testing.assert_allclose(phi[at], expected, rtol=1e-13, atol=0.0)
 
 
 def test_smoothing_across_a_restart_loses_no_variance_on_either_path(flight_cfg, flight):

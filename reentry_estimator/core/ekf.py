@@ -198,7 +198,7 @@ class ContinuousDiscreteEKF:
         self._values = [self._values[-1], float(exo)]
         self.k += 1
 
-    def restart(self, t, x, P, exo, kept=()):
+    def restart(self, t, x, P, exo, kept=(), tangents=None):
         """Carry on from x at time t, the interpolation of the input starting afresh there.
 
         The states not in ``kept`` restart with covariance P (its rows and columns of ``kept``
@@ -208,17 +208,27 @@ class ContinuousDiscreteEKF:
         P- = Phi P Phi^T + Q holds across the restart as across any step: Phi is the identity on
         ``kept`` and zero elsewhere (nothing before the restart predicts a restarted state), Q
         the restarted states' new covariance and the kept ones' process noise.
+
+        ``tangents`` = (A, B): the kept states carry on in other coordinates z than the filter's
+        (the ratio model's Cl/CN_alpha, whose product with G does not), A = dz/dx at the filter's
+        state and B = dx/dz at the new one (x itself in the filter's coordinates, P in z's, the
+        process noise of a kept state scaled by its own dz/dx). The record is then Phi = B Phi_z A
+        and Q = B Q_z B^T, and P- = Phi P Phi^T + Q still holds.
         """
         kept = list(kept)
         dt = float(t) - self.t
+        A, B = tangents if tangents is not None else (None, None)
         noise = np.array(P, dtype=float)
         noise[kept, :] = 0.0
         noise[:, kept] = 0.0
-        noise[kept, kept] = self.Q[kept] * dt
+        noise[kept, kept] = self.Q[kept] * dt * (1.0 if A is None else np.diag(A)[kept] ** 2)
         phi = np.zeros((self.n, self.n))
         phi[kept, kept] = 1.0
         P = noise.copy()
-        P[np.ix_(kept, kept)] += self.P[np.ix_(kept, kept)]
+        P_old = self.P if A is None else A.dot(self.P).dot(A.T)
+        P[np.ix_(kept, kept)] += P_old[np.ix_(kept, kept)]
+        if B is not None:
+            phi, noise, P = B.dot(phi).dot(A), B.dot(noise).dot(B.T), B.dot(P).dot(B.T)
         self.x, self.P = [float(v) for v in x], P
         self.t = float(t)
         self._times, self._values = [self.t], [float(exo)]

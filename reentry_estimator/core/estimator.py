@@ -361,6 +361,10 @@ class Estimator:
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * 3
         r = r[9 - self.model.n_meas:] if self.flight_form else r[:6]
         Q = self.process_noise() if self.flight_form else None
+        if self.flight_form:
+            x0, P0 = self.model.internal(x0, P0)     # the filter's coordinates (flight_models.PRODUCTS)
+            for i in self.model.products:             # a ratio's random walk, as a product at the start's G
+                Q[i] *= math.exp(2.0 * x0[self.model.i_g])
         self.stamp0 = sample.stamp
         self.ekf = self.filter_class(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
                                      substeps=cfg.substeps)
@@ -481,10 +485,11 @@ class Estimator:
         acc = range(model.n_meas - 3, model.n_meas)
         nis = dof = 0
         for part in ([r for r in rows if r not in acc], None, [r for r in rows if r in acc]):
-            if part is None:
-                x, P = list(ekf.x), ekf.P.copy()
+            if part is None:               # in ratio coordinates: the ratios keep, a product follows G
+                x, P = model.reported(ekf.x, ekf.P)
+                x = x.tolist()
                 self._start_ln_g(sample, x, P)
-                ekf.x, ekf.P = x, P
+                ekf.x, ekf.P = model.internal(x, P)
             elif part:
                 ekf.update(None, measurement, hold, variances, part)
                 nis, dof = nis + ekf.nis, dof + len(ekf.nu)
@@ -504,15 +509,24 @@ class Estimator:
     def _restart_states(self, sample, t):
         """After a jump (a looped replay, a telemetry gap, a restart upstream): the dynamic states
         start again from this sample as at start-up; the parameters, which a jump of the state
-        does not change, keep their estimate and covariance. Returns the rows still to update with."""
-        ekf, c = self.ekf, self.i_param
+        does not change, keep their estimate and covariance (as ratios: a product of G follows the
+        new G). Returns the rows still to update with."""
+        ekf, c, model = self.ekf, self.i_param, self.model
         x0, P, rows = self.initial(sample, measured=True)
-        ekf.restart(t, x0[:c] + list(ekf.x[c:]), P, self._exo(sample), kept=range(c, ekf.n))
+        x = x0[:c] + model.reported(ekf.x, ekf.P)[0].tolist()[c:]
+        y = model.internal(x, P)[0]
+        ekf.restart(t, y, P, self._exo(sample), kept=range(c, ekf.n),
+                    tangents=(model.tangent(ekf.x), model.inverse_tangent(x)))
         return rows
 
     def estimate(self, stamp, excited=True):
+        """The Estimate of the filter now, in ratio coordinates (flight_models.PRODUCTS)."""
         ekf = self.ekf
-        return self._estimate(stamp, ekf.t, ekf.k, ekf.x, ekf.P, ekf.eps.tolist(), ekf.nis, len(ekf.nu), excited)
+        x, P, eps = ekf.x, ekf.P, ekf.eps
+        if self.flight_form:
+            x, P, eps = self.model.reported(x, P, eps)
+            x = x.tolist()
+        return self._estimate(stamp, ekf.t, ekf.k, x, P, eps.tolist(), ekf.nis, len(ekf.nu), excited)
 
     def _estimate(self, stamp, t, k, x, P, eps, nis, dof, excited):
         """The Estimate of filter state (x, P); ``eps`` is the whole state's gain-innovation product."""
@@ -635,6 +649,8 @@ class Estimator:
         self._beyond_gate = 0              # an update within the gate ends a run of outliers
         if records is not None:
             history += zip(X.tolist(), PP, *records)
+        if self.flight_form:                 # the estimates in ratio coordinates, the records in the filter's
+            X, PP, EPS = self.model.reported(X, PP, EPS)
         w, mon, k0, c = self.consistency, self.monitor, ekf.k - done, self.i_cma
         dofs = (m + n_att[:done]).tolist() if self.flight_form else [m] * done
         estimates = []

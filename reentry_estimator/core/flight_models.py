@@ -46,9 +46,9 @@ What they add to :mod:`models` (which stays the paper's form, for Tables 2 and 3
   are then carried by the dynamics, which the accelerometers and gyros observe.
 
 State layout: u v w p q r [phi theta] [ln G, d ln G/dt], then the estimated parameters in
-:data:`PARAMETERS` order. ``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and
-returns the derivative; ``measure(x, sample)`` gives the measurement vector, its prediction and
-Jacobian.
+:data:`PARAMETERS` order (the ratio model's Cl as its product with G: :class:`FlightRatioModel`).
+``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and returns the derivative;
+``measure(x, sample)`` gives the measurement vector, its prediction and Jacobian.
 """
 
 import math
@@ -63,6 +63,7 @@ BIASES = ("bias_ax", "bias_ay", "bias_az")
 PARAMETERS = COEFFICIENTS + BIASES
 MEASUREMENTS = ("velocity", "imu")         # u v w and the IMU, or the IMU alone
 INCIDENCE = ("cm_alpha", "cm_alpha3")     # act through alpha and beta alone: held while those are unresolved
+PRODUCTS = ("cl",)                        # the ratio model carries these as (c/CN_alpha) G: see FlightRatioModel
 
 
 def wrap(angle):
@@ -116,6 +117,7 @@ class _FlightModel:
         self.c_fixed = tuple(0.0 if c in self.index else self.known[c] / self.cn_alpha for c in COEFFICIENTS)
         self.b_index = tuple(self.index.get(b, -1) for b in BIASES)
         self.held = tuple(self.index[c] for c in INCIDENCE if c in self.index)
+        self.products = ()                    # coefficient states carried as their product with F
 
     def state_name(self, parameter):
         """A parameter's name among the states."""
@@ -136,6 +138,7 @@ class _FlightModel:
 
     def rhs(self, x, exo, J):
         n, s = self.n_state, self.to_ratio
+        y, x = x, self.as_ratios(x)
         u, v, w, p, q, r = x[:6]
         J.fill(0.0)
         F, dF = self.force(x, exo)
@@ -199,12 +202,37 @@ class _FlightModel:
             J[4 * n + i_cm0] = sF * jj
         if i_cma3 >= 0:
             J[4 * n + i_cma3], J[5 * n + i_cma3] = sF * jj * eta2 * alpha, -sF * jj * eta2 * beta
-        self._extra_rhs(x, f, J)
         self._gravity(x, f, J)
+        self._extra_rhs(y, x, f, J)
         return f
 
-    def _extra_rhs(self, x, f, J):
-        """The derivatives of a subclass's own states (none here)."""
+    def _extra_rhs(self, y, x, f, J):
+        """The derivatives of a subclass's own states (none here), at the filter's y (ratios x)."""
+
+    def as_ratios(self, x):
+        """x with every product state as its ratio (x itself when there are none)."""
+        return x
+
+    def _chain(self, y, x, A):
+        """Rows of A, derivatives by the ratio coordinates x, made derivatives by the filter's y."""
+
+    def reported(self, y, P, d=None):
+        """(x, P) in ratio coordinates, what estimates, runs and the smoother's output report
+        (and ``d``, a step of y such as the gain-innovation product, to first order); x an array."""
+        y = np.asarray(y, dtype=float)
+        return (y, P) if d is None else (y, P, d)
+
+    def internal(self, x, P):
+        """The inverse of :meth:`reported`: ratio coordinates into the filter's."""
+        return x, P
+
+    def tangent(self, y):
+        """dx/dy at y: the ratio coordinates' Jacobian by the filter's."""
+        return np.eye(self.n_state)
+
+    def inverse_tangent(self, x):
+        """dy/dx at ratio coordinates x."""
+        return np.eye(self.n_state)
 
     def measured(self, sample):
         """The sample's values this model measures: [u v w] p q r a_x a_y a_z [phi theta]."""
@@ -214,6 +242,7 @@ class _FlightModel:
     def measure(self, x, sample, sigma_attitude):
         """[u v w] p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the
         mass, plus the biases), then the orientation if it came."""
+        y, x = x, self.as_ratios(x)
         nv = 3 if self.velocity else 0
         z = list(sample.measured[3 - nv:]) + self.specific_force(sample)
         u, v, w = x[0], x[1], x[2]
@@ -237,6 +266,7 @@ class _FlightModel:
         for row, i in enumerate(self.b_index):
             if i >= 0:
                 H[a + row, i] = 1.0
+        self._chain(y, x, H)
         return self.with_attitude(x, sample, sigma_attitude, z, h, H)
 
     def _gravity(self, x, f, J):
@@ -334,7 +364,17 @@ class FlightKelseyModel(_FlightModel):
 
 class FlightRatioModel(_FlightModel):
     """Eqs. 14-16 with gravity: F = G = qbar S CN_alpha / m a state (ln G and its rate), no
-    altitude, no atmosphere; the states are the coefficient ratios."""
+    altitude, no atmosphere; the states are the coefficient ratios, but for :data:`PRODUCTS`.
+
+    Cl is carried as X_l = (Cl/CN_alpha) G (its state keeps the name ``cl_ratio``): the roll
+    equation p_dot = e G Cl/CN_alpha has the Jacobian d p_dot / d ln G = e G Cl_hat, taken at an
+    estimate that is noise about the true 0 and changes sign every sample, so successive gyro
+    updates pin ln G although roll says nothing of it (the EKF inconsistency of Jacobians at
+    different estimates): the filter grew over-confident in G, and in Cx and Cm_alpha through it,
+    with noisy accelerometers (issue 14). As a product the roll row is linear, p_dot = e X_l, and
+    dX_l/dt = X_l d ln G/dt. The others stay ratios: as products they did worse. Everything
+    outside the filter reads ratio coordinates (:meth:`reported`); the filter, its records and
+    the smoother run in these."""
 
     name = "ratio"
     exo_name = None
@@ -342,6 +382,7 @@ class FlightRatioModel(_FlightModel):
     def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, measurements="velocity"):
         super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0, measurements)
         self.i_g = self.i_extra
+        self.products = tuple(self.index[c] for c in PRODUCTS if c in self.index)
 
     def state_name(self, parameter):
         return parameter if parameter in BIASES else f"{parameter}_ratio"
@@ -350,10 +391,76 @@ class FlightRatioModel(_FlightModel):
         G = math.exp(x[self.i_g])
         return G, [(self.i_g, G)]
 
-    def _extra_rhs(self, x, f, J):
+    def _extra_rhs(self, y, x, f, J):
+        """ln G at its rate; a product X = (c/CN_alpha) G of a constant ratio grows with G:
+        dX/dt = X d lnG/dt. First the chain rule of the other rows (computed by the ratios)."""
+        n, ig = self.n_state, self.i_g
+        self._chain(y, x, J.reshape(n, n))
+        f[ig] = y[ig + 1]
+        J[ig * n + ig + 1] = 1.0
+        for i in self.products:
+            f[i] = y[i] * y[ig + 1]
+            J[i * n:(i + 1) * n] = 0.0
+            J[i * n + i], J[i * n + ig + 1] = y[ig + 1], y[i]
+
+    def as_ratios(self, y):
+        if not self.products:
+            return y
+        x, g_inv = list(y), math.exp(-y[self.i_g])
+        for i in self.products:
+            x[i] = y[i] * g_inv
+        return x
+
+    def _chain(self, y, x, A):
+        """d/dy = d/dx dx/dy, with x_i = y_i / G for a product and G = exp(y_g): column i over
+        G, and column g less x_i times the old column i."""
         ig = self.i_g
-        f[ig] = x[ig + 1]
-        J[ig * self.n_state + ig + 1] = 1.0
+        for i in self.products:
+            A[:, ig] -= x[i] * A[:, i]
+            A[:, i] *= math.exp(-y[ig])
+
+    def reported(self, y, P, d=None):
+        """As the base's; y (n,) or a stack (k, n) with P (k, n, n). T P T^T with T = dx/dy,
+        the identity but for the products' rows (1/G at i, -x_i at g), as row then column
+        operations: the compiled batch's conversion costs no n x n product per sample."""
+        if not self.products:
+            return super().reported(y, P, d)
+        ig = self.i_g
+        x, P = np.array(y, dtype=float), np.array(P, dtype=float)
+        g_inv = np.exp(-x[..., ig])
+        for i in self.products:
+            x[..., i] *= g_inv
+        gi = g_inv[..., None]
+        for i in self.products:
+            P[..., i, :] = gi * P[..., i, :] - x[..., i, None] * P[..., ig, :]
+        for i in self.products:
+            P[..., :, i] = gi * P[..., :, i] - x[..., i, None] * P[..., :, ig]
+        if d is None:
+            return x, P
+        d = np.array(d, dtype=float)
+        for i in self.products:
+            d[..., i] = g_inv * d[..., i] - x[..., i] * d[..., ig]
+        return x, P, d
+
+    def internal(self, x, P):
+        if not self.products:
+            return x, P
+        y, G = list(x), math.exp(x[self.i_g])
+        for i in self.products:
+            y[i] = x[i] * G
+        A = self.inverse_tangent(x)
+        return y, A.dot(P).dot(A.T)
+
+    def tangent(self, y):
+        T = np.eye(self.n_state)
+        self._chain(y, self.as_ratios(y), T)      # the chain rule applied to the identity
+        return T
+
+    def inverse_tangent(self, x):
+        A, G, ig = np.eye(self.n_state), math.exp(x[self.i_g]), self.i_g
+        for i in self.products:
+            A[i, i], A[i, ig] = G, x[i] * G
+        return A
 
 
 def incidence_resolved(x, P, threshold):

@@ -224,6 +224,8 @@ def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g):
     kept = [0] + [position[e.stamp] for e in estimates[1:]]
     xs, Ps = smooth_records(history)
     X, P = np.array([h[0] for h in history]), np.array([h[1] for h in history])
+    if est.flight_form:            # the records' coordinates to the ratios (flight_models.PRODUCTS)
+        (X, P), (xs, Ps) = est.model.reported(X, P), est.model.reported(xs, Ps)
     true = true_values(flight)
     truth, idx = truth_states(est, flight, true, ln_g=ln_g)
     truth = truth[kept]

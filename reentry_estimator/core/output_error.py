@@ -87,7 +87,7 @@ class Fit:
     """An output-error fit of one record: the unknowns (the model's whole initial state, in its
     state layout), their bounds, and the fit's statistics."""
     names: tuple              # model.state_names
-    theta: np.ndarray         # the initial state estimated (state units), held ones as they were
+    theta: np.ndarray         # the initial state estimated (state units, ratio coordinates), held ones as they were
     free: tuple               # the indices of the unknowns among names (the rest held)
     crb: np.ndarray           # Cramer-Rao bounds, sqrt(diag M^-1), per state (0 where held)
     crb_corrected: np.ndarray  # bounds corrected for coloured residuals
@@ -390,7 +390,8 @@ def rate_knots(model, t, spacing=None):
 def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
     """The output-error fit of one run's ``samples`` with the flight-form model of ``cfg``.
 
-    ``x0``: the starting guess of the whole initial state (the model's state layout); default
+    ``x0``: the starting guess of the whole initial state (the model's state layout, in the
+    filter's coordinates: flight_models.PRODUCTS); default
     :func:`start`. A fit that does
     not converge returns with ``converged`` False and the ``reason``; a record or model it cannot
     use raises IdentificationError.
@@ -464,6 +465,8 @@ def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
     corrected = coloured(W, v, Minv)
     cov[np.ix_(free, free)] = Minv[:f, :f]
     cov_corrected[np.ix_(free, free)] = corrected[:f, :f]
+    # Reported in ratio coordinates, as the filter's estimates (flight_models.PRODUCTS).
+    (theta, cov), cov_corrected = model.reported(theta, cov), model.reported(theta, cov_corrected)[1]
     return Fit(names=model.state_names, theta=theta, free=tuple(free), crb=np.sqrt(np.diag(cov)),
                crb_corrected=np.sqrt(np.diag(cov_corrected)), covariance=cov,
                covariance_corrected=cov_corrected, cost=cost, iterations=iteration, converged=converged, reason=reason,

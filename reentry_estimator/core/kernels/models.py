@@ -29,7 +29,8 @@ P_C_INDEX = 22          # the flight models' six coefficients: state index (-1: 
 P_C_FIXED = 28          # ... and ratio where known (flight_models.COEFFICIENTS order)
 P_B_INDEX = 34          # the three accelerometer biases' state indices (-1: none)
 P_VELOCITY = 37         # 1: u v w measured; 0: the IMU alone
-N_PARAMS = 38
+P_PRODUCT = 38          # per coefficient, 1: its state is the product with G (flight_models.PRODUCTS)
+N_PARAMS = 44
 _ATTRIBUTES = {P_G: "g", P_K: "k", P_HALF_D: "half_d", P_S_M: "s_m", P_SD_IX: "sd_ix", P_SD_I: "sd_i",
                P_CX: "cx", P_CN_ALPHA: "cn_alpha", P_CM_Q: "cm_q", P_E: "e", P_J: "j", P_CX_BAR: "cx_bar",
                P_CMQ_BAR: "cmq_bar", P_EPS2: "eps2", P_I_G: "i_g", P_TO_RATIO: "to_ratio", P_F_QBAR: "f_qbar"}
@@ -66,6 +67,7 @@ def pack(model):
         prm[P_C_FIXED:P_C_FIXED + 6] = model.c_fixed
         prm[P_B_INDEX:P_B_INDEX + 3] = model.b_index
         prm[P_VELOCITY] = float(model.velocity)
+        prm[P_PRODUCT:P_PRODUCT + 6] = [float(i in model.products) for i in model.c_index]
     if code in (PAPER_KELSEY, FLIGHT_KELSEY):
         prm[P_ATM] = ATMOSPHERE_CODES[model.atmosphere.name]
     return code, prm
@@ -281,11 +283,31 @@ def force(code, prm, x, altitude):
     return G, G, 0.0, 0.0
 
 
-@njit("float64(float64[::1], float64[::1], int64)", cache=True)
-def ratio(prm, x, c):
-    """flight_models._FlightModel.ratios' coefficient c."""
+@njit("float64(float64[::1], float64[::1], int64, float64)", cache=True)
+def ratio(prm, x, c, g_inv):
+    """flight_models._FlightModel.ratios' coefficient c at the filter's x (a product's state
+    times ``g_inv``, 1/G, as FlightRatioModel.as_ratios has it)."""
     i = int(prm[P_C_INDEX + c])
-    return x[i] * prm[P_TO_RATIO] if i >= 0 else prm[P_C_FIXED + c]
+    if i < 0:
+        return prm[P_C_FIXED + c]
+    if prm[P_PRODUCT + c] != 0.0:
+        return x[i] * g_inv * prm[P_TO_RATIO]
+    return x[i] * prm[P_TO_RATIO]
+
+
+@njit("void(float64[::1], float64[::1], float64, float64[:, ::1])", cache=True)
+def chain(prm, x, g_inv, A):
+    """flight_models.FlightRatioModel._chain: A's columns, derivatives by the ratio coordinates,
+    made derivatives by the filter's x (nothing where no state is a product)."""
+    ig = int(prm[P_I_G])
+    for c in range(6):
+        if prm[P_PRODUCT + c] == 0.0 or prm[P_C_INDEX + c] < 0:
+            continue
+        i = int(prm[P_C_INDEX + c])
+        xi = x[i] * g_inv
+        for row in range(A.shape[0]):
+            A[row, ig] -= xi * A[row, i]
+            A[row, i] *= g_inv
 
 
 @njit("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])", cache=True)
@@ -297,8 +319,9 @@ def flight_rhs(code, prm, x, altitude, f, J):
     F, dF0, dF1, dF2 = force(code, prm, x, altitude)
     if math.isnan(F):
         return False
-    cxb, clb, cmab = ratio(prm, x, 0), ratio(prm, x, 1), ratio(prm, x, 2)
-    cmqb, cm0b, cma3b = ratio(prm, x, 3), ratio(prm, x, 4), ratio(prm, x, 5)
+    g_inv = math.exp(-x[int(prm[P_I_G])]) if code == FLIGHT_RATIO else 1.0
+    cxb, clb, cmab = ratio(prm, x, 0, g_inv), ratio(prm, x, 1, g_inv), ratio(prm, x, 2, g_inv)
+    cmqb, cm0b, cma3b = ratio(prm, x, 3, g_inv), ratio(prm, x, 4, g_inv), ratio(prm, x, 5, g_inv)
     v2 = u * u + v * v + w * w
     inv_v = 1.0 / math.sqrt(v2)
     inv_v3 = inv_v / v2
@@ -365,11 +388,18 @@ def flight_rhs(code, prm, x, altitude, f, J):
         J[4 * n + i_cm0] = sF * jj
     if i_cma3 >= 0:
         J[4 * n + i_cma3], J[5 * n + i_cma3] = sF * jj * eta2 * alpha, -sF * jj * eta2 * beta
+    gravity(prm, x, f, J)
     if code == FLIGHT_RATIO:
+        chain(prm, x, g_inv, J.reshape((n, n)))
         ig = int(prm[P_I_G])
         f[ig] = x[ig + 1]
         J[ig * n + ig + 1] = 1.0
-    gravity(prm, x, f, J)
+        for c in range(6):
+            i = int(prm[P_C_INDEX + c])
+            if prm[P_PRODUCT + c] != 0.0 and i >= 0:
+                f[i] = x[i] * x[ig + 1]
+                J[i * n:(i + 1) * n] = 0.0
+                J[i * n + i], J[i * n + ig + 1] = x[ig + 1], x[i]
     return True
 
 
@@ -412,7 +442,8 @@ def measure(code, prm, x, altitude, z_in, n_att, z, h, H):
     F, dF0, dF1, dF2 = force(code, prm, x, altitude)
     if math.isnan(F):
         return False
-    cxb = ratio(prm, x, 0)
+    g_inv = math.exp(-x[int(prm[P_I_G])]) if code == FLIGHT_RATIO else 1.0
+    cxb = ratio(prm, x, 0, g_inv)
     dF = (dF0, dF1, dF2)
     uw, uv = u * u + w * w, u * u + v * v
     alpha, beta = math.atan(w / u), math.atan(v / u)
@@ -436,6 +467,8 @@ def measure(code, prm, x, altitude, z_in, n_att, z, h, H):
         if i >= 0:
             h[ra + row] += x[i]
             H[ra + row, i] = 1.0
+    if code == FLIGHT_RATIO:
+        chain(prm, x, g_inv, H)
     if n_att:
         a = int(prm[P_I_ATT])
         for i in range(2):
