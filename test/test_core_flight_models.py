@@ -75,6 +75,21 @@ def test_the_ratio_models_roll_equation_does_not_tilt_with_ln_g(flight_cfg):
     assert np.allclose(y, x, rtol=1e-13, atol=0.0) and np.allclose(Py, P, rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_cls_random_walk_is_the_ratios_at_every_g(flight_case, flight_cfg, compiled):
+    """estimator.process_noise.cl is the density of Cl/CN_alpha's random walk, so X_l = (Cl/CN_alpha) G
+    gets G^2 times it in each step's Q, at that step's G (taken at the start's G alone, the 10 s
+    flight's Cl was 165 times over-confident at 10 s, G having risen meanwhile)."""
+    samples = flight_samples(simulate(replace(flight_case, duration=0.1)))
+    est = Estimator(flight_cfg, compiled=compiled)
+    for sample in samples[:4]:
+        est.add(sample)
+    ekf, i, ig = est.ekf, est.model.index["cl"], est.model.i_g
+    dt = (samples[3].stamp - samples[2].stamp) * 1e-9
+    G = math.exp(ekf.x_pred[ig])
+    assert ekf.Q_pred[i, i] == pytest.approx(est.process_noise()[i] * G * G * dt, rel=1e-12)
+
+
 @pytest.mark.parametrize("vector", VECTORS)
 @pytest.mark.parametrize("attitude", [False, True])
 @pytest.mark.parametrize("model_name", MODELS)

@@ -128,7 +128,7 @@ class ContinuousDiscreteEKF:
         self.phi = self._eye
         self.x_pred = list(self.x)
         self.P_pred = self.P
-        self._q_dt, self._q_restart = 0.0, None     # what Q_pred is made of
+        self._q_dt, self._q_restart = 0.0, None     # what Q_pred is made of (with x_pred)
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
         self._jac_flat = tuple(J.reshape(-1) for J in self._jac)
@@ -211,9 +211,9 @@ class ContinuousDiscreteEKF:
 
         ``tangents`` = (A, B): the kept states carry on in other coordinates z than the filter's
         (the ratio model's Cl/CN_alpha, whose product with G does not), A = dz/dx at the filter's
-        state and B = dx/dz at the new one (x itself in the filter's coordinates, P in z's, the
-        process noise of a kept state scaled by its own dz/dx). The record is then Phi = B Phi_z A
-        and Q = B Q_z B^T, and P- = Phi P Phi^T + Q still holds.
+        state and B = dx/dz at the new one (x itself in the filter's coordinates, P in z's, where
+        Q is the kept states' density: see :meth:`noise`). The record is then Phi = B Phi_z A and
+        Q = B Q_z B^T, and P- = Phi P Phi^T + Q still holds.
         """
         kept = list(kept)
         dt = float(t) - self.t
@@ -221,7 +221,7 @@ class ContinuousDiscreteEKF:
         noise = np.array(P, dtype=float)
         noise[kept, :] = 0.0
         noise[:, kept] = 0.0
-        noise[kept, kept] = self.Q[kept] * dt * (1.0 if A is None else np.diag(A)[kept] ** 2)
+        noise[kept, kept] = self.Q[kept] * dt
         phi = np.zeros((self.n, self.n))
         phi[kept, kept] = 1.0
         P = noise.copy()
@@ -240,7 +240,15 @@ class ContinuousDiscreteEKF:
         """The process noise of the last prediction, P- = Phi P Phi^T + Q (the smoother's Q): Q dt
         over its interval, or a restart's. Made when read (only the smoother's records read it):
         an n x n matrix built every step cost the compiled per-sample step microseconds."""
-        return np.diag(self.Q * self._q_dt) if self._q_restart is None else self._q_restart
+        return np.diag(self.noise(self.x_pred, self._q_dt)) if self._q_restart is None else self._q_restart
+
+    def noise(self, x, dt):
+        """The process noise's diagonal over an interval dt ending at the state x (or a stack of
+        them, dt a column): Q dt, each density times the model's ``noise_scale(x)`` where it has
+        one. The ratio model's Cl is carried as X_l = (Cl/CN_alpha) G and its density in Q is the
+        ratio's (the coefficients drift, not their products with G), so X_l's is G^2 times it."""
+        scale = getattr(self.model, "noise_scale", None)
+        return self.Q * dt if scale is None else self.Q * scale(x) * dt
 
     def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
         """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
@@ -311,7 +319,7 @@ class ContinuousDiscreteEKF:
             x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
         if self._has_q:
-            P.flat[::self.n + 1] += self.Q * (t - self.t)
+            P.flat[::self.n + 1] += self.noise(x, t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P
         self._q_dt, self._q_restart = t - self.t, None

@@ -347,7 +347,8 @@ class Estimator:
         return rows
 
     def process_noise(self):
-        """Q of the flight form per state (PROCESS_NOISE of case.py), in the filter's units."""
+        """Q of the flight form per state (PROCESS_NOISE of case.py), in the filter's units (a
+        product's in its ratio's: the filter scales it, ContinuousDiscreteEKF.noise)."""
         model, cfg = self.model, self.cfg
         q = dict(zip(PROCESS_NOISE, cfg.process_noise))
         group = {"u": "velocity", "v": "velocity", "w": "velocity", "p": "rate", "q": "rate", "r": "rate",
@@ -363,8 +364,6 @@ class Estimator:
         Q = self.process_noise() if self.flight_form else None
         if self.flight_form:
             x0, P0 = self.model.internal(x0, P0)     # the filter's coordinates (flight_models.PRODUCTS)
-            for i in self.model.products:             # a ratio's random walk, as a product at the start's G
-                Q[i] *= math.exp(2.0 * x0[self.model.i_g])
         self.stamp0 = sample.stamp
         self.ekf = self.filter_class(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
                                      substeps=cfg.substeps)

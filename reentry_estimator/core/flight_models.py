@@ -230,6 +230,11 @@ class _FlightModel:
         """dx/dy at y: the ratio coordinates' Jacobian by the filter's."""
         return np.eye(self.n_state)
 
+    def noise_scale(self, x):
+        """Per state of x (one or a stack), what its process noise density (Q, given in ratio
+        coordinates) is multiplied by in the filter's: 1 but for a product, G^2."""
+        return np.ones(np.shape(x))
+
     def inverse_tangent(self, x):
         """dy/dx at ratio coordinates x."""
         return np.eye(self.n_state)
@@ -450,6 +455,14 @@ class FlightRatioModel(_FlightModel):
             y[i] = x[i] * G
         A = self.inverse_tangent(x)
         return y, A.dot(P).dot(A.T)
+
+    def noise_scale(self, x):
+        s = np.ones(np.shape(x))
+        if self.products:
+            G = np.exp(np.asarray(x, dtype=float)[..., self.i_g])
+            for i in self.products:
+                s[..., i] = G * G
+        return s
 
     def tangent(self, y):
         T = np.eye(self.n_state)

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from ..ekf import DIVISION, NOT_FINITE, NOT_POSITIVE_DEFINITE, ContinuousDiscreteEKF, FilterError, Jump
-from .models import N_PARAMS, PAPER_RATIO, P_N, measure, pack, rhs
+from .models import N_PARAMS, PAPER_RATIO, P_N, measure, noise_scale, pack, rhs
 
 OK, JUMPED, NOT_PD, OUTSIDE_MODEL, NON_FINITE = range(5)
 FAILED = {NOT_PD: NOT_POSITIVE_DEFINITE, NON_FINITE: NOT_FINITE}     # status: what the FilterError says
@@ -244,7 +244,7 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
             has_q |= q[a] != 0.0
         if has_q:
             for a in range(n):
-                P_pred[a, a] += q[a] * (t1 - tc)
+                P_pred[a, a] += q[a] * noise_scale(code, prm, x_pred, a) * (t1 - tc)
     else:
         for a in range(n):
             x_pred[a] = x[a]
@@ -636,7 +636,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
             self.k += done
         if records:
             noise = np.zeros((done, n, n))
-            noise[:, range(n), range(n)] = self.Q * (t[:done] - prev[:done])[:, None]
+            noise[:, range(n), range(n)] = self.noise(XP[:done], (t[:done] - prev[:done])[:, None])
         return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
                 (XP[:done], PPRED[:done], PHI[:done], noise) if records else None)
 

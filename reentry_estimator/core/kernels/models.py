@@ -295,6 +295,18 @@ def ratio(prm, x, c, g_inv):
     return x[i] * prm[P_TO_RATIO]
 
 
+@njit("float64(int64, float64[::1], float64[::1], int64)", cache=True)
+def noise_scale(code, prm, x, a):
+    """flight_models.*.noise_scale(x)[a]: G^2 for a product state of the ratio model, else 1."""
+    if code != FLIGHT_RATIO:
+        return 1.0
+    for c in range(6):
+        if prm[P_PRODUCT + c] != 0.0 and int(prm[P_C_INDEX + c]) == a:
+            G = math.exp(x[int(prm[P_I_G])])
+            return G * G
+    return 1.0
+
+
 @njit("void(float64[::1], float64[::1], float64, float64[:, ::1])", cache=True)
 def chain(prm, x, g_inv, A):
     """flight_models.FlightRatioModel._chain: A's columns, derivatives by the ratio coordinates,
