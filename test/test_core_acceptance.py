@@ -122,15 +122,6 @@ def gap(name, model, reason):
     return pytest.param(name, model, marks=pytest.mark.xfail(strict=True, reason=reason))
 
 
-# The ratio model at high accelerometer noise: ln G, which only the lateral accelerations
-# a_y = -beta G, a_z = -alpha G give once Cx is estimated (products of two uncertain states at a
-# signal-to-noise ratio of about 8 per sample at 1 m/s^2), is biased high and over-confident,
-# and Cm_alpha/CN_alpha, which the moment equations see as a product with G, inherits it.
-# Measured against the truth's G (qbar S CN_alpha / m, montecarlo.true_ln_g; test_ln_g_against_its_truth):
-# ln G's NEES 3.02 / 6.00 / 6.83 at 0.5 / 1 / 2 s, mean error +0.021 / +0.014 / +0.017 (se 0.009 / 0.008 /
-# 0.006) at 1 m/s^2; 1.35 / 2.02 / 1.84, +0.006 / +0.005 / +0.007 (se 0.005 / 0.004 / 0.002) at 0.5 m/s^2.
-NOISE_GAP = "ratio model, ln G biased high and over-confident at high accelerometer noise: "
-
 @pytest.mark.parametrize("name, model", [
     ("cn_alpha_10", "ratio"), ("cn_alpha_20", "ratio"),
     gap("cn_alpha_10", "kelsey", "the K-model assumes CN_alpha (its F = qbar S CN_alpha / m predicts the normal "
@@ -139,8 +130,8 @@ NOISE_GAP = "ratio model, ln G biased high and over-confident at high accelerome
     gap("cn_alpha_20", "kelsey", "the K-model assumes CN_alpha: at 2 s Cm_alpha -0.48% (se 0.03), NEES 64.4 "
         "(9.4 / 11.0 at 0.5 / 1 s), NIS 43.0, 0 of 100 converged: flagged"),
     gap("cx_5_assumed", "ratio", "with Cx assumed, a_x = (Cx/CN_alpha) G pins G through it: Cm_alpha/CN_alpha "
-        "+1.96% at 2 s (se 0.03; +0.57 / +0.69% at 0.5 / 1 s), NEES 1.50 / 2.94 / 45.8 at 0.5 / 1 / 2 s, NIS 10.5 "
-        "at 2 s, 7 and 89 of 100 converged beyond 3 sigma at 1 and 2 s: what estimating cx removes"),
+        "+1.94% at 2 s (se 0.03; +0.50 / +0.64% at 0.5 / 1 s), NEES 1.35 / 2.51 / 44.4 at 0.5 / 1 / 2 s, NIS 10.5 "
+        "at 2 s, 6 and 89 of 100 converged beyond 3 sigma at 1 and 2 s: what estimating cx removes"),
     ("cx_5_assumed", "kelsey"),
 ])
 def test_table3_in_the_flight_form(name, model):
@@ -169,15 +160,16 @@ def test_accelerometer_bias(name, model):
 
 
 @pytest.mark.parametrize("name, model", [
-    gap("noise_1", "ratio", NOISE_GAP + "Cm_alpha NEES 5.35 / 11.2 / 9.24 at 0.5 / 1 / 2 s (band 0.74-1.30), "
-        "error -1.0% at 2 s (se 0.57), NIS in band (9.09 / 9.37 / 8.49), none converged"),
-    ("noise_1", "kelsey"),
-    gap("noise_05", "ratio", NOISE_GAP + "Cm_alpha NEES 2.24 / 3.56 / 2.48 at 0.5 / 1 / 2 s, error -0.21% at "
-        "2 s (se 0.21), NIS in band, none converged"),
-    ("noise_05", "kelsey"),
+    ("noise_1", "ratio"), ("noise_1", "kelsey"), ("noise_05", "ratio"), ("noise_05", "kelsey"),
 ])
 def test_accelerometer_noise_the_filter_is_told(name, model):
-    """1.0 and 0.5 m/s^2 per axis in the truth and in the filter's R: NEES in band at 0.5, 1, 2 s."""
+    """1.0 and 0.5 m/s^2 per axis in the truth and in the filter's R: NEES in band at 0.5, 1, 2 s.
+
+    The ratio model's gap here (Cm_alpha NEES 5.35 / 11.2 / 9.24 at 1.0 m/s^2) was the roll row's
+    Jacobian d p_dot / d ln G = e G Cl_hat, taken at a Cl_hat that is noise about 0; with Cl carried
+    as X_l = (Cl/CN_alpha) G (flight_models.FlightRatioModel) it is 1.18 / 1.18 / 1.04 (1.0 m/s^2)
+    and 1.13 / 0.97 / 0.91 (0.5 m/s^2); G's information stays weak (Cm_alpha's error sd 2.8% and
+    1.5% at 2 s, never converged)."""
     failed = check(name, model, ("0.5", "1", "2"))
     assert not failed, failed
 
@@ -208,17 +200,18 @@ def term_figures(s, p):
 
 # The IMU alone, ratio model: nothing measures the incidence's scale but products of states.
 # The accelerometers see a_y = -beta G and a_z = -alpha G, products of the lateral velocity and
-# G; the gyros see the moments, products of G and the coefficient ratios. Measured per state
-# (NEES at 0.5 / 1 / 2 s): v 2.3 / 1.7 / 3.6, w 1.8 / 4.1 / 5.5, ln G 4.5 / 5.1 / 5.7 (error
-# -1.2 / -1.4 / -1.4%, sd 5.6-5.9%), Cx 3.0 / 3.6 / 5.5, Cm_alpha 4.7 / 5.2 / 5.8, q and r 5.2 and
-# 4.5 at 2 s; u, p, the attitude, Cl and the biases near 1. Seeds 101-400 give the same (Cm_alpha 3.3-5.8, error
-# +1.2 to +1.7%).
+# G; the gyros see the moments, products of G and the coefficient ratios: the mechanism that
+# carrying Cl as X_l = (Cl/CN_alpha) G removed from the roll row, left in these rows (a_y, a_z
+# as products were not tried). Measured with Cl as X_l (NEES at 0.5 / 1 / 2 s): ln G 2.9 / 3.3 /
+# 3.6 (error -1.6 / -1.7 / -1.6%), Cx 2.2 / 2.6 / 3.5, Cm_alpha 3.1 / 3.2 / 3.5, Cm_q 0.57 / 0.77 /
+# 1.9, bias_az 1.45 / 1.38 / 1.04; Cl, bias_ax, bias_ay near 1 (before X_l: ln G 4.5 / 5.1 / 5.7,
+# Cm_alpha 4.7 / 5.2 / 5.8, and 3.3-5.8 on seeds 101-400, not re-measured since).
 IMU_GAP = ("the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
-           "are over-confident (NEES of w 1.8 / 4.1 / 5.5, ln G 4.5 / 5.1 / 5.7, its error -1.4%, sd 5.6%), "
-           "and Cm_alpha/CN_alpha, seen as a product with G, inherits it: Cm_alpha NEES 4.68 / 5.15 / 5.77 at "
-           "0.5 / 1 / 2 s (band 0.74-1.30), error +1.39 / +1.56 / +1.61% (se 0.60 / 0.58 / 0.56; sd 6.0 / 5.8 / "
-           "5.6%), vector NEES 11.5 / 12.4 / 12.9 (band 6.29-7.75), NIS in band (6.06 / 6.39 / 5.42, band "
-           "5.34-6.70), 0 of 100 converged at any time (so none beyond 3 sigma)")
+           "are over-confident (ln G NEES 2.93 / 3.27 / 3.56, its error -1.6%), and Cm_alpha/CN_alpha, seen as "
+           "a product with G, inherits it: Cm_alpha NEES 3.09 / 3.18 / 3.48 at 0.5 / 1 / 2 s (band 0.74-1.30), "
+           "error +1.81 / +1.82 / +1.85% (se 0.58 / 0.55 / 0.51; sd 5.8 / 5.5 / 5.1%), vector NEES 9.33 / 9.98 / "
+           "10.5 (band 6.29-7.75), NIS in band (6.06 / 6.40 / 5.42, band 5.34-6.70), 0 of 100 converged at any "
+           "time (so none beyond 3 sigma)")
 
 
 @pytest.mark.parametrize("model", [
@@ -260,9 +253,10 @@ def test_the_imu_alone_never_reports_converged_beyond_3_sigma():
 # and 0.84 and cm_alpha3 0.94 and 0.87 at 1 and 2 s: the K-model's figures at 2 s are weak
 # evidence of a slight under-confidence with the cubic term, the ratio model's none.
 @pytest.mark.parametrize("name, model", [
-    gap("cm_0", "ratio", "seeds 1-100: cm_0 NEES 0.68 at 1 s (band 0.74-1.30; 0.77 at 2 s), its error -1.1e-07 "
-        "(se 5.7e-07) and -3.1e-08 (se 2.7e-07) in ratio; Cm_alpha NEES 1.03 / 0.90, error +0.04 / +0.01% (se 0.05 / "
-        "0.03); seeds 101-400 in band (0.80-1.18): these seeds' low figure, not seen on others"),
+    gap("cm_0", "ratio", "seeds 1-100: cm_0 NEES 0.63 at 1 s (band 0.74-1.30; 0.77 at 2 s), its error -3.7e-08 "
+        "(se 5.5e-07) and -6.8e-09 (se 2.7e-07) in ratio; Cm_alpha NEES 0.91 / 0.84, error +0.05 / +0.02% (se 0.05 / "
+        "0.02); seeds 101-400 in band (0.80-1.18, measured before Cl was carried as X_l): these seeds' low figure, "
+        "not seen on others"),
     ("cm_0", "kelsey"),
     ("cm_alpha3", "ratio"),
     gap("cm_alpha3", "kelsey", "seeds 1-100: Cm_alpha NEES 0.73 / 0.71 and cm_alpha3 NEES 0.65 / 0.72 at 1 / 2 s "
@@ -314,12 +308,12 @@ def mach_slopes():
 # At 5 s Mach is 12.23, up 0.11 from M0 = 12.11 (it climbs for 2 s as the body dives, then falls),
 # so the truth has moved 0.14 of sqrt(q T) the wrong way, against the random walk's 0.71 at 5 s:
 # nearly constant, and the NEES is the constant truth's (Cl 0.24, the K-model's Cm_alpha 0.71,
-# the vector 6.20 (6.11), band 6.29-7.75). By 10 s Mach has fallen 0.90 in 5 s, a ramp the same
+# the vector 6.20 (6.09), band 6.29-7.75). By 10 s Mach has fallen 0.90 in 5 s, a ramp the same
 # in every run, which the filter lags wherever the data resolve the coefficient in less than the
-# flight: Cl NEES 2.55 (2.55), its mean error +6.1e-07 (se 2.2e-08) against its sigma 4.0e-07 and
+# flight: Cl NEES 2.55 (2.54), its mean error +6.1e-07 (se 2.2e-08) against its sigma 4.0e-07 and
 # its drift 1.0e-06; the K-model's Cm_alpha 1.75 (error +1.06e-04, se 4.4e-06, sigma 8.6e-05, drift
-# 1.0e-04); the vector 9.42 (7.79), band 6.29-7.75. In band throughout: Cx, Cm_q, the biases, the
-# ratio model's Cm_alpha/CN_alpha (0.92 / 0.92: its sigma, 0.25%, is 17 times the drift). A slope
+# 1.0e-04); the vector 9.42 (7.76), band 6.29-7.75. In band throughout: Cx, Cm_q, the biases, the
+# ratio model's Cm_alpha/CN_alpha (0.91 / 0.90: its sigma, 0.25%, is 17 times the drift). A slope
 # drawn per run from N(0, (sqrt(q T)/dM)^2) instead gives the same: Cl 2.74 (2.74), the K-model's
 # Cm_alpha 1.64 at 10 s. The filter's random walk has a white-noise *rate*; a ramp sustained over
 # its memory is not a draw of it, however small its size at T.
@@ -330,8 +324,8 @@ MACH_GAP = ("the ramp in Mach is not a random walk: at 5 s the truth has barely 
 
 
 @pytest.mark.parametrize("model", [
-    pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; vector NEES 6.11 / 7.79 at 5 / "
-                 "10 s (band 6.29-7.75); Cm_alpha/CN_alpha 0.92 / 0.92, Cx, Cm_q, biases in band")),
+    pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; vector NEES 6.09 / 7.76 at 5 / "
+                 "10 s (band 6.29-7.75); Cm_alpha/CN_alpha 0.91 / 0.90, Cx, Cm_q, biases in band")),
     pytest.param("kelsey", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; Cm_alpha NEES 0.71 / 1.75 "
                  "(error +1.06e-04, se 4.4e-06, sigma 8.6e-05); vector NEES 6.20 / 9.42 at 5 / 10 s (band "
                  "6.29-7.75); Cx, Cm_q, biases in band")),
@@ -360,17 +354,16 @@ def ln_g_gap(name, reason):
 
 
 @pytest.mark.parametrize("name", [
-    "default",
-    ln_g_gap("noise_05", NOISE_GAP + "ln G NEES 1.35 / 2.02 / 1.84 at 0.5 / 1 / 2 s (band 0.74-1.30), error +0.006 / "
-             "+0.005 / +0.007 (se 0.005 / 0.004 / 0.002)"),
-    ln_g_gap("noise_1", NOISE_GAP + "ln G NEES 3.02 / 6.00 / 6.83 at 0.5 / 1 / 2 s (band 0.74-1.30), error +0.021 / "
-             "+0.014 / +0.017 (se 0.009 / 0.008 / 0.006)"),
-    ln_g_gap("imu", "the IMU alone: ln G NEES 4.54 / 5.09 / 5.74 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.012 / "
-             "-0.014 / -0.014 (se 0.006): the incidence-G product (IMU_GAP)"),
+    "default", "noise_05", "noise_1",
+    ln_g_gap("imu", "the IMU alone: ln G NEES 2.93 / 3.27 / 3.56 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.016 / "
+             "-0.017 / -0.016 (se 0.006 / 0.006 / 0.005): the incidence-G product (IMU_GAP)"),
 ])
 def test_ln_g_against_its_truth(name):
     """The ratio model's ln G against the truth's G = qbar S CN_alpha / m (from the truth's
-    state, its atmosphere and its CN_alpha at the sample's Mach): NEES in band at 0.5, 1 and 2 s."""
+    state, its atmosphere and its CN_alpha at the sample's Mach): NEES in band at 0.5, 1 and 2 s.
+    At 0.5 and 1.0 m/s^2 of accelerometer noise it was biased high and over-confident (NEES 1.35 /
+    2.02 / 1.84 and 3.02 / 6.00 / 6.83) until Cl was carried as X_l = (Cl/CN_alpha) G: now 0.99 /
+    0.85 / 0.80 and 1.10 / 1.07 / 0.96."""
     s = summary(name, "ratio")
     failed = [f"t = {t} s: ln G error {s[t]['ln_g_error_mean']:+.4f} (se {s[t]['ln_g_error_se']:.4f}), NEES "
               f"{s[t]['nees_ln_g']:.2f} [{s[t]['nees_ln_g_lo']:.2f}, {s[t]['nees_ln_g_hi']:.2f}]; "
