@@ -257,12 +257,10 @@ def test_no_run_ends_beyond_z_max(ensemble):
     assert summary["2"]["max_abs_z"] < Z_MAX, model
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the default vector estimates cx, so G comes from the lateral accelerations alone, where 0.5 m/s^2 "
-    "leaves ln G biased high (test_core_acceptance.NOISE_GAP): at 2 s Cm_alpha -0.38% (sd 1.9%), NEES 2.10 "
-    "(1.96 / 3.13 at 0.5 / 1 s), NIS 8.42 in band, none converged"))
 def test_accelerometer_noise_of_half_a_metre_per_second_squared_per_axis():
-    """0.5 m/s^2 on each axis, in the truth and in the filter's R: still unbiased and consistent."""
+    """0.5 m/s^2 on each axis, in the truth and in the filter's R: still unbiased and consistent.
+    (At 2 s: Cm_alpha -0.12% (sd 1.4%), NEES 0.83, NIS 8.41, none converged; NEES 2.10 before Cl
+    was carried as X_l = (Cl/CN_alpha) G, test_core_acceptance.test_accelerometer_noise_the_filter_is_told.)"""
     case, cfg = setup("ratio", noise__specific_force=0.5, estimator__measurement_sigma__specific_force=0.5)
     rows = mc.run_many(case, cfg, N)
     s = {x["time"]: x for x in mc.summarize(rows, N)}["2"]
