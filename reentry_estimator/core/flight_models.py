@@ -233,7 +233,7 @@ class _FlightModel:
     def noise_scale(self, x):
         """Per state of x (one or a stack), what its process noise density (Q, given in ratio
         coordinates) is multiplied by in the filter's: 1 but for a product, G^2."""
-        return np.ones(np.shape(x))
+        return np.ones(np.asarray(x, dtype=float).shape)
 
     def inverse_tangent(self, x):
         """dy/dx at ratio coordinates x."""
@@ -427,25 +427,36 @@ class FlightRatioModel(_FlightModel):
     def reported(self, y, P, d=None):
         """As the base's; y (n,) or a stack (k, n) with P (k, n, n). T P T^T with T = dx/dy,
         the identity but for the products' rows (1/G at i, -x_i at g), as row then column
-        operations: the compiled batch's conversion costs no n x n product per sample."""
+        operations in place on a copy, no n x n product: one state in Python floats (a third of
+        the array operations' cost per estimate), a stack as rows of states across its samples
+        (the compiled batch's: a thirtieth per sample), the same arithmetic (math.exp in both:
+        the batch is the per-sample path bit for bit)."""
         if not self.products:
             return super().reported(y, P, d)
         ig = self.i_g
-        x, P = np.array(y, dtype=float), np.array(P, dtype=float)
-        g_inv = np.exp(-x[..., ig])
+        P = np.array(P, dtype=float)
+        if not (isinstance(y, np.ndarray) and y.ndim > 1):      # (np.ndim of a list costs as much as the rest)
+            x = X = [float(v) for v in y]
+            g = math.exp(-X[ig])
+            rows, cols, column = P, P.T, lambda v: v
+        else:
+            x = np.array(y, dtype=float)
+            X = x.T                               # X[i]: state i over the samples
+            g = np.array([math.exp(-v) for v in X[ig].tolist()])
+            rows, cols, column = P.transpose(1, 0, 2), P.transpose(2, 0, 1), lambda v: v[:, None]
         for i in self.products:
-            x[..., i] *= g_inv
-        gi = g_inv[..., None]
-        for i in self.products:
-            P[..., i, :] = gi * P[..., i, :] - x[..., i, None] * P[..., ig, :]
-        for i in self.products:
-            P[..., :, i] = gi * P[..., :, i] - x[..., i, None] * P[..., :, ig]
+            X[i] *= g
+        for A in (rows, cols):                    # A[i]: P's row (then column) i, a view
+            for i in self.products:
+                A[i] *= column(g)
+                A[i] -= column(X[i]) * A[ig]
         if d is None:
-            return x, P
+            return np.asarray(x), P
         d = np.array(d, dtype=float)
+        D = d.T if d.ndim > 1 else d
         for i in self.products:
-            d[..., i] = g_inv * d[..., i] - x[..., i] * d[..., ig]
-        return x, P, d
+            D[i] = g * D[i] - X[i] * D[ig]
+        return np.asarray(x), P, d
 
     def internal(self, x, P):
         if not self.products:
@@ -457,9 +468,11 @@ class FlightRatioModel(_FlightModel):
         return y, A.dot(P).dot(A.T)
 
     def noise_scale(self, x):
-        s = np.ones(np.shape(x))
-        if self.products:
-            G = np.exp(np.asarray(x, dtype=float)[..., self.i_g])
+        x = np.asarray(x, dtype=float)
+        s = np.ones(x.shape)
+        if self.products:                     # math.exp, as the kernel's: a batch's records are add's bit for bit
+            g = x[..., self.i_g]
+            G = np.array([math.exp(v) for v in g.ravel().tolist()]).reshape(g.shape)
             for i in self.products:
                 s[..., i] = G * G
         return s
