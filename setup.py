@@ -81,13 +81,13 @@ setup(
         ('share/ament_index/resource_index/packages',
             ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
     ],
     python_requires='>=3.11',
     # ROS 2 (rclpy and the message packages) is deliberately absent: it comes
     # from the pinned ros-jazzy-* wheels in requirements.txt, or from a ROS
     # install when built with colcon.
-    install_requires=['numpy', 'scipy', 'pyyaml', 'fluids', 'mcap', 'numba', 'dask', 'distributed'],
+    install_requires=['numpy', 'scipy', 'pyyaml', 'fluids', 'mcap', 'numba', 'dask', 'distributed', 'jsbsim'],
     zip_safe=True,
     maintainer='reentry_estimator developers',
     maintainer_email='dev@reentry-estimator.invalid',

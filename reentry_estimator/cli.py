@@ -14,7 +14,7 @@ import os
 import secrets
 import shutil
 import sys
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 
 from .executables import deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain
@@ -33,7 +33,7 @@ if AS_COMMAND:
 from . import fleet  # noqa: E402 - after the signals
 from .bag.reader import BagError  # noqa: E402
 from .bag.writer import BagWriter  # noqa: E402
-from .core import paper  # noqa: E402
+from .core import jsbsim_truth, paper  # noqa: E402 - JSBSim itself loads only when it flies
 from .core.assembler import read_assembler  # noqa: E402
 from .core.case import read_case, read_estimator  # noqa: E402
 from .core.estimator import Estimator, flight_samples  # noqa: E402
@@ -41,11 +41,14 @@ from .core.flight_models import BIASES  # noqa: E402
 from .core.health import LEVEL_NAMES  # noqa: E402
 from .core.params import ParameterError, load_params  # noqa: E402
 from .core.truth import simulate  # noqa: E402
+from .estimates_bag import EstimatesBag  # noqa: E402
 from .nodes import convert  # noqa: E402
+from .nodes.estimator import read_node_settings  # noqa: E402
 from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells, parameter_columns, \
     parse_remaps  # noqa: E402
 from .plot import History, plot_history  # noqa: E402
 from .share import config_dir  # noqa: E402
+from .staging import staged  # noqa: E402
 
 
 def write_csv(path, columns, rows):
@@ -69,28 +72,6 @@ def check_out(out):
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ValueError(f"--out {path}: {probe} is not writable")
     return path
-
-
-def _partial(path):
-    """A fresh name beside ``path`` (hidden, same suffix) to write it under until it is whole."""
-    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial{path.suffix}")
-
-
-@contextmanager
-def staged(path):
-    """A temporary path beside ``path`` to write it under (its folder made first); renamed onto
-    ``path`` when the block ends, removed if it ends with an exception (Ctrl-C too): an output is
-    replaced whole or not at all, and an earlier run's stays as it was until then."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _partial(path)
-    try:
-        yield tmp
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    if tmp.exists():
-        os.replace(tmp, path)
 
 
 def cmd_paper(args):
@@ -124,10 +105,27 @@ def check_new_bag(out):
     return path
 
 
+def aircraft_out(out):
+    """Where ``simulate --engine jsbsim`` keeps the aircraft file it flew: in a bag folder, or
+    beside a .mcap file, named after it."""
+    return out / "aircraft.xml" if out.suffix != ".mcap" else out.with_suffix(".xml")
+
+
 def cmd_simulate(args):
     case = read_case(load_params(*args.config))
     out = check_new_bag(args.out)                    # before the work
-    flight = simulate(case)
+    if args.engine == "truth":
+        if (args.aircraft, args.integrator, args.rate) != (None, None, None):
+            raise ValueError("--aircraft, --integrator and --rate are options of --engine jsbsim")
+        flight = simulate(case)
+    else:
+        if out.suffix == ".mcap":
+            check_new_bag(aircraft_out(out))
+        options = dict(integrator=args.integrator or jsbsim_truth.DEFAULT_INTEGRATOR,
+                       rate=jsbsim_truth.DEFAULT_RATE if args.rate is None else args.rate)
+        flight = jsbsim_truth.simulate(case, aircraft=args.aircraft, **options)
+        aircraft = (Path(args.aircraft).read_text(encoding="utf-8") if args.aircraft
+                    else jsbsim_truth.aircraft_xml(case))
     samples = flight_samples(flight, args.start_time)
     # Written under a temporary folder beside it, then moved into place whole (a bag folder keeps
     # its name: its files are named after it); what an error leaves half-written is removed.
@@ -141,12 +139,21 @@ def cmd_simulate(args):
             for k, sample in enumerate(samples):
                 for topic, msg in convert.flight_messages(flight, samples, k).items():
                     bag.write("/" + topic, msg, sample.stamp)
+        if args.engine == "jsbsim":
+            aircraft_out(scratch / out.name).write_text(aircraft, encoding="utf-8")
+            if out.suffix == ".mcap":
+                check_new_bag(aircraft_out(out))
+                os.rename(aircraft_out(scratch / out.name), aircraft_out(out))
         check_new_bag(out)
         os.rename(scratch / out.name, out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+    flown = (f"atmosphere {case.atmosphere}" if args.engine == "truth" else
+             f"flown by JSBSim ({options['integrator']} at {options['rate']:g} Hz) in its own 1976 atmosphere"
+             + ("" if case.atmosphere == "us1976" else f", not the case's {case.atmosphere}")
+             + f"; aircraft file {aircraft_out(out)}")
     print(f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
-          f"{case.duration} s at Dt = {case.dt} s, atmosphere {case.atmosphere}")
+          f"{case.duration} s at Dt = {case.dt} s, {flown}")
     return 0
 
 
@@ -223,43 +230,50 @@ def cmd_estimate(args):
 
     Nothing in ``--out`` is touched until the first estimate: estimates.csv is written beside
     itself under a temporary name and renamed into place once complete, so an error leaves an
-    earlier run's files as they were."""
-    cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
+    earlier run's files as they were; estimates.mcap, the estimator node's outputs as a bag
+    (estimates_bag.py), likewise."""
+    params = load_params(*args.params_file)
+    cfg, input_cfg, sigma_from_messages = estimate_settings(params, args.model)
+    node = read_node_settings(params)
     out = check_out(args.out) if args.out else None
     cna = cfg.cn_alpha
     parameters = parameter_history_columns(Estimator(cfg).layout.names)
     histories = []
     with ExitStack() as stack:
-        def open_csv(columns):
+        def open_outputs(columns):
             handle = stack.enter_context(open(stack.enter_context(staged(out / "estimates.csv")), "w",
                                               newline="", encoding="utf-8"))
             rows = csv.writer(handle)
             rows.writerow(columns)
-            return rows
+            bag = stack.enter_context(EstimatesBag(stack.enter_context(staged(out / "estimates.mcap")),
+                                                   node.frame_id, node.qos_depth, cna))
+            return rows, bag
         if args.smooth:
             # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   keep=True, smoothing=True, salvage=args.salvage)
             if out and any(run.estimates for run in result.runs):
-                rows = open_csv(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS + HEALTH_COLUMNS)
+                rows, bag = open_outputs(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS + HEALTH_COLUMNS)
                 for i, run in enumerate(result.runs):
                     histories.append(History())
                     for e, sm, status in zip(run.estimates, run.smoothed, run.statuses):
                         histories[i].add(e, sm)
                         rows.writerow(history_row(i, e, status, cna, parameters, sm))
+                        bag.add(i, e, status)
         else:
             sink = None
             if out:
-                rows = None
+                rows = bag = None
 
                 def write(run, e, status):              # stream: a long bag never sits in memory
-                    nonlocal rows
+                    nonlocal rows, bag
                     if rows is None:                    # the first estimate: now there is something to write
-                        rows = open_csv(HISTORY_COLUMNS + parameters + HEALTH_COLUMNS)
+                        rows, bag = open_outputs(HISTORY_COLUMNS + parameters + HEALTH_COLUMNS)
                     if run == len(histories):
                         histories.append(History())
                     histories[run].add(e)
                     rows.writerow(history_row(run, e, status, cna, parameters))
+                    bag.add(run, e, status)
                 sink = write
             result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
                                   sink=sink, salvage=args.salvage)
@@ -304,7 +318,7 @@ def cmd_estimate(args):
         print("  no estimate" + (f": nothing written to {out}" if out else ""))
         return 1
     if out:
-        print(f"  wrote {out / 'estimates.csv'}")
+        print(f"  wrote {out / 'estimates.csv'} and {out / 'estimates.mcap'}")
     return 0
 
 
@@ -321,8 +335,18 @@ def params_among_bags(bags):
     return [b for b in bags if os.path.abspath(b) in own and Path(b).is_file()]
 
 
+def estimates_bags(out, bags):
+    """{row: OUT/estimates/ROW_NAME.mcap} of ``bags``: ROW the bag's row in summary.csv (from 1, as
+    wide as the last, so that a listing sorts as the summary), NAME the bag's (as :func:`beside`
+    names its params file). The row keeps apart bags of one name (a/x, b/x, or one bag given twice)."""
+    width = len(str(len(bags)))
+    return {i: out / "estimates" / f"{i + 1:0{width}d}_{beside(bag).stem}.mcap" for i, bag in enumerate(bags)}
+
+
 def cmd_batch(args):
-    """Every bag estimated as a Dask task: summary.csv, one row per bag in the order given; exit 1 if any failed."""
+    """Every bag estimated as a Dask task: summary.csv, one row per bag in the order given, and each
+    bag's estimates bag (the estimator node's outputs, as ``estimate`` writes estimates.mcap) in
+    OUT/estimates (:func:`estimates_bags`); exit 1 if any failed."""
     params = load_params(*args.params_file)
     common = estimate_settings(params, args.model)      # bad parameters: fail before the work
     parse_remaps(args.remap)
@@ -336,12 +360,16 @@ def cmd_batch(args):
                   f"(--bag-params reads each beside its bag): {', '.join(skipped)}", file=sys.stderr)
             args.bag = [b for b in args.bag if b not in skipped]
 
-    def settings(bag):
+    estimates = estimates_bags(out, args.bag)
+    common_node = read_node_settings(params)
+
+    def settings(i, bag):
         own = beside(bag) if args.bag_params else None
         # Layered as load_params layers files (later keys win), without parsing the common ones again.
-        cfg, input_cfg, sigma_from_messages = (estimate_settings({**params, **load_params(str(own))}, args.model)
-                                               if own is not None and own.is_file() else common)
-        return cfg, input_cfg, args.remap, sigma_from_messages
+        layered = {**params, **load_params(str(own))} if own is not None and own.is_file() else None
+        cfg, input_cfg, sigma_from_messages = common if layered is None else estimate_settings(layered, args.model)
+        node = common_node if layered is None else read_node_settings(layered)
+        return cfg, input_cfg, args.remap, sigma_from_messages, (estimates[i], node.frame_id, node.qos_depth)
 
     failed = 0
     with fleet.client(args.scheduler, args.workers) as client:
@@ -359,7 +387,44 @@ def cmd_batch(args):
         progress.close()
         ran = fleet.where(client)
     print(f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
-          f"wrote {out / 'summary.csv'}")
+          f"wrote {out / 'summary.csv'}" + (f" and the estimates bags in {out / 'estimates'}" if failed < len(args.bag)
+                                             else ""))
+    return 1 if failed else 0
+
+
+def montecarlo_output_error(args, case, cfg, out):
+    """``montecarlo --method output-error``: N flights fitted by output error (core/output_error.run_one)
+    as Dask tasks of a few runs each (fleet.ordered_map, in seed order, so any cluster gives the rows
+    of ``--workers 0``): identify_runs.csv and identify_summary.csv. Exit 1 if a fit did not converge."""
+    from .core import output_error as oe
+    with fleet.client(args.scheduler, args.workers) as client:
+        threads = 1 if client is None else max(1, sum(client.nthreads().values()))
+        size = -(-args.runs // (fleet.CHUNKS_PER_THREAD * threads))
+        chunks = [(case, cfg, first, min(first + size, args.runs + 1), args.random_initial)
+                  for first in range(1, args.runs + 1, size)]
+        progress = fleet.Progress(args.runs, "runs")
+        rows = []
+        results = fleet.ordered_map(client, oe.run_chunk, chunks, lambda i: progress.add(chunks[i][3] - chunks[i][2]))
+        for chunk, (result, reason) in zip(chunks, results):
+            if reason is not None:
+                raise fleet.FleetError(f"Monte Carlo runs {chunk[2]} to {chunk[3] - 1}: {reason}")
+            keys, values = result
+            rows += [dict(zip(keys, v)) for v in values]
+        progress.close()
+    columns = oe.run_columns(cfg.model, Estimator(cfg).layout.names)
+    summary = oe.summarize(rows, cfg.model)
+    with staged(out / "identify_runs.csv") as runs_csv, staged(out / "identify_summary.csv") as summary_csv:
+        write_csv(runs_csv, columns, ([r.get(c) for c in columns] for r in rows))
+        write_csv(summary_csv, oe.SUMMARY_COLUMNS, ([s.get(c) for c in oe.SUMMARY_COLUMNS] for s in summary))
+    failed = sum(r["converged"] != 1 for r in rows)
+    print(f"Monte Carlo, output error: {cfg.model} model, {args.runs} runs, {failed} not converged")
+    print(f"  {'parameter':<22} {'error mean':>12} {'error sd':>10} {'CRB':>10} {'NEES':>6} {'corrected':>9}  band")
+    for s in summary:
+        mean = ("" if s["parameter"] == "vector"
+                else f"{s['error_mean']:>12.4g} {s['error_sd']:>10.3g} {s['crb_mean']:>10.3g}")
+        print(f"  {s['judged']:<22} {mean:>34} {s['nees']:>6.2f} {s['nees_corrected']:>9.2f}  "
+              f"{s['nees_lo']:.2f}-{s['nees_hi']:.2f}")
+    print(f"wrote {out / 'identify_runs.csv'}, {out / 'identify_summary.csv'}")
     return 1 if failed else 0
 
 
@@ -378,9 +443,14 @@ def cmd_montecarlo(args):
     case, cfg = read_case(params), read_estimator(params)
     fleet.check_cluster(args.scheduler, args.workers)
     out = check_out(args.out)                       # fail before the work, not after it
+    if args.method == "output-error":
+        if args.engine != "truth":
+            raise ValueError(f"--engine {args.engine}: --method output-error flies the project's truth only")
+        return montecarlo_output_error(args, case, cfg, out)
+    path = jsbsim_truth.fly(case) if args.engine == "jsbsim" else None      # one flight, noise per seed
     with fleet.client(args.scheduler, args.workers) as client:
         progress = fleet.Progress(args.runs, "runs")
-        rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add)
+        rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add, path=path)
         progress.close()
     summary = montecarlo.summarize(rows, args.runs)
     with ExitStack() as stack:                      # the four in place together, once all are written
@@ -392,7 +462,8 @@ def cmd_montecarlo(args):
         plot_histories(rows, histories_png)
         plot_consistency(rows, consistency_png, args.runs)
     start_from = "truth + N(0, P0) draw" if args.random_initial else "config (initial_estimate.*)"
-    print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs, "
+    flown = "" if path is None else ", flown once by JSBSim"
+    print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs{flown}, "
                                              f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
     print(f"wrote {', '.join(str(out / f) for f in ('runs.csv', 'summary.csv', 'histories.png', 'consistency.png'))}")
     return 1 if summary[0]["failed"] else 0
@@ -446,6 +517,8 @@ def cmd_identify(args):
     from .core import output_error as oe
     from .plot_identify import plot_fit
     cfg, input_cfg, sigma_from_messages = estimate_settings(load_params(*args.params_file), args.model)
+    if cfg.form != "flight":
+        raise ParameterError(f"parameter 'estimator.form' = {cfg.form!r}: identify fits the flight-form models")
     parse_remaps(args.remap)
     out = check_out(args.out)
     names = Estimator(cfg).layout.names
@@ -481,9 +554,10 @@ def cmd_identify(args):
                       + (f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}" if fit.converged
                          else f"NOT converged ({fit.reason}): its values below are no fit"))
                 if fit.unexplained:
+                    excess = ", ".join(f"{x:.3g}" for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)
                     print(f"  NO GOOD FIT: the residuals of {', '.join(fit.unexplained)} exceed the measurement noise "
-                          f"assumed (variance x {', '.join(f'{x:.3g}' for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)}): "
-                          f"the model does not follow this flight, its values below are not its coefficients")
+                          f"assumed (variance x {excess}): the model does not follow this flight, its values below "
+                          f"are not its coefficients")
                 print(f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}")
                 for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
                     rv, rs = smoothed.get(n, ("", ""))
@@ -546,6 +620,16 @@ def build_parser():
     p.add_argument("--out", required=True, help="bag folder to create, or a path ending in .mcap")
     p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
     p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
+    p.add_argument("--engine", choices=("truth", "jsbsim"), default="truth",
+                   help="what flies the case: the project's flat-earth 6-DOF (truth), or JSBSim (round, "
+                        "rotating Earth, its own 1976 atmosphere; the aircraft file it flew is kept beside the bag)")
+    p.add_argument("--aircraft", help="JSBSim aircraft file to fly instead of the one made from the case "
+                                      "(--engine jsbsim; the initial state, sampling and noise stay the case's)")
+    p.add_argument("--integrator", choices=tuple(jsbsim_truth.INTEGRATORS),
+                   help="JSBSim's integrator of rates and positions "
+                        f"(--engine jsbsim; default {jsbsim_truth.DEFAULT_INTEGRATOR})")
+    p.add_argument("--rate", type=float, help="JSBSim's integration rate, Hz (--engine jsbsim; default "
+                                              f"{jsbsim_truth.DEFAULT_RATE:g}; Dt must be a whole number of its steps)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph",
                        description="Run the filter over a bag, without a ROS graph. Exit code 0 when it "
@@ -561,7 +645,9 @@ def build_parser():
                                    "it, and whether it came back.")
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
     add_estimator_arguments(p, remap=True)
-    p.add_argument("--out", help="directory for the history (CSV) and its plot (PNG)")
+    p.add_argument("--out", help="directory for the history (CSV), its plot (PNG), and estimates.mcap: the "
+                                 "estimator node's output topics as a rosbag2 bag, stamped as the node "
+                                 "stamps them (open it beside the input bag in Foxglove or PlotJuggler)")
     p.add_argument("--smooth", action="store_true",
                    help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
                         "the CSV and on the plot (holds each run in memory)")
@@ -578,6 +664,12 @@ def build_parser():
     add_estimator_arguments(p, remap=False)
     p.add_argument("--random-initial", action="store_true",
                    help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
+    p.add_argument("--method", choices=("filter", "output-error"), default="filter",
+                   help="output-error: fit each flight by output error instead (identify's fit, started from "
+                        "the filter's smoothed t0): identify_runs.csv and identify_summary.csv")
+    p.add_argument("--engine", choices=("truth", "jsbsim"), default="truth",
+                   help="what flies the case: the project's truth, or JSBSim once (as simulate --engine jsbsim "
+                        "with its defaults), each run's noise on that one flight")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
     p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag",
@@ -586,7 +678,9 @@ def build_parser():
                                    "and k only where the convergence flag held to the end (first_converged_s, "
                                    "last_lost_s and converged_since_s say when it did what).")
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
-    p.add_argument("--out", required=True, help="directory for summary.csv")
+    p.add_argument("--out", required=True, help="directory for summary.csv and estimates/ROW_NAME.mcap, each "
+                                                "bag's estimates bag (as estimate --out writes estimates.mcap; "
+                                                "ROW its row in summary.csv, NAME its name)")
     add_estimator_arguments(p, remap=True)
     p.add_argument("--bag-params", action="store_true",
                    help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there "

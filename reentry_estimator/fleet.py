@@ -20,8 +20,10 @@ from .bag.reader import BagError
 from .core import montecarlo
 from .core.flight_models import PARAMETERS
 from .core.params import ParameterError
+from .estimates_bag import EstimatesBag
 from .executables import deferred_signals
 from .offline import CONVERGENCE_COLUMNS, HEALTH_COLUMNS, estimate_bag, parameter_cells, parameter_columns, run_cells
+from .staging import staged
 
 CONNECT_TIMEOUT = 10.0     # s to reach a running scheduler: an unreachable one is an error, not a hang
 WORKER_TIMEOUT = 30.0      # s for a running scheduler to have at least one worker
@@ -208,15 +210,23 @@ class Progress:
 
 # --- batch: one task per bag ---------------------------------------------------------------------
 
-def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
+def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=None):
     """A bag's summary row (BATCH_COLUMNS but ``bag``): ``offline.estimate_bag``, as ``estimate`` runs it.
 
     The values are the last run's (a bag that loops holds several): the estimate it ends with.
     It never raises: a bag that cannot be estimated is a failed row that says why, so one bad bag
-    neither stops the others nor puts a traceback in a worker's log.
+    neither stops the others nor puts a traceback in a worker's log. ``estimates``: (path, frame_id,
+    qos depth) to write the estimator node's outputs as a bag there (estimates_bag.py), whole or not
+    at all, as ``estimate --out`` writes estimates.mcap.
     """
     try:
-        result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages)
+        with ExitStack() as stack:
+            sink = None
+            if estimates is not None:
+                path, frame_id, depth = estimates
+                sink = stack.enter_context(EstimatesBag(stack.enter_context(staged(path)), frame_id, depth,
+                                                        cfg.cn_alpha)).add
+            result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, sink=sink)
     except Exception as error:
         return dict(status="failed", reason=one_line(error), model=cfg.model)
     counts = result.counts
@@ -237,13 +247,14 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
 def run_batch(dask_client, bags, settings, done=None):
     """Summary rows of ``bags``, in their order, one task per bag; ``done()`` as each bag ends.
 
-    ``settings(bag)``: the bag's (cfg, input_cfg, remaps, sigma_from_messages), or raises for a
-    bag whose parameters are bad: that bag is a failed row, and is not sent.
+    ``settings(i, bag)``: the ``i``-th bag's (cfg, input_cfg, remaps, sigma_from_messages[, estimates])
+    as :func:`estimate_one` takes them, or raises for a bag whose parameters are bad: that bag is a
+    failed row, and is not sent.
     """
     rows, jobs = [], []                 # a row, or None where a job's result goes; the jobs, in order
-    for bag in bags:
+    for i, bag in enumerate(bags):
         try:
-            jobs.append((str(Path(bag).absolute()), *settings(bag)))
+            jobs.append((str(Path(bag).absolute()), *settings(i, bag)))
             rows.append(None)
         except Exception as error:
             rows.append(dict(status="failed", reason=one_line(error)))
@@ -259,30 +270,33 @@ def run_batch(dask_client, bags, settings, done=None):
 
 # --- montecarlo: runs in chunks of seeds -------------------------------------------------------
 
-def montecarlo_runs(case, cfg, first, stop, random_initial):
+def montecarlo_runs(case, cfg, first, stop, random_initial, path=None):
     """Runs with seeds first..stop-1, as ``run_many`` runs them (one task): their rows, in order, as
-    (keys, [values of a row]).
+    (keys, [values of a row]). ``path``: the one true flight every run measures (``run_one``'s).
 
     Tuples, not dicts, because they are unpickled by the client: a hundred thousand dicts cost it
     ten times as much, most of it in the garbage collector, while the workers wait.
     """
-    rows = [r for seed in range(first, stop) for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed)]
+    rows = [r for seed in range(first, stop)
+            for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed, path=path)]
     keys = tuple(rows[0]) if rows else ()
     return keys, [tuple(r[k] for k in keys) for r in rows]
 
 
-def run_montecarlo(dask_client, case, cfg, runs, random_initial=False, progress=None):
+def run_montecarlo(dask_client, case, cfg, runs, random_initial=False, progress=None, path=None):
     """``montecarlo.run_many`` on Dask: the same rows, in the same order; ``progress(n)`` as n more runs end.
+    ``path``: the one true flight every run measures (flown once, by JSBSim for instance).
 
     Without a client it is ``run_many`` itself, the reference. A task that fails is a FleetError:
     an ensemble with a run missing would be another ensemble.
     """
     if dask_client is None:
         return montecarlo.run_many(case, cfg, runs, random_initial,
-                                   None if progress is None else (lambda i: progress(1)))
+                                   None if progress is None else (lambda i: progress(1)), path=path)
     threads = max(1, sum(dask_client.nthreads().values()))
     size = -(-runs // (CHUNKS_PER_THREAD * threads))       # ceil: at most CHUNKS_PER_THREAD chunks a thread
-    chunks = [(case, cfg, first, min(first + size, runs + 1), random_initial) for first in range(1, runs + 1, size)]
+    chunks = [(case, cfg, first, min(first + size, runs + 1), random_initial, path)
+              for first in range(1, runs + 1, size)]
     rows = []
     results = ordered_map(dask_client, montecarlo_runs, chunks,
                           None if progress is None else (lambda i: progress(chunks[i][3] - chunks[i][2])))

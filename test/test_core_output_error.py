@@ -153,7 +153,9 @@ def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
     """Truth in the 1976 atmosphere: the ratio model has no atmosphere and fits it as any flight
     (no output beyond its noise: a false alarm of 0.1%); the K-model's assumed density (Eq. 7)
     is wrong, its fit converges, but the velocities and lateral accelerations are left far above
-    their noise, and named."""
+    their noise, and named. A wrong known Cx (half the truth's) in either model: named too (the
+    ratio model's v and w at 130 and 220 times their noise variance, its Cm_alpha 49% off; the
+    K-model's u and a_x)."""
     params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
     params.update({"estimator.model": model, "environment.atmosphere": "us1976"})
     fit = oe.fit(read_estimator(params), flight_samples(simulate(read_case(params))))
@@ -162,3 +164,44 @@ def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
         assert fit.unexplained == ()
     else:
         assert {"v", "w", "a_y", "a_z"} <= set(fit.unexplained)
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    params.update({"estimator.model": model, "known.cx": -0.03,
+                   "estimator.parameters": ["cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"]})
+    fit = oe.fit(read_estimator(params), flight_samples(simulate(read_case(params))))
+    assert set(fit.unexplained) == ({"v", "w"} if model == "ratio" else {"u", "a_x"})
+
+
+ALL_PARAMETERS = ["cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3", "bias_ax", "bias_ay", "bias_az"]
+
+
+@pytest.mark.parametrize("model", ("ratio", "kelsey"))
+@pytest.mark.parametrize("override", ({"estimator.measurements": "imu"},
+                                      {"noise.specific_force_bias": [0.1, -0.05, 0.08]},
+                                      {"estimator.parameters": ALL_PARAMETERS}),
+                         ids=("imu_alone", "accelerometer_bias", "every_parameter"))
+def test_imu_alone_biases_and_the_nonlinear_terms(model, override):
+    """The IMU-only measurement model, accelerometer biases the filter starts at 0, and the whole
+    parameter vector (cm_0, cm_alpha3): one flight each, every parameter within 4 corrected
+    bounds of its truth (a false alarm of 6e-5 each, 0.3% over the 48 checks) and every output
+    explained."""
+    params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
+    params.update({"estimator.model": model, **override})
+    flight = simulate(read_case(params))
+    fit = oe.fit(read_estimator(params), flight_samples(flight))
+    assert fit.converged, fit.reason
+    assert fit.unexplained == ()
+    idx = list(fit.layout.index)
+    z = (fit.theta[idx] - truth_of(fit, flight, model)) / fit.crb_corrected[idx]
+    assert np.all(np.abs(z) < 4.0), dict(zip(fit.layout.names, z))
+
+
+def test_rate_knots_leave_every_step_determined():
+    """A record of 1.92 s, 12 spacings of 0.16 s: the last rate step would fall on the last
+    sample, where it acts on nothing; it is the last segment's, and the fit is made."""
+    case, cfg = setup()
+    samples = flight_samples(simulate(case))[:97]
+    model = Estimator(cfg).model
+    t = [(s.stamp - samples[0].stamp) * 1e-9 for s in samples]
+    knots = oe.rate_knots(model, t)
+    assert [round(t[k], 3) for k, _ in knots] == [round(0.16 * j, 3) for j in range(1, 12)]
+    assert oe.fit(cfg, samples).converged
