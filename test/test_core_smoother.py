@@ -262,6 +262,27 @@ def test_records_hold_the_prediction_across_a_restart(flight_cfg, flight, compil
     np.testing.assert_allclose(phi[at], expected, rtol=1e-13, atol=0.0)
 
 
+def test_the_ratio_models_cl_is_smoothed_as_a_ratio(flight_cfg, flight, flight_case):
+    """The filter carries Cl as X_l = (Cl/CN_alpha) G, whose dynamics (dX_l/dt = X_l d lnG/dt) the
+    linear smoother would take at the filter's first estimates, far off: smoothed in the filter's
+    coordinates Cl/CN_alpha at t0 came out 16 sigma from the truth. Smoothed as a ratio (the
+    records re-expressed, smooth_records(model=...), output error's start), it is within 3 sigma
+    at t0 and at the end, and P- = Phi P Phi^T + Q holds in those coordinates."""
+    est = Estimator(flight_cfg)
+    est.add(flight[0])
+    e = est.ekf
+    history = [(e.x, e.P, e.x, e.P, np.eye(e.n), e.Q_pred)]
+    list(est.run(flight[1:], history=history))
+    xs, Ps = smooth_records(history, model=est.model)
+    i, truth = est.model.index["cl"], flight_case.aero.cl / flight_case.aero.cn_alpha
+    for k in (0, -1):
+        assert abs(xs[k, i] - truth) < 3.0 * math.sqrt(Ps[k, i, i]), (k, xs[k, i], math.sqrt(Ps[k, i, i]))
+    x, P, _, P_pred, phi, Q = est.model.reported_records(history)
+    predicted = phi[1:] @ P[:-1] @ np.swapaxes(phi[1:], 1, 2) + Q[1:]
+    scale = np.sqrt(np.diagonal(P_pred[1:], axis1=1, axis2=2))
+    assert (np.abs(predicted - P_pred[1:]) / (scale[:, :, None] * scale[:, None, :])).max() < 1e-12
+
+
 def test_smoothing_across_a_restart_loses_no_variance_on_either_path(flight_cfg, flight):
     """Across a restart every smoothed variance is positive and at most the filter's, and the
     two paths agree."""

@@ -230,6 +230,11 @@ class _FlightModel:
         """dx/dy at y: the ratio coordinates' Jacobian by the filter's."""
         return np.eye(self.n_state)
 
+    def reported_records(self, records):
+        """The smoother's records (x, P, x-, P-, Phi, Q per sample, the filter's coordinates) as six
+        stacks in ratio coordinates, where the smoother runs (core/smoother.smooth_records)."""
+        return tuple(np.array([r[i] for r in records], dtype=float) for i in range(6))
+
     def noise_scale(self, x):
         """Per state of x (one or a stack), what its process noise density (Q, given in ratio
         coordinates) is multiplied by in the filter's: 1 but for a product, G^2."""
@@ -466,6 +471,25 @@ class FlightRatioModel(_FlightModel):
             y[i] = x[i] * G
         A = self.inverse_tangent(x)
         return y, A.dot(P).dot(A.T)
+
+    def reported_records(self, records):
+        """As the base's. The smoother is linear, and a product's dynamics are not (dX_l/dt = X_l
+        d lnG/dt): linearised at the filter's first estimates, far off, they tilted the backward
+        pass at t0 (Cl/CN_alpha -2.9e-4, 16 sigma, on Table 1's flight); as a ratio Cl is
+        constant and its Phi the identity. The records re-expressed: x, P and x-, P- by
+        :meth:`reported`, Phi_k by T(x-_k) Phi_k A(x_k-1) and Q_k by T(x-_k) Q_k T(x-_k)^T (T = dx/dy,
+        A = dy/dx), so that P- = Phi P Phi^T + Q holds in these coordinates as in the filter's."""
+        X, P, XP, PP, PHI, Q = super().reported_records(records)
+        if not self.products:
+            return X, P, XP, PP, PHI, Q
+        ig, n = self.i_g, self.n_state
+        (Xr, Pr), (XPr, PPr), Qr = self.reported(X, P), self.reported(XP, PP), self.reported(XP, Q)[1]
+        T, A = np.tile(np.eye(n), (len(X), 1, 1)), np.tile(np.eye(n), (len(X), 1, 1))
+        for i in self.products:
+            T[:, i, i], T[:, i, ig] = np.exp(-XP[:, ig]), -XPr[:, i]
+            A[:, i, i], A[:, i, ig] = np.exp(X[:, ig]), X[:, i]
+        PHI[1:] = T[1:] @ PHI[1:] @ A[:-1]
+        return Xr, Pr, XPr, PPr, PHI, Qr
 
     def noise_scale(self, x):
         x = np.asarray(x, dtype=float)

@@ -370,7 +370,12 @@ def start(cfg, samples, compiled=None, initial_offset=None):
     history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]
     for _ in est.run(samples[1:], history=history):
         pass
-    return smooth_records(history)[0][0].tolist()
+    # Smoothed in ratio coordinates (smooth_records(model=...)): in the filter's, the product X_l's
+    # dynamics, linearised at its first estimates, put Cl/CN_alpha at t0 16 sigma off, and the
+    # IMU-alone fit started there found no information on u and w apart. The fit starts in the
+    # filter's coordinates.
+    xs, Ps = smooth_records(history, model=est.model)
+    return est.model.internal(xs[0].tolist(), Ps[0])[0]
 
 
 def held_states(model, attitude_measured):

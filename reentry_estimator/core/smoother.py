@@ -95,9 +95,20 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
     return x_s, P_s
 
 
-def smooth_records(records, compiled=None):
-    """RTS over a filter's stored (x, P, x-, P-, Phi, Q) per sample (the EKF keeps them each step)."""
-    return rts_smooth(*(np.array([r[i] for r in records], dtype=float) for i in range(6)), compiled=compiled)
+def smooth_records(records, compiled=None, model=None):
+    """RTS over a filter's stored (x, P, x-, P-, Phi, Q) per sample (the EKF keeps them each step);
+    with a flight-grade ``model``, in its ratio coordinates (``model.reported_records``: the
+    ratio model's Cl, which the filter carries as a product with G), the result in them too.
+    There the mean at t0 has no linearisation error of the product (output error's start takes
+    it), but the covariance is not bounded by the filter's at every sample: the posterior is
+    re-expressed at its own state, the prediction at its own, and at the first samples, where X_l
+    moves tenfold per update, the two differ (roll's variance at t0 0.05% above the filter's in a run
+    of test_core_montecarlo_failures' wrong Cx). The
+    covariances that are reported (montecarlo, estimate --smooth) are the filter-coordinate
+    smoother's, which that bound holds for."""
+    stacks = (np.array([r[i] for r in records], dtype=float) for i in range(6)) if model is None else \
+        model.reported_records(records)
+    return rts_smooth(*stacks, compiled=compiled)
 
 
 def smoothed_sigmas(P_smooth):
