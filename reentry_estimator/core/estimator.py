@@ -70,6 +70,13 @@ class Layout:
     prior_sigmas: tuple   # initial sigmas, value units
     fraction: float       # identified once sigma < fraction * prior sigma
 
+    def correlation(self, P):
+        """The estimated parameters' correlation matrix, from a covariance P over the states."""
+        idx = list(self.index)
+        C = P[np.ix_(idx, idx)]
+        d = np.sqrt(np.diag(C))
+        return C / np.outer(d, d)
+
 
 @dataclass(slots=True)
 class Estimate:
@@ -134,10 +141,7 @@ class Estimate:
     @property
     def correlation(self):
         """The estimated parameters' correlation matrix."""
-        idx = list(self.layout.index)
-        C = self.P[np.ix_(idx, idx)]
-        d = np.sqrt(np.diag(C))
-        return C / np.outer(d, d)
+        return self.layout.correlation(self.P)
 
 
 def to_stamp(seconds):

@@ -141,10 +141,7 @@ class Fit:
     @property
     def correlation(self):
         """The correlation matrix of the estimated parameters (the filter's Layout)."""
-        idx = list(self.layout.index)
-        C = self.covariance[np.ix_(idx, idx)]
-        d = np.sqrt(np.diag(C))
-        return C / np.outer(d, d)
+        return self.layout.correlation(self.covariance)
 
     # The estimated parameters (the filter's Layout) in value units, as Estimate gives them.
     @property
