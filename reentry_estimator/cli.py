@@ -360,6 +360,8 @@ def cmd_batch(args):
                   f"(--bag-params reads each beside its bag): {', '.join(skipped)}", file=sys.stderr)
             args.bag = [b for b in args.bag if b not in skipped]
 
+    if args.method == "output-error":
+        return batch_output_error(args, params, common, out)
     estimates = estimates_bags(out, args.bag)
     common_node = read_node_settings(params)
 
@@ -377,7 +379,8 @@ def cmd_batch(args):
 
         def rows():
             nonlocal failed
-            for row in fleet.run_batch(client, args.bag, settings, progress.add):
+            for bag, result, reason in fleet.run_batch(client, args.bag, settings, progress.add):
+                row = dict(bag=bag, **(result if reason is None else dict(status="failed", reason=reason)))
                 if row["status"] != "ok":
                     failed += 1
                     progress.note(f"  FAILED {row['bag']}: {row['reason']}")
@@ -389,6 +392,46 @@ def cmd_batch(args):
     print(f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
           f"wrote {out / 'summary.csv'}" + (f" and the estimates bags in {out / 'estimates'}" if failed < len(args.bag)
                                              else ""))
+    return 1 if failed else 0
+
+
+def batch_output_error(args, params, common, out):
+    """``batch --method output-error``: every bag fitted as ``identify`` fits it (fleet.identify_one),
+    one Dask task per bag, into OUT/identify.csv (identify's columns, the bags in the order given);
+    exit 1 if any fit failed, did not converge or is no good fit, as identify's."""
+    cfg = common[0]
+    check_flight_form(cfg)
+    columns = identify_columns(Estimator(cfg).layout.names)
+
+    def settings(i, bag):
+        own = beside(bag) if args.bag_params else None
+        layered = estimate_settings({**params, **load_params(str(own))}, args.model) \
+            if own is not None and own.is_file() else common
+        check_flight_form(layered[0])
+        return layered[0], layered[1], args.remap, layered[2]
+
+    failed = count = 0
+    with fleet.client(args.scheduler, args.workers) as client:
+        progress = fleet.Progress(len(args.bag), "bags")
+
+        def rows():
+            nonlocal failed, count
+            for bag, result, reason in fleet.run_batch(client, args.bag, settings, progress.add,
+                                                       task=fleet.identify_one):
+                for row in result if reason is None else [dict(model=cfg.model, converged=0, reason=reason)]:
+                    row = {**row, "bag": bag}             # as given, not the task's absolute path
+                    count += 1
+                    if fleet.identify_failed(row):
+                        failed += 1
+                        progress.note(f"  FAILED {bag}" + (f" run {row['run']}" if row.get("run") else "") + ": "
+                                      + (row.get("reason") or f"no good fit: {row['unexplained']} unexplained"))
+                    yield [row.get(c) for c in columns]
+        with staged(out / "identify.csv") as table:      # in place only once complete
+            write_csv(table, columns, rows())
+        progress.close()
+        ran = fleet.where(client)
+    print(f"batch, output error: {len(args.bag)} bags, {count} fits, {failed} not converged, no good fit or not "
+          f"fitted ({ran}); wrote {out / 'identify.csv'}")
     return 1 if failed else 0
 
 
@@ -509,19 +552,23 @@ def identify_columns(names):
             + tuple(n + s for n in names for s in per) + tuple(f"{o}_{s}" for o in OUTPUTS for s in ("rms", "r2")))
 
 
+def check_flight_form(cfg):
+    """Output error fits the flight-form models only: a ParameterError for another form."""
+    if cfg.form != "flight":
+        raise ParameterError(f"parameter 'estimator.form' = {cfg.form!r}: identify fits the flight-form models")
+
+
 def cmd_identify(args):
     """Output error over each bag's runs beside the filter: identify.csv, a fit plot per run and a
     comparison table. 0: every fit converged and explains its outputs to their noise; 1: a fit did
     not converge, left outputs unexplained (named) or a bag could not be fitted (said why, its
     row written); 2: a usage or parameter error, nothing written. Beside each bag's fits, the
     filter's run as the estimator node publishes it: OUT/<bag>_estimates.mcap, as estimate's."""
-    from .core import output_error as oe
     from .plot_identify import plot_fit
     params = load_params(*args.params_file)
     cfg, input_cfg, sigma_from_messages = estimate_settings(params, args.model)
     node = read_node_settings(params)
-    if cfg.form != "flight":
-        raise ParameterError(f"parameter 'estimator.form' = {cfg.form!r}: identify fits the flight-form models")
+    check_flight_form(cfg)
     parse_remaps(args.remap)
     out = check_out(args.out)
     names = Estimator(cfg).layout.names
@@ -547,19 +594,13 @@ def cmd_identify(args):
                             estimates.add(i, e, status)
             for i, run in enumerate(runs):
                 label = f"{bag}" + (f" run {i + 1}" if len(runs) > 1 else "")
-                row = dict(bag=bag, run=i + 1, model=cfg.model, samples=len(run.samples))
-                try:
-                    fit = oe.fit(cfg, run.samples)
-                except ValueError as error:
-                    failed += 1
-                    print(f"{label}: output error not fitted: {error}")
-                    rows.append({**row, "converged": 0, "reason": str(error)})
+                row, fit = fleet.identify_row(bag, i, run, cfg)
+                rows.append(row)
+                failed += fleet.identify_failed(row)
+                if fit is None:
+                    print(f"{label}: output error not fitted: {row['reason']}")
                     continue
-                failed += not fit.converged or bool(fit.unexplained)
-                row.update(converged=int(fit.converged), reason=fit.reason, unexplained=" ".join(fit.unexplained),
-                           iterations=fit.iterations, cost=fit.cost)
-                e, rts = run.last, run.smoothed[0]
-                smoothed = dict(zip(("cl", "cm_alpha"), zip(rts.coefficients, rts.coefficient_sigmas)))
+                e = run.last
                 print(f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; output error "
                       + (f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}" if fit.converged
                          else f"NOT converged ({fit.reason}): its values below are no fit"))
@@ -570,16 +611,11 @@ def cmd_identify(args):
                           f"are not its coefficients")
                 print(f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}")
                 for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
-                    rv, rs = smoothed.get(n, ("", ""))
-                    row.update({n: v, n + "_crb": s, n + "_crb_corrected": sc, n + "_ekf": ev, n + "_ekf_sigma": es,
-                                n + "_rts": rv, n + "_rts_sigma": rs})
-                    rts_text = f"{rv:>12.6g} +- {rs:<8.2g}" if n in smoothed else f"{'-':>24}"
+                    rv, rs = row[n + "_rts"], row[n + "_rts_sigma"]
+                    rts_text = f"{rv:>12.6g} +- {rs:<8.2g}" if rv != "" else f"{'-':>24}"
                     print(f"  {n:<10} {ev:>12.6g} +- {es:<8.2g} {rts_text} {v:>14.6g} +- {s:<8.2g} ({sc:.2g})")
                 print("  residual RMS (R^2): " + ", ".join(
                     f"{o} {r:.3g} ({q:.4f})" for o, r, q in zip(fit.outputs, fit.rms, fit.r2)))
-                row.update({f"{o}_rms": r for o, r in zip(fit.outputs, fit.rms)})
-                row.update({f"{o}_r2": q for o, q in zip(fit.outputs, fit.r2)})
-                rows.append(row)
                 png = out / f"{stem}{'' if i == 0 else f'_run{i + 1}'}_fit.png"
                 plot_fit(fit, stack.enter_context(staged(png)), label)
                 print(f"  wrote {png}")
@@ -694,6 +730,10 @@ def build_parser():
     p.add_argument("--bag-params", action="store_true",
                    help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there "
                         "is one; such a file given among the bags (bags/table2_group*) is skipped")
+    p.add_argument("--method", choices=("filter", "output-error"), default="filter",
+                   help="output-error: fit each bag by output error as identify does, into OUT/identify.csv "
+                        "(identify's columns; no plots, no estimates bags); exit 1 if a fit failed, did not "
+                        "converge or is no good fit")
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_batch)
     p = sub.add_parser("plot", help="overlay estimates.csv files (e.g. both models): the paper's Figs. 4-5",

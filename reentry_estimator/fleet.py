@@ -18,6 +18,7 @@ from pathlib import Path
 
 from .bag.reader import BagError
 from .core import montecarlo
+from .core import output_error as oe
 from .core.flight_models import PARAMETERS
 from .core.params import ParameterError
 from .estimates_bag import EstimatesBag
@@ -244,28 +245,69 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
     return row
 
 
-def run_batch(dask_client, bags, settings, done=None):
-    """Summary rows of ``bags``, in their order, one task per bag; ``done()`` as each bag ends.
+def identify_row(bag, index, run, cfg):
+    """(identify.csv's row, the Fit or None) of a bag's ``index``-th run (offline.Run, kept, smoothed,
+    with its samples): the output-error fit beside the filter's final estimate and the smoother's
+    first, as ``identify`` and ``batch --method output-error`` both write it. A fit that cannot be
+    made (ValueError) is a row with converged 0 and the reason."""
+    row = dict(bag=bag, run=index + 1, model=cfg.model, samples=len(run.samples))
+    try:
+        fit = oe.fit(cfg, run.samples)
+    except ValueError as error:
+        return {**row, "converged": 0, "reason": str(error)}, None
+    row.update(converged=int(fit.converged), reason=fit.reason, unexplained=" ".join(fit.unexplained),
+               iterations=fit.iterations, cost=fit.cost)
+    e, rts = run.last, run.smoothed[0]
+    smoothed = dict(zip(("cl", "cm_alpha"), zip(rts.coefficients, rts.coefficient_sigmas)))
+    for n, v, s, sc, ev, es in zip(fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected,
+                                   e.values, e.sigmas):
+        rv, rs = smoothed.get(n, ("", ""))
+        row.update({n: v, n + "_crb": s, n + "_crb_corrected": sc, n + "_ekf": ev, n + "_ekf_sigma": es,
+                    n + "_rts": rv, n + "_rts_sigma": rs})
+    row.update({f"{o}_rms": r for o, r in zip(fit.outputs, fit.rms)})
+    row.update({f"{o}_r2": q for o, q in zip(fit.outputs, fit.r2)})
+    return row, fit
 
-    ``settings(i, bag)``: the ``i``-th bag's (cfg, input_cfg, remaps, sigma_from_messages[, estimates])
-    as :func:`estimate_one` takes them, or raises for a bag whose parameters are bad: that bag is a
-    failed row, and is not sent.
+
+def identify_failed(row):
+    """Whether an identify.csv row is a failure (exit 1): not fitted, not converged, or no good fit."""
+    return row.get("converged") != 1 or bool(row.get("unexplained"))
+
+
+def identify_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
+    """A bag's identify.csv rows, one per run (:func:`identify_row`), as ``identify`` fits them; one
+    failed row saying why for a bag that cannot be read. It never raises, as :func:`estimate_one`."""
+    try:
+        result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, keep=True, smoothing=True,
+                              samples=True)
+        runs = [r for r in result.runs if r.last is not None]
+        return [identify_row(bag, i, run, cfg)[0] for i, run in enumerate(runs)]
+    except Exception as error:
+        return [dict(bag=bag, model=cfg.model, converged=0, reason=one_line(error))]
+
+
+def run_batch(dask_client, bags, settings, done=None, task=estimate_one):
+    """(bag, result, reason) of ``bags``, in their order, one ``task`` per bag (:func:`estimate_one`,
+    :func:`identify_one`); ``done()`` as each bag ends. ``reason`` is None, or why the bag has no
+    result: its settings raised (it is not sent) or its task was lost.
+
+    ``settings(i, bag)``: the ``i``-th bag's arguments after the bag, as ``task`` takes them.
     """
-    rows, jobs = [], []                 # a row, or None where a job's result goes; the jobs, in order
+    reasons, jobs = [], []              # None where a job's result goes, else the reason; the jobs, in order
     for i, bag in enumerate(bags):
         try:
             jobs.append((str(Path(bag).absolute()), *settings(i, bag)))
-            rows.append(None)
+            reasons.append(None)
         except Exception as error:
-            rows.append(dict(status="failed", reason=one_line(error)))
-    results = ordered_map(dask_client, estimate_one, jobs, None if done is None else (lambda i: done()))
-    for bag, row in zip(bags, rows):
-        if row is None:
+            reasons.append(one_line(error))
+    results = ordered_map(dask_client, task, jobs, None if done is None else (lambda i: done()))
+    for bag, reason in zip(bags, reasons):
+        result = None
+        if reason is None:
             result, reason = next(results)
-            row = result if reason is None else dict(status="failed", reason=reason)
         elif done is not None:
             done()
-        yield dict(bag=str(bag), **row)
+        yield str(bag), result, reason
 
 
 # --- montecarlo: runs in chunks of seeds -------------------------------------------------------

@@ -102,3 +102,27 @@ def test_montecarlo_output_error_on_dask_equals_serial_and_the_core(tmp_path, ca
     summary = read_rows(tmp_path / "serial" / "identify_summary.csv")
     assert [s["parameter"] for s in summary] == list(Estimator(cfg).layout.names) + ["vector"]
     assert float(summary[-1]["nees"]) == pytest.approx(sum(float(r["nees"]) for r in rows) / 3)
+
+
+def test_batch_output_error_on_dask_equals_serial_and_identify(bag, tmp_path, capsys, monkeypatch):
+    """batch --method output-error: identify.csv from one embedded Dask worker is the serial one byte
+    for byte, and a fitted bag's row is identify's own (built once, fleet.identify_row; the bag named
+    as given, relative here, not as the task sees it); a bag that cannot be read is its row saying
+    why, and exit 1; a batch that fits every bag exits 0."""
+    monkeypatch.chdir(bag.parent)
+    bag, missing = bag.name, "no_such_bag"
+    common = ["batch", "--method", "output-error", bag, missing]
+    assert cli.main(common + ["--workers", "0", "--out", str(tmp_path / "serial")]) == 1
+    assert cli.main(common + ["--workers", "1", "--out", str(tmp_path / "dask")]) == 1
+    assert cli.main(["identify", bag, missing, "--out", str(tmp_path / "identify")]) == 1
+    text = capsys.readouterr()
+    assert "2 bags, 2 fits, 1 not converged, no good fit or not fitted (1 Dask worker at" in text.out
+    assert f"FAILED {missing}: " in text.err
+    serial = (tmp_path / "serial" / "identify.csv").read_bytes()
+    assert (tmp_path / "dask" / "identify.csv").read_bytes() == serial
+    good, bad = read_rows(tmp_path / "serial" / "identify.csv")
+    assert read_rows(tmp_path / "identify" / "identify.csv")[0] == good and good["bag"] == bag
+    assert bad["bag"] == missing and bad["converged"] == "0" and "no such file" in bad["reason"]
+    assert sorted(p.name for p in (tmp_path / "serial").iterdir()) == ["identify.csv"]
+    assert cli.main(["batch", "--method", "output-error", bag, "--workers", "0", "--out", str(tmp_path / "ok")]) == 0
+    assert read_rows(tmp_path / "ok" / "identify.csv") == [good]
