@@ -146,15 +146,7 @@ def test_batch_replaces_summary_whole(tmp_path, capsys):
 
 def first_sample_bag(path):
     """A bag of one sample: no estimate (the filter needs two)."""
-    case = read_case(load_params(CONFIG / "table1.yaml"))
-    flight = simulate(case)
-    samples = flight_samples(flight, 0.0)
-    with BagWriter(path) as bag:
-        for topic, cls in convert.FLIGHT_TOPICS.items():
-            bag.add_topic("/" + topic, convert.type_name(cls))
-        for topic, msg in convert.flight_messages(flight, samples, 0).items():
-            bag.write("/" + topic, msg, samples[0].stamp)
-    return path
+    return changed_bag(path, samples=1)
 
 
 def test_estimate_without_an_estimate_exits_1_and_writes_nothing(tmp_path, capsys):
@@ -278,17 +270,19 @@ def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, wo
 
 # --- 7. the health the node publishes, and Tf only while the flag holds (issue 15) --------------
 
-def changed_bag(path, change):
-    """The Table 1 flight with ``change(k, topic, msg)`` applied to each message before it is written."""
+def changed_bag(path, change=None, samples=None):
+    """The Table 1 flight (its first ``samples``, all by default) with ``change(k, topic, msg)``
+    applied to each message before it is written."""
     case = read_case(load_params(CONFIG / "table1.yaml"))
     flight = simulate(case)
-    samples = flight_samples(flight, 0.0)
+    flown = flight_samples(flight, 0.0)
     with BagWriter(path) as bag:
         for topic, cls in convert.FLIGHT_TOPICS.items():
             bag.add_topic("/" + topic, convert.type_name(cls))
-        for k, sample in enumerate(samples):
-            for topic, msg in convert.flight_messages(flight, samples, k).items():
-                change(k, topic, msg)
+        for k, sample in enumerate(flown[:samples]):
+            for topic, msg in convert.flight_messages(flight, flown, k).items():
+                if change:
+                    change(k, topic, msg)
                 bag.write("/" + topic, msg, sample.stamp)
     return path
 
