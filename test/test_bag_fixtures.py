@@ -71,7 +71,7 @@ def test_each_fixture_is_well_under_a_megabyte(number):
 
 
 @pytest.mark.parametrize("number", GROUPS)
-@pytest.mark.parametrize("model", paper.MODELS)
+@pytest.mark.parametrize("model", paper.TABLE_ORDER)
 def test_table2_from_the_bags_alone_is_the_cores_table2(case, table2, number, model):
     """Offline over the bag: the same Tf and Cm_alpha as the core on the same flight, and the
     paper's acceptance (Cm_alpha within 1%, Cl within 2e-4, Tf within 0.15 s)."""

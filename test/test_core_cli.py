@@ -61,7 +61,7 @@ def test_table2_csv(cli_run, case, groups, table2):
         # Tc is a wall time: only its sanity.
         assert float(rec["Tc_s"]) > 0.0 and float(rec["Tc_over_Tf"]) > 0.0
         assert float(rec["Tc_over_Tf"]) == pytest.approx(float(rec["Tc_s"]) / float(rec["Tf_s"]), rel=1e-12)
-    assert [(int(r[0]), r[2]) for r in rows] == [(g, m) for g in range(1, 8) for m in paper.MODELS]
+    assert [(int(r[0]), r[2]) for r in rows] == [(g, m) for g in range(1, 8) for m in paper.TABLE_ORDER]
 
 
 def test_table3_csv(cli_run, table3):

@@ -11,7 +11,7 @@ import pytest
 from reentry_estimator.core import paper
 from reentry_estimator.core.ekf import ContinuousDiscreteEKF, interpolator
 from reentry_estimator.core.estimator import Estimator, Sample, flight_samples
-from reentry_estimator.core.models import N_STATE, make_model
+from reentry_estimator.core.models import N_STATE, make_paper_model
 from reentry_estimator.core.truth import simulate
 
 from conftest import central_jacobian, column_relative_error
@@ -85,7 +85,7 @@ def run_with_covariance_checks(flight, cfg, compiled=None):
     return estimates
 
 
-@pytest.mark.parametrize("model", paper.MODELS)
+@pytest.mark.parametrize("model", paper.TABLE_ORDER)
 @pytest.mark.parametrize("group_number", range(1, 8))
 def test_covariance_stays_symmetric_positive_definite_in_every_table2_run(
         case, cfg, groups, table2, group_number, model):
@@ -98,14 +98,14 @@ def test_covariance_stays_symmetric_positive_definite_in_every_table2_run(
     assert estimates == table2[group_number][model].estimates
 
 
-@pytest.mark.parametrize("model", paper.MODELS)
+@pytest.mark.parametrize("model", paper.TABLE_ORDER)
 def test_the_reference_filter_keeps_p_symmetric_positive_definite_too(case, cfg, model):
     """The same checks on the Python reference, which symmetrises P in its own code (group 1)."""
     run_with_covariance_checks(simulate(case), replace(cfg, model=model), compiled=False)
 
 
 def make_filter(cfg, model="ratio", P0=None, R=None):
-    m = make_model(replace(cfg, model=model))
+    m = make_paper_model(replace(cfg, model=model))
     x0 = [3657.6, 0.0, 63.843408, 10.0, 0.0, 0.0, 0.1 / m.parameter_scale, -0.435 / m.parameter_scale]
     P0 = np.diag(np.square([4.3, 3.0, 3.0, 0.7, 0.7, 0.7, 0.1, 0.265])) if P0 is None else P0
     R = np.diag(np.square([0.96] * 3 + [0.1] * 3)) if R is None else R
@@ -215,7 +215,7 @@ def test_first_sample_must_be_finite(cfg, flight):
     assert est.ekf is None
 
 
-@pytest.mark.parametrize("model", paper.MODELS)
+@pytest.mark.parametrize("model", paper.TABLE_ORDER)
 def test_two_runs_are_bit_for_bit_identical(case, cfg, model):
     a = paper.run_filter(simulate(case), replace(cfg, model=model))
     b = paper.run_filter(simulate(case), replace(cfg, model=model))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from reentry_estimator.core import models
-from reentry_estimator.core.models import N_STATE, jacobian, make_model
+from reentry_estimator.core.models import N_STATE, jacobian, make_paper_model
 from reentry_estimator.core.truth import TruthDynamics
 
 from conftest import central_jacobian, column_relative_error
@@ -32,7 +32,7 @@ COEFFICIENTS = (0.01, -0.7)     # (Cl, Cm_alpha); the ratio model carries them o
 
 
 def model_of(cfg, name):
-    return make_model(replace(cfg, model=name))
+    return make_paper_model(replace(cfg, model=name))
 
 
 def augmented(model, state):
@@ -154,4 +154,4 @@ def test_ratio_model_matches_the_truth_to_small_angle_error(case, cfg):
 
 def test_unknown_model_name(cfg):
     with pytest.raises(ValueError, match="ratio, kelsey"):
-        make_model(replace(cfg, model="nope"))
+        make_paper_model(replace(cfg, model="nope"))

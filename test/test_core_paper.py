@@ -10,7 +10,7 @@ import pytest
 
 from reentry_estimator.core import paper
 
-MODELS = paper.MODELS
+MODELS = paper.TABLE_ORDER
 GROUPS = range(1, 8)
 
 

@@ -18,7 +18,7 @@ from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConverg
 from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import BIASES, FlightKelseyModel, FlightRatioModel
 from .kernels import wanted as compiled_wanted
-from .models import make_model as make_paper_model
+from .models import make_paper_model
 
 
 @dataclass(frozen=True)

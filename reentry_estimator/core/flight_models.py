@@ -49,13 +49,26 @@ State layout: u v w p q r [phi theta] [ln G, d ln G/dt], then the estimated para
 :data:`PARAMETERS` order (the ratio model's Cl as its product with G: :class:`FlightRatioModel`).
 ``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and returns the derivative;
 ``measure(x, sample)`` gives the measurement vector, its prediction and Jacobian.
+
+The equations are written once, as the functions marked :func:`kernels.kernel` (numba's subset:
+:func:`flight_rhs`, :func:`measure` and what they call), over the model's code and its flat
+parameter vector (``prm``, layout ``P_*``, sized by :data:`COEFFICIENTS` and :data:`BIASES`):
+the classes below are the configuration (state layout, the vector) and the reference path's
+call of them; kernels/models.py compiles the same functions for the compiled filter. A new
+coefficient is a name in :data:`COEFFICIENTS`, its term in :func:`flight_rhs` (and
+:func:`measure` if it enters a measurement) with its Jacobian entries, and its entries in the
+configuration (core/case.py, config/).
 """
+
+from __future__ import annotations
 
 import math
 
 import numpy as np
 
-from .atmosphere import make_atmosphere
+from .atmosphere import density, make_atmosphere
+from .kernels import kernel
+from .models import P_N, parameter_vector
 
 GRAVITY_MODES = ("attitude", "neglect")
 COEFFICIENTS = ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")
@@ -65,21 +78,283 @@ MEASUREMENTS = ("velocity", "imu")         # u v w and the IMU, or the IMU alone
 INCIDENCE = ("cm_alpha", "cm_alpha3")     # act through alpha and beta alone: held while those are unresolved
 PRODUCTS = ("cl",)                        # the ratio model carries these as (c/CN_alpha) G: see FlightRatioModel
 
+FLIGHT_KELSEY, FLIGHT_RATIO = 2, 3     # the models' codes (after models.PAPER_*; kernels/models.py dispatches)
 
+# The parameter vector: P_N (the state count, models.P_N) first, then these scalars; then per
+# coefficient (COEFFICIENTS order) its state index (-1: known), its ratio over CN_alpha where
+# known, and 1 where its state is its product with G (PRODUCTS); then per accelerometer axis its
+# bias state (-1: none).
+(P_ATTITUDE, P_I_ATT, P_G, P_K, P_HALF_D, P_ATM, P_E, P_J, P_I_G, P_TO_RATIO, P_F_QBAR, P_VELOCITY) = range(1, 13)
+P_C_INDEX = 13
+P_C_FIXED = P_C_INDEX + len(COEFFICIENTS)
+P_PRODUCT = P_C_FIXED + len(COEFFICIENTS)
+P_B_INDEX = P_PRODUCT + len(COEFFICIENTS)
+N_PARAMS = P_B_INDEX + len(BIASES)
+CX, CL, CM_ALPHA, CM_Q, CM_0, CM_ALPHA3 = range(len(COEFFICIENTS))   # their places in those
+
+
+@kernel("float64(float64)")
 def wrap(angle):
     """An angle difference in [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+@kernel("UniTuple(float64, 4)(int64, float64[::1], float64[::1], float64)")
+def force(code, prm, x, altitude):
+    """(F, its gradient): the specific force of CN_alpha at unit incidence, by u v w for the
+    K-model (qbar(h) S CN_alpha / m), by ln G (then 0, 0) for the ratio model (G = exp(ln G));
+    F NaN where the altitude is outside the K-model's atmosphere. Tuples, not arrays: the
+    compiled step calls this many times and an array would be a heap allocation each."""
+    if code == FLIGHT_KELSEY:
+        rho = density(int(prm[P_ATM]), altitude)
+        fr = rho * prm[P_F_QBAR]
+        u, v, w = x[0], x[1], x[2]
+        return 0.5 * fr * (u * u + v * v + w * w), fr * u, fr * v, fr * w
+    G = math.exp(x[int(prm[P_I_G])])
+    return G, G, 0.0, 0.0
+
+
+@kernel("float64(float64[::1], float64[::1], int64, float64)")
+def ratio(prm, x, c, g_inv):
+    """Coefficient c's ratio over CN_alpha at the filter's x, estimated or known (a product's
+    state times ``g_inv``, 1/G)."""
+    i = int(prm[P_C_INDEX + c])
+    if i < 0:
+        return prm[P_C_FIXED + c]
+    if prm[P_PRODUCT + c] != 0.0:
+        return x[i] * g_inv * prm[P_TO_RATIO]
+    return x[i] * prm[P_TO_RATIO]
+
+
+@kernel("float64(int64, float64[::1], float64[::1], int64)")
+def noise_scale(code, prm, x, a):
+    """What state a's process noise density (given in ratio coordinates) is multiplied by in the
+    filter's: G^2 for a product state of the ratio model, else 1."""
+    if code != FLIGHT_RATIO:
+        return 1.0
+    for c in range(len(COEFFICIENTS)):
+        if prm[P_PRODUCT + c] != 0.0 and int(prm[P_C_INDEX + c]) == a:
+            G = math.exp(x[int(prm[P_I_G])])
+            return G * G
+    return 1.0
+
+
+@kernel("void(float64[::1], float64[::1], float64, float64[:, ::1])")
+def chain(prm, x, g_inv, A):
+    """d/dy = d/dx dx/dy: A's columns, derivatives by the ratio coordinates, made derivatives by
+    the filter's x, with a product's ratio its state over G and G = exp(x_g): column i times
+    1/G, and column g less the ratio times the old column i (nothing where no state is a product)."""
+    ig = int(prm[P_I_G])
+    for c in range(len(COEFFICIENTS)):
+        if prm[P_PRODUCT + c] == 0.0 or prm[P_C_INDEX + c] < 0:
+            continue
+        i = int(prm[P_C_INDEX + c])
+        xi = x[i] * g_inv
+        for row in range(A.shape[0]):
+            A[row, ig] -= xi * A[row, i]
+            A[row, i] *= g_inv
+
+
+@kernel("void(float64[::1], float64[::1], float64[::1], float64[::1])")
+def gravity(prm, x, f, J):
+    """Gravity into f[0:3] and the Euler kinematics f[phi], f[theta], with their Jacobian rows
+    (nothing with gravity neglected)."""
+    if prm[P_ATTITUDE] == 0.0:
+        return
+    n, a = int(prm[P_N]), int(prm[P_I_ATT])
+    p, q, r = x[3], x[4], x[5]
+    phi, theta = x[a], x[a + 1]
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    tt = st / ct
+    g = prm[P_G]
+    f[0] -= g * st
+    f[1] += g * sf * ct
+    f[2] += g * cf * ct
+    J[a + 1] -= g * ct
+    J[n + a] += g * cf * ct
+    J[n + a + 1] -= g * sf * st
+    J[2 * n + a] -= g * sf * ct
+    J[2 * n + a + 1] -= g * cf * st
+    qs_rc = q * sf + r * cf
+    f[a] = p + qs_rc * tt
+    f[a + 1] = q * cf - r * sf
+    row = a * n
+    J[row + 3] = 1.0
+    J[row + 4] = sf * tt
+    J[row + 5] = cf * tt
+    J[row + a] = (q * cf - r * sf) * tt
+    J[row + a + 1] = qs_rc / (ct * ct)
+    row += n
+    J[row + 4] = cf
+    J[row + 5] = -sf
+    J[row + a] = -qs_rc
+
+
+@kernel("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])")
+def flight_rhs(code, prm, x, altitude, f, J):
+    """Both models' derivative into f and its whole Jacobian into J (flat, row-major), at the
+    filter's x; False where F is not a number (no atmosphere at that altitude)."""
+    n, s = int(prm[P_N]), prm[P_TO_RATIO]
+    u, v, w, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
+    J[:] = 0.0
+    F, dF0, dF1, dF2 = force(code, prm, x, altitude)
+    if math.isnan(F):
+        return False
+    g_inv = math.exp(-x[int(prm[P_I_G])]) if code == FLIGHT_RATIO else 1.0
+    cxb, clb, cmab = ratio(prm, x, CX, g_inv), ratio(prm, x, CL, g_inv), ratio(prm, x, CM_ALPHA, g_inv)
+    cmqb, cm0b, cma3b = ratio(prm, x, CM_Q, g_inv), ratio(prm, x, CM_0, g_inv), ratio(prm, x, CM_ALPHA3, g_inv)
+    v2 = u * u + v * v + w * w
+    inv_v = 1.0 / math.sqrt(v2)
+    inv_v3 = inv_v / v2
+    uw, uv = u * u + w * w, u * u + v * v
+    alpha, beta = math.atan(w / u), math.atan(v / u)
+    eta2 = alpha * alpha + beta * beta
+    d_alpha = (-w / uw, 0.0, u / uw)
+    d_beta = (-v / uv, u / uv, 0.0)
+    e, jj, k, hd = prm[P_E], prm[P_J], prm[P_K], prm[P_HALF_D]
+    dq_ = cmqb * hd
+    cm = cmab + cma3b * eta2                  # the static moment's slope at this incidence
+    m4 = cm * alpha + dq_ * q * inv_v + cm0b
+    m5 = -cm * beta + dq_ * r * inv_v
+    for i in range(n):
+        f[i] = 0.0
+    f[0] = cxb * F - w * q + v * r
+    f[1] = -beta * F - u * r + p * w
+    f[2] = -alpha * F - v * p + q * u
+    f[3] = clb * e * F
+    f[4] = jj * F * m4 + k * p * r
+    f[5] = jj * F * m5 - k * p * q
+    vel = (u, v, w)
+    for i in range(3):
+        d_cm = 2.0 * cma3b * (alpha * d_alpha[i] + beta * d_beta[i])
+        J[n + i] = -d_beta[i] * F
+        J[2 * n + i] = -d_alpha[i] * F
+        J[4 * n + i] = jj * F * (d_cm * alpha + cm * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
+        J[5 * n + i] = jj * F * (-d_cm * beta - cm * d_beta[i] - dq_ * r * vel[i] * inv_v3)
+    if code == FLIGHT_KELSEY:                 # through F itself: by u v w, or by ln G
+        first, count = 0, 3
+    else:
+        first, count = int(prm[P_I_G]), 1
+    dF = (dF0, dF1, dF2)
+    for a in range(count):
+        i, d = first + a, dF[a]
+        J[i] += cxb * d
+        J[n + i] -= beta * d
+        J[2 * n + i] -= alpha * d
+        J[3 * n + i] += clb * e * d
+        J[4 * n + i] += jj * m4 * d
+        J[5 * n + i] += jj * m5 * d
+    J[1] += r
+    J[2] -= q
+    J[4], J[5] = -w, v
+    J[n] -= r
+    J[n + 2] += p
+    J[n + 3], J[n + 5] = w, -u
+    J[2 * n] += q
+    J[2 * n + 1] -= p
+    J[2 * n + 3], J[2 * n + 4] = -v, u
+    J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, jj * F * dq_ * inv_v, k * p
+    J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, jj * F * dq_ * inv_v
+    i_cx, i_cl, i_cma = int(prm[P_C_INDEX + CX]), int(prm[P_C_INDEX + CL]), int(prm[P_C_INDEX + CM_ALPHA])
+    i_cmq, i_cm0, i_cma3 = int(prm[P_C_INDEX + CM_Q]), int(prm[P_C_INDEX + CM_0]), int(prm[P_C_INDEX + CM_ALPHA3])
+    sF = s * F
+    if i_cx >= 0:
+        J[i_cx] = sF
+    if i_cl >= 0:
+        J[3 * n + i_cl] = sF * e
+    if i_cma >= 0:
+        J[4 * n + i_cma], J[5 * n + i_cma] = sF * jj * alpha, -sF * jj * beta
+    if i_cmq >= 0:
+        J[4 * n + i_cmq], J[5 * n + i_cmq] = sF * jj * hd * q * inv_v, sF * jj * hd * r * inv_v
+    if i_cm0 >= 0:
+        J[4 * n + i_cm0] = sF * jj
+    if i_cma3 >= 0:
+        J[4 * n + i_cma3], J[5 * n + i_cma3] = sF * jj * eta2 * alpha, -sF * jj * eta2 * beta
+    gravity(prm, x, f, J)
+    if code == FLIGHT_RATIO:
+        # The rows so far are by the ratio coordinates: by the filter's; then ln G at its rate,
+        # and a product X = (c/CN_alpha) G of a constant ratio grows with G: dX/dt = X d lnG/dt.
+        chain(prm, x, g_inv, J.reshape((n, n)))
+        ig = int(prm[P_I_G])
+        f[ig] = x[ig + 1]
+        J[ig * n + ig + 1] = 1.0
+        for c in range(len(COEFFICIENTS)):
+            i = int(prm[P_C_INDEX + c])
+            if prm[P_PRODUCT + c] != 0.0 and i >= 0:
+                f[i] = x[i] * x[ig + 1]
+                J[i * n:(i + 1) * n] = 0.0
+                J[i * n + i], J[i * n + ig + 1] = x[ig + 1], x[i]
+    return True
+
+
+@kernel("boolean(int64, float64[::1], float64[::1], float64, float64[::1], int64, float64[::1], float64[::1],"
+        " float64[:, ::1])")
+def measure(code, prm, x, altitude, z_in, n_att, z, h, H):
+    """[u v w] p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the mass,
+    plus the biases), then (phi, theta) when ``n_att`` = 2. ``z_in`` holds the sample's values
+    (the angles as measured); z gets them with the angles' innovations taken the short way
+    round, h the prediction, H its Jacobian (zeroed here). False where F is not a number (no
+    atmosphere at that altitude)."""
+    u, v, w = x[0], x[1], x[2]
+    nv = 3 if prm[P_VELOCITY] != 0.0 else 0
+    H[:, :] = 0.0
+    for i in range(nv + 3):
+        z[i] = z_in[i]
+        h[i] = x[3 - nv + i]
+        H[i, 3 - nv + i] = 1.0
+    ra = nv + 3                               # the accelerometer's rows
+    for i in range(ra, ra + 3):
+        z[i] = z_in[i]
+    F, dF0, dF1, dF2 = force(code, prm, x, altitude)
+    if math.isnan(F):
+        return False
+    g_inv = math.exp(-x[int(prm[P_I_G])]) if code == FLIGHT_RATIO else 1.0
+    cxb = ratio(prm, x, CX, g_inv)
+    dF = (dF0, dF1, dF2)
+    uw, uv = u * u + w * w, u * u + v * v
+    alpha, beta = math.atan(w / u), math.atan(v / u)
+    h[ra], h[ra + 1], h[ra + 2] = cxb * F, -beta * F, -alpha * F
+    H[ra + 1, 0], H[ra + 1, 1] = v / uv * F, -u / uv * F
+    H[ra + 2, 0], H[ra + 2, 2] = w / uw * F, -u / uw * F
+    if code == FLIGHT_KELSEY:
+        first, count = 0, 3
+    else:
+        first, count = int(prm[P_I_G]), 1
+    for a in range(count):
+        i, d = first + a, dF[a]
+        H[ra, i] += cxb * d
+        H[ra + 1, i] -= beta * d
+        H[ra + 2, i] -= alpha * d
+    i_cx = int(prm[P_C_INDEX + CX])
+    if i_cx >= 0:
+        H[ra, i_cx] = prm[P_TO_RATIO] * F
+    for row in range(len(BIASES)):
+        i = int(prm[P_B_INDEX + row])
+        if i >= 0:
+            h[ra + row] += x[i]
+            H[ra + row, i] = 1.0
+    if code == FLIGHT_RATIO:
+        chain(prm, x, g_inv, H)
+    if n_att:
+        a = int(prm[P_I_ATT])
+        for i in range(2):
+            z[ra + 3 + i] = x[a + i] + wrap(z_in[ra + 3 + i] - x[a + i])
+            h[ra + 3 + i] = x[a + i]
+            H[ra + 3 + i, a + i] = 1.0
+    return True
+
+
 class _FlightModel:
     """Both flight-grade models: gravity and attitude, the coefficient vector and the
-    accelerometers, around a force scale F that a subclass gives (:meth:`force`)."""
+    accelerometers, around a force scale F (:func:`force`); a subclass gives its ``code`` and
+    its entries of the parameter vector (:meth:`_pack`)."""
 
     form = "flight"
     exo_smooth = (float, float)
 
-    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, extra_states, to_ratio,
-                 measurements="velocity"):
+    def __init__(self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float, extra_states,
+                 to_ratio: float, measurements: str = "velocity") -> None:
         """``known``: each of :data:`COEFFICIENTS` in coefficient form, taken where it is not
         estimated; ``estimated``: the names of :data:`PARAMETERS` that are states; a parameter
         state times ``to_ratio`` is its ratio over CN_alpha; ``measurements``: of
@@ -119,102 +394,39 @@ class _FlightModel:
         self.held = tuple(self.index[c] for c in INCIDENCE if c in self.index)
         self.products = ()                    # coefficient states carried as their product with F
 
-    def state_name(self, parameter):
+    def _pack(self, entries):
+        """The equations' parameter vector (layout ``P_*``), with a subclass's own ``entries``."""
+        prm = parameter_vector(N_PARAMS, {
+            P_N: self.n_state, P_ATTITUDE: self.attitude, P_I_ATT: self.i_att or 0, P_G: self.g, P_K: self.k,
+            P_HALF_D: self.half_d, P_E: self.e, P_J: self.j, P_TO_RATIO: self.to_ratio, P_VELOCITY: self.velocity,
+            **entries})
+        nc = len(COEFFICIENTS)
+        prm[P_C_INDEX:P_C_INDEX + nc] = [float(i) for i in self.c_index]
+        prm[P_C_FIXED:P_C_FIXED + nc] = self.c_fixed
+        prm[P_PRODUCT:P_PRODUCT + nc] = [float(i in self.products) for i in self.c_index]
+        prm[P_B_INDEX:P_B_INDEX + len(BIASES)] = [float(i) for i in self.b_index]
+        return prm
+
+    def state_name(self, parameter: str) -> str:
         """A parameter's name among the states."""
         return parameter
 
-    def scale(self, parameter):
+    def scale(self, parameter: str) -> float:
         """A parameter's state times this is its value: the coefficient, or the bias in m/s^2."""
         return 1.0 if parameter in BIASES else self.parameter_scale
 
-    def ratios(self, x):
-        """cx cl cm_alpha cm_q cm_0 cm_alpha3 over CN_alpha at x, estimated or known."""
-        s = self.to_ratio
-        return [x[i] * s if i >= 0 else f for i, f in zip(self.c_index, self.c_fixed)]
-
-    def force(self, x, exo):
-        """(F, [(state index, dF/dx_i), ...]): the specific force of CN_alpha at unit incidence."""
-        raise NotImplementedError
-
-    def rhs(self, x, exo, J):
-        n, s = self.n_state, self.to_ratio
-        y, x = x, self.as_ratios(x)
-        u, v, w, p, q, r = x[:6]
-        J.fill(0.0)
-        F, dF = self.force(x, exo)
-        cxb, clb, cmab, cmqb, cm0b, cma3b = self.ratios(x)
-        v2 = u * u + v * v + w * w
-        inv_v = 1.0 / math.sqrt(v2)
-        inv_v3 = inv_v / v2
-        uw, uv = u * u + w * w, u * u + v * v
-        alpha, beta = math.atan(w / u), math.atan(v / u)
-        eta2 = alpha * alpha + beta * beta
-        d_alpha = (-w / uw, 0.0, u / uw)
-        d_beta = (-v / uv, u / uv, 0.0)
-        e, jj, k, hd = self.e, self.j, self.k, self.half_d
-        dq_ = cmqb * hd
-        cm = cmab + cma3b * eta2                  # the static moment's slope at this incidence
-        m4 = cm * alpha + dq_ * q * inv_v + cm0b
-        m5 = -cm * beta + dq_ * r * inv_v
-        f = [0.0] * n
-        f[0] = cxb * F - w * q + v * r
-        f[1] = -beta * F - u * r + p * w
-        f[2] = -alpha * F - v * p + q * u
-        f[3] = clb * e * F
-        f[4] = jj * F * m4 + k * p * r
-        f[5] = jj * F * m5 - k * p * q
-        vel = (u, v, w)
-        for i in range(3):
-            d_cm = 2.0 * cma3b * (alpha * d_alpha[i] + beta * d_beta[i])
-            J[n + i] = -d_beta[i] * F
-            J[2 * n + i] = -d_alpha[i] * F
-            J[4 * n + i] = jj * F * (d_cm * alpha + cm * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
-            J[5 * n + i] = jj * F * (-d_cm * beta - cm * d_beta[i] - dq_ * r * vel[i] * inv_v3)
-        for i, d in dF:                           # through F itself
-            J[i] += cxb * d
-            J[n + i] -= beta * d
-            J[2 * n + i] -= alpha * d
-            J[3 * n + i] += clb * e * d
-            J[4 * n + i] += jj * m4 * d
-            J[5 * n + i] += jj * m5 * d
-        J[1] += r
-        J[2] -= q
-        J[4], J[5] = -w, v
-        J[n] -= r
-        J[n + 2] += p
-        J[n + 3], J[n + 5] = w, -u
-        J[2 * n] += q
-        J[2 * n + 1] -= p
-        J[2 * n + 3], J[2 * n + 4] = -v, u
-        J[4 * n + 3], J[4 * n + 4], J[4 * n + 5] = k * r, jj * F * dq_ * inv_v, k * p
-        J[5 * n + 3], J[5 * n + 4], J[5 * n + 5] = -k * q, -k * p, jj * F * dq_ * inv_v
-        i_cx, i_cl, i_cma, i_cmq, i_cm0, i_cma3 = self.c_index
-        sF = s * F
-        if i_cx >= 0:
-            J[i_cx] = sF
-        if i_cl >= 0:
-            J[3 * n + i_cl] = sF * e
-        if i_cma >= 0:
-            J[4 * n + i_cma], J[5 * n + i_cma] = sF * jj * alpha, -sF * jj * beta
-        if i_cmq >= 0:
-            J[4 * n + i_cmq], J[5 * n + i_cmq] = sF * jj * hd * q * inv_v, sF * jj * hd * r * inv_v
-        if i_cm0 >= 0:
-            J[4 * n + i_cm0] = sF * jj
-        if i_cma3 >= 0:
-            J[4 * n + i_cma3], J[5 * n + i_cma3] = sF * jj * eta2 * alpha, -sF * jj * eta2 * beta
-        self._gravity(x, f, J)
-        self._extra_rhs(y, x, f, J)
+    def rhs(self, x, exo: float, J: np.ndarray) -> list:
+        f = [0.0] * self.n_state
+        if not flight_rhs(self.code, self.prm, x, exo, f, J):
+            self._no_force(exo)
+            f = [math.nan] * self.n_state
+            J.fill(math.nan)
         return f
 
-    def _extra_rhs(self, y, x, f, J):
-        """The derivatives of a subclass's own states (none here), at the filter's y (ratios x)."""
-
-    def as_ratios(self, x):
-        """x with every product state as its ratio (x itself when there are none)."""
-        return x
-
-    def _chain(self, y, x, A):
-        """Rows of A, derivatives by the ratio coordinates x, made derivatives by the filter's y."""
+    def _no_force(self, exo):
+        """Where the equations found F not a number: raise what the inputs make of it (the
+        K-model's atmosphere, an altitude outside it); else the state is not finite, and so is
+        what rhs and measure return, for the filter's own check to name."""
 
     def reported(self, y, P, d=None):
         """(x, P) in ratio coordinates, what estimates, runs and the smoother's output report
@@ -249,68 +461,19 @@ class _FlightModel:
         att = sample.attitude if self.attitude and sample.attitude is not None else ()
         return list(sample.measured[0 if self.velocity else 3:]) + self.specific_force(sample) + list(att)
 
-    def measure(self, x, sample, sigma_attitude):
-        """[u v w] p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the
-        mass, plus the biases), then the orientation if it came."""
-        y, x = x, self.as_ratios(x)
-        nv = 3 if self.velocity else 0
-        z = list(sample.measured[3 - nv:]) + self.specific_force(sample)
-        u, v, w = x[0], x[1], x[2]
-        F, dF = self.force(x, sample.altitude)
-        cxb = self.ratios(x)[0]
-        b = [x[i] if i >= 0 else 0.0 for i in self.b_index]
-        uw, uv = u * u + w * w, u * u + v * v
-        alpha, beta = math.atan(w / u), math.atan(v / u)
-        h = list(x[3 - nv:6]) + [cxb * F + b[0], -beta * F + b[1], -alpha * F + b[2]]
-        H = np.zeros((nv + 6, self.n_state))
-        H[:nv + 3, 3 - nv:6] = np.eye(nv + 3)
-        a = nv + 3                                # the accelerometer's rows
-        H[a + 1, 0], H[a + 1, 1] = v / uv * F, -u / uv * F
-        H[a + 2, 0], H[a + 2, 2] = w / uw * F, -u / uw * F
-        for i, d in dF:
-            H[a, i] += cxb * d
-            H[a + 1, i] -= beta * d
-            H[a + 2, i] -= alpha * d
-        if self.c_index[0] >= 0:
-            H[a, self.c_index[0]] = self.to_ratio * F
-        for row, i in enumerate(self.b_index):
-            if i >= 0:
-                H[a + row, i] = 1.0
-        self._chain(y, x, H)
-        return self.with_attitude(x, sample, sigma_attitude, z, h, H)
-
-    def _gravity(self, x, f, J):
-        """Add gravity to f[0:3] and the Euler kinematics f[phi], f[theta], with their Jacobian rows."""
-        if not self.attitude:
-            return
-        n, a = self.n_state, self.i_att
-        p, q, r = x[3], x[4], x[5]
-        phi, theta = x[a], x[a + 1]
-        sf, cf = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
-        tt = st / ct
-        g = self.g
-        f[0] -= g * st
-        f[1] += g * sf * ct
-        f[2] += g * cf * ct
-        J[a + 1] -= g * ct
-        J[n + a] += g * cf * ct
-        J[n + a + 1] -= g * sf * st
-        J[2 * n + a] -= g * sf * ct
-        J[2 * n + a + 1] -= g * cf * st
-        qs_rc = q * sf + r * cf
-        f[a] = p + qs_rc * tt
-        f[a + 1] = q * cf - r * sf
-        row = a * n
-        J[row + 3] = 1.0
-        J[row + 4] = sf * tt
-        J[row + 5] = cf * tt
-        J[row + a] = (q * cf - r * sf) * tt
-        J[row + a + 1] = qs_rc / (ct * ct)
-        row += n
-        J[row + 4] = cf
-        J[row + 5] = -sf
-        J[row + a] = -qs_rc
+    def measure(self, x, sample, sigma_attitude: float) -> tuple:
+        """(z, h, H, the variances of rows beyond R's): [u v w] p q r, then the accelerometer's
+        a_x a_y a_z (the aerodynamic force over the mass, plus the biases), then the orientation
+        if it came."""
+        z_in = self.measured(sample)
+        n_att = 2 if self.attitude and sample.attitude is not None else 0
+        m = len(z_in)
+        z, h, H = [0.0] * m, [0.0] * m, np.zeros((m, self.n_state))
+        if not measure(self.code, self.prm, x, sample.altitude, z_in, n_att, z, h, H):
+            self._no_force(sample.altitude)
+            h = [math.nan] * m
+            H.fill(math.nan)
+        return z, np.array(h), H, np.full(n_att, sigma_attitude ** 2)
 
     def measurement(self, sample, sigma_attitude):
         """What the filter measures at ``sample`` (see :class:`Measurement`)."""
@@ -325,18 +488,6 @@ class _FlightModel:
             raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
                              f"acceleration), which the flight-grade {self.name} model measures")
         return list(sample.specific_force)
-
-    def with_attitude(self, x, sample, sigma_attitude, z, h, H):
-        """(z, h, H, extra variances) with the orientation's roll and pitch appended when it came."""
-        if not self.attitude or sample.attitude is None:
-            return z, np.array(h), H, np.zeros(0)
-        a = self.i_att
-        phi_m, theta_m = sample.attitude
-        # The innovation of an angle is taken the short way round.
-        z = z + [x[a] + wrap(phi_m - x[a]), x[a + 1] + wrap(theta_m - x[a + 1])]
-        rows = np.zeros((2, self.n_state))
-        rows[0, a] = rows[1, a + 1] = 1.0
-        return z, np.array(h + [x[a], x[a + 1]]), np.vstack([H, rows]), np.full(2, sigma_attitude ** 2)
 
 
 class Measurement:
@@ -358,18 +509,18 @@ class FlightKelseyModel(_FlightModel):
     density law; the states are the coefficients themselves."""
 
     name = "kelsey"
+    code = FLIGHT_KELSEY
     exo_name = "altitude"
 
-    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, atmosphere="kelsey", measurements="velocity"):
+    def __init__(self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float,
+                 atmosphere: str = "kelsey", measurements: str = "velocity") -> None:
         super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, (), 1.0 / cn_alpha, measurements)
         self.atmosphere = make_atmosphere(atmosphere)
         self.f_qbar = vehicle.reference_area * cn_alpha / vehicle.mass     # F per unit qbar
+        self.prm = self._pack({P_ATM: self.atmosphere.code, P_F_QBAR: self.f_qbar})
 
-    def force(self, x, altitude):
-        rho = self.atmosphere.density(altitude)
-        u, v, w = x[0], x[1], x[2]
-        fr = rho * self.f_qbar
-        return 0.5 * fr * (u * u + v * v + w * w), [(0, fr * u), (1, fr * v), (2, fr * w)]
+    def _no_force(self, altitude):
+        self.atmosphere.density(altitude)     # raises where the altitude is outside the atmosphere
 
 
 class FlightRatioModel(_FlightModel):
@@ -387,47 +538,18 @@ class FlightRatioModel(_FlightModel):
     the smoother run in these."""
 
     name = "ratio"
+    code = FLIGHT_RATIO
     exo_name = None
 
-    def __init__(self, vehicle, known, cn_alpha, estimated, gravity, g, measurements="velocity"):
+    def __init__(self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float,
+                 measurements: str = "velocity") -> None:
         super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0, measurements)
         self.i_g = self.i_extra
         self.products = tuple(self.index[c] for c in PRODUCTS if c in self.index)
+        self.prm = self._pack({P_I_G: self.i_g})
 
-    def state_name(self, parameter):
+    def state_name(self, parameter: str) -> str:
         return parameter if parameter in BIASES else f"{parameter}_ratio"
-
-    def force(self, x, _exo):
-        G = math.exp(x[self.i_g])
-        return G, [(self.i_g, G)]
-
-    def _extra_rhs(self, y, x, f, J):
-        """ln G at its rate; a product X = (c/CN_alpha) G of a constant ratio grows with G:
-        dX/dt = X d lnG/dt. First the chain rule of the other rows (computed by the ratios)."""
-        n, ig = self.n_state, self.i_g
-        self._chain(y, x, J.reshape(n, n))
-        f[ig] = y[ig + 1]
-        J[ig * n + ig + 1] = 1.0
-        for i in self.products:
-            f[i] = y[i] * y[ig + 1]
-            J[i * n:(i + 1) * n] = 0.0
-            J[i * n + i], J[i * n + ig + 1] = y[ig + 1], y[i]
-
-    def as_ratios(self, y):
-        if not self.products:
-            return y
-        x, g_inv = list(y), math.exp(-y[self.i_g])
-        for i in self.products:
-            x[i] = y[i] * g_inv
-        return x
-
-    def _chain(self, y, x, A):
-        """d/dy = d/dx dx/dy, with x_i = y_i / G for a product and G = exp(y_g): column i over
-        G, and column g less x_i times the old column i."""
-        ig = self.i_g
-        for i in self.products:
-            A[:, ig] -= x[i] * A[:, i]
-            A[:, i] *= math.exp(-y[ig])
 
     def reported(self, y, P, d=None):
         """As the base's; y (n,) or a stack (k, n) with P (k, n, n). T P T^T with T = dx/dy,
@@ -501,9 +623,9 @@ class FlightRatioModel(_FlightModel):
                 s[..., i] = G * G
         return s
 
-    def tangent(self, y):
+    def tangent(self, y) -> np.ndarray:
         T = np.eye(self.n_state)
-        self._chain(y, self.as_ratios(y), T)      # the chain rule applied to the identity
+        chain(self.prm, y, math.exp(-y[self.i_g]), T)      # the chain rule applied to the identity
         return T
 
     def inverse_tangent(self, x):

@@ -9,12 +9,12 @@ machine (the paper's 320-type computer took 78.5 Tf for the ratio model).
 import time
 from dataclasses import dataclass, replace
 
-from .case import check_dt, read_case, read_estimator
+from .case import MODELS, check_dt, read_case, read_estimator
 from .estimator import Estimator, flight_samples
 from .params import ParameterError, Reader, load_params
 from .truth import simulate
 
-MODELS = ("kelsey", "ratio")
+TABLE_ORDER = MODELS[::-1]     # the paper's tables: Kelsey's K-model first, then its own ratio model
 
 # Table 2 of the paper: group -> model -> (Tf s as (low, high), k as (low, high), Tc s, Tc/Tf,
 # Cm_alpha hat, Cm_alpha hat / true). A single value has low == high.
@@ -121,21 +121,21 @@ def run_table2(case, cfg, groups):
     for g in groups:
         flight = simulate(replace(case.scaled_noise(g.noise_variance), dt=g.dt))
         gcfg = cfg.scaled(noise_variance=g.noise_variance, p0=g.p0)
-        results[g.number] = {m: run_filter(flight, replace(gcfg, model=m)) for m in MODELS}
+        results[g.number] = {m: run_filter(flight, replace(gcfg, model=m)) for m in TABLE_ORDER}
     return results
 
 
 def run_table3(case, cfg, cn_alphas):
     """Both models with a filter CN_alpha that may differ from the truth's: {CN_alpha: {model: RunResult}}."""
     flight = simulate(case)
-    return {cna: {m: run_filter(flight, replace(cfg, model=m, cn_alpha=cna)) for m in MODELS}
+    return {cna: {m: run_filter(flight, replace(cfg, model=m, cn_alpha=cna)) for m in TABLE_ORDER}
             for cna in cn_alphas}
 
 
 def run_atmosphere_check(case, cfg):
     """Fly the truth through the 1976 standard atmosphere; the K-model keeps assuming Eq. 7."""
     flight = simulate(replace(case, atmosphere="us1976"))
-    return {m: run_filter(flight, replace(cfg, model=m)) for m in MODELS}
+    return {m: run_filter(flight, replace(cfg, model=m)) for m in TABLE_ORDER}
 
 
 def load(case_file, estimator_file, paper_file):
@@ -157,7 +157,7 @@ TABLE3_COLUMNS = ("CNa_filter", "model", "Cma_hat", "Cma_bar_hat")
 
 def table2_rows(groups, results, cm_alpha_true):
     for g in groups:
-        for m in MODELS:
+        for m in TABLE_ORDER:
             r = results[g.number][m]
             yield (g.number, g.label, m, r.k, r.tf, r.tc, r.tc / r.tf if r.k else None,
                    r.cm_alpha, r.cm_alpha / cm_alpha_true, r.cl)
@@ -165,7 +165,7 @@ def table2_rows(groups, results, cm_alpha_true):
 
 def table3_rows(results):
     for cna, by_model in results.items():
-        for m in MODELS:
+        for m in TABLE_ORDER:
             yield (cna, m, by_model[m].cm_alpha, by_model[m].cm_alpha_ratio)
 
 
@@ -184,7 +184,7 @@ def format_table2(groups, results, cm_alpha_true):
              f"{'grp':>3} {'case':<10} {'model':<7}{'Tf s (settled)':>15} {'k':>4} | {'paper':>9} {'k':>5}"
              f" {'Tc/Tf':>9} | {'paper':>5} {'Cma':>8} {'ratio':>6} | {'paper':>13} {'Cl':>10}"]
     for g in groups:
-        for m in MODELS:
+        for m in TABLE_ORDER:
             r = results[g.number][m]
             ref = REFERENCE_TABLE2[g.number][m]
             settled = "" if r.tf_settled is None or r.tf_settled == r.tf else f"({r.tf_settled:.2f})"
@@ -201,7 +201,7 @@ def format_table3(results):
     lines = ["Table 3: coefficients and ratios vs the filter's CN_alpha (truth CN_alpha = 4.0) (ours | paper)",
              f"{'CNa':>5} {'model':<7} {'Cma hat':>9} {'Cma/CNa':>9} | {'paper':>8} {'paper':>8}"]
     for cna, by_model in results.items():
-        for m in MODELS:
+        for m in TABLE_ORDER:
             r = by_model[m]
             ref = REFERENCE_TABLE3.get(cna, {}).get(m)
             paper = f"{ref[0]:>8.4f} {ref[1]:>8.4f}" if ref else f"{'-':>8} {'-':>8}"
@@ -212,7 +212,7 @@ def format_table3(results):
 def format_atmosphere(results, cm_alpha_true):
     lines = ["Truth flown through the U.S. Standard Atmosphere 1976; the K-model still assumes Eq. 7",
              "(about half the 1976 density at 100,000 ft). The ratio model needs no atmosphere:"]
-    for m in MODELS:
+    for m in TABLE_ORDER:
         r = results[m]
         tf = "never converged" if r.tf is None else f"Tf {r.tf:.2f} s"
         at = "at the end" if r.tf is None else "at convergence"

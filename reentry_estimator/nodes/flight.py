@@ -22,7 +22,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.case import read_case, read_estimator
+from ..core.case import MODELS, read_case, read_estimator
 from ..core.estimator import required_inputs
 from ..core.paper import REFERENCE_TABLE2
 from ..core.params import ParameterError, load_params
@@ -32,7 +32,6 @@ from ..share import config_dir
 from . import convert
 from .run import new_executor, release, split_ros_args
 
-MODELS = ("ratio", "kelsey")
 INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
 STALL = 3.0        # s without a new estimate, once the simulator is done: give up
 

@@ -1,10 +1,13 @@
-"""Compiled (numba) twins of the hot paths: the EKF step of every model, the RTS pass, the truth.
+"""Compiled (numba) forms of the hot paths: the EKF step of every model, the RTS pass, the truth.
 
-The plain-Python code in core/ (models.py, flight_models.py, ekf.py, smoother.py, truth.py) stays
-the reference: it is what the equations are read and reviewed in, and what the tests compare
-these kernels with (test/test_core_compiled*.py, 1e-12 relative). The kernels are numba
-functions over flat float64 arrays and scalars, compiled ahead of their first use (explicit
-signatures) and cached on disk (``cache=True``: in ``__pycache__`` beside these files, or under
+The models' equations are written once, in core/ (atmosphere.py, models.py, flight_models.py),
+as functions in numba's subset of Python marked with :func:`kernel`: the reference path runs
+them as plain Python, and kernels/models.py compiles the same functions for the kernels. The
+EKF, the smoother and the truth march have their plain-Python reference in core/ (ekf.py,
+smoother.py, truth.py) and their compiled twins here, which the tests compare with it
+(test/test_core_compiled*.py, 1e-12 relative). The kernels are numba functions over flat
+float64 arrays and scalars, compiled ahead of their first use (explicit signatures) and cached
+on disk (``cache=True``: in ``__pycache__`` beside their source files, or under
 ``NUMBA_CACHE_DIR``), so only the first process after an install pays the compile;
 ``python -m reentry_estimator.core.kernels`` compiles them all, to warm that cache.
 
@@ -16,12 +19,30 @@ same arithmetic and agree with each other bit for bit. This module imports no nu
 selection costs nothing to a process that runs the reference path.
 """
 
+from __future__ import annotations
+
 import os
+from typing import Callable, TypeVar
 
 ENV = "REENTRY_ESTIMATOR_COMPILED"
+Function = TypeVar("Function", bound=Callable)
 
 
-def wanted(compiled=None):
+def kernel(signature: str) -> Callable[[Function], Function]:
+    """Mark a function of core/ as compiled for the kernels with the numba ``signature``.
+
+    The function is returned as it is, the reference path's (no numba here); kernels/models.py
+    compiles every marked function of the model modules, with its callees bound compiled. So it
+    keeps to numba's subset: scalars, and arrays indexed (inputs may also be lists: the
+    reference passes x and the parameters as Python floats, whose arithmetic raises where an
+    array's would warn)."""
+    def mark(function: Function) -> Function:
+        function.signature = signature
+        return function
+    return mark
+
+
+def wanted(compiled: bool | None = None) -> bool:
     """Whether to run the compiled path: ``compiled`` if given, else the environment's choice."""
     if compiled is not None:
         return bool(compiled)
