@@ -1,5 +1,11 @@
 """The compiled hot paths (core/kernels) against the plain-Python reference they restate.
 
+The models' equations are one source (core/models.py, core/flight_models.py, core/atmosphere.py),
+which the reference runs as Python and the kernels compile: what these tests compare is the
+compiled EKF step, RTS pass and truth march with their references (core/ekf.py, smoother.py,
+truth.py), on every model. The equations themselves are checked by their Jacobians
+(test_core_jacobians.py), the Monte Carlo consistency and the truths.
+
 Every estimate of every model, both forms, and the truth agree to 3e-12 relative: each
 component relative to its own size, or, where it passes through zero, to its standard deviation
 (a covariance entry to sqrt(P_ii P_jj)), since a relative error of a zero is no measure (the
@@ -9,18 +15,22 @@ smoother is held to what its conditioning allows: its gain solves with P- of con
 (variances from ~1 m^2/s^2 to ~1e-12 for the coefficients) and subtracts nearly equal
 covariances, so the two orders of rounding (our loops, LAPACK's) part at ~1e-11 in x and ~1e-8
 in P; SMOOTHED_X and SMOOTHED_P bound that. The batched path (Estimator.run, many samples a
-kernel call) gives what the per-sample one gives, bit for bit. Also: the densities, the errors the reference
-raises, and how the path is selected.
+kernel call) gives what the per-sample one gives, bit for bit. Also: the models' 1976
+atmosphere against fluids' (the truth's), the errors the reference raises, how the path is
+selected, and that the reference path never loads numba.
 """
 
 import math
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
 from fluids.atmosphere import ATMOSPHERE_1976
 
-from reentry_estimator.core import kernels, long_runs
+from reentry_estimator.core import atmosphere, kernels, long_runs
 from reentry_estimator.core.atmosphere import KELSEY_CEILING, make_atmosphere
 from reentry_estimator.core.ekf import ContinuousDiscreteEKF, Jump
 from reentry_estimator.core.estimator import OUTLIER, Estimator, Rejected, flight_samples
@@ -184,25 +194,18 @@ def test_a_truth_the_kernel_cannot_fly_raises_as_the_reference_does(case):
         fly(replace(case, altitude0=KELSEY_CEILING + 10.0, duration=0.1), compiled=True)
 
 
-def test_densities_are_the_references():
-    for z in np.linspace(-500.0, 120e3, 997):
-        assert kernel_models.us1976_density(z) == pytest.approx(ATMOSPHERE_1976(z).rho, rel=REL)
-    kelsey = make_atmosphere("kelsey")
-    for z in np.linspace(-500.0, KELSEY_CEILING - 1.0, 301):
-        assert kernel_models.kelsey_density(z) == pytest.approx(kelsey.density(z), rel=REL)
-    assert math.isnan(kernel_models.kelsey_density(KELSEY_CEILING + 1.0))
-
-
-def test_the_speed_of_sound_is_the_references():
-    for z in np.linspace(-500.0, 120e3, 997):
-        assert kernel_models.us1976_sonic_speed(z) == pytest.approx(ATMOSPHERE_1976(z).v_sonic, rel=REL)
-    assert math.isnan(kernel_models.us1976_sonic_speed(math.nan))
-
-
-def test_angle_wrap_is_the_references():
-    from reentry_estimator.core.flight_models import wrap
-    for a in np.linspace(-20.0, 20.0, 401).tolist() + [math.pi, -math.pi, 3 * math.pi]:
-        assert kernel_models.wrap(a) == wrap(a)
+@pytest.mark.parametrize("path", ["reference", "compiled"])
+def test_the_models_1976_atmosphere_is_fluids(path):
+    """The restatement of ATMOSPHERE_1976's arithmetic that the models use (core/atmosphere.py),
+    as Python and compiled, against fluids itself, which the truth flies."""
+    source = atmosphere if path == "reference" else kernel_models
+    for z in np.linspace(-500.0, 120e3, 997).tolist():
+        assert source.us1976_density(z) == pytest.approx(ATMOSPHERE_1976(z).rho, rel=REL)
+        assert source.us1976_sonic_speed(z) == pytest.approx(ATMOSPHERE_1976(z).v_sonic, rel=REL)
+    assert math.isnan(source.us1976_sonic_speed(math.nan)) and math.isnan(source.us1976_density(math.inf))
+    assert math.isnan(source.kelsey_density(KELSEY_CEILING + 1.0))
+    with pytest.raises(ValueError, match="ceiling"):
+        make_atmosphere("kelsey").density(KELSEY_CEILING + 1.0)
 
 
 def started_filters(cfg, flight):
@@ -245,6 +248,30 @@ def test_the_environment_selects_the_path(monkeypatch, cfg):
     monkeypatch.setenv(kernels.ENV, "maybe")
     with pytest.raises(ValueError, match=kernels.ENV):
         kernels.wanted()
+
+
+def test_the_reference_path_imports_no_numba(tmp_path):
+    """The equations' one source is plain Python to the reference: with the compiled path off,
+    both forms of both models run (the truth and the filter) and numba never loads."""
+    from conftest import CASE_FILE, ESTIMATOR_FILE
+    script = f"""
+import sys
+from dataclasses import replace
+from reentry_estimator.core.case import read_case, read_estimator
+from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.params import load_params
+from reentry_estimator.core.truth import simulate
+case = read_case(load_params({str(CASE_FILE)!r}))
+cfg = read_estimator(load_params({str(CASE_FILE)!r}, {str(ESTIMATOR_FILE)!r}))
+samples = flight_samples(simulate(replace(case, duration=0.1)))
+for form in ("flight", "paper"):
+    for model in ("ratio", "kelsey"):
+        c = replace(cfg, form=form, model=model, parameters=("cl", "cm_alpha"))
+        est = Estimator(c, initial_state=case.state0[:6])
+        assert len(list(est.run(samples))) == len(samples)
+assert "numba" not in sys.modules, sorted(m for m in sys.modules if "numba" in m)
+"""
+    subprocess.run([sys.executable, "-c", script], env={**os.environ, kernels.ENV: "0"}, cwd=tmp_path, check=True)
 
 
 def assert_identical(ref, got):

@@ -55,7 +55,7 @@ _GAMMA_R_OVER_M0 = 401.87430086589046   # as ATMOSPHERE_1976.sonic_velocity has 
 
 
 @kernel("float64(float64)")
-def kelsey_density(altitude):
+def kelsey_density(altitude: float) -> float:
     """Eq. 7; NaN at and above its ceiling."""
     base = 1.0 - KELSEY_LAPSE * altitude
     if not base > 0.0:
@@ -64,7 +64,7 @@ def kelsey_density(altitude):
 
 
 @kernel("Tuple((int64, float64))(float64)")
-def us1976_layer(z):
+def us1976_layer(z: float) -> tuple[int, float]:
     """ATMOSPHERE_1976's layer at geometric altitude z: its index and the geopotential height above its base."""
     h = _R0 * z / (_R0 + z)
     i = 7
@@ -79,7 +79,7 @@ def us1976_layer(z):
 
 
 @kernel("float64(float64)")
-def us1976_density(z):
+def us1976_density(z: float) -> float:
     """fluids.atmosphere.ATMOSPHERE_1976(z).rho (dT = 0), in its own order of operations; NaN
     where z is not finite."""
     if not math.isfinite(z):
@@ -95,7 +95,7 @@ def us1976_density(z):
 
 
 @kernel("float64(float64)")
-def us1976_sonic_speed(z):
+def us1976_sonic_speed(z: float) -> float:
     """fluids.atmosphere.ATMOSPHERE_1976(z).v_sonic (dT = 0): sqrt(gamma R T / M0) of the layer's temperature."""
     if not math.isfinite(z):
         return math.nan
@@ -104,7 +104,7 @@ def us1976_sonic_speed(z):
 
 
 @kernel("float64(int64, float64)")
-def density(kind, altitude):
+def density(kind: int, altitude: float) -> float:
     """The density of atmosphere ``kind`` (:data:`ATMOSPHERE_CODES`); NaN outside it."""
     return kelsey_density(altitude) if kind == KELSEY else us1976_density(altitude)
 

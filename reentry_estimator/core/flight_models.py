@@ -68,7 +68,7 @@ import numpy as np
 
 from .atmosphere import density, make_atmosphere
 from .kernels import kernel
-from .models import P_N, parameter_vector
+from .models import P_N, Floats, MutableFloats, parameter_vector
 
 GRAVITY_MODES = ("attitude", "neglect")
 COEFFICIENTS = ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")
@@ -94,13 +94,13 @@ CX, CL, CM_ALPHA, CM_Q, CM_0, CM_ALPHA3 = range(len(COEFFICIENTS))   # their pla
 
 
 @kernel("float64(float64)")
-def wrap(angle):
+def wrap(angle: float) -> float:
     """An angle difference in [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @kernel("UniTuple(float64, 4)(int64, float64[::1], float64[::1], float64)")
-def force(code, prm, x, altitude):
+def force(code: int, prm: Floats, x: Floats, altitude: float) -> tuple[float, float, float, float]:
     """(F, its gradient): the specific force of CN_alpha at unit incidence, by u v w for the
     K-model (qbar(h) S CN_alpha / m), by ln G (then 0, 0) for the ratio model (G = exp(ln G));
     F NaN where the altitude is outside the K-model's atmosphere. Tuples, not arrays: the
@@ -115,7 +115,7 @@ def force(code, prm, x, altitude):
 
 
 @kernel("float64(float64[::1], float64[::1], int64, float64)")
-def ratio(prm, x, c, g_inv):
+def ratio(prm: Floats, x: Floats, c: int, g_inv: float) -> float:
     """Coefficient c's ratio over CN_alpha at the filter's x, estimated or known (a product's
     state times ``g_inv``, 1/G)."""
     i = int(prm[P_C_INDEX + c])
@@ -127,7 +127,7 @@ def ratio(prm, x, c, g_inv):
 
 
 @kernel("float64(int64, float64[::1], float64[::1], int64)")
-def noise_scale(code, prm, x, a):
+def noise_scale(code: int, prm: Floats, x: Floats, a: int) -> float:
     """What state a's process noise density (given in ratio coordinates) is multiplied by in the
     filter's: G^2 for a product state of the ratio model, else 1."""
     if code != FLIGHT_RATIO:
@@ -140,7 +140,7 @@ def noise_scale(code, prm, x, a):
 
 
 @kernel("void(float64[::1], float64[::1], float64, float64[:, ::1])")
-def chain(prm, x, g_inv, A):
+def chain(prm: Floats, x: Floats, g_inv: float, A: np.ndarray) -> None:
     """d/dy = d/dx dx/dy: A's columns, derivatives by the ratio coordinates, made derivatives by
     the filter's x, with a product's ratio its state over G and G = exp(x_g): column i times
     1/G, and column g less the ratio times the old column i (nothing where no state is a product)."""
@@ -156,7 +156,7 @@ def chain(prm, x, g_inv, A):
 
 
 @kernel("void(float64[::1], float64[::1], float64[::1], float64[::1])")
-def gravity(prm, x, f, J):
+def gravity(prm: Floats, x: Floats, f: MutableFloats, J: np.ndarray) -> None:
     """Gravity into f[0:3] and the Euler kinematics f[phi], f[theta], with their Jacobian rows
     (nothing with gravity neglected)."""
     if prm[P_ATTITUDE] == 0.0:
@@ -192,7 +192,7 @@ def gravity(prm, x, f, J):
 
 
 @kernel("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])")
-def flight_rhs(code, prm, x, altitude, f, J):
+def flight_rhs(code: int, prm: Floats, x: Floats, altitude: float, f: MutableFloats, J: np.ndarray) -> bool:
     """Both models' derivative into f and its whole Jacobian into J (flat, row-major), at the
     filter's x; False where F is not a number (no atmosphere at that altitude)."""
     n, s = int(prm[P_N]), prm[P_TO_RATIO]
@@ -290,7 +290,8 @@ def flight_rhs(code, prm, x, altitude, f, J):
 
 @kernel("boolean(int64, float64[::1], float64[::1], float64, float64[::1], int64, float64[::1], float64[::1],"
         " float64[:, ::1])")
-def measure(code, prm, x, altitude, z_in, n_att, z, h, H):
+def measure(code: int, prm: Floats, x: Floats, altitude: float, z_in: Floats, n_att: int, z: MutableFloats,
+            h: MutableFloats, H: np.ndarray) -> bool:
     """[u v w] p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the mass,
     plus the biases), then (phi, theta) when ``n_att`` = 2. ``z_in`` holds the sample's values
     (the angles as measured); z gets them with the angles' innovations taken the short way
@@ -394,7 +395,7 @@ class _FlightModel:
         self.held = tuple(self.index[c] for c in INCIDENCE if c in self.index)
         self.products = ()                    # coefficient states carried as their product with F
 
-    def _pack(self, entries):
+    def _pack(self, entries: dict) -> list:
         """The equations' parameter vector (layout ``P_*``), with a subclass's own ``entries``."""
         prm = parameter_vector(N_PARAMS, {
             P_N: self.n_state, P_ATTITUDE: self.attitude, P_I_ATT: self.i_att or 0, P_G: self.g, P_K: self.k,
@@ -428,35 +429,35 @@ class _FlightModel:
         K-model's atmosphere, an altitude outside it); else the state is not finite, and so is
         what rhs and measure return, for the filter's own check to name."""
 
-    def reported(self, y, P, d=None):
+    def reported(self, y, P, d=None) -> tuple:
         """(x, P) in ratio coordinates, what estimates, runs and the smoother's output report
         (and ``d``, a step of y such as the gain-innovation product, to first order); x an array."""
         y = np.asarray(y, dtype=float)
         return (y, P) if d is None else (y, P, d)
 
-    def internal(self, x, P):
+    def internal(self, x, P) -> tuple:
         """The inverse of :meth:`reported`: ratio coordinates into the filter's."""
         return x, P
 
-    def tangent(self, y):
+    def tangent(self, y) -> np.ndarray:
         """dx/dy at y: the ratio coordinates' Jacobian by the filter's."""
         return np.eye(self.n_state)
 
-    def reported_records(self, records):
+    def reported_records(self, records) -> tuple:
         """The smoother's records (x, P, x-, P-, Phi, Q per sample, the filter's coordinates) as six
         stacks in ratio coordinates, where the smoother runs (core/smoother.smooth_records)."""
         return tuple(np.array([r[i] for r in records], dtype=float) for i in range(6))
 
-    def noise_scale(self, x):
+    def noise_scale(self, x) -> np.ndarray:
         """Per state of x (one or a stack), what its process noise density (Q, given in ratio
         coordinates) is multiplied by in the filter's: 1 but for a product, G^2."""
         return np.ones(np.asarray(x, dtype=float).shape)
 
-    def inverse_tangent(self, x):
+    def inverse_tangent(self, x) -> np.ndarray:
         """dy/dx at ratio coordinates x."""
         return np.eye(self.n_state)
 
-    def measured(self, sample):
+    def measured(self, sample) -> list:
         """The sample's values this model measures: [u v w] p q r a_x a_y a_z [phi theta]."""
         att = sample.attitude if self.attitude and sample.attitude is not None else ()
         return list(sample.measured[0 if self.velocity else 3:]) + self.specific_force(sample) + list(att)
@@ -475,15 +476,15 @@ class _FlightModel:
             H.fill(math.nan)
         return z, np.array(h), H, np.full(n_att, sigma_attitude ** 2)
 
-    def measurement(self, sample, sigma_attitude):
+    def measurement(self, sample, sigma_attitude: float) -> Measurement:
         """What the filter measures at ``sample`` (see :class:`Measurement`)."""
         return Measurement(self, sample, sigma_attitude)
 
-    def excited(self, x, P, threshold):
+    def excited(self, x, P, threshold: float) -> bool:
         """Whether the incidence is resolved from zero (see :func:`incidence_resolved`)."""
         return incidence_resolved(x, P, threshold)
 
-    def specific_force(self, sample):
+    def specific_force(self, sample) -> list:
         if sample.specific_force is None:
             raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
                              f"acceleration), which the flight-grade {self.name} model measures")
@@ -497,10 +498,10 @@ class Measurement:
 
     __slots__ = ("model", "sample", "sigma_attitude")
 
-    def __init__(self, model, sample, sigma_attitude):
+    def __init__(self, model: _FlightModel, sample, sigma_attitude: float) -> None:
         self.model, self.sample, self.sigma_attitude = model, sample, sigma_attitude
 
-    def __call__(self, x):
+    def __call__(self, x) -> tuple:
         return self.model.measure(x, self.sample, self.sigma_attitude)
 
 
@@ -551,7 +552,7 @@ class FlightRatioModel(_FlightModel):
     def state_name(self, parameter: str) -> str:
         return parameter if parameter in BIASES else f"{parameter}_ratio"
 
-    def reported(self, y, P, d=None):
+    def reported(self, y, P, d=None) -> tuple:
         """As the base's; y (n,) or a stack (k, n) with P (k, n, n). T P T^T with T = dx/dy,
         the identity but for the products' rows (1/G at i, -x_i at g), as row then column
         operations in place on a copy, no n x n product: one state in Python floats (a third of
@@ -585,7 +586,7 @@ class FlightRatioModel(_FlightModel):
             D[i] = g * D[i] - X[i] * D[ig]
         return np.asarray(x), P, d
 
-    def internal(self, x, P):
+    def internal(self, x, P) -> tuple:
         if not self.products:
             return x, P
         y, G = list(x), math.exp(x[self.i_g])
@@ -594,7 +595,7 @@ class FlightRatioModel(_FlightModel):
         A = self.inverse_tangent(x)
         return y, A.dot(P).dot(A.T)
 
-    def reported_records(self, records):
+    def reported_records(self, records) -> tuple:
         """As the base's. The smoother is linear, and a product's dynamics are not (dX_l/dt = X_l
         d lnG/dt): linearised at the filter's first estimates, far off, they tilted the backward
         pass at t0 (Cl/CN_alpha -2.9e-4, 16 sigma, on Table 1's flight); as a ratio Cl is
@@ -613,7 +614,7 @@ class FlightRatioModel(_FlightModel):
         PHI[1:] = T[1:] @ PHI[1:] @ A[:-1]
         return Xr, Pr, XPr, PPr, PHI, Qr
 
-    def noise_scale(self, x):
+    def noise_scale(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         s = np.ones(x.shape)
         if self.products:                     # math.exp, as the kernel's: a batch's records are add's bit for bit
@@ -628,14 +629,14 @@ class FlightRatioModel(_FlightModel):
         chain(self.prm, y, math.exp(-y[self.i_g]), T)      # the chain rule applied to the identity
         return T
 
-    def inverse_tangent(self, x):
+    def inverse_tangent(self, x) -> np.ndarray:
         A, G, ig = np.eye(self.n_state), math.exp(x[self.i_g]), self.i_g
         for i in self.products:
             A[i, i], A[i, ig] = G, x[i] * G
         return A
 
 
-def incidence_resolved(x, P, threshold):
+def incidence_resolved(x, P, threshold: float) -> bool:
     """Whether the estimated lateral velocity (v, w) is distinguishable from zero.
 
     Cm_alpha acts through alpha and beta alone: where the resultant incidence is not resolved

@@ -20,6 +20,7 @@ filter owns.
 from __future__ import annotations
 
 import math
+from collections.abc import MutableSequence, Sequence
 
 import numpy as np
 
@@ -35,9 +36,11 @@ PAPER_KELSEY, PAPER_RATIO = 0, 1   # the models' codes (kernels/models.py dispat
 (P_N, P_ATM, P_K, P_HALF_D, P_S_M, P_SD_IX, P_SD_I, P_CX, P_CN_ALPHA, P_CM_Q, P_E, P_J, P_CX_BAR, P_CMQ_BAR,
  P_EPS2) = range(15)
 N_PARAMS = 15
+Floats = Sequence[float]                  # read by index: an array compiled, a list or an array in Python
+MutableFloats = MutableSequence[float]    # written by index
 
 
-def parameter_vector(size: int, entries: dict) -> list:
+def parameter_vector(size: int, entries: dict) -> list[float]:
     """A parameter vector of ``size`` floats: ``entries`` (index: value), 0 elsewhere."""
     prm = [0.0] * size
     for i, value in entries.items():
@@ -53,7 +56,7 @@ def jacobian(model: KelseyModel | RatioModel, x, exo: float) -> tuple[list, np.n
 
 
 @kernel("boolean(float64[::1], float64[::1], float64, float64[::1], float64[::1])")
-def kelsey_rhs(prm, x, altitude, f, jac):
+def kelsey_rhs(prm: Floats, x: Floats, altitude: float, f: MutableFloats, jac: np.ndarray) -> bool:
     """Eqs. 2-7 into f and the first six rows of jac; False where the altitude is outside the
     atmosphere (rho NaN)."""
     u, v, w, p, q, r, cl, cma = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
@@ -110,7 +113,7 @@ def kelsey_rhs(prm, x, altitude, f, jac):
 
 
 @kernel("void(float64[::1], float64[::1], float64, float64[::1], float64[::1])")
-def ratio_rhs(prm, x, lateral_acceleration, f, jac):
+def ratio_rhs(prm: Floats, x: Floats, lateral_acceleration: float, f: MutableFloats, jac: np.ndarray) -> None:
     """Eqs. 14-19 into f and the first six rows of jac (see :class:`RatioModel` for G)."""
     u, v, w, p, q, r, clb, cmab = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
     A = lateral_acceleration

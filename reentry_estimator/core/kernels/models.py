@@ -63,7 +63,7 @@ def pack(model) -> tuple[int, np.ndarray]:
 
 
 @njit("boolean(int64, float64[::1], float64[::1], float64, float64[::1], float64[::1])", cache=True)
-def rhs(code, prm, x, exo, f, J):
+def rhs(code: int, prm: np.ndarray, x: np.ndarray, exo: float, f: np.ndarray, J: np.ndarray) -> bool:
     """The model ``code``'s derivative into f and its whole Jacobian into J (flat, row-major);
     False where the reference raises (the altitude outside the assumed atmosphere)."""
     if code == PAPER_RATIO:
