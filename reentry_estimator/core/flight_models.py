@@ -27,7 +27,7 @@ What they add to :mod:`models` (which stays the paper's form, for Tables 2 and 3
 
 * **The whole coefficient vector** (Eq. 20 and the paper's closing paragraph). Any of
   :data:`PARAMETERS` is a state (``estimator.parameters``); the rest are taken as known. Both
-  models are written once (:class:`_FlightModel`) around a force scale F, the specific force of
+  models are written once (:func:`flight_rhs`, :func:`measure`) around a force scale F, the specific force of
   CN_alpha at unit incidence: the ratio model's state G, or the K-model's qbar(h) S CN_alpha / m.
   So every coefficient enters as its ratio over CN_alpha: the ratio model's states are the
   ratios, the K-model's the coefficients (divided by its known CN_alpha). With ``cx`` estimated
@@ -555,15 +555,14 @@ class FlightRatioModel(_FlightModel):
     def reported(self, y, P, d=None) -> tuple:
         """As the base's; y (n,) or a stack (k, n) with P (k, n, n). T P T^T with T = dx/dy,
         the identity but for the products' rows (1/G at i, -x_i at g), as row then column
-        operations in place on a copy, no n x n product: one state in Python floats (a third of
-        the array operations' cost per estimate), a stack as rows of states across its samples
-        (the compiled batch's: a thirtieth per sample), the same arithmetic (math.exp in both:
-        the batch is the per-sample path bit for bit)."""
+        operations in place on a copy, no n x n product: one state in Python floats, a stack (the
+        compiled batch's) as rows of states across its samples, the same arithmetic (math.exp in
+        both: the batch is the per-sample path bit for bit)."""
         if not self.products:
             return super().reported(y, P, d)
         ig = self.i_g
         P = np.array(P, dtype=float)
-        if not (isinstance(y, np.ndarray) and y.ndim > 1):      # (np.ndim of a list costs as much as the rest)
+        if not (isinstance(y, np.ndarray) and y.ndim > 1):      # one state (a list or a 1-d array)
             x = X = [float(v) for v in y]
             g = math.exp(-X[ig])
             rows, cols, column = P, P.T, lambda v: v
