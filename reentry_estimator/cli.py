@@ -31,7 +31,7 @@ if AS_COMMAND:
     _starting.__enter__()
 
 from . import fleet  # noqa: E402 - after the signals
-from .bag.reader import BagError  # noqa: E402
+from .bag.errors import BagError  # noqa: E402
 from .bag.writer import BagWriter  # noqa: E402
 from .core import jsbsim_truth, paper  # noqa: E402 - JSBSim itself loads only when it flies
 from .core.assembler import read_assembler  # noqa: E402

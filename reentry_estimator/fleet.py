@@ -16,7 +16,7 @@ import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
-from .bag.reader import BagError
+from .bag.errors import BagError
 from .core import montecarlo
 from .core import output_error as oe
 from .core.flight_models import PARAMETERS

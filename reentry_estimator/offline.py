@@ -10,8 +10,10 @@ import math
 import sys
 from dataclasses import dataclass, field
 
+from .bag.errors import BagError, printable
+from .bag.layout import resolve_topic
 from .bag.messages import decode_light
-from .bag.reader import BagError, BagReader, printable, resolve_topic
+from .bag.reader import BagReader
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, IMPLAUSIBLE, OUTLIER, Estimator, required_inputs
 from .core.health import LEVEL_NAMES, Health, verdict

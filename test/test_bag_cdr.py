@@ -17,7 +17,8 @@ from rclpy.serialization import serialize_message
 from reentry_estimator import offline
 from reentry_estimator.bag import cdr
 from reentry_estimator.bag.messages import decode
-from reentry_estimator.bag.reader import BagError, BagMessage, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagMessage, BagReader
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator

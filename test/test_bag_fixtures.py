@@ -14,7 +14,8 @@ import pytest
 
 from reentry_estimator import cli
 from reentry_estimator.bag.messages import decode
-from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core import paper
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator

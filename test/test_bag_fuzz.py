@@ -29,7 +29,8 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
 from reentry_estimator.offline import estimate_bag

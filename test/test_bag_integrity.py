@@ -18,7 +18,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from reentry_estimator import cli
-from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator

@@ -25,7 +25,8 @@ from std_msgs.msg import String
 
 from reentry_estimator.bag import reader as reader_module
 from reentry_estimator.bag.messages import decode, message_class
-from reentry_estimator.bag.reader import BagError, BagMessage, BagReader, BagTopic
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagMessage, BagReader, BagTopic
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
 SPLIT = ["multiple_files_0.mcap", "multiple_files_1.mcap", "multiple_files_2.mcap"]

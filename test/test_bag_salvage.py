@@ -9,7 +9,8 @@ from collections import Counter
 import pytest
 
 from reentry_estimator import cli
-from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagReader
 
 from test_player import player_executable, run_player  # noqa: F401 - the fixture
 from test_processes import ros_env  # noqa: F401 - the fixture

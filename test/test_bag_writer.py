@@ -31,9 +31,9 @@ with warnings.catch_warnings():  # 0.6.0 warns on import (a copy of mcap_ros1's 
     warnings.simplefilter("ignore", DeprecationWarning)
     from mcap_ros2.reader import read_ros2_messages
 
+from reentry_estimator.bag.errors import UnknownTypeError  # noqa: E402
 from reentry_estimator.bag.qos import INFINITE, OfferedQos, qos_yaml  # noqa: E402
-from reentry_estimator.bag.schemas import (UnknownTypeError, message_definition,  # noqa: E402
-                                           share_dir, type_hash)
+from reentry_estimator.bag.schemas import message_definition, share_dir, type_hash  # noqa: E402
 from reentry_estimator.bag.writer import BagWriter  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000

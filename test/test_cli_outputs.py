@@ -15,7 +15,8 @@ import pytest
 import yaml
 
 from reentry_estimator import cli
-from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.case import read_case
 from reentry_estimator.core.estimator import flight_samples

@@ -42,7 +42,8 @@ from test_bag_reader import BAGS, FIXTURES, assert_same, write_mcap, text
 from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator.bag.messages import message_class
-from reentry_estimator.bag.reader import BagError, BagReader
+from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
 from reentry_estimator.core.estimator import to_stamp

@@ -1,1 +1,2 @@
-"""rosbag2 MCAP bags: reading (reader, messages), writing (writer, schemas, qos); no ROS node here."""
+"""rosbag2 MCAP bags: reading (layout, framing, reader, messages, cdr), writing (writer, schemas, qos) and
+their errors (errors); no ROS node here."""

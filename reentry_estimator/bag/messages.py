@@ -20,7 +20,7 @@ from pathlib import Path
 from rclpy.serialization import deserialize_message
 
 from . import cdr
-from .reader import BagError
+from .errors import BagError
 
 _NAME = r"[A-Za-z][A-Za-z0-9_]*"
 _TYPE_NAME = re.compile(rf"({_NAME})/(?:({_NAME})/)?({_NAME})")

@@ -18,6 +18,8 @@ import re
 import sys
 from pathlib import Path
 
+from .errors import UnknownTypeError
+
 _SEPARATOR = "=" * 80
 _MAX_DEPTH = 50     # rosbag2's recursion limit for nested definitions
 _ROS_NAME = r"[a-zA-Z][a-zA-Z0-9_]*"
@@ -26,10 +28,6 @@ _TYPE_NAME = re.compile(rf"({_ROS_NAME})/(?:({_ROS_NAME})/)?({_ROS_NAME})")
 _FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+", re.ASCII)
 _PRIMITIVES = frozenset({"bool", "byte", "char", "float32", "float64", "int8", "uint8",
                          "int16", "uint16", "int32", "uint32", "int64", "uint64", "string"})
-
-
-class UnknownTypeError(LookupError):
-    """The type (or one it contains) has no installed interface files here."""
 
 
 def split_type_name(type_name):

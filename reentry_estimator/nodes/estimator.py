@@ -30,7 +30,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from ..bag.messages import decode_light
-from ..bag.reader import BagError
+from ..bag.errors import BagError
 from ..core.assembler import ACCEPTED, HELD, RESET, STAMP, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.convergence import CONVERGES_ON

@@ -41,8 +41,10 @@ from rclpy.exceptions import InvalidTopicNameException
 from rclpy.task import Future
 from rclpy.validate_topic_name import validate_topic_name
 
+from ..bag.errors import BagError, printable
+from ..bag.layout import resolve_topic
 from ..bag.messages import message_class
-from ..bag.reader import BagError, BagReader, printable, resolve_topic
+from ..bag.reader import BagReader
 from ..core.params import ParameterError, Reader
 from ..executables import plain
 from ..offline import parse_remaps

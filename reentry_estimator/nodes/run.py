@@ -16,7 +16,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 
-from ..bag.reader import BagError
+from ..bag.errors import BagError
 from ..core.params import ParameterError
 from ..executables import (deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain,
                            received, say)
