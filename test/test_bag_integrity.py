@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from reentry_estimator import cli
+from reentry_estimator.bag import framing
 from reentry_estimator.bag.errors import BagError
 from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.bag.writer import BagWriter
@@ -437,6 +438,55 @@ def test_the_converted_imu_bag_is_read_whole():
     with BagReader(FIXTURES / "imu" / "jackal_rl_test2") as reader:
         assert reader.message_count == 6121
         assert per_topic(reader.path) == {"/imu/data": 3061, "/jackal_velocity_controller/odom": 3060}
+
+
+# ----------------------------------------------------------------------------- the two framing paths
+
+def interleaved(path):
+    """One chunk in which Schema and Channel records lie between the messages (a topic registered
+    while recording): what the fast path must frame strictly between the places it checks."""
+    with open(path, "wb") as handle:
+        writer = Writer(handle, compression=CompressionType.NONE, chunk_size=1 << 20)
+        writer.start(profile="ros2", library="test_bag_integrity")
+        for n, topic in enumerate(["/a", "/b", "/c"]):
+            schema = writer.register_schema("std_msgs/msg/String", "ros2msg", b"string data\n")
+            channel = writer.register_channel(topic, "cdr", schema, {"offered_qos_profiles": ""})
+            for k in range(3):
+                writer.add_message(channel, 10 * n + k, b"\x00\x01\x00\x00\x02\x00\x00\x00x\x00", 1000 + 10 * n + k)
+        writer.finish()
+    return path
+
+
+@pytest.mark.parametrize("salvage", [False, True], ids=["strict", "salvaging"])
+def test_the_fast_framing_path_gives_what_the_strict_one_gives(tmp_path, layout, monkeypatch, salvage):
+    """framing.py's contract: where message indexes place a chunk's messages, the fast path
+    (FilePass._listed) answers without framing each one, and gives what framing every record
+    gives: the same messages in the same order, whole or of one topic, counted alike (the
+    counts are checked against the statistics at the end of each file). Each bag is read with the
+    fast path, then with it always declining, so that every chunk is framed record by record."""
+    bags = [layout.parent, GROUP1, interleaved(tmp_path / "interleaved.mcap"),
+            *(FIXTURES / p for p in ("rosbag2/talker", "rosbag2/multiple_files", "imu/jackal_rl_test2"))]
+
+    def read(bag):
+        reports = []
+        with BagReader(bag, salvage=reports.append if salvage else None) as reader:
+            whole, first = ([(m.topic, m.type, m.log_time, m.publish_time, m.data, m.path) for m in reader.messages(t)]
+                            for t in (None, sorted(reader.topics)[-1]))
+        return whole, first, reports
+
+    fast, answered = framing.FilePass._listed, Counter()
+
+    def counted(self, *args):
+        kept = fast(self, *args)
+        answered[self.info.path] += kept is not None
+        return kept
+    monkeypatch.setattr(framing.FilePass, "_listed", counted)
+    with_fast = [read(bag) for bag in bags]
+    assert all(answered[path] for bag in bags for path in BagReader(bag).files), answered   # it did answer
+    monkeypatch.setattr(framing.FilePass, "_listed", lambda self, *args: None)
+    for bag, (whole, first, reports) in zip(bags, with_fast):
+        assert 0 < len(first) <= len(whole) and reports == []
+        assert read(bag) == (whole, first, reports), bag
 
 
 # ----------------------------------------------------------------------------- metadata.yaml

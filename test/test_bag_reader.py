@@ -24,8 +24,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import String
 
 from reentry_estimator.bag import reader as reader_module
-from reentry_estimator.bag.messages import decode, message_class
 from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.messages import decode, message_class
 from reentry_estimator.bag.reader import BagMessage, BagReader, BagTopic
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
@@ -266,6 +266,12 @@ def test_a_split_bag_is_read_one_file_at_a_time(fixtures):
 
 def test_a_missing_path_is_a_bag_error(tmp_path):
     with pytest.raises(BagError, match="no_such_bag: no such file or folder"):
+        BagReader(tmp_path / "no_such_bag")
+
+
+def test_a_bag_error_is_a_value_error_so_every_tool_catches_it_as_bad_input(tmp_path):
+    """The tools catch one failure set for bad input, ValueError among it; a bag that cannot be read is bad input."""
+    with pytest.raises(ValueError, match="no_such_bag: no such file or folder"):
         BagReader(tmp_path / "no_such_bag")
 
 
