@@ -1,7 +1,7 @@
 """The estimator's input messages decoded from their CDR by a few struct reads, without rclpy.
 
 rclpy's deserialize builds the whole generated message (an object per nested message, numpy
-arrays for the covariances) and took most of the time of estimation from a bag. These types are
+arrays for the covariances), far more than the estimator takes from it. These types are
 fixed fields but for their strings (``header.frame_id``, Odometry's ``child_frame_id``), so
 every field is read at an offset computed from those lengths, into light named tuples that
 have the generated message's attributes, with the same Python values (floats, ints, str; the
@@ -15,6 +15,8 @@ for any other type, :func:`decode` returns None, and the caller decodes with rcl
 the message or says what is wrong with it: so a corrupt message gets rclpy's verdict, never a
 different one from here.
 """
+
+from __future__ import annotations
 
 import functools
 import struct
@@ -150,7 +152,7 @@ DECODERS = {
 }
 
 
-def decode(type_name, data):
+def decode(type_name: str, data: bytes) -> tuple | None:
     """The light message of CDR ``data`` of ``type_name``; None when this module does not take it
     (another type, another encoding, anything unexpected), for rclpy to decode."""
     decoder = DECODERS.get(type_name)

@@ -11,6 +11,8 @@ package (an installed package with a ``msg``, ``srv`` or ``action`` subpackage):
 make us import arbitrary modules.
 """
 
+from __future__ import annotations
+
 import functools
 import importlib
 import importlib.util
@@ -46,7 +48,7 @@ def _has_interfaces(package, namespace):
 
 
 @functools.lru_cache(maxsize=None)
-def message_class(type_name):
+def message_class(type_name: str) -> type | None:
     """The installed message class of 'pkg/msg/Type' (or 'pkg/Type'); None if it is not installed.
 
     BagError for a name that cannot be a type, or for a package that is there but fails to import.
@@ -69,7 +71,7 @@ def message_class(type_name):
     return cls
 
 
-def decode(type_name, data):
+def decode(type_name: str, data: bytes) -> object:
     """The message object of CDR ``data`` (with its 4-byte encapsulation header) of ``type_name``."""
     cls = message_class(type_name)
     if cls is None:
@@ -81,9 +83,9 @@ def decode(type_name, data):
         raise BagError(f"cannot decode {len(data)} bytes as {type_name}: {error}") from None
 
 
-def decode_light(type_name, data):
+def decode_light(type_name: str, data: bytes) -> object:
     """The message of CDR ``data`` as bag/cdr decodes it where it takes the type (a light named
-    tuple with the same fields, several times faster), else as :func:`decode` does: what the
-    estimator's inputs are read through, in a bag and on a topic alike."""
+    tuple with the same fields, built without rclpy's generated message), else as :func:`decode`
+    does: what the estimator's inputs are read through, in a bag and on a topic alike."""
     light = cdr.decode(type_name, data)
     return light if light is not None else decode(type_name, data)

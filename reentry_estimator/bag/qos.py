@@ -10,6 +10,8 @@ durations meaning "unspecified") except ``depth``, which is deep enough that a p
 replaying faster than the subscribers drain does not drop messages.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass, fields
 
 import yaml
@@ -63,7 +65,7 @@ class OfferedQos:
         if not isinstance(self.avoid_ros_namespace_conventions, bool):
             raise ValueError("QoS avoid_ros_namespace_conventions must be a bool")
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         """The profile as rosbag2 v9 encodes it: durations as {'sec', 'nsec'} maps, in order."""
         out = {}
         for field in fields(self):
@@ -73,7 +75,7 @@ class OfferedQos:
         return out
 
 
-def profile_list(profiles):
+def profile_list(profiles: list[OfferedQos] | tuple[OfferedQos, ...]) -> list[OfferedQos]:
     """A list of OfferedQos from a list/tuple of them; anything else is refused."""
     if not isinstance(profiles, (list, tuple)):
         raise TypeError(f"offered QoS must be a list of OfferedQos, not {type(profiles).__name__}")
@@ -83,7 +85,7 @@ def profile_list(profiles):
     return list(profiles)
 
 
-def qos_yaml(profiles):
+def qos_yaml(profiles: list[OfferedQos] | tuple[OfferedQos, ...]) -> str:
     """The channel's 'offered_qos_profiles' string: the YAML block sequence yaml-cpp's
     ``Dump`` makes of the profiles (no trailing newline; ``[]`` when there are none)."""
     dicts = [p.as_dict() for p in profile_list(profiles)]

@@ -66,8 +66,8 @@ class BagMessage:
 
 
 def _bag_message(topic, type_, log_time, publish_time, data, path, _new=object.__new__, _set=object.__setattr__):
-    """BagMessage(topic, type_, log_time, publish_time, data, path) at half the cost, made once per
-    message read: a frozen dataclass's __init__ sets each field by a call of object.__setattr__,
+    """BagMessage(topic, type_, log_time, publish_time, data, path), made once per message read
+    without the frozen dataclass's __init__, which sets each field by a call of object.__setattr__:
     this sets its __dict__ whole."""
     message = _new(BagMessage)
     _set(message, "__dict__", {"topic": topic, "type": type_, "log_time": log_time, "publish_time": publish_time,

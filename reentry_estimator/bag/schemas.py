@@ -12,6 +12,8 @@ once, depth-first, each message's dependencies in sorted order, each preceded by
 ``.msg`` is refused instead.
 """
 
+from __future__ import annotations
+
 import json
 import os
 import re
@@ -30,7 +32,7 @@ _PRIMITIVES = frozenset({"bool", "byte", "char", "float32", "float64", "int8", "
                          "int16", "uint16", "int32", "uint32", "int64", "uint64", "string"})
 
 
-def split_type_name(type_name):
+def split_type_name(type_name: str) -> tuple[str, str, str]:
     """(package, namespace, Type) of 'pkg/msg/Type' or 'pkg/Type' (namespace 'msg')."""
     match = _TYPE_NAME.fullmatch(type_name) if isinstance(type_name, str) else None
     if match is None:
@@ -39,12 +41,12 @@ def split_type_name(type_name):
     return package, namespace or "msg", name
 
 
-def full_type_name(type_name):
+def full_type_name(type_name: str) -> str:
     """'pkg/msg/Type' for 'pkg/Type' or 'pkg/msg/Type': the form bags and type hashes use."""
     return "/".join(split_type_name(type_name))
 
 
-def share_dir(package):
+def share_dir(package: str) -> Path:
     """The installed share/<package>: via the ament index when AMENT_PREFIX_PATH is set
     (as in a sourced ROS install), else sys.prefix/share (the ROS wheels' venv layout)."""
     if os.environ.get("AMENT_PREFIX_PATH"):
@@ -88,7 +90,7 @@ def _read_msg(type_name):
     return text, sorted(dependencies)   # rosbag2 keeps them in a std::set: sorted by bytes
 
 
-def message_definition(type_name):
+def message_definition(type_name: str) -> str:
     """The ros2msg schema text rosbag2 Jazzy records for ``type_name``."""
     seen = set()
 
@@ -107,7 +109,7 @@ def message_definition(type_name):
     return expand(type_name, _MAX_DEPTH)
 
 
-def type_hash(type_name):
+def type_hash(type_name: str) -> str:
     """'RIHS01_<64 hex>' (REP 2011) of ``type_name``, from its installed type description."""
     full = full_type_name(type_name)
     path = _interface_file(full, ".json")

@@ -19,6 +19,8 @@ chunks to disk: memory stays at about one chunk plus small indexes, whatever the
 Unlike rosbag2 (noChunkCRC) chunk CRCs are kept: readers only gain from checking them.
 """
 
+from __future__ import annotations
+
 import operator
 import os
 from importlib import metadata as _dist
@@ -114,7 +116,7 @@ class BagWriter:
     bag folder with ``<name>_0.mcap`` and ``metadata.yaml``. An existing target is refused.
     """
 
-    def __init__(self, path, compression="none", chunk_size=768 * 1024):
+    def __init__(self, path: str | os.PathLike[str], compression: str = "none", chunk_size: int = 768 * 1024) -> None:
         if compression not in COMPRESSION:
             raise ValueError(f"compression {compression!r} is not one of {sorted(COMPRESSION)}")
         if type(chunk_size) is not int or chunk_size <= 0:
@@ -137,10 +139,11 @@ class BagWriter:
         except FileExistsError:
             raise FileExistsError(f"bag file {self.mcap_path} already exists: "
                                   "refusing to overwrite it") from None
-        self._topics = {}            # topic name -> _Topic, in registration order
-        self._schemas = {}           # type name -> (schema id, type hash)
+        self._topics: dict[str, _Topic] = {}              # topic name -> _Topic, in registration order
+        self._schemas: dict[str, tuple[int, str]] = {}    # type name -> (schema id, type hash)
         self._count = 0
-        self._start = self._end = None
+        self._start: int | None = None     # log times of the first and last message, once there is one
+        self._end: int | None = None
         self._closed = False
         try:
             self._mcap = Writer(self._stream, chunk_size=chunk_size,
@@ -152,21 +155,22 @@ class BagWriter:
             self._stream.close()
             raise
 
-    def __enter__(self):
+    def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.close()     # also on error: what was written stays a readable bag
 
     @property
-    def message_count(self):
+    def message_count(self) -> int:
         return self._count
 
     def _check_open(self):
         if self._closed:
             raise ValueError(f"bag {self.path} is closed")
 
-    def add_topic(self, name, type_name, qos=None):
+    def add_topic(self, name: str, type_name: str,
+                  qos: OfferedQos | list[OfferedQos] | tuple[OfferedQos, ...] | None = None) -> None:
         """Register ``name`` with messages of ``type_name`` ('pkg/msg/Type') as offered by
         publishers with ``qos`` (an OfferedQos or a list of them; default one OfferedQos()).
 
@@ -196,7 +200,7 @@ class BagWriter:
             {"offered_qos_profiles": qos_yaml(profiles), "topic_type_hash": hash_})
         self._topics[name] = _Topic(name, type_name, profiles, hash_, channel)
 
-    def write(self, topic, message, log_time, publish_time=None):
+    def write(self, topic: str, message: object, log_time: int, publish_time: int | None = None) -> None:
         """Append one message: a message instance of the topic's type, or its CDR bytes
         (with the 4-byte encapsulation header). Times are int ns; ``log_time`` is the
         receive time rosbag2 orders, plays and measures the bag by."""
@@ -223,13 +227,13 @@ class BagWriter:
                                publish_time=publish_time, sequence=0)
         info.count += 1
         self._count += 1
-        if self._start is None:
+        if self._start is None or self._end is None:
             self._start = self._end = log_time
         else:
             self._start = min(self._start, log_time)
             self._end = max(self._end, log_time)
 
-    def close(self):
+    def close(self) -> None:
         """Finish the bag: final ``rosbag2`` record, MCAP summary, then metadata.yaml."""
         if self._closed:
             return
@@ -250,12 +254,12 @@ class BagWriter:
         text = _dump(self.metadata()).rstrip("\n")
         self._mcap.add_metadata(METADATA_RECORD, {"serialized_metadata": text})
 
-    def metadata(self):
+    def metadata(self) -> dict:
         """The bag metadata so far, as rosbag2 v9 encodes it (metadata.yaml's content)."""
-        if self._count:
-            start, duration = self._start, self._end - self._start
-        else:
+        if self._start is None or self._end is None:     # no message yet
             start, duration = _INT64_MAX, 0
+        else:
+            start, duration = self._start, self._end - self._start
         file_name = self.mcap_path.name
         return {
             "version": VERSION,
