@@ -26,7 +26,7 @@ from mcap.records import Channel, Schema
 from .errors import BagError, printable
 from .schemas import full_type_name
 
-SERIALIZATION = "cdr"
+SERIALIZATION = "cdr"          # the ROS 2 serialization: the only message encoding read
 # libyaml's safe loader where PyYAML has it: the pure-Python one takes longer over a bag's
 # metadata.yaml than reading a short bag's messages.
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -34,6 +34,8 @@ _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 @dataclass(frozen=True)
 class _Channel:
+    """A channel read as a ROS 2 topic: its resolved name, full type name, QoS YAML and type hash."""
+
     topic: str
     type: str
     qos: str
