@@ -25,21 +25,23 @@ A chunk's records are framed on one of two paths, and what comes out does not de
   summary's, any other record a fault. Where the chunk has message indexes, the messages it framed
   are then checked against them (the same set of channel, place and log time). This is the path
   that finds damage and says where it is.
-- The fast path (``FilePass._listed``) is tried first where the chunk has message indexes: it
-  checks every place they list at once (a Message record there, of the listed channel and log
-  time, within the chunk's times, ending at or before the next listed place or the chunk's end)
-  and frames strictly only what lies between them, which must be whole Schema and Channel records
-  and nothing else. Together that frames every byte of the chunk, as the strict path does.
+- The fast path (``FilePass._listed``) is tried first where the chunk has message indexes,
+  reading strictly and salvaging alike: it checks every place they list at once (a Message
+  record there, of the listed channel and log time, within the chunk's times, ending at or before
+  the next listed place or the chunk's end) and frames strictly only what lies between them,
+  which must be whole Schema and Channel records and nothing else. Together that frames every
+  byte of the chunk, as the strict path does.
 
 The fast path answers only when all it checks holds. At the first thing that does not (no message
 indexes, a listed place outside the chunk or holding something else, two records that overlap, a
-record or damage between the listed ones, a channel the file does not define) it returns None, and
-the chunk is framed from its start on the strict path (salvaging, on its lenient twin,
+Message record or damage between the listed ones, a channel the file does not define) it returns
+None, and the chunk is framed from its start on the strict path (salvaging, on its lenient twin,
 ``FilePass._salvage_records``), which reports the damage or keeps what frames. So the two must
 agree on every sound chunk: the same messages of the wanted channels (channel, log time, publish
 time, data) in record order, the same counts per channel in ``FilePass.got``, the same Schema and
 Channel records defined; and a chunk the fast path accepts is one the strict path accepts. A check
-added to one is a check to add to the other.
+added to one is a check to add to the other; test_bag_integrity reads bags both ways to hold them
+to it.
 """
 
 from __future__ import annotations
