@@ -43,10 +43,6 @@ from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
 OWNED = ("known.", "estimator.", "estimator_node.")
-# The model and the measurements decide which topics the node subscribes to; QoS is set on them at creation.
-FIXED = ("estimator.model", "estimator.form", "estimator.measurements", "estimator_node.qos_depth",
-         "estimator_node.qos_reliability",
-         "estimator_node.velocity_type")
 
 
 @dataclass(frozen=True)
@@ -88,8 +84,8 @@ def _first(item):
 
 class EstimatorNode(Node):
     def __init__(self, node_name="estimator", **kwargs):
-        super().__init__(node_name, **kwargs)
-        self.params = declare_from_files(self, FILES, read_all, OWNED, read_only=FIXED)
+        super().__init__(node_name, automatically_declare_parameters_from_overrides=True, **kwargs)
+        self.params = declare_from_files(self, FILES, read_all, OWNED, read_only=False)
         self.cfg, self.input_cfg, self.settings = read_all(self.params)
         s = self.settings
         reliability = ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
@@ -217,7 +213,7 @@ class EstimatorNode(Node):
         return response
 
     def _validate(self, proposed):
-        read_all(proposed)       # FIXED parameters are read-only: rclpy refuses them before this
+        read_all(proposed)       # read-only parameters (the table's): rclpy refuses them before this
 
     def _accept(self, proposed):
         old = self.params

@@ -98,7 +98,7 @@ def read_settings(params):
 
 class PlayerNode(Node):
     def __init__(self, **kwargs):
-        super().__init__("player", **kwargs)
+        super().__init__("player", automatically_declare_parameters_from_overrides=True, **kwargs)
         self.settings = s = read_settings(declare_from_files(self, ("player.yaml",), read_settings, ("player.",),
                                                             read_only=True))
         self.reader = BagReader(s.bag, salvage=self.get_logger().warning if s.salvage else None)

@@ -62,7 +62,7 @@ def read_settings(params):
 
 class SimulatorNode(Node):
     def __init__(self, **kwargs):
-        super().__init__("simulator", **kwargs)
+        super().__init__("simulator", automatically_declare_parameters_from_overrides=True, **kwargs)
         params = declare_from_files(self, ("table1.yaml", "simulator.yaml"), lambda p: (read_case(p), read_settings(p)),
                                     CASE_NAMESPACES + ("simulator.",), read_only=True)
         self.case = read_case(params)
