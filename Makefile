@@ -52,7 +52,7 @@ demo: venv
 	$(ROS_ENV) reentry-estimator estimate out/flight_bag --smooth --out out/
 	$(ROS_ENV) reentry-estimator estimate out/flight_bag --smooth --model kelsey --out out/kelsey/
 	$(ROS_ENV) reentry-estimator plot out/estimates.csv out/kelsey/estimates.csv --label ratio --label kelsey \
-		--truth config/table1.yaml --out out/compare.png --parameters out/parameters.png
+		--truth --out out/compare.png --parameters out/parameters.png
 
 test: venv
 	$(ROS_ENV) ROS_PYTHON_CHECK_FIELDS=1 $(VENV)/bin/pytest test/ $(PYTEST_ARGS)

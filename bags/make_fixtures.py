@@ -56,7 +56,7 @@ def main(argv=None):
             bag = out / name
             if bag.exists():
                 shutil.rmtree(bag)
-            if cli.main(["simulate", "--config", str(cfg_dir / "table1.yaml"), "--config", str(case_file),
+            if cli.main(["simulate", "--params-file", str(case_file),
                          "--out", str(bag), "--compression", "zstd"]) != 0:
                 return 1
             (out / f"{name}.yaml").write_text(yaml.safe_dump(group_overrides(cfg, group), sort_keys=False),

@@ -75,7 +75,7 @@ def check_out(out):
 
 
 def cmd_paper(args):
-    case, cfg, (groups, cn_alphas) = paper.load(args.case, args.estimator, args.experiments)
+    case, cfg, (groups, cn_alphas) = paper.load(*args.params_file)
     out = check_out(args.out) if args.out else None      # fail before the work, not after it
     truth_cma = case.aero.cm_alpha
     table2 = paper.run_table2(case, cfg, groups)
@@ -112,7 +112,7 @@ def aircraft_out(out):
 
 
 def cmd_simulate(args):
-    case = read_case(load_params(*args.config))
+    case = read_case(load_params(*args.params_file))
     out = check_new_bag(args.out)                    # before the work
     if args.engine == "truth":
         if (args.aircraft, args.integrator, args.rate) != (None, None, None):
@@ -527,7 +527,7 @@ def cmd_plot(args):
     runs = [plot_compare.read_run(c, args.run) for c in args.csv]
     truth = None
     if args.truth:
-        case = read_case(load_params(str(config_dir() / "table1.yaml"), *args.truth))
+        case = read_case(load_params(*args.params_file))
         truth = {**{n: getattr(case.aero, n) for n in ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")},
                  **dict(zip(BIASES, case.specific_force_bias))}
     title = " vs ".join(labels) + (f", run {args.run}" if args.run != 1 else "")
@@ -630,11 +630,29 @@ def cmd_watch(args):
     return run(args)
 
 
+CASE_FILES = ("table1.yaml",)
+ESTIMATOR_FILES = ("table1.yaml", "estimator.yaml")
+PAPER_FILES = ("table1.yaml", "estimator.yaml", "paper.yaml")
+
+
+def add_params_file(p, defaults):
+    """--params-file, the same for every command that reads parameters: each file layered on the
+    package's ``defaults`` (names in config/), later files winning, as ``--ros-args --params-file``
+    layers a node's; a one-line override is then a complete configuration."""
+    p.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                   help=f"params file layered on {' and '.join(f'config/{n}' for n in defaults)} "
+                        "(repeatable, later files win)")
+    p.set_defaults(default_params=defaults)
+
+
+def params_layers(args):
+    """The params files of a command in layering order: the package's defaults, then --params-file's."""
+    return [str(config_dir() / name) for name in args.default_params] + args.params_file
+
+
 def add_estimator_arguments(p, remap):
     """--params-file and --model (and --remap, for the commands that read bags): the same in each."""
-    p.add_argument("--params-file", action="append", default=None,
-                   help="params file, layered on config/table1.yaml and config/estimator.yaml "
-                        "(repeatable, later files win)")
+    add_params_file(p, ESTIMATOR_FILES)
     p.add_argument("--model", choices=("ratio", "kelsey"), help="overrides estimator.model")
     if remap:
         p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
@@ -650,18 +668,14 @@ def add_cluster_arguments(p):
 
 
 def build_parser():
-    cfg = config_dir()
     parser = argparse.ArgumentParser(prog="reentry-estimator", description=plain(__doc__.splitlines()[0]))
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="reproduce the paper's Tables 2 and 3")
-    p.add_argument("--case", default=str(cfg / "table1.yaml"), help="truth case params file")
-    p.add_argument("--estimator", default=str(cfg / "estimator.yaml"), help="estimator params file")
-    p.add_argument("--experiments", default=str(cfg / "paper.yaml"), help="Table 2/3 params file")
+    add_params_file(p, PAPER_FILES)
     p.add_argument("--out", help="directory for table2.csv and table3.csv")
     p.set_defaults(func=cmd_paper)
     p = sub.add_parser("simulate", help="write a simulated flight as a rosbag2 MCAP bag")
-    p.add_argument("--config", action="append", default=None,
-                   help="case params file, layered on config/table1.yaml (repeatable, later files win)")
+    add_params_file(p, CASE_FILES)
     p.add_argument("--out", required=True, help="bag folder to create, or a path ending in .mcap")
     p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
     p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
@@ -748,8 +762,9 @@ def build_parser():
                         "and each file's correlation matrix at its last estimate")
     p.add_argument("--label", action="append", help="name of each CSV in the legends, in order "
                                                    "(default: its folder's name)")
-    p.add_argument("--truth", action="append", metavar="CASE_YAML",
-                   help="draw the truth of this case params file, layered on config/table1.yaml (repeatable)")
+    p.add_argument("--truth", action="store_true",
+                   help="draw the truth of the case: config/table1.yaml under --params-file's files")
+    add_params_file(p, CASE_FILES)
     p.add_argument("--run", type=int, default=1, help="which run of each CSV (after a reset: 2, 3 ...)")
     p.set_defaults(func=cmd_plot)
     p = sub.add_parser("identify", help="post-flight output-error fit of each bag, beside the filter and smoother",
@@ -803,13 +818,8 @@ def main(argv=None):
 
 
 def _command(args):
-    cfg = config_dir()
-    # Given params files layer on the defaults, as --params-file does on a node's declared
-    # defaults: a one-line override is a complete configuration.
-    if hasattr(args, "config"):
-        args.config = [str(cfg / "table1.yaml")] + (args.config or [])
     if hasattr(args, "params_file"):
-        args.params_file = [str(cfg / "table1.yaml"), str(cfg / "estimator.yaml")] + (args.params_file or [])
+        args.params_file = params_layers(args)
     try:
         return args.func(args)
     except (ParameterError, ValueError, FloatingPointError, OSError, BagError, fleet.FleetError) as error:

@@ -96,7 +96,7 @@ def test_table2_from_the_bags_alone_is_the_cores_table2(case, table2, number, mo
 def test_a_recorded_flight_estimates_as_the_flight_itself(flight_case, flight_cfg, tmp_path):
     """Bag written by 'simulate', estimated by 'estimate': equal to the core on the flight to 1e-12."""
     bag = tmp_path / "flight"
-    assert cli.main(["simulate", "--config", str(CASE_FILE), "--out", str(bag)]) == 0
+    assert cli.main(["simulate", "--params-file", str(CASE_FILE), "--out", str(bag)]) == 0
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
     result = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True)
     est = Estimator(flight_cfg)

@@ -96,7 +96,7 @@ def long_bag(tmp_path_factory):
     folder = tmp_path_factory.mktemp("long")
     case = folder / "long.yaml"
     case.write_text("/**:\n  ros__parameters:\n    sampling:\n      duration: 200.0\n")
-    assert cli.main(["simulate", "--config", str(case), "--out", str(folder / "bag")]) == 0
+    assert cli.main(["simulate", "--params-file", str(case), "--out", str(folder / "bag")]) == 0
     return folder / "bag"
 
 
@@ -130,7 +130,7 @@ def test_a_signal_while_estimate_writes_removes_its_partial_file(sig, ros_env, l
 def test_a_signal_while_simulate_writes_leaves_no_bag(sig, ros_env, tmp_path):
     case = tmp_path / "long.yaml"
     case.write_text("/**:\n  ros__parameters:\n    sampling:\n      duration: 200.0\n")
-    p = Process([find_executable(CLI), "simulate", "--config", str(case), "--out", str(tmp_path / "bag")], ros_env,
+    p = Process([find_executable(CLI), "simulate", "--params-file", str(case), "--out", str(tmp_path / "bag")], ros_env,
                 start_new_session=True)
     p.wait_until(lambda: hidden_partials(tmp_path), "the bag to be written", timeout=90.0)
     send(p, sig)

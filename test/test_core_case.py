@@ -220,3 +220,12 @@ def test_the_aero_terms_beyond_eq2_take_any_finite_value(name):
 def test_a_normal_force_slope_that_does_not_restore_is_refused(value):
     with pytest.raises(ParameterError, match=r"parameter 'aero.cn_alpha' = .*must be"):
         read_case({**load_params(str(CASE_FILE)), "aero.cn_alpha": value})
+
+
+def test_a_missing_required_parameter_is_named():
+    """A params dict without a required parameter (the CLI and the nodes layer theirs on the
+    defaults, so only a direct reader meets this) names it."""
+    params = load_params(str(CASE_FILE))
+    del params["vehicle.mass"]
+    with pytest.raises(ParameterError, match="'vehicle.mass' is missing"):
+        read_case(params)

@@ -15,7 +15,7 @@ from conftest import CASE_FILE, ESTIMATOR_FILE, PAPER_FILE
 
 
 def paper_args(out=None, case=CASE_FILE, estimator=ESTIMATOR_FILE, experiments=PAPER_FILE):
-    args = ["paper", "--case", str(case), "--estimator", str(estimator), "--experiments", str(experiments)]
+    args = ["paper", "--params-file", str(case), "--params-file", str(estimator), "--params-file", str(experiments)]
     return args + (["--out", str(out)] if out is not None else [])
 
 
@@ -33,7 +33,7 @@ def read_csv(path):
 
 
 def test_paper_command_succeeds_with_default_config_too(tmp_path, capsys):
-    """No --case/--estimator/--experiments: the config that belongs to this code."""
+    """No --params-file: the config that belongs to this code."""
     assert cli.main(["paper", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "Table 2" in out and "Table 3" in out and "1976" in out
@@ -185,7 +185,7 @@ def test_params_file_without_ros_parameters_exits_2(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("old, new, named", [
-    ("      mass:", "      mas:", "'vehicle.mass' is missing"),
+    ("      mass:", "      mas:", "unknown parameter(s): vehicle.mas"),   # layered: mass keeps its default
     ("      mass:", "      masss: 1.0\n      mass:", "vehicle.masss"),
 ], ids=["missing", "unknown"])
 def test_misspelt_parameter_exits_2_naming_it(tmp_path, capsys, old, new, named):

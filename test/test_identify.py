@@ -61,7 +61,7 @@ def test_identify_names_a_fit_the_model_cannot_make(tmp_path, capsys):
     """The K-model on a flight in the 1976 atmosphere: converged, and no good fit (exit 1)."""
     flight, cfg = tmp_path / "us1976", tmp_path / "us1976.yaml"
     cfg.write_text("/**:\n  ros__parameters:\n    environment:\n      atmosphere: us1976\n")
-    assert cli.main(["simulate", "--out", str(flight), "--config", str(cfg)]) == 0
+    assert cli.main(["simulate", "--out", str(flight), "--params-file", str(cfg)]) == 0
     assert cli.main(["identify", str(flight), "--model", "kelsey", "--out", str(tmp_path / "out")]) == 1
     assert "NO GOOD FIT: the residuals of u, v, w, a_y, a_z exceed" in capsys.readouterr().out
     (row,) = read_rows(tmp_path / "out" / "identify.csv")

@@ -12,7 +12,6 @@ import pytest
 
 from reentry_estimator import cli, plot_compare
 from reentry_estimator.plot import STYLES, plot_overlay
-from reentry_estimator.share import config_dir
 from test_plots import PNG, assert_axes_complete, assert_tf_line, by_label
 
 N = 100
@@ -134,7 +133,7 @@ def test_held_tf_only_when_the_flag_held_to_the_end():
 def test_plot_command(tmp_path, csvs, capsys):
     out, parameters = tmp_path / "figs" / "compare.png", tmp_path / "figs" / "parameters.png"
     code = cli.main(["plot", *map(str, csvs), "--out", str(out), "--parameters", str(parameters),
-                     "--truth", str(config_dir() / "table1.yaml")])
+                     "--truth"])
     assert code == 0, capsys.readouterr().err
     assert out.read_bytes()[:8] == PNG and parameters.read_bytes()[:8] == PNG
     assert capsys.readouterr().out.strip() == f"wrote {out}, {parameters}"

@@ -15,7 +15,6 @@ from .flight_models import BIASES
 from .parameters import TABLE
 from .params import ParameterError, Reader
 
-MODELS = ("ratio", "kelsey")
 CASE_NAMESPACES = ("vehicle.", "aero.", "environment.", "initial.", "sampling.", "noise.")   # the flight's
 PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cx", "cl", "cm_alpha", "cm_q", "cm_0",
                  "cm_alpha3")

@@ -138,9 +138,10 @@ def run_atmosphere_check(case, cfg):
     return {m: run_filter(flight, replace(cfg, model=m)) for m in MODELS}
 
 
-def load(case_file, estimator_file, paper_file):
-    """Case, estimator settings and experiments from the three params files."""
-    params = load_params(case_file, estimator_file, paper_file)
+def load(*paths):
+    """Case, estimator settings and experiments from params files (the case's, the estimator's and
+    the experiments', then any over them), layered as load_params layers them."""
+    params = load_params(*paths)
     paper_keys = {k: v for k, v in params.items() if k.startswith(("table2.", "table3."))}
     rest = {k: v for k, v in params.items() if k not in paper_keys}
     case = read_case(rest)

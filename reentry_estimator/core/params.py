@@ -2,7 +2,9 @@
 
 A params file maps node names (or the wildcard ``/**``) to ``ros__parameters``; nested keys
 are flattened with dots, exactly as ``--params-file`` presents them to a node, so the
-offline CLI and the nodes see the same names.
+offline CLI and the nodes see the same names. The files of ``config/`` are written here from the
+parameter table (:func:`render`; ``python -m reentry_estimator.core.params --write config/``), so
+their comments are the table's descriptions and their values its defaults.
 """
 
 from __future__ import annotations
@@ -293,8 +295,8 @@ def specs_of(file: File) -> list[Spec]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``--write DIR``: write every params file of the table into DIR; ``--check DIR``: exit 1
-    naming each file there that differs from what the table makes."""
+    """--write DIR: write every params file of the table into DIR; --check DIR: exit 1 naming each
+    file there that differs from what the table makes."""
     parser = argparse.ArgumentParser(prog="python -m reentry_estimator.core.params", description=main.__doc__)
     action = parser.add_mutually_exclusive_group(required=True)
     action.add_argument("--write", metavar="DIR", type=Path)
