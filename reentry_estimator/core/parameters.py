@@ -1,14 +1,17 @@
 """The one table of the package's parameters: name, default, unit, rule, read-only, description.
 
-Everything else about a parameter is made from its row here: the defaults the readers of
-:mod:`case` fall back on, the comments of ``config/*.yaml`` (written by
-``python -m reentry_estimator.core.params --write config/``; ``test_core_parameters`` fails when a
-file disagrees), and the ROS descriptors the nodes declare (``nodes/parameters.py``). The files
-stay real ROS 2 params files, so ``--params-file`` gives a node and the offline CLI the same values.
+Everything else about a parameter is made from its row here: its default (its value in
+``config/*.yaml``, what a node declares, what a reader takes where it is optional), its comment
+there (the files are written by ``python -m reentry_estimator.core.params --write config/``;
+``test_core_params_table`` fails when one disagrees) and its ROS descriptor (``nodes/parameters.py``).
+The files stay real ROS 2 params files, so ``--params-file`` gives a node and the offline CLI the
+same values.
 
 A rule names the :class:`~reentry_estimator.core.params.Reader` method that checks the value and
-its options, so the check itself is written once, in that method. Adding a parameter is a row
-here and its reader's ``get``; ``--write`` then puts it in its file.
+its options, so the check itself is written once, in that method; ``Reader.get`` applies it. A
+reader that calls a typed method itself (the assembler's, the nodes' settings, Table 2's groups)
+must call it with the table's rule: ``test_core_params_table`` runs every reader and compares.
+Adding a parameter is a row here and its reader's ``get``; ``--write`` then puts it in its file.
 """
 
 from __future__ import annotations

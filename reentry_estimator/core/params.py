@@ -71,7 +71,7 @@ class Schema(dict):
 
     Running a node's readers once over its defaults in a Schema gives the exact list of the
     parameters it reads (``fields``: name -> :class:`~.parameters.Rule`); the table's rule for each
-    must be the same (``test_core_parameters``), so a reader cannot check what the table does not say.
+    must be the same (``test_core_params_table``), so a reader cannot check what the table does not say.
     """
 
     def __init__(self, params: dict) -> None:
