@@ -39,7 +39,7 @@ from .core.case import read_case, read_estimator  # noqa: E402
 from .core.estimator import Estimator, flight_samples  # noqa: E402
 from .core.flight_models import BIASES  # noqa: E402
 from .core.health import LEVEL_NAMES  # noqa: E402
-from .core.parameters import MODEL_CHOICES  # noqa: E402
+from .core.parameters import MODELS  # noqa: E402
 from .core.params import ParameterError, load_params  # noqa: E402
 from .core.truth import simulate  # noqa: E402
 from .estimates_bag import EstimatesBag  # noqa: E402
@@ -654,7 +654,7 @@ def params_layers(args):
 def add_estimator_arguments(p, remap):
     """--params-file and --model (and --remap, for the commands that read bags): the same in each."""
     add_params_file(p, ESTIMATOR_FILES)
-    p.add_argument("--model", choices=MODEL_CHOICES, help="overrides estimator.model")
+    p.add_argument("--model", choices=MODELS, help="overrides estimator.model")
     if remap:
         p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                        help="take an input from another topic, e.g. /imu/data:=/imu")

@@ -35,7 +35,7 @@ from reentry_estimator.core.truth import simulate
 
 from conftest import ESTIMATOR_FILE
 
-MODELS = ("ratio", "kelsey")
+from reentry_estimator.core.parameters import MODELS
 MS = 1_000_000                      # ns
 DT = 20 * MS                        # the Table 1 sample interval
 # The tests' own settings: a short timeout makes its cases a few samples long.

@@ -14,7 +14,7 @@ from reentry_estimator.core.estimator import Estimator, flight_samples, make_mod
 from reentry_estimator.core.flight_models import PARAMETERS, wrap
 from reentry_estimator.core.truth import simulate
 
-MODELS = ("ratio", "kelsey")
+from reentry_estimator.core.parameters import MODELS
 VECTORS = (("cl", "cm_alpha"), PARAMETERS)      # the paper's pair, and every parameter at once
 
 

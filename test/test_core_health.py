@@ -19,7 +19,7 @@ from reentry_estimator.core.estimator import Estimate, Estimator, flight_samples
 from reentry_estimator.core.health import ERROR, OK, STALE, WARN, Health, inputs_status
 from reentry_estimator.core.truth import simulate
 
-MODELS = ("ratio", "kelsey")
+from reentry_estimator.core.parameters import MODELS
 
 
 def fake(k=10, nis=6.0, converged=False, state=None, parameters=None, consistent=True, excited=True):

@@ -20,7 +20,7 @@ from ros_fixtures import (Graph, Recorder, convert, estimate_topics, estimator_c
                           feed_topics, join_recorded, max_difference, offline, published_estimates,
                           recorded_estimators, samples_from_messages, sim_wanted, simulator_node,
                           simulator_when_matched, table1_case)
-from reentry_estimator.core.case import MODELS
+from reentry_estimator.core.parameters import MODELS
 from reentry_estimator.core.estimator import flight_samples, to_stamp
 from reentry_estimator.core.paper import REFERENCE_TABLE2
 from reentry_estimator.core.truth import simulate

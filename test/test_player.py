@@ -58,7 +58,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"
 
 REPO = Path(__file__).resolve().parents[1]
 OUR_BAGS = REPO / "bags"
-MODELS = ("ratio", "kelsey")
+from reentry_estimator.core.parameters import MODELS
 GROUPS = tuple(range(1, 8))
 NODE_GROUPS = (1, 2, 3, 5)       # through the nodes (time budget); every group offline
 # The graph has traffic of its own on these names (every node's logs and parameter

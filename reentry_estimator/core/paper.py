@@ -9,7 +9,8 @@ machine (the paper's 320-type computer took 78.5 Tf for the ratio model).
 import time
 from dataclasses import dataclass, replace
 
-from .case import MODELS, check_dt, read_case, read_estimator
+from .case import check_dt, read_case, read_estimator
+from .parameters import MODELS
 from .estimator import Estimator, flight_samples
 from .params import ParameterError, Reader, load_params
 from .truth import simulate

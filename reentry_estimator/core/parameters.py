@@ -114,7 +114,7 @@ def _rows(*rows: tuple) -> dict[str, Spec]:
 OPTIONAL = {"optional": True}
 FIXED = {"read_only": True}   # the estimator's: which topics it subscribes to, and their QoS, are set at creation
 VELOCITY_TYPES = ("TwistWithCovarianceStamped", "TwistStamped", "Odometry")
-MODEL_CHOICES = ("ratio", "kelsey")
+MODELS = ("ratio", "kelsey")
 
 CASE = _rows(
     ("vehicle.diameter", 0.381, "m", POSITIVE, "d = 1.25 ft"),
@@ -172,7 +172,7 @@ ESTIMATOR = _rows(
     ("estimator.form", "flight", "", choice("flight", "paper"), "'flight': gravity, accelerometers as sensors, "
      "process noise, consistency-checked convergence (core/flight_models.py); 'paper': Eqs. 2-7 / 14-19 exactly, "
      "as in Tables 2 and 3", FIXED),
-    ("estimator.model", "ratio", "", choice(*MODEL_CHOICES), "'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)",
+    ("estimator.model", "ratio", "", choice(*MODELS), "'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)",
      FIXED),
     ("estimator.parameters", ["cx", "cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"], "",
      Rule.of("subset", choices=PARAMETERS), "flight form: what the filter estimates, of cx cl cm_alpha cm_q cm_0 "

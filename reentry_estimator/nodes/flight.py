@@ -22,7 +22,8 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.case import MODELS, read_case, read_estimator
+from ..core.case import read_case, read_estimator
+from ..core.parameters import MODELS
 from ..core.estimator import required_inputs
 from ..core.paper import REFERENCE_TABLE2
 from ..core.params import ParameterError, load_params
