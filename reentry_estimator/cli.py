@@ -31,11 +31,11 @@ if AS_COMMAND:
     _starting.__enter__()
 
 from . import fleet  # noqa: E402 - after the signals
-from .bag.reader import BagError  # noqa: E402
 from .bag.writer import BagWriter  # noqa: E402
 from .core import jsbsim_truth, paper  # noqa: E402 - JSBSim itself loads only when it flies
 from .core.assembler import read_assembler  # noqa: E402
 from .core.case import read_case, read_estimator  # noqa: E402
+from .core.errors import FAILURES  # noqa: E402
 from .core.estimator import Estimator, flight_samples  # noqa: E402
 from .core.flight_models import BIASES  # noqa: E402
 from .core.health import LEVEL_NAMES  # noqa: E402
@@ -579,7 +579,7 @@ def cmd_identify(args):
             try:
                 result = estimate_bag(bag, cfg, input_cfg, args.remap, sigma_from_messages, keep=True,
                                       smoothing=True, salvage=args.salvage, samples=True)
-            except (BagError, ValueError) as error:
+            except FAILURES as error:
                 failed += 1
                 print(f"{bag}: not fitted: {error}")
                 rows.append(dict(bag=bag, model=cfg.model, converged=0, reason=str(error)))
@@ -812,7 +812,7 @@ def _command(args):
         args.params_file = [str(cfg / "table1.yaml"), str(cfg / "estimator.yaml")] + (args.params_file or [])
     try:
         return args.func(args)
-    except (ParameterError, ValueError, FloatingPointError, OSError, BagError, fleet.FleetError) as error:
+    except (*FAILURES, OSError, fleet.FleetError) as error:     # what the data, a file or the cluster refuses
         print(f"reentry-estimator: error: {error}", file=sys.stderr)
         return 2
 

@@ -16,11 +16,10 @@ import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
-from .bag.reader import BagError
 from .core import montecarlo
 from .core import output_error as oe
+from .core.errors import FAILURES
 from .core.flight_models import PARAMETERS
-from .core.params import ParameterError
 from .estimates_bag import EstimatesBag
 from .executables import deferred_signals
 from .offline import CONVERGENCE_COLUMNS, HEALTH_COLUMNS, estimate_bag, parameter_cells, parameter_columns, run_cells
@@ -32,8 +31,10 @@ WINDOW_PER_THREAD = 4      # tasks in flight (or done, waiting for an earlier on
 CHUNKS_PER_THREAD = 8      # Monte Carlo tasks per worker thread: few enough that a task outweighs its overhead
 PROGRESS_PERIOD = 10.0     # s between progress lines when stderr is not a terminal
 
-# Errors whose message says it all (as the CLI prints them); any other shows its type too.
-PLAIN_ERRORS = (BagError, OSError, ParameterError, ValueError, FloatingPointError)
+# Errors whose message says it all (as the CLI prints them): every refusal of data (a ValueError, a
+# bag's and a parameter's too), a truth's divergence, a file; any other (a bare division by zero)
+# shows its type too.
+PLAIN_ERRORS = (ValueError, FloatingPointError, OSError)
 
 BAG_COLUMNS = ("bag", "status", "reason", "model", "runs", "samples", "estimates", "tf_s", "k", "cl",
                "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")
@@ -104,7 +105,7 @@ def client(scheduler=None, workers=None):
         with deferred_signals():
             try:
                 # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
-                # which took a quarter of a worker's time on this filter's Python (measured).
+                # time taken from the filter's Python, which holds the interpreter lock.
                 with dask.config.set({"distributed.worker.profile.enabled": False}):
                     cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                                            processes=True, dashboard_address="127.0.0.1:0",
@@ -165,7 +166,7 @@ def ordered_map(dask_client, fn, items, done=None):
         i = index.pop(future.key)
         try:
             finished[i] = (future.result(), None)
-        except Exception as error:
+        except Exception as error:      # the worker boundary: a task lost or raising anything is its failed item
             finished[i] = (None, one_line(error))
         future.release()
         if done is not None:
@@ -215,10 +216,11 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
     """A bag's summary row (BATCH_COLUMNS but ``bag``): ``offline.estimate_bag``, as ``estimate`` runs it.
 
     The values are the last run's (a bag that loops holds several): the estimate it ends with.
-    It never raises: a bag that cannot be estimated is a failed row that says why, so one bad bag
-    neither stops the others nor puts a traceback in a worker's log. ``estimates``: (path, frame_id,
-    qos depth) to write the estimator node's outputs as a bag there (estimates_bag.py), whole or not
-    at all, as ``estimate --out`` writes estimates.mcap.
+    A bag that cannot be estimated (errors.FAILURES, or a file that cannot be written) is a failed
+    row that says why, so one bad bag neither stops the others nor puts a traceback in a worker's
+    log; anything else is a bug, raised (on Dask :func:`ordered_map` makes it a failed row too).
+    ``estimates``: (path, frame_id, qos depth) to write the estimator node's outputs as a bag there
+    (estimates_bag.py), whole or not at all, as ``estimate --out`` writes estimates.mcap.
     """
     try:
         with ExitStack() as stack:
@@ -228,7 +230,7 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
                 sink = stack.enter_context(EstimatesBag(stack.enter_context(staged(path)), frame_id, depth,
                                                         cfg.cn_alpha)).add
             result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, sink=sink)
-    except Exception as error:
+    except (*FAILURES, OSError) as error:
         return dict(status="failed", reason=one_line(error), model=cfg.model)
     counts = result.counts
     row = dict(status="ok", reason="", model=cfg.model, runs=len(result.runs),
@@ -249,11 +251,11 @@ def identify_row(bag, index, run, cfg):
     """(identify.csv's row, the Fit or None) of a bag's ``index``-th run (offline.Run, kept, smoothed,
     with its samples): the output-error fit beside the filter's final estimate and the smoother's
     first, as ``identify`` and ``batch --method output-error`` both write it. A fit that cannot be
-    made (ValueError) is a row with converged 0 and the reason."""
+    made (errors.FAILURES) is a row with converged 0 and the reason."""
     row = dict(bag=bag, run=index + 1, model=cfg.model, samples=len(run.samples))
     try:
         fit = oe.fit(cfg, run.samples)
-    except ValueError as error:
+    except FAILURES as error:
         return {**row, "converged": 0, "reason": str(error)}, None
     row.update(converged=int(fit.converged), reason=fit.reason, unexplained=" ".join(fit.unexplained),
                iterations=fit.iterations, cost=fit.cost)
@@ -276,13 +278,13 @@ def identify_failed(row):
 
 def identify_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
     """A bag's identify.csv rows, one per run (:func:`identify_row`), as ``identify`` fits them; one
-    failed row saying why for a bag that cannot be read. It never raises, as :func:`estimate_one`."""
+    failed row saying why for a bag that cannot be read or fitted, as :func:`estimate_one`'s."""
     try:
         result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, keep=True, smoothing=True,
                               samples=True)
         runs = [r for r in result.runs if r.last is not None]
         return [identify_row(bag, i, run, cfg)[0] for i, run in enumerate(runs)]
-    except Exception as error:
+    except (*FAILURES, OSError) as error:
         return [dict(bag=bag, model=cfg.model, converged=0, reason=one_line(error))]
 
 
@@ -298,7 +300,7 @@ def run_batch(dask_client, bags, settings, done=None, task=estimate_one):
         try:
             jobs.append((str(Path(bag).absolute()), *settings(i, bag)))
             reasons.append(None)
-        except Exception as error:
+        except (*FAILURES, OSError) as error:      # the bag's own params file
             reasons.append(one_line(error))
     results = ordered_map(dask_client, task, jobs, None if done is None else (lambda i: done()))
     for bag, reason in zip(bags, reasons):
@@ -316,8 +318,8 @@ def montecarlo_runs(case, cfg, first, stop, random_initial, path=None):
     """Runs with seeds first..stop-1, as ``run_many`` runs them (one task): their rows, in order, as
     (keys, [values of a row]). ``path``: the one true flight every run measures (``run_one``'s).
 
-    Tuples, not dicts, because they are unpickled by the client: a hundred thousand dicts cost it
-    ten times as much, most of it in the garbage collector, while the workers wait.
+    Tuples, not dicts, because the client unpickles every row while the workers wait: a dict per
+    row carries its keys again and is an object more for the garbage collector to track.
     """
     rows = [r for seed in range(first, stop)
             for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed, path=path)]

@@ -50,9 +50,13 @@ then ends in a sample or in an ``incomplete`` one), ``nonfinite``, ``old``, ``du
 ``stamp``; :attr:`SampleAssembler.held` are those still undecided.
 """
 
+from __future__ import annotations
+
 import bisect
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from .estimator import Sample, all_finite
 from .params import ParameterError, Reader
@@ -74,7 +78,7 @@ class AssemblerConfig:
 NO_VELOCITY = (None, (math.nan,) * 3, (math.nan,) * 3)   # the IMU alone: u v w unmeasured (and their variances)
 
 
-def read_assembler(params):
+def read_assembler(params: Mapping[str, Any]) -> AssemblerConfig:
     r = Reader(params, "estimator.input.")
     cfg = AssemblerConfig(tolerance=r.number("tolerance", nonnegative=True),
                           reorder=r.number("reorder", nonnegative=True),
@@ -90,7 +94,7 @@ def read_assembler(params):
 class SampleAssembler:
     """Queues inputs per topic and hands out complete samples in stamp order."""
 
-    def __init__(self, model, cfg):
+    def __init__(self, model: str | Iterable[str], cfg: AssemblerConfig) -> None:
         """``model``: the paper form's model name, or the inputs needed (estimator.required_inputs)."""
         self.required = ("rates", "velocity", EXO_INPUT[model]) if isinstance(model, str) else tuple(model)
         self.others = self.required[1:]
@@ -103,7 +107,7 @@ class SampleAssembler:
         self.last_outlier = None  # (topic, stamp, its stream's stamp) of the last input dropped 'stamp'
         self.clear()
 
-    def clear(self):
+    def clear(self) -> None:
         """Forget everything waiting and the last sample handed out (counters are kept; held
         inputs too: at a reset, the other topics' are the new run's first)."""
         self.queues = {name: [] for name in self.required}   # [(stamp, values, variances, imu extras)]
@@ -116,16 +120,16 @@ class SampleAssembler:
         self._orphan_stamp = None
 
     @property
-    def waiting(self):
+    def waiting(self) -> int:
         """How many inputs wait for their sample to complete."""
         return sum(len(q) for q in self.queues.values())
 
     @property
-    def held(self):
+    def held(self) -> int:
         """How many inputs, far from their topic's stream, wait for the next to decide."""
         return len(self.holding)
 
-    def discard(self):
+    def discard(self) -> None:
         """Drop everything waiting and held, counted (a restart the caller asked for): held inputs
         as ``stamp``, samples waiting or complete but not yet popped as ``incomplete``."""
         self._drop_held()
@@ -133,7 +137,8 @@ class SampleAssembler:
         self.counts["incomplete"] += sum(1 for s in self.ready if s is not RESET)
         self.clear()
 
-    def add(self, name, stamp, values, variances=None, specific_force=None, attitude=None):
+    def add(self, name: str, stamp: int, values: Iterable[float], variances: Iterable[float] | None = None,
+            specific_force: Iterable[float] | None = None, attitude: Iterable[float] | None = None) -> str:
         """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter;
         HELD: far from its topic's stream, decided by the topic's next input).
 
@@ -226,7 +231,7 @@ class SampleAssembler:
         self._count_orphans([t for n in self.others for t, *_ in self.queues[n]
                              if not any(abs(t - r) <= self.tol for r in waiting)])
 
-    def pop_ready(self, flush=False, keep_held=False):
+    def pop_ready(self, flush: bool = False, keep_held: bool = False) -> list[Sample | str]:
         """The samples completed since the last call, oldest first, with ``RESET`` where time went
         back; ``flush`` settles everything still waiting: the data ended. ``keep_held``: a flush
         that only guesses so (a live stream gone quiet may resume) leaves each held input to its

@@ -10,6 +10,8 @@ for the K-model in groups 3 and 5). We report the first crossing (Tf, k: the fla
 there) and the last one after which the mean stayed below until the end of the data.
 """
 
+from __future__ import annotations
+
 import functools
 import math
 from collections import deque
@@ -37,7 +39,7 @@ class _Crossings:
 
 
 class ConvergenceMonitor(_Crossings):
-    def __init__(self, window, threshold, scale):
+    def __init__(self, window: int, threshold: float, scale: float) -> None:
         if window < 1 or not threshold > 0.0 or not scale > 0.0:
             raise ValueError(f"convergence needs window >= 1, threshold > 0 and scale > 0, "
                              f"got {window!r}, {threshold!r}, {scale!r}")
@@ -49,14 +51,14 @@ class ConvergenceMonitor(_Crossings):
         super().__init__()
 
     @property
-    def converged(self):
+    def converged(self) -> bool:
         return self.first is not None
 
     @property
-    def index(self):
+    def index(self) -> float:
         return self.mean
 
-    def update(self, eps):
+    def update(self, eps: float) -> bool:
         """Feed eps_k of the monitored parameter; returns whether convergence has been reached."""
         self._values.append(abs(eps) / self.scale)
         self.mean = sum(self._values) / len(self._values)
@@ -65,14 +67,14 @@ class ConvergenceMonitor(_Crossings):
 
 
 @functools.lru_cache(maxsize=1024)
-def chi2_quantile(q, dof):
-    """chi2.ppf(q, dof), once per process: scipy takes about 100 us a call, and every new filter
+def chi2_quantile(q: float, dof: int) -> float:
+    """chi2.ppf(q, dof), once per process: scipy's ppf is an iterative solve, and every new filter
     (a reset, each Monte Carlo run) asks for the same few."""
     return float(chi2.ppf(q, dof))
 
 
 @functools.lru_cache(maxsize=1024)
-def chi2_exceeded(p, dof):
+def chi2_exceeded(p: float, dof: int) -> float:
     """chi2.isf(p, dof), the value exceeded with probability p, once per process (as chi2_quantile)."""
     return float(chi2.isf(p, dof))
 
@@ -86,7 +88,7 @@ class ConsistencyWindow:
     divided by the window to compare with the mean: a stated false-alarm rate, not a tuned value.
     """
 
-    def __init__(self, window, quantile):
+    def __init__(self, window: int, quantile: float) -> None:
         if window < 1 or not 0.0 < quantile < 1.0:
             raise ValueError(f"consistency needs window >= 1 and 0 < quantile < 1, got {window!r}, {quantile!r}")
         self.quantile = float(quantile)
@@ -96,15 +98,15 @@ class ConsistencyWindow:
         self.limit = math.inf
 
     @property
-    def full(self):
+    def full(self) -> bool:
         return len(self._nis) == self._nis.maxlen
 
     @property
-    def consistent(self):
+    def consistent(self) -> bool:
         """The mean within its limit; a window still filling is judged on its own (smaller) dof."""
         return self.mean <= self.limit
 
-    def update(self, nis, dof):
+    def update(self, nis: float, dof: int) -> None:
         self._nis.append(float(nis))
         self._dof.append(int(dof))
         n, total = len(self._nis), sum(self._dof)
@@ -118,8 +120,8 @@ CONVERGES_ON = ("cm_alpha",)
 
 
 class PrecisionConvergence(_Crossings):
-    """The flight form's rule, stated before it was measured: converged while the estimate is
-    as precise as asked and the filter is consistent.
+    """The flight form's rule, stated a priori (not tuned on its results): converged while the
+    estimate is as precise as asked and the filter is consistent.
 
     Precision: the filter's own 1-sigma of Cm_alpha (or its ratio) at most ``relative_sigma`` of
     the estimate's magnitude, a requirement a user states (1% by default). Consistency: the
@@ -129,7 +131,7 @@ class PrecisionConvergence(_Crossings):
     is the first sample where both hold; the flag follows the rule at every sample.
     """
 
-    def __init__(self, relative_sigma):
+    def __init__(self, relative_sigma: float) -> None:
         if not relative_sigma > 0.0:
             raise ValueError(f"relative_sigma must be > 0, got {relative_sigma!r}")
         self.relative_sigma = float(relative_sigma)
@@ -137,7 +139,7 @@ class PrecisionConvergence(_Crossings):
         self.converged = False
         super().__init__()
 
-    def update(self, value, sigma, consistent):
+    def update(self, value: float, sigma: float, consistent: bool) -> bool:
         self.index = sigma / abs(value) if value else math.inf
         self.converged = self.index <= self.relative_sigma and consistent
         self._record(self.converged)

@@ -12,26 +12,32 @@ flight that ended converged stays OK "converged"), and the staleness is reported
 as diagnostic_msgs' STALE (:func:`inputs_status`).
 """
 
+from __future__ import annotations
+
 import math
+from typing import TYPE_CHECKING
 
 from .convergence import CONVERGES_ON
+
+if TYPE_CHECKING:
+    from .estimator import Estimate
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3     # diagnostic_msgs/DiagnosticStatus levels
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
 class Health:
-    def __init__(self):
-        self.last = None          # the last Estimate
+    def __init__(self) -> None:
+        self.last: Estimate | None = None
 
-    def update(self, estimate):
+    def update(self, estimate: Estimate) -> None:
         self.last = estimate
 
     @property
-    def nis_mean(self):
+    def nis_mean(self) -> float:
         return 0.0 if self.last is None else self.last.nis_mean
 
-    def status(self):
+    def status(self) -> tuple[int, str]:
         """(level, message): the verdict on the newest estimate."""
         e = self.last
         if e is not None and not all(math.isfinite(v) for v in e.state + e.parameters):
@@ -48,7 +54,7 @@ class Health:
         return WARN, "converging"
 
 
-def converged_message(e):
+def converged_message(e: Estimate) -> str:
     """The status of a converged Estimate: what the convergence covers, and which parameters are
     identified (and which not)."""
     split = {True: [], False: []}
@@ -58,14 +64,14 @@ def converged_message(e):
     return f"converged: {', '.join(CONVERGES_ON)} (identified: {', '.join(split[True]) or 'none'}{unresolved})"
 
 
-def verdict(health):
+def verdict(health: Health) -> tuple[int, str]:
     """(level, message) as /diagnostics publishes them, the node and the offline path alike: the
     Health's, an OK one saying what converged and what is identified."""
     level, message = health.status()
     return level, converged_message(health.last) if level == OK else message
 
 
-def inputs_status(stale, timeout):
+def inputs_status(stale: bool, timeout: float) -> tuple[int, str]:
     """(level, message) of the inputs: STALE once no complete sample came for ``timeout`` s."""
     if stale:
         return STALE, f"inputs stale: no complete sample for {timeout:g} s"

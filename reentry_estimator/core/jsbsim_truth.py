@@ -39,15 +39,19 @@ distances from the start along the sea-level surface (not at altitude: (R + h)/R
 down = -altitude above sea level. Roll and heading are continuous, as core/truth.py's.
 """
 
+from __future__ import annotations
+
 import math
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from fluids.atmosphere import ATMOSPHERE_1976
 
 from . import units
-from .truth import measure
+from .case import Case
+from .truth import Flight, FlightPath, measure
 
 # JSBSim's integrator codes (FGPropagate::eIntegrateType; its 0 integrates nothing).
 INTEGRATORS = {"rect_euler": 1, "trapezoidal": 2, "adams_bashforth2": 3, "adams_bashforth3": 4,
@@ -70,7 +74,7 @@ def _coefficient(name, value, slope, mach0):
             f"<difference><p>velocities/mach</p><v>{mach0!r}</v></difference></product></sum>")
 
 
-def aircraft_xml(case):
+def aircraft_xml(case: Case) -> str:
     """The JSBSim aircraft file of ``case``'s vehicle and aerodynamics (text)."""
     v, a = case.vehicle, case.aero
     u, vv, w = case.state0[:3]
@@ -120,7 +124,8 @@ def aircraft_xml(case):
 """
 
 
-def fly(case, aircraft=None, integrator=DEFAULT_INTEGRATOR, rate=DEFAULT_RATE, latitude=0.0, longitude=0.0):
+def fly(case: Case, aircraft: str | Path | None = None, integrator: str = DEFAULT_INTEGRATOR,
+        rate: float = DEFAULT_RATE, latitude: float = 0.0, longitude: float = 0.0) -> FlightPath:
     """The true flight of ``case`` flown by JSBSim, sampled every Dt: (times, truth, specific force)
     as :func:`truth.fly` returns them.
 
@@ -198,7 +203,7 @@ def _state(fdm):
     return row, f
 
 
-def simulate(case, **options):
+def simulate(case: Case, **options: Any) -> Flight:
     """Fly ``case`` in JSBSim (:func:`fly`'s ``options``) and measure it as :func:`truth.simulate`
     does, with the noise of ``case.seed``."""
     return measure(case, fly(case, **options))

@@ -30,18 +30,21 @@ P symmetric positive definite with a bounded condition number, and the Cm_alpha 
 a few of its own sigmas of the truth.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .estimator import Rejected, flight_samples, to_stamp
+from .case import Case, EstimatorConfig
+from .estimator import Estimator, Rejected, Sample, flight_samples, to_stamp
 from .truth import fly, measure, simulate
 
 SCENARIOS = ("undamped", "damped", "looped", "looped_identical")
 
 
-def scenario(name, case, cfg, steps):
+def scenario(name: str, case: Case, cfg: EstimatorConfig, steps: int) -> tuple[list[Sample], EstimatorConfig]:
     """(samples, the estimator settings for them) of scenario ``name`` with ``steps`` samples."""
     if name.startswith("looped"):
         path = fly(case)
@@ -88,7 +91,8 @@ def _condition(P):
     return eig[-1] / eig[0] if eig[0] > 0 else math.inf, eig[0] / eig[-1]
 
 
-def run(estimator, samples, cm_alpha_true, settle=2.0, every=1):
+def run(estimator: Estimator, samples: list[Sample], cm_alpha_true: float, settle: float = 2.0,
+        every: int = 1) -> Endurance:
     """Step ``estimator`` through ``samples``; P is examined at every ``every``-th sample.
 
     The condition number of P in SI units mostly measures the units (Cl/CN_alpha known to 1e-6,

@@ -14,7 +14,7 @@ filter whose CN_alpha is wrong is right if its ratio is (Table 3); the K-model's
 coefficients, the biases m/s^2. ``nees_<P>`` (``nees_cm_alpha`` too) is that NEES: it is the
 coefficient's whenever the filter's CN_alpha is the truth's.
 
-A run that fails (its filter, smoother or statistics raise one of FAILURES on its seed's data)
+A run that fails (its filter, smoother or statistics raise one of errors.FAILURES on its seed's data)
 is one row saying so, with its seed and the reason, and the other runs go on: an ensemble is
 judged on the runs that completed, and says how many did not.
 """
@@ -28,6 +28,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from . import truth as truth_module
+from .errors import FAILURES
 from .estimator import Estimator, flight_samples
 from .flight_models import BIASES, COEFFICIENTS, PARAMETERS, wrap
 from .smoother import smooth_records
@@ -53,12 +54,6 @@ Z2_3_SIGMA = 9.0                  # NEES of one parameter at 3 sigma
 LN_G_COLUMNS = ("ln_g", "ln_g_sigma", "ln_g_true", "nees_ln_g")     # run_one(ln_g=True), ratio model
 LN_G_SUMMARY_COLUMNS = ("ln_g_error_mean", "ln_g_error_se", "nees_ln_g", "nees_ln_g_lo", "nees_ln_g_hi",
                         "nees_ln_g_in_band")                         # summarize() of such runs
-
-
-# What a run's data can make the filter, the smoother or the statistics raise: ValueError (the
-# filter's FilterError of a numerical failure, a smoother's prediction not positive definite, a
-# refused input) and arithmetic errors. Anything else is a bug, and stops the ensemble.
-FAILURES = (ValueError, ArithmeticError)
 
 
 def band(n, dof, level=0.95):

@@ -58,6 +58,7 @@ from scipy.stats import chi2
 
 from . import montecarlo
 from .ekf import ContinuousDiscreteEKF
+from .errors import FAILURES
 from .estimator import Estimator, flight_samples
 from .flight_models import BIASES
 from .kernels import wanted as compiled_wanted
@@ -252,7 +253,7 @@ class Simulator:
         def step(x, k):
             try:
                 x, phi = ekf.propagate(x.tolist(), t[k], exo[k])
-            except (ZeroDivisionError, OverflowError):
+            except ArithmeticError:      # errors.FAILURES' arithmetic half, as the fit's ValueError
                 raise IdentificationError(f"the simulated state left the model at t = {t[k]:.6g} s") from None
             ekf._advance(t[k], exo[k])
             return np.array(x), phi
@@ -281,7 +282,7 @@ class Simulator:
                 raise IdentificationError(f"the simulated state is not finite at t = {self.t[k]:.6g} s")
             try:
                 z, h, H, _ = model.measure(x.tolist(), sample, self.sigma_attitude)
-            except (ZeroDivisionError, OverflowError):
+            except ArithmeticError:
                 raise IdentificationError(f"the model's outputs are not defined at t = {self.t[k]:.6g} s") from None
             Z[k], Y[k], S[k] = z, h, H.dot(D)
         return Z, Y, S
@@ -510,7 +511,7 @@ def run_one(case, cfg, seed, random_initial=False):
     row.update(run=seed, seed=seed, model=cfg.model)
     try:
         fit_ = fit(cfg, samples, x0=start(cfg, samples, initial_offset=offset))
-    except montecarlo.FAILURES as error:
+    except FAILURES as error:
         row.update(converged=0, reason=f"{type(error).__name__}: {' '.join(str(error).split())}")
         return row
     true = montecarlo.true_values(flight)

@@ -35,23 +35,28 @@ time between grid points is reached by one partial step from the grid point befo
 trajectory is the same whatever the sample interval Dt.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from fluids.atmosphere import ATMOSPHERE_1976
 
 from .atmosphere import make_atmosphere
-from .case import MACH_COEFFICIENTS
+from .case import MACH_COEFFICIENTS, Case
 from .kernels import wanted as compiled_wanted
 
 TRUTH_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "north", "east", "down")
+# A true flight as fly() gives it: (times (N+1,), truth (N+1, 12), specific force (N+1, 3)).
+FlightPath = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 class TruthDynamics:
     """Right-hand side of the 12-state rigid-body equations for one case."""
 
-    def __init__(self, case):
+    def __init__(self, case: Case) -> None:
         v = case.vehicle
         self.case = case
         self.atmosphere = make_atmosphere(case.atmosphere)
@@ -69,12 +74,12 @@ class TruthDynamics:
         self.mach0 = self.mach(self.x0) if any(self.slopes) else None
 
     @staticmethod
-    def mach(x):
+    def mach(x: Sequence[float]) -> float:
         """M = V / a(h), a the 1976 Standard Atmosphere's speed of sound whatever gives the density."""
         u, v, w = x[0], x[1], x[2]
         return math.sqrt(u * u + v * v + w * w) / ATMOSPHERE_1976(-x[11]).v_sonic
 
-    def coefficients(self, x):
+    def coefficients(self, x: Sequence[float]) -> tuple[float, ...]:
         """Cx CN_alpha Cm_alpha Cm_q Cl (MACH_COEFFICIENTS) at state x: the ``aero.*`` values
         moved along their Mach slopes from M0; those values themselves when every slope is 0."""
         if self.mach0 is None:
@@ -82,7 +87,7 @@ class TruthDynamics:
         dm = self.mach(x) - self.mach0
         return tuple(c + s * dm for c, s in zip(self.coefficients0, self.slopes))
 
-    def air(self, x):
+    def air(self, x: Sequence[float]) -> tuple[float, float, float, tuple[float, float, float], tuple[float, ...]]:
         """Dynamic pressure, alpha, beta, the body aerodynamic specific force and the coefficients
         (:meth:`coefficients`) at state x."""
         u, v, w = x[0], x[1], x[2]
@@ -94,7 +99,7 @@ class TruthDynamics:
         f = qbar * self.s_m
         return qbar, alpha, beta, (c[0] * f, -c[1] * beta * f, -c[1] * alpha * f), c
 
-    def __call__(self, x):
+    def __call__(self, x: Sequence[float]) -> tuple[float, ...]:
         u, v, w, p, q, r, phi, theta, psi = x[:9]
         qbar, alpha, beta, (ax, ay, az), (_, _, cm_alpha, cm_q, cl) = self.air(x)
         cm_alpha += self.cm_alpha3 * (alpha * alpha + beta * beta)
@@ -120,7 +125,7 @@ class TruthDynamics:
         return (du, dv, dw, dp, dq, dr, dphi, dtheta, dpsi, dn, de, dd)
 
 
-def rk4_step(f, x, h):
+def rk4_step(f: Callable[[tuple[float, ...]], Sequence[float]], x: tuple[float, ...], h: float) -> tuple[float, ...]:
     """One classical Runge-Kutta step of length h for a tuple state."""
     k1 = f(x)
     k2 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)))
@@ -136,7 +141,7 @@ class Flight:
 
     Arrays are indexed by sample k = 0..N at t[k] = k Dt. ``measured`` holds u v w p q r.
     """
-    case: object
+    case: Case
     t: np.ndarray
     truth: np.ndarray               # (N+1, 12) TRUTH_STATES
     specific_force: np.ndarray      # (N+1, 3) true a_x a_y a_z
@@ -145,33 +150,33 @@ class Flight:
     altitude: np.ndarray            # (N+1,) measured h
 
     @property
-    def measured_lateral(self):
+    def measured_lateral(self) -> np.ndarray:
         """Measured (a_y, a_z): the lateral components of the accelerometer."""
         return self.measured_specific_force[:, 1:3]
 
     @property
-    def lateral_acceleration(self):
+    def lateral_acceleration(self) -> np.ndarray:
         """Measured A = hypot(a_y, a_z) (Eq. 12) from the noisy components, by math.hypot exactly
         as a receiver computes it from the lateral_acceleration message (numpy's may differ in the last bit)."""
         return np.array([math.hypot(y, z) for y, z in self.measured_specific_force[:, 1:3].tolist()])
 
     @property
-    def true_lateral_acceleration(self):
+    def true_lateral_acceleration(self) -> np.ndarray:
         return np.hypot(self.specific_force[:, 1], self.specific_force[:, 2])
 
     @property
-    def resultant_angle_of_attack(self):
+    def resultant_angle_of_attack(self) -> np.ndarray:
         """True eta = sqrt(alpha^2 + beta^2) (Eq. 13) with alpha, beta of Eqs. 4-5."""
         u, v, w = self.truth[:, 0], self.truth[:, 1], self.truth[:, 2]
         return np.hypot(np.arctan(w / u), np.arctan(v / u))
 
 
-def simulate(case, compiled=None):
+def simulate(case: Case, compiled: bool | None = None) -> Flight:
     """Fly ``case`` and sample it every Dt; noise comes from ``case.seed`` alone."""
     return measure(case, fly(case, compiled))
 
 
-def fly(case, compiled=None):
+def fly(case: Case, compiled: bool | None = None) -> FlightPath:
     """The true flight of ``case`` sampled every Dt: (times, truth (N+1, 12), specific force (N+1, 3)).
 
     ``compiled``: march in core/kernels/truth.py (the default, see ``kernels.wanted``) or here.
@@ -204,7 +209,7 @@ def fly(case, compiled=None):
     return times, truth, sforce
 
 
-def true_coefficients(flight):
+def true_coefficients(flight: Flight) -> dict[str, np.ndarray]:
     """The truth's coefficients at every sample of ``flight``, at its true Mach number, as an
     estimate is to be judged against: {name: (N+1,) array} for MACH_COEFFICIENTS, ``cm_0`` and
     ``cm_alpha3`` (constant where nothing depends on Mach), and ``mach``."""
@@ -217,7 +222,7 @@ def true_coefficients(flight):
     return out
 
 
-def measure(case, path):
+def measure(case: Case, path: FlightPath) -> Flight:
     """What the sensors make of a true flight ``path`` (from :func:`fly`), with the noise of
     ``case.seed``: another seed is the same flight measured again."""
     times, truth, sforce = path
@@ -226,7 +231,7 @@ def measure(case, path):
     # Draw every noise stream, always in this order, so one sigma never changes another's draws.
     z_vel = rng.standard_normal((n + 1, 3))
     z_rate = rng.standard_normal((n + 1, 3))
-    rng.standard_normal(n + 1)           # a stream once used for noise on A alone: kept for the order
+    rng.standard_normal(n + 1)           # measures nothing: drawn so that the streams after it keep their draws
     z_alt = rng.standard_normal(n + 1)
     z_sf = rng.standard_normal((n + 1, 3))
     measured = np.hstack([truth[:, 0:3] + case.sigma_velocity * z_vel,
@@ -237,7 +242,7 @@ def measure(case, path):
                   altitude=-truth[:, 11] + case.sigma_altitude * z_alt)
 
 
-def quaternion_from_euler(phi, theta, psi):
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
     """(x, y, z, w) of the body FRD attitude relative to NED for 3-2-1 Euler angles."""
     cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
     cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)

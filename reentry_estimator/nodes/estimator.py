@@ -34,6 +34,7 @@ from ..bag.reader import BagError
 from ..core.assembler import ACCEPTED, HELD, RESET, STAMP, SampleAssembler, read_assembler
 from ..core.case import read_estimator
 from ..core.convergence import CONVERGES_ON
+from ..core.errors import FAILURES
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, STALE, Health, converged_message, inputs_status, verdict
 from ..core.params import Reader
@@ -109,8 +110,8 @@ class EstimatorNode(Node):
             if name == "velocity":
                 kind, to_values = convert.VELOCITY_TYPES[s.velocity_type]
             self.input_types[name] = (topic, convert.type_name(kind), to_values)
-            # Raw: the CDR bytes are decoded by bag/cdr as offline (messages.decode_light), several
-            # times faster than rclpy's message objects, to the same values.
+            # Raw: the CDR bytes are decoded by bag/cdr as offline (messages.decode_light), to the
+            # values rclpy's message objects would hold, without building those objects.
             self.inputs[name] = self.create_subscription(kind, topic, self._input_callback(name), qos_in, raw=True)
         pub = functools.partial(create_output, self)
         self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
@@ -245,7 +246,7 @@ class EstimatorNode(Node):
             for n, sub in self.inputs.items():
                 queue = [(i["received_timestamp"], d, n) for d, i in drain(sub)]
                 queues.append([(-1, data, n)] + queue if n == name else queue)
-            debug = self._debug       # once a callback: asking costs 2 us
+            debug = self._debug       # asked once a callback, not once a message
             for _, d, n in heapq.merge(*queues, key=_first):
                 self._take(n, d, debug)
         return callback
@@ -339,7 +340,7 @@ class EstimatorNode(Node):
                     self._debug_samples(ready[first:end], seen, estimator)
                 used |= end > i
                 i = end          # every sample consumed, the rejected ones too
-            except (ValueError, ArithmeticError) as error:
+            except FAILURES as error:
                 i = first + estimator.consumed
                 self.errors += 1
                 self.get_logger().error(f"filter step failed at {ready[i].stamp * 1e-9:.6f} s: {error}")

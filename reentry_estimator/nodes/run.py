@@ -16,8 +16,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 
-from ..bag.reader import BagError
-from ..core.params import ParameterError
+from ..core.errors import FAILURES
 from ..executables import (deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain,
                            received, say)
 from ..share import config_dir
@@ -179,7 +178,7 @@ def _life(name, node_class, argv, node_kwargs, files, doc, built):
     built.append(node)
     try:
         node.__init__(**node_kwargs)
-    except (ParameterError, ValueError, BagError) as error:
+    except FAILURES as error:
         say(f"{name}: error: {error}")
         return 2
     executor = new_executor(built)

@@ -7,24 +7,30 @@ again by the reference, which raises its own error. Each kernel takes the Mach p
 drops the Mach code at compile time, so such a flight runs the march that Eq. 2 alone would.
 """
 
+from __future__ import annotations
+
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from .models import ATMOSPHERE_CODES, density, us1976_sonic_speed
 
+if TYPE_CHECKING:
+    from ..truth import TruthDynamics
+
 # The parameter vector of one case (T_C: MACH_COEFFICIENTS at M0) and the Mach parameters.
 (T_ATM, T_S_M, T_SD_IX, T_SD_I, T_K, T_HALF_D, T_G, T_CM_0, T_CM_ALPHA3, T_C) = range(10)
 M_MACH0, M_SLOPE = 0, 1        # M0, then the slopes in MACH_COEFFICIENTS order
 
 
-def both(signature):
+def both(signature: str) -> list[str]:
     """An explicit signature with the Mach parameters ``{mprm}`` as None and as an array."""
     return [signature.format(mprm=kind) for kind in ("none", "float64[::1]")]
 
 
-def pack(dynamics):
+def pack(dynamics: TruthDynamics) -> tuple[np.ndarray, np.ndarray | None]:
     """(parameter vector, Mach parameters or None) of a :class:`truth.TruthDynamics`."""
     d = dynamics
     prm = np.array([ATMOSPHERE_CODES[d.atmosphere.name], d.s_m, d.sd_ix, d.sd_i, d.k, d.half_d, d.g,
