@@ -19,20 +19,28 @@ is one row saying so, with its seed and the reason, and the other runs go on: an
 judged on the runs that completed, and says how many did not.
 """
 
+from __future__ import annotations
+
 import csv
 import itertools
 import math
+import os
+from collections.abc import Callable, Container, Iterable, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
 
 from . import truth as truth_module
+from .case import Case, EstimatorConfig
 from .errors import FAILURES
-from .estimator import Estimator, flight_samples
+from .estimator import Estimator, Sample, flight_samples
 from .flight_models import BIASES, COEFFICIENTS, PARAMETERS, wrap
 from .smoother import smooth_records
-from .truth import TruthDynamics, simulate
+from .truth import Flight, FlightPath, TruthDynamics, simulate
+
+Row = dict[str, Any]               # a row of runs.csv or of summary.csv, by column
 
 TIMES = (0.5, 1.0, 2.0)           # s: where summarize() looks, besides each run's Tf
 ANGLES = ("phi", "theta")
@@ -56,7 +64,7 @@ LN_G_SUMMARY_COLUMNS = ("ln_g_error_mean", "ln_g_error_se", "nees_ln_g", "nees_l
                         "nees_ln_g_in_band")                         # summarize() of such runs
 
 
-def band(n, dof, level=0.95):
+def band(n: int, dof: float, level: float = 0.95) -> tuple[float, float]:
     """Two-sided ``level`` band of the mean of n chi-square values with ``dof`` degrees of freedom in all.
 
     ``dof`` is the total over the n values (n d when each has d): their sum is chi-square(dof).
@@ -66,7 +74,7 @@ def band(n, dof, level=0.95):
     return float(lo) / n, float(hi) / n
 
 
-def true_values(flight):
+def true_values(flight: Flight) -> dict[str, np.ndarray]:
     """{name: (N+1,) array} of the truth at every sample: each of COEFFICIENTS and ``cn_alpha``,
     and the accelerometer biases (m/s^2).
 
@@ -84,13 +92,13 @@ def true_values(flight):
     return out
 
 
-def is_ratio(model, parameter):
+def is_ratio(model: str, parameter: str) -> bool:
     """Whether the ``model``'s state of ``parameter`` is a ratio over CN_alpha (the ratio model's
     coefficients): it is then judged against the true coefficient over the true CN_alpha."""
     return model == "ratio" and parameter in COEFFICIENTS
 
 
-def true_ln_g(flight, true=None):
+def true_ln_g(flight: Flight, true: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """(N+1,) ln G of the truth at every sample, G = qbar S CN_alpha / m: the ratio model's force
     scale (its a_y = -beta G, a_z = -alpha G) as the truth has it, qbar = rho(h) V^2 / 2 from the
     truth's state and *its* atmosphere (``environment.atmosphere``), CN_alpha the true one at the
@@ -103,7 +111,8 @@ def true_ln_g(flight, true=None):
     return np.log(qbar * dyn.s_m * np.asarray(true["cn_alpha"], dtype=float))
 
 
-def truth_states(est, flight, true=None, ln_g=False):
+def truth_states(est: Estimator, flight: Flight, true: dict[str, np.ndarray] | None = None,
+                 ln_g: bool = False) -> tuple[np.ndarray, list[int]]:
     """(truth (N+1, m), their indices in the filter's state): the states that have a truth.
 
     u v w p q r and phi theta come from the truth flight, each estimated parameter from
@@ -124,7 +133,7 @@ def truth_states(est, flight, true=None, ln_g=False):
     return np.column_stack([columns[names[i]] for i in idx]), idx
 
 
-def state_errors(est, x, truth, idx):
+def state_errors(est: Estimator, x: Any, truth: np.ndarray, idx: Sequence[int]) -> np.ndarray:
     """x - truth over ``idx``, a row per sample, angles taken the short way round ([-pi, pi))."""
     names = est.model.state_names
     err = np.asarray(x, dtype=float)[:, idx] - truth
@@ -134,7 +143,7 @@ def state_errors(est, x, truth, idx):
     return err
 
 
-def nees(est, x, P, truth, idx):
+def nees(est: Estimator, x: Any, P: Any, truth: np.ndarray, idx: Sequence[int]) -> np.ndarray:
     """Per sample: e^T P_m^-1 e, e the :func:`state_errors` and P_m the marginal covariance of
     ``idx`` (a solve, not an inverse); one batched solve over the stack P of a whole run."""
     err = state_errors(est, x, truth, idx)
@@ -142,7 +151,8 @@ def nees(est, x, P, truth, idx):
     return np.einsum("ki,ki->k", err, np.linalg.solve(Pm, err[:, :, None])[:, :, 0])
 
 
-def initial_offset(est, flight, sample, seed, own_start=()):
+def initial_offset(est: Estimator, flight: Flight, sample: Sample, seed: int,
+                   own_start: Iterable[str] = ()) -> list[float]:
     """The offset that puts the filter's initial estimate at truth + a draw from N(0, P0).
 
     The draw is deterministic per run seed: L z, L the Cholesky factor of P0's marginal over
@@ -169,7 +179,9 @@ def initial_offset(est, flight, sample, seed, own_start=()):
     return offset.tolist()
 
 
-def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_start=(), ln_g=False, path=None):
+def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = False, rng_seed: int | None = None,
+            run: int | None = None, own_start: Iterable[str] = (), ln_g: bool = False,
+            path: FlightPath | None = None) -> list[Row]:
     """Fly noise seed ``seed``, filter it; one row (dict) per sample, t = 0 (the initial estimate) first.
 
     ``random_initial`` starts the filter at the truth plus a draw from N(0, P0) (the paper's
@@ -196,7 +208,7 @@ def run_one(case, cfg, seed, random_initial=False, rng_seed=None, run=None, own_
         return [row]
 
 
-def row_columns(est, ln_g=False):
+def row_columns(est: Estimator, ln_g: bool = False) -> tuple[str, ...]:
     """The columns of a run's rows with estimator ``est``: RUN_COLUMNS, :func:`parameter_columns`,
     and LN_G_COLUMNS if ``ln_g`` and the model has ln G."""
     with_ln_g = ln_g and "ln_g" in est.model.state_names
@@ -274,7 +286,7 @@ def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, pa
     return [dict(zip(keys, row), **constant) for row in zip(*values)]
 
 
-def parameter_columns(names):
+def parameter_columns(names: Iterable[str]) -> tuple[str, ...]:
     """The columns a run estimating ``names`` has beyond RUN_COLUMNS, in order: per parameter P
     its value, sigma and truth (coefficients, biases in m/s^2), for a coefficient the same over
     CN_alpha (the filter's for the estimate, the truth's for the truth), its prior sigma, whether
@@ -289,13 +301,15 @@ def parameter_columns(names):
     return tuple(c for c in cols if c not in RUN_COLUMNS)
 
 
-def estimated(row):
+def estimated(row: Container[str]) -> list[str]:
     """The parameters a row (of a run, or of a summary) carries, in PARAMETERS order: those with
     a NEES (Cm_alpha is estimated by every filter)."""
     return [p for p in PARAMETERS if "nees_" + p in row]
 
 
-def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=(), ln_g=False, path=None):
+def run_many(case: Case, cfg: EstimatorConfig, runs: int, random_initial: bool = False,
+             progress: Callable[[int], object] | None = None, own_start: Iterable[str] = (), ln_g: bool = False,
+             path: FlightPath | None = None) -> list[Row]:
     """Runs with seeds 1..runs, one after the other; ``progress(i)`` after the i-th. All rows, in order.
     ``random_initial``, ``own_start``, ``ln_g``, ``path``: as :func:`run_one`."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
@@ -308,7 +322,7 @@ def run_many(case, cfg, runs, random_initial=False, progress=None, own_start=(),
     return rows
 
 
-def by_run(rows):
+def by_run(rows: Iterable[Row]) -> dict[int, list[Row]]:
     """The rows of the runs that completed, grouped per run, in order: {run: [rows]}."""
     runs = {}
     for r in rows:
@@ -317,7 +331,7 @@ def by_run(rows):
     return runs
 
 
-def failures(rows):
+def failures(rows: Iterable[Row]) -> list[Row]:
     """The rows of the runs that failed (one each), in order."""
     return [r for r in rows if r["failed"]]
 
@@ -328,7 +342,7 @@ def _nearest(rows, t, half):
     return best if abs(best["t_s"] - t) <= half else None
 
 
-def parameter_summary_columns(names):
+def parameter_summary_columns(names: Iterable[str]) -> tuple[str, ...]:
     """The summary's columns for the estimated ``names`` beyond SUMMARY_COLUMNS: per parameter P
     the mean error and its standard error, absolute and in % of the truth (NaN where the truth
     is 0), of what the filter estimates (the ratio model's ratio, else the value; see
@@ -347,7 +361,7 @@ def _mean_and_se(values):
     return float(values.mean()), float(values.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
 
 
-def statistics(picked, runs, label, t, names=()):
+def statistics(picked: Sequence[Row], runs: int, label: str, t: float, names: Sequence[str] = ()) -> Row:
     """The summary of one time over the rows ``picked`` (one per run), with the parameters ``names``."""
     n = len(picked)
     out = dict(time=label, t_s=t, n=n, runs=runs, converged=sum(r["converged"] for r in picked))
@@ -395,7 +409,7 @@ def statistics(picked, runs, label, t, names=()):
     return out
 
 
-def summarize(rows, runs, times=TIMES):
+def summarize(rows: Sequence[Row], runs: int, times: Iterable[float] = TIMES) -> list[Row]:
     """One dict per time: at ``times`` (clipped to the last sample) and at each run's own Tf ("Tf").
 
     At a time, each run contributes its sample nearest to it (within half a sample interval);
@@ -430,7 +444,7 @@ def summarize(rows, runs, times=TIMES):
     return out
 
 
-def time_series(rows):
+def time_series(rows: Iterable[Row]) -> dict[str, np.ndarray]:
     """Per sample time over the runs: t, n, mean NEES of Cm_alpha and of the state, mean NIS, and
     the total dof of each (for :func:`band`): what plot_consistency draws."""
     groups = {}
@@ -467,18 +481,18 @@ def _union(records, fixed, extra):
     return fixed + tuple(c for c in extra(estimated(present)) if c in present)
 
 
-def write_runs_csv(path, rows):
+def write_runs_csv(path: str | os.PathLike[str], rows: Sequence[Row]) -> None:
     """Every sample of every run: RUN_COLUMNS, then the parameter columns of the union over the
     runs (:func:`parameter_columns`); numbers by repr, so they round-trip exactly."""
     _write(path, _union(rows, RUN_COLUMNS, parameter_columns), rows)
 
 
-def write_summary_csv(path, summary):
+def write_summary_csv(path: str | os.PathLike[str], summary: Sequence[Row]) -> None:
     """The summary: SUMMARY_COLUMNS, then :func:`parameter_summary_columns`; in-band flags as 1/0."""
     _write(path, _union(summary, SUMMARY_COLUMNS, parameter_summary_columns), summary)
 
 
-def format_summary(summary, title=""):
+def format_summary(summary: Sequence[Row], title: str = "") -> str:
     """The summary as a compact fixed-width table, one line per time."""
     head = (f"{'time':>5} {'t_s':>6} {'n':>4} {'conv':>4} {'err%':>8} {'sd%':>7} {'max|z|':>6}  "
             f"{'NEES Cma [95% band]':<27} {'NEES state [band]':<29} {'NIS [band]':<27} "

@@ -50,16 +50,21 @@ from the residuals after every step of theta (the relaxation algorithm, ch. 6.4)
 Plain numpy (+ the compiled propagation of core/kernels when that path runs), no ROS.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
 
 from . import montecarlo
+from .case import Case, EstimatorConfig
 from .ekf import ContinuousDiscreteEKF
 from .errors import FAILURES
-from .estimator import Estimator, flight_samples
+from .estimator import Estimator, Layout, Sample, flight_samples
 from .flight_models import BIASES
 from .kernels import wanted as compiled_wanted
 from .smoother import smooth_records
@@ -109,30 +114,30 @@ class Fit:
     predicted: np.ndarray     # (N, m) the model's outputs
     R: np.ndarray             # ML measurement noise variances per output
     noise: np.ndarray         # the variances the filter assumes per output
-    layout: object = field(repr=False, default=None)   # the filter's Layout: where the parameters are
+    layout: Layout = field(repr=False)   # the filter's Layout: where the parameters are
 
     @property
-    def residuals(self):
+    def residuals(self) -> np.ndarray:
         return self.measured - self.predicted
 
     @property
-    def rms(self):
+    def rms(self) -> np.ndarray:
         """Residual RMS per output (the square root of the ML R)."""
         return np.sqrt(self.R)
 
     @property
-    def excess(self):
+    def excess(self) -> np.ndarray:
         """Per output, the ML noise variance over the one assumed."""
         return self.R / self.noise
 
     @property
-    def unexplained(self):
+    def unexplained(self) -> tuple[str, ...]:
         """The outputs whose residuals exceed the assumed noise beyond :func:`residual_limit`."""
         limit = residual_limit(len(self.t), len(self.outputs))
         return tuple(o for o, x in zip(self.outputs, self.excess) if x > limit)
 
     @property
-    def r2(self):
+    def r2(self) -> np.ndarray:
         """Per output, the fraction of the measured output's variance the model explains."""
         z = self.measured
         total = np.sum((z - z.mean(axis=0)) ** 2, axis=0)
@@ -140,31 +145,31 @@ class Fit:
             return 1.0 - np.sum(self.residuals ** 2, axis=0) / total
 
     @property
-    def correlation(self):
+    def correlation(self) -> np.ndarray:
         """The correlation matrix of the estimated parameters (the filter's Layout)."""
         return self.layout.correlation(self.covariance)
 
     # The estimated parameters (the filter's Layout) in value units, as Estimate gives them.
     @property
-    def parameter_names(self):
+    def parameter_names(self) -> tuple[str, ...]:
         return self.layout.names
 
     def _read(self, values):
         return tuple(float(values[i]) * abs(s) for i, s in zip(self.layout.index, self.layout.scales))
 
     @property
-    def values(self):
+    def values(self) -> tuple[float, ...]:
         return tuple(float(self.theta[i]) * s for i, s in zip(self.layout.index, self.layout.scales))
 
     @property
-    def sigmas(self):
+    def sigmas(self) -> tuple[float, ...]:
         return self._read(self.crb)
 
     @property
-    def sigmas_corrected(self):
+    def sigmas_corrected(self) -> tuple[float, ...]:
         return self._read(self.crb_corrected)
 
-    def ratios(self, values):
+    def ratios(self, values: Sequence[float]) -> tuple[float, ...]:
         """Each coefficient of ``values`` (value units) over the filter's CN_alpha, NaN for a bias."""
         cna = self.layout.cn_alpha
         return tuple(math.nan if n in BIASES else v / cna for n, v in zip(self.layout.names, values))
@@ -173,13 +178,13 @@ class Fit:
 OUTPUTS = ("u", "v", "w", "p", "q", "r", "a_x", "a_y", "a_z", "phi", "theta")
 
 
-def residual_limit(N, m):
+def residual_limit(N: int, m: int) -> float:
     """The ML variance over the assumed one that an output of N samples exceeds with probability
     FALSE_ALARM / m when the model is right and the noise as assumed: chi2(N) / N."""
     return float(chi2.ppf(1.0 - FALSE_ALARM / m, N)) / N
 
 
-def assumed_noise(cfg, sim):
+def assumed_noise(cfg: EstimatorConfig, sim: Simulator) -> np.ndarray:
     """Per output, the measurement variance the filter takes: the samples' own (the mean of
     those given, ``Sample.variances``) where they carry them, else ``estimator.measurement_sigma``."""
     sigma = dict(u=cfg.sigma_velocity, v=cfg.sigma_velocity, w=cfg.sigma_velocity, p=cfg.sigma_rate,
@@ -197,7 +202,8 @@ def assumed_noise(cfg, sim):
 class Simulator:
     """The model's outputs over a record and their sensitivities to its initial state."""
 
-    def __init__(self, model, samples, substeps, sigma_attitude, compiled=None):
+    def __init__(self, model: Any, samples: Sequence[Sample], substeps: int, sigma_attitude: float,
+                 compiled: bool | None = None) -> None:
         if len(samples) < 2:
             raise IdentificationError(f"{len(samples)} sample(s): output error needs a record of two at least")
         self.model, self.samples = model, list(samples)
@@ -259,7 +265,8 @@ class Simulator:
             return np.array(x), phi
         return step
 
-    def run(self, x0, jumps=()):
+    def run(self, x0: Sequence[float] | np.ndarray,
+            jumps: Iterable[tuple[int, int, float]] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z (N, m), y (N, m), S (N, m, n + J)): the measured outputs (angles taken the short way
         round from the prediction), the model's from x0 and their sensitivities to x0 and to the
         J ``jumps``, (sample k, state i, increment): the state i stepped by the increment at
@@ -288,7 +295,7 @@ class Simulator:
         return Z, Y, S
 
 
-def ml_cost(v):
+def ml_cost(v: np.ndarray) -> tuple[float, np.ndarray]:
     """(J, R) of residuals v (N, m) at R's ML estimate, the mean residual square per output."""
     N, m = v.shape
     R = np.mean(v * v, axis=0)
@@ -299,13 +306,13 @@ def ml_cost(v):
     return 0.5 * N * float(np.sum(np.log(R))) + 0.5 * N * m, R
 
 
-def information(S, R):
+def information(S: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """M = sum_k S_k^T R^-1 S_k and R^-1 S_k."""
     W = S / R[None, :, None]
     return np.einsum("kmi,kmj->ij", S, W), W
 
 
-def invert(M, names):
+def invert(M: np.ndarray, names: Sequence[str]) -> np.ndarray:
     """M^-1, or an IdentificationError naming what the record does not determine."""
     d = np.sqrt(np.diag(M))
     if not np.all(d > 0.0):
@@ -319,7 +326,7 @@ def invert(M, names):
     return (V / w).dot(V.T) / np.outer(d, d)
 
 
-def correlated_lags(v, z=WHITE_BAND):
+def correlated_lags(v: np.ndarray, z: float = WHITE_BAND) -> list[int]:
     """Per output, the lags over which its residuals are correlated: up to the last before the
     first lag whose sample autocorrelation lies inside +-z/sqrt(N), where white residuals' fall
     with probability 95% (Bartlett: each is N(0, 1/N) for white noise). 0 for white residuals."""
@@ -333,7 +340,7 @@ def correlated_lags(v, z=WHITE_BAND):
     return lags
 
 
-def coloured(W, v, Minv):
+def coloured(W: np.ndarray, v: np.ndarray, Minv: np.ndarray) -> np.ndarray:
     """Morelli & Klein's covariance for coloured residuals: M^-1 (sum_i sum_j W_i^T Rvv(i-j) W_j)
     M^-1 with W_k = R^-1 S_k and Rvv(tau) = 1/N sum_k v_{k+tau} v_k^T, per output (the outputs'
     noises are independent, R diagonal), the lags tau < 0 the mirror of tau > 0.
@@ -355,7 +362,8 @@ def coloured(W, v, Minv):
     return Minv.dot(total).dot(Minv)
 
 
-def start(cfg, samples, compiled=None, initial_offset=None):
+def start(cfg: EstimatorConfig, samples: Sequence[Sample], compiled: bool | None = None,
+          initial_offset: Sequence[float] | None = None) -> Sequence[float]:
     """The filter's smoothed estimate of the whole state at the first sample: the filter over the
     record, then its RTS pass (core/smoother.py). Output error's cost is not convex in the
     parameters that set the motion's frequencies (Cm_alpha: a model that oscillates at another
@@ -376,13 +384,13 @@ def start(cfg, samples, compiled=None, initial_offset=None):
     return est.model.internal(xs[0].tolist(), Ps[0])[0]
 
 
-def held_states(model, attitude_measured):
+def held_states(model: Any, attitude_measured: bool) -> tuple[str, ...]:
     """The states output error holds at their start (see the module docstring): roll and pitch
     unless the IMU measures them."""
     return ("phi", "theta") if model.attitude and not attitude_measured else ()
 
 
-def rate_knots(model, t, spacing=None):
+def rate_knots(model: Any, t: Sequence[float] | np.ndarray, spacing: float | None = None) -> list[tuple[int, int]]:
     """[(sample index, state index)] of the ratio model's d ln G/dt steps: one every ``spacing`` s
     (default RATE_KNOT_SPACING) after the first sample, as long as a whole spacing of the record
     follows (a rate that holds for less than that is the last one's: a step at the last sample
@@ -396,7 +404,8 @@ def rate_knots(model, t, spacing=None):
     return [(int(k), i) for k in np.flatnonzero(np.diff(cells) > 0) + 1 if t[k] <= t[-1] - spacing + 1e-9]
 
 
-def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
+def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | None = None,
+        compiled: bool | None = None, max_iterations: int = MAX_ITERATIONS) -> Fit:
     """The output-error fit of one run's ``samples`` with the flight-form model of ``cfg``.
 
     ``x0``: the starting guess of the whole initial state (the model's state layout, in the
@@ -484,7 +493,7 @@ def fit(cfg, samples, x0=None, compiled=None, max_iterations=MAX_ITERATIONS):
                layout=est.layout)
 
 
-def run_columns(model, names):
+def run_columns(model: str, names: Iterable[str]) -> tuple[str, ...]:
     """identify_runs.csv's columns (``montecarlo --method output-error``): the run, the NEES of the
     parameter vector against the raw and the corrected covariance, then for each estimated
     parameter P its fit, raw and corrected bounds and truth, and for a coefficient the
@@ -498,7 +507,7 @@ def run_columns(model, names):
     return out
 
 
-def run_one(case, cfg, seed, random_initial=False):
+def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = False) -> dict[str, Any]:
     """Fly noise seed ``seed`` (truth.simulate, as montecarlo.run_one does) and fit it: one row of
     :func:`run_columns`. ``random_initial``: the filter that gives the fit its start (:func:`start`)
     starts at the truth plus montecarlo's draw from P0 for that seed. A fit that cannot be made
@@ -533,7 +542,8 @@ def run_one(case, cfg, seed, random_initial=False):
     return row
 
 
-def run_chunk(case, cfg, first, stop, random_initial):
+def run_chunk(case: Case, cfg: EstimatorConfig, first: int, stop: int,
+              random_initial: bool) -> tuple[tuple[str, ...], list[tuple[Any, ...]]]:
     """:func:`run_one` for seeds first..stop-1 (one Dask task): (keys, [values of a row])."""
     rows = [run_one(case, cfg, seed, random_initial) for seed in range(first, stop)]
     keys = tuple(rows[0]) if rows else ()
@@ -544,7 +554,7 @@ SUMMARY_COLUMNS = ("parameter", "judged", "n", "error_mean", "error_sd", "crb_me
                    "nees", "nees_corrected", "nees_lo", "nees_hi", "nees_in_band", "nees_corrected_in_band")
 
 
-def summarize(rows, model):
+def summarize(rows: Sequence[dict[str, Any]], model: str) -> list[dict[str, Any]]:
     """identify_summary.csv's rows: per estimated parameter, over the runs that converged, the
     mean and sd of its error, its mean bounds and the mean NEES against the raw and the corrected
     bounds with the two-sided 95% band for that many runs (montecarlo.band); then the parameter

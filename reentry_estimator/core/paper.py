@@ -6,13 +6,22 @@ simulated data. Tc is the measured wall time of the filter steps up to convergen
 machine (the paper's 320-type computer took 78.5 Tf for the ratio model).
 """
 
+from __future__ import annotations
+
 import time
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 from .case import check_dt, read_case, read_estimator
 from .estimator import Estimator, flight_samples
 from .params import ParameterError, Reader, load_params
 from .truth import simulate
+
+if TYPE_CHECKING:
+    from .case import Case, EstimatorConfig
+    from .estimator import Estimate
+    from .truth import Flight
 
 MODELS = ("kelsey", "ratio")
 
@@ -55,21 +64,21 @@ class Group:
 class RunResult:
     """One model over one flight: convergence and the estimates at convergence and at the end."""
     model: str
-    k: int                 # samples to the first crossing (None if it never converged)
-    k_settled: int         # samples after which the index stayed below the threshold
-    tf: float
-    tf_settled: float
-    tc: float              # measured filter wall time to convergence, s
-    tc_total: float        # measured filter wall time over the whole flight, s
+    k: int | None            # samples to the first crossing (None if it never converged)
+    k_settled: int | None    # samples after which the index stayed below the threshold
+    tf: float | None
+    tf_settled: float | None
+    tc: float | None         # measured filter wall time to convergence, s
+    tc_total: float          # measured filter wall time over the whole flight, s
     flight_time: float
-    cm_alpha: float        # Cm_alpha hat at convergence (ratio model: ratio x CN_alpha)
-    cm_alpha_ratio: float  # Cm_alpha hat / CN_alpha of the filter, at convergence
+    cm_alpha: float          # Cm_alpha hat at convergence (ratio model: ratio x CN_alpha)
+    cm_alpha_ratio: float    # Cm_alpha hat / CN_alpha of the filter, at convergence
     cl: float
     cm_alpha_final: float
-    estimates: list
+    estimates: list[Estimate]
 
 
-def read_groups(params):
+def read_groups(params: Mapping[str, Any]) -> tuple[list[Group], list[float]]:
     """Table 2's groups (``table2.groupN.*``) and Table 3's filter CN_alpha values."""
     groups = []
     while any(key.startswith(f"table2.group{len(groups) + 1}.") for key in params):
@@ -91,7 +100,7 @@ def read_groups(params):
     return groups, cn_alphas
 
 
-def run_filter(flight, cfg):
+def run_filter(flight: Flight, cfg: EstimatorConfig) -> RunResult:
     """Run one filter over a flight from the true initial state, timing each step."""
     est = Estimator(cfg, initial_state=flight.case.state0[:6])
     samples = flight_samples(flight)
@@ -115,7 +124,7 @@ def run_filter(flight, cfg):
                      estimates=estimates)
 
 
-def run_table2(case, cfg, groups):
+def run_table2(case: Case, cfg: EstimatorConfig, groups: Sequence[Group]) -> dict[int, dict[str, RunResult]]:
     """Every group, both models on the same simulated data: {group number: {model: RunResult}}."""
     results = {}
     for g in groups:
@@ -125,20 +134,22 @@ def run_table2(case, cfg, groups):
     return results
 
 
-def run_table3(case, cfg, cn_alphas):
+def run_table3(case: Case, cfg: EstimatorConfig,
+               cn_alphas: Sequence[float]) -> dict[float, dict[str, RunResult]]:
     """Both models with a filter CN_alpha that may differ from the truth's: {CN_alpha: {model: RunResult}}."""
     flight = simulate(case)
     return {cna: {m: run_filter(flight, replace(cfg, model=m, cn_alpha=cna)) for m in MODELS}
             for cna in cn_alphas}
 
 
-def run_atmosphere_check(case, cfg):
+def run_atmosphere_check(case: Case, cfg: EstimatorConfig) -> dict[str, RunResult]:
     """Fly the truth through the 1976 standard atmosphere; the K-model keeps assuming Eq. 7."""
     flight = simulate(replace(case, atmosphere="us1976"))
     return {m: run_filter(flight, replace(cfg, model=m)) for m in MODELS}
 
 
-def load(case_file, estimator_file, paper_file):
+def load(case_file: str, estimator_file: str,
+         paper_file: str) -> tuple[Case, EstimatorConfig, tuple[list[Group], list[float]]]:
     """Case, estimator settings and experiments from the three params files."""
     params = load_params(case_file, estimator_file, paper_file)
     paper_keys = {k: v for k, v in params.items() if k.startswith(("table2.", "table3."))}
@@ -155,7 +166,8 @@ TABLE2_COLUMNS = ("group", "case", "model", "k", "Tf_s", "Tc_s", "Tc_over_Tf", "
 TABLE3_COLUMNS = ("CNa_filter", "model", "Cma_hat", "Cma_bar_hat")
 
 
-def table2_rows(groups, results, cm_alpha_true):
+def table2_rows(groups: Sequence[Group], results: dict[int, dict[str, RunResult]],
+                cm_alpha_true: float) -> Iterator[tuple[Any, ...]]:
     for g in groups:
         for m in MODELS:
             r = results[g.number][m]
@@ -163,7 +175,7 @@ def table2_rows(groups, results, cm_alpha_true):
                    r.cm_alpha, r.cm_alpha / cm_alpha_true, r.cl)
 
 
-def table3_rows(results):
+def table3_rows(results: dict[float, dict[str, RunResult]]) -> Iterator[tuple[Any, ...]]:
     for cna, by_model in results.items():
         for m in MODELS:
             yield (cna, m, by_model[m].cm_alpha, by_model[m].cm_alpha_ratio)
@@ -177,7 +189,8 @@ def _opt(value, fmt):
     return "never" if value is None else format(value, fmt)
 
 
-def format_table2(groups, results, cm_alpha_true):
+def format_table2(groups: Sequence[Group], results: dict[int, dict[str, RunResult]],
+                  cm_alpha_true: float) -> str:
     """Ours beside the paper's, one line per group and model."""
     lines = ["Table 2: filtering results (ours | paper). Tf first crossing (settled), k samples;",
              "         Tc measured here; Cm_alpha hat at convergence (/ true); Cl hat at convergence.",
@@ -197,7 +210,7 @@ def format_table2(groups, results, cm_alpha_true):
     return "\n".join(lines)
 
 
-def format_table3(results):
+def format_table3(results: dict[float, dict[str, RunResult]]) -> str:
     lines = ["Table 3: coefficients and ratios vs the filter's CN_alpha (truth CN_alpha = 4.0) (ours | paper)",
              f"{'CNa':>5} {'model':<7} {'Cma hat':>9} {'Cma/CNa':>9} | {'paper':>8} {'paper':>8}"]
     for cna, by_model in results.items():
@@ -209,7 +222,7 @@ def format_table3(results):
     return "\n".join(lines)
 
 
-def format_atmosphere(results, cm_alpha_true):
+def format_atmosphere(results: dict[str, RunResult], cm_alpha_true: float) -> str:
     lines = ["Truth flown through the U.S. Standard Atmosphere 1976; the K-model still assumes Eq. 7",
              "(about half the 1976 density at 100,000 ft). The ratio model needs no atmosphere:"]
     for m in MODELS:
