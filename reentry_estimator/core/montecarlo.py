@@ -14,9 +14,10 @@ filter whose CN_alpha is wrong is right if its ratio is (Table 3); the K-model's
 coefficients, the biases m/s^2. ``nees_<P>`` (``nees_cm_alpha`` too) is that NEES: it is the
 coefficient's whenever the filter's CN_alpha is the truth's.
 
-A run that fails (its filter, smoother or statistics raise one of errors.FAILURES on its seed's data)
-is one row saying so, with its seed and the reason, and the other runs go on: an ensemble is
-judged on the runs that completed, and says how many did not.
+A run that fails (its filter, smoother or statistics raise one of errors.FAILURES on its seed's
+data) is one row saying so, with its seed and the reason, and the other runs go on: an ensemble
+is judged on the runs that completed, and says how many did not; anything else is a bug, and
+stops the ensemble.
 """
 
 from __future__ import annotations
