@@ -103,19 +103,20 @@ class SampleAssembler:
         self.timeout = int(round(cfg.timeout * 1e9))
         self.jump = int(round(cfg.backward_jump * 1e9))
         self.counts = {k: 0 for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP, "incomplete", "resets", "samples")}
-        self.holding = {}         # topic -> its input far from its stream, until the next decides
+        self.holding: dict[str, tuple] = {}         # topic -> its input far from its stream, until the next decides
         self.last_outlier = None  # (topic, stamp, its stream's stamp) of the last input dropped 'stamp'
         self.clear()
 
     def clear(self) -> None:
         """Forget everything waiting and the last sample handed out (counters are kept; held
         inputs too: at a reset, the other topics' are the new run's first)."""
-        self.queues = {name: [] for name in self.required}   # [(stamp, values, variances, imu extras)]
-        self.ready = []
+        # topic -> [(stamp, values, variances, imu extras)]
+        self.queues: dict[str, list[tuple]] = {name: [] for name in self.required}
+        self.ready: list[Sample | str] = []
         self.last = None          # stamp of the last sample handed out (or dropped)
         self.newest = None        # newest stamp seen since the last clear
-        self.newest_by_input = {}
-        self.old_run = {}         # topic -> its newest stamp, while it is still on the old run
+        self.newest_by_input: dict[str, int] = {}
+        self.old_run: dict[str, int] = {}   # topic -> its newest stamp, while it is still on the old run
         self.run_start = None     # stamp of the input that started this run after a reset
         self._orphan_stamp = None
 

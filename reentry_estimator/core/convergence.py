@@ -46,7 +46,7 @@ class ConvergenceMonitor(_Crossings):
         self.window = int(window)
         self.threshold = float(threshold)
         self.scale = float(scale)
-        self._values = deque(maxlen=self.window)
+        self._values: deque[float] = deque(maxlen=self.window)
         self.mean = float("inf")
         super().__init__()
 
@@ -92,8 +92,8 @@ class ConsistencyWindow:
         if window < 1 or not 0.0 < quantile < 1.0:
             raise ValueError(f"consistency needs window >= 1 and 0 < quantile < 1, got {window!r}, {quantile!r}")
         self.quantile = float(quantile)
-        self._nis = deque(maxlen=int(window))
-        self._dof = deque(maxlen=int(window))
+        self._nis: deque[float] = deque(maxlen=int(window))
+        self._dof: deque[int] = deque(maxlen=int(window))
         self.mean = 0.0
         self.limit = math.inf
 

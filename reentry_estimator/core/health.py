@@ -57,7 +57,7 @@ class Health:
 def converged_message(e: Estimate) -> str:
     """The status of a converged Estimate: what the convergence covers, and which parameters are
     identified (and which not)."""
-    split = {True: [], False: []}
+    split: dict[bool, list[str]] = {True: [], False: []}
     for name, ok in zip(e.names, e.identified):
         split[ok].append(name)
     unresolved = f"; not identified: {', '.join(split[False])}" if split[False] else ""

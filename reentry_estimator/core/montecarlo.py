@@ -325,7 +325,7 @@ def run_many(case: Case, cfg: EstimatorConfig, runs: int, random_initial: bool =
 
 def by_run(rows: Iterable[Row]) -> dict[int, list[Row]]:
     """The rows of the runs that completed, grouped per run, in order: {run: [rows]}."""
-    runs = {}
+    runs: dict[int, list[Row]] = {}
     for r in rows:
         if not r["failed"]:
             runs.setdefault(r["run"], []).append(r)
@@ -448,12 +448,13 @@ def summarize(rows: Sequence[Row], runs: int, times: Iterable[float] = TIMES) ->
 def time_series(rows: Iterable[Row]) -> dict[str, np.ndarray]:
     """Per sample time over the runs: t, n, mean NEES of Cm_alpha and of the state, mean NIS, and
     the total dof of each (for :func:`band`): what plot_consistency draws."""
-    groups = {}
+    groups: dict[float, list[Row]] = {}
     for rs in by_run(rows).values():
         for r in rs:
             groups.setdefault(round(r["t_s"], 9), []).append(r)
     ts = sorted(groups)
-    out = {k: [] for k in ("t", "n", "nees_cm_alpha", "nees_state", "nees_state_dof", "nis", "nis_dof")}
+    out: dict[str, list[float]] = {k: [] for k in ("t", "n", "nees_cm_alpha", "nees_state", "nees_state_dof",
+                                                   "nis", "nis_dof")}
     for t in ts:
         g = groups[t]
         out["t"].append(t)

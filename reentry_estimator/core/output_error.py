@@ -266,7 +266,7 @@ class Simulator:
         return step
 
     def run(self, x0: Sequence[float] | np.ndarray,
-            jumps: Iterable[tuple[int, int, float]] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            jumps: Sequence[tuple[int, int, float]] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z (N, m), y (N, m), S (N, m, n + J)): the measured outputs (angles taken the short way
         round from the prediction), the model's from x0 and their sensitivities to x0 and to the
         J ``jumps``, (sample k, state i, increment): the state i stepped by the increment at
@@ -498,8 +498,8 @@ def run_columns(model: str, names: Iterable[str]) -> tuple[str, ...]:
     parameter vector against the raw and the corrected covariance, then for each estimated
     parameter P its fit, raw and corrected bounds and truth, and for a coefficient the
     same of its ratio over CN_alpha (the ratio model's state, judged against the true ratio)."""
-    out = ("run", "seed", "model", "iterations", "converged", "reason", "unexplained", "nees", "nees_corrected",
-           "nees_dof")
+    out: tuple[str, ...] = ("run", "seed", "model", "iterations", "converged", "reason", "unexplained",
+                            "nees", "nees_corrected", "nees_dof")
     for p in names:
         out += (p, p + "_crb", p + "_crb_corrected", p + "_true")
         if p not in BIASES:
@@ -562,7 +562,7 @@ def summarize(rows: Sequence[dict[str, Any]], model: str) -> list[dict[str, Any]
     (montecarlo.is_ratio: the ratio model's coefficients as ratios over CN_alpha)."""
     band, is_ratio = montecarlo.band, montecarlo.is_ratio
     done = [r for r in rows if r["converged"] == 1]
-    out = []
+    out: list[dict[str, Any]] = []
     if not done:
         return out
     n = len(done)

@@ -80,7 +80,7 @@ class RunResult:
 
 def read_groups(params: Mapping[str, Any]) -> tuple[list[Group], list[float]]:
     """Table 2's groups (``table2.groupN.*``) and Table 3's filter CN_alpha values."""
-    groups = []
+    groups: list[Group] = []
     while any(key.startswith(f"table2.group{len(groups) + 1}.") for key in params):
         number = len(groups) + 1
         r = Reader(params, f"table2.group{number}.")
