@@ -813,7 +813,7 @@ def _command(args):
     try:
         return args.func(args)
     except (*FAILURES, OSError, fleet.FleetError) as error:     # what the data, a file or the cluster refuses
-        print(f"reentry-estimator: error: {error}", file=sys.stderr)
+        print(f"reentry-estimator: error: {fleet.described(error)}", file=sys.stderr)
         return 2
 
 

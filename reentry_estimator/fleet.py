@@ -31,11 +31,6 @@ WINDOW_PER_THREAD = 4      # tasks in flight (or done, waiting for an earlier on
 CHUNKS_PER_THREAD = 8      # Monte Carlo tasks per worker thread: few enough that a task outweighs its overhead
 PROGRESS_PERIOD = 10.0     # s between progress lines when stderr is not a terminal
 
-# Errors whose message says it all (as the CLI prints them): every refusal of data (a ValueError, a
-# bag's and a parameter's too), a truth's divergence, a file; any other (a bare division by zero)
-# shows its type too.
-PLAIN_ERRORS = (ValueError, FloatingPointError, OSError)
-
 BAG_COLUMNS = ("bag", "status", "reason", "model", "runs", "samples", "estimates", "tf_s", "k", "cl",
                "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")
 # Then every parameter a filter may estimate (offline.parameter_columns), empty where a bag's does
@@ -49,10 +44,21 @@ class FleetError(Exception):
     """The cluster could not be reached or used, or a Monte Carlo task failed."""
 
 
-def one_line(error):
-    """An exception as one line of text, for a summary cell or a report line."""
-    text = " ".join(str(error).split()) or "(no message)"
+# Errors whose message says it all: every refusal of data (a ValueError, a bag's and a parameter's
+# too), a truth's divergence, a file, the cluster; any other (a bare division by zero) is shown with
+# its type.
+PLAIN_ERRORS = (ValueError, FloatingPointError, OSError, FleetError)
+
+
+def described(error):
+    """An exception's message, after its type unless it is one of PLAIN_ERRORS: as the CLI prints it."""
+    text = str(error).strip() or "(no message)"
     return text if isinstance(error, PLAIN_ERRORS) else f"{type(error).__name__}: {text}"
+
+
+def one_line(error):
+    """:func:`described` on one line, for a summary cell or a report line."""
+    return " ".join(described(error).split())
 
 
 def default_workers():

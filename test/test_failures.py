@@ -34,6 +34,7 @@ MEMBERS = [FilterError(DIVISION, 1.25), ValueError("non-finite input at t = 1.25
            np.linalg.LinAlgError("Singular matrix"), FloatingPointError("truth flight diverged at t = 1.250000 s"),
            ZeroDivisionError("float division by zero"), OverflowError("math range error")]
 IDS = [type(e).__name__ for e in MEMBERS]
+BARE = (ZeroDivisionError, OverflowError)      # Python's own words: shown after their type
 
 
 def test_every_refusal_of_data_the_package_defines_is_in_the_set():
@@ -68,7 +69,8 @@ def test_estimate_exits_2_with_one_line(monkeypatch, capsys, tmp_path, error):
     out = tmp_path / "out"
     assert cli.main(["estimate", str(GROUP1), "--out", str(out)]) == 2
     captured = capsys.readouterr()
-    assert captured.err.splitlines() == [f"reentry-estimator: error: {error}"]
+    assert captured.err.splitlines() == [f"reentry-estimator: error: {fleet.described(error)}"]
+    assert fleet.described(error) == (f"{type(error).__name__}: {error}" if type(error) in BARE else str(error))
     assert sorted(out.iterdir()) == []           # what was being written removed, no temporary left
 
 
