@@ -526,10 +526,10 @@ def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = 
     true = montecarlo.true_values(flight)
     cna, true_cna = cfg.cn_alpha, float(true["cn_alpha"][0])
     idx = list(fit_.layout.index)
-    error = fit_.theta[idx] - np.array([float(true[p][0]) / true_cna if montecarlo.is_ratio(cfg.model, p)
-                                        else float(true[p][0]) / s for p, s in zip(fit_.parameter_names,
-                                                                                    fit_.layout.scales)])
-    nees = [float(error.dot(np.linalg.solve(c[np.ix_(idx, idx)], error)))
+    miss = fit_.theta[idx] - np.array([float(true[p][0]) / true_cna if montecarlo.is_ratio(cfg.model, p)
+                                       else float(true[p][0]) / s for p, s in zip(fit_.parameter_names,
+                                                                                   fit_.layout.scales)])
+    nees = [float(miss.dot(np.linalg.solve(c[np.ix_(idx, idx)], miss)))
             for c in (fit_.covariance, fit_.covariance_corrected)]
     row.update(iterations=fit_.iterations, converged=int(fit_.converged), reason=fit_.reason,
                unexplained=" ".join(fit_.unexplained), nees=nees[0], nees_corrected=nees[1], nees_dof=len(idx))
