@@ -212,7 +212,7 @@ def flights(count):
     from reentry_estimator.core.estimator import flight_samples
     from reentry_estimator.core.params import load_params
     from reentry_estimator.core.truth import simulate
-    from reentry_estimator.nodes import convert
+    from reentry_estimator.messages import convert
     from reentry_estimator.share import config_dir
     params = load_params(config_dir() / "table1.yaml")
     out = []
@@ -228,7 +228,7 @@ def flights(count):
 def write_bag(path, flights_, size, compression):
     """About ``size`` messages (whole samples): the flights in turn, log time going on."""
     from reentry_estimator.bag.writer import BagWriter
-    from reentry_estimator.nodes import convert
+    from reentry_estimator.messages import convert
     rows = flights_[0]
     period = rows[-1][0] - rows[0][0] + (rows[1][0] - rows[0][0])    # a repetition's log time span
     n_samples = math.ceil(size / TOPICS_PER_SAMPLE)

@@ -53,7 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from reentry_estimator.core.case import read_estimator  # noqa: E402
 from reentry_estimator.core.estimator import required_inputs  # noqa: E402
 from reentry_estimator.core.params import load_params  # noqa: E402
-from reentry_estimator.nodes import convert  # noqa: E402
+from reentry_estimator.messages import convert  # noqa: E402
 from reentry_estimator.nodes.estimator import EstimatorNode  # noqa: E402
 from reentry_estimator.nodes.player import PlayerNode, use_player_profile  # noqa: E402
 from reentry_estimator.nodes.run import drain  # noqa: E402

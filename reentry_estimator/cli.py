@@ -42,10 +42,10 @@ from .core.health import LEVEL_NAMES  # noqa: E402
 from .core.params import ParameterError, load_params  # noqa: E402
 from .core.truth import simulate  # noqa: E402
 from .estimates_bag import EstimatesBag  # noqa: E402
-from .nodes import convert  # noqa: E402
+from .messages import convert  # noqa: E402
+from .messages.topics import parse_remaps, resolve_topic  # noqa: E402
 from .nodes.estimator import read_node_settings  # noqa: E402
-from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells, parameter_columns, \
-    parse_remaps  # noqa: E402
+from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells, parameter_columns  # noqa: E402
 from .plot import History, plot_history  # noqa: E402
 from .share import config_dir  # noqa: E402
 from .staging import staged  # noqa: E402
@@ -135,10 +135,10 @@ def cmd_simulate(args):
     try:
         with BagWriter(scratch / out.name, compression=args.compression) as bag:
             for topic, cls in convert.FLIGHT_TOPICS.items():
-                bag.add_topic("/" + topic, convert.type_name(cls))
+                bag.add_topic(resolve_topic(topic), convert.type_name(cls))
             for k, sample in enumerate(samples):
                 for topic, msg in convert.flight_messages(flight, samples, k).items():
-                    bag.write("/" + topic, msg, sample.stamp)
+                    bag.write(resolve_topic(topic), msg, sample.stamp)
         if args.engine == "jsbsim":
             aircraft_out(scratch / out.name).write_text(aircraft, encoding="utf-8")
             if out.suffix == ".mcap":

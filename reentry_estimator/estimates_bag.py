@@ -2,7 +2,7 @@
 
 Opened beside the input bag in Foxglove or PlotJuggler, inputs and estimates share one time axis:
 every estimate is written on the node's own topics, with the node's types, QoS, frame and message
-builders (nodes/convert.py), its header stamp the sample's stamp as the node publishes it, and its
+builders (messages/convert.py), its header stamp the sample's stamp as the node publishes it, and its
 log time the same stamp (the time a recorder of the replay, on /clock, would give it).
 
 Two outputs cannot be reproduced exactly offline, and are written as follows:
@@ -21,12 +21,12 @@ Two outputs cannot be reproduced exactly offline, and are written as follows:
 from .bag.qos import OfferedQos
 from .bag.writer import BagWriter
 from .core.estimator import IMPLAUSIBLE, OUTLIER
-from .nodes import convert
+from .messages import convert, topics
 
 NODE = "estimator"                # the node's name; its outputs are relative to its namespace, here /
-STATE, COEFFICIENTS, COEFFICIENT_SIGMAS = "/estimate/state", "/estimate/coefficients", "/estimate/coefficient_sigmas"
-RATIOS, RATIO_SIGMAS, CONVERGED, DIAGNOSTICS = ("/estimate/ratios", "/estimate/ratio_sigmas", "/estimate/converged",
-                                                "/diagnostics")
+STATE, COEFFICIENTS, COEFFICIENT_SIGMAS, RATIOS, RATIO_SIGMAS, CONVERGED, DIAGNOSTICS = map(topics.resolve_topic, (
+    topics.STATE, topics.COEFFICIENTS, topics.COEFFICIENT_SIGMAS, topics.RATIOS, topics.RATIO_SIGMAS, topics.CONVERGED,
+    topics.DIAGNOSTICS))
 
 
 class EstimatesBag:

@@ -1,7 +1,7 @@
 """Estimation straight over a recorded bag, without a ROS graph.
 
 The same arithmetic as the estimator node, in the same order: bag messages (log-time order,
-which keeps each topic in its own order) are converted by ``nodes/convert``, joined into
+which keeps each topic in its own order) are converted by ``messages/convert``, joined into
 samples by the core's assembler and stepped through the core's filter. So a bag estimated
 here and replayed through the player and estimator nodes gives the same numbers.
 """
@@ -11,14 +11,15 @@ import sys
 from dataclasses import dataclass, field
 
 from .bag.messages import decode_light
-from .bag.reader import BagError, BagReader, printable, resolve_topic
+from .bag.reader import BagError, BagReader, printable
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, IMPLAUSIBLE, OUTLIER, Estimator, required_inputs
 from .core.health import LEVEL_NAMES, Health, verdict
 from .core.smoother import smooth_records
-from .nodes import convert
+from .messages import convert
+from .messages.topics import TRUTH_COEFFICIENTS, parse_remaps, resolve_topic
 
-TRUTH_TOPIC = "/truth/coefficients"
+TRUTH_TOPIC = resolve_topic(TRUTH_COEFFICIENTS)
 # Samples are handed to the filter a batch (estimator.BATCH) at once: one call of the compiled
 # filter steps them, and stepping between every two messages read and decoded in Python cost a
 # quarter more time even before that (each evicts the other from the caches). The assembler decides
@@ -142,27 +143,15 @@ class OfflineResult:
     topics: dict         # input name -> bag topic used
 
 
-def parse_remaps(remaps):
-    """['FROM:=TO', ...] -> {absolute FROM: absolute TO} (names resolved as the reader resolves
-    the bag's); a malformed one is a ValueError."""
-    out = {}
-    for item in remaps or ():
-        src, sep, dst = item.partition(":=")
-        if not sep or not src or not dst:
-            raise ValueError(f"remap {item!r} is not of the form FROM:=TO")
-        out[resolve_topic(src)] = resolve_topic(dst)
-    return out
-
-
 def warn_on_stderr(line):
     print(f"warning: {line}", file=sys.stderr)
 
 
 def input_topics(reader, required, remaps, warn=warn_on_stderr):
     """{bag topic: (input name, converter)} for the inputs ``required``, checking each topic's type
-    (a velocity may be any of nodes/convert's VELOCITY_TYPES). A channel the reader cannot read is
+    (a velocity may be any of messages/convert's VELOCITY_TYPES). A channel the reader cannot read is
     refused if it is an input, else ``warn``-ed about once."""
-    wanted = {"/" + convert.INPUTS[name][0]: name for name in required}
+    wanted = {resolve_topic(convert.INPUTS[name][0]): name for name in required}
     for topic, reason in reader.skipped.items():
         name = wanted.get(remaps.get(topic, topic))
         if name is not None:

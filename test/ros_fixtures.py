@@ -7,7 +7,7 @@ loop has a wall-clock deadline and fails with a message saying what it waited fo
 
 Also here: a recorder node, a test publisher that feeds an estimator message by message, the
 offline reference (the core's Estimator on samples rebuilt from the messages with
-nodes/convert's *_from_* functions) and the comparison of published estimates with it.
+messages/convert's *_from_* functions) and the comparison of published estimates with it.
 """
 
 import fcntl
@@ -37,7 +37,7 @@ from reentry_estimator.core.case import read_case, read_estimator  # noqa: E402
 from reentry_estimator.core.estimator import Estimator, Sample, flight_samples  # noqa: E402
 from reentry_estimator.core.params import load_params  # noqa: E402
 from reentry_estimator.core.truth import simulate  # noqa: E402
-from reentry_estimator.nodes import convert  # noqa: E402
+from reentry_estimator.messages import convert  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 EXECUTORS = {"single": SingleThreadedExecutor, "events": EventsExecutor}
@@ -126,7 +126,7 @@ def flight_messages(case=None, start_time=0.0):
 
 
 def sample_from_messages(imu, velocity, lateral=None, altitude=None):
-    """One core Sample from the messages of one stamp, through nodes/convert's converters."""
+    """One core Sample from the messages of one stamp, through messages/convert's converters."""
     stamp, rates, _, extras = convert.rates_from_imu(imu)
     vstamp, vel, _, _ = convert.velocity_from_twist(velocity)
     assert vstamp == stamp, (vstamp, stamp)

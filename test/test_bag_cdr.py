@@ -23,7 +23,7 @@ from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import quaternion_from_euler
-from reentry_estimator.nodes import convert
+from reentry_estimator.messages import convert
 
 from conftest import CASE_FILE, ESTIMATOR_FILE
 from ros_fixtures import flight_messages, table1_case

@@ -22,7 +22,7 @@ from reentry_estimator.core.estimator import flight_samples
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 from reentry_estimator.executables import find_executable
-from reentry_estimator.nodes import convert
+from reentry_estimator.messages import convert
 from test_processes import ros_env  # noqa: F401 - the fixture
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"

@@ -18,7 +18,7 @@ from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.smoother import rts_smooth, smooth_records, smoothed_sigmas
 from reentry_estimator.core.truth import simulate as simulate_flight
-from reentry_estimator.nodes import convert
+from reentry_estimator.messages import convert
 
 
 def random_spd(rng, n, lo, hi):

@@ -229,7 +229,7 @@ def test_the_node_recorded_live_gives_estimates_mcap(out):
     from ros_fixtures import RELIABLE, Graph, Recorder
     from test_player import player_node, wait_done
     from reentry_estimator import estimates_bag as eb
-    from reentry_estimator.nodes import convert
+    from reentry_estimator.messages import convert
     from reentry_estimator.nodes.estimator import EstimatorNode
 
     offline = {}

@@ -7,7 +7,7 @@ per (executor, rate factor, clock) so the tests of this module share them; each 
 tears down its own graph.
 
 The offline reference is the core's Estimator fed the samples rebuilt from the messages the
-simulator published, through nodes/convert's *_from_* functions.
+simulator published, through messages/convert's *_from_* functions.
 """
 
 import functools

@@ -31,7 +31,7 @@ PYTHON_KEYS = {
 # the comment in package.xml). setup.py's install_requires and requirements.txt carry them.
 PYPI_ONLY = {"fluids", "mcap", "dask", "distributed", "jsbsim"}
 
-# builtin_interfaces and rosgraph_msgs get no allowance: nodes/convert.py imports both directly
+# builtin_interfaces and rosgraph_msgs get no allowance: messages/convert.py imports both directly
 # (builtin_interfaces.msg.Time, rosgraph_msgs.msg.Clock), so they are ordinary imports here and
 # must stay declared (they are not just dependencies of other message packages).
 

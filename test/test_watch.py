@@ -100,11 +100,11 @@ def test_the_command_shows_estimates_no_status_follows(graph):
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from reentry_estimator.executables import find_executable
-    from reentry_estimator.nodes import convert
+    from reentry_estimator.messages import convert
     from reentry_estimator.nodes.watch import TOPICS
     source = graph.node(Node, "estimates_only", namespace="w")
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pubs = [source.create_publisher(convert.Vector3Stamped, f"estimate/{t}", qos) for t in TOPICS.values()]
+    pubs = [source.create_publisher(convert.Vector3Stamped, t, qos) for t in TOPICS.values()]
     for k in (1, 2, 3):            # kept for the watch, which joins late (transient local)
         for p in pubs:
             p.publish(convert.vector_message(k * 20_000_000, "base_link_frd", 0.1 * k, 0.2 * k, 0.3 * k))

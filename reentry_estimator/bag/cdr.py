@@ -5,7 +5,7 @@ arrays for the covariances) and took most of the time of estimation from a bag. 
 fixed fields but for their strings (``header.frame_id``, Odometry's ``child_frame_id``), so
 every field is read at an offset computed from those lengths, into light named tuples that
 have the generated message's attributes, with the same Python values (floats, ints, str; the
-fixed arrays as tuples): nodes/convert's to_values functions read them as they read the
+fixed arrays as tuples): messages/convert's to_values functions read them as they read the
 generated messages, and stay the one conversion.
 
 Only the common case is taken: little-endian plain CDR (encapsulation 0x0001, options 0), strings

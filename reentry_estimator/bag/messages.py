@@ -17,8 +17,6 @@ import importlib.util
 import re
 from pathlib import Path
 
-from rclpy.serialization import deserialize_message
-
 from . import cdr
 from .reader import BagError
 
@@ -75,6 +73,7 @@ def decode(type_name, data):
     if cls is None:
         raise BagError(f"cannot decode {type_name}: that message type is not installed here "
                        "(its raw CDR bytes can still be read and republished)")
+    from rclpy.serialization import deserialize_message   # here: no rclpy on the offline path but for a type cdr does not take
     try:
         return deserialize_message(bytes(data), cls)
     except (RuntimeError, ValueError) as error:   # rclpy's RMWError is a RuntimeError

@@ -60,6 +60,7 @@ from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Header, Schema, Statistics
 
+from ..messages.topics import resolve_topic
 from .schemas import full_type_name
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -164,11 +165,6 @@ class _File:
     @property
     def message_count(self):
         return sum(self.counts.values())
-
-
-def resolve_topic(name):
-    """The absolute name ROS gives ``name``: a relative name is relative to the root namespace."""
-    return name if name.startswith("/") else "/" + name
 
 
 def printable(text):

@@ -37,7 +37,7 @@ from ..core.convergence import CONVERGES_ON
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, STALE, Health, converged_message, inputs_status, verdict
 from ..core.params import Reader
-from . import convert
+from ..messages import convert, topics
 from .run import create_output, drain, run_node
 from .parameters import declare_from_files, validating_callback
 
@@ -113,13 +113,13 @@ class EstimatorNode(Node):
             # times faster than rclpy's message objects, to the same values.
             self.inputs[name] = self.create_subscription(kind, topic, self._input_callback(name), qos_in, raw=True)
         pub = functools.partial(create_output, self)
-        self.pub_state = pub(convert.TwistWithCovarianceStamped, "estimate/state", qos_out)
-        self.pub_coefficients = pub(convert.Vector3Stamped, "estimate/coefficients", qos_out)
-        self.pub_coefficient_sigmas = pub(convert.Vector3Stamped, "estimate/coefficient_sigmas", qos_out)
-        self.pub_ratios = pub(convert.Vector3Stamped, "estimate/ratios", qos_out)
-        self.pub_ratio_sigmas = pub(convert.Vector3Stamped, "estimate/ratio_sigmas", qos_out)
-        self.pub_converged = pub(convert.Bool, "estimate/converged", latched)
-        self.pub_diagnostics = pub(convert.DiagnosticArray, "/diagnostics", latched)  # the latest, for late joiners
+        self.pub_state = pub(convert.TwistWithCovarianceStamped, topics.STATE, qos_out)
+        self.pub_coefficients = pub(convert.Vector3Stamped, topics.COEFFICIENTS, qos_out)
+        self.pub_coefficient_sigmas = pub(convert.Vector3Stamped, topics.COEFFICIENT_SIGMAS, qos_out)
+        self.pub_ratios = pub(convert.Vector3Stamped, topics.RATIOS, qos_out)
+        self.pub_ratio_sigmas = pub(convert.Vector3Stamped, topics.RATIO_SIGMAS, qos_out)
+        self.pub_converged = pub(convert.Bool, topics.CONVERGED, latched)
+        self.pub_diagnostics = pub(convert.DiagnosticArray, topics.DIAGNOSTICS, latched)  # the latest, for late joiners
         self._out = {"state": convert.TwistWithCovarianceStamped(),
                      **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")}}
         self.create_service(Trigger, "~/reset", self._on_reset)

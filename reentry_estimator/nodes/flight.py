@@ -29,11 +29,10 @@ from ..core.params import ParameterError, load_params
 from ..executables import (deferred_signals, find_executable, handle_signals, hold_signals, interrupted,
                            interruption, plain, received, say)
 from ..share import config_dir
-from . import convert
+from ..messages import convert, topics
 from .run import new_executor, release, split_ros_args
 
 MODELS = ("ratio", "kelsey")
-INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
 STALL = 3.0        # s without a new estimate, once the simulator is done: give up
 
 
@@ -50,13 +49,13 @@ class Watcher(Node):
         self.converged = {m: False for m in MODELS}
         self.diagnostics = {}
         for m in MODELS:
-            self.create_subscription(convert.Vector3Stamped, f"/{m}/estimate/coefficients",
+            self.create_subscription(convert.Vector3Stamped, f"/{m}/{topics.COEFFICIENTS}",
                                      lambda msg, m=m: self._on_estimate(m, msg), qos)
-            self.create_subscription(convert.Bool, f"/{m}/estimate/converged",
+            self.create_subscription(convert.Bool, f"/{m}/{topics.CONVERGED}",
                                      lambda msg, m=m: self.converged.__setitem__(m, msg.data), latched)
         # One reader for both estimators' latched diagnostics: deep enough that one writer's
         # message never pushes the other's out before it is taken.
-        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics,
+        self.create_subscription(convert.DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
 
@@ -86,7 +85,7 @@ class Watcher(Node):
             executor.spin_once(timeout_sec=0.05)
 
     def subscribed(self):
-        return all(self.count_publishers(f"/{m}/estimate/coefficients") for m in MODELS)
+        return all(self.count_publishers(f"/{m}/{topics.COEFFICIENTS}") for m in MODELS)
 
     def result(self, model):
         series, diag = self.coefficients[model], self.diagnostics.get(model, {})
@@ -224,7 +223,7 @@ def fly(args, rcl_args, procs, graph):
     subscriptions = sum(len(required_inputs(replace(cfg, model=m))) for m in MODELS)
     env = dict(os.environ)
     files = [a for f in args.params_file for a in ("--params-file", f)]
-    remaps = [a for t in INPUT_TOPICS for a in ("-r", f"{t}:=/{t}")]
+    remaps = [a for t, _, _ in convert.INPUTS.values() for a in ("-r", f"{t}:=/{t}")]   # each estimator reads /imu, ...
     rclpy.init(args=rcl_args)
     watcher = Watcher.__new__(Watcher)           # recorded before it is built: destroyed if cut short
     graph.append(watcher)

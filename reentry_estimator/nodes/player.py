@@ -42,11 +42,11 @@ from rclpy.task import Future
 from rclpy.validate_topic_name import validate_topic_name
 
 from ..bag.messages import message_class
-from ..bag.reader import BagError, BagReader, printable, resolve_topic
+from ..bag.reader import BagError, BagReader, printable
 from ..core.params import ParameterError, Reader
 from ..executables import plain
-from ..offline import parse_remaps
-from . import convert
+from ..messages import convert
+from ..messages.topics import CLOCK, parse_remaps, resolve_topic
 from .run import run_node
 from .parameters import declare_from_files
 from .simulator import END_TICK_PERIOD, END_TICKS
@@ -122,7 +122,7 @@ class PlayerNode(Node):
                 self.get_logger().warning(f"{s.bag}: {skipped[-1]}")
         if not self.publishers_by_topic:
             raise BagError(f"{s.bag}: no topic to play: {'; '.join(skipped) or 'the bag has none'}")
-        self.pub_clock = self.create_publisher(convert.Clock, "/clock", qos) if s.clock else None
+        self.pub_clock = self.create_publisher(convert.Clock, CLOCK, qos) if s.clock else None
         # The topics to hold playback for, as published (after --remap): those of wait_for_topics it plays.
         published = {s.remaps.get(name, name): pub for name, pub in self.publishers_by_topic.items()}
         self.wait_for = {t: published[t] for t in s.wait_for_topics if t in published}

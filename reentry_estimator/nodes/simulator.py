@@ -23,7 +23,7 @@ from ..core.case import CASE_NAMESPACES, read_case
 from ..core.estimator import flight_samples, to_stamp
 from ..core.params import Reader
 from ..core.truth import simulate
-from . import convert
+from ..messages import convert, topics
 from .run import create_output, run_node
 from .parameters import declare_from_files
 
@@ -77,11 +77,11 @@ class SimulatorNode(Node):
         qos_truth = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.velocity_class = convert.VELOCITY_TYPES[s.velocity_type][0]
-        classes = dict(convert.FLIGHT_TOPICS, velocity=self.velocity_class)
+        classes = {**convert.FLIGHT_TOPICS, topics.VELOCITY: self.velocity_class}
         self.publishers_by_topic = {
-            topic: create_output(self, cls, topic, qos_truth if topic.startswith("truth/") else qos)
+            topic: create_output(self, cls, topic, qos_truth if topic in topics.TRUTH else qos)
             for topic, cls in classes.items()}
-        self.pub_clock = create_output(self, convert.Clock, "/clock", qos) if s.publish_clock else None
+        self.pub_clock = create_output(self, convert.Clock, topics.CLOCK, qos) if s.publish_clock else None
         # One message per topic, refilled for every sample: publish copies it out.
         self.messages, self.velocity_msg, self.clock_msg = None, None, None
         period = 0.0 if s.rate_factor == 0.0 else self.case.dt / s.rate_factor
@@ -126,21 +126,21 @@ class SimulatorNode(Node):
         sample is lost to a subscriber of one topic that has not matched yet, even if the others
         have; and every estimator reads the IMU (its samples are the IMU's), where a tool
         watching one other topic (``ros2 topic hz /velocity``) does not, and is not waited for."""
-        imu = self.publishers_by_topic["imu"]
+        imu = self.publishers_by_topic[topics.IMU]
         readers = {(e.node_namespace, e.node_name) for e in self.get_subscriptions_info_by_topic(imu.topic_name)}
         return sum(sum((e.node_namespace, e.node_name) in readers
                        for e in self.get_subscriptions_info_by_topic(p.topic_name))
-                   for t, p in self.publishers_by_topic.items() if not t.startswith("truth/"))
+                   for t, p in self.publishers_by_topic.items() if t not in topics.TRUTH)
 
     def publish_sample(self, k, clock=True):
         """Every topic of sample k, then (``clock``) /clock at its stamp."""
         s = self.settings
         self.messages = msgs = convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
                                                        s.publish_orientation, self.messages)
-        self.velocity_msg = convert.velocity_as(self.velocity_class, msgs["velocity"], s.world_frame_id,
+        self.velocity_msg = convert.velocity_as(self.velocity_class, msgs[topics.VELOCITY], s.world_frame_id,
                                                 self.velocity_msg)
         for topic, msg in msgs.items():
-            self.publishers_by_topic[topic].publish(self.velocity_msg if topic == "velocity" else msg)
+            self.publishers_by_topic[topic].publish(self.velocity_msg if topic == topics.VELOCITY else msg)
         if clock:
             self.publish_clock(self.samples[k].stamp)
 

@@ -26,11 +26,11 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.health import LEVEL_NAMES, OK, STALE
-from . import convert
+from ..messages import convert, topics
 
 HEADER = (f"{'t s':>8} {'Cx/CNa':>10} {'Cl/CNa':>10} {'Cma/CNa':>10} {'+-':>8} {'Cm_alpha':>10} {'+-':>8} "
           f"{'conv':>4}  {'level':<5} message")
-TOPICS = {"c": "coefficients", "s": "coefficient_sigmas", "r": "ratios", "rs": "ratio_sigmas"}   # estimate/*
+TOPICS = {"c": topics.COEFFICIENTS, "s": topics.COEFFICIENT_SIGMAS, "r": topics.RATIOS, "rs": topics.RATIO_SIGMAS}
 # The /diagnostics values that tell which estimate a status is of: Cm_alpha's ratio and its sigma,
 # exactly as estimate/ratios and estimate/ratio_sigmas carry them (z).
 KEYS = ("cm_alpha ratio", "cm_alpha ratio sigma")
@@ -57,9 +57,9 @@ class Watch(Node):
         history = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         for kind, topic in TOPICS.items():
-            self.create_subscription(convert.Vector3Stamped, f"{ns}/estimate/{topic}",
+            self.create_subscription(convert.Vector3Stamped, f"{ns}/{topic}",
                                      lambda m, kind=kind: self._on_vector(kind, m), history)
-        self.create_subscription(convert.DiagnosticArray, "/diagnostics", self._on_diagnostics,
+        self.create_subscription(convert.DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.pending = {}            # stamp -> {kind of TOPICS: vector}, until every topic has it

@@ -1,11 +1,14 @@
-"""nodes/convert: the IMU's specific force and orientation reach the core as the flight form needs them."""
+"""The message layer: the IMU's specific force and orientation reach the core as the flight form needs them;
+remaps and names resolve as ROS resolves them; the offline path needs neither rclpy nor the nodes."""
 
 import math
+import subprocess
+import sys
 
 import pytest
 
 from reentry_estimator.core.truth import quaternion_from_euler
-from reentry_estimator.nodes import convert
+from reentry_estimator.messages import convert, topics
 
 
 @pytest.mark.parametrize("phi, theta, psi", [(0.0, -0.5, 0.0), (2.9, 0.3, -1.0), (-3.0, -1.2, 2.5), (20.0, -0.5, 0.1)])
@@ -47,3 +50,27 @@ def test_refilled_messages_equal_new_ones(kind):
         velocity = convert.velocity_as(kind, out["velocity"], out=velocity)
         assert velocity == convert.velocity_as(kind, new["velocity"])
         assert out["velocity"] == convert.flight_messages(flight, samples, k)["velocity"]
+
+
+def test_remaps_resolve_both_names_and_refuse_a_malformed_one():
+    assert topics.parse_remaps(["imu/data:=/imu", "/odom:=velocity"]) == {"/imu/data": "/imu", "/odom": "/velocity"}
+    assert topics.parse_remaps(None) == {}
+    for bad in ("imu", ":=/imu", "/imu:=", "/imu=/velocity"):
+        with pytest.raises(ValueError, match="FROM:=TO"):
+            topics.parse_remaps([bad])
+
+
+def test_the_inputs_are_on_the_topics_the_simulator_publishes():
+    """The estimator subscribes where the simulator publishes (both relative: a namespace moves both)."""
+    for topic, cls, _ in convert.INPUTS.values():
+        assert convert.FLIGHT_TOPICS.get(topic) is cls and not topic.startswith("/")
+
+
+def test_the_offline_path_imports_neither_rclpy_nor_the_nodes():
+    """Estimating a bag needs no ROS graph: the message layer and offline.py stand below the nodes."""
+    code = ("import sys, reentry_estimator.messages.convert, reentry_estimator.offline\n"
+            "bad = sorted(m for m in sys.modules if m.split('.')[:1] == ['rclpy']\n"
+            "             or m.split('.')[:2] == ['reentry_estimator', 'nodes'])\n"
+            "print(bad); sys.exit(1 if bad else 0)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stdout + run.stderr

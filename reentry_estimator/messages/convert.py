@@ -1,6 +1,6 @@
 """Messages <-> core values, in one place. SI units (REP 103), body axes FRD (REP 147).
 
-Topic table (relative names, so a namespace or remapping moves them):
+Topic table (the names: topics.py; relative ones move with a namespace or a remapping):
 
 | topic                          | type                                   | content                                      |
 |--------------------------------|----------------------------------------|----------------------------------------------|
@@ -27,11 +27,15 @@ it assumes no coefficient at all; only the coefficients take CN_alpha). A coeffi
 filter takes as known has NaN there: its value is a parameter, not an estimate. The whole
 estimated vector (biases, Cm_q, ...) with prior sigmas, identification and correlations goes in
 /diagnostics, as named values: a Float64MultiArray would have no stamp to join it to the
-estimates and no names for its elements, and every topic costs the node about a tenth of its
-time per sample.
+estimates and no names for its elements, and every topic is one more publish in each sample the
+node handles.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -43,18 +47,29 @@ from std_msgs.msg import Bool
 
 from ..core.flight_models import BIASES
 from ..core.truth import quaternion_from_euler
+from . import topics
+
+if TYPE_CHECKING:
+    from ..core.estimator import Estimate, Sample
+    from ..core.truth import Flight
+
+Vector = Sequence[float]
+# A converter's (stamp ns, values, variances or None, keyword arguments of SampleAssembler.add).
+Values = tuple[int, tuple[float, ...], tuple[float, ...] | None, dict[str, Any]]
+Converter = Callable[[Any], Values]
 
 __all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped", "TwistStamped",
            "TwistWithCovarianceStamped", "Vector3Stamped"]
 
 
-def to_time(stamp):
+def to_time(stamp: int) -> Time:
     """Integer nanoseconds to builtin_interfaces/Time."""
     sec, nanosec = divmod(int(stamp), 1_000_000_000)
     return Time(sec=sec, nanosec=nanosec)
 
 
-def from_time(time):
+def from_time(time: Time) -> int:
+    """builtin_interfaces/Time to integer nanoseconds."""
     return time.sec * 1_000_000_000 + time.nanosec
 
 
@@ -78,7 +93,8 @@ def _header(msg, stamp, frame_id):
 
 # Simulator side: core values to messages.
 
-def imu_message(stamp, frame_id, rates, specific_force, rate_variance, force_variance, orientation=None, msg=None):
+def imu_message(stamp: int, frame_id: str, rates: Vector, specific_force: Vector, rate_variance: float,
+                force_variance: float, orientation: Vector | None = None, msg: Imu | None = None) -> Imu:
     """REP 145: orientation covariance element 0 = -1 marks the orientation as not provided.
 
     ``msg`` to refill one, here and in every builder below: a publisher's hot path (publish copies
@@ -101,7 +117,8 @@ def imu_message(stamp, frame_id, rates, specific_force, rate_variance, force_var
     return msg
 
 
-def velocity_message(stamp, frame_id, velocity, rates, velocity_variance, rate_variance, msg=None):
+def velocity_message(stamp: int, frame_id: str, velocity: Vector, rates: Vector, velocity_variance: float,
+                     rate_variance: float, msg: TwistWithCovarianceStamped | None = None) -> TwistWithCovarianceStamped:
     msg = _header(msg or TwistWithCovarianceStamped(), stamp, frame_id)
     t = msg.twist.twist
     t.linear.x, t.linear.y, t.linear.z = map(float, velocity)
@@ -110,17 +127,20 @@ def velocity_message(stamp, frame_id, velocity, rates, velocity_variance, rate_v
     return msg
 
 
-def lateral_message(stamp, frame_id, a_y, a_z, msg=None):
+def lateral_message(stamp: int, frame_id: str, a_y: float, a_z: float, msg: Vector3Stamped | None = None) \
+        -> Vector3Stamped:
     return vector_message(stamp, frame_id, 0.0, a_y, a_z, msg)
 
 
-def altitude_message(stamp, altitude, frame_id="map", msg=None):
+def altitude_message(stamp: int, altitude: float, frame_id: str = "map", msg: PointStamped | None = None) \
+        -> PointStamped:
     msg = _header(msg or PointStamped(), stamp, frame_id)
     msg.point.x, msg.point.y, msg.point.z = 0.0, 0.0, float(altitude)
     return msg
 
 
-def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion, msg=None):
+def truth_state_message(stamp: int, world_frame: str, body_frame: str, truth_row: Vector, quaternion: Vector,
+                        msg: Odometry | None = None) -> Odometry:
     """truth_row: TRUTH_STATES (u v w p q r phi theta psi north east down)."""
     msg = _header(msg or Odometry(), stamp, world_frame)
     msg.child_frame_id = body_frame
@@ -134,35 +154,37 @@ def truth_state_message(stamp, world_frame, body_frame, truth_row, quaternion, m
     return msg
 
 
-def vector_message(stamp, frame_id, x, y, z, msg=None):
+def vector_message(stamp: int, frame_id: str, x: float, y: float, z: float, msg: Vector3Stamped | None = None) \
+        -> Vector3Stamped:
     msg = _header(msg or Vector3Stamped(), stamp, frame_id)
     msg.vector.x, msg.vector.y, msg.vector.z = float(x), float(y), float(z)
     return msg
 
 
-def clock_message(stamp, msg=None):
+def clock_message(stamp: int, msg: Clock | None = None) -> Clock:
     msg = msg or Clock()
     msg.clock.sec, msg.clock.nanosec = divmod(int(stamp), 1_000_000_000)
     return msg
 
 
 FLIGHT_TOPICS = {  # what a simulated flight publishes (and records), by relative topic name
-    "imu": Imu,
-    "velocity": TwistWithCovarianceStamped,
-    "lateral_acceleration": Vector3Stamped,
-    "altitude": PointStamped,
-    "truth/state": Odometry,
-    "truth/coefficients": Vector3Stamped,
+    topics.IMU: Imu,
+    topics.VELOCITY: TwistWithCovarianceStamped,
+    topics.LATERAL_ACCELERATION: Vector3Stamped,
+    topics.ALTITUDE: PointStamped,
+    topics.TRUTH_STATE: Odometry,
+    topics.TRUTH_COEFFICIENTS: Vector3Stamped,
 }
 
 
-def type_name(cls):
+def type_name(cls: type) -> str:
     """'sensor_msgs/msg/Imu' for the class sensor_msgs.msg.Imu."""
     return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
 
 
-def flight_messages(flight, samples, k, frame_id="base_link_frd", world_frame_id="map_ned",
-                    publish_orientation=False, out=None):
+def flight_messages(flight: Flight, samples: Sequence[Sample], k: int, frame_id: str = "base_link_frd",
+                    world_frame_id: str = "map_ned", publish_orientation: bool = False,
+                    out: dict[str, Any] | None = None) -> dict[str, Any]:
     """Sample k of a simulated flight as {topic: message}, for FLIGHT_TOPICS; ``out``: the
     messages of an earlier call, to refill (the simulator's hot path).
 
@@ -174,30 +196,32 @@ def flight_messages(flight, samples, k, frame_id="base_link_frd", world_frame_id
     truth = f.truth[k]
     quaternion = quaternion_from_euler(*truth[6:9])
     return {
-        "imu": imu_message(stamp, frame_id, sample.measured[3:], f.measured_specific_force[k], c.sigma_rate ** 2,
-                           c.sigma_specific_force ** 2, quaternion if publish_orientation else None, out.get("imu")),
-        "velocity": velocity_message(stamp, frame_id, sample.measured[:3], sample.measured[3:],
-                                     c.sigma_velocity ** 2, c.sigma_rate ** 2, out.get("velocity")),
-        "lateral_acceleration": lateral_message(stamp, frame_id, *f.measured_lateral[k],
-                                                out.get("lateral_acceleration")),
-        "altitude": altitude_message(stamp, sample.altitude, msg=out.get("altitude")),
-        "truth/state": truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion, out.get("truth/state")),
-        "truth/coefficients": vector_message(stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha,
-                                             out.get("truth/coefficients")),
+        topics.IMU: imu_message(stamp, frame_id, sample.measured[3:], f.measured_specific_force[k],
+                                c.sigma_rate ** 2, c.sigma_specific_force ** 2,
+                                quaternion if publish_orientation else None, out.get(topics.IMU)),
+        topics.VELOCITY: velocity_message(stamp, frame_id, sample.measured[:3], sample.measured[3:],
+                                          c.sigma_velocity ** 2, c.sigma_rate ** 2, out.get(topics.VELOCITY)),
+        topics.LATERAL_ACCELERATION: lateral_message(stamp, frame_id, *f.measured_lateral[k],
+                                                     out.get(topics.LATERAL_ACCELERATION)),
+        topics.ALTITUDE: altitude_message(stamp, sample.altitude, msg=out.get(topics.ALTITUDE)),
+        topics.TRUTH_STATE: truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion,
+                                                out.get(topics.TRUTH_STATE)),
+        topics.TRUTH_COEFFICIENTS: vector_message(stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha,
+                                                  out.get(topics.TRUTH_COEFFICIENTS)),
     }
 
 
 # Estimator side: messages to core values. Each returns (stamp, values, variances, extras), the
 # extras being keyword arguments of SampleAssembler.add.
 
-def euler_from_quaternion(x, y, z, w):
+def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float]:
     """3-2-1 roll phi and pitch theta of a body FRD attitude relative to NED (quaternion_from_euler's inverse)."""
     phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     return phi, theta
 
 
-def rates_from_imu(msg):
+def rates_from_imu(msg: Imu) -> Values:
     """Rates, and the IMU's specific force and (REP 145: unless covariance[0] is -1) its attitude.
 
     The variances are those of p q r, then of a_x a_y a_z (the flight form measures them too).
@@ -212,7 +236,7 @@ def rates_from_imu(msg):
             {"specific_force": (a.x, a.y, a.z), "attitude": attitude})
 
 
-def velocity_from_twist(msg):
+def velocity_from_twist(msg: TwistWithCovarianceStamped | Odometry) -> Values:
     """A TwistWithCovarianceStamped, or an Odometry: REP 105 puts its twist in the child (body)
     frame, as the filter's u v w are, and both hold it as ``msg.twist`` with its covariance."""
     v = msg.twist.twist.linear
@@ -220,14 +244,14 @@ def velocity_from_twist(msg):
     return from_time(msg.header.stamp), (v.x, v.y, v.z), (c[0], c[7], c[14]), {}
 
 
-def velocity_from_twist_stamped(msg):
+def velocity_from_twist_stamped(msg: TwistStamped) -> Values:
     """No covariance in the message: the variances are 'unknown' (0), so the parameters' hold."""
     v = msg.twist.linear
     return from_time(msg.header.stamp), (v.x, v.y, v.z), (0.0, 0.0, 0.0), {}
 
 
 
-def velocity_as(kind, msg, world_frame_id="map_ned", out=None):
+def velocity_as(kind: type, msg: TwistWithCovarianceStamped, world_frame_id: str = "map_ned", out: Any = None) -> Any:
     """The simulator's TwistWithCovarianceStamped ``msg`` as a message of class ``kind``; ``out``
     to refill one. Its header is its own (the Odometry's frame is the world's, not ``msg``'s);
     its twist is ``msg``'s, shared, not copied."""
@@ -245,22 +269,23 @@ def velocity_as(kind, msg, world_frame_id="map_ned", out=None):
     return out
 
 
-def lateral_from_vector(msg):
+def lateral_from_vector(msg: Vector3Stamped) -> Values:
     """A = sqrt(a_y^2 + a_z^2), Eq. 12."""
     return from_time(msg.header.stamp), (math.hypot(msg.vector.y, msg.vector.z),), None, {}
 
 
-def altitude_from_point(msg):
+def altitude_from_point(msg: PointStamped) -> Values:
     return from_time(msg.header.stamp), (msg.point.z,), None, {}
 
 
 # The message types a velocity may come in (a navigation solution's, a recording's), by name.
-VELOCITY_TYPES = {"TwistWithCovarianceStamped": (TwistWithCovarianceStamped, velocity_from_twist),
-                  "TwistStamped": (TwistStamped, velocity_from_twist_stamped),
-                  "Odometry": (Odometry, velocity_from_twist)}
+VELOCITY_TYPES: dict[str, tuple[type, Converter]] = {
+    "TwistWithCovarianceStamped": (TwistWithCovarianceStamped, velocity_from_twist),
+    "TwistStamped": (TwistStamped, velocity_from_twist_stamped),
+    "Odometry": (Odometry, velocity_from_twist)}
 
 
-def accepted(name):
+def accepted(name: str) -> dict[str, tuple[type, Converter]]:
     """{ROS type name: (class, converter)} an input may be given as."""
     if name == "velocity":
         return {type_name(cls): (cls, fn) for cls, fn in VELOCITY_TYPES.values()}
@@ -269,17 +294,18 @@ def accepted(name):
 
 
 # Input name (core/assembler.py) -> (topic relative to the node, message class, converter).
-INPUTS = {
-    "rates": ("imu", Imu, rates_from_imu),
-    "velocity": ("velocity", TwistWithCovarianceStamped, velocity_from_twist),
-    "lateral_acceleration": ("lateral_acceleration", Vector3Stamped, lateral_from_vector),
-    "altitude": ("altitude", PointStamped, altitude_from_point),
+INPUTS: dict[str, tuple[str, type, Converter]] = {
+    "rates": (topics.IMU, Imu, rates_from_imu),
+    "velocity": (topics.VELOCITY, TwistWithCovarianceStamped, velocity_from_twist),
+    "lateral_acceleration": (topics.LATERAL_ACCELERATION, Vector3Stamped, lateral_from_vector),
+    "altitude": (topics.ALTITUDE, PointStamped, altitude_from_point),
 }
 
 
 # Estimator outputs.
 
-def state_message(stamp, frame_id, state, covariance6, msg=None):
+def state_message(stamp: int, frame_id: str, state: Vector, covariance6: Sequence[float],
+                  msg: TwistWithCovarianceStamped | None = None) -> TwistWithCovarianceStamped:
     """Estimated u v w p q r with their 6x6 covariance (36 floats, row-major); ``msg`` to refill."""
     msg = _header(msg or TwistWithCovarianceStamped(), stamp, frame_id)
     t = msg.twist.twist
@@ -291,7 +317,7 @@ def state_message(stamp, frame_id, state, covariance6, msg=None):
 RATIO_AXES = ("cx", "cl", "cm_alpha")      # estimate/ratios' x y z
 
 
-def ratio_vectors(e):
+def ratio_vectors(e: Estimate) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(ratios, sigmas) of estimate/ratios and estimate/ratio_sigmas from an Estimate: RATIO_AXES
     over the filter's CN_alpha, NaN for one the filter does not estimate."""
     where = dict(zip(e.names, zip(e.ratios, e.ratio_sigmas)))
@@ -299,12 +325,12 @@ def ratio_vectors(e):
     return tuple(r for r, _ in pairs), tuple(s for _, s in pairs)
 
 
-def identification(identified):
+def identification(identified: bool) -> str:
     """The word a parameter is reported with: a sigma still near its prior's is no estimate."""
     return "identified" if identified else "not identified"
 
 
-def parameter_fields(names):
+def parameter_fields(names: Sequence[str]) -> list[tuple[str, ...]]:
     """What is reported of the estimated parameters ``names``, in order, each as a tuple of words
     (a key: joined by spaces in /diagnostics, by '_' in the CSVs): per parameter P its value (P),
     sigma, prior sigma, for a coefficient its ratio over CN_alpha and that sigma, and whether it
@@ -316,7 +342,7 @@ def parameter_fields(names):
     return fields + [("corr", a, b) for i, a in enumerate(names) for b in names[i + 1:]]
 
 
-def parameter_values(e):
+def parameter_values(e: Estimate) -> list[Any]:
     """The values of ``parameter_fields(e.names)`` of an Estimate, in that order (identified: a bool)."""
     values = []
     for name, v, s, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
@@ -326,7 +352,7 @@ def parameter_values(e):
     return values + [corr[i][j] for i in range(n) for j in range(i + 1, n)]
 
 
-def parameter_items(e):
+def parameter_items(e: Estimate) -> list[tuple[str, Any]]:
     """/diagnostics (key, value) of every estimated parameter of an Estimate (parameter_fields),
     after their names; identification in words."""
     return [("parameters", ", ".join(e.names))] + [
@@ -337,7 +363,9 @@ def parameter_items(e):
 INPUTS_STATUS = ": inputs"    # the name's end of an estimator's inputs status (beside its filter's)
 
 
-def diagnostics_message(stamp, name, hardware_id, level, message, values, more=()):
+def diagnostics_message(stamp: int, name: str, hardware_id: str, level: int, message: str,
+                        values: Iterable[tuple[str, Any]],
+                        more: Iterable[tuple[str, int, str, Iterable[tuple[str, Any]]]] = ()) -> DiagnosticArray:
     """A DiagnosticArray of one status, and of ``more`` (name, level, message, values) of the same hardware."""
     statuses = [DiagnosticStatus(level=bytes([lv]), name=n, message=m, hardware_id=hardware_id,
                                  values=[KeyValue(key=k, value=str(v)) for k, v in vals])
