@@ -73,19 +73,19 @@ def from_time(time: Time) -> int:
     return time.sec * 1_000_000_000 + time.nanosec
 
 
-def _diag3(values):
+def _diag3(values: Vector) -> list[float]:
     a, b, c = values
     return [float(a), 0.0, 0.0, 0.0, float(b), 0.0, 0.0, 0.0, float(c)]
 
 
-def _diag6(values):
+def _diag6(values: Vector) -> list[float]:
     cov = [0.0] * 36
     for i, v in enumerate(values):
         cov[7 * i] = float(v)
     return cov
 
 
-def _header(msg, stamp, frame_id):
+def _header(msg: Any, stamp: int, frame_id: str) -> Any:
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
     msg.header.frame_id = frame_id
     return msg
@@ -195,14 +195,14 @@ def flight_messages(flight: Flight, samples: Sequence[Sample], k: int, frame_id:
     stamp = sample.stamp
     truth = f.truth[k]
     quaternion = quaternion_from_euler(*truth[6:9])
+    a_y, a_z = f.measured_lateral[k]
     return {
         topics.IMU: imu_message(stamp, frame_id, sample.measured[3:], f.measured_specific_force[k],
                                 c.sigma_rate ** 2, c.sigma_specific_force ** 2,
                                 quaternion if publish_orientation else None, out.get(topics.IMU)),
         topics.VELOCITY: velocity_message(stamp, frame_id, sample.measured[:3], sample.measured[3:],
                                           c.sigma_velocity ** 2, c.sigma_rate ** 2, out.get(topics.VELOCITY)),
-        topics.LATERAL_ACCELERATION: lateral_message(stamp, frame_id, *f.measured_lateral[k],
-                                                     out.get(topics.LATERAL_ACCELERATION)),
+        topics.LATERAL_ACCELERATION: lateral_message(stamp, frame_id, a_y, a_z, out.get(topics.LATERAL_ACCELERATION)),
         topics.ALTITUDE: altitude_message(stamp, sample.altitude, msg=out.get(topics.ALTITUDE)),
         topics.TRUTH_STATE: truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion,
                                                 out.get(topics.TRUTH_STATE)),
