@@ -23,6 +23,7 @@ from pathlib import Path, PurePath
 import yaml
 from mcap.records import Channel, Schema
 
+from ..messages.topics import resolve_topic
 from .errors import BagError, printable
 from .schemas import full_type_name
 
@@ -40,11 +41,6 @@ class _Channel:
     type: str
     qos: str
     type_hash: str
-
-
-def resolve_topic(name: str) -> str:
-    """The absolute name ROS gives ``name``: a relative name is relative to the root namespace."""
-    return name if name.startswith("/") else "/" + name
 
 
 def _type_name(name):

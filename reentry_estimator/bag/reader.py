@@ -27,7 +27,8 @@ from pathlib import Path
 
 from .errors import BagError, Fault, printable
 from .framing import FilePass, Salvage, file_info, parsing
-from .layout import SERIALIZATION, bag_files, metadata_hashes, resolve_topic
+from ..messages.topics import resolve_topic
+from .layout import SERIALIZATION, bag_files, metadata_hashes
 
 # Reordering window of an unindexed file: writers append in arrival order, which can be a
 # little behind log time across topics; this much is held to sort it, and no more.
