@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from reentry_estimator.core.case import MODELS
+from reentry_estimator.core.parameters import MODELS
 from reentry_estimator.core.estimator import Sample, make_model
 from reentry_estimator.core.flight_models import PARAMETERS
 
