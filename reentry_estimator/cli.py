@@ -34,7 +34,7 @@ from . import fleet  # noqa: E402 - after the signals
 from .bag.writer import BagWriter  # noqa: E402
 from .core import jsbsim_truth, paper  # noqa: E402 - JSBSim itself loads only when it flies
 from .core.assembler import read_assembler  # noqa: E402
-from .core.case import read_case, read_estimator  # noqa: E402
+from .core.case import read_case, read_estimator, read_node_settings  # noqa: E402
 from .core.errors import FAILURES  # noqa: E402
 from .core.estimator import Estimator, flight_samples  # noqa: E402
 from .core.flight_models import BIASES  # noqa: E402
@@ -45,7 +45,6 @@ from .core.truth import simulate  # noqa: E402
 from .estimates_bag import EstimatesBag  # noqa: E402
 from .messages import convert  # noqa: E402
 from .messages.topics import parse_remaps, resolve_topic  # noqa: E402
-from .nodes.estimator import read_node_settings  # noqa: E402
 from .offline import HEALTH_COLUMNS, estimate_bag, health_cells, parameter_cells, parameter_columns  # noqa: E402
 from .plot import History, plot_history  # noqa: E402
 from .share import config_dir  # noqa: E402

@@ -9,12 +9,11 @@ import yaml
 
 from reentry_estimator.core import params
 from reentry_estimator.core.assembler import read_assembler
-from reentry_estimator.core.case import Aero, EstimatorConfig, read_case, read_estimator
+from reentry_estimator.core.case import Aero, EstimatorConfig, read_case, read_estimator, read_node_settings
 from reentry_estimator.core.paper import read_groups
 from reentry_estimator.core.parameters import FILES, TABLE, Rule
 from reentry_estimator.core.params import ParameterError, Reader, Schema, load_params, render, yaml_value
 from reentry_estimator.nodes import player, simulator
-from reentry_estimator.nodes.estimator import read_node_settings
 
 from conftest import CONFIG
 

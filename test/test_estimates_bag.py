@@ -19,7 +19,7 @@ from reentry_estimator import cli
 from reentry_estimator.bag.messages import decode
 from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core.params import load_params
-from reentry_estimator.nodes.estimator import read_node_settings
+from reentry_estimator.core.case import read_node_settings
 
 with warnings.catch_warnings():  # 0.6.0 warns on import (a copy of mcap_ros1's deprecation)
     warnings.simplefilter("ignore", DeprecationWarning)

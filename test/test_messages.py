@@ -66,9 +66,12 @@ def test_the_inputs_are_on_the_topics_the_simulator_publishes():
         assert convert.FLIGHT_TOPICS.get(topic) is cls and not topic.startswith("/")
 
 
-def test_the_offline_path_imports_neither_rclpy_nor_the_nodes():
-    """Estimating a bag needs no ROS graph: the message layer and offline.py stand below the nodes."""
-    code = ("import sys, reentry_estimator.messages.convert, reentry_estimator.offline\n"
+@pytest.mark.parametrize("modules", ["reentry_estimator.messages.convert, reentry_estimator.offline",
+                                     "reentry_estimator.cli"])
+def test_the_offline_path_imports_neither_rclpy_nor_the_nodes(modules):
+    """Estimating a bag needs no ROS graph: the message layer and offline.py stand below the nodes,
+    and the command line imports a node only in the one command that runs one (watch)."""
+    code = (f"import sys, {modules}\n"
             "bad = sorted(m for m in sys.modules if m.split('.')[:1] == ['rclpy']\n"
             "             or m.split('.')[:2] == ['reentry_estimator', 'nodes'])\n"
             "print(bad); sys.exit(1 if bad else 0)")

@@ -271,3 +271,32 @@ def read_initial_state(params: dict, source: str) -> tuple | None:
         return None
     ini = Reader(params, "initial.")
     return tuple(ini.get(k) for k in ("u", "v", "w", "p", "q", "r", "phi", "theta"))
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """The estimator node's own settings (``estimator_node.*``): read here, below the nodes, because
+    the offline path and the CLI honour them too (the frame, the velocity layout, the QoS)."""
+
+    timer_period: float
+    frame_id: str
+    qos_depth: int
+    qos_reliability: str
+    sigma_from_messages: bool
+    velocity_type: str
+    diagnostics_period: float
+    stale_timeout: float
+    reset_keeps_parameters: bool
+
+
+def read_node_settings(params: dict) -> NodeSettings:
+    """``estimator_node.*`` by the table's rules; raises ParameterError naming the culprit."""
+    r = Reader(params, "estimator_node.")
+    s = NodeSettings(timer_period=r.get("timer_period"), frame_id=r.get("frame_id"),
+                     qos_depth=r.get("qos_depth"), qos_reliability=r.get("qos_reliability"),
+                     sigma_from_messages=r.get("measurement_sigma_source") == "messages",
+                     velocity_type=r.get("velocity_type"), diagnostics_period=r.get("diagnostics.period"),
+                     stale_timeout=r.get("diagnostics.stale_timeout"),
+                     reset_keeps_parameters=r.get("reset_keeps_parameters"))
+    r.check_unknown()
+    return s

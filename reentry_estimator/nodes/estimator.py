@@ -21,7 +21,6 @@ import functools
 import heapq
 import math
 import sys
-from dataclasses import dataclass
 
 from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.logging import LoggingSeverity
@@ -32,46 +31,17 @@ from std_srvs.srv import Trigger
 from ..bag.messages import decode_light
 from ..bag.errors import BagError
 from ..core.assembler import ACCEPTED, HELD, RESET, STAMP, SampleAssembler, read_assembler
-from ..core.case import read_estimator
+from ..core.case import read_estimator, read_node_settings
 from ..core.convergence import CONVERGES_ON
 from ..core.errors import FAILURES
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, STALE, Health, converged_message, inputs_status, verdict
-from ..core.params import Reader
 from ..messages import convert, topics
 from .run import create_output, drain, run_node
 from .parameters import declare_from_files, validating_callback
 
 FILES = ("table1.yaml", "estimator.yaml")
 OWNED = ("known.", "estimator.", "estimator_node.")
-
-
-@dataclass(frozen=True)
-class NodeSettings:
-    timer_period: float
-    frame_id: str
-    qos_depth: int
-    qos_reliability: str
-    sigma_from_messages: bool
-    velocity_type: str
-    diagnostics_period: float
-    stale_timeout: float
-    reset_keeps_parameters: bool
-
-
-def read_node_settings(params):
-    r = Reader(params, "estimator_node.")
-    s = NodeSettings(timer_period=r.number("timer_period", positive=True), frame_id=r.text("frame_id"),
-                     qos_depth=r.integer("qos_depth", minimum=1),
-                     qos_reliability=r.choice("qos_reliability", ("reliable", "best_effort")),
-                     sigma_from_messages=r.choice("measurement_sigma_source",
-                                                  ("parameters", "messages")) == "messages",
-                     velocity_type=r.choice("velocity_type", tuple(convert.VELOCITY_TYPES)),
-                     diagnostics_period=r.number("diagnostics.period", positive=True),
-                     stale_timeout=r.number("diagnostics.stale_timeout", positive=True),
-                     reset_keeps_parameters=r.flag("reset_keeps_parameters"))
-    r.check_unknown()
-    return s
 
 
 def read_all(params):
