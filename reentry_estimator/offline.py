@@ -22,8 +22,8 @@ from .messages.topics import TRUTH_COEFFICIENTS, parse_remaps, resolve_topic
 
 TRUTH_TOPIC = resolve_topic(TRUTH_COEFFICIENTS)
 # Samples are handed to the filter a batch (estimator.BATCH) at once: one call of the compiled
-# filter steps them, and stepping between every two messages read and decoded in Python cost a
-# quarter more time even before that (each evicts the other from the caches). The assembler decides
+# filter steps them, as reading and stepping in turn would make each evict the other's data from
+# the caches. The assembler decides
 # on each input as it comes, never on when it is asked, so the samples, and so the estimates, are
 # the same.
 

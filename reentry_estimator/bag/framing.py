@@ -75,7 +75,7 @@ _MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")                  # opcode, length of the body
 _MESSAGE = struct.Struct("<HIQQ")               # channel id, sequence, log time, publish time
 _INDEX = struct.Struct("<HI")                   # a MessageIndex's channel id, length of its entries
-_MESSAGE_OPCODE = int(Opcode.MESSAGE)           # a plain int: the enum's compares slower, once a record
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)           # a plain int, compared once a record
 _first, _second = operator.itemgetter(0), operator.itemgetter(1)
 # A Message record as it lies in a chunk: opcode, length, then _MESSAGE's fields; the data follows.
 _MESSAGE_RECORD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
@@ -176,8 +176,7 @@ _MessageIndex = namedtuple("_MessageIndex", "channel_id log_times offsets")
 
 def _message_index(body, where):
     """The _MessageIndex of ``body``, with the entries mcap's MessageIndex.read would give (whole
-    entries until the length is passed), unpacked at once: a Python object per entry cost more
-    than framing the chunk's messages."""
+    entries until the length is passed), unpacked at once, without a Python object per entry."""
     if len(body) >= _INDEX.size:
         channel_id, length = _INDEX.unpack_from(body)
         pairs = -(-length // 16)

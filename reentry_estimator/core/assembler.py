@@ -80,10 +80,7 @@ NO_VELOCITY = (None, (math.nan,) * 3, (math.nan,) * 3)   # the IMU alone: u v w 
 
 def read_assembler(params: Mapping[str, Any]) -> AssemblerConfig:
     r = Reader(params, "estimator.input.")
-    cfg = AssemblerConfig(tolerance=r.number("tolerance", nonnegative=True),
-                          reorder=r.number("reorder", nonnegative=True),
-                          timeout=r.number("timeout", positive=True),
-                          backward_jump=r.number("backward_jump", positive=True))
+    cfg = AssemblerConfig(**{k: r.get(k) for k in ("tolerance", "reorder", "timeout", "backward_jump")})
     r.check_unknown()
     if not cfg.tolerance < cfg.timeout:
         raise ParameterError(f"parameter 'estimator.input.tolerance' = {cfg.tolerance!r}: must be below "

@@ -98,7 +98,7 @@ def imu_message(stamp: int, frame_id: str, rates: Vector, specific_force: Vector
     """REP 145: orientation covariance element 0 = -1 marks the orientation as not provided.
 
     ``msg`` to refill one, here and in every builder below: a publisher's hot path (publish copies
-    it out), where making the message costs more than filling it. A refilled message gets every
+    it out), where a kept message is refilled rather than made each sample. A refilled message gets every
     field a new one would, so what is published never depends on what was published before.
     """
     msg = _header(msg or Imu(), stamp, frame_id)

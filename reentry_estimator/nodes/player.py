@@ -30,7 +30,7 @@ Fast DDS's 3 s.
 import argparse
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.duration import Duration
@@ -79,20 +79,13 @@ def read_settings(params):
     if not params.get("player.bag"):
         raise ParameterError("parameter 'player.bag' is empty: name the bag to play (player BAG)")
     try:
-        remaps = parse_remaps(r.texts("remap"))
+        remaps = parse_remaps(r.get("remap"))
         for name in remaps.values():
             validate_topic_name(name)
     except (ValueError, InvalidTopicNameException) as error:
         raise ParameterError(f"parameter 'player.remap': {error}") from None
-    s = PlayerSettings(bag=r.text("bag"), rate=r.number("rate", nonnegative=True),
-                       start_offset=r.number("start_offset", nonnegative=True), loop=r.flag("loop"),
-                       topics=r.texts("topics"), remaps=remaps, clock=r.flag("clock"),
-                       qos_depth=r.integer("qos_depth", minimum=1),
-                       wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
-                       wait_for_topics=tuple(map(resolve_topic, r.texts("wait_for_topics"))),
-                       wait_timeout=r.number("wait_timeout", positive=True),
-                       ack_timeout=r.number("ack_timeout", positive=True), salvage=r.flag("salvage"),
-                       unpaced_burst=r.integer("unpaced_burst", minimum=1))
+    direct = {f.name: r.get(f.name) for f in fields(PlayerSettings) if f.name not in ("remaps", "wait_for_topics")}
+    s = PlayerSettings(**direct, remaps=remaps, wait_for_topics=tuple(map(resolve_topic, r.get("wait_for_topics"))))
     r.check_unknown()
     return s
 

@@ -12,7 +12,7 @@ END_TICKS = 10
 END_TICK_PERIOD = 0.01   # s of wall time
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from rclpy.clock import Clock as RclClock, ClockType
 from rclpy.node import Node
@@ -46,16 +46,7 @@ class SimulatorSettings:
 
 def read_settings(params):
     r = Reader(params, "simulator.")
-    s = SimulatorSettings(rate_factor=r.number("rate_factor", nonnegative=True), loop=r.flag("loop"),
-                          start_time=r.number("start_time", nonnegative=True),
-                          frame_id=r.text("frame_id"), world_frame_id=r.text("world_frame_id"),
-                          publish_orientation=r.flag("publish_orientation"),
-                          velocity_type=r.choice("velocity_type", tuple(convert.VELOCITY_TYPES)),
-                          publish_clock=r.flag("publish_clock"),
-                          qos_depth=r.integer("qos_depth", minimum=1),
-                          wait_for_subscribers=r.integer("wait_for_subscribers", minimum=0),
-                          start_delay=r.number("start_delay", nonnegative=True),
-                          unpaced_burst=r.integer("unpaced_burst", minimum=1))
+    s = SimulatorSettings(**{f.name: r.get(f.name) for f in fields(SimulatorSettings)})
     r.check_unknown()
     return s
 
