@@ -137,6 +137,7 @@ class EstimatorNode(Node):
         self.estimator = Estimator(self.cfg)
         if previous is not None:
             self.estimator.rejected = previous.rejected
+            self.estimator.last_rejection = previous.last_rejection   # what the count's warning names
         self.health = Health()
         self.estimate = None
         if not keep_inputs:
