@@ -31,6 +31,7 @@ from mcap.reader import make_reader
 
 from reentry_estimator.bag.errors import BagError
 from reentry_estimator.bag.reader import BagReader
+from reentry_estimator.core.errors import FAILURES
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
 from reentry_estimator.offline import estimate_bag
@@ -40,7 +41,7 @@ from test_bag_integrity import REPO, chunk_indexes, message_records, params, ros
 SEED = 9
 MUTANTS = 256           # per variant
 TIME_LIMIT = 10.0          # s per mutant; the whole test takes well under a minute
-ESTIMATE_ERRORS = (BagError, ValueError, FloatingPointError)    # what `estimate` reports in one line
+ESTIMATE_ERRORS = (*FAILURES, OSError)    # what `estimate` reports in one line (cli._command's set)
 # rosbags imports lark (deprecated sre_parse); a damaged payload can overflow the filter's arithmetic.
 pytestmark = [pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
               pytest.mark.filterwarnings("ignore::RuntimeWarning")]
