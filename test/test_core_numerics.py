@@ -25,7 +25,7 @@ def huge_ln_g(ekf, est):
 
 
 def nan_variance(ekf, est):
-    ekf._r_diag = np.concatenate([[math.nan], ekf._r_diag[1:]])
+    ekf.R[0, 0] = math.nan
 
 
 def not_positive_definite(ekf, est):

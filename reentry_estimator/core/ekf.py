@@ -97,9 +97,8 @@ class ContinuousDiscreteEKF:
         self.R = np.array(R, dtype=float)
         if self.R.ndim != 2 or np.count_nonzero(self.R - np.diag(np.diag(self.R))):
             raise ValueError("R must be diagonal (independent measurement noises)")
-        self._r_diag = np.diag(self.R).copy()
         self.m = getattr(model, "n_meas", N_MEAS)
-        if len(self.x) != n or self.P.shape != (n, n) or len(self._r_diag) != self.m:
+        if len(self.x) != n or self.P.shape != (n, n) or len(self.R) != self.m:
             raise ValueError(f"x0 needs {n} values, P0 {n}x{n} and R {self.m}x{self.m}")
         for name, mat in (("P0", self.P), ("R", self.R)):
             if not np.all(np.isfinite(mat)) or not np.allclose(mat, mat.T):
@@ -113,7 +112,6 @@ class ContinuousDiscreteEKF:
         self.Q = np.zeros(n) if Q is None else np.asarray(Q, dtype=float)
         if self.Q.shape != (n,) or not np.all(np.isfinite(self.Q)) or np.any(self.Q < 0.0):
             raise ValueError(f"Q must be {n} finite spectral densities >= 0")
-        self._has_q = bool(self.Q.any())
         self.substeps = int(substeps)
         self.t = float(t0)
         # The two newest samples' times and inputs: the interpolation anchors.
@@ -152,7 +150,7 @@ class ContinuousDiscreteEKF:
             x = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                  for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
             # Tangent of this RK4 step: D_i = d k_i / d x, chained through the stages
-            # (ndarray.dot: for 8x8 it costs half of the @ operator's dispatch).
+            # (ndarray.dot: a lighter dispatch than the @ operator's, for these small matrices).
             D = J2.dot(J1)
             D *= 0.5 * h
             D += J2
@@ -240,8 +238,8 @@ class ContinuousDiscreteEKF:
     @property
     def Q_pred(self):
         """The process noise of the last prediction, P- = Phi P Phi^T + Q (the smoother's Q): Q dt
-        over its interval, or a restart's. Made when read (only the smoother's records read it):
-        an n x n matrix built every step cost the compiled per-sample step microseconds."""
+        over its interval, or a restart's. Made when read (only the smoother's records read it),
+        not at every step."""
         return np.diag(self.noise(self.x_pred, self._q_dt)) if self._q_restart is None else self._q_restart
 
     def noise(self, x, dt):
@@ -253,8 +251,9 @@ class ContinuousDiscreteEKF:
         return self.Q * dt if scale is None else self.Q * scale(x) * dt
 
     def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
-        """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
-        r = self._r_diag
+        """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter. R's diagonal
+        is read here, at every update, so an edit of R between steps counts."""
+        r = self.R.diagonal()
         if measurement is None:
             h, H = x[:self.m], self._H0
         else:
@@ -296,11 +295,10 @@ class ContinuousDiscreteEKF:
         return [a + b for a, b in zip(x, eps.tolist())], P_new
 
     def _set_variances(self, variances):
-        old = self._r_diag.tolist()
+        old = self.R.diagonal().tolist()
         r = [v if (math.isfinite(v) and v > 0.0) else o for v, o in zip(variances, old)] + old[len(variances):]
         if r != old:
-            self._r_diag = np.array(r)
-            self.R = np.diag(self._r_diag)
+            self.R = np.diag(r)
 
     def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
         """Propagate to sample time t and update with measurement z (u v w p q r first).
@@ -320,7 +318,7 @@ class ContinuousDiscreteEKF:
         with arithmetic(t):
             x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
-        if self._has_q:
+        if self.Q.any():
             P.flat[::self.n + 1] += self.noise(x, t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P

@@ -1,14 +1,17 @@
 """The EKF step of core/ekf.py compiled: RK4 with its exact tangent, P- = Phi P Phi^T + Q dt, the
-Joseph update, NIS, gate and held gain rows, all in one kernel call per sample.
+Joseph update, NIS, gate and held gain rows, in one kernel call per sample.
 
 :class:`CompiledEKF` is a :class:`ContinuousDiscreteEKF` (same construction, checks, attributes
 and errors) whose ``step`` and ``update`` run :func:`step` instead of the Python arithmetic.
-Each filter owns one buffer (:func:`layout`) holding its constants, its x and P, the last
-record (x+, eps, x-, nu, Phi, P-) and the kernel's scratch, so a call passes that buffer, z and
-scalars and returns a status: boxing arrays in and out cost as much as the compiled work. The
-record's fields are copied out only when read (the smoother reads them, the node does not).
-:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call, since
-calling a kernel from Python costs as much as the paper form's whole step.
+Each filter owns a float64 buffer and an int64 layout beside it (:func:`layout`): the layout
+holds its constants and where each part of the buffer starts; the buffer its parameters, the
+state loaded from the filter's attributes (x, P, R, Q, the interpolation anchors), the last
+record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call passes the two arrays, z
+and the sample's scalars, and returns a status, boxing no arrays in or out. :func:`step` is
+:func:`predict`, :func:`innovate` and :func:`update` in turn. The record's fields are copied out
+only when read (the smoother reads them, the node does not). :func:`steps`
+(``CompiledEKF.steps``) runs :func:`step` over many samples in one call: a call from Python costs
+as much as the paper form's whole step.
 """
 
 import math
@@ -116,9 +119,16 @@ def scratch(ws, start, rows, cols):
     return ws[start:start + rows * cols].reshape((rows, cols))
 
 
-# The header of a filter's buffer: constants and offsets (as floats), then the last NIS.
-B_CODE, B_NSUB, B_N, B_MMAX, B_PRM, B_R, B_NR, B_Q, B_REC, B_NEW, B_WS, B_NIS = range(12)
-HEADER = 12
+# A filter's layout: an int64 array beside its float64 buffer. Its constants (model code, RK4
+# substeps, n, the m of R, the m_max of a record) and where each part starts in the buffer: the
+# model's parameters, r (m_max variances: R's diagonal, then the orientation's), q (Q's n
+# densities), the interpolation anchors (tp, tc, vp, vc; tp NaN where only tc is known), and the
+# published record's fields, the draft record being the same fields DRAFT further on.
+(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_ANCHORS, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT,
+ L_WS) = range(18)
+LAYOUT = 18
+LAST_NIS = 0        # buf[LAST_NIS]: the NIS of the last update innovated
+PARAMETERS = 1      # where the model's parameters start, after it
 
 
 @njit("int64(int64, int64)", cache=True)
@@ -128,21 +138,52 @@ def record_size(n, m_max):
 
 
 def layout(code, prm, nsub, n, m, m_max):
-    """A filter's buffer for :func:`step`: its header filled, r and q still to be written.
+    """(layout, buffer) of a filter for :func:`step`: the parameters written, the rest to be loaded.
 
-    After the header: prm, r (m), q (n), the published record (what the last successful step
-    left), the record a step writes into (published only if it succeeds, so a rejected sample
-    leaves the filter untouched), and the workspace :func:`step` carves its temporaries from.
+    After the parameters: r, q, the anchors, the published record (what the last successful
+    step left), the draft record a step writes into (published only if the step succeeds, so a
+    rejected sample leaves the filter untouched), and the workspace the kernels carve their
+    temporaries from.
     """
     size = record_size(n, m_max)
-    offsets = [HEADER]
-    for length in (N_PARAMS, m, n, size, size):
-        offsets.append(offsets[-1] + length)
-    buf = np.zeros(offsets[-1] + 8 * (n + m_max) ** 2)
-    (buf[B_CODE], buf[B_NSUB], buf[B_N], buf[B_MMAX], buf[B_NR]) = code, nsub, n, m_max, m
-    buf[B_PRM], buf[B_R], buf[B_Q], buf[B_REC], buf[B_NEW], buf[B_WS] = offsets
-    buf[offsets[0]:offsets[1]] = prm
-    return buf
+    lay = np.zeros(LAYOUT, dtype=np.int64)
+    lay[L_CODE], lay[L_NSUB], lay[L_N], lay[L_M], lay[L_MMAX] = code, nsub, n, m, m_max
+    at = PARAMETERS
+    for field, length in ((L_PRM, N_PARAMS), (L_R, m_max), (L_Q, n), (L_ANCHORS, 4)):
+        lay[field] = at
+        at += length
+    for field, length in ((L_X, n), (L_EPS, n), (L_XP, n), (L_NU, m_max), (L_PHI, n * n), (L_PPRED, n * n),
+                          (L_P, n * n)):
+        lay[field] = at
+        at += length
+    lay[L_DRAFT] = size
+    lay[L_WS] = at + size
+    buf = np.zeros(lay[L_WS] + 8 * (n + m_max) ** 2)
+    buf[lay[L_PRM]:lay[L_PRM] + N_PARAMS] = prm
+    return lay, buf
+
+
+@njit("float64[::1](int64[::1], float64[::1], int64, int64, boolean)", cache=True)
+def vector(lay, buf, field, size, draft):
+    """The ``size`` values of the buffer's ``field`` (of the draft record if ``draft``)."""
+    start = lay[field] + (lay[L_DRAFT] if draft else 0)
+    return buf[start:start + size]
+
+
+@njit("float64[:, ::1](int64[::1], float64[::1], int64, boolean)", cache=True)
+def matrix(lay, buf, field, draft):
+    """The buffer's n x n ``field`` (of the draft record if ``draft``)."""
+    n = lay[L_N]
+    return vector(lay, buf, field, n * n, draft).reshape((n, n))
+
+
+@njit("UniTuple(int64, 4)(int64, int64)", cache=True)
+def shared(n, m):
+    """Where the workspace keeps what :func:`innovate` leaves for :func:`update` (the m rows'
+    variances, H, K^T), and where each one's own temporaries start."""
+    H = m
+    kt = H + m * n
+    return 0, H, kt, kt + m * n
 
 
 @njit("int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
@@ -215,56 +256,77 @@ def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, w
     return OK
 
 
-@njit("Tuple((int64, float64))(int64, float64[::1], int64, float64[::1], float64[:, ::1], float64[::1],"
-      " float64[::1], float64, float64, float64, float64, int64, float64, float64, float64[::1], float64, int64,"
-      " float64, boolean, int64, float64, boolean, float64[::1], float64[::1], float64[::1], float64[::1],"
-      " float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
-def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att,
-          model_measurement, hold, gate, propagated, ws, x_new, eps, x_pred, nu, phi, P_pred, P_new):
-    """:func:`step`'s arithmetic on the arrays it unpacked; returns (status, nis)."""
-    n = int(prm[P_N])
-    m = z_in.size
-    nn = n * n
-    if propagated:
-        if propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_pred, phi, ws) != OK:
-            return OUTSIDE_MODEL, 0.0
-        work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
-        P_c[:, :] = P
-        matmul(phi, P_c, work)
-        # (Phi P) Phi^T, its upper triangle mirrored: P- is symmetric.
-        for a in range(n):
-            for b in range(a, n):
-                s = 0.0
-                for j in range(n):
-                    s += work[a, j] * phi[b, j]
-                P_pred[a, b] = s
-                P_pred[b, a] = s
-        has_q = False
-        for a in range(n):
-            has_q |= q[a] != 0.0
-        if has_q:
-            for a in range(n):
-                P_pred[a, a] += q[a] * noise_scale(code, prm, x_pred, a) * (t1 - tc)
-    else:
+@njit("int64(int64[::1], float64[::1], float64, float64, boolean)", cache=True)
+def predict(lay, buf, t1, exo1, propagated):
+    """The prediction into the draft record: x- and Phi (:func:`propagate` from the anchors' tc
+    to t1, exo1), P- = Phi P Phi^T + Q dt (each density times the model's noise scale at x-);
+    without ``propagated`` (an update at the filter's own time) x- = x, P- = P and Phi = I.
+    Returns OK, or OUTSIDE_MODEL where the model rejects a state on the way."""
+    n, code = lay[L_N], lay[L_CODE]
+    prm = vector(lay, buf, L_PRM, N_PARAMS, False)
+    x, P = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False)
+    x_pred, phi = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PHI, True)
+    P_pred = matrix(lay, buf, L_PPRED, True)
+    if not propagated:
         for a in range(n):
             x_pred[a] = x[a]
         P_pred[:, :] = P
         phi[:, :] = 0.0
         for a in range(n):
             phi[a, a] = 1.0
-    # The measurement, its prediction and Jacobian, and the variances of its rows.
-    vectors = scratch(ws, 0, 3, m)
-    z, h, rr = vectors[0], vectors[1], vectors[2]
-    at = 3 * m
-    H = scratch(ws, at, m, n)
-    at += m * n
+        return OK
+    anchors = vector(lay, buf, L_ANCHORS, 4, False)
+    tp, tc = anchors[0], anchors[1]
+    ws = buf[lay[L_WS]:]
+    if propagate(code, prm, lay[L_NSUB], x, tp, tc, anchors[2], anchors[3], t1, exo1, 1 if math.isnan(tp) else 2,
+                 x_pred, phi, ws) != OK:
+        return OUTSIDE_MODEL
+    nn = n * n
+    work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
+    P_c[:, :] = P
+    matmul(phi, P_c, work)
+    # (Phi P) Phi^T, its upper triangle mirrored: P- is symmetric.
+    for a in range(n):
+        for b in range(a, n):
+            s = 0.0
+            for j in range(n):
+                s += work[a, j] * phi[b, j]
+            P_pred[a, b] = s
+            P_pred[b, a] = s
+    q = vector(lay, buf, L_Q, n, False)
+    has_q = False
+    for a in range(n):
+        has_q |= q[a] != 0.0
+    if has_q:
+        for a in range(n):
+            P_pred[a, a] += q[a] * noise_scale(code, prm, x_pred, a) * (t1 - tc)
+    return OK
+
+
+@njit("int64(int64[::1], float64[::1], float64[::1], float64, int64, boolean)", cache=True)
+def innovate(lay, buf, z_in, altitude, n_att, model_measurement):
+    """The innovation of the measurement ``z_in`` (its m rows) at the draft record's x-, P-:
+    nu = z - h (into the draft record), S = H P- H^T + R (r's first m variances), and by S's
+    Cholesky factor K^T = S^-1 H P- and the NIS nu^T S^-1 nu (into buf[LAST_NIS]); H, R and K^T stay
+    in the workspace for :func:`update`. ``model_measurement``: the model's h and H of u v w
+    p q r, a_x a_y a_z and ``n_att`` angles, else h = x-[:m], H = [I 0]. Returns OK, NON_FINITE
+    (a value not finite in nu or S), NOT_PD (S not positive definite) or OUTSIDE_MODEL."""
+    n, m = lay[L_N], z_in.size
+    x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
+    nu, r = vector(lay, buf, L_NU, m, True), vector(lay, buf, L_R, m, False)
+    ws = buf[lay[L_WS]:]
+    o_rr, o_H, o_kt, at = shared(n, m)
+    rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
+    z, h = ws[at:at + m], ws[at + m:at + 2 * m]
+    at += 2 * m
     PHt = scratch(ws, at, n, m)
     at += n * m
     S = scratch(ws, at, m, m)
     at += m * m
     if model_measurement:
-        if not measure(code, prm, x_pred, altitude, z_in, n_att, z, h, H):
-            return OUTSIDE_MODEL, 0.0
+        if not measure(lay[L_CODE], vector(lay, buf, L_PRM, N_PARAMS, False), x_pred, altitude, z_in, n_att, z, h,
+                       H):
+            return OUTSIDE_MODEL
         matmul_bt(P_pred, H, PHt)
         matmul(H, PHt, S)
     else:
@@ -279,7 +341,7 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
             for j in range(m):
                 S[i, j] = P_pred[i, j]
     for i in range(m):
-        rr[i] = r[i] if i < r.size else var_att
+        rr[i] = r[i]
         nu[i] = z[i] - h[i]
     total = 0.0                                 # the reference's check: sum(S) + sum(nu) finite
     for i in range(m):
@@ -288,25 +350,36 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
         for j in range(m):
             total += S[i, j]
     if not math.isfinite(total):
-        return NON_FINITE, 0.0
+        return NON_FINITE
     if not cholesky(S):
-        return NOT_PD, 0.0
+        return NOT_PD
     # [K^T | S^-1 nu] = S^-1 [H P- | nu], then nis = nu^T S^-1 nu.
     B = scratch(ws, at, m, n + 1)
-    at += m * (n + 1)
     for i in range(m):
         for j in range(n):
             B[i, j] = PHt[j, i]
         B[i, n] = nu[i]
     cho_solve(S, B)
-    kt = scratch(ws, at, m, n)
-    at += m * n
     kt[:, :] = B[:, :n]
     nis = 0.0
     for i in range(m):
         nis += nu[i] * B[i, n]
-    if nis > gate:
-        return JUMPED, nis
+    buf[LAST_NIS] = nis
+    return OK
+
+
+@njit("void(int64[::1], float64[::1], int64, int64, boolean)", cache=True)
+def update(lay, buf, m, hold, model_measurement):
+    """The update of the draft record from :func:`innovate`'s m rows: the gain rows of the
+    states in the bit mask ``hold`` zeroed, eps = K nu, x+ = x- + eps, and the Joseph form
+    P+ = (I - K H) P- (I - K H)^T + K R K^T, symmetrised."""
+    n, nn = lay[L_N], lay[L_N] * lay[L_N]
+    x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
+    nu, eps = vector(lay, buf, L_NU, m, True), vector(lay, buf, L_EPS, n, True)
+    x_new, P_new = vector(lay, buf, L_X, n, True), matrix(lay, buf, L_P, True)
+    ws = buf[lay[L_WS]:]
+    o_rr, o_H, o_kt, at = shared(n, m)
+    rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
     for j in range(n):
         if (hold >> j) & 1:
             kt[:, j] = 0.0
@@ -356,41 +429,37 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
     for a in range(n):
         for b in range(n):
             P_new[a, b] = (M[a, b] - MHt_kt[a, b] + KR_kt[a, b] + (M[b, a] - MHt_kt[b, a] + KR_kt[b, a])) * 0.5
-    return OK, nis
 
-@njit("int64(float64[::1], float64[::1], float64, float64, float64, float64, int64, float64, float64, float64,"
-      " int64, float64, boolean, int64, float64, boolean)", cache=True)
-def step(buf, z_in, tp, tc, vp, vc, nanch, t1, exo1, altitude, n_att, var_att, model_measurement, hold, gate,
-         propagated):
-    """One sample of the filter whose buffer (:func:`layout`) is ``buf``: propagate (if
-    ``propagated``) from tc to t1, then the Joseph update with z; the record is published and
-    the NIS left in ``buf[B_NIS]``. Returns the status.
 
-    ``model_measurement``: the flight-grade models' measurement of ``z_in`` (u v w p q r,
-    a_x a_y a_z, ``n_att`` angles), else h = x[:m], H = [I 0]. ``hold`` is a bit mask of the
-    states whose gain row is zeroed; an NIS above ``gate`` stops with status JUMPED, an S not
-    positive definite with NOT_PD, a value not finite in the innovation or S with NON_FINITE,
-    a state outside the model's domain (the altitude above the atmosphere's ceiling) with
-    OUTSIDE_MODEL; all four publish nothing. A division by zero raises
-    ZeroDivisionError (numba's), which also publishes nothing.
+@njit("int64(int64[::1], float64[::1], float64[::1], float64, float64, float64, int64, boolean, int64, float64,"
+      " boolean)", cache=True)
+def step(lay, buf, z_in, t1, exo1, altitude, n_att, model_measurement, hold, gate, propagated):
+    """One sample of the filter (``lay``, ``buf``: :func:`layout`): :func:`predict` (if
+    ``propagated``) from the anchors' tc to t1, :func:`innovate` with z_in, and :func:`update`;
+    the draft record is then published and, if ``propagated``, the anchors move on to (t1, exo1).
+    Returns the status.
+
+    An NIS above ``gate`` stops with status JUMPED (the NIS left in buf[LAST_NIS]), an S not positive
+    definite with NOT_PD, a value not finite in the innovation or S with NON_FINITE, a state
+    outside the model's domain (the altitude above the atmosphere's ceiling) with OUTSIDE_MODEL;
+    all four publish nothing. A division by zero raises ZeroDivisionError (numba's), which also
+    publishes nothing.
     """
-    n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
-    size = record_size(n, m_max)
-    prm = buf[int(buf[B_PRM]):int(buf[B_PRM]) + N_PARAMS]
-    r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
-    q = buf[int(buf[B_Q]):int(buf[B_Q]) + n]
-    old = buf[int(buf[B_REC]):int(buf[B_REC]) + size]
-    new = buf[int(buf[B_NEW]):int(buf[B_NEW]) + size]
-    at = 3 * n + m_max
-    status, nis = _step(int(buf[B_CODE]), prm, int(buf[B_NSUB]), old[:n], old[at + 2 * nn:].reshape((n, n)), r, q,
-                        tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att, model_measurement, hold,
-                        gate, propagated, buf[int(buf[B_WS]):], new[:n], new[n:2 * n], new[2 * n:3 * n],
-                        new[3 * n:3 * n + z_in.size], new[at:at + nn].reshape((n, n)),
-                        new[at + nn:at + 2 * nn].reshape((n, n)), new[at + 2 * nn:].reshape((n, n)))
-    buf[B_NIS] = nis
-    if status == OK:
-        old[:] = new
-    return status
+    status = predict(lay, buf, t1, exo1, propagated)
+    if status != OK:
+        return status
+    status = innovate(lay, buf, z_in, altitude, n_att, model_measurement)
+    if status != OK:
+        return status
+    if buf[LAST_NIS] > gate:
+        return JUMPED
+    update(lay, buf, z_in.size, hold, model_measurement)
+    start, size = lay[L_X], record_size(lay[L_N], lay[L_MMAX])
+    buf[start:start + size] = buf[start + size:start + 2 * size]
+    if propagated:
+        anchors = vector(lay, buf, L_ANCHORS, 4, False)
+        anchors[0], anchors[1], anchors[2], anchors[3] = anchors[1], t1, anchors[3], exo1
+    return OK
 
 
 @njit("boolean(float64[::1], float64[:, ::1], float64)", cache=True)
@@ -404,35 +473,28 @@ def incidence_resolved(x, P, threshold):
     return (d * v * v - 2.0 * b * v * w + a * w * w) / det > threshold
 
 
-@njit("int64(float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1],"
-      " float64[::1], float64, boolean, float64, int64, float64, float64, float64, float64, int64,"
-      " float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1],"
-      " float64[:, :, ::1], float64[:, :, ::1])", cache=True)
-def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, held, tp, tc, vp, vc,
-          nanch, X, PP, EPS, NIS, EXCITED, XP, PPRED, PHI):
+@njit("int64(int64[::1], float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1],"
+      " float64[:, ::1], float64[::1], boolean, float64, int64, float64[:, ::1], float64[:, :, ::1], float64[:, ::1],"
+      " float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1])", cache=True)
+def steps(lay, buf, Z, n_att, T, exo, altitude, V, gate, model_measurement, threshold, held, X, PP, EPS, NIS,
+          EXCITED, XP, PPRED, PHI):
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
     ``n_att[i]``), time T[i], input exo[i], the altitude, the variances V[i] that replace r's
     (a value not finite or <= 0 keeps the one in use, as ContinuousDiscreteEKF._set_variances)
     and the jump gate. ``held``, a bit mask: those states' gain rows are zeroed unless
-    :func:`incidence_resolved` (the flight form's incidence coefficients, tested before each step). The
-    interpolation anchors start at (tp, vp; tc, vc; nanch) and move on with each sample. Each
-    success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
+    :func:`incidence_resolved` (the flight form's incidence coefficients, tested before each step).
+    Each success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
     outputs, and, if they have rows, x-, P- and Phi (the smoother's records) in XP, PPRED, PHI.
     Returns the number of samples stepped.
     """
-    n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
-    rec = int(buf[B_REC])
-    x = buf[rec:rec + n]
-    P = buf[rec + 3 * n + m_max + 2 * nn:rec + 3 * n + m_max + 3 * nn].reshape((n, n))
-    eps = buf[rec + n:rec + 2 * n]
-    at = rec + 3 * n + m_max
-    x_pred = buf[rec + 2 * n:rec + 3 * n]
-    phi = buf[at:at + nn].reshape((n, n))
-    P_pred = buf[at + nn:at + 2 * nn].reshape((n, n))
+    n = lay[L_N]
+    x, P, eps = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False), vector(lay, buf, L_EPS, n, False)
+    x_pred, phi, P_pred = vector(lay, buf, L_XP, n, False), matrix(lay, buf, L_PHI, False), \
+        matrix(lay, buf, L_PPRED, False)
     records = XP.shape[0] > 0
-    r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
+    r = vector(lay, buf, L_R, lay[L_M], False)
     m_full = Z.shape[1]
     for i in range(T.size):
         for j in range(r.size):
@@ -444,19 +506,18 @@ def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, 
         if held != 0 and not incidence_resolved(x, P, threshold):
             hold = held
             EXCITED[i] = False
-        status = step(buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], tp, tc, vp, vc, nanch, T[i],
-                      exo[i], altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
+        status = step(lay, buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], T[i], exo[i],
+                      altitude[i], n_att[i], model_measurement, hold, gate[i], True)
         if status != OK:
             return i
         X[i] = x
         PP[i] = P
         EPS[i] = eps
-        NIS[i] = buf[B_NIS]
+        NIS[i] = buf[LAST_NIS]
         if records:
             XP[i] = x_pred
             PPRED[i] = P_pred
             PHI[i] = phi
-        tp, vp, tc, vc, nanch = tc, vc, T[i], exo[i], 2
     return T.size
 
 
@@ -498,6 +559,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
     ``measurement`` must be None (h = x[:m], H = [I 0]) or a flight-grade model's
     :class:`flight_models.Measurement`, which the kernel evaluates itself; for any other
     ``measurement(x)`` use :class:`ContinuousDiscreteEKF`. ``propagate`` stays the reference's.
+    The filter's attributes stay the truth, as the reference's are: x, P, R's diagonal, Q and the
+    interpolation anchors are written into the kernel's buffer at every call, so whatever a caller
+    edits between steps, in place or replaced, is honoured as the reference honours it. The model
+    and ``substeps`` are packed once, at construction.
     """
 
     eps = _Record(lambda n, mm, m: (n, (n,)))
@@ -511,15 +576,13 @@ class CompiledEKF(ContinuousDiscreteEKF):
         n, m = self.n, self.m
         self._m = m
         self._m_max = m + 2       # the orientation's two angles
-        self._buf = buf = layout(*pack(model), self.substeps, n, m, self._m_max)
-        q = int(buf[B_Q])
-        buf[q:q + n] = self.Q
-        rec = int(buf[B_REC])
-        self._rec = buf[rec:rec + record_size(n, self._m_max)]
-        self._x_slot = self._rec[:n]
-        self._P_slot = self._rec[3 * n + self._m_max + 2 * n * n:].reshape((n, n))
-        self._r_slot = buf[int(buf[B_R]):int(buf[B_R]) + m]
-        self._x_rec = self._r_in = None    # the x list read from the buffer, the r written to it
+        self._lay, self._buf = lay, buf = layout(*pack(model), self.substeps, n, m, self._m_max)
+        self._rec = buf[lay[L_X]:lay[L_X] + record_size(n, self._m_max)]
+        self._x_slot = buf[lay[L_X]:lay[L_X] + n]
+        self._P_slot = buf[lay[L_P]:lay[L_P] + n * n].reshape((n, n))
+        self._r_slot = buf[lay[L_R]:lay[L_R] + self._m_max]
+        self._q_slot = buf[lay[L_Q]:lay[L_Q] + n]
+        self._anchors = buf[lay[L_ANCHORS]:lay[L_ANCHORS] + 4]
 
     def _flight_inputs(self, measurement):
         """(z, attitude angles in it, their variance, the altitude) of a flight-grade Measurement."""
@@ -541,40 +604,43 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not propagated:                     # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
+        self._load(var_att)
         try:
-            status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None,
-                          _mask(hold), math.inf if gate is None else gate, propagated)
+            status = step(self._lay, self._buf, z_in, t, exo, altitude, n_att, measurement is not None, _mask(hold),
+                          math.inf if gate is None else gate, propagated)
         except ZeroDivisionError:
             raise FilterError(DIVISION, t) from None
         if status:
             if status == JUMPED:
-                raise Jump(t, self._buf.item(B_NIS), gate)
+                raise Jump(t, self._buf.item(LAST_NIS), gate)
             if status in FAILED:
                 raise FilterError(FAILED[status], t)
             return False
         views = self._views
         self._views = {} if propagated else {k: views[k] for k in ("x_pred", "P_pred", "phi")}
-        self._stepped(len(z_in), self._buf.item(B_NIS))
+        self._stepped(len(z_in), self._buf.item(LAST_NIS))
         return True
 
-    def _load(self):
-        """Write into the kernel's buffer what Python replaced (x on a restart, P, r); returns the
-        interpolation anchors as the kernels take them: (tp, tc, vp, vc, their count)."""
-        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
-            self._x_slot[:] = self.x
+    def _load(self, var_att):
+        """Write the filter's state as its attributes hold it (x, P, R's diagonal then the
+        orientation's variance ``var_att``, Q, the interpolation anchors) into the kernel's buffer."""
+        m = self.m
+        self._x_slot[:] = self.x
         np.copyto(self._P_slot, self.P)
-        if self._r_in is not self._r_diag:
-            self._r_slot[:] = self._r_in = self._r_diag
+        self._r_slot[:m] = self.R.diagonal()
+        self._r_slot[m:] = var_att
+        np.copyto(self._q_slot, self.Q)
         times, values = self._times, self._values
         if len(times) == 2:
-            return times[0], times[1], values[0], values[1], 2
-        return 0.0, times[-1], 0.0, values[-1], 1
+            self._anchors[:] = times[0], times[1], values[0], values[1]
+        else:
+            self._anchors[:] = math.nan, times[-1], 0.0, values[-1]
 
     def _stepped(self, m, nis):
         """The buffer's published record (the last completed step: its m measurements, NIS nis)
         becomes the filter's x and P."""
         self._m = m
-        self.x = self._x_rec = self._x_slot.tolist()
+        self.x = self._x_slot.tolist()
         self.P, self.nis = self._P_slot.copy(), nis
 
     def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=(), threshold=0.0,
@@ -611,20 +677,20 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if k == 0:
             return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
         times, values = self._times, self._values
+        self._load(var_att)
         try:
-            done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
+            done = steps(self._lay, self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
                          altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf),
-                         var_att, flight, threshold, _mask(held), *self._load(), X, PP, EPS, NIS, excited, XP, PPRED,
-                         PHI)
+                         flight, threshold, _mask(held), X, PP, EPS, NIS, excited, XP, PPRED, PHI)
         except ZeroDivisionError:
             # Raised inside sample i's step, which published nothing: the ones before it stepped
             # (each left its finite NIS), and step() raises the FilterError for sample i.
             done = int(np.argmax(np.isnan(NIS)))
         # A step the kernel did not complete had taken its variances, as the reference's step
         # takes them before it raises.
-        if not np.array_equal(self._r_slot, self._r_diag):
-            self._r_diag = self._r_in = self._r_slot.copy()
-            self.R = np.diag(self._r_diag)
+        r = self._r_slot[:self.m]
+        if not np.array_equal(r, self.R.diagonal()):
+            self.R = np.diag(r)
         if done:
             last = done - 1
             self._views = {}
