@@ -439,9 +439,7 @@ class Estimator:
         the measurement ``rows`` given): every sensor measured, the incidence's coefficients held
         unless the incidence is resolved. Returns whether it was."""
         ekf, model = self.ekf, self.model
-        z = model.measured(sample)
-        if not all_finite(z):
-            raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
+        z, _, gate = self._measured(sample)
         excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
         measurement = model.measurement(sample, self.cfg.sigma_attitude)
         variances = self._variances(sample)
@@ -452,7 +450,7 @@ class Estimator:
             restart = self._restart_next
             if not restart:
                 try:
-                    ekf.step(t, None, self._exo(sample), variances, measurement, hold, gate=self._gate(len(z)))
+                    ekf.step(t, None, self._exo(sample), variances, measurement, hold, gate=gate)
                 except Jump as jump:
                     self._beyond_gate += 1
                     # The window hears every innovation: a filter that rejects what it cannot explain
@@ -474,6 +472,18 @@ class Estimator:
                 nis, dof = ekf.nis, len(ekf.nu)
         self.consistency.update(nis, dof)
         return excited
+
+    def _measured(self, sample):
+        """The flight form's measurement of ``sample``, built here for both paths (:meth:`_update`,
+        one sample a step, and :meth:`_steps`, many a kernel call): the values the model measures
+        (``model.measured``: [u v w] p q r a_x a_y a_z, then the IMU's roll and pitch where the
+        model carries phi and theta and the IMU gave them), how many of those angles it holds, and
+        the jump gate of its len(z) degrees of freedom. Raises ValueError for a sample without
+        specific force or with a value that is not finite."""
+        z = self.model.measured(sample)
+        if not all_finite(z):
+            raise ValueError(f"non-finite input at stamp {sample.stamp} ns: {z!r}")
+        return z, len(z) - self.model.n_meas, self._gate(len(z))
 
     def _start_update(self, sample, measurement, hold, variances, rows):
         """The update of a (re)start at ``sample`` with the measurement ``rows`` that started no
@@ -604,27 +614,27 @@ class Estimator:
         """The estimates of the leading samples of ``batch`` that one call of the compiled
         filter's ``steps`` takes (see CompiledEKF.steps), their records appended to ``history``
         if it is a list; the rest are left to :meth:`add`."""
-        ekf, model, cfg = self.ekf, self.model, self.cfg
+        ekf, cfg = self.ekf, self.cfg
         m = ekf.m
         if self.flight_form:
-            rows, n_att, angles, first = [], [], model.attitude, self._first_measured
+            rows, n_att, gates = [], [], []
             for sample in batch:
-                force, att = sample.specific_force, sample.attitude
-                if force is None or first == 0 and not sample.measured[0] > 0.0:
+                if self._first_measured == 0 and not sample.measured[0] > 0.0:
                     break                    # add() says what is wrong with it
-                used = angles and att is not None
-                row = (*sample.measured[first:], *force, *(att if used else (0.0, 0.0)))
-                if not all_finite(row):
+                try:
+                    z, angles, gate = self._measured(sample)
+                except ValueError:
                     break
-                rows.append(row)
-                n_att.append(2 if used else 0)
+                rows.append(z + [0.0] * (2 - angles))     # m + 2 columns, of which the kernel reads m + n_att
+                n_att.append(angles)
+                gates.append(gate)
             batch = batch[:len(rows)]
             if not batch:
                 return []
             z, n_att = np.array(rows), np.array(n_att, dtype=np.int64)
             extra = dict(n_att=n_att, altitude=np.array([s.altitude for s in batch], dtype=float),
-                         gate=np.where(n_att == 2, self._gate(m + 2), self._gate(m)),
-                         var_att=cfg.sigma_attitude ** 2, held=self.held, threshold=self.excitation_threshold)
+                         gate=np.array(gates), var_att=cfg.sigma_attitude ** 2, held=self.held,
+                         threshold=self.excitation_threshold)
         else:
             try:
                 z = np.array([s.measured for s in batch], dtype=float).reshape(len(batch), m)
