@@ -4,10 +4,11 @@ Joseph update, NIS, gate and held gain rows, in one kernel call per sample.
 :class:`CompiledEKF` is a :class:`ContinuousDiscreteEKF` (same construction, checks, attributes
 and errors) whose ``step`` and ``update`` run :func:`step` instead of the Python arithmetic.
 Each filter owns a float64 buffer and an int64 layout beside it (:func:`layout`): the layout
-holds its constants and where each part of the buffer starts; the buffer its parameters, the
-state loaded from the filter's attributes (x, P, R, Q, the interpolation anchors), the last
-record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call passes the two arrays, z
-and the sample's scalars, and returns a status, boxing no arrays in or out. :func:`step` is
+holds its constants and where each part of the buffer starts; the buffer its parameters, R and
+Q (the filter's own R and Q are views of them), x and P loaded from the filter's attributes,
+the last record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call passes the two
+arrays, z, the interpolation anchors and the sample's scalars, and returns a status, boxing no
+arrays out. :func:`step` is
 :func:`predict`, :func:`innovate` and :func:`update` in turn. The record's fields are copied out
 only when read (the smoother reads them, the node does not). :func:`steps`
 (``CompiledEKF.steps``) runs :func:`step` over many samples in one call: a call from Python costs
@@ -121,12 +122,11 @@ def scratch(ws, start, rows, cols):
 
 # A filter's layout: an int64 array beside its float64 buffer. Its constants (model code, RK4
 # substeps, n, the m of R, the m_max of a record) and where each part starts in the buffer: the
-# model's parameters, r (m_max variances: R's diagonal, then the orientation's), q (Q's n
-# densities), the interpolation anchors (tp, tc, vp, vc; tp NaN where only tc is known), and the
-# published record's fields, the draft record being the same fields DRAFT further on.
-(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_ANCHORS, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT,
- L_WS) = range(18)
-LAYOUT = 18
+# model's parameters, R (m x m), Q (n densities), and the published record's fields, the draft
+# record being the same fields DRAFT further on.
+(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT,
+ L_WS) = range(17)
+LAYOUT = 17
 LAST_NIS = 0        # buf[LAST_NIS]: the NIS of the last update innovated
 PARAMETERS = 1      # where the model's parameters start, after it
 
@@ -140,7 +140,7 @@ def record_size(n, m_max):
 def layout(code, prm, nsub, n, m, m_max):
     """(layout, buffer) of a filter for :func:`step`: the parameters written, the rest to be loaded.
 
-    After the parameters: r, q, the anchors, the published record (what the last successful
+    After the parameters: R, Q, the published record (what the last successful
     step left), the draft record a step writes into (published only if the step succeeds, so a
     rejected sample leaves the filter untouched), and the workspace the kernels carve their
     temporaries from.
@@ -149,7 +149,7 @@ def layout(code, prm, nsub, n, m, m_max):
     lay = np.zeros(LAYOUT, dtype=np.int64)
     lay[L_CODE], lay[L_NSUB], lay[L_N], lay[L_M], lay[L_MMAX] = code, nsub, n, m, m_max
     at = PARAMETERS
-    for field, length in ((L_PRM, N_PARAMS), (L_R, m_max), (L_Q, n), (L_ANCHORS, 4)):
+    for field, length in ((L_PRM, N_PARAMS), (L_R, m * m), (L_Q, n)):
         lay[field] = at
         at += length
     for field, length in ((L_X, n), (L_EPS, n), (L_XP, n), (L_NU, m_max), (L_PHI, n * n), (L_PPRED, n * n),
@@ -256,10 +256,11 @@ def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, w
     return OK
 
 
-@njit("int64(int64[::1], float64[::1], float64, float64, boolean)", cache=True)
-def predict(lay, buf, t1, exo1, propagated):
-    """The prediction into the draft record: x- and Phi (:func:`propagate` from the anchors' tc
-    to t1, exo1), P- = Phi P Phi^T + Q dt (each density times the model's noise scale at x-);
+@njit("int64(int64[::1], float64[::1], UniTuple(float64, 4), float64, float64, boolean)", cache=True)
+def predict(lay, buf, anchors, t1, exo1, propagated):
+    """The prediction into the draft record: x- and Phi (:func:`propagate` from the interpolation
+    ``anchors`` (tp, tc, vp, vc: tp NaN where tc is the only sample) to t1, exo1),
+    P- = Phi P Phi^T + Q dt (each density times the model's noise scale at x-);
     without ``propagated`` (an update at the filter's own time) x- = x, P- = P and Phi = I.
     Returns OK, or OUTSIDE_MODEL where the model rejects a state on the way."""
     n, code = lay[L_N], lay[L_CODE]
@@ -275,11 +276,10 @@ def predict(lay, buf, t1, exo1, propagated):
         for a in range(n):
             phi[a, a] = 1.0
         return OK
-    anchors = vector(lay, buf, L_ANCHORS, 4, False)
-    tp, tc = anchors[0], anchors[1]
+    tp, tc, vp, vc = anchors
     ws = buf[lay[L_WS]:]
-    if propagate(code, prm, lay[L_NSUB], x, tp, tc, anchors[2], anchors[3], t1, exo1, 1 if math.isnan(tp) else 2,
-                 x_pred, phi, ws) != OK:
+    if propagate(code, prm, lay[L_NSUB], x, tp, tc, vp, vc, t1, exo1, 1 if math.isnan(tp) else 2, x_pred, phi,
+                 ws) != OK:
         return OUTSIDE_MODEL
     nn = n * n
     work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
@@ -303,17 +303,19 @@ def predict(lay, buf, t1, exo1, propagated):
     return OK
 
 
-@njit("int64(int64[::1], float64[::1], float64[::1], float64, int64, boolean)", cache=True)
-def innovate(lay, buf, z_in, altitude, n_att, model_measurement):
+@njit("int64(int64[::1], float64[::1], float64[::1], float64, int64, float64, boolean)", cache=True)
+def innovate(lay, buf, z_in, altitude, n_att, var_att, model_measurement):
     """The innovation of the measurement ``z_in`` (its m rows) at the draft record's x-, P-:
-    nu = z - h (into the draft record), S = H P- H^T + R (r's first m variances), and by S's
+    nu = z - h (into the draft record), S = H P- H^T + R (R's diagonal, then the variance
+    ``var_att`` of each attitude angle), and by S's
     Cholesky factor K^T = S^-1 H P- and the NIS nu^T S^-1 nu (into buf[LAST_NIS]); H, R and K^T stay
     in the workspace for :func:`update`. ``model_measurement``: the model's h and H of u v w
     p q r, a_x a_y a_z and ``n_att`` angles, else h = x-[:m], H = [I 0]. Returns OK, NON_FINITE
     (a value not finite in nu or S), NOT_PD (S not positive definite) or OUTSIDE_MODEL."""
     n, m = lay[L_N], z_in.size
     x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
-    nu, r = vector(lay, buf, L_NU, m, True), vector(lay, buf, L_R, m, False)
+    nu, mr = vector(lay, buf, L_NU, m, True), lay[L_M]
+    R = vector(lay, buf, L_R, mr * mr, False).reshape((mr, mr))
     ws = buf[lay[L_WS]:]
     o_rr, o_H, o_kt, at = shared(n, m)
     rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
@@ -341,7 +343,7 @@ def innovate(lay, buf, z_in, altitude, n_att, model_measurement):
             for j in range(m):
                 S[i, j] = P_pred[i, j]
     for i in range(m):
-        rr[i] = r[i]
+        rr[i] = R[i, i] if i < mr else var_att
         nu[i] = z[i] - h[i]
     total = 0.0                                 # the reference's check: sum(S) + sum(nu) finite
     for i in range(m):
@@ -431,13 +433,13 @@ def update(lay, buf, m, hold, model_measurement):
             P_new[a, b] = (M[a, b] - MHt_kt[a, b] + KR_kt[a, b] + (M[b, a] - MHt_kt[b, a] + KR_kt[b, a])) * 0.5
 
 
-@njit("int64(int64[::1], float64[::1], float64[::1], float64, float64, float64, int64, boolean, int64, float64,"
-      " boolean)", cache=True)
-def step(lay, buf, z_in, t1, exo1, altitude, n_att, model_measurement, hold, gate, propagated):
+@njit("int64(int64[::1], float64[::1], float64[::1], UniTuple(float64, 4), float64, float64, float64, int64, float64,"
+      " boolean, int64, float64, boolean)", cache=True)
+def step(lay, buf, z_in, anchors, t1, exo1, altitude, n_att, var_att, model_measurement, hold, gate, propagated):
     """One sample of the filter (``lay``, ``buf``: :func:`layout`): :func:`predict` (if
-    ``propagated``) from the anchors' tc to t1, :func:`innovate` with z_in, and :func:`update`;
-    the draft record is then published and, if ``propagated``, the anchors move on to (t1, exo1).
-    Returns the status.
+    ``propagated``) from the anchors' tc to t1, :func:`innovate` with z_in, and :func:`update`
+    with its gain rows of the states in the bit mask ``hold`` zeroed; the draft record is then
+    published. Returns the status.
 
     An NIS above ``gate`` stops with status JUMPED (the NIS left in buf[LAST_NIS]), an S not positive
     definite with NOT_PD, a value not finite in the innovation or S with NON_FINITE, a state
@@ -445,10 +447,10 @@ def step(lay, buf, z_in, t1, exo1, altitude, n_att, model_measurement, hold, gat
     all four publish nothing. A division by zero raises ZeroDivisionError (numba's), which also
     publishes nothing.
     """
-    status = predict(lay, buf, t1, exo1, propagated)
+    status = predict(lay, buf, anchors, t1, exo1, propagated)
     if status != OK:
         return status
-    status = innovate(lay, buf, z_in, altitude, n_att, model_measurement)
+    status = innovate(lay, buf, z_in, altitude, n_att, var_att, model_measurement)
     if status != OK:
         return status
     if buf[LAST_NIS] > gate:
@@ -456,9 +458,6 @@ def step(lay, buf, z_in, t1, exo1, altitude, n_att, model_measurement, hold, gat
     update(lay, buf, z_in.size, hold, model_measurement)
     start, size = lay[L_X], record_size(lay[L_N], lay[L_MMAX])
     buf[start:start + size] = buf[start + size:start + 2 * size]
-    if propagated:
-        anchors = vector(lay, buf, L_ANCHORS, 4, False)
-        anchors[0], anchors[1], anchors[2], anchors[3] = anchors[1], t1, anchors[3], exo1
     return OK
 
 
@@ -474,42 +473,46 @@ def incidence_resolved(x, P, threshold):
 
 
 @njit("int64(int64[::1], float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1],"
-      " float64[:, ::1], float64[::1], boolean, float64, int64, float64[:, ::1], float64[:, :, ::1], float64[:, ::1],"
-      " float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1])", cache=True)
-def steps(lay, buf, Z, n_att, T, exo, altitude, V, gate, model_measurement, threshold, held, X, PP, EPS, NIS,
-          EXCITED, XP, PPRED, PHI):
+      " float64[:, ::1], float64[::1], float64, boolean, float64, int64, UniTuple(float64, 4), float64[:, ::1],"
+      " float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1],"
+      " float64[:, :, ::1])", cache=True)
+def steps(lay, buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, held, anchors, X, PP,
+          EPS, NIS, EXCITED, XP, PPRED, PHI):
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
-    ``n_att[i]``), time T[i], input exo[i], the altitude, the variances V[i] that replace r's
-    (a value not finite or <= 0 keeps the one in use, as ContinuousDiscreteEKF._set_variances)
-    and the jump gate. ``held``, a bit mask: those states' gain rows are zeroed unless
-    :func:`incidence_resolved` (the flight form's incidence coefficients, tested before each step).
-    Each success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
-    outputs, and, if they have rows, x-, P- and Phi (the smoother's records) in XP, PPRED, PHI.
-    Returns the number of samples stepped.
+    ``n_att[i]``, each of variance ``var_att``), time T[i], input exo[i], the altitude, the
+    variances V[i] that replace R's diagonal (a value not finite or <= 0 keeps the one in use, as
+    ContinuousDiscreteEKF._set_variances) and the jump gate. ``held``, a bit mask: those states'
+    gain rows are zeroed unless :func:`incidence_resolved` (the flight form's incidence
+    coefficients, tested before each step). The interpolation anchors start at ``anchors`` and
+    move on with each sample. Each success leaves x+, P+, eps, the NIS and whether the state was
+    updated in row i of the outputs, and, if they have rows, x-, P- and Phi (the smoother's
+    records) in XP, PPRED, PHI. Returns the number of samples stepped.
     """
     n = lay[L_N]
     x, P, eps = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False), vector(lay, buf, L_EPS, n, False)
     x_pred, phi, P_pred = vector(lay, buf, L_XP, n, False), matrix(lay, buf, L_PHI, False), \
         matrix(lay, buf, L_PPRED, False)
     records = XP.shape[0] > 0
-    r = vector(lay, buf, L_R, lay[L_M], False)
+    mr = lay[L_M]
+    R = vector(lay, buf, L_R, mr * mr, False).reshape((mr, mr))
     m_full = Z.shape[1]
     for i in range(T.size):
-        for j in range(r.size):
+        for j in range(mr):
             v = V[i, j]
             if math.isfinite(v) and v > 0.0:
-                r[j] = v
+                R[j, j] = v
         hold = 0
         EXCITED[i] = True
         if held != 0 and not incidence_resolved(x, P, threshold):
             hold = held
             EXCITED[i] = False
-        status = step(lay, buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], T[i], exo[i],
-                      altitude[i], n_att[i], model_measurement, hold, gate[i], True)
+        status = step(lay, buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], anchors, T[i], exo[i],
+                      altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
         if status != OK:
             return i
+        anchors = (anchors[1], T[i], anchors[3], exo[i])
         X[i] = x
         PP[i] = P
         EPS[i] = eps
@@ -559,9 +562,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
     ``measurement`` must be None (h = x[:m], H = [I 0]) or a flight-grade model's
     :class:`flight_models.Measurement`, which the kernel evaluates itself; for any other
     ``measurement(x)`` use :class:`ContinuousDiscreteEKF`. ``propagate`` stays the reference's.
-    The filter's attributes stay the truth, as the reference's are: x, P, R's diagonal, Q and the
-    interpolation anchors are written into the kernel's buffer at every call, so whatever a caller
-    edits between steps, in place or replaced, is honoured as the reference honours it. The model
+    What a caller edits between steps, in place or replaced, counts as it does on the reference:
+    R and Q are views of the kernel's buffer (an edit in place is the kernel's; an array put in
+    their place is copied into it at the next call, and R and Q are the views again), and x, P
+    and the interpolation anchors are read from the filter's attributes at every call. The model
     and ``substeps`` are packed once, at construction.
     """
 
@@ -580,9 +584,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self._rec = buf[lay[L_X]:lay[L_X] + record_size(n, self._m_max)]
         self._x_slot = buf[lay[L_X]:lay[L_X] + n]
         self._P_slot = buf[lay[L_P]:lay[L_P] + n * n].reshape((n, n))
-        self._r_slot = buf[lay[L_R]:lay[L_R] + self._m_max]
-        self._q_slot = buf[lay[L_Q]:lay[L_Q] + n]
-        self._anchors = buf[lay[L_ANCHORS]:lay[L_ANCHORS] + 4]
+        self._R_slot = buf[lay[L_R]:lay[L_R] + m * m].reshape((m, m))
+        self._Q_slot = buf[lay[L_Q]:lay[L_Q] + n]
+        self._R_slot[:, :], self._Q_slot[:] = self.R, self.Q
+        self.R, self.Q = self._R_slot, self._Q_slot
 
     def _flight_inputs(self, measurement):
         """(z, attitude angles in it, their variance, the altitude) of a flight-grade Measurement."""
@@ -604,10 +609,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not propagated:                     # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
-        self._load(var_att)
+        anchors = self._load()
         try:
-            status = step(self._lay, self._buf, z_in, t, exo, altitude, n_att, measurement is not None, _mask(hold),
-                          math.inf if gate is None else gate, propagated)
+            status = step(self._lay, self._buf, z_in, anchors, t, exo, altitude, n_att, var_att,
+                          measurement is not None, _mask(hold), math.inf if gate is None else gate, propagated)
         except ZeroDivisionError:
             raise FilterError(DIVISION, t) from None
         if status:
@@ -621,20 +626,23 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self._stepped(len(z_in), self._buf.item(LAST_NIS))
         return True
 
-    def _load(self, var_att):
-        """Write the filter's state as its attributes hold it (x, P, R's diagonal then the
-        orientation's variance ``var_att``, Q, the interpolation anchors) into the kernel's buffer."""
-        m = self.m
+    def _load(self):
+        """Write the filter's x and P into the kernel's buffer, and an R or Q put in place of the
+        buffer's own (the variances a sample brought: ContinuousDiscreteEKF._set_variances);
+        returns the interpolation anchors as the kernels take them (tp, tc, vp, vc; tp NaN where
+        tc is the only sample)."""
         self._x_slot[:] = self.x
         np.copyto(self._P_slot, self.P)
-        self._r_slot[:m] = self.R.diagonal()
-        self._r_slot[m:] = var_att
-        np.copyto(self._q_slot, self.Q)
+        if self.R is not self._R_slot:
+            np.copyto(self._R_slot, self.R)
+            self.R = self._R_slot
+        if self.Q is not self._Q_slot:
+            np.copyto(self._Q_slot, self.Q)
+            self.Q = self._Q_slot
         times, values = self._times, self._values
         if len(times) == 2:
-            self._anchors[:] = times[0], times[1], values[0], values[1]
-        else:
-            self._anchors[:] = math.nan, times[-1], 0.0, values[-1]
+            return times[0], times[1], values[0], values[1]
+        return math.nan, times[-1], 0.0, values[-1]
 
     def _stepped(self, m, nis):
         """The buffer's published record (the last completed step: its m measurements, NIS nis)
@@ -677,20 +685,15 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if k == 0:
             return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
         times, values = self._times, self._values
-        self._load(var_att)
+        anchors = self._load()
         try:
             done = steps(self._lay, self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
                          altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf),
-                         flight, threshold, _mask(held), X, PP, EPS, NIS, excited, XP, PPRED, PHI)
+                         var_att, flight, threshold, _mask(held), anchors, X, PP, EPS, NIS, excited, XP, PPRED, PHI)
         except ZeroDivisionError:
             # Raised inside sample i's step, which published nothing: the ones before it stepped
             # (each left its finite NIS), and step() raises the FilterError for sample i.
             done = int(np.argmax(np.isnan(NIS)))
-        # A step the kernel did not complete had taken its variances, as the reference's step
-        # takes them before it raises.
-        r = self._r_slot[:self.m]
-        if not np.array_equal(r, self.R.diagonal()):
-            self.R = np.diag(r)
         if done:
             last = done - 1
             self._views = {}
