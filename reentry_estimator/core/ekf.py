@@ -12,7 +12,10 @@ passes ``measurement(x) -> (h, H)``. Each step keeps Phi, the prediction (x-, P-
 process noise Q (P- = Phi P Phi^T + Q) for the post-flight smoother.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -40,7 +43,7 @@ class FilterError(ValueError):
 
 
 @contextmanager
-def arithmetic(t):
+def arithmetic(t: float) -> Iterator[None]:
     """Python's own arithmetic errors (a float division by zero, math.exp overflowing) as the
     FilterError that the compiled kernel's status gives for the same inputs (numba raises the
     division too; an overflow there is an inf, which the innovation's finiteness check finds)."""
@@ -60,7 +63,8 @@ class Jump(ValueError):
         self.t, self.nis = t, nis
 
 
-def interpolator(times, values, smooth):
+def interpolator(times: Sequence[float], values: Sequence[float],
+                 smooth: tuple[Callable[[float], float], Callable[[float], float]]) -> Callable[[float], float]:
     """The exogenous input between the last two sample times, as a function of the fraction s.
 
     ``smooth = (forward, inverse)`` maps the input to a quantity that is smooth in time, which is
@@ -130,7 +134,7 @@ class ContinuousDiscreteEKF:
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
 
-    def propagate(self, x, t1, exo1):
+    def propagate(self, x: Sequence[float], t1: float, exo1: float) -> tuple[list[float], np.ndarray]:
         """State and transition matrix at t1, from the filter's (t, exo) to (t1, exo1)."""
         rhs = self.model.rhs
         n = self.substeps
@@ -168,7 +172,8 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
-    def update(self, z, measurement=None, hold=(), variances=None, rows=None):
+    def update(self, z: Sequence[float] | None, measurement: Callable | None = None, hold: Sequence[int] = (),
+               variances: Sequence[float] | None = None, rows: Sequence[int] | None = None) -> None:
         """A measurement update at the filter's own time, with no propagation (the first sample).
 
         ``rows``: the measurement rows to use (default all): a row whose value started a state
@@ -198,7 +203,8 @@ class ContinuousDiscreteEKF:
         self._values = [self._values[-1], float(exo)]
         self.k += 1
 
-    def restart(self, t, x, P, exo, kept=(), tangents=None):
+    def restart(self, t: float, x: Sequence[float], P: np.ndarray, exo: float, kept: Iterable[int] = (),
+                tangents: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Carry on from x at time t, the interpolation of the input starting afresh there.
 
         The states not in ``kept`` restart with covariance P (its rows and columns of ``kept``
@@ -236,13 +242,13 @@ class ContinuousDiscreteEKF:
         self.k += 1
 
     @property
-    def Q_pred(self):
+    def Q_pred(self) -> np.ndarray:
         """The process noise of the last prediction, P- = Phi P Phi^T + Q (the smoother's Q): Q dt
         over its interval, or a restart's. Made when read (only the smoother's records read it),
         not at every step."""
         return np.diag(self.noise(self.x_pred, self._q_dt)) if self._q_restart is None else self._q_restart
 
-    def noise(self, x, dt):
+    def noise(self, x: Sequence[float] | np.ndarray, dt: float | np.ndarray) -> np.ndarray:
         """The process noise's diagonal over an interval dt ending at the state x (or a stack of
         them, dt a column): Q dt, each density times the model's ``noise_scale(x)`` where it has
         one. The ratio model's Cl is carried as X_l = (Cl/CN_alpha) G and its density in Q is the
@@ -300,7 +306,8 @@ class ContinuousDiscreteEKF:
         if r != old:
             self.R = np.diag(r)
 
-    def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
+    def step(self, t: float, z: Sequence[float] | None, exo: float, variances: Sequence[float] | None = None,
+             measurement: Callable | None = None, hold: Sequence[int] = (), gate: float | None = None) -> None:
         """Propagate to sample time t and update with measurement z (u v w p q r first).
 
         ``variances`` replaces the first diagonal entries of R from this sample on (a value <= 0

@@ -8,9 +8,13 @@ noise, Cm_alpha held where the data cannot resolve it, and convergence that requ
 consistent filter (:class:`convergence.PrecisionConvergence`).
 """
 
+from __future__ import annotations
+
 import math
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from .case import PROCESS_NOISE
@@ -19,6 +23,10 @@ from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import BIASES, FlightKelseyModel, FlightRatioModel
 from .kernels import wanted as compiled_wanted
 from .models import make_model as make_paper_model
+
+if TYPE_CHECKING:
+    from .case import EstimatorConfig
+    from .truth import Flight
 
 
 @dataclass(frozen=True)
@@ -54,7 +62,7 @@ class Rejected(ValueError):
         self.reason = reason
 
 
-def all_finite(values):
+def all_finite(values: Sequence[float]) -> bool:
     """Whether no value is NaN or inf, for the inputs of every sample: a finite sum proves it (a
     NaN or an inf anywhere makes the sum one), so only a sum that overflowed is looked through."""
     return math.isfinite(sum(values)) or all(map(math.isfinite, values))
@@ -70,7 +78,7 @@ class Layout:
     prior_sigmas: tuple   # initial sigmas, value units
     fraction: float       # identified once sigma < fraction * prior sigma
 
-    def correlation(self, P):
+    def correlation(self, P: np.ndarray) -> np.ndarray:
         """The estimated parameters' correlation matrix, from a covariance P over the states."""
         idx = list(self.index)
         C = P[np.ix_(idx, idx)]
@@ -104,52 +112,52 @@ class Estimate:
 
     # The whole estimated vector, read from x and P on demand (an estimate a sample must stay cheap).
     @property
-    def names(self):
+    def names(self) -> tuple:
         return self.layout.names
 
     @property
-    def values(self):
+    def values(self) -> tuple:
         """Every estimated parameter: coefficients, and biases in m/s^2."""
         return tuple(self.x[i] * s for i, s in zip(self.layout.index, self.layout.scales))
 
     @property
-    def sigmas(self):
+    def sigmas(self) -> tuple:
         P = self.P
         return tuple(math.sqrt(P.item(i, i)) * abs(s) for i, s in zip(self.layout.index, self.layout.scales))
 
     @property
-    def ratios(self):
+    def ratios(self) -> tuple:
         """Each coefficient over the filter's CN_alpha (NaN for a bias): the ratio model's own states."""
         cna = self.layout.cn_alpha
         return tuple(math.nan if n in BIASES else v / cna for n, v in zip(self.names, self.values))
 
     @property
-    def ratio_sigmas(self):
+    def ratio_sigmas(self) -> tuple:
         cna = self.layout.cn_alpha
         return tuple(math.nan if n in BIASES else s / cna for n, s in zip(self.names, self.sigmas))
 
     @property
-    def prior_sigmas(self):
+    def prior_sigmas(self) -> tuple:
         return self.layout.prior_sigmas
 
     @property
-    def identified(self):
+    def identified(self) -> tuple:
         """Per parameter: whether its sigma has fallen below the stated fraction of its prior."""
         f = self.layout.fraction
         return tuple(s < f * s0 for s, s0 in zip(self.sigmas, self.layout.prior_sigmas))
 
     @property
-    def correlation(self):
+    def correlation(self) -> np.ndarray:
         """The estimated parameters' correlation matrix."""
         return self.layout.correlation(self.P)
 
 
-def to_stamp(seconds):
+def to_stamp(seconds: float) -> int:
     """Seconds to integer nanoseconds, the one rounding every path (messages, bags, offline) shares."""
     return int(round(seconds * 1e9))
 
 
-def flight_samples(flight, start_time=0.0, attitude=False):
+def flight_samples(flight: Flight, start_time: float = 0.0, attitude: bool = False) -> list[Sample]:
     """The samples a simulated flight yields, in time order, stamped from ``start_time`` (s).
 
     ``attitude``: the IMU reports its orientation (the true roll and pitch).
@@ -178,7 +186,7 @@ def make_model(cfg):
     raise ValueError(f"unknown model {cfg.model!r}; known: ratio, kelsey")
 
 
-def required_inputs(cfg):
+def required_inputs(cfg: EstimatorConfig) -> tuple[str, ...]:
     """The input topics a configuration needs: the flight-form ratio model takes A from the IMU,
     and with ``measurements: imu`` the IMU is all it takes."""
     velocity = () if cfg.form == "flight" and cfg.measurements == "imu" else ("velocity",)
@@ -250,7 +258,8 @@ class Estimator:
             return 0.0
         return sample.altitude if name == "altitude" else sample.lateral_acceleration
 
-    def initial(self, sample, measured=False, offset=None):
+    def initial(self, sample: Sample, measured: bool = False,
+                offset: Sequence[float] | None = None) -> tuple[list[float], np.ndarray, list[int]]:
         """(x0, P0, rows) of the filter started on ``sample``, in the model's state layout
         (``measured``: from the sample's measurement whatever the configuration says). ``rows``
         are the sample's measurement rows that started no state, which its first update may use:
@@ -350,7 +359,7 @@ class Estimator:
         P[ig, ig] = self.cfg.sigma0_ln_g ** 2 + var_meas + float(J.dot(cross[idx]))
         return rows
 
-    def process_noise(self):
+    def process_noise(self) -> list[float]:
         """Q of the flight form per state (PROCESS_NOISE of case.py), in the filter's units (a
         product's in its ratio's: the filter scales it, ContinuousDiscreteEKF.noise)."""
         model, cfg = self.model, self.cfg
@@ -360,7 +369,7 @@ class Estimator:
         Q = [q[group[n]] for n in model.state_names[:self.i_param]]
         return Q + [cfg.bias_noise if p in BIASES else q[p] / model.scale(p) ** 2 for p in model.estimated]
 
-    def start(self, sample):
+    def start(self, sample: Sample) -> None:
         cfg = self.cfg
         x0, P0, rows = self.initial(sample, offset=self.initial_offset)
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * 3
@@ -383,7 +392,7 @@ class Estimator:
             self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
                                               self.parameter_sigma0[1])
 
-    def reset_states(self):
+    def reset_states(self) -> None:
         """Make the next sample restart the dynamic states from what it measures, as after a jump,
         the parameters keeping their estimate and covariance (a node's ~/reset: a flight restarted
         upstream must not cost what the filter has learnt). The paper's form restarts whole."""
@@ -409,7 +418,7 @@ class Estimator:
         self.rejected[IMPLAUSIBLE] += 1
         raise Rejected(IMPLAUSIBLE, why)
 
-    def add(self, sample):
+    def add(self, sample: Sample) -> Estimate | None:
         """Consume one sample; returns the new Estimate, or None for the first (initialising) one.
         Raises :class:`Rejected` for a sample it refuses (the filter untouched)."""
         self._check_plausible(sample)
@@ -532,7 +541,7 @@ class Estimator:
                     tangents=(model.tangent(ekf.x), model.inverse_tangent(x)))
         return rows
 
-    def estimate(self, stamp, excited=True):
+    def estimate(self, stamp: int, excited: bool = True) -> Estimate:
         """The Estimate of the filter now, in ratio coordinates (flight_models.PRODUCTS)."""
         ekf = self.ekf
         x, P, eps = ekf.x, ekf.P, ekf.eps
@@ -559,7 +568,8 @@ class Estimator:
                         nis=nis, nis_dof=dof, nis_mean=w.mean, nis_limit=w.limit,
                         consistent=w.consistent, excited=excited, x=tuple(x), P=P, layout=self.layout)
 
-    def run(self, samples, batch=BATCH, history=None):
+    def run(self, samples: Sequence[Sample], batch: int = BATCH,
+            history: list | None = None) -> Iterator[Estimate | None]:
         """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
         :meth:`add` gives them, the compiled filter stepping runs of up to ``batch`` samples in one
         kernel call: calling the kernel costs as much as its work. A generator: a sample that

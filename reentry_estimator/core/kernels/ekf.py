@@ -15,7 +15,11 @@ only when read (the smoother reads them, the node does not). :func:`steps`
 as much as the paper form's whole step.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -23,12 +27,16 @@ from numba import njit
 from ..ekf import DIVISION, NOT_FINITE, NOT_POSITIVE_DEFINITE, ContinuousDiscreteEKF, FilterError, Jump
 from .models import N_PARAMS, PAPER_RATIO, P_N, measure, noise_scale, pack, rhs
 
+if TYPE_CHECKING:
+    from ..flight_models import Measurement
+
 OK, JUMPED, NOT_PD, OUTSIDE_MODEL, NON_FINITE = range(5)
+Anchors = tuple[float, float, float, float]     # the interpolation's (tp, tc, vp, vc)
 FAILED = {NOT_PD: NOT_POSITIVE_DEFINITE, NON_FINITE: NOT_FINITE}     # status: what the FilterError says
 
 
 @njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
-def matmul(A, B, C):
+def matmul(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     """C = A B, skipping the zeros of A (the Jacobians and H are mostly zeros)."""
     C[:, :] = 0.0
     for i in range(A.shape[0]):
@@ -40,7 +48,7 @@ def matmul(A, B, C):
 
 
 @njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
-def matmul_bt(A, B, C):
+def matmul_bt(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     """C = A B^T, skipping the zeros of B (H); row updates, not dot products, so nothing waits
     on the sum before it."""
     C[:, :] = 0.0
@@ -53,7 +61,7 @@ def matmul_bt(A, B, C):
 
 
 @njit("boolean(float64[:, ::1])", cache=True)
-def cholesky(S):
+def cholesky(S: np.ndarray) -> bool:
     """S = L L^T in place (lower triangle); False unless S is positive definite."""
     m = S.shape[0]
     for j in range(m):
@@ -73,7 +81,7 @@ def cholesky(S):
 
 
 @njit("void(float64[:, ::1], float64[:, ::1])", cache=True)
-def cho_solve(L, B):
+def cho_solve(L: np.ndarray, B: np.ndarray) -> None:
     """B = (L L^T)^-1 B in place, every column at once (by reciprocals: a division costs ten products)."""
     m, k = B.shape
     for i in range(m):
@@ -95,13 +103,14 @@ def cho_solve(L, B):
 
 
 @njit("float64(float64, boolean)", cache=True)
-def smoothed(v, square):
+def smoothed(v: float, square: bool) -> float:
     return v * v if square else v
 
 
 @njit("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, boolean)",
       cache=True)
-def input_at(s, t0, t1, t2, c0, c1, c2, y0, y1, square):
+def input_at(s: float, t0: float, t1: float, t2: float, c0: float, c1: float, c2: float, y0: float, y1: float,
+             square: bool) -> float:
     """ekf.interpolator's value at fraction s: the parabola (c0, c1, c2) through (t0, t1, t2), or,
     with t0 NaN, the line from y0 to y1; then the inverse of the smoothing map."""
     if math.isnan(t0):
@@ -115,7 +124,7 @@ def input_at(s, t0, t1, t2, c0, c1, c2, y0, y1, square):
 
 
 @njit("float64[:, ::1](float64[::1], int64, int64, int64)", cache=True)
-def scratch(ws, start, rows, cols):
+def scratch(ws: np.ndarray, start: int, rows: int, cols: int) -> np.ndarray:
     """A rows x cols matrix of the workspace from ``start`` (no allocation per step)."""
     return ws[start:start + rows * cols].reshape((rows, cols))
 
@@ -132,12 +141,12 @@ PARAMETERS = 1      # where the model's parameters start, after it
 
 
 @njit("int64(int64, int64)", cache=True)
-def record_size(n, m_max):
+def record_size(n: int, m_max: int) -> int:
     """x+ | eps | x- | nu (m_max) | Phi | P- | P+."""
     return 3 * n + m_max + 3 * n * n
 
 
-def layout(code, prm, nsub, n, m, m_max):
+def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) -> tuple[np.ndarray, np.ndarray]:
     """(layout, buffer) of a filter for :func:`step`: the parameters written, the rest to be loaded.
 
     After the parameters: R, Q, the published record (what the last successful
@@ -164,21 +173,21 @@ def layout(code, prm, nsub, n, m, m_max):
 
 
 @njit("float64[::1](int64[::1], float64[::1], int64, int64, boolean)", cache=True)
-def vector(lay, buf, field, size, draft):
+def vector(lay: np.ndarray, buf: np.ndarray, field: int, size: int, draft: bool) -> np.ndarray:
     """The ``size`` values of the buffer's ``field`` (of the draft record if ``draft``)."""
     start = lay[field] + (lay[L_DRAFT] if draft else 0)
     return buf[start:start + size]
 
 
 @njit("float64[:, ::1](int64[::1], float64[::1], int64, boolean)", cache=True)
-def matrix(lay, buf, field, draft):
+def matrix(lay: np.ndarray, buf: np.ndarray, field: int, draft: bool) -> np.ndarray:
     """The buffer's n x n ``field`` (of the draft record if ``draft``)."""
     n = lay[L_N]
     return vector(lay, buf, field, n * n, draft).reshape((n, n))
 
 
 @njit("UniTuple(int64, 4)(int64, int64)", cache=True)
-def shared(n, m):
+def shared(n: int, m: int) -> tuple[int, int, int, int]:
     """Where the workspace keeps what :func:`innovate` leaves for :func:`update` (the m rows'
     variances, H, K^T), and where each one's own temporaries start."""
     H = m
@@ -188,7 +197,8 @@ def shared(n, m):
 
 @njit("int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
       " int64, float64[::1], float64[:, ::1], float64[::1])", cache=True)
-def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, ws):
+def propagate(code: int, prm: np.ndarray, nsub: int, x: np.ndarray, tp: float, tc: float, vp: float, vc: float,
+              t1: float, exo1: float, nanch: int, x_out: np.ndarray, phi: np.ndarray, ws: np.ndarray) -> int:
     """ContinuousDiscreteEKF.propagate: x at t1 into x_out, its transition matrix into phi."""
     n = int(prm[P_N])
     square = code == PAPER_RATIO
@@ -257,7 +267,7 @@ def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, w
 
 
 @njit("int64(int64[::1], float64[::1], UniTuple(float64, 4), float64, float64, boolean)", cache=True)
-def predict(lay, buf, anchors, t1, exo1, propagated):
+def predict(lay: np.ndarray, buf: np.ndarray, anchors: Anchors, t1: float, exo1: float, propagated: bool) -> int:
     """The prediction into the draft record: x- and Phi (:func:`propagate` from the interpolation
     ``anchors`` (tp, tc, vp, vc: tp NaN where tc is the only sample) to t1, exo1),
     P- = Phi P Phi^T + Q dt (each density times the model's noise scale at x-);
@@ -304,7 +314,8 @@ def predict(lay, buf, anchors, t1, exo1, propagated):
 
 
 @njit("int64(int64[::1], float64[::1], float64[::1], float64, int64, float64, boolean)", cache=True)
-def innovate(lay, buf, z_in, altitude, n_att, var_att, model_measurement):
+def innovate(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, altitude: float, n_att: int, var_att: float,
+             model_measurement: bool) -> int:
     """The innovation of the measurement ``z_in`` (its m rows) at the draft record's x-, P-:
     nu = z - h (into the draft record), S = H P- H^T + R (R's diagonal, then the variance
     ``var_att`` of each attitude angle), and by S's
@@ -371,7 +382,7 @@ def innovate(lay, buf, z_in, altitude, n_att, var_att, model_measurement):
 
 
 @njit("void(int64[::1], float64[::1], int64, int64, boolean)", cache=True)
-def update(lay, buf, m, hold, model_measurement):
+def update(lay: np.ndarray, buf: np.ndarray, m: int, hold: int, model_measurement: bool) -> None:
     """The update of the draft record from :func:`innovate`'s m rows: the gain rows of the
     states in the bit mask ``hold`` zeroed, eps = K nu, x+ = x- + eps, and the Joseph form
     P+ = (I - K H) P- (I - K H)^T + K R K^T, symmetrised."""
@@ -435,7 +446,8 @@ def update(lay, buf, m, hold, model_measurement):
 
 @njit("int64(int64[::1], float64[::1], float64[::1], UniTuple(float64, 4), float64, float64, float64, int64, float64,"
       " boolean, int64, float64, boolean)", cache=True)
-def step(lay, buf, z_in, anchors, t1, exo1, altitude, n_att, var_att, model_measurement, hold, gate, propagated):
+def step(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, anchors: Anchors, t1: float, exo1: float, altitude: float,
+         n_att: int, var_att: float, model_measurement: bool, hold: int, gate: float, propagated: bool) -> int:
     """One sample of the filter (``lay``, ``buf``: :func:`layout`): :func:`predict` (if
     ``propagated``) from the anchors' tc to t1, :func:`innovate` with z_in, and :func:`update`
     with its gain rows of the states in the bit mask ``hold`` zeroed; the draft record is then
@@ -462,7 +474,7 @@ def step(lay, buf, z_in, anchors, t1, exo1, altitude, n_att, var_att, model_meas
 
 
 @njit("boolean(float64[::1], float64[:, ::1], float64)", cache=True)
-def incidence_resolved(x, P, threshold):
+def incidence_resolved(x: np.ndarray, P: np.ndarray, threshold: float) -> bool:
     """flight_models.incidence_resolved."""
     v, w = x[1], x[2]
     a, b, d = P[1, 1], P[1, 2], P[2, 2]
@@ -476,8 +488,10 @@ def incidence_resolved(x, P, threshold):
       " float64[:, ::1], float64[::1], float64, boolean, float64, int64, UniTuple(float64, 4), float64[:, ::1],"
       " float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1],"
       " float64[:, :, ::1])", cache=True)
-def steps(lay, buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, held, anchors, X, PP,
-          EPS, NIS, EXCITED, XP, PPRED, PHI):
+def steps(lay: np.ndarray, buf: np.ndarray, Z: np.ndarray, n_att: np.ndarray, T: np.ndarray, exo: np.ndarray,
+          altitude: np.ndarray, V: np.ndarray, gate: np.ndarray, var_att: float, model_measurement: bool,
+          threshold: float, held: int, anchors: Anchors, X: np.ndarray, PP: np.ndarray, EPS: np.ndarray,
+          NIS: np.ndarray, EXCITED: np.ndarray, XP: np.ndarray, PPRED: np.ndarray, PHI: np.ndarray) -> int:
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
@@ -651,8 +665,9 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self.x = self._x_slot.tolist()
         self.P, self.nis = self._P_slot.copy(), nis
 
-    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=(), threshold=0.0,
-              records=False):
+    def steps(self, t: np.ndarray, z: np.ndarray, exo: np.ndarray, variances: np.ndarray,
+              n_att: np.ndarray | None = None, altitude: np.ndarray | None = None, gate: np.ndarray | None = None,
+              var_att: float = 0.0, held: Sequence[int] = (), threshold: float = 0.0, records: bool = False) -> tuple:
         """Step samples i = 0, 1, ... in one kernel call (:func:`steps`), up to the first that the
         per-sample :meth:`step` must take instead: an input it refuses, or a step the kernel does
         not complete (a jump, an S not positive definite, a state outside the model), which
@@ -709,14 +724,16 @@ class CompiledEKF(ContinuousDiscreteEKF):
         return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
                 (XP[:done], PPRED[:done], PHI[:done], noise) if records else None)
 
-    def update(self, z, measurement=None, hold=(), variances=None, rows=None):
+    def update(self, z: Sequence[float] | None, measurement: Measurement | None = None, hold: Sequence[int] = (),
+               variances: Sequence[float] | None = None, rows: Sequence[int] | None = None) -> None:
         if rows is not None:          # a start's partial update, once a flight: the reference's
             return super().update(z, measurement, hold, variances, rows)
         self._accept(self.t, z, None, variances)
         if not self._run(self.t, z, self._values[-1], measurement, hold, None, False):
             super().update(z, measurement, hold)      # the reference raises what the model rejects
 
-    def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
+    def step(self, t: float, z: Sequence[float] | None, exo: float, variances: Sequence[float] | None = None,
+             measurement: Measurement | None = None, hold: Sequence[int] = (), gate: float | None = None) -> None:
         self._accept_sample(t, z, exo, variances)
         if not self._run(t, z, exo, measurement, hold, gate, True):
             # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).
