@@ -325,7 +325,7 @@ class ContinuousDiscreteEKF:
         with arithmetic(t):
             x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
-        if self.Q.any():
+        if np.count_nonzero(self.Q):             # Q read here, at every step: an edit counts
             P.flat[::self.n + 1] += self.noise(x, t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P

@@ -578,9 +578,11 @@ class CompiledEKF(ContinuousDiscreteEKF):
     ``measurement(x)`` use :class:`ContinuousDiscreteEKF`. ``propagate`` stays the reference's.
     What a caller edits between steps, in place or replaced, counts as it does on the reference:
     R and Q are views of the kernel's buffer (an edit in place is the kernel's; an array put in
-    their place is copied into it at the next call, and R and Q are the views again), and x, P
-    and the interpolation anchors are read from the filter's attributes at every call. The model
-    and ``substeps`` are packed once, at construction.
+    their place is copied into it at the next call, and R and Q are the views again); P and the
+    interpolation anchors are read from the filter's attributes at every call, and x too unless
+    its values are those the buffer holds (a list compared by value: writing a Python list into
+    an array costs more than the comparison). The model and ``substeps`` are packed once, at
+    construction.
     """
 
     eps = _Record(lambda n, mm, m: (n, (n,)))
@@ -597,6 +599,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self._lay, self._buf = lay, buf = layout(*pack(model), self.substeps, n, m, self._m_max)
         self._rec = buf[lay[L_X]:lay[L_X] + record_size(n, self._m_max)]
         self._x_slot = buf[lay[L_X]:lay[L_X] + n]
+        self._x_held = None        # the values of x the buffer holds, as a list of its own
         self._P_slot = buf[lay[L_P]:lay[L_P] + n * n].reshape((n, n))
         self._R_slot = buf[lay[L_R]:lay[L_R] + m * m].reshape((m, m))
         self._Q_slot = buf[lay[L_Q]:lay[L_Q] + n]
@@ -641,11 +644,13 @@ class CompiledEKF(ContinuousDiscreteEKF):
         return True
 
     def _load(self):
-        """Write the filter's x and P into the kernel's buffer, and an R or Q put in place of the
-        buffer's own (the variances a sample brought: ContinuousDiscreteEKF._set_variances);
-        returns the interpolation anchors as the kernels take them (tp, tc, vp, vc; tp NaN where
-        tc is the only sample)."""
-        self._x_slot[:] = self.x
+        """Write the filter's x (where its values are not the buffer's) and P into the kernel's
+        buffer, and an R or Q put in place of the buffer's own (the variances a sample brought:
+        ContinuousDiscreteEKF._set_variances); returns the interpolation anchors as the kernels
+        take them (tp, tc, vp, vc; tp NaN where tc is the only sample)."""
+        if self.x != self._x_held:
+            self._x_slot[:] = self.x
+            self._x_held = list(self.x)
         np.copyto(self._P_slot, self.P)
         if self.R is not self._R_slot:
             np.copyto(self._R_slot, self.R)
@@ -663,6 +668,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         becomes the filter's x and P."""
         self._m = m
         self.x = self._x_slot.tolist()
+        self._x_held = list(self.x)
         self.P, self.nis = self._P_slot.copy(), nis
 
     def steps(self, t: np.ndarray, z: np.ndarray, exo: np.ndarray, variances: np.ndarray,
