@@ -5,6 +5,7 @@ that a path ignoring it on both filters cannot pass."""
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from reentry_estimator.core.estimator import BATCH, Estimator, flight_samples
@@ -17,6 +18,10 @@ K = 40          # samples before the edit
 
 def shift_v(ekf):
     ekf.x[1] += 5.0
+
+
+def shift_v_as_array(ekf):
+    ekf.x = np.array(ekf.x) + 5.0 * np.eye(ekf.n)[1]
 
 
 def widen_p(ekf):
@@ -38,7 +43,7 @@ def raise_q(ekf):
     ekf.Q[4] += 0.01
 
 
-EDITS = {"x[1] += 5": shift_v, "P in place": widen_p, "P replaced": replace_p, "R in place": scale_r,
+EDITS = {"x[1] += 5": shift_v, "x an array": shift_v_as_array, "P in place": widen_p, "P replaced": replace_p, "R in place": scale_r,
          "Q in place": raise_q}
 
 

@@ -8,11 +8,10 @@ holds its constants and where each part of the buffer starts; the buffer its par
 Q (the filter's own R and Q are views of them), x and P loaded from the filter's attributes,
 the last record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call passes the two
 arrays, z, the interpolation anchors and the sample's scalars, and returns a status, boxing no
-arrays out. :func:`step` is
-:func:`predict`, :func:`innovate` and :func:`update` in turn. The record's fields are copied out
-only when read (the smoother reads them, the node does not). :func:`steps`
-(``CompiledEKF.steps``) runs :func:`step` over many samples in one call: a call from Python costs
-as much as the paper form's whole step.
+arrays out. :func:`step` is :func:`predict`, :func:`innovate` and :func:`update` in turn. The
+record's fields are copied out only when read (the smoother reads them, the node does not).
+:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call: a call
+from Python costs as much as the paper form's whole step.
 """
 
 from __future__ import annotations
@@ -149,7 +148,7 @@ def record_size(n: int, m_max: int) -> int:
 def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) -> tuple[np.ndarray, np.ndarray]:
     """(layout, buffer) of a filter for :func:`step`: the parameters written, the rest to be loaded.
 
-    After the parameters: R, Q, the published record (what the last successful
+    After the last NIS and the parameters: R, Q, the published record (what the last successful
     step left), the draft record a step writes into (published only if the step succeeds, so a
     rejected sample leaves the filter untouched), and the workspace the kernels carve their
     temporaries from.
@@ -648,9 +647,10 @@ class CompiledEKF(ContinuousDiscreteEKF):
         buffer, and an R or Q put in place of the buffer's own (the variances a sample brought:
         ContinuousDiscreteEKF._set_variances); returns the interpolation anchors as the kernels
         take them (tp, tc, vp, vc; tp NaN where tc is the only sample)."""
-        if self.x != self._x_held:
-            self._x_slot[:] = self.x
-            self._x_held = list(self.x)
+        x = self.x
+        if type(x) is not list or x != self._x_held:     # an array put there is written every time
+            self._x_slot[:] = x
+            self._x_held = list(x)
         np.copyto(self._P_slot, self.P)
         if self.R is not self._R_slot:
             np.copyto(self._R_slot, self.R)
