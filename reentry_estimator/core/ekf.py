@@ -12,7 +12,10 @@ passes ``measurement(x) -> (h, H)``. Each step keeps Phi, the prediction (x-, P-
 process noise Q (P- = Phi P Phi^T + Q) for the post-flight smoother.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -40,7 +43,7 @@ class FilterError(ValueError):
 
 
 @contextmanager
-def arithmetic(t):
+def arithmetic(t: float) -> Iterator[None]:
     """Python's own arithmetic errors (a float division by zero, math.exp overflowing) as the
     FilterError that the compiled kernel's status gives for the same inputs (numba raises the
     division too; an overflow there is an inf, which the innovation's finiteness check finds)."""
@@ -60,7 +63,8 @@ class Jump(ValueError):
         self.t, self.nis = t, nis
 
 
-def interpolator(times, values, smooth):
+def interpolator(times: Sequence[float], values: Sequence[float],
+                 smooth: tuple[Callable[[float], float], Callable[[float], float]]) -> Callable[[float], float]:
     """The exogenous input between the last two sample times, as a function of the fraction s.
 
     ``smooth = (forward, inverse)`` maps the input to a quantity that is smooth in time, which is
@@ -97,9 +101,8 @@ class ContinuousDiscreteEKF:
         self.R = np.array(R, dtype=float)
         if self.R.ndim != 2 or np.count_nonzero(self.R - np.diag(np.diag(self.R))):
             raise ValueError("R must be diagonal (independent measurement noises)")
-        self._r_diag = np.diag(self.R).copy()
         self.m = getattr(model, "n_meas", N_MEAS)
-        if len(self.x) != n or self.P.shape != (n, n) or len(self._r_diag) != self.m:
+        if len(self.x) != n or self.P.shape != (n, n) or len(self.R) != self.m:
             raise ValueError(f"x0 needs {n} values, P0 {n}x{n} and R {self.m}x{self.m}")
         for name, mat in (("P0", self.P), ("R", self.R)):
             if not np.all(np.isfinite(mat)) or not np.allclose(mat, mat.T):
@@ -113,7 +116,6 @@ class ContinuousDiscreteEKF:
         self.Q = np.zeros(n) if Q is None else np.asarray(Q, dtype=float)
         if self.Q.shape != (n,) or not np.all(np.isfinite(self.Q)) or np.any(self.Q < 0.0):
             raise ValueError(f"Q must be {n} finite spectral densities >= 0")
-        self._has_q = bool(self.Q.any())
         self.substeps = int(substeps)
         self.t = float(t0)
         # The two newest samples' times and inputs: the interpolation anchors.
@@ -132,7 +134,7 @@ class ContinuousDiscreteEKF:
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
 
-    def propagate(self, x, t1, exo1):
+    def propagate(self, x: Sequence[float], t1: float, exo1: float) -> tuple[list[float], np.ndarray]:
         """State and transition matrix at t1, from the filter's (t, exo) to (t1, exo1)."""
         rhs = self.model.rhs
         n = self.substeps
@@ -152,7 +154,7 @@ class ContinuousDiscreteEKF:
             x = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                  for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
             # Tangent of this RK4 step: D_i = d k_i / d x, chained through the stages
-            # (ndarray.dot: for 8x8 it costs half of the @ operator's dispatch).
+            # (ndarray.dot: a lighter dispatch than the @ operator's, for these small matrices).
             D = J2.dot(J1)
             D *= 0.5 * h
             D += J2
@@ -170,7 +172,8 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
-    def update(self, z, measurement=None, hold=(), variances=None, rows=None):
+    def update(self, z: Sequence[float] | None, measurement: Callable | None = None, hold: Sequence[int] = (),
+               variances: Sequence[float] | None = None, rows: Sequence[int] | None = None) -> None:
         """A measurement update at the filter's own time, with no propagation (the first sample).
 
         ``rows``: the measurement rows to use (default all): a row whose value started a state
@@ -200,7 +203,8 @@ class ContinuousDiscreteEKF:
         self._values = [self._values[-1], float(exo)]
         self.k += 1
 
-    def restart(self, t, x, P, exo, kept=(), tangents=None):
+    def restart(self, t: float, x: Sequence[float], P: np.ndarray, exo: float, kept: Iterable[int] = (),
+                tangents: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Carry on from x at time t, the interpolation of the input starting afresh there.
 
         The states not in ``kept`` restart with covariance P (its rows and columns of ``kept``
@@ -238,13 +242,13 @@ class ContinuousDiscreteEKF:
         self.k += 1
 
     @property
-    def Q_pred(self):
+    def Q_pred(self) -> np.ndarray:
         """The process noise of the last prediction, P- = Phi P Phi^T + Q (the smoother's Q): Q dt
-        over its interval, or a restart's. Made when read (only the smoother's records read it):
-        an n x n matrix built every step cost the compiled per-sample step microseconds."""
+        over its interval, or a restart's. Made when read (only the smoother's records read it),
+        not at every step."""
         return np.diag(self.noise(self.x_pred, self._q_dt)) if self._q_restart is None else self._q_restart
 
-    def noise(self, x, dt):
+    def noise(self, x: Sequence[float] | np.ndarray, dt: float | np.ndarray) -> np.ndarray:
         """The process noise's diagonal over an interval dt ending at the state x (or a stack of
         them, dt a column): Q dt, each density times the model's ``noise_scale(x)`` where it has
         one. The ratio model's Cl is carried as X_l = (Cl/CN_alpha) G and its density in Q is the
@@ -253,8 +257,9 @@ class ContinuousDiscreteEKF:
         return self.Q * dt if scale is None else self.Q * scale(x) * dt
 
     def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
-        """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter."""
-        r = self._r_diag
+        """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter. R's diagonal
+        is read here, at every update, so an edit of R between steps counts."""
+        r = self.R.diagonal()
         if measurement is None:
             h, H = x[:self.m], self._H0
         else:
@@ -296,13 +301,13 @@ class ContinuousDiscreteEKF:
         return [a + b for a, b in zip(x, eps.tolist())], P_new
 
     def _set_variances(self, variances):
-        old = self._r_diag.tolist()
+        old = self.R.diagonal().tolist()
         r = [v if (math.isfinite(v) and v > 0.0) else o for v, o in zip(variances, old)] + old[len(variances):]
         if r != old:
-            self._r_diag = np.array(r)
-            self.R = np.diag(self._r_diag)
+            self.R = np.diag(r)
 
-    def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
+    def step(self, t: float, z: Sequence[float] | None, exo: float, variances: Sequence[float] | None = None,
+             measurement: Callable | None = None, hold: Sequence[int] = (), gate: float | None = None) -> None:
         """Propagate to sample time t and update with measurement z (u v w p q r first).
 
         ``variances`` replaces the first diagonal entries of R from this sample on (a value <= 0
@@ -320,7 +325,7 @@ class ContinuousDiscreteEKF:
         with arithmetic(t):
             x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
-        if self._has_q:
+        if np.count_nonzero(self.Q):             # Q read here, at every step: an edit counts
             P.flat[::self.n + 1] += self.noise(x, t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P

@@ -1,17 +1,24 @@
 """The EKF step of core/ekf.py compiled: RK4 with its exact tangent, P- = Phi P Phi^T + Q dt, the
-Joseph update, NIS, gate and held gain rows, all in one kernel call per sample.
+Joseph update, NIS, gate and held gain rows, in one kernel call per sample.
 
 :class:`CompiledEKF` is a :class:`ContinuousDiscreteEKF` (same construction, checks, attributes
 and errors) whose ``step`` and ``update`` run :func:`step` instead of the Python arithmetic.
-Each filter owns one buffer (:func:`layout`) holding its constants, its x and P, the last
-record (x+, eps, x-, nu, Phi, P-) and the kernel's scratch, so a call passes that buffer, z and
-scalars and returns a status: boxing arrays in and out cost as much as the compiled work. The
+Each filter owns a float64 buffer and an int64 layout beside it (:func:`layout`): the layout
+holds its constants and where each part of the buffer starts; the buffer its parameters, R and
+Q (the filter's own R and Q are views of them), x and P loaded from the filter's attributes,
+the last record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call passes the two
+arrays, z, the interpolation anchors and the sample's scalars, and returns a status, boxing no
+arrays out. :func:`step` is :func:`predict`, :func:`innovate` and :func:`update` in turn. The
 record's fields are copied out only when read (the smoother reads them, the node does not).
-:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call, since
-calling a kernel from Python costs as much as the paper form's whole step.
+:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call: a call
+from Python costs as much as the paper form's whole step.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -19,12 +26,16 @@ from numba import njit
 from ..ekf import DIVISION, NOT_FINITE, NOT_POSITIVE_DEFINITE, ContinuousDiscreteEKF, FilterError, Jump
 from .models import N_PARAMS, PAPER_RATIO, P_N, measure, noise_scale, pack, rhs
 
+if TYPE_CHECKING:
+    from ..flight_models import Measurement
+
 OK, JUMPED, NOT_PD, OUTSIDE_MODEL, NON_FINITE = range(5)
+Anchors = tuple[float, float, float, float]     # the interpolation's (tp, tc, vp, vc)
 FAILED = {NOT_PD: NOT_POSITIVE_DEFINITE, NON_FINITE: NOT_FINITE}     # status: what the FilterError says
 
 
 @njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
-def matmul(A, B, C):
+def matmul(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     """C = A B, skipping the zeros of A (the Jacobians and H are mostly zeros)."""
     C[:, :] = 0.0
     for i in range(A.shape[0]):
@@ -36,7 +47,7 @@ def matmul(A, B, C):
 
 
 @njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
-def matmul_bt(A, B, C):
+def matmul_bt(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
     """C = A B^T, skipping the zeros of B (H); row updates, not dot products, so nothing waits
     on the sum before it."""
     C[:, :] = 0.0
@@ -49,7 +60,7 @@ def matmul_bt(A, B, C):
 
 
 @njit("boolean(float64[:, ::1])", cache=True)
-def cholesky(S):
+def cholesky(S: np.ndarray) -> bool:
     """S = L L^T in place (lower triangle); False unless S is positive definite."""
     m = S.shape[0]
     for j in range(m):
@@ -69,7 +80,7 @@ def cholesky(S):
 
 
 @njit("void(float64[:, ::1], float64[:, ::1])", cache=True)
-def cho_solve(L, B):
+def cho_solve(L: np.ndarray, B: np.ndarray) -> None:
     """B = (L L^T)^-1 B in place, every column at once (by reciprocals: a division costs ten products)."""
     m, k = B.shape
     for i in range(m):
@@ -91,13 +102,14 @@ def cho_solve(L, B):
 
 
 @njit("float64(float64, boolean)", cache=True)
-def smoothed(v, square):
+def smoothed(v: float, square: bool) -> float:
     return v * v if square else v
 
 
 @njit("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, boolean)",
       cache=True)
-def input_at(s, t0, t1, t2, c0, c1, c2, y0, y1, square):
+def input_at(s: float, t0: float, t1: float, t2: float, c0: float, c1: float, c2: float, y0: float, y1: float,
+             square: bool) -> float:
     """ekf.interpolator's value at fraction s: the parabola (c0, c1, c2) through (t0, t1, t2), or,
     with t0 NaN, the line from y0 to y1; then the inverse of the smoothing map."""
     if math.isnan(t0):
@@ -111,43 +123,81 @@ def input_at(s, t0, t1, t2, c0, c1, c2, y0, y1, square):
 
 
 @njit("float64[:, ::1](float64[::1], int64, int64, int64)", cache=True)
-def scratch(ws, start, rows, cols):
+def scratch(ws: np.ndarray, start: int, rows: int, cols: int) -> np.ndarray:
     """A rows x cols matrix of the workspace from ``start`` (no allocation per step)."""
     return ws[start:start + rows * cols].reshape((rows, cols))
 
 
-# The header of a filter's buffer: constants and offsets (as floats), then the last NIS.
-B_CODE, B_NSUB, B_N, B_MMAX, B_PRM, B_R, B_NR, B_Q, B_REC, B_NEW, B_WS, B_NIS = range(12)
-HEADER = 12
+# A filter's layout: an int64 array beside its float64 buffer. Its constants (model code, RK4
+# substeps, n, the m of R, the m_max of a record) and where each part starts in the buffer: the
+# model's parameters, R (m x m), Q (n densities), and the published record's fields, the draft
+# record being the same fields DRAFT further on.
+(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT,
+ L_WS) = range(17)
+LAYOUT = 17
+LAST_NIS = 0        # buf[LAST_NIS]: the NIS of the last update innovated
+PARAMETERS = 1      # where the model's parameters start, after it
 
 
 @njit("int64(int64, int64)", cache=True)
-def record_size(n, m_max):
+def record_size(n: int, m_max: int) -> int:
     """x+ | eps | x- | nu (m_max) | Phi | P- | P+."""
     return 3 * n + m_max + 3 * n * n
 
 
-def layout(code, prm, nsub, n, m, m_max):
-    """A filter's buffer for :func:`step`: its header filled, r and q still to be written.
+def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(layout, buffer) of a filter for :func:`step`: the parameters written, the rest to be loaded.
 
-    After the header: prm, r (m), q (n), the published record (what the last successful step
-    left), the record a step writes into (published only if it succeeds, so a rejected sample
-    leaves the filter untouched), and the workspace :func:`step` carves its temporaries from.
+    After the last NIS and the parameters: R, Q, the published record (what the last successful
+    step left), the draft record a step writes into (published only if the step succeeds, so a
+    rejected sample leaves the filter untouched), and the workspace the kernels carve their
+    temporaries from.
     """
     size = record_size(n, m_max)
-    offsets = [HEADER]
-    for length in (N_PARAMS, m, n, size, size):
-        offsets.append(offsets[-1] + length)
-    buf = np.zeros(offsets[-1] + 8 * (n + m_max) ** 2)
-    (buf[B_CODE], buf[B_NSUB], buf[B_N], buf[B_MMAX], buf[B_NR]) = code, nsub, n, m_max, m
-    buf[B_PRM], buf[B_R], buf[B_Q], buf[B_REC], buf[B_NEW], buf[B_WS] = offsets
-    buf[offsets[0]:offsets[1]] = prm
-    return buf
+    lay = np.zeros(LAYOUT, dtype=np.int64)
+    lay[L_CODE], lay[L_NSUB], lay[L_N], lay[L_M], lay[L_MMAX] = code, nsub, n, m, m_max
+    at = PARAMETERS
+    for field, length in ((L_PRM, N_PARAMS), (L_R, m * m), (L_Q, n)):
+        lay[field] = at
+        at += length
+    for field, length in ((L_X, n), (L_EPS, n), (L_XP, n), (L_NU, m_max), (L_PHI, n * n), (L_PPRED, n * n),
+                          (L_P, n * n)):
+        lay[field] = at
+        at += length
+    lay[L_DRAFT] = size
+    lay[L_WS] = at + size
+    buf = np.zeros(lay[L_WS] + 8 * (n + m_max) ** 2)
+    buf[lay[L_PRM]:lay[L_PRM] + N_PARAMS] = prm
+    return lay, buf
+
+
+@njit("float64[::1](int64[::1], float64[::1], int64, int64, boolean)", cache=True)
+def vector(lay: np.ndarray, buf: np.ndarray, field: int, size: int, draft: bool) -> np.ndarray:
+    """The ``size`` values of the buffer's ``field`` (of the draft record if ``draft``)."""
+    start = lay[field] + (lay[L_DRAFT] if draft else 0)
+    return buf[start:start + size]
+
+
+@njit("float64[:, ::1](int64[::1], float64[::1], int64, boolean)", cache=True)
+def matrix(lay: np.ndarray, buf: np.ndarray, field: int, draft: bool) -> np.ndarray:
+    """The buffer's n x n ``field`` (of the draft record if ``draft``)."""
+    n = lay[L_N]
+    return vector(lay, buf, field, n * n, draft).reshape((n, n))
+
+
+@njit("UniTuple(int64, 4)(int64, int64)", cache=True)
+def shared(n: int, m: int) -> tuple[int, int, int, int]:
+    """Where the workspace keeps what :func:`innovate` leaves for :func:`update` (the m rows'
+    variances, H, K^T), and where each one's own temporaries start."""
+    H = m
+    kt = H + m * n
+    return 0, H, kt, kt + m * n
 
 
 @njit("int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
       " int64, float64[::1], float64[:, ::1], float64[::1])", cache=True)
-def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, ws):
+def propagate(code: int, prm: np.ndarray, nsub: int, x: np.ndarray, tp: float, tc: float, vp: float, vc: float,
+              t1: float, exo1: float, nanch: int, x_out: np.ndarray, phi: np.ndarray, ws: np.ndarray) -> int:
     """ContinuousDiscreteEKF.propagate: x at t1 into x_out, its transition matrix into phi."""
     n = int(prm[P_N])
     square = code == PAPER_RATIO
@@ -215,56 +265,80 @@ def propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_out, phi, w
     return OK
 
 
-@njit("Tuple((int64, float64))(int64, float64[::1], int64, float64[::1], float64[:, ::1], float64[::1],"
-      " float64[::1], float64, float64, float64, float64, int64, float64, float64, float64[::1], float64, int64,"
-      " float64, boolean, int64, float64, boolean, float64[::1], float64[::1], float64[::1], float64[::1],"
-      " float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
-def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att,
-          model_measurement, hold, gate, propagated, ws, x_new, eps, x_pred, nu, phi, P_pred, P_new):
-    """:func:`step`'s arithmetic on the arrays it unpacked; returns (status, nis)."""
-    n = int(prm[P_N])
-    m = z_in.size
-    nn = n * n
-    if propagated:
-        if propagate(code, prm, nsub, x, tp, tc, vp, vc, t1, exo1, nanch, x_pred, phi, ws) != OK:
-            return OUTSIDE_MODEL, 0.0
-        work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
-        P_c[:, :] = P
-        matmul(phi, P_c, work)
-        # (Phi P) Phi^T, its upper triangle mirrored: P- is symmetric.
-        for a in range(n):
-            for b in range(a, n):
-                s = 0.0
-                for j in range(n):
-                    s += work[a, j] * phi[b, j]
-                P_pred[a, b] = s
-                P_pred[b, a] = s
-        has_q = False
-        for a in range(n):
-            has_q |= q[a] != 0.0
-        if has_q:
-            for a in range(n):
-                P_pred[a, a] += q[a] * noise_scale(code, prm, x_pred, a) * (t1 - tc)
-    else:
+@njit("int64(int64[::1], float64[::1], UniTuple(float64, 4), float64, float64, boolean)", cache=True)
+def predict(lay: np.ndarray, buf: np.ndarray, anchors: Anchors, t1: float, exo1: float, propagated: bool) -> int:
+    """The prediction into the draft record: x- and Phi (:func:`propagate` from the interpolation
+    ``anchors`` (tp, tc, vp, vc: tp NaN where tc is the only sample) to t1, exo1),
+    P- = Phi P Phi^T + Q dt (each density times the model's noise scale at x-);
+    without ``propagated`` (an update at the filter's own time) x- = x, P- = P and Phi = I.
+    Returns OK, or OUTSIDE_MODEL where the model rejects a state on the way."""
+    n, code = lay[L_N], lay[L_CODE]
+    prm = vector(lay, buf, L_PRM, N_PARAMS, False)
+    x, P = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False)
+    x_pred, phi = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PHI, True)
+    P_pred = matrix(lay, buf, L_PPRED, True)
+    if not propagated:
         for a in range(n):
             x_pred[a] = x[a]
         P_pred[:, :] = P
         phi[:, :] = 0.0
         for a in range(n):
             phi[a, a] = 1.0
-    # The measurement, its prediction and Jacobian, and the variances of its rows.
-    vectors = scratch(ws, 0, 3, m)
-    z, h, rr = vectors[0], vectors[1], vectors[2]
-    at = 3 * m
-    H = scratch(ws, at, m, n)
-    at += m * n
+        return OK
+    tp, tc, vp, vc = anchors
+    ws = buf[lay[L_WS]:]
+    if propagate(code, prm, lay[L_NSUB], x, tp, tc, vp, vc, t1, exo1, 1 if math.isnan(tp) else 2, x_pred, phi,
+                 ws) != OK:
+        return OUTSIDE_MODEL
+    nn = n * n
+    work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
+    P_c[:, :] = P
+    matmul(phi, P_c, work)
+    # (Phi P) Phi^T, its upper triangle mirrored: P- is symmetric.
+    for a in range(n):
+        for b in range(a, n):
+            s = 0.0
+            for j in range(n):
+                s += work[a, j] * phi[b, j]
+            P_pred[a, b] = s
+            P_pred[b, a] = s
+    q = vector(lay, buf, L_Q, n, False)
+    has_q = False
+    for a in range(n):
+        has_q |= q[a] != 0.0
+    if has_q:
+        for a in range(n):
+            P_pred[a, a] += q[a] * noise_scale(code, prm, x_pred, a) * (t1 - tc)
+    return OK
+
+
+@njit("int64(int64[::1], float64[::1], float64[::1], float64, int64, float64, boolean)", cache=True)
+def innovate(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, altitude: float, n_att: int, var_att: float,
+             model_measurement: bool) -> int:
+    """The innovation of the measurement ``z_in`` (its m rows) at the draft record's x-, P-:
+    nu = z - h (into the draft record), S = H P- H^T + R (R's diagonal, then the variance
+    ``var_att`` of each attitude angle), and by S's
+    Cholesky factor K^T = S^-1 H P- and the NIS nu^T S^-1 nu (into buf[LAST_NIS]); H, R and K^T stay
+    in the workspace for :func:`update`. ``model_measurement``: the model's h and H of u v w
+    p q r, a_x a_y a_z and ``n_att`` angles, else h = x-[:m], H = [I 0]. Returns OK, NON_FINITE
+    (a value not finite in nu or S), NOT_PD (S not positive definite) or OUTSIDE_MODEL."""
+    n, m = lay[L_N], z_in.size
+    x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
+    nu, mr = vector(lay, buf, L_NU, m, True), lay[L_M]
+    R = vector(lay, buf, L_R, mr * mr, False).reshape((mr, mr))
+    ws = buf[lay[L_WS]:]
+    o_rr, o_H, o_kt, at = shared(n, m)
+    rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
+    z, h = ws[at:at + m], ws[at + m:at + 2 * m]
+    at += 2 * m
     PHt = scratch(ws, at, n, m)
     at += n * m
     S = scratch(ws, at, m, m)
     at += m * m
     if model_measurement:
-        if not measure(code, prm, x_pred, altitude, z_in, n_att, z, h, H):
-            return OUTSIDE_MODEL, 0.0
+        if not measure(lay[L_CODE], vector(lay, buf, L_PRM, N_PARAMS, False), x_pred, altitude, z_in, n_att, z, h,
+                       H):
+            return OUTSIDE_MODEL
         matmul_bt(P_pred, H, PHt)
         matmul(H, PHt, S)
     else:
@@ -279,7 +353,7 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
             for j in range(m):
                 S[i, j] = P_pred[i, j]
     for i in range(m):
-        rr[i] = r[i] if i < r.size else var_att
+        rr[i] = R[i, i] if i < mr else var_att
         nu[i] = z[i] - h[i]
     total = 0.0                                 # the reference's check: sum(S) + sum(nu) finite
     for i in range(m):
@@ -288,25 +362,36 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
         for j in range(m):
             total += S[i, j]
     if not math.isfinite(total):
-        return NON_FINITE, 0.0
+        return NON_FINITE
     if not cholesky(S):
-        return NOT_PD, 0.0
+        return NOT_PD
     # [K^T | S^-1 nu] = S^-1 [H P- | nu], then nis = nu^T S^-1 nu.
     B = scratch(ws, at, m, n + 1)
-    at += m * (n + 1)
     for i in range(m):
         for j in range(n):
             B[i, j] = PHt[j, i]
         B[i, n] = nu[i]
     cho_solve(S, B)
-    kt = scratch(ws, at, m, n)
-    at += m * n
     kt[:, :] = B[:, :n]
     nis = 0.0
     for i in range(m):
         nis += nu[i] * B[i, n]
-    if nis > gate:
-        return JUMPED, nis
+    buf[LAST_NIS] = nis
+    return OK
+
+
+@njit("void(int64[::1], float64[::1], int64, int64, boolean)", cache=True)
+def update(lay: np.ndarray, buf: np.ndarray, m: int, hold: int, model_measurement: bool) -> None:
+    """The update of the draft record from :func:`innovate`'s m rows: the gain rows of the
+    states in the bit mask ``hold`` zeroed, eps = K nu, x+ = x- + eps, and the Joseph form
+    P+ = (I - K H) P- (I - K H)^T + K R K^T, symmetrised."""
+    n, nn = lay[L_N], lay[L_N] * lay[L_N]
+    x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
+    nu, eps = vector(lay, buf, L_NU, m, True), vector(lay, buf, L_EPS, n, True)
+    x_new, P_new = vector(lay, buf, L_X, n, True), matrix(lay, buf, L_P, True)
+    ws = buf[lay[L_WS]:]
+    o_rr, o_H, o_kt, at = shared(n, m)
+    rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
     for j in range(n):
         if (hold >> j) & 1:
             kt[:, j] = 0.0
@@ -356,45 +441,39 @@ def _step(code, prm, nsub, x, P, r, q, tp, tc, vp, vc, nanch, t1, exo1, z_in, al
     for a in range(n):
         for b in range(n):
             P_new[a, b] = (M[a, b] - MHt_kt[a, b] + KR_kt[a, b] + (M[b, a] - MHt_kt[b, a] + KR_kt[b, a])) * 0.5
-    return OK, nis
 
-@njit("int64(float64[::1], float64[::1], float64, float64, float64, float64, int64, float64, float64, float64,"
-      " int64, float64, boolean, int64, float64, boolean)", cache=True)
-def step(buf, z_in, tp, tc, vp, vc, nanch, t1, exo1, altitude, n_att, var_att, model_measurement, hold, gate,
-         propagated):
-    """One sample of the filter whose buffer (:func:`layout`) is ``buf``: propagate (if
-    ``propagated``) from tc to t1, then the Joseph update with z; the record is published and
-    the NIS left in ``buf[B_NIS]``. Returns the status.
 
-    ``model_measurement``: the flight-grade models' measurement of ``z_in`` (u v w p q r,
-    a_x a_y a_z, ``n_att`` angles), else h = x[:m], H = [I 0]. ``hold`` is a bit mask of the
-    states whose gain row is zeroed; an NIS above ``gate`` stops with status JUMPED, an S not
-    positive definite with NOT_PD, a value not finite in the innovation or S with NON_FINITE,
-    a state outside the model's domain (the altitude above the atmosphere's ceiling) with
-    OUTSIDE_MODEL; all four publish nothing. A division by zero raises
-    ZeroDivisionError (numba's), which also publishes nothing.
+@njit("int64(int64[::1], float64[::1], float64[::1], UniTuple(float64, 4), float64, float64, float64, int64, float64,"
+      " boolean, int64, float64, boolean)", cache=True)
+def step(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, anchors: Anchors, t1: float, exo1: float, altitude: float,
+         n_att: int, var_att: float, model_measurement: bool, hold: int, gate: float, propagated: bool) -> int:
+    """One sample of the filter (``lay``, ``buf``: :func:`layout`): :func:`predict` (if
+    ``propagated``) from the anchors' tc to t1, :func:`innovate` with z_in, and :func:`update`
+    with its gain rows of the states in the bit mask ``hold`` zeroed; the draft record is then
+    published. Returns the status.
+
+    An NIS above ``gate`` stops with status JUMPED (the NIS left in buf[LAST_NIS]), an S not positive
+    definite with NOT_PD, a value not finite in the innovation or S with NON_FINITE, a state
+    outside the model's domain (the altitude above the atmosphere's ceiling) with OUTSIDE_MODEL;
+    all four publish nothing. A division by zero raises ZeroDivisionError (numba's), which also
+    publishes nothing.
     """
-    n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
-    size = record_size(n, m_max)
-    prm = buf[int(buf[B_PRM]):int(buf[B_PRM]) + N_PARAMS]
-    r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
-    q = buf[int(buf[B_Q]):int(buf[B_Q]) + n]
-    old = buf[int(buf[B_REC]):int(buf[B_REC]) + size]
-    new = buf[int(buf[B_NEW]):int(buf[B_NEW]) + size]
-    at = 3 * n + m_max
-    status, nis = _step(int(buf[B_CODE]), prm, int(buf[B_NSUB]), old[:n], old[at + 2 * nn:].reshape((n, n)), r, q,
-                        tp, tc, vp, vc, nanch, t1, exo1, z_in, altitude, n_att, var_att, model_measurement, hold,
-                        gate, propagated, buf[int(buf[B_WS]):], new[:n], new[n:2 * n], new[2 * n:3 * n],
-                        new[3 * n:3 * n + z_in.size], new[at:at + nn].reshape((n, n)),
-                        new[at + nn:at + 2 * nn].reshape((n, n)), new[at + 2 * nn:].reshape((n, n)))
-    buf[B_NIS] = nis
-    if status == OK:
-        old[:] = new
-    return status
+    status = predict(lay, buf, anchors, t1, exo1, propagated)
+    if status != OK:
+        return status
+    status = innovate(lay, buf, z_in, altitude, n_att, var_att, model_measurement)
+    if status != OK:
+        return status
+    if buf[LAST_NIS] > gate:
+        return JUMPED
+    update(lay, buf, z_in.size, hold, model_measurement)
+    start, size = lay[L_X], record_size(lay[L_N], lay[L_MMAX])
+    buf[start:start + size] = buf[start + size:start + 2 * size]
+    return OK
 
 
 @njit("boolean(float64[::1], float64[:, ::1], float64)", cache=True)
-def incidence_resolved(x, P, threshold):
+def incidence_resolved(x: np.ndarray, P: np.ndarray, threshold: float) -> bool:
     """flight_models.incidence_resolved."""
     v, w = x[1], x[2]
     a, b, d = P[1, 1], P[1, 2], P[2, 2]
@@ -404,59 +483,57 @@ def incidence_resolved(x, P, threshold):
     return (d * v * v - 2.0 * b * v * w + a * w * w) / det > threshold
 
 
-@njit("int64(float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1],"
-      " float64[::1], float64, boolean, float64, int64, float64, float64, float64, float64, int64,"
-      " float64[:, ::1], float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1],"
-      " float64[:, :, ::1], float64[:, :, ::1])", cache=True)
-def steps(buf, Z, n_att, T, exo, altitude, V, gate, var_att, model_measurement, threshold, held, tp, tc, vp, vc,
-          nanch, X, PP, EPS, NIS, EXCITED, XP, PPRED, PHI):
+@njit("int64(int64[::1], float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1],"
+      " float64[:, ::1], float64[::1], float64, boolean, float64, int64, UniTuple(float64, 4), float64[:, ::1],"
+      " float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1],"
+      " float64[:, :, ::1])", cache=True)
+def steps(lay: np.ndarray, buf: np.ndarray, Z: np.ndarray, n_att: np.ndarray, T: np.ndarray, exo: np.ndarray,
+          altitude: np.ndarray, V: np.ndarray, gate: np.ndarray, var_att: float, model_measurement: bool,
+          threshold: float, held: int, anchors: Anchors, X: np.ndarray, PP: np.ndarray, EPS: np.ndarray,
+          NIS: np.ndarray, EXCITED: np.ndarray, XP: np.ndarray, PPRED: np.ndarray, PHI: np.ndarray) -> int:
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
-    ``n_att[i]``), time T[i], input exo[i], the altitude, the variances V[i] that replace r's
-    (a value not finite or <= 0 keeps the one in use, as ContinuousDiscreteEKF._set_variances)
-    and the jump gate. ``held``, a bit mask: those states' gain rows are zeroed unless
-    :func:`incidence_resolved` (the flight form's incidence coefficients, tested before each step). The
-    interpolation anchors start at (tp, vp; tc, vc; nanch) and move on with each sample. Each
-    success leaves x+, P+, eps, the NIS and whether the state was updated in row i of the
-    outputs, and, if they have rows, x-, P- and Phi (the smoother's records) in XP, PPRED, PHI.
-    Returns the number of samples stepped.
+    ``n_att[i]``, each of variance ``var_att``), time T[i], input exo[i], the altitude, the
+    variances V[i] that replace R's diagonal (a value not finite or <= 0 keeps the one in use, as
+    ContinuousDiscreteEKF._set_variances) and the jump gate. ``held``, a bit mask: those states'
+    gain rows are zeroed unless :func:`incidence_resolved` (the flight form's incidence
+    coefficients, tested before each step). The interpolation anchors start at ``anchors`` and
+    move on with each sample. Each success leaves x+, P+, eps, the NIS and whether the state was
+    updated in row i of the outputs, and, if they have rows, x-, P- and Phi (the smoother's
+    records) in XP, PPRED, PHI. Returns the number of samples stepped.
     """
-    n, m_max, nn = int(buf[B_N]), int(buf[B_MMAX]), int(buf[B_N]) * int(buf[B_N])
-    rec = int(buf[B_REC])
-    x = buf[rec:rec + n]
-    P = buf[rec + 3 * n + m_max + 2 * nn:rec + 3 * n + m_max + 3 * nn].reshape((n, n))
-    eps = buf[rec + n:rec + 2 * n]
-    at = rec + 3 * n + m_max
-    x_pred = buf[rec + 2 * n:rec + 3 * n]
-    phi = buf[at:at + nn].reshape((n, n))
-    P_pred = buf[at + nn:at + 2 * nn].reshape((n, n))
+    n = lay[L_N]
+    x, P, eps = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False), vector(lay, buf, L_EPS, n, False)
+    x_pred, phi, P_pred = vector(lay, buf, L_XP, n, False), matrix(lay, buf, L_PHI, False), \
+        matrix(lay, buf, L_PPRED, False)
     records = XP.shape[0] > 0
-    r = buf[int(buf[B_R]):int(buf[B_R]) + int(buf[B_NR])]
+    mr = lay[L_M]
+    R = vector(lay, buf, L_R, mr * mr, False).reshape((mr, mr))
     m_full = Z.shape[1]
     for i in range(T.size):
-        for j in range(r.size):
+        for j in range(mr):
             v = V[i, j]
             if math.isfinite(v) and v > 0.0:
-                r[j] = v
+                R[j, j] = v
         hold = 0
         EXCITED[i] = True
         if held != 0 and not incidence_resolved(x, P, threshold):
             hold = held
             EXCITED[i] = False
-        status = step(buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], tp, tc, vp, vc, nanch, T[i],
-                      exo[i], altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
+        status = step(lay, buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], anchors, T[i], exo[i],
+                      altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
         if status != OK:
             return i
+        anchors = (anchors[1], T[i], anchors[3], exo[i])
         X[i] = x
         PP[i] = P
         EPS[i] = eps
-        NIS[i] = buf[B_NIS]
+        NIS[i] = buf[LAST_NIS]
         if records:
             XP[i] = x_pred
             PPRED[i] = P_pred
             PHI[i] = phi
-        tp, vp, tc, vc, nanch = tc, vc, T[i], exo[i], 2
     return T.size
 
 
@@ -498,6 +575,13 @@ class CompiledEKF(ContinuousDiscreteEKF):
     ``measurement`` must be None (h = x[:m], H = [I 0]) or a flight-grade model's
     :class:`flight_models.Measurement`, which the kernel evaluates itself; for any other
     ``measurement(x)`` use :class:`ContinuousDiscreteEKF`. ``propagate`` stays the reference's.
+    What a caller edits between steps, in place or replaced, counts as it does on the reference:
+    R and Q are views of the kernel's buffer (an edit in place is the kernel's; an array put in
+    their place is copied into it at the next call, and R and Q are the views again); P and the
+    interpolation anchors are read from the filter's attributes at every call, and x too unless
+    its values are those the buffer holds (a list compared by value: writing a Python list into
+    an array costs more than the comparison). The model and ``substeps`` are packed once, at
+    construction.
     """
 
     eps = _Record(lambda n, mm, m: (n, (n,)))
@@ -511,15 +595,15 @@ class CompiledEKF(ContinuousDiscreteEKF):
         n, m = self.n, self.m
         self._m = m
         self._m_max = m + 2       # the orientation's two angles
-        self._buf = buf = layout(*pack(model), self.substeps, n, m, self._m_max)
-        q = int(buf[B_Q])
-        buf[q:q + n] = self.Q
-        rec = int(buf[B_REC])
-        self._rec = buf[rec:rec + record_size(n, self._m_max)]
-        self._x_slot = self._rec[:n]
-        self._P_slot = self._rec[3 * n + self._m_max + 2 * n * n:].reshape((n, n))
-        self._r_slot = buf[int(buf[B_R]):int(buf[B_R]) + m]
-        self._x_rec = self._r_in = None    # the x list read from the buffer, the r written to it
+        self._lay, self._buf = lay, buf = layout(*pack(model), self.substeps, n, m, self._m_max)
+        self._rec = buf[lay[L_X]:lay[L_X] + record_size(n, self._m_max)]
+        self._x_slot = buf[lay[L_X]:lay[L_X] + n]
+        self._x_held = None        # the values of x the buffer holds, as a list of its own
+        self._P_slot = buf[lay[L_P]:lay[L_P] + n * n].reshape((n, n))
+        self._R_slot = buf[lay[L_R]:lay[L_R] + m * m].reshape((m, m))
+        self._Q_slot = buf[lay[L_Q]:lay[L_Q] + n]
+        self._R_slot[:, :], self._Q_slot[:] = self.R, self.Q
+        self.R, self.Q = self._R_slot, self._Q_slot
 
     def _flight_inputs(self, measurement):
         """(z, attitude angles in it, their variance, the altitude) of a flight-grade Measurement."""
@@ -541,44 +625,55 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if not propagated:                     # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
+        anchors = self._load()
         try:
-            status = step(self._buf, z_in, *self._load(), t, exo, altitude, n_att, var_att, measurement is not None,
-                          _mask(hold), math.inf if gate is None else gate, propagated)
+            status = step(self._lay, self._buf, z_in, anchors, t, exo, altitude, n_att, var_att,
+                          measurement is not None, _mask(hold), math.inf if gate is None else gate, propagated)
         except ZeroDivisionError:
             raise FilterError(DIVISION, t) from None
         if status:
             if status == JUMPED:
-                raise Jump(t, self._buf.item(B_NIS), gate)
+                raise Jump(t, self._buf.item(LAST_NIS), gate)
             if status in FAILED:
                 raise FilterError(FAILED[status], t)
             return False
         views = self._views
         self._views = {} if propagated else {k: views[k] for k in ("x_pred", "P_pred", "phi")}
-        self._stepped(len(z_in), self._buf.item(B_NIS))
+        self._stepped(len(z_in), self._buf.item(LAST_NIS))
         return True
 
     def _load(self):
-        """Write into the kernel's buffer what Python replaced (x on a restart, P, r); returns the
-        interpolation anchors as the kernels take them: (tp, tc, vp, vc, their count)."""
-        if self._x_rec is not self.x:          # x replaced (restart, the reference's step)
-            self._x_slot[:] = self.x
+        """Write the filter's x (where its values are not the buffer's) and P into the kernel's
+        buffer, and an R or Q put in place of the buffer's own (the variances a sample brought:
+        ContinuousDiscreteEKF._set_variances); returns the interpolation anchors as the kernels
+        take them (tp, tc, vp, vc; tp NaN where tc is the only sample)."""
+        x = self.x
+        if type(x) is not list or x != self._x_held:     # an array put there is written every time
+            self._x_slot[:] = x
+            self._x_held = list(x)
         np.copyto(self._P_slot, self.P)
-        if self._r_in is not self._r_diag:
-            self._r_slot[:] = self._r_in = self._r_diag
+        if self.R is not self._R_slot:
+            np.copyto(self._R_slot, self.R)
+            self.R = self._R_slot
+        if self.Q is not self._Q_slot:
+            np.copyto(self._Q_slot, self.Q)
+            self.Q = self._Q_slot
         times, values = self._times, self._values
         if len(times) == 2:
-            return times[0], times[1], values[0], values[1], 2
-        return 0.0, times[-1], 0.0, values[-1], 1
+            return times[0], times[1], values[0], values[1]
+        return math.nan, times[-1], 0.0, values[-1]
 
     def _stepped(self, m, nis):
         """The buffer's published record (the last completed step: its m measurements, NIS nis)
         becomes the filter's x and P."""
         self._m = m
-        self.x = self._x_rec = self._x_slot.tolist()
+        self.x = self._x_slot.tolist()
+        self._x_held = list(self.x)
         self.P, self.nis = self._P_slot.copy(), nis
 
-    def steps(self, t, z, exo, variances, n_att=None, altitude=None, gate=None, var_att=0.0, held=(), threshold=0.0,
-              records=False):
+    def steps(self, t: np.ndarray, z: np.ndarray, exo: np.ndarray, variances: np.ndarray,
+              n_att: np.ndarray | None = None, altitude: np.ndarray | None = None, gate: np.ndarray | None = None,
+              var_att: float = 0.0, held: Sequence[int] = (), threshold: float = 0.0, records: bool = False) -> tuple:
         """Step samples i = 0, 1, ... in one kernel call (:func:`steps`), up to the first that the
         per-sample :meth:`step` must take instead: an input it refuses, or a step the kernel does
         not complete (a jump, an S not positive definite, a state outside the model), which
@@ -611,20 +706,15 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if k == 0:
             return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
         times, values = self._times, self._values
+        anchors = self._load()
         try:
-            done = steps(self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
+            done = steps(self._lay, self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
                          altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf),
-                         var_att, flight, threshold, _mask(held), *self._load(), X, PP, EPS, NIS, excited, XP, PPRED,
-                         PHI)
+                         var_att, flight, threshold, _mask(held), anchors, X, PP, EPS, NIS, excited, XP, PPRED, PHI)
         except ZeroDivisionError:
             # Raised inside sample i's step, which published nothing: the ones before it stepped
             # (each left its finite NIS), and step() raises the FilterError for sample i.
             done = int(np.argmax(np.isnan(NIS)))
-        # A step the kernel did not complete had taken its variances, as the reference's step
-        # takes them before it raises.
-        if not np.array_equal(self._r_slot, self._r_diag):
-            self._r_diag = self._r_in = self._r_slot.copy()
-            self.R = np.diag(self._r_diag)
         if done:
             last = done - 1
             self._views = {}
@@ -640,14 +730,16 @@ class CompiledEKF(ContinuousDiscreteEKF):
         return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
                 (XP[:done], PPRED[:done], PHI[:done], noise) if records else None)
 
-    def update(self, z, measurement=None, hold=(), variances=None, rows=None):
+    def update(self, z: Sequence[float] | None, measurement: Measurement | None = None, hold: Sequence[int] = (),
+               variances: Sequence[float] | None = None, rows: Sequence[int] | None = None) -> None:
         if rows is not None:          # a start's partial update, once a flight: the reference's
             return super().update(z, measurement, hold, variances, rows)
         self._accept(self.t, z, None, variances)
         if not self._run(self.t, z, self._values[-1], measurement, hold, None, False):
             super().update(z, measurement, hold)      # the reference raises what the model rejects
 
-    def step(self, t, z, exo, variances=None, measurement=None, hold=(), gate=None):
+    def step(self, t: float, z: Sequence[float] | None, exo: float, variances: Sequence[float] | None = None,
+             measurement: Measurement | None = None, hold: Sequence[int] = (), gate: float | None = None) -> None:
         self._accept_sample(t, z, exo, variances)
         if not self._run(t, z, exo, measurement, hold, gate, True):
             # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).
