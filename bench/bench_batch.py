@@ -91,7 +91,7 @@ def reference(bags):
         run_ = estimate_bag(bag, cfg, input_cfg, None, from_messages).runs[-1]
         return run_.tf, run_.k, *run_.last.coefficients, *run_.last.coefficient_sigmas
 
-    for bag in bags[:len(GROUPS)]:
+    for bag in bags[: len(GROUPS)]:
         last(bag)
     start = time.perf_counter()
     out = [last(bag) for bag in bags]
@@ -102,8 +102,17 @@ def summary_numbers(path):
     with open(path, newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
     assert all(r["status"] == "ok" for r in rows), [r for r in rows if r["status"] != "ok"][:3]
-    return [(float(r["tf_s"]), int(r["k"]), float(r["cl"]), float(r["cm_alpha"]), float(r["cl_sigma"]),
-             float(r["cm_alpha_sigma"])) for r in rows]
+    return [
+        (
+            float(r["tf_s"]),
+            int(r["k"]),
+            float(r["cl"]),
+            float(r["cm_alpha"]),
+            float(r["cl_sigma"]),
+            float(r["cm_alpha_sigma"]),
+        )
+        for r in rows
+    ]
 
 
 def start_cluster(tmp, workers=2):
@@ -111,10 +120,31 @@ def start_cluster(tmp, workers=2):
     file = tmp / "scheduler.json"
     log = open(tmp / "dask.log", "w", encoding="utf-8")
     base = [sys.executable, "-m", "dask"]
-    common = dict(cwd=REPO, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
-                  env=dict(os.environ, DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False"))   # as the README says
-    procs = [subprocess.Popen(base + ["scheduler", "--host", "127.0.0.1", "--port", "0", "--dashboard-address",
-                                      "127.0.0.1:0", "--scheduler-file", str(file)], **common)]
+    common = dict(
+        cwd=REPO,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        env=dict(os.environ, DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False"),
+    )  # as the README says
+    procs = [
+        subprocess.Popen(
+            base
+            + [
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--dashboard-address",
+                "127.0.0.1:0",
+                "--scheduler-file",
+                str(file),
+            ],
+            **common,
+        )
+    ]
     deadline = time.monotonic() + 60
     while not file.exists():
         if time.monotonic() > deadline or procs[0].poll() is not None:
@@ -122,9 +152,25 @@ def start_cluster(tmp, workers=2):
             sys.exit(f"the scheduler did not start: see {tmp / 'dask.log'}")
         time.sleep(0.1)
     for i in range(workers):
-        procs.append(subprocess.Popen(base + ["worker", "--scheduler-file", str(file), "--nthreads", "1",
-                                              "--no-nanny", "--no-dashboard", "--name", f"w{i + 1}"], **common))
+        procs.append(
+            subprocess.Popen(
+                base
+                + [
+                    "worker",
+                    "--scheduler-file",
+                    str(file),
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--name",
+                    f"w{i + 1}",
+                ],
+                **common,
+            )
+        )
     from distributed import Client
+
     address = json.loads(file.read_text())["address"]
     with Client(address, timeout=10) as client:
         client.wait_for_workers(workers, timeout=60)
@@ -147,12 +193,19 @@ def bench_batch(copies):
         tmp = Path(name)
         bags = copy_bags(tmp / "bags", copies)
         n = len(bags)
-        print(f"batch: {n} bags (the 7 bags/ groups x {copies}), each with its group's params; "
-              f"{fleet.default_workers()} cores")
+        print(
+            f"batch: {n} bags (the 7 bags/ groups x {copies}), each with its group's params; "
+            f"{fleet.default_workers()} cores"
+        )
         ref, t_ref = reference(bags)
         line(f"{n} x offline.estimate_bag in one process, warm", t_ref, f"({1e3 * t_ref / n:.1f} ms a bag)")
-        t_loop = sum(run(CLI + ["estimate", str(REPO / "bags" / g), "--params-file", str(REPO / "bags" / f"{g}.yaml")],
-                         "estimate")[0] for g in GROUPS) / len(GROUPS)
+        t_loop = sum(
+            run(
+                CLI + ["estimate", str(REPO / "bags" / g), "--params-file", str(REPO / "bags" / f"{g}.yaml")],
+                "estimate",
+            )[0]
+            for g in GROUPS
+        ) / len(GROUPS)
         line("an `estimate` process per bag (7 timed), a bag", t_loop, f"({n} would take {n * t_loop:.0f} s)")
         times, bags_s = {}, {}
         for label, extra in (("serial", ["--workers", "0"]), ("embedded", [])):
@@ -160,28 +213,38 @@ def bench_batch(copies):
             times[label], stdout, err = run(CLI + ["batch", *bags, "--bag-params", "--out", str(out), *extra], label)
             bags_s[label] = float(progress_line("bags", err)[2])
             same = summary_numbers(out / "summary.csv") == ref
-            line(f"batch {' '.join(extra) or '(embedded cluster)'}", times[label],
-                 f"(the bags {bags_s[label]:.2f} s) numbers {'equal' if same else 'DIFFER'}; "
-                 f"{stdout.strip().split('(')[1].split(')')[0]}")
+            line(
+                f"batch {' '.join(extra) or '(embedded cluster)'}",
+                times[label],
+                f"(the bags {bags_s[label]:.2f} s) numbers {'equal' if same else 'DIFFER'}; "
+                f"{stdout.strip().split('(')[1].split(')')[0]}",
+            )
         address, procs = start_cluster(tmp)
         try:
             for attempt in ("first", "second"):
                 out = tmp / f"cluster_{attempt}"
-                times[attempt], _, err = run(CLI + ["batch", *bags, "--bag-params", "--out", str(out),
-                                                    "--scheduler", address], "batch --scheduler")
+                times[attempt], _, err = run(
+                    CLI + ["batch", *bags, "--bag-params", "--out", str(out), "--scheduler", address],
+                    "batch --scheduler",
+                )
                 bags_s[attempt] = float(progress_line("bags", err)[2])
                 same = summary_numbers(out / "summary.csv") == ref
-                line(f"batch --scheduler (2 running workers), {attempt}", times[attempt],
-                     f"(the bags {bags_s[attempt]:.2f} s) numbers {'equal' if same else 'DIFFER'}")
+                line(
+                    f"batch --scheduler (2 running workers), {attempt}",
+                    times[attempt],
+                    f"(the bags {bags_s[attempt]:.2f} s) numbers {'equal' if same else 'DIFFER'}",
+                )
         finally:
             stop_cluster(procs)
-        print(f"  speed-up of batch on the embedded cluster: {times['serial'] / times['embedded']:.2f} x batch "
-              f"--workers 0 (the bags alone {bags_s['serial'] / bags_s['embedded']:.2f} x), "
-              f"{n * t_loop / times['embedded']:.1f} x a loop of `estimate` processes")
-        print(f"  speed-up on a running, warm cluster: {times['serial'] / times['second']:.2f} x batch --workers 0 "
-              f"(the bags alone {bags_s['serial'] / bags_s['second']:.2f} x)")
-
-
+        print(
+            f"  speed-up of batch on the embedded cluster: {times['serial'] / times['embedded']:.2f} x batch "
+            f"--workers 0 (the bags alone {bags_s['serial'] / bags_s['embedded']:.2f} x), "
+            f"{n * t_loop / times['embedded']:.1f} x a loop of `estimate` processes"
+        )
+        print(
+            f"  speed-up on a running, warm cluster: {times['serial'] / times['second']:.2f} x batch --workers 0 "
+            f"(the bags alone {bags_s['serial'] / bags_s['second']:.2f} x)"
+        )
 
 
 def bench_montecarlo(runs, models):
@@ -192,17 +255,34 @@ def bench_montecarlo(runs, models):
             results = {}
             for workers in (1, 2):
                 out = tmp / f"{model}_{workers}"
-                wall, _, err = run(CLI + ["montecarlo", "--runs", str(runs), "--model", model, "--out", str(out),
-                                          "--workers", str(workers)], "montecarlo")
+                wall, _, err = run(
+                    CLI
+                    + [
+                        "montecarlo",
+                        "--runs",
+                        str(runs),
+                        "--model",
+                        model,
+                        "--out",
+                        str(out),
+                        "--workers",
+                        str(workers),
+                    ],
+                    "montecarlo",
+                )
                 runs_s = float(progress_line("runs", err)[2])
                 results[workers] = (wall, runs_s)
-                print(f"  {model:<6} {workers} worker{'s' if workers > 1 else ' '}  {wall:7.2f} s wall, runs "
-                      f"{runs_s:7.2f} s")
+                print(
+                    f"  {model:<6} {workers} worker{'s' if workers > 1 else ' '}  {wall:7.2f} s wall, runs "
+                    f"{runs_s:7.2f} s"
+                )
             same = (tmp / f"{model}_1" / "runs.csv").read_bytes() == (tmp / f"{model}_2" / "runs.csv").read_bytes()
             warm = warm_runs(model, runs)
-            print(f"  {model:<6} 2 workers over 1: {results[1][0] / results[2][0]:.2f} x wall, "
-                  f"{results[1][1] / results[2][1]:.2f} x the runs; runs.csv {'the same' if same else 'DIFFERS'}; "
-                  f"on warm workers {warm[1]:.2f} s and {warm[2]:.2f} s: {warm[1] / warm[2]:.2f} x")
+            print(
+                f"  {model:<6} 2 workers over 1: {results[1][0] / results[2][0]:.2f} x wall, "
+                f"{results[1][1] / results[2][1]:.2f} x the runs; runs.csv {'the same' if same else 'DIFFERS'}; "
+                f"on warm workers {warm[1]:.2f} s and {warm[2]:.2f} s: {warm[1] / warm[2]:.2f} x"
+            )
 
 
 def warm_runs(model, runs):
@@ -229,12 +309,16 @@ def main():
     parser.add_argument("--skip-batch", action="store_true", help="measure montecarlo only")
     parser.add_argument("--skip-montecarlo", action="store_true", help="measure batch only")
     args = parser.parse_args()
-    print("load average (1, 5, 15 min) %.2f %.2f %.2f: other work on the machine skews every ratio" % os.getloadavg())
+    print(
+        "load average (1, 5, 15 min) {:.2f} {:.2f} {:.2f}: other work on the machine skews every ratio".format(
+            *os.getloadavg()
+        )
+    )
     if not args.skip_batch:
         bench_batch(args.copies)
     if not args.skip_montecarlo:
         bench_montecarlo(args.runs, args.models)
-    print("load average (1, 5, 15 min) %.2f %.2f %.2f" % os.getloadavg())
+    print("load average (1, 5, 15 min) {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
 
 
 if __name__ == "__main__":

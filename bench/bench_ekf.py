@@ -22,14 +22,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from reentry_estimator.share import config_dir  # noqa: E402
-from reentry_estimator.core import kernels, montecarlo  # noqa: E402
-from reentry_estimator.core.case import read_case, read_estimator  # noqa: E402
-from reentry_estimator.core.estimator import Estimator, flight_samples  # noqa: E402
-from reentry_estimator.core.paper import load  # noqa: E402
-from reentry_estimator.core.params import load_params  # noqa: E402
-from reentry_estimator.core.smoother import smooth_records  # noqa: E402
-from reentry_estimator.core.truth import fly, simulate  # noqa: E402
+from reentry_estimator.core import kernels, montecarlo
+from reentry_estimator.core.case import read_case, read_estimator
+from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.paper import load
+from reentry_estimator.core.params import load_params
+from reentry_estimator.core.smoother import smooth_records
+from reentry_estimator.core.truth import fly, simulate
+from reentry_estimator.share import config_dir
 
 
 def spread(values_us):
@@ -53,6 +53,7 @@ def time_filter(cfg, samples, repeats, compiled, initial_state=None):
             t0 = clock()
             inner(*args, **kwargs)
             steps.append((clock() - t0) / 1e3)
+
         ekf.step = timed
         start = clock()
         for sample in samples[1:]:
@@ -71,6 +72,7 @@ def time_filter(cfg, samples, repeats, compiled, initial_state=None):
             out = inner_steps(t, *args, **kwargs)
             batched.append((clock() - t0) / 1e3 / max(out[0], 1))
             return out
+
         est.ekf.steps = timed_steps
         start = clock()
         for _ in est.run(samples[1:]):
@@ -139,73 +141,118 @@ def main():
     flight = simulate(case)
     imu_flight = simulate(flight_case)
     n_steps = len(flight.t) - 1
-    runs = {("paper", m): (replace(cfg, model=m), flight_samples(flight), flight.case.state0[:6])
-            for m in ("ratio", "kelsey")}
-    runs.update({("flight", m): (replace(flight_cfg, model=m), flight_samples(imu_flight, attitude=True), None)
-                 for m in ("ratio", "kelsey")})
+    runs = {
+        ("paper", m): (replace(cfg, model=m), flight_samples(flight), flight.case.state0[:6])
+        for m in ("ratio", "kelsey")
+    }
+    runs.update(
+        {
+            ("flight", m): (replace(flight_cfg, model=m), flight_samples(imu_flight, attitude=True), None)
+            for m in ("ratio", "kelsey")
+        }
+    )
     # The flight form with only the paper's pair estimated: the cost the whole vector adds (issue 14: <= 2x).
-    runs.update({("flight cl+cm_alpha", m): (replace(flight_cfg, model=m, parameters=("cl", "cm_alpha")),
-                                             flight_samples(imu_flight, attitude=True), None)
-                 for m in ("ratio", "kelsey")})
+    runs.update(
+        {
+            ("flight cl+cm_alpha", m): (
+                replace(flight_cfg, model=m, parameters=("cl", "cm_alpha")),
+                flight_samples(imu_flight, attitude=True),
+                None,
+            )
+            for m in ("ratio", "kelsey")
+        }
+    )
     gc.disable()
     base = time_linear_kf(n_steps, args.repeats)
-    results = {key: {c: time_filter(c_cfg, samples, args.repeats, c, init) for c in (False, True)}
-               for key, (c_cfg, samples, init) in runs.items()}
+    results = {
+        key: {c: time_filter(c_cfg, samples, args.repeats, c, init) for c in (False, True)}
+        for key, (c_cfg, samples, init) in runs.items()
+    }
     gc.enable()
     b_med = statistics.median(base)
-    print(f"EKF step cost, Table 1, Dt = {case.dt} s, {n_steps} steps x {args.repeats} runs per model and path "
-          f"(us: median, IQR, p10-p90)")
-    print(f"  {'baseline linear KF (numpy, 8 states)':<44} {b_med:7.1f}  IQR {spread(base)[1]:5.1f}  "
-          f"p10-p90 {spread(base)[2]:6.1f}-{spread(base)[3]:6.1f}")
+    print(
+        f"EKF step cost, Table 1, Dt = {case.dt} s, {n_steps} steps x {args.repeats} runs per model and path "
+        f"(us: median, IQR, p10-p90)"
+    )
+    print(
+        f"  {'baseline linear KF (numpy, 8 states)':<44} {b_med:7.1f}  IQR {spread(base)[1]:5.1f}  "
+        f"p10-p90 {spread(base)[2]:6.1f}-{spread(base)[3]:6.1f}"
+    )
     for (form, m), by_path in results.items():
         for what, i in (("ekf.step", 0), ("Estimator.add", 1)):
             line = []
             for c in (False, True):
                 med, iqr, p10, p90 = spread(by_path[c][i])
                 line.append(med)
-                print(f"  {form + ' ' + m + ' ' + what + (' compiled' if c else ' numpy'):<44} {med:7.1f}  "
-                      f"IQR {iqr:5.1f}  p10-p90 {p10:6.1f}-{p90:6.1f}")
+                print(
+                    f"  {form + ' ' + m + ' ' + what + (' compiled' if c else ' numpy'):<44} {med:7.1f}  "
+                    f"IQR {iqr:5.1f}  p10-p90 {p10:6.1f}-{p90:6.1f}"
+                )
             print(f"  {'':<44} compiled x{line[0] / line[1]:.1f} faster")
         numpy_step = statistics.median(by_path[False][0])
-        for what, i, against in (("ekf.steps (batched)", 3, numpy_step),
-                                 ("Estimator.run (batched)", 4, statistics.median(by_path[False][1]))):
+        for what, i, against in (
+            ("ekf.steps (batched)", 3, numpy_step),
+            ("Estimator.run (batched)", 4, statistics.median(by_path[False][1])),
+        ):
             med, iqr, p10, p90 = spread(by_path[True][i])
-            print(f"  {form + ' ' + m + ' ' + what + ' compiled':<44} {med:7.1f}  IQR {iqr:5.1f}  "
-                  f"p10-p90 {p10:6.1f}-{p90:6.1f}  per sample, x{against / med:.1f} the numpy "
-                  f"{'ekf.step' if i == 3 else 'Estimator.add'}")
+            print(
+                f"  {form + ' ' + m + ' ' + what + ' compiled':<44} {med:7.1f}  IQR {iqr:5.1f}  "
+                f"p10-p90 {p10:6.1f}-{p90:6.1f}  per sample, x{against / med:.1f} the numpy "
+                f"{'ekf.step' if i == 3 else 'Estimator.add'}"
+            )
     for m in ("ratio", "kelsey"):
         whole, pair = (statistics.median(results[f, m][True][3]) for f in ("flight", "flight cl+cm_alpha"))
-        print(f"  flight {m} batched step, the default vector {flight_cfg.parameters} against the paper's pair: "
-              f"x{whole / pair:.2f} the cost")
-    paper_ratio = {c: statistics.median(results["paper", "ratio"][c][0]) /
-                   statistics.median(results["paper", "kelsey"][c][0]) for c in (False, True)}
-    print(f"  paper ratio model / K-model step cost: numpy {paper_ratio[False]:.3f}, compiled "
-          f"{paper_ratio[True]:.3f} (paper's 320-type computer: 53.4/54.5 = 0.980)")
+        print(
+            f"  flight {m} batched step, the default vector {flight_cfg.parameters} against the paper's pair: "
+            f"x{whole / pair:.2f} the cost"
+        )
+    paper_ratio = {
+        c: statistics.median(results["paper", "ratio"][c][0]) / statistics.median(results["paper", "kelsey"][c][0])
+        for c in (False, True)
+    }
+    print(
+        f"  paper ratio model / K-model step cost: numpy {paper_ratio[False]:.3f}, compiled "
+        f"{paper_ratio[True]:.3f} (paper's 320-type computer: 53.4/54.5 = 0.980)"
+    )
     flight_time = flight.t[-1] - flight.t[0]
     print(f"Whole {flight_time:.1f} s paper case (all {n_steps} steps), median and p10-p90 over runs:")
     for m in ("ratio", "kelsey"):
         for c in (False, True):
             q = np.percentile(results["paper", m][c][2], [10, 50, 90]) * 1e3
-            print(f"  {m:<7} {'compiled' if c else 'numpy':<8} {q[1]:7.2f} ms  (p10-p90 {q[0]:.2f}-{q[2]:.2f})  "
-                  f"Tc/Tf = {q[1] / 1e3 / flight_time:.5f}   (target <= 0.0025, i.e. 50 us/step; paper: 78.5)")
-    print(f"Truth, RTS smoother and one Monte Carlo run ({flight_case.duration:g} s, truth step "
-          f"{flight_case.truth_step:g} s; s: median, p10-p90):")
+            print(
+                f"  {m:<7} {'compiled' if c else 'numpy':<8} {q[1]:7.2f} ms  (p10-p90 {q[0]:.2f}-{q[2]:.2f})  "
+                f"Tc/Tf = {q[1] / 1e3 / flight_time:.5f}   (target <= 0.0025, i.e. 50 us/step; paper: 78.5)"
+            )
+    print(
+        f"Truth, RTS smoother and one Monte Carlo run ({flight_case.duration:g} s, truth step "
+        f"{flight_case.truth_step:g} s; s: median, p10-p90):"
+    )
     records = []
     est = Estimator(flight_cfg)
     for sample in flight_samples(imu_flight):
         if est.add(sample) is not None:
             ekf = est.ekf
             records.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi, ekf.Q_pred))
-    jobs = (("truth.fly", lambda c: fly(flight_case, compiled=c), 5),
-            ("smooth_records", lambda c: smooth_records(records, compiled=c), 5),
-            ("montecarlo.run_one (flight ratio)", lambda c: python_reference(
-                lambda: montecarlo.run_one(flight_case, flight_cfg, 1)) if not c else
-             montecarlo.run_one(flight_case, flight_cfg, 1), 3))
+    jobs = (
+        ("truth.fly", lambda c: fly(flight_case, compiled=c), 5),
+        ("smooth_records", lambda c: smooth_records(records, compiled=c), 5),
+        (
+            "montecarlo.run_one (flight ratio)",
+            lambda c: (
+                python_reference(lambda: montecarlo.run_one(flight_case, flight_cfg, 1))
+                if not c
+                else montecarlo.run_one(flight_case, flight_cfg, 1)
+            ),
+            3,
+        ),
+    )
     for name, job, repeats in jobs:
         py = best_of(lambda: job(False), repeats)
         co = best_of(lambda: job(True), repeats)
-        print(f"  {name:<36} numpy {py[0]:8.4f} ({py[1]:.4f}-{py[2]:.4f})   compiled {co[0]:8.4f} "
-              f"({co[1]:.4f}-{co[2]:.4f})   x{py[0] / co[0]:.1f}")
+        print(
+            f"  {name:<36} numpy {py[0]:8.4f} ({py[1]:.4f}-{py[2]:.4f})   compiled {co[0]:8.4f} "
+            f"({co[1]:.4f}-{co[2]:.4f})   x{py[0] / co[0]:.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from reentry_estimator import cli  # noqa: E402
-from reentry_estimator.share import config_dir  # noqa: E402
-from reentry_estimator.core import output_error  # noqa: E402
-from reentry_estimator.core.case import read_case, read_estimator  # noqa: E402
-from reentry_estimator.core.estimator import Estimator, flight_samples  # noqa: E402
-from reentry_estimator.core.params import load_params  # noqa: E402
-from reentry_estimator.core.truth import simulate  # noqa: E402
+from reentry_estimator import cli
+from reentry_estimator.core import output_error
+from reentry_estimator.core.case import read_case, read_estimator
+from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.params import load_params
+from reentry_estimator.core.truth import simulate
+from reentry_estimator.share import config_dir
 
 
 def main(argv=None):
@@ -45,7 +45,7 @@ def main(argv=None):
         params["estimator.model"] = model
         case, cfg = read_case(params), read_estimator(params)
         samples = flight_samples(simulate(case))
-        output_error.fit(cfg, samples)                  # the kernels loaded, not timed
+        output_error.fit(cfg, samples)  # the kernels loaded, not timed
         fits, filters, iterations = [], [], set()
         for _ in range(args.repeats):
             t0 = time.perf_counter()
@@ -59,10 +59,12 @@ def main(argv=None):
             iterations.add(fit.iterations)
         q = np.percentile(fits, [10, 50, 90])
         ratio = statistics.median(f / g for f, g in zip(fits, filters))
-        print(f"{model:6s}: output error fit of {len(samples)} samples {q[1] * 1e3:.1f} ms median "
-              f"(10-90%: {q[0] * 1e3:.1f}-{q[2] * 1e3:.1f} ms), {sorted(iterations)} iterations, "
-              f"converged {fit.converged}; filter run {statistics.median(filters) * 1e3:.2f} ms median; "
-              f"fit / filter {ratio:.0f}x")
+        print(
+            f"{model:6s}: output error fit of {len(samples)} samples {q[1] * 1e3:.1f} ms median "
+            f"(10-90%: {q[0] * 1e3:.1f}-{q[2] * 1e3:.1f} ms), {sorted(iterations)} iterations, "
+            f"converged {fit.converged}; filter run {statistics.median(filters) * 1e3:.2f} ms median; "
+            f"fit / filter {ratio:.0f}x"
+        )
     if args.runs:
         montecarlo(args.runs, args.montecarlo_repeats)
 
@@ -83,10 +85,12 @@ def montecarlo(runs, repeats):
                     print(f"montecarlo --method {method}: exit {status}")
     oe_t, filter_t = times["output-error"], times["filter"]
     ratio = statistics.median(f / g for f, g in zip(oe_t, filter_t))
-    print(f"montecarlo --runs {runs} on the embedded cluster ({cli.fleet.default_workers()} workers), {repeats} "
-          f"repeats: output error {statistics.median(oe_t):.1f} s median (range {min(oe_t):.1f}-{max(oe_t):.1f} s), "
-          f"filter {statistics.median(filter_t):.1f} s median (range {min(filter_t):.1f}-{max(filter_t):.1f} s); "
-          f"output error / filter {ratio:.2f}x")
+    print(
+        f"montecarlo --runs {runs} on the embedded cluster ({cli.fleet.default_workers()} workers), {repeats} "
+        f"repeats: output error {statistics.median(oe_t):.1f} s median (range {min(oe_t):.1f}-{max(oe_t):.1f} s), "
+        f"filter {statistics.median(filter_t):.1f} s median (range {min(filter_t):.1f}-{max(filter_t):.1f} s); "
+        f"output error / filter {ratio:.2f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -50,20 +50,20 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from reentry_estimator.core.case import read_estimator  # noqa: E402
-from reentry_estimator.core.estimator import required_inputs  # noqa: E402
-from reentry_estimator.core.params import load_params  # noqa: E402
-from reentry_estimator.messages import convert  # noqa: E402
-from reentry_estimator.nodes.estimator import EstimatorNode  # noqa: E402
-from reentry_estimator.nodes.player import PlayerNode, use_player_profile  # noqa: E402
-from reentry_estimator.nodes.run import drain  # noqa: E402
-from reentry_estimator.nodes.simulator import SimulatorNode  # noqa: E402
-
+from reentry_estimator.core.case import read_estimator
+from reentry_estimator.core.estimator import required_inputs
+from reentry_estimator.core.params import load_params
+from reentry_estimator.messages import convert
+from reentry_estimator.nodes.estimator import EstimatorNode
+from reentry_estimator.nodes.player import PlayerNode, use_player_profile
+from reentry_estimator.nodes.run import drain
+from reentry_estimator.nodes.simulator import SimulatorNode
 
 REPO = Path(__file__).resolve().parent.parent
 # The inputs the estimator node subscribes to with its default configuration (the flight form).
-INPUTS = required_inputs(read_estimator(load_params(REPO / "config" / "table1.yaml",
-                                                    REPO / "config" / "estimator.yaml")))
+INPUTS = required_inputs(
+    read_estimator(load_params(REPO / "config" / "table1.yaml", REPO / "config" / "estimator.yaml"))
+)
 
 
 class PassThrough(Node):
@@ -80,8 +80,9 @@ class PassThrough(Node):
             self.inputs[topic] = self.create_subscription(kind, topic, self._on_message(topic), qos)
 
     def _on_message(self, name):
-        def callback(msg):        # the estimator drains its inputs (run.drain): so does this
+        def callback(msg):  # the estimator drains its inputs (run.drain): so does this
             self.count += 1 + sum(1 for _ in drain(self.inputs[name]))
+
         return callback
 
     def consumed(self):
@@ -92,13 +93,18 @@ def run_graph(executor_class, consumer, duration, domain_id, burst=1):
     """Seconds for the whole flight to be consumed, and the number of samples."""
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    overrides = [Parameter("sampling.duration", value=duration), Parameter("simulator.rate_factor", value=0.0),
-                 Parameter("simulator.wait_for_subscribers", value=len(INPUTS)),
-                 Parameter("simulator.unpaced_burst", value=burst)]
+    overrides = [
+        Parameter("sampling.duration", value=duration),
+        Parameter("simulator.rate_factor", value=0.0),
+        Parameter("simulator.wait_for_subscribers", value=len(INPUTS)),
+        Parameter("simulator.unpaced_burst", value=burst),
+    ]
     sim = SimulatorNode(context=ctx, parameter_overrides=overrides)
     if consumer == "estimator":
-        node = EstimatorNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=True),
-                                                               Parameter("sampling.duration", value=duration)])
+        node = EstimatorNode(
+            context=ctx,
+            parameter_overrides=[Parameter("use_sim_time", value=True), Parameter("sampling.duration", value=duration)],
+        )
         consumed = lambda: node.assembler.counts["samples"]  # noqa: E731
     else:
         node = PassThrough(context=ctx)
@@ -133,7 +139,7 @@ def subscriber_main(expected, domain_id):
     ``expected`` messages, or its count when its stdin closes."""
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    node = PassThrough(PLAYED, depth=expected, context=ctx)     # so its own queue drops nothing
+    node = PassThrough(PLAYED, depth=expected, context=ctx)  # so its own queue drops nothing
     closed = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), closed.set()), daemon=True).start()
     executor = SingleThreadedExecutor(context=ctx)
@@ -153,18 +159,29 @@ class Unguarded(PlayerNode):
 def run_player(bag, total, rate, guarded, domain_id):
     """(seconds from the first message sent to the last received by the other process, or None;
     messages it lacked)."""
-    child = subprocess.Popen([sys.executable, __file__, "--subscriber", str(total), "--domain", str(domain_id)],
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--subscriber", str(total), "--domain", str(domain_id)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     said = []
-    reader = threading.Thread(target=lambda: said.extend((line.strip(), time.monotonic()) for line in child.stdout),
-                              daemon=True)
+    reader = threading.Thread(
+        target=lambda: said.extend((line.strip(), time.monotonic()) for line in child.stdout), daemon=True
+    )
     reader.start()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    set_logger_level("player", LoggingSeverity.WARN)      # its 'waiting ...' lines, one per stall
-    player = (PlayerNode if guarded else Unguarded)(context=ctx, parameter_overrides=[
-        Parameter("player.bag", value=str(bag)), Parameter("player.rate", value=rate),
-        Parameter("player.wait_for_topics", value=list(PLAYED)), Parameter("player.clock", value=False)])
+    set_logger_level("player", LoggingSeverity.WARN)  # its 'waiting ...' lines, one per stall
+    player = (PlayerNode if guarded else Unguarded)(
+        context=ctx,
+        parameter_overrides=[
+            Parameter("player.bag", value=str(bag)),
+            Parameter("player.rate", value=rate),
+            Parameter("player.wait_for_topics", value=list(PLAYED)),
+            Parameter("player.clock", value=False),
+        ],
+    )
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(player)
     deadline = time.monotonic() + 120.0
@@ -174,7 +191,7 @@ def run_player(bag, total, rate, guarded, domain_id):
         if not player.done.done() or player.failed:
             raise RuntimeError(f"player: {player.count} of {total} sent; {player.failed or 'not done in 120 s'}")
         grace = time.monotonic() + 10.0
-        while not said and time.monotonic() < grace:     # the executor still serves repairs
+        while not said and time.monotonic() < grace:  # the executor still serves repairs
             executor.spin_once(timeout_sec=0.01)
     finally:
         child.stdin.close()
@@ -184,7 +201,7 @@ def run_player(bag, total, rate, guarded, domain_id):
         player.destroy_node()
         rclpy.shutdown(context=ctx)
     line, at = said[0]
-    start = player.wall0 * 1e-9           # steady time of the first message: CLOCK_MONOTONIC, as time.monotonic
+    start = player.wall0 * 1e-9  # steady time of the first message: CLOCK_MONOTONIC, as time.monotonic
     return (at - start, 0) if line == "done" else (None, total - int(line.split()[1]))
 
 
@@ -201,16 +218,32 @@ def player_child(mode, bag, total, rate, domain_id):
 
 def bench_player(repeats, domain_id, size=20_000):
     from bench_bag import flights, write_bag
+
     with tempfile.TemporaryDirectory(prefix="bench_nodes_") as tmp:
         bag = Path(tmp) / "flights"
         total = write_bag(bag, flights(8), size, "zstd")
-        print(f"\nPlayer -> a subscriber in another process, {total} messages (6 topics), qos_depth 1000, "
-              f"delivered messages/s: median (min-max)")
+        print(
+            f"\nPlayer -> a subscriber in another process, {total} messages (6 topics), qos_depth 1000, "
+            f"delivered messages/s: median (min-max)"
+        )
         for rate in (100.0, 0.0):
             runs = {mode: [] for mode in MODES}
             for _, mode in itertools.product(range(repeats), MODES):
-                child = subprocess.run([sys.executable, __file__, "--player-run", mode, str(bag), str(total), str(rate),
-                                        "--domain", str(domain_id)], capture_output=True, text=True)
+                child = subprocess.run(
+                    [
+                        sys.executable,
+                        __file__,
+                        "--player-run",
+                        mode,
+                        str(bag),
+                        str(total),
+                        str(rate),
+                        "--domain",
+                        str(domain_id),
+                    ],
+                    capture_output=True,
+                    text=True,
+                )
                 if child.returncode:
                     raise RuntimeError(f"player run ({mode}, rate {rate:g}) failed:\n{child.stderr[-3000:]}")
                 runs[mode].append(json.loads(child.stdout.splitlines()[-1]))
@@ -221,23 +254,39 @@ def bench_player(repeats, domain_id, size=20_000):
                 lost = [n for _, n in runs[mode] if n]
                 med[mode] = statistics.median(rates) if rates else float("nan")
                 text = f"{med[mode]:8.0f}/s ({min(rates):.0f}-{max(rates):.0f})" if rates else "      none complete"
-                print(f"    {label:<33} {text}   {len(rates)} of {repeats} runs complete"
-                      + (f"; messages lacking in the others: {lost}" if lost else ""))
-            print(f"    waits / old: {med['waits'] / med['old']:.2f}; with the 3 s heartbeat: "
-                  f"{med['waits, 3 s'] / med['old']:.2f}")
+                print(
+                    f"    {label:<33} {text}   {len(rates)} of {repeats} runs complete"
+                    + (f"; messages lacking in the others: {lost}" if lost else "")
+                )
+            print(
+                f"    waits / old: {med['waits'] / med['old']:.2f}; with the 3 s heartbeat: "
+                f"{med['waits, 3 s'] / med['old']:.2f}"
+            )
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5,
-                        help="runs per graph configuration (the median and range are reported)")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="runs per graph configuration (the median and range are reported)"
+    )
     parser.add_argument("--duration", type=float, default=10.0, help="flight seconds per run")
-    parser.add_argument("--bursts", type=int, nargs="+", default=[1, 10],
-                        help="simulator.unpaced_burst values: samples published per simulator tick")
-    parser.add_argument("--parts", nargs="+", choices=("graph", "player"), default=["graph", "player"],
-                        help="what to measure: the estimator graph, the player, or both")
-    parser.add_argument("--player-repeats", type=int, default=3,
-                        help="runs per player configuration (each starts two processes)")
+    parser.add_argument(
+        "--bursts",
+        type=int,
+        nargs="+",
+        default=[1, 10],
+        help="simulator.unpaced_burst values: samples published per simulator tick",
+    )
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        choices=("graph", "player"),
+        default=["graph", "player"],
+        help="what to measure: the estimator graph, the player, or both",
+    )
+    parser.add_argument(
+        "--player-repeats", type=int, default=3, help="runs per player configuration (each starts two processes)"
+    )
     parser.add_argument("--subscriber", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--player-run", nargs=4, metavar=("MODE", "BAG", "TOTAL", "RATE"), help=argparse.SUPPRESS)
     parser.add_argument("--domain", type=int, help=argparse.SUPPRESS)
@@ -256,8 +305,10 @@ def main():
 
 def bench_graph(repeats, duration, bursts, domain):
     dt = 0.02
-    print(f"Samples per second, simulator unpaced, {duration:g} s flights (Dt = {dt} s), "
-          f"{repeats} runs each: median (min-max)")
+    print(
+        f"Samples per second, simulator unpaced, {duration:g} s flights (Dt = {dt} s), "
+        f"{repeats} runs each: median (min-max)"
+    )
     for executor_class, burst in itertools.product((SingleThreadedExecutor, EventsExecutor), bursts):
         rates = {}
         for consumer in ("pass-through", "estimator"):
@@ -267,8 +318,10 @@ def bench_graph(repeats, duration, bursts, domain):
         print(f"  {executor_class.__name__}, simulator.unpaced_burst {burst}:")
         for k, v in rates.items():
             print(f"    {k:<13} {med[k]:8.0f}/s ({min(v):.0f}-{max(v):.0f})   {med[k] * dt:6.1f} x real time")
-        print(f"    estimator / pass-through: {med['estimator'] / med['pass-through']:.2f}"
-              f"   (targets: >= 0.60, and >= 50 x real time)")
+        print(
+            f"    estimator / pass-through: {med['estimator'] / med['pass-through']:.2f}"
+            f"   (targets: >= 0.60, and >= 50 x real time)"
+        )
         print(f"    the estimator's own cost: {1e6 / med['estimator'] - 1e6 / med['pass-through']:.0f} us per sample")
 
 

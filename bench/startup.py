@@ -37,8 +37,7 @@ print(time.perf_counter() - t0)
 
 def start(env):
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", CHILD], env=env, check=True, capture_output=True, text=True,
-                         cwd=ROOT)
+    out = subprocess.run([sys.executable, "-c", CHILD], env=env, check=True, capture_output=True, text=True, cwd=ROOT)
     return time.perf_counter() - t0, float(out.stdout.split()[-1])
 
 
@@ -46,8 +45,11 @@ def main():
     with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(ROOT))
         env.pop("REENTRY_ESTIMATOR_COMPILED", None)
-        rows = [("first start (cold cache: compiles)", start(env)), ("second start (cache loaded)", start(env)),
-                ("Python reference path", start(dict(env, REENTRY_ESTIMATOR_COMPILED="0")))]
+        rows = [
+            ("first start (cold cache: compiles)", start(env)),
+            ("second start (cache loaded)", start(env)),
+            ("Python reference path", start(dict(env, REENTRY_ESTIMATOR_COMPILED="0"))),
+        ]
     print("Start-up to the first estimate (s): whole process, and imports + first two samples inside it")
     for name, (wall, inside) in rows:
         print(f"  {name:<36} {wall:6.2f}   {inside:6.2f}")

@@ -26,7 +26,7 @@ from .executables import deferred_signals, handle_signals, hold_signals, interru
 AS_COMMAND = __name__ == "__main__" or Path(sys.argv[0] if sys.argv else "").name == "reentry-estimator"
 _starting = None
 if AS_COMMAND:
-    handle_signals(hold_after_first=True)      # a cleanup on the way out is not cut by a second one
+    handle_signals(hold_after_first=True)  # a cleanup on the way out is not cut by a second one
     _starting = deferred_signals()
     _starting.__enter__()
 
@@ -67,8 +67,9 @@ def check_out(out):
     while not probe.exists() and probe.parent != probe:
         probe = probe.parent
     if not probe.is_dir():
-        raise ValueError(f"--out {path}: " + ("exists and is not a folder" if probe == path
-                                              else f"{probe} is not a folder"))
+        raise ValueError(
+            f"--out {path}: " + ("exists and is not a folder" if probe == path else f"{probe} is not a folder")
+        )
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ValueError(f"--out {path}: {probe} is not writable")
     return path
@@ -76,7 +77,7 @@ def check_out(out):
 
 def cmd_paper(args):
     case, cfg, (groups, cn_alphas) = paper.load(*args.params_file)
-    out = check_out(args.out) if args.out else None      # fail before the work, not after it
+    out = check_out(args.out) if args.out else None  # fail before the work, not after it
     truth_cma = case.aero.cm_alpha
     table2 = paper.run_table2(case, cfg, groups)
     print(paper.format_table2(groups, table2, truth_cma), end="\n\n")
@@ -91,9 +92,29 @@ def cmd_paper(args):
     return 0
 
 
-HISTORY_COLUMNS = ("run", "stamp_ns", "t_s", "k", "cl", "cm_alpha", "cl_sigma", "cm_alpha_sigma", "cl_ratio",
-                   "cm_alpha_ratio", "eps_cl", "eps_cm_alpha", "convergence_index", "converged", "nis",
-                   "u", "v", "w", "p", "q", "r")
+HISTORY_COLUMNS = (
+    "run",
+    "stamp_ns",
+    "t_s",
+    "k",
+    "cl",
+    "cm_alpha",
+    "cl_sigma",
+    "cm_alpha_sigma",
+    "cl_ratio",
+    "cm_alpha_ratio",
+    "eps_cl",
+    "eps_cm_alpha",
+    "convergence_index",
+    "converged",
+    "nis",
+    "u",
+    "v",
+    "w",
+    "p",
+    "q",
+    "r",
+)
 
 
 def check_new_bag(out):
@@ -113,7 +134,7 @@ def aircraft_out(out):
 
 def cmd_simulate(args):
     case = read_case(load_params(*args.params_file))
-    out = check_new_bag(args.out)                    # before the work
+    out = check_new_bag(args.out)  # before the work
     if args.engine == "truth":
         if (args.aircraft, args.integrator, args.rate) != (None, None, None):
             raise ValueError("--aircraft, --integrator and --rate are options of --engine jsbsim")
@@ -121,11 +142,12 @@ def cmd_simulate(args):
     else:
         if out.suffix == ".mcap":
             check_new_bag(aircraft_out(out))
-        options = dict(integrator=args.integrator or jsbsim_truth.DEFAULT_INTEGRATOR,
-                       rate=jsbsim_truth.DEFAULT_RATE if args.rate is None else args.rate)
+        options = dict(
+            integrator=args.integrator or jsbsim_truth.DEFAULT_INTEGRATOR,
+            rate=jsbsim_truth.DEFAULT_RATE if args.rate is None else args.rate,
+        )
         flight = jsbsim_truth.simulate(case, aircraft=args.aircraft, **options)
-        aircraft = (Path(args.aircraft).read_text(encoding="utf-8") if args.aircraft
-                    else jsbsim_truth.aircraft_xml(case))
+        aircraft = Path(args.aircraft).read_text(encoding="utf-8") if args.aircraft else jsbsim_truth.aircraft_xml(case)
     samples = flight_samples(flight, args.start_time)
     # Written under a temporary folder beside it, then moved into place whole (a bag folder keeps
     # its name: its files are named after it); what an error leaves half-written is removed.
@@ -148,12 +170,17 @@ def cmd_simulate(args):
         os.rename(scratch / out.name, out)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    flown = (f"atmosphere {case.atmosphere}" if args.engine == "truth" else
-             f"flown by JSBSim ({options['integrator']} at {options['rate']:g} Hz) in its own 1976 atmosphere"
-             + ("" if case.atmosphere == "us1976" else f", not the case's {case.atmosphere}")
-             + f"; aircraft file {aircraft_out(out)}")
-    print(f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
-          f"{case.duration} s at Dt = {case.dt} s, {flown}")
+    flown = (
+        f"atmosphere {case.atmosphere}"
+        if args.engine == "truth"
+        else f"flown by JSBSim ({options['integrator']} at {options['rate']:g} Hz) in its own 1976 atmosphere"
+        + ("" if case.atmosphere == "us1976" else f", not the case's {case.atmosphere}")
+        + f"; aircraft file {aircraft_out(out)}"
+    )
+    print(
+        f"wrote {args.out}: {len(samples)} samples of {len(convert.FLIGHT_TOPICS)} topics, "
+        f"{case.duration} s at Dt = {case.dt} s, {flown}"
+    )
     return 0
 
 
@@ -171,9 +198,22 @@ def history_row(run, e, status, cna, parameters, smoothed=None):
     (:func:`parameter_history_columns`), SMOOTHED_COLUMNS with ``smoothed``, then the
     HEALTH_COLUMNS of the estimate's offline.Status ``status``."""
     cells = parameter_cells(e)
-    row = (run + 1, e.stamp, e.t, e.k, *e.coefficients, *e.coefficient_sigmas, e.coefficients[0] / cna,
-           e.coefficients[1] / cna, *e.eps, e.convergence_index, int(e.converged), e.nis, *e.state,
-           *(cells[c] for c in parameters))
+    row = (
+        run + 1,
+        e.stamp,
+        e.t,
+        e.k,
+        *e.coefficients,
+        *e.coefficient_sigmas,
+        e.coefficients[0] / cna,
+        e.coefficients[1] / cna,
+        *e.eps,
+        e.convergence_index,
+        int(e.converged),
+        e.nis,
+        *e.state,
+        *(cells[c] for c in parameters),
+    )
     if smoothed is not None:
         row += (*smoothed.coefficients, *smoothed.coefficient_sigmas)
     return row + health_cells(e, status)
@@ -199,20 +239,27 @@ def final_lines(e, status):
     then the correlation matrix of the parameters."""
     implausible, outlier = status.rejected
     updated = "updated" if e.excited else "held (the incidence not resolved from zero)"
-    lines = [f"    final, t = {e.t:.3f} s, {LEVEL_NAMES[status.level]} {status.message}; ratios over the filter's "
-             f"CN_alpha {e.layout.cn_alpha:g}:",
-             f"      {'parameter':<10} {'unit':<5} {'value':>12} {'sigma':>9} {'prior':>9} {'ratio':>12} {'sigma':>9}"]
-    for name, v, sd, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
-                                          e.identified):
+    lines = [
+        f"    final, t = {e.t:.3f} s, {LEVEL_NAMES[status.level]} {status.message}; ratios over the filter's "
+        f"CN_alpha {e.layout.cn_alpha:g}:",
+        f"      {'parameter':<10} {'unit':<5} {'value':>12} {'sigma':>9} {'prior':>9} {'ratio':>12} {'sigma':>9}",
+    ]
+    for name, v, sd, s0, r, rs, ok in zip(
+        e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas, e.identified
+    ):
         ratio = f"{'-':>12} {'-':>9}" if math.isnan(r) else f"{r:>12.6g} {rs:>9.2g}"
         unit = "m/s^2" if name in BIASES else "-"
-        lines.append(f"      {name:<10} {unit:<5} {v:>12.6g} {sd:>9.2g} {s0:>9.3g} {ratio}  {convert.identification(ok)}")
+        lines.append(
+            f"      {name:<10} {unit:<5} {v:>12.6g} {sd:>9.2g} {s0:>9.3g} {ratio}  {convert.identification(ok)}"
+        )
     corr = e.correlation.tolist()
     lines.append(f"    {'correlation':<16} " + " ".join(f"{n:>9}" for n in e.names))
-    lines += [f"      {a:<14} " + " ".join(f"{c:>9.3f}" for c in corr[i][:i + 1]) for i, a in enumerate(e.names)]
-    lines.append(f"    health: state jumps {status.jumps}, rejected samples: implausible {implausible}, outlier "
-                 f"{outlier}; Cm_alpha {updated}; mean NIS {e.nis_mean:.1f} (limit {e.nis_limit:.1f}, "
-                 f"{'consistent' if e.consistent else 'inconsistent'})")
+    lines += [f"      {a:<14} " + " ".join(f"{c:>9.3f}" for c in corr[i][: i + 1]) for i, a in enumerate(e.names)]
+    lines.append(
+        f"    health: state jumps {status.jumps}, rejected samples: implausible {implausible}, outlier "
+        f"{outlier}; Cm_alpha {updated}; mean NIS {e.nis_mean:.1f} (limit {e.nis_limit:.1f}, "
+        f"{'consistent' if e.consistent else 'inconsistent'})"
+    )
     return lines
 
 
@@ -221,8 +268,11 @@ def estimate_settings(params, model=None):
     and a --model override: what ``estimate`` and ``batch`` hand to ``offline.estimate_bag``."""
     if model:
         params = {**params, "estimator.model": model}
-    return (read_estimator(params), read_assembler(params),
-            params.get("estimator_node.measurement_sigma_source") == "messages")
+    return (
+        read_estimator(params),
+        read_assembler(params),
+        params.get("estimator_node.measurement_sigma_source") == "messages",
+    )
 
 
 def cmd_estimate(args):
@@ -240,18 +290,30 @@ def cmd_estimate(args):
     parameters = parameter_history_columns(Estimator(cfg).layout.names)
     histories = []
     with ExitStack() as stack:
+
         def open_outputs(columns):
-            handle = stack.enter_context(open(stack.enter_context(staged(out / "estimates.csv")), "w",
-                                              newline="", encoding="utf-8"))
+            handle = stack.enter_context(
+                open(stack.enter_context(staged(out / "estimates.csv")), "w", newline="", encoding="utf-8")
+            )
             rows = csv.writer(handle)
             rows.writerow(columns)
-            bag = stack.enter_context(EstimatesBag(stack.enter_context(staged(out / "estimates.mcap")),
-                                                   node.frame_id, node.qos_depth, cna))
+            bag = stack.enter_context(
+                EstimatesBag(stack.enter_context(staged(out / "estimates.mcap")), node.frame_id, node.qos_depth, cna)
+            )
             return rows, bag
+
         if args.smooth:
             # The smoother needs each run whole: estimate, then write the rows with their smoothed values.
-            result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
-                                  keep=True, smoothing=True, salvage=args.salvage)
+            result = estimate_bag(
+                args.bag,
+                cfg,
+                input_cfg,
+                args.remap,
+                sigma_from_messages,
+                keep=True,
+                smoothing=True,
+                salvage=args.salvage,
+            )
             if out and any(run.estimates for run in result.runs):
                 rows, bag = open_outputs(HISTORY_COLUMNS + parameters + SMOOTHED_COLUMNS + HEALTH_COLUMNS)
                 for i, run in enumerate(result.runs):
@@ -265,54 +327,68 @@ def cmd_estimate(args):
             if out:
                 rows = bag = None
 
-                def write(run, e, status):              # stream: a long bag never sits in memory
+                def write(run, e, status):  # stream: a long bag never sits in memory
                     nonlocal rows, bag
-                    if rows is None:                    # the first estimate: now there is something to write
+                    if rows is None:  # the first estimate: now there is something to write
                         rows, bag = open_outputs(HISTORY_COLUMNS + parameters + HEALTH_COLUMNS)
                     if run == len(histories):
                         histories.append(History())
                     histories[run].add(e)
                     rows.writerow(history_row(run, e, status, cna, parameters))
                     bag.add(run, e, status)
+
                 sink = write
-            result = estimate_bag(args.bag, cfg, input_cfg, args.remap, sigma_from_messages,
-                                  sink=sink, salvage=args.salvage)
+            result = estimate_bag(
+                args.bag, cfg, input_cfg, args.remap, sigma_from_messages, sink=sink, salvage=args.salvage
+            )
     counts = result.counts
     print(f"{args.bag}: {cfg.model} model, inputs {', '.join(f'{n} <- {t}' for n, t in result.topics.items())}")
-    print(f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
-          f"duplicate {counts['duplicate']}, stamp {counts['stamp']}, incomplete {counts['incomplete']}; "
-          f"resets {counts['resets']}")
+    print(
+        f"  samples used {counts['samples']}, dropped: nonfinite {counts['nonfinite']}, old {counts['old']}, "
+        f"duplicate {counts['duplicate']}, stamp {counts['stamp']}, incomplete {counts['incomplete']}; "
+        f"resets {counts['resets']}"
+    )
     for i, run in enumerate(result.runs):
         label = f"run {i + 1}" if len(result.runs) > 1 else "run"
         e = run.last
         if e is None:
             print(f"  {label}: no estimate (fewer than two complete samples)")
             continue
-        print(f"  {label}: {run.count} estimates over {e.t:.2f} s, {convergence_text(run)}, Tc {run.tc * 1e3:.2f} ms"
-              + ("" if run.held_tf is None else f", Tc/Tf {run.tc / run.tf:.5f}"))
+        print(
+            f"  {label}: {run.count} estimates over {e.t:.2f} s, {convergence_text(run)}, Tc {run.tc * 1e3:.2f} ms"
+            + ("" if run.held_tf is None else f", Tc/Tf {run.tc / run.tf:.5f}")
+        )
         if run.at_convergence is not None:
             c = run.at_convergence
             where = dict(zip(c.names, zip(c.values, c.identified)))
             at = "at convergence" if run.held_tf is not None else f"at the first convergence, t = {c.t:.3f} s"
-            print(f"    {at}: " + ", ".join(
-                f"{label} {where[n][0]:.6g}" + ("" if where[n][1] else " (not identified)")
-                for label, n in (("Cl", "cl"), ("Cm_alpha", "cm_alpha")) if n in where))
+            print(
+                f"    {at}: "
+                + ", ".join(
+                    f"{label} {where[n][0]:.6g}" + ("" if where[n][1] else " (not identified)")
+                    for label, n in (("Cl", "cl"), ("Cm_alpha", "cm_alpha"))
+                    if n in where
+                )
+            )
         print("\n".join(final_lines(e, run.status)))
         if result.truth is not None:
             cl, cma, cn_alpha = result.truth
-            print(f"    truth: Cl {cl:g}, Cm_alpha {cma:g}, CN_alpha {cn_alpha:g} (ratios {cl / cn_alpha:.6g}, "
-                  f"{cma / cn_alpha:.6g})")
+            print(
+                f"    truth: Cl {cl:g}, Cm_alpha {cma:g}, CN_alpha {cn_alpha:g} (ratios {cl / cn_alpha:.6g}, "
+                f"{cma / cn_alpha:.6g})"
+            )
         if run.smoothed:
             first = run.smoothed[0]
-            print(f"    smoothed, at the first estimate: Cl {first.coefficients[0]:.6g} +- "
-                  f"{first.coefficient_sigmas[0]:.2g}, Cm_alpha {first.coefficients[1]:.6g} +- "
-                  f"{first.coefficient_sigmas[1]:.2g} (the filter's there: Cm_alpha "
-                  f"{run.estimates[0].coefficients[1]:.6g} +- {run.estimates[0].coefficient_sigmas[1]:.2g})")
+            print(
+                f"    smoothed, at the first estimate: Cl {first.coefficients[0]:.6g} +- "
+                f"{first.coefficient_sigmas[0]:.2g}, Cm_alpha {first.coefficients[1]:.6g} +- "
+                f"{first.coefficient_sigmas[1]:.2g} (the filter's there: Cm_alpha "
+                f"{run.estimates[0].coefficients[1]:.6g} +- {run.estimates[0].coefficient_sigmas[1]:.2g})"
+            )
         if out and i < len(histories):
             png = out / ("estimates.png" if i == 0 else f"estimates_run{i + 1}.png")
             with staged(png) as tmp:
-                plot_history(histories[i], tmp, f"{Path(args.bag).name}: {cfg.model} model", result.truth,
-                             run.held_tf)
+                plot_history(histories[i], tmp, f"{Path(args.bag).name}: {cfg.model} model", result.truth, run.held_tf)
             print(f"    wrote {png}")
     if all(run.last is None for run in result.runs):
         print("  no estimate" + (f": nothing written to {out}" if out else ""))
@@ -348,7 +424,7 @@ def cmd_batch(args):
     bag's estimates bag (the estimator node's outputs, as ``estimate`` writes estimates.mcap) in
     OUT/estimates (:func:`estimates_bags`); exit 1 if any failed."""
     params = load_params(*args.params_file)
-    common = estimate_settings(params, args.model)      # bad parameters: fail before the work
+    common = estimate_settings(params, args.model)  # bad parameters: fail before the work
     parse_remaps(args.remap)
     fleet.check_cluster(args.scheduler, args.workers)
     out = check_out(args.out)
@@ -356,8 +432,11 @@ def cmd_batch(args):
         skipped = params_among_bags(args.bag)
         if skipped:
             n = len(skipped)
-            print(f"batch: skipping {n} params file{'s' if n != 1 else ''} given among the bags "
-                  f"(--bag-params reads each beside its bag): {', '.join(skipped)}", file=sys.stderr)
+            print(
+                f"batch: skipping {n} params file{'s' if n != 1 else ''} given among the bags "
+                f"(--bag-params reads each beside its bag): {', '.join(skipped)}",
+                file=sys.stderr,
+            )
             args.bag = [b for b in args.bag if b not in skipped]
 
     if args.method == "output-error":
@@ -385,13 +464,16 @@ def cmd_batch(args):
                     failed += 1
                     progress.note(f"  FAILED {row['bag']}: {row['reason']}")
                 yield [row.get(c) for c in fleet.BATCH_COLUMNS]
-        with staged(out / "summary.csv") as summary:      # in place only once complete
+
+        with staged(out / "summary.csv") as summary:  # in place only once complete
             write_csv(summary, fleet.BATCH_COLUMNS, rows())
         progress.close()
         ran = fleet.where(client)
-    print(f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
-          f"wrote {out / 'summary.csv'}" + (f" and the estimates bags in {out / 'estimates'}" if failed < len(args.bag)
-                                             else ""))
+    print(
+        f"batch: {len(args.bag)} bags, {len(args.bag) - failed} estimated, {failed} failed ({ran}); "
+        f"wrote {out / 'summary.csv'}"
+        + (f" and the estimates bags in {out / 'estimates'}" if failed < len(args.bag) else "")
+    )
     return 1 if failed else 0
 
 
@@ -405,8 +487,11 @@ def batch_output_error(args, params, common, out):
 
     def settings(i, bag):
         own = beside(bag) if args.bag_params else None
-        layered = estimate_settings({**params, **load_params(str(own))}, args.model) \
-            if own is not None and own.is_file() else common
+        layered = (
+            estimate_settings({**params, **load_params(str(own))}, args.model)
+            if own is not None and own.is_file()
+            else common
+        )
         check_flight_form(layered[0])
         return layered[0], layered[1], args.remap, layered[2]
 
@@ -416,22 +501,30 @@ def batch_output_error(args, params, common, out):
 
         def rows():
             nonlocal failed, count
-            for bag, result, reason in fleet.run_batch(client, args.bag, settings, progress.add,
-                                                       task=fleet.identify_one):
+            for bag, result, reason in fleet.run_batch(
+                client, args.bag, settings, progress.add, task=fleet.identify_one
+            ):
                 for row in result if reason is None else [dict(model=cfg.model, converged=0, reason=reason)]:
-                    row = {**row, "bag": bag}             # as given, not the task's absolute path
+                    row = {**row, "bag": bag}  # as given, not the task's absolute path
                     count += 1
                     if fleet.identify_failed(row):
                         failed += 1
-                        progress.note(f"  FAILED {bag}" + (f" run {row['run']}" if row.get("run") else "") + ": "
-                                      + (row.get("reason") or f"no good fit: {row['unexplained']} unexplained"))
+                        progress.note(
+                            f"  FAILED {bag}"
+                            + (f" run {row['run']}" if row.get("run") else "")
+                            + ": "
+                            + (row.get("reason") or f"no good fit: {row['unexplained']} unexplained")
+                        )
                     yield [row.get(c) for c in columns]
-        with staged(out / "identify.csv") as table:      # in place only once complete
+
+        with staged(out / "identify.csv") as table:  # in place only once complete
             write_csv(table, columns, rows())
         progress.close()
         ran = fleet.where(client)
-    print(f"batch, output error: {len(args.bag)} bags, {count} fits, {failed} not converged, no good fit or not "
-          f"fitted ({ran}); wrote {out / 'identify.csv'}")
+    print(
+        f"batch, output error: {len(args.bag)} bags, {count} fits, {failed} not converged, no good fit or not "
+        f"fitted ({ran}); wrote {out / 'identify.csv'}"
+    )
     return 1 if failed else 0
 
 
@@ -440,11 +533,14 @@ def montecarlo_output_error(args, case, cfg, out):
     as Dask tasks of a few runs each (fleet.ordered_map, in seed order, so any cluster gives the rows
     of ``--workers 0``): identify_runs.csv and identify_summary.csv. Exit 1 if a fit did not converge."""
     from .core import output_error as oe
+
     with fleet.client(args.scheduler, args.workers) as client:
         threads = 1 if client is None else max(1, sum(client.nthreads().values()))
         size = -(-args.runs // (fleet.CHUNKS_PER_THREAD * threads))
-        chunks = [(case, cfg, first, min(first + size, args.runs + 1), args.random_initial)
-                  for first in range(1, args.runs + 1, size)]
+        chunks = [
+            (case, cfg, first, min(first + size, args.runs + 1), args.random_initial)
+            for first in range(1, args.runs + 1, size)
+        ]
         progress = fleet.Progress(args.runs, "runs")
         rows = []
         results = fleet.ordered_map(client, oe.run_chunk, chunks, lambda i: progress.add(chunks[i][3] - chunks[i][2]))
@@ -463,10 +559,15 @@ def montecarlo_output_error(args, case, cfg, out):
     print(f"Monte Carlo, output error: {cfg.model} model, {args.runs} runs, {failed} not converged")
     print(f"  {'parameter':<22} {'error mean':>12} {'error sd':>10} {'CRB':>10} {'NEES':>6} {'corrected':>9}  band")
     for s in summary:
-        mean = ("" if s["parameter"] == "vector"
-                else f"{s['error_mean']:>12.4g} {s['error_sd']:>10.3g} {s['crb_mean']:>10.3g}")
-        print(f"  {s['judged']:<22} {mean:>34} {s['nees']:>6.2f} {s['nees_corrected']:>9.2f}  "
-              f"{s['nees_lo']:.2f}-{s['nees_hi']:.2f}")
+        mean = (
+            ""
+            if s["parameter"] == "vector"
+            else f"{s['error_mean']:>12.4g} {s['error_sd']:>10.3g} {s['crb_mean']:>10.3g}"
+        )
+        print(
+            f"  {s['judged']:<22} {mean:>34} {s['nees']:>6.2f} {s['nees_corrected']:>9.2f}  "
+            f"{s['nees_lo']:.2f}-{s['nees_hi']:.2f}"
+        )
     print(f"wrote {out / 'identify_runs.csv'}, {out / 'identify_summary.csv'}")
     return 1 if failed else 0
 
@@ -478,6 +579,7 @@ def cmd_montecarlo(args):
     ``batch`` does for a failed bag."""
     from .core import montecarlo
     from .plot_montecarlo import plot_consistency, plot_histories
+
     if args.runs < 1:
         raise ValueError(f"--runs {args.runs}: needs at least one run")
     params = load_params(*args.params_file)
@@ -485,29 +587,35 @@ def cmd_montecarlo(args):
         params["estimator.model"] = args.model
     case, cfg = read_case(params), read_estimator(params)
     fleet.check_cluster(args.scheduler, args.workers)
-    out = check_out(args.out)                       # fail before the work, not after it
+    out = check_out(args.out)  # fail before the work, not after it
     if args.method == "output-error":
         if args.engine != "truth":
             raise ValueError(f"--engine {args.engine}: --method output-error flies the project's truth only")
         return montecarlo_output_error(args, case, cfg, out)
-    path = jsbsim_truth.fly(case) if args.engine == "jsbsim" else None      # one flight, noise per seed
+    path = jsbsim_truth.fly(case) if args.engine == "jsbsim" else None  # one flight, noise per seed
     with fleet.client(args.scheduler, args.workers) as client:
         progress = fleet.Progress(args.runs, "runs")
         rows = fleet.run_montecarlo(client, case, cfg, args.runs, args.random_initial, progress.add, path=path)
         progress.close()
     summary = montecarlo.summarize(rows, args.runs)
-    with ExitStack() as stack:                      # the four in place together, once all are written
+    with ExitStack() as stack:  # the four in place together, once all are written
         runs_csv, summary_csv, histories_png, consistency_png = (
-            stack.enter_context(staged(out / f)) for f in ("runs.csv", "summary.csv", "histories.png",
-                                                           "consistency.png"))
+            stack.enter_context(staged(out / f))
+            for f in ("runs.csv", "summary.csv", "histories.png", "consistency.png")
+        )
         montecarlo.write_runs_csv(runs_csv, rows)
         montecarlo.write_summary_csv(summary_csv, summary)
         plot_histories(rows, histories_png)
         plot_consistency(rows, consistency_png, args.runs)
     start_from = "truth + N(0, P0) draw" if args.random_initial else "config (initial_estimate.*)"
     flown = "" if path is None else ", flown once by JSBSim"
-    print(montecarlo.format_summary(summary, f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs{flown}, "
-                                             f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}"))
+    print(
+        montecarlo.format_summary(
+            summary,
+            f"Monte Carlo: {cfg.form} form, {cfg.model} model, {args.runs} runs{flown}, "
+            f"initial estimate {start_from}; Cm_alpha true {case.aero.cm_alpha:g}",
+        )
+    )
     print(f"wrote {', '.join(str(out / f) for f in ('runs.csv', 'summary.csv', 'histories.png', 'consistency.png'))}")
     return 1 if summary[0]["failed"] else 0
 
@@ -517,24 +625,31 @@ def cmd_plot(args):
     ``--out``, and every estimated parameter with the final correlations in ``--parameters``."""
     from . import plot_compare
     from .plot import plot_overlay
+
     labels = args.label or []
     if len(labels) > len(args.csv):
         raise ValueError(f"--label given {len(labels)} times for {len(args.csv)} CSV files")
-    labels += [Path(c).parent.name or Path(c).stem for c in args.csv[len(labels):]]
+    labels += [Path(c).parent.name or Path(c).stem for c in args.csv[len(labels) :]]
     outs = [Path(p) for p in (args.out, args.parameters) if p]
     for out in outs:
-        check_out(out.parent)                       # before the work
+        check_out(out.parent)  # before the work
     runs = [plot_compare.read_run(c, args.run) for c in args.csv]
     truth = None
     if args.truth:
         case = read_case(load_params(*args.params_file))
-        truth = {**{n: getattr(case.aero, n) for n in ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")},
-                 **dict(zip(BIASES, case.specific_force_bias))}
+        truth = {
+            **{n: getattr(case.aero, n) for n in ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")},
+            **dict(zip(BIASES, case.specific_force_bias)),
+        }
     title = " vs ".join(labels) + (f", run {args.run}" if args.run != 1 else "")
-    with ExitStack() as stack:                      # in place together, once both are written
+    with ExitStack() as stack:  # in place together, once both are written
         tmps = [stack.enter_context(staged(p)) for p in outs]
-        plot_overlay([(label, plot_compare.history(c), plot_compare.held_tf(c)) for label, c in zip(labels, runs)],
-                     tmps[0], title, None if truth is None else (truth["cl"], truth["cm_alpha"]))
+        plot_overlay(
+            [(label, plot_compare.history(c), plot_compare.held_tf(c)) for label, c in zip(labels, runs)],
+            tmps[0],
+            title,
+            None if truth is None else (truth["cl"], truth["cm_alpha"]),
+        )
         if args.parameters:
             plot_compare.plot_parameters(list(zip(labels, runs)), tmps[1], truth)
     print(f"wrote {', '.join(map(str, outs))}")
@@ -547,9 +662,13 @@ def identify_columns(names):
     coloured residuals), the filter's final estimate and sigma, the smoother's (Cl and Cm_alpha,
     at the first sample, conditioned on the whole record), and per output the residual RMS and R^2."""
     from .core.output_error import OUTPUTS
+
     per = ("", "_crb", "_crb_corrected", "_ekf", "_ekf_sigma", "_rts", "_rts_sigma")
-    return (("bag", "run", "model", "samples", "converged", "reason", "unexplained", "iterations", "cost")
-            + tuple(n + s for n in names for s in per) + tuple(f"{o}_{s}" for o in OUTPUTS for s in ("rms", "r2")))
+    return (
+        ("bag", "run", "model", "samples", "converged", "reason", "unexplained", "iterations", "cost")
+        + tuple(n + s for n in names for s in per)
+        + tuple(f"{o}_{s}" for o in OUTPUTS for s in ("rms", "r2"))
+    )
 
 
 def check_flight_form(cfg):
@@ -565,6 +684,7 @@ def cmd_identify(args):
     row written); 2: a usage or parameter error, nothing written. Beside each bag's fits, the
     filter's run as the estimator node publishes it: OUT/<bag>_estimates.mcap, as estimate's."""
     from .plot_identify import plot_fit
+
     params = load_params(*args.params_file)
     cfg, input_cfg, sigma_from_messages = estimate_settings(params, args.model)
     node = read_node_settings(params)
@@ -577,8 +697,17 @@ def cmd_identify(args):
     with ExitStack() as stack:
         for bag in args.bag:
             try:
-                result = estimate_bag(bag, cfg, input_cfg, args.remap, sigma_from_messages, keep=True,
-                                      smoothing=True, salvage=args.salvage, samples=True)
+                result = estimate_bag(
+                    bag,
+                    cfg,
+                    input_cfg,
+                    args.remap,
+                    sigma_from_messages,
+                    keep=True,
+                    smoothing=True,
+                    salvage=args.salvage,
+                    samples=True,
+                )
             except FAILURES as error:
                 failed += 1
                 print(f"{bag}: not fitted: {error}")
@@ -587,8 +716,12 @@ def cmd_identify(args):
             runs = [r for r in result.runs if r.last is not None]
             stem = Path(bag).stem if Path(bag).suffix == ".mcap" else Path(bag).name
             if runs:
-                with EstimatesBag(stack.enter_context(staged(out / f"{stem}_estimates.mcap")), node.frame_id,
-                                  node.qos_depth, cfg.cn_alpha) as estimates:
+                with EstimatesBag(
+                    stack.enter_context(staged(out / f"{stem}_estimates.mcap")),
+                    node.frame_id,
+                    node.qos_depth,
+                    cfg.cn_alpha,
+                ) as estimates:
                     for i, run in enumerate(runs):
                         for e, status in zip(run.estimates, run.statuses):
                             estimates.add(i, e, status)
@@ -601,21 +734,32 @@ def cmd_identify(args):
                     print(f"{label}: output error not fitted: {row['reason']}")
                     continue
                 e = run.last
-                print(f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; output error "
-                      + (f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}" if fit.converged
-                         else f"NOT converged ({fit.reason}): its values below are no fit"))
+                print(
+                    f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; output error "
+                    + (
+                        f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}"
+                        if fit.converged
+                        else f"NOT converged ({fit.reason}): its values below are no fit"
+                    )
+                )
                 if fit.unexplained:
                     excess = ", ".join(f"{x:.3g}" for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)
-                    print(f"  NO GOOD FIT: the residuals of {', '.join(fit.unexplained)} exceed the measurement noise "
-                          f"assumed (variance x {excess}): the model does not follow this flight, its values below "
-                          f"are not its coefficients")
-                print(f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}")
+                    print(
+                        f"  NO GOOD FIT: the residuals of {', '.join(fit.unexplained)} exceed the measurement noise "
+                        f"assumed (variance x {excess}): the model does not follow this flight, its values below "
+                        f"are not its coefficients"
+                    )
+                print(
+                    f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}"
+                )
                 for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
                     rv, rs = row[n + "_rts"], row[n + "_rts_sigma"]
                     rts_text = f"{rv:>12.6g} +- {rs:<8.2g}" if rv != "" else f"{'-':>24}"
                     print(f"  {n:<10} {ev:>12.6g} +- {es:<8.2g} {rts_text} {v:>14.6g} +- {s:<8.2g} ({sc:.2g})")
-                print("  residual RMS (R^2): " + ", ".join(
-                    f"{o} {r:.3g} ({q:.4f})" for o, r, q in zip(fit.outputs, fit.rms, fit.r2)))
+                print(
+                    "  residual RMS (R^2): "
+                    + ", ".join(f"{o} {r:.3g} ({q:.4f})" for o, r, q in zip(fit.outputs, fit.rms, fit.r2))
+                )
                 png = out / f"{stem}{'' if i == 0 else f'_run{i + 1}'}_fit.png"
                 plot_fit(fit, stack.enter_context(staged(png)), label)
                 print(f"  wrote {png}")
@@ -626,7 +770,8 @@ def cmd_identify(args):
 
 
 def cmd_watch(args):
-    from .nodes.watch import run      # rclpy is imported only by the one command that needs it
+    from .nodes.watch import run  # rclpy is imported only by the one command that needs it
+
     return run(args)
 
 
@@ -639,9 +784,13 @@ def add_params_file(p, defaults):
     """--params-file, the same for every command that reads parameters: each file layered on the
     package's ``defaults`` (names in config/), later files winning, as ``--ros-args --params-file``
     layers a node's; a one-line override is then a complete configuration."""
-    p.add_argument("--params-file", action="append", default=[], metavar="FILE",
-                   help=f"params file layered on {', '.join(f'config/{n}' for n in defaults)} "
-                        "(repeatable, later files win)")
+    p.add_argument(
+        "--params-file",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help=f"params file layered on {', '.join(f'config/{n}' for n in defaults)} (repeatable, later files win)",
+    )
     p.set_defaults(default_params=defaults)
 
 
@@ -655,16 +804,27 @@ def add_estimator_arguments(p, remap):
     add_params_file(p, ESTIMATOR_FILES)
     p.add_argument("--model", choices=MODELS, help="overrides estimator.model")
     if remap:
-        p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
-                       help="take an input from another topic, e.g. /imu/data:=/imu")
+        p.add_argument(
+            "--remap",
+            action="append",
+            default=[],
+            metavar="FROM:=TO",
+            help="take an input from another topic, e.g. /imu/data:=/imu",
+        )
 
 
 def add_cluster_arguments(p):
-    p.add_argument("--workers", type=int, metavar="N",
-                   help="worker processes of the embedded Dask cluster (default: one per core); "
-                        "0: serially, in this process")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786) instead")
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the embedded Dask cluster (default: one per core); 0: serially, in this process",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on the Dask cluster of this scheduler (e.g. tcp://host:8786) instead",
+    )
 
 
 def build_parser():
@@ -679,118 +839,190 @@ def build_parser():
     p.add_argument("--out", required=True, help="bag folder to create, or a path ending in .mcap")
     p.add_argument("--compression", choices=("none", "zstd", "lz4"), default="zstd")
     p.add_argument("--start-time", type=float, default=0.0, help="stamp of the first sample, s")
-    p.add_argument("--engine", choices=("truth", "jsbsim"), default="truth",
-                   help="what flies the case: the project's flat-earth 6-DOF (truth), or JSBSim (round, "
-                        "rotating Earth, its own 1976 atmosphere; the aircraft file it flew is kept beside the bag)")
-    p.add_argument("--aircraft", help="JSBSim aircraft file to fly instead of the one made from the case "
-                                      "(--engine jsbsim; the initial state, sampling and noise stay the case's)")
-    p.add_argument("--integrator", choices=tuple(jsbsim_truth.INTEGRATORS),
-                   help="JSBSim's integrator of rates and positions "
-                        f"(--engine jsbsim; default {jsbsim_truth.DEFAULT_INTEGRATOR})")
-    p.add_argument("--rate", type=float, help="JSBSim's integration rate, Hz (--engine jsbsim; default "
-                                              f"{jsbsim_truth.DEFAULT_RATE:g}; Dt must be a whole number of its steps)")
+    p.add_argument(
+        "--engine",
+        choices=("truth", "jsbsim"),
+        default="truth",
+        help="what flies the case: the project's flat-earth 6-DOF (truth), or JSBSim (round, "
+        "rotating Earth, its own 1976 atmosphere; the aircraft file it flew is kept beside the bag)",
+    )
+    p.add_argument(
+        "--aircraft",
+        help="JSBSim aircraft file to fly instead of the one made from the case "
+        "(--engine jsbsim; the initial state, sampling and noise stay the case's)",
+    )
+    p.add_argument(
+        "--integrator",
+        choices=tuple(jsbsim_truth.INTEGRATORS),
+        help=f"JSBSim's integrator of rates and positions (--engine jsbsim; default {jsbsim_truth.DEFAULT_INTEGRATOR})",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        help="JSBSim's integration rate, Hz (--engine jsbsim; default "
+        f"{jsbsim_truth.DEFAULT_RATE:g}; Dt must be a whole number of its steps)",
+    )
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("estimate", help="run the filter over a bag, without a ROS graph",
-                       description="Run the filter over a bag, without a ROS graph. Exit code 0 when it "
-                                   "estimated; exit code 1 when it produced no estimate (fewer than two "
-                                   "complete samples: batch counts that as a failed bag) and wrote nothing; "
-                                   "exit code 2 for a usage, parameter or bag error, with nothing in --out "
-                                   "touched. Each run's final estimate is printed under the health the "
-                                   "estimator node publishes for it (OK converged, WARN converging, ERROR "
-                                   "inconsistent ...; the state jumps, rejected samples and mean NIS), which "
-                                   "estimates.csv holds for every estimate. Tf (first sample to convergence) is "
-                                   "given only when the convergence flag held from it to the end of the run; "
-                                   "one that fell is said to have: when it first converged, when it last lost "
-                                   "it, and whether it came back.")
+    p = sub.add_parser(
+        "estimate",
+        help="run the filter over a bag, without a ROS graph",
+        description="Run the filter over a bag, without a ROS graph. Exit code 0 when it "
+        "estimated; exit code 1 when it produced no estimate (fewer than two "
+        "complete samples: batch counts that as a failed bag) and wrote nothing; "
+        "exit code 2 for a usage, parameter or bag error, with nothing in --out "
+        "touched. Each run's final estimate is printed under the health the "
+        "estimator node publishes for it (OK converged, WARN converging, ERROR "
+        "inconsistent ...; the state jumps, rejected samples and mean NIS), which "
+        "estimates.csv holds for every estimate. Tf (first sample to convergence) is "
+        "given only when the convergence flag held from it to the end of the run; "
+        "one that fell is said to have: when it first converged, when it last lost "
+        "it, and whether it came back.",
+    )
     p.add_argument("bag", help="a .mcap file, a bag folder, or a folder of split .mcap files")
     add_estimator_arguments(p, remap=True)
-    p.add_argument("--out", help="directory for the history (CSV), its plot (PNG), and estimates.mcap: the "
-                                 "estimator node's output topics as a rosbag2 bag, stamped as the node "
-                                 "stamps them (open it beside the input bag in Foxglove or PlotJuggler)")
-    p.add_argument("--smooth", action="store_true",
-                   help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
-                        "the CSV and on the plot (holds each run in memory)")
-    p.add_argument("--salvage", action="store_true",
-                   help="estimate from what a damaged bag still holds, warning what was lost "
-                        "(default: refuse it)")
+    p.add_argument(
+        "--out",
+        help="directory for the history (CSV), its plot (PNG), and estimates.mcap: the "
+        "estimator node's output topics as a rosbag2 bag, stamped as the node "
+        "stamps them (open it beside the input bag in Foxglove or PlotJuggler)",
+    )
+    p.add_argument(
+        "--smooth",
+        action="store_true",
+        help="add a fixed-interval Rauch-Tung-Striebel pass: smoothed estimates and sigmas in "
+        "the CSV and on the plot (holds each run in memory)",
+    )
+    p.add_argument(
+        "--salvage",
+        action="store_true",
+        help="estimate from what a damaged bag still holds, warning what was lost (default: refuse it)",
+    )
     p.set_defaults(func=cmd_estimate)
-    p = sub.add_parser("montecarlo", help="N simulated flights through the filter: bias and consistency",
-                       description="N simulated flights through the filter: bias and consistency. A run that "
-                                   "fails is a row of runs.csv with its seed and reason, the others go on; "
-                                   "exit code 1 if any failed, 2 on a usage or parameter error.")
+    p = sub.add_parser(
+        "montecarlo",
+        help="N simulated flights through the filter: bias and consistency",
+        description="N simulated flights through the filter: bias and consistency. A run that "
+        "fails is a row of runs.csv with its seed and reason, the others go on; "
+        "exit code 1 if any failed, 2 on a usage or parameter error.",
+    )
     p.add_argument("--runs", type=int, required=True, help="number of runs (noise seeds 1..N)")
     p.add_argument("--out", required=True, help="directory for runs.csv, summary.csv and the PNG plots")
     add_estimator_arguments(p, remap=False)
-    p.add_argument("--random-initial", action="store_true",
-                   help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)")
-    p.add_argument("--method", choices=("filter", "output-error"), default="filter",
-                   help="output-error: fit each flight by output error instead (identify's fit, started from "
-                        "the filter's smoothed t0): identify_runs.csv and identify_summary.csv")
-    p.add_argument("--engine", choices=("truth", "jsbsim"), default="truth",
-                   help="what flies the case: the project's truth, or JSBSim once (as simulate --engine jsbsim "
-                        "with its defaults), each run's noise on that one flight")
+    p.add_argument(
+        "--random-initial",
+        action="store_true",
+        help="start each run at the truth plus a draw from N(0, P0) (the paper's Fig. 6)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("filter", "output-error"),
+        default="filter",
+        help="output-error: fit each flight by output error instead (identify's fit, started from "
+        "the filter's smoothed t0): identify_runs.csv and identify_summary.csv",
+    )
+    p.add_argument(
+        "--engine",
+        choices=("truth", "jsbsim"),
+        default="truth",
+        help="what flies the case: the project's truth, or JSBSim once (as simulate --engine jsbsim "
+        "with its defaults), each run's noise on that one flight",
+    )
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_montecarlo)
-    p = sub.add_parser("batch", help="estimate many bags as Dask tasks: one summary row per bag",
-                       description="Estimate many bags as Dask tasks, as estimate does: summary.csv, one row "
-                                   "per bag, with its last run's final estimate, convergence and health; tf_s "
-                                   "and k only where the convergence flag held to the end (first_converged_s, "
-                                   "last_lost_s and converged_since_s say when it did what).")
+    p = sub.add_parser(
+        "batch",
+        help="estimate many bags as Dask tasks: one summary row per bag",
+        description="Estimate many bags as Dask tasks, as estimate does: summary.csv, one row "
+        "per bag, with its last run's final estimate, convergence and health; tf_s "
+        "and k only where the convergence flag held to the end (first_converged_s, "
+        "last_lost_s and converged_since_s say when it did what).",
+    )
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
-    p.add_argument("--out", required=True, help="directory for summary.csv and estimates/ROW_NAME.mcap, each "
-                                                "bag's estimates bag (as estimate --out writes estimates.mcap; "
-                                                "ROW its row in summary.csv, NAME its name)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="directory for summary.csv and estimates/ROW_NAME.mcap, each "
+        "bag's estimates bag (as estimate --out writes estimates.mcap; "
+        "ROW its row in summary.csv, NAME its name)",
+    )
     add_estimator_arguments(p, remap=True)
-    p.add_argument("--bag-params", action="store_true",
-                   help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there "
-                        "is one; such a file given among the bags (bags/table2_group*) is skipped")
-    p.add_argument("--method", choices=("filter", "output-error"), default="filter",
-                   help="output-error: fit each bag by output error as identify does, into OUT/identify.csv "
-                        "(identify's columns; no plots, no estimates bags); exit 1 if a fit failed, did not "
-                        "converge or is no good fit")
+    p.add_argument(
+        "--bag-params",
+        action="store_true",
+        help="layer each bag's own params file on top, BAG.yaml beside it (as in bags/), when there "
+        "is one; such a file given among the bags (bags/table2_group*) is skipped",
+    )
+    p.add_argument(
+        "--method",
+        choices=("filter", "output-error"),
+        default="filter",
+        help="output-error: fit each bag by output error as identify does, into OUT/identify.csv "
+        "(identify's columns; no plots, no estimates bags); exit 1 if a fit failed, did not "
+        "converge or is no good fit",
+    )
     add_cluster_arguments(p)
     p.set_defaults(func=cmd_batch)
-    p = sub.add_parser("plot", help="overlay estimates.csv files (e.g. both models): the paper's Figs. 4-5",
-                       description="Overlay the estimate histories of estimates.csv files (as estimate --out "
-                                   "writes them), e.g. the ratio model's and the K-model's of one bag, as the "
-                                   "paper sets them side by side (Figs. 4 and 5): Cm_alpha and Cl, estimate with "
-                                   "1 sigma, the settled part zoomed, eps and sigma, each Tf marked.")
+    p = sub.add_parser(
+        "plot",
+        help="overlay estimates.csv files (e.g. both models): the paper's Figs. 4-5",
+        description="Overlay the estimate histories of estimates.csv files (as estimate --out "
+        "writes them), e.g. the ratio model's and the K-model's of one bag, as the "
+        "paper sets them side by side (Figs. 4 and 5): Cm_alpha and Cl, estimate with "
+        "1 sigma, the settled part zoomed, eps and sigma, each Tf marked.",
+    )
     p.add_argument("csv", nargs="+", help="estimates.csv files, one line style each")
     p.add_argument("--out", required=True, help="PNG of the overlaid Cm_alpha and Cl histories")
-    p.add_argument("--parameters", metavar="PNG",
-                   help="also a PNG of every estimated parameter (band, truth, not identified / held spans) "
-                        "and each file's correlation matrix at its last estimate")
-    p.add_argument("--label", action="append", help="name of each CSV in the legends, in order "
-                                                   "(default: its folder's name)")
-    p.add_argument("--truth", action="store_true",
-                   help="draw the truth of the case: config/table1.yaml under --params-file's files")
+    p.add_argument(
+        "--parameters",
+        metavar="PNG",
+        help="also a PNG of every estimated parameter (band, truth, not identified / held spans) "
+        "and each file's correlation matrix at its last estimate",
+    )
+    p.add_argument(
+        "--label", action="append", help="name of each CSV in the legends, in order (default: its folder's name)"
+    )
+    p.add_argument(
+        "--truth",
+        action="store_true",
+        help="draw the truth of the case: config/table1.yaml under --params-file's files",
+    )
     add_params_file(p, CASE_FILES)
     p.add_argument("--run", type=int, default=1, help="which run of each CSV (after a reset: 2, 3 ...)")
     p.set_defaults(func=cmd_plot)
-    p = sub.add_parser("identify", help="post-flight output-error fit of each bag, beside the filter and smoother",
-                       description="Fit each bag's record by output error (maximum likelihood: the filter's "
-                                   "flight-form model integrated from its estimated initial state with no process "
-                                   "noise, R estimated from the residuals, Gauss-Newton), beside the filter's final "
-                                   "estimate and the smoother's: identify.csv (per run: each parameter with its "
-                                   "Cramer-Rao bound, raw and corrected for coloured residuals, the filter's and "
-                                   "smoother's estimates, residual RMS and R^2 per output, iterations, cost), "
-                                   "BAG_fit.png (each output measured and modelled, the residuals below) and a "
-                                   "printed comparison. A fit whose residuals exceed the measurement noise the "
-                                   "filter assumes (estimator.measurement_sigma or the messages' covariances) is "
-                                   "no good fit: its outputs are named (column unexplained). Exit code 0 when "
-                                   "every fit converged and explains its outputs; 1 when one did not, or a bag "
-                                   "could not be fitted (said why, its row written); 2 for a usage or parameter "
-                                   "error.")
+    p = sub.add_parser(
+        "identify",
+        help="post-flight output-error fit of each bag, beside the filter and smoother",
+        description="Fit each bag's record by output error (maximum likelihood: the filter's "
+        "flight-form model integrated from its estimated initial state with no process "
+        "noise, R estimated from the residuals, Gauss-Newton), beside the filter's final "
+        "estimate and the smoother's: identify.csv (per run: each parameter with its "
+        "Cramer-Rao bound, raw and corrected for coloured residuals, the filter's and "
+        "smoother's estimates, residual RMS and R^2 per output, iterations, cost), "
+        "BAG_fit.png (each output measured and modelled, the residuals below) and a "
+        "printed comparison. A fit whose residuals exceed the measurement noise the "
+        "filter assumes (estimator.measurement_sigma or the messages' covariances) is "
+        "no good fit: its outputs are named (column unexplained). Exit code 0 when "
+        "every fit converged and explains its outputs; 1 when one did not, or a bag "
+        "could not be fitted (said why, its row written); 2 for a usage or parameter "
+        "error.",
+    )
     p.add_argument("bag", nargs="+", help="bags: .mcap files, bag folders, or folders of split .mcap files")
     p.add_argument("--out", required=True, help="directory for identify.csv and the fit plots")
     add_estimator_arguments(p, remap=True)
-    p.add_argument("--salvage", action="store_true",
-                   help="fit what a damaged bag still holds, warning what was lost (default: refuse it)")
+    p.add_argument(
+        "--salvage",
+        action="store_true",
+        help="fit what a damaged bag still holds, warning what was lost (default: refuse it)",
+    )
     p.set_defaults(func=cmd_identify)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")
     p.add_argument("--namespace", default="", help="the estimator's namespace, e.g. ratio")
-    p.add_argument("--period", type=float, default=0.1,
-                   help="s of data time between estimate lines (the last before the data end always shown)")
+    p.add_argument(
+        "--period",
+        type=float,
+        default=0.1,
+        help="s of data time between estimate lines (the last before the data end always shown)",
+    )
     p.add_argument("--count", type=int, help="exit after this many lines (default: until Ctrl-C)")
     p.add_argument("--timeout", type=float, help="exit (code 1) after this many s without a line")
     p.set_defaults(func=cmd_watch)
@@ -808,7 +1040,7 @@ def main(argv=None):
         name = "watch" if args.command == "watch" else name
         if _starting is not None:
             starting, _starting = _starting, None
-            starting.__exit__(None, None, None)       # a signal during the imports is raised here
+            starting.__exit__(None, None, None)  # a signal during the imports is raised here
         return _command(args)
     except KeyboardInterrupt as error:
         if not AS_COMMAND:
@@ -822,7 +1054,7 @@ def _command(args):
         args.params_file = params_layers(args)
     try:
         return args.func(args)
-    except (*FAILURES, OSError, fleet.FleetError) as error:     # what the data, a file or the cluster refuses
+    except (*FAILURES, OSError, fleet.FleetError) as error:  # what the data, a file or the cluster refuses
         print(f"reentry-estimator: error: {fleet.described(error)}", file=sys.stderr)
         return 2
 

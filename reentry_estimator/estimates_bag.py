@@ -23,10 +23,19 @@ from .bag.writer import BagWriter
 from .core.estimator import IMPLAUSIBLE, OUTLIER
 from .messages import convert, topics
 
-NODE = "estimator"                # the node's name; its outputs are relative to its namespace, here /
-STATE, COEFFICIENTS, COEFFICIENT_SIGMAS, RATIOS, RATIO_SIGMAS, CONVERGED, DIAGNOSTICS = map(topics.resolve_topic, (
-    topics.STATE, topics.COEFFICIENTS, topics.COEFFICIENT_SIGMAS, topics.RATIOS, topics.RATIO_SIGMAS, topics.CONVERGED,
-    topics.DIAGNOSTICS))
+NODE = "estimator"  # the node's name; its outputs are relative to its namespace, here /
+STATE, COEFFICIENTS, COEFFICIENT_SIGMAS, RATIOS, RATIO_SIGMAS, CONVERGED, DIAGNOSTICS = map(
+    topics.resolve_topic,
+    (
+        topics.STATE,
+        topics.COEFFICIENTS,
+        topics.COEFFICIENT_SIGMAS,
+        topics.RATIOS,
+        topics.RATIO_SIGMAS,
+        topics.CONVERGED,
+        topics.DIAGNOSTICS,
+    ),
+)
 
 
 class EstimatesBag:
@@ -47,10 +56,12 @@ class EstimatesBag:
         # The node's output QoS: reliable, transient local, its depth; the latched ones depth 1.
         history = OfferedQos(depth=self.depth, durability="transient_local")
         latched = OfferedQos(depth=1, durability="transient_local")
-        for topic, cls, qos in ((STATE, convert.TwistWithCovarianceStamped, history),
-                                *((t, convert.Vector3Stamped, history)
-                                  for t in (COEFFICIENTS, COEFFICIENT_SIGMAS, RATIOS, RATIO_SIGMAS)),
-                                (CONVERGED, convert.Bool, latched), (DIAGNOSTICS, convert.DiagnosticArray, latched)):
+        for topic, cls, qos in (
+            (STATE, convert.TwistWithCovarianceStamped, history),
+            *((t, convert.Vector3Stamped, history) for t in (COEFFICIENTS, COEFFICIENT_SIGMAS, RATIOS, RATIO_SIGMAS)),
+            (CONVERGED, convert.Bool, latched),
+            (DIAGNOSTICS, convert.DiagnosticArray, latched),
+        ):
             self.writer.add_topic(topic, convert.type_name(cls), qos)
 
     def __enter__(self):
@@ -68,7 +79,7 @@ class EstimatesBag:
         if self.writer is None:
             self._open()
         stamp, frame, write = e.stamp, self.frame_id, self.writer.write
-        if run != self.run:                      # a new filter: the node publishes False as it starts one
+        if run != self.run:  # a new filter: the node publishes False as it starts one
             self.run, self.converged = run, None
             self._converged(False, stamp)
         write(STATE, convert.state_message(stamp, frame, e.state, e.P[:6, :6].flatten()), stamp)
@@ -78,13 +89,28 @@ class EstimatesBag:
         write(RATIOS, convert.vector_message(stamp, frame, *ratios), stamp)
         write(RATIO_SIGMAS, convert.vector_message(stamp, frame, *ratio_sigmas), stamp)
         self._converged(e.converged, stamp)
-        items = [("state jumps", status.jumps), (f"rejected {IMPLAUSIBLE}", status.rejected[0]),
-                 (f"rejected {OUTLIER}", status.rejected[1]), *convert.parameter_items(e),
-                 ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index), ("converged", e.converged),
-                 ("nis mean", e.nis_mean), ("nis limit", e.nis_limit), ("consistent", e.consistent),
-                 ("cm_alpha updated", e.excited), ("t s", e.t), ("stamp ns", e.stamp)]
-        write(DIAGNOSTICS, convert.diagnostics_message(stamp, f"{NODE}: aerodynamic estimator", f"/{NODE}",
-                                                       status.level, status.message, items), stamp)
+        items = [
+            ("state jumps", status.jumps),
+            (f"rejected {IMPLAUSIBLE}", status.rejected[0]),
+            (f"rejected {OUTLIER}", status.rejected[1]),
+            *convert.parameter_items(e),
+            ("eps cm_alpha", e.eps[1]),
+            ("convergence index", e.convergence_index),
+            ("converged", e.converged),
+            ("nis mean", e.nis_mean),
+            ("nis limit", e.nis_limit),
+            ("consistent", e.consistent),
+            ("cm_alpha updated", e.excited),
+            ("t s", e.t),
+            ("stamp ns", e.stamp),
+        ]
+        write(
+            DIAGNOSTICS,
+            convert.diagnostics_message(
+                stamp, f"{NODE}: aerodynamic estimator", f"/{NODE}", status.level, status.message, items
+            ),
+            stamp,
+        )
 
     def _converged(self, flag, stamp):
         if flag != self.converged:

@@ -23,11 +23,14 @@ SIGNALS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
 def find_executable(name):
     """The path of executable ``name`` of this package; LookupError says what is missing."""
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
     try:
         prefix = get_package_prefix(PACKAGE)
     except (PackageNotFoundError, OSError) as error:
-        raise LookupError(f"package '{PACKAGE}' is not in the ament index "
-                          f"(AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')!r}): {error}") from None
+        raise LookupError(
+            f"package '{PACKAGE}' is not in the ament index "
+            f"(AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '')!r}): {error}"
+        ) from None
     path = os.path.join(prefix, "lib", PACKAGE, name)
     if not (os.path.isfile(path) and os.access(path, os.X_OK)):
         raise LookupError(f"no executable '{name}' in {os.path.dirname(path)}")
@@ -42,9 +45,9 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
-_deferring = 0       # > 0: signals are recorded, not raised (a cleanup, starting a child)
+_deferring = 0  # > 0: signals are recorded, not raised (a cleanup, starting a child)
 _hold_after_first = False
-received = []        # signal numbers received so far
+received = []  # signal numbers received so far
 
 
 def _on_signal(signum, frame):
@@ -52,7 +55,7 @@ def _on_signal(signum, frame):
     received.append(signum)
     if not _deferring:
         if _hold_after_first:
-            _deferring += 1      # for good: the cleanup on the way out is not cut by another
+            _deferring += 1  # for good: the cleanup on the way out is not cut by another
         raise Interrupted(signum)
 
 
@@ -69,7 +72,7 @@ def _on_unraisable(unraisable, previous=sys.unraisablehook):
     be lost, the command going on: raised again in 10 ms, elsewhere (hold_after_first mode)."""
     global _deferring
     if isinstance(unraisable.exc_value, Interrupted) and _hold_after_first and received:
-        _deferring = max(0, _deferring - 1)      # the hold taken when it was raised
+        _deferring = max(0, _deferring - 1)  # the hold taken when it was raised
         signal.signal(signal.SIGALRM, _again)
         signal.setitimer(signal.ITIMER_REAL, 0.01)
         return

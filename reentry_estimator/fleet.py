@@ -25,19 +25,42 @@ from .executables import deferred_signals
 from .offline import CONVERGENCE_COLUMNS, HEALTH_COLUMNS, estimate_bag, parameter_cells, parameter_columns, run_cells
 from .staging import staged
 
-CONNECT_TIMEOUT = 10.0     # s to reach a running scheduler: an unreachable one is an error, not a hang
-WORKER_TIMEOUT = 30.0      # s for a running scheduler to have at least one worker
-WINDOW_PER_THREAD = 4      # tasks in flight (or done, waiting for an earlier one) per worker thread
-CHUNKS_PER_THREAD = 8      # Monte Carlo tasks per worker thread: few enough that a task outweighs its overhead
-PROGRESS_PERIOD = 10.0     # s between progress lines when stderr is not a terminal
+CONNECT_TIMEOUT = 10.0  # s to reach a running scheduler: an unreachable one is an error, not a hang
+WORKER_TIMEOUT = 30.0  # s for a running scheduler to have at least one worker
+WINDOW_PER_THREAD = 4  # tasks in flight (or done, waiting for an earlier one) per worker thread
+CHUNKS_PER_THREAD = 8  # Monte Carlo tasks per worker thread: few enough that a task outweighs its overhead
+PROGRESS_PERIOD = 10.0  # s between progress lines when stderr is not a terminal
 
-BAG_COLUMNS = ("bag", "status", "reason", "model", "runs", "samples", "estimates", "tf_s", "k", "cl",
-               "cm_alpha", "cl_sigma", "cm_alpha_sigma", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")
+BAG_COLUMNS = (
+    "bag",
+    "status",
+    "reason",
+    "model",
+    "runs",
+    "samples",
+    "estimates",
+    "tf_s",
+    "k",
+    "cl",
+    "cm_alpha",
+    "cl_sigma",
+    "cm_alpha_sigma",
+    "nonfinite",
+    "old",
+    "duplicate",
+    "stamp",
+    "incomplete",
+    "resets",
+)
 # Then every parameter a filter may estimate (offline.parameter_columns), empty where a bag's does
 # not: one header for bags estimated with different parameters, and for every summary.csv; then the
 # last run's convergence and health (tf_s only when its flag held to the end: offline.Run.held_tf).
-BATCH_COLUMNS = BAG_COLUMNS + tuple(c for c in parameter_columns(PARAMETERS) if c not in BAG_COLUMNS) \
-    + CONVERGENCE_COLUMNS + HEALTH_COLUMNS
+BATCH_COLUMNS = (
+    BAG_COLUMNS
+    + tuple(c for c in parameter_columns(PARAMETERS) if c not in BAG_COLUMNS)
+    + CONVERGENCE_COLUMNS
+    + HEALTH_COLUMNS
+)
 
 
 class FleetError(Exception):
@@ -89,20 +112,23 @@ def client(scheduler=None, workers=None):
         yield None
         return
     from distributed import Client, LocalCluster
+
     if scheduler is not None:
         try:
             dask_client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except Exception as error:      # refused, timed out, a malformed address, not a Dask scheduler
+        except Exception as error:  # refused, timed out, a malformed address, not a Dask scheduler
             raise FleetError(f"cannot reach the Dask scheduler at {scheduler}: {one_line(error)}") from None
         with dask_client:
             try:
                 dask_client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
             except TimeoutError:
-                raise FleetError(f"the Dask scheduler at {scheduler} has no worker "
-                                 f"(none joined within {WORKER_TIMEOUT:g} s)") from None
+                raise FleetError(
+                    f"the Dask scheduler at {scheduler} has no worker (none joined within {WORKER_TIMEOUT:g} s)"
+                ) from None
             yield dask_client
         return
     import dask
+
     cluster, failed = None, None
     with ExitStack() as stack:
         # The start is not cut by a signal (executables.deferred_signals, as the node executables
@@ -113,11 +139,15 @@ def client(scheduler=None, workers=None):
                 # Without the workers' statistical profiler: it samples every thread's stack every 10 ms,
                 # time taken from the filter's Python, which holds the interpreter lock.
                 with dask.config.set({"distributed.worker.profile.enabled": False}):
-                    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                                           processes=True, dashboard_address="127.0.0.1:0",
-                                           silence_logs=logging.ERROR)
+                    cluster = LocalCluster(
+                        n_workers=workers or default_workers(),
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address="127.0.0.1:0",
+                        silence_logs=logging.ERROR,
+                    )
                 stack.enter_context(cluster)
-            except Exception as error:         # raised below, unless a signal (raised first) is the cause
+            except Exception as error:  # raised below, unless a signal (raised first) is the cause
                 failed = error
         if failed is not None:
             raise FleetError(f"cannot start a local Dask cluster: {one_line(failed)}")
@@ -149,10 +179,11 @@ def ordered_map(dask_client, fn, items, done=None):
             yield result, None
         return
     from distributed import as_completed
+
     window = WINDOW_PER_THREAD * max(1, sum(dask_client.nthreads().values()))
     pending = iter(enumerate(items))
-    index = {}            # future key -> item index
-    finished = {}         # item index -> (result, reason), until its turn
+    index = {}  # future key -> item index
+    finished = {}  # item index -> (result, reason), until its turn
     next_out = submitted = 0
     running = as_completed()
 
@@ -172,7 +203,7 @@ def ordered_map(dask_client, fn, items, done=None):
         i = index.pop(future.key)
         try:
             finished[i] = (future.result(), None)
-        except Exception as error:      # the worker boundary: a task lost or raising anything is its failed item
+        except Exception as error:  # the worker boundary: a task lost or raising anything is its failed item
             finished[i] = (None, one_line(error))
         future.release()
         if done is not None:
@@ -218,6 +249,7 @@ class Progress:
 
 # --- batch: one task per bag ---------------------------------------------------------------------
 
+
 def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=None):
     """A bag's summary row (BATCH_COLUMNS but ``bag``): ``offline.estimate_bag``, as ``estimate`` runs it.
 
@@ -233,23 +265,35 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
             sink = None
             if estimates is not None:
                 path, frame_id, depth = estimates
-                sink = stack.enter_context(EstimatesBag(stack.enter_context(staged(path)), frame_id, depth,
-                                                        cfg.cn_alpha)).add
+                sink = stack.enter_context(
+                    EstimatesBag(stack.enter_context(staged(path)), frame_id, depth, cfg.cn_alpha)
+                ).add
             result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, sink=sink)
     except (*FAILURES, OSError) as error:
         return dict(status="failed", reason=one_line(error), model=cfg.model)
     counts = result.counts
-    row = dict(status="ok", reason="", model=cfg.model, runs=len(result.runs),
-               **{k: counts[k] for k in ("samples", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")})
+    row = dict(
+        status="ok",
+        reason="",
+        model=cfg.model,
+        runs=len(result.runs),
+        **{k: counts[k] for k in ("samples", "nonfinite", "old", "duplicate", "stamp", "incomplete", "resets")},
+    )
     run = result.runs[-1]
     if run.last is None:
         row.update(status="failed", reason="no estimate (fewer than two complete samples)", estimates=0)
         return row
     e = run.last
     row.update(parameter_cells(e), **run_cells(run))
-    row.update(estimates=run.count, tf_s=run.held_tf,
-               k=None if run.held_tf is None else run.k, cl=e.coefficients[0], cm_alpha=e.coefficients[1],
-               cl_sigma=e.coefficient_sigmas[0], cm_alpha_sigma=e.coefficient_sigmas[1])
+    row.update(
+        estimates=run.count,
+        tf_s=run.held_tf,
+        k=None if run.held_tf is None else run.k,
+        cl=e.coefficients[0],
+        cm_alpha=e.coefficients[1],
+        cl_sigma=e.coefficient_sigmas[0],
+        cm_alpha_sigma=e.coefficient_sigmas[1],
+    )
     return row
 
 
@@ -263,15 +307,30 @@ def identify_row(bag, index, run, cfg):
         fit = oe.fit(cfg, run.samples)
     except FAILURES as error:
         return {**row, "converged": 0, "reason": str(error)}, None
-    row.update(converged=int(fit.converged), reason=fit.reason, unexplained=" ".join(fit.unexplained),
-               iterations=fit.iterations, cost=fit.cost)
+    row.update(
+        converged=int(fit.converged),
+        reason=fit.reason,
+        unexplained=" ".join(fit.unexplained),
+        iterations=fit.iterations,
+        cost=fit.cost,
+    )
     e, rts = run.last, run.smoothed[0]
     smoothed = dict(zip(("cl", "cm_alpha"), zip(rts.coefficients, rts.coefficient_sigmas)))
-    for n, v, s, sc, ev, es in zip(fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected,
-                                   e.values, e.sigmas):
+    for n, v, s, sc, ev, es in zip(
+        fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas
+    ):
         rv, rs = smoothed.get(n, ("", ""))
-        row.update({n: v, n + "_crb": s, n + "_crb_corrected": sc, n + "_ekf": ev, n + "_ekf_sigma": es,
-                    n + "_rts": rv, n + "_rts_sigma": rs})
+        row.update(
+            {
+                n: v,
+                n + "_crb": s,
+                n + "_crb_corrected": sc,
+                n + "_ekf": ev,
+                n + "_ekf_sigma": es,
+                n + "_rts": rv,
+                n + "_rts_sigma": rs,
+            }
+        )
     row.update({f"{o}_rms": r for o, r in zip(fit.outputs, fit.rms)})
     row.update({f"{o}_r2": q for o, q in zip(fit.outputs, fit.r2)})
     return row, fit
@@ -286,8 +345,7 @@ def identify_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
     """A bag's identify.csv rows, one per run (:func:`identify_row`), as ``identify`` fits them; one
     failed row saying why for a bag that cannot be read or fitted, as :func:`estimate_one`'s."""
     try:
-        result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, keep=True, smoothing=True,
-                              samples=True)
+        result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, keep=True, smoothing=True, samples=True)
         runs = [r for r in result.runs if r.last is not None]
         return [identify_row(bag, i, run, cfg)[0] for i, run in enumerate(runs)]
     except (*FAILURES, OSError) as error:
@@ -301,12 +359,12 @@ def run_batch(dask_client, bags, settings, done=None, task=estimate_one):
 
     ``settings(i, bag)``: the ``i``-th bag's arguments after the bag, as ``task`` takes them.
     """
-    reasons, jobs = [], []              # None where a job's result goes, else the reason; the jobs, in order
+    reasons, jobs = [], []  # None where a job's result goes, else the reason; the jobs, in order
     for i, bag in enumerate(bags):
         try:
             jobs.append((str(Path(bag).absolute()), *settings(i, bag)))
             reasons.append(None)
-        except (*FAILURES, OSError) as error:      # the bag's own params file
+        except (*FAILURES, OSError) as error:  # the bag's own params file
             reasons.append(one_line(error))
     results = ordered_map(dask_client, task, jobs, None if done is None else (lambda i: done()))
     for bag, reason in zip(bags, reasons):
@@ -320,6 +378,7 @@ def run_batch(dask_client, bags, settings, done=None, task=estimate_one):
 
 # --- montecarlo: runs in chunks of seeds -------------------------------------------------------
 
+
 def montecarlo_runs(case, cfg, first, stop, random_initial, path=None):
     """Runs with seeds first..stop-1, as ``run_many`` runs them (one task): their rows, in order, as
     (keys, [values of a row]). ``path``: the one true flight every run measures (``run_one``'s).
@@ -327,8 +386,11 @@ def montecarlo_runs(case, cfg, first, stop, random_initial, path=None):
     Tuples, not dicts, because the client unpickles every row while the workers wait: a dict per
     row carries its keys again and is an object more for the garbage collector to track.
     """
-    rows = [r for seed in range(first, stop)
-            for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed, path=path)]
+    rows = [
+        r
+        for seed in range(first, stop)
+        for r in montecarlo.run_one(case, cfg, seed, random_initial, run=seed, path=path)
+    ]
     keys = tuple(rows[0]) if rows else ()
     return keys, [tuple(r[k] for k in keys) for r in rows]
 
@@ -341,15 +403,21 @@ def run_montecarlo(dask_client, case, cfg, runs, random_initial=False, progress=
     an ensemble with a run missing would be another ensemble.
     """
     if dask_client is None:
-        return montecarlo.run_many(case, cfg, runs, random_initial,
-                                   None if progress is None else (lambda i: progress(1)), path=path)
+        return montecarlo.run_many(
+            case, cfg, runs, random_initial, None if progress is None else (lambda i: progress(1)), path=path
+        )
     threads = max(1, sum(dask_client.nthreads().values()))
-    size = -(-runs // (CHUNKS_PER_THREAD * threads))       # ceil: at most CHUNKS_PER_THREAD chunks a thread
-    chunks = [(case, cfg, first, min(first + size, runs + 1), random_initial, path)
-              for first in range(1, runs + 1, size)]
+    size = -(-runs // (CHUNKS_PER_THREAD * threads))  # ceil: at most CHUNKS_PER_THREAD chunks a thread
+    chunks = [
+        (case, cfg, first, min(first + size, runs + 1), random_initial, path) for first in range(1, runs + 1, size)
+    ]
     rows = []
-    results = ordered_map(dask_client, montecarlo_runs, chunks,
-                          None if progress is None else (lambda i: progress(chunks[i][3] - chunks[i][2])))
+    results = ordered_map(
+        dask_client,
+        montecarlo_runs,
+        chunks,
+        None if progress is None else (lambda i: progress(chunks[i][3] - chunks[i][2])),
+    )
     for chunk, (result, reason) in zip(chunks, results):
         if reason is not None:
             raise FleetError(f"Monte Carlo runs {chunk[2]} to {chunk[3] - 1}: {reason}")

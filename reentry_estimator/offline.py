@@ -35,20 +35,21 @@ class Run:
     Only a summary is kept unless the caller asks for every estimate (``keep``), so memory
     stays flat however long the bag; ``sink`` sees every estimate as it comes.
     """
-    count: int           # estimates in this run
-    at_convergence: object   # the Estimate at (first) convergence, or None
-    last: object         # the last Estimate, or None
-    tf: float            # s from the first sample to the first convergence, or None
-    k: int               # samples to convergence, or None
-    tc: float            # measured filter wall time up to convergence (or over the run), s
-    estimates: list      # every Estimate if kept, else empty
-    smoothed: list = field(default_factory=list)   # with smoothing: Smoothed per estimate
-    status: object = None    # the Status the run ends with (None without an estimate)
-    statuses: list = field(default_factory=list)   # with ``keep``: the Status of each estimate
-    losses: int = 0      # times the convergence flag fell after it was set
-    lost: float = None   # t of the last fall, s
+
+    count: int  # estimates in this run
+    at_convergence: object  # the Estimate at (first) convergence, or None
+    last: object  # the last Estimate, or None
+    tf: float  # s from the first sample to the first convergence, or None
+    k: int  # samples to convergence, or None
+    tc: float  # measured filter wall time up to convergence (or over the run), s
+    estimates: list  # every Estimate if kept, else empty
+    smoothed: list = field(default_factory=list)  # with smoothing: Smoothed per estimate
+    status: object = None  # the Status the run ends with (None without an estimate)
+    statuses: list = field(default_factory=list)  # with ``keep``: the Status of each estimate
+    losses: int = 0  # times the convergence flag fell after it was set
+    lost: float = None  # t of the last fall, s
     since: float = None  # t from which the flag held to the end, s (None: not converged at the end)
-    samples: list = field(default_factory=list)    # with ``samples``: the run's samples (output error fits them)
+    samples: list = field(default_factory=list)  # with ``samples``: the run's samples (output error fits them)
 
     @property
     def held_tf(self):
@@ -60,9 +61,10 @@ class Run:
 @dataclass(frozen=True)
 class Smoothed:
     """The fixed-interval smoother's estimate of one sample, in coefficient form."""
-    coefficients: tuple         # (Cl, Cm_alpha)
+
+    coefficients: tuple  # (Cl, Cm_alpha)
     coefficient_sigmas: tuple
-    state: tuple                # u v w p q r
+    state: tuple  # u v w p q r
 
 
 def smooth(history, estimator):
@@ -70,13 +72,14 @@ def smooth(history, estimator):
     read where the run's ``estimator`` keeps Cl and Cm_alpha (Cl known: its value, sigma 0, as
     in the filter's Estimate)."""
     xs, Ps = smooth_records(history)
-    if estimator.flight_form:      # the records' coordinates to the ratios (flight_models.PRODUCTS)
+    if estimator.flight_form:  # the records' coordinates to the ratios (flight_models.PRODUCTS)
         xs, Ps = estimator.model.reported(xs, Ps)
     layout, cl, cma = estimator.layout, estimator.i_cl, estimator.i_cma
     scales = dict(zip(layout.index, layout.scales))
 
     def read(k, i):
         return xs[k, i] * scales[i], math.sqrt(Ps[k, i, i]) * abs(scales[i])
+
     known = (estimator.cfg.known["cl"], 0.0)
     out = []
     for k in range(len(history)):
@@ -90,22 +93,31 @@ class Status:
     """The health the estimator node publishes in /diagnostics with an estimate, computed by the
     same code: the core's verdict (core/health.py; an OK one says what converged and what is
     identified, as the node's does), and the state jumps and rejected samples of the filter so far."""
+
     level: int
     message: str
     jumps: int
-    rejected: tuple      # (implausible, outlier) samples
+    rejected: tuple  # (implausible, outlier) samples
 
 
 def status_of(health, estimator):
     """The Status of ``health`` (a core Health updated with the newest estimate) and ``estimator``."""
-    return Status(*verdict(health), estimator.jumps,
-                  (estimator.rejected[IMPLAUSIBLE], estimator.rejected[OUTLIER]))
+    return Status(*verdict(health), estimator.jumps, (estimator.rejected[IMPLAUSIBLE], estimator.rejected[OUTLIER]))
 
 
 # The Status with an estimate, and of its estimate what /diagnostics says of the filter's health,
 # named as its keys are (joined by '_'); the level in words, the flags as 1 or 0.
-HEALTH_COLUMNS = ("level", "message", "state_jumps", f"rejected_{IMPLAUSIBLE}", f"rejected_{OUTLIER}",
-                  "cm_alpha_updated", "nis_mean", "nis_limit", "consistent")
+HEALTH_COLUMNS = (
+    "level",
+    "message",
+    "state_jumps",
+    f"rejected_{IMPLAUSIBLE}",
+    f"rejected_{OUTLIER}",
+    "cm_alpha_updated",
+    "nis_mean",
+    "nis_limit",
+    "consistent",
+)
 # A run's convergence: the flag at its end, when it was first set, when it last fell and since
 # when it held to the end (empty where none).
 CONVERGENCE_COLUMNS = ("converged", "first_converged_s", "last_lost_s", "converged_since_s")
@@ -113,15 +125,27 @@ CONVERGENCE_COLUMNS = ("converged", "first_converged_s", "last_lost_s", "converg
 
 def health_cells(e, status):
     """The HEALTH_COLUMNS of an Estimate and its Status."""
-    return (LEVEL_NAMES[status.level], status.message, status.jumps, *status.rejected, int(e.excited), e.nis_mean,
-            e.nis_limit, int(e.consistent))
+    return (
+        LEVEL_NAMES[status.level],
+        status.message,
+        status.jumps,
+        *status.rejected,
+        int(e.excited),
+        e.nis_mean,
+        e.nis_limit,
+        int(e.consistent),
+    )
 
 
 def run_cells(run):
     """{column: value} of a run's end (a run with an estimate): CONVERGENCE_COLUMNS, then HEALTH_COLUMNS."""
     e = run.last
-    return dict(zip(CONVERGENCE_COLUMNS + HEALTH_COLUMNS,
-                    (int(e.converged), run.tf, run.lost, run.since, *health_cells(e, run.status))))
+    return dict(
+        zip(
+            CONVERGENCE_COLUMNS + HEALTH_COLUMNS,
+            (int(e.converged), run.tf, run.lost, run.since, *health_cells(e, run.status)),
+        )
+    )
 
 
 def parameter_columns(names):
@@ -132,16 +156,18 @@ def parameter_columns(names):
 
 def parameter_cells(e):
     """{column of :func:`parameter_columns`: value} of an Estimate, identified as 1 or 0."""
-    return {"_".join(f): int(v) if f[-1] == "identified" else v
-            for f, v in zip(convert.parameter_fields(e.names), convert.parameter_values(e))}
+    return {
+        "_".join(f): int(v) if f[-1] == "identified" else v
+        for f, v in zip(convert.parameter_fields(e.names), convert.parameter_values(e))
+    }
 
 
 @dataclass
 class OfflineResult:
     runs: list
-    counts: dict         # the assembler's counters
-    truth: tuple         # (Cl, Cm_alpha, CN_alpha) from the bag's truth topic, or None
-    topics: dict         # input name -> bag topic used
+    counts: dict  # the assembler's counters
+    truth: tuple  # (Cl, Cm_alpha, CN_alpha) from the bag's truth topic, or None
+    topics: dict  # input name -> bag topic used
 
 
 def warn_on_stderr(line):
@@ -165,13 +191,17 @@ def input_topics(reader, required, remaps, warn=warn_on_stderr):
             continue
         kinds = convert.accepted(name)
         if info.type not in kinds:
-            raise BagError(f"{reader.path}: topic '{printable(topic)}' is {printable(info.type)}, the '{name}' "
-                           f"input needs {' or '.join(kinds)}")
+            raise BagError(
+                f"{reader.path}: topic '{printable(topic)}' is {printable(info.type)}, the '{name}' "
+                f"input needs {' or '.join(kinds)}"
+            )
         found[topic] = (name, kinds[info.type][1])
     missing = [f"'{t}'" for t, n in wanted.items() if n not in (v[0] for v in found.values())]
     if missing:
-        raise BagError(f"{reader.path}: no topic for {', '.join(missing)} (topics: "
-                       f"{', '.join(printable(t) for t in sorted(reader.topics))}); map one with --remap FROM:=TO")
+        raise BagError(
+            f"{reader.path}: no topic for {', '.join(missing)} (topics: "
+            f"{', '.join(printable(t) for t in sorted(reader.topics))}); map one with --remap FROM:=TO"
+        )
     return found
 
 
@@ -181,8 +211,7 @@ def _decoded(msg):
     try:
         return decode_light(msg.type, msg.data)
     except BagError as error:
-        raise BagError(f"{msg.path}: topic '{printable(msg.topic)}' at log time {msg.log_time} ns: {error}") \
-            from None
+        raise BagError(f"{msg.path}: topic '{printable(msg.topic)}' at log time {msg.log_time} ns: {error}") from None
 
 
 class _Runs:
@@ -208,12 +237,24 @@ class _Runs:
     def finish(self):
         est = self.estimator
         if self.count or not self.runs:
-            self.runs.append(Run(self.count, self.first, self.last, est.tf,
-                                 est.monitor.first if est.monitor else None,
-                                 est.clock if est.tc is None else est.tc, self.estimates,
-                                 smooth(self.history, est) if self.history else [],
-                                 status_of(self.health, est) if self.last else None, self.statuses,
-                                 self.losses, self.lost, self.since, self.samples))
+            self.runs.append(
+                Run(
+                    self.count,
+                    self.first,
+                    self.last,
+                    est.tf,
+                    est.monitor.first if est.monitor else None,
+                    est.clock if est.tc is None else est.tc,
+                    self.estimates,
+                    smooth(self.history, est) if self.history else [],
+                    status_of(self.health, est) if self.last else None,
+                    self.statuses,
+                    self.losses,
+                    self.lost,
+                    self.since,
+                    self.samples,
+                )
+            )
         self._start()
 
     def step(self, samples):
@@ -251,8 +292,19 @@ class _Runs:
                 self.first = estimate
 
 
-def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, keep=False, sink=None,
-                 smoothing=False, salvage=False, warn=warn_on_stderr, samples=False):
+def estimate_bag(
+    path,
+    cfg,
+    input_cfg,
+    remaps=None,
+    sigma_from_messages=False,
+    keep=False,
+    sink=None,
+    smoothing=False,
+    salvage=False,
+    warn=warn_on_stderr,
+    samples=False,
+):
     """Run the filter configured by ``cfg`` over the bag at ``path``.
 
     ``keep``: hold every estimate (and its Status) in the result's runs; ``sink(run_index,
@@ -270,18 +322,19 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
         truth_topic = TRUTH_TOPIC if TRUTH_TOPIC in reader.topics else None
         truth = None
         runs = _Runs(cfg, keep, sink, smoothing, samples)
-        undecodable = {}      # salvaging: topic -> [messages skipped, the first one's error]
+        undecodable = {}  # salvaging: topic -> [messages skipped, the first one's error]
         try:
             for msg in reader.messages(topics=list(topics) + ([truth_topic] if truth_topic else [])):
                 if msg.topic == truth_topic and truth is not None:
-                    continue                     # read to its end (so that the bag is checked), used once
+                    continue  # read to its end (so that the bag is checked), used once
                 try:
                     decoded = _decoded(msg)
                 except BagError as error:
                     if not salvage:
                         raise
-                    undecodable.setdefault(msg.topic, [0, f"at log time {msg.log_time} ns: "
-                                                          f"{str(error).split(' ns: ', 1)[-1]}"])[0] += 1
+                    undecodable.setdefault(
+                        msg.topic, [0, f"at log time {msg.log_time} ns: {str(error).split(' ns: ', 1)[-1]}"]
+                    )[0] += 1
                     continue
                 if msg.topic == truth_topic:
                     vector = decoded.vector
@@ -293,13 +346,16 @@ def estimate_bag(path, cfg, input_cfg, remaps=None, sigma_from_messages=False, k
                 if len(assembler.ready) >= BATCH:
                     runs.step(assembler.pop_ready())
         except BagError:
-            runs.step(assembler.pop_ready())     # what came before the damage is stepped first, as it was
+            runs.step(assembler.pop_ready())  # what came before the damage is stepped first, as it was
             raise
         finally:
-            for topic, (n, error) in undecodable.items():   # counted, as the reader counts what it lost
-                warn(f"{path}: topic '{printable(topic)}': {n} message{'s' * (n != 1)} that could not be decoded "
-                     f"skipped (the first {error})")
+            for topic, (n, error) in undecodable.items():  # counted, as the reader counts what it lost
+                warn(
+                    f"{path}: topic '{printable(topic)}': {n} message{'s' * (n != 1)} that could not be decoded "
+                    f"skipped (the first {error})"
+                )
         runs.step(assembler.pop_ready(flush=True))
         runs.finish()
-    return OfflineResult(runs=runs.runs, counts=dict(assembler.counts), truth=truth,
-                         topics={n: t for t, (n, _) in topics.items()})
+    return OfflineResult(
+        runs=runs.runs, counts=dict(assembler.counts), truth=truth, topics={n: t for t, (n, _) in topics.items()}
+    )

@@ -8,9 +8,9 @@ The figures are built on :class:`matplotlib.figure.Figure` directly, not through
 global figure state, no backend to choose (saving renders with Agg), nothing to close.
 """
 
-from array import array
 import io
 import math
+from array import array
 from pathlib import Path
 
 from matplotlib import ticker
@@ -19,9 +19,9 @@ from matplotlib.figure import Figure
 # (index in Estimate.coefficients, name, unit): Cm_alpha per radian of angle of attack, Cl a
 # plain coefficient.
 COEFFICIENTS = ((1, "Cm_alpha", "1/rad"), (0, "Cl", "-"))
-SETTLED_FRACTION = 0.6      # the zoom without a Tf: the last 60% of the history
+SETTLED_FRACTION = 0.6  # the zoom without a Tf: the last 60% of the history
 T_LABEL = "t since first sample (s)"
-MIN_LABELS = 4              # labelled ticks an axis shows at least (ReadableLogLocator)
+MIN_LABELS = 4  # labelled ticks an axis shows at least (ReadableLogLocator)
 # One style per overlaid history, as the paper's Fig. 4 (solid: the present model, dotted: the K-model).
 STYLES = (("tab:blue", "-"), ("tab:orange", ":"), ("tab:purple", "--"), ("tab:brown", "-."))
 
@@ -52,7 +52,7 @@ def readable_log(ax):
     """A log y axis labelled by :class:`ReadableLogLocator` in plain numbers, unlabelled minor ticks."""
     ax.set_yscale("log")
     ax.yaxis.set_major_locator(ReadableLogLocator())
-    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda x, pos=None: f"{x:.6g}"))   # 1.005, 3e-05
+    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda x, pos=None: f"{x:.6g}"))  # 1.005, 3e-05
     ax.yaxis.set_minor_locator(ticker.LogLocator(subs="all", numticks=100))
     ax.yaxis.set_minor_formatter(ticker.NullFormatter())
 
@@ -73,6 +73,7 @@ def save(fig, path, dpi=80):
         fig.savefig(path, dpi=dpi)
         return
     from PIL import Image
+
     full = io.BytesIO()
     fig.savefig(full, format="png", dpi=dpi)
     full.seek(0)
@@ -83,8 +84,10 @@ def save(fig, path, dpi=80):
 def _parameter_scale(e):
     """The filter's parameter -> coefficient factor of an estimate (CN_alpha for the ratio model, 1
     for the K-model), read off the estimate itself; 1 when it cannot be told."""
-    pairs = zip(tuple(getattr(e, "coefficient_sigmas", ())) + tuple(getattr(e, "coefficients", ())),
-                tuple(getattr(e, "parameter_sigmas", ())) + tuple(getattr(e, "parameters", ())))
+    pairs = zip(
+        tuple(getattr(e, "coefficient_sigmas", ())) + tuple(getattr(e, "coefficients", ())),
+        tuple(getattr(e, "parameter_sigmas", ())) + tuple(getattr(e, "parameters", ())),
+    )
     for coefficient, parameter in pairs:
         if parameter and math.isfinite(parameter) and math.isfinite(coefficient):
             return coefficient / parameter
@@ -101,10 +104,10 @@ class History:
 
     def __init__(self):
         self.t = array("d")
-        self.value = (array("d"), array("d"))     # (Cl, Cm_alpha)
+        self.value = (array("d"), array("d"))  # (Cl, Cm_alpha)
         self.sigma = (array("d"), array("d"))
         self.eps = (array("d"), array("d"))
-        self.smoothed = (array("d"), array("d"))          # empty unless the smoother ran
+        self.smoothed = (array("d"), array("d"))  # empty unless the smoother ran
         self.smoothed_sigma = (array("d"), array("d"))
 
     def add(self, e, smoothed=None):
@@ -202,8 +205,12 @@ def plot_overlay(models, path, title, truth=None):
                 sigma_ax.plot(t, smoothed_sigma, color="tab:red", linestyle=style, label=f"{who}smoothed")
             if tf is not None:
                 for ax in axes[:, col]:
-                    ax.axvline(tf, color="g" if label is None else color, linewidth=0.8,
-                               label=f"{who}Tf {tf:.2f} s" if ax is top else None)
+                    ax.axvline(
+                        tf,
+                        color="g" if label is None else color,
+                        linewidth=0.8,
+                        label=f"{who}Tf {tf:.2f} s" if ax is top else None,
+                    )
         for ax in (top, zoom):
             if truth is not None:
                 ax.axhline(truth[i], color="k", linestyle="--", linewidth=1, label=f"truth {truth[i]:g}")

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from .core.flight_models import BIASES, INCIDENCE, PARAMETERS
 from .plot import STYLES, T_LABEL, History, band_limits, plain_linear, save, settled_from
 
-UNITS = {"cm_alpha": "1/rad", "cm_alpha3": "1/rad^3", **{b: "m/s^2" for b in BIASES}}    # others: plain coefficients
+UNITS = {"cm_alpha": "1/rad", "cm_alpha3": "1/rad^3", **dict.fromkeys(BIASES, "m/s^2")}  # others: plain coefficients
 NEEDED = ("run", "t_s", "cl", "cm_alpha", "cl_sigma", "cm_alpha_sigma", "eps_cl", "eps_cm_alpha", "converged")
 
 
@@ -95,8 +95,13 @@ def _step_scale(values, eps):
 def parameter_names(columns):
     """The estimated parameters of a run: every P with P_sigma and P_identified, in the filter's
     order (flight_models.PARAMETERS), whatever the columns' order."""
-    names = [c[:-len("_identified")] for c in columns if c.endswith("_identified")
-             and c[:-len("_identified")] in columns and f"{c[:-len('_identified')]}_sigma" in columns]
+    names = [
+        c[: -len("_identified")]
+        for c in columns
+        if c.endswith("_identified")
+        and c[: -len("_identified")] in columns
+        and f"{c[: -len('_identified')]}_sigma" in columns
+    ]
     return sorted(names, key=lambda n: PARAMETERS.index(n) if n in PARAMETERS else len(PARAMETERS))
 
 
@@ -148,7 +153,7 @@ def plot_parameters(models, path, truth=None):
     tfs = [tf for tf in (held_tf(c) for _, c in models) if tf is not None]
     for ax, name in zip(axes, names):
         if ax is not axes[0]:
-            ax.sharex(axes[0])                      # one time axis for every parameter
+            ax.sharex(axes[0])  # one time axis for every parameter
         unit = UNITS.get(name, "-")
         bands = []
         for m, (label, columns) in enumerate(models):
@@ -165,8 +170,7 @@ def plot_parameters(models, path, truth=None):
                 ax.axvspan(a, b, color=color, alpha=0.12, linewidth=0, label=f"{label}: not identified")
             if name in INCIDENCE and "cm_alpha_updated" in columns:
                 for a, b in spans(t, columns["cm_alpha_updated"] == 0):
-                    ax.axvspan(a, b, facecolor="none", edgecolor=color, hatch="//", linewidth=0,
-                               label=f"{label}: held")
+                    ax.axvspan(a, b, facecolor="none", edgecolor=color, hatch="//", linewidth=0, label=f"{label}: held")
         known = None if truth is None else truth.get(name)
         if known is not None:
             ax.axhline(known, color="k", linestyle="--", linewidth=1, label=f"truth {known:g}")
@@ -180,9 +184,9 @@ def plot_parameters(models, path, truth=None):
         ax.grid(True, linewidth=0.4)
         plain_linear(ax)
         handles, labels = ax.get_legend_handles_labels()
-        unique = dict(zip(labels, handles))                 # one legend entry per span kind, not per span
+        unique = dict(zip(labels, handles))  # one legend entry per span kind, not per span
         ax.legend(unique.values(), unique.keys(), loc="best", fontsize=7)
-    for ax, (label, columns) in zip(axes[len(names):], models):
+    for ax, (label, columns) in zip(axes[len(names) :], models):
         own = parameter_names(columns)
         c = correlation(columns, own)
         image = ax.imshow(c, vmin=-1, vmax=1, cmap="RdBu_r")
@@ -190,8 +194,15 @@ def plot_parameters(models, path, truth=None):
         ax.set_yticks(range(len(own)), own, fontsize=8)
         for i in range(len(own)):
             for j in range(len(own)):
-                ax.text(j, i, f"{c[i, j]:.2f}", ha="center", va="center", fontsize=6,
-                        color="w" if abs(c[i, j]) > 0.6 else "k")
+                ax.text(
+                    j,
+                    i,
+                    f"{c[i, j]:.2f}",
+                    ha="center",
+                    va="center",
+                    fontsize=6,
+                    color="w" if abs(c[i, j]) > 0.6 else "k",
+                )
         ax.set_title(f"{label}: correlation at t = {columns['t_s'][-1]:.3g} s (last estimate)", fontsize=9)
         ax.set_label(f"correlation {label}")
         bar = fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04)

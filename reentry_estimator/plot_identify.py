@@ -6,9 +6,20 @@ Built on :class:`matplotlib.figure.Figure` directly, as plot.py is (no pyplot st
 from matplotlib.figure import Figure
 from matplotlib.gridspec import GridSpec
 
-UNITS = {"u": "m/s", "v": "m/s", "w": "m/s", "p": "rad/s", "q": "rad/s", "r": "rad/s",
-         "a_x": "m/s^2", "a_y": "m/s^2", "a_z": "m/s^2", "phi": "rad", "theta": "rad"}
-COLUMNS = 3                 # outputs side by side: u v w, p q r, a_x a_y a_z, phi theta
+UNITS = {
+    "u": "m/s",
+    "v": "m/s",
+    "w": "m/s",
+    "p": "rad/s",
+    "q": "rad/s",
+    "r": "rad/s",
+    "a_x": "m/s^2",
+    "a_y": "m/s^2",
+    "a_z": "m/s^2",
+    "phi": "rad",
+    "theta": "rad",
+}
+COLUMNS = 3  # outputs side by side: u v w, p q r, a_x a_y a_z, phi theta
 
 
 def plot_fit(fit, path, title):

@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from .core.montecarlo import by_run, band, time_series
+from .core.montecarlo import band, by_run, time_series
 from .plot import plain_linear, readable_log, save, settled_from
 
 
@@ -33,7 +33,7 @@ def plot_histories(rows, path):
     fig = Figure(figsize=(10, 8))
     axes = fig.subplots(2, 1)
     colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
-    t_all = np.array(sorted({r["t_s"] for rs in runs.values() for r in rs}))     # a failed run has none
+    t_all = np.array(sorted({r["t_s"] for rs in runs.values() for r in rs}))  # a failed run has none
     start, from_tf = zoom_start(runs, t_all)
     lo, hi = [], []
     estimates, bounds, run_colors = [], [], []
@@ -52,8 +52,11 @@ def plot_histories(rows, path):
     # seconds to draw, most of the montecarlo command's time after its runs.
     for ax in axes:
         ax.add_collection(LineCollection(estimates, colors=run_colors, linewidths=0.6, alpha=0.8))
-        ax.add_collection(LineCollection(bounds, colors=[c for c in run_colors for _ in (0, 1)], linewidths=0.6,
-                                         linestyles=":", alpha=0.8))
+        ax.add_collection(
+            LineCollection(
+                bounds, colors=[c for c in run_colors for _ in (0, 1)], linewidths=0.6, linestyles=":", alpha=0.8
+            )
+        )
         ax.autoscale_view()
     for ax, label in zip(axes, ("Cm_alpha", "Cm_alpha zoom")):
         ax.axhline(truth, color="k", linewidth=1.2, label=f"truth {truth:g}")
@@ -85,23 +88,28 @@ def plot_consistency(rows, path, runs):
     t, n = ts["t"], ts["n"]
     fig = Figure(figsize=(10, 10))
     axes = fig.subplots(3, 1, sharex=True)
-    panels = (("nees_cm_alpha", n, "NEES Cm_alpha", "mean NEES of Cm_alpha (1 dof)"),
-              ("nees_state", ts["nees_state_dof"], "NEES state",
-               f"mean NEES of the states with a truth ({ts['nees_state_dof'][0] / n[0]:g} dof)"),
-              ("nis", ts["nis_dof"], "NIS", "mean NIS (dof: the measurements per update)"))
+    panels = (
+        ("nees_cm_alpha", n, "NEES Cm_alpha", "mean NEES of Cm_alpha (1 dof)"),
+        (
+            "nees_state",
+            ts["nees_state_dof"],
+            "NEES state",
+            f"mean NEES of the states with a truth ({ts['nees_state_dof'][0] / n[0]:g} dof)",
+        ),
+        ("nis", ts["nis_dof"], "NIS", "mean NIS (dof: the measurements per update)"),
+    )
     for ax, (key, dof, short, label) in zip(axes, panels):
         ok = dof > 0
         bands = np.array([band(k, d) for k, d in zip(n[ok], dof[ok])])
-        ax.fill_between(t[ok], bands[:, 0], bands[:, 1], color="C2", alpha=0.25,
-                        label=f"95% band, {runs} runs")
+        ax.fill_between(t[ok], bands[:, 0], bands[:, 1], color="C2", alpha=0.25, label=f"95% band, {runs} runs")
         ax.plot(t[ok], (dof[ok] / n[ok]), color="C2", linewidth=0.8, linestyle="--", label="expected (dof)")
         ax.plot(t[ok], ts[key][ok], color="C0", linewidth=1.0, label=label)
-        readable_log(ax)                     # 0.74 .. 1.30 read against 0.7, 0.8, ..., 1.3, not 0.8, 0.9, 1
+        readable_log(ax)  # 0.74 .. 1.30 read against 0.7, 0.8, ..., 1.3, not 0.8, 0.9, 1
         ax.set_ylabel(f"mean {short} (-)")
         ax.set_label(short)
         ax.grid(True, which="both", linewidth=0.4)
         ax.legend(loc="best", fontsize=8)
-        ax.set_xlabel("t (s)")                       # each its own, on the one time axis they share
+        ax.set_xlabel("t (s)")  # each its own, on the one time axis they share
         ax.tick_params(labelbottom=True)
     axes[0].set_title(f"Consistency over {runs} Monte Carlo runs")
     fig.tight_layout()

@@ -11,6 +11,7 @@ def config_dir():
         return source
     try:
         from ament_index_python.packages import get_package_share_directory
+
         return Path(get_package_share_directory("reentry_estimator")) / "config"
     except (ImportError, LookupError, OSError):
         return Path(sys.prefix) / "share" / "reentry_estimator" / "config"

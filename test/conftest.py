@@ -19,6 +19,7 @@ def loaded():
     """(case, estimator config, (groups, table-3 CN_alpha values)) from the three params files:
     the paper's form of the filter and its noise-free A (config/paper.yaml)."""
     from reentry_estimator.core import paper
+
     return paper.load(str(CASE_FILE), str(ESTIMATOR_FILE), str(PAPER_FILE))
 
 
@@ -32,6 +33,7 @@ def flight_case():
     """The Table 1 case as users get it (config/table1.yaml: accelerometer noise included)."""
     from reentry_estimator.core.case import read_case
     from reentry_estimator.core.params import load_params
+
     return read_case(load_params(str(CASE_FILE)))
 
 
@@ -40,6 +42,7 @@ def flight_cfg():
     """The estimator as users get it: the flight form of config/estimator.yaml."""
     from reentry_estimator.core.case import read_estimator
     from reentry_estimator.core.params import load_params
+
     return read_estimator(load_params(str(CASE_FILE), str(ESTIMATOR_FILE)))
 
 
@@ -61,24 +64,28 @@ def cn_alphas(loaded):
 @pytest.fixture(scope="session")
 def table2(case, cfg, groups):
     from reentry_estimator.core import paper
+
     return paper.run_table2(case, cfg, groups)
 
 
 @pytest.fixture(scope="session")
 def table3(case, cfg, cn_alphas):
     from reentry_estimator.core import paper
+
     return paper.run_table3(case, cfg, cn_alphas)
 
 
 @pytest.fixture(scope="session")
 def atmosphere_check(case, cfg):
     from reentry_estimator.core import paper
+
     return paper.run_atmosphere_check(case, cfg)
 
 
 def central_jacobian(fun, x, steps):
     """Central finite-difference Jacobian of fun (list -> sequence) at x, one step per component."""
     import numpy as np
+
     x = [float(v) for v in x]
     columns = []
     for j, h in enumerate(steps):
@@ -92,6 +99,7 @@ def central_jacobian(fun, x, steps):
 def column_relative_error(J, J_fd):
     """Largest |J - J_fd| of each column over that column's scale (max |entry| of either)."""
     import numpy as np
+
     scale = np.maximum(np.abs(J).max(axis=0), np.abs(J_fd).max(axis=0))
     err = np.abs(J - J_fd).max(axis=0)
     return np.where(scale > 0, err / np.where(scale > 0, scale, 1.0), err)

@@ -24,25 +24,27 @@ import pytest
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
-import rclpy  # noqa: E402  (a hard requirement: an import that fails must fail the tests, not skip them)
+import functools
+import operator
 
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.experimental import EventsExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from reentry_estimator.core.case import read_case, read_estimator  # noqa: E402
-from reentry_estimator.core.estimator import Estimator, Sample, flight_samples  # noqa: E402
-from reentry_estimator.core.params import load_params  # noqa: E402
-from reentry_estimator.core.truth import simulate  # noqa: E402
-from reentry_estimator.messages import convert  # noqa: E402
+from reentry_estimator.core.case import read_case, read_estimator
+from reentry_estimator.core.estimator import Estimator, Sample, flight_samples
+from reentry_estimator.core.params import load_params
+from reentry_estimator.core.truth import simulate
+from reentry_estimator.messages import convert
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 EXECUTORS = {"single": SingleThreadedExecutor, "events": EventsExecutor}
 INPUT_TOPICS = ("imu", "velocity", "lateral_acceleration", "altitude")
-GLOBAL_INPUTS = ["--ros-args"] + sum((["-r", f"{t}:=/{t}"] for t in INPUT_TOPICS), [])
+GLOBAL_INPUTS = ["--ros-args"] + functools.reduce(operator.iadd, (["-r", f"{t}:=/{t}"] for t in INPUT_TOPICS), [])
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OUTPUTS = {  # recorded estimator outputs: topic -> message type
@@ -77,6 +79,7 @@ def next_domain_id():
 
 # Parameters and the offline core.
 
+
 def file_params(*names):
     return load_params(*(CONFIG / n for n in names))
 
@@ -106,6 +109,7 @@ def offline(cfg, samples):
 
 # Messages.
 
+
 def flight_messages(case=None, start_time=0.0):
     """Per sample k: {topic: message} as the simulator publishes them (IMU, velocity, both exos)."""
     case = case or table1_case()
@@ -114,14 +118,23 @@ def flight_messages(case=None, start_time=0.0):
     frame = "base_link_frd"
     out = []
     for k, s in enumerate(samples):
-        out.append({
-            "imu": convert.imu_message(s.stamp, frame, s.measured[3:], f.measured_specific_force[k],
-                                       case.sigma_rate ** 2, case.sigma_specific_force ** 2),
-            "velocity": convert.velocity_message(s.stamp, frame, s.measured[:3], s.measured[3:],
-                                                 case.sigma_velocity ** 2, case.sigma_rate ** 2),
-            "lateral_acceleration": convert.lateral_message(s.stamp, frame, *f.measured_lateral[k]),
-            "altitude": convert.altitude_message(s.stamp, s.altitude),
-        })
+        out.append(
+            {
+                "imu": convert.imu_message(
+                    s.stamp,
+                    frame,
+                    s.measured[3:],
+                    f.measured_specific_force[k],
+                    case.sigma_rate**2,
+                    case.sigma_specific_force**2,
+                ),
+                "velocity": convert.velocity_message(
+                    s.stamp, frame, s.measured[:3], s.measured[3:], case.sigma_velocity**2, case.sigma_rate**2
+                ),
+                "lateral_acceleration": convert.lateral_message(s.stamp, frame, *f.measured_lateral[k]),
+                "altitude": convert.altitude_message(s.stamp, s.altitude),
+            }
+        )
     return out
 
 
@@ -132,20 +145,32 @@ def sample_from_messages(imu, velocity, lateral=None, altitude=None):
     assert vstamp == stamp, (vstamp, stamp)
     a = convert.lateral_from_vector(lateral)[1][0] if lateral is not None else math.nan
     h = convert.altitude_from_point(altitude)[1][0] if altitude is not None else math.nan
-    return Sample(stamp=stamp, measured=tuple(vel) + tuple(rates), lateral_acceleration=a, altitude=h,
-                  specific_force=extras["specific_force"], attitude=extras["attitude"])
+    return Sample(
+        stamp=stamp,
+        measured=tuple(vel) + tuple(rates),
+        lateral_acceleration=a,
+        altitude=h,
+        specific_force=extras["specific_force"],
+        attitude=extras["attitude"],
+    )
 
 
 def samples_from_messages(per_sample):
-    return [sample_from_messages(m["imu"], m["velocity"], m.get("lateral_acceleration"), m.get("altitude"))
-            for m in per_sample]
+    return [
+        sample_from_messages(m["imu"], m["velocity"], m.get("lateral_acceleration"), m.get("altitude"))
+        for m in per_sample
+    ]
 
 
 def join_recorded(imu, velocity, lateral, altitude):
     """Recorded simulator messages (lists, any order) -> per-sample dicts in stamp order."""
     by_stamp = {}
-    for topic, msgs in (("imu", imu), ("velocity", velocity), ("lateral_acceleration", lateral),
-                        ("altitude", altitude)):
+    for topic, msgs in (
+        ("imu", imu),
+        ("velocity", velocity),
+        ("lateral_acceleration", lateral),
+        ("altitude", altitude),
+    ):
         for m in msgs:
             slot = by_stamp.setdefault(convert.from_time(m.header.stamp), {})
             assert topic not in slot, f"two {topic} messages at stamp {m.header.stamp}"
@@ -154,6 +179,7 @@ def join_recorded(imu, velocity, lateral, altitude):
 
 
 # Estimates as published, and their comparison with the offline core.
+
 
 def published_estimates(rec, prefix=""):
     """[(stamp, coefficients(3), sigmas(3), state(6), covariance(36))] from a Recorder's lists."""
@@ -164,22 +190,31 @@ def published_estimates(rec, prefix=""):
         stamp = convert.from_time(mc.header.stamp)
         assert convert.from_time(ms.header.stamp) == stamp == convert.from_time(mst.header.stamp)
         tw = mst.twist.twist
-        out.append((stamp, (mc.vector.x, mc.vector.y, mc.vector.z), (ms.vector.x, ms.vector.y, ms.vector.z),
-                    (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z),
-                    tuple(float(v) for v in mst.twist.covariance)))
+        out.append(
+            (
+                stamp,
+                (mc.vector.x, mc.vector.y, mc.vector.z),
+                (ms.vector.x, ms.vector.y, ms.vector.z),
+                (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z),
+                tuple(float(v) for v in mst.twist.covariance),
+            )
+        )
     return out
 
 
 def expected_estimates(reference, cn_alpha):
     """The offline run in the form of published_estimates."""
-    return [(e.stamp, (*e.coefficients, cn_alpha), (*e.coefficient_sigmas, 0.0), tuple(e.state), tuple(P))
-            for e, P in reference]
+    return [
+        (e.stamp, (*e.coefficients, cn_alpha), (*e.coefficient_sigmas, 0.0), tuple(e.state), tuple(P))
+        for e, P in reference
+    ]
 
 
 def max_difference(published, expected):
     """Largest |a - b| / max(1, |b|) over every number; asserts the stamps agree one to one."""
-    assert [p[0] for p in published] == [e[0] for e in expected], \
+    assert [p[0] for p in published] == [e[0] for e in expected], (
         f"stamps differ: {len(published)} published vs {len(expected)} offline"
+    )
     worst = 0.0
     for p, e in zip(published, expected):
         for pa, ea in zip(p[1:], e[1:]):
@@ -189,6 +224,7 @@ def max_difference(published, expected):
 
 
 # Nodes.
+
 
 class Recorder(Node):
     """Subscribes to the given {topic: type} with reliable depth-1000 QoS and keeps every message."""
@@ -208,8 +244,12 @@ class Feeder(Node):
 
     def __init__(self, name="feeder", context=None):
         super().__init__(name, context=context)
-        kinds = {"imu": convert.Imu, "velocity": convert.TwistWithCovarianceStamped,
-                 "lateral_acceleration": convert.Vector3Stamped, "altitude": convert.PointStamped}
+        kinds = {
+            "imu": convert.Imu,
+            "velocity": convert.TwistWithCovarianceStamped,
+            "lateral_acceleration": convert.Vector3Stamped,
+            "altitude": convert.PointStamped,
+        }
         self.pubs = {t: self.create_publisher(kinds[t], "/" + t, RELIABLE) for t in INPUT_TOPICS}
 
     def publish(self, topic, msg):
@@ -231,8 +271,11 @@ class Graph:
         self.nodes = []
         try:
             rclpy.init(context=self.context, domain_id=self.domain_id)
-            self.executor = EXECUTORS[executor](context=self.context) if isinstance(executor, str) \
+            self.executor = (
+                EXECUTORS[executor](context=self.context)
+                if isinstance(executor, str)
                 else executor(context=self.context)
+            )
         except BaseException:
             self.close()
             raise
@@ -252,8 +295,9 @@ class Graph:
         deadline = time.monotonic() + timeout
         while not condition():
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout} s (wall clock) waiting for "
-                                     f"{what() if callable(what) else what}")
+                raise AssertionError(
+                    f"timed out after {timeout} s (wall clock) waiting for {what() if callable(what) else what}"
+                )
             self.executor.spin_once(timeout_sec=0.01)
 
     def spin_for(self, seconds):
@@ -262,8 +306,11 @@ class Graph:
             self.executor.spin_once(timeout_sec=0.01)
 
     def wait_matched(self, publishers, timeout=10.0):
-        self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in publishers), timeout,
-                        f"subscribers to {', '.join(p.topic_name for p in publishers)}")
+        self.spin_until(
+            lambda: all(p.get_subscription_count() > 0 for p in publishers),
+            timeout,
+            f"subscribers to {', '.join(p.topic_name for p in publishers)}",
+        )
 
     def call(self, client, request, timeout=10.0):
         """A service call answered in this graph's executor, with a deadline."""
@@ -277,17 +324,17 @@ class Graph:
         if self.executor is not None:
             try:
                 self.executor.shutdown()
-            except Exception as error:  # noqa: BLE001 - report, but keep tearing down
+            except Exception as error:
                 errors.append(error)
         for node in reversed(self.nodes):
             try:
                 node.destroy_node()
-            except Exception as error:  # noqa: BLE001
+            except Exception as error:
                 errors.append(error)
         self.nodes = []
         rclpy.try_shutdown(context=self.context)
         if self._lock is not None:
-            self._lock.close()      # releases the domain id
+            self._lock.close()  # releases the domain id
             self._lock = None
         if errors:
             raise errors[0]
@@ -317,6 +364,7 @@ def graph(make_graph):
 def estimator_node(g, model="ratio", namespace=None, sim_time=False, **params):
     """An EstimatorNode in graph ``g``; params as name__with__dots=value."""
     from reentry_estimator.nodes.estimator import EstimatorNode
+
     values = {"use_sim_time": sim_time, "estimator.model": model}
     values.update({k.replace("__", "."): v for k, v in params.items()})
     kwargs = dict(parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
@@ -340,6 +388,7 @@ def recorded_estimators(g, models, sim_time=True, topics=None, **params):
 
 def simulator_node(g, rate_factor=0.0, **params):
     from reentry_estimator.nodes.simulator import SimulatorNode
+
     overrides = [Parameter("simulator.rate_factor", value=float(rate_factor))]
     overrides += [Parameter(k.replace("__", "."), value=v) for k, v in params.items()]
     return g.node(SimulatorNode, parameter_overrides=overrides)
@@ -352,21 +401,29 @@ def simulator_when_matched(g, wanted, rate_factor=0.0, **params):
     lost: ``wanted`` maps publisher attributes (pub_imu, pub_clock, ...) to subscriber counts.
     """
     from reentry_estimator.nodes.simulator import SimulatorNode
+
     overrides = [Parameter("simulator.rate_factor", value=float(rate_factor))]
     overrides += [Parameter(k.replace("__", "."), value=v) for k, v in params.items()]
     sim = SimulatorNode(context=g.context, parameter_overrides=overrides)
     g.nodes.append(sim)
     pubs = [(sim.pub_clock if name == "/clock" else sim.publishers_by_topic[name], n) for name, n in wanted.items()]
-    g.spin_until(lambda: all(p.get_subscription_count() >= n for p, n in pubs), 10.0,
-                 "the simulator's subscribers: " + ", ".join(f"{n} on {p.topic_name}" for p, n in pubs))
+    g.spin_until(
+        lambda: all(p.get_subscription_count() >= n for p, n in pubs),
+        10.0,
+        "the simulator's subscribers: " + ", ".join(f"{n} on {p.topic_name}" for p, n in pubs),
+    )
     g.executor.add_node(sim)
     return sim
 
 
 def sim_wanted(models, sim_time=True, extra=0):
     """Subscriber counts for simulator_when_matched: estimators of ``models`` (+ ``extra`` recorders)."""
-    wanted = {"imu": len(models) + extra, "velocity": len(models) + extra,
-              "lateral_acceleration": extra, "altitude": models.count("kelsey") + extra}
+    wanted = {
+        "imu": len(models) + extra,
+        "velocity": len(models) + extra,
+        "lateral_acceleration": extra,
+        "altitude": models.count("kelsey") + extra,
+    }
     if sim_time:
         wanted["/clock"] = len(models)
     return {k: v for k, v in wanted.items() if v}

@@ -12,12 +12,14 @@ import struct
 from pathlib import Path
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 from rclpy.serialization import serialize_message
+from ros_fixtures import flight_messages, table1_case
 
 from reentry_estimator import offline
 from reentry_estimator.bag import cdr
-from reentry_estimator.bag.messages import decode
 from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.messages import decode
 from reentry_estimator.bag.reader import BagMessage, BagReader
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.assembler import read_assembler
@@ -26,11 +28,8 @@ from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import quaternion_from_euler
 from reentry_estimator.messages import convert
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-from ros_fixtures import flight_messages, table1_case
-
 REPO = Path(__file__).resolve().parents[1]
-FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
+FIXTURES = Path(__file__).resolve().parent / "fixtures"  # copies of ../shared/fixtures (README there)
 FRAMES = ["", "a", "ab", "abc", "abcd", "abcde", "abcdef", "abcdefg", "base_link_frd", "bäse"]
 
 
@@ -39,14 +38,15 @@ def assert_same(light, full, where):
     if hasattr(light, "_fields"):
         for name in light._fields:
             assert_same(getattr(light, name), getattr(full, name), f"{where}.{name}")
-    elif isinstance(light, tuple):       # a fixed array: rclpy gives a numpy array of float64
+    elif isinstance(light, tuple):  # a fixed array: rclpy gives a numpy array of float64
         assert len(light) == len(full), where
         for i, (a, b) in enumerate(zip(light, full)):
-            assert type(a) is float and (a == b or math.isnan(a) and math.isnan(b)), f"{where}[{i}]: {a!r} {b!r}"
+            assert type(a) is float and (a == b or (math.isnan(a) and math.isnan(b))), f"{where}[{i}]: {a!r} {b!r}"
     else:
         assert type(light) is type(full), f"{where}: {type(light)} vs {type(full)}"
-        assert light == full or isinstance(light, float) and math.isnan(light) and math.isnan(full), \
+        assert light == full or (isinstance(light, float) and math.isnan(light) and math.isnan(full)), (
             f"{where}: {light!r} vs {full!r}"
+        )
 
 
 def compare_bag(bag):
@@ -68,9 +68,14 @@ def layouts(tmp_path_factory):
     """A bag of 41 samples with every input type and layout: the IMU with and without its
     orientation, the velocity as each of its three types, frame ids of lengths 0 to 13 and UTF-8."""
     bag = tmp_path_factory.mktemp("cdr") / "layouts"
-    types = {"/imu": convert.Imu, "/velocity": convert.TwistWithCovarianceStamped,
-             "/twist": convert.TwistStamped, "/odom": convert.Odometry,
-             "/lateral_acceleration": convert.Vector3Stamped, "/altitude": convert.PointStamped}
+    types = {
+        "/imu": convert.Imu,
+        "/velocity": convert.TwistWithCovarianceStamped,
+        "/twist": convert.TwistStamped,
+        "/odom": convert.Odometry,
+        "/lateral_acceleration": convert.Vector3Stamped,
+        "/altitude": convert.PointStamped,
+    }
     with BagWriter(bag) as out:
         for topic, cls in types.items():
             out.add_topic(topic, convert.type_name(cls))
@@ -84,9 +89,14 @@ def layouts(tmp_path_factory):
                 o = m["imu"].orientation
                 o.x, o.y, o.z, o.w = quaternion_from_euler(0.01 * k, -0.02, 0.3)
             odom = convert.velocity_as(convert.Odometry, m["velocity"], world_frame_id=child)
-            for topic, msg in (("/imu", m["imu"]), ("/velocity", m["velocity"]),
-                               ("/twist", convert.velocity_as(convert.TwistStamped, m["velocity"])), ("/odom", odom),
-                               ("/lateral_acceleration", m["lateral_acceleration"]), ("/altitude", m["altitude"])):
+            for topic, msg in (
+                ("/imu", m["imu"]),
+                ("/velocity", m["velocity"]),
+                ("/twist", convert.velocity_as(convert.TwistStamped, m["velocity"])),
+                ("/odom", odom),
+                ("/lateral_acceleration", m["lateral_acceleration"]),
+                ("/altitude", m["altitude"]),
+            ):
                 out.write(topic, msg, stamp)
     return bag
 
@@ -115,22 +125,25 @@ def imu_data(frame_id="base_link_frd"):
 def with_frame_bytes(data, raw):
     """``data`` (an Imu of frame id 'base_link_frd') with the frame id's bytes replaced by ``raw``,
     its length field unchanged."""
-    return data[:16] + raw + data[16 + len(raw):]
+    return data[:16] + raw + data[16 + len(raw) :]
 
 
-@pytest.mark.parametrize("why, data", [
-    ("big-endian encapsulation", b"\x00\x00" + imu_data()[2:]),
-    ("encapsulation options", imu_data()[:3] + b"\x01" + imu_data()[4:]),
-    ("XCDR2 encapsulation", b"\x00\x07" + imu_data()[2:]),
-    ("a byte short", imu_data()[:-1]),
-    ("a byte over", imu_data() + b"\x00"),
-    ("the header only", imu_data()[:16]),
-    ("no NUL after the frame id", with_frame_bytes(imu_data(), b"base_link_frdX")),
-    ("a NUL inside the frame id", with_frame_bytes(imu_data(), b"base\x00link_frd\x00")),
-    ("not UTF-8", with_frame_bytes(imu_data(), b"base_link_fr\xff\x00")),
-    ("a frame id past the end", imu_data()[:12] + struct.pack("<I", 1 << 20) + imu_data()[16:]),
-    ("an empty string without its NUL", imu_data()[:12] + struct.pack("<I", 0) + imu_data()[16:]),
-])
+@pytest.mark.parametrize(
+    "why, data",
+    [
+        ("big-endian encapsulation", b"\x00\x00" + imu_data()[2:]),
+        ("encapsulation options", imu_data()[:3] + b"\x01" + imu_data()[4:]),
+        ("XCDR2 encapsulation", b"\x00\x07" + imu_data()[2:]),
+        ("a byte short", imu_data()[:-1]),
+        ("a byte over", imu_data() + b"\x00"),
+        ("the header only", imu_data()[:16]),
+        ("no NUL after the frame id", with_frame_bytes(imu_data(), b"base_link_frdX")),
+        ("a NUL inside the frame id", with_frame_bytes(imu_data(), b"base\x00link_frd\x00")),
+        ("not UTF-8", with_frame_bytes(imu_data(), b"base_link_fr\xff\x00")),
+        ("a frame id past the end", imu_data()[:12] + struct.pack("<I", 1 << 20) + imu_data()[16:]),
+        ("an empty string without its NUL", imu_data()[:12] + struct.pack("<I", 0) + imu_data()[16:]),
+    ],
+)
 def test_what_it_does_not_take_is_left_to_rclpy(why, data):
     """None from cdr; offline's decoding then gives rclpy's message, or its error naming the place."""
     assert cdr.decode("sensor_msgs/msg/Imu", data) is None, why
@@ -151,8 +164,15 @@ def test_other_types_are_left_to_rclpy():
 
 def estimates(bag, cfg, inputs, remaps):
     result = offline.estimate_bag(bag, cfg, inputs, remaps=remaps, keep=True)
-    return [(e.stamp, e.x, e.P.tobytes(), e.nis, e.coefficients, e.coefficient_sigmas, e.converged)
-            for run in result.runs for e in run.estimates], result.counts, result.truth
+    return (
+        [
+            (e.stamp, e.x, e.P.tobytes(), e.nis, e.coefficients, e.coefficient_sigmas, e.converged)
+            for run in result.runs
+            for e in run.estimates
+        ],
+        result.counts,
+        result.truth,
+    )
 
 
 @pytest.mark.parametrize("velocity", ["/velocity", "/twist", "/odom"])

@@ -11,10 +11,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator import cli
-from reentry_estimator.bag.messages import decode
 from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.messages import decode
 from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core import paper
 from reentry_estimator.core.assembler import read_assembler
@@ -24,18 +25,17 @@ from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 from reentry_estimator.offline import HEALTH_COLUMNS, estimate_bag
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
 GROUPS = range(1, 8)
-FIXTURES = Path(__file__).resolve().parent / "fixtures"   # copies of ../shared/fixtures (README there)
+FIXTURES = Path(__file__).resolve().parent / "fixtures"  # copies of ../shared/fixtures (README there)
 
 
 def load_make_fixtures():
     """bags/make_fixtures.py as a module, without leaving its bytecode in bags/ (where the test
     below compares the folder's listing) whatever PYTHONDONTWRITEBYTECODE says."""
     import importlib.util
+
     spec = importlib.util.spec_from_file_location("make_fixtures", BAGS / "make_fixtures.py")
     module = importlib.util.module_from_spec(spec)
     writes, sys.dont_write_bytecode = sys.dont_write_bytecode, True
@@ -78,8 +78,7 @@ def test_table2_from_the_bags_alone_is_the_cores_table2(case, table2, number, mo
     paper's acceptance (Cm_alpha within 1%, Cl within 2e-4, Tf within 0.15 s)."""
     params = group_params(number)
     params["estimator.model"] = model
-    result = estimate_bag(BAGS / f"table2_group{number}", read_estimator(params), read_assembler(params),
-                          keep=True)
+    result = estimate_bag(BAGS / f"table2_group{number}", read_estimator(params), read_assembler(params), keep=True)
     (run,) = result.runs
     core = table2[number][model]
     assert run.k == core.k and run.tf == pytest.approx(core.tf, abs=1e-12)
@@ -106,24 +105,53 @@ def test_a_recorded_flight_estimates_as_the_flight_itself(flight_case, flight_cf
     assert len(run.estimates) == len(reference)
     for ours, theirs in zip(run.estimates, reference):
         assert ours.stamp == theirs.stamp and ours.converged == theirs.converged
-        for a, b in zip(ours.coefficients + ours.coefficient_sigmas + ours.state,
-                        theirs.coefficients + theirs.coefficient_sigmas + theirs.state):
+        for a, b in zip(
+            ours.coefficients + ours.coefficient_sigmas + ours.state,
+            theirs.coefficients + theirs.coefficient_sigmas + theirs.state,
+        ):
             assert a == pytest.approx(b, rel=1e-12, abs=1e-15)
 
 
 def test_estimate_writes_the_history_and_its_plot(tmp_path, capsys):
     out = tmp_path / "out"
-    assert cli.main(["estimate", str(BAGS / "table2_group1"), "--model", "kelsey", "--out", str(out),
-                     "--params-file", str(CASE_FILE), "--params-file", str(ESTIMATOR_FILE),
-                     "--params-file", str(BAGS / "table2_group1.yaml")]) == 0
+    assert (
+        cli.main(
+            [
+                "estimate",
+                str(BAGS / "table2_group1"),
+                "--model",
+                "kelsey",
+                "--out",
+                str(out),
+                "--params-file",
+                str(CASE_FILE),
+                "--params-file",
+                str(ESTIMATOR_FILE),
+                "--params-file",
+                str(BAGS / "table2_group1.yaml"),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "kelsey model" in text and "Tf 0.660 s (k = 33)" in text and "at convergence" in text
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
     # The paper's form estimates Eq. 21's pair: their columns beyond HISTORY_COLUMNS, and their correlation.
-    assert tuple(rows[0]) == cli.HISTORY_COLUMNS + (
-        "cl_prior_sigma", "cl_ratio_sigma", "cl_identified", "cm_alpha_prior_sigma", "cm_alpha_ratio_sigma",
-        "cm_alpha_identified", "corr_cl_cm_alpha") + HEALTH_COLUMNS
+    assert (
+        tuple(rows[0])
+        == cli.HISTORY_COLUMNS
+        + (
+            "cl_prior_sigma",
+            "cl_ratio_sigma",
+            "cl_identified",
+            "cm_alpha_prior_sigma",
+            "cm_alpha_ratio_sigma",
+            "cm_alpha_identified",
+            "corr_cl_cm_alpha",
+        )
+        + HEALTH_COLUMNS
+    )
     assert len(rows) == 100 and {r["run"] for r in rows} == {"1"}
     assert [int(r["k"]) for r in rows] == list(range(1, 101))
     assert math.isclose(float(rows[-1]["cm_alpha"]) / float(rows[-1]["cm_alpha_ratio"]), 4.0)
@@ -133,6 +161,7 @@ def test_estimate_writes_the_history_and_its_plot(tmp_path, capsys):
 def test_a_looping_recording_gives_one_run_per_pass(tmp_path):
     """Two passes of one flight in one bag (time goes back): two identical runs."""
     from reentry_estimator.bag.writer import BagWriter
+
     bag = tmp_path / "twice"
     with BagReader(BAGS / "table2_group1") as src, BagWriter(bag) as dst:
         for topic in src.topics.values():
@@ -150,11 +179,14 @@ def test_a_looping_recording_gives_one_run_per_pass(tmp_path):
         assert [e.coefficients for e in run.estimates] == [e.coefficients for e in one.estimates]
 
 
-@pytest.mark.parametrize("argv, named", [
-    (["estimate", "/nonexistent/bag"], "/nonexistent/bag"),
-    (["simulate", "--out", str(BAGS / "table2_group1")], "table2_group1"),
-    (["estimate", str(BAGS / "table2_group1"), "--remap", "nonsense"], "FROM:=TO"),
-])
+@pytest.mark.parametrize(
+    "argv, named",
+    [
+        (["estimate", "/nonexistent/bag"], "/nonexistent/bag"),
+        (["simulate", "--out", str(BAGS / "table2_group1")], "table2_group1"),
+        (["estimate", str(BAGS / "table2_group1"), "--remap", "nonsense"], "FROM:=TO"),
+    ],
+)
 def test_command_errors_exit_2_naming_the_culprit(argv, named, capsys):
     assert cli.main(argv) == 2
     assert named in capsys.readouterr().err
@@ -165,16 +197,23 @@ def test_a_real_imu_bag_without_our_inputs_says_which_topics_are_missing(capsys)
     assert cli.main(["estimate", str(bag), "--remap", "/imu/data:=/imu"]) == 2
     err = capsys.readouterr().err
     assert "'/velocity'" in err and "/imu/data" in err
-    assert "'/lateral_acceleration'" not in err           # the flight form takes A from the IMU
+    assert "'/lateral_acceleration'" not in err  # the flight form takes A from the IMU
     assert "'/imu'" not in err.split("(topics:")[0]
 
 
 def test_a_remapped_input_of_the_wrong_type_is_refused(tmp_path):
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
-    with pytest.raises(BagError, match="truth/coefficients.*Vector3Stamped.*TwistWithCovarianceStamped or "
-                                       "geometry_msgs/msg/TwistStamped or nav_msgs/msg/Odometry"):
-        estimate_bag(BAGS / "table2_group1", read_estimator(params), read_assembler(params),
-                     remaps=["/truth/coefficients:=/velocity"])
+    with pytest.raises(
+        BagError,
+        match=r"truth/coefficients.*Vector3Stamped.*TwistWithCovarianceStamped or "
+        "geometry_msgs/msg/TwistStamped or nav_msgs/msg/Odometry",
+    ):
+        estimate_bag(
+            BAGS / "table2_group1",
+            read_estimator(params),
+            read_assembler(params),
+            remaps=["/truth/coefficients:=/velocity"],
+        )
 
 
 def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):
@@ -188,8 +227,8 @@ def test_estimate_smooth_adds_the_smoothed_history(tmp_path, capsys):
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
     header = tuple(rows[0])
-    assert header[:len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS and len(rows) == 100
-    assert header[-len(cli.SMOOTHED_COLUMNS) - len(HEALTH_COLUMNS):-len(HEALTH_COLUMNS)] == cli.SMOOTHED_COLUMNS
+    assert header[: len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS and len(rows) == 100
+    assert header[-len(cli.SMOOTHED_COLUMNS) - len(HEALTH_COLUMNS) : -len(HEALTH_COLUMNS)] == cli.SMOOTHED_COLUMNS
     for r in rows:
         assert float(r["cm_alpha_smoothed_sigma"]) <= float(r["cm_alpha_sigma"]) * (1 + 1e-9)
     assert float(rows[-1]["cm_alpha_smoothed"]) == pytest.approx(float(rows[-1]["cm_alpha"]), rel=1e-12)
@@ -202,6 +241,7 @@ def test_covariances_from_the_messages_include_the_accelerometers(tmp_path, flig
     acceleration covariances and the velocity's. The simulator writes the sigmas the filter's
     parameters hold, so both sources agree exactly; a bag claiming noisier accelerometers does not."""
     import dataclasses
+
     bag = tmp_path / "flight"
     assert cli.main(["simulate", "--out", str(bag)]) == 0
     params = load_params(CASE_FILE, ESTIMATOR_FILE)

@@ -28,23 +28,24 @@ from collections import Counter, defaultdict
 import pytest
 import yaml
 from mcap.reader import make_reader
+from test_bag_integrity import REPO, chunk_indexes, message_records, params, rosbag2_layout
 
 from reentry_estimator.bag.errors import BagError
 from reentry_estimator.bag.reader import BagReader
-from reentry_estimator.core.errors import FAILURES
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
+from reentry_estimator.core.errors import FAILURES
 from reentry_estimator.offline import estimate_bag
 
-from test_bag_integrity import REPO, chunk_indexes, message_records, params, rosbag2_layout
-
 SEED = 9
-MUTANTS = 256           # per variant
-TIME_LIMIT = 10.0          # s per mutant; the whole test takes well under a minute
-ESTIMATE_ERRORS = (*FAILURES, OSError)    # what `estimate` reports in one line (cli._command's set)
+MUTANTS = 256  # per variant
+TIME_LIMIT = 10.0  # s per mutant; the whole test takes well under a minute
+ESTIMATE_ERRORS = (*FAILURES, OSError)  # what `estimate` reports in one line (cli._command's set)
 # rosbags imports lark (deprecated sre_parse); a damaged payload can overflow the filter's arithmetic.
-pytestmark = [pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
-              pytest.mark.filterwarnings("ignore::RuntimeWarning")]
+pytestmark = [
+    pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
+    pytest.mark.filterwarnings("ignore::RuntimeWarning"),
+]
 
 
 class Hang(BaseException):
@@ -66,7 +67,7 @@ class Original:
         with open(path, "rb") as handle:
             topics = {c.id: c.topic for c in make_reader(handle).get_summary().channels.values()}
         self.records = [r for c in self.chunks for r in message_records(self.data, c)]
-        self.spans = []       # (start, end, (topic, log time)): a message's sequence, publish time and data
+        self.spans = []  # (start, end, (topic, log time)): a message's sequence, publish time and data
         for at, length in self.records:
             body = at + 9
             channel_id, _, log_time = struct.unpack_from("<HIQ", self.data, body)
@@ -79,7 +80,7 @@ class Original:
         for offset in offsets:
             i = bisect.bisect_right(self.starts, offset) - 1
             start, end, message = self.spans[i] if i >= 0 else (0, 0, None)
-            if offset < end and not start + 4 <= offset < start + 12:    # not its log time
+            if offset < end and not start + 4 <= offset < start + 12:  # not its log time
                 found.add(message)
         return found
 
@@ -102,7 +103,7 @@ def mutants(original, rng):
         changed = None
         text = meta
         if kind == "truncate":
-            m = m[:rng.randrange(size)]
+            m = m[: rng.randrange(size)]
         elif kind == "flip":
             changed = sorted({rng.randrange(size) for _ in range(rng.choice((1, 1, 2, 3)))})
             for offset in changed:
@@ -122,10 +123,10 @@ def mutants(original, rng):
             records = message_records(data, chunk)
             j = rng.randrange(len(records) - 1)
             (a, la), (b, lb) = records[j], records[j + 1]
-            first, second = data[a:a + 9 + la], data[b:b + 9 + lb]
+            first, second = data[a : a + 9 + la], data[b : b + 9 + lb]
             if kind == "swap":
-                m[a:b + 9 + lb] = second + first
-            else:      # inserted after itself; the chunk's lengths are made to fit, the file's not
+                m[a : b + 9 + lb] = second + first
+            else:  # inserted after itself; the chunk's lengths are made to fit, the file's not
                 m[a:a] = first
                 at = chunk.chunk_start_offset
                 for offset in (at + 1, at + 25, at + 33 + 4 + 4 + len(chunk.compression)):
@@ -138,15 +139,25 @@ def mutants(original, rng):
 def mutate_metadata(meta, name, rng):
     way = rng.randrange(6)
     if way == 0:
-        return meta[:rng.randrange(len(meta))]
+        return meta[: rng.randrange(len(meta))]
     if way == 1:
         at = rng.randrange(len(meta))
-        return meta[:at] + chr(rng.randrange(32, 127)) + meta[at + 1:]
+        return meta[:at] + chr(rng.randrange(32, 127)) + meta[at + 1 :]
     document = yaml.safe_load(meta)
     info = document["rosbag2_bagfile_information"]
     if way == 2:
-        info["relative_file_paths"] = rng.choice([[name, name], [name, f"./{name}"], ["../" * 4 + "etc/passwd"],
-                                                  [name, "missing_1.mcap"], [], "bag_0.mcap", [None], ["/" + name]])
+        info["relative_file_paths"] = rng.choice(
+            [
+                [name, name],
+                [name, f"./{name}"],
+                ["../" * 4 + "etc/passwd"],
+                [name, "missing_1.mcap"],
+                [],
+                "bag_0.mcap",
+                [None],
+                ["/" + name],
+            ]
+        )
     elif way == 3:
         del info[rng.choice(sorted(info))]
     elif way == 4:
@@ -205,9 +216,15 @@ def run_mutant(folder, original, kind, data, text, changed, cfg, inputs):
         reader = "error" if "\n" not in str(error) else f"FAIL error of several lines: {error!r}"
     else:
         why, different = altered(got, original)
-        reader = f"FAIL silently wrong read ({kind}): {why}" if why is not None else \
-            "whole" if not different else "payload" if different <= touched else \
-            f"FAIL silently wrong read ({kind}): {sorted(different - touched)[:3]} changed"
+        reader = (
+            f"FAIL silently wrong read ({kind}): {why}"
+            if why is not None
+            else "whole"
+            if not different
+            else "payload"
+            if different <= touched
+            else f"FAIL silently wrong read ({kind}): {sorted(different - touched)[:3]} changed"
+        )
     outcome, detail = check_salvage(folder, original, touched)
     salvage = outcome if outcome in ("error", "salvaged", "whole") else f"FAIL salvage {outcome}: {detail}"
     try:
@@ -216,8 +233,9 @@ def run_mutant(folder, original, kind, data, text, changed, cfg, inputs):
         estimate = "error" if "\n" not in str(error) else f"FAIL error of several lines: {error!r}"
     else:
         final = result.runs[-1].last
-        if reader == "whole" and (result.counts["samples"] != 101 or final is None
-                                                      or final.coefficients != original.final):
+        if reader == "whole" and (
+            result.counts["samples"] != 101 or final is None or final.coefficients != original.final
+        ):
             estimate = f"FAIL silently wrong estimate ({kind}): {result.counts}"
         else:
             estimate = "estimated"
@@ -235,9 +253,9 @@ def test_every_mutant_is_refused_cleanly_or_read_whole(tmp_path):
     try:
         for variant in ("summary CRC", "no CRC"):
             source = rosbag2_layout(tmp_path / variant.replace(" ", "_") / "flight")
-            if variant == "no CRC":                    # the footer's summary CRC, zeroed
+            if variant == "no CRC":  # the footer's summary CRC, zeroed
                 data = bytearray(source.read_bytes())
-                data[-8 - 4:-8] = bytes(4)
+                data[-8 - 4 : -8] = bytes(4)
                 source.write_bytes(bytes(data))
             original = Original(source)
             original.final = estimate_bag(source.parent, cfg, inputs).runs[0].last.coefficients
@@ -249,7 +267,7 @@ def test_every_mutant_is_refused_cleanly_or_read_whole(tmp_path):
                     result = run_mutant(folder, original, kind, data, text, changed, cfg, inputs)
                 except Hang:
                     result = (f"FAIL hang over {TIME_LIMIT} s ({kind})",) * 3
-                except Exception as error:       # anything but a clean error is a traceback
+                except Exception as error:  # anything but a clean error is a traceback
                     result = (f"FAIL traceback ({kind}): {type(error).__name__}: {error}",) * 3
                 finally:
                     signal.setitimer(signal.ITIMER_REAL, 0)
@@ -276,8 +294,7 @@ def test_a_handful_of_mutants_through_the_command_end_in_one_line(tmp_path):
     data = source.read_bytes()
     chunks = chunk_indexes(source)
     at, length = message_records(data, chunks[3])[1]
-    damaged = {"length": (at + 1, struct.pack("<Q", length + 5)), "opcode": (at, b"\x07"),
-               "truncated": None}
+    damaged = {"length": (at + 1, struct.pack("<Q", length + 5)), "opcode": (at, b"\x07"), "truncated": None}
     group = ["--params-file", str(REPO / "bags" / "table2_group1.yaml")]
     for name, change in damaged.items():
         folder = tmp_path / name
@@ -285,13 +302,20 @@ def test_a_handful_of_mutants_through_the_command_end_in_one_line(tmp_path):
         mcap = folder / source.name
         m = bytearray(data)
         if change is None:
-            m = m[:len(m) * 2 // 3]
+            m = m[: len(m) * 2 // 3]
         else:
-            m[change[0]:change[0] + len(change[1])] = change[1]
+            m[change[0] : change[0] + len(change[1])] = change[1]
         mcap.write_bytes(bytes(m))
-        run = subprocess.run([sys.executable, "-m", "reentry_estimator.cli", "estimate", str(folder), *group],
-                             capture_output=True, text=True, timeout=120, cwd=REPO,
-                             env={**os.environ, "PYTHONPATH": str(REPO)})
+        run = subprocess.run(
+            [sys.executable, "-m", "reentry_estimator.cli", "estimate", str(folder), *group],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=REPO,
+            env={**os.environ, "PYTHONPATH": str(REPO)},
+        )
         assert run.returncode == 2, (name, run.stdout, run.stderr)
-        assert run.stderr.count("\n") == 1 and run.stderr.startswith(f"reentry-estimator: error: {mcap}: "), \
-            (name, run.stderr)
+        assert run.stderr.count("\n") == 1 and run.stderr.startswith(f"reentry-estimator: error: {mcap}: "), (
+            name,
+            run.stderr,
+        )

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import CASE_FILE, ESTIMATOR_FILE
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -29,12 +30,10 @@ from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 from reentry_estimator.offline import estimate_bag
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
 REPO = Path(__file__).resolve().parents[1]
 GROUP1 = REPO / "bags" / "table2_group1"
-FIXTURES = REPO / "test" / "fixtures"   # copies of ../shared/fixtures (README there)
-CHUNK_CRC = 1 + 8 + 8 + 8 + 8       # opcode, length, start, end, uncompressed size: then the CRC
+FIXTURES = REPO / "test" / "fixtures"  # copies of ../shared/fixtures (README there)
+CHUNK_CRC = 1 + 8 + 8 + 8 + 8  # opcode, length, start, end, uncompressed size: then the CRC
 # rosbags imports lark, which imports the deprecated sre_parse: noise, not ours.
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
 
@@ -50,7 +49,7 @@ def rosbag2_layout(folder, chunk_size=8192):
     path = bag.mcap_path
     data = bytearray(path.read_bytes())
     for chunk in chunk_indexes(path):
-        data[chunk.chunk_start_offset + CHUNK_CRC:chunk.chunk_start_offset + CHUNK_CRC + 4] = bytes(4)
+        data[chunk.chunk_start_offset + CHUNK_CRC : chunk.chunk_start_offset + CHUNK_CRC + 4] = bytes(4)
     path.write_bytes(bytes(data))
     return path
 
@@ -103,11 +102,14 @@ def layout(tmp_path):
 
 # ----------------------------------------------------------------------------- damage
 
+
 def test_the_layout_has_crc_less_chunks_and_reads_as_the_original(layout, final_cm_alpha):
     chunks = chunk_indexes(layout)
     assert len(chunks) > 10 and {c.compression for c in chunks} == {""}
     data = layout.read_bytes()
-    assert all(data[c.chunk_start_offset + CHUNK_CRC:c.chunk_start_offset + CHUNK_CRC + 4] == bytes(4) for c in chunks)
+    assert all(
+        data[c.chunk_start_offset + CHUNK_CRC : c.chunk_start_offset + CHUNK_CRC + 4] == bytes(4) for c in chunks
+    )
     with BagReader(GROUP1) as a, BagReader(layout.parent) as b:
         assert list(a.messages()) == list(b.messages()) and b.message_count == 606
     assert estimate(layout.parent).runs[0].last.coefficients[1] == final_cm_alpha
@@ -121,8 +123,11 @@ def test_a_record_length_wrong_in_a_crc_less_chunk_is_refused_or_salvaged_with_t
     at, length = message_records(data, chunk)[3]
     struct.pack_into("<Q", data, at + 1, length + grow)
     layout.write_bytes(bytes(data))
-    with pytest.raises(BagError, match=rf"^{layout}: corrupt MCAP file \(reading messages\): the chunk at byte "
-                                       rf"{chunk.chunk_start_offset}: "):
+    with pytest.raises(
+        BagError,
+        match=rf"^{layout}: corrupt MCAP file \(reading messages\): the chunk at byte "
+        rf"{chunk.chunk_start_offset}: ",
+    ):
         per_topic(layout.parent)
     reports = []
     got = per_topic(layout.parent, salvage=reports.append)
@@ -131,7 +136,7 @@ def test_a_record_length_wrong_in_a_crc_less_chunk_is_refused_or_salvaged_with_t
     assert reports[0].startswith(f"{layout}: damaged the chunk at byte {chunk.chunk_start_offset}: ")
     short = {topic: n for topic, n in got.items() if n < 101}
     assert len(reports) == 1 + len(short)
-    for topic, n in short.items():     # the exact count, per topic
+    for topic, n in short.items():  # the exact count, per topic
         assert f"{layout}: topic '{topic}': recovered {n} of its 101 messages ({101 - n} lost)" in reports
 
 
@@ -161,7 +166,7 @@ def test_a_message_index_that_disagrees_with_its_chunk_is_refused(layout):
     """A log time changed by 1 ns stays inside every range: only the message index tells."""
     data = bytearray(layout.read_bytes())
     at, _ = message_records(data, chunk_indexes(layout)[4])[2]
-    data[at + 9 + 2 + 4] ^= 0x01                   # the lowest byte of its log time
+    data[at + 9 + 2 + 4] ^= 0x01  # the lowest byte of its log time
     layout.write_bytes(bytes(data))
     with pytest.raises(BagError, match="its messages do not match its message index"):
         per_topic(layout.parent)
@@ -177,7 +182,7 @@ def test_chunk_and_summary_crcs_are_checked_where_set(tmp_path):
     data = bytearray(path.read_bytes())
     at, length = message_records(data, chunk_indexes(path)[1])[0]
     payload = bytearray(data)
-    payload[at + 9 + length - 1] ^= 0xFF          # a payload byte: the chunk CRC covers it
+    payload[at + 9 + length - 1] ^= 0xFF  # a payload byte: the chunk CRC covers it
     (tmp_path / "payload.mcap").write_bytes(bytes(payload))
     with pytest.raises(BagError, match=r"the chunk at byte \d+: CRC 0x[0-9a-f]{8}, the chunk says"):
         per_topic(tmp_path / "payload.mcap")
@@ -193,7 +198,7 @@ def test_chunk_and_summary_crcs_are_checked_where_set(tmp_path):
 
 def chunk_index_records(data):
     """(summary start, [offset of each ChunkIndex record's body]) of an MCAP file's bytes."""
-    footer = len(data) - 8 - 29                     # opcode, length, summary start, offset start, CRC; magic
+    footer = len(data) - 8 - 29  # opcode, length, summary start, offset start, CRC; magic
     summary_start = struct.unpack_from("<Q", data, footer + 9)[0]
     at, found = summary_start, []
     while at < footer:
@@ -214,37 +219,55 @@ def test_a_chunk_index_outside_the_data_section_or_overlapping_another_is_refuse
     indexes = sorted(bodies, key=lambda b: struct.unpack_from("<Q", data, b + 16)[0])
     body = indexes[-1] if fault == "outside" else indexes[1]
     start, length = struct.unpack_from("<QQ", data, body + 16)
-    offsets_size = struct.unpack_from("<I", data, body + 32)[0]      # the message index offsets map
+    offsets_size = struct.unpack_from("<I", data, body + 32)[0]  # the message index offsets map
     message_index_length = struct.unpack_from("<Q", data, body + 36 + offsets_size)[0]
     if fault == "outside":
         length = summary_start - start - message_index_length + 1
     else:
         start -= 1
     struct.pack_into("<QQ", data, body + 16, start, length)
-    data[-8 - 4:-8] = bytes(4)
+    data[-8 - 4 : -8] = bytes(4)
     layout.write_bytes(bytes(data))
-    with pytest.raises(BagError, match=rf"^{layout}: corrupt MCAP summary: a chunk index points at bytes {start}\.\."
-                                       rf"{start + length}, overlapping another chunk or outside the data section "
-                                       rf"\(8\.\.{summary_start}\)$"):
+    with pytest.raises(
+        BagError,
+        match=rf"^{layout}: corrupt MCAP summary: a chunk index points at bytes {start}\.\."
+        rf"{start + length}, overlapping another chunk or outside the data section "
+        rf"\(8\.\.{summary_start}\)$",
+    ):
         BagReader(layout)
 
 
-@pytest.mark.parametrize("edit, refusal", [
-    (lambda d, f: struct.pack_into("<Q", d, f + 1, 30), "no Footer record before its closing magic bytes"),
-    (lambda d, f: struct.pack_into("<B", d, f, 0x03), "no Footer record before its closing magic bytes"),
-    (lambda d, f: struct.pack_into("<Q", d, f + 9, 8), "its footer puts the summary at byte 8, outside the file's 8..{f}"),
-    (lambda d, f: struct.pack_into("<Q", d, f + 9, f + 1),
-     "its footer puts the summary at byte {f1}, outside the file's 8..{f}")], ids=["length", "opcode", "at 8", "past"])
+@pytest.mark.parametrize(
+    "edit, refusal",
+    [
+        (lambda d, f: struct.pack_into("<Q", d, f + 1, 30), "no Footer record before its closing magic bytes"),
+        (lambda d, f: struct.pack_into("<B", d, f, 0x03), "no Footer record before its closing magic bytes"),
+        (
+            lambda d, f: struct.pack_into("<Q", d, f + 9, 8),
+            "its footer puts the summary at byte 8, outside the file's 8..{f}",
+        ),
+        (
+            lambda d, f: struct.pack_into("<Q", d, f + 9, f + 1),
+            "its footer puts the summary at byte {f1}, outside the file's 8..{f}",
+        ),
+    ],
+    ids=["length", "opcode", "at 8", "past"],
+)
 def test_a_footer_that_is_not_one_or_puts_the_summary_outside_the_file_is_refused(layout, edit, refusal):
     """The Footer record's own opcode and length, and where it says the summary starts (the CRC
     cleared, so that only these checks can tell)."""
     data = bytearray(layout.read_bytes())
     footer = len(data) - 8 - 29
     edit(data, footer)
-    data[-8 - 4:-8] = bytes(4)
+    data[-8 - 4 : -8] = bytes(4)
     layout.write_bytes(bytes(data))
-    with pytest.raises(BagError, match=re.escape(f"{layout}: corrupt MCAP file") + ".*: "
-                       + re.escape(refusal.format(f=footer, f1=footer + 1)) + "$"):
+    with pytest.raises(
+        BagError,
+        match=re.escape(f"{layout}: corrupt MCAP file")
+        + ".*: "
+        + re.escape(refusal.format(f=footer, f1=footer + 1))
+        + "$",
+    ):
         BagReader(layout)
 
 
@@ -257,11 +280,17 @@ def test_a_summary_record_of_the_wrong_length_is_refused_naming_it_and_the_summa
     summary_start = struct.unpack_from("<Q", data, footer + 9)[0]
     opcode, length = struct.unpack_from("<BQ", data, summary_start)
     struct.pack_into("<Q", data, summary_start + 1, length + grow)
-    data[-8 - 4:-8] = bytes(4)
+    data[-8 - 4 : -8] = bytes(4)
     layout.write_bytes(bytes(data))
     name = {0x03: "Schema", 0x04: "Channel"}[opcode]
-    refusal = (rf"the {name} record at byte {summary_start} claims {length + grow} bytes, past the end of the "
-               rf"summary at byte {footer}$") if grow > 0 else rf"the {name} record at byte {summary_start} is malformed"
+    refusal = (
+        (
+            rf"the {name} record at byte {summary_start} claims {length + grow} bytes, past the end of the "
+            rf"summary at byte {footer}$"
+        )
+        if grow > 0
+        else rf"the {name} record at byte {summary_start} is malformed"
+    )
     with pytest.raises(BagError, match=rf"^{layout}: corrupt MCAP file \(reading the header and summary\): {refusal}"):
         BagReader(layout)
 
@@ -271,7 +300,7 @@ def test_a_summary_starting_at_the_footer_is_an_empty_one(layout):
     data = bytearray(layout.read_bytes())
     footer = len(data) - 8 - 29
     struct.pack_into("<Q", data, footer + 9, footer)
-    data[-8 - 4:-8] = bytes(4)
+    data[-8 - 4 : -8] = bytes(4)
     layout.write_bytes(bytes(data))
     assert per_topic(layout) == per_topic(GROUP1)
 
@@ -302,12 +331,16 @@ def with_an_undecodable_imu(path):
 
 def test_a_decoding_error_names_the_file_topic_and_log_time(tmp_path):
     path = with_an_undecodable_imu(tmp_path / "bad_imu.mcap")
-    with pytest.raises(BagError, match=rf"^{path}: topic '/imu' at log time 200000000 ns: cannot decode 5 bytes "
-                                       "as sensor_msgs/msg/Imu"):
+    with pytest.raises(
+        BagError,
+        match=rf"^{path}: topic '/imu' at log time 200000000 ns: cannot decode 5 bytes "
+        "as sensor_msgs/msg/Imu",
+    ):
         estimate(path)
 
 
 # ----------------------------------------------------------------------------- names and odd channels
+
 
 def write_raw(path, channels, messages, miscount=None, total=None):
     """An MCAP file: ``channels`` topic -> (message encoding, schema name or None, schema text);
@@ -323,10 +356,10 @@ def write_raw(path, channels, messages, miscount=None, total=None):
             schema = writer.register_schema(schema_name, "ros2msg", text) if schema_name else 0
             ids[topic] = writer.register_channel(topic, encoding, schema, {"offered_qos_profiles": ""})
         for topic, log_time, data in messages:
-            writer.add_message(ids.get(topic, topic), log_time, data, log_time)   # an int: that channel id
-        statistics = writer._Writer__statistics          # what finish() writes, summary CRC included
+            writer.add_message(ids.get(topic, topic), log_time, data, log_time)  # an int: that channel id
+        statistics = writer._Writer__statistics  # what finish() writes, summary CRC included
         for channel in set(statistics.channel_message_counts) - set(ids.values()):
-            statistics.message_count -= statistics.channel_message_counts.pop(channel)   # no channel, no count
+            statistics.message_count -= statistics.channel_message_counts.pop(channel)  # no channel, no count
         for topic, delta in (miscount or {}).items():
             statistics.channel_message_counts[ids[topic]] += delta
         statistics.message_count += sum((miscount or {}).values()) if total is None else total
@@ -334,8 +367,7 @@ def write_raw(path, channels, messages, miscount=None, total=None):
     return path
 
 
-def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None, total=None,
-              stray=()):
+def group1_as(path, rename=lambda t: t, legacy=False, extra=None, encoding=None, miscount=None, total=None, stray=()):
     """Group 1 rewritten: topics renamed, types in the legacy 'pkg/Type' form, channels added
     (``extra``: topic -> (encoding, schema name, text, [(log time, data)])), some re-encoded, some
     miscounted (``miscount`` and ``total``, as write_raw's), messages added on channels it does not define
@@ -363,14 +395,19 @@ def test_statistics_whose_channel_counts_do_not_add_up_to_their_total_are_not_be
 def test_a_message_on_a_channel_the_file_does_not_define_is_refused_or_dropped_under_salvage(tmp_path):
     """Refused naming where it is and its channel id; salvaging, dropped with a note, the rest kept."""
     bag = group1_as(tmp_path / "stray.mcap", stray=[(c, 1_000_000_000, b"\x00\x01\x00\x00") for c in (99, 98)])
-    with pytest.raises(BagError, match=rf"^{bag}: corrupt MCAP file \(reading messages\): a message at byte \d+ of "
-                                       r"the chunk at byte \d+ is on channel id 99, which the file does not define$"):
+    with pytest.raises(
+        BagError,
+        match=rf"^{bag}: corrupt MCAP file \(reading messages\): a message at byte \d+ of "
+        r"the chunk at byte \d+ is on channel id 99, which the file does not define$",
+    ):
         per_topic(bag)
     reports = []
     assert per_topic(bag, salvage=reports.append) == per_topic(GROUP1)
     assert len(reports) == 1 and re.fullmatch(
         rf"{bag}: damaged the chunk at byte \d+: 2 message\(s\) on channel ids the file does not define \(98, 99\) "
-        r"dropped; 606 of its messages kept", reports[0]), reports
+        r"dropped; 606 of its messages kept",
+        reports[0],
+    ), reports
 
 
 @pytest.mark.parametrize("delta", [1, -1])
@@ -399,32 +436,38 @@ def test_relative_topic_names_and_legacy_type_names_estimate_as_the_original(tmp
     assert "sensor_msgs/Imu" in {s.name for s in summary.schemas.values()}
     with BagReader(bag) as reader:
         assert reader.topics["/imu"].type == "sensor_msgs/msg/Imu"
-        assert [m.log_time for m in reader.messages(topics=["imu"])] == \
-               [m.log_time for m in reader.messages(topics=["/imu"])] and reader.topics["/imu"].message_count == 101
+        assert [m.log_time for m in reader.messages(topics=["imu"])] == [
+            m.log_time for m in reader.messages(topics=["/imu"])
+        ] and reader.topics["/imu"].message_count == 101
     ours, original = estimate(bag), estimate(GROUP1)
     assert ours.topics == original.topics and ours.topics["rates"] == "/imu"
     assert ours.runs[0].last.coefficients == original.runs[0].last.coefficients
     moved = group1_as(tmp_path / "moved.mcap", rename=lambda t: "sensors/imu0" if t == "/imu" else t)
-    assert estimate(moved, remaps=["sensors/imu0:=imu"]).runs[0].last.coefficients == \
-        original.runs[0].last.coefficients
+    assert estimate(moved, remaps=["sensors/imu0:=imu"]).runs[0].last.coefficients == original.runs[0].last.coefficients
 
 
 def test_a_json_and_a_schemaless_channel_are_skipped_with_one_warning_each(tmp_path, final_cm_alpha):
-    extra = {"/debug": ("json", None, b"", [(0, b'{"a": 1}')]),
-             "/raw\x1b[2J": ("cdr", None, b"", [(0, b"\x00\x01\x00\x00")])}
+    extra = {
+        "/debug": ("json", None, b"", [(0, b'{"a": 1}')]),
+        "/raw\x1b[2J": ("cdr", None, b"", [(0, b"\x00\x01\x00\x00")]),
+    }
     bag = group1_as(tmp_path / "odd.mcap", extra=extra)
     warnings = []
     result = estimate(bag, warn=warnings.append)
     assert result.runs[0].last.coefficients[1] == final_cm_alpha
-    assert sorted(warnings) == [f"{bag}: topic '/debug' skipped: message encoding 'json' (only 'cdr', the ROS 2 "
-                                "serialization, can be read)",
-                                f"{bag}: topic '/raw\\x1b[2J' skipped: no schema, so its message type is unknown"]
+    assert sorted(warnings) == [
+        f"{bag}: topic '/debug' skipped: message encoding 'json' (only 'cdr', the ROS 2 serialization, can be read)",
+        f"{bag}: topic '/raw\\x1b[2J' skipped: no schema, so its message type is unknown",
+    ]
 
 
 def test_an_input_on_a_channel_that_cannot_be_read_is_refused_naming_topic_and_encoding(tmp_path):
     bag = group1_as(tmp_path / "json_imu.mcap", encoding={"/imu": "json"})
-    with pytest.raises(BagError, match=rf"^{bag}: topic '/imu', the 'rates' input, cannot be read: message "
-                                       "encoding 'json'"):
+    with pytest.raises(
+        BagError,
+        match=rf"^{bag}: topic '/imu', the 'rates' input, cannot be read: message "
+        "encoding 'json'",
+    ):
         estimate(bag)
 
 
@@ -441,6 +484,7 @@ def test_the_converted_imu_bag_is_read_whole():
 
 
 # ----------------------------------------------------------------------------- the two framing paths
+
 
 def interleaved(path):
     """One chunk in which Schema and Channel records lie between the messages (a topic registered
@@ -464,14 +508,20 @@ def test_the_fast_framing_path_gives_what_the_strict_one_gives(tmp_path, layout,
     gives: the same messages in the same order, whole or of one topic, counted alike (the
     counts are checked against the statistics at the end of each file). Each bag is read with the
     fast path, then with it always declining, so that every chunk is framed record by record."""
-    bags = [layout.parent, GROUP1, interleaved(tmp_path / "interleaved.mcap"),
-            *(FIXTURES / p for p in ("rosbag2/talker", "rosbag2/multiple_files", "imu/jackal_rl_test2"))]
+    bags = [
+        layout.parent,
+        GROUP1,
+        interleaved(tmp_path / "interleaved.mcap"),
+        *(FIXTURES / p for p in ("rosbag2/talker", "rosbag2/multiple_files", "imu/jackal_rl_test2")),
+    ]
 
     def read(bag):
         reports = []
         with BagReader(bag, salvage=reports.append if salvage else None) as reader:
-            whole, first = ([(m.topic, m.type, m.log_time, m.publish_time, m.data, m.path) for m in reader.messages(t)]
-                            for t in (None, sorted(reader.topics)[-1]))
+            whole, first = (
+                [(m.topic, m.type, m.log_time, m.publish_time, m.data, m.path) for m in reader.messages(t)]
+                for t in (None, sorted(reader.topics)[-1])
+            )
         return whole, first, reports
 
     fast, answered = framing.FilePass._listed, Counter()
@@ -480,9 +530,10 @@ def test_the_fast_framing_path_gives_what_the_strict_one_gives(tmp_path, layout,
         kept = fast(self, *args)
         answered[self.info.path] += kept is not None
         return kept
+
     monkeypatch.setattr(framing.FilePass, "_listed", counted)
     with_fast = [read(bag) for bag in bags]
-    assert all(answered[path] for bag in bags for path in BagReader(bag).files), answered   # it did answer
+    assert all(answered[path] for bag in bags for path in BagReader(bag).files), answered  # it did answer
     monkeypatch.setattr(framing.FilePass, "_listed", lambda self, *args: None)
     for bag, (whole, first, reports) in zip(bags, with_fast):
         assert 0 < len(first) <= len(whole) and reports == []
@@ -490,6 +541,7 @@ def test_the_fast_framing_path_gives_what_the_strict_one_gives(tmp_path, layout,
 
 
 # ----------------------------------------------------------------------------- metadata.yaml
+
 
 def edit_metadata(folder, edit):
     meta = folder / "metadata.yaml"
@@ -508,8 +560,10 @@ def test_metadata_paths_outside_the_bag_folder_are_refused_naming_them(layout, n
 
 def test_a_file_listed_twice_is_read_once_and_a_missing_one_is_named(layout):
     folder = layout.parent
-    edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, f"./{layout.name}",
-                                                                        f"{folder.name}/{layout.name}"]))
+    edit_metadata(
+        folder,
+        lambda info: info.update(relative_file_paths=[layout.name, f"./{layout.name}", f"{folder.name}/{layout.name}"]),
+    )
     with BagReader(folder) as reader:
         assert reader.files == [layout] and reader.message_count == 606
         assert sum(per_topic(folder).values()) == 606
@@ -523,10 +577,11 @@ def test_a_split_copy_reads_as_one_bag(tmp_path, layout):
     folder = layout.parent
     shutil.copy(layout, folder / "flight_1.mcap")
     edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, "flight_1.mcap"]))
-    assert per_topic(folder) == {t: 202 for t in per_topic(layout)}
+    assert per_topic(folder) == dict.fromkeys(per_topic(layout), 202)
 
 
 # ----------------------------------------------------------------------------- confinement by real path
+
 
 def other_flight(tmp_path):
     """A second flight outside the bag folder: a file that must not be merged in."""
@@ -551,8 +606,11 @@ def test_a_listed_symlink_leading_outside_the_bag_folder_is_refused(tmp_path, la
         (folder / "sub").symlink_to(other.parent, target_is_directory=True)
         name = "sub/other.mcap"
     edit_metadata(folder, lambda info: info.update(relative_file_paths=[layout.name, name]))
-    with pytest.raises(BagError, match=rf"metadata.yaml: lists '{name}', a path outside the bag folder {folder} "
-                                       rf"\(it leads to {os.path.realpath(folder / name)}\)"):
+    with pytest.raises(
+        BagError,
+        match=rf"metadata.yaml: lists '{name}', a path outside the bag folder {folder} "
+        rf"\(it leads to {os.path.realpath(folder / name)}\)",
+    ):
         BagReader(folder)
 
 

@@ -7,19 +7,25 @@ import struct
 from collections import Counter
 
 import pytest
+from test_bag_integrity import (
+    GROUP1,
+    REPO,
+    chunk_indexes,
+    estimate,
+    message_records,
+    rosbag2_layout,
+    with_an_undecodable_imu,
+)
+from test_player import player_executable, run_player  # noqa: F401 - the fixture
+from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator import cli
 from reentry_estimator.bag.errors import BagError
 from reentry_estimator.bag.reader import BagReader
 
-from test_player import player_executable, run_player  # noqa: F401 - the fixture
-from test_processes import ros_env  # noqa: F401 - the fixture
-from test_bag_integrity import (GROUP1, REPO, chunk_indexes, estimate, message_records, rosbag2_layout,
-                                with_an_undecodable_imu)
-
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
-ONE_CHUNK = 768 * 1024          # rosbag2's default chunk size: group 1 (606 messages) is one chunk
-COMPRESSION_AT = 1 + 8 + 8 + 8 + 8 + 4      # a chunk's compression string: its length field
+ONE_CHUNK = 768 * 1024  # rosbag2's default chunk size: group 1 (606 messages) is one chunk
+COMPRESSION_AT = 1 + 8 + 8 + 8 + 8 + 4  # a chunk's compression string: its length field
 
 
 @pytest.fixture(scope="module")
@@ -55,13 +61,13 @@ def damage(path, edit):
 
 def schema_name_length(data, chunk):
     at = records_start(data, chunk)
-    assert data[at] == 0x03                       # the chunk begins with a Schema record
+    assert data[at] == 0x03  # the chunk begins with a Schema record
     struct.pack_into("<I", data, at + 9 + 2, 1 << 30)
 
 
 def schema_name(data, chunk):
     at = records_start(data, chunk)
-    data[at + 9 + 2 + 4] ^= 0x20                  # frames, but differs from the summary's
+    data[at + 9 + 2 + 4] ^= 0x20  # frames, but differs from the summary's
 
 
 def chunk_start_time(data, chunk):
@@ -92,14 +98,24 @@ def message_index_entries(data, chunk):
     struct.pack_into("<I", data, at + 9 + 2, 1 << 30)
 
 
-@pytest.mark.parametrize("edit", [schema_name_length, schema_name, chunk_start_time, chunk_uncompressed_size,
-                                  chunk_compression_length, chunk_records_length, message_index_length,
-                                  message_index_entries], ids=lambda f: f.__name__)
+@pytest.mark.parametrize(
+    "edit",
+    [
+        schema_name_length,
+        schema_name,
+        chunk_start_time,
+        chunk_uncompressed_size,
+        chunk_compression_length,
+        chunk_records_length,
+        message_index_length,
+        message_index_entries,
+    ],
+    ids=lambda f: f.__name__,
+)
 def test_one_damaged_field_of_a_one_chunk_bag_costs_no_message_when_salvaging(one_chunk, original, edit):
     damage(one_chunk, edit)
-    with pytest.raises(BagError, match=rf"^{one_chunk}: corrupt MCAP file"):
-        with BagReader(one_chunk.parent) as reader:
-            list(reader.messages())
+    with pytest.raises(BagError, match=rf"^{one_chunk}: corrupt MCAP file"), BagReader(one_chunk.parent) as reader:
+        list(reader.messages())
     got, reports = salvaged(one_chunk.parent)
     assert got == original
     assert len(reports) == 1 and reports[0].startswith(f"{one_chunk}: damaged the chunk at byte "), reports
@@ -122,14 +138,14 @@ def test_a_damaged_message_length_in_a_one_chunk_bag_costs_that_message_only(one
 def test_a_truncated_file_is_recovered_from_its_data_section(tmp_path, original, keep):
     path = rosbag2_layout(tmp_path / "flight")
     data = path.read_bytes()
-    path.write_bytes(data[:int(len(data) * keep)])
+    path.write_bytes(data[: int(len(data) * keep)])
     with pytest.raises(BagError, match="truncated"):
         BagReader(path.parent)
     got, reports = salvaged(path.parent)
     assert 0 < len(got) <= 606 and set(got) <= set(original)
     assert got == sorted(got, key=lambda m: m[1])
     if keep > 0.99:
-        assert len(got) == 606          # only the summary was cut
+        assert len(got) == 606  # only the summary was cut
     assert "truncated" in reports[0] and "recovering: its data section read record by record" in reports[0]
     assert "mcap recover" not in reports[0]
 
@@ -137,7 +153,7 @@ def test_a_truncated_file_is_recovered_from_its_data_section(tmp_path, original,
 def test_a_damaged_summary_is_ignored_and_the_data_section_read(tmp_path, original):
     path = rosbag2_layout(tmp_path / "flight")
     data = bytearray(path.read_bytes())
-    data[-40] ^= 0xFF                    # in the summary, under its CRC
+    data[-40] ^= 0xFF  # in the summary, under its CRC
     path.write_bytes(bytes(data))
     with pytest.raises(BagError, match="summary CRC"):
         BagReader(path.parent)
@@ -148,16 +164,19 @@ def test_a_damaged_summary_is_ignored_and_the_data_section_read(tmp_path, origin
 def wipe(data, chunk):
     """Every record of the chunk zeroed: nothing in it frames."""
     start = records_start(data, chunk)
-    data[start:chunk.chunk_start_offset + chunk.chunk_length] = bytes(chunk.chunk_start_offset + chunk.chunk_length
-                                                                      - start)
+    data[start : chunk.chunk_start_offset + chunk.chunk_length] = bytes(
+        chunk.chunk_start_offset + chunk.chunk_length - start
+    )
 
 
 def test_salvage_that_recovers_nothing_is_an_error(one_chunk):
     damage(one_chunk, wipe)
     reports = []
-    with BagReader(one_chunk.parent, salvage=reports.append) as reader:
-        with pytest.raises(BagError, match=rf"^{one_chunk.parent}: nothing could be salvaged: none of its 606"):
-            list(reader.messages())
+    with (
+        BagReader(one_chunk.parent, salvage=reports.append) as reader,
+        pytest.raises(BagError, match=rf"^{one_chunk.parent}: nothing could be salvaged: none of its 606"),
+    ):
+        list(reader.messages())
     assert reports and reports[0].startswith(f"{one_chunk}: damaged the chunk")
 
 
@@ -168,10 +187,11 @@ def test_estimate_salvage_skips_and_counts_an_undecodable_message(tmp_path, caps
     warnings = []
     result = estimate(path, salvage=True, warn=warnings.append)
     whole = estimate(GROUP1)
-    assert result.runs and result.runs[-1].last is not None          # the run went on past it
+    assert result.runs and result.runs[-1].last is not None  # the run went on past it
     assert result.counts["samples"] == whole.counts["samples"] - 1 and result.counts["incomplete"] == 1
-    assert any(w.startswith(f"{path}: topic '/imu': 1 message that could not be decoded skipped") for w in warnings), \
+    assert any(w.startswith(f"{path}: topic '/imu': 1 message that could not be decoded skipped") for w in warnings), (
         warnings
+    )
     group = ["--params-file", str(REPO / "bags" / "table2_group1.yaml")]
     assert cli.main(["estimate", str(path), "--salvage", *group]) == 0
     assert "1 message that could not be decoded skipped" in capsys.readouterr().err

@@ -15,10 +15,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import (PointStamped, TwistWithCovarianceStamped,
-                               Vector3Stamped)
+from geometry_msgs.msg import PointStamped, TwistWithCovarianceStamped, Vector3Stamped
 from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
@@ -31,13 +29,13 @@ with warnings.catch_warnings():  # 0.6.0 warns on import (a copy of mcap_ros1's 
     warnings.simplefilter("ignore", DeprecationWarning)
     from mcap_ros2.reader import read_ros2_messages
 
-from reentry_estimator.bag.errors import UnknownTypeError  # noqa: E402
-from reentry_estimator.bag.qos import INFINITE, OfferedQos, qos_yaml  # noqa: E402
-from reentry_estimator.bag.schemas import message_definition, share_dir, type_hash  # noqa: E402
-from reentry_estimator.bag.writer import BagWriter  # noqa: E402
+from reentry_estimator.bag.errors import UnknownTypeError
+from reentry_estimator.bag.qos import INFINITE, OfferedQos, qos_yaml
+from reentry_estimator.bag.schemas import message_definition, share_dir, type_hash
+from reentry_estimator.bag.writer import BagWriter
 
 T0 = 1_700_000_000_000_000_000
-N = 4                   # messages per topic
+N = 4  # messages per topic
 SEPARATOR = "=" * 80
 IMU_HASH = "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b"
 
@@ -101,14 +99,23 @@ TOPICS = [  # topic, type, builder
     ("/odom", "nav_msgs/msg/Odometry", odometry),
     ("/clock", "rosgraph_msgs/msg/Clock", clock),
 ]
-QOS = {"/clock": [OfferedQos(durability="transient_local", depth=1),
-                  OfferedQos(history="unknown", depth=0, reliability="best_effort",
-                             deadline=INFINITE, lifespan=INFINITE, liveliness="automatic",
-                             liveliness_lease_duration=INFINITE)],
-       "/imu/data": OfferedQos(reliability="best_effort")}
+QOS = {
+    "/clock": [
+        OfferedQos(durability="transient_local", depth=1),
+        OfferedQos(
+            history="unknown",
+            depth=0,
+            reliability="best_effort",
+            deadline=INFINITE,
+            lifespan=INFINITE,
+            liveliness="automatic",
+            liveliness_lease_duration=INFINITE,
+        ),
+    ],
+    "/imu/data": OfferedQos(reliability="best_effort"),
+}
 
-VARIANTS = [("folder", "none"), ("folder", "zstd"), ("bare", "none"), ("bare", "zstd"),
-            ("folder", "lz4")]
+VARIANTS = [("folder", "none"), ("folder", "zstd"), ("bare", "none"), ("bare", "zstd"), ("folder", "lz4")]
 
 
 def expected_messages():
@@ -128,9 +135,9 @@ def write_bag(path, compression):
     with BagWriter(path, compression=compression, chunk_size=4096) as bag:  # several chunks
         for topic, type_name, _ in TOPICS:
             bag.add_topic(topic, type_name, QOS.get(topic))
-        bag.add_topic("/never", "sensor_msgs/msg/Imu")     # a channel without messages
+        bag.add_topic("/never", "sensor_msgs/msg/Imu")  # a channel without messages
         for topic, t, pub, message in EXPECTED:
-            if topic == "/clock":                           # already-serialised CDR
+            if topic == "/clock":  # already-serialised CDR
                 bag.write(topic, serialize_message(message), t)
             elif topic == "/odom":
                 bag.write(topic, message, t, publish_time=pub)
@@ -162,34 +169,48 @@ def assert_same(written, decoded, where="msg"):
             assert_same(w, d, f"{where}.{field}")
         elif isinstance(w, (str, bool, int, float)):
             assert d == w, f"{where}.{field}: {d!r} != {w!r}"
-        else:   # numpy / array.array / list sequences
+        else:  # numpy / array.array / list sequences
             assert [*d] == [*w], f"{where}.{field}: {[*d]} != {[*w]}"
 
 
 # ---------------------------------------------------------------------- schema, hash, QoS
 
+
 def test_imu_schema_has_the_rosbag2_layout():
     text = message_definition("sensor_msgs/msg/Imu")
     share = Path(share_dir("sensor_msgs"))
     root = (share / "msg" / "Imu.msg").read_text(encoding="utf-8")
-    assert text.startswith(root + "\n" + SEPARATOR + "\nMSG: ")       # root verbatim, first
+    assert text.startswith(root + "\n" + SEPARATOR + "\nMSG: ")  # root verbatim, first
     sections = text.split("\n" + SEPARATOR + "\n")
     names = [s.split("\n", 1)[0] for s in sections[1:]]
     # Each dependency once, depth-first, each message's dependencies sorted (std::set).
-    assert names == ["MSG: geometry_msgs/Quaternion", "MSG: geometry_msgs/Vector3",
-                     "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+    assert names == [
+        "MSG: geometry_msgs/Quaternion",
+        "MSG: geometry_msgs/Vector3",
+        "MSG: std_msgs/Header",
+        "MSG: builtin_interfaces/Time",
+    ]
     header = (Path(share_dir("std_msgs")) / "msg" / "Header.msg").read_text(encoding="utf-8")
-    assert sections[3] == "MSG: std_msgs/Header\n" + header    # then '\n' before the next ===
-    assert "# This is a message to hold data from an IMU" in text     # comments kept
+    assert sections[3] == "MSG: std_msgs/Header\n" + header  # then '\n' before the next ===
+    assert "# This is a message to hold data from an IMU" in text  # comments kept
 
 
 def test_odometry_schema_emits_shared_dependencies_once_in_depth_first_order():
-    names = [line for line in message_definition("nav_msgs/msg/Odometry").splitlines()
-             if line.startswith("MSG: ")]
-    assert names == ["MSG: " + n for n in (
-        "geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose", "geometry_msgs/Point",
-        "geometry_msgs/Quaternion", "geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist",
-        "geometry_msgs/Vector3", "std_msgs/Header", "builtin_interfaces/Time")]
+    names = [line for line in message_definition("nav_msgs/msg/Odometry").splitlines() if line.startswith("MSG: ")]
+    assert names == [
+        "MSG: " + n
+        for n in (
+            "geometry_msgs/PoseWithCovariance",
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point",
+            "geometry_msgs/Quaternion",
+            "geometry_msgs/TwistWithCovariance",
+            "geometry_msgs/Twist",
+            "geometry_msgs/Vector3",
+            "std_msgs/Header",
+            "builtin_interfaces/Time",
+        )
+    ]
 
 
 def test_type_hash_is_the_installed_rihs01():
@@ -207,15 +228,33 @@ def test_unknown_and_malformed_type_names_are_refused_clearly():
 
 
 def test_qos_yaml_is_rosbag2_v9():
-    discovered = OfferedQos(history="unknown", depth=0, deadline=INFINITE, lifespan=INFINITE,
-                            liveliness="automatic", liveliness_lease_duration=INFINITE)
-    assert qos_yaml([discovered]) == "\n".join([
-        "- history: unknown", "  depth: 0", "  reliability: reliable", "  durability: volatile",
-        "  deadline:", "    sec: 9223372036", "    nsec: 854775807",
-        "  lifespan:", "    sec: 9223372036", "    nsec: 854775807",
-        "  liveliness: automatic",
-        "  liveliness_lease_duration:", "    sec: 9223372036", "    nsec: 854775807",
-        "  avoid_ros_namespace_conventions: false"])
+    discovered = OfferedQos(
+        history="unknown",
+        depth=0,
+        deadline=INFINITE,
+        lifespan=INFINITE,
+        liveliness="automatic",
+        liveliness_lease_duration=INFINITE,
+    )
+    assert qos_yaml([discovered]) == "\n".join(
+        [
+            "- history: unknown",
+            "  depth: 0",
+            "  reliability: reliable",
+            "  durability: volatile",
+            "  deadline:",
+            "    sec: 9223372036",
+            "    nsec: 854775807",
+            "  lifespan:",
+            "    sec: 9223372036",
+            "    nsec: 854775807",
+            "  liveliness: automatic",
+            "  liveliness_lease_duration:",
+            "    sec: 9223372036",
+            "    nsec: 854775807",
+            "  avoid_ros_namespace_conventions: false",
+        ]
+    )
     assert qos_yaml([]) == "[]"
     two = yaml.safe_load(qos_yaml([OfferedQos(), OfferedQos(depth=1)]))
     assert [p["depth"] for p in two] == [1000, 1] and two[0]["deadline"] == {"sec": 0, "nsec": 0}
@@ -226,6 +265,7 @@ def test_qos_yaml_is_rosbag2_v9():
 
 
 # ---------------------------------------------------------------------- reading back
+
 
 @pytest.mark.parametrize("variant", VARIANTS, ids=["-".join(v) for v in VARIANTS])
 def test_rosbags_reads_back_every_message(bags, variant):
@@ -243,8 +283,9 @@ def test_rosbags_reads_back_every_message(bags, variant):
 def test_mcap_ros2_reads_back_every_message(bags, variant):
     _, mcap_file = bags[variant]
     got = list(read_ros2_messages(str(mcap_file)))
-    assert [(m.channel.topic, m.log_time_ns, m.publish_time_ns) for m in got] \
-        == [(topic, t, pub) for topic, t, pub, _ in EXPECTED]
+    assert [(m.channel.topic, m.log_time_ns, m.publish_time_ns) for m in got] == [
+        (topic, t, pub) for topic, t, pub, _ in EXPECTED
+    ]
     for (topic, t, _, written), m in zip(EXPECTED, got):
         assert m.sequence_count == 0
         assert_same(written, m.ros_msg, f"{topic}@{t}")
@@ -266,23 +307,23 @@ def test_known_values_survive(bags):
 
 # ---------------------------------------------------------------------- what is in the files
 
+
 def read_summary(mcap_file):
     with open(mcap_file, "rb") as f:
         reader = make_reader(f)
         header, summary = reader.get_header(), reader.get_summary()
-        records = [m for m in reader.iter_metadata()]
+        records = list(reader.iter_metadata())
     return header, summary, records
 
 
-@pytest.mark.parametrize("variant", [("folder", "none"), ("bare", "zstd")],
-                         ids=["folder-none", "bare-zstd"])
+@pytest.mark.parametrize("variant", [("folder", "none"), ("bare", "zstd")], ids=["folder-none", "bare-zstd"])
 def test_header_schemas_channels_and_chunks(bags, variant):
     _, mcap_file = bags[variant]
     header, summary, _ = read_summary(mcap_file)
     assert header.profile == "ros2"
     assert header.library.startswith("reentry_estimator ") and "mcap-python " in header.library
     schemas = {s.name: s for s in summary.schemas.values()}
-    assert sorted(schemas) == sorted(t for _, t, _ in TOPICS)         # one per type
+    assert sorted(schemas) == sorted(t for _, t, _ in TOPICS)  # one per type
     assert {s.encoding for s in schemas.values()} == {"ros2msg"}
     for type_name, schema in schemas.items():
         assert schema.data.decode() == message_definition(type_name)
@@ -313,33 +354,40 @@ def test_metadata_yaml_and_rosbag2_records(bags):
     assert info["starting_time"] == {"nanoseconds_since_epoch": first}
     assert info["duration"] == {"nanoseconds": last - first}
     assert info["relative_file_paths"] == [mcap_file.name]
-    assert info["files"] == [{"path": mcap_file.name,
-                              "starting_time": {"nanoseconds_since_epoch": first},
-                              "duration": {"nanoseconds": last - first},
-                              "message_count": N * len(TOPICS)}]
+    assert info["files"] == [
+        {
+            "path": mcap_file.name,
+            "starting_time": {"nanoseconds_since_epoch": first},
+            "duration": {"nanoseconds": last - first},
+            "message_count": N * len(TOPICS),
+        }
+    ]
     topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
-    assert {name: t["message_count"] for name, t in topics.items()} \
-        == {**{topic: N for topic, _, _ in TOPICS}, "/never": 0}
+    assert {name: t["message_count"] for name, t in topics.items()} == {
+        **{topic: N for topic, _, _ in TOPICS},
+        "/never": 0,
+    }
     odom = topics["/odom"]["topic_metadata"]
     assert odom["type"] == "nav_msgs/msg/Odometry" and odom["serialization_format"] == "cdr"
     assert odom["type_description_hash"] == type_hash("nav_msgs/msg/Odometry")
     assert odom["offered_qos_profiles"] == yaml.safe_load(qos_yaml([OfferedQos()]))
-    assert topics["/clock"]["topic_metadata"]["offered_qos_profiles"] \
-        == yaml.safe_load(qos_yaml(QOS["/clock"]))
+    assert topics["/clock"]["topic_metadata"]["offered_qos_profiles"] == yaml.safe_load(qos_yaml(QOS["/clock"]))
 
     _, _, records = read_summary(mcap_file)
-    assert [r.name for r in records] == ["rosbag2", "rosbag2"]          # at open and at close
+    assert [r.name for r in records] == ["rosbag2", "rosbag2"]  # at open and at close
     opened, closed = (yaml.safe_load(r.metadata["serialized_metadata"]) for r in records)
     assert opened["version"] == 9 and opened["message_count"] == 0
     assert opened["topics_with_message_count"] == []
     assert opened["starting_time"]["nanoseconds_since_epoch"] == 2**63 - 1
-    assert closed == info                                            # last one wins
+    assert closed == info  # last one wins
 
 
 def test_bare_file_has_no_sidecar_and_names_itself(bags):
     path, mcap_file = bags["bare", "none"]
-    assert path == mcap_file and sorted(p.name for p in path.parent.glob("run_none*")) \
-        == ["run_none", "run_none.mcap"]    # the folder variant's run_none/, nothing else
+    assert path == mcap_file and sorted(p.name for p in path.parent.glob("run_none*")) == [
+        "run_none",
+        "run_none.mcap",
+    ]  # the folder variant's run_none/, nothing else
     _, _, records = read_summary(mcap_file)
     closed = yaml.safe_load(records[-1].metadata["serialized_metadata"])
     assert closed["relative_file_paths"] == ["run_none.mcap"]
@@ -347,6 +395,7 @@ def test_bare_file_has_no_sidecar_and_names_itself(bags):
 
 
 # ---------------------------------------------------------------------- errors
+
 
 def test_existing_targets_are_never_overwritten(tmp_path):
     (tmp_path / "bag").mkdir()
@@ -372,7 +421,7 @@ def test_misuse_raises_clear_errors(tmp_path):
         with pytest.raises(ValueError, match="not registered"):
             bag.write("/imu", Imu(), T0)
         bag.add_topic("/imu", "sensor_msgs/msg/Imu")
-        bag.add_topic("/imu", "sensor_msgs/Imu")                      # same again: no-op
+        bag.add_topic("/imu", "sensor_msgs/Imu")  # same again: no-op
         with pytest.raises(ValueError, match="already registered"):
             bag.add_topic("/imu", "nav_msgs/msg/Odometry")
         with pytest.raises(TypeError, match="Imu, not nav_msgs/msg/Odometry"):
@@ -386,7 +435,7 @@ def test_misuse_raises_clear_errors(tmp_path):
         bag.write("/imu", Imu(), T0)
     with pytest.raises(ValueError, match="closed"):
         bag.write("/imu", Imu(), T0)
-    bag.close()                                                       # idempotent
+    bag.close()  # idempotent
     assert [m.channel.topic for m in read_ros2_messages(str(tmp_path / "b.mcap"))] == ["/imu"]
 
 

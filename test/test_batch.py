@@ -25,7 +25,7 @@ from reentry_estimator import cli, fleet
 from reentry_estimator.offline import estimate_bag
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
-START_TIMEOUT = 60.0          # s for the scheduler file and both workers
+START_TIMEOUT = 60.0  # s for the scheduler file and both workers
 
 
 def start(argv, cwd, log):
@@ -35,8 +35,14 @@ def start(argv, cwd, log):
     repo the workers would import the source tree instead of the installed package the test
     process imports.
     """
-    return subprocess.Popen([sys.executable, "-m", "dask", *argv], cwd=cwd, stdin=subprocess.DEVNULL,
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "dask", *argv],
+        cwd=cwd,
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
 
 
 def stop(proc):
@@ -53,20 +59,51 @@ def stop(proc):
 def scheduler(tmp_path_factory):
     """The address of a running scheduler with two single-threaded workers, each its own process."""
     from distributed import Client
+
     tmp = tmp_path_factory.mktemp("dask")
     file = tmp / "scheduler.json"
     log = open(tmp / "dask.log", "w", encoding="utf-8")
     procs = []
     try:
-        procs.append(start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--dashboard-address", "127.0.0.1:0",
-                            "--scheduler-file", str(file)], tmp, log))
+        procs.append(
+            start(
+                [
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--dashboard-address",
+                    "127.0.0.1:0",
+                    "--scheduler-file",
+                    str(file),
+                ],
+                tmp,
+                log,
+            )
+        )
         deadline = time.monotonic() + START_TIMEOUT
         while not file.exists():
             assert procs[0].poll() is None and time.monotonic() < deadline, (tmp / "dask.log").read_text()
             time.sleep(0.1)
         for name in ("w1", "w2"):
-            procs.append(start(["worker", "--scheduler-file", str(file), "--nthreads", "1", "--no-nanny",
-                                "--no-dashboard", "--name", name], tmp, log))
+            procs.append(
+                start(
+                    [
+                        "worker",
+                        "--scheduler-file",
+                        str(file),
+                        "--nthreads",
+                        "1",
+                        "--no-nanny",
+                        "--no-dashboard",
+                        "--name",
+                        name,
+                    ],
+                    tmp,
+                    log,
+                )
+            )
         address = json.loads(file.read_text())["address"]
         with Client(address, timeout=10) as client:
             client.wait_for_workers(2, timeout=max(1.0, deadline - time.monotonic()))
@@ -103,18 +140,28 @@ def test_batch_on_a_running_cluster_equals_serial_and_estimate(scheduler, tmp_pa
     for err in (serial.err, dask.err):
         assert "Traceback" not in err
         assert [line for line in err.splitlines() if "FAILED" in line] == [
-            f"  FAILED {bags[1]}: {rows[1]['reason']}", f"  FAILED {bags[4]}: {rows[4]['reason']}"]
+            f"  FAILED {bags[1]}: {rows[1]['reason']}",
+            f"  FAILED {bags[4]}: {rows[4]['reason']}",
+        ]
     # The numbers are estimate's: offline.estimate_bag with the group's params, to the last bit.
-    cfg, input_cfg, from_messages = cli.estimate_settings(cli.load_params(
-        str(cli.config_dir() / "table1.yaml"), str(cli.config_dir() / "estimator.yaml"), bags[3] + ".yaml"))
+    cfg, input_cfg, from_messages = cli.estimate_settings(
+        cli.load_params(
+            str(cli.config_dir() / "table1.yaml"), str(cli.config_dir() / "estimator.yaml"), bags[3] + ".yaml"
+        )
+    )
     run = estimate_bag(bags[3], cfg, input_cfg, None, from_messages).runs[-1]
     row = rows[3]
-    assert (float(row["cm_alpha"]), float(row["cm_alpha_sigma"])) == (run.last.coefficients[1],
-                                                                      run.last.coefficient_sigmas[1])
+    assert (float(row["cm_alpha"]), float(row["cm_alpha_sigma"])) == (
+        run.last.coefficients[1],
+        run.last.coefficient_sigmas[1],
+    )
     assert (float(row["tf_s"]), int(row["k"]), int(row["samples"])) == (run.tf, run.k, 101)
-    e = run.last                      # the paper's form: Eq. 21's pair, and nothing else
-    assert (float(row["cm_alpha_ratio"]), float(row["cl_ratio_sigma"]), float(row["corr_cl_cm_alpha"])) == \
-        (e.ratios[1], e.ratio_sigmas[0], e.correlation[0, 1])
+    e = run.last  # the paper's form: Eq. 21's pair, and nothing else
+    assert (float(row["cm_alpha_ratio"]), float(row["cl_ratio_sigma"]), float(row["corr_cl_cm_alpha"])) == (
+        e.ratios[1],
+        e.ratio_sigmas[0],
+        e.correlation[0, 1],
+    )
     assert (row["cl_identified"], row["cm_alpha_identified"]) == ("1", "1")
     assert row["cx"] == row["bias_ax"] == row["corr_cx_cl"] == "" and rows[1]["cm_alpha"] == ""
 
@@ -124,10 +171,12 @@ def test_batch_rows_hold_every_parameter_of_the_final_estimate(tmp_path, capsys)
     final estimate's value, sigma, prior sigma, ratio, identification and correlations, the
     others are empty."""
     from reentry_estimator.core.flight_models import PARAMETERS
+
     names = ("cl", "cm_alpha", "cm_alpha3", "bias_ax", "bias_ay", "bias_az")
     override = tmp_path / "parameters.yaml"
-    override.write_text("/**:\n  ros__parameters:\n    estimator:\n      parameters: [" + ", ".join(names) + "]\n",
-                        encoding="utf-8")
+    override.write_text(
+        "/**:\n  ros__parameters:\n    estimator:\n      parameters: [" + ", ".join(names) + "]\n", encoding="utf-8"
+    )
     status, _, text = batch(capsys, tmp_path / "out", BATCH_BAGS[0], "--params-file", str(override), "--workers", "0")
     assert status == 0
     (row,) = csv.DictReader(io.StringIO(text))
@@ -136,13 +185,17 @@ def test_batch_rows_hold_every_parameter_of_the_final_estimate(tmp_path, capsys)
         for column in (name, f"{name}_sigma", f"{name}_prior_sigma", *ratio, f"{name}_identified"):
             assert column in row and (row[column] == "") == (name not in names), column
     assert sum(k.startswith("corr_") for k in row) == len(PARAMETERS) * (len(PARAMETERS) - 1) // 2
-    cfg, input_cfg, from_messages = cli.estimate_settings(cli.load_params(
-        str(cli.config_dir() / "table1.yaml"), str(cli.config_dir() / "estimator.yaml"), str(override)))
+    cfg, input_cfg, from_messages = cli.estimate_settings(
+        cli.load_params(str(cli.config_dir() / "table1.yaml"), str(cli.config_dir() / "estimator.yaml"), str(override))
+    )
     e = estimate_bag(BATCH_BAGS[0], cfg, input_cfg, None, from_messages).runs[-1].last
     assert e.names == names
     for i, name in enumerate(names):
-        assert (float(row[name]), float(row[f"{name}_sigma"]), float(row[f"{name}_prior_sigma"])) == \
-            (e.values[i], e.sigmas[i], e.prior_sigmas[i])
+        assert (float(row[name]), float(row[f"{name}_sigma"]), float(row[f"{name}_prior_sigma"])) == (
+            e.values[i],
+            e.sigmas[i],
+            e.prior_sigmas[i],
+        )
         assert row[f"{name}_identified"] == str(int(e.identified[i]))
         if not name.startswith("bias_"):
             assert (float(row[f"{name}_ratio"]), float(row[f"{name}_ratio_sigma"])) == (e.ratios[i], e.ratio_sigmas[i])
@@ -177,10 +230,16 @@ def test_a_lost_worker_fails_its_task_only():
     """
     import dask
     from distributed import Client, LocalCluster
+
     items = [(abs, -i) for i in range(6)] + [(os._exit, 3), (operator.truediv, 1, 0), (abs, -7)]
     config = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
-    with dask.config.set(config), LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address="127.0.0.1:0",
-                                               silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    with (
+        dask.config.set(config),
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         results = list(fleet.ordered_map(client, operator.call, items))
     assert results[:6] == [(i, None) for i in range(6)] and results[8] == (7, None)
     assert results[6][0] is None and results[6][1].startswith("KilledWorker: Attempted to run task")
@@ -189,32 +248,38 @@ def test_a_lost_worker_fails_its_task_only():
 
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(fleet, "CONNECT_TIMEOUT", 1.0)
-    with socket.socket() as s:                  # a port that was free a moment ago: nobody listens
+    with socket.socket() as s:  # a port that was free a moment ago: nobody listens
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     assert cli.main(["batch", BATCH_BAGS[0], "--out", str(tmp_path), "--scheduler", f"tcp://127.0.0.1:{port}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"reentry-estimator: error: cannot reach the Dask scheduler at "
-                                               f"tcp://127.0.0.1:{port}")
+    assert len(err) == 1 and err[0].startswith(
+        f"reentry-estimator: error: cannot reach the Dask scheduler at tcp://127.0.0.1:{port}"
+    )
 
 
 def test_a_scheduler_without_workers_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     from distributed import LocalCluster
+
     monkeypatch.setattr(fleet, "WORKER_TIMEOUT", 1.0)
     with LocalCluster(n_workers=0, processes=False, dashboard_address="127.0.0.1:0") as cluster:
-        status = cli.main(["montecarlo", "--runs", "2", "--out", str(tmp_path), "--scheduler",
-                           cluster.scheduler_address])
+        status = cli.main(
+            ["montecarlo", "--runs", "2", "--out", str(tmp_path), "--scheduler", cluster.scheduler_address]
+        )
     assert status == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "has no worker (none joined within 1 s)" in err[0]
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--workers", "-1"], "--workers -1"),
-    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers is for the embedded cluster"),
-    (["--remap", "nonsense"], "remap 'nonsense'"),
-    (["--params-file", "/nonexistent.yaml"], "/nonexistent.yaml"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--workers", "-1"], "--workers -1"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers is for the embedded cluster"),
+        (["--remap", "nonsense"], "remap 'nonsense'"),
+        (["--params-file", "/nonexistent.yaml"], "/nonexistent.yaml"),
+    ],
+)
 def test_batch_usage_errors_exit_2_in_one_line(tmp_path, capsys, argv, message):
     assert cli.main(["batch", BATCH_BAGS[0], "--out", str(tmp_path / "out"), *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -235,8 +300,10 @@ def test_progress_off_a_terminal_is_a_plain_periodic_line(monkeypatch):
 
 
 def test_the_package_imports_no_dask_until_a_cluster_is_asked_for():
-    code = ("import sys, reentry_estimator.cli, reentry_estimator.fleet, reentry_estimator.core.montecarlo; "
-            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')); "
-            "print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        "import sys, reentry_estimator.cli, reentry_estimator.fleet, reentry_estimator.core.montecarlo; "
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')); "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator import cli
 from reentry_estimator.bag.errors import BagError
@@ -24,7 +25,6 @@ from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 from reentry_estimator.executables import find_executable
 from reentry_estimator.messages import convert
-from test_processes import ros_env  # noqa: F401 - the fixture
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 GROUP1 = BAGS / "table2_group1"
@@ -54,6 +54,7 @@ def old_out(tmp_path):
 
 # --- 1. nothing in --out is touched until there is something to write ---------------------------
 
+
 @pytest.mark.parametrize("smooth", [[], ["--smooth"]], ids=["stream", "smooth"])
 def test_estimate_of_a_missing_bag_leaves_out_as_it_was(old_out, tmp_path, capsys, smooth):
     before = snapshot(old_out)
@@ -79,7 +80,9 @@ def test_estimate_failing_half_way_keeps_the_old_csv_and_leaves_no_temporary(old
             count.append(1)
             if len(count) == 5:
                 raise BagError("damaged after five estimates")
+
         return real(*args, sink=counting, **kwargs)
+
     monkeypatch.setattr(cli, "estimate_bag", failing)
     before = snapshot(old_out)
     assert cli.main(["estimate", str(GROUP1), "--out", str(old_out)]) == 2
@@ -103,6 +106,7 @@ def test_simulate_failing_half_way_leaves_nothing(tmp_path, capsys, monkeypatch)
         if len(written) == 50:
             raise OSError("No space left on device")
         return real(self, *args, **kwargs)
+
     monkeypatch.setattr(BagWriter, "write", write)
     for out in (tmp_path / "myflight", tmp_path / "flight.mcap"):
         written.clear()
@@ -145,6 +149,7 @@ def test_batch_replaces_summary_whole(tmp_path, capsys):
 
 # --- 3. exit codes, --workers, an --out that is a file ------------------------------------------
 
+
 def first_sample_bag(path):
     """A bag of one sample: no estimate (the filter needs two)."""
     return changed_bag(path, samples=1)
@@ -174,9 +179,17 @@ def test_montecarlo_with_negative_workers_creates_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("argv", [
-    ["estimate", str(GROUP1)], ["estimate", str(GROUP1), "--smooth"], ["batch", str(GROUP1), "--workers", "0"],
-    ["montecarlo", "--runs", "1", "--workers", "0"], ["paper"]], ids=lambda a: " ".join(a[:1] + a[2:]))
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["estimate", str(GROUP1)],
+        ["estimate", str(GROUP1), "--smooth"],
+        ["batch", str(GROUP1), "--workers", "0"],
+        ["montecarlo", "--runs", "1", "--workers", "0"],
+        ["paper"],
+    ],
+    ids=lambda a: " ".join(a[:1] + a[2:]),
+)
 def test_an_out_that_is_a_file_is_one_line_naming_it(tmp_path, capsys, argv):
     taken = tmp_path / "taken"
     taken.write_text("not a folder", encoding="utf-8")
@@ -196,9 +209,10 @@ def test_an_out_under_a_file_is_one_line_naming_it(tmp_path, capsys):
 
 # --- 4. batch bags/table2_group* --bag-params, as the README prints it -------------------------
 
+
 def test_batch_with_bag_params_skips_the_params_files_the_glob_picks_up(tmp_path, capsys):
     bags = sorted(glob.glob(str(BAGS / "table2_group*")))
-    assert len(bags) == 14                      # the seven bags and their params files
+    assert len(bags) == 14  # the seven bags and their params files
     out = tmp_path / "out"
     assert cli.main(["batch", *bags, "--bag-params", "--workers", "0", "--out", str(out)]) == 0
     captured = capsys.readouterr()
@@ -217,6 +231,7 @@ def test_batch_without_bag_params_still_takes_a_yaml_as_a_bag(tmp_path, capsys):
 
 # --- 5. metadata.yaml listing '.' ---------------------------------------------------------------
 
+
 @pytest.mark.parametrize("entry", [".", "./", "./."])
 def test_a_metadata_entry_that_names_no_file_is_a_bag_error(tmp_path, capsys, entry):
     bag = tmp_path / "bag"
@@ -233,43 +248,69 @@ def test_a_metadata_entry_that_names_no_file_is_a_bag_error(tmp_path, capsys, en
 
 # --- 2. flight --json checked before the flight -----------------------------------------------
 
+
 @pytest.mark.parametrize("where, why", [("folder", "is a folder"), ("missing/flight.json", "no folder")])
 def test_flight_json_path_is_checked_before_the_flight(tmp_path, ros_env, where, why):
     target = tmp_path / where
     if where == "folder":
         target.mkdir()
-    run = subprocess.run([find_executable("flight"), "--rate-factor", "0", "--json", str(target)], env=ros_env,
-                         stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [find_executable("flight"), "--rate-factor", "0", "--json", str(target)],
+        env=ros_env,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 2, run.stdout + run.stderr
-    assert run.stdout == ""                      # no flight flown
+    assert run.stdout == ""  # no flight flown
     lines = run.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("flight: error: --json ") and str(target) in lines[0] \
-        and why in lines[0], run.stderr
+    assert (
+        len(lines) == 1
+        and lines[0].startswith("flight: error: --json ")
+        and str(target) in lines[0]
+        and why in lines[0]
+    ), run.stderr
 
 
 # --- 6. the estimator's drop message ------------------------------------------------------------
 
-@pytest.mark.parametrize("outcome, words", [("old", "dropped an old message"),
-                                            ("incomplete", "dropped an incomplete message"),
-                                            ("nonfinite", "dropped a nonfinite message"),
-                                            ("duplicate", "dropped a duplicate message")])
+
+@pytest.mark.parametrize(
+    "outcome, words",
+    [
+        ("old", "dropped an old message"),
+        ("incomplete", "dropped an incomplete message"),
+        ("nonfinite", "dropped a nonfinite message"),
+        ("duplicate", "dropped a duplicate message"),
+    ],
+)
 def test_the_drop_message_takes_the_article_of_its_word(monkeypatch, outcome, words):
     from reentry_estimator.nodes import estimator
+
     logged = []
-    logger = types.SimpleNamespace(warning=lambda text, **kw: logged.append(text),
-                                   info=lambda text, **kw: logged.append(text),
-                                   error=lambda text, **kw: logged.append(text))
+    logger = types.SimpleNamespace(
+        warning=lambda text, **kw: logged.append(text),
+        info=lambda text, **kw: logged.append(text),
+        error=lambda text, **kw: logged.append(text),
+    )
     monkeypatch.setattr(estimator, "decode_light", lambda type_name, data: None)
     node = types.SimpleNamespace(
         input_types={"imu": ("/imu", "sensor_msgs/msg/Imu", lambda msg: (5_000_000_000, (), (), {}))},
-        inputs_taken=0, settings=types.SimpleNamespace(sigma_from_messages=False),
+        inputs_taken=0,
+        settings=types.SimpleNamespace(sigma_from_messages=False),
         assembler=types.SimpleNamespace(add=lambda *a, **kw: outcome, counts={}, last=None),
-        get_logger=lambda: logger, dropped=lambda: {}, _debug=False, _log_stamp_drops=lambda assembler: None)
+        get_logger=lambda: logger,
+        dropped=lambda: {},
+        _debug=False,
+        _log_stamp_drops=lambda assembler: None,
+    )
     estimator.EstimatorNode._take(node, "imu", b"")
     assert len(logged) == 1 and logged[0].startswith(words + " on '/imu'"), logged
 
 
 # --- 7. the health the node publishes, and Tf only while the flag holds (issue 15) --------------
+
 
 def changed_bag(path, change=None, samples=None):
     """The Table 1 flight (its first ``samples``, all by default) with ``change(k, topic, msg)``
@@ -292,9 +333,11 @@ def faulted_bag(path, offset):
     """``offset`` m/s^2 added to the IMU's a_z from sample 50 (1 s) on: a fault the converged
     filter cannot explain. 0.5 makes it lose convergence for good (ERROR inconsistent, one jump,
     one outlier); 0.2 loses and regains it twice."""
+
     def fault(k, topic, msg):
         if topic == "imu" and k >= 50:
             msg.linear_acceleration.z += offset
+
     return changed_bag(path, fault)
 
 
@@ -307,14 +350,17 @@ def faulted(tmp_path_factory):
 def test_estimate_and_batch_count_a_far_stamp_among_the_dropped(tmp_path, capsys):
     """One IMU message stamped 1e6 s ahead is one input dropped 'stamp', as /diagnostics counts it,
     in estimate's line and in batch's summary.csv."""
+
     def far(k, topic, msg):
         if topic == "imu" and k == 50:
             msg.header.stamp.sec += 1_000_000
+
     bag = changed_bag(tmp_path / "far.mcap", far)
     assert cli.main(["estimate", str(bag)]) == 0
     (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  samples used ")]
-    assert line == ("  samples used 100, dropped: nonfinite 0, old 0, duplicate 0, stamp 1, incomplete 1; "
-                    "resets 0"), line
+    assert line == ("  samples used 100, dropped: nonfinite 0, old 0, duplicate 0, stamp 1, incomplete 1; resets 0"), (
+        line
+    )
     assert cli.main(["batch", str(bag), "--workers", "0", "--out", str(tmp_path / "b")]) == 0
     with open(tmp_path / "b" / "summary.csv", newline="", encoding="utf-8") as f:
         (row,) = csv.DictReader(f)
@@ -328,6 +374,7 @@ def node_statuses(bag):
     from reentry_estimator.core.case import read_estimator
     from reentry_estimator.core.health import Health, verdict
     from reentry_estimator.offline import estimate_bag
+
     params = load_params(CONFIG / "table1.yaml", CONFIG / "estimator.yaml")
     (run,) = estimate_bag(bag, read_estimator(params), read_assembler(params), keep=True).runs
     health, out = Health(), []
@@ -342,6 +389,7 @@ def test_estimate_prints_and_writes_the_health_that_ends_the_flight(faulted, tmp
     (ERROR inconsistent), with the jumps and rejections; each CSV row has the health published with it."""
     from reentry_estimator.core.health import ERROR, LEVEL_NAMES
     from reentry_estimator.offline import HEALTH_COLUMNS
+
     out = tmp_path / "out"
     assert cli.main(["estimate", str(faulted[0.5]), "--out", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -358,10 +406,11 @@ def test_estimate_prints_and_writes_the_health_that_ends_the_flight(faulted, tmp
     assert health.startswith("    health: state jumps 1, rejected samples: implausible 0, outlier 1; "), health
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert tuple(rows[0])[-len(HEALTH_COLUMNS):] == HEALTH_COLUMNS
-    assert tuple(rows[0])[:len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS
-    assert [(r["level"], r["message"], r["converged"]) for r in rows] == \
-        [(LEVEL_NAMES[lv], m, str(int(c))) for lv, m, c in expected]
+    assert tuple(rows[0])[-len(HEALTH_COLUMNS) :] == HEALTH_COLUMNS
+    assert tuple(rows[0])[: len(cli.HISTORY_COLUMNS)] == cli.HISTORY_COLUMNS
+    assert [(r["level"], r["message"], r["converged"]) for r in rows] == [
+        (LEVEL_NAMES[lv], m, str(int(c))) for lv, m, c in expected
+    ]
     assert (rows[-1]["state_jumps"], rows[-1]["rejected_outlier"], rows[-1]["consistent"]) == ("1", "1", "0")
     assert rows[0]["state_jumps"] == "0" and rows[0]["level"] == "WARN"
 
@@ -369,8 +418,10 @@ def test_estimate_prints_and_writes_the_health_that_ends_the_flight(faulted, tmp
 def test_estimate_says_when_convergence_came_back_and_gives_tf_only_when_it_held(faulted, capsys):
     assert cli.main(["estimate", str(faulted[0.2])]) == 0
     run = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  run: "))
-    assert ("converged at 0.480 s (k = 24) but lost it 2 times, last at 1.820 s, converged again from 1.860 s "
-            "to the end: no Tf,") in run and "Tc/Tf" not in run, run
+    assert (
+        "converged at 0.480 s (k = 24) but lost it 2 times, last at 1.820 s, converged again from 1.860 s "
+        "to the end: no Tf,"
+    ) in run and "Tc/Tf" not in run, run
     assert cli.main(["estimate", str(GROUP1)]) == 0
     lines = capsys.readouterr().out.splitlines()
     run = next(line for line in lines if line.startswith("  run: "))
@@ -385,27 +436,35 @@ def test_batch_summary_has_the_health_and_tf_only_where_the_flag_held(faulted, t
     assert cli.main(["batch", *bags, "--workers", "0", "--out", str(out)]) == 0
     capsys.readouterr()
     from reentry_estimator import fleet
+
     with open(out / "summary.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert tuple(rows[0]) == fleet.BATCH_COLUMNS and fleet.BATCH_COLUMNS[:len(fleet.BAG_COLUMNS)] == fleet.BAG_COLUMNS
-    when = [(r["tf_s"], r["k"], r["converged"], r["first_converged_s"], r["last_lost_s"], r["converged_since_s"])
-            for r in rows]
+    assert tuple(rows[0]) == fleet.BATCH_COLUMNS and fleet.BATCH_COLUMNS[: len(fleet.BAG_COLUMNS)] == fleet.BAG_COLUMNS
+    when = [
+        (r["tf_s"], r["k"], r["converged"], r["first_converged_s"], r["last_lost_s"], r["converged_since_s"])
+        for r in rows
+    ]
     tf = rows[0]["tf_s"]
     assert float(tf) == pytest.approx(0.48, abs=1e-9)
     assert when == [(tf, "24", "1", tf, "", tf), ("", "", "0", tf, "1.02", ""), ("", "", "1", tf, "1.82", "1.86")]
-    assert [(r["level"], r["state_jumps"], r["rejected_outlier"]) for r in rows] == \
-        [("OK", "0", "0"), ("ERROR", "1", "1"), ("OK", "0", "0")]
+    assert [(r["level"], r["state_jumps"], r["rejected_outlier"]) for r in rows] == [
+        ("OK", "0", "0"),
+        ("ERROR", "1", "1"),
+        ("OK", "0", "0"),
+    ]
     assert rows[1]["message"] == node_statuses(faulted[0.5])[-1][1]
 
 
 def test_montecarlo_with_a_failed_run_writes_its_row_and_exits_1(tmp_path, capsys, monkeypatch):
     from reentry_estimator.core import montecarlo
+
     run_one = montecarlo._run_one
 
     def second_fails(case, cfg, seed, *rest):
         if seed == 2:
             raise ZeroDivisionError("float division by zero")
         return run_one(case, cfg, seed, *rest)
+
     monkeypatch.setattr(montecarlo, "_run_one", second_fails)
     out = tmp_path / "mc"
     assert cli.main(["montecarlo", "--runs", "3", "--workers", "0", "--out", str(out)]) == 1

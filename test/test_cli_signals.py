@@ -6,8 +6,8 @@ LocalCluster shut down), and no partial output left in ``--out``.
 Moments are recognised, never slept for: "start-up" is when Python reports (PYTHONPROFILEIMPORTTIME)
 that ``reentry_estimator.fleet`` is imported, the first of the command's heavy imports, so the
 rest are still to come; "writing" is when the output's temporary file (or folder) exists;
-"working" is when the Dask workers are up (past their interpreters' start-up). A Ctrl-C is sent to the process group, as a terminal
-sends it; a SIGTERM to the command alone, as ``kill`` does.
+"working" is when the Dask workers are up (past their interpreters' start-up). A Ctrl-C is sent
+to the process group, as a terminal sends it; a SIGTERM to the command alone, as ``kill`` does.
 """
 
 import os
@@ -16,11 +16,11 @@ import signal
 import time
 
 import pytest
+from test_edges import Process, alive, assert_ended_by
+from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator import cli
 from reentry_estimator.executables import find_executable
-from test_edges import Process, alive, assert_ended_by
-from test_processes import ros_env  # noqa: F401 - the fixture
 
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
 SIGS = pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -105,8 +105,9 @@ def long_bag(tmp_path_factory):
 def test_a_signal_during_start_up(command, sig, ros_env, long_bag, tmp_path):
     args = ["watch"] if command == "watch" else ["estimate", str(long_bag), "--out", str(tmp_path / "out")]
     p = Process([find_executable(CLI), *args], dict(ros_env, PYTHONPROFILEIMPORTTIME="1"), start_new_session=True)
-    p.wait_until(lambda: re.search(r"\| +reentry_estimator\.fleet$", p.stderr, re.M), "the imports to be under way",
-                 timeout=60.0)
+    p.wait_until(
+        lambda: re.search(r"\| +reentry_estimator\.fleet$", p.stderr, re.M), "the imports to be under way", timeout=60.0
+    )
     send(p, sig)
     ended_with_nothing_left(p, sig, "watch" if command == "watch" else CLI, descendants(p.pid))
     assert not p.out or command == "watch", p.out
@@ -130,8 +131,11 @@ def test_a_signal_while_estimate_writes_removes_its_partial_file(sig, ros_env, l
 def test_a_signal_while_simulate_writes_leaves_no_bag(sig, ros_env, tmp_path):
     case = tmp_path / "long.yaml"
     case.write_text("/**:\n  ros__parameters:\n    sampling:\n      duration: 200.0\n")
-    p = Process([find_executable(CLI), "simulate", "--params-file", str(case), "--out", str(tmp_path / "bag")], ros_env,
-                start_new_session=True)
+    p = Process(
+        [find_executable(CLI), "simulate", "--params-file", str(case), "--out", str(tmp_path / "bag")],
+        ros_env,
+        start_new_session=True,
+    )
     p.wait_until(lambda: hidden_partials(tmp_path), "the bag to be written", timeout=90.0)
     send(p, sig)
     ended_with_nothing_left(p, sig, CLI, descendants(p.pid))
@@ -141,13 +145,15 @@ def test_a_signal_while_simulate_writes_leaves_no_bag(sig, ros_env, tmp_path):
 @SIGS
 def test_a_signal_during_montecarlo_stops_the_dask_workers(sig, ros_env, tmp_path):
     out = tmp_path / "mc"
-    p = Process([find_executable(CLI), "montecarlo", "--runs", "1000", "--out", str(out)], ros_env,
-                start_new_session=True)
+    p = Process(
+        [find_executable(CLI), "montecarlo", "--runs", "1000", "--out", str(out)], ros_env, start_new_session=True
+    )
     seen = set()
 
     def working():
         seen.update(descendants(p.pid))
         return workers_up(p.pid)
+
     p.wait_until(working, "the Dask workers to be up", timeout=90.0)
     seen.update(descendants(p.pid))
     send(p, sig)
@@ -160,13 +166,13 @@ def test_a_signal_during_a_long_batch_leaves_no_summary(sig, ros_env, tmp_path):
     bag = tmp_path / "flight"
     assert cli.main(["simulate", "--out", str(bag)]) == 0
     out = tmp_path / "batch"
-    p = Process([find_executable(CLI), "batch", *[str(bag)] * 2000, "--out", str(out)], ros_env,
-                start_new_session=True)
+    p = Process([find_executable(CLI), "batch", *[str(bag)] * 2000, "--out", str(out)], ros_env, start_new_session=True)
     seen = set()
 
     def writing():
         seen.update(descendants(p.pid))
         return workers_up(p.pid) and hidden_partials(out)
+
     p.wait_until(writing, "the summary to be written", timeout=90.0)
     seen.update(descendants(p.pid))
     send(p, sig)
@@ -180,6 +186,7 @@ def test_a_signal_raised_where_python_ignores_exceptions_is_raised_again(monkeyp
     import sys
 
     from reentry_estimator import executables
+
     handlers = {s: signal.getsignal(s) for s in (*executables.SIGNALS, signal.SIGALRM)}
     monkeypatch.setattr(sys, "unraisablehook", sys.unraisablehook)
     monkeypatch.setattr(executables, "_hold_after_first", False)
@@ -188,7 +195,7 @@ def test_a_signal_raised_where_python_ignores_exceptions_is_raised_again(monkeyp
 
     class Dies:
         def __del__(self):
-            signal.raise_signal(signal.SIGINT)      # the handler raises here, where it is ignored
+            signal.raise_signal(signal.SIGINT)  # the handler raises here, where it is ignored
 
     try:
         executables.handle_signals(hold_after_first=True)

@@ -35,6 +35,7 @@ import functools
 import math
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 from scipy.stats import binom
 
 from reentry_estimator.core import montecarlo as mc
@@ -43,11 +44,9 @@ from reentry_estimator.core.case import PROCESS_NOISE, read_case, read_estimator
 from reentry_estimator.core.flight_models import BIASES
 from reentry_estimator.core.params import load_params
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
 N = 100
-P_3_SIGMA = 0.0027                              # P(|z| > 3) of a standard normal, rounded as in the issue
-BEYOND_3_SIGMA = int(binom.ppf(0.95, N, P_3_SIGMA))   # = 1
+P_3_SIGMA = 0.0027  # P(|z| > 3) of a standard normal, rounded as in the issue
+BEYOND_3_SIGMA = int(binom.ppf(0.95, N, P_3_SIGMA))  # = 1
 
 # name: (parameter overrides, parameters started from the filter's prior instead of truth + draw)
 SCENARIOS = {
@@ -65,19 +64,20 @@ SCENARIOS = {
     "zero_terms": (dict(estimator__parameters="with cm_0 cm_alpha3"), ()),
     "mach_10s": (lambda: dict(sampling__duration=LONG, **mach_slopes()[0]), ()),
 }
-LONG = 10.0                                     # s: the long flight
-TIMES = {"mach_10s": (5.0, LONG)}               # s: where a scenario is looked at, if not at mc.TIMES
+LONG = 10.0  # s: the long flight
+TIMES = {"mach_10s": (5.0, LONG)}  # s: where a scenario is looked at, if not at mc.TIMES
 MACH_SLOPED = ("cx", "cm_alpha", "cm_q", "cl")  # given a Mach slope in mach_10s (cn_alpha: none)
 
 
 def setup(model, **overrides):
     params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
     params["estimator.model"] = model
-    if overrides.get("estimator__parameters") == "without cx":      # the default vector, Cx assumed
+    if overrides.get("estimator__parameters") == "without cx":  # the default vector, Cx assumed
         overrides["estimator__parameters"] = [p for p in params["estimator.parameters"] if p != "cx"]
-    elif str(overrides.get("estimator__parameters", "")).startswith("with "):    # the default vector and these
-        overrides["estimator__parameters"] = (list(params["estimator.parameters"])
-                                              + overrides["estimator__parameters"].split()[1:])
+    elif str(overrides.get("estimator__parameters", "")).startswith("with "):  # the default vector and these
+        overrides["estimator__parameters"] = (
+            list(params["estimator.parameters"]) + overrides["estimator__parameters"].split()[1:]
+        )
     params.update({k.replace("__", "."): v for k, v in overrides.items()})
     return read_case(params), read_estimator(params)
 
@@ -99,10 +99,12 @@ def summary(name, model):
 
 def figures(s, key="nees_cm_alpha"):
     sd = s["cm_alpha_error_se_pct"] * math.sqrt(s["n"])
-    return (f"t = {s['time']} s: {key} {s[key]:.3f} [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}], Cm_alpha "
-            f"error {s['cm_alpha_error_mean_pct']:+.3f}% (se {s['cm_alpha_error_se_pct']:.3f}, sd {sd:.2f}), "
-            f"NIS {s['nis']:.2f} [{s['nis_lo']:.2f}, {s['nis_hi']:.2f}], {s['converged']} converged, "
-            f"{s['converged_beyond_3_sigma']} of them beyond 3 sigma")
+    return (
+        f"t = {s['time']} s: {key} {s[key]:.3f} [{s[key + '_lo']:.3f}, {s[key + '_hi']:.3f}], Cm_alpha "
+        f"error {s['cm_alpha_error_mean_pct']:+.3f}% (se {s['cm_alpha_error_se_pct']:.3f}, sd {sd:.2f}), "
+        f"NIS {s['nis']:.2f} [{s['nis_lo']:.2f}, {s['nis_hi']:.2f}], {s['converged']} converged, "
+        f"{s['converged_beyond_3_sigma']} of them beyond 3 sigma"
+    )
 
 
 def check(name, model, times, error_pct=None, keys=("nees_cm_alpha",), beyond_3_sigma=False):
@@ -122,18 +124,34 @@ def gap(name, model, reason):
     return pytest.param(name, model, marks=pytest.mark.xfail(strict=True, reason=reason))
 
 
-@pytest.mark.parametrize("name, model", [
-    ("cn_alpha_10", "ratio"), ("cn_alpha_20", "ratio"),
-    gap("cn_alpha_10", "kelsey", "the K-model assumes CN_alpha (its F = qbar S CN_alpha / m predicts the normal "
-        "force): at 2 s Cm_alpha -0.31% (se 0.005), NEES 46.9 (3.6 / 4.3 at 0.5 / 1 s), NIS 27.2 (band 8.19-9.85), "
-        "0 of 100 converged: flagged (test_the_k_model_flags_a_wrong_cn_alpha)"),
-    gap("cn_alpha_20", "kelsey", "the K-model assumes CN_alpha: at 2 s Cm_alpha -0.48% (se 0.03), NEES 64.4 "
-        "(9.4 / 11.0 at 0.5 / 1 s), NIS 43.0, 0 of 100 converged: flagged"),
-    gap("cx_5_assumed", "ratio", "with Cx assumed, a_x = (Cx/CN_alpha) G pins G through it: Cm_alpha/CN_alpha "
-        "+1.94% at 2 s (se 0.03; +0.50 / +0.64% at 0.5 / 1 s), NEES 1.35 / 2.51 / 44.4 at 0.5 / 1 / 2 s, NIS 10.5 "
-        "at 2 s, 6 and 89 of 100 converged beyond 3 sigma at 1 and 2 s: what estimating cx removes"),
-    ("cx_5_assumed", "kelsey"),
-])
+@pytest.mark.parametrize(
+    "name, model",
+    [
+        ("cn_alpha_10", "ratio"),
+        ("cn_alpha_20", "ratio"),
+        gap(
+            "cn_alpha_10",
+            "kelsey",
+            "the K-model assumes CN_alpha (its F = qbar S CN_alpha / m predicts the normal "
+            "force): at 2 s Cm_alpha -0.31% (se 0.005), NEES 46.9 (3.6 / 4.3 at 0.5 / 1 s), NIS 27.2 (band 8.19-9.85), "
+            "0 of 100 converged: flagged (test_the_k_model_flags_a_wrong_cn_alpha)",
+        ),
+        gap(
+            "cn_alpha_20",
+            "kelsey",
+            "the K-model assumes CN_alpha: at 2 s Cm_alpha -0.48% (se 0.03), NEES 64.4 "
+            "(9.4 / 11.0 at 0.5 / 1 s), NIS 43.0, 0 of 100 converged: flagged",
+        ),
+        gap(
+            "cx_5_assumed",
+            "ratio",
+            "with Cx assumed, a_x = (Cx/CN_alpha) G pins G through it: Cm_alpha/CN_alpha "
+            "+1.94% at 2 s (se 0.03; +0.50 / +0.64% at 0.5 / 1 s), NEES 1.35 / 2.51 / 44.4 at 0.5 / 1 / 2 s, NIS 10.5 "
+            "at 2 s, 6 and 89 of 100 converged beyond 3 sigma at 1 and 2 s: what estimating cx removes",
+        ),
+        ("cx_5_assumed", "kelsey"),
+    ],
+)
 def test_table3_in_the_flight_form(name, model):
     """A filter CN_alpha 10% and 20% high (the default vector estimates Cx, so no Cx is assumed),
     or Cx 5% off where it is still assumed: Cm_alpha/CN_alpha within 0.3% of the truth's ratio
@@ -159,9 +177,15 @@ def test_accelerometer_bias(name, model):
     assert not failed, failed
 
 
-@pytest.mark.parametrize("name, model", [
-    ("noise_1", "ratio"), ("noise_1", "kelsey"), ("noise_05", "ratio"), ("noise_05", "kelsey"),
-])
+@pytest.mark.parametrize(
+    "name, model",
+    [
+        ("noise_1", "ratio"),
+        ("noise_1", "kelsey"),
+        ("noise_05", "ratio"),
+        ("noise_05", "kelsey"),
+    ],
+)
 def test_accelerometer_noise_the_filter_is_told(name, model):
     """1.0 and 0.5 m/s^2 per axis in the truth and in the filter's R: NEES in band at 0.5, 1, 2 s.
 
@@ -189,13 +213,15 @@ def test_the_default_vector_is_identified_at_2s(model):
     """The default parameters are those the Table 1 flight identifies: at 2 s every one of them
     has its sigma below ``identified_fraction`` of its prior in every run."""
     s = summary("default", model)["2"]
-    assert {p: s[p + "_identified"] for p in mc.estimated(s)} == {p: N for p in mc.estimated(s)}
+    assert {p: s[p + "_identified"] for p in mc.estimated(s)} == dict.fromkeys(mc.estimated(s), N)
 
 
 def term_figures(s, p):
     """Parameter ``p``'s figures in summary ``s``: what is estimated (the ratio model's ratio)."""
-    return (f"t = {s['time']} s: {p} error {s[p + '_error_mean']:+.3e} (se {s[p + '_error_se']:.1e}), NEES "
-            f"{s['nees_' + p]:.3f} [{s['nees_' + p + '_lo']:.3f}, {s['nees_' + p + '_hi']:.3f}]")
+    return (
+        f"t = {s['time']} s: {p} error {s[p + '_error_mean']:+.3e} (se {s[p + '_error_se']:.1e}), NEES "
+        f"{s['nees_' + p]:.3f} [{s['nees_' + p + '_lo']:.3f}, {s['nees_' + p + '_hi']:.3f}]"
+    )
 
 
 # The IMU alone, ratio model: nothing measures the incidence's scale but products of states.
@@ -206,32 +232,46 @@ def term_figures(s, p):
 # 3.6 (error -1.6 / -1.7 / -1.6%), Cx 2.2 / 2.6 / 3.5, Cm_alpha 3.1 / 3.2 / 3.5, Cm_q 0.57 / 0.77 /
 # 1.9, bias_az 1.45 / 1.38 / 1.04; Cl, bias_ax, bias_ay near 1 (before X_l: ln G 4.5 / 5.1 / 5.7,
 # Cm_alpha 4.7 / 5.2 / 5.8, and 3.3-5.8 on seeds 101-400, not re-measured since).
-IMU_GAP = ("the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
-           "are over-confident (ln G NEES 2.93 / 3.27 / 3.56, its error -1.6%), and Cm_alpha/CN_alpha, seen as "
-           "a product with G, inherits it: Cm_alpha NEES 3.09 / 3.18 / 3.48 at 0.5 / 1 / 2 s (band 0.74-1.30), "
-           "error +1.81 / +1.82 / +1.85% (se 0.58 / 0.55 / 0.51; sd 5.8 / 5.5 / 5.1%), vector NEES 9.33 / 9.98 / "
-           "10.5 (band 6.29-7.75), NIS in band (6.06 / 6.40 / 5.42, band 5.34-6.70), 0 of 100 converged at any "
-           "time (so none beyond 3 sigma)")
+IMU_GAP = (
+    "the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
+    "are over-confident (ln G NEES 2.93 / 3.27 / 3.56, its error -1.6%), and Cm_alpha/CN_alpha, seen as "
+    "a product with G, inherits it: Cm_alpha NEES 3.09 / 3.18 / 3.48 at 0.5 / 1 / 2 s (band 0.74-1.30), "
+    "error +1.81 / +1.82 / +1.85% (se 0.58 / 0.55 / 0.51; sd 5.8 / 5.5 / 5.1%), vector NEES 9.33 / 9.98 / "
+    "10.5 (band 6.29-7.75), NIS in band (6.06 / 6.40 / 5.42, band 5.34-6.70), 0 of 100 converged at any "
+    "time (so none beyond 3 sigma)"
+)
 
 
-@pytest.mark.parametrize("model", [
-    pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=IMU_GAP)),
-    pytest.param("kelsey", marks=pytest.mark.xfail(strict=True, reason=(
-        "seeds 1-100: Cm_alpha NEES 1.40 at 0.5 s (band 0.74-1.30; 1.10 / 1.17 at 1 / 2 s), 2 of 100 converged "
-        "beyond 3 sigma at 1 s (1 allowed; 0 at 0.5 s, 1 at 2 s); vector NEES 7.38 / 7.17 / 7.12, NIS 6.15 / "
-        "6.35 / 5.57, all in band; 100 of 100 converged from 0.5 s; Cm_alpha error -0.05 / -0.005 / -0.007% "
-        "(sd 0.90 / 0.32 / 0.27%). Seeds 101-400 give Cm_alpha NEES 1.02-1.12 at 0.5 s and 0.89-1.22 "
-        "at 1 and 2 s, 0 or 1 beyond 3 sigma: by this count these seeds' false alarm (P(count >= 2) = "
-        "3.1%), though the pooled 400 runs' vector NEES at 1 s, 7.53, is above their band (6.63-7.37)"))),
-])
+@pytest.mark.parametrize(
+    "model",
+    [
+        pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=IMU_GAP)),
+        pytest.param(
+            "kelsey",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason=(
+                    "seeds 1-100: Cm_alpha NEES 1.40 at 0.5 s (band 0.74-1.30; 1.10 / 1.17 at 1 / 2 s), 2 of 100 "
+                    "converged beyond 3 sigma at 1 s (1 allowed; 0 at 0.5 s, 1 at 2 s); vector NEES 7.38 / 7.17 / "
+                    "7.12, NIS 6.15 / 6.35 / 5.57, all in band; 100 of 100 converged from 0.5 s; Cm_alpha error "
+                    "-0.05 / -0.005 / -0.007% "
+                    "(sd 0.90 / 0.32 / 0.27%). Seeds 101-400 give Cm_alpha NEES 1.02-1.12 at 0.5 s and 0.89-1.22 "
+                    "at 1 and 2 s, 0 or 1 beyond 3 sigma: by this count these seeds' false alarm (P(count >= 2) = "
+                    "3.1%), though the pooled 400 runs' vector NEES at 1 s, 7.53, is above their band (6.63-7.37)"
+                ),
+            ),
+        ),
+    ],
+)
 def test_the_imu_alone(model):
     """``estimator.measurements: imu`` (the paper's closing model: p q r a_x a_y a_z, no
     velocity; u v w from the entry state with its sigma), the default vector: Cm_alpha's NEES
     (of Cm_alpha/CN_alpha in the ratio model), the vector's NEES and the NIS in band at 0.5, 1
     and 2 s, and no more runs converged beyond 3 sigma than a consistent filter gives. Its mean
     error and sd, and the converged counts, are in the figures."""
-    failed = check("imu", model, ("0.5", "1", "2"), keys=("nees_cm_alpha", "nees_parameters", "nis"),
-                   beyond_3_sigma=True)
+    failed = check(
+        "imu", model, ("0.5", "1", "2"), keys=("nees_cm_alpha", "nees_parameters", "nis"), beyond_3_sigma=True
+    )
     assert not failed, failed
 
 
@@ -252,20 +292,32 @@ def test_the_imu_alone_never_reports_converged_beyond_3_sigma():
 # 0.96. Pooled over 400 runs (band about 0.87-1.14): cm_0 0.87 and 0.94, the K-model's Cm_alpha 0.94
 # and 0.84 and cm_alpha3 0.94 and 0.87 at 1 and 2 s: the K-model's figures at 2 s are weak
 # evidence of a slight under-confidence with the cubic term, the ratio model's none.
-@pytest.mark.parametrize("name, model", [
-    gap("cm_0", "ratio", "seeds 1-100: cm_0 NEES 0.63 at 1 s (band 0.74-1.30; 0.77 at 2 s), its error -3.7e-08 "
-        "(se 5.5e-07) and -6.8e-09 (se 2.7e-07) in ratio; Cm_alpha NEES 0.91 / 0.84, error +0.05 / +0.02% (se 0.05 / "
-        "0.02); seeds 101-400 in band (0.80-1.18, measured before Cl was carried as X_l): these seeds' low figure, "
-        "not seen on others"),
-    ("cm_0", "kelsey"),
-    ("cm_alpha3", "ratio"),
-    gap("cm_alpha3", "kelsey", "seeds 1-100: Cm_alpha NEES 0.73 / 0.71 and cm_alpha3 NEES 0.65 / 0.72 at 1 / 2 s "
-        "(band 0.74-1.30), the vector's 7.13 at 2 s (band 7.24-8.80): under-confident; errors within 2 se "
-        "(Cm_alpha +0.04 / +0.004%, cm_alpha3 +1.1 (se 1.6) / +0.14 (se 1.1) per rad^3); seeds 101-400 in band "
-        "but 0.75 at 2 s on seeds 201-300"),
-    ("zero_terms", "ratio"),
-    ("zero_terms", "kelsey"),
-])
+@pytest.mark.parametrize(
+    "name, model",
+    [
+        gap(
+            "cm_0",
+            "ratio",
+            "seeds 1-100: cm_0 NEES 0.63 at 1 s (band 0.74-1.30; 0.77 at 2 s), its error -3.7e-08 "
+            "(se 5.5e-07) and -6.8e-09 (se 2.7e-07) in ratio; Cm_alpha NEES 0.91 / 0.84, error +0.05 / +0.02% "
+            "(se 0.05 / "
+            "0.02); seeds 101-400 in band (0.80-1.18, measured before Cl was carried as X_l): these seeds' low figure, "
+            "not seen on others",
+        ),
+        ("cm_0", "kelsey"),
+        ("cm_alpha3", "ratio"),
+        gap(
+            "cm_alpha3",
+            "kelsey",
+            "seeds 1-100: Cm_alpha NEES 0.73 / 0.71 and cm_alpha3 NEES 0.65 / 0.72 at 1 / 2 s "
+            "(band 0.74-1.30), the vector's 7.13 at 2 s (band 7.24-8.80): under-confident; errors within 2 se "
+            "(Cm_alpha +0.04 / +0.004%, cm_alpha3 +1.1 (se 1.6) / +0.14 (se 1.1) per rad^3); seeds 101-400 in band "
+            "but 0.75 at 2 s on seeds 201-300",
+        ),
+        ("zero_terms", "ratio"),
+        ("zero_terms", "kelsey"),
+    ],
+)
 def test_moment_terms(name, model):
     """``cm_0`` (0.002, a trim moment) and ``cm_alpha3`` (-30 per rad^3, Cm = Cm_alpha eta +
     Cm_alpha3 eta^3) in the truth and estimated, each beside the default vector; and both 0 in
@@ -285,8 +337,10 @@ def test_moment_terms(name, model):
                 failed.append(term_figures(s[t], p))
         shift = s[t]["cm_alpha_error_mean_pct"] - default[t]["cm_alpha_error_mean_pct"]
         if name == "zero_terms" and not abs(shift) <= 0.1:
-            failed.append(f"Cm_alpha moved {shift:+.3f} percentage points from the default case: {figures(s[t])}; "
-                          f"default {figures(default[t])}")
+            failed.append(
+                f"Cm_alpha moved {shift:+.3f} percentage points from the default case: {figures(s[t])}; "
+                f"default {figures(default[t])}"
+            )
     assert not failed, failed
 
 
@@ -317,19 +371,36 @@ def mach_slopes():
 # drawn per run from N(0, (sqrt(q T)/dM)^2) instead gives the same: Cl 2.74 (2.74), the K-model's
 # Cm_alpha 1.64 at 10 s. The filter's random walk has a white-noise *rate*; a ramp sustained over
 # its memory is not a draw of it, however small its size at T.
-MACH_GAP = ("the ramp in Mach is not a random walk: at 5 s the truth has barely moved (Cl NEES 0.24, the "
-            "constant truth's), at 10 s the filter lags the 5 s fall of Mach 0.90 the same way in every run "
-            "where it resolves the coefficient faster than the flight: Cl NEES 2.55 (in coefficient units: error "
-            "+6.1e-07, se 2.2e-08, sigma 4.0e-07, drift 1.0e-06)")
+MACH_GAP = (
+    "the ramp in Mach is not a random walk: at 5 s the truth has barely moved (Cl NEES 0.24, the "
+    "constant truth's), at 10 s the filter lags the 5 s fall of Mach 0.90 the same way in every run "
+    "where it resolves the coefficient faster than the flight: Cl NEES 2.55 (in coefficient units: error "
+    "+6.1e-07, se 2.2e-08, sigma 4.0e-07, drift 1.0e-06)"
+)
 
 
-@pytest.mark.parametrize("model", [
-    pytest.param("ratio", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; vector NEES 6.09 / 7.76 at 5 / "
-                 "10 s (band 6.29-7.75); Cm_alpha/CN_alpha 0.91 / 0.90, Cx, Cm_q, biases in band")),
-    pytest.param("kelsey", marks=pytest.mark.xfail(strict=True, reason=MACH_GAP + "; Cm_alpha NEES 0.71 / 1.75 "
-                 "(error +1.06e-04, se 4.4e-06, sigma 8.6e-05); vector NEES 6.20 / 9.42 at 5 / 10 s (band "
-                 "6.29-7.75); Cx, Cm_q, biases in band")),
-])
+@pytest.mark.parametrize(
+    "model",
+    [
+        pytest.param(
+            "ratio",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason=MACH_GAP + "; vector NEES 6.09 / 7.76 at 5 / "
+                "10 s (band 6.29-7.75); Cm_alpha/CN_alpha 0.91 / 0.90, Cx, Cm_q, biases in band",
+            ),
+        ),
+        pytest.param(
+            "kelsey",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason=MACH_GAP + "; Cm_alpha NEES 0.71 / 1.75 "
+                "(error +1.06e-04, se 4.4e-06, sigma 8.6e-05); vector NEES 6.20 / 9.42 at 5 / 10 s (band "
+                "6.29-7.75); Cx, Cm_q, biases in band",
+            ),
+        ),
+    ],
+)
 def test_mach_dependent_coefficients_over_10s(model):
     """A 10 s flight whose true Cx, Cm_alpha, Cm_q and Cl vary linearly with Mach: every
     estimated parameter's NEES and the vector's in band at 5 and 10 s.
@@ -343,9 +414,14 @@ def test_mach_dependent_coefficients_over_10s(model):
     slopes, dm = mach_slopes()
     s = summary("mach_10s", model)
     keys = ["nees_parameters"] + ["nees_" + p for p in mc.estimated(s["10"])]
-    failed = [f"{figures(s[t], k)}; {k[5:]} error {s[t][k[5:] + '_error_mean']:+.2e} (se "
-              f"{s[t][k[5:] + '_error_se']:.1e})" if k != "nees_parameters" else figures(s[t], k)
-              for t in ("5", "10") for k in keys if not s[t][k + "_in_band"]]
+    failed = [
+        f"{figures(s[t], k)}; {k[5:]} error {s[t][k[5:] + '_error_mean']:+.2e} (se {s[t][k[5:] + '_error_se']:.1e})"
+        if k != "nees_parameters"
+        else figures(s[t], k)
+        for t in ("5", "10")
+        for k in keys
+        if not s[t][k + "_in_band"]
+    ]
     assert not failed, (f"dM {dm:+.4f}, slopes {slopes}", failed)
 
 
@@ -353,11 +429,19 @@ def ln_g_gap(name, reason):
     return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=reason))
 
 
-@pytest.mark.parametrize("name", [
-    "default", "noise_05", "noise_1",
-    ln_g_gap("imu", "the IMU alone: ln G NEES 2.93 / 3.27 / 3.56 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.016 / "
-             "-0.017 / -0.016 (se 0.006 / 0.006 / 0.005): the incidence-G product (IMU_GAP)"),
-])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "default",
+        "noise_05",
+        "noise_1",
+        ln_g_gap(
+            "imu",
+            "the IMU alone: ln G NEES 2.93 / 3.27 / 3.56 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.016 / "
+            "-0.017 / -0.016 (se 0.006 / 0.006 / 0.005): the incidence-G product (IMU_GAP)",
+        ),
+    ],
+)
 def test_ln_g_against_its_truth(name):
     """The ratio model's ln G against the truth's G = qbar S CN_alpha / m (from the truth's
     state, its atmosphere and its CN_alpha at the sample's Mach): NEES in band at 0.5, 1 and 2 s.
@@ -365,7 +449,10 @@ def test_ln_g_against_its_truth(name):
     2.02 / 1.84 and 3.02 / 6.00 / 6.83) until Cl was carried as X_l = (Cl/CN_alpha) G: now 0.99 /
     0.85 / 0.80 and 1.10 / 1.07 / 0.96."""
     s = summary(name, "ratio")
-    failed = [f"t = {t} s: ln G error {s[t]['ln_g_error_mean']:+.4f} (se {s[t]['ln_g_error_se']:.4f}), NEES "
-              f"{s[t]['nees_ln_g']:.2f} [{s[t]['nees_ln_g_lo']:.2f}, {s[t]['nees_ln_g_hi']:.2f}]; "
-              + figures(s[t]) for t in ("0.5", "1", "2") if not s[t]["nees_ln_g_in_band"]]
+    failed = [
+        f"t = {t} s: ln G error {s[t]['ln_g_error_mean']:+.4f} (se {s[t]['ln_g_error_se']:.4f}), NEES "
+        f"{s[t]['nees_ln_g']:.2f} [{s[t]['nees_ln_g_lo']:.2f}, {s[t]['nees_ln_g_hi']:.2f}]; " + figures(s[t])
+        for t in ("0.5", "1", "2")
+        if not s[t]["nees_ln_g_in_band"]
+    ]
     assert not failed, failed

@@ -26,22 +26,32 @@ import random
 from dataclasses import astuple, replace
 
 import pytest
+from conftest import ESTIMATOR_FILE
 
-from reentry_estimator.core.assembler import (ACCEPTED, DUPLICATE, EXO_INPUT, HELD, NONFINITE, OLD, RESET, STAMP,
-                                              AssemblerConfig, SampleAssembler, read_assembler)
+from reentry_estimator.core.assembler import (
+    ACCEPTED,
+    DUPLICATE,
+    EXO_INPUT,
+    HELD,
+    NONFINITE,
+    OLD,
+    RESET,
+    STAMP,
+    AssemblerConfig,
+    SampleAssembler,
+    read_assembler,
+)
 from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.parameters import MODELS
 from reentry_estimator.core.params import ParameterError, load_params
 from reentry_estimator.core.truth import simulate
 
-from conftest import ESTIMATOR_FILE
-
-from reentry_estimator.core.parameters import MODELS
-MS = 1_000_000                      # ns
-DT = 20 * MS                        # the Table 1 sample interval
+MS = 1_000_000  # ns
+DT = 20 * MS  # the Table 1 sample interval
 # The tests' own settings: a short timeout makes its cases a few samples long.
 CFG = AssemblerConfig(tolerance=1e-4, reorder=0.0, timeout=0.1, backward_jump=0.5)
 TOL, TIMEOUT, JUMP = 100_000, 100 * MS, 500 * MS
-MAX_DELAY = 90 * MS                 # random transport delay: several samples, under the timeout
+MAX_DELAY = 90 * MS  # random transport delay: several samples, under the timeout
 
 
 def exo_value(sample, model):
@@ -66,9 +76,11 @@ def messages(samples, model, offset=0):
     """Every input message of ``samples``, in stamp order: (name, stamp, values)."""
     out = []
     for s in samples:
-        out += [("rates", s.stamp + offset, s.measured[3:]),
-                ("velocity", s.stamp + offset, s.measured[:3]),
-                (EXO_INPUT[model], s.stamp + offset, (exo_value(s, model),))]
+        out += [
+            ("rates", s.stamp + offset, s.measured[3:]),
+            ("velocity", s.stamp + offset, s.measured[:3]),
+            (EXO_INPUT[model], s.stamp + offset, (exo_value(s, model),)),
+        ]
     return out
 
 
@@ -113,8 +125,11 @@ def queued(asm):
 def synthetic(k, model="kelsey", stamp=None):
     """The three inputs of a made-up sample k (values encode k, so samples are told apart)."""
     t = k * DT if stamp is None else stamp
-    return [("rates", t, (0.125 * k, 0.2, 0.3)), ("velocity", t, (1000.0 + k, 1.0, 2.0)),
-            (EXO_INPUT[model], t, (30000.0 - k,))]
+    return [
+        ("rates", t, (0.125 * k, 0.2, 0.3)),
+        ("velocity", t, (1000.0 + k, 1.0, 2.0)),
+        (EXO_INPUT[model], t, (30000.0 - k,)),
+    ]
 
 
 def fresh(model="kelsey", cfg=CFG):
@@ -145,33 +160,45 @@ def test_read_assembler_takes_the_defaults_of_estimator_yaml():
     params = load_params(str(ESTIMATOR_FILE))
     inputs = {k: v for k, v in params.items() if k.startswith("estimator.input.")}
     assert read_assembler(inputs) == AssemblerConfig(tolerance=1e-4, reorder=0.1, timeout=60.0, backward_jump=0.5)
-    assert read_assembler(params).tolerance == 1e-4   # other namespaces are not its business
+    assert read_assembler(params).tolerance == 1e-4  # other namespaces are not its business
 
 
-@pytest.mark.parametrize("name, value, says", [
-    ("tolerance", -1e-6, "must be >= 0"),
-    ("timeout", 0.0, "must be > 0"),
-    ("timeout", -0.1, "must be > 0"),
-    ("backward_jump", 0.0, "must be > 0"),
-    ("tolerance", 0.1, "must be below estimator.input.timeout"),     # tolerance == timeout
-    ("tolerance", 0.2, "must be below estimator.input.timeout"),     # tolerance > timeout
-    ("timeout", float("nan"), "must be finite"),
-    ("tolerance", "0.1", "must be a number"),
-])
+@pytest.mark.parametrize(
+    "name, value, says",
+    [
+        ("tolerance", -1e-6, "must be >= 0"),
+        ("timeout", 0.0, "must be > 0"),
+        ("timeout", -0.1, "must be > 0"),
+        ("backward_jump", 0.0, "must be > 0"),
+        ("tolerance", 0.1, "must be below estimator.input.timeout"),  # tolerance == timeout
+        ("tolerance", 0.2, "must be below estimator.input.timeout"),  # tolerance > timeout
+        ("timeout", float("nan"), "must be finite"),
+        ("tolerance", "0.1", "must be a number"),
+    ],
+)
 def test_read_assembler_rejects_bad_values_naming_the_parameter(name, value, says):
-    params = {"estimator.input.tolerance": 1e-4, "estimator.input.reorder": 0.0, "estimator.input.timeout": 0.1,
-              "estimator.input.backward_jump": 0.5, f"estimator.input.{name}": value}
+    params = {
+        "estimator.input.tolerance": 1e-4,
+        "estimator.input.reorder": 0.0,
+        "estimator.input.timeout": 0.1,
+        "estimator.input.backward_jump": 0.5,
+        f"estimator.input.{name}": value,
+    }
     with pytest.raises(ParameterError, match=f"'estimator.input.{name}'") as info:
         read_assembler(params)
     assert says in str(info.value)
 
 
 def test_read_assembler_rejects_missing_and_unknown_parameters():
-    base = {"estimator.input.tolerance": 1e-4, "estimator.input.reorder": 0.0, "estimator.input.timeout": 0.1,
-            "estimator.input.backward_jump": 0.5}
-    with pytest.raises(ParameterError, match="'estimator.input.backward_jump' is missing"):
+    base = {
+        "estimator.input.tolerance": 1e-4,
+        "estimator.input.reorder": 0.0,
+        "estimator.input.timeout": 0.1,
+        "estimator.input.backward_jump": 0.5,
+    }
+    with pytest.raises(ParameterError, match=r"'estimator.input.backward_jump' is missing"):
         read_assembler({k: v for k, v in base.items() if not k.endswith("backward_jump")})
-    with pytest.raises(ParameterError, match="estimator.input.tolerence"):
+    with pytest.raises(ParameterError, match=r"estimator.input.tolerence"):
         read_assembler({**base, "estimator.input.tolerence": 1e-4})
 
 
@@ -184,8 +211,10 @@ def test_tolerance_timeout_and_jump_become_integer_nanoseconds():
 # Inputs and models.
 
 
-@pytest.mark.parametrize("model, name", [("ratio", "altitude"), ("kelsey", "lateral_acceleration"),
-                                         ("ratio", "attitude"), ("kelsey", "Rates")])
+@pytest.mark.parametrize(
+    "model, name",
+    [("ratio", "altitude"), ("kelsey", "lateral_acceleration"), ("ratio", "attitude"), ("kelsey", "Rates")],
+)
 def test_an_input_the_model_does_not_use_raises(model, name):
     asm = fresh(model)
     with pytest.raises(ValueError, match=repr(name)):
@@ -203,9 +232,12 @@ def test_the_required_inputs_follow_the_model(model):
 
 def test_inputs_within_tolerance_join_and_the_sample_time_is_the_rates_stamp():
     """Stamps all within tolerance of one another, in every arrival order."""
-    t = 1_700_000_000_123_456_789              # a ROS epoch stamp: kept exactly, as an int
-    msgs = [("rates", t, (0.1, 0.2, 0.3)), ("velocity", t + TOL, (1000.0, 1.0, 2.0)),
-            ("altitude", t + TOL // 2, (30000.0,))]
+    t = 1_700_000_000_123_456_789  # a ROS epoch stamp: kept exactly, as an int
+    msgs = [
+        ("rates", t, (0.1, 0.2, 0.3)),
+        ("velocity", t + TOL, (1000.0, 1.0, 2.0)),
+        ("altitude", t + TOL // 2, (30000.0,)),
+    ]
     for order in itertools.permutations(range(3)):
         asm = fresh("kelsey")
         out, outcomes = feed(asm, [msgs[i] for i in order], flush=False)
@@ -223,8 +255,7 @@ def test_inputs_within_tolerance_of_the_rates_stamp_join_in_any_arrival_order():
     """Velocity at t+tol and altitude at t-tol are 2 tol apart, yet both join the rates at t
     (the previous version made two entries when they came before the rates)."""
     t = 5 * DT
-    msgs = [("rates", t, (0.1, 0.2, 0.3)), ("velocity", t + TOL, (1000.0, 1.0, 2.0)),
-            ("altitude", t - TOL, (30000.0,))]
+    msgs = [("rates", t, (0.1, 0.2, 0.3)), ("velocity", t + TOL, (1000.0, 1.0, 2.0)), ("altitude", t - TOL, (30000.0,))]
     got = {}
     for order in itertools.permutations(range(3)):
         asm = fresh("kelsey")
@@ -245,14 +276,14 @@ def test_inputs_further_apart_than_tolerance_do_not_join():
     asm.add("rates", 0, (0.0, 0.0, 0.0))
     asm.add("velocity", TOL + 1, (1.0, 1.0, 1.0))
     assert queued(asm) == {"rates": [0], "velocity": [TOL + 1], "altitude": []}
-    assert asm.counts["incomplete"] == 0                 # the altitude at 0 may still come
+    assert asm.counts["incomplete"] == 0  # the altitude at 0 may still come
     asm.add("altitude", TOL + 1, (1.0,))
     # Both other topics moved past 0: the rates at 0 is given up in add(), not in pop_ready.
     assert asm.counts["incomplete"] == 1 and asm.last == 0
     assert queued(asm) == {"rates": [], "velocity": [TOL + 1], "altitude": [TOL + 1]}
-    assert asm.pop_ready() == []                       # neither is complete
+    assert asm.pop_ready() == []  # neither is complete
     assert asm.pop_ready(flush=True) == []
-    assert asm.counts["incomplete"] == 2 and asm.waiting == 0   # TOL + 1: once for its two inputs
+    assert asm.counts["incomplete"] == 2 and asm.waiting == 0  # TOL + 1: once for its two inputs
 
 
 def test_samples_leave_in_stamp_order_once_older_pending_ones_settle():
@@ -263,7 +294,7 @@ def test_samples_leave_in_stamp_order_once_older_pending_ones_settle():
     for m in [s[k][0] for k in range(3)] + [s[k][1] for k in range(3)]:
         asm.add(*m)
         out += asm.pop_ready()
-    assert out == [] and asm.waiting == 6                 # all waiting for their altitude
+    assert out == [] and asm.waiting == 6  # all waiting for their altitude
     assert queued(asm) == {"rates": [0, DT, 2 * DT], "velocity": [0, DT, 2 * DT], "altitude": []}
     for k in range(3):
         asm.add(*s[k][2])
@@ -277,7 +308,7 @@ def test_the_first_copy_of_a_waiting_input_is_kept():
     asm = fresh()
     asm.add("rates", 0, (0.1, 0.2, 0.3))
     assert asm.add("rates", 0, (9.0, 9.0, 9.0)) == DUPLICATE
-    assert asm.add("rates", TOL, (9.0, 9.0, 9.0)) == DUPLICATE      # within tolerance: same sample
+    assert asm.add("rates", TOL, (9.0, 9.0, 9.0)) == DUPLICATE  # within tolerance: same sample
     asm.add("velocity", 0, (1.0, 2.0, 3.0))
     asm.add("altitude", 0, (5.0,))
     (s,) = asm.pop_ready()
@@ -289,7 +320,7 @@ def test_an_input_within_tolerance_of_a_waiting_input_of_its_topic_is_a_duplicat
     """Anywhere in the queue (both neighbours are checked), for any topic; other topics and
     stamps just beyond tolerance are not duplicates."""
     asm = fresh()
-    for k in range(3):                                   # the altitude topic lags: 3 rates queued
+    for k in range(3):  # the altitude topic lags: 3 rates queued
         asm.add(*synthetic(k)[0])
     asm.add(*synthetic(0)[1])
     assert queued(asm) == {"rates": [0, DT, 2 * DT], "velocity": [0], "altitude": []}
@@ -298,29 +329,37 @@ def test_an_input_within_tolerance_of_a_waiting_input_of_its_topic_is_a_duplicat
     for stamp in (-TOL, TOL):
         assert asm.add("velocity", stamp, (9.0, 9.0, 9.0)) == DUPLICATE, stamp
     assert asm.counts[DUPLICATE] == 9 and asm.waiting == 4 and asm.newest == 2 * DT
-    assert asm.add("rates", 3 * DT, (0.375, 0.2, 0.3)) == ACCEPTED    # a new stamp of the topic
-    assert asm.add("velocity", DT, (1001.0, 1.0, 2.0)) == ACCEPTED    # same stamp, other topic
+    assert asm.add("rates", 3 * DT, (0.375, 0.2, 0.3)) == ACCEPTED  # a new stamp of the topic
+    assert asm.add("velocity", DT, (1001.0, 1.0, 2.0)) == ACCEPTED  # same stamp, other topic
     asm2 = fresh()
     asm2.add("velocity", 0, (1.0, 1.0, 1.0))
     assert asm2.add("velocity", TOL + 1, (1.0, 1.0, 1.0)) == ACCEPTED  # just beyond tolerance
     assert asm2.waiting == 2 and asm2.counts[DUPLICATE] == 0
     out, _ = feed(asm, [m for k in range(4) for m in synthetic(k)[1:]], flush=False)
-    assert [(s.stamp, s.measured) for s in out] == [(k * DT, synthetic(k)[1][2] + synthetic(k)[0][2])
-                                                    for k in range(4)]        # the first copies
-    assert asm.counts[DUPLICATE] == 11                   # velocity 0 and 1 sent again above
+    assert [(s.stamp, s.measured) for s in out] == [
+        (k * DT, synthetic(k)[1][2] + synthetic(k)[0][2]) for k in range(4)
+    ]  # the first copies
+    assert asm.counts[DUPLICATE] == 11  # velocity 0 and 1 sent again above
 
 
 # Drop rules.
 
 
-@pytest.mark.parametrize("name, values", [("rates", (0.1, math.nan, 0.3)), ("velocity", (math.inf, 1.0, 2.0)),
-                                          ("altitude", (-math.inf,)), ("altitude", (math.nan,))])
+@pytest.mark.parametrize(
+    "name, values",
+    [
+        ("rates", (0.1, math.nan, 0.3)),
+        ("velocity", (math.inf, 1.0, 2.0)),
+        ("altitude", (-math.inf,)),
+        ("altitude", (math.nan,)),
+    ],
+)
 def test_nonfinite_inputs_are_dropped_and_counted(name, values):
     asm = fresh("kelsey")
     assert asm.add(name, 0, values) == NONFINITE
     assert asm.waiting == 0 and asm.newest is None
     assert asm.counts[NONFINITE] == 1 and asm.counts[ACCEPTED] == 0
-    out, _ = feed(asm, synthetic(0))                   # the finite copy still makes the sample
+    out, _ = feed(asm, synthetic(0))  # the finite copy still makes the sample
     assert len(out) == 1 and all(math.isfinite(v) for v in out[0].measured)
 
 
@@ -330,13 +369,13 @@ def test_an_input_older_than_the_last_sample_is_old_and_one_at_its_time_is_a_dup
     assert asm.last == 2 * DT
     assert asm.add("rates", DT, (0.0, 0.0, 0.0)) == OLD
     assert asm.add("velocity", 2 * DT - TOL - 1, (0.0, 0.0, 0.0)) == OLD
-    assert asm.add("altitude", 2 * DT - JUMP, (0.0,)) == OLD          # exactly backward_jump: not a reset
-    for name, _, values in synthetic(2):               # re-sent after hand-out
+    assert asm.add("altitude", 2 * DT - JUMP, (0.0,)) == OLD  # exactly backward_jump: not a reset
+    for name, _, values in synthetic(2):  # re-sent after hand-out
         assert asm.add(name, 2 * DT, values) == DUPLICATE
     assert asm.add("rates", 2 * DT + TOL, (0.0, 0.0, 0.0)) == DUPLICATE
     assert asm.waiting == 0
     assert asm.counts[OLD] == 3 and asm.counts[DUPLICATE] == 4 and asm.counts["resets"] == 0
-    out, _ = feed(asm, synthetic(3))                   # newer data is unaffected
+    out, _ = feed(asm, synthetic(3))  # newer data is unaffected
     assert [s.stamp for s in out] == [3 * DT]
 
 
@@ -345,21 +384,21 @@ def test_an_incomplete_sample_is_dropped_once_its_missing_inputs_moved_on():
     own will never come, and it is given up at once, well inside the timeout."""
     asm = fresh()
     feed(asm, synthetic(0), flush=False)
-    for m in synthetic(1)[:2] + synthetic(2)[:2]:        # 1 will never get its altitude
+    for m in synthetic(1)[:2] + synthetic(2)[:2]:  # 1 will never get its altitude
         asm.add(*m)
         assert asm.pop_ready() == []
-    asm.add(*synthetic(2)[2])                            # the altitude topic moved past 1
+    asm.add(*synthetic(2)[2])  # the altitude topic moved past 1
     assert [x.stamp for x in asm.pop_ready()] == [2 * DT]
     assert asm.counts["incomplete"] == 1 and asm.waiting == 0
 
 
 def test_a_sample_missing_two_inputs_waits_until_both_moved_on():
     asm = fresh()
-    asm.add(*synthetic(0)[0])                            # 0: rates only
-    for m in synthetic(1)[:2]:                           # velocity moved on, altitude silent
+    asm.add(*synthetic(0)[0])  # 0: rates only
+    for m in synthetic(1)[:2]:  # velocity moved on, altitude silent
         asm.add(*m)
     assert asm.pop_ready() == [] and asm.counts["incomplete"] == 0
-    asm.add(*synthetic(1)[2])                            # now altitude moved on too
+    asm.add(*synthetic(1)[2])  # now altitude moved on too
     assert [x.stamp for x in asm.pop_ready()] == [DT]
     assert asm.counts["incomplete"] == 1
 
@@ -367,88 +406,90 @@ def test_a_sample_missing_two_inputs_waits_until_both_moved_on():
 def test_a_silent_input_times_out_on_data_newer_by_more_than_timeout_and_later_samples_come_out():
     asm = fresh()
     out = []
-    for k in range(6):                                   # the altitude topic is silent: 0..100 ms
+    for k in range(6):  # the altitude topic is silent: 0..100 ms
         for m in synthetic(k)[:2]:
             asm.add(*m)
             out += asm.pop_ready()
     assert out == [] and asm.counts["incomplete"] == 0 and len(asm.queues["rates"]) == 6
-    asm.add(*synthetic(6)[0])                            # 120 ms: only sample 0 is > 100 ms older
-    assert asm.counts["incomplete"] == 1                 # decided in add()
+    asm.add(*synthetic(6)[0])  # 120 ms: only sample 0 is > 100 ms older
+    assert asm.counts["incomplete"] == 1  # decided in add()
     out += asm.pop_ready()
     assert out == [] and queued(asm)["rates"] == [k * DT for k in range(1, 7)]
     assert queued(asm)["velocity"] == [k * DT for k in range(1, 6)]
     asm.add(*synthetic(6)[1])
-    asm.add(*synthetic(7)[0])                            # 140 ms: sample 1 goes too
+    asm.add(*synthetic(7)[0])  # 140 ms: sample 1 goes too
     out += asm.pop_ready()
     assert asm.counts["incomplete"] == 2
-    for m in synthetic(6)[2:] + synthetic(7)[1:]:        # the altitude topic resumes at 6
+    for m in synthetic(6)[2:] + synthetic(7)[1:]:  # the altitude topic resumes at 6
         asm.add(*m)
         out += asm.pop_ready()
     assert [x.stamp for x in out] == [6 * DT, 7 * DT]
-    assert asm.counts["incomplete"] == 6                 # 0..5, none handed out
+    assert asm.counts["incomplete"] == 6  # 0..5, none handed out
 
 
 def test_flush_drops_incomplete_samples_and_still_hands_out_the_later_ones():
     asm = fresh()
     msgs = synthetic(0) + synthetic(1)[:2] + synthetic(2) + synthetic(3)[:2]
     out, _ = feed(asm, msgs, pop_each=False, flush=False)
-    assert [s.stamp for s in out] == [0, 2 * DT]         # 1: the altitude topic moved past it
-    assert asm.pop_ready() == []                         # 3: its altitude may still come
+    assert [s.stamp for s in out] == [0, 2 * DT]  # 1: the altitude topic moved past it
+    assert asm.pop_ready() == []  # 3: its altitude may still come
     assert queued(asm) == {"rates": [3 * DT], "velocity": [3 * DT], "altitude": []}
     assert asm.counts["incomplete"] == 1
     assert asm.pop_ready(flush=True) == []
     assert asm.counts["incomplete"] == 2 and asm.waiting == 0
     asm2 = fresh()
-    for m in synthetic(0)[:2] + synthetic(1)[:2]:        # the altitude topic never started
+    for m in synthetic(0)[:2] + synthetic(1)[:2]:  # the altitude topic never started
         asm2.add(*m)
     assert asm2.pop_ready() == [] and len(asm2.queues["rates"]) == 2
     assert asm2.pop_ready(flush=True) == []
     assert asm2.counts["incomplete"] == 2 and asm2.waiting == 0
-    out, _ = feed(asm2, synthetic(2))                    # and the assembler carries on
+    out, _ = feed(asm2, synthetic(2))  # and the assembler carries on
     assert [x.stamp for x in out] == [2 * DT]
 
 
 def test_an_input_far_older_than_the_last_sample_resets():
     asm = fresh()
-    for k in range(30):                                # up to 580 ms
+    for k in range(30):  # up to 580 ms
         feed(asm, synthetic(k), flush=False)
-    asm.add(*synthetic(30)[0])                         # one waiting partial sample
+    asm.add(*synthetic(30)[0])  # one waiting partial sample
     last = asm.last
     assert last == 29 * DT and queued(asm) == {"rates": [30 * DT], "velocity": [], "altitude": []}
     counts = dict(asm.counts)
     back = last - JUMP - 1
-    assert asm.add("rates", back, (0.5, 0.5, 0.5)) == HELD           # one such input may be an outlier
+    assert asm.add("rates", back, (0.5, 0.5, 0.5)) == HELD  # one such input may be an outlier
     assert asm.counts == counts and asm.held == 1
-    assert asm.add("rates", back + DT, (0.6, 0.6, 0.6)) == RESET     # the next continues it: time went back
+    assert asm.add("rates", back + DT, (0.6, 0.6, 0.6)) == RESET  # the next continues it: time went back
     assert asm.counts["resets"] == 1 and asm.held == 0
-    assert asm.last is None and asm.queues == {"rates": [(back, (0.5, 0.5, 0.5), None, (None, None)),
-                                                         (back + DT, (0.6, 0.6, 0.6), None, (None, None))],
-                                               "velocity": [], "altitude": []}
-    assert asm.counts["incomplete"] == counts["incomplete"] + 1    # the waiting sample 30: discarded
-    assert asm.counts[ACCEPTED] == counts[ACCEPTED] + 2            # both start the new run
-    assert asm.old_run == {"velocity": 29 * DT, "altitude": 29 * DT}   # still on the old run
+    assert asm.last is None and asm.queues == {
+        "rates": [(back, (0.5, 0.5, 0.5), None, (None, None)), (back + DT, (0.6, 0.6, 0.6), None, (None, None))],
+        "velocity": [],
+        "altitude": [],
+    }
+    assert asm.counts["incomplete"] == counts["incomplete"] + 1  # the waiting sample 30: discarded
+    assert asm.counts[ACCEPTED] == counts[ACCEPTED] + 2  # both start the new run
+    assert asm.old_run == {"velocity": 29 * DT, "altitude": 29 * DT}  # still on the old run
     asm.add("velocity", back, (7.0, 7.0, 7.0))
     asm.add("altitude", back, (7.0,))
-    assert asm.old_run == {}                           # both went back (below their old-run stamp)
-    marker, s = asm.pop_ready()                        # RESET first: the caller restarts its filter
+    assert asm.old_run == {}  # both went back (below their old-run stamp)
+    marker, s = asm.pop_ready()  # RESET first: the caller restarts its filter
     assert marker is RESET
     assert s.stamp == back and s.measured == (7.0, 7.0, 7.0, 0.5, 0.5, 0.5)
-    assert asm.counts["samples"] == 31                 # the marker is not a sample
+    assert asm.counts["samples"] == 31  # the marker is not a sample
 
 
 def test_samples_not_yet_popped_at_a_reset_come_out_before_the_reset_marker():
     asm = fresh()
     for k in range(30):
         for m in synthetic(k):
-            asm.add(*m)                                # nobody pops
+            asm.add(*m)  # nobody pops
     assert [asm.add(*m) for m in synthetic(0) + synthetic(1)[:1]] == [HELD, HELD, HELD, RESET]
     for m in synthetic(1)[1:]:
-        assert asm.add(*m) == ACCEPTED                 # each continues its topic's held input
+        assert asm.add(*m) == ACCEPTED  # each continues its topic's held input
     out = asm.pop_ready()
     assert stamps(out) == [k * DT for k in range(30)] + [RESET, 0, DT]
-    assert asm.add("rates", 2 * DT, (0.0, 0.0, 0.0)) == ACCEPTED   # an input starts a new run once only
+    assert asm.add("rates", 2 * DT, (0.0, 0.0, 0.0)) == ACCEPTED  # an input starts a new run once only
     assert asm.pop_ready(flush=True) == [] and asm.counts["resets"] == 1
-    assert asm.counts["samples"] == 32 and asm.counts["incomplete"] == 1   # 2 at the flush
+    assert asm.counts["samples"] == 32 and asm.counts["incomplete"] == 1  # 2 at the flush
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -460,7 +501,7 @@ def test_a_flight_replayed_twice_gives_its_samples_twice(samples, model, pop_eac
     ref = [key(s, model) for s in samples]
     assert keys(out, model) == ref + [RESET] + ref
     # The replay's first inputs are held, far from their topics' streams, until the next rates continue them.
-    assert outcomes.count(RESET) == 1 and outcomes[len(msgs):len(msgs) + 4] == [HELD] * 3 + [RESET]
+    assert outcomes.count(RESET) == 1 and outcomes[len(msgs) : len(msgs) + 4] == [HELD] * 3 + [RESET]
     assert asm.counts["resets"] == 1 and asm.counts["samples"] == 2 * len(samples)
     assert all(asm.counts[k] == 0 for k in ("nonfinite", "old", "duplicate", "stamp", "incomplete"))
 
@@ -479,7 +520,7 @@ def test_variances_reach_the_sample_only_when_velocity_and_rates_both_carry_them
         (s,) = asm.pop_ready()
         return s.variances
 
-    assert assembled(True, True) == vel_var + rate_var             # u v w p q r, as measured
+    assert assembled(True, True) == vel_var + rate_var  # u v w p q r, as measured
     assert assembled(True, True, with_exo=False) == vel_var + rate_var
     assert assembled(True, False) is None
     assert assembled(False, True) is None
@@ -500,7 +541,7 @@ def test_delayed_arrival_gives_the_in_order_samples(samples, model, seed):
     assert [key(s, model) for s in ref] == [key(s, model) for s in samples]
     shuffled = delayed(msgs, MAX_DELAY, seed)
     assert shuffled != msgs and per_topic(shuffled) == per_topic(msgs)
-    assert sum(a[1] > b[1] for a, b in zip(shuffled, shuffled[1:])) > 50   # much out of stamp order
+    assert sum(a[1] > b[1] for a, b in itertools.pairwise(shuffled)) > 50  # much out of stamp order
     asm = fresh(model)
     out, outcomes = feed(asm, shuffled)
     assert [key(s, model) for s in out] == [key(s, model) for s in ref]
@@ -514,7 +555,7 @@ def merged(msgs, seed):
     topics = {}
     for m in msgs:
         topics.setdefault(m[0], []).append(m)
-    heads = {name: 0 for name in topics}
+    heads = dict.fromkeys(topics, 0)
     left = [name for name, q in topics.items() for _ in q]
     rng.shuffle(left)
     out = []
@@ -573,23 +614,22 @@ def messy(samples, model, seed):
             out.append((name, stamp, values))
     replay = messages(samples, model)
     name, stamp, _ = next(m for m in reversed(out) if m[0] != "rates")
-    straggler = next(m for m in replay if m[:2] == (name, stamp))     # its finite values
+    straggler = next(m for m in replay if m[:2] == (name, stamp))  # its finite values
     out = [m for m in out if m[:2] != (name, stamp)]
     return out + [replay[0], replay[3], straggler] + replay[1:3] + replay[4:]
 
 
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("seed", range(3))
-def test_the_same_messages_in_the_same_order_give_the_same_samples_whenever_pop_ready_is_called(
-        samples, model, seed):
+def test_the_same_messages_in_the_same_order_give_the_same_samples_whenever_pop_ready_is_called(samples, model, seed):
     msgs = messy(samples, model, seed)
     ref_asm = fresh(model)
     ref, ref_outcomes = feed(ref_asm, msgs, pop_each=True)
     assert all(ref_asm.counts[k] > 0 for k in ("nonfinite", "old", "duplicate", "incomplete", "resets"))
     assert ref.count(RESET) == 1
-    at = len(msgs) - 3 * len(samples) + 1               # the straggler, after the replay's rates 0 and 1
-    assert ref_outcomes[at - 2:at + 1] == [HELD, RESET, OLD] and ref_outcomes.count(OLD) == 1
-    assert keys(ref, model)[ref.index(RESET) + 1:] == [key(s, model) for s in samples]
+    at = len(msgs) - 3 * len(samples) + 1  # the straggler, after the replay's rates 0 and 1
+    assert ref_outcomes[at - 2 : at + 1] == [HELD, RESET, OLD] and ref_outcomes.count(OLD) == 1
+    assert keys(ref, model)[ref.index(RESET) + 1 :] == [key(s, model) for s in samples]
     rng = random.Random(seed)
     calls = [(i, rng.random() < 0.3) for i in range(len(msgs))]
     schedules = {"never": False, "every 7": lambda i: i % 7 == 0, "random": lambda i: calls[i][1]}
@@ -628,41 +668,45 @@ def test_a_flight_replayed_with_no_pause_and_delayed_arrival_gives_the_whole_rep
     ref = [key(s, model) for s in samples]
     cut, triggers, olds = set(), set(), set()
     for seed in range(6):
-        order = [i for _, _, i in delayed([(m[0], m[1], i) for i, m in enumerate(both)], MAX_DELAY, seed,
-                                          arrival)]
+        order = [i for _, _, i in delayed([(m[0], m[1], i) for i, m in enumerate(both)], MAX_DELAY, seed, arrival)]
         arrived = [both[i] for i in order]
         assert arrived == delayed(both, MAX_DELAY, seed, arrival)
         asm = fresh(model)
         out, outcomes = feed(asm, arrived)
         assert out.count(RESET) == 1
         i = out.index(RESET)
-        assert keys(out, model)[i + 1:] == ref
+        assert keys(out, model)[i + 1 :] == ref
         assert keys(out, model)[:i] == ref[:i] and i >= len(ref) - 5
         r = outcomes.index(RESET)
         assert order[r] >= len(msgs) and outcomes.count(RESET) == 1 and asm.counts["resets"] == 1
         triggers.add(arrived[r][0])
         # A topic's first replay input is held if it comes before the reset (far from its stream).
         firsts = {min(j for j in order if j >= len(msgs) and both[j][0] == name) for name in asm.required}
-        assert all(o == ACCEPTED or o == HELD and j in firsts
-                   for j, o in zip(order, outcomes) if j >= len(msgs) and o is not RESET)
+        assert all(
+            o == ACCEPTED or (o == HELD and j in firsts)
+            for j, o in zip(order, outcomes)
+            if j >= len(msgs) and o is not RESET
+        )
         assert asm.counts[STAMP] == 0
-        assert all(o == (ACCEPTED if k < r else OLD) for k, (j, o) in enumerate(zip(order, outcomes))
-                   if j < len(msgs))
+        assert all(o == (ACCEPTED if k < r else OLD) for k, (j, o) in enumerate(zip(order, outcomes)) if j < len(msgs))
         # The cut samples: each with an input waiting at the reset is counted 'incomplete' once
         # (its rates waiting or not: test_inputs_waiting_without_their_rates_at_a_reset_are_counted_incomplete);
         # those whose inputs all came after it are dropped 'old' and counted nowhere. Nothing else
         # is incomplete (no topic lags by the timeout).
-        waiting = {both[j][1] for j in order[:r] if j < len(msgs) and both[j][1] >= samples[i].stamp} \
-            if i < len(ref) else set()
+        waiting = (
+            {both[j][1] for j in order[:r] if j < len(msgs) and both[j][1] >= samples[i].stamp}
+            if i < len(ref)
+            else set()
+        )
         late_rates = sum(1 for j in order[r:] if j < len(msgs) and both[j][0] == "rates")
         assert len(ref) - i - late_rates <= len(waiting) <= len(ref) - i
         assert asm.counts["incomplete"] == len(waiting)
         assert asm.counts[DUPLICATE] == 0 and asm.counts[OLD] == outcomes.count(OLD)
         cut.add(len(ref) - i)
         olds.add(asm.counts[OLD])
-    assert len(cut) > 1 and max(cut) > 0                # the seeds do cut the first run
-    assert max(olds) > 0                                # and leave stragglers
-    assert len(triggers) > 1                            # and the reset comes on different topics
+    assert len(cut) > 1 and max(cut) > 0  # the seeds do cut the first run
+    assert max(olds) > 0  # and leave stragglers
+    assert len(triggers) > 1  # and the reset comes on different topics
 
 
 # Decisions taken in add(), whenever pop_ready() is called; stragglers across a reset.
@@ -673,29 +717,29 @@ def test_the_timeout_does_not_depend_on_when_pop_ready_is_called():
     the samples timed out meanwhile, whether or not pop_ready() ran in between (the previous
     version timed out in pop_ready(), which the node calls on a wall-clock timer)."""
     s = [synthetic(k) for k in range(7)]
-    msgs = [m for k in range(7) for m in s[k][:2]] + [s[k][2] for k in range(7)]   # altitude lags 120 ms
+    msgs = [m for k in range(7) for m in s[k][:2]] + [s[k][2] for k in range(7)]  # altitude lags 120 ms
     each, each_outcomes = feed(fresh(), msgs, pop_each=True)
     once, once_outcomes = feed(fresh(), msgs, pop_each=False)
-    assert [x.stamp for x in each] == [k * DT for k in range(1, 7)]     # 0 timed out, as the rule says
+    assert [x.stamp for x in each] == [k * DT for k in range(1, 7)]  # 0 timed out, as the rule says
     assert [x.stamp for x in once] == [x.stamp for x in each]
-    assert once_outcomes == each_outcomes and once_outcomes[14] != ACCEPTED    # altitude 0: too late
+    assert once_outcomes == each_outcomes and once_outcomes[14] != ACCEPTED  # altitude 0: too late
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_a_straggler_of_the_previous_run_does_not_wipe_out_the_replay(samples, model):
     msgs = messages(samples, model)
-    straggler = msgs[-1]                                # run 1's last exogenous input, delayed
-    arrived = msgs[:-1] + [msgs[0], msgs[3], straggler] + msgs[1:3] + msgs[4:]   # after the replay's reset
+    straggler = msgs[-1]  # run 1's last exogenous input, delayed
+    arrived = msgs[:-1] + [msgs[0], msgs[3], straggler] + msgs[1:3] + msgs[4:]  # after the replay's reset
     asm = fresh(model)
     out, outcomes = feed(asm, arrived)
-    assert outcomes[len(msgs) - 1:len(msgs) + 2] == [HELD, RESET, OLD]
+    assert outcomes[len(msgs) - 1 : len(msgs) + 2] == [HELD, RESET, OLD]
     ref = [key(s, model) for s in samples]
     # An earlier version took the straggler as the replay's 2.00 s future, and the replay's
     # other 100 samples were given up 'incomplete'.
     assert keys(out, model) == ref[:-1] + [RESET] + ref
     # Run 1's last sample, waiting for the straggler at the reset, is discarded as 'incomplete'.
     assert asm.counts[OLD] == 1 and asm.counts["incomplete"] == 1
-    assert asm.old_run == {} and set(outcomes[len(msgs) + 2:]) == {ACCEPTED}
+    assert asm.old_run == {} and set(outcomes[len(msgs) + 2 :]) == {ACCEPTED}
 
 
 def restarted(start=0, run=50, lag=4):
@@ -726,25 +770,25 @@ def test_a_topic_still_on_the_old_run_has_its_inputs_dropped_as_old_until_it_goe
     end = 45 * DT
     for name, other in (("velocity", "altitude"), ("altitude", "velocity")):
         asm = restarted()
-        values = dict((m[0], m[2]) for m in synthetic(0))
+        values = {m[0]: m[2] for m in synthetic(0)}
         for stamp in (end + 1, 46 * DT, 47 * DT, 49 * DT, 49 * DT + TOL + 1):
             assert asm.add(name, stamp, values[name]) == OLD, (name, stamp)
         assert asm.waiting == 2 and asm.newest == DT and asm.counts[OLD] == 5
         assert asm.old_run == {name: 49 * DT + TOL + 1, other: end}
         assert asm.add(name, 2 * 49 * DT, values[name]) == OLD
         assert asm.old_run[name] == 2 * 49 * DT and asm.counts[OLD] == 6 and asm.newest == DT
-        assert asm.add(name, 0, values[name]) == ACCEPTED              # it went back: its new run
+        assert asm.add(name, 0, values[name]) == ACCEPTED  # it went back: its new run
         assert asm.old_run == {other: end} and asm.add(other, 46 * DT, values[other]) == OLD
         assert asm.add(other, 0, values[other]) == ACCEPTED
-        (s,) = asm.pop_ready()                                          # the new run's sample 0
+        (s,) = asm.pop_ready()  # the new run's sample 0
         assert asm.old_run == {} and s.stamp == 0 and s.measured == values["velocity"] + values["rates"]
-    for back in (0, 1, TOL, JUMP - 1, JUMP, JUMP + 1):                 # at or below 900 ms: gone back
+    for back in (0, 1, TOL, JUMP - 1, JUMP, JUMP + 1):  # at or below 900 ms: gone back
         asm = restarted()
         assert asm.add("velocity", end - back, (1.0, 1.0, 1.0)) == ACCEPTED, back
         assert asm.old_run == {"altitude": end} and queued(asm)["velocity"] == [end - back]
     asm = restarted()
-    assert asm.add("velocity", 47 * DT, (1.0, 1.0, 1.0)) == OLD        # raises its stamp to 940 ms
-    assert asm.add("velocity", 46 * DT, (1.0, 1.0, 1.0)) == ACCEPTED   # above 900 ms, below 940 ms
+    assert asm.add("velocity", 47 * DT, (1.0, 1.0, 1.0)) == OLD  # raises its stamp to 940 ms
+    assert asm.add("velocity", 46 * DT, (1.0, 1.0, 1.0)) == ACCEPTED  # above 900 ms, below 940 ms
     assert asm.old_run == {"altitude": end} and queued(asm)["velocity"] == [46 * DT]
 
 
@@ -758,7 +802,7 @@ def test_every_topic_is_on_the_new_run_once_the_new_run_is_timeout_old():
     asm = fresh()
     feed(asm, [m for k in range(50) for m in (synthetic(k) if k < 6 else synthetic(k)[:2])], flush=False)
     assert asm.last == 43 * DT and asm.newest_by_input["altitude"] == 5 * DT
-    went_back(asm, 15)                                                 # 560 ms back
+    went_back(asm, 15)  # 560 ms back
     assert asm.old_run == {"velocity": 49 * DT, "altitude": 5 * DT} and asm.run_start == 15 * DT
     incomplete = asm.counts["incomplete"]
     msgs = synthetic(15)[1:] + synthetic(16)[1:] + [m for k in range(17, 40) for m in synthetic(k)]
@@ -774,13 +818,15 @@ def test_each_topic_leaves_the_old_run_with_its_own_first_input_of_the_new_run()
     gone back, the new run's inputs all accepted (over the old run's span too), the new run
     whole and only the old run's samples waiting at the reset lost."""
     asm = restarted()
-    late = {name: [(m, OLD) for k in range(46, 50) for m in synthetic(k) if m[0] == name]
-            for name in ("velocity", "altitude")}
-    new = [(m, ACCEPTED) for k in range(60) for m in synthetic(k)
-           if m[0] != "rates" or k > 1]                     # its rates 0 and 20 ms came with restarted()
+    late = {
+        name: [(m, OLD) for k in range(46, 50) for m in synthetic(k) if m[0] == name]
+        for name in ("velocity", "altitude")
+    }
+    new = [
+        (m, ACCEPTED) for k in range(60) for m in synthetic(k) if m[0] != "rates" or k > 1
+    ]  # its rates 0 and 20 ms came with restarted()
     # velocity's tail, velocity 0 (it goes back), altitude's tail around velocity 20 ms, altitude 0, ...
-    arrived = (late["velocity"] + new[:1] + late["altitude"][:2] + new[2:3] + late["altitude"][2:]
-               + new[1:2] + new[3:])
+    arrived = late["velocity"] + new[:1] + late["altitude"][:2] + new[2:3] + late["altitude"][2:] + new[1:2] + new[3:]
     msgs = [m for m, _ in arrived]
     assert per_topic(msgs) == per_topic([m for m, _ in late["velocity"] + late["altitude"] + new])
     out, outcomes = feed(asm, msgs)
@@ -796,8 +842,9 @@ def test_a_straggler_within_backward_jump_of_the_new_run_does_not_wipe_it_out():
     topic's order, and the new run's samples up to its stamp were dropped 'incomplete' (though
     they complete). The altitude topic is still on the old run: 'old'."""
     asm = restarted(start=19 * DT)
-    head = [m for k in range(19, 24) for m in synthetic(k)[:2]
-            if m[0] != "rates" or k > 20]                   # rates 380 and 400 came with restarted()
+    head = [
+        m for k in range(19, 24) for m in synthetic(k)[:2] if m[0] != "rates" or k > 20
+    ]  # rates 380 and 400 came with restarted()
     stragglers = [synthetic(k)[2] for k in range(46, 50)]
     rest = [synthetic(k)[2] for k in range(19, 24)] + [m for k in range(24, 50) for m in synthetic(k)]
     out, outcomes = feed(asm, head, flush=False)
@@ -805,7 +852,7 @@ def test_a_straggler_within_backward_jump_of_the_new_run_does_not_wipe_it_out():
     more, more_outcomes = feed(asm, stragglers + rest, flush=False)
     out += more
     assert outcomes + more_outcomes == [ACCEPTED] * len(head) + [OLD] * 4 + [ACCEPTED] * len(rest)
-    assert asm.counts["incomplete"] == 4 and asm.waiting == 0          # the old run's waiting rates only
+    assert asm.counts["incomplete"] == 4 and asm.waiting == 0  # the old run's waiting rates only
     assert stamps(out) == [k * DT for k in range(19, 50)]
 
 
@@ -844,14 +891,14 @@ def test_a_sample_waiting_with_its_rates_at_a_reset_is_counted_once():
     assert queued(asm) == {"rates": [30 * DT], "velocity": [30 * DT], "altitude": []}
     assert asm.counts["incomplete"] == 0
     went_back(asm, 0)
-    assert asm.counts["incomplete"] == 1                 # fails: 2
+    assert asm.counts["incomplete"] == 1  # fails: 2
 
 
 # Stamps far from their topic's stream.
 
 
 @pytest.mark.parametrize("name", ["rates", "velocity"])
-@pytest.mark.parametrize("off", [10 ** 15, -10 ** 9, JUMP + 1, -JUMP - 1])
+@pytest.mark.parametrize("off", [10**15, -(10**9), JUMP + 1, -JUMP - 1])
 def test_one_input_far_from_its_stream_is_one_outlier(name, off):
     """Sample 20's input stamped ``off`` from its topic's stream, sample 19 (1e6 s ahead, 1 s
     old, just beyond backward_jump either way), is held, then dropped 'stamp' when its topic's
@@ -877,7 +924,7 @@ def test_an_input_backward_jump_from_its_stream_is_in_it(shift):
 def test_a_sustained_jump_forward_is_a_gap_and_loses_nothing():
     """Every topic 2 s ahead from sample 10 on (a link that came back): each topic's first input
     there is held, the next continues it, and every sample is kept."""
-    msgs = [m for k in range(20) for m in synthetic(k, stamp=k * DT + (2 * 10 ** 9 if k >= 10 else 0))]
+    msgs = [m for k in range(20) for m in synthetic(k, stamp=k * DT + (2 * 10**9 if k >= 10 else 0))]
     asm = fresh()
     out, outcomes = feed(asm, msgs)
     assert outcomes[30:33] == [HELD] * 3 and outcomes.count(HELD) == 3
@@ -893,7 +940,7 @@ def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard_unle
         asm.pop_ready(flush=True) if end == "flush" else asm.discard()
         assert asm.held == 0 and asm.counts[STAMP] == 1 and asm.counts["incomplete"] == 1, end
         assert asm.last_outlier == ("rates", 0, 40 * DT) and asm.counts["resets"] == 0
-    asm = fresh()                                        # a flush that only guesses the data ended
+    asm = fresh()  # a flush that only guesses the data ended
     feed(asm, [m for k in range(40) for m in synthetic(k)], flush=False)
     assert asm.add(*synthetic(0)[0]) == HELD
     assert asm.pop_ready(flush=True, keep_held=True) == [] and asm.held == 1
@@ -903,7 +950,7 @@ def test_a_held_input_nothing_follows_is_an_outlier_at_flush_and_at_discard_unle
 def test_discard_counts_the_samples_complete_but_not_popped_and_those_waiting():
     asm = fresh()
     for m in [m for k in range(5) for m in synthetic(k)] + synthetic(5)[:2]:
-        asm.add(*m)                                      # nobody pops
+        asm.add(*m)  # nobody pops
     assert len(asm.ready) == 5 and asm.waiting == 2
     asm.discard()
     assert asm.counts["incomplete"] == 6 and asm.counts["samples"] == 0 and asm.ready == [] and asm.waiting == 0
@@ -916,15 +963,22 @@ def test_every_input_is_counted_once_whatever_its_stamp(seed):
     as such; flushed, nothing is held and nothing waits."""
     rng = random.Random(seed)
     asm = fresh()
-    offered = 0
-    for k in range(400):
+    for offered, k in enumerate(range(400), start=1):
         name = rng.choice(asm.required)
-        stamp = rng.choice([k * DT, k * DT, k * DT - rng.randrange(JUMP), rng.randrange(-10 ** 12, 10 ** 12),
-                            rng.choice([0, -1, 2 ** 62]), (k - 1) * DT])
-        values = [rng.choice([1.0] * 20 + [math.nan, 1e30, -0.0, 5e-324])
-                  for _ in range(3 if name != "altitude" else 1)]
+        stamp = rng.choice(
+            [
+                k * DT,
+                k * DT,
+                k * DT - rng.randrange(JUMP),
+                rng.randrange(-(10**12), 10**12),
+                rng.choice([0, -1, 2**62]),
+                (k - 1) * DT,
+            ]
+        )
+        values = [
+            rng.choice([1.0] * 20 + [math.nan, 1e30, -0.0, 5e-324]) for _ in range(3 if name != "altitude" else 1)
+        ]
         outcome = asm.add(name, stamp, values)
-        offered += 1
         assert outcome in (ACCEPTED, HELD, NONFINITE, OLD, DUPLICATE, RESET)
         asm.pop_ready(flush=rng.random() < 0.05)
         c = asm.counts
@@ -941,11 +995,11 @@ def test_inputs_whose_rates_never_came_wait_until_the_rates_topic_moved_past_the
     """Counted 'incomplete' once for the stamp, not once per input."""
     asm = fresh()
     feed(asm, synthetic(0), flush=False)
-    for m in synthetic(1)[1:]:                           # the rates at 1 is lost
+    for m in synthetic(1)[1:]:  # the rates at 1 is lost
         assert asm.add(*m) == ACCEPTED
     assert asm.pop_ready() == [] and asm.counts["incomplete"] == 0
-    assert queued(asm) == {"rates": [], "velocity": [DT], "altitude": [DT]}   # it may still come
-    asm.add(*synthetic(2)[0])                            # the rates topic moved past 1
+    assert queued(asm) == {"rates": [], "velocity": [DT], "altitude": [DT]}  # it may still come
+    asm.add(*synthetic(2)[0])  # the rates topic moved past 1
     assert asm.counts["incomplete"] == 1
     assert queued(asm) == {"rates": [2 * DT], "velocity": [], "altitude": []}
     out, _ = feed(asm, synthetic(2)[1:], flush=False)
@@ -955,10 +1009,10 @@ def test_inputs_whose_rates_never_came_wait_until_the_rates_topic_moved_past_the
 def test_inputs_whose_rates_went_silent_time_out_once_per_stamp():
     asm = fresh()
     feed(asm, synthetic(0), flush=False)
-    for k in range(1, 8):                                # the rates topic is silent from 1
+    for k in range(1, 8):  # the rates topic is silent from 1
         for m in synthetic(k)[1:]:
             asm.add(*m)
-        assert asm.counts["incomplete"] == max(0, k - 6)   # 1 goes at 140 ms (> 100 ms newer)
+        assert asm.counts["incomplete"] == max(0, k - 6)  # 1 goes at 140 ms (> 100 ms newer)
     assert queued(asm)["velocity"] == queued(asm)["altitude"] == [k * DT for k in range(2, 8)]
     assert asm.pop_ready() == [] and asm.counts["samples"] == 1
 
@@ -967,7 +1021,7 @@ def test_inputs_whose_rates_went_silent_time_out_once_per_stamp():
 def test_inputs_whose_rates_never_came_are_counted_once_per_stamp_however_many(how):
     asm = fresh()
     feed(asm, synthetic(0), flush=False)
-    for k in (1, 2):                                     # the rates at 1 and 2 are lost
+    for k in (1, 2):  # the rates at 1 and 2 are lost
         for m in synthetic(k)[1:]:
             asm.add(*m)
     if how == "flush":
@@ -1014,10 +1068,10 @@ def test_a_topic_may_arrive_out_of_its_own_order_within_reorder(late_by, joins):
     """With reorder = 0.1 s (5 samples), an input overtaken by up to 5 newer ones of its own
     topic still completes its sample; overtaken by more, the sample is given up 'incomplete'."""
     asm = fresh(cfg=replace(CFG, reorder=0.1, timeout=1.0))
-    held = synthetic(3)[1]                                   # sample 3's velocity arrives late
+    held = synthetic(3)[1]  # sample 3's velocity arrives late
     msgs = [m for k in range(12) for m in synthetic(k) if m != held]
-    at = msgs.index(synthetic(3 + late_by)[1]) + 1           # after the velocity of sample 3 + late_by
+    at = msgs.index(synthetic(3 + late_by)[1]) + 1  # after the velocity of sample 3 + late_by
     out, outcomes = feed(asm, msgs[:at] + [held] + msgs[at:])
     assert [s.stamp for s in out] == [k * DT for k in range(12) if joins or k != 3]
     assert asm.counts["incomplete"] == (0 if joins else 1)
-    assert outcomes[at] == (ACCEPTED if joins else OLD)          # the samples after it went on
+    assert outcomes[at] == (ACCEPTED if joins else OLD)  # the samples after it went on

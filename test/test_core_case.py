@@ -9,24 +9,23 @@ from dataclasses import replace
 from fractions import Fraction
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator.core import units
 from reentry_estimator.core.case import MACH_COEFFICIENTS, read_case, read_estimator
 from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.core.params import ParameterError, load_params
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
 REL = 1e-15
 
 # Paper, Table 1, "Initial conditions for generating measurements": (imperial value, SI factor).
 TABLE1_CASE = {
-    "vehicle.diameter": (1.25, units.FT),              # d = 1.25 ft
-    "vehicle.reference_area": (1.227, units.FT2),      # S = 1.227 ft^2
-    "vehicle.ixx": (1.5, units.SLUG_FT2),              # I_x = 1.5 slug ft^2
-    "vehicle.iyy": (20.0, units.SLUG_FT2),             # I = 20.0 slug ft^2
-    "vehicle.mass": (8.0, units.SLUG),                 # m = 8.0 slug
-    "environment.gravity": (32.174, units.FT),         # g = 32.174 ft/s^2
+    "vehicle.diameter": (1.25, units.FT),  # d = 1.25 ft
+    "vehicle.reference_area": (1.227, units.FT2),  # S = 1.227 ft^2
+    "vehicle.ixx": (1.5, units.SLUG_FT2),  # I_x = 1.5 slug ft^2
+    "vehicle.iyy": (20.0, units.SLUG_FT2),  # I = 20.0 slug ft^2
+    "vehicle.mass": (8.0, units.SLUG),  # m = 8.0 slug
+    "environment.gravity": (32.174, units.FT),  # g = 32.174 ft/s^2
     "aero.cx": (-0.06, 1.0),
     "aero.cm_q": (-20.0, 1.0),
     "aero.cm_alpha": (-0.7, 1.0),
@@ -36,31 +35,31 @@ TABLE1_CASE = {
     "aero.cm_0": (0.0, 1.0),
     "aero.cm_alpha3": (0.0, 1.0),
     **{f"aero.{c}_per_mach": (0.0, 1.0) for c in MACH_COEFFICIENTS},
-    "initial.u": (12000.0, units.FT),                  # u = 12,000 ft/s
+    "initial.u": (12000.0, units.FT),  # u = 12,000 ft/s
     "initial.v": (0.0, units.FT),
-    "initial.w": (209.46, units.FT),                   # w = 209.46 ft/s
-    "initial.p": (10.0, 1.0),                          # rad/s
+    "initial.w": (209.46, units.FT),  # w = 209.46 ft/s
+    "initial.p": (10.0, 1.0),  # rad/s
     "initial.q": (0.0, 1.0),
     "initial.r": (0.0, 1.0),
-    "initial.theta": (-0.5, 1.0),                      # rad
+    "initial.theta": (-0.5, 1.0),  # rad
     "initial.phi": (0.0, 1.0),
-    "initial.psi": (0.0, 1.0),                         # not in Table 1: heading north
-    "initial.altitude": (100000.0, units.FT),          # z = -100,000 ft, altitude = -z
+    "initial.psi": (0.0, 1.0),  # not in Table 1: heading north
+    "initial.altitude": (100000.0, units.FT),  # z = -100,000 ft, altitude = -z
     # "Nominal standard deviations", measurements
-    "noise.velocity": (3.16, units.FT),                # u, v, w = 3.16 ft/s
-    "noise.rate": (0.1, 1.0),                          # p, q, r = 0.1 rad/s
+    "noise.velocity": (3.16, units.FT),  # u, v, w = 3.16 ft/s
+    "noise.rate": (0.1, 1.0),  # p, q, r = 0.1 rad/s
 }
 
 TABLE1_ESTIMATOR = {
     "known.cx": (-0.06, 1.0),
     "known.cn_alpha": (4.0, 1.0),
     "known.cm_q": (-20.0, 1.0),
-    "known.gravity": (32.174, units.FT),               # g = 32.174 ft/s^2
+    "known.gravity": (32.174, units.FT),  # g = 32.174 ft/s^2
     # "Nominal standard deviations", initial states and initial aerodynamic coefficients
-    "estimator.initial_sigma.u": (14.14, units.FT),    # 14.14 ft/s
-    "estimator.initial_sigma.v": (10.0, units.FT),     # 10.0 ft/s
+    "estimator.initial_sigma.u": (14.14, units.FT),  # 14.14 ft/s
+    "estimator.initial_sigma.v": (10.0, units.FT),  # 10.0 ft/s
     "estimator.initial_sigma.w": (10.0, units.FT),
-    "estimator.initial_sigma.p": (0.707, 1.0),         # rad/s
+    "estimator.initial_sigma.p": (0.707, 1.0),  # rad/s
     "estimator.initial_sigma.q": (0.707, 1.0),
     "estimator.initial_sigma.r": (0.707, 1.0),
     "estimator.initial_sigma.cl": (0.1, 1.0),
@@ -76,7 +75,7 @@ def test_exact_factors():
     assert units.LBF == 4.4482216152605
     # The double nearest the exact rational lbf/ft.
     exact = Fraction("4.4482216152605") / Fraction("0.3048")
-    assert abs(Fraction(units.SLUG) - exact) / exact < Fraction(2, 10 ** 16)
+    assert abs(Fraction(units.SLUG) - exact) / exact < Fraction(2, 10**16)
     assert units.FT2 == units.FT * units.FT
     assert math.isclose(units.SLUG_FT2, float(exact * Fraction("0.3048") ** 2), rel_tol=REL)
     assert math.isclose(units.SLUG_PER_FT3, float(exact / Fraction("0.3048") ** 3), rel_tol=REL)
@@ -87,8 +86,11 @@ def test_slug_against_nist():
     assert math.isclose(units.SLUG, 14.59390293720636, rel_tol=REL)
 
 
-@pytest.mark.parametrize("path, reference", [(CASE_FILE, TABLE1_CASE), (ESTIMATOR_FILE, TABLE1_ESTIMATOR)],
-                         ids=["table1.yaml", "estimator.yaml"])
+@pytest.mark.parametrize(
+    "path, reference",
+    [(CASE_FILE, TABLE1_CASE), (ESTIMATOR_FILE, TABLE1_ESTIMATOR)],
+    ids=["table1.yaml", "estimator.yaml"],
+)
 def test_si_values_equal_table1_times_exact_factors(path, reference):
     params = load_params(str(path))
     bad = []
@@ -111,13 +113,14 @@ def test_every_physical_value_of_the_case_is_checked():
 
 def test_estimator_sigmas_are_all_checked():
     params = load_params(str(ESTIMATOR_FILE))
-    sigmas = sorted(k for k in params if k.startswith(("estimator.initial_sigma.",
-                                                       "estimator.measurement_sigma.", "known.")))
+    sigmas = sorted(
+        k for k in params if k.startswith(("estimator.initial_sigma.", "estimator.measurement_sigma.", "known."))
+    )
     # The flight form's sigmas of what Table 1 does not have (attitude, G, accelerometers, the rest
     # of Eq. 20's vector and the closing paragraph's terms), and the a priori values of those terms.
-    flight_only = {f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g_rate", "cx", "cm_q",
-                                                             "cm_0", "cm_alpha3", "bias")} | \
-        {"estimator.measurement_sigma.specific_force", "estimator.measurement_sigma.attitude"}
+    flight_only = {
+        f"estimator.initial_sigma.{n}" for n in ("phi", "theta", "ln_g_rate", "cx", "cm_q", "cm_0", "cm_alpha3", "bias")
+    } | {"estimator.measurement_sigma.specific_force", "estimator.measurement_sigma.attitude"}
     # (ln G's own sigma is 0: its start's uncertainty is the accelerometers' and the velocity's.)
     beyond_the_paper = {"known.cl": 0.0, "known.cm_0": 0.0, "known.cm_alpha3": 0.0, "estimator.initial_sigma.ln_g": 0.0}
     assert sorted(set(sigmas) - flight_only - set(beyond_the_paper)) == sorted(TABLE1_ESTIMATOR)
@@ -130,8 +133,7 @@ def test_initial_estimate_is_one_sigma_off_the_truth():
     for name in ("cl", "cm_alpha"):
         truth = case_params[f"aero.{name}"]
         sigma = est_params[f"estimator.initial_sigma.{name}"]
-        assert math.isclose(est_params[f"estimator.initial_estimate.{name}"], truth + sigma,
-                            rel_tol=1e-15)
+        assert math.isclose(est_params[f"estimator.initial_estimate.{name}"], truth + sigma, rel_tol=1e-15)
 
 
 def test_initial_angle_of_attack_is_one_degree(case):
@@ -179,17 +181,19 @@ def estimator_params(**changes):
 
 def test_the_parameter_vector_and_the_measurements_are_read_and_checked():
     cfg = read_estimator(estimator_params(parameters=["bias_az", "cm_alpha", "cx"]))
-    assert cfg.parameters == ("cx", "cm_alpha", "bias_az")       # in flight_models.PARAMETERS order
-    assert cfg.bias_noise == pytest.approx(1.0e-3 ** 2 / 100.0, rel=1e-15)
+    assert cfg.parameters == ("cx", "cm_alpha", "bias_az")  # in flight_models.PARAMETERS order
+    assert cfg.bias_noise == pytest.approx(1.0e-3**2 / 100.0, rel=1e-15)
     assert read_estimator(estimator_params(form="paper", parameters=["cx"])).parameters == ("cl", "cm_alpha")
-    for bad, match in ((dict(parameters=["cm_alfa"]), "estimator.parameters"),
-                       (dict(parameters=["cx", "cx"]), "estimator.parameters"),
-                       (dict(parameters=[]), "estimator.parameters"),
-                       (dict(measurements="gps"), "estimator.measurements"),
-                       (dict(form="paper", measurements="imu"), "paper's form measures u v w"),
-                       (dict(measurements="imu", **{"initial_estimate.state": "first_sample"}), "entry state"),
-                       (dict(**{"bias_instability.time": 0.0}), "bias_instability.time"),
-                       (dict(identified_fraction=1.0), "identified_fraction")):
+    for bad, match in (
+        (dict(parameters=["cm_alfa"]), "estimator.parameters"),
+        (dict(parameters=["cx", "cx"]), "estimator.parameters"),
+        (dict(parameters=[]), "estimator.parameters"),
+        (dict(measurements="gps"), "estimator.measurements"),
+        (dict(form="paper", measurements="imu"), "paper's form measures u v w"),
+        (dict(measurements="imu", **{"initial_estimate.state": "first_sample"}), "entry state"),
+        (dict(**{"bias_instability.time": 0.0}), "bias_instability.time"),
+        (dict(identified_fraction=1.0), "identified_fraction"),
+    ):
         with pytest.raises(ParameterError, match=match):
             read_estimator(estimator_params(**bad))
 
@@ -227,5 +231,5 @@ def test_a_missing_required_parameter_is_named():
     defaults, so only a direct reader meets this) names it."""
     params = load_params(str(CASE_FILE))
     del params["vehicle.mass"]
-    with pytest.raises(ParameterError, match="'vehicle.mass' is missing"):
+    with pytest.raises(ParameterError, match=r"'vehicle.mass' is missing"):
         read_case(params)

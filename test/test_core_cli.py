@@ -6,12 +6,11 @@ import re
 
 import pytest
 import yaml
+from conftest import CASE_FILE, ESTIMATOR_FILE, PAPER_FILE
 
 from reentry_estimator import cli
 from reentry_estimator.core import paper
 from reentry_estimator.core.params import load_params
-
-from conftest import CASE_FILE, ESTIMATOR_FILE, PAPER_FILE
 
 
 def paper_args(out=None, case=CASE_FILE, estimator=ESTIMATOR_FILE, experiments=PAPER_FILE):
@@ -44,8 +43,18 @@ def test_table2_csv(cli_run, case, groups, table2):
     status, out = cli_run
     assert status == 0
     header, rows = read_csv(out / "table2.csv")
-    assert tuple(header) == ("group", "case", "model", "k", "Tf_s", "Tc_s", "Tc_over_Tf", "Cma_hat",
-                             "Cma_hat_over_true", "Cl_hat")
+    assert tuple(header) == (
+        "group",
+        "case",
+        "model",
+        "k",
+        "Tf_s",
+        "Tc_s",
+        "Tc_over_Tf",
+        "Cma_hat",
+        "Cma_hat_over_true",
+        "Cl_hat",
+    )
     assert tuple(header) == paper.TABLE2_COLUMNS
     assert len(rows) == 14
     expected = list(paper.table2_rows(groups, table2, case.aero.cm_alpha))
@@ -79,11 +88,12 @@ def test_table3_csv(cli_run, table3):
 
 # --- bad parameters ---------------------------------------------------------------------------
 
+
 def with_value(src, dotted, text, dest):
     """Copy params file src to dest with the scalar at dotted key (below ros__parameters)
     replaced by the YAML text `text`, comments and layout kept."""
     lines = src.read_text(encoding="utf-8").splitlines(keepends=True)
-    stack = []                                  # (indent, key)
+    stack = []  # (indent, key)
     target = ["/**", "ros__parameters"] + dotted.split(".")
     done = False
     for i, line in enumerate(lines):
@@ -137,14 +147,12 @@ def test_with_value_changes_exactly_one_value(tmp_path):
     dest = with_value(CASE_FILE, "sampling.dt", "-0.02", tmp_path / "t.yaml")
     new, old = load_params(str(dest)), load_params(str(CASE_FILE))
     assert new["sampling.dt"] == -0.02
-    assert {k: v for k, v in new.items() if k != "sampling.dt"} == \
-        {k: v for k, v in old.items() if k != "sampling.dt"}
+    assert {k: v for k, v in new.items() if k != "sampling.dt"} == {k: v for k, v in old.items() if k != "sampling.dt"}
     nan = load_params(str(with_value(CASE_FILE, "vehicle.mass", ".nan", tmp_path / "n.yaml")))
     assert math.isnan(nan["vehicle.mass"])
 
 
-@pytest.mark.parametrize("which, dotted, text, shown", BAD_VALUES,
-                         ids=[f"{d}={t}" for _, d, t, _ in BAD_VALUES])
+@pytest.mark.parametrize("which, dotted, text, shown", BAD_VALUES, ids=[f"{d}={t}" for _, d, t, _ in BAD_VALUES])
 def test_bad_parameter_exits_2_naming_it(tmp_path, capsys, which, dotted, text, shown):
     if which == "experiments":
         # The group keys are inline mappings: rewrite through YAML.
@@ -168,8 +176,11 @@ def test_missing_file_exits_2_naming_it(tmp_path, capsys):
     assert str(missing) in err and "No such file" in err
 
 
-@pytest.mark.parametrize("text", ["/**:\n  ros__parameters: [unclosed\n", "/**:\n\tros__parameters: {}\n",
-                                  "a: b: c\n"], ids=["unclosed", "tab", "mapping-in-scalar"])
+@pytest.mark.parametrize(
+    "text",
+    ["/**:\n  ros__parameters: [unclosed\n", "/**:\n\tros__parameters: {}\n", "a: b: c\n"],
+    ids=["unclosed", "tab", "mapping-in-scalar"],
+)
 def test_invalid_yaml_exits_2_naming_the_file(tmp_path, capsys, text):
     bad = tmp_path / "broken.yaml"
     bad.write_text(text, encoding="utf-8")
@@ -184,10 +195,14 @@ def test_params_file_without_ros_parameters_exits_2(tmp_path, capsys):
     assert str(bad) in err
 
 
-@pytest.mark.parametrize("old, new, named", [
-    ("      mass:", "      mas:", "unknown parameter(s): vehicle.mas"),   # layered: mass keeps its default
-    ("      mass:", "      masss: 1.0\n      mass:", "vehicle.masss"),
-], ids=["missing", "unknown"])
+@pytest.mark.parametrize(
+    "old, new, named",
+    [
+        ("      mass:", "      mas:", "unknown parameter(s): vehicle.mas"),  # layered: mass keeps its default
+        ("      mass:", "      masss: 1.0\n      mass:", "vehicle.masss"),
+    ],
+    ids=["missing", "unknown"],
+)
 def test_misspelt_parameter_exits_2_naming_it(tmp_path, capsys, old, new, named):
     text = CASE_FILE.read_text(encoding="utf-8")
     assert text.count(old) == 1
@@ -217,6 +232,7 @@ def test_out_that_is_a_file_exits_2_naming_it(tmp_path, capsys):
 def test_a_one_line_params_file_layers_on_the_defaults(tmp_path, capsys):
     """--params-file adds to config/'s defaults (as on a node), so one override is enough."""
     from reentry_estimator import cli
+
     bag = tmp_path / "flight"
     assert cli.main(["simulate", "--out", str(bag)]) == 0
     override = tmp_path / "kelsey.yaml"
@@ -237,8 +253,9 @@ UNRESOLVED = ("cl", "cm_alpha", "cm_alpha3", "bias_ax", "bias_ay", "bias_az")
 
 
 def parameters_file(path, names):
-    path.write_text("/**:\n  ros__parameters:\n    estimator:\n      parameters: [" + ", ".join(names) + "]\n",
-                    encoding="utf-8")
+    path.write_text(
+        "/**:\n  ros__parameters:\n    estimator:\n      parameters: [" + ", ".join(names) + "]\n", encoding="utf-8"
+    )
     return path
 
 
@@ -249,12 +266,14 @@ def unresolved(tmp_path_factory):
     from reentry_estimator.core.assembler import read_assembler
     from reentry_estimator.core.case import read_estimator
     from reentry_estimator.offline import estimate_bag
+
     tmp = tmp_path_factory.mktemp("unresolved")
     bag, out = tmp / "flight", tmp / "out"
     assert cli.main(["simulate", "--out", str(bag)]) == 0
     override = parameters_file(tmp / "parameters.yaml", UNRESOLVED)
     import contextlib
     import io
+
     text = io.StringIO()
     with contextlib.redirect_stdout(text):
         assert cli.main(["estimate", str(bag), "--params-file", str(override), "--smooth", "--out", str(out)]) == 0
@@ -270,22 +289,31 @@ def test_estimate_prints_every_parameter_with_its_identification_and_correlation
     e = run.last
     assert e.names == UNRESOLVED and e.identified == (True, True, False, True, True, True)
     at = lines.index(next(line for line in lines if line.startswith("    final, t = 2.000 s, ")))
-    assert lines[at] == ("    final, t = 2.000 s, OK converged: cm_alpha (identified: cl, cm_alpha, bias_ax, bias_ay, "
-                         "bias_az; not identified: cm_alpha3); ratios over the filter's CN_alpha 4:")
+    assert lines[at] == (
+        "    final, t = 2.000 s, OK converged: cm_alpha (identified: cl, cm_alpha, bias_ax, bias_ay, "
+        "bias_az; not identified: cm_alpha3); ratios over the filter's CN_alpha 4:"
+    )
     assert lines[at + 1].split() == ["parameter", "unit", "value", "sigma", "prior", "ratio", "sigma"]
     for i, name in enumerate(e.names):
         fields = lines[at + 2 + i].split()
         bias = name.startswith("bias_")
         ratio = ["-", "-"] if bias else [f"{e.ratios[i]:.6g}", f"{e.ratio_sigmas[i]:.2g}"]
-        assert fields[:7] == [name, "m/s^2" if bias else "-", f"{e.values[i]:.6g}", f"{e.sigmas[i]:.2g}",
-                              f"{e.prior_sigmas[i]:.3g}", *ratio]
+        assert fields[:7] == [
+            name,
+            "m/s^2" if bias else "-",
+            f"{e.values[i]:.6g}",
+            f"{e.sigmas[i]:.2g}",
+            f"{e.prior_sigmas[i]:.3g}",
+            *ratio,
+        ]
         assert " ".join(fields[7:]) == ("not identified" if name == "cm_alpha3" else "identified")
-    corr = lines[at + 2 + len(e.names):at + 3 + 2 * len(e.names)]
+    corr = lines[at + 2 + len(e.names) : at + 3 + 2 * len(e.names)]
     assert corr[0].split() == ["correlation", *e.names]
     for i, line in enumerate(corr[1:]):
-        assert line.split() == [e.names[i], *(f"{c:.3f}" for c in e.correlation[i, :i + 1])]
-    assert lines[at + 3 + 2 * len(e.names)].startswith("    health: state jumps 0, rejected samples: implausible 0, "
-                                                       "outlier 0; Cm_alpha updated; mean NIS ")
+        assert line.split() == [e.names[i], *(f"{c:.3f}" for c in e.correlation[i, : i + 1])]
+    assert lines[at + 3 + 2 * len(e.names)].startswith(
+        "    health: state jumps 0, rejected samples: implausible 0, outlier 0; Cm_alpha updated; mean NIS "
+    )
     assert lines[at + 4 + 2 * len(e.names)] == "    truth: Cl 0, Cm_alpha -0.7, CN_alpha 4 (ratios 0, -0.175)"
     # Reported only with the words (the correlations are no estimate of it).
     assert all("not identified" in line for line in lines if "cm_alpha3" in line and line not in corr)
@@ -294,16 +322,23 @@ def test_estimate_prints_every_parameter_with_its_identification_and_correlation
 def test_estimates_csv_has_every_parameter_and_correlation_at_each_sample(unresolved):
     _, rows, run = unresolved
     names = run.last.names
-    per = {n: [n, f"{n}_sigma", f"{n}_prior_sigma"] + ([] if n.startswith("bias_") else [f"{n}_ratio",
-           f"{n}_ratio_sigma"]) + [f"{n}_identified"] for n in names}
+    per = {
+        n: [n, f"{n}_sigma", f"{n}_prior_sigma"]
+        + ([] if n.startswith("bias_") else [f"{n}_ratio", f"{n}_ratio_sigma"])
+        + [f"{n}_identified"]
+        for n in names
+    }
     new = [c for n in names for c in per[n] if c not in cli.HISTORY_COLUMNS]
-    new += [f"corr_{a}_{b}" for i, a in enumerate(names) for b in names[i + 1:]]
+    new += [f"corr_{a}_{b}" for i, a in enumerate(names) for b in names[i + 1 :]]
     assert tuple(rows[0]) == cli.HISTORY_COLUMNS + tuple(new) + cli.SMOOTHED_COLUMNS + cli.HEALTH_COLUMNS
     assert "cx" not in rows[0] and "corr_cl_cm_alpha3" in rows[0] and len(rows) == len(run.estimates) == 100
     for row, e in zip(rows, run.estimates):
         for i, n in enumerate(names):
-            assert (float(row[n]), float(row[f"{n}_sigma"]), float(row[f"{n}_prior_sigma"])) == \
-                (e.values[i], e.sigmas[i], e.prior_sigmas[i])
+            assert (float(row[n]), float(row[f"{n}_sigma"]), float(row[f"{n}_prior_sigma"])) == (
+                e.values[i],
+                e.sigmas[i],
+                e.prior_sigmas[i],
+            )
             assert row[f"{n}_identified"] == str(int(e.identified[i]))
             if not n.startswith("bias_"):
                 assert (float(row[f"{n}_ratio"]), float(row[f"{n}_ratio_sigma"])) == (e.ratios[i], e.ratio_sigmas[i])
@@ -311,7 +346,7 @@ def test_estimates_csv_has_every_parameter_and_correlation_at_each_sample(unreso
                 assert float(row[f"corr_{n}_{names[j]}"]) == e.correlation[i, j]
         assert (float(row["cl"]), float(row["cm_alpha_sigma"])) == (e.coefficients[0], e.coefficient_sigmas[1])
     assert rows[-1]["cm_alpha3_identified"] == "0" and rows[-1]["cm_alpha_identified"] == "1"
-    assert rows[0]["cm_alpha_identified"] == "0"          # at the first sample, nothing is yet
+    assert rows[0]["cm_alpha_identified"] == "0"  # at the first sample, nothing is yet
 
 
 def test_the_smoother_reads_cl_and_cm_alpha_where_the_layout_has_them(tmp_path):
@@ -319,16 +354,19 @@ def test_the_smoother_reads_cl_and_cm_alpha_where_the_layout_has_them(tmp_path):
     two states): at the last sample equal to the filter's, which has seen the same data; with Cl
     not estimated, its known value with sigma 0."""
     from dataclasses import replace
+
     from reentry_estimator.core.assembler import read_assembler
     from reentry_estimator.core.case import read_estimator
     from reentry_estimator.offline import estimate_bag
+
     bag = tmp_path / "flight"
     assert cli.main(["simulate", "--out", str(bag)]) == 0
     params = load_params(CASE_FILE, ESTIMATOR_FILE)
     cfg = read_estimator(params)
     for names in (("cx", "cl", "cm_alpha", "cm_q", "bias_az"), ("cx", "cm_alpha", "bias_ax")):
-        (run,) = estimate_bag(bag, replace(cfg, parameters=names), read_assembler(params), keep=True,
-                              smoothing=True).runs
+        (run,) = estimate_bag(
+            bag, replace(cfg, parameters=names), read_assembler(params), keep=True, smoothing=True
+        ).runs
         last, smoothed = run.estimates[-1], run.smoothed[-1]
         assert smoothed.coefficients == pytest.approx(last.coefficients, rel=1e-12, abs=1e-15)
         assert smoothed.coefficient_sigmas == pytest.approx(last.coefficient_sigmas, rel=1e-9, abs=1e-15)

@@ -29,6 +29,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from fluids.atmosphere import ATMOSPHERE_1976
+from test_core_truth import NEW_TERMS
 
 from reentry_estimator.core import atmosphere, kernels, long_runs
 from reentry_estimator.core.atmosphere import KELSEY_CEILING, make_atmosphere
@@ -39,8 +40,6 @@ from reentry_estimator.core.kernels import models as kernel_models
 from reentry_estimator.core.kernels.ekf import CompiledEKF
 from reentry_estimator.core.smoother import rts_smooth, smooth_records
 from reentry_estimator.core.truth import fly, simulate
-
-from test_core_truth import NEW_TERMS
 
 REL = 3e-12
 SMOOTHED_X, SMOOTHED_P = 1e-10, 1e-7
@@ -63,8 +62,14 @@ def assert_estimates_agree(ref, got):
         assert_close(a.coefficients, b.coefficients, a.coefficient_sigmas, ("coefficients", k))
         assert_close(a.coefficient_sigmas, b.coefficient_sigmas, 0.0, ("sigmas", k))
         assert_close(a.nis, b.nis, 0.0, ("nis", k))
-        assert (a.stamp, a.k, a.nis_dof, a.converged, a.excited, a.consistent) == \
-               (b.stamp, b.k, b.nis_dof, b.converged, b.excited, b.consistent), k
+        assert (a.stamp, a.k, a.nis_dof, a.converged, a.excited, a.consistent) == (
+            b.stamp,
+            b.k,
+            b.nis_dof,
+            b.converged,
+            b.excited,
+            b.consistent,
+        ), k
 
 
 def run(cfg, samples, compiled, initial_state=None):
@@ -110,8 +115,15 @@ def test_paper_form_estimates_agree(cfg, paper_flight, model, atmosphere):
     assert_smoothed_agree(ref_records)
 
 
-@pytest.mark.parametrize("model, gravity, attitude", [("ratio", "attitude", True), ("ratio", "neglect", False),
-                                                      ("kelsey", "attitude", False), ("kelsey", "attitude", True)])
+@pytest.mark.parametrize(
+    "model, gravity, attitude",
+    [
+        ("ratio", "attitude", True),
+        ("ratio", "neglect", False),
+        ("kelsey", "attitude", False),
+        ("kelsey", "attitude", True),
+    ],
+)
 def test_flight_form_estimates_agree(flight_cfg, imu_flight, model, gravity, attitude):
     """Process noise, every sensor measured (the IMU's orientation too), the jump gate armed."""
     c = replace(flight_cfg, model=model, gravity=gravity)
@@ -163,8 +175,12 @@ def assert_smoothed_agree(records):
     sigma = np.sqrt(np.diagonal(Ps, axis1=1, axis2=2))
     assert_close(xs, xc, sigma, "smoothed x", SMOOTHED_X)
     assert_close(Ps, Pc, sigma[:, :, None] * sigma[:, None, :], "smoothed P", SMOOTHED_P)
-    print("smoothed: x", (np.abs(xs - xc) / np.maximum(np.abs(xs), sigma)).max(),
-          "P", (np.abs(Ps - Pc) / (sigma[:, :, None] * sigma[:, None, :])).max())
+    print(
+        "smoothed: x",
+        (np.abs(xs - xc) / np.maximum(np.abs(xs), sigma)).max(),
+        "P",
+        (np.abs(Ps - Pc) / (sigma[:, :, None] * sigma[:, None, :])).max(),
+    )
 
 
 def test_smoother_rejects_what_the_reference_rejects():
@@ -254,6 +270,7 @@ def test_the_reference_path_imports_no_numba(tmp_path):
     """The equations' one source is plain Python to the reference: with the compiled path off,
     both forms of both models run (the truth and the filter) and numba never loads."""
     from conftest import CASE_FILE, ESTIMATOR_FILE
+
     script = f"""
 import sys
 from dataclasses import replace
@@ -286,12 +303,23 @@ def assert_identical(ref, got):
 def batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
     """(name, cfg, samples, initial state): both forms, every model, held rows and jumps."""
     yield "paper ratio", cfg, flight_samples(paper_flight), paper_flight.case.state0[:6]
-    yield "paper kelsey us1976", replace(cfg, model="kelsey", atmosphere="us1976"), flight_samples(paper_flight), \
-        paper_flight.case.state0[:6]
-    for model, gravity, attitude in (("ratio", "attitude", True), ("kelsey", "attitude", False),
-                                     ("ratio", "neglect", True)):      # angles given, not used
-        yield f"flight {model} {gravity}", replace(flight_cfg, model=model, gravity=gravity), \
-            flight_samples(imu_flight, attitude=attitude), None
+    yield (
+        "paper kelsey us1976",
+        replace(cfg, model="kelsey", atmosphere="us1976"),
+        flight_samples(paper_flight),
+        paper_flight.case.state0[:6],
+    )
+    for model, gravity, attitude in (
+        ("ratio", "attitude", True),
+        ("kelsey", "attitude", False),
+        ("ratio", "neglect", True),
+    ):  # angles given, not used
+        yield (
+            f"flight {model} {gravity}",
+            replace(flight_cfg, model=model, gravity=gravity),
+            flight_samples(imu_flight, attitude=attitude),
+            None,
+        )
     for name in ("damped", "looped"):
         samples, c = long_runs.scenario(name, flight_case, flight_cfg, 1200 if name == "damped" else 230)
         yield name, c, samples, None
@@ -302,14 +330,19 @@ def test_batched_steps_are_the_per_sample_steps(cfg, flight_cfg, paper_flight, f
     for name, c, samples, init in batched_scenarios(cfg, flight_cfg, paper_flight, flight_case, imu_flight):
         ref, ref_records, one = run(c, samples, True, init)
         many, got_records = Estimator(c, initial_state=init), []
-        got = list(many.run(samples, batch=97, history=got_records))   # batches that end anywhere, jumps too
+        got = list(many.run(samples, batch=97, history=got_records))  # batches that end anywhere, jumps too
         assert got[0] is None
         assert_identical(ref, got[1:])
         assert len(ref_records) == len(got_records)
         for k, (a, b) in enumerate(zip(ref_records, got_records)):
             assert all(np.array_equal(u, v) for u, v in zip(a, b)), (name, k)
-        assert (one.tf, one.jumps, one.ekf.x, one.ekf.t, one.ekf.k) == \
-               (many.tf, many.jumps, many.ekf.x, many.ekf.t, many.ekf.k), name
+        assert (one.tf, one.jumps, one.ekf.x, one.ekf.t, one.ekf.k) == (
+            many.tf,
+            many.jumps,
+            many.ekf.x,
+            many.ekf.t,
+            many.ekf.k,
+        ), name
         assert many.tc is not None and 0.0 < many.tc <= many.clock, name
 
 
@@ -317,8 +350,9 @@ def test_batched_steps_are_the_per_sample_steps(cfg, flight_cfg, paper_flight, f
 def test_a_batch_stops_where_a_sample_is_refused(cfg, flight_cfg, paper_flight, imu_flight, form):
     """A non-finite input raises at its own sample, the ones before it stepped; the run goes on
     after it as add's would; the variances a sample brings change R from there on, alike."""
-    c, flight, init = (cfg, paper_flight, paper_flight.case.state0[:6]) if form == "paper" else \
-        (flight_cfg, imu_flight, None)
+    c, flight, init = (
+        (cfg, paper_flight, paper_flight.case.state0[:6]) if form == "paper" else (flight_cfg, imu_flight, None)
+    )
     samples = flight_samples(flight)
     samples[5:9] = [replace(s, variances=(0.2, 0.3, 0.4, 1e-4, -1.0, math.nan, 0.01, 0.02, 0.03)) for s in samples[5:9]]
     samples[30] = replace(samples[30], measured=(math.nan,) + samples[30].measured[1:])
@@ -327,8 +361,9 @@ def test_a_batch_stops_where_a_sample_is_refused(cfg, flight_cfg, paper_flight, 
     def add(s):
         try:
             return [one.add(s)]
-        except Rejected:          # the variances of samples 5-9 make outliers of some (skipped alike)
+        except Rejected:  # the variances of samples 5-9 make outliers of some (skipped alike)
             return []
+
     ref = [e for s in samples[:30] for e in add(s)]
     before = sum(one.rejected.values())
     with pytest.raises(ValueError, match="non-finite"):
@@ -351,6 +386,7 @@ def test_the_default_path_steps_in_the_compiled_kernels(monkeypatch, cfg, flight
     only for a flight-form start's own partial update. Counted by calls, never by time: a bypass
     once showed only as a run five times slower, with every test still green."""
     from reentry_estimator.core.kernels import ekf as kernel_ekf
+
     monkeypatch.delenv(kernels.ENV, raising=False)
     calls = {"steps": [], "step": [], "_update": []}
 
@@ -359,14 +395,20 @@ def test_the_default_path_steps_in_the_compiled_kernels(monkeypatch, cfg, flight
             out = function(*args, **kwargs)
             calls[name].append(record(out))
             return out
+
         return wrapper
-    stepped = lambda: len(calls["steps"]) + len(calls["step"])
+
+    def stepped():
+        return len(calls["steps"]) + len(calls["step"])
+
     monkeypatch.setattr(kernel_ekf, "steps", counted("steps", kernel_ekf.steps, lambda done: done))
     monkeypatch.setattr(kernel_ekf, "step", counted("step", kernel_ekf.step, lambda status: status))
-    monkeypatch.setattr(ContinuousDiscreteEKF, "_update",
-                        counted("_update", ContinuousDiscreteEKF._update, lambda out: stepped()))
-    c, flight, init = (cfg, paper_flight, paper_flight.case.state0[:6]) if form == "paper" else \
-        (flight_cfg, imu_flight, None)
+    monkeypatch.setattr(
+        ContinuousDiscreteEKF, "_update", counted("_update", ContinuousDiscreteEKF._update, lambda out: stepped())
+    )
+    c, flight, init = (
+        (cfg, paper_flight, paper_flight.case.state0[:6]) if form == "paper" else (flight_cfg, imu_flight, None)
+    )
     samples = flight_samples(flight)
     est = Estimator(c, initial_state=init)
     assert len(list(est.run(samples))) == len(samples)
@@ -375,8 +417,8 @@ def test_the_default_path_steps_in_the_compiled_kernels(monkeypatch, cfg, flight
         one.add(s)
     assert type(est.ekf) is type(one.ekf) is CompiledEKF
     assert sum(calls["steps"]) == len(samples) - 1, calls["steps"]
-    assert calls["step"] == [0] * (len(samples) - 1), calls["step"]      # each completed (status 0)
-    starts = [0, len(calls["steps"])]      # where each estimator started: no kernel call had been made yet
+    assert calls["step"] == [0] * (len(samples) - 1), calls["step"]  # each completed (status 0)
+    starts = [0, len(calls["steps"])]  # where each estimator started: no kernel call had been made yet
     assert set(calls["_update"]) <= (set() if form == "paper" else set(starts)), calls["_update"]
 
 
@@ -393,6 +435,7 @@ def test_the_gate_is_the_chi_square_quantile_of_its_dof(flight_cfg, imu_flight, 
     configuration. The perturbation that puts the NIS there is found on the reference, ungated:
     the NIS is a quadratic in an offset d added to the measured q (S does not depend on z)."""
     from scipy.stats import chi2
+
     m = GATED[what]
     c = replace(flight_cfg, measurements=what.split(",")[0])
     samples = flight_samples(imu_flight, attitude="orientation" in what)
@@ -405,10 +448,11 @@ def test_the_gate_is_the_chi_square_quantile_of_its_dof(flight_cfg, imu_flight, 
         return replace(s, measured=s.measured[:4] + (s.measured[4] + d,) + s.measured[5:])
 
     def ungated_nis(d):
-        est = Estimator(c, compiled=False)     # replayed: a deepcopy shares the filter's workspaces
+        est = Estimator(c, compiled=False)  # replayed: a deepcopy shares the filter's workspaces
         est._gate = lambda dof: math.inf
         list(est.run(samples[:k]))
         return est.add(offset(d)).nis
+
     h = 10 * c.sigma_rate
     lo, mid, hi = (ungated_nis(d) for d in (-h, 0.0, h))
     a, b = (hi + lo - 2 * mid) / (2 * h * h), (hi - lo) / (2 * h)

@@ -12,8 +12,13 @@ import math
 import pytest
 from scipy.stats import chi2
 
-from reentry_estimator.core.convergence import (ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence,
-                                                chi2_exceeded, chi2_quantile)
+from reentry_estimator.core.convergence import (
+    ConsistencyWindow,
+    ConvergenceMonitor,
+    PrecisionConvergence,
+    chi2_exceeded,
+    chi2_quantile,
+)
 from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.truth import simulate
 
@@ -28,7 +33,7 @@ def test_the_paper_rule_is_the_mean_of_a_full_window_below_the_threshold():
     mon = ConvergenceMonitor(3, 0.5, 2.0)
     assert mon.index == math.inf and mon.converged is False and (mon.first, mon.settled) == (None, None)
     means = []
-    for eps in (0.1, -0.1, 0.1, 6.0, 3.0, 0.0, 0.0, 0.0):   # |eps| / 2: .05 .05 .05 3 1.5 0 0 0
+    for eps in (0.1, -0.1, 0.1, 6.0, 3.0, 0.0, 0.0, 0.0):  # |eps| / 2: .05 .05 .05 3 1.5 0 0 0
         mon.update(eps)
         means.append(mon.index)
     assert means == pytest.approx([0.05, 0.05, 0.05, 3.1 / 3, 4.55 / 3, 1.5, 0.5, 0.0])
@@ -40,7 +45,7 @@ def test_the_paper_rule_is_the_mean_of_a_full_window_below_the_threshold():
 def test_the_paper_rule_refuses_what_it_cannot_mean(args):
     with pytest.raises(ValueError, match=r"window >= 1, threshold > 0 and scale > 0, got .*" + repr(args[1])):
         ConvergenceMonitor(*args)
-    ConvergenceMonitor(1, 1e-9, 1e-9)        # the smallest it takes
+    ConvergenceMonitor(1, 1e-9, 1e-9)  # the smallest it takes
 
 
 def test_the_consistency_window_is_the_mean_nis_against_its_chi_square_limit():
@@ -50,9 +55,9 @@ def test_the_consistency_window_is_the_mean_nis_against_its_chi_square_limit():
     assert (w.mean, w.limit, w.full) == (3.0, chi2.ppf(0.99, 6), False)
     w.update(30.0, 8)
     assert (w.mean, w.limit, w.full) == (16.5, chi2.ppf(0.99, 14) / 2, True) and not w.consistent
-    w.update(1.0, 6)                          # the first update leaves the window
+    w.update(1.0, 6)  # the first update leaves the window
     assert (w.mean, w.limit) == (15.5, chi2.ppf(0.99, 14) / 2) and not w.consistent
-    one = ConsistencyWindow(1, 0.99)          # the boundary: a mean at its limit is consistent
+    one = ConsistencyWindow(1, 0.99)  # the boundary: a mean at its limit is consistent
     one.update(chi2.ppf(0.99, 6), 6)
     assert one.consistent and one.full
     one.update(math.nextafter(chi2.ppf(0.99, 6), math.inf), 6)
@@ -68,11 +73,13 @@ def test_the_consistency_window_refuses_what_it_cannot_mean(args):
 def test_the_flight_rule_needs_precision_and_consistency():
     rule = PrecisionConvergence(0.01)
     assert rule.index == math.inf and rule.converged is False
-    steps = [((-0.7, 0.01, True), 0.01 / 0.7, False),      # not precise enough
-             ((-0.7, 0.007, True), 0.01, True),             # exactly 1%: converged
-             ((-0.7, 0.001, False), 0.001 / 0.7, False),    # precise, but inconsistent: not converged
-             ((0.0, 0.001, True), math.inf, False),         # an estimate of 0 has no relative sigma
-             ((0.7, 0.001, True), 0.001 / 0.7, True)]
+    steps = [
+        ((-0.7, 0.01, True), 0.01 / 0.7, False),  # not precise enough
+        ((-0.7, 0.007, True), 0.01, True),  # exactly 1%: converged
+        ((-0.7, 0.001, False), 0.001 / 0.7, False),  # precise, but inconsistent: not converged
+        ((0.0, 0.001, True), math.inf, False),  # an estimate of 0 has no relative sigma
+        ((0.7, 0.001, True), 0.001 / 0.7, True),
+    ]
     for args, index, converged in steps:
         assert rule.update(*args) is converged and rule.converged is converged
         assert rule.index == pytest.approx(index, rel=1e-15)
@@ -90,8 +97,9 @@ def test_a_precise_filter_that_does_not_explain_its_data_has_not_converged(fligh
     out = {}
     for variance in (1.0, 2.0):
         est = Estimator(flight_cfg, compiled=compiled)
-        out[variance] = [e for e in est.run(flight_samples(simulate(flight_case.scaled_noise(variance))))
-                         if e is not None]
+        out[variance] = [
+            e for e in est.run(flight_samples(simulate(flight_case.scaled_noise(variance)))) if e is not None
+        ]
         assert sum(est.rejected.values()) == est.jumps == 0
     precise = [[e.convergence_index <= flight_cfg.relative_sigma for e in out[v]] for v in (1.0, 2.0)]
     assert precise[0] == precise[1] and sum(precise[0]) > len(precise[0]) / 2

@@ -7,14 +7,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import central_jacobian, column_relative_error
 
 from reentry_estimator.core import paper
 from reentry_estimator.core.ekf import ContinuousDiscreteEKF, interpolator
 from reentry_estimator.core.estimator import Estimator, Sample, flight_samples
 from reentry_estimator.core.models import N_STATE, make_paper_model
 from reentry_estimator.core.truth import simulate
-
-from conftest import central_jacobian, column_relative_error
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +24,7 @@ def flight(case):
 def started_estimator(cfg, flight, model, n_steps, substeps=1):
     est = Estimator(replace(cfg, model=model, substeps=substeps), initial_state=flight.case.state0[:6])
     samples = flight_samples(flight)
-    for s in samples[:n_steps + 1]:
+    for s in samples[: n_steps + 1]:
         est.add(s)
     return est, samples[n_steps + 1]
 
@@ -37,8 +36,7 @@ def exo_of(est, sample):
 PHI_CASES = [(m, n, sub) for m in ("kelsey", "ratio") for n, sub in ((0, 1), (7, 1), (7, 4), (40, 1))]
 
 
-@pytest.mark.parametrize("model, n_steps, substeps", PHI_CASES,
-                         ids=[f"{m}-after{n}-sub{s}" for m, n, s in PHI_CASES])
+@pytest.mark.parametrize("model, n_steps, substeps", PHI_CASES, ids=[f"{m}-after{n}-sub{s}" for m, n, s in PHI_CASES])
 def test_transition_matrix_is_the_jacobian_of_the_propagation(cfg, flight, model, n_steps, substeps):
     """Phi from propagate() against central differences of the propagated state. n_steps = 0 is
     the first interval (linear input interpolation), later ones use the three-point parabola."""
@@ -76,7 +74,7 @@ def run_with_covariance_checks(flight, cfg, compiled=None):
         P = est.ekf.P
         assert P.shape == (N_STATE, N_STATE) and np.all(np.isfinite(P))
         assert np.array_equal(P, P.T), (sample.stamp, np.abs(P - P.T).max() / np.abs(P).max())
-        np.linalg.cholesky(P)                    # raises LinAlgError unless positive definite
+        np.linalg.cholesky(P)  # raises LinAlgError unless positive definite
         assert np.all(np.diag(P) > 0.0)
         # No process noise on the parameters: their variances can only shrink.
         param_var = np.diag(P)[6:]
@@ -88,7 +86,8 @@ def run_with_covariance_checks(flight, cfg, compiled=None):
 @pytest.mark.parametrize("model", paper.TABLE_ORDER)
 @pytest.mark.parametrize("group_number", range(1, 8))
 def test_covariance_stays_symmetric_positive_definite_in_every_table2_run(
-        case, cfg, groups, table2, group_number, model):
+    case, cfg, groups, table2, group_number, model
+):
     g = groups[group_number - 1]
     assert g.number == group_number
     flight = simulate(replace(case.scaled_noise(g.noise_variance), dt=g.dt))
@@ -121,9 +120,8 @@ def _bad_pd():
     nan[0, 0] = np.nan
     asym[0, 1] = 1.0
     indefinite = good.copy()
-    indefinite[0, 1] = indefinite[1, 0] = 20.0          # |correlation| > 1
-    return {"negative": negative, "singular": singular, "nan": nan, "asymmetric": asym,
-            "indefinite": indefinite}
+    indefinite[0, 1] = indefinite[1, 0] = 20.0  # |correlation| > 1
+    return {"negative": negative, "singular": singular, "nan": nan, "asymmetric": asym, "indefinite": indefinite}
 
 
 @pytest.mark.parametrize("kind", list(_bad_pd()))
@@ -147,8 +145,16 @@ def test_wrong_shapes_raise(cfg):
 
 
 def snapshot(ekf):
-    return (list(ekf.x), ekf.P.copy(), ekf.t, ekf.k, ekf.eps.copy(), ekf.nu.copy(),
-            copy.deepcopy(ekf.__dict__.get("_times")), copy.deepcopy(ekf.__dict__.get("_values")))
+    return (
+        list(ekf.x),
+        ekf.P.copy(),
+        ekf.t,
+        ekf.k,
+        ekf.eps.copy(),
+        ekf.nu.copy(),
+        copy.deepcopy(ekf.__dict__.get("_times")),
+        copy.deepcopy(ekf.__dict__.get("_values")),
+    )
 
 
 def assert_same(a, b):
@@ -176,7 +182,7 @@ BAD_STEPS = {
 def test_bad_sample_raises_and_leaves_the_filter_untouched(cfg, model, kind):
     ekf = make_filter(cfg, model)
     exo_ok = 30480.0 if model == "kelsey" else 4.0
-    ekf.step(0.02, GOOD_Z, exo_ok)                   # one good step first: t = 0.02, k = 1
+    ekf.step(0.02, GOOD_Z, exo_ok)  # one good step first: t = 0.02, k = 1
     t, z, exo, _ = BAD_STEPS[kind]
     if model == "kelsey" and math.isfinite(exo):
         exo = exo_ok
@@ -229,7 +235,10 @@ def test_interpolator_is_exact_for_lines_and_parabolas():
     ident = (float, float)
     line = interpolator([0.0, 0.02], [1.0, 3.0], ident)
     assert [line(s) for s in (0.0, 0.5, 1.0)] == pytest.approx([1.0, 2.0, 3.0], rel=1e-15)
-    quad = lambda t: 2.0 - 3.0 * t + 40.0 * t * t
+
+    def quad(t):
+        return 2.0 - 3.0 * t + 40.0 * t * t
+
     ts = [0.0, 0.02, 0.04]
     par = interpolator(ts, [quad(t) for t in ts], ident)
     for s in (0.0, 0.25, 0.5, 1.0):
@@ -246,9 +255,8 @@ def test_infinite_sample_time_raises_and_leaves_the_filter_untouched(cfg, model)
     exo = 30480.0 if model == "kelsey" else 4.0
     ekf.step(0.02, GOOD_Z, exo)
     before = snapshot(ekf)
-    with np.errstate(all="ignore"):
-        with pytest.raises(ValueError):
-            ekf.step(float("inf"), GOOD_Z, exo)
+    with np.errstate(all="ignore"), pytest.raises(ValueError):
+        ekf.step(float("inf"), GOOD_Z, exo)
     assert_same(snapshot(ekf), before)
 
 

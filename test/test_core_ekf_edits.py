@@ -7,13 +7,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_core_compiled import assert_estimates_agree
 
 from reentry_estimator.core.estimator import BATCH, Estimator, flight_samples
 from reentry_estimator.core.truth import simulate
 
-from test_core_compiled import assert_estimates_agree
-
-K = 40          # samples before the edit
+K = 40  # samples before the edit
 
 
 def shift_v(ekf):
@@ -43,8 +42,14 @@ def raise_q(ekf):
     ekf.Q[4] += 0.01
 
 
-EDITS = {"x[1] += 5": shift_v, "x an array": shift_v_as_array, "P in place": widen_p, "P replaced": replace_p, "R in place": scale_r,
-         "Q in place": raise_q}
+EDITS = {
+    "x[1] += 5": shift_v,
+    "x an array": shift_v_as_array,
+    "P in place": widen_p,
+    "P replaced": replace_p,
+    "R in place": scale_r,
+    "Q in place": raise_q,
+}
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +73,7 @@ def test_an_edit_between_steps_is_honoured_alike(cfg, flight_cfg, flights, form,
     edit = EDITS[name]
     flight = flights[form]
     c, init = (cfg, flight.case.state0[:6]) if form == "paper" else (replace(flight_cfg, model="ratio"), None)
-    samples = flight_samples(flight, attitude=form == "flight")[:K + 30]
+    samples = flight_samples(flight, attitude=form == "flight")[: K + 30]
     ref = edited_run(c, samples, init, False, edit, False)
     untouched = edited_run(c, samples, init, False, None, False)
     assert [e.x for e in ref] != [e.x for e in untouched], "the edit changes nothing: the test cannot fail"

@@ -6,9 +6,9 @@ neglected it carries neither, so the angles a sample brings are not counted (9 d
 from dataclasses import replace
 
 import pytest
+import test_core_compiled
 from scipy.stats import chi2
 
-import test_core_compiled
 from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.truth import simulate
 
@@ -40,4 +40,5 @@ def test_with_gravity_neglected_the_angles_do_not_widen_the_gate(monkeypatch, fl
     paths, one just below it is taken: test_core_compiled's boundary test, for this configuration."""
     monkeypatch.setitem(test_core_compiled.GATED, "velocity, orientation", 9)
     test_core_compiled.test_the_gate_is_the_chi_square_quantile_of_its_dof(
-        replace(flight_cfg, gravity="neglect"), imu_flight, "velocity, orientation")
+        replace(flight_cfg, gravity="neglect"), imu_flight, "velocity, orientation"
+    )

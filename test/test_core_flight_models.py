@@ -4,6 +4,7 @@ The statistics over many seeds (mean error, NEES, NIS against their bands) are i
 test_core_montecarlo.py; here each piece is checked on its own.
 """
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -12,10 +13,10 @@ import pytest
 
 from reentry_estimator.core.estimator import Estimator, flight_samples, make_model
 from reentry_estimator.core.flight_models import PARAMETERS, wrap
+from reentry_estimator.core.parameters import MODELS
 from reentry_estimator.core.truth import simulate
 
-from reentry_estimator.core.parameters import MODELS
-VECTORS = (("cl", "cm_alpha"), PARAMETERS)      # the paper's pair, and every parameter at once
+VECTORS = (("cl", "cm_alpha"), PARAMETERS)  # the paper's pair, and every parameter at once
 
 
 def central_jacobian(f, x, steps):
@@ -30,9 +31,27 @@ def central_jacobian(f, x, steps):
 
 def a_state(model):
     """A plausible mid-flight state in the model's layout, away from any symmetry."""
-    values = {"u": 3600.0, "v": 25.0, "w": -48.0, "p": 9.7, "q": 0.3, "r": -0.2, "phi": 1.1, "theta": -0.52,
-              "ln_g": math.log(450.0), "ln_g_rate": 0.45, "cx": -0.061, "cl": 0.002, "cm_alpha": -0.68,
-              "cm_q": -19.0, "cm_0": 0.003, "cm_alpha3": 40.0, "bias_ax": 0.05, "bias_ay": -0.07, "bias_az": 0.11}
+    values = {
+        "u": 3600.0,
+        "v": 25.0,
+        "w": -48.0,
+        "p": 9.7,
+        "q": 0.3,
+        "r": -0.2,
+        "phi": 1.1,
+        "theta": -0.52,
+        "ln_g": math.log(450.0),
+        "ln_g_rate": 0.45,
+        "cx": -0.061,
+        "cl": 0.002,
+        "cm_alpha": -0.68,
+        "cm_q": -19.0,
+        "cm_0": 0.003,
+        "cm_alpha3": 40.0,
+        "bias_ax": 0.05,
+        "bias_ay": -0.07,
+        "bias_az": 0.11,
+    }
     values.update({f"{k}_ratio": values[k] / 4.0 for k in ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")})
     return [values[n] for n in model.state_names]
 
@@ -65,7 +84,7 @@ def test_the_ratio_models_roll_equation_does_not_tilt_with_ln_g(flight_cfg):
     x = a_state(model)
     J = np.zeros((n, n))
     model.rhs(x, 0.0, J.reshape(-1))
-    tilt = model.e * math.exp(x[ig]) * abs(x[icl])        # what the ratio form's row has there
+    tilt = model.e * math.exp(x[ig]) * abs(x[icl])  # what the ratio form's row has there
     assert abs(J[3, ig]) < 1e-12 * tilt, (J[3, ig], tilt)
     assert J[3, icl] == pytest.approx(model.e, rel=1e-15)
     P = np.diag(np.linspace(1.0, 2.0, n)) + 0.1
@@ -93,8 +112,9 @@ def test_cls_random_walk_is_the_ratios_at_every_g(flight_case, flight_cfg, compi
 @pytest.mark.parametrize("vector", VECTORS)
 @pytest.mark.parametrize("attitude", [False, True])
 @pytest.mark.parametrize("model_name", MODELS)
-def test_measurement_jacobian_is_the_derivative_of_the_prediction(flight_cfg, flight_case, model_name, attitude,
-                                                                  vector):
+def test_measurement_jacobian_is_the_derivative_of_the_prediction(
+    flight_cfg, flight_case, model_name, attitude, vector
+):
     model = make_model(replace(flight_cfg, model=model_name, parameters=vector))
     sample = flight_samples(simulate(replace(flight_case, duration=0.04)), attitude=attitude)[1]
     x = a_state(model)
@@ -107,6 +127,7 @@ def test_measurement_jacobian_is_the_derivative_of_the_prediction(flight_cfg, fl
 def test_the_flight_ratio_model_predicts_the_truths_accelerations_exactly(flight_case, flight_cfg):
     """a = (Cx/CN_alpha, -beta, -alpha) G with G = qbar S CN_alpha / m is the truth's own force law."""
     from reentry_estimator.core.truth import TruthDynamics
+
     case = replace(flight_case, duration=0.1)
     f = simulate(case)
     model = make_model(replace(flight_cfg, model="ratio", parameters=("cx", "cl", "cm_alpha")))
@@ -137,7 +158,7 @@ def test_an_imu_orientation_is_used_and_sharpens_the_attitude(flight_case, fligh
     """Measured roll and pitch (REP 145 orientation present): smaller attitude sigma, 11 measurements."""
     f = simulate(flight_case)
     est_a, out_a = run(flight_cfg, f)
-    est_b, out_b = run(flight_cfg, f, attitude=True)
+    _est_b, out_b = run(flight_cfg, f, attitude=True)
     i = est_a.model.state_names.index("theta")
     assert out_a[-1].nis_dof == 9 and out_b[-1].nis_dof == 11
     assert math.sqrt(out_b[-1].P[i, i]) < 0.5 * math.sqrt(out_a[-1].P[i, i])
@@ -161,9 +182,15 @@ def test_a_first_sample_without_specific_force_is_refused_with_the_reason(flight
 @pytest.fixture(scope="module")
 def damped_coning(flight_case):
     """Level flight, no gravity, a stiff damping: the coning dies out and eta falls to zero."""
-    case = replace(flight_case, gravity=0.0, duration=8.0, dt=0.02, truth_step=0.002,
-                   aero=replace(flight_case.aero, cm_q=-2000.0),
-                   state0=(3657.6, 0.0, 63.843408, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    case = replace(
+        flight_case,
+        gravity=0.0,
+        duration=8.0,
+        dt=0.02,
+        truth_step=0.002,
+        aero=replace(flight_case.aero, cm_q=-2000.0),
+        state0=(3657.6, 0.0, 63.843408, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    )
     return case, simulate(case)
 
 
@@ -173,22 +200,23 @@ def test_cm_alpha_is_held_once_the_incidence_is_gone(damped_coning, flight_cfg):
     eta = f.resultant_angle_of_attack
     assert math.degrees(eta[-1]) < 0.001 and math.degrees(eta[0]) > 0.9
     cfg = replace(flight_cfg, model="ratio", gravity="neglect", cm_q=case.aero.cm_q)
-    est, out = run(cfg, f)
+    _est, out = run(cfg, f)
     held = [e for e in out if not e.excited]
-    assert len(held) > len(out) // 3                     # most of the late flight is held
+    assert len(held) > len(out) // 3  # most of the late flight is held
     first = held[0]
     truth = case.aero.cm_alpha
-    for a, b in zip(held, held[1:]):                   # sigma grows by its process noise alone
+    for a, b in itertools.pairwise(held):  # sigma grows by its process noise alone
         assert b.coefficient_sigmas[1] >= a.coefficient_sigmas[1]
     assert held[-1].coefficient_sigmas[1] < 1.01 * first.coefficient_sigmas[1]
-    for e in held[len(held) // 10:]:
+    for e in held[len(held) // 10 :]:
         assert e.coefficients[1] == pytest.approx(held[len(held) // 10].coefficients[1], rel=1e-4)
     assert abs(out[-1].coefficients[1] - truth) < 3 * out[-1].coefficient_sigmas[1]
 
 
 @pytest.mark.parametrize("vector, ln_g_rows", [(("cl", "cm_alpha"), (6,)), (("cx", "cl", "cm_alpha"), (7, 8))])
-def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(flight_case, flight_cfg, vector,
-                                                                             ln_g_rows):
+def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(
+    flight_case, flight_cfg, vector, ln_g_rows
+):
     """With Cx known, ln G comes from the drag a_x; with Cx estimated, from A / eta (a_y, a_z and
     the velocity state). Either way those rows do not update the first sample again, ln G's
     variance holds the accelerometer noise (and the velocity's through eta), and its covariance
@@ -201,10 +229,10 @@ def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(
     assert rows == [i for i in range(9) if i not in ln_g_rows]
     ig = est.model.i_g
     ax, ay, az = sample.specific_force
-    sf2, b2 = cfg.sigma_specific_force ** 2, cfg.sigma0_bias ** 2
+    sf2, b2 = cfg.sigma_specific_force**2, cfg.sigma0_bias**2
     if ln_g_rows == (6,):
         assert math.exp(x0[ig]) == pytest.approx(ax / (cfg.cx / cfg.cn_alpha), rel=1e-12)
-        meas = (sf2 + b2) / ax ** 2
+        meas = (sf2 + b2) / ax**2
     else:
         u, v, w = x0[:3]
         lat2, a2 = v * v + w * w, ay * ay + az * az
@@ -213,12 +241,12 @@ def test_ln_g_starts_from_the_accelerometers_once_with_their_noise_in_its_sigma(
         meas = sf2 / a2 + (s[0] / u) ** 2 + (v * s[1] / lat2) ** 2 + (w * s[2] / lat2) ** 2 + b2 / a2
         assert P0[ig, 1] == pytest.approx(-v / lat2 * s[1] ** 2, rel=1e-12)
         assert P0[ig, 2] == pytest.approx(-w / lat2 * s[2] ** 2, rel=1e-12)
-    assert P0[ig, ig] == pytest.approx(cfg.sigma0_ln_g ** 2 + meas, rel=1e-12)
+    assert P0[ig, ig] == pytest.approx(cfg.sigma0_ln_g**2 + meas, rel=1e-12)
     np.linalg.cholesky(P0)
     est.add(sample)
-    assert list(est.consistency._dof) == [9 - len(ln_g_rows)]          # the start's rows, each once
+    assert list(est.consistency._dof) == [9 - len(ln_g_rows)]  # the start's rows, each once
     x, P = est.ekf.x, est.ekf.P
-    if ln_g_rows == (7, 8):                   # from the posterior velocity, then moved by a_x alone
+    if ln_g_rows == (7, 8):  # from the posterior velocity, then moved by a_x alone
         before = math.log(math.sqrt(a2 / (x[1] ** 2 + x[2] ** 2)) * x[0])
         assert abs(x[ig] - before) < 3 * math.sqrt(P[ig, ig])
         assert math.sqrt(P[ig, ig]) < math.sqrt(P0[ig, ig])
@@ -231,7 +259,7 @@ def test_a_state_started_from_the_first_sample_is_not_updated_with_it(flight_cas
     x0, P0, rows = Estimator(replace(flight_cfg, initial_state=None)).initial(sample)
     assert x0[:6] == list(sample.measured)
     assert np.sqrt(np.diag(P0)[:6]).tolist() == [flight_cfg.sigma_velocity] * 3 + [flight_cfg.sigma_rate] * 3
-    assert rows == [6]                       # a_x: a_y, a_z started ln G (Cx estimated)
+    assert rows == [6]  # a_x: a_y, a_z started ln G (Cx estimated)
 
 
 def test_the_imu_alone_measures_rates_and_specific_force(flight_case, flight_cfg):
@@ -240,7 +268,7 @@ def test_the_imu_alone_measures_rates_and_specific_force(flight_case, flight_cfg
     model = make_model(cfg)
     f = simulate(replace(flight_case, duration=0.2))
     samples = [replace(s, measured=(math.nan,) * 3 + s.measured[3:]) for s in flight_samples(f)]
-    z, h, H, extra = model.measure(a_state(model), samples[1], 0.01)
+    z, h, H, _extra = model.measure(a_state(model), samples[1], 0.01)
     assert len(z) == len(h) == 6 and H.shape == (6, model.n_state)
     assert z == list(samples[1].measured[3:]) + list(samples[1].specific_force)
     est = Estimator(cfg)

@@ -9,28 +9,37 @@ assume, and the paper's form (which neglects gravity), are reported inconsistent
 import math
 from dataclasses import replace
 
-import pytest
-
 import numpy as np
+import pytest
 from scipy.stats import chi2
 
 from reentry_estimator.core.convergence import ConsistencyWindow
 from reentry_estimator.core.estimator import Estimate, Estimator, flight_samples
 from reentry_estimator.core.health import ERROR, OK, STALE, WARN, Health, inputs_status
-from reentry_estimator.core.truth import simulate
-
 from reentry_estimator.core.parameters import MODELS
+from reentry_estimator.core.truth import simulate
 
 
 def fake(k=10, nis=6.0, converged=False, state=None, parameters=None, consistent=True, excited=True):
     """A plausible Estimate after k samples of the Table 1 flight (ratio model, CN_alpha = 4)."""
-    return Estimate(stamp=k * 20_000_000, t=0.02 * k, k=k,
-                    state=state or (3657.0, 1.5, 63.0, 10.0, 0.05, -0.02),
-                    parameters=parameters or (0.001, -0.17), parameter_sigmas=(0.01, 0.02),
-                    coefficients=(0.004, -0.68), coefficient_sigmas=(0.04, 0.08),
-                    eps=(1e-4, -3e-4), convergence_index=0.005 if converged else 0.05,
-                    converged=converged, nis=nis, nis_mean=nis, nis_limit=10.0, consistent=consistent,
-                    excited=excited)
+    return Estimate(
+        stamp=k * 20_000_000,
+        t=0.02 * k,
+        k=k,
+        state=state or (3657.0, 1.5, 63.0, 10.0, 0.05, -0.02),
+        parameters=parameters or (0.001, -0.17),
+        parameter_sigmas=(0.01, 0.02),
+        coefficients=(0.004, -0.68),
+        coefficient_sigmas=(0.04, 0.08),
+        eps=(1e-4, -3e-4),
+        convergence_index=0.005 if converged else 0.05,
+        converged=converged,
+        nis=nis,
+        nis_mean=nis,
+        nis_limit=10.0,
+        consistent=consistent,
+        excited=excited,
+    )
 
 
 # Levels from fake estimates.
@@ -62,8 +71,10 @@ def test_stale_inputs_are_their_own_status_and_leave_the_verdict():
     assert inputs_status(False, 0.5) == (OK, "inputs arriving")
 
 
-@pytest.mark.parametrize("where, index, bad", [("state", 0, math.nan), ("state", 5, math.inf),
-                                               ("parameters", 1, math.nan), ("parameters", 0, -math.inf)])
+@pytest.mark.parametrize(
+    "where, index, bad",
+    [("state", 0, math.nan), ("state", 5, math.inf), ("parameters", 1, math.nan), ("parameters", 0, -math.inf)],
+)
 def test_a_nonfinite_state_is_an_error_before_anything_else(where, index, bad):
     good = fake(converged=True, consistent=False, nis=1e6)
     values = list(getattr(good, where))
@@ -85,7 +96,7 @@ def test_consistency_window_limit_is_the_chi_square_quantile_of_its_summed_dof()
     for dof in (6, 9, 9):
         w.update(1.0, dof)
         assert w.consistent and not w.full
-    assert w.limit == pytest.approx(chi2.ppf(0.999, 24) / 3)   # judged on the dof it has
+    assert w.limit == pytest.approx(chi2.ppf(0.999, 24) / 3)  # judged on the dof it has
     w.update(100.0, 8)
     assert w.full and w.mean == pytest.approx(103.0 / 4)
     assert w.limit == pytest.approx(chi2.ppf(0.999, 32) / 4)
@@ -149,7 +160,7 @@ def test_kelsey_model_through_the_1976_atmosphere_is_never_ok(flight_cfg, us1976
 
 
 def test_the_papers_form_neglecting_gravity_is_reported_inconsistent(cfg, case):
-    levels, h = levels_of(cfg, simulate(case), "ratio")
+    _levels, h = levels_of(cfg, simulate(case), "ratio")
     assert cfg.form == "paper"
     assert h.status()[0] == ERROR and "inconsistent" in h.status()[1]
 

@@ -13,13 +13,12 @@ sigma to 0.90 of its prior (K-model 0.63), 10 s to 0.48 (0.08).
 import functools
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator.core import montecarlo as mc
 from reentry_estimator.core.case import read_case, read_estimator
 from reentry_estimator.core.flight_models import PARAMETERS
 from reentry_estimator.core.params import load_params
-
-from conftest import CASE_FILE, ESTIMATOR_FILE
 
 RUNS = 10
 

@@ -13,14 +13,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from reentry_estimator.core.parameters import MODELS
-from reentry_estimator.core.estimator import Sample, make_model
-from reentry_estimator.core.flight_models import PARAMETERS
-
 from conftest import central_jacobian, column_relative_error
 from test_core_flight_models import a_state, steps_for
 from test_core_models import ALTITUDE, STATES, augmented, fd_steps, model_of
+
+from reentry_estimator.core.estimator import Sample, make_model
+from reentry_estimator.core.flight_models import PARAMETERS
+from reentry_estimator.core.parameters import MODELS
 
 VECTORS = [("cm_alpha",)] + [("cm_alpha", p) for p in PARAMETERS if p != "cm_alpha"] + [PARAMETERS]
 
@@ -28,6 +27,7 @@ VECTORS = [("cm_alpha",)] + [("cm_alpha", p) for p in PARAMETERS if p != "cm_alp
 def compiled_rhs(model, x, exo):
     """(f, J) of the compiled kernel at x."""
     from reentry_estimator.core.kernels import models as kernel
+
     code, prm = kernel.pack(model)
     n = model.n_state
     f, J = np.zeros(n), np.zeros(n * n)
@@ -37,13 +37,14 @@ def compiled_rhs(model, x, exo):
 
 def reference_rhs(model, x, exo):
     n = model.n_state
-    J = np.full(n * n, np.nan)            # the paper's models leave their parameter rows: zero them
-    J[6 * n:] = 0.0
+    J = np.full(n * n, np.nan)  # the paper's models leave their parameter rows: zero them
+    J[6 * n :] = 0.0
     return np.array(model.rhs(list(x), exo, J)), J.reshape(n, n)
 
 
 def compiled_measure(model, x, sample, n_att):
     from reentry_estimator.core.kernels import models as kernel
+
     code, prm = kernel.pack(model)
     z_in = np.array(model.measured(sample), dtype=float)
     m = len(z_in)
@@ -69,7 +70,7 @@ def assert_derivative(J, fd, atol):
 @pytest.mark.parametrize("model_name, exo", [("kelsey", ALTITUDE), ("ratio", 0.1), ("ratio", 5.0)])
 def test_the_papers_models_compiled(cfg, model_name, exo, state_name):
     """As test_core_models.py's test of the reference, on the kernel (both atmospheres for the K-model)."""
-    for atmosphere in ("kelsey", "us1976")[:2 if model_name == "kelsey" else 1]:
+    for atmosphere in ("kelsey", "us1976")[: 2 if model_name == "kelsey" else 1]:
         model = model_of(replace(cfg, atmosphere=atmosphere), model_name)
         x = augmented(model, STATES[state_name])
         f, J = compiled_rhs(model, x, exo)
@@ -85,15 +86,22 @@ def test_the_papers_models_compiled(cfg, model_name, exo, state_name):
 @pytest.mark.parametrize("model_name", MODELS)
 def test_the_flight_models(flight_cfg, path, model_name, vector, gravity, measurements):
     rhs, measure = PATHS[path]
-    model = make_model(replace(flight_cfg, model=model_name, gravity=gravity, parameters=vector,
-                               measurements=measurements))
+    model = make_model(
+        replace(flight_cfg, model=model_name, gravity=gravity, parameters=vector, measurements=measurements)
+    )
     x = a_state(model)
     steps = steps_for(x)
     _, J = rhs(model, x, 29000.0)
     assert_derivative(J, central_jacobian(lambda y: rhs(model, y, 29000.0)[0], x, steps), 1e-7)
     for attitude in (None, (0.3, -0.2)):
-        sample = Sample(0, (3601.0, 24.0, -47.0, 9.6, 0.31, -0.21), 5.0, 29000.0,
-                        specific_force=(-12.0, 3.0, 6.0), attitude=attitude)
+        sample = Sample(
+            0,
+            (3601.0, 24.0, -47.0, 9.6, 0.31, -0.21),
+            5.0,
+            29000.0,
+            specific_force=(-12.0, 3.0, 6.0),
+            attitude=attitude,
+        )
         n_att = 2 if attitude is not None and gravity == "attitude" else 0
         h, H = measure(model, x, sample, n_att)
         assert len(h) == H.shape[0] == (9 if measurements == "velocity" else 6) + n_att

@@ -22,13 +22,26 @@ from reentry_estimator.core.estimator import Estimator
 STEPS = 10_000
 
 
-@pytest.mark.parametrize("name, model", [
-    (name, model) for name in ("undamped", "damped") for model in ("ratio", "kelsey")] + [
-    pytest.param("looped", "ratio", marks=pytest.mark.xfail(strict=True, reason=(
-        "the default vector over 99 passes of the Table 1 flight: max |Cm_alpha error| / sigma 3.20 at "
-        "t = 33 s, z between -3.2 and +1.1 and -1.5 on average over the 200 s (the 2-parameter vector: 2.05); "
-        "the Monte Carlo's Cm_alpha error at 2 s, +0.072% (se 0.036), has the same sign"))),
-    ("looped", "kelsey")])
+@pytest.mark.parametrize(
+    "name, model",
+    [(name, model) for name in ("undamped", "damped") for model in ("ratio", "kelsey")]
+    + [
+        pytest.param(
+            "looped",
+            "ratio",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason=(
+                    "the default vector over 99 passes of the Table 1 flight: max |Cm_alpha error| / sigma 3.20 at "
+                    "t = 33 s, z between -3.2 and +1.1 and -1.5 on average over the 200 s (the 2-parameter vector: "
+                    "2.05); "
+                    "the Monte Carlo's Cm_alpha error at 2 s, +0.072% (se 0.036), has the same sign"
+                ),
+            ),
+        ),
+        ("looped", "kelsey"),
+    ],
+)
 def test_ten_thousand_samples_stay_positive_definite_and_near_the_truth(flight_case, flight_cfg, name, model):
     samples, cfg = long_runs.scenario(name, flight_case, replace(flight_cfg, model=model), STEPS)
     assert len(samples) == STEPS
@@ -40,7 +53,7 @@ def test_ten_thousand_samples_stay_positive_definite_and_near_the_truth(flight_c
     assert r.max_scaled_condition < 1e12
     assert r.max_z < 3.0, r
     if name == "damped":
-        assert r.held > 0.8 * STEPS                     # the incidence is gone: Cm_alpha held
+        assert r.held > 0.8 * STEPS  # the incidence is gone: Cm_alpha held
     if name == "looped":
         # Every pass's start: its first sample is rejected as an outlier, its second (beyond the
         # gate again) is the jump; a pass starting at the last sample has no second.

@@ -10,15 +10,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import central_jacobian, column_relative_error
 
 from reentry_estimator.core import models
 from reentry_estimator.core.models import N_STATE, jacobian, make_paper_model
 from reentry_estimator.core.truth import TruthDynamics
 
-from conftest import central_jacobian, column_relative_error
-
-U0 = 3657.6                     # Table 1 u, m/s
-ALTITUDE = 30480.0              # Table 1 altitude, m
+U0 = 3657.6  # Table 1 u, m/s
+ALTITUDE = 30480.0  # Table 1 altitude, m
 _rng = np.random.default_rng(20240611)
 STATES = {
     # u v w p q r: the Table 1 initial state; a random coning state; eta = 1e-4 rad (half the
@@ -28,7 +27,7 @@ STATES = {
     "eta=1e-4": [U0, 1e-4 * U0 * math.cos(0.3), 1e-4 * U0 * math.sin(0.3), 10.0, 0.2, -0.3],
     "v=w=0": [U0, 0.0, 0.0, 10.0, 0.2, -0.3],
 }
-COEFFICIENTS = (0.01, -0.7)     # (Cl, Cm_alpha); the ratio model carries them over CN_alpha
+COEFFICIENTS = (0.01, -0.7)  # (Cl, Cm_alpha); the ratio model carries them over CN_alpha
 
 
 def model_of(cfg, name):
@@ -49,12 +48,10 @@ def fd_steps(model_name, state_name, x):
     return [1e-6 * abs(x[0]), h_vw, h_vw, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4]
 
 
-CASES = [(m, s, exo) for s in STATES for m, exo in
-         (("kelsey", ALTITUDE), ("ratio", 0.1), ("ratio", 5.0))]
+CASES = [(m, s, exo) for s in STATES for m, exo in (("kelsey", ALTITUDE), ("ratio", 0.1), ("ratio", 5.0))]
 
 
-@pytest.mark.parametrize("model_name, state_name, exo", CASES,
-                         ids=[f"{m}-{s}-exo{e:g}" for m, s, e in CASES])
+@pytest.mark.parametrize("model_name, state_name, exo", CASES, ids=[f"{m}-{s}-exo{e:g}" for m, s, e in CASES])
 def test_analytic_jacobian_matches_central_differences(cfg, model_name, state_name, exo):
     model = model_of(cfg, model_name)
     x = augmented(model, STATES[state_name])
@@ -76,8 +73,8 @@ def test_rhs_fills_only_the_six_state_rows_of_the_buffer(cfg, model_name, exo):
     f = model.rhs(x, exo, buf)
     f_ref, J_ref = jacobian(model, x, exo)
     assert list(f) == list(f_ref)
-    assert np.array_equal(buf[:6 * N_STATE], J_ref[:6].ravel())
-    assert np.all(buf[6 * N_STATE:] == 7.0)
+    assert np.array_equal(buf[: 6 * N_STATE], J_ref[:6].ravel())
+    assert np.all(buf[6 * N_STATE :] == 7.0)
 
 
 def ratio_G(model, eta, A, u=U0, direction=0.3):
@@ -95,9 +92,9 @@ def test_regularised_ratio_is_bounded_as_eta_goes_to_zero(cfg, eta):
     G, f, J = ratio_G(model, eta, A)
     assert np.all(np.isfinite(f)) and np.all(np.isfinite(J))
     floor = cfg.eta_floor
-    assert 0.0 <= G <= A / (2.0 * floor) * (1 + 1e-12)     # max of A eta/(eta^2+floor^2)
+    assert 0.0 <= G <= A / (2.0 * floor) * (1 + 1e-12)  # max of A eta/(eta^2+floor^2)
     # dG/d(v, w) is bounded by A / (floor^2 u): so is the Cx_bar row of J apart from -q, r.
-    bound = abs(model.cx_bar) * A / (floor ** 2 * U0) * (1 + 1e-12)
+    bound = abs(model.cx_bar) * A / (floor**2 * U0) * (1 + 1e-12)
     assert abs(J[0, 1]) <= bound and abs(J[0, 2]) <= bound
     if eta == 0.0:
         assert G == 0.0
@@ -107,7 +104,7 @@ def test_regularised_ratio_is_bounded_as_eta_goes_to_zero(cfg, eta):
 def test_regularised_ratio_equals_a_over_eta_when_eta_is_large(cfg, multiple):
     model = model_of(cfg, "ratio")
     eta = multiple * cfg.eta_floor
-    A = 226.0 * eta                        # qbar S CN_alpha / m is about 226 m/s^2 at Table 1
+    A = 226.0 * eta  # qbar S CN_alpha / m is about 226 m/s^2 at Table 1
     G, _, _ = ratio_G(model, eta, A)
     rel = 1.0 - G / (A / eta)
     assert 0.0 < rel <= (cfg.eta_floor / eta) ** 2
@@ -118,8 +115,9 @@ def test_kelsey_model_is_the_truth_without_gravity(case, cfg):
     """With the truth's coefficients and atmosphere, the K-model's f is the truth's first six
     derivatives with gravity removed (same atan angles, same restoring side force)."""
     truth = TruthDynamics(replace(case, gravity=0.0))
-    model = models.KelseyModel(case.vehicle, case.aero.cx, case.aero.cn_alpha, case.aero.cm_q,
-                               atmosphere=case.atmosphere)
+    model = models.KelseyModel(
+        case.vehicle, case.aero.cx, case.aero.cn_alpha, case.aero.cm_q, atmosphere=case.atmosphere
+    )
     for state in STATES.values():
         xt = tuple(state) + (0.1, -0.4, 0.0, 0.0, 0.0, -ALTITUDE)
         f, _ = jacobian(model, list(state) + [case.aero.cl, case.aero.cm_alpha], ALTITUDE)
@@ -131,10 +129,10 @@ def test_ratio_model_matches_the_truth_to_small_angle_error(case, cfg):
     to the small-angle approximations (alpha = w/u vs atan: eta^2 at most) and the eta floor
     ((eta_floor/eta)^2), both about 1e-4 at 1 deg."""
     truth = TruthDynamics(replace(case, gravity=0.0))
-    no_aero = TruthDynamics(replace(case, gravity=0.0, aero=replace(case.aero, cx=0.0, cn_alpha=0.0,
-                                                                     cm_alpha=0.0, cm_q=0.0, cl=0.0)))
-    model = models.RatioModel(case.vehicle, case.aero.cx, case.aero.cn_alpha, case.aero.cm_q,
-                              eta_floor=cfg.eta_floor)
+    no_aero = TruthDynamics(
+        replace(case, gravity=0.0, aero=replace(case.aero, cx=0.0, cn_alpha=0.0, cm_alpha=0.0, cm_q=0.0, cl=0.0))
+    )
+    model = models.RatioModel(case.vehicle, case.aero.cx, case.aero.cn_alpha, case.aero.cm_q, eta_floor=cfg.eta_floor)
     cna = case.aero.cn_alpha
     for name in ("table1", "coning"):
         state = STATES[name]
@@ -146,8 +144,8 @@ def test_ratio_model_matches_the_truth_to_small_angle_error(case, cfg):
         # Kinematic terms are identical: with A = 0 the model is the aero-free truth.
         assert np.allclose(jacobian(model, x, 0.0)[0][:6], no_aero(xt)[:6], rtol=1e-14, atol=1e-12)
         eta = math.hypot(state[1], state[2]) / state[0]
-        tol = 1.5 * ((cfg.eta_floor / eta) ** 2 + eta ** 2)   # 6e-4 at 1 deg, 2e-3 at 0.36 deg
-        for part in (slice(0, 3), slice(3, 6)):              # forces, moments
+        tol = 1.5 * ((cfg.eta_floor / eta) ** 2 + eta**2)  # 6e-4 at 1 deg, 2e-3 at 0.36 deg
+        for part in (slice(0, 3), slice(3, 6)):  # forces, moments
             scale = np.abs(aero_truth[part]).max()
             assert np.abs(aero_model[part] - aero_truth[part]).max() < tol * scale, (aero_model, aero_truth)
 

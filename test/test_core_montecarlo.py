@@ -19,20 +19,19 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 from scipy.stats import chi2, norm
 
 from reentry_estimator import cli
 from reentry_estimator.core import montecarlo as mc
 from reentry_estimator.core import truth as truth_module
 from reentry_estimator.core.case import read_case, read_estimator
-from reentry_estimator.core.flight_models import BIASES, COEFFICIENTS
 from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.flight_models import BIASES, COEFFICIENTS
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
-N = 100          # runs per ensemble: about 1.5 s each here
+N = 100  # runs per ensemble: about 1.5 s each here
 
 
 def setup(model, **overrides):
@@ -58,9 +57,9 @@ def random_ensemble(request):
     return rows, {s["time"]: s for s in mc.summarize(rows, N)}
 
 
-FAMILY, CHECKS = 0.05, 53     # the family-wise false-alarm rate, and the checks it covers (docstring)
-LEVEL = (1.0 - FAMILY) ** (1.0 / CHECKS)               # Sidak: each check's level
-Z_MAX = float(norm.isf(0.5 * (1.0 - LEVEL ** (1.0 / N))))   # all N runs' |z| below it with LEVEL: 4.42
+FAMILY, CHECKS = 0.05, 53  # the family-wise false-alarm rate, and the checks it covers (docstring)
+LEVEL = (1.0 - FAMILY) ** (1.0 / CHECKS)  # Sidak: each check's level
+Z_MAX = float(norm.isf(0.5 * (1.0 - LEVEL ** (1.0 / N))))  # all N runs' |z| below it with LEVEL: 4.42
 
 
 def assert_in_band(s, key, what=""):
@@ -72,7 +71,7 @@ def assert_in_band(s, key, what=""):
 
 
 def test_the_family_wise_level_is_sidaks_for_the_checks_counted():
-    assert 1.0 - LEVEL ** CHECKS == pytest.approx(FAMILY, rel=1e-12)
+    assert pytest.approx(FAMILY, rel=1e-12) == 1.0 - LEVEL**CHECKS
     assert 4.42 < Z_MAX < 4.43
 
 
@@ -81,23 +80,24 @@ def test_band_is_the_chi_square_band_for_n_runs():
     lo, hi = mc.band(20, 20)
     assert lo == pytest.approx(9.59078 / 20, rel=1e-5) and hi == pytest.approx(34.1696 / 20, rel=1e-5)
     assert (lo, hi) == pytest.approx(tuple(chi2.ppf([0.025, 0.975], 20) / 20), rel=1e-12)
-    lo, hi = mc.band(20, 200)                  # 20 runs of a 10-dof NEES
+    lo, hi = mc.band(20, 200)  # 20 runs of a 10-dof NEES
     assert (lo, hi) == pytest.approx(tuple(chi2.ppf([0.025, 0.975], 200) / 20), rel=1e-12)
 
 
 def test_summary_bands_are_those_for_its_runs(ensemble):
-    model, rows, summary = ensemble
+    _model, rows, summary = ensemble
     s = summary["2"]
     assert s["n"] == N and s["runs"] == N
     assert (s["nees_cm_alpha_lo"], s["nees_cm_alpha_hi"]) == pytest.approx(tuple(chi2.ppf([0.025, 0.975], N) / N))
     names = mc.estimated(rows[0])
     d = s["nees_state_dof"]
-    assert d == 8 + len(names)         # u v w p q r phi theta and every parameter: ln G has no truth
+    assert d == 8 + len(names)  # u v w p q r phi theta and every parameter: ln G has no truth
     assert (s["nees_state_lo"], s["nees_state_hi"]) == pytest.approx(tuple(chi2.ppf([0.025, 0.975], N * d) / N))
     assert (s["nis_lo"], s["nis_hi"]) == pytest.approx(tuple(chi2.ppf([0.025, 0.975], N * s["nis_dof"]) / N))
     assert s["nees_parameters_dof"] == len(names)
     assert (s["nees_parameters_lo"], s["nees_parameters_hi"]) == pytest.approx(
-        tuple(chi2.ppf([0.025, 0.975], N * len(names)) / N))
+        tuple(chi2.ppf([0.025, 0.975], N * len(names)) / N)
+    )
     for p in names:
         assert (s[f"nees_{p}_lo"], s[f"nees_{p}_hi"]) == pytest.approx(tuple(chi2.ppf([0.025, 0.975], N) / N))
 
@@ -130,15 +130,25 @@ def test_truth_states_cover_the_states_with_a_truth():
         truth, idx = mc.truth_states(est, flight)
         state = est.model.state_names
         names = est.layout.names
-        assert [state[i] for i in idx] == ["u", "v", "w", "p", "q", "r", "phi", "theta",
-                                           *(p if p in BIASES else p + suffix for p in names)]
+        assert [state[i] for i in idx] == [
+            "u",
+            "v",
+            "w",
+            "p",
+            "q",
+            "r",
+            "phi",
+            "theta",
+            *(p if p in BIASES else p + suffix for p in names),
+        ]
         assert truth.shape == (len(flight.t), len(idx))
         np.testing.assert_array_equal(truth[:, :8], flight.truth[:, :8])
         true = truth_module.true_coefficients(flight)
-        scale = 1.0 if model == "kelsey" else true["cn_alpha"]        # the TRUE CN_alpha
+        scale = 1.0 if model == "kelsey" else true["cn_alpha"]  # the TRUE CN_alpha
         for j, p in enumerate(names, start=8):
-            expected = np.full(len(flight.t), dict(zip(BIASES, (0.1, -0.2, 0.3)))[p]) if p in BIASES \
-                else true[p] / scale
+            expected = (
+                np.full(len(flight.t), dict(zip(BIASES, (0.1, -0.2, 0.3)))[p]) if p in BIASES else true[p] / scale
+            )
             np.testing.assert_allclose(truth[:, j], expected, rtol=1e-15)
 
 
@@ -154,11 +164,22 @@ def test_true_values_from_the_truth_module_or_the_case(monkeypatch):
     np.testing.assert_array_equal(true["cm_q"], np.arange(n) + 3.0)
     np.testing.assert_array_equal(true["bias_az"], np.full(n, 0.3))
     monkeypatch.delattr(truth_module, "true_coefficients", raising=False)
-    aero = SimpleNamespace(cx=-0.06, cn_alpha=4.0, cm_alpha=-0.7, cm_q=-20.0, cl=0.0)     # no cm_0, cm_alpha3
-    true = mc.true_values(SimpleNamespace(t=flight.t, case=SimpleNamespace(aero=aero, specific_force_bias=(0.1, -0.2,
-                                                                                                          0.3))))
-    assert {c: v[0] for c, v in true.items()} == dict(cx=-0.06, cn_alpha=4.0, cm_alpha=-0.7, cm_q=-20.0, cl=0.0,
-                                                      cm_0=0.0, cm_alpha3=0.0, bias_ax=0.1, bias_ay=-0.2, bias_az=0.3)
+    aero = SimpleNamespace(cx=-0.06, cn_alpha=4.0, cm_alpha=-0.7, cm_q=-20.0, cl=0.0)  # no cm_0, cm_alpha3
+    true = mc.true_values(
+        SimpleNamespace(t=flight.t, case=SimpleNamespace(aero=aero, specific_force_bias=(0.1, -0.2, 0.3)))
+    )
+    assert {c: v[0] for c, v in true.items()} == dict(
+        cx=-0.06,
+        cn_alpha=4.0,
+        cm_alpha=-0.7,
+        cm_q=-20.0,
+        cl=0.0,
+        cm_0=0.0,
+        cm_alpha3=0.0,
+        bias_ax=0.1,
+        bias_ay=-0.2,
+        bias_az=0.3,
+    )
 
 
 def test_angle_errors_are_wrapped():
@@ -190,11 +211,14 @@ def test_rows_carry_every_estimated_parameter():
                 assert r[p + "_ratio"] == pytest.approx(r[p] / 4.4, rel=1e-14)
                 assert r[p + "_ratio_sigma"] == pytest.approx(r[p + "_sigma"] / 4.4, rel=1e-14)
                 assert r[p + "_ratio_true"] == pytest.approx(r[p + "_true"] / case.aero.cn_alpha, rel=1e-14)
-            value, true, sigma = ((p + "_ratio", p + "_ratio_true", p + "_ratio_sigma")
-                                  if model == "ratio" and p in COEFFICIENTS else (p, p + "_true", p + "_sigma"))
+            value, true, sigma = (
+                (p + "_ratio", p + "_ratio_true", p + "_ratio_sigma")
+                if model == "ratio" and p in COEFFICIENTS
+                else (p, p + "_true", p + "_sigma")
+            )
             assert r["nees_" + p] == pytest.approx(((r[value] - r[true]) / r[sigma]) ** 2, rel=1e-9)
         assert r["nees_parameters_dof"] == len(names) and r["nees_dof"] == 8 + len(names)
-        corr = [r[f"corr_{a}_{b}"] for i, a in enumerate(names) for b in names[i + 1:]]
+        corr = [r[f"corr_{a}_{b}"] for i, a in enumerate(names) for b in names[i + 1 :]]
         assert len(corr) == len(names) * (len(names) - 1) // 2 and all(-1.0 <= c <= 1.0 for c in corr)
         assert r["cm_alpha_true"] == pytest.approx(case.aero.cm_alpha, rel=1e-15)
         assert r["bias_az_true"] == 0.3 and r["cl_true"] == case.aero.cl
@@ -320,7 +344,7 @@ def test_the_draw_is_truth_plus_a_cholesky_draw_of_p0(model):
         assert start[i] == pytest.approx(x0[i] + draw[i], rel=1e-13)
     own = np.array(x0) + mc.initial_offset(est, flight, sample, 7, own_start=BIASES)
     for b in BIASES:
-        assert own[est.model.index[b]] == x0[est.model.index[b]] == 0.0     # the prior, not the truth
+        assert own[est.model.index[b]] == x0[est.model.index[b]] == 0.0  # the prior, not the truth
     assert own[idx[0]] == start[idx[0]]
 
 
@@ -361,31 +385,55 @@ def test_cli_montecarlo_writes_its_four_files(tmp_path, capsys):
     for name in ("runs.csv", "summary.csv", "histories.png", "consistency.png"):
         assert (tmp_path / name).stat().st_size > 0
     header, rows = read_csv(tmp_path / "runs.csv")
-    assert header[:11] == ["run", "seed", "model", "t_s", "cm_alpha", "cm_alpha_sigma", "cm_alpha_true", "cl",
-                           "cl_sigma", "nis", "converged"]
+    assert header[:11] == [
+        "run",
+        "seed",
+        "model",
+        "t_s",
+        "cm_alpha",
+        "cm_alpha_sigma",
+        "cm_alpha_true",
+        "cl",
+        "cl_sigma",
+        "nis",
+        "converged",
+    ]
     assert {"nis_dof", "nees_cm_alpha", "nees_state", "nees_dof", "tf_s"} <= set(header)
     names = mc.estimated(header)
-    assert header[len(mc.RUN_COLUMNS):] == list(mc.parameter_columns(names)) and "cx_ratio_true" in header
+    assert header[len(mc.RUN_COLUMNS) :] == list(mc.parameter_columns(names)) and "cx_ratio_true" in header
     assert len(rows) == 3 * 101 and {r["run"] for r in rows} == {"1", "2", "3"} and rows[0]["model"] == "kelsey"
     for r in rows:
-        values = [float(r[c]) for c in ("t_s", "cm_alpha", "cm_alpha_sigma", "cm_alpha_true", "nees_cm_alpha",
-                                        "nees_state")]
+        values = [
+            float(r[c]) for c in ("t_s", "cm_alpha", "cm_alpha_sigma", "cm_alpha_true", "nees_cm_alpha", "nees_state")
+        ]
         assert all(math.isfinite(v) for v in values) and r["converged"] in ("0", "1")
-        assert math.isfinite(float(r["nis"])) or r["t_s"] == "0.0"       # no update at t = 0
+        assert math.isfinite(float(r["nis"])) or r["t_s"] == "0.0"  # no update at t = 0
     header, rows = read_csv(tmp_path / "summary.csv")
     assert [r["time"] for r in rows] == ["0.5", "1", "2", "Tf"]
-    for key in ("cm_alpha_err_mean_pct", "nees_cm_alpha", "nees_cm_alpha_lo", "nees_cm_alpha_hi", "nees_state",
-                "nis", "nis_lo", "nis_hi", "max_abs_z"):
+    for key in (
+        "cm_alpha_err_mean_pct",
+        "nees_cm_alpha",
+        "nees_cm_alpha_lo",
+        "nees_cm_alpha_hi",
+        "nees_state",
+        "nis",
+        "nis_lo",
+        "nis_hi",
+        "max_abs_z",
+    ):
         assert all(math.isfinite(float(r[key])) for r in rows if r["n"] != "0"), key
     assert float(rows[2]["nees_cm_alpha_lo"]) == pytest.approx(chi2.ppf(0.025, 3) / 3)
-    assert header[len(mc.SUMMARY_COLUMNS):] == list(mc.parameter_summary_columns(names))
+    assert header[len(mc.SUMMARY_COLUMNS) :] == list(mc.parameter_summary_columns(names))
     assert all(math.isfinite(float(r["nees_parameters"])) for r in rows if r["n"] != "0")
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--runs", "0"], "--runs 0"),
-    (["--runs", "2", "--params-file", "/nonexistent.yaml"], "/nonexistent.yaml"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--runs", "0"], "--runs 0"),
+        (["--runs", "2", "--params-file", "/nonexistent.yaml"], "/nonexistent.yaml"),
+    ],
+)
 def test_cli_montecarlo_errors_exit_2_in_one_line(tmp_path, capsys, argv, message):
     assert cli.main(["montecarlo", "--out", str(tmp_path / "mc"), *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -12,6 +12,7 @@ import math
 from dataclasses import replace
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator import fleet
 from reentry_estimator.core import montecarlo as mc
@@ -20,9 +21,7 @@ from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
-LOOP_AT = 50          # the sample at which the looped recording starts again from its first
+LOOP_AT = 50  # the sample at which the looped recording starts again from its first
 
 
 def setup(**overrides):
@@ -35,7 +34,7 @@ def looped(flight, *args, **kwargs):
     """The flight's samples up to LOOP_AT, then its first ones again with the stamps going on."""
     samples = flight_samples(flight, *args, **kwargs)
     step = samples[LOOP_AT].stamp - samples[0].stamp
-    return samples[:LOOP_AT] + [replace(s, stamp=s.stamp + step) for s in samples[:len(samples) - LOOP_AT]]
+    return samples[:LOOP_AT] + [replace(s, stamp=s.stamp + step) for s in samples[: len(samples) - LOOP_AT]]
 
 
 def assert_completed_and_smoothed(rows, runs):
@@ -49,8 +48,12 @@ def assert_completed_and_smoothed(rows, runs):
 
 
 def test_a_hundred_runs_with_a_wrong_known_cx_complete():
-    case, cfg = setup(**{"known.cx": 1.05 * -0.06,
-                         "estimator.parameters": ["cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"]})
+    case, cfg = setup(
+        **{
+            "known.cx": 1.05 * -0.06,
+            "estimator.parameters": ["cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"],
+        }
+    )
     assert case.aero.cx == -0.06 and "cx" not in cfg.parameters
     assert_completed_and_smoothed(mc.run_many(case, cfg, 100), 100)
 
@@ -59,7 +62,7 @@ def test_a_hundred_runs_whose_states_restart_mid_flight_complete(monkeypatch):
     case, cfg = setup()
     est = Estimator(cfg)
     list(est.run(looped(simulate(replace(case, seed=1)))))
-    assert est.jumps == 1                     # the case is what it says: one restart of the states
+    assert est.jumps == 1  # the case is what it says: one restart of the states
     monkeypatch.setattr(mc, "flight_samples", looped)
     assert_completed_and_smoothed(mc.run_many(case, cfg, 100), 100)
 
@@ -76,6 +79,7 @@ def test_a_failing_run_is_a_row_with_its_seed_and_reason(monkeypatch, tmp_path):
         if next(calls) == 3:
             raise ValueError("P_pred[7] is not positive\n definite")
         return smooth(history)
+
     monkeypatch.setattr(mc, "smooth_records", failing_on_the_third)
     rows = mc.run_many(case, cfg, 5)
     failed = mc.failures(rows)
@@ -83,8 +87,9 @@ def test_a_failing_run_is_a_row_with_its_seed_and_reason(monkeypatch, tmp_path):
     row = failed[0]
     assert (row["run"], row["seed"], row["model"], row["failed"]) == (3, 3, "kelsey", 1)
     assert row["reason"] == "ValueError: P_pred[7] is not positive definite"
-    assert set(row) == set(rows[0]) and all(v is None for k, v in row.items()
-                                            if k not in ("run", "seed", "model", "failed", "reason"))
+    assert set(row) == set(rows[0]) and all(
+        v is None for k, v in row.items() if k not in ("run", "seed", "model", "failed", "reason")
+    )
     assert list(mc.by_run(rows)) == [1, 2, 4, 5] and all(len(rs) == 101 for rs in mc.by_run(rows).values())
 
     summary = mc.summarize(rows, 5)
@@ -99,10 +104,14 @@ def test_a_failing_run_is_a_row_with_its_seed_and_reason(monkeypatch, tmp_path):
     mc.write_summary_csv(tmp_path / "summary.csv", summary)
     lines = (tmp_path / "runs.csv").read_text().splitlines()
     header = lines[0].split(",")
-    assert header[:len(mc.RUN_COLUMNS)] == list(mc.RUN_COLUMNS) and len(lines) == 1 + 4 * 101 + 1
+    assert header[: len(mc.RUN_COLUMNS)] == list(mc.RUN_COLUMNS) and len(lines) == 1 + 4 * 101 + 1
     cells = dict(zip(header, lines[1 + 2 * 101].split(",")))
-    assert (cells["run"], cells["seed"], cells["failed"], cells["reason"]) == \
-           ("3", "3", "1", "ValueError: P_pred[7] is not positive definite")
+    assert (cells["run"], cells["seed"], cells["failed"], cells["reason"]) == (
+        "3",
+        "3",
+        "1",
+        "ValueError: P_pred[7] is not positive definite",
+    )
     assert all(v == "" for k, v in cells.items() if k not in ("run", "seed", "model", "failed", "reason"))
     summary_header = (tmp_path / "summary.csv").read_text().splitlines()[0].split(",")
     assert "failed" in summary_header and "failures" not in summary_header

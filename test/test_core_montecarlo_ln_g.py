@@ -6,14 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator.core import montecarlo as mc
 from reentry_estimator.core.case import read_case, read_estimator
 from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
-
-from conftest import CASE_FILE, ESTIMATOR_FILE
 
 
 def setup(model, **overrides):
@@ -23,8 +22,10 @@ def setup(model, **overrides):
     return read_case(params), read_estimator(params)
 
 
-@pytest.mark.parametrize("overrides", [{}, dict(environment__atmosphere="us1976"),
-                                       dict(aero__cn_alpha_per_mach=-0.5, sampling__duration=4.0)])
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, dict(environment__atmosphere="us1976"), dict(aero__cn_alpha_per_mach=-0.5, sampling__duration=4.0)],
+)
 def test_true_ln_g_is_the_truths_normal_force_per_unit_incidence(overrides):
     """The truth's a_z = -CN_alpha(M) alpha qbar S / m and a_y = -CN_alpha(M) beta qbar S / m, so
     G = -a_z / alpha = -a_y / beta of the truth's noise-free specific force, whatever the
@@ -76,5 +77,5 @@ def test_the_k_model_has_no_ln_g():
     case, cfg = setup("kelsey")
     rows = mc.run_one(case, cfg, 4, random_initial=True, ln_g=True)
     plain = mc.run_one(case, cfg, 4, random_initial=True)
-    same = lambda x, y: x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))   # noqa: E731
+    same = lambda x, y: x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))  # noqa: E731
     assert all(a.keys() == b.keys() and all(same(a[k], b[k]) for k in a) for a, b in zip(rows, plain))

@@ -36,8 +36,12 @@ def zero_u(ekf, est):
     ekf.x = [0.0] + ekf.x[1:]
 
 
-EDGES = {"ln G 800": (huge_ln_g, NOT_FINITE), "NaN variance": (nan_variance, NOT_FINITE),
-         "S not positive definite": (not_positive_definite, NOT_POSITIVE_DEFINITE), "u = 0": (zero_u, DIVISION)}
+EDGES = {
+    "ln G 800": (huge_ln_g, NOT_FINITE),
+    "NaN variance": (nan_variance, NOT_FINITE),
+    "S not positive definite": (not_positive_definite, NOT_POSITIVE_DEFINITE),
+    "u = 0": (zero_u, DIVISION),
+}
 
 
 @pytest.fixture(scope="module")
@@ -69,4 +73,4 @@ def test_an_edge_is_the_same_filter_error_on_both_paths(flight_cfg, samples, edg
     compiled = failure(flight_cfg, samples, edge, True, batched)
     t = (samples[10].stamp - samples[0].stamp) * 1e-9
     assert str(reference) == str(compiled) == f"{EDGES[edge][1]} at t = {t!r}"
-    assert isinstance(reference, ValueError)          # what every caller of the filter catches
+    assert isinstance(reference, ValueError)  # what every caller of the filter catches

@@ -13,6 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator.core import output_error as oe
 from reentry_estimator.core.case import read_case, read_estimator
@@ -21,9 +22,7 @@ from reentry_estimator.core.montecarlo import band, is_ratio, true_values
 from reentry_estimator.core.params import load_params
 from reentry_estimator.core.truth import simulate
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
-N = 40           # flights in the ensemble: a fit of a 2 s flight takes ~0.2 s here
+N = 40  # flights in the ensemble: a fit of a 2 s flight takes ~0.2 s here
 
 
 def setup(model="ratio"):
@@ -35,8 +34,12 @@ def setup(model="ratio"):
 def truth_of(fit, flight, model):
     """The estimated parameters' truth as their states hold them (ratios for the ratio model)."""
     tv = true_values(flight)
-    return np.array([tv[n][0] / tv["cn_alpha"][0] if is_ratio(model, n) else tv[n][0] / s
-                     for n, s in zip(fit.layout.names, fit.layout.scales)])
+    return np.array(
+        [
+            tv[n][0] / tv["cn_alpha"][0] if is_ratio(model, n) else tv[n][0] / s
+            for n, s in zip(fit.layout.names, fit.layout.scales)
+        ]
+    )
 
 
 @pytest.mark.parametrize("compiled", (True, False))
@@ -50,7 +53,7 @@ def test_sensitivities_are_the_derivatives_of_the_outputs(compiled):
     x0 = np.array(est.initial(samples[0])[0])
     sim = oe.Simulator(est.model, samples, cfg.substeps, cfg.sigma_attitude, compiled)
     jumps = [(20, est.model.state_names.index("ln_g_rate"), 0.01)]
-    Z, Y, S = sim.run(x0, jumps)
+    _Z, Y, S = sim.run(x0, jumps)
     names = est.model.state_names
     for name in ("u", "w", "q", "ln_g", "ln_g_rate", "cx_ratio", "cm_alpha_ratio", "cm_q_ratio", "bias_az", "jump"):
         h = 1e-6 if name == "jump" else 1e-6 * max(abs(x0[names.index(name)]), 1.0)
@@ -102,7 +105,7 @@ def mean_nees(errors, covariances):
 
 
 def test_ensemble_nees_against_the_corrected_bounds(ensemble):
-    errors, raw, corrected, names = ensemble
+    errors, _raw, corrected, names = ensemble
     p = errors.shape[1]
     lo, hi = band(N, N * p)
     assert lo < mean_nees(errors, corrected) < hi
@@ -124,7 +127,7 @@ def test_coloured_correction():
     (1 + a) / (1 - a) times it, which the correction recovers to within its sampling error."""
     rng = np.random.default_rng(5)
     N, a = 4000, 0.6
-    W = np.ones((N, 1, 1))                     # R = 1, S = 1: M = N
+    W = np.ones((N, 1, 1))  # R = 1, S = 1: M = N
     Minv = np.array([[1.0 / N]])
     white = rng.standard_normal((N, 1))
     assert oe.coloured(W, white, Minv)[0, 0] * N == pytest.approx(1.0, rel=0.1)
@@ -165,8 +168,13 @@ def test_a_model_that_cannot_follow_the_flight_is_no_good_fit(model):
     else:
         assert {"v", "w", "a_y", "a_z"} <= set(fit.unexplained)
     params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
-    params.update({"estimator.model": model, "known.cx": -0.03,
-                   "estimator.parameters": ["cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"]})
+    params.update(
+        {
+            "estimator.model": model,
+            "known.cx": -0.03,
+            "estimator.parameters": ["cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"],
+        }
+    )
     fit = oe.fit(read_estimator(params), flight_samples(simulate(read_case(params))))
     assert set(fit.unexplained) == ({"v", "w"} if model == "ratio" else {"u", "a_x"})
 
@@ -175,10 +183,15 @@ ALL_PARAMETERS = ["cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3", "bias_ax"
 
 
 @pytest.mark.parametrize("model", ("ratio", "kelsey"))
-@pytest.mark.parametrize("override", ({"estimator.measurements": "imu"},
-                                      {"noise.specific_force_bias": [0.1, -0.05, 0.08]},
-                                      {"estimator.parameters": ALL_PARAMETERS}),
-                         ids=("imu_alone", "accelerometer_bias", "every_parameter"))
+@pytest.mark.parametrize(
+    "override",
+    (
+        {"estimator.measurements": "imu"},
+        {"noise.specific_force_bias": [0.1, -0.05, 0.08]},
+        {"estimator.parameters": ALL_PARAMETERS},
+    ),
+    ids=("imu_alone", "accelerometer_bias", "every_parameter"),
+)
 def test_imu_alone_biases_and_the_nonlinear_terms(model, override):
     """The IMU-only measurement model, accelerometer biases the filter starts at 0, and the whole
     parameter vector (cm_0, cm_alpha3): one flight each, every parameter within 4 corrected

@@ -22,7 +22,7 @@ def distance_to_range(value, low, high):
 @pytest.mark.parametrize("group", GROUPS)
 def test_table2_accuracy_and_convergence_time(case, table2, group, model):
     r = table2[group][model]
-    (tf_low, tf_high), (k_low, k_high), *_ = paper.REFERENCE_TABLE2[group][model]
+    (tf_low, tf_high), (_k_low, _k_high), *_ = paper.REFERENCE_TABLE2[group][model]
     assert r.k is not None, "never converged"
     cm_true = case.aero.cm_alpha
     assert abs(r.cm_alpha / cm_true - 1.0) < 0.01, r.cm_alpha
@@ -51,7 +51,7 @@ def test_table2_reports_tc_over_tf(groups, table2, case):
     for row, line in zip(rows, printed):
         r = table2[row[0]][row[2]]
         assert row[3:7] == (r.k, r.tf, r.tc, r.tc / r.tf)
-        assert 0.0 < r.tc <= r.tc_total and (r.tc < r.tc_total) == (r.k < len(r.estimates))   # up to k only
+        assert 0.0 < r.tc <= r.tc_total and (r.tc < r.tc_total) == (r.k < len(r.estimates))  # up to k only
         assert line.split("|")[1].split()[-1] == f"{r.tc / r.tf:.5f}", line
 
 
@@ -65,7 +65,7 @@ def test_table3_covers_the_papers_cn_alpha_values(table3):
 
 
 def test_table3_ratio_model_static_margin_is_independent_of_cn_alpha(case, by_cna):
-    true_ratio = case.aero.cm_alpha / case.aero.cn_alpha           # -0.175
+    true_ratio = case.aero.cm_alpha / case.aero.cn_alpha  # -0.175
     for cna, runs in by_cna.items():
         r = runs["ratio"]
         assert r.k is not None
@@ -77,7 +77,7 @@ def test_table3_ratio_model_coefficient_scales_with_cn_alpha(by_cna):
     cnas = list(by_cna)
     base = cnas[0]
     ratios = [by_cna[c]["ratio"].cm_alpha_ratio for c in cnas]
-    assert max(ratios) - min(ratios) < 0.002 * abs(ratios[0])      # nearly constant
+    assert max(ratios) - min(ratios) < 0.002 * abs(ratios[0])  # nearly constant
     for cna in cnas[1:]:
         scale = by_cna[cna]["ratio"].cm_alpha / by_cna[base]["ratio"].cm_alpha
         assert scale == pytest.approx(cna / base, rel=0.005), (cna, scale)

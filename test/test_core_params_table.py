@@ -6,6 +6,7 @@ import shutil
 
 import pytest
 import yaml
+from conftest import CONFIG
 
 from reentry_estimator.core import params
 from reentry_estimator.core.assembler import read_assembler
@@ -15,14 +16,12 @@ from reentry_estimator.core.parameters import FILES, TABLE, Rule
 from reentry_estimator.core.params import ParameterError, Reader, Schema, load_params, render, yaml_value
 from reentry_estimator.nodes import player, simulator
 
-from conftest import CONFIG
-
-
 
 @pytest.mark.parametrize("name", list(FILES))
 def test_config_file_is_what_the_table_writes(name):
-    assert (CONFIG / name).read_text(encoding="utf-8") == render(name), \
+    assert (CONFIG / name).read_text(encoding="utf-8") == render(name), (
         f"config/{name} differs from the table: python -m reentry_estimator.core.params --write config/"
+    )
 
 
 @pytest.mark.parametrize("name", list(FILES))
@@ -55,10 +54,23 @@ def test_a_changed_default_in_a_file_fails_the_check(tmp_path):
     assert params.main(["--check", str(tmp_path)]) == 1
 
 
-@pytest.mark.parametrize("value, text", [(1e-10, "1.0e-10"), (1.4e-6, "1.4e-06"), (0.0002, "0.0002"), (1, "1"),
-                                         (True, "true"), ("", '""'), ("kelsey", "kelsey"), ("Dt = 0.02", '"Dt = 0.02"'),
-                                         ("/imu", '"/imu"'), ([""], '[""]'), ([0.0, 1.5], "[0.0, 1.5]"),
-                                         ("true", '"true"')])
+@pytest.mark.parametrize(
+    "value, text",
+    [
+        (1e-10, "1.0e-10"),
+        (1.4e-6, "1.4e-06"),
+        (0.0002, "0.0002"),
+        (1, "1"),
+        (True, "true"),
+        ("", '""'),
+        ("kelsey", "kelsey"),
+        ("Dt = 0.02", '"Dt = 0.02"'),
+        ("/imu", '"/imu"'),
+        ([""], '[""]'),
+        ([0.0, 1.5], "[0.0, 1.5]"),
+        ("true", '"true"'),
+    ],
+)
 def test_values_read_back_as_written(value, text):
     assert yaml_value(value) == text
     assert yaml.safe_load(text) == value and type(yaml.safe_load(text)) is type(value)
@@ -68,12 +80,19 @@ def test_readers_read_every_parameter_of_the_table_by_its_rule():
     """What every reader of the package checks is the table's rule, and every row is read by one
     (no dead rows): run over the table's defaults (and a bag for the player), as a node does."""
     schema = Schema({**{s.name: s.default for s in TABLE.values()}, "player.bag": "flight.mcap"})
-    for read in (read_case, read_estimator, read_assembler, read_node_settings, simulator.read_settings,
-                 player.read_settings, read_groups):
+    for read in (
+        read_case,
+        read_estimator,
+        read_assembler,
+        read_node_settings,
+        simulator.read_settings,
+        player.read_settings,
+        read_groups,
+    ):
         read(schema)
     assert sorted(schema.fields) == sorted(TABLE)
     for name, rule in schema.fields.items():
-        if TABLE[name].rule == Rule.of("numbers"):       # Table 3's list: as long as it is given
+        if TABLE[name].rule == Rule.of("numbers"):  # Table 3's list: as long as it is given
             rule = Rule.of("numbers")
         assert rule == TABLE[name].rule, name
 
@@ -82,9 +101,9 @@ def test_get_reads_by_the_table_and_names_the_parameter():
     r = Reader({"vehicle.mass": 0.0}, "vehicle.")
     with pytest.raises(ParameterError, match=r"'vehicle.mass' = 0.0: must be > 0"):
         r.get("mass")
-    with pytest.raises(ParameterError, match="'vehicle.ixx' is missing"):
+    with pytest.raises(ParameterError, match=r"'vehicle.ixx' is missing"):
         r.get("ixx")
-    assert Reader({}, "aero.").get("cm_0") == TABLE["aero.cm_0"].default      # optional: the table's default
+    assert Reader({}, "aero.").get("cm_0") == TABLE["aero.cm_0"].default  # optional: the table's default
 
 
 def test_estimator_config_has_no_defaults_of_its_own():
@@ -97,12 +116,15 @@ def test_aero_defaults_are_the_tables():
             assert TABLE[f"aero.{f.name}"].optional and f.default == TABLE[f"aero.{f.name}"].default
 
 
-@pytest.mark.parametrize("rule, described", [
-    (Rule.of("number", positive=True), ("float", 0.0, None, "> 0")),
-    (Rule.of("probability"), ("float", 0.0, 1.0, "a probability in (0, 1)")),
-    (Rule.of("integer", minimum=1), ("integer", 1, None, ">= 1")),
-    (Rule.of("choice", choices=("a", "b")), ("string", None, None, "one of a, b")),
-])
+@pytest.mark.parametrize(
+    "rule, described",
+    [
+        (Rule.of("number", positive=True), ("float", 0.0, None, "> 0")),
+        (Rule.of("probability"), ("float", 0.0, 1.0, "a probability in (0, 1)")),
+        (Rule.of("integer", minimum=1), ("integer", 1, None, ">= 1")),
+        (Rule.of("choice", choices=("a", "b")), ("string", None, None, "one of a, b")),
+    ],
+)
 def test_rules_describe_themselves_for_a_descriptor(rule, described):
     assert rule.describe() == described
 

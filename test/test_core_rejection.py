@@ -48,13 +48,14 @@ def test_one_bad_sample_is_rejected_counted_and_costs_nothing_else(flight_cfg, s
     out = [e for e in est.run(spoilt) if e is not None]
     assert est.rejected == {IMPLAUSIBLE: reason == IMPLAUSIBLE, OUTLIER: reason == OUTLIER}
     assert est.jumps == 0 and len(out) == len(clean) - 1
-    assert (out[48].stamp, out[49].stamp) == (clean[48].stamp, clean[50].stamp)   # sample 50 left out
+    assert (out[48].stamp, out[49].stamp) == (clean[48].stamp, clean[50].stamp)  # sample 50 left out
     for a, b, s in zip(out[-1].values, clean[-1].values, clean[-1].sigmas):
         assert abs(a - b) < 0.2 * s, (what, a, b, s)
     assert all(e.consistent for e in out[-20:])
-    with pytest.raises(Rejected) as raised:       # add() itself raises, naming the sample
-        Estimator(flight_cfg, compiled=compiled).add(spoil(samples[0])) if reason == IMPLAUSIBLE else \
-            _add_until(Estimator(flight_cfg, compiled=compiled), samples[:50] + [spoil(samples[50])])
+    with pytest.raises(Rejected) as raised:  # add() itself raises, naming the sample
+        Estimator(flight_cfg, compiled=compiled).add(spoil(samples[0])) if reason == IMPLAUSIBLE else _add_until(
+            Estimator(flight_cfg, compiled=compiled), samples[:50] + [spoil(samples[50])]
+        )
     assert raised.value.reason == reason and str(samples[0 if reason == IMPLAUSIBLE else 50].stamp) in str(raised.value)
 
 
@@ -102,7 +103,7 @@ def test_reset_states_keeps_the_parameters_and_no_nis_after_it_exceeds_its_limit
     # the states start again from the sample, with the measurement's sigmas.
     for s0, s1, p in zip(before.sigmas, first.sigmas, before.prior_sigmas):
         assert s1 <= 1.01 * s0 < p
-    assert first.P[0, 0] <= flight_cfg.sigma_velocity ** 2 * 1.01
+    assert first.P[0, 0] <= flight_cfg.sigma_velocity**2 * 1.01
     assert all(e.nis_mean <= e.nis_limit for e in after), max(e.nis_mean / e.nis_limit for e in after)
     i = before.names.index("cm_alpha")
     assert abs(after[-1].values[i] - clean[-1].values[i]) < clean[-1].sigmas[i]

@@ -138,7 +138,7 @@ def test_nees_consistent_over_monte_carlo():
     rng = np.random.default_rng(7)
     n, N, runs, dt = 2, 25, 200, 0.1
     phi = np.tile(np.array([[1.0, dt], [0.0, 1.0]]), (N, 1, 1))  # constant-velocity model
-    Q = np.tile(0.5 * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]]), (N, 1, 1))
+    Q = np.tile(0.5 * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), (N, 1, 1))
     H = np.tile(np.array([[1.0, 0.0]]), (N, 1, 1))
     R = np.tile(np.array([[0.04]]), (N, 1, 1))
     m0, P0 = np.array([0.0, 1.0]), np.diag([0.25, 0.25])
@@ -181,8 +181,14 @@ def test_bad_input_raises(ltv):
     with pytest.raises(ValueError, match=r"x_filt must be 2-D"):
         call(0, args[0][0])
     with pytest.raises(ValueError, match=r"N >= 1"):
-        rts_smooth(np.empty((0, 4)), np.empty((0, 4, 4)), np.empty((0, 4)),
-                   np.empty((0, 4, 4)), np.empty((0, 4, 4)), np.empty((0, 4, 4)))
+        rts_smooth(
+            np.empty((0, 4)),
+            np.empty((0, 4, 4)),
+            np.empty((0, 4)),
+            np.empty((0, 4, 4)),
+            np.empty((0, 4, 4)),
+            np.empty((0, 4, 4)),
+        )
     bad = args[1].copy()
     bad[7, 1, 2] = np.nan
     with pytest.raises(ValueError, match=r"P_filt\[7\] holds NaN or inf"):
@@ -277,7 +283,7 @@ def test_the_ratio_models_cl_is_smoothed_as_a_ratio(flight_cfg, flight, flight_c
     i, truth = est.model.index["cl"], flight_case.aero.cl / flight_case.aero.cn_alpha
     for k in (0, -1):
         assert abs(xs[k, i] - truth) < 3.0 * math.sqrt(Ps[k, i, i]), (k, xs[k, i], math.sqrt(Ps[k, i, i]))
-    x, P, _, P_pred, phi, Q = est.model.reported_records(history)
+    _x, P, _, P_pred, phi, Q = est.model.reported_records(history)
     predicted = phi[1:] @ P[:-1] @ np.swapaxes(phi[1:], 1, 2) + Q[1:]
     scale = np.sqrt(np.diagonal(P_pred[1:], axis1=1, axis2=2))
     assert (np.abs(predicted - P_pred[1:]) / (scale[:, :, None] * scale[:, None, :])).max() < 1e-12
@@ -312,8 +318,14 @@ def test_a_precise_measurement_leaves_no_variance_negative():
         K = P_p @ np.linalg.inv(P_p + r * np.eye(n))
         M = np.eye(n) - K
         P1 = M @ P_p @ M.T + r * K @ K.T
-        args = (np.zeros((2, n)), np.array([P0, 0.5 * (P1 + P1.T)]), np.zeros((2, n)), np.array([np.eye(n), P_p]),
-                np.array([np.eye(n), F]), np.zeros((2, n, n)))
+        args = (
+            np.zeros((2, n)),
+            np.array([P0, 0.5 * (P1 + P1.T)]),
+            np.zeros((2, n)),
+            np.array([np.eye(n), P_p]),
+            np.array([np.eye(n), F]),
+            np.zeros((2, n, n)),
+        )
         for compiled in (False, True):
             _, P_s = rts_smooth(*args, compiled=compiled)
             assert (np.diag(P_s[0]) > 0).all(), (seed, compiled, np.diag(P_s[0]))
@@ -344,15 +356,17 @@ def test_estimate_smooth_of_the_cases_that_failed(tmp_path, capsys, flight_case,
     else:
         write_bag(bag, flight, ((samples, range(len(samples))),))
         params = tmp_path / "wrong_cx.yaml"
-        params.write_text("/**:\n  ros__parameters:\n    known:\n      cx: -0.063\n    estimator:\n"
-                          "      parameters: [cl, cm_alpha, cm_q, bias_ax, bias_ay, bias_az]\n")
+        params.write_text(
+            "/**:\n  ros__parameters:\n    known:\n      cx: -0.063\n    estimator:\n"
+            "      parameters: [cl, cm_alpha, cm_q, bias_ax, bias_ay, bias_az]\n"
+        )
         argv = ["--params-file", str(params)]
         assert flight_case.aero.cx == -0.06
     assert cli.main(["estimate", str(bag), "--smooth", "--out", str(out), *argv]) == 0
     assert f"state jumps {1 if case == 'a jump' else 0}," in capsys.readouterr().out
     with open(out / "estimates.csv", newline="", encoding="utf-8") as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) >= 95 and ("cx_sigma" in rows[0]) == (case == "a jump")     # the params file taken
+    assert len(rows) >= 95 and ("cx_sigma" in rows[0]) == (case == "a jump")  # the params file taken
     for key in ("cm_alpha", "cl"):
         for r in rows:
             assert 0.0 < float(r[key + "_smoothed_sigma"]) <= float(r[key + "_sigma"]) * (1 + 1e-9), (key, r["t_s"])

@@ -22,10 +22,14 @@ def body_to_ned(phi, theta, psi):
     cf, sf = np.cos(phi), np.sin(phi)
     ct, st = np.cos(theta), np.sin(theta)
     cp, sp = np.cos(psi), np.sin(psi)
-    return np.stack([
-        np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], -1),
-        np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], -1),
-        np.stack([-st, sf * ct, cf * ct], -1)], -2)
+    return np.stack(
+        [
+            np.stack([ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp], -1),
+            np.stack([ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp], -1),
+            np.stack([-st, sf * ct, cf * ct], -1),
+        ],
+        -2,
+    )
 
 
 def ned_velocity(truth):
@@ -55,7 +59,7 @@ def test_without_aerodynamics_the_flight_is_ballistic(case, rates):
     assert err < 1e-9, err
     # Position: x0 + v0 t + g t^2 / 2 down.
     t = flight.t[:, None]
-    pos = np.array([0.0, 0.0, -case.altitude0]) + v_ned[0] * t + 0.5 * case.gravity * t ** 2 * np.array([0, 0, 1.0])
+    pos = np.array([0.0, 0.0, -case.altitude0]) + v_ned[0] * t + 0.5 * case.gravity * t**2 * np.array([0, 0, 1.0])
     assert np.abs(flight.truth[:, 9:12] - pos).max() / np.abs(pos).max() < 1e-9
     rates_t = flight.truth[:, 3:6]
     if rates[1:] == (0.0, 0.0):
@@ -72,10 +76,14 @@ def test_without_aerodynamics_the_flight_is_ballistic(case, rates):
     assert not flight.specific_force.any()
 
 
-@pytest.mark.parametrize("dt_a, dt_b, times", [
-    (0.02, 0.03, (0.06, 0.6, 1.2, 1.8)),
-    (0.02, 0.0125, (0.1, 0.6, 1.2, 2.0)),    # 0.0125 s samples fall between truth grid points
-], ids=["0.02-vs-0.03", "0.02-vs-0.0125"])
+@pytest.mark.parametrize(
+    "dt_a, dt_b, times",
+    [
+        (0.02, 0.03, (0.06, 0.6, 1.2, 1.8)),
+        (0.02, 0.0125, (0.1, 0.6, 1.2, 2.0)),  # 0.0125 s samples fall between truth grid points
+    ],
+    ids=["0.02-vs-0.03", "0.02-vs-0.0125"],
+)
 def test_trajectory_does_not_depend_on_dt(case, dt_a, dt_b, times):
     a = rows_at(simulate(replace(case, dt=dt_a)), times)
     b = rows_at(simulate(replace(case, dt=dt_b)), times)
@@ -93,8 +101,8 @@ def test_off_grid_samples_are_as_accurate_as_grid_samples(case):
         assert np.allclose(ref.t[idx], flight.t, rtol=0, atol=1e-12)
         return (np.abs(flight.truth - ref.truth[idx]) / scale).max(axis=0)
 
-    off = error(simulate(replace(case, dt=0.0125, duration=1.0)))   # 12.5 ms: off the 1 ms grid
-    on = error(simulate(replace(case, dt=0.01, duration=1.0)))      # 10 ms: on the grid
+    off = error(simulate(replace(case, dt=0.0125, duration=1.0)))  # 12.5 ms: off the 1 ms grid
+    on = error(simulate(replace(case, dt=0.01, duration=1.0)))  # 10 ms: on the grid
     assert np.all(off <= 1.05 * on + 1e-12), (off, on)
     assert off.max() < 1e-6
 
@@ -112,7 +120,7 @@ def eta_minima(flight):
 
 
 def test_eta_dips_below_a_tenth_of_a_degree_at_least_three_times(fine_flight):
-    t_min, eta_min = eta_minima(fine_flight)
+    _t_min, eta_min = eta_minima(fine_flight)
     deep = eta_min[eta_min < math.radians(0.1)]
     assert len(deep) >= 3, np.degrees(eta_min)
     # ... while the coning motion starts at its 1 deg maximum.
@@ -132,8 +140,12 @@ def test_lateral_acceleration_is_qbar_s_cna_eta_over_m(case, fine_flight):
     assert case.sigma_specific_force == 0.0 and case.specific_force_bias == (0.0, 0.0, 0.0)
     assert np.allclose(f.lateral_acceleration, f.true_lateral_acceleration, rtol=1e-15, atol=0)
     # The axial specific force is Cx qbar S / m.
-    assert np.allclose(f.specific_force[:, 0], case.aero.cx * qbar * case.vehicle.reference_area
-                       / case.vehicle.mass, rtol=1e-12, atol=0)
+    assert np.allclose(
+        f.specific_force[:, 0],
+        case.aero.cx * qbar * case.vehicle.reference_area / case.vehicle.mass,
+        rtol=1e-12,
+        atol=0,
+    )
     # The altitude is measured noise-free, falling from 100,000 ft.
     assert np.array_equal(f.altitude, -f.truth[:, 11]) and f.altitude[0] == case.altitude0
     assert np.all(np.diff(f.altitude) < 0)
@@ -145,28 +157,35 @@ def test_dynamics_at_the_initial_state(case):
     x = tuple(case.state0) + (0.0, 0.0, -case.altitude0)
     d = dyn(x)
     assert len(d) == len(TRUTH_STATES) == 12
-    u, v, w, p = case.state0[:4]
+    u, _v, w, p = case.state0[:4]
     theta = case.state0[7]
     veh, aero, g = case.vehicle, case.aero, case.gravity
     qbar = 0.5 * make_atmosphere("kelsey").density(case.altitude0) * (u * u + w * w)
     alpha = math.atan(w / u)
     assert d[0] == pytest.approx(aero.cx * qbar * veh.reference_area / veh.mass - g * math.sin(theta), rel=1e-14)
     assert d[1] == pytest.approx(p * w, rel=1e-14)
-    assert d[2] == pytest.approx(-aero.cn_alpha * alpha * qbar * veh.reference_area / veh.mass
-                                 + g * math.cos(theta), rel=1e-14)
-    assert d[4] == pytest.approx(qbar * veh.reference_area * veh.diameter / veh.iyy * aero.cm_alpha * alpha,
-                                 rel=1e-14)
+    assert d[2] == pytest.approx(
+        -aero.cn_alpha * alpha * qbar * veh.reference_area / veh.mass + g * math.cos(theta), rel=1e-14
+    )
+    assert d[4] == pytest.approx(qbar * veh.reference_area * veh.diameter / veh.iyy * aero.cm_alpha * alpha, rel=1e-14)
     assert d[3] == 0.0 and d[5] == 0.0
     assert d[11] == pytest.approx(-u * math.sin(theta) + w * math.cos(theta), rel=1e-14)
 
 
 def test_same_seed_same_arrays_other_seed_other_noise(case):
     a, b = simulate(case), simulate(case)
-    for name in ("t", "truth", "specific_force", "measured", "lateral_acceleration", "altitude",
-                 "measured_specific_force"):
+    for name in (
+        "t",
+        "truth",
+        "specific_force",
+        "measured",
+        "lateral_acceleration",
+        "altitude",
+        "measured_specific_force",
+    ):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     c = simulate(replace(case, seed=case.seed + 1))
-    assert np.array_equal(c.truth, a.truth)                 # the flight itself does not change
+    assert np.array_equal(c.truth, a.truth)  # the flight itself does not change
     noise_a, noise_c = a.measured - a.truth[:, :6], c.measured - c.truth[:, :6]
     assert not np.any(noise_a == noise_c)
 
@@ -183,13 +202,13 @@ def test_accelerometer_axes_have_their_own_noise_and_bias_and_a_comes_from_them(
     assert np.allclose(f.lateral_acceleration, np.hypot(*f.measured_specific_force[:, 1:].T), rtol=1e-15, atol=0)
     # Noise on the components biases |A| upwards (E A^2 = A_true^2 + 2 sigma^2 without bias).
     clean = simulate(replace(noisy, specific_force_bias=(0.0, 0.0, 0.0)))
-    excess = np.mean(clean.lateral_acceleration ** 2 - clean.true_lateral_acceleration ** 2)
+    excess = np.mean(clean.lateral_acceleration**2 - clean.true_lateral_acceleration**2)
     assert excess == pytest.approx(2 * 0.25, rel=0.15)
 
 
 def test_noise_statistics(case):
     """Measured minus true over a densely sampled flight: zero mean, the configured sigma."""
-    flight = simulate(replace(case, dt=0.002))              # 1001 samples x 3 components per group
+    flight = simulate(replace(case, dt=0.002))  # 1001 samples x 3 components per group
     noise = flight.measured - flight.truth[:, :6]
     for cols, sigma in ((slice(0, 3), case.sigma_velocity), (slice(3, 6), case.sigma_rate)):
         e = noise[:, cols].ravel()
@@ -206,8 +225,9 @@ def test_noise_streams_are_independent_of_each_other(case):
     a = simulate(case)
     b = simulate(replace(case, sigma_rate=2 * case.sigma_rate, sigma_altitude=5.0))
     assert np.array_equal(a.measured[:, :3], b.measured[:, :3])
-    assert np.allclose(b.measured[:, 3:] - b.truth[:, 3:6], 2 * (a.measured[:, 3:] - a.truth[:, 3:6]),
-                       rtol=1e-12, atol=1e-15)
+    assert np.allclose(
+        b.measured[:, 3:] - b.truth[:, 3:6], 2 * (a.measured[:, 3:] - a.truth[:, 3:6]), rtol=1e-12, atol=1e-15
+    )
 
 
 def test_diverging_flight_raises(case):
@@ -216,8 +236,15 @@ def test_diverging_flight_raises(case):
 
 
 # The aero.* beyond Eq. 2, all non-zero (slopes large enough to show within a 2 s flight).
-NEW_TERMS = dict(cm_0=0.004, cm_alpha3=-30.0, cx_per_mach=0.5, cn_alpha_per_mach=-2.0,
-                 cm_alpha_per_mach=0.3, cm_q_per_mach=40.0, cl_per_mach=0.01)
+NEW_TERMS = dict(
+    cm_0=0.004,
+    cm_alpha3=-30.0,
+    cx_per_mach=0.5,
+    cn_alpha_per_mach=-2.0,
+    cm_alpha_per_mach=0.3,
+    cm_q_per_mach=40.0,
+    cl_per_mach=0.01,
+)
 
 # sha256 of truth + specific force of config/table1.yaml's flight as commit 0e3cd30 flew it,
 # before these terms: both atmospheres, either path (the two agreed to the bit there).
@@ -229,12 +256,13 @@ TODAY = {"kelsey": "e0d1fb56cde2e284", "us1976": "6b003e138809f135"}
 def test_with_the_new_terms_zero_the_flight_is_todays_to_the_bit(flight_case, monkeypatch, atmosphere, compiled):
     """And no Mach number is computed: the reference never asks for a speed of sound."""
     from reentry_estimator.core.kernels import truth as kernel
+
     c = replace(flight_case, atmosphere=atmosphere)
     assert c.aero == Aero(**{n: getattr(c.aero, n) for n in MACH_COEFFICIENTS})
     monkeypatch.setattr(truth_module, "ATMOSPHERE_1976", None)
     _, truth, sforce = fly(c, compiled=compiled)
     assert hashlib.sha256(truth.tobytes() + sforce.tobytes()).hexdigest()[:16] == TODAY[atmosphere]
-    assert kernel.pack(TruthDynamics(c))[1] is None         # the march compiled without Mach code
+    assert kernel.pack(TruthDynamics(c))[1] is None  # the march compiled without Mach code
 
 
 def mach_of(x, altitude):
@@ -256,15 +284,17 @@ def test_the_new_terms_enter_the_rhs_as_defined(case):
     dm = mach_of(x, 28000.0) - mach_of(c.state0, c.altitude0)
     assert abs(dm) > 0.3
     cx, cna, cma, cmq, cl = (getattr(a, n) + getattr(a, n + "_per_mach") * dm for n in MACH_COEFFICIENTS)
-    cma_eff = cma + a.cm_alpha3 * (alpha ** 2 + beta ** 2)
+    cma_eff = cma + a.cm_alpha3 * (alpha**2 + beta**2)
     qs_m, qsd_i = qbar * veh.reference_area / veh.mass, qbar * veh.reference_area * veh.diameter / veh.iyy
     k, rate = 1.0 - veh.ixx / veh.iyy, veh.diameter / (2.0 * math.sqrt(v2))
-    expected = (cx * qs_m - g * math.sin(theta) - w * q + v * r,
-                -cna * beta * qs_m + g * math.sin(phi) * math.cos(theta) - u * r + p * w,
-                -cna * alpha * qs_m + g * math.cos(phi) * math.cos(theta) - v * p + q * u,
-                cl * qbar * veh.reference_area * veh.diameter / veh.ixx,
-                qsd_i * (a.cm_0 + cma_eff * alpha + cmq * q * rate) + k * p * r,
-                qsd_i * (-cma_eff * beta + cmq * r * rate) - k * p * q)
+    expected = (
+        cx * qs_m - g * math.sin(theta) - w * q + v * r,
+        -cna * beta * qs_m + g * math.sin(phi) * math.cos(theta) - u * r + p * w,
+        -cna * alpha * qs_m + g * math.cos(phi) * math.cos(theta) - v * p + q * u,
+        cl * qbar * veh.reference_area * veh.diameter / veh.ixx,
+        qsd_i * (a.cm_0 + cma_eff * alpha + cmq * q * rate) + k * p * r,
+        qsd_i * (-cma_eff * beta + cmq * r * rate) - k * p * q,
+    )
     assert d[:6] == pytest.approx(expected, rel=1e-13)
     # The trim moment is about the body y axis alone, qbar S d Cm_0 / I_y, whatever the roll angle.
     untrimmed = TruthDynamics(replace(c, aero=replace(c.aero, cm_0=0.0)))(x)
@@ -307,8 +337,9 @@ def test_the_cubic_moment_stiffens_as_harmonic_balance_says(case):
     A, cm_alpha3 = math.radians(5.0), NEW_TERMS["cm_alpha3"]
     cubic = replace(case.aero, cm_alpha3=cm_alpha3)
     equivalent = replace(case.aero, cm_alpha=case.aero.cm_alpha + 0.75 * cm_alpha3 * A * A)
-    t_lin, t_cubic, t_eq = (alpha_zero_crossings(simulate(planar(replace(case, aero=a), A)))[0]
-                            for a in (case.aero, cubic, equivalent))
+    t_lin, t_cubic, t_eq = (
+        alpha_zero_crossings(simulate(planar(replace(case, aero=a), A)))[0] for a in (case.aero, cubic, equivalent)
+    )
     assert t_cubic == pytest.approx(t_eq, rel=0.005)
     assert t_lin / t_eq - 1.0 > 0.1
 
@@ -333,7 +364,7 @@ def test_mach_slopes_move_the_coefficients_with_the_true_mach_number(case):
     assert np.all(np.diff(got["mach"]) < 0) and got["mach"][0] - got["mach"][-1] > 0.01
     assert np.allclose(got["mach"], mach, rtol=1e-14, atol=0)
     for n in MACH_COEFFICIENTS:
-        assert got[n][0] == getattr(level.aero, n)              # the aero.* values hold at the start
+        assert got[n][0] == getattr(level.aero, n)  # the aero.* values hold at the start
         assert np.allclose(got[n], expected[n], rtol=1e-12, atol=1e-15), n
     assert np.all(got["cx"][1:] < level.aero.cx) and np.all(got["cn_alpha"][1:] > level.aero.cn_alpha)
     assert np.array_equal(got["cm_0"], np.full(len(flight.t), NEW_TERMS["cm_0"]))
@@ -342,8 +373,9 @@ def test_mach_slopes_move_the_coefficients_with_the_true_mach_number(case):
     rho = np.array([make_atmosphere(level.atmosphere).density(h) for h in -flight.truth[:, 11]])
     qs_m = 0.5 * rho * (u * u + v * v + w * w) * level.vehicle.reference_area / level.vehicle.mass
     assert np.allclose(flight.specific_force[:, 0], got["cx"] * qs_m, rtol=1e-12, atol=0)
-    assert np.allclose(flight.true_lateral_acceleration, got["cn_alpha"] * qs_m * flight.resultant_angle_of_attack,
-                       rtol=1e-12, atol=0)
+    assert np.allclose(
+        flight.true_lateral_acceleration, got["cn_alpha"] * qs_m * flight.resultant_angle_of_attack, rtol=1e-12, atol=0
+    )
     drag_only = simulate(replace(level, aero=replace(level.aero, cx_per_mach=NEW_TERMS["cx_per_mach"])))
     speed = [np.sqrt((f.truth[-1, :3] ** 2).sum()) for f in (base, drag_only)]
     extra = np.trapezoid(drag_only.specific_force[:, 0] - base.specific_force[:, 0], drag_only.t)

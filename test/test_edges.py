@@ -23,12 +23,12 @@ import time
 from pathlib import Path
 
 import pytest
+from ros_fixtures import Graph, Recorder, convert
+from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.executables import find_executable
-from ros_fixtures import Graph, Recorder, convert
-from test_processes import ros_env  # noqa: F401 - the fixture
 
 # The bag writer's message definitions come through lark, which imports the deprecated sre_parse.
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
@@ -36,26 +36,30 @@ pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"
 REPO = Path(__file__).resolve().parents[1]
 ENDING = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
 SIGS = pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-SLOW_START = ["-p", "sampling.truth_step:=0.0001"]     # the simulator's constructor takes seconds
+SLOW_START = ["-p", "sampling.truth_step:=0.0001"]  # the simulator's constructor takes seconds
 # What says a node is running (spinning) rather than starting: its last constructor log line.
 RUNNING = {"simulator": "flying", "estimator": "model, inputs:"}
 
 
 def run(args, env, timeout=30, **kwargs):
-    return subprocess.run(args, env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=timeout, **kwargs)
+    return subprocess.run(
+        args, env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout, **kwargs
+    )
 
 
 class Process:
     """A child with its stderr collected by a thread, so that tests can wait for what it says."""
 
     def __init__(self, args, env, **kwargs):
-        self.popen = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True, **kwargs)
+        self.popen = subprocess.Popen(
+            args, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs
+        )
         self.pid = self.popen.pid
         self.err, self.out = [], []
-        self.threads = [threading.Thread(target=self._read, args=(s, b), daemon=True)
-                        for s, b in ((self.popen.stderr, self.err), (self.popen.stdout, self.out))]
+        self.threads = [
+            threading.Thread(target=self._read, args=(s, b), daemon=True)
+            for s, b in ((self.popen.stderr, self.err), (self.popen.stdout, self.out))
+        ]
         for t in self.threads:
             t.start()
 
@@ -155,14 +159,17 @@ def assert_ended_by(code, stderr, name, sig):
 
 # ----------------------------------------------------------------------------- --help
 
-@pytest.mark.parametrize("name, flag", [("simulator", "--help"), ("simulator", "-h"), ("estimator", "--help"),
-                                        ("player", "--help"), ("flight", "--help")])
+
+@pytest.mark.parametrize(
+    "name, flag",
+    [("simulator", "--help"), ("simulator", "-h"), ("estimator", "--help"), ("player", "--help"), ("flight", "--help")],
+)
 def test_help_prints_usage_and_starts_nothing(name, flag, ros_env):
     start = time.monotonic()
     r = run([find_executable(name), flag], ros_env)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.startswith(f"usage: {name}"), r.stdout
-    assert r.stderr == "", r.stderr          # no node: no log line, no 'flying'
+    assert r.stderr == "", r.stderr  # no node: no log line, no 'flying'
     assert time.monotonic() - start < 20.0
     if name in ("simulator", "estimator"):
         assert "--ros-args --params-file F -p name:=value" in r.stdout, r.stdout
@@ -172,6 +179,7 @@ def test_help_prints_usage_and_starts_nothing(name, flag, ros_env):
 
 
 # ----------------------------------------------------------------------------- params files
+
 
 @pytest.mark.parametrize("name", ["simulator", "estimator", "player", "flight"])
 def test_a_missing_params_file_is_one_line_and_exit_2(name, ros_env, tmp_path):
@@ -189,6 +197,7 @@ def test_an_unreadable_params_file_is_one_line_and_exit_2(ros_env, tmp_path):
 
 
 # ----------------------------------------------------------------------------- signals
+
 
 @SIGS
 @pytest.mark.parametrize("name", ["simulator", "estimator"])
@@ -241,10 +250,11 @@ def test_a_signal_to_flight_stops_its_children(moment, sig, ros_env):
     def started():
         seen.update(children(p.pid))
         return bool(seen) if moment == "start-up" else p.said("flying")
+
     try:
         p.wait_until(started, "a child" if moment == "start-up" else "the simulator to fly", timeout=45.0)
         seen.update(children(p.pid))
-        p.popen.send_signal(sig)            # to flight alone, as its own children are in their own sessions
+        p.popen.send_signal(sig)  # to flight alone, as its own children are in their own sessions
         code = p.finish()
         deadline = time.monotonic() + 10.0
         while any(alive(c) for c in seen) and time.monotonic() < deadline:
@@ -294,9 +304,13 @@ def test_a_signal_while_an_executor_is_built_waits_until_it_is_whole(monkeypatch
 
 # ----------------------------------------------------------------------------- the README's player remap
 
+
 def readme_player_line():
-    lines = [line.strip() for line in (REPO / "README.md").read_text().splitlines()
-             if line.strip().startswith("ros2 run reentry_estimator player") and "--remap" in line]
+    lines = [
+        line.strip()
+        for line in (REPO / "README.md").read_text().splitlines()
+        if line.strip().startswith("ros2 run reentry_estimator player") and "--remap" in line
+    ]
     assert len(lines) == 1, lines
     return lines[0]
 
@@ -306,8 +320,8 @@ def test_the_readme_player_remap_works_as_printed(tmp_path, ros_env):
     assert words[:4] == ["ros2", "run", "reentry_estimator", "player"], words
     args = words[4:]
     bag = args[0]
-    remap = dict(item.split(":=") for item in args[args.index("--remap") + 1:args.index("--topics")])
-    played = args[args.index("--topics") + 1:]
+    remap = dict(item.split(":=") for item in args[args.index("--remap") + 1 : args.index("--topics")])
+    played = args[args.index("--topics") + 1 :]
     # The README's flight: a simulated one, its /imu recorded as the bag topic the README remaps.
     simulated = tmp_path / "simulated"
     r = run([find_executable("reentry-estimator"), "simulate", "--out", str(simulated)], ros_env)
@@ -321,8 +335,10 @@ def test_the_readme_player_remap_works_as_printed(tmp_path, ros_env):
             writer.write(source.get(m.topic, m.topic), m.data, m.log_time * 2)
     graph = Graph()
     try:
-        listened = {**{t: convert.Imu for t in (*remap, *remap.values())},
-                    "/velocity": convert.TwistWithCovarianceStamped}
+        listened = {
+            **dict.fromkeys((*remap, *remap.values()), convert.Imu),
+            "/velocity": convert.TwistWithCovarianceStamped,
+        }
         env = dict(ros_env, ROS_DOMAIN_ID=str(graph.domain_id))
         rec = graph.node(Recorder, listened)
         p = Process([find_executable("player"), *args], env, cwd=tmp_path)
@@ -341,20 +357,26 @@ def test_the_readme_player_remap_works_as_printed(tmp_path, ros_env):
 
 # ----------------------------------------------------------------------------- the README's player and estimator
 
+
 @pytest.mark.parametrize("first", ["player", "estimator"])
 def test_the_readme_player_and_estimator_started_together_give_the_whole_flight(first, tmp_path, ros_env):
     """``player myflight --rate 10`` as the README prints it and the README's estimator, either
     started first (the player waits, saying for what; the estimator is up): every estimate of the
     flight, as offline."""
+    from ros_fixtures import estimate_topics, published_estimates
+    from test_readme_nodes import HISTORY, readme_commands
+
     from reentry_estimator import cli
     from reentry_estimator.core.assembler import read_assembler
     from reentry_estimator.core.case import read_estimator
     from reentry_estimator.core.params import load_params
     from reentry_estimator.offline import estimate_bag
-    from ros_fixtures import estimate_topics, published_estimates
-    from test_readme_nodes import HISTORY, readme_commands
-    line = next(x.strip() for x in (REPO / "README.md").read_text().splitlines()
-                if x.strip().startswith("ros2 run reentry_estimator player myflight"))
+
+    line = next(
+        x.strip()
+        for x in (REPO / "README.md").read_text().splitlines()
+        if x.strip().startswith("ros2 run reentry_estimator player myflight")
+    )
     words = shlex.split(line.split("#", 1)[0])
     assert words[:5] == ["ros2", "run", "reentry_estimator", "player", "myflight"], words
     assert cli.main(["simulate", "--out", str(tmp_path / "myflight")]) == 0
@@ -370,8 +392,10 @@ def test_the_readme_player_and_estimator_started_together_give_the_whole_flight(
                 player = Process([find_executable("player"), *words[4:]], env, cwd=tmp_path)
                 procs.append(player)
                 if first == "player":
-                    player.wait_until(lambda: player.said("waiting up to 60 s for a subscriber on /imu, /velocity"),
-                                      "the player to say what it waits for")
+                    player.wait_until(
+                        lambda: player.said("waiting up to 60 s for a subscriber on /imu, /velocity"),
+                        "the player to say what it waits for",
+                    )
             else:
                 estimator = Process(readme_commands()["estimator"], env, cwd=REPO)
                 procs.append(estimator)
@@ -379,8 +403,11 @@ def test_the_readme_player_and_estimator_started_together_give_the_whole_flight(
                     estimator.wait_until(lambda: estimator.said(RUNNING["estimator"]), "the estimator to run")
         graph.spin_until(lambda: player.popen.poll() is not None, 90.0, "the player to finish")
         n = len(offline.estimates)
-        graph.spin_until(lambda: all(rec.count(t) >= n for t in rec.msgs), 30.0,
-                         lambda: f"{n} estimates on every topic (have {[rec.count(t) for t in rec.msgs]})")
+        graph.spin_until(
+            lambda: all(rec.count(t) >= n for t in rec.msgs),
+            30.0,
+            lambda: f"{n} estimates on every topic (have {[rec.count(t) for t in rec.msgs]})",
+        )
         assert player.finish() == 0, player.stderr
         published = published_estimates(rec, "/")
         assert [(p[0], p[1][:2]) for p in published] == [(e.stamp, e.coefficients) for e in offline.estimates]

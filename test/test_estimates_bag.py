@@ -4,6 +4,7 @@ of estimates.csv with the node's stamps; and config/foxglove_layout.json plots o
 in it or in the input bag."""
 
 import csv
+import itertools
 import json
 import math
 import re
@@ -18,8 +19,8 @@ from rosbags.typesys import Stores, get_typestore
 from reentry_estimator import cli
 from reentry_estimator.bag.messages import decode
 from reentry_estimator.bag.reader import BagReader
-from reentry_estimator.core.params import load_params
 from reentry_estimator.core.case import read_node_settings
+from reentry_estimator.core.params import load_params
 
 with warnings.catch_warnings():  # 0.6.0 warns on import (a copy of mcap_ros1's deprecation)
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -28,7 +29,7 @@ with warnings.catch_warnings():  # 0.6.0 warns on import (a copy of mcap_ros1's 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP1 = ROOT / "bags" / "table2_group1"
 LAYOUT = ROOT / "config" / "foxglove_layout.json"
-FILTER = "estimator: aerodynamic estimator"     # the node's status name (its name 'estimator')
+FILTER = "estimator: aerodynamic estimator"  # the node's status name (its name 'estimator')
 # rosbags imports lark, which imports the deprecated sre_parse: noise, not ours.
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
 
@@ -81,20 +82,32 @@ def test_every_reader_gives_the_csv_values_with_the_node_stamps(out, rows, read)
     by_topic = {}
     for topic, log_time, msg in messages:
         by_topic.setdefault(topic, []).append((log_time, msg))
-    assert sorted(by_topic) == ["/diagnostics", "/estimate/coefficient_sigmas", "/estimate/coefficients",
-                                "/estimate/converged", "/estimate/ratio_sigmas", "/estimate/ratios",
-                                "/estimate/state"]
+    assert sorted(by_topic) == [
+        "/diagnostics",
+        "/estimate/coefficient_sigmas",
+        "/estimate/coefficients",
+        "/estimate/converged",
+        "/estimate/ratio_sigmas",
+        "/estimate/ratios",
+        "/estimate/state",
+    ]
     params = load_params(*(str(ROOT / "config" / f) for f in ("table1.yaml", "estimator.yaml")))
     frame, cna = read_node_settings(params).frame_id, params["known.cn_alpha"]
     fields = {  # topic -> (message -> its values, the csv columns they are)
         "/estimate/coefficients": (lambda m: (m.vector.x, m.vector.y, m.vector.z), ("cl", "cm_alpha", None)),
         "/estimate/coefficient_sigmas": (lambda m: (m.vector.x, m.vector.y), ("cl_sigma", "cm_alpha_sigma")),
         "/estimate/ratios": (lambda m: (m.vector.x,), ("cx_ratio",)),
-        "/estimate/ratio_sigmas": (lambda m: (m.vector.x, m.vector.y, m.vector.z),
-                                   ("cx_ratio_sigma", "cl_ratio_sigma", "cm_alpha_ratio_sigma")),
-        "/estimate/state": (lambda m: (*(getattr(m.twist.twist.linear, a) for a in "xyz"),
-                                       *(getattr(m.twist.twist.angular, a) for a in "xyz")),
-                            ("u", "v", "w", "p", "q", "r")),
+        "/estimate/ratio_sigmas": (
+            lambda m: (m.vector.x, m.vector.y, m.vector.z),
+            ("cx_ratio_sigma", "cl_ratio_sigma", "cm_alpha_ratio_sigma"),
+        ),
+        "/estimate/state": (
+            lambda m: (
+                *(getattr(m.twist.twist.linear, a) for a in "xyz"),
+                *(getattr(m.twist.twist.angular, a) for a in "xyz"),
+            ),
+            ("u", "v", "w", "p", "q", "r"),
+        ),
     }
     for topic, (values, columns) in fields.items():
         got = by_topic[topic]
@@ -106,14 +119,14 @@ def test_every_reader_gives_the_csv_values_with_the_node_stamps(out, rows, read)
             for v, c in zip(values(msg), columns):
                 want = cna if c is None else number(row[c])
                 assert same(v, want), (topic, c, row["stamp_ns"], v, want)
-    for (_, msg), row in zip(by_topic["/estimate/ratios"], rows):   # the filter's ratios; the csv's over CN_alpha
+    for (_, msg), row in zip(by_topic["/estimate/ratios"], rows):  # the filter's ratios; the csv's over CN_alpha
         assert msg.vector.y == pytest.approx(number(row["cl_ratio"]), rel=1e-12, abs=1e-15)
         assert msg.vector.z == pytest.approx(number(row["cm_alpha_ratio"]), rel=1e-12)
-    for (_, msg), row in zip(by_topic["/estimate/state"], rows):    # the estimate's covariance, 6x6
+    for _, msg in by_topic["/estimate/state"][: len(rows)]:  # the estimate's covariance, 6x6
         assert len(msg.twist.covariance) == 36 and all(c == c for c in msg.twist.covariance)
     # converged: False at the start, then at each change, logged at the estimate that changed it
     flags = [(int(r["stamp_ns"]), r["converged"] == "1") for r in rows]
-    changes = [flags[0][:1] + (False,)] + [f for p, f in zip(flags, flags[1:]) if f[1] != p[1]]
+    changes = [flags[0][:1] + (False,)] + [f for p, f in itertools.pairwise(flags) if f[1] != p[1]]
     if flags[0][1]:
         changes.insert(1, flags[0])
     assert [(t, bool(m.data)) for t, m in by_topic["/estimate/converged"]] == changes
@@ -131,6 +144,7 @@ def test_every_reader_gives_the_csv_values_with_the_node_stamps(out, rows, read)
 
 
 # --- the Foxglove layout ------------------------------------------------------------------------
+
 
 def script_topics(layout):
     """(inputs, outputs) of the layout's user scripts, as their sources declare them."""
@@ -175,7 +189,7 @@ def test_the_layout_plots_only_what_the_two_bags_hold(out):
             assert topic in firsts, f"{series['value']}: no topic {topic} in either bag"
             value = resolve(firsts[topic], path)
             assert isinstance(value, (float, str)) and not isinstance(value, bool), series["value"]
-            float(value)      # a string is a number as Foxglove's plot reads it (+value)
+            float(value)  # a string is a number as Foxglove's plot reads it (+value)
     # every panel is placed in the layout tree
     placed, stack = set(), [layout["layout"]]
     while stack:
@@ -189,8 +203,9 @@ def test_the_layout_plots_only_what_the_two_bags_hold(out):
 
 # --- batch --------------------------------------------------------------------------------------
 
+
 def test_batch_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys):
-    other = tmp_path / "elsewhere" / GROUP1.name          # bags of one name are kept apart by their row
+    other = tmp_path / "elsewhere" / GROUP1.name  # bags of one name are kept apart by their row
     shutil.copytree(GROUP1.with_name("table2_group2"), other)
     assert cli.main(["batch", str(GROUP1), str(other), "--workers", "0", "--out", str(tmp_path / "out")]) == 0
     capsys.readouterr()
@@ -201,15 +216,20 @@ def test_batch_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys
 
 
 def test_identify_writes_each_bags_estimates_as_estimate_does(out, tmp_path, capsys):
-    cli.main(["identify", str(GROUP1), "--out", str(tmp_path / "id")])     # its fit's verdict is not the point
+    cli.main(["identify", str(GROUP1), "--out", str(tmp_path / "id")])  # its fit's verdict is not the point
     capsys.readouterr()
     assert ours(tmp_path / "id" / "table2_group1_estimates.mcap") == ours(out / "estimates.mcap")
 
 
 # --- item 5: the node's outputs recorded live are estimates.mcap --------------------------------
 
-STAMPED = ("/estimate/state", "/estimate/coefficients", "/estimate/coefficient_sigmas", "/estimate/ratios",
-           "/estimate/ratio_sigmas")
+STAMPED = (
+    "/estimate/state",
+    "/estimate/coefficients",
+    "/estimate/coefficient_sigmas",
+    "/estimate/ratios",
+    "/estimate/ratio_sigmas",
+)
 
 
 def equal(a, b):
@@ -228,6 +248,7 @@ def test_the_node_recorded_live_gives_estimates_mcap(out):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from ros_fixtures import RELIABLE, Graph, Recorder
     from test_player import player_node, wait_done
+
     from reentry_estimator import estimates_bag as eb
     from reentry_estimator.messages import convert
     from reentry_estimator.nodes.estimator import EstimatorNode
@@ -243,19 +264,32 @@ def test_the_node_recorded_live_gives_estimates_mcap(out):
         # The node as its executable names it (its name is in /diagnostics), on the player's /clock.
         est = g.node(EstimatorNode, node_name=eb.NODE, parameter_overrides=[Parameter("use_sim_time", value=True)])
         rec = g.node(Recorder, {t: type(offline[t][0]) for t in STAMPED}, qos=RELIABLE)
-        latched = g.node(Recorder, {eb.CONVERGED: convert.Bool, eb.DIAGNOSTICS: convert.DiagnosticArray},
-                         name="latched", qos=kept)
-        outs = [est.pub_state, est.pub_coefficients, est.pub_coefficient_sigmas, est.pub_ratios, est.pub_ratio_sigmas,
-                est.pub_converged, est.pub_diagnostics]
+        latched = g.node(
+            Recorder, {eb.CONVERGED: convert.Bool, eb.DIAGNOSTICS: convert.DiagnosticArray}, name="latched", qos=kept
+        )
+        outs = [
+            est.pub_state,
+            est.pub_coefficients,
+            est.pub_coefficient_sigmas,
+            est.pub_ratios,
+            est.pub_ratio_sigmas,
+            est.pub_converged,
+            est.pub_diagnostics,
+        ]
         g.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in outs), 10.0, "the recorders")
         player = player_node(g, GROUP1, clock_subscribers=1, rate=0.0, wait_for_subscribers=2)
         wait_done(g, player)
         n = len(offline[eb.STATE])
         last_t = diagnostics_values(offline[eb.DIAGNOSTICS][-1])[2]["t s"]
-        g.spin_until(lambda: all(rec.count(t) >= n for t in STAMPED) and any(
-            diagnostics_values(m)[2].get("t s") == last_t for m in latched.msgs[eb.DIAGNOSTICS]), 30.0,
-            lambda: f"{n} estimates on each topic and the last one's /diagnostics ({[rec.count(t) for t in STAMPED]})")
-        g.spin_for(0.05)       # anything extra shows up in the counts
+        g.spin_until(
+            lambda: (
+                all(rec.count(t) >= n for t in STAMPED)
+                and any(diagnostics_values(m)[2].get("t s") == last_t for m in latched.msgs[eb.DIAGNOSTICS])
+            ),
+            30.0,
+            lambda: f"{n} estimates on each topic and the last one's /diagnostics ({[rec.count(t) for t in STAMPED]})",
+        )
+        g.spin_for(0.05)  # anything extra shows up in the counts
         live = {**rec.msgs, **latched.msgs}
     finally:
         g.close()

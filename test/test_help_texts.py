@@ -5,16 +5,15 @@ import re
 import subprocess
 
 import pytest
+from test_processes import ros_env  # noqa: F401 - the fixture
 
 from reentry_estimator.executables import find_executable
-from test_processes import ros_env  # noqa: F401 - the fixture
 
 CLI = ["", "paper", "simulate", "estimate", "montecarlo", "batch", "watch"]
 
 
 def helptext(args, env):
-    r = subprocess.run(args + ["--help"], env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run(args + ["--help"], env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
     return r.stdout
 

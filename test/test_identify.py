@@ -9,6 +9,7 @@ and exit 2, nothing written.
 import csv
 
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator import cli
 from reentry_estimator.core import output_error as oe
@@ -16,8 +17,6 @@ from reentry_estimator.core.case import read_case, read_estimator
 from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.core.params import load_params
 from reentry_estimator.offline import estimate_bag
-
-from conftest import CASE_FILE, ESTIMATOR_FILE
 
 
 @pytest.fixture(scope="module")
@@ -48,13 +47,14 @@ def test_identify_writes_the_cores_fit_beside_the_filter(bag, tmp_path, capsys):
     fit = oe.fit(cfg, run.samples)
     assert good["converged"] == "1" and good["unexplained"] == "" and int(good["iterations"]) == fit.iterations
     assert int(good["samples"]) == len(run.samples) == 101
-    for n, v, s, sc, ev, es in zip(fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected,
-                                   run.last.values, run.last.sigmas):
+    for n, v, s, sc, ev, es in zip(
+        fit.parameter_names, fit.values, fit.sigmas, fit.sigmas_corrected, run.last.values, run.last.sigmas
+    ):
         assert [float(good[n + c]) for c in ("", "_crb", "_crb_corrected", "_ekf", "_ekf_sigma")] == [v, s, sc, ev, es]
         assert f" {n:<10} " in text
     assert float(good["cm_alpha_rts"]) == run.smoothed[0].coefficients[1]
     assert [float(good[f"{o}_rms"]) for o in fit.outputs] == fit.rms.tolist()
-    assert good["phi_rms"] == ""                 # no orientation in the bag: not an output
+    assert good["phi_rms"] == ""  # no orientation in the bag: not an output
 
 
 def test_identify_names_a_fit_the_model_cannot_make(tmp_path, capsys):
@@ -94,10 +94,25 @@ def test_montecarlo_output_error_on_dask_equals_serial_and_the_core(tmp_path, ca
     case, cfg = read_case(params), read_estimator(params)
     for seed, row in zip((1, 2, 3), rows, strict=True):
         core = oe.run_one(case, cfg, seed, random_initial=True)
-        for c in ("run", "seed", "model", "iterations", "converged", "cm_alpha", "cm_alpha_crb",
-                  "cm_alpha_crb_corrected", "cm_alpha_true", "cm_alpha_ratio", "cm_alpha_ratio_crb",
-                  "cm_alpha_ratio_crb_corrected", "cm_alpha_ratio_true", "bias_ax", "bias_ax_crb", "nees",
-                  "nees_corrected"):
+        for c in (
+            "run",
+            "seed",
+            "model",
+            "iterations",
+            "converged",
+            "cm_alpha",
+            "cm_alpha_crb",
+            "cm_alpha_crb_corrected",
+            "cm_alpha_true",
+            "cm_alpha_ratio",
+            "cm_alpha_ratio_crb",
+            "cm_alpha_ratio_crb_corrected",
+            "cm_alpha_ratio_true",
+            "bias_ax",
+            "bias_ax_crb",
+            "nees",
+            "nees_corrected",
+        ):
             assert row[c] == str(core[c]), c
     summary = read_rows(tmp_path / "serial" / "identify_summary.csv")
     assert [s["parameter"] for s in summary] == list(Estimator(cfg).layout.names) + ["vector"]

@@ -14,25 +14,26 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import CASE_FILE, ESTIMATOR_FILE
 from fluids.atmosphere import ATMOSPHERE_1976
 
 from reentry_estimator import cli
 from reentry_estimator.bag.reader import BagReader
-from reentry_estimator.core import jsbsim_truth, montecarlo as mc, truth
+from reentry_estimator.core import jsbsim_truth, truth
+from reentry_estimator.core import montecarlo as mc
 from reentry_estimator.core.case import read_case, read_estimator
 from reentry_estimator.core.params import load_params
 
-from conftest import CASE_FILE, ESTIMATOR_FILE
-
-R_EARTH = 6378137.0          # m, WGS84 equatorial radius
-OMEGA = 7.292115e-5          # rad/s, the Earth's rotation (WGS84)
-G_EQUATOR = 9.7803253359     # m/s^2, WGS84 normal gravity at the equator, sea level (centrifugal included)
+R_EARTH = 6378137.0  # m, WGS84 equatorial radius
+OMEGA = 7.292115e-5  # rad/s, the Earth's rotation (WGS84)
+G_EQUATOR = 9.7803253359  # m/s^2, WGS84 normal gravity at the equator, sea level (centrifugal included)
 
 
 # Beyond Eq. 2, every term the aircraft file carries (Cx's Mach slope left 0: a_x = Cx qbar S / m
 # then gives JSBSim's qbar against the truth's).
-TERMS = dict(cm_0=0.002, cm_alpha3=-30.0, cn_alpha_per_mach=-0.5, cm_alpha_per_mach=0.2, cm_q_per_mach=5.0,
-             cl_per_mach=1e-4)
+TERMS = dict(
+    cm_0=0.002, cm_alpha3=-30.0, cn_alpha_per_mach=-0.5, cm_alpha_per_mach=0.2, cm_q_per_mach=5.0, cl_per_mach=1e-4
+)
 
 
 @functools.cache
@@ -59,21 +60,27 @@ def test_the_truth_and_jsbsim_fly_the_same_case_alike(terms):
     d_alpha = da * T / v
     d_u = da * T
     a_max = np.abs(alpha(xt)).max()
-    d_w = d_u * math.tan(a_max) + v * d_alpha / math.cos(a_max) ** 2       # w = u tan(alpha)
+    d_w = d_u * math.tan(a_max) + v * d_alpha / math.cos(a_max) ** 2  # w = u tan(alpha)
     d_h = ((v * T) ** 2 / R_EARTH + da * T * T) / 2.0
     vh = case.vehicle
     qbar_max = 0.5 * ATMOSPHERE_1976(-xt[:, 11].max()).rho * v * v
     omega = math.sqrt(abs(case.aero.cm_alpha) * qbar_max * vh.reference_area * vh.diameter / vh.iyy)
-    d_q = (omega + abs(case.state0[3]) * vh.ixx / vh.iyy) * d_alpha + da / v   # fastest mode, path rate
+    d_q = (omega + abs(case.state0[3]) * vh.ixx / vh.iyy) * d_alpha + da / v  # fastest mode, path rate
     heights = -xt[:, 11]
-    scale = min(ATMOSPHERE_1976(h).rho / abs(ATMOSPHERE_1976(h + 1.0).rho - ATMOSPHERE_1976(h - 1.0).rho) * 2.0
-                for h in (heights.min(), heights.max()))                   # density scale height, m
+    scale = min(
+        ATMOSPHERE_1976(h).rho / abs(ATMOSPHERE_1976(h + 1.0).rho - ATMOSPHERE_1976(h - 1.0).rho) * 2.0
+        for h in (heights.min(), heights.max())
+    )  # density scale height, m
     d_qbar = d_h / scale + 2.0 * d_u / v
-    qbar_ratio = fj[:, 0] / ft[:, 0]                                       # a_x = Cx qbar S / m: qbar's ratio
-    figures = dict(alpha=(np.abs(alpha(xj) - alpha(xt)).max(), d_alpha), q=(np.abs(xj[:, 4] - xt[:, 4]).max(), d_q),
-                   u=(np.abs(xj[:, 0] - xt[:, 0]).max(), d_u), w=(np.abs(xj[:, 2] - xt[:, 2]).max(), d_w),
-                   altitude=(np.abs(xj[:, 11] - xt[:, 11]).max(), d_h),
-                   qbar=(np.abs(qbar_ratio - 1.0).max(), d_qbar))
+    qbar_ratio = fj[:, 0] / ft[:, 0]  # a_x = Cx qbar S / m: qbar's ratio
+    figures = dict(
+        alpha=(np.abs(alpha(xj) - alpha(xt)).max(), d_alpha),
+        q=(np.abs(xj[:, 4] - xt[:, 4]).max(), d_q),
+        u=(np.abs(xj[:, 0] - xt[:, 0]).max(), d_u),
+        w=(np.abs(xj[:, 2] - xt[:, 2]).max(), d_w),
+        altitude=(np.abs(xj[:, 11] - xt[:, 11]).max(), d_h),
+        qbar=(np.abs(qbar_ratio - 1.0).max(), d_qbar),
+    )
     assert all(got <= bound for got, bound in figures.values()), figures
 
 
@@ -99,11 +106,14 @@ def test_an_aircraft_file_is_what_flies(tmp_path):
     assert np.array_equal(x, xo) and np.array_equal(f, fo)
 
 
-@pytest.mark.parametrize("change, message", [
-    (dict(rate=1234.0), "not a whole number of JSBSim steps"),
-    (dict(integrator="rk4"), "integrator 'rk4': unknown"),
-    (dict(aircraft="/nonexistent/body.xml"), "not a file"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(rate=1234.0), "not a whole number of JSBSim steps"),
+        (dict(integrator="rk4"), "integrator 'rk4': unknown"),
+        (dict(aircraft="/nonexistent/body.xml"), "not a file"),
+    ],
+)
 def test_bad_options_are_refused_by_name(change, message):
     case = table1_flights()[0]
     with pytest.raises(ValueError, match=message):
@@ -115,10 +125,10 @@ VEHICLES = {
     "blunt_slow_spin": dict(cx=-0.08, cn_alpha=3.2, cm_alpha=-0.45, cm_q=-12.0, cl=0.002, p=6.0),
     "slender_fast_spin": dict(cx=-0.05, cn_alpha=4.8, cm_alpha=-1.1, cm_q=-30.0, cl=-0.001, p=15.0),
 }
-RATIO_SIGMA_PCT = 0.3     # % : the ratio model's own sigma of Cm_alpha/CN_alpha at 2 s on these flights, at most
-RATIO_RUNS = 144          # (1.96 x 0.3 / 144^0.5 = 0.049): an unbiased, consistent filter's mean within 0.05%, 95%
+RATIO_SIGMA_PCT = 0.3  # % : the ratio model's own sigma of Cm_alpha/CN_alpha at 2 s on these flights, at most
+RATIO_RUNS = 144  # (1.96 x 0.3 / 144^0.5 = 0.049): an unbiased, consistent filter's mean within 0.05%, 95%
 K_RUNS = 20
-ERROR_PCT = 0.05          # the issue's tolerance of the mean error
+ERROR_PCT = 0.05  # the issue's tolerance of the mean error
 
 
 def setup(name, model, atmosphere):
@@ -128,8 +138,14 @@ def setup(name, model, atmosphere):
         params[f"aero.{k}"] = c[k]
         if k != "cm_alpha":
             params[f"known.{k}"] = c[k]
-    params.update({"initial.p": c["p"], "environment.atmosphere": "us1976", "estimator.model": model,
-                   "estimator.atmosphere": atmosphere})
+    params.update(
+        {
+            "initial.p": c["p"],
+            "environment.atmosphere": "us1976",
+            "estimator.model": model,
+            "estimator.atmosphere": atmosphere,
+        }
+    )
     return read_case(params), read_estimator(params)
 
 
@@ -148,8 +164,22 @@ def ensemble(name, model, atmosphere, runs):
 
 
 def figures(s):
-    return {k: s[k] for k in ("cm_alpha_error_mean_pct", "cm_alpha_error_se_pct", "nees_cm_alpha", "nees_cm_alpha_lo",
-                              "nees_cm_alpha_hi", "nis", "nis_lo", "nis_hi", "converged", "n", "failed")}
+    return {
+        k: s[k]
+        for k in (
+            "cm_alpha_error_mean_pct",
+            "cm_alpha_error_se_pct",
+            "nees_cm_alpha",
+            "nees_cm_alpha_lo",
+            "nees_cm_alpha_hi",
+            "nis",
+            "nis_lo",
+            "nis_hi",
+            "converged",
+            "n",
+            "failed",
+        )
+    }
 
 
 @pytest.mark.parametrize("name", VEHICLES)
@@ -178,8 +208,10 @@ def test_simulate_engine_jsbsim_writes_the_bag_and_keeps_the_aircraft_file(tmp_p
     """``simulate --engine jsbsim``: a bag, and the aircraft file flown kept in its folder or
     beside a .mcap; the JSBSim options refused with the project's truth, before the work."""
     case = table1_flights()[0]
-    for out, kept in ((tmp_path / "flight", tmp_path / "flight" / "aircraft.xml"),
-                      (tmp_path / "f.mcap", tmp_path / "f.xml")):
+    for out, kept in (
+        (tmp_path / "flight", tmp_path / "flight" / "aircraft.xml"),
+        (tmp_path / "f.mcap", tmp_path / "f.xml"),
+    ):
         assert cli.main(["simulate", "--engine", "jsbsim", "--out", str(out)]) == 0
         assert "flown by JSBSim (adams_bashforth4 at 2000 Hz" in capsys.readouterr().out
         assert kept.read_text(encoding="utf-8") == jsbsim_truth.aircraft_xml(case)
@@ -195,13 +227,30 @@ def test_montecarlo_engine_jsbsim_measures_the_one_flight_serially_and_on_dask(t
     ``fleet.run_montecarlo`` gives the same runs on Dask (an in-process cluster: the embedded one's
     worker processes cost seconds and test nothing more of the flight)."""
     from distributed import Client
+
     from reentry_estimator import fleet
+
     params = load_params(str(CASE_FILE), str(ESTIMATOR_FILE))
     case, cfg = read_case(params), read_estimator(params)
     path = jsbsim_truth.fly(case)
     reference = mc.run_many(case, cfg, 3, True, path=path)
-    assert cli.main(["montecarlo", "--engine", "jsbsim", "--runs", "3", "--random-initial", "--workers", "0",
-                     "--out", str(tmp_path / "cli")]) == 0
+    assert (
+        cli.main(
+            [
+                "montecarlo",
+                "--engine",
+                "jsbsim",
+                "--runs",
+                "3",
+                "--random-initial",
+                "--workers",
+                "0",
+                "--out",
+                str(tmp_path / "cli"),
+            ]
+        )
+        == 0
+    )
     assert "flown once by JSBSim" in capsys.readouterr().out
     with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client:
         on_dask = fleet.run_montecarlo(client, case, cfg, 3, True, path=path)

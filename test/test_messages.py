@@ -23,10 +23,17 @@ def test_the_imu_gives_rates_specific_force_and_only_a_provided_orientation():
     none = convert.imu_message(20_000_000, "base_link_frd", (10.0, 0.1, -0.2), (-7.2, 0.5, -3.9), 0.01, 0.0025)
     stamp, rates, variances, extras = convert.rates_from_imu(none)
     assert stamp == 20_000_000 and rates == (10.0, 0.1, -0.2)
-    assert variances == (0.01, 0.01, 0.01, 0.0025, 0.0025, 0.0025)      # gyros, then accelerometers
+    assert variances == (0.01, 0.01, 0.01, 0.0025, 0.0025, 0.0025)  # gyros, then accelerometers
     assert extras == {"specific_force": (-7.2, 0.5, -3.9), "attitude": None}
-    given = convert.imu_message(20_000_000, "base_link_frd", (10.0, 0.1, -0.2), (-7.2, 0.5, -3.9), 0.01, 0.0025,
-                                orientation=quaternion_from_euler(1.0, -0.5, 0.2))
+    given = convert.imu_message(
+        20_000_000,
+        "base_link_frd",
+        (10.0, 0.1, -0.2),
+        (-7.2, 0.5, -3.9),
+        0.01,
+        0.0025,
+        orientation=quaternion_from_euler(1.0, -0.5, 0.2),
+    )
     attitude = convert.rates_from_imu(given)[3]["attitude"]
     assert attitude == pytest.approx((1.0, -0.5), abs=1e-12)
 
@@ -37,8 +44,10 @@ def test_refilled_messages_equal_new_ones(kind):
     published before (here a sample with an orientation, in other frames), and the velocity in
     another layout must leave the message it comes from as it was."""
     from ros_fixtures import table1_case
+
     from reentry_estimator.core.estimator import flight_samples
     from reentry_estimator.core.truth import simulate
+
     flight = simulate(table1_case(duration=0.2))
     samples = flight_samples(flight, 0.0)
     out = convert.flight_messages(flight, samples, 2, "body", "world", publish_orientation=True)
@@ -66,14 +75,17 @@ def test_the_inputs_are_on_the_topics_the_simulator_publishes():
         assert convert.FLIGHT_TOPICS.get(topic) is cls and not topic.startswith("/")
 
 
-@pytest.mark.parametrize("modules", ["reentry_estimator.messages.convert, reentry_estimator.offline",
-                                     "reentry_estimator.cli"])
+@pytest.mark.parametrize(
+    "modules", ["reentry_estimator.messages.convert, reentry_estimator.offline", "reentry_estimator.cli"]
+)
 def test_the_offline_path_imports_neither_rclpy_nor_the_nodes(modules):
     """Estimating a bag needs no ROS graph: the message layer and offline.py stand below the nodes,
     and the command line imports a node only in the one command that runs one (watch)."""
-    code = (f"import sys, {modules}\n"
-            "bad = sorted(m for m in sys.modules if m.split('.')[:1] == ['rclpy']\n"
-            "             or m.split('.')[:2] == ['reentry_estimator', 'nodes'])\n"
-            "print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        f"import sys, {modules}\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[:1] == ['rclpy']\n"
+        "             or m.split('.')[:2] == ['reentry_estimator', 'nodes'])\n"
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stdout + run.stderr

@@ -3,15 +3,22 @@ any member of it is logged with its message, counted as a failed step, and the f
 from the next sample; the node carries on, every sample accounted for (as test_nodes_fuzz counts
 them), and no traceback."""
 
-from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import Feeder, Recorder, estimate_topics, estimator_node, feed_topics, flight_messages, \
-    samples_from_messages
+from ros_fixtures import (  # noqa: F401 - the fixtures
+    Feeder,
+    Recorder,
+    estimate_topics,
+    estimator_node,
+    feed_topics,
+    flight_messages,
+    graph,
+    make_graph,
+    samples_from_messages,
+)
+from test_failures import MEMBERS
 
 from reentry_estimator.core.estimator import Estimator
 
-from test_failures import MEMBERS
-
-FIRST = 10        # the sample of the first failure; one every SPACING after it
+FIRST = 10  # the sample of the first failure; one every SPACING after it
 SPACING = 8
 
 
@@ -31,6 +38,7 @@ def test_each_member_is_a_failed_step_the_node_logs_and_recovers_from(graph, cap
         yield from real(self, batch[:at], *args, **kwargs)
         self.consumed = at
         raise failing.pop(batch[at].stamp)
+
     monkeypatch.setattr(Estimator, "run", run)
 
     est = estimator_node(graph, "ratio")
@@ -41,13 +49,19 @@ def test_each_member_is_a_failed_step_the_node_logs_and_recovers_from(graph, cap
     graph.wait_matched([feed.pubs[t] for t in topics])
     for m in msgs:
         feed.publish_sample(m, skip=[t for t in m if t not in topics])
-    graph.spin_until(lambda: est.assembler.counts["samples"] == len(samples) and not est.assembler.ready, 30.0,
-                     lambda: f"{len(samples)} samples handed out (have {est.assembler.counts['samples']})")
+    graph.spin_until(
+        lambda: est.assembler.counts["samples"] == len(samples) and not est.assembler.ready,
+        30.0,
+        lambda: f"{len(samples)} samples handed out (have {est.assembler.counts['samples']})",
+    )
     # Each failure restarts the filter: the sample after it is a new filter's first (no estimate).
     assert not failing and est.errors == len(MEMBERS) and est.starts == 1 + len(MEMBERS)
     due = len(samples) - est.starts - sum(est.estimator.rejected.values()) - est.errors
-    graph.spin_until(lambda: rec.count("/estimate/state") == due, 10.0,
-                     lambda: f"{due} estimates (have {rec.count('/estimate/state')}; failed {est.errors})")
+    graph.spin_until(
+        lambda: rec.count("/estimate/state") == due,
+        10.0,
+        lambda: f"{due} estimates (have {rec.count('/estimate/state')}; failed {est.errors})",
+    )
     err = capfd.readouterr().err
     for j, error in enumerate(MEMBERS):
         assert f"filter step failed at {samples[FIRST + SPACING * j].stamp * 1e-9:.6f} s: {error}" in err

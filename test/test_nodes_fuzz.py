@@ -18,11 +18,23 @@ import math
 import random
 
 import pytest
-
-from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import (INPUT_TOPICS, Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
-                          expected_estimates, feed_topics, file_params, flight_messages, published_estimates)
 from rclpy.node import Node
+from ros_fixtures import (  # noqa: F401 - the fixtures
+    INPUT_TOPICS,
+    Feeder,
+    Recorder,
+    convert,
+    estimate_topics,
+    estimator_cfg,
+    estimator_node,
+    expected_estimates,
+    feed_topics,
+    file_params,
+    flight_messages,
+    graph,
+    make_graph,
+    published_estimates,
+)
 from std_srvs.srv import Trigger
 
 from reentry_estimator.core.assembler import SampleAssembler, read_assembler
@@ -32,18 +44,31 @@ VALUES = [math.nan, math.inf, -math.inf, 1e30, -1e30, -0.0, 0.0, 5e-324, 2.22507
 # (seed, model, form): every input topic of the node is fuzzed by one of them.
 CONFIGS = [(0, "ratio", "flight"), (1, "ratio", "paper"), (2, "kelsey", "flight")]
 FLOAT_FIELDS = {
-    "imu": ["angular_velocity.x", "angular_velocity.y", "angular_velocity.z", "linear_acceleration.x",
-            "linear_acceleration.y", "linear_acceleration.z", "orientation.x", "orientation.w"],
+    "imu": [
+        "angular_velocity.x",
+        "angular_velocity.y",
+        "angular_velocity.z",
+        "linear_acceleration.x",
+        "linear_acceleration.y",
+        "linear_acceleration.z",
+        "orientation.x",
+        "orientation.w",
+    ],
     "velocity": ["twist.twist.linear.x", "twist.twist.linear.y", "twist.twist.linear.z", "twist.twist.angular.x"],
     "lateral_acceleration": ["vector.x", "vector.y", "vector.z"],
     "altitude": ["point.x", "point.z"],
 }
-COVARIANCES = {"imu": [("angular_velocity_covariance", (0, 4, 8)), ("linear_acceleration_covariance", (0, 4, 8)),
-                       ("orientation_covariance", (0,))],
-               "velocity": [("twist.covariance", (0, 7, 14, 21))]}
+COVARIANCES = {
+    "imu": [
+        ("angular_velocity_covariance", (0, 4, 8)),
+        ("linear_acceleration_covariance", (0, 4, 8)),
+        ("orientation_covariance", (0,)),
+    ],
+    "velocity": [("twist.covariance", (0, 7, 14, 21))],
+}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def clean():
     return flight_messages()
 
@@ -77,11 +102,11 @@ def fuzzed(rng, topic, k):
     stamp = msg.header.stamp
     kind = rng.random()
     if kind < 0.1:
-        stamp.sec = rng.choice([2 ** 31 - 1, -2 ** 31, -1, 0])
+        stamp.sec = rng.choice([2**31 - 1, -(2**31), -1, 0])
     elif kind < 0.2:
-        stamp.sec = rng.randrange(-2 ** 31, 2 ** 31)
+        stamp.sec = rng.randrange(-(2**31), 2**31)
     elif kind < 0.25:
-        stamp.nanosec = rng.choice([10 ** 9, 2 ** 32 - 1])
+        stamp.nanosec = rng.choice([10**9, 2**32 - 1])
     return msg
 
 
@@ -106,15 +131,17 @@ def core_estimates(cfg, input_cfg, msgs, sigma_from_messages):
             stamp, values, variances, extras = to_values(m[topic])
             asm.add(name, stamp, values, variances if sigma_from_messages else None, **extras)
     est = Estimator(cfg)
-    return [(e, [float(v) for v in e.P[:6, :6].reshape(-1)]) for e in est.run(asm.pop_ready(flush=True))
-            if e is not None]
+    return [
+        (e, [float(v) for v in e.P[:6, :6].reshape(-1)]) for e in est.run(asm.pop_ready(flush=True)) if e is not None
+    ]
 
 
 def inputs_accounted(est):
     """The input messages the node took, by what became of them: accepted, each drop reason, held."""
     c = est.assembler.counts
-    return sum(c[k] for k in ("accepted", "nonfinite", "old", "duplicate", "stamp")) + est.undecodable \
-        + est.assembler.held
+    return (
+        sum(c[k] for k in ("accepted", "nonfinite", "old", "duplicate", "stamp")) + est.undecodable + est.assembler.held
+    )
 
 
 def estimates_due(est):
@@ -123,12 +150,16 @@ def estimates_due(est):
 
 
 @pytest.mark.parametrize("seed, model, form", CONFIGS)
-def test_fuzzed_inputs_are_all_accounted_for_and_a_clean_flight_after_them_is_the_cores(graph, capfd, seed,
-                                                                                        model, form):
+def test_fuzzed_inputs_are_all_accounted_for_and_a_clean_flight_after_them_is_the_cores(
+    graph, capfd, seed, model, form
+):
     rng = random.Random(seed)
     topics = feed_topics(model, form)
-    params = dict(estimator__form=form, estimator_node__reset_keeps_parameters=False,
-                  estimator_node__measurement_sigma_source="messages")
+    params = dict(
+        estimator__form=form,
+        estimator_node__reset_keeps_parameters=False,
+        estimator_node__measurement_sigma_source="messages",
+    )
     if form == "paper":
         params["estimator__substeps"] = 1
     est = estimator_node(graph, model, **params)
@@ -139,29 +170,43 @@ def test_fuzzed_inputs_are_all_accounted_for_and_a_clean_flight_after_them_is_th
     graph.wait_matched([feed.pubs[t] for t in topics])
     assert set(topics) <= set(INPUT_TOPICS)
 
-    sent = fuzz(rng, topics)                      # about 120 a topic: within its QoS depth
+    sent = fuzz(rng, topics)  # about 120 a topic: within its QoS depth
     for topic, msg in sent:
         feed.pubs[topic].publish(msg)
     sent = len(sent)
-    graph.spin_until(lambda: est.inputs_taken == sent and not est.assembler.ready, 20.0,
-                     lambda: f"the node to take {sent} messages (took {est.inputs_taken})")
+    graph.spin_until(
+        lambda: est.inputs_taken == sent and not est.assembler.ready,
+        20.0,
+        lambda: f"the node to take {sent} messages (took {est.inputs_taken})",
+    )
     c = est.assembler.counts
     assert inputs_accounted(est) == sent, (c, est.undecodable, est.assembler.held)
-    assert c["nonfinite"] and c["stamp"] and est.undecodable and sum(est.estimator.rejected.values()), \
-        (c, est.undecodable, est.estimator.rejected)                 # the fuzz reached the rules
-    graph.spin_until(lambda: rec.count("/estimate/state") == estimates_due(est), 10.0,
-                     lambda: f"{estimates_due(est)} estimates for the samples not rejected, failed or starting "
-                             f"a filter (have {rec.count('/estimate/state')}; counts {c}, starts {est.starts}, "
-                             f"rejected {est.estimator.rejected}, failed {est.errors})")
+    assert c["nonfinite"] and c["stamp"] and est.undecodable and sum(est.estimator.rejected.values()), (
+        c,
+        est.undecodable,
+        est.estimator.rejected,
+    )  # the fuzz reached the rules
+    graph.spin_until(
+        lambda: rec.count("/estimate/state") == estimates_due(est),
+        10.0,
+        lambda: (
+            f"{estimates_due(est)} estimates for the samples not rejected, failed or starting "
+            f"a filter (have {rec.count('/estimate/state')}; counts {c}, starts {est.starts}, "
+            f"rejected {est.estimator.rejected}, failed {est.errors})"
+        ),
+    )
 
     assert graph.call(reset, Trigger.Request()).success
-    assert inputs_accounted(est) == sent and est.assembler.held == 0   # what was held is counted, not lost
+    assert inputs_accounted(est) == sent and est.assembler.held == 0  # what was held is counted, not lost
     before = rec.count("/estimate/state")
     for m in clean():
         feed.publish_sample(m, skip=[t for t in INPUT_TOPICS if t not in topics])
     n = len(clean()) - 1
-    graph.spin_until(lambda: rec.count("/estimate/state") >= before + n, 30.0,
-                     lambda: f"{n} estimates of the clean flight (have {rec.count('/estimate/state') - before})")
+    graph.spin_until(
+        lambda: rec.count("/estimate/state") >= before + n,
+        30.0,
+        lambda: f"{n} estimates of the clean flight (have {rec.count('/estimate/state') - before})",
+    )
     cfg = estimator_cfg(estimator__model=model, **{k: v for k, v in params.items() if k.startswith("estimator__")})
     ref = core_estimates(cfg, read_assembler(file_params("table1.yaml", "estimator.yaml")), clean(), True)
     assert published_estimates(rec, "/")[before:] == expected_estimates(ref, cfg.cn_alpha)

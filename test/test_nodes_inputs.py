@@ -15,24 +15,41 @@ import functools
 import math
 
 import pytest
-
-from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import (RELIABLE, Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
-                          expected_estimates, feed_topics, flight_messages, offline, published_estimates,
-                          samples_from_messages)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from ros_fixtures import (  # noqa: F401 - the fixtures
+    RELIABLE,
+    Feeder,
+    Recorder,
+    convert,
+    estimate_topics,
+    estimator_cfg,
+    estimator_node,
+    expected_estimates,
+    feed_topics,
+    flight_messages,
+    graph,
+    make_graph,
+    offline,
+    published_estimates,
+    samples_from_messages,
+)
 
 from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.nodes.run import drain
 
 COUNTERS = ("nonfinite", "old", "duplicate", "incomplete", "resets")
 INPUT_NAMES = ("/imu", "/velocity", "/lateral_acceleration", "/altitude")
-DIAG_KEYS = {"nonfinite": "dropped nonfinite", "old": "dropped old", "duplicate": "dropped duplicate",
-             "incomplete": "dropped incomplete", "resets": "resets"}
+DIAG_KEYS = {
+    "nonfinite": "dropped nonfinite",
+    "old": "dropped old",
+    "duplicate": "dropped duplicate",
+    "incomplete": "dropped incomplete",
+    "resets": "resets",
+}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def clean_messages():
     return flight_messages()
 
@@ -42,7 +59,7 @@ def messages():
     return copy.deepcopy(clean_messages())
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def clean_reference(model="ratio", skip=()):
     cfg = estimator_cfg(estimator__model=model, estimator__form="paper", estimator__substeps=1)
     samples = [s for k, s in enumerate(samples_from_messages(clean_messages())) if k not in skip]
@@ -54,7 +71,7 @@ class Rig:
     """Estimator + test publisher + recorder of its estimates and of /diagnostics, in one graph."""
 
     def __init__(self, g, model="ratio", **params):
-        params.setdefault("estimator_node__diagnostics__period", 0.001)   # every timer tick
+        params.setdefault("estimator_node__diagnostics__period", 0.001)  # every timer tick
         params.setdefault("estimator__form", "paper")
         params.setdefault("estimator__substeps", 1)
         self.g, self.model = g, model
@@ -64,8 +81,12 @@ class Rig:
         topics["/estimate/converged"] = convert.Bool
         self.rec = g.node(Recorder, topics)
         self.feed = g.node(Feeder)
-        outs = [self.est.pub_coefficients, self.est.pub_coefficient_sigmas, self.est.pub_state,
-                self.est.pub_diagnostics]
+        outs = [
+            self.est.pub_coefficients,
+            self.est.pub_coefficient_sigmas,
+            self.est.pub_state,
+            self.est.pub_diagnostics,
+        ]
         g.spin_until(lambda: all(p.get_subscription_count() > 0 for p in outs), 10.0, "the recorder")
         g.wait_matched([self.feed.pubs[t] for t in feed_topics(model, params["estimator__form"])])
 
@@ -79,23 +100,34 @@ class Rig:
 
     def wait_samples(self, n, timeout=10.0):
         """Until the assembler has handed out n samples (so the last of them is 'processed')."""
-        self.g.spin_until(lambda: self.counts["samples"] >= n, timeout,
-                          lambda: f"{n} samples handed to the filter (have {self.counts['samples']})")
+        self.g.spin_until(
+            lambda: self.counts["samples"] >= n,
+            timeout,
+            lambda: f"{n} samples handed to the filter (have {self.counts['samples']})",
+        )
 
     def wait_estimates(self, n, timeout=30.0):
-        self.g.spin_until(lambda: self.rec.count("/estimate/state") >= n, timeout,
-                          lambda: f"{n} published estimates (have {self.rec.count('/estimate/state')})")
+        self.g.spin_until(
+            lambda: self.rec.count("/estimate/state") >= n,
+            timeout,
+            lambda: f"{n} published estimates (have {self.rec.count('/estimate/state')})",
+        )
 
     def estimates(self):
         return published_estimates(self.rec, "/")
 
     def diagnostics_values(self, samples_used, timeout=5.0):
         """Key values of the newest /diagnostics message once it reports ``samples_used``."""
+
         def newest():
             msgs = self.rec.msgs["/diagnostics"]
             return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
-        self.g.spin_until(lambda: newest().get("samples used") == str(samples_used), timeout,
-                          lambda: f"/diagnostics with 'samples used' = {samples_used} (newest: {newest()})")
+
+        self.g.spin_until(
+            lambda: newest().get("samples used") == str(samples_used),
+            timeout,
+            lambda: f"/diagnostics with 'samples used' = {samples_used} (newest: {newest()})",
+        )
         return newest()
 
     def check_counts(self, samples, **expected):
@@ -126,9 +158,9 @@ def test_nan_velocity_is_dropped(rig):
     k = 40
     bad = copy.deepcopy(msgs[k]["velocity"])
     bad.twist.twist.linear.y = math.nan
-    rig.publish(enumerate(msgs[:k + 1]))
-    rig.feed.publish("velocity", bad)       # after the good copy of the same stamp
-    rig.publish(enumerate(msgs[k + 1:], k + 1))
+    rig.publish(enumerate(msgs[: k + 1]))
+    rig.feed.publish("velocity", bad)  # after the good copy of the same stamp
+    rig.publish(enumerate(msgs[k + 1 :], k + 1))
     rig.wait_estimates(len(msgs) - 1)
     rig.check_counts(len(msgs), nonfinite=1)
     assert rig.estimates() == clean_reference()[0]
@@ -140,7 +172,7 @@ def test_inf_imu_is_dropped(rig):
     bad = copy.deepcopy(msgs[k]["imu"])
     bad.angular_velocity.z = math.inf
     rig.publish(enumerate(msgs[:k]))
-    rig.feed.publish("imu", bad)            # before the good copy of the same stamp
+    rig.feed.publish("imu", bad)  # before the good copy of the same stamp
     rig.publish(enumerate(msgs[k:], k))
     rig.wait_estimates(len(msgs) - 1)
     rig.check_counts(len(msgs), nonfinite=1)
@@ -153,7 +185,7 @@ def test_bytes_that_do_not_decode_are_dropped(rig):
     msgs = messages()
     k = 50
     rig.publish(enumerate(msgs[:k]))
-    rig.feed.pubs["imu"].publish(b"\x00\x01\x00\x00\xff\xff\xff")      # serialized bytes, published as they are
+    rig.feed.pubs["imu"].publish(b"\x00\x01\x00\x00\xff\xff\xff")  # serialized bytes, published as they are
     rig.publish(enumerate(msgs[k:], k))
     rig.wait_estimates(len(msgs) - 1)
     rig.check_counts(len(msgs))
@@ -166,15 +198,17 @@ def test_a_burst_is_taken_in_few_callbacks(rig):
     input queue (run.drain), so callbacks take more than one message each (how many more depends
     on how much DDS has delivered by then)."""
     calls = []
-    for name, sub in rig.est.inputs.items():
+    for _name, sub in rig.est.inputs.items():
         inner = sub.callback
         sub.callback = lambda data, inner=inner: (calls.append(1), inner(data))
     msgs = messages()
     rig.publish(enumerate(msgs))
     rig.wait_estimates(len(msgs) - 1)
     rig.check_counts(len(msgs))
-    assert rig.est.inputs_taken == 3 * len(msgs) and len(calls) < rig.est.inputs_taken, (rig.est.inputs_taken,
-                                                                                          len(calls))
+    assert rig.est.inputs_taken == 3 * len(msgs) and len(calls) < rig.est.inputs_taken, (
+        rig.est.inputs_taken,
+        len(calls),
+    )
     assert rig.estimates() == clean_reference()[0]
 
 
@@ -182,7 +216,7 @@ def test_drain_takes_what_waits_in_order_and_nothing_once_destroyed(graph):
     """run.drain on a subscription no executor serves: every queued message, in order, with its
     receive time; a destroyed subscription gives nothing (a node shutting down), no error."""
     feed = graph.node(Feeder)
-    node = Node("drained", context=graph.context)      # not on the executor: its queue fills
+    node = Node("drained", context=graph.context)  # not on the executor: its queue fills
     sub = node.create_subscription(convert.Vector3Stamped, "/lateral_acceleration", lambda msg: None, RELIABLE)
     graph.wait_matched([feed.pubs["lateral_acceleration"]])
     for k in range(5):
@@ -201,8 +235,8 @@ def test_message_older_than_last_sample_is_dropped(rig):
     msgs = messages()
     k = 60
     rig.publish(enumerate(msgs[:k]))
-    rig.wait_samples(k)                     # sample k-1 has been processed
-    late = copy.deepcopy(msgs[k - 10])      # 0.2 s old: older, but no backward jump (0.5 s)
+    rig.wait_samples(k)  # sample k-1 has been processed
+    late = copy.deepcopy(msgs[k - 10])  # 0.2 s old: older, but no backward jump (0.5 s)
     late["imu"].angular_velocity.x += 1.0
     late["velocity"].twist.twist.linear.x += 10.0
     late["lateral_acceleration"].vector.y += 1.0
@@ -226,10 +260,10 @@ def test_duplicates_are_dropped(rig):
     rig.feed.publish("velocity", dup)
     rig.feed.publish("lateral_acceleration", msgs[k]["lateral_acceleration"])
     # (2) sample j sent again, unchanged, after it was processed.
-    rig.publish(enumerate(msgs[k + 1:j + 1], k + 1))
+    rig.publish(enumerate(msgs[k + 1 : j + 1], k + 1))
     rig.wait_samples(j + 1)
     rig.publish([(j, msgs[j])])
-    rig.publish(enumerate(msgs[j + 1:], j + 1))
+    rig.publish(enumerate(msgs[j + 1 :], j + 1))
     rig.wait_estimates(len(msgs) - 1)
     rig.check_counts(len(msgs), duplicate=4)
     assert rig.estimates() == clean_reference()[0]
@@ -255,15 +289,15 @@ def test_missing_input_times_out_while_its_topic_lags(graph):
     msgs = messages()
     k, ahead = 50, 6
     rig.publish(enumerate(msgs[:k]))
-    for m in msgs[k:k + ahead + 1]:         # IMU and velocity run 0.12 s ahead ...
+    for m in msgs[k : k + ahead + 1]:  # IMU and velocity run 0.12 s ahead ...
         rig.feed.publish("imu", m["imu"])
         rig.feed.publish("velocity", m["velocity"])
     rig.g.spin_until(lambda: rig.counts["incomplete"] >= 1, 5.0, "sample k to time out")
-    for m in msgs[k + 1:k + ahead + 1]:     # ... then the lateral acceleration catches up
+    for m in msgs[k + 1 : k + ahead + 1]:  # ... then the lateral acceleration catches up
         rig.feed.publish("lateral_acceleration", m["lateral_acceleration"])
     # (before the rest is sent: the IMU and velocity must not run ahead by a timeout again)
     rig.g.spin_until(lambda: arrived(rig) >= 3 * k + 2 * (ahead + 1) + ahead, 5.0, "the catch-up")
-    rig.publish(enumerate(msgs[k + ahead + 1:], k + ahead + 1))
+    rig.publish(enumerate(msgs[k + ahead + 1 :], k + ahead + 1))
     rig.wait_estimates(len(msgs) - 2)
     rig.check_counts(len(msgs) - 1, incomplete=1)
     assert rig.estimates() == clean_reference(skip=(k,))[0]
@@ -303,15 +337,17 @@ def test_backward_jump_resets_and_second_pass_repeats_the_first(rig):
     msgs = messages()
     n = len(msgs)
     looped(rig, msgs)
-    rig.g.spin_until(lambda: rig.counts["samples"] >= 2 * n and rig.rec.count("/estimate/state") >= 2 * (n - 1),
-                     5.0, lambda: f"both passes processed (counts {rig.counts}, "
-                                  f"{rig.rec.count('/estimate/state')} estimates)")
+    rig.g.spin_until(
+        lambda: rig.counts["samples"] >= 2 * n and rig.rec.count("/estimate/state") >= 2 * (n - 1),
+        5.0,
+        lambda: f"both passes processed (counts {rig.counts}, {rig.rec.count('/estimate/state')} estimates)",
+    )
     rig.g.spin_for(0.05)
     rig.check_counts(2 * n, resets=1)
     est = rig.estimates()
     assert len(est) == 2 * (n - 1)
-    assert est[:n - 1] == clean_reference()[0], "the first pass differs from the clean run"
-    assert est[n - 1:] == est[:n - 1], "the second pass does not repeat the first"
+    assert est[: n - 1] == clean_reference()[0], "the first pass differs from the clean run"
+    assert est[n - 1 :] == est[: n - 1], "the second pass does not repeat the first"
     # The converged flag went back to False at the reset, and to True again.
     flags = [m.data for m in rig.rec.msgs["/estimate/converged"]]
     assert flags[-3:] == [True, False, True], flags
@@ -336,14 +372,14 @@ def test_fast_loop_keeps_the_first_pass(graph):
     assert rig.est.set_parameters(drain)[0].successful
     rig.wait_estimates(50)
     assert rig.est.set_parameters(hold)[0].successful
-    rig.publish(enumerate(msgs[51:], 51))   # the end of pass 1 ...
-    rig.publish(enumerate(msgs))            # ... and pass 2, before the timer runs again
+    rig.publish(enumerate(msgs[51:], 51))  # the end of pass 1 ...
+    rig.publish(enumerate(msgs))  # ... and pass 2, before the timer runs again
     rig.g.spin_until(lambda: arrived(rig) >= 6 * n, 10.0, "both passes to arrive")
     assert rig.est.set_parameters(drain)[0].successful
-    rig.wait_estimates(2 * (n - 1))          # waits for the data, however loaded the machine
+    rig.wait_estimates(2 * (n - 1))  # waits for the data, however loaded the machine
     est = rig.estimates()
     stamps = [e[0] for e in est]
-    pass1 = stamps[:next((i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1]), len(stamps))]
+    pass1 = stamps[: next((i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1]), len(stamps))]
     assert len(pass1) == n - 1, f"pass 1 gave {len(pass1)} of {n - 1} estimates (counts {rig.counts})"
     assert est == clean_reference()[0] * 2
     rig.check_counts(2 * n, resets=1)
@@ -363,7 +399,7 @@ def test_node_keeps_publishing_after_bad_inputs(rig):
     rig.feed.publish("lateral_acceleration", inf)
     rig.publish(enumerate(msgs[20:40], 20), skip={30: ("velocity",)})
     rig.wait_samples(39)
-    rig.publish([(35, msgs[35]), (39, msgs[39])])   # old, then the last processed again
+    rig.publish([(35, msgs[35]), (39, msgs[39])])  # old, then the last processed again
     rig.publish(enumerate(msgs[40:], 40))
     rig.wait_estimates(n - 2)
     rig.check_counts(n - 1, nonfinite=2, old=3, duplicate=3, incomplete=1)
@@ -387,10 +423,10 @@ def test_the_imu_alone_is_all_the_node_subscribes_to_and_it_estimates_as_offline
     for m in msgs:
         feed.publish("imu", m["imu"])
     n = len(msgs) - 1
-    graph.spin_until(lambda: rec.count("/estimate/state") >= n, 30.0,
-                     lambda: f"{n} estimates (have {rec.count('/estimate/state')})")
-    samples = [dataclasses.replace(s, measured=(math.nan,) * 3 + s.measured[3:])
-               for s in samples_from_messages(msgs)]
+    graph.spin_until(
+        lambda: rec.count("/estimate/state") >= n, 30.0, lambda: f"{n} estimates (have {rec.count('/estimate/state')})"
+    )
+    samples = [dataclasses.replace(s, measured=(math.nan,) * 3 + s.measured[3:]) for s in samples_from_messages(msgs)]
     ref, _ = offline(estimator_cfg(estimator__measurements="imu"), samples)
     assert published_estimates(rec, "/") == expected_estimates(ref, ref[0][0].layout.cn_alpha)
 
@@ -407,8 +443,11 @@ def test_one_wild_velocity_message_is_rejected_counted_and_costs_nothing_else(gr
     rig.wait_samples(len(msgs))
     rig.wait_estimates(len(msgs) - 2)
     ref_est = Estimator(estimator_cfg())
-    ref = [(e, [float(v) for v in e.P[:6, :6].reshape(-1)])
-           for e in ref_est.run(samples_from_messages(msgs)) if e is not None]
+    ref = [
+        (e, [float(v) for v in e.P[:6, :6].reshape(-1)])
+        for e in ref_est.run(samples_from_messages(msgs))
+        if e is not None
+    ]
     assert ref_est.rejected[reason] == 1 and len(ref) == len(msgs) - 2
     assert rig.estimates() == expected_estimates(ref, ref[0][0].layout.cn_alpha)
     values = rig.diagnostics_values(len(msgs))

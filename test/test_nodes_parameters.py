@@ -5,20 +5,33 @@ import math
 import re
 
 import pytest
-
-from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import (Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
-                          expected_estimates, feed_topics, flight_messages, offline, published_estimates,
-                          samples_from_messages, simulator_node)
 from rclpy.clock import ClockType
 from rclpy.parameter import Parameter
-from reentry_estimator.core.params import ParameterError
+from ros_fixtures import (  # noqa: F401 - the fixtures
+    Feeder,
+    Recorder,
+    convert,
+    estimate_topics,
+    estimator_cfg,
+    estimator_node,
+    expected_estimates,
+    feed_topics,
+    flight_messages,
+    graph,
+    make_graph,
+    offline,
+    published_estimates,
+    samples_from_messages,
+    simulator_node,
+)
 from std_srvs.srv import Trigger
 
+from reentry_estimator.core.params import ParameterError
+
 INVALID = [  # (parameter, value, what the reason must say besides the name)
-    ("estimator.convergence.threshold", -1.0, "out of range"),      # the descriptor's range (rclpy)
+    ("estimator.convergence.threshold", -1.0, "out of range"),  # the descriptor's range (rclpy)
     ("estimator.atmosphere", "nonsense", "must be one of"),
-    ("vehicle.mass", 0.0, "must be > 0"),                            # at the range's edge: the core's rule
+    ("vehicle.mass", 0.0, "must be > 0"),  # at the range's edge: the core's rule
     ("vehicle.mass", "heavy", "must be a number"),
     ("known.cn_alpha", math.nan, "out of range"),
     ("known.cx", math.inf, "must be finite"),
@@ -26,7 +39,7 @@ INVALID = [  # (parameter, value, what the reason must say besides the name)
     ("estimator.input.timeout", 0.00005, "must be below"),
     ("estimator_node.timer_period", 0.0, "must be > 0"),
     ("estimator_node.measurement_sigma_source", "guess", "must be one of"),
-    ("estimator_node.qos_depth", 10, "read-only"),                   # fixed at start-up
+    ("estimator_node.qos_depth", 10, "read-only"),  # fixed at start-up
     ("estimator.model", "kelsey", "read-only"),
 ]
 
@@ -52,8 +65,9 @@ def test_invalid_runtime_change_is_refused(graph, name, value, says):
 def test_invalid_value_in_a_batch_refuses_the_batch(graph):
     node = estimator_node(graph)
     before = dict(node.params)
-    result = node.set_parameters_atomically([Parameter("estimator.convergence.threshold", value=0.01),
-                                             Parameter("vehicle.mass", value=-1.0)])
+    result = node.set_parameters_atomically(
+        [Parameter("estimator.convergence.threshold", value=0.01), Parameter("vehicle.mass", value=-1.0)]
+    )
     assert not result.successful and "vehicle.mass" in result.reason
     assert node.params == before and node.get_parameter("estimator.convergence.threshold").value == 0.007
 
@@ -69,8 +83,12 @@ def test_integer_for_a_float_is_accepted(graph):
 def test_node_settings_apply_at_once(graph, sim_time):
     """The new period at once, on the one timer, which runs on the steady clock under sim time too."""
     node = estimator_node(graph, sim_time=sim_time)
-    results = node.set_parameters([Parameter("estimator_node.diagnostics.period", value=0.25),
-                                   Parameter("estimator_node.timer_period", value=0.05)])
+    results = node.set_parameters(
+        [
+            Parameter("estimator_node.diagnostics.period", value=0.25),
+            Parameter("estimator_node.timer_period", value=0.05),
+        ]
+    )
     assert all(r.successful for r in results), [r.reason for r in results]
     assert node.settings.diagnostics_period == 0.25 and node.settings.timer_period == 0.05
     assert list(node.timers) == [node.timer] and node.timer.clock.clock_type == ClockType.STEADY_TIME
@@ -96,8 +114,10 @@ def test_valid_change_applies_at_next_reset(graph):
     new_cfg = estimator_cfg(estimator__initial_estimate__cm_alpha=-0.6, estimator__convergence__threshold=0.01)
     assert new_cfg != old_cfg
 
-    changes = [Parameter("estimator.initial_estimate.cm_alpha", value=-0.6),
-               Parameter("estimator.convergence.threshold", value=0.01)]
+    changes = [
+        Parameter("estimator.initial_estimate.cm_alpha", value=-0.6),
+        Parameter("estimator.convergence.threshold", value=0.01),
+    ]
     assert node.set_parameters_atomically(changes).successful
     assert node.get_parameter("estimator.initial_estimate.cm_alpha").value == -0.6
     assert node.pending_change and node.cfg == old_cfg and node.estimator.cfg == old_cfg
@@ -105,8 +125,10 @@ def test_valid_change_applies_at_next_reset(graph):
     def diag():
         msgs_ = rec.msgs["/diagnostics"]
         return {kv.key: kv.value for kv in msgs_[-1].status[0].values} if msgs_ else {}
-    graph.spin_until(lambda: diag().get("parameter change pending reset") == "True", 5.0,
-                     "/diagnostics reporting the pending change")
+
+    graph.spin_until(
+        lambda: diag().get("parameter change pending reset") == "True", 5.0, "/diagnostics reporting the pending change"
+    )
 
     for m in msgs:
         feed.publish_sample(m)
@@ -117,14 +139,15 @@ def test_valid_change_applies_at_next_reset(graph):
     response = graph.call(client, Trigger.Request())
     assert response.success, response.message
     assert not node.pending_change and node.cfg == new_cfg and node.estimator.cfg == new_cfg
-    assert node.assembler.counts["resets"] == 1   # every reset counts, a requested one too
-    graph.spin_until(lambda: diag().get("parameter change pending reset") == "False", 5.0,
-                     "/diagnostics reporting no pending change")
+    assert node.assembler.counts["resets"] == 1  # every reset counts, a requested one too
+    graph.spin_until(
+        lambda: diag().get("parameter change pending reset") == "False", 5.0, "/diagnostics reporting no pending change"
+    )
 
-    for m in msgs:        # the same stamps again: after a reset they start a new run
+    for m in msgs:  # the same stamps again: after a reset they start a new run
         feed.publish_sample(m)
     graph.spin_until(lambda: rec.count("/estimate/state") >= 2 * (n - 1), 10.0, "the flight after the reset")
-    after = published_estimates(rec, "/")[n - 1:]
+    after = published_estimates(rec, "/")[n - 1 :]
     assert after == expected_estimates(offline(new_cfg, samples)[0], new_cfg.cn_alpha)
     assert after != before
 
@@ -165,7 +188,7 @@ def test_reset_service_restarts_the_filter(graph):
     graph.spin_until(lambda: rec.count("/estimate/state") >= 38, 10.0, "19 more estimates")
     est = published_estimates(rec, "/")
     assert est[19:] == est[:19]
-    assert node.assembler.counts["resets"] == 1 and node.assembler.counts["samples"] == 40   # it counts
+    assert node.assembler.counts["resets"] == 1 and node.assembler.counts["samples"] == 40  # it counts
 
 
 START_UP = [
@@ -187,8 +210,15 @@ def test_invalid_start_up_parameter_raises_naming_it(graph, name, value):
         estimator_node(graph, **{name.replace(".", "__"): value})
 
 
-@pytest.mark.parametrize("name, value", [("simulator.rate_factor", -1.0), ("sampling.dt", 5.0),
-                                         ("environment.atmosphere", "mars"), ("simulator.unpaced_burst", 0)])
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("simulator.rate_factor", -1.0),
+        ("sampling.dt", 5.0),
+        ("environment.atmosphere", "mars"),
+        ("simulator.unpaced_burst", 0),
+    ],
+)
 def test_simulator_invalid_start_up_parameter_raises_naming_it(graph, name, value):
     with pytest.raises(ParameterError, match=re.escape(f"'{name}'")):
         simulator_node(graph, **{name.replace(".", "__"): value})
@@ -206,19 +236,27 @@ def call(graph, client_node, srv_type, name, request):
 
 
 def test_every_parameter_describes_itself_through_the_services(graph):
-    from rcl_interfaces.srv import DescribeParameters, GetParameterTypes, GetParameters, ListParameters
+    from rcl_interfaces.srv import DescribeParameters, GetParameters, GetParameterTypes, ListParameters
+
     node = estimator_node(graph)
     client = graph.node(Feeder)
     listed = call(graph, client, ListParameters, "/est_ratio/list_parameters", ListParameters.Request()).result.names
     assert set(node.params) <= set(listed)
     # Only what the estimator reads: not the truth's aerodynamics, noise, sampling or environment.
     assert not [n for n in listed if n.startswith(("aero.", "noise.", "sampling.", "environment.", "simulator."))]
-    names = ["estimator.measurement_sigma.velocity", "estimator.substeps", "estimator.model",
-             "estimator.process_noise.cm_alpha", "vehicle.mass", "estimator_node.qos_depth"]
-    described = call(graph, client, DescribeParameters, "/est_ratio/describe_parameters",
-                     DescribeParameters.Request(names=names)).descriptors
+    names = [
+        "estimator.measurement_sigma.velocity",
+        "estimator.substeps",
+        "estimator.model",
+        "estimator.process_noise.cm_alpha",
+        "vehicle.mass",
+        "estimator_node.qos_depth",
+    ]
+    described = call(
+        graph, client, DescribeParameters, "/est_ratio/describe_parameters", DescribeParameters.Request(names=names)
+    ).descriptors
     by_name = {d.name: d for d in described}
-    assert [d.name for d in described] == names                       # each its own descriptor
+    assert [d.name for d in described] == names  # each its own descriptor
     assert "3.16 ft/s" in by_name["estimator.measurement_sigma.velocity"].description
     assert "> 0" in by_name["estimator.measurement_sigma.velocity"].description
     assert by_name["estimator.measurement_sigma.velocity"].floating_point_range[0].from_value == 0.0
@@ -227,33 +265,53 @@ def test_every_parameter_describes_itself_through_the_services(graph):
     assert by_name["estimator.model"].read_only and by_name["estimator_node.qos_depth"].read_only
     assert not by_name["vehicle.mass"].read_only and "one of ratio, kelsey" in by_name["estimator.model"].description
     assert len({d.description for d in described}) == len(names)
-    types = call(graph, client, GetParameterTypes, "/est_ratio/get_parameter_types",
-                 GetParameterTypes.Request(names=list(node.params))).types
+    types = call(
+        graph,
+        client,
+        GetParameterTypes,
+        "/est_ratio/get_parameter_types",
+        GetParameterTypes.Request(names=list(node.params)),
+    ).types
     assert len(types) == len(node.params) and all(t != 0 for t in types)
-    got = call(graph, client, GetParameters, "/est_ratio/get_parameters",
-               GetParameters.Request(names=["estimator.substeps", "vehicle.mass"])).values
-    assert (got[0].integer_value, got[1].double_value) == (node.params["estimator.substeps"],
-                                                           node.params["vehicle.mass"])
+    got = call(
+        graph,
+        client,
+        GetParameters,
+        "/est_ratio/get_parameters",
+        GetParameters.Request(names=["estimator.substeps", "vehicle.mass"]),
+    ).values
+    assert (got[0].integer_value, got[1].double_value) == (
+        node.params["estimator.substeps"],
+        node.params["vehicle.mass"],
+    )
 
 
 def test_set_through_the_service_is_validated_by_the_core(graph):
     from rcl_interfaces.srv import SetParameters
+
     node = estimator_node(graph)
     client = graph.node(Feeder)
     bad = Parameter("estimator.convergence.relative_sigma", value=-0.5).to_parameter_msg()
     good = Parameter("estimator.convergence.relative_sigma", value=0.02).to_parameter_msg()
-    results = call(graph, client, SetParameters, "/est_ratio/set_parameters",
-                   SetParameters.Request(parameters=[bad])).results
+    results = call(
+        graph, client, SetParameters, "/est_ratio/set_parameters", SetParameters.Request(parameters=[bad])
+    ).results
     assert not results[0].successful and "estimator.convergence.relative_sigma" in results[0].reason
-    results = call(graph, client, SetParameters, "/est_ratio/set_parameters",
-                   SetParameters.Request(parameters=[good])).results
+    results = call(
+        graph, client, SetParameters, "/est_ratio/set_parameters", SetParameters.Request(parameters=[good])
+    ).results
     assert results[0].successful and node.params["estimator.convergence.relative_sigma"] == 0.02
     assert node.pending_change
 
 
-@pytest.mark.parametrize("name, hint", [("estimator.convergence.relative_sigmaa", "estimator.convergence.relative_sigma"),
-                                        ("estimator_node.timer_perod", "estimator_node.timer_period"),
-                                        ("known.cn_alfa", "known.cn_alpha")])
+@pytest.mark.parametrize(
+    "name, hint",
+    [
+        ("estimator.convergence.relative_sigmaa", "estimator.convergence.relative_sigma"),
+        ("estimator_node.timer_perod", "estimator_node.timer_period"),
+        ("known.cn_alfa", "known.cn_alpha"),
+    ],
+)
 def test_a_misspelt_parameter_of_the_node_stops_it_naming_the_nearest(graph, name, hint):
     with pytest.raises(ParameterError, match=re.escape(f"'{name}' (did you mean '{hint}'?)")):
         estimator_node(graph, **{name.replace(".", "__"): 1.0})
@@ -262,8 +320,7 @@ def test_a_misspelt_parameter_of_the_node_stops_it_naming_the_nearest(graph, nam
 def test_parameters_of_other_nodes_and_of_rclpy_are_left_alone(graph):
     """A params file shared by every node (the case file, a dump) holds the simulator's and
     rclpy's own parameters: the estimator neither declares nor refuses them."""
-    node = estimator_node(graph, aero__cm_alpha=-0.9, simulator__rate_factor=2.0,
-                          start_type_description_service=True)
+    node = estimator_node(graph, aero__cm_alpha=-0.9, simulator__rate_factor=2.0, start_type_description_service=True)
     assert not node.has_parameter("aero.cm_alpha") and not node.has_parameter("simulator.rate_factor")
 
 
@@ -279,12 +336,12 @@ def test_reset_service_restarts_the_states_and_keeps_the_parameters(graph):
     response = graph.call(client, Trigger.Request())
     assert response.success and response.message == "states reset, parameters kept"
     assert node.assembler.counts["resets"] == 1
-    for m in msgs:        # the same stamps again: a new run of the same filter
+    for m in msgs:  # the same stamps again: a new run of the same filter
         feed.publish_sample(m)
     graph.spin_until(lambda: rec.count("/estimate/state") >= 79, 10.0, "40 more estimates")
     after = node.estimate
     assert node.estimator.jumps == 0 and sum(node.estimator.rejected.values()) == 0
-    assert all(s <= s0 * 1.01 for s, s0 in zip(after.sigmas, learnt.sigmas))    # nothing learnt is lost
+    assert all(s <= s0 * 1.01 for s, s0 in zip(after.sigmas, learnt.sigmas))  # nothing learnt is lost
     assert all(s < p for s, p in zip(after.sigmas, after.prior_sigmas))
 
 
@@ -296,4 +353,4 @@ def test_an_integer_for_a_float_parameter_stays_a_double(graph):
     p = node.get_parameter("estimator.convergence.relative_sigma")
     assert p.type_ == Parameter.Type.DOUBLE and p.value == 1.0 and isinstance(p.value, float)
     assert node.set_parameters([Parameter("estimator.consistency.window", value=30)])[0].successful
-    assert node.get_parameter("estimator.consistency.window").type_ == Parameter.Type.INTEGER   # integers stay
+    assert node.get_parameter("estimator.consistency.window").type_ == Parameter.Type.INTEGER  # integers stay

@@ -24,7 +24,7 @@ PYTHON_KEYS = {
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
     "PIL": "python3-pil",
-    "numba": "python3-numba",    # debian and ubuntu, every release (ros/rosdistro#36477, 2023-03)
+    "numba": "python3-numba",  # debian and ubuntu, every release (ros/rosdistro#36477, 2023-03)
 }
 
 # Imported, but deliberately without an exec_depend: PyPI-only, with no rosdep key at all (see
@@ -47,7 +47,7 @@ def imports():
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
                 names = [node.module]
             else:
-                continue                  # relative imports: inside the package
+                continue  # relative imports: inside the package
             for name in names:
                 top = name.split(".")[0]
                 if top in sys.stdlib_module_names or top == PKG:
@@ -86,11 +86,15 @@ def test_no_duplicate_exec_depends():
 
 def test_every_import_is_an_exec_depend():
     declared = set(exec_depends(package_xml()))
-    missing = {rosdep_key(name): where for name, where in imports().items()
-               if name not in PYPI_ONLY and rosdep_key(name) not in declared}
+    missing = {
+        rosdep_key(name): where
+        for name, where in imports().items()
+        if name not in PYPI_ONLY and rosdep_key(name) not in declared
+    }
     assert not missing, (
         "imported but not an <exec_depend> of package.xml (a rosdep install would not provide "
-        f"them; a Python library needs its rosdep key in PYTHON_KEYS): {missing}")
+        f"them; a Python library needs its rosdep key in PYTHON_KEYS): {missing}"
+    )
 
 
 def test_every_exec_depend_is_imported():

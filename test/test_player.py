@@ -32,22 +32,31 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-
-from ros_fixtures import make_graph  # noqa: F401 - the fixture
-from ros_fixtures import (CONFIG, Graph, Recorder, convert, estimate_topics, estimator_node, max_difference,
-                          published_estimates, recorded_estimators)
 from rclpy.parameter import Parameter
+from ros_fixtures import (
+    CONFIG,
+    Graph,
+    Recorder,
+    convert,
+    estimate_topics,
+    estimator_node,
+    make_graph,  # noqa: F401 - the fixture
+    max_difference,
+    published_estimates,
+    recorded_estimators,
+)
 from std_msgs.msg import String
-from test_bag_reader import BAGS, FIXTURES, assert_same, write_mcap, text
+from test_bag_reader import BAGS, FIXTURES, assert_same, text, write_mcap
 from test_processes import ros_env  # noqa: F401 - the fixture
 
-from reentry_estimator.bag.messages import message_class
 from reentry_estimator.bag.errors import BagError
+from reentry_estimator.bag.messages import message_class
 from reentry_estimator.bag.reader import BagReader
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.case import read_estimator
 from reentry_estimator.core.estimator import to_stamp
 from reentry_estimator.core.paper import REFERENCE_TABLE2
+from reentry_estimator.core.parameters import MODELS
 from reentry_estimator.core.params import load_params
 from reentry_estimator.nodes.player import PlayerNode
 from reentry_estimator.nodes.simulator import END_TICK_PERIOD, END_TICKS
@@ -58,9 +67,9 @@ pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"
 
 REPO = Path(__file__).resolve().parents[1]
 OUR_BAGS = REPO / "bags"
-from reentry_estimator.core.parameters import MODELS
+
 GROUPS = tuple(range(1, 8))
-NODE_GROUPS = (1, 2, 3, 5)       # through the nodes (time budget); every group offline
+NODE_GROUPS = (1, 2, 3, 5)  # through the nodes (time budget); every group offline
 # The graph has traffic of its own on these names (every node's logs and parameter
 # declarations), so the bags' recordings of them are played, and recorded, under others.
 GRAPH_OWN = {"/rosout": "/bag/rosout", "/parameter_events": "/bag/parameter_events"}
@@ -76,7 +85,8 @@ def fixtures():
 
 # ----------------------------------------------------------------------------- helpers
 
-@functools.lru_cache(maxsize=None)
+
+@functools.cache
 def rosbags_messages(bag):
     """topic -> [(log_time, rosbags message)] of a fixture bag, in log-time order, read by rosbags."""
     from rosbags.highlevel import AnyReader
@@ -102,15 +112,18 @@ def player_node(g, bag, clock_subscribers=0, **params):
     player = PlayerNode(context=g.context, parameter_overrides=overrides)
     g.nodes.append(player)
     if clock_subscribers:
-        g.spin_until(lambda: player.pub_clock.get_subscription_count() >= clock_subscribers, 10.0,
-                     f"{clock_subscribers} subscriber(s) to the player's /clock")
+        g.spin_until(
+            lambda: player.pub_clock.get_subscription_count() >= clock_subscribers,
+            10.0,
+            f"{clock_subscribers} subscriber(s) to the player's /clock",
+        )
     g.executor.add_node(player)
     return player
 
 
 def wait_done(g, player, timeout=30.0):
     g.spin_until(player.done.done, timeout, lambda: f"the player to finish ({player.count} messages sent)")
-    g.spin_for(0.05)     # anything late or extra shows up in the counts
+    g.spin_for(0.05)  # anything late or extra shows up in the counts
 
 
 def clock_stamps(rec):
@@ -139,7 +152,9 @@ def installed_topics(reader):
 def player_executable():
     """The installed ``player``, found as ``ros2 run`` does; skipped if the package is not installed."""
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
     from reentry_estimator.executables import PACKAGE, find_executable
+
     try:
         get_package_prefix(PACKAGE)
     except (PackageNotFoundError, OSError) as error:
@@ -152,12 +167,19 @@ def run_player(executable, env, *args, timeout=30.0):
     what to wait for."""
     start = time.monotonic()
     args = (*args, *([] if {"--wait-for-topics", "--no-wait"} & set(map(str, args)) else ["--no-wait"]))
-    run = subprocess.run([executable, *map(str, args)], env=env, stdin=subprocess.DEVNULL, capture_output=True,
-                         text=True, timeout=timeout)
+    run = subprocess.run(
+        [executable, *map(str, args)],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     return run, time.monotonic() - start
 
 
 # ----------------------------------------------------------------------------- the real bags
+
 
 @pytest.mark.parametrize("bag", BAGS)
 def test_every_fixture_plays_in_log_time_order_with_the_payloads_rosbags_reads(fixtures, make_graph, bag):
@@ -170,35 +192,47 @@ def test_every_fixture_plays_in_log_time_order_with_the_payloads_rosbags_reads(f
     played = {GRAPH_OWN.get(name, name): cls for name, cls in installed.items()}
     rec = g.node(Recorder, {**played, "/clock": convert.Clock})
     start = time.monotonic()
-    player = player_node(g, fixtures / BAGS[bag][0], clock_subscribers=1, rate=0.0,
-                         remap=[f"{a}:={b}" for a, b in GRAPH_OWN.items() if a in installed] or [""],
-                         wait_for_subscribers=len(played))
+    player = player_node(
+        g,
+        fixtures / BAGS[bag][0],
+        clock_subscribers=1,
+        rate=0.0,
+        remap=[f"{a}:={b}" for a, b in GRAPH_OWN.items() if a in installed] or [""],
+        wait_for_subscribers=len(played),
+    )
     wait_done(g, player)
     wall = time.monotonic() - start
     assert player.done.result() is True and player.count == len(log_times)
     for name in installed:
         # Per topic, arrival order is the bag's log-time order, payloads as rosbags decodes them.
         assert_delivered(rec.msgs[GRAPH_OWN.get(name, name)], theirs.get(name, []), name)
-    assert clock_stamps(rec) == with_tail(log_times)     # non-decreasing, one per message, then the tail
+    assert clock_stamps(rec) == with_tail(log_times)  # non-decreasing, one per message, then the tail
     print(f"{bag}: {len(log_times)} messages of {len(installed)} topics unpaced in {wall:.2f} s")
 
 
-def test_a_type_not_installed_is_skipped_with_one_warning_while_the_rest_plays(fixtures, make_graph, tmp_path,
-                                                                                 capfd):
+def test_a_type_not_installed_is_skipped_with_one_warning_while_the_rest_plays(fixtures, make_graph, tmp_path, capfd):
     """The real schema of rosbag2's WriteSplitEvent, with messages between /chatter's."""
     from mcap.reader import make_reader
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     with open(fixtures / "rosbag2/only_topics.mcap", "rb") as handle:
         schema = next(s for s in make_reader(handle).get_summary().schemas.values() if s.name == WRITE_SPLIT)
     store = get_typestore(Stores.EMPTY)
     store.register(get_types_from_msg(schema.data.decode(), WRITE_SPLIT))
-    event = bytes(store.serialize_cdr(store.types[WRITE_SPLIT](closed_file="a.mcap", opened_file="b.mcap"),
-                                      WRITE_SPLIT))
-    bag = write_mcap(tmp_path / "split_events.mcap",
-                     [("/chatter", 1, text("a")), ("/events/write_split", 2, event), ("/chatter", 3, text("b")),
-                      ("/events/write_split", 4, event), ("/chatter", 5, text("c"))],
-                     channels={"/events/write_split": (WRITE_SPLIT, schema.data)})
+    event = bytes(
+        store.serialize_cdr(store.types[WRITE_SPLIT](closed_file="a.mcap", opened_file="b.mcap"), WRITE_SPLIT)
+    )
+    bag = write_mcap(
+        tmp_path / "split_events.mcap",
+        [
+            ("/chatter", 1, text("a")),
+            ("/events/write_split", 2, event),
+            ("/chatter", 3, text("b")),
+            ("/events/write_split", 4, event),
+            ("/chatter", 5, text("c")),
+        ],
+        channels={"/events/write_split": (WRITE_SPLIT, schema.data)},
+    )
     g = make_graph()
     rec = g.node(Recorder, {"/chatter": String, "/clock": convert.Clock})
     player = player_node(g, bag, clock_subscribers=1, rate=0.0, wait_for_subscribers=1)
@@ -208,7 +242,11 @@ def test_a_type_not_installed_is_skipped_with_one_warning_while_the_rest_plays(f
     assert player.done.result() is True and list(player.publishers_by_topic) == ["/chatter"]
     warnings = [line for line in capfd.readouterr().err.splitlines() if WRITE_SPLIT in line]
     assert len(warnings) == 1, warnings
-    assert "WARN" in warnings[0] and "topic '/events/write_split' skipped: type rosbag2_interfaces/msg/WriteSplitEvent is not installed" in warnings[0]
+    assert (
+        "WARN" in warnings[0]
+        and "topic '/events/write_split' skipped: type rosbag2_interfaces/msg/WriteSplitEvent is not installed"
+        in warnings[0]
+    )
     assert str(bag) in warnings[0]
 
 
@@ -221,11 +259,26 @@ def test_topic_selection_remap_and_start_offset_at_twenty_times_the_pace(fixture
     before = len(rosbags_messages("imu")["/imu/data"]) - len(expected)
     assert before > 2000 and len(expected) > 500
     g = make_graph()
-    rec = g.node(Recorder, {"/imu": convert.Imu, "/imu/data": convert.Imu,
-                            "/jackal_velocity_controller/odom": convert.Odometry, "/clock": convert.Clock})
+    rec = g.node(
+        Recorder,
+        {
+            "/imu": convert.Imu,
+            "/imu/data": convert.Imu,
+            "/jackal_velocity_controller/odom": convert.Odometry,
+            "/clock": convert.Clock,
+        },
+    )
     began = time.monotonic()
-    player = player_node(g, fixtures / JACKAL, clock_subscribers=1, rate=rate, start_offset=offset,
-                         topics=["imu/data", "/no/such/topic"], remap=["/imu/data:=/imu"], wait_for_subscribers=1)
+    player = player_node(
+        g,
+        fixtures / JACKAL,
+        clock_subscribers=1,
+        rate=rate,
+        start_offset=offset,
+        topics=["imu/data", "/no/such/topic"],
+        remap=["/imu/data:=/imu"],
+        wait_for_subscribers=1,
+    )
     wait_done(g, player, timeout=60.0)
     wall = time.monotonic() - began
     assert player.done.result() is True and player.count == len(expected)
@@ -240,7 +293,7 @@ def test_topic_selection_remap_and_start_offset_at_twenty_times_the_pace(fixture
 
 
 def test_a_start_offset_into_a_split_bag_plays_from_there(fixtures, make_graph):
-    offset = 3.0                                  # in the second of the three files
+    offset = 3.0  # in the second of the three files
     with BagReader(fixtures / BAGS["multiple_files"][0]) as reader:
         start = reader.start_time + to_stamp(offset)
     chatter = rosbags_messages("multiple_files")["/chatter"]
@@ -248,8 +301,14 @@ def test_a_start_offset_into_a_split_bag_plays_from_there(fixtures, make_graph):
     assert 1324 < len(chatter) - len(expected) < 2 * 1324
     g = make_graph()
     rec = g.node(Recorder, {"/chatter": String, "/clock": convert.Clock})
-    player = player_node(g, fixtures / BAGS["multiple_files"][0], clock_subscribers=1, rate=0.0,
-                         start_offset=offset, wait_for_subscribers=1)
+    player = player_node(
+        g,
+        fixtures / BAGS["multiple_files"][0],
+        clock_subscribers=1,
+        rate=0.0,
+        start_offset=offset,
+        wait_for_subscribers=1,
+    )
     wait_done(g, player)
     assert_delivered(rec.msgs["/chatter"], expected, "/chatter")
     assert clock_stamps(rec) == with_tail([t for t, _ in expected])
@@ -272,8 +331,15 @@ def test_unpaced_bursts_play_everything_with_a_clock_per_burst(fixtures, make_gr
         log_times = [m.log_time for m in reader.messages(topics=["/topic"])]
     g = make_graph()
     rec = g.node(Recorder, {"/topic": String, "/clock": convert.Clock})
-    player = player_node(g, fixtures / BAGS["talker"][0], clock_subscribers=1, rate=0.0, topics=["/topic"],
-                         wait_for_subscribers=1, unpaced_burst=7)
+    player = player_node(
+        g,
+        fixtures / BAGS["talker"][0],
+        clock_subscribers=1,
+        rate=0.0,
+        topics=["/topic"],
+        wait_for_subscribers=1,
+        unpaced_burst=7,
+    )
     wait_done(g, player)
     assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
     lasts = sorted(set(log_times[6::7]) | {log_times[-1]})
@@ -283,8 +349,9 @@ def test_unpaced_bursts_play_everything_with_a_clock_per_burst(fixtures, make_gr
 def test_waiting_gives_up_after_its_timeout_naming_what_it_waited_for(fixtures, make_graph):
     g = make_graph()
     began = time.monotonic()
-    player = player_node(g, fixtures / BAGS["talker"][0], rate=0.0, topics=["topic"], wait_for_subscribers=2,
-                         wait_timeout=0.5)
+    player = player_node(
+        g, fixtures / BAGS["talker"][0], rate=0.0, topics=["topic"], wait_for_subscribers=2, wait_timeout=0.5
+    )
     wait_done(g, player, timeout=10.0)
     assert 0.5 <= time.monotonic() - began < 5.0 and player.count == 0
     assert player.done.result() is False
@@ -299,13 +366,24 @@ def test_nothing_playable_is_an_error_not_a_wait(fixtures, make_graph):
 
 def test_topics_named_without_a_slash_play_select_and_remap(tmp_path, make_graph):
     """'AAA' and 'groundtruth', as other writers store them: resolved to /AAA and /groundtruth."""
-    bag = write_mcap(tmp_path / "relative.mcap", [("AAA", 1, text("a1")), ("groundtruth", 2, text("g1")),
-                                                  ("AAA", 3, text("a2")), ("other", 4, text("o1"))])
+    bag = write_mcap(
+        tmp_path / "relative.mcap",
+        [("AAA", 1, text("a1")), ("groundtruth", 2, text("g1")), ("AAA", 3, text("a2")), ("other", 4, text("o1"))],
+    )
     g = make_graph()
-    rec = g.node(Recorder, {"/renamed": String, "/groundtruth": String, "/other": String, "/AAA": String,
-                            "/clock": convert.Clock})
-    player = player_node(g, bag, clock_subscribers=1, rate=0.0, topics=["AAA", "/groundtruth"],
-                         remap=["AAA:=renamed"], wait_for_subscribers=2)
+    rec = g.node(
+        Recorder,
+        {"/renamed": String, "/groundtruth": String, "/other": String, "/AAA": String, "/clock": convert.Clock},
+    )
+    player = player_node(
+        g,
+        bag,
+        clock_subscribers=1,
+        rate=0.0,
+        topics=["AAA", "/groundtruth"],
+        remap=["AAA:=renamed"],
+        wait_for_subscribers=2,
+    )
     wait_done(g, player)
     assert player.done.result() is True and sorted(player.publishers_by_topic) == ["/AAA", "/groundtruth"]
     assert [m.data for m in rec.msgs["/renamed"]] == ["a1", "a2"]
@@ -315,6 +393,7 @@ def test_topics_named_without_a_slash_play_select_and_remap(tmp_path, make_graph
 
 
 # ----------------------------------------------------------------------------- broken bags, as a process
+
 
 def truncated(fixtures, tmp_path):
     data = (fixtures / JACKAL / "rl_test2.mcap").read_bytes()
@@ -345,15 +424,20 @@ def wrong_encoding(fixtures, tmp_path):
     return folder, folder
 
 
-@pytest.mark.parametrize("make_bag, shown", [
-    (wrong_encoding, ": no topic to play: topic '/array_topic' skipped: message encoding 'wrong_format'"),
-    (truncated, ": truncated: it does not end with an MCAP footer"),
-    (garbage, ": not an MCAP file"),
-    (framed_garbage, ": corrupt MCAP file (reading the header and summary)"),
-    (missing, ": no such file or folder"),
-], ids=["wrong_encoding", "truncated", "garbage", "framed_garbage", "missing"])
-def test_an_unreadable_bag_stops_the_executable_naming_the_file(fixtures, tmp_path, player_executable, ros_env,
-                                                                 make_bag, shown):
+@pytest.mark.parametrize(
+    "make_bag, shown",
+    [
+        (wrong_encoding, ": no topic to play: topic '/array_topic' skipped: message encoding 'wrong_format'"),
+        (truncated, ": truncated: it does not end with an MCAP footer"),
+        (garbage, ": not an MCAP file"),
+        (framed_garbage, ": corrupt MCAP file (reading the header and summary)"),
+        (missing, ": no such file or folder"),
+    ],
+    ids=["wrong_encoding", "truncated", "garbage", "framed_garbage", "missing"],
+)
+def test_an_unreadable_bag_stops_the_executable_naming_the_file(
+    fixtures, tmp_path, player_executable, ros_env, make_bag, shown
+):
     bag, named = make_bag(fixtures, tmp_path)
     run, wall = run_player(player_executable, ros_env, bag, "--rate", "0")
     assert run.returncode == 2, run.stdout + run.stderr
@@ -361,16 +445,18 @@ def test_an_unreadable_bag_stops_the_executable_naming_the_file(fixtures, tmp_pa
     print(f"{bag.name}: exit {run.returncode} after {wall:.2f} s: {run.stderr.strip()}")
 
 
-def test_a_corrupt_chunk_met_while_playing_stops_the_executable_naming_the_file(fixtures, tmp_path,
-                                                                                 player_executable, ros_env):
+def test_a_corrupt_chunk_met_while_playing_stops_the_executable_naming_the_file(
+    fixtures, tmp_path, player_executable, ros_env
+):
     from mcap.reader import make_reader
+
     source = fixtures / JACKAL / "rl_test2.mcap"
     with open(source, "rb") as handle:
         chunks = make_reader(handle).get_summary().chunk_indexes
     data = bytearray(source.read_bytes())
-    frame = chunks[1].chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + (4 + 4) + 8   # the second chunk's zstd frame
-    assert data[frame:frame + 4] == b"\x28\xb5\x2f\xfd"
-    data[frame:frame + 4] = bytes(4)
+    frame = chunks[1].chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + (4 + 4) + 8  # the second chunk's zstd frame
+    assert data[frame : frame + 4] == b"\x28\xb5\x2f\xfd"
+    data[frame : frame + 4] = bytes(4)
     bag = tmp_path / "bad_chunk.mcap"
     bag.write_bytes(bytes(data))
     run, wall = run_player(player_executable, ros_env, bag, "--rate", "0")
@@ -379,26 +465,34 @@ def test_a_corrupt_chunk_met_while_playing_stops_the_executable_naming_the_file(
     print(f"{bag.name}: exit {run.returncode} after {wall:.2f} s")
 
 
-def test_a_damaged_bag_stops_the_player_and_salvage_plays_the_rest_saying_what_was_lost(tmp_path, player_executable,
-                                                                                          ros_env):
+def test_a_damaged_bag_stops_the_player_and_salvage_plays_the_rest_saying_what_was_lost(
+    tmp_path, player_executable, ros_env
+):
     import struct
+
     from test_bag_integrity import chunk_indexes, message_records, rosbag2_layout
+
     mcap = rosbag2_layout(tmp_path / "flight")
     data = bytearray(mcap.read_bytes())
     chunk = chunk_indexes(mcap)[3]
     at, length = message_records(data, chunk)[2]
-    struct.pack_into("<Q", data, at + 1, length + 40)      # a record length, in a chunk with CRC 0
+    struct.pack_into("<Q", data, at + 1, length + 40)  # a record length, in a chunk with CRC 0
     mcap.write_bytes(bytes(data))
     run, _ = run_player(player_executable, ros_env, mcap.parent, "--rate", "0")
     assert run.returncode == 1, run.stdout + run.stderr
-    assert f"stopped: {mcap}: corrupt MCAP file (reading messages): the chunk at byte {chunk.chunk_start_offset}" \
-        in run.stderr and "Traceback" not in run.stderr, run.stderr
+    assert (
+        f"stopped: {mcap}: corrupt MCAP file (reading messages): the chunk at byte {chunk.chunk_start_offset}"
+        in run.stderr
+        and "Traceback" not in run.stderr
+    ), run.stderr
     run, _ = run_player(player_executable, ros_env, mcap.parent, "--rate", "0", "--salvage")
     assert run.returncode == 0 and "Traceback" not in run.stderr, run.stdout + run.stderr
     warnings = [line for line in run.stderr.splitlines() if "WARN" in line]
     assert f"{mcap}: damaged the chunk at byte {chunk.chunk_start_offset}" in warnings[0], warnings
-    assert any(f"{mcap}: topic '/" in line and "': recovered " in line and " of its 101 messages (" in line
-               for line in warnings), warnings
+    assert any(
+        f"{mcap}: topic '/" in line and "': recovered " in line and " of its 101 messages (" in line
+        for line in warnings
+    ), warnings
 
 
 def test_a_good_bag_plays_to_the_end_and_exits_zero(fixtures, player_executable, ros_env):
@@ -408,10 +502,12 @@ def test_a_good_bag_plays_to_the_end_and_exits_zero(fixtures, player_executable,
     print(f"talker: exit 0 after {wall:.2f} s")
 
 
-
 def test_a_type_name_that_cannot_be_a_ros_type_is_reported_naming_the_file(tmp_path, player_executable, ros_env):
-    bag = write_mcap(tmp_path / "odd_type.mcap", [("/chatter", 1, text("a")), ("/odd", 2, text("b"))],
-                     channels={"/odd": ("not_a_type", b"string data\n")})
+    bag = write_mcap(
+        tmp_path / "odd_type.mcap",
+        [("/chatter", 1, text("a")), ("/odd", 2, text("b"))],
+        channels={"/odd": ("not_a_type", b"string data\n")},
+    )
     run, _ = run_player(player_executable, ros_env, bag, "--rate", "0")
     assert "Traceback" not in run.stderr, run.stderr
     # Skipped with a warning as a type not installed is, or refused: either way the file is named.
@@ -422,13 +518,14 @@ def test_a_topic_name_invalid_in_ros2_is_reported_naming_the_file_and_topic(tmp_
     bag = write_mcap(tmp_path / "ros1_names.mcap", [("/chatter", 1, text("a")), ("/camera/2d_points", 2, text("b"))])
     run, _ = run_player(player_executable, ros_env, bag, "--rate", "0")
     assert "Traceback" not in run.stderr, run.stderr[-2000:]
-    assert run.returncode in (0, 2), run.stderr[-2000:]      # skipped with a warning, or refused
+    assert run.returncode in (0, 2), run.stderr[-2000:]  # skipped with a warning, or refused
     assert str(bag) in run.stderr and "/camera/2d_points" in run.stderr, run.stderr[-2000:]
 
 
 def test_a_remap_to_an_invalid_topic_name_is_a_parameter_error(fixtures, player_executable, ros_env):
-    run, _ = run_player(player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0",
-                        "--remap", "/topic:=/1bad")
+    run, _ = run_player(
+        player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0", "--remap", "/topic:=/1bad"
+    )
     assert "Traceback" not in run.stderr, run.stderr[-2000:]
     assert run.returncode == 2 and "player: error: parameter 'player.remap'" in run.stderr, run.stderr[-2000:]
 
@@ -437,6 +534,7 @@ def test_a_burst_of_none_is_a_parameter_error(fixtures, player_executable, ros_e
     run, _ = run_player(player_executable, ros_env, fixtures / BAGS["talker"][0], "--rate", "0", "--unpaced-burst", "0")
     assert "Traceback" not in run.stderr, run.stderr[-2000:]
     assert run.returncode == 2 and "parameter 'player.unpaced_burst'" in run.stderr, run.stderr[-2000:]
+
 
 # ----------------------------------------------------------------------------- a subscriber that stops acknowledging
 
@@ -463,8 +561,8 @@ node.create_subscription(String, "/chatter", on_message,
 while len(got) < expected:
     rclpy.spin_once(node, timeout_sec=0.1)
 """
-DEPTH = 10                   # player.qos_depth: it may have 10 messages unacknowledged, so it waits at the 11th
-GAP = 0.3                    # s from the first message to the rest: the subscriber has stopped long before
+DEPTH = 10  # player.qos_depth: it may have 10 messages unacknowledged, so it waits at the 11th
+GAP = 0.3  # s from the first message to the rest: the subscriber has stopped long before
 UNCONFIRMED = r"10 message\(s\) of /chatter from log time (?P<at>\d+) ns \((?P<offset>\S+) s into the bag\)"
 
 
@@ -474,11 +572,26 @@ def stopping_subscriber_and_player(tmp_path, player_executable, env, reliability
     DEPTH, waiting for the subscriber, ``args`` more) started; returns once the subscriber has
     stopped itself. (The bag's log times, the subscriber, the player.)"""
     from test_edges import Process
+
     log_times = [1_000_000_000] + [1_000_000_000 + round((GAP + i * 1e-4) * 1e9) for i in range(999)]
     bag = write_mcap(tmp_path / "chatter.mcap", [("/chatter", t, text(str(i))) for i, t in enumerate(log_times)])
     sub = Process([sys.executable, "-c", STOPPING_SUBSCRIBER, reliability, str(len(log_times))], env)
-    player = Process([player_executable, str(bag), "--rate", "1", "--no-clock", "--wait-for-topics", "/chatter",
-                      *args, "--ros-args", "-p", f"player.qos_depth:={DEPTH}"], env)
+    player = Process(
+        [
+            player_executable,
+            str(bag),
+            "--rate",
+            "1",
+            "--no-clock",
+            "--wait-for-topics",
+            "/chatter",
+            *args,
+            "--ros-args",
+            "-p",
+            f"player.qos_depth:={DEPTH}",
+        ],
+        env,
+    )
     sub.wait_until(lambda: stopped(sub.pid), "the subscriber to stop itself at its first message")
     return log_times, sub, player
 
@@ -503,7 +616,8 @@ def first_unconfirmed(said, log_times):
 
 
 def test_a_reliable_subscriber_that_stops_acknowledging_is_waited_for_and_gets_every_message(
-        tmp_path, player_executable, ros_env):
+    tmp_path, player_executable, ros_env
+):
     """Without the wait, the 999 messages sent while it is stopped overflow its transport queue (the
     shared-memory port drops what does not fit: 487 lost in a try) and the player's history of 10
     no longer holds them when it asks again; with it, playback holds, says so, and goes on when the
@@ -514,23 +628,31 @@ def test_a_reliable_subscriber_that_stops_acknowledging_is_waited_for_and_gets_e
         waiting = re.search(r"waiting up to 10 s for the subscribers to acknowledge " + UNCONFIRMED, player.stderr)
         assert waiting and first_unconfirmed(waiting, log_times) < log_times[-1], player.stderr
         os.kill(sub.pid, signal.SIGCONT)
-        assert sub.finish(60.0) == 0 and [line.strip() for line in sub.out] == [str(i) for i in range(1000)], \
-            (len(sub.out), player.stderr)
+        assert sub.finish(60.0) == 0 and [line.strip() for line in sub.out] == [str(i) for i in range(1000)], (
+            len(sub.out),
+            player.stderr,
+        )
         assert player.finish(30.0) == 0, player.stderr
     finally:
         end(sub, player)
 
 
 def test_a_subscriber_stopped_past_ack_timeout_stops_the_player_naming_what_is_unconfirmed(
-        tmp_path, player_executable, ros_env):
-    log_times, sub, player = stopping_subscriber_and_player(tmp_path, player_executable, ros_env, "RELIABLE",
-                                                            "--ack-timeout", "1")
+    tmp_path, player_executable, ros_env
+):
+    log_times, sub, player = stopping_subscriber_and_player(
+        tmp_path, player_executable, ros_env, "RELIABLE", "--ack-timeout", "1"
+    )
     try:
         player.wait_until(lambda: "stopped: " in player.stderr, "the player to give up")
-        os.kill(sub.pid, signal.SIGCONT)       # so that its exit need not wait for them either
+        os.kill(sub.pid, signal.SIGCONT)  # so that its exit need not wait for them either
         assert player.finish(30.0) == 1, player.stderr
-        said = re.search(r"\[ERROR\] .*\[player\]: stopped: (.*): not acknowledged by the subscribers in 1 s, so "
-                         r"perhaps not delivered: " + UNCONFIRMED + "$", player.stderr, re.MULTILINE)
+        said = re.search(
+            r"\[ERROR\] .*\[player\]: stopped: (.*): not acknowledged by the subscribers in 1 s, so "
+            r"perhaps not delivered: " + UNCONFIRMED + "$",
+            player.stderr,
+            re.MULTILINE,
+        )
         assert said and said[1] == str(tmp_path / "chatter.mcap"), player.stderr
         first_unconfirmed(said, log_times)
         assert "Traceback" not in player.stderr
@@ -539,8 +661,9 @@ def test_a_subscriber_stopped_past_ack_timeout_stops_the_player_naming_what_is_u
 
 
 def test_a_best_effort_subscriber_that_stops_is_not_waited_for(tmp_path, player_executable, ros_env):
-    log_times, sub, player = stopping_subscriber_and_player(tmp_path, player_executable, ros_env, "BEST_EFFORT",
-                                                            "--ack-timeout", "1")
+    _log_times, sub, player = stopping_subscriber_and_player(
+        tmp_path, player_executable, ros_env, "BEST_EFFORT", "--ack-timeout", "1"
+    )
     try:
         assert player.finish(30.0) == 0, player.stderr
         assert "acknowledge" not in player.stderr and stopped(sub.pid), player.stderr
@@ -553,8 +676,10 @@ def test_the_player_process_writers_announce_what_they_sent_within_one_wait_for_
     heartbeat, which a subscriber needs before it asks again for what it missed and acknowledges,
     comes within one ACK_SLICE, not after Fast DDS's 3 s (bench_nodes.py: the waits' cost)."""
     import xml.etree.ElementTree as ElementTree
+
     from reentry_estimator.nodes.player import ACK_SLICE
     from reentry_estimator.share import config_dir
+
     ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
     writers = ElementTree.parse(config_dir() / "player_fastdds.xml").getroot().findall("p:data_writer", ns)
     assert [w.get("is_default_profile") for w in writers] == ["true"]
@@ -563,6 +688,7 @@ def test_the_player_process_writers_announce_what_they_sent_within_one_wait_for_
 
 
 # ----------------------------------------------------------------------------- estimation from bags
+
 
 def group_params(group, model):
     """The flat parameters of a Table 2 group as the offline CLI reads them (repo config + the bag's file)."""
@@ -576,19 +702,17 @@ def group_overrides(group):
     return {k.replace(".", "__"): v for k, v in load_params(OUR_BAGS / f"table2_group{group}.yaml").items()}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def offline_run(group, model):
     params = group_params(group, model)
-    result = estimate_bag(OUR_BAGS / f"table2_group{group}", read_estimator(params), read_assembler(params),
-                          keep=True)
+    result = estimate_bag(OUR_BAGS / f"table2_group{group}", read_estimator(params), read_assembler(params), keep=True)
     assert all(run.estimates and len(run.estimates) == run.count for run in result.runs)
     return result
 
 
 def as_published(run, cn_alpha):
     """An offline run's estimates in the form of published_estimates (without the covariance)."""
-    return [(e.stamp, (*e.coefficients, cn_alpha), (*e.coefficient_sigmas, 0.0), tuple(e.state))
-            for e in run.estimates]
+    return [(e.stamp, (*e.coefficients, cn_alpha), (*e.coefficient_sigmas, 0.0), tuple(e.state)) for e in run.estimates]
 
 
 def without_covariance(published):
@@ -614,11 +738,13 @@ def test_table2_offline_from_the_bags(group, model):
     run = result.runs[0]
     assert run.at_convergence is run.estimates[run.k - 1] and run.last is run.estimates[-1]
     check_table2(group, model, run.tf, run.at_convergence.coefficients[1])
-    print(f"group {group} {model}: Tf {run.tf:.2f} s (k {run.k}; paper {REFERENCE_TABLE2[group][model][0]}), "
-          f"Cm_alpha {run.at_convergence.coefficients[1]:.4f}")
+    print(
+        f"group {group} {model}: Tf {run.tf:.2f} s (k {run.k}; paper {REFERENCE_TABLE2[group][model][0]}), "
+        f"Cm_alpha {run.at_convergence.coefficients[1]:.4f}"
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def played_group(group):
     """Table 2 group ``group`` played unpaced into both estimators on sim time; plain data out."""
     g = Graph()
@@ -626,17 +752,36 @@ def played_group(group):
         ests, rec = recorded_estimators(g, MODELS, **group_overrides(group))
         n = {m: len(offline_run(group, m).runs[0].estimates) for m in MODELS}
         start = time.monotonic()
-        player = player_node(g, OUR_BAGS / f"table2_group{group}", clock_subscribers=len(MODELS), rate=0.0,
-                             wait_for_subscribers=3 * len(MODELS))
+        player = player_node(
+            g,
+            OUR_BAGS / f"table2_group{group}",
+            clock_subscribers=len(MODELS),
+            rate=0.0,
+            wait_for_subscribers=3 * len(MODELS),
+        )
         wait_done(g, player)
-        g.spin_until(lambda: all(rec.count(t) >= n[t.split("/")[1]] for t in rec.msgs), 10.0,
-                     lambda: f"the estimates of both models ({n}; have {[rec.count(t) for t in rec.msgs]})")
+        g.spin_until(
+            lambda: all(rec.count(t) >= n[t.split("/")[1]] for t in rec.msgs),
+            10.0,
+            lambda: f"the estimates of both models ({n}; have {[rec.count(t) for t in rec.msgs]})",
+        )
         wall = time.monotonic() - start
         g.spin_for(0.05)
-        return {"wall": wall, "sent": player.count,
-                **{m: {"published": published_estimates(rec, f"/{m}/"), "tf": e.estimator.tf,
-                       "k": e.estimator.monitor.first, "counts": dict(e.assembler.counts), "cfg": e.cfg,
-                       "errors": e.errors} for m, e in ests.items()}}
+        return {
+            "wall": wall,
+            "sent": player.count,
+            **{
+                m: {
+                    "published": published_estimates(rec, f"/{m}/"),
+                    "tf": e.estimator.tf,
+                    "k": e.estimator.monitor.first,
+                    "counts": dict(e.assembler.counts),
+                    "cfg": e.cfg,
+                    "errors": e.errors,
+                }
+                for m, e in ests.items()
+            },
+        }
     finally:
         g.close()
 
@@ -657,9 +802,11 @@ def test_table2_through_the_player_and_estimator_nodes_equals_offline(group, mod
     assert at[0] == run.estimates[0].stamp - to_stamp(run.estimates[0].t) + to_stamp(r["tf"])
     check_table2(group, model, r["tf"], at[1][1])
     exact = without_covariance(r["published"]) == expected
-    print(f"group {group} {model}: Tf {r['tf']:.2f} s, Cm_alpha at convergence {at[1][1]:.6f}; node vs offline "
-          f"max difference {diff:.1e} ({'identical' if exact else 'not identical'}); "
-          f"{data['sent']} messages played in {data['wall']:.2f} s")
+    print(
+        f"group {group} {model}: Tf {r['tf']:.2f} s, Cm_alpha at convergence {at[1][1]:.6f}; node vs offline "
+        f"max difference {diff:.1e} ({'identical' if exact else 'not identical'}); "
+        f"{data['sent']} messages played in {data['wall']:.2f} s"
+    )
 
 
 def test_a_looping_bag_plays_twice_and_both_passes_give_identical_estimates(make_graph):
@@ -670,27 +817,35 @@ def test_a_looping_bag_plays_twice_and_both_passes_give_identical_estimates(make
     g.wait_matched([est.pub_coefficients, est.pub_coefficient_sigmas, est.pub_state])
     run = offline_run(group, model).runs[0]
     n = len(run.estimates)
-    player = player_node(g, OUR_BAGS / f"table2_group{group}", clock_subscribers=1, rate=0.0, loop=True,
-                         wait_for_subscribers=3)
-    g.spin_until(lambda: all(rec.count(t) >= 2 * n for t in rec.msgs), 30.0,
-                 lambda: f"{2 * n} estimates (two passes; have {[rec.count(t) for t in rec.msgs]})")
+    player = player_node(
+        g, OUR_BAGS / f"table2_group{group}", clock_subscribers=1, rate=0.0, loop=True, wait_for_subscribers=3
+    )
+    g.spin_until(
+        lambda: all(rec.count(t) >= 2 * n for t in rec.msgs),
+        30.0,
+        lambda: f"{2 * n} estimates (two passes; have {[rec.count(t) for t in rec.msgs]})",
+    )
     g.executor.remove_node(player)
-    assert not player.done.done()          # a looping player never ends by itself
+    assert not player.done.done()  # a looping player never ends by itself
     published = without_covariance(published_estimates(rec, "/"))
-    first, second = published[:n], published[n:2 * n]
+    first, second = published[:n], published[n : 2 * n]
     assert first == second, "the second pass differs from the first"
     diff = max_difference(first, as_published(run, est.cfg.cn_alpha))
     assert diff <= 1e-12, f"the looping node differs from estimate_bag by {diff:.3e}"
     assert est.assembler.counts["resets"] >= 1, est.assembler.counts
-    print(f"loop: {player.count} messages sent, resets {est.assembler.counts['resets']}, "
-          f"{len(published)} estimates, pass 1 == pass 2, vs offline {diff:.1e}")
+    print(
+        f"loop: {player.count} messages sent, resets {est.assembler.counts['resets']}, "
+        f"{len(published)} estimates, pass 1 == pass 2, vs offline {diff:.1e}"
+    )
 
 
 def real_layout_bag(tmp_path):
     """A flight recorded as a real vehicle's would be: sensor_msgs/Imu on /imu/data (rates and
     specific force, no orientation) and a navigation solution as nav_msgs/Odometry on /odom."""
-    from reentry_estimator.bag.writer import BagWriter
     from ros_fixtures import flight_messages
+
+    from reentry_estimator.bag.writer import BagWriter
+
     bag = tmp_path / "real_layout"
     with BagWriter(bag) as out:
         out.add_topic("/imu/data", "sensor_msgs/msg/Imu")
@@ -706,22 +861,31 @@ def test_a_real_recording_layout_gives_the_same_estimates_offline_and_through_th
     """Imu + Odometry, remapped onto the inputs: the flight form needs nothing else, `estimate`
     gives our own layout's numbers, and player -> estimator (velocity_type Odometry) gives estimate's."""
     from reentry_estimator.nodes.estimator import EstimatorNode
+
     bag = real_layout_bag(tmp_path)
     params = load_params(CONFIG / "table1.yaml", CONFIG / "estimator.yaml")
     cfg, inputs = read_estimator(params), read_assembler(params)
     ours = tmp_path / "ours"
     from reentry_estimator import cli
+
     assert cli.main(["simulate", "--out", str(ours)]) == 0
     reference = estimate_bag(ours, cfg, inputs, keep=True).runs[0].estimates
     offline = estimate_bag(bag, cfg, inputs, remaps=["/imu/data:=/imu", "/odom:=/velocity"], keep=True)
     assert offline.topics == {"rates": "/imu/data", "velocity": "/odom"}
-    assert [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in offline.runs[0].estimates] == \
-        [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in reference]
+    assert [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in offline.runs[0].estimates] == [
+        (e.stamp, e.coefficients, e.coefficient_sigmas) for e in reference
+    ]
     g = Graph()
     try:
-        est = g.node(EstimatorNode, node_name="est_real", parameter_overrides=[
-            Parameter("use_sim_time", value=True), Parameter("estimator_node.velocity_type", value="Odometry")],
-            cli_args=["--ros-args", "-r", "imu:=/imu/data", "-r", "velocity:=/odom"])
+        est = g.node(
+            EstimatorNode,
+            node_name="est_real",
+            parameter_overrides=[
+                Parameter("use_sim_time", value=True),
+                Parameter("estimator_node.velocity_type", value="Odometry"),
+            ],
+            cli_args=["--ros-args", "-r", "imu:=/imu/data", "-r", "velocity:=/odom"],
+        )
         rec = g.node(Recorder, estimate_topics("/"))
         g.spin_until(lambda: est.pub_coefficients.get_subscription_count() > 0, 10.0, "the recorder")
         player = player_node(g, bag, clock_subscribers=1, rate=0.0, wait_for_subscribers=2)

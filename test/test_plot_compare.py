@@ -5,21 +5,20 @@ they are read by name.
 """
 
 import csv
-import math
 
 import numpy as np
 import pytest
+from test_plots import PNG, assert_axes_complete, assert_tf_line, by_label
 
 from reentry_estimator import cli, plot_compare
 from reentry_estimator.plot import STYLES, plot_overlay
-from test_plots import PNG, assert_axes_complete, assert_tf_line, by_label
 
 N = 100
 DT = 0.02
 NAMES = ("cx", "cl", "cm_alpha", "bias_ax")
 TRUTH = {"cx": -0.06, "cl": 0.0, "cm_alpha": -0.7, "bias_ax": 0.0}
 IDENTIFIED_FROM = {"cx": 0.5, "cl": 0.06, "cm_alpha": 0.2, "bias_ax": 1.0}
-HELD_UNTIL = 0.1               # cm_alpha_updated 0 before: the incidence not resolved
+HELD_UNTIL = 0.1  # cm_alpha_updated 0 before: the incidence not resolved
 CORR = np.array([[1.0, 0.2, -0.5, 0.9], [0.2, 1.0, 0.1, 0.0], [-0.5, 0.1, 1.0, -0.3], [0.9, 0.0, -0.3, 1.0]])
 CN_ALPHA = 4.0
 
@@ -29,9 +28,16 @@ def run_columns(scale, tf, offset=0.0):
     over ``scale`` (CN_alpha for the ratio model's parameters, 1 for the K-model), converged from tf on."""
     t = DT * np.arange(1, N + 1)
     decay = np.exp(-t / 0.1)
-    cols = {"run": np.ones(N), "stamp_ns": (t * 1e9).astype(int), "t_s": t, "k": np.arange(1, N + 1),
-            "converged": (t >= tf - 1e-9).astype(int), "level": ["OK"] * N, "message": ["converged: cm_alpha"] * N,
-            "cm_alpha_updated": (t >= HELD_UNTIL - 1e-9).astype(int)}
+    cols = {
+        "run": np.ones(N),
+        "stamp_ns": (t * 1e9).astype(int),
+        "t_s": t,
+        "k": np.arange(1, N + 1),
+        "converged": (t >= tf - 1e-9).astype(int),
+        "level": ["OK"] * N,
+        "message": ["converged: cm_alpha"] * N,
+        "cm_alpha_updated": (t >= HELD_UNTIL - 1e-9).astype(int),
+    }
     for name in NAMES:
         value = TRUTH[name] + offset + 0.3 * decay * np.cos(20 * t)
         sigma = 0.25 * decay + 1e-3
@@ -47,7 +53,7 @@ def run_columns(scale, tf, offset=0.0):
 
 
 def write_csv(path, cols):
-    names = list(reversed(cols))                  # not cli.HISTORY_COLUMNS' order: read by name
+    names = list(reversed(cols))  # not cli.HISTORY_COLUMNS' order: read by name
     with open(path, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(names)
@@ -59,8 +65,10 @@ def write_csv(path, cols):
 def csvs(tmp_path):
     (tmp_path / "ratio").mkdir()
     (tmp_path / "kelsey").mkdir()
-    return (write_csv(tmp_path / "ratio" / "estimates.csv", run_columns(CN_ALPHA, 0.48)),
-            write_csv(tmp_path / "kelsey" / "estimates.csv", run_columns(1.0, 0.44, offset=1e-3)))
+    return (
+        write_csv(tmp_path / "ratio" / "estimates.csv", run_columns(CN_ALPHA, 0.48)),
+        write_csv(tmp_path / "kelsey" / "estimates.csv", run_columns(1.0, 0.44, offset=1e-3)),
+    )
 
 
 def test_overlay_of_two_models(tmp_path, csvs):
@@ -81,7 +89,7 @@ def test_overlay_of_two_models(tmp_path, csvs):
         # eps in Cm_alpha's unit for both: the ratio model's parameter step times CN_alpha.
         eps = next(li for li in axes["eps Cm_alpha"].get_lines() if li.get_label() == f"{label}: eps")
         assert eps.get_ydata() == pytest.approx(step, abs=1e-12)
-    assert axes["Cm_alpha zoom"].get_xlim()[0] == pytest.approx(0.48)          # the latest Tf
+    assert axes["Cm_alpha zoom"].get_xlim()[0] == pytest.approx(0.48)  # the latest Tf
 
 
 def test_parameters_figure(tmp_path, csvs):
@@ -91,7 +99,8 @@ def test_parameters_figure(tmp_path, csvs):
     axes = by_label(fig)
     assert_axes_complete(fig, [axes[n] for n in NAMES])
     assert set(axes) == set(NAMES) | {f"correlation {m}" for m in ("ratio", "kelsey")} | {
-        f"correlation {m} scale" for m in ("ratio", "kelsey")}
+        f"correlation {m} scale" for m in ("ratio", "kelsey")
+    }
     units = {"cx": "-", "cl": "-", "cm_alpha": "1/rad", "bias_ax": "m/s^2"}
     t0 = DT
     for name in NAMES:
@@ -102,8 +111,11 @@ def test_parameters_figure(tmp_path, csvs):
         for label in ("ratio", "kelsey"):
             names = [li.get_label() for li in ax.get_lines()]
             assert label in names
-            spans = {p.get_label(): (p.get_x(), p.get_x() + p.get_width()) for p in ax.patches
-                     if p.get_label().startswith(label)}
+            spans = {
+                p.get_label(): (p.get_x(), p.get_x() + p.get_width())
+                for p in ax.patches
+                if p.get_label().startswith(label)
+            }
             # Not identified from the first sample to the first identified one; held (hatched)
             # only where an incidence coefficient is: cm_alpha, before the incidence is resolved.
             assert spans[f"{label}: not identified"] == pytest.approx((t0, IDENTIFIED_FROM[name]))
@@ -132,18 +144,26 @@ def test_held_tf_only_when_the_flag_held_to_the_end():
 
 def test_plot_command(tmp_path, csvs, capsys):
     out, parameters = tmp_path / "figs" / "compare.png", tmp_path / "figs" / "parameters.png"
-    code = cli.main(["plot", *map(str, csvs), "--out", str(out), "--parameters", str(parameters),
-                     "--truth"])
+    code = cli.main(["plot", *map(str, csvs), "--out", str(out), "--parameters", str(parameters), "--truth"])
     assert code == 0, capsys.readouterr().err
     assert out.read_bytes()[:8] == PNG and parameters.read_bytes()[:8] == PNG
     assert capsys.readouterr().out.strip() == f"wrote {out}, {parameters}"
 
 
-@pytest.mark.parametrize("damage, words", [
-    (lambda rows: [[c for c in row if c != "cm_alpha_sigma"] for row in rows[:1]] + rows[1:],
-     "no column cm_alpha_sigma"),
-    (lambda rows: rows[:5] + [[("x" if name == "t_s" else c) for name, c in zip(rows[0], rows[5])]] + rows[6:],
-     "line 6, column t_s: 'x' is not a number")], ids=("missing column", "not a number"))
+@pytest.mark.parametrize(
+    "damage, words",
+    [
+        (
+            lambda rows: [[c for c in row if c != "cm_alpha_sigma"] for row in rows[:1]] + rows[1:],
+            "no column cm_alpha_sigma",
+        ),
+        (
+            lambda rows: rows[:5] + [[("x" if name == "t_s" else c) for name, c in zip(rows[0], rows[5])]] + rows[6:],
+            "line 6, column t_s: 'x' is not a number",
+        ),
+    ],
+    ids=("missing column", "not a number"),
+)
 def test_plot_command_names_what_is_wrong(tmp_path, csvs, capsys, damage, words):
     with open(csvs[1], newline="", encoding="utf-8") as handle:
         rows = list(csv.reader(handle))

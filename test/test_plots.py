@@ -18,8 +18,8 @@ from reentry_estimator import plot, plot_montecarlo
 from reentry_estimator.core.montecarlo import RUN_COLUMNS, band
 
 PNG = b"\x89PNG\r\n\x1a\n"
-UNIT = re.compile(r"\(([^()]+)\)\s*$")          # "... (1/rad)", "... (-)", "... (s)"
-TRUTH = (0.0, -0.7)                              # (Cl, Cm_alpha), as config/table1.yaml
+UNIT = re.compile(r"\(([^()]+)\)\s*$")  # "... (1/rad)", "... (-)", "... (s)"
+TRUTH = (0.0, -0.7)  # (Cl, Cm_alpha), as config/table1.yaml
 N = 101
 DT = 0.02
 TF = 0.44
@@ -31,10 +31,14 @@ def estimate(k, cn_alpha=1.0, offset=0.0):
     decay = math.exp(-t / 0.1)
     coefficients = (TRUTH[0] + 0.01 * decay + offset, TRUTH[1] + 0.3 * decay * math.cos(20 * t) + offset)
     sigmas = (5e-3 * decay + 4e-6, 0.25 * decay + 6e-4)
-    return SimpleNamespace(t=t, coefficients=coefficients, coefficient_sigmas=sigmas,
-                           parameters=tuple(c / cn_alpha for c in coefficients),
-                           parameter_sigmas=tuple(s / cn_alpha for s in sigmas),
-                           eps=(-0.02 * decay / cn_alpha, 0.03 * decay / cn_alpha))
+    return SimpleNamespace(
+        t=t,
+        coefficients=coefficients,
+        coefficient_sigmas=sigmas,
+        parameters=tuple(c / cn_alpha for c in coefficients),
+        parameter_sigmas=tuple(s / cn_alpha for s in sigmas),
+        eps=(-0.02 * decay / cn_alpha, 0.03 * decay / cn_alpha),
+    )
 
 
 def history(smoothed=False, cn_alpha=1.0):
@@ -53,8 +57,10 @@ def labelled_ticks(axis):
     the axis' own locator and formatter (major and minor) at its final view limits."""
     lo, hi = sorted(axis.get_view_interval())
     labelled = {}
-    for locator, formatter in ((axis.get_major_locator(), axis.get_major_formatter()),
-                               (axis.get_minor_locator(), axis.get_minor_formatter())):
+    for locator, formatter in (
+        (axis.get_major_locator(), axis.get_major_formatter()),
+        (axis.get_minor_locator(), axis.get_minor_formatter()),
+    ):
         locs = [x for x in locator() if lo - 1e-9 * abs(hi - lo) <= x <= hi + 1e-9 * abs(hi - lo)]
         formatter.set_locs(locs)
         labelled.update({x: text for x, text in zip(locs, formatter.format_ticks(locs)) if text.strip()})
@@ -62,7 +68,7 @@ def labelled_ticks(axis):
 
 
 def tick_number(text):
-    return float(text.replace("\u2212", "-"))       # matplotlib writes a minus as U+2212
+    return float(text.replace("\u2212", "-"))  # matplotlib writes a minus as U+2212
 
 
 def assert_axes_complete(fig, axes=None):
@@ -89,14 +95,19 @@ def assert_axes_complete(fig, axes=None):
             if axis.get_scale() == "log" or "taken as known" not in ax.get_title():
                 for x, text in labelled.items():
                     assert tick_number(text) == pytest.approx(x, rel=1e-5, abs=1e-12 * max(map(abs, labelled))), (
-                        f"axis {name!r}: label {text!r} at {x}")
+                        f"axis {name!r}: label {text!r} at {x}"
+                    )
 
 
 def assert_tf_line(ax, tf):
     """A vertical line at x = tf, in data coordinates, inside the axis' own view."""
-    lines = [line for line in ax.get_lines() if len(line.get_xdata()) == 2 and
-             line.get_xdata()[0] == line.get_xdata()[1] and
-             line.get_transform().contains_branch_seperately(ax.transData)[0]]    # x in data coordinates
+    lines = [
+        line
+        for line in ax.get_lines()
+        if len(line.get_xdata()) == 2
+        and line.get_xdata()[0] == line.get_xdata()[1]
+        and line.get_transform().contains_branch_seperately(ax.transData)[0]
+    ]  # x in data coordinates
     assert any(line.get_xdata()[0] == pytest.approx(tf) for line in lines), f"axis {ax.get_label()!r}: no Tf line"
     lo, hi = ax.get_xlim()
     assert lo <= tf <= hi, f"axis {ax.get_label()!r}: Tf {tf} outside its view {lo}..{hi}"
@@ -114,8 +125,16 @@ def test_plot_history_units_grid_and_zoom(tmp_path, smoothed):
     assert path.read_bytes()[:8] == PNG
     assert_axes_complete(fig)
     axes = by_label(fig)
-    assert set(axes) == {"Cm_alpha", "Cm_alpha zoom", "eps Cm_alpha", "sigma Cm_alpha",
-                         "Cl", "Cl zoom", "eps Cl", "sigma Cl"}
+    assert set(axes) == {
+        "Cm_alpha",
+        "Cm_alpha zoom",
+        "eps Cm_alpha",
+        "sigma Cm_alpha",
+        "Cl",
+        "Cl zoom",
+        "eps Cl",
+        "sigma Cl",
+    }
     for name, unit in (("Cm_alpha", "1/rad"), ("Cl", "-")):
         for panel in (name, f"{name} zoom", f"eps {name}", f"sigma {name}"):
             assert UNIT.search(axes[panel].get_ylabel()).group(1) == unit, panel
@@ -176,6 +195,7 @@ def test_plot_history_of_a_known_cl(tmp_path, smoothed):
     """Cl taken as known (its value, sigma 0, as the Estimate gives it): a linear sigma axis that
     says so, no warning of a log scale without positive values, Cm_alpha's as ever."""
     import warnings
+
     h = plot.History()
     for k in range(N):
         known = SimpleNamespace(**{**vars(estimate(k)), "coefficient_sigmas": (0.0, estimate(k).coefficient_sigmas[1])})
@@ -207,13 +227,32 @@ def mc_rows(runs=3, tf=(0.4, 0.5, None)):
             decay = math.exp(-t / 0.1)
             sigma = 0.25 * decay + 6e-4
             row = dict.fromkeys(RUN_COLUMNS, 0.0)
-            row.update(run=run, seed=run, model="ratio", t_s=t, cm_alpha_true=TRUTH[1], cl_true=TRUTH[0],
-                       cm_alpha=TRUTH[1] + (run - 2) * 0.5 * sigma, cm_alpha_sigma=sigma, cl=0.0, cl_sigma=1e-4,
-                       nis=math.nan if k == 0 else 8.0 + run, nis_dof=0 if k == 0 else 9,
-                       nees_cm_alpha=0.8 + 0.1 * run, nees_state=9.0 + run, nees_dof=10, converged=False,
-                       excited=True, k=k, tf_s=tf[run - 1], cm_alpha_smoothed=TRUTH[1],
-                       cm_alpha_smoothed_sigma=6e-4, nees_cm_alpha_smoothed=1.0, nees_state_smoothed=10.0,
-                       smoothed_sigma_le_filter=True)
+            row.update(
+                run=run,
+                seed=run,
+                model="ratio",
+                t_s=t,
+                cm_alpha_true=TRUTH[1],
+                cl_true=TRUTH[0],
+                cm_alpha=TRUTH[1] + (run - 2) * 0.5 * sigma,
+                cm_alpha_sigma=sigma,
+                cl=0.0,
+                cl_sigma=1e-4,
+                nis=math.nan if k == 0 else 8.0 + run,
+                nis_dof=0 if k == 0 else 9,
+                nees_cm_alpha=0.8 + 0.1 * run,
+                nees_state=9.0 + run,
+                nees_dof=10,
+                converged=False,
+                excited=True,
+                k=k,
+                tf_s=tf[run - 1],
+                cm_alpha_smoothed=TRUTH[1],
+                cm_alpha_smoothed_sigma=6e-4,
+                nees_cm_alpha_smoothed=1.0,
+                nees_state_smoothed=10.0,
+                smoothed_sigma_le_filter=True,
+            )
             rows.append(row)
     return rows
 
@@ -229,7 +268,7 @@ def test_montecarlo_histories_units_grid_and_zoom(tmp_path):
     for ax in axes.values():
         assert ax.get_ylabel() == "Cm_alpha (1/rad)" and ax.get_xlabel() == "t (s)"
     zoom, full = axes["Cm_alpha zoom"], axes["Cm_alpha"]
-    assert zoom.get_xlim() == pytest.approx((0.45, rows[-1]["t_s"]))      # median Tf of the converged runs
+    assert zoom.get_xlim() == pytest.approx((0.45, rows[-1]["t_s"]))  # median Tf of the converged runs
     lo, hi = zoom.get_ylim()
     assert lo < TRUTH[1] < hi and (hi - lo) < 0.2 * (full.get_ylim()[1] - full.get_ylim()[0])
 
@@ -266,7 +305,7 @@ def test_montecarlo_consistency_reads_the_band_limits(tmp_path):
     assert_axes_complete(fig)
     axis = by_label(fig)["NEES Cm_alpha"].yaxis
     marks = sorted(labelled_ticks(axis))
-    lo, hi = band(100, 100)        # the band of 100 runs of 1 dof: ~0.74 .. 1.30
+    lo, hi = band(100, 100)  # the band of 100 runs of 1 dof: ~0.74 .. 1.30
     assert max(np.diff(marks)) <= 0.1 + 1e-12, marks
     for limit in (lo, hi):
         assert min(abs(x - limit) for x in marks) <= 0.1, (limit, marks)
@@ -276,6 +315,7 @@ def test_montecarlo_consistency_reads_the_band_limits(tmp_path):
 def test_readable_log_locator_labels_any_span(seed):
     """Over spans from 1.01 to 10^9, MIN_LABELS ticks or more fall in view, with distinct labels."""
     from matplotlib.figure import Figure
+
     rng = np.random.default_rng(seed)
     ax = Figure().subplots()
     ax.plot([1e-6, 1e6], [1e-6, 1e6])

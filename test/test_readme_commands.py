@@ -31,7 +31,14 @@ def test_a_printed_python_command_names_an_interpreter_of_the_set_up(env, interp
         # As printed, from the clone, with a PATH that holds no Python of the set-up.
         variables = dict(item.split("=", 1) for item in env)
         run_env = {"HOME": os.environ.get("HOME", "/"), "PATH": "/usr/bin:/bin", **variables}
-        r = subprocess.run([interpreter, *shlex.split(target), "--help"], cwd=REPO, env=run_env,
-                           stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [interpreter, *shlex.split(target), "--help"],
+            cwd=REPO,
+            env=run_env,
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         assert r.stdout.startswith("usage:"), r.stdout

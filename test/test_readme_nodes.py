@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_fixtures import Graph, Recorder, estimate_topics, published_estimates
 
 from reentry_estimator import cli
 from reentry_estimator.core.assembler import read_assembler
@@ -20,9 +22,6 @@ from reentry_estimator.core.case import read_estimator
 from reentry_estimator.core.params import load_params
 from reentry_estimator.executables import find_executable
 from reentry_estimator.offline import estimate_bag
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-from ros_fixtures import Graph, Recorder, estimate_topics, published_estimates
 
 HISTORY = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -58,21 +57,34 @@ def test_the_readme_commands_in_either_order_give_the_whole_flight(first, offlin
     procs = []
     try:
         env = dict(__import__("os").environ, ROS_DOMAIN_ID=str(g.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-        rec = g.node(Recorder, estimate_topics("/"), qos=HISTORY)   # however late it matches, it hears all
+        rec = g.node(Recorder, estimate_topics("/"), qos=HISTORY)  # however late it matches, it hears all
         for name in (first, second):
-            procs.append(subprocess.Popen(commands[name], cwd=REPO, env=env, stdin=subprocess.DEVNULL,
-                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+            procs.append(
+                subprocess.Popen(
+                    commands[name],
+                    cwd=REPO,
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    text=True,
+                )
+            )
             if name == first:
-                time.sleep(3.0)                           # as the README user would
+                time.sleep(3.0)  # as the README user would
         n = len(offline_flight.estimates)
-        g.spin_until(lambda: all(rec.count(t) >= n for t in rec.msgs), 30.0,
-                     lambda: f"{n} estimates on every topic (have {[rec.count(t) for t in rec.msgs]})")
+        g.spin_until(
+            lambda: all(rec.count(t) >= n for t in rec.msgs),
+            30.0,
+            lambda: f"{n} estimates on every topic (have {[rec.count(t) for t in rec.msgs]})",
+        )
         sim = procs[[first, second].index("simulator")]
         assert sim.wait(timeout=30) == 0
         published = published_estimates(rec, "/")
         assert len(published) == n
-        assert [(p[0], p[1][:2], p[2][:2]) for p in published] == \
-            [(e.stamp, e.coefficients, e.coefficient_sigmas) for e in offline_flight.estimates]
+        assert [(p[0], p[1][:2], p[2][:2]) for p in published] == [
+            (e.stamp, e.coefficients, e.coefficient_sigmas) for e in offline_flight.estimates
+        ]
     finally:
         for p in procs:
             if p.poll() is None:
@@ -94,11 +106,15 @@ def test_the_readme_table_lists_what_the_estimator_publishes():
     """Every topic the estimator node publishes is in the README's table with its type, and
     every estimator topic of the table is published (the service aside)."""
     from ros_fixtures import estimator_node
+
     g = Graph()
     try:
         est = estimator_node(g)
-        published = {name: kinds for name, kinds in est.get_publisher_names_and_types_by_node(est.get_name(), "/")
-                     if name not in ("/rosout", "/parameter_events")}
+        published = {
+            name: kinds
+            for name, kinds in est.get_publisher_names_and_types_by_node(est.get_name(), "/")
+            if name not in ("/rosout", "/parameter_events")
+        }
         table = {("/" + n).replace("//", "/"): t for n, t in readme_topics("estimator").items() if n != "~/reset"}
         assert {n: [t.replace("/", "/msg/")] for n, t in table.items()} == published
         assert {"/estimate/ratios", "/estimate/ratio_sigmas"} <= set(published)

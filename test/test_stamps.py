@@ -16,25 +16,35 @@ import functools
 import re
 
 import pytest
-
-from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import (Feeder, Recorder, convert, estimate_topics, estimator_cfg, estimator_node,
-                          expected_estimates, file_params, flight_messages, published_estimates,
-                          samples_from_messages)
 from rclpy.logging import LoggingSeverity
+from ros_fixtures import (  # noqa: F401 - the fixtures
+    Feeder,
+    Recorder,
+    convert,
+    estimate_topics,
+    estimator_cfg,
+    estimator_node,
+    expected_estimates,
+    file_params,
+    flight_messages,
+    graph,
+    make_graph,
+    published_estimates,
+    samples_from_messages,
+)
 
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.assembler import read_assembler
 from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.offline import estimate_bag
 
-K = 50                                  # the spoilt sample, mid-flight
-SHIFTS = {"1e6 s ahead": 1_000_000 * 10 ** 9, "1 s old": -10 ** 9}
-TOPICS = ("imu", "velocity")            # the flight form's inputs
+K = 50  # the spoilt sample, mid-flight
+SHIFTS = {"1e6 s ahead": 1_000_000 * 10**9, "1 s old": -(10**9)}
+TOPICS = ("imu", "velocity")  # the flight form's inputs
 CASES = [(topic, shift) for topic in TOPICS for shift in SHIFTS]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def clean():
     return flight_messages()
 
@@ -84,7 +94,7 @@ def test_one_far_stamp_in_a_bag_is_one_outlier(tmp_path, topic, shift):
     whole = reference()[-1][0]
     for a, b, s in zip(run.last.values, whole.values, whole.sigmas):
         assert abs(a - b) < 0.2 * s, (a, b, s)
-    assert run.last.t == whole.t and run.tf is not None    # t counted from the flight's first sample
+    assert run.last.t == whole.t and run.tf is not None  # t counted from the flight's first sample
 
 
 def test_the_flight_twice_in_a_bag_is_two_flights(tmp_path):
@@ -106,20 +116,27 @@ def rig(g, **params):
 def fly(g, est, rec, feed, msgs, estimates):
     for m in msgs:
         feed.publish_sample(m, skip=("lateral_acceleration", "altitude"))
-    g.spin_until(lambda: rec.count("/estimate/state") >= estimates, 30.0,
-                 lambda: f"{estimates} estimates (have {rec.count('/estimate/state')}, counts {est.assembler.counts})")
+    g.spin_until(
+        lambda: rec.count("/estimate/state") >= estimates,
+        30.0,
+        lambda: f"{estimates} estimates (have {rec.count('/estimate/state')}, counts {est.assembler.counts})",
+    )
 
 
 @pytest.mark.parametrize("topic, shift", CASES)
 def test_one_far_stamp_through_the_node_is_one_outlier(graph, capfd, topic, shift):
-    est, rec, feed = rig(graph, estimator_node__diagnostics__period=0.001)   # every timer tick
+    est, rec, feed = rig(graph, estimator_node__diagnostics__period=0.001)  # every timer tick
     fly(graph, est, rec, feed, spoilt(topic, shift), len(clean()) - 2)
 
     def diagnostics():
         msgs = rec.msgs["/diagnostics"]
         return {kv.key: kv.value for kv in msgs[-1].status[0].values} if msgs else {}
-    graph.spin_until(lambda: diagnostics().get("samples used") == str(len(clean()) - 1), 10.0,
-                     lambda: f"/diagnostics of the whole flight (newest {diagnostics()})")
+
+    graph.spin_until(
+        lambda: diagnostics().get("samples used") == str(len(clean()) - 1),
+        10.0,
+        lambda: f"/diagnostics of the whole flight (newest {diagnostics()})",
+    )
     d = diagnostics()
     assert (d["dropped stamp"], d["resets"], d["dropped incomplete"], d["converged"]) == ("1", "0", "1", "True"), d
     ref = reference(skip=(K,))
@@ -137,7 +154,7 @@ def test_debug_logs_say_what_became_of_every_input_and_sample(graph, capfd):
     every sample's use with its NIS and a rejected one with why. Without DEBUG, none of that."""
     msgs = spoilt("imu", "1 s old")
     bad = msgs[70]["velocity"].twist.twist.linear
-    bad.x = 0.0                                      # u = 0: rejected as implausible
+    bad.x = 0.0  # u = 0: rejected as implausible
     est, rec, feed = rig(graph)
     est.get_logger().set_level(LoggingSeverity.DEBUG)
     fly(graph, est, rec, feed, msgs, len(clean()) - 3)
@@ -146,16 +163,17 @@ def test_debug_logs_say_what_became_of_every_input_and_sample(graph, capfd):
     debug = [line for line in err.splitlines() if line.startswith("[DEBUG]") and "[est_ratio]" in line]
     stamp = convert.from_time(msgs[K]["imu"].header.stamp) * 1e-9
     assert sum(" input 'imu' stamp " in line for line in debug) == len(clean()), err
-    assert sum(" input 'velocity' stamp " in line and line.endswith(": accepted") for line in debug) \
-        == len(clean()), err
+    assert sum(" input 'velocity' stamp " in line and line.endswith(": accepted") for line in debug) == len(clean()), (
+        err
+    )
     assert any(f"input 'imu' stamp {stamp:.6f} s: held (far from its topic's stream" in line for line in debug)
     assert any(f"dropped a message on 'imu' stamped {stamp:.6f} s, -0.98 s from its stream" in line for line in debug)
     used = [line for line in debug if re.search(r"sample \d+\.\d{6} s used: NIS [0-9.e+-]+ \(\d+ dof\)", line)]
-    assert len(used) == len(clean()) - 3, err      # all but the first, the incomplete and the rejected
+    assert len(used) == len(clean()) - 3, err  # all but the first, the incomplete and the rejected
     s70 = convert.from_time(msgs[70]["imu"].header.stamp) * 1e-9
     assert any(f"sample {s70:.6f} s rejected: " in line and "u = 0.0 m/s, not > 0" in line for line in debug), err
     est.get_logger().set_level(LoggingSeverity.INFO)
-    fly(graph, est, rec, feed, msgs[:5], len(clean()) - 3 + 4)   # time went back: a new flight
+    fly(graph, est, rec, feed, msgs[:5], len(clean()) - 3 + 4)  # time went back: a new flight
     assert "[DEBUG]" not in capfd.readouterr().err
 
 
@@ -168,13 +186,18 @@ def test_a_replay_paused_after_its_first_message_is_still_a_new_flight(graph, ca
     n = len(clean()) - 1
     fly(graph, est, rec, feed, clean(), n)
     fly(graph, est, rec, feed, clean()[:1], n)
-    graph.spin_until(lambda: est.inputs_taken == 2 * (n + 2) and est._quiet_ticks >= 2, 10.0,
-                     "the node to give up waiting after the second pass's first message")
+    graph.spin_until(
+        lambda: est.inputs_taken == 2 * (n + 2) and est._quiet_ticks >= 2,
+        10.0,
+        "the node to give up waiting after the second pass's first message",
+    )
     assert est.assembler.held == 2
     fly(graph, est, rec, feed, clean()[1:], 2 * n)
     c = est.assembler.counts
     assert (c["resets"], c["stamp"], c["incomplete"]) == (1, 0, 0), c
     published = published_estimates(rec, "/")
     assert published[n:] == published[:n] == expected_estimates(reference(), reference()[0][0].layout.cn_alpha)
-    assert "time went back on 'imu' (stamp 0.020000 s, -1.98 s from the last sample at 2.000000 s): a new run" \
+    assert (
+        "time went back on 'imu' (stamp 0.020000 s, -1.98 s from the last sample at 2.000000 s): a new run"
         in capfd.readouterr().err
+    )

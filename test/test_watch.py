@@ -8,13 +8,21 @@ import os
 import subprocess
 
 import pytest
+from ros_fixtures import (  # noqa: F401 - the fixtures
+    Feeder,
+    estimator_cfg,
+    estimator_node,
+    feed_topics,
+    flight_messages,
+    graph,
+    make_graph,
+    offline,
+    samples_from_messages,
+)
 
-from ros_fixtures import graph, make_graph  # noqa: F401 - the fixtures
-from ros_fixtures import Feeder, estimator_cfg, estimator_node, feed_topics, flight_messages, offline, \
-    samples_from_messages
 from reentry_estimator.nodes.watch import HEADER, Watch
 
-PERIOD = 0.3      # s: 0.02, 0.32, ... 1.82 are due, the final 2.000 is not
+PERIOD = 0.3  # s: 0.02, 0.32, ... 1.82 are due, the final 2.000 is not
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +35,12 @@ def flight():
 
 def estimator(graph):
     # A status every tick (diagnostics.period 1 ms): many of them among the estimates.
-    return estimator_node(graph, namespace="ratio", estimator_node__diagnostics__period=0.001,
-                          estimator_node__diagnostics__stale_timeout=0.3)
+    return estimator_node(
+        graph,
+        namespace="ratio",
+        estimator_node__diagnostics__period=0.001,
+        estimator_node__diagnostics__stale_timeout=0.3,
+    )
 
 
 def fly(graph, est, msgs, paced=False):
@@ -49,18 +61,26 @@ def check(lines, by_time):
     rows = [line.split(None, 9) for line in lines[1:]]
     timed = [r for r in rows if r[0] != "-"]
     times = [float(r[0]) for r in timed]
-    assert times == sorted(times), text                              # stamp order
+    assert times == sorted(times), text  # stamp order
     assert times[0] == 0.02 and times[-1] == 2.0, text
-    assert not any("waiting for samples" in line for line in lines[lines.index(next(
-        line for line in lines[1:] if not line.startswith("       -"))):]), text
+    assert not any(
+        "waiting for samples" in line
+        for line in lines[lines.index(next(line for line in lines[1:] if not line.startswith("       -"))) :]
+    ), text
     stale = [i for i, r in enumerate(rows) if r[8] == "STALE"]
     assert len(stale) == 1 and rows[stale[0] - 1][0] == "2.000" and len(rows[stale[0] - 1]) == 9, text
-    level = "-"                                # the health published before each estimate
+    level = "-"  # the health published before each estimate
     for r in timed:
         e = by_time[r[0]]
         cx, cl, cma = (e.names.index(n) for n in ("cx", "cl", "cm_alpha"))
-        assert r[1:7] == [f"{e.ratios[cx]:.4g}", f"{e.ratios[cl]:.4g}", f"{e.ratios[cma]:.6g}",
-                          f"{e.ratio_sigmas[cma]:.2g}", f"{e.values[cma]:.6g}", f"{e.sigmas[cma]:.2g}"], (r, text)
+        assert r[1:7] == [
+            f"{e.ratios[cx]:.4g}",
+            f"{e.ratios[cl]:.4g}",
+            f"{e.ratios[cma]:.6g}",
+            f"{e.ratio_sigmas[cma]:.2g}",
+            f"{e.values[cma]:.6g}",
+            f"{e.sigmas[cma]:.2g}",
+        ], (r, text)
         if len(r) == 9:
             assert r[8] == level, (r, text)
         else:
@@ -86,8 +106,11 @@ def test_watch_joining_after_the_flight_prints_its_history_in_order_then_the_end
     msgs, by_time = flight
     est = estimator(graph)
     fly(graph, est, msgs)
-    graph.spin_until(lambda: est.inputs_stale(est.steady_ns()) and est.estimate is not None and
-                     est.estimate.k == 100, 30.0, "the estimator to see the data end")
+    graph.spin_until(
+        lambda: est.inputs_stale(est.steady_ns()) and est.estimate is not None and est.estimate.k == 100,
+        30.0,
+        "the estimator to see the data end",
+    )
     lines = []
     graph.node(Watch, namespace="ratio", period=PERIOD, emit=lines.append)
     graph.spin_until(lambda: any(" STALE " in line for line in lines), 30.0, "the watch to see the data end")
@@ -99,19 +122,37 @@ def test_the_command_shows_estimates_no_status_follows(graph):
     /diagnostics heard) are shown, in order, once none has come for QUIET_FLUSH s."""
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
     from reentry_estimator.executables import find_executable
     from reentry_estimator.messages import convert
     from reentry_estimator.nodes.watch import TOPICS
+
     source = graph.node(Node, "estimates_only", namespace="w")
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     pubs = [source.create_publisher(convert.Vector3Stamped, t, qos) for t in TOPICS.values()]
-    for k in (1, 2, 3):            # kept for the watch, which joins late (transient local)
+    for k in (1, 2, 3):  # kept for the watch, which joins late (transient local)
         for p in pubs:
             p.publish(convert.vector_message(k * 20_000_000, "base_link_frd", 0.1 * k, 0.2 * k, 0.3 * k))
     env = dict(os.environ, ROS_DOMAIN_ID=str(graph.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    run = subprocess.run([find_executable("reentry-estimator"), "watch", "--namespace", "w", "--period", "0",
-                          "--count", "3", "--timeout", "30"], env=env, stdin=subprocess.DEVNULL,
-                         capture_output=True, text=True, timeout=90)
+    run = subprocess.run(
+        [
+            find_executable("reentry-estimator"),
+            "watch",
+            "--namespace",
+            "w",
+            "--period",
+            "0",
+            "--count",
+            "3",
+            "--timeout",
+            "30",
+        ],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     lines = run.stdout.splitlines()
     assert lines[0] == HEADER and [line.split()[0] for line in lines[1:]] == ["0.020", "0.040", "0.060"], run.stdout

@@ -22,9 +22,9 @@ import functools
 import struct
 from collections import namedtuple
 
-_ENCAPSULATION = b"\x00\x01\x00\x00"    # CDR_LE, no options
-_ORIGIN = len(_ENCAPSULATION)           # CDR aligns relative to the end of the encapsulation header
-_HEADER = struct.Struct("<4siII")       # encapsulation, header.stamp.sec, .nanosec, frame_id length (NUL included)
+_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE, no options
+_ORIGIN = len(_ENCAPSULATION)  # CDR aligns relative to the end of the encapsulation header
+_HEADER = struct.Struct("<4siII")  # encapsulation, header.stamp.sec, .nanosec, frame_id length (NUL included)
 _LENGTH = struct.Struct("<I")
 
 Time = namedtuple("Time", "sec nanosec")
@@ -36,14 +36,17 @@ Pose = namedtuple("Pose", "position orientation")
 PoseWithCovariance = namedtuple("PoseWithCovariance", "pose covariance")
 Twist = namedtuple("Twist", "linear angular")
 TwistWithCovariance = namedtuple("TwistWithCovariance", "twist covariance")
-Imu = namedtuple("Imu", "header orientation orientation_covariance angular_velocity angular_velocity_covariance "
-                        "linear_acceleration linear_acceleration_covariance")
+Imu = namedtuple(
+    "Imu",
+    "header orientation orientation_covariance angular_velocity angular_velocity_covariance "
+    "linear_acceleration linear_acceleration_covariance",
+)
 TwistWithCovarianceStamped = namedtuple("TwistWithCovarianceStamped", "header twist")
 TwistStamped = namedtuple("TwistStamped", "header twist")
 Odometry = namedtuple("Odometry", "header child_frame_id pose twist")
 Vector3Stamped = namedtuple("Vector3Stamped", "header vector")
 PointStamped = namedtuple("PointStamped", "header point")
-_new = tuple.__new__     # a named tuple made from its fields' tuple: what _make does, without its call
+_new = tuple.__new__  # a named tuple made from its fields' tuple: what _make does, without its call
 
 
 def _text(data, start, end):
@@ -79,6 +82,7 @@ def _floats(count):
     def read(data, at):
         at += -(at - _ORIGIN) % 8
         return body.unpack_from(data, at) if len(data) == at + body.size else None
+
     return read
 
 
@@ -92,8 +96,18 @@ def _imu(data):
     d = header and _IMU(data, header[1])
     if not d:
         return None
-    return _new(Imu, (header[0], _new(Quaternion, d[0:4]), d[4:13], _new(Vector3, d[13:16]), d[16:25],
-                      _new(Vector3, d[25:28]), d[28:37]))
+    return _new(
+        Imu,
+        (
+            header[0],
+            _new(Quaternion, d[0:4]),
+            d[4:13],
+            _new(Vector3, d[13:16]),
+            d[16:25],
+            _new(Vector3, d[25:28]),
+            d[28:37],
+        ),
+    )
 
 
 def _twist(d):

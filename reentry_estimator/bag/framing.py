@@ -62,7 +62,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
-from mcap import stream_reader as mcap_compressors   # its optional zstandard and lz4.frame, None if absent
+from mcap import stream_reader as mcap_compressors  # its optional zstandard and lz4.frame, None if absent
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
@@ -72,18 +72,33 @@ from .errors import BagError, Fault, printable
 from .layout import readable_channels
 
 _MAGIC = b"\x89MCAP0\r\n"
-_RECORD = struct.Struct("<BQ")                  # opcode, length of the body
-_MESSAGE = struct.Struct("<HIQQ")               # channel id, sequence, log time, publish time
-_INDEX = struct.Struct("<HI")                   # a MessageIndex's channel id, length of its entries
-_MESSAGE_OPCODE = int(Opcode.MESSAGE)           # a plain int, compared once a record
+_RECORD = struct.Struct("<BQ")  # opcode, length of the body
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_INDEX = struct.Struct("<HI")  # a MessageIndex's channel id, length of its entries
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)  # a plain int, compared once a record
 _first, _second = operator.itemgetter(0), operator.itemgetter(1)
 # A Message record as it lies in a chunk: opcode, length, then _MESSAGE's fields; the data follows.
-_MESSAGE_RECORD = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                            ("log_time", "<u8"), ("publish_time", "<u8")])
-_FOOTER = struct.Struct("<BQQQI")               # opcode, length, summary_start, summary_offset_start, crc
+_MESSAGE_RECORD = np.dtype(
+    [
+        ("opcode", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary_start, summary_offset_start, crc
 _FOOTER_LENGTH = _FOOTER.size - _RECORD.size
-_PARSED = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk,
-           Opcode.CHUNK_INDEX: ChunkIndex, Opcode.STATISTICS: Statistics, Opcode.DATA_END: DataEnd}
+_PARSED = {
+    Opcode.HEADER: Header,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.CHUNK: Chunk,
+    Opcode.CHUNK_INDEX: ChunkIndex,
+    Opcode.STATISTICS: Statistics,
+    Opcode.DATA_END: DataEnd,
+}
 # A chunk is decompressed whole; a size beyond this is a damaged field, not a chunk to allocate.
 _MAX_CHUNK = 1 << 32
 _RECOVER_HINT = "was the recording interrupted? `mcap recover` can salvage what was written"
@@ -101,15 +116,15 @@ class FileInfo:
     path: Path
     size: int
     mtime_ns: int
-    channels: dict       # channel id -> _Channel, the readable ones
-    skipped: dict        # resolved topic -> why it cannot be read
-    records: tuple       # (schema id -> Schema, channel id -> Channel) as the summary has them
-    counts: dict         # channel id -> message count
+    channels: dict  # channel id -> _Channel, the readable ones
+    skipped: dict  # resolved topic -> why it cannot be read
+    records: tuple  # (schema id -> Schema, channel id -> Channel) as the summary has them
+    counts: dict  # channel id -> message count
     start: int
     end: int
-    chunks: tuple        # ChunkIndex records in log-time order, if they cover every chunk
-    data_end: int        # where the data section ends: the summary, or the footer
-    recovered: bool = False   # salvaged without its summary: the counts are what could be read
+    chunks: tuple  # ChunkIndex records in log-time order, if they cover every chunk
+    data_end: int  # where the data section ends: the summary, or the footer
+    recovered: bool = False  # salvaged without its summary: the counts are what could be read
 
     @property
     def message_count(self) -> int:
@@ -134,7 +149,7 @@ def parsing(path: Path, doing: str) -> Iterator[None]:
         raise BagError(f"{path}: corrupt MCAP file ({doing}): {fault}") from None
     except OSError as error:
         raise BagError(f"{path}: {doing}: {error.strerror or error}") from error
-    except Exception as error:   # a corrupt file fails a decompressor in arbitrary ways
+    except Exception as error:  # a corrupt file fails a decompressor in arbitrary ways
         raise BagError(f"{path}: corrupt MCAP file ({doing}): {_describe(error)}") from error
 
 
@@ -166,8 +181,7 @@ def _parse(opcode, body, where):
     try:
         return cls.read(_Exact(io.BytesIO(body)))
     except (EndOfFile, struct.error, UnicodeDecodeError) as error:
-        raise Fault(f"the {_opcode_name(opcode)} record at {where} is malformed "
-                     f"({_describe(error)})") from None
+        raise Fault(f"the {_opcode_name(opcode)} record at {where} is malformed ({_describe(error)})") from None
 
 
 # A MessageIndex record: its channel, and its entries' log times and offsets in the chunk (uint64 arrays).
@@ -191,11 +205,12 @@ def _message(view, at, length, where, wanted):
     for a channel not ``wanted`` (None: all are), which is framed and checked but not copied.
     ``where()`` names the place, made only for an error."""
     if length < _MESSAGE.size:
-        raise Fault(f"the Message record at {where()} is {length} bytes, shorter than its {_MESSAGE.size} "
-                     "bytes of fields")
+        raise Fault(
+            f"the Message record at {where()} is {length} bytes, shorter than its {_MESSAGE.size} bytes of fields"
+        )
     channel_id, _, log_time, publish_time = _MESSAGE.unpack_from(view, at)
     copy = wanted is None or channel_id in wanted
-    return channel_id, log_time, publish_time, bytes(view[at + _MESSAGE.size:at + length]) if copy else None
+    return channel_id, log_time, publish_time, bytes(view[at + _MESSAGE.size : at + length]) if copy else None
 
 
 def _records(handle, start, end, what):
@@ -211,8 +226,10 @@ def _records(handle, start, end, what):
         if opcode == 0:
             raise Fault(f"a record at byte {at} has opcode 0x00, which the MCAP format reserves")
         if length > end - at - _RECORD.size:
-            raise Fault(f"the {_opcode_name(opcode)} record at byte {at} claims {length} bytes, past the end "
-                         f"of {what} at byte {end}")
+            raise Fault(
+                f"the {_opcode_name(opcode)} record at byte {at} claims {length} bytes, past the end "
+                f"of {what} at byte {end}"
+            )
         body = handle.read(length)
         if len(body) != length:
             raise Fault(f"the {_opcode_name(opcode)} record at byte {at} is cut short by the end of the file")
@@ -229,15 +246,19 @@ def _footer(path, handle, size):
     footer_at = size - len(_MAGIC) - _FOOTER.size
     handle.seek(footer_at)
     tail = handle.read(_FOOTER.size + len(_MAGIC))
-    opcode, length, summary_start, _, crc = _FOOTER.unpack(tail[:_FOOTER.size])
-    if tail[_FOOTER.size:] != _MAGIC:
+    opcode, length, summary_start, _, crc = _FOOTER.unpack(tail[: _FOOTER.size])
+    if tail[_FOOTER.size :] != _MAGIC:
         raise BagError(f"{path}: truncated: it does not end with an MCAP footer ({_RECOVER_HINT})")
     if opcode != Opcode.FOOTER or length != _FOOTER_LENGTH:
-        raise BagError(f"{path}: corrupt MCAP file (reading the header and summary): no Footer record "
-                       "before its closing magic bytes")
+        raise BagError(
+            f"{path}: corrupt MCAP file (reading the header and summary): no Footer record "
+            "before its closing magic bytes"
+        )
     if summary_start and not len(_MAGIC) < summary_start <= footer_at:
-        raise BagError(f"{path}: corrupt MCAP file: its footer puts the summary at byte {summary_start}, "
-                       f"outside the file's {len(_MAGIC)}..{footer_at}")
+        raise BagError(
+            f"{path}: corrupt MCAP file: its footer puts the summary at byte {summary_start}, "
+            f"outside the file's {len(_MAGIC)}..{footer_at}"
+        )
     if crc:
         covered = summary_start or footer_at
         handle.seek(covered)
@@ -272,8 +293,11 @@ def _usable(schemas, channels, statistics):
     if statistics is None:
         return False
     counts = statistics.channel_message_counts
-    return (set(counts) <= set(channels) and sum(counts.values()) == statistics.message_count
-            and all(c.schema_id == 0 or c.schema_id in schemas for c in channels.values()))
+    return (
+        set(counts) <= set(channels)
+        and sum(counts.values()) == statistics.message_count
+        and all(c.schema_id == 0 or c.schema_id in schemas for c in channels.values())
+    )
 
 
 def _check_chunk_indexes(path, chunks, data_end):
@@ -282,8 +306,10 @@ def _check_chunk_indexes(path, chunks, data_end):
     for index in sorted(chunks, key=lambda c: c.chunk_start_offset):
         start, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
         if start < last_end or end + index.message_index_length > data_end:
-            raise BagError(f"{path}: corrupt MCAP summary: a chunk index points at bytes {start}..{end}, "
-                           f"overlapping another chunk or outside the data section ({len(_MAGIC)}..{data_end})")
+            raise BagError(
+                f"{path}: corrupt MCAP summary: a chunk index points at bytes {start}..{end}, "
+                f"overlapping another chunk or outside the data section ({len(_MAGIC)}..{data_end})"
+            )
         last_end = end + index.message_index_length
 
 
@@ -311,22 +337,41 @@ def _open_file(path, handle, stat, salvage):
         if first is None or first[1] != Opcode.HEADER:
             raise Fault("it does not begin with a Header record")
         _parse(first[1], first[2], f"byte {first[0]}")
-        schemas, channel_records, statistics, chunks = \
+        schemas, channel_records, statistics, chunks = (
             _summary(handle, summary_start, footer_at) if summary_start else ({}, {}, None, [])
+        )
     if not _usable(schemas, channel_records, statistics):
         return _scan(path, handle, stat, data_end, salvage)
     channels, skipped = readable_channels(channel_records, schemas)
     _check_chunk_indexes(path, chunks, data_end)
     indexed = statistics.chunk_count > 0 and len(chunks) == statistics.chunk_count
     order = tuple(sorted(chunks, key=lambda c: (c.message_start_time, c.chunk_start_offset))) if indexed else ()
-    return FileInfo(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (schemas, channel_records),
-                 dict(statistics.channel_message_counts), statistics.message_start_time,
-                 statistics.message_end_time, order, data_end)
+    return FileInfo(
+        path,
+        stat.st_size,
+        stat.st_mtime_ns,
+        channels,
+        skipped,
+        (schemas, channel_records),
+        dict(statistics.channel_message_counts),
+        statistics.message_start_time,
+        statistics.message_end_time,
+        order,
+        data_end,
+    )
 
 
 # Records that belong to the data section; any other ends it (the summary, or damage).
-_DATA_RECORDS = {int(Opcode.HEADER), int(Opcode.SCHEMA), int(Opcode.CHANNEL), int(Opcode.MESSAGE), int(Opcode.CHUNK),
-                 int(Opcode.MESSAGE_INDEX), int(Opcode.ATTACHMENT), int(Opcode.METADATA)}
+_DATA_RECORDS = {
+    int(Opcode.HEADER),
+    int(Opcode.SCHEMA),
+    int(Opcode.CHANNEL),
+    int(Opcode.MESSAGE),
+    int(Opcode.CHUNK),
+    int(Opcode.MESSAGE_INDEX),
+    int(Opcode.ATTACHMENT),
+    int(Opcode.METADATA),
+}
 
 
 def _recover(path, handle, stat, salvage, why):
@@ -354,8 +399,10 @@ def _recover(path, handle, stat, salvage, why):
             at += _RECORD.size + length
     if at == len(_MAGIC):
         raise BagError(f"{why}; nothing to recover: {stop}")
-    salvage(f"{why.replace(f' ({_RECOVER_HINT})', '')}; recovering: its data section read record by record up to "
-            f"{stop} (byte {at}), its summary ignored")
+    salvage(
+        f"{why.replace(f' ({_RECOVER_HINT})', '')}; recovering: its data section read record by record up to "
+        f"{stop} (byte {at}), its summary ignored"
+    )
     info = _scan(path, handle, stat, at, salvage)
     return FileInfo(**{**info.__dict__, "recovered": True})
 
@@ -371,8 +418,19 @@ def _scan(path, handle, stat, data_end, salvage):
             start = time if start is None else min(start, time)
             end = time if end is None else max(end, time)
     channels, skipped = readable_channels(scan.channel_records, scan.schemas)
-    return FileInfo(path, stat.st_size, stat.st_mtime_ns, channels, skipped, (scan.schemas, scan.channel_records),
-                 dict(counts), start or 0, end or 0, (), data_end)
+    return FileInfo(
+        path,
+        stat.st_size,
+        stat.st_mtime_ns,
+        channels,
+        skipped,
+        (scan.schemas, scan.channel_records),
+        dict(counts),
+        start or 0,
+        end or 0,
+        (),
+        data_end,
+    )
 
 
 class FilePass:
@@ -383,8 +441,9 @@ class FilePass:
     chunk, whose messages that check out are kept.
     """
 
-    def __init__(self, info: FileInfo, handle: BinaryIO, wanted: frozenset[int] | None,
-                 salvage: Salvage | None) -> None:
+    def __init__(
+        self, info: FileInfo, handle: BinaryIO, wanted: frozenset[int] | None, salvage: Salvage | None
+    ) -> None:
         self.info, self.handle, self.wanted, self.salvage = info, handle, wanted, salvage
         self.schemas, self.channel_records = (dict(r) for r in info.records)
         self.got: Counter[int] = Counter()
@@ -394,8 +453,9 @@ class FilePass:
         table = self.schemas if isinstance(record, Schema) else self.channel_records
         known = table.setdefault(record.id, record)
         if known != record:
-            raise Fault(f"the {type(record).__name__} record of id {record.id} at {where} differs from "
-                         "the one in the summary")
+            raise Fault(
+                f"the {type(record).__name__} record of id {record.id} at {where} differs from the one in the summary"
+            )
 
     def _keep(self, offsets, messages, where, notes=None):
         """The wanted ones of ``messages`` (found at ``offsets``), counted per channel; each must be on
@@ -404,14 +464,15 @@ class FilePass:
         if not records.keys() >= set(map(_first, messages)):
             if self.salvage is not None and notes is not None:
                 unknown = [m for m in messages if m[0] not in records]
-                notes.append(f"{len(unknown)} message(s) on channel ids the file does not define "
-                             f"({', '.join(map(str, sorted({m[0] for m in unknown})))}) dropped")
+                notes.append(
+                    f"{len(unknown)} message(s) on channel ids the file does not define "
+                    f"({', '.join(map(str, sorted({m[0] for m in unknown})))}) dropped"
+                )
                 messages = [m for m in messages if m[0] in records]
                 return self._keep(offsets, messages, where)
             offset, message = next((o, m) for o, m in zip(offsets, messages) if m[0] not in records)
-            raise Fault(f"a message at {where(offset)} is on channel id {message[0]}, which the file does "
-                         "not define")
-        kept = [m for m in messages if m[3] is not None]       # _message copied only the wanted ones
+            raise Fault(f"a message at {where(offset)} is on channel id {message[0]}, which the file does not define")
+        kept = [m for m in messages if m[3] is not None]  # _message copied only the wanted ones
         self.got.update(map(_first, kept))
         return kept
 
@@ -420,8 +481,14 @@ class FilePass:
             raise Fault(f"{where}: {fault}")
         self.salvage(f"{self.info.path}: damaged {where}: {fault}; {kept} of its messages kept")
 
-    def chunk(self, at: int, chunk: Chunk, message_indexes: dict[int, _MessageIndex] | None,
-              index: ChunkIndex | None = None, notes: list[str] | None = None) -> list[RawMessage]:
+    def chunk(
+        self,
+        at: int,
+        chunk: Chunk,
+        message_indexes: dict[int, _MessageIndex] | None,
+        index: ChunkIndex | None = None,
+        notes: list[str] | None = None,
+    ) -> list[RawMessage]:
         """(channel id, log time, publish time, data) of one chunk's wanted messages, in record order,
         after checking it against its chunk index and message indexes (channel -> _MessageIndex) where given.
 
@@ -433,10 +500,20 @@ class FilePass:
         if self.salvage is not None:
             return self._salvage_chunk(at, chunk, message_indexes, [] if notes is None else notes)
         if index is not None:
-            told = (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
-                    index.compressed_size)
-            found = (chunk.message_start_time, chunk.message_end_time, chunk.compression, chunk.uncompressed_size,
-                     len(chunk.data))
+            told = (
+                index.message_start_time,
+                index.message_end_time,
+                index.compression,
+                index.uncompressed_size,
+                index.compressed_size,
+            )
+            found = (
+                chunk.message_start_time,
+                chunk.message_end_time,
+                chunk.compression,
+                chunk.uncompressed_size,
+                len(chunk.data),
+            )
             if told != found:
                 self._damaged(where, "it does not match its chunk index (times, compression or sizes)", 0)
                 return []
@@ -445,7 +522,7 @@ class FilePass:
         except Fault as error:
             self._damaged(where, str(error), 0)
             return []
-        except Exception as error:   # a decompressor fails on bad bytes in arbitrary ways
+        except Exception as error:  # a decompressor fails on bad bytes in arbitrary ways
             self._damaged(where, f"cannot decompress it ({_describe(error)})", 0)
             return []
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
@@ -462,14 +539,20 @@ class FilePass:
                 listed.update(zip(itertools.repeat(m.channel_id), m.offsets.tolist(), m.log_times.tolist()))
             # The messages' keys are distinct (each its own offset): they are the listed ones if as
             # many and all listed.
-            if fault is None and not (len(listed) == len(offsets) and listed.issuperset(
-                    zip(map(_first, messages), offsets, map(_second, messages)))) \
-                    or any(m.channel_id != cid for cid, m in message_indexes.items()):
+            if (
+                fault is None
+                and not (
+                    len(listed) == len(offsets)
+                    and listed.issuperset(zip(map(_first, messages), offsets, map(_second, messages)))
+                )
+            ) or any(m.channel_id != cid for cid, m in message_indexes.items()):
                 fault = "its messages do not match its message index (channel, log time or place)"
             if fault is not None:
                 listed_here = [key in listed for key in zip(map(_first, messages), offsets, map(_second, messages))]
-                offsets, messages = list(itertools.compress(offsets, listed_here)), \
-                    list(itertools.compress(messages, listed_here))
+                offsets, messages = (
+                    list(itertools.compress(offsets, listed_here)),
+                    list(itertools.compress(messages, listed_here)),
+                )
         kept = self._keep(offsets, messages, lambda offset: f"byte {offset} of {where}")
         if fault is not None:
             self._damaged(where, fault, len(messages))
@@ -484,7 +567,7 @@ class FilePass:
         else:
             try:
                 data = _decompress(chunk)
-            except Exception as error:   # a decompressor fails on bad bytes in arbitrary ways
+            except Exception as error:  # a decompressor fails on bad bytes in arbitrary ways
                 self._damaged(where, "; ".join(notes + [f"cannot decompress it ({_describe(error)})"]), 0)
                 return []
         if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
@@ -494,7 +577,7 @@ class FilePass:
             if notes:
                 self._damaged(where, "; ".join(notes), len(kept))
             return kept
-        listed = set()           # (channel id, offset, log time) of every message, by its index
+        listed = set()  # (channel id, offset, log time) of every message, by its index
         for m in message_indexes.values():
             listed.update(zip(itertools.repeat(m.channel_id), m.offsets.tolist(), m.log_times.tolist()))
         resume = sorted({offset for _, offset, _ in listed})
@@ -502,9 +585,9 @@ class FilePass:
         if message_indexes:
             keys = list(zip(map(_first, messages), offsets, map(_second, messages)))
             if not (len(listed) == len(keys) and listed.issuperset(keys)):
-                if fault is None:     # framed whole: the framing is believed, not the index
+                if fault is None:  # framed whole: the framing is believed, not the index
                     notes.append("its messages do not match its message index (channel, log time or place)")
-                else:                 # past a damaged length only the places the index gives are believed
+                else:  # past a damaged length only the places the index gives are believed
                     listed_here = [key in listed for key in keys]
                     offsets = list(itertools.compress(offsets, listed_here))
                     messages = list(itertools.compress(messages, listed_here))
@@ -533,13 +616,18 @@ class FilePass:
         times = np.concatenate([m.log_times for m in indexes] or [np.empty(0, np.uint64)])[order]
         records = np.frombuffer(data, np.uint8)[offsets[:, None] + np.arange(size)].view(_MESSAGE_RECORD)[:, 0]
         lengths = records["length"]
-        if not (np.all(records["opcode"] == _MESSAGE_OPCODE) & np.all(lengths >= _MESSAGE.size)
-                & np.all(lengths <= end) & np.all(records["channel"] == channels)
-                & np.all(records["log_time"] == times) & np.all(times >= chunk.message_start_time)
-                & np.all(times <= chunk.message_end_time)):
+        if not (
+            np.all(records["opcode"] == _MESSAGE_OPCODE)
+            & np.all(lengths >= _MESSAGE.size)
+            & np.all(lengths <= end)
+            & np.all(records["channel"] == channels)
+            & np.all(records["log_time"] == times)
+            & np.all(times >= chunk.message_start_time)
+            & np.all(times <= chunk.message_end_time)
+        ):
             return None
         ends = offsets + _RECORD.size + lengths.astype(np.int64)
-        starts, stops = np.concatenate(([0], ends)), np.concatenate((offsets, [end]))   # what lies between
+        starts, stops = np.concatenate(([0], ends)), np.concatenate((offsets, [end]))  # what lies between
         if np.any(stops < starts):
             return None
         between = stops > starts
@@ -553,8 +641,14 @@ class FilePass:
             channels, records, offsets, ends = channels[keep], records[keep], offsets[keep], ends[keep]
         for channel_id, count in zip(*np.unique(channels, return_counts=True)):
             self.got[int(channel_id)] += int(count)
-        return list(zip(channels.tolist(), records["log_time"].tolist(), records["publish_time"].tolist(),
-                        map(data.__getitem__, map(slice, (offsets + size).tolist(), ends.tolist()))))
+        return list(
+            zip(
+                channels.tolist(),
+                records["log_time"].tolist(),
+                records["publish_time"].tolist(),
+                map(data.__getitem__, map(slice, (offsets + size).tolist(), ends.tolist())),
+            )
+        )
 
     def _chunk_records(self, data, at, chunk, start=0, stop=None, notes=None, resume=()):
         """(offsets in the chunk, messages (channel id, log time, publish time, data), the fault that
@@ -571,6 +665,7 @@ class FilePass:
 
         def place():
             return f"byte {offset} of the chunk at byte {at}"
+
         head, head_size = _RECORD.unpack_from, _RECORD.size
         try:
             while offset < end:
@@ -579,20 +674,26 @@ class FilePass:
                 opcode, length = head(view, offset)
                 body = offset + head_size
                 if length > end - body:
-                    raise Fault(f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
-                                 f"{end - body} are left in the chunk")
+                    raise Fault(
+                        f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
+                        f"{end - body} are left in the chunk"
+                    )
                 if opcode == _MESSAGE_OPCODE:
                     message = _message(view, body, length, place, wanted)
                     if not first <= message[1] <= last:
-                        raise Fault(f"a message at byte {offset} has log time {message[1]} ns, outside "
-                                     f"the chunk's {first}..{last} ns")
+                        raise Fault(
+                            f"a message at byte {offset} has log time {message[1]} ns, outside "
+                            f"the chunk's {first}..{last} ns"
+                        )
                     offsets.append(offset)
                     messages.append(message)
                 elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                    self._define(_parse(opcode, bytes(view[body:body + length]), place()), place())
-                else:      # the spec allows nothing else in a chunk; a payload cut short can look like one
-                    raise Fault(f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
-                                 "Schema, Channel and Message records")
+                    self._define(_parse(opcode, bytes(view[body : body + length]), place()), place())
+                else:  # the spec allows nothing else in a chunk; a payload cut short can look like one
+                    raise Fault(
+                        f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
+                        "Schema, Channel and Message records"
+                    )
                 offset = body + length
         except Fault as fault:
             # The length that broke the framing may be the last record's own: its message is not kept.
@@ -612,8 +713,10 @@ class FilePass:
                 opcode, length = head(view, offset)
                 body = offset + head_size
                 if length > end - body:
-                    problem = (f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
-                               f"{end - body} are left in the chunk")
+                    problem = (
+                        f"the {_opcode_name(opcode)} record at byte {offset} claims {length} bytes, "
+                        f"{end - body} are left in the chunk"
+                    )
                 elif opcode == _MESSAGE_OPCODE:
                     if length < _MESSAGE.size:
                         problem = f"the Message record at byte {offset} is {length} bytes, shorter than its fields"
@@ -628,12 +731,14 @@ class FilePass:
                 elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
                     place = f"byte {offset} of the chunk at byte {at}"
                     try:
-                        self._define(_parse(opcode, bytes(view[body:body + length]), place), place)
+                        self._define(_parse(opcode, bytes(view[body : body + length]), place), place)
                     except Fault as error:
                         notes.append(f"{error} (skipped)")
                 else:
-                    problem = (f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
-                               "Schema, Channel and Message records")
+                    problem = (
+                        f"a {_opcode_name(opcode)} record at byte {offset}, where a chunk holds only "
+                        "Schema, Channel and Message records"
+                    )
             if problem is None:
                 offset = body + length
                 continue
@@ -657,14 +762,17 @@ class FilePass:
     def indexed(self) -> Iterator[RawMessage]:
         """(channel id, log time, publish time, data) in log-time order through the chunk indexes; ties
         in file order."""
-        heap: list[tuple] = []        # (log time, chunk offset, rank in the chunk, message) held back
+        heap: list[tuple] = []  # (log time, chunk offset, rank in the chunk, message) held back
         chunks, i = self.info.chunks, 0
         while i < len(chunks) or heap:
             while i < len(chunks) and (not heap or chunks[i].message_start_time <= heap[0][0]):
                 index = chunks[i]
                 i += 1
-                if self.wanted is not None and index.message_index_offsets \
-                        and not self.wanted.intersection(index.message_index_offsets):
+                if (
+                    self.wanted is not None
+                    and index.message_index_offsets
+                    and not self.wanted.intersection(index.message_index_offsets)
+                ):
                     continue
                 at = index.chunk_start_offset
                 notes: list[str] | None = None if self.salvage is None else []
@@ -679,7 +787,7 @@ class FilePass:
                 messages = sorted(self.chunk(at, chunk, message_indexes, index, notes), key=_second)
                 following = chunks[i].message_start_time if i < len(chunks) else math.inf
                 if heap and heap[-1][0] < following and (not messages or heap[-1] < (messages[0][1], at)):
-                    yield from (entry[3] for entry in heap)       # all held come before this chunk's
+                    yield from (entry[3] for entry in heap)  # all held come before this chunk's
                     heap = []
                 if not heap:
                     # The usual case (chunks one after another in time): no entry made for the
@@ -717,8 +825,9 @@ class FilePass:
         are not where the chunk index says (``what`` names them in that message)."""
         at, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
         message_indexes, places = {}, {}
-        for offset, opcode, body in _records(self.handle, end, end + index.message_index_length,
-                                             f"the message indexes of the chunk at byte {at}"):
+        for offset, opcode, body in _records(
+            self.handle, end, end + index.message_index_length, f"the message indexes of the chunk at byte {at}"
+        ):
             record = _parse(opcode, body, f"byte {offset}")
             if isinstance(record, _MessageIndex):
                 message_indexes[record.channel_id] = record
@@ -734,25 +843,40 @@ class FilePass:
         opcode, length = _RECORD.unpack_from(raw) if len(raw) >= _RECORD.size else (None, None)
         if opcode != Opcode.CHUNK or length != index.chunk_length - _RECORD.size:
             notes.append(f"its record header does not match its chunk index (opcode {opcode}, length {length})")
-        body = raw[_RECORD.size:]
+        body = raw[_RECORD.size :]
         chunk = None
         try:
             chunk = _parse(Opcode.CHUNK, body, f"byte {at}")
         except Fault as fault:
             notes.append(str(fault))
-        if chunk is None or (chunk.message_start_time, chunk.message_end_time, chunk.compression,
-                             chunk.uncompressed_size, len(chunk.data)) != \
-                (index.message_start_time, index.message_end_time, index.compression, index.uncompressed_size,
-                 index.compressed_size):
+        if chunk is None or (
+            chunk.message_start_time,
+            chunk.message_end_time,
+            chunk.compression,
+            chunk.uncompressed_size,
+            len(chunk.data),
+        ) != (
+            index.message_start_time,
+            index.message_end_time,
+            index.compression,
+            index.uncompressed_size,
+            index.compressed_size,
+        ):
             if chunk is not None:
                 notes.append("it does not match its chunk index (times, compression or sizes): taken as its index says")
             if index.compressed_size > len(body):
-                raise Fault(f"its chunk index gives it {index.compressed_size} bytes of records, more than its "
-                             f"{len(body)} bytes")
-            chunk = Chunk(message_start_time=index.message_start_time, message_end_time=index.message_end_time,
-                          uncompressed_size=index.uncompressed_size,
-                          uncompressed_crc=chunk.uncompressed_crc if chunk is not None else 0,
-                          compression=index.compression, data=body[len(body) - index.compressed_size:])
+                raise Fault(
+                    f"its chunk index gives it {index.compressed_size} bytes of records, more than its "
+                    f"{len(body)} bytes"
+                )
+            chunk = Chunk(
+                message_start_time=index.message_start_time,
+                message_end_time=index.message_end_time,
+                uncompressed_size=index.uncompressed_size,
+                uncompressed_crc=chunk.uncompressed_crc if chunk is not None else 0,
+                compression=index.compression,
+                data=body[len(body) - index.compressed_size :],
+            )
         try:
             message_indexes = self._message_indexes(index, "they are")
         except Fault as fault:
@@ -764,15 +888,18 @@ class FilePass:
         """(channel id, log time, publish time, data) in file order, every record of the data section
         framed and checked, up to the DataEnd record (whose data section CRC is checked where set)."""
         crc = zlib.crc32(_MAGIC)
-        pending: tuple | None = None   # (offset, Chunk, {channel id: _MessageIndex}): indexes follow their chunk
+        pending: tuple | None = None  # (offset, Chunk, {channel id: _MessageIndex}): indexes follow their chunk
         for at, opcode, body in _records(self.handle, len(_MAGIC), self.info.data_end, "the data section"):
             if pending is not None and opcode != Opcode.MESSAGE_INDEX:
                 yield from self._pending(pending)
                 pending = None
             where = f"byte {at}"
             if opcode == Opcode.MESSAGE:
-                yield from self._keep([at], [_message(memoryview(body), 0, len(body), lambda: where, self.wanted)],
-                                      lambda offset: f"byte {offset}")
+                yield from self._keep(
+                    [at],
+                    [_message(memoryview(body), 0, len(body), lambda where=where: where, self.wanted)],
+                    lambda offset: f"byte {offset}",
+                )
             elif opcode == Opcode.CHUNK:
                 try:
                     pending = (at, _parse(opcode, body, where), {})
@@ -788,7 +915,7 @@ class FilePass:
                 except Fault as error:
                     if self.salvage is None:
                         raise
-                    if pending is not None:       # the chunk framed without its message indexes
+                    if pending is not None:  # the chunk framed without its message indexes
                         pending = (*pending[:2], None, [*(pending[3:] or [[]])[0], str(error)])
                     continue
                 if pending is not None and pending[2] is not None:
@@ -829,10 +956,12 @@ class FilePass:
                 continue
             topic = printable(self.info.channels[channel_id].topic)
             if got > expected or self.salvage is None:
-                raise BagError(f"{self.info.path}: topic '{topic}': {got} messages read, the file's statistics "
-                               f"count {expected}")
-            self.salvage(f"{self.info.path}: topic '{topic}': recovered {got} of its {expected} messages "
-                         f"({expected - got} lost)")
+                raise BagError(
+                    f"{self.info.path}: topic '{topic}': {got} messages read, the file's statistics count {expected}"
+                )
+            self.salvage(
+                f"{self.info.path}: topic '{topic}': recovered {got} of its {expected} messages ({expected - got} lost)"
+            )
 
 
 def _lenient_chunk(body):
@@ -846,11 +975,17 @@ def _lenient_chunk(body):
     if length > len(body) - fixed.size - 8:
         return None
     try:
-        compression = str(body[fixed.size:fixed.size + length], "utf-8")
+        compression = str(body[fixed.size : fixed.size + length], "utf-8")
     except UnicodeDecodeError:
         return None
-    return Chunk(message_start_time=start, message_end_time=end, uncompressed_size=size, uncompressed_crc=crc,
-                 compression=compression, data=body[fixed.size + length + 8:])
+    return Chunk(
+        message_start_time=start,
+        message_end_time=end,
+        uncompressed_size=size,
+        uncompressed_crc=crc,
+        compression=compression,
+        data=body[fixed.size + length + 8 :],
+    )
 
 
 def _decompress(chunk):

@@ -27,7 +27,7 @@ from ..messages.topics import resolve_topic
 from .errors import BagError, printable
 from .schemas import full_type_name
 
-SERIALIZATION = "cdr"          # the ROS 2 serialization: the only message encoding read
+SERIALIZATION = "cdr"  # the ROS 2 serialization: the only message encoding read
 # libyaml's safe loader where PyYAML has it: the pure-Python one takes longer over a bag's
 # metadata.yaml than reading a short bag's messages.
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -75,8 +75,10 @@ def _files_from_metadata(folder, meta, info):
     if storage != "mcap":
         raise BagError(f"{meta}: storage '{printable(storage)}' is not MCAP; only MCAP bags can be read")
     if info.get("compression_mode"):
-        raise BagError(f"{meta}: compression_mode '{printable(info['compression_mode'])}': compressed bag "
-                       "files are not supported (decompress them, or record with MCAP chunk compression)")
+        raise BagError(
+            f"{meta}: compression_mode '{printable(info['compression_mode'])}': compressed bag "
+            "files are not supported (decompress them, or record with MCAP chunk compression)"
+        )
     names = info.get("relative_file_paths")
     if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
         raise BagError(f"{meta}: 'relative_file_paths' must be a non-empty list of file names")
@@ -84,15 +86,19 @@ def _files_from_metadata(folder, meta, info):
     files = []
     for name in names:
         parts = PurePath(name).parts
-        if not parts:                       # '.', './': the folder itself
-            raise BagError(f"{meta}: lists '{printable(name)}', which names no file (each entry of "
-                           f"'relative_file_paths' is a file in {folder})")
+        if not parts:  # '.', './': the folder itself
+            raise BagError(
+                f"{meta}: lists '{printable(name)}', which names no file (each entry of "
+                f"'relative_file_paths' is a file in {folder})"
+            )
         # Judged by where it leads, as the system opens it (symlinks followed, then '..'), not by
         # its spelling: 'sub/../x.mcap' stays in, a link to a file elsewhere does not.
         outside = _outside(root, folder / name)
         if outside:
-            raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder}"
-                           + (f" (it leads to {printable(outside)})" if not PurePath(name).is_absolute() else ""))
+            raise BagError(
+                f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder}"
+                + (f" (it leads to {printable(outside)})" if not PurePath(name).is_absolute() else "")
+            )
         # Relative to the bag folder; before metadata version 4 they began with its name.
         candidates = [folder / name, folder / parts[-1]]
         if len(parts) > 1 and parts[0] == folder.name:
@@ -102,9 +108,11 @@ def _files_from_metadata(folder, meta, info):
             raise BagError(f"{meta}: lists '{printable(name)}', which is not in {folder}")
         outside = _outside(root, found)
         if outside:
-            raise BagError(f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder} "
-                           f"(it leads to {printable(outside)})")
-        if not any(os.path.samefile(found, f) for f in files):    # listed twice, read once
+            raise BagError(
+                f"{meta}: lists '{printable(name)}', a path outside the bag folder {folder} "
+                f"(it leads to {printable(outside)})"
+            )
+        if not any(os.path.samefile(found, f) for f in files):  # listed twice, read once
             files.append(found)
     return files
 
@@ -148,26 +156,35 @@ def metadata_hashes(info: dict | None) -> dict[str, str]:
     hashes = {}
     for entry in (info or {}).get("topics_with_message_count") or []:
         topic = entry.get("topic_metadata") if isinstance(entry, dict) else None
-        if isinstance(topic, dict) and isinstance(topic.get("type_description_hash"), str) \
-                and isinstance(topic.get("name"), str):
+        if (
+            isinstance(topic, dict)
+            and isinstance(topic.get("type_description_hash"), str)
+            and isinstance(topic.get("name"), str)
+        ):
             hashes[resolve_topic(topic["name"])] = topic["type_description_hash"].strip()
     return hashes
 
 
-def readable_channels(channel_records: dict[int, Channel],
-                      schemas: dict[int, Schema]) -> tuple[dict[int, _Channel], dict[str, str]]:
+def readable_channels(
+    channel_records: dict[int, Channel], schemas: dict[int, Schema]
+) -> tuple[dict[int, _Channel], dict[str, str]]:
     """(channel id -> _Channel, topic -> why it is skipped): no schema or not CDR cannot be ROS 2."""
     channels, skipped = {}, {}
     for record in channel_records.values():
         topic = resolve_topic(record.topic)
         schema = schemas.get(record.schema_id)
         if record.message_encoding != SERIALIZATION:
-            skipped[topic] = (f"message encoding '{printable(record.message_encoding)}' (only "
-                              f"'{SERIALIZATION}', the ROS 2 serialization, can be read)")
+            skipped[topic] = (
+                f"message encoding '{printable(record.message_encoding)}' (only "
+                f"'{SERIALIZATION}', the ROS 2 serialization, can be read)"
+            )
         elif schema is None:
             skipped[topic] = "no schema, so its message type is unknown"
         else:
-            channels[record.id] = _Channel(topic, _type_name(schema.name),
-                                           record.metadata.get("offered_qos_profiles", ""),
-                                           record.metadata.get("topic_type_hash", ""))
+            channels[record.id] = _Channel(
+                topic,
+                _type_name(schema.name),
+                record.metadata.get("offered_qos_profiles", ""),
+                record.metadata.get("topic_type_hash", ""),
+            )
     return channels, skipped

@@ -24,7 +24,7 @@ from .errors import BagError
 
 _NAME = r"[A-Za-z][A-Za-z0-9_]*"
 _TYPE_NAME = re.compile(rf"({_NAME})/(?:({_NAME})/)?({_NAME})")
-_NAMESPACES = ("msg", "srv", "action")   # srv/action: service and action event and feedback topics
+_NAMESPACES = ("msg", "srv", "action")  # srv/action: service and action event and feedback topics
 
 
 def _split(type_name):
@@ -45,7 +45,7 @@ def _has_interfaces(package, namespace):
     return bool(locations) and any((Path(p) / namespace / "__init__.py").is_file() for p in locations)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_class(type_name: str) -> type | None:
     """The installed message class of 'pkg/msg/Type' (or 'pkg/Type'); None if it is not installed.
 
@@ -65,7 +65,7 @@ def message_class(type_name: str) -> type | None:
         raise BagError(f"message type {type_name}: importing {module_name} failed: {error}") from error
     cls = getattr(module, name, None)
     if not isinstance(cls, type) or not hasattr(type(cls), "__import_type_support__"):
-        return None    # not a generated message class (rosidl gives each a metaclass with this)
+        return None  # not a generated message class (rosidl gives each a metaclass with this)
     return cls
 
 
@@ -73,12 +73,17 @@ def decode(type_name: str, data: bytes) -> object:
     """The message object of CDR ``data`` (with its 4-byte encapsulation header) of ``type_name``."""
     cls = message_class(type_name)
     if cls is None:
-        raise BagError(f"cannot decode {type_name}: that message type is not installed here "
-                       "(its raw CDR bytes can still be read and republished)")
-    from rclpy.serialization import deserialize_message   # here: no rclpy on the offline path but for a type cdr does not take
+        raise BagError(
+            f"cannot decode {type_name}: that message type is not installed here "
+            "(its raw CDR bytes can still be read and republished)"
+        )
+    from rclpy.serialization import (
+        deserialize_message,  # here: no rclpy on the offline path but for a type cdr does not take
+    )
+
     try:
         return deserialize_message(bytes(data), cls)
-    except (RuntimeError, ValueError) as error:   # rclpy's RMWError is a RuntimeError
+    except (RuntimeError, ValueError) as error:  # rclpy's RMWError is a RuntimeError
         raise BagError(f"cannot decode {len(data)} bytes as {type_name}: {error}") from None
 
 

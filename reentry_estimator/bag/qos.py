@@ -16,8 +16,8 @@ from dataclasses import dataclass, fields
 
 import yaml
 
-UNSPECIFIED = (0, 0)                    # RMW_DURATION_UNSPECIFIED: the middleware default
-INFINITE = (9223372036, 854775807)      # RMW_DURATION_INFINITE, as discovery reports it
+UNSPECIFIED = (0, 0)  # RMW_DURATION_UNSPECIFIED: the middleware default
+INFINITE = (9223372036, 854775807)  # RMW_DURATION_INFINITE, as discovery reports it
 
 # rmw_qos_*_policy_to_str names (rmw 7.3, Jazzy); 'unknown' is what rosbag2 writes for a
 # value outside them, e.g. the history of a publisher seen through graph discovery.
@@ -26,8 +26,7 @@ RELIABILITY = ("system_default", "reliable", "best_effort", "best_available", "u
 DURABILITY = ("system_default", "transient_local", "volatile", "best_available", "unknown")
 LIVELINESS = ("system_default", "automatic", "manual_by_topic", "best_available", "unknown")
 
-_POLICIES = {"history": HISTORY, "reliability": RELIABILITY, "durability": DURABILITY,
-             "liveliness": LIVELINESS}
+_POLICIES = {"history": HISTORY, "reliability": RELIABILITY, "durability": DURABILITY, "liveliness": LIVELINESS}
 _DURATIONS = ("deadline", "lifespan", "liveliness_lease_duration")
 _UINT64 = 1 << 64
 
@@ -40,7 +39,7 @@ class OfferedQos:
     depth: int = 1000
     reliability: str = "reliable"
     durability: str = "volatile"
-    deadline: tuple = UNSPECIFIED                   # (sec, nsec)
+    deadline: tuple = UNSPECIFIED  # (sec, nsec)
     lifespan: tuple = UNSPECIFIED
     liveliness: str = "system_default"
     liveliness_lease_duration: tuple = UNSPECIFIED
@@ -59,9 +58,8 @@ class OfferedQos:
             except (TypeError, ValueError):
                 raise ValueError(f"QoS {name} must be a (sec, nsec) pair, not {value!r}") from None
             if not all(type(v) is int and 0 <= v < _UINT64 for v in (sec, nsec)):
-                raise ValueError(f"QoS {name} must be non-negative ints (sec, nsec), "
-                                 f"not {value!r}")
-            object.__setattr__(self, name, (sec, nsec))   # lists in, hashable tuples kept
+                raise ValueError(f"QoS {name} must be non-negative ints (sec, nsec), not {value!r}")
+            object.__setattr__(self, name, (sec, nsec))  # lists in, hashable tuples kept
         if not isinstance(self.avoid_ros_namespace_conventions, bool):
             raise ValueError("QoS avoid_ros_namespace_conventions must be a bool")
 
@@ -70,8 +68,7 @@ class OfferedQos:
         out = {}
         for field in fields(self):
             value = getattr(self, field.name)
-            out[field.name] = {"sec": value[0], "nsec": value[1]} if field.name in _DURATIONS \
-                else value
+            out[field.name] = {"sec": value[0], "nsec": value[1]} if field.name in _DURATIONS else value
         return out
 
 

@@ -25,9 +25,9 @@ from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..messages.topics import resolve_topic
 from .errors import BagError, Fault, printable
 from .framing import FilePass, Salvage, file_info, parsing
-from ..messages.topics import resolve_topic
 from .layout import SERIALIZATION, bag_files, metadata_hashes
 
 # Reordering window of an unindexed file: writers append in arrival order, which can be a
@@ -71,26 +71,33 @@ def _bag_message(topic, type_, log_time, publish_time, data, path, _new=object._
     without the frozen dataclass's __init__, which sets each field by a call of object.__setattr__:
     this sets its __dict__ whole."""
     message = _new(BagMessage)
-    _set(message, "__dict__", {"topic": topic, "type": type_, "log_time": log_time, "publish_time": publish_time,
-                               "data": data, "path": path})
+    _set(
+        message,
+        "__dict__",
+        {"topic": topic, "type": type_, "log_time": log_time, "publish_time": publish_time, "data": data, "path": path},
+    )
     return message
 
 
 def _topics(bag, files, metadata):
     """Topic name -> BagTopic over all files, counts summed; a topic must keep its type."""
     hashes = metadata_hashes(metadata)
-    found = {}     # topic -> [type, qos, hash, count, first file]
+    found = {}  # topic -> [type, qos, hash, count, first file]
     for info in files:
         for cid, channel in info.channels.items():
             entry = found.setdefault(channel.topic, [channel.type, channel.qos, channel.type_hash, 0, info.path])
             if entry[0] != channel.type:
-                raise BagError(f"{bag}: topic '{printable(channel.topic)}' has type {printable(channel.type)} in "
-                               f"{info.path} but {printable(entry[0])} in {entry[4]}")
+                raise BagError(
+                    f"{bag}: topic '{printable(channel.topic)}' has type {printable(channel.type)} in "
+                    f"{info.path} but {printable(entry[0])} in {entry[4]}"
+                )
             entry[1] = entry[1] or channel.qos
             entry[2] = entry[2] or channel.type_hash
             entry[3] += info.counts.get(cid, 0)
-    return {name: BagTopic(name, type_, SERIALIZATION, qos, type_hash or hashes.get(name, ""), count)
-            for name, (type_, qos, type_hash, count, _) in found.items()}
+    return {
+        name: BagTopic(name, type_, SERIALIZATION, qos, type_hash or hashes.get(name, ""), count)
+        for name, (type_, qos, type_hash, count, _) in found.items()
+    }
 
 
 def _groups(files):
@@ -123,6 +130,7 @@ def _once(report):
         if line not in seen:
             seen.add(line)
             report(line)
+
     return once
 
 
@@ -159,8 +167,9 @@ class BagReader:
     def __repr__(self) -> str:
         return f"BagReader({str(self.path)!r}: {len(self.files)} file(s), {self.message_count} messages)"
 
-    def messages(self, topics: str | Iterable[str] | None = None,
-                 start_time: int | None = None) -> Iterator[BagMessage]:
+    def messages(
+        self, topics: str | Iterable[str] | None = None, start_time: int | None = None
+    ) -> Iterator[BagMessage]:
         """Iterator of BagMessage in log-time order over all files, ties in file then record order.
 
         ``topics``: names to keep (a name, or an iterable of names, relative ones resolved; every
@@ -176,9 +185,11 @@ class BagReader:
             unknown = sorted(wanted - set(self.topics))
             if unknown:
                 why = [f"{printable(t)} ({self.skipped[t]})" for t in unknown if t in self.skipped]
-                raise BagError(f"{self.path}: no topic {', '.join(printable(t) for t in unknown)} in this bag "
-                               f"(it has {', '.join(printable(t) for t in self.topics) or 'none'})"
-                               + (f"; cannot read {'; '.join(why)}" if why else ""))
+                raise BagError(
+                    f"{self.path}: no topic {', '.join(printable(t) for t in unknown)} in this bag "
+                    f"(it has {', '.join(printable(t) for t in self.topics) or 'none'})"
+                    + (f"; cannot read {'; '.join(why)}" if why else "")
+                )
         selected = []
         for f in self._files:
             ids = frozenset(c for c, ch in f.channels.items() if wanted is None or ch.topic in wanted)
@@ -190,11 +201,13 @@ class BagReader:
 
     def _iterate(self, selected, start_time):
         ids = {id(f): wanted for f, wanted in selected}
-        tally = [0, 0] if self._salvage is not None else None     # messages read, messages counted
+        tally = [0, 0] if self._salvage is not None else None  # messages read, messages counted
         yield from self._groups(selected, ids, start_time, tally)
         if tally is not None and tally[1] and not tally[0]:
-            raise BagError(f"{self.path}: nothing could be salvaged: none of its {tally[1]} messages (of the topics "
-                           "asked) could be read")
+            raise BagError(
+                f"{self.path}: nothing could be salvaged: none of its {tally[1]} messages (of the topics "
+                "asked) could be read"
+            )
 
     def _groups(self, selected, ids, start_time, tally):
         for group in _groups([f for f, _ in selected]):
@@ -214,7 +227,7 @@ class BagReader:
         for iterator in list(self._iterators):
             try:
                 iterator.close()
-            except ValueError:   # running in another thread: it closes its files when it stops
+            except ValueError:  # running in another thread: it closes its files when it stops
                 pass
 
     def __enter__(self) -> BagReader:
@@ -253,21 +266,27 @@ def _file_messages(info, wanted, start_time, salvage, tally=None):
                         dropped[channel_id] += 1
                         read.got[channel_id] -= 1
                         continue
-                    raise Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns, outside the "
-                                 f"summary's {first}..{final} ns")
+                    raise Fault(
+                        f"a message on '{printable(channel.topic)}' at log time {time} ns, outside the "
+                        f"summary's {first}..{final} ns"
+                    )
                 if last is not None and time < last:
                     if salvage is not None:
                         dropped[channel_id] += 1
                         read.got[channel_id] -= 1
                         continue
-                    raise Fault(f"a message on '{printable(channel.topic)}' at log time {time} ns comes after "
-                                 f"one at {last} ns, against its chunk index")
+                    raise Fault(
+                        f"a message on '{printable(channel.topic)}' at log time {time} ns comes after "
+                        f"one at {last} ns, against its chunk index"
+                    )
                 last = time
                 if start_time is None or time >= start_time:
                     yield _bag_message(channel.topic, channel.type, time, publish_time, data, path)
             for channel_id, n in sorted(dropped.items()):
-                salvage(f"{path}: topic '{printable(channels[channel_id].topic)}': {n} message(s) dropped, their log "
-                        f"times outside the summary's {first}..{final} ns or against the chunk indexes' order")
+                salvage(
+                    f"{path}: topic '{printable(channels[channel_id].topic)}': {n} message(s) dropped, their log "
+                    f"times outside the summary's {first}..{final} ns or against the chunk indexes' order"
+                )
         read.check_counts()
         if tally is not None:
             tally[0] += sum(read.got.values())
@@ -280,10 +299,12 @@ def _unindexed(read):
     window, held, last, order = [], 0, None, itertools.count()
     for record in read.linear():
         if last is not None and record[1] < last:
-            raise BagError(f"{read.info.path}: messages are out of log-time order (one at {record[1]} ns "
-                           f"after {last} ns), further than the reader sorts without an index "
-                           f"({_WINDOW_MESSAGES} messages or {_WINDOW_BYTES >> 20} MiB), and the file has "
-                           "no chunk index")
+            raise BagError(
+                f"{read.info.path}: messages are out of log-time order (one at {record[1]} ns "
+                f"after {last} ns), further than the reader sorts without an index "
+                f"({_WINDOW_MESSAGES} messages or {_WINDOW_BYTES >> 20} MiB), and the file has "
+                "no chunk index"
+            )
         heapq.heappush(window, (record[1], next(order), record))
         held += len(record[3])
         while len(window) > _WINDOW_MESSAGES or held > _WINDOW_BYTES:

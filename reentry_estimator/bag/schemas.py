@@ -23,13 +23,29 @@ from pathlib import Path
 from .errors import UnknownTypeError
 
 _SEPARATOR = "=" * 80
-_MAX_DEPTH = 50     # rosbag2's recursion limit for nested definitions
+_MAX_DEPTH = 50  # rosbag2's recursion limit for nested definitions
 _ROS_NAME = r"[a-zA-Z][a-zA-Z0-9_]*"
 _TYPE_NAME = re.compile(rf"({_ROS_NAME})/(?:({_ROS_NAME})/)?({_ROS_NAME})")
 # rosbag2's field-type regex, byte for byte; ASCII so that \s is what std::regex means by it.
 _FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+", re.ASCII)
-_PRIMITIVES = frozenset({"bool", "byte", "char", "float32", "float64", "int8", "uint8",
-                         "int16", "uint16", "int32", "uint32", "int64", "uint64", "string"})
+_PRIMITIVES = frozenset(
+    {
+        "bool",
+        "byte",
+        "char",
+        "float32",
+        "float64",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "string",
+    }
+)
 
 
 def split_type_name(type_name: str) -> tuple[str, str, str]:
@@ -51,8 +67,7 @@ def share_dir(package: str) -> Path:
     (as in a sourced ROS install), else sys.prefix/share (the ROS wheels' venv layout)."""
     if os.environ.get("AMENT_PREFIX_PATH"):
         try:
-            from ament_index_python.packages import (PackageNotFoundError,
-                                                     get_package_share_directory)
+            from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
         except ImportError:
             pass
         else:
@@ -61,7 +76,8 @@ def share_dir(package: str) -> Path:
             except PackageNotFoundError:
                 raise UnknownTypeError(
                     f"package {package!r} is not in the ament index "
-                    f"(AMENT_PREFIX_PATH={os.environ['AMENT_PREFIX_PATH']})") from None
+                    f"(AMENT_PREFIX_PATH={os.environ['AMENT_PREFIX_PATH']})"
+                ) from None
     directory = Path(sys.prefix) / "share" / package
     if not directory.is_dir():
         raise UnknownTypeError(f"package {package!r} is not installed: no {directory}")
@@ -87,7 +103,7 @@ def _read_msg(type_name):
         if field_type in _PRIMITIVES:
             continue
         dependencies.add(field_type if "/" in field_type else f"{package}/{field_type}")
-    return text, sorted(dependencies)   # rosbag2 keeps them in a std::set: sorted by bytes
+    return text, sorted(dependencies)  # rosbag2 keeps them in a std::set: sorted by bytes
 
 
 def message_definition(type_name: str) -> str:

@@ -32,17 +32,16 @@ from mcap.writer import CompressionType, IndexType, Writer
 from .qos import OfferedQos, profile_list, qos_yaml
 from .schemas import full_type_name, message_definition, type_hash
 
-VERSION = 9                      # rosbag2 metadata version of Jazzy (0.26.x)
-ROS_DISTRO = "jazzy"             # the format and the installed message definitions are Jazzy's
+VERSION = 9  # rosbag2 metadata version of Jazzy (0.26.x)
+ROS_DISTRO = "jazzy"  # the format and the installed message definitions are Jazzy's
 STORAGE_ID = "mcap"
 PROFILE = "ros2"
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 METADATA_RECORD = "rosbag2"
-_INT64_MAX = (1 << 63) - 1       # rosbag2's starting_time before the first message
+_INT64_MAX = (1 << 63) - 1  # rosbag2's starting_time before the first message
 
-COMPRESSION = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
-               "lz4": CompressionType.LZ4}
+COMPRESSION = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
 
 
 def _version(distribution):
@@ -52,8 +51,7 @@ def _version(distribution):
         return "unknown"
 
 
-LIBRARY = (f"reentry_estimator {_version('reentry_estimator')}; "
-           f"mcap-python {_version('mcap')}")
+LIBRARY = f"reentry_estimator {_version('reentry_estimator')}; mcap-python {_version('mcap')}"
 
 
 class _YamlCppDumper(yaml.SafeDumper):
@@ -70,15 +68,13 @@ def _represent_str(dumper, value):
     return dumper.represent_str(value)
 
 
-_YamlCppDumper.add_representer(type(None),
-                               lambda d, _: d.represent_scalar("tag:yaml.org,2002:null", "~"))
+_YamlCppDumper.add_representer(type(None), lambda d, _: d.represent_scalar("tag:yaml.org,2002:null", "~"))
 _YamlCppDumper.add_representer(str, _represent_str)
 
 
 def _dump(data):
     # Wide lines: PyYAML would otherwise move long scalars (type hashes) to a line of their own.
-    return yaml.dump(data, Dumper=_YamlCppDumper, sort_keys=False, default_flow_style=False,
-                     width=1 << 16)
+    return yaml.dump(data, Dumper=_YamlCppDumper, sort_keys=False, default_flow_style=False, width=1 << 16)
 
 
 def _ros_type_of(message):
@@ -92,17 +88,16 @@ def _ros_type_of(message):
 
 def _nanoseconds(value, what):
     try:
-        ns = operator.index(value)     # ints (numpy's too); floats would silently lose ns
+        ns = operator.index(value)  # ints (numpy's too); floats would silently lose ns
     except TypeError:
-        raise TypeError(f"{what} must be an int of nanoseconds, not {type(value).__name__}") \
-            from None
+        raise TypeError(f"{what} must be an int of nanoseconds, not {type(value).__name__}") from None
     if not 0 <= ns <= _INT64_MAX:
         raise ValueError(f"{what} {ns} is outside 0..2**63-1 ns")
     return ns
 
 
 class _Topic:
-    __slots__ = ("name", "type", "profiles", "hash", "channel", "count")
+    __slots__ = ("channel", "count", "hash", "name", "profiles", "type")
 
     def __init__(self, name, type_name, profiles, type_hash_, channel):
         self.name, self.type, self.profiles = name, type_name, profiles
@@ -131,25 +126,24 @@ class BagWriter:
             try:
                 self.folder.mkdir(parents=True)
             except FileExistsError:
-                raise FileExistsError(f"bag folder {self.folder} already exists: "
-                                      "refusing to overwrite it") from None
+                raise FileExistsError(f"bag folder {self.folder} already exists: refusing to overwrite it") from None
             self.mcap_path = self.folder / f"{self.folder.name}_0.mcap"
         try:
-            self._stream = open(self.mcap_path, "xb")     # exclusive: never overwrite
+            self._stream = open(self.mcap_path, "xb")  # exclusive: never overwrite
         except FileExistsError:
-            raise FileExistsError(f"bag file {self.mcap_path} already exists: "
-                                  "refusing to overwrite it") from None
-        self._topics: dict[str, _Topic] = {}              # topic name -> _Topic, in registration order
-        self._schemas: dict[str, tuple[int, str]] = {}    # type name -> (schema id, type hash)
+            raise FileExistsError(f"bag file {self.mcap_path} already exists: refusing to overwrite it") from None
+        self._topics: dict[str, _Topic] = {}  # topic name -> _Topic, in registration order
+        self._schemas: dict[str, tuple[int, str]] = {}  # type name -> (schema id, type hash)
         self._count = 0
-        self._start: int | None = None     # log times of the first and last message, once there is one
+        self._start: int | None = None  # log times of the first and last message, once there is one
         self._end: int | None = None
         self._closed = False
         try:
-            self._mcap = Writer(self._stream, chunk_size=chunk_size,
-                                compression=COMPRESSION[compression], index_types=IndexType.ALL)
+            self._mcap = Writer(
+                self._stream, chunk_size=chunk_size, compression=COMPRESSION[compression], index_types=IndexType.ALL
+            )
             self._mcap.start(profile=PROFILE, library=LIBRARY)
-            self._write_metadata_record()      # rosbag2 writes one at open as well
+            self._write_metadata_record()  # rosbag2 writes one at open as well
         except BaseException:
             self._closed = True
             self._stream.close()
@@ -159,7 +153,7 @@ class BagWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.close()     # also on error: what was written stays a readable bag
+        self.close()  # also on error: what was written stays a readable bag
 
     @property
     def message_count(self) -> int:
@@ -169,8 +163,9 @@ class BagWriter:
         if self._closed:
             raise ValueError(f"bag {self.path} is closed")
 
-    def add_topic(self, name: str, type_name: str,
-                  qos: OfferedQos | list[OfferedQos] | tuple[OfferedQos, ...] | None = None) -> None:
+    def add_topic(
+        self, name: str, type_name: str, qos: OfferedQos | list[OfferedQos] | tuple[OfferedQos, ...] | None = None
+    ) -> None:
         """Register ``name`` with messages of ``type_name`` ('pkg/msg/Type') as offered by
         publishers with ``qos`` (an OfferedQos or a list of them; default one OfferedQos()).
 
@@ -187,17 +182,16 @@ class BagWriter:
         if known is not None:
             if known.type == type_name and known.profiles == profiles:
                 return
-            raise ValueError(f"topic {name!r} is already registered as {known.type} "
-                             "with other QoS or type")
+            raise ValueError(f"topic {name!r} is already registered as {known.type} with other QoS or type")
         if type_name not in self._schemas:
-            text = message_definition(type_name)         # both first: no half-registered type
+            text = message_definition(type_name)  # both first: no half-registered type
             hash_ = type_hash(type_name)
             schema = self._mcap.register_schema(type_name, SCHEMA_ENCODING, text.encode("utf-8"))
             self._schemas[type_name] = (schema, hash_)
         schema, hash_ = self._schemas[type_name]
         channel = self._mcap.register_channel(
-            name, MESSAGE_ENCODING, schema,
-            {"offered_qos_profiles": qos_yaml(profiles), "topic_type_hash": hash_})
+            name, MESSAGE_ENCODING, schema, {"offered_qos_profiles": qos_yaml(profiles), "topic_type_hash": hash_}
+        )
         self._topics[name] = _Topic(name, type_name, profiles, hash_, channel)
 
     def write(self, topic: str, message: object, log_time: int, publish_time: int | None = None) -> None:
@@ -211,20 +205,19 @@ class BagWriter:
         if isinstance(message, (bytes, bytearray, memoryview)):
             data = bytes(message)
             if len(data) < 4:
-                raise ValueError(f"{len(data)} bytes on {topic!r} are not CDR: "
-                                 "shorter than the 4-byte encapsulation header")
+                raise ValueError(
+                    f"{len(data)} bytes on {topic!r} are not CDR: shorter than the 4-byte encapsulation header"
+                )
         else:
             given = _ros_type_of(message)
             if given != info.type:
-                raise TypeError(f"topic {topic!r} carries {info.type}, not "
-                                f"{given or type(message).__name__}")
+                raise TypeError(f"topic {topic!r} carries {info.type}, not {given or type(message).__name__}")
             from rclpy.serialization import serialize_message
+
             data = serialize_message(message)
         log_time = _nanoseconds(log_time, "log_time")
-        publish_time = log_time if publish_time is None \
-            else _nanoseconds(publish_time, "publish_time")
-        self._mcap.add_message(info.channel, log_time=log_time, data=data,
-                               publish_time=publish_time, sequence=0)
+        publish_time = log_time if publish_time is None else _nanoseconds(publish_time, "publish_time")
+        self._mcap.add_message(info.channel, log_time=log_time, data=data, publish_time=publish_time, sequence=0)
         info.count += 1
         self._count += 1
         if self._start is None or self._end is None:
@@ -239,7 +232,7 @@ class BagWriter:
             return
         self._closed = True
         try:
-            self._mcap.flush()                 # last chunk first, as rosbag2 lays it out
+            self._mcap.flush()  # last chunk first, as rosbag2 lays it out
             self._write_metadata_record()
             self._mcap.finish()
         finally:
@@ -256,7 +249,7 @@ class BagWriter:
 
     def metadata(self) -> dict:
         """The bag metadata so far, as rosbag2 v9 encodes it (metadata.yaml's content)."""
-        if self._start is None or self._end is None:     # no message yet
+        if self._start is None or self._end is None:  # no message yet
             start, duration = _INT64_MAX, 0
         else:
             start, duration = self._start, self._end - self._start
@@ -268,19 +261,29 @@ class BagWriter:
             "starting_time": {"nanoseconds_since_epoch": start},
             "message_count": self._count,
             "topics_with_message_count": [
-                {"topic_metadata": {"name": t.name, "type": t.type,
-                                    "serialization_format": MESSAGE_ENCODING,
-                                    "offered_qos_profiles": [p.as_dict() for p in t.profiles],
-                                    "type_description_hash": t.hash},
-                 "message_count": t.count}
-                for t in self._topics.values()],
+                {
+                    "topic_metadata": {
+                        "name": t.name,
+                        "type": t.type,
+                        "serialization_format": MESSAGE_ENCODING,
+                        "offered_qos_profiles": [p.as_dict() for p in t.profiles],
+                        "type_description_hash": t.hash,
+                    },
+                    "message_count": t.count,
+                }
+                for t in self._topics.values()
+            ],
             "compression_format": "",
             "compression_mode": "",
             "relative_file_paths": [file_name],
-            "files": [{"path": file_name,
-                       "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration},
-                       "message_count": self._count}],
+            "files": [
+                {
+                    "path": file_name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": self._count,
+                }
+            ],
             "custom_data": None,
             "ros_distro": ROS_DISTRO,
         }

@@ -62,20 +62,20 @@ from .estimator import Sample, all_finite
 from .params import ParameterError, Reader
 
 ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP, RESET = "accepted", "nonfinite", "old", "duplicate", "stamp", "reset"
-HELD = "held"     # add()'s outcome for an input far from its topic's stream: the topic's next input decides
+HELD = "held"  # add()'s outcome for an input far from its topic's stream: the topic's next input decides
 EXO_INPUT = {"ratio": "lateral_acceleration", "kelsey": "altitude"}
 
 
 @dataclass(frozen=True)
 class AssemblerConfig:
-    tolerance: float       # s: stamps closer than this belong to one sample
-    reorder: float         # s: how far one topic's inputs may arrive out of their own order
-    timeout: float         # s of data time a sample may wait for a silent input
-    backward_jump: float   # s: an input this far from its topic's stream is an outlier unless the next
-                           # continues it; this much older than the last sample, it restarts the run
+    tolerance: float  # s: stamps closer than this belong to one sample
+    reorder: float  # s: how far one topic's inputs may arrive out of their own order
+    timeout: float  # s of data time a sample may wait for a silent input
+    backward_jump: float  # s: an input this far from its topic's stream is an outlier unless the next
+    # continues it; this much older than the last sample, it restarts the run
 
 
-NO_VELOCITY = (None, (math.nan,) * 3, (math.nan,) * 3)   # the IMU alone: u v w unmeasured (and their variances)
+NO_VELOCITY = (None, (math.nan,) * 3, (math.nan,) * 3)  # the IMU alone: u v w unmeasured (and their variances)
 
 
 def read_assembler(params: Mapping[str, Any]) -> AssemblerConfig:
@@ -83,8 +83,10 @@ def read_assembler(params: Mapping[str, Any]) -> AssemblerConfig:
     cfg = AssemblerConfig(**{k: r.get(k) for k in ("tolerance", "reorder", "timeout", "backward_jump")})
     r.check_unknown()
     if not cfg.tolerance < cfg.timeout:
-        raise ParameterError(f"parameter 'estimator.input.tolerance' = {cfg.tolerance!r}: must be below "
-                             f"estimator.input.timeout = {cfg.timeout!r}")
+        raise ParameterError(
+            f"parameter 'estimator.input.tolerance' = {cfg.tolerance!r}: must be below "
+            f"estimator.input.timeout = {cfg.timeout!r}"
+        )
     return cfg
 
 
@@ -95,12 +97,12 @@ class SampleAssembler:
         """``model``: the paper form's model name, or the inputs needed (estimator.required_inputs)."""
         self.required = ("rates", "velocity", EXO_INPUT[model]) if isinstance(model, str) else tuple(model)
         self.others = self.required[1:]
-        self.tol = int(round(cfg.tolerance * 1e9))
-        self.reorder = max(self.tol, int(round(cfg.reorder * 1e9)))
-        self.timeout = int(round(cfg.timeout * 1e9))
-        self.jump = int(round(cfg.backward_jump * 1e9))
-        self.counts = {k: 0 for k in (ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP, "incomplete", "resets", "samples")}
-        self.holding: dict[str, tuple] = {}         # topic -> its input far from its stream, until the next decides
+        self.tol = round(cfg.tolerance * 1e9)
+        self.reorder = max(self.tol, round(cfg.reorder * 1e9))
+        self.timeout = round(cfg.timeout * 1e9)
+        self.jump = round(cfg.backward_jump * 1e9)
+        self.counts = dict.fromkeys((ACCEPTED, NONFINITE, OLD, DUPLICATE, STAMP, "incomplete", "resets", "samples"), 0)
+        self.holding: dict[str, tuple] = {}  # topic -> its input far from its stream, until the next decides
         self.last_outlier = None  # (topic, stamp, its stream's stamp) of the last input dropped 'stamp'
         self.clear()
 
@@ -110,11 +112,11 @@ class SampleAssembler:
         # topic -> [(stamp, values, variances, imu extras)]
         self.queues: dict[str, list[tuple]] = {name: [] for name in self.required}
         self.ready: list[Sample | str] = []
-        self.last = None          # stamp of the last sample handed out (or dropped)
-        self.newest = None        # newest stamp seen since the last clear
+        self.last = None  # stamp of the last sample handed out (or dropped)
+        self.newest = None  # newest stamp seen since the last clear
         self.newest_by_input: dict[str, int] = {}
-        self.old_run: dict[str, int] = {}   # topic -> its newest stamp, while it is still on the old run
-        self.run_start = None     # stamp of the input that started this run after a reset
+        self.old_run: dict[str, int] = {}  # topic -> its newest stamp, while it is still on the old run
+        self.run_start = None  # stamp of the input that started this run after a reset
         self._orphan_stamp = None
 
     @property
@@ -135,8 +137,15 @@ class SampleAssembler:
         self.counts["incomplete"] += sum(1 for s in self.ready if s is not RESET)
         self.clear()
 
-    def add(self, name: str, stamp: int, values: Iterable[float], variances: Iterable[float] | None = None,
-            specific_force: Iterable[float] | None = None, attitude: Iterable[float] | None = None) -> str:
+    def add(
+        self,
+        name: str,
+        stamp: int,
+        values: Iterable[float],
+        variances: Iterable[float] | None = None,
+        specific_force: Iterable[float] | None = None,
+        attitude: Iterable[float] | None = None,
+    ) -> str:
         """Offer one input; returns ACCEPTED or the reason it was not taken (RESET: restart the filter;
         HELD: far from its topic's stream, decided by the topic's next input).
 
@@ -146,16 +155,22 @@ class SampleAssembler:
         """
         if name not in self.required:
             raise ValueError(f"input {name!r} is not one of {self.required}")
-        entry = (stamp, tuple(map(float, values)), None if variances is None else tuple(map(float, variances)),
-                 (None if specific_force is None else tuple(map(float, specific_force)),
-                  None if attitude is None else tuple(map(float, attitude))))
+        entry = (
+            stamp,
+            tuple(map(float, values)),
+            None if variances is None else tuple(map(float, variances)),
+            (
+                None if specific_force is None else tuple(map(float, specific_force)),
+                None if attitude is None else tuple(map(float, attitude)),
+            ),
+        )
         values, extras = entry[1], entry[3]
         if not all_finite(values + (extras[0] or ()) + (extras[1] or ())):
             self.counts[NONFINITE] += 1
             return NONFINITE
         held = self.holding.pop(name, None)
         if held is not None:
-            if held[0] < stamp <= held[0] + self.jump:        # it continues the held one: the stream moved
+            if held[0] < stamp <= held[0] + self.jump:  # it continues the held one: the stream moved
                 first = self._add(name, held)
                 outcome = self._add(name, entry)
                 return RESET if RESET in (first, outcome) else outcome
@@ -173,10 +188,10 @@ class SampleAssembler:
         if self.old_run and self.newest - self.run_start > self.timeout:
             self.old_run.clear()
         if name in self.old_run:
-            if stamp > self.old_run[name]:                 # a late input of the old run
+            if stamp > self.old_run[name]:  # a late input of the old run
                 self.old_run[name] = stamp
                 return self._drop(OLD)
-            del self.old_run[name]                         # this topic has gone back too
+            del self.old_run[name]  # this topic has gone back too
         if self.last is not None and stamp <= self.last + self.tol:
             if stamp >= self.last - self.tol:
                 return self._drop(DUPLICATE)
@@ -192,12 +207,12 @@ class SampleAssembler:
             self.run_start = stamp
             outcome = RESET
         queue = self.queues[name]
-        if not queue or queue[-1][0] < stamp - self.tol:      # the usual case: newer than all waiting
+        if not queue or queue[-1][0] < stamp - self.tol:  # the usual case: newer than all waiting
             queue.append(entry)
         else:
             i = bisect.bisect_left(queue, (stamp,))
             tol = self.tol
-            if i and abs(queue[i - 1][0] - stamp) <= tol or i < len(queue) and abs(queue[i][0] - stamp) <= tol:
+            if (i and abs(queue[i - 1][0] - stamp) <= tol) or (i < len(queue) and abs(queue[i][0] - stamp) <= tol):
                 return self._drop(DUPLICATE)
             queue.insert(i, entry)
         if self.newest is None or stamp > self.newest:
@@ -224,10 +239,11 @@ class SampleAssembler:
 
     def _discard_waiting(self):
         """Count what waits as ``incomplete`` (once per stamp): a reset discards it."""
-        waiting = [q[0] for q in self.queues["rates"]]      # samples cut off by the reset
+        waiting = [q[0] for q in self.queues["rates"]]  # samples cut off by the reset
         self.counts["incomplete"] += len(waiting)
-        self._count_orphans([t for n in self.others for t, *_ in self.queues[n]
-                             if not any(abs(t - r) <= self.tol for r in waiting)])
+        self._count_orphans(
+            [t for n in self.others for t, *_ in self.queues[n] if not any(abs(t - r) <= self.tol for r in waiting)]
+        )
 
     def pop_ready(self, flush: bool = False, keep_held: bool = False) -> list[Sample | str]:
         """The samples completed since the last call, oldest first, with ``RESET`` where time went
@@ -258,13 +274,14 @@ class SampleAssembler:
                     heads[n] = q[0]
                     orphans = orphans or q[0][0] < r - tol
             if orphans:
-                self._drop_orphans(lambda t: t < r - tol)     # their rates will never come
+                self._drop_orphans(lambda t, r=r: t < r - tol)  # their rates will never come
                 continue
             if len(heads) == len(others):
                 self._take(rates.pop(0), heads)
                 continue
-            if not (flush or self.newest - r > self.timeout
-                    or all(self._moved_on(n, r) for n in others if n not in heads)):
+            if not (
+                flush or self.newest - r > self.timeout or all(self._moved_on(n, r) for n in others if n not in heads)
+            ):
                 return
             rates.pop(0)
             for n in heads:
@@ -300,5 +317,13 @@ class SampleAssembler:
         self.last = stamp
         variances = velocity[2] + rates[2] if velocity[2] is not None and rates[2] is not None else None
         lateral, altitude = heads.get("lateral_acceleration"), heads.get("altitude")
-        self.ready.append(Sample(stamp, velocity[1] + rates[1], math.nan if lateral is None else lateral[1][0],
-                                 math.nan if altitude is None else altitude[1][0], variances, *rates[3]))
+        self.ready.append(
+            Sample(
+                stamp,
+                velocity[1] + rates[1],
+                math.nan if lateral is None else lateral[1][0],
+                math.nan if altitude is None else altitude[1][0],
+                variances,
+                *rates[3],
+            )
+        )

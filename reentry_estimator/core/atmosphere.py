@@ -28,16 +28,16 @@ from fluids import atmosphere as fluids_atmosphere
 from .kernels import kernel
 from .units import FT, SLUG_PER_FT3
 
-KELSEY_RHO0 = 0.00237692 * SLUG_PER_FT3   # kg/m^3, Eq. 7 sea-level density
-KELSEY_LAPSE = 6.875e-6 / FT              # 1/m, Eq. 7's 6.875e-6 per ft
+KELSEY_RHO0 = 0.00237692 * SLUG_PER_FT3  # kg/m^3, Eq. 7 sea-level density
+KELSEY_LAPSE = 6.875e-6 / FT  # 1/m, Eq. 7's 6.875e-6 per ft
 KELSEY_EXPONENT = 4.2561
-KELSEY_CEILING = 1.0 / KELSEY_LAPSE       # m; the law has no real density above this
+KELSEY_CEILING = 1.0 / KELSEY_LAPSE  # m; the law has no real density above this
 # The lowest altitude either model is taken at: the 1976 standard's own lower limit (as fluids
 # documents it), below any land (the Dead Sea shore is at -430 m). An altitude below it is no
 # flight's, whatever the model would compute there.
-LOWEST = -610.0                           # m
-US1976_TOP = 1.0e6                        # m, the top of the 1976 standard
-KELSEY, US1976 = 0, 1                     # the atmospheres' codes in a model's parameter vector
+LOWEST = -610.0  # m
+US1976_TOP = 1.0e6  # m, the top of the 1976 standard
+KELSEY, US1976 = 0, 1  # the atmospheres' codes in a model's parameter vector
 ATMOSPHERE_CODES = {"kelsey": KELSEY, "us1976": US1976}
 
 # ATMOSPHERE_1976's layers as fluids has them, as tuples of floats (an array's elements would
@@ -49,9 +49,9 @@ _P_STD = tuple(float(v) for v in fluids_atmosphere.P_std)
 _R0 = float(fluids_atmosphere.r0)
 _G0 = float(fluids_atmosphere.g0)
 _M0 = float(fluids_atmosphere.M0)
-_R_GAS = 8314.32                   # J/(kmol K), as ATMOSPHERE_1976.__init__ has it
-_M0_OVER_R = 0.00348367635597379   # as ATMOSPHERE_1976.density has it
-_GAMMA_R_OVER_M0 = 401.87430086589046   # as ATMOSPHERE_1976.sonic_velocity has it
+_R_GAS = 8314.32  # J/(kmol K), as ATMOSPHERE_1976.__init__ has it
+_M0_OVER_R = 0.00348367635597379  # as ATMOSPHERE_1976.density has it
+_GAMMA_R_OVER_M0 = 401.87430086589046  # as ATMOSPHERE_1976.sonic_velocity has it
 
 
 @kernel("float64(float64)")
@@ -60,7 +60,7 @@ def kelsey_density(altitude: float) -> float:
     base = 1.0 - KELSEY_LAPSE * altitude
     if not base > 0.0:
         return math.nan
-    return KELSEY_RHO0 * base ** KELSEY_EXPONENT
+    return KELSEY_RHO0 * base**KELSEY_EXPONENT
 
 
 @kernel("Tuple((int64, float64))(float64)")
@@ -114,13 +114,14 @@ class KelseyAtmosphere:
 
     name = "kelsey"
     code = KELSEY
-    altitude_range = (LOWEST, KELSEY_CEILING)   # m, [low, high): where Eq. 7 is a density
+    altitude_range = (LOWEST, KELSEY_CEILING)  # m, [low, high): where Eq. 7 is a density
 
     def density(self, altitude: float) -> float:
         rho = kelsey_density(altitude)
         if math.isnan(rho):
-            raise ValueError(f"kelsey atmosphere: altitude {altitude!r} m is at or above the "
-                             f"ceiling {KELSEY_CEILING:.1f} m of Eq. 7")
+            raise ValueError(
+                f"kelsey atmosphere: altitude {altitude!r} m is at or above the ceiling {KELSEY_CEILING:.1f} m of Eq. 7"
+            )
         return rho
 
 
@@ -129,7 +130,7 @@ class StandardAtmosphere1976:
 
     name = "us1976"
     code = US1976
-    altitude_range = (LOWEST, US1976_TOP)      # m
+    altitude_range = (LOWEST, US1976_TOP)  # m
 
     def __init__(self) -> None:
         self._model = fluids_atmosphere.ATMOSPHERE_1976

@@ -15,16 +15,28 @@ from .flight_models import BIASES
 from .parameters import TABLE
 from .params import ParameterError, Reader
 
-CASE_NAMESPACES = ("vehicle.", "aero.", "environment.", "initial.", "sampling.", "noise.")   # the flight's
-PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", "cx", "cl", "cm_alpha", "cm_q", "cm_0",
-                 "cm_alpha3")
-PRIOR_PARAMETERS = ("cx", "cm_q", "cm_0", "cm_alpha3")   # a priori from known.*, with initial_sigma.*
-PAPER_PARAMETERS = ("cl", "cm_alpha")                    # Eq. 21
+CASE_NAMESPACES = ("vehicle.", "aero.", "environment.", "initial.", "sampling.", "noise.")  # the flight's
+PROCESS_NOISE = (
+    "velocity",
+    "rate",
+    "attitude",
+    "ln_g",
+    "ln_g_rate",
+    "cx",
+    "cl",
+    "cm_alpha",
+    "cm_q",
+    "cm_0",
+    "cm_alpha3",
+)
+PRIOR_PARAMETERS = ("cx", "cm_q", "cm_0", "cm_alpha3")  # a priori from known.*, with initial_sigma.*
+PAPER_PARAMETERS = ("cl", "cm_alpha")  # Eq. 21
 
 
 @dataclass(frozen=True)
 class Vehicle:
     """A body of revolution: transverse inertia ``iyy`` stands for both I_y and I_z."""
+
     diameter: float
     reference_area: float
     mass: float
@@ -32,7 +44,7 @@ class Vehicle:
     iyy: float
 
 
-MACH_COEFFICIENTS = ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")   # those with an ``<name>_per_mach`` slope
+MACH_COEFFICIENTS = ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")  # those with an ``<name>_per_mach`` slope
 
 
 @dataclass(frozen=True)
@@ -42,6 +54,7 @@ class Aero:
     each enters; all 0 is Eq. 2): a trim moment ``cm_0``, a cubic static moment ``cm_alpha3``
     (per rad^3) and linear Mach slopes ``<c>_per_mach`` of MACH_COEFFICIENTS; those default to
     the table's (optional in a case file)."""
+
     cx: float
     cn_alpha: float
     cm_alpha: float
@@ -59,11 +72,12 @@ class Aero:
 @dataclass(frozen=True)
 class Case:
     """Everything that defines one truth flight and its measurements."""
+
     vehicle: Vehicle
     aero: Aero
     gravity: float
     atmosphere: str
-    state0: tuple          # u v w p q r phi theta psi, SI
+    state0: tuple  # u v w p q r phi theta psi, SI
     altitude0: float
     dt: float
     duration: float
@@ -71,16 +85,20 @@ class Case:
     sigma_velocity: float
     sigma_rate: float
     sigma_altitude: float
-    sigma_specific_force: float    # per accelerometer axis
-    specific_force_bias: tuple     # constant accelerometer bias, a_x a_y a_z
+    sigma_specific_force: float  # per accelerometer axis
+    specific_force_bias: tuple  # constant accelerometer bias, a_x a_y a_z
     seed: int
 
     def scaled_noise(self, variance_scale: float) -> Case:
         """The same case with every measurement noise variance multiplied (Table 2, groups 4-5)."""
         s = float(np.sqrt(variance_scale))
-        return replace(self, sigma_velocity=self.sigma_velocity * s, sigma_rate=self.sigma_rate * s,
-                       sigma_altitude=self.sigma_altitude * s,
-                       sigma_specific_force=self.sigma_specific_force * s)
+        return replace(
+            self,
+            sigma_velocity=self.sigma_velocity * s,
+            sigma_rate=self.sigma_rate * s,
+            sigma_altitude=self.sigma_altitude * s,
+            sigma_specific_force=self.sigma_specific_force * s,
+        )
 
 
 def check_dt(name: str, dt: float, duration: float) -> None:
@@ -100,8 +118,10 @@ def read_case(params: dict) -> Case:
     """The truth case from flat parameters (``vehicle.*``, ``aero.*``, ``environment.*``, ...)."""
     vehicle = read_vehicle(params)
     r = Reader(params, "aero.")
-    aero = Aero(**{k: r.get(k) for k in ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl", "cm_0", "cm_alpha3")},
-                **{f"{c}_per_mach": r.get(f"{c}_per_mach") for c in MACH_COEFFICIENTS})
+    aero = Aero(
+        **{k: r.get(k) for k in ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl", "cm_0", "cm_alpha3")},
+        **{f"{c}_per_mach": r.get(f"{c}_per_mach") for c in MACH_COEFFICIENTS},
+    )
     r.check_unknown()
     env = Reader(params, "environment.")
     gravity = env.get("gravity")
@@ -120,11 +140,23 @@ def read_case(params: dict) -> Case:
     smp.check_unknown()
     check_dt("sampling.dt", dt, duration)
     noise = Reader(params, "noise.")
-    case = Case(vehicle=vehicle, aero=aero, gravity=gravity, atmosphere=atmosphere,
-                state0=state0, altitude0=altitude0, dt=dt, duration=duration, truth_step=truth_step,
-                sigma_velocity=noise.get("velocity"), sigma_rate=noise.get("rate"),
-                sigma_altitude=noise.get("altitude"), sigma_specific_force=noise.get("specific_force"),
-                specific_force_bias=tuple(noise.get("specific_force_bias")), seed=noise.get("seed"))
+    case = Case(
+        vehicle=vehicle,
+        aero=aero,
+        gravity=gravity,
+        atmosphere=atmosphere,
+        state0=state0,
+        altitude0=altitude0,
+        dt=dt,
+        duration=duration,
+        truth_step=truth_step,
+        sigma_velocity=noise.get("velocity"),
+        sigma_rate=noise.get("rate"),
+        sigma_altitude=noise.get("altitude"),
+        sigma_specific_force=noise.get("specific_force"),
+        specific_force_bias=tuple(noise.get("specific_force_bias")),
+        seed=noise.get("seed"),
+    )
     noise.check_unknown()
     return case
 
@@ -140,6 +172,7 @@ class EstimatorConfig:
     fields after ``initial_state`` are the flight form's. No field has a default: a config is
     built by :func:`read_estimator`, whose defaults are the parameter table's.
     """
+
     model: str
     vehicle: Vehicle
     cx: float
@@ -148,7 +181,7 @@ class EstimatorConfig:
     atmosphere: str
     cl0: float
     cm_alpha0: float
-    sigma0_state: tuple     # u v w p q r
+    sigma0_state: tuple  # u v w p q r
     sigma0_cl: float
     sigma0_cm_alpha: float
     sigma_velocity: float
@@ -157,31 +190,31 @@ class EstimatorConfig:
     substeps: int
     convergence_window: int
     convergence_threshold: float
-    initial_state: tuple | None    # u v w p q r phi theta to start from; None: the first sample's
+    initial_state: tuple | None  # u v w p q r phi theta to start from; None: the first sample's
     form: str
     gravity: str
     g: float
-    initial_attitude: tuple        # phi theta when the first sample gives none
+    initial_attitude: tuple  # phi theta when the first sample gives none
     sigma0_attitude: tuple
     sigma0_ln_g: float
     sigma0_ln_g_rate: float
     sigma_specific_force: float
     sigma_attitude: float
-    process_noise: tuple           # spectral densities, PROCESS_NOISE order
+    process_noise: tuple  # spectral densities, PROCESS_NOISE order
     excitation_quantile: float
     consistency_window: int
     consistency_quantile: float
     relative_sigma: float
     jump_false_alarm: float
-    parameters: tuple              # the flight form's estimated parameters (flight_models.PARAMETERS)
+    parameters: tuple  # the flight form's estimated parameters (flight_models.PARAMETERS)
     cm_0: float
     cm_alpha3: float
-    cl: float                      # Cl where it is not estimated
-    sigma0_priors: tuple           # initial sigma of PRIOR_PARAMETERS
-    sigma0_bias: float             # m/s^2, each accelerometer axis
-    bias_noise: float              # (m/s^2)^2/s, the biases' random walk
+    cl: float  # Cl where it is not estimated
+    sigma0_priors: tuple  # initial sigma of PRIOR_PARAMETERS
+    sigma0_bias: float  # m/s^2, each accelerometer axis
+    bias_noise: float  # (m/s^2)^2/s, the biases' random walk
     identified_fraction: float
-    measurements: str              # flight form: u v w and the IMU, or 'imu' alone
+    measurements: str  # flight form: u v w and the IMU, or 'imu' alone
 
     def prior(self, name: str) -> tuple[float, float]:
         """(initial estimate, its sigma) of a parameter, coefficient form (biases in m/s^2)."""
@@ -196,17 +229,24 @@ class EstimatorConfig:
     @property
     def known(self) -> dict[str, float]:
         """Every coefficient's value where it is not estimated: known.* (Cm_alpha always is)."""
-        return dict(cx=self.cx, cl=self.cl, cm_alpha=self.cm_alpha0, cm_q=self.cm_q, cm_0=self.cm_0,
-                    cm_alpha3=self.cm_alpha3)
+        return dict(
+            cx=self.cx, cl=self.cl, cm_alpha=self.cm_alpha0, cm_q=self.cm_q, cm_0=self.cm_0, cm_alpha3=self.cm_alpha3
+        )
 
     def scaled(self, noise_variance: float = 1.0, p0: float = 1.0) -> EstimatorConfig:
         """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
         sr, sp = float(np.sqrt(noise_variance)), float(np.sqrt(p0))
-        return replace(self, sigma_velocity=self.sigma_velocity * sr, sigma_rate=self.sigma_rate * sr,
-                       sigma_specific_force=self.sigma_specific_force * sr,
-                       sigma0_state=tuple(s * sp for s in self.sigma0_state),
-                       sigma0_cl=self.sigma0_cl * sp, sigma0_cm_alpha=self.sigma0_cm_alpha * sp,
-                       sigma0_priors=tuple(s * sp for s in self.sigma0_priors), sigma0_bias=self.sigma0_bias * sp)
+        return replace(
+            self,
+            sigma_velocity=self.sigma_velocity * sr,
+            sigma_rate=self.sigma_rate * sr,
+            sigma_specific_force=self.sigma_specific_force * sr,
+            sigma0_state=tuple(s * sp for s in self.sigma0_state),
+            sigma0_cl=self.sigma0_cl * sp,
+            sigma0_cm_alpha=self.sigma0_cm_alpha * sp,
+            sigma0_priors=tuple(s * sp for s in self.sigma0_priors),
+            sigma0_bias=self.sigma0_bias * sp,
+        )
 
 
 def read_estimator(params: dict) -> EstimatorConfig:
@@ -220,11 +260,16 @@ def read_estimator(params: dict) -> EstimatorConfig:
     form = r.get("form")
     gravity = r.get("gravity")
     if form == "paper":
-        gravity = "neglect"               # the paper's models neglect gravity (Eqs. 2 and 15)
+        gravity = "neglect"  # the paper's models neglect gravity (Eqs. 2 and 15)
     cfg = EstimatorConfig(
-        model=r.get("model"), vehicle=vehicle, **known, form=form, gravity=gravity,
+        model=r.get("model"),
+        vehicle=vehicle,
+        **known,
+        form=form,
+        gravity=gravity,
         atmosphere=r.get("atmosphere"),
-        cl0=r.get("initial_estimate.cl"), cm_alpha0=r.get("initial_estimate.cm_alpha"),
+        cl0=r.get("initial_estimate.cl"),
+        cm_alpha0=r.get("initial_estimate.cm_alpha"),
         sigma0_state=tuple(r.get(f"initial_sigma.{n}") for n in "uvwpqr"),
         sigma0_cl=r.get("initial_sigma.cl"),
         sigma0_cm_alpha=r.get("initial_sigma.cm_alpha"),
@@ -253,15 +298,20 @@ def read_estimator(params: dict) -> EstimatorConfig:
         sigma0_bias=r.get("initial_sigma.bias"),
         bias_noise=r.get("bias_instability.value") ** 2 / r.get("bias_instability.time"),
         identified_fraction=r.get("identified_fraction"),
-        measurements=r.get("measurements"))
+        measurements=r.get("measurements"),
+    )
     r.check_unknown(ignore=("estimator.input.",))
     if cfg.form == "paper" and cfg.measurements != "velocity":
-        raise ParameterError("parameter 'estimator.measurements' = 'imu': the paper's form measures u v w "
-                             "(Eq. 20); the IMU alone is the flight form's")
+        raise ParameterError(
+            "parameter 'estimator.measurements' = 'imu': the paper's form measures u v w "
+            "(Eq. 20); the IMU alone is the flight form's"
+        )
     if cfg.measurements == "imu" and cfg.initial_state is None:
-        raise ParameterError("parameter 'estimator.initial_estimate.state' = 'first_sample': with "
-                             "estimator.measurements 'imu' no sample has a velocity; start from the entry "
-                             "state ('case': initial.* with initial_sigma.u/v/w, as tracked before the flight)")
+        raise ParameterError(
+            "parameter 'estimator.initial_estimate.state' = 'first_sample': with "
+            "estimator.measurements 'imu' no sample has a velocity; start from the entry "
+            "state ('case': initial.* with initial_sigma.u/v/w, as tracked before the flight)"
+        )
     return cfg
 
 
@@ -292,11 +342,16 @@ class NodeSettings:
 def read_node_settings(params: dict) -> NodeSettings:
     """``estimator_node.*`` by the table's rules; raises ParameterError naming the culprit."""
     r = Reader(params, "estimator_node.")
-    s = NodeSettings(timer_period=r.get("timer_period"), frame_id=r.get("frame_id"),
-                     qos_depth=r.get("qos_depth"), qos_reliability=r.get("qos_reliability"),
-                     sigma_from_messages=r.get("measurement_sigma_source") == "messages",
-                     velocity_type=r.get("velocity_type"), diagnostics_period=r.get("diagnostics.period"),
-                     stale_timeout=r.get("diagnostics.stale_timeout"),
-                     reset_keeps_parameters=r.get("reset_keeps_parameters"))
+    s = NodeSettings(
+        timer_period=r.get("timer_period"),
+        frame_id=r.get("frame_id"),
+        qos_depth=r.get("qos_depth"),
+        qos_reliability=r.get("qos_reliability"),
+        sigma_from_messages=r.get("measurement_sigma_source") == "messages",
+        velocity_type=r.get("velocity_type"),
+        diagnostics_period=r.get("diagnostics.period"),
+        stale_timeout=r.get("diagnostics.stale_timeout"),
+        reset_keeps_parameters=r.get("reset_keeps_parameters"),
+    )
     r.check_unknown()
     return s

@@ -41,8 +41,9 @@ class _Crossings:
 class ConvergenceMonitor(_Crossings):
     def __init__(self, window: int, threshold: float, scale: float) -> None:
         if window < 1 or not threshold > 0.0 or not scale > 0.0:
-            raise ValueError(f"convergence needs window >= 1, threshold > 0 and scale > 0, "
-                             f"got {window!r}, {threshold!r}, {scale!r}")
+            raise ValueError(
+                f"convergence needs window >= 1, threshold > 0 and scale > 0, got {window!r}, {threshold!r}, {scale!r}"
+            )
         self.window = int(window)
         self.threshold = float(threshold)
         self.scale = float(scale)
@@ -135,7 +136,7 @@ class PrecisionConvergence(_Crossings):
         if not relative_sigma > 0.0:
             raise ValueError(f"relative_sigma must be > 0, got {relative_sigma!r}")
         self.relative_sigma = float(relative_sigma)
-        self.index = math.inf     # sigma / |estimate|
+        self.index = math.inf  # sigma / |estimate|
         self.converged = False
         super().__init__()
 

@@ -21,7 +21,7 @@ from contextlib import contextmanager
 import numpy as np
 from scipy.linalg.lapack import dposv, dpotrs
 
-N_MEAS = 6      # u v w p q r: the measurements every model takes
+N_MEAS = 6  # u v w p q r: the measurements every model takes
 
 # What FilterError says failed, the same words from both paths.
 DIVISION = "division by zero"
@@ -63,8 +63,9 @@ class Jump(ValueError):
         self.t, self.nis = t, nis
 
 
-def interpolator(times: Sequence[float], values: Sequence[float],
-                 smooth: tuple[Callable[[float], float], Callable[[float], float]]) -> Callable[[float], float]:
+def interpolator(
+    times: Sequence[float], values: Sequence[float], smooth: tuple[Callable[[float], float], Callable[[float], float]]
+) -> Callable[[float], float]:
     """The exogenous input between the last two sample times, as a function of the fraction s.
 
     ``smooth = (forward, inverse)`` maps the input to a quantity that is smooth in time, which is
@@ -87,6 +88,7 @@ def interpolator(times: Sequence[float], values: Sequence[float],
     def at(s):
         t = t1 + s * span
         return inverse(c0 * (t - t1) * (t - t2) + c1 * (t - t0) * (t - t2) + c2 * (t - t0) * (t - t1))
+
     return at
 
 
@@ -125,12 +127,12 @@ class ContinuousDiscreteEKF:
         self.nis = 0.0
         self.k = 0
         self._eye = np.eye(n)
-        self._H0 = self._eye[:self.m]           # H = [I 0] of the paper's measurements
+        self._H0 = self._eye[: self.m]  # H = [I 0] of the paper's measurements
         # What the last step predicted (the smoother's input): Phi, x-, P- and its process noise.
         self.phi = self._eye
         self.x_pred = list(self.x)
         self.P_pred = self.P
-        self._q_dt, self._q_restart = 0.0, None     # what Q_pred is made of (with x_pred)
+        self._q_dt, self._q_restart = 0.0, None  # what Q_pred is made of (with x_pred)
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
 
@@ -151,14 +153,13 @@ class ContinuousDiscreteEKF:
             k2 = rhs([a + 0.5 * h * b for a, b in zip(x, k1)], em, j2)
             k3 = rhs([a + 0.5 * h * b for a, b in zip(x, k2)], em, j3)
             k4 = rhs([a + h * b for a, b in zip(x, k3)], exo_at((i + 1) / n), j4)
-            x = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+            x = [a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
             # Tangent of this RK4 step: D_i = d k_i / d x, chained through the stages
             # (ndarray.dot: a lighter dispatch than the @ operator's, for these small matrices).
             D = J2.dot(J1)
             D *= 0.5 * h
             D += J2
-            acc = D + J1 * 0.5                  # accumulates (D1 + 2 D2 + 2 D3 + D4) / 2
+            acc = D + J1 * 0.5  # accumulates (D1 + 2 D2 + 2 D3 + D4) / 2
             D = J3.dot(D)
             D *= 0.5 * h
             D += J3
@@ -172,8 +173,14 @@ class ContinuousDiscreteEKF:
             phi = acc if phi is None else acc.dot(phi)
         return x, phi
 
-    def update(self, z: Sequence[float] | None, measurement: Callable | None = None, hold: Sequence[int] = (),
-               variances: Sequence[float] | None = None, rows: Sequence[int] | None = None) -> None:
+    def update(
+        self,
+        z: Sequence[float] | None,
+        measurement: Callable | None = None,
+        hold: Sequence[int] = (),
+        variances: Sequence[float] | None = None,
+        rows: Sequence[int] | None = None,
+    ) -> None:
         """A measurement update at the filter's own time, with no propagation (the first sample).
 
         ``rows``: the measurement rows to use (default all): a row whose value started a state
@@ -184,9 +191,10 @@ class ContinuousDiscreteEKF:
     def _accept(self, t, z, exo, variances):
         """Refuse a non-finite input (ValueError, the filter untouched), then take the variances;
         ``exo`` None for an update, which has no propagation and so no input."""
-        if not math.isfinite((exo or 0.0) + sum(z if z is not None else ())):   # NaN and inf survive the sum
-            raise ValueError(f"non-finite input at t = {t!r}: z = {list(z)!r}"
-                             + ("" if exo is None else f", exo = {exo!r}"))
+        if not math.isfinite((exo or 0.0) + sum(z if z is not None else ())):  # NaN and inf survive the sum
+            raise ValueError(
+                f"non-finite input at t = {t!r}: z = {list(z)!r}" + ("" if exo is None else f", exo = {exo!r}")
+            )
         if variances is not None:
             self._set_variances(variances)
 
@@ -203,8 +211,15 @@ class ContinuousDiscreteEKF:
         self._values = [self._values[-1], float(exo)]
         self.k += 1
 
-    def restart(self, t: float, x: Sequence[float], P: np.ndarray, exo: float, kept: Iterable[int] = (),
-                tangents: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    def restart(
+        self,
+        t: float,
+        x: Sequence[float],
+        P: np.ndarray,
+        exo: float,
+        kept: Iterable[int] = (),
+        tangents: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         """Carry on from x at time t, the interpolation of the input starting afresh there.
 
         The states not in ``kept`` restart with covariance P (its rows and columns of ``kept``
@@ -261,7 +276,7 @@ class ContinuousDiscreteEKF:
         is read here, at every update, so an edit of R between steps counts."""
         r = self.R.diagonal()
         if measurement is None:
-            h, H = x[:self.m], self._H0
+            h, H = x[: self.m], self._H0
         else:
             with arithmetic(t):
                 z, h, H, extra = measurement(x)
@@ -275,15 +290,15 @@ class ContinuousDiscreteEKF:
         nu = np.array(z, dtype=float) - h
         PHt = P.dot(H.T)
         S = H.dot(PHt)
-        S.flat[::len(r) + 1] += r
-        if not math.isfinite(S.sum() + nu.sum()):     # dposv factors a NaN without a word
+        S.flat[:: len(r) + 1] += r
+        if not math.isfinite(S.sum() + nu.sum()):  # dposv factors a NaN without a word
             raise FilterError(NOT_FINITE, t)
         # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
         # since numpy.linalg's checks cost more than the small solve itself.
         chol, kt, info = dposv(S, PHt.T)
         if info != 0:
             raise FilterError(NOT_POSITIVE_DEFINITE, t)
-        nis = float(nu.dot(dpotrs(chol, nu)[0]))   # nu^T S^-1 nu: chi-square, m dof if consistent
+        nis = float(nu.dot(dpotrs(chol, nu)[0]))  # nu^T S^-1 nu: chi-square, m dof if consistent
         if gate is not None and nis > gate:
             raise Jump(t, nis, gate)
         if len(hold):
@@ -293,7 +308,7 @@ class ContinuousDiscreteEKF:
         # Joseph form (I - KH) P (I - KH)^T + K R K^T, valid for any K (a held row included).
         M = P - K.dot(H.dot(P))
         P_new = M - M.dot(H.T).dot(kt) + (K * r).dot(kt)
-        P_new += P_new.T                          # symmetrise against round-off
+        P_new += P_new.T  # symmetrise against round-off
         P_new *= 0.5
         self.eps = eps
         self.nu = nu
@@ -302,12 +317,20 @@ class ContinuousDiscreteEKF:
 
     def _set_variances(self, variances):
         old = self.R.diagonal().tolist()
-        r = [v if (math.isfinite(v) and v > 0.0) else o for v, o in zip(variances, old)] + old[len(variances):]
+        r = [v if (math.isfinite(v) and v > 0.0) else o for v, o in zip(variances, old)] + old[len(variances) :]
         if r != old:
             self.R = np.diag(r)
 
-    def step(self, t: float, z: Sequence[float] | None, exo: float, variances: Sequence[float] | None = None,
-             measurement: Callable | None = None, hold: Sequence[int] = (), gate: float | None = None) -> None:
+    def step(
+        self,
+        t: float,
+        z: Sequence[float] | None,
+        exo: float,
+        variances: Sequence[float] | None = None,
+        measurement: Callable | None = None,
+        hold: Sequence[int] = (),
+        gate: float | None = None,
+    ) -> None:
         """Propagate to sample time t and update with measurement z (u v w p q r first).
 
         ``variances`` replaces the first diagonal entries of R from this sample on (a value <= 0
@@ -325,8 +348,8 @@ class ContinuousDiscreteEKF:
         with arithmetic(t):
             x, phi = self.propagate(self.x, t, exo)
         P = phi.dot(self.P).dot(phi.T)
-        if np.count_nonzero(self.Q):             # Q read here, at every step: an edit counts
-            P.flat[::self.n + 1] += self.noise(x, t - self.t)
+        if np.count_nonzero(self.Q):  # Q read here, at every step: an edit counts
+            P.flat[:: self.n + 1] += self.noise(x, t - self.t)
         x_new, P_new = self._update(x, P, z, measurement, hold, t, gate)
         self.phi, self.x_pred, self.P_pred = phi, x, P
         self._q_dt, self._q_restart = t - self.t, None

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from .case import PROCESS_NOISE
 from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConvergence, chi2_exceeded, chi2_quantile
 from .ekf import ContinuousDiscreteEKF, Jump
@@ -39,6 +40,7 @@ class Sample:
     then a_x a_y a_z when the IMU gave them (a model uses as many as it measures).
     ``specific_force`` is the IMU's a_x a_y a_z and ``attitude`` its (phi, theta), when it has them.
     """
+
     stamp: int
     measured: tuple
     lateral_acceleration: float
@@ -48,7 +50,7 @@ class Sample:
     attitude: tuple = None
 
 
-BATCH = 512      # samples per call of the compiled filter's steps: its arrays stay in the cache
+BATCH = 512  # samples per call of the compiled filter's steps: its arrays stay in the cache
 IMPLAUSIBLE, OUTLIER = "implausible", "outlier"
 
 
@@ -71,12 +73,13 @@ def all_finite(values: Sequence[float]) -> bool:
 @dataclass(frozen=True)
 class Layout:
     """Where a filter keeps its estimated parameters, and how to read them (one per filter)."""
-    names: tuple          # the estimated parameters (flight_models.PARAMETERS; the paper's cl, cm_alpha)
-    index: tuple          # their state indices
-    scales: tuple         # state times scale: the value (coefficient; bias in m/s^2)
-    cn_alpha: float       # the filter's CN_alpha, which turns coefficients into ratios
-    prior_sigmas: tuple   # initial sigmas, value units
-    fraction: float       # identified once sigma < fraction * prior sigma
+
+    names: tuple  # the estimated parameters (flight_models.PARAMETERS; the paper's cl, cm_alpha)
+    index: tuple  # their state indices
+    scales: tuple  # state times scale: the value (coefficient; bias in m/s^2)
+    cn_alpha: float  # the filter's CN_alpha, which turns coefficients into ratios
+    prior_sigmas: tuple  # initial sigmas, value units
+    fraction: float  # identified once sigma < fraction * prior sigma
 
     def correlation(self, P: np.ndarray) -> np.ndarray:
         """The estimated parameters' correlation matrix, from a covariance P over the states."""
@@ -89,25 +92,26 @@ class Layout:
 @dataclass(slots=True)
 class Estimate:
     """The filter's output after one sample."""
-    stamp: int                # ns, of the sample this estimate follows
-    t: float                  # s since the filter's first sample
+
+    stamp: int  # ns, of the sample this estimate follows
+    t: float  # s since the filter's first sample
     k: int
-    state: tuple              # u v w p q r
-    parameters: tuple         # as estimated: (Cl, Cm_alpha) or (Cl/CN_alpha, Cm_alpha/CN_alpha)
+    state: tuple  # u v w p q r
+    parameters: tuple  # as estimated: (Cl, Cm_alpha) or (Cl/CN_alpha, Cm_alpha/CN_alpha)
     parameter_sigmas: tuple
-    coefficients: tuple       # (Cl, Cm_alpha) implied
+    coefficients: tuple  # (Cl, Cm_alpha) implied
     coefficient_sigmas: tuple
-    eps: tuple                # gain-innovation product of the two parameters
+    eps: tuple  # gain-innovation product of the two parameters
     convergence_index: float  # paper: running mean of |eps| / sigma_0; flight: sigma / |Cm_alpha|
     converged: bool
-    nis: float                # normalised innovation squared of this update
-    nis_dof: int = 6          # its degrees of freedom (the measurements of this sample)
-    nis_mean: float = 0.0     # windowed mean NIS ...
-    nis_limit: float = math.inf   # ... and its chi-square limit at the configured quantile
-    consistent: bool = True   # nis_mean within nis_limit (or the window not yet full)
-    excited: bool = True      # Cm_alpha updated by this sample (flight form), not held
-    x: tuple = ()             # the whole filter state, layout ``state_names``
-    P: object = field(default=None, compare=False, repr=False)   # its covariance (n x n ndarray)
+    nis: float  # normalised innovation squared of this update
+    nis_dof: int = 6  # its degrees of freedom (the measurements of this sample)
+    nis_mean: float = 0.0  # windowed mean NIS ...
+    nis_limit: float = math.inf  # ... and its chi-square limit at the configured quantile
+    consistent: bool = True  # nis_mean within nis_limit (or the window not yet full)
+    excited: bool = True  # Cm_alpha updated by this sample (flight form), not held
+    x: tuple = ()  # the whole filter state, layout ``state_names``
+    P: object = field(default=None, compare=False, repr=False)  # its covariance (n x n ndarray)
     layout: Layout = field(default=None, compare=False, repr=False)
 
     # The whole estimated vector, read from x and P on demand (an estimate a sample must stay cheap).
@@ -154,7 +158,7 @@ class Estimate:
 
 def to_stamp(seconds: float) -> int:
     """Seconds to integer nanoseconds, the one rounding every path (messages, bags, offline) shares."""
-    return int(round(seconds * 1e9))
+    return round(seconds * 1e9)
 
 
 def flight_samples(flight: Flight, start_time: float = 0.0, attitude: bool = False) -> list[Sample]:
@@ -164,10 +168,24 @@ def flight_samples(flight: Flight, start_time: float = 0.0, attitude: bool = Fal
     """
     start = to_stamp(start_time)
     att = flight.truth[:, 6:8].tolist() if attitude else [None] * len(flight.t)
-    return [Sample(start + to_stamp(t), tuple(m), float(a), float(h), specific_force=tuple(sf),
-                   attitude=None if o is None else tuple(o)) for t, m, a, h, sf, o in
-            zip(flight.t.tolist(), flight.measured.tolist(), flight.lateral_acceleration.tolist(),
-                flight.altitude.tolist(), flight.measured_specific_force.tolist(), att)]
+    return [
+        Sample(
+            start + to_stamp(t),
+            tuple(m),
+            float(a),
+            float(h),
+            specific_force=tuple(sf),
+            attitude=None if o is None else tuple(o),
+        )
+        for t, m, a, h, sf, o in zip(
+            flight.t.tolist(),
+            flight.measured.tolist(),
+            flight.lateral_acceleration.tolist(),
+            flight.altitude.tolist(),
+            flight.measured_specific_force.tolist(),
+            att,
+        )
+    ]
 
 
 def make_model(cfg):
@@ -175,10 +193,19 @@ def make_model(cfg):
     if cfg.form == "paper":
         return make_paper_model(cfg)
     if "cm_alpha" not in cfg.parameters:
-        raise ValueError(f"parameters {list(cfg.parameters)!r}: the flight form estimates cm_alpha at least "
-                         f"(its convergence is Cm_alpha's precision)")
-    known = dict(vehicle=cfg.vehicle, known=cfg.known, cn_alpha=cfg.cn_alpha, estimated=cfg.parameters,
-                 gravity=cfg.gravity, g=cfg.g, measurements=cfg.measurements)
+        raise ValueError(
+            f"parameters {list(cfg.parameters)!r}: the flight form estimates cm_alpha at least "
+            f"(its convergence is Cm_alpha's precision)"
+        )
+    known = dict(
+        vehicle=cfg.vehicle,
+        known=cfg.known,
+        cn_alpha=cfg.cn_alpha,
+        estimated=cfg.parameters,
+        gravity=cfg.gravity,
+        g=cfg.g,
+        measurements=cfg.measurements,
+    )
     if cfg.model == "kelsey":
         return FlightKelseyModel(atmosphere=cfg.atmosphere, **known)
     if cfg.model == "ratio":
@@ -215,6 +242,7 @@ class Estimator:
             # numba loads only for this path, here rather than at the first sample: loading the
             # kernels from the cache takes 0.3-0.4 s, which is start-up, not a step's time.
             from .kernels.ekf import CompiledEKF
+
             self.filter_class = CompiledEKF
         else:
             self.filter_class = ContinuousDiscreteEKF
@@ -226,8 +254,8 @@ class Estimator:
         self.ekf = None
         self.monitor = None
         self.stamp0 = None
-        self.tf = None            # s from the first sample to convergence (Tf), once converged
-        self.clock, self.tc = 0.0, None   # the filter's own time in run() (s), and at convergence (Tc)
+        self.tf = None  # s from the first sample to convergence (Tf), once converged
+        self.clock, self.tc = 0.0, None  # the filter's own time in run() (s), and at convergence (Tc)
         model = self.model
         if self.flight_form:
             names, self.i_param, scales = model.estimated, model.i_param, [model.scale(p) for p in model.estimated]
@@ -237,20 +265,25 @@ class Estimator:
         priors = [cfg.prior(p) for p in names]
         self.parameter0 = [v / s for (v, _), s in zip(priors, scales)]
         self.parameter_sigma0 = [sigma / abs(s) for (_, sigma), s in zip(priors, scales)]
-        self.layout = Layout(names=tuple(names), index=tuple(range(self.i_param, self.i_param + len(names))),
-                             scales=tuple(scales), cn_alpha=cfg.cn_alpha,
-                             prior_sigmas=tuple(sigma for _, sigma in priors), fraction=cfg.identified_fraction)
+        self.layout = Layout(
+            names=tuple(names),
+            index=tuple(range(self.i_param, self.i_param + len(names))),
+            scales=tuple(scales),
+            cn_alpha=cfg.cn_alpha,
+            prior_sigmas=tuple(sigma for _, sigma in priors),
+            fraction=cfg.identified_fraction,
+        )
         where = dict(zip(names, self.layout.index))
         self.i_cl, self.i_cma = where.get("cl"), where["cm_alpha"]
         self.cl_scale = model.parameter_scale
         self.held = model.held if self.flight_form else ()
         self.excitation_threshold = chi2_quantile(cfg.excitation_quantile, 2)
-        self.jumps = 0            # samples at which the state was found to have jumped
+        self.jumps = 0  # samples at which the state was found to have jumped
         self.rejected = {IMPLAUSIBLE: 0, OUTLIER: 0}
         self.last_rejection = None  # why the last sample was rejected
-        self._beyond_gate = 0     # consecutive updates beyond the gate
+        self._beyond_gate = 0  # consecutive updates beyond the gate
         self._restart_next = False
-        self._first_measured = 0 if getattr(model, "velocity", True) else 3   # u's column, if measured
+        self._first_measured = 0 if getattr(model, "velocity", True) else 3  # u's column, if measured
 
     def _exo(self, sample):
         name = self.model.exo_name
@@ -258,8 +291,9 @@ class Estimator:
             return 0.0
         return sample.altitude if name == "altitude" else sample.lateral_acceleration
 
-    def initial(self, sample: Sample, measured: bool = False,
-                offset: Sequence[float] | None = None) -> tuple[list[float], np.ndarray, list[int]]:
+    def initial(
+        self, sample: Sample, measured: bool = False, offset: Sequence[float] | None = None
+    ) -> tuple[list[float], np.ndarray, list[int]]:
         """(x0, P0, rows) of the filter started on ``sample``, in the model's state layout
         (``measured``: from the sample's measurement whatever the configuration says). ``rows``
         are the sample's measurement rows that started no state, which its first update may use:
@@ -270,7 +304,7 @@ class Estimator:
         from_sample = self.initial_state is None or measured
         state = tuple(sample.measured) if from_sample else self.initial_state
         velocity = self._first_measured == 0
-        if from_sample and not velocity:         # the IMU alone: u v w from the filter, or the entry state
+        if from_sample and not velocity:  # the IMU alone: u v w from the filter, or the entry state
             state = (tuple(self.ekf.x[:3]) if self.ekf is not None else self.initial_state[:3]) + state[3:6]
         x0 = list(state[:6])
         # A state started from a measurement is as uncertain as that measurement.
@@ -293,7 +327,7 @@ class Estimator:
                 x0 += list(cfg.initial_attitude)
                 sigma0 += list(cfg.sigma0_attitude)
         if "ln_g" in names:
-            x0 += [0.0, 0.0]          # ln G itself from the accelerometers, below
+            x0 += [0.0, 0.0]  # ln G itself from the accelerometers, below
             sigma0 += [cfg.sigma0_ln_g, cfg.sigma0_ln_g_rate]
         x0 += list(self.parameter0)
         sigma0 += list(self.parameter_sigma0)
@@ -321,17 +355,19 @@ class Estimator:
         follows from the same gradient."""
         model, cfg = self.model, self.cfg
         if sample.specific_force is None:
-            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
-                             f"acceleration), which the flight-grade ratio model measures")
+            raise ValueError(
+                f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
+                f"acceleration), which the flight-grade ratio model measures"
+            )
         ig = model.i_g
         ax, ay, az = sample.specific_force
         b = [x[i] if i >= 0 else 0.0 for i in model.b_index]
         cx_index, cx_bar = model.c_index[0], model.c_fixed[0]
         # The accelerometer's variances: the sample's own where it gave them (R from the messages).
-        var_a = [cfg.sigma_specific_force ** 2] * 3
+        var_a = [cfg.sigma_specific_force**2] * 3
         if sample.variances is not None:
             var_a = [v if math.isfinite(v) and v > 0.0 else d for v, d in zip(sample.variances[6:9], var_a)]
-        grad = {}                 # d ln G / d state
+        grad = {}  # d ln G / d state
         if cx_index < 0 and cx_bar and (ax - b[0]) / cx_bar > 0.0:
             g = (ax - b[0]) / cx_bar
             var_meas, rows = var_a[0] / (ax - b[0]) ** 2, {6}
@@ -344,19 +380,21 @@ class Estimator:
             var_meas = (ly * ly * var_a[1] + lz * lz * var_a[2]) / (a2 * a2) if a2 > 0.0 else math.inf
             rows = {7, 8}
             if lat2 > 0.0 and a2 > 0.0:
-                grad.update({0: 1.0 / u, 1: -v / lat2, 2: -w / lat2,
-                             model.b_index[1]: -ly / a2, model.b_index[2]: -lz / a2})
+                grad.update(
+                    {0: 1.0 / u, 1: -v / lat2, 2: -w / lat2, model.b_index[1]: -ly / a2, model.b_index[2]: -lz / a2}
+                )
         if not (g > 0.0 and math.isfinite(g) and math.isfinite(var_meas)):
-            raise ValueError(f"sample at {sample.stamp} ns: no dynamic pressure in the accelerations "
-                             f"{sample.specific_force!r}")
-        grad.pop(-1, None)        # a bias the model does not estimate
+            raise ValueError(
+                f"sample at {sample.stamp} ns: no dynamic pressure in the accelerations {sample.specific_force!r}"
+            )
+        grad.pop(-1, None)  # a bias the model does not estimate
         x[ig] = math.log(g)
         idx = list(grad)
         J = np.array([grad[i] for i in idx])
         P[ig, :] = P[:, ig] = 0.0
         cross = P[:, idx].dot(J)
         P[ig, :] = P[:, ig] = cross
-        P[ig, ig] = self.cfg.sigma0_ln_g ** 2 + var_meas + float(J.dot(cross[idx]))
+        P[ig, ig] = self.cfg.sigma0_ln_g**2 + var_meas + float(J.dot(cross[idx]))
         return rows
 
     def process_noise(self) -> list[float]:
@@ -364,22 +402,33 @@ class Estimator:
         product's in its ratio's: the filter scales it, ContinuousDiscreteEKF.noise)."""
         model, cfg = self.model, self.cfg
         q = dict(zip(PROCESS_NOISE, cfg.process_noise))
-        group = {"u": "velocity", "v": "velocity", "w": "velocity", "p": "rate", "q": "rate", "r": "rate",
-                 "phi": "attitude", "theta": "attitude", "ln_g": "ln_g", "ln_g_rate": "ln_g_rate"}
-        Q = [q[group[n]] for n in model.state_names[:self.i_param]]
+        group = {
+            "u": "velocity",
+            "v": "velocity",
+            "w": "velocity",
+            "p": "rate",
+            "q": "rate",
+            "r": "rate",
+            "phi": "attitude",
+            "theta": "attitude",
+            "ln_g": "ln_g",
+            "ln_g_rate": "ln_g_rate",
+        }
+        Q = [q[group[n]] for n in model.state_names[: self.i_param]]
         return Q + [cfg.bias_noise if p in BIASES else q[p] / model.scale(p) ** 2 for p in model.estimated]
 
     def start(self, sample: Sample) -> None:
         cfg = self.cfg
         x0, P0, rows = self.initial(sample, offset=self.initial_offset)
         r = [cfg.sigma_velocity] * 3 + [cfg.sigma_rate] * 3 + [cfg.sigma_specific_force] * 3
-        r = r[9 - self.model.n_meas:] if self.flight_form else r[:6]
+        r = r[9 - self.model.n_meas :] if self.flight_form else r[:6]
         Q = self.process_noise() if self.flight_form else None
         if self.flight_form:
-            x0, P0 = self.model.internal(x0, P0)     # the filter's coordinates (flight_models.PRODUCTS)
+            x0, P0 = self.model.internal(x0, P0)  # the filter's coordinates (flight_models.PRODUCTS)
         self.stamp0 = sample.stamp
-        self.ekf = self.filter_class(self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q,
-                                     substeps=cfg.substeps)
+        self.ekf = self.filter_class(
+            self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q, substeps=cfg.substeps
+        )
         self.consistency = ConsistencyWindow(cfg.consistency_window, cfg.consistency_quantile)
         if self.flight_form:
             self.monitor = PrecisionConvergence(cfg.relative_sigma)
@@ -389,8 +438,9 @@ class Estimator:
             # rows that started no state: the others are in P0 already.
             self._update(sample, rows=rows)
         else:
-            self.monitor = ConvergenceMonitor(cfg.convergence_window, cfg.convergence_threshold,
-                                              self.parameter_sigma0[1])
+            self.monitor = ConvergenceMonitor(
+                cfg.convergence_window, cfg.convergence_threshold, self.parameter_sigma0[1]
+            )
 
     def reset_states(self) -> None:
         """Make the next sample restart the dynamic states from what it measures, as after a jump,
@@ -406,13 +456,17 @@ class Estimator:
         an altitude outside the assumed atmosphere's range where the model reads one (a NaN is
         the finiteness check's)."""
         if self._first_measured == 0 and sample.measured[0] <= 0.0:
-            self._implausible(f"sample at {sample.stamp} ns: u = {sample.measured[0]!r} m/s, not > 0 "
-                              f"(flying forward): alpha and beta have no meaning")
+            self._implausible(
+                f"sample at {sample.stamp} ns: u = {sample.measured[0]!r} m/s, not > 0 "
+                f"(flying forward): alpha and beta have no meaning"
+            )
         if self.model.exo_name == "altitude":
             low, high = self.model.atmosphere.altitude_range
             if math.isfinite(sample.altitude) and not low <= sample.altitude < high:
-                self._implausible(f"sample at {sample.stamp} ns: altitude {sample.altitude!r} m outside "
-                                  f"the {self.model.atmosphere.name} atmosphere's [{low:g}, {high:g}) m")
+                self._implausible(
+                    f"sample at {sample.stamp} ns: altitude {sample.altitude!r} m outside "
+                    f"the {self.model.atmosphere.name} atmosphere's [{low:g}, {high:g}) m"
+                )
 
     def _implausible(self, why):
         self.rejected[IMPLAUSIBLE] += 1
@@ -432,8 +486,9 @@ class Estimator:
         t = (sample.stamp - self.stamp0) * 1e-9
         if self.flight_form:
             excited = self._update(sample, t)
-            done = self.monitor.update(ekf.x[c], math.sqrt(ekf.P.item(c, c)),
-                                       self.consistency.full and self.consistency.consistent)
+            done = self.monitor.update(
+                ekf.x[c], math.sqrt(ekf.P.item(c, c)), self.consistency.full and self.consistency.consistent
+            )
         else:
             excited = True
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
@@ -467,9 +522,11 @@ class Estimator:
                     self.consistency.update(jump.nis, len(z))
                     if self._beyond_gate < 2:
                         self.rejected[OUTLIER] += 1
-                        raise Rejected(OUTLIER, f"sample at {sample.stamp} ns: {jump}; rejected as an outlier "
-                                                f"(the filter untouched)") from None
-                    restart = True          # twice in a row: the state jumped
+                        raise Rejected(
+                            OUTLIER,
+                            f"sample at {sample.stamp} ns: {jump}; rejected as an outlier (the filter untouched)",
+                        ) from None
+                    restart = True  # twice in a row: the state jumped
                     self.jumps += 1
             self._beyond_gate = 0
             if restart:
@@ -507,7 +564,7 @@ class Estimator:
         acc = range(model.n_meas - 3, model.n_meas)
         nis = dof = 0
         for part in ([r for r in rows if r not in acc], None, [r for r in rows if r in acc]):
-            if part is None:               # in ratio coordinates: the ratios keep, a product follows G
+            if part is None:  # in ratio coordinates: the ratios keep, a product follows G
                 x, P = model.reported(ekf.x, ekf.P)
                 x = x.tolist()
                 self._start_ln_g(sample, x, P)
@@ -537,8 +594,9 @@ class Estimator:
         x0, P, rows = self.initial(sample, measured=True)
         x = x0[:c] + model.reported(ekf.x, ekf.P)[0].tolist()[c:]
         y = model.internal(x, P)[0]
-        ekf.restart(t, y, P, self._exo(sample), kept=range(c, ekf.n),
-                    tangents=(model.tangent(ekf.x), model.inverse_tangent(x)))
+        ekf.restart(
+            t, y, P, self._exo(sample), kept=range(c, ekf.n), tangents=(model.tangent(ekf.x), model.inverse_tangent(x))
+        )
         return rows
 
     def estimate(self, stamp: int, excited: bool = True) -> Estimate:
@@ -553,23 +611,39 @@ class Estimator:
     def _estimate(self, stamp, t, k, x, P, eps, nis, dof, excited):
         """The Estimate of filter state (x, P); ``eps`` is the whole state's gain-innovation product."""
         scale, cl, cma = self.cl_scale, self.i_cl, self.i_cma
-        if cl is None:             # Cl known: the paper's pair still reads (Cl, Cm_alpha), Cl's sigma 0
+        if cl is None:  # Cl known: the paper's pair still reads (Cl, Cm_alpha), Cl's sigma 0
             params, sigmas = (self.cfg.cl / scale, x[cma]), (0.0, math.sqrt(P.item(cma, cma)))
             eps = (0.0, eps[cma])
         else:
             params, sigmas = (x[cl], x[cma]), (math.sqrt(P.item(cl, cl)), math.sqrt(P.item(cma, cma)))
             eps = (eps[cl], eps[cma])
         w = self.consistency
-        return Estimate(stamp=stamp, t=t, k=k, state=tuple(x[:6]), parameters=params,
-                        parameter_sigmas=sigmas,
-                        coefficients=(params[0] * scale, params[1] * scale),
-                        coefficient_sigmas=(sigmas[0] * scale, sigmas[1] * scale),
-                        eps=eps, convergence_index=self.monitor.index, converged=self.monitor.converged,
-                        nis=nis, nis_dof=dof, nis_mean=w.mean, nis_limit=w.limit,
-                        consistent=w.consistent, excited=excited, x=tuple(x), P=P, layout=self.layout)
+        return Estimate(
+            stamp=stamp,
+            t=t,
+            k=k,
+            state=tuple(x[:6]),
+            parameters=params,
+            parameter_sigmas=sigmas,
+            coefficients=(params[0] * scale, params[1] * scale),
+            coefficient_sigmas=(sigmas[0] * scale, sigmas[1] * scale),
+            eps=eps,
+            convergence_index=self.monitor.index,
+            converged=self.monitor.converged,
+            nis=nis,
+            nis_dof=dof,
+            nis_mean=w.mean,
+            nis_limit=w.limit,
+            consistent=w.consistent,
+            excited=excited,
+            x=tuple(x),
+            P=P,
+            layout=self.layout,
+        )
 
-    def run(self, samples: Sequence[Sample], batch: int = BATCH,
-            history: list | None = None) -> Iterator[Estimate | None]:
+    def run(
+        self, samples: Sequence[Sample], batch: int = BATCH, history: list | None = None
+    ) -> Iterator[Estimate | None]:
         """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
         :meth:`add` gives them, the compiled filter stepping runs of up to ``batch`` samples in one
         kernel call: calling the kernel costs as much as its work. A generator: a sample that
@@ -590,7 +664,7 @@ class Estimator:
         while i < count:
             if self.compiled and self.ekf is not None and count - i > 1 and batch > 1 and not self._restart_next:
                 start = clock()
-                estimates = self._steps(samples[i:i + batch], history)
+                estimates = self._steps(samples[i : i + batch], history)
                 each = (clock() - start) / max(len(estimates), 1)
                 for e in estimates:
                     i += 1
@@ -601,7 +675,7 @@ class Estimator:
                     continue
             start = clock()
             try:
-                e = self.add(samples[i])      # what the kernel does not take: the per-sample path
+                e = self.add(samples[i])  # what the kernel does not take: the per-sample path
             except Rejected as rejection:
                 self.last_rejection = str(rejection)
                 i += 1
@@ -630,29 +704,34 @@ class Estimator:
             rows, n_att, gates = [], [], []
             for sample in batch:
                 if self._first_measured == 0 and not sample.measured[0] > 0.0:
-                    break                    # add() says what is wrong with it
+                    break  # add() says what is wrong with it
                 try:
                     z, angles, gate = self._measured(sample)
                 except ValueError:
                     break
-                rows.append(z + [0.0] * (2 - angles))     # m + 2 columns, of which the kernel reads m + n_att
+                rows.append(z + [0.0] * (2 - angles))  # m + 2 columns, of which the kernel reads m + n_att
                 n_att.append(angles)
                 gates.append(gate)
-            batch = batch[:len(rows)]
+            batch = batch[: len(rows)]
             if not batch:
                 return []
             z, n_att = np.array(rows), np.array(n_att, dtype=np.int64)
-            extra = dict(n_att=n_att, altitude=np.array([s.altitude for s in batch], dtype=float),
-                         gate=np.array(gates), var_att=cfg.sigma_attitude ** 2, held=self.held,
-                         threshold=self.excitation_threshold)
+            extra = dict(
+                n_att=n_att,
+                altitude=np.array([s.altitude for s in batch], dtype=float),
+                gate=np.array(gates),
+                var_att=cfg.sigma_attitude**2,
+                held=self.held,
+                threshold=self.excitation_threshold,
+            )
         else:
             try:
                 z = np.array([s.measured for s in batch], dtype=float).reshape(len(batch), m)
-            except ValueError:               # a sample of another length: add() refuses it
+            except ValueError:  # a sample of another length: add() refuses it
                 return []
-            bad = np.flatnonzero(~(z[:, 0] > 0.0))      # u <= 0 (or NaN): add() refuses it
+            bad = np.flatnonzero(~(z[:, 0] > 0.0))  # u <= 0 (or NaN): add() refuses it
             if bad.size:
-                batch, z = batch[:bad[0]], z[:bad[0]]
+                batch, z = batch[: bad[0]], z[: bad[0]]
                 if not batch:
                     return []
             extra = {}
@@ -664,22 +743,22 @@ class Estimator:
             v = sample.variances
             if v is not None:
                 v = (self._variances(sample) if self.flight_form else v)[:m]
-                variances[i, :len(v)] = v
-        done, X, PP, EPS, NIS, excited, records = ekf.steps(t, z, exo, variances, records=history is not None,
-                                                            **extra)
+                variances[i, : len(v)] = v
+        done, X, PP, EPS, NIS, excited, records = ekf.steps(t, z, exo, variances, records=history is not None, **extra)
         if not done:
             return []
-        self._beyond_gate = 0              # an update within the gate ends a run of outliers
+        self._beyond_gate = 0  # an update within the gate ends a run of outliers
         if records is not None:
             history += zip(X.tolist(), PP, *records)
-        if self.flight_form:                 # the estimates in ratio coordinates, the records in the filter's
+        if self.flight_form:  # the estimates in ratio coordinates, the records in the filter's
             X, PP, EPS = self.model.reported(X, PP, EPS)
         w, mon, k0, c = self.consistency, self.monitor, ekf.k - done, self.i_cma
         dofs = (m + n_att[:done]).tolist() if self.flight_form else [m] * done
         estimates = []
-        for i, (x, eps, nis, dof, ok, tt) in enumerate(zip(X.tolist(), EPS.tolist(), NIS.tolist(), dofs,
-                                                           excited.tolist(), t.tolist())):
-            P = PP[i].copy()     # its own: a view would keep the whole batch's stack alive with it
+        for i, (x, eps, nis, dof, ok, tt) in enumerate(
+            zip(X.tolist(), EPS.tolist(), NIS.tolist(), dofs, excited.tolist(), t.tolist())
+        ):
+            P = PP[i].copy()  # its own: a view would keep the whole batch's stack alive with it
             w.update(nis, dof)
             if self.flight_form:
                 converged = mon.update(x[c], math.sqrt(P.item(c, c)), w.full and w.consistent)
@@ -687,6 +766,7 @@ class Estimator:
                 converged = mon.update(eps[c])
             if converged and self.tf is None:
                 self.tf = tt
-            estimates.append(self._estimate(batch[i].stamp, tt, k0 + i + 1, x, P, eps, nis, dof,
-                                            ok if self.flight_form else True))
+            estimates.append(
+                self._estimate(batch[i].stamp, tt, k0 + i + 1, x, P, eps, nis, dof, ok if self.flight_form else True)
+            )
         return estimates

@@ -74,11 +74,11 @@ GRAVITY_MODES = ("attitude", "neglect")
 COEFFICIENTS = ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")
 BIASES = ("bias_ax", "bias_ay", "bias_az")
 PARAMETERS = COEFFICIENTS + BIASES
-MEASUREMENTS = ("velocity", "imu")         # u v w and the IMU, or the IMU alone
-INCIDENCE = ("cm_alpha", "cm_alpha3")     # act through alpha and beta alone: held while those are unresolved
-PRODUCTS = ("cl",)                        # the ratio model carries these as (c/CN_alpha) G: see FlightRatioModel
+MEASUREMENTS = ("velocity", "imu")  # u v w and the IMU, or the IMU alone
+INCIDENCE = ("cm_alpha", "cm_alpha3")  # act through alpha and beta alone: held while those are unresolved
+PRODUCTS = ("cl",)  # the ratio model carries these as (c/CN_alpha) G: see FlightRatioModel
 
-FLIGHT_KELSEY, FLIGHT_RATIO = 2, 3     # the models' codes (after models.PAPER_*; kernels/models.py dispatches)
+FLIGHT_KELSEY, FLIGHT_RATIO = 2, 3  # the models' codes (after models.PAPER_*; kernels/models.py dispatches)
 
 # The parameter vector: P_N (the state count, models.P_N) first, then these scalars; then per
 # coefficient (COEFFICIENTS order) its state index (-1: known), its ratio over CN_alpha where
@@ -90,7 +90,7 @@ P_C_FIXED = P_C_INDEX + len(COEFFICIENTS)
 P_PRODUCT = P_C_FIXED + len(COEFFICIENTS)
 P_B_INDEX = P_PRODUCT + len(COEFFICIENTS)
 N_PARAMS = P_B_INDEX + len(BIASES)
-CX, CL, CM_ALPHA, CM_Q, CM_0, CM_ALPHA3 = range(len(COEFFICIENTS))   # their places in those
+CX, CL, CM_ALPHA, CM_Q, CM_0, CM_ALPHA3 = range(len(COEFFICIENTS))  # their places in those
 
 
 @kernel("float64(float64)")
@@ -214,7 +214,7 @@ def flight_rhs(code: int, prm: Floats, x: Floats, altitude: float, f: MutableFlo
     d_beta = (-v / uv, u / uv, 0.0)
     e, jj, k, hd = prm[P_E], prm[P_J], prm[P_K], prm[P_HALF_D]
     dq_ = cmqb * hd
-    cm = cmab + cma3b * eta2                  # the static moment's slope at this incidence
+    cm = cmab + cma3b * eta2  # the static moment's slope at this incidence
     m4 = cm * alpha + dq_ * q * inv_v + cm0b
     m5 = -cm * beta + dq_ * r * inv_v
     for i in range(n):
@@ -232,7 +232,7 @@ def flight_rhs(code: int, prm: Floats, x: Floats, altitude: float, f: MutableFlo
         J[2 * n + i] = -d_alpha[i] * F
         J[4 * n + i] = jj * F * (d_cm * alpha + cm * d_alpha[i] - dq_ * q * vel[i] * inv_v3)
         J[5 * n + i] = jj * F * (-d_cm * beta - cm * d_beta[i] - dq_ * r * vel[i] * inv_v3)
-    if code == FLIGHT_KELSEY:                 # through F itself: by u v w, or by ln G
+    if code == FLIGHT_KELSEY:  # through F itself: by u v w, or by ln G
         first, count = 0, 3
     else:
         first, count = int(prm[P_I_G]), 1
@@ -283,15 +283,26 @@ def flight_rhs(code: int, prm: Floats, x: Floats, altitude: float, f: MutableFlo
             i = int(prm[P_C_INDEX + c])
             if prm[P_PRODUCT + c] != 0.0 and i >= 0:
                 f[i] = x[i] * x[ig + 1]
-                J[i * n:(i + 1) * n] = 0.0
+                J[i * n : (i + 1) * n] = 0.0
                 J[i * n + i], J[i * n + ig + 1] = x[ig + 1], x[i]
     return True
 
 
-@kernel("boolean(int64, float64[::1], float64[::1], float64, float64[::1], int64, float64[::1], float64[::1],"
-        " float64[:, ::1])")
-def measure(code: int, prm: Floats, x: Floats, altitude: float, z_in: Floats, n_att: int, z: MutableFloats,
-            h: MutableFloats, H: np.ndarray) -> bool:
+@kernel(
+    "boolean(int64, float64[::1], float64[::1], float64, float64[::1], int64, float64[::1], float64[::1],"
+    " float64[:, ::1])"
+)
+def measure(
+    code: int,
+    prm: Floats,
+    x: Floats,
+    altitude: float,
+    z_in: Floats,
+    n_att: int,
+    z: MutableFloats,
+    h: MutableFloats,
+    H: np.ndarray,
+) -> bool:
     """[u v w] p q r, then the accelerometer's a_x a_y a_z (the aerodynamic force over the mass,
     plus the biases), then (phi, theta) when ``n_att`` = 2. ``z_in`` holds the sample's values
     (the angles as measured); z gets them with the angles' innovations taken the short way
@@ -304,7 +315,7 @@ def measure(code: int, prm: Floats, x: Floats, altitude: float, z_in: Floats, n_
         z[i] = z_in[i]
         h[i] = x[3 - nv + i]
         H[i, 3 - nv + i] = 1.0
-    ra = nv + 3                               # the accelerometer's rows
+    ra = nv + 3  # the accelerometer's rows
     for i in range(ra, ra + 3):
         z[i] = z_in[i]
     F, dF0, dF1, dF2 = force(code, prm, x, altitude)
@@ -354,8 +365,18 @@ class _FlightModel:
     form = "flight"
     exo_smooth = (float, float)
 
-    def __init__(self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float, extra_states,
-                 to_ratio: float, measurements: str = "velocity") -> None:
+    def __init__(
+        self,
+        vehicle,
+        known: dict,
+        cn_alpha: float,
+        estimated,
+        gravity: str,
+        g: float,
+        extra_states,
+        to_ratio: float,
+        measurements: str = "velocity",
+    ) -> None:
         """``known``: each of :data:`COEFFICIENTS` in coefficient form, taken where it is not
         estimated; ``estimated``: the names of :data:`PARAMETERS` that are states; a parameter
         state times ``to_ratio`` is its ratio over CN_alpha; ``measurements``: of
@@ -378,7 +399,7 @@ class _FlightModel:
         self.cn_alpha = float(cn_alpha)
         self.known = {c: float(known[c]) for c in COEFFICIENTS}
         self.to_ratio = float(to_ratio)
-        self.parameter_scale = self.cn_alpha * self.to_ratio   # a coefficient's state times this
+        self.parameter_scale = self.cn_alpha * self.to_ratio  # a coefficient's state times this
         names = ["u", "v", "w", "p", "q", "r"] + (["phi", "theta"] if self.attitude else []) + list(extra_states)
         self.i_att = 6 if self.attitude else None
         self.i_extra = 8 if self.attitude else 6
@@ -393,19 +414,31 @@ class _FlightModel:
         self.c_fixed = tuple(0.0 if c in self.index else self.known[c] / self.cn_alpha for c in COEFFICIENTS)
         self.b_index = tuple(self.index.get(b, -1) for b in BIASES)
         self.held = tuple(self.index[c] for c in INCIDENCE if c in self.index)
-        self.products = ()                    # coefficient states carried as their product with F
+        self.products = ()  # coefficient states carried as their product with F
 
     def _pack(self, entries: dict) -> list:
         """The equations' parameter vector (layout ``P_*``), with a subclass's own ``entries``."""
-        prm = parameter_vector(N_PARAMS, {
-            P_N: self.n_state, P_ATTITUDE: self.attitude, P_I_ATT: self.i_att or 0, P_G: self.g, P_K: self.k,
-            P_HALF_D: self.half_d, P_E: self.e, P_J: self.j, P_TO_RATIO: self.to_ratio, P_VELOCITY: self.velocity,
-            **entries})
+        prm = parameter_vector(
+            N_PARAMS,
+            {
+                P_N: self.n_state,
+                P_ATTITUDE: self.attitude,
+                P_I_ATT: self.i_att or 0,
+                P_G: self.g,
+                P_K: self.k,
+                P_HALF_D: self.half_d,
+                P_E: self.e,
+                P_J: self.j,
+                P_TO_RATIO: self.to_ratio,
+                P_VELOCITY: self.velocity,
+                **entries,
+            },
+        )
         nc = len(COEFFICIENTS)
-        prm[P_C_INDEX:P_C_INDEX + nc] = [float(i) for i in self.c_index]
-        prm[P_C_FIXED:P_C_FIXED + nc] = self.c_fixed
-        prm[P_PRODUCT:P_PRODUCT + nc] = [float(i in self.products) for i in self.c_index]
-        prm[P_B_INDEX:P_B_INDEX + len(BIASES)] = [float(i) for i in self.b_index]
+        prm[P_C_INDEX : P_C_INDEX + nc] = [float(i) for i in self.c_index]
+        prm[P_C_FIXED : P_C_FIXED + nc] = self.c_fixed
+        prm[P_PRODUCT : P_PRODUCT + nc] = [float(i in self.products) for i in self.c_index]
+        prm[P_B_INDEX : P_B_INDEX + len(BIASES)] = [float(i) for i in self.b_index]
         return prm
 
     def state_name(self, parameter: str) -> str:
@@ -460,7 +493,7 @@ class _FlightModel:
     def measured(self, sample) -> list:
         """The sample's values this model measures: [u v w] p q r a_x a_y a_z [phi theta]."""
         att = sample.attitude if self.attitude and sample.attitude is not None else ()
-        return list(sample.measured[0 if self.velocity else 3:]) + self.specific_force(sample) + list(att)
+        return list(sample.measured[0 if self.velocity else 3 :]) + self.specific_force(sample) + list(att)
 
     def measure(self, x, sample, sigma_attitude: float) -> tuple:
         """(z, h, H, the variances of rows beyond R's): [u v w] p q r, then the accelerometer's
@@ -474,7 +507,7 @@ class _FlightModel:
             self._no_force(sample.altitude)
             h = [math.nan] * m
             H.fill(math.nan)
-        return z, np.array(h), H, np.full(n_att, sigma_attitude ** 2)
+        return z, np.array(h), H, np.full(n_att, sigma_attitude**2)
 
     def measurement(self, sample, sigma_attitude: float) -> Measurement:
         """What the filter measures at ``sample`` (see :class:`Measurement`)."""
@@ -486,8 +519,10 @@ class _FlightModel:
 
     def specific_force(self, sample) -> list:
         if sample.specific_force is None:
-            raise ValueError(f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
-                             f"acceleration), which the flight-grade {self.name} model measures")
+            raise ValueError(
+                f"sample at {sample.stamp} ns has no specific force (the IMU's linear "
+                f"acceleration), which the flight-grade {self.name} model measures"
+            )
         return list(sample.specific_force)
 
 
@@ -513,15 +548,24 @@ class FlightKelseyModel(_FlightModel):
     code = FLIGHT_KELSEY
     exo_name = "altitude"
 
-    def __init__(self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float,
-                 atmosphere: str = "kelsey", measurements: str = "velocity") -> None:
+    def __init__(
+        self,
+        vehicle,
+        known: dict,
+        cn_alpha: float,
+        estimated,
+        gravity: str,
+        g: float,
+        atmosphere: str = "kelsey",
+        measurements: str = "velocity",
+    ) -> None:
         super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, (), 1.0 / cn_alpha, measurements)
         self.atmosphere = make_atmosphere(atmosphere)
-        self.f_qbar = vehicle.reference_area * cn_alpha / vehicle.mass     # F per unit qbar
+        self.f_qbar = vehicle.reference_area * cn_alpha / vehicle.mass  # F per unit qbar
         self.prm = self._pack({P_ATM: self.atmosphere.code, P_F_QBAR: self.f_qbar})
 
     def _no_force(self, altitude):
-        self.atmosphere.density(altitude)     # raises where the altitude is outside the atmosphere
+        self.atmosphere.density(altitude)  # raises where the altitude is outside the atmosphere
 
 
 class FlightRatioModel(_FlightModel):
@@ -542,8 +586,9 @@ class FlightRatioModel(_FlightModel):
     code = FLIGHT_RATIO
     exo_name = None
 
-    def __init__(self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float,
-                 measurements: str = "velocity") -> None:
+    def __init__(
+        self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float, measurements: str = "velocity"
+    ) -> None:
         super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0, measurements)
         self.i_g = self.i_extra
         self.products = tuple(self.index[c] for c in PRODUCTS if c in self.index)
@@ -562,18 +607,18 @@ class FlightRatioModel(_FlightModel):
             return super().reported(y, P, d)
         ig = self.i_g
         P = np.array(P, dtype=float)
-        if not (isinstance(y, np.ndarray) and y.ndim > 1):      # one state (a list or a 1-d array)
+        if not (isinstance(y, np.ndarray) and y.ndim > 1):  # one state (a list or a 1-d array)
             x = X = [float(v) for v in y]
             g = math.exp(-X[ig])
             rows, cols, column = P, P.T, lambda v: v
         else:
             x = np.array(y, dtype=float)
-            X = x.T                               # X[i]: state i over the samples
+            X = x.T  # X[i]: state i over the samples
             g = np.array([math.exp(-v) for v in X[ig].tolist()])
             rows, cols, column = P.transpose(1, 0, 2), P.transpose(2, 0, 1), lambda v: v[:, None]
         for i in self.products:
             X[i] *= g
-        for A in (rows, cols):                    # A[i]: P's row (then column) i, a view
+        for A in (rows, cols):  # A[i]: P's row (then column) i, a view
             for i in self.products:
                 A[i] *= column(g)
                 A[i] -= column(X[i]) * A[ig]
@@ -616,7 +661,7 @@ class FlightRatioModel(_FlightModel):
     def noise_scale(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         s = np.ones(x.shape)
-        if self.products:                     # math.exp, as the kernel's: a batch's records are add's bit for bit
+        if self.products:  # math.exp, as the kernel's: a batch's records are add's bit for bit
             g = x[..., self.i_g]
             G = np.array([math.exp(v) for v in g.ravel().tolist()]).reshape(g.shape)
             for i in self.products:
@@ -625,7 +670,7 @@ class FlightRatioModel(_FlightModel):
 
     def tangent(self, y) -> np.ndarray:
         T = np.eye(self.n_state)
-        chain(self.prm, y, math.exp(-y[self.i_g]), T)      # the chain rule applied to the identity
+        chain(self.prm, y, math.exp(-y[self.i_g]), T)  # the chain rule applied to the identity
         return T
 
     def inverse_tangent(self, x) -> np.ndarray:
@@ -645,7 +690,7 @@ def incidence_resolved(x, P, threshold: float) -> bool:
     true lateral velocity is zero; ``threshold`` is its quantile (estimator.excitation).
     """
     v, w = x[1], x[2]
-    a, b, d = P.item(1, 1), P.item(1, 2), P.item(2, 2)     # floats: numpy scalars' arithmetic is slower
+    a, b, d = P.item(1, 1), P.item(1, 2), P.item(2, 2)  # floats: numpy scalars' arithmetic is slower
     det = a * d - b * b
     if not det > 0.0:
         return False

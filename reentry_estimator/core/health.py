@@ -22,7 +22,7 @@ from .convergence import CONVERGES_ON
 if TYPE_CHECKING:
     from .estimator import Estimate
 
-OK, WARN, ERROR, STALE = 0, 1, 2, 3     # diagnostic_msgs/DiagnosticStatus levels
+OK, WARN, ERROR, STALE = 0, 1, 2, 3  # diagnostic_msgs/DiagnosticStatus levels
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
@@ -43,8 +43,10 @@ class Health:
         if e is not None and not all(math.isfinite(v) for v in e.state + e.parameters):
             return ERROR, "diverged: the filter state is not finite"
         if e is not None and not e.consistent:
-            return ERROR, (f"inconsistent: mean normalised innovation {e.nis_mean:.1f} > "
-                           f"{e.nis_limit:.1f} (its chi-square limit); estimates not trustworthy")
+            return ERROR, (
+                f"inconsistent: mean normalised innovation {e.nis_mean:.1f} > "
+                f"{e.nis_limit:.1f} (its chi-square limit); estimates not trustworthy"
+            )
         if e is None:
             return WARN, "waiting for samples"
         if e.converged:

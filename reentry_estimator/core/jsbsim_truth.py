@@ -54,11 +54,10 @@ from .case import Case
 from .truth import Flight, FlightPath, measure
 
 # JSBSim's integrator codes (FGPropagate::eIntegrateType; its 0 integrates nothing).
-INTEGRATORS = {"rect_euler": 1, "trapezoidal": 2, "adams_bashforth2": 3, "adams_bashforth3": 4,
-               "adams_bashforth4": 5}
+INTEGRATORS = {"rect_euler": 1, "trapezoidal": 2, "adams_bashforth2": 3, "adams_bashforth3": 4, "adams_bashforth4": 5}
 DEFAULT_INTEGRATOR = "adams_bashforth4"
-DEFAULT_RATE = 2000.0        # Hz
-SLUG_TO_LB = 32.174049       # JSBSim's FGJSBBase::slugtolb: weight (lbs) = mass (slug) x this
+DEFAULT_RATE = 2000.0  # Hz
+SLUG_TO_LB = 32.174049  # JSBSim's FGJSBBase::slugtolb: weight (lbs) = mass (slug) x this
 MODEL = "reentry_body"
 
 # The body-axis quantities the aircraft file's functions read.
@@ -70,8 +69,10 @@ def _coefficient(name, value, slope, mach0):
     """A coefficient with its Mach slope: value + slope (M - M0), or the value when the slope is 0."""
     if slope == 0.0:
         return f"<v>{value!r}</v>"
-    return (f"<sum><v>{value!r}</v><product><v>{slope!r}</v>"
-            f"<difference><p>velocities/mach</p><v>{mach0!r}</v></difference></product></sum>")
+    return (
+        f"<sum><v>{value!r}</v><product><v>{slope!r}</v>"
+        f"<difference><p>velocities/mach</p><v>{mach0!r}</v></difference></product></sum>"
+    )
 
 
 def aircraft_xml(case: Case) -> str:
@@ -79,12 +80,16 @@ def aircraft_xml(case: Case) -> str:
     v, a = case.vehicle, case.aero
     u, vv, w = case.state0[:3]
     mach0 = math.sqrt(u * u + vv * vv + w * w) / ATMOSPHERE_1976(case.altitude0).v_sonic
-    c = {n: _coefficient(n, getattr(a, n), getattr(a, f"{n}_per_mach"), mach0)
-         for n in ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")}
+    c = {
+        n: _coefficient(n, getattr(a, n), getattr(a, f"{n}_per_mach"), mach0)
+        for n in ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")
+    }
     d_ft = v.diameter / units.FT
     mass_slug = v.mass / units.SLUG
-    cm_alpha_eff = (f"<sum>{c['cm_alpha']}<product><v>{a.cm_alpha3!r}</v><sum>"
-                    f"<pow>{_ALPHA}<v>2</v></pow><pow>{_BETA}<v>2</v></pow></sum></product></sum>")
+    cm_alpha_eff = (
+        f"<sum>{c['cm_alpha']}<product><v>{a.cm_alpha3!r}</v><sum>"
+        f"<pow>{_ALPHA}<v>2</v></pow><pow>{_BETA}<v>2</v></pow></sum></product></sum>"
+    )
     qs = "<p>aero/qbar-psf</p><p>metrics/Sw-sqft</p>"
     qsd = qs + "<p>metrics/cbarw-ft</p>"
     return f"""<?xml version="1.0"?>
@@ -109,23 +114,31 @@ def aircraft_xml(case: Case) -> str:
   <ground_reactions/>
   <propulsion/>
   <aerodynamics>
-    <axis name="X"><function name="aero/force/X"><product>{qs}{c['cx']}</product></function></axis>
-    <axis name="Y"><function name="aero/force/Y"><product><v>-1</v>{qs}{c['cn_alpha']}{_BETA}</product></function></axis>
-    <axis name="Z"><function name="aero/force/Z"><product><v>-1</v>{qs}{c['cn_alpha']}{_ALPHA}</product></function></axis>
-    <axis name="ROLL"><function name="aero/moment/L"><product>{qsd}{c['cl']}</product></function></axis>
+    <axis name="X"><function name="aero/force/X"><product>{qs}{c["cx"]}</product></function></axis>
+    <axis name="Y"><function name="aero/force/Y">
+      <product><v>-1</v>{qs}{c["cn_alpha"]}{_BETA}</product></function></axis>
+    <axis name="Z"><function name="aero/force/Z">
+      <product><v>-1</v>{qs}{c["cn_alpha"]}{_ALPHA}</product></function></axis>
+    <axis name="ROLL"><function name="aero/moment/L"><product>{qsd}{c["cl"]}</product></function></axis>
     <axis name="PITCH"><function name="aero/moment/M"><product>{qsd}<sum><v>{a.cm_0!r}</v>
       <product>{cm_alpha_eff}{_ALPHA}</product>
-      <product>{c['cm_q']}<p>velocities/q-aero-rad_sec</p><p>aero/ci2vel</p></product></sum></product></function></axis>
+      <product>{c["cm_q"]}<p>velocities/q-aero-rad_sec</p><p>aero/ci2vel</p></product></sum></product></function></axis>
     <axis name="YAW"><function name="aero/moment/N"><product>{qsd}<sum>
       <product><v>-1</v>{cm_alpha_eff}{_BETA}</product>
-      <product>{c['cm_q']}<p>velocities/r-aero-rad_sec</p><p>aero/ci2vel</p></product></sum></product></function></axis>
+      <product>{c["cm_q"]}<p>velocities/r-aero-rad_sec</p><p>aero/ci2vel</p></product></sum></product></function></axis>
   </aerodynamics>
 </fdm_config>
 """
 
 
-def fly(case: Case, aircraft: str | Path | None = None, integrator: str = DEFAULT_INTEGRATOR,
-        rate: float = DEFAULT_RATE, latitude: float = 0.0, longitude: float = 0.0) -> FlightPath:
+def fly(
+    case: Case,
+    aircraft: str | Path | None = None,
+    integrator: str = DEFAULT_INTEGRATOR,
+    rate: float = DEFAULT_RATE,
+    latitude: float = 0.0,
+    longitude: float = 0.0,
+) -> FlightPath:
     """The true flight of ``case`` flown by JSBSim, sampled every Dt: (times, truth, specific force)
     as :func:`truth.fly` returns them.
 
@@ -134,7 +147,7 @@ def fly(case: Case, aircraft: str | Path | None = None, integrator: str = DEFAUL
     ``rate`` (Hz): JSBSim's integration, for the rotational and translational rates and positions
     alike; ``latitude``, ``longitude`` (deg): where the flight starts, heading ``initial.psi``.
     """
-    import jsbsim    # the engine loads only for this path
+    import jsbsim  # the engine loads only for this path
 
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator {integrator!r}: unknown; known: {', '.join(INTEGRATORS)}")
@@ -144,7 +157,7 @@ def fly(case: Case, aircraft: str | Path | None = None, integrator: str = DEFAUL
     steps = round(per_sample)
     if steps < 1 or abs(per_sample - steps) > 1e-9 * per_sample:
         raise ValueError(f"sampling.dt = {case.dt!r} s is not a whole number of JSBSim steps of 1/{rate!r} s")
-    n = int(round(case.duration / case.dt))
+    n = round(case.duration / case.dt)
     with tempfile.TemporaryDirectory(prefix="reentry_jsbsim_") as root:
         if aircraft is None:
             path = Path(root) / f"{MODEL}.xml"
@@ -153,7 +166,7 @@ def fly(case: Case, aircraft: str | Path | None = None, integrator: str = DEFAUL
             path = Path(aircraft)
             if not path.is_file():
                 raise ValueError(f"aircraft file {str(path)!r}: not a file")
-        jsbsim.FGJSBBase().debug_lvl = 0      # process-wide: no banner on stdout, which is the command's
+        jsbsim.FGJSBBase().debug_lvl = 0  # process-wide: no banner on stdout, which is the command's
         fdm = jsbsim.FGFDMExec(root)
         fdm.set_debug_level(0)
         fdm.set_aircraft_path(str(path.parent))
@@ -163,11 +176,20 @@ def fly(case: Case, aircraft: str | Path | None = None, integrator: str = DEFAUL
         for part in ("rate/rotational", "rate/translational", "position/rotational", "position/translational"):
             fdm[f"simulation/integrator/{part}"] = INTEGRATORS[integrator]
         u, v, w, p, q, r, phi, theta, psi = case.state0
-        for name, value in (("u-fps", u / units.FT), ("v-fps", v / units.FT), ("w-fps", w / units.FT),
-                            ("p-rad_sec", p), ("q-rad_sec", q), ("r-rad_sec", r),
-                            ("phi-rad", phi), ("theta-rad", theta), ("psi-true-rad", psi),
-                            ("h-sl-ft", case.altitude0 / units.FT),
-                            ("lat-geod-deg", latitude), ("long-gc-deg", longitude)):
+        for name, value in (
+            ("u-fps", u / units.FT),
+            ("v-fps", v / units.FT),
+            ("w-fps", w / units.FT),
+            ("p-rad_sec", p),
+            ("q-rad_sec", q),
+            ("r-rad_sec", r),
+            ("phi-rad", phi),
+            ("theta-rad", theta),
+            ("psi-true-rad", psi),
+            ("h-sl-ft", case.altitude0 / units.FT),
+            ("lat-geod-deg", latitude),
+            ("long-gc-deg", longitude),
+        ):
             fdm[f"ic/{name}"] = value
         if not fdm.run_ic():
             raise ValueError("JSBSim refused the initial conditions")
@@ -193,11 +215,20 @@ def _state(fdm):
     (JSBSim's total: aerodynamic, and propulsion or ground in an aircraft file that has them)
     over the mass at the time, as an accelerometer at the centre of gravity feels them."""
     ft = units.FT
-    row = (fdm["velocities/u-aero-fps"] * ft, fdm["velocities/v-aero-fps"] * ft, fdm["velocities/w-aero-fps"] * ft,
-           fdm["velocities/pi-rad_sec"], fdm["velocities/qi-rad_sec"], fdm["velocities/ri-rad_sec"],
-           fdm["attitude/phi-rad"], fdm["attitude/theta-rad"], fdm["attitude/psi-rad"],
-           fdm["position/distance-from-start-lat-mt"], fdm["position/distance-from-start-lon-mt"],
-           -fdm["position/h-sl-meters"])
+    row = (
+        fdm["velocities/u-aero-fps"] * ft,
+        fdm["velocities/v-aero-fps"] * ft,
+        fdm["velocities/w-aero-fps"] * ft,
+        fdm["velocities/pi-rad_sec"],
+        fdm["velocities/qi-rad_sec"],
+        fdm["velocities/ri-rad_sec"],
+        fdm["attitude/phi-rad"],
+        fdm["attitude/theta-rad"],
+        fdm["attitude/psi-rad"],
+        fdm["position/distance-from-start-lat-mt"],
+        fdm["position/distance-from-start-lon-mt"],
+        -fdm["position/h-sl-meters"],
+    )
     mass = fdm["inertia/mass-slugs"] * units.SLUG
     f = tuple(fdm[f"forces/fb{a}-total-lbs"] * units.LBF / mass for a in "xyz")
     return row, f

@@ -59,31 +59,42 @@ def scenario(name: str, case: Case, cfg: EstimatorConfig, steps: int) -> tuple[l
         return samples[:steps], cfg
     cm_q = 12.0 if name == "undamped" else -2000.0
     dt = case.dt / 10.0
-    long_case = replace(case, gravity=0.0, dt=dt, duration=dt * (steps - 1), truth_step=dt / cfg.substeps,
-                        aero=replace(case.aero, cm_q=cm_q),
-                        state0=(case.state0[0], 0.0, case.state0[2], case.state0[3], 0.0, 0.0, 0.0, 0.0, 0.0))
+    long_case = replace(
+        case,
+        gravity=0.0,
+        dt=dt,
+        duration=dt * (steps - 1),
+        truth_step=dt / cfg.substeps,
+        aero=replace(case.aero, cm_q=cm_q),
+        state0=(case.state0[0], 0.0, case.state0[2], case.state0[3], 0.0, 0.0, 0.0, 0.0, 0.0),
+    )
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     told = ("cx", "cm_q")
-    return flight_samples(simulate(long_case)), replace(cfg, cm_q=cm_q, cx=case.aero.cx, gravity="neglect",
-                                                        initial_state=None,
-                                                        parameters=tuple(p for p in cfg.parameters if p not in told))
+    return flight_samples(simulate(long_case)), replace(
+        cfg,
+        cm_q=cm_q,
+        cx=case.aero.cx,
+        gravity="neglect",
+        initial_state=None,
+        parameters=tuple(p for p in cfg.parameters if p not in told),
+    )
 
 
 @dataclass
 class Endurance:
     steps: int
-    max_condition: float      # of P over the run, as it is (SI units: mostly the units' spread)
-    max_scaled_condition: float   # of P in units of the initial sigmas (D0^-1 P D0^-1): the criterion
-    max_correlation_condition: float   # of the correlation matrix of P: what the units do not explain
-    min_eigenvalue: float     # smallest eigenvalue of P seen (relative to its largest)
-    max_asymmetry: float      # max |P - P^T| / max |P|
-    max_z: float              # max |Cm_alpha - truth| / sigma after the first 2 s
+    max_condition: float  # of P over the run, as it is (SI units: mostly the units' spread)
+    max_scaled_condition: float  # of P in units of the initial sigmas (D0^-1 P D0^-1): the criterion
+    max_correlation_condition: float  # of the correlation matrix of P: what the units do not explain
+    min_eigenvalue: float  # smallest eigenvalue of P seen (relative to its largest)
+    max_asymmetry: float  # max |P - P^T| / max |P|
+    max_z: float  # max |Cm_alpha - truth| / sigma after the first 2 s
     final_z: float
     final_cm_alpha: float
     final_sigma: float
-    held: int                 # samples where Cm_alpha was held
-    jumps: int                # samples where the state was found to have jumped
+    held: int  # samples where Cm_alpha was held
+    jumps: int  # samples where the state was found to have jumped
 
 
 def _condition(P):
@@ -91,8 +102,9 @@ def _condition(P):
     return eig[-1] / eig[0] if eig[0] > 0 else math.inf, eig[0] / eig[-1]
 
 
-def run(estimator: Estimator, samples: list[Sample], cm_alpha_true: float, settle: float = 2.0,
-        every: int = 1) -> Endurance:
+def run(
+    estimator: Estimator, samples: list[Sample], cm_alpha_true: float, settle: float = 2.0, every: int = 1
+) -> Endurance:
     """Step ``estimator`` through ``samples``; P is examined at every ``every``-th sample.
 
     The condition number of P in SI units mostly measures the units (Cl/CN_alpha known to 1e-6,
@@ -106,7 +118,7 @@ def run(estimator: Estimator, samples: list[Sample], cm_alpha_true: float, settl
     for k, sample in enumerate(samples):
         try:
             e = estimator.add(sample)
-        except Rejected:              # an outlier, or the first sample after a jump: skipped, counted
+        except Rejected:  # an outlier, or the first sample after a jump: skipped, counted
             continue
         if e is None:
             continue
@@ -124,9 +136,17 @@ def run(estimator: Estimator, samples: list[Sample], cm_alpha_true: float, settl
             scale = np.sqrt(np.abs(np.diag(P)))
             max_ccond = max(max_ccond, _condition(P / np.outer(scale, scale))[0])
             max_asym = max(max_asym, float(np.abs(P - P.T).max() / np.abs(P).max()))
-    return Endurance(steps=len(samples), max_condition=max_cond, max_scaled_condition=max_scond,
-                     max_correlation_condition=max_ccond,
-                     min_eigenvalue=min_eig, max_asymmetry=max_asym,
-                     max_z=max_z, final_z=z, final_cm_alpha=e.coefficients[1], final_sigma=e.coefficient_sigmas[1],
-                     held=held, jumps=getattr(estimator, "jumps", 0))
-
+    return Endurance(
+        steps=len(samples),
+        max_condition=max_cond,
+        max_scaled_condition=max_scond,
+        max_correlation_condition=max_ccond,
+        min_eigenvalue=min_eig,
+        max_asymmetry=max_asym,
+        max_z=max_z,
+        final_z=z,
+        final_cm_alpha=e.coefficients[1],
+        final_sigma=e.coefficient_sigmas[1],
+        held=held,
+        jumps=getattr(estimator, "jumps", 0),
+    )

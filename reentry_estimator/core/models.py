@@ -28,16 +28,17 @@ from .atmosphere import density, make_atmosphere
 from .kernels import kernel
 
 N_STATE = 8
-N_ROWS = 6 * N_STATE       # the filled part of the Jacobian: the parameters are constant
-PAPER_KELSEY, PAPER_RATIO = 0, 1   # the models' codes (kernels/models.py dispatches on them)
+N_ROWS = 6 * N_STATE  # the filled part of the Jacobian: the parameters are constant
+PAPER_KELSEY, PAPER_RATIO = 0, 1  # the models' codes (kernels/models.py dispatches on them)
 
 # The parameter vector of the paper's models. P_N, the state count, is every model's first
 # entry (flight_models.py's vector starts with it too).
-(P_N, P_ATM, P_K, P_HALF_D, P_S_M, P_SD_IX, P_SD_I, P_CX, P_CN_ALPHA, P_CM_Q, P_E, P_J, P_CX_BAR, P_CMQ_BAR,
- P_EPS2) = range(15)
+(P_N, P_ATM, P_K, P_HALF_D, P_S_M, P_SD_IX, P_SD_I, P_CX, P_CN_ALPHA, P_CM_Q, P_E, P_J, P_CX_BAR, P_CMQ_BAR, P_EPS2) = (
+    range(15)
+)
 N_PARAMS = 15
-Floats = Sequence[float]                  # read by index: an array compiled, a list or an array in Python
-MutableFloats = MutableSequence[float]    # written by index
+Floats = Sequence[float]  # read by index: an array compiled, a list or an array in Python
+MutableFloats = MutableSequence[float]  # written by index
 
 
 def parameter_vector(size: int, entries: dict) -> list[float]:
@@ -70,9 +71,9 @@ def kelsey_rhs(prm: Floats, x: Floats, altitude: float, f: MutableFloats, jac: n
     uv = u * u + v * v
     alpha = math.atan(w / u)
     beta = math.atan(v / u)
-    a_u, a_w = -w / uw, u / uw                # d alpha / du, dw
-    b_u, b_v = -v / uv, u / uv                # d beta / du, dv
-    qr_u, qr_v, qr_w = rho * u, rho * v, rho * w   # d qbar / du, dv, dw
+    a_u, a_w = -w / uw, u / uw  # d alpha / du, dw
+    b_u, b_v = -v / uv, u / uv  # d beta / du, dv
+    qr_u, qr_v, qr_w = rho * u, rho * v, rho * w  # d qbar / du, dv, dw
     sd_ix = prm[P_SD_IX]
     cxa = prm[P_CX] * prm[P_S_M]
     cna = prm[P_CN_ALPHA] * prm[P_S_M]
@@ -123,14 +124,14 @@ def ratio_rhs(prm: Floats, x: Floats, lateral_acceleration: float, f: MutableFlo
     eta = lat * inv_u
     den = 1.0 / (eta * eta + eps2)
     G = A * eta * den
-    dG = A * (eps2 - eta * eta) * den * den      # dG / d eta
+    dG = A * (eps2 - eta * eta) * den * den  # dG / d eta
     if lat > 0.0:
         e_v, e_w = v * inv_u / lat, w * inv_u / lat
     else:
         e_v = e_w = 0.0
     G_u, G_v, G_w = -dG * eta * inv_u, dG * e_v, dG * e_w
     alpha, beta = w * inv_u, v * inv_u
-    a_u, b_u = -alpha * inv_u, -beta * inv_u      # d alpha/du, d beta/du
+    a_u, b_u = -alpha * inv_u, -beta * inv_u  # d alpha/du, d beta/du
     v2 = u * u + v * v + w * w
     inv_v = 1.0 / math.sqrt(v2)
     inv_v3 = inv_v / v2
@@ -176,7 +177,7 @@ class KelseyModel:
     n_meas = 6
     state_names = ("u", "v", "w", "p", "q", "r", "cl", "cm_alpha")
     exo_name = "altitude"
-    exo_smooth = (float, float)        # the altitude is smooth as it is
+    exo_smooth = (float, float)  # the altitude is smooth as it is
 
     def __init__(self, vehicle, cx: float, cn_alpha: float, cm_q: float, atmosphere: str = "kelsey") -> None:
         self.atmosphere = make_atmosphere(atmosphere)
@@ -188,14 +189,26 @@ class KelseyModel:
         self.cx, self.cn_alpha, self.cm_q = cx, cn_alpha, cm_q
         # Estimated parameters are the coefficients themselves.
         self.parameter_scale = 1.0
-        self.prm = parameter_vector(N_PARAMS, {
-            P_N: N_STATE, P_ATM: self.atmosphere.code, P_K: self.k, P_HALF_D: self.half_d, P_S_M: self.s_m,
-            P_SD_IX: self.sd_ix, P_SD_I: self.sd_i, P_CX: cx, P_CN_ALPHA: cn_alpha, P_CM_Q: cm_q})
+        self.prm = parameter_vector(
+            N_PARAMS,
+            {
+                P_N: N_STATE,
+                P_ATM: self.atmosphere.code,
+                P_K: self.k,
+                P_HALF_D: self.half_d,
+                P_S_M: self.s_m,
+                P_SD_IX: self.sd_ix,
+                P_SD_I: self.sd_i,
+                P_CX: cx,
+                P_CN_ALPHA: cn_alpha,
+                P_CM_Q: cm_q,
+            },
+        )
 
     def rhs(self, x, altitude: float, jac: np.ndarray) -> list:
         f = [0.0] * N_STATE
         if not kelsey_rhs(self.prm, x, altitude, f, jac):
-            self.atmosphere.density(altitude)     # raises: the altitude is outside the atmosphere
+            self.atmosphere.density(altitude)  # raises: the altitude is outside the atmosphere
         return f
 
 
@@ -234,9 +247,19 @@ class RatioModel:
         self.eps2 = eta_floor * eta_floor
         # Estimated ratio times this is the coefficient (Eq. 14).
         self.parameter_scale = cn_alpha
-        self.prm = parameter_vector(N_PARAMS, {
-            P_N: N_STATE, P_K: self.k, P_HALF_D: self.half_d, P_E: self.e, P_J: self.j, P_CX_BAR: self.cx_bar,
-            P_CMQ_BAR: self.cmq_bar, P_EPS2: self.eps2})
+        self.prm = parameter_vector(
+            N_PARAMS,
+            {
+                P_N: N_STATE,
+                P_K: self.k,
+                P_HALF_D: self.half_d,
+                P_E: self.e,
+                P_J: self.j,
+                P_CX_BAR: self.cx_bar,
+                P_CMQ_BAR: self.cmq_bar,
+                P_EPS2: self.eps2,
+            },
+        )
 
     def rhs(self, x, lateral_acceleration: float, jac: np.ndarray) -> list:
         f = [0.0] * N_STATE

@@ -41,28 +41,91 @@ from .flight_models import BIASES, COEFFICIENTS, PARAMETERS, wrap
 from .smoother import smooth_records
 from .truth import Flight, FlightPath, TruthDynamics, simulate
 
-Row = dict[str, Any]               # a row of runs.csv or of summary.csv, by column
+Row = dict[str, Any]  # a row of runs.csv or of summary.csv, by column
 
-TIMES = (0.5, 1.0, 2.0)           # s: where summarize() looks, besides each run's Tf
+TIMES = (0.5, 1.0, 2.0)  # s: where summarize() looks, besides each run's Tf
 ANGLES = ("phi", "theta")
-RUN_COLUMNS = ("run", "seed", "model", "t_s", "cm_alpha", "cm_alpha_sigma", "cm_alpha_true", "cl", "cl_sigma",
-               "nis", "converged", "k", "cl_true", "nis_dof", "excited", "nees_cm_alpha", "nees_state",
-               "nees_dof", "tf_s", "cm_alpha_smoothed", "cm_alpha_smoothed_sigma", "nees_cm_alpha_smoothed",
-               "nees_state_smoothed", "smoothed_sigma_le_filter", "nees_parameters", "nees_parameters_dof",
-               "failed", "reason")
-SUMMARY_COLUMNS = ("time", "t_s", "n", "runs", "converged", "cm_alpha_err_mean_pct", "cm_alpha_err_sd_pct",
-                   "nees_cm_alpha", "nees_cm_alpha_lo", "nees_cm_alpha_hi", "nees_cm_alpha_in_band",
-                   "nees_state", "nees_state_dof", "nees_state_lo", "nees_state_hi", "nees_state_in_band",
-                   "nis", "nis_dof", "nis_lo", "nis_hi", "nis_in_band", "max_abs_z", "frac_within_95",
-                   "nees_cm_alpha_smoothed", "nees_cm_alpha_smoothed_lo", "nees_cm_alpha_smoothed_hi",
-                   "nees_cm_alpha_smoothed_in_band", "nees_state_smoothed", "nees_state_smoothed_lo",
-                   "nees_state_smoothed_hi", "nees_state_smoothed_in_band", "smoothed_sigma_le_filter",
-                   "converged_beyond_3_sigma", "nees_parameters", "nees_parameters_dof", "nees_parameters_lo",
-                   "nees_parameters_hi", "nees_parameters_in_band", "failed")
-Z2_3_SIGMA = 9.0                  # NEES of one parameter at 3 sigma
-LN_G_COLUMNS = ("ln_g", "ln_g_sigma", "ln_g_true", "nees_ln_g")     # run_one(ln_g=True), ratio model
-LN_G_SUMMARY_COLUMNS = ("ln_g_error_mean", "ln_g_error_se", "nees_ln_g", "nees_ln_g_lo", "nees_ln_g_hi",
-                        "nees_ln_g_in_band")                         # summarize() of such runs
+RUN_COLUMNS = (
+    "run",
+    "seed",
+    "model",
+    "t_s",
+    "cm_alpha",
+    "cm_alpha_sigma",
+    "cm_alpha_true",
+    "cl",
+    "cl_sigma",
+    "nis",
+    "converged",
+    "k",
+    "cl_true",
+    "nis_dof",
+    "excited",
+    "nees_cm_alpha",
+    "nees_state",
+    "nees_dof",
+    "tf_s",
+    "cm_alpha_smoothed",
+    "cm_alpha_smoothed_sigma",
+    "nees_cm_alpha_smoothed",
+    "nees_state_smoothed",
+    "smoothed_sigma_le_filter",
+    "nees_parameters",
+    "nees_parameters_dof",
+    "failed",
+    "reason",
+)
+SUMMARY_COLUMNS = (
+    "time",
+    "t_s",
+    "n",
+    "runs",
+    "converged",
+    "cm_alpha_err_mean_pct",
+    "cm_alpha_err_sd_pct",
+    "nees_cm_alpha",
+    "nees_cm_alpha_lo",
+    "nees_cm_alpha_hi",
+    "nees_cm_alpha_in_band",
+    "nees_state",
+    "nees_state_dof",
+    "nees_state_lo",
+    "nees_state_hi",
+    "nees_state_in_band",
+    "nis",
+    "nis_dof",
+    "nis_lo",
+    "nis_hi",
+    "nis_in_band",
+    "max_abs_z",
+    "frac_within_95",
+    "nees_cm_alpha_smoothed",
+    "nees_cm_alpha_smoothed_lo",
+    "nees_cm_alpha_smoothed_hi",
+    "nees_cm_alpha_smoothed_in_band",
+    "nees_state_smoothed",
+    "nees_state_smoothed_lo",
+    "nees_state_smoothed_hi",
+    "nees_state_smoothed_in_band",
+    "smoothed_sigma_le_filter",
+    "converged_beyond_3_sigma",
+    "nees_parameters",
+    "nees_parameters_dof",
+    "nees_parameters_lo",
+    "nees_parameters_hi",
+    "nees_parameters_in_band",
+    "failed",
+)
+Z2_3_SIGMA = 9.0  # NEES of one parameter at 3 sigma
+LN_G_COLUMNS = ("ln_g", "ln_g_sigma", "ln_g_true", "nees_ln_g")  # run_one(ln_g=True), ratio model
+LN_G_SUMMARY_COLUMNS = (
+    "ln_g_error_mean",
+    "ln_g_error_se",
+    "nees_ln_g",
+    "nees_ln_g_lo",
+    "nees_ln_g_hi",
+    "nees_ln_g_in_band",
+)  # summarize() of such runs
 
 
 def band(n: int, dof: float, level: float = 0.95) -> tuple[float, float]:
@@ -112,8 +175,9 @@ def true_ln_g(flight: Flight, true: dict[str, np.ndarray] | None = None) -> np.n
     return np.log(qbar * dyn.s_m * np.asarray(true["cn_alpha"], dtype=float))
 
 
-def truth_states(est: Estimator, flight: Flight, true: dict[str, np.ndarray] | None = None,
-                 ln_g: bool = False) -> tuple[np.ndarray, list[int]]:
+def truth_states(
+    est: Estimator, flight: Flight, true: dict[str, np.ndarray] | None = None, ln_g: bool = False
+) -> tuple[np.ndarray, list[int]]:
     """(truth (N+1, m), their indices in the filter's state): the states that have a truth.
 
     u v w p q r and phi theta come from the truth flight, each estimated parameter from
@@ -152,8 +216,9 @@ def nees(est: Estimator, x: Any, P: Any, truth: np.ndarray, idx: Sequence[int]) 
     return np.einsum("ki,ki->k", err, np.linalg.solve(Pm, err[:, :, None])[:, :, 0])
 
 
-def initial_offset(est: Estimator, flight: Flight, sample: Sample, seed: int,
-                   own_start: Iterable[str] = ()) -> list[float]:
+def initial_offset(
+    est: Estimator, flight: Flight, sample: Sample, seed: int, own_start: Iterable[str] = ()
+) -> list[float]:
     """The offset that puts the filter's initial estimate at truth + a draw from N(0, P0).
 
     The draw is deterministic per run seed: L z, L the Cholesky factor of P0's marginal over
@@ -180,9 +245,17 @@ def initial_offset(est: Estimator, flight: Flight, sample: Sample, seed: int,
     return offset.tolist()
 
 
-def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = False, rng_seed: int | None = None,
-            run: int | None = None, own_start: Iterable[str] = (), ln_g: bool = False,
-            path: FlightPath | None = None) -> list[Row]:
+def run_one(
+    case: Case,
+    cfg: EstimatorConfig,
+    seed: int,
+    random_initial: bool = False,
+    rng_seed: int | None = None,
+    run: int | None = None,
+    own_start: Iterable[str] = (),
+    ln_g: bool = False,
+    path: FlightPath | None = None,
+) -> list[Row]:
     """Fly noise seed ``seed``, filter it; one row (dict) per sample, t = 0 (the initial estimate) first.
 
     ``random_initial`` starts the filter at the truth plus a draw from N(0, P0) (the paper's
@@ -204,8 +277,13 @@ def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = 
         return _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, path)
     except FAILURES as error:
         row = dict.fromkeys(row_columns(Estimator(cfg), ln_g))
-        row.update(run=run, seed=seed, model=cfg.model, failed=1,
-                   reason=f"{type(error).__name__}: {' '.join(str(error).split())}")
+        row.update(
+            run=run,
+            seed=seed,
+            model=cfg.model,
+            failed=1,
+            reason=f"{type(error).__name__}: {' '.join(str(error).split())}",
+        )
         return [row]
 
 
@@ -223,19 +301,18 @@ def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, pa
     samples = flight_samples(flight)
     est = Estimator(cfg)
     if random_initial:
-        offset = initial_offset(est, flight, samples[0], seed + 1_000_000 if rng_seed is None else rng_seed,
-                                own_start)
+        offset = initial_offset(est, flight, samples[0], seed + 1_000_000 if rng_seed is None else rng_seed, own_start)
         est = Estimator(cfg, initial_offset=offset)
     est.add(samples[0])
     ekf = est.ekf
-    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]   # the smoother's records
+    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]  # the smoother's records
     estimates = [None] + list(est.run(samples[1:], history=history))
     # The samples with an estimate (a rejected one has none, and no record): the rows, and the truth rows.
     position = {s.stamp: k for k, s in enumerate(samples)}
     kept = [0] + [position[e.stamp] for e in estimates[1:]]
     xs, Ps = smooth_records(history)
     X, P = np.array([h[0] for h in history]), np.array([h[1] for h in history])
-    if est.flight_form:            # the records' coordinates to the ratios (flight_models.PRODUCTS)
+    if est.flight_form:  # the records' coordinates to the ratios (flight_models.PRODUCTS)
         (X, P), (xs, Ps) = est.model.reported(X, P), est.model.reported(xs, Ps)
     true = true_values(flight)
     truth, idx = truth_states(est, flight, true, ln_g=ln_g)
@@ -244,15 +321,22 @@ def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, pa
     layout = est.layout
     index = list(layout.index)
     at = [idx.index(i) for i in index]
-    cols = dict(nees_state=nees(est, X, P, truth, idx), nees_state_smoothed=nees(est, xs, Ps, truth, idx),
-                nees_parameters=nees(est, X, P, truth[:, at], index))
+    cols = dict(
+        nees_state=nees(est, X, P, truth, idx),
+        nees_state_smoothed=nees(est, xs, Ps, truth, idx),
+        nees_parameters=nees(est, X, P, truth[:, at], index),
+    )
     cna, true_cna = layout.cn_alpha, true["cn_alpha"]
     with_ln_g = ln_g and "ln_g" in est.model.state_names
     if with_ln_g:
         i = est.model.state_names.index("ln_g")
         j = idx.index(i)
-        cols.update(ln_g=X[:, i], ln_g_sigma=np.sqrt(P[:, i, i]), ln_g_true=truth[:, j],
-                    nees_ln_g=(X[:, i] - truth[:, j]) ** 2 / P[:, i, i])
+        cols.update(
+            ln_g=X[:, i],
+            ln_g_sigma=np.sqrt(P[:, i, i]),
+            ln_g_true=truth[:, j],
+            nees_ln_g=(X[:, i] - truth[:, j]) ** 2 / P[:, i, i],
+        )
     for p, i, s, prior, j in zip(layout.names, index, layout.scales, layout.prior_sigmas, at):
         var = P[:, i, i]
         cols[p], cols[p + "_sigma"], cols[p + "_true"] = X[:, i] * s, np.sqrt(var) * abs(s), true[p]
@@ -264,24 +348,41 @@ def _run_one(case, cfg, seed, random_initial, rng_seed, run, own_start, ln_g, pa
         cols["nees_" + p] = (X[:, i] - truth[:, j]) ** 2 / var
         if p == "cm_alpha":
             smoothed_var = Ps[:, i, i]
-            with np.errstate(invalid="ignore"):     # a smoother that lost positivity: NaN, not a sigma
+            with np.errstate(invalid="ignore"):  # a smoother that lost positivity: NaN, not a sigma
                 smoothed_sigma = np.sqrt(smoothed_var) * abs(s)
-            cols.update(cm_alpha_smoothed=xs[:, i] * s, cm_alpha_smoothed_sigma=smoothed_sigma,
-                        nees_cm_alpha_smoothed=(xs[:, i] - truth[:, j]) ** 2 / smoothed_var)
+            cols.update(
+                cm_alpha_smoothed=xs[:, i] * s,
+                cm_alpha_smoothed_sigma=smoothed_sigma,
+                nees_cm_alpha_smoothed=(xs[:, i] - truth[:, j]) ** 2 / smoothed_var,
+            )
     for (a, ia), (b, ib) in itertools.combinations(zip(layout.names, index), 2):
         cols[f"corr_{a}_{b}"] = P[:, ia, ib] / np.sqrt(P[:, ia, ia] * P[:, ib, ib])
-    if "cl" not in cols:           # known: its value, with no sigma (as Estimate.coefficients)
+    if "cl" not in cols:  # known: its value, with no sigma (as Estimate.coefficients)
         cols.update(cl=np.full(len(X), cfg.cl), cl_sigma=np.zeros(len(X)))
     smoothed, filtered = np.diagonal(Ps, axis1=1, axis2=2), np.diagonal(P, axis1=1, axis2=2)
-    cols.update(cl_true=true["cl"], smoothed_sigma_le_filter=np.all(
-        (smoothed >= 0.0) & (smoothed <= filtered * (1 + 1e-9)), axis=1).astype(int))
+    cols.update(
+        cl_true=true["cl"],
+        smoothed_sigma_le_filter=np.all((smoothed >= 0.0) & (smoothed <= filtered * (1 + 1e-9)), axis=1).astype(int),
+    )
     later = estimates[1:]
-    cols.update(t_s=[0.0] + [e.t for e in later], nis=[math.nan] + [e.nis for e in later],
-                converged=[0] + [int(e.converged) for e in later], nis_dof=[0] + [e.nis_dof for e in later],
-                excited=[1] + [int(e.excited) for e in later])
+    cols.update(
+        t_s=[0.0] + [e.t for e in later],
+        nis=[math.nan] + [e.nis for e in later],
+        converged=[0] + [int(e.converged) for e in later],
+        nis_dof=[0] + [e.nis_dof for e in later],
+        excited=[1] + [int(e.excited) for e in later],
+    )
     cols["k"] = kept
-    constant = dict(run=run, seed=seed, model=cfg.model, nees_dof=len(idx), tf_s=est.tf,
-                    nees_parameters_dof=len(index), failed=0, reason="")
+    constant = dict(
+        run=run,
+        seed=seed,
+        model=cfg.model,
+        nees_dof=len(idx),
+        tf_s=est.tf,
+        nees_parameters_dof=len(index),
+        failed=0,
+        reason="",
+    )
     keys = [c for c in row_columns(est, ln_g) if c not in constant]
     values = [cols[c].tolist() if isinstance(cols[c], np.ndarray) else cols[c] for c in keys]
     return [dict(zip(keys, row), **constant) for row in zip(*values)]
@@ -308,9 +409,16 @@ def estimated(row: Container[str]) -> list[str]:
     return [p for p in PARAMETERS if "nees_" + p in row]
 
 
-def run_many(case: Case, cfg: EstimatorConfig, runs: int, random_initial: bool = False,
-             progress: Callable[[int], object] | None = None, own_start: Iterable[str] = (), ln_g: bool = False,
-             path: FlightPath | None = None) -> list[Row]:
+def run_many(
+    case: Case,
+    cfg: EstimatorConfig,
+    runs: int,
+    random_initial: bool = False,
+    progress: Callable[[int], object] | None = None,
+    own_start: Iterable[str] = (),
+    ln_g: bool = False,
+    path: FlightPath | None = None,
+) -> list[Row]:
     """Runs with seeds 1..runs, one after the other; ``progress(i)`` after the i-th. All rows, in order.
     ``random_initial``, ``own_start``, ``ln_g``, ``path``: as :func:`run_one`."""
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
@@ -351,9 +459,18 @@ def parameter_summary_columns(names: Iterable[str]) -> tuple[str, ...]:
     runs have it identified."""
     cols = []
     for p in names:
-        cols += [p + "_error_mean", p + "_error_se", p + "_error_mean_pct", p + "_error_se_pct", "nees_" + p,
-                 "nees_" + p + "_lo", "nees_" + p + "_hi", "nees_" + p + "_in_band", p + "_sigma_over_prior",
-                 p + "_identified"]
+        cols += [
+            p + "_error_mean",
+            p + "_error_se",
+            p + "_error_mean_pct",
+            p + "_error_se_pct",
+            "nees_" + p,
+            "nees_" + p + "_lo",
+            "nees_" + p + "_hi",
+            "nees_" + p + "_in_band",
+            p + "_sigma_over_prior",
+            p + "_identified",
+        ]
     return tuple(c for c in cols if c not in SUMMARY_COLUMNS)
 
 
@@ -369,33 +486,46 @@ def statistics(picked: Sequence[Row], runs: int, label: str, t: float, names: Se
     nan = math.nan
     if n == 0:
         out.update({k: nan for k in SUMMARY_COLUMNS + parameter_summary_columns(names) if k not in out})
-        out.update({k: False for k in out if k.endswith("_in_band")}, smoothed_sigma_le_filter=False,
-                   converged_beyond_3_sigma=0)
+        out.update(
+            {k: False for k in out if k.endswith("_in_band")},
+            smoothed_sigma_le_filter=False,
+            converged_beyond_3_sigma=0,
+        )
         return out
     err = np.array([100.0 * (r["cm_alpha"] - r["cm_alpha_true"]) / r["cm_alpha_true"] for r in picked])
     z2 = np.array([r["nees_cm_alpha"] for r in picked])
-    out.update(cm_alpha_err_mean_pct=float(err.mean()), cm_alpha_err_sd_pct=float(err.std(ddof=1)) if n > 1 else nan,
-               max_abs_z=float(np.sqrt(z2.max())),
-               frac_within_95=float(np.mean(z2 <= chi2.ppf(0.95, 1))),
-               converged_beyond_3_sigma=sum(bool(r["converged"]) and r["nees_cm_alpha"] > Z2_3_SIGMA for r in picked))
+    out.update(
+        cm_alpha_err_mean_pct=float(err.mean()),
+        cm_alpha_err_sd_pct=float(err.std(ddof=1)) if n > 1 else nan,
+        max_abs_z=float(np.sqrt(z2.max())),
+        frac_within_95=float(np.mean(z2 <= chi2.ppf(0.95, 1))),
+        converged_beyond_3_sigma=sum(bool(r["converged"]) and r["nees_cm_alpha"] > Z2_3_SIGMA for r in picked),
+    )
     out["smoothed_sigma_le_filter"] = all(r["smoothed_sigma_le_filter"] for r in picked)
-    nees_keys = [("nees_cm_alpha", None), ("nees_state", "nees_dof"), ("nis", "nis_dof"),
-                 ("nees_cm_alpha_smoothed", None), ("nees_state_smoothed", "nees_dof"),
-                 ("nees_parameters", "nees_parameters_dof")]
+    nees_keys = [
+        ("nees_cm_alpha", None),
+        ("nees_state", "nees_dof"),
+        ("nis", "nis_dof"),
+        ("nees_cm_alpha_smoothed", None),
+        ("nees_state_smoothed", "nees_dof"),
+        ("nees_parameters", "nees_parameters_dof"),
+    ]
     for p in names:
         value, truth = (p + "_ratio", p + "_ratio_true") if is_ratio(picked[0]["model"], p) else (p, p + "_true")
         e = np.array([r[value] - r[truth] for r in picked])
         true = np.array([r[truth] for r in picked])
         out[p + "_error_mean"], out[p + "_error_se"] = _mean_and_se(e)
-        out[p + "_error_mean_pct"], out[p + "_error_se_pct"] = (_mean_and_se(100.0 * e / true) if true.all()
-                                                                else (nan, nan))
+        out[p + "_error_mean_pct"], out[p + "_error_se_pct"] = (
+            _mean_and_se(100.0 * e / true) if true.all() else (nan, nan)
+        )
         out[p + "_sigma_over_prior"] = float(np.mean([r[p + "_sigma"] / r[p + "_prior_sigma"] for r in picked]))
         out[p + "_identified"] = sum(r[p + "_identified"] for r in picked)
         if p != "cm_alpha":
             nees_keys.append(("nees_" + p, None))
     if "nees_ln_g" in picked[0]:
-        out["ln_g_error_mean"], out["ln_g_error_se"] = _mean_and_se(np.array([r["ln_g"] - r["ln_g_true"]
-                                                                              for r in picked]))
+        out["ln_g_error_mean"], out["ln_g_error_se"] = _mean_and_se(
+            np.array([r["ln_g"] - r["ln_g_true"] for r in picked])
+        )
         nees_keys.append(("nees_ln_g", None))
     for key, dof_key in nees_keys:
         values = np.array([r[key] for r in picked], dtype=float)
@@ -406,7 +536,7 @@ def statistics(picked: Sequence[Row], runs: int, label: str, t: float, names: Se
         out[key + "_lo"], out[key + "_hi"] = lo, hi
         out[key + "_in_band"] = bool(lo <= mean <= hi)
         if dof_key is not None:
-            out[key + "_dof"] = dof / n          # per run
+            out[key + "_dof"] = dof / n  # per run
     return out
 
 
@@ -421,8 +551,10 @@ def summarize(rows: Sequence[Row], runs: int, times: Iterable[float] = TIMES) ->
     """
     per_run, failed = by_run(rows), failures(rows)
     if not per_run:
-        raise ValueError(f"no Monte Carlo run to summarize: {len(failed)} failed"
-                         + (f", the first (seed {failed[0]['seed']}): {failed[0]['reason']}" if failed else ""))
+        raise ValueError(
+            f"no Monte Carlo run to summarize: {len(failed)} failed"
+            + (f", the first (seed {failed[0]['seed']}): {failed[0]['reason']}" if failed else "")
+        )
     first = next(iter(per_run.values()))
     names = estimated(first[0])
     dt = float(np.median(np.diff([r["t_s"] for r in first]))) if len(first) > 1 else 0.0
@@ -453,8 +585,9 @@ def time_series(rows: Iterable[Row]) -> dict[str, np.ndarray]:
         for r in rs:
             groups.setdefault(round(r["t_s"], 9), []).append(r)
     ts = sorted(groups)
-    out: dict[str, list[float]] = {k: [] for k in ("t", "n", "nees_cm_alpha", "nees_state", "nees_state_dof",
-                                                   "nis", "nis_dof")}
+    out: dict[str, list[float]] = {
+        k: [] for k in ("t", "n", "nees_cm_alpha", "nees_state", "nees_state_dof", "nis", "nis_dof")
+    }
     for t in ts:
         g = groups[t]
         out["t"].append(t)
@@ -472,8 +605,10 @@ def _write(path, columns, records):
     with open(path, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(columns)
-        writer.writerows(["" if v is None else int(v) if isinstance(v, bool) else v for v in map(rec.get, columns)]
-                         for rec in records)
+        writer.writerows(
+            ["" if v is None else int(v) if isinstance(v, bool) else v for v in map(rec.get, columns)]
+            for rec in records
+        )
 
 
 def _union(records, fixed, extra):
@@ -496,9 +631,11 @@ def write_summary_csv(path: str | os.PathLike[str], summary: Sequence[Row]) -> N
 
 def format_summary(summary: Sequence[Row], title: str = "") -> str:
     """The summary as a compact fixed-width table, one line per time."""
-    head = (f"{'time':>5} {'t_s':>6} {'n':>4} {'conv':>4} {'err%':>8} {'sd%':>7} {'max|z|':>6}  "
-            f"{'NEES Cma [95% band]':<27} {'NEES state [band]':<29} {'NIS [band]':<27} "
-            f"{'smoothed: NEES Cma, NEES state':<31}")
+    head = (
+        f"{'time':>5} {'t_s':>6} {'n':>4} {'conv':>4} {'err%':>8} {'sd%':>7} {'max|z|':>6}  "
+        f"{'NEES Cma [95% band]':<27} {'NEES state [band]':<29} {'NIS [band]':<27} "
+        f"{'smoothed: NEES Cma, NEES state':<31}"
+    )
     lines = ([title] if title else []) + [head]
 
     def stat(s, key):
@@ -510,18 +647,21 @@ def format_summary(summary: Sequence[Row], title: str = "") -> str:
             lines.append(f"{s['time']:>5} {'-':>6} {0:>4} {0:>4}  (no run)")
             continue
         dof = f"d={s['nees_state_dof']:g}"
-        lines.append(f"{s['time']:>5} {s['t_s']:6.3f} {s['n']:4d} {s['converged']:4d} "
-                     f"{s['cm_alpha_err_mean_pct']:8.4f} {s['cm_alpha_err_sd_pct']:7.4f} {s['max_abs_z']:6.2f}  "
-                     f"{stat(s, 'nees_cm_alpha'):<27} {stat(s, 'nees_state') + ' ' + dof:<29} "
-                     f"{stat(s, 'nis'):<27} {s['nees_cm_alpha_smoothed']:6.3f} "
-                     f"{'ok' if s['nees_cm_alpha_smoothed_in_band'] else 'OUT':<3} {s['nees_state_smoothed']:6.2f} "
-                     f"{'ok' if s['nees_state_smoothed_in_band'] else 'OUT':<3}"
-                     f"{'' if s['smoothed_sigma_le_filter'] else ' sigma above the filter!'}")
+        lines.append(
+            f"{s['time']:>5} {s['t_s']:6.3f} {s['n']:4d} {s['converged']:4d} "
+            f"{s['cm_alpha_err_mean_pct']:8.4f} {s['cm_alpha_err_sd_pct']:7.4f} {s['max_abs_z']:6.2f}  "
+            f"{stat(s, 'nees_cm_alpha'):<27} {stat(s, 'nees_state') + ' ' + dof:<29} "
+            f"{stat(s, 'nis'):<27} {s['nees_cm_alpha_smoothed']:6.3f} "
+            f"{'ok' if s['nees_cm_alpha_smoothed_in_band'] else 'OUT':<3} {s['nees_state_smoothed']:6.2f} "
+            f"{'ok' if s['nees_state_smoothed_in_band'] else 'OUT':<3}"
+            f"{'' if s['smoothed_sigma_le_filter'] else ' sigma above the filter!'}"
+        )
     lines += _format_parameters(summary)
     failed = summary[0]["failures"]
     if failed:
-        lines.append(f"{len(failed)} of {summary[0]['runs']} runs failed (left out above; runs.csv has them, "
-                     f"failed 1):")
+        lines.append(
+            f"{len(failed)} of {summary[0]['runs']} runs failed (left out above; runs.csv has them, failed 1):"
+        )
         lines += [f"  run {r['run']} (seed {r['seed']}): {r['reason']}" for r in failed]
     return "\n".join(lines)
 
@@ -530,9 +670,11 @@ def _format_parameters(summary):
     """Per time and parameter: the mean error (standard error) of what is estimated, its NEES
     in its band, sigma over prior sigma and the runs that have it identified."""
     names = estimated(summary[0])
-    lines = ["parameters: error of what is estimated (the ratio model's ratios over CN_alpha), mean (se)",
-             f"{'time':>5} {'parameter':<10} {'mean error':>11} {'(se)':>10} {'%':>9} {'(se)':>8}  "
-             f"{'NEES [95% band]':<25} {'sigma/prior':>11} {'identified':>10}"]
+    lines = [
+        "parameters: error of what is estimated (the ratio model's ratios over CN_alpha), mean (se)",
+        f"{'time':>5} {'parameter':<10} {'mean error':>11} {'(se)':>10} {'%':>9} {'(se)':>8}  "
+        f"{'NEES [95% band]':<25} {'sigma/prior':>11} {'identified':>10}",
+    ]
     vector = [f"{'time':>5} NEES of the {len(names)} parameters [band]"]
     for s in summary:
         if s["n"] == 0:
@@ -540,11 +682,15 @@ def _format_parameters(summary):
         for p in names:
             key = "nees_" + p
             mark = "ok" if s[key + "_in_band"] else "OUT"
-            lines.append(f"{s['time']:>5} {p:<10} {s[p + '_error_mean']:11.3e} ({s[p + '_error_se']:8.2e}) "
-                         f"{s[p + '_error_mean_pct']:9.4f} ({s[p + '_error_se_pct']:6.4f})  "
-                         f"{s[key]:7.3f} [{s[key + '_lo']:.3f},{s[key + '_hi']:.3f}] {mark:<3} "
-                         f"{s[p + '_sigma_over_prior']:11.4f} {s[p + '_identified']:>6}/{s['n']}")
+            lines.append(
+                f"{s['time']:>5} {p:<10} {s[p + '_error_mean']:11.3e} ({s[p + '_error_se']:8.2e}) "
+                f"{s[p + '_error_mean_pct']:9.4f} ({s[p + '_error_se_pct']:6.4f})  "
+                f"{s[key]:7.3f} [{s[key + '_lo']:.3f},{s[key + '_hi']:.3f}] {mark:<3} "
+                f"{s[p + '_sigma_over_prior']:11.4f} {s[p + '_identified']:>6}/{s['n']}"
+            )
         mark = "ok" if s["nees_parameters_in_band"] else "OUT"
-        vector.append(f"{s['time']:>5} {s['nees_parameters']:7.3f} [{s['nees_parameters_lo']:.3f},"
-                      f"{s['nees_parameters_hi']:.3f}] {mark}")
+        vector.append(
+            f"{s['time']:>5} {s['nees_parameters']:7.3f} [{s['nees_parameters_lo']:.3f},"
+            f"{s['nees_parameters_hi']:.3f}] {mark}"
+        )
     return lines + vector

@@ -70,11 +70,11 @@ from .kernels import wanted as compiled_wanted
 from .smoother import smooth_records
 from .truth import simulate
 
-STEP_TOLERANCE = 0.01     # the Gauss-Newton step, in Cramer-Rao bounds, below which the fit has converged
-COST_TOLERANCE = 1e-4     # ... with the last step's change of the ML cost (log-likelihood) below this
+STEP_TOLERANCE = 0.01  # the Gauss-Newton step, in Cramer-Rao bounds, below which the fit has converged
+COST_TOLERANCE = 1e-4  # ... with the last step's change of the ML cost (log-likelihood) below this
 MAX_ITERATIONS = 50
-FALSE_ALARM = 1e-3        # of naming an output whose residuals are within the assumed noise (all outputs)
-WHITE_BAND = 1.96         # the residual autocorrelation's 95% band for white noise, in 1/sqrt(N)
+FALSE_ALARM = 1e-3  # of naming an output whose residuals are within the assumed noise (all outputs)
+WHITE_BAND = 1.96  # the residual autocorrelation's 95% band for white noise, in 1/sqrt(N)
 # The ratio model's G = qbar S CN_alpha / m is exp(ln G) with ln G's rate a state: constant with no
 # process noise, where the filter lets it wander (estimator.process_noise.ln_g_rate). A re-entry's
 # ln G is curved (density and speed: d^2 ln G/dt^2 = -0.029 /s^2 on Table 1's flight, a 2% error in
@@ -82,7 +82,7 @@ WHITE_BAND = 1.96         # the residual autocorrelation's 95% band for white no
 # unknown every RATE_KNOT_SPACING s: ln G piecewise linear follows a curvature c to c L^2 / 8,
 # 1e-4 (0.01% of G, a fifth of the 0.05% asked of Cm_alpha) at c = 0.03 /s^2 for L = 0.16 s.
 RATE_KNOT_SPACING = 0.16
-HALVINGS = 20             # of a step that raised the cost, before the fit says it found no descent
+HALVINGS = 20  # of a step that raised the cost, before the fit says it found no descent
 
 
 class IdentificationError(ValueError):
@@ -94,27 +94,28 @@ class IdentificationError(ValueError):
 class Fit:
     """An output-error fit of one record: the unknowns (the model's whole initial state, in its
     state layout), their bounds, and the fit's statistics."""
-    names: tuple              # model.state_names
-    theta: np.ndarray         # the initial state estimated (state units, ratio coordinates), held ones as they were
-    free: tuple               # the indices of the unknowns among names (the rest held)
-    crb: np.ndarray           # Cramer-Rao bounds, sqrt(diag M^-1), per state (0 where held)
+
+    names: tuple  # model.state_names
+    theta: np.ndarray  # the initial state estimated (state units, ratio coordinates), held ones as they were
+    free: tuple  # the indices of the unknowns among names (the rest held)
+    crb: np.ndarray  # Cramer-Rao bounds, sqrt(diag M^-1), per state (0 where held)
     crb_corrected: np.ndarray  # bounds corrected for coloured residuals
-    covariance: np.ndarray    # M^-1 over all states (0 where held)
+    covariance: np.ndarray  # M^-1 over all states (0 where held)
     covariance_corrected: np.ndarray
-    cost: float               # the ML cost at the estimate
+    cost: float  # the ML cost at the estimate
     iterations: int
     converged: bool
-    reason: str               # why it did not converge ('' if it did)
-    knots: tuple              # s: where the ratio model's d ln G/dt steps (:func:`rate_knots`)
-    increments: np.ndarray    # its steps there (1/s)
-    history: list             # per iteration: (iteration, cost, cost drop, step in bounds, step fraction)
-    outputs: tuple            # names of the measured outputs
-    t: np.ndarray             # s since the first sample
-    measured: np.ndarray      # (N, m) z
-    predicted: np.ndarray     # (N, m) the model's outputs
-    R: np.ndarray             # ML measurement noise variances per output
-    noise: np.ndarray         # the variances the filter assumes per output
-    layout: Layout = field(repr=False)   # the filter's Layout: where the parameters are
+    reason: str  # why it did not converge ('' if it did)
+    knots: tuple  # s: where the ratio model's d ln G/dt steps (:func:`rate_knots`)
+    increments: np.ndarray  # its steps there (1/s)
+    history: list  # per iteration: (iteration, cost, cost drop, step in bounds, step fraction)
+    outputs: tuple  # names of the measured outputs
+    t: np.ndarray  # s since the first sample
+    measured: np.ndarray  # (N, m) z
+    predicted: np.ndarray  # (N, m) the model's outputs
+    R: np.ndarray  # ML measurement noise variances per output
+    noise: np.ndarray  # the variances the filter assumes per output
+    layout: Layout = field(repr=False)  # the filter's Layout: where the parameters are
 
     @property
     def residuals(self) -> np.ndarray:
@@ -142,7 +143,7 @@ class Fit:
         z = self.measured
         total = np.sum((z - z.mean(axis=0)) ** 2, axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            return 1.0 - np.sum(self.residuals ** 2, axis=0) / total
+            return 1.0 - np.sum(self.residuals**2, axis=0) / total
 
     @property
     def correlation(self) -> np.ndarray:
@@ -187,14 +188,30 @@ def residual_limit(N: int, m: int) -> float:
 def assumed_noise(cfg: EstimatorConfig, sim: Simulator) -> np.ndarray:
     """Per output, the measurement variance the filter takes: the samples' own (the mean of
     those given, ``Sample.variances``) where they carry them, else ``estimator.measurement_sigma``."""
-    sigma = dict(u=cfg.sigma_velocity, v=cfg.sigma_velocity, w=cfg.sigma_velocity, p=cfg.sigma_rate,
-                 q=cfg.sigma_rate, r=cfg.sigma_rate, a_x=cfg.sigma_specific_force, a_y=cfg.sigma_specific_force,
-                 a_z=cfg.sigma_specific_force, phi=cfg.sigma_attitude, theta=cfg.sigma_attitude)
+    sigma = dict(
+        u=cfg.sigma_velocity,
+        v=cfg.sigma_velocity,
+        w=cfg.sigma_velocity,
+        p=cfg.sigma_rate,
+        q=cfg.sigma_rate,
+        r=cfg.sigma_rate,
+        a_x=cfg.sigma_specific_force,
+        a_y=cfg.sigma_specific_force,
+        a_z=cfg.sigma_specific_force,
+        phi=cfg.sigma_attitude,
+        theta=cfg.sigma_attitude,
+    )
     out = []
     for o in sim.outputs:
         j = OUTPUTS.index(o)
-        given = [s.variances[j] for s in sim.samples if s.variances is not None and len(s.variances) > j
-                 and math.isfinite(s.variances[j]) and s.variances[j] > 0.0]
+        given = [
+            s.variances[j]
+            for s in sim.samples
+            if s.variances is not None
+            and len(s.variances) > j
+            and math.isfinite(s.variances[j])
+            and s.variances[j] > 0.0
+        ]
         out.append(float(np.mean(given)) if given else sigma[o] ** 2)
     return np.array(out)
 
@@ -202,8 +219,9 @@ def assumed_noise(cfg: EstimatorConfig, sim: Simulator) -> np.ndarray:
 class Simulator:
     """The model's outputs over a record and their sensitivities to its initial state."""
 
-    def __init__(self, model: Any, samples: Sequence[Sample], substeps: int, sigma_attitude: float,
-                 compiled: bool | None = None) -> None:
+    def __init__(
+        self, model: Any, samples: Sequence[Sample], substeps: int, sigma_attitude: float, compiled: bool | None = None
+    ) -> None:
         if len(samples) < 2:
             raise IdentificationError(f"{len(samples)} sample(s): output error needs a record of two at least")
         self.model, self.samples = model, list(samples)
@@ -212,8 +230,10 @@ class Simulator:
         bad = np.flatnonzero(np.diff(stamps) <= 0)
         if bad.size:
             k = int(bad[0]) + 1
-            raise IdentificationError(f"sample {k} (stamp {stamps[k]} ns) is not after the one before it "
-                                      f"({stamps[k - 1]} ns): one run of a flight, in time order")
+            raise IdentificationError(
+                f"sample {k} (stamp {stamps[k]} ns) is not after the one before it "
+                f"({stamps[k - 1]} ns): one run of a flight, in time order"
+            )
         self.t = (stamps - stamps[0]) * 1e-9
         altitude = model.exo_name == "altitude"
         self.exo = np.array([s.altitude if altitude else 0.0 for s in samples], dtype=float)
@@ -225,15 +245,18 @@ class Simulator:
             if m is None:
                 m = len(z)
             elif len(z) != m:
-                raise IdentificationError(f"sample {k} (stamp {s.stamp} ns) measures {len(z)} outputs, the "
-                                          f"first {m}: the IMU's orientation in some samples only")
+                raise IdentificationError(
+                    f"sample {k} (stamp {s.stamp} ns) measures {len(z)} outputs, the "
+                    f"first {m}: the IMU's orientation in some samples only"
+                )
         first = 0 if model.velocity else 3
-        self.outputs = OUTPUTS[first:first + m]
+        self.outputs = OUTPUTS[first : first + m]
         self.m = m
         self.compiled = compiled_wanted(compiled)
         if self.compiled:
             from .kernels.ekf import OK, propagate
             from .kernels.models import pack
+
             self._kernel, self._ok = propagate, OK
             self._code, self._prm = pack(model)
 
@@ -246,34 +269,51 @@ class Simulator:
 
             def step(x, k):
                 out = np.empty(n)
-                status = self._kernel(self._code, self._prm, self.substeps, x, t[k - 2] if k > 1 else 0.0, t[k - 1],
-                                      exo[k - 2] if k > 1 else 0.0, exo[k - 1], t[k], exo[k], 2 if k > 1 else 1,
-                                      out, phi, ws)
+                status = self._kernel(
+                    self._code,
+                    self._prm,
+                    self.substeps,
+                    x,
+                    t[k - 2] if k > 1 else 0.0,
+                    t[k - 1],
+                    exo[k - 2] if k > 1 else 0.0,
+                    exo[k - 1],
+                    t[k],
+                    exo[k],
+                    2 if k > 1 else 1,
+                    out,
+                    phi,
+                    ws,
+                )
                 if status != self._ok:
                     raise IdentificationError(f"the simulated state left the model at t = {t[k]:.6g} s")
                 return out, phi
+
             return step
-        ekf = ContinuousDiscreteEKF(self.model, x0, np.eye(n), np.eye(self.model.n_meas), 0.0, exo[0],
-                                    substeps=self.substeps)
+        ekf = ContinuousDiscreteEKF(
+            self.model, x0, np.eye(n), np.eye(self.model.n_meas), 0.0, exo[0], substeps=self.substeps
+        )
 
         def step(x, k):
             try:
                 x, phi = ekf.propagate(x.tolist(), t[k], exo[k])
-            except ArithmeticError:      # errors.FAILURES' arithmetic half, as the fit's ValueError
+            except ArithmeticError:  # errors.FAILURES' arithmetic half, as the fit's ValueError
                 raise IdentificationError(f"the simulated state left the model at t = {t[k]:.6g} s") from None
             ekf._advance(t[k], exo[k])
             return np.array(x), phi
+
         return step
 
-    def run(self, x0: Sequence[float] | np.ndarray,
-            jumps: Sequence[tuple[int, int, float]] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def run(
+        self, x0: Sequence[float] | np.ndarray, jumps: Sequence[tuple[int, int, float]] = ()
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z (N, m), y (N, m), S (N, m, n + J)): the measured outputs (angles taken the short way
         round from the prediction), the model's from x0 and their sensitivities to x0 and to the
         J ``jumps``, (sample k, state i, increment): the state i stepped by the increment at
         sample k's time (the ratio model's piecewise d ln G/dt, see :func:`rate_knots`)."""
         model, n, N = self.model, self.model.n_state, len(self.t)
         Z, Y, S = np.empty((N, self.m)), np.empty((N, self.m)), np.empty((N, self.m, n + len(jumps)))
-        D = np.zeros((n, n + len(jumps)))          # dx_k / d(x0, increments)
+        D = np.zeros((n, n + len(jumps)))  # dx_k / d(x0, increments)
         D[:, :n] = np.eye(n)
         x = np.array(x0, dtype=float)
         step = self._stepper(x)
@@ -301,8 +341,9 @@ def ml_cost(v: np.ndarray) -> tuple[float, np.ndarray]:
     R = np.mean(v * v, axis=0)
     if not np.all(R > 0.0):
         j = int(np.argmin(R))
-        raise IdentificationError(f"output {j} fitted exactly (residuals all 0): a noise-free output has no "
-                                  f"likelihood; leave it out")
+        raise IdentificationError(
+            f"output {j} fitted exactly (residuals all 0): a noise-free output has no likelihood; leave it out"
+        )
     return 0.5 * N * float(np.sum(np.log(R))) + 0.5 * N * m, R
 
 
@@ -321,8 +362,10 @@ def invert(M: np.ndarray, names: Sequence[str]) -> np.ndarray:
     w, V = np.linalg.eigh(scaled)
     if not w[0] > 1e-12 * w[-1]:
         combo = ", ".join(f"{c:+.2f} {names[i]}" for i, c in enumerate(V[:, 0]) if abs(c) > 0.2)
-        raise IdentificationError(f"the information matrix is singular (condition {w[-1] / max(w[0], 1e-300):.3g}): "
-                                  f"the record does not determine {combo} apart")
+        raise IdentificationError(
+            f"the information matrix is singular (condition {w[-1] / max(w[0], 1e-300):.3g}): "
+            f"the record does not determine {combo} apart"
+        )
     return (V / w).dot(V.T) / np.outer(d, d)
 
 
@@ -334,7 +377,7 @@ def correlated_lags(v: np.ndarray, z: float = WHITE_BAND) -> list[int]:
     gamma0 = np.sum(v * v, axis=0)
     lags = []
     for j in range(v.shape[1]):
-        rho = np.array([v[tau:, j].dot(v[:N - tau, j]) for tau in range(1, N)]) / gamma0[j]
+        rho = np.array([v[tau:, j].dot(v[: N - tau, j]) for tau in range(1, N)]) / gamma0[j]
         inside = np.flatnonzero(np.abs(rho) < z / math.sqrt(N))
         lags.append(int(inside[0]) if inside.size else N - 1)
     return lags
@@ -356,14 +399,18 @@ def coloured(W: np.ndarray, v: np.ndarray, Minv: np.ndarray) -> np.ndarray:
     total = np.zeros_like(Minv)
     for j, last in enumerate(correlated_lags(v)):
         for tau in range(last + 1):
-            r = v[tau:, j].dot(v[:N - tau, j]) / N
-            c = r * W[tau:, j].T.dot(W[:N - tau, j])
+            r = v[tau:, j].dot(v[: N - tau, j]) / N
+            c = r * W[tau:, j].T.dot(W[: N - tau, j])
             total += c if tau == 0 else c + c.T
     return Minv.dot(total).dot(Minv)
 
 
-def start(cfg: EstimatorConfig, samples: Sequence[Sample], compiled: bool | None = None,
-          initial_offset: Sequence[float] | None = None) -> Sequence[float]:
+def start(
+    cfg: EstimatorConfig,
+    samples: Sequence[Sample],
+    compiled: bool | None = None,
+    initial_offset: Sequence[float] | None = None,
+) -> Sequence[float]:
     """The filter's smoothed estimate of the whole state at the first sample: the filter over the
     record, then its RTS pass (core/smoother.py). Output error's cost is not convex in the
     parameters that set the motion's frequencies (Cm_alpha: a model that oscillates at another
@@ -404,8 +451,13 @@ def rate_knots(model: Any, t: Sequence[float] | np.ndarray, spacing: float | Non
     return [(int(k), i) for k in np.flatnonzero(np.diff(cells) > 0) + 1 if t[k] <= t[-1] - spacing + 1e-9]
 
 
-def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | None = None,
-        compiled: bool | None = None, max_iterations: int = MAX_ITERATIONS) -> Fit:
+def fit(
+    cfg: EstimatorConfig,
+    samples: Sequence[Sample],
+    x0: Sequence[float] | None = None,
+    compiled: bool | None = None,
+    max_iterations: int = MAX_ITERATIONS,
+) -> Fit:
     """The output-error fit of one run's ``samples`` with the flight-form model of ``cfg``.
 
     ``x0``: the starting guess of the whole initial state (the model's state layout, in the
@@ -423,8 +475,9 @@ def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | N
         x0 = start(cfg, samples, compiled)
     theta = np.array(x0, dtype=float)
     if theta.shape != (model.n_state,) or not np.all(np.isfinite(theta)):
-        raise IdentificationError(f"initial guess {list(x0)!r}: {model.n_state} finite values "
-                                  f"({', '.join(model.state_names)})")
+        raise IdentificationError(
+            f"initial guess {list(x0)!r}: {model.n_state} finite values ({', '.join(model.state_names)})"
+        )
     held = held_states(model, "phi" in sim.outputs)
     n = model.n_state
     free = [i for i, name in enumerate(model.state_names) if name not in held]
@@ -437,6 +490,7 @@ def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | N
     def outputs(x, steps):
         z, y, sens = sim.run(x, [(k, i, d) for (k, i), d in zip(knots, steps)])
         return z, y, sens[:, :, columns]
+
     increments = np.zeros(len(knots))
     Z, Y, S = outputs(theta, increments)
     v = Z - Y
@@ -453,14 +507,16 @@ def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | N
             converged = True
             break
         if iteration == max_iterations:
-            reason = (f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
-                      f"lowered the cost by {drop:.3g}")
+            reason = (
+                f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
+                f"lowered the cost by {drop:.3g}"
+            )
             break
         iteration += 1
         fraction = 1.0
         for _ in range(HALVINGS + 1):
-            trial, trial_increments = theta.copy(), increments + fraction * step[len(free):]
-            trial[free] += fraction * step[:len(free)]
+            trial, trial_increments = theta.copy(), increments + fraction * step[len(free) :]
+            trial[free] += fraction * step[: len(free)]
             try:
                 Zt, Yt, St = outputs(trial, trial_increments)
                 vt = Zt - Yt
@@ -471,8 +527,10 @@ def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | N
                 break
             fraction *= 0.5
         else:
-            reason = (f"no descent at iteration {iteration}: the Gauss-Newton step ({size:.3g} bounds), halved "
-                      f"{HALVINGS} times, never lowered the cost {cost:.6g}")
+            reason = (
+                f"no descent at iteration {iteration}: the Gauss-Newton step ({size:.3g} bounds), halved "
+                f"{HALVINGS} times, never lowered the cost {cost:.6g}"
+            )
             break
         drop = cost - cost_t
         theta, increments, v, R, S, cost = trial, trial_increments, vt, R_t, St, cost_t
@@ -485,12 +543,29 @@ def fit(cfg: EstimatorConfig, samples: Sequence[Sample], x0: Sequence[float] | N
     cov_corrected[np.ix_(free, free)] = corrected[:f, :f]
     # Reported in ratio coordinates, as the filter's estimates (flight_models.PRODUCTS).
     (theta, cov), cov_corrected = model.reported(theta, cov), model.reported(theta, cov_corrected)[1]
-    return Fit(names=model.state_names, theta=theta, free=tuple(free), crb=np.sqrt(np.diag(cov)),
-               crb_corrected=np.sqrt(np.diag(cov_corrected)), covariance=cov,
-               covariance_corrected=cov_corrected, cost=cost, iterations=iteration, converged=converged, reason=reason,
-               history=history, knots=tuple(float(sim.t[k]) for k, _ in knots), increments=increments,
-               outputs=sim.outputs, t=sim.t, measured=Z, predicted=Y, R=R, noise=assumed_noise(cfg, sim),
-               layout=est.layout)
+    return Fit(
+        names=model.state_names,
+        theta=theta,
+        free=tuple(free),
+        crb=np.sqrt(np.diag(cov)),
+        crb_corrected=np.sqrt(np.diag(cov_corrected)),
+        covariance=cov,
+        covariance_corrected=cov_corrected,
+        cost=cost,
+        iterations=iteration,
+        converged=converged,
+        reason=reason,
+        history=history,
+        knots=tuple(float(sim.t[k]) for k, _ in knots),
+        increments=increments,
+        outputs=sim.outputs,
+        t=sim.t,
+        measured=Z,
+        predicted=Y,
+        R=R,
+        noise=assumed_noise(cfg, sim),
+        layout=est.layout,
+    )
 
 
 def run_columns(model: str, names: Iterable[str]) -> tuple[str, ...]:
@@ -498,8 +573,18 @@ def run_columns(model: str, names: Iterable[str]) -> tuple[str, ...]:
     parameter vector against the raw and the corrected covariance, then for each estimated
     parameter P its fit, raw and corrected bounds and truth, and for a coefficient the
     same of its ratio over CN_alpha (the ratio model's state, judged against the true ratio)."""
-    out: tuple[str, ...] = ("run", "seed", "model", "iterations", "converged", "reason", "unexplained",
-                            "nees", "nees_corrected", "nees_dof")
+    out: tuple[str, ...] = (
+        "run",
+        "seed",
+        "model",
+        "iterations",
+        "converged",
+        "reason",
+        "unexplained",
+        "nees",
+        "nees_corrected",
+        "nees_dof",
+    )
     for p in names:
         out += (p, p + "_crb", p + "_crb_corrected", p + "_true")
         if p not in BIASES:
@@ -526,32 +611,64 @@ def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = 
     true = montecarlo.true_values(flight)
     cna, true_cna = cfg.cn_alpha, float(true["cn_alpha"][0])
     idx = list(fit_.layout.index)
-    miss = fit_.theta[idx] - np.array([float(true[p][0]) / true_cna if montecarlo.is_ratio(cfg.model, p)
-                                       else float(true[p][0]) / s for p, s in zip(fit_.parameter_names,
-                                                                                   fit_.layout.scales)])
-    nees = [float(miss.dot(np.linalg.solve(c[np.ix_(idx, idx)], miss)))
-            for c in (fit_.covariance, fit_.covariance_corrected)]
-    row.update(iterations=fit_.iterations, converged=int(fit_.converged), reason=fit_.reason,
-               unexplained=" ".join(fit_.unexplained), nees=nees[0], nees_corrected=nees[1], nees_dof=len(idx))
+    miss = fit_.theta[idx] - np.array(
+        [
+            float(true[p][0]) / true_cna if montecarlo.is_ratio(cfg.model, p) else float(true[p][0]) / s
+            for p, s in zip(fit_.parameter_names, fit_.layout.scales)
+        ]
+    )
+    nees = [
+        float(miss.dot(np.linalg.solve(c[np.ix_(idx, idx)], miss)))
+        for c in (fit_.covariance, fit_.covariance_corrected)
+    ]
+    row.update(
+        iterations=fit_.iterations,
+        converged=int(fit_.converged),
+        reason=fit_.reason,
+        unexplained=" ".join(fit_.unexplained),
+        nees=nees[0],
+        nees_corrected=nees[1],
+        nees_dof=len(idx),
+    )
     for p, v, s, sc in zip(fit_.parameter_names, fit_.values, fit_.sigmas, fit_.sigmas_corrected):
         t = float(true[p][0])
         row.update({p: v, p + "_crb": s, p + "_crb_corrected": sc, p + "_true": t})
         if p not in BIASES:
-            row.update({p + "_ratio": v / cna, p + "_ratio_crb": s / cna, p + "_ratio_crb_corrected": sc / cna,
-                        p + "_ratio_true": t / true_cna})
+            row.update(
+                {
+                    p + "_ratio": v / cna,
+                    p + "_ratio_crb": s / cna,
+                    p + "_ratio_crb_corrected": sc / cna,
+                    p + "_ratio_true": t / true_cna,
+                }
+            )
     return row
 
 
-def run_chunk(case: Case, cfg: EstimatorConfig, first: int, stop: int,
-              random_initial: bool) -> tuple[tuple[str, ...], list[tuple[Any, ...]]]:
+def run_chunk(
+    case: Case, cfg: EstimatorConfig, first: int, stop: int, random_initial: bool
+) -> tuple[tuple[str, ...], list[tuple[Any, ...]]]:
     """:func:`run_one` for seeds first..stop-1 (one Dask task): (keys, [values of a row])."""
     rows = [run_one(case, cfg, seed, random_initial) for seed in range(first, stop)]
     keys = tuple(rows[0]) if rows else ()
     return keys, [tuple(r[k] for k in keys) for r in rows]
 
 
-SUMMARY_COLUMNS = ("parameter", "judged", "n", "error_mean", "error_sd", "crb_mean", "crb_corrected_mean",
-                   "nees", "nees_corrected", "nees_lo", "nees_hi", "nees_in_band", "nees_corrected_in_band")
+SUMMARY_COLUMNS = (
+    "parameter",
+    "judged",
+    "n",
+    "error_mean",
+    "error_sd",
+    "crb_mean",
+    "crb_corrected_mean",
+    "nees",
+    "nees_corrected",
+    "nees_lo",
+    "nees_hi",
+    "nees_in_band",
+    "nees_corrected_in_band",
+)
 
 
 def summarize(rows: Sequence[dict[str, Any]], model: str) -> list[dict[str, Any]]:
@@ -572,18 +689,39 @@ def summarize(rows: Sequence[dict[str, Any]], model: str) -> list[dict[str, Any]
         e = np.array([r[key] - r[key + "_true"] for r in done])
         s = np.array([r[key + "_crb"] for r in done])
         sc = np.array([r[key + "_crb_corrected"] for r in done])
-        out.append(dict(parameter=p, judged=key, n=n, error_mean=float(e.mean()),
-                        error_sd=float(e.std(ddof=1)) if n > 1 else math.nan, crb_mean=float(s.mean()),
-                        crb_corrected_mean=float(sc.mean()), **_nees_cells(np.mean((e / s) ** 2),
-                                                                           np.mean((e / sc) ** 2), band(n, n))))
+        out.append(
+            dict(
+                parameter=p,
+                judged=key,
+                n=n,
+                error_mean=float(e.mean()),
+                error_sd=float(e.std(ddof=1)) if n > 1 else math.nan,
+                crb_mean=float(s.mean()),
+                crb_corrected_mean=float(sc.mean()),
+                **_nees_cells(np.mean((e / s) ** 2), np.mean((e / sc) ** 2), band(n, n)),
+            )
+        )
     dof = done[0]["nees_dof"]
-    out.append(dict(parameter="vector", judged=f"{dof} parameters", n=n,
-                    **_nees_cells(np.mean([r["nees"] for r in done]), np.mean([r["nees_corrected"] for r in done]),
-                                  band(n, n * dof))))
+    out.append(
+        dict(
+            parameter="vector",
+            judged=f"{dof} parameters",
+            n=n,
+            **_nees_cells(
+                np.mean([r["nees"] for r in done]), np.mean([r["nees_corrected"] for r in done]), band(n, n * dof)
+            ),
+        )
+    )
     return out
 
 
 def _nees_cells(raw, corrected, limits):
     lo, hi = limits
-    return dict(nees=float(raw), nees_corrected=float(corrected), nees_lo=lo, nees_hi=hi,
-                nees_in_band=int(lo <= raw <= hi), nees_corrected_in_band=int(lo <= corrected <= hi))
+    return dict(
+        nees=float(raw),
+        nees_corrected=float(corrected),
+        nees_lo=lo,
+        nees_hi=hi,
+        nees_in_band=int(lo <= raw <= hi),
+        nees_corrected_in_band=int(lo <= corrected <= hi),
+    )

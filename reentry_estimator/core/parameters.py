@@ -26,6 +26,7 @@ from .flight_models import MEASUREMENTS, PARAMETERS
 @dataclass(frozen=True)
 class Rule:
     """A Reader method's name and its keyword options: what a value must be."""
+
     method: str
     options: tuple = ()
 
@@ -93,6 +94,7 @@ def numbers(length: int | None = None) -> Rule:
 class Spec:
     """One parameter. ``optional``: a params file may leave it out (then ``default`` holds);
     ``read_only``: fixed at start-up even in a node that takes changes at runtime."""
+
     name: str
     default: Any
     unit: str
@@ -112,7 +114,7 @@ def _rows(*rows: tuple) -> dict[str, Spec]:
 
 
 OPTIONAL = {"optional": True}
-FIXED = {"read_only": True}   # the estimator's: which topics it subscribes to, and their QoS, are set at creation
+FIXED = {"read_only": True}  # the estimator's: which topics it subscribes to, and their QoS, are set at creation
 VELOCITY_TYPES = ("TwistWithCovarianceStamped", "TwistStamped", "Odometry")
 MODELS = ("ratio", "kelsey")
 
@@ -129,8 +131,15 @@ CASE = _rows(
     ("aero.cl", 0.0, "", FINITE, "roll moment coefficient"),
     ("aero.cm_0", 0.0, "", FINITE, "trim moment about the body y axis (body-fixed)", OPTIONAL),
     ("aero.cm_alpha3", 0.0, "per rad^3", FINITE, "Cm = Cm_alpha eta + Cm_alpha3 eta^3", OPTIONAL),
-    ("aero.cx_per_mach", 0.0, "per Mach", FINITE, "Cx(M) = cx + this (M - M0), M = V / a(h) with a from the 1976 "
-     "atmosphere whatever gives the density, M0 the initial state's (aero.* hold at the start)", OPTIONAL),
+    (
+        "aero.cx_per_mach",
+        0.0,
+        "per Mach",
+        FINITE,
+        "Cx(M) = cx + this (M - M0), M = V / a(h) with a from the 1976 "
+        "atmosphere whatever gives the density, M0 the initial state's (aero.* hold at the start)",
+        OPTIONAL,
+    ),
     ("aero.cn_alpha_per_mach", 0.0, "per rad per Mach", FINITE, "CN_alpha(M) = cn_alpha + this (M - M0)", OPTIONAL),
     ("aero.cm_alpha_per_mach", 0.0, "per rad per Mach", FINITE, "Cm_alpha(M) = cm_alpha + this (M - M0)", OPTIONAL),
     ("aero.cm_q_per_mach", 0.0, "per Mach", FINITE, "Cm_q(M) = cm_q + this (M - M0)", OPTIONAL),
@@ -148,44 +157,90 @@ CASE = _rows(
     ("initial.psi", 0.0, "rad", FINITE, "yaw"),
     ("initial.altitude", 30480.0, "m", FINITE, "z = -100,000 ft (z down)"),
     ("sampling.dt", 0.02, "s", POSITIVE, "the paper's Dt"),
-    ("sampling.duration", 2.0, "s", POSITIVE, "\"a flight trajectory section of about 2 s\""),
+    ("sampling.duration", 2.0, "s", POSITIVE, '"a flight trajectory section of about 2 s"'),
     ("sampling.truth_step", 0.001, "s", POSITIVE, "RK4 step of the truth, independent of dt"),
     ("noise.velocity", 0.963168, "m/s", NONNEGATIVE, "u v w: 3.16 ft/s"),
     ("noise.rate", 0.1, "rad/s", NONNEGATIVE, "p q r"),
     ("noise.altitude", 0.0, "m", NONNEGATIVE, "h for the K-model: noise-free, as in the paper"),
-    ("noise.specific_force", 0.05, "m/s^2", NONNEGATIVE, "per accelerometer axis (~5 mg, tactical grade); A = "
-     "hypot(a_y, a_z) of the noisy axes. The paper's A is noise-free: the paper command and Table 2 bags use 0"),
+    (
+        "noise.specific_force",
+        0.05,
+        "m/s^2",
+        NONNEGATIVE,
+        "per accelerometer axis (~5 mg, tactical grade); A = "
+        "hypot(a_y, a_z) of the noisy axes. The paper's A is noise-free: the paper command and Table 2 bags use 0",
+    ),
     ("noise.specific_force_bias", [0.0, 0.0, 0.0], "m/s^2", numbers(3), "constant accelerometer bias a_x a_y a_z"),
     ("noise.seed", 1, "", integer(0), "of the noise generator"),
 )
 
 ESTIMATOR = _rows(
     ("known.cx", -0.06, "", FINITE, "axial force coefficient"),
-    ("known.cn_alpha", 4.0, "per rad", POSITIVE, "the filter's CN_alpha (Table 3 varies it); only turns ratios "
-     "into coefficients when the ratio model estimates cx"),
+    (
+        "known.cn_alpha",
+        4.0,
+        "per rad",
+        POSITIVE,
+        "the filter's CN_alpha (Table 3 varies it); only turns ratios "
+        "into coefficients when the ratio model estimates cx",
+    ),
     ("known.cm_q", -20.0, "per rad", FINITE, "damping moment"),
-    ("known.cl", 0.0, "", FINITE, "where cl is not estimated (estimated, it starts from initial_estimate.cl): "
-     "a body of revolution rolls freely"),
+    (
+        "known.cl",
+        0.0,
+        "",
+        FINITE,
+        "where cl is not estimated (estimated, it starts from initial_estimate.cl): a body of revolution rolls freely",
+    ),
     ("known.cm_0", 0.0, "", FINITE, "trim moment fixed in the body about its y axis"),
     ("known.cm_alpha3", 0.0, "per rad^3", FINITE, "Cm = Cm_alpha eta + Cm_alpha3 eta^3"),
     ("known.gravity", 9.8066352, "m/s^2", NONNEGATIVE, "32.174 ft/s^2, flight form with gravity: attitude"),
-    ("estimator.form", "flight", "", choice("flight", "paper"), "'flight': gravity, accelerometers as sensors, "
-     "process noise, consistency-checked convergence (core/flight_models.py); 'paper': Eqs. 2-7 / 14-19 exactly, "
-     "as in Tables 2 and 3", FIXED),
-    ("estimator.model", "ratio", "", choice(*MODELS), "'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)",
-     FIXED),
-    ("estimator.parameters", ["cx", "cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"], "",
-     Rule.of("subset", choices=PARAMETERS), "flight form: what the filter estimates, of cx cl cm_alpha cm_q cm_0 "
-     "cm_alpha3 (ratios over CN_alpha in the ratio model) and the accelerometer biases bias_ax bias_ay bias_az; "
-     "the rest are known.* (cm_alpha is always estimated). The paper form is Eq. 21"),
-    ("estimator.measurements", "velocity", "", choice(*MEASUREMENTS), "flight form: 'velocity' (u v w and the IMU, "
-     "Eq. 20's h) or 'imu' (the IMU alone, h = [a_x a_y a_z p q r]: the paper's closing model; u v w start from "
-     "the entry state initial.* with initial_sigma.u/v/w, as tracked before the flight)", FIXED),
+    (
+        "estimator.form",
+        "flight",
+        "",
+        choice("flight", "paper"),
+        "'flight': gravity, accelerometers as sensors, "
+        "process noise, consistency-checked convergence (core/flight_models.py); 'paper': Eqs. 2-7 / 14-19 exactly, "
+        "as in Tables 2 and 3",
+        FIXED,
+    ),
+    ("estimator.model", "ratio", "", choice(*MODELS), "'ratio' (Eqs. 14-19) or 'kelsey' (K-model, Eqs. 2-7)", FIXED),
+    (
+        "estimator.parameters",
+        ["cx", "cl", "cm_alpha", "cm_q", "bias_ax", "bias_ay", "bias_az"],
+        "",
+        Rule.of("subset", choices=PARAMETERS),
+        "flight form: what the filter estimates, of cx cl cm_alpha cm_q cm_0 "
+        "cm_alpha3 (ratios over CN_alpha in the ratio model) and the accelerometer biases bias_ax bias_ay bias_az; "
+        "the rest are known.* (cm_alpha is always estimated). The paper form is Eq. 21",
+    ),
+    (
+        "estimator.measurements",
+        "velocity",
+        "",
+        choice(*MEASUREMENTS),
+        "flight form: 'velocity' (u v w and the IMU, "
+        "Eq. 20's h) or 'imu' (the IMU alone, h = [a_x a_y a_z p q r]: the paper's closing model; u v w start from "
+        "the entry state initial.* with initial_sigma.u/v/w, as tracked before the flight)",
+        FIXED,
+    ),
     ("estimator.atmosphere", "kelsey", "", choice(*ATMOSPHERES), "the K-model's density law: 'kelsey' is Eq. 7"),
-    ("estimator.gravity", "attitude", "", choice("attitude", "neglect"), "flight form: 'attitude' (roll and pitch "
-     "carried by the filter, or measured by Imu.orientation) or 'neglect'"),
-    ("estimator.initial_estimate.state", "case", "", choice("case", "first_sample"), "u v w p q r phi theta: 'case' "
-     "(initial.* of the case file, the true initial state) or 'first_sample' (measured)"),
+    (
+        "estimator.gravity",
+        "attitude",
+        "",
+        choice("attitude", "neglect"),
+        "flight form: 'attitude' (roll and pitch carried by the filter, or measured by Imu.orientation) or 'neglect'",
+    ),
+    (
+        "estimator.initial_estimate.state",
+        "case",
+        "",
+        choice("case", "first_sample"),
+        "u v w p q r phi theta: 'case' "
+        "(initial.* of the case file, the true initial state) or 'first_sample' (measured)",
+    ),
     ("estimator.initial_estimate.phi", 0.0, "rad", FINITE, "roll with 'first_sample' and no IMU orientation"),
     ("estimator.initial_estimate.theta", -0.5, "rad", FINITE, "pitch with 'first_sample' and no IMU orientation"),
     ("estimator.initial_estimate.cl", 0.1, "", FINITE, "Cl"),
@@ -205,16 +260,32 @@ ESTIMATOR = _rows(
     ("estimator.initial_sigma.bias", 0.1, "m/s^2", POSITIVE, "10 mg per accelerometer axis, turn-on bias"),
     ("estimator.initial_sigma.phi", 0.0174533, "rad", POSITIVE, "1 deg; flight form with gravity: attitude"),
     ("estimator.initial_sigma.theta", 0.0174533, "rad", POSITIVE, "1 deg, as phi"),
-    ("estimator.initial_sigma.ln_g", 0.0, "", NONNEGATIVE, "ln G, G = qbar S CN_alpha / m, beyond what the first "
-     "sample's accelerations and velocity leave (added to it): Eq. 10 is exact within the model, so nothing; a real "
-     "vehicle's departures from it (a normal force not linear in incidence) belong here"),
+    (
+        "estimator.initial_sigma.ln_g",
+        0.0,
+        "",
+        NONNEGATIVE,
+        "ln G, G = qbar S CN_alpha / m, beyond what the first "
+        "sample's accelerations and velocity leave (added to it): Eq. 10 is exact within the model, so nothing; a real "
+        "vehicle's departures from it (a normal force not linear in incidence) belong here",
+    ),
     ("estimator.initial_sigma.ln_g_rate", 1.0, "1/s", POSITIVE, "d ln G / dt"),
     ("estimator.measurement_sigma.velocity", 0.963168, "m/s", POSITIVE, "3.16 ft/s"),
     ("estimator.measurement_sigma.rate", 0.1, "rad/s", POSITIVE, "p q r"),
-    ("estimator.measurement_sigma.specific_force", 0.05, "m/s^2", POSITIVE, "per accelerometer axis (flight-form "
-     "ratio model)"),
-    ("estimator.measurement_sigma.attitude", 0.0174533, "rad", POSITIVE, "an Imu.orientation that carries no "
-     "covariance"),
+    (
+        "estimator.measurement_sigma.specific_force",
+        0.05,
+        "m/s^2",
+        POSITIVE,
+        "per accelerometer axis (flight-form ratio model)",
+    ),
+    (
+        "estimator.measurement_sigma.attitude",
+        0.0174533,
+        "rad",
+        POSITIVE,
+        "an Imu.orientation that carries no covariance",
+    ),
     ("estimator.process_noise.velocity", 1.4e-6, "m^2/s^3", NONNEGATIVE, "u v w"),
     ("estimator.process_noise.rate", 1.0e-10, "rad^2/s^3", NONNEGATIVE, "p q r"),
     ("estimator.process_noise.attitude", 1.0e-10, "rad^2/s", NONNEGATIVE, "phi theta"),
@@ -228,44 +299,119 @@ ESTIMATOR = _rows(
     ("estimator.process_noise.cm_alpha3", 0.0, "1/(rad^6 s)", NONNEGATIVE, "Cm_alpha3"),
     ("estimator.bias_instability.value", 1.0e-3, "m/s^2", NONNEGATIVE, "0.1 mg, tactical grade, reached ..."),
     ("estimator.bias_instability.time", 100.0, "s", POSITIVE, "... over this time: q = value^2 / time"),
-    ("estimator.identified_fraction", 0.5, "", PROBABILITY, "a parameter is 'identified' once its sigma is below "
-     "this fraction of its prior: the data then hold at least three times the prior's information"),
+    (
+        "estimator.identified_fraction",
+        0.5,
+        "",
+        PROBABILITY,
+        "a parameter is 'identified' once its sigma is below "
+        "this fraction of its prior: the data then hold at least three times the prior's information",
+    ),
     ("estimator.eta_floor", 0.0002, "rad", POSITIVE, "paper form: regularises A/eta where eta -> 0 (core/models.py)"),
-    ("estimator.substeps", 4, "", integer(1), "RK4 steps per sample interval (one leaves a +0.05% bias in Cm_alpha on "
-     "the 10 rad/s coning; the paper form uses 1)"),
-    ("estimator.excitation_quantile", 0.99, "", PROBABILITY, "flight form: Cm_alpha is held while the incidence is "
-     "not resolved from zero at this chi-square(2) level"),
-    ("estimator.jump_false_alarm", 1.0e-9, "", PROBABILITY, "flight form: an update whose NIS a consistent filter "
-     "exceeds with this probability is an outlier (rejected, counted); twice in a row the state jumped (a looped "
-     "replay, a gap): the states restart, the parameters stay"),
+    (
+        "estimator.substeps",
+        4,
+        "",
+        integer(1),
+        "RK4 steps per sample interval (one leaves a +0.05% bias in Cm_alpha on "
+        "the 10 rad/s coning; the paper form uses 1)",
+    ),
+    (
+        "estimator.excitation_quantile",
+        0.99,
+        "",
+        PROBABILITY,
+        "flight form: Cm_alpha is held while the incidence is not resolved from zero at this chi-square(2) level",
+    ),
+    (
+        "estimator.jump_false_alarm",
+        1.0e-9,
+        "",
+        PROBABILITY,
+        "flight form: an update whose NIS a consistent filter "
+        "exceeds with this probability is an outlier (rejected, counted); twice in a row the state jumped (a looped "
+        "replay, a gap): the states restart, the parameters stay",
+    ),
     ("estimator.consistency.window", 20, "samples", integer(1), "of the windowed mean NIS"),
     ("estimator.consistency.quantile", 0.999, "", PROBABILITY, "above: inconsistent (ERROR), never 'converged'"),
     ("estimator.convergence.window", 10, "samples", integer(1), "of the running mean of |eps_k|"),
     ("estimator.convergence.threshold", 0.007, "", POSITIVE, "chosen on group 1 of Table 2, then fixed"),
-    ("estimator.convergence.relative_sigma", 0.01, "", POSITIVE, "flight form: converged once sigma(Cm_alpha) <= 1% "
-     "of |Cm_alpha| while the filter is consistent (a precision requirement)"),
+    (
+        "estimator.convergence.relative_sigma",
+        0.01,
+        "",
+        POSITIVE,
+        "flight form: converged once sigma(Cm_alpha) <= 1% "
+        "of |Cm_alpha| while the filter is consistent (a precision requirement)",
+    ),
     ("estimator.input.tolerance", 0.0001, "s", NONNEGATIVE, "stamps this close belong to one sample"),
     ("estimator.input.reorder", 0.1, "s", NONNEGATIVE, "how far a topic's messages may arrive out of order"),
-    ("estimator.input.timeout", 60.0, "s", POSITIVE, "of data time a sample may wait for a silent input topic: the "
-     "bound on what waits, far beyond any delay in transit"),
-    ("estimator.input.backward_jump", 0.5, "s", POSITIVE, "(25 samples at Dt = 0.02 s; several Dt of any stream): an "
-     "input this far from its topic's newest is one outlier (dropped, counted 'stamp') unless the topic's next "
-     "input continues it; then, this much older than the last sample, time went back: a new run"),
-    ("estimator_node.timer_period", 0.02, "s", POSITIVE, "of wall time between filter ticks (steady clock, under "
-     "use_sim_time too: a tick takes all that has arrived)"),
+    (
+        "estimator.input.timeout",
+        60.0,
+        "s",
+        POSITIVE,
+        "of data time a sample may wait for a silent input topic: the "
+        "bound on what waits, far beyond any delay in transit",
+    ),
+    (
+        "estimator.input.backward_jump",
+        0.5,
+        "s",
+        POSITIVE,
+        "(25 samples at Dt = 0.02 s; several Dt of any stream): an "
+        "input this far from its topic's newest is one outlier (dropped, counted 'stamp') unless the topic's next "
+        "input continues it; then, this much older than the last sample, time went back: a new run",
+    ),
+    (
+        "estimator_node.timer_period",
+        0.02,
+        "s",
+        POSITIVE,
+        "of wall time between filter ticks (steady clock, under use_sim_time too: a tick takes all that has arrived)",
+    ),
     ("estimator_node.frame_id", "base_link_frd", "", TEXT, "body FRD axes of the published state (REP 147)"),
     ("estimator_node.qos_depth", 1000, "", integer(1), "input and output history depth (reliable)", FIXED),
-    ("estimator_node.qos_reliability", "reliable", "", choice("reliable", "best_effort"), "input reliability: "
-     "'reliable' or 'best_effort'", FIXED),
-    ("estimator_node.measurement_sigma_source", "parameters", "", choice("parameters", "messages"), "R from "
-     "'parameters' or from the 'messages' covariances"),
-    ("estimator_node.reset_keeps_parameters", True, "", FLAG, "~/reset restarts the states from the next sample and "
-     "keeps the parameters' estimates (flight form); false: all anew"),
-    ("estimator_node.velocity_type", "TwistWithCovarianceStamped", "", choice(*VELOCITY_TYPES), "the 'velocity' "
-     "topic's type: that, TwistStamped or Odometry (its body-frame twist, REP 105)", FIXED),
+    (
+        "estimator_node.qos_reliability",
+        "reliable",
+        "",
+        choice("reliable", "best_effort"),
+        "input reliability: 'reliable' or 'best_effort'",
+        FIXED,
+    ),
+    (
+        "estimator_node.measurement_sigma_source",
+        "parameters",
+        "",
+        choice("parameters", "messages"),
+        "R from 'parameters' or from the 'messages' covariances",
+    ),
+    (
+        "estimator_node.reset_keeps_parameters",
+        True,
+        "",
+        FLAG,
+        "~/reset restarts the states from the next sample and "
+        "keeps the parameters' estimates (flight form); false: all anew",
+    ),
+    (
+        "estimator_node.velocity_type",
+        "TwistWithCovarianceStamped",
+        "",
+        choice(*VELOCITY_TYPES),
+        "the 'velocity' topic's type: that, TwistStamped or Odometry (its body-frame twist, REP 105)",
+        FIXED,
+    ),
     ("estimator_node.diagnostics.period", 1.0, "s", POSITIVE, "of wall time between /diagnostics messages"),
-    ("estimator_node.diagnostics.stale_timeout", 0.5, "s", POSITIVE, "of wall time without a new sample: inputs "
-     "stale; with no input at all over two timer ticks, what waits is given up"),
+    (
+        "estimator_node.diagnostics.stale_timeout",
+        0.5,
+        "s",
+        POSITIVE,
+        "of wall time without a new sample: inputs "
+        "stale; with no input at all over two timer ticks, what waits is given up",
+    ),
 )
 
 SIMULATOR = _rows(
@@ -275,17 +421,34 @@ SIMULATOR = _rows(
     ("simulator.frame_id", "base_link_frd", "", TEXT, "body FRD axes (REP 147)"),
     ("simulator.world_frame_id", "map_ned", "", TEXT, "the flat-earth NED frame of the truth pose"),
     ("simulator.publish_orientation", False, "", FLAG, "IMU orientation: true attitude, or unknown (REP 145)"),
-    ("simulator.velocity_type", "TwistWithCovarianceStamped", "", choice(*VELOCITY_TYPES), "the 'velocity' topic's "
-     "type: that, TwistStamped or Odometry (a navigation solution's layout)"),
+    (
+        "simulator.velocity_type",
+        "TwistWithCovarianceStamped",
+        "",
+        choice(*VELOCITY_TYPES),
+        "the 'velocity' topic's type: that, TwistStamped or Odometry (a navigation solution's layout)",
+    ),
     ("simulator.publish_clock", True, "", FLAG, "publish /clock at every sample (the sim-time source)"),
     ("simulator.qos_depth", 1000, "", integer(1), "history depth of every publisher (reliable)"),
-    ("simulator.wait_for_subscribers", 2, "", integer(0), "hold the flight until this many subscriptions on the "
-     "sensor topics, of nodes that read the IMU (2: one flight-form estimator's imu and velocity; 1: one reading "
-     "the IMU alone; 0: fly at once, whoever listens)"),
+    (
+        "simulator.wait_for_subscribers",
+        2,
+        "",
+        integer(0),
+        "hold the flight until this many subscriptions on the "
+        "sensor topics, of nodes that read the IMU (2: one flight-form estimator's imu and velocity; 1: one reading "
+        "the IMU alone; 0: fly at once, whoever listens)",
+    ),
     ("simulator.start_delay", 0.5, "s", NONNEGATIVE, "of wall time after that, for the readers' side to match too"),
-    ("simulator.unpaced_burst", 1, "", integer(1), "samples per timer tick when unpaced, /clock after the last: more "
-     "keeps an executor's wait cost off every sample, but a subscriber that takes one message a wait (not the "
-     "estimator: it drains its inputs) then falls behind"),
+    (
+        "simulator.unpaced_burst",
+        1,
+        "",
+        integer(1),
+        "samples per timer tick when unpaced, /clock after the last: more "
+        "keeps an executor's wait cost off every sample, but a subscriber that takes one message a wait (not the "
+        "estimator: it drains its inputs) then falls behind",
+    ),
 )
 
 PLAYER = _rows(
@@ -293,36 +456,69 @@ PLAYER = _rows(
     ("player.rate", 1.0, "", NONNEGATIVE, "1: recorded pace; 10: ten times faster; 0: as fast as it goes"),
     ("player.start_offset", 0.0, "s", NONNEGATIVE, "after the bag's first message"),
     ("player.loop", False, "", FLAG, "play again from the start offset at the end (time goes back)"),
-    ("player.topics", [""], "", TEXTS, "topics to play (\"\" or none: all)"),
+    ("player.topics", [""], "", TEXTS, 'topics to play ("" or none: all)'),
     ("player.remap", [""], "", TEXTS, "FROM:=TO, e.g. /imu/data:=/imu"),
     ("player.clock", True, "", FLAG, "publish /clock at every message (the sim-time source)"),
-    ("player.qos_depth", 1000, "", integer(1), "history depth of every publisher (reliable): at most this many "
-     "messages of a topic go out unacknowledged"),
+    (
+        "player.qos_depth",
+        1000,
+        "",
+        integer(1),
+        "history depth of every publisher (reliable): at most this many messages of a topic go out unacknowledged",
+    ),
     ("player.wait_for_subscribers", 0, "", integer(0), "hold playback until this many subscriptions are matched"),
-    ("player.wait_for_topics", ["/imu", "/velocity"], "", TEXTS, "hold playback until each of these that it plays "
-     "(as published, after remap) has a subscriber (\"\": none)"),
+    (
+        "player.wait_for_topics",
+        ["/imu", "/velocity"],
+        "",
+        TEXTS,
+        'hold playback until each of these that it plays (as published, after remap) has a subscriber ("": none)',
+    ),
     ("player.wait_timeout", 60.0, "s", POSITIVE, "to hold it before giving up (an error naming what it waited for)"),
-    ("player.ack_timeout", 10.0, "s", POSITIVE, "to wait for acknowledgements before stopping. A KEEP_LAST "
-     "subscriber's DDS layer acknowledges on receipt, whatever its callbacks do, and asks for a lost sample again "
-     "at the writer's next heartbeat (Fast DDS: every 3 s); more means its process is not running. Under Fast "
-     "DDS's 20 s lease, after which it would be unmatched, missing messages with nothing said: the player gives "
-     "up first, and says so"),
+    (
+        "player.ack_timeout",
+        10.0,
+        "s",
+        POSITIVE,
+        "to wait for acknowledgements before stopping. A KEEP_LAST "
+        "subscriber's DDS layer acknowledges on receipt, whatever its callbacks do, and asks for a lost sample again "
+        "at the writer's next heartbeat (Fast DDS: every 3 s); more means its process is not running. Under Fast "
+        "DDS's 20 s lease, after which it would be unmatched, missing messages with nothing said: the player gives "
+        "up first, and says so",
+    ),
     ("player.salvage", False, "", FLAG, "play what a damaged bag still holds, warning what was lost"),
-    ("player.unpaced_burst", 1, "", integer(1), "messages per timer tick when unpaced, /clock after the last: more "
-     "keeps an executor's wait cost off every message, but a subscriber that takes one message a wait (not the "
-     "estimator: it drains its inputs) then falls behind"),
+    (
+        "player.unpaced_burst",
+        1,
+        "",
+        integer(1),
+        "messages per timer tick when unpaced, /clock after the last: more "
+        "keeps an executor's wait cost off every message, but a subscriber that takes one message a wait (not the "
+        "estimator: it drains its inputs) then falls behind",
+    ),
 )
 
 # Table 2's groups: (label, dt, noise_variance, p0) each.
-GROUPS = (("Dt = 0.02", 0.02, 1.0, 1.0), ("Dt = 0.01", 0.01, 1.0, 1.0), ("Dt = 0.03", 0.03, 1.0, 1.0),
-          ("0.5 R", 0.02, 0.5, 1.0), ("2.0 R", 0.02, 2.0, 1.0), ("0.5 P0", 0.02, 1.0, 0.5),
-          ("2.0 P0", 0.02, 1.0, 2.0))
+GROUPS = (
+    ("Dt = 0.02", 0.02, 1.0, 1.0),
+    ("Dt = 0.01", 0.01, 1.0, 1.0),
+    ("Dt = 0.03", 0.03, 1.0, 1.0),
+    ("0.5 R", 0.02, 0.5, 1.0),
+    ("2.0 R", 0.02, 2.0, 1.0),
+    ("0.5 P0", 0.02, 1.0, 0.5),
+    ("2.0 P0", 0.02, 1.0, 2.0),
+)
 PAPER = _rows(
-    *[row for n, (label, dt, r, p0) in enumerate(GROUPS, 1) for row in (
-        (f"table2.group{n}.case", label, "", TEXT, f"group {n}'s label"),
-        (f"table2.group{n}.dt", dt, "s", POSITIVE, f"group {n}'s sample interval"),
-        (f"table2.group{n}.noise_variance", r, "", POSITIVE, f"group {n}'s factor on R, data and filter"),
-        (f"table2.group{n}.p0", p0, "", POSITIVE, f"group {n}'s factor on P0"))],
+    *[
+        row
+        for n, (label, dt, r, p0) in enumerate(GROUPS, 1)
+        for row in (
+            (f"table2.group{n}.case", label, "", TEXT, f"group {n}'s label"),
+            (f"table2.group{n}.dt", dt, "s", POSITIVE, f"group {n}'s sample interval"),
+            (f"table2.group{n}.noise_variance", r, "", POSITIVE, f"group {n}'s factor on R, data and filter"),
+            (f"table2.group{n}.p0", p0, "", POSITIVE, f"group {n}'s factor on P0"),
+        )
+    ],
     ("table3.cn_alpha", [4.0, 4.4, 6.4], "per rad", numbers(), "CN_alpha in the filter; the truth keeps aero.cn_alpha"),
 )
 
@@ -334,7 +530,7 @@ SECTIONS = {
     "initial": "body FRD velocity and rates, 3-2-1 Euler angles",
     "noise": "1-sigma, Gaussian, from the seeded generator",
     "known": "a priori coefficients: taken as known (Eq. 2 / Eq. 14) unless estimator.parameters lists them, "
-             "then the initial estimate",
+    "then the initial estimate",
     "estimator.initial_estimate": "one initial sigma off the truth (coefficient form)",
     "estimator.initial_sigma": "Table 1, nominal standard deviations",
     "estimator.measurement_sigma": "R: Table 1 measurement noise",
@@ -358,7 +554,8 @@ NOTES = {
         "rarefaction move them by ~1% in a few minutes, a random walk of 3.2e-5 /rad/sqrt(s) for Cm_alpha "
         "(0.045% in 100 s, 1% in 1.5 h at most) and 3.2e-7 /sqrt(s) for Cl. That also gives the filter a finite "
         "memory: over a long run its sigma levels off instead of shrinking below the model errors. A real flight "
-        "leaves out more (Earth rotation, wind): raise these to what yours leaves out."),
+        "leaves out more (Earth rotation, wind): raise these to what yours leaves out."
+    ),
 }
 
 
@@ -366,11 +563,12 @@ NOTES = {
 class File:
     """A params file of config/: its header, the namespaces whose defaults it holds, and, for an
     experiment file, values it sets over other files' defaults (with the comment above them)."""
+
     header: str
     namespaces: tuple
     overrides: dict = field(default_factory=dict)
     overrides_note: str = ""
-    flow: tuple = ()          # namespaces written as one-line mappings
+    flow: tuple = ()  # namespaces written as one-line mappings
 
 
 FILES = {
@@ -380,13 +578,16 @@ FILES = {
         "1 lbf = 4.4482216152605 N, 1 slug = 1 lbf s^2/ft = 14.593902937206364 kg. Values that are not exact "
         "decimals are given to 17 significant digits (exact to the double); test/test_core_case.py recomputes "
         "every one of them from the imperial table.",
-        ("vehicle", "aero", "environment", "initial", "sampling", "noise")),
+        ("vehicle", "aero", "environment", "initial", "sampling", "noise"),
+    ),
     "estimator.yaml": File(
         "Estimator defaults: the paper's filter for Table 1, in SI units. The vehicle constants (vehicle.*) come "
         "from the case file (config/table1.yaml); pass both.",
-        ("known", "estimator", "estimator_node")),
-    "simulator.yaml": File("Simulator node settings (ROS only); the flight itself is config/table1.yaml.",
-                           ("simulator",)),
+        ("known", "estimator", "estimator_node"),
+    ),
+    "simulator.yaml": File(
+        "Simulator node settings (ROS only); the flight itself is config/table1.yaml.", ("simulator",)
+    ),
     "player.yaml": File(
         "Bag player node settings (ROS only). The bag itself is given as 'player BAG' or player.bag.\n\n"
         "QoS: every played topic (and /clock) is published reliable, volatile, KEEP_LAST qos_depth, whatever the "
@@ -397,7 +598,8 @@ FILES = {
         "subscribers and /clock are not waited for), logging a wait over 0.1 s; a wait over ack_timeout stops the "
         "player (exit 1) naming, per topic, how many are unconfirmed and from where. The executable's writers "
         "heartbeat every 50 ms, not Fast DDS's 3 s (player_fastdds.xml, beside this).",
-        ("player",)),
+        ("player",),
+    ),
     "paper.yaml": File(
         "The paper's numerical experiments: Table 2's seven groups and Table 3's filter CN_alpha values. Each group "
         "changes one thing of the Table 1 case (config/table1.yaml) and of the estimator defaults "
@@ -406,6 +608,7 @@ FILES = {
         ("table2", "table3"),
         overrides={"estimator.form": "paper", "estimator.substeps": 1, "noise.specific_force": 0.0},
         overrides_note="The paper's form of the filter and of the data: its models exactly (no gravity, A as an "
-                       "exact input, one RK4 step per sample, the eps rule) and its noise-free A (Fig. 3).",
-        flow=tuple(f"table2.group{n}" for n in range(1, len(GROUPS) + 1))),
+        "exact input, one RK4 step per sample, the eps rule) and its noise-free A (Fig. 3).",
+        flow=tuple(f"table2.group{n}" for n in range(1, len(GROUPS) + 1)),
+    ),
 }

@@ -15,8 +15,9 @@ import math
 import re
 import sys
 import textwrap
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import yaml
 
@@ -108,11 +109,11 @@ class Reader:
     def get(self, key: str) -> Any:
         """The table's parameter ``prefix + key``, checked by its rule; its default where it is optional."""
         spec = TABLE[self.prefix + key]
-        return getattr(self, spec.rule.method)(key, default=spec.default if spec.optional else None,
-                                               **spec.rule.kwargs)
+        return getattr(self, spec.rule.method)(key, default=spec.default if spec.optional else None, **spec.rule.kwargs)
 
-    def number(self, key: str, default: float | None = None, *, positive: bool = False,
-               nonnegative: bool = False) -> float:
+    def number(
+        self, key: str, default: float | None = None, *, positive: bool = False, nonnegative: bool = False
+    ) -> float:
         self._note(key, Rule.of("number", positive=positive, nonnegative=nonnegative))
         name, value = self._raw(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -161,7 +162,7 @@ class Reader:
         """A list of strings, empty entries left out (a params file cannot hold an empty list)."""
         self._note(key, Rule.of("texts"))
         name, value = self._raw(key, default)
-        if isinstance(value, (bytes, bytearray)) and not value:     # rclpy's type for []
+        if isinstance(value, (bytes, bytearray)) and not value:  # rclpy's type for []
             value = []
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             raise ParameterError(f"parameter '{name}' = {value!r}: must be a list of strings")
@@ -173,8 +174,10 @@ class Reader:
         self._note(key, Rule.of("subset", choices=tuple(choices)))
         bad = [n for n in names if n not in choices]
         if bad or len(set(names)) != len(names) or not names:
-            raise ParameterError(f"parameter '{self.prefix}{key}' = {list(names)!r}: must list each of "
-                                 f"{', '.join(choices)} at most once (at least one)")
+            raise ParameterError(
+                f"parameter '{self.prefix}{key}' = {list(names)!r}: must list each of "
+                f"{', '.join(choices)} at most once (at least one)"
+            )
         return tuple(c for c in choices if c in names)
 
     def choice(self, key: str, choices: tuple, default: str | None = None) -> str:
@@ -201,16 +204,19 @@ class Reader:
 
         ``ignore`` lists sub-namespaces that another reader owns.
         """
-        unknown = sorted(k for k in self.params if k.startswith(self.prefix) and k not in self.used
-                         and not k.startswith(tuple(ignore)))
+        unknown = sorted(
+            k
+            for k in self.params
+            if k.startswith(self.prefix) and k not in self.used and not k.startswith(tuple(ignore))
+        )
         if unknown:
             raise ParameterError(f"unknown parameter(s): {', '.join(unknown)}")
 
 
 # --- config/*.yaml written from the table -----------------------------------------------------
 
-COMMENT_COLUMN = 41      # where a key's comment starts, and its continuation lines
-COMMENT_WIDTH = 68       # characters of comment text per line
+COMMENT_COLUMN = 41  # where a key's comment starts, and its continuation lines
+COMMENT_WIDTH = 68  # characters of comment text per line
 LINE_WIDTH = 112
 PLAIN = re.compile(r"[A-Za-z_][\w.]*")
 
@@ -238,9 +244,9 @@ def yaml_value(value: Any) -> str:
 def _commented(line: str, note: str) -> list[str]:
     if not note:
         return [line]
-    start = max(COMMENT_COLUMN, len(line) + 3)       # a long key line: its comment after three spaces
+    start = max(COMMENT_COLUMN, len(line) + 3)  # a long key line: its comment after three spaces
     first = textwrap.wrap(note, min(COMMENT_WIDTH, LINE_WIDTH - start - 2))[0]
-    rest = textwrap.wrap(note[len(first):].strip(), COMMENT_WIDTH)
+    rest = textwrap.wrap(note[len(first) :].strip(), COMMENT_WIDTH)
     return [f"{line.ljust(start)}# {first}"] + [" " * COMMENT_COLUMN + f"# {c}" for c in rest]
 
 
@@ -265,7 +271,7 @@ def render(name: str) -> str:
                 depth += 1
             del opened[depth:]
             for level in range(depth, len(parts) - 1):
-                section = ".".join(parts[:level + 1])
+                section = ".".join(parts[: level + 1])
                 indent = "  " * (level + 2)
                 if section in NOTES:
                     lines.extend(_block(indent, NOTES[section]))
@@ -282,7 +288,7 @@ def render(name: str) -> str:
                 lines.extend(_commented("  " * (len(parts) + 1) + f"{parts[-1]}: {yaml_value(value)}", note))
 
     tree([(s.name, s.default, s.note) for s in specs_of(spec)], SECTIONS)
-    if spec.overrides:             # values over other files' defaults: documented there
+    if spec.overrides:  # values over other files' defaults: documented there
         lines.extend(_block("    ", spec.overrides_note))
         opened.clear()
         tree([(k, v, "") for k, v in spec.overrides.items()], {})
@@ -311,8 +317,10 @@ def main(argv: list[str] | None = None) -> int:
         elif not path.is_file() or path.read_text(encoding="utf-8") != text:
             stale.append(str(path))
     if stale:
-        print("differs from the table (python -m reentry_estimator.core.params --write DIR): " + ", ".join(stale),
-              file=sys.stderr)
+        print(
+            "differs from the table (python -m reentry_estimator.core.params --write DIR): " + ", ".join(stale),
+            file=sys.stderr,
+        )
     return 1 if stale else 0
 
 

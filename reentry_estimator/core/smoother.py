@@ -58,11 +58,15 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
     P_p = _as_float("P_pred", P_pred, 3)
     F = _as_float("phi", phi, 3)
     W = _as_float("Q", Q, 3)
-    for name, arr, shape in (("P_filt", P_f, (N, n, n)), ("x_pred", x_p, (N, n)),
-                             ("P_pred", P_p, (N, n, n)), ("phi", F, (N, n, n)), ("Q", W, (N, n, n))):
+    for name, arr, shape in (
+        ("P_filt", P_f, (N, n, n)),
+        ("x_pred", x_p, (N, n)),
+        ("P_pred", P_p, (N, n, n)),
+        ("phi", F, (N, n, n)),
+        ("Q", W, (N, n, n)),
+    ):
         if arr.shape != shape:
-            raise ValueError(f"{name} must have shape {shape} to match x_filt {x_f.shape}, "
-                             f"got {arr.shape}")
+            raise ValueError(f"{name} must have shape {shape} to match x_filt {x_f.shape}, got {arr.shape}")
     _check_finite("x_filt", x_f, 0)
     _check_finite("P_filt", P_f, 0)
     if N > 1:
@@ -74,7 +78,8 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
     x_s = x_f.copy()
     P_s = P_f.copy()
     if compiled_wanted(compiled):
-        from .kernels.smoother import rts            # numba loads only for this path
+        from .kernels.smoother import rts  # numba loads only for this path
+
         bad = rts(*map(np.ascontiguousarray, (x_f, P_f, x_p, P_p, F, W)), x_s, P_s)
         if bad >= 0:
             raise ValueError(f"P_pred[{bad}] is not positive definite (needed to smooth sample k = {bad - 1})")
@@ -84,8 +89,7 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
         try:
             factor = cho_factor(P_p[k + 1], lower=True, check_finite=False)
         except LinAlgError:
-            raise ValueError(f"P_pred[{k + 1}] is not positive definite (needed to smooth "
-                             f"sample k = {k})") from None
+            raise ValueError(f"P_pred[{k + 1}] is not positive definite (needed to smooth sample k = {k})") from None
         # C^T = P_p^-1 (P_f phi^T)^T, as P_p is symmetric.
         C = cho_solve(factor, F[k + 1] @ P_f[k].T, check_finite=False).T
         x_s[k] = x_f[k] + C @ (x_s[k + 1] - x_p[k + 1])
@@ -106,8 +110,11 @@ def smooth_records(records, compiled=None, model=None):
     of test_core_montecarlo_failures' wrong Cx). The
     covariances that are reported (montecarlo, estimate --smooth) are the filter-coordinate
     smoother's, which that bound holds for."""
-    stacks = (np.array([r[i] for r in records], dtype=float) for i in range(6)) if model is None else \
-        model.reported_records(records)
+    stacks = (
+        (np.array([r[i] for r in records], dtype=float) for i in range(6))
+        if model is None
+        else model.reported_records(records)
+    )
     return rts_smooth(*stacks, compiled=compiled)
 
 
@@ -121,6 +128,5 @@ def smoothed_sigmas(P_smooth):
     var = np.diagonal(P, axis1=1, axis2=2)
     if not np.isfinite(var).all() or (var < 0).any():
         k, i = np.argwhere(~(var >= 0) | ~np.isfinite(var))[0]
-        raise ValueError(f"P_smooth[{k}] has variance {var[k, i]} of state {i}: "
-                         "not finite and non-negative")
+        raise ValueError(f"P_smooth[{k}] has variance {var[k, i]} of state {i}: not finite and non-negative")
     return np.sqrt(var)

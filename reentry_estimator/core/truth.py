@@ -117,10 +117,8 @@ class TruthDynamics:
         dphi = p + (q * sphi + r * cphi) * math.tan(theta)
         dtheta = q * cphi - r * sphi
         dpsi = (q * sphi + r * cphi) / cth
-        dn = (u * cth * cpsi + v * (sphi * sth * cpsi - cphi * spsi)
-              + w * (cphi * sth * cpsi + sphi * spsi))
-        de = (u * cth * spsi + v * (sphi * sth * spsi + cphi * cpsi)
-              + w * (cphi * sth * spsi - sphi * cpsi))
+        dn = u * cth * cpsi + v * (sphi * sth * cpsi - cphi * spsi) + w * (cphi * sth * cpsi + sphi * spsi)
+        de = u * cth * spsi + v * (sphi * sth * spsi + cphi * cpsi) + w * (cphi * sth * spsi - sphi * cpsi)
         dd = -u * sth + v * sphi * cth + w * cphi * cth
         return (du, dv, dw, dp, dq, dr, dphi, dtheta, dpsi, dn, de, dd)
 
@@ -131,8 +129,7 @@ def rk4_step(f: Callable[[tuple[float, ...]], Sequence[float]], x: tuple[float, 
     k2 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)))
     k3 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k2)))
     k4 = f(tuple(xi + h * ki for xi, ki in zip(x, k3)))
-    return tuple(xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d)
-                 for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
+    return tuple(xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
 
 
 @dataclass
@@ -141,13 +138,14 @@ class Flight:
 
     Arrays are indexed by sample k = 0..N at t[k] = k Dt. ``measured`` holds u v w p q r.
     """
+
     case: Case
     t: np.ndarray
-    truth: np.ndarray               # (N+1, 12) TRUTH_STATES
-    specific_force: np.ndarray      # (N+1, 3) true a_x a_y a_z
-    measured: np.ndarray            # (N+1, 6) u v w p q r with noise
+    truth: np.ndarray  # (N+1, 12) TRUTH_STATES
+    specific_force: np.ndarray  # (N+1, 3) true a_x a_y a_z
+    measured: np.ndarray  # (N+1, 6) u v w p q r with noise
     measured_specific_force: np.ndarray  # (N+1, 3) a_x a_y a_z with per-axis noise and bias
-    altitude: np.ndarray            # (N+1,) measured h
+    altitude: np.ndarray  # (N+1,) measured h
 
     @property
     def measured_lateral(self) -> np.ndarray:
@@ -182,11 +180,12 @@ def fly(case: Case, compiled: bool | None = None) -> FlightPath:
     ``compiled``: march in core/kernels/truth.py (the default, see ``kernels.wanted``) or here.
     """
     dyn = TruthDynamics(case)
-    n = int(round(case.duration / case.dt))
+    n = round(case.duration / case.dt)
     times = case.dt * np.arange(n + 1)
     h = case.truth_step
     if compiled_wanted(compiled):
-        from .kernels import truth as kernel          # numba loads only for this path
+        from .kernels import truth as kernel  # numba loads only for this path
+
         truth, sforce = np.empty((n + 1, 12)), np.empty((n + 1, 3))
         if kernel.fly(*kernel.pack(dyn), np.array(dyn.x0, dtype=float), times, float(h), truth, sforce):
             return times, truth, sforce
@@ -217,8 +216,9 @@ def true_coefficients(flight: Flight) -> dict[str, np.ndarray]:
     rows = flight.truth.tolist()
     out = dict(zip(MACH_COEFFICIENTS, np.array([dyn.coefficients(x) for x in rows]).T))
     n = len(rows)
-    out.update(cm_0=np.full(n, dyn.cm_0), cm_alpha3=np.full(n, dyn.cm_alpha3),
-               mach=np.array([dyn.mach(x) for x in rows]))
+    out.update(
+        cm_0=np.full(n, dyn.cm_0), cm_alpha3=np.full(n, dyn.cm_alpha3), mach=np.array([dyn.mach(x) for x in rows])
+    )
     return out
 
 
@@ -231,15 +231,19 @@ def measure(case: Case, path: FlightPath) -> Flight:
     # Draw every noise stream, always in this order, so one sigma never changes another's draws.
     z_vel = rng.standard_normal((n + 1, 3))
     z_rate = rng.standard_normal((n + 1, 3))
-    rng.standard_normal(n + 1)           # measures nothing: drawn so that the streams after it keep their draws
+    rng.standard_normal(n + 1)  # measures nothing: drawn so that the streams after it keep their draws
     z_alt = rng.standard_normal(n + 1)
     z_sf = rng.standard_normal((n + 1, 3))
-    measured = np.hstack([truth[:, 0:3] + case.sigma_velocity * z_vel,
-                          truth[:, 3:6] + case.sigma_rate * z_rate])
-    return Flight(case=case, t=times, truth=truth, specific_force=sforce, measured=measured,
-                  measured_specific_force=sforce + case.sigma_specific_force * z_sf
-                  + np.asarray(case.specific_force_bias),
-                  altitude=-truth[:, 11] + case.sigma_altitude * z_alt)
+    measured = np.hstack([truth[:, 0:3] + case.sigma_velocity * z_vel, truth[:, 3:6] + case.sigma_rate * z_rate])
+    return Flight(
+        case=case,
+        t=times,
+        truth=truth,
+        specific_force=sforce,
+        measured=measured,
+        measured_specific_force=sforce + case.sigma_specific_force * z_sf + np.asarray(case.specific_force_bias),
+        altitude=-truth[:, 11] + case.sigma_altitude * z_alt,
+    )
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
@@ -247,7 +251,9 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, 
     cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
     cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
     cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return (sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )

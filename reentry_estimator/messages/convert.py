@@ -2,21 +2,21 @@
 
 Topic table (the names: topics.py; relative ones move with a namespace or a remapping):
 
-| topic                          | type                                   | content                                      |
-|--------------------------------|----------------------------------------|----------------------------------------------|
-| imu                            | sensor_msgs/Imu                        | p q r (rad/s), specific force (m/s^2)        |
-| velocity                       | geometry_msgs/TwistWithCovarianceStamped | measured u v w (m/s), p q r (rad/s)        |
-| lateral_acceleration           | geometry_msgs/Vector3Stamped           | lateral specific force (0, a_y, a_z) (m/s^2) |
-| altitude                       | geometry_msgs/PointStamped             | z = altitude (m), frame ENU ``map``          |
-| truth/state                    | nav_msgs/Odometry                      | true NED pose, body twist                    |
-| truth/coefficients             | geometry_msgs/Vector3Stamped           | true (Cl, Cm_alpha, CN_alpha)                |
-| estimate/state                 | geometry_msgs/TwistWithCovarianceStamped | estimated u v w p q r and covariance       |
-| estimate/coefficients          | geometry_msgs/Vector3Stamped           | (Cl, Cm_alpha, CN_alpha of the filter)       |
-| estimate/coefficient_sigmas    | geometry_msgs/Vector3Stamped           | 1-sigma of (Cl, Cm_alpha), z = 0             |
-| estimate/ratios                | geometry_msgs/Vector3Stamped           | (Cx, Cl, Cm_alpha) / CN_alpha, NaN if known  |
-| estimate/ratio_sigmas          | geometry_msgs/Vector3Stamped           | their 1-sigma, NaN likewise                  |
-| estimate/converged             | std_msgs/Bool (transient local)        | the convergence flag                         |
-| /diagnostics                   | diagnostic_msgs/DiagnosticArray        | level, counters, eps, Tf, every parameter    |
+| topic                        | type                                   | content                                      |
+|------------------------------|----------------------------------------|----------------------------------------------|
+| imu                          | sensor_msgs/Imu                        | p q r (rad/s), specific force (m/s^2)        |
+| velocity                     | geometry_msgs/TwistWithCovarianceStamped | measured u v w (m/s), p q r (rad/s)        |
+| lateral_acceleration         | geometry_msgs/Vector3Stamped           | lateral specific force (0, a_y, a_z) (m/s^2) |
+| altitude                     | geometry_msgs/PointStamped             | z = altitude (m), frame ENU ``map``          |
+| truth/state                  | nav_msgs/Odometry                      | true NED pose, body twist                    |
+| truth/coefficients           | geometry_msgs/Vector3Stamped           | true (Cl, Cm_alpha, CN_alpha)                |
+| estimate/state               | geometry_msgs/TwistWithCovarianceStamped | estimated u v w p q r and covariance       |
+| estimate/coefficients        | geometry_msgs/Vector3Stamped           | (Cl, Cm_alpha, CN_alpha of the filter)       |
+| estimate/coefficient_sigmas  | geometry_msgs/Vector3Stamped           | 1-sigma of (Cl, Cm_alpha), z = 0             |
+| estimate/ratios              | geometry_msgs/Vector3Stamped           | (Cx, Cl, Cm_alpha) / CN_alpha, NaN if known  |
+| estimate/ratio_sigmas        | geometry_msgs/Vector3Stamped           | their 1-sigma, NaN likewise                  |
+| estimate/converged           | std_msgs/Bool (transient local)        | the convergence flag                         |
+| /diagnostics                 | diagnostic_msgs/DiagnosticArray        | level, counters, eps, Tf, every parameter    |
 
 TwistWithCovarianceStamped is the standard stamped type for a body velocity with its
 covariance; the velocity "twist" carries the measured rates as well, so it is a complete
@@ -58,8 +58,17 @@ Vector = Sequence[float]
 Values = tuple[int, tuple[float, ...], tuple[float, ...] | None, dict[str, Any]]
 Converter = Callable[[Any], Values]
 
-__all__ = ["Bool", "Clock", "DiagnosticArray", "Imu", "Odometry", "PointStamped", "TwistStamped",
-           "TwistWithCovarianceStamped", "Vector3Stamped"]
+__all__ = [
+    "Bool",
+    "Clock",
+    "DiagnosticArray",
+    "Imu",
+    "Odometry",
+    "PointStamped",
+    "TwistStamped",
+    "TwistWithCovarianceStamped",
+    "Vector3Stamped",
+]
 
 
 def to_time(stamp: int) -> Time:
@@ -93,8 +102,17 @@ def _header(msg: Any, stamp: int, frame_id: str) -> Any:
 
 # Simulator side: core values to messages.
 
-def imu_message(stamp: int, frame_id: str, rates: Vector, specific_force: Vector, rate_variance: float,
-                force_variance: float, orientation: Vector | None = None, msg: Imu | None = None) -> Imu:
+
+def imu_message(
+    stamp: int,
+    frame_id: str,
+    rates: Vector,
+    specific_force: Vector,
+    rate_variance: float,
+    force_variance: float,
+    orientation: Vector | None = None,
+    msg: Imu | None = None,
+) -> Imu:
     """REP 145: orientation covariance element 0 = -1 marks the orientation as not provided.
 
     ``msg`` to refill one, here and in every builder below: a publisher's hot path (publish copies
@@ -117,8 +135,15 @@ def imu_message(stamp: int, frame_id: str, rates: Vector, specific_force: Vector
     return msg
 
 
-def velocity_message(stamp: int, frame_id: str, velocity: Vector, rates: Vector, velocity_variance: float,
-                     rate_variance: float, msg: TwistWithCovarianceStamped | None = None) -> TwistWithCovarianceStamped:
+def velocity_message(
+    stamp: int,
+    frame_id: str,
+    velocity: Vector,
+    rates: Vector,
+    velocity_variance: float,
+    rate_variance: float,
+    msg: TwistWithCovarianceStamped | None = None,
+) -> TwistWithCovarianceStamped:
     msg = _header(msg or TwistWithCovarianceStamped(), stamp, frame_id)
     t = msg.twist.twist
     t.linear.x, t.linear.y, t.linear.z = map(float, velocity)
@@ -127,20 +152,23 @@ def velocity_message(stamp: int, frame_id: str, velocity: Vector, rates: Vector,
     return msg
 
 
-def lateral_message(stamp: int, frame_id: str, a_y: float, a_z: float, msg: Vector3Stamped | None = None) \
-        -> Vector3Stamped:
+def lateral_message(
+    stamp: int, frame_id: str, a_y: float, a_z: float, msg: Vector3Stamped | None = None
+) -> Vector3Stamped:
     return vector_message(stamp, frame_id, 0.0, a_y, a_z, msg)
 
 
-def altitude_message(stamp: int, altitude: float, frame_id: str = "map", msg: PointStamped | None = None) \
-        -> PointStamped:
+def altitude_message(
+    stamp: int, altitude: float, frame_id: str = "map", msg: PointStamped | None = None
+) -> PointStamped:
     msg = _header(msg or PointStamped(), stamp, frame_id)
     msg.point.x, msg.point.y, msg.point.z = 0.0, 0.0, float(altitude)
     return msg
 
 
-def truth_state_message(stamp: int, world_frame: str, body_frame: str, truth_row: Vector, quaternion: Vector,
-                        msg: Odometry | None = None) -> Odometry:
+def truth_state_message(
+    stamp: int, world_frame: str, body_frame: str, truth_row: Vector, quaternion: Vector, msg: Odometry | None = None
+) -> Odometry:
     """truth_row: TRUTH_STATES (u v w p q r phi theta psi north east down)."""
     msg = _header(msg or Odometry(), stamp, world_frame)
     msg.child_frame_id = body_frame
@@ -154,8 +182,9 @@ def truth_state_message(stamp: int, world_frame: str, body_frame: str, truth_row
     return msg
 
 
-def vector_message(stamp: int, frame_id: str, x: float, y: float, z: float, msg: Vector3Stamped | None = None) \
-        -> Vector3Stamped:
+def vector_message(
+    stamp: int, frame_id: str, x: float, y: float, z: float, msg: Vector3Stamped | None = None
+) -> Vector3Stamped:
     msg = _header(msg or Vector3Stamped(), stamp, frame_id)
     msg.vector.x, msg.vector.y, msg.vector.z = float(x), float(y), float(z)
     return msg
@@ -182,9 +211,15 @@ def type_name(cls: type) -> str:
     return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
 
 
-def flight_messages(flight: Flight, samples: Sequence[Sample], k: int, frame_id: str = "base_link_frd",
-                    world_frame_id: str = "map_ned", publish_orientation: bool = False,
-                    out: dict[str, Any] | None = None) -> dict[str, Any]:
+def flight_messages(
+    flight: Flight,
+    samples: Sequence[Sample],
+    k: int,
+    frame_id: str = "base_link_frd",
+    world_frame_id: str = "map_ned",
+    publish_orientation: bool = False,
+    out: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Sample k of a simulated flight as {topic: message}, for FLIGHT_TOPICS; ``out``: the
     messages of an earlier call, to refill (the simulator's hot path).
 
@@ -197,22 +232,39 @@ def flight_messages(flight: Flight, samples: Sequence[Sample], k: int, frame_id:
     quaternion = quaternion_from_euler(*truth[6:9])
     a_y, a_z = f.measured_lateral[k]
     return {
-        topics.IMU: imu_message(stamp, frame_id, sample.measured[3:], f.measured_specific_force[k],
-                                c.sigma_rate ** 2, c.sigma_specific_force ** 2,
-                                quaternion if publish_orientation else None, out.get(topics.IMU)),
-        topics.VELOCITY: velocity_message(stamp, frame_id, sample.measured[:3], sample.measured[3:],
-                                          c.sigma_velocity ** 2, c.sigma_rate ** 2, out.get(topics.VELOCITY)),
+        topics.IMU: imu_message(
+            stamp,
+            frame_id,
+            sample.measured[3:],
+            f.measured_specific_force[k],
+            c.sigma_rate**2,
+            c.sigma_specific_force**2,
+            quaternion if publish_orientation else None,
+            out.get(topics.IMU),
+        ),
+        topics.VELOCITY: velocity_message(
+            stamp,
+            frame_id,
+            sample.measured[:3],
+            sample.measured[3:],
+            c.sigma_velocity**2,
+            c.sigma_rate**2,
+            out.get(topics.VELOCITY),
+        ),
         topics.LATERAL_ACCELERATION: lateral_message(stamp, frame_id, a_y, a_z, out.get(topics.LATERAL_ACCELERATION)),
         topics.ALTITUDE: altitude_message(stamp, sample.altitude, msg=out.get(topics.ALTITUDE)),
-        topics.TRUTH_STATE: truth_state_message(stamp, world_frame_id, frame_id, truth, quaternion,
-                                                out.get(topics.TRUTH_STATE)),
-        topics.TRUTH_COEFFICIENTS: vector_message(stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha,
-                                                  out.get(topics.TRUTH_COEFFICIENTS)),
+        topics.TRUTH_STATE: truth_state_message(
+            stamp, world_frame_id, frame_id, truth, quaternion, out.get(topics.TRUTH_STATE)
+        ),
+        topics.TRUTH_COEFFICIENTS: vector_message(
+            stamp, frame_id, c.aero.cl, c.aero.cm_alpha, c.aero.cn_alpha, out.get(topics.TRUTH_COEFFICIENTS)
+        ),
     }
 
 
 # Estimator side: messages to core values. Each returns (stamp, values, variances, extras), the
 # extras being keyword arguments of SampleAssembler.add.
+
 
 def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float]:
     """3-2-1 roll phi and pitch theta of a body FRD attitude relative to NED (quaternion_from_euler's inverse)."""
@@ -232,8 +284,12 @@ def rates_from_imu(msg: Imu) -> Values:
     ca = msg.linear_acceleration_covariance
     o = msg.orientation
     attitude = None if msg.orientation_covariance[0] == -1.0 else euler_from_quaternion(o.x, o.y, o.z, o.w)
-    return (from_time(msg.header.stamp), (w.x, w.y, w.z), (c[0], c[4], c[8], ca[0], ca[4], ca[8]),
-            {"specific_force": (a.x, a.y, a.z), "attitude": attitude})
+    return (
+        from_time(msg.header.stamp),
+        (w.x, w.y, w.z),
+        (c[0], c[4], c[8], ca[0], ca[4], ca[8]),
+        {"specific_force": (a.x, a.y, a.z), "attitude": attitude},
+    )
 
 
 def velocity_from_twist(msg: TwistWithCovarianceStamped | Odometry) -> Values:
@@ -248,7 +304,6 @@ def velocity_from_twist_stamped(msg: TwistStamped) -> Values:
     """No covariance in the message: the variances are 'unknown' (0), so the parameters' hold."""
     v = msg.twist.linear
     return from_time(msg.header.stamp), (v.x, v.y, v.z), (0.0, 0.0, 0.0), {}
-
 
 
 def velocity_as(kind: type, msg: TwistWithCovarianceStamped, world_frame_id: str = "map_ned", out: Any = None) -> Any:
@@ -282,7 +337,8 @@ def altitude_from_point(msg: PointStamped) -> Values:
 VELOCITY_TYPES: dict[str, tuple[type, Converter]] = {
     "TwistWithCovarianceStamped": (TwistWithCovarianceStamped, velocity_from_twist),
     "TwistStamped": (TwistStamped, velocity_from_twist_stamped),
-    "Odometry": (Odometry, velocity_from_twist)}
+    "Odometry": (Odometry, velocity_from_twist),
+}
 
 
 def accepted(name: str) -> dict[str, tuple[type, Converter]]:
@@ -304,8 +360,14 @@ INPUTS: dict[str, tuple[str, type, Converter]] = {
 
 # Estimator outputs.
 
-def state_message(stamp: int, frame_id: str, state: Vector, covariance6: Sequence[float],
-                  msg: TwistWithCovarianceStamped | None = None) -> TwistWithCovarianceStamped:
+
+def state_message(
+    stamp: int,
+    frame_id: str,
+    state: Vector,
+    covariance6: Sequence[float],
+    msg: TwistWithCovarianceStamped | None = None,
+) -> TwistWithCovarianceStamped:
     """Estimated u v w p q r with their 6x6 covariance (36 floats, row-major); ``msg`` to refill."""
     msg = _header(msg or TwistWithCovarianceStamped(), stamp, frame_id)
     t = msg.twist.twist
@@ -314,7 +376,7 @@ def state_message(stamp: int, frame_id: str, state: Vector, covariance6: Sequenc
     return msg
 
 
-RATIO_AXES = ("cx", "cl", "cm_alpha")      # estimate/ratios' x y z
+RATIO_AXES = ("cx", "cl", "cm_alpha")  # estimate/ratios' x y z
 
 
 def ratio_vectors(e: Estimate) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -339,14 +401,15 @@ def parameter_fields(names: Sequence[str]) -> list[tuple[str, ...]]:
     for name in names:
         ratio = () if name in BIASES else ((name, "ratio"), (name, "ratio", "sigma"))
         fields += [(name,), (name, "sigma"), (name, "prior", "sigma"), *ratio, (name, "identified")]
-    return fields + [("corr", a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    return fields + [("corr", a, b) for i, a in enumerate(names) for b in names[i + 1 :]]
 
 
 def parameter_values(e: Estimate) -> list[Any]:
     """The values of ``parameter_fields(e.names)`` of an Estimate, in that order (identified: a bool)."""
     values = []
-    for name, v, s, s0, r, rs, ok in zip(e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas,
-                                         e.identified):
+    for name, v, s, s0, r, rs, ok in zip(
+        e.names, e.values, e.sigmas, e.prior_sigmas, e.ratios, e.ratio_sigmas, e.identified
+    ):
         values += [v, s, s0, *(() if name in BIASES else (r, rs)), ok]
     n, corr = len(e.names), e.correlation.tolist()
     return values + [corr[i][j] for i in range(n) for j in range(i + 1, n)]
@@ -357,19 +420,33 @@ def parameter_items(e: Estimate) -> list[tuple[str, Any]]:
     after their names; identification in words."""
     return [("parameters", ", ".join(e.names))] + [
         (" ".join(f), identification(v) if f[-1] == "identified" else v)
-        for f, v in zip(parameter_fields(e.names), parameter_values(e))]
+        for f, v in zip(parameter_fields(e.names), parameter_values(e))
+    ]
 
 
-INPUTS_STATUS = ": inputs"    # the name's end of an estimator's inputs status (beside its filter's)
+INPUTS_STATUS = ": inputs"  # the name's end of an estimator's inputs status (beside its filter's)
 
 
-def diagnostics_message(stamp: int, name: str, hardware_id: str, level: int, message: str,
-                        values: Iterable[tuple[str, Any]],
-                        more: Iterable[tuple[str, int, str, Iterable[tuple[str, Any]]]] = ()) -> DiagnosticArray:
+def diagnostics_message(
+    stamp: int,
+    name: str,
+    hardware_id: str,
+    level: int,
+    message: str,
+    values: Iterable[tuple[str, Any]],
+    more: Iterable[tuple[str, int, str, Iterable[tuple[str, Any]]]] = (),
+) -> DiagnosticArray:
     """A DiagnosticArray of one status, and of ``more`` (name, level, message, values) of the same hardware."""
-    statuses = [DiagnosticStatus(level=bytes([lv]), name=n, message=m, hardware_id=hardware_id,
-                                 values=[KeyValue(key=k, value=str(v)) for k, v in vals])
-                for n, lv, m, vals in [(name, level, message, values), *more]]
+    statuses = [
+        DiagnosticStatus(
+            level=bytes([lv]),
+            name=n,
+            message=m,
+            hardware_id=hardware_id,
+            values=[KeyValue(key=k, value=str(v)) for k, v in vals],
+        )
+        for n, lv, m, vals in [(name, level, message, values), *more]
+    ]
     msg = DiagnosticArray(status=statuses)
     msg.header.stamp = to_time(stamp)
     return msg

@@ -18,7 +18,7 @@ LATERAL_ACCELERATION = "lateral_acceleration"
 ALTITUDE = "altitude"
 TRUTH_STATE = "truth/state"
 TRUTH_COEFFICIENTS = "truth/coefficients"
-TRUTH = (TRUTH_STATE, TRUTH_COEFFICIENTS)    # for evaluation, not the estimator
+TRUTH = (TRUTH_STATE, TRUTH_COEFFICIENTS)  # for evaluation, not the estimator
 
 # The estimator's outputs.
 STATE = "estimate/state"

@@ -22,14 +22,15 @@ import heapq
 import math
 import sys
 
-from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.clock import Clock as RclClock
+from rclpy.clock import ClockType
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from ..bag.messages import decode_light
 from ..bag.errors import BagError
+from ..bag.messages import decode_light
 from ..core.assembler import ACCEPTED, HELD, RESET, STAMP, SampleAssembler, read_assembler
 from ..core.case import read_estimator, read_node_settings
 from ..core.convergence import CONVERGES_ON
@@ -37,8 +38,8 @@ from ..core.errors import FAILURES
 from ..core.estimator import Estimator, required_inputs
 from ..core.health import ERROR, STALE, Health, converged_message, inputs_status, verdict
 from ..messages import convert, topics
-from .run import create_output, drain, run_node
 from .parameters import declare_from_files, validating_callback
+from .run import create_output, drain, run_node
 
 FILES = ("table1.yaml", "estimator.yaml")
 OWNED = ("known.", "estimator.", "estimator_node.")
@@ -62,15 +63,17 @@ class EstimatorNode(Node):
         reliability = ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
         qos_in = QoSProfile(depth=s.qos_depth, reliability=reliability)
         # Outputs keep their history for late joiners (a recorder or monitor started after us).
-        qos_out = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        qos_out = QoSProfile(
+            depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
+        latched = QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
         self.assembler = None
         self._rejected_logged = 0
-        self._stamps_logged = 0     # inputs dropped 'stamp' already warned about
+        self._stamps_logged = 0  # inputs dropped 'stamp' already warned about
         self.start_filter()
-        self.inputs, self.input_types = {}, {}   # by input name: its subscription; (topic, type, converter)
+        self.inputs, self.input_types = {}, {}  # by input name: its subscription; (topic, type, converter)
         for name in self.assembler.required:
             topic, kind, to_values = convert.INPUTS[name]
             if name == "velocity":
@@ -87,31 +90,33 @@ class EstimatorNode(Node):
         self.pub_ratio_sigmas = pub(convert.Vector3Stamped, topics.RATIO_SIGMAS, qos_out)
         self.pub_converged = pub(convert.Bool, topics.CONVERGED, latched)
         self.pub_diagnostics = pub(convert.DiagnosticArray, topics.DIAGNOSTICS, latched)  # the latest, for late joiners
-        self._out = {"state": convert.TwistWithCovarianceStamped(),
-                     **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")}}
+        self._out = {
+            "state": convert.TwistWithCovarianceStamped(),
+            **{k: convert.Vector3Stamped() for k in ("c", "cs", "r", "rs")},
+        }
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.add_on_set_parameters_callback(
-            validating_callback(lambda: self.params, self._validate, self._accept))
+        self.add_on_set_parameters_callback(validating_callback(lambda: self.params, self._validate, self._accept))
         self.pending_change = False
         self.errors = 0
-        self.starts = 0                   # samples that started a filter (every other one handed out
-                                          # gives an estimate, is rejected, or failed: errors)
+        self.starts = 0  # samples that started a filter (every other one handed out
+        # gives an estimate, is rejected, or failed: errors)
         self.converged_sent = None
         self._publish_converged(False)
         # The timer and liveness run on the steady clock: under sim time the node clock stops with
         # the replay, and a stopped replay must still turn stale and keep /diagnostics coming.
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
-        self.last_sample_steady = None    # steady clock, ns: when the inputs count as stale
-        self.undecodable = 0              # input messages whose bytes did not decode
-        self.inputs_taken = 0             # inputs handed to the assembler, and that count at the
-        self._inputs_at_tick = 0          # last timer tick: data still flowing?
+        self.last_sample_steady = None  # steady clock, ns: when the inputs count as stale
+        self.undecodable = 0  # input messages whose bytes did not decode
+        self.inputs_taken = 0  # inputs handed to the assembler, and that count at the
+        self._inputs_at_tick = 0  # last timer tick: data still flowing?
         self._quiet_ticks = 0
-        self.last_diagnostics = None      # steady clock, ns
+        self.last_diagnostics = None  # steady clock, ns
         self.last_level = None
         self.timer = None
         self._start_timer(s.timer_period)
-        self.get_logger().info(f"{self.cfg.model} model, inputs: "
-                               f"{', '.join(convert.INPUTS[n][0] for n in self.assembler.required)}")
+        self.get_logger().info(
+            f"{self.cfg.model} model, inputs: {', '.join(convert.INPUTS[n][0] for n in self.assembler.required)}"
+        )
 
     def _start_timer(self, period):
         """The filter runs in the timer callback, on the steady clock whatever the node's clock.
@@ -137,7 +142,7 @@ class EstimatorNode(Node):
         self.estimator = Estimator(self.cfg)
         if previous is not None:
             self.estimator.rejected = previous.rejected
-            self.estimator.last_rejection = previous.last_rejection   # what the count's warning names
+            self.estimator.last_rejection = previous.last_rejection  # what the count's warning names
         self.health = Health()
         self.estimate = None
         if not keep_inputs:
@@ -176,8 +181,9 @@ class EstimatorNode(Node):
         if self.settings.reset_keeps_parameters and not self.pending_change and self.cfg.form == "flight":
             self._new_assembler()
             self.estimator.reset_states()
-            self.get_logger().info("filter reset (~/reset): the states restart from the next sample, "
-                                   "the parameters keep their estimates")
+            self.get_logger().info(
+                "filter reset (~/reset): the states restart from the next sample, the parameters keep their estimates"
+            )
             response.success, response.message = True, "states reset, parameters kept"
         else:
             self.reset("~/reset service called")
@@ -185,7 +191,7 @@ class EstimatorNode(Node):
         return response
 
     def _validate(self, proposed):
-        read_all(proposed)       # read-only parameters (the table's): rclpy refuses them before this
+        read_all(proposed)  # read-only parameters (the table's): rclpy refuses them before this
 
     def _accept(self, proposed):
         old = self.params
@@ -213,9 +219,10 @@ class EstimatorNode(Node):
             for n, sub in self.inputs.items():
                 queue = [(i["received_timestamp"], d, n) for d, i in drain(sub)]
                 queues.append([(-1, data, n)] + queue if n == name else queue)
-            debug = self._debug       # asked once a callback, not once a message
+            debug = self._debug  # asked once a callback, not once a message
             for _, d, n in heapq.merge(*queues, key=_first):
                 self._take(n, d, debug)
+
         return callback
 
     def _take(self, name, data, debug=False):
@@ -227,37 +234,45 @@ class EstimatorNode(Node):
             stamp, vals, variances, extras = to_values(decode_light(type_name, data))
         except BagError as error:
             self.undecodable += 1
-            self.get_logger().error(f"dropped a message on '{topic}' that does not decode: {error}",
-                                    throttle_duration_sec=1.0)
+            self.get_logger().error(
+                f"dropped a message on '{topic}' that does not decode: {error}", throttle_duration_sec=1.0
+            )
             return
         assembler = self.assembler
-        last = assembler.last           # the last sample's stamp, for a reset's line
+        last = assembler.last  # the last sample's stamp, for a reset's line
         outcome = assembler.add(name, stamp, vals, variances if self.settings.sigma_from_messages else None, **extras)
         if debug:
-            self.get_logger().debug(f"input '{topic}' stamp {stamp * 1e-9:.6f} s: {outcome}"
-                                    + (" (far from its topic's stream: the topic's next input decides)"
-                                       if outcome == HELD else ""))
+            self.get_logger().debug(
+                f"input '{topic}' stamp {stamp * 1e-9:.6f} s: {outcome}"
+                + (" (far from its topic's stream: the topic's next input decides)" if outcome == HELD else "")
+            )
         self._log_stamp_drops(assembler)
         if outcome == RESET:
-            after = "" if last is None else \
-                f", {(stamp - last) * 1e-9:+.6g} s from the last sample at {last * 1e-9:.6f} s"
+            after = (
+                "" if last is None else f", {(stamp - last) * 1e-9:+.6g} s from the last sample at {last * 1e-9:.6f} s"
+            )
             self.get_logger().info(f"time went back on '{topic}' (stamp {stamp * 1e-9:.6f} s{after}): a new run")
         elif outcome not in (ACCEPTED, HELD):
             self.get_logger().warning(
                 f"dropped {'an' if outcome[0] in 'aeiou' else 'a'} {outcome} message on '{topic}' "
                 f"(stamp {stamp * 1e-9:.6f} s); "
-                f"dropped so far: {self.dropped()}", throttle_duration_sec=1.0)
+                f"dropped so far: {self.dropped()}",
+                throttle_duration_sec=1.0,
+            )
 
     def _log_stamp_drops(self, asm):
         """A throttled warning if ``asm`` dropped inputs as 'stamp' since the last one (at DEBUG, each)."""
         if asm.counts[STAMP] == self._stamps_logged:
             return
         name, stamp, stream = asm.last_outlier
-        where = f"{stamp * 1e-9:.6f} s" + ("" if stream is None else f", {(stamp - stream) * 1e-9:+.6g} s from "
-                                                                    f"its stream at {stream * 1e-9:.6f} s")
+        where = f"{stamp * 1e-9:.6f} s" + (
+            "" if stream is None else f", {(stamp - stream) * 1e-9:+.6g} s from its stream at {stream * 1e-9:.6f} s"
+        )
         self._stamps_logged = asm.counts[STAMP]
-        text = (f"dropped a message on '{self.input_types[name][0]}' stamped {where}: far from its topic's stream "
-                f"and not continued by its next input, one outlier; dropped so far: {self.dropped()}")
+        text = (
+            f"dropped a message on '{self.input_types[name][0]}' stamped {where}: far from its topic's stream "
+            f"and not continued by its next input, one outlier; dropped so far: {self.dropped()}"
+        )
         self.get_logger().warning(text, throttle_duration_sec=1.0)
         if self._debug:
             self.get_logger().debug(text)
@@ -269,8 +284,10 @@ class EstimatorNode(Node):
 
     def dropped(self):
         c = self.assembler.counts
-        return {**{k: c[k] for k in ("nonfinite", "old", "duplicate", "stamp", "incomplete")},
-                "undecodable": self.undecodable}
+        return {
+            **{k: c[k] for k in ("nonfinite", "old", "duplicate", "stamp", "incomplete")},
+            "undecodable": self.undecodable,
+        }
 
     # The filter, in the timer callback.
 
@@ -291,7 +308,7 @@ class EstimatorNode(Node):
             # The samples up to the next reset, many a kernel call (Estimator.run); a failed step
             # resets the filter, and the samples after it go on into the new one.
             first, estimator = i, self.estimator
-            seen = (0, estimator.jumps)         # DEBUG: samples consumed and jumps, logged so far
+            seen = (0, estimator.jumps)  # DEBUG: samples consumed and jumps, logged so far
             try:
                 for estimate in estimator.run(ready[i:end]):
                     used = True
@@ -306,7 +323,7 @@ class EstimatorNode(Node):
                 if debug:
                     self._debug_samples(ready[first:end], seen, estimator)
                 used |= end > i
-                i = end          # every sample consumed, the rejected ones too
+                i = end  # every sample consumed, the rejected ones too
             except FAILURES as error:
                 i = first + estimator.consumed
                 self.errors += 1
@@ -316,8 +333,10 @@ class EstimatorNode(Node):
         rejected = sum(self.estimator.rejected.values())
         if rejected > self._rejected_logged:
             self._rejected_logged = rejected
-            self.get_logger().warning(f"{self.estimator.last_rejection}; rejected so far: "
-                                      f"{self.estimator.rejected}", throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                f"{self.estimator.last_rejection}; rejected so far: {self.estimator.rejected}",
+                throttle_duration_sec=1.0,
+            )
         now = self.steady_ns()
         if used:
             self.last_sample_steady = now
@@ -334,11 +353,19 @@ class EstimatorNode(Node):
         if estimate is None:
             logger.debug(f"sample {samples[used].stamp * 1e-9:.6f} s used: the filter's first")
         elif estimate is not False:
-            jumped = (f"; the state jumped (beyond the gate twice in a row): the states restarted from "
-                      f"this sample, {estimator.jumps} jumps so far") if estimator.jumps != jumps else ""
-            logger.debug(f"sample {estimate.stamp * 1e-9:.6f} s used: NIS {estimate.nis:.3g} ({estimate.nis_dof} "
-                         f"dof), windowed mean {estimate.nis_mean:.3g} (limit {estimate.nis_limit:.3g}), "
-                         f"{'converged' if estimate.converged else 'not converged'}{jumped}")
+            jumped = (
+                (
+                    f"; the state jumped (beyond the gate twice in a row): the states restarted from "
+                    f"this sample, {estimator.jumps} jumps so far"
+                )
+                if estimator.jumps != jumps
+                else ""
+            )
+            logger.debug(
+                f"sample {estimate.stamp * 1e-9:.6f} s used: NIS {estimate.nis:.3g} ({estimate.nis_dof} "
+                f"dof), windowed mean {estimate.nis_mean:.3g} (limit {estimate.nis_limit:.3g}), "
+                f"{'converged' if estimate.converged else 'not converged'}{jumped}"
+            )
         return estimator.consumed, estimator.jumps
 
     def steady_ns(self):
@@ -359,11 +386,15 @@ class EstimatorNode(Node):
         self.pub_ratio_sigmas.publish(convert.vector_message(e.stamp, frame, *ratio_sigmas, out["rs"]))
         if e.converged and not self.converged_sent:
             estimates = ", ".join(
-                f"{n} = {v:.6g} +- {sd:.2g}" + ("" if math.isnan(r) else f" (ratio {r:.6g})")
+                f"{n} = {v:.6g} +- {sd:.2g}"
+                + ("" if math.isnan(r) else f" (ratio {r:.6g})")
                 + ("" if ok else " (not identified)")
-                for n, v, sd, r, ok in zip(e.names, e.values, e.sigmas, e.ratios, e.identified))
-            self.get_logger().info(f"{converged_message(e)} at Tf = {self.estimator.tf:.3f} s "
-                                   f"(k = {self.estimator.monitor.first}): {estimates}")
+                for n, v, sd, r, ok in zip(e.names, e.values, e.sigmas, e.ratios, e.identified)
+            )
+            self.get_logger().info(
+                f"{converged_message(e)} at Tf = {self.estimator.tf:.3f} s "
+                f"(k = {self.estimator.monitor.first}): {estimates}"
+            )
         elif self.converged_sent and not e.converged:
             self.get_logger().warning(f"no longer converged at t = {e.t:.3f} s: {self.status()[1]}")
         self._publish_converged(e.converged)
@@ -379,8 +410,7 @@ class EstimatorNode(Node):
         level, message = self.status()
         inputs = inputs_status(self.inputs_stale(steady), self.settings.stale_timeout)
         levels = (level, inputs[0])
-        due = self.last_diagnostics is None or \
-            steady - self.last_diagnostics >= self.settings.diagnostics_period * 1e9
+        due = self.last_diagnostics is None or steady - self.last_diagnostics >= self.settings.diagnostics_period * 1e9
         last = self.last_level or (None, None)
         if level != last[0]:
             if level == ERROR:
@@ -412,8 +442,9 @@ class EstimatorNode(Node):
     def inputs_stale(self, steady):
         """No complete sample for ``stale_timeout`` of wall time (``steady``: the steady clock now,
         ns) after the first one."""
-        return self.last_sample_steady is not None and \
-            steady - self.last_sample_steady > self.settings.stale_timeout * 1e9
+        return (
+            self.last_sample_steady is not None and steady - self.last_sample_steady > self.settings.stale_timeout * 1e9
+        )
 
     def status(self):
         """(level, message) of the filter; OK, converged, says what it covers and what is identified."""
@@ -424,25 +455,44 @@ class EstimatorNode(Node):
         inputs' own (STALE once no complete sample arrives)."""
         e, mon = self.estimate, self.estimator.monitor
         counts = self.assembler.counts
-        items = [("model", self.cfg.model), ("samples used", counts["samples"]),
-                 *((f"dropped {k}", v) for k, v in self.dropped().items()),
-                 *((f"rejected {k}", v) for k, v in self.estimator.rejected.items()),
-                 ("resets", counts["resets"]), ("filter starts", self.starts), ("failed steps", self.errors),
-                 ("state jumps", self.estimator.jumps),
-                 ("parameter change pending reset", self.pending_change)]
+        items = [
+            ("model", self.cfg.model),
+            ("samples used", counts["samples"]),
+            *((f"dropped {k}", v) for k, v in self.dropped().items()),
+            *((f"rejected {k}", v) for k, v in self.estimator.rejected.items()),
+            ("resets", counts["resets"]),
+            ("filter starts", self.starts),
+            ("failed steps", self.errors),
+            ("state jumps", self.estimator.jumps),
+            ("parameter change pending reset", self.pending_change),
+        ]
         if e is not None:
             tf = self.estimator.tf
-            items += [*convert.parameter_items(e),
-                      ("eps cm_alpha", e.eps[1]), ("convergence index", e.convergence_index),
-                      ("converged", e.converged), ("converged covers", ", ".join(CONVERGES_ON)),
-                      ("k", mon.first if mon.first else ""),
-                      ("Tf s", "" if tf is None else f"{tf:.6f}"), ("nis mean", self.health.nis_mean),
-                      ("nis limit", e.nis_limit), ("consistent", e.consistent), ("cm_alpha updated", e.excited),
-                      ("t s", e.t), ("stamp ns", e.stamp)]
+            items += [
+                *convert.parameter_items(e),
+                ("eps cm_alpha", e.eps[1]),
+                ("convergence index", e.convergence_index),
+                ("converged", e.converged),
+                ("converged covers", ", ".join(CONVERGES_ON)),
+                ("k", mon.first if mon.first else ""),
+                ("Tf s", "" if tf is None else f"{tf:.6f}"),
+                ("nis mean", self.health.nis_mean),
+                ("nis limit", e.nis_limit),
+                ("consistent", e.consistent),
+                ("cm_alpha updated", e.excited),
+                ("t s", e.t),
+                ("stamp ns", e.stamp),
+            ]
         name, hardware = self.get_name(), self.get_fully_qualified_name()
-        return convert.diagnostics_message(now.nanoseconds, f"{name}: aerodynamic estimator", hardware, level,
-                                           message, items,
-                                           more=[(f"{name}: inputs", *inputs, [("stale timeout s", self.settings.stale_timeout)])])
+        return convert.diagnostics_message(
+            now.nanoseconds,
+            f"{name}: aerodynamic estimator",
+            hardware,
+            level,
+            message,
+            items,
+            more=[(f"{name}: inputs", *inputs, [("stale timeout s", self.settings.stale_timeout)])],
+        )
 
 
 def main(args=None):

@@ -9,6 +9,7 @@ a file. Everything talks over DDS on this machine only.
 """
 
 import argparse
+import itertools
 import json
 import os
 import signal
@@ -23,17 +24,26 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.case import read_case, read_estimator
-from ..core.parameters import MODELS
 from ..core.estimator import required_inputs
 from ..core.paper import REFERENCE_TABLE2
+from ..core.parameters import MODELS
 from ..core.params import ParameterError, load_params
-from ..executables import (deferred_signals, find_executable, handle_signals, hold_signals, interrupted,
-                           interruption, plain, received, say)
-from ..share import config_dir
+from ..executables import (
+    deferred_signals,
+    find_executable,
+    handle_signals,
+    hold_signals,
+    interrupted,
+    interruption,
+    plain,
+    received,
+    say,
+)
 from ..messages import convert, topics
+from ..share import config_dir
 from .run import new_executor, release, split_ros_args
 
-STALL = 3.0        # s without a new estimate, once the simulator is done: give up
+STALL = 3.0  # s without a new estimate, once the simulator is done: give up
 
 
 class Watcher(Node):
@@ -41,23 +51,33 @@ class Watcher(Node):
 
     def __init__(self):
         super().__init__("flight_watcher")
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)   # the estimators' history too
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        qos = QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )  # the estimators' history too
+        latched = QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
         self.coefficients = {m: [] for m in MODELS}
-        self.converged = {m: False for m in MODELS}
+        self.converged = dict.fromkeys(MODELS, False)
         self.diagnostics = {}
         for m in MODELS:
-            self.create_subscription(convert.Vector3Stamped, f"/{m}/{topics.COEFFICIENTS}",
-                                     lambda msg, m=m: self._on_estimate(m, msg), qos)
-            self.create_subscription(convert.Bool, f"/{m}/{topics.CONVERGED}",
-                                     lambda msg, m=m: self.converged.__setitem__(m, msg.data), latched)
+            self.create_subscription(
+                convert.Vector3Stamped, f"/{m}/{topics.COEFFICIENTS}", lambda msg, m=m: self._on_estimate(m, msg), qos
+            )
+            self.create_subscription(
+                convert.Bool,
+                f"/{m}/{topics.CONVERGED}",
+                lambda msg, m=m: self.converged.__setitem__(m, msg.data),
+                latched,
+            )
         # One reader for both estimators' latched diagnostics: deep enough that one writer's
         # message never pushes the other's out before it is taken.
-        self.create_subscription(convert.DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.create_subscription(
+            convert.DiagnosticArray,
+            topics.DIAGNOSTICS,
+            self._on_diagnostics,
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+        )
 
     def _on_estimate(self, model, msg):
         self.coefficients[model].append((convert.from_time(msg.header.stamp), msg.vector.x, msg.vector.y))
@@ -68,20 +88,26 @@ class Watcher(Node):
                 continue
             model = status.name.split(":")[0].replace("estimator_", "")
             self.diagnostics[model] = {kv.key: kv.value for kv in status.values} | {
-                "level": status.level[0], "message": status.message}
+                "level": status.level[0],
+                "message": status.message,
+            }
 
     def settle(self, executor, quiet=0.3, patience=10.0):
         """Spin ``quiet`` s for the latched flags and diagnostics, longer (up to ``patience``) until
         every estimator's diagnostics are those of its last estimate (their ``stamp ns``): an
         earlier one may say a parameter is not yet identified. Discovery can be slow on a loaded
         machine."""
+
         def complete(m):
             d = self.diagnostics.get(m)
-            return (d is not None and bool(self.coefficients[m])
-                    and d.get("stamp ns") == str(self.coefficients[m][-1][0]))
+            return (
+                d is not None and bool(self.coefficients[m]) and d.get("stamp ns") == str(self.coefficients[m][-1][0])
+            )
+
         start = time.monotonic()
         while time.monotonic() - start < quiet or (
-                not all(complete(m) for m in MODELS) and time.monotonic() - start < patience):
+            not all(complete(m) for m in MODELS) and time.monotonic() - start < patience
+        ):
             executor.spin_once(timeout_sec=0.05)
 
     def subscribed(self):
@@ -90,17 +116,30 @@ class Watcher(Node):
     def result(self, model):
         series, diag = self.coefficients[model], self.diagnostics.get(model, {})
         tf = float(diag["Tf s"]) if diag.get("Tf s") else None
-        out = {"model": model, "samples": len(series), "converged": self.converged[model], "Tf_s": tf,
-               "k": int(diag["k"]) if diag.get("k") else None,
-               "dropped": {k[8:]: int(v) for k, v in diag.items() if k.startswith("dropped ")},
-               "diagnostics": diag.get("message"),
-               "diagnostics_stamp_ns": int(diag["stamp ns"]) if diag.get("stamp ns") else None}
+        out = {
+            "model": model,
+            "samples": len(series),
+            "converged": self.converged[model],
+            "Tf_s": tf,
+            "k": int(diag["k"]) if diag.get("k") else None,
+            "dropped": {k[8:]: int(v) for k, v in diag.items() if k.startswith("dropped ")},
+            "diagnostics": diag.get("message"),
+            "diagnostics_stamp_ns": int(diag["stamp ns"]) if diag.get("stamp ns") else None,
+        }
         if series:
             t0 = series[0][0]
             final = series[-1]
-            out |= {"Cl_final": final[1], "Cma_final": final[2], "first_stamp_ns": t0, "last_stamp_ns": final[0],
-                    "gaps_s": [round((b[0] - a[0]) * 1e-9, 6) for a, b in zip(series, series[1:])
-                               if b[0] - a[0] > 1.5 * (series[1][0] - series[0][0])]}
+            out |= {
+                "Cl_final": final[1],
+                "Cma_final": final[2],
+                "first_stamp_ns": t0,
+                "last_stamp_ns": final[0],
+                "gaps_s": [
+                    round((b[0] - a[0]) * 1e-9, 6)
+                    for a, b in itertools.pairwise(series)
+                    if b[0] - a[0] > 1.5 * (series[1][0] - series[0][0])
+                ],
+            }
             if tf is not None:
                 dt = (series[1][0] - t0) if len(series) > 1 else 0
                 at = min(series, key=lambda s: abs((s[0] - t0 + dt) * 1e-9 - tf))
@@ -138,8 +177,9 @@ def write_json(path, data):
 
 
 def start(name, args, env):
-    return subprocess.Popen([find_executable(name), "--ros-args", *args], env=env,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+    return subprocess.Popen(
+        [find_executable(name), "--ros-args", *args], env=env, stdin=subprocess.DEVNULL, start_new_session=True
+    )
 
 
 def stop(procs, timeout=5.0):
@@ -158,18 +198,22 @@ def stop(procs, timeout=5.0):
 
 
 def report(results, truth, form):
-    lines = [f"Table 1 flight through the nodes (simulator -> estimators over DDS), the {form} form of the filter;",
-             "the paper's columns are its Table 2, group 1 (its form and rule: 'reentry-estimator paper'):",
-             f"{'model':<7} {'Tf s':>5} {'k':>4} | {'paper':>5} {'k':>3} | {'Cm_alpha':>9} {'/ true':>7}"
-             f" {'Cl':>10} | {'paper':>7} | {'final Cma':>9}  diagnostics"]
+    lines = [
+        f"Table 1 flight through the nodes (simulator -> estimators over DDS), the {form} form of the filter;",
+        "the paper's columns are its Table 2, group 1 (its form and rule: 'reentry-estimator paper'):",
+        f"{'model':<7} {'Tf s':>5} {'k':>4} | {'paper':>5} {'k':>3} | {'Cm_alpha':>9} {'/ true':>7}"
+        f" {'Cl':>10} | {'paper':>7} | {'final Cma':>9}  diagnostics",
+    ]
     for r in results:
         ref = REFERENCE_TABLE2[1][r["model"]]
         tf = "never" if r["Tf_s"] is None else f"{r['Tf_s']:.2f}"
         cma = r.get("Cma_at_convergence", r.get("Cma_final", float("nan")))
         cl = r.get("Cl_at_convergence", r.get("Cl_final", float("nan")))
-        lines.append(f"{r['model']:<7} {tf:>5} {r['k'] or '-':>4} | {ref[0][0]:>5.2f} {ref[1][0]:>3} |"
-                     f" {cma:>9.4f} {cma / truth[1]:>7.4f} {cl:>10.2e} | {ref[4]:>7.3f} |"
-                     f" {r.get('Cma_final', float('nan')):>9.4f}  {r['diagnostics']}")
+        lines.append(
+            f"{r['model']:<7} {tf:>5} {r['k'] or '-':>4} | {ref[0][0]:>5.2f} {ref[1][0]:>3} |"
+            f" {cma:>9.4f} {cma / truth[1]:>7.4f} {cl:>10.2e} | {ref[4]:>7.3f} |"
+            f" {r.get('Cma_final', float('nan')):>9.4f}  {r['diagnostics']}"
+        )
     lines.append(f"truth: Cl = {truth[0]}, Cm_alpha = {truth[1]}, CN_alpha = {truth[2]}")
     return "\n".join(lines)
 
@@ -182,34 +226,38 @@ def main(argv=None):
     own, ros = split_ros_args(argv)
     parser = argparse.ArgumentParser(prog="flight", description=plain(__doc__.splitlines()[0]))
     parser.add_argument("--rate-factor", type=float, default=1.0, help="1: real time; 0: unpaced")
-    parser.add_argument("--params-file", action="append", default=[],
-                        help="extra params file for all three nodes (repeatable)")
-    parser.add_argument("--json", metavar="FILE",
-                        help="write the results to this file (its folder must exist; checked before the flight)")
+    parser.add_argument(
+        "--params-file", action="append", default=[], help="extra params file for all three nodes (repeatable)"
+    )
+    parser.add_argument(
+        "--json",
+        metavar="FILE",
+        help="write the results to this file (its folder must exist; checked before the flight)",
+    )
     parser.add_argument("--timeout", type=float, default=60.0, help="give up after this many seconds")
     procs, graph, signum = [], [], None
     try:
         args = parser.parse_args(own[1:])
         problem = args.json and json_problem(args.json)
-        if problem:                              # before the flight, not after it
+        if problem:  # before the flight, not after it
             say(f"flight: error: --json {args.json}: {problem}")
             code = 2
         else:
             code = fly(args, own[:1] + ros, procs, graph)
     except KeyboardInterrupt as error:
         signum = interruption(error)
-    except ParameterError as error:              # a params file that cannot be read or used
+    except ParameterError as error:  # a params file that cannot be read or used
         say(f"flight: error: {error}")
         code = 2
     except Exception:
         if not received:
             raise
-        signum = received[0]                     # rclpy shut the context down under a call
+        signum = received[0]  # rclpy shut the context down under a call
     finally:
-        hold_signals()                           # the children must be stopped, whatever comes
+        hold_signals()  # the children must be stopped, whatever comes
         stop(procs)
-        release(graph)                           # the executor, then the watcher
-    if signum or received:                       # the last line, after the children's
+        release(graph)  # the executor, then the watcher
+    if signum or received:  # the last line, after the children's
         return interrupted("flight", signum or received[0])
     return code
 
@@ -223,26 +271,53 @@ def fly(args, rcl_args, procs, graph):
     subscriptions = sum(len(required_inputs(replace(cfg, model=m))) for m in MODELS)
     env = dict(os.environ)
     files = [a for f in args.params_file for a in ("--params-file", f)]
-    remaps = [a for t, _, _ in convert.INPUTS.values() for a in ("-r", f"{t}:=/{t}")]   # each estimator reads /imu, ...
+    remaps = [a for t, _, _ in convert.INPUTS.values() for a in ("-r", f"{t}:=/{t}")]  # each estimator reads /imu, ...
     rclpy.init(args=rcl_args)
-    watcher = Watcher.__new__(Watcher)           # recorded before it is built: destroyed if cut short
+    watcher = Watcher.__new__(Watcher)  # recorded before it is built: destroyed if cut short
     graph.append(watcher)
     watcher.__init__()
     executor = new_executor(graph)
     executor.add_node(watcher)
     for m in MODELS:
-        with deferred_signals():                 # never a child started but not in procs
-            procs.append(start("estimator", [*files, "-r", f"__node:=estimator_{m}", "-r", f"__ns:=/{m}",
-                                             *remaps, "-p", f"estimator.model:={m}", "-p", "use_sim_time:=true"],
-                               env))
+        with deferred_signals():  # never a child started but not in procs
+            procs.append(
+                start(
+                    "estimator",
+                    [
+                        *files,
+                        "-r",
+                        f"__node:=estimator_{m}",
+                        "-r",
+                        f"__ns:=/{m}",
+                        *remaps,
+                        "-p",
+                        f"estimator.model:={m}",
+                        "-p",
+                        "use_sim_time:=true",
+                    ],
+                    env,
+                )
+            )
     deadline = time.monotonic() + args.timeout
-    while not watcher.subscribed() and time.monotonic() < deadline:   # hear the estimators first
+    while not watcher.subscribed() and time.monotonic() < deadline:  # hear the estimators first
         executor.spin_once(timeout_sec=0.05)
     with deferred_signals():
-        procs.append(start("simulator", [*files, "-p", f"simulator.rate_factor:={args.rate_factor}",
-                                         "-p", f"simulator.wait_for_subscribers:={subscriptions}",
-                                         "-p", "simulator.start_delay:=0.5"], env))
-    expected = round(case.duration / case.dt)      # one estimate per sample interval
+        procs.append(
+            start(
+                "simulator",
+                [
+                    *files,
+                    "-p",
+                    f"simulator.rate_factor:={args.rate_factor}",
+                    "-p",
+                    f"simulator.wait_for_subscribers:={subscriptions}",
+                    "-p",
+                    "simulator.start_delay:=0.5",
+                ],
+                env,
+            )
+        )
+    expected = round(case.duration / case.dt)  # one estimate per sample interval
     progress, last_progress = None, time.monotonic()
     while min(len(c) for c in watcher.coefficients.values()) < expected:
         counts = {m: len(c) for m, c in watcher.coefficients.items()}
@@ -256,8 +331,7 @@ def fly(args, rcl_args, procs, graph):
                 return 1
             break
         if time.monotonic() > deadline:
-            print(f"flight: gave up after {args.timeout} s with {counts} of {expected} estimates",
-                  file=sys.stderr)
+            print(f"flight: gave up after {args.timeout} s with {counts} of {expected} estimates", file=sys.stderr)
             return 1
         executor.spin_once(timeout_sec=0.05)
     watcher.settle(executor)
@@ -271,7 +345,7 @@ def fly(args, rcl_args, procs, graph):
     if args.json:
         try:
             write_json(args.json, {"truth": truth, "results": results})
-        except OSError as error:                 # checked before the flight, but the disk may fill
+        except OSError as error:  # checked before the flight, but the disk may fill
             say(f"flight: error: --json {args.json}: {error.strerror or error}")
             return 2
     return 0

@@ -41,13 +41,15 @@ def descriptor(spec: Spec, read_only: bool) -> ParameterDescriptor:
     """The ROS descriptor of a row of the table."""
     kind, low, high, rule = spec.rule.describe()
     comment = spec.note or SECTIONS.get(spec.name.rsplit(".", 1)[0])
-    d = ParameterDescriptor(name=spec.name, description=description(comment, rule), dynamic_typing=True,
-                            read_only=read_only)
+    d = ParameterDescriptor(
+        name=spec.name, description=description(comment, rule), dynamic_typing=True, read_only=read_only
+    )
     if kind == "float" and low is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(low),
-                                                     to_value=float("inf") if high is None else float(high))]
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(low), to_value=float("inf") if high is None else float(high))
+        ]
     elif kind == "integer" and low is not None:
-        d.integer_range = [IntegerRange(from_value=int(low), to_value=2 ** 63 - 1 if high is None else int(high))]
+        d.integer_range = [IntegerRange(from_value=int(low), to_value=2**63 - 1 if high is None else int(high))]
     return d
 
 
@@ -74,8 +76,10 @@ def declare_from_files(node, files, read, owned, read_only=True):
     names = [n for n in specs if n in schema.fields]
     unknown = sorted(n for n in set(given) - set(names) if n.startswith(tuple(owned)))
     if unknown:
-        hints = [f"'{n}'" + (f" (did you mean '{m[0]}'?)" if (m := difflib.get_close_matches(n, names, 1)) else "")
-                 for n in unknown]
+        hints = [
+            f"'{n}'" + (f" (did you mean '{m[0]}'?)" if (m := difflib.get_close_matches(n, names, 1)) else "")
+            for n in unknown
+        ]
         raise ParameterError(f"unknown parameter(s): {', '.join(hints)}")
     for name in names:
         spec = specs[name]
@@ -104,6 +108,7 @@ def validating_callback(current, validate, on_accept):
 
     Parameters this node does not own (rclpy's own, such as use_sim_time) pass through.
     """
+
     def callback(params):
         mine = {p.name: p.value for p in params if p.name in current()}
         if not mine:
@@ -116,4 +121,5 @@ def validating_callback(current, validate, on_accept):
             return SetParametersResult(successful=False, reason=str(error))
         on_accept(proposed)
         return SetParametersResult(successful=True)
+
     return callback

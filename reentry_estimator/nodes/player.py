@@ -32,12 +32,13 @@ import os
 import sys
 from dataclasses import dataclass, fields
 
-from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.clock import Clock as RclClock
+from rclpy.clock import ClockType
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.exceptions import InvalidTopicNameException
 from rclpy.task import Future
 from rclpy.validate_topic_name import validate_topic_name
 
@@ -48,13 +49,14 @@ from ..core.params import ParameterError, Reader
 from ..executables import plain
 from ..messages import convert
 from ..messages.topics import CLOCK, parse_remaps, resolve_topic
-from .run import run_node
 from .parameters import declare_from_files
+from .run import run_node
 from .simulator import END_TICK_PERIOD, END_TICKS
 
 # s one tick waits for acknowledgements before it lets the executor run (signals, other nodes) and
 # waits again: a wait returns as soon as they arrive, so this bounds only a stalled one's turn.
 ACK_SLICE = 0.1
+
 
 @dataclass(frozen=True)
 class PlayerSettings:
@@ -93,14 +95,18 @@ def read_settings(params):
 class PlayerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("player", automatically_declare_parameters_from_overrides=True, **kwargs)
-        self.settings = s = read_settings(declare_from_files(self, ("player.yaml",), read_settings, ("player.",),
-                                                            read_only=True))
+        self.settings = s = read_settings(
+            declare_from_files(self, ("player.yaml",), read_settings, ("player.",), read_only=True)
+        )
         self.reader = BagReader(s.bag, salvage=self.get_logger().warning if s.salvage else None)
         qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.publishers_by_topic = {}
         skipped = []
-        names = dict.fromkeys(map(resolve_topic, s.topics)) if s.topics else \
-            sorted({*self.reader.topics, *self.reader.skipped})
+        names = (
+            dict.fromkeys(map(resolve_topic, s.topics))
+            if s.topics
+            else sorted({*self.reader.topics, *self.reader.skipped})
+        )
         for name in names:
             info = self.reader.topics.get(name)
             try:
@@ -110,8 +116,9 @@ class PlayerNode(Node):
                 if cls is None:
                     raise BagError(f"type {info.type} is not installed")
                 self.publishers_by_topic[info.name] = self.create_publisher(
-                    cls, s.remaps.get(info.name, info.name), qos)
-            except (BagError, InvalidTopicNameException) as error:   # e.g. a ROS 1 topic name
+                    cls, s.remaps.get(info.name, info.name), qos
+                )
+            except (BagError, InvalidTopicNameException) as error:  # e.g. a ROS 1 topic name
                 skipped.append(f"topic '{printable(name)}' skipped: {printable(error)}")
                 self.get_logger().warning(f"{s.bag}: {skipped[-1]}")
         if not self.publishers_by_topic:
@@ -120,27 +127,29 @@ class PlayerNode(Node):
         # The topics to hold playback for, as published (after --remap): those of wait_for_topics it plays.
         published = {s.remaps.get(name, name): pub for name, pub in self.publishers_by_topic.items()}
         self.wait_for = {t: published[t] for t in s.wait_for_topics if t in published}
-        self.start = self.reader.start_time + int(round(s.start_offset * 1e9))
+        self.start = self.reader.start_time + round(s.start_offset * 1e9)
         self.count = 0
         # Per topic: messages sent since its subscribers last acknowledged all, and the first one's log time.
         self.unconfirmed = dict.fromkeys(self.publishers_by_topic, 0)
         self.first_unconfirmed = {}
-        self.stalled_since = None     # steady time the current wait for acknowledgements began
+        self.stalled_since = None  # steady time the current wait for acknowledgements began
         self.done = Future()
         self.failed = None
         self._begin()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.waiting_since = self.steady.now().nanoseconds
         self.timer = self.create_timer(0.0 if s.rate == 0.0 else 0.001, self._tick, clock=self.steady)
-        self.get_logger().info(f"playing {s.bag}: {len(self.publishers_by_topic)} of {len(self.reader.topics)} "
-                               f"topics, rate {s.rate or 'unpaced'}")
+        self.get_logger().info(
+            f"playing {s.bag}: {len(self.publishers_by_topic)} of {len(self.reader.topics)} "
+            f"topics, rate {s.rate or 'unpaced'}"
+        )
         if self._waiting_for():
             self.get_logger().info(f"waiting up to {s.wait_timeout:g} s for {self._waiting_for()}")
 
     def _begin(self):
         self.messages = self.reader.messages(topics=list(self.publishers_by_topic), start_time=self.start)
         self.next = next(self.messages, None)
-        self.wall0 = None         # steady time of the first message of this pass
+        self.wall0 = None  # steady time of the first message of this pass
         self.tail = 0
 
     def _matched(self):
@@ -153,8 +162,9 @@ class PlayerNode(Node):
         matched = self._matched() if needed else 0
         parts = [f"a subscriber on {', '.join(map(printable, missing))}"] if missing else []
         if matched < needed:
-            parts.append(f"{needed} subscription(s) to {', '.join(map(printable, self.publishers_by_topic))}; "
-                         f"{matched} matched")
+            parts.append(
+                f"{needed} subscription(s) to {', '.join(map(printable, self.publishers_by_topic))}; {matched} matched"
+            )
         return " and ".join(parts)
 
     def _tick(self):
@@ -218,21 +228,29 @@ class PlayerNode(Node):
             return True
         if self.stalled_since is None:
             self.stalled_since = began
-            self.get_logger().info(f"waiting up to {self.settings.ack_timeout:g} s for the subscribers to "
-                                   f"acknowledge {self._unconfirmed(topic)}")
+            self.get_logger().info(
+                f"waiting up to {self.settings.ack_timeout:g} s for the subscribers to "
+                f"acknowledge {self._unconfirmed(topic)}"
+            )
         if self.steady.now().nanoseconds - began > self.settings.ack_timeout * 1e9:
-            late = [topic] + [t for t, n in self.unconfirmed.items() if n and t != topic
-                              and not self.publishers_by_topic[t].wait_for_all_acked(Duration())]
-            raise BagError(f"{self.settings.bag}: not acknowledged by the subscribers in "
-                           f"{self.settings.ack_timeout:g} s, so perhaps not delivered: "
-                           + "; ".join(map(self._unconfirmed, late)))
+            late = [topic] + [
+                t
+                for t, n in self.unconfirmed.items()
+                if n and t != topic and not self.publishers_by_topic[t].wait_for_all_acked(Duration())
+            ]
+            raise BagError(
+                f"{self.settings.bag}: not acknowledged by the subscribers in "
+                f"{self.settings.ack_timeout:g} s, so perhaps not delivered: " + "; ".join(map(self._unconfirmed, late))
+            )
         return False
 
     def _unconfirmed(self, topic):
         """``topic``'s unconfirmed messages in words: how many, and from where in the bag."""
         first = self.first_unconfirmed[topic]
-        return (f"{self.unconfirmed[topic]} message(s) of {printable(topic)} from log time {first} ns "
-                f"({(first - self.reader.start_time) * 1e-9:.9f} s into the bag)")
+        return (
+            f"{self.unconfirmed[topic]} message(s) of {printable(topic)} from log time {first} ns "
+            f"({(first - self.reader.start_time) * 1e-9:.9f} s into the bag)"
+        )
 
     def _finish(self):
         self.timer.cancel()
@@ -244,41 +262,77 @@ class PlayerNode(Node):
 def parse_args(argv):
     """``player BAG [--rate R] ...`` as parameter overrides (the ros2 bag play habits)."""
     from ..share import config_dir
+
     parser = argparse.ArgumentParser(
-        prog="player", description=plain(__doc__.splitlines()[0]),
+        prog="player",
+        description=plain(__doc__.splitlines()[0]),
         epilog=f"Every option is a parameter of the node 'player' (defaults in {config_dir() / 'player.yaml'}); "
-               "ROS arguments follow: --ros-args --params-file F -p player.rate:=2.0")
+        "ROS arguments follow: --ros-args --params-file F -p player.rate:=2.0",
+    )
     parser.add_argument("bag", nargs="?", help="a .mcap file, a bag folder or a folder of split .mcap files")
     parser.add_argument("--rate", type=float, help="1: recorded pace; 0: unpaced")
     parser.add_argument("--start-offset", type=float, help="s after the bag's first message")
-    parser.add_argument("--loop", action="store_true", default=None,
-                        help="play again from the start offset at each end (time goes back: a new flight)")
+    parser.add_argument(
+        "--loop",
+        action="store_true",
+        default=None,
+        help="play again from the start offset at each end (time goes back: a new flight)",
+    )
     parser.add_argument("--topics", nargs="+", help="topics to play (default: all)")
     parser.add_argument("--remap", nargs="+", metavar="FROM:=TO", help="publish a topic under another name")
     parser.add_argument("--no-clock", dest="clock", action="store_false", default=None, help="do not publish /clock")
-    parser.add_argument("--wait-for-subscribers", type=int, metavar="N",
-                        help="hold playback until N subscriptions to the played topics are matched")
-    parser.add_argument("--wait-for-topics", nargs="+", metavar="TOPIC",
-                        help="hold playback until each of these topics it plays (as published) has a "
-                             "subscriber (default /imu /velocity: a flight-form estimator's inputs)")
-    parser.add_argument("--no-wait", action="store_true", default=None,
-                        help="play at once: wait for no topic (--wait-for-subscribers still holds)")
+    parser.add_argument(
+        "--wait-for-subscribers",
+        type=int,
+        metavar="N",
+        help="hold playback until N subscriptions to the played topics are matched",
+    )
+    parser.add_argument(
+        "--wait-for-topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="hold playback until each of these topics it plays (as published) has a "
+        "subscriber (default /imu /velocity: a flight-form estimator's inputs)",
+    )
+    parser.add_argument(
+        "--no-wait",
+        action="store_true",
+        default=None,
+        help="play at once: wait for no topic (--wait-for-subscribers still holds)",
+    )
     parser.add_argument("--wait-timeout", type=float, help="s to wait for them before giving up")
-    parser.add_argument("--ack-timeout", type=float,
-                        help="s to wait for reliable subscribers to acknowledge a topic's last qos_depth "
-                             "messages before stopping (exit 1), naming what is unconfirmed")
+    parser.add_argument(
+        "--ack-timeout",
+        type=float,
+        help="s to wait for reliable subscribers to acknowledge a topic's last qos_depth "
+        "messages before stopping (exit 1), naming what is unconfirmed",
+    )
     parser.add_argument("--unpaced-burst", type=int, help="messages per tick when unpaced (/clock after the last)")
-    parser.add_argument("--salvage", action="store_true", default=None,
-                        help="play what a damaged bag still holds, warning what was lost (default: stop)")
+    parser.add_argument(
+        "--salvage",
+        action="store_true",
+        default=None,
+        help="play what a damaged bag still holds, warning what was lost (default: stop)",
+    )
     from .run import split_ros_args
+
     # Only what is outside --ros-args: rcl would take '--remap FROM:=TO' for its deprecated syntax.
     args = parser.parse_args(split_ros_args(argv)[0][1:])
-    values = {"bag": args.bag, "rate": args.rate, "start_offset": args.start_offset, "loop": args.loop,
-              "topics": args.topics, "remap": args.remap, "clock": args.clock,
-              "wait_for_subscribers": args.wait_for_subscribers, "wait_timeout": args.wait_timeout,
-              "ack_timeout": args.ack_timeout,
-              "wait_for_topics": [""] if args.no_wait else args.wait_for_topics,
-              "salvage": args.salvage, "unpaced_burst": args.unpaced_burst}
+    values = {
+        "bag": args.bag,
+        "rate": args.rate,
+        "start_offset": args.start_offset,
+        "loop": args.loop,
+        "topics": args.topics,
+        "remap": args.remap,
+        "clock": args.clock,
+        "wait_for_subscribers": args.wait_for_subscribers,
+        "wait_timeout": args.wait_timeout,
+        "ack_timeout": args.ack_timeout,
+        "wait_for_topics": [""] if args.no_wait else args.wait_for_topics,
+        "salvage": args.salvage,
+        "unpaced_burst": args.unpaced_burst,
+    }
     return [Parameter(f"player.{k}", value=v) for k, v in values.items() if v is not None]
 
 
@@ -288,6 +342,7 @@ def use_player_profile():
     do it every 50 ms (config/player_fastdds.xml), unless a profiles file is already given. Before
     the process's first rclpy.init: Fast DDS reads the file once."""
     from ..share import config_dir
+
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(config_dir() / "player_fastdds.xml"))
 
 

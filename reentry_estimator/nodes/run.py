@@ -7,6 +7,7 @@ and how the nodes make their publishers (``create_output``) and drain their inpu
 """
 
 import contextlib
+import itertools
 import sys
 
 import rclpy
@@ -17,11 +18,19 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 
 from ..core.errors import FAILURES
-from ..executables import (deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain,
-                           received, say)
+from ..executables import (
+    deferred_signals,
+    handle_signals,
+    hold_signals,
+    interrupted,
+    interruption,
+    plain,
+    received,
+    say,
+)
 from ..share import config_dir
 
-ACK_TIMEOUT = 5.0   # s to wait, per publisher, for the subscribers to acknowledge the last messages
+ACK_TIMEOUT = 5.0  # s to wait, per publisher, for the subscribers to acknowledge the last messages
 
 
 def split_ros_args(argv):
@@ -50,7 +59,7 @@ def params_file_error(ros_args):
     would fail with a traceback naming its own sources."""
     if ros_args[-1:] == ["--params-file"]:
         return "--params-file needs a file"
-    for flag, path in zip(ros_args, ros_args[1:]):
+    for flag, path in itertools.pairwise(ros_args):
         if flag != "--params-file":
             continue
         try:
@@ -67,13 +76,22 @@ def usage(name, doc, files):
     """The ``--help`` text of a node executable configured by ROS parameters only (``doc``: its
     module docstring, whose first line says what it does after the command)."""
     description = plain((doc or "").strip().splitlines()[0].split("``: ", 1)[-1]) if doc else ""
-    lines = [f"usage: {name} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE] [-r FROM:=TO] ...]",
-             "", f"The ROS 2 node '{name}': {description}", "",
-             "Its parameters and their defaults are in:"]
+    lines = [
+        f"usage: {name} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE] [-r FROM:=TO] ...]",
+        "",
+        f"The ROS 2 node '{name}': {description}",
+        "",
+        "Its parameters and their defaults are in:",
+    ]
     lines += [f"  {config_dir() / f}" for f in files]
-    lines += ["", "Change them with ROS arguments, files first, later ones winning:",
-              f"  ros2 run reentry_estimator {name} --ros-args --params-file F -p name:=value",
-              "", "options:", "  -h, --help  show this help and exit (ROS is not started)"]
+    lines += [
+        "",
+        "Change them with ROS arguments, files first, later ones winning:",
+        f"  ros2 run reentry_estimator {name} --ros-args --params-file F -p name:=value",
+        "",
+        "options:",
+        "  -h, --help  show this help and exit (ROS is not started)",
+    ]
     return "\n".join(lines)
 
 
@@ -87,20 +105,19 @@ def run_node(name, node_class, args=None, node_kwargs=None, files=(), doc=None):
     handle_signals()
     built, signum = [], None
     try:
-        code = _life(name, node_class, list(sys.argv if args is None else args), node_kwargs or {}, files, doc,
-                     built)
+        code = _life(name, node_class, list(sys.argv if args is None else args), node_kwargs or {}, files, doc, built)
     except KeyboardInterrupt as error:
         signum = interruption(error)
     except ExternalShutdownException:
         code = 0
     except Exception:
-        if not received:         # a real failure: its traceback is wanted
+        if not received:  # a real failure: its traceback is wanted
             raise
-        signum = received[0]     # rclpy shut the context down under a call, on the signal
+        signum = received[0]  # rclpy shut the context down under a call, on the signal
     finally:
-        hold_signals()           # for good: nothing may cut the cleanup, nor the exit after it
+        hold_signals()  # for good: nothing may cut the cleanup, nor the exit after it
         release(built)
-    if signum or received:       # also one that came during the cleanup
+    if signum or received:  # also one that came during the cleanup
         return interrupted(name, signum or received[0])
     return code
 
@@ -111,8 +128,7 @@ def create_output(node, kind, topic, qos):
     the same mismatch. Each is a waitable that a SingleThreadedExecutor adds to the wait set it
     rebuilds in Python for every batch of callbacks, so two per publisher cost a graph of
     unpaced nodes more per sample than a callback does."""
-    return node.create_publisher(kind, topic, qos,
-                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+    return node.create_publisher(kind, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
 
 def drain(subscription):
@@ -129,7 +145,7 @@ def drain(subscription):
         try:
             with subscription.handle:
                 taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
-        except InvalidHandle:         # destroyed meanwhile (the node shutting down): nothing waits
+        except InvalidHandle:  # destroyed meanwhile (the node shutting down): nothing waits
             return
         if taken is None:
             return
@@ -168,7 +184,7 @@ def _life(name, node_class, argv, node_kwargs, files, doc, built):
         return 2
     try:
         rclpy.init(args=own[:1] + ros)
-    except RuntimeError as error:            # rclpy's RCLError: arguments rcl refuses
+    except RuntimeError as error:  # rclpy's RCLError: arguments rcl refuses
         if received:
             raise
         say(f"{name}: error: {str(error).splitlines()[0] if str(error) else repr(error)}")

@@ -8,13 +8,11 @@ time apart: topics are not ordered against each other, so a sim-time timer downs
 a sample's clock before its data, and these ticks let it run again once the last data are in.
 """
 
-END_TICKS = 10
-END_TICK_PERIOD = 0.01   # s of wall time
-
 import sys
 from dataclasses import dataclass, fields
 
-from rclpy.clock import Clock as RclClock, ClockType
+from rclpy.clock import Clock as RclClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -24,8 +22,11 @@ from ..core.estimator import flight_samples, to_stamp
 from ..core.params import Reader
 from ..core.truth import simulate
 from ..messages import convert, topics
-from .run import create_output, run_node
 from .parameters import declare_from_files
+from .run import create_output, run_node
+
+END_TICKS = 10
+END_TICK_PERIOD = 0.01  # s of wall time
 
 
 @dataclass(frozen=True)
@@ -54,8 +55,13 @@ def read_settings(params):
 class SimulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("simulator", automatically_declare_parameters_from_overrides=True, **kwargs)
-        params = declare_from_files(self, ("table1.yaml", "simulator.yaml"), lambda p: (read_case(p), read_settings(p)),
-                                    CASE_NAMESPACES + ("simulator.",), read_only=True)
+        params = declare_from_files(
+            self,
+            ("table1.yaml", "simulator.yaml"),
+            lambda p: (read_case(p), read_settings(p)),
+            CASE_NAMESPACES + ("simulator.",),
+            read_only=True,
+        )
         self.case = read_case(params)
         self.settings = s = read_settings(params)
         self.flight = simulate(self.case)
@@ -65,13 +71,15 @@ class SimulatorNode(Node):
         self.done = Future()
         qos = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         # The truth is for evaluation: it keeps its history for a late-joining evaluator.
-        qos_truth = QoSProfile(depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        qos_truth = QoSProfile(
+            depth=s.qos_depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
         self.velocity_class = convert.VELOCITY_TYPES[s.velocity_type][0]
         classes = {**convert.FLIGHT_TOPICS, topics.VELOCITY: self.velocity_class}
         self.publishers_by_topic = {
             topic: create_output(self, cls, topic, qos_truth if topic in topics.TRUTH else qos)
-            for topic, cls in classes.items()}
+            for topic, cls in classes.items()
+        }
         self.pub_clock = create_output(self, convert.Clock, topics.CLOCK, qos) if s.publish_clock else None
         # One message per topic, refilled for every sample: publish copies it out.
         self.messages, self.velocity_msg, self.clock_msg = None, None, None
@@ -81,7 +89,8 @@ class SimulatorNode(Node):
         self.timer = self.create_timer(period, self._tick, clock=self.steady)
         self.get_logger().info(
             f"flying {len(self.samples) - 1} intervals of {self.case.dt} s, atmosphere {self.case.atmosphere}, "
-            f"rate factor {s.rate_factor or 'unpaced'}")
+            f"rate factor {s.rate_factor or 'unpaced'}"
+        )
 
     def _tick(self):
         if self.k == 0:
@@ -119,17 +128,21 @@ class SimulatorNode(Node):
         watching one other topic (``ros2 topic hz /velocity``) does not, and is not waited for."""
         imu = self.publishers_by_topic[topics.IMU]
         readers = {(e.node_namespace, e.node_name) for e in self.get_subscriptions_info_by_topic(imu.topic_name)}
-        return sum(sum((e.node_namespace, e.node_name) in readers
-                       for e in self.get_subscriptions_info_by_topic(p.topic_name))
-                   for t, p in self.publishers_by_topic.items() if t not in topics.TRUTH)
+        return sum(
+            sum((e.node_namespace, e.node_name) in readers for e in self.get_subscriptions_info_by_topic(p.topic_name))
+            for t, p in self.publishers_by_topic.items()
+            if t not in topics.TRUTH
+        )
 
     def publish_sample(self, k, clock=True):
         """Every topic of sample k, then (``clock``) /clock at its stamp."""
         s = self.settings
-        self.messages = msgs = convert.flight_messages(self.flight, self.samples, k, s.frame_id, s.world_frame_id,
-                                                       s.publish_orientation, self.messages)
-        self.velocity_msg = convert.velocity_as(self.velocity_class, msgs[topics.VELOCITY], s.world_frame_id,
-                                                self.velocity_msg)
+        self.messages = msgs = convert.flight_messages(
+            self.flight, self.samples, k, s.frame_id, s.world_frame_id, s.publish_orientation, self.messages
+        )
+        self.velocity_msg = convert.velocity_as(
+            self.velocity_class, msgs[topics.VELOCITY], s.world_frame_id, self.velocity_msg
+        )
         for topic, msg in msgs.items():
             self.publishers_by_topic[topic].publish(self.velocity_msg if topic == topics.VELOCITY else msg)
         if clock:

@@ -28,13 +28,15 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ..core.health import LEVEL_NAMES, OK, STALE
 from ..messages import convert, topics
 
-HEADER = (f"{'t s':>8} {'Cx/CNa':>10} {'Cl/CNa':>10} {'Cma/CNa':>10} {'+-':>8} {'Cm_alpha':>10} {'+-':>8} "
-          f"{'conv':>4}  {'level':<5} message")
+HEADER = (
+    f"{'t s':>8} {'Cx/CNa':>10} {'Cl/CNa':>10} {'Cma/CNa':>10} {'+-':>8} {'Cm_alpha':>10} {'+-':>8} "
+    f"{'conv':>4}  {'level':<5} message"
+)
 TOPICS = {"c": topics.COEFFICIENTS, "s": topics.COEFFICIENT_SIGMAS, "r": topics.RATIOS, "rs": topics.RATIO_SIGMAS}
 # The /diagnostics values that tell which estimate a status is of: Cm_alpha's ratio and its sigma,
 # exactly as estimate/ratios and estimate/ratio_sigmas carry them (z).
 KEYS = ("cm_alpha ratio", "cm_alpha ratio sigma")
-QUIET_FLUSH = 2.0   # s without a status after which the command shows what it holds (an estimator gone, or
+QUIET_FLUSH = 2.0  # s without a status after which the command shows what it holds (an estimator gone, or
 #                     its /diagnostics not heard: a live one publishes one every diagnostics.period, 1 s)
 
 
@@ -54,24 +56,29 @@ class Watch(Node):
         super().__init__("estimate_watch", **kwargs)
         ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
         self.namespace, self.period_ns, self.emit = ns, int(period * 1e9), emit
-        history = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        history = QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
         for kind, topic in TOPICS.items():
-            self.create_subscription(convert.Vector3Stamped, f"{ns}/{topic}",
-                                     lambda m, kind=kind: self._on_vector(kind, m), history)
-        self.create_subscription(convert.DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics,
-                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        self.pending = {}            # stamp -> {kind of TOPICS: vector}, until every topic has it
-        self.arrived = []            # (stamp, numbers) of the whole estimates not yet shown or passed
-        self.held = []               # statuses waiting for their estimate: (kind, level, message, values)
+            self.create_subscription(
+                convert.Vector3Stamped, f"{ns}/{topic}", lambda m, kind=kind: self._on_vector(kind, m), history
+            )
+        self.create_subscription(
+            convert.DiagnosticArray,
+            topics.DIAGNOSTICS,
+            self._on_diagnostics,
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+        )
+        self.pending = {}  # stamp -> {kind of TOPICS: vector}, until every topic has it
+        self.arrived = []  # (stamp, numbers) of the whole estimates not yet shown or passed
+        self.held = []  # statuses waiting for their estimate: (kind, level, message, values)
         self.level, self.message, self.converged, self.unidentified = None, "", None, ()
-        self.shown_level = None      # the level of the newest status of an estimate (the estimate lines')
+        self.shown_level = None  # the level of the newest status of an estimate (the estimate lines')
         self.inputs_level = None
-        self.last = None             # (stamp, numbers, shown) of the newest estimate passed
-        self.last_shown = None       # stamp of the last estimate shown
+        self.last = None  # (stamp, numbers, shown) of the newest estimate passed
+        self.last_shown = None  # stamp of the last estimate shown
         self.lines = 0
-        self.statuses = 0            # statuses of this estimator taken
+        self.statuses = 0  # statuses of this estimator taken
         self.emit(HEADER)
 
     def _on_vector(self, kind, msg):
@@ -87,7 +94,7 @@ class Watch(Node):
     def _on_diagnostics(self, msg):
         for status in msg.status:
             if status.hardware_id.rpartition("/")[0] != self.namespace:
-                continue                      # another node's, or a node's in another namespace
+                continue  # another node's, or a node's in another namespace
             level = status.level[0] if isinstance(status.level, (bytes, bytearray)) else int(status.level)
             kind = "inputs" if status.name.endswith(convert.INPUTS_STATUS) else "filter"
             self.statuses += 1
@@ -103,8 +110,8 @@ class Watch(Node):
                 at = self._find(values)
                 if at is None and not everything:
                     if not any(self._find(v) is not None for k, _, _, v in self.held[1:] if k == "filter"):
-                        return                # its estimate is still on its way
-                    at = -1                   # a later one's has come: its own will not (shown already)
+                        return  # its estimate is still on its way
+                    at = -1  # a later one's has come: its own will not (shown already)
                 self._pass(len(self.arrived) - 1 if at is None else at)
             self.held.pop(0)
             if kind == "inputs":
@@ -133,9 +140,9 @@ class Watch(Node):
 
     def _pass(self, at):
         """The estimates in ``arrived`` up to index ``at``, in order."""
-        for stamp, numbers in self.arrived[:at + 1]:
+        for stamp, numbers in self.arrived[: at + 1]:
             self._estimate(stamp, numbers)
-        del self.arrived[:at + 1]
+        del self.arrived[: at + 1]
 
     def _estimate(self, stamp, numbers):
         """An estimate passed in order: a line if ``--period`` of data time has passed since the
@@ -155,7 +162,7 @@ class Watch(Node):
         if (level, message, converged, unidentified) == (self.level, self.message, self.converged, self.unidentified):
             return
         self.level, self.message, self.converged, self.unidentified = level, message, converged, unidentified
-        if unidentified and level != OK:       # an OK message names them itself
+        if unidentified and level != OK:  # an OK message names them itself
             message += f" (not identified: {', '.join(unidentified)})"
         if of_estimate and self.last is not None:
             self._line(self.last[0] * 1e-9, self.last[1], message, level)
@@ -180,8 +187,14 @@ class Watch(Node):
         when = "-" if t is None else f"{t:.3f}"
         conv = "-" if self.converged is None else ("yes" if self.converged else "no")
         rx, ry, rz, srz, cma, scma = numbers
-        cells = (_cell(rx, 10, '.4g'), _cell(ry, 10, '.4g'), _cell(rz, 10, '.6g'), _cell(srz, 8, '.2g'),
-                 _cell(cma, 10, '.6g'), _cell(scma, 8, '.2g'))
+        cells = (
+            _cell(rx, 10, ".4g"),
+            _cell(ry, 10, ".4g"),
+            _cell(rz, 10, ".6g"),
+            _cell(srz, 8, ".2g"),
+            _cell(cma, 10, ".6g"),
+            _cell(scma, 8, ".2g"),
+        )
         line = f"{when:>8} {' '.join(cells)} {conv:>4}  {LEVEL_NAMES.get(level, '-'):<5} {message}"
         self.emit(line.rstrip())
         self.lines += 1
@@ -196,6 +209,7 @@ def run(args):
 
     from ..executables import handle_signals, hold_signals, interrupted, interruption, received
     from .run import new_executor, release
+
     handle_signals()
     graph, signum = [], None
     try:
@@ -204,7 +218,7 @@ def run(args):
         # __del__): the signal is raised by ours, in this thread, held while an executor is built
         # (new_executor), within 0.1 s of the wait it interrupts.
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        node = Watch.__new__(Watch)         # recorded before it is built: destroyed if cut short
+        node = Watch.__new__(Watch)  # recorded before it is built: destroyed if cut short
         graph.append(node)
         node.__init__(args.namespace, args.period, lambda line: print(line, flush=True))
         executor = new_executor(graph)
@@ -228,9 +242,9 @@ def run(args):
     except ExternalShutdownException:
         signum = received[0] if received else None
     except Exception:
-        if not received:         # a real failure: its traceback is wanted
+        if not received:  # a real failure: its traceback is wanted
             raise
-        signum = received[0]     # something shut down under a call, on the signal
+        signum = received[0]  # something shut down under a call, on the signal
     finally:
         hold_signals()
         release(graph)

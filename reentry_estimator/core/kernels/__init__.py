@@ -22,7 +22,8 @@ selection costs nothing to a process that runs the reference path.
 from __future__ import annotations
 
 import os
-from typing import Callable, TypeVar
+from collections.abc import Callable
+from typing import TypeVar
 
 ENV = "REENTRY_ESTIMATOR_COMPILED"
 Function = TypeVar("Function", bound=Callable)
@@ -36,9 +37,11 @@ def kernel(signature: str) -> Callable[[Function], Function]:
     keeps to numba's subset: scalars, and arrays indexed (inputs may also be lists: the
     reference passes x and the parameters as Python floats, whose arithmetic raises where an
     array's would warn)."""
+
     def mark(function: Function) -> Function:
         function.signature = signature
         return function
+
     return mark
 
 

@@ -6,5 +6,4 @@ import time
 start = time.perf_counter()
 from . import ekf, smoother, truth  # noqa: E402,F401  (importing compiles: explicit signatures)
 
-print(f"reentry_estimator kernels ready in {time.perf_counter() - start:.1f} s "
-      f"(cache: {ekf.step.stats.cache_path})")
+print(f"reentry_estimator kernels ready in {time.perf_counter() - start:.1f} s (cache: {ekf.step.stats.cache_path})")

@@ -24,14 +24,14 @@ import numpy as np
 from numba import njit
 
 from ..ekf import DIVISION, NOT_FINITE, NOT_POSITIVE_DEFINITE, ContinuousDiscreteEKF, FilterError, Jump
-from .models import N_PARAMS, PAPER_RATIO, P_N, measure, noise_scale, pack, rhs
+from .models import N_PARAMS, P_N, PAPER_RATIO, measure, noise_scale, pack, rhs
 
 if TYPE_CHECKING:
     from ..flight_models import Measurement
 
 OK, JUMPED, NOT_PD, OUTSIDE_MODEL, NON_FINITE = range(5)
-Anchors = tuple[float, float, float, float]     # the interpolation's (tp, tc, vp, vc)
-FAILED = {NOT_PD: NOT_POSITIVE_DEFINITE, NON_FINITE: NOT_FINITE}     # status: what the FilterError says
+Anchors = tuple[float, float, float, float]  # the interpolation's (tp, tc, vp, vc)
+FAILED = {NOT_PD: NOT_POSITIVE_DEFINITE, NON_FINITE: NOT_FINITE}  # status: what the FilterError says
 
 
 @njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1])", cache=True)
@@ -106,10 +106,10 @@ def smoothed(v: float, square: bool) -> float:
     return v * v if square else v
 
 
-@njit("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, boolean)",
-      cache=True)
-def input_at(s: float, t0: float, t1: float, t2: float, c0: float, c1: float, c2: float, y0: float, y1: float,
-             square: bool) -> float:
+@njit("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, boolean)", cache=True)
+def input_at(
+    s: float, t0: float, t1: float, t2: float, c0: float, c1: float, c2: float, y0: float, y1: float, square: bool
+) -> float:
     """ekf.interpolator's value at fraction s: the parabola (c0, c1, c2) through (t0, t1, t2), or,
     with t0 NaN, the line from y0 to y1; then the inverse of the smoothing map."""
     if math.isnan(t0):
@@ -125,18 +125,19 @@ def input_at(s: float, t0: float, t1: float, t2: float, c0: float, c1: float, c2
 @njit("float64[:, ::1](float64[::1], int64, int64, int64)", cache=True)
 def scratch(ws: np.ndarray, start: int, rows: int, cols: int) -> np.ndarray:
     """A rows x cols matrix of the workspace from ``start`` (no allocation per step)."""
-    return ws[start:start + rows * cols].reshape((rows, cols))
+    return ws[start : start + rows * cols].reshape((rows, cols))
 
 
 # A filter's layout: an int64 array beside its float64 buffer. Its constants (model code, RK4
 # substeps, n, the m of R, the m_max of a record) and where each part starts in the buffer: the
 # model's parameters, R (m x m), Q (n densities), and the published record's fields, the draft
 # record being the same fields DRAFT further on.
-(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT,
- L_WS) = range(17)
+(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT, L_WS) = range(
+    17
+)
 LAYOUT = 17
-LAST_NIS = 0        # buf[LAST_NIS]: the NIS of the last update innovated
-PARAMETERS = 1      # where the model's parameters start, after it
+LAST_NIS = 0  # buf[LAST_NIS]: the NIS of the last update innovated
+PARAMETERS = 1  # where the model's parameters start, after it
 
 
 @njit("int64(int64, int64)", cache=True)
@@ -160,14 +161,21 @@ def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) ->
     for field, length in ((L_PRM, N_PARAMS), (L_R, m * m), (L_Q, n)):
         lay[field] = at
         at += length
-    for field, length in ((L_X, n), (L_EPS, n), (L_XP, n), (L_NU, m_max), (L_PHI, n * n), (L_PPRED, n * n),
-                          (L_P, n * n)):
+    for field, length in (
+        (L_X, n),
+        (L_EPS, n),
+        (L_XP, n),
+        (L_NU, m_max),
+        (L_PHI, n * n),
+        (L_PPRED, n * n),
+        (L_P, n * n),
+    ):
         lay[field] = at
         at += length
     lay[L_DRAFT] = size
     lay[L_WS] = at + size
     buf = np.zeros(lay[L_WS] + 8 * (n + m_max) ** 2)
-    buf[lay[L_PRM]:lay[L_PRM] + N_PARAMS] = prm
+    buf[lay[L_PRM] : lay[L_PRM] + N_PARAMS] = prm
     return lay, buf
 
 
@@ -175,7 +183,7 @@ def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) ->
 def vector(lay: np.ndarray, buf: np.ndarray, field: int, size: int, draft: bool) -> np.ndarray:
     """The ``size`` values of the buffer's ``field`` (of the draft record if ``draft``)."""
     start = lay[field] + (lay[L_DRAFT] if draft else 0)
-    return buf[start:start + size]
+    return buf[start : start + size]
 
 
 @njit("float64[:, ::1](int64[::1], float64[::1], int64, boolean)", cache=True)
@@ -194,10 +202,27 @@ def shared(n: int, m: int) -> tuple[int, int, int, int]:
     return 0, H, kt, kt + m * n
 
 
-@njit("int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
-      " int64, float64[::1], float64[:, ::1], float64[::1])", cache=True)
-def propagate(code: int, prm: np.ndarray, nsub: int, x: np.ndarray, tp: float, tc: float, vp: float, vc: float,
-              t1: float, exo1: float, nanch: int, x_out: np.ndarray, phi: np.ndarray, ws: np.ndarray) -> int:
+@njit(
+    "int64(int64, float64[::1], int64, float64[::1], float64, float64, float64, float64, float64, float64,"
+    " int64, float64[::1], float64[:, ::1], float64[::1])",
+    cache=True,
+)
+def propagate(
+    code: int,
+    prm: np.ndarray,
+    nsub: int,
+    x: np.ndarray,
+    tp: float,
+    tc: float,
+    vp: float,
+    vc: float,
+    t1: float,
+    exo1: float,
+    nanch: int,
+    x_out: np.ndarray,
+    phi: np.ndarray,
+    ws: np.ndarray,
+) -> int:
     """ContinuousDiscreteEKF.propagate: x at t1 into x_out, its transition matrix into phi."""
     n = int(prm[P_N])
     square = code == PAPER_RATIO
@@ -215,10 +240,18 @@ def propagate(code: int, prm: np.ndarray, nsub: int, x: np.ndarray, tp: float, t
     vectors = scratch(ws, 0, 5, n)
     k1, k2, k3, k4, xt = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4]
     nn = n * n
-    J1, J2, J3, J4 = (scratch(ws, 5 * n, n, n), scratch(ws, 5 * n + nn, n, n), scratch(ws, 5 * n + 2 * nn, n, n),
-                      scratch(ws, 5 * n + 3 * nn, n, n))
-    D, E, acc, prod = (scratch(ws, 5 * n + 4 * nn, n, n), scratch(ws, 5 * n + 5 * nn, n, n),
-                       scratch(ws, 5 * n + 6 * nn, n, n), scratch(ws, 5 * n + 7 * nn, n, n))
+    J1, J2, J3, J4 = (
+        scratch(ws, 5 * n, n, n),
+        scratch(ws, 5 * n + nn, n, n),
+        scratch(ws, 5 * n + 2 * nn, n, n),
+        scratch(ws, 5 * n + 3 * nn, n, n),
+    )
+    D, E, acc, prod = (
+        scratch(ws, 5 * n + 4 * nn, n, n),
+        scratch(ws, 5 * n + 5 * nn, n, n),
+        scratch(ws, 5 * n + 6 * nn, n, n),
+        scratch(ws, 5 * n + 7 * nn, n, n),
+    )
     j1, j2, j3, j4 = J1.reshape(nn), J2.reshape(nn), J3.reshape(nn), J4.reshape(nn)
     for a in range(n):
         x_out[a] = x[a]
@@ -286,9 +319,11 @@ def predict(lay: np.ndarray, buf: np.ndarray, anchors: Anchors, t1: float, exo1:
             phi[a, a] = 1.0
         return OK
     tp, tc, vp, vc = anchors
-    ws = buf[lay[L_WS]:]
-    if propagate(code, prm, lay[L_NSUB], x, tp, tc, vp, vc, t1, exo1, 1 if math.isnan(tp) else 2, x_pred, phi,
-                 ws) != OK:
+    ws = buf[lay[L_WS] :]
+    if (
+        propagate(code, prm, lay[L_NSUB], x, tp, tc, vp, vc, t1, exo1, 1 if math.isnan(tp) else 2, x_pred, phi, ws)
+        != OK
+    ):
         return OUTSIDE_MODEL
     nn = n * n
     work, P_c = scratch(ws, 0, n, n), scratch(ws, nn, n, n)
@@ -313,8 +348,15 @@ def predict(lay: np.ndarray, buf: np.ndarray, anchors: Anchors, t1: float, exo1:
 
 
 @njit("int64(int64[::1], float64[::1], float64[::1], float64, int64, float64, boolean)", cache=True)
-def innovate(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, altitude: float, n_att: int, var_att: float,
-             model_measurement: bool) -> int:
+def innovate(
+    lay: np.ndarray,
+    buf: np.ndarray,
+    z_in: np.ndarray,
+    altitude: float,
+    n_att: int,
+    var_att: float,
+    model_measurement: bool,
+) -> int:
     """The innovation of the measurement ``z_in`` (its m rows) at the draft record's x-, P-:
     nu = z - h (into the draft record), S = H P- H^T + R (R's diagonal, then the variance
     ``var_att`` of each attitude angle), and by S's
@@ -326,18 +368,17 @@ def innovate(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, altitude: float
     x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
     nu, mr = vector(lay, buf, L_NU, m, True), lay[L_M]
     R = vector(lay, buf, L_R, mr * mr, False).reshape((mr, mr))
-    ws = buf[lay[L_WS]:]
+    ws = buf[lay[L_WS] :]
     o_rr, o_H, o_kt, at = shared(n, m)
-    rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
-    z, h = ws[at:at + m], ws[at + m:at + 2 * m]
+    rr, H, kt = ws[o_rr : o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
+    z, h = ws[at : at + m], ws[at + m : at + 2 * m]
     at += 2 * m
     PHt = scratch(ws, at, n, m)
     at += n * m
     S = scratch(ws, at, m, m)
     at += m * m
     if model_measurement:
-        if not measure(lay[L_CODE], vector(lay, buf, L_PRM, N_PARAMS, False), x_pred, altitude, z_in, n_att, z, h,
-                       H):
+        if not measure(lay[L_CODE], vector(lay, buf, L_PRM, N_PARAMS, False), x_pred, altitude, z_in, n_att, z, h, H):
             return OUTSIDE_MODEL
         matmul_bt(P_pred, H, PHt)
         matmul(H, PHt, S)
@@ -355,7 +396,7 @@ def innovate(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, altitude: float
     for i in range(m):
         rr[i] = R[i, i] if i < mr else var_att
         nu[i] = z[i] - h[i]
-    total = 0.0                                 # the reference's check: sum(S) + sum(nu) finite
+    total = 0.0  # the reference's check: sum(S) + sum(nu) finite
     for i in range(m):
         S[i, i] += rr[i]
         total += nu[i]
@@ -389,9 +430,9 @@ def update(lay: np.ndarray, buf: np.ndarray, m: int, hold: int, model_measuremen
     x_pred, P_pred = vector(lay, buf, L_XP, n, True), matrix(lay, buf, L_PPRED, True)
     nu, eps = vector(lay, buf, L_NU, m, True), vector(lay, buf, L_EPS, n, True)
     x_new, P_new = vector(lay, buf, L_X, n, True), matrix(lay, buf, L_P, True)
-    ws = buf[lay[L_WS]:]
+    ws = buf[lay[L_WS] :]
     o_rr, o_H, o_kt, at = shared(n, m)
-    rr, H, kt = ws[o_rr:o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
+    rr, H, kt = ws[o_rr : o_rr + m], scratch(ws, o_H, m, n), scratch(ws, o_kt, m, n)
     for j in range(n):
         if (hold >> j) & 1:
             kt[:, j] = 0.0
@@ -410,8 +451,12 @@ def update(lay: np.ndarray, buf: np.ndarray, m: int, hold: int, model_measuremen
         for i in range(m):
             for j in range(n):
                 HP[i, j] = P_pred[i, j]
-    KHP, M, MHt_kt, KR_kt = (scratch(ws, at, n, n), scratch(ws, at + nn, n, n), scratch(ws, at + 2 * nn, n, n),
-                             scratch(ws, at + 3 * nn, n, n))
+    KHP, M, MHt_kt, KR_kt = (
+        scratch(ws, at, n, n),
+        scratch(ws, at + nn, n, n),
+        scratch(ws, at + 2 * nn, n, n),
+        scratch(ws, at + 3 * nn, n, n),
+    )
     at += 4 * nn
     MHt = scratch(ws, at, n, m)
     KHP[:, :] = 0.0
@@ -443,10 +488,26 @@ def update(lay: np.ndarray, buf: np.ndarray, m: int, hold: int, model_measuremen
             P_new[a, b] = (M[a, b] - MHt_kt[a, b] + KR_kt[a, b] + (M[b, a] - MHt_kt[b, a] + KR_kt[b, a])) * 0.5
 
 
-@njit("int64(int64[::1], float64[::1], float64[::1], UniTuple(float64, 4), float64, float64, float64, int64, float64,"
-      " boolean, int64, float64, boolean)", cache=True)
-def step(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, anchors: Anchors, t1: float, exo1: float, altitude: float,
-         n_att: int, var_att: float, model_measurement: bool, hold: int, gate: float, propagated: bool) -> int:
+@njit(
+    "int64(int64[::1], float64[::1], float64[::1], UniTuple(float64, 4), float64, float64, float64, int64, float64,"
+    " boolean, int64, float64, boolean)",
+    cache=True,
+)
+def step(
+    lay: np.ndarray,
+    buf: np.ndarray,
+    z_in: np.ndarray,
+    anchors: Anchors,
+    t1: float,
+    exo1: float,
+    altitude: float,
+    n_att: int,
+    var_att: float,
+    model_measurement: bool,
+    hold: int,
+    gate: float,
+    propagated: bool,
+) -> int:
     """One sample of the filter (``lay``, ``buf``: :func:`layout`): :func:`predict` (if
     ``propagated``) from the anchors' tc to t1, :func:`innovate` with z_in, and :func:`update`
     with its gain rows of the states in the bit mask ``hold`` zeroed; the draft record is then
@@ -468,7 +529,7 @@ def step(lay: np.ndarray, buf: np.ndarray, z_in: np.ndarray, anchors: Anchors, t
         return JUMPED
     update(lay, buf, z_in.size, hold, model_measurement)
     start, size = lay[L_X], record_size(lay[L_N], lay[L_MMAX])
-    buf[start:start + size] = buf[start + size:start + 2 * size]
+    buf[start : start + size] = buf[start + size : start + 2 * size]
     return OK
 
 
@@ -483,14 +544,37 @@ def incidence_resolved(x: np.ndarray, P: np.ndarray, threshold: float) -> bool:
     return (d * v * v - 2.0 * b * v * w + a * w * w) / det > threshold
 
 
-@njit("int64(int64[::1], float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1],"
-      " float64[:, ::1], float64[::1], float64, boolean, float64, int64, UniTuple(float64, 4), float64[:, ::1],"
-      " float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1],"
-      " float64[:, :, ::1])", cache=True)
-def steps(lay: np.ndarray, buf: np.ndarray, Z: np.ndarray, n_att: np.ndarray, T: np.ndarray, exo: np.ndarray,
-          altitude: np.ndarray, V: np.ndarray, gate: np.ndarray, var_att: float, model_measurement: bool,
-          threshold: float, held: int, anchors: Anchors, X: np.ndarray, PP: np.ndarray, EPS: np.ndarray,
-          NIS: np.ndarray, EXCITED: np.ndarray, XP: np.ndarray, PPRED: np.ndarray, PHI: np.ndarray) -> int:
+@njit(
+    "int64(int64[::1], float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1],"
+    " float64[:, ::1], float64[::1], float64, boolean, float64, int64, UniTuple(float64, 4), float64[:, ::1],"
+    " float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1],"
+    " float64[:, :, ::1])",
+    cache=True,
+)
+def steps(
+    lay: np.ndarray,
+    buf: np.ndarray,
+    Z: np.ndarray,
+    n_att: np.ndarray,
+    T: np.ndarray,
+    exo: np.ndarray,
+    altitude: np.ndarray,
+    V: np.ndarray,
+    gate: np.ndarray,
+    var_att: float,
+    model_measurement: bool,
+    threshold: float,
+    held: int,
+    anchors: Anchors,
+    X: np.ndarray,
+    PP: np.ndarray,
+    EPS: np.ndarray,
+    NIS: np.ndarray,
+    EXCITED: np.ndarray,
+    XP: np.ndarray,
+    PPRED: np.ndarray,
+    PHI: np.ndarray,
+) -> int:
     """:func:`step` over samples i = 0, 1, ... in one call, up to the first that does not succeed.
 
     Sample i: its measurement Z[i, :m] (m = Z's width less the attitude angles it lacks, of
@@ -505,8 +589,11 @@ def steps(lay: np.ndarray, buf: np.ndarray, Z: np.ndarray, n_att: np.ndarray, T:
     """
     n = lay[L_N]
     x, P, eps = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False), vector(lay, buf, L_EPS, n, False)
-    x_pred, phi, P_pred = vector(lay, buf, L_XP, n, False), matrix(lay, buf, L_PHI, False), \
-        matrix(lay, buf, L_PPRED, False)
+    x_pred, phi, P_pred = (
+        vector(lay, buf, L_XP, n, False),
+        matrix(lay, buf, L_PHI, False),
+        matrix(lay, buf, L_PPRED, False),
+    )
     records = XP.shape[0] > 0
     mr = lay[L_M]
     R = vector(lay, buf, L_R, mr * mr, False).reshape((mr, mr))
@@ -521,8 +608,21 @@ def steps(lay: np.ndarray, buf: np.ndarray, Z: np.ndarray, n_att: np.ndarray, T:
         if held != 0 and not incidence_resolved(x, P, threshold):
             hold = held
             EXCITED[i] = False
-        status = step(lay, buf, Z[i, :m_full - 2 + n_att[i]] if model_measurement else Z[i], anchors, T[i], exo[i],
-                      altitude[i], n_att[i], var_att, model_measurement, hold, gate[i], True)
+        status = step(
+            lay,
+            buf,
+            Z[i, : m_full - 2 + n_att[i]] if model_measurement else Z[i],
+            anchors,
+            T[i],
+            exo[i],
+            altitude[i],
+            n_att[i],
+            var_att,
+            model_measurement,
+            hold,
+            gate[i],
+            True,
+        )
         if status != OK:
             return i
         anchors = (anchors[1], T[i], anchors[3], exo[i])
@@ -562,7 +662,7 @@ class _Record:
         if value is None:
             start, shape = self.where(ekf.n, ekf._m_max, ekf._m)
             size = math.prod(shape)
-            value = ekf._views[self.name] = ekf._rec[start:start + size].reshape(shape).copy()
+            value = ekf._views[self.name] = ekf._rec[start : start + size].reshape(shape).copy()
         return value
 
     def __set__(self, ekf, value):
@@ -594,14 +694,14 @@ class CompiledEKF(ContinuousDiscreteEKF):
         super().__init__(model, x0, P0, R, t0, exo0, Q=Q, substeps=substeps)
         n, m = self.n, self.m
         self._m = m
-        self._m_max = m + 2       # the orientation's two angles
+        self._m_max = m + 2  # the orientation's two angles
         self._lay, self._buf = lay, buf = layout(*pack(model), self.substeps, n, m, self._m_max)
-        self._rec = buf[lay[L_X]:lay[L_X] + record_size(n, self._m_max)]
-        self._x_slot = buf[lay[L_X]:lay[L_X] + n]
-        self._x_held = None        # the values of x the buffer holds, as a list of its own
-        self._P_slot = buf[lay[L_P]:lay[L_P] + n * n].reshape((n, n))
-        self._R_slot = buf[lay[L_R]:lay[L_R] + m * m].reshape((m, m))
-        self._Q_slot = buf[lay[L_Q]:lay[L_Q] + n]
+        self._rec = buf[lay[L_X] : lay[L_X] + record_size(n, self._m_max)]
+        self._x_slot = buf[lay[L_X] : lay[L_X] + n]
+        self._x_held = None  # the values of x the buffer holds, as a list of its own
+        self._P_slot = buf[lay[L_P] : lay[L_P] + n * n].reshape((n, n))
+        self._R_slot = buf[lay[L_R] : lay[L_R] + m * m].reshape((m, m))
+        self._Q_slot = buf[lay[L_Q] : lay[L_Q] + n]
         self._R_slot[:, :], self._Q_slot[:] = self.R, self.Q
         self.R, self.Q = self._R_slot, self._Q_slot
 
@@ -609,10 +709,12 @@ class CompiledEKF(ContinuousDiscreteEKF):
         """(z, attitude angles in it, their variance, the altitude) of a flight-grade Measurement."""
         sample, model = getattr(measurement, "sample", None), self.model
         if sample is None or getattr(measurement, "model", None) is not model:
-            raise TypeError("the compiled filter evaluates only its own flight-grade model's Measurement; "
-                            "use ContinuousDiscreteEKF for another measurement(x)")
+            raise TypeError(
+                "the compiled filter evaluates only its own flight-grade model's Measurement; "
+                "use ContinuousDiscreteEKF for another measurement(x)"
+            )
         z = np.array(model.measured(sample), dtype=float)
-        return z, len(z) - model.n_meas, measurement.sigma_attitude ** 2, sample.altitude
+        return z, len(z) - model.n_meas, measurement.sigma_attitude**2, sample.altitude
 
     def _run(self, t, z, exo, measurement, hold, gate, propagated):
         """The kernel's step (or update alone); False where the model rejects the state."""
@@ -622,13 +724,26 @@ class CompiledEKF(ContinuousDiscreteEKF):
             z_in, n_att, var_att, altitude = np.array(z, dtype=float), 0, 0.0, 0.0
         else:
             z_in, n_att, var_att, altitude = self._flight_inputs(measurement)
-        if not propagated:                     # an update keeps the last step's prediction
+        if not propagated:  # an update keeps the last step's prediction
             for k in ("x_pred", "P_pred", "phi"):
                 getattr(self, k)
         anchors = self._load()
         try:
-            status = step(self._lay, self._buf, z_in, anchors, t, exo, altitude, n_att, var_att,
-                          measurement is not None, _mask(hold), math.inf if gate is None else gate, propagated)
+            status = step(
+                self._lay,
+                self._buf,
+                z_in,
+                anchors,
+                t,
+                exo,
+                altitude,
+                n_att,
+                var_att,
+                measurement is not None,
+                _mask(hold),
+                math.inf if gate is None else gate,
+                propagated,
+            )
         except ZeroDivisionError:
             raise FilterError(DIVISION, t) from None
         if status:
@@ -648,7 +763,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         ContinuousDiscreteEKF._set_variances); returns the interpolation anchors as the kernels
         take them (tp, tc, vp, vc; tp NaN where tc is the only sample)."""
         x = self.x
-        if type(x) is not list or x != self._x_held:     # an array put there is written every time
+        if type(x) is not list or x != self._x_held:  # an array put there is written every time
             self._x_slot[:] = x
             self._x_held = list(x)
         np.copyto(self._P_slot, self.P)
@@ -671,9 +786,20 @@ class CompiledEKF(ContinuousDiscreteEKF):
         self._x_held = list(self.x)
         self.P, self.nis = self._P_slot.copy(), nis
 
-    def steps(self, t: np.ndarray, z: np.ndarray, exo: np.ndarray, variances: np.ndarray,
-              n_att: np.ndarray | None = None, altitude: np.ndarray | None = None, gate: np.ndarray | None = None,
-              var_att: float = 0.0, held: Sequence[int] = (), threshold: float = 0.0, records: bool = False) -> tuple:
+    def steps(
+        self,
+        t: np.ndarray,
+        z: np.ndarray,
+        exo: np.ndarray,
+        variances: np.ndarray,
+        n_att: np.ndarray | None = None,
+        altitude: np.ndarray | None = None,
+        gate: np.ndarray | None = None,
+        var_att: float = 0.0,
+        held: Sequence[int] = (),
+        threshold: float = 0.0,
+        records: bool = False,
+    ) -> tuple:
         """Step samples i = 0, 1, ... in one kernel call (:func:`steps`), up to the first that the
         per-sample :meth:`step` must take instead: an input it refuses, or a step the kernel does
         not complete (a jump, an S not positive definite, a state outside the model), which
@@ -708,9 +834,30 @@ class CompiledEKF(ContinuousDiscreteEKF):
         times, values = self._times, self._values
         anchors = self._load()
         try:
-            done = steps(self._lay, self._buf, z, n_att if flight else np.zeros(k, dtype=np.int64), t, exo,
-                         altitude if flight else np.zeros(k), variances, gate if flight else np.full(k, math.inf),
-                         var_att, flight, threshold, _mask(held), anchors, X, PP, EPS, NIS, excited, XP, PPRED, PHI)
+            done = steps(
+                self._lay,
+                self._buf,
+                z,
+                n_att if flight else np.zeros(k, dtype=np.int64),
+                t,
+                exo,
+                altitude if flight else np.zeros(k),
+                variances,
+                gate if flight else np.full(k, math.inf),
+                var_att,
+                flight,
+                threshold,
+                _mask(held),
+                anchors,
+                X,
+                PP,
+                EPS,
+                NIS,
+                excited,
+                XP,
+                PPRED,
+                PHI,
+            )
         except ZeroDivisionError:
             # Raised inside sample i's step, which published nothing: the ones before it stepped
             # (each left its finite NIS), and step() raises the FilterError for sample i.
@@ -727,19 +874,40 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if records:
             noise = np.zeros((done, n, n))
             noise[:, range(n), range(n)] = self.noise(XP[:done], (t[:done] - prev[:done])[:, None])
-        return (done, X[:done], PP[:done], EPS[:done], NIS[:done], excited[:done],
-                (XP[:done], PPRED[:done], PHI[:done], noise) if records else None)
+        return (
+            done,
+            X[:done],
+            PP[:done],
+            EPS[:done],
+            NIS[:done],
+            excited[:done],
+            (XP[:done], PPRED[:done], PHI[:done], noise) if records else None,
+        )
 
-    def update(self, z: Sequence[float] | None, measurement: Measurement | None = None, hold: Sequence[int] = (),
-               variances: Sequence[float] | None = None, rows: Sequence[int] | None = None) -> None:
-        if rows is not None:          # a start's partial update, once a flight: the reference's
+    def update(
+        self,
+        z: Sequence[float] | None,
+        measurement: Measurement | None = None,
+        hold: Sequence[int] = (),
+        variances: Sequence[float] | None = None,
+        rows: Sequence[int] | None = None,
+    ) -> None:
+        if rows is not None:  # a start's partial update, once a flight: the reference's
             return super().update(z, measurement, hold, variances, rows)
         self._accept(self.t, z, None, variances)
         if not self._run(self.t, z, self._values[-1], measurement, hold, None, False):
-            super().update(z, measurement, hold)      # the reference raises what the model rejects
+            super().update(z, measurement, hold)  # the reference raises what the model rejects
 
-    def step(self, t: float, z: Sequence[float] | None, exo: float, variances: Sequence[float] | None = None,
-             measurement: Measurement | None = None, hold: Sequence[int] = (), gate: float | None = None) -> None:
+    def step(
+        self,
+        t: float,
+        z: Sequence[float] | None,
+        exo: float,
+        variances: Sequence[float] | None = None,
+        measurement: Measurement | None = None,
+        hold: Sequence[int] = (),
+        gate: float | None = None,
+    ) -> None:
         self._accept_sample(t, z, exo, variances)
         if not self._run(t, z, exo, measurement, hold, gate, True):
             # The reference raises what the model rejects (an altitude above the atmosphere's ceiling).

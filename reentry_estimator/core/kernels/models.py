@@ -18,9 +18,9 @@ from numba import njit
 
 from .. import atmosphere, flight_models, models
 from ..atmosphere import ATMOSPHERE_CODES  # noqa: F401  (kernels/truth.py's)
-from ..models import PAPER_KELSEY, PAPER_RATIO, P_N  # noqa: F401  (kernels/ekf.py's)
+from ..models import P_N, PAPER_KELSEY, PAPER_RATIO  # noqa: F401  (kernels/ekf.py's)
 
-N_PARAMS = max(models.N_PARAMS, flight_models.N_PARAMS)   # every model's vector, zero-padded
+N_PARAMS = max(models.N_PARAMS, flight_models.N_PARAMS)  # every model's vector, zero-padded
 
 
 def compile_marked(modules: tuple) -> dict:
@@ -33,22 +33,28 @@ def compile_marked(modules: tuple) -> dict:
     compiled, by_id = {}, {}
     for module in modules:
         namespace = {name: by_id.get(id(value), value) for name, value in vars(module).items()}
-        marked = [f for f in vars(module).values() if isinstance(f, types.FunctionType)
-                  and hasattr(f, "signature") and f.__module__ == module.__name__]
+        marked = [
+            f
+            for f in vars(module).values()
+            if isinstance(f, types.FunctionType) and hasattr(f, "signature") and f.__module__ == module.__name__
+        ]
         for function in sorted(marked, key=lambda f: f.__code__.co_firstlineno):
-            bound = types.FunctionType(function.__code__, namespace, function.__name__, function.__defaults__,
-                                       function.__closure__)
+            bound = types.FunctionType(
+                function.__code__, namespace, function.__name__, function.__defaults__, function.__closure__
+            )
             bound.__qualname__, bound.__doc__ = function.__qualname__, function.__doc__
-            namespace[function.__name__] = by_id[id(function)] = compiled[function.__name__] = \
-                njit(function.signature, cache=True)(bound)
+            namespace[function.__name__] = by_id[id(function)] = compiled[function.__name__] = njit(
+                function.signature, cache=True
+            )(bound)
     return compiled
 
 
 _compiled = compile_marked((atmosphere, models, flight_models))
 kelsey_density, us1976_density, us1976_sonic_speed, density = (
-    _compiled[name] for name in ("kelsey_density", "us1976_density", "us1976_sonic_speed", "density"))
+    _compiled[name] for name in ("kelsey_density", "us1976_density", "us1976_sonic_speed", "density")
+)
 kelsey_rhs, ratio_rhs, flight_rhs = (_compiled[name] for name in ("kelsey_rhs", "ratio_rhs", "flight_rhs"))
-measure, noise_scale, wrap = _compiled["measure"], _compiled["noise_scale"], _compiled["wrap"]   # flight models
+measure, noise_scale, wrap = _compiled["measure"], _compiled["noise_scale"], _compiled["wrap"]  # flight models
 
 
 def pack(model) -> tuple[int, np.ndarray]:
@@ -58,7 +64,7 @@ def pack(model) -> tuple[int, np.ndarray]:
     except AttributeError:
         raise TypeError(f"no compiled kernel for {type(model).__name__}") from None
     out = np.zeros(N_PARAMS)
-    out[:len(prm)] = prm
+    out[: len(prm)] = prm
     return code, out
 
 

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 # The parameter vector of one case (T_C: MACH_COEFFICIENTS at M0) and the Mach parameters.
 (T_ATM, T_S_M, T_SD_IX, T_SD_I, T_K, T_HALF_D, T_G, T_CM_0, T_CM_ALPHA3, T_C) = range(10)
-M_MACH0, M_SLOPE = 0, 1        # M0, then the slopes in MACH_COEFFICIENTS order
+M_MACH0, M_SLOPE = 0, 1  # M0, then the slopes in MACH_COEFFICIENTS order
 
 
 def both(signature: str) -> list[str]:
@@ -33,8 +33,20 @@ def both(signature: str) -> list[str]:
 def pack(dynamics: TruthDynamics) -> tuple[np.ndarray, np.ndarray | None]:
     """(parameter vector, Mach parameters or None) of a :class:`truth.TruthDynamics`."""
     d = dynamics
-    prm = np.array([ATMOSPHERE_CODES[d.atmosphere.name], d.s_m, d.sd_ix, d.sd_i, d.k, d.half_d, d.g,
-                    d.cm_0, d.cm_alpha3, *d.coefficients0])
+    prm = np.array(
+        [
+            ATMOSPHERE_CODES[d.atmosphere.name],
+            d.s_m,
+            d.sd_ix,
+            d.sd_i,
+            d.k,
+            d.half_d,
+            d.g,
+            d.cm_0,
+            d.cm_alpha3,
+            *d.coefficients0,
+        ]
+    )
     return prm, None if d.mach0 is None else np.array([d.mach0, *d.slopes])
 
 
@@ -51,9 +63,13 @@ def coefficients(prm, mprm, x):
     if mprm is None:
         return prm[T_C], prm[T_C + 1], prm[T_C + 2], prm[T_C + 3], prm[T_C + 4]
     dm = mach(x) - mprm[M_MACH0]
-    return (prm[T_C] + mprm[M_SLOPE] * dm, prm[T_C + 1] + mprm[M_SLOPE + 1] * dm,
-            prm[T_C + 2] + mprm[M_SLOPE + 2] * dm, prm[T_C + 3] + mprm[M_SLOPE + 3] * dm,
-            prm[T_C + 4] + mprm[M_SLOPE + 4] * dm)
+    return (
+        prm[T_C] + mprm[M_SLOPE] * dm,
+        prm[T_C + 1] + mprm[M_SLOPE + 1] * dm,
+        prm[T_C + 2] + mprm[M_SLOPE + 2] * dm,
+        prm[T_C + 3] + mprm[M_SLOPE + 3] * dm,
+        prm[T_C + 4] + mprm[M_SLOPE + 4] * dm,
+    )
 
 
 @njit(both("UniTuple(float64, 8)(float64[::1], {mprm}, float64[::1], float64[::1])"), cache=True)
@@ -95,10 +111,8 @@ def dynamics(prm, mprm, x, dx, a):
     dx[6] = p + (q * sphi + r * cphi) * math.tan(theta)
     dx[7] = q * cphi - r * sphi
     dx[8] = (q * sphi + r * cphi) / cth
-    dx[9] = (u * cth * cpsi + v * (sphi * sth * cpsi - cphi * spsi)
-             + w * (cphi * sth * cpsi + sphi * spsi))
-    dx[10] = (u * cth * spsi + v * (sphi * sth * spsi + cphi * cpsi)
-              + w * (cphi * sth * spsi - sphi * cpsi))
+    dx[9] = u * cth * cpsi + v * (sphi * sth * cpsi - cphi * spsi) + w * (cphi * sth * cpsi + sphi * spsi)
+    dx[10] = u * cth * spsi + v * (sphi * sth * spsi + cphi * cpsi) + w * (cphi * sth * spsi - sphi * cpsi)
     dx[11] = -u * sth + v * sphi * cth + w * cphi * cth
 
 
@@ -120,8 +134,10 @@ def rk4_step(prm, mprm, x, h, out, work):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(both("boolean(float64[::1], {mprm}, float64[::1], float64[::1], float64, float64[:, ::1], float64[:, ::1])"),
-      cache=True)
+@njit(
+    both("boolean(float64[::1], {mprm}, float64[::1], float64[::1], float64, float64[:, ::1], float64[:, ::1])"),
+    cache=True,
+)
 def fly(prm, mprm, x0, times, h, truth, sforce):
     """truth.fly's march: the state at every sample time into truth, its specific force into
     sforce. False at the first sample that is not finite (the reference then raises)."""
