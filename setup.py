@@ -21,26 +21,26 @@ and runs ``install``/``develop``, never ``bdist_wheel``) does not see them and
 they cannot clash with the scripts ``install_scripts`` writes to the same
 paths. A new node only needs a line in CONSOLE_SCRIPTS.
 """
-from glob import glob
-import os
 
-from setuptools import find_packages
-from setuptools import setup
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
 
 try:
     from setuptools.command.bdist_wheel import bdist_wheel
 except ImportError:  # setuptools < 70.1 keeps it in the wheel package
     from wheel.bdist_wheel import bdist_wheel
 
-package_name = 'reentry_estimator'
+package_name = "reentry_estimator"
 
 CONSOLE_SCRIPTS = [
-    'reentry-estimator = reentry_estimator.cli:main',
+    "reentry-estimator = reentry_estimator.cli:main",
     # Through executables: its signal handling is in place before the node's (heavy) imports.
-    'simulator = reentry_estimator.executables:simulator',
-    'estimator = reentry_estimator.executables:estimator',
-    'flight = reentry_estimator.executables:flight',
-    'player = reentry_estimator.executables:player',
+    "simulator = reentry_estimator.executables:simulator",
+    "estimator = reentry_estimator.executables:estimator",
+    "flight = reentry_estimator.executables:flight",
+    "player = reentry_estimator.executables:player",
 ]
 
 WRAPPER = """\
@@ -57,47 +57,42 @@ class bdist_wheel_with_lib_wrappers(bdist_wheel):
     """bdist_wheel that also ships lib/<package>/<script> wrappers."""
 
     def run(self):
-        build_base = self.get_finalized_command('build').build_base
-        wrapper_dir = os.path.join(build_base, 'lib-wrappers', package_name)
+        build_base = self.get_finalized_command("build").build_base
+        wrapper_dir = os.path.join(build_base, "lib-wrappers", package_name)
         os.makedirs(wrapper_dir, exist_ok=True)
         wrappers = []
         for spec in CONSOLE_SCRIPTS:
-            name = spec.split('=', 1)[0].strip()
+            name = spec.split("=", 1)[0].strip()
             path = os.path.join(wrapper_dir, name)
-            with open(path, 'w', encoding='utf-8') as f:
+            with open(path, "w", encoding="utf-8") as f:
                 f.write(WRAPPER.format(package=package_name, name=name))
             os.chmod(path, 0o755)
             wrappers.append(path)
-        self.distribution.data_files.append(
-            (os.path.join('lib', package_name), wrappers))
+        self.distribution.data_files.append((os.path.join("lib", package_name), wrappers))
         super().run()
 
 
 setup(
     name=package_name,
-    version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
     data_files=[
-        ('share/ament_index/resource_index/packages',
-            ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
     ],
-    python_requires='>=3.11',
+    python_requires=">=3.11",
     # ROS 2 (rclpy and the message packages) is deliberately absent: it comes
     # from the pinned ros-jazzy-* wheels in requirements.txt, or from a ROS
     # install when built with colcon.
-    install_requires=['numpy', 'scipy', 'pyyaml', 'fluids', 'mcap', 'numba', 'dask', 'distributed', 'jsbsim'],
+    install_requires=["numpy", "scipy", "pyyaml", "fluids", "mcap", "numba", "dask", "distributed", "jsbsim"],
     zip_safe=True,
-    maintainer='reentry_estimator developers',
-    maintainer_email='dev@reentry-estimator.invalid',
-    description=(
-        'Real-time identification of re-entry aerodynamic coefficients: '
-        "ratio-model EKF vs Kelsey's K-model."
-    ),
-    license='Apache-2.0',
+    maintainer="reentry_estimator developers",
+    maintainer_email="dev@reentry-estimator.invalid",
+    description=("Real-time identification of re-entry aerodynamic coefficients: ratio-model EKF vs Kelsey's K-model."),
+    license="Apache-2.0",
     entry_points={
-        'console_scripts': CONSOLE_SCRIPTS,
+        "console_scripts": CONSOLE_SCRIPTS,
     },
-    cmdclass={'bdist_wheel': bdist_wheel_with_lib_wrappers},
+    cmdclass={"bdist_wheel": bdist_wheel_with_lib_wrappers},
 )
