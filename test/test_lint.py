@@ -18,8 +18,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PKG = "reentry_estimator"
 BIN = Path(sys.executable).parent
-TYPED = ("core", "bag", "messages")          # the layers whose public API is annotated and type-checked
-UNTYPED = ("core/kernels",)                  # numba kernels: typed by their compiled signatures instead
+TYPED = ("core", "bag", "messages")  # the layers whose public API is annotated and type-checked
+UNTYPED = ("core/kernels",)  # numba kernels: typed by their compiled signatures instead
 
 
 def tool(name, *args, cwd=REPO, env=None):
@@ -50,25 +50,28 @@ def test_import_contracts():
     assert "0 broken" in result.stdout, result.stdout
 
 
-@pytest.mark.parametrize(("module", "line", "contract"), [
-    ("core/units.py", "from ..nodes import run", "core"),
-    ("core/units.py", "import rclpy", "core"),
-    ("bag/cdr.py", "from ..nodes import run", "bag"),
-    ("messages.py", "from .nodes import run", "messages"),
-    ("nodes/simulator.py", "from ..core import flight_models", "nodes"),
-])
+@pytest.mark.parametrize(
+    ("module", "line", "contract"),
+    [
+        ("core/units.py", "from ..nodes import run", "core"),
+        ("core/units.py", "import rclpy", "core"),
+        ("bag/cdr.py", "from ..nodes import run", "bag"),
+        ("messages.py", "from .nodes import run", "messages"),
+        ("nodes/simulator.py", "from ..core import flight_models", "nodes"),
+    ],
+)
 def test_import_contracts_can_fail(tmp_path, module, line, contract):
     """A deliberately wrong import in a copy of the package breaks the contract that forbids it."""
     shutil.copytree(REPO / PKG, tmp_path / PKG, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(REPO / ".importlinter", tmp_path / ".importlinter")
     target = tmp_path / PKG / module
-    if not target.exists():                      # messages may be a package
+    if not target.exists():  # messages may be a package
         target = tmp_path / PKG / module.removesuffix(".py") / "__init__.py"
         line = line.replace("from .", "from ..")
     target.write_text(target.read_text(encoding="utf-8") + f"\n{line}  # noqa\n", encoding="utf-8")
     result = _lint_imports(tmp_path)
-    assert result.returncode != 0, result.stdout
-    assert "BROKEN" in result.stdout and contract in result.stdout.lower(), result.stdout
+    broken = [line for line in result.stdout.splitlines() if line.rstrip().endswith(" BROKEN")]
+    assert result.returncode != 0 and any(line.startswith(contract) for line in broken), result.stdout
 
 
 def test_mypy():
@@ -90,8 +93,12 @@ def _public_functions(path):
                     continue
                 a = node.args
                 args = a.posonlyargs + a.args + a.kwonlyargs + [x for x in (a.vararg, a.kwarg) if x]
-                if owner and args and args[0].arg in ("self", "cls") and not any(
-                        isinstance(d, ast.Name) and d.id == "staticmethod" for d in node.decorator_list):
+                if (
+                    owner
+                    and args
+                    and args[0].arg in ("self", "cls")
+                    and not any(isinstance(d, ast.Name) and d.id == "staticmethod" for d in node.decorator_list)
+                ):
                     args = args[1:]
                 missing = [x.arg for x in args if x.annotation is None]
                 if node.returns is None and node.name != "__init__":

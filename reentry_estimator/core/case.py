@@ -11,26 +11,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .flight_models import BIASES
+from .flight_models import BIASES, COEFFICIENTS
 from .parameters import TABLE
 from .params import ParameterError, Reader
 
 CASE_NAMESPACES = ("vehicle.", "aero.", "environment.", "initial.", "sampling.", "noise.")  # the flight's
-PROCESS_NOISE = (
-    "velocity",
-    "rate",
-    "attitude",
-    "ln_g",
-    "ln_g_rate",
-    "cx",
-    "cl",
-    "cm_alpha",
-    "cm_q",
-    "cm_0",
-    "cm_alpha3",
-)
-PRIOR_PARAMETERS = ("cx", "cm_q", "cm_0", "cm_alpha3")  # a priori from known.*, with initial_sigma.*
 PAPER_PARAMETERS = ("cl", "cm_alpha")  # Eq. 21
+# Every coefficient has a process noise; those the paper does not estimate start from a prior
+# (known.*, with initial_sigma.*): a coefficient added to flight_models.COEFFICIENTS gets both.
+PROCESS_NOISE = ("velocity", "rate", "attitude", "ln_g", "ln_g_rate", *COEFFICIENTS)
+PRIOR_PARAMETERS = tuple(c for c in COEFFICIENTS if c not in PAPER_PARAMETERS)
 
 
 @dataclass(frozen=True)
