@@ -294,7 +294,7 @@ class ContinuousDiscreteEKF:
         if not math.isfinite(S.sum() + nu.sum()):  # dposv factors a NaN without a word
             raise FilterError(NOT_FINITE, t)
         # K^T = S^-1 H P-, by Cholesky (S is symmetric positive definite); LAPACK directly,
-        # since numpy.linalg's checks cost more than the small solve itself.
+        # skipping numpy.linalg's checks of what is known here.
         chol, kt, info = dposv(S, PHt.T)
         if info != 0:
             raise FilterError(NOT_POSITIVE_DEFINITE, t)

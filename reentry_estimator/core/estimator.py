@@ -646,7 +646,7 @@ class Estimator:
     ) -> Iterator[Estimate | None]:
         """The estimates of ``samples`` in turn (None for the first, initialising one), exactly as
         :meth:`add` gives them, the compiled filter stepping runs of up to ``batch`` samples in one
-        kernel call: calling the kernel costs as much as its work. A generator: a sample that
+        kernel call, which pays the call's fixed overhead once. A generator: a sample that
         raises ends it, the samples before it consumed; a :class:`Rejected` one is skipped (and
         counted in ``rejected``), so ``consumed`` says how many of ``samples`` are behind it (at
         each yield, and where it raised: the failing sample is ``samples[consumed]``). Between its

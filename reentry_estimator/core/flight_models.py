@@ -690,7 +690,7 @@ def incidence_resolved(x, P, threshold: float) -> bool:
     true lateral velocity is zero; ``threshold`` is its quantile (estimator.excitation).
     """
     v, w = x[1], x[2]
-    a, b, d = P.item(1, 1), P.item(1, 2), P.item(2, 2)  # floats: numpy scalars' arithmetic is slower
+    a, b, d = P.item(1, 1), P.item(1, 2), P.item(2, 2)  # Python floats for the scalar arithmetic below
     det = a * d - b * b
     if not det > 0.0:
         return False

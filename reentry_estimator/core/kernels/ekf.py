@@ -10,8 +10,8 @@ the last record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call p
 arrays, z, the interpolation anchors and the sample's scalars, and returns a status, boxing no
 arrays out. :func:`step` is :func:`predict`, :func:`innovate` and :func:`update` in turn. The
 record's fields are copied out only when read (the smoother reads them, the node does not).
-:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call: a call
-from Python costs as much as the paper form's whole step.
+:func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call: each call
+into numba from Python has a fixed overhead, which a batch pays once.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def cholesky(S: np.ndarray) -> bool:
 
 @njit("void(float64[:, ::1], float64[:, ::1])", cache=True)
 def cho_solve(L: np.ndarray, B: np.ndarray) -> None:
-    """B = (L L^T)^-1 B in place, every column at once (by reciprocals: a division costs ten products)."""
+    """B = (L L^T)^-1 B in place, every column at once (one division per row, products elsewhere)."""
     m, k = B.shape
     for i in range(m):
         for j in range(i):
@@ -679,8 +679,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
     R and Q are views of the kernel's buffer (an edit in place is the kernel's; an array put in
     their place is copied into it at the next call, and R and Q are the views again); P and the
     interpolation anchors are read from the filter's attributes at every call, and x too unless
-    its values are those the buffer holds (a list compared by value: writing a Python list into
-    an array costs more than the comparison). The model and ``substeps`` are packed once, at
+    its values are those the buffer holds (a list compared by value, so an unchanged x is not
+    written again). The model and ``substeps`` are packed once, at
     construction.
     """
 
