@@ -141,10 +141,11 @@ class StandardAtmosphere1976:
         return self._model(altitude).rho
 
 
-ATMOSPHERES = {"kelsey": KelseyAtmosphere, "us1976": StandardAtmosphere1976}
+Atmosphere = KelseyAtmosphere | StandardAtmosphere1976
+ATMOSPHERES: dict[str, type[Atmosphere]] = {"kelsey": KelseyAtmosphere, "us1976": StandardAtmosphere1976}
 
 
-def make_atmosphere(name: str) -> KelseyAtmosphere | StandardAtmosphere1976:
+def make_atmosphere(name: str) -> Atmosphere:
     """The atmosphere called ``name``; an unknown name lists the known ones."""
     try:
         return ATMOSPHERES[name]()

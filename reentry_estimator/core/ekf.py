@@ -17,8 +17,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv, dpotrs
 
 N_MEAS = 6  # u v w p q r: the measurements every model takes
@@ -37,7 +39,7 @@ class FilterError(ValueError):
     compiled filter raise it alike, with the same message, the filter untouched. A ValueError,
     as every refusal of data is, so that a caller catching those catches it too."""
 
-    def __init__(self, what, t):
+    def __init__(self, what: str, t: float) -> None:
         super().__init__(f"{what} at t = {t!r}")
         self.what, self.t = what, t
 
@@ -58,7 +60,7 @@ def arithmetic(t: float) -> Iterator[None]:
 class Jump(ValueError):
     """An innovation no consistent filter produces (NIS above the gate): the state jumped."""
 
-    def __init__(self, t, nis, gate):
+    def __init__(self, t: float, nis: float, gate: float) -> None:
         super().__init__(f"innovation at t = {t!r} s: NIS {nis:.1f} above the jump gate {gate:.1f}")
         self.t, self.nis = t, nis
 
@@ -95,7 +97,17 @@ def interpolator(
 class ContinuousDiscreteEKF:
     """One filter run; ``step`` consumes one sample and leaves x, P, eps, nu and nis on the object."""
 
-    def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
+    def __init__(
+        self,
+        model: Any,
+        x0: Sequence[float],
+        P0: ArrayLike,
+        R: ArrayLike,
+        t0: float,
+        exo0: float,
+        Q: ArrayLike | None = None,
+        substeps: int = 1,
+    ) -> None:
         self.model = model
         n = self.n = model.n_state
         self.x = [float(v) for v in x0]
@@ -132,7 +144,9 @@ class ContinuousDiscreteEKF:
         self.phi = self._eye
         self.x_pred = list(self.x)
         self.P_pred = self.P
-        self._q_dt, self._q_restart = 0.0, None  # what Q_pred is made of (with x_pred)
+        # What Q_pred is made of (with x_pred): the interval, or a restart's whole noise.
+        self._q_dt = 0.0
+        self._q_restart: np.ndarray | None = None
         # Jacobian buffers of the four RK4 stages; rhs fills their non-zero rows.
         self._jac = tuple(np.zeros((n, n)) for _ in range(4))
 
@@ -146,7 +160,7 @@ class ContinuousDiscreteEKF:
         # arrays of their own, which rhs would then fill while the step reads the old buffers.
         J1, J2, J3, J4 = self._jac
         j1, j2, j3, j4 = (J.reshape(-1) for J in self._jac)
-        phi = None
+        phi: np.ndarray | None = None
         for i in range(n):
             em = exo_at((i + 0.5) / n)
             k1 = rhs(x, exo_at(i / n), j1)
@@ -171,6 +185,7 @@ class ContinuousDiscreteEKF:
             acc *= h / 3.0
             acc += self._eye
             phi = acc if phi is None else acc.dot(phi)
+        assert isinstance(x, list) and phi is not None  # substeps >= 1 (h divides by it): the loop ran
         return x, phi
 
     def update(

@@ -14,7 +14,7 @@ import math
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from .convergence import ConsistencyWindow, ConvergenceMonitor, PrecisionConverg
 from .ekf import ContinuousDiscreteEKF, Jump
 from .flight_models import BIASES, FlightKelseyModel, FlightRatioModel
 from .kernels import wanted as compiled_wanted
-from .models import make_paper_model
+from .models import KelseyModel, RatioModel, make_paper_model
 
 if TYPE_CHECKING:
     from .case import EstimatorConfig
@@ -45,9 +45,9 @@ class Sample:
     measured: tuple
     lateral_acceleration: float
     altitude: float
-    variances: tuple = None
-    specific_force: tuple = None
-    attitude: tuple = None
+    variances: tuple | None = None
+    specific_force: tuple | None = None
+    attitude: tuple | None = None
 
 
 BATCH = 512  # samples per call of the compiled filter's steps: its arrays stay in the cache
@@ -59,7 +59,7 @@ class Rejected(ValueError):
     (``implausible``: u <= 0, where alpha and beta have no meaning) or one whose innovation lies
     beyond the outlier gate (``outlier``). :meth:`Estimator.run` skips it; ``add`` raises it."""
 
-    def __init__(self, reason, message):
+    def __init__(self, reason: str, message: str) -> None:
         super().__init__(message)
         self.reason = reason
 
@@ -75,7 +75,7 @@ class Layout:
     """Where a filter keeps its estimated parameters, and how to read them (one per filter)."""
 
     names: tuple  # the estimated parameters (flight_models.PARAMETERS; the paper's cl, cm_alpha)
-    index: tuple  # their state indices
+    index: tuple[int, ...]  # their state indices
     scales: tuple  # state times scale: the value (coefficient; bias in m/s^2)
     cn_alpha: float  # the filter's CN_alpha, which turns coefficients into ratios
     prior_sigmas: tuple  # initial sigmas, value units
@@ -111,49 +111,60 @@ class Estimate:
     consistent: bool = True  # nis_mean within nis_limit (or the window not yet full)
     excited: bool = True  # Cm_alpha updated by this sample (flight form), not held
     x: tuple = ()  # the whole filter state, layout ``state_names``
-    P: object = field(default=None, compare=False, repr=False)  # its covariance (n x n ndarray)
-    layout: Layout = field(default=None, compare=False, repr=False)
+    P: np.ndarray | None = field(default=None, compare=False, repr=False)  # its covariance (n x n)
+    layout: Layout | None = field(default=None, compare=False, repr=False)
 
-    # The whole estimated vector, read from x and P on demand (an estimate a sample must stay cheap).
+    # The whole estimated vector, read from x and P on demand (an estimate a sample must stay cheap):
+    # an Estimator's estimates have both, an Estimate made by hand (a test's) may not.
+    @property
+    def _layout(self) -> Layout:
+        assert self.layout is not None, "an Estimate without its filter's layout"
+        return self.layout
+
+    @property
+    def _covariance(self) -> np.ndarray:
+        assert self.P is not None, "an Estimate without its covariance"
+        return self.P
+
     @property
     def names(self) -> tuple:
-        return self.layout.names
+        return self._layout.names
 
     @property
     def values(self) -> tuple:
         """Every estimated parameter: coefficients, and biases in m/s^2."""
-        return tuple(self.x[i] * s for i, s in zip(self.layout.index, self.layout.scales))
+        return tuple(self.x[i] * s for i, s in zip(self._layout.index, self._layout.scales))
 
     @property
     def sigmas(self) -> tuple:
-        P = self.P
-        return tuple(math.sqrt(P.item(i, i)) * abs(s) for i, s in zip(self.layout.index, self.layout.scales))
+        P = self._covariance
+        return tuple(math.sqrt(P.item(i, i)) * abs(s) for i, s in zip(self._layout.index, self._layout.scales))
 
     @property
     def ratios(self) -> tuple:
         """Each coefficient over the filter's CN_alpha (NaN for a bias): the ratio model's own states."""
-        cna = self.layout.cn_alpha
+        cna = self._layout.cn_alpha
         return tuple(math.nan if n in BIASES else v / cna for n, v in zip(self.names, self.values))
 
     @property
     def ratio_sigmas(self) -> tuple:
-        cna = self.layout.cn_alpha
+        cna = self._layout.cn_alpha
         return tuple(math.nan if n in BIASES else s / cna for n, s in zip(self.names, self.sigmas))
 
     @property
     def prior_sigmas(self) -> tuple:
-        return self.layout.prior_sigmas
+        return self._layout.prior_sigmas
 
     @property
     def identified(self) -> tuple:
         """Per parameter: whether its sigma has fallen below the stated fraction of its prior."""
-        f = self.layout.fraction
-        return tuple(s < f * s0 for s, s0 in zip(self.sigmas, self.layout.prior_sigmas))
+        f = self._layout.fraction
+        return tuple(s < f * s0 for s, s0 in zip(self.sigmas, self._layout.prior_sigmas))
 
     @property
     def correlation(self) -> np.ndarray:
         """The estimated parameters' correlation matrix."""
-        return self.layout.correlation(self.P)
+        return self._layout.correlation(self._covariance)
 
 
 def to_stamp(seconds: float) -> int:
@@ -188,7 +199,7 @@ def flight_samples(flight: Flight, start_time: float = 0.0, attitude: bool = Fal
     ]
 
 
-def make_model(cfg):
+def make_model(cfg: EstimatorConfig) -> KelseyModel | RatioModel | FlightKelseyModel | FlightRatioModel:
     """The identification model of ``cfg``: the paper's form, or the flight-grade one."""
     if cfg.form == "paper":
         return make_paper_model(cfg)
@@ -197,7 +208,7 @@ def make_model(cfg):
             f"parameters {list(cfg.parameters)!r}: the flight form estimates cm_alpha at least "
             f"(its convergence is Cm_alpha's precision)"
         )
-    known = dict(
+    known: dict[str, Any] = dict(
         vehicle=cfg.vehicle,
         known=cfg.known,
         cn_alpha=cfg.cn_alpha,
@@ -234,10 +245,20 @@ class Estimator:
     environment, compiled by default).
     """
 
-    def __init__(self, cfg, initial_state=None, initial_offset=None, compiled=None):
+    def __init__(
+        self,
+        cfg: EstimatorConfig,
+        initial_state: Sequence[float] | None = None,
+        initial_offset: Sequence[float] | np.ndarray | None = None,
+        compiled: bool | None = None,
+    ) -> None:
         self.cfg = cfg
+        # The paper's or the flight form's model, which the methods tell apart by flight_form
+        # (mypy does not): Any, not make_model's union, which every flight attribute would fail.
+        self.model: Any
         self.model = make_model(cfg)
         self.compiled = compiled_wanted(compiled)
+        self.filter_class: type[ContinuousDiscreteEKF]
         if self.compiled:
             # numba loads only for this path, here rather than at the first sample: loading the
             # kernels from the cache takes 0.3-0.4 s, which is start-up, not a step's time.
@@ -251,11 +272,13 @@ class Estimator:
             initial_state = cfg.initial_state
         self.initial_state = None if initial_state is None else tuple(float(v) for v in initial_state)
         self.initial_offset = initial_offset
-        self.ekf = None
-        self.monitor = None
-        self.stamp0 = None
-        self.tf = None  # s from the first sample to convergence (Tf), once converged
-        self.clock, self.tc = 0.0, None  # the filter's own time in run() (s), and at convergence (Tc)
+        # The filter, its convergence monitor and its first sample's stamp, from the first sample on.
+        self.ekf: ContinuousDiscreteEKF | None = None
+        self.monitor: ConvergenceMonitor | PrecisionConvergence | None = None
+        self.stamp0: int | None = None
+        self.tf: float | None = None  # s from the first sample to convergence (Tf), once converged
+        self.clock = 0.0  # the filter's own time in run() (s) ...
+        self.tc: float | None = None  # ... and at convergence (Tc)
         model = self.model
         if self.flight_form:
             names, self.i_param, scales = model.estimated, model.i_param, [model.scale(p) for p in model.estimated]
@@ -273,14 +296,14 @@ class Estimator:
             prior_sigmas=tuple(sigma for _, sigma in priors),
             fraction=cfg.identified_fraction,
         )
-        where = dict(zip(names, self.layout.index))
+        where: dict[str, int] = dict(zip(names, self.layout.index))
         self.i_cl, self.i_cma = where.get("cl"), where["cm_alpha"]
         self.cl_scale = model.parameter_scale
         self.held = model.held if self.flight_form else ()
         self.excitation_threshold = chi2_quantile(cfg.excitation_quantile, 2)
         self.jumps = 0  # samples at which the state was found to have jumped
         self.rejected = {IMPLAUSIBLE: 0, OUTLIER: 0}
-        self.last_rejection = None  # why the last sample was rejected
+        self.last_rejection: str | None = None  # why the last sample was rejected
         self._beyond_gate = 0  # consecutive updates beyond the gate
         self._restart_next = False
         self._first_measured = 0 if getattr(model, "velocity", True) else 3  # u's column, if measured
@@ -292,7 +315,7 @@ class Estimator:
         return sample.altitude if name == "altitude" else sample.lateral_acceleration
 
     def initial(
-        self, sample: Sample, measured: bool = False, offset: Sequence[float] | None = None
+        self, sample: Sample, measured: bool = False, offset: Sequence[float] | np.ndarray | None = None
     ) -> tuple[list[float], np.ndarray, list[int]]:
         """(x0, P0, rows) of the filter started on ``sample``, in the model's state layout
         (``measured``: from the sample's measurement whatever the configuration says). ``rows``
@@ -303,9 +326,12 @@ class Estimator:
         cfg, model, names = self.cfg, self.model, self.model.state_names
         from_sample = self.initial_state is None or measured
         state = tuple(sample.measured) if from_sample else self.initial_state
+        assert state is not None  # from the sample where there is no initial state
         velocity = self._first_measured == 0
         if from_sample and not velocity:  # the IMU alone: u v w from the filter, or the entry state
-            state = (tuple(self.ekf.x[:3]) if self.ekf is not None else self.initial_state[:3]) + state[3:6]
+            entry = self.ekf.x if self.ekf is not None else self.initial_state
+            assert entry is not None  # the IMU alone needs an entry state (case.read_estimator)
+            state = tuple(entry[:3]) + state[3:6]
         x0 = list(state[:6])
         # A state started from a measurement is as uncertain as that measurement.
         # (The paper's form keeps its Table 1 sigmas, and uses every measurement: Eqs. 8-9 as they are.)
@@ -449,7 +475,7 @@ class Estimator:
         if self.flight_form and self.ekf is not None:
             self._restart_next = True
         else:
-            self.__init__(self.cfg, self.initial_state, self.initial_offset, self.compiled)
+            type(self).__init__(self, self.cfg, self.initial_state, self.initial_offset, self.compiled)
 
     def _check_plausible(self, sample):
         """Refuse a sample no flight produces (the filter untouched): u <= 0 where u is measured,
@@ -483,9 +509,11 @@ class Estimator:
             self.start(sample)
             return None
         ekf, c = self.ekf, self.i_cma
+        assert self.stamp0 is not None  # set with the filter
         t = (sample.stamp - self.stamp0) * 1e-9
         if self.flight_form:
             excited = self._update(sample, t)
+            assert isinstance(self.monitor, PrecisionConvergence)  # the flight form's (start)
             done = self.monitor.update(
                 ekf.x[c], math.sqrt(ekf.P.item(c, c)), self.consistency.full and self.consistency.consistent
             )
@@ -493,6 +521,7 @@ class Estimator:
             excited = True
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
             self.consistency.update(ekf.nis, len(ekf.nu))
+            assert isinstance(self.monitor, ConvergenceMonitor)  # the paper's form's (start)
             done = self.monitor.update(ekf.eps[c])
         if done and self.tf is None:
             self.tf = ekf.t
@@ -602,6 +631,7 @@ class Estimator:
     def estimate(self, stamp: int, excited: bool = True) -> Estimate:
         """The Estimate of the filter now, in ratio coordinates (flight_models.PRODUCTS)."""
         ekf = self.ekf
+        assert ekf is not None, "no estimate before the first sample"
         x, P, eps = ekf.x, ekf.P, ekf.eps
         if self.flight_form:
             x, P, eps = self.model.reported(x, P, eps)
@@ -684,6 +714,7 @@ class Estimator:
             self._spent(clock() - start, e)
             if history is not None and e is not None:
                 ekf = self.ekf
+                assert ekf is not None  # e is an estimate: the filter has started
                 history.append((ekf.x, ekf.P, ekf.x_pred, ekf.P_pred, ekf.phi, ekf.Q_pred))
             i += 1
             self.consumed = i

@@ -63,12 +63,18 @@ configuration (core/case.py, config/).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .atmosphere import density, make_atmosphere
 from .kernels import kernel
 from .models import P_N, Floats, MutableFloats, parameter_vector
+
+if TYPE_CHECKING:
+    from .case import Vehicle
+    from .estimator import Sample
 
 GRAVITY_MODES = ("attitude", "neglect")
 COEFFICIENTS = ("cx", "cl", "cm_alpha", "cm_q", "cm_0", "cm_alpha3")
@@ -364,6 +370,9 @@ class _FlightModel:
 
     form = "flight"
     exo_smooth = (float, float)
+    name: str  # a subclass's, with its code and parameter vector
+    code: int
+    prm: list[float]
 
     def __init__(
         self,
@@ -414,7 +423,7 @@ class _FlightModel:
         self.c_fixed = tuple(0.0 if c in self.index else self.known[c] / self.cn_alpha for c in COEFFICIENTS)
         self.b_index = tuple(self.index.get(b, -1) for b in BIASES)
         self.held = tuple(self.index[c] for c in INCIDENCE if c in self.index)
-        self.products = ()  # coefficient states carried as their product with F
+        self.products: tuple[int, ...] = ()  # coefficient states carried as their product with F
 
     def _pack(self, entries: dict) -> list:
         """The equations' parameter vector (layout ``P_*``), with a subclass's own ``entries``."""
@@ -533,10 +542,10 @@ class Measurement:
 
     __slots__ = ("model", "sample", "sigma_attitude")
 
-    def __init__(self, model: _FlightModel, sample, sigma_attitude: float) -> None:
+    def __init__(self, model: _FlightModel, sample: Sample, sigma_attitude: float) -> None:
         self.model, self.sample, self.sigma_attitude = model, sample, sigma_attitude
 
-    def __call__(self, x) -> tuple:
+    def __call__(self, x: Floats) -> tuple:
         return self.model.measure(x, self.sample, self.sigma_attitude)
 
 
@@ -550,10 +559,10 @@ class FlightKelseyModel(_FlightModel):
 
     def __init__(
         self,
-        vehicle,
+        vehicle: Vehicle,
         known: dict,
         cn_alpha: float,
-        estimated,
+        estimated: Iterable[str],
         gravity: str,
         g: float,
         atmosphere: str = "kelsey",
@@ -587,7 +596,14 @@ class FlightRatioModel(_FlightModel):
     exo_name = None
 
     def __init__(
-        self, vehicle, known: dict, cn_alpha: float, estimated, gravity: str, g: float, measurements: str = "velocity"
+        self,
+        vehicle: Vehicle,
+        known: dict,
+        cn_alpha: float,
+        estimated: Iterable[str],
+        gravity: str,
+        g: float,
+        measurements: str = "velocity",
     ) -> None:
         super().__init__(vehicle, known, cn_alpha, estimated, gravity, g, ("ln_g", "ln_g_rate"), 1.0, measurements)
         self.i_g = self.i_extra
@@ -597,7 +613,7 @@ class FlightRatioModel(_FlightModel):
     def state_name(self, parameter: str) -> str:
         return parameter if parameter in BIASES else f"{parameter}_ratio"
 
-    def reported(self, y, P, d=None) -> tuple:
+    def reported(self, y: Floats, P: np.ndarray, d: Floats | None = None) -> tuple:
         """As the base's; y (n,) or a stack (k, n) with P (k, n, n). T P T^T with T = dx/dy,
         the identity but for the products' rows (1/G at i, -x_i at g), as row then column
         operations in place on a copy, no n x n product: one state in Python floats, a stack (the
@@ -607,6 +623,9 @@ class FlightRatioModel(_FlightModel):
             return super().reported(y, P, d)
         ig = self.i_g
         P = np.array(P, dtype=float)
+        x: Any  # a list of floats (one state) or an array (the stack): the same arithmetic on both
+        X: Any
+        g: Any
         if not (isinstance(y, np.ndarray) and y.ndim > 1):  # one state (a list or a 1-d array)
             x = X = [float(v) for v in y]
             g = math.exp(-X[ig])
@@ -630,7 +649,7 @@ class FlightRatioModel(_FlightModel):
             D[i] = g * D[i] - X[i] * D[ig]
         return np.asarray(x), P, d
 
-    def internal(self, x, P) -> tuple:
+    def internal(self, x: Floats, P: np.ndarray) -> tuple:
         if not self.products:
             return x, P
         y, G = list(x), math.exp(x[self.i_g])
@@ -639,7 +658,7 @@ class FlightRatioModel(_FlightModel):
         A = self.inverse_tangent(x)
         return y, A.dot(P).dot(A.T)
 
-    def reported_records(self, records) -> tuple:
+    def reported_records(self, records: Sequence[tuple]) -> tuple:
         """As the base's. The smoother is linear, and a product's dynamics are not (dX_l/dt = X_l
         d lnG/dt): linearised at the filter's first estimates, far off, they tilted the backward
         pass at t0 (Cl/CN_alpha -2.9e-4, 16 sigma, on Table 1's flight); as a ratio Cl is
@@ -658,7 +677,7 @@ class FlightRatioModel(_FlightModel):
         PHI[1:] = T[1:] @ PHI[1:] @ A[:-1]
         return Xr, Pr, XPr, PPr, PHI, Qr
 
-    def noise_scale(self, x) -> np.ndarray:
+    def noise_scale(self, x: Floats) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         s = np.ones(x.shape)
         if self.products:  # math.exp, as the kernel's: a batch's records are add's bit for bit
@@ -668,19 +687,19 @@ class FlightRatioModel(_FlightModel):
                 s[..., i] = G * G
         return s
 
-    def tangent(self, y) -> np.ndarray:
+    def tangent(self, y: Floats) -> np.ndarray:
         T = np.eye(self.n_state)
         chain(self.prm, y, math.exp(-y[self.i_g]), T)  # the chain rule applied to the identity
         return T
 
-    def inverse_tangent(self, x) -> np.ndarray:
+    def inverse_tangent(self, x: Floats) -> np.ndarray:
         A, G, ig = np.eye(self.n_state), math.exp(x[self.i_g]), self.i_g
         for i in self.products:
             A[i, i], A[i, ig] = G, x[i] * G
         return A
 
 
-def incidence_resolved(x, P, threshold: float) -> bool:
+def incidence_resolved(x: Floats, P: np.ndarray, threshold: float) -> bool:
     """Whether the estimated lateral velocity (v, w) is distinguishable from zero.
 
     Cm_alpha acts through alpha and beta alone: where the resultant incidence is not resolved

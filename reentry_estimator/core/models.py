@@ -21,11 +21,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import MutableSequence, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .atmosphere import density, make_atmosphere
 from .kernels import kernel
+
+if TYPE_CHECKING:
+    from .case import EstimatorConfig, Vehicle
 
 N_STATE = 8
 N_ROWS = 6 * N_STATE  # the filled part of the Jacobian: the parameters are constant
@@ -37,7 +41,7 @@ PAPER_KELSEY, PAPER_RATIO = 0, 1  # the models' codes (kernels/models.py dispatc
     range(15)
 )
 N_PARAMS = 15
-Floats = Sequence[float]  # read by index: an array compiled, a list or an array in Python
+Floats = Sequence[float] | np.ndarray  # read by index: an array compiled, a list or an array in Python
 MutableFloats = MutableSequence[float]  # written by index
 
 
@@ -49,7 +53,7 @@ def parameter_vector(size: int, entries: dict) -> list[float]:
     return prm
 
 
-def jacobian(model: KelseyModel | RatioModel, x, exo: float) -> tuple[list, np.ndarray]:
+def jacobian(model: KelseyModel | RatioModel, x: Floats, exo: float) -> tuple[list, np.ndarray]:
     """Derivative and full 8x8 Jacobian of ``model`` at ``x``."""
     J = np.zeros((N_STATE, N_STATE))
     f = model.rhs(x, exo, J.reshape(-1))
@@ -179,7 +183,7 @@ class KelseyModel:
     exo_name = "altitude"
     exo_smooth = (float, float)  # the altitude is smooth as it is
 
-    def __init__(self, vehicle, cx: float, cn_alpha: float, cm_q: float, atmosphere: str = "kelsey") -> None:
+    def __init__(self, vehicle: Vehicle, cx: float, cn_alpha: float, cm_q: float, atmosphere: str = "kelsey") -> None:
         self.atmosphere = make_atmosphere(atmosphere)
         self.s_m = vehicle.reference_area / vehicle.mass
         self.sd_ix = vehicle.reference_area * vehicle.diameter / vehicle.ixx
@@ -205,7 +209,7 @@ class KelseyModel:
             },
         )
 
-    def rhs(self, x, altitude: float, jac: np.ndarray) -> list:
+    def rhs(self, x: Floats, altitude: float, jac: np.ndarray) -> list:
         f = [0.0] * N_STATE
         if not kelsey_rhs(self.prm, x, altitude, f, jac):
             self.atmosphere.density(altitude)  # raises: the altitude is outside the atmosphere
@@ -237,7 +241,7 @@ class RatioModel:
     # A^2 = a_y^2 + a_z^2 is smooth where A is not (see ekf.interpolator).
     exo_smooth = (lambda a: a * a, lambda y: math.sqrt(y) if y > 0.0 else 0.0)
 
-    def __init__(self, vehicle, cx: float, cn_alpha: float, cm_q: float, eta_floor: float) -> None:
+    def __init__(self, vehicle: Vehicle, cx: float, cn_alpha: float, cm_q: float, eta_floor: float) -> None:
         self.e = vehicle.mass * vehicle.diameter / vehicle.ixx
         self.j = vehicle.mass * vehicle.diameter / vehicle.iyy
         self.k = 1.0 - vehicle.ixx / vehicle.iyy
@@ -261,15 +265,15 @@ class RatioModel:
             },
         )
 
-    def rhs(self, x, lateral_acceleration: float, jac: np.ndarray) -> list:
+    def rhs(self, x: Floats, lateral_acceleration: float, jac: np.ndarray) -> list:
         f = [0.0] * N_STATE
         ratio_rhs(self.prm, x, lateral_acceleration, f, jac)
         return f
 
 
-def make_paper_model(cfg) -> KelseyModel | RatioModel:
+def make_paper_model(cfg: EstimatorConfig) -> KelseyModel | RatioModel:
     """The paper's form of the identification model an :class:`EstimatorConfig` asks for."""
-    known = dict(vehicle=cfg.vehicle, cx=cfg.cx, cn_alpha=cfg.cn_alpha, cm_q=cfg.cm_q)
+    known: dict[str, Any] = dict(vehicle=cfg.vehicle, cx=cfg.cx, cn_alpha=cfg.cn_alpha, cm_q=cfg.cm_q)
     if cfg.model == "kelsey":
         return KelseyModel(atmosphere=cfg.atmosphere, **known)
     if cfg.model == "ratio":

@@ -11,10 +11,19 @@ so nothing is subtracted across it that the relation P- = Phi P Phi^T + Q does n
 Plain numpy/scipy, no ROS import; the backward pass also exists compiled (core/kernels).
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
 from .kernels import wanted as compiled_wanted
+
+if TYPE_CHECKING:
+    from .flight_models import FlightKelseyModel, FlightRatioModel
 
 
 def _as_float(name, value, ndim):
@@ -31,7 +40,15 @@ def _check_finite(name, arr, first_row):
         raise ValueError(f"{name}[{k}] holds NaN or inf")
 
 
-def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
+def rts_smooth(
+    x_filt: ArrayLike,
+    P_filt: ArrayLike,
+    x_pred: ArrayLike,
+    P_pred: ArrayLike,
+    phi: ArrayLike,
+    Q: ArrayLike,
+    compiled: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """x_filt (N, n), P_filt (N, n, n): the filter's estimates after each update k = 0..N-1.
     x_pred (N, n), P_pred (N, n, n): the prediction for sample k before its update (row 0 unused).
     phi (N, n, n): phi[k] is the transition from sample k-1 to sample k (row 0 unused).
@@ -80,7 +97,8 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
     if compiled_wanted(compiled):
         from .kernels.smoother import rts  # numba loads only for this path
 
-        bad = rts(*map(np.ascontiguousarray, (x_f, P_f, x_p, P_p, F, W)), x_s, P_s)
+        c = np.ascontiguousarray  # the kernel's C order (np.array keeps an input's Fortran order)
+        bad = rts(c(x_f), c(P_f), c(x_p), c(P_p), c(F), c(W), x_s, P_s)
         if bad >= 0:
             raise ValueError(f"P_pred[{bad}] is not positive definite (needed to smooth sample k = {bad - 1})")
         return x_s, P_s
@@ -99,7 +117,11 @@ def rts_smooth(x_filt, P_filt, x_pred, P_pred, phi, Q, compiled=None):
     return x_s, P_s
 
 
-def smooth_records(records, compiled=None, model=None):
+def smooth_records(
+    records: Sequence[tuple],
+    compiled: bool | None = None,
+    model: FlightKelseyModel | FlightRatioModel | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """RTS over a filter's stored (x, P, x-, P-, Phi, Q) per sample (the EKF keeps them each step);
     with a flight-grade ``model``, in its ratio coordinates (``model.reported_records``: the
     ratio model's Cl, which the filter carries as a product with G), the result in them too.
@@ -115,10 +137,11 @@ def smooth_records(records, compiled=None, model=None):
         if model is None
         else model.reported_records(records)
     )
-    return rts_smooth(*stacks, compiled=compiled)
+    x, P, x_pred, P_pred, phi, Q = stacks
+    return rts_smooth(x, P, x_pred, P_pred, phi, Q, compiled=compiled)
 
 
-def smoothed_sigmas(P_smooth):
+def smoothed_sigmas(P_smooth: ArrayLike) -> np.ndarray:
     """Standard deviations sqrt(diag P_smooth[k]), shape (N, n), for plotting error bands.
 
     Raises ValueError on a wrong shape or a negative variance (rather than returning NaN)."""

@@ -39,7 +39,7 @@ def kernel(signature: str) -> Callable[[Function], Function]:
     array's would warn)."""
 
     def mark(function: Function) -> Function:
-        function.signature = signature
+        function.signature = signature  # type: ignore[attr-defined]  # the mark: an attribute any function takes
         return function
 
     return mark

@@ -17,17 +17,13 @@ from Python costs as much as the paper form's whole step.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numba import njit
 
 from ..ekf import DIVISION, NOT_FINITE, NOT_POSITIVE_DEFINITE, ContinuousDiscreteEKF, FilterError, Jump
 from .models import N_PARAMS, P_N, PAPER_RATIO, measure, noise_scale, pack, rhs
-
-if TYPE_CHECKING:
-    from ..flight_models import Measurement
 
 OK, JUMPED, NOT_PD, OUTSIDE_MODEL, NON_FINITE = range(5)
 Anchors = tuple[float, float, float, float]  # the interpolation's (tp, tc, vp, vc)
@@ -819,11 +815,14 @@ class CompiledEKF(ContinuousDiscreteEKF):
         prev[1:] = t[:-1]
         good = np.isfinite(z).all(axis=1) & np.isfinite(exo) & np.isfinite(t) & (t > prev)
         flight = n_att is not None
+        if n_att is None:  # the paper's form: no angles, and the kernel reads no altitude or gate
+            n_att, altitude, gate = np.zeros(k, dtype=np.int64), np.zeros(k), np.full(k, math.inf)
+        elif altitude is None or gate is None:
+            raise ValueError("the flight form (n_att given) needs the altitude and the jump gate too")
         if not good.all():
             k = int(np.argmin(good))
             t, z, exo, variances = t[:k], z[:k], exo[:k], variances[:k]
-            if flight:
-                n_att, altitude, gate = n_att[:k], altitude[:k], gate[:k]
+            n_att, altitude, gate = n_att[:k], altitude[:k], gate[:k]
         n = self.n
         X, PP, EPS = np.empty((k, n)), np.empty((k, n, n)), np.empty((k, n))
         NIS, excited = np.full(k, math.nan), np.empty(k, dtype=np.bool_)
@@ -838,12 +837,12 @@ class CompiledEKF(ContinuousDiscreteEKF):
                 self._lay,
                 self._buf,
                 z,
-                n_att if flight else np.zeros(k, dtype=np.int64),
+                n_att,
                 t,
                 exo,
-                altitude if flight else np.zeros(k),
+                altitude,
                 variances,
-                gate if flight else np.full(k, math.inf),
+                gate,
                 var_att,
                 flight,
                 threshold,
@@ -865,7 +864,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         if done:
             last = done - 1
             self._views = {}
-            self._stepped(self.m + int(n_att[last]) if flight else self.m, float(NIS[last]))
+            self._stepped(self.m + int(n_att[last]), float(NIS[last]))
             self._q_dt, self._q_restart = float(t[last] - prev[last]), None
             self.t = float(t[last])
             self._times = [float(t[last - 1]) if done > 1 else times[-1], self.t]
@@ -887,7 +886,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
     def update(
         self,
         z: Sequence[float] | None,
-        measurement: Measurement | None = None,
+        measurement: Callable | None = None,
         hold: Sequence[int] = (),
         variances: Sequence[float] | None = None,
         rows: Sequence[int] | None = None,
@@ -904,7 +903,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
         z: Sequence[float] | None,
         exo: float,
         variances: Sequence[float] | None = None,
-        measurement: Measurement | None = None,
+        measurement: Callable | None = None,
         hold: Sequence[int] = (),
         gate: float | None = None,
     ) -> None:

@@ -12,6 +12,7 @@ single compiled signature.
 from __future__ import annotations
 
 import types
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -30,7 +31,8 @@ def compile_marked(modules: tuple) -> dict:
     callers), as functions of a copy of the module's namespace in which every marked function
     met so far, of this module or an earlier one, is its compiled form. Their code object is the
     module's own, so numba's cache finds them beside their source file."""
-    compiled, by_id = {}, {}
+    compiled: dict[str, Any] = {}
+    by_id: dict[int, Any] = {}  # id of a marked function: its compiled form
     for module in modules:
         namespace = {name: by_id.get(id(value), value) for name, value in vars(module).items()}
         marked = [
