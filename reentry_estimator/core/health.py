@@ -70,7 +70,10 @@ def verdict(health: Health) -> tuple[int, str]:
     """(level, message) as /diagnostics publishes them, the node and the offline path alike: the
     Health's, an OK one saying what converged and what is identified."""
     level, message = health.status()
-    return level, converged_message(health.last) if level == OK else message
+    if level != OK:
+        return level, message
+    assert health.last is not None  # OK only for a converged estimate
+    return level, converged_message(health.last)
 
 
 def inputs_status(stale: bool, timeout: float) -> tuple[int, str]:

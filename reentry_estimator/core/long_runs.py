@@ -130,12 +130,14 @@ def run(
             sigma0 = np.sqrt(np.diag(estimator.initial(sample)[1]))
         if k % every == 0 or k == len(samples) - 1:
             P = e.P
+            assert P is not None  # an Estimator's estimate carries its covariance
             cond, low = _condition(P)
             max_cond, min_eig = max(max_cond, cond), min(min_eig, low)
             max_scond = max(max_scond, _condition(P / np.outer(sigma0, sigma0))[0])
             scale = np.sqrt(np.abs(np.diag(P)))
             max_ccond = max(max_ccond, _condition(P / np.outer(scale, scale))[0])
             max_asym = max(max_asym, float(np.abs(P - P.T).max() / np.abs(P).max()))
+    assert e is not None  # a flight of more than its first sample
     return Endurance(
         steps=len(samples),
         max_condition=max_cond,

@@ -237,7 +237,7 @@ class Simulator:
         self.t = (stamps - stamps[0]) * 1e-9
         altitude = model.exo_name == "altitude"
         self.exo = np.array([s.altitude if altitude else 0.0 for s in samples], dtype=float)
-        m = None
+        m: int | None = None
         for k, s in enumerate(samples):
             z = model.measured(s)
             if not all(map(math.isfinite, z)) or not math.isfinite(self.exo[k]):
@@ -249,6 +249,7 @@ class Simulator:
                     f"sample {k} (stamp {s.stamp} ns) measures {len(z)} outputs, the "
                     f"first {m}: the IMU's orientation in some samples only"
                 )
+        assert m is not None  # two samples at least
         first = 0 if model.velocity else 3
         self.outputs = OUTPUTS[first : first + m]
         self.m = m
@@ -420,6 +421,7 @@ def start(
     est = Estimator(cfg, initial_offset=initial_offset, compiled=compiled)
     est.add(samples[0])
     ekf = est.ekf
+    assert ekf is not None  # started by the first sample
     history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]
     for _ in est.run(samples[1:], history=history):
         pass

@@ -128,14 +128,18 @@ def run_filter(flight: Flight, cfg: EstimatorConfig) -> RunResult:
     est = Estimator(cfg, initial_state=flight.case.state0[:6])
     samples = flight_samples(flight)
     est.add(samples[0])
-    estimates, clock = [], []
+    estimates: list[Estimate] = []
+    clock: list[float] = []
     elapsed = 0.0
     for sample in samples[1:]:
         start = time.perf_counter()
-        estimates.append(est.add(sample))
+        estimate = est.add(sample)
         elapsed += time.perf_counter() - start
+        assert estimate is not None  # only the first sample gives none
+        estimates.append(estimate)
         clock.append(elapsed)
     mon = est.monitor
+    assert mon is not None  # started by the first sample
     k = mon.first
     at = estimates[k - 1] if k else estimates[-1]
     return RunResult(
@@ -207,7 +211,7 @@ def table2_rows(
                 r.k,
                 r.tf,
                 r.tc,
-                r.tc / r.tf if r.k else None,
+                _tc_over_tf(r),
                 r.cm_alpha,
                 r.cm_alpha / cm_alpha_true,
                 r.cl,
@@ -218,6 +222,14 @@ def table3_rows(results: dict[float, dict[str, RunResult]]) -> Iterator[tuple[An
     for cna, by_model in results.items():
         for m in TABLE_ORDER:
             yield (cna, m, by_model[m].cm_alpha, by_model[m].cm_alpha_ratio)
+
+
+def _tc_over_tf(r: RunResult) -> float | None:
+    """Tc/Tf of a run that converged (its k, tf and tc set together), else None."""
+    if not r.k:
+        return None
+    assert r.tc is not None and r.tf is not None
+    return r.tc / r.tf
 
 
 def _range(lo, hi, fmt):
@@ -244,7 +256,7 @@ def format_table2(groups: Sequence[Group], results: dict[int, dict[str, RunResul
             lines.append(
                 f"{g.number:>3} {g.label:<10} {m:<7}{_opt(r.tf, '.2f'):>8} {settled:>6} {_opt(r.k, 'd'):>4} |"
                 f" {_range(*ref[0], '.2f'):>9} {_range(*ref[1], 'd'):>5}"
-                f" {_opt(r.tc / r.tf if r.k else None, '.5f'):>9} | {ref[3]:>5.1f}"
+                f" {_opt(_tc_over_tf(r), '.5f'):>9} | {ref[3]:>5.1f}"
                 f" {r.cm_alpha:>8.4f} {r.cm_alpha / cm_alpha_true:>6.4f} |"
                 f" {ref[4]:>6.3f} ({ref[5]:.3f}) {r.cl:>10.2e}"
             )

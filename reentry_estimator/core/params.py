@@ -15,7 +15,7 @@ import math
 import re
 import sys
 import textwrap
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +87,7 @@ class Reader:
     methods are those rules, for parameters outside the table (Table 2's extra groups) too.
     """
 
-    def __init__(self, params: dict, prefix: str) -> None:
+    def __init__(self, params: Mapping[str, Any], prefix: str) -> None:
         self.params = params
         self.prefix = prefix
         self.used: set[str] = set()
