@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -29,6 +29,21 @@ N_MEAS = 6  # u v w p q r: the measurements every model takes
 DIVISION = "division by zero"
 NOT_FINITE = "a value not finite (an overflow or a NaN) in the innovation or its covariance"
 NOT_POSITIVE_DEFINITE = "innovation covariance not positive definite"
+
+
+class Model(Protocol):
+    """What the filter reads of an identification model (core/models.py, core/flight_models.py):
+    its state count, the input's smoothing pair (see :func:`interpolator`) and ``rhs``, which
+    returns dx/dt and fills the flat Jacobian ``jac``; ``n_meas`` and ``noise_scale`` where it has
+    them (default :data:`N_MEAS`, no scale)."""
+
+    @property
+    def n_state(self) -> int: ...
+
+    @property
+    def exo_smooth(self) -> tuple[Callable[[float], float], Callable[[float], float]]: ...
+
+    def rhs(self, x: Sequence[float], exo: float, jac: np.ndarray) -> list: ...
 
 
 class FilterError(ValueError):
@@ -99,7 +114,7 @@ class ContinuousDiscreteEKF:
 
     def __init__(
         self,
-        model: Any,
+        model: Model,
         x0: Sequence[float],
         P0: ArrayLike,
         R: ArrayLike,
