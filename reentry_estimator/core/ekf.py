@@ -115,7 +115,7 @@ class ContinuousDiscreteEKF:
     def __init__(
         self,
         model: Model,
-        x0: Sequence[float],
+        x0: Sequence[float] | np.ndarray,
         P0: ArrayLike,
         R: ArrayLike,
         t0: float,
