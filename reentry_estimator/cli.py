@@ -17,7 +17,15 @@ import sys
 from contextlib import ExitStack
 from pathlib import Path
 
-from .executables import deferred_signals, handle_signals, hold_signals, interrupted, interruption, plain
+from .executables import (
+    deferred_signals,
+    handle_signals,
+    hold_signals,
+    interrupted,
+    interrupted_by,
+    interruption,
+    plain,
+)
 
 # Run as the command (the console script, or python -m): SIGINT and SIGTERM end it with one line
 # and 130 / 143 from here on, before the imports below (numpy, scipy, numba: most of a second),
@@ -1042,6 +1050,12 @@ def main(argv=None):
             starting, _starting = _starting, None
             starting.__exit__(None, None, None)  # a signal during the imports is raised here
         return _command(args)
+    except Exception as error:  # an error the signal caused on the way out is the signal's
+        cause = interrupted_by(error)
+        if cause is None or not AS_COMMAND:
+            raise
+        hold_signals()
+        return interrupted(name, interruption(cause))
     except KeyboardInterrupt as error:
         if not AS_COMMAND:
             raise
@@ -1055,6 +1069,8 @@ def _command(args):
     try:
         return args.func(args)
     except (*FAILURES, OSError, fleet.FleetError) as error:  # what the data, a file or the cluster refuses
+        if (cause := interrupted_by(error)) is not None:
+            raise cause from None
         print(f"reentry-estimator: error: {fleet.described(error)}", file=sys.stderr)
         return 2
 

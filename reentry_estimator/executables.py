@@ -69,14 +69,32 @@ def _again(signum, frame):
 
 def _on_unraisable(unraisable, previous=sys.unraisablehook):
     """Our Interrupted raised where Python ignores exceptions (a gc callback, a ``__del__``) would
-    be lost, the command going on: raised again in 10 ms, elsewhere (hold_after_first mode)."""
+    be lost, the command going on: raised again in 10 ms, elsewhere (hold_after_first mode).
+    Another exception there once a signal has come is the signal's doing (an object it cut in
+    the middle of its construction, finalized on the way out): one line, not a traceback."""
     global _deferring
     if isinstance(unraisable.exc_value, Interrupted) and _hold_after_first and received:
         _deferring = max(0, _deferring - 1)  # the hold taken when it was raised
         signal.signal(signal.SIGALRM, _again)
         signal.setitimer(signal.ITIMER_REAL, 0.01)
         return
+    if received and not isinstance(unraisable.exc_value, Interrupted):
+        error = unraisable.exc_value
+        say(f"ignored after {signal.Signals(received[0]).name}: {type(error).__name__}: {error}")
+        return
     previous(unraisable)
+
+
+def interrupted_by(error):
+    """The Interrupted under ``error``, if it was raised while our Interrupted unwound (a lock or
+    a library's state the signal left half-changed), else None: such an error is the signal's."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, Interrupted):
+            return error
+        error = error.__context__
+    return None
 
 
 def handle_signals(hold_after_first=False):
@@ -89,7 +107,7 @@ def handle_signals(hold_after_first=False):
     """
     global _hold_after_first
     _hold_after_first = _hold_after_first or hold_after_first
-    if hold_after_first and sys.unraisablehook is not _on_unraisable:
+    if sys.unraisablehook is not _on_unraisable:
         sys.unraisablehook = _on_unraisable
     for signum in SIGNALS:
         signal.signal(signum, _on_signal)

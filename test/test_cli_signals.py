@@ -209,3 +209,21 @@ def test_a_signal_raised_where_python_ignores_exceptions_is_raised_again(monkeyp
         signal.setitimer(signal.ITIMER_REAL, 0)
         for s, h in handlers.items():
             signal.signal(s, h)
+
+
+def test_an_error_raised_while_the_interruption_unwinds_is_the_interruption():
+    """A signal raised inside a library's wait can leave its lock half-released, so the library
+    raises its own error on the way out (distributed's `cannot release un-acquired lock`): the
+    command must end as interrupted, not with that traceback."""
+    from reentry_estimator.executables import Interrupted, interrupted_by
+
+    def unwinding():
+        try:
+            raise Interrupted(signal.SIGINT)
+        except Interrupted:
+            raise RuntimeError("cannot release un-acquired lock") from None
+
+    with pytest.raises(RuntimeError) as caught:
+        unwinding()
+    assert caught.value.__cause__ is None and interrupted_by(caught.value).signum == signal.SIGINT
+    assert interrupted_by(ValueError("a bad value")) is None
