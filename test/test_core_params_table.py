@@ -46,6 +46,19 @@ def test_check_fails_naming_a_file_that_disagrees(tmp_path, capsys):
     assert params.main(["--check", str(tmp_path)]) == 0
 
 
+@pytest.mark.parametrize("action", ["--check", "--write"])
+def test_a_folder_that_is_not_there_is_one_line_and_exit_2(tmp_path, capsys, action):
+    with pytest.raises(SystemExit) as exit_:
+        params.main([action, str(tmp_path / "absent")])
+    assert exit_.value.code == 2
+    assert f"{tmp_path / 'absent'}: not a directory" in capsys.readouterr().err
+
+
+def test_a_missing_file_is_named_missing(tmp_path, capsys):
+    assert params.main(["--check", str(tmp_path)]) == 1
+    assert f"{tmp_path / 'table1.yaml'} (missing)" in capsys.readouterr().err
+
+
 def test_a_changed_default_in_a_file_fails_the_check(tmp_path):
     path = tmp_path / "estimator.yaml"
     text = (CONFIG / "estimator.yaml").read_text(encoding="utf-8")

@@ -308,14 +308,22 @@ def main(argv: list[str] | None = None) -> int:
     action.add_argument("--write", metavar="DIR", type=Path)
     action.add_argument("--check", metavar="DIR", type=Path)
     args = parser.parse_args(argv)
+    folder = args.write or args.check
+    if not folder.is_dir():
+        parser.error(f"{folder}: not a directory")
     stale = []
-    for name in FILES:
-        path = (args.write or args.check) / name
-        text = render(name)
-        if args.write:
-            path.write_text(text, encoding="utf-8")
-        elif not path.is_file() or path.read_text(encoding="utf-8") != text:
-            stale.append(str(path))
+    try:
+        for name in FILES:
+            path = folder / name
+            text = render(name)
+            if args.write:
+                path.write_text(text, encoding="utf-8")
+            elif not path.is_file():
+                stale.append(f"{path} (missing)")
+            elif path.read_text(encoding="utf-8") != text:
+                stale.append(str(path))
+    except OSError as error:
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
     if stale:
         print(
             "differs from the table (python -m reentry_estimator.core.params --write DIR): " + ", ".join(stale),
