@@ -13,6 +13,8 @@ to the process group, as a terminal sends it; a SIGTERM to the command alone, as
 import os
 import re
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -209,6 +211,65 @@ def test_a_signal_raised_where_python_ignores_exceptions_is_raised_again(monkeyp
         signal.setitimer(signal.ITIMER_REAL, 0)
         for s, h in handlers.items():
             signal.signal(s, h)
+
+
+UNWINDING = """
+import sys
+sys.argv = ["reentry-estimator"]  # as the command: signals end it with one line
+from reentry_estimator import cli
+from reentry_estimator.executables import Interrupted
+
+def command(args):
+    try:
+        raise Interrupted(2) if {interrupted} else ValueError("a bad value")
+    except (Interrupted, ValueError):
+        raise RuntimeError("cannot release un-acquired lock")
+
+cli._command = command
+sys.exit(cli.main(["paper", "--out", "unused"]))
+"""
+
+
+@pytest.mark.parametrize("interrupted", [True, False])
+def test_the_command_ends_interrupted_when_an_error_comes_of_the_interruption(ros_env, interrupted):
+    """main() wires interrupted_by in: an error raised while our Interrupted unwinds ends the
+    command as interrupted (130, one line); the same error of anything else keeps its traceback."""
+    run = subprocess.run(
+        [sys.executable, "-c", UNWINDING.format(interrupted=interrupted)],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    if interrupted:
+        assert (run.returncode, run.stderr) == (130, "reentry-estimator: interrupted\n")
+    else:
+        assert run.returncode == 1 and "Traceback" in run.stderr and "un-acquired lock" in run.stderr
+
+
+FINALIZED = """
+import signal
+import subprocess
+import sys
+from reentry_estimator import executables
+
+executables.handle_signals()
+executables.received.append(signal.SIGTERM)  # a signal has come: the process is on its way out
+
+class HalfBuilt:
+    def __del__(self):
+        raise AttributeError("'Task' object has no attribute '_exception'")
+
+HalfBuilt()
+"""
+
+
+def test_a_finalizer_failing_after_a_signal_is_one_line():
+    """An object the signal cut mid-construction (rclpy's Task) fails in its finalizer on the way
+    out: one line naming it, not Python's 'Exception ignored' traceback."""
+    run = subprocess.run([sys.executable, "-c", FINALIZED], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0
+    assert run.stderr == "ignored after SIGTERM: AttributeError: 'Task' object has no attribute '_exception'\n"
 
 
 def test_an_error_raised_while_the_interruption_unwinds_is_the_interruption():
