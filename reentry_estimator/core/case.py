@@ -219,9 +219,7 @@ class EstimatorConfig:
     @property
     def known(self) -> dict[str, float]:
         """Every coefficient's value where it is not estimated: known.* (Cm_alpha always is)."""
-        return dict(
-            cx=self.cx, cl=self.cl, cm_alpha=self.cm_alpha0, cm_q=self.cm_q, cm_0=self.cm_0, cm_alpha3=self.cm_alpha3
-        )
+        return {c: self.cm_alpha0 if c == "cm_alpha" else getattr(self, c) for c in COEFFICIENTS}
 
     def scaled(self, noise_variance: float = 1.0, p0: float = 1.0) -> EstimatorConfig:
         """Table 2's groups 4-7: R or P0 scaled as a whole (sigmas by the square root)."""
@@ -243,7 +241,7 @@ def read_estimator(params: dict) -> EstimatorConfig:
     """The estimator settings from flat parameters (``vehicle.*``, ``known.*``, ``estimator.*``)."""
     vehicle = read_vehicle(params)
     k = Reader(params, "known.")
-    known = {n: k.get(n) for n in ("cx", "cn_alpha", "cm_q", "cl", "cm_0", "cm_alpha3")}
+    known = {n: k.get(n) for n in ("cn_alpha", *(c for c in COEFFICIENTS if c != "cm_alpha"))}
     known["g"] = k.get("gravity")
     k.check_unknown()
     r = Reader(params, "estimator.")
