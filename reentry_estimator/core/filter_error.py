@@ -1,0 +1,296 @@
+"""Post-flight identification by filter error: maximum likelihood with process noise in the model.
+
+Output error (core/output_error.py) integrates the model with no process noise, so a flight the
+deterministic model cannot follow (coefficients moving with Mach, a density law that is not the
+air's) leaves its error in the residuals: they are coloured and the fit is biased. The
+filter-error method (Jategaonkar, *Flight Vehicle System Identification*, ch. 5; Maine & Iliff,
+NASA RP-1168) filters the states instead, so that the process noise absorbs what the model leaves
+out, and fits the parameters to the filter's innovations nu_k, whose covariance is the filter's
+S_k. The negative log-likelihood of the record is
+
+    J(theta) = 1/2 sum_k (nu_k^T S_k^-1 nu_k + ln det S_k),
+
+both nu_k and S_k functions of theta through the filter.
+
+* The unknowns are the parameter vector of the filter (``estimator.parameters``, the same
+  coefficients in the same coordinates: the ratio model's ratios over CN_alpha), held constant
+  within a pass: the project's own filter (:class:`Estimator`) runs with each parameter's prior
+  at theta, no process noise and a prior sigma of HELD_SIGMA of the configured one (the filter
+  takes a positive definite P0 only), so its gain moves it by some HELD_SIGMA prior sigmas over
+  a record: nothing beside a bound or the difference step. The dynamic
+  states start as the filter starts them (from the first sample or ``estimator.initial_estimate``,
+  with P0), their process noise Q and the measurement noise R the configuration's. The first
+  sample's rows start or update the states and are not in J: it is the likelihood of the rest
+  given the first. The jump gate is off (every sample counts, as in output error).
+  The ratio model carries Cl as its product with G (flight_models.PRODUCTS); with Cl's ratio
+  held, the product follows G exactly in the propagation and to first order in the update.
+* Sensitivities: central differences of the filtered innovations (and of S), each parameter
+  stepped by FD_STEP of its prior sigma: Jategaonkar's FEM perturbs each parameter and runs the
+  filter again. The gradient of J is exact to that difference (the S terms included); the
+  information matrix M = sum dnu_k^T S_k^-1 dnu_k (Gauss-Newton, modified Newton-Raphson: the
+  second derivatives of nu left out) gives the step -M^-1 grad J, halved while it does not lower
+  J, and the Cramer-Rao bounds sqrt(diag M^-1).
+* In whitened form (nu~_k = L_k^-1 nu_k, S_k = L_k L_k^T) the innovations are output error's
+  residuals with R = I, so output_error's information, inversion, coloured-residual correction
+  (Morelli & Klein) and convergence test apply as they are; the correction then measures how far
+  the innovations are from the white sequence a right filter gives.
+* NO GOOD FIT: for a right filter nu_kj / sqrt(S_kjj) is N(0, 1) and independent over k, so
+  mean_k nu_kj^2 / S_kjj is chi2(N)/N per output, and the same limit as output error's names the
+  outputs that exceed it (:attr:`FilterFit.excess`).
+
+Plain numpy (+ the compiled filter of core/kernels when that path runs), no ROS.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from . import output_error as oe
+from .case import PROCESS_NOISE, EstimatorConfig
+from .ekf import FilterError
+from .estimator import Estimator, Sample
+from .flight_models import COEFFICIENTS
+
+FD_STEP = 1e-3  # the central difference's step, in prior sigmas of the parameter: far below a bound
+HELD_SIGMA = 1e-9  # a held parameter's prior sigma, in its configured prior sigmas
+
+
+@dataclass
+class FilterFit(oe.Fit):
+    """A filter-error fit: output error's Fit with the innovations as residuals (``measured`` the
+    measurements from the second sample on, ``predicted`` the filter's predictions of them) and
+    their covariances S (N, m, m) from the filter."""
+
+    S: np.ndarray = None  # type: ignore[assignment]  # set by fit: always given
+
+    @property
+    def excess(self) -> np.ndarray:
+        """Per output, the mean normalised innovation square nu_kj^2 / S_kjj: chi2(N)/N when the
+        filter is right."""
+        v = self.residuals
+        return np.mean(v * v / np.diagonal(self.S, axis1=1, axis2=2), axis=0)
+
+
+def held_config(cfg: EstimatorConfig) -> EstimatorConfig:
+    """``cfg`` with every parameter held where its prior puts it (prior sigma HELD_SIGMA of its
+    own, no process noise) and the jump gate off."""
+    q = [0.0 if name in COEFFICIENTS else v for name, v in zip(PROCESS_NOISE, cfg.process_noise)]
+    return replace(
+        cfg,
+        sigma0_cl=cfg.sigma0_cl * HELD_SIGMA,
+        sigma0_cm_alpha=cfg.sigma0_cm_alpha * HELD_SIGMA,
+        sigma0_priors=tuple(s * HELD_SIGMA for s in cfg.sigma0_priors),
+        sigma0_bias=cfg.sigma0_bias * HELD_SIGMA,
+        bias_noise=0.0,
+        process_noise=tuple(q),
+        jump_false_alarm=0.0,
+    )
+
+
+class Innovations:
+    """The filter's innovations over a record at given parameters (:meth:`run`)."""
+
+    def __init__(
+        self,
+        cfg: EstimatorConfig,
+        samples: Sequence[Sample],
+        initial_offset: Sequence[float] | None = None,
+        compiled: bool | None = None,
+    ) -> None:
+        if cfg.form != "flight":
+            raise oe.IdentificationError(f"estimator.form {cfg.form!r}: filter error fits the flight-form models")
+        self.cfg, self.samples, self.compiled = held_config(cfg), list(samples), compiled
+        est = Estimator(self.cfg, compiled=False)
+        self.model, self.layout, self.parameter0 = est.model, est.layout, np.array(est.parameter0)
+        # The record's checks and its outputs' names, as output error's.
+        self.sim = oe.Simulator(self.model, self.samples, cfg.substeps, cfg.sigma_attitude, compiled=False)
+        offset = np.zeros(self.model.n_state) if initial_offset is None else np.array(initial_offset, dtype=float)
+        if offset.shape != (self.model.n_state,):
+            raise oe.IdentificationError(f"initial offset of {offset.size} values: {self.model.n_state} states")
+        self.offset = offset
+
+    def run(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z (N-1, m), nu (N-1, m), S (N-1, m, m)) of samples 1.. with the parameters at ``theta``
+        (state units): the filter's own innovations, z - h(x-), and their covariances
+        H P- H^T + R, from its records. A filter that fails raises FilterError."""
+        offset = self.offset.copy()
+        idx = list(self.layout.index)
+        offset[idx] = theta - self.parameter0
+        est = Estimator(self.cfg, initial_offset=offset, compiled=self.compiled)
+        est.add(self.samples[0])
+        ekf = est.ekf
+        assert ekf is not None  # started by the first sample
+        r = ekf.R.diagonal().copy()
+        history: list = []
+        for _ in est.run(self.samples[1:], history=history):
+            pass
+        if len(history) != len(self.samples) - 1:
+            raise oe.IdentificationError(
+                f"the filter rejected {len(self.samples) - 1 - len(history)} sample(s) ({est.last_rejection}): "
+                f"filter error needs every sample"
+            )
+        N, m = len(history), self.sim.m
+        Z, V, S = np.empty((N, m)), np.empty((N, m)), np.empty((N, m, m))
+        ekf.R = np.diag(r)  # R as the filter had it at each sample: the variances the samples brought
+        for k, (sample, record) in enumerate(zip(self.samples[1:], history)):
+            ekf._set_variances(est._variances(sample) or ())
+            z, h, H, extra = self.model.measure(list(record[2]), sample, self.cfg.sigma_attitude)
+            Z[k], V[k] = z, np.asarray(z) - h
+            S[k] = H.dot(record[3]).dot(H.T) + np.diag(np.concatenate([ekf.R.diagonal(), extra]))
+        if not np.all(np.isfinite(V)) or not np.all(np.isfinite(S)):
+            raise FilterError("a value not finite in the innovations", float(self.sim.t[-1]))
+        return Z, V, S
+
+
+def cost(V: np.ndarray, S: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(J, L, whitened nu): J = 1/2 sum(nu^T S^-1 nu + ln det S), L the Cholesky factors of S."""
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        raise oe.IdentificationError("an innovation covariance is not positive definite") from None
+    w = np.linalg.solve(L, V[:, :, None])[:, :, 0]
+    logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)))
+    return 0.5 * (float(np.sum(w * w)) + float(logdet)), L, w
+
+
+def sensitivities(
+    inn: Innovations, theta: np.ndarray, steps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dnu/dtheta (N, m, p), dS/dtheta (N, m, m, p)) by central differences of step ``steps``."""
+    dV, dS = [], []
+    for j, h in enumerate(steps):
+        e = np.zeros_like(theta)
+        e[j] = h
+        _, Vp, Sp = inn.run(theta + e)
+        _, Vm, Sm = inn.run(theta - e)
+        dV.append((Vp - Vm) / (2.0 * h))
+        dS.append((Sp - Sm) / (2.0 * h))
+    return np.stack(dV, axis=-1), np.stack(dS, axis=-1)
+
+
+def gradient(V: np.ndarray, S: np.ndarray, dV: np.ndarray, dS: np.ndarray) -> np.ndarray:
+    """dJ/dtheta: sum_k nu^T S^-1 dnu - 1/2 nu^T S^-1 dS S^-1 nu + 1/2 tr(S^-1 dS)."""
+    Sinv = np.linalg.inv(S)
+    a = np.einsum("kij,kj->ki", Sinv, V)  # S^-1 nu
+    return (
+        np.einsum("ki,kip->p", a, dV)
+        - 0.5 * np.einsum("ki,kijp,kj->p", a, dS, a)
+        + 0.5 * np.einsum("kij,kjip->p", Sinv, dS)
+    )
+
+
+def fit(
+    cfg: EstimatorConfig,
+    samples: Sequence[Sample],
+    theta0: Sequence[float] | None = None,
+    initial_offset: Sequence[float] | None = None,
+    compiled: bool | None = None,
+    max_iterations: int = oe.MAX_ITERATIONS,
+) -> FilterFit:
+    """The filter-error fit of one run's ``samples`` with the flight-form model of ``cfg``.
+
+    ``theta0``: the parameters to start from (state units, the filter's Layout); default the
+    filter's final estimate over the record (started with ``initial_offset``, as montecarlo's
+    draw). ``initial_offset``: the filter's, in the model's state layout; its dynamic states
+    start every pass. A fit that does not converge returns with ``converged`` False and the
+    ``reason``; a record or model it cannot use raises IdentificationError."""
+    inn = Innovations(cfg, samples, initial_offset, compiled)
+    layout, model = inn.layout, inn.model
+    idx = list(layout.index)
+    if theta0 is None:
+        est = Estimator(cfg, initial_offset=initial_offset, compiled=compiled)
+        last = None
+        for e in est.run(samples):
+            last = e if e is not None else last
+        if last is None:
+            raise oe.IdentificationError("the filter gave no estimate to start from")
+        theta0 = np.asarray(last.x)[idx]
+    theta = np.array(theta0, dtype=float)
+    if theta.shape != (len(idx),) or not np.all(np.isfinite(theta)):
+        raise oe.IdentificationError(f"initial parameters {list(theta0)!r}: {len(idx)} finite values ({layout.names})")
+    steps = FD_STEP * np.array(Estimator(cfg, compiled=False).parameter_sigma0)
+    names = list(layout.names)
+    try:
+        Z, V, S = inn.run(theta)
+    except FilterError as error:
+        raise oe.IdentificationError(f"the filter failed at the starting parameters: {error}") from None
+    J, L, w = cost(V, S)
+    history, drop, converged, reason, iteration = [], math.inf, False, "", 0
+    while True:
+        dV, dS = sensitivities(inn, theta, steps)
+        sens = -np.linalg.solve(L, dV)  # the whitened predictions' sensitivities
+        M, W = oe.information(sens, np.ones(V.shape[1]))
+        Minv = oe.invert(M, names)
+        crb = np.sqrt(np.diag(Minv))
+        step = -Minv.dot(gradient(V, S, dV, dS))
+        size = float(np.max(np.abs(step) / crb))
+        if size < oe.STEP_TOLERANCE and drop < oe.COST_TOLERANCE:
+            converged = True
+            break
+        if iteration == max_iterations:
+            reason = (
+                f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
+                f"lowered the cost by {drop:.3g}"
+            )
+            break
+        iteration += 1
+        fraction = 1.0
+        for _ in range(oe.HALVINGS + 1):
+            trial = theta + fraction * step
+            try:
+                Zt, Vt, St = inn.run(trial)
+                J_t, L_t, w_t = cost(Vt, St)
+            except (FilterError, oe.IdentificationError):
+                J_t = math.inf
+            if J_t <= J:
+                break
+            fraction *= 0.5
+        else:
+            reason = (
+                f"no descent at iteration {iteration}: the modified Newton-Raphson step ({size:.3g} bounds), "
+                f"halved {oe.HALVINGS} times, never lowered the cost {J:.6g}"
+            )
+            break
+        drop = J - J_t
+        theta, Z, V, S, J, L, w = trial, Zt, Vt, St, J_t, L_t, w_t
+        history.append((iteration, J, drop, size * fraction, fraction))
+    n = model.n_state
+    cov, cov_corrected = np.zeros((n, n)), np.zeros((n, n))
+    cov[np.ix_(idx, idx)] = Minv
+    cov_corrected[np.ix_(idx, idx)] = oe.coloured(W, w, Minv)
+    x = np.zeros(n)
+    x[idx] = theta
+    return FilterFit(
+        names=model.state_names,
+        theta=x,
+        free=tuple(idx),
+        crb=np.sqrt(np.diag(cov)),
+        crb_corrected=np.sqrt(np.diag(cov_corrected)),
+        covariance=cov,
+        covariance_corrected=cov_corrected,
+        cost=J,
+        iterations=iteration,
+        converged=converged,
+        reason=reason,
+        knots=(),
+        increments=np.zeros(0),
+        history=history,
+        outputs=inn.sim.outputs,
+        t=inn.sim.t[1:],
+        measured=Z,
+        predicted=Z - V,
+        R=np.mean(V * V, axis=0),
+        noise=np.mean(np.diagonal(S, axis1=1, axis2=2), axis=0),
+        layout=layout,
+        S=S,
+    )
+
+
+def fit_run(cfg: EstimatorConfig, samples: Sequence[Sample], initial_offset: Sequence[float] | None) -> Any:
+    """output_error.run_one's fitter: the filter-error fit started as the filter is."""
+    return fit(cfg, samples, initial_offset=initial_offset)
