@@ -447,7 +447,7 @@ def cmd_batch(args):
             )
             args.bag = [b for b in args.bag if b not in skipped]
 
-    if args.method == "output-error":
+    if args.method != "filter":
         return batch_output_error(args, params, common, out)
     estimates = estimates_bags(out, args.bag)
     common_node = read_node_settings(params)
@@ -486,9 +486,10 @@ def cmd_batch(args):
 
 
 def batch_output_error(args, params, common, out):
-    """``batch --method output-error``: every bag fitted as ``identify`` fits it (fleet.identify_one),
-    one Dask task per bag, into OUT/identify.csv (identify's columns, the bags in the order given);
-    exit 1 if any fit failed, did not converge or is no good fit, as identify's."""
+    """``batch --method output-error`` (or ``filter-error``): every bag fitted as ``identify`` fits
+    it (fleet.identify_one), one Dask task per bag, into OUT/identify.csv (identify's columns, the
+    bags in the order given); exit 1 if any fit failed, did not converge or is no good fit, as
+    identify's."""
     cfg = common[0]
     check_flight_form(cfg)
     columns = identify_columns(Estimator(cfg).layout.names)
@@ -501,7 +502,7 @@ def batch_output_error(args, params, common, out):
             else common
         )
         check_flight_form(layered[0])
-        return layered[0], layered[1], args.remap, layered[2]
+        return layered[0], layered[1], args.remap, layered[2], args.method
 
     failed = count = 0
     with fleet.client(args.scheduler, args.workers) as client:
@@ -512,7 +513,11 @@ def batch_output_error(args, params, common, out):
             for bag, result, reason in fleet.run_batch(
                 client, args.bag, settings, progress.add, task=fleet.identify_one
             ):
-                for row in result if reason is None else [dict(model=cfg.model, converged=0, reason=reason)]:
+                for row in (
+                    result
+                    if reason is None
+                    else [dict(model=cfg.model, method=args.method, converged=0, reason=reason)]
+                ):
                     row = {**row, "bag": bag}  # as given, not the task's absolute path
                     count += 1
                     if fleet.identify_failed(row):
@@ -530,23 +535,27 @@ def batch_output_error(args, params, common, out):
         progress.close()
         ran = fleet.where(client)
     print(
-        f"batch, output error: {len(args.bag)} bags, {count} fits, {failed} not converged, no good fit or not "
-        f"fitted ({ran}); wrote {out / 'identify.csv'}"
+        f"batch, {args.method.replace('-', ' ')}: {len(args.bag)} bags, {count} fits, {failed} not converged, "
+        f"no good fit or not fitted ({ran}); wrote {out / 'identify.csv'}"
     )
     return 1 if failed else 0
 
 
 def montecarlo_output_error(args, case, cfg, out):
-    """``montecarlo --method output-error``: N flights fitted by output error (core/output_error.run_one)
-    as Dask tasks of a few runs each (fleet.ordered_map, in seed order, so any cluster gives the rows
+    """``montecarlo --method output-error`` (or ``filter-error``): N flights fitted by that method
+    (core/output_error.run_one, with core/filter_error.fit_run as its fitter for filter error) as
+    Dask tasks of a few runs each (fleet.ordered_map, in seed order, so any cluster gives the rows
     of ``--workers 0``): identify_runs.csv and identify_summary.csv. Exit 1 if a fit did not converge."""
+    from .core import filter_error as fe
     from .core import output_error as oe
+
+    fitter = fe.fit_run if args.method == "filter-error" else None
 
     with fleet.client(args.scheduler, args.workers) as client:
         threads = 1 if client is None else max(1, sum(client.nthreads().values()))
         size = -(-args.runs // (fleet.CHUNKS_PER_THREAD * threads))
         chunks = [
-            (case, cfg, first, min(first + size, args.runs + 1), args.random_initial)
+            (case, cfg, first, min(first + size, args.runs + 1), args.random_initial, fitter)
             for first in range(1, args.runs + 1, size)
         ]
         progress = fleet.Progress(args.runs, "runs")
@@ -564,7 +573,7 @@ def montecarlo_output_error(args, case, cfg, out):
         write_csv(runs_csv, columns, ([r.get(c) for c in columns] for r in rows))
         write_csv(summary_csv, oe.SUMMARY_COLUMNS, ([s.get(c) for c in oe.SUMMARY_COLUMNS] for s in summary))
     failed = sum(r["converged"] != 1 for r in rows)
-    print(f"Monte Carlo, output error: {cfg.model} model, {args.runs} runs, {failed} not converged")
+    print(f"Monte Carlo, {args.method.replace('-', ' ')}: {cfg.model} model, {args.runs} runs, {failed} not converged")
     print(f"  {'parameter':<22} {'error mean':>12} {'error sd':>10} {'CRB':>10} {'NEES':>6} {'corrected':>9}  band")
     for s in summary:
         mean = (
@@ -596,9 +605,9 @@ def cmd_montecarlo(args):
     case, cfg = read_case(params), read_estimator(params)
     fleet.check_cluster(args.scheduler, args.workers)
     out = check_out(args.out)  # fail before the work, not after it
-    if args.method == "output-error":
+    if args.method != "filter":
         if args.engine != "truth":
-            raise ValueError(f"--engine {args.engine}: --method output-error flies the project's truth only")
+            raise ValueError(f"--engine {args.engine}: --method {args.method} flies the project's truth only")
         return montecarlo_output_error(args, case, cfg, out)
     path = jsbsim_truth.fly(case) if args.engine == "jsbsim" else None  # one flight, noise per seed
     with fleet.client(args.scheduler, args.workers) as client:
@@ -673,7 +682,7 @@ def identify_columns(names):
 
     per = ("", "_crb", "_crb_corrected", "_ekf", "_ekf_sigma", "_rts", "_rts_sigma")
     return (
-        ("bag", "run", "model", "samples", "converged", "reason", "unexplained", "iterations", "cost")
+        ("bag", "run", "model", "method", "samples", "converged", "reason", "unexplained", "iterations", "cost")
         + tuple(n + s for n in names for s in per)
         + tuple(f"{o}_{s}" for o in OUTPUTS for s in ("rms", "r2"))
     )
@@ -701,6 +710,10 @@ def cmd_identify(args):
     out = check_out(args.out)
     names = Estimator(cfg).layout.names
     columns = identify_columns(names)
+    # Filter error is shown beside output error (the comparison table), and judged alone.
+    methods = ("output-error", "filter-error") if args.method == "filter-error" else ("output-error",)
+    what = args.method.replace("-", " ")
+    residuals = "innovations" if args.method == "filter-error" else "residuals"
     rows, failed = [], 0
     with ExitStack() as stack:
         for bag in args.bag:
@@ -719,7 +732,7 @@ def cmd_identify(args):
             except FAILURES as error:
                 failed += 1
                 print(f"{bag}: not fitted: {error}")
-                rows.append(dict(bag=bag, model=cfg.model, converged=0, reason=str(error)))
+                rows += [dict(bag=bag, model=cfg.model, method=m, converged=0, reason=str(error)) for m in methods]
                 continue
             runs = [r for r in result.runs if r.last is not None]
             stem = Path(bag).stem if Path(bag).suffix == ".mcap" else Path(bag).name
@@ -735,15 +748,17 @@ def cmd_identify(args):
                             estimates.add(i, e, status)
             for i, run in enumerate(runs):
                 label = f"{bag}" + (f" run {i + 1}" if len(runs) > 1 else "")
-                row, fit = fleet.identify_row(bag, i, run, cfg)
-                rows.append(row)
+                made = {m: fleet.identify_row(bag, i, run, cfg, m) for m in methods}
+                rows += [r for r, _ in made.values()]
+                fits = {m: f for m, (_, f) in made.items()}
+                row, fit = made[args.method]
                 failed += fleet.identify_failed(row)
                 if fit is None:
-                    print(f"{label}: output error not fitted: {row['reason']}")
+                    print(f"{label}: {what} not fitted: {row['reason']}")
                     continue
                 e = run.last
                 print(
-                    f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; output error "
+                    f"{label}: {cfg.model} model, {len(run.samples)} samples over {fit.t[-1]:.2f} s; {what} "
                     + (
                         f"converged in {fit.iterations} iterations, cost {fit.cost:.6g}"
                         if fit.converged
@@ -753,23 +768,36 @@ def cmd_identify(args):
                 if fit.unexplained:
                     excess = ", ".join(f"{x:.3g}" for o, x in zip(fit.outputs, fit.excess) if o in fit.unexplained)
                     print(
-                        f"  NO GOOD FIT: the residuals of {', '.join(fit.unexplained)} exceed the measurement noise "
+                        f"  NO GOOD FIT: the {residuals} of {', '.join(fit.unexplained)} exceed the measurement noise "
                         f"assumed (variance x {excess}): the model does not follow this flight, its values below "
                         f"are not its coefficients"
                     )
+                for other, f in fits.items():  # the comparison's other method, in a line
+                    if other != args.method:
+                        state = "not fitted" if f is None else "converged" if f.converged else "NOT converged"
+                        if f is not None and f.unexplained:
+                            state += f", NO GOOD FIT ({', '.join(f.unexplained)} unexplained)"
+                        print(f"  {other.replace('-', ' ')} beside it: {state}")
                 print(
-                    f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24} {'output error +- CRB (corrected)':>36}"
+                    f"  {'parameter':<10} {'EKF final':>24} {'RTS (at t0)':>24}"
+                    + "".join(f" {m.replace('-', ' ') + ' +- CRB (corrected)':>36}" for m in methods)
                 )
-                for n, v, s, sc, ev, es in zip(names, fit.values, fit.sigmas, fit.sigmas_corrected, e.values, e.sigmas):
+                for j, (n, ev, es) in enumerate(zip(names, e.values, e.sigmas)):
                     rv, rs = row[n + "_rts"], row[n + "_rts_sigma"]
                     rts_text = f"{rv:>12.6g} +- {rs:<8.2g}" if rv != "" else f"{'-':>24}"
-                    print(f"  {n:<10} {ev:>12.6g} +- {es:<8.2g} {rts_text} {v:>14.6g} +- {s:<8.2g} ({sc:.2g})")
+                    cells = "".join(
+                        f" {'-':>36}"
+                        if f is None
+                        else f" {f.values[j]:>14.6g} +- {f.sigmas[j]:<8.2g} {f'({f.sigmas_corrected[j]:.2g})':<10}"
+                        for f in fits.values()
+                    )
+                    print(f"  {n:<10} {ev:>12.6g} +- {es:<8.2g} {rts_text}{cells}")
                 print(
-                    "  residual RMS (R^2): "
+                    f"  {residuals} RMS (R^2): "
                     + ", ".join(f"{o} {r:.3g} ({q:.4f})" for o, r, q in zip(fit.outputs, fit.rms, fit.r2))
                 )
                 png = out / f"{stem}{'' if i == 0 else f'_run{i + 1}'}_fit.png"
-                plot_fit(fit, stack.enter_context(staged(png)), label)
+                plot_fit(fit, stack.enter_context(staged(png)), label, what, residuals)
                 print(f"  wrote {png}")
         with staged(out / "identify.csv") as table:
             write_csv(table, columns, ([row.get(c) for c in columns] for row in rows))
@@ -923,10 +951,11 @@ def build_parser():
     )
     p.add_argument(
         "--method",
-        choices=("filter", "output-error"),
+        choices=("filter", "output-error", "filter-error"),
         default="filter",
         help="output-error: fit each flight by output error instead (identify's fit, started from "
-        "the filter's smoothed t0): identify_runs.csv and identify_summary.csv",
+        "the filter's smoothed t0); filter-error: by filter error (started from the filter's final "
+        "estimate): identify_runs.csv and identify_summary.csv",
     )
     p.add_argument(
         "--engine",
@@ -962,9 +991,9 @@ def build_parser():
     )
     p.add_argument(
         "--method",
-        choices=("filter", "output-error"),
+        choices=("filter", "output-error", "filter-error"),
         default="filter",
-        help="output-error: fit each bag by output error as identify does, into OUT/identify.csv "
+        help="output-error or filter-error: fit each bag by that method as identify does, into OUT/identify.csv "
         "(identify's columns; no plots, no estimates bags); exit 1 if a fit failed, did not "
         "converge or is no good fit",
     )
@@ -1021,6 +1050,14 @@ def build_parser():
         "--salvage",
         action="store_true",
         help="fit what a damaged bag still holds, warning what was lost (default: refuse it)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("output-error", "filter-error"),
+        default="output-error",
+        help="filter-error: fit the filter's innovations (process noise in the model, for flights the "
+        "deterministic model cannot follow), the fit plot showing them; output error is fitted beside "
+        "it for the table and identify.csv (a row per method), the exit code judging filter error",
     )
     p.set_defaults(func=cmd_identify)
     p = sub.add_parser("watch", help="print a running estimator's estimates and health (needs ROS)")

@@ -16,6 +16,7 @@ import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
+from .core import filter_error as fe
 from .core import montecarlo
 from .core import output_error as oe
 from .core.errors import FAILURES
@@ -297,14 +298,17 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
     return row
 
 
-def identify_row(bag, index, run, cfg):
+FITS = {"output-error": oe.fit, "filter-error": fe.fit}  # identify's methods: (cfg, samples) -> Fit
+
+
+def identify_row(bag, index, run, cfg, method="output-error"):
     """(identify.csv's row, the Fit or None) of a bag's ``index``-th run (offline.Run, kept, smoothed,
-    with its samples): the output-error fit beside the filter's final estimate and the smoother's
-    first, as ``identify`` and ``batch --method output-error`` both write it. A fit that cannot be
+    with its samples): the ``method`` fit (:data:`FITS`) beside the filter's final estimate and the
+    smoother's first, as ``identify`` and ``batch --method`` both write it. A fit that cannot be
     made (errors.FAILURES) is a row with converged 0 and the reason."""
-    row = dict(bag=bag, run=index + 1, model=cfg.model, samples=len(run.samples))
+    row = dict(bag=bag, run=index + 1, model=cfg.model, method=method, samples=len(run.samples))
     try:
-        fit = oe.fit(cfg, run.samples)
+        fit = FITS[method](cfg, run.samples)
     except FAILURES as error:
         return {**row, "converged": 0, "reason": str(error)}, None
     row.update(
@@ -341,15 +345,15 @@ def identify_failed(row):
     return row.get("converged") != 1 or bool(row.get("unexplained"))
 
 
-def identify_one(bag, cfg, input_cfg, remaps, sigma_from_messages):
+def identify_one(bag, cfg, input_cfg, remaps, sigma_from_messages, method="output-error"):
     """A bag's identify.csv rows, one per run (:func:`identify_row`), as ``identify`` fits them; one
     failed row saying why for a bag that cannot be read or fitted, as :func:`estimate_one`'s."""
     try:
         result = estimate_bag(bag, cfg, input_cfg, remaps, sigma_from_messages, keep=True, smoothing=True, samples=True)
         runs = [r for r in result.runs if r.last is not None]
-        return [identify_row(bag, i, run, cfg)[0] for i, run in enumerate(runs)]
+        return [identify_row(bag, i, run, cfg, method)[0] for i, run in enumerate(runs)]
     except (*FAILURES, OSError) as error:
-        return [dict(bag=bag, model=cfg.model, converged=0, reason=one_line(error))]
+        return [dict(bag=bag, model=cfg.model, method=method, converged=0, reason=one_line(error))]
 
 
 def run_batch(dask_client, bags, settings, done=None, task=estimate_one):

@@ -22,9 +22,10 @@ UNITS = {
 COLUMNS = 3  # outputs side by side: u v w, p q r, a_x a_y a_z, phi theta
 
 
-def plot_fit(fit, path, title):
-    """Write ``fit`` (core/output_error.Fit) as a PNG at ``path``: per output, measured (dots) and
-    model (line), and under it the residual, with its RMS (the ML noise sigma)."""
+def plot_fit(fit, path, title, method="output error", residuals="residual"):
+    """Write ``fit`` (core/output_error.Fit, or filter_error's) as a PNG at ``path``: per output,
+    measured (dots) and model (line: filter error's one-step predictions), and under it the
+    residual (filter error's innovation), with its RMS."""
     m = len(fit.outputs)
     rows = -(-m // COLUMNS)
     fig = Figure(figsize=(4.2 * COLUMNS, 3.4 * rows), layout="constrained")
@@ -42,9 +43,9 @@ def plot_fit(fit, path, title):
         bottom = fig.add_subplot(grid[row + 1, col], sharex=top)
         bottom.plot(t, v[:, j], ".", ms=2.5, color="tab:red")
         bottom.axhline(0.0, color="black", lw=0.6)
-        bottom.set_ylabel(f"residual ({UNITS[name]})")
+        bottom.set_ylabel(f"{residuals.rstrip('s')} ({UNITS[name]})")
         bottom.set_xlabel("t since first sample (s)")
         bottom.set_title(f"RMS {rms[j]:.3g} {UNITS[name]}", fontsize="small", loc="right")
     state = "converged" if fit.converged else f"NOT converged: {fit.reason}"
-    fig.suptitle(f"{title}: output error, {fit.iterations} iterations, {state}", fontsize="medium")
+    fig.suptitle(f"{title}: {method}, {fit.iterations} iterations, {state}", fontsize="medium")
     fig.savefig(path, dpi=80, format="png")

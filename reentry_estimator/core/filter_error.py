@@ -158,9 +158,7 @@ def cost(V: np.ndarray, S: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return 0.5 * (float(np.sum(w * w)) + float(logdet)), L, w
 
 
-def sensitivities(
-    inn: Innovations, theta: np.ndarray, steps: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def sensitivities(inn: Innovations, theta: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(dnu/dtheta (N, m, p), dS/dtheta (N, m, m, p)) by central differences of step ``steps``."""
     dV, dS = [], []
     for j, h in enumerate(steps):

@@ -594,11 +594,15 @@ def run_columns(model: str, names: Iterable[str]) -> tuple[str, ...]:
     return out
 
 
-def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = False) -> dict[str, Any]:
+def run_one(
+    case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = False, fitter: Any = None
+) -> dict[str, Any]:
     """Fly noise seed ``seed`` (truth.simulate, as montecarlo.run_one does) and fit it: one row of
     :func:`run_columns`. ``random_initial``: the filter that gives the fit its start (:func:`start`)
     starts at the truth plus montecarlo's draw from P0 for that seed. A fit that cannot be made
-    is a row with ``converged`` 0 and the reason, its values empty."""
+    is a row with ``converged`` 0 and the reason, its values empty. ``fitter(cfg, samples,
+    offset)``: another method's Fit of the same parameters (core/filter_error.fit_run), the
+    filter's offset given; default this module's, from :func:`start`."""
     flight = simulate(replace(case, seed=seed))
     samples = flight_samples(flight)
     est = Estimator(cfg)
@@ -606,7 +610,10 @@ def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = 
     row = dict.fromkeys(run_columns(cfg.model, est.layout.names))
     row.update(run=seed, seed=seed, model=cfg.model)
     try:
-        fit_ = fit(cfg, samples, x0=start(cfg, samples, initial_offset=offset))
+        if fitter is None:
+            fit_ = fit(cfg, samples, x0=start(cfg, samples, initial_offset=offset))
+        else:
+            fit_ = fitter(cfg, samples, offset)
     except FAILURES as error:
         row.update(converged=0, reason=f"{type(error).__name__}: {' '.join(str(error).split())}")
         return row
@@ -648,10 +655,10 @@ def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = 
 
 
 def run_chunk(
-    case: Case, cfg: EstimatorConfig, first: int, stop: int, random_initial: bool
+    case: Case, cfg: EstimatorConfig, first: int, stop: int, random_initial: bool, fitter: Any = None
 ) -> tuple[tuple[str, ...], list[tuple[Any, ...]]]:
     """:func:`run_one` for seeds first..stop-1 (one Dask task): (keys, [values of a row])."""
-    rows = [run_one(case, cfg, seed, random_initial) for seed in range(first, stop)]
+    rows = [run_one(case, cfg, seed, random_initial, fitter) for seed in range(first, stop)]
     keys = tuple(rows[0]) if rows else ()
     return keys, [tuple(r[k] for k in keys) for r in rows]
 
