@@ -25,8 +25,11 @@ both nu_k and S_k functions of theta through the filter.
   The ratio model carries Cl as its product with G (flight_models.PRODUCTS); with Cl's ratio
   held, the product follows G exactly in the propagation and to first order in the update.
 * Sensitivities: central differences of the filtered innovations (and of S), each parameter
-  stepped by FD_STEP of its prior sigma: Jategaonkar's FEM perturbs each parameter and runs the
-  filter again. The gradient of J is exact to that difference (the S terms included); the
+  stepped by FD_STEP of its Cramer-Rao bound at the last iterate (FIRST_STEP of its prior sigma
+  before there is one): Jategaonkar's FEM perturbs each parameter and runs the filter again. A
+  step of the prior's size is not small: Cl's prior sigma is 25 of its bounds on Table 1's
+  flight, over which the innovations are not linear in it, and its gradient came out of the wrong
+  sign there. The gradient of J is exact to that difference (the S terms included); the
   information matrix M = sum dnu_k^T S_k^-1 dnu_k (Gauss-Newton, modified Newton-Raphson: the
   second derivatives of nu left out) gives the step -M^-1 grad J, halved while it does not lower
   J, and the Cramer-Rao bounds sqrt(diag M^-1).
@@ -56,7 +59,8 @@ from .ekf import FilterError
 from .estimator import Estimator, Sample
 from .flight_models import COEFFICIENTS
 
-FD_STEP = 1e-3  # the central difference's step, in prior sigmas of the parameter: far below a bound
+FD_STEP = 0.01  # the central difference's step, in Cramer-Rao bounds of the parameter ...
+FIRST_STEP = 1e-5  # ... and in prior sigmas at the first iterate, where no bound is known yet
 HELD_SIGMA = 1e-9  # a held parameter's prior sigma, in its configured prior sigmas
 
 
@@ -211,7 +215,7 @@ def fit(
     theta = np.array(theta0, dtype=float)
     if theta.shape != (len(idx),) or not np.all(np.isfinite(theta)):
         raise oe.IdentificationError(f"initial parameters {list(theta0)!r}: {len(idx)} finite values ({layout.names})")
-    steps = FD_STEP * np.array(Estimator(cfg, compiled=False).parameter_sigma0)
+    steps = FIRST_STEP * np.array(Estimator(cfg, compiled=False).parameter_sigma0)
     names = list(layout.names)
     try:
         Z, V, S = inn.run(theta)
@@ -225,6 +229,7 @@ def fit(
         M, W = oe.information(sens, np.ones(V.shape[1]))
         Minv = oe.invert(M, names)
         crb = np.sqrt(np.diag(Minv))
+        steps = FD_STEP * crb
         step = -Minv.dot(gradient(V, S, dV, dS))
         size = float(np.max(np.abs(step) / crb))
         if size < oe.STEP_TOLERANCE and drop < oe.COST_TOLERANCE:
