@@ -58,6 +58,7 @@ from .case import PROCESS_NOISE, EstimatorConfig
 from .ekf import FilterError
 from .estimator import Estimator, Sample
 from .flight_models import COEFFICIENTS
+from .kernels import wanted as compiled_wanted
 
 FD_STEP = 0.01  # the central difference's step, in Cramer-Rao bounds of the parameter ...
 FIRST_STEP = 1e-5  # ... and in prior sigmas at the first iterate, where no bound is known yet
@@ -108,6 +109,8 @@ class Innovations:
     ) -> None:
         if cfg.form != "flight":
             raise oe.IdentificationError(f"estimator.form {cfg.form!r}: filter error fits the flight-form models")
+        if len(samples) < 2:
+            raise oe.IdentificationError(f"{len(samples)} sample(s): filter error needs a record of two at least")
         self.cfg, self.samples, self.compiled = held_config(cfg), list(samples), compiled
         est = Estimator(self.cfg, compiled=False)
         self.model, self.layout, self.parameter0 = est.model, est.layout, np.array(est.parameter0)
@@ -117,6 +120,28 @@ class Innovations:
         if offset.shape != (self.model.n_state,):
             raise oe.IdentificationError(f"initial offset of {offset.size} values: {self.model.n_state} states")
         self.offset = offset
+        # Each sample's measured values as the measurement takes them (model.measure's inputs).
+        self.z_in = [np.array(self.model.measured(s), dtype=float) for s in self.samples[1:]]
+        self.n_att = [2 if self.model.attitude and s.attitude is not None else 0 for s in self.samples[1:]]
+        self.kernel = None
+        if compiled_wanted(compiled):
+            from .kernels.models import measure, pack
+
+            self.kernel, (self.code, self.prm) = measure, pack(self.model)
+
+    def measure(self, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, h, H) of sample k + 1 at the filter's x: the model's measurement (compiled where the
+        filter is)."""
+        sample = self.samples[k + 1]
+        if self.kernel is None:
+            z, h, H, _ = self.model.measure(x.tolist(), sample, self.cfg.sigma_attitude)
+            return np.asarray(z), h, H
+        m = len(self.z_in[k])
+        z, h, H = np.empty(m), np.empty(m), np.empty((m, self.model.n_state))
+        if not self.kernel(self.code, self.prm, x, sample.altitude, self.z_in[k], self.n_att[k], z, h, H):
+            self.model.measure(x.tolist(), sample, self.cfg.sigma_attitude)  # raises what the model rejects
+            h[:] = math.nan
+        return z, h, H
 
     def run(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z (N-1, m), nu (N-1, m), S (N-1, m, m)) of samples 1.. with the parameters at ``theta``
@@ -139,13 +164,19 @@ class Innovations:
                 f"filter error needs every sample"
             )
         N, m = len(history), self.sim.m
-        Z, V, S = np.empty((N, m)), np.empty((N, m)), np.empty((N, m, m))
+        Z, V, H = np.empty((N, m)), np.empty((N, m)), np.empty((N, m, self.model.n_state))
+        R = np.empty((N, m))
+        R[:, len(r) :] = self.cfg.sigma_attitude**2  # the orientation's rows, where the IMU gives one
         ekf.R = np.diag(r)  # R as the filter had it at each sample: the variances the samples brought
         for k, (sample, record) in enumerate(zip(self.samples[1:], history)):
-            ekf._set_variances(est._variances(sample) or ())
-            z, h, H, extra = self.model.measure(list(record[2]), sample, self.cfg.sigma_attitude)
-            Z[k], V[k] = z, np.asarray(z) - h
-            S[k] = H.dot(record[3]).dot(H.T) + np.diag(np.concatenate([ekf.R.diagonal(), extra]))
+            variances = est._variances(sample)
+            if variances is not None:
+                ekf._set_variances(variances)
+            R[k, : len(r)] = ekf.R.diagonal()
+            z, h, H[k] = self.measure(k, np.asarray(record[2], dtype=float))
+            Z[k], V[k] = z, z - h
+        S = H @ np.array([record[3] for record in history]) @ H.transpose(0, 2, 1)
+        S[:, range(m), range(m)] += R
         if not np.all(np.isfinite(V)) or not np.all(np.isfinite(S)):
             raise FilterError("a value not finite in the innovations", float(self.sim.t[-1]))
         return Z, V, S
