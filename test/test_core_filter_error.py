@@ -29,26 +29,31 @@ def table1():
 
 
 def test_the_gradient_is_the_whole_costs_central_difference(table1):
-    """At a point a bound off the fit in every parameter, the gradient from the innovations'
-    sensitivities (fe.gradient) is the central difference of J itself, in bound units to 1e-3 of
-    its largest component: the differences' steps (0.01 and 0.1 bound) leave relative errors of
-    (h / l)^2 for innovations nonlinear over l, and l is many bounds (J is quadratic over one)."""
+    """The gradient from the innovations' sensitivities (fe.gradient) is the central difference of
+    J itself (bound units: J changes by ~1 over a bound), at the fit and a bound off it in every
+    parameter. The differences' steps (0.01 and 0.1 bound) leave relative errors of (h / l)^2 for
+    innovations nonlinear over l, many bounds, so 1e-3 of the largest component off the fit;
+    and at the fit, where the terms of S are all the gradient the innovations' own part leaves
+    (0.01-0.02 bound on this flight), 2e-3 bound."""
     _, cfg, samples = table1
     fit = fe.fit(cfg, samples)
     idx = list(fit.layout.index)
     crb = fit.crb[idx]
-    theta = fit.theta[idx] + crb * np.where(np.arange(len(idx)) % 2, 1.0, -1.0)
     inn = fe.Innovations(cfg, samples)
-    _, V, S = inn.run(theta)
-    g = fe.gradient(V, S, *fe.sensitivities(inn, theta, fe.FD_STEP * crb))
-    fd = []
-    for j, h in enumerate(0.1 * crb):
-        e = np.zeros(len(idx))
-        e[j] = h
-        fd.append((fe.cost(*inn.run(theta + e)[1:])[0] - fe.cost(*inn.run(theta - e)[1:])[0]) / (2 * h))
-    scale = np.max(np.abs(g * crb))
-    assert scale > 1.0  # a point where the gradient is not nothing
-    assert np.max(np.abs((g - np.array(fd)) * crb)) < 1e-3 * scale, (g * crb, np.array(fd) * crb)
+    for offset, tolerance in ((0.0, 2e-3), (1.0, None)):
+        theta = fit.theta[idx] + offset * crb * np.where(np.arange(len(idx)) % 2, 1.0, -1.0)
+        _, V, S = inn.run(theta)
+        g = fe.gradient(V, S, *fe.sensitivities(inn, theta, fe.FD_STEP * crb)) * crb
+        fd = []
+        for j, h in enumerate(0.1 * crb):
+            e = np.zeros(len(idx))
+            e[j] = h
+            fd.append((fe.cost(*inn.run(theta + e)[1:])[0] - fe.cost(*inn.run(theta - e)[1:])[0]) / (2 * h))
+        fd = np.array(fd) * crb
+        if tolerance is None:
+            tolerance = 1e-3 * np.max(np.abs(g))
+            assert tolerance > 1e-3  # a point where the gradient is not nothing
+        assert np.max(np.abs(g - fd)) < tolerance, (offset, g, fd)
 
 
 def test_the_vector_nees_over_runs_is_in_band(table1):
