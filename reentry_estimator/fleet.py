@@ -298,7 +298,7 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
     return row
 
 
-FITS = {"output-error": oe.fit, "filter-error": fe.fit}  # identify's methods: (cfg, samples) -> Fit
+FITS = {"output-error": oe, "filter-error": fe}  # identify's methods: each module's fit(cfg, samples) -> Fit
 
 
 def identify_row(bag, index, run, cfg, method="output-error"):
@@ -308,7 +308,7 @@ def identify_row(bag, index, run, cfg, method="output-error"):
     made (errors.FAILURES) is a row with converged 0 and the reason."""
     row = dict(bag=bag, run=index + 1, model=cfg.model, method=method, samples=len(run.samples))
     try:
-        fit = FITS[method](cfg, run.samples)
+        fit = FITS[method].fit(cfg, run.samples)
     except FAILURES as error:
         return {**row, "converged": 0, "reason": str(error)}, None
     row.update(
