@@ -1,4 +1,4 @@
-"""Benchmark: one 2 s flight (Table 1) fitted by output error, against the filter on the same flight.
+"""Benchmark: one 2 s flight (Table 1) fitted by output error and by filter error, against the filter.
 
 Prints, per model, the median and spread (10-90%) of the whole fit (core/output_error.fit: the
 filter and smoother run for its start, the Gauss-Newton iterations, the bounds) over the
@@ -7,9 +7,14 @@ repeats, its iterations, and its ratio to the filter's run over the same samples
 REENTRY_ESTIMATOR_COMPILED=0. Then ``montecarlo --method output-error --runs N`` (default 1000, the
 issue's figure) on the embedded cluster (one worker per core), wall time as the CLI runs it (cluster
 start and CSVs included), its median and range over the repeats, and its ratio to the filter's
-``montecarlo --runs N`` timed alternately in the same loop. Never asserts on time.
+``montecarlo --runs N`` timed alternately in the same loop. The filter-error fit
+(core/filter_error.fit: the filter for its start, then 2p + 1 filter passes an iteration for p
+parameters) is timed the same way, and ``montecarlo --method filter-error`` with its own
+``--filter-error-runs`` (default 100: a fit is some 15 filter passes of output error's cost).
+Never asserts on time.
 
-    .venv/bin/python bench/bench_identify.py [--repeats N] [--runs N] [--montecarlo-repeats N]
+    .venv/bin/python bench/bench_identify.py [--repeats N] [--runs N] [--filter-error-runs N]
+        [--montecarlo-repeats N]
 """
 
 import argparse
@@ -25,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from reentry_estimator import cli
-from reentry_estimator.core import output_error
+from reentry_estimator.core import filter_error, output_error
 from reentry_estimator.core.case import read_case, read_estimator
 from reentry_estimator.core.estimator import Estimator, flight_samples
 from reentry_estimator.core.params import load_params
@@ -37,6 +42,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--runs", type=int, default=1000, help="montecarlo runs (0: skip that part)")
+    parser.add_argument("--filter-error-runs", type=int, default=100, help="montecarlo --method filter-error runs")
     parser.add_argument("--montecarlo-repeats", type=int, default=3)
     args = parser.parse_args(argv)
     cfg_dir = config_dir()
@@ -45,34 +51,41 @@ def main(argv=None):
         params["estimator.model"] = model
         case, cfg = read_case(params), read_estimator(params)
         samples = flight_samples(simulate(case))
-        output_error.fit(cfg, samples)  # the kernels loaded, not timed
-        fits, filters, iterations = [], [], set()
+        methods = {"output error": output_error.fit, "filter error": filter_error.fit}
+        for fitter in methods.values():
+            fitter(cfg, samples)  # the kernels loaded, not timed
+        fits, filters = {m: [] for m in methods}, []
+        iterations, converged = {m: set() for m in methods}, {m: set() for m in methods}
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            fit = output_error.fit(cfg, samples)
+            for method, fitter in methods.items():
+                t0 = time.perf_counter()
+                fit = fitter(cfg, samples)
+                fits[method].append(time.perf_counter() - t0)
+                iterations[method].add(fit.iterations)
+                converged[method].add(fit.converged)
             t1 = time.perf_counter()
             for _ in Estimator(cfg).run(samples):
                 pass
-            t2 = time.perf_counter()
-            fits.append(t1 - t0)
-            filters.append(t2 - t1)
-            iterations.add(fit.iterations)
-        q = np.percentile(fits, [10, 50, 90])
-        ratio = statistics.median(f / g for f, g in zip(fits, filters))
-        print(
-            f"{model:6s}: output error fit of {len(samples)} samples {q[1] * 1e3:.1f} ms median "
-            f"(10-90%: {q[0] * 1e3:.1f}-{q[2] * 1e3:.1f} ms), {sorted(iterations)} iterations, "
-            f"converged {fit.converged}; filter run {statistics.median(filters) * 1e3:.2f} ms median; "
-            f"fit / filter {ratio:.0f}x"
-        )
+            filters.append(time.perf_counter() - t1)
+        for method, times in fits.items():
+            q = np.percentile(times, [10, 50, 90])
+            ratio = statistics.median(f / g for f, g in zip(times, filters))
+            print(
+                f"{model:6s}: {method} fit of {len(samples)} samples {q[1] * 1e3:.1f} ms median "
+                f"(10-90%: {q[0] * 1e3:.1f}-{q[2] * 1e3:.1f} ms), {sorted(iterations[method])} iterations, "
+                f"converged {sorted(converged[method])}; filter run {statistics.median(filters) * 1e3:.2f} ms "
+                f"median; fit / filter {ratio:.0f}x"
+            )
     if args.runs:
         montecarlo(args.runs, args.montecarlo_repeats)
+    if args.filter_error_runs:
+        montecarlo(args.filter_error_runs, args.montecarlo_repeats, "filter-error")
 
 
-def montecarlo(runs, repeats):
-    """Wall time of ``montecarlo --runs RUNS`` by output error and by the filter, alternately, on
+def montecarlo(runs, repeats, method="output-error"):
+    """Wall time of ``montecarlo --runs RUNS`` by ``method`` and by the filter, alternately, on
     the embedded cluster, as the CLI runs them (its output kept out of the way)."""
-    times = {"output-error": [], "filter": []}
+    times = {method: [], "filter": []}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
             for method in times:
@@ -83,13 +96,14 @@ def montecarlo(runs, repeats):
                     times[method].append(time.perf_counter() - t0)
                 if status != 0:
                     print(f"montecarlo --method {method}: exit {status}")
-    oe_t, filter_t = times["output-error"], times["filter"]
-    ratio = statistics.median(f / g for f, g in zip(oe_t, filter_t))
+    fit_t, filter_t = times[method], times["filter"]
+    ratio = statistics.median(f / g for f, g in zip(fit_t, filter_t))
+    name = method.replace("-", " ")
     print(
         f"montecarlo --runs {runs} on the embedded cluster ({cli.fleet.default_workers()} workers), {repeats} "
-        f"repeats: output error {statistics.median(oe_t):.1f} s median (range {min(oe_t):.1f}-{max(oe_t):.1f} s), "
+        f"repeats: {name} {statistics.median(fit_t):.1f} s median (range {min(fit_t):.1f}-{max(fit_t):.1f} s), "
         f"filter {statistics.median(filter_t):.1f} s median (range {min(filter_t):.1f}-{max(filter_t):.1f} s); "
-        f"output error / filter {ratio:.2f}x"
+        f"{name} / filter {ratio:.2f}x"
     )
 
 

@@ -88,3 +88,20 @@ def test_the_montecarlo_offset_starts_the_held_filter(table1):
     inn, inn0 = fe.Innovations(cfg, samples, offset), fe.Innovations(cfg, samples)
     theta = np.array(inn.parameter0)
     assert not np.array_equal(inn.run(theta)[1], inn0.run(theta)[1])
+
+
+@pytest.mark.parametrize("model", ["ratio", "kelsey"])
+def test_a_pass_holds_the_parameters(table1, model):
+    """A pass at the prior (far from the truth: Cl/CN_alpha 0.025 where it is 0) ends with the
+    filter's parameters where it started, to 1e-6 prior sigmas (the prior sigma held is
+    HELD_SIGMA of it). The ratio model's Cl carried as its product with G moved a prior sigma."""
+    _, cfg, samples = table1
+    cfg = replace(cfg, model=model)
+    inn = fe.Innovations(cfg, samples)
+    idx = list(inn.layout.index)
+    offset = inn.offset.copy()
+    est = fe.Estimator(inn.cfg, initial_offset=offset)
+    est.model = inn.model
+    last = [e for e in est.run(samples) if e is not None][-1]
+    drift = (np.asarray(last.x)[idx] - inn.parameter0) / np.array(fe.Estimator(cfg).parameter_sigma0)
+    assert np.max(np.abs(drift)) < 1e-6, drift

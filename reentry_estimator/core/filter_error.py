@@ -22,8 +22,9 @@ both nu_k and S_k functions of theta through the filter.
   with P0), their process noise Q and the measurement noise R the configuration's. The first
   sample's rows start or update the states and are not in J: it is the likelihood of the rest
   given the first. The jump gate is off (every sample counts, as in output error).
-  The ratio model carries Cl as its product with G (flight_models.PRODUCTS); with Cl's ratio
-  held, the product follows G exactly in the propagation and to first order in the update.
+  The ratio model carries Cl as its ratio here, not as its product with G
+  (flight_models.PRODUCTS, :func:`held_model`): a held product follows G only to first order
+  in each update, and the gyros' updates moved the ratio by a prior sigma over Table 1's record.
 * Sensitivities: central differences of the filtered innovations (and of S), each parameter
   stepped by FD_STEP of its Cramer-Rao bound at the last iterate (FIRST_STEP of its prior sigma
   before there is one): Jategaonkar's FEM perturbs each parameter and runs the filter again. A
@@ -46,6 +47,7 @@ Plain numpy (+ the compiled filter of core/kernels when that path runs), no ROS.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -57,7 +59,7 @@ from . import output_error as oe
 from .case import PROCESS_NOISE, EstimatorConfig
 from .ekf import FilterError
 from .estimator import Estimator, Sample
-from .flight_models import COEFFICIENTS
+from .flight_models import COEFFICIENTS, P_PRODUCT
 from .kernels import wanted as compiled_wanted
 
 FD_STEP = 0.01  # the central difference's step, in Cramer-Rao bounds of the parameter ...
@@ -97,6 +99,19 @@ def held_config(cfg: EstimatorConfig) -> EstimatorConfig:
     )
 
 
+def held_model(model: Any) -> Any:
+    """``model`` with every coefficient a ratio state (no product with G: flight_models.PRODUCTS).
+    The product keeps the filter consistent where Cl is estimated; held, its ratio is a constant
+    state, and the product would not hold it (see the module docstring)."""
+    if not getattr(model, "products", ()):
+        return model
+    held = copy.copy(model)
+    held.products = ()
+    held.prm = list(model.prm)
+    held.prm[P_PRODUCT : P_PRODUCT + len(COEFFICIENTS)] = [0.0] * len(COEFFICIENTS)
+    return held
+
+
 class Innovations:
     """The filter's innovations over a record at given parameters (:meth:`run`)."""
 
@@ -113,7 +128,7 @@ class Innovations:
             raise oe.IdentificationError(f"{len(samples)} sample(s): filter error needs a record of two at least")
         self.cfg, self.samples, self.compiled = held_config(cfg), list(samples), compiled
         est = Estimator(self.cfg, compiled=False)
-        self.model, self.layout, self.parameter0 = est.model, est.layout, np.array(est.parameter0)
+        self.model, self.layout, self.parameter0 = held_model(est.model), est.layout, np.array(est.parameter0)
         # The record's checks and its outputs' names, as output error's.
         self.sim = oe.Simulator(self.model, self.samples, cfg.substeps, cfg.sigma_attitude, compiled=False)
         offset = np.zeros(self.model.n_state) if initial_offset is None else np.array(initial_offset, dtype=float)
@@ -151,6 +166,7 @@ class Innovations:
         idx = list(self.layout.index)
         offset[idx] = theta - self.parameter0
         est = Estimator(self.cfg, initial_offset=offset, compiled=self.compiled)
+        est.model = self.model
         est.add(self.samples[0])
         ekf = est.ekf
         assert ekf is not None  # started by the first sample
