@@ -50,7 +50,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -73,7 +73,7 @@ class FilterFit(oe.Fit):
     measurements from the second sample on, ``predicted`` the filter's predictions of them) and
     their covariances S (N, m, m) from the filter."""
 
-    S: np.ndarray = None  # type: ignore[assignment]  # set by fit: always given
+    S: np.ndarray = field(repr=False)
 
     @property
     def excess(self) -> np.ndarray:
@@ -236,7 +236,7 @@ def gradient(V: np.ndarray, S: np.ndarray, dV: np.ndarray, dS: np.ndarray) -> np
 def fit(
     cfg: EstimatorConfig,
     samples: Sequence[Sample],
-    theta0: Sequence[float] | None = None,
+    theta0: Sequence[float] | np.ndarray | None = None,
     initial_offset: Sequence[float] | None = None,
     compiled: bool | None = None,
     max_iterations: int = oe.MAX_ITERATIONS,
@@ -261,7 +261,9 @@ def fit(
         theta0 = np.asarray(last.x)[idx]
     theta = np.array(theta0, dtype=float)
     if theta.shape != (len(idx),) or not np.all(np.isfinite(theta)):
-        raise oe.IdentificationError(f"initial parameters {list(theta0)!r}: {len(idx)} finite values ({layout.names})")
+        raise oe.IdentificationError(
+            f"initial parameters {theta.tolist()!r}: {len(idx)} finite values ({', '.join(layout.names)})"
+        )
     steps = FIRST_STEP * np.array(Estimator(cfg, compiled=False).parameter_sigma0)
     names = list(layout.names)
     try:
