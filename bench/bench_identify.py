@@ -88,14 +88,15 @@ def montecarlo(runs, repeats, method="output-error"):
     times = {method: [], "filter": []}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
-            for method in times:
-                argv = ["montecarlo", "--method", method, "--runs", str(runs), "--out", f"{tmp}/{method}{i}"]
+            for run_method in times:
+                argv = ["montecarlo", "--method", run_method, "--runs", str(runs)]
+                argv += ["--out", f"{tmp}/{run_method}{i}"]
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                     t0 = time.perf_counter()
                     status = cli.main(argv)
-                    times[method].append(time.perf_counter() - t0)
+                    times[run_method].append(time.perf_counter() - t0)
                 if status != 0:
-                    print(f"montecarlo --method {method}: exit {status}")
+                    print(f"montecarlo --method {run_method}: exit {status}")
     fit_t, filter_t = times[method], times["filter"]
     ratio = statistics.median(f / g for f, g in zip(fit_t, filter_t))
     name = method.replace("-", " ")
