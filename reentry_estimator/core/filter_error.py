@@ -343,6 +343,6 @@ def fit(
     )
 
 
-def fit_run(cfg: EstimatorConfig, samples: Sequence[Sample], initial_offset: Sequence[float] | None) -> Any:
+def fit_run(cfg: EstimatorConfig, samples: Sequence[Sample], initial_offset: Sequence[float] | None) -> FilterFit:
     """output_error.run_one's fitter: the filter-error fit started as the filter is."""
     return fit(cfg, samples, initial_offset=initial_offset)
