@@ -27,6 +27,15 @@
       cm_alpha_per_mach: 0.0             # per rad per Mach: Cm_alpha(M) = cm_alpha + this (M - M0)
       cm_q_per_mach: 0.0                 # per Mach: Cm_q(M) = cm_q + this (M - M0)
       cl_per_mach: 0.0                   # per Mach: Cl(M) = cl + this (M - M0)
+      cx_walk: 0.0                       # 1/s: density q of a random walk added to Cx (what the filter's
+                                         # process_noise.cx models): increments N(0, q h) at the truth's RK4
+                                         # steps h = sampling.truth_step, linear between, drawn from noise.seed
+      cn_alpha_walk: 0.0                 # 1/(rad^2 s): the same for CN_alpha
+      cm_alpha_walk: 0.0                 # 1/(rad^2 s): the same for Cm_alpha
+      cm_q_walk: 0.0                     # 1/(rad^2 s): the same for Cm_q
+      cl_walk: 0.0                       # 1/s: the same for Cl
+      cm_0_walk: 0.0                     # 1/s: the same for Cm_0
+      cm_alpha3_walk: 0.0                # 1/(rad^6 s): the same for Cm_alpha3
     environment:
       gravity: 9.8066352                 # m/s^2: g = 32.174 ft/s^2
       atmosphere: kelsey                 # Eq. 7 ('us1976': U.S. Standard Atmosphere 1976)

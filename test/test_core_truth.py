@@ -1,5 +1,5 @@
 """The truth simulator: physics checks, Dt independence, eta minima, A, the seeded noise, and
-the terms beyond Eq. 2 (trim moment, cubic static moment, Mach slopes)."""
+the terms beyond Eq. 2 (trim moment, cubic static moment, Mach slopes, random walks)."""
 
 import hashlib
 import math
@@ -7,12 +7,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import CASE_FILE
 from fluids.atmosphere import ATMOSPHERE_1976
+from scipy.stats import norm
 
+from reentry_estimator.core import jsbsim_truth
 from reentry_estimator.core import truth as truth_module
 from reentry_estimator.core.atmosphere import make_atmosphere
-from reentry_estimator.core.case import MACH_COEFFICIENTS, Aero
-from reentry_estimator.core.truth import TRUTH_STATES, TruthDynamics, fly, simulate, true_coefficients
+from reentry_estimator.core.case import MACH_COEFFICIENTS, WALK_COEFFICIENTS, Aero, read_case
+from reentry_estimator.core.montecarlo import band
+from reentry_estimator.core.params import ParameterError, load_params
+from reentry_estimator.core.truth import TRUTH_STATES, TruthDynamics, fly, sample_times, simulate, true_coefficients
 
 ZERO_AERO = Aero(cx=0.0, cn_alpha=0.0, cm_alpha=0.0, cm_q=0.0, cl=0.0)
 
@@ -236,7 +241,7 @@ def test_diverging_flight_raises(case):
 
 
 # The aero.* beyond Eq. 2, all non-zero (slopes large enough to show within a 2 s flight).
-NEW_TERMS = dict(
+MACH_TERMS = dict(
     cm_0=0.004,
     cm_alpha3=-30.0,
     cx_per_mach=0.5,
@@ -245,6 +250,18 @@ NEW_TERMS = dict(
     cm_q_per_mach=40.0,
     cl_per_mach=0.01,
 )
+# Walk densities that move each coefficient by sqrt(q 0.5 s) within 0.5 s: Cx 0.01, CN_alpha 0.2,
+# Cm_alpha 0.05, Cm_q 2, Cl 1e-3, Cm_0 1e-3, Cm_alpha3 5.
+WALKS = dict(
+    cx_walk=2e-4,
+    cn_alpha_walk=0.08,
+    cm_alpha_walk=5e-3,
+    cm_q_walk=8.0,
+    cl_walk=2e-6,
+    cm_0_walk=2e-6,
+    cm_alpha3_walk=50.0,
+)
+NEW_TERMS = dict(MACH_TERMS, **WALKS)
 
 # sha256 of truth + specific force of config/table1.yaml's flight as commit 0e3cd30 flew it,
 # before these terms: both atmospheres, either path (the two agreed to the bit there).
@@ -271,11 +288,15 @@ def mach_of(x, altitude):
 
 
 def test_the_new_terms_enter_the_rhs_as_defined(case):
-    """Hand-written moments and forces at a state off the initial one (another Mach number)."""
+    """Hand-written moments and forces at a state off the initial one (another Mach number), at
+    a time between two grid points: the walks there are the line between their grid values."""
     c = replace(case, aero=replace(case.aero, **NEW_TERMS))
     dyn = TruthDynamics(c)
     x = (3500.0, 40.0, -60.0, 5.0, 0.3, -0.2, 0.3, -0.4, 0.1, 100.0, 20.0, -28000.0)
-    d = dyn(x)
+    i, s = 3, 0.25
+    d = dyn(x, i, s)
+    walk = dict(zip(WALK_COEFFICIENTS, 0.75 * dyn.walk[i] + 0.25 * dyn.walk[i + 1]))
+    assert all(walk.values())
     veh, a, g = c.vehicle, c.aero, c.gravity
     u, v, w, p, q, r, phi, theta = x[:8]
     v2 = u * u + v * v + w * w
@@ -283,8 +304,9 @@ def test_the_new_terms_enter_the_rhs_as_defined(case):
     alpha, beta = math.atan(w / u), math.atan(v / u)
     dm = mach_of(x, 28000.0) - mach_of(c.state0, c.altitude0)
     assert abs(dm) > 0.3
-    cx, cna, cma, cmq, cl = (getattr(a, n) + getattr(a, n + "_per_mach") * dm for n in MACH_COEFFICIENTS)
-    cma_eff = cma + a.cm_alpha3 * (alpha**2 + beta**2)
+    cx, cna, cma, cmq, cl = (getattr(a, n) + getattr(a, n + "_per_mach") * dm + walk[n] for n in MACH_COEFFICIENTS)
+    cm_0, cm_alpha3 = a.cm_0 + walk["cm_0"], a.cm_alpha3 + walk["cm_alpha3"]
+    cma_eff = cma + cm_alpha3 * (alpha**2 + beta**2)
     qs_m, qsd_i = qbar * veh.reference_area / veh.mass, qbar * veh.reference_area * veh.diameter / veh.iyy
     k, rate = 1.0 - veh.ixx / veh.iyy, veh.diameter / (2.0 * math.sqrt(v2))
     expected = (
@@ -292,16 +314,16 @@ def test_the_new_terms_enter_the_rhs_as_defined(case):
         -cna * beta * qs_m + g * math.sin(phi) * math.cos(theta) - u * r + p * w,
         -cna * alpha * qs_m + g * math.cos(phi) * math.cos(theta) - v * p + q * u,
         cl * qbar * veh.reference_area * veh.diameter / veh.ixx,
-        qsd_i * (a.cm_0 + cma_eff * alpha + cmq * q * rate) + k * p * r,
+        qsd_i * (cm_0 + cma_eff * alpha + cmq * q * rate) + k * p * r,
         qsd_i * (-cma_eff * beta + cmq * r * rate) - k * p * q,
     )
     assert d[:6] == pytest.approx(expected, rel=1e-13)
     # The trim moment is about the body y axis alone, qbar S d Cm_0 / I_y, whatever the roll angle.
-    untrimmed = TruthDynamics(replace(c, aero=replace(c.aero, cm_0=0.0)))(x)
-    assert d[4] - untrimmed[4] == pytest.approx(qsd_i * a.cm_0, rel=1e-9)
+    untrimmed = TruthDynamics(replace(c, aero=replace(c.aero, cm_0=0.0)))(x, i, s)
+    assert d[4] - untrimmed[4] == pytest.approx(qsd_i * a.cm_0, rel=1e-9)  # its walk stays
     assert d[:4] + d[5:] == untrimmed[:4] + untrimmed[5:]
-    # The accelerometer's specific force is the one of the Mach-dependent Cx and CN_alpha.
-    assert dyn.air(x)[3] == pytest.approx((cx * qs_m, -cna * beta * qs_m, -cna * alpha * qs_m), rel=1e-13)
+    # The accelerometer's specific force is the one of the Mach-dependent, walked Cx and CN_alpha.
+    assert dyn.air(x, i, s)[3] == pytest.approx((cx * qs_m, -cna * beta * qs_m, -cna * alpha * qs_m), rel=1e-13)
 
 
 def planar(case, alpha0=0.0):
@@ -334,7 +356,7 @@ def test_the_cubic_moment_stiffens_as_harmonic_balance_says(case):
     """A 5 deg pitch oscillation with Cm_alpha3 < 0 runs at the frequency of the linear moment
     Cm_alpha + 3/4 Cm_alpha3 A^2 (first harmonic of a Duffing oscillator of amplitude A), not at
     Cm_alpha's: the first quarter period agrees with the former to 0.5 %, 10 % off the latter."""
-    A, cm_alpha3 = math.radians(5.0), NEW_TERMS["cm_alpha3"]
+    A, cm_alpha3 = math.radians(5.0), MACH_TERMS["cm_alpha3"]
     cubic = replace(case.aero, cm_alpha3=cm_alpha3)
     equivalent = replace(case.aero, cm_alpha=case.aero.cm_alpha + 0.75 * cm_alpha3 * A * A)
     t_lin, t_cubic, t_eq = (
@@ -358,7 +380,7 @@ def test_mach_slopes_move_the_coefficients_with_the_true_mach_number(case):
     extra drag of Cx's slope (Cx more negative as M falls) costs the speed it integrates to."""
     level = replace(case, state0=case.state0[:7] + (0.0, 0.0), dt=0.01)
     base = simulate(level)
-    flight = simulate(replace(level, aero=replace(level.aero, **NEW_TERMS)))
+    flight = simulate(replace(level, aero=replace(level.aero, **MACH_TERMS)))
     got = true_coefficients(flight)
     mach, expected = independent_coefficients(flight)
     assert np.all(np.diff(got["mach"]) < 0) and got["mach"][0] - got["mach"][-1] > 0.01
@@ -367,8 +389,8 @@ def test_mach_slopes_move_the_coefficients_with_the_true_mach_number(case):
         assert got[n][0] == getattr(level.aero, n)  # the aero.* values hold at the start
         assert np.allclose(got[n], expected[n], rtol=1e-12, atol=1e-15), n
     assert np.all(got["cx"][1:] < level.aero.cx) and np.all(got["cn_alpha"][1:] > level.aero.cn_alpha)
-    assert np.array_equal(got["cm_0"], np.full(len(flight.t), NEW_TERMS["cm_0"]))
-    assert np.array_equal(got["cm_alpha3"], np.full(len(flight.t), NEW_TERMS["cm_alpha3"]))
+    assert np.array_equal(got["cm_0"], np.full(len(flight.t), MACH_TERMS["cm_0"]))
+    assert np.array_equal(got["cm_alpha3"], np.full(len(flight.t), MACH_TERMS["cm_alpha3"]))
     u, v, w = flight.truth[:, :3].T
     rho = np.array([make_atmosphere(level.atmosphere).density(h) for h in -flight.truth[:, 11]])
     qs_m = 0.5 * rho * (u * u + v * v + w * w) * level.vehicle.reference_area / level.vehicle.mass
@@ -376,7 +398,7 @@ def test_mach_slopes_move_the_coefficients_with_the_true_mach_number(case):
     assert np.allclose(
         flight.true_lateral_acceleration, got["cn_alpha"] * qs_m * flight.resultant_angle_of_attack, rtol=1e-12, atol=0
     )
-    drag_only = simulate(replace(level, aero=replace(level.aero, cx_per_mach=NEW_TERMS["cx_per_mach"])))
+    drag_only = simulate(replace(level, aero=replace(level.aero, cx_per_mach=MACH_TERMS["cx_per_mach"])))
     speed = [np.sqrt((f.truth[-1, :3] ** 2).sum()) for f in (base, drag_only)]
     extra = np.trapezoid(drag_only.specific_force[:, 0] - base.specific_force[:, 0], drag_only.t)
     assert extra < -0.1
@@ -393,3 +415,107 @@ def test_without_slopes_the_true_coefficients_are_constant(case):
     for n in MACH_COEFFICIENTS + ("cm_0", "cm_alpha3"):
         assert np.array_equal(got[n], np.full(len(flight.t), getattr(flight.case.aero, n))), n
     assert set(got) == set(MACH_COEFFICIENTS) | {"cm_0", "cm_alpha3", "mach"}
+
+
+def walking(case, **walks):
+    """The Table 1 case, 0.5 s at 80 Hz (Dt not a multiple of the truth step: samples between
+    grid points), its coefficients walking with ``walks`` (WALKS by default)."""
+    return replace(case, dt=0.0125, duration=0.5, aero=replace(case.aero, **(walks or WALKS)))
+
+
+def test_a_walk_is_the_flights_coefficients_drawn_from_its_seed(case):
+    """The forces the truth flies and the accelerometers sense are those of the walked
+    coefficients true_coefficients gives; the walk comes from the seed (the same seed, the same
+    flight; another, another), in a stream of its own: the measurement noise is the seed's
+    without a walk, and one coefficient's density does not change another's draws."""
+    c = walking(case)
+    f = simulate(c)
+    got = true_coefficients(f)
+    for n in WALK_COEFFICIENTS:
+        assert got[n][0] == getattr(c.aero, n) and np.all(got[n][1:] != got[n][0]), n
+    u, v, w = f.truth[:, :3].T
+    rho = np.array([make_atmosphere(c.atmosphere).density(h) for h in -f.truth[:, 11]])
+    qs_m = 0.5 * rho * (u * u + v * v + w * w) * c.vehicle.reference_area / c.vehicle.mass
+    assert np.allclose(f.specific_force[:, 0], got["cx"] * qs_m, rtol=1e-12, atol=0)
+    assert np.allclose(
+        f.true_lateral_acceleration, got["cn_alpha"] * qs_m * f.resultant_angle_of_attack, rtol=1e-12, atol=0
+    )
+    assert np.array_equal(simulate(c).truth, f.truth)
+    assert not np.any(simulate(replace(c, seed=c.seed + 1)).truth[1:] == f.truth[1:])
+    still = simulate(walking(case, cx_walk=0.0))
+    assert np.allclose(f.measured - f.truth[:, :6], still.measured - still.truth[:, :6], rtol=0, atol=1e-9)
+    assert np.allclose(
+        f.measured_specific_force - f.specific_force,
+        still.measured_specific_force - still.specific_force,
+        rtol=0,
+        atol=1e-12,
+    )
+    # The walk's increments (normalised: standard normal) are none of the noise's draws.
+    z_walk = np.diff(TruthDynamics(c).walk, axis=0) / np.sqrt(np.array(list(WALKS.values())) * c.truth_step)
+    z_noise = np.hstack(
+        [(f.measured - f.truth[:, :6])[:, :3] / c.sigma_velocity, (f.measured - f.truth[:, :6])[:, 3:] / c.sigma_rate]
+    )
+    assert np.abs(np.subtract.outer(z_noise.ravel(), z_walk.ravel())).min() > 1e-11
+    alone = TruthDynamics(walking(case, cm_alpha_walk=WALKS["cm_alpha_walk"])).walk
+    assert np.array_equal(alone[:, 2], TruthDynamics(c).walk[:, 2]) and not alone[:, [0, 1, 3, 4, 5, 6]].any()
+
+
+def test_a_walking_flight_compiled_is_the_references(case):
+    """The walks without Mach slopes (test_core_compiled flies them with the slopes)."""
+    c = walking(case)
+    ref, got = fly(c, compiled=False), fly(c, compiled=True)
+    assert np.array_equal(ref[0], got[0])
+    for a, b in zip(ref[1:], got[1:]):
+        assert np.all(np.abs(a - b) <= 3e-12 * np.maximum(np.abs(a), np.abs(a).max(axis=0))), "truth"
+
+
+WALK_RUNS = 200
+
+
+def test_the_walks_are_wiener_processes_of_their_densities(case):
+    """Over WALK_RUNS seeds the walks at the samples have a Wiener process's moments. Normalised,
+    Z = W(T) / sqrt(q T), H = W(T/2) / sqrt(q T / 2) and D = (W(T) - W(T/2)) / sqrt(q T / 2) are
+    standard normal, each coefficient's H and D independent, different coefficients' Z
+    independent. So mean Z^2 and mean D^2 over the seeds are chi-square(N) / N, and mean H D and
+    mean Z_a Z_b are 0 with sd 1/sqrt(N). Each of those 42 checks at 5% / 42 (Bonferroni), so a
+    right walk fails any with at most 5%."""
+    checks = 2 * 7 + 7 + 21
+    lo, hi = band(WALK_RUNS, WALK_RUNS, level=1.0 - 0.05 / checks)
+    z_max = norm.ppf(1.0 - 0.025 / checks) / math.sqrt(WALK_RUNS)
+    q = np.array([WALKS[n + "_walk"] for n in WALK_COEFFICIENTS])
+    c = walking(case)
+    base = np.array([getattr(c.aero, n) for n in WALK_COEFFICIENTS])
+    half = len(sample_times(c)) // 2
+    T = float(sample_times(c)[-1])
+    walks = []
+    for seed in range(1, WALK_RUNS + 1):
+        got = true_coefficients(simulate(replace(c, seed=seed)))
+        walks.append([got[n][[half, -1]] for n in WALK_COEFFICIENTS])
+    w = np.array(walks) - base[None, :, None]  # (runs, coefficients, (T/2, T))
+    Z = w[:, :, 1] / np.sqrt(q * T)
+    H = w[:, :, 0] / np.sqrt(q * T / 2)
+    D = (w[:, :, 1] - w[:, :, 0]) / np.sqrt(q * T / 2)
+    failed = [f"{n}: mean Z^2 {m:.3f}" for n, m in zip(WALK_COEFFICIENTS, (Z**2).mean(0)) if not lo <= m <= hi]
+    failed += [f"{n}: mean D^2 {m:.3f}" for n, m in zip(WALK_COEFFICIENTS, (D**2).mean(0)) if not lo <= m <= hi]
+    failed += [f"{n}: mean H D {m:+.3f}" for n, m in zip(WALK_COEFFICIENTS, (H * D).mean(0)) if abs(m) > z_max]
+    C = Z.T @ Z / WALK_RUNS
+    failed += [
+        f"{WALK_COEFFICIENTS[a]} {WALK_COEFFICIENTS[b]}: mean Z Z {C[a, b]:+.3f}"
+        for a in range(7)
+        for b in range(a + 1, 7)
+        if abs(C[a, b]) > z_max
+    ]
+    assert not failed, (f"band [{lo:.3f}, {hi:.3f}], |mean product| <= {z_max:.3f}", failed)
+
+
+def test_a_walk_density_must_be_a_nonnegative_number():
+    params = load_params(str(CASE_FILE))
+    params["aero.cm_alpha_walk"] = -1e-9
+    with pytest.raises(ParameterError, match=r"aero\.cm_alpha_walk"):
+        read_case(params)
+
+
+def test_jsbsim_refuses_a_walk(case):
+    """JSBSim's aircraft file has coefficients of its state: it cannot fly a drawn walk."""
+    with pytest.raises(ValueError, match=r"aero\.cl_walk: JSBSim flies no random walk"):
+        jsbsim_truth.fly(walking(case, cl_walk=1e-6))

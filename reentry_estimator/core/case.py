@@ -35,6 +35,7 @@ class Vehicle:
 
 
 MACH_COEFFICIENTS = ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")  # those with an ``<name>_per_mach`` slope
+WALK_COEFFICIENTS = (*MACH_COEFFICIENTS, "cm_0", "cm_alpha3")  # those with a ``<name>_walk`` density
 
 
 @dataclass(frozen=True)
@@ -42,8 +43,9 @@ class Aero:
     """The truth's aerodynamics: Eq. 2's linear, symmetric coefficients (per radian where it
     applies) at the initial Mach number, and what the paper leaves out (core/truth.py says how
     each enters; all 0 is Eq. 2): a trim moment ``cm_0``, a cubic static moment ``cm_alpha3``
-    (per rad^3) and linear Mach slopes ``<c>_per_mach`` of MACH_COEFFICIENTS; those default to
-    the table's (optional in a case file)."""
+    (per rad^3), linear Mach slopes ``<c>_per_mach`` of MACH_COEFFICIENTS and random-walk
+    densities ``<c>_walk`` of WALK_COEFFICIENTS; those default to the table's (optional in a
+    case file)."""
 
     cx: float
     cn_alpha: float
@@ -57,6 +59,13 @@ class Aero:
     cm_alpha_per_mach: float = TABLE["aero.cm_alpha_per_mach"].default
     cm_q_per_mach: float = TABLE["aero.cm_q_per_mach"].default
     cl_per_mach: float = TABLE["aero.cl_per_mach"].default
+    cx_walk: float = TABLE["aero.cx_walk"].default
+    cn_alpha_walk: float = TABLE["aero.cn_alpha_walk"].default
+    cm_alpha_walk: float = TABLE["aero.cm_alpha_walk"].default
+    cm_q_walk: float = TABLE["aero.cm_q_walk"].default
+    cl_walk: float = TABLE["aero.cl_walk"].default
+    cm_0_walk: float = TABLE["aero.cm_0_walk"].default
+    cm_alpha3_walk: float = TABLE["aero.cm_alpha3_walk"].default
 
 
 @dataclass(frozen=True)
@@ -111,6 +120,7 @@ def read_case(params: dict) -> Case:
     aero = Aero(
         **{k: r.get(k) for k in ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl", "cm_0", "cm_alpha3")},
         **{f"{c}_per_mach": r.get(f"{c}_per_mach") for c in MACH_COEFFICIENTS},
+        **{f"{c}_walk": r.get(f"{c}_walk") for c in WALK_COEFFICIENTS},
     )
     r.check_unknown()
     env = Reader(params, "environment.")

@@ -50,7 +50,7 @@ import numpy as np
 from fluids.atmosphere import ATMOSPHERE_1976
 
 from . import units
-from .case import Case
+from .case import WALK_COEFFICIENTS, Case
 from .truth import Flight, FlightPath, measure
 
 # JSBSim's integrator codes (FGPropagate::eIntegrateType; its 0 integrates nothing).
@@ -149,6 +149,9 @@ def fly(
     """
     import jsbsim  # the engine loads only for this path
 
+    walking = [f"aero.{c}_walk" for c in WALK_COEFFICIENTS if getattr(case.aero, f"{c}_walk")]
+    if walking:  # the aircraft file's coefficients are functions of the state, not of a drawn path
+        raise ValueError(f"{', '.join(walking)}: JSBSim flies no random walk; fly it with --engine truth")
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator {integrator!r}: unknown; known: {', '.join(INTEGRATORS)}")
     if not rate > 0.0:

@@ -23,6 +23,17 @@ Beyond Eq. 2 (each 0 in Table 1, where these reduce to the paper's):
   ``v_sonic``) whichever atmosphere gives the density: Eq. 7 has a density and no temperature,
   and one speed of sound keeps a case's Mach numbers the same whichever density it flies.
   With every slope 0, M is not computed (the flight is Eq. 2's to the bit).
+* Random walks: c(t) = c(M) + W_c(t) for c in WALK_COEFFICIENTS (those of the Mach slopes,
+  ``cm_0`` and ``cm_alpha3``), W_c a Wiener process of density ``aero.<c>_walk`` (the model
+  the filter has of every coefficient it estimates, ``estimator.process_noise.<c>``), W_c(0) =
+  0. It is drawn exactly where the march needs it: at the grid points t_i = i h of the RK4
+  step h, W_c(t_i) sums independent increments N(0, q_c h); between them (the RK4 stages, a
+  partial step to a sample time) W_c is the straight line between its grid values, which RK4
+  integrates as it is. The increments come from the case's seed (``noise.seed``), in a stream
+  of their own (a child of the seed's SeedSequence), so each seed is one reproducible flight,
+  seeds are independent, and the measurement noise draws (:func:`measure`) are those of a
+  flight without a walk. With every density 0 nothing is drawn (the flight is the same for
+  every seed, to the bit).
 
 The accelerometers sense the specific force of the aerodynamic force alone (gravity is not
 felt): a = (X, Y, Z)/m, and A = sqrt(a_y^2 + a_z^2) is Eq. 12. As a real IMU does, each axis
@@ -45,12 +56,41 @@ import numpy as np
 from fluids.atmosphere import ATMOSPHERE_1976
 
 from .atmosphere import make_atmosphere
-from .case import MACH_COEFFICIENTS, Case
+from .case import MACH_COEFFICIENTS, WALK_COEFFICIENTS, Case
 from .kernels import wanted as compiled_wanted
 
 TRUTH_STATES = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "north", "east", "down")
 # A true flight as fly() gives it: (times (N+1,), truth (N+1, 12), specific force (N+1, 3)).
 FlightPath = tuple[np.ndarray, np.ndarray, np.ndarray]
+WALK_STREAM = 0  # the random walks' child of the seed's SeedSequence (spawn key)
+
+
+def sample_times(case: Case) -> np.ndarray:
+    """The sample times k Dt, k = 0..N, N = round(duration / Dt)."""
+    return case.dt * np.arange(round(case.duration / case.dt) + 1)
+
+
+def grid_positions(times: np.ndarray, h: float) -> list[tuple[int, float]]:
+    """Where the march of step h reaches each sample time: (i, s), t_i = i h the last grid point
+    at or before it (to 1e-9 h), s the fraction of a step beyond it (0 on the grid)."""
+    out, i = [], 0
+    for tk in times.tolist():
+        while (i + 1) * h <= tk + 1e-9 * h:
+            i += 1
+        partial = tk - i * h
+        out.append((i, 0.0 if partial <= 1e-9 * h else partial / h))
+    return out
+
+
+def draw_walk(case: Case, densities: Sequence[float]) -> np.ndarray:
+    """W (grid points, len(WALK_COEFFICIENTS)): the walks at t_i = i h, from W(0) = 0 by
+    increments N(0, q h) per step, one more grid point than the last sample needs. Every
+    column is drawn whatever its density, so one density never changes another's draws."""
+    h = case.truth_step
+    steps = int(sample_times(case)[-1] / h) + 2
+    rng = np.random.default_rng(np.random.SeedSequence(case.seed, spawn_key=(WALK_STREAM,)))
+    z = rng.standard_normal((steps, len(WALK_COEFFICIENTS)))
+    return np.vstack([np.zeros(len(WALK_COEFFICIENTS)), np.cumsum(z * np.sqrt(np.asarray(densities) * h), axis=0)])
 
 
 class TruthDynamics:
@@ -67,11 +107,12 @@ class TruthDynamics:
         self.half_d = 0.5 * v.diameter
         self.g = case.gravity
         a = case.aero
-        self.cm_0, self.cm_alpha3 = a.cm_0, a.cm_alpha3
-        self.coefficients0 = tuple(getattr(a, c) for c in MACH_COEFFICIENTS)
+        self.coefficients0 = tuple(getattr(a, c) for c in WALK_COEFFICIENTS)
         self.slopes = tuple(getattr(a, f"{c}_per_mach") for c in MACH_COEFFICIENTS)
         self.x0 = tuple(case.state0) + (0.0, 0.0, -case.altitude0)
         self.mach0 = self.mach(self.x0) if any(self.slopes) else None
+        densities = [getattr(a, f"{c}_walk") for c in WALK_COEFFICIENTS]
+        self.walk = draw_walk(case, densities) if any(densities) else None
 
     @staticmethod
     def mach(x: Sequence[float]) -> float:
@@ -79,30 +120,38 @@ class TruthDynamics:
         u, v, w = x[0], x[1], x[2]
         return math.sqrt(u * u + v * v + w * w) / ATMOSPHERE_1976(-x[11]).v_sonic
 
-    def coefficients(self, x: Sequence[float]) -> tuple[float, ...]:
-        """Cx CN_alpha Cm_alpha Cm_q Cl (MACH_COEFFICIENTS) at state x: the ``aero.*`` values
-        moved along their Mach slopes from M0; those values themselves when every slope is 0."""
-        if self.mach0 is None:
-            return self.coefficients0
-        dm = self.mach(x) - self.mach0
-        return tuple(c + s * dm for c, s in zip(self.coefficients0, self.slopes))
+    def coefficients(self, x: Sequence[float], i: int = 0, s: float = 0.0) -> tuple[float, ...]:
+        """Cx CN_alpha Cm_alpha Cm_q Cl Cm_0 Cm_alpha3 (WALK_COEFFICIENTS) at state x and time
+        t = (i + s) h: the ``aero.*`` values moved along their Mach slopes from M0, plus the
+        walks at t ((1 - s) W(t_i) + s W(t_i+1)); those values themselves when there are neither."""
+        c = self.coefficients0
+        if self.mach0 is not None:
+            dm = self.mach(x) - self.mach0
+            c = tuple(c0 + slope * dm for c0, slope in zip(c, self.slopes)) + c[len(self.slopes) :]
+        if self.walk is not None:
+            w = ((1.0 - s) * self.walk[i] + s * self.walk[i + 1]).tolist()
+            c = tuple(cj + wj for cj, wj in zip(c, w))
+        return c
 
-    def air(self, x: Sequence[float]) -> tuple[float, float, float, tuple[float, float, float], tuple[float, ...]]:
+    def air(
+        self, x: Sequence[float], i: int = 0, s: float = 0.0
+    ) -> tuple[float, float, float, tuple[float, float, float], tuple[float, ...]]:
         """Dynamic pressure, alpha, beta, the body aerodynamic specific force and the coefficients
-        (:meth:`coefficients`) at state x."""
+        (:meth:`coefficients`) at state x and time (i + s) h."""
         u, v, w = x[0], x[1], x[2]
         speed2 = u * u + v * v + w * w
         qbar = 0.5 * self.atmosphere.density(-x[11]) * speed2
         alpha = math.atan(w / u)
         beta = math.atan(v / u)
-        c = self.coefficients(x)
+        c = self.coefficients(x, i, s)
         f = qbar * self.s_m
         return qbar, alpha, beta, (c[0] * f, -c[1] * beta * f, -c[1] * alpha * f), c
 
-    def __call__(self, x: Sequence[float]) -> tuple[float, ...]:
+    def __call__(self, x: Sequence[float], i: int = 0, s: float = 0.0) -> tuple[float, ...]:
+        """The rate of the state x at time (i + s) h (time enters through the walks alone)."""
         u, v, w, p, q, r, phi, theta, psi = x[:9]
-        qbar, alpha, beta, (ax, ay, az), (_, _, cm_alpha, cm_q, cl) = self.air(x)
-        cm_alpha += self.cm_alpha3 * (alpha * alpha + beta * beta)
+        qbar, alpha, beta, (ax, ay, az), (_, _, cm_alpha, cm_q, cl, cm_0, cm_alpha3) = self.air(x, i, s)
+        cm_alpha += cm_alpha3 * (alpha * alpha + beta * beta)
         inv_v = 1.0 / math.sqrt(u * u + v * v + w * w)
         sphi, cphi = math.sin(phi), math.cos(phi)
         sth, cth = math.sin(theta), math.cos(theta)
@@ -112,7 +161,7 @@ class TruthDynamics:
         dv = ay + g * sphi * cth - u * r + p * w
         dw = az + g * cphi * cth - v * p + q * u
         dp = cl * qbar * self.sd_ix
-        dq = qbar * self.sd_i * (self.cm_0 + cm_alpha * alpha + cm_q * q * self.half_d * inv_v) + self.k * p * r
+        dq = qbar * self.sd_i * (cm_0 + cm_alpha * alpha + cm_q * q * self.half_d * inv_v) + self.k * p * r
         dr = qbar * self.sd_i * (-cm_alpha * beta + cm_q * r * self.half_d * inv_v) - self.k * p * q
         dphi = p + (q * sphi + r * cphi) * math.tan(theta)
         dtheta = q * cphi - r * sphi
@@ -123,12 +172,15 @@ class TruthDynamics:
         return (du, dv, dw, dp, dq, dr, dphi, dtheta, dpsi, dn, de, dd)
 
 
-def rk4_step(f: Callable[[tuple[float, ...]], Sequence[float]], x: tuple[float, ...], h: float) -> tuple[float, ...]:
-    """One classical Runge-Kutta step of length h for a tuple state."""
-    k1 = f(x)
-    k2 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)))
-    k3 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k2)))
-    k4 = f(tuple(xi + h * ki for xi, ki in zip(x, k3)))
+def rk4_step(
+    f: Callable[[tuple[float, ...], int, float], Sequence[float]], x: tuple[float, ...], h: float, i: int, s: float
+) -> tuple[float, ...]:
+    """One classical Runge-Kutta step of length h = s h_grid for a tuple state from grid point
+    t_i, of f(x, i, s') at the stages' times (i + s') h_grid, s' = 0, s/2, s/2, s."""
+    k1 = f(x, i, 0.0)
+    k2 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k1)), i, 0.5 * s)
+    k3 = f(tuple(xi + 0.5 * h * ki for xi, ki in zip(x, k2)), i, 0.5 * s)
+    k4 = f(tuple(xi + h * ki for xi, ki in zip(x, k3)), i, s)
     return tuple(xi + h / 6.0 * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
 
 
@@ -170,7 +222,7 @@ class Flight:
 
 
 def simulate(case: Case, compiled: bool | None = None) -> Flight:
-    """Fly ``case`` and sample it every Dt; noise comes from ``case.seed`` alone."""
+    """Fly ``case`` and sample it every Dt; noise (and the walks, if any) come from ``case.seed`` alone."""
     return measure(case, fly(case, compiled))
 
 
@@ -180,8 +232,8 @@ def fly(case: Case, compiled: bool | None = None) -> FlightPath:
     ``compiled``: march in core/kernels/truth.py (the default, see ``kernels.wanted``) or here.
     """
     dyn = TruthDynamics(case)
-    n = round(case.duration / case.dt)
-    times = case.dt * np.arange(n + 1)
+    times = sample_times(case)
+    n = len(times) - 1
     h = case.truth_step
     if compiled_wanted(compiled):
         from .kernels import truth as kernel  # numba loads only for this path
@@ -191,34 +243,33 @@ def fly(case: Case, compiled: bool | None = None) -> FlightPath:
             return times, truth, sforce
         # Not finite somewhere: the reference below raises its own error there.
     x = dyn.x0
-    grid_t = 0.0
     grid_i = 0
     truth = np.empty((n + 1, 12))
     sforce = np.empty((n + 1, 3))
-    for k, tk in enumerate(times):
-        while (grid_i + 1) * h <= tk + 1e-9 * h:
-            x = rk4_step(dyn, x, h)
+    for k, (tk, (i, s)) in enumerate(zip(times.tolist(), grid_positions(times, h))):
+        while grid_i < i:
+            x = rk4_step(dyn, x, h, grid_i, 1.0)
             grid_i += 1
-        grid_t = grid_i * h
-        xs = x if tk - grid_t <= 1e-9 * h else rk4_step(dyn, x, tk - grid_t)
+        xs = x if s == 0.0 else rk4_step(dyn, x, tk - i * h, i, s)
         if not all(math.isfinite(xi) for xi in xs):
             raise FloatingPointError(f"truth flight diverged at t = {tk:.6f} s")
         truth[k] = xs
-        sforce[k] = dyn.air(xs)[3]
+        sforce[k] = dyn.air(xs, i, s)[3]
     return times, truth, sforce
 
 
 def true_coefficients(flight: Flight) -> dict[str, np.ndarray]:
-    """The truth's coefficients at every sample of ``flight``, at its true Mach number, as an
-    estimate is to be judged against: {name: (N+1,) array} for MACH_COEFFICIENTS, ``cm_0`` and
-    ``cm_alpha3`` (constant where nothing depends on Mach), and ``mach``."""
+    """The truth's coefficients at every sample of ``flight``, at its true Mach number and with
+    its walks there, as an estimate is to be judged against: {name: (N+1,) array} for
+    WALK_COEFFICIENTS (constant where nothing moves them), and ``mach``.
+
+    The walks are redrawn from ``flight.case.seed``: the flight's own when it was simulated
+    (a path flown under another seed and measured under this one has that seed's walks)."""
     dyn = TruthDynamics(flight.case)
     rows = flight.truth.tolist()
-    out = dict(zip(MACH_COEFFICIENTS, np.array([dyn.coefficients(x) for x in rows]).T))
-    n = len(rows)
-    out.update(
-        cm_0=np.full(n, dyn.cm_0), cm_alpha3=np.full(n, dyn.cm_alpha3), mach=np.array([dyn.mach(x) for x in rows])
-    )
+    at = grid_positions(flight.t, flight.case.truth_step)
+    out = dict(zip(WALK_COEFFICIENTS, np.array([dyn.coefficients(x, i, s) for x, (i, s) in zip(rows, at)]).T))
+    out["mach"] = np.array([dyn.mach(x) for x in rows])
     return out
 
 
