@@ -21,10 +21,10 @@ What a consistent, unbiased filter fails, per check:
 
 * a mean error beyond 2 of its standard errors (test_moment_terms): 4.6%.
 
-The tests below make 148 band checks (32 of them in the default case: the vector and each of the
-default vector's 7 parameters, at 1 and 2 s, both models; 32 on the 10 s flight), 14 binomial
+The tests below make 180 band checks (32 of them in the default case: the vector and each of the
+default vector's 7 parameters, at 1 and 2 s, both models; 32 on each of two 10 s flights), 14 binomial
 ones and 28 of a mean error within 2 standard errors; taken as independent, a consistent filter
-fails at least one with probability 1 - 0.95^148 * 0.969^14 * 0.954^28 > 99.9%. So one figure
+fails at least one with probability 1 - 0.95^180 * 0.969^14 * 0.954^28 > 99.9%. So one figure
 just outside its band is weak evidence by itself. The gaps marked xfail below are of two kinds,
 each reason says which: far outside, at every time, with their cause seen; or just outside on
 these seeds and inside on seeds 101-400 (measured with the same checks, their figures in the
@@ -41,7 +41,7 @@ from scipy.stats import binom
 from reentry_estimator.core import montecarlo as mc
 from reentry_estimator.core import truth
 from reentry_estimator.core.case import PROCESS_NOISE, read_case, read_estimator
-from reentry_estimator.core.flight_models import BIASES
+from reentry_estimator.core.flight_models import BIASES, COEFFICIENTS
 from reentry_estimator.core.params import load_params
 
 N = 100
@@ -63,9 +63,11 @@ SCENARIOS = {
     "cm_alpha3": (dict(aero__cm_alpha3=-30.0, estimator__parameters="with cm_alpha3"), ()),
     "zero_terms": (dict(estimator__parameters="with cm_0 cm_alpha3"), ()),
     "mach_10s": (lambda: dict(sampling__duration=LONG, **mach_slopes()[0]), ()),
+    "walk_10s": (lambda: dict(sampling__duration=LONG, **filter_walks()), ()),
 }
 LONG = 10.0  # s: the long flight
-TIMES = {"mach_10s": (5.0, LONG)}  # s: where a scenario is looked at, if not at mc.TIMES
+TIMES = {"mach_10s": (5.0, LONG), "walk_10s": (5.0, LONG)}  # s: where a scenario is looked at, if not at mc.TIMES
+RUNS = {"mach_10s": 20}  # runs of a scenario, if not N (mach_10s: see MACH_GAP)
 MACH_SLOPED = ("cx", "cm_alpha", "cm_q", "cl")  # given a Mach slope in mach_10s (cn_alpha: none)
 
 
@@ -84,14 +86,15 @@ def setup(model, **overrides):
 
 @functools.cache
 def summary(name, model):
-    """{time: summary} of scenario ``name``: N runs, random initial, ln G judged against its
-    truth (the ratio model's state NEES has its dof), at TIMES.get(name, mc.TIMES); besides,
-    under "anywhere", the (run, sample) pairs and the runs reported converged with Cm_alpha
-    beyond 3 sigma at any sample."""
+    """{time: summary} of scenario ``name``: RUNS.get(name, N) runs, random initial, ln G judged
+    against its truth (the ratio model's state NEES has its dof), at TIMES.get(name, mc.TIMES);
+    besides, under "anywhere", the (run, sample) pairs and the runs reported converged with
+    Cm_alpha beyond 3 sigma at any sample."""
     overrides, own_start = SCENARIOS[name]
     case, cfg = setup(model, **(overrides() if callable(overrides) else overrides))
-    rows = mc.run_many(case, cfg, N, random_initial=True, own_start=own_start, ln_g=True)
-    out = {s["time"]: s for s in mc.summarize(rows, N, TIMES.get(name, mc.TIMES))}
+    runs = RUNS.get(name, N)
+    rows = mc.run_many(case, cfg, runs, random_initial=True, own_start=own_start, ln_g=True)
+    out = {s["time"]: s for s in mc.summarize(rows, runs, TIMES.get(name, mc.TIMES))}
     beyond = [r["run"] for r in rows if r["converged"] and r["nees_cm_alpha"] > mc.Z2_3_SIGMA]
     out["anywhere"] = dict(samples=len(beyond), runs=len(set(beyond)))
     return out
@@ -358,24 +361,35 @@ def mach_slopes():
     return {f"aero__{c}_per_mach": math.sqrt(q[c] * LONG) / abs(dm) for c in MACH_SLOPED}, dm
 
 
-# What the 10 s flight gives, both models alike (the ratio model's figures in parentheses):
-# At 5 s Mach is 12.23, up 0.11 from M0 = 12.11 (it climbs for 2 s as the body dives, then falls),
-# so the truth has moved 0.14 of sqrt(q T) the wrong way, against the random walk's 0.71 at 5 s:
-# nearly constant, and the NEES is the constant truth's (Cl 0.24, the K-model's Cm_alpha 0.71,
-# the vector 6.20 (6.09), band 6.29-7.75). By 10 s Mach has fallen 0.90 in 5 s, a ramp the same
-# in every run, which the filter lags wherever the data resolve the coefficient in less than the
-# flight: Cl NEES 2.55 (2.54), its mean error +6.1e-07 (se 2.2e-08) against its sigma 4.0e-07 and
-# its drift 1.0e-06; the K-model's Cm_alpha 1.75 (error +1.06e-04, se 4.4e-06, sigma 8.6e-05, drift
-# 1.0e-04); the vector 9.42 (7.76), band 6.29-7.75. In band throughout: Cx, Cm_q, the biases, the
-# ratio model's Cm_alpha/CN_alpha (0.91 / 0.90: its sigma, 0.25%, is 17 times the drift). A slope
-# drawn per run from N(0, (sqrt(q T)/dM)^2) instead gives the same: Cl 2.74 (2.74), the K-model's
-# Cm_alpha 1.64 at 10 s. The filter's random walk has a white-noise *rate*; a ramp sustained over
-# its memory is not a draw of it, however small its size at T.
+# What the 10 s flight gives, three truths, 100 runs each (seeds 1-100), NEES at 5 / 10 s, the
+# K-model's figures first, the ratio model's in parentheses; bands 0.74-1.30 (1 dof) and
+# 6.29-7.75 (the vector, 7 dof). Cx, Cm_q, the biases and ln G are in band in all three.
+# * Constant coefficients: Cl 0.24 / 0.30 (0.24 / 0.30), the K-model's Cm_alpha 0.71 / 0.26
+#   (Cm_alpha/CN_alpha 0.91 / 0.93), the vector 6.20 / 4.95 (6.09 / 5.54). Below 1 wherever the
+#   data resolve the coefficient faster than the flight: the filter's sigma then floors at the
+#   random walk it allows, and a constant truth has none of that walk.
+# * Random walks of the filter's densities (walk_10s, test_coefficients_that_walk_as_the_filter_
+#   assumes_over_10s): Cl 0.96 / 1.16 (0.95 / 1.16), Cm_alpha 1.05 / 1.25 (0.92 / 0.93), the
+#   vector 7.32 / 7.45 (6.97 / 6.90): all in band, the truth being a draw of the filter's model.
+# * The Mach ramp (mach_10s): at 5 s Mach is 12.23, up 0.11 from M0 = 12.11 (it climbs for 2 s as
+#   the body dives, then falls), so the truth has moved 0.14 of sqrt(q T) the wrong way, against
+#   the random walk's 0.71 at 5 s: nearly constant, and the NEES is the constant truth's. By 10 s
+#   Mach has fallen 0.90 in 5 s, a ramp the same in every run, which the filter lags wherever the
+#   data resolve the coefficient in less than the flight: Cl 2.55 (2.54), its mean error +6.1e-07
+#   (se 2.2e-08) against its sigma 4.0e-07 and its drift 1.0e-06; the K-model's Cm_alpha 1.75
+#   (error +1.06e-04, se 4.4e-06, sigma 8.6e-05, drift 1.0e-04); the vector 9.42 (7.76). In band
+#   throughout: the ratio model's Cm_alpha/CN_alpha (0.91 / 0.90: its sigma, 0.25%, is 17 times
+#   the drift). A slope drawn per run from N(0, (sqrt(q T)/dM)^2) instead gives the same: Cl 2.74
+#   (2.74), the K-model's Cm_alpha 1.64 at 10 s. The filter's random walk has a white-noise
+#   *rate*; a ramp sustained over its memory is not a draw of it, however small its size at T.
+# The ramp's gap is a bias, the same in every run (Cl's error is 28 of its standard errors from 0),
+# so its test runs 20 runs (RUNS), with the bands of 20 (0.48-1.71, the vector 5.46-8.73): Cl
+# 0.21 / 3.28 (0.22 / 3.28), the vector 5.88 / 9.65 (5.33 / 7.80).
 MACH_GAP = (
-    "the ramp in Mach is not a random walk: at 5 s the truth has barely moved (Cl NEES 0.24, the "
-    "constant truth's), at 10 s the filter lags the 5 s fall of Mach 0.90 the same way in every run "
-    "where it resolves the coefficient faster than the flight: Cl NEES 2.55 (in coefficient units: error "
-    "+6.1e-07, se 2.2e-08, sigma 4.0e-07, drift 1.0e-06)"
+    "the ramp in Mach is not a random walk: at 5 s the truth has barely moved (Cl NEES 0.21-0.22 over 20 runs, "
+    "band 0.48-1.71: the constant truth's), at 10 s the filter lags the 5 s fall of Mach 0.90 the same way "
+    "in every run where it resolves the coefficient faster than the flight: Cl NEES 3.28 (2.55 over 100 "
+    "runs; in coefficient units: error +6.1e-07, se 2.2e-08, sigma 4.0e-07, drift 1.0e-06)"
 )
 
 
@@ -386,24 +400,24 @@ MACH_GAP = (
             "ratio",
             marks=pytest.mark.xfail(
                 strict=True,
-                reason=MACH_GAP + "; vector NEES 6.09 / 7.76 at 5 / "
-                "10 s (band 6.29-7.75); Cm_alpha/CN_alpha 0.91 / 0.90, Cx, Cm_q, biases in band",
+                reason=MACH_GAP + "; vector NEES 5.33 / 7.80 at 5 / 10 s over 20 runs (band 5.46-8.73; "
+                "6.09 / 7.76 over 100, band 6.29-7.75); Cm_alpha/CN_alpha, Cx, Cm_q, biases in band",
             ),
         ),
         pytest.param(
             "kelsey",
             marks=pytest.mark.xfail(
                 strict=True,
-                reason=MACH_GAP + "; Cm_alpha NEES 0.71 / 1.75 "
-                "(error +1.06e-04, se 4.4e-06, sigma 8.6e-05); vector NEES 6.20 / 9.42 at 5 / 10 s (band "
-                "6.29-7.75); Cx, Cm_q, biases in band",
+                reason=MACH_GAP + "; over 20 runs Cm_alpha NEES 0.55 / 1.63 (0.71 / 1.75 over 100: error "
+                "+1.06e-04, se 4.4e-06, sigma 8.6e-05), vector NEES 5.88 / 9.65 at 5 / 10 s (band 5.46-8.73; "
+                "6.20 / 9.42 over 100); Cx, Cm_q, biases in band",
             ),
         ),
     ],
 )
 def test_mach_dependent_coefficients_over_10s(model):
     """A 10 s flight whose true Cx, Cm_alpha, Cm_q and Cl vary linearly with Mach: every
-    estimated parameter's NEES and the vector's in band at 5 and 10 s.
+    estimated parameter's NEES and the vector's in band at 5 and 10 s (over RUNS["mach_10s"] runs).
 
     The design, from the filter's own model: its coefficients follow random walks of density
     q_c (``estimator.process_noise.<c>``), whose sigma over a time T is sqrt(q_c T). A truth
@@ -412,9 +426,16 @@ def test_mach_dependent_coefficients_over_10s(model):
     flight (``mach_slopes``: from the config's q and the truth, not typed in). CN_alpha keeps
     slope 0: the ratio model's true ratios then change only by their numerators."""
     slopes, dm = mach_slopes()
-    s = summary("mach_10s", model)
+    failed = long_flight_failures("mach_10s", model)
+    assert not failed, (f"dM {dm:+.4f}, slopes {slopes}", failed)
+
+
+def long_flight_failures(name, model):
+    """Every NEES of 10 s scenario ``name`` out of its band at 5 and 10 s: each estimated
+    parameter's (with its mean error) and the vector's."""
+    s = summary(name, model)
     keys = ["nees_parameters"] + ["nees_" + p for p in mc.estimated(s["10"])]
-    failed = [
+    return [
         f"{figures(s[t], k)}; {k[5:]} error {s[t][k[5:] + '_error_mean']:+.2e} (se {s[t][k[5:] + '_error_se']:.1e})"
         if k != "nees_parameters"
         else figures(s[t], k)
@@ -422,7 +443,35 @@ def test_mach_dependent_coefficients_over_10s(model):
         for k in keys
         if not s[t][k + "_in_band"]
     ]
-    assert not failed, (f"dM {dm:+.4f}, slopes {slopes}", failed)
+
+
+@functools.cache
+def filter_walks():
+    """{aero.<c>_walk: q_c} for every coefficient the filter has a density for (flight_models.
+    COEFFICIENTS), q_c its ``estimator.process_noise.<c>``: a truth that is a draw of the
+    filter's own model of its coefficients. CN_alpha has none (the K-model assumes it, the
+    ratio model's G carries it), so it does not walk."""
+    q = dict(zip(PROCESS_NOISE, setup("ratio")[1].process_noise))
+    return {f"aero__{c}_walk": q[c] for c in COEFFICIENTS}
+
+
+@pytest.mark.parametrize("model", ("ratio", "kelsey"))
+def test_coefficients_that_walk_as_the_filter_assumes_over_10s(model):
+    """A 10 s flight whose true coefficients follow random walks of exactly the filter's
+    densities (``filter_walks``): the truth is then a draw of the filter's model, so a
+    consistent filter keeps every estimated parameter's NEES and the vector's in band at 5
+    and 10 s.
+
+    The ratio model estimates c / CN_alpha and is judged against the truth's c(t) / CN_alpha at
+    each sample (``montecarlo.true_values``). With CN_alpha not walking, that ratio walks with
+    density q_c / CN_alpha^2, which is the filter's for the ratio (``Estimator.process_noise``:
+    q_c over its scale, the filter's CN_alpha, squared) exactly when the filter's CN_alpha is
+    the truth's, as here (asserted). A walking CN_alpha would move every ratio by c^2 q_CN /
+    CN_alpha^4 more than the filter allows."""
+    case, cfg = setup(model, **SCENARIOS["walk_10s"][0]())
+    assert cfg.cn_alpha == case.aero.cn_alpha and case.aero.cn_alpha_walk == 0.0
+    failed = long_flight_failures("walk_10s", model)
+    assert not failed, failed
 
 
 def ln_g_gap(name, reason):
