@@ -12,7 +12,7 @@ import pytest
 from conftest import CASE_FILE, ESTIMATOR_FILE
 
 from reentry_estimator.core import units
-from reentry_estimator.core.case import MACH_COEFFICIENTS, read_case, read_estimator
+from reentry_estimator.core.case import MACH_COEFFICIENTS, WALK_COEFFICIENTS, read_case, read_estimator
 from reentry_estimator.core.estimator import Estimator
 from reentry_estimator.core.params import ParameterError, load_params
 
@@ -35,6 +35,7 @@ TABLE1_CASE = {
     "aero.cm_0": (0.0, 1.0),
     "aero.cm_alpha3": (0.0, 1.0),
     **{f"aero.{c}_per_mach": (0.0, 1.0) for c in MACH_COEFFICIENTS},
+    **{f"aero.{c}_walk": (0.0, 1.0) for c in WALK_COEFFICIENTS},
     "initial.u": (12000.0, units.FT),  # u = 12,000 ft/s
     "initial.v": (0.0, units.FT),
     "initial.w": (209.46, units.FT),  # w = 209.46 ft/s
