@@ -275,7 +275,9 @@ def true_coefficients(flight: Flight) -> dict[str, np.ndarray]:
 
 def measure(case: Case, path: FlightPath) -> Flight:
     """What the sensors make of a true flight ``path`` (from :func:`fly`), with the noise of
-    ``case.seed``: another seed is the same flight measured again."""
+    ``case.seed``: another seed is the same flight measured again. (A walking truth's flight is
+    its seed's too: :func:`true_coefficients` of such a measurement gives this seed's walks, so
+    measure a walking path with the seed it was flown with.)"""
     times, truth, sforce = path
     n = len(times) - 1
     rng = np.random.default_rng(case.seed)
