@@ -121,8 +121,21 @@ def player_node(g, bag, clock_subscribers=0, **params):
     return player
 
 
-def wait_done(g, player, timeout=30.0):
+def wait_done(g, player, timeout=30.0, rec=None):
+    """Spin until the player has finished and, given its recorder ``rec``, until ``rec`` holds as
+    many messages as the player sent (on its topics other than /clock) and the player's last
+    /clock tick: a finished player's last messages may still be on their way, the more so on a
+    busy machine, so the test waits for them, not for a time."""
     g.spin_until(player.done.done, timeout, lambda: f"the player to finish ({player.count} messages sent)")
+    if rec is not None:
+        last_tick = player.last_time + int(END_TICKS * END_TICK_PERIOD * 1e9) if player.count else None
+
+        def delivered():
+            clocks = rec.msgs.get("/clock")
+            clock_done = not clocks or last_tick is None or convert.from_time(clocks[-1].clock) >= last_tick
+            return sum(len(m) for t, m in rec.msgs.items() if t != "/clock") >= player.count and clock_done
+
+        g.spin_until(delivered, timeout, lambda: f"the recorder to receive the {player.count} messages sent")
     g.spin_for(0.05)  # anything late or extra shows up in the counts
 
 
@@ -200,7 +213,7 @@ def test_every_fixture_plays_in_log_time_order_with_the_payloads_rosbags_reads(f
         remap=[f"{a}:={b}" for a, b in GRAPH_OWN.items() if a in installed] or [""],
         wait_for_subscribers=len(played),
     )
-    wait_done(g, player)
+    wait_done(g, player, rec=rec)
     wall = time.monotonic() - start
     assert player.done.result() is True and player.count == len(log_times)
     for name in installed:
@@ -236,7 +249,7 @@ def test_a_type_not_installed_is_skipped_with_one_warning_while_the_rest_plays(f
     g = make_graph()
     rec = g.node(Recorder, {"/chatter": String, "/clock": convert.Clock})
     player = player_node(g, bag, clock_subscribers=1, rate=0.0, wait_for_subscribers=1)
-    wait_done(g, player)
+    wait_done(g, player, rec=rec)
     assert [m.data for m in rec.msgs["/chatter"]] == ["a", "b", "c"]
     assert clock_stamps(rec) == with_tail([1, 3, 5])
     assert player.done.result() is True and list(player.publishers_by_topic) == ["/chatter"]
@@ -279,7 +292,7 @@ def test_topic_selection_remap_and_start_offset_at_twenty_times_the_pace(fixture
         remap=["/imu/data:=/imu"],
         wait_for_subscribers=1,
     )
-    wait_done(g, player, timeout=60.0)
+    wait_done(g, player, timeout=60.0, rec=rec)
     wall = time.monotonic() - began
     assert player.done.result() is True and player.count == len(expected)
     assert rec.count("/imu/data") == 0 and rec.count("/jackal_velocity_controller/odom") == 0
@@ -309,7 +322,7 @@ def test_a_start_offset_into_a_split_bag_plays_from_there(fixtures, make_graph):
         start_offset=offset,
         wait_for_subscribers=1,
     )
-    wait_done(g, player)
+    wait_done(g, player, rec=rec)
     assert_delivered(rec.msgs["/chatter"], expected, "/chatter")
     assert clock_stamps(rec) == with_tail([t for t, _ in expected])
 
@@ -320,7 +333,7 @@ def test_wait_for_subscribers_holds_playback_until_they_match(fixtures, make_gra
     g.spin_for(0.3)
     assert player.count == 0 and not player.done.done()
     rec = g.node(Recorder, {"/topic": String})
-    wait_done(g, player)
+    wait_done(g, player, rec=rec)
     assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
 
 
@@ -340,7 +353,7 @@ def test_unpaced_bursts_play_everything_with_a_clock_per_burst(fixtures, make_gr
         wait_for_subscribers=1,
         unpaced_burst=7,
     )
-    wait_done(g, player)
+    wait_done(g, player, rec=rec)
     assert_delivered(rec.msgs["/topic"], rosbags_messages("talker")["/topic"], "/topic")
     lasts = sorted(set(log_times[6::7]) | {log_times[-1]})
     assert clock_stamps(rec) == with_tail(lasts)
@@ -384,7 +397,7 @@ def test_topics_named_without_a_slash_play_select_and_remap(tmp_path, make_graph
         remap=["AAA:=renamed"],
         wait_for_subscribers=2,
     )
-    wait_done(g, player)
+    wait_done(g, player, rec=rec)
     assert player.done.result() is True and sorted(player.publishers_by_topic) == ["/AAA", "/groundtruth"]
     assert [m.data for m in rec.msgs["/renamed"]] == ["a1", "a2"]
     assert [m.data for m in rec.msgs["/groundtruth"]] == ["g1"]
