@@ -226,19 +226,24 @@ def term_figures(s, p):
 
 # The IMU alone, ratio model: nothing measures the incidence's scale but products of states.
 # The accelerometers see a_y = -beta G and a_z = -alpha G, products of the lateral velocity and
-# G; the gyros see the moments, products of G and the coefficient ratios: the mechanism that
-# carrying Cl as X_l = (Cl/CN_alpha) G removed from the roll row, left in these rows (a_y, a_z
-# as products were not tried). Measured with Cl as X_l (NEES at 0.5 / 1 / 2 s): ln G 2.9 / 3.3 /
-# 3.6 (error -1.6 / -1.7 / -1.6%), Cx 2.2 / 2.6 / 3.5, Cm_alpha 3.1 / 3.2 / 3.5, Cm_q 0.57 / 0.77 /
-# 1.9, bias_az 1.45 / 1.38 / 1.04; Cl, bias_ax, bias_ay near 1 (before X_l: ln G 4.5 / 5.1 / 5.7,
-# Cm_alpha 4.7 / 5.2 / 5.8, and 3.3-5.8 on seeds 101-400, not re-measured since).
+# G; the gyros see the moments, products of G and the coefficient ratios. Carried as products
+# X = (c/CN_alpha) G, Cl and Cx (and Cm_0) have linear rows (flight_models.PRODUCTS): with Cl alone
+# so (NEES at 0.5 / 1 / 2 s) ln G was 2.93 / 3.27 / 3.56 (error -1.6%), Cx 2.2 / 2.6 / 3.5, Cm_alpha
+# 3.09 / 3.18 / 3.48, the vector 9.33 / 9.98 / 10.5; with Cx too, the figures below. Cm_alpha as
+# a product did worse (ln G 3.21 / 3.54 / 3.97), Cm_q as one changed nothing. What is left, measured
+# on the reference filter, seeds 1-100 (P is its own covariance, "spread" the ensemble variance
+# of the error over the mean P): every Jacobian (Phi and H) taken at the true ln G, the rest at
+# the estimate, gives ln G NEES 1.16 / 1.25 / 1.32 with spread/P 1.01 / 1.04 / 1.06 (what is left
+# is a -0.4 sigma bias): the G that scales every force and moment Jacobian, taken at an estimate
+# uncertain by 5%. An iterated update (Gauss-Newton to convergence) brings the first steps into
+# band (ln G 1.24 after one step, against 1.39) but then drifts: +2.2 sigma of bias at 2 s, NEES 6.3.
 IMU_GAP = (
     "the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
-    "are over-confident (ln G NEES 2.93 / 3.27 / 3.56, its error -1.6%), and Cm_alpha/CN_alpha, seen as "
-    "a product with G, inherits it: Cm_alpha NEES 3.09 / 3.18 / 3.48 at 0.5 / 1 / 2 s (band 0.74-1.30), "
-    "error +1.81 / +1.82 / +1.85% (se 0.58 / 0.55 / 0.51; sd 5.8 / 5.5 / 5.1%), vector NEES 9.33 / 9.98 / "
-    "10.5 (band 6.29-7.75), NIS in band (6.06 / 6.40 / 5.42, band 5.34-6.70), 0 of 100 converged at any "
-    "time (so none beyond 3 sigma)"
+    "are over-confident (ln G NEES 1.99 / 2.22 / 2.32, its error -1.9 / -2.0 / -1.8%, se 0.5), and "
+    "Cm_alpha/CN_alpha, seen as a product with G, inherits it: Cm_alpha NEES 2.00 / 2.05 / 2.23 at 0.5 / 1 / "
+    "2 s (band 0.74-1.30), error +2.18 / +2.15 / +2.00% (se 0.55 / 0.51 / 0.45; sd 5.5 / 5.1 / 4.5%), "
+    "vector NEES 7.96 / 8.74 / 9.18 (band 6.29-7.75), NIS in band (6.05 / 6.40 / 5.42, band 5.34-6.70), 0 of "
+    "100 converged at any time (so none beyond 3 sigma)"
 )
 
 
@@ -437,8 +442,8 @@ def ln_g_gap(name, reason):
         "noise_1",
         ln_g_gap(
             "imu",
-            "the IMU alone: ln G NEES 2.93 / 3.27 / 3.56 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.016 / "
-            "-0.017 / -0.016 (se 0.006 / 0.006 / 0.005): the incidence-G product (IMU_GAP)",
+            "the IMU alone: ln G NEES 1.99 / 2.22 / 2.32 at 0.5 / 1 / 2 s (band 0.74-1.30), error -0.019 / "
+            "-0.020 / -0.018 (se 0.005 / 0.005 / 0.005): the incidence-G product (IMU_GAP)",
         ),
     ],
 )

@@ -94,6 +94,24 @@ def test_the_ratio_models_roll_equation_does_not_tilt_with_ln_g(flight_cfg):
     assert np.allclose(y, x, rtol=1e-13, atol=0.0) and np.allclose(Py, P, rtol=1e-13, atol=1e-13)
 
 
+def test_the_ratio_models_axial_rows_do_not_tilt_with_ln_g(flight_cfg, flight_case):
+    """Cx carried as X_x = (Cx/CN_alpha) G (issue 14): a_x = X_x + b_x and u_dot = X_x - w q +
+    v r - g sin(theta), so neither has a derivative by ln G whatever Cx_hat (as a ratio it was G
+    Cx_hat, at a Cx_hat uncertain by a fifth of itself: with the IMU alone ln G's NEES was 2.9-3.6),
+    and both have 1 by X_x."""
+    model = make_model(replace(flight_cfg, model="ratio", parameters=PARAMETERS))
+    n, ig, icx = model.n_state, model.i_g, model.index["cx"]
+    x = a_state(model)
+    J = np.zeros((n, n))
+    model.rhs(x, 0.0, J.reshape(-1))
+    sample = flight_samples(simulate(replace(flight_case, duration=0.04)))[1]
+    H = model.measure(x, sample, 0.01)[2]
+    ax = model.n_meas - 3  # the accelerometer's first row
+    tilt = math.exp(x[ig]) * abs(x[icx])  # what the ratio form's rows have there
+    assert abs(J[0, ig]) < 1e-12 * tilt and abs(H[ax, ig]) < 1e-12 * tilt, (J[0, ig], H[ax, ig], tilt)
+    assert J[0, icx] == pytest.approx(1.0, rel=1e-15) and H[ax, icx] == pytest.approx(1.0, rel=1e-15)
+
+
 @pytest.mark.parametrize("compiled", [False, True])
 def test_cls_random_walk_is_the_ratios_at_every_g(flight_case, flight_cfg, compiled):
     """estimator.process_noise.cl is the density of Cl/CN_alpha's random walk, so X_l = (Cl/CN_alpha) G
@@ -137,7 +155,8 @@ def test_the_flight_ratio_model_predicts_the_truths_accelerations_exactly(flight
         row = f.truth[k]
         qbar = dyn.air(row)[0]
         g = qbar * case.vehicle.reference_area * a.cn_alpha / case.vehicle.mass
-        x = list(row[:8]) + [math.log(g), 0.0, a.cx / a.cn_alpha, 0.0, a.cm_alpha / a.cn_alpha]
+        y = list(row[:8]) + [math.log(g), 0.0, a.cx / a.cn_alpha, 0.0, a.cm_alpha / a.cn_alpha]
+        x = model.internal(y, np.eye(len(y)))[0]  # the filter's coordinates: Cx and Cl as products
         h = model.measure(x, flight_samples(f)[k], 0.01)[1]
         assert np.allclose(h[6:9], f.specific_force[k], rtol=1e-12, atol=1e-12)
 

@@ -253,18 +253,20 @@ def test_records_hold_the_prediction_across_a_restart(flight_cfg, flight, compil
     """P- = Phi P Phi^T + Q at every record, the restart's too (to the rounding of Phi P Phi^T),
     which is what the smoother's Joseph form rests on; the restart's Phi is zero on the states
     it restarts and the identity on the parameters, which carry on, but for the ratio model's
-    X_l = (Cl/CN_alpha) G: its ratio carries on, so X_l follows the new G (G_new/G_old on
-    itself, -X_l,new on the old ln G)."""
+    products X = (c/CN_alpha) G (Cx, Cl): their ratio carries on, so X follows the new G
+    (G_new/G_old on itself, -X_new on the old ln G)."""
     history, at, model = records_with_a_restart(flight_cfg, flight, compiled)
     x, P, x_pred, P_pred, phi, Q = (np.array([h[i] for h in history]) for i in range(6))
     predicted = phi[1:] @ P[:-1] @ np.swapaxes(phi[1:], 1, 2) + Q[1:]
     scale = np.sqrt(np.diagonal(P_pred[1:], axis1=1, axis2=2))
     error = np.abs(predicted - P_pred[1:]) / (scale[:, :, None] * scale[:, None, :])
     assert error.max() < 1e-12, (error.max(), np.unravel_index(error.argmax(), error.shape))
-    n, c, ig, icl = len(x[0]), model.i_param, model.i_g, model.index["cl"]
+    n, c, ig = len(x[0]), model.i_param, model.i_g
     expected = np.diag([0.0] * c + [1.0] * (n - c))
-    expected[icl, icl] = math.exp(x_pred[at, ig] - x[at - 1, ig])
-    expected[icl, ig] = -x_pred[at, icl]
+    assert {model.index["cx"], model.index["cl"]} <= set(model.products)
+    for i in model.products:
+        expected[i, i] = math.exp(x_pred[at, ig] - x[at - 1, ig])
+        expected[i, ig] = -x_pred[at, i]
     np.testing.assert_allclose(phi[at], expected, rtol=1e-13, atol=0.0)
 
 

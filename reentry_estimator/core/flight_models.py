@@ -46,7 +46,7 @@ What they add to :mod:`models` (which stays the paper's form, for Tables 2 and 3
   are then carried by the dynamics, which the accelerometers and gyros observe.
 
 State layout: u v w p q r [phi theta] [ln G, d ln G/dt], then the estimated parameters in
-:data:`PARAMETERS` order (the ratio model's Cl as its product with G: :class:`FlightRatioModel`).
+:data:`PARAMETERS` order (the ratio model's Cx, Cl and Cm_0 as products with G: :class:`FlightRatioModel`).
 ``rhs(x, exo, jac)`` fills the whole n x n Jacobian ``jac`` (flat) and returns the derivative;
 ``measure(x, sample)`` gives the measurement vector, its prediction and Jacobian.
 
@@ -82,7 +82,9 @@ BIASES = ("bias_ax", "bias_ay", "bias_az")
 PARAMETERS = COEFFICIENTS + BIASES
 MEASUREMENTS = ("velocity", "imu")  # u v w and the IMU, or the IMU alone
 INCIDENCE = ("cm_alpha", "cm_alpha3")  # act through alpha and beta alone: held while those are unresolved
-PRODUCTS = ("cl",)  # the ratio model carries these as (c/CN_alpha) G: see FlightRatioModel
+# The ratio model carries these as (c/CN_alpha) G, those whose every term is the ratio times G
+# alone, so that as products their rows are linear: see FlightRatioModel.
+PRODUCTS = ("cx", "cl", "cm_0")
 
 FLIGHT_KELSEY, FLIGHT_RATIO = 2, 3  # the models' codes (after models.PAPER_*; kernels/models.py dispatches)
 
@@ -581,15 +583,19 @@ class FlightRatioModel(_FlightModel):
     """Eqs. 14-16 with gravity: F = G = qbar S CN_alpha / m a state (ln G and its rate), no
     altitude, no atmosphere; the states are the coefficient ratios, but for :data:`PRODUCTS`.
 
-    Cl is carried as X_l = (Cl/CN_alpha) G (its state keeps the name ``cl_ratio``): the roll
-    equation p_dot = e G Cl/CN_alpha has the Jacobian d p_dot / d ln G = e G Cl_hat, taken at an
-    estimate that is noise about the true 0 and changes sign every sample, so successive gyro
+    A coefficient whose every term is its ratio times G alone (Cl, Cx, Cm_0) is carried as that
+    product, X_c = (c/CN_alpha) G (its state keeps the name ``<c>_ratio``). As a ratio, the
+    roll equation p_dot = e G Cl/CN_alpha has the Jacobian d p_dot / d ln G = e G Cl_hat, taken at
+    an estimate that is noise about the true 0 and changes sign every sample, so successive gyro
     updates pin ln G although roll says nothing of it (the EKF inconsistency of Jacobians at
     different estimates): the filter grew over-confident in G, and in Cx and Cm_alpha through it,
-    with noisy accelerometers (issue 14). As a product the roll row is linear, p_dot = e X_l, and
-    dX_l/dt = X_l d ln G/dt. The others stay ratios: as products they did worse. Everything
-    outside the filter reads ratio coordinates (:meth:`reported`); the filter, its records and
-    the smoother run in these."""
+    with noisy accelerometers (issue 14). Cx's row a_x = G Cx/CN_alpha is the same with a Cx_hat
+    uncertain by a fifth of itself, which with the IMU alone (no velocity pinning G through
+    a_y, a_z) made ln G's NEES 2.9-3.6 (2.0-2.3 as a product). As products these rows are linear,
+    p_dot = e X_l, a_x = X_x + b_x, and dX/dt = X d ln G/dt. Cm_alpha and Cm_q multiply a state
+    besides G (alpha, q): as products their rows stay bilinear, and Cm_alpha's did worse (ln G's
+    NEES 4.0 at 2 s with the IMU alone), so they stay ratios. Everything outside the filter reads
+    ratio coordinates (:meth:`reported`); the filter, its records and the smoother run in these."""
 
     name = "ratio"
     code = FLIGHT_RATIO
