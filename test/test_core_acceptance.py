@@ -232,11 +232,15 @@ def term_figures(s, p):
 # 3.09 / 3.18 / 3.48, the vector 9.33 / 9.98 / 10.5; with Cx too, the figures below. Cm_alpha as
 # a product did worse (ln G 3.21 / 3.54 / 3.97), Cm_q as one changed nothing. What is left, measured
 # on the reference filter, seeds 1-100 (P is its own covariance, "spread" the ensemble variance
-# of the error over the mean P): every Jacobian (Phi and H) taken at the true ln G, the rest at
-# the estimate, gives ln G NEES 1.16 / 1.25 / 1.32 with spread/P 1.01 / 1.04 / 1.06 (what is left
-# is a -0.4 sigma bias): the G that scales every force and moment Jacobian, taken at an estimate
-# uncertain by 5%. An iterated update (Gauss-Newton to convergence) brings the first steps into
-# band (ln G 1.24 after one step, against 1.39) but then drifts: +2.2 sigma of bias at 2 s, NEES 6.3.
+# of the error over the mean P): H's velocity columns (d a_y/dv, d a_z/dw = -G/u) taken at the
+# true G, all else at the estimate, give ln G NEES 1.03 / 1.11 / 1.13 (spread/P 0.97 / 0.98 / 0.98)
+# and Cm_alpha 1.01 / 1.05 / 1.11: in band, a -0.35 sigma bias left. H's ln G column at the true G
+# instead: 3.2 / 3.6 / 4.4; Phi at the true G: 1.97 / 2.18 / 2.26, no change. So the cause is the
+# accelerometers' velocity Jacobian at a G_hat uncertain by 5%. Not a cure: an iterated update
+# (Gauss-Newton to convergence) brings the first steps into band (ln G 1.00 at 0.1 s) but drifts to
+# +2.2 sigma of bias at 2 s (NEES 6.3); a second-order update of the accelerometer rows (their
+# Hessian's mean and covariance) 1.88 / 2.11 / 2.20; v and w carried as products with G (a_y, a_z
+# then linear, G moved into -u r and u q) 1.80 / 1.94 / 1.99.
 IMU_GAP = (
     "the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
     "are over-confident (ln G NEES 1.99 / 2.22 / 2.32, its error -1.9 / -2.0 / -1.8%, se 0.5), and "
