@@ -593,9 +593,10 @@ class FlightRatioModel(_FlightModel):
     uncertain by a fifth of itself, which with the IMU alone (no velocity pinning G through
     a_y, a_z) made ln G's NEES 2.9-3.6 (2.0-2.3 as a product). As products these rows are linear,
     p_dot = e X_l, a_x = X_x + b_x, and dX/dt = X d ln G/dt. Cm_alpha and Cm_q multiply a state
-    besides G (alpha, q): as products their rows stay bilinear, and Cm_alpha's did worse (ln G's
-    NEES 4.0 at 2 s with the IMU alone), so they stay ratios. Everything outside the filter reads
-    ratio coordinates (:meth:`reported`); the filter, its records and the smoother run in these."""
+    besides G (alpha, q): as products their rows stay bilinear, and Cm_alpha's did worse (with the
+    IMU alone ln G's NEES 2.7 at 2 s against 2.3), so they stay ratios. Everything outside the
+    filter reads ratio coordinates (:meth:`reported`); the filter, its records and the smoother
+    run in these."""
 
     name = "ratio"
     code = FLIGHT_RATIO
