@@ -103,9 +103,14 @@
                                          # this probability is an outlier (rejected, counted); twice in a row
                                          # the state jumped (a looped replay, a gap): the states restart, the
                                          # parameters stay
-      consistency:                       # windowed mean NIS against its chi-square quantile
-        window: 20                       # samples: of the windowed mean NIS
-        quantile: 0.999                  # above: inconsistent (ERROR), never 'converged'
+      consistency:                       # windowed mean NIS and mean whitened innovation against their chi-
+                                         # square quantiles
+        window: 20                       # samples: of the windowed mean NIS and mean innovation
+        quantile: 0.999                  # of the windowed NIS's chi-square (summed dof): above, inconsistent
+                                         # (ERROR), never 'converged'
+        mean_quantile: 0.999             # of the windowed mean whitened innovation's chi-square (a dof per
+                                         # channel): above, inconsistent (ERROR), never 'converged'; each
+                                         # test's false alarm per window 1 - its quantile
       convergence:                       # paper form: running mean of |eps_k| / initial sigma of Cm_alpha
         window: 10                       # samples: of the running mean of |eps_k|
         threshold: 0.007                 # chosen on group 1 of Table 2, then fixed

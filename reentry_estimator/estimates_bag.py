@@ -99,6 +99,8 @@ class EstimatesBag:
             ("converged", e.converged),
             ("nis mean", e.nis_mean),
             ("nis limit", e.nis_limit),
+            ("innovation mean chi2", e.mean_chi2),
+            ("innovation mean limit", e.mean_limit),
             ("consistent", e.consistent),
             ("cm_alpha updated", e.excited),
             ("t s", e.t),

@@ -62,6 +62,7 @@ def assert_estimates_agree(ref, got):
         assert_close(a.coefficients, b.coefficients, a.coefficient_sigmas, ("coefficients", k))
         assert_close(a.coefficient_sigmas, b.coefficient_sigmas, 0.0, ("sigmas", k))
         assert_close(a.nis, b.nis, 0.0, ("nis", k))
+        assert_close(a.mean_chi2, b.mean_chi2, 1.0, ("mean_chi2", k))  # the whitened innovations'
         assert (a.stamp, a.k, a.nis_dof, a.converged, a.excited, a.consistent) == (
             b.stamp,
             b.k,

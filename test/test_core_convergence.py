@@ -49,7 +49,7 @@ def test_the_paper_rule_refuses_what_it_cannot_mean(args):
 
 
 def test_the_consistency_window_is_the_mean_nis_against_its_chi_square_limit():
-    w = ConsistencyWindow(2, 0.99)
+    w = ConsistencyWindow(2, 0.99, 0.99)
     assert (w.mean, w.limit, w.full, w.consistent) == (0.0, math.inf, False, True)
     w.update(3.0, 6)
     assert (w.mean, w.limit, w.full) == (3.0, chi2.ppf(0.99, 6), False)
@@ -57,16 +57,35 @@ def test_the_consistency_window_is_the_mean_nis_against_its_chi_square_limit():
     assert (w.mean, w.limit, w.full) == (16.5, chi2.ppf(0.99, 14) / 2, True) and not w.consistent
     w.update(1.0, 6)  # the first update leaves the window
     assert (w.mean, w.limit) == (15.5, chi2.ppf(0.99, 14) / 2) and not w.consistent
-    one = ConsistencyWindow(1, 0.99)  # the boundary: a mean at its limit is consistent
+    one = ConsistencyWindow(1, 0.99, 0.99)  # the boundary: a mean at its limit is consistent
     one.update(chi2.ppf(0.99, 6), 6)
     assert one.consistent and one.full
     one.update(math.nextafter(chi2.ppf(0.99, 6), math.inf), 6)
     assert not one.consistent
 
 
-@pytest.mark.parametrize("args", [(0, 0.99), (2, 0.0), (2, 1.0), (2, math.nan)])
+def test_the_consistency_window_tests_the_mean_whitened_innovation_of_each_channel():
+    """B = sum over channels of (the window's sum of w_c)^2 / (its count), against chi2(channels)."""
+    w = ConsistencyWindow(2, 1.0 - 1e-12, 0.9)  # an NIS limit far off: the mean test alone decides
+    assert (w.mean_chi2, w.mean_limit) == (0.0, math.inf)
+    w.update(2.0, 2, [1.0, -1.0])
+    assert (w.mean_chi2, w.mean_limit) == (2.0, chi2.ppf(0.9, 2)) and w.consistent
+    w.update(9.0, 1, [3.0], channels=[1])  # a partial update: channel 1 alone (a start's rows)
+    assert w.mean_chi2 == pytest.approx(1.0 + 2.0**2 / 2) and w.consistent
+    w.update(8.0, 2, [2.0, 2.0])  # the first update leaves: channel 0 has [2], channel 1 [3, 2]
+    assert w.mean_chi2 == pytest.approx(4.0 + 25.0 / 2) and w.mean_limit == chi2.ppf(0.9, 2)
+    assert w.mean <= w.limit and not w.consistent  # the NIS within its limit, the mean not
+    w.update(2.0, 2)  # an update without its whitening (beyond the gate): the NIS alone hears it
+    assert w.mean_chi2 == pytest.approx(4.0 + 25.0 / 2) and w.mean == 5.0
+    w.update(2.0, 3, [0.0, 0.0, 0.0])  # a channel more (an attitude row): one dof more
+    assert w.mean_chi2 == pytest.approx(4.0 / 2 + 4.0 / 2) and w.mean_limit == chi2.ppf(0.9, 3)
+    with pytest.raises(ValueError, match="2 whitened innovations for 1 channels"):
+        w.update(1.0, 2, [0.0, 0.0], channels=[0])
+
+
+@pytest.mark.parametrize("args", [(0, 0.99, 0.99), (2, 0.0, 0.99), (2, 1.0, 0.99), (2, math.nan, 0.99), (2, 0.99, 1.0)])
 def test_the_consistency_window_refuses_what_it_cannot_mean(args):
-    with pytest.raises(ValueError, match=r"window >= 1 and 0 < quantile < 1, got " + repr(args[0])):
+    with pytest.raises(ValueError, match=r"window >= 1 and 0 < quantile, mean_quantile < 1, got " + repr(args[0])):
         ConsistencyWindow(*args)
 
 

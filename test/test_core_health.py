@@ -91,8 +91,15 @@ def test_an_inconsistent_filter_is_an_error_even_if_it_says_converged():
     assert level == ERROR and message.startswith("inconsistent: mean normalised innovation 50.0 > 10.0")
 
 
+def test_a_filter_whose_innovations_have_a_mean_is_an_error_that_says_so():
+    h = Health()
+    h.update(replace(fake(nis=9.0, consistent=False), nis_limit=12.2, mean_chi2=40.0, mean_limit=27.9))
+    level, message = h.status()
+    assert level == ERROR and message.startswith("inconsistent: innovations' windowed mean 40.0 > 27.9")
+
+
 def test_consistency_window_limit_is_the_chi_square_quantile_of_its_summed_dof():
-    w = ConsistencyWindow(4, 0.999)
+    w = ConsistencyWindow(4, 0.999, 0.999)
     for dof in (6, 9, 9):
         w.update(1.0, dof)
         assert w.consistent and not w.full
@@ -109,12 +116,25 @@ def test_consistency_window_limit_is_the_chi_square_quantile_of_its_summed_dof()
 def test_consistency_window_false_alarm_rate_is_the_stated_quantile():
     """Chi-square draws of the right dof trip a 0.99 window about 1% of the time (binomial band)."""
     rng = np.random.default_rng(3)
-    w = ConsistencyWindow(1, 0.99)
+    w = ConsistencyWindow(1, 0.99, 0.99)
     trips = 0
     n = 20000
     for x in rng.chisquare(9, n):
         w.update(x, 9)
         trips += not w.consistent
+    sd = math.sqrt(n * 0.01 * 0.99)
+    assert abs(trips - n * 0.01) < 4 * sd, trips
+
+
+def test_the_mean_innovation_test_false_alarm_rate_is_the_stated_quantile():
+    """Whitened innovations N(0, I) of 9 channels trip a 0.99 mean test about 1% of the time,
+    counted on windows that do not overlap (so independent: a binomial band)."""
+    rng = np.random.default_rng(4)
+    w = ConsistencyWindow(4, 0.99, 0.99)
+    trips, n = 0, 5000
+    for i, white in enumerate(rng.standard_normal((4 * n, 9)), 1):
+        w.update(9.0, 9, white)
+        trips += i % 4 == 0 and w.mean_chi2 > w.mean_limit
     sd = math.sqrt(n * 0.01 * 0.99)
     assert abs(trips - n * 0.01) < 4 * sd, trips
 

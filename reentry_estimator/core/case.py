@@ -194,6 +194,7 @@ class EstimatorConfig:
     excitation_quantile: float
     consistency_window: int
     consistency_quantile: float
+    consistency_mean_quantile: float
     relative_sigma: float
     jump_false_alarm: float
     parameters: tuple  # the flight form's estimated parameters (flight_models.PARAMETERS)
@@ -278,6 +279,7 @@ def read_estimator(params: dict) -> EstimatorConfig:
         excitation_quantile=r.get("excitation_quantile"),
         consistency_window=r.get("consistency.window"),
         consistency_quantile=r.get("consistency.quantile"),
+        consistency_mean_quantile=r.get("consistency.mean_quantile"),
         relative_sigma=r.get("convergence.relative_sigma"),
         jump_false_alarm=r.get("jump_false_alarm"),
         # Read and checked in the paper's form too, which estimates Eq. 21's pair whatever it says.

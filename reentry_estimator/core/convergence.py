@@ -15,7 +15,9 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
+from collections.abc import Sequence
 
+import numpy as np
 from scipy.stats import chi2
 
 
@@ -81,22 +83,42 @@ def chi2_exceeded(p: float, dof: int) -> float:
 
 
 class ConsistencyWindow:
-    """The windowed mean of the normalised innovation squared against its chi-square limit.
+    """Two tests of the last ``window`` updates' innovations, each against its chi-square limit.
 
-    For a consistent filter the NIS of each update is chi-square with as many degrees of
-    freedom as that update had measurements, independent between updates, so the sum over the
-    last ``window`` updates is chi-square with the summed dof. The limit is its ``quantile``,
-    divided by the window to compare with the mean: a stated false-alarm rate, not a tuned value.
+    For a consistent filter the innovation nu of each update is N(0, S), independent between
+    updates, so its whitening w = L^-1 nu (S = L L^T) is N(0, I), and:
+
+    * the NIS |w|^2 summed over the window is chi-square with the summed dof; its ``quantile``,
+      divided by the window to compare with the mean NIS, is the limit (``mean``, ``limit``);
+    * w summed per measurement channel c over the n_c updates of the window that had it, is
+      N(0, n_c), so B = sum_c (sum w_c)^2 / n_c is chi-square with as many dof as channels, and
+      its ``mean_quantile`` is B's limit (``mean_chi2``, ``mean_limit``). A model error that
+      shifts the innovations (a coefficient assumed wrong, which biases a prediction) shows as a
+      mean, which the NIS, a sum of squares, spreads over the window's sampling noise.
+
+    Each test's false alarm per window for a consistent filter is 1 - its quantile, both together
+    at most the sum (Bonferroni). A stated rate, not a tuned value. The mean test hears the
+    updates that gave a whitened innovation (``white``); a sample beyond the jump gate, rejected
+    before its update, is heard by the NIS alone.
     """
 
-    def __init__(self, window: int, quantile: float) -> None:
-        if window < 1 or not 0.0 < quantile < 1.0:
-            raise ValueError(f"consistency needs window >= 1 and 0 < quantile < 1, got {window!r}, {quantile!r}")
+    def __init__(self, window: int, quantile: float, mean_quantile: float) -> None:
+        if window < 1 or not 0.0 < quantile < 1.0 or not 0.0 < mean_quantile < 1.0:
+            raise ValueError(
+                f"consistency needs window >= 1 and 0 < quantile, mean_quantile < 1, "
+                f"got {window!r}, {quantile!r}, {mean_quantile!r}"
+            )
         self.quantile = float(quantile)
+        self.mean_quantile = float(mean_quantile)
         self._nis: deque[float] = deque(maxlen=int(window))
         self._dof: deque[int] = deque(maxlen=int(window))
+        self._white: deque[tuple[list[int], np.ndarray]] = deque(maxlen=int(window))
+        self._sum = np.zeros(0)  # per channel: the window's sum of w ...
+        self._count = np.zeros(0, dtype=np.int64)  # ... and how many updates it has
         self.mean = 0.0
         self.limit = math.inf
+        self.mean_chi2 = 0.0
+        self.mean_limit = math.inf
 
     @property
     def full(self) -> bool:
@@ -104,15 +126,38 @@ class ConsistencyWindow:
 
     @property
     def consistent(self) -> bool:
-        """The mean within its limit; a window still filling is judged on its own (smaller) dof."""
-        return self.mean <= self.limit
+        """Both within their limits; a window still filling is judged on its own (smaller) dof."""
+        return self.mean <= self.limit and self.mean_chi2 <= self.mean_limit
 
-    def update(self, nis: float, dof: int) -> None:
+    def update(
+        self, nis: float, dof: int, white: Sequence[float] | None = None, channels: Sequence[int] | None = None
+    ) -> None:
+        """One update's NIS of ``dof`` measurements and, if given, its whitened innovation
+        ``white``, of the measurement channels ``channels`` (default 0, 1, ...: every row)."""
         self._nis.append(float(nis))
         self._dof.append(int(dof))
         n, total = len(self._nis), sum(self._dof)
         self.mean = sum(self._nis) / n
         self.limit = chi2_quantile(self.quantile, total) / n
+        if white is None:
+            return
+        w = np.asarray(white, dtype=float)
+        rows = list(range(len(w))) if channels is None else list(channels)
+        if len(rows) != len(w):
+            raise ValueError(f"{len(w)} whitened innovations for {len(rows)} channels")
+        if rows and max(rows) >= len(self._sum):
+            grow = max(rows) + 1 - len(self._sum)
+            self._sum, self._count = np.pad(self._sum, (0, grow)), np.pad(self._count, (0, grow))
+        if len(self._white) == self._white.maxlen:
+            old_rows, old = self._white[0]
+            self._sum[old_rows] -= old
+            self._count[old_rows] -= 1
+        self._white.append((rows, w))
+        self._sum[rows] += w
+        self._count[rows] += 1
+        seen = self._count > 0
+        self.mean_chi2 = float(np.sum(self._sum[seen] ** 2 / self._count[seen]))
+        self.mean_limit = chi2_quantile(self.mean_quantile, int(np.count_nonzero(seen)))
 
 
 # What "converged" certifies, in both forms: Cm_alpha's precision (flight) or its
@@ -126,7 +171,8 @@ class PrecisionConvergence(_Crossings):
 
     Precision: the filter's own 1-sigma of Cm_alpha (or its ratio) at most ``relative_sigma`` of
     the estimate's magnitude, a requirement a user states (1% by default). Consistency: the
-    windowed NIS within its chi-square limit (:class:`ConsistencyWindow`); a filter whose sigma
+    windowed NIS and the windowed mean of the whitened innovations within their chi-square limits
+    (:class:`ConsistencyWindow`); a filter whose sigma
     is small but that does not explain its measurements has not converged, it is wrong; and the
     window must be full, so that consistency has been shown on as many samples as it asks. Tf
     is the first sample where both hold; the flag follows the rule at every sample.

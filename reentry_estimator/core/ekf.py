@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg.lapack import dposv, dpotrs
+from scipy.linalg.lapack import dposv, dpotrs, dtrtrs
 
 N_MEAS = 6  # u v w p q r: the measurements every model takes
 
@@ -151,6 +151,7 @@ class ContinuousDiscreteEKF:
         self._times, self._values = [self.t], [float(exo0)]
         self.eps = np.zeros(n)
         self.nu = np.zeros(self.m)
+        self.white = np.zeros(self.m)  # nu whitened by S's Cholesky factor: N(0, I) if consistent
         self.nis = 0.0
         self.k = 0
         self._eye = np.eye(n)
@@ -302,7 +303,7 @@ class ContinuousDiscreteEKF:
         return self.Q * dt if scale is None else self.Q * scale(x) * dt
 
     def _update(self, x, P, z, measurement, hold, t, gate=None, rows=None):
-        """(x+, P+) from the prediction (x, P); leaves eps, nu and nis on the filter. R's diagonal
+        """(x+, P+) from the prediction (x, P); leaves eps, nu, white and nis on the filter. R's diagonal
         is read here, at every update, so an edit of R between steps counts."""
         r = self.R.diagonal()
         if measurement is None:
@@ -342,6 +343,7 @@ class ContinuousDiscreteEKF:
         P_new *= 0.5
         self.eps = eps
         self.nu = nu
+        self.white = dtrtrs(chol, nu, trans=1)[0]  # S = U^T U: w = U^-T nu, the kernel's L^-1 nu
         self.nis = nis
         return [a + b for a, b in zip(x, eps.tolist())], P_new
 

@@ -108,7 +108,9 @@ class Estimate:
     nis_dof: int = 6  # its degrees of freedom (the measurements of this sample)
     nis_mean: float = 0.0  # windowed mean NIS ...
     nis_limit: float = math.inf  # ... and its chi-square limit at the configured quantile
-    consistent: bool = True  # nis_mean within nis_limit (or the window not yet full)
+    mean_chi2: float = 0.0  # the window's mean whitened innovation, as chi-square ...
+    mean_limit: float = math.inf  # ... and its limit (convergence.ConsistencyWindow)
+    consistent: bool = True  # both within their limits (a window still filling on its own dof)
     excited: bool = True  # Cm_alpha updated by this sample (flight form), not held
     x: tuple = ()  # the whole filter state, layout ``state_names``
     P: np.ndarray | None = field(default=None, compare=False, repr=False)  # its covariance (n x n)
@@ -455,7 +457,9 @@ class Estimator:
         self.ekf = self.filter_class(
             self.model, x0, P0, np.diag(np.square(r)), 0.0, self._exo(sample), Q=Q, substeps=cfg.substeps
         )
-        self.consistency = ConsistencyWindow(cfg.consistency_window, cfg.consistency_quantile)
+        self.consistency = ConsistencyWindow(
+            cfg.consistency_window, cfg.consistency_quantile, cfg.consistency_mean_quantile
+        )
         if self.flight_form:
             self.monitor = PrecisionConvergence(cfg.relative_sigma)
             # The first sample's measurements are data too: used before the first propagation, they
@@ -520,7 +524,7 @@ class Estimator:
         else:
             excited = True
             ekf.step(t, sample.measured, self._exo(sample), sample.variances)
-            self.consistency.update(ekf.nis, len(ekf.nu))
+            self.consistency.update(ekf.nis, len(ekf.nu), ekf.white)
             assert isinstance(self.monitor, ConvergenceMonitor)  # the paper's form's (start)
             done = self.monitor.update(ekf.eps[c])
         if done and self.tf is None:
@@ -538,7 +542,7 @@ class Estimator:
         variances = self._variances(sample)
         hold = () if excited else self.held
         if t is None:
-            nis, dof = self._start_update(sample, measurement, hold, variances, rows)
+            nis, dof, white, channels = self._start_update(sample, measurement, hold, variances, rows)
         else:
             restart = self._restart_next
             if not restart:
@@ -562,10 +566,12 @@ class Estimator:
                 self._restart_next = False
                 rows = self._restart_states(sample, t)
                 excited = model.excited(ekf.x, ekf.P, self.excitation_threshold)
-                nis, dof = self._start_update(sample, measurement, () if excited else self.held, None, rows)
+                nis, dof, white, channels = self._start_update(
+                    sample, measurement, () if excited else self.held, None, rows
+                )
             else:
-                nis, dof = ekf.nis, len(ekf.nu)
-        self.consistency.update(nis, dof)
+                nis, dof, white, channels = ekf.nis, len(ekf.nu), ekf.white, None
+        self.consistency.update(nis, dof, white, channels)
         return excited
 
     def _measured(self, sample):
@@ -582,16 +588,17 @@ class Estimator:
 
     def _start_update(self, sample, measurement, hold, variances, rows):
         """The update of a (re)start at ``sample`` with the measurement ``rows`` that started no
-        state; returns its (NIS, dof). ln G is then started again, from the posterior of the rows
+        state. ln G is then started again, from the posterior of the rows
         that do not depend on it (velocity, rates, attitude: the velocity gives eta of Eq. 11),
         and the accelerometer rows it did not take update last: every row is used once, and
-        G's start carries the velocity's error after the sample, not before it."""
+        G's start carries the velocity's error after the sample, not before it. Returns the
+        (NIS, dof) of the rows used, their whitened innovations and the rows each came from."""
         ekf, model = self.ekf, self.model
         if "ln_g" not in model.state_names:
             ekf.update(None, measurement, hold, variances, rows)
-            return ekf.nis, len(ekf.nu)
+            return ekf.nis, len(ekf.nu), ekf.white, rows
         acc = range(model.n_meas - 3, model.n_meas)
-        nis = dof = 0
+        nis, dof, white, channels = 0.0, 0, [], []
         for part in ([r for r in rows if r not in acc], None, [r for r in rows if r in acc]):
             if part is None:  # in ratio coordinates: the ratios keep, a product follows G
                 x, P = model.reported(ekf.x, ekf.P)
@@ -601,7 +608,9 @@ class Estimator:
             elif part:
                 ekf.update(None, measurement, hold, variances, part)
                 nis, dof = nis + ekf.nis, dof + len(ekf.nu)
-        return nis, dof
+                white += ekf.white.tolist()
+                channels += part
+        return nis, dof, white, channels
 
     def _variances(self, sample):
         """The sample's variances in the model's measurement order (u v w ... a_z, or p q r ... a_z)."""
@@ -664,6 +673,8 @@ class Estimator:
             nis_dof=dof,
             nis_mean=w.mean,
             nis_limit=w.limit,
+            mean_chi2=w.mean_chi2,
+            mean_limit=w.mean_limit,
             consistent=w.consistent,
             excited=excited,
             x=tuple(x),
@@ -775,7 +786,9 @@ class Estimator:
             if v is not None:
                 v = (self._variances(sample) if self.flight_form else v)[:m]
                 variances[i, : len(v)] = v
-        done, X, PP, EPS, NIS, excited, records = ekf.steps(t, z, exo, variances, records=history is not None, **extra)
+        done, X, PP, EPS, NIS, WHITE, excited, records = ekf.steps(
+            t, z, exo, variances, records=history is not None, **extra
+        )
         if not done:
             return []
         self._beyond_gate = 0  # an update within the gate ends a run of outliers
@@ -790,7 +803,7 @@ class Estimator:
             zip(X.tolist(), EPS.tolist(), NIS.tolist(), dofs, excited.tolist(), t.tolist())
         ):
             P = PP[i].copy()  # its own: a view would keep the whole batch's stack alive with it
-            w.update(nis, dof)
+            w.update(nis, dof, WHITE[i, :dof])
             if self.flight_form:
                 converged = mon.update(x[c], math.sqrt(P.item(c, c)), w.full and w.consistent)
             else:

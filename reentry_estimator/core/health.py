@@ -1,11 +1,12 @@
 """The estimator's health: converging, converged, holding or inconsistent; and, apart, its inputs.
 
 Consistency is judged as the filter itself judges it (core/convergence.py's
-ConsistencyWindow): the windowed mean of the normalised innovation squared against its
-chi-square limit at a stated quantile. A filter above it does not explain its measurements,
-whatever its sigmas say, so it is an ERROR and never 'converged': with the Table 1 flight the
-flight form stays inside it, while the K-model flown through the 1976 atmosphere it does not
-assume (and the paper's form, which neglects gravity) do not.
+ConsistencyWindow): the windowed mean of the normalised innovation squared, and the windowed
+mean of the whitened innovations, each against its chi-square limit at a stated quantile. A
+filter beyond either does not explain its measurements, whatever its sigmas say, so it is an
+ERROR and never 'converged': with the Table 1 flight the flight form stays inside both, while
+the K-model flown through the 1976 atmosphere it does not assume (and the paper's form, which
+neglects gravity) do not.
 
 Inputs that stopped arriving are not a verdict on the estimate: the last verdict stands (a
 flight that ended converged stays OK "converged"), and the staleness is reported on its own,
@@ -43,10 +44,11 @@ class Health:
         if e is not None and not all(math.isfinite(v) for v in e.state + e.parameters):
             return ERROR, "diverged: the filter state is not finite"
         if e is not None and not e.consistent:
-            return ERROR, (
-                f"inconsistent: mean normalised innovation {e.nis_mean:.1f} > "
-                f"{e.nis_limit:.1f} (its chi-square limit); estimates not trustworthy"
-            )
+            if e.nis_mean > e.nis_limit:
+                why = f"mean normalised innovation {e.nis_mean:.1f} > {e.nis_limit:.1f}"
+            else:
+                why = f"innovations' windowed mean {e.mean_chi2:.1f} > {e.mean_limit:.1f} (chi-square)"
+            return ERROR, f"inconsistent: {why} (its chi-square limit); estimates not trustworthy"
         if e is None:
             return WARN, "waiting for samples"
         if e.converged:

@@ -332,8 +332,22 @@ ESTIMATOR = _rows(
         "exceeds with this probability is an outlier (rejected, counted); twice in a row the state jumped (a looped "
         "replay, a gap): the states restart, the parameters stay",
     ),
-    ("estimator.consistency.window", 20, "samples", integer(1), "of the windowed mean NIS"),
-    ("estimator.consistency.quantile", 0.999, "", PROBABILITY, "above: inconsistent (ERROR), never 'converged'"),
+    ("estimator.consistency.window", 20, "samples", integer(1), "of the windowed mean NIS and mean innovation"),
+    (
+        "estimator.consistency.quantile",
+        0.999,
+        "",
+        PROBABILITY,
+        "of the windowed NIS's chi-square (summed dof): above, inconsistent (ERROR), never 'converged'",
+    ),
+    (
+        "estimator.consistency.mean_quantile",
+        0.999,
+        "",
+        PROBABILITY,
+        "of the windowed mean whitened innovation's chi-square (a dof per channel): above, inconsistent "
+        "(ERROR), never 'converged'; each test's false alarm per window 1 - its quantile",
+    ),
     ("estimator.convergence.window", 10, "samples", integer(1), "of the running mean of |eps_k|"),
     ("estimator.convergence.threshold", 0.007, "", POSITIVE, "chosen on group 1 of Table 2, then fixed"),
     (
@@ -535,7 +549,7 @@ SECTIONS = {
     "estimator.initial_sigma": "Table 1, nominal standard deviations",
     "estimator.measurement_sigma": "R: Table 1 measurement noise",
     "estimator.bias_instability": "each accelerometer bias is a random walk of density",
-    "estimator.consistency": "windowed mean NIS against its chi-square quantile",
+    "estimator.consistency": "windowed mean NIS and mean whitened innovation against their chi-square quantiles",
     "estimator.convergence": "paper form: running mean of |eps_k| / initial sigma of Cm_alpha",
     "estimator.input": "joining the input topics into samples (core/assembler.py)",
     "estimator_node": "ROS-only settings of the estimator node",

@@ -478,6 +478,8 @@ class EstimatorNode(Node):
                 ("Tf s", "" if tf is None else f"{tf:.6f}"),
                 ("nis mean", self.health.nis_mean),
                 ("nis limit", e.nis_limit),
+                ("innovation mean chi2", e.mean_chi2),
+                ("innovation mean limit", e.mean_limit),
                 ("consistent", e.consistent),
                 ("cm_alpha updated", e.excited),
                 ("t s", e.t),

@@ -6,9 +6,9 @@ and errors) whose ``step`` and ``update`` run :func:`step` instead of the Python
 Each filter owns a float64 buffer and an int64 layout beside it (:func:`layout`): the layout
 holds its constants and where each part of the buffer starts; the buffer its parameters, R and
 Q (the filter's own R and Q are views of them), x and P loaded from the filter's attributes,
-the last record (x+, eps, x-, nu, Phi, P-) and the kernels' scratch, so a call passes the two
-arrays, z, the interpolation anchors and the sample's scalars, and returns a status, boxing no
-arrays out. :func:`step` is :func:`predict`, :func:`innovate` and :func:`update` in turn. The
+the last record (x+, eps, x-, nu, its whitening w, Phi, P-) and the kernels' scratch, so a
+call passes the two arrays, z, the interpolation anchors and the sample's scalars, and returns a
+status, boxing no arrays out. :func:`step` is :func:`predict`, :func:`innovate` and :func:`update` in turn. The
 record's fields are copied out only when read (the smoother reads them, the node does not).
 :func:`steps` (``CompiledEKF.steps``) runs :func:`step` over many samples in one call: each call
 into numba from Python has a fixed overhead, which a batch pays once.
@@ -128,18 +128,18 @@ def scratch(ws: np.ndarray, start: int, rows: int, cols: int) -> np.ndarray:
 # substeps, n, the m of R, the m_max of a record) and where each part starts in the buffer: the
 # model's parameters, R (m x m), Q (n densities), and the published record's fields, the draft
 # record being the same fields DRAFT further on.
-(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_X, L_EPS, L_XP, L_NU, L_PHI, L_PPRED, L_P, L_DRAFT, L_WS) = range(
-    17
+(L_CODE, L_NSUB, L_N, L_M, L_MMAX, L_PRM, L_R, L_Q, L_X, L_EPS, L_XP, L_NU, L_W, L_PHI, L_PPRED, L_P, L_DRAFT, L_WS) = (
+    range(18)
 )
-LAYOUT = 17
+LAYOUT = 18
 LAST_NIS = 0  # buf[LAST_NIS]: the NIS of the last update innovated
 PARAMETERS = 1  # where the model's parameters start, after it
 
 
 @njit("int64(int64, int64)", cache=True)
 def record_size(n: int, m_max: int) -> int:
-    """x+ | eps | x- | nu (m_max) | Phi | P- | P+."""
-    return 3 * n + m_max + 3 * n * n
+    """x+ | eps | x- | nu (m_max) | w (m_max) | Phi | P- | P+."""
+    return 3 * n + 2 * m_max + 3 * n * n
 
 
 def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) -> tuple[np.ndarray, np.ndarray]:
@@ -162,6 +162,7 @@ def layout(code: int, prm: np.ndarray, nsub: int, n: int, m: int, m_max: int) ->
         (L_EPS, n),
         (L_XP, n),
         (L_NU, m_max),
+        (L_W, m_max),
         (L_PHI, n * n),
         (L_PPRED, n * n),
         (L_P, n * n),
@@ -355,8 +356,9 @@ def innovate(
 ) -> int:
     """The innovation of the measurement ``z_in`` (its m rows) at the draft record's x-, P-:
     nu = z - h (into the draft record), S = H P- H^T + R (R's diagonal, then the variance
-    ``var_att`` of each attitude angle), and by S's
-    Cholesky factor K^T = S^-1 H P- and the NIS nu^T S^-1 nu (into buf[LAST_NIS]); H, R and K^T stay
+    ``var_att`` of each attitude angle), and by S's Cholesky factor L (S = L L^T)
+    K^T = S^-1 H P-, the NIS nu^T S^-1 nu (into buf[LAST_NIS]) and the whitened innovation
+    w = L^-1 nu, N(0, I) for a consistent filter (into the draft record); H, R and K^T stay
     in the workspace for :func:`update`. ``model_measurement``: the model's h and H of u v w
     p q r, a_x a_y a_z and ``n_att`` angles, else h = x-[:m], H = [I 0]. Returns OK, NON_FINITE
     (a value not finite in nu or S), NOT_PD (S not positive definite) or OUTSIDE_MODEL."""
@@ -414,6 +416,12 @@ def innovate(
     for i in range(m):
         nis += nu[i] * B[i, n]
     buf[LAST_NIS] = nis
+    white = vector(lay, buf, L_W, m, True)
+    for i in range(m):
+        s = nu[i]
+        for j in range(i):
+            s -= S[i, j] * white[j]
+        white[i] = s / S[i, i]
     return OK
 
 
@@ -543,8 +551,8 @@ def incidence_resolved(x: np.ndarray, P: np.ndarray, threshold: float) -> bool:
 @njit(
     "int64(int64[::1], float64[::1], float64[:, ::1], int64[::1], float64[::1], float64[::1], float64[::1],"
     " float64[:, ::1], float64[::1], float64, boolean, float64, int64, UniTuple(float64, 4), float64[:, ::1],"
-    " float64[:, :, ::1], float64[:, ::1], float64[::1], boolean[::1], float64[:, ::1], float64[:, :, ::1],"
-    " float64[:, :, ::1])",
+    " float64[:, :, ::1], float64[:, ::1], float64[::1], float64[:, ::1], boolean[::1], float64[:, ::1],"
+    " float64[:, :, ::1], float64[:, :, ::1])",
     cache=True,
 )
 def steps(
@@ -566,6 +574,7 @@ def steps(
     PP: np.ndarray,
     EPS: np.ndarray,
     NIS: np.ndarray,
+    WHITE: np.ndarray,
     EXCITED: np.ndarray,
     XP: np.ndarray,
     PPRED: np.ndarray,
@@ -579,9 +588,10 @@ def steps(
     ContinuousDiscreteEKF._set_variances) and the jump gate. ``held``, a bit mask: those states'
     gain rows are zeroed unless :func:`incidence_resolved` (the flight form's incidence
     coefficients, tested before each step). The interpolation anchors start at ``anchors`` and
-    move on with each sample. Each success leaves x+, P+, eps, the NIS and whether the state was
-    updated in row i of the outputs, and, if they have rows, x-, P- and Phi (the smoother's
-    records) in XP, PPRED, PHI. Returns the number of samples stepped.
+    move on with each sample. Each success leaves x+, P+, eps, the NIS, the whitened innovation
+    (its m values, the row's others untouched) and whether the state was updated in row i of the
+    outputs, and, if they have rows, x-, P- and Phi (the smoother's records) in XP, PPRED, PHI.
+    Returns the number of samples stepped.
     """
     n = lay[L_N]
     x, P, eps = vector(lay, buf, L_X, n, False), matrix(lay, buf, L_P, False), vector(lay, buf, L_EPS, n, False)
@@ -626,6 +636,8 @@ def steps(
         PP[i] = P
         EPS[i] = eps
         NIS[i] = buf[LAST_NIS]
+        m = m_full - 2 + n_att[i] if model_measurement else m_full
+        WHITE[i, :m] = vector(lay, buf, L_W, m, False)
         if records:
             XP[i] = x_pred
             PPRED[i] = P_pred
@@ -683,8 +695,9 @@ class CompiledEKF(ContinuousDiscreteEKF):
     eps = _Record(lambda n, mm, m: (n, (n,)))
     x_pred = _Record(lambda n, mm, m: (2 * n, (n,)))
     nu = _Record(lambda n, mm, m: (3 * n, (m,)))
-    phi = _Record(lambda n, mm, m: (3 * n + mm, (n, n)))
-    P_pred = _Record(lambda n, mm, m: (3 * n + mm + n * n, (n, n)))
+    white = _Record(lambda n, mm, m: (3 * n + mm, (m,)))
+    phi = _Record(lambda n, mm, m: (3 * n + 2 * mm, (n, n)))
+    P_pred = _Record(lambda n, mm, m: (3 * n + 2 * mm + n * n, (n, n)))
 
     def __init__(self, model, x0, P0, R, t0, exo0, Q=None, substeps=1):
         super().__init__(model, x0, P0, R, t0, exo0, Q=Q, substeps=substeps)
@@ -806,7 +819,8 @@ class CompiledEKF(ContinuousDiscreteEKF):
         row padded to m + 2), inputs exo, ``variances`` (m columns, NaN where a sample gave none),
         and for the flight form the altitude and the jump ``gate``. ``held``: the states held
         wherever the incidence is not resolved at ``threshold``. Returns the count stepped
-        and, per sample stepped, x+, P+, eps, the NIS, whether ``held`` was updated and, with
+        and, per sample stepped, x+, P+, eps, the NIS, the whitened innovation (``white``: its row's
+        first m values, NaN after them), whether ``held`` was updated and, with
         ``records``, the smoother's (x-, P-, Phi, Q), else None.
         """
         k = len(t)
@@ -826,10 +840,11 @@ class CompiledEKF(ContinuousDiscreteEKF):
         n = self.n
         X, PP, EPS = np.empty((k, n)), np.empty((k, n, n)), np.empty((k, n))
         NIS, excited = np.full(k, math.nan), np.empty(k, dtype=np.bool_)
+        WHITE = np.full((k, z.shape[1]), math.nan)
         r = k if records else 0
         XP, PPRED, PHI = np.empty((r, n)), np.empty((r, n, n)), np.empty((r, n, n))
         if k == 0:
-            return 0, X, PP, EPS, NIS, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
+            return 0, X, PP, EPS, NIS, WHITE, excited, (XP, PPRED, PHI, np.empty((0, n, n))) if records else None
         times, values = self._times, self._values
         anchors = self._load()
         try:
@@ -852,6 +867,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
                 PP,
                 EPS,
                 NIS,
+                WHITE,
                 excited,
                 XP,
                 PPRED,
@@ -879,6 +895,7 @@ class CompiledEKF(ContinuousDiscreteEKF):
             PP[:done],
             EPS[:done],
             NIS[:done],
+            WHITE[:done],
             excited[:done],
             (XP[:done], PPRED[:done], PHI[:done], noise) if records else None,
         )
