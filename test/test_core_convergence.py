@@ -4,10 +4,13 @@ By hand: what each rule reports after a stated sequence of inputs (the first cro
 last one after which it held, the window's mean and its chi-square limit, where each boundary
 falls), and the arguments each refuses. On a flight: a filter as precise as asked whose
 measurements are noisier than it is told (variance x2) has every windowed NIS beyond its limit
-and is never "converged", where the same flight at the stated noise converges.
+and is never "converged", where the same flight at the stated noise converges; one whose yaw gyro
+has an offset it does not model passes the NIS at most samples and fails the windowed mean of
+its whitened innovations at nearly all, and is not "converged".
 """
 
 import math
+from dataclasses import replace
 
 import pytest
 from scipy.stats import chi2
@@ -126,3 +129,26 @@ def test_a_precise_filter_that_does_not_explain_its_data_has_not_converged(fligh
     full = flight_cfg.consistency_window - 1
     assert not any(e.consistent for e in out[2.0][full:])
     assert not any(e.converged for e in out[2.0])
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_innovations_with_a_mean_the_nis_does_not_see_have_not_converged(flight_case, flight_cfg, compiled):
+    """A yaw gyro offset of 1.5 of its sigmas, which the filter does not model: the windowed NIS
+    (its excess 2.25 of 9 dof per sample, within the window's sampling noise) passes most
+    windows, and without the mean test the flight is "converged" at most samples; the windowed
+    mean of the whitened innovations (its expectation 20 x 2.25 above chi2(9)'s, whose 0.999
+    quantile is 27.9) is beyond its limit at nearly every one, and the filter is not converged."""
+    offset = 1.5 * flight_cfg.sigma_rate
+    samples = [
+        replace(s, measured=s.measured[:5] + (s.measured[5] + offset,)) for s in flight_samples(simulate(flight_case))
+    ]
+    out = {}
+    for quantile in (flight_cfg.consistency_mean_quantile, 1.0 - 1e-15):  # the mean test as stated, and off
+        est = Estimator(replace(flight_cfg, consistency_mean_quantile=quantile), compiled=compiled)
+        out[quantile] = [e for e in est.run(samples) if e is not None][flight_cfg.consistency_window - 1 :]
+    stated, off = out.values()
+    n = len(stated)
+    assert sum(e.nis_mean <= e.nis_limit for e in stated) > 0.8 * n
+    assert sum(e.converged for e in off) > 0.8 * n
+    assert sum(e.mean_chi2 > e.mean_limit for e in stated) > 0.9 * n
+    assert sum(e.converged for e in stated) < 0.1 * n
