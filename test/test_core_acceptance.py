@@ -146,8 +146,9 @@ def gap(name, model, reason):
             "cx_5_assumed",
             "ratio",
             "with Cx assumed, a_x = (Cx/CN_alpha) G pins G through it: Cm_alpha/CN_alpha "
-            "+1.94% at 2 s (se 0.03; +0.50 / +0.64% at 0.5 / 1 s), NEES 1.35 / 2.51 / 44.4 at 0.5 / 1 / 2 s, NIS 10.5 "
-            "at 2 s, 6 and 89 of 100 converged beyond 3 sigma at 1 and 2 s: what estimating cx removes",
+            "+1.94% at 2 s (se 0.03; +0.50 / +0.64% at 0.5 / 1 s), NEES 1.35 / 2.51 / 44.4 at 0.5 / 1 / 2 s, "
+            "NIS 10.5 at 2 s: what estimating cx removes (its flag: "
+            "test_a_coefficient_assumed_wrong_is_not_converged_while_wrong)",
         ),
         ("cx_5_assumed", "kelsey"),
     ],
@@ -165,6 +166,39 @@ def test_the_k_model_flags_a_wrong_cn_alpha(cn_alpha):
     """What the K-model does with a CN_alpha it assumes wrong: NIS above its band, never converged."""
     s = summary(cn_alpha, "kelsey")["2"]
     assert s["nis"] > s["nis_hi"] and s["converged"] == 0, figures(s)
+
+
+# With Cx assumed 5% off, the ratio model's innovations carry the error (at 2 s the ensemble NIS is
+# 10.5 against 9 dof, band 8.19-9.85), but a window of 20 samples holds little of it: seeds 1-100,
+# the windowed NIS is beyond its limit in 11 runs at 2 s, the windowed mean of the whitened
+# innovations in 46 of the others (its mean over the runs 29.9 against chi2(9)'s 0.999 quantile
+# 27.9, the window's most shifted channels a_z, w and a_y). The information is in the data: the
+# default vector's filter gives Cx a sigma of 1.6% of Cx at 1 s and 0.56% at 2 s (seed 1), so a
+# 5% error is 3 and 9 of its sigmas; a window of 0.4 s holds a small part of that information.
+ASSUMED_WRONG_GAP = (
+    "Cx assumed 5% off, ratio model, seeds 1-100: 99 and 43 of 100 converged at 1 and 2 s, 6 and 43 of "
+    "them beyond 3 sigma (1 allowed; 0 of 100 at 0.5 s), against 100 and 89 (6 and 89 beyond) with the "
+    "NIS alone: the windowed mean of the whitened innovations sees the error in 46 of the 89 runs at 2 s "
+    "and in none at 1 s, where the Cm_alpha/CN_alpha error (+0.64%, sd 0.51%) is within 3 of their own "
+    "sigmas in 93 of the 99"
+)
+
+
+@pytest.mark.parametrize(
+    "name, model",
+    [
+        pytest.param("cx_5_assumed", "ratio", marks=pytest.mark.xfail(strict=True, reason=ASSUMED_WRONG_GAP)),
+        ("cx_5_assumed", "kelsey"),
+        ("cn_alpha_10", "kelsey"),
+        ("cn_alpha_20", "kelsey"),
+    ],
+)
+def test_a_coefficient_assumed_wrong_is_not_converged_while_wrong(name, model):
+    """A coefficient the filter assumes (Cx removed from the vector; the K-model's CN_alpha) and
+    that is wrong: at 0.5, 1 and 2 s no more runs converged beyond 3 sigma than a consistent
+    filter gives (BEYOND_3_SIGMA)."""
+    failed = check(name, model, ("0.5", "1", "2"), keys=(), beyond_3_sigma=True)
+    assert not failed, failed
 
 
 @pytest.mark.parametrize("name", ("bias_xyz", "bias_x"))
