@@ -265,8 +265,8 @@ def final_lines(e, status):
     lines += [f"      {a:<14} " + " ".join(f"{c:>9.3f}" for c in corr[i][: i + 1]) for i, a in enumerate(e.names)]
     lines.append(
         f"    health: state jumps {status.jumps}, rejected samples: implausible {implausible}, outlier "
-        f"{outlier}; Cm_alpha {updated}; mean NIS {e.nis_mean:.1f} (limit {e.nis_limit:.1f}, "
-        f"{'consistent' if e.consistent else 'inconsistent'})"
+        f"{outlier}; Cm_alpha {updated}; mean NIS {e.nis_mean:.1f} (limit {e.nis_limit:.1f}), mean whitened "
+        f"innovation {e.mean_chi2:.1f} (limit {e.mean_limit:.1f}): {'consistent' if e.consistent else 'inconsistent'}"
     )
     return lines
 

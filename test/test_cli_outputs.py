@@ -332,7 +332,7 @@ def changed_bag(path, change=None, samples=None):
 def faulted_bag(path, offset):
     """``offset`` m/s^2 added to the IMU's a_z from sample 50 (1 s) on: a fault the converged
     filter cannot explain. 0.5 makes it lose convergence for good (ERROR inconsistent, one jump,
-    one outlier); 0.2 loses and regains it twice."""
+    one outlier); 0.1 loses and regains it twice."""
 
     def fault(k, topic, msg):
         if topic == "imu" and k >= 50:
@@ -344,7 +344,7 @@ def faulted_bag(path, offset):
 @pytest.fixture(scope="module")
 def faulted(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("faulted")
-    return {offset: faulted_bag(tmp / f"fault_{offset}.mcap", offset) for offset in (0.5, 0.2)}
+    return {offset: faulted_bag(tmp / f"fault_{offset}.mcap", offset) for offset in (0.5, 0.1)}
 
 
 def test_estimate_and_batch_count_a_far_stamp_among_the_dropped(tmp_path, capsys):
@@ -416,10 +416,10 @@ def test_estimate_prints_and_writes_the_health_that_ends_the_flight(faulted, tmp
 
 
 def test_estimate_says_when_convergence_came_back_and_gives_tf_only_when_it_held(faulted, capsys):
-    assert cli.main(["estimate", str(faulted[0.2])]) == 0
+    assert cli.main(["estimate", str(faulted[0.1])]) == 0
     run = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  run: "))
     assert (
-        "converged at 0.480 s (k = 24) but lost it 2 times, last at 1.820 s, converged again from 1.860 s "
+        "converged at 0.480 s (k = 24) but lost it 2 times, last at 1.340 s, converged again from 1.600 s "
         "to the end: no Tf,"
     ) in run and "Tc/Tf" not in run, run
     assert cli.main(["estimate", str(GROUP1)]) == 0
@@ -432,7 +432,7 @@ def test_estimate_says_when_convergence_came_back_and_gives_tf_only_when_it_held
 
 def test_batch_summary_has_the_health_and_tf_only_where_the_flag_held(faulted, tmp_path, capsys):
     out = tmp_path / "out"
-    bags = [str(GROUP1), str(faulted[0.5]), str(faulted[0.2])]
+    bags = [str(GROUP1), str(faulted[0.5]), str(faulted[0.1])]
     assert cli.main(["batch", *bags, "--workers", "0", "--out", str(out)]) == 0
     capsys.readouterr()
     from reentry_estimator import fleet
@@ -446,7 +446,7 @@ def test_batch_summary_has_the_health_and_tf_only_where_the_flag_held(faulted, t
     ]
     tf = rows[0]["tf_s"]
     assert float(tf) == pytest.approx(0.48, abs=1e-9)
-    assert when == [(tf, "24", "1", tf, "", tf), ("", "", "0", tf, "1.02", ""), ("", "", "1", tf, "1.82", "1.86")]
+    assert when == [(tf, "24", "1", tf, "", tf), ("", "", "0", tf, "1.02", ""), ("", "", "1", tf, "1.34", "1.6")]
     assert [(r["level"], r["state_jumps"], r["rejected_outlier"]) for r in rows] == [
         ("OK", "0", "0"),
         ("ERROR", "1", "1"),

@@ -95,7 +95,9 @@ def test_a_filter_whose_innovations_have_a_mean_is_an_error_that_says_so():
     h = Health()
     h.update(replace(fake(nis=9.0, consistent=False), nis_limit=12.2, mean_chi2=40.0, mean_limit=27.9))
     level, message = h.status()
-    assert level == ERROR and message.startswith("inconsistent: innovations' windowed mean 40.0 > 27.9")
+    assert level == ERROR and message.startswith(
+        "inconsistent: windowed mean of the whitened innovations 40.0 > 27.9 (its chi-square limit)"
+    )
 
 
 def test_consistency_window_limit_is_the_chi_square_quantile_of_its_summed_dof():

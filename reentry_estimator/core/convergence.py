@@ -130,7 +130,11 @@ class ConsistencyWindow:
         return self.mean <= self.limit and self.mean_chi2 <= self.mean_limit
 
     def update(
-        self, nis: float, dof: int, white: Sequence[float] | None = None, channels: Sequence[int] | None = None
+        self,
+        nis: float,
+        dof: int,
+        white: Sequence[float] | np.ndarray | None = None,
+        channels: Sequence[int] | None = None,
     ) -> None:
         """One update's NIS of ``dof`` measurements and, if given, its whitened innovation
         ``white``, of the measurement channels ``channels`` (default 0, 1, ...: every row)."""

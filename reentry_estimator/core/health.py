@@ -47,7 +47,7 @@ class Health:
             if e.nis_mean > e.nis_limit:
                 why = f"mean normalised innovation {e.nis_mean:.1f} > {e.nis_limit:.1f}"
             else:
-                why = f"innovations' windowed mean {e.mean_chi2:.1f} > {e.mean_limit:.1f} (chi-square)"
+                why = f"windowed mean of the whitened innovations {e.mean_chi2:.1f} > {e.mean_limit:.1f}"
             return ERROR, f"inconsistent: {why} (its chi-square limit); estimates not trustworthy"
         if e is None:
             return WARN, "waiting for samples"
