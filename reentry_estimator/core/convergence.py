@@ -112,9 +112,9 @@ class ConsistencyWindow:
         self.mean_quantile = float(mean_quantile)
         self._nis: deque[float] = deque(maxlen=int(window))
         self._dof: deque[int] = deque(maxlen=int(window))
-        self._white: deque[tuple[list[int], np.ndarray]] = deque(maxlen=int(window))
-        self._sum = np.zeros(0)  # per channel: the window's sum of w ...
-        self._count = np.zeros(0, dtype=np.int64)  # ... and how many updates it has
+        self._white: deque[tuple[list[int], list[float]]] = deque(maxlen=int(window))
+        self._sum: list[float] = []  # per channel: the window's sum of w ...
+        self._count: list[int] = []  # ... and how many updates it has
         self.mean = 0.0
         self.limit = math.inf
         self.mean_chi2 = 0.0
@@ -145,23 +145,30 @@ class ConsistencyWindow:
         self.limit = chi2_quantile(self.quantile, total) / n
         if white is None:
             return
-        w = np.asarray(white, dtype=float)
+        w = white.tolist() if isinstance(white, np.ndarray) else [float(v) for v in white]
         rows = list(range(len(w))) if channels is None else list(channels)
         if len(rows) != len(w):
             raise ValueError(f"{len(w)} whitened innovations for {len(rows)} channels")
-        if rows and max(rows) >= len(self._sum):
-            grow = max(rows) + 1 - len(self._sum)
-            self._sum, self._count = np.pad(self._sum, (0, grow)), np.pad(self._count, (0, grow))
+        sums, counts = self._sum, self._count  # per channel: a handful, so plain lists
+        if rows and max(rows) >= len(sums):
+            grow = max(rows) + 1 - len(sums)
+            sums += [0.0] * grow
+            counts += [0] * grow
         if len(self._white) == self._white.maxlen:
-            old_rows, old = self._white[0]
-            self._sum[old_rows] -= old
-            self._count[old_rows] -= 1
+            for r, v in zip(*self._white[0]):
+                sums[r] -= v
+                counts[r] -= 1
         self._white.append((rows, w))
-        self._sum[rows] += w
-        self._count[rows] += 1
-        seen = self._count > 0
-        self.mean_chi2 = float(np.sum(self._sum[seen] ** 2 / self._count[seen]))
-        self.mean_limit = chi2_quantile(self.mean_quantile, int(np.count_nonzero(seen)))
+        for r, v in zip(rows, w):
+            sums[r] += v
+            counts[r] += 1
+        total, dof = 0.0, 0
+        for a, n in zip(sums, counts):
+            if n:
+                total += a * a / n
+                dof += 1
+        self.mean_chi2 = total
+        self.mean_limit = chi2_quantile(self.mean_quantile, dof) if dof else math.inf
 
 
 # What "converged" certifies, in both forms: Cm_alpha's precision (flight) or its
