@@ -155,19 +155,20 @@ class ConsistencyWindow:
             sums += [0.0] * grow
             counts += [0] * grow
         if len(self._white) == self._white.maxlen:
-            for r, v in zip(*self._white[0]):
+            old_rows, old = self._white[0]
+            for r, v in zip(old_rows, old):
                 sums[r] -= v
                 counts[r] -= 1
         self._white.append((rows, w))
         for r, v in zip(rows, w):
             sums[r] += v
             counts[r] += 1
-        total, dof = 0.0, 0
-        for a, n in zip(sums, counts):
-            if n:
-                total += a * a / n
+        chi, dof = 0.0, 0
+        for a, k in zip(sums, counts):
+            if k:
+                chi += a * a / k
                 dof += 1
-        self.mean_chi2 = total
+        self.mean_chi2 = chi
         self.mean_limit = chi2_quantile(self.mean_quantile, dof) if dof else math.inf
 
 
