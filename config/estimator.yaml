@@ -103,8 +103,8 @@
                                          # this probability is an outlier (rejected, counted); twice in a row
                                          # the state jumped (a looped replay, a gap): the states restart, the
                                          # parameters stay
-      consistency:                       # windowed mean NIS and mean whitened innovation against their chi-
-                                         # square quantiles
+      consistency:                       # windowed NIS and mean whitened innovation, each against a chi-square
+                                         # quantile
         window: 20                       # samples: of the windowed mean NIS and mean innovation
         quantile: 0.999                  # of the windowed NIS's chi-square (summed dof): above, inconsistent
                                          # (ERROR), never 'converged'

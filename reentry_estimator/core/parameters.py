@@ -549,7 +549,7 @@ SECTIONS = {
     "estimator.initial_sigma": "Table 1, nominal standard deviations",
     "estimator.measurement_sigma": "R: Table 1 measurement noise",
     "estimator.bias_instability": "each accelerometer bias is a random walk of density",
-    "estimator.consistency": "windowed mean NIS and mean whitened innovation against their chi-square quantiles",
+    "estimator.consistency": "windowed NIS and mean whitened innovation, each against a chi-square quantile",
     "estimator.convergence": "paper form: running mean of |eps_k| / initial sigma of Cm_alpha",
     "estimator.input": "joining the input topics into samples (core/assembler.py)",
     "estimator_node": "ROS-only settings of the estimator node",
