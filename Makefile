@@ -55,7 +55,7 @@ demo: venv
 		--truth --out out/compare.png --parameters out/parameters.png
 
 test: venv
-	$(ROS_ENV) ROS_PYTHON_CHECK_FIELDS=1 $(VENV)/bin/pytest test/ $(PYTEST_ARGS)
+	$(ROS_ENV) ROS_PYTHON_CHECK_FIELDS=1 $(VENV)/bin/pytest -n auto --dist loadfile test/ $(PYTEST_ARGS)
 
 bench: venv
 	$(ROS_ENV) $(PY) bench/bench_ekf.py
