@@ -94,6 +94,9 @@
       identified_fraction: 0.5           # a parameter is 'identified' once its sigma is below this fraction of
                                          # its prior: the data then hold at least three times the prior's
                                          # information
+      output_error_prior: true           # identify and --method output-error: the initial estimate and sigma
+                                         # of the parameters are a priori information in the fit (the filter's
+                                         # prior), its bounds the posterior's; false: the likelihood alone
       eta_floor: 0.0002                  # rad: paper form: regularises A/eta where eta -> 0 (core/models.py)
       substeps: 4                        # RK4 steps per sample interval (one leaves a +0.05% bias in Cm_alpha
                                          # on the 10 rad/s coning; the paper form uses 1)

@@ -205,6 +205,7 @@ class EstimatorConfig:
     bias_noise: float  # (m/s^2)^2/s, the biases' random walk
     identified_fraction: float
     measurements: str  # flight form: u v w and the IMU, or 'imu' alone
+    output_error_prior: bool  # the parameters' prior in the output-error fit (core/output_error.Prior)
 
     def prior(self, name: str) -> tuple[float, float]:
         """(initial estimate, its sigma) of a parameter, coefficient form (biases in m/s^2)."""
@@ -287,6 +288,7 @@ def read_estimator(params: dict) -> EstimatorConfig:
         bias_noise=r.get("bias_instability.value") ** 2 / r.get("bias_instability.time"),
         identified_fraction=r.get("identified_fraction"),
         measurements=r.get("measurements"),
+        output_error_prior=r.get("output_error_prior"),
     )
     r.check_unknown(ignore=("estimator.input.",))
     if cfg.form == "paper" and cfg.measurements != "velocity":

@@ -77,11 +77,14 @@ FALSE_ALARM = 1e-3  # of naming an output whose residuals are within the assumed
 WHITE_BAND = 1.96  # the residual autocorrelation's 95% band for white noise, in 1/sqrt(N)
 # The ratio model's G = qbar S CN_alpha / m is exp(ln G) with ln G's rate a state: constant with no
 # process noise, where the filter lets it wander (estimator.process_noise.ln_g_rate). A re-entry's
-# ln G is curved (density and speed: d^2 ln G/dt^2 = -0.029 /s^2 on Table 1's flight, a 2% error in
-# G from a straight line over 2 s), so the fit takes the rate piecewise constant, stepped by an
-# unknown every RATE_KNOT_SPACING s: ln G piecewise linear follows a curvature c to c L^2 / 8,
-# 1e-4 (0.01% of G, a fifth of the 0.05% asked of Cm_alpha) at c = 0.03 /s^2 for L = 0.16 s.
-RATE_KNOT_SPACING = 0.16
+# ln G is curved (density and speed: d^2 ln G/dt^2 from -0.071 to -0.048 /s^2 over Table 1's flight,
+# a 2% error in G from a straight line over 2 s), but smoothly: the fit takes the rate a quadratic
+# spline of time (ln G a cubic one, C2) with a knot every RATE_SEGMENT s, its coefficients unknowns.
+# A cubic's best error over a segment L is |d^4 ln G/dt^4| L^4 / 3072 (Chebyshev); Table 1's ln G
+# (a cubic leaves 4e-5 over its 2 s, so |d^4 ln G/dt^4| ~ 8e-3 /s^4) is followed within 1e-4 (0.01%
+# of G, a fifth of the 0.05% asked of Cm_alpha) for L up to 2.5 s. Every unknown more than ln G's
+# shape needs costs the parameters correlated with G information (Cm_q, Cx, bias_ax).
+RATE_SEGMENT = 2.0
 HALVINGS = 20  # of a step that raised the cost, before the fit says it found no descent
 
 
@@ -106,8 +109,9 @@ class Fit:
     iterations: int
     converged: bool
     reason: str  # why it did not converge ('' if it did)
-    knots: tuple  # s: where the ratio model's d ln G/dt steps (:func:`rate_knots`)
-    increments: np.ndarray  # its steps there (1/s)
+    knots: tuple  # s: the knots of the ratio model's d ln G/dt spline (:func:`rate_basis`)
+    rate_coefficients: np.ndarray  # of that spline's basis beyond the rate at t0 (1/s)
+    prior: bool  # the parameters' a priori information is in the cost and the bounds (:func:`fit`)
     history: list  # per iteration: (iteration, cost, cost drop, step in bounds, step fraction)
     outputs: tuple  # names of the measured outputs
     t: np.ndarray  # s since the first sample
@@ -306,15 +310,17 @@ class Simulator:
         return step
 
     def run(
-        self, x0: Sequence[float] | np.ndarray, jumps: Sequence[tuple[int, int, float]] = ()
+        self, x0: Sequence[float] | np.ndarray, rate: tuple[int, np.ndarray, np.ndarray] | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z (N, m), y (N, m), S (N, m, n + J)): the measured outputs (angles taken the short way
         round from the prediction), the model's from x0 and their sensitivities to x0 and to the
-        J ``jumps``, (sample k, state i, increment): the state i stepped by the increment at
-        sample k's time (the ratio model's piecewise d ln G/dt, see :func:`rate_knots`)."""
+        J coefficients of ``rate``, (state i, B (N, J), coefficients (J,)): state i stepped by
+        B_k . coefficients at each sample k (the ratio model's d ln G/dt spline, :func:`rate_basis`)."""
         model, n, N = self.model, self.model.n_state, len(self.t)
-        Z, Y, S = np.empty((N, self.m)), np.empty((N, self.m)), np.empty((N, self.m, n + len(jumps)))
-        D = np.zeros((n, n + len(jumps)))  # dx_k / d(x0, increments)
+        i, B, c = rate if rate is not None else (0, np.zeros((N, 0)), np.zeros(0))
+        steps = B.dot(c)
+        Z, Y, S = np.empty((N, self.m)), np.empty((N, self.m)), np.empty((N, self.m, n + B.shape[1]))
+        D = np.zeros((n, n + B.shape[1]))  # dx_k / d(x0, coefficients)
         D[:, :n] = np.eye(n)
         x = np.array(x0, dtype=float)
         step = self._stepper(x)
@@ -322,10 +328,8 @@ class Simulator:
             if k:
                 x, phi = step(x, k)
                 D = phi.dot(D)
-            for j, (at, i, increment) in enumerate(jumps):
-                if at == k:
-                    x[i] += increment
-                    D[i, n + j] = 1.0
+                x[i] += steps[k]
+                D[i, n:] += B[k]
             if not np.all(np.isfinite(x)):
                 raise IdentificationError(f"the simulated state is not finite at t = {self.t[k]:.6g} s")
             try:
@@ -439,18 +443,49 @@ def held_states(model: Any, attitude_measured: bool) -> tuple[str, ...]:
     return ("phi", "theta") if model.attitude and not attitude_measured else ()
 
 
-def rate_knots(model: Any, t: Sequence[float] | np.ndarray, spacing: float | None = None) -> list[tuple[int, int]]:
-    """[(sample index, state index)] of the ratio model's d ln G/dt steps: one every ``spacing`` s
-    (default RATE_KNOT_SPACING) after the first sample, as long as a whole spacing of the record
-    follows (a rate that holds for less than that is the last one's: a step at the last sample
-    would act on nothing, and the record would not determine it); none for a model without ln G."""
+def rate_basis(
+    model: Any, t: Sequence[float] | np.ndarray, segment: float = RATE_SEGMENT
+) -> tuple[int, np.ndarray, tuple[float, ...]] | None:
+    """(state index, B (N, J), knots) of the ratio model's d ln G/dt beyond its value at t0, a
+    quadratic spline of t (truncated powers s, s^2 and (s - j)_+^2 in s = t / ``segment``, C1 at
+    the knots j ``segment``): its step from sample k-1 to k is B_k . coefficients. Knots only while
+    a whole segment of the record follows (the last segment is the longest, up to two: a knot
+    near the end would act on a few samples, which would not determine it); None for a model
+    without ln G."""
     if "ln_g_rate" not in model.state_names:
-        return []
-    spacing = RATE_KNOT_SPACING if spacing is None else spacing
-    i = model.state_names.index("ln_g_rate")
-    t = np.asarray(t)
-    cells = np.floor(t / spacing + 1e-9)
-    return [(int(k), i) for k in np.flatnonzero(np.diff(cells) > 0) + 1 if t[k] <= t[-1] - spacing + 1e-9]
+        return None
+    s = np.asarray(t, dtype=float) / segment
+    knots = np.arange(1.0, np.floor(s[-1] + 1e-9))
+    phi = np.column_stack([s, s * s] + [np.maximum(s - j, 0.0) ** 2 for j in knots])
+    B = np.vstack([np.zeros((1, phi.shape[1])), np.diff(phi, axis=0)])
+    return model.state_names.index("ln_g_rate"), B, tuple(float(j * segment) for j in knots)
+
+
+class Prior:
+    """The filter's a priori information on the estimated parameters as pseudo-measurements of the
+    fit (Morelli & Klein, ch. 6, a priori information): its initial estimate and P0's block over
+    them, in ratio coordinates y(theta), add 1/2 r^T P0^-1 r to the cost with r = y0 - y(theta),
+    H^T P0^-1 H to the information (H = dy/dtheta) and H^T P0^-1 r to the score. The bounds are
+    then the posterior's, as the filter's sigmas are; where the prior is what the truth was
+    drawn from (``montecarlo --random-initial``), they are what the errors have."""
+
+    def __init__(self, est: Estimator, sample: Sample, free: Sequence[int], extra: int) -> None:
+        x0, P0, _ = est.initial(sample, offset=est.initial_offset)
+        self.model, self.index, self.free, self.extra = est.model, list(est.layout.index), list(free), extra
+        self.mean = np.asarray(x0, dtype=float)[self.index]
+        self.inverse = np.linalg.inv(np.asarray(P0)[np.ix_(self.index, self.index)])
+
+    def residual(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(r, H (p, unknowns)) at the filter-coordinate state ``theta``."""
+        n = len(theta)
+        y = np.asarray(self.model.reported(theta, np.zeros((n, n)))[0])
+        H = np.zeros((len(self.index), len(self.free) + self.extra))
+        H[:, : len(self.free)] = self.model.tangent(theta)[np.ix_(self.index, self.free)]
+        return self.mean - y[self.index], H
+
+    def cost(self, theta: np.ndarray) -> float:
+        r = self.residual(theta)[0]
+        return 0.5 * float(r.dot(self.inverse).dot(r))
 
 
 def fit(
@@ -459,22 +494,25 @@ def fit(
     x0: Sequence[float] | None = None,
     compiled: bool | None = None,
     max_iterations: int = MAX_ITERATIONS,
+    initial_offset: Sequence[float] | None = None,
 ) -> Fit:
     """The output-error fit of one run's ``samples`` with the flight-form model of ``cfg``.
 
     ``x0``: the starting guess of the whole initial state (the model's state layout, in the
-    filter's coordinates: flight_models.PRODUCTS); default
-    :func:`start`. A fit that does
-    not converge returns with ``converged`` False and the ``reason``; a record or model it cannot
-    use raises IdentificationError.
+    filter's coordinates: flight_models.PRODUCTS); default :func:`start`. With
+    ``estimator.output_error_prior`` the filter's a priori information on the parameters is in
+    the cost (:class:`Prior`): the filter is Bayesian, and a fit without it compares a
+    posterior with a likelihood alone. ``initial_offset``: the filter's (``Estimator``), for
+    the start and the prior. A fit that does not converge returns with ``converged`` False and
+    the ``reason``; a record or model it cannot use raises IdentificationError.
     """
     if cfg.form != "flight":
         raise IdentificationError(f"estimator.form {cfg.form!r}: output error fits the flight-form models")
-    est = Estimator(cfg, compiled=False)
+    est = Estimator(cfg, initial_offset=initial_offset, compiled=False)
     model = est.model
     sim = Simulator(model, samples, cfg.substeps, cfg.sigma_attitude, compiled)
     if x0 is None:
-        x0 = start(cfg, samples, compiled)
+        x0 = start(cfg, samples, compiled, initial_offset)
     theta = np.array(x0, dtype=float)
     if theta.shape != (model.n_state,) or not np.all(np.isfinite(theta)):
         raise IdentificationError(
@@ -483,27 +521,40 @@ def fit(
     held = held_states(model, "phi" in sim.outputs)
     n = model.n_state
     free = [i for i, name in enumerate(model.state_names) if name not in held]
-    knots = rate_knots(model, sim.t)
-    columns = free + list(range(n, n + len(knots)))
-    names = [model.state_names[i] for i in free] + [f"ln_g_rate step at {sim.t[k]:.3f} s" for k, _ in knots]
+    rate = rate_basis(model, sim.t)
+    extra = 0 if rate is None else rate[1].shape[1]
+    columns = free + list(range(n, n + extra))
+    names = [model.state_names[i] for i in free] + [f"ln_g_rate spline coefficient {j + 1}" for j in range(extra)]
     if sim.m * len(samples) <= len(names):
         raise IdentificationError(f"{len(samples)} samples of {sim.m} outputs cannot determine {len(names)} unknowns")
+    prior = Prior(est, samples[0], free, extra) if cfg.output_error_prior else None
 
-    def outputs(x, steps):
-        z, y, sens = sim.run(x, [(k, i, d) for (k, i), d in zip(knots, steps)])
+    def outputs(x, coefficients):
+        z, y, sens = sim.run(x, None if rate is None else (rate[0], rate[1], coefficients))
         return z, y, sens[:, :, columns]
 
-    increments = np.zeros(len(knots))
-    Z, Y, S = outputs(theta, increments)
+    def total(v, x):
+        """The cost (with the prior's term) and the ML R of residuals v at the state x."""
+        cost, R = ml_cost(v)
+        return cost + (prior.cost(x) if prior is not None else 0.0), R
+
+    coefficients = np.zeros(extra)
+    Z, Y, S = outputs(theta, coefficients)
     v = Z - Y
-    cost, R = ml_cost(v)
+    cost, R = total(v, theta)
     history, drop, converged, reason = [], math.inf, False, ""
     iteration = 0
+    f = len(free)
     while True:
         M, W = information(S, R)
+        score = np.einsum("kmi,km->i", W, v)
+        if prior is not None:
+            r, H = prior.residual(theta)
+            prior_information = H.T.dot(prior.inverse).dot(H)
+            M, score = M + prior_information, score + H.T.dot(prior.inverse).dot(r)
         Minv = invert(M, names)
         crb = np.sqrt(np.diag(Minv))
-        step = Minv.dot(np.einsum("kmi,km->i", W, v))
+        step = Minv.dot(score)
         size = float(np.max(np.abs(step) / crb))
         if size < STEP_TOLERANCE and drop < COST_TOLERANCE:
             converged = True
@@ -517,12 +568,12 @@ def fit(
         iteration += 1
         fraction = 1.0
         for _ in range(HALVINGS + 1):
-            trial, trial_increments = theta.copy(), increments + fraction * step[len(free) :]
-            trial[free] += fraction * step[: len(free)]
+            trial, trial_coefficients = theta.copy(), coefficients + fraction * step[f:]
+            trial[free] += fraction * step[:f]
             try:
-                Zt, Yt, St = outputs(trial, trial_increments)
+                Zt, Yt, St = outputs(trial, trial_coefficients)
                 vt = Zt - Yt
-                cost_t, R_t = ml_cost(vt)
+                cost_t, R_t = total(vt, trial)
             except IdentificationError:
                 cost_t = math.inf
             if cost_t <= cost:
@@ -535,12 +586,13 @@ def fit(
             )
             break
         drop = cost - cost_t
-        theta, increments, v, R, S, cost = trial, trial_increments, vt, R_t, St, cost_t
+        theta, coefficients, v, R, S, cost = trial, trial_coefficients, vt, R_t, St, cost_t
         Z, Y = Zt, Yt
         history.append((iteration, cost, drop, size * fraction, fraction))
     cov, cov_corrected = np.zeros((n, n)), np.zeros((n, n))
-    f = len(free)
     corrected = coloured(W, v, Minv)
+    if prior is not None:  # the prior's pseudo-measurements: white, their own noise P0
+        corrected += Minv.dot(prior_information).dot(Minv)
     cov[np.ix_(free, free)] = Minv[:f, :f]
     cov_corrected[np.ix_(free, free)] = corrected[:f, :f]
     # Reported in ratio coordinates, as the filter's estimates (flight_models.PRODUCTS).
@@ -558,8 +610,9 @@ def fit(
         converged=converged,
         reason=reason,
         history=history,
-        knots=tuple(float(sim.t[k]) for k, _ in knots),
-        increments=increments,
+        knots=() if rate is None else rate[2],
+        rate_coefficients=coefficients,
+        prior=prior is not None,
         outputs=sim.outputs,
         t=sim.t,
         measured=Z,
@@ -606,7 +659,7 @@ def run_one(case: Case, cfg: EstimatorConfig, seed: int, random_initial: bool = 
     row = dict.fromkeys(run_columns(cfg.model, est.layout.names))
     row.update(run=seed, seed=seed, model=cfg.model)
     try:
-        fit_ = fit(cfg, samples, x0=start(cfg, samples, initial_offset=offset))
+        fit_ = fit(cfg, samples, initial_offset=offset)
     except FAILURES as error:
         row.update(converged=0, reason=f"{type(error).__name__}: {' '.join(str(error).split())}")
         return row

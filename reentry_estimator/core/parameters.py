@@ -307,6 +307,15 @@ ESTIMATOR = _rows(
         "a parameter is 'identified' once its sigma is below "
         "this fraction of its prior: the data then hold at least three times the prior's information",
     ),
+    (
+        "estimator.output_error_prior",
+        True,
+        "",
+        FLAG,
+        "identify and --method output-error: the initial estimate and sigma of the parameters "
+        "are a priori information in the fit (the filter's prior), its bounds the posterior's; false: "
+        "the likelihood alone",
+    ),
     ("estimator.eta_floor", 0.0002, "rad", POSITIVE, "paper form: regularises A/eta where eta -> 0 (core/models.py)"),
     (
         "estimator.substeps",
