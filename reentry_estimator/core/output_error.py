@@ -15,7 +15,8 @@ from the residuals after every step of theta (the relaxation algorithm, ch. 6.4)
 * The model is the filter's: core/flight_models.py's equations, the same parameter vector
   (``estimator.parameters``), and as unknowns besides the parameters the initial state (u v w p
   q r, ln G and its rate for the ratio model: with no process noise a state fixed at a wrong
-  start would bias every parameter, and nothing would correct it). The initial roll and pitch
+  start would bias every parameter, and nothing would correct it) and, for the ratio model, the
+  coefficients of ln G's rate, a quadratic spline of time (:func:`rate_basis`, RATE_SEGMENT). The initial roll and pitch
   are unknowns too where the IMU measures its orientation; where it does not they are held at
   the filter's start (``estimator.initial_estimate``, its prior sigma 1 deg): gravity alone,
   turning with a roll of 10 rad/s, gives the 2 s record of Table 1 a roll bound of 0.7 rad,
@@ -31,8 +32,15 @@ from the residuals after every step of theta (the relaxation algorithm, ch. 6.4)
   Jacobian), chained: dx_k/dx_0 = Phi_k ... Phi_1, the discrete form of dS/dt = F S + df/dtheta,
   and so the exact derivative of the simulated outputs: S_k = H_k dx_k/dx_0 with H the
   measurement Jacobian of the model (``measure``).
-* Gauss-Newton (modified Newton-Raphson): M = sum S_k^T R^-1 S_k, step M^-1 sum S_k^T R^-1 v_k,
-  halved while it does not lower J. Converged when the step left to take is below
+* A priori information (``estimator.output_error_prior``, on): the filter's initial estimate of
+  the parameters and their P0 as pseudo-measurements (:class:`Prior`), so that the fit and the
+  filter use the same information and the bounds are the posterior's. Off, the fit is the
+  likelihood's alone, and the parameters the prior still informs (on Table 1, bias_ax: P0's
+  0.1 m/s^2 against a bound of 0.027, and Cx, correlated -0.77 with it through a_x = G
+  Cx/CN_alpha + bias_ax) spread by a few percent more than the filter's.
+* Gauss-Newton (modified Newton-Raphson): M = sum S_k^T R^-1 S_k (plus the prior's
+  information), step M^-1 times the score sum S_k^T R^-1 v_k (plus the prior's), halved while
+  it does not lower J. Converged when the step left to take is below
   STEP_TOLERANCE of every unknown's Cramer-Rao bound (the minimum is nearer than anything the
   data can tell) and the last step lowered J by less than COST_TOLERANCE (a log-likelihood
   change, which a step of 0.014 bounds gives at the minimum: J rises by delta^2 / 2 there).
