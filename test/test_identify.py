@@ -58,14 +58,16 @@ def test_identify_writes_the_cores_fit_beside_the_filter(bag, tmp_path, capsys):
 
 
 def test_identify_names_a_fit_the_model_cannot_make(tmp_path, capsys):
-    """The K-model on a flight in the 1976 atmosphere: converged, and no good fit (exit 1)."""
+    """The K-model on a flight in the 1976 atmosphere: converged, and no good fit (exit 1). The
+    accelerometer biases' prior (0.1 m/s^2) keeps them from taking up the drag its density law
+    gets wrong (the filter's bias_ax goes to -3.6 m/s^2): a_x is named with the lateral outputs."""
     flight, cfg = tmp_path / "us1976", tmp_path / "us1976.yaml"
     cfg.write_text("/**:\n  ros__parameters:\n    environment:\n      atmosphere: us1976\n")
     assert cli.main(["simulate", "--out", str(flight), "--params-file", str(cfg)]) == 0
     assert cli.main(["identify", str(flight), "--model", "kelsey", "--out", str(tmp_path / "out")]) == 1
-    assert "NO GOOD FIT: the residuals of u, v, w, a_y, a_z exceed" in capsys.readouterr().out
+    assert "NO GOOD FIT: the residuals of v, w, a_x, a_y, a_z exceed" in capsys.readouterr().out
     (row,) = read_rows(tmp_path / "out" / "identify.csv")
-    assert row["converged"] == "1" and row["unexplained"] == "u v w a_y a_z"
+    assert row["converged"] == "1" and row["unexplained"] == "v w a_x a_y a_z"
 
 
 def test_identify_of_a_bad_out_or_form_writes_nothing(bag, tmp_path, capsys):
