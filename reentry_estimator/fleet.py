@@ -304,7 +304,7 @@ def identify_row(bag, index, run, cfg):
     made (errors.FAILURES) is a row with converged 0 and the reason."""
     row = dict(bag=bag, run=index + 1, model=cfg.model, samples=len(run.samples))
     try:
-        fit = oe.fit(cfg, run.samples)
+        fit = oe.fit(cfg, run.samples, x0=run.start)
     except FAILURES as error:
         return {**row, "converged": 0, "reason": str(error)}, None
     row.update(

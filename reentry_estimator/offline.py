@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from .bag.errors import BagError, printable
 from .bag.messages import decode_light
 from .bag.reader import BagReader
+from .core import output_error as oe
 from .core.assembler import RESET, SampleAssembler
 from .core.estimator import BATCH, IMPLAUSIBLE, OUTLIER, Estimator, required_inputs
 from .core.health import LEVEL_NAMES, Health, verdict
@@ -50,6 +51,7 @@ class Run:
     lost: float = None  # t of the last fall, s
     since: float = None  # t from which the flag held to the end, s (None: not converged at the end)
     samples: list = field(default_factory=list)  # with ``samples``: the run's samples (output error fits them)
+    start: object = None  # with ``samples`` and smoothing: output error's start (core/output_error.smoothed_start)
 
     @property
     def held_tf(self):
@@ -229,6 +231,7 @@ class _Runs:
         self.estimates = []
         self.statuses = []
         self.history = []
+        self.head = None  # the smoother's record of the run's first sample (output_error.first_record)
         self.samples = []
         self.count = 0
         self.first = self.last = None
@@ -253,6 +256,9 @@ class _Runs:
                     self.lost,
                     self.since,
                     self.samples,
+                    # The fit's start from this run's filter and records, which output_error.start
+                    # would run again.
+                    oe.smoothed_start(est.model, [self.head, *self.history]) if self.head else None,
                 )
             )
         self._start()
@@ -273,6 +279,8 @@ class _Runs:
             self.samples += samples
         for estimate in self.estimator.run(samples, history=self.history if self.smoothing else None):
             if estimate is None:
+                if self.keep_samples and self.smoothing and self.estimator.flight_form and self.head is None:
+                    self.head = oe.first_record(self.estimator)
                 continue
             self.count += 1
             if estimate.converged and self.since is None:
@@ -313,7 +321,8 @@ def estimate_bag(
     ``smoothing``: also run the RTS smoother over each run (its history is held in memory,
     n^2 floats three times a sample), into ``Run.smoothed``. ``salvage``: estimate from what a
     damaged bag still holds, ``warn``-ing what was lost, instead of refusing it. ``samples``:
-    keep each run's samples in ``Run.samples`` (the post-flight fit's record).
+    keep each run's samples in ``Run.samples`` (the post-flight fit's record)
+    and, with ``smoothing``, the fit's start in ``Run.start``.
     """
     remaps = parse_remaps(remaps)
     with BagReader(path, salvage=warn if salvage else None) as reader:

@@ -44,6 +44,7 @@ def test_identify_writes_the_cores_fit_beside_the_filter(bag, tmp_path, capsys):
     cfg, input_cfg, from_messages = cli.estimate_settings(load_params(str(CASE_FILE), str(ESTIMATOR_FILE)))
     result = estimate_bag(str(bag), cfg, input_cfg, None, from_messages, keep=True, smoothing=True, samples=True)
     run = result.runs[0]
+    assert list(run.start) == list(oe.start(cfg, run.samples))  # identify's start, from its own filter run
     fit = oe.fit(cfg, run.samples)
     assert good["converged"] == "1" and good["unexplained"] == "" and int(good["iterations"]) == fit.iterations
     assert int(good["samples"]) == len(run.samples) == 101

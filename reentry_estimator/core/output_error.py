@@ -425,24 +425,37 @@ def start(
     initial_offset: Sequence[float] | None = None,
 ) -> Sequence[float]:
     """The filter's smoothed estimate of the whole state at the first sample: the filter over the
-    record, then its RTS pass (core/smoother.py). Output error's cost is not convex in the
+    record, then its RTS pass (:func:`smoothed_start`). Output error's cost is not convex in the
     parameters that set the motion's frequencies (Cm_alpha: a model that oscillates at another
     rate drifts out of phase, and a local minimum lies at each phase slip), so Gauss-Newton must
     start near the answer; the smoother's t0, conditioned on every sample, is the best start the
     data gives without the fit itself. ``initial_offset``: the filter's (``Estimator``)."""
     est = Estimator(cfg, initial_offset=initial_offset, compiled=compiled)
     est.add(samples[0])
-    ekf = est.ekf
-    assert ekf is not None  # started by the first sample
-    history = [(ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)]
+    history = [first_record(est)]
     for _ in est.run(samples[1:], history=history):
         pass
+    return smoothed_start(est.model, history)
+
+
+def first_record(est: Estimator) -> tuple:
+    """The smoother's record (x, P, x-, P-, Phi, Q) of the filter just started on its first
+    sample, which ``Estimator.run`` gives none (it yields no estimate there)."""
+    ekf = est.ekf
+    assert ekf is not None  # started by the first sample
+    return (ekf.x, ekf.P, ekf.x, ekf.P, np.eye(len(ekf.x)), ekf.Q_pred)
+
+
+def smoothed_start(model: Any, history: Sequence[tuple]) -> Sequence[float]:
+    """The whole state at the first of a run's records (:func:`first_record`, then Estimator.run's),
+    smoothed, in the filter's coordinates: :func:`start`'s, and identify's from the run it
+    estimates and smooths anyway (offline.Run.start)."""
     # Smoothed in ratio coordinates (smooth_records(model=...)): in the filter's, the product X_l's
     # dynamics, linearised at its first estimates, put Cl/CN_alpha at t0 16 sigma off, and the
     # IMU-alone fit started there found no information on u and w apart. The fit starts in the
     # filter's coordinates.
-    xs, Ps = smooth_records(history, model=est.model)
-    return est.model.internal(xs[0].tolist(), Ps[0])[0]
+    xs, Ps = smooth_records(history, model=model)
+    return model.internal(xs[0].tolist(), Ps[0])[0]
 
 
 def held_states(model: Any, attitude_measured: bool) -> tuple[str, ...]:
