@@ -94,6 +94,9 @@
       identified_fraction: 0.5           # a parameter is 'identified' once its sigma is below this fraction of
                                          # its prior: the data then hold at least three times the prior's
                                          # information
+      output_error_prior: true           # identify and --method output-error: the initial estimate and sigma
+                                         # of the parameters are a priori information in the fit (the filter's
+                                         # prior), its bounds the posterior's; false: the likelihood alone
       eta_floor: 0.0002                  # rad: paper form: regularises A/eta where eta -> 0 (core/models.py)
       substeps: 4                        # RK4 steps per sample interval (one leaves a +0.05% bias in Cm_alpha
                                          # on the 10 rad/s coning; the paper form uses 1)
@@ -103,9 +106,14 @@
                                          # this probability is an outlier (rejected, counted); twice in a row
                                          # the state jumped (a looped replay, a gap): the states restart, the
                                          # parameters stay
-      consistency:                       # windowed mean NIS against its chi-square quantile
-        window: 20                       # samples: of the windowed mean NIS
-        quantile: 0.999                  # above: inconsistent (ERROR), never 'converged'
+      consistency:                       # windowed NIS and mean whitened innovation, each against a chi-square
+                                         # quantile
+        window: 20                       # samples: of the windowed mean NIS and mean innovation
+        quantile: 0.999                  # of the windowed NIS's chi-square (summed dof): above, inconsistent
+                                         # (ERROR), never 'converged'
+        mean_quantile: 0.999             # of the windowed mean whitened innovation's chi-square (a dof per
+                                         # channel): above, inconsistent (ERROR), never 'converged'; each
+                                         # test's false alarm per window 1 - its quantile
       convergence:                       # paper form: running mean of |eps_k| / initial sigma of Cm_alpha
         window: 10                       # samples: of the running mean of |eps_k|
         threshold: 0.007                 # chosen on group 1 of Table 2, then fixed

@@ -298,7 +298,11 @@ def estimate_one(bag, cfg, input_cfg, remaps, sigma_from_messages, estimates=Non
     return row
 
 
-FITS = {"output-error": oe, "filter-error": fe}  # identify's methods: each module's fit(cfg, samples) -> Fit
+# identify's methods: (cfg, offline.Run) -> Fit; output error starts from the run's own smoothed record.
+FITS = {
+    "output-error": lambda cfg, run: oe.fit(cfg, run.samples, x0=run.start),
+    "filter-error": lambda cfg, run: fe.fit(cfg, run.samples),
+}
 
 
 def identify_row(bag, index, run, cfg, method="output-error"):
@@ -308,7 +312,7 @@ def identify_row(bag, index, run, cfg, method="output-error"):
     made (errors.FAILURES) is a row with converged 0 and the reason."""
     row = dict(bag=bag, run=index + 1, model=cfg.model, method=method, samples=len(run.samples))
     try:
-        fit = FITS[method].fit(cfg, run.samples)
+        fit = FITS[method](cfg, run)
     except FAILURES as error:
         return {**row, "converged": 0, "reason": str(error)}, None
     row.update(

@@ -35,6 +35,7 @@ class Vehicle:
 
 
 MACH_COEFFICIENTS = ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl")  # those with an ``<name>_per_mach`` slope
+WALK_COEFFICIENTS = (*MACH_COEFFICIENTS, "cm_0", "cm_alpha3")  # those with a ``<name>_walk`` density
 
 
 @dataclass(frozen=True)
@@ -42,8 +43,9 @@ class Aero:
     """The truth's aerodynamics: Eq. 2's linear, symmetric coefficients (per radian where it
     applies) at the initial Mach number, and what the paper leaves out (core/truth.py says how
     each enters; all 0 is Eq. 2): a trim moment ``cm_0``, a cubic static moment ``cm_alpha3``
-    (per rad^3) and linear Mach slopes ``<c>_per_mach`` of MACH_COEFFICIENTS; those default to
-    the table's (optional in a case file)."""
+    (per rad^3), linear Mach slopes ``<c>_per_mach`` of MACH_COEFFICIENTS and random-walk
+    densities ``<c>_walk`` of WALK_COEFFICIENTS; those default to the table's (optional in a
+    case file)."""
 
     cx: float
     cn_alpha: float
@@ -57,6 +59,13 @@ class Aero:
     cm_alpha_per_mach: float = TABLE["aero.cm_alpha_per_mach"].default
     cm_q_per_mach: float = TABLE["aero.cm_q_per_mach"].default
     cl_per_mach: float = TABLE["aero.cl_per_mach"].default
+    cx_walk: float = TABLE["aero.cx_walk"].default
+    cn_alpha_walk: float = TABLE["aero.cn_alpha_walk"].default
+    cm_alpha_walk: float = TABLE["aero.cm_alpha_walk"].default
+    cm_q_walk: float = TABLE["aero.cm_q_walk"].default
+    cl_walk: float = TABLE["aero.cl_walk"].default
+    cm_0_walk: float = TABLE["aero.cm_0_walk"].default
+    cm_alpha3_walk: float = TABLE["aero.cm_alpha3_walk"].default
 
 
 @dataclass(frozen=True)
@@ -111,6 +120,7 @@ def read_case(params: dict) -> Case:
     aero = Aero(
         **{k: r.get(k) for k in ("cx", "cn_alpha", "cm_alpha", "cm_q", "cl", "cm_0", "cm_alpha3")},
         **{f"{c}_per_mach": r.get(f"{c}_per_mach") for c in MACH_COEFFICIENTS},
+        **{f"{c}_walk": r.get(f"{c}_walk") for c in WALK_COEFFICIENTS},
     )
     r.check_unknown()
     env = Reader(params, "environment.")
@@ -194,6 +204,7 @@ class EstimatorConfig:
     excitation_quantile: float
     consistency_window: int
     consistency_quantile: float
+    consistency_mean_quantile: float
     relative_sigma: float
     jump_false_alarm: float
     parameters: tuple  # the flight form's estimated parameters (flight_models.PARAMETERS)
@@ -205,6 +216,7 @@ class EstimatorConfig:
     bias_noise: float  # (m/s^2)^2/s, the biases' random walk
     identified_fraction: float
     measurements: str  # flight form: u v w and the IMU, or 'imu' alone
+    output_error_prior: bool  # the parameters' prior in the output-error fit (core/output_error.Prior)
 
     def prior(self, name: str) -> tuple[float, float]:
         """(initial estimate, its sigma) of a parameter, coefficient form (biases in m/s^2)."""
@@ -278,6 +290,7 @@ def read_estimator(params: dict) -> EstimatorConfig:
         excitation_quantile=r.get("excitation_quantile"),
         consistency_window=r.get("consistency.window"),
         consistency_quantile=r.get("consistency.quantile"),
+        consistency_mean_quantile=r.get("consistency.mean_quantile"),
         relative_sigma=r.get("convergence.relative_sigma"),
         jump_false_alarm=r.get("jump_false_alarm"),
         # Read and checked in the paper's form too, which estimates Eq. 21's pair whatever it says.
@@ -287,6 +300,7 @@ def read_estimator(params: dict) -> EstimatorConfig:
         bias_noise=r.get("bias_instability.value") ** 2 / r.get("bias_instability.time"),
         identified_fraction=r.get("identified_fraction"),
         measurements=r.get("measurements"),
+        output_error_prior=r.get("output_error_prior"),
     )
     r.check_unknown(ignore=("estimator.input.",))
     if cfg.form == "paper" and cfg.measurements != "velocity":

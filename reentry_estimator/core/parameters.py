@@ -144,6 +144,21 @@ CASE = _rows(
     ("aero.cm_alpha_per_mach", 0.0, "per rad per Mach", FINITE, "Cm_alpha(M) = cm_alpha + this (M - M0)", OPTIONAL),
     ("aero.cm_q_per_mach", 0.0, "per Mach", FINITE, "Cm_q(M) = cm_q + this (M - M0)", OPTIONAL),
     ("aero.cl_per_mach", 0.0, "per Mach", FINITE, "Cl(M) = cl + this (M - M0)", OPTIONAL),
+    (
+        "aero.cx_walk",
+        0.0,
+        "1/s",
+        NONNEGATIVE,
+        "density q of a random walk added to Cx (what the filter's process_noise.cx models): "
+        "increments N(0, q h) at the truth's RK4 steps h = sampling.truth_step, linear between, drawn from noise.seed",
+        OPTIONAL,
+    ),
+    ("aero.cn_alpha_walk", 0.0, "1/(rad^2 s)", NONNEGATIVE, "the same for CN_alpha", OPTIONAL),
+    ("aero.cm_alpha_walk", 0.0, "1/(rad^2 s)", NONNEGATIVE, "the same for Cm_alpha", OPTIONAL),
+    ("aero.cm_q_walk", 0.0, "1/(rad^2 s)", NONNEGATIVE, "the same for Cm_q", OPTIONAL),
+    ("aero.cl_walk", 0.0, "1/s", NONNEGATIVE, "the same for Cl", OPTIONAL),
+    ("aero.cm_0_walk", 0.0, "1/s", NONNEGATIVE, "the same for Cm_0", OPTIONAL),
+    ("aero.cm_alpha3_walk", 0.0, "1/(rad^6 s)", NONNEGATIVE, "the same for Cm_alpha3", OPTIONAL),
     ("environment.gravity", 9.8066352, "m/s^2", NONNEGATIVE, "g = 32.174 ft/s^2"),
     ("environment.atmosphere", "kelsey", "", choice(*ATMOSPHERES), "Eq. 7 ('us1976': U.S. Standard Atmosphere 1976)"),
     ("initial.u", 3657.6, "m/s", FINITE, "12,000 ft/s"),
@@ -307,6 +322,15 @@ ESTIMATOR = _rows(
         "a parameter is 'identified' once its sigma is below "
         "this fraction of its prior: the data then hold at least three times the prior's information",
     ),
+    (
+        "estimator.output_error_prior",
+        True,
+        "",
+        FLAG,
+        "identify and --method output-error: the initial estimate and sigma of the parameters "
+        "are a priori information in the fit (the filter's prior), its bounds the posterior's; false: "
+        "the likelihood alone",
+    ),
     ("estimator.eta_floor", 0.0002, "rad", POSITIVE, "paper form: regularises A/eta where eta -> 0 (core/models.py)"),
     (
         "estimator.substeps",
@@ -332,8 +356,22 @@ ESTIMATOR = _rows(
         "exceeds with this probability is an outlier (rejected, counted); twice in a row the state jumped (a looped "
         "replay, a gap): the states restart, the parameters stay",
     ),
-    ("estimator.consistency.window", 20, "samples", integer(1), "of the windowed mean NIS"),
-    ("estimator.consistency.quantile", 0.999, "", PROBABILITY, "above: inconsistent (ERROR), never 'converged'"),
+    ("estimator.consistency.window", 20, "samples", integer(1), "of the windowed mean NIS and mean innovation"),
+    (
+        "estimator.consistency.quantile",
+        0.999,
+        "",
+        PROBABILITY,
+        "of the windowed NIS's chi-square (summed dof): above, inconsistent (ERROR), never 'converged'",
+    ),
+    (
+        "estimator.consistency.mean_quantile",
+        0.999,
+        "",
+        PROBABILITY,
+        "of the windowed mean whitened innovation's chi-square (a dof per channel): above, inconsistent "
+        "(ERROR), never 'converged'; each test's false alarm per window 1 - its quantile",
+    ),
     ("estimator.convergence.window", 10, "samples", integer(1), "of the running mean of |eps_k|"),
     ("estimator.convergence.threshold", 0.007, "", POSITIVE, "chosen on group 1 of Table 2, then fixed"),
     (
@@ -535,7 +573,7 @@ SECTIONS = {
     "estimator.initial_sigma": "Table 1, nominal standard deviations",
     "estimator.measurement_sigma": "R: Table 1 measurement noise",
     "estimator.bias_instability": "each accelerometer bias is a random walk of density",
-    "estimator.consistency": "windowed mean NIS against its chi-square quantile",
+    "estimator.consistency": "windowed NIS and mean whitened innovation, each against a chi-square quantile",
     "estimator.convergence": "paper form: running mean of |eps_k| / initial sigma of Cm_alpha",
     "estimator.input": "joining the input topics into samples (core/assembler.py)",
     "estimator_node": "ROS-only settings of the estimator node",
