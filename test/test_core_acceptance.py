@@ -238,8 +238,19 @@ def term_figures(s, p):
 # of the error over the mean P): H's velocity columns (d a_y/dv, d a_z/dw = -G/u) taken at the
 # true G, all else at the estimate, give ln G NEES 1.03 / 1.11 / 1.13 (spread/P 0.97 / 0.98 / 0.98)
 # and Cm_alpha 1.01 / 1.05 / 1.11: in band, a -0.35 sigma bias left. H's ln G column at the true G
-# instead: 3.2 / 3.6 / 4.4; Phi at the true G: 1.97 / 2.18 / 2.26, no change. So the cause is the
-# accelerometers' velocity Jacobian at a G_hat uncertain by 5%. Not a cure: an iterated update
+# instead: 3.2 / 3.6 / 4.4; Phi at the true G: 1.97 / 2.18 / 2.26, no change. That true G is
+# information, not a consistency fix: P is unchanged (ln G sigma 0.041 / 0.038 / 0.033, as without
+# it) and the errors shrink (rms 0.042 / 0.040 / 0.035 against 0.056 / 0.055 / 0.048). A G the filter
+# has does worse, the staler the worse (first-estimate Jacobians, ln G NEES): the prediction 0.04 s
+# before, carried on by its rate, 2.19 / 2.47 / 2.55; 0.1 s before, 2.40 / 2.73 / 2.87; one G per
+# 0.5 s window, 8.1 / 15.8 / 20.4; the first estimate, a non-positive innovation covariance. This
+# update's own posterior G in those columns, iterated: 2.08 / 2.26 / 2.26. The true G with an error
+# of the filter's sigma but independent of its error, drawn once per run: 1.38 / 1.51 / 1.54 (still
+# information beside the filter's); drawn anew at every update, P shrinks (sigma 0.026 at 2 s) and
+# NEES 1.60 / 1.96 / 2.66. So P is what the filter linearised at the truth reaches and its mean is
+# not: no linearisation point the filter has (earlier, this update's, fixed) closes the gap, and a
+# cure that removes information (first-estimate or observability-constrained Jacobians) would
+# only widen P. Not a cure: an iterated update
 # (Gauss-Newton to convergence) brings the first steps into band (ln G 1.00 at 0.1 s) but drifts to
 # +2.2 sigma of bias at 2 s (NEES 6.3); a second-order update of the accelerometer rows (their
 # Hessian's mean and covariance) 1.88 / 2.11 / 2.20; v and w carried as products with G (a_y, a_z
