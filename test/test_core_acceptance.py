@@ -253,8 +253,9 @@ def term_figures(s, p):
 # only widen P. Not a cure: an iterated update
 # (Gauss-Newton to convergence) brings the first steps into band (ln G 1.00 at 0.1 s) but drifts to
 # +2.2 sigma of bias at 2 s (NEES 6.3); a second-order update of the accelerometer rows (their
-# Hessian's mean and covariance) 1.88 / 2.11 / 2.20; v and w carried as products with G (a_y, a_z
-# then linear, G moved into -u r and u q) 1.80 / 1.94 / 1.99.
+# Hessian's mean and covariance) 1.88 / 2.11 / 2.20; a cubature update (2n sigma points, the same
+# prior) 1.85 / 2.07 / 2.14, its errors as large (rms 0.056 / 0.054 / 0.047); v and w carried as
+# products with G (a_y, a_z then linear, G moved into -u r and u q) 1.80 / 1.94 / 1.99.
 IMU_GAP = (
     "the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
     "are over-confident (ln G NEES 1.99 / 2.22 / 2.32, its error -1.9 / -2.0 / -1.8%, se 0.5), and "
