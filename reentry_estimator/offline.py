@@ -72,10 +72,10 @@ class Smoothed:
 def smooth(history, estimator):
     """RTS over one run's (x, P, x-, P-, Phi) records (core/smoother.py): a Smoothed per record,
     read where the run's ``estimator`` keeps Cl and Cm_alpha (Cl known: its value, sigma 0, as
-    in the filter's Estimate)."""
-    xs, Ps = smooth_records(history)
-    if estimator.flight_form:  # the records' coordinates to the ratios (flight_models.PRODUCTS)
-        xs, Ps = estimator.model.reported(xs, Ps)
+    in the filter's Estimate). The flight form's smoothed in ratio coordinates (smooth_records'
+    ``model``), where Cl/CN_alpha is constant: in the filter's, the product's dynamics linearised
+    at the first, far-off estimates put t0's Cl 7 sigma from the next sample's."""
+    xs, Ps = smooth_records(history, model=estimator.model if estimator.flight_form else None)
     layout, cl, cma = estimator.layout, estimator.i_cl, estimator.i_cma
     scales = dict(zip(layout.index, layout.scales))
 

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from reentry_estimator import cli
+from reentry_estimator import cli, offline
 from reentry_estimator.bag.writer import BagWriter
 from reentry_estimator.core.estimator import Estimator, flight_samples
+from reentry_estimator.core.montecarlo import band
 from reentry_estimator.core.smoother import rts_smooth, smooth_records, smoothed_sigmas
 from reentry_estimator.core.truth import simulate as simulate_flight
 from reentry_estimator.messages import convert
@@ -289,6 +290,30 @@ def test_the_ratio_models_cl_is_smoothed_as_a_ratio(flight_cfg, flight, flight_c
     predicted = phi[1:] @ P[:-1] @ np.swapaxes(phi[1:], 1, 2) + Q[1:]
     scale = np.sqrt(np.diagonal(P_pred[1:], axis1=1, axis2=2))
     assert (np.abs(predicted - P_pred[1:]) / (scale[:, :, None] * scale[:, None, :])).max() < 1e-12
+
+
+def test_estimate_smooth_is_consistent_at_the_first_sample(flight_cfg, flight_case):
+    """``estimate --smooth``'s Cl and Cm_alpha (offline.smooth) at t0, over N seeds of the Table 1
+    flight: each one's NEES against the truth in the band of N chi-square(1) values. Smoothed in
+    the filter's coordinates, where the product X_l's dynamics are linearised at its first
+    estimates, Cl's NEES at t0 was 268 over 200 seeds (a 5.4e-5 jump to k = 1 on the config's
+    seed, 7 sigma) while at the end it was 0.90; its ratio is constant, and smoothed as one it is
+    in band at t0 as at the end."""
+    runs = 100
+    nees = np.zeros(2)
+    for seed in range(1, runs + 1):
+        case = replace(flight_case, seed=seed)
+        samples = flight_samples(simulate_flight(case))
+        est = Estimator(flight_cfg)
+        est.add(samples[0])
+        e = est.ekf
+        history = [(e.x, e.P, e.x, e.P, np.eye(e.n), e.Q_pred)]
+        list(est.run(samples[1:], history=history))
+        first = offline.smooth(history, est)[0]
+        error = np.subtract(first.coefficients, (case.aero.cl, case.aero.cm_alpha))
+        nees += (error / np.array(first.coefficient_sigmas)) ** 2
+    lo, hi = band(runs, runs)
+    assert ((lo < nees / runs) & (nees / runs < hi)).all(), (nees / runs, lo, hi)
 
 
 def test_smoothing_across_a_restart_loses_no_variance_on_either_path(flight_cfg, flight):

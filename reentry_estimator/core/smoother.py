@@ -129,9 +129,10 @@ def smooth_records(
     it), but the covariance is not bounded by the filter's at every sample: the posterior is
     re-expressed at its own state, the prediction at its own, and at the first samples, where X_l
     moves tenfold per update, the two differ (roll's variance at t0 0.05% above the filter's in a run
-    of test_core_montecarlo_failures' wrong Cx). The
-    covariances that are reported (montecarlo, estimate --smooth) are the filter-coordinate
-    smoother's, which that bound holds for."""
+    of test_core_montecarlo_failures' wrong Cx). ``estimate --smooth`` and identify's t0
+    (offline.smooth) take these coordinates, for the mean at t0 (in the filter's, Cl/CN_alpha
+    there was 7 sigma from its value one step later); montecarlo's smoothed NEES still takes the
+    filter's, which that bound holds for."""
     stacks = (
         (np.array([r[i] for r in records], dtype=float) for i in range(6))
         if model is None
