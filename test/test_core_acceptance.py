@@ -66,7 +66,11 @@ SCENARIOS = {
     "walk_10s": (lambda: dict(sampling__duration=LONG, **filter_walks()), ()),
 }
 LONG = 10.0  # s: the long flight
-TIMES = {"mach_10s": (5.0, LONG), "walk_10s": (5.0, LONG)}  # s: where a scenario is looked at, if not at mc.TIMES
+TIMES = {  # s: where a scenario is looked at, if not at mc.TIMES
+    "mach_10s": (5.0, LONG),
+    "walk_10s": (5.0, LONG),
+    "imu": (0.0, 0.02, *mc.TIMES),  # its start and first step too (test_the_imu_alone_starts_ln_g_consistently)
+}
 RUNS = {"mach_10s": 20}  # runs of a scenario, if not N (mach_10s: see MACH_GAP)
 MACH_SLOPED = ("cx", "cm_alpha", "cm_q", "cl")  # given a Mach slope in mach_10s (cn_alpha: none)
 
@@ -331,6 +335,21 @@ def test_the_imu_alone(model):
         "imu", model, ("0.5", "1", "2"), keys=("nees_cm_alpha", "nees_parameters", "nis"), beyond_3_sigma=True
     )
     assert not failed, failed
+
+
+def test_the_imu_alone_starts_ln_g_consistently():
+    """The IMU alone starts ln G from the first sample's lateral accelerations and the entry
+    state's incidence (``Estimator._start_ln_g``), its sigma from the accelerometers' noise,
+    the biases' and the entry velocity's sigmas: after that first sample (t = 0) its NEES over
+    N runs is in band. IMU_GAP's over-confidence is not made there: it appears at the first
+    propagated update (t = 0.02 s)."""
+    s = summary("imu", "ratio")
+    start, first = s["0"], s["0.02"]
+    assert start["nees_ln_g_in_band"], (
+        f"t = 0: ln G error {start['ln_g_error_mean']:+.4f} (se {start['ln_g_error_se']:.4f}), NEES "
+        f"{start['nees_ln_g']:.2f} [{start['nees_ln_g_lo']:.2f}, {start['nees_ln_g_hi']:.2f}]; at 0.02 s "
+        f"{first['ln_g_error_mean']:+.4f}, NEES {first['nees_ln_g']:.2f}"
+    )
 
 
 def test_the_imu_alone_never_reports_converged_beyond_3_sigma():
