@@ -294,10 +294,27 @@ def term_figures(s, p):
 # Hessian's mean and covariance) 1.88 / 2.11 / 2.20; a cubature update (2n sigma points, the same
 # prior) 1.85 / 2.07 / 2.14, its errors as large (rms 0.056 / 0.054 / 0.047); v and w carried as
 # products with G (a_y, a_z then linear, G moved into -u r and u q) 1.80 / 1.94 / 1.99.
+# Where the bias is made (seeds 1-100): not at the start. ln G from the first sample's lateral
+# accelerations and the entry incidence is unbiased and as uncertain as its sigma says (t = 0,
+# test_the_imu_alone_starts_ln_g_consistently: error -0.003, se 0.005, NEES 1.01); by 0.02 s it is
+# -0.019 (NEES 1.39) and stays so. Two things make it: the rate, started at 0 in every run against
+# the truth's d ln G/dt of +0.55/s (drawn around the truth's rate instead: ln G NEES 1.90 / 2.12 /
+# 2.22, error -0.016 / -0.017 / -0.015; Cm_alpha 1.92 / 1.97 / 2.14), and the first updates' second
+# order: the first propagated update moves w by 18% rms (q's gyro sigma times u Dt), and a linear
+# update of a_z = -G w / u lands on the tangent of ln G + ln w = const, below the curve by about
+# (dw/w)^2/2 (0.017; with the rate drawn around the truth's, that update moves the mean ln G error
+# by -0.009). Gauss-Newton iterated updates (10 iterations) for the first n propagated updates
+# only, ln G NEES (bias in sigmas) at 0.5 / 1 / 2 s: n = 1, 1.52 / 1.77 / 1.89 (-0.33 / -0.39 /
+# -0.40); n = 3, 1.30 / 1.53 / 1.69 (-0.09 / -0.16 / -0.17); n = 5, 1.20 / 1.39 / 1.52
+# (+0.08 / +0.02 / 0.00; Cm_alpha 1.28 / 1.33 / 1.49); n = 10, +0.39 / +0.31 /
+# +0.29; n = 25, +1.05 / +0.91 / +0.89 (against -0.47 / -0.53 / -0.56 without): the bias is the
+# first updates' tangent term, iterating past them adds one of the other sign, and an n chosen by
+# these figures would be tuned. The spread over P left with n = 5 (1.18 / 1.35 / 1.48) is the rest.
+# (The velocity-measuring default with n = 5: ln G 1.14 / 0.98 / 0.81, as without, 1.15 / 0.98 / 0.81.)
 IMU_GAP = (
     "the IMU alone, ratio model: the incidence (v, w) and G, which the accelerometers see as a product, "
     "are over-confident (ln G NEES 1.99 / 2.22 / 2.32, its error -1.9 / -2.0 / -1.8%, se 0.5), and "
-    "Cm_alpha/CN_alpha, seen as a product with G, inherits it: Cm_alpha NEES 2.00 / 2.05 / 2.23 at 0.5 / 1 / "
+    "Cm_alpha/CN_alpha, seen as a product with G, inherits it: Cm_alpha NEES 1.99 / 2.05 / 2.23 at 0.5 / 1 / "
     "2 s (band 0.74-1.30), error +2.18 / +2.15 / +2.00% (se 0.55 / 0.51 / 0.45; sd 5.5 / 5.1 / 4.5%), "
     "vector NEES 7.96 / 8.74 / 9.18 (band 6.29-7.75), NIS in band (6.05 / 6.40 / 5.42, band 5.34-6.70), 0 of "
     "100 converged at any time (so none beyond 3 sigma)"
