@@ -321,8 +321,6 @@ def fit(
         names=model.state_names,
         theta=x,
         free=tuple(idx),
-        crb=np.sqrt(np.diag(cov)),
-        crb_corrected=np.sqrt(np.diag(cov_corrected)),
         covariance=cov,
         covariance_corrected=cov_corrected,
         cost=J,

@@ -109,10 +109,8 @@ class Fit:
     names: tuple  # model.state_names
     theta: np.ndarray  # the initial state estimated (state units, ratio coordinates), held ones as they were
     free: tuple  # the indices of the unknowns among names (the rest held)
-    crb: np.ndarray  # Cramer-Rao bounds, sqrt(diag M^-1), per state (0 where held)
-    crb_corrected: np.ndarray  # bounds corrected for coloured residuals
     covariance: np.ndarray  # M^-1 over all states (0 where held)
-    covariance_corrected: np.ndarray
+    covariance_corrected: np.ndarray  # corrected for coloured residuals
     cost: float  # the ML cost at the estimate
     iterations: int
     converged: bool
@@ -132,6 +130,16 @@ class Fit:
     @property
     def residuals(self) -> np.ndarray:
         return self.measured - self.predicted
+
+    @property
+    def crb(self) -> np.ndarray:
+        """Cramer-Rao bounds, sqrt(diag M^-1), per state (0 where held)."""
+        return np.sqrt(np.diag(self.covariance))
+
+    @property
+    def crb_corrected(self) -> np.ndarray:
+        """The bounds corrected for coloured residuals."""
+        return np.sqrt(np.diag(self.covariance_corrected))
 
     @property
     def rms(self) -> np.ndarray:
@@ -622,8 +630,6 @@ def fit(
         names=model.state_names,
         theta=theta,
         free=tuple(free),
-        crb=np.sqrt(np.diag(cov)),
-        crb_corrected=np.sqrt(np.diag(cov_corrected)),
         covariance=cov,
         covariance_corrected=cov_corrected,
         cost=cost,
