@@ -118,6 +118,8 @@ HEALTH_COLUMNS = (
     "cm_alpha_updated",
     "nis_mean",
     "nis_limit",
+    "innovation_mean_chi2",
+    "innovation_mean_limit",
     "consistent",
 )
 # A run's convergence: the flag at its end, when it was first set, when it last fell and since
@@ -135,6 +137,8 @@ def health_cells(e, status):
         int(e.excited),
         e.nis_mean,
         e.nis_limit,
+        e.mean_chi2,
+        e.mean_limit,
         int(e.consistent),
     )
 

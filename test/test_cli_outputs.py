@@ -412,6 +412,13 @@ def test_estimate_prints_and_writes_the_health_that_ends_the_flight(faulted, tmp
         (LEVEL_NAMES[lv], m, str(int(c))) for lv, m, c in expected
     ]
     assert (rows[-1]["state_jumps"], rows[-1]["rejected_outlier"], rows[-1]["consistent"]) == ("1", "1", "0")
+    # The two tests' figures explain the flag in every row (core/convergence.ConsistencyWindow).
+    for r in rows:
+        within = float(r["nis_mean"]) <= float(r["nis_limit"]) and float(r["innovation_mean_chi2"]) <= float(
+            r["innovation_mean_limit"]
+        )
+        assert r["consistent"] == str(int(within)), r
+    assert any(float(r["innovation_mean_chi2"]) > float(r["innovation_mean_limit"]) for r in rows)
     assert rows[0]["state_jumps"] == "0" and rows[0]["level"] == "WARN"
 
 
