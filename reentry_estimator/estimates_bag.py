@@ -97,14 +97,7 @@ class EstimatesBag:
             ("eps cm_alpha", e.eps[1]),
             ("convergence index", e.convergence_index),
             ("converged", e.converged),
-            ("nis mean", e.nis_mean),
-            ("nis limit", e.nis_limit),
-            ("innovation mean chi2", e.mean_chi2),
-            ("innovation mean limit", e.mean_limit),
-            ("consistent", e.consistent),
-            ("cm_alpha updated", e.excited),
-            ("t s", e.t),
-            ("stamp ns", e.stamp),
+            *convert.consistency_items(e),
         ]
         write(
             DIAGNOSTICS,

@@ -424,6 +424,21 @@ def parameter_items(e: Estimate) -> list[tuple[str, Any]]:
     ]
 
 
+def consistency_items(e: Estimate) -> list[tuple[str, Any]]:
+    """/diagnostics (key, value) of an Estimate's consistency tests and flags, then its time and
+    stamp: what the estimator node and the estimates bag both publish after the convergence items."""
+    return [
+        ("nis mean", e.nis_mean),
+        ("nis limit", e.nis_limit),
+        ("innovation mean chi2", e.mean_chi2),
+        ("innovation mean limit", e.mean_limit),
+        ("consistent", e.consistent),
+        ("cm_alpha updated", e.excited),
+        ("t s", e.t),
+        ("stamp ns", e.stamp),
+    ]
+
+
 INPUTS_STATUS = ": inputs"  # the name's end of an estimator's inputs status (beside its filter's)
 
 

@@ -476,14 +476,7 @@ class EstimatorNode(Node):
                 ("converged covers", ", ".join(CONVERGES_ON)),
                 ("k", mon.first if mon.first else ""),
                 ("Tf s", "" if tf is None else f"{tf:.6f}"),
-                ("nis mean", self.health.nis_mean),
-                ("nis limit", e.nis_limit),
-                ("innovation mean chi2", e.mean_chi2),
-                ("innovation mean limit", e.mean_limit),
-                ("consistent", e.consistent),
-                ("cm_alpha updated", e.excited),
-                ("t s", e.t),
-                ("stamp ns", e.stamp),
+                *convert.consistency_items(e),  # e is self.health's last estimate
             ]
         name, hardware = self.get_name(), self.get_fully_qualified_name()
         return convert.diagnostics_message(
