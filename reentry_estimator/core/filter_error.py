@@ -281,35 +281,27 @@ def fit(
         steps = FD_STEP * crb
         step = -Minv.dot(gradient(V, S, dV, dS))
         size = float(np.max(np.abs(step) / crb))
-        if size < oe.STEP_TOLERANCE and drop < oe.COST_TOLERANCE:
-            converged = True
-            break
-        if iteration == max_iterations:
-            reason = (
-                f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
-                f"lowered the cost by {drop:.3g}"
-            )
+        verdict = oe.stopped(size, drop, iteration, max_iterations)
+        if verdict is not None:
+            converged, reason = verdict
             break
         iteration += 1
-        fraction = 1.0
-        for _ in range(oe.HALVINGS + 1):
+
+        def evaluate(fraction, theta=theta, step=step):
             trial = theta + fraction * step
-            try:
-                Zt, Vt, St = inn.run(trial)
-                J_t, L_t, w_t = cost(Vt, St)
-            except (FilterError, oe.IdentificationError):
-                J_t = math.inf
-            if J_t <= J:
-                break
-            fraction *= 0.5
-        else:
+            Zt, Vt, St = inn.run(trial)
+            J_t, L_t, w_t = cost(Vt, St)
+            return J_t, (trial, Zt, Vt, St, L_t, w_t)
+
+        found = oe.descend(evaluate, J, (FilterError, oe.IdentificationError))
+        if found is None:
             reason = (
                 f"no descent at iteration {iteration}: the modified Newton-Raphson step ({size:.3g} bounds), "
                 f"halved {oe.HALVINGS} times, never lowered the cost {J:.6g}"
             )
             break
-        drop = J - J_t
-        theta, Z, V, S, J, L, w = trial, Zt, Vt, St, J_t, L_t, w_t
+        fraction, J_t, (theta, Z, V, S, L, w) = found
+        drop, J = J - J_t, J_t
         history.append((iteration, J, drop, size * fraction, fraction))
     n = model.n_state
     cov, cov_corrected = np.zeros((n, n)), np.zeros((n, n))

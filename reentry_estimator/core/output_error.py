@@ -517,6 +517,36 @@ class Prior:
         return 0.5 * float(r.dot(self.inverse).dot(r))
 
 
+def stopped(size: float, drop: float, iteration: int, max_iterations: int) -> tuple[bool, str] | None:
+    """The convergence test of a fit's iteration (the module's docstring): (True, '') converged,
+    (False, why) out of iterations, None to go on; ``size`` the step in Cramer-Rao bounds,
+    ``drop`` the last step's change of the cost."""
+    if size < STEP_TOLERANCE and drop < COST_TOLERANCE:
+        return True, ""
+    if iteration == max_iterations:
+        return False, (
+            f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
+            f"lowered the cost by {drop:.3g}"
+        )
+    return None
+
+
+def descend(evaluate: Any, cost: float, failures: tuple[type[Exception], ...]) -> tuple[float, float, Any] | None:
+    """Step halving: (fraction, its cost, its result) of the first fraction 1, 1/2, ... (HALVINGS
+    halvings) whose ``evaluate(fraction)`` -> (cost, result) is not above ``cost`` (one raising
+    ``failures`` counts as infinite); None if none is (no descent)."""
+    fraction = 1.0
+    for _ in range(HALVINGS + 1):
+        try:
+            trial_cost, result = evaluate(fraction)
+        except failures:
+            trial_cost, result = math.inf, None
+        if trial_cost <= cost:
+            return fraction, trial_cost, result
+        fraction *= 0.5
+    return None
+
+
 def fit(
     cfg: EstimatorConfig,
     samples: Sequence[Sample],
@@ -585,38 +615,30 @@ def fit(
         crb = np.sqrt(np.diag(Minv))
         step = Minv.dot(score)
         size = float(np.max(np.abs(step) / crb))
-        if size < STEP_TOLERANCE and drop < COST_TOLERANCE:
-            converged = True
-            break
-        if iteration == max_iterations:
-            reason = (
-                f"not converged in {max_iterations} iterations: the last step was {size:.3g} bounds and "
-                f"lowered the cost by {drop:.3g}"
-            )
+        verdict = stopped(size, drop, iteration, max_iterations)
+        if verdict is not None:
+            converged, reason = verdict
             break
         iteration += 1
-        fraction = 1.0
-        for _ in range(HALVINGS + 1):
+
+        def evaluate(fraction, theta=theta, step=step, coefficients=coefficients):
             trial, trial_coefficients = theta.copy(), coefficients + fraction * step[f:]
             trial[free] += fraction * step[:f]
-            try:
-                Zt, Yt, St = outputs(trial, trial_coefficients)
-                vt = Zt - Yt
-                cost_t, R_t = total(vt, trial)
-            except IdentificationError:
-                cost_t = math.inf
-            if cost_t <= cost:
-                break
-            fraction *= 0.5
-        else:
+            Zt, Yt, St = outputs(trial, trial_coefficients)
+            vt = Zt - Yt
+            cost_t, R_t = total(vt, trial)
+            return cost_t, (trial, trial_coefficients, Zt, Yt, St, vt, R_t)
+
+        found = descend(evaluate, cost, (IdentificationError,))
+        if found is None:
             reason = (
                 f"no descent at iteration {iteration}: the Gauss-Newton step ({size:.3g} bounds), halved "
                 f"{HALVINGS} times, never lowered the cost {cost:.6g}"
             )
             break
+        fraction, cost_t, (trial, coefficients, Z, Y, S, v, R) = found
         drop = cost - cost_t
-        theta, coefficients, v, R, S, cost = trial, trial_coefficients, vt, R_t, St, cost_t
-        Z, Y = Zt, Yt
+        theta, cost = trial, cost_t
         history.append((iteration, cost, drop, size * fraction, fraction))
     cov, cov_corrected = np.zeros((n, n)), np.zeros((n, n))
     corrected = coloured(W, v, Minv)
