@@ -801,7 +801,8 @@ def cmd_identify(args):
                 print(f"  wrote {png}")
         with staged(out / "identify.csv") as table:
             write_csv(table, columns, ([row.get(c) for c in columns] for row in rows))
-    print(f"identify: {len(rows)} fits, {failed} not converged or not fitted; wrote {out / 'identify.csv'}")
+    judged = sum(row["method"] == args.method for row in rows)  # the method judged, not the one fitted beside it
+    print(f"identify: {judged} fits, {failed} not converged or not fitted; wrote {out / 'identify.csv'}")
     return 1 if failed else 0
 
 

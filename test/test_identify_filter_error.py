@@ -40,6 +40,7 @@ def test_identify_and_batch_filter_error_write_the_cores_fit(bag, tmp_path, caps
     assert "filter error converged" in text and "output error beside it: converged" in text
     assert "output error +- CRB (corrected)" in text and "filter error +- CRB (corrected)" in text
     assert "innovations RMS" in text and (out / "flight_fit.png").stat().st_size > 10_000
+    assert "identify: 1 fits, 0 not converged or not fitted" in text  # the judged method's, not both rows
     cfg, input_cfg, from_messages = cli.estimate_settings(load_params(str(CASE_FILE), str(ESTIMATOR_FILE)))
     run = estimate_bag(str(bag), cfg, input_cfg, None, from_messages, keep=True, smoothing=True, samples=True).runs[0]
     fit = fe.fit(cfg, run.samples)
